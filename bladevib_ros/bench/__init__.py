@@ -1,0 +1,1 @@
+"""Benchmarks behind `bladevib bench` (results under docs/)."""

@@ -1,0 +1,1 @@
+"""One module per `bladevib` subcommand: ``configure(parser)`` and ``run(args) -> int``."""

@@ -1,0 +1,1 @@
+"""File formats: bags (rosbags), tlog, points.yaml, camera YAML, CSV/JSON outputs."""

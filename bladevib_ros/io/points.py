@@ -1,0 +1,109 @@
+"""points.yaml: the monitoring points of a session (shared interfaces §1)."""
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import yaml
+
+from bladevib_ros.errors import InputError
+from bladevib_ros.core.types import PointsConfig, PointSpec
+
+MAX_BLADE_POINTS = 50
+
+
+class PointsError(InputError):
+    """points.yaml is missing, malformed or inconsistent."""
+
+
+def _size(raw, point_id: str) -> tuple[int, int]:
+    if isinstance(raw, (int, float)) and not isinstance(raw, bool):
+        w = h = int(raw)
+    elif isinstance(raw, (list, tuple)) and len(raw) == 2:
+        w, h = (int(v) for v in raw)
+    else:
+        raise PointsError(f"point {point_id}: size must be a number or [w, h], got {raw!r}")
+    if w < 4 or h < 4:
+        raise PointsError(f"point {point_id}: size {w}x{h} px is too small (minimum 4)")
+    return w, h
+
+
+def parse_points(doc: dict) -> PointsConfig:
+    """Validate a parsed points.yaml document and build the PointsConfig."""
+    if not isinstance(doc, dict) or not isinstance(doc.get("points"), list):
+        raise PointsError("points.yaml needs a 'points:' list")
+    axis = doc.get("measure_axis", "x")
+    if axis not in ("x", "y"):
+        raise PointsError(f"measure_axis must be x or y, got {axis!r}")
+    points: list[PointSpec] = []
+    seen: set[str] = set()
+    for i, raw in enumerate(doc["points"]):
+        if not isinstance(raw, dict):
+            raise PointsError(f"points[{i}] is not a mapping")
+        try:
+            pid = str(raw["id"])
+            x, y = float(raw["x"]), float(raw["y"])
+        except (KeyError, TypeError, ValueError) as exc:
+            raise PointsError(f"points[{i}] needs id, x, y: {exc}") from None
+        if pid in seen:
+            raise PointsError(f"duplicate point id {pid!r}")
+        if not (math.isfinite(x) and math.isfinite(y)):
+            raise PointsError(f"point {pid}: x, y must be finite")
+        seen.add(pid)
+        role = raw.get("role", "blade")
+        if role not in ("blade", "fixed"):
+            raise PointsError(f"point {pid}: role must be blade or fixed, got {role!r}")
+        w, h = _size(raw.get("size", 32), pid)
+        points.append(PointSpec(pid, role, x, y, w, h))
+    cfg = PointsConfig(
+        points=tuple(points),
+        measure_axis=axis,
+        reference_length_mm=_optional_positive(doc, "reference_length_mm"),
+        mm_per_px=_optional_positive(doc, "mm_per_px"),
+    )
+    if not 1 <= len(cfg.blade) <= MAX_BLADE_POINTS:
+        raise PointsError(f"need 1 to {MAX_BLADE_POINTS} blade points, got {len(cfg.blade)}")
+    if cfg.reference_length_mm is not None and len(cfg.fixed) < 2:
+        raise PointsError("reference_length_mm needs two fixed points (F1, F2)")
+    return cfg
+
+
+def _optional_positive(doc: dict, key: str) -> float | None:
+    if doc.get(key) is None:
+        return None
+    value = float(doc[key])
+    if not (math.isfinite(value) and value > 0):
+        raise PointsError(f"{key} must be a positive number, got {doc[key]!r}")
+    return value
+
+
+def load_points(path: str | Path) -> PointsConfig:
+    path = Path(path)
+    if not path.is_file():
+        raise PointsError(f"points file not found: {path}")
+    try:
+        doc = yaml.safe_load(path.read_text())
+    except yaml.YAMLError as exc:
+        raise PointsError(f"{path}: not valid YAML: {exc}") from None
+    return parse_points(doc)
+
+
+def check_inside(cfg: PointsConfig, width: int, height: int) -> None:
+    """Raise if a point's template does not lie inside a width x height image."""
+    for p in cfg.points:
+        if not (p.width_px / 2 <= p.x + 0.5 <= width - p.width_px / 2 and p.height_px / 2 <= p.y + 0.5 <= height - p.height_px / 2):
+            raise PointsError(f"point {p.id} at ({p.x:.1f}, {p.y:.1f}) with size {p.width_px}x{p.height_px} is outside the {width}x{height} image")
+
+
+def dump_points(cfg: PointsConfig) -> str:
+    doc: dict = {"measure_axis": cfg.measure_axis}
+    if cfg.reference_length_mm is not None:
+        doc["reference_length_mm"] = cfg.reference_length_mm
+    if cfg.mm_per_px is not None:
+        doc["mm_per_px"] = cfg.mm_per_px
+    doc["points"] = [
+        {"id": p.id, "role": p.role, "x": round(p.x, 4), "y": round(p.y, 4),
+         "size": p.width_px if p.width_px == p.height_px else [p.width_px, p.height_px]}
+        for p in cfg.points
+    ]
+    return yaml.safe_dump(doc, sort_keys=False)

@@ -1,0 +1,1 @@
+"""rclpy shells: one node = one job. No algorithm lives here."""

@@ -1,0 +1,114 @@
+"""What every node shares: parameter declaration, QoS, /diagnostics, main()."""
+from __future__ import annotations
+
+import signal
+import sys
+from collections.abc import Callable
+
+import rclpy
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor
+from rclpy.context import Context
+from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+from rclpy.node import Node
+from rclpy.qos import qos_profile_sensor_data
+
+# REP-2003 as image_pipeline does on Jazzy: publishers reliable (default),
+# subscribers best-effort, which connects to both reliable and best-effort publishers.
+SENSOR_QOS = qos_profile_sensor_data
+PUBLISHER_DEPTH = 10
+
+LEVELS = {"OK": DiagnosticStatus.OK, "WARN": DiagnosticStatus.WARN,
+          "ERROR": DiagnosticStatus.ERROR, "STALE": DiagnosticStatus.STALE}
+
+
+def declare(node: Node, name: str, default, description: str, *,
+            min_value: float | None = None, max_value: float | None = None, read_only: bool = False):
+    """Declare a parameter with a description (and range) and return its value."""
+    desc = ParameterDescriptor(description=description, read_only=read_only)
+    if min_value is not None and max_value is not None:
+        if isinstance(default, bool) or not isinstance(default, (int, float)):
+            raise TypeError(f"range given for non-numeric parameter {name}")
+        if isinstance(default, int):
+            desc.integer_range = [IntegerRange(from_value=int(min_value), to_value=int(max_value), step=0)]
+        else:
+            desc.floating_point_range = [FloatingPointRange(from_value=float(min_value), to_value=float(max_value), step=0.0)]
+    return node.declare_parameter(name, default, desc).value
+
+
+class Diagnostics:
+    """A node's status on /diagnostics (diagnostic_msgs/DiagnosticArray), published periodically.
+
+    ``count`` keeps running totals (frames, drops, errors); ``set`` holds the latest
+    values (rate, offsets); ``problem`` logs a message and raises the level for the
+    next report, so a fault is both in the log and on /diagnostics.
+    """
+
+    def __init__(self, node: Node, period_s: float = 1.0):
+        self._node = node
+        self._pub = node.create_publisher(DiagnosticArray, "/diagnostics", PUBLISHER_DEPTH)
+        self.name = f"{node.get_name()}"
+        self.counters: dict[str, int] = {}
+        self.values: dict[str, str] = {}
+        self._level = "OK"
+        self._message = "starting"
+        self._last_problem = ""
+        self._timer = node.create_timer(period_s, self.publish)
+
+    def count(self, key: str, n: int = 1) -> None:
+        self.counters[key] = self.counters.get(key, 0) + n
+
+    def set(self, key: str, value) -> None:
+        self.values[key] = value if isinstance(value, str) else f"{value:.6g}" if isinstance(value, float) else str(value)
+
+    def state(self, level: str, message: str) -> None:
+        """The node's current condition (replaces the previous one)."""
+        self._level, self._message = level, message
+
+    def problem(self, level: str, message: str, counter: str | None = None) -> None:
+        """Something went wrong with an input: log it, count it, report it."""
+        if counter:
+            self.count(counter)
+        log = self._node.get_logger()
+        (log.error if level == "ERROR" else log.warning)(message, throttle_duration_sec=1.0)
+        self._last_problem = message
+        if list(LEVELS).index(level) > list(LEVELS).index(self._level):
+            self._level = level
+            self._message = message
+
+    def publish(self) -> None:
+        status = DiagnosticStatus(level=LEVELS[self._level], name=self.name, message=self._message,
+                                  hardware_id=self._node.get_fully_qualified_name())
+        items = {**{k: str(v) for k, v in self.counters.items()}, **self.values}
+        if self._last_problem:
+            items["last_problem"] = self._last_problem
+        status.values = [KeyValue(key=k, value=v) for k, v in items.items()]
+        msg = DiagnosticArray(statuses=[status])
+        msg.header.stamp = self._node.get_clock().now().to_msg()
+        self._pub.publish(msg)
+
+
+def run_node(factory: Callable[..., Node], args: list[str] | None = None) -> int:
+    """Entry point of a node's console script: spin until SIGINT/SIGTERM.
+
+    A private context lets several graphs/tests live in one interpreter.
+    """
+    context = Context()
+    rclpy.init(args=sys.argv if args is None else args, context=context)
+    signal.signal(signal.SIGTERM, lambda *_: context.try_shutdown())
+    node = None
+    try:
+        node = factory(context=context)
+        executor = SingleThreadedExecutor(context=context)
+        executor.add_node(node)
+        executor.spin()
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    finally:
+        if node is not None:
+            close = getattr(node, "close", None)
+            if close is not None:
+                close()
+            node.destroy_node()
+        rclpy.try_shutdown(context=context)
+    return 0

@@ -1,0 +1,82 @@
+"""Our data on standard messages (sensor_msgs/PointCloud2), both directions.
+
+``tracks`` (tracker → drift_compensator): one PointCloud2 per image, same
+header as the image, height 1, width = number of points, one "point" per
+monitoring point in points.yaml order:
+
+    id u4 (index in points.yaml) | x f8 px | y f8 px | scale f8 | confidence f8 | valid u1
+
+``displacement`` (drift_compensator → modal_identifier): one per image, same
+header, one point per *blade* point in points.yaml order:
+
+    id u4 (index in points.yaml) | dx_mm f8 | dy_mm f8 | valid u1
+
+Rectified-image axes, units in the field names. Ids are indices because
+PointCloud2 has no string fields; names come from the same points.yaml.
+"""
+from __future__ import annotations
+
+import numpy as np
+from sensor_msgs.msg import PointCloud2, PointField
+from std_msgs.msg import Header
+
+from bladevib_ros.core.types import DisplacementFrame, TrackFrame
+
+_FIELD_TYPE = {np.dtype("<u4"): PointField.UINT32, np.dtype("<f8"): PointField.FLOAT64, np.dtype("u1"): PointField.UINT8}
+
+TRACK_DTYPE = np.dtype({"names": ["id", "x", "y", "scale", "confidence", "valid"],
+                        "formats": ["<u4", "<f8", "<f8", "<f8", "<f8", "u1"],
+                        "offsets": [0, 8, 16, 24, 32, 40], "itemsize": 48})
+DISPLACEMENT_DTYPE = np.dtype({"names": ["id", "dx_mm", "dy_mm", "valid"],
+                               "formats": ["<u4", "<f8", "<f8", "u1"],
+                               "offsets": [0, 8, 16, 24], "itemsize": 32})
+
+
+def _cloud(header: Header, records: np.ndarray) -> PointCloud2:
+    dtype = records.dtype
+    fields = [PointField(name=name, offset=dtype.fields[name][1], datatype=_FIELD_TYPE[dtype.fields[name][0]], count=1)
+              for name in dtype.names]
+    return PointCloud2(header=header, height=1, width=len(records), fields=fields, is_bigendian=False,
+                       point_step=dtype.itemsize, row_step=dtype.itemsize * len(records),
+                       data=records.tobytes(), is_dense=True)
+
+
+def _records(msg: PointCloud2, dtype: np.dtype) -> np.ndarray:
+    names = [f.name for f in msg.fields]
+    if names != list(dtype.names) or msg.point_step != dtype.itemsize:
+        raise ValueError(f"unexpected PointCloud2 layout {names} / step {msg.point_step}")
+    return np.frombuffer(bytes(msg.data), dtype=dtype, count=msg.width * msg.height)
+
+
+def stamp_ns_of(header: Header) -> int:
+    return int(header.stamp.sec) * 1_000_000_000 + int(header.stamp.nanosec)
+
+
+def tracks_to_msg(header: Header, frame: TrackFrame) -> PointCloud2:
+    rec = np.zeros(len(frame.x), TRACK_DTYPE)
+    rec["id"] = np.arange(len(frame.x))
+    rec["x"], rec["y"], rec["scale"], rec["confidence"] = frame.x, frame.y, frame.scale, frame.confidence
+    rec["valid"] = frame.valid
+    return _cloud(header, rec)
+
+
+def msg_to_tracks(msg: PointCloud2) -> TrackFrame:
+    rec = _records(msg, TRACK_DTYPE)
+    order = np.argsort(rec["id"], kind="stable")
+    rec = rec[order]
+    return TrackFrame(stamp_ns_of(msg.header), rec["x"].copy(), rec["y"].copy(), rec["scale"].copy(),
+                      rec["confidence"].copy(), rec["valid"].astype(bool))
+
+
+def displacement_to_msg(header: Header, frame: DisplacementFrame, point_index: list[int]) -> PointCloud2:
+    """``point_index``: the points.yaml index of each blade point in ``frame``."""
+    rec = np.zeros(len(frame.ids), DISPLACEMENT_DTYPE)
+    rec["id"] = point_index
+    rec["dx_mm"], rec["dy_mm"], rec["valid"] = frame.dx_mm, frame.dy_mm, frame.valid
+    return _cloud(header, rec)
+
+
+def msg_to_displacement(msg: PointCloud2, ids_by_index: list[str]) -> DisplacementFrame:
+    rec = _records(msg, DISPLACEMENT_DTYPE)
+    return DisplacementFrame(stamp_ns_of(msg.header), [ids_by_index[i] for i in rec["id"]],
+                             rec["dx_mm"].copy(), rec["dy_mm"].copy(), rec["valid"].astype(bool))

@@ -1,0 +1,1 @@
+"""Session simulator: renders UAV blade video, telemetry and exact ground truth."""

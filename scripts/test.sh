@@ -1,0 +1,12 @@
+#!/usr/bin/env bash
+# The test command: sets up .venv if needed, then runs the test suite with
+# ROS traffic isolated to this machine and to a domain id of its own.
+# Extra arguments go to pytest (e.g. scripts/test.sh -m slow, -k tracker).
+set -euo pipefail
+root="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
+py="$("$root/scripts/env.sh")"
+export ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST
+# Domain ids above ~232 fail with Fast DDS; 1..200 keeps clear of 0 (default).
+export ROS_DOMAIN_ID="${ROS_DOMAIN_ID:-$(( ($$ % 200) + 1 ))}"
+cd "$root"
+exec "$py" -m pytest "$@"

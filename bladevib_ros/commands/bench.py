@@ -1,0 +1,34 @@
+"""``bladevib bench``: regenerate every benchmark and write docs/benchmarks.md."""
+from __future__ import annotations
+
+import importlib
+import time
+from pathlib import Path
+
+from bladevib_ros.bench.machine import page
+
+AREAS = ["undistort", "tracking", "drift", "modal", "pipeline"]
+
+
+def configure(parser) -> None:
+    parser.add_argument("--quick", action="store_true", help="small sessions and fewer repetitions (a few minutes)")
+    parser.add_argument("--only", default="", help=f"comma-separated subset of: {', '.join(AREAS)}")
+    parser.add_argument("--out", default="docs/benchmarks.md", help="markdown file to write")
+
+
+def run(args) -> int:
+    areas = [a for a in args.only.split(",") if a] or AREAS
+    sections = []
+    for area in areas:
+        module = importlib.import_module(f"bladevib_ros.bench.{area}")
+        t0 = time.perf_counter()
+        print(f"bench: {area} ...", flush=True)
+        section = module.run(quick=args.quick)
+        print(f"bench: {area} done in {time.perf_counter() - t0:.0f} s", flush=True)
+        sections.append(section)
+    command = "bladevib bench" + (" --quick" if args.quick else "") + (f" --only {args.only}" if args.only else "")
+    out = Path(args.out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    out.write_text(page("bladevib_ros benchmarks", command, "\n\n".join(sections)))
+    print(f"bench: wrote {out}")
+    return 0

@@ -1,0 +1,306 @@
+"""``bag_player``: replay a bag directory (shared interfaces §1) as live topics.
+
+Bag messages are published with their original topic names as the raw CDR
+bytes stored in the bag (no deserialisation), on reliable publishers; their
+timing comes from the header stamps, never from the bag's receive times.
+``/clock`` carries the stamps for nodes with ``use_sim_time``. A
+``telemetry.tlog`` beside the bag is published as mavros topics, merged in
+time order with the bag's messages.
+
+``rate`` > 0 paces playback by the stamps (1.0 = real time). ``rate`` = 0 is
+lockstep: after each image the player waits until the consumer at the end of
+the pipeline has published a message on ``lockstep_topic`` whose header stamp
+equals (or passes) the image's stamp, so nothing is dropped however slow the
+consumers are; a wait longer than ``lockstep_timeout_s`` is counted as a stall
+and playback moves on.
+
+At the end the player reports ``finished`` on /diagnostics (see
+:func:`is_finished_status`) and, with ``exit_on_end``, shuts its context down
+so the node (or the whole one-process graph) stops.
+"""
+from __future__ import annotations
+
+import heapq
+import importlib
+import itertools
+import struct
+import sys
+import time
+from collections.abc import Iterator
+from dataclasses import dataclass
+from pathlib import Path
+
+from diagnostic_msgs.msg import DiagnosticArray
+from rclpy.clock import Clock, ClockType
+from rclpy.node import Node
+from rosgraph_msgs.msg import Clock as ClockMsg
+
+from bladevib_ros.errors import InputError
+from bladevib_ros.io.bag import IMAGE_TYPES, TYPESTORE, BagError, SessionBag
+from bladevib_ros.nodes.common import PUBLISHER_DEPTH, Diagnostics, declare, run_node
+
+FINISHED = "finished"
+TLOG_NAME = "telemetry.tlog"
+IMAGE_MSGTYPES = frozenset(IMAGE_TYPES.values())
+_STEADY = Clock(clock_type=ClockType.STEADY_TIME)
+
+
+def is_finished_status(msg: DiagnosticArray, name: str = "bag_player") -> bool:
+    """True if a /diagnostics message says that the player ``name`` has finished playback."""
+    return any(s.name == name and s.message == FINISHED for s in msg.statuses)
+
+
+def message_class(msgtype: str):
+    """The rclpy message class of ``pkg/msg/Name``; :class:`BagError` if this installation lacks it."""
+    parts = msgtype.split("/")
+    try:
+        if len(parts) != 3:
+            raise ValueError(msgtype)
+        return getattr(importlib.import_module(f"{parts[0]}.{parts[1]}"), parts[2])
+    except (ImportError, AttributeError, ValueError):
+        raise BagError(f"message type {msgtype} is unknown to this ROS 2 installation") from None
+
+
+def starts_with_header(msgtype: str) -> bool:
+    """True if the message's first field is a std_msgs/Header (so its stamp is at a fixed offset)."""
+    fields = TYPESTORE.fielddefs[msgtype][1]
+    return bool(fields) and fields[0][1][1:] == ("std_msgs/msg/Header",)
+
+
+def cdr_stamp_ns(raw: bytes) -> int:
+    """Header stamp of a CDR message whose first field is std_msgs/Header, without deserialising.
+
+    CDR (OMG DDS-XTypes 1.3, §7.4.3.5) starts with a 4-byte encapsulation header
+    whose second byte is 0 (big endian) or 1 (little endian); the Header's
+    ``builtin_interfaces/Time`` follows as ``int32 sec, uint32 nanosec``.
+    """
+    if len(raw) < 12:
+        raise BagError(f"message of {len(raw)} bytes is too short to hold a header stamp")
+    sec, nanosec = struct.unpack_from("<iI" if raw[1] & 1 else ">iI", raw, 4)
+    return sec * 1_000_000_000 + nanosec
+
+
+@dataclass
+class Item:
+    """One message to publish: a bag message (raw CDR) or a telemetry message (rclpy object)."""
+
+    stamp_ns: int
+    topic: str
+    payload: object
+    is_image: bool = False
+
+
+class BagPlayer(Node):
+    """Publishes a bag directory's topics (and its ``telemetry.tlog``) paced by header stamps."""
+
+    def __init__(self, **kwargs):
+        super().__init__("bag_player", **kwargs)
+        self.bag_dir = Path(declare(self, "bag", "", "bag directory to play (metadata.yaml + storage files)"))
+        self.rate = declare(self, "rate", 1.0, "playback speed by header stamps: 1.0 real time; 0 lockstep with lockstep_topic",
+                            min_value=0.0, max_value=1000.0)
+        self.loop = declare(self, "loop", False, "start again at the end of the bag")
+        self.start_offset_s = declare(self, "start_offset_s", 0.0, "skip this many seconds (header stamps) from the start",
+                                      min_value=0.0, max_value=1e6)
+        self.lockstep_topic = declare(self, "lockstep_topic", "displacement",
+                                      "rate 0: wait after each image for a message with its stamp here ('' = no wait)")
+        lockstep_type = declare(self, "lockstep_type", "sensor_msgs/msg/PointCloud2", "message type of lockstep_topic")
+        self.lockstep_timeout_s = declare(self, "lockstep_timeout_s", 2.0, "rate 0: give up waiting after this long (counted as a stall)",
+                                          min_value=0.001, max_value=3600.0)
+        self.min_subscribers = declare(self, "min_subscribers", 1, "wait until every bag topic has this many subscribers",
+                                       min_value=0, max_value=100)
+        self.wait_timeout_s = declare(self, "wait_timeout_s", 10.0, "start anyway after waiting this long for subscribers",
+                                      min_value=0.0, max_value=3600.0)
+        self.end_grace_s = declare(self, "end_grace_s", 1.0, "keep running this long after the last message before finishing",
+                                   min_value=0.0, max_value=3600.0)
+        self.exit_on_end = declare(self, "exit_on_end", True, "shut the node (and a one-process graph) down after playback")
+        self.telemetry = declare(self, "telemetry", True, f"publish {TLOG_NAME} from the bag directory as mavros topics")
+
+        self.diag = Diagnostics(self)
+        if not str(self.bag_dir) or str(self.bag_dir) == ".":
+            raise BagError("parameter 'bag' is empty: give the bag directory to play")
+        self.bag = SessionBag(self.bag_dir)  # raises BagError with a one-line message
+        unknown = [t for t in self.bag.skipped_topics if not t.endswith("/_service_event")]
+        if unknown:
+            raise BagError(f"bag {self.bag_dir}: topic {unknown[0]} has a message type unknown to ROS 2 Jazzy")
+        self._bag_pubs = {c.topic: self.create_publisher(message_class(c.msgtype), c.topic, PUBLISHER_DEPTH)
+                          for c in self.bag.connections}
+        self._header = {c.topic: starts_with_header(c.msgtype) for c in self.bag.connections}
+        self._image_topics = {c.topic for c in self.bag.connections if c.msgtype in IMAGE_MSGTYPES}
+        self._telemetry_samples = self._load_telemetry()
+        self._telemetry_pubs: dict[str, object] = {}
+        self._clock_pub = self.create_publisher(ClockMsg, "/clock", PUBLISHER_DEPTH)
+        if self.rate == 0.0 and self.lockstep_topic:
+            self.create_subscription(message_class(lockstep_type), self.lockstep_topic, self._on_lockstep, PUBLISHER_DEPTH, raw=True)
+
+        self._items: Iterator[Item] = iter(())
+        self._next: Item | None = None
+        self._t0_stamp_ns = 0  # stamp played at wall time _t0_wall_ns
+        self._t0_wall_ns = 0
+        self._clock_ns = -1
+        self._waiting_for_ns: int | None = None  # lockstep: stamp of the image being processed downstream
+        self._wait_started_ns = 0
+        self._created_ns = time.monotonic_ns()
+        self._phase = "waiting for subscribers"  # -> playing -> ending -> finished
+        self.diag.state("OK", self._phase)
+        self.diag.set("bag", str(self.bag_dir))
+        self._timer = self.create_timer(0.02, self._step, clock=_STEADY)
+
+    # -- reading ---------------------------------------------------------------------------
+    def _load_telemetry(self):
+        tlog = self.bag_dir / TLOG_NAME
+        if not (self.telemetry and tlog.is_file()):
+            return []
+        from bladevib_ros.io.tlog import read_tlog_telemetry  # only sessions with a tlog need pymavlink
+
+        samples = read_tlog_telemetry(tlog)
+        self.diag.set("telemetry_samples", len(samples))
+        return samples
+
+    def _bag_items(self) -> Iterator[Item]:
+        last_ns = None
+        for topic, receive_ns, raw, _ in self.bag.messages():
+            # Messages without a header (rare in sessions) keep their place after the previous one.
+            stamp_ns = cdr_stamp_ns(raw) if self._header[topic] else (last_ns if last_ns is not None else receive_ns)
+            last_ns = stamp_ns
+            yield Item(stamp_ns, topic, raw, topic in self._image_topics)
+
+    def _telemetry_items(self) -> Iterator[Item]:
+        if not self._telemetry_samples:
+            return
+        from bladevib_ros.nodes.telemetry_msgs import telemetry_to_msgs
+
+        for sample in self._telemetry_samples:
+            for topic, msg in telemetry_to_msgs(sample):
+                yield Item(sample.stamp_ns, topic, msg)
+
+    def _playlist(self) -> Iterator[Item]:
+        """Bag and telemetry messages merged by stamp, from ``start_offset_s`` on."""
+        merged = heapq.merge(self._bag_items(), self._telemetry_items(), key=lambda item: item.stamp_ns)
+        first = next(merged, None)
+        if first is None:
+            return
+        start_ns = first.stamp_ns + round(self.start_offset_s * 1e9)
+        yield from (item for item in itertools.chain([first], merged) if item.stamp_ns >= start_ns)
+
+    # -- playing ---------------------------------------------------------------------------
+    def _subscribers_ready(self) -> bool:
+        subs = all(p.get_subscription_count() >= self.min_subscribers for p in self._bag_pubs.values())
+        lock = self.rate > 0.0 or not self.lockstep_topic or self.count_publishers(self.lockstep_topic) > 0
+        return subs and lock
+
+    def _start(self) -> None:
+        if not self._subscribers_ready():
+            self.diag.problem("WARN", f"started after {self.wait_timeout_s:g} s without all subscribers")
+        self._rewind()
+        self._phase = "playing"
+        self.diag.state("OK", self._phase)
+
+    def _rewind(self) -> None:
+        self._items = self._playlist()
+        self._next = next(self._items, None)
+        if self._next is not None:
+            self._t0_stamp_ns, self._t0_wall_ns = self._next.stamp_ns, time.monotonic_ns()
+
+    def _step(self) -> None:
+        """Timer callback: publish whatever is due, then sleep until the next message is."""
+        if self._phase == FINISHED:
+            return
+        try:
+            self._play_due()
+        except BagError as exc:
+            self.diag.problem("ERROR", str(exc), "errors")
+            self.diag.publish()
+            raise
+
+    def _play_due(self) -> None:
+        now_ns = time.monotonic_ns()
+        if self._phase == "waiting for subscribers":
+            if not self._subscribers_ready() and now_ns - self._created_ns < self.wait_timeout_s * 1e9:
+                return
+            self._start()
+        if self._waiting_for_ns is not None:
+            if now_ns - self._wait_started_ns < self.lockstep_timeout_s * 1e9:
+                self._set_period(0.05)  # the lockstep subscription wakes us; this is the stall check
+                return
+            self.diag.problem("WARN", f"lockstep: no {self.lockstep_topic} for stamp {self._waiting_for_ns} "
+                              f"within {self.lockstep_timeout_s:g} s", "stalls")
+            self._waiting_for_ns = None
+        while self._next is not None:
+            item = self._next
+            if self.rate > 0.0:
+                due_ns = self._t0_wall_ns + (item.stamp_ns - self._t0_stamp_ns) / self.rate
+                if due_ns > now_ns + 200_000:
+                    self._set_period((due_ns - now_ns) * 1e-9)
+                    return
+            self._publish(item)
+            self._next = next(self._items, None)
+            if self._next is None and self.loop:
+                self.diag.count("loops")
+                self._rewind()
+            if item.is_image and self.rate == 0.0 and self.lockstep_topic:
+                self._waiting_for_ns, self._wait_started_ns = item.stamp_ns, time.monotonic_ns()
+                self._set_period(self.lockstep_timeout_s)
+                return
+            now_ns = time.monotonic_ns()
+        self._end_of_bag()
+
+    def _end_of_bag(self) -> None:
+        if self._phase != "ending":
+            self._phase = "ending"
+            self.diag.state("OK", self._phase)
+            self._set_period(max(self.end_grace_s, 1e-3))
+            return
+        self._phase = FINISHED
+        self._timer.cancel()
+        self.diag.state("OK", FINISHED)
+        self.diag.publish()
+        self.get_logger().info(f"finished: {self.diag.counters.get('messages', 0)} messages, "
+                               f"{self.diag.counters.get('stalls', 0)} lockstep stalls")
+        if self.exit_on_end:
+            self.context.try_shutdown()
+
+    def _set_period(self, period_s: float) -> None:
+        self._timer.timer_period_ns = max(int(period_s * 1e9), 100_000)
+        self._timer.reset()
+
+    def _publish(self, item: Item) -> None:
+        if item.stamp_ns > self._clock_ns:
+            self._clock_ns = item.stamp_ns
+            clock = ClockMsg()
+            clock.clock.sec, clock.clock.nanosec = divmod(item.stamp_ns, 1_000_000_000)
+            self._clock_pub.publish(clock)
+        pub = self._bag_pubs.get(item.topic)
+        if pub is None:
+            pub = self._telemetry_pubs.get(item.topic)
+            if pub is None:
+                pub = self._telemetry_pubs[item.topic] = self.create_publisher(type(item.payload), item.topic, PUBLISHER_DEPTH)
+            self.diag.count("telemetry")
+        pub.publish(item.payload)
+        self.diag.count("messages")
+        if item.is_image:
+            self.diag.count("images")
+
+    @property
+    def finished(self) -> bool:
+        """True once the whole bag has been played (in-process counterpart of :func:`is_finished_status`)."""
+        return self._phase == FINISHED
+
+    def _on_lockstep(self, raw: bytes) -> None:
+        if self._waiting_for_ns is not None and cdr_stamp_ns(raw) >= self._waiting_for_ns:
+            self._waiting_for_ns = None
+            self._set_period(0.0)
+
+    def close(self) -> None:
+        self.bag.close()
+
+
+def main(args=None) -> int:
+    try:
+        return run_node(BagPlayer, args)
+    except InputError as exc:
+        print(f"bag_player: error: {exc}", file=sys.stderr)
+        return 2
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,65 @@
+"""Small bags with known content for the bag player / recorder / graph tests."""
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+from rosbags.highlevel import AnyReader
+
+from bladevib_ros.io.bag import CAMERA_INFO_TOPIC, IMAGE_TOPIC, TYPESTORE, open_writer
+
+T = TYPESTORE.types
+STAMP0_NS = 1_700_000_000_123_456_789  # Unix-epoch capture times, as real sessions have
+PERIOD_NS = 20_000_000  # 50 fps
+
+
+def _header(stamp_ns: int, frame_id: str = "camera"):
+    sec, nanosec = divmod(stamp_ns, 1_000_000_000)
+    return T["std_msgs/msg/Header"](stamp=T["builtin_interfaces/msg/Time"](sec=sec, nanosec=nanosec), frame_id=frame_id)
+
+
+def image(stamp_ns: int, index: int, width: int = 64, height: int = 48):
+    data = ((np.arange(width * height) + index) % 251).astype(np.uint8)  # differs per frame
+    return T["sensor_msgs/msg/Image"](header=_header(stamp_ns), height=height, width=width, encoding="mono8",
+                                      is_bigendian=0, step=width, data=data)
+
+
+def camera_info(stamp_ns: int, width: int = 64, height: int = 48):
+    k = np.array([50.0, 0, width / 2, 0, 50.0, height / 2, 0, 0, 1])
+    p = np.array([50.0, 0, width / 2, 0, 0, 50.0, height / 2, 0, 0, 0, 1, 0])
+    roi = T["sensor_msgs/msg/RegionOfInterest"](x_offset=0, y_offset=0, height=0, width=0, do_rectify=False)
+    return T["sensor_msgs/msg/CameraInfo"](header=_header(stamp_ns), height=height, width=width, distortion_model="plumb_bob",
+                                           d=np.zeros(5), k=k, r=np.eye(3).ravel(), p=p, binning_x=0, binning_y=0, roi=roi)
+
+
+def write_session(path: Path, n_frames: int = 30, storage: str = "mcap", extra_topic: tuple[str, str] | None = None) -> Path:
+    """A bag with ``n_frames`` Images and CameraInfos at 50 fps; receive times lag the stamps by 3 ms.
+
+    ``extra_topic`` = (topic, msgtype) adds one connection whose type is declared
+    in metadata but not known to the Jazzy typestore (with one message of junk).
+    """
+    writer = open_writer(path, storage)
+    img = writer.add_connection(IMAGE_TOPIC, "sensor_msgs/msg/Image", typestore=TYPESTORE)
+    info = writer.add_connection(CAMERA_INFO_TOPIC, "sensor_msgs/msg/CameraInfo", typestore=TYPESTORE)
+    for i in range(n_frames):
+        stamp = STAMP0_NS + i * PERIOD_NS
+        writer.write(info, stamp + 3_000_000, TYPESTORE.serialize_cdr(camera_info(stamp), "sensor_msgs/msg/CameraInfo"))
+        writer.write(img, stamp + 3_000_000, TYPESTORE.serialize_cdr(image(stamp, i), "sensor_msgs/msg/Image"))
+    if extra_topic:
+        conn = writer.add_connection(extra_topic[0], extra_topic[1], msgdef="int32 x\n", rihs01="", serialization_format="cdr")
+        writer.write(conn, STAMP0_NS, b"\x00\x01\x00\x00\x01\x00\x00\x00")
+    writer.close()
+    return path
+
+
+def read_messages(path: Path, topics=(IMAGE_TOPIC, CAMERA_INFO_TOPIC)) -> dict[str, list[tuple[int, bytes]]]:
+    """Per topic, [(header stamp ns, image/camera data as bytes)] in the bag's order (rosbags reader)."""
+    out: dict[str, list] = {t: [] for t in topics}
+    with AnyReader([Path(path)], default_typestore=TYPESTORE) as reader:
+        conns = [c for c in reader.connections if c.topic in out]
+        for conn, _, raw in reader.messages(connections=conns):
+            msg = reader.deserialize(raw, conn.msgtype)
+            stamp = msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec
+            payload = msg.data.tobytes() if conn.msgtype.endswith("Image") else msg.k.tobytes()
+            out[conn.topic].append((stamp, payload))
+    return out

@@ -1,0 +1,237 @@
+"""Discriminative Scale Space Tracker (DSST) for a bank of points, in the Fourier domain.
+
+Danelljan, Häger, Khan, Felsberg, "Accurate scale estimation for robust
+visual tracking", BMVC 2014. Per point, a multi-channel correlation filter
+for translation and a 1-D one for scale. With feature channels ``f^l`` of the
+training sample, desired output ``g`` and learning rate ``η``:
+
+    A^l_t = (1 − η) A^l_{t−1} + η Ḡ F^l_t
+    B_t   = (1 − η) B_{t−1}   + η Σ_k F̄^k_t F^k_t
+    y     = F⁻¹{ Σ_l Ā^l Z^l / (B + λ) }
+
+for a test sample ``z``; the new position/scale is the argmax of ``y``.
+Published settings (defaults of :class:`DSSTParams`): padding 1 (search
+window twice the target), cosine window, Gaussian label with
+``σ = √(wh)/16``, ``λ = 0.01``, ``η = 0.025``; 33 scales with step 1.02, the
+scale sample resized to an area of at most 512 px², a Hann window over the
+scales, scale label ``σ = √33/4``.
+
+Translation features are fHOG + grey at cell size 4 (fDSST, Danelljan et al.
+PAMI 2017) instead of the paper's cell size 1; the response is interpolated
+back to the pixel grid by zero-padding its spectrum and the peak found
+continuously by :func:`bladevib_ros.core.subpixel.newton_peak`. Scale
+features are fHOG with cell 4, as in the paper. Points of equal template
+size share one :class:`DSSTBank`, so feature extraction and the FFTs run
+batched over the bank (real FFTs, scipy with one worker).
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+from scipy import fft as sfft
+
+from bladevib_ros.core.features import dsst_features, fhog
+from bladevib_ros.core.subpixel import newton_peak
+
+
+@dataclass(frozen=True)
+class DSSTParams:
+    """DSST settings; defaults are the BMVC 2014 paper's (cell size: fDSST)."""
+
+    padding: float = 1.0  # search window = target * (1 + padding)
+    output_sigma_factor: float = 1.0 / 16  # translation label σ = √(wh) · factor
+    lambda_reg: float = 0.01
+    learning_rate: float = 0.025
+    cell_px: int = 4
+    min_window_px: int = 32  # small templates still get a useful search area
+    n_scales: int = 33
+    scale_step: float = 1.02
+    scale_sigma_factor: float = 1.0 / 4  # scale label σ = √n_scales · factor
+    scale_model_max_area_px2: float = 512.0
+    scale_min: float = 0.5  # clamp of the scale relative to the first frame
+    scale_max: float = 2.0
+    estimate_scale: bool = True
+    psr_exclusion_px: int = 5  # half-width of the peak area left out of the PSR sidelobe
+
+
+def _round_up(v: float, m: int) -> int:
+    return int(m * np.ceil(v / m))
+
+
+def extract(img: np.ndarray, cx: float, cy: float, out_w: int, out_h: int, scale: float) -> np.ndarray:
+    """Patch of ``out_w*scale x out_h*scale`` image pixels centred at (cx, cy), resampled to out_w x out_h.
+
+    Bilinear, replicated borders (the border guard: windows may leave the image).
+    Output pixel (i, j) samples image ((j - (out_w-1)/2) s + cx, (i - (out_h-1)/2) s + cy).
+    """
+    m = np.array([[scale, 0.0, cx - scale * (out_w - 1) / 2.0],
+                  [0.0, scale, cy - scale * (out_h - 1) / 2.0]])
+    return cv2.warpAffine(img, m, (out_w, out_h), flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP,
+                          borderMode=cv2.BORDER_REPLICATE)
+
+
+@dataclass
+class Detection:
+    """Translation (and scale) estimate of every point of a bank for one frame."""
+
+    dx_px: np.ndarray  # (p,) image px, from the window centre
+    dy_px: np.ndarray
+    psr: np.ndarray  # peak-to-sidelobe ratio of the translation response
+    apce: np.ndarray  # average peak-to-correlation energy (Wang et al. CVPR 2017)
+
+
+class DSSTBank:
+    """Translation + scale filters of ``n`` points sharing one template size (w, h) px."""
+
+    def __init__(self, target_w: int, target_h: int, n: int, params: DSSTParams | None = None):
+        self.p = params or DSSTParams()
+        c = self.p.cell_px
+        self.target_w, self.target_h = int(target_w), int(target_h)
+        self.n = n
+        self.win_w = _round_up(max(target_w * (1 + self.p.padding), self.p.min_window_px), 2 * c)
+        self.win_h = _round_up(max(target_h * (1 + self.p.padding), self.p.min_window_px), 2 * c)
+        self.ny, self.nx = self.win_h // c, self.win_w // c
+        self.cos_window = np.outer(np.hanning(self.ny), np.hanning(self.nx)).astype(np.float32)
+        # target centre in cell coordinates: pixel (win-1)/2, cell k centred at c k + (c-1)/2
+        self.u0 = np.array([(self.win_h - c) / (2.0 * c), (self.win_w - c) / (2.0 * c)])
+        sigma_cells = np.sqrt(target_w * target_h) * self.p.output_sigma_factor / c
+        yy = np.arange(self.ny) - self.u0[0]
+        xx = np.arange(self.nx) - self.u0[1]
+        label = np.exp(-0.5 * (yy[:, None] ** 2 + xx[None, :] ** 2) / sigma_cells ** 2)
+        self.label_f = sfft.rfft2(label)  # (ny, nxh)
+        self.freq_y = sfft.fftfreq(self.ny)
+        self.freq_x = sfft.rfftfreq(self.nx)
+        herm = np.full(len(self.freq_x), 2.0)
+        herm[0] = 1.0
+        if self.nx % 2 == 0:
+            herm[-1] = 1.0
+        self._herm = herm / (self.ny * self.nx)
+        self.num = None  # (n, C, ny, nxh) complex
+        self.den = None  # (n, ny, nxh)
+        self._init_scale()
+
+    # ---- scale filter set-up (DSST §3.2) ----
+    def _init_scale(self) -> None:
+        p = self.p
+        s = np.arange(p.n_scales) - p.n_scales // 2
+        self.scale_factors = p.scale_step ** s.astype(np.float64)
+        sigma = np.sqrt(p.n_scales) * p.scale_sigma_factor
+        self.scale_label_f = sfft.rfft(np.exp(-0.5 * s ** 2 / sigma ** 2))
+        self.scale_window = np.hanning(p.n_scales).astype(np.float32)
+        area = self.target_w * self.target_h
+        factor = min(1.0, np.sqrt(p.scale_model_max_area_px2 / area))
+        c = p.cell_px
+        self.scale_model_w = max(2 * c, int(np.floor(self.target_w * factor / c)) * c)
+        self.scale_model_h = max(2 * c, int(np.floor(self.target_h * factor / c)) * c)
+        self.scale_num = None  # (n, D, nsh)
+        self.scale_den = None  # (n, nsh)
+
+    def scale_limits(self, img_w: int, img_h: int) -> tuple[float, float]:
+        """Clamped scale range: the scaled target stays >= 5 px and inside the image (DSST's limits)."""
+        step = self.p.scale_step
+        lo = step ** np.ceil(np.log(max(5.0 / self.target_w, 5.0 / self.target_h)) / np.log(step))
+        hi = step ** np.floor(np.log(min(img_w / self.target_w, img_h / self.target_h)) / np.log(step))
+        return max(lo, self.p.scale_min), min(hi, self.p.scale_max)
+
+    # ---- samples ----
+    def _translation_spectrum(self, img: np.ndarray, pos: np.ndarray, scale: np.ndarray) -> np.ndarray:
+        patches = np.stack([extract(img, x, y, self.win_w, self.win_h, s)
+                            for (x, y), s in zip(pos, scale)])
+        feats = dsst_features(patches, self.p.cell_px) * self.cos_window[None, :, :, None]
+        return sfft.rfft2(np.moveaxis(feats, -1, 1), workers=1)  # (n, C, ny, nxh)
+
+    def _scale_spectrum(self, img: np.ndarray, pos: np.ndarray, scale: np.ndarray) -> np.ndarray:
+        mw, mh = self.scale_model_w, self.scale_model_h
+        patches = []
+        for (x, y), s in zip(pos, scale):
+            for f in self.scale_factors:
+                # sample the scaled target window and resize it to the fixed scale model size
+                sw = max(2, int(np.floor(self.target_w * s * f)))
+                sh = max(2, int(np.floor(self.target_h * s * f)))
+                patches.append(cv2.resize(cv2.getRectSubPix(img, (sw, sh), (float(x), float(y))), (mw, mh),
+                                          interpolation=cv2.INTER_LINEAR))
+        feats = fhog(np.stack(patches), self.p.cell_px)
+        feats = feats.reshape(len(pos), self.p.n_scales, -1) * self.scale_window[None, :, None]
+        return sfft.rfft(np.swapaxes(feats, 1, 2), axis=-1, workers=1)  # (n, D, nsh)
+
+    # ---- learning ----
+    def train(self, img: np.ndarray, pos: np.ndarray, scale: np.ndarray, which: np.ndarray | None = None,
+              first: bool = False) -> None:
+        """Update the filters of the points ``which`` (bool mask) from samples at ``pos``/``scale``."""
+        idx = np.arange(self.n) if which is None else np.flatnonzero(which)
+        if idx.size == 0:
+            return
+        xf = self._translation_spectrum(img, pos[idx], scale[idx])
+        num = np.conj(self.label_f)[None, None] * xf
+        den = np.sum(np.real(xf * np.conj(xf)), axis=1)
+        lr = 1.0 if first else self.p.learning_rate
+        if self.num is None:
+            self.num = np.zeros((self.n,) + num.shape[1:], num.dtype)
+            self.den = np.zeros((self.n,) + den.shape[1:])
+        self.num[idx] = (1 - lr) * self.num[idx] + lr * num
+        self.den[idx] = (1 - lr) * self.den[idx] + lr * den
+        if not self.p.estimate_scale:
+            return
+        sf = self._scale_spectrum(img, pos[idx], scale[idx])
+        snum = np.conj(self.scale_label_f)[None, None] * sf
+        sden = np.sum(np.real(sf * np.conj(sf)), axis=1)
+        if self.scale_num is None:
+            self.scale_num = np.zeros((self.n,) + snum.shape[1:], snum.dtype)
+            self.scale_den = np.zeros((self.n,) + sden.shape[1:])
+        self.scale_num[idx] = (1 - lr) * self.scale_num[idx] + lr * snum
+        self.scale_den[idx] = (1 - lr) * self.scale_den[idx] + lr * sden
+
+    # ---- detection ----
+    def detect(self, img: np.ndarray, pos: np.ndarray, scale: np.ndarray) -> Detection:
+        """Translation of every point relative to ``pos`` (windows of size win * scale)."""
+        zf = self._translation_spectrum(img, pos, scale)
+        resp_f = np.sum(np.conj(self.num) * zf, axis=1) / (self.den + self.p.lambda_reg)  # (n, ny, nxh)
+        c = self.p.cell_px
+        fine = self._upsample(resp_f)  # (n, win_h, win_w) pixel-grid response
+        flat = fine.reshape(self.n, -1)
+        peak_idx = np.argmax(flat, axis=1)
+        iy, ix = np.unravel_index(peak_idx, fine.shape[1:])
+        start = np.stack([iy / c, ix / c], axis=1)
+        u = newton_peak(resp_f * self._herm[None, None, :], self.freq_y, self.freq_x, start)
+        # displacement in cells from the label centre, wrapped to the circular range
+        d = u - self.u0[None, :]
+        period = np.array([self.ny, self.nx], float)
+        d = (d + period / 2) % period - period / 2
+        psr, apce = _psr_apce(fine, iy, ix, self.p.psr_exclusion_px)
+        return Detection(dx_px=d[:, 1] * c * scale, dy_px=d[:, 0] * c * scale, psr=psr, apce=apce)
+
+    def _upsample(self, resp_f: np.ndarray) -> np.ndarray:
+        """Band-limited interpolation of the cell-grid responses onto the pixel grid."""
+        n, ny, nxh = resp_f.shape
+        pad = np.zeros((n, self.win_h, self.win_w // 2 + 1), resp_f.dtype)
+        top = (ny + 1) // 2
+        pad[:, :top, :nxh] = resp_f[:, :top]
+        pad[:, self.win_h - (ny - top):, :nxh] = resp_f[:, top:]
+        return sfft.irfft2(pad, s=(self.win_h, self.win_w), workers=1)
+
+    def detect_scale(self, img: np.ndarray, pos: np.ndarray, scale: np.ndarray) -> np.ndarray:
+        """Best scale factor (one of ``scale_factors``) relative to ``scale`` for each point."""
+        if not self.p.estimate_scale or self.scale_num is None:
+            return np.ones(self.n)
+        sf = self._scale_spectrum(img, pos, scale)
+        resp = sfft.irfft(np.sum(np.conj(self.scale_num) * sf, axis=1) / (self.scale_den + self.p.lambda_reg),
+                          n=self.p.n_scales, axis=-1)
+        return self.scale_factors[np.argmax(resp, axis=1)]
+
+
+def _psr_apce(resp: np.ndarray, iy: np.ndarray, ix: np.ndarray, excl: int) -> tuple[np.ndarray, np.ndarray]:
+    """PSR = (max − μ_side)/σ_side (Bolme et al. CVPR 2010), APCE = |max − min|² / mean((r − min)²)."""
+    n, h, w = resp.shape
+    mask = np.ones((n, h, w), bool)
+    ry = (iy[:, None] + np.arange(-excl, excl + 1)[None, :]) % h
+    rx = (ix[:, None] + np.arange(-excl, excl + 1)[None, :]) % w
+    for k in range(n):
+        mask[k][np.ix_(ry[k], rx[k])] = False
+    peak = resp[np.arange(n), iy, ix]
+    side = np.where(mask, resp, np.nan).reshape(n, -1)
+    psr = (peak - np.nanmean(side, axis=1)) / np.maximum(np.nanstd(side, axis=1), 1e-12)
+    rmin = resp.reshape(n, -1).min(axis=1)
+    apce = (peak - rmin) ** 2 / np.maximum(np.mean((resp.reshape(n, -1) - rmin[:, None]) ** 2, axis=1), 1e-30)
+    return psr, apce

@@ -1,0 +1,121 @@
+"""Image features of the DSST tracker: Felzenszwalb HOG (fHOG) and grey.
+
+fHOG (Felzenszwalb et al., "Object detection with discriminatively trained
+part-based models", PAMI 2010, §6; the 31-dimensional variant used by DSST,
+Danelljan et al. BMVC 2014, and fDSST, Danelljan et al. PAMI 2017):
+
+1. gradient by centred differences, magnitude ``m`` and direction ``θ``;
+2. ``θ`` is snapped to the nearest of 18 contrast-sensitive directions;
+3. each pixel votes ``m`` into the 4 nearest cells with bilinear weights
+   (cell centres at ``c k + (c - 1) / 2``);
+4. each cell histogram ``h`` is normalised by the 4 energies of the 2x2-cell
+   blocks that contain it, ``N_{δγ} = (Σ_{block} ‖h⁰‖²)^{-1/2}`` with ``h⁰`` the
+   9-bin contrast-insensitive histogram, and truncated at 0.2;
+5. features: 18 sensitive + 9 insensitive orientation channels (sum over the
+   4 normalisations, × 0.5) and 4 texture channels (sum over orientations of
+   each normalisation, × 0.2357), 31 in total.
+
+The paper's DSST uses cell size 1; we use cell size 4 with interpolation of the
+response back to the pixel grid, as fDSST does, because it is ~16x cheaper
+and the metrology-grade position comes from the sub-pixel stage anyway
+(:mod:`bladevib_ros.core.subpixel`). Everything works on a stack of patches
+``(n, h, w)`` at once so that many points share one vectorised pass.
+"""
+from __future__ import annotations
+
+from functools import lru_cache
+
+import numpy as np
+
+N_ORIENT = 18  # contrast-sensitive orientation bins
+HOG_CHANNELS = 31
+TRUNCATION = 0.2
+_EPS = 1e-6  # regularises the block energy of flat cells (avoids 0/0)
+
+
+@lru_cache(maxsize=64)
+def _bilinear_cells(n_px: int, cell: int) -> np.ndarray:
+    """[n_px // cell, n_px] weights of each pixel for each cell centre (rows sum over cells to <= 1)."""
+    centres = cell * np.arange(n_px // cell) + (cell - 1) / 2.0
+    u = np.arange(n_px)
+    w = np.maximum(0.0, 1.0 - np.abs(u[None, :] - centres[:, None]) / cell)
+    return w.astype(np.float32)
+
+
+def gradient(stack: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Centred-difference gradient (d/dx, d/dy) of each patch, one-sided at the borders."""
+    s = np.asarray(stack, np.float32)
+    gx = np.empty_like(s)
+    gy = np.empty_like(s)
+    gx[..., 1:-1] = 0.5 * (s[..., 2:] - s[..., :-2])
+    gx[..., 0] = s[..., 1] - s[..., 0]
+    gx[..., -1] = s[..., -1] - s[..., -2]
+    gy[..., 1:-1, :] = 0.5 * (s[..., 2:, :] - s[..., :-2, :])
+    gy[..., 0, :] = s[..., 1, :] - s[..., 0, :]
+    gy[..., -1, :] = s[..., -1, :] - s[..., -2, :]
+    return gx, gy
+
+
+def fhog(stack: np.ndarray, cell: int = 4) -> np.ndarray:
+    """31-channel fHOG of a stack of grey patches.
+
+    ``stack``: float array (n, h, w) (a single (h, w) patch is accepted);
+    h and w should be multiples of ``cell`` (extra pixels are ignored).
+    Returns float32 (n, h // cell, w // cell, 31).
+    """
+    s = np.asarray(stack, np.float32)
+    single = s.ndim == 2
+    if single:
+        s = s[None]
+    n, h, w = s.shape
+    gx, gy = gradient(s)
+    mag = np.sqrt(gx * gx + gy * gy)
+    # nearest of 18 directions over [0, 2π): Felzenszwalb's max dot-product snap
+    theta = np.arctan2(gy, gx)
+    bins = np.rint(theta * (N_ORIENT / (2 * np.pi))).astype(np.int64) % N_ORIENT
+    votes = np.zeros((n, h, w, N_ORIENT), np.float32)
+    np.put_along_axis(votes, bins[..., None], mag[..., None], axis=-1)
+    ay = _bilinear_cells(h, cell)
+    ax = _bilinear_cells(w, cell)
+    hist = np.einsum("kh,nhwo,lw->nklo", ay, votes, ax, optimize=True)  # (n, ny, nx, 18)
+    return _normalise(hist)
+
+
+def _normalise(hist: np.ndarray) -> np.ndarray:
+    """Step 4-5 of the module docstring: block normalisation, truncation, 31 features."""
+    n, ny, nx, _ = hist.shape
+    insensitive = hist[..., :9] + hist[..., 9:]
+    energy = np.pad(np.sum(insensitive * insensitive, axis=-1), ((0, 0), (1, 1), (1, 1)), mode="edge")
+    out = np.zeros((n, ny, nx, HOG_CHANNELS), np.float32)
+    c = energy[:, 1:-1, 1:-1]
+    for dy in (-1, 1):
+        for dx in (-1, 1):
+            block = (c + energy[:, 1 + dy:ny + 1 + dy, 1:-1] + energy[:, 1:-1, 1 + dx:nx + 1 + dx]
+                     + energy[:, 1 + dy:ny + 1 + dy, 1 + dx:nx + 1 + dx])
+            norm = (1.0 / np.sqrt(block + _EPS))[..., None]
+            sens = np.minimum(hist * norm, TRUNCATION)
+            out[..., :18] += 0.5 * sens
+            out[..., 18:27] += 0.5 * np.minimum(insensitive * norm, TRUNCATION)
+            k = 27 + (dy + 1) + (dx + 1) // 2
+            out[..., k] = 0.2357 * np.sum(sens, axis=-1)
+    return out
+
+
+def grey_cells(stack: np.ndarray, cell: int = 4) -> np.ndarray:
+    """Mean grey of each cell, centred (DSST's grey channel, value range of the input minus its 0.5 level).
+
+    ``stack`` float (n, h, w) scaled to [0, 1]; returns (n, h // cell, w // cell, 1).
+    """
+    s = np.asarray(stack, np.float32)
+    n, h, w = s.shape
+    ny, nx = h // cell, w // cell
+    cells = s[:, :ny * cell, :nx * cell].reshape(n, ny, cell, nx, cell).mean(axis=(2, 4))
+    return (cells - 0.5)[..., None]
+
+
+def dsst_features(stack: np.ndarray, cell: int = 4) -> np.ndarray:
+    """fHOG (31) + grey (1) channels of a stack of [0, 1] patches: (n, ny, nx, 32)."""
+    s = np.asarray(stack, np.float32)
+    if s.ndim == 2:
+        s = s[None]
+    return np.concatenate([fhog(s, cell), grey_cells(s, cell)], axis=-1)

@@ -1,0 +1,275 @@
+"""Sub-pixel localisation: continuous correlation peak, reference-template Lucas–Kanade.
+
+Two stages, both needed (see shared notes/platform-facts: integer argmax gives
+~0.3 px, a refined peak ~0.01–0.02 px, LK on a Hann-windowed patch ~0.005 px):
+
+1. :func:`newton_peak` maximises the correlation response as the continuous
+   band-limited function given by its DFT (the response's own Fourier series),
+   by Newton's method, starting at the sampled argmax. With
+   ``r(u) = Re Σ_k R_k exp(2πi f_k·u) / N`` the gradient and Hessian are
+   ``Re Σ (2πi f_k) R_k e(u)`` and ``Re Σ (2πi f_k)(2πi f_k)ᵀ R_k e(u)``
+   (as in ECO/C-COT, Danelljan et al. 2016–2017). Exact for the filter's
+   response, no parabola-fitting bias.
+2. :class:`ReferenceTemplate` refines the position against the template taken
+   from the **first frame** with inverse-compositional Gauss–Newton
+   (Baker & Matthews, "Lucas-Kanade 20 years on", IJCV 2004, §3.2) for a
+   translation warp ``x ↦ p + s x`` (``s`` the DSST scale), weighted by a Hann
+   window ``w`` and with a per-iteration gain/offset normalisation of the
+   sampled patch (zero-mean, unit weighted variance, which makes it invariant
+   to affine illumination change):
+
+       H = Σ w ∇Tᵀ∇T,   Δp = H⁻¹ Σ w ∇Tᵀ (Ĩ(p + s x) − T̃),   p ← p − s Δp.
+
+   Because the reference never changes, the measured position cannot drift
+   with the online correlation model. Separable quintic B-spline resampling keeps the interpolation bias small.
+
+Aperture problem: if the smaller eigenvalue of ``H`` is below
+``edge_ratio`` times the larger, the template is an edge; the update is then
+restricted to the well-conditioned direction ``n`` (the edge normal),
+``Δp = n (nᵀb) / λ_max``, and :attr:`ReferenceTemplate.edge_normal` says so.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+from functools import lru_cache
+
+import cv2
+import numpy as np
+
+from bladevib_ros.core.features import gradient
+
+
+def newton_peak(spec: np.ndarray, freq_y: np.ndarray, freq_x: np.ndarray, u0: np.ndarray,
+                n_iter: int = 5, max_step: float = 1.0) -> np.ndarray:
+    """Continuous maximum of real responses given by half-spectra, for a batch.
+
+    ``spec``: complex (p, ny, nxh) rfft2 of each response, already multiplied by
+    the Hermitian weights (2 for the columns that stand for two conjugate
+    terms, 1 for the DC and Nyquist columns) and divided by ``ny * nx``;
+    ``freq_y`` (ny,), ``freq_x`` (nxh,) in cycles per sample; ``u0`` (p, 2)
+    start (row, col) in samples. Returns (p, 2) refined (row, col).
+    """
+    u = np.array(u0, np.float64, copy=True)
+    wy = 2j * np.pi * freq_y
+    wx = 2j * np.pi * freq_x
+    for _ in range(n_iter):
+        ey = np.exp(wy[None, :] * u[:, :1])  # (p, ny)
+        ex = np.exp(wx[None, :] * u[:, 1:])  # (p, nxh)
+        sx = np.einsum("pkl,pl->pk", spec, ex)
+        sxx = np.einsum("pkl,pl->pk", spec, ex * wx)
+        sxxx = np.einsum("pkl,pl->pk", spec, ex * wx * wx)
+        gy = np.real(np.einsum("pk,pk->p", ey * wy, sx))
+        gx = np.real(np.einsum("pk,pk->p", ey, sxx))
+        hyy = np.real(np.einsum("pk,pk->p", ey * wy * wy, sx))
+        hxx = np.real(np.einsum("pk,pk->p", ey, sxxx))
+        hxy = np.real(np.einsum("pk,pk->p", ey * wy, sxx))
+        det = hyy * hxx - hxy * hxy
+        # Newton only where the Hessian is negative definite (a maximum); else stay
+        ok = (det > 0) & (hyy < 0)
+        safe = np.where(ok, det, 1.0)
+        dy = -(hxx * gy - hxy * gx) / safe
+        dx = -(-hxy * gy + hyy * gx) / safe
+        step = np.where(ok[:, None], np.stack([dy, dx], axis=1), 0.0)
+        step = np.clip(step, -max_step, max_step)
+        u += step
+        if np.all(np.abs(step) < 1e-5):
+            break
+    return u
+
+
+def hann2d(h: int, w: int) -> np.ndarray:
+    """Separable Hann window that is zero just outside the patch (all weights > 0)."""
+    return np.outer(np.hanning(h + 2)[1:-1], np.hanning(w + 2)[1:-1]).astype(np.float32)
+
+
+_SPLINE_MARGIN = 8  # px of context around a patch for the B-spline prefilter (slowest pole 0.43^8 ~ 1e-3)
+
+
+def sample_patch(img: np.ndarray, x: float, y: float, w: int, h: int, scale: float = 1.0) -> np.ndarray:
+    """Quintic B-spline samples of ``img`` at ``(x, y) + scale * grid``, grid centred on the patch (h x w).
+
+    The grid is separable, so interpolation is ``My · crop · Mxᵀ`` with
+    ``M = B · P⁻¹``: ``B`` the B-spline weights of the sample positions and
+    ``P⁻¹`` the interpolation prefilter (Unser, "Splines: a perfect fit",
+    IEEE SPM 1999) on a crop with a margin. Unlike Keys' cubic convolution
+    (or cv2.remap, which also quantises the fraction to 1/32 px) its
+    position-dependent bias is far below 0.01 px on real textures.
+    """
+    gx = (np.arange(w) - (w - 1) / 2.0) * scale + x
+    gy = (np.arange(h) - (h - 1) / 2.0) * scale + y
+    m = _SPLINE_MARGIN
+    x0 = int(np.floor(gx[0])) - m
+    y0 = int(np.floor(gy[0])) - m
+    x1 = int(np.floor(gx[-1])) + m + 2
+    y1 = int(np.floor(gy[-1])) + m + 2
+    crop = _crop_replicate(img, x0, y0, x1, y1)
+    my = _spline_matrix(gy - y0, y1 - y0)
+    mx = _spline_matrix(gx - x0, x1 - x0)
+    return (my @ crop @ mx.T).astype(np.float32)
+
+
+def _bspline5(x: np.ndarray) -> np.ndarray:
+    """Quintic B-spline β⁵(x)."""
+    a = np.abs(x)
+    return np.where(a < 1, (66 - 60 * a**2 + 30 * a**4 - 10 * a**5) / 120,
+                    np.where(a < 2, (51 + 75 * a - 210 * a**2 + 150 * a**3 - 45 * a**4 + 5 * a**5) / 120,
+                             np.where(a < 3, (3 - a) ** 5 / 120, 0.0)))
+
+
+def _spline_matrix(coords: np.ndarray, n: int) -> np.ndarray:
+    """[len(coords), n] interpolation weights of samples 0..n-1 (quintic B-spline with prefilter)."""
+    base = np.floor(coords).astype(np.int64)
+    offs = np.arange(-2, 4)
+    taps = _bspline5((coords - base)[:, None] - offs[None, :])
+    b = np.zeros((len(coords), n))
+    rows = np.repeat(np.arange(len(coords)), len(offs))
+    cols = (base[:, None] + offs[None, :]).ravel()
+    np.add.at(b, (rows, np.clip(cols, 0, n - 1)), taps.ravel())
+    return b @ _prefilter(n)
+
+
+@lru_cache(maxsize=32)
+def _prefilter(n: int) -> np.ndarray:
+    """Inverse of the B-spline sampling matrix (1, 26, 66, 26, 1)/120 with mirror ends (P⁻¹ samples = coefficients)."""
+    k = np.arange(n)
+    d = np.abs(k[:, None] - k[None, :])
+    p = _bspline5(d.astype(float))
+    # mirror boundary: reflect the taps that fall outside onto the inside
+    for i in range(n):
+        for o in (1, 2):
+            if i - o < 0:
+                p[i, o - i] += _bspline5(np.array(float(o)))
+            if i + o > n - 1:
+                p[i, 2 * (n - 1) - (i + o)] += _bspline5(np.array(float(o)))
+    return np.linalg.inv(p)
+
+
+def _crop_replicate(img: np.ndarray, x0: int, y0: int, x1: int, y1: int) -> np.ndarray:
+    """img[y0:y1, x0:x1] with replicated borders where the window leaves the image."""
+    hh, ww = img.shape
+    if x0 >= 0 and y0 >= 0 and x1 <= ww and y1 <= hh:
+        return img[y0:y1, x0:x1]
+    ys = np.clip(np.arange(y0, y1), 0, hh - 1)
+    xs = np.clip(np.arange(x0, x1), 0, ww - 1)
+    return np.ascontiguousarray(img[np.ix_(ys, xs)])
+
+
+def _normalised(patch: np.ndarray, weight: np.ndarray, wsum: float) -> tuple[np.ndarray, float]:
+    mean = float(np.sum(weight * patch)) / wsum
+    c = patch - mean
+    sd = float(np.sqrt(np.sum(weight * c * c) / wsum))
+    return (c / sd if sd > 0 else c), sd
+
+
+@dataclass
+class Refinement:
+    """Result of :meth:`ReferenceTemplate.refine`."""
+
+    x: float
+    y: float
+    scale: float
+    ncc: float  # Hann-weighted normalised correlation with the reference at the solution
+    iterations: int
+    converged: bool
+
+
+class ReferenceTemplate:
+    """The first-frame appearance of one point, for drift-free sub-pixel refinement."""
+
+    def __init__(self, img: np.ndarray, x: float, y: float, w: int, h: int, edge_ratio: float = 0.1):
+        self.w, self.h = int(w), int(h)
+        self.x0, self.y0 = float(x), float(y)
+        self.weight = hann2d(self.h, self.w)
+        self._wsum = float(self.weight.sum())
+        raw = sample_patch(img, x, y, self.w, self.h)
+        self.raw = raw  # unnormalised reference, for re-detection by template matching
+        self.template, sd = _normalised(raw, self.weight, self._wsum)
+        self.textured = sd > 1e-6
+        tx, ty = gradient(self.template)
+        gy, gx = np.mgrid[0:self.h, 0:self.w]
+        gx = gx - (self.w - 1) / 2.0
+        gy = gy - (self.h - 1) / 2.0
+        # Jacobian of x ↦ t + (1 + ds) x at the identity: [∂T/∂x, ∂T/∂y, x·∇T]
+        jac = np.stack([tx.ravel(), ty.ravel(), (gx * tx + gy * ty).ravel()], axis=1).astype(np.float64)
+        wj = jac * self.weight.reshape(-1, 1)
+        hess = jac.T @ wj  # (3, 3)
+        evals, evecs = np.linalg.eigh(hess[:2, :2])  # translation block, ascending
+        self.eigenvalues = evals
+        self._wjt = wj.T  # (3, n): w Jᵀ
+        self.edge_normal: np.ndarray | None = None
+        self._solve_t = np.zeros((2, 2))
+        self._solve_ts = np.zeros((3, 3))
+        if self.textured and evals[0] < edge_ratio * evals[1]:
+            n = evecs[:, 1] / np.linalg.norm(evecs[:, 1])
+            self.edge_normal = n
+            self._solve_t = np.outer(n, n) / evals[1]
+        elif self.textured:
+            self._solve_t = np.linalg.inv(hess[:2, :2])
+            self._solve_ts = np.linalg.inv(hess)
+
+    def ncc(self, img: np.ndarray, x: float, y: float, scale: float = 1.0) -> float:
+        patch, _ = _normalised(sample_patch(img, x, y, self.w, self.h, scale), self.weight, self._wsum)
+        return float(np.sum(self.weight * patch * self.template)) / self._wsum
+
+    def refine(self, img: np.ndarray, x: float, y: float, scale: float = 1.0, estimate_scale: bool = True,
+               max_iter: int = 20, tol_px: float = 1e-4, max_shift_px: float | None = None) -> Refinement:
+        """Inverse-compositional Gauss–Newton from ``(x, y)``, ``scale`` (see module docstring).
+
+        With ``estimate_scale`` (ignored for edges) the warp is ``x ↦ p + s x`` with
+        ``s`` refined too; the IC update is ``s ← s / (1 + Δs)``, ``p ← p − s Δt / (1 + Δs)``.
+        Stops when the update is below ``tol_px`` (at the template border for the scale);
+        gives up (converged False, ncc -1) when it moves more than ``max_shift_px``
+        (default half the template) from the start or the scale leaves [0.5, 2] of the start.
+        """
+        limit = 0.5 * min(self.w, self.h) if max_shift_px is None else max_shift_px
+        px, py, s = float(x), float(y), float(scale)
+        use_scale = estimate_scale and self.edge_normal is None
+        half = 0.5 * max(self.w, self.h)
+        tmpl = self.template
+        converged = False
+        it = 0
+        for it in range(1, max_iter + 1):
+            patch, _ = _normalised(sample_patch(img, px, py, self.w, self.h, s), self.weight, self._wsum)
+            b = self._wjt @ (patch - tmpl).ravel()
+            if use_scale:
+                dtx, dty, ds = self._solve_ts @ b
+            else:
+                (dtx, dty), ds = self._solve_t @ b[:2], 0.0
+            px -= s * dtx / (1 + ds)
+            py -= s * dty / (1 + ds)
+            s /= 1 + ds
+            if abs(px - x) > limit or abs(py - y) > limit or not 0.5 * scale < s < 2 * scale:
+                return Refinement(px, py, s, -1.0, it, False)
+            if max(abs(dtx), abs(dty), abs(ds) * half) < tol_px:
+                converged = True
+                break
+        patch, _ = _normalised(sample_patch(img, px, py, self.w, self.h, s), self.weight, self._wsum)
+        ncc = float(np.sum(self.weight * patch * tmpl)) / self._wsum
+        return Refinement(px, py, s, ncc, it, converged)
+
+    def match(self, img: np.ndarray, x: float, y: float, radius_px: int) -> tuple[float, float, float]:
+        """Re-detection: best NCC position of the raw reference within ``radius_px`` of (x, y).
+
+        Returns (x, y, ncc) with a parabolic sub-pixel peak; ncc = -1 if the area is off the image.
+        """
+        hw, hh = self.w // 2, self.h // 2
+        x0, y0 = int(round(x)) - radius_px - hw, int(round(y)) - radius_px - hh
+        x1, y1 = x0 + 2 * radius_px + self.w, y0 + 2 * radius_px + self.h
+        area = _crop_replicate(img, x0, y0, x1, y1).astype(np.float32)
+        if area.std() == 0:
+            return x, y, -1.0
+        score = cv2.matchTemplate(area, self.raw, cv2.TM_CCOEFF_NORMED)
+        iy, ix = np.unravel_index(int(np.argmax(score)), score.shape)
+        dy, dx = _parabolic(score, iy, ix)
+        # template top-left at (ix, iy) in the area -> centre at area origin + index + (size-1)/2
+        return x0 + ix + dx + (self.w - 1) / 2.0, y0 + iy + dy + (self.h - 1) / 2.0, float(score[iy, ix])
+
+
+def _parabolic(score: np.ndarray, iy: int, ix: int) -> tuple[float, float]:
+    """Three-point parabola vertex offsets around an interior maximum (0 at the borders)."""
+    def vertex(a: float, b: float, c: float) -> float:
+        den = a - 2 * b + c
+        return 0.5 * (a - c) / den if den < 0 else 0.0
+    dy = vertex(score[iy - 1, ix], score[iy, ix], score[iy + 1, ix]) if 0 < iy < score.shape[0] - 1 else 0.0
+    dx = vertex(score[iy, ix - 1], score[iy, ix], score[iy, ix + 1]) if 0 < ix < score.shape[1] - 1 else 0.0
+    return dy, dx

@@ -1,0 +1,183 @@
+"""Target-free multi-point tracker: DSST for robustness, first-frame LK for metrology.
+
+Per frame and point (points of equal size share a :class:`DSSTBank`, so the
+grey conversion happens once per frame and features/FFTs run batched):
+
+1. DSST translation response around the last position, continuous peak
+   (:func:`~bladevib_ros.core.subpixel.newton_peak`), confidence PSR/APCE;
+2. DSST scale estimate at the new position (33 scales);
+3. inverse-compositional Gauss–Newton against the point's **first-frame**
+   reference template (:class:`~bladevib_ros.core.subpixel.ReferenceTemplate`),
+   so the reported position never drifts with the online model;
+4. validity: ``PSR >= psr_valid`` and reference NCC ``>= ncc_valid``. A point
+   that fails is *lost*: it keeps its last good position, its model is frozen,
+   and from then on it is searched for by NCC template matching of the
+   reference in a window ``redetect_radius_factor`` times its size, until the
+   reference matches again (occlusion, flash, fast jump);
+5. the DSST model learns (η = 0.025) only from confident frames
+   (``PSR >= psr_update`` and ``NCC >= ncc_update``), at the refined position.
+
+Edge points (aperture problem): the reference Hessian of an edge template has
+one small eigenvalue; the LK update is then restricted to the edge normal and
+the position along the edge is held at its first-frame value, i.e. only the
+displacement across the edge is measured. :attr:`MultiPointTracker.edge_normal`
+gives the normal (NaN rows for well-textured points).
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from bladevib_ros.core.dsst import DSSTBank, DSSTParams
+from bladevib_ros.core.subpixel import ReferenceTemplate
+from bladevib_ros.core.types import PointsConfig, TrackFrame
+from bladevib_ros.errors import InputError
+
+
+class FrameError(InputError):
+    """An image the tracker cannot use (wrong shape or size)."""
+
+
+@dataclass(frozen=True)
+class TrackerParams:
+    """Confidence thresholds and refinement settings around :class:`DSSTParams`."""
+
+    dsst: DSSTParams = field(default_factory=DSSTParams)
+    psr_valid: float = 4.0  # below: the correlation peak is not trusted
+    psr_update: float = 6.0  # below: the DSST model does not learn from this frame
+    ncc_valid: float = 0.7  # Hann-weighted NCC with the first-frame reference
+    ncc_update: float = 0.8
+    ncc_redetect: float = 0.75  # template-matching score that ends a loss
+    redetect_radius_factor: float = 2.0  # search radius when lost, in template sizes
+    edge_ratio: float = 0.1  # λ_min/λ_max of the reference Hessian below which a point is an edge
+    lk_max_iter: int = 20
+    lk_tol_px: float = 1e-4
+    refine: bool = True  # False: DSST only (for comparison)
+
+
+def to_float_image(img: np.ndarray) -> np.ndarray:
+    """Grey image as float32 in [0, 1] (uint8 / 255, uint16 / 65535, float as is)."""
+    a = np.asarray(img)
+    if a.ndim != 2:
+        raise FrameError(f"tracker needs a single-channel image, got shape {a.shape}")
+    if a.dtype == np.uint8:
+        return a.astype(np.float32) * np.float32(1 / 255)
+    if a.dtype == np.uint16:
+        return a.astype(np.float32) * np.float32(1 / 65535)
+    return a.astype(np.float32)
+
+
+class MultiPointTracker:
+    """Tracks every point of a :class:`PointsConfig` through a sequence of grey images."""
+
+    def __init__(self, points: PointsConfig, params: TrackerParams | None = None):
+        self.params = params or TrackerParams()
+        self.reset_points(points)
+
+    # ---- public API ----
+    def reset_points(self, points: PointsConfig) -> None:
+        """Replace the point set; the next :meth:`update` initialises at its positions."""
+        self.points = points
+        n = len(points.points)
+        self.pos = np.array([[p.x, p.y] for p in points.points], float).reshape(n, 2)
+        self.scale = np.ones(n)
+        self.valid = np.ones(n, bool)
+        self.lost = np.zeros(n, bool)
+        self.confidence = np.zeros(n)
+        self.apce = np.zeros(n)
+        self.ncc = np.zeros(n)
+        self.edge_normal = np.full((n, 2), np.nan)
+        self.shape: tuple[int, int] | None = None
+        self.frames = 0
+        self._banks: list[tuple[DSSTBank, np.ndarray]] = []
+        self._refs: list[ReferenceTemplate] = []
+        self._scale_limits: list[tuple[float, float]] = []
+
+    def update(self, img: np.ndarray, stamp_ns: int) -> TrackFrame:
+        """Track one image (grey; first call initialises). Raises :class:`FrameError` on a size change."""
+        f = to_float_image(img)
+        if self.shape is None:
+            self._initialise(f)
+        elif f.shape != self.shape:
+            raise FrameError(f"image size changed from {self.shape[1]}x{self.shape[0]} to {f.shape[1]}x{f.shape[0]}")
+        else:
+            self._track(f)
+        self.frames += 1
+        return TrackFrame(int(stamp_ns), self.pos[:, 0].copy(), self.pos[:, 1].copy(), self.scale.copy(),
+                          self.confidence.copy(), self.valid.copy())
+
+    # ---- internals ----
+    def _initialise(self, f: np.ndarray) -> None:
+        self.shape = f.shape
+        groups: dict[tuple[int, int], list[int]] = {}
+        for i, p in enumerate(self.points.points):
+            groups.setdefault((p.width_px, p.height_px), []).append(i)
+        self._banks = []
+        for (w, h), idx in groups.items():
+            bank = DSSTBank(w, h, len(idx), self.params.dsst)
+            bank.train(f, self.pos[idx], self.scale[idx], first=True)
+            self._banks.append((bank, np.array(idx)))
+        self._scale_limits = [(0.0, 0.0)] * len(self.points.points)
+        for bank, idx in self._banks:
+            for i in idx:
+                self._scale_limits[i] = bank.scale_limits(f.shape[1], f.shape[0])
+        self._refs = [ReferenceTemplate(f, p.x, p.y, p.width_px, p.height_px, self.params.edge_ratio)
+                      for p in self.points.points]
+        for i, ref in enumerate(self._refs):
+            if ref.edge_normal is not None:
+                self.edge_normal[i] = ref.edge_normal
+        # the first frame's own response gives the confidence scale of each point
+        for bank, idx in self._banks:
+            det = bank.detect(f, self.pos[idx], self.scale[idx])
+            self.confidence[idx] = det.psr
+            self.apce[idx] = det.apce
+        self.ncc[:] = 1.0
+
+    def _track(self, f: np.ndarray) -> None:
+        prm = self.params
+        for bank, idx in self._banks:
+            pos0 = self.pos[idx]
+            det = bank.detect(f, pos0, self.scale[idx])
+            cand = pos0 + np.stack([det.dx_px, det.dy_px], axis=1)
+            scale = self.scale[idx].copy()
+            if prm.dsst.estimate_scale:
+                scale = scale * bank.detect_scale(f, cand, scale)
+            learn = np.zeros(len(idx), bool)
+            for k, i in enumerate(idx):
+                lo, hi = self._scale_limits[i]
+                s = float(np.clip(scale[k], lo, hi))
+                ok, x, y, s, ncc = self._refine(f, i, cand[k], s, det.psr[k])
+                self.confidence[i], self.apce[i], self.ncc[i] = det.psr[k], det.apce[k], ncc
+                if ok:
+                    self.pos[i] = (x, y)
+                    self.scale[i] = float(np.clip(s, lo, hi))
+                self.valid[i] = ok
+                self.lost[i] = not ok
+                learn[k] = ok and det.psr[k] >= prm.psr_update and ncc >= prm.ncc_update
+            if learn.any():
+                bank.train(f, self.pos[idx], self.scale[idx], which=learn)
+
+    def _refine(self, f: np.ndarray, i: int, cand: np.ndarray, scale: float, psr: float
+                ) -> tuple[bool, float, float, float, float]:
+        """Steps 3-4 of the module docstring for point ``i``: (valid, x, y, scale, ncc)."""
+        prm = self.params
+        ref = self._refs[i]
+        x, y = float(cand[0]), float(cand[1])
+        if self.lost[i] or psr < prm.psr_valid:
+            radius = int(np.ceil(prm.redetect_radius_factor * max(ref.w, ref.h)))
+            mx, my, score = ref.match(f, *self.pos[i], radius)
+            if score < prm.ncc_redetect:
+                return False, x, y, scale, score
+            x, y = mx, my
+        if not prm.refine or not ref.textured:
+            ncc = ref.ncc(f, x, y, scale)
+            return ncc >= prm.ncc_valid, x, y, scale, ncc
+        r = ref.refine(f, x, y, scale, prm.dsst.estimate_scale, prm.lk_max_iter, prm.lk_tol_px)
+        x, y = r.x, r.y
+        if ref.edge_normal is not None:
+            # along the edge nothing is observable: hold the first-frame coordinate
+            n = ref.edge_normal
+            d = np.array([x - ref.x0, y - ref.y0])
+            x, y = ref.x0 + n[0] * (n @ d), ref.y0 + n[1] * (n @ d)
+        return r.ncc >= prm.ncc_valid, x, y, r.scale, r.ncc

@@ -83,7 +83,7 @@ class Diagnostics:
         if self._last_problem:
             items["last_problem"] = self._last_problem
         status.values = [KeyValue(key=k, value=v) for k, v in items.items()]
-        msg = DiagnosticArray(statuses=[status])
+        msg = DiagnosticArray(status=[status])  # the field is "status" (a list); unknown kwargs are ignored
         msg.header.stamp = self._node.get_clock().now().to_msg()
         self._pub.publish(msg)
 

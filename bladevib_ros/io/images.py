@@ -19,11 +19,15 @@ class ImageDecodeError(InputError):
     """An image message that cannot be turned into pixels."""
 
 
+class UnsupportedEncodingError(ImageDecodeError):
+    """An image message in an encoding / compressed format we do not decode."""
+
+
 def image_to_array(msg) -> np.ndarray:
     """Decode a sensor_msgs/Image into an array (H, W) or (H, W, C), no copy when possible."""
     enc = msg.encoding.lower()
     if enc not in _CHANNELS:
-        raise ImageDecodeError(f"unsupported image encoding {msg.encoding!r} (want one of {', '.join(_CHANNELS)})")
+        raise UnsupportedEncodingError(f"unsupported image encoding {msg.encoding!r} (want one of {', '.join(_CHANNELS)})")
     channels, dtype = _CHANNELS[enc]
     h, w, step = int(msg.height), int(msg.width), int(msg.step)
     itemsize = np.dtype(dtype).itemsize
@@ -41,15 +45,19 @@ def image_to_array(msg) -> np.ndarray:
     return arr.reshape(h, w) if channels == 1 else arr.reshape(h, w, channels)
 
 
-def compressed_to_array(msg) -> np.ndarray:
-    """Decode a sensor_msgs/CompressedImage (jpeg/png, image_transport format strings too)."""
+def compressed_to_array(msg, flags: int = cv2.IMREAD_UNCHANGED) -> np.ndarray:
+    """Decode a sensor_msgs/CompressedImage (jpeg/png, image_transport format strings too).
+
+    ``flags=cv2.IMREAD_GRAYSCALE`` decodes a colour jpeg straight to grey, about
+    twice as fast as decoding colour (the decoder skips the chroma planes).
+    """
     fmt = msg.format.lower()
     if not any(tag in fmt for tag in ("jpeg", "jpg", "png")):
-        raise ImageDecodeError(f"unsupported compressed format {msg.format!r} (want jpeg or png)")
+        raise UnsupportedEncodingError(f"unsupported compressed format {msg.format!r} (want jpeg or png)")
     data = np.frombuffer(memoryview(msg.data), np.uint8) if not isinstance(msg.data, np.ndarray) else msg.data.view(np.uint8)
     if data.size == 0:
         raise ImageDecodeError("compressed image is empty")
-    arr = cv2.imdecode(data, cv2.IMREAD_UNCHANGED)
+    arr = cv2.imdecode(data, flags)
     if arr is None:
         raise ImageDecodeError(f"corrupt {msg.format!r} image ({data.size} bytes)")
     return arr

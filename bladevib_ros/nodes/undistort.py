@@ -1,0 +1,182 @@
+"""``undistort``: rectify camera images, like image_proc's rectify node.
+
+Subscribes (relative names, sensor-data QoS)
+    ``camera/image_raw`` (sensor_msgs/Image: mono8, mono16, bgr8, rgb8, bgra8, rgba8),
+    ``camera/image_raw/compressed`` (sensor_msgs/CompressedImage: jpeg, png),
+    ``camera/camera_info`` (sensor_msgs/CameraInfo) unless ``camera_info_file`` is set.
+Publishes (reliable)
+    ``camera/image_rect`` (sensor_msgs/Image, mono8 or bgr8), same header as the
+    input frame, mapped to the camera matrix P (camera_info is not republished:
+    it already describes the rectified image through P, as with image_proc).
+
+With ``image_transport: auto`` the node uses whichever image topic delivers
+first and counts frames on the other one as ignored, so a driver that
+publishes both does not produce every frame twice. The remap tables are
+built once per calibration and rebuilt only when camera_info changes. A frame
+that cannot be used (no calibration yet, undecodable, unsupported encoding,
+wrong size) is dropped, counted and reported on /diagnostics; the node keeps
+running.
+"""
+from __future__ import annotations
+
+import time
+
+import cv2
+import numpy as np
+from rclpy.node import Node
+from sensor_msgs.msg import CameraInfo, CompressedImage, Image
+
+from bladevib_ros.core.camera import CameraModel, CameraModelError, ImageSizeError, Rectifier
+from bladevib_ros.errors import InputError
+from bladevib_ros.io.images import (ImageDecodeError, UnsupportedEncodingError, array_to_image_fields,
+                                    compressed_to_array, image_to_array, to_mono8)
+from bladevib_ros.nodes.common import PUBLISHER_DEPTH, SENSOR_QOS, Diagnostics, declare, run_node
+
+OUTPUT_ENCODINGS = ("mono8", "bgr8")
+TRANSPORTS = ("auto", "raw", "compressed")
+PROBLEM_HOLD_S = 5.0  # a fault keeps the status at WARN this long after it last happened
+
+
+def to_bgr8(arr: np.ndarray, encoding: str) -> np.ndarray:
+    """An 8-bit BGR image from any decoded frame (grey is replicated into the three channels)."""
+    if arr.dtype == np.uint16:
+        arr = (arr >> 8).astype(np.uint8)
+    if arr.ndim == 2:
+        return cv2.cvtColor(arr, cv2.COLOR_GRAY2BGR)
+    rgb = encoding.startswith("rgb")
+    if arr.shape[2] == 4:
+        return cv2.cvtColor(arr, cv2.COLOR_RGBA2BGR if rgb else cv2.COLOR_BGRA2BGR)
+    return cv2.cvtColor(arr, cv2.COLOR_RGB2BGR) if rgb else arr
+
+
+class Undistort(Node):
+    """Rectifies images to P with maps built once per calibration."""
+
+    def __init__(self, **kwargs):
+        super().__init__("undistort", **kwargs)
+        self.camera_info_file = declare(self, "camera_info_file", "",
+                                        "calibration YAML (camera_info_manager format); '' = use camera/camera_info")
+        self.interpolation = declare(self, "interpolation", cv2.INTER_LINEAR,
+                                     "0 nearest, 1 linear, 2 cubic, 3 area, 4 lanczos4 (as image_proc)",
+                                     min_value=0, max_value=4)
+        self.output_encoding = declare(self, "output_encoding", "mono8", "image_rect encoding: mono8 or bgr8")
+        self.roi = [int(v) for v in declare(self, "roi", [0, 0, 0, 0],
+                                            "x, y, width, height of the published window in the rectified image "
+                                            "(0 width/height = to the edge; all 0 = full image)")]
+        self.fixed_point_maps = declare(self, "fixed_point_maps", True,
+                                        "16-bit fixed-point remap tables (about 2x faster, 1/32 px sampling grid)")
+        self.image_transport = declare(self, "image_transport", "auto",
+                                       "which input to use: raw, compressed, or auto (the first to deliver)")
+        if self.output_encoding not in OUTPUT_ENCODINGS:
+            raise InputError(f"output_encoding must be one of {', '.join(OUTPUT_ENCODINGS)}, got {self.output_encoding!r}")
+        if self.image_transport not in TRANSPORTS:
+            raise InputError(f"image_transport must be one of {', '.join(TRANSPORTS)}, got {self.image_transport!r}")
+        if len(self.roi) != 4:
+            raise InputError(f"roi needs 4 integers x, y, width, height, got {self.roi}")
+
+        self.diag = Diagnostics(self)
+        self._rectifier: Rectifier | None = None
+        self._transport = None if self.image_transport == "auto" else self.image_transport
+        self._last_problem_s = -np.inf
+        self._pub = self.create_publisher(Image, "camera/image_rect", PUBLISHER_DEPTH)
+        if self.image_transport in ("auto", "raw"):
+            self.create_subscription(Image, "camera/image_raw", lambda m: self._on_frame(m, "raw"), SENSOR_QOS)
+        if self.image_transport in ("auto", "compressed"):
+            self.create_subscription(CompressedImage, "camera/image_raw/compressed",
+                                     lambda m: self._on_frame(m, "compressed"), SENSOR_QOS)
+        self._info_topic = self.resolve_topic_name("camera/camera_info")
+        if self.camera_info_file:
+            self._use_model(CameraModel.from_yaml(self.camera_info_file))  # a bad file stops the node: config error
+            self.diag.set("calibration", self.camera_info_file)
+        else:
+            self.create_subscription(CameraInfo, "camera/camera_info", self._on_camera_info, SENSOR_QOS)
+            self.diag.set("calibration", self._info_topic)
+            self.diag.state("WARN", f"waiting for camera_info on {self._info_topic}")
+        self._state_timer = self.create_timer(1.0, self._refresh_state)
+
+    # -- calibration -----------------------------------------------------------------------
+    def _on_camera_info(self, msg: CameraInfo) -> None:
+        try:
+            model = CameraModel.from_camera_info(msg)
+        except CameraModelError as exc:
+            self._problem(f"camera_info ignored: {exc}", "bad_camera_info")
+            return
+        if self._rectifier is None or model != self._rectifier.model:
+            try:
+                self._use_model(model)
+            except CameraModelError as exc:  # e.g. the roi does not fit this camera
+                self._problem(f"camera_info ignored: {exc}", "bad_camera_info")
+
+    def _use_model(self, model: CameraModel) -> None:
+        t0 = time.perf_counter()
+        roi = None if not any(self.roi) else tuple(self.roi)
+        self._rectifier = Rectifier(model, self.interpolation, fixed_point=self.fixed_point_maps, roi=roi)
+        self.diag.count("map_builds")
+        self.diag.set("map_build_ms", 1e3 * (time.perf_counter() - t0))
+        self.diag.set("camera", f"{model.width}x{model.height} {model.distortion_model}")
+        self.diag.set("roi", " ".join(str(v) for v in self._rectifier.roi))
+        if not self._recent_problem():
+            self.diag.state("OK", "rectifying")
+
+    # -- frames ----------------------------------------------------------------------------
+    def _decode(self, msg, transport: str) -> np.ndarray:
+        if transport == "compressed":
+            flags = cv2.IMREAD_GRAYSCALE if self.output_encoding == "mono8" else cv2.IMREAD_COLOR
+            arr = compressed_to_array(msg, flags)
+            return arr if self.output_encoding == "mono8" else to_bgr8(arr, "bgr8")
+        arr = image_to_array(msg)
+        encoding = msg.encoding.lower()
+        return to_mono8(arr, encoding) if self.output_encoding == "mono8" else to_bgr8(arr, encoding)
+
+    def _on_frame(self, msg, transport: str) -> None:
+        if self._transport is None:
+            self._transport = transport
+            self.diag.set("input", self.resolve_topic_name(
+                "camera/image_raw" if transport == "raw" else "camera/image_raw/compressed"))
+        if transport != self._transport:
+            self.diag.count("ignored_other_transport")
+            return
+        self.diag.count("frames_in")
+        if self._rectifier is None:
+            self._problem(f"frame dropped: waiting for camera_info on {self._info_topic}", "dropped_no_camera_info")
+            return
+        t0 = time.perf_counter()
+        try:
+            img = self._decode(msg, transport)
+        except UnsupportedEncodingError as exc:
+            self._problem(f"frame dropped: {exc}", "dropped_bad_encoding")
+            return
+        except ImageDecodeError as exc:
+            self._problem(f"frame dropped: {exc}", "dropped_undecodable")
+            return
+        t1 = time.perf_counter()
+        try:
+            rect = self._rectifier.rectify(img)
+        except ImageSizeError as exc:
+            self._problem(f"frame dropped: {exc}", "dropped_size_mismatch")
+            return
+        t2 = time.perf_counter()
+        out = Image(header=msg.header, **array_to_image_fields(rect, self.output_encoding))
+        self._pub.publish(out)
+        self.diag.count("frames_out")
+        self.diag.set("decode_ms", 1e3 * (t1 - t0))
+        self.diag.set("remap_ms", 1e3 * (t2 - t1))
+
+    # -- status ----------------------------------------------------------------------------
+    def _problem(self, message: str, counter: str) -> None:
+        self._last_problem_s = time.monotonic()
+        self.diag.problem("WARN", message, counter)
+
+    def _recent_problem(self) -> bool:
+        return time.monotonic() - self._last_problem_s < PROBLEM_HOLD_S
+
+    def _refresh_state(self) -> None:
+        """Back to OK once faults have stopped for a while (the counters keep the history)."""
+        if self._rectifier is None:
+            self.diag.state("WARN", f"waiting for camera_info on {self._info_topic}")
+        elif not self._recent_problem():
+            self.diag.state("OK", "rectifying")
+
+
+def main(args=None):
+    return run_node(Undistort, args)

@@ -1,0 +1,201 @@
+"""The undistort node in a private context: output content and header, faults on /diagnostics."""
+import time
+
+import cv2
+import numpy as np
+import pytest
+
+from bladevib_ros.core.camera import CameraModel, Rectifier
+
+pytestmark = pytest.mark.ros
+
+W, H = 320, 240
+MODEL = CameraModel(W, H, [[260.0, 0, 161.2], [0, 259.0, 119.3], [0, 0, 1]], [-0.3, 0.1, 0.001, -0.0005, 0.0])
+IMG = cv2.GaussianBlur(np.random.default_rng(0).integers(0, 255, (H, W, 3)).astype(np.uint8), (0, 0), 1.5)
+
+
+class Harness:
+    """Publishers into the node under test, and what comes back."""
+
+    def __init__(self, context, node_params):
+        from diagnostic_msgs.msg import DiagnosticArray
+        from rclpy.executors import SingleThreadedExecutor
+        from rclpy.node import Node
+        from rclpy.parameter import Parameter
+        from sensor_msgs.msg import CameraInfo, CompressedImage, Image
+
+        from bladevib_ros.nodes.common import SENSOR_QOS
+        from bladevib_ros.nodes.undistort import Undistort
+
+        self.node = Undistort(context=context, namespace="drone1",
+                              parameter_overrides=[Parameter(k, value=v) for k, v in node_params.items()])
+        self.peer = Node("peer", context=context, namespace="drone1")
+        self.pub_raw = self.peer.create_publisher(Image, "camera/image_raw", 10)
+        self.pub_jpeg = self.peer.create_publisher(CompressedImage, "camera/image_raw/compressed", 10)
+        self.pub_info = self.peer.create_publisher(CameraInfo, "camera/camera_info", 10)
+        self.rect: list = []
+        self.status = None
+        self.peer.create_subscription(Image, "camera/image_rect", self.rect.append, SENSOR_QOS)
+        self.peer.create_subscription(DiagnosticArray, "/diagnostics", self._on_diag, 10)
+        self.executor = SingleThreadedExecutor(context=context)
+        self.executor.add_node(self.node)
+        self.executor.add_node(self.peer)
+        self.spin_until(lambda: self.pub_raw.get_subscription_count() and self.pub_jpeg.get_subscription_count()
+                        and self.peer.count_publishers("camera/image_rect"))
+
+    def _on_diag(self, msg):
+        for s in msg.status:
+            if s.name == "undistort":
+                self.status = s
+
+    def spin_until(self, predicate, timeout_s=10.0):
+        end = time.monotonic() + timeout_s
+        while time.monotonic() < end:
+            if predicate():
+                return True
+            self.executor.spin_once(timeout_sec=0.05)
+        raise AssertionError("timed out")
+
+    def values(self):
+        return {kv.key: kv.value for kv in self.status.values} if self.status else {}
+
+    def wait_counter(self, key, at_least=1):
+        self.spin_until(lambda: int(self.values().get(key, 0)) >= at_least)
+        return self.status
+
+    def send_and_receive(self, publish):
+        n = len(self.rect)
+        publish()
+        self.spin_until(lambda: len(self.rect) > n)
+        return self.rect[-1]
+
+    def close(self):
+        self.executor.shutdown()
+        self.node.destroy_node()
+        self.peer.destroy_node()
+
+
+def image_msg(arr, encoding, stamp_s=1, frame_id="cam_optical"):
+    from sensor_msgs.msg import Image
+
+    from bladevib_ros.io.images import array_to_image_fields
+    msg = Image(**array_to_image_fields(arr, encoding))
+    msg.header.stamp.sec, msg.header.stamp.nanosec, msg.header.frame_id = stamp_s, 250, frame_id
+    return msg
+
+
+def jpeg_msg(arr, stamp_s=1, data=None):
+    from sensor_msgs.msg import CompressedImage
+    msg = CompressedImage(format="bgr8; jpeg compressed bgr8",
+                          data=data if data is not None else cv2.imencode(".jpg", arr)[1].tobytes())
+    msg.header.stamp.sec, msg.header.frame_id = stamp_s, "cam_optical"
+    return msg
+
+
+def info_msg(model):
+    from sensor_msgs.msg import CameraInfo
+    return CameraInfo(**model.to_camera_info_fields())
+
+
+def as_array(msg):
+    from bladevib_ros.io.images import image_to_array
+    return image_to_array(msg)
+
+
+@pytest.fixture
+def harness(ros_context, request):
+    h = Harness(ros_context, getattr(request, "param", {}))
+    try:
+        yield h
+    finally:
+        h.close()
+
+
+def test_raw_images_are_rectified_and_faults_are_counted(harness):
+    from diagnostic_msgs.msg import DiagnosticStatus
+    h = harness
+    grey = cv2.cvtColor(IMG, cv2.COLOR_BGR2GRAY)
+    # No calibration yet: the frame is dropped and the node says what it waits for.
+    h.pub_raw.publish(image_msg(grey, "mono8"))
+    status = h.wait_counter("dropped_no_camera_info")
+    assert status.level == DiagnosticStatus.WARN and "waiting for camera_info on /drone1/camera/camera_info" in status.message
+
+    h.pub_info.publish(info_msg(MODEL))
+    h.spin_until(lambda: int(h.values().get("map_builds", 0)) >= 1)
+    out = h.send_and_receive(lambda: h.pub_raw.publish(image_msg(IMG, "bgr8", stamp_s=7)))
+    assert (out.header.stamp.sec, out.header.stamp.nanosec, out.header.frame_id) == (7, 250, "cam_optical")
+    assert out.encoding == "mono8" and (out.width, out.height) == (W, H)
+    assert np.array_equal(as_array(out), Rectifier(MODEL).rectify(grey))
+
+    # Faults: each frame dropped and counted, and the node keeps working.
+    depth = image_msg(np.zeros((H, 4 * W), np.uint8), "mono8")
+    depth.encoding, depth.width = "32FC1", W
+    h.pub_raw.publish(depth)
+    h.pub_raw.publish(image_msg(grey[: H // 2, : W // 2].copy(), "mono8"))
+    short = image_msg(grey, "mono8")
+    short.data = short.data[: W * 10]
+    h.pub_raw.publish(short)
+    h.wait_counter("dropped_bad_encoding")
+    h.wait_counter("dropped_size_mismatch")
+    status = h.wait_counter("dropped_undecodable")
+    assert status.level == DiagnosticStatus.WARN and "frame dropped" in h.values()["last_problem"]
+    out = h.send_and_receive(lambda: h.pub_raw.publish(image_msg(grey, "mono8", stamp_s=9)))
+    assert out.header.stamp.sec == 9 and np.array_equal(as_array(out), Rectifier(MODEL).rectify(grey))
+
+    # The same calibration again does not rebuild the maps; a new one does.
+    for _ in range(3):
+        h.pub_info.publish(info_msg(MODEL))
+    changed = CameraModel(W, H, MODEL.K, [-0.1, 0.0, 0.0, 0.0, 0.0])
+    h.pub_info.publish(info_msg(changed))
+    h.spin_until(lambda: int(h.values().get("map_builds", 0)) >= 2)
+    out = h.send_and_receive(lambda: h.pub_raw.publish(image_msg(grey, "mono8", stamp_s=10)))
+    assert np.array_equal(as_array(out), Rectifier(changed).rectify(grey))
+    h.spin_until(lambda: int(h.values().get("frames_out", 0)) >= 3)
+    assert int(h.values()["map_builds"]) == 2 and int(h.values()["frames_in"]) == 7
+
+
+@pytest.fixture
+def calib_file(tmp_path):
+    path = tmp_path / "camera.yaml"
+    path.write_text(MODEL.to_yaml())
+    return path
+
+
+def test_compressed_colour_roi_from_calibration_file(ros_context, calib_file):
+    h = Harness(ros_context, {"camera_info_file": str(calib_file), "output_encoding": "bgr8",
+                              "roi": [40, 20, 200, 0], "interpolation": 2})
+    try:
+        jpeg = cv2.imencode(".jpg", IMG)[1].tobytes()
+        out = h.send_and_receive(lambda: h.pub_jpeg.publish(jpeg_msg(IMG, stamp_s=3, data=jpeg)))
+        assert out.encoding == "bgr8" and (out.width, out.height) == (200, H - 20) and out.header.stamp.sec == 3
+        decoded = cv2.imdecode(np.frombuffer(jpeg, np.uint8), cv2.IMREAD_COLOR)
+        full = Rectifier(MODEL, cv2.INTER_CUBIC).rectify(decoded)
+        assert np.array_equal(as_array(out), full[20:, 40:240])
+
+        h.pub_jpeg.publish(jpeg_msg(IMG, data=b"\xff\xd8 not really a jpeg"))
+        bad_format = jpeg_msg(IMG)
+        bad_format.format = "tiff"
+        h.pub_jpeg.publish(bad_format)
+        h.pub_jpeg.publish(jpeg_msg(cv2.resize(IMG, (W // 2, H // 2))))
+        h.pub_raw.publish(image_msg(IMG, "bgr8"))  # the other transport: ignored, counted
+        h.wait_counter("dropped_undecodable")
+        h.wait_counter("dropped_bad_encoding")
+        h.wait_counter("dropped_size_mismatch")
+        h.wait_counter("ignored_other_transport")
+        out = h.send_and_receive(lambda: h.pub_jpeg.publish(jpeg_msg(IMG, stamp_s=4, data=jpeg)))
+        assert out.header.stamp.sec == 4 and np.array_equal(as_array(out), full[20:, 40:240])
+        assert h.values()["calibration"] == str(calib_file) and h.values()["roi"] == "40 20 200 220"
+    finally:
+        h.close()
+
+
+def test_bad_parameters_stop_the_node(ros_context, tmp_path):
+    from rclpy.parameter import Parameter
+
+    from bladevib_ros.core.camera import CameraModelError
+    from bladevib_ros.errors import InputError
+    from bladevib_ros.nodes.undistort import Undistort
+    with pytest.raises(InputError, match="output_encoding"):
+        Undistort(context=ros_context, parameter_overrides=[Parameter("output_encoding", value="yuv")])
+    with pytest.raises(CameraModelError, match="cannot read"):
+        Undistort(context=ros_context, parameter_overrides=[Parameter("camera_info_file", value=str(tmp_path / "x.yaml"))])

@@ -1,0 +1,270 @@
+"""Drift-compensation benchmark: the four modes under known 6-DoF hover drift.
+
+Synthetic sessions without rendering: known 3-D blade and fixed points are
+projected through a pinhole camera that moves with a known 6-DoF hover drift
+(position wander up to ~130 px of image drift, ~4 % range change, attitude
+wander and optionally a hard-mounted camera's 0.5-2 Hz attitude jitter), plus
+tracker noise; matching telemetry samples carry noise, a constant attitude bias
+and latency. The camera pose is built here with scipy's Rotation and the
+stated body FLU -> optical convention, independently of ``core.drift``.
+
+    python -m bladevib_ros.bench.drift [--quick]   # writes docs/bench/drift.md
+"""
+from __future__ import annotations
+
+import argparse
+import os
+import platform
+import time
+from dataclasses import dataclass, replace
+from pathlib import Path
+
+import numpy as np
+from scipy.spatial.transform import Rotation
+
+from bladevib_ros.core.drift import MODES, DriftCompensator, DriftParams
+from bladevib_ros.core.types import DisplacementFrame, PointsConfig, PointSpec, TelemetrySample, TrackFrame
+
+# optical axes expressed in body FLU: x_opt = -y_body, y_opt = -z_body, z_opt = x_body (columns)
+OPTICAL_IN_BODY = np.column_stack([[0.0, -1.0, 0.0], [0.0, 0.0, -1.0], [1.0, 0.0, 0.0]])
+
+
+@dataclass(frozen=True)
+class Condition:
+    """One synthetic hover session (SI units, degrees for angles)."""
+
+    name: str
+    duration_s: float = 20.0
+    fps: float = 60.0
+    f_px: float = 1400.0
+    width: int = 1280
+    height: int = 720
+    range_m: float = 2.5  # blade depth
+    depth_ratio: float = 1.0  # fixed-point depth / blade depth
+    reference_length_mm: float = 400.0
+    drift_m: float = 0.23  # lateral hover wander amplitude (0.23 m ~ 130 px at 2.5 m, f 1400)
+    range_drift: float = 0.04  # relative range change amplitude
+    attitude_wander_deg: float = 1.0
+    jitter_deg: float = 0.0  # 0.5-2 Hz attitude jitter amplitude (hard-mounted camera)
+    tracker_noise_px: float = 0.02
+    att_noise_deg: float = 0.01
+    att_bias_deg: float = 0.5
+    pos_noise_m: float = 0.001
+    pos_walk_m_per_sqrt_s: float = 0.001
+    range_noise_m: float = 0.002
+    latency_s: float = 0.04  # telemetry stamps late by this
+    att_rate_hz: float = 50.0
+    pos_rate_hz: float = 30.0
+    range_rate_hz: float = 20.0
+    fixed_lost: tuple[float, float] | None = None  # (start_s, end_s) with no fixed points
+    vib_mm: tuple[float, ...] = (4.0, 1.0, 0.5)
+    vib_hz: tuple[float, ...] = (2.53, 6.41, 11.36)
+    seed: int = 1
+
+
+@dataclass
+class Session:
+    condition: Condition
+    points: PointsConfig
+    camera: object  # has .P
+    frames: list[TrackFrame]
+    telemetry: list[TelemetrySample]
+    truth_mm: np.ndarray  # [n_frames, n_blade, 2]
+
+
+@dataclass(frozen=True)
+class _Cam:
+    P: np.ndarray
+
+
+def _wander(t: np.ndarray, rng: np.random.Generator, amp: float, f_lo: float, f_hi: float, n: int = 6) -> np.ndarray:
+    """Sum of sines in [f_lo, f_hi] Hz, starting at 0, peak about ``amp``."""
+    freqs = rng.uniform(f_lo, f_hi, n)
+    phases = rng.uniform(0, 2 * np.pi, n)
+    x = np.sum(np.sin(2 * np.pi * freqs[:, None] * t[None, :] + phases[:, None]), axis=0)
+    x -= x[0]
+    peak = np.max(np.abs(x)) if np.max(np.abs(x)) > 0 else 1.0
+    return amp * x / peak
+
+
+def _motion(c: Condition, t: np.ndarray, rng: np.random.Generator):
+    """Body rotations (Rotation, ENU) and positions [n, 3] of the hovering UAV."""
+    lat = np.stack([_wander(t, rng, c.drift_m, 0.03, 0.4), _wander(t, rng, c.drift_m, 0.03, 0.4)])
+    east_fwd = _wander(t, rng, c.range_drift * c.range_m, 0.02, 0.2)  # along the view: range change
+    pos = np.column_stack([east_fwd, lat[0], 10.0 + lat[1]])  # body looks along +x (east)
+    ang = np.column_stack([_wander(t, rng, c.attitude_wander_deg, 0.02, 0.4) for _ in range(3)])
+    if c.jitter_deg > 0:
+        ang += np.column_stack([_wander(t, rng, c.jitter_deg, 0.5, 2.0, n=8) for _ in range(3)])
+    body = Rotation.from_euler("xyz", ang, degrees=True)  # roll, pitch, yaw about fixed ENU axes
+    return body, pos
+
+
+def make_session(c: Condition) -> Session:
+    rng = np.random.default_rng(c.seed)
+    n = int(round(c.duration_s * c.fps))
+    t = np.arange(n) / c.fps
+    body, pos = _motion(c, t, rng)
+    K = np.array([[c.f_px, 0, c.width / 2 - 0.5], [0, c.f_px, c.height / 2 - 0.5], [0, 0, 1.0]])
+    R_cam = body.as_matrix() @ OPTICAL_IN_BODY  # optical -> ENU
+    R0, c0 = R_cam[0], pos[0]
+
+    def world(u, v, z):  # a point seen at pixel (u, v), depth z in the first camera
+        ray = np.linalg.inv(K) @ np.array([u, v, 1.0])
+        return c0 + R0 @ (ray * z)
+
+    z_f = c.range_m * c.depth_ratio
+    half_px = 0.5 * c.reference_length_mm / 1000 * c.f_px / z_f
+    fixed_uv = [(260.0, 360.0 - half_px), (260.0, 360.0 + half_px)]
+    blade_uv = [(800.0, 200.0), (860.0, 360.0), (920.0, 520.0)]
+    specs = [PointSpec(f"P{i + 1}", "blade", u, v, 32, 32) for i, (u, v) in enumerate(blade_uv)]
+    specs += [PointSpec(f"F{i + 1}", "fixed", u, v, 48, 48) for i, (u, v) in enumerate(fixed_uv)]
+    points = PointsConfig(tuple(specs), "x", c.reference_length_mm)
+    # blade vibration along the first camera's image x (in-plane), per point a mode-shape weight
+    vib = np.sum([a * np.sin(2 * np.pi * f * t + k) for k, (a, f) in enumerate(zip(c.vib_mm, c.vib_hz))], axis=0)
+    vib -= vib[0]  # displacement relative to the first frame
+    weights = np.array([1.0, 0.7, 0.4])
+    truth = np.zeros((n, 3, 2))
+    truth[:, :, 0] = vib[:, None] * weights[None, :]
+    truth[:, :, 1] = 0.3 * vib[:, None] * weights[None, ::-1]
+    X_blade0 = np.array([world(u, v, c.range_m) for u, v in blade_uv])
+    X_fixed = np.array([world(u, v, z_f) for u, v in fixed_uv])
+    frames = []
+    for i in range(n):
+        Xb = X_blade0 + (truth[i] / 1000.0) @ R0[:, :2].T
+        X = np.vstack([Xb, X_fixed])
+        Xc = (X - pos[i]) @ R_cam[i]  # world -> camera i: R_cam^T (X - c)
+        uv = (Xc @ K.T)[:, :2] / Xc[:, 2:3]
+        uv += rng.normal(0, c.tracker_noise_px, uv.shape) * (i > 0)
+        valid = np.ones(len(X), bool)
+        if c.fixed_lost and c.fixed_lost[0] <= t[i] < c.fixed_lost[1]:
+            valid[3:] = False
+        frames.append(TrackFrame(int(round(t[i] * 1e9)), uv[:, 0], uv[:, 1], np.ones(len(X)), np.ones(len(X)), valid))
+    telemetry = _telemetry(c, t, body, pos, rng)
+    cam = _Cam(np.hstack([K, np.zeros((3, 1))]))
+    return Session(c, points, cam, frames, telemetry, truth)
+
+
+def _telemetry(c: Condition, t, body: Rotation, pos, rng) -> list[TelemetrySample]:
+    """Autopilot samples at their own rates, stamped ``latency_s`` late, with noise and bias."""
+    out = []
+    bias = Rotation.from_euler("xyz", rng.normal(0, c.att_bias_deg, 3), degrees=True)
+    lat_ns = int(c.latency_s * 1e9)
+
+    def sample_times(rate):
+        return np.arange(0, t[-1] + 1e-9, 1 / rate)
+
+    quat = body.as_quat()
+    for ts in sample_times(c.att_rate_hz):
+        i = min(int(round(ts * c.fps)), len(t) - 1)
+        noisy = Rotation.from_euler("xyz", rng.normal(0, c.att_noise_deg, 3), degrees=True) * bias * Rotation.from_quat(quat[i])
+        out.append(TelemetrySample(int(round(ts * 1e9)) + lat_ns, orientation=tuple(noisy.as_quat())))
+    ts_pos = sample_times(c.pos_rate_hz)
+    walk = np.cumsum(rng.normal(0, c.pos_walk_m_per_sqrt_s / np.sqrt(c.pos_rate_hz), (len(ts_pos), 3)), axis=0)
+    for k, ts in enumerate(ts_pos):
+        i = min(int(round(ts * c.fps)), len(t) - 1)
+        p = pos[i] + walk[k] + rng.normal(0, c.pos_noise_m, 3)
+        out.append(TelemetrySample(int(round(ts * 1e9)) + lat_ns, position_m=tuple(p)))
+    R0 = body[0].as_matrix()
+    for ts in sample_times(c.range_rate_hz):
+        i = min(int(round(ts * c.fps)), len(t) - 1)
+        # distance to the blade plane along the optical axis
+        axis = body[i].as_matrix()[:, 0]
+        normal = R0[:, 0]
+        d = c.range_m - (pos[i] - pos[0]) @ normal
+        out.append(TelemetrySample(int(round(ts * 1e9)) + lat_ns, range_m=float(d / (axis @ normal)) + rng.normal(0, c.range_noise_m)))
+    out.sort(key=lambda s: s.stamp_ns)
+    return out
+
+
+def replay(session: Session, params: DriftParams) -> list[DisplacementFrame]:
+    """Feed telemetry (as it would arrive, up to each frame's stamp + latency) and frames."""
+    comp = DriftCompensator(session.points, session.camera, params)
+    tel = session.telemetry
+    j = 0
+    out = []
+    lead_ns = int(0.1 * 1e9)  # telemetry that arrived by the time the frame is processed
+    for fr in session.frames:
+        while j < len(tel) and tel[j].stamp_ns <= fr.stamp_ns + lead_ns:
+            comp.add_telemetry(tel[j])
+            j += 1
+        out.append(comp.update(fr))
+    return out
+
+
+def metrics(session: Session, result: list[DisplacementFrame], axis: int = 0, skip_s: float = 2.0) -> dict:
+    """RMSE (mm), Pearson rho and R^2 of the measure axis, all blade points pooled.
+
+    The first ``skip_s`` are excluded (the high-pass filter's start-up); NaN
+    outputs count in ``valid_fraction`` only.
+    """
+    est = np.array([[r.dx_mm, r.dy_mm][axis] for r in result])
+    tru = session.truth_mm[:, :, axis]
+    t = np.array([f.stamp_ns for f in session.frames]) / 1e9
+    keep = t >= skip_s
+    e, y = est[keep], tru[keep]
+    ok = np.isfinite(e)
+    err = e[ok] - y[ok]
+    rmse = float(np.sqrt(np.mean(err ** 2))) if ok.any() else float("nan")
+    rho = float(np.corrcoef(e[ok], y[ok])[0, 1]) if ok.sum() > 2 else float("nan")
+    r2 = float(1 - np.sum(err ** 2) / np.sum((y[ok] - y[ok].mean()) ** 2)) if ok.sum() > 2 else float("nan")
+    return {"rmse_mm": rmse, "rho": rho, "r2": r2, "valid_fraction": float(ok.mean())}
+
+
+def max_step_mm(result: list[DisplacementFrame], session: Session, axis: int = 0) -> float:
+    """Largest frame-to-frame jump of the error (estimate - truth), mm: a step detector."""
+    est = np.array([[r.dx_mm, r.dy_mm][axis] for r in result])
+    err = est - session.truth_mm[:, :, axis]
+    d = np.abs(np.diff(err, axis=0))
+    return float(np.nanmax(d))
+
+
+CONDITIONS = (
+    Condition("ideal", drift_m=0.0, range_drift=0.0, attitude_wander_deg=0.0),
+    Condition("range drift", drift_m=0.23, range_drift=0.04),
+    Condition("attitude jitter", jitter_deg=0.6),
+    Condition("fixed points lost 5 s", fixed_lost=(8.0, 13.0)),
+)
+
+
+def run(quick: bool = False) -> str:
+    lines = ["## Drift compensation: the four modes", "",
+             "Synthetic hover sessions (no rendering): 3 blade points and 2 fixed points (F1-F2 400 mm) at 2.5 m, "
+             "f = 1400 px, 60 fps, tracker noise 0.02 px; blade vibration 2.53 / 6.41 / 11.36 Hz (4 / 1 / 0.5 mm); "
+             "hover drift up to ~130 px and 4 % range; telemetry: attitude 50 Hz (0.01 deg noise, 0.5 deg bias), "
+             "position 30 Hz (1 mm noise + 1 mm/sqrt(s) walk), range 20 Hz (2 mm), all stamped 40 ms late. "
+             "Measure axis x, all blade points pooled, first 2 s excluded (high-pass start-up).", "",
+             "| condition | mode | RMSE mm | rho | R^2 | valid | max error step mm |",
+             "|---|---|---|---|---|---|---|"]
+    duration = 12.0 if quick else 20.0
+    t0 = time.perf_counter()
+    n_frames = 0
+    for cond in CONDITIONS:
+        c = replace(cond, duration_s=duration) if cond.fixed_lost is None else replace(cond, duration_s=max(duration, 16.0))
+        session = make_session(c)
+        for mode in MODES:
+            res = replay(session, DriftParams(mode=mode))
+            n_frames += len(res)
+            m = metrics(session, res)
+            lines.append(f"| {c.name} | {mode} | {m['rmse_mm']:.3f} | {m['rho']:.4f} | {m['r2']:.4f} | "
+                         f"{m['valid_fraction']:.2f} | {max_step_mm(res, session):.3f} |")
+    elapsed = time.perf_counter() - t0
+    lines += ["", f"Throughput: {n_frames / elapsed:.0f} frames/s over all modes (core only, one process).", ""]
+    return "\n".join(lines)
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--quick", action="store_true")
+    args = ap.parse_args(argv)
+    body = run(args.quick)
+    cmd = "python -m bladevib_ros.bench.drift" + (" --quick" if args.quick else "")
+    text = f"# Drift benchmark\n\nCommand: `{cmd}`; machine: {platform.platform()}, {os.cpu_count()} CPUs, Python {platform.python_version()}.\n\n{body}"
+    out = Path(__file__).resolve().parents[2] / "docs" / "bench" / "drift.md"
+    out.parent.mkdir(parents=True, exist_ok=True)
+    out.write_text(text)
+    print(text)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

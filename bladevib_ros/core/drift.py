@@ -1,0 +1,667 @@
+"""Drift compensation: blade-point tracks -> structural displacement in millimetres.
+
+A hovering UAV moves the whole image: translation and range change of the
+vehicle, roll/pitch/yaw of body and gimbal. Four ways of removing it are
+offered (``DriftParams.mode``), each usable alone for comparison:
+
+``fixed_point``
+    The study's Eq. 1, d = (P_i - P_0) - (F_i - F_0), generalised to a
+    per-frame similarity T_i (translation, in-plane rotation, scale) fitted
+    robustly to the fixed points (``core.similarity``) and applied to the blade
+    points: d_px = T_i(P_i) - P_0, i.e. the blade point mapped back into the
+    first frame's geometry. With one fixed point T_i is a translation (Eq. 1).
+    The scale of T_i is the adaptive scale factor ratio: S_i = L / ||F1_i - F2_i||
+    (Eqs. 2-3) = S_0 / s_i, and d_mm = S_i (d_rel - d_uav) (Eq. 4) is computed as
+    S_0 d_px in the first frame's geometry, which is the same number.
+``highpass``
+    d_mm = S_i * HP(P_i - P_0) with the causal 0.5 Hz elliptic high-pass of
+    ``core.filters`` (the study's alternative to a fixed point).
+``telemetry``
+    The image drift predicted from the autopilot alone: the camera attitude
+    R_cam = R_body R_gimbal R_mount M^T (M: body FLU -> optical) gives a
+    de-rotation homography H_i = K R_rel_i^T K^-1 (R_rel_i = R_cam_i^T R_cam_0),
+    the position change tau = R_cam_0^T (c_0 - c_i) over the range Z gives the
+    remaining image translation -f tau_xy / Z and scale (Z + tau_z) / Z;
+    mm/px S = Z / f from the rangefinder.
+``fused`` (default)
+    Telemetry de-rotation first (it removes the perspective, keystone part of
+    pan/tilt that a similarity cannot represent, and roll jitter), then the
+    fixed-point similarity on the de-rotated points. The similarity's four
+    parameters (log s, theta, tx, ty about the fixed points' centroid) are each
+    tracked by a constant-velocity Kalman filter whose prediction step adds the
+    telemetry-predicted change (position over range, range ratio): with good
+    fixed points the filter follows them (their noise r is small), when they are
+    noisy it smooths them with the telemetry increments (the process noise q is
+    estimated on line from second differences), when they are lost it carries
+    the drift with telemetry alone. When a lost parameter comes back, the
+    correction is blended in over ``recovery_s`` (an offset that decays
+    exponentially), so the output has no step at loss or at recovery.
+
+Parallax: the similarity is exact for points in the fixed points' plane. A
+blade at depth Z_P in front of fixed points at Z_F = ``depth_ratio`` * Z_P
+moves by f tau / Z_P, not f tau / Z_F, under UAV translation; with telemetry
+the difference f tau (1/Z_P - 1/Z_F) (and the matching scale difference) is
+added from position and range, and S_0 = L / ||F1_0 - F2_0|| / depth_ratio. With
+``depth_ratio`` = 1 (the study's assumption) nothing is added. The de-rotation
+itself is exact at any depth.
+
+Telemetry is interpolated at each frame stamp (+ ``telemetry_latency_s`` + the
+estimated residual latency); the residual latency is found by cross-correlating
+the frame-to-frame image motion of the fixed points with the motion that the
+telemetry attitude predicts for them, over a sliding window.
+"""
+from __future__ import annotations
+
+import bisect
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from bladevib_ros.core.filters import HighpassParams, StreamingHighpass
+from bladevib_ros.core.similarity import Similarity, fit_similarity
+from bladevib_ros.core.types import DisplacementFrame, PointsConfig, TelemetrySample, TrackFrame
+from bladevib_ros.errors import InputError
+
+MODES = ("fixed_point", "highpass", "telemetry", "fused")
+
+# body FLU -> camera optical (forward-looking camera): x_opt = -y_body, y_opt = -z_body, z_opt = x_body
+FLU_TO_OPTICAL = np.array([[0.0, -1.0, 0.0], [0.0, 0.0, -1.0], [1.0, 0.0, 0.0]])
+
+
+class DriftError(InputError):
+    """Invalid drift-compensation settings or inputs."""
+
+
+@dataclass(frozen=True)
+class DriftParams:
+    mode: str = "fused"
+    highpass: HighpassParams = HighpassParams()
+    frame_rate_hz: float = 0.0  # for the high-pass design; 0: from the first frames' stamps
+    mount_rpy_deg: tuple[float, float, float] = (0.0, 0.0, 0.0)  # camera mount in body FLU (roll, pitch, yaw), before FLU->optical
+    depth_ratio: float = 1.0  # fixed-point depth / blade depth (1: same plane, the study's assumption)
+    blade_range_m: float = 0.0  # nominal blade depth when no rangefinder (0: unknown)
+    fixed_noise_px: float = 0.05  # tracker noise of a fixed point (1 sigma)
+    outlier_px: float = 1.0  # fixed point residual beyond which it is rejected (>= 3 fixed points)
+    gate_sigma: float = 8.0  # Kalman innovation gate
+    recovery_s: float = 1.0  # blend time constant after a lost measurement comes back
+    recovery_gap_s: float = 0.2  # a gap at least this long counts as a loss
+    telemetry_latency_s: float = 0.0  # telemetry stamps are late by this (known part)
+    estimate_latency: bool = True
+    max_latency_s: float = 0.25  # residual latency search range (+-)
+    latency_window_s: float = 10.0
+    latency_every_s: float = 2.0
+    telemetry_timeout_s: float = 0.3  # largest telemetry gap / hold beyond the newest sample
+
+    def __post_init__(self):
+        if self.mode not in MODES:
+            raise DriftError(f"drift mode must be one of {', '.join(MODES)}, got {self.mode!r}")
+        if not self.depth_ratio > 0:
+            raise DriftError(f"depth_ratio must be positive, got {self.depth_ratio}")
+
+
+# ---------------------------------------------------------------- rotations (numpy, quaternions x, y, z, w)
+
+def quat_to_matrix(q: np.ndarray) -> np.ndarray:
+    """Rotation matrices [..., 3, 3] of unit quaternions [..., 4] (x, y, z, w)."""
+    q = np.asarray(q, float)
+    q = q / np.linalg.norm(q, axis=-1, keepdims=True)
+    x, y, z, w = np.moveaxis(q, -1, 0)
+    return np.stack([
+        np.stack([1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)], -1),
+        np.stack([2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)], -1),
+        np.stack([2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)], -1)], -2)
+
+
+def rpy_to_matrix(roll: float, pitch: float, yaw: float) -> np.ndarray:
+    """R = Rz(yaw) Ry(pitch) Rx(roll) (REP-103 fixed-axis roll, pitch, yaw), radians."""
+    cr, sr, cp, sp, cy, sy = math.cos(roll), math.sin(roll), math.cos(pitch), math.sin(pitch), math.cos(yaw), math.sin(yaw)
+    return np.array([[cy * cp, cy * sp * sr - sy * cr, cy * sp * cr + sy * sr],
+                     [sy * cp, sy * sp * sr + cy * cr, sy * sp * cr - cy * sr],
+                     [-sp, cp * sr, cp * cr]])
+
+
+class TelemetryBuffer:
+    """Telemetry fields on the image clock, interpolated at any stamp.
+
+    Quaternions are interpolated by normalised linear interpolation (sign
+    aligned), which equals slerp to < 1e-6 rad for the 10-50 Hz autopilot rates
+    here; positions and range linearly. A query beyond the newest sample holds it
+    for up to ``timeout_s``; a gap longer than ``timeout_s`` between samples, or a
+    query before the first sample, gives None.
+    """
+
+    FIELDS = ("orientation", "position_m", "range_m", "gimbal_orientation")
+
+    def __init__(self, timeout_s: float = 0.3, keep_s: float = 60.0):
+        self.timeout_ns = int(timeout_s * 1e9)
+        self.keep_ns = int(keep_s * 1e9)
+        self._t: dict[str, list[int]] = {f: [] for f in self.FIELDS}
+        self._v: dict[str, list] = {f: [] for f in self.FIELDS}
+        self._arrays: dict[str, tuple[np.ndarray, np.ndarray]] = {}
+
+    def add(self, sample: TelemetrySample) -> None:
+        for f in self.FIELDS:
+            value = getattr(sample, f)
+            if value is None:
+                continue
+            value = np.atleast_1d(np.asarray(value, float))
+            if not np.all(np.isfinite(value)):
+                raise DriftError(f"telemetry {f} is not finite at {sample.stamp_ns}")
+            ts, vs = self._t[f], self._v[f]
+            i = bisect.bisect_right(ts, sample.stamp_ns)
+            ts.insert(i, int(sample.stamp_ns))
+            vs.insert(i, value)
+            while ts and ts[0] < ts[-1] - self.keep_ns:
+                ts.pop(0)
+                vs.pop(0)
+            self._arrays.pop(f, None)
+
+    def has(self, name: str) -> bool:
+        return bool(self._t[name])
+
+    def newest_ns(self) -> int | None:
+        stamps = [ts[-1] for ts in self._t.values() if ts]
+        return max(stamps) if stamps else None
+
+    def _array(self, name: str) -> tuple[np.ndarray, np.ndarray]:
+        if name not in self._arrays:
+            self._arrays[name] = (np.asarray(self._t[name], np.int64), np.asarray(self._v[name], float))
+        return self._arrays[name]
+
+    def at(self, name: str, stamps_ns) -> tuple[np.ndarray, np.ndarray]:
+        """Values [n, k] at ``stamps_ns`` [n] and a bool [n] of which are available."""
+        stamps_ns = np.atleast_1d(np.asarray(stamps_ns, np.int64))
+        t, v = self._array(name)
+        out = np.full((len(stamps_ns), v.shape[1] if len(v) else 1), np.nan)
+        if len(t) == 0:
+            return out, np.zeros(len(stamps_ns), bool)
+        j = np.clip(np.searchsorted(t, stamps_ns, side="right"), 1, len(t))
+        i0 = j - 1
+        i1 = np.minimum(j, len(t) - 1)
+        span = (t[i1] - t[i0]).astype(float)
+        alpha = np.where(span > 0, (stamps_ns - t[i0]) / np.where(span > 0, span, 1.0), 0.0)
+        alpha = np.clip(alpha, 0.0, 1.0)
+        v0, v1 = v[i0], v[i1]
+        if name.endswith("orientation"):
+            v1 = np.where((np.sum(v0 * v1, axis=1) < 0)[:, None], -v1, v1)
+        val = v0 + alpha[:, None] * (v1 - v0)
+        if name.endswith("orientation"):
+            val /= np.linalg.norm(val, axis=1, keepdims=True)
+        inside = (stamps_ns >= t[0]) & (stamps_ns <= t[-1]) & (span <= self.timeout_ns)
+        held = (stamps_ns > t[-1]) & (stamps_ns - t[-1] <= self.timeout_ns)
+        ok = inside | held
+        out[ok] = val[ok]
+        return out, ok
+
+
+# ---------------------------------------------------------------- per-parameter Kalman filter
+
+class _CVKalman:
+    """One similarity parameter: state (value, rate), white-acceleration model.
+
+    Prediction adds the known input ``u`` (the telemetry-predicted change) to the
+    value; the acceleration spectral density q is estimated from the second
+    differences of (measurement - accumulated input): E[d2^2] ~ (2/3) q dt^3 + 6 r.
+    """
+
+    def __init__(self, r_floor: float):
+        self.x = None  # [value, rate]
+        self.P = np.zeros((2, 2))
+        self.q = None
+        self._ms_d2 = None
+        self._hist: list[float] = []  # last measurements minus accumulated input
+        self._u_acc = 0.0
+        self.r_floor = r_floor
+        self.rejected = 0
+        self.updates = 0  # the gate opens once q has been learned over ~1 s of frames
+
+    def predict(self, dt: float, u: float, in_gap: bool) -> None:
+        self._u_acc += u
+        if self.x is None:
+            return
+        if in_gap:
+            self.x[1] = 0.0  # a trend is not extrapolated through a gap: telemetry carries it
+        F = np.array([[1.0, dt], [0.0, 1.0]])
+        q = self.q if self.q is not None else 0.0
+        Q = q * np.array([[dt ** 3 / 3, dt ** 2 / 2], [dt ** 2 / 2, dt]])
+        self.x = F @ self.x + np.array([u, 0.0])
+        self.P = F @ self.P @ F.T + Q
+
+    def reset_history(self) -> None:
+        self._hist.clear()
+
+    def _learn_q(self, z: float, r: float, dt: float) -> None:
+        self._hist.append(z - self._u_acc)
+        if len(self._hist) > 3:
+            self._hist.pop(0)
+        if len(self._hist) == 3 and dt > 0:
+            d2 = self._hist[2] - 2 * self._hist[1] + self._hist[0]
+            a = 0.02  # ~50-frame memory
+            self._ms_d2 = d2 * d2 if self._ms_d2 is None else (1 - a) * self._ms_d2 + a * d2 * d2
+            self.q = max(self._ms_d2 - 6 * r, 0.05 * r) / (2.0 / 3.0 * dt ** 3)
+
+    def update(self, z: float, r: float, dt: float, gate: float) -> tuple[float, bool]:
+        """Measurement z (variance r): returns (value change made by the update, accepted)."""
+        r = max(r, self.r_floor)
+        if self.x is None:
+            self.x = np.array([z, 0.0])
+            self.P = np.diag([r, r])
+            self._learn_q(z, r, dt)
+            return 0.0, True
+        self._learn_q(z, r, dt)
+        if self.q is None or len(self._hist) < 3:
+            # until q is known, follow the measurement
+            change = z - self.x[0]
+            self.x[0] = z
+            self.P[0, 0] = r
+            return change, True
+        s = self.P[0, 0] + r
+        nu = z - self.x[0]
+        self.updates += 1
+        if self.updates > 60 and nu * nu > gate * gate * s and self.rejected < 3:
+            self.rejected += 1
+            return 0.0, False
+        self.rejected = 0
+        k = self.P[:, 0] / s
+        self.x = self.x + k * nu
+        self.P = self.P - np.outer(k, self.P[0, :])
+        return float(k[0] * nu), True
+
+
+# ---------------------------------------------------------------- the compensator
+
+@dataclass
+class _Pose:
+    rot_ref_from_i: np.ndarray | None  # R_rel^T: camera i -> reference camera orientation
+    tau_m: np.ndarray | None  # camera displacement in reference camera axes (c_ref - c_i)
+    range_m: float | None
+
+
+@dataclass
+class _Reference:
+    stamp_ns: int
+    pts: np.ndarray  # [n, 2] reference positions of every point
+    R_cam: np.ndarray | None = None
+    c_m: np.ndarray | None = None
+    range_m: float | None = None
+
+
+@dataclass
+class _LatencyBuf:
+    stamps: list = field(default_factory=list)
+    fixed_t: list = field(default_factory=list)  # raw fixed-point similarity translation [2]
+
+
+class DriftCompensator:
+    """Per-frame drift compensation (causal). See the module docstring for the maths.
+
+    ``camera``: a ``core.camera.CameraModel`` (or anything with a 3x4 ``P``):
+    the rectified camera matrix, since tracks are in rectified pixels.
+    """
+
+    def __init__(self, points: PointsConfig, camera, params: DriftParams = DriftParams()):
+        self.points = points
+        self.params = params
+        P = np.asarray(camera.P, float).reshape(3, 4)
+        self.K = P[:, :3].copy()
+        self.K_inv = np.linalg.inv(self.K)
+        self.f_px = float(0.5 * (self.K[0, 0] + self.K[1, 1]))
+        self.pp = self.K[:2, 2].copy()
+        self.mount = rpy_to_matrix(*np.radians(params.mount_rpy_deg)) @ FLU_TO_OPTICAL.T
+        self.telemetry = TelemetryBuffer(params.telemetry_timeout_s)
+        self.fixed_idx = np.array([i for i, p in enumerate(points.points) if p.is_fixed], int)
+        self.blade_idx = np.array([i for i, p in enumerate(points.points) if not p.is_fixed], int)
+        self.blade_ids = [points.points[i].id for i in self.blade_idx]
+        self.latency_s = 0.0  # estimated residual latency
+        self.latency_corr = float("nan")
+        self._ref: _Reference | None = None
+        self._pivot = None
+        self._last_ns = None
+        self._last_pred = None
+        self._last_pose: _Pose | None = None
+        self._kf = None
+        self._offset = np.zeros(4)
+        self._gap_s = np.zeros(4)
+        self._hp: StreamingHighpass | None = None
+        self._hp_pending: list = []
+        self._lat = _LatencyBuf()
+        self._last_latency_ns = None
+        self.frames = 0
+
+    # -------------------------------------------------------------- telemetry
+
+    def add_telemetry(self, sample: TelemetrySample) -> None:
+        self.telemetry.add(sample)
+
+    def _camera_R(self, stamps_ns) -> tuple[np.ndarray, np.ndarray]:
+        q, ok = self.telemetry.at("orientation", stamps_ns)
+        R = quat_to_matrix(np.where(ok[:, None], q, [0, 0, 0, 1.0]))
+        if self.telemetry.has("gimbal_orientation"):
+            g, gok = self.telemetry.at("gimbal_orientation", stamps_ns)
+            R = R @ quat_to_matrix(np.where(gok[:, None], g, [0, 0, 0, 1.0]))
+            ok &= gok
+        return R @ self.mount, ok
+
+    def _query_ns(self, stamp_ns) -> np.ndarray:
+        lat = self.params.telemetry_latency_s + self.latency_s
+        return np.asarray(stamp_ns, np.int64) + int(round(lat * 1e9))
+
+    def _pose(self, stamp_ns: int) -> _Pose | None:
+        tq = self._query_ns([stamp_ns])
+        R, ok = self._camera_R(tq)
+        if not ok[0]:
+            return None
+        R = R[0]
+        c, cok = self.telemetry.at("position_m", tq)
+        rng, rok = self.telemetry.at("range_m", tq)
+        ref = self._ref
+        if ref.R_cam is None:  # telemetry reference: the first frame that has it
+            ref.R_cam = R
+        if ref.c_m is None and cok[0]:
+            ref.c_m = c[0]
+        if ref.range_m is None and rok[0]:
+            ref.range_m = float(rng[0, 0])
+        tau = ref.R_cam.T @ (ref.c_m - c[0]) if (cok[0] and ref.c_m is not None) else None
+        return _Pose(ref.R_cam.T @ R, tau, float(rng[0, 0]) if rok[0] else None)
+
+    def _derotate(self, pts: np.ndarray, pose: _Pose | None) -> np.ndarray:
+        if pose is None or pose.rot_ref_from_i is None:
+            return pts
+        H = self.K @ pose.rot_ref_from_i @ self.K_inv
+        h = np.column_stack([pts, np.ones(len(pts))]) @ H.T
+        return h[:, :2] / h[:, 2:3]
+
+    def _blade_depth_ref(self) -> float | None:
+        if self._ref.range_m is not None:
+            return self._ref.range_m
+        return self.params.blade_range_m or None
+
+    def _translation_similarity(self, pose: _Pose | None, depth_factor: float) -> np.ndarray | None:
+        """(log s, theta, tx, ty) about the pivot for a plane at depth_factor * blade depth."""
+        z_blade = self._blade_depth_ref()
+        if pose is None or z_blade is None:
+            return None
+        z = z_blade * depth_factor
+        if pose.range_m is not None:
+            tau_z = pose.range_m - z_blade
+        elif pose.tau_m is not None:
+            tau_z = pose.tau_m[2]
+        else:
+            tau_z = 0.0
+        s = (z + tau_z) / z
+        t_pp = np.zeros(2) if pose.tau_m is None else -self.K[[0, 1], [0, 1]] * pose.tau_m[:2] / z
+        t_c = t_pp + (s - 1.0) * (self._pivot - self.pp)
+        return np.array([math.log(s), 0.0, t_c[0], t_c[1]])
+
+    # -------------------------------------------------------------- latency
+
+    def _maybe_estimate_latency(self, stamp_ns: int) -> None:
+        p = self.params
+        if not p.estimate_latency or len(self._lat.stamps) < 20:
+            return
+        if self._last_latency_ns is not None and stamp_ns - self._last_latency_ns < p.latency_every_s * 1e9:
+            return
+        if (self._lat.stamps[-1] - self._lat.stamps[0]) < 0.5 * p.latency_window_s * 1e9:
+            return
+        self._last_latency_ns = stamp_ns
+        lat, corr = self.estimate_latency()
+        self.latency_corr = corr
+        if corr > 0.5:
+            self.latency_s = lat
+
+    def estimate_latency(self) -> tuple[float, float]:
+        """Residual telemetry latency (s) and the peak correlation.
+
+        Correlates the frame-to-frame motion of the fixed points (raw similarity
+        translation, px) with the motion the telemetry attitude predicts for
+        their centroid, over lags of +- ``max_latency_s``; first differences keep
+        the hover's slow wander from dominating; parabolic refinement of the peak.
+        """
+        stamps = np.asarray(self._lat.stamps, np.int64)
+        meas = np.diff(np.asarray(self._lat.fixed_t), axis=0)
+        base = self.params.telemetry_latency_s
+        step = max(float(np.median(np.diff(stamps))) / 1e9 / 2, 0.002)
+        lags = np.arange(-self.params.max_latency_s, self.params.max_latency_s + step / 2, step)
+        c_h = np.append(self._pivot, 1.0)
+        z_blade = self._blade_depth_ref()
+        use_position = z_blade is not None and self._ref.c_m is not None and self.telemetry.has("position_m")
+        scores = np.full(len(lags), -np.inf)
+        for k, lag in enumerate(lags):
+            tq = stamps + int(round((base + lag) * 1e9))
+            R, ok = self._camera_R(tq)
+            if use_position:
+                c, cok = self.telemetry.at("position_m", tq)
+                ok &= cok
+            if not ok.all():
+                continue
+            # image of the reference pivot seen by camera i; the similarity translation is -its motion
+            Rrel = np.einsum("ji,njk->nik", self._ref.R_cam, R)  # R_ref^T R_i: camera i -> ref
+            H = self.K @ np.transpose(Rrel, (0, 2, 1)) @ self.K_inv  # ref -> camera i
+            h = H @ c_h
+            pred = -(h[:, :2] / h[:, 2:3])
+            if use_position:  # translation over the fixed points' depth: -f tau / Z_F
+                tau = (self._ref.c_m - c) @ self._ref.R_cam
+                pred = pred - self.f_px * tau[:, :2] / (z_blade * self.params.depth_ratio)
+            dp = np.diff(pred, axis=0)
+            num = np.sum(dp * meas)
+            den = math.sqrt(np.sum(dp * dp) * np.sum(meas * meas))
+            scores[k] = num / den if den > 0 else -np.inf
+        k = int(np.argmax(scores))
+        if not np.isfinite(scores[k]):
+            return 0.0, float("nan")
+        lag = lags[k]
+        if 0 < k < len(lags) - 1 and np.all(np.isfinite(scores[k - 1:k + 2])):
+            a, b, c = scores[k - 1:k + 2]
+            den = a - 2 * b + c
+            if den < 0:
+                lag += 0.5 * (a - c) / den * step
+        return float(lag), float(scores[k])
+
+    # -------------------------------------------------------------- scale
+
+    def _reference_mm_per_px(self) -> tuple[float, str]:
+        pts = self.points
+        if pts.mm_per_px is not None:
+            return pts.mm_per_px, "points_mm_per_px"
+        fixed_ok = pts.reference_length_mm is not None and len(self.fixed_idx) >= 2
+        z = self._blade_depth_ref()
+        range_ok = z is not None
+        order = ("range", "fixed") if self.params.mode == "telemetry" else ("fixed", "range")
+        for source in order:
+            if source == "fixed" and fixed_ok:
+                f1, f2 = self._ref.pts[self.fixed_idx[:2]]
+                # Eq. 2: S = L / ||F1 - F2|| at the fixed points' depth, scaled to the blade's
+                return pts.reference_length_mm / float(np.hypot(*(f1 - f2))) / self.params.depth_ratio, "fixed"
+            if source == "range" and range_ok:
+                return 1000.0 * z / self.f_px, "range"  # Z / f
+        return float("nan"), "none"
+
+    # -------------------------------------------------------------- per frame
+
+    def _init_reference(self, tracks: TrackFrame) -> None:
+        spec = np.array([[p.x, p.y] for p in self.points.points])
+        pts = np.column_stack([tracks.x, tracks.y])
+        ref_pts = np.where((tracks.valid & np.isfinite(pts).all(axis=1))[:, None], pts, spec)
+        self._ref = _Reference(int(tracks.stamp_ns), ref_pts)
+        anchor = self.fixed_idx if len(self.fixed_idx) else self.blade_idx
+        self._pivot = ref_pts[anchor].mean(axis=0)
+        floor = (1e-4 * self.params.fixed_noise_px) ** 2
+        self._kf = [_CVKalman(floor), _CVKalman(floor), _CVKalman(floor), _CVKalman(floor)]
+
+    def _fixed_measurement(self, q: np.ndarray, ok: np.ndarray, pred: np.ndarray):
+        """Similarity parameters measured from the fixed points (None where not measurable)."""
+        idx = self.fixed_idx[ok[self.fixed_idx]]
+        z = np.full(4, np.nan)
+        r = np.full(4, np.inf)
+        flags = {"fixed_point_outlier": False}
+        if len(idx) == 0:
+            return z, r, flags
+        src, dst = q[idx], self._ref.pts[idx]
+        sigma2 = self.params.fixed_noise_px ** 2
+        if len(idx) >= 2:
+            fit = fit_similarity(src, dst, pivot=self._pivot, outlier_px=self.params.outlier_px)
+            flags["fixed_point_outlier"] = not fit.inliers.all()
+            sim = fit.transform
+            z[:] = [math.log(sim.scale), sim.angle_rad, sim.tx_px, sim.ty_px]
+            used = dst[fit.inliers]
+            spread = float(np.sum((used - used.mean(axis=0)) ** 2))
+            n = int(fit.inliers.sum())
+            if n > 2:  # the residuals say how noisy the points are now
+                sigma2 = max(sigma2, fit.rms_px ** 2 * n / (n - 2))
+            r[:] = [sigma2 / spread, sigma2 / spread, sigma2 / n, sigma2 / n]
+        else:  # one fixed point: translation given the predicted scale and rotation (Eq. 1)
+            a = math.exp(pred[0]) * complex(math.cos(pred[1]), math.sin(pred[1]))
+            d = complex(*(src[0] - self._pivot))
+            t = complex(*(dst[0] - self._pivot)) - a * d
+            z[2:], r[2:] = (t.real, t.imag), sigma2
+        return z, r, flags
+
+    def _kalman_mapping(self, q: np.ndarray, ok: np.ndarray, pose: _Pose | None, dt: float,
+                        flags: dict) -> np.ndarray | None:
+        """Fixed-point (and telemetry) similarity parameters for this frame."""
+        use_tel = self.params.mode == "fused"
+        pred_f = self._translation_similarity(pose, self.params.depth_ratio) if use_tel else None
+        if pred_f is not None and self._last_pred is not None:
+            u = pred_f - self._last_pred
+        else:
+            u = np.zeros(4)
+        if pred_f is not None:
+            self._last_pred = pred_f
+        previous = np.array([kf.x[0] if kf.x is not None else 0.0 for kf in self._kf]) + self._offset
+        z, r, fflags = self._fixed_measurement(q, ok, previous)
+        flags.update(fflags)
+        measured = np.isfinite(z)
+        in_gap = self._gap_s >= self.params.recovery_gap_s
+        for k in range(4):
+            # telemetry noise is white in the prediction, so its increments are only used
+            # where the fixed points do not measure the parameter (they are far more precise)
+            # unmeasured with telemetry: the increments carry it, a trend is not extrapolated on top
+            hold_trend = bool(in_gap[k]) or (not measured[k] and pred_f is not None)
+            self._kf[k].predict(dt, 0.0 if measured[k] else u[k], hold_trend)
+        telemetry_carries = use_tel and pose is not None
+        for k in range(4):
+            kf = self._kf[k]
+            if measured[k]:
+                recovering = self._gap_s[k] >= self.params.recovery_gap_s and kf.x is not None
+                before = kf.x[0] if kf.x is not None else None
+                if recovering:
+                    kf.reset_history()  # second differences across a gap are not process noise
+                change, accepted = kf.update(z[k], r[k], dt, self.params.gate_sigma)
+                if not accepted:
+                    flags["fixed_point_outlier"] = True
+                if recovering and before is not None:
+                    self._offset[k] -= change  # blend the correction in: continuity now, decay below
+                self._gap_s[k] = 0.0
+            else:
+                self._gap_s[k] += dt
+        tau = self.params.recovery_s
+        self._offset *= math.exp(-dt / tau) if tau > 0 else 0.0
+        flags["recovering"] = bool(np.any(np.abs(self._offset[2:]) > 0.01) or np.any(np.abs(self._offset[:2]) > 1e-5))
+        if any(kf.x is None for kf in self._kf[2:]):
+            return None
+        lost = self._gap_s >= self.params.recovery_gap_s
+        if lost.any() and not telemetry_carries:
+            flags["no_drift_source"] = True
+            return None
+        flags["bridging"] = bool(lost.any())
+        x = np.array([kf.x[0] if kf.x is not None else 0.0 for kf in self._kf]) + self._offset
+        if pred_f is not None and self.params.depth_ratio != 1.0:
+            pred_b = self._translation_similarity(pose, 1.0)
+            x = x + (pred_b - pred_f)  # parallax: the blade is not in the fixed points' plane
+            flags["parallax_corrected"] = True
+        return x
+
+    def update(self, tracks: TrackFrame) -> DisplacementFrame:
+        """Displacement of the blade points in this frame (causal)."""
+        p = self.params
+        n = len(self.points.points)
+        if len(tracks.x) != n:
+            raise DriftError(f"track frame has {len(tracks.x)} points, points.yaml has {n}")
+        if self._ref is None:
+            self._init_reference(tracks)
+        stamp = int(tracks.stamp_ns)
+        dt = 0.0 if self._last_ns is None else (stamp - self._last_ns) / 1e9
+        if dt < 0:
+            raise DriftError(f"track stamps go backwards ({self._last_ns} -> {stamp})")
+        self._last_ns = stamp
+        self.frames += 1
+        pts = np.column_stack([tracks.x, tracks.y]).astype(float)
+        ok = np.asarray(tracks.valid, bool) & np.isfinite(pts).all(axis=1)
+        nfix = int(ok[self.fixed_idx].sum())
+        flags = {"fixed_points_ok": nfix >= 2, "fixed_points_lost": len(self.fixed_idx) > 0 and nfix == 0,
+                 "fixed_points_partial": 0 < nfix < len(self.fixed_idx)}
+        pose = None
+        if p.mode in ("telemetry", "fused"):
+            pose = self._pose(stamp)
+            flags["telemetry_ok"] = pose is not None
+            if pose is None and self._last_pose is not None and p.mode == "fused":
+                pose = self._last_pose  # hold the last attitude rather than jump by it
+                flags["telemetry_stale"] = True
+            elif pose is not None:
+                self._last_pose = pose
+        mm_per_px_ref, scale_src = self._reference_mm_per_px()
+        flags["scale_from_range"] = scale_src == "range"
+        blade = pts[self.blade_idx]
+        blade_ok = ok[self.blade_idx]
+        if p.mode == "highpass":
+            d_px, s = self._highpass(pts, ok, dt, stamp, flags)
+        else:
+            if p.mode == "telemetry":
+                x = self._translation_similarity(pose, 1.0) if pose is not None else None
+                if pose is not None and x is None:
+                    x = np.zeros(4)  # attitude only: no range for the translation part
+                    flags["telemetry_no_range"] = True
+                q = self._derotate(pts, pose)
+            else:
+                q = self._derotate(pts, pose if p.mode == "fused" else None)
+                x = self._kalman_mapping(q, ok, pose, dt, flags)
+                if nfix > 0 and pose is not None:
+                    self._lat.stamps.append(stamp)
+                    raw = fit_similarity(pts[self.fixed_idx[ok[self.fixed_idx]]], self._ref.pts[self.fixed_idx[ok[self.fixed_idx]]],
+                                         pivot=self._pivot, outlier_px=p.outlier_px).transform
+                    self._lat.fixed_t.append((raw.tx_px, raw.ty_px))
+                    while self._lat.stamps[-1] - self._lat.stamps[0] > p.latency_window_s * 1e9:
+                        self._lat.stamps.pop(0)
+                        self._lat.fixed_t.pop(0)
+                    self._maybe_estimate_latency(stamp)
+            if x is None:
+                d_px = np.full((len(self.blade_idx), 2), np.nan)
+                s = float("nan")
+            else:
+                sim = Similarity(math.exp(x[0]), x[1], x[2], x[3], tuple(self._pivot))
+                d_px = sim.apply(q[self.blade_idx]) - self._ref.pts[self.blade_idx]
+                s = sim.scale
+        valid = blade_ok & np.isfinite(d_px).all(axis=1) & np.isfinite(mm_per_px_ref)
+        d_px = np.where(valid[:, None], d_px, np.nan)
+        d_mm = mm_per_px_ref * d_px
+        raw = blade - self._ref.pts[self.blade_idx]
+        drift = np.nanmean(raw[valid] - d_px[valid], axis=0) if valid.any() else np.full(2, np.nan)
+        flags["no_scale"] = not np.isfinite(mm_per_px_ref)
+        return DisplacementFrame(stamp, list(self.blade_ids), d_mm[:, 0], d_mm[:, 1], valid,
+                                 mm_per_px=float(mm_per_px_ref * s) if np.isfinite(s) else float("nan"),
+                                 drift_x_px=float(drift[0]), drift_y_px=float(drift[1]), quality=flags)
+
+    def _highpass(self, pts, ok, dt, stamp, flags):
+        """Eq. 4 with d_uav removed by the causal high-pass instead of a fixed point."""
+        blade_raw = np.where(ok[self.blade_idx, None], pts[self.blade_idx] - self._ref.pts[self.blade_idx], np.nan)
+        # adaptive scale (Eq. 3) from the fixed points when both are seen, else the range ratio
+        s = 1.0
+        if len(self.fixed_idx) >= 2 and ok[self.fixed_idx[:2]].all():
+            d_i = np.hypot(*(pts[self.fixed_idx[0]] - pts[self.fixed_idx[1]]))
+            d_0 = np.hypot(*(self._ref.pts[self.fixed_idx[0]] - self._ref.pts[self.fixed_idx[1]]))
+            s = float(d_0 / d_i)
+        if self._hp is None:
+            fs = self.params.frame_rate_hz
+            self._hp_pending.append((stamp, blade_raw))
+            if fs <= 0:
+                if len(self._hp_pending) < 10:
+                    flags["highpass_settling"] = True
+                    return np.full_like(blade_raw, np.nan), s
+                fs = 1e9 / float(np.median(np.diff([t for t, _ in self._hp_pending])))
+            self._hp = StreamingHighpass(fs, blade_raw.size, self.params.highpass)
+            for _, v in self._hp_pending[:-1]:
+                self._hp.step(v.ravel())
+            self._hp_pending = []
+        out = self._hp.step(blade_raw.ravel()).reshape(blade_raw.shape)
+        return s * out, s

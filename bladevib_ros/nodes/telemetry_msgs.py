@@ -1,0 +1,119 @@
+"""TelemetrySample <-> mavros-compatible ROS messages (names, types and frames as mavros publishes).
+
+===================================== ================================ ==========================
+topic                                 type                             content
+===================================== ================================ ==========================
+``/mavros/local_position/pose``       geometry_msgs/PoseStamped        position ENU, frame ``map``
+``/mavros/imu/data``                  sensor_msgs/Imu                  orientation body FLU in ENU,
+                                                                       frame ``base_link``
+``/mavros/mount_control/orientation`` geometry_msgs/QuaternionStamped  gimbal relative to the body
+                                                                       (FLU), frame ``base_link``
+``/mavros/rangefinder/rangefinder``   sensor_msgs/Range                range (m), frame
+                                                                       ``rangefinder``
+===================================== ================================ ==========================
+
+mavros fills the pose orientation from its latest IMU attitude, which lags the
+position stamp; :func:`msg_to_telemetry` therefore takes only the position from
+a pose and the orientation from ``imu/data`` (stamped at its own instant).
+Unknown covariances follow REP-145 (element 0 = -1 for angular velocity and
+linear acceleration, which the sample does not carry).
+"""
+from __future__ import annotations
+
+import math
+
+from builtin_interfaces.msg import Time
+from geometry_msgs.msg import PoseStamped, QuaternionStamped
+from sensor_msgs.msg import Imu, Range
+
+from bladevib_ros.core.types import TelemetrySample
+
+POSE_TOPIC = "/mavros/local_position/pose"
+IMU_TOPIC = "/mavros/imu/data"
+GIMBAL_TOPIC = "/mavros/mount_control/orientation"
+RANGE_TOPIC = "/mavros/rangefinder/rangefinder"
+TOPIC_TYPES = {POSE_TOPIC: PoseStamped, IMU_TOPIC: Imu, GIMBAL_TOPIC: QuaternionStamped, RANGE_TOPIC: Range}
+MAP_FRAME, BODY_FRAME, RANGE_FRAME = "map", "base_link", "rangefinder"
+
+
+def ns_to_stamp(stamp_ns: int) -> Time:
+    return Time(sec=int(stamp_ns // 1_000_000_000), nanosec=int(stamp_ns % 1_000_000_000))
+
+
+def stamp_to_ns(stamp) -> int:
+    return int(stamp.sec) * 1_000_000_000 + int(stamp.nanosec)
+
+
+def _set_q(dst, q) -> None:
+    dst.x, dst.y, dst.z, dst.w = (float(c) for c in q)
+
+
+def _get_q(src) -> tuple[float, float, float, float]:
+    return (float(src.x), float(src.y), float(src.z), float(src.w))
+
+
+def telemetry_to_msgs(sample: TelemetrySample, last_orientation=None) -> list[tuple[str, object]]:
+    """The mavros messages of one sample, one per field that is set.
+
+    ``last_orientation`` (x, y, z, w) fills the pose orientation when the sample
+    has a position only, as mavros does; identity if unknown.
+    """
+    out: list[tuple[str, object]] = []
+    stamp = ns_to_stamp(sample.stamp_ns)
+    if sample.position_m is not None:
+        msg = PoseStamped()
+        msg.header.stamp, msg.header.frame_id = stamp, MAP_FRAME
+        msg.pose.position.x, msg.pose.position.y, msg.pose.position.z = (float(v) for v in sample.position_m)
+        _set_q(msg.pose.orientation, sample.orientation or last_orientation or (0.0, 0.0, 0.0, 1.0))
+        out.append((POSE_TOPIC, msg))
+    if sample.orientation is not None:
+        msg = Imu()
+        msg.header.stamp, msg.header.frame_id = stamp, BODY_FRAME
+        _set_q(msg.orientation, sample.orientation)
+        msg.angular_velocity_covariance[0] = -1.0
+        msg.linear_acceleration_covariance[0] = -1.0
+        out.append((IMU_TOPIC, msg))
+    if sample.gimbal_orientation is not None:
+        msg = QuaternionStamped()
+        msg.header.stamp, msg.header.frame_id = stamp, BODY_FRAME
+        _set_q(msg.quaternion, sample.gimbal_orientation)
+        out.append((GIMBAL_TOPIC, msg))
+    if sample.range_m is not None:
+        msg = Range(radiation_type=Range.INFRARED, field_of_view=0.0, min_range=0.0, max_range=math.inf,
+                    range=float(sample.range_m))
+        msg.header.stamp, msg.header.frame_id = stamp, RANGE_FRAME
+        out.append((RANGE_TOPIC, msg))
+    return out
+
+
+def msg_to_telemetry(topic: str, msg) -> TelemetrySample:
+    """The sample carried by one mavros message (fields of other topics are None).
+
+    Raises ValueError for a topic that is not a telemetry topic or a message
+    whose values are not finite.
+    """
+    stamp_ns = stamp_to_ns(msg.header.stamp)
+    name = "/" + topic.lstrip("/")
+    if name == POSE_TOPIC:
+        p = msg.pose.position
+        sample = TelemetrySample(stamp_ns, position_m=(float(p.x), float(p.y), float(p.z)))
+        values = sample.position_m
+    elif name == IMU_TOPIC:
+        sample = TelemetrySample(stamp_ns, orientation=_get_q(msg.orientation))
+        values = sample.orientation
+    elif name == GIMBAL_TOPIC:
+        sample = TelemetrySample(stamp_ns, gimbal_orientation=_get_q(msg.quaternion))
+        values = sample.gimbal_orientation
+    elif name == RANGE_TOPIC:
+        r = float(msg.range)
+        if not msg.min_range <= r <= msg.max_range:  # sensor_msgs/Range: outside the limits is no reading
+            raise ValueError(f"range {r} m outside [{msg.min_range}, {msg.max_range}]")
+        sample = TelemetrySample(stamp_ns, range_m=r)
+        values = (r,)
+    else:
+        raise ValueError(f"{topic} is not a telemetry topic")
+    if not all(math.isfinite(v) for v in values):
+        raise ValueError(f"non-finite value on {topic}")
+    if name in (IMU_TOPIC, GIMBAL_TOPIC) and not 0.9 < math.sqrt(sum(v * v for v in values)) < 1.1:
+        raise ValueError(f"quaternion on {topic} is not a unit quaternion")
+    return sample

@@ -5,6 +5,7 @@ from pathlib import Path
 
 import numpy as np
 from rosbags.highlevel import AnyReader
+from rosbags.typesys import Stores, get_types_from_msg, get_typestore
 
 from bladevib_ros.io.bag import CAMERA_INFO_TOPIC, IMAGE_TOPIC, TYPESTORE, open_writer
 
@@ -32,8 +33,11 @@ def camera_info(stamp_ns: int, width: int = 64, height: int = 48):
                                            d=np.zeros(5), k=k, r=np.eye(3).ravel(), p=p, binning_x=0, binning_y=0, roi=roi)
 
 
-def write_session(path: Path, n_frames: int = 30, storage: str = "mcap", extra_topic: tuple[str, str] | None = None) -> Path:
+def write_session(path: Path, n_frames: int = 30, storage: str = "mcap", extra_topic: tuple[str, str] | None = None,
+                  junk_at: int | None = None) -> Path:
     """A bag with ``n_frames`` Images and CameraInfos at 50 fps; receive times lag the stamps by 3 ms.
+
+    ``junk_at`` = i replaces image i by 8 bytes that are not an Image.
 
     ``extra_topic`` = (topic, msgtype) adds one connection whose type is declared
     in metadata but not known to the Jazzy typestore (with one message of junk).
@@ -44,12 +48,21 @@ def write_session(path: Path, n_frames: int = 30, storage: str = "mcap", extra_t
     for i in range(n_frames):
         stamp = STAMP0_NS + i * PERIOD_NS
         writer.write(info, stamp + 3_000_000, TYPESTORE.serialize_cdr(camera_info(stamp), "sensor_msgs/msg/CameraInfo"))
-        writer.write(img, stamp + 3_000_000, TYPESTORE.serialize_cdr(image(stamp, i), "sensor_msgs/msg/Image"))
+        raw = b"\x00\x01\x00\x00junk" if i == junk_at else TYPESTORE.serialize_cdr(image(stamp, i), "sensor_msgs/msg/Image")
+        writer.write(img, stamp + 3_000_000, raw)
     if extra_topic:
-        conn = writer.add_connection(extra_topic[0], extra_topic[1], msgdef="int32 x\n", rihs01="", serialization_format="cdr")
+        store = get_typestore(Stores.ROS2_JAZZY)  # a copy, so TYPESTORE keeps not knowing the type
+        store.register(get_types_from_msg("int32 x\n", extra_topic[1]))
+        conn = writer.add_connection(extra_topic[0], extra_topic[1], typestore=store)
         writer.write(conn, STAMP0_NS, b"\x00\x01\x00\x00\x01\x00\x00\x00")
     writer.close()
     return path
+
+
+def receive_times_ns(path: Path, topic: str = IMAGE_TOPIC) -> list[int]:
+    """The bag's receive (log) times of ``topic``."""
+    with AnyReader([Path(path)], default_typestore=TYPESTORE) as reader:
+        return [t for _, t, _ in reader.messages(connections=[c for c in reader.connections if c.topic == topic])]
 
 
 def read_messages(path: Path, topics=(IMAGE_TOPIC, CAMERA_INFO_TOPIC)) -> dict[str, list[tuple[int, bytes]]]:
@@ -58,8 +71,22 @@ def read_messages(path: Path, topics=(IMAGE_TOPIC, CAMERA_INFO_TOPIC)) -> dict[s
     with AnyReader([Path(path)], default_typestore=TYPESTORE) as reader:
         conns = [c for c in reader.connections if c.topic in out]
         for conn, _, raw in reader.messages(connections=conns):
+            if len(raw) < 16:  # the junk of write_session(junk_at=...)
+                continue
             msg = reader.deserialize(raw, conn.msgtype)
             stamp = msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec
             payload = msg.data.tobytes() if conn.msgtype.endswith("Image") else msg.k.tobytes()
             out[conn.topic].append((stamp, payload))
     return out
+
+
+def spin_until(executor, condition, timeout_s: float = 20.0) -> float:
+    """Spin until ``condition()`` holds; returns the time it took. Fails the test on timeout."""
+    import time
+
+    start = time.monotonic()
+    while not condition():
+        if time.monotonic() - start > timeout_s:
+            raise AssertionError(f"condition not met within {timeout_s} s")
+        executor.spin_once(timeout_sec=0.02)
+    return time.monotonic() - start

@@ -32,6 +32,7 @@ from pathlib import Path
 
 from diagnostic_msgs.msg import DiagnosticArray
 from rclpy.clock import Clock, ClockType
+from rclpy.duration import Duration
 from rclpy.node import Node
 from rosgraph_msgs.msg import Clock as ClockMsg
 
@@ -42,12 +43,13 @@ from bladevib_ros.nodes.common import PUBLISHER_DEPTH, Diagnostics, declare, run
 FINISHED = "finished"
 TLOG_NAME = "telemetry.tlog"
 IMAGE_MSGTYPES = frozenset(IMAGE_TYPES.values())
+ACK_TIMEOUT = Duration(seconds=1.0)
 _STEADY = Clock(clock_type=ClockType.STEADY_TIME)
 
 
 def is_finished_status(msg: DiagnosticArray, name: str = "bag_player") -> bool:
     """True if a /diagnostics message says that the player ``name`` has finished playback."""
-    return any(s.name == name and s.message == FINISHED for s in msg.statuses)
+    return any(s.name == name and s.message == FINISHED for s in msg.status)
 
 
 def message_class(msgtype: str):
@@ -110,6 +112,8 @@ class BagPlayer(Node):
                                        min_value=0, max_value=100)
         self.wait_timeout_s = declare(self, "wait_timeout_s", 10.0, "start anyway after waiting this long for subscribers",
                                       min_value=0.0, max_value=3600.0)
+        self.settle_s = declare(self, "settle_s", 0.5, "once subscribers are there, wait this long for late ones (e.g. a recorder)",
+                                min_value=0.0, max_value=60.0)
         self.end_grace_s = declare(self, "end_grace_s", 1.0, "keep running this long after the last message before finishing",
                                    min_value=0.0, max_value=3600.0)
         self.exit_on_end = declare(self, "exit_on_end", True, "shut the node (and a one-process graph) down after playback")
@@ -140,6 +144,7 @@ class BagPlayer(Node):
         self._waiting_for_ns: int | None = None  # lockstep: stamp of the image being processed downstream
         self._wait_started_ns = 0
         self._created_ns = time.monotonic_ns()
+        self._ready_since_ns: int | None = None
         self._phase = "waiting for subscribers"  # -> playing -> ending -> finished
         self.diag.state("OK", self._phase)
         self.diag.set("bag", str(self.bag_dir))
@@ -159,8 +164,14 @@ class BagPlayer(Node):
     def _bag_items(self) -> Iterator[Item]:
         last_ns = None
         for topic, receive_ns, raw, _ in self.bag.messages():
-            # Messages without a header (rare in sessions) keep their place after the previous one.
-            stamp_ns = cdr_stamp_ns(raw) if self._header[topic] else (last_ns if last_ns is not None else receive_ns)
+            if self._header[topic]:
+                try:
+                    stamp_ns = cdr_stamp_ns(raw)
+                except BagError as exc:  # one bad message: skip it, keep playing
+                    self.diag.problem("WARN", f"skipped a message on {topic}: {exc}", "corrupt")
+                    continue
+            else:  # messages without a header (rare in sessions) keep their place after the previous one
+                stamp_ns = last_ns if last_ns is not None else receive_ns
             last_ns = stamp_ns
             yield Item(stamp_ns, topic, raw, topic in self._image_topics)
 
@@ -184,13 +195,18 @@ class BagPlayer(Node):
 
     # -- playing ---------------------------------------------------------------------------
     def _subscribers_ready(self) -> bool:
-        subs = all(p.get_subscription_count() >= self.min_subscribers for p in self._bag_pubs.values())
+        return all(p.get_subscription_count() >= self.min_subscribers for p in self._bag_pubs.values())
+
+    def _ready(self) -> bool:
+        """Consumers are there, and in lockstep the node that answers on lockstep_topic too."""
         lock = self.rate > 0.0 or not self.lockstep_topic or self.count_publishers(self.lockstep_topic) > 0
-        return subs and lock
+        return lock and self._subscribers_ready()
 
     def _start(self) -> None:
         if not self._subscribers_ready():
-            self.diag.problem("WARN", f"started after {self.wait_timeout_s:g} s without all subscribers")
+            missing = sorted(t for t, p in self._bag_pubs.items() if p.get_subscription_count() < self.min_subscribers)
+            self.diag.problem("WARN", f"started after {self.wait_timeout_s:g} s with fewer than {self.min_subscribers} "
+                              f"subscribers on {', '.join(missing)}")
         self._rewind()
         self._phase = "playing"
         self.diag.state("OK", self._phase)
@@ -215,12 +231,17 @@ class BagPlayer(Node):
     def _play_due(self) -> None:
         now_ns = time.monotonic_ns()
         if self._phase == "waiting for subscribers":
-            if not self._subscribers_ready() and now_ns - self._created_ns < self.wait_timeout_s * 1e9:
+            if self._ready_since_ns is None and self._ready():
+                self._ready_since_ns = now_ns
+            waited_too_long = now_ns - self._created_ns >= self.wait_timeout_s * 1e9
+            settled = self._ready_since_ns is not None and now_ns - self._ready_since_ns >= self.settle_s * 1e9
+            if not (settled or waited_too_long):
                 return
             self._start()
         if self._waiting_for_ns is not None:
-            if now_ns - self._wait_started_ns < self.lockstep_timeout_s * 1e9:
-                self._set_period(0.05)  # the lockstep subscription wakes us; this is the stall check
+            waited_ns = now_ns - self._wait_started_ns
+            if waited_ns < self.lockstep_timeout_s * 1e9:  # woken early: keep waiting for the consumer
+                self._set_period(self.lockstep_timeout_s - waited_ns * 1e-9)
                 return
             self.diag.problem("WARN", f"lockstep: no {self.lockstep_topic} for stamp {self._waiting_for_ns} "
                               f"within {self.lockstep_timeout_s:g} s", "stalls")
@@ -237,9 +258,12 @@ class BagPlayer(Node):
             if self._next is None and self.loop:
                 self.diag.count("loops")
                 self._rewind()
-            if item.is_image and self.rate == 0.0 and self.lockstep_topic:
-                self._waiting_for_ns, self._wait_started_ns = item.stamp_ns, time.monotonic_ns()
-                self._set_period(self.lockstep_timeout_s)
+            if self.rate == 0.0:
+                if item.is_image and self._lockstep_active():
+                    self._waiting_for_ns, self._wait_started_ns = item.stamp_ns, time.monotonic_ns()
+                    self._set_period(self.lockstep_timeout_s)
+                else:
+                    self._set_period(0.0)  # one message per callback, so the consumers run in between
                 return
             now_ns = time.monotonic_ns()
         self._end_of_bag()
@@ -259,6 +283,14 @@ class BagPlayer(Node):
         if self.exit_on_end:
             self.context.try_shutdown()
 
+    def _lockstep_active(self) -> bool:
+        """Lockstep waits only if someone publishes the lockstep topic; otherwise it would stall on every frame."""
+        active = bool(self.lockstep_topic) and self.count_publishers(self.lockstep_topic) > 0
+        if bool(self.lockstep_topic) and not active and "lockstep" not in self.diag.values:
+            self.diag.problem("WARN", f"lockstep: nobody publishes {self.lockstep_topic}; playing without waiting")
+            self.diag.set("lockstep", "off")
+        return active
+
     def _set_period(self, period_s: float) -> None:
         self._timer.timer_period_ns = max(int(period_s * 1e9), 100_000)
         self._timer.reset()
@@ -276,6 +308,8 @@ class BagPlayer(Node):
                 pub = self._telemetry_pubs[item.topic] = self.create_publisher(type(item.payload), item.topic, PUBLISHER_DEPTH)
             self.diag.count("telemetry")
         pub.publish(item.payload)
+        if self.rate == 0.0:  # never outrun reliable subscribers: their queues must have taken it
+            pub.wait_for_all_acked(ACK_TIMEOUT)
         self.diag.count("messages")
         if item.is_image:
             self.diag.count("images")

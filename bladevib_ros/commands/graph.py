@@ -1,0 +1,39 @@
+"""``bladevib graph``: start the live node graph without ``ros2 launch`` (docs/graph.md)."""
+from __future__ import annotations
+
+import signal
+import threading
+from pathlib import Path
+
+
+def configure(parser) -> None:
+    from bladevib_ros.graph import DEFAULT_NODES, NODES
+    from bladevib_ros.paths import config_dir
+
+    parser.add_argument("--params", type=Path, default=config_dir() / "graph.yaml",
+                        help="ROS 2 parameter file for all nodes (default: config/graph.yaml)")
+    parser.add_argument("--bag", type=Path, help="bag directory for bag_player (overrides its 'bag' parameter)")
+    parser.add_argument("--nodes", default=",".join(DEFAULT_NODES),
+                        help=f"comma-separated nodes to start (default: %(default)s; known: {', '.join(NODES)})")
+    parser.add_argument("--processes", action="store_true",
+                        help="one process per node over Fast DDS shared memory instead of one process")
+    parser.add_argument("--duration", type=float, metavar="S", help="stop after S seconds")
+
+
+def run(args) -> int:
+    from bladevib_ros.graph import GraphError, GraphSpec, run_graph
+
+    nodes = tuple(n.strip() for n in args.nodes.split(",") if n.strip())
+    overrides = {}
+    if args.bag is not None:
+        if "bag_player" not in nodes:
+            raise GraphError("--bag needs bag_player among the nodes")
+        overrides["bag_player"] = {"bag": str(args.bag.resolve())}
+    spec = GraphSpec(params_file=args.params.resolve(), nodes=nodes, overrides=overrides,
+                     processes=args.processes, duration_s=args.duration)
+    stop = threading.Event()
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(sig, lambda *_: stop.set())
+    result = run_graph(spec, stop)
+    print(result.summary(), flush=True)
+    return result.exit_code

@@ -1,0 +1,333 @@
+"""The live node graph without ``ros2 launch``: one process, or one process per node.
+
+One process (default): every node in a private rclpy ``Context`` on one
+``SingleThreadedExecutor``. That is the layout with no loss and the lowest
+latency measured on a 2-core machine (docs/graph.md); a MultiThreadedExecutor
+slowed reliable publishers and gave a 300 ms latency tail.
+
+Several processes (``processes=True``): each node runs as
+``python -c 'from bladevib_ros.nodes.<name> import main; main()' --ros-args
+--params-file ...`` with the environment copied (the ROS wheels re-exec Python
+with ``LD_LIBRARY_PATH``; an emptied environment breaks ``import rclpy``) and
+``FASTRTPS_DEFAULT_PROFILES_FILE`` pointing at ``config/fastdds_shm.xml``:
+with Fast DDS' default transports 720p images between processes lost 24-29 %.
+
+Either way parameters come from one standard ROS 2 parameter file
+(``/**:`` or ``/**/<node>:`` keys), the graph stops on request (signal,
+duration) or when the bag player has finished and shut down, and a node that
+dies makes the graph stop and report failure.
+"""
+from __future__ import annotations
+
+import importlib
+import importlib.util
+import inspect
+import json
+import os
+import signal
+import subprocess
+import sys
+import threading
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import yaml
+
+from bladevib_ros.errors import InputError
+from bladevib_ros.paths import config_dir
+
+NODES = {name: f"bladevib_ros.nodes.{name}" for name in (
+    "bag_player", "undistort", "tracker", "mavlink_bridge", "drift_compensator", "modal_identifier", "bag_recorder")}
+# The replay pipeline; mavlink_bridge (live autopilot) and bag_recorder are opt-in with --nodes.
+DEFAULT_NODES = ("bag_player", "undistort", "tracker", "drift_compensator", "modal_identifier")
+SHM_PROFILE = "fastdds_shm.xml"
+MESSAGE_KEYS = ("messages", "frames", "images", "processed", "published", "received")
+POLL_S = 0.05
+STOP_GRACE_S = 1.5  # per process, after SIGTERM, before SIGKILL; the whole stop stays within 2 s
+
+
+class GraphError(InputError):
+    """A graph that cannot be started as asked (unknown node, bad parameter file, node start-up failure)."""
+
+
+@dataclass
+class NodeHealth:
+    name: str
+    alive: bool = True
+    messages: int = 0
+    drops: int = 0
+    exit_code: int | None = None  # processes only
+    error: str = ""
+
+    def describe(self) -> str:
+        state = "alive" if self.alive else f"exited {self.exit_code}" if self.exit_code is not None else "dead"
+        text = f"{self.name}: {state}, {self.messages} msgs, {self.drops} drops"
+        return f"{text} ({self.error})" if self.error else text
+
+
+@dataclass
+class GraphResult:
+    reason: str  # "finished" (player done), "signal", "duration" or "node died"
+    elapsed_s: float
+    nodes: list[NodeHealth] = field(default_factory=list)
+
+    @property
+    def exit_code(self) -> int:
+        return 1 if self.reason == "node died" else 0
+
+    def summary(self) -> str:
+        """The one-line health summary."""
+        return f"graph: {self.reason} after {self.elapsed_s:.1f} s | " + " | ".join(n.describe() for n in self.nodes)
+
+
+@dataclass
+class GraphSpec:
+    """What to start: node names, one parameter file, per-node overrides (e.g. the player's bag)."""
+
+    params_file: Path
+    nodes: tuple[str, ...] = DEFAULT_NODES
+    overrides: dict[str, dict[str, object]] = field(default_factory=dict)
+    processes: bool = False
+    duration_s: float | None = None
+
+    def __post_init__(self):
+        self.params_file = Path(self.params_file)
+        unknown = [n for n in self.nodes if n not in NODES]
+        if unknown:
+            raise GraphError(f"unknown node {unknown[0]!r}; known nodes: {', '.join(NODES)}")
+        missing = [n for n in self.nodes if importlib.util.find_spec(NODES[n]) is None]
+        if missing:
+            raise GraphError(f"node {missing[0]!r} is not installed ({NODES[missing[0]]} not found)")
+        stray = [n for n in self.overrides if n not in self.nodes]
+        if stray:
+            raise GraphError(f"parameters given for {stray[0]!r}, which is not among the nodes started")
+        check_params_file(self.params_file)
+
+
+def check_params_file(path: Path) -> None:
+    """Fail early, with one line, on a parameter file that rcl would reject with a long trace."""
+    if not path.is_file():
+        raise GraphError(f"parameter file not found: {path}")
+    try:
+        doc = yaml.safe_load(path.read_text())
+    except yaml.YAMLError as exc:
+        raise GraphError(f"parameter file {path} is not YAML: {exc}".splitlines()[0]) from None
+    if not isinstance(doc, dict) or not all(isinstance(v, dict) and "ros__parameters" in v for v in doc.values()):
+        raise GraphError(f"parameter file {path} is not a ROS 2 parameter file (`/**/<node>: {{ros__parameters: ...}}`)")
+
+
+def node_class(name: str):
+    """The rclpy Node subclass that the module of node ``name`` defines."""
+    from rclpy.node import Node
+
+    module = importlib.import_module(NODES[name])
+    classes = [c for _, c in inspect.getmembers(module, inspect.isclass)
+               if issubclass(c, Node) and c is not Node and c.__module__ == module.__name__]
+    if len(classes) != 1:
+        raise GraphError(f"{module.__name__} defines {len(classes)} Node classes, expected one")
+    return classes[0]
+
+
+def shm_profile() -> Path:
+    return config_dir() / SHM_PROFILE
+
+
+def counters_health(name: str, counters: dict[str, int | str]) -> NodeHealth:
+    """Messages and drops from a node's diagnostics counters (keys differ a little between nodes)."""
+    values = {k: int(v) for k, v in counters.items() if str(v).lstrip("-").isdigit()}
+    messages = next((values[k] for k in MESSAGE_KEYS if k in values), 0)
+    drops = sum(v for k, v in values.items() if "drop" in k)
+    return NodeHealth(name, messages=messages, drops=drops)
+
+
+def _dying_node(exc: BaseException, nodes: dict):
+    """Name of the node whose callback raised ``exc`` (the innermost ``self`` that is one of ours)."""
+    by_id = {id(node): name for name, node in nodes.items()}
+    tb, found = exc.__traceback__, None
+    while tb is not None:
+        owner = tb.tb_frame.f_locals.get("self")
+        if id(owner) in by_id:
+            found = by_id[id(owner)]
+        tb = tb.tb_next
+    return found
+
+
+def _one_line(exc: BaseException) -> str:
+    return (str(exc).splitlines() or [type(exc).__name__])[0]
+
+
+class InProcessGraph:
+    """All nodes in one process on one SingleThreadedExecutor with a private Context."""
+
+    def __init__(self, spec: GraphSpec):
+        import rclpy
+        from rclpy.context import Context
+        from rclpy.executors import SingleThreadedExecutor
+        from rclpy.parameter import Parameter
+
+        self.spec = spec
+        self.context = Context()
+        rclpy.init(args=[], context=self.context)
+        self.nodes: dict[str, object] = {}
+        self.dead: dict[str, str] = {}
+        try:
+            for name in spec.nodes:
+                overrides = [Parameter(k, value=v) for k, v in spec.overrides.get(name, {}).items()]
+                try:
+                    self.nodes[name] = node_class(name)(
+                        context=self.context, cli_args=["--ros-args", "--params-file", str(spec.params_file)],
+                        parameter_overrides=overrides)
+                except InputError as exc:
+                    raise GraphError(f"{name}: {exc}") from None
+                except Exception as exc:  # a node that cannot start is a bad configuration, said in one line
+                    raise GraphError(f"{name} failed to start: {type(exc).__name__}: {_one_line(exc)}") from None
+            self.executor = SingleThreadedExecutor(context=self.context)
+            for node in self.nodes.values():
+                self.executor.add_node(node)
+        except BaseException:
+            self._teardown()
+            raise
+
+    def run(self, stop: threading.Event) -> GraphResult:
+        from rclpy.executors import ExternalShutdownException
+
+        start = time.monotonic()
+        deadline = start + self.spec.duration_s if self.spec.duration_s else None
+        reason = None
+        try:
+            while reason is None:
+                if stop.is_set():
+                    reason = "signal"
+                elif deadline is not None and time.monotonic() >= deadline:
+                    reason = "duration"
+                elif not self.context.ok():
+                    reason = "finished"  # the bag player's exit_on_end shut the context down
+                else:
+                    try:
+                        self.executor.spin_once(timeout_sec=POLL_S)
+                    except ExternalShutdownException:
+                        continue
+                    except Exception as exc:  # a callback raised: that node is dead
+                        name = _dying_node(exc, self.nodes) or "unknown node"
+                        self.dead[name] = _one_line(exc)
+                        print(f"graph: {name} died: {type(exc).__name__}: {_one_line(exc)}", file=sys.stderr)
+                        reason = "node died"
+            return GraphResult(reason, time.monotonic() - start, self.health())
+        finally:
+            self._teardown()
+
+    def health(self) -> list[NodeHealth]:
+        from bladevib_ros.nodes.common import Diagnostics
+
+        out = []
+        for name, node in self.nodes.items():
+            diag = next((v for v in vars(node).values() if isinstance(v, Diagnostics)), None)
+            health = counters_health(name, diag.counters if diag else {})
+            if name in self.dead:
+                health.alive, health.error = False, self.dead[name]
+            out.append(health)
+        return out
+
+    def _teardown(self) -> None:
+        import rclpy
+
+        for node in self.nodes.values():
+            close = getattr(node, "close", None)
+            if close is not None:
+                close()  # the recorder finishes its bag here
+            node.destroy_node()
+        rclpy.try_shutdown(context=self.context)
+
+
+class ProcessGraph:
+    """One process per node, over Fast DDS shared memory, watched through /diagnostics."""
+
+    def __init__(self, spec: GraphSpec):
+        import rclpy
+        from diagnostic_msgs.msg import DiagnosticArray
+        from rclpy.context import Context
+        from rclpy.executors import SingleThreadedExecutor
+        from rclpy.node import Node
+
+        from bladevib_ros.nodes.common import SENSOR_QOS
+
+        self.spec = spec
+        self.env = dict(os.environ)
+        self.env.setdefault("FASTRTPS_DEFAULT_PROFILES_FILE", str(shm_profile()))
+        self.counters: dict[str, dict[str, str]] = {}
+        self.context = Context()
+        rclpy.init(args=[], context=self.context)
+        self.monitor = Node("graph_monitor", context=self.context)
+        self.monitor.create_subscription(DiagnosticArray, "/diagnostics", self._on_diagnostics, SENSOR_QOS)
+        self.executor = SingleThreadedExecutor(context=self.context)
+        self.executor.add_node(self.monitor)
+        self.procs = {name: subprocess.Popen(self.command(name), env=self.env) for name in spec.nodes}
+
+    def command(self, name: str) -> list[str]:
+        code = f"import sys; from {NODES[name]} import main; sys.exit(main())"
+        cmd = [sys.executable, "-c", code, "--ros-args", "--params-file", str(self.spec.params_file)]
+        for key, value in self.spec.overrides.get(name, {}).items():
+            cmd += ["-p", f"{key}:={value if isinstance(value, str) else json.dumps(value)}"]
+        return cmd
+
+    def _on_diagnostics(self, msg) -> None:
+        for status in msg.status:
+            if status.name in self.procs:
+                self.counters[status.name] = {kv.key: kv.value for kv in status.values}
+
+    def run(self, stop: threading.Event) -> GraphResult:
+        import rclpy
+
+        start = time.monotonic()
+        deadline = start + self.spec.duration_s if self.spec.duration_s else None
+        reason, exits = None, {}
+        try:
+            while reason is None:
+                self.executor.spin_once(timeout_sec=POLL_S)
+                exits = {n: p.poll() for n, p in self.procs.items() if p.poll() is not None}
+                if any(code != 0 for code in exits.values()):
+                    reason = "node died"
+                elif exits.get("bag_player") == 0:
+                    reason = "finished"
+                elif exits:
+                    reason = "node died"  # any other node must not end by itself
+                elif stop.is_set():
+                    reason = "signal"
+                elif deadline is not None and time.monotonic() >= deadline:
+                    reason = "duration"
+            elapsed = time.monotonic() - start
+            self._stop_all()
+            self.executor.spin_once(timeout_sec=0.0)
+            return GraphResult(reason, elapsed, self.health(exits))
+        finally:
+            self._stop_all()
+            self.monitor.destroy_node()
+            rclpy.try_shutdown(context=self.context)
+
+    def health(self, exits_before_stop: dict[str, int]) -> list[NodeHealth]:
+        out = []
+        for name, proc in self.procs.items():
+            health = counters_health(name, self.counters.get(name, {}))
+            if name in exits_before_stop:
+                health.alive, health.exit_code = False, exits_before_stop[name]
+            out.append(health)
+        return out
+
+    def _stop_all(self) -> None:
+        running = [p for p in self.procs.values() if p.poll() is None]
+        for proc in running:
+            proc.send_signal(signal.SIGTERM)
+        deadline = time.monotonic() + STOP_GRACE_S
+        for proc in running:
+            try:
+                proc.wait(timeout=max(deadline - time.monotonic(), 0.01))
+            except subprocess.TimeoutExpired:
+                proc.kill()
+                proc.wait()
+
+
+def run_graph(spec: GraphSpec, stop: threading.Event | None = None) -> GraphResult:
+    """Start the graph, run it until stopped / finished / a node dies, stop it, report health."""
+    graph = (ProcessGraph if spec.processes else InProcessGraph)(spec)
+    return graph.run(stop if stop is not None else threading.Event())

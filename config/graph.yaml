@@ -1,0 +1,28 @@
+# Parameters of the live node graph, a standard ROS 2 parameter file:
+#   bladevib graph --params config/graph.yaml [--bag DIR] [--nodes a,b,c] [--processes]
+#   ros2 run bladevib_ros <node> --ros-args --params-file config/graph.yaml
+# Keys are `/**:` (every node) or `/**/<node>:` (that node in any namespace);
+# a bare `<node>:` key would not match a node started in a namespace.
+
+/**/bag_player:
+  ros__parameters:
+    bag: ""                      # bag directory; `bladevib graph --bag DIR` sets it
+    rate: 0.0                    # 0 = lockstep with lockstep_topic (never drops); 1.0 = real time
+    loop: false
+    start_offset_s: 0.0
+    lockstep_topic: displacement # the pipeline's last per-frame output (drift_compensator)
+    lockstep_type: sensor_msgs/msg/PointCloud2
+    lockstep_timeout_s: 2.0      # a frame the pipeline does not answer within this is a stall
+    min_subscribers: 1           # wait for the consumers before the first message ...
+    wait_timeout_s: 10.0         # ... but not longer than this
+    settle_s: 0.5                # ... then this long for late joiners (bag_recorder)
+    end_grace_s: 1.0             # let the last messages drain before finishing
+    exit_on_end: true            # stop the graph when the bag is done
+    telemetry: true              # publish telemetry.tlog from the bag directory as mavros topics
+
+/**/bag_recorder:
+  ros__parameters:
+    output: ""                   # "" = .cache/recordings/<UTC time>
+    storage: mcap
+    queue_depth: 100
+    discovery_period_s: 0.2

@@ -1,0 +1,207 @@
+"""bag_player over real DDS: every message, in order, with its header stamp; pacing; lockstep; bad bags."""
+from __future__ import annotations
+
+import shutil
+import subprocess
+import sys
+import threading
+import time
+
+import pytest
+import rclpy
+from diagnostic_msgs.msg import DiagnosticArray
+from rclpy.context import Context
+from rclpy.executors import SingleThreadedExecutor
+from rclpy.node import Node
+from rclpy.parameter import Parameter
+from rclpy.qos import QoSProfile, ReliabilityPolicy
+from rosgraph_msgs.msg import Clock
+from sensor_msgs.msg import Image, PointCloud2
+from session_bags import (PERIOD_NS, STAMP0_NS, read_messages, receive_times_ns, spin_until,
+                          write_session)
+
+from bladevib_ros.io.bag import CAMERA_INFO_TOPIC, IMAGE_TOPIC, BagError
+from bladevib_ros.nodes.bag_player import BagPlayer, cdr_stamp_ns, is_finished_status
+from bladevib_ros.nodes.bag_recorder import BagRecorder
+
+pytestmark = pytest.mark.ros
+STAMPS = [STAMP0_NS + i * PERIOD_NS for i in range(30)]
+
+
+def _overrides(**values):
+    return [Parameter(k, value=v) for k, v in values.items()]
+
+
+def _player(context, bag, **values):
+    values = {"exit_on_end": False, "end_grace_s": 0.2, **values}
+    return BagPlayer(context=context, parameter_overrides=_overrides(bag=str(bag), **values))
+
+
+def _recorder(context, out):
+    return BagRecorder(context=context, parameter_overrides=_overrides(output=str(out), topics=[IMAGE_TOPIC, CAMERA_INFO_TOPIC]))
+
+
+def _executor(context, *nodes):
+    executor = SingleThreadedExecutor(context=context)
+    for node in nodes:
+        executor.add_node(node)
+    return executor
+
+
+def _stamp_ns(stamp) -> int:
+    return stamp.sec * 1_000_000_000 + stamp.nanosec
+
+
+def test_cdr_stamp_read_without_deserialising():
+    from rclpy.serialization import serialize_message
+
+    msg = Image()
+    msg.header.stamp.sec, msg.header.stamp.nanosec = 1_700_000_000, 123_456_789
+    assert cdr_stamp_ns(serialize_message(msg)) == 1_700_000_000_123_456_789
+    with pytest.raises(BagError, match="too short"):
+        cdr_stamp_ns(b"\x00\x01\x00\x00junk")
+
+
+def test_real_time_round_trip_keeps_every_message_order_stamp_and_pace(ros_context, tmp_path):
+    src = write_session(tmp_path / "src", 30, "mcap")
+    clock_ns, finished = [], []
+    probe = Node("probe", context=ros_context)
+    probe.create_subscription(Clock, "/clock", lambda m: clock_ns.append(_stamp_ns(m.clock)), 100)
+    probe.create_subscription(DiagnosticArray, "/diagnostics", lambda m: finished.append(is_finished_status(m)), 10)
+    recorder = _recorder(ros_context, tmp_path / "out")
+    player = _player(ros_context, src, rate=1.0)
+    executor = _executor(ros_context, probe, recorder, player)
+    spin_until(executor, lambda: player.finished)
+    spin_until(executor, lambda: any(finished), 3.0)
+    recorder.close()
+
+    assert read_messages(tmp_path / "out") == read_messages(src)
+    assert clock_ns == STAMPS
+    span_s = (lambda t: (t[-1] - t[0]) * 1e-9)(receive_times_ns(tmp_path / "out"))
+    assert 0.8 * 29 * PERIOD_NS * 1e-9 < span_s < 29 * PERIOD_NS * 1e-9 + 0.15  # 50 fps by the header stamps
+    assert player.diag.counters == {"messages": 60, "images": 30}
+
+
+class SlowConsumer(Node):
+    """The end of a pipeline: takes 30 ms per image, keeps only the newest image (depth 1, best effort)
+    and answers on ``displacement`` with the image's stamp, except for the stamps in ``ignore``."""
+
+    def __init__(self, context, ignore=()):
+        super().__init__("slow_consumer", context=context)
+        self.seen_ns: list[int] = []
+        self.ignore = set(ignore)
+        self.pub = self.create_publisher(PointCloud2, "displacement", 10)
+        qos = QoSProfile(depth=1, reliability=ReliabilityPolicy.BEST_EFFORT)
+        self.create_subscription(Image, IMAGE_TOPIC, self.on_image, qos)
+
+    def on_image(self, msg: Image) -> None:
+        time.sleep(0.03)
+        self.seen_ns.append(_stamp_ns(msg.header.stamp))
+        if self.seen_ns[-1] not in self.ignore:
+            self.pub.publish(PointCloud2(header=msg.header))
+
+
+class ConsumerThread:
+    """A consumer in a context and thread of its own, as if it were another process."""
+
+    def __init__(self, **kwargs):
+        self.context = Context()
+        rclpy.init(context=self.context)
+        self.node = SlowConsumer(self.context, **kwargs)
+        self.executor = _executor(self.context, self.node)
+        self.thread = threading.Thread(target=self._spin, daemon=True)
+        self.thread.start()
+
+    def _spin(self):
+        while self.context.ok():
+            try:
+                self.executor.spin_once(timeout_sec=0.05)
+            except Exception:  # shut down mid-spin
+                return
+
+    def stop(self):
+        rclpy.try_shutdown(context=self.context)
+        self.thread.join(2.0)
+
+
+def _play_to(context, tmp_path, storage, consumer_kwargs, **player_values):
+    src = write_session(tmp_path / "src", 20, storage)
+    consumer = ConsumerThread(**consumer_kwargs)
+    try:
+        recorder = _recorder(context, tmp_path / "out")
+        player = _player(context, src, rate=0.0, **player_values)
+        spin_until(_executor(context, recorder, player), lambda: player.finished)
+        recorder.close()
+    finally:
+        consumer.stop()
+    return src, consumer.node, player
+
+
+def test_lockstep_never_drops_for_a_slow_consumer(ros_context, tmp_path):
+    src, consumer, player = _play_to(ros_context, tmp_path, "sqlite3", {})
+    assert consumer.seen_ns == STAMPS[:20]  # depth 1 and 30 ms per image, yet every image
+    assert read_messages(tmp_path / "out") == read_messages(src)
+    assert player.diag.counters.get("stalls", 0) == 0
+
+
+def test_without_lockstep_the_same_consumer_drops(ros_context, tmp_path):
+    src, consumer, player = _play_to(ros_context, tmp_path, "mcap", {}, lockstep_topic="")
+    assert len(consumer.seen_ns) < 20  # so the previous test's zero drops are lockstep's doing
+    assert read_messages(tmp_path / "out") == read_messages(src)  # reliable subscribers still get all
+
+
+def test_lockstep_timeout_counts_a_stall_and_moves_on(ros_context, tmp_path):
+    src, consumer, player = _play_to(ros_context, tmp_path, "mcap", {"ignore": [STAMPS[5]]}, lockstep_timeout_s=0.3)
+    assert consumer.seen_ns == STAMPS[:20]
+    assert player.diag.counters["stalls"] == 1
+
+
+def test_start_offset_and_corrupt_message(ros_context, tmp_path):
+    src = write_session(tmp_path / "src", 30, "mcap", junk_at=12)
+    recorder = _recorder(ros_context, tmp_path / "out")
+    player = _player(ros_context, src, rate=0.0, lockstep_topic="", start_offset_s=0.1)
+    spin_until(_executor(ros_context, recorder, player), lambda: player.finished)
+    recorder.close()
+    got = read_messages(tmp_path / "out")
+    assert [s for s, _ in got[IMAGE_TOPIC]] == STAMPS[5:12] + STAMPS[13:]  # 0.1 s = 5 frames skipped, junk skipped
+    assert [s for s, _ in got[CAMERA_INFO_TOPIC]] == STAMPS[5:]
+    assert player.diag.counters["corrupt"] == 1
+
+
+def _truncated(src, name):
+    dst = src.parent / name
+    shutil.copytree(src, dst)
+    storage = next(p for p in dst.iterdir() if p.suffix in (".mcap", ".db3"))
+    with open(storage, "r+b") as f:
+        f.truncate(storage.stat().st_size // 2)
+    return dst
+
+
+@pytest.mark.parametrize("case, match", [
+    ("missing", "not found"),
+    ("not_a_bag", "no metadata.yaml"),
+    ("truncated_mcap", "cannot open bag"),
+    ("truncated_sqlite3", "cannot open bag"),
+    ("unknown_type", "/weird has a message type unknown"),
+    ("empty", "parameter 'bag' is empty"),
+])
+def test_bad_bags_give_one_line_errors(ros_context, tmp_path, case, match):
+    bag = {
+        "missing": lambda: tmp_path / "nope",
+        "not_a_bag": lambda: tmp_path,
+        "truncated_mcap": lambda: _truncated(write_session(tmp_path / "m", 5, "mcap"), "t"),
+        "truncated_sqlite3": lambda: _truncated(write_session(tmp_path / "s", 5, "sqlite3"), "t"),
+        "unknown_type": lambda: write_session(tmp_path / "u", 5, "mcap", extra_topic=("/weird", "foo_msgs/msg/Bar")),
+        "empty": lambda: "",
+    }[case]()
+    with pytest.raises(BagError, match=match) as info:
+        _player(ros_context, bag)
+    assert "\n" not in str(info.value)
+
+
+def test_console_script_exits_non_zero_with_one_line(tmp_path):
+    bag = _truncated(write_session(tmp_path / "m", 5, "mcap"), "t")
+    proc = subprocess.run([sys.executable, "-m", "bladevib_ros.nodes.bag_player", "--ros-args", "-p", f"bag:={bag}"],
+                          capture_output=True, text=True, timeout=30)
+    assert proc.returncode == 2
+    assert proc.stderr.strip().splitlines() == [f"bag_player: error: cannot open bag {bag}: File end magic is invalid."]

@@ -211,17 +211,19 @@ def _apply(matrix: np.ndarray, pts: np.ndarray) -> np.ndarray:
 class Rectifier:
     """Rectification of images and points for one calibration (image_proc's rectify).
 
-    The remap tables are built once, here; ``rectify`` only samples. With
-    ``fixed_point=True`` they are OpenCV's 16-bit integer maps (``CV_16SC2`` plus
-    a 1/32-px interpolation table), about twice as fast as float maps; the
-    sampling position is then rounded to 1/32 px (at most 1/64 px off).
+    The remap tables are built once, here; ``rectify`` only samples. They are
+    exact float tables by default. ``fixed_point=True`` gives OpenCV's 16-bit
+    integer tables (``CV_16SC2`` plus a 1/32-px interpolation table), which
+    round the sampling position to 1/32 px (at most 1/64 px off); they used to
+    be the fast choice, but with OpenCV 5.1's vectorised float remap they
+    measured slower here (docs/bench/undistort.md), so they are opt-in.
     ``roi = (x, y, w, h)`` in rectified pixels restricts the output to that
     window (only those pixels are computed); 0 for w or h means full size.
     Point functions always use full rectified coordinates.
     """
 
     def __init__(self, model: CameraModel, interpolation: int = cv2.INTER_LINEAR, *,
-                 fixed_point: bool = True, roi: tuple[int, int, int, int] | None = None):
+                 fixed_point: bool = False, roi: tuple[int, int, int, int] | None = None):
         self.model = model
         self.interpolation = int(interpolation)
         self.fixed_point = bool(fixed_point)

@@ -63,8 +63,9 @@ class Undistort(Node):
         self.roi = [int(v) for v in declare(self, "roi", [0, 0, 0, 0],
                                             "x, y, width, height of the published window in the rectified image "
                                             "(0 width/height = to the edge; all 0 = full image)")]
-        self.fixed_point_maps = declare(self, "fixed_point_maps", True,
-                                        "16-bit fixed-point remap tables (about 2x faster, 1/32 px sampling grid)")
+        self.fixed_point_maps = declare(self, "fixed_point_maps", False,
+                                        "16-bit fixed-point remap tables (1/32 px sampling grid; slower than "
+                                        "float tables with OpenCV 5.1, see docs/bench/undistort.md)")
         self.image_transport = declare(self, "image_transport", "auto",
                                        "which input to use: raw, compressed, or auto (the first to deliver)")
         if self.output_encoding not in OUTPUT_ENCODINGS:

@@ -101,12 +101,25 @@ class FakeAutopilot:
         self.conn.write(data)
 
     def foreign_packet(self, system: int, component: int) -> bytes:
-        """A valid ATTITUDE from another sender (e.g. a second vehicle)."""
+        """A valid ATTITUDE from another sender (e.g. a second vehicle), signed if we sign."""
         mav = mavlink.MAVLink(None, srcSystem=system, srcComponent=component)
+        if self.signing_key is not None:
+            self._sign(mav, self.signing_key)
         return mav.attitude_encode(1, 3.0, 1.0, 0.0, 0, 0, 0).pack(mav)
+
+    @staticmethod
+    def _sign(mav, key: bytes) -> None:
+        mav.signing.secret_key, mav.signing.sign_outgoing = key, True
+        mav.signing.timestamp = int((time.time() - 1420070400) * 1e5)  # 10 us units since 2015
 
     def unsigned_packet(self) -> bytes:
         mav = mavlink.MAVLink(None, srcSystem=self.system, srcComponent=self.component)
+        return mav.attitude_encode(self.boot_ns_at(time.time_ns()) // 1_000_000, 3.0, 1.0, 0.0, 0, 0, 0).pack(mav)
+
+    def signed_packet(self, key: bytes) -> bytes:
+        """An ATTITUDE from the autopilot's ids, signed with ``key`` (a wrong key when testing)."""
+        mav = mavlink.MAVLink(None, srcSystem=self.system, srcComponent=self.component)
+        self._sign(mav, key)
         return mav.attitude_encode(self.boot_ns_at(time.time_ns()) // 1_000_000, 3.0, 1.0, 0.0, 0, 0, 0).pack(mav)
 
     def bad_crc_packet(self) -> bytes:

@@ -34,6 +34,7 @@ import os
 import queue
 import threading
 import time
+import types
 from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -66,6 +67,32 @@ DATA_STREAM_OF = {
 
 DEFAULT_RATES_HZ = {"ATTITUDE": 50.0, "LOCAL_POSITION_NED": 30.0, "DISTANCE_SENSOR": 10.0,
                     "GIMBAL_DEVICE_ATTITUDE_STATUS": 10.0}
+
+
+def check_signature(mav, msgbuf: bytearray, src_system: int, src_component: int) -> bool:
+    """MAVLink 2 signature check in the specification's order: signature first, then timestamp.
+
+    pymavlink 2.4.50 records a stream's timestamp before it verifies the
+    signature, so one wrongly signed packet with a future timestamp makes every
+    genuine packet of that stream look replayed. Here only a packet whose
+    signature verifies may advance the stream's timestamp.
+    """
+    signing = mav.signing
+    h = hashlib.sha256()
+    h.update(signing.secret_key)
+    h.update(msgbuf[:-6])
+    if h.digest()[:6] != bytes(msgbuf[-6:]):
+        return False
+    timestamp = int.from_bytes(bytes(msgbuf[-12:-6]), "little")
+    stream_key = (msgbuf[-13], src_system, src_component)
+    last = signing.stream_timestamps.get(stream_key)
+    if last is not None and timestamp <= last:
+        return False  # replayed
+    if last is None and timestamp + 6000 * 1000 < signing.timestamp:
+        return False  # a new stream more than a minute behind our clock
+    signing.stream_timestamps[stream_key] = timestamp
+    signing.timestamp = max(signing.timestamp, timestamp)
+    return True
 
 
 class LinkConfigError(InputError):
@@ -245,8 +272,9 @@ class MavlinkLink:
     # -- connection -------------------------------------------------------
     @staticmethod
     def _open_pymavlink(config: LinkConfig):
+        # retries=0: one connection attempt; the link thread retries itself, without pymavlink's prints.
         return mavutil.mavlink_connection(config.connection, baud=config.baud, source_system=config.source_system,
-                                          source_component=config.source_component, autoreconnect=False)
+                                          source_component=config.source_component, autoreconnect=False, retries=0)
 
     def _count(self, key: str, n: int = 1) -> None:
         self.counters[key] = self.counters.get(key, 0) + n
@@ -272,6 +300,7 @@ class MavlinkLink:
         conn.mav.robust_parsing = True
         if self.config.signing_key is not None:
             conn.setup_signing(self.config.signing_key, sign_outgoing=True, allow_unsigned_callback=None)
+            conn.mav.check_signature = types.MethodType(check_signature, conn.mav)
         self._conn = conn
         with self._lock:
             self.state = "waiting" if self.state == "opening" else self.state

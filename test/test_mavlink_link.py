@@ -1,0 +1,169 @@
+"""The live link against the simulated autopilot over loopback UDP (real MAVLink 2 packets)."""
+import math
+import socket
+import time
+
+import numpy as np
+import pytest
+
+from bladevib_ros.core import frames
+from bladevib_ros.core.mavlink_link import LinkConfig, MavlinkLink, load_signing_key, parse_rates, LinkConfigError
+from fake_autopilot import TRUTH_RANGE_CM, FakeAutopilot, truth_position_ned
+
+RATES = {"ATTITUDE": 50.0, "LOCAL_POSITION_NED": 30.0, "DISTANCE_SENSOR": 10.0, "GIMBAL_DEVICE_ATTITUDE_STATUS": 10.0}
+
+
+def free_udp_port() -> int:
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+@pytest.fixture
+def pair(request):
+    """A started link and autopilot; ``request.param`` holds keyword overrides for both."""
+    opts = getattr(request, "param", {})
+    port = free_udp_port()
+    cfg = LinkConfig(f"udpin:127.0.0.1:{port}", rates_hz=dict(RATES), **opts.get("link", {}))
+    link = MavlinkLink(cfg)
+    link.start()
+    ap = FakeAutopilot(port, **opts.get("autopilot", {})).start()
+    try:
+        yield link, ap
+    finally:
+        ap.close()
+        link.close()
+
+
+def wait_for(pred, timeout_s):
+    t_end = time.monotonic() + timeout_s
+    while time.monotonic() < t_end:
+        if pred():
+            return True
+        time.sleep(0.05)
+    return False
+
+
+def offset_error_ns(link, ap) -> float:
+    now = time.time_ns()
+    b = ap.boot_ns_at(now)
+    return link.boot_clock.to_host_ns(b) - ap.host_ns_at(b)
+
+
+def test_rates_time_offset_and_values(pair):
+    link, ap = pair
+    assert wait_for(lambda: link.status().state == "connected", 3)
+    assert wait_for(lambda: all(s == "accepted" for s in link.status().streams.values()), 3)
+    time.sleep(2.5)  # a full rate window after the requests
+    st = link.status()
+    for name, hz in RATES.items():
+        assert st.achieved_hz[name] == pytest.approx(hz, rel=0.2), name
+    assert st.time_source == "timesync" and st.rtt_ms < 10
+    errors = []
+    for _ in range(10):
+        errors.append(offset_error_ns(link, ap))
+        time.sleep(0.1)
+    assert max(abs(e) for e in errors) < 1e6  # < 1 ms with a 50 ppm skew and a 1234 s offset
+    samples = link.drain()
+    now = time.time_ns()
+    pos = [s for s in samples if s.position_m is not None][-20:]
+    for s in pos:
+        assert now - 3e9 < s.stamp_ns < now + 1e6
+        t_s = (ap.boot_ns_at(s.stamp_ns) // 1_000_000) / 1000.0
+        np.testing.assert_allclose(s.position_m, frames.position_ned_to_enu(*truth_position_ned(t_s)), atol=1e-3)
+    assert all(s.range_m == pytest.approx(TRUTH_RANGE_CM / 100) for s in samples if s.range_m is not None)
+    assert any(s.gimbal_orientation is not None for s in samples)
+    assert st.counters.get("foreign", 0) == 0 and st.counters.get("garbage", 0) == 0
+    # we announced ourselves as an onboard computer
+    assert ap.received.get("HEARTBEAT", 0) >= 1 and ap.received.get("TIMESYNC", 0) > 10
+
+
+@pytest.mark.parametrize("pair", [{"autopilot": {"support_interval": False}}], indirect=True)
+def test_fallback_to_request_data_stream(pair):
+    link, ap = pair
+    assert wait_for(lambda: all(s == "fallback" for s in link.status().streams.values()), 4)
+    time.sleep(2.2)
+    st = link.status()
+    assert st.counters["interval_refused"] == len(RATES)
+    for name, hz in RATES.items():
+        assert st.achieved_hz[name] == pytest.approx(hz, rel=0.25), name
+
+
+KEY = bytes(range(32))
+
+
+@pytest.mark.parametrize("pair", [{"link": {"signing_key": KEY}, "autopilot": {"signing_key": KEY}}], indirect=True)
+def test_injected_faults_are_counted_and_rejected(pair):
+    link, ap = pair
+    assert wait_for(lambda: link.status().state == "connected", 3)
+    time.sleep(0.5)
+    link.drain()
+    injected = [b"\x00\x01garbage\x02" * 3, ap.bad_crc_packet(), ap.foreign_packet(7, 1), ap.foreign_packet(1, 42),
+                ap.unsigned_packet(), ap.signed_packet(bytes(32))]
+    for data in injected:
+        ap.send_raw(data)
+    time.sleep(0.5)
+    st = link.status()
+    assert st.counters["garbage"] >= 1
+    assert st.counters["crc_errors"] == 1
+    assert st.counters["foreign"] == 2
+    assert st.counters["signature_errors"] == 2  # unsigned + wrongly signed
+    assert st.state == "connected" and st.counters["received"] > 20  # the signed stream goes on
+    # none of the injected attitudes (roll 3.0, pitch 1.0) got through
+    bad = frames.attitude_euler_to_enu_flu(3.0, 1.0, 0.0)
+    for s in link.drain():
+        if s.orientation is not None:
+            assert abs(abs(np.dot(s.orientation, bad)) - 1) > 1e-3
+
+
+@pytest.mark.parametrize("pair", [{"link": {"link_timeout_s": 1.0}}], indirect=True)
+def test_link_drop_and_recovery(pair):
+    link, ap = pair
+    assert wait_for(lambda: link.status().state == "connected", 3)
+    ap.go_silent(2.5)
+    assert wait_for(lambda: link.status().state == "lost", 2.5)
+    link.drain()
+    assert wait_for(lambda: link.status().state == "connected", 3.5)
+    st = link.status()
+    assert st.counters["link_losses"] == 1 and st.counters["reconnects"] == 1
+    assert wait_for(lambda: any(s.orientation is not None for s in link.drain()), 2)
+
+
+def test_reboot_detected_and_streams_restored(pair):
+    link, ap = pair
+    assert wait_for(lambda: link.status().time_source == "timesync", 4)
+    ap.reboot()  # boot clock back to zero, requested intervals forgotten
+    assert wait_for(lambda: link.status().reboots >= 1, 2)
+    assert wait_for(lambda: all(s == "accepted" for s in link.status().streams.values()), 3)
+    assert wait_for(lambda: link.status().time_source == "timesync", 3)
+    time.sleep(0.5)
+    assert abs(offset_error_ns(link, ap)) < 1e6
+    assert ap.rates_hz.keys() == RATES.keys()
+    assert link.status().reboots == 1
+
+
+def test_signing_key_file_and_rates_parsing(tmp_path):
+    raw = tmp_path / "raw.key"
+    raw.write_bytes(KEY)
+    hexfile = tmp_path / "hex.key"
+    hexfile.write_text(KEY.hex() + "\n")
+    phrase = tmp_path / "phrase.key"
+    phrase.write_text("blade inspection\n")
+    assert load_signing_key(raw) == KEY == load_signing_key(hexfile)
+    assert len(load_signing_key(phrase)) == 32
+    with pytest.raises(LinkConfigError):
+        load_signing_key(tmp_path / "missing.key")
+    assert parse_rates(["attitude:50", "DISTANCE_SENSOR:10"]) == {"ATTITUDE": 50.0, "DISTANCE_SENSOR": 10.0}
+    for bad in (["NOT_A_MESSAGE:5"], ["ATTITUDE"], ["ATTITUDE:x"], ["ATTITUDE:0"]):
+        with pytest.raises(LinkConfigError):
+            parse_rates(bad)
+
+
+def test_unreachable_connection_is_counted_not_raised():
+    link = MavlinkLink(LinkConfig("tcp:127.0.0.1:1", rates_hz={}))
+    link.start()
+    try:
+        assert wait_for(lambda: link.status().counters.get("open_errors", 0) >= 1, 2)
+        assert link.status().state == "opening" and "cannot open" in link.status().last_error
+    finally:
+        link.close()

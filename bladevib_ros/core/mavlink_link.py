@@ -19,6 +19,8 @@ messages with ids > 255); ``mavlink`` below is the dialect module to use.
   since COMMAND_ACK does not say which message it acknowledges), retries, checks
   the achieved rate and falls back to REQUEST_DATA_STREAM when the command is
   refused, unanswered or its rate is not met;
+* accepts gimbal attitude also from the vehicle's other components (a MAVLink
+  gimbal device has its own boot clock, mapped by the lower envelope);
 * counts garbage, CRC errors, signature failures, foreign senders; declares the
   link lost after ``link_timeout_s`` of silence, and re-requests the streams on
   reconnection or autopilot reboot (intervals are not persistent);
@@ -64,6 +66,9 @@ DATA_STREAM_OF = {
     "GIMBAL_DEVICE_ATTITUDE_STATUS": mavlink.MAV_DATA_STREAM_EXTRA3,
     "MOUNT_ORIENTATION": mavlink.MAV_DATA_STREAM_EXTRA3,
 }
+
+# Sent by a gimbal device component of the vehicle (e.g. 154) as well as by the autopilot.
+GIMBAL_TYPES = frozenset({"GIMBAL_DEVICE_ATTITUDE_STATUS", "MOUNT_ORIENTATION"})
 
 DEFAULT_RATES_HZ = {"ATTITUDE": 50.0, "LOCAL_POSITION_NED": 30.0, "DISTANCE_SENSOR": 10.0,
                     "GIMBAL_DEVICE_ATTITUDE_STATUS": 10.0}
@@ -232,6 +237,7 @@ class MavlinkLink:
         self._next_heartbeat_ns = 0
         self._next_timesync_ns = 0
         self.last_error = ""
+        self._device_clocks: dict[tuple[int, int], BootClock] = {}
 
     # -- public -----------------------------------------------------------
     def start(self) -> None:
@@ -339,32 +345,48 @@ class MavlinkLink:
                 return
             src = (msg.get_srcSystem(), msg.get_srcComponent())
             if not self._from_target(msg, src):
-                self._count("foreign")
-                return
-            self._last_rx_ns = recv_ns
-            self._count("received")
-            if mtype == "HEARTBEAT":
-                self._on_heartbeat(recv_ns)
-                return
-            if self.state != "connected":
-                self._count("before_heartbeat")
-                return
-            if mtype == "TIMESYNC":
-                self._on_timesync(msg, recv_ns)
-                return
-            if mtype == "COMMAND_ACK":
-                self._on_command_ack(msg, recv_ns)
-                return
-            self.rates.add(mtype, recv_ns)
-            t_ap = autopilot_time_ns(msg)
-            if t_ap is None:
-                return
-            if self.boot_clock.observe(t_ap, recv_ns):
-                self._on_reboot()
-            stamp_ns = self.boot_clock.to_host_ns(t_ap)
-            sample = self.converter.convert(msg, stamp_ns)
+                if mtype in GIMBAL_TYPES and src[0] == self.target[0] and self.state == "connected":
+                    sample = self._gimbal_device(msg, src, recv_ns)
+                else:
+                    self._count("foreign")
+                    return
+            else:
+                sample = self._from_autopilot(msg, mtype, recv_ns)
         if sample is not None:
             self._samples.put(sample)
+
+    def _gimbal_device(self, msg, src: tuple[int, int], recv_ns: int) -> TelemetrySample | None:
+        """A gimbal component of the vehicle: its own boot clock, mapped by the lower envelope."""
+        self.rates.add(msg.get_type(), recv_ns)
+        t_dev = autopilot_time_ns(msg)
+        if t_dev is None:
+            return None
+        clock = self._device_clocks.setdefault(src, BootClock())
+        clock.observe(t_dev, recv_ns)
+        return self.converter.convert(msg, clock.to_host_ns(t_dev))
+
+    def _from_autopilot(self, msg, mtype: str, recv_ns: int) -> TelemetrySample | None:
+        self._last_rx_ns = recv_ns
+        self._count("received")
+        if mtype == "HEARTBEAT":
+            self._on_heartbeat(recv_ns)
+            return None
+        if self.state != "connected":
+            self._count("before_heartbeat")
+            return None
+        if mtype == "TIMESYNC":
+            self._on_timesync(msg, recv_ns)
+            return None
+        if mtype == "COMMAND_ACK":
+            self._on_command_ack(msg, recv_ns)
+            return None
+        self.rates.add(mtype, recv_ns)
+        t_ap = autopilot_time_ns(msg)
+        if t_ap is None:
+            return None
+        if self.boot_clock.observe(t_ap, recv_ns):
+            self._on_reboot()
+        return self.converter.convert(msg, self.boot_clock.to_host_ns(t_ap))
 
     def _from_target(self, msg, src: tuple[int, int]) -> bool:
         sysid, compid = self.target

@@ -19,7 +19,9 @@ sliding window (default 10 s), computed per 1 s bin. It tracks clock skew
 (bias at most skew x window / 2: 0.25 ms for 50 ppm), is immune to latency
 spikes, and carries the link's minimum latency as a constant bias (ArduPilot
 stamps ATTITUDE when it sends it, so that bias is the pure transport delay).
-Reboots (boot time going back by > 1 s) start a new segment. SYSTEM_TIME is
+Reboots (boot time going back by > 1 s) start a new segment. Each sender has
+its own boot clock and envelope: the autopilot, and the vehicle's gimbal
+device component (e.g. 154) whose attitude messages are accepted too. SYSTEM_TIME is
 not used: its Unix time is the autopilot's (GPS) clock, not the image clock.
 """
 from __future__ import annotations
@@ -32,7 +34,7 @@ from pathlib import Path
 import numpy as np
 from scipy.ndimage import minimum_filter1d
 
-from bladevib_ros.core.mavlink_link import mavlink
+from bladevib_ros.core.mavlink_link import GIMBAL_TYPES, mavlink
 from bladevib_ros.core.telemetry import TELEMETRY_TYPES, TelemetryConverter, autopilot_time_ns
 from bladevib_ros.core.types import TelemetrySample
 from bladevib_ros.errors import InputError
@@ -197,28 +199,37 @@ def load_tlog_telemetry(path: str | Path, *, vehicle: tuple[int, int] | None = N
     if not records:
         raise TlogError(f"{path}: no MAVLink packets found (is it a .tlog?)")
     vehicle = vehicle or find_vehicle(records)
-    timed = []
+    timed: dict[tuple[int, int], list[tuple[TlogRecord, int]]] = {}  # per sender: its own boot clock
     for r in records:
         src = (r.msg.get_srcSystem(), r.msg.get_srcComponent())
-        if vehicle is not None and src != vehicle:
+        mtype = r.msg.get_type()
+        gimbal = mtype in GIMBAL_TYPES and vehicle is not None and src[0] == vehicle[0]
+        if vehicle is not None and src != vehicle and not gimbal:
             stats.foreign += 1
             continue
-        if r.msg.get_type() in TIMED_TYPES:
+        if mtype in TIMED_TYPES:
             t = autopilot_time_ns(r.msg)
             if t is not None:
-                timed.append((r, t))
+                timed.setdefault(src, []).append((r, t))
+    stamped = []  # (record index order kept per sender) -> (recv_ns, stamp_ns, msg)
+    min_offset = None
+    for src, items in timed.items():
+        recv = np.array([r.recv_ns for r, _ in items], np.int64)
+        boot = np.array([t for _, t in items], np.int64)
+        offsets, reboots = envelope_offsets_ns(recv, boot, window_s)
+        if src == vehicle:
+            stats.reboots = reboots
+            min_offset = int(offsets.min())
+        stamped += [(r.recv_ns, int(t + off), r.msg) for (r, t), off in zip(items, offsets)]
+    stamped.sort(key=lambda x: x[0])  # convert in arrival order: gimbal needs the attitude before it
     converter = TelemetryConverter(range_orientation)
-    recv = np.array([r.recv_ns for r, _ in timed], np.int64)
-    boot = np.array([t for _, t in timed], np.int64)
-    offsets, stats.reboots = envelope_offsets_ns(recv, boot, window_s)
     samples = []
-    for (r, t), off in zip(timed, offsets):
-        s = converter.convert(r.msg, int(t + off))
+    for _, stamp_ns, msg in stamped:
+        s = converter.convert(msg, stamp_ns)
         if s is not None:
             samples.append(s)
     samples.sort(key=lambda s: s.stamp_ns)
-    return TlogTelemetry(samples, stats, vehicle, converter.stats,
-                         min_offset_ns=int(offsets.min()) if len(offsets) else None)
+    return TlogTelemetry(samples, stats, vehicle, converter.stats, min_offset_ns=min_offset)
 
 
 def read_tlog_telemetry(path: str | Path) -> list[TelemetrySample]:

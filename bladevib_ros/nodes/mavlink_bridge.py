@@ -37,7 +37,8 @@ from bladevib_ros.nodes.telemetry_msgs import TOPIC_TYPES, telemetry_to_msgs
 
 _STEADY = Clock(clock_type=ClockType.STEADY_TIME)
 TLOG_TIMINGS = ("recorded", "clock")
-PROBLEM_COUNTERS = ("garbage", "crc_errors", "signature_errors", "foreign", "nan", "out_of_range",
+# Counted and reported as problems; "foreign" is only counted (other components are normal on a bus).
+PROBLEM_COUNTERS = ("garbage", "crc_errors", "signature_errors", "nan", "out_of_range",
                     "io_errors", "open_errors", "link_losses", "reboots_detected", "rate_not_met",
                     "data_stream_fallbacks", "interval_refused", "command_timeouts")
 LEVEL_OF_STATE = {"connected": "OK", "opening": "WARN", "waiting": "WARN", "lost": "ERROR"}

@@ -88,6 +88,15 @@ def test_points_round_trip_and_agree_with_the_maps(model):
     assert np.max(np.abs(rect.distort_points(rect.undistort_points(corner)) - corner)) < 1e-8
 
 
+def test_points_beyond_the_lens_fold_are_nan_not_an_error():
+    rect = Rectifier(PLUMB)
+    far = np.column_stack([np.linspace(-3000, 3000, 61), np.linspace(-2000, 2500, 61)])
+    out = rect.undistort_points(far)
+    ok = ~np.isnan(out[:, 0])
+    assert ok.any() and (~ok).any()
+    assert np.max(np.abs(rect.distort_points(out[ok]) - far[ok])) < 1e-6
+
+
 def test_no_distortion_is_identity():
     rect = Rectifier(CameraModel(W, H, K))
     pts = np.array([[0.0, 0.0], [100.25, 200.75], [W - 1.0, H - 1.0]])

@@ -199,3 +199,66 @@ def test_bad_parameters_stop_the_node(ros_context, tmp_path):
         Undistort(context=ros_context, parameter_overrides=[Parameter("output_encoding", value="yuv")])
     with pytest.raises(CameraModelError, match="cannot read"):
         Undistort(context=ros_context, parameter_overrides=[Parameter("camera_info_file", value=str(tmp_path / "x.yaml"))])
+
+
+def test_bag_replayed_through_the_node(ros_context, tmp_path):
+    """A recorded session (jpeg frames, one corrupt, + camera_info) via bag_player in lockstep."""
+    from bladevib_ros.io.bag import CAMERA_INFO_TOPIC, COMPRESSED_TOPIC, TYPESTORE, open_writer
+    from bladevib_ros.nodes.bag_player import BagPlayer
+    from rclpy.executors import SingleThreadedExecutor
+    from rclpy.node import Node
+    from rclpy.parameter import Parameter
+    from sensor_msgs.msg import Image
+
+    from bladevib_ros.nodes.common import SENSOR_QOS
+    from bladevib_ros.nodes.undistort import Undistort
+
+    T = TYPESTORE.types
+    stamps = [1_700_000_000_000_000_000 + i * 20_000_000 for i in range(12)]
+    bad = 4
+    jpegs = [cv2.imencode(".jpg", np.roll(IMG, 3 * i, axis=1))[1].tobytes() for i in range(len(stamps))]
+    writer = open_writer(tmp_path / "bag")
+    img_conn = writer.add_connection(COMPRESSED_TOPIC, "sensor_msgs/msg/CompressedImage", typestore=TYPESTORE)
+    info_conn = writer.add_connection(CAMERA_INFO_TOPIC, "sensor_msgs/msg/CameraInfo", typestore=TYPESTORE)
+    for i, stamp in enumerate(stamps):
+        sec, nsec = divmod(stamp, 10**9)
+        header = T["std_msgs/msg/Header"](stamp=T["builtin_interfaces/msg/Time"](sec=sec, nanosec=nsec), frame_id="cam")
+        roi = T["sensor_msgs/msg/RegionOfInterest"](x_offset=0, y_offset=0, height=0, width=0, do_rectify=False)
+        f = MODEL.to_camera_info_fields()
+        info = T["sensor_msgs/msg/CameraInfo"](header=header, height=H, width=W, distortion_model=f["distortion_model"],
+                                               d=np.array(f["d"]), k=np.array(f["k"]), r=np.array(f["r"]),
+                                               p=np.array(f["p"]), binning_x=0, binning_y=0, roi=roi)
+        writer.write(info_conn, stamp, TYPESTORE.serialize_cdr(info, "sensor_msgs/msg/CameraInfo"))
+        data = b"\xff\xd8garbage" if i == bad else jpegs[i]
+        msg = T["sensor_msgs/msg/CompressedImage"](header=header, format="jpeg", data=np.frombuffer(data, np.uint8))
+        writer.write(img_conn, stamp + 1, TYPESTORE.serialize_cdr(msg, "sensor_msgs/msg/CompressedImage"))
+    writer.close()
+
+    node = Undistort(context=ros_context)
+    player = BagPlayer(context=ros_context, parameter_overrides=[
+        Parameter("bag", value=str(tmp_path / "bag")), Parameter("rate", value=0.0),
+        Parameter("lockstep_topic", value="/camera/image_rect"), Parameter("lockstep_type", value="sensor_msgs/msg/Image"),
+        Parameter("lockstep_timeout_s", value=0.5), Parameter("exit_on_end", value=False),
+        Parameter("end_grace_s", value=0.3)])
+    probe = Node("probe", context=ros_context)
+    got = []
+    probe.create_subscription(Image, "/camera/image_rect", got.append, SENSOR_QOS)
+    executor = SingleThreadedExecutor(context=ros_context)
+    for n in (node, player, probe):
+        executor.add_node(n)
+    try:
+        end = time.monotonic() + 30
+        while not player.finished and time.monotonic() < end:
+            executor.spin_once(timeout_sec=0.02)
+        assert player.finished
+        good = [i for i in range(len(stamps)) if i != bad]
+        assert [m.header.stamp.sec * 10**9 + m.header.stamp.nanosec for m in got] == [stamps[i] for i in good]
+        rect = Rectifier(MODEL)
+        for i, m in zip(good, got):
+            grey = cv2.imdecode(np.frombuffer(jpegs[i], np.uint8), cv2.IMREAD_GRAYSCALE)
+            assert np.array_equal(as_array(m), rect.rectify(grey))
+        assert node.diag.counters["dropped_undecodable"] == 1 and node.diag.counters["map_builds"] == 1
+    finally:
+        executor.shutdown()
+        for n in (node, player, probe):
+            n.destroy_node()

@@ -277,15 +277,19 @@ class Rectifier:
         criteria = (cv2.TERM_CRITERIA_COUNT + cv2.TERM_CRITERIA_EPS, 20, 1e-9)
         xy = cv2.undistortPoints(pts.reshape(-1, 1, 2), m.K, m.D, criteria=criteria).reshape(-1, 2)
         tol = tol_px / max(m.K[0, 0], m.K[1, 1])
-        step = np.full(len(pts), np.inf)
-        for _ in range(max_iter):
-            xy_d, jac = m.distort_normalized(xy)
-            delta = np.linalg.solve(jac, (target - xy_d)[:, :, None])[:, :, 0]
-            xy = xy + delta
-            step = np.hypot(delta[:, 0], delta[:, 1])
-            if np.all(step < tol):
-                break
-        residual = np.hypot(*(m.distort_normalized(xy)[0] - target).T)
-        rect = _apply(m.P33 @ m.R, xy)
-        rect[~((residual < 10 * tol) & np.isfinite(residual))] = np.nan
+        with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
+            for _ in range(max_iter):
+                xy_d, jac = m.distort_normalized(xy)
+                res = target - xy_d
+                # 2x2 solve written out: a singular Jacobian (beyond the lens model's fold)
+                # gives inf/NaN for that point only instead of failing the whole batch.
+                det = jac[:, 0, 0] * jac[:, 1, 1] - jac[:, 0, 1] * jac[:, 1, 0]
+                delta = np.column_stack([jac[:, 1, 1] * res[:, 0] - jac[:, 0, 1] * res[:, 1],
+                                         jac[:, 0, 0] * res[:, 1] - jac[:, 1, 0] * res[:, 0]]) / det[:, None]
+                xy = xy + delta
+                if not np.any(np.hypot(delta[:, 0], delta[:, 1]) >= tol):  # NaN steps count as done
+                    break
+            residual = np.hypot(*(m.distort_normalized(xy)[0] - target).T)
+            rect = _apply(m.P33 @ m.R, xy)
+        rect[~(residual < 10 * tol)] = np.nan  # also catches NaN
         return rect

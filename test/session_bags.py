@@ -4,6 +4,7 @@ from __future__ import annotations
 from pathlib import Path
 
 import numpy as np
+import pytest
 from rosbags.highlevel import AnyReader
 from rosbags.typesys import Stores, get_types_from_msg, get_typestore
 
@@ -90,3 +91,37 @@ def spin_until(executor, condition, timeout_s: float = 20.0) -> float:
             raise AssertionError(f"condition not met within {timeout_s} s")
         executor.spin_once(timeout_sec=0.02)
     return time.monotonic() - start
+
+
+def write_attitude_tlog(path: Path, n: int = 20, period_ns: int = 50_000_000, start_ns: int = STAMP0_NS) -> list[int]:
+    """A telemetry.tlog with a quadcopter's HEARTBEAT and ``n`` ATTITUDE packets received without latency
+    (receive time = boot time + a constant), so their image-clock stamps are the receive times returned."""
+    import struct
+
+    from pymavlink.dialects.v20 import ardupilotmega as mavlink
+
+    mav = mavlink.MAVLink(None, srcSystem=1, srcComponent=1)
+    stamps = [start_ns + k * period_ns for k in range(n)]
+    with open(path, "wb") as f:
+        heartbeat = mav.heartbeat_encode(mavlink.MAV_TYPE_QUADROTOR, mavlink.MAV_AUTOPILOT_ARDUPILOTMEGA, 0, 0, 0)
+        f.write(struct.pack(">Q", stamps[0] // 1000 - 1000) + heartbeat.pack(mav))
+        for k, stamp in enumerate(stamps):
+            attitude = mav.attitude_encode(k * period_ns // 1_000_000, 0.01 * k, 0.0, 1.0, 0.0, 0.0, 0.0)
+            f.write(struct.pack(">Q", stamp // 1000) + attitude.pack(mav))
+    return stamps
+
+
+@pytest.fixture
+def keep(ros_context):
+    """``keep(node)`` destroys the node at the end of the test, before the context shuts down.
+
+    Entities of a context that was only shut down live on in DDS until garbage
+    collection and still match later tests' publishers (a reliable publisher
+    would wait for their acknowledgements)."""
+    nodes = []
+    yield lambda node: nodes.append(node) or node
+    for node in reversed(nodes):
+        close = getattr(node, "close", None)
+        if close is not None:
+            close()
+        node.destroy_node()

@@ -17,8 +17,8 @@ from rclpy.parameter import Parameter
 from rclpy.qos import QoSProfile, ReliabilityPolicy
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import Image, PointCloud2
-from session_bags import (PERIOD_NS, STAMP0_NS, read_messages, receive_times_ns, spin_until,
-                          write_session)
+from session_bags import (PERIOD_NS, STAMP0_NS, keep, read_messages, receive_times_ns, spin_until,  # noqa: F401
+                          write_attitude_tlog, write_session)
 
 from bladevib_ros.io.bag import CAMERA_INFO_TOPIC, IMAGE_TOPIC, BagError
 from bladevib_ros.nodes.bag_player import BagPlayer, cdr_stamp_ns, is_finished_status
@@ -32,13 +32,13 @@ def _overrides(**values):
     return [Parameter(k, value=v) for k, v in values.items()]
 
 
-def _player(context, bag, **values):
+def _player(keep, context, bag, **values):
     values = {"exit_on_end": False, "end_grace_s": 0.2, **values}
-    return BagPlayer(context=context, parameter_overrides=_overrides(bag=str(bag), **values))
+    return keep(BagPlayer(context=context, parameter_overrides=_overrides(bag=str(bag), **values)))
 
 
-def _recorder(context, out):
-    return BagRecorder(context=context, parameter_overrides=_overrides(output=str(out), topics=[IMAGE_TOPIC, CAMERA_INFO_TOPIC]))
+def _recorder(keep, context, out):
+    return keep(BagRecorder(context=context, parameter_overrides=_overrides(output=str(out), topics=[IMAGE_TOPIC, CAMERA_INFO_TOPIC])))
 
 
 def _executor(context, *nodes):
@@ -62,14 +62,14 @@ def test_cdr_stamp_read_without_deserialising():
         cdr_stamp_ns(b"\x00\x01\x00\x00junk")
 
 
-def test_real_time_round_trip_keeps_every_message_order_stamp_and_pace(ros_context, tmp_path):
+def test_real_time_round_trip_keeps_every_message_order_stamp_and_pace(keep, ros_context, tmp_path):
     src = write_session(tmp_path / "src", 30, "mcap")
     clock_ns, finished = [], []
-    probe = Node("probe", context=ros_context)
+    probe = keep(Node("probe", context=ros_context))
     probe.create_subscription(Clock, "/clock", lambda m: clock_ns.append(_stamp_ns(m.clock)), 100)
     probe.create_subscription(DiagnosticArray, "/diagnostics", lambda m: finished.append(is_finished_status(m)), 10)
-    recorder = _recorder(ros_context, tmp_path / "out")
-    player = _player(ros_context, src, rate=1.0)
+    recorder = _recorder(keep, ros_context, tmp_path / "out")
+    player = _player(keep, ros_context, src, rate=1.0)
     executor = _executor(ros_context, probe, recorder, player)
     spin_until(executor, lambda: player.finished)
     spin_until(executor, lambda: any(finished), 3.0)
@@ -122,14 +122,15 @@ class ConsumerThread:
     def stop(self):
         rclpy.try_shutdown(context=self.context)
         self.thread.join(2.0)
+        self.node.destroy_node()
 
 
-def _play_to(context, tmp_path, storage, consumer_kwargs, **player_values):
+def _play_to(keep, context, tmp_path, storage, consumer_kwargs, **player_values):
     src = write_session(tmp_path / "src", 20, storage)
     consumer = ConsumerThread(**consumer_kwargs)
     try:
-        recorder = _recorder(context, tmp_path / "out")
-        player = _player(context, src, rate=0.0, **player_values)
+        recorder = _recorder(keep, context, tmp_path / "out")
+        player = _player(keep, context, src, rate=0.0, **player_values)
         spin_until(_executor(context, recorder, player), lambda: player.finished)
         recorder.close()
     finally:
@@ -137,29 +138,29 @@ def _play_to(context, tmp_path, storage, consumer_kwargs, **player_values):
     return src, consumer.node, player
 
 
-def test_lockstep_never_drops_for_a_slow_consumer(ros_context, tmp_path):
-    src, consumer, player = _play_to(ros_context, tmp_path, "sqlite3", {})
+def test_lockstep_never_drops_for_a_slow_consumer(keep, ros_context, tmp_path):
+    src, consumer, player = _play_to(keep, ros_context, tmp_path, "sqlite3", {})
     assert consumer.seen_ns == STAMPS[:20]  # depth 1 and 30 ms per image, yet every image
     assert read_messages(tmp_path / "out") == read_messages(src)
     assert player.diag.counters.get("stalls", 0) == 0
 
 
-def test_without_lockstep_the_same_consumer_drops(ros_context, tmp_path):
-    src, consumer, player = _play_to(ros_context, tmp_path, "mcap", {}, lockstep_topic="")
+def test_without_lockstep_the_same_consumer_drops(keep, ros_context, tmp_path):
+    src, consumer, player = _play_to(keep, ros_context, tmp_path, "mcap", {}, lockstep_topic="")
     assert len(consumer.seen_ns) < 20  # so the previous test's zero drops are lockstep's doing
     assert read_messages(tmp_path / "out") == read_messages(src)  # reliable subscribers still get all
 
 
-def test_lockstep_timeout_counts_a_stall_and_moves_on(ros_context, tmp_path):
-    src, consumer, player = _play_to(ros_context, tmp_path, "mcap", {"ignore": [STAMPS[5]]}, lockstep_timeout_s=0.3)
+def test_lockstep_timeout_counts_a_stall_and_moves_on(keep, ros_context, tmp_path):
+    src, consumer, player = _play_to(keep, ros_context, tmp_path, "mcap", {"ignore": [STAMPS[5]]}, lockstep_timeout_s=0.3)
     assert consumer.seen_ns == STAMPS[:20]
     assert player.diag.counters["stalls"] == 1
 
 
-def test_start_offset_and_corrupt_message(ros_context, tmp_path):
+def test_start_offset_and_corrupt_message(keep, ros_context, tmp_path):
     src = write_session(tmp_path / "src", 30, "mcap", junk_at=12)
-    recorder = _recorder(ros_context, tmp_path / "out")
-    player = _player(ros_context, src, rate=0.0, lockstep_topic="", start_offset_s=0.1)
+    recorder = _recorder(keep, ros_context, tmp_path / "out")
+    player = _player(keep, ros_context, src, rate=0.0, lockstep_topic="", start_offset_s=0.1)
     spin_until(_executor(ros_context, recorder, player), lambda: player.finished)
     recorder.close()
     got = read_messages(tmp_path / "out")
@@ -185,7 +186,7 @@ def _truncated(src, name):
     ("unknown_type", "/weird has a message type unknown"),
     ("empty", "parameter 'bag' is empty"),
 ])
-def test_bad_bags_give_one_line_errors(ros_context, tmp_path, case, match):
+def test_bad_bags_give_one_line_errors(keep, ros_context, tmp_path, case, match):
     bag = {
         "missing": lambda: tmp_path / "nope",
         "not_a_bag": lambda: tmp_path,
@@ -195,7 +196,7 @@ def test_bad_bags_give_one_line_errors(ros_context, tmp_path, case, match):
         "empty": lambda: "",
     }[case]()
     with pytest.raises(BagError, match=match) as info:
-        _player(ros_context, bag)
+        _player(keep, ros_context, bag)
     assert "\n" not in str(info.value)
 
 
@@ -205,3 +206,26 @@ def test_console_script_exits_non_zero_with_one_line(tmp_path):
                           capture_output=True, text=True, timeout=30)
     assert proc.returncode == 2
     assert proc.stderr.strip().splitlines() == [f"bag_player: error: cannot open bag {bag}: File end magic is invalid."]
+
+
+def test_telemetry_tlog_is_merged_in_time_order_with_the_images(keep, ros_context, tmp_path):
+    from bladevib_ros.io.tlog import read_tlog_telemetry
+    from bladevib_ros.nodes.telemetry_msgs import IMU_TOPIC
+    from sensor_msgs.msg import Imu
+
+    src = write_session(tmp_path / "src", 30, "mcap")
+    write_attitude_tlog(src / "telemetry.tlog", n=20, period_ns=50_000_000)  # spans past the last image
+    truth_ns = [s.stamp_ns for s in read_tlog_telemetry(src / "telemetry.tlog")]
+    imu_ns, clock_ns = [], []
+    probe = keep(Node("probe", context=ros_context))
+    probe.create_subscription(Imu, IMU_TOPIC, lambda m: imu_ns.append(_stamp_ns(m.header.stamp)), 100)
+    probe.create_subscription(Clock, "/clock", lambda m: clock_ns.append(_stamp_ns(m.clock)), 100)
+    recorder = _recorder(keep, ros_context, tmp_path / "out")
+    player = _player(keep, ros_context, src, rate=0.0, lockstep_topic="")
+    spin_until(_executor(ros_context, probe, recorder, player), lambda: player.finished)
+    recorder.close()
+
+    assert len(truth_ns) == 20 and imu_ns == truth_ns
+    assert clock_ns == sorted(set(STAMPS) | set(truth_ns))  # /clock only moves forward: one stream, in time order
+    assert read_messages(tmp_path / "out") == read_messages(src)
+    assert player.diag.counters["telemetry"] == 20

@@ -130,8 +130,10 @@ class BagPlayer(Node):
                           for c in self.bag.connections}
         self._header = {c.topic: starts_with_header(c.msgtype) for c in self.bag.connections}
         self._image_topics = {c.topic for c in self.bag.connections if c.msgtype in IMAGE_MSGTYPES}
-        self._telemetry_samples = self._load_telemetry()
-        self._telemetry_pubs: dict[str, object] = {}
+        self._telemetry = self._load_telemetry()
+        # Publishers exist before playback, so that subscribers can match them before the first message.
+        self._telemetry_pubs = {item.topic: self.create_publisher(type(item.payload), item.topic, PUBLISHER_DEPTH)
+                                for item in self._telemetry}
         self._clock_pub = self.create_publisher(ClockMsg, "/clock", PUBLISHER_DEPTH)
         if self.rate == 0.0 and self.lockstep_topic:
             self.create_subscription(message_class(lockstep_type), self.lockstep_topic, self._on_lockstep, PUBLISHER_DEPTH, raw=True)
@@ -151,15 +153,29 @@ class BagPlayer(Node):
         self._timer = self.create_timer(0.02, self._step, clock=_STEADY)
 
     # -- reading ---------------------------------------------------------------------------
-    def _load_telemetry(self):
+    def _load_telemetry(self) -> list[Item]:
+        """The tlog's samples as mavros messages, in stamp order (empty without a tlog)."""
         tlog = self.bag_dir / TLOG_NAME
         if not (self.telemetry and tlog.is_file()):
             return []
         from bladevib_ros.io.tlog import read_tlog_telemetry  # only sessions with a tlog need pymavlink
+        from bladevib_ros.nodes.telemetry_msgs import TOPIC_TYPES, telemetry_to_msgs
 
-        samples = read_tlog_telemetry(tlog)
+        in_bag = sorted(set(TOPIC_TYPES) & set(self.bag.topics))
+        if in_bag:  # recorded live: the bag's own telemetry topics win over the sidecar
+            self.diag.problem("WARN", f"not replaying {TLOG_NAME}: the bag has {', '.join(in_bag)}")
+            return []
+        try:
+            samples = read_tlog_telemetry(tlog)
+        except InputError as exc:  # a bad sidecar must not stop the images
+            self.diag.problem("ERROR", f"{TLOG_NAME} not replayed: {exc}", "errors")
+            return []
         self.diag.set("telemetry_samples", len(samples))
-        return samples
+        items, orientation = [], None  # a position-only sample's pose carries the latest attitude, as mavros does
+        for sample in samples:
+            items += [Item(sample.stamp_ns, topic, msg) for topic, msg in telemetry_to_msgs(sample, orientation)]
+            orientation = sample.orientation or orientation
+        return items
 
     def _bag_items(self) -> Iterator[Item]:
         last_ns = None
@@ -175,18 +191,9 @@ class BagPlayer(Node):
             last_ns = stamp_ns
             yield Item(stamp_ns, topic, raw, topic in self._image_topics)
 
-    def _telemetry_items(self) -> Iterator[Item]:
-        if not self._telemetry_samples:
-            return
-        from bladevib_ros.nodes.telemetry_msgs import telemetry_to_msgs
-
-        for sample in self._telemetry_samples:
-            for topic, msg in telemetry_to_msgs(sample):
-                yield Item(sample.stamp_ns, topic, msg)
-
     def _playlist(self) -> Iterator[Item]:
         """Bag and telemetry messages merged by stamp, from ``start_offset_s`` on."""
-        merged = heapq.merge(self._bag_items(), self._telemetry_items(), key=lambda item: item.stamp_ns)
+        merged = heapq.merge(self._bag_items(), self._telemetry, key=lambda item: item.stamp_ns)
         first = next(merged, None)
         if first is None:
             return
@@ -195,7 +202,8 @@ class BagPlayer(Node):
 
     # -- playing ---------------------------------------------------------------------------
     def _subscribers_ready(self) -> bool:
-        return all(p.get_subscription_count() >= self.min_subscribers for p in self._bag_pubs.values())
+        pubs = {**self._bag_pubs, **self._telemetry_pubs}
+        return all(p.get_subscription_count() >= self.min_subscribers for p in pubs.values())
 
     def _ready(self) -> bool:
         """Consumers are there, and in lockstep the node that answers on lockstep_topic too."""
@@ -204,7 +212,7 @@ class BagPlayer(Node):
 
     def _start(self) -> None:
         if not self._subscribers_ready():
-            missing = sorted(t for t, p in self._bag_pubs.items() if p.get_subscription_count() < self.min_subscribers)
+            missing = sorted(t for t, p in {**self._bag_pubs, **self._telemetry_pubs}.items() if p.get_subscription_count() < self.min_subscribers)
             self.diag.problem("WARN", f"started after {self.wait_timeout_s:g} s with fewer than {self.min_subscribers} "
                               f"subscribers on {', '.join(missing)}")
         self._rewind()
@@ -303,9 +311,7 @@ class BagPlayer(Node):
             self._clock_pub.publish(clock)
         pub = self._bag_pubs.get(item.topic)
         if pub is None:
-            pub = self._telemetry_pubs.get(item.topic)
-            if pub is None:
-                pub = self._telemetry_pubs[item.topic] = self.create_publisher(type(item.payload), item.topic, PUBLISHER_DEPTH)
+            pub = self._telemetry_pubs[item.topic]
             self.diag.count("telemetry")
         pub.publish(item.payload)
         if self.rate == 0.0:  # never outrun reliable subscribers: their queues must have taken it

@@ -100,7 +100,7 @@ class DSSTBank:
         yy = np.arange(self.ny) - self.u0[0]
         xx = np.arange(self.nx) - self.u0[1]
         label = np.exp(-0.5 * (yy[:, None] ** 2 + xx[None, :] ** 2) / sigma_cells ** 2)
-        self.label_f = sfft.rfft2(label)  # (ny, nxh)
+        self.label_f = sfft.rfft2(label).astype(np.complex64)  # (ny, nxh)
         self.freq_y = sfft.fftfreq(self.ny)
         self.freq_x = sfft.rfftfreq(self.nx)
         herm = np.full(len(self.freq_x), 2.0)
@@ -118,7 +118,7 @@ class DSSTBank:
         s = np.arange(p.n_scales) - p.n_scales // 2
         self.scale_factors = p.scale_step ** s.astype(np.float64)
         sigma = np.sqrt(p.n_scales) * p.scale_sigma_factor
-        self.scale_label_f = sfft.rfft(np.exp(-0.5 * s ** 2 / sigma ** 2))
+        self.scale_label_f = sfft.rfft(np.exp(-0.5 * s ** 2 / sigma ** 2)).astype(np.complex64)
         self.scale_window = np.hanning(p.n_scales).astype(np.float32)
         area = self.target_w * self.target_h
         factor = min(1.0, np.sqrt(p.scale_model_max_area_px2 / area))
@@ -158,8 +158,14 @@ class DSSTBank:
 
     # ---- learning ----
     def train(self, img: np.ndarray, pos: np.ndarray, scale: np.ndarray, which: np.ndarray | None = None,
-              first: bool = False) -> None:
-        """Update the filters of the points ``which`` (bool mask) from samples at ``pos``/``scale``."""
+              first: bool = False, scale_sample: np.ndarray | None = None) -> None:
+        """Update the filters of the points ``which`` (bool mask) from samples at ``pos``/``scale``.
+
+        ``scale_sample``: the scale spectra (all n points) that :meth:`detect_scale` just
+        computed, reused for the points whose scale did not change (``reuse`` mask in
+        ``scale_sample[1]``) instead of sampling the 33 scales again (they differ only by the
+        sub-pixel refinement of the centre); halves the cost of the scale filter.
+        """
         idx = np.arange(self.n) if which is None else np.flatnonzero(which)
         if idx.size == 0:
             return
@@ -169,17 +175,24 @@ class DSSTBank:
         lr = 1.0 if first else self.p.learning_rate
         if self.num is None:
             self.num = np.zeros((self.n,) + num.shape[1:], num.dtype)
-            self.den = np.zeros((self.n,) + den.shape[1:])
+            self.den = np.zeros((self.n,) + den.shape[1:], np.float32)
         self.num[idx] = (1 - lr) * self.num[idx] + lr * num
         self.den[idx] = (1 - lr) * self.den[idx] + lr * den
         if not self.p.estimate_scale:
             return
-        sf = self._scale_spectrum(img, pos[idx], scale[idx])
+        if scale_sample is None:
+            sf = self._scale_spectrum(img, pos[idx], scale[idx])
+        else:
+            spectra, reuse = scale_sample
+            sf = spectra[idx].copy()
+            fresh = ~reuse[idx]
+            if fresh.any():
+                sf[fresh] = self._scale_spectrum(img, pos[idx][fresh], scale[idx][fresh])
         snum = np.conj(self.scale_label_f)[None, None] * sf
         sden = np.sum(np.real(sf * np.conj(sf)), axis=1)
         if self.scale_num is None:
             self.scale_num = np.zeros((self.n,) + snum.shape[1:], snum.dtype)
-            self.scale_den = np.zeros((self.n,) + sden.shape[1:])
+            self.scale_den = np.zeros((self.n,) + sden.shape[1:], np.float32)
         self.scale_num[idx] = (1 - lr) * self.scale_num[idx] + lr * snum
         self.scale_den[idx] = (1 - lr) * self.scale_den[idx] + lr * sden
 
@@ -211,14 +224,12 @@ class DSSTBank:
         pad[:, self.win_h - (ny - top):, :nxh] = resp_f[:, top:]
         return sfft.irfft2(pad, s=(self.win_h, self.win_w), workers=1)
 
-    def detect_scale(self, img: np.ndarray, pos: np.ndarray, scale: np.ndarray) -> np.ndarray:
-        """Best scale factor (one of ``scale_factors``) relative to ``scale`` for each point."""
-        if not self.p.estimate_scale or self.scale_num is None:
-            return np.ones(self.n)
+    def detect_scale(self, img: np.ndarray, pos: np.ndarray, scale: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Best scale factor (one of ``scale_factors``) relative to ``scale`` for each point, and the scale spectra."""
         sf = self._scale_spectrum(img, pos, scale)
         resp = sfft.irfft(np.sum(np.conj(self.scale_num) * sf, axis=1) / (self.scale_den + self.p.lambda_reg),
                           n=self.p.n_scales, axis=-1)
-        return self.scale_factors[np.argmax(resp, axis=1)]
+        return self.scale_factors[np.argmax(resp, axis=1)], sf
 
 
 def _psr_apce(resp: np.ndarray, iy: np.ndarray, ix: np.ndarray, excl: int) -> tuple[np.ndarray, np.ndarray]:

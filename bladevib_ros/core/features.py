@@ -35,11 +35,10 @@ _EPS = 1e-6  # regularises the block energy of flat cells (avoids 0/0)
 
 @lru_cache(maxsize=64)
 def _bilinear_cells(n_px: int, cell: int) -> np.ndarray:
-    """[n_px // cell, n_px] weights of each pixel for each cell centre (rows sum over cells to <= 1)."""
+    """[n_px // cell, n_px] bilinear weight of each pixel for each cell centre (``cell k + (cell - 1) / 2``)."""
     centres = cell * np.arange(n_px // cell) + (cell - 1) / 2.0
     u = np.arange(n_px)
-    w = np.maximum(0.0, 1.0 - np.abs(u[None, :] - centres[:, None]) / cell)
-    return w.astype(np.float32)
+    return np.maximum(0.0, 1.0 - np.abs(u[None, :] - centres[:, None]) / cell).astype(np.float32)
 
 
 def gradient(stack: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -61,7 +60,7 @@ def fhog(stack: np.ndarray, cell: int = 4) -> np.ndarray:
 
     ``stack``: float array (n, h, w) (a single (h, w) patch is accepted);
     h and w should be multiples of ``cell`` (extra pixels are ignored).
-    Returns float32 (n, h // cell, w // cell, 31).
+    Returns float32 (n, h // cell, w // cell, 31) ((h // cell, w // cell, 31) for one patch).
     """
     s = np.asarray(stack, np.float32)
     single = s.ndim == 2
@@ -70,15 +69,21 @@ def fhog(stack: np.ndarray, cell: int = 4) -> np.ndarray:
     n, h, w = s.shape
     gx, gy = gradient(s)
     mag = np.sqrt(gx * gx + gy * gy)
-    # nearest of 18 directions over [0, 2π): Felzenszwalb's max dot-product snap
-    theta = np.arctan2(gy, gx)
-    bins = np.rint(theta * (N_ORIENT / (2 * np.pi))).astype(np.int64) % N_ORIENT
-    votes = np.zeros((n, h, w, N_ORIENT), np.float32)
-    np.put_along_axis(votes, bins[..., None], mag[..., None], axis=-1)
+    # nearest of 18 directions over [0, 2π): Felzenszwalb's max dot-product snap;
+    # + 18.5 then truncation rounds to nearest for the range [-9, 9] of the scaled angle
+    scaled = np.arctan2(gy, gx) * np.float32(N_ORIENT / (2 * np.pi)) + np.float32(N_ORIENT + 0.5)
+    bins = scaled.astype(np.int32) % N_ORIENT
+    # one-hot votes laid out (h, w, n, 18) so that both bilinear cell sums are plain GEMMs
+    votes = np.zeros((h * w * n, N_ORIENT), np.float32)
+    votes[np.arange(h * w * n), bins.transpose(1, 2, 0).ravel()] = mag.transpose(1, 2, 0).ravel()
     ay = _bilinear_cells(h, cell)
     ax = _bilinear_cells(w, cell)
-    hist = np.einsum("kh,nhwo,lw->nklo", ay, votes, ax, optimize=True)  # (n, ny, nx, 18)
-    return _normalise(hist)
+    ny, nx = ay.shape[0], ax.shape[0]
+    rows = (ay @ votes.reshape(h, -1)).reshape(ny, w, n * N_ORIENT)
+    cells = np.matmul(ax[None], rows)  # (ny, nx, n*18)
+    hist = np.ascontiguousarray(cells.reshape(ny, nx, n, N_ORIENT).transpose(2, 0, 1, 3))
+    out = _normalise(hist)
+    return out[0] if single else out
 
 
 def _normalise(hist: np.ndarray) -> np.ndarray:
@@ -86,19 +91,18 @@ def _normalise(hist: np.ndarray) -> np.ndarray:
     n, ny, nx, _ = hist.shape
     insensitive = hist[..., :9] + hist[..., 9:]
     energy = np.pad(np.sum(insensitive * insensitive, axis=-1), ((0, 0), (1, 1), (1, 1)), mode="edge")
-    out = np.zeros((n, ny, nx, HOG_CHANNELS), np.float32)
     c = energy[:, 1:-1, 1:-1]
+    blocks = []
     for dy in (-1, 1):
         for dx in (-1, 1):
-            block = (c + energy[:, 1 + dy:ny + 1 + dy, 1:-1] + energy[:, 1:-1, 1 + dx:nx + 1 + dx]
-                     + energy[:, 1 + dy:ny + 1 + dy, 1 + dx:nx + 1 + dx])
-            norm = (1.0 / np.sqrt(block + _EPS))[..., None]
-            sens = np.minimum(hist * norm, TRUNCATION)
-            out[..., :18] += 0.5 * sens
-            out[..., 18:27] += 0.5 * np.minimum(insensitive * norm, TRUNCATION)
-            k = 27 + (dy + 1) + (dx + 1) // 2
-            out[..., k] = 0.2357 * np.sum(sens, axis=-1)
-    return out
+            blocks.append(c + energy[:, 1 + dy:ny + 1 + dy, 1:-1] + energy[:, 1:-1, 1 + dx:nx + 1 + dx]
+                          + energy[:, 1 + dy:ny + 1 + dy, 1 + dx:nx + 1 + dx])
+    norm = (1.0 / np.sqrt(np.stack(blocks) + _EPS))[..., None].astype(np.float32)  # (4, n, ny, nx, 1)
+    sens = np.minimum(hist[None] * norm, TRUNCATION)  # (4, n, ny, nx, 18)
+    insens = np.minimum(insensitive[None] * norm, TRUNCATION)
+    texture = np.moveaxis(np.sum(sens, axis=-1), 0, -1)  # (n, ny, nx, 4)
+    return np.concatenate([0.5 * np.sum(sens, axis=0), 0.5 * np.sum(insens, axis=0),
+                           np.float32(0.2357) * texture], axis=-1)
 
 
 def grey_cells(stack: np.ndarray, cell: int = 4) -> np.ndarray:

@@ -116,15 +116,28 @@ def _bspline5(x: np.ndarray) -> np.ndarray:
                              np.where(a < 3, (3 - a) ** 5 / 120, 0.0)))
 
 
+def _taps5(t: np.ndarray) -> np.ndarray:
+    """β⁵(t − k) for k = −2..3 and fractions t in [0, 1): (len(t), 6), each tap its own polynomial."""
+    u = 1.0 - t
+
+    def inner(a):  # β⁵ on |x| < 1
+        a2 = a * a
+        return (66 - 60 * a2 + 30 * a2 * a2 - 10 * a2 * a2 * a) / 120
+
+    def middle(a):  # β⁵ on 1 <= |x| < 2
+        return (51 + a * (75 + a * (-210 + a * (150 + a * (-45 + 5 * a))))) / 120
+
+    return np.stack([u ** 5 / 120, middle(1 + t), inner(t), inner(u), middle(1 + u), t ** 5 / 120], axis=1)
+
+
 def _spline_matrix(coords: np.ndarray, n: int) -> np.ndarray:
     """[len(coords), n] interpolation weights of samples 0..n-1 (quintic B-spline with prefilter)."""
     base = np.floor(coords).astype(np.int64)
-    offs = np.arange(-2, 4)
-    taps = _bspline5((coords - base)[:, None] - offs[None, :])
+    taps = _taps5(coords - base)
     b = np.zeros((len(coords), n))
-    rows = np.repeat(np.arange(len(coords)), len(offs))
-    cols = (base[:, None] + offs[None, :]).ravel()
-    np.add.at(b, (rows, np.clip(cols, 0, n - 1)), taps.ravel())
+    rows = np.repeat(np.arange(len(coords)), 6)
+    cols = (base[:, None] + np.arange(-2, 4)[None, :]).ravel()  # inside the crop thanks to its margin
+    b[rows, cols] = taps.ravel()
     return b @ _prefilter(n)
 
 

@@ -46,10 +46,11 @@ class TrackerParams:
     dsst: DSSTParams = field(default_factory=DSSTParams)
     psr_valid: float = 4.0  # below: the correlation peak is not trusted
     psr_update: float = 6.0  # below: the DSST model does not learn from this frame
-    ncc_valid: float = 0.7  # Hann-weighted NCC with the first-frame reference
-    ncc_update: float = 0.8
-    ncc_redetect: float = 0.75  # template-matching score that ends a loss
-    redetect_radius_factor: float = 2.0  # search radius when lost, in template sizes
+    ncc_valid: float = 0.8  # Hann-weighted NCC with the first-frame reference
+    ncc_update: float = 0.85
+    ncc_redetect: float = 0.8  # template-matching score that ends a loss
+    redetect_radius_factor: float = 1.0  # search radius when lost, in template sizes
+    lk_scale_tolerance: float = 0.05  # LK may refine the DSST scale by at most this fraction
     edge_ratio: float = 0.1  # λ_min/λ_max of the reference Hessian below which a point is an edge
     lk_max_iter: int = 20
     lk_tol_px: float = 1e-4
@@ -141,22 +142,28 @@ class MultiPointTracker:
             det = bank.detect(f, pos0, self.scale[idx])
             cand = pos0 + np.stack([det.dx_px, det.dy_px], axis=1)
             scale = self.scale[idx].copy()
+            scale_sample = None
             if prm.dsst.estimate_scale:
-                scale = scale * bank.detect_scale(f, cand, scale)
+                factor, spectra = bank.detect_scale(f, cand, scale)
+                scale = scale * factor
+                scale_sample = (spectra, factor == 1.0)
             learn = np.zeros(len(idx), bool)
             for k, i in enumerate(idx):
                 lo, hi = self._scale_limits[i]
                 s = float(np.clip(scale[k], lo, hi))
-                ok, x, y, s, ncc = self._refine(f, i, cand[k], s, det.psr[k])
+                ok, x, y, s_ref, ncc = self._refine(f, i, cand[k], s, det.psr[k])
                 self.confidence[i], self.apce[i], self.ncc[i] = det.psr[k], det.apce[k], ncc
                 if ok:
                     self.pos[i] = (x, y)
-                    self.scale[i] = float(np.clip(s, lo, hi))
+                    self.scale[i] = float(np.clip(s_ref, lo, hi))
                 self.valid[i] = ok
                 self.lost[i] = not ok
                 learn[k] = ok and det.psr[k] >= prm.psr_update and ncc >= prm.ncc_update
             if learn.any():
-                bank.train(f, self.pos[idx], self.scale[idx], which=learn)
+                if scale_sample is not None:
+                    # the reused spectra were sampled at the DSST scale: only valid if LK kept it
+                    scale_sample[1][:] &= np.isclose(self.scale[idx], scale, rtol=1e-3)
+                bank.train(f, self.pos[idx], self.scale[idx], which=learn, scale_sample=scale_sample)
 
     def _refine(self, f: np.ndarray, i: int, cand: np.ndarray, scale: float, psr: float
                 ) -> tuple[bool, float, float, float, float]:
@@ -174,6 +181,8 @@ class MultiPointTracker:
             ncc = ref.ncc(f, x, y, scale)
             return ncc >= prm.ncc_valid, x, y, scale, ncc
         r = ref.refine(f, x, y, scale, prm.dsst.estimate_scale, prm.lk_max_iter, prm.lk_tol_px)
+        if abs(r.scale / scale - 1.0) > prm.lk_scale_tolerance:
+            return False, x, y, scale, r.ncc  # converged onto something else (a look-alike)
         x, y = r.x, r.y
         if ref.edge_normal is not None:
             # along the edge nothing is observable: hold the first-frame coordinate

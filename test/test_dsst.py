@@ -1,0 +1,98 @@
+"""DSST pieces against direct definitions and known shifts/scales."""
+import numpy as np
+import pytest
+
+from bladevib_ros.core import features
+from bladevib_ros.core.dsst import DSSTBank, extract
+from bladevib_ros.core.subpixel import newton_peak
+
+from tracker_data import fourier_shift, fork_frame
+
+
+def _fhog_by_loops(stack):
+    """fHOG written out pixel by pixel from Felzenszwalb et al. 2010 §6."""
+    gx, gy = features.gradient(stack)
+    mag = np.hypot(gx, gy)
+    b = np.rint(np.arctan2(gy, gx) * 18 / (2 * np.pi)).astype(int) % 18
+    n, h, w = stack.shape
+    ny, nx = h // 4, w // 4
+    hist = np.zeros((n, ny, nx, 18))
+    for k in range(n):
+        for i in range(h):
+            for j in range(w):
+                for cy in range(ny):
+                    for cx in range(nx):
+                        wgt = max(0, 1 - abs(i - (4 * cy + 1.5)) / 4) * max(0, 1 - abs(j - (4 * cx + 1.5)) / 4)
+                        hist[k, cy, cx, b[k, i, j]] += wgt * mag[k, i, j]
+    ins = hist[..., :9] + hist[..., 9:]
+    e = np.pad((ins ** 2).sum(-1), ((0, 0), (1, 1), (1, 1)), mode="edge")
+    out = np.zeros((n, ny, nx, 31))
+    for k in range(n):
+        for i in range(ny):
+            for j in range(nx):
+                for q, (dy, dx) in enumerate([(-1, -1), (-1, 1), (1, -1), (1, 1)]):
+                    nrm = 1 / np.sqrt(e[k, i + 1, j + 1] + e[k, i + 1 + dy, j + 1] + e[k, i + 1, j + 1 + dx]
+                                      + e[k, i + 1 + dy, j + 1 + dx] + 1e-6)
+                    s = np.minimum(hist[k, i, j] * nrm, 0.2)
+                    out[k, i, j, :18] += 0.5 * s
+                    out[k, i, j, 18:27] += 0.5 * np.minimum(ins[k, i, j] * nrm, 0.2)
+                    out[k, i, j, 27 + q] = 0.2357 * s.sum()
+    return out
+
+
+def test_fhog_matches_the_definition():
+    rng = np.random.default_rng(3)
+    stack = rng.random((2, 12, 16)).astype(np.float32)
+    np.testing.assert_allclose(features.fhog(stack), _fhog_by_loops(stack), atol=1e-5)
+    assert features.fhog(stack[0]).shape == (3, 4, 31)
+    assert features.dsst_features(stack).shape == (2, 3, 4, 32)
+
+
+def test_newton_peak_finds_a_fractional_maximum():
+    n = 32
+    y, x = np.mgrid[0:n, 0:n]
+    true = np.array([13.37, 18.62])
+    # a periodic, band-limited bump: its continuous maximum is exactly at `true`
+    resp = np.exp(2 * (np.cos(2 * np.pi * (y - true[0]) / n) + np.cos(2 * np.pi * (x - true[1]) / n)))
+    spec = np.fft.rfft2(resp)
+    herm = np.full(spec.shape[1], 2.0)
+    herm[0] = herm[-1] = 1.0
+    u = newton_peak(spec[None] * herm / n ** 2, np.fft.fftfreq(n), np.fft.rfftfreq(n), np.array([[13.0, 19.0]]))
+    np.testing.assert_allclose(u[0], true, atol=1e-3)
+
+
+# the cosine window pulls large shifts towards the centre: the DSST only has to land
+# inside the reference LK's basin (a few px); with 4-px HOG cells it is biased by up to
+# ~0.2 px below a cell, which is why the position comes from the LK stage
+@pytest.mark.parametrize("shift,tol", [((0.4, -0.3), 0.2), ((3.4, -2.7), 0.2), ((-6.25, 1.5), 0.6)])
+def test_translation_filter_recovers_shift(shift, tol):
+    img = fork_frame()
+    moved = fourier_shift(img, *shift)
+    bank = DSSTBank(32, 32, 2)
+    pos = np.array([[305.0, 110.0], [365.0, 110.0]])
+    bank.train(img, pos, np.ones(2), first=True)
+    det = bank.detect(moved, pos, np.ones(2))
+    np.testing.assert_allclose(det.dx_px, shift[0], atol=tol)
+    np.testing.assert_allclose(det.dy_px, shift[1], atol=tol)
+    assert np.all(det.psr > 10)
+
+
+def test_scale_filter_finds_zoom():
+    img = fork_frame()
+    c = np.array([335.0, 110.0])
+    zoom = 1.06  # three scale steps of 1.02
+    import cv2
+    m = np.array([[zoom, 0, (1 - zoom) * c[0]], [0, zoom, (1 - zoom) * c[1]]])
+    zoomed = cv2.warpAffine(img, m, img.shape[::-1], flags=cv2.INTER_CUBIC)
+    bank = DSSTBank(64, 48, 1)
+    bank.train(img, c[None], np.ones(1), first=True)
+    factor, _ = bank.detect_scale(zoomed, c[None], np.ones(1))
+    assert abs(factor[0] / zoom - 1) < 0.021
+
+
+def test_extract_is_centred_and_guards_borders():
+    img = np.arange(100, dtype=np.float32).reshape(10, 10)
+    patch = extract(img, 4.5, 4.5, 4, 4, 1.0)
+    np.testing.assert_allclose(patch, img[3:7, 3:7])
+    edge = extract(img, 0.0, 0.0, 8, 8, 1.0)  # mostly outside: replicated, finite
+    assert edge.shape == (8, 8) and np.isfinite(edge).all()

@@ -1,0 +1,109 @@
+"""MultiPointTracker on real texture with known motion: sub-pixel, illumination, occlusion, edges."""
+import numpy as np
+import pytest
+
+from bladevib_ros.core.subpixel import ReferenceTemplate
+from bladevib_ros.core.tracker import FrameError, MultiPointTracker, TrackerParams
+from bladevib_ros.io.points import parse_points
+
+from tracker_data import fork_frame, fourier_shift
+
+KNOBS = [(305.0, 110.0), (365.0, 110.0)]  # the two textured knobs of the fork
+
+
+def _points(xy, size=32):
+    return parse_points({"points": [{"id": f"P{i}", "x": x, "y": y, "size": size} for i, (x, y) in enumerate(xy)]})
+
+
+def test_fractional_shifts_of_real_texture():
+    img = fork_frame()
+    tr = MultiPointTracker(_points(KNOBS))
+    tr.update(img, 0)
+    rng = np.random.default_rng(0)
+    err = []
+    for k in range(1, 13):
+        d = rng.uniform(-2, 2, 2)
+        fr = tr.update(fourier_shift(img, *d), k)
+        assert fr.valid.all()
+        err.append(np.stack([fr.x - np.array(KNOBS)[:, 0] - d[0], fr.y - np.array(KNOBS)[:, 1] - d[1]]))
+    rms = np.sqrt(np.mean(np.square(err)))
+    assert rms < 0.005, rms
+
+
+def test_dsst_alone_is_not_sub_pixel_but_refinement_is():
+    img = fork_frame()
+    d = (0.37, -0.21)
+    moved = fourier_shift(img, *d)
+    coarse = MultiPointTracker(_points(KNOBS), TrackerParams(refine=False))
+    fine = MultiPointTracker(_points(KNOBS))
+    for tr in (coarse, fine):
+        tr.update(img, 0)
+    e_coarse = np.abs(coarse.update(moved, 1).x - np.array(KNOBS)[:, 0] - d[0]).max()
+    e_fine = np.abs(fine.update(moved, 1).x - np.array(KNOBS)[:, 0] - d[0]).max()
+    assert e_fine < 0.01 < e_coarse
+
+
+def test_illumination_ramp_and_occlusion():
+    base = fork_frame() * 0.45
+    tr = MultiPointTracker(_points(KNOBS))
+    rng = np.random.default_rng(1)
+    valid, err = [], []
+    for k in range(40):
+        dx = 0.5 * np.sin(k / 5)
+        im = fourier_shift(base, dx, 0) * (1 + min(k, 30) / 30) + rng.normal(0, 1 / 255, base.shape)  # x2 in 30 frames
+        if 20 <= k < 26:
+            im[80:140, 280:330] = 0.4  # a flat occluder over point 0
+        fr = tr.update(np.clip(im * 255, 0, 255).astype(np.uint8), k)
+        valid.append(fr.valid.copy())
+        err.append(fr.x - np.array(KNOBS)[:, 0] - dx)
+    valid, err = np.array(valid), np.array(err)
+    assert valid[:, 1].all() and valid[:20, 0].all() and valid[26:, 0].all()
+    assert not valid[21:26, 0].any()  # lost while covered
+    ok = valid
+    assert np.sqrt(np.mean(err[ok] ** 2)) < 0.02  # 8-bit quantised, noisy, x2 brighter
+
+
+def test_edge_point_measures_across_the_edge():
+    # a vertical step edge: only x is observable
+    x = np.arange(200, dtype=np.float32)
+    img = np.tile(1 / (1 + np.exp(-(x - 100.3) / 1.2)), (160, 1)).astype(np.float32) * 0.6 + 0.2
+    tr = MultiPointTracker(_points([(100.0, 80.0)]))
+    tr.update(img, 0)
+    assert abs(abs(tr.edge_normal[0, 0]) - 1) < 1e-3
+    for k, (dx, dy) in enumerate([(0.3, 1.0), (-0.45, -2.0), (0.12, 0.5)], start=1):
+        fr = tr.update(fourier_shift(img, dx, dy), k)
+        assert fr.valid[0]
+        assert abs(fr.x[0] - 100.0 - dx) < 0.01
+        assert fr.y[0] == pytest.approx(80.0, abs=1e-6)  # held: not observable along the edge
+
+
+def test_reference_template_flags_edges_only():
+    img = fork_frame()
+    assert ReferenceTemplate(img, *KNOBS[0], 32, 32).edge_normal is None
+
+
+def test_size_change_and_reset():
+    img = fork_frame()
+    tr = MultiPointTracker(_points(KNOBS))
+    tr.update(img, 0)
+    with pytest.raises(FrameError):
+        tr.update(img[:400], 1)
+    tr.reset_points(_points([(KNOBS[0][0] + 1.0, KNOBS[0][1])]))
+    fr = tr.update(img[:400], 2)  # re-initialised on the new size
+    assert fr.x.shape == (1,) and fr.x[0] == KNOBS[0][0] + 1.0 and fr.valid[0]
+    with pytest.raises(FrameError):
+        tr.update(np.zeros((4, 4, 3), np.uint8), 3)
+
+
+def test_static_point_does_not_drift():
+    img = fork_frame() * 0.8
+    tr = MultiPointTracker(_points(KNOBS, size=48))
+    rng = np.random.default_rng(2)
+    pos = []
+    for k in range(200):
+        fr = tr.update(img + rng.normal(0, 1 / 255, img.shape).astype(np.float32), k)  # 1 DN sensor noise
+        assert fr.valid.all()
+        pos.append(np.stack([fr.x, fr.y], axis=1) - np.array(KNOBS))
+    pos = np.array(pos)
+    assert np.abs(pos).max() < 0.02  # jitter from the noise (template and frame), no walk
+    np.testing.assert_allclose(pos[-50:].mean(axis=0), pos[1:51].mean(axis=0), atol=0.003)

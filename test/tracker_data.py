@@ -1,0 +1,33 @@
+"""Real texture with known motion for the tracker tests (tuning-fork video, shared data)."""
+from functools import lru_cache
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pytest
+
+DATA = Path(__file__).resolve().parents[1] / ".." / "shared" / "data"
+FORK_VIDEO = DATA / "tuning_fork_64hz_500fps" / "tuning_hz64_fps500_50-1_640x420.mp4"
+SUBPIXEL = DATA / "subpixel_synthetic"
+
+
+@lru_cache(maxsize=1)
+def _fork_grey() -> np.ndarray:
+    if not FORK_VIDEO.is_file():
+        pytest.skip(f"shared data not found: {FORK_VIDEO}")
+    ok, frame = cv2.VideoCapture(str(FORK_VIDEO)).read()
+    assert ok
+    return cv2.cvtColor(frame, cv2.COLOR_BGR2GRAY).astype(np.float32) / 255
+
+
+def fork_frame() -> np.ndarray:
+    """First frame of the real tuning-fork video, float32 grey in [0, 1], 420 x 640."""
+    return _fork_grey().copy()
+
+
+def fourier_shift(img: np.ndarray, dx: float, dy: float) -> np.ndarray:
+    """``img`` translated by (dx, dy) px exactly (band-limited, periodic): new(x) = img(x - d)."""
+    f = np.fft.fft2(img.astype(np.float64))
+    fy = np.fft.fftfreq(img.shape[0])[:, None]
+    fx = np.fft.fftfreq(img.shape[1])[None, :]
+    return np.real(np.fft.ifft2(f * np.exp(-2j * np.pi * (fx * dx + fy * dy)))).astype(np.float32)

@@ -1,0 +1,183 @@
+"""report.html: one self-contained page an inspector reads at a glance.
+
+Plots are drawn with matplotlib (Agg) and embedded as base64 PNG, so the file
+can be mailed or archived on its own.
+"""
+from __future__ import annotations
+
+import base64
+import html
+import io
+from pathlib import Path
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+from scipy import signal  # noqa: E402
+
+from bladevib_ros.pipeline import AnalysisResult  # noqa: E402
+
+_CSS = """body{font-family:system-ui,sans-serif;max-width:1100px;margin:2em auto;color:#222}
+h1{font-size:1.6em}h2{border-bottom:1px solid #ccc;padding-bottom:.2em;margin-top:1.6em}
+table{border-collapse:collapse;margin:.5em 0}td,th{border:1px solid #bbb;padding:.25em .6em;text-align:right}
+th{background:#f0f0f0}img{max-width:100%}.warn{color:#a40}.ok{color:#060}.small{color:#666;font-size:.9em}"""
+
+
+def _png(fig) -> str:
+    buf = io.BytesIO()
+    fig.savefig(buf, format="png", dpi=90, bbox_inches="tight")
+    plt.close(fig)
+    return f'<img alt="plot" src="data:image/png;base64,{base64.b64encode(buf.getvalue()).decode()}">'
+
+
+def _table(header: list[str], rows: list[list]) -> str:
+    def cell(v):
+        if isinstance(v, float):
+            return "–" if not np.isfinite(v) else f"{v:.4g}"
+        return html.escape(str(v))
+    head = "".join(f"<th>{html.escape(h)}</th>" for h in header)
+    body = "".join("<tr>" + "".join(f"<td>{cell(v)}</td>" for v in row) + "</tr>" for row in rows)
+    return f"<table><tr>{head}</tr>{body}</table>"
+
+
+def _first_frame(res: AnalysisResult) -> str:
+    fig, ax = plt.subplots(figsize=(9, 9 * res.first_frame.shape[0] / res.first_frame.shape[1]))
+    ax.imshow(res.first_frame, cmap="gray", vmin=0, vmax=255)
+    for p in res.points.points:
+        colour = "tab:cyan" if p.is_fixed else "tab:orange"
+        ax.add_patch(plt.Rectangle((p.x - p.width_px / 2, p.y - p.height_px / 2), p.width_px, p.height_px,
+                                   fill=False, color=colour, lw=1.5))
+        ax.annotate(p.id, (p.x, p.y - p.height_px / 2 - 4), color=colour, ha="center", va="bottom", fontsize=9, weight="bold")
+    ax.set_axis_off()
+    return _png(fig)
+
+
+def _time_histories(res: AnalysisResult) -> str:
+    ids = res.blade_ids
+    axis = res.points.measure_axis
+    t = res.t_s - res.t_s[0]
+    fig, axes = plt.subplots(len(ids) + 1, 1, figsize=(10, 1.9 * (len(ids) + 1)), sharex=True)
+    drift = res.drift_px(axis)
+    axes[0].plot(t, drift, lw=0.8, color="tab:purple")
+    axes[0].set_ylabel(f"UAV drift\n{axis} [px]")
+    for ax, pid in zip(axes[1:], ids):
+        raw = res.raw_px(pid, axis)
+        d = res.displacement_mm(pid, axis)
+        ax2 = ax.twinx()
+        ax2.plot(t, raw - raw[np.isfinite(raw)][0] if np.isfinite(raw).any() else raw, lw=0.6, color="0.7")
+        ax2.set_ylabel("raw [px]", color="0.5")
+        ax.plot(t, d, lw=0.8, color="tab:blue", label="compensated")
+        if res.truth is not None and pid in res.truth:
+            ax.plot(t, res.truth[pid][axis], lw=0.6, color="tab:red", alpha=0.7, label="truth")
+        ax.set_ylabel(f"{pid} d{axis} [mm]")
+        ax.set_zorder(ax2.get_zorder() + 1)
+        ax.patch.set_visible(False)
+    axes[1].legend(loc="upper right", fontsize=8)
+    axes[-1].set_xlabel("time [s]")
+    return _png(fig)
+
+
+def _psd(res: AnalysisResult) -> str:
+    fig, ax = plt.subplots(figsize=(10, 3.6))
+    fs = res.sample_rate_hz
+    for pid in res.blade_ids:
+        y = res.displacement_mm(pid, res.points.measure_axis)
+        y = np.nan_to_num(y - np.nanmean(y))
+        f, p = signal.welch(y, fs=fs, nperseg=min(len(y), int(fs * 20)))
+        ax.semilogy(f, p, lw=0.8, label=pid)
+    for m in res.modal.get("modes", []):
+        ax.axvline(m["frequency_hz"], color="k", ls="--", lw=0.7)
+        ax.annotate(f"{m['frequency_hz']:.3f} Hz", (m["frequency_hz"], 1), xycoords=("data", "axes fraction"),
+                    rotation=90, va="top", ha="right", fontsize=8)
+    ax.set_xlim(0, min(fs / 2, 1.5 * max([m["frequency_hz"] for m in res.modal.get("modes", [])] or [fs / 4])))
+    ax.set_xlabel("frequency [Hz]")
+    ax.set_ylabel("PSD [mm²/Hz]")
+    ax.legend(fontsize=8, ncol=4)
+    return _png(fig)
+
+
+def _spectrogram(res: AnalysisResult) -> str:
+    fs = res.sample_rate_hz
+    pid = res.blade_ids[int(np.argmax([np.nanstd(res.displacement_mm(p, res.points.measure_axis)) for p in res.blade_ids]))]
+    y = np.nan_to_num(res.displacement_mm(pid, res.points.measure_axis))
+    nper = min(len(y), int(fs * 8))
+    f, tt, s = signal.spectrogram(y - y.mean(), fs=fs, nperseg=nper, noverlap=int(nper * 0.9))
+    fig, ax = plt.subplots(figsize=(10, 3.6))
+    ax.pcolormesh(tt, f, 10 * np.log10(s + 1e-20), shading="auto", cmap="viridis")
+    for w in res.modal.get("windows", []):
+        for m in w.get("modes", []):
+            ax.plot(w["t_end_s"] - res.t_s[0], m["frequency_hz"], "w.", ms=3)
+    fmax = 1.5 * max([m["frequency_hz"] for m in res.modal.get("modes", [])] or [fs / 4])
+    ax.set_ylim(0, min(fmax, fs / 2))
+    ax.set_xlabel("time [s]")
+    ax.set_ylabel(f"frequency [Hz] ({pid})")
+    return _png(fig)
+
+
+def _shapes(res: AnalysisResult) -> str:
+    modes = res.modal.get("modes", [])
+    fig, ax = plt.subplots(figsize=(6, 3.6))
+    ids = res.blade_ids
+    for m in modes:
+        ax.plot(range(len(ids)), [m["shape"].get(p, np.nan) for p in ids], "o-", label=f"{m['frequency_hz']:.3f} Hz")
+    ax.axhline(0, color="k", lw=0.5)
+    ax.set_xticks(range(len(ids)), ids)
+    ax.set_ylabel("normalised shape")
+    ax.legend(fontsize=8)
+    return _png(fig)
+
+
+def _modes_table(res: AnalysisResult) -> str:
+    rows = []
+    for m in res.modal.get("modes", []):
+        unc = m.get("frequency_std_hz", m.get("uncertainty", {}).get("frequency_std_hz", float("nan")) if isinstance(m.get("uncertainty"), dict) else float("nan"))
+        rows.append([m["frequency_hz"], unc, 100 * m["damping_ratio"], m.get("mac_consistency", m.get("mac", float("nan")))])
+    return _table(["frequency [Hz]", "± std [Hz]", "damping [%]", "MAC"], rows) if rows else '<p class="warn">No stable mode was identified.</p>'
+
+
+def _metrics(res: AnalysisResult) -> str:
+    if not res.metrics:
+        return ""
+    m = res.metrics
+    parts = ["<h2>Error against ground truth</h2>"]
+    parts.append(_table(["point", "axis", "RMSE [mm]", "ρ", "R²", "peak meas. [mm]", "peak true [mm]"],
+                        [[r["point"], r["axis"], r["rmse_mm"], r["rho"], r["r2"], r["peak_measured_mm"], r["peak_true_mm"]]
+                         for r in m.get("displacement", [])]))
+    if m.get("frequencies"):
+        parts.append(_table(["true [Hz]", "identified [Hz]", "error [%]"],
+                            [[r["true_hz"], r["identified_hz"] if r["identified_hz"] is not None else "missed",
+                              100 * r["relative_error"] if r["relative_error"] is not None else "–"] for r in m["frequencies"]]))
+    return "".join(parts)
+
+
+def write_report(res: AnalysisResult, path: str | Path) -> None:
+    s = res.stats
+    flags = [f"{s.frames_processed} frames processed, {s.frames_dropped} dropped (stamp gaps), "
+             f"{s.frames_undecodable} undecodable, {s.stamps_backwards} stamps going backwards",
+             f"sampling {res.sample_rate_hz:.2f} Hz, record {res.t_s[-1] - res.t_s[0]:.1f} s"]
+    flags += [f"point {pid}: not tracked in {n} frames" for pid, n in s.invalid_per_point.items() if n]
+    flags += s.notes
+    body = [f"<h1>Blade vibration report — {html.escape(res.bag_dir.name)}</h1>",
+            f'<p class="small">{html.escape(str(res.bag_dir))}; drift mode {html.escape(res.drift_mode)}; '
+            f"measure axis {res.points.measure_axis}</p>",
+            "<h2>Identified modes</h2>", _modes_table(res),
+            _metrics(res),
+            "<h2>Monitoring points (first rectified frame)</h2>", _first_frame(res),
+            "<h2>Displacement time histories</h2>",
+            '<p class="small">Top: estimated UAV-induced image drift. Below, per point: raw image motion (grey, right axis) '
+            "and the drift-compensated displacement in mm (blue), with the truth in red where known.</p>",
+            _time_histories(res),
+            "<h2>Power spectral density</h2>", _psd(res),
+            "<h2>Frequency history (sliding windows)</h2>", _spectrogram(res),
+            "<h2>Mode shapes along the blade</h2>", _shapes(res),
+            "<h2>What was dropped or flagged</h2><ul>" + "".join(f"<li>{html.escape(f)}</li>" for f in flags) + "</ul>"]
+    if res.modal.get("baseline"):
+        b = res.modal["baseline"]
+        body.insert(3, "<h2>Comparison with the baseline inspection</h2>" + _table(
+            ["baseline [Hz]", "now [Hz]", "shift [%]", "MAC", "alarm"],
+            [[r.get("baseline_hz"), r.get("frequency_hz"), r.get("shift_percent"), r.get("mac"), "ALARM" if r.get("alarm") else "ok"]
+             for r in b.get("modes", [])]))
+    Path(path).write_text(f"<!doctype html><html><head><meta charset='utf-8'><title>bladevib report</title>"
+                          f"<style>{_CSS}</style></head><body>{''.join(body)}</body></html>")

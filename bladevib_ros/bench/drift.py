@@ -49,8 +49,8 @@ class Condition:
     tracker_noise_px: float = 0.02
     att_noise_deg: float = 0.01
     att_bias_deg: float = 0.5
-    pos_noise_m: float = 0.001
-    pos_walk_m_per_sqrt_s: float = 0.001
+    pos_noise_m: float = 0.0005  # EKF output: little sample-to-sample noise ...
+    pos_walk_m_per_sqrt_s: float = 0.002  # ... but it wanders
     range_noise_m: float = 0.002
     latency_s: float = 0.04  # telemetry stamps late by this
     att_rate_hz: float = 50.0
@@ -77,33 +77,49 @@ class _Cam:
     P: np.ndarray
 
 
-def _wander(t: np.ndarray, rng: np.random.Generator, amp: float, f_lo: float, f_hi: float, n: int = 6) -> np.ndarray:
-    """Sum of sines in [f_lo, f_hi] Hz, starting at 0, peak about ``amp``."""
-    freqs = rng.uniform(f_lo, f_hi, n)
-    phases = rng.uniform(0, 2 * np.pi, n)
-    x = np.sum(np.sin(2 * np.pi * freqs[:, None] * t[None, :] + phases[:, None]), axis=0)
-    x -= x[0]
-    peak = np.max(np.abs(x)) if np.max(np.abs(x)) > 0 else 1.0
-    return amp * x / peak
+class _Wander:
+    """Sum of sines in [f_lo, f_hi] Hz, 0 at t = 0, peak about ``amp``; any t (exact telemetry)."""
+
+    def __init__(self, rng: np.random.Generator, amp: float, f_lo: float, f_hi: float, duration_s: float, n: int = 6):
+        self.freqs = rng.uniform(f_lo, f_hi, n)
+        self.phases = rng.uniform(0, 2 * np.pi, n)
+        grid = np.arange(0, duration_s, 0.01)
+        peak = np.max(np.abs(self._raw(grid))) if amp > 0 else 1.0
+        self.gain = amp / peak if peak > 0 else 0.0
+
+    def _raw(self, t):
+        t = np.atleast_1d(np.asarray(t, float))
+        x = np.sum(np.sin(2 * np.pi * self.freqs[:, None] * t[None, :] + self.phases[:, None]), axis=0)
+        return x - np.sum(np.sin(self.phases))
+
+    def __call__(self, t):
+        return self.gain * self._raw(t)
 
 
-def _motion(c: Condition, t: np.ndarray, rng: np.random.Generator):
-    """Body rotations (Rotation, ENU) and positions [n, 3] of the hovering UAV."""
-    lat = np.stack([_wander(t, rng, c.drift_m, 0.03, 0.4), _wander(t, rng, c.drift_m, 0.03, 0.4)])
-    east_fwd = _wander(t, rng, c.range_drift * c.range_m, 0.02, 0.2)  # along the view: range change
-    pos = np.column_stack([east_fwd, lat[0], 10.0 + lat[1]])  # body looks along +x (east)
-    ang = np.column_stack([_wander(t, rng, c.attitude_wander_deg, 0.02, 0.4) for _ in range(3)])
-    if c.jitter_deg > 0:
-        ang += np.column_stack([_wander(t, rng, c.jitter_deg, 0.5, 2.0, n=8) for _ in range(3)])
-    body = Rotation.from_euler("xyz", ang, degrees=True)  # roll, pitch, yaw about fixed ENU axes
-    return body, pos
+class _Motion:
+    """Body rotation (ENU) and position of the hovering UAV as functions of time."""
+
+    def __init__(self, c: "Condition", rng: np.random.Generator):
+        d = c.duration_s
+        self.lat = [_Wander(rng, c.drift_m, 0.03, 0.4, d), _Wander(rng, c.drift_m, 0.03, 0.4, d)]
+        self.fwd = _Wander(rng, c.range_drift * c.range_m, 0.02, 0.2, d)  # along the view: range change
+        self.ang = [_Wander(rng, c.attitude_wander_deg, 0.02, 0.4, d) for _ in range(3)]
+        self.jit = [_Wander(rng, c.jitter_deg, 0.5, 2.0, d, n=8) for _ in range(3)]
+
+    def position(self, t):
+        return np.column_stack([self.fwd(t), self.lat[0](t), 10.0 + self.lat[1](t)])  # body looks along +x (east)
+
+    def body(self, t) -> Rotation:
+        ang = np.column_stack([a(t) + j(t) for a, j in zip(self.ang, self.jit)])
+        return Rotation.from_euler("xyz", ang, degrees=True)  # roll, pitch, yaw about fixed ENU axes
 
 
 def make_session(c: Condition) -> Session:
     rng = np.random.default_rng(c.seed)
     n = int(round(c.duration_s * c.fps))
     t = np.arange(n) / c.fps
-    body, pos = _motion(c, t, rng)
+    motion = _Motion(c, rng)
+    body, pos = motion.body(t), motion.position(t)
     K = np.array([[c.f_px, 0, c.width / 2 - 0.5], [0, c.f_px, c.height / 2 - 0.5], [0, 0, 1.0]])
     R_cam = body.as_matrix() @ OPTICAL_IN_BODY  # optical -> ENU
     R0, c0 = R_cam[0], pos[0]
@@ -139,39 +155,34 @@ def make_session(c: Condition) -> Session:
         if c.fixed_lost and c.fixed_lost[0] <= t[i] < c.fixed_lost[1]:
             valid[3:] = False
         frames.append(TrackFrame(int(round(t[i] * 1e9)), uv[:, 0], uv[:, 1], np.ones(len(X)), np.ones(len(X)), valid))
-    telemetry = _telemetry(c, t, body, pos, rng)
+    telemetry = _telemetry(c, motion, rng)
     cam = _Cam(np.hstack([K, np.zeros((3, 1))]))
     return Session(c, points, cam, frames, telemetry, truth)
 
 
-def _telemetry(c: Condition, t, body: Rotation, pos, rng) -> list[TelemetrySample]:
+def _telemetry(c: Condition, motion: _Motion, rng) -> list[TelemetrySample]:
     """Autopilot samples at their own rates, stamped ``latency_s`` late, with noise and bias."""
     out = []
     bias = Rotation.from_euler("xyz", rng.normal(0, c.att_bias_deg, 3), degrees=True)
     lat_ns = int(c.latency_s * 1e9)
 
     def sample_times(rate):
-        return np.arange(0, t[-1] + 1e-9, 1 / rate)
+        return np.arange(0, c.duration_s, 1 / rate)
 
-    quat = body.as_quat()
-    for ts in sample_times(c.att_rate_hz):
-        i = min(int(round(ts * c.fps)), len(t) - 1)
-        noisy = Rotation.from_euler("xyz", rng.normal(0, c.att_noise_deg, 3), degrees=True) * bias * Rotation.from_quat(quat[i])
-        out.append(TelemetrySample(int(round(ts * 1e9)) + lat_ns, orientation=tuple(noisy.as_quat())))
-    ts_pos = sample_times(c.pos_rate_hz)
-    walk = np.cumsum(rng.normal(0, c.pos_walk_m_per_sqrt_s / np.sqrt(c.pos_rate_hz), (len(ts_pos), 3)), axis=0)
-    for k, ts in enumerate(ts_pos):
-        i = min(int(round(ts * c.fps)), len(t) - 1)
-        p = pos[i] + walk[k] + rng.normal(0, c.pos_noise_m, 3)
-        out.append(TelemetrySample(int(round(ts * 1e9)) + lat_ns, position_m=tuple(p)))
-    R0 = body[0].as_matrix()
-    for ts in sample_times(c.range_rate_hz):
-        i = min(int(round(ts * c.fps)), len(t) - 1)
-        # distance to the blade plane along the optical axis
-        axis = body[i].as_matrix()[:, 0]
-        normal = R0[:, 0]
-        d = c.range_m - (pos[i] - pos[0]) @ normal
-        out.append(TelemetrySample(int(round(ts * 1e9)) + lat_ns, range_m=float(d / (axis @ normal)) + rng.normal(0, c.range_noise_m)))
+    ts = sample_times(c.att_rate_hz)
+    noise = Rotation.from_euler("xyz", rng.normal(0, c.att_noise_deg, (len(ts), 3)), degrees=True)
+    quat = (noise * bias * motion.body(ts)).as_quat()
+    out += [TelemetrySample(int(round(t * 1e9)) + lat_ns, orientation=tuple(q)) for t, q in zip(ts, quat)]
+    ts = sample_times(c.pos_rate_hz)
+    walk = np.cumsum(rng.normal(0, c.pos_walk_m_per_sqrt_s / np.sqrt(c.pos_rate_hz), (len(ts), 3)), axis=0)
+    pos = motion.position(ts) + walk + rng.normal(0, c.pos_noise_m, (len(ts), 3))
+    out += [TelemetrySample(int(round(t * 1e9)) + lat_ns, position_m=tuple(p)) for t, p in zip(ts, pos)]
+    ts = sample_times(c.range_rate_hz)
+    normal = motion.body(0.0).as_matrix()[0][:, 0]  # the blade plane faces the first camera
+    axis = motion.body(ts).as_matrix()[:, :, 0]  # the rangefinder looks along body x
+    dist = c.range_m - (motion.position(ts) - motion.position(0.0)) @ normal
+    rng_m = dist / (axis @ normal) + rng.normal(0, c.range_noise_m, len(ts))
+    out += [TelemetrySample(int(round(t * 1e9)) + lat_ns, range_m=float(r)) for t, r in zip(ts, rng_m)]
     out.sort(key=lambda s: s.stamp_ns)
     return out
 
@@ -231,7 +242,7 @@ def run(quick: bool = False) -> str:
              "Synthetic hover sessions (no rendering): 3 blade points and 2 fixed points (F1-F2 400 mm) at 2.5 m, "
              "f = 1400 px, 60 fps, tracker noise 0.02 px; blade vibration 2.53 / 6.41 / 11.36 Hz (4 / 1 / 0.5 mm); "
              "hover drift up to ~130 px and 4 % range; telemetry: attitude 50 Hz (0.01 deg noise, 0.5 deg bias), "
-             "position 30 Hz (1 mm noise + 1 mm/sqrt(s) walk), range 20 Hz (2 mm), all stamped 40 ms late. "
+             "position 30 Hz (0.5 mm noise + 2 mm/sqrt(s) walk), range 20 Hz (2 mm), all stamped 40 ms late. "
              "Measure axis x, all blade points pooled, first 2 s excluded (high-pass start-up).", "",
              "| condition | mode | RMSE mm | rho | R^2 | valid | max error step mm |",
              "|---|---|---|---|---|---|---|"]

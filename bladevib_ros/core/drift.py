@@ -200,9 +200,8 @@ class TelemetryBuffer:
 class _CVKalman:
     """One similarity parameter: state (value, rate), white-acceleration model.
 
-    Prediction adds the known input ``u`` (the telemetry-predicted change) to the
-    value; the acceleration spectral density q is estimated from the second
-    differences of (measurement - accumulated input): E[d2^2] ~ (2/3) q dt^3 + 6 r.
+    The acceleration spectral density q is estimated from the second differences
+    of the fixed-point measurements: E[d2^2] ~ (2/3) q dt^3 + 6 r.
     """
 
     def __init__(self, r_floor: float):
@@ -210,29 +209,27 @@ class _CVKalman:
         self.P = np.zeros((2, 2))
         self.q = None
         self._ms_d2 = None
-        self._hist: list[float] = []  # last measurements minus accumulated input
-        self._u_acc = 0.0
+        self._hist: list[float] = []  # the last three measurements
         self.r_floor = r_floor
         self.rejected = 0
         self.updates = 0  # the gate opens once q has been learned over ~1 s of frames
 
-    def predict(self, dt: float, u: float, in_gap: bool) -> None:
-        self._u_acc += u
+    def predict(self, dt: float, hold_trend: bool) -> None:
         if self.x is None:
             return
-        if in_gap:
+        if hold_trend:
             self.x[1] = 0.0  # a trend is not extrapolated through a gap: telemetry carries it
         F = np.array([[1.0, dt], [0.0, 1.0]])
         q = self.q if self.q is not None else 0.0
         Q = q * np.array([[dt ** 3 / 3, dt ** 2 / 2], [dt ** 2 / 2, dt]])
-        self.x = F @ self.x + np.array([u, 0.0])
+        self.x = F @ self.x
         self.P = F @ self.P @ F.T + Q
 
     def reset_history(self) -> None:
         self._hist.clear()
 
     def _learn_q(self, z: float, r: float, dt: float) -> None:
-        self._hist.append(z - self._u_acc)
+        self._hist.append(z)
         if len(self._hist) > 3:
             self._hist.pop(0)
         if len(self._hist) == 3 and dt > 0:
@@ -241,8 +238,19 @@ class _CVKalman:
             self._ms_d2 = d2 * d2 if self._ms_d2 is None else (1 - a) * self._ms_d2 + a * d2 * d2
             self.q = max(self._ms_d2 - 6 * r, 0.05 * r) / (2.0 / 3.0 * dt ** 3)
 
-    def update(self, z: float, r: float, dt: float, gate: float) -> tuple[float, bool]:
-        """Measurement z (variance r): returns (value change made by the update, accepted)."""
+    def follow(self, value: float) -> None:
+        """Take a value from elsewhere (telemetry bridging): no trend, uncertainty grows."""
+        self.x = np.array([value, 0.0])
+        self.P[0, 1] = self.P[1, 0] = 0.0
+
+    def update(self, z: float, r: float, dt: float, gate: float, min_jump: float) -> tuple[float, bool]:
+        """Measurement z (variance r): returns (value change made by the update, accepted).
+
+        A measurement is rejected (at most 3 frames in a row) only if its innovation
+        is both beyond ``gate`` sigma and larger than ``min_jump``: a fixed point that
+        slipped, not a fast but real motion that the white-acceleration model
+        under-predicts.
+        """
         r = max(r, self.r_floor)
         if self.x is None:
             self.x = np.array([z, 0.0])
@@ -259,7 +267,7 @@ class _CVKalman:
         s = self.P[0, 0] + r
         nu = z - self.x[0]
         self.updates += 1
-        if self.updates > 60 and nu * nu > gate * gate * s and self.rejected < 3:
+        if self.updates > 60 and nu * nu > gate * gate * s and abs(nu) > min_jump and self.rejected < 3:
             self.rejected += 1
             return 0.0, False
         self.rejected = 0
@@ -318,10 +326,10 @@ class DriftCompensator:
         self._ref: _Reference | None = None
         self._pivot = None
         self._last_ns = None
-        self._last_pred = None
         self._last_pose: _Pose | None = None
         self._kf = None
         self._offset = np.zeros(4)
+        self._tel_offset = np.zeros(4)  # filter state - telemetry prediction, per parameter
         self._gap_s = np.zeros(4)
         self._hp: StreamingHighpass | None = None
         self._hp_pending: list = []
@@ -413,15 +421,26 @@ class DriftCompensator:
     def estimate_latency(self) -> tuple[float, float]:
         """Residual telemetry latency (s) and the peak correlation.
 
-        Correlates the frame-to-frame motion of the fixed points (raw similarity
-        translation, px) with the motion the telemetry attitude predicts for
-        their centroid, over lags of +- ``max_latency_s``; first differences keep
-        the hover's slow wander from dominating; parabolic refinement of the peak.
+        Correlates the image velocity of the fixed points (raw similarity
+        translation, px) with the velocity that telemetry attitude and position
+        predict for their centroid, over lags of +- ``max_latency_s``. Both are
+        smoothed over 0.1 s first (linear interpolation of 10-50 Hz telemetry makes
+        the noise depend on the lag's phase against the samples) and differenced
+        over 0.1 s (the hover's slow wander would flatten the peak); parabolic
+        refinement of the peak.
         """
         stamps = np.asarray(self._lat.stamps, np.int64)
-        meas = np.diff(np.asarray(self._lat.fixed_t), axis=0)
+        frame_s = float(np.median(np.diff(stamps))) / 1e9
+        width = max(int(round(0.1 / frame_s)), 1)  # 0.1 s moving average: telemetry-rate noise aliasing
+
+        def velocity(x):
+            box = np.ones(width) / width
+            sm = np.column_stack([np.convolve(x[:, j], box, mode="valid") for j in range(x.shape[1])])
+            return sm[width:] - sm[:-width]
+
+        meas = velocity(np.asarray(self._lat.fixed_t))
         base = self.params.telemetry_latency_s
-        step = max(float(np.median(np.diff(stamps))) / 1e9 / 2, 0.002)
+        step = max(frame_s / 2, 0.002)
         lags = np.arange(-self.params.max_latency_s, self.params.max_latency_s + step / 2, step)
         c_h = np.append(self._pivot, 1.0)
         z_blade = self._blade_depth_ref()
@@ -440,10 +459,14 @@ class DriftCompensator:
             H = self.K @ np.transpose(Rrel, (0, 2, 1)) @ self.K_inv  # ref -> camera i
             h = H @ c_h
             pred = -(h[:, :2] / h[:, 2:3])
-            if use_position:  # translation over the fixed points' depth: -f tau / Z_F
+            if use_position:  # translation over the fixed points' depth: -f tau / Z_F, scale about the pivot
                 tau = (self._ref.c_m - c) @ self._ref.R_cam
-                pred = pred - self.f_px * tau[:, :2] / (z_blade * self.params.depth_ratio)
-            dp = np.diff(pred, axis=0)
+                z_f = z_blade * self.params.depth_ratio
+                rng, rok = self.telemetry.at("range_m", tq)
+                tau_z = np.where(rok, rng[:, 0] - z_blade, tau[:, 2]) if self._ref.range_m is not None else tau[:, 2]
+                s = (z_f + tau_z) / z_f
+                pred = pred - self.f_px * tau[:, :2] / z_f + (s - 1.0)[:, None] * (self._pivot - self.pp)
+            dp = velocity(pred)
             num = np.sum(dp * meas)
             den = math.sqrt(np.sum(dp * dp) * np.sum(meas * meas))
             scores[k] = num / den if den > 0 else -np.inf
@@ -519,49 +542,51 @@ class DriftCompensator:
 
     def _kalman_mapping(self, q: np.ndarray, ok: np.ndarray, pose: _Pose | None, dt: float,
                         flags: dict) -> np.ndarray | None:
-        """Fixed-point (and telemetry) similarity parameters for this frame."""
+        """Similarity parameters for this frame from the fixed points, bridged by telemetry.
+
+        Per parameter k: the Kalman filter of the fixed-point measurement z_k
+        (variance r_k) when the fixed points give it; otherwise (fused mode) the
+        telemetry prediction aligned to the filter, pred_k + o_k with
+        o_k = x_k - pred_k held from the last measured frame, so the drift continues
+        from where the fixed points left it.
+        """
         use_tel = self.params.mode == "fused"
         pred_f = self._translation_similarity(pose, self.params.depth_ratio) if use_tel else None
-        if pred_f is not None and self._last_pred is not None:
-            u = pred_f - self._last_pred
-        else:
-            u = np.zeros(4)
-        if pred_f is not None:
-            self._last_pred = pred_f
         previous = np.array([kf.x[0] if kf.x is not None else 0.0 for kf in self._kf]) + self._offset
         z, r, fflags = self._fixed_measurement(q, ok, previous)
         flags.update(fflags)
         measured = np.isfinite(z)
-        in_gap = self._gap_s >= self.params.recovery_gap_s
-        for k in range(4):
-            # telemetry noise is white in the prediction, so its increments are only used
-            # where the fixed points do not measure the parameter (they are far more precise)
-            # unmeasured with telemetry: the increments carry it, a trend is not extrapolated on top
-            hold_trend = bool(in_gap[k]) or (not measured[k] and pred_f is not None)
-            self._kf[k].predict(dt, 0.0 if measured[k] else u[k], hold_trend)
-        telemetry_carries = use_tel and pose is not None
+        lever = max(float(np.max(np.hypot(*(self._ref.pts - self._pivot).T))), 1.0)  # px per unit of log s / theta
+        gap = self.params.recovery_gap_s
         for k in range(4):
             kf = self._kf[k]
+            bridged = not measured[k] and pred_f is not None
+            kf.predict(dt, hold_trend=bool(self._gap_s[k] >= gap) and not bridged)
             if measured[k]:
-                recovering = self._gap_s[k] >= self.params.recovery_gap_s and kf.x is not None
+                recovering = self._gap_s[k] >= gap and kf.x is not None
                 before = kf.x[0] if kf.x is not None else None
                 if recovering:
                     kf.reset_history()  # second differences across a gap are not process noise
-                change, accepted = kf.update(z[k], r[k], dt, self.params.gate_sigma)
+                jump = self.params.outlier_px / (lever if k < 2 else 1.0)
+                change, accepted = kf.update(z[k], r[k], dt, self.params.gate_sigma, math.inf if recovering else jump)
                 if not accepted:
                     flags["fixed_point_outlier"] = True
                 if recovering and before is not None:
                     self._offset[k] -= change  # blend the correction in: continuity now, decay below
                 self._gap_s[k] = 0.0
+                if pred_f is not None:
+                    self._tel_offset[k] = kf.x[0] - pred_f[k]
             else:
                 self._gap_s[k] += dt
+                if bridged and kf.x is not None:
+                    kf.follow(pred_f[k] + self._tel_offset[k])
         tau = self.params.recovery_s
         self._offset *= math.exp(-dt / tau) if tau > 0 else 0.0
         flags["recovering"] = bool(np.any(np.abs(self._offset[2:]) > 0.01) or np.any(np.abs(self._offset[:2]) > 1e-5))
         if any(kf.x is None for kf in self._kf[2:]):
             return None
-        lost = self._gap_s >= self.params.recovery_gap_s
-        if lost.any() and not telemetry_carries:
+        lost = self._gap_s >= gap
+        if lost.any() and pred_f is None:
             flags["no_drift_source"] = True
             return None
         flags["bridging"] = bool(lost.any())

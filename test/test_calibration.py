@@ -165,3 +165,25 @@ def test_calibrate_command_bad_input(tmp_path, capsys):
     (tmp_path / "empty").mkdir()
     assert main(["calibrate", str(tmp_path / "empty"), "--board", "9x6", "--square-mm", "25"]) == 2
     assert "no images" in capsys.readouterr().err
+
+
+def test_rational_polynomial_calibration():
+    """A lens with a rational radial term: the 6-coefficient model rectifies like the truth, 2 do not."""
+    truth = CameraModel(W, H, TRUTH.K, [0.3, -0.05, 0.0008, -0.0006, 0.0, 0.58, 0.0, 0.0], "rational_polynomial")
+    renderer = BoardRenderer(truth)
+    cal = Calibrator(BOARD)
+    for i, (rvec, tvec) in enumerate(board_poses()):
+        assert cal.add(f"view{i:02d}", renderer.render(rvec, tvec, seed=i))
+    corners = np.vstack([v.corners for v in cal.views])
+    expected = Rectifier(truth).undistort_points(corners)
+
+    def rectified_error(k_coefficients):
+        result = cal.calibrate(distortion_model="rational_polynomial", k_coefficients=k_coefficients)
+        assert result.model.distortion_model == "rational_polynomial" and result.model.D.size == 8
+        model = CameraModel(W, H, result.model.K, result.model.D, "rational_polynomial")  # P = K, as truth
+        return result, float(np.max(np.hypot(*(Rectifier(model).undistort_points(corners) - expected).T)))
+
+    result, err6 = rectified_error(6)
+    assert np.allclose(np.diag(result.model.K)[:2], np.diag(truth.K)[:2], rtol=0.005)
+    assert result.rms_px < 0.1 and err6 < 0.1
+    assert rectified_error(2)[1] > 0.3

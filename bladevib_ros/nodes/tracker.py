@@ -1,0 +1,162 @@
+"""``tracker``: DSST + reference-LK tracking of the monitoring points in rectified images.
+
+Subscribes (relative, sensor-data QoS)
+    ``camera/image_rect`` (sensor_msgs/Image; mono8 expected, mono16/bgr8/rgb8 converted to grey).
+Publishes (reliable)
+    ``tracks`` (sensor_msgs/PointCloud2, same header as the image): one point per
+    monitoring point in points.yaml order with fields ``id`` u4 (index in
+    points.yaml), ``x`` ``y`` f8 (rectified px), ``scale`` f8 (relative to the first
+    frame), ``confidence`` f8 (PSR), ``valid`` u1 — see :mod:`bladevib_ros.nodes.messages`.
+
+Parameters
+    ``points_file`` (points.yaml); setting it at run time replaces the points, and the
+    tracker re-initialises on the next image at the new positions. A file that does
+    not load is rejected (the old points stay).
+
+Faults (reported on /diagnostics and counted, the node keeps running): undecodable
+or unsupported images; a stamp that goes backwards (dropped, or — if it jumps back
+by more than ``restart_jump_s``, as when a bag replay starts over — the tracker
+restarts at the configured points); a size change (reported, the tracker restarts
+at the configured points on the new size); points outside the image (frames are
+dropped until valid points are set). Diagnostics values: ``fps``, ``track_ms``,
+``valid_points``, ``lost_points``, ``lost_ids``.
+"""
+from __future__ import annotations
+
+import time
+from pathlib import Path
+
+from rcl_interfaces.msg import SetParametersResult
+from rclpy.node import Node
+from sensor_msgs.msg import Image, PointCloud2
+
+from bladevib_ros.core.dsst import DSSTParams
+from bladevib_ros.core.tracker import FrameError, MultiPointTracker, TrackerParams
+from bladevib_ros.errors import InputError
+from bladevib_ros.io.images import ImageDecodeError, image_to_array, to_mono
+from bladevib_ros.io.points import check_inside, load_points
+from bladevib_ros.nodes.common import PUBLISHER_DEPTH, SENSOR_QOS, Diagnostics, declare, run_node
+from bladevib_ros.nodes.messages import stamp_ns_of, tracks_to_msg
+
+FPS_SMOOTHING = 0.1  # exponential smoothing of the processing rate shown on /diagnostics
+
+
+class Tracker(Node):
+    """Converts images to grey arrays, runs :class:`MultiPointTracker`, publishes PointCloud2 tracks."""
+
+    def __init__(self, **kwargs):
+        super().__init__("tracker", **kwargs)
+        self.points_file = declare(self, "points_file", "", "points.yaml with the monitoring points (settable at run time)")
+        estimate_scale = declare(self, "estimate_scale", True, "run the DSST scale filter (33 scales)")
+        psr_valid = declare(self, "psr_valid", TrackerParams.psr_valid, "PSR below which a point is not valid",
+                            min_value=0.0, max_value=100.0)
+        ncc_valid = declare(self, "ncc_valid", TrackerParams.ncc_valid,
+                            "NCC with the first-frame template below which a point is not valid", min_value=0.0, max_value=1.0)
+        self.restart_jump_s = declare(self, "restart_jump_s", 1.0,
+                                      "a stamp this far back restarts tracking (replay loop); less is a dropped frame",
+                                      min_value=0.0, max_value=3600.0)
+        self.params = TrackerParams(dsst=DSSTParams(estimate_scale=bool(estimate_scale)),
+                                    psr_valid=float(psr_valid), ncc_valid=float(ncc_valid))
+        self.diag = Diagnostics(self)
+        self._tracker: MultiPointTracker | None = None
+        self._last_stamp_ns: int | None = None
+        self._last_wall: float | None = None
+        self._fps = 0.0
+        if not self.points_file:
+            raise InputError("tracker: parameter points_file is required")
+        self._set_points(load_points(self.points_file))  # a bad file at start-up is a configuration error
+        self.add_on_set_parameters_callback(self._on_parameters)
+        self._pub = self.create_publisher(PointCloud2, "tracks", PUBLISHER_DEPTH)
+        self.create_subscription(Image, "camera/image_rect", self._on_image, SENSOR_QOS)
+        self.diag.state("OK", "waiting for camera/image_rect")
+
+    # ---- points ----
+    def _set_points(self, points) -> None:
+        self.points = points
+        self._tracker = MultiPointTracker(points, self.params)
+        self._checked = False  # inside-image check on the next frame
+        self.diag.set("points", len(points.points))
+        self.diag.set("points_file", str(self.points_file))
+
+    def _on_parameters(self, params) -> SetParametersResult:
+        for p in params:
+            if p.name == "points_file":
+                try:
+                    points = load_points(p.value)
+                except InputError as exc:
+                    self.diag.problem("WARN", f"points_file not changed: {exc}", "rejected_points")
+                    return SetParametersResult(successful=False, reason=str(exc))
+                self.points_file = p.value
+                self._set_points(points)
+                self.diag.count("points_replaced")
+                self.get_logger().info(f"points replaced from {Path(p.value).name}: {len(points.points)} points")
+        return SetParametersResult(successful=True)
+
+    # ---- frames ----
+    def _on_image(self, msg: Image) -> None:
+        self.diag.count("frames_in")
+        try:
+            arr = image_to_array(msg)
+            grey = to_mono(arr, msg.encoding.lower())
+        except ImageDecodeError as exc:
+            self.diag.problem("WARN", f"frame dropped: {exc}", "dropped_undecodable")
+            return
+        stamp_ns = stamp_ns_of(msg.header)
+        if not self._stamp_ok(stamp_ns):
+            return
+        if not self._checked:
+            try:
+                check_inside(self.points, grey.shape[1], grey.shape[0])
+            except InputError as exc:
+                self.diag.problem("ERROR", f"frame dropped: {exc}; set points_file to points inside the image",
+                                  "dropped_points_outside")
+                return
+            self._checked = True
+        t0 = time.perf_counter()
+        try:
+            frame = self._tracker.update(grey, stamp_ns)
+        except FrameError as exc:
+            self.diag.problem("WARN", f"{exc}: tracking restarts at the configured points", "size_changes")
+            self._set_points(self.points)
+            self._last_stamp_ns = None
+            self._on_image(msg)  # initialise on this frame (counted twice in frames_in: once per attempt)
+            return
+        t1 = time.perf_counter()
+        self._pub.publish(tracks_to_msg(msg.header, frame))
+        self._last_stamp_ns = stamp_ns
+        self.diag.count("frames_out")
+        self._report(frame, t1 - t0)
+
+    def _stamp_ok(self, stamp_ns: int) -> bool:
+        last = self._last_stamp_ns
+        if last is None or stamp_ns > last:
+            return True
+        if last - stamp_ns > self.restart_jump_s * 1e9:
+            self.diag.problem("WARN", f"stamp jumped back {(last - stamp_ns) / 1e9:.3f} s: tracking restarts",
+                              "restarts")
+            self._set_points(self.points)
+            self._last_stamp_ns = None
+            return True
+        self.diag.problem("WARN", f"frame dropped: stamp {stamp_ns} not after the previous {last}", "dropped_stamp_order")
+        return False
+
+    def _report(self, frame, track_s: float) -> None:
+        now = time.monotonic()
+        if self._last_wall is not None and now > self._last_wall:
+            rate = 1.0 / (now - self._last_wall)
+            self._fps = rate if self._fps == 0 else (1 - FPS_SMOOTHING) * self._fps + FPS_SMOOTHING * rate
+        self._last_wall = now
+        lost = [pid for pid, ok in zip(self.points.ids, frame.valid) if not ok]
+        self.diag.set("fps", float(self._fps))
+        self.diag.set("track_ms", 1e3 * track_s)
+        self.diag.set("valid_points", len(frame.valid) - len(lost))
+        self.diag.set("lost_points", len(lost))
+        self.diag.set("lost_ids", " ".join(lost))
+        if lost:
+            self.diag.state("WARN", f"{len(lost)} point(s) lost: {' '.join(lost)}")
+        else:
+            self.diag.state("OK", "tracking")
+
+
+def main(args=None):
+    return run_node(Tracker, args)

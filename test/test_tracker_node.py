@@ -1,0 +1,124 @@
+"""The tracker node in a private context: tracks of a known shift, run-time points, faults."""
+import time
+
+import numpy as np
+import pytest
+import yaml
+
+from tracker_data import fork_frame, fourier_shift
+
+pytestmark = pytest.mark.ros
+
+KNOBS = [(305.0, 110.0), (365.0, 110.0)]
+
+
+def _points_file(path, xy):
+    path.write_text(yaml.safe_dump({"points": [{"id": f"P{i + 1}", "x": x, "y": y, "size": 32}
+                                               for i, (x, y) in enumerate(xy)]}))
+    return str(path)
+
+
+class Harness:
+    def __init__(self, context, points_file):
+        from diagnostic_msgs.msg import DiagnosticArray
+        from rclpy.executors import SingleThreadedExecutor
+        from rclpy.node import Node
+        from rclpy.parameter import Parameter
+        from sensor_msgs.msg import Image, PointCloud2
+
+        from bladevib_ros.nodes.common import SENSOR_QOS
+        from bladevib_ros.nodes.tracker import Tracker
+
+        self.node = Tracker(context=context, namespace="drone1",
+                            parameter_overrides=[Parameter("points_file", value=points_file)])
+        self.peer = Node("peer", context=context, namespace="drone1")
+        self.pub = self.peer.create_publisher(Image, "camera/image_rect", 10)
+        self.tracks: list = []
+        self.status = None
+        self.peer.create_subscription(PointCloud2, "tracks", self.tracks.append, SENSOR_QOS)
+        self.peer.create_subscription(DiagnosticArray, "/diagnostics", self._on_diag, 10)
+        self.executor = SingleThreadedExecutor(context=context)
+        self.executor.add_node(self.node)
+        self.executor.add_node(self.peer)
+        self.spin_until(lambda: self.pub.get_subscription_count() and self.peer.count_publishers("tracks"))
+
+    def _on_diag(self, msg):
+        for s in msg.status:
+            if s.name == "tracker":
+                self.status = s
+
+    def spin_until(self, predicate, timeout_s=10.0):
+        end = time.monotonic() + timeout_s
+        while time.monotonic() < end:
+            if predicate():
+                return True
+            self.executor.spin_once(timeout_sec=0.05)
+        raise AssertionError("timed out")
+
+    def values(self):
+        return {kv.key: kv.value for kv in self.status.values} if self.status else {}
+
+    def send(self, img, stamp_s, expect=True):
+        from sensor_msgs.msg import Image
+
+        from bladevib_ros.io.images import array_to_image_fields
+        msg = Image(**array_to_image_fields(np.clip(img * 255, 0, 255).astype(np.uint8), "mono8"))
+        msg.header.stamp.sec, msg.header.stamp.nanosec = int(stamp_s), int(round((stamp_s % 1) * 1e9))
+        msg.header.frame_id = "cam_optical"
+        n = len(self.tracks)
+        self.pub.publish(msg)
+        if expect:
+            self.spin_until(lambda: len(self.tracks) > n)
+            return self.tracks[-1]
+        for _ in range(10):
+            self.executor.spin_once(timeout_sec=0.02)
+        assert len(self.tracks) == n
+        return None
+
+    def close(self):
+        self.executor.shutdown()
+        self.node.destroy_node()
+        self.peer.destroy_node()
+
+
+def test_node_tracks_replaces_points_and_survives_faults(ros_context, tmp_path):
+    from rclpy.parameter import Parameter
+
+    from bladevib_ros.nodes.messages import msg_to_tracks
+    img = fork_frame()
+    h = Harness(ros_context, _points_file(tmp_path / "points.yaml", KNOBS))
+    try:
+        first = h.send(img, 10.0)
+        assert first.header.frame_id == "cam_optical" and first.header.stamp.sec == 10
+        msg = h.send(fourier_shift(img, 0.6, -0.4), 10.1)
+        tr = msg_to_tracks(msg)
+        assert msg.header.stamp.nanosec == 100_000_000
+        np.testing.assert_allclose(tr.x, np.array(KNOBS)[:, 0] + 0.6, atol=0.03)  # 8-bit quantised
+        np.testing.assert_allclose(tr.y, np.array(KNOBS)[:, 1] - 0.4, atol=0.03)
+        assert tr.valid.all()
+
+        h.send(img, 10.05, expect=False)  # stamp going backwards: dropped, reported
+        h.spin_until(lambda: int(h.values().get("dropped_stamp_order", 0)) >= 1)
+
+        h.send(img[:300], 10.2)  # size change: reported, restarted on the new size
+        h.spin_until(lambda: int(h.values().get("size_changes", 0)) >= 1)
+
+        bad = h.node.set_parameters([Parameter("points_file", value=str(tmp_path / "missing.yaml"))])[0]
+        assert not bad.successful
+        ok = h.node.set_parameters([Parameter("points_file",
+                                              value=_points_file(tmp_path / "one.yaml", [(365.0, 110.0)]))])[0]
+        assert ok.successful
+        tr = msg_to_tracks(h.send(img, 10.3))
+        assert tr.x.shape == (1,) and tr.x[0] == 365.0
+        h.spin_until(lambda: "fps" in h.values() and h.values().get("lost_points") == "0")
+    finally:
+        h.close()
+
+
+def test_points_outside_the_image_are_reported(ros_context, tmp_path):
+    h = Harness(ros_context, _points_file(tmp_path / "points.yaml", [(1000.0, 110.0)]))
+    try:
+        h.send(fork_frame(), 1.0, expect=False)
+        h.spin_until(lambda: int(h.values().get("dropped_points_outside", 0)) >= 1)
+    finally:
+        h.close()

@@ -165,3 +165,45 @@ def test_camera_info_without_calibration_is_rejected():
     from sensor_msgs.msg import CameraInfo
     with pytest.raises(CameraModelError, match="not calibrated"):
         CameraModel.from_camera_info(CameraInfo(width=W, height=H))
+
+
+ROS_STYLE_YAML = """\
+image_width: 640
+image_height: 480
+camera_name: narrow_stereo
+camera_matrix:
+  rows: 3
+  cols: 3
+  data: [ 423.90141,    0.     ,  318.55783,
+            0.     ,  423.77017,  241.83691,
+            0.     ,    0.     ,    1.     ]
+distortion_model: plumb_bob
+distortion_coefficients:
+  rows: 1
+  cols: 5
+  data: [-0.315826, 0.082014, -0.000365, -0.000185, 0.000000]
+rectification_matrix:
+  rows: 3
+  cols: 3
+  data: [ 1.,  0.,  0.,
+          0.,  1.,  0.,
+          0.,  0.,  1.]
+projection_matrix:
+  rows: 3
+  cols: 4
+  data: [ 338.06412,    0.     ,  317.77496,    0.     ,
+            0.     ,  379.6936 ,  243.43246,    0.     ,
+            0.     ,    0.     ,    1.     ,    0.     ]
+"""
+
+
+def test_reads_the_layout_ros_camera_calibration_writes(tmp_path):
+    path = tmp_path / "ost.yaml"
+    path.write_text(ROS_STYLE_YAML)
+    model = load_camera_yaml(path)
+    assert model.name == "narrow_stereo" and model.size == (640, 480)
+    assert model.K[1, 2] == 241.83691 and model.D[0] == -0.315826 and model.P[1, 1] == 379.6936
+    # Rectified to P, not K: P's principal point looks along the optical axis, which meets the raw image at K's.
+    rect = Rectifier(model)
+    centre_raw = rect.distort_points(np.array([[317.77496, 243.43246]]))
+    assert np.allclose(centre_raw, [[318.55783, 241.83691]], atol=1e-9)

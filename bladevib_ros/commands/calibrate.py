@@ -27,8 +27,9 @@ def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--out", type=Path, help="calibration YAML to write (default: print it)")
     parser.add_argument("--topic", help="image topic of a bag (default: the camera topic it has)")
     parser.add_argument("--model", choices=["plumb_bob", "rational_polynomial"], default="plumb_bob")
-    parser.add_argument("--k-coefficients", type=int, default=2,
-                        help="radial coefficients to estimate: 2 (as ROS camera_calibration), 3, or 6 (rational)")
+    parser.add_argument("--k-coefficients", type=int,
+                        help="radial coefficients to estimate: 2 or 3 (plumb_bob; default 2 as ROS camera_calibration), "
+                             "2, 3 or 6 (rational_polynomial; default 6)")
     parser.add_argument("--alpha", type=float, default=0.0,
                         help="P: 0 keeps only valid pixels, 1 keeps all raw pixels (default 0)")
     parser.add_argument("--every", type=int, default=1, help="use every N-th frame of a video or bag")
@@ -112,8 +113,9 @@ def run(args: argparse.Namespace) -> int:
     for name, mono in frames:
         cal.add(name, mono)
     name = args.name or (bag_frames.frame_id if bag_frames and bag_frames.frame_id else "camera")
+    k_coefficients = args.k_coefficients or (2 if args.model == "plumb_bob" else 6)
     result = cal.calibrate(max_views=args.max_views, distortion_model=args.model,
-                           k_coefficients=args.k_coefficients, alpha=args.alpha, name=name)
+                           k_coefficients=k_coefficients, alpha=args.alpha, name=name)
     print(result.summary())
     if len(cal.views) > result.views_used:
         print(f"({len(cal.views)} views with a board; the {result.views_used} most different were used)")

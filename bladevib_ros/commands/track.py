@@ -1,0 +1,143 @@
+"""``bladevib track INPUT [--points FILE] [--out FILE.csv] [--fps F]`` (interfaces §3).
+
+INPUT is a bag directory (images are rectified to camera_info's P first; ``t``
+is the header stamp in seconds) or a folder of numbered images with ``--fps``
+(OTB-style: the images may sit in an ``img/`` subfolder; ``t`` = index / fps,
+coordinates those of the images as they are). Points default to
+``INPUT/points.yaml``; for an OTB folder without one, the first box of
+``groundtruth_rect.txt`` becomes point ``P1``.
+
+Writes ``t,P1_x,P1_y,P1_scale,P1_valid,...`` for every point of points.yaml;
+a lost point keeps its last good position with ``valid`` 0.
+"""
+from __future__ import annotations
+
+import argparse
+import re
+import sys
+from collections.abc import Iterator
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from bladevib_ros.core.tracker import MultiPointTracker
+from bladevib_ros.core.types import PointsConfig, TrackFrame
+from bladevib_ros.errors import InputError
+from bladevib_ros.io.points import check_inside, load_points, parse_points
+
+IMAGE_SUFFIXES = {".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff", ".pgm"}
+
+
+class TrackInputError(InputError):
+    """The input of ``bladevib track`` cannot be used."""
+
+
+def configure(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("input", type=Path, help="bag directory, or folder of numbered images (with --fps)")
+    parser.add_argument("--points", type=Path, help="points.yaml (default: INPUT/points.yaml)")
+    parser.add_argument("--out", type=Path, default=Path("tracks.csv"), help="CSV to write (default tracks.csv)")
+    parser.add_argument("--fps", type=float, help="frame rate of an image folder (t = index / fps)")
+    parser.add_argument("--no-rectify", action="store_true", help="bag without camera_info: track the raw images")
+
+
+def run(args: argparse.Namespace) -> int:
+    src: Path = args.input
+    if (src / "metadata.yaml").is_file():
+        points = load_points(args.points or src / "points.yaml")
+        frames = _bag_frames(src, args.no_rectify)
+    elif src.is_dir():
+        if not args.fps or args.fps <= 0:
+            raise TrackInputError(f"{src} is not a bag: an image folder needs --fps")
+        files = _numbered_images(src)
+        points = _folder_points(src, args.points)
+        frames = _folder_frames(files, args.fps)
+    else:
+        raise TrackInputError(f"input not found: {src}")
+    tracker = MultiPointTracker(points)
+    rows, stats = track_frames(tracker, points, frames)
+    write_csv(args.out, points, rows)
+    invalid = sum(int((~f.valid).sum()) for f in rows)
+    print(f"bladevib track: {len(rows)} frames, {len(points.points)} points, {invalid} invalid point-frames, "
+          f"{stats['dropped_stamp_order']} frames dropped (stamp order) -> {args.out}", file=sys.stderr)
+    return 0
+
+
+def track_frames(tracker: MultiPointTracker, points: PointsConfig, frames) -> tuple[list[TrackFrame], dict]:
+    """Run the tracker over (stamp_ns, grey) pairs; frames whose stamp does not increase are dropped."""
+    rows: list[TrackFrame] = []
+    stats = {"dropped_stamp_order": 0}
+    last = None
+    for stamp_ns, grey in frames:
+        if last is not None and stamp_ns <= last:
+            stats["dropped_stamp_order"] += 1
+            continue
+        if last is None:
+            check_inside(points, grey.shape[1], grey.shape[0])
+        rows.append(tracker.update(grey, stamp_ns))
+        last = stamp_ns
+    if not rows:
+        raise TrackInputError("no images to track")
+    return rows, stats
+
+
+def write_csv(path: Path, points: PointsConfig, rows: list[TrackFrame]) -> None:
+    header = ["t"] + [f"{pid}_{k}" for pid in points.ids for k in ("x", "y", "scale", "valid")]
+    with open(path, "w") as fh:
+        fh.write(",".join(header) + "\n")
+        for f in rows:
+            cells = [f"{f.stamp_ns / 1e9:.9f}"]
+            for i in range(len(points.ids)):
+                cells += [f"{f.x[i]:.5f}", f"{f.y[i]:.5f}", f"{f.scale[i]:.6f}", str(int(f.valid[i]))]
+            fh.write(",".join(cells) + "\n")
+
+
+def _bag_frames(path: Path, no_rectify: bool) -> Iterator[tuple[int, np.ndarray]]:
+    from bladevib_ros.io.bag import SessionBag
+
+    with SessionBag(path) as bag:
+        info = bag.camera_info()
+        rectify = None
+        if info is None and not no_rectify:
+            raise TrackInputError(f"bag {path} has no /camera/camera_info: cannot rectify (use --no-rectify)")
+        if info is not None and not no_rectify:
+            from bladevib_ros.core.camera import CameraModel, Rectifier
+            rectify = Rectifier(CameraModel.from_camera_info(info)).rectify
+        for frame in bag.frames():
+            yield frame.stamp_ns, rectify(frame.mono8) if rectify else frame.mono8
+        if bag.frame_stats.undecodable:
+            print(f"bladevib track: {bag.frame_stats.undecodable} undecodable frames skipped", file=sys.stderr)
+
+
+def _numbered_images(folder: Path) -> list[Path]:
+    root = folder / "img" if (folder / "img").is_dir() else folder
+    files = [p for p in root.iterdir() if p.suffix.lower() in IMAGE_SUFFIXES and re.search(r"\d+", p.stem)]
+    if not files:
+        raise TrackInputError(f"no numbered images in {root}")
+    return sorted(files, key=lambda p: int(re.findall(r"\d+", p.stem)[-1]))
+
+
+def _folder_frames(files: list[Path], fps: float) -> Iterator[tuple[int, np.ndarray]]:
+    for index, path in enumerate(files):
+        img = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
+        if img is None:
+            raise TrackInputError(f"cannot read image {path}")
+        if img.ndim == 3:
+            img = cv2.cvtColor(img, cv2.COLOR_BGRA2GRAY if img.shape[2] == 4 else cv2.COLOR_BGR2GRAY)
+        yield int(round(index / fps * 1e9)), img
+
+
+def _folder_points(folder: Path, points_file: Path | None) -> PointsConfig:
+    if points_file is not None or (folder / "points.yaml").is_file():
+        return load_points(points_file or folder / "points.yaml")
+    gt = folder / "groundtruth_rect.txt"
+    if not gt.is_file():
+        raise TrackInputError(f"no points: give --points, or put points.yaml or groundtruth_rect.txt in {folder}")
+    first = gt.read_text().splitlines()[0]
+    try:
+        x, y, w, h = (float(v) for v in re.split(r"[,\s]+", first.strip())[:4])
+    except ValueError:
+        raise TrackInputError(f"{gt}: first line is not 'x,y,w,h': {first!r}") from None
+    # OTB boxes are 1-based top-left corners; points.yaml centres are 0-based pixel centres
+    return parse_points({"points": [{"id": "P1", "x": x - 1 + (w - 1) / 2, "y": y - 1 + (h - 1) / 2,
+                                     "size": [max(4, int(round(w))), max(4, int(round(h)))]}]})

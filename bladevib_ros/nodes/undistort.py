@@ -79,6 +79,7 @@ class Undistort(Node):
         self._rectifier: Rectifier | None = None
         self._transport = None if self.image_transport == "auto" else self.image_transport
         self._last_problem_s = -np.inf
+        self._rate_mark = (time.monotonic(), 0)  # (time, frames_out) at the last status refresh
         self._pub = self.create_publisher(Image, "camera/image_rect", PUBLISHER_DEPTH)
         if self.image_transport in ("auto", "raw"):
             self.create_subscription(Image, "camera/image_raw", lambda m: self._on_frame(m, "raw"), SENSOR_QOS)
@@ -172,7 +173,10 @@ class Undistort(Node):
         return time.monotonic() - self._last_problem_s < PROBLEM_HOLD_S
 
     def _refresh_state(self) -> None:
-        """Back to OK once faults have stopped for a while (the counters keep the history)."""
+        """Output rate; back to OK once faults have stopped for a while (the counters keep the history)."""
+        now, frames = time.monotonic(), self.diag.counters.get("frames_out", 0)
+        self.diag.set("rate_hz", (frames - self._rate_mark[1]) / max(now - self._rate_mark[0], 1e-9))
+        self._rate_mark = (now, frames)
         if self._rectifier is None:
             self.diag.state("WARN", f"waiting for camera_info on {self._info_topic}")
         elif not self._recent_problem():

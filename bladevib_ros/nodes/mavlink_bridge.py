@@ -153,8 +153,9 @@ class MavlinkBridge(Node):
         self.diag.set("link_state", st.state)
         self.diag.set("target", f"{st.target[0]}/{st.target[1]}")
         self.diag.set("time_source", st.time_source)
-        self.diag.set("time_offset_s", st.offset_ns * 1e-9 if st.offset_ns is not None else "unknown")
-        self.diag.set("rtt_ms", st.rtt_ms if st.rtt_ms is not None else "unknown")
+        # full precision: an epoch-sized offset in %.6g would lose everything below 1000 s
+        self.diag.set("time_offset_s", f"{st.offset_ns * 1e-9:.6f}" if st.offset_ns is not None else "unknown")
+        self.diag.set("rtt_ms", f"{st.rtt_ms:.3f}" if st.rtt_ms is not None else "unknown")
         self.diag.set("reboots", st.reboots)
         for name, hz in st.requested_hz.items():
             self.diag.set(f"rate_{name}", f"{st.achieved_hz[name]:.1f}/{hz:g} Hz ({st.streams[name]})")

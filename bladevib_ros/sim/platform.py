@@ -11,7 +11,9 @@ mount is at zero: ``R_body_optical`` has columns (0,1,0), (0,0,1), (1,0,0).
 A gimballed camera holds roll and pitch to the horizon up to a residual
 fraction of the body motion and follows the body yaw through a first-order
 low-pass (follow mode); a hard-mounted camera takes the whole body attitude,
-including the 0.5-2 Hz jitter.
+including the 0.5-2 Hz jitter. An inspection UAV holds its distance to the
+blade with its rangefinder, so the horizontal wander along the heading is
+scaled by ``drift.forward_gain`` (< 1) relative to the free hover of the log.
 
 References
 ----------
@@ -59,6 +61,7 @@ class Platform:
         self.r_ned_w = np.array([[-s, 0.0, c], [c, 0.0, s], [0.0, 1.0, 0.0]])
         self.drift = HoverDrift(drift["spectra"], scene["duration_s"], rng,
                                 drift["position_gain"], drift["attitude_gain"])
+        self.forward_gain = float(drift["forward_gain"])
         self.gimballed = mount["kind"] == "gimballed"
         self.residual = float(mount["stabilisation_residual"])
         self.mount_pitch = np.radians(mount["pitch_deg"])
@@ -68,12 +71,19 @@ class Platform:
         yaw = self.drift(grid_t)["yaw_deg"]
         self._yaw_follow = make_interp_spline(grid_t, lfilter([1 - a], [1, -a], yaw, zi=[a * yaw[0]])[0], k=3)
 
+    def _hold(self, ned: np.ndarray) -> np.ndarray:
+        """Scale the horizontal wander along the heading by ``forward_gain`` (distance hold)."""
+        fwd = np.array([np.cos(self.psi0), np.sin(self.psi0), 0.0])
+        return ned + (self.forward_gain - 1) * (ned @ fwd)[..., None] * fwd
+
     def body(self, t_s: np.ndarray) -> dict[str, np.ndarray]:
         """Position/velocity NED (m, m/s), Euler angles and rates (rad, rad/s)."""
         d = self.drift(t_s)
+        pos = self._hold(np.stack([d["north_m"], d["east_m"], d["down_m"]], -1))
+        vel = self._hold(np.stack([d["north_m_rate"], d["east_m_rate"], d["down_m_rate"]], -1))
         out = {
-            "pos_ned": self.p0_ned + np.stack([d["north_m"], d["east_m"], d["down_m"]], -1),
-            "vel_ned": np.stack([d["north_m_rate"], d["east_m_rate"], d["down_m_rate"]], -1),
+            "pos_ned": self.p0_ned + pos,
+            "vel_ned": vel,
             "euler": np.radians(np.stack([d["roll_deg"], d["pitch_deg"], d["yaw_deg"]], -1)),
             "euler_rate": np.radians(np.stack([d["roll_deg_rate"], d["pitch_deg_rate"], d["yaw_deg_rate"]], -1)),
         }

@@ -76,14 +76,15 @@ DEFAULTS: dict = {
                    "contrast": 0.35},
     "modes": copy.deepcopy(EDGEWISE_MODES),
     "excitation": {"release_s": 0.5, "ambient": True, "free_decay": True},
-    "drift": {"spectra": copy.deepcopy(HOVER_SPECTRA), "position_gain": 1.0, "attitude_gain": 1.0},
+    "drift": {"spectra": copy.deepcopy(HOVER_SPECTRA), "position_gain": 1.0, "attitude_gain": 1.0,
+              "forward_gain": 0.5},
     "mount": {"kind": "gimballed", "stabilisation_residual": 0.03, "yaw_follow_s": 2.0, "pitch_deg": 0.0},
     "illumination": {"ramps": [], "flicker_amplitude": 0.0, "flicker_hz": 0.0, "vignetting": 0.08},
     "sensor": {"exposure_s": 0.004, "blur_samples": 2, "read_noise_dn": 0.8, "shot_noise_gain": 0.008,
                "jpeg_quality": 85, "full_scale": 235.0},
     "timing": {"capture_jitter_s": 0.0003, "stamp_noise_s": 0.0001, "drop_probability": 0.003,
                "bag_latency_s": 0.012},
-    "telemetry": {"enabled": True, "boot_offset_s": 734.25, "clock_drift_ppm": 35.0,
+    "telemetry": {"enabled": True, "boot_offset_s": 734.25, "gimbal_boot_offset_s": 731.62, "clock_drift_ppm": 35.0,
                   "latency_s": 0.018, "latency_jitter_s": 0.004, "unix_offset_s": -0.0042,
                   "rates_hz": {"ATTITUDE": 50, "LOCAL_POSITION_NED": 30, "GIMBAL_DEVICE_ATTITUDE_STATUS": 25,
                                "DISTANCE_SENSOR": 20, "SYSTEM_TIME": 2, "HEARTBEAT": 1},
@@ -127,7 +128,10 @@ def _read(path: Path) -> dict:
 
 
 def resolve_scene_path(scene: str | Path) -> Path:
-    """A path, or the name of a bundled scene (``config/scenes/<name>.yaml``)."""
+    """A path, or the name of a bundled scene (``config/scenes/<name>.yaml``).
+
+    A scene's ``base`` is looked up beside it first, then among the bundled ones.
+    """
     path = Path(scene)
     if path.suffix in (".yaml", ".yml") or path.exists():
         return path
@@ -145,12 +149,9 @@ def load_scene(scene: str | Path | dict, **overrides) -> dict:
         doc, folder = _read(path), path.parent
     chain = [doc]
     while "base" in chain[-1]:
-        base = chain[-1].pop("base")
-        if folder is None:
-            from bladevib_ros.paths import config_dir
-
-            folder = config_dir() / "scenes"
-        chain.append(_read(folder / f"{base}.yaml"))
+        base = str(chain[-1].pop("base"))
+        local = folder / f"{base}.yaml" if folder is not None else None
+        chain.append(_read(local if local is not None and local.is_file() else resolve_scene_path(base)))
         if len(chain) > 8:
             raise SceneError("scene 'base' chain is too deep (cycle?)")
     merged = DEFAULTS

@@ -9,7 +9,8 @@ clock) followed by the raw packet, as QGroundControl and MAVProxy write it.
 
 Realism: every message is sampled at its own rate with a random phase;
 ``time_boot_ms`` runs on the autopilot's boot clock (boot ``boot_offset_s``
-before the first frame, running ``clock_drift_ppm`` fast); the receive time
+before the first frame, running ``clock_drift_ppm`` fast; the gimbal device
+has its own, booted ``gimbal_boot_offset_s`` before the first frame); the receive time
 lags the sample time by ``latency_s`` plus exponential jitter; angles and
 positions carry a constant bias plus white noise (EKF-like), the rangefinder
 white noise and centimetre quantisation. SYSTEM_TIME's Unix time is the
@@ -68,6 +69,9 @@ def write_tlog(path: str | Path, scene: dict, platform: Platform, rng: np.random
     body = platform.body(times)
     cam = platform.camera_euler(times, body)
     boot_ms = np.floor((t0 + times - boot_unix) * skew * 1000).astype(np.int64)
+    # the gimbal device is a separate board with its own boot clock (and crystal)
+    gimbal_unix = t0 - float(tel["gimbal_boot_offset_s"])
+    gimbal_ms = np.floor((t0 + times - gimbal_unix) * (1 - 0.5 * (skew - 1)) * 1000).astype(np.int64)
     ap = mavlink2.MAVLink(None, srcSystem=1, srcComponent=1)
     gimbal = mavlink2.MAVLink(None, srcSystem=1, srcComponent=GIMBAL_COMPONENT)
     counts: dict[str, int] = {}
@@ -107,7 +111,7 @@ def write_tlog(path: str | Path, scene: dict, platform: Platform, rng: np.random
                 n = rng.normal(0, np.radians(tel["gimbal_noise_deg"]), 3)
                 q = euler_to_quaternion(cam[i, 0] + n[0], cam[i, 1] + n[1], rel_yaw + n[2])
                 nan = float("nan")
-                msg = gimbal.gimbal_device_attitude_status_encode(0, 0, ms, GIMBAL_FLAGS, [float(v) for v in q],
+                msg = gimbal.gimbal_device_attitude_status_encode(0, 0, int(gimbal_ms[i]), GIMBAL_FLAGS, [float(v) for v in q],
                                                                   nan, nan, nan, 0, rel_yaw, nan, 0)
                 link = gimbal
             last_us = max(last_us + 1, recv_us)  # a logger writes in arrival order, strictly increasing

@@ -1,0 +1,11 @@
+# Far: 25 m stand-off, the whole outer blade in view, a few pixels of motion per point.
+base: ideal
+name: far
+description: 25 m stand-off, 22.6 mm/px at the blade, vibration of a few px
+seed: 14
+stand_off_m: 25.0
+blade: {root_xy_m: [0.6, -7.6]}
+tower: {x_m: -4.2, flanges_y_m: [-3.0, 4.5]}
+points: {blade_spans_m: [5.0, 6.8, 8.6, 10.4, 12.2], blade_size_px: 24, fixed_size_px: 32,
+         fixed_xy_m: [[-3.75, -3.6], [-3.75, 3.9]]}
+drift: {position_gain: 2.0}

@@ -1,0 +1,9 @@
+# Illumination change: the sun comes out (x2 within 1 s) and later goes behind
+# a cloud again, with a slight flicker; the exposure is set for the dim start.
+base: ideal
+name: illumination
+description: ideal view with an illumination ramp x2 in 1 s at 12 s, back x0.5 at 27 s, 3 % flicker
+seed: 12
+illumination: {ramps: [{start_s: 12.0, duration_s: 1.0, factor: 2.0}, {start_s: 27.0, duration_s: 1.0, factor: 0.5}],
+               flicker_amplitude: 0.03, flicker_hz: 4.3}
+sensor: {full_scale: 118.0}

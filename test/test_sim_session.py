@@ -1,0 +1,159 @@
+"""Generated sessions: files per interfaces §1, readable by rosbags, mcap and pymavlink; deterministic."""
+import hashlib
+import os
+from pathlib import Path
+
+import numpy as np
+import pytest
+import yaml
+
+from bladevib_ros.io.bag import CAMERA_INFO_TOPIC, COMPRESSED_TOPIC, SessionBag
+from bladevib_ros.io.points import check_inside, load_points
+from bladevib_ros.sim.scene import SceneError, load_scene
+from bladevib_ros.sim.session import generate_session
+
+SMALL = dict(duration_s=2.0, fps=30.0, width=640, height=360)
+LOG = Path("/work/shared/data/flightlogs/ardupilot_copter33_pixhawk_cmac_log171.bin")
+
+
+@pytest.fixture(scope="module")
+def session_dir(tmp_path_factory):
+    out = tmp_path_factory.mktemp("sim") / "ideal"
+    generate_session("ideal", out, **SMALL)
+    return out
+
+
+def _digest(folder: Path) -> dict[str, str]:
+    return {p.name: hashlib.sha256(p.read_bytes()).hexdigest() for p in sorted(folder.iterdir())}
+
+
+def test_same_seed_same_bytes_other_seed_differs(session_dir, tmp_path):
+    generate_session("ideal", tmp_path / "ideal", **SMALL)  # same dir name: the mcap file is named after it
+    assert _digest(tmp_path / "ideal") == _digest(session_dir)
+    generate_session("ideal", tmp_path / "other" / "ideal", seed=99, **SMALL)
+    other = _digest(tmp_path / "other" / "ideal")
+    assert other["ground_truth.csv"] != _digest(session_dir)["ground_truth.csv"]
+
+
+def test_interface_files(session_dir):
+    names = {p.name for p in session_dir.iterdir()}
+    assert {"metadata.yaml", "telemetry.tlog", "points.yaml", "ground_truth.csv", "scene.yaml", "track_truth.csv"} <= names
+    cfg = load_points(session_dir / "points.yaml")
+    check_inside(cfg, 640, 360)
+    assert [p.id for p in cfg.blade] == ["P1", "P2", "P3", "P4", "P5"] and [p.id for p in cfg.fixed] == ["F1", "F2"]
+    assert cfg.reference_length_mm == pytest.approx(3500.0)
+    gt_header = (session_dir / "ground_truth.csv").read_text().splitlines()[0].split(",")
+    assert gt_header == ["t"] + [f"P{i}_{a}_mm" for i in range(1, 6) for a in ("dx", "dy")]
+    tt_header = (session_dir / "track_truth.csv").read_text().splitlines()[0].split(",")
+    assert tt_header == ["t"] + [f"{p}_{a}" for p in cfg.ids for a in ("x", "y")]
+    gt = np.loadtxt(session_dir / "ground_truth.csv", delimiter=",", skiprows=1)
+    tt = np.loadtxt(session_dir / "track_truth.csv", delimiter=",", skiprows=1)
+    assert np.all(gt[0, 1:] == 0) and np.array_equal(gt[:, 0], tt[:, 0])
+    assert 1.69e9 < gt[0, 0] < 1.71e9  # Unix-epoch stamps
+    np.testing.assert_allclose(tt[0, 1::2], [p.x for p in cfg.points], atol=1e-4)
+    doc = yaml.safe_load((session_dir / "scene.yaml").read_text())
+    truth = doc["truth"]
+    assert [m["frequency_hz"] for m in truth["modes"]] == [2.58, 11.36, 22.3]
+    for m in truth["modes"]:
+        assert max(abs(v) for v in m["shape"].values()) == pytest.approx(1.0)
+    assert truth["fps"] == 30.0 and truth["measure_axis"] == "x" and truth["frames_written"] == len(gt)
+
+
+def test_bag_readable_by_rosbags(session_dir):
+    gt = np.loadtxt(session_dir / "ground_truth.csv", delimiter=",", skiprows=1)
+    with SessionBag(session_dir) as bag:
+        assert bag.topics[COMPRESSED_TOPIC] == "sensor_msgs/msg/CompressedImage"
+        info = bag.camera_info()
+        frames = list(bag.frames())
+    assert info.distortion_model == "plumb_bob" and len(info.d) == 5
+    assert np.allclose(np.reshape(info.r, (3, 3)), np.eye(3)) and np.allclose(np.reshape(info.p, (3, 4))[:, :3], np.reshape(info.k, (3, 3)))
+    assert (info.width, info.height) == (640, 360)
+    assert len(frames) == len(gt) and frames[0].mono8.shape == (360, 640)
+    np.testing.assert_allclose([f.stamp_ns / 1e9 for f in frames], gt[:, 0], atol=1e-9, rtol=0)
+
+
+def test_bag_readable_by_official_mcap_reader(session_dir):
+    from mcap.reader import make_reader
+    from mcap_ros2.decoder import DecoderFactory
+
+    (mcap_file,) = session_dir.glob("*.mcap")
+    counts, stamps = {}, []
+    with open(mcap_file, "rb") as fh:
+        for _, channel, message, msg in make_reader(fh, decoder_factories=[DecoderFactory()]).iter_decoded_messages():
+            counts[channel.topic] = counts.get(channel.topic, 0) + 1
+            if channel.topic == COMPRESSED_TOPIC:
+                assert msg.format == "jpeg" and bytes(msg.data[:2]) == b"\xff\xd8"
+                stamps.append(msg.header.stamp.sec * 10**9 + msg.header.stamp.nanosec)
+                assert message.log_time > stamps[-1]  # received after capture
+    gt = np.loadtxt(session_dir / "ground_truth.csv", delimiter=",", skiprows=1)
+    assert counts == {COMPRESSED_TOPIC: len(gt), CAMERA_INFO_TOPIC: len(gt)}
+    np.testing.assert_allclose(np.array(stamps) / 1e9, gt[:, 0], atol=1e-9, rtol=0)
+
+
+def test_tlog_readable_by_pymavlink_with_rates(session_dir):
+    os.environ["MAVLINK20"] = "1"
+    from pymavlink import mavutil
+
+    scene = load_scene("ideal", **SMALL)
+    conn = mavutil.mavlink_connection(str(session_dir / "telemetry.tlog"))
+    seen: dict[str, list] = {}
+    while (m := conn.recv_match()) is not None:
+        if m.get_type() != "BAD_DATA":
+            seen.setdefault(m.get_type(), []).append(m)
+    assert conn.WIRE_PROTOCOL_VERSION == "2.0"
+    span_s = SMALL["duration_s"] + 1.0  # the stream covers 0.5 s either side of the video
+    for kind, rate in scene["telemetry"]["rates_hz"].items():
+        n = len(seen[kind])
+        expected = rate * span_s * (2 if kind == "HEARTBEAT" else 1)  # autopilot + gimbal heartbeats
+        assert abs(n - expected) <= 1 + 0.05 * expected, (kind, n, expected)
+    att = seen["ATTITUDE"]
+    recv_s = np.array([m._timestamp for m in att])  # the tlog's 8-byte receive time
+    t0 = scene["t0_unix_s"]
+    assert t0 - 0.5 < recv_s[0] < t0 and np.all(np.diff(recv_s) > 0)
+    boot_s = np.array([m.time_boot_ms for m in att]) / 1e3
+    tel = scene["telemetry"]
+    lag = recv_s - (boot_s / (1 + tel["clock_drift_ppm"] * 1e-6) - tel["boot_offset_s"] + t0)
+    assert tel["latency_s"] - 0.002 < np.median(lag) < tel["latency_s"] + 0.01  # on the drifting boot clock
+    assert all(m.get_srcComponent() == 154 for m in seen["GIMBAL_DEVICE_ATTITUDE_STATUS"])
+    rng = np.array([m.current_distance for m in seen["DISTANCE_SENSOR"]]) / 100
+    assert np.all(np.abs(rng - scene["stand_off_m"]) < 1.0)
+
+
+def test_bad_scene_is_a_one_line_input_error(tmp_path):
+    bad = tmp_path / "bad.yaml"
+    bad.write_text("base: ideal\nblade: {colour: red}\n")
+    with pytest.raises(SceneError, match="unknown scene key blade.'colour'"):
+        load_scene(bad)
+    with pytest.raises(SceneError):
+        load_scene("ideal", measure_axis="z")
+
+
+def test_ensure_session_caches(tmp_path, monkeypatch):
+    monkeypatch.setenv("BLADEVIB_CACHE", str(tmp_path))
+    from bladevib_ros.sim import ensure_session
+
+    first = ensure_session("ideal", duration_s=1.0, fps=20.0, width=320, height=180)
+    mtime = (first / "scene.yaml").stat().st_mtime_ns
+    again = ensure_session("ideal", duration_s=1.0, fps=20.0, width=320, height=180)
+    assert again == first and (again / "scene.yaml").stat().st_mtime_ns == mtime
+    assert first.parent == tmp_path / "sessions"
+    other = ensure_session("ideal", duration_s=1.0, fps=20.0, width=320, height=180, seed=3)
+    assert other != first
+
+
+@pytest.mark.parametrize("name", ["ideal", "illumination", "complex_background", "far", "ambient",
+                                  "hard_mounted", "free_decay", "flapwise", "demo"])
+def test_bundled_scenes_load(name):
+    scene = load_scene(name)
+    assert scene["name"] == name and 20 <= scene["duration_s"] <= 60
+
+
+@pytest.mark.skipif(not LOG.is_file(), reason="real hover log not available")
+def test_stored_hover_spectra_come_from_the_real_log():
+    from bladevib_ros.sim.drift import fit_hover_log
+    from bladevib_ros.sim.scene import HOVER_SPECTRA
+
+    fitted = fit_hover_log(LOG)
+    for name, spec in fitted.items():
+        for key, value in spec.to_dict().items():
+            assert HOVER_SPECTRA[name][key] == pytest.approx(value, rel=1e-3, abs=1e-5), (name, key)

@@ -262,3 +262,14 @@ def test_bag_replayed_through_the_node(ros_context, tmp_path):
         executor.shutdown()
         for n in (node, player, probe):
             n.destroy_node()
+
+
+def test_console_script_exits_non_zero_with_one_line(tmp_path):
+    import subprocess
+    import sys
+    missing = tmp_path / "camera.yaml"
+    proc = subprocess.run([sys.executable, "-m", "bladevib_ros.nodes.undistort", "--ros-args",
+                           "-p", f"camera_info_file:={missing}"], capture_output=True, text=True, timeout=30)
+    assert proc.returncode == 2
+    assert proc.stderr.strip().splitlines() == [
+        f"undistort: error: cannot read camera calibration {missing}: No such file or directory"]

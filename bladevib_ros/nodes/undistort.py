@@ -19,6 +19,7 @@ running.
 """
 from __future__ import annotations
 
+import sys
 import time
 
 import cv2
@@ -183,5 +184,13 @@ class Undistort(Node):
             self.diag.state("OK", "rectifying")
 
 
-def main(args=None):
-    return run_node(Undistort, args)
+def main(args=None) -> int:
+    try:
+        return run_node(Undistort, args)
+    except InputError as exc:  # bad parameters or calibration file: one line, not a traceback
+        print(f"undistort: error: {exc}", file=sys.stderr)
+        return 2
+
+
+if __name__ == "__main__":
+    sys.exit(main())

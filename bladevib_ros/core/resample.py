@@ -1,0 +1,126 @@
+"""Irregular time stamps -> a uniform grid, with an honest account of what was filled.
+
+A camera delivers frames at a nominal rate, but frames drop and stamps jitter.
+Welch and SSI-cov need a uniform grid, so the samples are interpolated by a
+cubic spline through the true stamps onto ``t0 + k / fs`` (``fs`` from the
+stamps, not from a container's claim). A grid sample is interpolated only when
+both neighbouring valid samples of its channel lie within ``max_gap_periods``
+sample periods; longer gaps stay NaN and the estimators downstream skip them.
+Cells interpolated across a missing frame are marked ``bridged`` so that an
+estimator that can skip samples (SSI-cov correlations) may leave them out.
+A cubic spline's error at a frequency f grows as (f/fs)⁴, against (f/fs)² for
+linear interpolation, which matters for modes above fs/10.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+from scipy.interpolate import make_interp_spline
+
+from bladevib_ros.errors import InputError
+
+
+class SamplingError(InputError):
+    """Time stamps that cannot be put on a grid (too few, not increasing)."""
+
+
+@dataclass
+class SamplingReport:
+    """What the resampling did, for modal.json and diagnostics."""
+
+    fs_hz: float
+    n_input: int  # rows received
+    n_grid: int  # uniform samples produced
+    n_dropped_frames: int  # grid slots with no input frame nearby (estimated drops)
+    jitter_rms_s: float  # RMS deviation of the stamps from the fitted uniform grid
+    missing_fraction: float  # fraction of grid cells (all channels) left NaN
+    interpolated_fraction: float  # fraction of grid cells bridged across a missing input
+    gaps_s: list[tuple[float, float]] = field(default_factory=list)  # (start, end) with no valid data on any channel
+
+    def to_dict(self) -> dict:
+        return {"fs_hz": self.fs_hz, "n_input": self.n_input, "n_grid": self.n_grid,
+                "n_dropped_frames": self.n_dropped_frames, "jitter_rms_s": self.jitter_rms_s,
+                "missing_fraction": self.missing_fraction, "interpolated_fraction": self.interpolated_fraction,
+                "gaps_s": [list(g) for g in self.gaps_s]}
+
+
+@dataclass
+class Uniform:
+    t0_s: float
+    fs_hz: float
+    Y: np.ndarray  # [n_grid, m], NaN where a gap was too long to bridge
+    report: SamplingReport
+    bridged: np.ndarray  # [n_grid, m] bool: interpolated across a missing input frame
+
+
+def nominal_rate_hz(t_s: np.ndarray) -> float:
+    """Sampling rate from the stamps, robust to drops and jitter.
+
+    The median interval gives a first period; each interval is then counted
+    as a whole number of periods (a drop spans two or more) and the rate is
+    total periods / total time, so drops do not bias it as a plain median does.
+    """
+    dt = np.diff(np.asarray(t_s, float))
+    dt = dt[dt > 0]
+    if dt.size == 0:
+        raise SamplingError("need at least two distinct time stamps")
+    periods = np.maximum(1, np.rint(dt / np.median(dt)))
+    return float(periods.sum() / dt.sum())
+
+
+def to_uniform(t_s: np.ndarray, Y: np.ndarray, fs_hz: float | None = None, max_gap_periods: float = 3.0) -> Uniform:
+    """Resample ``Y[n, m]`` (NaN = missing) at stamps ``t_s`` onto a uniform grid.
+
+    ``max_gap_periods``: a channel is interpolated across at most this many
+    nominal sample periods between two valid samples; wider gaps become NaN.
+    """
+    t = np.asarray(t_s, float)
+    Y = np.asarray(Y, float).reshape(len(t), -1)
+    if t.size < 4:
+        raise SamplingError(f"need at least 4 samples, got {t.size}")
+    if np.any(np.diff(t) < 0):
+        order = np.argsort(t, kind="stable")
+        t, Y = t[order], Y[order]
+    keep = np.concatenate([[True], np.diff(t) > 0])  # duplicate stamps: keep the first
+    t, Y = t[keep], Y[keep]
+    fs = float(fs_hz) if fs_hz else nominal_rate_hz(t)
+    dt = 1.0 / fs
+    n = int(np.floor((t[-1] - t[0]) * fs + 1e-6)) + 1
+    grid = t[0] + np.arange(n) * dt
+    # Which grid slot each input frame belongs to: slots never filled are the drops.
+    slot = np.rint((t - t[0]) * fs).astype(int)
+    n_dropped = int(n - np.unique(slot[(slot >= 0) & (slot < n)]).size)
+    # Jitter: residual of the stamps about the best uniform line through their slots.
+    line = np.polyval(np.polyfit(slot, t, 1), slot)
+    jitter = float(np.sqrt(np.mean((t - line) ** 2)))
+    max_gap = max_gap_periods * dt
+    out = np.full((n, Y.shape[1]), np.nan)
+    bridged = np.zeros((n, Y.shape[1]), bool)
+    for j in range(Y.shape[1]):
+        ok = np.isfinite(Y[:, j])
+        tj, yj = t[ok], Y[ok, j]
+        if tj.size < 2:
+            continue
+        k = np.clip(np.searchsorted(tj, grid, side="right"), 1, tj.size - 1)
+        lo, hi = tj[k - 1], tj[k]
+        inside = (grid >= tj[0]) & (grid <= tj[-1]) & (hi - lo <= max_gap + 1e-9)
+        spline = make_interp_spline(tj, yj, k=3) if tj.size >= 4 else make_interp_spline(tj, yj, k=1)
+        out[inside, j] = spline(grid[inside])
+        # A bridged cell: its neighbours are further apart than ~1.5 periods (a frame is missing).
+        bridged[:, j] = inside & (hi - lo > 1.5 * dt)
+    any_valid = np.any(np.isfinite(out), axis=1)
+    gaps = _runs(~any_valid, grid, dt)
+    report = SamplingReport(fs_hz=fs, n_input=int(t_s.__len__()), n_grid=n, n_dropped_frames=n_dropped,
+                            jitter_rms_s=jitter, missing_fraction=float(np.mean(~np.isfinite(out))),
+                            interpolated_fraction=float(np.mean(bridged)), gaps_s=gaps)
+    return Uniform(float(t[0]), fs, out, report, bridged)
+
+
+def _runs(mask: np.ndarray, grid: np.ndarray, dt: float) -> list[tuple[float, float]]:
+    """(start, end) times of the runs of True in ``mask``."""
+    if not mask.any():
+        return []
+    edges = np.diff(np.concatenate([[0], mask.astype(int), [0]]))
+    starts, ends = np.flatnonzero(edges == 1), np.flatnonzero(edges == -1) - 1
+    return [(float(grid[s]), float(grid[e] + dt)) for s, e in zip(starts, ends)]

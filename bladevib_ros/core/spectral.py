@@ -1,0 +1,152 @@
+"""Welch cross-spectral matrix and frequency-domain decomposition (FDD).
+
+FDD (Brincker, Zhang & Andersen 2001, "Modal identification of output-only
+systems using frequency domain decomposition", Smart Mater. Struct. 10:441):
+the output cross-spectral matrix ``G(f) = U(f) S(f) U(f)^H``; near a
+well-separated mode the first singular value ``s1(f)`` peaks and ``u1(f)`` is
+the mode shape. Here it detects modes and gives first shapes; the frequencies
+and damping come from SSI-cov (core/ssi.py), which resolves beyond the bin width.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.ndimage import percentile_filter
+from scipy.signal import find_peaks
+
+
+@dataclass
+class Spectrum:
+    freq_hz: np.ndarray  # [nf]
+    G: np.ndarray  # [nf, m, m] one-sided cross-spectral density, unit²/Hz
+    n_segments: int  # segments averaged (those without missing samples)
+
+
+@dataclass
+class FddPeak:
+    freq_hz: float
+    snr_db: float  # s1 at the peak over the local noise floor (running median)
+    shape: np.ndarray  # [m] complex first singular vector at the peak
+
+
+def welch_csd(Y: np.ndarray, fs_hz: float, nperseg: int, overlap: float = 0.5) -> Spectrum:
+    """Welch's averaged, Hann-windowed, linearly detrended cross-spectral matrix.
+
+    Segments that contain a NaN are skipped (not zero-filled), so gaps cost
+    averages, not bias. ``G[k] = 2/(fs·Σw²) · mean_s X_s(f_k) X_s(f_k)^H``.
+    """
+    Y = np.asarray(Y, float)
+    n, m = Y.shape
+    nperseg = int(min(nperseg, n))
+    step = max(1, int(round(nperseg * (1 - overlap))))
+    starts = np.arange(0, n - nperseg + 1, step)
+    segs = np.lib.stride_tricks.sliding_window_view(Y, nperseg, axis=0)[starts]  # [s, m, nperseg]
+    segs = segs[np.all(np.isfinite(segs), axis=(1, 2))]
+    freq = np.fft.rfftfreq(nperseg, 1.0 / fs_hz)
+    if segs.shape[0] == 0:
+        return Spectrum(freq, np.zeros((freq.size, m, m), complex), 0)
+    x = np.arange(nperseg) - (nperseg - 1) / 2
+    slope = (segs @ x) / (x @ x)
+    segs = segs - segs.mean(axis=2, keepdims=True) - slope[..., None] * x
+    w = np.hanning(nperseg)
+    X = np.fft.rfft(segs * w, axis=2)  # [s, m, nf]
+    G = np.einsum("sif,sjf->fij", X, X.conj()) / segs.shape[0]
+    G *= 2.0 / (fs_hz * (w @ w))
+    G[0] /= 2
+    if nperseg % 2 == 0:
+        G[-1] /= 2
+    return Spectrum(freq, G, int(segs.shape[0]))
+
+
+def fdd(spec: Spectrum) -> tuple[np.ndarray, np.ndarray]:
+    """First singular value ``s1[nf]`` and vector ``u1[nf, m]`` of G at each frequency."""
+    U, S, _ = np.linalg.svd(spec.G, hermitian=True)
+    return S[:, 0], U[:, :, 0]
+
+
+def noise_floor(s1: np.ndarray, width_bins: int) -> np.ndarray:
+    """Local noise floor: running 25th percentile of ``s1`` over ``width_bins``.
+
+    A lower quantile than the median keeps a broad (well-damped) resonance from
+    lifting its own floor; on pure noise it sits ~1–2 dB under the mean level,
+    which the SNR threshold absorbs. The two lowest bins (DC, suppressed by the
+    detrending) are replaced by the third so they do not drag the floor down."""
+    s = np.array(s1, float)
+    if s.size > 3:
+        s[:2] = s[2]
+    return percentile_filter(s, 25, size=max(3, int(width_bins) | 1), mode="nearest")
+
+
+def fdd_peaks(spec: Spectrum, freq_min_hz: float, freq_max_hz: float, snr_min_db: float,
+              floor_width_bins: int | None = None, prominence_db: float = 3.0) -> list[FddPeak]:
+    """Local maxima of ``s1`` inside [freq_min, freq_max] whose SNR over the floor is ≥ ``snr_min_db``
+    and that stand ``prominence_db`` above their surroundings (not ripples on a mode's skirt)."""
+    s1, u1 = fdd(spec)
+    floor = noise_floor(s1, floor_width_bins or max(9, s1.size // 4))
+    with np.errstate(divide="ignore", invalid="ignore"):
+        snr_db = 10 * np.log10(s1 / floor)
+    band = (spec.freq_hz >= freq_min_hz) & (spec.freq_hz <= freq_max_hz)
+    idx, _ = find_peaks(np.where(band, snr_db, -np.inf), height=snr_min_db, prominence=prominence_db)
+    return [FddPeak(float(spec.freq_hz[i]), float(snr_db[i]), u1[i]) for i in idx]
+
+
+def snr_at(spec: Spectrum, freq_hz: float, floor_width_bins: int | None = None) -> float:
+    """SNR (dB) of ``s1`` over its local floor at the bin nearest ``freq_hz`` (max of ±1 bin)."""
+    s1, _ = fdd(spec)
+    floor = noise_floor(s1, floor_width_bins or max(9, s1.size // 4))
+    k = int(np.argmin(np.abs(spec.freq_hz - freq_hz)))
+    sl = slice(max(0, k - 1), k + 2)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        return float(10 * np.log10(np.max(s1[sl]) / floor[k])) if floor[k] > 0 else float("inf")
+
+
+@dataclass
+class WhittleFit:
+    freq_hz: float
+    damping: float
+    n_bins: int
+    success: bool
+
+
+def whittle_sdof(q: np.ndarray, fs_hz: float, freq0_hz: float, damping0: float,
+                 half_band: float = 6.0, min_bins: int = 8) -> WhittleFit:
+    """Single-mode maximum-likelihood fit of the periodogram of a modal coordinate ``q``.
+
+    In the band ``f0 (1 ± half_band·ζ0)`` (at least ``min_bins`` bins a side) the
+    FFT ordinates of a long record are independent with exponential
+    distribution of mean ``S(f) = S0 / ((fn² − f²)² + (2ζ fn f)²) + Se``; the
+    Whittle log-likelihood ``−Σ ln S + P/S`` is maximised over (fn, ζ, S0, Se).
+    This is the single-mode, projected form of the Bayesian FFT method whose
+    posterior spread is Au's uncertainty law (Au 2011, MSSP 25:2226).
+    Missing samples must be filled beforehand (zero after de-meaning).
+    """
+    from scipy.optimize import minimize
+
+    q = np.asarray(q, float)
+    n = q.size
+    x = np.arange(n) - (n - 1) / 2
+    q = q - q.mean() - x * (q @ x) / (x @ x)
+    freq = np.fft.rfftfreq(n, 1.0 / fs_hz)
+    P = np.abs(np.fft.rfft(q)) ** 2 / (fs_hz * n)
+    df = freq[1]
+    hw = max(half_band * damping0 * freq0_hz, min_bins * df)
+    band = (freq >= freq0_hz - hw) & (freq <= freq0_hz + hw) & (freq > 0)
+    fb, Pb = freq[band], P[band]
+    if fb.size < 6:
+        return WhittleFit(freq0_hz, damping0, int(fb.size), False)
+    # Start: S0 from the peak, Se from the band edges.
+    w0 = freq0_hz
+    s0 = np.max(Pb) * (2 * damping0 * w0 * w0) ** 2
+    se = max(np.median(np.concatenate([Pb[:2], Pb[-2:]])) * 0.1, 1e-30)
+
+    def nll(v):
+        fn, z, ls0, lse = w0 * (1 + v[0]), np.exp(v[1]), v[2], v[3]
+        S = np.exp(ls0) / ((fn ** 2 - fb ** 2) ** 2 + (2 * z * fn * fb) ** 2) + np.exp(lse)
+        return float(np.sum(np.log(S) + Pb / S))
+
+    v0 = np.array([0.0, np.log(max(damping0, 1e-4)), np.log(s0), np.log(se)])
+    res = minimize(nll, v0, method="Nelder-Mead", options={"xatol": 1e-7, "fatol": 1e-9, "maxiter": 800})
+    fn, z = w0 * (1 + res.x[0]), float(np.exp(res.x[1]))
+    inside = abs(fn - freq0_hz) <= hw and 1e-4 < z < 0.3
+    return WhittleFit(float(fn), z, int(fb.size), bool(res.success and inside))

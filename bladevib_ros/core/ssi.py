@@ -1,0 +1,170 @@
+"""Covariance-driven stochastic subspace identification with an automatic stabilisation diagram.
+
+SSI-cov (Peeters & De Roeck 1999, "Reference-based stochastic subspace
+identification for output-only modal analysis", MSSP 13(6):855): with output
+correlations ``R_k = E[y_{t+k} y_t^T]``, the block Toeplitz matrix
+
+    T = [[R_i, R_{i-1}, ..., R_1], [R_{i+1}, ..., R_2], ..., [R_{2i-1}, ..., R_i]]
+
+factorises as ``O Γ`` (observability times reversed controllability). Its SVD
+truncated at order n gives ``O = U_n S_n^{1/2}``; the shift invariance
+``O↑ A = O↓`` gives the state matrix ``A``, ``C = O[:m]``; the eigenvalues
+``λ`` of A are the discrete poles, ``μ = fs ln λ``, ``f = |μ|/2π``,
+``ζ = -Re μ/|μ|``, shapes ``φ = C ψ``.
+
+The correlations use the same set of start samples for every lag
+(``R_k = Σ_{s<j} y_{s+k} y_s^T`` with fixed ``j``), which keeps ``T = O Γ``
+exact for a free decay too (a sum of damped exponentials in ``k``), not only
+in the stationary limit.
+
+Automatic selection (as in Magalhães, Cunha & Caetano 2009, MSSP 23:316,
+simplified): a pole is *stable* when the next lower order has a pole within
+``tol_freq`` in frequency, ``tol_damping`` in damping and MAC ≥ ``mac_min``;
+stable poles are clustered by frequency and shape; a cluster that holds stable
+poles at a sufficient fraction of the orders is a mode.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+
+@dataclass
+class Poles:
+    order: int
+    freq_hz: np.ndarray  # [k]
+    damping: np.ndarray  # [k]
+    shapes: np.ndarray  # [k, m] complex
+    stable: np.ndarray  # [k] bool, filled by stabilise()
+
+
+@dataclass
+class SsiParams:
+    block_rows: int = 0  # i; 0 = automatic (≈ one period of freq_min, at most max_toeplitz_rows / m)
+    max_toeplitz_rows: int = 200  # caps i·m: the SVD cost grows as (i·m)³
+    order_min: int = 2
+    order_max: int = 40
+    order_step: int = 2
+    tol_freq: float = 0.01  # relative
+    tol_damping: float = 0.20  # relative (ambient damping scatters between orders)
+    mac_min: float = 0.98
+    damping_max: float = 0.20  # poles above are noise or numerical
+    cluster_tol_freq: float = 0.02  # relative distance between stable poles of one cluster
+    min_fraction: float = 0.3  # of the orders at which the mode must be stable
+
+
+@dataclass
+class SsiMode:
+    freq_hz: float
+    damping: float
+    shape: np.ndarray  # [m] complex
+    n_poles: int  # stable poles in the cluster
+    freq_spread_hz: float  # std of the cluster's frequencies (model-order scatter)
+
+
+def mac(a: np.ndarray, b: np.ndarray) -> float:
+    """Modal assurance criterion |a^H b|² / (a^H a · b^H b) (Allemang & Brown 1982)."""
+    a, b = np.asarray(a), np.asarray(b)
+    den = np.vdot(a, a).real * np.vdot(b, b).real
+    return float(abs(np.vdot(a, b)) ** 2 / den) if den > 0 else 0.0
+
+
+def correlations(Y: np.ndarray, max_lag: int) -> np.ndarray:
+    """``R[k] = Σ_{s<j} y_{s+k} y_s^T / count`` for k = 0..max_lag, j = n - max_lag; NaN-aware.
+
+    Missing samples count as absent (pairs with a NaN are left out of both
+    sum and count), so gaps reduce the averaging, not the amplitude.
+    """
+    Y = np.asarray(Y, float)
+    n, m = Y.shape
+    j = n - max_lag
+    if j < max_lag:
+        raise ValueError(f"{n} samples are too few for {max_lag} lags")
+    ok = np.isfinite(Y)
+    Z = np.where(ok, Y - np.nanmean(Y, axis=0), 0.0)
+    M = ok.astype(float)
+    Zf = np.lib.stride_tricks.sliding_window_view(Z, j, axis=0)  # [max_lag+1, m, j]
+    R = Zf @ Z[:j]
+    if ok.all():
+        return R / j
+    C = np.lib.stride_tricks.sliding_window_view(M, j, axis=0) @ M[:j]
+    return np.where(C > 0, R / np.maximum(C, 1), 0.0)
+
+
+def block_toeplitz(R: np.ndarray, i: int) -> np.ndarray:
+    """T[a, b] block = R[i + a - b], a, b = 0..i-1 (needs R up to lag 2i-1)."""
+    m = R.shape[1]
+    idx = i + np.arange(i)[:, None] - np.arange(i)[None, :]
+    return R[idx].transpose(0, 2, 1, 3).reshape(i * m, i * m)
+
+
+def auto_block_rows(fs_hz: float, freq_min_hz: float, m: int, p: SsiParams) -> int:
+    if p.block_rows:
+        return p.block_rows
+    i_needed = int(np.ceil(p.order_max / m)) + 1  # i·m must exceed the largest order
+    i_period = int(np.ceil(fs_hz / max(freq_min_hz, 1e-3)))
+    return max(i_needed, min(i_period, p.max_toeplitz_rows // m))
+
+
+def poles_by_order(Y: np.ndarray, fs_hz: float, i: int, p: SsiParams) -> list[Poles]:
+    """System poles at each model order ``order_min..order_max`` (step ``order_step``)."""
+    m = Y.shape[1]
+    T = block_toeplitz(correlations(Y, 2 * i - 1), i)
+    U, S, _ = np.linalg.svd(T)
+    out = []
+    for n in range(p.order_min, min(p.order_max, i * m - m) + 1, p.order_step):
+        O = U[:, :n] * np.sqrt(S[:n])
+        A = np.linalg.lstsq(O[:-m], O[m:], rcond=None)[0]
+        lam, psi = np.linalg.eig(A)
+        keep = lam.imag > 0  # one of each conjugate pair; real poles are not vibration modes
+        lam, psi = lam[keep], psi[:, keep]
+        mu = np.log(lam) * fs_hz
+        freq = np.abs(mu) / (2 * np.pi)
+        zeta = -mu.real / np.abs(mu)
+        out.append(Poles(n, freq, zeta, (O[:m] @ psi).T, np.zeros(freq.size, bool)))
+    return out
+
+
+def stabilise(poles: list[Poles], p: SsiParams) -> None:
+    """Mark each pole stable when the previous order holds a matching pole (f, ζ, MAC)."""
+    for prev, cur in zip(poles[:-1], poles[1:]):
+        for k in range(cur.freq_hz.size):
+            f, z = cur.freq_hz[k], cur.damping[k]
+            if not (0 < z < p.damping_max):
+                continue
+            df = np.abs(prev.freq_hz - f) / f
+            dz = np.abs(prev.damping - z) / z
+            for q in np.flatnonzero((df <= p.tol_freq) & (dz <= p.tol_damping)):
+                if mac(prev.shapes[q], cur.shapes[k]) >= p.mac_min:
+                    cur.stable[k] = True
+                    break
+
+
+def select_modes(poles: list[Poles], freq_min_hz: float, freq_max_hz: float, p: SsiParams) -> list[SsiMode]:
+    """Cluster the stable poles and keep clusters stable at ≥ ``min_fraction`` of the orders."""
+    rows = [(P.freq_hz[k], P.damping[k], P.order, P.shapes[k]) for P in poles
+            for k in np.flatnonzero(P.stable) if freq_min_hz <= P.freq_hz[k] <= freq_max_hz]
+    if not rows:
+        return []
+    rows.sort(key=lambda r: r[0])
+    clusters: list[list] = [[rows[0]]]
+    for r in rows[1:]:
+        (clusters[-1].append(r) if (r[0] - clusters[-1][-1][0]) / r[0] <= p.cluster_tol_freq
+         else clusters.append([r]))
+    need = max(3, int(np.ceil(p.min_fraction * len(poles))))
+    modes = []
+    for c in clusters:
+        # Close modes can chain into one frequency cluster: split by shape around the most populous member.
+        while len(c) >= need:
+            f_med = np.median([r[0] for r in c])
+            ref = min(c, key=lambda r: (abs(r[0] - f_med), -r[2]))[3]
+            members = [r for r in c if mac(r[3], ref) >= 0.9]
+            c = [r for r in c if mac(r[3], ref) < 0.9]
+            if len({r[2] for r in members}) < need:
+                continue
+            f = np.array([r[0] for r in members])
+            z = np.array([r[1] for r in members])
+            best = min(members, key=lambda r: (abs(r[0] - np.median(f)), -r[2]))
+            modes.append(SsiMode(float(np.median(f)), float(np.median(z)), best[3], len(members), float(np.std(f))))
+    return sorted(modes, key=lambda s: s.freq_hz)

@@ -167,3 +167,29 @@ def test_unreachable_connection_is_counted_not_raised():
         assert link.status().state == "opening" and "cannot open" in link.status().last_error
     finally:
         link.close()
+
+
+def test_tcp_peer_closing_is_reconnected():
+    """An autopilot on TCP (e.g. SITL's tcp:5760) that drops the connection and comes back."""
+    from bladevib_ros.core.mavlink_link import mavlink
+
+    server = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
+    server.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+    server.bind(("127.0.0.1", 0))
+    server.listen(1)
+    server.settimeout(3.0)
+    mav = mavlink.MAVLink(None, srcSystem=1, srcComponent=1)
+    heartbeat = mav.heartbeat_encode(mavlink.MAV_TYPE_QUADROTOR, mavlink.MAV_AUTOPILOT_ARDUPILOTMEGA, 0, 0, 4)
+    link = MavlinkLink(LinkConfig(f"tcp:127.0.0.1:{server.getsockname()[1]}", rates_hz={}))
+    link.start()
+    try:
+        for attempt in range(2):
+            peer, _ = server.accept()
+            peer.sendall(heartbeat.pack(mav))
+            assert wait_for(lambda: link.status().counters.get("received", 0) >= attempt + 1, 2)
+            peer.close()
+        assert wait_for(lambda: link.status().counters.get("io_errors", 0) >= 1, 2)
+        assert "peer" in link.status().last_error  # closed (EOF) or reset, depending on timing
+    finally:
+        link.close()
+        server.close()

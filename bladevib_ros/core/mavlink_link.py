@@ -34,6 +34,7 @@ from __future__ import annotations
 import hashlib
 import os
 import queue
+import socket
 import threading
 import time
 import types
@@ -321,6 +322,7 @@ class MavlinkLink:
                 ready = self._conn.select(0.01)
                 now = self.clock_ns()
                 if ready:
+                    self._check_eof()
                     while (msg := self._conn.recv_msg()) is not None:
                         self._handle(msg, now)
                 self._periodic(self.clock_ns())
@@ -330,6 +332,17 @@ class MavlinkLink:
                     self.last_error = f"link I/O error: {exc}"
                 self._close_conn()
                 self._stop.wait(0.5)
+            except Exception as exc:  # a parser bug on hostile input must not end the link thread
+                with self._lock:
+                    self._count("internal_errors")
+                    self.last_error = f"{type(exc).__name__}: {exc}"
+
+    def _check_eof(self) -> None:
+        """A TCP peer that closed makes select() ready with nothing to read; pymavlink would spin on it."""
+        port = getattr(self._conn, "port", None)
+        if isinstance(self._conn, mavutil.mavtcp) and port is not None:
+            if port.recv(1, socket.MSG_PEEK | socket.MSG_DONTWAIT) == b"":
+                raise EOFError("connection closed by the peer")
 
     # -- receive ----------------------------------------------------------
     def _handle(self, msg, recv_ns: int) -> None:

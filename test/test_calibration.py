@@ -85,6 +85,15 @@ def test_corners_are_subpixel_accurate(images):
     assert np.sqrt(np.mean(err ** 2)) < 0.05
 
 
+def test_large_images_are_searched_downscaled_and_refined_at_full_size(images):
+    rvec, tvec = board_poses()[4]
+    truth, _ = cv2.projectPoints(BOARD.object_points(), rvec, tvec, TRUTH.K, TRUTH.D)
+    big = cv2.resize(images[4][1], (3 * W, 3 * H), interpolation=cv2.INTER_CUBIC)  # searched at 640x480
+    found = find_board(big, BOARD)
+    expected = 3 * truth.reshape(-1, 2) + 1.0  # pixel centres: x_big + 0.5 = 3 (x + 0.5)
+    assert np.sqrt(np.mean(np.sum((found - expected) ** 2, axis=1))) < 3 * 0.05  # as good as at 1x
+
+
 def test_calibration_recovers_the_rendering_camera(images):
     cal = Calibrator(BOARD)
     for name, img in images:

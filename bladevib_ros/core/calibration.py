@@ -67,18 +67,30 @@ class Board:
         return np.column_stack([grid, np.zeros(len(grid))]).astype(np.float32)
 
 
+DETECT_PIXELS = 640 * 480  # larger images are searched at about this size, as ROS's calibrator does
+
+
 def find_board(mono8: np.ndarray, board: Board, *, fast_check: bool = True) -> np.ndarray | None:
     """Sub-pixel inner corners (N, 2) of ``board`` in a grey image, or None if it is not there.
 
-    The sub-pixel window is half the smallest corner spacing (at most 11 px)
-    so that it never reaches a neighbouring corner.
+    Images above VGA size are searched downscaled (the detector's cost grows
+    with the pixel count, and frames without a board are the common case in a
+    video); the corners are then refined on the full-resolution image. The
+    sub-pixel window is half the smallest corner spacing (at most 11 px) so
+    that it never reaches a neighbouring corner.
     """
     flags = cv2.CALIB_CB_ADAPTIVE_THRESH | cv2.CALIB_CB_NORMALIZE_IMAGE
     if fast_check:
         flags |= cv2.CALIB_CB_FAST_CHECK  # quick reject of frames without a board
-    found, corners = cv2.findChessboardCorners(mono8, board.pattern_size, flags=flags)
+    scale = max(1.0, float(np.sqrt(mono8.size / DETECT_PIXELS)))
+    small = mono8 if scale == 1.0 else cv2.resize(mono8, None, fx=1 / scale, fy=1 / scale, interpolation=cv2.INTER_AREA)
+    found, corners = cv2.findChessboardCorners(small, board.pattern_size, flags=flags)
     if not found:
         return None
+    if scale != 1.0:
+        # pixel centres: x_full + 0.5 = (x_small + 0.5) * (full size / small size), per axis
+        sx, sy = mono8.shape[1] / small.shape[1], mono8.shape[0] / small.shape[0]
+        corners = ((corners + 0.5) * np.array([sx, sy], np.float32) - 0.5).astype(np.float32)
     pts = corners.reshape(board.rows, board.cols, 2)
     spacing = min(np.min(np.hypot(*np.diff(pts, axis=1).reshape(-1, 2).T)),
                   np.min(np.hypot(*np.diff(pts, axis=0).reshape(-1, 2).T)))

@@ -108,3 +108,15 @@ def test_bad_values_are_rejected_and_counted():
     m = mavlink.MAVLink_mount_orientation_message(5, 0.0, -30.0, 0.0, 0.0)
     assert conv.convert(m, 1) is None and conv.stats.gimbal_without_attitude == 1
     assert (conv.stats.nan, conv.stats.out_of_range) == (2, 2)
+
+
+def test_odometry_gives_position_and_orientation_at_one_instant():
+    conv = TelemetryConverter()
+    x, y, z, w = frames.quaternion_from_rpy(0.0, 0.0, math.pi / 2)  # heading east
+    m = mavlink.MAVLink_odometry_message(5_000_000, mavlink.MAV_FRAME_LOCAL_NED, mavlink.MAV_FRAME_BODY_FRD,
+                                         3.0, 4.0, -5.0, [w, x, y, z], 0, 0, 0, 0, 0, 0, [0] * 21, [0] * 21, 0, 0, 0)
+    s = conv.convert(m, 42)
+    assert s.position_m == (4.0, 3.0, 5.0)
+    np.testing.assert_allclose(frames.quat_rotate(s.orientation, (1, 0, 0)), (1, 0, 0), atol=1e-12)  # east
+    m.frame_id = mavlink.MAV_FRAME_BODY_FRD
+    assert conv.convert(m, 42) is None and conv.stats.unsupported_frame == 1

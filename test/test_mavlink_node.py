@@ -159,3 +159,24 @@ def test_msg_to_telemetry_rejects_bad_messages():
         msg_to_telemetry(RANGE_TOPIC, Range(min_range=0.2, max_range=40.0, range=50.0))
     with pytest.raises(ValueError):
         msg_to_telemetry("/camera/image_raw", Imu())
+
+
+def test_tlog_replay_at_recorded_pace(ros_context):
+    samples = read_tlog_telemetry(SITL)
+    node, listener, ex = make(ros_context, connection=str(SITL), tlog_timing="recorded")
+    try:
+        t_start = time.monotonic()
+        spin(ex, 1.5)
+        elapsed_ns = (time.monotonic() - t_start) * 1e9
+        n_pose = len(listener.got[POSE_TOPIC])
+        t0 = samples[0].stamp_ns
+        # what the recorded pace allows after 1.5 s (node start to here: a little less)
+        upper = sum(1 for s in samples if s.position_m is not None and s.stamp_ns <= t0 + elapsed_ns)
+        lower = sum(1 for s in samples if s.position_m is not None and s.stamp_ns <= t0 + elapsed_ns - 0.5e9)
+        assert lower <= n_pose <= upper and n_pose < len([s for s in samples if s.position_m is not None])
+        values, _ = listener.diag_values()
+        assert values["time_source"] == "envelope" and int(values["tlog_records"]) == 23894
+    finally:
+        node.close()
+        node.destroy_node()
+        listener.destroy_node()

@@ -122,6 +122,11 @@ class FakeAutopilot:
         self._sign(mav, key)
         return mav.attitude_encode(self.boot_ns_at(time.time_ns()) // 1_000_000, 3.0, 1.0, 0.0, 0, 0, 0).pack(mav)
 
+    def send_nan_attitude(self) -> None:
+        """A well-formed (and signed, if signing) ATTITUDE whose roll is NaN."""
+        with self._lock:
+            self.conn.mav.attitude_send(self.boot_ns_at(time.time_ns()) // 1_000_000, float("nan"), 0.0, 0.0, 0, 0, 0)
+
     def bad_crc_packet(self) -> bytes:
         mav = mavlink.MAVLink(None, srcSystem=self.system, srcComponent=self.component)
         buf = bytearray(mav.attitude_encode(1, 0.1, 0.1, 0.1, 0, 0, 0).pack(mav))

@@ -102,8 +102,10 @@ def test_injected_faults_are_counted_and_rejected(pair):
                 ap.unsigned_packet(), ap.signed_packet(bytes(32))]
     for data in injected:
         ap.send_raw(data)
+    ap.send_nan_attitude()
     time.sleep(0.5)
     st = link.status()
+    assert st.counters["nan"] == 1
     assert st.counters["garbage"] >= 1
     assert st.counters["crc_errors"] == 1
     assert st.counters["foreign"] == 2
@@ -114,6 +116,28 @@ def test_injected_faults_are_counted_and_rejected(pair):
     for s in link.drain():
         if s.orientation is not None:
             assert abs(abs(np.dot(s.orientation, bad)) - 1) > 1e-3
+
+
+def test_truncated_datagram_costs_at_most_the_next_packet(pair):
+    link, ap = pair
+    assert wait_for(lambda: link.status().state == "connected", 3)
+    before = link.status().counters.get("received", 0)
+    ap.send_raw(ap.unsigned_packet()[:12])  # a packet cut short
+    time.sleep(0.5)
+    st = link.status()
+    assert st.state == "connected" and st.counters["received"] > before + 20
+    assert st.counters.get("crc_errors", 0) + st.counters.get("garbage", 0) >= 1
+
+
+@pytest.mark.parametrize("pair", [{"link": {"target_system": 0, "target_component": 0},
+                                   "autopilot": {"system": 7}}], indirect=True)
+def test_locks_onto_the_first_vehicle_heard(pair):
+    link, ap = pair
+    assert wait_for(lambda: link.status().state == "connected", 3)
+    ap.send_raw(ap.foreign_packet(8, 1))
+    time.sleep(0.3)
+    st = link.status()
+    assert st.target == (7, 1) and st.counters["foreign"] == 1
 
 
 @pytest.mark.parametrize("pair", [{"link": {"link_timeout_s": 1.0}}], indirect=True)

@@ -25,17 +25,21 @@ offered (``DriftParams.mode``), each usable alone for comparison:
     mm/px S = Z / f from the rangefinder.
 ``fused`` (default)
     Telemetry de-rotation first (it removes the perspective, keystone part of
-    pan/tilt that a similarity cannot represent, and roll jitter), then the
-    fixed-point similarity on the de-rotated points. The similarity's four
-    parameters (log s, theta, tx, ty about the fixed points' centroid) are each
-    tracked by a constant-velocity Kalman filter whose prediction step adds the
-    telemetry-predicted change (position over range, range ratio): with good
-    fixed points the filter follows them (their noise r is small), when they are
-    noisy it smooths them with the telemetry increments (the process noise q is
-    estimated on line from second differences), when they are lost it carries
-    the drift with telemetry alone. When a lost parameter comes back, the
-    correction is blended in over ``recovery_s`` (an offset that decays
-    exponentially), so the output has no step at loss or at recovery.
+    pan/tilt that a similarity cannot represent, and the roll jitter of a
+    hard-mounted camera), then the fixed-point similarity on the de-rotated
+    points. Each of its four parameters (log s, theta, tx, ty about the fixed
+    points' centroid) is tracked by a constant-velocity Kalman filter whose
+    white-acceleration q is learned on line from second differences of the
+    measurements and whose r comes from the fixed-point noise and geometry
+    (var t = sigma^2 / n, var theta = var log s = sigma^2 / sum |F - F_mean|^2):
+    the scale and rotation are smoothed to their noise, a fast translation is
+    followed. Where the fixed points do not give a parameter (lost, or only one
+    left: no scale and rotation), the telemetry prediction carries it from where
+    the filter was: pred_k + o_k, o_k = x_k - pred_k averaged over the last ~0.1 s
+    with fixed points (the scale then follows the rangefinder, S = Z / f up to
+    that offset). When the fixed points come back, the correction is blended in
+    over ``recovery_s`` (an offset that decays exponentially), so the output has
+    no step at loss or at recovery.
 
 Parallax: the similarity is exact for points in the fixed points' plane. A
 blade at depth Z_P in front of fixed points at Z_F = ``depth_ratio`` * Z_P
@@ -239,9 +243,8 @@ class _CVKalman:
             self.q = max(self._ms_d2 - 6 * r, 0.05 * r) / (2.0 / 3.0 * dt ** 3)
 
     def follow(self, value: float) -> None:
-        """Take a value from elsewhere (telemetry bridging): no trend, uncertainty grows."""
+        """Take the value from elsewhere (telemetry bridging): no trend of its own."""
         self.x = np.array([value, 0.0])
-        self.P[0, 1] = self.P[1, 0] = 0.0
 
     def update(self, z: float, r: float, dt: float, gate: float, min_jump: float) -> tuple[float, bool]:
         """Measurement z (variance r): returns (value change made by the update, accepted).
@@ -329,7 +332,7 @@ class DriftCompensator:
         self._last_pose: _Pose | None = None
         self._kf = None
         self._offset = np.zeros(4)
-        self._tel_offset = np.zeros(4)  # filter state - telemetry prediction, per parameter
+        self._tel_offset = np.full(4, np.nan)  # filter state - telemetry prediction, per parameter
         self._gap_s = np.zeros(4)
         self._hp: StreamingHighpass | None = None
         self._hp_pending: list = []
@@ -567,25 +570,31 @@ class DriftCompensator:
                 before = kf.x[0] if kf.x is not None else None
                 if recovering:
                     kf.reset_history()  # second differences across a gap are not process noise
-                jump = self.params.outlier_px / (lever if k < 2 else 1.0)
-                change, accepted = kf.update(z[k], r[k], dt, self.params.gate_sigma, math.inf if recovering else jump)
+                jump = self.params.outlier_px / lever
+                if k < 2:  # scale and rotation: smoothed to their noise (a lever arm amplifies it)
+                    change, accepted = kf.update(z[k], r[k], dt, self.params.gate_sigma, math.inf if recovering else jump)
+                else:  # translation: as measured (Eq. 1); smoothing it only adds lag
+                    change, accepted = (z[k] - before if before is not None else 0.0), True
+                    kf.follow(z[k])
                 if not accepted:
                     flags["fixed_point_outlier"] = True
                 if recovering and before is not None:
                     self._offset[k] -= change  # blend the correction in: continuity now, decay below
                 self._gap_s[k] = 0.0
                 if pred_f is not None:
-                    self._tel_offset[k] = kf.x[0] - pred_f[k]
+                    self._learn_telemetry(k, kf.x[0] - pred_f[k])
             else:
                 self._gap_s[k] += dt
-                if bridged and kf.x is not None:
-                    kf.follow(pred_f[k] + self._tel_offset[k])
+                if bridged:  # never measured (no fixed points at all): the prediction itself
+                    off = self._tel_offset[k] if np.isfinite(self._tel_offset[k]) else 0.0
+                    kf.follow(pred_f[k] + off)
         tau = self.params.recovery_s
         self._offset *= math.exp(-dt / tau) if tau > 0 else 0.0
         flags["recovering"] = bool(np.any(np.abs(self._offset[2:]) > 0.01) or np.any(np.abs(self._offset[:2]) > 1e-5))
         if any(kf.x is None for kf in self._kf[2:]):
             return None
-        lost = self._gap_s >= gap
+        # never measured (one fixed point: scale and rotation) is identity, not lost
+        lost = (self._gap_s >= gap) & np.array([kf.x is not None for kf in self._kf])
         if lost.any() and pred_f is None:
             flags["no_drift_source"] = True
             return None
@@ -596,6 +605,12 @@ class DriftCompensator:
             x = x + (pred_b - pred_f)  # parallax: the blade is not in the fixed points' plane
             flags["parallax_corrected"] = True
         return x
+
+    def _learn_telemetry(self, k: int, offset: float) -> None:
+        """Offset o_k = filter - telemetry prediction, averaged over ~0.1 s (6 frames at 60 fps)
+        so that a bridge does not start from one noisy telemetry sample."""
+        a = 0.15
+        self._tel_offset[k] = offset if not np.isfinite(self._tel_offset[k]) else self._tel_offset[k] + a * (offset - self._tel_offset[k])
 
     def update(self, tracks: TrackFrame) -> DisplacementFrame:
         """Displacement of the blade points in this frame (causal)."""

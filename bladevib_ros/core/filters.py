@@ -15,9 +15,9 @@ Two ways to apply it:
 * :class:`StreamingHighpass` (``scipy.signal.sosfilt`` with kept state) for a
   live stream: causal, one sample in, one out. Its group delay
   :func:`group_delay_s` is frequency dependent and largest near the cut-off:
-  for the default design at 60 Hz it is ~0.9 s at 0.6 Hz, ~0.2 s at 1 Hz, ~40 ms at
-  2.5 Hz and below ~5 ms above 10 Hz (``docs/nodes/drift_compensator.md`` tabulates
-  it). Modal frequencies and damping are unaffected by a pure delay, but phase
+  for the default design at 60 Hz it is 1.85 s at 0.6 Hz, 0.45 s at 1 Hz, 63 ms
+  at 2.5 Hz, 16 ms at 5 Hz and 4 ms at 10 Hz (``docs/nodes/drift_compensator.md``).
+  The stop band (90 dB) begins at ~0.27 Hz. Modal frequencies and damping are unaffected by a pure delay, but phase
   between channels of a causal stream is only comparable if all channels use the
   same filter, which they do.
 """

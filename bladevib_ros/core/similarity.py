@@ -77,9 +77,9 @@ def fit_similarity(src: np.ndarray, dst: np.ndarray, pivot=None, outlier_px: flo
     """Similarity mapping ``src`` (frame i) onto ``dst`` (first frame), robustly.
 
     ``pivot`` defaults to the centroid of ``dst``. One point gives a pure
-    translation (Eq. 1 of the study). With n > 2 points the worst point is
-    dropped while its residual exceeds ``max(outlier_px, mad_k * 1.4826 * MAD)``
-    and more than two points remain.
+    translation (Eq. 1 of the study). With n > 2 points, points whose residual
+    from the least-median pair fit exceeds ``max(outlier_px, mad_k * 1.4826 *
+    median)`` are outliers; the result is the least-squares fit of the rest.
     """
     src = np.asarray(src, float).reshape(-1, 2)
     dst = np.asarray(dst, float).reshape(-1, 2)
@@ -87,16 +87,23 @@ def fit_similarity(src: np.ndarray, dst: np.ndarray, pivot=None, outlier_px: flo
         raise ValueError("fit_similarity needs the same non-zero number of source and target points")
     pivot = dst.mean(axis=0) if pivot is None else np.asarray(pivot, float)
     inliers = np.ones(len(src), bool)
-    sim, resid = _fit(src, dst, pivot)
-    while inliers.sum() > 2:
-        r = resid[inliers]
-        limit = max(outlier_px, mad_k * 1.4826 * np.median(np.abs(r - np.median(r))))
-        worst = np.argmax(np.where(inliers, resid, -np.inf))
-        if resid[worst] <= limit:
-            break
-        inliers[worst] = False
-        sim, _ = _fit(src[inliers], dst[inliers], pivot)
-        resid = np.hypot(*(sim.apply(src) - dst).T)
+    if len(src) > 2:
+        # least median of squares over all point pairs (a handful of fixed points): a least-squares
+        # fit would spread one slipped point over all the others and hide it
+        best = None
+        for i in range(len(src)):
+            for j in range(i + 1, len(src)):
+                pair, _ = _fit(src[[i, j]], dst[[i, j]], pivot)
+                r = np.hypot(*(pair.apply(src) - dst).T)
+                med = float(np.median(r))
+                if best is None or med < best[0]:
+                    best = (med, r)
+        med, r = best
+        inliers = r <= max(outlier_px, mad_k * 1.4826 * med)
+        if inliers.sum() < 2:
+            inliers = r <= np.sort(r)[1]
+    sim, resid = _fit(src[inliers], dst[inliers], pivot)
+    resid = np.hypot(*(sim.apply(src) - dst).T)
     n = int(inliers.sum())
     rms = float(np.sqrt(np.mean(resid[inliers] ** 2))) if n > 2 else 0.0
     return SimilarityFit(sim, inliers, rms, "similarity" if n >= 2 else "translation")

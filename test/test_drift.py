@@ -1,0 +1,191 @@
+"""Drift compensation (core.drift) against known truth, without rendering.
+
+Sessions come from bladevib_ros.bench.drift.make_session: 3-D blade and fixed
+points projected through a pinhole camera moving with a known 6-DoF hover drift
+(camera pose built with scipy's Rotation, independently of core.drift), tracker
+noise, telemetry with noise, bias and latency.
+"""
+from dataclasses import replace
+
+import numpy as np
+import pytest
+from scipy import signal
+
+from bladevib_ros.bench.drift import CONDITIONS, Condition, make_session, max_step_mm, metrics, replay
+from bladevib_ros.core.filters import design_highpass
+from bladevib_ros.core.drift import DriftCompensator, DriftError, DriftParams, TelemetryBuffer
+from bladevib_ros.core.types import PointsConfig, PointSpec, TelemetrySample, TrackFrame
+
+IDEAL, RANGE_DRIFT, JITTER, LOST = CONDITIONS
+NO_TELEMETRY_NOISE = dict(att_noise_deg=0.0, att_bias_deg=0.0, pos_noise_m=0.0, pos_walk_m_per_sqrt_s=0.0,
+                          range_noise_m=0.0, latency_s=0.0)
+
+
+@pytest.fixture(scope="module")
+def drift_session():
+    return make_session(replace(RANGE_DRIFT, duration_s=12.0))
+
+
+def test_session_has_the_study_drift(drift_session):
+    """~130 px image drift and ~4 % scale change (what the targets are stated for)."""
+    res = replay(drift_session, DriftParams(mode="fused"))
+    drift = np.hypot([r.drift_x_px for r in res], [r.drift_y_px for r in res])
+    assert 100 < np.nanmax(drift) < 200
+    s = np.array([r.mm_per_px for r in res])
+    assert 0.03 < (s.max() - s.min()) / s.mean() < 0.1
+
+
+@pytest.mark.parametrize("mode", ["fixed_point", "fused"])
+def test_ideal_hover_meets_the_targets(mode):
+    s = make_session(replace(IDEAL, duration_s=8.0))
+    m = metrics(s, replay(s, DriftParams(mode=mode)))
+    assert m["rmse_mm"] <= 0.15 and m["rho"] >= 0.998 and m["r2"] >= 0.995
+
+
+def test_fused_under_range_and_attitude_drift_meets_the_targets(drift_session):
+    fused = metrics(drift_session, replay(drift_session, DriftParams(mode="fused")))
+    assert fused["rmse_mm"] <= 0.15 and fused["rho"] >= 0.998 and fused["r2"] >= 0.995
+    # a similarity cannot represent the keystone of pan/tilt: fixed points alone are worse here
+    fixed = metrics(drift_session, replay(drift_session, DriftParams(mode="fixed_point")))
+    assert fixed["rmse_mm"] > 3 * fused["rmse_mm"]
+
+
+def test_hard_mounted_jitter_fused_holds_where_highpass_fails():
+    s = make_session(replace(JITTER, duration_s=12.0))
+    fused = metrics(s, replay(s, DriftParams(mode="fused")))
+    hp = metrics(s, replay(s, DriftParams(mode="highpass")))
+    assert fused["rho"] >= 0.99
+    assert hp["rho"] < 0.9
+
+
+def test_fixed_points_lost_for_5_s_are_bridged_without_a_step():
+    s = make_session(replace(LOST, duration_s=16.0))
+    res = replay(s, DriftParams(mode="fused"))
+    t = np.array([r.stamp_ns for r in res]) / 1e9
+    assert all(r.valid.all() for r in res)
+    gap = (t >= 8.0) & (t < 13.0)
+    assert all(r.quality["fixed_points_lost"] for r, g in zip(res, gap) if g)
+    assert any(r.quality.get("bridging") for r in res) and any(r.quality.get("recovering") for r in res)
+    err = np.array([r.dx_mm for r in res]).mean(axis=1) - s.truth_mm[:, :, 0].mean(axis=1)
+    # no step: the change of the mean error across loss and recovery (0.1 s either side) is no
+    # larger than such changes anywhere inside the bridged stretch (telemetry noise)
+    def jump(t0):
+        return abs(err[(t >= t0) & (t < t0 + 0.1)].mean() - err[(t >= t0 - 0.1) & (t < t0)].mean())
+    typical = np.array([jump(t0) for t0 in np.arange(8.5, 12.6, 0.1)])
+    for t0 in (8.0, 13.0):
+        assert jump(t0) <= max(3 * np.sqrt(np.mean(typical ** 2)), 0.2)
+    assert np.sqrt(np.mean(err[gap] ** 2)) < 3.0  # telemetry alone: position walk of 2 mm/sqrt(s)
+    assert np.sqrt(np.mean(err[t >= 15.0] ** 2)) < 0.3  # back on the fixed points
+    # fixed points alone have nothing to offer in the gap
+    fixed = replay(s, DriftParams(mode="fixed_point"))
+    late = gap & (t >= 8.3)  # a gap shorter than recovery_gap_s (a dropped frame) is extrapolated
+    assert not any(r.valid.any() for r, g in zip(fixed, late) if g)
+    assert all(r.quality.get("no_drift_source") for r, g in zip(fixed, late) if g)
+
+
+def test_telemetry_alone_is_exact_with_perfect_telemetry():
+    """Checks the body -> gimbal -> mount -> optical chain and the translation over range."""
+    s = make_session(replace(RANGE_DRIFT, duration_s=8.0, **NO_TELEMETRY_NOISE))
+    m = metrics(s, replay(s, DriftParams(mode="telemetry", estimate_latency=False)))
+    assert m["rmse_mm"] < 0.15 and m["rho"] > 0.998
+
+
+def test_a_wrong_mounting_rotation_shows():
+    s = make_session(replace(RANGE_DRIFT, duration_s=6.0, **NO_TELEMETRY_NOISE))
+    m = metrics(s, replay(s, DriftParams(mode="telemetry", estimate_latency=False, mount_rpy_deg=(0.0, 0.0, 90.0))))
+    assert m["rmse_mm"] > 2.0
+
+
+@pytest.mark.parametrize("latency_s", [0.0, 0.04, 0.12])
+def test_residual_latency_is_estimated(latency_s):
+    s = make_session(replace(JITTER, duration_s=10.0, latency_s=latency_s))
+    comp = DriftCompensator(s.points, s.camera, DriftParams())
+    for sample in s.telemetry:
+        comp.add_telemetry(sample)
+    for fr in s.frames:
+        comp.update(fr)
+    assert comp.latency_s == pytest.approx(latency_s, abs=0.01)
+    assert comp.latency_corr > 0.9
+
+
+def test_parallax_correction_with_the_depth_ratio():
+    """Fixed points 30 % behind the blade: telemetry position corrects the depth difference.
+
+    The correction f tau (1/Z_P - 1/Z_F) carries the position error (walk) times
+    (1 - 1/depth_ratio), so it is exact only with exact telemetry.
+    """
+    s = make_session(replace(RANGE_DRIFT, duration_s=8.0, depth_ratio=1.3))
+    naive = metrics(s, replay(s, DriftParams(mode="fused", depth_ratio=1.0)))
+    corrected = metrics(s, replay(s, DriftParams(mode="fused", depth_ratio=1.3)))
+    assert corrected["rmse_mm"] < 0.1 * naive["rmse_mm"]
+    exact = make_session(replace(RANGE_DRIFT, duration_s=8.0, depth_ratio=1.3, **NO_TELEMETRY_NOISE))
+    m = metrics(exact, replay(exact, DriftParams(mode="fused", depth_ratio=1.3, estimate_latency=False)))
+    assert m["rmse_mm"] < 0.25 and m["rho"] > 0.995
+
+
+def test_one_fixed_point_is_eq1():
+    """Pure image translation: one fixed point removes it exactly (the study's Eq. 1)."""
+    c = replace(IDEAL, duration_s=6.0, drift_m=0.2)
+    s = make_session(c)
+    keep = [0, 1, 2, 3]  # P1..P3 and F1
+    pts = PointsConfig(tuple(s.points.points[i] for i in keep), "x", mm_per_px=1000 * c.range_m / c.f_px)
+    frames = [TrackFrame(f.stamp_ns, f.x[keep], f.y[keep], f.scale[keep], f.confidence[keep], f.valid[keep]) for f in s.frames]
+    s1 = replace(s, points=pts, frames=frames)
+    m = metrics(s1, replay(s1, DriftParams(mode="fixed_point")))
+    assert m["rmse_mm"] < 0.15 and m["rho"] > 0.998
+
+
+def test_highpass_is_the_causal_filter_of_the_raw_displacement():
+    """No drift: highpass mode = S * causal HP(P_i - P_0), so its only error is the filter's phase."""
+    s = make_session(replace(IDEAL, duration_s=10.0))
+    res = replay(s, DriftParams(mode="highpass", frame_rate_hz=60.0))
+    est = np.array([r.dx_mm for r in res])
+    expected = signal.sosfilt(design_highpass(60.0), s.truth_mm[:, :, 0], axis=0)
+    assert np.sqrt(np.mean((est - expected) ** 2)) < 0.1
+    assert metrics(s, res)["rmse_mm"] > 1.0  # ... and that phase is large against the truth
+
+
+def test_quality_flags_and_drift_outputs(drift_session):
+    res = replay(drift_session, DriftParams(mode="fused"))
+    r = res[-1]
+    assert r.ids == ["P1", "P2", "P3"]
+    assert r.quality["fixed_points_ok"] and r.quality["telemetry_ok"] and not r.quality["fixed_points_lost"]
+    assert np.isfinite([r.mm_per_px, r.drift_x_px, r.drift_y_px]).all()
+    assert abs(r.mm_per_px / (1000 * 2.5 / 1400) - 1) < 0.06
+
+
+def test_invalid_blade_point_is_marked_and_others_kept(drift_session):
+    frames = list(drift_session.frames)
+    f = frames[100]
+    frames[100] = TrackFrame(f.stamp_ns, f.x, f.y, f.scale, f.confidence, np.array([True, False, True, True, True]))
+    res = replay(replace(drift_session, frames=frames[:120]), DriftParams())
+    assert list(res[100].valid) == [True, False, True] and np.isnan(res[100].dx_mm[1])
+
+
+def test_bad_inputs_raise(drift_session):
+    with pytest.raises(DriftError):
+        DriftParams(mode="magic")
+    comp = DriftCompensator(drift_session.points, drift_session.camera, DriftParams())
+    f = drift_session.frames[5]
+    comp.update(f)
+    with pytest.raises(DriftError):
+        comp.update(drift_session.frames[2])  # stamps going backwards
+    with pytest.raises(DriftError):
+        comp.update(TrackFrame(f.stamp_ns + 1, f.x[:2], f.y[:2], f.scale[:2], f.confidence[:2], f.valid[:2]))
+    with pytest.raises(DriftError):
+        comp.add_telemetry(TelemetrySample(0, range_m=float("nan")))
+
+
+def test_telemetry_buffer_interpolates_and_times_out():
+    buf = TelemetryBuffer(timeout_s=0.3)
+    q0 = (0.0, 0.0, 0.0, 1.0)
+    q1 = (0.0, 0.0, np.sin(0.05), np.cos(0.05))  # 0.1 rad about z
+    buf.add(TelemetrySample(0, orientation=q0, range_m=2.0))
+    buf.add(TelemetrySample(200_000_000, orientation=q1, range_m=3.0))
+    v, ok = buf.at("range_m", [100_000_000, 400_000_000, 600_000_000, -1])
+    assert list(ok) == [True, True, False, False] and v[0, 0] == pytest.approx(2.5)
+    q, ok = buf.at("orientation", [100_000_000])
+    assert 2 * np.arctan2(q[0, 2], q[0, 3]) == pytest.approx(0.05, abs=1e-5)
+    buf.add(TelemetrySample(900_000_000, range_m=4.0))  # 0.7 s gap: too long to interpolate over
+    _, ok = buf.at("range_m", [500_000_000])
+    assert not ok[0]

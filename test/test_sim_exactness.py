@@ -92,3 +92,25 @@ def test_motion_is_visible(session):
     """Guard against a vacuous pass: truth moves by pixels between the test instants."""
     truth = session.track_truth(np.array([0.0, 3.37, 9.81]))
     assert np.max(np.abs(truth[1:] - truth[0])) > 3.0
+
+
+def test_recorded_frames_match_truth_through_noise_blur_and_jpeg(tmp_path):
+    """The bag's decoded frames (drift, motion blur, noise, JPEG, dropped frames) against track_truth."""
+    from bladevib_ros.io.bag import SessionBag
+    from bladevib_ros.sim.session import generate_session
+
+    generate_session("ideal", tmp_path / "s", duration_s=1.5, fps=20.0, seed=8, timing={"drop_probability": 0.15})
+    truth = np.loadtxt(tmp_path / "s" / "track_truth.csv", delimiter=",", skiprows=1)
+    scene = load_scene("ideal", duration_s=1.5, fps=20.0, seed=8, timing={"drop_probability": 0.15})
+    ses = Session(scene)
+    errors = []
+    with SessionBag(tmp_path / "s") as bag:
+        frames = list(bag.frames())
+    assert len(frames) == len(truth) < 30  # some frames were dropped, rows follow the frames
+    for frame in frames[::4]:
+        row = truth[np.searchsorted(truth[:, 0], frame.stamp_ns / 1e9 - 1e-7)]
+        for k in range(len(ses.blade_ids)):
+            errors.append(_edge_error(ses, frame.mono8.astype(float), row[1 + 2 * k : 3 + 2 * k]))
+    rms = float(np.sqrt(np.mean(np.square(errors))))
+    print(f"edge error on recorded frames: rms {rms:.4f} px, max {np.max(np.abs(errors)):.4f} px")
+    assert rms < 0.05

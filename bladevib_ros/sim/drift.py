@@ -146,11 +146,12 @@ class HoverDrift:
                 x = x + spec.band_rms * _shaped_noise(rng, n, self.GRID_HZ, _band)
             self._splines[name] = make_interp_spline(t, gain * x, k=3)
 
-    def __call__(self, t_s: np.ndarray) -> dict[str, np.ndarray]:
-        """Each DoF at session times ``t_s`` (s from the first frame); values and rates."""
+    def __call__(self, t_s: np.ndarray, rates: bool = True) -> dict[str, np.ndarray]:
+        """Each DoF at session times ``t_s`` (s from the first frame), and its rate (``<dof>_rate``)."""
         t_s = np.asarray(t_s, float)
         out = {}
         for name, spl in self._splines.items():
             out[name] = spl(t_s)
-            out[name + "_rate"] = spl.derivative()(t_s)
+            if rates:
+                out[name + "_rate"] = spl(t_s, nu=1)
         return out

@@ -76,17 +76,14 @@ class Platform:
         fwd = np.array([np.cos(self.psi0), np.sin(self.psi0), 0.0])
         return ned + (self.forward_gain - 1) * (ned @ fwd)[..., None] * fwd
 
-    def body(self, t_s: np.ndarray) -> dict[str, np.ndarray]:
-        """Position/velocity NED (m, m/s), Euler angles and rates (rad, rad/s)."""
-        d = self.drift(t_s)
-        pos = self._hold(np.stack([d["north_m"], d["east_m"], d["down_m"]], -1))
-        vel = self._hold(np.stack([d["north_m_rate"], d["east_m_rate"], d["down_m_rate"]], -1))
-        out = {
-            "pos_ned": self.p0_ned + pos,
-            "vel_ned": vel,
-            "euler": np.radians(np.stack([d["roll_deg"], d["pitch_deg"], d["yaw_deg"]], -1)),
-            "euler_rate": np.radians(np.stack([d["roll_deg_rate"], d["pitch_deg_rate"], d["yaw_deg_rate"]], -1)),
-        }
+    def body(self, t_s: np.ndarray, rates: bool = True) -> dict[str, np.ndarray]:
+        """Position NED (m), Euler angles (rad) and, with ``rates``, their derivatives."""
+        d = self.drift(t_s, rates)
+        out = {"pos_ned": self.p0_ned + self._hold(np.stack([d["north_m"], d["east_m"], d["down_m"]], -1)),
+               "euler": np.radians(np.stack([d["roll_deg"], d["pitch_deg"], d["yaw_deg"]], -1))}
+        if rates:
+            out["vel_ned"] = self._hold(np.stack([d["north_m_rate"], d["east_m_rate"], d["down_m_rate"]], -1))
+            out["euler_rate"] = np.radians(np.stack([d["roll_deg_rate"], d["pitch_deg_rate"], d["yaw_deg_rate"]], -1))
         out["euler"][:, 2] += self.psi0
         return out
 
@@ -102,7 +99,7 @@ class Platform:
     def camera_pose(self, t_s: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Camera centre in W [n, 3] and rotation W <- optical [n, 3, 3]."""
         t_s = np.atleast_1d(np.asarray(t_s, float))
-        body = self.body(t_s)
+        body = self.body(t_s, rates=False)
         e = self.camera_euler(t_s, body)
         r_ned_cam = euler_to_matrix(e[:, 0], e[:, 1], e[:, 2]) @ R_BODY_OPTICAL
         r_w_cam = self.r_ned_w.T @ r_ned_cam

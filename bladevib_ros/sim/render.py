@@ -310,32 +310,40 @@ class Renderer:
         coarse = (float(bg["brightness"]) * (1 - float(bg["gradient"]) * elev)).astype(np.float32)
         return cv2.resize(coarse, (self.camera.width, self.camera.height), interpolation=cv2.INTER_LINEAR)
 
-    def radiance(self, t_s: float) -> np.ndarray:
-        """The scene radiance [H, W] float32 at one instant (no exposure, noise or gain)."""
-        centre, r = self.platform.camera_pose([t_s])
-        centre, r = centre[0], r[0]
+    def radiance(self, t_s: float, sub_times_s: np.ndarray | None = None) -> np.ndarray:
+        """Scene radiance [H, W] float32 at ``t_s``; tower and blade averaged over ``sub_times_s``.
+
+        Averaging the premultiplied layers over the exposure and compositing them
+        over the background taken at the exposure centre is exact for a static
+        background; the background's own motion within an exposure (< 0.2 px
+        for hover drift) is not blurred, which keeps the full-frame work single.
+        """
+        sub = np.array([t_s] if sub_times_s is None else sub_times_s, float)
+        centres, rots = self.platform.camera_pose(np.append(sub, t_s))
         if self.clutter is None:
-            img = self._sky(r)
+            img = self._sky(rots[-1])
         else:
-            img = self._sample(self.clutter, centre, r, (slice(None), slice(None)))
-        roi = self._roi(self.tower, centre, r)
-        if roi is not None:
-            t = self._sample(self.tower, centre, r, roi)
-            img[roi] = t[..., 0] + (1 - t[..., 1]) * img[roi]
-        roi = self._roi(self.blade, centre, r)
-        if roi is not None:
-            u_mm = (self.modal.q_mm([t_s]) @ self._shapes_table.T)[0]
-            b = self._sample(self.blade, centre, r, roi, u_mm / 1000.0 / self.blade.texel_m)
-            img[roi] = b[..., 0] + (1 - b[..., 1]) * img[roi]
+            img = self._sample(self.clutter, centres[-1], rots[-1], (slice(None), slice(None)))
+        u_tex = (self.modal.q_mm(sub) @ self._shapes_table.T) / 1000.0 / self.blade.texel_m
+        for layer in (self.tower, self.blade):
+            rois = [r for r in (self._roi(layer, c, rot) for c, rot in zip(centres[:-1], rots[:-1])) if r is not None]
+            if not rois:
+                continue
+            roi = (slice(min(r[0].start for r in rois), max(r[0].stop for r in rois)),
+                   slice(min(r[1].start for r in rois), max(r[1].stop for r in rois)))
+            acc = None
+            for j in range(len(sub)):
+                s = self._sample(layer, centres[j], rots[j], roi, u_tex[j] if layer is self.blade else None)
+                acc = s if acc is None else acc + s
+            if len(sub) > 1:
+                acc /= len(sub)
+            img[roi] = acc[..., 0] + (1 - acc[..., 1]) * img[roi]
         return img
 
     def exposure(self, t_s: float) -> np.ndarray:
-        """Radiance averaged over the exposure centred on ``t_s`` (midpoint rule, motion blur)."""
+        """Radiance integrated over the exposure centred on ``t_s`` (midpoint rule: motion blur)."""
         sensor = self.scene["sensor"]
         k, exp_s = int(sensor["blur_samples"]), float(sensor["exposure_s"])
         if k == 1 or exp_s <= 0:
             return self.radiance(t_s)
-        acc = np.zeros((self.camera.height, self.camera.width), np.float32)
-        for j in range(k):
-            acc += self.radiance(t_s + exp_s * ((j + 0.5) / k - 0.5))
-        return acc / k
+        return self.radiance(t_s, t_s + exp_s * ((np.arange(k) + 0.5) / k - 0.5))

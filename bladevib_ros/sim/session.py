@@ -188,6 +188,8 @@ def generate_session(scene: str | Path | dict, out_dir: str | Path, progress=Non
     jpeg_q = [cv2.IMWRITE_JPEG_QUALITY, int(scene["sensor"]["jpeg_quality"])]
     latency_ns = int(float(scene["timing"]["bag_latency_s"]) * 1e9)
     vignette = ses.vignetting()
+    threads = cv2.getNumThreads()
+    cv2.setNumThreads(1)  # per-call threading loses to its own overhead on small ROIs and shared cores
     writer = open_writer(out_dir)
     try:
         img_conn = writer.add_connection(COMPRESSED_TOPIC, "sensor_msgs/msg/CompressedImage", typestore=TYPESTORE)
@@ -202,6 +204,7 @@ def generate_session(scene: str | Path | dict, out_dir: str | Path, progress=Non
                 progress(i, len(t_s))
     finally:
         writer.close()
+        cv2.setNumThreads(threads)
     render_s = time.perf_counter() - start
 
     stamp_s = stamps_ns / 1e9

@@ -1,5 +1,4 @@
 """The live link against the simulated autopilot over loopback UDP (real MAVLink 2 packets)."""
-import math
 import socket
 import time
 

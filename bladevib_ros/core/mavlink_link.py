@@ -170,7 +170,7 @@ class LinkConfig:
 class StreamRequest:
     name: str
     rate_hz: float
-    state: str = "pending"  # pending, sent, accepted, fallback, failed
+    state: str = "pending"  # pending, sent, accepted, timeout (then fallback), fallback, failed
     tries: int = 0
     sent_ns: int = 0
     accepted_ns: int = 0
@@ -200,7 +200,10 @@ class RateMeter:
         self._t: dict[str, deque[int]] = {}
 
     def add(self, name: str, t_ns: int) -> None:
-        self._t.setdefault(name, deque()).append(t_ns)
+        q = self._t.setdefault(name, deque())
+        q.append(t_ns)
+        while q[0] < t_ns - self.window_ns:  # bounded memory for types nobody asks about
+            q.popleft()
 
     def reset(self) -> None:
         self._t.clear()
@@ -217,11 +220,9 @@ class RateMeter:
 class MavlinkLink:
     """See the module docstring. ``start()`` launches the thread, ``close()`` stops it."""
 
-    def __init__(self, config: LinkConfig, clock_ns: Callable[[], int] = time.time_ns,
-                 open_connection: Callable[[LinkConfig], object] | None = None):
+    def __init__(self, config: LinkConfig, clock_ns: Callable[[], int] = time.time_ns):
         self.config = config
-        self.clock_ns = clock_ns
-        self._open = open_connection or self._open_pymavlink
+        self.clock_ns = clock_ns  # the host (ROS system) clock the stamps are mapped onto
         self.boot_clock = BootClock()
         self.converter = TelemetryConverter(config.range_orientation)
         self.rates = RateMeter()
@@ -298,7 +299,7 @@ class MavlinkLink:
         if self._conn is not None:
             return True
         try:
-            conn = self._open(self.config)
+            conn = self._open_pymavlink(self.config)
         except Exception as exc:  # pymavlink raises OSError, SerialException, ValueError...
             with self._lock:
                 self._count("open_errors")

@@ -340,6 +340,11 @@ class DriftCompensator:
         self._last_latency_ns = None
         self.frames = 0
 
+    @property
+    def last_stamp_ns(self) -> int | None:
+        """Stamp of the last frame processed (None before the first)."""
+        return self._last_ns
+
     # -------------------------------------------------------------- telemetry
 
     def add_telemetry(self, sample: TelemetrySample) -> None:

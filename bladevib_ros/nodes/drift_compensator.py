@@ -1,0 +1,210 @@
+"""``drift_compensator``: blade-point tracks + telemetry -> displacement in millimetres.
+
+Subscribes (sensor-data QoS)
+    ``tracks`` (sensor_msgs/PointCloud2 from the tracker, :mod:`bladevib_ros.nodes.messages`),
+    ``camera/camera_info`` (sensor_msgs/CameraInfo: its P is the rectified camera matrix),
+    mavros-compatible telemetry (absolute names, :mod:`bladevib_ros.nodes.telemetry_msgs`):
+    ``/mavros/imu/data`` (orientation), ``/mavros/local_position/pose`` (position),
+    ``/mavros/mount_control/orientation`` (gimbal), ``/mavros/rangefinder/rangefinder``.
+Publishes (reliable), each with the header of the tracks message (the image's stamp)
+    ``displacement`` (sensor_msgs/PointCloud2): one point per blade point in points.yaml
+    order, ``id`` u4 (index in points.yaml), ``dx_mm`` ``dy_mm`` f8, ``valid`` u1;
+    ``drift`` (geometry_msgs/Vector3Stamped): ``x``, ``y`` = estimated UAV-induced image
+    drift at the blade points (px), ``z`` = scale factor S_i of this frame (mm/px).
+
+Parameters: ``points_file`` (required), ``mode`` (fixed_point | highpass | telemetry |
+fused), the high-pass design, ``mount_rpy_deg``, ``depth_ratio``, ``blade_range_m``,
+``fixed_noise_px`` (smoothing of scale and rotation), ``recovery_s``, telemetry latency
+— see ``docs/nodes/drift_compensator.md``.
+
+Tracks that arrive before camera_info are kept (up to ``max_pending``) and processed
+when it comes, so nothing is lost at start-up. Faults (counted, on /diagnostics, the
+node keeps running): undecodable tracks or telemetry, a point count that does not
+match points.yaml, stamps going backwards (a jump back of more than 1 s — a replay
+loop — restarts the compensator), a camera_info that changes P (restart). Values on
+/diagnostics: ``mode``, ``frames``, per-flag counts ``q_<flag>`` of the frame quality
+flags, ``fixed_points_lost`` (frames), ``telemetry_latency_ms`` (estimated residual),
+``latency_corr``, ``telemetry_age_ms`` (frame stamp - newest telemetry stamp).
+"""
+from __future__ import annotations
+
+from collections import deque
+
+import numpy as np
+from geometry_msgs.msg import Vector3Stamped
+from rclpy.node import Node
+from sensor_msgs.msg import CameraInfo, PointCloud2
+
+from bladevib_ros.core.camera import CameraModel
+from bladevib_ros.core.drift import MODES, DriftCompensator, DriftError, DriftParams
+from bladevib_ros.core.filters import FilterError, HighpassParams
+from bladevib_ros.errors import InputError
+from bladevib_ros.io.points import load_points
+from bladevib_ros.nodes.common import PUBLISHER_DEPTH, SENSOR_QOS, Diagnostics, declare, run_node
+from bladevib_ros.nodes.messages import displacement_to_msg, msg_to_tracks, stamp_ns_of
+from bladevib_ros.nodes.telemetry_msgs import TOPIC_TYPES, msg_to_telemetry
+
+RESTART_JUMP_NS = 1_000_000_000  # a stamp this far back is a replay loop, not a late frame
+
+
+class DriftCompensatorNode(Node):
+    """Converts messages, runs :class:`DriftCompensator`, publishes displacement and drift."""
+
+    def __init__(self, **kwargs):
+        super().__init__("drift_compensator", **kwargs)
+        points_file = declare(self, "points_file", "", "points.yaml with the monitoring points")
+        mode = declare(self, "mode", "fused", "drift removal: " + " | ".join(MODES))
+        hp = HighpassParams()
+        order = declare(self, "highpass_order", hp.order, "elliptic high-pass order", min_value=1, max_value=12)
+        cutoff = declare(self, "highpass_cutoff_hz", hp.cutoff_hz, "high-pass cut-off (Hz)", min_value=0.01, max_value=50.0)
+        stop = declare(self, "highpass_stopband_db", hp.stopband_db, "high-pass stop-band attenuation (dB)",
+                       min_value=10.0, max_value=200.0)
+        ripple = declare(self, "highpass_ripple_db", hp.ripple_db, "high-pass pass-band ripple (dB)",
+                         min_value=0.001, max_value=3.0)
+        d = DriftParams()
+        fps = declare(self, "frame_rate_hz", d.frame_rate_hz, "frame rate for the high-pass; 0 = from the stamps",
+                      min_value=0.0, max_value=10000.0)
+        mount = declare(self, "mount_rpy_deg", list(d.mount_rpy_deg),
+                        "camera mount roll, pitch, yaw (deg) in body FLU before the FLU->optical axes")
+        depth_ratio = declare(self, "depth_ratio", d.depth_ratio, "fixed-point depth / blade depth (parallax)",
+                              min_value=0.01, max_value=100.0)
+        blade_range = declare(self, "blade_range_m", d.blade_range_m, "blade distance without a rangefinder; 0 = unknown",
+                              min_value=0.0, max_value=10000.0)
+        noise = declare(self, "fixed_noise_px", d.fixed_noise_px,
+                        "fixed-point tracking noise (1 sigma px): sets the smoothing of scale and rotation",
+                        min_value=1e-4, max_value=10.0)
+        recovery = declare(self, "recovery_s", d.recovery_s, "blend time after lost fixed points come back (s)",
+                           min_value=0.0, max_value=60.0)
+        latency = declare(self, "telemetry_latency_s", d.telemetry_latency_s,
+                          "known telemetry latency: its stamps are late by this (s)", min_value=-5.0, max_value=5.0)
+        estimate = declare(self, "estimate_latency", d.estimate_latency,
+                           "estimate the residual latency by correlating with the fixed points")
+        self.max_pending = declare(self, "max_pending", 600, "tracks kept while waiting for camera_info",
+                                   min_value=0, max_value=100000)
+        if not points_file:
+            raise InputError("drift_compensator: parameter points_file is required")
+        self.points = load_points(points_file)  # a bad file at start-up is a configuration error
+        self.params = DriftParams(
+            mode=mode, highpass=HighpassParams(int(order), float(cutoff), float(stop), float(ripple)),
+            frame_rate_hz=float(fps), mount_rpy_deg=tuple(float(v) for v in mount), depth_ratio=float(depth_ratio),
+            blade_range_m=float(blade_range), fixed_noise_px=float(noise), recovery_s=float(recovery),
+            telemetry_latency_s=float(latency), estimate_latency=bool(estimate))
+        self.blade_index = [i for i, p in enumerate(self.points.points) if not p.is_fixed]
+        self.diag = Diagnostics(self)
+        self.diag.set("mode", mode)
+        self._camera: CameraModel | None = None
+        self._comp: DriftCompensator | None = None
+        self._pending: deque = deque()
+        self._pending_telemetry: deque = deque(maxlen=10000)
+        self._telemetry_since_tracks: deque = deque(maxlen=10000)
+        self._newest_telemetry_ns: int | None = None
+        self._pub = self.create_publisher(PointCloud2, "displacement", PUBLISHER_DEPTH)
+        self._drift_pub = self.create_publisher(Vector3Stamped, "drift", PUBLISHER_DEPTH)
+        self.create_subscription(PointCloud2, "tracks", self._on_tracks, SENSOR_QOS)
+        self.create_subscription(CameraInfo, "camera/camera_info", self._on_camera_info, SENSOR_QOS)
+        for topic, msg_type in TOPIC_TYPES.items():
+            self.create_subscription(msg_type, topic, lambda m, t=topic: self._on_telemetry(t, m), SENSOR_QOS)
+        self.diag.state("OK", "waiting for camera/camera_info")
+
+    # ---- inputs ----
+    def _on_camera_info(self, msg: CameraInfo) -> None:
+        try:
+            camera = CameraModel.from_camera_info(msg)
+        except InputError as exc:
+            self.diag.problem("WARN", f"camera_info ignored: {exc}", "bad_camera_info")
+            return
+        if self._camera is not None and np.array_equal(camera.P, self._camera.P):
+            return
+        if self._camera is not None:
+            self.diag.problem("WARN", "camera_info changed P: drift compensation restarts", "restarts")
+        self._camera = camera
+        self._restart()
+        while self._pending:
+            self._process(self._pending.popleft())
+
+    def _restart(self) -> None:
+        try:
+            self._comp = DriftCompensator(self.points, self._camera, self.params)
+        except (DriftError, FilterError) as exc:
+            self.diag.problem("ERROR", f"cannot compensate: {exc}", "config_errors")
+            self._comp = None
+            return
+        for sample in self._pending_telemetry:
+            self._comp.add_telemetry(sample)
+        self.diag.state("OK", "compensating")
+
+    def _on_telemetry(self, topic: str, msg) -> None:
+        try:
+            sample = msg_to_telemetry(topic, msg)
+        except ValueError as exc:
+            self.diag.problem("WARN", f"telemetry ignored: {exc}", "bad_telemetry")
+            return
+        self.diag.count("telemetry_in")
+        self._pending_telemetry.append(sample)  # kept for a restart (new camera_info)
+        self._telemetry_since_tracks.append(sample)
+        if self._newest_telemetry_ns is None or sample.stamp_ns > self._newest_telemetry_ns:
+            self._newest_telemetry_ns = sample.stamp_ns
+        if self._comp is not None:
+            try:
+                self._comp.add_telemetry(sample)
+            except DriftError as exc:
+                self.diag.problem("WARN", f"telemetry ignored: {exc}", "bad_telemetry")
+
+    def _on_tracks(self, msg: PointCloud2) -> None:
+        self.diag.count("tracks_in")
+        if self._comp is None:
+            if len(self._pending) >= self.max_pending:
+                self._pending.popleft()
+                self.diag.problem("WARN", "no camera_info yet: oldest waiting tracks dropped", "dropped_no_camera_info")
+            self._pending.append(msg)
+            return
+        self._process(msg)
+
+    # ---- per frame ----
+    def _process(self, msg: PointCloud2) -> None:
+        try:
+            tracks = msg_to_tracks(msg)
+        except ValueError as exc:
+            self.diag.problem("WARN", f"tracks dropped: {exc}", "dropped_bad_tracks")
+            return
+        last = self._comp.last_stamp_ns
+        if last is not None and tracks.stamp_ns < last - RESTART_JUMP_NS:
+            self.diag.problem("WARN", "tracks stamp jumped back: drift compensation restarts", "restarts")
+            # the telemetry of the new pass is what came since the previous tracks
+            self._pending_telemetry = deque(self._telemetry_since_tracks, maxlen=10000)
+            self._restart()
+        self._telemetry_since_tracks.clear()
+        try:
+            frame = self._comp.update(tracks)
+        except DriftError as exc:
+            self.diag.problem("WARN", f"tracks dropped: {exc}", "dropped_bad_tracks")
+            return
+        self._pub.publish(displacement_to_msg(msg.header, frame, self.blade_index))
+        drift = Vector3Stamped(header=msg.header)
+        drift.vector.x, drift.vector.y, drift.vector.z = frame.drift_x_px, frame.drift_y_px, frame.mm_per_px
+        self._drift_pub.publish(drift)
+        self.diag.count("frames_out")
+        self._report(frame)
+
+    def _report(self, frame) -> None:
+        for flag, on in frame.quality.items():
+            if on:
+                self.diag.count(f"q_{flag}")
+        self.diag.set("valid_points", int(frame.valid.sum()))
+        self.diag.set("mm_per_px", float(frame.mm_per_px))
+        self.diag.set("telemetry_latency_ms", 1e3 * (self.params.telemetry_latency_s + self._comp.latency_s))
+        self.diag.set("latency_corr", float(self._comp.latency_corr))
+        if self._newest_telemetry_ns is not None:
+            self.diag.set("telemetry_age_ms", (frame.stamp_ns - self._newest_telemetry_ns) / 1e6)
+        if frame.quality.get("fixed_points_lost"):
+            self.diag.count("fixed_points_lost")
+        if not frame.valid.any():
+            self.diag.state("WARN", "no valid displacement: " + ", ".join(k for k, v in frame.quality.items() if v))
+        elif frame.quality.get("bridging"):
+            self.diag.state("WARN", "fixed points lost: telemetry carries the drift")
+        else:
+            self.diag.state("OK", "compensating")
+
+
+def main(args=None):
+    return run_node(DriftCompensatorNode, args)

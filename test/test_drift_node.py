@@ -1,0 +1,135 @@
+"""drift_compensator node in-process: tracks + camera_info + mavros telemetry -> displacement (mm)."""
+from dataclasses import replace
+
+import numpy as np
+import pytest
+from diagnostic_msgs.msg import DiagnosticArray
+from geometry_msgs.msg import Vector3Stamped
+from rclpy.executors import SingleThreadedExecutor
+from rclpy.parameter import Parameter
+from sensor_msgs.msg import CameraInfo, PointCloud2
+from std_msgs.msg import Header
+
+from bladevib_ros.bench.drift import CONDITIONS, make_session
+from bladevib_ros.io.points import dump_points
+from bladevib_ros.nodes.drift_compensator import DriftCompensatorNode
+from bladevib_ros.nodes.messages import msg_to_displacement, tracks_to_msg
+from bladevib_ros.nodes.telemetry_msgs import TOPIC_TYPES, ns_to_stamp, telemetry_to_msgs
+
+RANGE_DRIFT = CONDITIONS[1]
+
+
+def _camera_info(session):
+    c = session.condition
+    K = np.asarray(session.camera.P)[:, :3]
+    return CameraInfo(width=c.width, height=c.height, distortion_model="plumb_bob", d=[0.0] * 5,
+                      k=[float(v) for v in K.ravel()], r=[1.0, 0, 0, 0, 1.0, 0, 0, 0, 1.0],
+                      p=[float(v) for v in np.asarray(session.camera.P).ravel()])
+
+
+def _spin_until(executor, cond, timeout_s=2.0):
+    import time
+    end = time.monotonic() + timeout_s
+    while not cond() and time.monotonic() < end:
+        executor.spin_once(timeout_sec=0.005)
+    return cond()
+
+
+@pytest.fixture
+def graph(ros_context, tmp_path):
+    session = make_session(replace(RANGE_DRIFT, duration_s=5.0))
+    points_file = tmp_path / "points.yaml"
+    points_file.write_text(dump_points(session.points))
+    node = DriftCompensatorNode(context=ros_context, parameter_overrides=[
+        Parameter("points_file", value=str(points_file)), Parameter("mode", value="fused")])
+    from rclpy.node import Node
+    test = Node("drift_test", context=ros_context)
+    executor = SingleThreadedExecutor(context=ros_context)
+    executor.add_node(node)
+    executor.add_node(test)
+    try:
+        yield session, node, test, executor
+    finally:
+        executor.shutdown()
+        node.destroy_node()
+        test.destroy_node()
+
+
+def test_node_publishes_displacement_and_drift_with_the_image_stamp(graph):
+    session, node, test, executor = graph
+    got, drift, diags = [], [], []
+    test.create_subscription(PointCloud2, "displacement", got.append, 100)
+    test.create_subscription(Vector3Stamped, "drift", drift.append, 100)
+    test.create_subscription(DiagnosticArray, "/diagnostics", diags.append, 100)
+    pub_tracks = test.create_publisher(PointCloud2, "tracks", 10)
+    pub_info = test.create_publisher(CameraInfo, "camera/camera_info", 10)
+    pub_tel = {topic: test.create_publisher(t, topic, 50) for topic, t in TOPIC_TYPES.items()}
+    assert _spin_until(executor, lambda: pub_tracks.get_subscription_count() > 0 and pub_info.get_subscription_count() > 0
+                       and all(p.get_subscription_count() > 0 for p in pub_tel.values()))
+    tel = session.telemetry
+    j = 0
+    frames = session.frames
+    n_before_info = 5  # tracks before camera_info are kept and processed when it arrives
+    for i, fr in enumerate(frames):
+        while j < len(tel) and tel[j].stamp_ns <= fr.stamp_ns + 100_000_000:
+            for topic, msg in telemetry_to_msgs(tel[j]):
+                pub_tel[topic].publish(msg)
+            j += 1
+        pub_tracks.publish(tracks_to_msg(Header(stamp=ns_to_stamp(fr.stamp_ns), frame_id="camera"), fr))
+        # sensor-data QoS keeps 5 messages: deliver each frame before the next
+        assert _spin_until(executor, lambda: node.diag.counters.get("tracks_in", 0) >= i + 1)
+        if i == n_before_info:
+            info = _camera_info(session)
+            info.header.stamp = ns_to_stamp(fr.stamp_ns)
+            assert not got
+            pub_info.publish(info)
+        if i >= n_before_info:
+            assert _spin_until(executor, lambda: len(got) >= i + 1), f"frame {i} not delivered"
+    assert _spin_until(executor, lambda: len(drift) == len(frames))
+    blade_ids = [p.id for p in session.points.points]
+    out = [msg_to_displacement(m, blade_ids) for m in got]
+    assert [o.stamp_ns for o in out] == [f.stamp_ns for f in frames]
+    assert [d.header.stamp for d in drift] == [m.header.stamp for m in got]
+    est = np.array([o.dx_mm for o in out])
+    truth = session.truth_mm[:, :, 0]
+    t = np.array([f.stamp_ns for f in frames]) / 1e9
+    err = est[t > 1.0] - truth[t > 1.0]
+    assert np.sqrt(np.mean(err ** 2)) < 0.2
+    assert 1.6 < drift[-1].vector.z < 1.9  # mm/px at 2.5 m, f = 1400 px
+    assert _spin_until(executor, lambda: any(
+        any(kv.key == "telemetry_latency_ms" for kv in s.values) for d in diags for s in d.status
+        if s.name == "drift_compensator"), timeout_s=3.0)
+
+
+def test_bad_inputs_are_counted_and_the_node_keeps_running(graph):
+    session, node, test, executor = graph
+    got = []
+    test.create_subscription(PointCloud2, "displacement", got.append, 100)
+    pub_tracks = test.create_publisher(PointCloud2, "tracks", 10)
+    pub_info = test.create_publisher(CameraInfo, "camera/camera_info", 10)
+    pub_imu = test.create_publisher(TOPIC_TYPES["/mavros/imu/data"], "/mavros/imu/data", 10)
+    assert _spin_until(executor, lambda: pub_tracks.get_subscription_count() > 0 and pub_info.get_subscription_count() > 0
+                       and pub_imu.get_subscription_count() > 0)
+    bad_info = CameraInfo(width=640, height=480)  # not calibrated
+    pub_info.publish(bad_info)
+    assert _spin_until(executor, lambda: node.diag.counters.get("bad_camera_info", 0) == 1)
+    pub_info.publish(_camera_info(session))
+    assert _spin_until(executor, lambda: node.diag.counters.get("bad_camera_info", 0) == 1 and node._comp is not None)
+    imu = TOPIC_TYPES["/mavros/imu/data"]()
+    imu.orientation.w = float("nan")
+    pub_imu.publish(imu)
+    assert _spin_until(executor, lambda: node.diag.counters.get("bad_telemetry", 0) == 1)
+    fr = session.frames[0]
+    wrong = replace(fr, x=fr.x[:2], y=fr.y[:2], scale=fr.scale[:2], confidence=fr.confidence[:2], valid=fr.valid[:2])
+    pub_tracks.publish(tracks_to_msg(Header(stamp=ns_to_stamp(fr.stamp_ns)), wrong))
+    assert _spin_until(executor, lambda: node.diag.counters.get("dropped_bad_tracks", 0) == 1)
+    for fr in session.frames[:3] + session.frames[100:102]:
+        pub_tracks.publish(tracks_to_msg(Header(stamp=ns_to_stamp(fr.stamp_ns)), fr))
+        assert _spin_until(executor, lambda n=len(got): len(got) == n + 1)
+    # a late frame (stamp before the previous one) is dropped and counted
+    pub_tracks.publish(tracks_to_msg(Header(stamp=ns_to_stamp(session.frames[99].stamp_ns)), session.frames[99]))
+    assert _spin_until(executor, lambda: node.diag.counters.get("dropped_bad_tracks", 0) == 2)
+    # a replay that starts over (more than 1 s back): the compensator restarts
+    pub_tracks.publish(tracks_to_msg(Header(stamp=ns_to_stamp(session.frames[0].stamp_ns)), session.frames[0]))
+    assert _spin_until(executor, lambda: len(got) == 6)
+    assert node.diag.counters.get("restarts", 0) == 1

@@ -19,11 +19,14 @@ def free_udp_port() -> int:
 
 
 @pytest.fixture
-def pair(request):
+def pair(request, tmp_path):
     """A started link and autopilot; ``request.param`` holds keyword overrides for both."""
     opts = getattr(request, "param", {})
     port = free_udp_port()
-    cfg = LinkConfig(f"udpin:127.0.0.1:{port}", rates_hz=dict(RATES), **opts.get("link", {}))
+    link_opts = dict(opts.get("link", {}))
+    if link_opts.pop("record", False):
+        link_opts["tlog_path"] = str(tmp_path / "live.tlog")
+    cfg = LinkConfig(f"udpin:127.0.0.1:{port}", rates_hz=dict(RATES), **link_opts)
     link = MavlinkLink(cfg)
     link.start()
     ap = FakeAutopilot(port, **opts.get("autopilot", {})).start()
@@ -216,3 +219,21 @@ def test_tcp_peer_closing_is_reconnected():
     finally:
         link.close()
         server.close()
+
+
+@pytest.mark.parametrize("pair", [{"link": {"record": True}}], indirect=True)
+def test_recorded_tlog_replays_to_the_live_stamps(pair):
+    """The tlog the link writes gives the same samples; its envelope stamps agree with TIMESYNC's."""
+    from bladevib_ros.io.tlog import load_tlog_telemetry
+
+    link, ap = pair
+    assert wait_for(lambda: link.status().time_source == "timesync", 4)
+    time.sleep(1.0)
+    live = {s.orientation: s.stamp_ns for s in link.drain() if s.orientation is not None}
+    link.close()
+    replay = load_tlog_telemetry(link.config.tlog_path)
+    assert replay.vehicle == (1, 1) and replay.stats.crc_errors == 0
+    diffs = [s.stamp_ns - live[s.orientation] for s in replay.samples if s.orientation in live]
+    assert len(diffs) > 40
+    # envelope = offset + minimum loopback latency; TIMESYNC = offset: they agree within 1 ms
+    assert np.max(np.abs(diffs)) < 1e6

@@ -25,7 +25,9 @@ messages with ids > 255); ``mavlink`` below is the dialect module to use.
   link lost after ``link_timeout_s`` of silence, and re-requests the streams on
   reconnection or autopilot reboot (intervals are not persistent);
 * converts telemetry to :class:`TelemetrySample` on the host clock
-  (:class:`~bladevib_ros.core.timesync.BootClock`).
+  (:class:`~bladevib_ros.core.timesync.BootClock`);
+* optionally records a tlog (``tlog_path``): pymavlink's ``setup_logfile`` is
+  ignored on UDP links, so the receive thread writes the records itself.
 
 The caller drains samples with :meth:`drain` and reads :meth:`status`.
 """
@@ -35,6 +37,7 @@ import hashlib
 import os
 import queue
 import socket
+import struct
 import threading
 import time
 import types
@@ -164,6 +167,7 @@ class LinkConfig:
     rate_check_after_s: float = 3.0  # wait this long after an ACK before judging the rate
     rate_tolerance: float = 0.5  # achieved/requested below this is a failure
     range_orientation: int | None = 0  # DISTANCE_SENSOR orientation to use (None: any)
+    tlog_path: str | None = None  # record every decoded packet with its receive time (a session's telemetry.tlog)
 
 
 @dataclass
@@ -240,9 +244,15 @@ class MavlinkLink:
         self._next_timesync_ns = 0
         self.last_error = ""
         self._device_clocks: dict[tuple[int, int], BootClock] = {}
+        self._tlog = None
 
     # -- public -----------------------------------------------------------
     def start(self) -> None:
+        if self.config.tlog_path:
+            try:
+                self._tlog = open(self.config.tlog_path, "ab")
+            except OSError as exc:
+                raise LinkConfigError(f"cannot write tlog {self.config.tlog_path}: {exc.strerror}") from None
         self._thread = threading.Thread(target=self._run, name="mavlink_link", daemon=True)
         self._thread.start()
 
@@ -251,6 +261,9 @@ class MavlinkLink:
         if self._thread is not None:
             self._thread.join(timeout=2.0)
         self._close_conn()
+        if self._tlog is not None:
+            self._tlog.close()
+            self._tlog = None
 
     def drain(self) -> list[TelemetrySample]:
         out = []
@@ -354,6 +367,8 @@ class MavlinkLink:
                 key = "crc_errors" if "CRC" in reason else "signature_errors" if "signature" in reason else "garbage"
                 self._count(key)
                 return
+            if self._tlog is not None:  # as QGroundControl/MAVProxy: every valid packet, any sender
+                self._write_tlog(msg, recv_ns)
             if msg.get_msgId() < 0:  # MAVLink_unknown: valid frame, message not in the dialect
                 self._count("unknown_messages")
                 return
@@ -368,6 +383,13 @@ class MavlinkLink:
                 sample = self._from_autopilot(msg, mtype, recv_ns)
         if sample is not None:
             self._samples.put(sample)
+
+    def _write_tlog(self, msg, recv_ns: int) -> None:
+        try:
+            self._tlog.write(struct.pack(">Q", recv_ns // 1000) + bytes(msg.get_msgbuf()))
+        except OSError as exc:
+            self._count("tlog_errors")
+            self.last_error = f"tlog write failed: {exc.strerror}"
 
     def _gimbal_device(self, msg, src: tuple[int, int], recv_ns: int) -> TelemetrySample | None:
         """A gimbal component of the vehicle: its own boot clock, mapped by the lower envelope."""

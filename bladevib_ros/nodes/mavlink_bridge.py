@@ -40,7 +40,8 @@ TLOG_TIMINGS = ("recorded", "clock")
 # Counted and reported as problems; "foreign" is only counted (other components are normal on a bus).
 PROBLEM_COUNTERS = ("garbage", "crc_errors", "signature_errors", "nan", "out_of_range",
                     "io_errors", "open_errors", "link_losses", "reboots_detected", "rate_not_met",
-                    "data_stream_fallbacks", "interval_refused", "command_timeouts")
+                    "data_stream_fallbacks", "interval_refused", "command_timeouts", "tlog_errors",
+                    "internal_errors")
 LEVEL_OF_STATE = {"connected": "OK", "opening": "WARN", "waiting": "WARN", "lost": "ERROR"}
 
 
@@ -72,6 +73,8 @@ class MavlinkBridge(Node):
                                     min_value=-1, max_value=100)
         link_timeout_s = declare(self, "link_timeout_s", 3.0, "silence after which the link is lost",
                                  min_value=0.5, max_value=60.0)
+        record_tlog = declare(self, "record_tlog", "",
+                              "live link: append every packet with its receive time to this .tlog ('' = off)")
         self.tlog_timing = declare(self, "tlog_timing", "recorded",
                                    "tlog replay pace: recorded (receive times) or clock (follow the ROS clock)")
         if self.tlog_timing not in TLOG_TIMINGS:
@@ -92,10 +95,13 @@ class MavlinkBridge(Node):
                                 target_component=target_component, source_system=source_system,
                                 source_component=source_component, rates_hz=parse_rates(list(rates)),
                                 signing_key=load_signing_key(key_file) if key_file else None,
-                                link_timeout_s=link_timeout_s, range_orientation=orientation)
+                                link_timeout_s=link_timeout_s, range_orientation=orientation,
+                                tlog_path=record_tlog or None)
             self.link = MavlinkLink(config)
             self.link.start()
             self.diag.set("signing", "on" if key_file else "off")
+            if record_tlog:
+                self.diag.set("recording", record_tlog)
             self.diag.state("WARN", f"waiting for a HEARTBEAT on {self.connection}")
         self.create_timer(0.005, self._step, clock=_STEADY)
         self.create_timer(1.0, self._report, clock=_STEADY)

@@ -126,9 +126,9 @@ class ModalResult:
                     channels.append(c)
             modes.append((f, z, shape, raw))
         out = []
+        nan = float("nan")
         for f, z, shape, raw in modes:
             vec = np.array([float(shape.get(c, np.nan)) for c in channels])
-            nan = float("nan")
             out.append(Mode(f, z, vec, float(raw.get("snr_db", nan)), int(raw.get("n_stable_poles", 0)),
                             float(raw.get("frequency_cov", nan)), float(raw.get("damping_cov", nan)),
                             float(raw.get("au_frequency_cov", nan)), float(raw.get("au_damping_cov", nan)),
@@ -181,7 +181,8 @@ def _alias_test(t_s: np.ndarray, q: np.ndarray, freq_hz: float, damping: float, 
         return float(np.sum(np.abs(np.exp(-2j * np.pi * np.outer(f + offsets, t)) @ q) ** 2))
 
     p0 = band_power(freq_hz)
-    return [c for c in candidates if band_power(c) > p0]
+    power = {c: band_power(c) for c in candidates}
+    return sorted((c for c in candidates if power[c] > p0), key=lambda c: -power[c])
 
 
 def identify(t_s, Y, channel_names: list[str], params: ModalParams | None = None,
@@ -229,7 +230,7 @@ def identify(t_s, Y, channel_names: list[str], params: ModalParams | None = None
     data_db = _peaks_left_db(spec, freq, zeta)
 
     def residual_db(R: np.ndarray, sel: np.ndarray) -> float:
-        ru = to_uniform(t, R, fs_hz=fs, max_gap_periods=p.max_gap_periods)
+        ru = to_uniform(t, R, fs_hz=fs, max_gap_periods=p.max_gap_periods, cubic=False)
         return _peaks_left_db(spectral.welch_csd(ru.Y, fs, nperseg), freq[sel], zeta[sel])
 
     # Free decay? The starting poles must already remove most of the resonance peaks
@@ -384,6 +385,8 @@ def compare_baseline(result: ModalResult, baseline: ModalResult, p: ModalParams)
     """Match each mode to the baseline (nearest frequency among shapes with MAC ≥ baseline_mac_min)
     and flag the shift; sets ``result.alarm`` when any matched mode moved past ``alarm_shift_pct``."""
     common = [c for c in result.channels if c in baseline.channels]
+    if not common:
+        raise ModalInputError(f"the baseline's channels {baseline.channels[:4]} share none with {result.channels[:4]}")
     ia = [result.channels.index(c) for c in common]
     ib = [baseline.channels.index(c) for c in common]
     for md in result.modes:
@@ -435,13 +438,15 @@ class SlidingModalIdentifier:
         self._tracks: list[_Track] = []
         self._next_id = 0
         self.last_error: str | None = None
+        self.n_out_of_order = 0
 
     def update(self, t_s: float, values) -> ModalResult | None:
         v = np.asarray(values, float).reshape(-1)
         if v.size != len(self.channels):
             raise ModalInputError(f"{v.size} values for {len(self.channels)} channels")
         if self._t and t_s <= self._t[-1]:
-            return None  # out-of-order or repeated stamp: the buffer must stay sorted
+            self.n_out_of_order += 1  # the buffer must stay sorted: drop it, count it
+            return None
         self._t.append(float(t_s))
         self._y.append(v)
         while self._t and self._t[0] < t_s - self.window_s:
@@ -485,3 +490,33 @@ class SlidingModalIdentifier:
             if len(best.history_hz) >= 3:
                 md.window_std_hz = float(np.std(best.history_hz, ddof=1))
                 md.frequency_cov = max(md.frequency_cov, md.window_std_hz / md.frequency_hz)
+
+
+def attach_window_spread(result: ModalResult, windows: list[ModalResult], window_s: float,
+                         tol_freq: float = 0.05, mac_min: float = 0.8) -> None:
+    """Uncertainty of the whole-record modes from their spread across windows.
+
+    Each whole-record mode is matched in every window (within ``tol_freq``, MAC ≥
+    ``mac_min``); the standard deviation of the matched window frequencies,
+    divided by √(record / window) (the number of independent windows), is a
+    data-driven standard error of the whole-record frequency; the reported
+    ``frequency_cov`` is the larger of it and the model-based value.
+    """
+    n_indep = max(1.0, result.duration_s / window_s)
+    for md in result.modes:
+        f = []
+        for w in windows:
+            best = [x for x in w.modes if abs(x.frequency_hz / md.frequency_hz - 1) <= tol_freq
+                    and ssi.mac(x.shape, md.shape) >= mac_min]
+            if best:
+                f.append(min(best, key=lambda x: abs(x.frequency_hz - md.frequency_hz)).frequency_hz)
+        if len(f) >= 2:
+            md.window_std_hz = float(np.std(f, ddof=1))
+            md.frequency_cov = max(md.frequency_cov, md.window_std_hz / md.frequency_hz / math.sqrt(n_indep))
+
+
+def window_summary(res: ModalResult) -> dict:
+    """A compact per-window record for modal.json ``windows``."""
+    return {"t_start_s": res.t_start_s, "t_end_s": res.t_end_s, "excitation": res.excitation, "alarm": res.alarm,
+            "modes": [{"frequency_hz": md.frequency_hz, "damping_ratio": md.damping_ratio, "track_id": md.track_id,
+                       "frequency_cov": md.frequency_cov, "snr_db": md.snr_db} for md in res.modes]}

@@ -54,26 +54,46 @@ class Uniform:
     bridged: np.ndarray  # [n_grid, m] bool: interpolated across a missing input frame
 
 
-def nominal_rate_hz(t_s: np.ndarray) -> float:
-    """Sampling rate from the stamps, robust to drops and jitter.
+def fit_grid(t_s: np.ndarray) -> tuple[float, float, np.ndarray]:
+    """The uniform grid the stamps were meant to be on: (t0, period, slot index of each stamp).
 
-    The median interval gives a first period; each interval is then counted
-    as a whole number of periods (a drop spans two or more) and the rate is
-    total periods / total time, so drops do not bias it as a plain median does.
+    Each stamp is assigned to its nearest slot and the line ``t = t0 + slot·T``
+    is fitted by least squares, over a prefix that grows fourfold per step, so
+    the period estimate is always good enough for the next, longer stretch
+    (a slot assignment over the whole record from a median interval drifts by
+    whole periods when the stamps jitter). Drops are slots without a stamp.
     """
-    dt = np.diff(np.asarray(t_s, float))
+    t = np.asarray(t_s, float)
+    dt = np.diff(t)
     dt = dt[dt > 0]
     if dt.size == 0:
         raise SamplingError("need at least two distinct time stamps")
-    periods = np.maximum(1, np.rint(dt / np.median(dt)))
-    return float(periods.sum() / dt.sum())
+    T = float(np.median(dt))
+    T = float(np.median(dt[dt < 1.5 * T]))  # intervals spanning a drop would bias the median up
+    t0 = float(t[0])
+    L = 4
+    while True:
+        L = min(4 * L, t.size)
+        slot = np.rint((t[:L] - t0) / T)
+        if np.unique(slot).size >= 2:
+            T, t0 = (float(v) for v in np.polyfit(slot, t[:L], 1))
+        if L == t.size:
+            break
+    return t0, T, np.rint((t - t0) / T).astype(int)
 
 
-def to_uniform(t_s: np.ndarray, Y: np.ndarray, fs_hz: float | None = None, max_gap_periods: float = 3.0) -> Uniform:
+def nominal_rate_hz(t_s: np.ndarray) -> float:
+    """Sampling rate from the stamps, robust to drops and jitter (see :func:`fit_grid`)."""
+    return 1.0 / fit_grid(t_s)[1]
+
+
+def to_uniform(t_s: np.ndarray, Y: np.ndarray, fs_hz: float | None = None, max_gap_periods: float = 3.0,
+               cubic: bool = True) -> Uniform:
     """Resample ``Y[n, m]`` (NaN = missing) at stamps ``t_s`` onto a uniform grid.
 
     ``max_gap_periods``: a channel is interpolated across at most this many
     nominal sample periods between two valid samples; wider gaps become NaN.
+    ``cubic=False``: linear interpolation (cheaper; for residuals and noise).
     """
     t = np.asarray(t_s, float)
     Y = np.asarray(Y, float).reshape(len(t), -1)
@@ -84,16 +104,16 @@ def to_uniform(t_s: np.ndarray, Y: np.ndarray, fs_hz: float | None = None, max_g
         t, Y = t[order], Y[order]
     keep = np.concatenate([[True], np.diff(t) > 0])  # duplicate stamps: keep the first
     t, Y = t[keep], Y[keep]
-    fs = float(fs_hz) if fs_hz else nominal_rate_hz(t)
+    g0, period, slot = fit_grid(t)
+    fs = float(fs_hz) if fs_hz else 1.0 / period
     dt = 1.0 / fs
     n = int(np.floor((t[-1] - t[0]) * fs + 1e-6)) + 1
     grid = t[0] + np.arange(n) * dt
-    # Which grid slot each input frame belongs to: slots never filled are the drops.
-    slot = np.rint((t - t[0]) * fs).astype(int)
+    # Which grid slot each input frame belongs to: slots never filled are the drops;
+    # the jitter is the residual of the stamps about the fitted uniform line.
+    jitter = float(np.sqrt(np.mean((t - (g0 + slot * period)) ** 2)))
+    slot = slot - slot[0]
     n_dropped = int(n - np.unique(slot[(slot >= 0) & (slot < n)]).size)
-    # Jitter: residual of the stamps about the best uniform line through their slots.
-    line = np.polyval(np.polyfit(slot, t, 1), slot)
-    jitter = float(np.sqrt(np.mean((t - line) ** 2)))
     max_gap = max_gap_periods * dt
     out = np.full((n, Y.shape[1]), np.nan)
     bridged = np.zeros((n, Y.shape[1]), bool)
@@ -105,8 +125,10 @@ def to_uniform(t_s: np.ndarray, Y: np.ndarray, fs_hz: float | None = None, max_g
         k = np.clip(np.searchsorted(tj, grid, side="right"), 1, tj.size - 1)
         lo, hi = tj[k - 1], tj[k]
         inside = (grid >= tj[0]) & (grid <= tj[-1]) & (hi - lo <= max_gap + 1e-9)
-        spline = make_interp_spline(tj, yj, k=3) if tj.size >= 4 else make_interp_spline(tj, yj, k=1)
-        out[inside, j] = spline(grid[inside])
+        if cubic and tj.size >= 4:
+            out[inside, j] = make_interp_spline(tj, yj, k=3)(grid[inside])
+        else:
+            out[inside, j] = np.interp(grid[inside], tj, yj)
         # A bridged cell: its neighbours are further apart than ~1.5 periods (a frame is missing).
         bridged[:, j] = inside & (hi - lo > 1.5 * dt)
     any_valid = np.any(np.isfinite(out), axis=1)

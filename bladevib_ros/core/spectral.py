@@ -30,11 +30,15 @@ class FddPeak:
     shape: np.ndarray  # [m] complex first singular vector at the peak
 
 
-def welch_csd(Y: np.ndarray, fs_hz: float, nperseg: int, overlap: float = 0.5) -> Spectrum:
+def welch_csd(Y: np.ndarray, fs_hz: float, nperseg: int, overlap: float = 0.5,
+              max_missing: float = 0.05) -> Spectrum:
     """Welch's averaged, Hann-windowed, linearly detrended cross-spectral matrix.
 
-    Segments that contain a NaN are skipped (not zero-filled), so gaps cost
-    averages, not bias. ``G[k] = 2/(fs·Σw²) · mean_s X_s(f_k) X_s(f_k)^H``.
+    ``G[k] = 2/(fs·Σw²) · mean_s X_s(f_k) X_s(f_k)^H``. A segment with more than
+    ``max_missing`` NaN cells is skipped; in the others the NaN cells are set to
+    the channel's detrend line (zero after detrending) and the segment's
+    cross-power is scaled by the inverse fraction of the window energy that is
+    present, so short gaps cost a little leakage, not amplitude.
     """
     Y = np.asarray(Y, float)
     n, m = Y.shape
@@ -42,15 +46,31 @@ def welch_csd(Y: np.ndarray, fs_hz: float, nperseg: int, overlap: float = 0.5) -
     step = max(1, int(round(nperseg * (1 - overlap))))
     starts = np.arange(0, n - nperseg + 1, step)
     segs = np.lib.stride_tricks.sliding_window_view(Y, nperseg, axis=0)[starts]  # [s, m, nperseg]
-    segs = segs[np.all(np.isfinite(segs), axis=(1, 2))]
+    ok = np.isfinite(segs)
+    good = ok.mean(axis=(1, 2)) >= 1 - max_missing
+    segs, ok = segs[good], ok[good]
     freq = np.fft.rfftfreq(nperseg, 1.0 / fs_hz)
     if segs.shape[0] == 0:
         return Spectrum(freq, np.zeros((freq.size, m, m), complex), 0)
     x = np.arange(nperseg) - (nperseg - 1) / 2
-    slope = (segs @ x) / (x @ x)
-    segs = segs - segs.mean(axis=2, keepdims=True) - slope[..., None] * x
+    if ok.all():
+        slope = (segs @ x) / (x @ x)
+        segs = segs - segs.mean(axis=2, keepdims=True) - slope[..., None] * x
+    else:
+        # Least-squares line through the valid cells of each (segment, channel).
+        W = ok.astype(float)
+        z = np.where(ok, segs, 0.0)
+        s0, s1, s2 = W.sum(2), W @ x, W @ (x * x)
+        b0, b1 = z.sum(2), z @ x
+        det = np.where(s0 * s2 - s1 * s1 > 0, s0 * s2 - s1 * s1, 1.0)
+        a = (b0 * s2 - b1 * s1) / det
+        b = (s0 * b1 - s1 * b0) / det
+        segs = np.where(ok, segs - a[..., None] - b[..., None] * x, 0.0)
     w = np.hanning(nperseg)
     X = np.fft.rfft(segs * w, axis=2)  # [s, m, nf]
+    if not ok.all():
+        present = np.sqrt((ok * w * w).sum(2) / (w @ w))  # [s, m] fraction of window energy present
+        X /= np.maximum(present, 1e-6)[..., None]
     G = np.einsum("sif,sjf->fij", X, X.conj()) / segs.shape[0]
     G *= 2.0 / (fs_hz * (w @ w))
     G[0] /= 2
@@ -146,7 +166,7 @@ def whittle_sdof(q: np.ndarray, fs_hz: float, freq0_hz: float, damping0: float,
         return float(np.sum(np.log(S) + Pb / S))
 
     v0 = np.array([0.0, np.log(max(damping0, 1e-4)), np.log(s0), np.log(se)])
-    res = minimize(nll, v0, method="Nelder-Mead", options={"xatol": 1e-7, "fatol": 1e-9, "maxiter": 800})
+    res = minimize(nll, v0, method="Nelder-Mead", options={"xatol": 1e-6, "fatol": 1e-4, "maxiter": 600})
     fn, z = w0 * (1 + res.x[0]), float(np.exp(res.x[1]))
     inside = abs(fn - freq0_hz) <= hw and 1e-4 < z < 0.3
     return WhittleFit(float(fn), z, int(fb.size), bool(res.success and inside))

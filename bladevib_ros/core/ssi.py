@@ -112,17 +112,24 @@ def poles_by_order(Y: np.ndarray, fs_hz: float, i: int, p: SsiParams) -> list[Po
     m = Y.shape[1]
     T = block_toeplitz(correlations(Y, 2 * i - 1), i)
     U, S, _ = np.linalg.svd(T)
+    orders = list(range(p.order_min, min(p.order_max, i * m - m) + 1, p.order_step))
+    if not orders:
+        return []
+    O = U[:, :orders[-1]] * np.sqrt(S[:orders[-1]])
+    # The truncated O's are nested (first n columns), and so is the QR of O↑: one QR
+    # gives every order's least-squares A_n = R_n⁻¹ (Qᵀ O↓)[:n, :n].
+    Q, R = np.linalg.qr(O[:-m])
+    M = Q.T @ O[m:]
     out = []
-    for n in range(p.order_min, min(p.order_max, i * m - m) + 1, p.order_step):
-        O = U[:, :n] * np.sqrt(S[:n])
-        A = np.linalg.lstsq(O[:-m], O[m:], rcond=None)[0]
+    for n in orders:
+        A = np.linalg.solve(R[:n, :n], M[:n, :n])
         lam, psi = np.linalg.eig(A)
         keep = lam.imag > 0  # one of each conjugate pair; real poles are not vibration modes
         lam, psi = lam[keep], psi[:, keep]
         mu = np.log(lam) * fs_hz
         freq = np.abs(mu) / (2 * np.pi)
         zeta = -mu.real / np.abs(mu)
-        out.append(Poles(n, freq, zeta, (O[:m] @ psi).T, np.zeros(freq.size, bool)))
+        out.append(Poles(n, freq, zeta, (O[:m, :n] @ psi).T, np.zeros(freq.size, bool)))
     return out
 
 

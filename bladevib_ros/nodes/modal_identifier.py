@@ -1,0 +1,166 @@
+"""``modal_identifier``: sliding-window modal identification of the blade displacement.
+
+Subscribes (sensor-data QoS)
+    ``displacement`` (sensor_msgs/PointCloud2, layout in nodes/messages.py; point
+    ids are indices into ``points_file``).
+Publishes (reliable), once per window (every ``hop_s`` of stamp time)
+    ``modes`` (sensor_msgs/PointCloud2): header stamp = the window's last
+    sample, frame_id of the input; one point per identified mode, sorted by
+    frequency, fields (see docs/nodes/modal_identifier.md)
+    ``frequency_hz, damping_ratio, frequency_cov, damping_cov, snr_db,
+    baseline_shift_pct, baseline_mac`` (f8, NaN without baseline), ``track_id``
+    (u4), ``possible_alias`` (u1), then ``shape_<point id>`` (f8) per blade point.
+    An empty cloud (width 0) means: a window was analysed and no mode is stable.
+    ``modes/json`` (std_msgs/String): the window's modal.json document.
+Diagnostics: WARN when a mode shifted past ``alarm_shift_pct`` against the
+baseline, or when no mode is stable in the last window; bad messages are
+counted and reported, the node keeps running.
+"""
+from __future__ import annotations
+
+import time
+
+import numpy as np
+from rclpy.node import Node
+from sensor_msgs.msg import PointCloud2, PointField
+from std_msgs.msg import Header, String
+
+from bladevib_ros.core.modal import ModalParams, ModalResult, SlidingModalIdentifier
+from bladevib_ros.errors import InputError
+from bladevib_ros.io.modal_json import read_modal_json, to_json
+from bladevib_ros.io.points import load_points
+from bladevib_ros.nodes.common import PUBLISHER_DEPTH, SENSOR_QOS, Diagnostics, declare, run_node
+from bladevib_ros.nodes.messages import msg_to_displacement
+
+MODE_FIELDS_F8 = ["frequency_hz", "damping_ratio", "frequency_cov", "damping_cov", "snr_db",
+                  "baseline_shift_pct", "baseline_mac"]
+
+
+def modes_dtype(point_ids: list[str]) -> np.dtype:
+    """Record layout of one ``modes`` point: 8-byte aligned, shapes last."""
+    names = MODE_FIELDS_F8 + ["track_id", "possible_alias"] + [f"shape_{p}" for p in point_ids]
+    formats = ["<f8"] * len(MODE_FIELDS_F8) + ["<u4", "u1"] + ["<f8"] * len(point_ids)
+    n8 = len(MODE_FIELDS_F8)
+    offsets = [8 * i for i in range(n8)] + [8 * n8, 8 * n8 + 4] + [8 * (n8 + 1 + i) for i in range(len(point_ids))]
+    return np.dtype({"names": names, "formats": formats, "offsets": offsets, "itemsize": 8 * (n8 + 1 + len(point_ids))})
+
+
+_PF = {np.dtype("<f8"): PointField.FLOAT64, np.dtype("<u4"): PointField.UINT32, np.dtype("u1"): PointField.UINT8}
+
+
+def modes_to_msg(header: Header, result: ModalResult) -> PointCloud2:
+    dtype = modes_dtype(result.channels)
+    rec = np.zeros(len(result.modes), dtype)
+    for i, md in enumerate(result.modes):
+        for f in ("frequency_hz", "damping_ratio", "frequency_cov", "damping_cov", "snr_db"):
+            rec[f][i] = getattr(md, f)
+        rec["baseline_shift_pct"][i] = md.baseline["shift_pct"] if md.baseline else np.nan
+        rec["baseline_mac"][i] = md.baseline["mac"] if md.baseline else np.nan
+        rec["track_id"][i] = md.track_id if md.track_id is not None else 0xFFFFFFFF
+        rec["possible_alias"][i] = md.possible_alias
+        for c, v in zip(result.channels, md.shape):
+            rec[f"shape_{c}"][i] = v
+    fields = [PointField(name=n, offset=dtype.fields[n][1], datatype=_PF[dtype.fields[n][0]], count=1) for n in dtype.names]
+    return PointCloud2(header=header, height=1, width=len(rec), fields=fields, is_bigendian=False,
+                       point_step=dtype.itemsize, row_step=dtype.itemsize * len(rec), data=rec.tobytes(), is_dense=True)
+
+
+def msg_to_modes(msg: PointCloud2) -> np.ndarray:
+    """Decode a ``modes`` cloud into a structured array (field names as published)."""
+    point_ids = [f.name[len("shape_"):] for f in msg.fields if f.name.startswith("shape_")]
+    dtype = modes_dtype(point_ids)
+    if [f.name for f in msg.fields] != list(dtype.names) or msg.point_step != dtype.itemsize:
+        raise ValueError("unexpected modes layout")
+    return np.frombuffer(bytes(msg.data), dtype=dtype, count=msg.width)
+
+
+class ModalIdentifierNode(Node):
+    def __init__(self, **kwargs):
+        super().__init__("modal_identifier", **kwargs)
+        points_file = declare(self, "points_file", "", "points.yaml: names of the displacement point ids (required)")
+        self.window_s = declare(self, "window_s", 30.0, "analysis window (s)", min_value=2.0, max_value=3600.0)
+        self.hop_s = declare(self, "hop_s", 1.0, "time between windows (s of stamp time)", min_value=0.05, max_value=3600.0)
+        axis = declare(self, "measure_axis", "", "x or y; '' = measure_axis of points_file")
+        fmin = declare(self, "freq_min_hz", 0.2, "lowest frequency of interest", min_value=0.001, max_value=1000.0)
+        fmax = declare(self, "freq_max_hz", 0.0, "highest frequency of interest (0 = 0.95 x Nyquist)",
+                       min_value=0.0, max_value=1000.0)
+        exclude = declare(self, "exclude_hz", "", "comma-separated non-structural frequencies to reject (rotor 1P, 3P)")
+        baseline_file = declare(self, "baseline_file", "", "modal.json of a previous inspection ('' = none)")
+        alarm = declare(self, "alarm_shift_pct", 3.0, "WARN when a mode moves more than this vs baseline (%)",
+                        min_value=0.0, max_value=100.0)
+        snr_min = declare(self, "snr_min_db", 6.0, "detection SNR of a mode (dB)", min_value=0.0, max_value=60.0)
+        if not points_file:
+            raise InputError("parameter points_file is required (names of the displacement points)")
+        cfg = load_points(points_file)
+        self.axis = axis or cfg.measure_axis
+        if self.axis not in ("x", "y"):
+            raise InputError(f"measure_axis must be x or y, got {self.axis!r}")
+        self.ids_by_index = cfg.ids
+        self.blade_ids = [p.id for p in cfg.blade]
+        try:
+            excl = tuple(float(x) for x in exclude.split(",") if x.strip())
+        except ValueError:
+            raise InputError(f"exclude_hz: expected comma-separated numbers, got {exclude!r}") from None
+        params = ModalParams(freq_min_hz=fmin, freq_max_hz=fmax or None, exclude_hz=excl, alarm_shift_pct=alarm,
+                             snr_min_db=snr_min)
+        baseline = read_modal_json(baseline_file) if baseline_file else None
+        self.slider = SlidingModalIdentifier(self.blade_ids, params, self.window_s, self.hop_s, baseline)
+        self.diag = Diagnostics(self)
+        self.diag.state("OK", f"buffering the first {self.window_s:g} s window")
+        self.diag.set("baseline", baseline_file or "none")
+        self._pub = self.create_publisher(PointCloud2, "modes", PUBLISHER_DEPTH)
+        self._pub_json = self.create_publisher(String, "modes/json", PUBLISHER_DEPTH)
+        self.create_subscription(PointCloud2, "displacement", self._on_displacement, SENSOR_QOS)
+
+    def _on_displacement(self, msg: PointCloud2) -> None:
+        try:
+            frame = msg_to_displacement(msg, self.ids_by_index)
+        except (ValueError, IndexError) as exc:
+            self.diag.problem("WARN", f"displacement message ignored: {exc}", "bad_messages")
+            return
+        values = np.full(len(self.blade_ids), np.nan)
+        d = frame.dx_mm if self.axis == "x" else frame.dy_mm
+        for pid, v, ok in zip(frame.ids, d, frame.valid):
+            if ok and pid in self.blade_ids:
+                values[self.blade_ids.index(pid)] = v
+        self.diag.count("samples")
+        t0 = time.perf_counter()
+        n_bad = self.slider.n_out_of_order
+        result = self.slider.update(frame.stamp_ns * 1e-9, values)
+        if self.slider.n_out_of_order > n_bad:
+            self.diag.problem("WARN", "displacement stamp not after the previous one: ignored", "out_of_order")
+            return
+        if self.slider.last_error:
+            self.diag.problem("WARN", f"window not analysed: {self.slider.last_error}", "failed_windows")
+        if result is None:
+            return
+        self.diag.count("windows")
+        self.diag.set("window_ms", 1e3 * (time.perf_counter() - t0))
+        self._publish(msg.header, result)
+
+    def _publish(self, in_header: Header, result: ModalResult) -> None:
+        header = Header(frame_id=in_header.frame_id)
+        header.stamp = in_header.stamp
+        self._pub.publish(modes_to_msg(header, result))
+        self._pub_json.publish(String(data=to_json(result)))
+        rep = result.sampling
+        self.diag.set("dropped_frames_in_window", rep.n_dropped_frames)
+        self.diag.set("jitter_rms_ms", 1e3 * rep.jitter_rms_s)
+        self.diag.set("excitation", result.excitation)
+        self.diag.set("modes", ", ".join(f"{md.frequency_hz:.4g} Hz" for md in result.modes) or "none")
+        if not result.modes:
+            self.diag.state("WARN", "no stable mode in the last window")
+        elif result.alarm:
+            moved = [md for md in result.modes if md.baseline and md.baseline["alarm"]]
+            self.diag.state("WARN", "shift vs baseline: " + ", ".join(
+                f"{md.frequency_hz:.4g} Hz {md.baseline['shift_pct']:+.2f} %" for md in moved))
+        else:
+            self.diag.state("OK", f"{len(result.modes)} modes")
+
+
+def main(args=None):
+    return run_node(ModalIdentifierNode, args)
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,167 @@
+"""Automatic modal identification against signals with known truth (bench/modal.py generators)."""
+import json
+
+import numpy as np
+import pytest
+
+from bladevib_ros.bench.modal import Truth, ambient, cantilever, crb_damped_sinusoid, free_decay, stamps
+from bladevib_ros.core.modal import (ModalInputError, ModalParams, ModalResult, SlidingModalIdentifier, au_cov,
+                                     identify)
+from bladevib_ros.core.resample import to_uniform
+from bladevib_ros.core.ssi import mac
+from bladevib_ros.io.modal_json import read_modal_json, write_modal_json
+
+
+def _match(result, truth):
+    """Index of the identified mode nearest each true frequency."""
+    f = np.array([m.frequency_hz for m in result.modes])
+    return [int(np.argmin(np.abs(f - ft))) for ft in truth.freq_hz]
+
+
+def test_free_decay_with_drops_and_jitter_meets_the_targets():
+    rng = np.random.default_rng(11)
+    truth = cantilever(5, 0.8, (0.005, 0.02, 0.05))
+    t = stamps(30, 60, rng, jitter_s=0.002, drop_fraction=0.05)
+    Y, _ = free_decay(truth, t, 20.0, 1.0, rng)  # every mode at 20 dB
+    Y[rng.random(Y.shape) < 0.01] = np.nan
+    res = identify(t, Y, truth.channels)
+    assert res.excitation == "free_decay" and len(res.modes) == 3
+    for k, j in enumerate(_match(res, truth)):
+        md = res.modes[j]
+        assert abs(md.frequency_hz / truth.freq_hz[k] - 1) <= 0.001
+        assert abs(md.damping_ratio / truth.damping[k] - 1) <= 0.10
+        assert mac(md.shape, truth.shapes[k]) >= 0.99
+        assert np.max(np.abs(md.shape)) == pytest.approx(1.0)
+    assert [m.frequency_hz for m in res.modes] == sorted(m.frequency_hz for m in res.modes)
+    rep = res.sampling
+    assert rep.jitter_rms_s == pytest.approx(0.002, rel=0.15)
+    assert abs(rep.n_dropped_frames - (1800 - t.size)) <= 3
+
+
+def test_resampling_reports_drops_jitter_and_gaps():
+    rng = np.random.default_rng(2)
+    t = stamps(100, 60, rng, jitter_s=0.001, drop_fraction=0.1)
+    t = t[(t < 40) | (t > 41)]  # a 1 s outage
+    u = to_uniform(t, np.sin(t)[:, None])
+    assert u.fs_hz == pytest.approx(60, rel=1e-4)
+    assert u.report.jitter_rms_s == pytest.approx(0.001, rel=0.1)
+    assert abs(u.report.n_dropped_frames - (6000 - t.size)) <= 3
+    assert any(g0 < 40.05 and g1 > 40.95 for g0, g1 in u.report.gaps_s)
+    ok = np.isfinite(u.Y[:, 0])
+    grid = u.t0_s + np.arange(u.Y.shape[0]) / u.fs_hz
+    assert np.max(np.abs(u.Y[ok, 0] - np.sin(grid[ok]))) < 1e-4  # cubic spline through the true stamps
+
+
+def test_ambient_within_au_bound_and_no_spurious_modes():
+    truth = cantilever(5, 0.8, (0.01, 0.01, 0.01))
+    T = 60.0
+    errs = [[], [], []]
+    for seed in range(6):
+        rng = np.random.default_rng(100 + seed)
+        t = stamps(T, 60, rng)
+        res = identify(t, ambient(truth, t, 0.05, rng), truth.channels)
+        assert res.excitation == "ambient" and len(res.modes) == 3  # no spurious, none missed
+        for k, j in enumerate(_match(res, truth)):
+            errs[k].append(res.modes[j].frequency_hz / truth.freq_hz[k] - 1)
+            assert mac(res.modes[j].shape, truth.shapes[k]) > 0.98
+    for k in range(3):
+        rms = np.sqrt(np.mean(np.square(errs[k])))
+        # 6 trials: the RMS scatters ~±30 %; an FFT-bin estimate (1/15 Hz here) would be 10x off.
+        assert rms <= 2.0 * au_cov(truth.freq_hz[k], 0.01, T)[0], (k, rms)
+
+
+def test_damped_sinusoid_within_twice_the_cramer_rao_bound():
+    f0, z0, amp, sigma = 2.0, 0.01, 1.0, 0.3
+    errs = []
+    for seed in range(12):
+        rng = np.random.default_rng(seed)
+        t = stamps(20, 60, rng)
+        ph = rng.uniform(0, 2 * np.pi)
+        wn = 2 * np.pi * f0
+        y = amp * np.exp(-z0 * wn * t) * np.cos(wn * np.sqrt(1 - z0 ** 2) * t + ph) + rng.normal(0, sigma, t.size)
+        res = identify(t, y[:, None], ["y"])
+        assert len(res.modes) == 1 and res.modes[0].method == "decay-fit"
+        errs.append(res.modes[0].frequency_hz - f0)
+        crb_f, _ = crb_damped_sinusoid(t, amp, f0, z0, ph, sigma)
+        # the fit's own standard error is the CRB evaluated at the estimate
+        assert res.modes[0].frequency_cov * f0 == pytest.approx(crb_f, rel=0.3)
+    assert np.sqrt(np.mean(np.square(errs))) <= 2.0 * crb_f
+
+
+def test_excluded_rotor_harmonic_is_rejected_not_reported():
+    rng = np.random.default_rng(4)
+    # A narrowband rotor harmonic (3P = 0.75 Hz, varying rotor speed) looks like a light mode.
+    truth = Truth(np.array([0.75, 1.1, 6.9]), np.array([0.003, 0.01, 0.01]),
+                  np.vstack([np.full(5, 1.0), cantilever(5, 1.1, (0.01, 0.01)).shapes]), [f"P{i}" for i in range(1, 6)])
+    t = stamps(40, 60, rng)
+    Y = ambient(truth, t, 0.05, rng)
+    plain = identify(t, Y, truth.channels)
+    assert min(abs(m.frequency_hz - 0.75) for m in plain.modes) < 0.01
+    res = identify(t, Y, truth.channels, ModalParams(exclude_hz=(0.25, 0.75)))
+    assert all(abs(m.frequency_hz - 0.75) > 0.05 for m in res.modes) and len(res.modes) == 2
+    assert any("excluded" in r["reason"] and abs(r["frequency_hz"] - 0.75) < 0.01 for r in res.rejected)
+
+
+def test_alias_of_content_above_nyquist_is_flagged():
+    rng = np.random.default_rng(4)
+    shapes = np.array([[1, 0.5, -0.5, -1, 0.2], [0.3, 1, 0.2, -0.6, -1.0]])
+    truth = Truth(np.array([8.0, 40.0]), np.array([0.01, 0.01]), shapes, [f"P{i}" for i in range(5)])
+    t = stamps(30, 60, rng, jitter_s=0.002)  # jittered stamps make the alias distinguishable
+    res = identify(t, ambient(truth, t, 0.05, rng), truth.channels)
+    by_f = {round(m.frequency_hz): m for m in res.modes}
+    assert not by_f[8].possible_alias
+    assert by_f[20].possible_alias and abs(by_f[20].alias_candidates_hz[0] - 40) < 0.5
+
+
+def test_baseline_shift_raises_the_alarm():
+    rng = np.random.default_rng(5)
+    truth = cantilever(5, 0.8, (0.01, 0.02))
+    t = stamps(30, 60, rng)
+    Y, _ = free_decay(truth, t, 30.0, 0.5, rng)
+    ref = identify(t, Y, truth.channels)
+    same = identify(t, Y, truth.channels, baseline=ref)
+    assert not same.alarm and all(m.baseline and abs(m.baseline["shift_pct"]) < 1e-9 for m in same.modes)
+    stiffer = ModalResult.from_dict(ref.to_dict())
+    for m in stiffer.modes:
+        m.frequency_hz *= 1.05  # the baseline was 5 % higher: the blade lost stiffness
+    res = identify(t, Y, truth.channels, ModalParams(alarm_shift_pct=3.0), baseline=stiffer)
+    assert res.alarm
+    for m in res.modes:
+        assert m.baseline["shift_pct"] == pytest.approx(100 * (1 / 1.05 - 1), abs=1e-6) and m.baseline["mac"] > 0.999
+
+
+def test_modal_json_round_trip(tmp_path):
+    rng = np.random.default_rng(6)
+    truth = cantilever(4, 1.0, (0.01, 0.02))
+    t = stamps(20, 60, rng)
+    res = identify(t, free_decay(truth, t, 30.0, 0.5, rng)[0], truth.channels)
+    path = write_modal_json(tmp_path / "modal.json", res)
+    doc = json.loads(path.read_text())
+    assert [set(m) >= {"frequency_hz", "damping_ratio", "shape"} for m in doc["modes"]] == [True, True]
+    assert list(doc["modes"][0]["shape"]) == truth.channels
+    back = read_modal_json(path)
+    assert [m.frequency_hz for m in back.modes] == [m.frequency_hz for m in res.modes]
+    assert np.allclose(back.modes[1].shape, res.modes[1].shape)
+
+
+def test_sliding_identifier_tracks_modes_across_windows():
+    rng = np.random.default_rng(7)
+    truth = cantilever(5, 0.8, (0.01, 0.01))
+    t = stamps(50, 60, rng)
+    Y = ambient(truth, t, 0.05, rng)
+    sl = SlidingModalIdentifier(truth.channels, window_s=20.0, hop_s=5.0)
+    out = [r for r in (sl.update(ti, yi) for ti, yi in zip(t, Y)) if r is not None]
+    assert len(out) == 6  # windows ending at 20, 25, ..., 45 s (the last stamp is 49.98 s)
+    assert all(r.duration_s == pytest.approx(20.0, abs=0.05) for r in out)
+    ids = {tuple(m.track_id for m in r.modes) for r in out}
+    assert ids == {(0, 1)}  # the same two tracks throughout
+    last = out[-1].modes
+    assert all(m.window_std_hz is not None and m.frequency_cov >= m.au_frequency_cov for m in last)
+    assert sl.update(t[-1], Y[-1]) is None and sl.n_out_of_order == 1
+
+
+def test_bad_input_is_an_input_error():
+    with pytest.raises(ModalInputError):
+        identify(np.arange(100) / 60.0, np.zeros((100, 2)), ["a"])
+    with pytest.raises(ModalInputError):
+        identify(np.arange(30) / 60.0, np.zeros((30, 1)), ["a"])  # 0.5 s: too short for 0.2 Hz

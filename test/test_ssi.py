@@ -53,7 +53,7 @@ def test_stabilisation_selects_the_physical_modes_only():
     Y = ambient(truth, t, 0.05, rng)
     p = ssi.SsiParams()
     poles = ssi.poles_by_order(Y, 60.0, 40, p)
-    ssi.stabilise(poles, p)
+    ssi.stabilise(poles, p, 60.0)
     modes = ssi.select_modes(poles, 0.2, 28.0, p)
     found = np.array([m.freq_hz for m in modes])
     for f in truth.freq_hz:

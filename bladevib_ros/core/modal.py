@@ -212,7 +212,7 @@ def identify(t_s, Y, channel_names: list[str], params: ModalParams | None = None
     # (they could be skipped) weights a non-stationary free decay unevenly across lags and
     # breaks the exact T = OΓ structure, which costs more than the spline's error.
     poles = ssi.poles_by_order(uni.Y, fs, i, p.ssi)
-    ssi.stabilise(poles, p.ssi)
+    ssi.stabilise(poles, p.ssi, n / fs)
     found = ssi.select_modes(poles, p.freq_min_hz, f_hi, p.ssi)
     s1, u1 = spectral.fdd(spec)
     kept = []

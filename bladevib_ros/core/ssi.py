@@ -19,7 +19,8 @@ in the stationary limit.
 
 Automatic selection (as in Magalhães, Cunha & Caetano 2009, MSSP 23:316,
 simplified): a pole is *stable* when the next lower order has a pole within
-``tol_freq`` in frequency, ``tol_damping`` in damping and MAC ≥ ``mac_min``;
+``tol_freq`` in frequency, ``tol_damping`` (relative) or ``tol_damping_abs`` in
+damping and MAC ≥ ``mac_min``;
 stable poles are clustered by frequency and shape; a cluster that holds stable
 poles at a sufficient fraction of the orders is a mode.
 """
@@ -47,7 +48,9 @@ class SsiParams:
     order_max: int = 40
     order_step: int = 2
     tol_freq: float = 0.01  # relative
-    tol_damping: float = 0.20  # relative (ambient damping scatters between orders)
+    tol_damping: float = 0.20  # relative (ambient damping scatters between orders) ...
+    tol_damping_au: float = 1.0  # ... or this many Au standard deviations √(ζ_ref/(2π f T)), ζ_ref = 1 %:
+    # in a window short against 1/(ζω) the damping is barely determined, so a relative test would reject the mode
     mac_min: float = 0.98
     damping_max: float = 0.20  # poles above are noise or numerical
     cluster_tol_freq: float = 0.02  # relative distance between stable poles of one cluster
@@ -133,16 +136,21 @@ def poles_by_order(Y: np.ndarray, fs_hz: float, i: int, p: SsiParams) -> list[Po
     return out
 
 
-def stabilise(poles: list[Poles], p: SsiParams) -> None:
-    """Mark each pole stable when the previous order holds a matching pole (f, ζ, MAC)."""
+def stabilise(poles: list[Poles], p: SsiParams, duration_s: float) -> None:
+    """Mark each pole stable when the previous order holds a matching pole (f, ζ, MAC).
+
+    The damping tolerance is the larger of ``tol_damping``·ζ and the expected
+    scatter of an ambient damping estimate from ``duration_s`` of data.
+    """
     for prev, cur in zip(poles[:-1], poles[1:]):
         for k in range(cur.freq_hz.size):
             f, z = cur.freq_hz[k], cur.damping[k]
-            if not (0 < z < p.damping_max):
+            tol_abs = p.tol_damping_au * np.sqrt(0.01 / (2 * np.pi * f * duration_s))
+            if not (-tol_abs < z < p.damping_max):
                 continue
             df = np.abs(prev.freq_hz - f) / f
-            dz = np.abs(prev.damping - z) / z
-            for q in np.flatnonzero((df <= p.tol_freq) & (dz <= p.tol_damping)):
+            dz = np.abs(prev.damping - z)
+            for q in np.flatnonzero((df <= p.tol_freq) & (dz <= max(p.tol_damping * abs(z), tol_abs))):
                 if mac(prev.shapes[q], cur.shapes[k]) >= p.mac_min:
                     cur.stable[k] = True
                     break
@@ -173,5 +181,7 @@ def select_modes(poles: list[Poles], freq_min_hz: float, freq_max_hz: float, p: 
             f = np.array([r[0] for r in members])
             z = np.array([r[1] for r in members])
             best = min(members, key=lambda r: (abs(r[0] - np.median(f)), -r[2]))
-            modes.append(SsiMode(float(np.median(f)), float(np.median(z)), best[3], len(members), float(np.std(f))))
+            # A median damping <= 0 means "not determined by this window" (Au's c.o.v. says how badly).
+            modes.append(SsiMode(float(np.median(f)), max(float(np.median(z)), 0.0), best[3], len(members),
+                                 float(np.std(f))))
     return sorted(modes, key=lambda s: s.freq_hz)

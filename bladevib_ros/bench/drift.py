@@ -23,6 +23,7 @@ import numpy as np
 from scipy.spatial.transform import Rotation
 
 from bladevib_ros.core.drift import MODES, DriftCompensator, DriftParams
+from bladevib_ros.core.filters import highpass_zero_phase
 from bladevib_ros.core.types import DisplacementFrame, PointsConfig, PointSpec, TelemetrySample, TrackFrame
 
 # optical axes expressed in body FLU: x_opt = -y_body, y_opt = -z_body, z_opt = x_body (columns)
@@ -229,12 +230,101 @@ def max_step_mm(result: list[DisplacementFrame], session: Session, axis: int = 0
     return float(np.nanmax(d))
 
 
+def highpass_offline(session: Session, params: DriftParams = DriftParams()) -> list[DisplacementFrame]:
+    """The zero-phase (``sosfiltfilt``) counterpart of the ``highpass`` mode, over the whole record."""
+    live = replay(session, replace(params, mode="highpass"))
+    blade = [i for i, p in enumerate(session.points.points) if not p.is_fixed]
+    xy = np.stack([np.column_stack([f.x[blade], f.y[blade]]) for f in session.frames])  # [n, m, 2]
+    raw = (xy - xy[0]).reshape(len(xy), -1)
+    fs = 1e9 / float(np.median(np.diff([f.stamp_ns for f in session.frames])))
+    hp = highpass_zero_phase(raw, fs, params.highpass).reshape(xy.shape)
+    s = np.array([r.mm_per_px for r in live])
+    s = np.where(np.isfinite(s), s, np.nanmedian(s))
+    return [replace(r, dx_mm=s[i] * hp[i, :, 0], dy_mm=s[i] * hp[i, :, 1], valid=np.ones(len(blade), bool))
+            for i, r in enumerate(live)]
+
+
 CONDITIONS = (
     Condition("ideal", drift_m=0.0, range_drift=0.0, attitude_wander_deg=0.0),
     Condition("range drift", drift_m=0.23, range_drift=0.04),
     Condition("attitude jitter", jitter_deg=0.6),
     Condition("fixed points lost 5 s", fixed_lost=(8.0, 13.0)),
 )
+
+
+SIM_SCENES = ("ideal", "illumination", "complex_background", "far", "ambient", "hard_mounted")
+
+
+def _csv_rows(path: Path) -> tuple[list[str], list[int], np.ndarray]:
+    """Header, stamps (ns, parsed from the decimal text to keep every digit) and values."""
+    lines = path.read_text().splitlines()
+    header = lines[0].split(",")
+    stamps, values = [], []
+    for line in lines[1:]:
+        cells = line.split(",")
+        sec, _, frac = cells[0].partition(".")
+        stamps.append(int(sec) * 1_000_000_000 + int((frac + "000000000")[:9]))
+        values.append([float(c) for c in cells[1:]])
+    return header, stamps, np.array(values)
+
+
+def sim_session(scene: str, duration_s: float, tracker_noise_px: float = 0.02, seed: int = 0) -> tuple[Session, dict]:
+    """A simulator session (``bladevib_ros.sim.ensure_session``) as tracks with known truth.
+
+    Tracks are the simulator's true rectified positions (``track_truth.csv``) plus white
+    tracker noise, telemetry is its ``telemetry.tlog`` read as the pipeline reads it
+    (``io.tlog.read_tlog_telemetry``), the truth its ``ground_truth.csv``.
+    """
+    import yaml
+
+    from bladevib_ros.core.camera import CameraModel
+    from bladevib_ros.io.bag import SessionBag
+    from bladevib_ros.io.points import load_points
+    from bladevib_ros.io.tlog import read_tlog_telemetry
+    from bladevib_ros.sim import ensure_session
+
+    bag = ensure_session(scene, duration_s=duration_s)
+    points = load_points(bag / "points.yaml")
+    truth_doc = yaml.safe_load((bag / "scene.yaml").read_text())["truth"]
+    with SessionBag(bag) as b:
+        camera = CameraModel.from_camera_info(b.camera_info())
+    header, stamps, xy = _csv_rows(bag / "track_truth.csv")
+    cols = [header.index(f"{p.id}_x") - 1 for p in points.points]
+    rng = np.random.default_rng(seed)
+    frames = []
+    for k, stamp in enumerate(stamps):
+        x = xy[k, cols] + rng.normal(0, tracker_noise_px, len(cols)) * (k > 0)
+        y = xy[k, [c + 1 for c in cols]] + rng.normal(0, tracker_noise_px, len(cols)) * (k > 0)
+        n = len(cols)
+        frames.append(TrackFrame(stamp, x, y, np.ones(n), np.ones(n), np.ones(n, bool)))
+    gheader, gstamps, gt = _csv_rows(bag / "ground_truth.csv")
+    if gstamps != stamps:
+        raise ValueError(f"{bag}: ground_truth.csv and track_truth.csv rows differ")
+    blade = [p.id for p in points.points if not p.is_fixed]
+    truth = np.stack([np.column_stack([gt[:, gheader.index(f"{b}_dx_mm") - 1], gt[:, gheader.index(f"{b}_dy_mm") - 1]])
+                      for b in blade], axis=1)
+    telemetry = read_tlog_telemetry(bag / "telemetry.tlog")
+    return Session(None, points, camera, frames, telemetry, truth), truth_doc
+
+
+def run_sim(quick: bool = False) -> list[str]:
+    """Rows of the four modes on the simulator's scenes (tracker noise 0.02 px)."""
+    scenes = ("ideal", "hard_mounted") if quick else SIM_SCENES
+    duration = 12.0 if quick else 20.0
+    rows = ["| scene | stand-off m | mm/px | max drift px | scale change | mode | RMSE mm | RMSE px | rho | R^2 |",
+            "|---|---|---|---|---|---|---|---|---|---|"]
+    for scene in scenes:
+        session, truth = sim_session(scene, duration)
+        axis = 0 if truth["measure_axis"] == "x" else 1
+        params = DriftParams(depth_ratio=truth["mm_per_px_fixed"] / truth["mm_per_px_blade"])
+        results = {mode: replay(session, replace(params, mode=mode)) for mode in MODES}
+        results["highpass offline"] = highpass_offline(session, params)
+        for mode, res in results.items():
+            m = metrics(session, res, axis=axis)
+            rows.append(f"| {scene} | {truth['stand_off_m']:g} | {truth['mm_per_px_blade']:.2f} | "
+                        f"{truth['max_image_drift_px']:.0f} | {100 * truth['max_scale_change']:.1f} % | {mode} | "
+                        f"{m['rmse_mm']:.3f} | {m['rmse_mm'] / truth['mm_per_px_blade']:.3f} | {m['rho']:.4f} | {m['r2']:.4f} |")
+    return rows
 
 
 def run(quick: bool = False) -> str:
@@ -258,6 +348,10 @@ def run(quick: bool = False) -> str:
             m = metrics(session, res)
             lines.append(f"| {c.name} | {mode} | {m['rmse_mm']:.3f} | {m['rho']:.4f} | {m['r2']:.4f} | "
                          f"{m['valid_fraction']:.2f} | {max_step_mm(res, session):.3f} |")
+        off = highpass_offline(session)
+        m = metrics(session, off)
+        lines.append(f"| {c.name} | highpass offline (zero phase) | {m['rmse_mm']:.3f} | {m['rho']:.4f} | "
+                     f"{m['r2']:.4f} | {m['valid_fraction']:.2f} | {max_step_mm(off, session):.3f} |")
     elapsed = time.perf_counter() - t0
     lines += ["", f"Throughput: {n_frames / elapsed:.0f} frames/s over all modes (core only, one process).", ""]
     return "\n".join(lines)

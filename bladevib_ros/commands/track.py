@@ -45,7 +45,7 @@ def run(args: argparse.Namespace) -> int:
     src: Path = args.input
     if (src / "metadata.yaml").is_file():
         points = load_points(args.points or src / "points.yaml")
-        frames = _bag_frames(src, args.no_rectify)
+        frames = bag_frames(src, args.no_rectify)
     elif src.is_dir():
         if not args.fps or args.fps <= 0:
             raise TrackInputError(f"{src} is not a bag: an image folder needs --fps")
@@ -92,7 +92,7 @@ def write_csv(path: Path, points: PointsConfig, rows: list[TrackFrame]) -> None:
             fh.write(",".join(cells) + "\n")
 
 
-def _bag_frames(path: Path, no_rectify: bool) -> Iterator[tuple[int, np.ndarray]]:
+def bag_frames(path: Path, no_rectify: bool) -> Iterator[tuple[int, np.ndarray]]:
     from bladevib_ros.io.bag import SessionBag
 
     with SessionBag(path) as bag:

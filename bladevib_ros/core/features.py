@@ -90,19 +90,24 @@ def _normalise(hist: np.ndarray) -> np.ndarray:
     """Step 4-5 of the module docstring: block normalisation, truncation, 31 features."""
     n, ny, nx, _ = hist.shape
     insensitive = hist[..., :9] + hist[..., 9:]
-    energy = np.pad(np.sum(insensitive * insensitive, axis=-1), ((0, 0), (1, 1), (1, 1)), mode="edge")
-    c = energy[:, 1:-1, 1:-1]
-    blocks = []
-    for dy in (-1, 1):
-        for dx in (-1, 1):
-            blocks.append(c + energy[:, 1 + dy:ny + 1 + dy, 1:-1] + energy[:, 1:-1, 1 + dx:nx + 1 + dx]
-                          + energy[:, 1 + dy:ny + 1 + dy, 1 + dx:nx + 1 + dx])
-    norm = (1.0 / np.sqrt(np.stack(blocks) + _EPS))[..., None].astype(np.float32)  # (4, n, ny, nx, 1)
-    sens = np.minimum(hist[None] * norm, TRUNCATION)  # (4, n, ny, nx, 18)
-    insens = np.minimum(insensitive[None] * norm, TRUNCATION)
-    texture = np.moveaxis(np.sum(sens, axis=-1), 0, -1)  # (n, ny, nx, 4)
-    return np.concatenate([0.5 * np.sum(sens, axis=0), 0.5 * np.sum(insens, axis=0),
-                           np.float32(0.2357) * texture], axis=-1)
+    energy = np.pad(np.einsum("...i,...i->...", insensitive, insensitive), ((0, 0), (1, 1), (1, 1)), mode="edge")
+    # 2x2-cell block sums; cell (i, j) lies in blocks (i + oy, j + ox) for oy, ox in {0, 1} (padded indices)
+    blocks = energy[:, :-1, :-1] + energy[:, 1:, :-1] + energy[:, :-1, 1:] + energy[:, 1:, 1:]
+    out = np.empty((n, ny, nx, HOG_CHANNELS), np.float32)
+    sens = np.zeros((n, ny, nx, 18), np.float32)
+    insens = np.zeros((n, ny, nx, 9), np.float32)
+    tmp, tmp9 = np.empty_like(sens), np.empty_like(insens)
+    for q, (oy, ox) in enumerate(((0, 0), (0, 1), (1, 0), (1, 1))):
+        norm = (1.0 / np.sqrt(blocks[:, oy:oy + ny, ox:ox + nx] + _EPS))[..., None]
+        np.minimum(np.multiply(hist, norm, out=tmp), TRUNCATION, out=tmp)
+        sens += tmp
+        out[..., 27 + q] = tmp.sum(axis=-1)
+        np.minimum(np.multiply(insensitive, norm, out=tmp9), TRUNCATION, out=tmp9)
+        insens += tmp9
+    out[..., :18] = 0.5 * sens
+    out[..., 18:27] = 0.5 * insens
+    out[..., 27:] *= np.float32(0.2357)
+    return out
 
 
 def grey_cells(stack: np.ndarray, cell: int = 4) -> np.ndarray:

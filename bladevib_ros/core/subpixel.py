@@ -102,7 +102,7 @@ def sample_patch(img: np.ndarray, x: float, y: float, w: int, h: int, scale: flo
     y0 = int(np.floor(gy[0])) - m
     x1 = int(np.floor(gx[-1])) + m + 2
     y1 = int(np.floor(gy[-1])) + m + 2
-    crop = _crop_replicate(img, x0, y0, x1, y1)
+    crop = crop_replicate(img, x0, y0, x1, y1)
     my = _spline_matrix(gy - y0, y1 - y0)
     mx = _spline_matrix(gx - x0, x1 - x0)
     return (my @ crop @ mx.T).astype(np.float32)
@@ -157,7 +157,7 @@ def _prefilter(n: int) -> np.ndarray:
     return np.linalg.inv(p)
 
 
-def _crop_replicate(img: np.ndarray, x0: int, y0: int, x1: int, y1: int) -> np.ndarray:
+def crop_replicate(img: np.ndarray, x0: int, y0: int, x1: int, y1: int) -> np.ndarray:
     """img[y0:y1, x0:x1] with replicated borders where the window leaves the image."""
     hh, ww = img.shape
     if x0 >= 0 and y0 >= 0 and x1 <= ww and y1 <= hh:
@@ -268,17 +268,17 @@ class ReferenceTemplate:
         hw, hh = self.w // 2, self.h // 2
         x0, y0 = int(round(x)) - radius_px - hw, int(round(y)) - radius_px - hh
         x1, y1 = x0 + 2 * radius_px + self.w, y0 + 2 * radius_px + self.h
-        area = _crop_replicate(img, x0, y0, x1, y1).astype(np.float32)
+        area = crop_replicate(img, x0, y0, x1, y1).astype(np.float32)
         if area.std() == 0:
             return x, y, -1.0
         score = cv2.matchTemplate(area, self.raw, cv2.TM_CCOEFF_NORMED)
         iy, ix = np.unravel_index(int(np.argmax(score)), score.shape)
-        dy, dx = _parabolic(score, iy, ix)
+        dy, dx = parabolic_peak(score, iy, ix)
         # template top-left at (ix, iy) in the area -> centre at area origin + index + (size-1)/2
         return x0 + ix + dx + (self.w - 1) / 2.0, y0 + iy + dy + (self.h - 1) / 2.0, float(score[iy, ix])
 
 
-def _parabolic(score: np.ndarray, iy: int, ix: int) -> tuple[float, float]:
+def parabolic_peak(score: np.ndarray, iy: int, ix: int) -> tuple[float, float]:
     """Three-point parabola vertex offsets around an interior maximum (0 at the borders)."""
     def vertex(a: float, b: float, c: float) -> float:
         den = a - 2 * b + c

@@ -20,7 +20,8 @@ grey conversion happens once per frame and features/FFTs run batched):
 Edge points (aperture problem): the reference Hessian of an edge template has
 one small eigenvalue; the LK update is then restricted to the edge normal and
 the position along the edge is held at its first-frame value, i.e. only the
-displacement across the edge is measured. :attr:`MultiPointTracker.edge_normal`
+displacement across the edge is measured; its scale is that of the textured
+points (median), because an edge does not show its own. :attr:`MultiPointTracker.edge_normal`
 gives the normal (NaN rows for well-textured points).
 """
 from __future__ import annotations
@@ -148,9 +149,11 @@ class MultiPointTracker:
                 scale = scale * factor
                 scale_sample = (spectra, factor == 1.0)
             learn = np.zeros(len(idx), bool)
+            edge_scale = self._textured_scale()
             for k, i in enumerate(idx):
                 lo, hi = self._scale_limits[i]
-                s = float(np.clip(scale[k], lo, hi))
+                # an edge does not show its own scale: use the textured points' (DSST's jumps bias it)
+                s = float(np.clip(scale[k] if self._refs[i].edge_normal is None else edge_scale, lo, hi))
                 ok, x, y, s_ref, ncc = self._refine(f, i, cand[k], s, det.psr[k])
                 self.confidence[i], self.apce[i], self.ncc[i] = det.psr[k], det.apce[k], ncc
                 if ok:
@@ -161,9 +164,14 @@ class MultiPointTracker:
                 learn[k] = ok and det.psr[k] >= prm.psr_update and ncc >= prm.ncc_update
             if learn.any():
                 if scale_sample is not None:
-                    # the reused spectra were sampled at the DSST scale: only valid if LK kept it
-                    scale_sample[1][:] &= np.isclose(self.scale[idx], scale, rtol=1e-3)
+                    # the reused spectra were sampled at the DSST scale: fine while LK stays within half a step
+                    scale_sample[1][:] &= np.abs(self.scale[idx] / scale - 1) < 0.5 * (prm.dsst.scale_step - 1)
                 bank.train(f, self.pos[idx], self.scale[idx], which=learn, scale_sample=scale_sample)
+
+    def _textured_scale(self) -> float:
+        """Median scale of the valid well-textured points (1 if there are none)."""
+        good = [self.scale[i] for i, r in enumerate(self._refs) if r.edge_normal is None and self.valid[i]]
+        return float(np.median(good)) if good else 1.0
 
     def _refine(self, f: np.ndarray, i: int, cand: np.ndarray, scale: float, psr: float
                 ) -> tuple[bool, float, float, float, float]:
@@ -185,7 +193,8 @@ class MultiPointTracker:
             return False, x, y, scale, r.ncc  # converged onto something else (a look-alike)
         x, y = r.x, r.y
         if ref.edge_normal is not None:
-            # along the edge nothing is observable: hold the first-frame coordinate
+            # along the edge nothing is observable: hold the first-frame coordinate (the DSST's
+            # own along-edge estimate slides by tens of px on a blade edge)
             n = ref.edge_normal
             d = np.array([x - ref.x0, y - ref.y0])
             x, y = ref.x0 + n[0] * (n @ d), ref.y0 + n[1] * (n @ d)

@@ -44,6 +44,7 @@ DEFAULT_NODES = ("bag_player", "undistort", "tracker", "drift_compensator", "mod
 SHM_PROFILE = "fastdds_shm.xml"
 MESSAGE_KEYS = ("messages", "frames", "images", "processed", "published", "received")
 POLL_S = 0.05
+DRAIN_S = 0.3  # after a stop request, before the nodes are closed
 STOP_GRACE_S = 1.5  # per process, after SIGTERM, before SIGKILL; the whole stop stays within 2 s
 
 
@@ -209,13 +210,31 @@ class InProcessGraph:
                     except ExternalShutdownException:
                         continue
                     except Exception as exc:  # a callback raised: that node is dead
-                        name = _dying_node(exc, self.nodes) or "unknown node"
-                        self.dead[name] = _one_line(exc)
+                        name = self._bury(exc)
                         print(f"graph: {name} died: {type(exc).__name__}: {_one_line(exc)}", file=sys.stderr)
                         reason = "node died"
-            return GraphResult(reason, time.monotonic() - start, self.health())
+            elapsed = time.monotonic() - start
+            self._drain()
+            return GraphResult(reason, elapsed, self.health())
         finally:
             self._teardown()
+
+    def _drain(self) -> None:
+        """Let the surviving nodes take what is already in their queues (a recorder writes it)."""
+        end = time.monotonic() + DRAIN_S
+        while self.context.ok() and time.monotonic() < end:
+            try:
+                self.executor.spin_once(timeout_sec=POLL_S)
+            except Exception as exc:  # a second death while draining: note it, keep draining the others
+                self._bury(exc)
+
+    def _bury(self, exc: BaseException) -> str:
+        """Record a node's death and take it out of the executor (its callbacks must not run again)."""
+        name = _dying_node(exc, self.nodes) or "unknown node"
+        self.dead.setdefault(name, _one_line(exc))
+        if name in self.nodes:
+            self.executor.remove_node(self.nodes[name])
+        return name
 
     def health(self) -> list[NodeHealth]:
         from bladevib_ros.nodes.common import Diagnostics
@@ -253,16 +272,18 @@ class ProcessGraph:
         from bladevib_ros.nodes.common import SENSOR_QOS
 
         self.spec = spec
+        # The monitor uses the profile too: its long initial announcements let it find nodes that
+        # start a second later (Fast DDS reads the file once, at a process's first participant).
+        os.environ.setdefault("FASTRTPS_DEFAULT_PROFILES_FILE", str(shm_profile()))
         self.env = dict(os.environ)
-        self.env.setdefault("FASTRTPS_DEFAULT_PROFILES_FILE", str(shm_profile()))
         self.counters: dict[str, dict[str, str]] = {}
+        self.procs = {name: subprocess.Popen(self.command(name), env=self.env) for name in spec.nodes}
         self.context = Context()
         rclpy.init(args=[], context=self.context)
         self.monitor = Node("graph_monitor", context=self.context)
         self.monitor.create_subscription(DiagnosticArray, "/diagnostics", self._on_diagnostics, SENSOR_QOS)
         self.executor = SingleThreadedExecutor(context=self.context)
         self.executor.add_node(self.monitor)
-        self.procs = {name: subprocess.Popen(self.command(name), env=self.env) for name in spec.nodes}
 
     def command(self, name: str) -> list[str]:
         code = f"import sys; from {NODES[name]} import main; sys.exit(main())"

@@ -1,5 +1,5 @@
 <?xml version="1.0" encoding="UTF-8"?>
-<!-- Fast DDS profile for `bladevib graph --processes` (one process per node).
+<!-- Fast DDS profile for `bladevib graph` with processes (one process per node).
      With the default transports, 1280x720 mono8 images at 60 Hz between two
      processes arrived only 71-76 %; a shared-memory transport with a 16 MB
      segment and 4 MB maximum message delivered 100 % (notes/platform-facts.md).
@@ -21,6 +21,17 @@
     </transport_descriptors>
     <participant profile_name="bladevib_participant" is_default_profile="true">
       <rtps>
+        <builtin>
+          <discovery_config>
+            <!-- Announce for 3 s instead of 0.5 s after start: a participant that started
+                 a little earlier (the graph's monitor, a node that imports faster) would
+                 otherwise see this one only at the next periodic announcement, 3 s later. -->
+            <initialAnnouncements>
+              <count>30</count>
+              <period><nanosec>100000000</nanosec></period>
+            </initialAnnouncements>
+          </discovery_config>
+        </builtin>
         <userTransports>
           <transport_id>bladevib_shm</transport_id>
           <transport_id>bladevib_udp</transport_id>

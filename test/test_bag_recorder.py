@@ -111,7 +111,7 @@ def test_bad_output_and_storage(keep, ros_context, tmp_path):
         _recorder(keep, ros_context, tmp_path / "x", storage="rosbag1")
 
 
-@pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGINT])
+@pytest.mark.parametrize("sig", [signal.SIGTERM, pytest.param(signal.SIGINT, marks=pytest.mark.slow)])
 def test_signal_during_recording_leaves_a_complete_readable_bag(keep, ros_context, tmp_path, sig):
     out = tmp_path / "out"
     proc = subprocess.Popen([sys.executable, "-m", "bladevib_ros.nodes.bag_recorder", "--ros-args",

@@ -32,7 +32,6 @@ from pathlib import Path
 
 from diagnostic_msgs.msg import DiagnosticArray
 from rclpy.clock import Clock, ClockType
-from rclpy.duration import Duration
 from rclpy.node import Node
 from rosgraph_msgs.msg import Clock as ClockMsg
 
@@ -43,7 +42,14 @@ from bladevib_ros.nodes.common import PUBLISHER_DEPTH, Diagnostics, declare, run
 FINISHED = "finished"
 TLOG_NAME = "telemetry.tlog"
 IMAGE_MSGTYPES = frozenset(IMAGE_TYPES.values())
-ACK_TIMEOUT = Duration(seconds=1.0)
+# Reliable keep-last history of the bag topics: a burst of this many messages (rate 0 without
+# lockstep, a slow process) is kept for late acknowledgement instead of being overwritten.
+# (Publisher.wait_for_all_acked is no flow control: across processes an acknowledgement waits for
+# Fast DDS' periodic heartbeat, ~1 s per message.)
+PLAYER_DEPTH = 100
+# The 'finished' report is repeated for 1 s before exit_on_end's shutdown so that it arrives
+# also where the player's /diagnostics publisher was discovered only moments ago (processes).
+FINISHED_REPORTS, FINISHED_REPORT_PERIOD_S = 5, 0.2
 _STEADY = Clock(clock_type=ClockType.STEADY_TIME)
 
 
@@ -126,13 +132,13 @@ class BagPlayer(Node):
         unknown = [t for t in self.bag.skipped_topics if not t.endswith("/_service_event")]
         if unknown:
             raise BagError(f"bag {self.bag_dir}: topic {unknown[0]} has a message type unknown to ROS 2 Jazzy")
-        self._bag_pubs = {c.topic: self.create_publisher(message_class(c.msgtype), c.topic, PUBLISHER_DEPTH)
+        self._bag_pubs = {c.topic: self.create_publisher(message_class(c.msgtype), c.topic, PLAYER_DEPTH)
                           for c in self.bag.connections}
         self._header = {c.topic: starts_with_header(c.msgtype) for c in self.bag.connections}
         self._image_topics = {c.topic for c in self.bag.connections if c.msgtype in IMAGE_MSGTYPES}
         self._telemetry = self._load_telemetry()
         # Publishers exist before playback, so that subscribers can match them before the first message.
-        self._telemetry_pubs = {item.topic: self.create_publisher(type(item.payload), item.topic, PUBLISHER_DEPTH)
+        self._telemetry_pubs = {item.topic: self.create_publisher(type(item.payload), item.topic, PLAYER_DEPTH)
                                 for item in self._telemetry}
         self._clock_pub = self.create_publisher(ClockMsg, "/clock", PUBLISHER_DEPTH)
         if self.rate == 0.0 and self.lockstep_topic:
@@ -227,7 +233,13 @@ class BagPlayer(Node):
 
     def _step(self) -> None:
         """Timer callback: publish whatever is due, then sleep until the next message is."""
-        if self._phase == FINISHED:
+        if self._phase == FINISHED:  # repeat the report: a just-discovered monitor may have missed it
+            self.diag.publish()
+            self._reports_left -= 1
+            if self._reports_left <= 0:
+                self._timer.cancel()
+                if self.exit_on_end:
+                    self.context.try_shutdown()
             return
         try:
             self._play_due()
@@ -283,13 +295,12 @@ class BagPlayer(Node):
             self._set_period(max(self.end_grace_s, 1e-3))
             return
         self._phase = FINISHED
-        self._timer.cancel()
         self.diag.state("OK", FINISHED)
         self.diag.publish()
         self.get_logger().info(f"finished: {self.diag.counters.get('messages', 0)} messages, "
                                f"{self.diag.counters.get('stalls', 0)} lockstep stalls")
-        if self.exit_on_end:
-            self.context.try_shutdown()
+        self._reports_left = FINISHED_REPORTS
+        self._set_period(FINISHED_REPORT_PERIOD_S)
 
     def _lockstep_active(self) -> bool:
         """Lockstep waits only if someone publishes the lockstep topic; otherwise it would stall on every frame."""
@@ -314,8 +325,6 @@ class BagPlayer(Node):
             pub = self._telemetry_pubs[item.topic]
             self.diag.count("telemetry")
         pub.publish(item.payload)
-        if self.rate == 0.0:  # never outrun reliable subscribers: their queues must have taken it
-            pub.wait_for_all_acked(ACK_TIMEOUT)
         self.diag.count("messages")
         if item.is_image:
             self.diag.count("images")

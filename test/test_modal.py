@@ -164,4 +164,4 @@ def test_bad_input_is_an_input_error():
     with pytest.raises(ModalInputError):
         identify(np.arange(100) / 60.0, np.zeros((100, 2)), ["a"])
     with pytest.raises(ModalInputError):
-        identify(np.arange(30) / 60.0, np.zeros((30, 1)), ["a"])  # 0.5 s: too short for 0.2 Hz
+        identify(np.arange(240) / 60.0, np.zeros((240, 1)), ["a"])  # 4 s: shorter than a period of 0.2 Hz

@@ -64,8 +64,16 @@ def run(args) -> int:
     if args.window:
         slider = SlidingModalIdentifier(channels, params, window_s=args.window, hop_s=args.hop or args.window,
                                         baseline=baseline)
-        windows = [w for w in (slider.update(t, y) for t, y in zip(table.t_s, Y)) if w is not None]
+        windows, errors = [], []
+        for t, y in zip(table.t_s, Y):
+            w = slider.update(t, y)
+            if w is not None:
+                windows.append(w)
+            elif slider.last_error and slider.last_error not in errors:
+                errors.append(slider.last_error)
         attach_window_spread(result, windows, args.window)
+        if slider.n_failed:
+            print(f"bladevib modal: {slider.n_failed} windows not analysed: {'; '.join(errors)}")
         result.windows = [window_summary(w) for w in windows]
     write_modal_json(args.out, result)
     rep = result.sampling

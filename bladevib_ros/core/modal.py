@@ -201,7 +201,7 @@ def identify(t_s, Y, channel_names: list[str], params: ModalParams | None = None
     result = ModalResult(list(channel_names), [], float(t[0]), float(t[-1]), uni.report, "none",
                          params={"freq_min_hz": p.freq_min_hz, "freq_max_hz": f_hi, "exclude_hz": list(p.exclude_hz),
                                  "snr_min_db": p.snr_min_db, "alarm_shift_pct": p.alarm_shift_pct})
-    if n < 64 or duration * p.freq_min_hz < 2:
+    if n < 64 or duration * p.freq_min_hz < 1:
         raise ModalInputError(f"{n} samples over {duration:.1f} s: too short for modes above {p.freq_min_hz} Hz")
     nperseg = max(32, n // p.welch_segments)
     spec = spectral.welch_csd(uni.Y, fs, nperseg)
@@ -215,14 +215,9 @@ def identify(t_s, Y, channel_names: list[str], params: ModalParams | None = None
     ssi.stabilise(poles, p.ssi, n / fs)
     found = ssi.select_modes(poles, p.freq_min_hz, f_hi, p.ssi)
     s1, u1 = spectral.fdd(spec)
-    kept = []
-    for sm in found:
-        tol = max(p.exclude_tol_pct / 100 * sm.freq_hz, spec.freq_hz[1] / 2)
-        near = [x for x in p.exclude_hz if abs(x - sm.freq_hz) <= tol]
-        if near:
-            result.rejected.append({"frequency_hz": sm.freq_hz, "reason": f"excluded non-structural frequency {near[0]:g} Hz"})
-        else:
-            kept.append(sm)
+    # Excluded (non-structural) frequencies stay in the model until the end: a free-decay
+    # fit must still explain the rotor harmonic, it is only not reported as a mode.
+    kept = list(found)
     if not kept:
         return result
     freq = np.array([sm.freq_hz for sm in kept])
@@ -271,6 +266,13 @@ def identify(t_s, Y, channel_names: list[str], params: ModalParams | None = None
     ok = snrs >= snr_min
     for k in np.flatnonzero(~ok):
         result.rejected.append({"frequency_hz": float(freq[k]), "reason": f"SNR {snrs[k]:.1f} dB < {snr_min:g} dB"})
+    tol = np.maximum(p.exclude_tol_pct / 100 * freq, spec.freq_hz[1] / 2)
+    for k in np.flatnonzero(ok):
+        near = [x for x in p.exclude_hz if abs(x - freq[k]) <= tol[k]]
+        if near:
+            ok[k] = False
+            result.rejected.append({"frequency_hz": float(freq[k]),
+                                    "reason": f"excluded non-structural frequency {near[0]:g} Hz"})
     kept = [sm for sm, o in zip(kept, ok) if o]
     freq, zeta, shapes, f_std, z_std, snrs = freq[ok], zeta[ok], shapes[ok], f_std[ok], z_std[ok], snrs[ok]
     energy_snr = energy_snr[ok]
@@ -439,6 +441,7 @@ class SlidingModalIdentifier:
         self._next_id = 0
         self.last_error: str | None = None
         self.n_out_of_order = 0
+        self.n_failed = 0  # windows that could not be analysed (last_error says why)
 
     def update(self, t_s: float, values) -> ModalResult | None:
         v = np.asarray(values, float).reshape(-1)
@@ -461,6 +464,7 @@ class SlidingModalIdentifier:
             res = identify(np.fromiter(self._t, float), np.array(self._y), self.channels, self.params, self.baseline)
         except InputError as exc:
             self.last_error = str(exc)
+            self.n_failed += 1
             return None
         self.last_error = None
         self._track(res)

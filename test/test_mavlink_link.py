@@ -228,7 +228,8 @@ def test_recorded_tlog_replays_to_the_live_stamps(pair):
 
     link, ap = pair
     assert wait_for(lambda: link.status().time_source == "timesync", 4)
-    time.sleep(1.0)
+    link.drain()  # stamps from before TIMESYNC converged used the live (trailing) envelope
+    time.sleep(1.5)
     live = {s.orientation: s.stamp_ns for s in link.drain() if s.orientation is not None}
     link.close()
     replay = load_tlog_telemetry(link.config.tlog_path)
@@ -236,4 +237,5 @@ def test_recorded_tlog_replays_to_the_live_stamps(pair):
     diffs = [s.stamp_ns - live[s.orientation] for s in replay.samples if s.orientation in live]
     assert len(diffs) > 40
     # envelope = offset + minimum loopback latency; TIMESYNC = offset: they agree within 1 ms
+    print("tlog - live stamp, ms: median %.3f, max |.| %.3f" % (np.median(diffs) / 1e6, np.max(np.abs(diffs)) / 1e6))
     assert np.max(np.abs(diffs)) < 1e6

@@ -2,8 +2,8 @@
 import numpy as np
 import pytest
 
-from bladevib_ros.core.timesync import (CONVERGENCE_WINDOW, GAIN_FINAL, GAIN_INITIAL, BootClock, EnvelopeOffset,
-                                        TimesyncFilter)
+from bladevib_ros.core.timesync import (CONVERGENCE_WINDOW, GAIN_FINAL, GAIN_INITIAL, WARMUP_SAMPLES, BootClock,
+                                        EnvelopeOffset, TimesyncFilter)
 from bladevib_ros.io.tlog import envelope_offsets_ns
 
 HOST0 = 1_700_000_000_000_000_000
@@ -99,3 +99,14 @@ def test_offline_envelope_segments_and_skew():
     assert reboots == 1
     err = boot + offsets - host  # mapped stamp minus true sample time
     assert np.all(err >= 2_000_000) and np.all(err < 3_600_000)  # min latency (3 ms) + skew bias
+
+
+def test_warmup_keeps_the_tightest_round_trip():
+    """A slow first exchange (5 ms RTT, all of it on the way out) must not bias the start."""
+    f = TimesyncFilter()
+    boot_host = HOST0 - 50_000_000_000
+    ts1 = f.request(HOST0)
+    f.reply(ts1, boot_ns(HOST0 + 5_000_000, boot_host), HOST0 + 5_000_000)  # sample error -2.5 ms
+    err = run_filter(f, WARMUP_SAMPLES, np.random.default_rng(7), boot_host, start_ns=HOST0 + 100_000_000,
+                     delay_us=(100, 10))
+    assert f.converged and abs(err[-1]) < 50e3

@@ -22,6 +22,14 @@ from the estimate after convergence is an outlier; 5 consecutive outliers reset
 the filter (clock jump or autopilot reboot). Replies are matched by the echoed
 ``ts1`` (ArduPilot's TIMESYNC has no target fields).
 
+One addition to PX4: during the first ``WARMUP_SAMPLES`` (10) the estimate is
+the sample with the smallest RTT so far (the NTP clock-filter rule; its
+asymmetry error is bounded by the smallest rtt/2) instead of the first sample,
+whose round trip is often slow while the link starts; the filter then runs
+from that state. The estimate is used ("converged") from then on. Before the
+500-sample window, a single sample > 100 ms off restarts the filter at once
+(a reboot or clock step; PX4 relies on its reboot handling for that).
+
 :class:`EnvelopeOffset` — without TIMESYNC (logs, links that do not answer):
 every message gives ``d = t_recv - t_autopilot = offset + latency`` with
 latency >= 0, so the lower envelope (minimum over a window) estimates
@@ -40,6 +48,7 @@ MAX_RTT_NS = 10_000_000
 MAX_DEVIATION_NS = 100_000_000
 MAX_CONSECUTIVE_OUTLIERS = 5
 CONVERGENCE_WINDOW = 500
+WARMUP_SAMPLES = 10
 GAIN_INITIAL = 0.05
 GAIN_FINAL = 0.003
 
@@ -67,6 +76,7 @@ class TimesyncFilter:
         self.skew_ns = 0.0  # offset change per accepted sample
         self.sequence = 0
         self._consecutive_outliers = 0
+        self._best_rtt_ns = None
 
     @property
     def valid(self) -> bool:
@@ -74,8 +84,8 @@ class TimesyncFilter:
 
     @property
     def converged(self) -> bool:
-        """PX4 calls the estimate usable after a few samples; 10 keeps the initial gain's noise out."""
-        return self.sequence >= 10
+        """Usable once the warm-up is over (PX4 uses every estimate; its 500-sample window is for the gains)."""
+        return self.sequence >= WARMUP_SAMPLES
 
     def request(self, now_ns: int) -> int:
         """Register an outgoing request; returns the ``ts1`` to send."""
@@ -114,8 +124,10 @@ class TimesyncFilter:
             self.stats.resets += 1
             self.reset()
         alpha, beta = self.gains()
-        if not self.valid:
-            self.offset_ns, self.skew_ns = sample, 0.0
+        if self.sequence < WARMUP_SAMPLES:
+            if self._best_rtt_ns is None or rtt_ns < self._best_rtt_ns:
+                self._best_rtt_ns = rtt_ns
+                self.offset_ns, self.skew_ns = sample, 0.0
         else:
             previous = self.offset_ns
             self.offset_ns = alpha * sample + (1.0 - alpha) * (self.offset_ns + self.skew_ns)

@@ -157,3 +157,59 @@ def test_stored_hover_spectra_come_from_the_real_log():
     for name, spec in fitted.items():
         for key, value in spec.to_dict().items():
             assert HOVER_SPECTRA[name][key] == pytest.approx(value, rel=1e-3, abs=1e-5), (name, key)
+
+
+def _quat_matrix(q):
+    x, y, z, w = q
+    return np.array([[1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
+                     [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
+                     [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)]])
+
+
+def test_tlog_telemetry_agrees_with_the_true_camera_motion(session_dir):
+    """Through the project's tlog reader (mavros frames), telemetry gives the true camera pose up to bias/noise."""
+    from bladevib_ros.io.tlog import read_tlog_telemetry
+    from bladevib_ros.sim.session import Session
+
+    samples = read_tlog_telemetry(session_dir / "telemetry.tlog")
+    scene = load_scene("ideal", **SMALL)
+    ses = Session(scene, supersample=1)
+    t0_ns = int(scene["t0_unix_s"] * 1e9)
+    att = [(s.stamp_ns, s.orientation) for s in samples if s.orientation is not None]
+    gim = [(s.stamp_ns, s.gimbal_orientation) for s in samples if s.gimbal_orientation is not None]
+    enu_ned = np.array([[0, 1, 0], [1, 0, 0], [0, 0, -1.0]])
+    flu_optical = np.array([[0, 0, 1.0], [-1, 0, 0], [0, -1, 0]])  # columns: optical x, y, z in FLU
+    errs = []
+    for stamp, qg in gim[5:-5]:
+        qa = min(att, key=lambda a: abs(a[0] - stamp))[1]
+        r_tel = _quat_matrix(qa) @ _quat_matrix(qg) @ flu_optical
+        t_s = (stamp - t0_ns) / 1e9
+        _, r_w_cam = ses.platform.camera_pose([t_s])
+        r_true = enu_ned @ ses.platform.r_ned_w @ r_w_cam[0]
+        errs.append(np.degrees(np.arccos(np.clip((np.trace(r_tel.T @ r_true) - 1) / 2, -1, 1))))
+    bias = np.linalg.norm(scene["telemetry"]["attitude_bias_deg"])
+    print(f"camera attitude from telemetry vs truth: median {np.median(errs):.3f} deg (bias {bias:.3f})")
+    assert len(errs) > 20 and np.median(errs) < bias + 0.3, np.median(errs)
+    pos = np.array([s.position_m for s in samples if s.position_m is not None])
+    true_ned = ses.platform.p0_ned
+    assert np.all(np.abs(pos - [true_ned[1], true_ned[0], -true_ned[2]]).max(axis=0) < 1.5)
+
+
+def test_simulate_command(tmp_path, capsys):
+    from bladevib_ros.cli import main
+
+    out = tmp_path / "s"
+    assert main(["simulate", "ideal", str(out), "--duration", "0.3", "--fps", "10", "--seed", "4", "--quiet"]) == 0
+    assert "3 frames" in capsys.readouterr().out
+    doc = yaml.safe_load((out / "scene.yaml").read_text())
+    assert doc["scene"]["seed"] == 4 and doc["truth"]["frames_written"] == 3
+    assert main(["simulate", str(tmp_path / "missing.yaml"), str(tmp_path / "t"), "--quiet"]) == 2
+    assert "scene file not found" in capsys.readouterr().err
+    assert main(["simulate", "ideal", str(out), "--quiet"]) == 2  # never overwrites a session
+
+
+@pytest.mark.slow
+def test_sixty_second_720p_session_renders_in_under_three_minutes(tmp_path):
+    summary = generate_session("ambient", tmp_path / "ambient", duration_s=60.0, fps=60.0)
+    print(f"60 s 720p 60 fps session: {summary['total_s']:.1f} s, {summary['frames']} frames")
+    assert summary["frames"] > 3500 and summary["total_s"] < 180.0

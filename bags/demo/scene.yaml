@@ -28,7 +28,7 @@ truth:
   point_spans_m: {P1: 7.6, P2: 8.7, P3: 9.8, P4: 10.9, P5: 12.0}
   telemetry_messages: {GIMBAL_DEVICE_ATTITUDE_STATUS: 525, LOCAL_POSITION_NED: 630, ATTITUDE: 1050, DISTANCE_SENSOR: 420,
     HEARTBEAT: 42, SYSTEM_TIME: 42}
-  scene_hash: 457175a1ff7369cb
+  scene_hash: 5899ce49ca7c6d0c
 scene:
   name: demo
   description: 20 s, 30 fps, 720p demo with drift x2 and an illumination ramp x2 at 8 s

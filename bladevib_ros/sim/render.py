@@ -273,7 +273,9 @@ class Renderer:
         self.clutter = ClutterLayer(scene, self.camera, rng, 2) if bg["kind"] == "cluttered" else None
         self._xi_table = self.blade.s_grid / self.blade.length_m
         self._shapes_table = modal.shapes(self._xi_table)  # [rows, modes]
-        self._rays32 = self.rays.astype(np.float32)
+        self._rx = np.ascontiguousarray(self.rays[..., 0], dtype=np.float32)
+        self._ry = np.ascontiguousarray(self.rays[..., 1], dtype=np.float32)
+        self._zeros = np.zeros_like(self._rx)
 
     def _roi(self, layer: Layer, centre: np.ndarray, r_w_cam: np.ndarray) -> tuple[slice, slice] | None:
         """Raw-pixel bounding box of a layer's textured region (4 px margin), or None if unseen."""
@@ -289,15 +291,27 @@ class Renderer:
         return slice(y0, y1), slice(x0, x1)
 
     def _sample(self, layer: Layer, centre, r_w_cam, roi, deflection_texel: np.ndarray | None = None) -> np.ndarray:
-        g = layer.plane_to_texel @ plane_homography(layer.depth_m, centre, r_w_cam)
-        rays = self.rays[roi]
-        m = cv2.perspectiveTransform(rays.reshape(-1, 1, 2), g).reshape(rays.shape).astype(np.float32)
+        """Texture of ``layer`` seen by the raw pixels ``roi`` (bilinear, outside the texture: transparent)."""
+        g = (layer.plane_to_texel @ plane_homography(layer.depth_m, centre, r_w_cam)).astype(np.float32)
+        x, y = self._rx[roi], self._ry[roi]
+        # texel = (g0 . n) / (g2 . n) per pixel, in float32 (texel error < 1e-3, i.e. < 3e-4 px)
+        w = x * g[2, 0]
+        w += y * g[2, 1]
+        w += g[2, 2]
+        np.reciprocal(w, out=w)
+        mx = x * g[0, 0]
+        mx += y * g[0, 1]
+        mx += g[0, 2]
+        mx *= w
+        my = x * g[1, 0]
+        my += y * g[1, 1]
+        my += g[1, 2]
+        my *= w
         if deflection_texel is not None:
             # c_material = c_plane - u(s): look the deflection up at each pixel's span row
             table = deflection_texel.astype(np.float32)[None, :]
-            u = cv2.remap(table, m[..., 1], np.zeros_like(m[..., 1]), cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
-            m[..., 0] -= u
-        return cv2.remap(layer.texture, m, None, cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT, borderValue=0)
+            mx -= cv2.remap(table, my, self._zeros[roi], cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+        return cv2.remap(layer.texture, mx, my, cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT, borderValue=0)
 
     def _sky(self, r_w_cam: np.ndarray) -> np.ndarray:
         """Plain sky: brightness falling off with elevation of the ray (computed coarsely, it is smooth)."""
@@ -311,12 +325,13 @@ class Renderer:
         return cv2.resize(coarse, (self.camera.width, self.camera.height), interpolation=cv2.INTER_LINEAR)
 
     def radiance(self, t_s: float, sub_times_s: np.ndarray | None = None) -> np.ndarray:
-        """Scene radiance [H, W] float32 at ``t_s``; tower and blade averaged over ``sub_times_s``.
+        """Scene radiance [H, W] float32 at ``t_s``; the blade averaged over ``sub_times_s``.
 
-        Averaging the premultiplied layers over the exposure and compositing them
-        over the background taken at the exposure centre is exact for a static
-        background; the background's own motion within an exposure (< 0.2 px
-        for hover drift) is not blurred, which keeps the full-frame work single.
+        The blade is what moves within an exposure (up to ~0.3 px at 4 ms); its
+        premultiplied layer is averaged over the sub-times and composited over
+        the static layers taken at the exposure centre, which is exact while
+        those stand still. Their own motion within an exposure (hover drift and
+        attitude rates: < 0.15 px) is not blurred, which keeps them to one pass.
         """
         sub = np.array([t_s] if sub_times_s is None else sub_times_s, float)
         centres, rots = self.platform.camera_pose(np.append(sub, t_s))
@@ -324,17 +339,19 @@ class Renderer:
             img = self._sky(rots[-1])
         else:
             img = self._sample(self.clutter, centres[-1], rots[-1], (slice(None), slice(None)))
+        # static layers at the exposure centre; the vibrating blade over the exposure
+        roi = self._roi(self.tower, centres[-1], rots[-1])
+        if roi is not None:
+            t = self._sample(self.tower, centres[-1], rots[-1], roi)
+            img[roi] = t[..., 0] + (1 - t[..., 1]) * img[roi]
         u_tex = (self.modal.q_mm(sub) @ self._shapes_table.T) / 1000.0 / self.blade.texel_m
-        for layer in (self.tower, self.blade):
-            rois = [r for r in (self._roi(layer, c, rot) for c, rot in zip(centres[:-1], rots[:-1])) if r is not None]
-            if not rois:
-                continue
+        rois = [r for r in (self._roi(self.blade, c, rot) for c, rot in zip(centres[:-1], rots[:-1])) if r is not None]
+        if rois:
             roi = (slice(min(r[0].start for r in rois), max(r[0].stop for r in rois)),
                    slice(min(r[1].start for r in rois), max(r[1].stop for r in rois)))
-            acc = None
-            for j in range(len(sub)):
-                s = self._sample(layer, centres[j], rots[j], roi, u_tex[j] if layer is self.blade else None)
-                acc = s if acc is None else acc + s
+            acc = self._sample(self.blade, centres[0], rots[0], roi, u_tex[0])
+            for j in range(1, len(sub)):
+                acc += self._sample(self.blade, centres[j], rots[j], roi, u_tex[j])
             if len(sub) > 1:
                 acc /= len(sub)
             img[roi] = acc[..., 0] + (1 - acc[..., 1]) * img[roi]

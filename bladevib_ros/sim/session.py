@@ -137,9 +137,7 @@ class Session:
     def frame(self, t_s: float, index: int, vignette: np.ndarray) -> np.ndarray:
         """The mono8 image captured at ``t_s``: exposure, gain, vignetting, sensor noise."""
         sensor = self.scene["sensor"]
-        dn = self.renderer.exposure(t_s)
-        dn *= vignette
-        dn *= float(sensor["full_scale"]) * self.illumination_gain(t_s)
+        dn = cv2.multiply(self.renderer.exposure(t_s), vignette, scale=float(sensor["full_scale"]) * self.illumination_gain(t_s))
         read, shot = float(sensor["read_noise_dn"]), float(sensor["shot_noise_gain"])
         if read > 0 or shot > 0:
             # sigma^2 = read^2 + gain * DN (Gaussian approximation of read + shot noise);
@@ -147,9 +145,9 @@ class Session:
             cv2.setRNGSeed((int(self.scene["seed"]) * 1_000_003 + index) % 2**31)
             noise = np.empty_like(dn)
             cv2.randn(noise, 0.0, 1.0)
-            sd = cv2.sqrt(np.maximum(dn, 0) * shot + read * read)
-            dn += sd * noise
-        return np.clip(np.rint(dn), 0, 255).astype(np.uint8)
+            dn += cv2.sqrt(cv2.max(dn, 0.0) * shot + read * read) * noise
+        np.clip(dn, 0, 255, out=dn)
+        return cv2.convertScaleAbs(dn)  # rounds to nearest and saturates, like the camera's ADC
 
 
 def _camera_info(cam, stamp_ns: int):

@@ -120,3 +120,252 @@ def crb_damped_sinusoid(t_s: np.ndarray, amplitude: float, freq_hz: float, dampi
     gf = np.array([s, wd]) / (wn * 2 * np.pi)
     gz = np.array([wd ** 2, -s * wd]) / wn ** 3
     return float(np.sqrt(gf @ cov @ gf)), float(np.sqrt(gz @ cov @ gz))
+
+
+# --------------------------------------------------------------------------------------------
+# The benchmark
+
+
+def _fdd_peak_hz(t_s, Y, freq_hz):
+    """The study's method as a same-process baseline: the FDD (Welch) peak bin nearest each truth."""
+    from bladevib_ros.core import spectral
+    from bladevib_ros.core.resample import to_uniform
+
+    u = to_uniform(t_s, Y)
+    spec = spectral.welch_csd(u.Y, u.fs_hz, u.Y.shape[0] // 4)
+    s1, _ = spectral.fdd(spec)
+    out = []
+    for f in freq_hz:
+        band = np.abs(spec.freq_hz - f) <= 0.1 * f
+        out.append(float(spec.freq_hz[band][np.argmax(s1[band])]))
+    return np.array(out)
+
+
+def _match(res, truth):
+    f = np.array([m.frequency_hz for m in res.modes])
+    idx, spurious = [], 0
+    for ft in truth.freq_hz:
+        j = int(np.argmin(np.abs(f - ft))) if f.size else -1
+        idx.append(j if j >= 0 and abs(f[j] / ft - 1) < 0.05 else None)
+    spurious = len(res.modes) - len({j for j in idx if j is not None})
+    return idx, spurious
+
+
+def bench_free_decay(trials: int) -> str:
+    from bladevib_ros.core.modal import identify
+    from bladevib_ros.core.ssi import mac
+
+    rows = []
+    for zetas in [(0.005, 0.01, 0.02), (0.02, 0.05, 0.05)]:
+        for snr in (20.0, 30.0):
+            truth = cantilever(5, 0.8, zetas)
+            ef, ez, mm, eb, miss, spur = [], [], [], [], 0, 0
+            for s in range(trials):
+                rng = np.random.default_rng(1000 + s)
+                t = stamps(30.0, 60.0, rng, jitter_s=0.001, drop_fraction=0.02)
+                Y, _ = free_decay(truth, t, snr, 1.0, rng)
+                res = identify(t, Y, truth.channels)
+                idx, sp = _match(res, truth)
+                spur += sp
+                eb.append(np.abs(_fdd_peak_hz(t, Y, truth.freq_hz) / truth.freq_hz - 1))
+                for k, j in enumerate(idx):
+                    if j is None:
+                        miss += 1
+                        continue
+                    md = res.modes[j]
+                    ef.append(abs(md.frequency_hz / truth.freq_hz[k] - 1))
+                    ez.append(abs(md.damping_ratio / truth.damping[k] - 1))
+                    mm.append(mac(md.shape, truth.shapes[k]))
+            ok = max(ef) <= 1e-3 and max(ez) <= 0.10 and min(mm) >= 0.99 and miss == 0
+            rows.append(f"| {', '.join(f'{100 * z:g}' for z in zetas)} | {snr:g} | {100 * max(ef):.4f} | "
+                        f"{100 * np.max(eb):.2f} | {100 * max(ez):.2f} | {min(mm):.5f} | {miss} | {spur} | "
+                        f"{'yes' if ok else '**no**'} |")
+    return ("### Free decay, 30 s window\n\n"
+            f"5-point cantilever, modes 0.80 / 5.01 / 14.04 Hz, 60 Hz stamps with 1 ms RMS jitter and 2 % dropped "
+            f"frames, every mode at the stated SNR (mode energy / noise energy over the window), {trials} trials "
+            "each. Worst case over trials and modes. Baseline: the FDD peak bin (the study's peak picking) from "
+            "the same Welch spectrum.\n\n"
+            "| ζ (%) | SNR (dB) | max freq. error (%) | FDD-peak baseline (%) | max damping error (% rel.) | min MAC | "
+            "missed | spurious | meets ≤0.1 % / ≤10 % / ≥0.99 |\n|---|---|---|---|---|---|---|---|---|\n"
+            + "\n".join(rows) + "\n")
+
+
+def bench_ambient(trials: int, windows_s=(30.0, 120.0)) -> str:
+    from bladevib_ros.core.modal import au_cov, identify
+    from bladevib_ros.core.ssi import mac
+
+    rows = []
+    for T in windows_s:
+        for zeta in (0.01, 0.02):
+            truth = cantilever(5, 0.8, (zeta,) * 3)
+            err = [[] for _ in range(3)]
+            base = [[] for _ in range(3)]
+            macs, miss, spur = [], 0, 0
+            for s in range(trials):
+                rng = np.random.default_rng(2000 + s)
+                t = stamps(T, 60.0, rng, jitter_s=0.001, drop_fraction=0.02)
+                Y = ambient(truth, t, 0.05, rng)
+                res = identify(t, Y, truth.channels)
+                idx, sp = _match(res, truth)
+                spur += sp
+                fb = _fdd_peak_hz(t, Y, truth.freq_hz)
+                for k, j in enumerate(idx):
+                    base[k].append(fb[k] / truth.freq_hz[k] - 1)
+                    if j is None:
+                        miss += 1
+                    else:
+                        err[k].append(res.modes[j].frequency_hz / truth.freq_hz[k] - 1)
+                        macs.append(mac(res.modes[j].shape, truth.shapes[k]))
+            for k in range(3):
+                au = au_cov(truth.freq_hz[k], zeta, T)[0]
+                rms = float(np.sqrt(np.mean(np.square(err[k])))) if err[k] else float("nan")
+                rb = float(np.sqrt(np.mean(np.square(base[k]))))
+                rows.append(f"| {T:g} | {100 * zeta:g} | {truth.freq_hz[k]:.2f} | {2 * np.pi * truth.freq_hz[k] * zeta * T:.1f} | "
+                            f"{100 * au:.3f} | {100 * rms:.3f} | **{rms / au:.2f}** | {rb / au:.1f} | "
+                            f"{len(err[k])}/{trials} | {spur if k == 0 else ''} | {min(macs):.4f} |" if macs else "")
+    return ("### Ambient (white-noise-excited modal model)\n\n"
+            f"Same cantilever, equal displacement variance per mode, 2 % noise, 1 ms jitter, 2 % drops; {trials} "
+            "independent trials per row. `RMS/Au` is the RMS relative frequency error over the trials divided by "
+            "Au's c.o.v. √(ζ/(2πfT)) (target ≤ 1.5). Au's law is asymptotic (2πfζT ≫ 1, column `2πfζT`); "
+            "the FDD-peak baseline is in the same unit. `spurious` counts reported modes that are not a true mode "
+            "(all trials, per row group).\n\n"
+            "| T (s) | ζ (%) | f (Hz) | 2πfζT | Au c.o.v. (%) | RMS error (%) | RMS/Au | FDD-peak RMS/Au | found | spurious | min MAC |\n"
+            "|---|---|---|---|---|---|---|---|---|---|---|\n" + "\n".join(rows) + "\n")
+
+
+def bench_crb(trials: int) -> str:
+    from bladevib_ros.core.modal import identify
+
+    rows = []
+    for f0, z0, sigma, T in [(2.0, 0.01, 0.3, 20.0), (2.0, 0.01, 0.1, 20.0), (5.0, 0.02, 0.2, 10.0), (0.8, 0.005, 0.3, 30.0)]:
+        ef, ez, crbs = [], [], []
+        for s in range(trials):
+            rng = np.random.default_rng(3000 + s)
+            t = stamps(T, 60.0, rng)
+            ph = rng.uniform(0, 2 * np.pi)
+            wn = 2 * np.pi * f0
+            y = np.exp(-z0 * wn * t) * np.cos(wn * np.sqrt(1 - z0 ** 2) * t + ph) + rng.normal(0, sigma, t.size)
+            res = identify(t, y[:, None], ["y"])
+            crbs.append(crb_damped_sinusoid(t, 1.0, f0, z0, ph, sigma))
+            if res.modes:
+                md = min(res.modes, key=lambda m: abs(m.frequency_hz - f0))
+                ef.append(md.frequency_hz - f0)
+                ez.append(md.damping_ratio - z0)
+        cf = float(np.sqrt(np.mean([c[0] ** 2 for c in crbs])))
+        cz = float(np.sqrt(np.mean([c[1] ** 2 for c in crbs])))
+        rf = float(np.sqrt(np.mean(np.square(ef))))
+        rz = float(np.sqrt(np.mean(np.square(ez))))
+        rows.append(f"| {f0:g} | {100 * z0:g} | {sigma:g} | {T:g} | {cf * 1e3:.3f} | {rf * 1e3:.3f} | **{rf / cf:.2f}** | "
+                    f"{cz * 1e3:.3f} | {rz * 1e3:.3f} | {rz / cz:.2f} | {len(ef)}/{trials} |")
+    return ("### Single damped sinusoid in white noise vs the Cramér–Rao bound\n\n"
+            f"Unit initial amplitude, random phase, noise std σ, 60 Hz, {trials} trials per row. CRB from the Fisher "
+            "information of (A, φ, σ, ω_d) (Kay 1993), mapped to f and ζ. Target: RMS frequency error ≤ 2 × √CRB.\n\n"
+            "| f (Hz) | ζ (%) | σ | T (s) | √CRB f (mHz) | RMS f error (mHz) | ratio | √CRB ζ (×1e-3) | RMS ζ error (×1e-3) | ratio | found |\n"
+            "|---|---|---|---|---|---|---|---|---|---|---|\n" + "\n".join(rows) + "\n")
+
+
+def bench_timing(repeats: int) -> str:
+    from bladevib_ros.core.modal import SlidingModalIdentifier
+
+    out = []
+    for name in ("ambient", "free decay"):
+        rng = np.random.default_rng(4000)
+        truth = cantilever(5, 0.8, (0.01, 0.02, 0.02))
+        t = stamps(30.0 + repeats, 60.0, rng, jitter_s=0.001, drop_fraction=0.02)
+        Y = ambient(truth, t, 0.05, rng) if name == "ambient" else free_decay(truth, t, 30.0, 1.0, rng)[0]
+        sl = SlidingModalIdentifier(truth.channels, window_s=30.0, hop_s=1.0)
+        wall, cpu = [], []
+        for ti, yi in zip(t, Y):
+            w0, c0 = time.perf_counter(), time.process_time()
+            r = sl.update(ti, yi)
+            if r is not None:
+                wall.append(time.perf_counter() - w0)
+                cpu.append(time.process_time() - c0)
+        out.append(f"| {name} | {len(wall)} | {1e3 * np.median(wall):.1f} | {1e3 * np.percentile(wall, 90):.1f} | "
+                   f"{1e3 * np.median(cpu):.1f} |")
+    threads = os.environ.get("OPENBLAS_NUM_THREADS", "default")
+    return ("### Time per window update (5 points, 60 Hz, 30 s window, hop 1 s)\n\n"
+            f"`SlidingModalIdentifier.update` on the sample that completes a window (identification of the "
+            f"1800-sample window); OPENBLAS_NUM_THREADS={threads}; the machine is shared with other jobs, so the "
+            "CPU time (process time, all threads) is quoted too. Target: median ≤ 50 ms.\n\n"
+            "| signal | windows | median wall (ms) | p90 wall (ms) | median CPU (ms) |\n|---|---|---|---|---|\n"
+            + "\n".join(out) + "\n")
+
+
+def bench_sessions() -> str:
+    """The simulator's free_decay and ambient sessions: their ground_truth.csv (+ tracker-level noise)."""
+    import yaml
+
+    from bladevib_ros.core.modal import au_cov, identify
+    from bladevib_ros.core.ssi import mac
+    from bladevib_ros.io.tables import read_table
+    from bladevib_ros.sim import ensure_session
+
+    rows = []
+    for scene in ("free_decay", "ambient"):
+        bag = ensure_session(scene)
+        truth = yaml.safe_load((bag / "scene.yaml").read_text())["truth"]
+        table = read_table(bag / "ground_truth.csv")
+        axis = truth["measure_axis"]
+        cols = [i for i, c in enumerate(table.columns) if c.endswith(f"_d{axis}_mm")]
+        ids = [table.columns[i].split("_")[0] for i in cols]
+        rng = np.random.default_rng(5)
+        noise_mm = 0.05 * truth["mm_per_px_blade"]  # 0.05 px tracker noise
+        Y = table.values[:, cols] + rng.normal(0, noise_mm, (table.t_s.size, len(cols)))
+        t = table.t_s
+        if scene == "free_decay":
+            keep = t >= t[0] + 0.6  # after the release
+            t, Y = t[keep], Y[keep]
+        res = identify(t, Y, ids)
+        for tm in truth["modes"]:
+            f, z = tm["frequency_hz"], tm["damping_ratio"]
+            shape = np.array([tm["shape"][i] for i in ids])
+            md = min(res.modes, key=lambda m: abs(m.frequency_hz - f)) if res.modes else None
+            if md is None or abs(md.frequency_hz / f - 1) > 0.05:
+                rows.append(f"| {scene} | {f:g} | {100 * z:g} | not found | | | | |")
+                continue
+            au = au_cov(f, z, res.duration_s)[0]
+            rows.append(f"| {scene} ({res.excitation}) | {f:g} | {100 * z:g} | {100 * (md.frequency_hz / f - 1):+.4f} | "
+                        f"{100 * (md.damping_ratio / z - 1):+.1f} | {mac(md.shape, shape):.5f} | {100 * au:.3f} | "
+                        f"{md.snr_db:.1f} |")
+        rows.append(f"| {scene}: reported modes | {len(res.modes)} | | | | | | |")
+    return ("### Simulator sessions (bladevib_ros.sim.ensure_session)\n\n"
+            "The scenes' `ground_truth.csv` (true displacement at the session's image stamps, drops included) "
+            "plus 0.05 px of white tracker noise, truth from `scene.yaml`. Free decay: from 0.1 s after the release.\n\n"
+            "| session | f (Hz) | ζ (%) | freq. error (%) | damping error (% rel.) | MAC | Au c.o.v. (%) | SNR (dB) |\n"
+            "|---|---|---|---|---|---|---|---|\n" + "\n".join(rows) + "\n")
+
+
+def run(quick: bool) -> str:
+    parts = ["## Modal identification\n",
+             "Automatic pipeline of `bladevib_ros.core.modal.identify` (no hand picking): Welch/FDD detection, "
+             "SSI-cov with stabilisation diagram, free-decay least-squares refinement at the raw stamps, Whittle "
+             "refinement for ambient data (docs in the module). Signals with known truth are generated by "
+             "`bladevib_ros/bench/modal.py`.\n",
+             bench_free_decay(3 if quick else 10),
+             bench_ambient(10 if quick else 40, (30.0,) if quick else (30.0, 120.0)),
+             bench_crb(20 if quick else 100),
+             bench_timing(15 if quick else 60)]
+    if not quick:
+        parts.append(bench_sessions())
+    return "\n".join(parts)
+
+
+def main(argv=None) -> int:
+    from bladevib_ros.bench.machine import page
+
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--quick", action="store_true")
+    ap.add_argument("--out", default=str(Path(__file__).resolve().parents[2] / "docs" / "bench" / "modal.md"))
+    args = ap.parse_args(argv)
+    body = run(args.quick)
+    cmd = "python -m bladevib_ros.bench.modal" + (" --quick" if args.quick else "")
+    out = Path(args.out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    out.write_text(page("Modal identification benchmark", cmd, body))
+    print(f"wrote {out}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -36,8 +36,14 @@ class DecayFit:
     residual: np.ndarray  # [n, m] data minus model at the stamps, NaN where missing
 
 
+def _floor(sigma: np.ndarray, t: np.ndarray) -> np.ndarray:
+    """Keep trial steps of the optimiser from growing exponentials that overflow: at most
+    e^5 growth over the record (a converged free decay has σ > 0 anyway)."""
+    return np.maximum(sigma, -5.0 / max(float(t[-1]), 1e-9))
+
+
 def _basis(t: np.ndarray, sigma: np.ndarray, omega: np.ndarray) -> np.ndarray:
-    e = np.exp(-np.outer(t, sigma))
+    e = np.exp(-np.outer(t, _floor(sigma, t)))
     wt = np.outer(t, omega)
     return np.concatenate([np.ones((t.size, 1)), e * np.cos(wt), e * np.sin(wt)], axis=1)
 
@@ -73,7 +79,7 @@ def fit_decay(t_s: np.ndarray, Y: np.ndarray, freq0_hz: np.ndarray, damping0: np
             Yc = Y[np.ix_(rows, cols)]
             A = np.linalg.solve(Rr, Q.T @ Yc)  # [2K+1, len(cols)]
             r = Yc - Phi @ A
-            e = np.exp(-np.outer(tt, sigma))
+            e = np.exp(-np.outer(tt, _floor(sigma, tt)))
             cw, sw = np.cos(np.outer(tt, omega)), np.sin(np.outer(tt, omega))
             a, b = A[1:K + 1], A[K + 1:]  # [K, cols]
             # d(Phi A)/dσ_k = -t e (a cos + b sin);  d/dω_k = t e (-a sin + b cos)

@@ -175,7 +175,7 @@ def _alias_test(t_s: np.ndarray, q: np.ndarray, freq_hz: float, damping: float, 
     ok = np.isfinite(q)
     t, q = t_s[ok], q[ok] - np.mean(q[ok])
     hw = max(2 * damping * freq_hz, 3.0 / (t[-1] - t[0]))
-    offsets = np.linspace(-hw, hw, 21)
+    offsets = np.linspace(-hw, hw, 9)
 
     def band_power(f):
         return float(np.sum(np.abs(np.exp(-2j * np.pi * np.outer(f + offsets, t)) @ q) ** 2))
@@ -289,7 +289,7 @@ def identify(t_s, Y, channel_names: list[str], params: ModalParams | None = None
         else:
             f_cov, z_cov = max(au_f, f_std[k] / freq[k]), au_z
         kb = int(np.argmin(np.abs(spec.freq_hz - freq[k])))
-        cands = alias_candidates(freq[k], fs, 2 * fs)
+        cands = alias_candidates(freq[k], fs, fs + freq[k])
         alias = freq[k] > p.alias_guard * nyq
         stronger = []
         if 2 * np.pi * uni.report.jitter_rms_s * (fs - freq[k]) >= 0.3:

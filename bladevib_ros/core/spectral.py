@@ -161,12 +161,20 @@ def whittle_sdof(q: np.ndarray, fs_hz: float, freq0_hz: float, damping0: float,
     se = max(np.median(np.concatenate([Pb[:2], Pb[-2:]])) * 0.1, 1e-30)
 
     def nll(v):
-        fn, z, ls0, lse = w0 * (1 + v[0]), np.exp(v[1]), v[2], v[3]
-        S = np.exp(ls0) / ((fn ** 2 - fb ** 2) ** 2 + (2 * z * fn * fb) ** 2) + np.exp(lse)
-        return float(np.sum(np.log(S) + Pb / S))
+        # v[0] is the frequency offset in units of the half-power half-width ζ0·f0 (well scaled).
+        fn, z, a0, ae = w0 * (1 + dz0 * v[0]), np.exp(v[1]), np.exp(v[2]), np.exp(v[3])
+        re, im = fn ** 2 - fb ** 2, 2 * z * fn * fb
+        D = 1.0 / (re * re + im * im)
+        S = a0 * D + ae
+        w = 1.0 / S - Pb / S ** 2  # d(ln S + P/S)/dS
+        dD_dfn = -D * D * (4 * fn * re + 4 * z * fb * im)
+        dD_dz = -D * D * (4 * fn * fb * im)
+        grad = np.array([np.sum(w * a0 * dD_dfn) * w0 * dz0, np.sum(w * a0 * dD_dz) * z, np.sum(w * a0 * D), np.sum(w) * ae])
+        return float(np.sum(np.log(S) + Pb / S)), grad
 
-    v0 = np.array([0.0, np.log(max(damping0, 1e-4)), np.log(s0), np.log(se)])
-    res = minimize(nll, v0, method="Nelder-Mead", options={"xatol": 1e-6, "fatol": 1e-4, "maxiter": 600})
-    fn, z = w0 * (1 + res.x[0]), float(np.exp(res.x[1]))
+    dz0 = max(damping0, 1e-4)
+    v0 = np.array([0.0, np.log(dz0), np.log(s0), np.log(se)])
+    res = minimize(nll, v0, jac=True, method="L-BFGS-B", options={"maxiter": 200, "ftol": 1e-12, "gtol": 1e-9})
+    fn, z = w0 * (1 + dz0 * res.x[0]), float(np.exp(res.x[1]))
     inside = abs(fn - freq0_hz) <= hw and 1e-4 < z < 0.3
     return WhittleFit(float(fn), z, int(fb.size), bool(res.success and inside))

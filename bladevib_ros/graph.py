@@ -41,8 +41,9 @@ NODES = {name: f"bladevib_ros.nodes.{name}" for name in (
     "bag_player", "undistort", "tracker", "mavlink_bridge", "drift_compensator", "modal_identifier", "bag_recorder")}
 # The replay pipeline; mavlink_bridge (live autopilot) and bag_recorder are opt-in with --nodes.
 DEFAULT_NODES = ("bag_player", "undistort", "tracker", "drift_compensator", "modal_identifier")
+POINTS_NODES = ("tracker", "drift_compensator", "modal_identifier")  # nodes with a points_file parameter
 SHM_PROFILE = "fastdds_shm.xml"
-MESSAGE_KEYS = ("messages", "frames", "images", "processed", "published", "received")
+MESSAGE_KEYS = ("messages", "frames_out", "frames", "samples", "images", "processed", "published", "received", "frames_in")
 POLL_S = 0.05
 DRAIN_S = 0.3  # after a stop request, before the nodes are closed
 STOP_GRACE_S = 1.5  # per process, after SIGTERM, before SIGKILL; the whole stop stays within 2 s

@@ -1,5 +1,7 @@
 # Parameters of the live node graph, a standard ROS 2 parameter file:
-#   bladevib graph --params config/graph.yaml [--bag DIR] [--nodes a,b,c] [--processes]
+#   bladevib graph --params config/graph.yaml [--bag DIR] [--points FILE] [--nodes a,b,c] [--processes]
+# Default nodes: bag_player, undistort, tracker, drift_compensator, modal_identifier.
+# `bladevib analyze` reads the same file, so offline and live runs use the same settings.
 #   ros2 run bladevib_ros <node> --ros-args --params-file config/graph.yaml
 # Keys are `/**:` (every node) or `/**/<node>:` (that node in any namespace);
 # a bare `<node>:` key would not match a node started in a namespace.
@@ -20,7 +22,35 @@
     exit_on_end: true            # stop the graph when the bag is done
     telemetry: true              # publish telemetry.tlog from the bag directory as mavros topics
 
-/**/bag_recorder:
+/**/undistort:
+  ros__parameters:
+    camera_info_file: ""         # "" = the camera/camera_info topic (the bag's)
+    image_transport: auto        # subscribe camera/image_raw and camera/image_raw/compressed
+    interpolation: 1             # cv2.INTER_LINEAR
+    output_encoding: mono8
+
+/**/tracker:
+  ros__parameters:
+    points_file: ""              # `bladevib graph --bag DIR` uses DIR/points.yaml (or --points FILE)
+    estimate_scale: true
+
+/**/drift_compensator:
+  ros__parameters:
+    points_file: ""
+    mode: fused                  # fixed points + adaptive scale + telemetry
+
+/**/modal_identifier:
+  ros__parameters:
+    points_file: ""
+    window_s: 30.0
+    hop_s: 1.0
+    freq_min_hz: 0.2
+
+/**/mavlink_bridge:             # only live (--nodes ...,mavlink_bridge); a bag's telemetry.tlog is replayed by bag_player
+  ros__parameters:
+    connection: "udpin:0.0.0.0:14550"
+
+/**/bag_recorder:               # opt-in: --nodes ...,bag_recorder
   ros__parameters:
     output: ""                   # "" = .cache/recordings/<UTC time>
     storage: mcap

@@ -7,12 +7,14 @@ from pathlib import Path
 
 
 def configure(parser) -> None:
-    from bladevib_ros.graph import DEFAULT_NODES, NODES
+    from bladevib_ros.graph import DEFAULT_NODES, NODES, POINTS_NODES
     from bladevib_ros.paths import config_dir
 
     parser.add_argument("--params", type=Path, default=config_dir() / "graph.yaml",
                         help="ROS 2 parameter file for all nodes (default: config/graph.yaml)")
     parser.add_argument("--bag", type=Path, help="bag directory for bag_player (overrides its 'bag' parameter)")
+    parser.add_argument("--points", type=Path,
+                        help=f"points.yaml for {', '.join(POINTS_NODES)} (default: BAG/points.yaml if --bag has one)")
     parser.add_argument("--nodes", default=",".join(DEFAULT_NODES),
                         help=f"comma-separated nodes to start (default: %(default)s; known: {', '.join(NODES)})")
     parser.add_argument("--processes", action="store_true",
@@ -21,7 +23,7 @@ def configure(parser) -> None:
 
 
 def run(args) -> int:
-    from bladevib_ros.graph import GraphError, GraphSpec, run_graph
+    from bladevib_ros.graph import POINTS_NODES, GraphError, GraphSpec, run_graph
 
     nodes = tuple(n.strip() for n in args.nodes.split(",") if n.strip())
     overrides = {}
@@ -29,6 +31,12 @@ def run(args) -> int:
         if "bag_player" not in nodes:
             raise GraphError("--bag needs bag_player among the nodes")
         overrides["bag_player"] = {"bag": str(args.bag.resolve())}
+    points = args.points or (args.bag / "points.yaml" if args.bag is not None and (args.bag / "points.yaml").is_file() else None)
+    if points is not None:
+        if not points.is_file():
+            raise GraphError(f"points file not found: {points}")
+        for name in set(POINTS_NODES) & set(nodes):
+            overrides.setdefault(name, {})["points_file"] = str(points.resolve())
     spec = GraphSpec(params_file=args.params.resolve(), nodes=nodes, overrides=overrides,
                      processes=args.processes, duration_s=args.duration)
     stop = threading.Event()

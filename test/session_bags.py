@@ -35,7 +35,7 @@ def camera_info(stamp_ns: int, width: int = 64, height: int = 48):
 
 
 def write_session(path: Path, n_frames: int = 30, storage: str = "mcap", extra_topic: tuple[str, str] | None = None,
-                  junk_at: int | None = None) -> Path:
+                  junk_at: int | None = None, width: int = 64, height: int = 48) -> Path:
     """A bag with ``n_frames`` Images and CameraInfos at 50 fps; receive times lag the stamps by 3 ms.
 
     ``junk_at`` = i replaces image i by 8 bytes that are not an Image.
@@ -48,8 +48,10 @@ def write_session(path: Path, n_frames: int = 30, storage: str = "mcap", extra_t
     info = writer.add_connection(CAMERA_INFO_TOPIC, "sensor_msgs/msg/CameraInfo", typestore=TYPESTORE)
     for i in range(n_frames):
         stamp = STAMP0_NS + i * PERIOD_NS
-        writer.write(info, stamp + 3_000_000, TYPESTORE.serialize_cdr(camera_info(stamp), "sensor_msgs/msg/CameraInfo"))
-        raw = b"\x00\x01\x00\x00junk" if i == junk_at else TYPESTORE.serialize_cdr(image(stamp, i), "sensor_msgs/msg/Image")
+        writer.write(info, stamp + 3_000_000,
+                     TYPESTORE.serialize_cdr(camera_info(stamp, width, height), "sensor_msgs/msg/CameraInfo"))
+        raw = (b"\x00\x01\x00\x00junk" if i == junk_at
+               else TYPESTORE.serialize_cdr(image(stamp, i, width, height), "sensor_msgs/msg/Image"))
         writer.write(img, stamp + 3_000_000, raw)
     if extra_topic:
         store = get_typestore(Stores.ROS2_JAZZY)  # a copy, so TYPESTORE keeps not knowing the type

@@ -169,3 +169,39 @@ def test_shipped_files():
     assert int(shm.findtext("d:maxMessageSize", namespaces=ns)) >= 4 * 2**20
     assert root.findtext(".//d:useBuiltinTransports", namespaces=ns) == "false"
     assert {t.findtext("d:type", namespaces=ns) for t in root.iterfind(".//d:transport_descriptor", ns)} == {"SHM", "UDPv4"}
+
+
+POINTS_YAML = """measure_axis: x
+reference_length_mm: 800.0
+points:
+  - {id: P1, role: blade, x: 100.0, y: 60.0, size: 16}
+  - {id: F1, role: fixed, x: 30.0, y: 30.0, size: 16}
+  - {id: F2, role: fixed, x: 30.0, y: 90.0, size: 16}
+"""
+
+
+def _pipeline(tmp_path, processes):
+    from bladevib_ros.graph import DEFAULT_NODES, POINTS_NODES
+
+    src = write_session(tmp_path / "src", 30, "mcap", width=160, height=120)
+    (src / "points.yaml").write_text(POINTS_YAML)
+    overrides = {"bag_player": {"bag": str(src)}, **{n: {"points_file": str(src / "points.yaml")} for n in POINTS_NODES}}
+    return run_graph(GraphSpec(config_dir() / "graph.yaml", nodes=DEFAULT_NODES, overrides=overrides, processes=processes))
+
+
+def test_full_pipeline_in_lockstep_in_one_process(tmp_path):
+    """config/graph.yaml as shipped: every image goes through undistort, tracker, drift and modal, none dropped."""
+    result = _pipeline(tmp_path, processes=False)
+    assert (result.reason, result.exit_code) == ("finished", 0), result.summary()
+    assert [(n.name, n.alive, n.messages, n.drops) for n in result.nodes] == [
+        ("bag_player", True, 60, 0), ("undistort", True, 30, 0), ("tracker", True, 30, 0),
+        ("drift_compensator", True, 30, 0), ("modal_identifier", True, 30, 0)]
+
+
+@pytest.mark.slow
+def test_full_pipeline_in_processes(tmp_path):
+    result = _pipeline(tmp_path, processes=True)
+    assert (result.reason, result.exit_code) == ("finished", 0), result.summary()
+    assert all(n.alive for n in result.nodes if n.name != "bag_player")
+    # Across processes the first image can beat its camera_info to undistort (one frame, one stall).
+    assert all(n.messages >= 29 for n in result.nodes if n.name != "bag_player")

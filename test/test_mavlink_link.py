@@ -237,5 +237,4 @@ def test_recorded_tlog_replays_to_the_live_stamps(pair):
     diffs = [s.stamp_ns - live[s.orientation] for s in replay.samples if s.orientation in live]
     assert len(diffs) > 40
     # envelope = offset + minimum loopback latency; TIMESYNC = offset: they agree within 1 ms
-    print("tlog - live stamp, ms: median %.3f, max |.| %.3f" % (np.median(diffs) / 1e6, np.max(np.abs(diffs)) / 1e6))
     assert np.max(np.abs(diffs)) < 1e6

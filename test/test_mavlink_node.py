@@ -85,6 +85,13 @@ def test_live_link_publishes_mavros_topics(ros_context):
         assert s.gimbal_orientation is not None
         now = time.time_ns()
         assert all(now - 2e9 < msg_to_telemetry(POSE_TOPIC, m).stamp_ns < now for m in listener.got[POSE_TOPIC][-5:])
+        # a fault on the link is reported (WARN, counter, message) and the node goes on
+        ap.send_raw(ap.bad_crc_packet())
+        n_before = len(listener.got[IMU_TOPIC])
+        assert spin(ex, 2.5, until=lambda: int(listener.diag_values()[0].get("crc_errors", 0)) == 1)
+        values, status = listener.diag_values()
+        assert status.level == b"\x01" and "crc_errors +1" in values["last_problem"]
+        assert len(listener.got[IMU_TOPIC]) > n_before + 20
     finally:
         ap.close()
         node.close()

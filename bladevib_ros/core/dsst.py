@@ -85,8 +85,12 @@ class Detection:
 class DSSTBank:
     """Translation + scale filters of ``n`` points sharing one template size (w, h) px."""
 
-    def __init__(self, target_w: int, target_h: int, n: int, params: DSSTParams | None = None):
+    def __init__(self, target_w: int, target_h: int, n: int, params: DSSTParams | None = None,
+                 scale_mask: np.ndarray | None = None):
+        """``scale_mask``: the points that run the scale filter (default all; the tracker
+        leaves out edge points, whose scale is not observable)."""
         self.p = params or DSSTParams()
+        self.scale_mask = np.ones(n, bool) if scale_mask is None else np.asarray(scale_mask, bool)
         c = self.p.cell_px
         self.target_w, self.target_h = int(target_w), int(target_h)
         self.n = n
@@ -178,7 +182,8 @@ class DSSTBank:
             self.den = np.zeros((self.n,) + den.shape[1:], np.float32)
         self.num[idx] = (1 - lr) * self.num[idx] + lr * num
         self.den[idx] = (1 - lr) * self.den[idx] + lr * den
-        if not self.p.estimate_scale:
+        idx = idx[self.scale_mask[idx]]
+        if not self.p.estimate_scale or idx.size == 0:
             return
         if scale_sample is None:
             sf = self._scale_spectrum(img, pos[idx], scale[idx])
@@ -225,11 +230,19 @@ class DSSTBank:
         return sfft.irfft2(pad, s=(self.win_h, self.win_w), workers=1)
 
     def detect_scale(self, img: np.ndarray, pos: np.ndarray, scale: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Best scale factor (one of ``scale_factors``) relative to ``scale`` for each point, and the scale spectra."""
-        sf = self._scale_spectrum(img, pos, scale)
-        resp = sfft.irfft(np.sum(np.conj(self.scale_num) * sf, axis=1) / (self.scale_den + self.p.lambda_reg),
-                          n=self.p.n_scales, axis=-1)
-        return self.scale_factors[np.argmax(resp, axis=1)], sf
+        """Best scale factor (one of ``scale_factors``; 1 outside ``scale_mask``) relative to ``scale``
+        for each point, and the scale spectra (None if no point runs the scale filter)."""
+        factor = np.ones(self.n)
+        idx = np.flatnonzero(self.scale_mask)
+        if idx.size == 0:
+            return factor, None
+        sf_idx = self._scale_spectrum(img, pos[idx], scale[idx])
+        resp = sfft.irfft(np.sum(np.conj(self.scale_num[idx]) * sf_idx, axis=1)
+                          / (self.scale_den[idx] + self.p.lambda_reg), n=self.p.n_scales, axis=-1)
+        factor[idx] = self.scale_factors[np.argmax(resp, axis=1)]
+        sf = np.zeros((self.n,) + sf_idx.shape[1:], sf_idx.dtype)
+        sf[idx] = sf_idx
+        return factor, sf
 
 
 def _psr_apce(resp: np.ndarray, iy: np.ndarray, ix: np.ndarray, excl: int) -> tuple[np.ndarray, np.ndarray]:

@@ -145,8 +145,7 @@ def _spline_matrix(coords: np.ndarray, n: int) -> np.ndarray:
 def _prefilter(n: int) -> np.ndarray:
     """Inverse of the B-spline sampling matrix (1, 26, 66, 26, 1)/120 with mirror ends (P⁻¹ samples = coefficients)."""
     k = np.arange(n)
-    d = np.abs(k[:, None] - k[None, :])
-    p = _bspline5(d.astype(float))
+    p = _bspline5(np.abs(k[:, None] - k[None, :]).astype(float))
     # mirror boundary: reflect the taps that fall outside onto the inside
     for i in range(n):
         for o in (1, 2):
@@ -198,6 +197,8 @@ class ReferenceTemplate:
         self.raw = raw  # unnormalised reference, for re-detection by template matching
         self.template, sd = _normalised(raw, self.weight, self._wsum)
         self.textured = sd > 1e-6
+        # centred differences: measured to converge in fewer iterations than the interpolant's exact
+        # derivative on real (compressed) frames, whose high frequencies make it a poorer linearisation
         tx, ty = gradient(self.template)
         gy, gx = np.mgrid[0:self.h, 0:self.w]
         gx = gx - (self.w - 1) / 2.0
@@ -253,7 +254,7 @@ class ReferenceTemplate:
             s /= 1 + ds
             if abs(px - x) > limit or abs(py - y) > limit or not 0.5 * scale < s < 2 * scale:
                 return Refinement(px, py, s, -1.0, it, False)
-            if max(abs(dtx), abs(dty), abs(ds) * half) < tol_px:
+            if max(abs(dtx), abs(dty)) < tol_px and abs(ds) * half < 10 * tol_px:
                 converged = True
                 break
         patch, _ = _normalised(sample_patch(img, px, py, self.w, self.h, s), self.weight, self._wsum)

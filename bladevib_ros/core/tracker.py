@@ -51,9 +51,11 @@ class TrackerParams:
     ncc_update: float = 0.85
     ncc_redetect: float = 0.8  # template-matching score that ends a loss
     redetect_radius_factor: float = 1.0  # search radius when lost, in template sizes
+    lk_scale: bool = True  # LK refines the DSST scale too (the DSST scale moves in 2 % steps)
     lk_scale_tolerance: float = 0.05  # LK may refine the DSST scale by at most this fraction
     edge_ratio: float = 0.1  # λ_min/λ_max of the reference Hessian below which a point is an edge
-    lk_max_iter: int = 20
+    lk_max_iter: int = 8  # the joint translation–scale update converges linearly (ratio ~0.3): 8 steps take
+    # the DSST's ≤ 0.2 px start error below 1e-4 px
     lk_tol_px: float = 1e-4
     refine: bool = True  # False: DSST only (for comparison)
 
@@ -112,23 +114,23 @@ class MultiPointTracker:
     # ---- internals ----
     def _initialise(self, f: np.ndarray) -> None:
         self.shape = f.shape
-        groups: dict[tuple[int, int], list[int]] = {}
-        for i, p in enumerate(self.points.points):
-            groups.setdefault((p.width_px, p.height_px), []).append(i)
-        self._banks = []
-        for (w, h), idx in groups.items():
-            bank = DSSTBank(w, h, len(idx), self.params.dsst)
-            bank.train(f, self.pos[idx], self.scale[idx], first=True)
-            self._banks.append((bank, np.array(idx)))
-        self._scale_limits = [(0.0, 0.0)] * len(self.points.points)
-        for bank, idx in self._banks:
-            for i in idx:
-                self._scale_limits[i] = bank.scale_limits(f.shape[1], f.shape[0])
         self._refs = [ReferenceTemplate(f, p.x, p.y, p.width_px, p.height_px, self.params.edge_ratio)
                       for p in self.points.points]
         for i, ref in enumerate(self._refs):
             if ref.edge_normal is not None:
                 self.edge_normal[i] = ref.edge_normal
+        groups: dict[tuple[int, int], list[int]] = {}
+        for i, p in enumerate(self.points.points):
+            groups.setdefault((p.width_px, p.height_px), []).append(i)
+        self._banks = []
+        self._scale_limits = [(1.0, 1.0)] * len(self.points.points)
+        for (w, h), idx in groups.items():
+            textured = np.array([self._refs[i].edge_normal is None for i in idx])
+            bank = DSSTBank(w, h, len(idx), self.params.dsst, scale_mask=textured)
+            bank.train(f, self.pos[idx], self.scale[idx], first=True)
+            self._banks.append((bank, np.array(idx)))
+            for i in idx:
+                self._scale_limits[i] = bank.scale_limits(f.shape[1], f.shape[0])
         # the first frame's own response gives the confidence scale of each point
         for bank, idx in self._banks:
             det = bank.detect(f, self.pos[idx], self.scale[idx])
@@ -147,7 +149,8 @@ class MultiPointTracker:
             if prm.dsst.estimate_scale:
                 factor, spectra = bank.detect_scale(f, cand, scale)
                 scale = scale * factor
-                scale_sample = (spectra, factor == 1.0)
+                if spectra is not None:
+                    scale_sample = (spectra, factor == 1.0)
             learn = np.zeros(len(idx), bool)
             edge_scale = self._textured_scale()
             for k, i in enumerate(idx):
@@ -188,7 +191,7 @@ class MultiPointTracker:
         if not prm.refine or not ref.textured:
             ncc = ref.ncc(f, x, y, scale)
             return ncc >= prm.ncc_valid, x, y, scale, ncc
-        r = ref.refine(f, x, y, scale, prm.dsst.estimate_scale, prm.lk_max_iter, prm.lk_tol_px)
+        r = ref.refine(f, x, y, scale, prm.lk_scale, prm.lk_max_iter, prm.lk_tol_px)
         if abs(r.scale / scale - 1.0) > prm.lk_scale_tolerance:
             return False, x, y, scale, r.ncc  # converged onto something else (a look-alike)
         x, y = r.x, r.y

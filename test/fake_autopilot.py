@@ -17,6 +17,7 @@ import math
 import threading
 import time
 
+from bladevib_ros.core.frames import quaternion_from_rpy
 from bladevib_ros.core.mavlink_link import mavlink, mavutil
 
 STREAM_MESSAGES = {  # REQUEST_DATA_STREAM group -> messages (ArduPilot-like)
@@ -172,7 +173,6 @@ class FakeAutopilot:
             mav.distance_sensor_send(ms, 20, 4000, TRUTH_RANGE_CM, mavlink.MAV_DISTANCE_SENSOR_LASER, 0,
                                      mavlink.MAV_SENSOR_ROTATION_NONE, 0)
         elif name == "GIMBAL_DEVICE_ATTITUDE_STATUS":
-            from bladevib_ros.core.frames import quaternion_from_rpy
             x, y, z, w = quaternion_from_rpy(*TRUTH_GIMBAL_RPY)
             mav.gimbal_device_attitude_status_send(0, 0, ms, mavlink.GIMBAL_DEVICE_FLAGS_YAW_IN_VEHICLE_FRAME,
                                                    [w, x, y, z], 0, 0, 0, 0)

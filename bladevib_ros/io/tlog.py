@@ -35,7 +35,7 @@ import numpy as np
 from scipy.ndimage import minimum_filter1d
 
 from bladevib_ros.core.mavlink_link import GIMBAL_TYPES, mavlink
-from bladevib_ros.core.telemetry import TELEMETRY_TYPES, TelemetryConverter, autopilot_time_ns
+from bladevib_ros.core.telemetry import TELEMETRY_TYPES, ConverterStats, TelemetryConverter, autopilot_time_ns
 from bladevib_ros.core.types import TelemetrySample
 from bladevib_ros.errors import InputError
 
@@ -186,7 +186,7 @@ class TlogTelemetry:
     samples: list[TelemetrySample]
     stats: TlogStats
     vehicle: tuple[int, int] | None
-    converter_stats: object
+    converter_stats: ConverterStats
     time_source: str = "envelope"
     min_offset_ns: int | None = None
 
@@ -211,7 +211,7 @@ def load_tlog_telemetry(path: str | Path, *, vehicle: tuple[int, int] | None = N
             t = autopilot_time_ns(r.msg)
             if t is not None:
                 timed.setdefault(src, []).append((r, t))
-    stamped = []  # (record index order kept per sender) -> (recv_ns, stamp_ns, msg)
+    stamped = []  # (recv_ns, stamp_ns, msg)
     min_offset = None
     for src, items in timed.items():
         recv = np.array([r.recv_ns for r, _ in items], np.int64)

@@ -102,6 +102,8 @@ class DriftParams:
             raise DriftError(f"drift mode must be one of {', '.join(MODES)}, got {self.mode!r}")
         if not self.depth_ratio > 0:
             raise DriftError(f"depth_ratio must be positive, got {self.depth_ratio}")
+        if len(self.mount_rpy_deg) != 3:
+            raise DriftError(f"mount_rpy_deg needs roll, pitch, yaw, got {list(self.mount_rpy_deg)}")
 
 
 # ---------------------------------------------------------------- rotations (numpy, quaternions x, y, z, w)
@@ -123,6 +125,21 @@ def rpy_to_matrix(roll: float, pitch: float, yaw: float) -> np.ndarray:
     return np.array([[cy * cp, cy * sp * sr - sy * cr, cy * sp * cr + sy * sr],
                      [sy * cp, sy * sp * sr + cy * cr, sy * sp * cr - cy * sr],
                      [-sp, cp * sr, cp * cr]])
+
+
+def swing(R: np.ndarray) -> np.ndarray:
+    """The part of rotation R that tilts the optical axis (swing-twist decomposition about z).
+
+    R = R_swing R_twist with R_twist about z: the twist is an in-plane rotation of the
+    image, which the fixed-point similarity represents exactly (and measures far more
+    precisely than an autopilot), so only the swing needs the homography. Minimal rotation
+    taking e_z to b = R e_z (Rodrigues): I + [a]x + [a]x^2 / (1 + c), a = e_z x b, c = e_z . b.
+    """
+    b = R[:, 2]
+    a = np.array([-b[1], b[0], 0.0])
+    c = float(b[2])
+    ax = np.array([[0.0, -a[2], a[1]], [a[2], 0.0, -a[0]], [-a[1], a[0], 0.0]])
+    return np.eye(3) + ax + ax @ ax / (1.0 + c)
 
 
 class TelemetryBuffer:
@@ -336,6 +353,7 @@ class DriftCompensator:
         self._gap_s = np.zeros(4)
         self._hp: StreamingHighpass | None = None
         self._hp_pending: list = []
+        self._hp_scale = 1.0
         self._lat = _LatencyBuf()
         self._last_latency_ns = None
         self.frames = 0
@@ -381,10 +399,11 @@ class DriftCompensator:
         tau = ref.R_cam.T @ (ref.c_m - c[0]) if (cok[0] and ref.c_m is not None) else None
         return _Pose(ref.R_cam.T @ R, tau, float(rng[0, 0]) if rok[0] else None)
 
-    def _derotate(self, pts: np.ndarray, pose: _Pose | None) -> np.ndarray:
+    def _derotate(self, pts: np.ndarray, pose: _Pose | None, swing_only: bool = False) -> np.ndarray:
         if pose is None or pose.rot_ref_from_i is None:
             return pts
-        H = self.K @ pose.rot_ref_from_i @ self.K_inv
+        R = swing(pose.rot_ref_from_i) if swing_only else pose.rot_ref_from_i
+        H = self.K @ R @ self.K_inv
         h = np.column_stack([pts, np.ones(len(pts))]) @ H.T
         return h[:, :2] / h[:, 2:3]
 
@@ -393,8 +412,10 @@ class DriftCompensator:
             return self._ref.range_m
         return self.params.blade_range_m or None
 
-    def _translation_similarity(self, pose: _Pose | None, depth_factor: float) -> np.ndarray | None:
-        """(log s, theta, tx, ty) about the pivot for a plane at depth_factor * blade depth."""
+    def _translation_similarity(self, pose: _Pose | None, depth_factor: float, twist: bool = False) -> np.ndarray | None:
+        """(log s, theta, tx, ty) about the pivot predicted by telemetry for a plane at
+        depth_factor * blade depth, after de-rotation (``twist``: only the swing was removed,
+        so theta is the camera's twist about the optical axis)."""
         z_blade = self._blade_depth_ref()
         if pose is None or z_blade is None:
             return None
@@ -406,9 +427,15 @@ class DriftCompensator:
         else:
             tau_z = 0.0
         s = (z + tau_z) / z
+        theta = 0.0
+        if twist:
+            T = swing(pose.rot_ref_from_i).T @ pose.rot_ref_from_i  # rotation about the optical axis
+            theta = math.atan2(T[1, 0], T[0, 0])
+        a = s * complex(math.cos(theta), math.sin(theta))
         t_pp = np.zeros(2) if pose.tau_m is None else -self.K[[0, 1], [0, 1]] * pose.tau_m[:2] / z
-        t_c = t_pp + (s - 1.0) * (self._pivot - self.pp)
-        return np.array([math.log(s), 0.0, t_c[0], t_c[1]])
+        d = complex(*(self._pivot - self.pp))
+        shift = (a - 1.0) * d  # the same mapping about the pivot instead of the principal point
+        return np.array([math.log(s), theta, t_pp[0] + shift.real, t_pp[1] + shift.imag])
 
     # -------------------------------------------------------------- latency
 
@@ -559,7 +586,7 @@ class DriftCompensator:
         from where the fixed points left it.
         """
         use_tel = self.params.mode == "fused"
-        pred_f = self._translation_similarity(pose, self.params.depth_ratio) if use_tel else None
+        pred_f = self._translation_similarity(pose, self.params.depth_ratio, twist=True) if use_tel else None
         previous = np.array([kf.x[0] if kf.x is not None else 0.0 for kf in self._kf]) + self._offset
         z, r, fflags = self._fixed_measurement(q, ok, previous)
         flags.update(fflags)
@@ -606,7 +633,7 @@ class DriftCompensator:
         flags["bridging"] = bool(lost.any())
         x = np.array([kf.x[0] if kf.x is not None else 0.0 for kf in self._kf]) + self._offset
         if pred_f is not None and self.params.depth_ratio != 1.0:
-            pred_b = self._translation_similarity(pose, 1.0)
+            pred_b = self._translation_similarity(pose, 1.0, twist=True)
             x = x + (pred_b - pred_f)  # parallax: the blade is not in the fixed points' plane
             flags["parallax_corrected"] = True
         return x
@@ -659,7 +686,8 @@ class DriftCompensator:
                     flags["telemetry_no_range"] = True
                 q = self._derotate(pts, pose)
             else:
-                q = self._derotate(pts, pose if p.mode == "fused" else None)
+                # fused: only the swing; the twist (roll about the optical axis) is left to the fixed points
+                q = self._derotate(pts, pose if p.mode == "fused" else None, swing_only=True)
                 x = self._kalman_mapping(q, ok, pose, dt, flags)
                 if nfix > 0 and pose is not None:
                     self._lat.stamps.append(stamp)
@@ -690,12 +718,12 @@ class DriftCompensator:
     def _highpass(self, pts, ok, dt, stamp, flags):
         """Eq. 4 with d_uav removed by the causal high-pass instead of a fixed point."""
         blade_raw = np.where(ok[self.blade_idx, None], pts[self.blade_idx] - self._ref.pts[self.blade_idx], np.nan)
-        # adaptive scale (Eq. 3) from the fixed points when both are seen, else the range ratio
-        s = 1.0
+        # adaptive scale (Eq. 3) from F1, F2 when both are seen, else the last one
         if len(self.fixed_idx) >= 2 and ok[self.fixed_idx[:2]].all():
             d_i = np.hypot(*(pts[self.fixed_idx[0]] - pts[self.fixed_idx[1]]))
             d_0 = np.hypot(*(self._ref.pts[self.fixed_idx[0]] - self._ref.pts[self.fixed_idx[1]]))
-            s = float(d_0 / d_i)
+            self._hp_scale = float(d_0 / d_i)
+        s = self._hp_scale
         if self._hp is None:
             fs = self.params.frame_rate_hz
             self._hp_pending.append((stamp, blade_raw))

@@ -176,7 +176,7 @@ class DriftCompensatorNode(Node):
         self._telemetry_since_tracks.clear()
         try:
             frame = self._comp.update(tracks)
-        except DriftError as exc:
+        except (DriftError, FilterError) as exc:  # FilterError: a cut-off above the stamps' Nyquist rate
             self.diag.problem("WARN", f"tracks dropped: {exc}", "dropped_bad_tracks")
             return
         self._pub.publish(displacement_to_msg(msg.header, frame, self.blade_index))

@@ -221,6 +221,7 @@ def clutter_frames(n: int, fps: float, rng) -> tuple[list[np.ndarray], np.ndarra
     mask = cv2.GaussianBlur(mask, (0, 0), 1.0)
     t = np.arange(n) / fps
     blade = np.stack([3.0 * np.sin(2 * np.pi * 2.3 * t), 0.8 * np.sin(2 * np.pi * 2.3 * t + 0.5)], axis=1)
+    blade -= blade[0]  # the points are given at their frame-0 positions
     back = np.stack([4.0 * np.sin(2 * np.pi * 0.31 * t), 2.0 * np.sin(2 * np.pi * 0.45 * t)], axis=1)
     t0 = n / 3 / fps
     gain = 1.0 + np.clip((t - t0) * 1.0, 0.0, 1.0)  # x2 within 1 s
@@ -322,7 +323,9 @@ def speed_section(quick: bool) -> str:
     rows = [f"| {n} | {ours_ms[n]:.1f} | {1e3 / ours_ms[n]:.0f} | {ours_ms[n] / n:.2f} |" for n in counts]
     base_rows = []
     pts7 = points(grid(7))
-    for m in [Ours(TrackerParams(refine=False), "DSST alone")] + methods(False)[1:]:
+    variants = [Ours(TrackerParams(scale_interval_frames=4), "ours, scale filter every 4th frame"),
+                Ours(TrackerParams(refine=False), "DSST alone")]
+    for m in variants + methods(False)[1:]:
         _, _, cpu = track_with(m, frames, pts7)
         ms = 1e3 * np.median(cpu)
         base_rows.append(f"| {m.name} | {ms:.2f} | {ms / 7:.3f} | {ours_ms[7] / ms:.1f}x |")
@@ -337,7 +340,7 @@ def speed_section(quick: bool) -> str:
             f"{os.getloadavg()[0]:.1f} on {os.cpu_count()} shared cores. 7 points: {1e3 / ours_ms[7]:.0f} "
             f"frames/s, {verdict} the target of 60.{note}\n\n"
             "| points | ms/frame | frames/s | ms per point |\n|---|---|---|---|\n" + "\n".join(rows) + "\n\n"
-            "Baselines, 7 points, same frames:\n\n| method | ms/frame | ms per point | ours is slower by |\n"
+            "Variants and baselines, 7 points, same frames:\n\n| method | ms/frame | ms per point | ours (default) is slower by |\n"
             "|---|---|---|---|\n" + "\n".join(base_rows) + "\n")
 
 

@@ -162,13 +162,15 @@ class DSSTBank:
 
     # ---- learning ----
     def train(self, img: np.ndarray, pos: np.ndarray, scale: np.ndarray, which: np.ndarray | None = None,
-              first: bool = False, scale_sample: np.ndarray | None = None) -> None:
+              first: bool = False, scale_sample: tuple[np.ndarray, np.ndarray] | None = None,
+              train_scale: bool = True) -> None:
         """Update the filters of the points ``which`` (bool mask) from samples at ``pos``/``scale``.
 
         ``scale_sample``: the scale spectra (all n points) that :meth:`detect_scale` just
         computed, reused for the points whose scale did not change (``reuse`` mask in
         ``scale_sample[1]``) instead of sampling the 33 scales again (they differ only by the
         sub-pixel refinement of the centre); halves the cost of the scale filter.
+        ``train_scale`` False: translation filter only (frames without a scale estimate).
         """
         idx = np.arange(self.n) if which is None else np.flatnonzero(which)
         if idx.size == 0:
@@ -183,7 +185,7 @@ class DSSTBank:
         self.num[idx] = (1 - lr) * self.num[idx] + lr * num
         self.den[idx] = (1 - lr) * self.den[idx] + lr * den
         idx = idx[self.scale_mask[idx]]
-        if not self.p.estimate_scale or idx.size == 0:
+        if not (self.p.estimate_scale and train_scale) or idx.size == 0:
             return
         if scale_sample is None:
             sf = self._scale_spectrum(img, pos[idx], scale[idx])

@@ -58,6 +58,7 @@ class TrackerParams:
     # the DSST's ≤ 0.2 px start error below 1e-4 px
     lk_tol_px: float = 1e-4
     refine: bool = True  # False: DSST only (for comparison)
+    scale_interval_frames: int = 1  # run (and train) the DSST scale filter every n-th frame; 1 = as published
 
 
 def to_float_image(img: np.ndarray) -> np.ndarray:
@@ -146,7 +147,8 @@ class MultiPointTracker:
             cand = pos0 + np.stack([det.dx_px, det.dy_px], axis=1)
             scale = self.scale[idx].copy()
             scale_sample = None
-            if prm.dsst.estimate_scale:
+            scale_now = prm.dsst.estimate_scale and self.frames % prm.scale_interval_frames == 0
+            if scale_now:
                 factor, spectra = bank.detect_scale(f, cand, scale)
                 scale = scale * factor
                 if spectra is not None:
@@ -169,7 +171,8 @@ class MultiPointTracker:
                 if scale_sample is not None:
                     # the reused spectra were sampled at the DSST scale: fine while LK stays within half a step
                     scale_sample[1][:] &= np.abs(self.scale[idx] / scale - 1) < 0.5 * (prm.dsst.scale_step - 1)
-                bank.train(f, self.pos[idx], self.scale[idx], which=learn, scale_sample=scale_sample)
+                bank.train(f, self.pos[idx], self.scale[idx], which=learn, scale_sample=scale_sample,
+                           train_scale=scale_now)
 
     def _textured_scale(self) -> float:
         """Median scale of the valid well-textured points (1 if there are none)."""

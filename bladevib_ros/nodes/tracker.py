@@ -48,6 +48,9 @@ class Tracker(Node):
         super().__init__("tracker", **kwargs)
         self.points_file = declare(self, "points_file", "", "points.yaml with the monitoring points (settable at run time)")
         estimate_scale = declare(self, "estimate_scale", True, "run the DSST scale filter (33 scales)")
+        scale_interval = declare(self, "scale_interval_frames", 1,
+                                 "run the scale filter every n-th frame (1 = every frame, as published; "
+                                 "larger saves CPU when the distance changes slowly)", min_value=1, max_value=100)
         psr_valid = declare(self, "psr_valid", TrackerParams.psr_valid, "PSR below which a point is not valid",
                             min_value=0.0, max_value=100.0)
         ncc_valid = declare(self, "ncc_valid", TrackerParams.ncc_valid,
@@ -56,7 +59,8 @@ class Tracker(Node):
                                       "a stamp this far back restarts tracking (replay loop); less is a dropped frame",
                                       min_value=0.0, max_value=3600.0)
         self.params = TrackerParams(dsst=DSSTParams(estimate_scale=bool(estimate_scale)),
-                                    psr_valid=float(psr_valid), ncc_valid=float(ncc_valid))
+                                    psr_valid=float(psr_valid), ncc_valid=float(ncc_valid),
+                                    scale_interval_frames=int(scale_interval))
         self.diag = Diagnostics(self)
         self._tracker: MultiPointTracker | None = None
         self._last_stamp_ns: int | None = None

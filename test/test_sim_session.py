@@ -206,6 +206,12 @@ def test_simulate_command(tmp_path, capsys):
     assert main(["simulate", str(tmp_path / "missing.yaml"), str(tmp_path / "t"), "--quiet"]) == 2
     assert "scene file not found" in capsys.readouterr().err
     assert main(["simulate", "ideal", str(out), "--quiet"]) == 2  # never overwrites a session
+    lite = tmp_path / "lite"
+    assert main(["simulate", "ideal", str(lite), "--duration", "0.3", "--fps", "10", "--seed", "4", "--storage", "sqlite3", "--quiet"]) == 0
+    assert list(lite.glob("*.db3"))
+    with SessionBag(lite) as bag, SessionBag(out) as ref:
+        a, b = list(bag.frames()), list(ref.frames())
+    assert [f.stamp_ns for f in a] == [f.stamp_ns for f in b] and all(np.array_equal(x.mono8, y.mono8) for x, y in zip(a, b))
 
 
 @pytest.mark.slow

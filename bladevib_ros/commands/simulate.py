@@ -15,6 +15,7 @@ def configure(parser) -> None:
     parser.add_argument("--seed", type=int, help="override the scene's random seed")
     parser.add_argument("--duration", type=float, help="override duration_s (seconds)")
     parser.add_argument("--fps", type=float, help="override the frame rate")
+    parser.add_argument("--storage", choices=("mcap", "sqlite3"), default="mcap", help="bag storage plugin (default mcap)")
     parser.add_argument("--quiet", action="store_true", help="no progress output")
 
 
@@ -26,7 +27,8 @@ def run(args) -> int:
     def progress(i: int, n: int) -> None:
         print(f"\rframe {i}/{n}", end="", file=sys.stderr, flush=True)
 
-    summary = generate_session(args.scene, args.out_dir, progress=None if args.quiet else progress, **overrides)
+    summary = generate_session(args.scene, args.out_dir, progress=None if args.quiet else progress,
+                               storage=args.storage, **overrides)
     if not args.quiet:
         print(file=sys.stderr)
     print(f"{summary['out_dir']}: {summary['frames']} frames in {summary['total_s']:.1f} s; "

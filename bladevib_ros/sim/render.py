@@ -45,6 +45,9 @@ from bladevib_ros.sim.platform import Platform
 
 # -- camera ------------------------------------------------------------------
 
+_RAYS_CACHE: dict = {}
+
+
 @dataclass
 class PinholeCamera:
     """Raw camera of a scene: K, plumb_bob D; rectified camera matrix P = [K | 0]."""
@@ -77,19 +80,31 @@ class PinholeCamera:
         return self.K[0, 0] * xd + self.K[0, 2], self.K[1, 1] * yd + self.K[1, 2]
 
     def pixel_rays(self) -> np.ndarray:
-        """[H, W, 2] undistorted normalised coordinates of every raw pixel centre."""
+        """[H, W, 2] undistorted normalised coordinates of every raw pixel centre (cached per camera)."""
+        key = (self.width, self.height, self.K.tobytes(), self.D.tobytes())
+        if key not in _RAYS_CACHE:
+            _RAYS_CACHE.clear()  # one camera at a time: a 4K grid is 130 MB
+            _RAYS_CACHE[key] = self._invert_distortion()
+        return _RAYS_CACHE[key]
+
+    def _invert_distortion(self) -> np.ndarray:
         v, u = np.mgrid[0 : self.height, 0 : self.width].astype(float)
         xd = (u - self.K[0, 2]) / self.K[0, 0]
         yd = (v - self.K[1, 2]) / self.K[1, 1]
         x, y = xd.copy(), yd.copy()
         k1, k2, p1, p2, k3 = self.D
-        for _ in range(60):  # contraction ~2|k1| r^2 < 0.2: 60 steps reach machine precision
+        for _ in range(100):  # fixed point x = (x_d - tangential) / radial; contraction ~2|k1| r^2
             r2 = x * x + y * y
             g = 1 + r2 * (k1 + r2 * (k2 + r2 * k3))
-            x = (xd - 2 * p1 * x * y - p2 * (r2 + 2 * x * x)) / g
-            y = (yd - p1 * (r2 + 2 * y * y) - 2 * p2 * x * y) / g
+            x_new = (xd - 2 * p1 * x * y - p2 * (r2 + 2 * x * x)) / g
+            y_new = (yd - p1 * (r2 + 2 * y * y) - 2 * p2 * x * y) / g
+            step = max(np.abs(x_new - x).max(), np.abs(y_new - y).max())
+            x, y = x_new, y_new
+            if step < 1e-15:
+                break
         ex, ey = self.distort_normalised(x, y)
-        assert max(np.abs(ex - xd).max(), np.abs(ey - yd).max()) < 1e-12, "distortion inversion did not converge"
+        if max(np.abs(ex - xd).max(), np.abs(ey - yd).max()) > 1e-12:
+            raise ValueError("lens distortion is not invertible over the image (fold inside the field of view)")
         return np.dstack([x, y])
 
     def project(self, pts_cam: np.ndarray) -> np.ndarray:
@@ -119,6 +134,14 @@ def _smooth_noise(rng: np.random.Generator, shape: tuple[int, int], cell: float)
     sigma = max(cell / 4, 0.8)
     field = cv2.GaussianBlur(field, (0, 0), sigma)
     return (field - field.mean()) / (field.std() + 1e-12)
+
+
+def _premultiplied(shade: np.ndarray, alpha: np.ndarray) -> np.ndarray:
+    """[rows, cols, 2] float32 texture (intensity * alpha, alpha)."""
+    tex = np.empty(alpha.shape + (2,), np.float32)
+    tex[..., 0] = shade * alpha
+    tex[..., 1] = alpha
+    return tex
 
 
 @dataclass
@@ -170,7 +193,7 @@ class BladeLayer(Layer):
         inner = np.clip(np.minimum(np.minimum(d_le, d_te), d_tip) / 0.12 - 0.5, 0, 1)
         soil = _smooth_noise(rng, alpha.shape, 0.15 / self.texel_m)
         shade = float(b["brightness"]) * (1 + float(b["soiling"]) * soil * inner)
-        self.texture = np.dstack([shade * alpha, alpha]).astype(np.float32)
+        self.texture = _premultiplied(shade, alpha)
         # plane (X, Y) -> material (s, c) -> texel (col, row)
         to_sc = np.array([[*self.e_span, -self.e_span @ self.root], [*self.e_chord, -self.e_chord @ self.root], [0, 0, 1.0]])
         to_tex = np.array([[0, 1 / self.texel_m, -c0 / self.texel_m], [1 / self.texel_m, 0, -s0 / self.texel_m], [0, 0, 1.0]])
@@ -218,7 +241,7 @@ class TowerLayer(Layer):
             r0, r1 = (max(0, int((v - y0) / self.texel_m)) for v in (fy - 5 * fs, fy + 5 * fs + 2 * self.texel_m))
             g = np.exp(-0.5 * ((x[:, c0:c1] - fx) ** 2 + (y[r0:r1] - fy) ** 2) / fs**2)
             shade[r0:r1, c0:c1] *= 1 - depth * g
-        self.texture = np.dstack([shade * alpha, alpha]).astype(np.float32)
+        self.texture = _premultiplied(shade, alpha)
         self.plane_to_texel = np.array([[1 / self.texel_m, 0, -x0 / self.texel_m], [0, 1 / self.texel_m, -y0 / self.texel_m], [0, 0, 1.0]])
         x1, y1 = x0 + (cols - 1) * self.texel_m, y0 + (rows - 1) * self.texel_m
         self.extent_xy_m = np.array([(x0, y0), (x1, y0), (x1, y1), (x0, y1)])

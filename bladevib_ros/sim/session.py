@@ -171,8 +171,9 @@ def _write_csv(path: Path, header: list[str], t_s: np.ndarray, values: np.ndarra
     np.savetxt(path, rows, fmt=fmt, delimiter=",", header=",".join(header), comments="")
 
 
-def generate_session(scene: str | Path | dict, out_dir: str | Path, progress=None, **overrides) -> dict:
-    """Render a scene into a new bag directory ``out_dir``; returns a summary dict."""
+def generate_session(scene: str | Path | dict, out_dir: str | Path, progress=None, storage: str = "mcap",
+                     **overrides) -> dict:
+    """Render a scene into a new bag directory ``out_dir`` (``storage`` mcap or sqlite3); returns a summary."""
     scene = load_scene(scene, **overrides)
     out_dir = Path(out_dir)
     if out_dir.exists():
@@ -188,7 +189,7 @@ def generate_session(scene: str | Path | dict, out_dir: str | Path, progress=Non
     vignette = ses.vignetting()
     threads = cv2.getNumThreads()
     cv2.setNumThreads(1)  # per-call threading loses to its own overhead on small ROIs and shared cores
-    writer = open_writer(out_dir)
+    writer = open_writer(out_dir, storage)
     try:
         img_conn = writer.add_connection(COMPRESSED_TOPIC, "sensor_msgs/msg/CompressedImage", typestore=TYPESTORE)
         info_conn = writer.add_connection(CAMERA_INFO_TOPIC, "sensor_msgs/msg/CameraInfo", typestore=TYPESTORE)

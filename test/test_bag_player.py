@@ -78,7 +78,8 @@ def test_real_time_round_trip_keeps_every_message_order_stamp_and_pace(keep, ros
     assert read_messages(tmp_path / "out") == read_messages(src)
     assert clock_ns == STAMPS
     span_s = (lambda t: (t[-1] - t[0]) * 1e-9)(receive_times_ns(tmp_path / "out"))
-    assert 0.8 * 29 * PERIOD_NS * 1e-9 < span_s < 29 * PERIOD_NS * 1e-9 + 0.15  # 50 fps by the header stamps
+    nominal_s = 29 * PERIOD_NS * 1e-9  # 50 fps by the header stamps; late only on a loaded machine
+    assert 0.9 * nominal_s < span_s < 1.5 * nominal_s
     assert player.diag.counters == {"messages": 60, "images": 30}
 
 

@@ -103,7 +103,7 @@ class BagPlayer(Node):
 
     def __init__(self, **kwargs):
         super().__init__("bag_player", **kwargs)
-        self.bag_dir = Path(declare(self, "bag", "", "bag directory to play (metadata.yaml + storage files)"))
+        bag = declare(self, "bag", "", "bag directory to play (metadata.yaml + storage files)")
         self.rate = declare(self, "rate", 1.0, "playback speed by header stamps: 1.0 real time; 0 lockstep with lockstep_topic",
                             min_value=0.0, max_value=1000.0)
         self.loop = declare(self, "loop", False, "start again at the end of the bag")
@@ -126,8 +126,9 @@ class BagPlayer(Node):
         self.telemetry = declare(self, "telemetry", True, f"publish {TLOG_NAME} from the bag directory as mavros topics")
 
         self.diag = Diagnostics(self)
-        if not str(self.bag_dir) or str(self.bag_dir) == ".":
+        if not bag:
             raise BagError("parameter 'bag' is empty: give the bag directory to play")
+        self.bag_dir = Path(bag)
         self.bag = SessionBag(self.bag_dir)  # raises BagError with a one-line message
         unknown = [t for t in self.bag.skipped_topics if not t.endswith("/_service_event")]
         if unknown:
@@ -142,6 +143,8 @@ class BagPlayer(Node):
                                 for item in self._telemetry}
         self._clock_pub = self.create_publisher(ClockMsg, "/clock", PUBLISHER_DEPTH)
         if self.rate == 0.0 and self.lockstep_topic:
+            # Reliable, unlike the pipeline's sensor-data subscribers: a lost answer would cost a stall,
+            # and the answering publisher is reliable (REP-2003), so the two connect.
             self.create_subscription(message_class(lockstep_type), self.lockstep_topic, self._on_lockstep, PUBLISHER_DEPTH, raw=True)
 
         self._items: Iterator[Item] = iter(())

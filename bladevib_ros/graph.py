@@ -181,7 +181,8 @@ class InProcessGraph:
                         context=self.context, cli_args=["--ros-args", "--params-file", str(spec.params_file)],
                         parameter_overrides=overrides)
                 except InputError as exc:
-                    raise GraphError(f"{name}: {exc}") from None
+                    text = str(exc)
+                    raise GraphError(text if text.startswith(f"{name}:") else f"{name}: {text}") from None
                 except Exception as exc:  # a node that cannot start is a bad configuration, said in one line
                     raise GraphError(f"{name} failed to start: {type(exc).__name__}: {_one_line(exc)}") from None
             self.executor = SingleThreadedExecutor(context=self.context)

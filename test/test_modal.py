@@ -165,3 +165,32 @@ def test_bad_input_is_an_input_error():
         identify(np.arange(100) / 60.0, np.zeros((100, 2)), ["a"])
     with pytest.raises(ModalInputError):
         identify(np.arange(240) / 60.0, np.zeros((240, 1)), ["a"])  # 4 s: shorter than a period of 0.2 Hz
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("scene", ["free_decay", "ambient"])
+def test_simulator_session_ground_truth(scene):
+    """The simulator's own truth signals (ground_truth.csv at the session's stamps) and modes (scene.yaml)."""
+    import yaml
+
+    from bladevib_ros.io.tables import read_table
+    from bladevib_ros.sim import ensure_session
+
+    bag = ensure_session(scene)
+    truth = yaml.safe_load((bag / "scene.yaml").read_text())["truth"]
+    table = read_table(bag / "ground_truth.csv")
+    cols = [i for i, c in enumerate(table.columns) if c.endswith(f"_d{truth['measure_axis']}_mm")]
+    ids = [table.columns[i].split("_")[0] for i in cols]
+    rng = np.random.default_rng(0)
+    Y = table.values[:, cols] + rng.normal(0, 0.05 * truth["mm_per_px_blade"], (table.t_s.size, len(cols)))
+    keep = table.t_s >= table.t_s[0] + (0.6 if scene == "free_decay" else 0.0)
+    res = identify(table.t_s[keep], Y[keep], ids)
+    assert len(res.modes) == len(truth["modes"])
+    for tm, md in zip(truth["modes"], res.modes):
+        shape = np.array([tm["shape"][i] for i in ids])
+        if scene == "free_decay":
+            assert abs(md.frequency_hz / tm["frequency_hz"] - 1) <= 0.001
+            assert abs(md.damping_ratio / tm["damping_ratio"] - 1) <= 0.10
+        else:
+            assert abs(md.frequency_hz / tm["frequency_hz"] - 1) <= 3 * md.au_frequency_cov
+        assert mac(md.shape, shape) >= 0.99

@@ -6,8 +6,7 @@ cubic spline through the true stamps onto ``t0 + k / fs`` (``fs`` from the
 stamps, not from a container's claim). A grid sample is interpolated only when
 both neighbouring valid samples of its channel lie within ``max_gap_periods``
 sample periods; longer gaps stay NaN and the estimators downstream skip them.
-Cells interpolated across a missing frame are marked ``bridged`` so that an
-estimator that can skip samples (SSI-cov correlations) may leave them out.
+The fraction of cells interpolated across a missing frame is reported.
 A cubic spline's error at a frequency f grows as (f/fs)⁴, against (f/fs)² for
 linear interpolation, which matters for modes above fs/10.
 """
@@ -51,7 +50,6 @@ class Uniform:
     fs_hz: float
     Y: np.ndarray  # [n_grid, m], NaN where a gap was too long to bridge
     report: SamplingReport
-    bridged: np.ndarray  # [n_grid, m] bool: interpolated across a missing input frame
 
 
 def fit_grid(t_s: np.ndarray) -> tuple[float, float, np.ndarray]:
@@ -80,11 +78,6 @@ def fit_grid(t_s: np.ndarray) -> tuple[float, float, np.ndarray]:
         if L == t.size:
             break
     return t0, T, np.rint((t - t0) / T).astype(int)
-
-
-def nominal_rate_hz(t_s: np.ndarray) -> float:
-    """Sampling rate from the stamps, robust to drops and jitter (see :func:`fit_grid`)."""
-    return 1.0 / fit_grid(t_s)[1]
 
 
 def to_uniform(t_s: np.ndarray, Y: np.ndarray, fs_hz: float | None = None, max_gap_periods: float = 3.0,
@@ -133,10 +126,10 @@ def to_uniform(t_s: np.ndarray, Y: np.ndarray, fs_hz: float | None = None, max_g
         bridged[:, j] = inside & (hi - lo > 1.5 * dt)
     any_valid = np.any(np.isfinite(out), axis=1)
     gaps = _runs(~any_valid, grid, dt)
-    report = SamplingReport(fs_hz=fs, n_input=int(t_s.__len__()), n_grid=n, n_dropped_frames=n_dropped,
+    report = SamplingReport(fs_hz=fs, n_input=len(t_s), n_grid=n, n_dropped_frames=n_dropped,
                             jitter_rms_s=jitter, missing_fraction=float(np.mean(~np.isfinite(out))),
                             interpolated_fraction=float(np.mean(bridged)), gaps_s=gaps)
-    return Uniform(float(t[0]), fs, out, report, bridged)
+    return Uniform(float(t[0]), fs, out, report)
 
 
 def _runs(mask: np.ndarray, grid: np.ndarray, dt: float) -> list[tuple[float, float]]:

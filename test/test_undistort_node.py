@@ -111,17 +111,20 @@ def harness(ros_context, request):
         h.close()
 
 
+@pytest.mark.parametrize("harness", [{"max_pending_frames": 1}], indirect=True)
 def test_raw_images_are_rectified_and_faults_are_counted(harness):
     from diagnostic_msgs.msg import DiagnosticStatus
     h = harness
     grey = cv2.cvtColor(IMG, cv2.COLOR_BGR2GRAY)
-    # No calibration yet: the frame is dropped and the node says what it waits for.
-    h.pub_raw.publish(image_msg(grey, "mono8"))
+    # No calibration yet: the node says what it waits for, holds the latest frame and drops the older.
+    h.pub_raw.publish(image_msg(grey, "mono8", stamp_s=1))
+    h.pub_raw.publish(image_msg(grey, "mono8", stamp_s=2))
     status = h.wait_counter("dropped_no_camera_info")
     assert status.level == DiagnosticStatus.WARN and "waiting for camera_info on /drone1/camera/camera_info" in status.message
+    assert not h.rect
+    held = h.send_and_receive(lambda: h.pub_info.publish(info_msg(MODEL)))
+    assert held.header.stamp.sec == 2 and np.array_equal(as_array(held), Rectifier(MODEL).rectify(grey))
 
-    h.pub_info.publish(info_msg(MODEL))
-    h.spin_until(lambda: int(h.values().get("map_builds", 0)) >= 1)
     out = h.send_and_receive(lambda: h.pub_raw.publish(image_msg(IMG, "bgr8", stamp_s=7)))
     assert (out.header.stamp.sec, out.header.stamp.nanosec, out.header.frame_id) == (7, 250, "cam_optical")
     assert out.encoding == "mono8" and (out.width, out.height) == (W, H)
@@ -150,8 +153,9 @@ def test_raw_images_are_rectified_and_faults_are_counted(harness):
     h.spin_until(lambda: int(h.values().get("map_builds", 0)) >= 2)
     out = h.send_and_receive(lambda: h.pub_raw.publish(image_msg(grey, "mono8", stamp_s=10)))
     assert np.array_equal(as_array(out), Rectifier(changed).rectify(grey))
-    h.spin_until(lambda: int(h.values().get("frames_out", 0)) >= 3)
-    assert int(h.values()["map_builds"]) == 2 and int(h.values()["frames_in"]) == 7
+    h.spin_until(lambda: int(h.values().get("frames_out", 0)) >= 4)
+    assert int(h.values()["map_builds"]) == 2 and int(h.values()["frames_in"]) == 8
+    assert int(h.values()["dropped_no_camera_info"]) == 1
 
 
 @pytest.fixture

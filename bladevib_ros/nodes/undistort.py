@@ -12,15 +12,18 @@ Publishes (reliable)
 With ``image_transport: auto`` the node uses whichever image topic delivers
 first and counts frames on the other one as ignored, so a driver that
 publishes both does not produce every frame twice. The remap tables are
-built once per calibration and rebuilt only when camera_info changes. A frame
-that cannot be used (no calibration yet, undecodable, unsupported encoding,
-wrong size) is dropped, counted and reported on /diagnostics; the node keeps
-running.
+built once per calibration and rebuilt only when camera_info changes. Until
+the first calibration arrives the node reports that it waits, and holds the
+latest ``max_pending_frames`` frames, which it rectifies then. A frame that
+cannot be used (undecodable, unsupported encoding, wrong size, or pushed out
+while waiting) is dropped, counted and reported on /diagnostics; the node
+keeps running.
 """
 from __future__ import annotations
 
 import sys
 import time
+from collections import deque
 
 import cv2
 import numpy as np
@@ -69,6 +72,9 @@ class Undistort(Node):
                                         "float tables with OpenCV 5.1, see docs/bench/undistort.md)")
         self.image_transport = declare(self, "image_transport", "auto",
                                        "which input to use: raw, compressed, or auto (the first to deliver)")
+        self.max_pending_frames = declare(self, "max_pending_frames", 10,
+                                          "frames held while waiting for the first camera_info, rectified when it "
+                                          "comes; older ones are dropped", min_value=0, max_value=1000)
         if self.output_encoding not in OUTPUT_ENCODINGS:
             raise InputError(f"output_encoding must be one of {', '.join(OUTPUT_ENCODINGS)}, got {self.output_encoding!r}")
         if self.image_transport not in TRANSPORTS:
@@ -78,6 +84,7 @@ class Undistort(Node):
 
         self.diag = Diagnostics(self)
         self._rectifier: Rectifier | None = None
+        self._pending: deque = deque()  # (msg, transport) received before the first calibration
         self._transport = None if self.image_transport == "auto" else self.image_transport
         self._last_problem_s = -np.inf
         self._rate_mark = (time.monotonic(), 0)  # (time, frames_out) at the last status refresh
@@ -120,6 +127,10 @@ class Undistort(Node):
         self.diag.set("roi", " ".join(str(v) for v in self._rectifier.roi))
         if not self._recent_problem():
             self.diag.state("OK", "rectifying")
+        pending, self._pending = self._pending, deque()
+        for msg, transport in pending:
+            self._rectify_and_publish(msg, transport)
+        self.diag.set("pending_frames", 0)
 
     # -- frames ----------------------------------------------------------------------------
     def _decode(self, msg, transport: str) -> np.ndarray:
@@ -141,8 +152,20 @@ class Undistort(Node):
             return
         self.diag.count("frames_in")
         if self._rectifier is None:
-            self._problem(f"frame dropped: waiting for camera_info on {self._info_topic}", "dropped_no_camera_info")
-            return
+            self._hold(msg, transport)
+        else:
+            self._rectify_and_publish(msg, transport)
+
+    def _hold(self, msg, transport: str) -> None:
+        """Keep the latest frames until the calibration arrives (across processes a frame can beat it)."""
+        self._pending.append((msg, transport))
+        if len(self._pending) > self.max_pending_frames:
+            self._pending.popleft()
+            self._problem(f"frame dropped: waiting for camera_info on {self._info_topic} "
+                          f"(holding the latest {self.max_pending_frames})", "dropped_no_camera_info")
+        self.diag.set("pending_frames", len(self._pending))
+
+    def _rectify_and_publish(self, msg, transport: str) -> None:
         t0 = time.perf_counter()
         try:
             img = self._decode(msg, transport)

@@ -54,7 +54,7 @@ def _edge_error(session, img, truth_xy):
     v_rows = np.arange(int(raw[1]) - 4, int(raw[1]) + 6)
     edge = []
     for v in v_rows:
-        u = np.arange(int(raw[0]) - 7, int(raw[0]) + 9)
+        u = np.arange(int(raw[0]) - 4, int(raw[0]) + 6)  # +-5 px: the edge alone (texture starts further in)
         edge.append((_fit_edge_column(img[v, u].astype(float), u.astype(float)), v))
     rect = _undistort(session, np.array(edge, float))
     slope, icpt = np.polyfit(rect[:, 1], rect[:, 0], 1)  # locally straight edge x(y)

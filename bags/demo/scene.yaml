@@ -28,7 +28,7 @@ truth:
   point_spans_m: {P1: 7.6, P2: 8.7, P3: 9.8, P4: 10.9, P5: 12.0}
   telemetry_messages: {GIMBAL_DEVICE_ATTITUDE_STATUS: 525, LOCAL_POSITION_NED: 630, ATTITUDE: 1050, DISTANCE_SENSOR: 420,
     HEARTBEAT: 42, SYSTEM_TIME: 42}
-  scene_hash: 5899ce49ca7c6d0c
+  scene_hash: ee72099341d04c0d
 scene:
   name: demo
   description: 20 s, 30 fps, 720p demo with drift x2 and an illumination ramp x2 at 8 s
@@ -57,6 +57,7 @@ scene:
     edge_blur_px: 0.6
     brightness: 0.68
     soiling: 0.012
+    spots_per_m: 14.0
   tower:
     x_m: -3.4
     diameter_m: 2.6

@@ -189,10 +189,25 @@ class BladeLayer(Layer):
         d_te = ((1 - lead) * self.chord(s) - c) / np.hypot(1, slope_te)
         d_tip = self.length_m - s
         alpha = _phi(d_le / sigma) * _phi(d_te / sigma) * _phi(d_tip / sigma)
-        # faint soiling, faded out within 0.12 m of every edge so the edges stay clean steps
-        inner = np.clip(np.minimum(np.minimum(d_le, d_te), d_tip) / 0.12 - 0.5, 0, 1)
+        # faint soiling, faded out near the edges so that each edge stays a clean step
+        # over +-3 px, and sparse erosion pits / debris behind the leading edge
+        # (what a template on the edge can lock on along the span)
+        dist = np.minimum(np.minimum(d_le, d_te), d_tip)
+        inner = np.clip((dist - 0.03) / 0.06, 0, 1)
         soil = _smooth_noise(rng, alpha.shape, 0.15 / self.texel_m)
         shade = float(b["brightness"]) * (1 + float(b["soiling"]) * soil * inner)
+        px_m = self.depth_m / f
+        for _ in range(int(round(float(b["spots_per_m"]) * (s1 - s0)))):
+            ss_ = rng.uniform(s0, self.length_m - 0.1)
+            # leading-edge erosion concentrates within ~0.25 m of the edge; debris anywhere
+            behind = rng.uniform(0.05, 0.25) if rng.uniform() < 0.7 else rng.uniform(0.06, 0.8) * self.chord(ss_)
+            cc = -lead * self.chord(ss_) + behind
+            sigma_spot = rng.uniform(0.9, 2.0) * px_m
+            depth = rng.uniform(-0.10, 0.14)
+            r0, r1 = (int(np.clip((v - s0) / self.texel_m, 0, rows)) for v in (ss_ - 5 * sigma_spot, ss_ + 5 * sigma_spot))
+            k0, k1 = (int(np.clip((v - c0) / self.texel_m, 0, cols)) for v in (cc - 5 * sigma_spot, cc + 5 * sigma_spot))
+            g = np.exp(-0.5 * ((s[r0:r1] - ss_) ** 2 + (c[:, k0:k1] - cc) ** 2) / sigma_spot**2)
+            shade[r0:r1, k0:k1] *= 1 - depth * g * inner[r0:r1, k0:k1]
         self.texture = _premultiplied(shade, alpha)
         # plane (X, Y) -> material (s, c) -> texel (col, row)
         to_sc = np.array([[*self.e_span, -self.e_span @ self.root], [*self.e_chord, -self.e_chord @ self.root], [0, 0, 1.0]])

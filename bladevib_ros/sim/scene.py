@@ -63,6 +63,7 @@ DEFAULTS: dict = {
         "edge_blur_px": 0.6,  # optical edge spread (Gaussian sigma) at the nominal stand-off
         "brightness": 0.68,
         "soiling": 0.012,  # faint large-scale texture amplitude, away from the edges
+        "spots_per_m": 14.0,  # erosion pits / debris (Gaussian, 1-2 px) per metre of span, mostly near the LE
     },
     "tower": {
         "x_m": -3.4,  # tower axis in the tower plane

@@ -151,7 +151,7 @@ def _match(res, truth):
     return idx, spurious
 
 
-def bench_free_decay(trials: int) -> str:
+def bench_free_decay(trials: int, summary: dict) -> str:
     from bladevib_ros.core.modal import identify
     from bladevib_ros.core.ssi import mac
 
@@ -177,6 +177,10 @@ def bench_free_decay(trials: int) -> str:
                     ez.append(abs(md.damping_ratio / truth.damping[k] - 1))
                     mm.append(mac(md.shape, truth.shapes[k]))
             ok = max(ef) <= 1e-3 and max(ez) <= 0.10 and min(mm) >= 0.99 and miss == 0
+            summary["free_decay_ok"] = summary.get("free_decay_ok", True) and ok
+            summary["free_decay_max_f_pct"] = max(summary.get("free_decay_max_f_pct", 0), 100 * max(ef))
+            summary["free_decay_max_z_pct"] = max(summary.get("free_decay_max_z_pct", 0), 100 * max(ez))
+            summary["free_decay_min_mac"] = min(summary.get("free_decay_min_mac", 1), min(mm))
             rows.append(f"| {', '.join(f'{100 * z:g}' for z in zetas)} | {snr:g} | {100 * max(ef):.4f} | "
                         f"{100 * np.max(eb):.2f} | {100 * max(ez):.2f} | {min(mm):.5f} | {miss} | {spur} | "
                         f"{'yes' if ok else '**no**'} |")
@@ -190,7 +194,7 @@ def bench_free_decay(trials: int) -> str:
             + "\n".join(rows) + "\n")
 
 
-def bench_ambient(trials: int, windows_s=(30.0, 120.0)) -> str:
+def bench_ambient(trials: int, summary: dict, windows_s=(30.0, 120.0)) -> str:
     from bladevib_ros.core.modal import au_cov, identify
     from bladevib_ros.core.ssi import mac
 
@@ -220,9 +224,12 @@ def bench_ambient(trials: int, windows_s=(30.0, 120.0)) -> str:
                 au = au_cov(truth.freq_hz[k], zeta, T)[0]
                 rms = float(np.sqrt(np.mean(np.square(err[k])))) if err[k] else float("nan")
                 rb = float(np.sqrt(np.mean(np.square(base[k]))))
+                summary.setdefault("ambient_ratios", []).append((T, zeta, truth.freq_hz[k], rms / au))
                 rows.append(f"| {T:g} | {100 * zeta:g} | {truth.freq_hz[k]:.2f} | {2 * np.pi * truth.freq_hz[k] * zeta * T:.1f} | "
                             f"{100 * au:.3f} | {100 * rms:.3f} | **{rms / au:.2f}** | {rb / au:.1f} | "
                             f"{len(err[k])}/{trials} | {spur if k == 0 else ''} | {min(macs):.4f} |" if macs else "")
+            summary["ambient_spurious"] = summary.get("ambient_spurious", 0) + spur
+            summary["ambient_trials"] = summary.get("ambient_trials", 0) + trials
     return ("### Ambient (white-noise-excited modal model)\n\n"
             f"Same cantilever, equal displacement variance per mode, 2 % noise, 1 ms jitter, 2 % drops; {trials} "
             "independent trials per row. `RMS/Au` is the RMS relative frequency error over the trials divided by "
@@ -233,7 +240,7 @@ def bench_ambient(trials: int, windows_s=(30.0, 120.0)) -> str:
             "|---|---|---|---|---|---|---|---|---|---|---|\n" + "\n".join(rows) + "\n")
 
 
-def bench_crb(trials: int) -> str:
+def bench_crb(trials: int, summary: dict) -> str:
     from bladevib_ros.core.modal import identify
 
     rows = []
@@ -255,6 +262,7 @@ def bench_crb(trials: int) -> str:
         cz = float(np.sqrt(np.mean([c[1] ** 2 for c in crbs])))
         rf = float(np.sqrt(np.mean(np.square(ef))))
         rz = float(np.sqrt(np.mean(np.square(ez))))
+        summary["crb_max_ratio"] = max(summary.get("crb_max_ratio", 0), rf / cf)
         rows.append(f"| {f0:g} | {100 * z0:g} | {sigma:g} | {T:g} | {cf * 1e3:.3f} | {rf * 1e3:.3f} | **{rf / cf:.2f}** | "
                     f"{cz * 1e3:.3f} | {rz * 1e3:.3f} | {rz / cz:.2f} | {len(ef)}/{trials} |")
     return ("### Single damped sinusoid in white noise vs the Cramér–Rao bound\n\n"
@@ -264,7 +272,7 @@ def bench_crb(trials: int) -> str:
             "|---|---|---|---|---|---|---|---|---|---|---|\n" + "\n".join(rows) + "\n")
 
 
-def bench_timing(repeats: int) -> str:
+def bench_timing(repeats: int, summary: dict) -> str:
     from bladevib_ros.core.modal import SlidingModalIdentifier
 
     out = []
@@ -281,6 +289,7 @@ def bench_timing(repeats: int) -> str:
             if r is not None:
                 wall.append(time.perf_counter() - w0)
                 cpu.append(time.process_time() - c0)
+        summary.setdefault("timing", []).append((name, 1e3 * np.median(wall), 1e3 * np.median(cpu)))
         out.append(f"| {name} | {len(wall)} | {1e3 * np.median(wall):.1f} | {1e3 * np.percentile(wall, 90):.1f} | "
                    f"{1e3 * np.median(cpu):.1f} |")
     threads = os.environ.get("OPENBLAS_NUM_THREADS", "default")
@@ -322,7 +331,8 @@ def bench_sessions() -> str:
             shape = np.array([tm["shape"][i] for i in ids])
             md = min(res.modes, key=lambda m: abs(m.frequency_hz - f)) if res.modes else None
             if md is None or abs(md.frequency_hz / f - 1) > 0.05:
-                rows.append(f"| {scene} | {f:g} | {100 * z:g} | not found | | | | |")
+                why = [r["reason"] for r in res.rejected if abs(r["frequency_hz"] / f - 1) < 0.05]
+                rows.append(f"| {scene} | {f:g} | {100 * z:g} | not reported: {why[0] if why else 'no stable pole'} | | | | |")
                 continue
             au = au_cov(f, z, res.duration_s)[0]
             rows.append(f"| {scene} ({res.excitation}) | {f:g} | {100 * z:g} | {100 * (md.frequency_hz / f - 1):+.4f} | "
@@ -336,19 +346,42 @@ def bench_sessions() -> str:
             "|---|---|---|---|---|---|---|---|\n" + "\n".join(rows) + "\n")
 
 
+def _summary(s: dict) -> str:
+    amb = s["ambient_ratios"]
+    worst = max(amb, key=lambda r: r[3])
+    over = [r for r in amb if r[3] > 1.5]
+    lines = [
+        "### Summary against the targets\n",
+        "| target | result |", "|---|---|",
+        f"| free decay, 30 s, SNR ≥ 20 dB: f ≤ 0.1 %, ζ ≤ 10 % (ζ 0.5–5 %), MAC ≥ 0.99 | "
+        f"{'met' if s['free_decay_ok'] else '**not met**'}: worst {s['free_decay_max_f_pct']:.4f} %, "
+        f"{s['free_decay_max_z_pct']:.2f} %, MAC {s['free_decay_min_mac']:.5f} |",
+        f"| ambient: within 1.5 × Au, no spurious modes | {len(amb) - len(over)}/{len(amb)} rows ≤ 1.5 "
+        f"(worst {worst[3]:.2f} at f = {worst[2]:.2f} Hz, ζ = {100 * worst[1]:g} %, T = {worst[0]:g} s"
+        + (", where 2πfζT is only " + f"{2 * np.pi * worst[2] * worst[1] * worst[0]:.1f}: Au's law is asymptotic"
+           if over and 2 * np.pi * worst[2] * worst[1] * worst[0] < 5 else "")
+        + f"); {s['ambient_spurious']} spurious modes in {s['ambient_trials']} trials |",
+        f"| damped sinusoid: ≤ 2 × √CRB | worst ratio {s['crb_max_ratio']:.2f} |",
+        "| window update ≤ 50 ms (5 points, 60 Hz) | " + "; ".join(
+            f"{n}: median {w:.0f} ms wall, {c:.0f} ms CPU" for n, w, c in s["timing"]) + " |",
+    ]
+    return "\n".join(lines) + "\n"
+
+
 def run(quick: bool) -> str:
-    parts = ["## Modal identification\n",
-             "Automatic pipeline of `bladevib_ros.core.modal.identify` (no hand picking): Welch/FDD detection, "
-             "SSI-cov with stabilisation diagram, free-decay least-squares refinement at the raw stamps, Whittle "
-             "refinement for ambient data (docs in the module). Signals with known truth are generated by "
-             "`bladevib_ros/bench/modal.py`.\n",
-             bench_free_decay(3 if quick else 10),
-             bench_ambient(10 if quick else 40, (30.0,) if quick else (30.0, 120.0)),
-             bench_crb(20 if quick else 100),
-             bench_timing(15 if quick else 60)]
+    summary: dict = {}
+    parts = [bench_free_decay(3 if quick else 10, summary),
+             bench_ambient(10 if quick else 40, summary, (30.0,) if quick else (30.0, 120.0)),
+             bench_crb(20 if quick else 100, summary),
+             bench_timing(15 if quick else 60, summary)]
     if not quick:
         parts.append(bench_sessions())
-    return "\n".join(parts)
+    head = ("## Modal identification\n\n"
+            "Automatic pipeline of `bladevib_ros.core.modal.identify` (no hand picking): Welch/FDD detection, "
+            "SSI-cov with stabilisation diagram, free-decay least-squares refinement at the raw stamps, Whittle "
+            "refinement for ambient data (docs in the module). Signals with known truth are generated by "
+            "`bladevib_ros/bench/modal.py`; every number below is measured in this run.\n")
+    return "\n".join([head, _summary(summary)] + parts)
 
 
 def main(argv=None) -> int:

@@ -143,9 +143,18 @@ def test_ensure_session_caches(tmp_path, monkeypatch):
 
 @pytest.mark.parametrize("name", ["ideal", "illumination", "complex_background", "far", "ambient",
                                   "hard_mounted", "free_decay", "flapwise", "demo"])
-def test_bundled_scenes_load(name):
+def test_bundled_scenes_keep_every_template_in_view(name):
+    from bladevib_ros.sim.session import Session
+
     scene = load_scene(name)
     assert scene["name"] == name and 20 <= scene["duration_s"] <= 60
+    ses = Session(scene, supersample=1)
+    t_s, _ = ses.frame_times()
+    px = ses.track_truth(t_s)
+    nb = len(ses.blade_ids)
+    half = np.array([scene["points"]["blade_size_px"]] * nb + [scene["points"]["fixed_size_px"]] * (px.shape[1] - nb)) / 2
+    assert np.all(px[..., 0] - half >= 0) and np.all(px[..., 0] + half <= scene["width"] - 1)
+    assert np.all(px[..., 1] - half >= 0) and np.all(px[..., 1] + half <= scene["height"] - 1)
 
 
 @pytest.mark.skipif(not LOG.is_file(), reason="real hover log not available")

@@ -3,23 +3,23 @@ reference_length_mm: 3500.0
 points:
 - id: P1
   role: blade
-  x: 727.5966
-  y: 58.5675
+  x: 733.5298
+  y: 124.2768
   size: 32
 - id: P2
   role: blade
-  x: 738.5143
-  y: 179.0368
+  x: 743.0304
+  y: 228.3224
   size: 32
 - id: P3
   role: blade
-  x: 749.6
-  y: 299.5159
+  x: 752.6486
+  y: 332.3758
   size: 32
 - id: P4
   role: blade
-  x: 760.8188
-  y: 420.0071
+  x: 762.3561
+  y: 436.4388
   size: 32
 - id: P5
   role: blade

@@ -3,15 +3,15 @@ truth:
   - frequency_hz: 2.58
     damping_ratio: 0.01
     order: 1
-    shape: {P1: 0.494116, P2: 0.615456, P3: 0.741423, P4: 0.870091, P5: 1.0}
+    shape: {P1: 0.559597, P2: 0.666548, P3: 0.776317, P4: 0.887759, P5: 1.0}
   - frequency_hz: 11.36
     damping_ratio: 0.012
     order: 2
-    shape: {P1: -0.977634, P2: -0.655824, P3: -0.18952, P4: 0.37821, P5: 1.0}
+    shape: {P1: -0.822131, P2: -0.480328, P3: -0.042721, P4: 0.460824, P5: 1.0}
   - frequency_hz: 22.3
     damping_ratio: 0.015
     order: 3
-    shape: {P1: -0.636882, P2: -1.0, P3: -0.882991, P4: -0.289403, P5: 0.620462}
+    shape: {P1: -0.875255, P2: -1.0, P3: -0.753149, P4: -0.176651, P5: 0.611765}
   fps: 30.0
   duration_s: 20.0
   measure_axis: x
@@ -25,10 +25,10 @@ truth:
   frames_dropped: 2
   max_image_drift_px: 80.148
   max_scale_change: 0.03136
-  point_spans_m: {P1: 7.6, P2: 8.7, P3: 9.8, P4: 10.9, P5: 12.0}
+  point_spans_m: {P1: 8.2, P2: 9.15, P3: 10.1, P4: 11.05, P5: 12.0}
   telemetry_messages: {GIMBAL_DEVICE_ATTITUDE_STATUS: 525, LOCAL_POSITION_NED: 630, ATTITUDE: 1050, DISTANCE_SENSOR: 420,
     HEARTBEAT: 42, SYSTEM_TIME: 42}
-  scene_hash: ee72099341d04c0d
+  scene_hash: 8d944a24163db169
 scene:
   name: demo
   description: 20 s, 30 fps, 720p demo with drift x2 and an illumination ramp x2 at 8 s
@@ -108,7 +108,7 @@ scene:
     range_noise_m: 0.03
     gimbal_noise_deg: 0.02
   points:
-    blade_spans_m: [7.6, 8.7, 9.8, 10.9, 12.0]
+    blade_spans_m: [8.2, 9.15, 10.1, 11.05, 12.0]
     blade_size_px: 32
     fixed_size_px: 48
     fixed_xy_m:

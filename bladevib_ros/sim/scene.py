@@ -92,7 +92,7 @@ DEFAULTS: dict = {
                   "attitude_noise_deg": 0.05, "attitude_bias_deg": [0.15, -0.1, 0.8],
                   "position_noise_m": 0.02, "position_bias_m": [0.3, -0.2, 0.1],
                   "range_noise_m": 0.03, "gimbal_noise_deg": 0.02},
-    "points": {"blade_spans_m": [7.6, 8.7, 9.8, 10.9, 12.0],  # from the root, along the leading edge
+    "points": {"blade_spans_m": [8.2, 9.15, 10.1, 11.05, 12.0],  # from the root, along the leading edge
                "blade_size_px": 32, "fixed_size_px": 48,
                "fixed_xy_m": [[-2.95, -1.6], [-2.95, 1.9]]},  # F1, F2 in the tower plane
 }

@@ -51,8 +51,7 @@ def test_interface_files(session_dir):
     assert np.all(gt[0, 1:] == 0) and np.array_equal(gt[:, 0], tt[:, 0])
     assert 1.69e9 < gt[0, 0] < 1.71e9  # Unix-epoch stamps
     np.testing.assert_allclose(tt[0, 1::2], [p.x for p in cfg.points], atol=1e-4)
-    doc = yaml.safe_load((session_dir / "scene.yaml").read_text())
-    truth = doc["truth"]
+    truth = yaml.safe_load((session_dir / "scene.yaml").read_text())
     assert [m["frequency_hz"] for m in truth["modes"]] == [2.58, 11.36, 22.3]
     for m in truth["modes"]:
         assert max(abs(v) for v in m["shape"].values()) == pytest.approx(1.0)
@@ -211,7 +210,7 @@ def test_simulate_command(tmp_path, capsys):
     assert main(["simulate", "ideal", str(out), "--duration", "0.3", "--fps", "10", "--seed", "4", "--quiet"]) == 0
     assert "3 frames" in capsys.readouterr().out
     doc = yaml.safe_load((out / "scene.yaml").read_text())
-    assert doc["scene"]["seed"] == 4 and doc["truth"]["frames_written"] == 3
+    assert doc["scene"]["seed"] == 4 and doc["frames_written"] == 3
     assert main(["simulate", str(tmp_path / "missing.yaml"), str(tmp_path / "t"), "--quiet"]) == 2
     assert "scene file not found" in capsys.readouterr().err
     assert main(["simulate", "ideal", str(out), "--quiet"]) == 2  # never overwrites a session

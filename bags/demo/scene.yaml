@@ -1,34 +1,33 @@
-truth:
-  modes:
-  - frequency_hz: 2.58
-    damping_ratio: 0.01
-    order: 1
-    shape: {P1: 0.559597, P2: 0.666548, P3: 0.776317, P4: 0.887759, P5: 1.0}
-  - frequency_hz: 11.36
-    damping_ratio: 0.012
-    order: 2
-    shape: {P1: -0.822131, P2: -0.480328, P3: -0.042721, P4: 0.460824, P5: 1.0}
-  - frequency_hz: 22.3
-    damping_ratio: 0.015
-    order: 3
-    shape: {P1: -0.875255, P2: -1.0, P3: -0.753149, P4: -0.176651, P5: 0.611765}
-  fps: 30.0
-  duration_s: 20.0
-  measure_axis: x
-  stand_off_m: 10.0
-  width: 1280
-  height: 720
-  mm_per_px_blade: 9.021098
-  mm_per_px_fixed: 9.246625
-  reference_length_mm: 3500.0
-  frames_written: 598
-  frames_dropped: 2
-  max_image_drift_px: 80.148
-  max_scale_change: 0.03136
-  point_spans_m: {P1: 8.2, P2: 9.15, P3: 10.1, P4: 11.05, P5: 12.0}
-  telemetry_messages: {GIMBAL_DEVICE_ATTITUDE_STATUS: 525, LOCAL_POSITION_NED: 630, ATTITUDE: 1050, DISTANCE_SENSOR: 420,
-    HEARTBEAT: 42, SYSTEM_TIME: 42}
-  scene_hash: 8d944a24163db169
+modes:
+- frequency_hz: 2.58
+  damping_ratio: 0.01
+  order: 1
+  shape: {P1: 0.559597, P2: 0.666548, P3: 0.776317, P4: 0.887759, P5: 1.0}
+- frequency_hz: 11.36
+  damping_ratio: 0.012
+  order: 2
+  shape: {P1: -0.822131, P2: -0.480328, P3: -0.042721, P4: 0.460824, P5: 1.0}
+- frequency_hz: 22.3
+  damping_ratio: 0.015
+  order: 3
+  shape: {P1: -0.875255, P2: -1.0, P3: -0.753149, P4: -0.176651, P5: 0.611765}
+fps: 30.0
+duration_s: 20.0
+measure_axis: x
+stand_off_m: 10.0
+width: 1280
+height: 720
+mm_per_px_blade: 9.021098
+mm_per_px_fixed: 9.246625
+reference_length_mm: 3500.0
+frames_written: 598
+frames_dropped: 2
+max_image_drift_px: 80.148
+max_scale_change: 0.03136
+point_spans_m: {P1: 8.2, P2: 9.15, P3: 10.1, P4: 11.05, P5: 12.0}
+telemetry_messages: {GIMBAL_DEVICE_ATTITUDE_STATUS: 525, LOCAL_POSITION_NED: 630, ATTITUDE: 1050, DISTANCE_SENSOR: 420, HEARTBEAT: 42,
+  SYSTEM_TIME: 42}
+scene_hash: 52788ea1705156d3
 scene:
   name: demo
   description: 20 s, 30 fps, 720p demo with drift x2 and an illumination ramp x2 at 8 s

@@ -14,9 +14,11 @@
 - ``track_truth.csv``: ``t,P1_x,P1_y,...,F1_x,F1_y,...`` true rectified pixel
   positions of every point in every image (pose and deflection at the capture
   time, the centre of the exposure);
-- ``scene.yaml``: the full scene, the true modes (frequency, damping, shape
-  along ``measure_axis`` normalised to max abs 1) and derived facts (mm per
-  pixel at the blade and the tower, drift magnitudes, frames dropped).
+- ``scene.yaml``: the true modes (``modes``: frequency, damping, shape along
+  ``measure_axis`` normalised to max abs 1), fps, duration_s, measure_axis,
+  stand_off_m and derived facts (mm per pixel at the blade and the tower,
+  drift magnitudes, frames dropped) at the top level; the full scene
+  definition under ``scene``.
 
 Everything follows from the scene and its seed: the same scene gives the same
 bytes. :func:`ensure_session` caches sessions by content hash.
@@ -244,7 +246,8 @@ def generate_session(scene: str | Path | dict, out_dir: str | Path, progress=Non
         "telemetry_messages": counts,
         "scene_hash": scene_hash(scene),
     }
-    doc = json.loads(json.dumps({"truth": truth, "scene": scene}, default=float))  # numpy scalars -> plain
+    # truth at the top level (modes, fps, measure_axis, ...), the full scene definition below it
+    doc = json.loads(json.dumps({**truth, "scene": scene}, default=float))  # numpy scalars -> plain
     (out_dir / "scene.yaml").write_text(yaml.safe_dump(doc, sort_keys=False, default_flow_style=None, width=120))
     return {"out_dir": str(out_dir), "frames": int(len(t_s)), "render_s": render_s,
             "total_s": time.perf_counter() - start, **{k: truth[k] for k in ("max_image_drift_px", "max_scale_change")}}

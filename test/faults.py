@@ -371,3 +371,48 @@ def assert_tracks_match(pipeline: Pipeline, indices, msgs=None, tol_px: float = 
         assert np.nanmax(np.abs(live_xy - xy)) <= tol_px
     err = track_errors_px(pipeline, msgs)
     assert np.nanmedian(err) < 1.0  # and the reference itself tracks the truth
+
+
+def grey_of(pipeline: Pipeline, i: int) -> np.ndarray:
+    import cv2
+
+    return cv2.imdecode(np.frombuffer(bytes(pipeline.frame(i).data), np.uint8), cv2.IMREAD_GRAYSCALE)
+
+
+def raw_frame(pipeline: Pipeline, i: int, grey: np.ndarray | None = None, encoding: str = "mono8",
+              stamp_ns: int | None = None):
+    """Frame ``i`` as a sensor_msgs/Image (``grey`` replaces its pixels; ``encoding`` may lie)."""
+    from sensor_msgs.msg import Image
+
+    from bladevib_ros.io.images import array_to_image_fields
+
+    fields = array_to_image_fields(grey_of(pipeline, i) if grey is None else grey, "mono8")
+    fields["encoding"] = encoding
+    return Image(header=pipeline.frame(i, stamp_ns=stamp_ns).header, **fields)
+
+
+def occlude(grey: np.ndarray, raw_xy, half_px: int, textured: bool = True) -> np.ndarray:
+    """Cover squares of side 2*half_px centred on raw-image positions: a textured blob (a bird, a
+    cable bundle: random blurred texture) or, with ``textured=False``, a flat patch of the local median."""
+    out = grey.copy()
+    rng = np.random.default_rng(3)
+    for x, y in np.atleast_2d(raw_xy):
+        x0, y0 = max(int(x) - half_px, 0), max(int(y) - half_px, 0)
+        patch = out[y0:int(y) + half_px, x0:int(x) + half_px]
+        if textured:
+            import cv2
+            noise = cv2.GaussianBlur(rng.uniform(40, 200, patch.shape).astype(np.float32), (0, 0), 1.5)
+            patch[...] = noise.astype(np.uint8)
+        else:
+            patch[...] = int(np.median(patch))
+    return out
+
+
+def raw_positions(pipeline: Pipeline, i: int, ids) -> np.ndarray:
+    """True raw-image (distorted) pixel positions of points ``ids`` in frame ``i``."""
+    from bladevib_ros.core.camera import CameraModel, Rectifier
+
+    t_ns, truth = track_truth(pipeline.bag)
+    k = int(np.argmin(np.abs(t_ns - pipeline.stamp_ns(i))))
+    rect = np.array([truth[p][k] for p in ids])
+    return Rectifier(CameraModel.from_camera_info(pipeline.info)).distort_points(rect)

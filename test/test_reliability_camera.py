@@ -5,13 +5,14 @@ one fault, plays good frames again and checks: the nodes keep running (good
 frames after the fault are tracked to truth), /diagnostics says what happened
 (level + counter), and nothing before or after the fault is lost.
 """
+import cv2
+import cv2
 import numpy as np
 import pytest
 
-from faults import WARN, Pipeline, assert_tracks_match, corrupt_jpeg, garbage_jpeg, session
+from faults import WARN, Pipeline, assert_tracks_match, corrupt_jpeg, garbage_jpeg, grey_of, raw_frame, session
 
 pytestmark = pytest.mark.ros
-
 
 
 @pytest.fixture
@@ -54,20 +55,6 @@ def raw_pipe(ros_context):
         p.close()
 
 
-def raw_frame(p: Pipeline, i: int, encoding: str = "mono8", width: int | None = None):
-    import cv2
-    from sensor_msgs.msg import Image
-
-    from bladevib_ros.io.images import array_to_image_fields
-
-    grey = cv2.imdecode(np.frombuffer(bytes(p.frame(i).data), np.uint8), cv2.IMREAD_GRAYSCALE)
-    if width is not None:
-        grey = cv2.resize(grey, (width, grey.shape[0] * width // grey.shape[1]))
-    fields = array_to_image_fields(grey, "mono8")
-    fields["encoding"] = encoding
-    return Image(header=p.frame(i).header, **fields)
-
-
 @pytest.mark.parametrize("fault", ["zero_size", "unknown_encoding", "wrong_encoding"])
 def test_bad_raw_image(raw_pipe, fault):
     from sensor_msgs.msg import Image
@@ -94,7 +81,7 @@ def test_resolution_change_mid_stream(raw_pipe):
     p = raw_pipe
     p.send_info()
     assert sum(p.send(raw_frame(p, i), raw=True) for i in range(10)) == 10
-    assert not p.send(raw_frame(p, 10, width=320), expect_output=False, raw=True)
+    assert not p.send(raw_frame(p, 10, grey=cv2.resize(grey_of(p, 10), (320, 180))), expect_output=False, raw=True)
     assert sum(p.send(raw_frame(p, i), raw=True) for i in range(11, 20)) == 9
     status = p.wait_diag("undistort", "dropped_size_mismatch")
     assert status.level == WARN

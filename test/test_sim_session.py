@@ -52,7 +52,8 @@ def test_interface_files(session_dir):
     assert 1.69e9 < gt[0, 0] < 1.71e9  # Unix-epoch stamps
     np.testing.assert_allclose(tt[0, 1::2], [p.x for p in cfg.points], atol=1e-4)
     truth = yaml.safe_load((session_dir / "scene.yaml").read_text())
-    assert [m["frequency_hz"] for m in truth["modes"]] == [2.58, 11.36, 22.3]
+    assert [m["frequency_hz"] for m in truth["modes"]] == [2.58, 11.36]  # 30 fps: 22.3 Hz is above Nyquist
+    assert truth["aliased_modes"] == [{"frequency_hz": 22.3, "apparent_hz": pytest.approx(7.7)}]
     for m in truth["modes"]:
         assert max(abs(v) for v in m["shape"].values()) == pytest.approx(1.0)
     assert truth["fps"] == 30.0 and truth["measure_axis"] == "x" and truth["frames_written"] == len(gt)

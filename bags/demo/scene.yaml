@@ -7,10 +7,7 @@ modes:
   damping_ratio: 0.012
   order: 2
   shape: {P1: -0.822131, P2: -0.480328, P3: -0.042721, P4: 0.460824, P5: 1.0}
-- frequency_hz: 22.3
-  damping_ratio: 0.015
-  order: 3
-  shape: {P1: -0.875255, P2: -1.0, P3: -0.753149, P4: -0.176651, P5: 0.611765}
+aliased_modes: []
 fps: 30.0
 duration_s: 20.0
 measure_axis: x
@@ -27,7 +24,7 @@ max_scale_change: 0.03136
 point_spans_m: {P1: 8.2, P2: 9.15, P3: 10.1, P4: 11.05, P5: 12.0}
 telemetry_messages: {GIMBAL_DEVICE_ATTITUDE_STATUS: 525, LOCAL_POSITION_NED: 630, ATTITUDE: 1050, DISTANCE_SENSOR: 420, HEARTBEAT: 42,
   SYSTEM_TIME: 42}
-scene_hash: 52788ea1705156d3
+scene_hash: 532f9db4eef316b4
 scene:
   name: demo
   description: 20 s, 30 fps, 720p demo with drift x2 and an illumination ramp x2 at 8 s
@@ -68,7 +65,6 @@ scene:
   modes:
   - {frequency_hz: 2.58, damping_ratio: 0.01, order: 1, free_mm: 40.0, ambient_rms_mm: 6.0}
   - {frequency_hz: 11.36, damping_ratio: 0.012, order: 2, free_mm: 8.0, ambient_rms_mm: 1.5}
-  - {frequency_hz: 22.3, damping_ratio: 0.015, order: 3, free_mm: 3.0, ambient_rms_mm: 0.6}
   excitation: {release_s: 0.5, ambient: true, free_decay: true}
   drift:
     spectra:

@@ -105,14 +105,24 @@ class Session:
         _, r = self.platform.camera_pose(t_s[:1])
         return 1000.0 * (pts - pts[:1]) @ r[0][:, :2]  # components along camera x, y
 
+    def aliased_modes(self) -> list[dict]:
+        """Modes at or above the Nyquist frequency, with the frequency they alias to in the images."""
+        fps = float(self.scene["fps"])
+        return [{"frequency_hz": float(m["frequency_hz"]),
+                 "apparent_hz": round(abs(m["frequency_hz"] - fps * round(m["frequency_hz"] / fps)), 6)}
+                for m in self.scene["modes"] if m["frequency_hz"] >= fps / 2]
+
     def mode_shapes(self) -> list[dict]:
-        """True modes with shapes along measure_axis at the blade points (max abs 1)."""
+        """True modes below the Nyquist frequency, shapes along measure_axis at the blade points (max abs 1)."""
         axis = 0 if self.scene["measure_axis"] == "x" else 1
         _, r = self.platform.camera_pose([0.0])
         along = float(np.append(self.renderer.blade.e_chord, 0.0) @ r[0][:, axis])
         phi = self.modal.shapes(self.spans_m / self.renderer.blade.length_m) * along
         out = []
+        nyquist_hz = float(self.scene["fps"]) / 2
         for k, m in sorted(enumerate(self.scene["modes"]), key=lambda km: km[1]["frequency_hz"]):
+            if m["frequency_hz"] >= nyquist_hz:
+                continue  # not identifiable from these images: listed under aliased_modes
             v = phi[:, k] / np.max(np.abs(phi[:, k]))
             out.append({"frequency_hz": float(m["frequency_hz"]), "damping_ratio": float(m["damping_ratio"]),
                         "order": int(m.get("order", k + 1)),
@@ -234,6 +244,7 @@ def generate_session(scene: str | Path | dict, out_dir: str | Path, progress=Non
     n_nominal = int(round(scene["duration_s"] * scene["fps"]))
     truth = {
         "modes": ses.mode_shapes(),
+        "aliased_modes": ses.aliased_modes(),
         "fps": float(scene["fps"]), "duration_s": float(scene["duration_s"]),
         "measure_axis": scene["measure_axis"], "stand_off_m": float(scene["stand_off_m"]),
         "width": int(cam.width), "height": int(cam.height),

@@ -84,10 +84,11 @@ def tiny_bag(path: Path, n_frames: int = 20, storage: str = "mcap", service_even
                           "uint8 x\n"))
         if unknown_type:
             extra.append(("/vendor/status", "vendor_msgs/msg/Status", "int32 code\n"))
-        for topic, msgtype, definition in extra:
-            store = get_typestore(Stores.ROS2_JAZZY)  # a copy: TYPESTORE must keep not knowing the type
-            store.register(get_types_from_msg(definition, msgtype))
-            conn = writer.add_connection(topic, msgtype, typestore=store)
+        for topic, msgtype, definition in extra:  # declared with its own definition: TYPESTORE must not know it
+            store = get_typestore(Stores.ROS2_JAZZY)  # a copy
+            (fields,) = get_types_from_msg(definition, msgtype).values()  # (it files srv types under .../srv/msg/)
+            store.register({msgtype: fields})
+            conn = writer.add_connection(topic, msgtype, msgdef=definition, rihs01=store.hash_rihs01(msgtype))
             if not empty:
                 writer.write(conn, 1_700_000_000_000_000_000, b"\x00\x01\x00\x00\x07\x00\x00\x00")
         if not empty:

@@ -12,7 +12,7 @@ from pathlib import Path
 
 import numpy as np
 from rosbags.highlevel import AnyReader
-from rosbags.rosbag2 import StoragePlugin, Writer
+from rosbags.rosbag2 import Reader, StoragePlugin, Writer
 from rosbags.typesys import Stores, get_typestore
 
 from bladevib_ros.errors import InputError
@@ -52,6 +52,24 @@ class FrameStats:
     errors: list[str] = field(default_factory=list)  # first few messages, for reports
 
 
+def _open_reader(path: Path):
+    """rosbags' AnyReader; for a ROS 2 bag it cannot open, the plain rosbag2 Reader.
+
+    AnyReader registers every connection's type definition and checks its hash:
+    a service-event type (``pkg/srv/X_Event``, in Jazzy bags recorded with ``-a``)
+    is filed under another name and fails with a KeyError. The rosbag2 Reader
+    does not parse definitions; messages are decoded with the Jazzy ``TYPESTORE``.
+    """
+    try:
+        reader = AnyReader([path], default_typestore=TYPESTORE)
+        reader.open()
+        return reader
+    except KeyError:
+        reader = Reader(path)
+        reader.open()
+        return reader
+
+
 class SessionBag:
     """A bag directory opened for reading; use as a context manager.
 
@@ -67,8 +85,7 @@ class SessionBag:
         if not (self.path / "metadata.yaml").is_file():
             raise BagError(f"{self.path} is not a ROS 2 bag directory (no metadata.yaml)")
         try:
-            self._reader = AnyReader([self.path], default_typestore=TYPESTORE)
-            self._reader.open()
+            self._reader = _open_reader(self.path)
         except Exception as exc:  # rosbags raises several unrelated types for corrupt input
             raise BagError(f"cannot open bag {self.path}: {exc}".splitlines()[0]) from None
         known = set(TYPESTORE.fielddefs)
@@ -91,6 +108,8 @@ class SessionBag:
         """(topic, receive_time_ns, raw CDR bytes, connection) in bag order."""
         wanted = set(topics) if topics is not None else None
         conns = [c for c in self.connections if wanted is None or c.topic in wanted]
+        if not conns:  # rosbags reads every connection when given none
+            return
         try:
             for conn, t_ns, raw in self._reader.messages(connections=conns):
                 yield conn.topic, t_ns, raw, conn

@@ -33,6 +33,7 @@ IMU_TOPIC = "/mavros/imu/data"
 GIMBAL_TOPIC = "/mavros/mount_control/orientation"
 RANGE_TOPIC = "/mavros/rangefinder/rangefinder"
 TOPIC_TYPES = {POSE_TOPIC: PoseStamped, IMU_TOPIC: Imu, GIMBAL_TOPIC: QuaternionStamped, RANGE_TOPIC: Range}
+TELEMETRY_TOPICS = tuple(TOPIC_TYPES)  # the mavros topic names, e.g. to pick a bag's recorded telemetry
 MAP_FRAME, BODY_FRAME, RANGE_FRAME = "map", "base_link", "rangefinder"
 
 

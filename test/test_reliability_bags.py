@@ -1,0 +1,153 @@
+"""Bag and points faults: `bladevib track` / `bladevib analyze` and the bag_player console script.
+
+Expected for input that cannot be used: a clear one-line error, a non-zero exit,
+no traceback. Expected for input that can be used in part (service-event or
+unknown topics next to the images): success, the stray topics skipped.
+"""
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from bladevib_ros.cli import main as cli
+from faults import copy_bag, points_yaml, session, sqlite_bag_missing_db, storage_files, tiny_bag, truncate_file
+
+
+def run_cli(capsys, *argv) -> tuple[int, str, str]:
+    """In-process CLI run: an uncaught exception (a traceback) fails the test by itself."""
+    code = cli([str(a) for a in argv])
+    out, err = capsys.readouterr()
+    return code, out, err
+
+
+def assert_one_line_error(code: int, err: str, command: str, *words: str) -> None:
+    lines = [ln for ln in err.splitlines() if ln.strip()]
+    assert code != 0
+    assert len(lines) == 1, f"expected one line, got: {err!r}"
+    assert lines[0].startswith(f"bladevib {command}: error: "), lines[0]
+    assert "Traceback" not in err
+    for w in words:
+        assert w in lines[0], lines[0]
+
+
+@pytest.fixture(scope="module")
+def good_bag(tmp_path_factory):
+    return tiny_bag(tmp_path_factory.mktemp("bags") / "good", n_frames=20)
+
+
+def tracks_rows(path: Path) -> list[str]:
+    return path.read_text().splitlines()
+
+
+def test_good_bag_baseline(good_bag, tmp_path, capsys):
+    code, _, err = run_cli(capsys, "track", good_bag, "--out", tmp_path / "t.csv")
+    assert code == 0, err
+    rows = tracks_rows(tmp_path / "t.csv")
+    assert len(rows) == 21 and rows[0].startswith("t,P1_x,P1_y,P1_scale,P1_valid")
+
+
+def test_truncated_mcap(good_bag, tmp_path, capsys):
+    bag = copy_bag(good_bag, tmp_path / "truncated")
+    truncate_file(storage_files(bag)[0], 0.6)
+    code, _, err = run_cli(capsys, "track", bag, "--out", tmp_path / "t.csv")
+    assert_one_line_error(code, err, "track", str(bag))
+
+
+def test_truncated_mcap_analyze(good_bag, tmp_path, capsys):
+    bag = copy_bag(good_bag, tmp_path / "truncated")
+    truncate_file(storage_files(bag)[0], 0.6)
+    code, _, err = run_cli(capsys, "analyze", bag, "--out", tmp_path / "out")
+    assert_one_line_error(code, err, "analyze", str(bag))
+
+
+def test_sqlite3_bag_with_missing_db(tmp_path, capsys):
+    bag = sqlite_bag_missing_db(tmp_path / "nodb")
+    code, _, err = run_cli(capsys, "track", bag, "--out", tmp_path / "t.csv")
+    assert_one_line_error(code, err, "track")
+
+
+def test_sqlite3_bag_readable(tmp_path, capsys):
+    """The same content in sqlite3 storage tracks like the mcap bag (both storages must be readable)."""
+    bag = tiny_bag(tmp_path / "sq", n_frames=10, storage="sqlite3")
+    code, _, err = run_cli(capsys, "track", bag, "--out", tmp_path / "t.csv")
+    assert code == 0, err
+    assert len(tracks_rows(tmp_path / "t.csv")) == 11
+
+
+@pytest.mark.parametrize("kind", ["service_events", "unknown_type"])
+def test_stray_topics_are_skipped(tmp_path, capsys, kind):
+    bag = tiny_bag(tmp_path / kind, n_frames=10, **{kind: True})
+    code, _, err = run_cli(capsys, "track", bag, "--out", tmp_path / "t.csv")
+    assert code == 0, err
+    assert "Traceback" not in err
+    assert len(tracks_rows(tmp_path / "t.csv")) == 11
+
+
+def test_empty_bag(tmp_path, capsys):
+    bag = tiny_bag(tmp_path / "empty", empty=True)
+    code, _, err = run_cli(capsys, "track", bag, "--out", tmp_path / "t.csv")
+    assert_one_line_error(code, err, "track")
+
+
+def test_not_a_bag(tmp_path, capsys):
+    (tmp_path / "nobag").mkdir()
+    (tmp_path / "nobag" / "metadata.yaml").write_text("rosbag2_bagfile_information: [unclosed\n")
+    code, _, err = run_cli(capsys, "track", tmp_path / "nobag", "--out", tmp_path / "t.csv")
+    assert_one_line_error(code, err, "track")
+
+
+def good_points():
+    import yaml
+    return yaml.safe_load((session() / "points.yaml").read_text())["points"]
+
+
+@pytest.mark.parametrize("fault", ["outside", "duplicate"])
+def test_bad_points_yaml(good_bag, tmp_path, capsys, fault):
+    pts = good_points()
+    if fault == "outside":
+        pts[0] = {**pts[0], "x": 700.0}  # the image is 640 px wide
+        words = ["P1"]
+    else:
+        pts[1] = {**pts[1], "id": pts[0]["id"]}
+        words = ["P1"]
+    f = points_yaml(tmp_path / "points.yaml", pts, reference_length_mm=3500.0)
+    for command, extra in (("track", ["--out", tmp_path / "t.csv"]), ("analyze", ["--out", tmp_path / "out"])):
+        code, _, err = run_cli(capsys, command, good_bag, "--points", f, *extra)
+        assert_one_line_error(code, err, command, *words)
+
+
+def run_player(bag: Path, timeout_s: float = 60.0) -> subprocess.CompletedProcess:
+    """bag_player as its console script would run it (main()), unpaced, no subscribers needed."""
+    code = "import sys; from bladevib_ros.nodes.bag_player import main; sys.exit(main())"
+    return subprocess.run([sys.executable, "-c", code, "--ros-args", "-p", f"bag:={bag}", "-p", "rate:=50.0",
+                           "-p", "min_subscribers:=0", "-p", "wait_timeout_s:=0.1", "-p", "settle_s:=0.0",
+                           "-p", "end_grace_s:=0.1"],
+                          capture_output=True, text=True, timeout=timeout_s, env=dict(os.environ))
+
+
+@pytest.mark.ros
+def test_bag_player_truncated_mcap(good_bag, tmp_path):
+    bag = copy_bag(good_bag, tmp_path / "truncated")
+    truncate_file(storage_files(bag)[0], 0.6)
+    r = run_player(bag)
+    assert r.returncode != 0
+    assert "Traceback" not in r.stderr
+    errors = [ln for ln in r.stderr.splitlines() if ln.startswith("bag_player: error:")]
+    assert len(errors) == 1 and str(bag) in errors[0], r.stderr
+
+
+@pytest.mark.ros
+def test_bag_player_missing_sqlite_db(tmp_path):
+    r = run_player(sqlite_bag_missing_db(tmp_path / "nodb"))
+    assert r.returncode == 2 and "Traceback" not in r.stderr
+    assert [ln for ln in r.stderr.splitlines() if ln.startswith("bag_player: error:")], r.stderr
+
+
+@pytest.mark.ros
+def test_bag_player_plays_bag_with_service_events(tmp_path):
+    """A Jazzy `ros2 bag record -a` bag carries service-event topics: played without them, exit 0."""
+    r = run_player(tiny_bag(tmp_path / "svc", n_frames=10, service_events=True))
+    assert r.returncode == 0, r.stderr
+    assert "Traceback" not in r.stderr

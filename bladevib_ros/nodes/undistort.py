@@ -14,7 +14,8 @@ first and counts frames on the other one as ignored, so a driver that
 publishes both does not produce every frame twice. The remap tables are
 built once per calibration and rebuilt only when camera_info changes. Until
 the first calibration arrives the node reports that it waits, and holds the
-latest ``max_pending_frames`` frames, which it rectifies then. A frame that
+latest ``max_pending_frames`` frames, which it then rectifies one per timer
+tick (at twice their arrival rate, so that downstream queues keep up). A frame that
 cannot be used (undecodable, unsupported encoding, wrong size, or pushed out
 while waiting) is dropped, counted and reported on /diagnostics; the node
 keeps running.
@@ -84,7 +85,8 @@ class Undistort(Node):
 
         self.diag = Diagnostics(self)
         self._rectifier: Rectifier | None = None
-        self._pending: deque = deque()  # (msg, transport) received before the first calibration
+        self._pending: deque = deque()  # (msg, transport, arrival_s) received before the first calibration
+        self._drain_timer = None
         self._transport = None if self.image_transport == "auto" else self.image_transport
         self._last_problem_s = -np.inf
         self._rate_mark = (time.monotonic(), 0)  # (time, frames_out) at the last status refresh
@@ -127,10 +129,20 @@ class Undistort(Node):
         self.diag.set("roi", " ".join(str(v) for v in self._rectifier.roi))
         if not self._recent_problem():
             self.diag.state("OK", "rectifying")
-        pending, self._pending = self._pending, deque()
-        for msg, transport in pending:
+        if self._pending and self._drain_timer is None:
+            # One held frame per timer tick, twice as fast as they came: a burst of them would
+            # overflow a sensor-data subscriber's queue (depth 5) downstream.
+            gaps = np.diff([arrival for _, _, arrival in self._pending])
+            period_s = float(np.clip(np.median(gaps) / 2, 0.001, 0.05)) if gaps.size else 0.001
+            self._drain_timer = self.create_timer(period_s, self._drain_one)
+
+    def _drain_one(self) -> None:
+        if self._pending:
+            msg, transport, _ = self._pending.popleft()
             self._rectify_and_publish(msg, transport)
-        self.diag.set("pending_frames", 0)
+            self.diag.set("pending_frames", len(self._pending))
+        if not self._pending:
+            self._drain_timer.cancel()
 
     # -- frames ----------------------------------------------------------------------------
     def _decode(self, msg, transport: str) -> np.ndarray:
@@ -151,14 +163,14 @@ class Undistort(Node):
             self.diag.count("ignored_other_transport")
             return
         self.diag.count("frames_in")
-        if self._rectifier is None:
+        if self._rectifier is None or self._pending:  # queue behind held frames to keep the order
             self._hold(msg, transport)
         else:
             self._rectify_and_publish(msg, transport)
 
     def _hold(self, msg, transport: str) -> None:
         """Keep the latest frames until the calibration arrives (across processes a frame can beat it)."""
-        self._pending.append((msg, transport))
+        self._pending.append((msg, transport, time.monotonic()))
         if len(self._pending) > self.max_pending_frames:
             self._pending.popleft()
             self._problem(f"frame dropped: waiting for camera_info on {self._info_topic} "

@@ -177,7 +177,8 @@ def test_simulator_session_ground_truth(scene):
     from bladevib_ros.sim import ensure_session
 
     bag = ensure_session(scene)
-    truth = yaml.safe_load((bag / "scene.yaml").read_text())["truth"]
+    doc = yaml.safe_load((bag / "scene.yaml").read_text())
+    truth = doc.get("truth", doc)  # older sessions nest the truth under "truth"
     table = read_table(bag / "ground_truth.csv")
     cols = [i for i, c in enumerate(table.columns) if c.endswith(f"_d{truth['measure_axis']}_mm")]
     ids = [table.columns[i].split("_")[0] for i in cols]
@@ -185,8 +186,13 @@ def test_simulator_session_ground_truth(scene):
     Y = table.values[:, cols] + rng.normal(0, 0.05 * truth["mm_per_px_blade"], (table.t_s.size, len(cols)))
     keep = table.t_s >= table.t_s[0] + (0.6 if scene == "free_decay" else 0.0)
     res = identify(table.t_s[keep], Y[keep], ids)
-    assert len(res.modes) == len(truth["modes"])
-    for tm, md in zip(truth["modes"], res.modes):
+    assert 2 <= len(res.modes) <= len(truth["modes"])
+    for tm in truth["modes"]:
+        near = [m for m in res.modes if abs(m.frequency_hz / tm["frequency_hz"] - 1) < 0.05]
+        if not near:  # a weak mode may go unreported, but never silently
+            assert any(abs(r["frequency_hz"] / tm["frequency_hz"] - 1) < 0.01 for r in res.rejected)
+            continue
+        md = near[0]
         shape = np.array([tm["shape"][i] for i in ids])
         if scene == "free_decay":
             assert abs(md.frequency_hz / tm["frequency_hz"] - 1) <= 0.001

@@ -313,7 +313,8 @@ def bench_sessions() -> str:
     rows = []
     for scene in ("free_decay", "ambient"):
         bag = ensure_session(scene)
-        truth = yaml.safe_load((bag / "scene.yaml").read_text())["truth"]
+        doc = yaml.safe_load((bag / "scene.yaml").read_text())
+        truth = doc.get("truth", doc)  # older sessions nest the truth under "truth"
         table = read_table(bag / "ground_truth.csv")
         axis = truth["measure_axis"]
         cols = [i for i, c in enumerate(table.columns) if c.endswith(f"_d{axis}_mm")]

@@ -200,7 +200,7 @@ class Pipeline:
         self.telemetry = read_tlog_telemetry(bag / "telemetry.tlog") if "drift_compensator" in nodes else []
         self._tel_index = 0
         self.output = {"undistort": self.got.rect, "tracker": self.got.tracks,
-                       "drift_compensator": self.got.displacement}[list(nodes)[-1]]
+                       "drift_compensator": self.got.displacement}[list(nodes)[-1]] if nodes else []
         self.spin_until(self._connected, 10.0, "nodes did not discover each other")
 
     def _connected(self) -> bool:

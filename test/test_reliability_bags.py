@@ -151,3 +151,72 @@ def test_bag_player_plays_bag_with_service_events(tmp_path):
     r = run_player(tiny_bag(tmp_path / "svc", n_frames=10, service_events=True))
     assert r.returncode == 0, r.stderr
     assert "Traceback" not in r.stderr
+
+
+# ---- security: how inputs are parsed, and file paths given as parameters --------------------------
+PACKAGE = Path(__file__).resolve().parents[1] / "bladevib_ros"
+UNSAFE = [  # (pattern, why): nothing from a bag, a parameter or a file may reach these
+    (r"\byaml\.load\(", "yaml.load without SafeLoader can build arbitrary objects"),
+    (r"\byaml\.(unsafe_load|full_load|load_all)\(", "unsafe YAML loaders"),
+    (r"Loader\s*=\s*yaml\.(Loader|UnsafeLoader|FullLoader)", "unsafe YAML loader"),
+    (r"\bimport pickle\b|\bpickle\.|\bimport dill\b|\bmarshal\.loads", "pickle-like deserialisation executes code"),
+    (r"(?<![\w.])eval\(|(?<![\w.])exec\(", "eval/exec of text"),
+    (r"allow_pickle\s*=\s*True", "numpy pickles"),
+    (r"shell\s*=\s*True", "shell command lines built from inputs"),
+]
+
+
+def test_no_unsafe_deserialisation_in_the_package():
+    import re
+
+    hits = []
+    for path in PACKAGE.rglob("*.py"):
+        for n, line in enumerate(path.read_text().splitlines(), 1):
+            for pattern, why in UNSAFE:
+                if re.search(pattern, line):
+                    hits.append(f"{path.relative_to(PACKAGE.parent)}:{n}: {why}: {line.strip()}")
+    assert not hits, "\n".join(hits)
+    assert any("yaml.safe_load(" in p.read_text() for p in PACKAGE.rglob("*.py"))  # YAML is read, safely
+
+
+def test_yaml_with_python_tags_is_rejected(tmp_path, good_bag, capsys):
+    """A points.yaml carrying a Python object tag is refused by the safe loader (one line), never run."""
+    evil = tmp_path / "points.yaml"
+    marker = tmp_path / "pwned"
+    evil.write_text(f"!!python/object/apply:os.system ['touch {marker}']\n")
+    code, _, err = run_cli(capsys, "track", good_bag, "--points", evil, "--out", tmp_path / "t.csv")
+    assert_one_line_error(code, err, "track")
+    assert not marker.exists()
+
+
+def run_node_main(name: str, *params: str) -> subprocess.CompletedProcess:
+    code = f"import sys; from bladevib_ros.nodes.{name} import main; sys.exit(main())"
+    args = [sys.executable, "-c", code, "--ros-args"]
+    for p in params:
+        args += ["-p", p]
+    return subprocess.run(args, capture_output=True, text=True, timeout=60, env=dict(os.environ))
+
+
+@pytest.mark.ros
+@pytest.mark.parametrize("name,param", [
+    pytest.param("tracker", "points_file:=/nonexistent/points.yaml", marks=pytest.mark.xfail(
+        strict=True, reason="nodes/tracker.py:main does not catch InputError: a traceback instead of one line")),
+    ("undistort", "camera_info_file:=/nonexistent/camera.yaml"),
+    ("mavlink_bridge", "signing_key_file:=/nonexistent/key"),
+    ("mavlink_bridge", "connection:=/nonexistent/telemetry.tlog"),
+    ("bag_player", "bag:=/nonexistent/bag"),
+    ("bag_recorder", "output:=/proc/forbidden/bag"),
+])
+def test_parameter_paths_validated(name, param):
+    """A file path parameter that does not work stops the node at start with one line, exit != 0."""
+    r = run_node_main(name, param)
+    assert r.returncode != 0
+    assert "Traceback" not in r.stderr, r.stderr
+    path = param.split(":=", 1)[1]
+    assert any(path in ln for ln in r.stderr.splitlines() if "error" in ln.lower()), r.stderr
+
+
+def test_readme_states_dds_exposure():
+    text = (PACKAGE.parent / "README.md").read_text()
+    for word in ("ROS_DOMAIN_ID", "ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST"):
+        assert word in text

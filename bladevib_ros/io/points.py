@@ -84,7 +84,7 @@ def load_points(path: str | Path) -> PointsConfig:
     try:
         doc = yaml.safe_load(path.read_text())
     except yaml.YAMLError as exc:
-        raise PointsError(f"{path}: not valid YAML: {exc}") from None
+        raise PointsError(f"{path}: not valid YAML: {str(exc).splitlines()[0]}") from None  # one line
     return parse_points(doc)
 
 

@@ -24,6 +24,7 @@ key file or tlog) stops the node at start with a one-line error.
 from __future__ import annotations
 
 import math
+import sys
 import time
 from pathlib import Path
 
@@ -33,6 +34,7 @@ from rclpy.node import Node
 from bladevib_ros.core.mavlink_link import (DEFAULT_RATES_HZ, MAV_COMP_ID_ONBOARD_COMPUTER, LinkConfig,
                                             LinkConfigError, MavlinkLink, load_signing_key, parse_rates)
 from bladevib_ros.core.types import TelemetrySample
+from bladevib_ros.errors import InputError
 from bladevib_ros.io.tlog import load_tlog_telemetry
 from bladevib_ros.nodes.common import PUBLISHER_DEPTH, Diagnostics, declare, run_node
 from bladevib_ros.nodes.telemetry_msgs import TOPIC_TYPES, telemetry_to_msgs
@@ -188,5 +190,13 @@ class MavlinkBridge(Node):
             self.link.close()
 
 
-def main(args=None):
-    return run_node(MavlinkBridge, args)
+def main(args=None) -> int:
+    try:
+        return run_node(MavlinkBridge, args)
+    except InputError as exc:  # bad parameters (key file, tlog, message names): one line, not a traceback
+        print(f"mavlink_bridge: error: {exc}", file=sys.stderr)
+        return 2
+
+
+if __name__ == "__main__":
+    sys.exit(main())

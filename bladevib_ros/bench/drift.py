@@ -285,7 +285,8 @@ def sim_session(scene: str, duration_s: float, tracker_noise_px: float = 0.02, s
 
     bag = ensure_session(scene, duration_s=duration_s)
     points = load_points(bag / "points.yaml")
-    truth_doc = yaml.safe_load((bag / "scene.yaml").read_text())["truth"]
+    doc = yaml.safe_load((bag / "scene.yaml").read_text())
+    truth_doc = doc.get("truth", doc)  # the truth at the top level (SIM_VERSION >= 5), under truth: before
     with SessionBag(bag) as b:
         camera = CameraModel.from_camera_info(b.camera_info())
     header, stamps, xy = _csv_rows(bag / "track_truth.csv")
@@ -337,14 +338,14 @@ def run(quick: bool = False) -> str:
              "| condition | mode | RMSE mm | rho | R^2 | valid | max error step mm |",
              "|---|---|---|---|---|---|---|"]
     duration = 12.0 if quick else 20.0
-    t0 = time.perf_counter()
-    n_frames = 0
+    rates: dict[str, list[float]] = {mode: [] for mode in MODES}
     for cond in CONDITIONS:
         c = replace(cond, duration_s=duration) if cond.fixed_lost is None else replace(cond, duration_s=max(duration, 16.0))
         session = make_session(c)
         for mode in MODES:
+            t0 = time.perf_counter()
             res = replay(session, DriftParams(mode=mode))
-            n_frames += len(res)
+            rates[mode].append(len(res) / (time.perf_counter() - t0))
             m = metrics(session, res)
             lines.append(f"| {c.name} | {mode} | {m['rmse_mm']:.3f} | {m['rho']:.4f} | {m['r2']:.4f} | "
                          f"{m['valid_fraction']:.2f} | {max_step_mm(res, session):.3f} |")
@@ -352,8 +353,20 @@ def run(quick: bool = False) -> str:
         m = metrics(session, off)
         lines.append(f"| {c.name} | highpass offline (zero phase) | {m['rmse_mm']:.3f} | {m['rho']:.4f} | "
                      f"{m['r2']:.4f} | {m['valid_fraction']:.2f} | {max_step_mm(off, session):.3f} |")
-    elapsed = time.perf_counter() - t0
-    lines += ["", f"Throughput: {n_frames / elapsed:.0f} frames/s over all modes (core only, one process).", ""]
+    med = {mode: float(np.median(r)) for mode, r in rates.items()}
+    lines += ["", "Throughput (core only, one process, median over the conditions; ratio to `fixed_point`): "
+              + ", ".join(f"{mode} {med[mode]:.0f} frames/s ({med[mode] / med['fixed_point']:.2f})" for mode in MODES)
+              + ".", ""]
+    lines += ["## The simulator's scenes", "",
+              "`bladevib_ros.sim.ensure_session(scene, duration_s=...)`: tracks = the simulator's true rectified "
+              "positions (`track_truth.csv`) + 0.02 px white tracker noise; telemetry = its `telemetry.tlog` read "
+              "with `io.tlog.read_tlog_telemetry` (autopilot noise 0.05 deg, 2 cm, 3 cm range with 1 cm "
+              "quantisation, latency 18 ms + jitter); truth = `ground_truth.csv`. `depth_ratio` = tower / blade "
+              "distance from the scene (mm_per_px_fixed / mm_per_px_blade). Measure axis of the scene, all blade "
+              "points pooled, first 2 s excluded. RMSE px = RMSE mm / (mm/px at the blade). Targets (issue 7): "
+              "RMSE <= 0.1 px equivalent (0.15 mm at 2-3 m), rho >= 0.998, R^2 >= 0.995.", ""]
+    lines += run_sim(quick)
+    lines.append("")
     return "\n".join(lines)
 
 

@@ -24,16 +24,21 @@ offered (``DriftParams.mode``), each usable alone for comparison:
     remaining image translation -f tau_xy / Z and scale (Z + tau_z) / Z;
     mm/px S = Z / f from the rangefinder.
 ``fused`` (default)
-    Telemetry de-rotation first (it removes the perspective, keystone part of
-    pan/tilt that a similarity cannot represent, and the roll jitter of a
-    hard-mounted camera), then the fixed-point similarity on the de-rotated
-    points. Each of its four parameters (log s, theta, tx, ty about the fixed
-    points' centroid) is tracked by a constant-velocity Kalman filter whose
+    Telemetry de-rotation of the swing first (the part of R_rel that tilts the
+    optical axis): it removes the perspective, keystone part of pan/tilt that a
+    similarity cannot represent. The twist about the optical axis (roll, with
+    a hard-mounted camera's jitter) is an in-plane rotation that the similarity
+    represents exactly and the fixed points measure far better than an
+    autopilot, so it is left in. Then the fixed-point similarity on the de-rotated
+    points. Its scale and rotation (log s, theta about the fixed points'
+    centroid) are each tracked by a constant-velocity Kalman filter whose
     white-acceleration q is learned on line from second differences of the
     measurements and whose r comes from the fixed-point noise and geometry
-    (var t = sigma^2 / n, var theta = var log s = sigma^2 / sum |F - F_mean|^2):
-    the scale and rotation are smoothed to their noise, a fast translation is
-    followed. Where the fixed points do not give a parameter (lost, or only one
+    (var theta = var log s = sigma^2 / sum |F - F_mean|^2): they are smoothed
+    to their noise, which a lever arm of hundreds of pixels would amplify; the
+    translation (tx, ty) is used as measured (Eq. 1), smoothing it only adds lag
+    to a fast drift. The same filters run in ``fixed_point`` mode.
+    Where the fixed points do not give a parameter (lost, or only one
     left: no scale and rotation), the telemetry prediction carries it from where
     the filter was: pred_k + o_k, o_k = x_k - pred_k averaged over the last ~0.1 s
     with fixed points (the scale then follows the rangefinder, S = Z / f up to
@@ -61,6 +66,7 @@ import math
 from dataclasses import dataclass, field
 
 import numpy as np
+from scipy.spatial.transform import Rotation
 
 from bladevib_ros.core.filters import HighpassParams, StreamingHighpass
 from bladevib_ros.core.similarity import Similarity, fit_similarity
@@ -68,6 +74,7 @@ from bladevib_ros.core.types import DisplacementFrame, PointsConfig, TelemetrySa
 from bladevib_ros.errors import InputError
 
 MODES = ("fixed_point", "highpass", "telemetry", "fused")
+REFERENCE_WINDOW_NS = 100_000_000  # telemetry averaged into the reference pose (short: a hard-mounted camera jitters)
 
 # body FLU -> camera optical (forward-looking camera): x_opt = -y_body, y_opt = -z_body, z_opt = x_body
 FLU_TO_OPTICAL = np.array([[0.0, -1.0, 0.0], [0.0, 0.0, -1.0], [1.0, 0.0, 0.0]])
@@ -127,6 +134,13 @@ def rpy_to_matrix(roll: float, pitch: float, yaw: float) -> np.ndarray:
                      [-sp, cp * sr, cp * cr]])
 
 
+def swing_from_axis(b: np.ndarray) -> np.ndarray:
+    """Minimal rotation taking e_z to the unit vector b (Rodrigues)."""
+    a = np.array([-b[1], b[0], 0.0])
+    ax = np.array([[0.0, -a[2], a[1]], [a[2], 0.0, -a[0]], [-a[1], a[0], 0.0]])
+    return np.eye(3) + ax + ax @ ax / (1.0 + float(b[2]))
+
+
 def swing(R: np.ndarray) -> np.ndarray:
     """The part of rotation R that tilts the optical axis (swing-twist decomposition about z).
 
@@ -135,11 +149,7 @@ def swing(R: np.ndarray) -> np.ndarray:
     precisely than an autopilot), so only the swing needs the homography. Minimal rotation
     taking e_z to b = R e_z (Rodrigues): I + [a]x + [a]x^2 / (1 + c), a = e_z x b, c = e_z . b.
     """
-    b = R[:, 2]
-    a = np.array([-b[1], b[0], 0.0])
-    c = float(b[2])
-    ax = np.array([[0.0, -a[2], a[1]], [a[2], 0.0, -a[0]], [-a[1], a[0], 0.0]])
-    return np.eye(3) + ax + ax @ ax / (1.0 + c)
+    return swing_from_axis(R[:, 2])
 
 
 class TelemetryBuffer:
@@ -391,18 +401,49 @@ class DriftCompensator:
         rng, rok = self.telemetry.at("range_m", tq)
         ref = self._ref
         if ref.R_cam is None:  # telemetry reference: the first frame that has it
-            ref.R_cam = R
+            ref.R_cam = self._reference_rotation(int(tq[0]), R)
         if ref.c_m is None and cok[0]:
-            ref.c_m = c[0]
+            ref.c_m = self._reference_value("position_m", int(tq[0]), c[0])
         if ref.range_m is None and rok[0]:
-            ref.range_m = float(rng[0, 0])
+            ref.range_m = float(self._reference_value("range_m", int(tq[0]), rng[0])[0])
         tau = ref.R_cam.T @ (ref.c_m - c[0]) if (cok[0] and ref.c_m is not None) else None
         return _Pose(ref.R_cam.T @ R, tau, float(rng[0, 0]) if rok[0] else None)
 
-    def _derotate(self, pts: np.ndarray, pose: _Pose | None, swing_only: bool = False) -> np.ndarray:
-        if pose is None or pose.rot_ref_from_i is None:
+    def _reference_grid(self, t_ns: int) -> np.ndarray:
+        return t_ns + np.arange(-REFERENCE_WINDOW_NS, 1, 10_000_000, dtype=np.int64)
+
+    @staticmethod
+    def _line_at_end(t_ns: np.ndarray, v: np.ndarray) -> np.ndarray:
+        """Least-squares line through v [n, k] over t, evaluated at the last t."""
+        if len(t_ns) < 3:
+            return v[-1]
+        x = (t_ns - t_ns[-1]) / 1e9
+        A = np.column_stack([np.ones_like(x), x])
+        return np.linalg.lstsq(A, v, rcond=None)[0][0]
+
+    def _reference_value(self, name: str, t_ns: int, raw: np.ndarray) -> np.ndarray:
+        """A telemetry value at the reference instant from a line through the last 0.1 s.
+
+        Every later frame is measured against the reference, so its noise would be
+        a constant error for the whole record (a 2 cm position sample: a constant
+        parallax offset); the past 0.1 s of samples average it down.
+        """
+        grid = self._reference_grid(t_ns)
+        v, ok = self.telemetry.at(name, grid)
+        return self._line_at_end(grid[ok], v[ok]) if ok.sum() >= 3 else raw
+
+    def _reference_rotation(self, t_ns: int, raw: np.ndarray) -> np.ndarray:
+        """The camera attitude at the reference instant, as :meth:`_reference_value`, on rotation vectors."""
+        grid = self._reference_grid(t_ns)
+        R, ok = self._camera_R(grid)
+        if ok.sum() < 3:
+            return raw
+        rv = Rotation.from_matrix(np.einsum("ji,njk->nik", raw, R[ok])).as_rotvec()  # raw^T R_k
+        return raw @ Rotation.from_rotvec(self._line_at_end(grid[ok], rv)).as_matrix()
+
+    def _derotate(self, pts: np.ndarray, R: np.ndarray | None) -> np.ndarray:
+        if R is None:
             return pts
-        R = swing(pose.rot_ref_from_i) if swing_only else pose.rot_ref_from_i
         H = self.K @ R @ self.K_inv
         h = np.column_stack([pts, np.ones(len(pts))]) @ H.T
         return h[:, :2] / h[:, 2:3]
@@ -684,10 +725,11 @@ class DriftCompensator:
                 if pose is not None and x is None:
                     x = np.zeros(4)  # attitude only: no range for the translation part
                     flags["telemetry_no_range"] = True
-                q = self._derotate(pts, pose)
+                q = self._derotate(pts, pose.rot_ref_from_i if pose is not None else None)
             else:
                 # fused: only the swing; the twist (roll about the optical axis) is left to the fixed points
-                q = self._derotate(pts, pose if p.mode == "fused" else None, swing_only=True)
+                R = swing(pose.rot_ref_from_i) if (p.mode == "fused" and pose is not None) else None
+                q = self._derotate(pts, R)
                 x = self._kalman_mapping(q, ok, pose, dt, flags)
                 if nfix > 0 and pose is not None:
                     self._lat.stamps.append(stamp)

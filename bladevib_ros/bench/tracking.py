@@ -270,7 +270,7 @@ def sim_section(quick: bool) -> str:
     for scene in ("illumination", "complex_background"):
         cached = (cache_dir() / "sessions" / scene_hash(load_scene(scene)) / "scene.yaml").is_file()
         if quick and not cached:
-            rows.append(f"| {scene} | not generated (quick run) | | | |")
+            rows.append(f"| {scene} | not generated (quick run) | | | | |")
             continue
         bag = ensure_session(scene)
         pts = load_points(bag / "points.yaml")
@@ -281,20 +281,32 @@ def sim_section(quick: bool) -> str:
         truth = np.genfromtxt(bag / "track_truth.csv", delimiter=",", names=True)
         stamps = np.array([f.stamp_ns for f in frames]) / 1e9
         idx = np.searchsorted(truth["t"], stamps - 1e-6)
-        err, lost = [], 0
+        tex, across, lost, lost_ids = [], [], 0, []
         for i, pid in enumerate(pts.ids):
             v = np.array([f.valid[i] for f in frames])
             e = np.stack([np.array([f.x[i] for f in frames]) - truth[f"{pid}_x"][idx],
                           np.array([f.y[i] for f in frames]) - truth[f"{pid}_y"][idx]], axis=1)
             lost += int((~v).sum())
-            err.append(e[v] - e[v].mean(axis=0))  # a constant offset = template-centre definition
-        e = np.concatenate(err)
-        rows.append(f"| {scene} | {len(frames)} × {len(pts.ids)} | {lost} | {np.sqrt(np.mean(e ** 2)):.4f} | "
-                    f"{1e3 * cpu:.1f} (incl. decode + rectify) |")
+            if (~v).mean() > 0.5:
+                lost_ids.append(pid)
+            if not v.any():
+                continue
+            e = e[v] - e[v].mean(axis=0)  # a constant offset = template-centre definition
+            n = tracker.edge_normal[i]
+            (across if np.isfinite(n).all() else tex).append(e @ n if np.isfinite(n).all() else e.ravel())
+
+        def rms(parts):
+            return f"{np.sqrt(np.mean(np.concatenate(parts) ** 2)):.4f}" if parts else "–"
+        lost_note = f" ({' '.join(lost_ids)}: lost most of the time)" if lost_ids else ""
+        rows.append(f"| {scene} | {len(frames)} × {len(pts.ids)} | {lost}{lost_note} | "
+                    f"{rms(tex)} | {rms(across)} | {1e3 * cpu:.1f} |")
     return ("\n### Simulator sessions (`bladevib_ros.sim.ensure_session`, `track_truth.csv`)\n\n"
-            "Ours through the `bladevib track` path (jpeg decode, rectification, tracking). RMS after removing "
-            "each point's constant offset (where the rendered template centre sits).\n\n"
-            "| scene | frames × points | lost point-frames | RMS, px | CPU ms/frame |\n|---|---|---|---|---|\n"
+            "Ours through the `bladevib track` path (jpeg decode, rectification, tracking; CPU ms/frame includes "
+            "decode + rectify). RMS of valid frames after removing each point's constant offset (where the "
+            "rendered template centre sits); textured points: 2-D error; edge points (the edge-on blade): error "
+            "across the edge only, the along-edge coordinate is held (not observable).\n\n"
+            "| scene | frames × points | lost point-frames | RMS textured, px | RMS edge across, px | CPU ms/frame |\n"
+            "|---|---|---|---|---|---|\n"
             + "\n".join(rows) + "\n")
 
 

@@ -11,6 +11,7 @@ import sys
 import time
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from bladevib_ros.io.bag import SessionBag
@@ -222,3 +223,95 @@ def test_node_killed_and_restarted(ros_context, tmp_path):
             except subprocess.TimeoutExpired:
                 proc.kill()
         p.close()
+
+
+def twenty_points(bag: Path, out: Path) -> Path:
+    """The session's 7 points plus 13 more on a grid inside the image (20 points, as in the issue)."""
+    import yaml
+
+    from faults import points_yaml
+
+    doc = yaml.safe_load((bag / "points.yaml").read_text())
+    pts = list(doc["points"])
+    for k, (x, y) in enumerate([(x, y) for x in (60, 250, 450, 560) for y in (60, 180, 300)][:13]):
+        pts.append({"id": f"P{6 + k}", "role": "blade", "x": float(x), "y": float(y), "size": 32})
+    return points_yaml(out, pts, reference_length_mm=doc["reference_length_mm"])
+
+
+class PublishTimes:
+    """A publisher wrapper that notes the wall time at which each raw message with a header was published."""
+
+    def __init__(self, pub, times: dict):
+        self._pub, self._times = pub, times
+
+    def publish(self, raw) -> None:
+        from bladevib_ros.nodes.bag_player import cdr_stamp_ns
+
+        if isinstance(raw, (bytes, memoryview)) and self._pub.msg_type.__name__ == "CompressedImage":
+            self._times.setdefault(cdr_stamp_ns(bytes(raw)), time.monotonic())
+        self._pub.publish(raw)
+
+    def __getattr__(self, name):
+        return getattr(self._pub, name)
+
+
+def overload_run(bag: Path, points: Path, rate: float):
+    """bag_player at ``rate`` x real time -> undistort -> tracker (20 points), one process.
+
+    Returns (images played, tracker outputs, explicit drops, latencies s): the latency of a frame is
+    the wall time from the player's publication to the tracks message, both seen by a listener node.
+    """
+    import threading
+
+    from rclpy.node import Node
+    from sensor_msgs.msg import PointCloud2
+
+    from bladevib_ros.graph import GraphSpec, InProcessGraph
+    from bladevib_ros.nodes.common import SENSOR_QOS
+    from bladevib_ros.paths import config_dir
+
+    spec = GraphSpec(config_dir() / "graph.yaml", nodes=("bag_player", "undistort", "tracker"),
+                     overrides={"bag_player": {"bag": str(bag), "rate": rate, "telemetry": False, "settle_s": 0.2},
+                                "tracker": {"points_file": str(points)}})
+    g = InProcessGraph(spec)
+    sent, done = {}, {}
+    listener = Node("latency_probe", context=g.context)
+    stamp = lambda m: m.header.stamp.sec * 1_000_000_000 + m.header.stamp.nanosec  # noqa: E731
+    player = g.nodes["bag_player"]
+    player._bag_pubs = {t: PublishTimes(p, sent) for t, p in player._bag_pubs.items()}  # when each image left
+    listener.create_subscription(PointCloud2, "tracks", lambda m: done.setdefault(stamp(m), time.monotonic()), SENSOR_QOS)
+    g.executor.add_node(listener)
+    nodes = g.nodes
+    g.run(threading.Event())
+    counters = {name: dict(n.diag.counters) for name, n in nodes.items()}
+    drops = sum(v for name in ("undistort", "tracker") for k, v in counters[name].items() if "drop" in k)
+    latency = [done[s] - sent[s] for s in sorted(done) if s in sent]
+    return counters["bag_player"].get("images", 0), counters["tracker"].get("frames_out", 0), drops, latency
+
+
+@pytest.fixture(scope="module")
+def overload(tmp_path_factory):
+    """One replay at 2x real time with 20 points, shared by the overload tests."""
+    from faults import session
+
+    bag = session()
+    return overload_run(bag, twenty_points(bag, tmp_path_factory.mktemp("overload") / "p20.yaml"), 2.0)
+
+
+def test_overload_latency_bounded(overload):
+    """2x real time with 20 points: the tracker falls behind, but the latency does not grow (no queue
+    builds up: old frames are dropped, not buffered) and the player plays every frame on time."""
+    played, processed, _, latency = overload
+    assert played == 238 and processed >= 10
+    third = max(len(latency) // 3, 1)
+    assert np.median(latency[-third:]) <= 1.5 * np.median(latency[:third]) + 0.1
+    assert max(latency) < 1.5
+
+
+@pytest.mark.xfail(strict=True, reason="nodes/undistort.py + nodes/tracker.py: frames lost in a full subscription "
+                   "queue (qos_profile_sensor_data, depth 5) under overload are counted nowhere")
+def test_overload_drops_are_counted(overload):
+    """Every frame played is either processed or counted as dropped on /diagnostics (never silently)."""
+    played, processed, drops, _ = overload
+    assert processed + drops == played, f"{played - processed - drops} frames lost silently " \
+                                         f"({processed} processed, {drops} counted as dropped)"

@@ -315,3 +315,60 @@ def test_overload_drops_are_counted(overload):
     played, processed, drops, _ = overload
     assert processed + drops == played, f"{played - processed - drops} frames lost silently " \
                                          f"({processed} processed, {drops} counted as dropped)"
+
+
+def children_of(pid: int) -> dict[int, str]:
+    """Child pids of ``pid`` with their command lines (from /proc; no psutil here)."""
+    out = {}
+    for task in Path(f"/proc/{pid}/task").iterdir():
+        for child in (task / "children").read_text().split():
+            try:
+                out[int(child)] = Path(f"/proc/{child}/cmdline").read_bytes().replace(b"\0", b" ").decode()
+            except OSError:
+                pass
+    return out
+
+
+def looping_params(tmp_path: Path) -> Path:
+    """config/graph.yaml with the player in real time and looping (a live stream that does not end)."""
+    import yaml
+
+    from bladevib_ros.paths import config_dir
+
+    doc = yaml.safe_load((config_dir() / "graph.yaml").read_text())
+    doc["/**/bag_player"]["ros__parameters"].update(rate=1.0, loop=True)
+    path = tmp_path / "graph.yaml"
+    path.write_text(yaml.safe_dump(doc))
+    return path
+
+
+@pytest.mark.slow
+@pytest.mark.xfail(strict=True, reason="graph.py:ProcessGraph.run ends the whole graph ('node died', exit 1) when "
+                   "one node process exits, and never restarts it: the others cannot carry on")
+def test_graph_processes_node_killed(tmp_path):
+    """Under `bladevib graph --processes`, SIGKILL the tracker: the graph must keep the other nodes
+    running and bring the tracker back (its summary then shows every node alive)."""
+    from faults import session
+
+    bag = session()
+    graph = subprocess.Popen([sys.executable, "-m", "bladevib_ros.cli", "graph", "--processes", "--bag", str(bag),
+                              "--params", str(looping_params(tmp_path)), "--duration", "40"],
+                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=dict(os.environ))
+    try:
+        deadline = time.monotonic() + 30
+        tracker = None
+        while tracker is None and time.monotonic() < deadline:
+            time.sleep(0.5)
+            tracker = next((pid for pid, cmd in children_of(graph.pid).items() if "nodes.tracker" in cmd), None)
+        assert tracker is not None, "no tracker process"
+        time.sleep(8.0)  # running
+        os.kill(tracker, signal.SIGKILL)
+        time.sleep(5.0)
+        assert graph.poll() is None, "the graph stopped when one node died"
+        restarted = [pid for pid, cmd in children_of(graph.pid).items() if "nodes.tracker" in cmd and pid != tracker]
+        assert restarted, "the tracker was not restarted"
+    finally:
+        if graph.poll() is None:
+            graph.send_signal(signal.SIGINT)
+        out, err = graph.communicate(timeout=20)
+    assert graph.returncode == 0 and "tracker: alive" in out, out + err

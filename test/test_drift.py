@@ -176,6 +176,19 @@ def test_bad_inputs_raise(drift_session):
         comp.add_telemetry(TelemetrySample(0, range_m=float("nan")))
 
 
+def test_swing_twist_decomposition():
+    from scipy.spatial.transform import Rotation
+
+    from bladevib_ros.core.drift import swing
+    R = Rotation.from_euler("xyz", [3.0, -5.0, 20.0], degrees=True).as_matrix()
+    S = swing(R)
+    T = S.T @ R
+    np.testing.assert_allclose(S[:, 2], R[:, 2], atol=1e-12)  # the swing carries the optical axis
+    np.testing.assert_allclose(T[:, 2], [0, 0, 1], atol=1e-12)  # the rest turns about it only
+    np.testing.assert_allclose(S @ S.T, np.eye(3), atol=1e-12)
+    assert S[2, 2] == pytest.approx(R[2, 2])
+
+
 def test_telemetry_buffer_interpolates_and_times_out():
     buf = TelemetryBuffer(timeout_s=0.3)
     q0 = (0.0, 0.0, 0.0, 1.0)

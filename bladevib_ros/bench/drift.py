@@ -366,7 +366,20 @@ def run(quick: bool = False) -> str:
               "points pooled, first 2 s excluded. RMSE px = RMSE mm / (mm/px at the blade). Targets (issue 7): "
               "RMSE <= 0.1 px equivalent (0.15 mm at 2-3 m), rho >= 0.998, R^2 >= 0.995.", ""]
     lines += run_sim(quick)
-    lines.append("")
+    lines += ["", "Reading the tables:", "",
+              "- `fixed_point` (the study's Eq. 1 as a similarity) is exact for drift in the image plane but "
+              "cannot represent the keystone of pan/tilt nor the parallax between tower and blade; it is good only "
+              "where the attitude barely moves (ideal synthetic) and degrades with attitude drift.",
+              "- `highpass` (causal) cannot remove drift inside the modal band (attitude jitter) and its phase "
+              "(63 ms group delay at 2.5 Hz) alone costs ~2 mm against a 4 mm vibration; even the zero-phase "
+              "offline filter removes true content below 0.5 Hz (the simulator's release step, the synthetic "
+              "truth's offset from the first frame).",
+              "- `telemetry` alone is limited by the autopilot: position noise and walk of millimetres to "
+              "centimetres are as many millimetres of displacement error.",
+              "- `fused` keeps the precision of the fixed points and adds what only telemetry knows (keystone, "
+              "parallax, a bridge through a loss). Through a 5 s loss its error is the telemetry's (position "
+              "walk), without a step at loss or recovery (the \"max error step\" column is the largest "
+              "frame-to-frame change of the error, noise included).", ""]
     return "\n".join(lines)
 
 

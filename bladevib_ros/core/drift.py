@@ -55,7 +55,8 @@ added from position and range, and S_0 = L / ||F1_0 - F2_0|| / depth_ratio. With
 itself is exact at any depth.
 
 Telemetry is interpolated at each frame stamp (+ ``telemetry_latency_s`` + the
-estimated residual latency); the residual latency is found by cross-correlating
+estimated residual latency), relative to a reference pose fitted through the
+0.1 s before the first frame (one sample's noise would bias the whole record); the residual latency is found by cross-correlating
 the frame-to-frame image motion of the fixed points with the motion that the
 telemetry attitude predicts for them, over a sliding window.
 """

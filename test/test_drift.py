@@ -11,10 +11,10 @@ import numpy as np
 import pytest
 from scipy import signal
 
-from bladevib_ros.bench.drift import CONDITIONS, Condition, make_session, max_step_mm, metrics, replay
+from bladevib_ros.bench.drift import CONDITIONS, make_session, metrics, replay
 from bladevib_ros.core.filters import design_highpass
 from bladevib_ros.core.drift import DriftCompensator, DriftError, DriftParams, TelemetryBuffer
-from bladevib_ros.core.types import PointsConfig, PointSpec, TelemetrySample, TrackFrame
+from bladevib_ros.core.types import PointsConfig, TelemetrySample, TrackFrame
 
 IDEAL, RANGE_DRIFT, JITTER, LOST = CONDITIONS
 NO_TELEMETRY_NOISE = dict(att_noise_deg=0.0, att_bias_deg=0.0, pos_noise_m=0.0, pos_walk_m_per_sqrt_s=0.0,

@@ -609,12 +609,12 @@ class DriftCompensator:
             n = int(fit.inliers.sum())
             if n > 2:  # the residuals say how noisy the points are now
                 sigma2 = max(sigma2, fit.rms_px ** 2 * n / (n - 2))
-            r[:] = [sigma2 / spread, sigma2 / spread, sigma2 / n, sigma2 / n]
+            r[:2] = sigma2 / spread  # translation is used as measured: no variance needed
         else:  # one fixed point: translation given the predicted scale and rotation (Eq. 1)
             a = math.exp(pred[0]) * complex(math.cos(pred[1]), math.sin(pred[1]))
             d = complex(*(src[0] - self._pivot))
             t = complex(*(dst[0] - self._pivot)) - a * d
-            z[2:], r[2:] = (t.real, t.imag), sigma2
+            z[2:] = (t.real, t.imag)
         return z, r, flags
 
     def _kalman_mapping(self, q: np.ndarray, ok: np.ndarray, pose: _Pose | None, dt: float,

@@ -41,7 +41,7 @@ from bladevib_ros.core.filters import FilterError, HighpassParams
 from bladevib_ros.errors import InputError
 from bladevib_ros.io.points import load_points
 from bladevib_ros.nodes.common import PUBLISHER_DEPTH, SENSOR_QOS, Diagnostics, declare, run_node
-from bladevib_ros.nodes.messages import displacement_to_msg, msg_to_tracks, stamp_ns_of
+from bladevib_ros.nodes.messages import displacement_to_msg, msg_to_tracks
 from bladevib_ros.nodes.telemetry_msgs import TOPIC_TYPES, msg_to_telemetry
 
 RESTART_JUMP_NS = 1_000_000_000  # a stamp this far back is a replay loop, not a late frame

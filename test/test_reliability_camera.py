@@ -109,8 +109,6 @@ def test_camera_info_missing_then_late(pipe):
     p.wait_diag("undistort", "frames_out", 16)
 
 
-@pytest.mark.xfail(strict=True, reason="nodes/undistort.py:Undistort._use_model publishes the 10 held frames in one "
-                   "callback; the tracker's qos_profile_sensor_data queue (depth 5) keeps 5: 5 frames lost, not counted")
 def test_camera_info_late_held_frames_reach_tracker(pipe):
     """The held frames must all be tracked once camera_info arrives (nothing computed is lost)."""
     p = pipe

@@ -172,6 +172,7 @@ def test_disk_full_keeps_earlier_data(ros_context, tmp_path):
     assert len(seq) >= 100 and seq == list(range(seq[0], seq[-1] + 1))
 
 
+@pytest.mark.slow  # ~11 s: two node processes started twice
 def test_node_killed_and_restarted(ros_context, tmp_path):
     """undistort and drift_compensator-free chain: undistort and tracker as processes; the tracker is
     killed (SIGKILL) and started again: undistort carries on, the new tracker tracks again."""

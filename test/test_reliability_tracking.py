@@ -120,6 +120,7 @@ def ground_truth_mm(bag, stamp_ns):
     return {h[:-6]: data[k, j] for j, h in enumerate(head) if h.endswith("_dx_mm")}
 
 
+@pytest.mark.slow  # ~20 s: 9 s of session through three nodes
 def test_all_fixed_points_lost_for_5s(ros_context):
     """F1 and F2 covered for 5 s: displacement goes on (telemetry bridges the drift), the outage is
     counted and reported, and after the fixed points return the error is back to its earlier level."""

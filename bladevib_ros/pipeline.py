@@ -18,10 +18,10 @@ from bladevib_ros.core.camera import CameraModel, Rectifier
 from bladevib_ros.core.drift import DriftCompensator, DriftParams
 from bladevib_ros.core.framing import FrameClock
 from bladevib_ros.core.metrics import agreement, match_frequencies
-from bladevib_ros.core.modal import ModalParams, SlidingModalIdentifier, identify
+from bladevib_ros.core.modal import ModalResult, ModalSettings, identify_record, modal_settings
 from bladevib_ros.core.tracker import MultiPointTracker, TrackerParams
 from bladevib_ros.core.types import DisplacementFrame, PointsConfig, TelemetrySample, TrackFrame
-from bladevib_ros.io.bag import BagError, SessionBag
+from bladevib_ros.io.bag import BagError, SessionBag, stamp_to_ns
 from bladevib_ros.io.params import dataclass_from_params, load_param_file, node_params
 from bladevib_ros.io.points import check_inside, load_points
 from bladevib_ros.io.tables import read_table
@@ -45,14 +45,14 @@ class PipelineParams:
 
     tracker: TrackerParams = field(default_factory=TrackerParams)
     drift: DriftParams = field(default_factory=DriftParams)
-    modal: ModalParams = field(default_factory=ModalParams)
+    modal: ModalSettings = field(default_factory=lambda: modal_settings({}))
 
     @classmethod
     def from_file(cls, path: str | Path | None = None) -> PipelineParams:
         doc = load_param_file(path or config_dir() / "graph.yaml")
         return cls(dataclass_from_params(TrackerParams, node_params(doc, "tracker")),
                    dataclass_from_params(DriftParams, node_params(doc, "drift_compensator")),
-                   dataclass_from_params(ModalParams, node_params(doc, "modal_identifier")))
+                   modal_settings(node_params(doc, "modal_identifier")))
 
 
 @dataclass
@@ -143,60 +143,82 @@ def iter_tracks(session: SessionBag, points: PointsConfig, params: TrackerParams
         stats.notes.append(f"skipped topics of unknown type: {', '.join(session.skipped_topics)}")
 
 
+@dataclass
+class TrackedSession:
+    """What undistortion and tracking made of a bag: the input of drift compensation."""
+
+    bag_dir: Path
+    points: PointsConfig
+    camera: CameraModel
+    first_frame: np.ndarray
+    tracks: list[TrackFrame]
+    telemetry: list[TelemetrySample]
+    stats: PipelineStats
+
+
+def track_bag(bag_dir: str | Path, points: PointsConfig, params: TrackerParams,
+              progress: Callable[[int, int], None] | None = None) -> TrackedSession:
+    bag_dir = Path(bag_dir)
+    stats = PipelineStats()
+    with SessionBag(bag_dir) as session:
+        info = session.camera_info()
+        if info is None:
+            raise BagError(f"bag {bag_dir} has no /camera/camera_info: cannot undistort (record it, or calibrate)")
+        telemetry = _telemetry(session)
+        total = sum(1 for _ in session.messages([session.image_topic])) if progress and session.image_topic else 0
+        first: list = []
+        tracks = []
+        for tr in iter_tracks(session, points, params, stats, first):
+            tracks.append(tr)
+            if progress:
+                progress(len(tracks), total)
+    if not tracks:
+        raise BagError(f"bag {bag_dir} has no decodable image")
+    stats.telemetry_samples = len(telemetry)
+    stats.frames_processed = len(tracks)
+    stats.invalid_per_point = {p.id: int(sum(not t.valid[i] for t in tracks)) for i, p in enumerate(points.points)}
+    return TrackedSession(bag_dir, points, CameraModel.from_camera_info(info), first[0], tracks, telemetry, stats)
+
+
+def compensate(session: TrackedSession, params: DriftParams) -> list[DisplacementFrame]:
+    """Drift compensation of every frame, telemetry fed up to each image stamp first (as the player does)."""
+    drift = DriftCompensator(session.points, session.camera, params)
+    telemetry, k, out = session.telemetry, 0, []
+    for tr in session.tracks:
+        while k < len(telemetry) and telemetry[k].stamp_ns <= tr.stamp_ns:
+            drift.add_telemetry(telemetry[k])
+            k += 1
+        out.append(drift.update(tr))
+    return out
+
+
 def analyze_bag(bag_dir: str | Path, points_path: str | Path | None = None, params: PipelineParams | None = None,
-                progress: Callable[[int, int], None] | None = None, baseline: dict | None = None) -> AnalysisResult:
+                progress: Callable[[int, int], None] | None = None, baseline: ModalResult | None = None) -> AnalysisResult:
     bag_dir = Path(bag_dir)
     points = load_points(points_path or bag_dir / "points.yaml")
     params = params or PipelineParams.from_file()
-    stats = PipelineStats()
-    with SessionBag(bag_dir) as session:
-        camera = CameraModel.from_camera_info(info) if (info := session.camera_info()) is not None else None
-        if camera is None:
-            raise BagError(f"bag {bag_dir} has no /camera/camera_info: cannot undistort (record it, or calibrate)")
-        telemetry = _telemetry(session)
-        stats.telemetry_samples = len(telemetry)
-        drift = DriftCompensator(points, camera, params.drift)
-        first: list = []
-        tracks, disp = [], []
-        k = 0
-        total = sum(1 for _ in session.messages([session.image_topic])) if progress else 0
-        for tr in iter_tracks(session, points, params.tracker, stats, first):
-            while k < len(telemetry) and telemetry[k].stamp_ns <= tr.stamp_ns:
-                drift.add_telemetry(telemetry[k])
-                k += 1
-            tracks.append(tr)
-            disp.append(drift.update(tr))
-            if progress:
-                progress(len(tracks), total)
-    if not disp:
-        raise BagError(f"bag {bag_dir} has no decodable image")
-    stats.frames_processed = len(disp)
-    stats.invalid_per_point = {p.id: int(sum(not t.valid[i] for t in tracks)) for i, p in enumerate(points.points)}
-    result = AnalysisResult(bag_dir, points, first[0], tracks, disp, {}, stats, params.drift.mode)
-    result.modal = identify_record(result, params.modal, baseline)
+    tracked = track_bag(bag_dir, points, params.tracker, progress)
+    return result_of(tracked, compensate(tracked, params.drift), params, baseline)
+
+
+def result_of(tracked: TrackedSession, displacement: list[DisplacementFrame], params: PipelineParams,
+              baseline: ModalResult | None = None) -> AnalysisResult:
+    """Whole-record modes, truth and error figures for compensated displacement."""
+    result = AnalysisResult(tracked.bag_dir, tracked.points, tracked.first_frame, tracked.tracks, displacement, {},
+                            tracked.stats, params.drift.mode)
+    result.modal = identify_modes(result, params.modal, baseline)
     _attach_truth(result)
     return result
 
 
-def identify_record(res: AnalysisResult, params: ModalParams, baseline: dict | None = None) -> dict:
-    """Whole-record modes plus the sliding-window history, as the modal.json document."""
+def identify_modes(res: AnalysisResult, settings: ModalSettings, baseline: ModalResult | None = None) -> dict:
+    """Whole-record modes along the measure axis with the sliding-window history, as modal.json."""
     axis = res.points.measure_axis
-    t = res.t_s
     y = np.column_stack([res.displacement_mm(pid, axis) for pid in res.blade_ids])
-    doc = identify(t, y, res.blade_ids, params).to_dict()
-    sliding = SlidingModalIdentifier(res.blade_ids, params)
-    windows = []
-    for ti, row in zip(t, y):
-        out = sliding.update(ti, row)
-        if out is not None:
-            windows.append({"t_end_s": float(ti), **out.to_dict()})
-    doc["windows"] = windows
-    doc["measure_axis"] = axis
-    if baseline is not None:
-        from bladevib_ros.io.modal_json import compare_to_baseline
-
-        doc["baseline"] = compare_to_baseline(doc, baseline, params)
-    return doc
+    ident = identify_record(res.t_s, y, res.blade_ids, settings.params, settings.window_s, settings.hop_s, baseline)
+    if ident.n_failed_windows:
+        res.stats.notes.append(f"{ident.n_failed_windows} modal windows not analysed: {'; '.join(ident.window_errors)}")
+    return {**ident.result.to_dict(), "measure_axis": axis}
 
 
 def _attach_truth(res: AnalysisResult) -> None:
@@ -233,3 +255,55 @@ def _attach_truth(res: AnalysisResult) -> None:
         metrics["frequencies"] = [{"true_hz": ft, "identified_hz": fm, "relative_error": err}
                                   for ft, fm, err in match_frequencies(found, true_hz)]
     res.metrics = metrics
+
+
+def result_from_recording(bag_dir: str | Path, recording: str | Path, params: PipelineParams) -> AnalysisResult:
+    """An AnalysisResult from what the live graph recorded (``tracks``, ``displacement``, ``drift``).
+
+    The whole-record identification, truth and report then run exactly as for
+    :func:`analyze_bag`, so the live graph and the offline path are compared
+    on equal terms.
+    """
+    from bladevib_ros.nodes.messages import msg_to_displacement, msg_to_tracks  # message layouts only
+
+    bag_dir = Path(bag_dir)
+    points = load_points(bag_dir / "points.yaml")
+    with SessionBag(bag_dir) as source:
+        info = source.camera_info()
+        if info is None:
+            raise BagError(f"bag {bag_dir} has no /camera/camera_info")
+        n_images = sum(1 for _ in source.messages([source.image_topic]))
+        first = Rectifier(CameraModel.from_camera_info(info)).rectify(next(source.frames()).mono8)
+    tracks: dict[int, TrackFrame] = {}
+    disp: dict[int, DisplacementFrame] = {}
+    drift: dict[int, tuple[float, float, float]] = {}
+    with SessionBag(recording) as rec:
+        for topic, _, raw, conn in rec.messages(["/tracks", "/displacement", "/drift"]):
+            msg = rec.deserialize(raw, conn.msgtype)
+            if topic == "/tracks":
+                tr = msg_to_tracks(msg)
+                tracks[tr.stamp_ns] = tr
+            elif topic == "/displacement":
+                d = msg_to_displacement(msg, points.ids)
+                disp[d.stamp_ns] = d
+            else:
+                drift[stamp_to_ns(msg.header.stamp)] = (msg.vector.x, msg.vector.y, msg.vector.z)
+    stamps = sorted(set(disp) & set(tracks))
+    if not stamps:
+        raise BagError(f"the live recording {recording} holds no displacement")
+    for s in stamps:
+        if s in drift:
+            disp[s].drift_x_px, disp[s].drift_y_px, disp[s].mm_per_px = drift[s]
+    stats = PipelineStats(frames_processed=len(stamps))
+    clock = FrameClock()
+    for s in stamps:
+        clock.check(s)
+    stats.frames_dropped = clock.dropped
+    if n_images > len(stamps):
+        stats.notes.append(f"{n_images - len(stamps)} of the bag's {n_images} images produced no displacement in the live graph")
+    result = AnalysisResult(bag_dir, points, first, [tracks[s] for s in stamps], [disp[s] for s in stamps], {},
+                            stats, params.drift.mode)
+    stats.invalid_per_point = {p.id: int(sum(not t.valid[i] for t in result.tracks)) for i, p in enumerate(points.points)}
+    result.modal = identify_modes(result, params.modal)
+    _attach_truth(result)
+    return result

@@ -1,7 +1,6 @@
 """``bladevib analyze BAG_DIR``: the offline instrument (interfaces §2)."""
 from __future__ import annotations
 
-import json
 import sys
 from pathlib import Path
 
@@ -16,6 +15,7 @@ def configure(parser) -> None:
 
 def write_outputs(result, out: Path) -> list[Path]:
     """displacement.csv, modal.json, report.html and (with ground truth) metrics.json."""
+    from bladevib_ros.io.modal_json import to_json, write_modal_json
     from bladevib_ros.io.tables import write_table
     from bladevib_ros.report.html import write_report
 
@@ -23,19 +23,12 @@ def write_outputs(result, out: Path) -> list[Path]:
     columns, values = result.displacement_table()
     written = [out / "displacement.csv", out / "modal.json", out / "report.html"]
     write_table(written[0], result.t_s, columns, values)
-    written[1].write_text(json.dumps(result.modal, indent=2, allow_nan=False, default=_json_default))
+    write_modal_json(written[1], result.modal)
     write_report(result, written[2])
     if result.metrics is not None:
         written.append(out / "metrics.json")
-        written[-1].write_text(json.dumps(result.metrics, indent=2, default=_json_default))
+        written[-1].write_text(to_json(result.metrics))
     return written
-
-
-def _json_default(value):
-    try:
-        return float(value)
-    except (TypeError, ValueError):
-        return str(value)
 
 
 def run(args) -> int:

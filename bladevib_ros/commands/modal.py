@@ -12,8 +12,7 @@ import re
 
 import numpy as np
 
-from bladevib_ros.core.modal import (ModalParams, SlidingModalIdentifier, attach_window_spread, identify,
-                                     window_summary)
+from bladevib_ros.core.modal import ModalParams, identify_record
 from bladevib_ros.errors import InputError
 from bladevib_ros.io.modal_json import read_modal_json, write_modal_json
 from bladevib_ros.io.tables import read_table
@@ -60,21 +59,10 @@ def run(args) -> int:
     params = ModalParams(freq_min_hz=args.fmin, freq_max_hz=args.fmax or None, exclude_hz=_floats(args.exclude_hz),
                          alarm_shift_pct=args.alarm_shift_pct)
     baseline = read_modal_json(args.baseline) if args.baseline else None
-    result = identify(table.t_s, Y, channels, params, baseline)
-    if args.window:
-        slider = SlidingModalIdentifier(channels, params, window_s=args.window, hop_s=args.hop or args.window,
-                                        baseline=baseline)
-        windows, errors = [], []
-        for t, y in zip(table.t_s, Y):
-            w = slider.update(t, y)
-            if w is not None:
-                windows.append(w)
-            elif slider.last_error and slider.last_error not in errors:
-                errors.append(slider.last_error)
-        attach_window_spread(result, windows, args.window)
-        if slider.n_failed:
-            print(f"bladevib modal: {slider.n_failed} windows not analysed: {'; '.join(errors)}")
-        result.windows = [window_summary(w) for w in windows]
+    ident = identify_record(table.t_s, Y, channels, params, args.window, args.hop, baseline)
+    result = ident.result
+    if ident.n_failed_windows:
+        print(f"bladevib modal: {ident.n_failed_windows} windows not analysed: {'; '.join(ident.window_errors)}")
     write_modal_json(args.out, result)
     rep = result.sampling
     print(f"bladevib modal: {len(channels)} channels, {rep.n_input} samples at {rep.fs_hz:.3f} Hz, "

@@ -25,12 +25,14 @@ from __future__ import annotations
 
 import math
 from collections import deque
+from collections.abc import Mapping
 from dataclasses import asdict, dataclass, field
 
 import numpy as np
 
 from bladevib_ros.core import decay, spectral, ssi
 from bladevib_ros.core.resample import SamplingReport, to_uniform
+from bladevib_ros.core.settings import Setting, resolve
 from bladevib_ros.errors import InputError
 
 
@@ -524,3 +526,66 @@ def window_summary(res: ModalResult) -> dict:
     return {"t_start_s": res.t_start_s, "t_end_s": res.t_end_s, "excitation": res.excitation, "alarm": res.alarm,
             "modes": [{"frequency_hz": md.frequency_hz, "damping_ratio": md.damping_ratio, "track_id": md.track_id,
                        "frequency_cov": md.frequency_cov, "snr_db": md.snr_db} for md in res.modes]}
+
+
+@dataclass
+class RecordIdentification:
+    """Whole-record modes with the sliding-window history behind their uncertainty."""
+
+    result: ModalResult  # windows summarised in result.windows
+    n_failed_windows: int
+    window_errors: list[str]
+
+
+def identify_record(t_s, Y, channel_names: list[str], params: ModalParams | None = None, window_s: float = 0.0,
+                    hop_s: float = 0.0, baseline: ModalResult | None = None) -> RecordIdentification:
+    """:func:`identify` on the whole record and, with ``window_s``, on every window (hop ``hop_s``).
+
+    The windows are those the live ``modal_identifier`` node would analyse over
+    the same samples; their frequency spread sets each whole-record mode's
+    data-driven uncertainty (:func:`attach_window_spread`).
+    """
+    result = identify(t_s, Y, channel_names, params, baseline)
+    if not window_s:
+        return RecordIdentification(result, 0, [])
+    slider = SlidingModalIdentifier(channel_names, params, window_s=window_s, hop_s=hop_s or window_s, baseline=baseline)
+    windows, errors = [], []
+    for t, y in zip(np.asarray(t_s, float), np.asarray(Y, float)):
+        w = slider.update(t, y)
+        if w is not None:
+            windows.append(w)
+        elif slider.last_error and slider.last_error not in errors:
+            errors.append(slider.last_error)
+    attach_window_spread(result, windows, window_s)
+    result.windows = [window_summary(w) for w in windows]
+    return RecordIdentification(result, slider.n_failed, errors)
+
+
+SETTINGS = (
+    Setting("window_s", 30.0, "analysis window (s)", 2.0, 3600.0),
+    Setting("hop_s", 1.0, "time between windows (s of stamp time)", 0.05, 3600.0),
+    Setting("freq_min_hz", 0.2, "lowest frequency of interest", 0.001, 1000.0),
+    Setting("freq_max_hz", 0.0, "highest frequency of interest (0 = 0.95 x Nyquist)", 0.0, 1000.0),
+    Setting("exclude_hz", "", "comma-separated non-structural frequencies to reject (rotor 1P, 3P)"),
+    Setting("alarm_shift_pct", 3.0, "WARN when a mode moves more than this vs baseline (%)", 0.0, 100.0),
+    Setting("snr_min_db", 6.0, "detection SNR of a mode (dB)", 0.0, 60.0),
+)
+
+
+@dataclass(frozen=True)
+class ModalSettings:
+    params: ModalParams
+    window_s: float
+    hop_s: float
+
+
+def modal_settings(values: Mapping) -> ModalSettings:
+    """ModalParams and the window of ``modal_identifier`` from its parameters (:data:`SETTINGS`)."""
+    v = resolve(SETTINGS, values)
+    try:
+        exclude = tuple(float(x) for x in v["exclude_hz"].split(",") if x.strip())
+    except ValueError:
+        raise ModalInputError(f"exclude_hz: expected comma-separated numbers, got {v['exclude_hz']!r}") from None
+    params = ModalParams(freq_min_hz=v["freq_min_hz"], freq_max_hz=v["freq_max_hz"] or None, exclude_hz=exclude,
+                         alarm_shift_pct=v["alarm_shift_pct"], snr_min_db=v["snr_min_db"])
+    return ModalSettings(params, v["window_s"], v["hop_s"])

@@ -112,3 +112,9 @@ def run_node(factory: Callable[..., Node], args: list[str] | None = None) -> int
             node.destroy_node()
         rclpy.try_shutdown(context=context)
     return 0
+
+
+def declare_settings(node: Node, schema) -> dict:
+    """Declare a core module's settings (core/settings.py) as parameters; return their values."""
+    return {s.name: declare(node, s.name, s.default, s.description, min_value=s.min_value, max_value=s.max_value)
+            for s in schema}

@@ -25,11 +25,11 @@ from rclpy.node import Node
 from sensor_msgs.msg import PointCloud2, PointField
 from std_msgs.msg import Header, String
 
-from bladevib_ros.core.modal import ModalParams, ModalResult, SlidingModalIdentifier
+from bladevib_ros.core.modal import SETTINGS, ModalResult, SlidingModalIdentifier, modal_settings
 from bladevib_ros.errors import InputError
 from bladevib_ros.io.modal_json import read_modal_json, to_json
 from bladevib_ros.io.points import load_points
-from bladevib_ros.nodes.common import PUBLISHER_DEPTH, SENSOR_QOS, Diagnostics, declare, run_node
+from bladevib_ros.nodes.common import PUBLISHER_DEPTH, SENSOR_QOS, Diagnostics, declare, declare_settings, run_node
 from bladevib_ros.nodes.messages import msg_to_displacement
 
 MODE_FIELDS_F8 = ["frequency_hz", "damping_ratio", "frequency_cov", "damping_cov", "snr_db",
@@ -78,17 +78,10 @@ class ModalIdentifierNode(Node):
     def __init__(self, **kwargs):
         super().__init__("modal_identifier", **kwargs)
         points_file = declare(self, "points_file", "", "points.yaml: names of the displacement point ids (required)")
-        self.window_s = declare(self, "window_s", 30.0, "analysis window (s)", min_value=2.0, max_value=3600.0)
-        self.hop_s = declare(self, "hop_s", 1.0, "time between windows (s of stamp time)", min_value=0.05, max_value=3600.0)
         axis = declare(self, "measure_axis", "", "x or y; '' = measure_axis of points_file")
-        fmin = declare(self, "freq_min_hz", 0.2, "lowest frequency of interest", min_value=0.001, max_value=1000.0)
-        fmax = declare(self, "freq_max_hz", 0.0, "highest frequency of interest (0 = 0.95 x Nyquist)",
-                       min_value=0.0, max_value=1000.0)
-        exclude = declare(self, "exclude_hz", "", "comma-separated non-structural frequencies to reject (rotor 1P, 3P)")
         baseline_file = declare(self, "baseline_file", "", "modal.json of a previous inspection ('' = none)")
-        alarm = declare(self, "alarm_shift_pct", 3.0, "WARN when a mode moves more than this vs baseline (%)",
-                        min_value=0.0, max_value=100.0)
-        snr_min = declare(self, "snr_min_db", 6.0, "detection SNR of a mode (dB)", min_value=0.0, max_value=60.0)
+        settings = modal_settings(declare_settings(self, SETTINGS))
+        self.window_s, self.hop_s = settings.window_s, settings.hop_s
         if not points_file:
             raise InputError("parameter points_file is required (names of the displacement points)")
         cfg = load_points(points_file)
@@ -97,14 +90,8 @@ class ModalIdentifierNode(Node):
             raise InputError(f"measure_axis must be x or y, got {self.axis!r}")
         self.ids_by_index = cfg.ids
         self.blade_ids = [p.id for p in cfg.blade]
-        try:
-            excl = tuple(float(x) for x in exclude.split(",") if x.strip())
-        except ValueError:
-            raise InputError(f"exclude_hz: expected comma-separated numbers, got {exclude!r}") from None
-        params = ModalParams(freq_min_hz=fmin, freq_max_hz=fmax or None, exclude_hz=excl, alarm_shift_pct=alarm,
-                             snr_min_db=snr_min)
         baseline = read_modal_json(baseline_file) if baseline_file else None
-        self.slider = SlidingModalIdentifier(self.blade_ids, params, self.window_s, self.hop_s, baseline)
+        self.slider = SlidingModalIdentifier(self.blade_ids, settings.params, self.window_s, self.hop_s, baseline)
         self.diag = Diagnostics(self)
         self.diag.state("OK", f"buffering the first {self.window_s:g} s window")
         self.diag.set("baseline", baseline_file or "none")

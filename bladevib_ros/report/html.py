@@ -132,9 +132,22 @@ def _shapes(res: AnalysisResult) -> str:
 def _modes_table(res: AnalysisResult) -> str:
     rows = []
     for m in res.modal.get("modes", []):
-        unc = m.get("frequency_std_hz", m.get("uncertainty", {}).get("frequency_std_hz", float("nan")) if isinstance(m.get("uncertainty"), dict) else float("nan"))
-        rows.append([m["frequency_hz"], unc, 100 * m["damping_ratio"], m.get("mac_consistency", m.get("mac", float("nan")))])
-    return _table(["frequency [Hz]", "± std [Hz]", "damping [%]", "MAC"], rows) if rows else '<p class="warn">No stable mode was identified.</p>'
+        f = m["frequency_hz"]
+        notes = "possible alias" if m.get("possible_alias") else ""
+        rows.append([f, f * (m.get("frequency_cov") or float("nan")), 100 * m["damping_ratio"],
+                     100 * (m.get("damping_cov") or float("nan")), m.get("snr_db") or float("nan"), m.get("method", ""), notes])
+    if not rows:
+        return '<p class="warn">No stable mode was identified.</p>'
+    return _table(["frequency [Hz]", "± 1σ [Hz]", "damping [%]", "damping c.o.v. [%]", "SNR [dB]", "method", ""], rows)
+
+
+def _baseline(res: AnalysisResult) -> str:
+    rows = [[m["frequency_hz"], m["baseline"]["frequency_hz"], m["baseline"]["shift_pct"], m["baseline"]["mac"],
+             "ALARM" if m["baseline"]["alarm"] else "ok"] for m in res.modal.get("modes", []) if m.get("baseline")]
+    if not rows:
+        return ""
+    return "<h2>Comparison with the baseline inspection</h2>" + _table(
+        ["now [Hz]", "baseline [Hz]", "shift [%]", "MAC", "alarm"], rows)
 
 
 def _metrics(res: AnalysisResult) -> str:
@@ -162,7 +175,7 @@ def write_report(res: AnalysisResult, path: str | Path) -> None:
     body = [f"<h1>Blade vibration report — {html.escape(res.bag_dir.name)}</h1>",
             f'<p class="small">{html.escape(str(res.bag_dir))}; drift mode {html.escape(res.drift_mode)}; '
             f"measure axis {res.points.measure_axis}</p>",
-            "<h2>Identified modes</h2>", _modes_table(res),
+            "<h2>Identified modes</h2>", _modes_table(res), _baseline(res),
             _metrics(res),
             "<h2>Monitoring points (first rectified frame)</h2>", _first_frame(res),
             "<h2>Displacement time histories</h2>",
@@ -173,11 +186,5 @@ def write_report(res: AnalysisResult, path: str | Path) -> None:
             "<h2>Frequency history (sliding windows)</h2>", _spectrogram(res),
             "<h2>Mode shapes along the blade</h2>", _shapes(res),
             "<h2>What was dropped or flagged</h2><ul>" + "".join(f"<li>{html.escape(f)}</li>" for f in flags) + "</ul>"]
-    if res.modal.get("baseline"):
-        b = res.modal["baseline"]
-        body.insert(3, "<h2>Comparison with the baseline inspection</h2>" + _table(
-            ["baseline [Hz]", "now [Hz]", "shift [%]", "MAC", "alarm"],
-            [[r.get("baseline_hz"), r.get("frequency_hz"), r.get("shift_percent"), r.get("mac"), "ALARM" if r.get("alarm") else "ok"]
-             for r in b.get("modes", [])]))
     Path(path).write_text(f"<!doctype html><html><head><meta charset='utf-8'><title>bladevib report</title>"
                           f"<style>{_CSS}</style></head><body>{''.join(body)}</body></html>")

@@ -1,0 +1,94 @@
+"""The study's tables on the simulator's sessions, end to end (bag → mm → modes).
+
+Per scene the bag is undistorted and tracked once; the four drift-compensation
+modes then run on the same tracks, so their differences are the modes' alone.
+Figures: displacement RMSE/ρ/R² against ground_truth.csv along the measure
+axis (the study's Table 1 metrics), natural-frequency errors against
+scene.yaml (Tables 2 and 4), peak displacement per point (Table 3), and the
+speed of the offline path as a real-time factor (video seconds per
+processing second) measured in the same run.
+"""
+from __future__ import annotations
+
+import argparse
+import time
+from pathlib import Path
+
+import numpy as np
+
+from bladevib_ros.bench.machine import page
+
+SCENES = ["ideal", "illumination", "complex_background", "far", "hard_mounted", "ambient"]
+QUICK = {"duration_s": 12.0}
+MODES = ["fixed_point", "highpass", "telemetry", "fused"]
+
+
+def _fmt(v: float, digits: int = 3) -> str:
+    return "–" if v is None or not np.isfinite(v) else f"{v:.{digits}f}"
+
+
+def run(quick: bool = False) -> str:
+    from dataclasses import replace
+
+    from bladevib_ros.io.points import load_points
+    from bladevib_ros.pipeline import PipelineParams, compensate, result_of, track_bag
+    from bladevib_ros.sim import ensure_session
+
+    params = PipelineParams.from_file()
+    scenes = SCENES[:3] + ["hard_mounted"] if quick else SCENES
+    mode_rows, freq_rows, peak_rows, speed_rows = [], [], [], []
+    for scene in scenes:
+        bag = ensure_session(scene, **(QUICK if quick else {}))
+        points = load_points(bag / "points.yaml")
+        axis = points.measure_axis
+        t0 = time.perf_counter()
+        tracked = track_bag(bag, points, params.tracker)
+        t_track = time.perf_counter() - t0
+        video_s = (tracked.tracks[-1].stamp_ns - tracked.tracks[0].stamp_ns) * 1e-9
+        for mode in MODES:
+            p = replace(params, drift=replace(params.drift, mode=mode))
+            t1 = time.perf_counter()
+            disp = compensate(tracked, p.drift)
+            t_drift = time.perf_counter() - t1
+            res = result_of(tracked, disp, p)
+            rows = [r for r in res.metrics["displacement"] if r["axis"] == axis]
+            mode_rows.append([scene, mode, float(np.mean([r["rmse_mm"] for r in rows])),
+                              float(np.min([r["rho"] for r in rows])), float(np.min([r["r2"] for r in rows])),
+                              float(np.mean([r["peak_true_mm"] for r in rows]))])
+            freqs = res.metrics.get("frequencies", [])
+            if mode == params.drift.mode:
+                for r in freqs:
+                    freq_rows.append([scene, r["true_hz"], r["identified_hz"], r["relative_error"]])
+                for r in rows:
+                    peak_rows.append([scene, r["point"], r["peak_measured_mm"], r["peak_true_mm"]])
+                speed_rows.append([scene, len(tracked.tracks), video_s, t_track, t_drift, video_s / (t_track + t_drift)])
+    out = ["## End to end on the simulator's sessions (`bench/pipeline.py`)",
+           f"Sessions: {', '.join(scenes)}" + (f" (quick: {QUICK})" if quick else "") + ". Displacement along the measure axis; "
+           "RMSE is the mean over the blade points, ρ and R² the worst point.", "",
+           "### Drift-compensation modes per scene", "",
+           "| scene | mode | RMSE [mm] | ρ (min) | R² (min) | mean peak [mm] |", "|---|---|---|---|---|---|"]
+    out += [f"| {s} | {m} | {_fmt(a)} | {_fmt(b, 4)} | {_fmt(c, 4)} | {_fmt(d, 1)} |" for s, m, a, b, c, d in mode_rows]
+    out += ["", f"### Natural frequencies ({params.drift.mode} mode)", "", "| scene | true [Hz] | identified [Hz] | error [%] |", "|---|---|---|---|"]
+    out += [f"| {s} | {ft:.3f} | {_fmt(fm, 4) if fm is not None else 'missed'} | {_fmt(100 * e, 3) if e is not None else '–'} |"
+            for s, ft, fm, e in freq_rows]
+    out += ["", "### Peak displacement per point", "", "| scene | point | measured [mm] | true [mm] |", "|---|---|---|---|"]
+    out += [f"| {s} | {p} | {_fmt(a, 2)} | {_fmt(b, 2)} |" for s, p, a, b in peak_rows]
+    out += ["", "### Speed of the offline path (one core each stage, same run)", "",
+            "| scene | frames | video [s] | undistort + track [s] | drift [s] | real-time factor |", "|---|---|---|---|---|---|"]
+    out += [f"| {s} | {n} | {v:.1f} | {a:.1f} | {b:.2f} | {r:.2f}× |" for s, n, v, a, b, r in speed_rows]
+    return "\n".join(out)
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--quick", action="store_true")
+    args = ap.parse_args()
+    body = run(args.quick)
+    out = Path("docs/bench/pipeline.md")
+    out.parent.mkdir(parents=True, exist_ok=True)
+    out.write_text(page("End-to-end benchmark", "python -m bladevib_ros.bench.pipeline" + (" --quick" if args.quick else ""), body))
+    print(body)
+
+
+if __name__ == "__main__":
+    main()

@@ -95,7 +95,9 @@ def run_node(factory: Callable[..., Node], args: list[str] | None = None) -> int
     """
     context = Context()
     rclpy.init(args=sys.argv if args is None else args, context=context)
-    signal.signal(signal.SIGTERM, lambda *_: context.try_shutdown())
+    # rclpy's own SIGINT handler only shuts the default context down, not ours.
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(sig, lambda *_: context.try_shutdown())
     node = None
     try:
         node = factory(context=context)

@@ -15,7 +15,7 @@ from pathlib import Path
 import numpy as np
 
 from bladevib_ros.core.camera import CameraModel, Rectifier
-from bladevib_ros.core.drift import DriftCompensator, DriftParams
+from bladevib_ros.core.drift import DriftCompensator, DriftParams, drift_params
 from bladevib_ros.core.framing import FrameClock
 from bladevib_ros.core.metrics import agreement, match_frequencies
 from bladevib_ros.core.modal import ModalResult, ModalSettings, identify_record, modal_settings
@@ -51,7 +51,7 @@ class PipelineParams:
     def from_file(cls, path: str | Path | None = None) -> PipelineParams:
         doc = load_param_file(path or config_dir() / "graph.yaml")
         return cls(dataclass_from_params(TrackerParams, node_params(doc, "tracker")),
-                   dataclass_from_params(DriftParams, node_params(doc, "drift_compensator")),
+                   drift_params(node_params(doc, "drift_compensator")),
                    modal_settings(node_params(doc, "modal_identifier")))
 
 

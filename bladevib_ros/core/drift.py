@@ -64,12 +64,14 @@ from __future__ import annotations
 
 import bisect
 import math
+from collections.abc import Mapping
 from dataclasses import dataclass, field
 
 import numpy as np
 from scipy.spatial.transform import Rotation
 
 from bladevib_ros.core.filters import HighpassParams, StreamingHighpass
+from bladevib_ros.core.settings import Setting, resolve
 from bladevib_ros.core.similarity import Similarity, fit_similarity
 from bladevib_ros.core.types import DisplacementFrame, PointsConfig, TelemetrySample, TrackFrame
 from bladevib_ros.errors import InputError
@@ -115,6 +117,36 @@ class DriftParams:
 
 
 # ---------------------------------------------------------------- rotations (numpy, quaternions x, y, z, w)
+
+_HP = HighpassParams()
+_D = DriftParams()
+SETTINGS = (
+    Setting("mode", _D.mode, "drift removal: " + " | ".join(MODES)),
+    Setting("highpass_order", _HP.order, "elliptic high-pass order", 1, 12),
+    Setting("highpass_cutoff_hz", _HP.cutoff_hz, "high-pass cut-off (Hz)", 0.01, 50.0),
+    Setting("highpass_stopband_db", _HP.stopband_db, "high-pass stop-band attenuation (dB)", 10.0, 200.0),
+    Setting("highpass_ripple_db", _HP.ripple_db, "high-pass pass-band ripple (dB)", 0.001, 3.0),
+    Setting("frame_rate_hz", _D.frame_rate_hz, "frame rate for the high-pass; 0 = from the stamps", 0.0, 10000.0),
+    Setting("mount_rpy_deg", list(_D.mount_rpy_deg), "camera mount roll, pitch, yaw (deg) in body FLU before the FLU->optical axes"),
+    Setting("depth_ratio", _D.depth_ratio, "fixed-point depth / blade depth (parallax)", 0.01, 100.0),
+    Setting("blade_range_m", _D.blade_range_m, "blade distance without a rangefinder; 0 = unknown", 0.0, 10000.0),
+    Setting("fixed_noise_px", _D.fixed_noise_px, "fixed-point tracking noise (1 sigma px): sets the smoothing of scale and rotation", 1e-4, 10.0),
+    Setting("recovery_s", _D.recovery_s, "blend time after lost fixed points come back (s)", 0.0, 60.0),
+    Setting("telemetry_latency_s", _D.telemetry_latency_s, "known telemetry latency: its stamps are late by this (s)", -5.0, 5.0),
+    Setting("estimate_latency", _D.estimate_latency, "estimate the residual latency by correlating with the fixed points"),
+)
+
+
+def drift_params(values: Mapping) -> DriftParams:
+    """DriftParams from ``drift_compensator``'s parameters (:data:`SETTINGS`)."""
+    v = resolve(SETTINGS, values)
+    return DriftParams(
+        mode=v["mode"], highpass=HighpassParams(v["highpass_order"], v["highpass_cutoff_hz"], v["highpass_stopband_db"],
+                                                v["highpass_ripple_db"]),
+        frame_rate_hz=v["frame_rate_hz"], mount_rpy_deg=tuple(float(x) for x in v["mount_rpy_deg"]),
+        depth_ratio=v["depth_ratio"], blade_range_m=v["blade_range_m"], fixed_noise_px=v["fixed_noise_px"],
+        recovery_s=v["recovery_s"], telemetry_latency_s=v["telemetry_latency_s"], estimate_latency=v["estimate_latency"])
+
 
 def quat_to_matrix(q: np.ndarray) -> np.ndarray:
     """Rotation matrices [..., 3, 3] of unit quaternions [..., 4] (x, y, z, w)."""

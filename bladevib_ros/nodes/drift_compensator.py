@@ -36,11 +36,11 @@ from rclpy.node import Node
 from sensor_msgs.msg import CameraInfo, PointCloud2
 
 from bladevib_ros.core.camera import CameraModel
-from bladevib_ros.core.drift import MODES, DriftCompensator, DriftError, DriftParams
-from bladevib_ros.core.filters import FilterError, HighpassParams
+from bladevib_ros.core.drift import SETTINGS, DriftCompensator, DriftError, drift_params
+from bladevib_ros.core.filters import FilterError
 from bladevib_ros.errors import InputError
 from bladevib_ros.io.points import load_points
-from bladevib_ros.nodes.common import PUBLISHER_DEPTH, SENSOR_QOS, Diagnostics, declare, run_node
+from bladevib_ros.nodes.common import PUBLISHER_DEPTH, SENSOR_QOS, Diagnostics, declare, declare_settings, run_node
 from bladevib_ros.nodes.messages import displacement_to_msg, msg_to_tracks
 from bladevib_ros.nodes.telemetry_msgs import TOPIC_TYPES, msg_to_telemetry
 
@@ -53,45 +53,16 @@ class DriftCompensatorNode(Node):
     def __init__(self, **kwargs):
         super().__init__("drift_compensator", **kwargs)
         points_file = declare(self, "points_file", "", "points.yaml with the monitoring points")
-        mode = declare(self, "mode", "fused", "drift removal: " + " | ".join(MODES))
-        hp = HighpassParams()
-        order = declare(self, "highpass_order", hp.order, "elliptic high-pass order", min_value=1, max_value=12)
-        cutoff = declare(self, "highpass_cutoff_hz", hp.cutoff_hz, "high-pass cut-off (Hz)", min_value=0.01, max_value=50.0)
-        stop = declare(self, "highpass_stopband_db", hp.stopband_db, "high-pass stop-band attenuation (dB)",
-                       min_value=10.0, max_value=200.0)
-        ripple = declare(self, "highpass_ripple_db", hp.ripple_db, "high-pass pass-band ripple (dB)",
-                         min_value=0.001, max_value=3.0)
-        d = DriftParams()
-        fps = declare(self, "frame_rate_hz", d.frame_rate_hz, "frame rate for the high-pass; 0 = from the stamps",
-                      min_value=0.0, max_value=10000.0)
-        mount = declare(self, "mount_rpy_deg", list(d.mount_rpy_deg),
-                        "camera mount roll, pitch, yaw (deg) in body FLU before the FLU->optical axes")
-        depth_ratio = declare(self, "depth_ratio", d.depth_ratio, "fixed-point depth / blade depth (parallax)",
-                              min_value=0.01, max_value=100.0)
-        blade_range = declare(self, "blade_range_m", d.blade_range_m, "blade distance without a rangefinder; 0 = unknown",
-                              min_value=0.0, max_value=10000.0)
-        noise = declare(self, "fixed_noise_px", d.fixed_noise_px,
-                        "fixed-point tracking noise (1 sigma px): sets the smoothing of scale and rotation",
-                        min_value=1e-4, max_value=10.0)
-        recovery = declare(self, "recovery_s", d.recovery_s, "blend time after lost fixed points come back (s)",
-                           min_value=0.0, max_value=60.0)
-        latency = declare(self, "telemetry_latency_s", d.telemetry_latency_s,
-                          "known telemetry latency: its stamps are late by this (s)", min_value=-5.0, max_value=5.0)
-        estimate = declare(self, "estimate_latency", d.estimate_latency,
-                           "estimate the residual latency by correlating with the fixed points")
+        values = declare_settings(self, SETTINGS)
         self.max_pending = declare(self, "max_pending", 600, "tracks kept while waiting for camera_info",
                                    min_value=0, max_value=100000)
         if not points_file:
             raise InputError("drift_compensator: parameter points_file is required")
         self.points = load_points(points_file)  # a bad file at start-up is a configuration error
-        self.params = DriftParams(
-            mode=mode, highpass=HighpassParams(int(order), float(cutoff), float(stop), float(ripple)),
-            frame_rate_hz=float(fps), mount_rpy_deg=tuple(float(v) for v in mount), depth_ratio=float(depth_ratio),
-            blade_range_m=float(blade_range), fixed_noise_px=float(noise), recovery_s=float(recovery),
-            telemetry_latency_s=float(latency), estimate_latency=bool(estimate))
+        self.params = drift_params(values)
         self.blade_index = [i for i, p in enumerate(self.points.points) if not p.is_fixed]
         self.diag = Diagnostics(self)
-        self.diag.set("mode", mode)
+        self.diag.set("mode", self.params.mode)
         self._camera: CameraModel | None = None
         self._comp: DriftCompensator | None = None
         self._pending: deque = deque()

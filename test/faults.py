@@ -332,9 +332,8 @@ def track_errors_px(pipeline: Pipeline, msgs) -> np.ndarray:
     return np.array(out)
 
 
-WARN = b"\x01"
+WARN = b"\x01"  # DiagnosticStatus levels as received (byte fields)
 ERROR = b"\x02"
-OK = b"\x00"
 
 
 def offline_tracks(pipeline: Pipeline, indices) -> list[tuple[np.ndarray, np.ndarray]]:

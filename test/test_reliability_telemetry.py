@@ -184,7 +184,7 @@ def test_autopilot_reboot(bridge):
     b.wait_counter("reboots_detected", 1, timeout_s=4.0)
     n = len(b.imu)
     b.assert_healthy_after(n, seconds=3.0)
-    assert b.status().level in (WARN, b"\x00")
+    assert "reboots_detected" in b.values()["last_problem"]
     assert int(b.values()["reboots"]) >= 1
 
 

@@ -136,11 +136,8 @@ def test_all_fixed_points_lost_for_5s(ros_context):
         def cover(i, grey):
             return occlude(grey, raw_positions(p, i, ["F1", "F2"]), half_px=36) if i in lost else grey
 
-        n_out = []
         for i in frames:
-            n = len(p.got.displacement)
             assert p.send(raw_frame(p, i, cover(i, grey_of(p, i))), raw=True), f"no displacement for frame {i}"
-            n_out.append(n)
         assert len(p.got.displacement) == len(frames)
         status = p.wait_diag("drift_compensator", "fixed_points_lost", 50)
         blade = ["P1", "P2", "P3", "P4", "P5"]

@@ -104,17 +104,25 @@ class AnalysisResult:
 
 
 def _telemetry(session: SessionBag) -> list[TelemetrySample]:
-    """Telemetry of a session: the tlog sidecar if present, else mavros topics recorded in the bag."""
+    """Telemetry of a session exactly as the live drift_compensator receives it from the bag player.
+
+    Mavros topics recorded in the bag win over a ``telemetry.tlog`` sidecar (as
+    in the player); tlog samples go through the same mavros messages, whose
+    float32 fields (Range) round the values as on the wire.
+    """
+    from bladevib_ros.nodes.telemetry_msgs import TOPIC_TYPES, msg_to_telemetry, samples_to_msgs
+
+    in_bag = [t for t in TOPIC_TYPES if t in session.topics]
     tlog = session.path / "telemetry.tlog"
-    if tlog.is_file():
+    if in_bag:
+        msgs = [(t, session.deserialize(raw, conn.msgtype)) for t, _, raw, conn in session.messages(in_bag)]
+    elif tlog.is_file():
         from bladevib_ros.io.tlog import read_tlog_telemetry
 
-        return read_tlog_telemetry(tlog)
-    from bladevib_ros.nodes.telemetry_msgs import TELEMETRY_TOPICS, msg_to_telemetry
-
-    samples = [msg_to_telemetry(topic, session.deserialize(raw, conn.msgtype))
-               for topic, _, raw, conn in session.messages([t for t in TELEMETRY_TOPICS if t in session.topics])]
-    return sorted(samples, key=lambda s: s.stamp_ns)
+        msgs = [(topic, msg) for _, topic, msg in samples_to_msgs(read_tlog_telemetry(tlog))]
+    else:
+        return []
+    return sorted((msg_to_telemetry(t, m) for t, m in msgs), key=lambda s: s.stamp_ns)
 
 
 def iter_tracks(session: SessionBag, points: PointsConfig, params: TrackerParams, stats: PipelineStats,
@@ -181,11 +189,11 @@ def track_bag(bag_dir: str | Path, points: PointsConfig, params: TrackerParams,
 
 
 def compensate(session: TrackedSession, params: DriftParams) -> list[DisplacementFrame]:
-    """Drift compensation of every frame, telemetry fed up to each image stamp first (as the player does)."""
+    """Drift compensation of every frame; telemetry stamped before an image is fed first (the player's order)."""
     drift = DriftCompensator(session.points, session.camera, params)
     telemetry, k, out = session.telemetry, 0, []
     for tr in session.tracks:
-        while k < len(telemetry) and telemetry[k].stamp_ns <= tr.stamp_ns:
+        while k < len(telemetry) and telemetry[k].stamp_ns < tr.stamp_ns:
             drift.add_telemetry(telemetry[k])
             k += 1
         out.append(drift.update(tr))

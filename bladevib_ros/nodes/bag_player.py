@@ -168,7 +168,7 @@ class BagPlayer(Node):
         if not (self.telemetry and tlog.is_file()):
             return []
         from bladevib_ros.io.tlog import read_tlog_telemetry  # only sessions with a tlog need pymavlink
-        from bladevib_ros.nodes.telemetry_msgs import TOPIC_TYPES, telemetry_to_msgs
+        from bladevib_ros.nodes.telemetry_msgs import TOPIC_TYPES, samples_to_msgs
 
         in_bag = sorted(set(TOPIC_TYPES) & set(self.bag.topics))
         if in_bag:  # recorded live: the bag's own telemetry topics win over the sidecar
@@ -180,11 +180,7 @@ class BagPlayer(Node):
             self.diag.problem("ERROR", f"{TLOG_NAME} not replayed: {exc}", "errors")
             return []
         self.diag.set("telemetry_samples", len(samples))
-        items, orientation = [], None  # a position-only sample's pose carries the latest attitude, as mavros does
-        for sample in samples:
-            items += [Item(sample.stamp_ns, topic, msg) for topic, msg in telemetry_to_msgs(sample, orientation)]
-            orientation = sample.orientation or orientation
-        return items
+        return [Item(stamp_ns, topic, msg) for stamp_ns, topic, msg in samples_to_msgs(samples)]
 
     def _bag_items(self) -> Iterator[Item]:
         last_ns = None

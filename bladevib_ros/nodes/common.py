@@ -120,3 +120,18 @@ def declare_settings(node: Node, schema) -> dict:
     """Declare a core module's settings (core/settings.py) as parameters; return their values."""
     return {s.name: declare(node, s.name, s.default, s.description, min_value=s.min_value, max_value=s.max_value)
             for s in schema}
+
+
+def take_delivered(subscription) -> list:
+    """Messages already delivered to ``subscription`` that its callback has not seen yet, oldest first.
+
+    An executor hands each subscription one message per wait, so a frame can
+    overtake telemetry that was published before it. A node that must see its
+    inputs in publication order takes the other queues first (the same take
+    the executor itself does).
+    """
+    out = []
+    with subscription.handle:
+        while (info := subscription.handle.take_message(subscription.msg_type, subscription.raw)) is not None:
+            out.append(info[0])
+    return out

@@ -40,7 +40,7 @@ from bladevib_ros.core.drift import SETTINGS, DriftCompensator, DriftError, drif
 from bladevib_ros.core.filters import FilterError
 from bladevib_ros.errors import InputError
 from bladevib_ros.io.points import load_points
-from bladevib_ros.nodes.common import PUBLISHER_DEPTH, SENSOR_QOS, Diagnostics, declare, declare_settings, run_node
+from bladevib_ros.nodes.common import PUBLISHER_DEPTH, SENSOR_QOS, Diagnostics, declare, declare_settings, run_node, take_delivered
 from bladevib_ros.nodes.messages import displacement_to_msg, msg_to_tracks
 from bladevib_ros.nodes.telemetry_msgs import TOPIC_TYPES, msg_to_telemetry
 
@@ -73,8 +73,9 @@ class DriftCompensatorNode(Node):
         self._drift_pub = self.create_publisher(Vector3Stamped, "drift", PUBLISHER_DEPTH)
         self.create_subscription(PointCloud2, "tracks", self._on_tracks, SENSOR_QOS)
         self.create_subscription(CameraInfo, "camera/camera_info", self._on_camera_info, SENSOR_QOS)
-        for topic, msg_type in TOPIC_TYPES.items():
-            self.create_subscription(msg_type, topic, lambda m, t=topic: self._on_telemetry(t, m), SENSOR_QOS)
+        self._telemetry_subs = {
+            topic: self.create_subscription(msg_type, topic, lambda m, t=topic: self._on_telemetry(t, m), SENSOR_QOS)
+            for topic, msg_type in TOPIC_TYPES.items()}
         self.diag.state("OK", "waiting for camera/camera_info")
 
     # ---- inputs ----
@@ -123,6 +124,12 @@ class DriftCompensatorNode(Node):
 
     def _on_tracks(self, msg: PointCloud2) -> None:
         self.diag.count("tracks_in")
+        # Telemetry published before this frame's image may still wait in its queue (the
+        # executor serves one message per subscription per wait): take it first, so the
+        # compensator sees the inputs in the order the offline path does.
+        for topic, sub in self._telemetry_subs.items():
+            for pending in take_delivered(sub):
+                self._on_telemetry(topic, pending)
         if self._comp is None:
             if len(self._pending) >= self.max_pending:
                 self._pending.popleft()

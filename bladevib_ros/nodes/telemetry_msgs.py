@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import math
 
+import numpy as np
 from builtin_interfaces.msg import Time
 from geometry_msgs.msg import PoseStamped, QuaternionStamped
 from sensor_msgs.msg import Imu, Range
@@ -80,10 +81,24 @@ def telemetry_to_msgs(sample: TelemetrySample, last_orientation=None) -> list[tu
         _set_q(msg.quaternion, sample.gimbal_orientation)
         out.append((GIMBAL_TOPIC, msg))
     if sample.range_m is not None:
+        # Range.range is float32: round here so the message holds what goes on the wire
+        # (rclpy keeps the Python float until serialisation; the offline path reads it unserialised).
         msg = Range(radiation_type=Range.INFRARED, field_of_view=0.0, min_range=0.0, max_range=math.inf,
-                    range=float(sample.range_m))
+                    range=float(np.float32(sample.range_m)))
         msg.header.stamp, msg.header.frame_id = stamp, RANGE_FRAME
         out.append((RANGE_TOPIC, msg))
+    return out
+
+
+def samples_to_msgs(samples) -> list[tuple[int, str, object]]:
+    """(stamp_ns, topic, message) of a tlog's samples as the bag player publishes them.
+
+    A position-only sample's pose carries the latest attitude, as mavros does.
+    """
+    out, orientation = [], None
+    for sample in samples:
+        out += [(sample.stamp_ns, topic, msg) for topic, msg in telemetry_to_msgs(sample, orientation)]
+        orientation = sample.orientation or orientation
     return out
 
 

@@ -1,0 +1,87 @@
+"""bladevib analyze on a simulated session: outputs per interfaces §2, and the live graph agrees."""
+from __future__ import annotations
+
+import csv
+import json
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from bladevib_ros.graph import DEFAULT_NODES, POINTS_NODES, GraphSpec, run_graph
+from bladevib_ros.paths import config_dir
+from bladevib_ros.pipeline import PipelineParams, analyze_bag, result_from_recording
+from bladevib_ros.sim import ensure_session
+
+SESSION = {"duration_s": 8.0, "fps": 30.0}
+
+
+@pytest.fixture(scope="module")
+def session():
+    return ensure_session("ideal", **SESSION)
+
+
+@pytest.fixture(scope="module")
+def offline(session):
+    return analyze_bag(session)
+
+
+def test_analyze_cli_writes_the_interface_files(session, tmp_path):
+    out = tmp_path / "out"
+    proc = subprocess.run([sys.executable, "-m", "bladevib_ros.cli", "analyze", str(session), "--out", str(out)],
+                          capture_output=True, text=True, timeout=600)
+    assert proc.returncode == 0, proc.stderr
+    rows = list(csv.reader((out / "displacement.csv").open()))
+    blade = ["P1", "P2", "P3", "P4", "P5"]
+    assert rows[0] == ["t"] + [f"{p}_d{a}_mm" for p in blade for a in ("x", "y")]
+    truth = list(csv.reader((session / "ground_truth.csv").open()))
+    assert rows[0] == truth[0]
+    assert len(rows) > 0.9 * len(truth)
+    modal = json.loads((out / "modal.json").read_text())
+    freqs = [m["frequency_hz"] for m in modal["modes"]]
+    assert freqs == sorted(freqs)
+    for m in modal["modes"]:
+        assert set(m["shape"]) == set(blade)
+        assert max(abs(v) for v in m["shape"].values()) == pytest.approx(1.0)
+    metrics = json.loads((out / "metrics.json").read_text())
+    assert {r["point"] for r in metrics["displacement"]} == set(blade)
+    html = (out / "report.html").read_text()
+    assert html.count("data:image/png;base64,") >= 5 and "<script" not in html
+
+
+def test_offline_displacement_follows_the_truth(offline):
+    """The first mode (2.58 Hz) is found and the edgewise displacement correlates with the truth."""
+    rows = [r for r in offline.metrics["displacement"] if r["axis"] == "x"]
+    assert min(r["rho"] for r in rows) > 0.9
+    found = [r for r in offline.metrics["frequencies"] if r["identified_hz"] is not None]
+    assert any(abs(r["true_hz"] - 2.58) < 1e-6 and r["relative_error"] < 0.01 for r in found)
+
+
+def test_bad_bag_is_one_line_error(tmp_path):
+    (tmp_path / "metadata.yaml").write_text("not: a bag\n")
+    proc = subprocess.run([sys.executable, "-m", "bladevib_ros.cli", "analyze", str(tmp_path), "--out", str(tmp_path / "o")],
+                          capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 2
+    assert proc.stderr.count("\n") == 1 and "error" in proc.stderr and "Traceback" not in proc.stderr
+
+
+@pytest.mark.ros
+def test_live_graph_in_lockstep_gives_the_offline_numbers(session, offline, tmp_path):
+    """Interfaces §2: the same processing as the live node graph — here to 1e-6 mm."""
+    recording = tmp_path / "live"
+    overrides = {name: {"points_file": str(session / "points.yaml")} for name in POINTS_NODES}
+    overrides["bag_player"] = {"bag": str(session)}
+    overrides["bag_recorder"] = {"output": str(recording), "topics": ["/tracks", "/displacement", "/drift"]}
+    graph = run_graph(GraphSpec(params_file=config_dir() / "graph.yaml", nodes=(*DEFAULT_NODES, "bag_recorder"),
+                                overrides=overrides))
+    assert graph.exit_code == 0, graph.summary()
+    live = result_from_recording(session, recording, PipelineParams.from_file())
+    assert live.stats.frames_processed == offline.stats.frames_processed
+    np.testing.assert_array_equal(live.t_s, offline.t_s)
+    for pid in offline.blade_ids:
+        for axis in ("x", "y"):
+            np.testing.assert_allclose(live.displacement_mm(pid, axis), offline.displacement_mm(pid, axis),
+                                       atol=1e-6, rtol=0, equal_nan=True)
+    assert [m["frequency_hz"] for m in live.modal["modes"]] == pytest.approx(
+        [m["frequency_hz"] for m in offline.modal["modes"]], abs=1e-9)

@@ -39,8 +39,6 @@ def play(p: Pipeline, indices, alter=None) -> list:
     return out
 
 
-@pytest.mark.xfail(strict=True, reason="core/tracker.py:MultiPointTracker._refine: a lost edge point is re-detected "
-                   "on the occluder's border 20-26 px away (ref.match NCC >= ncc_redetect, then edge LK) and reported valid")
 def test_point_occluded_for_2s_and_back(pipe):
     """P3 covered by a textured blob for 2 s: never reported valid at a wrong place, named on
     /diagnostics, the other points unaffected, P3 re-acquired at the truth once visible."""

@@ -77,6 +77,52 @@ def test_edge_point_measures_across_the_edge():
         assert fr.y[0] == pytest.approx(80.0, abs=1e-6)  # held: not observable along the edge
 
 
+def _fork_with_tilted_edge(tilt: float = 0.1) -> tuple[np.ndarray, tuple[float, float]]:
+    """The fork frame with a smooth edge x = 520 + tilt (y - 210) pasted on its right (a blade's leading edge)."""
+    img = fork_frame()
+    yy, xx = np.mgrid[0:img.shape[0], 400:img.shape[1]]
+    img[:, 400:] = 0.2 + 0.6 / (1 + np.exp(-(xx - 520 - tilt * (yy - 210)) / 1.5))
+    return img, (520.0, 210.0)
+
+
+def test_edge_point_along_edge_predicted_from_textured_points():
+    # drift along a tilted edge: holding the along-edge coordinate would read tilt * dy (1 px) across it
+    img, edge = _fork_with_tilted_edge()
+    for with_textured in (True, False):
+        tr = MultiPointTracker(_points(([edge] + KNOBS) if with_textured else [edge]))
+        tr.update(img, 0)
+        assert np.isnan(tr.edge_normal[0]).any() == False and np.isnan(tr.edge_normal[1:]).all()  # noqa: E712
+        err = []
+        for k, (dx, dy) in enumerate([(0.3, 4.0), (-0.4, 8.0), (0.2, 10.5), (0.1, 12.0)], start=1):
+            fr = tr.update(fourier_shift(img, dx, dy), k)
+            assert fr.valid.all()
+            err.append((fr.x[0] - edge[0] - dx, fr.y[0] - edge[1] - dy))
+        err = np.abs(np.array(err))
+        if with_textured:
+            assert err.max() < 0.02, err  # along the edge: the knobs' motion; across: measured
+        else:  # fallback, no well-conditioned point: along-edge held, the tilt leaks into x
+            assert err[-1, 1] > 11 and err[-1, 0] > 0.5
+
+
+def test_edge_point_not_redetected_on_an_occluder_border():
+    # an occluder with a straight vertical border ~ a template size from the edge covers the point, then leaves
+    img, edge = _fork_with_tilted_edge(tilt=0.0)
+    tr = MultiPointTracker(_points([edge] + KNOBS))
+    tr.update(img, 0)
+    valid, err = [], []
+    for k in range(1, 16):
+        dx = 0.5 * np.sin(k / 3)
+        im = fourier_shift(img, dx, 0.0)
+        if 4 <= k < 10:
+            im[150:270, 490:545] = 0.2  # flat dark blob: its right border is an edge like the point's, 25 px right
+        fr = tr.update(im, k)
+        valid.append(fr.valid[0])
+        err.append(np.hypot(fr.x[0] - edge[0] - dx, fr.y[0] - edge[1]))
+    valid, err = np.array(valid), np.array(err)
+    assert not valid[3:9].any()  # covered: lost, never valid on the blob's border
+    assert valid[:3].all() and valid[10:].all() and err[valid].max() < 0.02
+
+
 def test_reference_template_flags_edges_only():
     img = fork_frame()
     assert ReferenceTemplate(img, *KNOBS[0], 32, 32).edge_normal is None

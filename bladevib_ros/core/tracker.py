@@ -18,11 +18,31 @@ grey conversion happens once per frame and features/FFTs run batched):
    (``PSR >= psr_update`` and ``NCC >= ncc_update``), at the refined position.
 
 Edge points (aperture problem): the reference Hessian of an edge template has
-one small eigenvalue; the LK update is then restricted to the edge normal and
-the position along the edge is held at its first-frame value, i.e. only the
-displacement across the edge is measured; its scale is that of the textured
-points (median), because an edge does not show its own. :attr:`MultiPointTracker.edge_normal`
-gives the normal (NaN rows for well-textured points).
+one small eigenvalue; the LK update is then restricted to the edge normal ``n``
+and only the displacement across the edge is measured; its scale is that of
+the textured points (median), because an edge does not show its own.
+:attr:`MultiPointTracker.edge_normal` gives the normal (NaN rows for
+well-textured points). The along-edge coordinate is *predicted* from the
+points that are well-conditioned in 2-D (the fixed/textured points), which
+are refined first in every frame: the similarity ``S`` (translation, rotation,
+scale; :func:`~bladevib_ros.core.similarity.fit_similarity`, a translation for
+one point) that maps their first-frame positions ``q_j⁰`` onto their current
+ones ``q_j`` is applied to the edge point's first-frame position ``p⁰``,
+
+    p̂ = S(p⁰),   p_start = p̂ + n nᵀ(c − p̂),
+
+with ``c`` the DSST candidate; the constrained LK moves ``p_start`` along
+``n`` only, so the result is ``p = p̂ + n δ``: along the edge the rigid image
+motion of the scene (drone drift, roll, range), across it the measured
+position. Holding the along-edge coordinate instead (the fallback when no
+well-conditioned point is valid: the last position's along-edge coordinate)
+compares the template with another part of a tilted or tapered edge, which
+leaks the drift into ``δ``. ``δ`` also gates validity: a position more than
+``redetect_gate_factor`` template sizes across the edge from the last valid
+``δ`` is rejected, in tracking (the DSST jumps onto a covering object's
+border, an edge too) and in re-detection, which searches around
+``p̂ + n δ_last``. Both steps also need the first-frame template to match
+(NCC ``>= ncc_redetect`` for the search, ``>= ncc_valid`` after LK).
 """
 from __future__ import annotations
 
@@ -31,6 +51,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from bladevib_ros.core.dsst import DSSTBank, DSSTParams
+from bladevib_ros.core.similarity import fit_similarity
 from bladevib_ros.core.subpixel import ReferenceTemplate
 from bladevib_ros.core.types import PointsConfig, TrackFrame
 from bladevib_ros.errors import InputError
@@ -51,6 +72,8 @@ class TrackerParams:
     ncc_update: float = 0.85
     ncc_redetect: float = 0.8  # template-matching score that ends a loss
     redetect_radius_factor: float = 1.0  # search radius when lost, in template sizes
+    redetect_gate_factor: float = 0.35  # an edge point farther across the edge from its last valid deflection
+    # than this (template sizes) is invalid: the blade moves a few px between frames, an occluder border ~size
     lk_scale: bool = True  # LK refines the DSST scale too (the DSST scale moves in 2 % steps)
     lk_scale_tolerance: float = 0.05  # LK may refine the DSST scale by at most this fraction
     edge_ratio: float = 0.1  # λ_min/λ_max of the reference Hessian below which a point is an edge
@@ -93,6 +116,7 @@ class MultiPointTracker:
         self.apce = np.zeros(n)
         self.ncc = np.zeros(n)
         self.edge_normal = np.full((n, 2), np.nan)
+        self._deflection = np.zeros(n)  # edge points: n·(p − S(p⁰)) at the last valid prediction
         self.shape: tuple[int, int] | None = None
         self.frames = 0
         self._banks: list[tuple[DSSTBank, np.ndarray]] = []
@@ -141,10 +165,10 @@ class MultiPointTracker:
 
     def _track(self, f: np.ndarray) -> None:
         prm = self.params
+        steps = []
         for bank, idx in self._banks:
-            pos0 = self.pos[idx]
-            det = bank.detect(f, pos0, self.scale[idx])
-            cand = pos0 + np.stack([det.dx_px, det.dy_px], axis=1)
+            det = bank.detect(f, self.pos[idx], self.scale[idx])
+            cand = self.pos[idx] + np.stack([det.dx_px, det.dy_px], axis=1)
             scale = self.scale[idx].copy()
             scale_sample = None
             scale_now = prm.dsst.estimate_scale and self.frames % prm.scale_interval_frames == 0
@@ -153,20 +177,30 @@ class MultiPointTracker:
                 scale = scale * factor
                 if spectra is not None:
                     scale_sample = (spectra, factor == 1.0)
-            learn = np.zeros(len(idx), bool)
-            edge_scale = self._textured_scale()
-            for k, i in enumerate(idx):
-                lo, hi = self._scale_limits[i]
-                # an edge does not show its own scale: use the textured points' (DSST's jumps bias it)
-                s = float(np.clip(scale[k] if self._refs[i].edge_normal is None else edge_scale, lo, hi))
-                ok, x, y, s_ref, ncc = self._refine(f, i, cand[k], s, det.psr[k])
-                self.confidence[i], self.apce[i], self.ncc[i] = det.psr[k], det.apce[k], ncc
-                if ok:
-                    self.pos[i] = (x, y)
-                    self.scale[i] = float(np.clip(s_ref, lo, hi))
-                self.valid[i] = ok
-                self.lost[i] = not ok
-                learn[k] = ok and det.psr[k] >= prm.psr_update and ncc >= prm.ncc_update
+            steps.append((det, cand, scale, scale_sample, scale_now))
+        # well-conditioned points first: their positions in this frame predict the edge points' along-edge ones
+        for edges in (False, True):
+            pred = self._predict_edge_points() if edges else None
+            edge_scale = self._textured_scale() if edges else 1.0
+            for (bank, idx), (det, cand, scale, _, _) in zip(self._banks, steps):
+                for k, i in enumerate(idx):
+                    if (self._refs[i].edge_normal is not None) != edges:
+                        continue
+                    lo, hi = self._scale_limits[i]
+                    # an edge does not show its own scale: use the textured points' (DSST's jumps bias it)
+                    s = float(np.clip(edge_scale if edges else scale[k], lo, hi))
+                    ok, x, y, s_ref, ncc = self._refine(f, i, cand[k], s, det.psr[k],
+                                                        None if pred is None else pred[i])
+                    self.confidence[i], self.apce[i], self.ncc[i] = det.psr[k], det.apce[k], ncc
+                    if ok:
+                        self.pos[i] = (x, y)
+                        self.scale[i] = float(np.clip(s_ref, lo, hi))
+                        if pred is not None:
+                            self._deflection[i] = self.edge_normal[i] @ (self.pos[i] - pred[i])
+                    self.valid[i] = ok
+                    self.lost[i] = not ok
+        for (bank, idx), (det, _, scale, scale_sample, scale_now) in zip(self._banks, steps):
+            learn = self.valid[idx] & (det.psr >= prm.psr_update) & (self.ncc[idx] >= prm.ncc_update)
             if learn.any():
                 if scale_sample is not None:
                     # the reused spectra were sampled at the DSST scale: fine while LK stays within half a step
@@ -179,29 +213,60 @@ class MultiPointTracker:
         good = [self.scale[i] for i, r in enumerate(self._refs) if r.edge_normal is None and self.valid[i]]
         return float(np.median(good)) if good else 1.0
 
-    def _refine(self, f: np.ndarray, i: int, cand: np.ndarray, scale: float, psr: float
-                ) -> tuple[bool, float, float, float, float]:
-        """Steps 3-4 of the module docstring for point ``i``: (valid, x, y, scale, ncc)."""
+    def _predict_edge_points(self) -> np.ndarray | None:
+        """``S(p⁰)`` for every point (module docstring), from this frame's valid well-textured points.
+
+        None when no such point is valid (or the point set has no edge point).
+        """
+        good = [i for i, r in enumerate(self._refs) if r.edge_normal is None and r.textured and self.valid[i]]
+        if not good or all(r.edge_normal is None for r in self._refs):
+            return None
+        first = np.array([[r.x0, r.y0] for r in self._refs])
+        fit = fit_similarity(first[good], self.pos[good])
+        return fit.transform.apply(first)
+
+    def _refine(self, f: np.ndarray, i: int, cand: np.ndarray, scale: float, psr: float,
+                pred: np.ndarray | None = None) -> tuple[bool, float, float, float, float]:
+        """Steps 3-4 of the module docstring for point ``i``: (valid, x, y, scale, ncc).
+
+        ``pred``: predicted position ``S(p⁰)`` of an edge point (its along-edge coordinate is used).
+        """
         prm = self.params
         ref = self._refs[i]
+        n = ref.edge_normal
         x, y = float(cand[0]), float(cand[1])
-        if self.lost[i] or psr < prm.psr_valid:
+        redetected = self.lost[i] or psr < prm.psr_valid
+        if redetected:
             radius = int(np.ceil(prm.redetect_radius_factor * max(ref.w, ref.h)))
-            mx, my, score = ref.match(f, *self.pos[i], radius)
+            # an edge point drifts along the edge while lost: search where the prediction puts it
+            centre = self.pos[i] if n is None or pred is None else pred + n * self._deflection[i]
+            mx, my, score = ref.match(f, *centre, radius)
             if score < prm.ncc_redetect:
                 return False, x, y, scale, score
             x, y = mx, my
+        if n is not None:
+            # along the edge nothing is observable: the rigid-motion prediction, else the last position's
+            # coordinate (the DSST's own along-edge estimate slides by tens of px on a blade edge)
+            along = pred if pred is not None else self.pos[i]
+            d = n @ (np.array([x, y]) - along)
+            x, y = along[0] + n[0] * d, along[1] + n[1] * d
         if not prm.refine or not ref.textured:
             ncc = ref.ncc(f, x, y, scale)
-            return ncc >= prm.ncc_valid, x, y, scale, ncc
+            ok = ncc >= prm.ncc_valid and not self._off_gate(i, x, y, pred)
+            return ok, x, y, scale, ncc
         r = ref.refine(f, x, y, scale, prm.lk_scale, prm.lk_max_iter, prm.lk_tol_px)
         if abs(r.scale / scale - 1.0) > prm.lk_scale_tolerance:
             return False, x, y, scale, r.ncc  # converged onto something else (a look-alike)
-        x, y = r.x, r.y
-        if ref.edge_normal is not None:
-            # along the edge nothing is observable: hold the first-frame coordinate (the DSST's
-            # own along-edge estimate slides by tens of px on a blade edge)
-            n = ref.edge_normal
-            d = np.array([x - ref.x0, y - ref.y0])
-            x, y = ref.x0 + n[0] * (n @ d), ref.y0 + n[1] * (n @ d)
-        return r.ncc >= prm.ncc_valid, x, y, r.scale, r.ncc
+        ok = r.ncc >= prm.ncc_valid and not self._off_gate(i, r.x, r.y, pred)
+        return ok, r.x, r.y, r.scale, r.ncc
+
+    def _off_gate(self, i: int, x: float, y: float, pred: np.ndarray | None) -> bool:
+        """True if an edge point at (x, y) lies too far across the edge from its last valid deflection."""
+        n = self._refs[i].edge_normal
+        if n is None:
+            return False
+        ref = self._refs[i]
+        gate = self.params.redetect_gate_factor * max(ref.w, ref.h)
+        if pred is None:  # no prediction: the last valid position is the reference
+            return abs(n @ (np.array([x, y]) - self.pos[i])) > gate
+        return abs(n @ (np.array([x, y]) - pred) - self._deflection[i]) > gate

@@ -199,8 +199,7 @@ def run_node_main(name: str, *params: str) -> subprocess.CompletedProcess:
 
 @pytest.mark.ros
 @pytest.mark.parametrize("name,param", [
-    pytest.param("tracker", "points_file:=/nonexistent/points.yaml", marks=pytest.mark.xfail(
-        strict=True, reason="nodes/tracker.py:main does not catch InputError: a traceback instead of one line")),
+    ("tracker", "points_file:=/nonexistent/points.yaml"),
     ("undistort", "camera_info_file:=/nonexistent/camera.yaml"),
     ("mavlink_bridge", "signing_key_file:=/nonexistent/key"),
     ("mavlink_bridge", "connection:=/nonexistent/telemetry.tlog"),

@@ -185,8 +185,6 @@ def test_ten_second_gap(pipe):
     assert p.values("tracker").get("dropped_stamp_order") is None
 
 
-@pytest.mark.xfail(strict=True, reason="nodes/tracker.py:Tracker._report sets state OK on the next good frame, "
-                   "so a dropped frame's WARN never reaches /diagnostics (undistort holds it PROBLEM_HOLD_S)")
 def test_tracker_fault_level_reaches_diagnostics(pipe):
     """After a dropped (late) frame the tracker's status must show WARN, not only a counter."""
     p = pipe

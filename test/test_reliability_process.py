@@ -162,9 +162,6 @@ def test_disk_full_while_recording(ros_context, tmp_path):
     assert code == 0 and "Traceback" not in err
 
 
-@pytest.mark.xfail(strict=True, reason="nodes/bag_recorder.py:BagRecorder._on_message/close: after a write error "
-                   "the mcap gets no summary/footer and metadata.yaml is never written, so the chunks already "
-                   "on disk open with no reader (rosbags, mcap)")
 def test_disk_full_keeps_earlier_data(ros_context, tmp_path):
     out = tmp_path / "rec"
     record_until_disk_full(ros_context, out)

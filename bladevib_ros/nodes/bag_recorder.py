@@ -5,8 +5,10 @@ their receive time, as ``ros2 bag record`` does; header stamps travel inside
 the messages untouched. The bag is closed (mcap summary and footer,
 ``metadata.yaml``) on shutdown, SIGINT or SIGTERM, so both rosbags and the
 official ``mcap`` reader decode it. A write error (disk full, say) is
-reported on /diagnostics; the bag is closed with everything written so far
-and later messages are counted as dropped.
+reported on /diagnostics (ERROR); the bag is then finished from what is
+complete on disk (:func:`salvage_mcap`: the last, partial chunk is cut off,
+summary, footer and metadata.yaml are written), and later messages are counted
+as dropped, as are those that did not fit.
 
 Like rosbag2 the recorder subscribes to a topic only once it has a publisher,
 and matches that publisher's reliability: reliable publishers get a reliable
@@ -14,19 +16,24 @@ subscription (nothing dropped), best-effort ones a best-effort subscription.
 """
 from __future__ import annotations
 
+import struct
 import sys
 import time
+from collections import defaultdict
 from datetime import datetime, timezone
+from io import BytesIO
 from pathlib import Path
 
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.qos import QoSProfile, ReliabilityPolicy
+from rosbags.rosbag2.storage_mcap import PendingChunk
 
 from bladevib_ros.errors import InputError
 from bladevib_ros.io.bag import TYPESTORE, open_writer
 from bladevib_ros.nodes.bag_player import message_class
-from bladevib_ros.nodes.common import Diagnostics, declare, run_node
+from bladevib_ros.nodes.common import Diagnostics, declare
+from bladevib_ros.nodes.entry import node_main
 from bladevib_ros.paths import cache_dir
 
 EXCLUDED_BY_DEFAULT = ("/rosout",)
@@ -103,12 +110,23 @@ class BagRecorder(Node):
         try:
             self._writer.write(self._bag_connections[topic], time.time_ns(), raw)
         except OSError as exc:
-            self.diag.problem("ERROR", f"write to {self.output} failed ({exc}); bag closed with the "
-                              f"{self.diag.counters.get('messages', 0)} messages written so far", "write_errors")
-            self.diag.count("dropped")
-            self.close()
+            self._after_write_error(exc)
             return
         self.diag.count("messages")
+
+    def _after_write_error(self, exc: OSError) -> None:
+        """Finish the bag with what is complete on disk; the rest (and everything later) is dropped."""
+        writer, self._writer = self._writer, None
+        written = self.diag.counters.get("messages", 0) + 1  # + the message that failed
+        try:
+            kept = salvage_mcap(writer) if self.storage == "mcap" else close_counted(writer)
+        except OSError as exc2:
+            kept, detail = 0, f"; closing failed too ({exc2}): the bag is not readable"
+        else:
+            detail = f"; bag closed with the {kept} messages complete on disk"
+        self.diag.counters["messages"] = kept
+        self.diag.count("dropped", written - kept)
+        self.diag.problem("ERROR", f"write to {self.output} failed ({exc}){detail}", "write_errors")
 
     def close(self) -> None:
         """Finish the bag (idempotent): summary, footer and metadata.yaml."""
@@ -123,12 +141,84 @@ class BagRecorder(Node):
         self.get_logger().info(f"closed {self.output}: {self.diag.counters.get('messages', 0)} messages")
 
 
-def main(args=None) -> int:
+def close_counted(writer) -> int:
+    """Close a rosbags Writer (sqlite3 commits what it has); the number of messages in the bag."""
+    writer.close()
+    return sum(writer.counts.values())
+
+
+def _chunk_extent(info: bytes) -> tuple[int, int, int, list[tuple[int, int]]]:
+    """(start_ns, end_ns, end offset of the chunk and its message indexes, [(channel, index offset)])
+    from a ChunkIndex record body (mcap spec: op 0x08)."""
+    t0, t1, start, length, offsets_len = struct.unpack_from("<QQQQI", info, 0)
+    offsets = [struct.unpack_from("<HQ", info, 36 + k) for k in range(0, offsets_len, 10)]
+    (index_len,) = struct.unpack_from("<Q", info, 36 + offsets_len)
+    return t0, t1, start + length + index_len, offsets
+
+
+def salvage_mcap(writer) -> int:
+    """Finish an mcap bag after a failed write (disk full, say): the number of messages kept.
+
+    Writes reach the file in order, so it holds a prefix of the stream: the chunks
+    complete in it are kept and a partial one is cut off, which also frees room
+    for the summary. The chunk that was being written is still in memory and is
+    written again; if it does not fit either it is left out. The writer then closes
+    as usual: summary and footer from the kept chunks' indexes (mcap spec, "Summary
+    section") and metadata.yaml with their message counts.
+    """
+    _close_unflushed(writer.storage.bio)
     try:
-        return run_node(BagRecorder, args)
-    except InputError as exc:
-        print(f"bag_recorder: error: {exc}", file=sys.stderr)
-        return 2
+        return _close_from_complete_chunks(writer, keep_pending=True)
+    except OSError:
+        _close_unflushed(writer.storage.bio)
+        return _close_from_complete_chunks(writer, keep_pending=False)
+
+
+def _close_unflushed(bio) -> None:
+    try:
+        bio.close()  # its buffer cannot be flushed; the file descriptor is closed anyway
+    except OSError:
+        pass
+
+
+def _close_from_complete_chunks(writer, keep_pending: bool) -> int:
+    storage = writer.storage
+    size = storage.path.stat().st_size
+    counts = dict.fromkeys(storage.channel_stats, 0)
+    kept, first_ns, last_ns = [], 2**63 - 1, 0
+    with storage.path.open("r+b") as f:
+        magic_and_header = f.read(17)
+        end = 17 + struct.unpack_from("<Q", magic_and_header, 9)[0]  # magic (8), op (1), length (8), Header
+        for info in storage.chunks:
+            t0, t1, chunk_end, offsets = _chunk_extent(info.getvalue())
+            if chunk_end > size:
+                break
+            for channel, offset in offsets:  # MessageIndex: op, length, channel u16, records length u32
+                f.seek(offset + 11)
+                counts[channel] += struct.unpack("<I", f.read(4))[0] // 16
+            kept.append(info)
+            end, first_ns, last_ns = chunk_end, min(first_ns, t0), max(last_ns, t1)
+        f.truncate(end)
+    pending = storage.chunk
+    if keep_pending and pending.msgs:
+        for channel, msgs in pending.msgs.items():
+            counts[channel] += len(msgs)
+        first_ns, last_ns = min(first_ns, pending.message_start_time), max(last_ns, pending.message_end_time)
+    else:
+        storage.chunk = PendingChunk(2**63 - 1, 0, BytesIO(), defaultdict(list))
+    storage.bio = storage.path.open("r+b")
+    storage.bio.seek(end)
+    storage.chunks = kept
+    storage.channel_stats = counts
+    storage.message_start_time, storage.message_end_time = first_ns, last_ns
+    writer.counts = dict(counts)
+    writer.min_timestamp, writer.max_timestamp = first_ns, last_ns
+    writer.close()
+    return sum(counts.values())
+
+
+def main(args=None) -> int:
+    return node_main("bag_recorder", BagRecorder, args)
 
 
 if __name__ == "__main__":

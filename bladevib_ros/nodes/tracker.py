@@ -23,6 +23,7 @@ dropped until valid points are set). Diagnostics values: ``fps``, ``track_ms``,
 """
 from __future__ import annotations
 
+import sys
 import time
 from pathlib import Path
 
@@ -35,10 +36,12 @@ from bladevib_ros.core.tracker import FrameError, MultiPointTracker, TrackerPara
 from bladevib_ros.errors import InputError
 from bladevib_ros.io.images import ImageDecodeError, image_to_array, to_mono
 from bladevib_ros.io.points import check_inside, load_points
-from bladevib_ros.nodes.common import PUBLISHER_DEPTH, SENSOR_QOS, Diagnostics, declare, run_node
+from bladevib_ros.nodes.common import PUBLISHER_DEPTH, SENSOR_QOS, Diagnostics, declare
+from bladevib_ros.nodes.entry import node_main
 from bladevib_ros.nodes.messages import stamp_ns_of, tracks_to_msg
 
 FPS_SMOOTHING = 0.1  # exponential smoothing of the processing rate shown on /diagnostics
+PROBLEM_HOLD_S = 5.0  # a fault keeps the status at its level this long after it last happened (as undistort)
 
 
 class Tracker(Node):
@@ -66,6 +69,7 @@ class Tracker(Node):
         self._last_stamp_ns: int | None = None
         self._last_wall: float | None = None
         self._fps = 0.0
+        self._last_problem_s = -float("inf")
         if not self.points_file:
             raise InputError("tracker: parameter points_file is required")
         self._set_points(load_points(self.points_file))  # a bad file at start-up is a configuration error
@@ -88,7 +92,7 @@ class Tracker(Node):
                 try:
                     points = load_points(p.value)
                 except InputError as exc:
-                    self.diag.problem("WARN", f"points_file not changed: {exc}", "rejected_points")
+                    self._problem("WARN", f"points_file not changed: {exc}", "rejected_points")
                     return SetParametersResult(successful=False, reason=str(exc))
                 self.points_file = p.value
                 self._set_points(points)
@@ -103,7 +107,7 @@ class Tracker(Node):
             arr = image_to_array(msg)
             grey = to_mono(arr, msg.encoding.lower())
         except ImageDecodeError as exc:
-            self.diag.problem("WARN", f"frame dropped: {exc}", "dropped_undecodable")
+            self._problem("WARN", f"frame dropped: {exc}", "dropped_undecodable")
             return
         stamp_ns = stamp_ns_of(msg.header)
         if not self._stamp_ok(stamp_ns):
@@ -112,7 +116,7 @@ class Tracker(Node):
             try:
                 check_inside(self.points, grey.shape[1], grey.shape[0])
             except InputError as exc:
-                self.diag.problem("ERROR", f"frame dropped: {exc}; set points_file to points inside the image",
+                self._problem("ERROR", f"frame dropped: {exc}; set points_file to points inside the image",
                                   "dropped_points_outside")
                 return
             self._checked = True
@@ -120,7 +124,7 @@ class Tracker(Node):
         try:
             frame = self._tracker.update(grey, stamp_ns)
         except FrameError as exc:
-            self.diag.problem("WARN", f"{exc}: tracking restarts at the configured points", "size_changes")
+            self._problem("WARN", f"{exc}: tracking restarts at the configured points", "size_changes")
             self._set_points(self.points)
             self._last_stamp_ns = None
             self._on_image(msg)  # initialise on this frame (counted twice in frames_in: once per attempt)
@@ -136,12 +140,12 @@ class Tracker(Node):
         if last is None or stamp_ns > last:
             return True
         if last - stamp_ns > self.restart_jump_s * 1e9:
-            self.diag.problem("WARN", f"stamp jumped back {(last - stamp_ns) / 1e9:.3f} s: tracking restarts",
+            self._problem("WARN", f"stamp jumped back {(last - stamp_ns) / 1e9:.3f} s: tracking restarts",
                               "restarts")
             self._set_points(self.points)
             self._last_stamp_ns = None
             return True
-        self.diag.problem("WARN", f"frame dropped: stamp {stamp_ns} not after the previous {last}", "dropped_stamp_order")
+        self._problem("WARN", f"frame dropped: stamp {stamp_ns} not after the previous {last}", "dropped_stamp_order")
         return False
 
     def _report(self, frame, track_s: float) -> None:
@@ -158,9 +162,19 @@ class Tracker(Node):
         self.diag.set("lost_ids", " ".join(lost))
         if lost:
             self.diag.state("WARN", f"{len(lost)} point(s) lost: {' '.join(lost)}")
-        else:
+        elif time.monotonic() - self._last_problem_s >= PROBLEM_HOLD_S:
+            # a dropped frame is followed at once by good ones: without the hold its WARN
+            # would be replaced before the next /diagnostics publication
             self.diag.state("OK", "tracking")
 
+    def _problem(self, level: str, message: str, counter: str | None = None) -> None:
+        self._last_problem_s = time.monotonic()
+        self.diag.problem(level, message, counter)
 
-def main(args=None):
-    return run_node(Tracker, args)
+
+def main(args=None) -> int:
+    return node_main("tracker", Tracker, args)
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -35,7 +35,8 @@ from bladevib_ros.core.camera import CameraModel, CameraModelError, ImageSizeErr
 from bladevib_ros.errors import InputError
 from bladevib_ros.io.images import (ImageDecodeError, UnsupportedEncodingError, array_to_image_fields,
                                     compressed_to_array, image_to_array, to_mono8)
-from bladevib_ros.nodes.common import PUBLISHER_DEPTH, SENSOR_QOS, Diagnostics, declare, run_node
+from bladevib_ros.nodes.common import PUBLISHER_DEPTH, SENSOR_QOS, Diagnostics, declare
+from bladevib_ros.nodes.entry import node_main
 
 OUTPUT_ENCODINGS = ("mono8", "bgr8")
 TRANSPORTS = ("auto", "raw", "compressed")
@@ -220,11 +221,7 @@ class Undistort(Node):
 
 
 def main(args=None) -> int:
-    try:
-        return run_node(Undistort, args)
-    except InputError as exc:  # bad parameters or calibration file: one line, not a traceback
-        print(f"undistort: error: {exc}", file=sys.stderr)
-        return 2
+    return node_main("undistort", Undistort, args)
 
 
 if __name__ == "__main__":

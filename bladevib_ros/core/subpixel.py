@@ -116,18 +116,28 @@ def _bspline5(x: np.ndarray) -> np.ndarray:
                              np.where(a < 3, (3 - a) ** 5 / 120, 0.0)))
 
 
+def _taps5_coefficients() -> np.ndarray:
+    """(6, 6) integer coefficients C with β⁵(t − k) = Σ_j C[j, k] t^j / 120 for t in [0, 1), k = −2..3."""
+    P = np.polynomial.Polynomial
+    t, u = P([0, 1]), P([1, -1])  # t and 1 - t
+
+    def inner(a):  # 120 β⁵ on |x| < 1
+        return 66 - 60 * a**2 + 30 * a**4 - 10 * a**5
+
+    def middle(a):  # 120 β⁵ on 1 <= |x| < 2
+        return 51 + 75 * a - 210 * a**2 + 150 * a**3 - 45 * a**4 + 5 * a**5
+
+    taps = [u**5, middle(1 + t), inner(t), inner(u), middle(1 + u), t**5]
+    return np.stack([np.pad(q.coef, (0, 6 - len(q.coef))) for q in taps], axis=1)
+
+
+_TAPS5 = _taps5_coefficients()
+
+
 def _taps5(t: np.ndarray) -> np.ndarray:
-    """β⁵(t − k) for k = −2..3 and fractions t in [0, 1): (len(t), 6), each tap its own polynomial."""
-    u = 1.0 - t
-
-    def inner(a):  # β⁵ on |x| < 1
-        a2 = a * a
-        return (66 - 60 * a2 + 30 * a2 * a2 - 10 * a2 * a2 * a) / 120
-
-    def middle(a):  # β⁵ on 1 <= |x| < 2
-        return (51 + a * (75 + a * (-210 + a * (150 + a * (-45 + 5 * a))))) / 120
-
-    return np.stack([u ** 5 / 120, middle(1 + t), inner(t), inner(u), middle(1 + u), t ** 5 / 120], axis=1)
+    """β⁵(t − k) for k = −2..3 and fractions t in [0, 1): (len(t), 6), one quintic per tap (a single matmul:
+    the per-tap Horner form costs ~40 small array operations per call, which dominated sample_patch)."""
+    return (np.vander(t, 6, increasing=True) @ _TAPS5) / 120
 
 
 def _spline_matrix(coords: np.ndarray, n: int) -> np.ndarray:

@@ -14,8 +14,14 @@ with Fast DDS' default transports 720p images between processes lost 24-29 %.
 
 Either way parameters come from one standard ROS 2 parameter file
 (``/**:`` or ``/**/<node>:`` keys), the graph stops on request (signal,
-duration) or when the bag player has finished and shut down, and a node that
-dies makes the graph stop and report failure.
+duration) or when the bag player has finished and shut down. In one process
+a node that dies makes the graph stop and report failure. With processes, a
+node process that dies unexpectedly (a signal, a crash) is started again, up to
+``respawn`` times per node (counted in the health summary), while the others
+carry on: they are subscribers/publishers of one another over DDS and take up
+the new process's topics when it reappears. A node that exits with status 2
+(bad parameters or files: it would fail again) or has used up its restarts
+stops the graph as a failure.
 """
 from __future__ import annotations
 
@@ -47,6 +53,8 @@ MESSAGE_KEYS = ("messages", "frames_out", "frames", "samples", "images", "proces
 POLL_S = 0.05
 DRAIN_S = 0.3  # after a stop request, before the nodes are closed
 STOP_GRACE_S = 1.5  # per process, after SIGTERM, before SIGKILL; the whole stop stays within 2 s
+DEFAULT_RESPAWN = 3  # restarts per node process before a dying node ends the graph
+EXIT_BAD_INPUT = 2  # a node's exit status for bad parameters/files (nodes/entry.py): never restarted
 
 
 class GraphError(InputError):
@@ -61,10 +69,13 @@ class NodeHealth:
     drops: int = 0
     exit_code: int | None = None  # processes only
     error: str = ""
+    restarts: int = 0  # processes only: times the node process was started again after dying
 
     def describe(self) -> str:
         state = "alive" if self.alive else f"exited {self.exit_code}" if self.exit_code is not None else "dead"
         text = f"{self.name}: {state}, {self.messages} msgs, {self.drops} drops"
+        if self.restarts:
+            text += f", {self.restarts} restart{'s' if self.restarts > 1 else ''}"
         return f"{text} ({self.error})" if self.error else text
 
 
@@ -92,6 +103,7 @@ class GraphSpec:
     overrides: dict[str, dict[str, object]] = field(default_factory=dict)
     processes: bool = False
     duration_s: float | None = None
+    respawn: int = DEFAULT_RESPAWN  # processes only: restarts per node after an unexpected exit (0 = none)
 
     def __post_init__(self):
         self.params_file = Path(self.params_file)
@@ -104,6 +116,8 @@ class GraphSpec:
         stray = [n for n in self.overrides if n not in self.nodes]
         if stray:
             raise GraphError(f"parameters given for {stray[0]!r}, which is not among the nodes started")
+        if self.respawn < 0:
+            raise GraphError(f"respawn must be 0 or more restarts, not {self.respawn}")
         check_params_file(self.params_file)
 
 
@@ -135,9 +149,14 @@ def shm_profile() -> Path:
     return config_dir() / SHM_PROFILE
 
 
+def counters_ints(counters: dict[str, int | str]) -> dict[str, int]:
+    """The integer entries of a node's diagnostics values (its counters)."""
+    return {k: int(v) for k, v in counters.items() if str(v).lstrip("-").isdigit()}
+
+
 def counters_health(name: str, counters: dict[str, int | str]) -> NodeHealth:
     """Messages and drops from a node's diagnostics counters (keys differ a little between nodes)."""
-    values = {k: int(v) for k, v in counters.items() if str(v).lstrip("-").isdigit()}
+    values = counters_ints(counters)
     messages = next((values[k] for k in MESSAGE_KEYS if k in values), 0)
     drops = sum(v for k, v in values.items() if "drop" in k)
     return NodeHealth(name, messages=messages, drops=drops)
@@ -279,6 +298,8 @@ class ProcessGraph:
         os.environ.setdefault("FASTRTPS_DEFAULT_PROFILES_FILE", str(shm_profile()))
         self.env = dict(os.environ)
         self.counters: dict[str, dict[str, str]] = {}
+        self.carried: dict[str, dict[str, int]] = {name: {} for name in spec.nodes}  # counters of dead processes
+        self.restarts = dict.fromkeys(spec.nodes, 0)
         self.procs = {name: subprocess.Popen(self.command(name), env=self.env) for name in spec.nodes}
         self.context = Context()
         rclpy.init(args=[], context=self.context)
@@ -309,6 +330,7 @@ class ProcessGraph:
             while reason is None:
                 self.executor.spin_once(timeout_sec=POLL_S)
                 exits = {n: p.poll() for n, p in self.procs.items() if p.poll() is not None}
+                exits = {n: code for n, code in exits.items() if not self._respawned(n, code)}
                 if any(code != 0 for code in exits.values()):
                     reason = "node died"
                 elif exits.get("bag_player") == 0:
@@ -328,10 +350,26 @@ class ProcessGraph:
             self.monitor.destroy_node()
             rclpy.try_shutdown(context=self.context)
 
+    def _respawned(self, name: str, code: int) -> bool:
+        """Start a node process that died unexpectedly again, if it has restarts left."""
+        expected = code == EXIT_BAD_INPUT or (name == "bag_player" and code == 0)
+        if expected or self.restarts[name] >= self.spec.respawn:
+            return False
+        self.restarts[name] += 1
+        last = counters_ints(self.counters.pop(name, {}))  # the new process counts from 0 again
+        self.carried[name] = {k: self.carried[name].get(k, 0) + last.get(k, 0) for k in {*self.carried[name], *last}}
+        print(f"graph: {name} exited {code}; restarting it ({self.restarts[name]}/{self.spec.respawn})",
+              file=sys.stderr, flush=True)
+        self.procs[name] = subprocess.Popen(self.command(name), env=self.env)
+        return True
+
     def health(self, exits_before_stop: dict[str, int]) -> list[NodeHealth]:
         out = []
         for name, proc in self.procs.items():
-            health = counters_health(name, self.counters.get(name, {}))
+            now = counters_ints(self.counters.get(name, {}))
+            total = {k: self.carried[name].get(k, 0) + now.get(k, 0) for k in {*self.carried[name], *now}}
+            health = counters_health(name, total)
+            health.restarts = self.restarts[name]
             if name in exits_before_stop:
                 health.alive, health.exit_code = False, exits_before_stop[name]
             out.append(health)

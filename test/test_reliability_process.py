@@ -341,8 +341,6 @@ def looping_params(tmp_path: Path) -> Path:
 
 
 @pytest.mark.slow
-@pytest.mark.xfail(strict=True, reason="graph.py:ProcessGraph.run ends the whole graph ('node died', exit 1) when "
-                   "one node process exits, and never restarts it: the others cannot carry on")
 def test_graph_processes_node_killed(tmp_path):
     """Under `bladevib graph --processes`, SIGKILL the tracker: the graph must keep the other nodes
     running and bring the tracker back (its summary then shows every node alive)."""

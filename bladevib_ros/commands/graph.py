@@ -7,7 +7,7 @@ from pathlib import Path
 
 
 def configure(parser) -> None:
-    from bladevib_ros.graph import DEFAULT_NODES, NODES, POINTS_NODES
+    from bladevib_ros.graph import DEFAULT_NODES, DEFAULT_RESPAWN, NODES, POINTS_NODES
     from bladevib_ros.paths import config_dir
 
     parser.add_argument("--params", type=Path, default=config_dir() / "graph.yaml",
@@ -20,6 +20,9 @@ def configure(parser) -> None:
     parser.add_argument("--processes", action="store_true",
                         help="one process per node over Fast DDS shared memory instead of one process")
     parser.add_argument("--duration", type=float, metavar="S", help="stop after S seconds")
+    parser.add_argument("--respawn", type=int, default=DEFAULT_RESPAWN, metavar="N",
+                        help="with --processes: restart a node process that dies unexpectedly up to N times "
+                             "(default %(default)s; 0 = a dying node stops the graph)")
 
 
 def run(args) -> int:
@@ -38,7 +41,7 @@ def run(args) -> int:
         for name in set(POINTS_NODES) & set(nodes):
             overrides.setdefault(name, {})["points_file"] = str(points.resolve())
     spec = GraphSpec(params_file=args.params.resolve(), nodes=nodes, overrides=overrides,
-                     processes=args.processes, duration_s=args.duration)
+                     processes=args.processes, duration_s=args.duration, respawn=args.respawn)
     stop = threading.Event()
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, lambda *_: stop.set())

@@ -306,8 +306,6 @@ def test_overload_latency_bounded(overload):
     assert max(latency) < 1.5
 
 
-@pytest.mark.xfail(strict=True, reason="nodes/undistort.py + nodes/tracker.py: frames lost in a full subscription "
-                   "queue (qos_profile_sensor_data, depth 5) under overload are counted nowhere")
 def test_overload_drops_are_counted(overload):
     """Every frame played is either processed or counted as dropped on /diagnostics (never silently)."""
     played, processed, drops, _ = overload

@@ -18,8 +18,12 @@ or unsupported images; a stamp that goes backwards (dropped, or — if it jumps 
 by more than ``restart_jump_s``, as when a bag replay starts over — the tracker
 restarts at the configured points); a size change (reported, the tracker restarts
 at the configured points on the new size); points outside the image (frames are
-dropped until valid points are set). Diagnostics values: ``fps``, ``track_ms``,
-``valid_points``, ``lost_points``, ``lost_ids``.
+dropped until valid points are set); images coming faster than they are tracked
+(the latest 5 wait, older ones are dropped and counted in ``dropped_behind``,
+those still waiting at shutdown in ``dropped_at_shutdown``: see
+:mod:`bladevib_ros.nodes.inbox`). A fault holds its level on /diagnostics for
+``PROBLEM_HOLD_S`` after it last happened. Diagnostics values: ``fps``,
+``track_ms``, ``valid_points``, ``lost_points``, ``lost_ids``.
 """
 from __future__ import annotations
 
@@ -36,8 +40,9 @@ from bladevib_ros.core.tracker import FrameError, MultiPointTracker, TrackerPara
 from bladevib_ros.errors import InputError
 from bladevib_ros.io.images import ImageDecodeError, image_to_array, to_mono
 from bladevib_ros.io.points import check_inside, load_points
-from bladevib_ros.nodes.common import PUBLISHER_DEPTH, SENSOR_QOS, Diagnostics, declare
+from bladevib_ros.nodes.common import PUBLISHER_DEPTH, Diagnostics, declare
 from bladevib_ros.nodes.entry import node_main
+from bladevib_ros.nodes.inbox import Inbox
 from bladevib_ros.nodes.messages import stamp_ns_of, tracks_to_msg
 
 FPS_SMOOTHING = 0.1  # exponential smoothing of the processing rate shown on /diagnostics
@@ -75,7 +80,7 @@ class Tracker(Node):
         self._set_points(load_points(self.points_file))  # a bad file at start-up is a configuration error
         self.add_on_set_parameters_callback(self._on_parameters)
         self._pub = self.create_publisher(PointCloud2, "tracks", PUBLISHER_DEPTH)
-        self.create_subscription(Image, "camera/image_rect", self._on_image, SENSOR_QOS)
+        self._inbox = Inbox(self, Image, "camera/image_rect", self._on_image, self._on_behind)
         self.diag.state("OK", "waiting for camera/image_rect")
 
     # ---- points ----
@@ -134,6 +139,15 @@ class Tracker(Node):
         self._last_stamp_ns = stamp_ns
         self.diag.count("frames_out")
         self._report(frame, t1 - t0)
+
+    def _on_behind(self, msg: Image) -> None:
+        self._problem("WARN", f"frame {stamp_ns_of(msg.header)} dropped: behind the input (tracking, or the "
+                      f"executor it shares, is too slow; {self._inbox.depth} newer waiting)", "dropped_behind")
+
+    def close(self) -> None:
+        """At shutdown: frames still waiting are counted as dropped (never lost silently)."""
+        if waiting := self._inbox.discard():
+            self.diag.count("dropped_at_shutdown", waiting)
 
     def _stamp_ok(self, stamp_ns: int) -> bool:
         last = self._last_stamp_ns

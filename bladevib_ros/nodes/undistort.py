@@ -18,7 +18,11 @@ latest ``max_pending_frames`` frames, which it then rectifies one per timer
 tick (at twice their arrival rate, so that downstream queues keep up). A frame that
 cannot be used (undecodable, unsupported encoding, wrong size, or pushed out
 while waiting) is dropped, counted and reported on /diagnostics; the node
-keeps running.
+keeps running. Frames coming faster than they are rectified wait in a queue of
+5 (older ones are dropped, ``dropped_behind``; see
+:mod:`bladevib_ros.nodes.inbox`); frames missing from the input stream (stamp
+gaps against the learnt frame period: the camera or the transport lost them)
+are counted in ``missing_frames``.
 """
 from __future__ import annotations
 
@@ -32,15 +36,20 @@ from rclpy.node import Node
 from sensor_msgs.msg import CameraInfo, CompressedImage, Image
 
 from bladevib_ros.core.camera import CameraModel, CameraModelError, ImageSizeError, Rectifier
+from bladevib_ros.core.framing import FrameClock
 from bladevib_ros.errors import InputError
 from bladevib_ros.io.images import (ImageDecodeError, UnsupportedEncodingError, array_to_image_fields,
                                     compressed_to_array, image_to_array, to_mono8)
 from bladevib_ros.nodes.common import PUBLISHER_DEPTH, SENSOR_QOS, Diagnostics, declare
 from bladevib_ros.nodes.entry import node_main
+from bladevib_ros.nodes.inbox import Inbox
+from bladevib_ros.nodes.messages import stamp_ns_of
 
 OUTPUT_ENCODINGS = ("mono8", "bgr8")
 TRANSPORTS = ("auto", "raw", "compressed")
 PROBLEM_HOLD_S = 5.0  # a fault keeps the status at WARN this long after it last happened
+LEARN_INTERVALS = 15  # FrameClock's period is the median of the first 15 intervals
+STREAM_BREAK_S = 1.0  # a stamp jump larger than this (either way) is a pause or a restart, not lost frames
 
 
 def to_bgr8(arr: np.ndarray, encoding: str) -> np.ndarray:
@@ -92,11 +101,14 @@ class Undistort(Node):
         self._last_problem_s = -np.inf
         self._rate_mark = (time.monotonic(), 0)  # (time, frames_out) at the last status refresh
         self._pub = self.create_publisher(Image, "camera/image_rect", PUBLISHER_DEPTH)
-        if self.image_transport in ("auto", "raw"):
-            self.create_subscription(Image, "camera/image_raw", lambda m: self._on_frame(m, "raw"), SENSOR_QOS)
-        if self.image_transport in ("auto", "compressed"):
-            self.create_subscription(CompressedImage, "camera/image_raw/compressed",
-                                     lambda m: self._on_frame(m, "compressed"), SENSOR_QOS)
+        self._inboxes = []
+        for transport, msg_type, topic in (("raw", Image, "camera/image_raw"),
+                                           ("compressed", CompressedImage, "camera/image_raw/compressed")):
+            if self.image_transport in ("auto", transport):
+                self._inboxes.append(Inbox(self, msg_type, topic, lambda m, t=transport: self._on_frame(m, t),
+                                           self._on_behind, lambda m, t=transport: self._on_arrival(m, t)))
+        self._frame_clock = FrameClock()
+        self._learning_ns: list[int] = []  # intervals seen while the frame period is learnt
         self._info_topic = self.resolve_topic_name("camera/camera_info")
         if self.camera_info_file:
             self._use_model(CameraModel.from_yaml(self.camera_info_file))  # a bad file stops the node: config error
@@ -168,6 +180,41 @@ class Undistort(Node):
             self._hold(msg, transport)
         else:
             self._rectify_and_publish(msg, transport)
+
+    def _on_arrival(self, msg, transport: str) -> None:
+        """Frames missing from the stream (the camera or the transport lost them: this node never had
+        them, so they are ``missing_frames``, not a ``dropped_*`` count): gaps in the stamps against
+        the stream's period, which :class:`FrameClock` learns from the first intervals; the gaps among
+        those are counted once it has."""
+        if transport != (self._transport or transport):
+            return
+        clock, stamp_ns = self._frame_clock, stamp_ns_of(msg.header)
+        last = clock.last_stamp_ns
+        if last is not None and abs(stamp_ns - last) > STREAM_BREAK_S * 1e9:
+            clock.last_stamp_ns = last = None  # a paused camera or a replay starting over: not drops
+        if clock.check(stamp_ns) != "ok" or last is None:
+            return
+        gaps_ns = [stamp_ns - last]
+        if len(self._learning_ns) < LEARN_INTERVALS:
+            self._learning_ns.append(stamp_ns - last)
+            if len(self._learning_ns) < LEARN_INTERVALS:
+                return
+            gaps_ns = self._learning_ns
+        missing = sum(max(0, round(dt / clock.period_ns) - 1) for dt in gaps_ns)
+        if missing:
+            self.diag.count("missing_frames", missing)
+            self._problem(f"{missing} frame(s) missing before stamp {stamp_ns} "
+                          f"(period {clock.period_ns / 1e6:.1f} ms): lost by the camera or on the way", "gaps")
+
+    def _on_behind(self, msg) -> None:
+        self._problem(f"frame {stamp_ns_of(msg.header)} dropped: behind the input (this node, or the executor "
+                      "it shares, is too slow)", "dropped_behind")
+
+    def close(self) -> None:
+        """At shutdown: frames still waiting are counted as dropped (never lost silently)."""
+        if waiting := sum(inbox.discard() for inbox in self._inboxes) + len(self._pending):
+            self.diag.count("dropped_at_shutdown", waiting)
+        self._pending.clear()
 
     def _hold(self, msg, transport: str) -> None:
         """Keep the latest frames until the calibration arrives (across processes a frame can beat it)."""

@@ -147,7 +147,7 @@ def subpixel_section(quick: bool) -> str:
             "random (dx, dy) in ±1.5 px of the first (each frame jumps, so frame-to-frame methods accumulate). "
             "Textured: the two knobs (32 px templates); edge: the two tines (near-vertical edges), error "
             "across the edge only (along the edge normal of the first-frame template, for every method) — "
-            "along it nothing is observable and ours holds the first-frame value. "
+            "along it nothing is observable and ours, tracking the tines without a textured point, holds the first-frame value (with textured points it predicts it from them: simulator sessions below). "
             "Noise-free: float frames for the methods that take float (ours, NCC), exact rounding to 8 bit "
             "for the others; noisy: Gaussian 2 DN then JPEG quality 90 for all. "
             "Targets: ≤ 0.01 px noise-free, ≤ 0.03 px with noise + JPEG.\n\n" + "\n".join(rows) + "\n")
@@ -304,7 +304,8 @@ def sim_section(quick: bool) -> str:
             "Ours through the `bladevib track` path (jpeg decode, rectification, tracking; CPU ms/frame includes "
             "decode + rectify). RMS of valid frames after removing each point's constant offset (where the "
             "rendered template centre sits); textured points: 2-D error; edge points (the edge-on blade): error "
-            "across the edge only, the along-edge coordinate is held (not observable).\n\n"
+            "across the edge only (the along-edge coordinate is predicted from the fixed points' similarity, "
+            "`core/tracker.py`).\n\n"
             "| scene | frames × points | lost point-frames | RMS textured, px | RMS edge across, px | CPU ms/frame |\n"
             "|---|---|---|---|---|---|\n"
             + "\n".join(rows) + "\n")

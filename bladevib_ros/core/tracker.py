@@ -34,10 +34,11 @@ ones ``q_j`` is applied to the edge point's first-frame position ``p⁰``,
 with ``c`` the DSST candidate; the constrained LK moves ``p_start`` along
 ``n`` only, so the result is ``p = p̂ + n δ``: along the edge the rigid image
 motion of the scene (drone drift, roll, range), across it the measured
-position. Holding the along-edge coordinate instead (the fallback when no
-well-conditioned point is valid: the last position's along-edge coordinate)
-compares the template with another part of a tilted or tapered edge, which
-leaks the drift into ``δ``. ``δ`` also gates validity: a position more than
+position. Holding the first-frame along-edge coordinate instead (the
+fallback when no well-conditioned point is valid: LK from ``c``, the result
+projected onto the normal through ``p⁰``) compares the template with another
+part of a tilted or tapered edge once the drift exceeds what the DSST follows,
+which leaks the drift into ``δ``. ``δ`` also gates validity: a position more than
 ``redetect_gate_factor`` template sizes across the edge from the last valid
 ``δ`` is rejected, in tracking (the DSST jumps onto a covering object's
 border, an edge too) and in re-detection, which searches around
@@ -244,12 +245,10 @@ class MultiPointTracker:
             if score < prm.ncc_redetect:
                 return False, x, y, scale, score
             x, y = mx, my
-        if n is not None:
-            # along the edge nothing is observable: the rigid-motion prediction, else the last position's
-            # coordinate (the DSST's own along-edge estimate slides by tens of px on a blade edge)
-            along = pred if pred is not None else self.pos[i]
-            d = n @ (np.array([x, y]) - along)
-            x, y = along[0] + n[0] * d, along[1] + n[1] * d
+        if n is not None and pred is not None:
+            # along the edge nothing is observable: start (and, LK moving along n only, stay) at the
+            # rigid-motion prediction (the DSST's own along-edge estimate slides by tens of px on a blade edge)
+            x, y = self._on_normal(n, pred, x, y)
         if not prm.refine or not ref.textured:
             ncc = ref.ncc(f, x, y, scale)
             ok = ncc >= prm.ncc_valid and not self._off_gate(i, x, y, pred)
@@ -257,8 +256,19 @@ class MultiPointTracker:
         r = ref.refine(f, x, y, scale, prm.lk_scale, prm.lk_max_iter, prm.lk_tol_px)
         if abs(r.scale / scale - 1.0) > prm.lk_scale_tolerance:
             return False, x, y, scale, r.ncc  # converged onto something else (a look-alike)
-        ok = r.ncc >= prm.ncc_valid and not self._off_gate(i, r.x, r.y, pred)
-        return ok, r.x, r.y, r.scale, r.ncc
+        x, y = r.x, r.y
+        if n is not None and pred is None:
+            # fallback without a well-conditioned point: measure where the DSST puts the point, report the
+            # across-edge displacement at the first-frame along-edge coordinate
+            x, y = self._on_normal(n, np.array([ref.x0, ref.y0]), x, y)
+        ok = r.ncc >= prm.ncc_valid and not self._off_gate(i, x, y, pred)
+        return ok, x, y, r.scale, r.ncc
+
+    @staticmethod
+    def _on_normal(n: np.ndarray, origin: np.ndarray, x: float, y: float) -> tuple[float, float]:
+        """(x, y) moved along the edge onto the line through ``origin`` along the normal ``n``."""
+        d = n @ (np.array([x, y]) - origin)
+        return float(origin[0] + n[0] * d), float(origin[1] + n[1] * d)
 
     def _off_gate(self, i: int, x: float, y: float, pred: np.ndarray | None) -> bool:
         """True if an edge point at (x, y) lies too far across the edge from its last valid deflection."""

@@ -133,14 +133,15 @@ class BagPlayer(Node):
         unknown = [t for t in self.bag.skipped_topics if not t.endswith("/_service_event")]
         if unknown:
             raise BagError(f"bag {self.bag_dir}: topic {unknown[0]} has a message type unknown to ROS 2 Jazzy")
-        self._bag_pubs = {c.topic: self.create_publisher(message_class(c.msgtype), c.topic, PLAYER_DEPTH)
-                          for c in self.bag.connections}
+        # One publisher per topic: every publisher adds its QoS events to the executor's wait set.
+        self._bag_pubs = {topic: self.create_publisher(message_class(msgtype), topic, PLAYER_DEPTH)
+                          for topic, msgtype in {c.topic: c.msgtype for c in self.bag.connections}.items()}
         self._header = {c.topic: starts_with_header(c.msgtype) for c in self.bag.connections}
         self._image_topics = {c.topic for c in self.bag.connections if c.msgtype in IMAGE_MSGTYPES}
         self._telemetry = self._load_telemetry()
         # Publishers exist before playback, so that subscribers can match them before the first message.
-        self._telemetry_pubs = {item.topic: self.create_publisher(type(item.payload), item.topic, PLAYER_DEPTH)
-                                for item in self._telemetry}
+        self._telemetry_pubs = {topic: self.create_publisher(msg_type, topic, PLAYER_DEPTH)
+                                for topic, msg_type in {item.topic: type(item.payload) for item in self._telemetry}.items()}
         self._clock_pub = self.create_publisher(ClockMsg, "/clock", PUBLISHER_DEPTH)
         if self.rate == 0.0 and self.lockstep_topic:
             # Reliable, unlike the pipeline's sensor-data subscribers: a lost answer would cost a stall,

@@ -345,7 +345,7 @@ def offline_tracks(pipeline: Pipeline, indices) -> list[tuple[np.ndarray, np.nda
     import cv2
 
     from bladevib_ros.core.camera import CameraModel, Rectifier
-    from bladevib_ros.core.tracker import MultiPointTracker, TrackerParams
+    from bladevib_ros.core.tracker import MultiPointTracker
     from bladevib_ros.io.images import compressed_to_array
     from bladevib_ros.io.points import load_points
 

@@ -6,7 +6,6 @@ frames after the fault are tracked to truth), /diagnostics says what happened
 (level + counter), and nothing before or after the fault is lost.
 """
 import cv2
-import cv2
 import numpy as np
 import pytest
 

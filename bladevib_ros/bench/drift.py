@@ -12,9 +12,6 @@ stated body FLU -> optical convention, independently of ``core.drift``.
 """
 from __future__ import annotations
 
-import argparse
-import os
-import platform
 import time
 from dataclasses import dataclass, replace
 from pathlib import Path
@@ -383,18 +380,10 @@ def run(quick: bool = False) -> str:
     return "\n".join(lines)
 
 
-def main(argv=None) -> int:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--quick", action="store_true")
-    args = ap.parse_args(argv)
-    body = run(args.quick)
-    cmd = "python -m bladevib_ros.bench.drift" + (" --quick" if args.quick else "")
-    text = f"# Drift benchmark\n\nCommand: `{cmd}`; machine: {platform.platform()}, {os.cpu_count()} CPUs, Python {platform.python_version()}.\n\n{body}"
-    out = Path(__file__).resolve().parents[2] / "docs" / "bench" / "drift.md"
-    out.parent.mkdir(parents=True, exist_ok=True)
-    out.write_text(text)
-    print(text)
-    return 0
+def main(argv: list[str] | None = None) -> int:
+    from bladevib_ros.bench.machine import standalone
+
+    return standalone("drift", "Drift benchmark", run, argv)
 
 
 if __name__ == "__main__":

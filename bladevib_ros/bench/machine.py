@@ -38,3 +38,19 @@ def describe() -> str:
 
 def page(title: str, command: str, body: str) -> str:
     return f"# {title}\n\nMade by `{command}` on {describe()}.\n\n{body.rstrip()}\n"
+
+
+def standalone(area: str, title: str, run, argv: list[str] | None = None) -> int:
+    """``python -m bladevib_ros.bench.<area> [--quick]``: run one benchmark, write docs/bench/<area>.md."""
+    import argparse
+    from pathlib import Path
+
+    ap = argparse.ArgumentParser(description=title)
+    ap.add_argument("--quick", action="store_true", help="smaller sessions, fewer repetitions")
+    ap.add_argument("--out", type=Path, default=Path(__file__).resolve().parents[2] / "docs" / "bench" / f"{area}.md")
+    args = ap.parse_args(argv)
+    command = f"python -m bladevib_ros.bench.{area}" + (" --quick" if args.quick else "")
+    args.out.parent.mkdir(parents=True, exist_ok=True)
+    args.out.write_text(page(title, command, run(args.quick)))
+    print(f"wrote {args.out}")
+    return 0

@@ -15,11 +15,9 @@ Run ``python -m bladevib_ros.bench.modal [--quick]``; writes docs/bench/modal.md
 """
 from __future__ import annotations
 
-import argparse
 import os
 import time
 from dataclasses import dataclass
-from pathlib import Path
 
 import numpy as np
 from scipy.signal import cont2discrete, lfilter
@@ -385,20 +383,10 @@ def run(quick: bool) -> str:
     return "\n".join([head, _summary(summary)] + parts)
 
 
-def main(argv=None) -> int:
-    from bladevib_ros.bench.machine import page
+def main(argv: list[str] | None = None) -> int:
+    from bladevib_ros.bench.machine import standalone
 
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--quick", action="store_true")
-    ap.add_argument("--out", default=str(Path(__file__).resolve().parents[2] / "docs" / "bench" / "modal.md"))
-    args = ap.parse_args(argv)
-    body = run(args.quick)
-    cmd = "python -m bladevib_ros.bench.modal" + (" --quick" if args.quick else "")
-    out = Path(args.out)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    out.write_text(page("Modal identification benchmark", cmd, body))
-    print(f"wrote {out}")
-    return 0
+    return standalone("modal", "Modal identification benchmark", run, argv)
 
 
 if __name__ == "__main__":

@@ -12,13 +12,10 @@ from the rangefinder; everything else is config/graph.yaml.
 """
 from __future__ import annotations
 
-import argparse
 import time
-from pathlib import Path
 
 import numpy as np
 
-from bladevib_ros.bench.machine import page
 
 SCENES = ["ideal", "illumination", "complex_background", "far", "hard_mounted", "ambient"]
 QUICK = {"duration_s": 12.0}
@@ -81,16 +78,11 @@ def run(quick: bool = False) -> str:
     return "\n".join(out)
 
 
-def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--quick", action="store_true")
-    args = ap.parse_args()
-    body = run(args.quick)
-    out = Path("docs/bench/pipeline.md")
-    out.parent.mkdir(parents=True, exist_ok=True)
-    out.write_text(page("End-to-end benchmark", "python -m bladevib_ros.bench.pipeline" + (" --quick" if args.quick else ""), body))
-    print(body)
+def main(argv: list[str] | None = None) -> int:
+    from bladevib_ros.bench.machine import standalone
+
+    return standalone("pipeline", "End-to-end benchmark", run, argv)
 
 
 if __name__ == "__main__":
-    main()
+    raise SystemExit(main())

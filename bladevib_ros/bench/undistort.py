@@ -12,10 +12,8 @@ Run ``python -m bladevib_ros.bench.undistort [--quick]``; writes docs/bench/undi
 """
 from __future__ import annotations
 
-import argparse
 import os
 import time
-from pathlib import Path
 
 import cv2
 import numpy as np
@@ -154,17 +152,9 @@ def run(quick: bool = False) -> str:
 
 
 def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--quick", action="store_true", help="fewer frames per block")
-    ap.add_argument("--out", type=Path, default=Path(__file__).resolve().parents[2] / "docs" / "bench" / "undistort.md")
-    args = ap.parse_args(argv)
-    from bladevib_ros.bench.machine import page
+    from bladevib_ros.bench.machine import standalone
 
-    cmd = "python -m bladevib_ros.bench.undistort" + (" --quick" if args.quick else "")
-    args.out.parent.mkdir(parents=True, exist_ok=True)
-    args.out.write_text(page("Undistortion benchmark", cmd, run(args.quick)))
-    print(args.out.read_text())
-    return 0
+    return standalone("undistort", "Undistortion benchmark", run, argv)
 
 
 if __name__ == "__main__":

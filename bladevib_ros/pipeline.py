@@ -298,6 +298,7 @@ def result_from_recording(bag_dir: str | Path, recording: str | Path, params: Pi
         if info is None:
             raise BagError(f"bag {bag_dir} has no /camera/camera_info")
         n_images = sum(1 for _ in source.messages([source.image_topic]))
+        n_telemetry = len(_telemetry(source))
         first = Rectifier(CameraModel.from_camera_info(info)).rectify(next(source.frames()).mono8)
     tracks: dict[int, TrackFrame] = {}
     disp: dict[int, DisplacementFrame] = {}
@@ -319,7 +320,7 @@ def result_from_recording(bag_dir: str | Path, recording: str | Path, params: Pi
     for s in stamps:
         if s in drift:
             disp[s].drift_x_px, disp[s].drift_y_px, disp[s].mm_per_px = drift[s]
-    stats = PipelineStats(frames_processed=len(stamps))
+    stats = PipelineStats(frames_processed=len(stamps), telemetry_samples=n_telemetry)
     clock = FrameClock()
     for s in stamps:
         clock.check(s)

@@ -8,7 +8,7 @@ identification runs on the whole record and in sliding windows.
 """
 from __future__ import annotations
 
-from collections.abc import Callable, Iterator
+from collections.abc import Callable, Iterable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -19,10 +19,10 @@ from bladevib_ros.core.drift import DriftCompensator, DriftParams, drift_params
 from bladevib_ros.core.framing import FrameClock
 from bladevib_ros.core.metrics import agreement, match_frequencies
 from bladevib_ros.core.modal import ModalResult, ModalSettings, identify_record, modal_settings
-from bladevib_ros.core.tracker import MultiPointTracker, TrackerParams
+from bladevib_ros.core.tracker import MultiPointTracker, TrackerParams, tracker_params
 from bladevib_ros.core.types import DisplacementFrame, PointsConfig, TelemetrySample, TrackFrame
 from bladevib_ros.io.bag import BagError, SessionBag, stamp_to_ns
-from bladevib_ros.io.params import dataclass_from_params, load_param_file, node_params
+from bladevib_ros.io.params import load_param_file, node_params
 from bladevib_ros.io.points import check_inside, load_points
 from bladevib_ros.io.tables import read_table
 from bladevib_ros.paths import config_dir
@@ -50,7 +50,7 @@ class PipelineParams:
     @classmethod
     def from_file(cls, path: str | Path | None = None) -> PipelineParams:
         doc = load_param_file(path or config_dir() / "graph.yaml")
-        return cls(dataclass_from_params(TrackerParams, node_params(doc, "tracker")),
+        return cls(tracker_params(node_params(doc, "tracker")),
                    drift_params(node_params(doc, "drift_compensator")),
                    modal_settings(node_params(doc, "modal_identifier")))
 
@@ -142,30 +142,32 @@ def _telemetry(session: SessionBag) -> list[TelemetrySample]:
     return sorted((msg_to_telemetry(t, m) for t, m in msgs), key=lambda s: s.stamp_ns)
 
 
-def iter_tracks(session: SessionBag, points: PointsConfig, params: TrackerParams, stats: PipelineStats,
-                first_frame: list | None = None) -> Iterator[TrackFrame]:
-    """Undistort and track every usable frame of a bag (what ``bladevib track`` writes)."""
+def bag_frames(session: SessionBag, rectify: bool = True) -> Iterator[tuple[int, np.ndarray]]:
+    """(stamp_ns, mono8) of a bag's decodable frames, rectified to the camera matrix P (as ``undistort``)."""
     info = session.camera_info()
-    if info is None:
+    if info is None and rectify:
         raise BagError(f"bag {session.path} has no /camera/camera_info: cannot undistort (record it, or calibrate)")
-    camera = CameraModel.from_camera_info(info)
-    check_inside(points, camera.width, camera.height)
-    rectifier = Rectifier(camera)
-    tracker = MultiPointTracker(points, params)
-    clock = FrameClock()
+    rectifier = Rectifier(CameraModel.from_camera_info(info)) if rectify else None
     for frame in session.frames():
-        if clock.check(frame.stamp_ns) != "ok":
+        yield frame.stamp_ns, rectifier.rectify(frame.mono8) if rectifier else frame.mono8
+
+
+def track_frames(frames: Iterable[tuple[int, np.ndarray]], points: PointsConfig, params: TrackerParams,
+                 stats: PipelineStats, first_frame: list | None = None) -> Iterator[TrackFrame]:
+    """Track (stamp_ns, grey) frames; backwards or repeated stamps are refused and counted, as in the node."""
+    tracker = None
+    clock = FrameClock()
+    for stamp_ns, grey in frames:
+        if clock.check(stamp_ns) != "ok":
             continue
-        rect = rectifier.rectify(frame.mono8)
-        if first_frame is not None and not first_frame:
-            first_frame.append(rect)
-        yield tracker.update(rect, frame.stamp_ns)
+        if tracker is None:
+            check_inside(points, grey.shape[1], grey.shape[0])
+            tracker = MultiPointTracker(points, params)
+            if first_frame is not None:
+                first_frame.append(grey)
+        yield tracker.update(grey, stamp_ns)
     stats.frames_dropped = clock.dropped
     stats.stamps_backwards = clock.backwards + clock.duplicates
-    stats.frames_undecodable = session.frame_stats.undecodable
-    stats.notes.extend(session.frame_stats.errors[:5])
-    if session.skipped_topics:
-        stats.notes.append(f"skipped topics of unknown type: {', '.join(session.skipped_topics)}")
 
 
 @dataclass
@@ -183,26 +185,29 @@ class TrackedSession:
 
 def track_bag(bag_dir: str | Path, points: PointsConfig, params: TrackerParams,
               progress: Callable[[int, int], None] | None = None) -> TrackedSession:
+    """Undistort and track every usable frame of a bag (what ``bladevib track`` writes)."""
     bag_dir = Path(bag_dir)
     stats = PipelineStats()
     with SessionBag(bag_dir) as session:
-        info = session.camera_info()
-        if info is None:
-            raise BagError(f"bag {bag_dir} has no /camera/camera_info: cannot undistort (record it, or calibrate)")
         telemetry = _telemetry(session)
         total = sum(1 for _ in session.messages([session.image_topic])) if progress and session.image_topic else 0
         first: list = []
         tracks = []
-        for tr in iter_tracks(session, points, params, stats, first):
+        for tr in track_frames(bag_frames(session), points, params, stats, first):
             tracks.append(tr)
             if progress:
                 progress(len(tracks), total)
+        camera = CameraModel.from_camera_info(session.camera_info())
+        stats.frames_undecodable = session.frame_stats.undecodable
+        stats.notes.extend(session.frame_stats.errors[:5])
+        if session.skipped_topics:
+            stats.notes.append(f"skipped topics of unknown type: {', '.join(session.skipped_topics)}")
     if not tracks:
         raise BagError(f"bag {bag_dir} has no decodable image")
     stats.telemetry_samples = len(telemetry)
     stats.frames_processed = len(tracks)
     stats.invalid_per_point = {p.id: int(sum(not t.valid[i] for t in tracks)) for i, p in enumerate(points.points)}
-    return TrackedSession(bag_dir, points, CameraModel.from_camera_info(info), first[0], tracks, telemetry, stats)
+    return TrackedSession(bag_dir, points, camera, first[0], tracks, telemetry, stats)
 
 
 def compensate(session: TrackedSession, params: DriftParams) -> list[DisplacementFrame]:

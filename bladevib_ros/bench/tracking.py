@@ -264,8 +264,9 @@ def sim_section(quick: bool) -> str:
         from bladevib_ros.paths import cache_dir
     except ImportError as exc:
         return f"\nSimulator sessions: not available ({exc}).\n"
-    from bladevib_ros.commands.track import bag_frames, track_frames
+    from bladevib_ros.io.bag import SessionBag
     from bladevib_ros.io.points import load_points
+    from bladevib_ros.pipeline import bag_frames
     rows = []
     for scene in ("illumination", "complex_background"):
         cached = (cache_dir() / "sessions" / scene_hash(load_scene(scene)) / "scene.yaml").is_file()
@@ -276,7 +277,8 @@ def sim_section(quick: bool) -> str:
         pts = load_points(bag / "points.yaml")
         tracker = MultiPointTracker(pts)
         t0 = time.thread_time()
-        frames, _ = track_frames(tracker, pts, bag_frames(bag, False))
+        with SessionBag(bag) as session:  # the simulator's stamps only increase: no frame to refuse
+            frames = [tracker.update(grey, stamp_ns) for stamp_ns, grey in bag_frames(session)]
         cpu = (time.thread_time() - t0) / len(frames)
         truth = np.genfromtxt(bag / "track_truth.csv", delimiter=",", names=True)
         stamps = np.array([f.stamp_ns for f in frames]) / 1e9

@@ -21,10 +21,9 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from bladevib_ros.core.tracker import MultiPointTracker
 from bladevib_ros.core.types import PointsConfig, TrackFrame
 from bladevib_ros.errors import InputError
-from bladevib_ros.io.points import check_inside, load_points, parse_points
+from bladevib_ros.io.points import load_points, parse_points
 
 IMAGE_SUFFIXES = {".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff", ".pgm"}
 
@@ -39,46 +38,37 @@ def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--out", type=Path, default=Path("tracks.csv"), help="CSV to write (default tracks.csv)")
     parser.add_argument("--fps", type=float, help="frame rate of an image folder (t = index / fps)")
     parser.add_argument("--no-rectify", action="store_true", help="bag without camera_info: track the raw images")
+    parser.add_argument("--params", type=Path, help="ROS 2 parameter file of the graph (default: config/graph.yaml)")
 
 
 def run(args: argparse.Namespace) -> int:
+    from bladevib_ros.io.bag import SessionBag
+    from bladevib_ros.pipeline import PipelineParams, PipelineStats, bag_frames, track_frames
+
     src: Path = args.input
+    params = PipelineParams.from_file(args.params).tracker
+    stats = PipelineStats()
     if (src / "metadata.yaml").is_file():
         points = load_points(args.points or src / "points.yaml")
-        frames = bag_frames(src, args.no_rectify)
+        with SessionBag(src) as bag:
+            rows = list(track_frames(bag_frames(bag, rectify=not args.no_rectify), points, params, stats))
+            if bag.frame_stats.undecodable:
+                print(f"bladevib track: {bag.frame_stats.undecodable} undecodable frames skipped", file=sys.stderr)
     elif src.is_dir():
         if not args.fps or args.fps <= 0:
             raise TrackInputError(f"{src} is not a bag: an image folder needs --fps")
         files = _numbered_images(src)
         points = _folder_points(src, args.points)
-        frames = _folder_frames(files, args.fps)
+        rows = list(track_frames(_folder_frames(files, args.fps), points, params, stats))
     else:
         raise TrackInputError(f"input not found: {src}")
-    tracker = MultiPointTracker(points)
-    rows, stats = track_frames(tracker, points, frames)
+    if not rows:
+        raise TrackInputError("no images to track")
     write_csv(args.out, points, rows)
     invalid = sum(int((~f.valid).sum()) for f in rows)
     print(f"bladevib track: {len(rows)} frames, {len(points.points)} points, {invalid} invalid point-frames, "
-          f"{stats['dropped_stamp_order']} frames dropped (stamp order) -> {args.out}", file=sys.stderr)
+          f"{stats.stamps_backwards} frames refused (stamp going backwards or repeated) -> {args.out}", file=sys.stderr)
     return 0
-
-
-def track_frames(tracker: MultiPointTracker, points: PointsConfig, frames) -> tuple[list[TrackFrame], dict]:
-    """Run the tracker over (stamp_ns, grey) pairs; frames whose stamp does not increase are dropped."""
-    rows: list[TrackFrame] = []
-    stats = {"dropped_stamp_order": 0}
-    last = None
-    for stamp_ns, grey in frames:
-        if last is not None and stamp_ns <= last:
-            stats["dropped_stamp_order"] += 1
-            continue
-        if last is None:
-            check_inside(points, grey.shape[1], grey.shape[0])
-        rows.append(tracker.update(grey, stamp_ns))
-        last = stamp_ns
-    if not rows:
-        raise TrackInputError("no images to track")
-    return rows, stats
 
 
 def write_csv(path: Path, points: PointsConfig, rows: list[TrackFrame]) -> None:
@@ -90,23 +80,6 @@ def write_csv(path: Path, points: PointsConfig, rows: list[TrackFrame]) -> None:
             for i in range(len(points.ids)):
                 cells += [f"{f.x[i]:.5f}", f"{f.y[i]:.5f}", f"{f.scale[i]:.6f}", str(int(f.valid[i]))]
             fh.write(",".join(cells) + "\n")
-
-
-def bag_frames(path: Path, no_rectify: bool) -> Iterator[tuple[int, np.ndarray]]:
-    from bladevib_ros.io.bag import SessionBag
-
-    with SessionBag(path) as bag:
-        info = bag.camera_info()
-        rectify = None
-        if info is None and not no_rectify:
-            raise TrackInputError(f"bag {path} has no /camera/camera_info: cannot rectify (use --no-rectify)")
-        if info is not None and not no_rectify:
-            from bladevib_ros.core.camera import CameraModel, Rectifier
-            rectify = Rectifier(CameraModel.from_camera_info(info)).rectify
-        for frame in bag.frames():
-            yield frame.stamp_ns, rectify(frame.mono8) if rectify else frame.mono8
-        if bag.frame_stats.undecodable:
-            print(f"bladevib track: {bag.frame_stats.undecodable} undecodable frames skipped", file=sys.stderr)
 
 
 def _numbered_images(folder: Path) -> list[Path]:

@@ -47,11 +47,13 @@ border, an edge too) and in re-detection, which searches around
 """
 from __future__ import annotations
 
+from collections.abc import Mapping
 from dataclasses import dataclass, field
 
 import numpy as np
 
 from bladevib_ros.core.dsst import DSSTBank, DSSTParams
+from bladevib_ros.core.settings import Setting, resolve
 from bladevib_ros.core.similarity import fit_similarity
 from bladevib_ros.core.subpixel import ReferenceTemplate
 from bladevib_ros.core.types import PointsConfig, TrackFrame
@@ -83,6 +85,24 @@ class TrackerParams:
     lk_tol_px: float = 1e-4
     refine: bool = True  # False: DSST only (for comparison)
     scale_interval_frames: int = 1  # run (and train) the DSST scale filter every n-th frame; 1 = as published
+
+
+SETTINGS = (
+    Setting("estimate_scale", True, "run the DSST scale filter (33 scales)"),
+    Setting("scale_interval_frames", TrackerParams.scale_interval_frames,
+            "run the scale filter every n-th frame (1 = every frame, as published; "
+            "larger saves CPU when the distance changes slowly)", 1, 100),
+    Setting("psr_valid", TrackerParams.psr_valid, "PSR below which a point is not valid", 0.0, 100.0),
+    Setting("ncc_valid", TrackerParams.ncc_valid, "NCC with the first-frame template below which a point is not valid",
+            0.0, 1.0),
+)
+
+
+def tracker_params(values: Mapping) -> TrackerParams:
+    """TrackerParams from ``tracker``'s parameters (:data:`SETTINGS`)."""
+    v = resolve(SETTINGS, values)
+    return TrackerParams(dsst=DSSTParams(estimate_scale=v["estimate_scale"]), psr_valid=v["psr_valid"],
+                         ncc_valid=v["ncc_valid"], scale_interval_frames=v["scale_interval_frames"])
 
 
 def to_float_image(img: np.ndarray) -> np.ndarray:

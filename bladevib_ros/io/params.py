@@ -7,7 +7,6 @@ rcl's matching: ``/**`` applies to every node, ``/**/<name>`` and ``<name>``
 """
 from __future__ import annotations
 
-import dataclasses
 from pathlib import Path
 
 import yaml
@@ -39,19 +38,3 @@ def node_params(doc: dict, node_name: str) -> dict:
         merged.update(doc.get(key, {}).get("ros__parameters", {}) or {})
     return merged
 
-
-def dataclass_from_params(cls, params: dict):
-    """Build a core ``*Params`` dataclass from a node's parameters.
-
-    Node parameters carry the same names as the fields of the core dataclass
-    they configure; node-only parameters (topics, files) are not fields and
-    are left out.
-    """
-    defaults = cls()
-    kwargs = {}
-    for field in dataclasses.fields(cls):
-        if field.name in params:
-            value = params[field.name]
-            # YAML has lists only; tuple-valued fields (ranges, rotations) keep their type.
-            kwargs[field.name] = tuple(value) if isinstance(getattr(defaults, field.name), tuple) else value
-    return cls(**kwargs)

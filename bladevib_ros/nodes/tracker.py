@@ -35,12 +35,11 @@ from rcl_interfaces.msg import SetParametersResult
 from rclpy.node import Node
 from sensor_msgs.msg import Image, PointCloud2
 
-from bladevib_ros.core.dsst import DSSTParams
-from bladevib_ros.core.tracker import FrameError, MultiPointTracker, TrackerParams
+from bladevib_ros.core.tracker import SETTINGS, FrameError, MultiPointTracker, tracker_params
 from bladevib_ros.errors import InputError
 from bladevib_ros.io.images import ImageDecodeError, image_to_array, to_mono
 from bladevib_ros.io.points import check_inside, load_points
-from bladevib_ros.nodes.common import PUBLISHER_DEPTH, Diagnostics, declare
+from bladevib_ros.nodes.common import PUBLISHER_DEPTH, Diagnostics, declare, declare_settings
 from bladevib_ros.nodes.entry import node_main
 from bladevib_ros.nodes.inbox import Inbox
 from bladevib_ros.nodes.messages import stamp_ns_of, tracks_to_msg
@@ -55,20 +54,11 @@ class Tracker(Node):
     def __init__(self, **kwargs):
         super().__init__("tracker", **kwargs)
         self.points_file = declare(self, "points_file", "", "points.yaml with the monitoring points (settable at run time)")
-        estimate_scale = declare(self, "estimate_scale", True, "run the DSST scale filter (33 scales)")
-        scale_interval = declare(self, "scale_interval_frames", 1,
-                                 "run the scale filter every n-th frame (1 = every frame, as published; "
-                                 "larger saves CPU when the distance changes slowly)", min_value=1, max_value=100)
-        psr_valid = declare(self, "psr_valid", TrackerParams.psr_valid, "PSR below which a point is not valid",
-                            min_value=0.0, max_value=100.0)
-        ncc_valid = declare(self, "ncc_valid", TrackerParams.ncc_valid,
-                            "NCC with the first-frame template below which a point is not valid", min_value=0.0, max_value=1.0)
+        values = declare_settings(self, SETTINGS)
         self.restart_jump_s = declare(self, "restart_jump_s", 1.0,
                                       "a stamp this far back restarts tracking (replay loop); less is a dropped frame",
                                       min_value=0.0, max_value=3600.0)
-        self.params = TrackerParams(dsst=DSSTParams(estimate_scale=bool(estimate_scale)),
-                                    psr_valid=float(psr_valid), ncc_valid=float(ncc_valid),
-                                    scale_interval_frames=int(scale_interval))
+        self.params = tracker_params(values)
         self.diag = Diagnostics(self)
         self._tracker: MultiPointTracker | None = None
         self._last_stamp_ns: int | None = None

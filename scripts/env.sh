@@ -20,6 +20,6 @@ pipi() { "$venv/bin/python" -m pip install --quiet "$@" >"$log" 2>&1 || { grep -
 [[ -x "$venv/bin/python" ]] || "$python" -m venv "$venv"
 pipi --upgrade setuptools wheel
 pipi -r "$root/requirements.txt"
-pipi --no-deps --no-build-isolation -e "$root"
+pipi --no-deps --no-build-isolation --use-pep517 -e "$root"  # PEP 660: setup.cfg keeps its ament [develop] options
 echo "$want" > "$stamp_file"
 echo "$venv/bin/python"

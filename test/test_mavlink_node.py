@@ -17,8 +17,9 @@ from bladevib_ros.nodes.mavlink_bridge import MavlinkBridge
 from bladevib_ros.nodes.telemetry_msgs import (GIMBAL_TOPIC, IMU_TOPIC, POSE_TOPIC, RANGE_TOPIC, TOPIC_TYPES,
                                                msg_to_telemetry, telemetry_to_msgs)
 from fake_autopilot import TRUTH_RANGE_CM, FakeAutopilot
+from tracker_data import SHARED_DATA
 
-SITL = Path("/work/shared/data/flightlogs/sitl_arduplane_quadplane_vtol.tlog")
+SITL = SHARED_DATA / "flightlogs" / "sitl_arduplane_quadplane_vtol.tlog"
 
 
 def free_udp_port() -> int:

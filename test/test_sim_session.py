@@ -11,9 +11,10 @@ from bladevib_ros.io.bag import CAMERA_INFO_TOPIC, COMPRESSED_TOPIC, SessionBag
 from bladevib_ros.io.points import check_inside, load_points
 from bladevib_ros.sim.scene import SceneError, load_scene
 from bladevib_ros.sim.session import generate_session
+from tracker_data import SHARED_DATA
 
 SMALL = dict(duration_s=2.0, fps=30.0, width=640, height=360)
-LOG = Path("/work/shared/data/flightlogs/ardupilot_copter33_pixhawk_cmac_log171.bin")
+LOG = SHARED_DATA / "flightlogs" / "ardupilot_copter33_pixhawk_cmac_log171.bin"
 
 
 @pytest.fixture(scope="module")

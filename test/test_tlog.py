@@ -9,8 +9,9 @@ import pytest
 from bladevib_ros.core import frames
 from bladevib_ros.core.mavlink_link import mavlink
 from bladevib_ros.io.tlog import TlogError, iter_tlog, load_tlog_telemetry, read_tlog_telemetry
+from tracker_data import SHARED_DATA
 
-SITL = Path("/work/shared/data/flightlogs/sitl_arduplane_quadplane_vtol.tlog")
+SITL = SHARED_DATA / "flightlogs" / "sitl_arduplane_quadplane_vtol.tlog"
 UNIX0_US = 1_760_000_000_000_000
 
 

@@ -6,9 +6,9 @@ import cv2
 import numpy as np
 import pytest
 
-DATA = Path(__file__).resolve().parents[1] / ".." / "shared" / "data"
-FORK_VIDEO = DATA / "tuning_fork_64hz_500fps" / "tuning_hz64_fps500_50-1_640x420.mp4"
-SUBPIXEL = DATA / "subpixel_synthetic"
+SHARED_DATA = Path(__file__).resolve().parents[2] / "shared" / "data"  # shared/ beside the checkout (CI too)
+FORK_VIDEO = SHARED_DATA / "tuning_fork_64hz_500fps" / "tuning_hz64_fps500_50-1_640x420.mp4"
+SUBPIXEL = SHARED_DATA / "subpixel_synthetic"
 
 
 @lru_cache(maxsize=1)

@@ -1,12 +1,12 @@
 """The modal_identifier node in a private context: modes of a known free decay, baseline alarm, faults."""
 import json
-import time
 
 import numpy as np
 import pytest
 import yaml
 
 from bladevib_ros.bench.modal import cantilever, free_decay, stamps
+from node_harness import NodeHarness
 
 pytestmark = pytest.mark.ros
 
@@ -25,11 +25,8 @@ def _files(tmp_path, truth, baseline_shift=None):
     return str(pts), base
 
 
-class Harness:
+class Harness(NodeHarness):
     def __init__(self, context, points_file, baseline=""):
-        from diagnostic_msgs.msg import DiagnosticArray
-        from rclpy.executors import SingleThreadedExecutor
-        from rclpy.node import Node
         from rclpy.parameter import Parameter
         from sensor_msgs.msg import PointCloud2
         from std_msgs.msg import String
@@ -39,29 +36,14 @@ class Harness:
         self.node = ModalIdentifierNode(context=context, namespace="drone1", parameter_overrides=[
             Parameter("points_file", value=points_file), Parameter("window_s", value=12.0),
             Parameter("hop_s", value=4.0), Parameter("baseline_file", value=baseline)])
-        self.peer = Node("peer", context=context, namespace="drone1")
+        super().__init__(context, self.node, spin_step_s=0.02)
         self.pub = self.peer.create_publisher(PointCloud2, "displacement", 10)
-        self.modes, self.json, self.status = [], [], None
+        self.modes, self.json = [], []
         self.peer.create_subscription(PointCloud2, "modes", self.modes.append, 10)
         self.peer.create_subscription(String, "modes/json", self.json.append, 10)
-        self.peer.create_subscription(DiagnosticArray, "/diagnostics", self._on_diag, 10)
-        self.executor = SingleThreadedExecutor(context=context)
-        self.executor.add_node(self.node)
-        self.executor.add_node(self.peer)
         self.spin_until(lambda: self.pub.get_subscription_count() and self.peer.count_publishers("modes"))
 
-    def _on_diag(self, msg):
-        for s in msg.status:
-            if s.name == "modal_identifier":
-                self.status = s
 
-    def spin_until(self, predicate, timeout_s=20.0):
-        end = time.monotonic() + timeout_s
-        while time.monotonic() < end:
-            if predicate():
-                return True
-            self.executor.spin_once(timeout_sec=0.02)
-        raise AssertionError("timed out")
 
     def send(self, t_s, dy_mm, valid):
         from std_msgs.msg import Header
@@ -75,8 +57,6 @@ class Harness:
         self.pub.publish(displacement_to_msg(h, frame, list(range(1, n + 1))))
         self.executor.spin_once(timeout_sec=0.0)
 
-    def values(self):
-        return {kv.key: kv.value for kv in self.status.values} if self.status else {}
 
     def close(self):
         self.executor.shutdown()

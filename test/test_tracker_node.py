@@ -1,11 +1,11 @@
 """The tracker node in a private context: tracks of a known shift, run-time points, faults."""
-import time
 
 import numpy as np
 import pytest
 import yaml
 
 from tracker_data import fork_frame, fourier_shift
+from node_harness import NodeHarness
 
 pytestmark = pytest.mark.ros
 
@@ -18,11 +18,8 @@ def _points_file(path, xy):
     return str(path)
 
 
-class Harness:
+class Harness(NodeHarness):
     def __init__(self, context, points_file):
-        from diagnostic_msgs.msg import DiagnosticArray
-        from rclpy.executors import SingleThreadedExecutor
-        from rclpy.node import Node
         from rclpy.parameter import Parameter
         from sensor_msgs.msg import Image, PointCloud2
 
@@ -31,32 +28,14 @@ class Harness:
 
         self.node = Tracker(context=context, namespace="drone1",
                             parameter_overrides=[Parameter("points_file", value=points_file)])
-        self.peer = Node("peer", context=context, namespace="drone1")
+        super().__init__(context, self.node)
         self.pub = self.peer.create_publisher(Image, "camera/image_rect", 10)
         self.tracks: list = []
-        self.status = None
         self.peer.create_subscription(PointCloud2, "tracks", self.tracks.append, SENSOR_QOS)
-        self.peer.create_subscription(DiagnosticArray, "/diagnostics", self._on_diag, 10)
-        self.executor = SingleThreadedExecutor(context=context)
-        self.executor.add_node(self.node)
-        self.executor.add_node(self.peer)
         self.spin_until(lambda: self.pub.get_subscription_count() and self.peer.count_publishers("tracks"))
 
-    def _on_diag(self, msg):
-        for s in msg.status:
-            if s.name == "tracker":
-                self.status = s
 
-    def spin_until(self, predicate, timeout_s=10.0):
-        end = time.monotonic() + timeout_s
-        while time.monotonic() < end:
-            if predicate():
-                return True
-            self.executor.spin_once(timeout_sec=0.05)
-        raise AssertionError("timed out")
 
-    def values(self):
-        return {kv.key: kv.value for kv in self.status.values} if self.status else {}
 
     def send(self, img, stamp_s, expect=True):
         from sensor_msgs.msg import Image

@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 
 from bladevib_ros.core.camera import CameraModel, Rectifier
+from node_harness import NodeHarness
 
 pytestmark = pytest.mark.ros
 
@@ -14,13 +15,10 @@ MODEL = CameraModel(W, H, [[260.0, 0, 161.2], [0, 259.0, 119.3], [0, 0, 1]], [-0
 IMG = cv2.GaussianBlur(np.random.default_rng(0).integers(0, 255, (H, W, 3)).astype(np.uint8), (0, 0), 1.5)
 
 
-class Harness:
+class Harness(NodeHarness):
     """Publishers into the node under test, and what comes back."""
 
     def __init__(self, context, node_params):
-        from diagnostic_msgs.msg import DiagnosticArray
-        from rclpy.executors import SingleThreadedExecutor
-        from rclpy.node import Node
         from rclpy.parameter import Parameter
         from sensor_msgs.msg import CameraInfo, CompressedImage, Image
 
@@ -29,35 +27,17 @@ class Harness:
 
         self.node = Undistort(context=context, namespace="drone1",
                               parameter_overrides=[Parameter(k, value=v) for k, v in node_params.items()])
-        self.peer = Node("peer", context=context, namespace="drone1")
+        super().__init__(context, self.node)
         self.pub_raw = self.peer.create_publisher(Image, "camera/image_raw", 10)
         self.pub_jpeg = self.peer.create_publisher(CompressedImage, "camera/image_raw/compressed", 10)
         self.pub_info = self.peer.create_publisher(CameraInfo, "camera/camera_info", 10)
         self.rect: list = []
-        self.status = None
         self.peer.create_subscription(Image, "camera/image_rect", self.rect.append, SENSOR_QOS)
-        self.peer.create_subscription(DiagnosticArray, "/diagnostics", self._on_diag, 10)
-        self.executor = SingleThreadedExecutor(context=context)
-        self.executor.add_node(self.node)
-        self.executor.add_node(self.peer)
         self.spin_until(lambda: self.pub_raw.get_subscription_count() and self.pub_jpeg.get_subscription_count()
                         and self.peer.count_publishers("camera/image_rect"))
 
-    def _on_diag(self, msg):
-        for s in msg.status:
-            if s.name == "undistort":
-                self.status = s
 
-    def spin_until(self, predicate, timeout_s=10.0):
-        end = time.monotonic() + timeout_s
-        while time.monotonic() < end:
-            if predicate():
-                return True
-            self.executor.spin_once(timeout_sec=0.05)
-        raise AssertionError("timed out")
 
-    def values(self):
-        return {kv.key: kv.value for kv in self.status.values} if self.status else {}
 
     def wait_counter(self, key, at_least=1):
         self.spin_until(lambda: int(self.values().get(key, 0)) >= at_least)

@@ -7,8 +7,9 @@ set -euo pipefail
 root="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
 venv="${BLADEVIB_VENV:-$root/.venv}"
 python="${PYTHON:-python3}"
+requirements="${BLADEVIB_REQUIREMENTS:-$root/requirements.txt}"
 stamp_file="$venv/.bladevib-stamp"
-want="$(cat "$root/requirements.txt" "$root/setup.py" "$root/setup.cfg" | sha256sum | cut -d' ' -f1)"
+want="$(cat "$requirements" "$root/setup.py" "$root/setup.cfg" | sha256sum | cut -d' ' -f1)"
 if [[ -x "$venv/bin/python" && -f "$stamp_file" && "$(cat "$stamp_file")" == "$want" ]]; then
   echo "$venv/bin/python"
   exit 0
@@ -19,7 +20,7 @@ trap 'rm -f "$log"' EXIT
 pipi() { "$venv/bin/python" -m pip install --quiet "$@" >"$log" 2>&1 || { grep -v "^WARNING: Location" "$log" >&2; exit 1; }; }
 [[ -x "$venv/bin/python" ]] || "$python" -m venv "$venv"
 pipi --upgrade setuptools wheel
-pipi -r "$root/requirements.txt"
+pipi -r "$requirements"
 pipi --no-deps --no-build-isolation --use-pep517 -e "$root"  # PEP 660: setup.cfg keeps its ament [develop] options
 echo "$want" > "$stamp_file"
 echo "$venv/bin/python"

@@ -131,10 +131,9 @@ def run(quick: bool, minutes: float | None = None) -> str:
             f"Session `ideal` 640x360 at 60 fps looping (120 frames/s offered), RSS sampled every "
             f"{SAMPLE_S:g} s, slope fitted after {WARMUP_S:g} s. Wall time {wall_s:.0f} s.\n\n"
             + "\n".join(rows) + f"\n\nGraph health line: `{health}`\n\n"
-            "`drops` are the frames each node counted as dropped on /diagnostics. Frames offered "
-            "beyond what the tracker can take are lost in its sensor-data subscription queue (depth 5) "
-            "without being counted (docs/reliability.md, overload row): compare bag_player's and "
-            "tracker's messages.\n")
+            "`drops` are the frames each node counted as dropped on /diagnostics: frames offered "
+            "beyond what the tracker can take are counted there (`dropped_behind`, docs/reliability.md, "
+            "overload row).\n")
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -37,7 +37,8 @@ from rosgraph_msgs.msg import Clock as ClockMsg
 
 from bladevib_ros.errors import InputError
 from bladevib_ros.io.bag import IMAGE_TYPES, TYPESTORE, BagError, SessionBag
-from bladevib_ros.nodes.common import PUBLISHER_DEPTH, Diagnostics, declare, run_node
+from bladevib_ros.nodes.common import PUBLISHER_DEPTH, Diagnostics, declare
+from bladevib_ros.nodes.entry import node_main
 
 FINISHED = "finished"
 TLOG_NAME = "telemetry.tlog"
@@ -344,11 +345,7 @@ class BagPlayer(Node):
 
 
 def main(args=None) -> int:
-    try:
-        return run_node(BagPlayer, args)
-    except InputError as exc:
-        print(f"bag_player: error: {exc}", file=sys.stderr)
-        return 2
+    return node_main("bag_player", BagPlayer, args)
 
 
 if __name__ == "__main__":

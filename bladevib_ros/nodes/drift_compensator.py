@@ -40,7 +40,8 @@ from bladevib_ros.core.drift import SETTINGS, DriftCompensator, DriftError, drif
 from bladevib_ros.core.filters import FilterError
 from bladevib_ros.errors import InputError
 from bladevib_ros.io.points import load_points
-from bladevib_ros.nodes.common import PUBLISHER_DEPTH, SENSOR_QOS, Diagnostics, declare, declare_settings, run_node, take_delivered
+from bladevib_ros.nodes.common import PUBLISHER_DEPTH, SENSOR_QOS, Diagnostics, declare, declare_settings, take_delivered
+from bladevib_ros.nodes.entry import node_main
 from bladevib_ros.nodes.messages import displacement_to_msg, msg_to_tracks
 from bladevib_ros.nodes.telemetry_msgs import TOPIC_TYPES, msg_to_telemetry
 
@@ -184,5 +185,5 @@ class DriftCompensatorNode(Node):
             self.diag.state("OK", "compensating")
 
 
-def main(args=None):
-    return run_node(DriftCompensatorNode, args)
+def main(args=None) -> int:
+    return node_main("drift_compensator", DriftCompensatorNode, args)

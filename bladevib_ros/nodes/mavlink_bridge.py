@@ -34,9 +34,9 @@ from rclpy.node import Node
 from bladevib_ros.core.mavlink_link import (DEFAULT_RATES_HZ, MAV_COMP_ID_ONBOARD_COMPUTER, LinkConfig,
                                             LinkConfigError, MavlinkLink, load_signing_key, parse_rates)
 from bladevib_ros.core.types import TelemetrySample
-from bladevib_ros.errors import InputError
 from bladevib_ros.io.tlog import load_tlog_telemetry
-from bladevib_ros.nodes.common import PUBLISHER_DEPTH, Diagnostics, declare, run_node
+from bladevib_ros.nodes.common import PUBLISHER_DEPTH, Diagnostics, declare
+from bladevib_ros.nodes.entry import node_main
 from bladevib_ros.nodes.telemetry_msgs import TOPIC_TYPES, telemetry_to_msgs
 
 _STEADY = Clock(clock_type=ClockType.STEADY_TIME)
@@ -191,11 +191,7 @@ class MavlinkBridge(Node):
 
 
 def main(args=None) -> int:
-    try:
-        return run_node(MavlinkBridge, args)
-    except InputError as exc:  # bad parameters (key file, tlog, message names): one line, not a traceback
-        print(f"mavlink_bridge: error: {exc}", file=sys.stderr)
-        return 2
+    return node_main("mavlink_bridge", MavlinkBridge, args)
 
 
 if __name__ == "__main__":

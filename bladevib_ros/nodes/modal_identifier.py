@@ -29,7 +29,8 @@ from bladevib_ros.core.modal import SETTINGS, ModalResult, SlidingModalIdentifie
 from bladevib_ros.errors import InputError
 from bladevib_ros.io.modal_json import read_modal_json, to_json
 from bladevib_ros.io.points import load_points
-from bladevib_ros.nodes.common import PUBLISHER_DEPTH, SENSOR_QOS, Diagnostics, declare, declare_settings, run_node
+from bladevib_ros.nodes.common import PUBLISHER_DEPTH, SENSOR_QOS, Diagnostics, declare, declare_settings
+from bladevib_ros.nodes.entry import node_main
 from bladevib_ros.nodes.messages import msg_to_displacement
 
 MODE_FIELDS_F8 = ["frequency_hz", "damping_ratio", "frequency_cov", "damping_cov", "snr_db",
@@ -145,8 +146,8 @@ class ModalIdentifierNode(Node):
             self.diag.state("OK", f"{len(result.modes)} modes")
 
 
-def main(args=None):
-    return run_node(ModalIdentifierNode, args)
+def main(args=None) -> int:
+    return node_main("modal_identifier", ModalIdentifierNode, args)
 
 
 if __name__ == "__main__":

@@ -153,8 +153,13 @@ def bag_frames(session: SessionBag, rectify: bool = True) -> Iterator[tuple[int,
 
 
 def track_frames(frames: Iterable[tuple[int, np.ndarray]], points: PointsConfig, params: TrackerParams,
-                 stats: PipelineStats, first_frame: list | None = None) -> Iterator[TrackFrame]:
-    """Track (stamp_ns, grey) frames; backwards or repeated stamps are refused and counted, as in the node."""
+                 stats: PipelineStats, first_frame: list | None = None,
+                 make_tracker: Callable[[PointsConfig, TrackerParams], object] = MultiPointTracker) -> Iterator[TrackFrame]:
+    """Track (stamp_ns, grey) frames; backwards or repeated stamps are refused and counted, as in the node.
+
+    ``make_tracker(points, params)`` builds the tracker: any object with
+    ``update(mono8, stamp_ns) -> TrackFrame`` (the benchmark passes baselines).
+    """
     tracker = None
     clock = FrameClock()
     for stamp_ns, grey in frames:
@@ -162,7 +167,7 @@ def track_frames(frames: Iterable[tuple[int, np.ndarray]], points: PointsConfig,
             continue
         if tracker is None:
             check_inside(points, grey.shape[1], grey.shape[0])
-            tracker = MultiPointTracker(points, params)
+            tracker = make_tracker(points, params)
             if first_frame is not None:
                 first_frame.append(grey)
         yield tracker.update(grey, stamp_ns)
@@ -184,8 +189,9 @@ class TrackedSession:
 
 
 def track_bag(bag_dir: str | Path, points: PointsConfig, params: TrackerParams,
-              progress: Callable[[int, int], None] | None = None) -> TrackedSession:
-    """Undistort and track every usable frame of a bag (what ``bladevib track`` writes)."""
+              progress: Callable[[int, int], None] | None = None,
+              make_tracker: Callable[[PointsConfig, TrackerParams], object] = MultiPointTracker) -> TrackedSession:
+    """Undistort and track every usable frame of a bag (what ``bladevib track`` writes); see :func:`track_frames`."""
     bag_dir = Path(bag_dir)
     stats = PipelineStats()
     with SessionBag(bag_dir) as session:
@@ -193,7 +199,7 @@ def track_bag(bag_dir: str | Path, points: PointsConfig, params: TrackerParams,
         total = sum(1 for _ in session.messages([session.image_topic])) if progress and session.image_topic else 0
         first: list = []
         tracks = []
-        for tr in track_frames(bag_frames(session), points, params, stats, first):
+        for tr in track_frames(bag_frames(session), points, params, stats, first, make_tracker):
             tracks.append(tr)
             if progress:
                 progress(len(tracks), total)

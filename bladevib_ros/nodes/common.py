@@ -1,8 +1,11 @@
 """What every node shares: parameter declaration, QoS, /diagnostics, main()."""
 from __future__ import annotations
 
+import itertools
+import math
 import signal
 import sys
+import time
 from collections.abc import Callable
 
 import rclpy
@@ -17,6 +20,7 @@ from rclpy.qos import qos_profile_sensor_data
 # subscribers best-effort, which connects to both reliable and best-effort publishers.
 SENSOR_QOS = qos_profile_sensor_data
 PUBLISHER_DEPTH = 10
+PROBLEM_HOLD_S = 5.0  # how long a node's /diagnostics keeps a fault's level after it last happened
 
 LEVELS = {"OK": DiagnosticStatus.OK, "WARN": DiagnosticStatus.WARN,
           "ERROR": DiagnosticStatus.ERROR, "STALE": DiagnosticStatus.STALE}
@@ -40,18 +44,32 @@ class Diagnostics:
     """A node's status on /diagnostics (diagnostic_msgs/DiagnosticArray), published periodically.
 
     ``count`` keeps running totals (frames, drops, errors); ``set`` holds the latest
-    values (rate, offsets); ``problem`` logs a message and raises the level for the
-    next report, so a fault is both in the log and on /diagnostics.
+    values (rate, offsets); ``state`` is the node's current condition; ``problem``
+    logs a fault and raises the reported level, so a fault is both in the log and
+    on /diagnostics.
+
+    A fault's level is reported until ``hold_s`` after the last fault *and* until a
+    later ``state`` call: a ``state`` given during the hold cannot lower the level,
+    it takes effect when the hold ends (a dropped frame followed at once by good
+    ones would otherwise be replaced before the next publication). With
+    ``hold_s=0`` the next ``state`` call lowers the level at once. ``clock`` gives
+    seconds on a monotonic clock (injectable for tests).
     """
 
-    def __init__(self, node: Node, period_s: float = 1.0):
+    def __init__(self, node: Node, period_s: float = 1.0, hold_s: float = 0.0,
+                 clock: Callable[[], float] = time.monotonic):
         self._node = node
         self._pub = node.create_publisher(DiagnosticArray, "/diagnostics", PUBLISHER_DEPTH)
         self.name = f"{node.get_name()}"
         self.counters: dict[str, int] = {}
         self.values: dict[str, str] = {}
-        self._level = "OK"
-        self._message = "starting"
+        self.hold_s = hold_s
+        self._clock = clock
+        self._state = ("OK", "starting")
+        self._fault: tuple[str, str] | None = None  # the highest (level, message) since the faults began
+        self._fault_s = -math.inf  # clock() at the last problem()
+        self._calls = itertools.count()  # orders state() and problem() calls (clock ticks can tie)
+        self._state_call = self._fault_call = -1
         self._last_problem = ""
         self._timer = node.create_timer(period_s, self.publish)
 
@@ -62,8 +80,8 @@ class Diagnostics:
         self.values[key] = value if isinstance(value, str) else f"{value:.6g}" if isinstance(value, float) else str(value)
 
     def state(self, level: str, message: str) -> None:
-        """The node's current condition (replaces the previous one)."""
-        self._level, self._message = level, message
+        """The node's current condition (replaces the previous one; see the class docstring for faults)."""
+        self._state, self._state_call = (level, message), next(self._calls)
 
     def problem(self, level: str, message: str, counter: str | None = None) -> None:
         """Something went wrong with an input: log it, count it, report it."""
@@ -72,12 +90,23 @@ class Diagnostics:
         log = self._node.get_logger()
         (log.error if level == "ERROR" else log.warning)(message, throttle_duration_sec=1.0)
         self._last_problem = message
-        if list(LEVELS).index(level) > list(LEVELS).index(self._level):
-            self._level = level
-            self._message = message
+        if not self._fault_active() or _rank(level) > _rank(self._fault[0]):
+            self._fault = (level, message)
+        self._fault_s, self._fault_call = self._clock(), next(self._calls)
+
+    def _fault_active(self) -> bool:
+        return self._fault is not None and (self._clock() - self._fault_s < self.hold_s
+                                            or self._fault_call > self._state_call)
+
+    def status(self) -> tuple[str, str]:
+        """The (level, message) reported now: the state's, or an active fault's when that is higher."""
+        if self._fault_active() and _rank(self._fault[0]) > _rank(self._state[0]):
+            return self._fault
+        return self._state
 
     def publish(self) -> None:
-        status = DiagnosticStatus(level=LEVELS[self._level], name=self.name, message=self._message,
+        level, message = self.status()
+        status = DiagnosticStatus(level=LEVELS[level], name=self.name, message=message,
                                   hardware_id=self._node.get_fully_qualified_name())
         items = {**{k: str(v) for k, v in self.counters.items()}, **self.values}
         if self._last_problem:
@@ -86,6 +115,10 @@ class Diagnostics:
         msg = DiagnosticArray(status=[status])  # the field is "status" (a list); unknown kwargs are ignored
         msg.header.stamp = self._node.get_clock().now().to_msg()
         self._pub.publish(msg)
+
+
+def _rank(level: str) -> int:
+    return list(LEVELS).index(level)
 
 
 def run_node(factory: Callable[..., Node], args: list[str] | None = None) -> int:

@@ -23,9 +23,7 @@ key file or tlog) stops the node at start with a one-line error.
 """
 from __future__ import annotations
 
-import math
 import sys
-import time
 from pathlib import Path
 
 from rclpy.clock import Clock, ClockType
@@ -35,7 +33,7 @@ from bladevib_ros.core.mavlink_link import (DEFAULT_RATES_HZ, MAV_COMP_ID_ONBOAR
                                             LinkConfigError, MavlinkLink, load_signing_key, parse_rates)
 from bladevib_ros.core.types import TelemetrySample
 from bladevib_ros.io.tlog import load_tlog_telemetry
-from bladevib_ros.nodes.common import PUBLISHER_DEPTH, Diagnostics, declare
+from bladevib_ros.nodes.common import PROBLEM_HOLD_S, PUBLISHER_DEPTH, Diagnostics, declare
 from bladevib_ros.nodes.entry import node_main
 from bladevib_ros.nodes.telemetry_msgs import TOPIC_TYPES, telemetry_to_msgs
 
@@ -46,7 +44,6 @@ PROBLEM_COUNTERS = ("garbage", "crc_errors", "signature_errors", "nan", "out_of_
                     "io_errors", "open_errors", "link_losses", "reboots_detected", "rate_not_met",
                     "data_stream_fallbacks", "interval_refused", "command_timeouts", "tlog_errors",
                     "internal_errors")
-PROBLEM_HOLD_S = 5.0  # a fault keeps the status at WARN this long after it last happened
 LEVEL_OF_STATE = {"connected": "OK", "opening": "WARN", "waiting": "WARN", "lost": "ERROR"}
 
 
@@ -85,11 +82,10 @@ class MavlinkBridge(Node):
         if self.tlog_timing not in TLOG_TIMINGS:
             raise LinkConfigError(f"tlog_timing must be one of {', '.join(TLOG_TIMINGS)}, got {self.tlog_timing!r}")
 
-        self.diag = Diagnostics(self)
+        self.diag = Diagnostics(self, hold_s=PROBLEM_HOLD_S)
         self._pubs = {t: self.create_publisher(cls, t.lstrip("/"), PUBLISHER_DEPTH) for t, cls in TOPIC_TYPES.items()}
         self._last_orientation = None
         self._reported: dict[str, int] = {}
-        self._last_problem_s = -math.inf
         self.link: MavlinkLink | None = None
         self._replay: list[TelemetrySample] = []
         self._replay_index = 0
@@ -173,17 +169,13 @@ class MavlinkBridge(Node):
             self.diag.set(f"rate_{name}", f"{st.achieved_hz[name]:.1f}/{hz:g} Hz ({st.streams[name]})")
         self.diag.counters.update(st.counters)
         # The link state sets the level, except that a problem keeps it raised for PROBLEM_HOLD_S.
-        now_s = time.monotonic()
-        level = LEVEL_OF_STATE[st.state]
-        if level != "OK" or now_s - self._last_problem_s > PROBLEM_HOLD_S:
-            self.diag.state(level, f"link {st.state} ({self.connection})")
+        self.diag.state(LEVEL_OF_STATE[st.state], f"link {st.state} ({self.connection})")
         for key in PROBLEM_COUNTERS:
             n = st.counters.get(key, 0)
             if n > self._reported.get(key, 0):
                 detail = f": {st.last_error}" if key in ("io_errors", "open_errors") and st.last_error else ""
                 self.diag.problem("WARN", f"{key} +{n - self._reported.get(key, 0)}{detail}")
                 self._reported[key] = n
-                self._last_problem_s = now_s
 
     def close(self) -> None:
         if self.link is not None:

@@ -22,7 +22,7 @@ dropped until valid points are set); images coming faster than they are tracked
 (the latest 5 wait, older ones are dropped and counted in ``dropped_behind``,
 those still waiting at shutdown in ``dropped_at_shutdown``: see
 :mod:`bladevib_ros.nodes.inbox`). A fault holds its level on /diagnostics for
-``PROBLEM_HOLD_S`` after it last happened. Diagnostics values: ``fps``,
+``PROBLEM_HOLD_S`` after it last happened (:class:`~bladevib_ros.nodes.common.Diagnostics`). Diagnostics values: ``fps``,
 ``track_ms``, ``valid_points``, ``lost_points``, ``lost_ids``.
 """
 from __future__ import annotations
@@ -39,13 +39,12 @@ from bladevib_ros.core.tracker import SETTINGS, FrameError, MultiPointTracker, t
 from bladevib_ros.errors import InputError
 from bladevib_ros.io.images import ImageDecodeError, image_to_array, to_mono
 from bladevib_ros.io.points import check_inside, load_points
-from bladevib_ros.nodes.common import PUBLISHER_DEPTH, Diagnostics, declare, declare_settings
+from bladevib_ros.nodes.common import PROBLEM_HOLD_S, PUBLISHER_DEPTH, Diagnostics, declare, declare_settings
 from bladevib_ros.nodes.entry import node_main
 from bladevib_ros.nodes.inbox import Inbox
 from bladevib_ros.nodes.messages import stamp_ns_of, tracks_to_msg
 
 FPS_SMOOTHING = 0.1  # exponential smoothing of the processing rate shown on /diagnostics
-PROBLEM_HOLD_S = 5.0  # a fault keeps the status at its level this long after it last happened (as undistort)
 
 
 class Tracker(Node):
@@ -59,12 +58,11 @@ class Tracker(Node):
                                       "a stamp this far back restarts tracking (replay loop); less is a dropped frame",
                                       min_value=0.0, max_value=3600.0)
         self.params = tracker_params(values)
-        self.diag = Diagnostics(self)
+        self.diag = Diagnostics(self, hold_s=PROBLEM_HOLD_S)
         self._tracker: MultiPointTracker | None = None
         self._last_stamp_ns: int | None = None
         self._last_wall: float | None = None
         self._fps = 0.0
-        self._last_problem_s = -float("inf")
         if not self.points_file:
             raise InputError("tracker: parameter points_file is required")
         self._set_points(load_points(self.points_file))  # a bad file at start-up is a configuration error
@@ -87,7 +85,7 @@ class Tracker(Node):
                 try:
                     points = load_points(p.value)
                 except InputError as exc:
-                    self._problem("WARN", f"points_file not changed: {exc}", "rejected_points")
+                    self.diag.problem("WARN", f"points_file not changed: {exc}", "rejected_points")
                     return SetParametersResult(successful=False, reason=str(exc))
                 self.points_file = p.value
                 self._set_points(points)
@@ -102,7 +100,7 @@ class Tracker(Node):
             arr = image_to_array(msg)
             grey = to_mono(arr, msg.encoding.lower())
         except ImageDecodeError as exc:
-            self._problem("WARN", f"frame dropped: {exc}", "dropped_undecodable")
+            self.diag.problem("WARN", f"frame dropped: {exc}", "dropped_undecodable")
             return
         stamp_ns = stamp_ns_of(msg.header)
         if not self._stamp_ok(stamp_ns):
@@ -111,7 +109,7 @@ class Tracker(Node):
             try:
                 check_inside(self.points, grey.shape[1], grey.shape[0])
             except InputError as exc:
-                self._problem("ERROR", f"frame dropped: {exc}; set points_file to points inside the image",
+                self.diag.problem("ERROR", f"frame dropped: {exc}; set points_file to points inside the image",
                                   "dropped_points_outside")
                 return
             self._checked = True
@@ -119,7 +117,7 @@ class Tracker(Node):
         try:
             frame = self._tracker.update(grey, stamp_ns)
         except FrameError as exc:
-            self._problem("WARN", f"{exc}: tracking restarts at the configured points", "size_changes")
+            self.diag.problem("WARN", f"{exc}: tracking restarts at the configured points", "size_changes")
             self._set_points(self.points)
             self._last_stamp_ns = None
             self._on_image(msg)  # initialise on this frame (counted twice in frames_in: once per attempt)
@@ -131,7 +129,7 @@ class Tracker(Node):
         self._report(frame, t1 - t0)
 
     def _on_behind(self, msg: Image) -> None:
-        self._problem("WARN", f"frame {stamp_ns_of(msg.header)} dropped: behind the input (tracking, or the "
+        self.diag.problem("WARN", f"frame {stamp_ns_of(msg.header)} dropped: behind the input (tracking, or the "
                       f"executor it shares, is too slow; {self._inbox.depth} newer waiting)", "dropped_behind")
 
     def close(self) -> None:
@@ -144,12 +142,12 @@ class Tracker(Node):
         if last is None or stamp_ns > last:
             return True
         if last - stamp_ns > self.restart_jump_s * 1e9:
-            self._problem("WARN", f"stamp jumped back {(last - stamp_ns) / 1e9:.3f} s: tracking restarts",
+            self.diag.problem("WARN", f"stamp jumped back {(last - stamp_ns) / 1e9:.3f} s: tracking restarts",
                               "restarts")
             self._set_points(self.points)
             self._last_stamp_ns = None
             return True
-        self._problem("WARN", f"frame dropped: stamp {stamp_ns} not after the previous {last}", "dropped_stamp_order")
+        self.diag.problem("WARN", f"frame dropped: stamp {stamp_ns} not after the previous {last}", "dropped_stamp_order")
         return False
 
     def _report(self, frame, track_s: float) -> None:
@@ -166,14 +164,8 @@ class Tracker(Node):
         self.diag.set("lost_ids", " ".join(lost))
         if lost:
             self.diag.state("WARN", f"{len(lost)} point(s) lost: {' '.join(lost)}")
-        elif time.monotonic() - self._last_problem_s >= PROBLEM_HOLD_S:
-            # a dropped frame is followed at once by good ones: without the hold its WARN
-            # would be replaced before the next /diagnostics publication
+        else:
             self.diag.state("OK", "tracking")
-
-    def _problem(self, level: str, message: str, counter: str | None = None) -> None:
-        self._last_problem_s = time.monotonic()
-        self.diag.problem(level, message, counter)
 
 
 def main(args=None) -> int:

@@ -40,14 +40,13 @@ from bladevib_ros.core.framing import FrameClock
 from bladevib_ros.errors import InputError
 from bladevib_ros.io.images import (ImageDecodeError, UnsupportedEncodingError, array_to_image_fields,
                                     compressed_to_array, image_to_array, to_mono8)
-from bladevib_ros.nodes.common import PUBLISHER_DEPTH, SENSOR_QOS, Diagnostics, declare
+from bladevib_ros.nodes.common import PROBLEM_HOLD_S, PUBLISHER_DEPTH, SENSOR_QOS, Diagnostics, declare
 from bladevib_ros.nodes.entry import node_main
 from bladevib_ros.nodes.inbox import Inbox
 from bladevib_ros.nodes.messages import stamp_ns_of
 
 OUTPUT_ENCODINGS = ("mono8", "bgr8")
 TRANSPORTS = ("auto", "raw", "compressed")
-PROBLEM_HOLD_S = 5.0  # a fault keeps the status at WARN this long after it last happened
 LEARN_INTERVALS = 15  # FrameClock's period is the median of the first 15 intervals
 STREAM_BREAK_S = 1.0  # a stamp jump larger than this (either way) is a pause or a restart, not lost frames
 
@@ -93,12 +92,11 @@ class Undistort(Node):
         if len(self.roi) != 4:
             raise InputError(f"roi needs 4 integers x, y, width, height, got {self.roi}")
 
-        self.diag = Diagnostics(self)
+        self.diag = Diagnostics(self, hold_s=PROBLEM_HOLD_S)
         self._rectifier: Rectifier | None = None
         self._pending: deque = deque()  # (msg, transport, arrival_s) received before the first calibration
         self._drain_timer = None
         self._transport = None if self.image_transport == "auto" else self.image_transport
-        self._last_problem_s = -np.inf
         self._rate_mark = (time.monotonic(), 0)  # (time, frames_out) at the last status refresh
         self._pub = self.create_publisher(Image, "camera/image_rect", PUBLISHER_DEPTH)
         self._inboxes = []
@@ -140,8 +138,7 @@ class Undistort(Node):
         self.diag.set("map_build_ms", 1e3 * (time.perf_counter() - t0))
         self.diag.set("camera", f"{model.width}x{model.height} {model.distortion_model}")
         self.diag.set("roi", " ".join(str(v) for v in self._rectifier.roi))
-        if not self._recent_problem():
-            self.diag.state("OK", "rectifying")
+        self.diag.state("OK", "rectifying")
         if self._pending and self._drain_timer is None:
             # One held frame per timer tick, twice as fast as they came: a burst of them would
             # overflow a sensor-data subscriber's queue (depth 5) downstream.
@@ -250,20 +247,16 @@ class Undistort(Node):
 
     # -- status ----------------------------------------------------------------------------
     def _problem(self, message: str, counter: str) -> None:
-        self._last_problem_s = time.monotonic()
         self.diag.problem("WARN", message, counter)
 
-    def _recent_problem(self) -> bool:
-        return time.monotonic() - self._last_problem_s < PROBLEM_HOLD_S
-
     def _refresh_state(self) -> None:
-        """Output rate; back to OK once faults have stopped for a while (the counters keep the history)."""
+        """Output rate and condition (a fault's WARN outlasts it by PROBLEM_HOLD_S; the counters keep the history)."""
         now, frames = time.monotonic(), self.diag.counters.get("frames_out", 0)
         self.diag.set("rate_hz", (frames - self._rate_mark[1]) / max(now - self._rate_mark[0], 1e-9))
         self._rate_mark = (now, frames)
         if self._rectifier is None:
             self.diag.state("WARN", f"waiting for camera_info on {self._info_topic}")
-        elif not self._recent_problem():
+        else:
             self.diag.state("OK", "rectifying")
 
 

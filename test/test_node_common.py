@@ -1,0 +1,87 @@
+"""nodes/common.Diagnostics (level hold, with a fake node and clock: no DDS) and nodes/entry.node_main."""
+import pytest
+
+from bladevib_ros.nodes.common import Diagnostics
+
+
+class FakeNode:
+    """What Diagnostics uses of a Node, recording the log."""
+
+    def __init__(self):
+        self.logged = []
+
+    def get_name(self):
+        return "fake"
+
+    def create_publisher(self, *args):
+        return None
+
+    def create_timer(self, *args):
+        return None
+
+    def get_logger(self):
+        node = self
+
+        class Log:
+            def warning(self, msg, **kw):
+                node.logged.append(("WARN", msg))
+
+            def error(self, msg, **kw):
+                node.logged.append(("ERROR", msg))
+        return Log()
+
+
+class Clock:
+    def __init__(self):
+        self.s = 100.0
+
+    def __call__(self):
+        return self.s
+
+
+def test_fault_level_holds_hold_s_after_the_last_fault_and_state_takes_over_then():
+    clock, node = Clock(), FakeNode()
+    d = Diagnostics(node, hold_s=5.0, clock=clock)
+    d.state("OK", "tracking")
+    d.problem("WARN", "frame dropped", "dropped")
+    d.state("OK", "tracking")  # good frames at once: they must not hide the fault
+    assert d.status() == ("WARN", "frame dropped")
+    clock.s += 3.0
+    d.problem("WARN", "frame dropped again", "dropped")  # restarts the hold; the episode's first message stays
+    clock.s += 4.9
+    d.state("OK", "tracking")
+    assert d.status() == ("WARN", "frame dropped")
+    d.problem("ERROR", "points outside")  # a higher level within the episode replaces it
+    assert d.status() == ("ERROR", "points outside")
+    d.state("WARN", "1 point(s) lost: P3")  # a lower state cannot lower it
+    assert d.status() == ("ERROR", "points outside")
+    clock.s += 5.0  # hold over: the latest state (given during the hold) is reported
+    assert d.status() == ("WARN", "1 point(s) lost: P3")
+    d.state("ERROR", "link lost")  # a state at least as high as the fault is never hidden
+    assert d.status() == ("ERROR", "link lost")
+    assert d.counters == {"dropped": 2} and d._last_problem == "points outside"
+    assert node.logged == [("WARN", "frame dropped"), ("WARN", "frame dropped again"), ("ERROR", "points outside")]
+
+
+def test_hold_ends_only_with_a_later_state():
+    """No state() after the fault (no frame came): the level stays raised past hold_s."""
+    clock = Clock()
+    d = Diagnostics(FakeNode(), hold_s=5.0, clock=clock)
+    d.state("OK", "tracking")
+    d.problem("WARN", "points_file not changed")
+    clock.s += 60.0
+    assert d.status() == ("WARN", "points_file not changed")
+    d.state("OK", "tracking")
+    assert d.status() == ("OK", "tracking")
+
+
+@pytest.mark.parametrize("hold_s", [0.0, 5.0])
+def test_without_hold_the_next_state_lowers_the_level(hold_s):
+    clock = Clock()
+    d = Diagnostics(FakeNode(), hold_s=hold_s, clock=clock)
+    d.state("OK", "compensating")
+    d.problem("WARN", "telemetry ignored")
+    d.problem("WARN", "tracks dropped")  # same clock tick: calls are ordered, not timed
+    assert d.status() == ("WARN", "telemetry ignored")
+    d.state("OK", "compensating")
+    assert d.status() == (("WARN", "telemetry ignored") if hold_s else ("OK", "compensating"))

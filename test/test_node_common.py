@@ -85,3 +85,53 @@ def test_without_hold_the_next_state_lowers_the_level(hold_s):
     assert d.status() == ("WARN", "telemetry ignored")
     d.state("OK", "compensating")
     assert d.status() == (("WARN", "telemetry ignored") if hold_s else ("OK", "compensating"))
+
+
+@pytest.fixture
+def keep_signal_handlers():
+    """node_main installs SIGINT/SIGTERM handlers for its context: give pytest its own back."""
+    import signal
+
+    saved = {sig: signal.getsignal(sig) for sig in (signal.SIGINT, signal.SIGTERM)}
+    yield
+    for sig, handler in saved.items():
+        signal.signal(sig, handler)
+
+
+def test_node_main_bad_input_is_one_line_and_exit_2(keep_signal_handlers, capsys):
+    from bladevib_ros.errors import InputError
+    from bladevib_ros.nodes.entry import node_main
+
+    def factory(**kwargs):
+        raise InputError("points_file /nowhere.yaml: no such file")
+
+    assert node_main("tracker", factory, ["tracker"]) == 2
+    assert capsys.readouterr().err == "tracker: error: points_file /nowhere.yaml: no such file\n"
+
+
+def test_node_main_spins_until_shutdown_then_closes_the_node(keep_signal_handlers):
+    from rclpy.node import Node
+
+    from bladevib_ros.nodes.entry import node_main
+
+    class Stopper(Node):
+        """Takes a parameter from the command line, stops its own context on the first tick."""
+
+        def __init__(self, context, **kwargs):
+            super().__init__("stopper", context=context, **kwargs)
+            self.ticks = self.declare_parameter("ticks", 0).value
+            self.closed = False
+            self.create_timer(0.01, self._tick)
+            self._context = context
+            made.append(self)
+
+        def _tick(self):
+            self.ticks += 1
+            self._context.try_shutdown()
+
+        def close(self):
+            self.closed = True
+
+    made = []
+    assert node_main("stopper", Stopper, ["stopper", "--ros-args", "-p", "ticks:=10"]) == 0
+    assert made[0].ticks == 11 and made[0].closed

@@ -1,18 +1,13 @@
-"""What every node shares: parameter declaration, QoS, /diagnostics, main()."""
+"""What every node shares: parameter declaration, QoS, /diagnostics (main() is in :mod:`bladevib_ros.nodes.entry`)."""
 from __future__ import annotations
 
 import itertools
 import math
-import signal
-import sys
 import time
 from collections.abc import Callable
 
-import rclpy
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor
-from rclpy.context import Context
-from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.qos import qos_profile_sensor_data
 
@@ -119,34 +114,6 @@ class Diagnostics:
 
 def _rank(level: str) -> int:
     return list(LEVELS).index(level)
-
-
-def run_node(factory: Callable[..., Node], args: list[str] | None = None) -> int:
-    """Entry point of a node's console script: spin until SIGINT/SIGTERM.
-
-    A private context lets several graphs/tests live in one interpreter.
-    """
-    context = Context()
-    rclpy.init(args=sys.argv if args is None else args, context=context)
-    # rclpy's own SIGINT handler only shuts the default context down, not ours.
-    for sig in (signal.SIGINT, signal.SIGTERM):
-        signal.signal(sig, lambda *_: context.try_shutdown())
-    node = None
-    try:
-        node = factory(context=context)
-        executor = SingleThreadedExecutor(context=context)
-        executor.add_node(node)
-        executor.spin()
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    finally:
-        if node is not None:
-            close = getattr(node, "close", None)
-            if close is not None:
-                close()
-            node.destroy_node()
-        rclpy.try_shutdown(context=context)
-    return 0
 
 
 def declare_settings(node: Node, schema) -> dict:

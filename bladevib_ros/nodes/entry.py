@@ -1,22 +1,49 @@
 """A node's console-script entry point: spin it, and turn bad input at start-up into one line."""
 from __future__ import annotations
 
+import signal
 import sys
 from collections.abc import Callable
 
+import rclpy
+from rclpy.context import Context
+from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
 
 from bladevib_ros.errors import InputError
-from bladevib_ros.nodes.common import run_node
 
 EXIT_BAD_INPUT = 2  # as argparse: the command line (here its parameters or files) is wrong
 
 
 def node_main(name: str, factory: Callable[..., Node], args: list[str] | None = None) -> int:
-    """:func:`run_node`, except that an :class:`InputError` (a bad parameter or file) prints
-    ``<name>: error: <message>`` on stderr and returns 2 instead of a traceback."""
+    """Run the node ``factory(context=...)`` until SIGINT/SIGTERM; return the exit status.
+
+    A private context lets several graphs/tests live in one interpreter. An
+    :class:`InputError` (a bad parameter or file) prints ``<name>: error: <message>``
+    on stderr and returns 2 instead of a traceback. At the end the node's
+    ``close()`` (if it has one) runs before it is destroyed.
+    """
+    context = Context()
+    rclpy.init(args=sys.argv if args is None else args, context=context)
+    # rclpy's own SIGINT handler only shuts the default context down, not ours.
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(sig, lambda *_: context.try_shutdown())
+    node = None
     try:
-        return run_node(factory, args)
+        node = factory(context=context)
+        executor = SingleThreadedExecutor(context=context)
+        executor.add_node(node)
+        executor.spin()
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
     except InputError as exc:
         print(f"{name}: error: {exc}", file=sys.stderr)
         return EXIT_BAD_INPUT
+    finally:
+        if node is not None:
+            close = getattr(node, "close", None)
+            if close is not None:
+                close()
+            node.destroy_node()
+        rclpy.try_shutdown(context=context)
+    return 0

@@ -147,26 +147,17 @@ def test_frames_dropped_in_bursts(pipe):
     assert_intact(p, [*range(10), *idx])
 
 
-def test_duplicated_stamp(pipe):
-    """A frame repeated with the same stamp is dropped by the tracker and counted."""
+@pytest.mark.parametrize("n_before, late", [(10, 9), (20, 5)], ids=["duplicated", "backwards"])
+def test_stamp_not_after_the_previous(pipe, n_before, late):
+    """A late frame is dropped by the tracker and counted: frame 9 repeated after frame 9 (same stamp),
+    or frame 5 after frame 19 (0.23 s back at 60 fps, less than restart_jump_s: not a replay restart)."""
     p = pipe
-    start(p)
-    assert not p.send(p.frame(9), expect_output=True, timeout_s=0.5)  # undistort passes it on, the tracker drops it
-    assert p.send_range(range(10, 20)) == 10
+    start(p, n_before)
+    assert not p.send(p.frame(late), timeout_s=0.5)  # undistort passes it on, the tracker drops it
+    assert p.send_range(range(n_before, n_before + 10)) == 10
     p.wait_diag("tracker", "dropped_stamp_order")
     assert "not after the previous" in p.values("tracker")["last_problem"]
-    assert_intact(p, range(20))
-
-
-def test_stamp_going_backwards(pipe):
-    """A stamp 0.1 s in the past (less than restart_jump_s) is a late frame: dropped, counted."""
-    p = pipe
-    start(p, 20)
-    assert not p.send(p.frame(5), timeout_s=0.5)
-    assert p.send_range(range(20, 30)) == 10
-    p.wait_diag("tracker", "dropped_stamp_order")
-    assert "not after the previous" in p.values("tracker")["last_problem"]
-    assert_intact(p, range(30))
+    assert_intact(p, range(n_before + 10))
 
 
 def test_ten_second_gap(pipe):

@@ -192,6 +192,16 @@ class Case:
     wall_s: float = 0.0
 
     @property
+    def graph_cpu_pct(self) -> float:
+        """CPU % of one core of the whole graph (every process but the probe) over the playback window."""
+        return sum(cpu for name, (cpu, _) in self.usage.items() if name != "bench probe") if self.usage else float("nan")
+
+    @property
+    def cpu_ms_per_frame(self) -> float:
+        """Graph CPU time per displacement delivered [ms]."""
+        return 10.0 * self.graph_cpu_pct * self.window_s / self.displacements if self.displacements else float("nan")
+
+    @property
     def label(self) -> str:
         return f"{'processes' if self.processes else 'one process'}, {'real time' if self.rate else 'lockstep'}"
 
@@ -255,15 +265,15 @@ def run_case(case: Case, bag: Path, params: Path, probe: Probe, timeout_s: float
     return case
 
 
-def offline(bag: Path, params: Path) -> tuple[int, float, float]:
-    """(frames, video s, wall s) of pipeline.analyze_bag on the session."""
+def offline(bag: Path, params: Path) -> tuple[int, float, float, float]:
+    """(frames, video s, wall s, CPU s of this process) of pipeline.analyze_bag on the session."""
     from bladevib_ros.pipeline import PipelineParams, analyze_bag
 
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     res = analyze_bag(bag, params=PipelineParams.from_file(params))
-    wall_s = time.perf_counter() - t0
+    wall_s, cpu = time.perf_counter() - t0, time.process_time() - c0
     stamps = [f.stamp_ns for f in res.tracks]
-    return len(stamps), (stamps[-1] - stamps[0]) * 1e-9, wall_s
+    return len(stamps), (stamps[-1] - stamps[0]) * 1e-9, wall_s, cpu
 
 
 def _f(v: float, digits: int = 1) -> str:
@@ -274,18 +284,22 @@ def load_line() -> str:
     return "load average " + " ".join(open("/proc/loadavg").read().split()[:3])
 
 
-def report(cases: list[Case], off: tuple[int, float, float], duration_s: float, fps: float, load_before: str,
+def report(cases: list[Case], off: tuple[int, float, float, float], duration_s: float, fps: float, load_before: str,
            load_after: str) -> str:
-    frames, video_s, off_wall = off
+    frames, video_s, off_wall, off_cpu = off
     off_rtf = video_s / off_wall
-    rows = ["| graph, player | images seen | displacements | delivered | RTF | RTF / offline | latency p50 [ms] | p99 [ms] | max [ms] |",
-            "|---|---|---|---|---|---|---|---|---|"]
+    rows = ["| graph, player | images seen | displacements | delivered | output [frames/s] | RTF | RTF / offline "
+            "| latency p50 [ms] | p99 [ms] | max [ms] | graph CPU [ms/frame] |", "|---" * 11 + "|"]
     for c in cases:
         p50, p99, mx = percentiles_ms(c.latency_ms)
         delivered = c.displacements / c.images if c.images else float("nan")
-        rows.append(f"| {c.label} | {c.images} | {c.displacements} | {100 * delivered:.1f} % | {_f(c.rtf, 2)}× | "
-                    f"{_f(c.rtf / off_rtf, 2)} | {_f(p50)} | {_f(p99)} | {_f(mx)} |")
-    rows.append(f"| offline `analyze_bag` (same run) | {frames} | {frames} | 100 % | {off_rtf:.2f}× | 1.00 | – | – | – |")
+        rtf = c.rtf if c.rate == 0.0 else float("nan")  # paced: at most 1 by construction, the output rate tells
+        cut = " (stopped at the time limit)" if c.health.startswith("graph: duration") else ""
+        rows.append(f"| {c.label}{cut} | {c.images} | {c.displacements} | {100 * delivered:.1f} % | "
+                    f"{_f(c.displacements / c.window_s)} | {_f(rtf, 2)}{'×' if np.isfinite(rtf) else ''} | "
+                    f"{_f(rtf / off_rtf, 2)} | {_f(p50)} | {_f(p99)} | {_f(mx)} | {_f(c.cpu_ms_per_frame)} |")
+    rows.append(f"| offline `analyze_bag` (same run) | {frames} | {frames} | 100 % | {frames / off_wall:.1f} | "
+                f"{off_rtf:.2f}× | 1.00 | – | – | – | {1e3 * off_cpu / frames:.1f} |")
     drops = ["| graph, player | " + " | ".join(NODES) + " |", "|---" * (len(NODES) + 1) + "|"]
     for c in cases:
         counts = health_counts(c.health)
@@ -309,10 +323,12 @@ def report(cases: list[Case], off: tuple[int, float, float], duration_s: float, 
             "(`rate: 1.0`) and in lockstep (`rate: 0`, nothing dropped: sustainable RTF). Modal window "
             f"{0.6 * duration_s:g} s so that it identifies during the run. {load_before.capitalize()} before, "
             f"{load_after} after; 2 shared cores.\n\n"
-            "RTF = video time / wall time over the frames the probe saw (first image to last displacement); at real "
-            "time it cannot exceed 1, there the delivered fraction tells. Latency = arrival of the frame's "
+            "RTF (lockstep) = video time / wall time over the frames the probe saw (first image to last displacement); "
+            "at real time the player paces the video, so the delivered fraction and the output rate tell. Latency = arrival of the frame's "
             "`displacement` minus arrival of its image at a probe node in the bench process (monotonic clock, "
-            "paired by header stamp): queueing included at real time, one frame's whole path in lockstep.\n\n"
+            "paired by header stamp): queueing included at real time, one frame's whole path in lockstep. "
+            "Graph CPU per frame: CPU time of all graph processes over the window / displacements delivered (offline: "
+            "`time.process_time` of `analyze_bag`, which also identifies the modes of the whole record once).\n\n"
             + "\n".join(rows) + "\n\nMessages / drops per node (each node's own /diagnostics counters, from the "
             "graph's health line; `bag_player` messages include telemetry):\n\n" + "\n".join(drops)
             + "\n\nCPU and memory over the playback window (`/proc`, sampled every "

@@ -109,11 +109,8 @@ def test_residual_latency_is_estimated(latency_s):
 
 
 def test_parallax_correction_with_the_depth_ratio():
-    """Fixed points 30 % behind the blade: telemetry position corrects the depth difference.
-
-    The correction f tau (1/Z_P - 1/Z_F) carries the position error (walk) times
-    (1 - 1/depth_ratio), so it is exact only with exact telemetry.
-    """
+    """Fixed points 30 % behind the blade: the fixed points' own motion, carried to the blade's depth,
+    corrects the depth difference (the de-rotation residual of noisy attitude is scaled with it)."""
     s = make_session(replace(RANGE_DRIFT, duration_s=8.0, depth_ratio=1.3))
     naive = metrics(s, replay(s, DriftParams(mode="fused", depth_ratio=1.0)))
     corrected = metrics(s, replay(s, DriftParams(mode="fused", depth_ratio=1.3)))
@@ -202,3 +199,36 @@ def test_telemetry_buffer_interpolates_and_times_out():
     buf.add(TelemetrySample(900_000_000, range_m=4.0))  # 0.7 s gap: too long to interpolate over
     _, ok = buf.at("range_m", [500_000_000])
     assert not ok[0]
+
+
+def test_stabilised_gimbal_attitude_ignores_the_body_roll_and_pitch():
+    """A gimbal reported against the horizon and heading (base_stabilized) gives the camera attitude
+    from the heading alone: the same as the gimbal in ENU, whatever the body's roll and pitch, and as
+    the body-relative form composed with the body."""
+    from scipy.spatial.transform import Rotation
+
+    from bladevib_ros.core import frames
+
+    class Cam:
+        P = np.array([[1000.0, 0, 640, 0], [0, 1000.0, 360, 0], [0, 0, 1, 0]])
+
+    pts = make_session(replace(IDEAL, duration_s=1.0)).points
+    heading_enu = 0.7
+    body = Rotation.from_euler("ZYX", [heading_enu, 0.08, -0.1])  # rolled and pitched
+    cam = Rotation.from_euler("ZYX", [heading_enu + 0.2, -0.3, 0.0])  # level, 0.3 rad down, 0.2 left
+    stabilised = Rotation.from_euler("ZYX", [0.2, -0.3, 0.0])
+    forms = {"map": cam, "base_stabilized": stabilised, "base_link": body.inv() * cam}
+    got = {}
+    for frame, q in forms.items():
+        comp = DriftCompensator(pts, Cam, DriftParams())
+        for t in (0, 100_000_000):
+            comp.add_telemetry(TelemetrySample(t, orientation=tuple(body.as_quat()), gimbal_orientation=tuple(q.as_quat()),
+                                               gimbal_frame=frame))
+        R, ok = comp.camera_attitude([50_000_000])
+        assert ok[0]
+        got[frame] = R[0]
+    for frame in forms:
+        np.testing.assert_allclose(got[frame], got["map"], atol=1e-9)
+    # the optical axis (z) is the gimbal's forward (FLU x)
+    np.testing.assert_allclose(got["map"][:, 2], cam.apply([1.0, 0, 0]), atol=1e-9)
+    assert frames.rpy_from_quaternion(tuple(cam.as_quat()))[2] == pytest.approx(0.9)

@@ -68,34 +68,31 @@ def test_local_position_and_range():
     assert conv.stats.out_of_range == 1
 
 
-def test_gimbal_relative_to_body():
-    """Gimbal pitched 0.3 rad down and yawed 0.2 rad right of the nose, vehicle level at any heading."""
+def test_gimbal_attitude_in_the_frame_it_is_reported_in():
+    """Gimbal pitched 0.3 rad down and yawed 0.2 rad right of the nose: horizon/heading frame or ENU."""
     conv = TelemetryConverter()
-    conv.convert(mavlink.MAVLink_attitude_message(5, 0.0, 0.0, 1.0, 0, 0, 0), 1)
     x, y, z, w = frames.quaternion_from_rpy(0.0, -0.3, 0.2)
     m = mavlink.MAVLink_gimbal_device_attitude_status_message(
         0, 0, 5, mavlink.GIMBAL_DEVICE_FLAGS_YAW_IN_VEHICLE_FRAME, [w, x, y, z], 0, 0, 0, 0, 0, 0, 0)
-    q_rel = conv.convert(m, 1).gimbal_orientation
-    # camera forward in body FLU: down by 0.3 (z < 0), to the right by 0.2 (y < 0)
+    s = conv.convert(m, 1)
+    assert s.gimbal_frame == "base_stabilized"
+    # camera forward in the level heading frame (FLU): down by 0.3 (z < 0), to the right by 0.2 (y < 0)
     expected = (math.cos(0.3) * math.cos(0.2), -math.cos(0.3) * math.sin(0.2), -math.sin(0.3))
-    np.testing.assert_allclose(frames.quat_rotate(q_rel, (1, 0, 0)), expected, atol=1e-12)
-    # the same gimbal yaw given in the earth frame (heading 1.0 + 0.2)
+    np.testing.assert_allclose(frames.quat_rotate(s.gimbal_orientation, (1, 0, 0)), expected, atol=1e-12)
+    # yaw given in the earth frame: 1.2 rad east of north, forward in ENU
     x, y, z, w = frames.quaternion_from_rpy(0.0, -0.3, 1.2)
     m.flags, m.q = mavlink.GIMBAL_DEVICE_FLAGS_YAW_IN_EARTH_FRAME, [w, x, y, z]
-    np.testing.assert_allclose(frames.quat_rotate(conv.convert(m, 1).gimbal_orientation, (1, 0, 0)),
-                               expected, atol=1e-12)
+    s = conv.convert(m, 1)
+    assert s.gimbal_frame == "map"
+    expected = (math.sin(1.2) * math.cos(0.3), math.cos(1.2) * math.cos(0.3), -math.sin(0.3))
+    np.testing.assert_allclose(frames.quat_rotate(s.gimbal_orientation, (1, 0, 0)), expected, atol=1e-12)
 
 
-def test_stabilised_gimbal_counter_rolls():
-    """A horizon-stabilised gimbal (roll 0) on a vehicle rolled 0.1 rad is rolled -0.1 relative to it."""
-    conv = TelemetryConverter()
-    conv.convert(mavlink.MAVLink_attitude_message(5, 0.1, 0.0, -2.0, 0, 0, 0), 1)
-    s = conv.convert(mavlink.MAVLink_mount_orientation_message(5, 0.0, -30.0, 0.0, 0.0), 1)
-    # Camera forward in the horizontal (yaw) frame, FRD: (cos30, 0, sin30), 30 deg below the horizon.
-    # Body = that frame rolled by phi about x, so in body FRD: (cos30, sin(phi) sin30, cos(phi) sin30);
-    # in FLU (y, z negated):
-    phi = 0.1
-    expected = (math.cos(D(30)), -math.sin(phi) * math.sin(D(30)), -math.cos(phi) * math.sin(D(30)))
+def test_mount_orientation_is_horizon_referenced():
+    """MOUNT_ORIENTATION: roll/pitch in the global frame, yaw relative to the vehicle; no vehicle attitude needed."""
+    s = TelemetryConverter().convert(mavlink.MAVLink_mount_orientation_message(5, 0.0, -30.0, 10.0, 0.0), 1)
+    assert s.gimbal_frame == "base_stabilized"
+    expected = (math.cos(D(30)) * math.cos(D(10)), -math.cos(D(30)) * math.sin(D(10)), -math.sin(D(30)))
     np.testing.assert_allclose(frames.quat_rotate(s.gimbal_orientation, (1, 0, 0)), expected, atol=1e-12)
 
 
@@ -105,9 +102,8 @@ def test_bad_values_are_rejected_and_counted():
     assert conv.convert(mavlink.MAVLink_attitude_message(5, 0, 2.0, 0, 0, 0, 0), 1) is None  # pitch > 90 deg
     assert conv.convert(mavlink.MAVLink_attitude_quaternion_message(5, 2, 0, 0, 0, 0, 0, 0, [0] * 4), 1) is None
     assert conv.convert(mavlink.MAVLink_local_position_ned_message(5, float("inf"), 0, 0, 0, 0, 0), 1) is None
-    m = mavlink.MAVLink_mount_orientation_message(5, 0.0, -30.0, 0.0, 0.0)
-    assert conv.convert(m, 1) is None and conv.stats.gimbal_without_attitude == 1
-    assert (conv.stats.nan, conv.stats.out_of_range) == (2, 2)
+    assert conv.convert(mavlink.MAVLink_mount_orientation_message(5, float("nan"), -30.0, 0.0, 0.0), 1) is None
+    assert (conv.stats.nan, conv.stats.out_of_range) == (3, 2)
 
 
 def test_odometry_gives_position_and_orientation_at_one_instant():

@@ -7,6 +7,7 @@ import numpy as np
 import pytest
 import yaml
 
+from bladevib_ros.core.drift import DriftCompensator, DriftParams
 from bladevib_ros.io.bag import CAMERA_INFO_TOPIC, COMPRESSED_TOPIC, SessionBag
 from bladevib_ros.io.points import check_inside, load_points
 from bladevib_ros.sim.scene import SceneError, load_scene
@@ -169,13 +170,6 @@ def test_stored_hover_spectra_come_from_the_real_log():
             assert HOVER_SPECTRA[name][key] == pytest.approx(value, rel=1e-3, abs=1e-5), (name, key)
 
 
-def _quat_matrix(q):
-    x, y, z, w = q
-    return np.array([[1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
-                     [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
-                     [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)]])
-
-
 def test_tlog_telemetry_agrees_with_the_true_camera_motion(session_dir):
     """Through the project's tlog reader (mavros frames), telemetry gives the true camera pose up to bias/noise."""
     from bladevib_ros.io.tlog import read_tlog_telemetry
@@ -185,21 +179,20 @@ def test_tlog_telemetry_agrees_with_the_true_camera_motion(session_dir):
     scene = load_scene("ideal", **SMALL)
     ses = Session(scene, supersample=1)
     t0_ns = int(scene["t0_unix_s"] * 1e9)
-    att = [(s.stamp_ns, s.orientation) for s in samples if s.orientation is not None]
-    gim = [(s.stamp_ns, s.gimbal_orientation) for s in samples if s.gimbal_orientation is not None]
+    comp = DriftCompensator(load_points(session_dir / "points.yaml"), ses.camera, DriftParams())
+    for s in samples:
+        comp.add_telemetry(s)
+    stamps = np.array([s.stamp_ns for s in samples if s.gimbal_orientation is not None][5:-5])
+    r_tel, ok = comp.camera_attitude(stamps)  # ENU <- optical: vehicle heading + horizon-referenced gimbal
+    assert ok.all()
+    _, r_w_cam = ses.platform.camera_pose((stamps - t0_ns) / 1e9)
     enu_ned = np.array([[0, 1, 0], [1, 0, 0], [0, 0, -1.0]])
-    flu_optical = np.array([[0, 0, 1.0], [-1, 0, 0], [0, -1, 0]])  # columns: optical x, y, z in FLU
-    errs = []
-    for stamp, qg in gim[5:-5]:
-        qa = min(att, key=lambda a: abs(a[0] - stamp))[1]
-        r_tel = _quat_matrix(qa) @ _quat_matrix(qg) @ flu_optical
-        t_s = (stamp - t0_ns) / 1e9
-        _, r_w_cam = ses.platform.camera_pose([t_s])
-        r_true = enu_ned @ ses.platform.r_ned_w @ r_w_cam[0]
-        errs.append(np.degrees(np.arccos(np.clip((np.trace(r_tel.T @ r_true) - 1) / 2, -1, 1))))
+    r_true = enu_ned @ ses.platform.r_ned_w @ r_w_cam
+    cos = (np.einsum("nji,nji->n", r_tel, r_true) - 1) / 2
+    errs = np.degrees(np.arccos(np.clip(cos, -1, 1)))
     bias = np.linalg.norm(scene["telemetry"]["attitude_bias_deg"])
     print(f"camera attitude from telemetry vs truth: median {np.median(errs):.3f} deg (bias {bias:.3f})")
-    assert len(errs) > 20 and np.median(errs) < bias + 0.3, np.median(errs)
+    assert len(errs) > 20 and np.median(errs) < bias + 0.1, np.median(errs)
     pos = np.array([s.position_m for s in samples if s.position_m is not None])
     true_ned = ses.platform.p0_ned
     assert np.all(np.abs(pos - [true_ned[1], true_ned[0], -true_ned[2]]).max(axis=0) < 1.5)

@@ -88,9 +88,10 @@ def test_synthetic_clock_mapping(tmp_path):
         # the envelope leaves the minimum latency (4 ms) as bias; skew and ms truncation add < 1 ms
         assert np.all(err_ms > 3.0) and np.all(err_ms < 5.5), key
     g = next(s for s in r.samples if s.gimbal_orientation is not None)
-    # gimbal 0.5 rad below the horizon, vehicle rolled 0.1: camera forward in body FLU (see test_frames)
-    expected = (math.cos(0.5), -math.sin(0.1) * math.sin(0.5), -math.cos(0.1) * math.sin(0.5))
-    np.testing.assert_allclose(frames.quat_rotate(g.gimbal_orientation, (1, 0, 0)), expected, atol=1e-6)
+    # gimbal 0.5 rad below the horizon (the vehicle's 0.1 rad roll does not enter): forward in the level frame
+    assert g.gimbal_frame == "base_stabilized"
+    np.testing.assert_allclose(frames.quat_rotate(g.gimbal_orientation, (1, 0, 0)), (math.cos(0.5), 0.0, -math.sin(0.5)),
+                               atol=1e-6)
 
 
 def test_reboot_in_log(tmp_path):

@@ -48,11 +48,15 @@ offered (``DriftParams.mode``), each usable alone for comparison:
 
 Parallax: the similarity is exact for points in the fixed points' plane. A
 blade at depth Z_P in front of fixed points at Z_F = ``depth_ratio`` * Z_P
-moves by f tau / Z_P, not f tau / Z_F, under UAV translation; with telemetry
-the difference f tau (1/Z_P - 1/Z_F) (and the matching scale difference) is
-added from position and range, and S_0 = L / ||F1_0 - F2_0|| / depth_ratio. With
-``depth_ratio`` = 1 (the study's assumption) nothing is added. The de-rotation
-itself is exact at any depth.
+moves by f tau / Z_P, not f tau / Z_F, under UAV translation tau. In fused
+mode, once the swing is de-rotated, the fixed points' similarity is made of
+tau and the twist only, so it is carried to the blade's depth (translation
+about the principal point and scale - 1 times ``depth_ratio``,
+:meth:`DriftCompensator._blade_plane`): tau is taken from the fixed points,
+not from the autopilot's position, whose centimetres of noise would enter
+times (1 - 1/depth_ratio). S_0 = L / ||F1_0 - F2_0|| / depth_ratio. With
+``depth_ratio`` = 1 (the study's assumption) nothing is added. The
+de-rotation itself is exact at any depth.
 
 Telemetry is interpolated at each frame stamp (+ ``telemetry_latency_s`` + the
 estimated residual latency), relative to a reference pose fitted through the
@@ -195,7 +199,9 @@ class TelemetryBuffer:
     query before the first sample, gives None.
     """
 
-    FIELDS = ("orientation", "position_m", "range_m", "gimbal_orientation")
+    GIMBAL_FIELDS = {"base_link": "gimbal_orientation", "base_stabilized": "gimbal_stabilized_orientation",
+                     "map": "gimbal_map_orientation"}  # by TelemetrySample.gimbal_frame
+    FIELDS = ("orientation", "position_m", "range_m", *GIMBAL_FIELDS.values())
 
     def __init__(self, timeout_s: float = 0.3, keep_s: float = 60.0):
         self.timeout_ns = int(timeout_s * 1e9)
@@ -205,8 +211,9 @@ class TelemetryBuffer:
         self._arrays: dict[str, tuple[np.ndarray, np.ndarray]] = {}
 
     def add(self, sample: TelemetrySample) -> None:
-        for f in self.FIELDS:
-            value = getattr(sample, f)
+        fields = {"orientation": sample.orientation, "position_m": sample.position_m, "range_m": sample.range_m,
+                  self.GIMBAL_FIELDS[sample.gimbal_frame]: sample.gimbal_orientation}
+        for f, value in fields.items():
             if value is None:
                 continue
             value = np.atleast_1d(np.asarray(value, float))
@@ -411,13 +418,34 @@ class DriftCompensator:
     def add_telemetry(self, sample: TelemetrySample) -> None:
         self.telemetry.add(sample)
 
-    def _camera_R(self, stamps_ns) -> tuple[np.ndarray, np.ndarray]:
-        q, ok = self.telemetry.at("orientation", stamps_ns)
-        R = quat_to_matrix(np.where(ok[:, None], q, [0, 0, 0, 1.0]))
-        if self.telemetry.has("gimbal_orientation"):
-            g, gok = self.telemetry.at("gimbal_orientation", stamps_ns)
-            R = R @ quat_to_matrix(np.where(gok[:, None], g, [0, 0, 0, 1.0]))
-            ok &= gok
+    def camera_attitude(self, stamps_ns) -> tuple[np.ndarray, np.ndarray]:
+        """Camera (optical) attitude in ENU at each stamp, and which stamps have it.
+
+        With a gimbal, R_cam = R_gimbal R_mount M^T where R_gimbal comes from the frame
+        the gimbal reports in: ``map`` as is; ``base_stabilized`` (roll/pitch to the
+        horizon, yaw to the heading) as Rz(psi_body) R_g, with the vehicle heading psi
+        interpolated at the same stamp, so that neither the body's roll/pitch noise nor
+        the age of its last sample enters a stabilised camera's attitude; ``base_link``
+        as R_body R_g.
+        """
+        def field(name):
+            q, ok = self.telemetry.at(name, stamps_ns)
+            return quat_to_matrix(np.where(ok[:, None], q, [0, 0, 0, 1.0])), ok
+
+        if self.telemetry.has("gimbal_map_orientation"):
+            R, ok = field("gimbal_map_orientation")
+            return R @ self.mount, ok
+        R, ok = field("orientation")
+        if self.telemetry.has("gimbal_stabilized_orientation"):
+            g, gok = field("gimbal_stabilized_orientation")
+            yaw = np.arctan2(R[:, 1, 0], R[:, 0, 0])
+            c, s = np.cos(yaw), np.sin(yaw)
+            heading = np.zeros_like(R)
+            heading[:, 0, 0], heading[:, 0, 1], heading[:, 1, 0], heading[:, 1, 1], heading[:, 2, 2] = c, -s, s, c, 1.0
+            R, ok = heading @ g, ok & gok
+        elif self.telemetry.has("gimbal_orientation"):
+            g, gok = field("gimbal_orientation")
+            R, ok = R @ g, ok & gok
         return R @ self.mount, ok
 
     def _query_ns(self, stamp_ns) -> np.ndarray:
@@ -426,7 +454,7 @@ class DriftCompensator:
 
     def _pose(self, stamp_ns: int) -> _Pose | None:
         tq = self._query_ns([stamp_ns])
-        R, ok = self._camera_R(tq)
+        R, ok = self.camera_attitude(tq)
         if not ok[0]:
             return None
         R = R[0]
@@ -468,7 +496,7 @@ class DriftCompensator:
     def _reference_rotation(self, t_ns: int, raw: np.ndarray) -> np.ndarray:
         """The camera attitude at the reference instant, as :meth:`_reference_value`, on rotation vectors."""
         grid = self._reference_grid(t_ns)
-        R, ok = self._camera_R(grid)
+        R, ok = self.camera_attitude(grid)
         if ok.sum() < 3:
             return raw
         rv = Rotation.from_matrix(np.einsum("ji,njk->nik", raw, R[ok])).as_rotvec()  # raw^T R_k
@@ -557,7 +585,7 @@ class DriftCompensator:
         scores = np.full(len(lags), -np.inf)
         for k, lag in enumerate(lags):
             tq = stamps + int(round((base + lag) * 1e9))
-            R, ok = self._camera_R(tq)
+            R, ok = self.camera_attitude(tq)
             if use_position:
                 c, cok = self.telemetry.at("position_m", tq)
                 ok &= cok
@@ -706,11 +734,31 @@ class DriftCompensator:
             return None
         flags["bridging"] = bool(lost.any())
         x = np.array([kf.x[0] if kf.x is not None else 0.0 for kf in self._kf]) + self._offset
-        if pred_f is not None and self.params.depth_ratio != 1.0:
-            pred_b = self._translation_similarity(pose, 1.0, twist=True)
-            x = x + (pred_b - pred_f)  # parallax: the blade is not in the fixed points' plane
+        if use_tel and pose is not None and self.params.depth_ratio != 1.0:
+            x = self._blade_plane(x)
             flags["parallax_corrected"] = True
         return x
+
+    def _blade_plane(self, x: np.ndarray) -> np.ndarray:
+        """The fixed points' similarity (log s, theta, tx, ty) carried to the blade's depth.
+
+        Once the swing is de-rotated, what moves the fixed-point plane (depth Z_F) is the
+        camera translation tau and the twist theta. About the principal point the
+        translation is t_pp = -f tau_xy / Z and the scale s = (Z + tau_z) / Z, so for the
+        blade at Z_P = Z_F / r (r = ``depth_ratio``) t_pp,P = r t_pp,F and
+        s_P - 1 = r (s_F - 1), with the same theta. tau comes from the fixed points
+        themselves, tracked to a few hundredths of a pixel, and not from the autopilot's
+        position (centimetres of noise, the parallax being r - 1 of it): only the
+        de-rotation residual of the swing, not from tau, is scaled by r with it.
+        """
+        r = self.params.depth_ratio
+        d = complex(*(self._pivot - self.pp))
+        a_f = math.exp(x[0]) * complex(math.cos(x[1]), math.sin(x[1]))
+        t_pp = complex(x[2], x[3]) - (a_f - 1.0) * d
+        s_p = 1.0 + r * (math.exp(x[0]) - 1.0)
+        a_p = s_p * complex(math.cos(x[1]), math.sin(x[1]))
+        t_p = r * t_pp + (a_p - 1.0) * d
+        return np.array([math.log(s_p), x[1], t_p.real, t_p.imag])
 
     def _learn_telemetry(self, k: int, offset: float) -> None:
         """Offset o_k = filter - telemetry prediction, averaged over ~0.1 s (6 frames at 60 fps)

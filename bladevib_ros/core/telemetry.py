@@ -10,9 +10,9 @@ LOCAL_POSITION_NED              position ENU
 ODOMETRY (frame LOCAL_NED,      position ENU + orientation, one instant
 child BODY_FRD)
 DISTANCE_SENSOR                 range_m, only from the configured sensor orientation
-GIMBAL_DEVICE_ATTITUDE_STATUS,  gimbal_orientation relative to the body (FLU), using
-MOUNT_ORIENTATION               the latest vehicle attitude (roll/pitch of these
-                                messages are relative to the horizon)
+GIMBAL_DEVICE_ATTITUDE_STATUS,  gimbal_orientation as reported: roll and pitch
+MOUNT_ORIENTATION               relative to the horizon, yaw relative to the vehicle
+                                (frame ``base_stabilized``) or to north (``map``)
 =============================== ======================================================
 
 Each message gives one sample holding only its own fields, stamped by the
@@ -64,16 +64,14 @@ class ConverterStats:
     out_of_range: int = 0
     other_sensor: int = 0  # DISTANCE_SENSOR of another orientation
     unsupported_frame: int = 0
-    gimbal_without_attitude: int = 0
 
 
 class TelemetryConverter:
-    """Stateful converter (it keeps the latest vehicle attitude for gimbal messages)."""
+    """MAVLink message -> sample; counts what it converted and what it rejected."""
 
     def __init__(self, range_orientation: int | None = MAV_SENSOR_ROTATION_NONE):
         self.range_orientation = range_orientation  # None: any distance sensor
         self.stats = ConverterStats()
-        self._q_ned_frd: frames.Quat | None = None
 
     def convert(self, msg, stamp_ns: int) -> TelemetrySample | None:
         mtype = msg.get_type()
@@ -86,8 +84,8 @@ class TelemetryConverter:
         return sample
 
     # -- attitude ---------------------------------------------------------
-    def _vehicle_attitude(self, q_ned_frd: frames.Quat, stamp_ns: int) -> TelemetrySample:
-        self._q_ned_frd = q_ned_frd
+    @staticmethod
+    def _vehicle_attitude(q_ned_frd: frames.Quat, stamp_ns: int) -> TelemetrySample:
         return TelemetrySample(stamp_ns, orientation=frames.orientation_ned_frd_to_enu_flu(q_ned_frd))
 
     def _attitude(self, m, stamp_ns):
@@ -152,18 +150,21 @@ class TelemetryConverter:
         return TelemetrySample(stamp_ns, range_m=m.current_distance / 100.0)
 
     # -- gimbal -----------------------------------------------------------
-    def _gimbal_relative(self, q_gimbal: frames.Quat, yaw_in_earth: bool, stamp_ns: int):
-        """Gimbal attitude (roll/pitch w.r.t. horizon) -> rotation body FLU -> gimbal FLU."""
-        if self._q_ned_frd is None:
-            self.stats.gimbal_without_attitude += 1
-            return None
+    @staticmethod
+    def _gimbal(q_gimbal: frames.Quat, yaw_in_earth: bool, stamp_ns: int) -> TelemetrySample:
+        """Gimbal attitude (roll/pitch w.r.t. the horizon) in the frame it is given in.
+
+        It is not made relative to the body here: the latest vehicle attitude is up to
+        one ATTITUDE period older than the gimbal sample, and a stabilised camera would
+        take the body's jitter and noise from it. The drift compensator composes the
+        camera attitude with the vehicle heading interpolated at each frame instead.
+        """
         if yaw_in_earth:
-            q_ned_gimbal = q_gimbal
-        else:
-            vehicle_yaw = frames.rpy_from_quaternion(self._q_ned_frd)[2]
-            q_ned_gimbal = frames.quat_mul(frames.quaternion_from_rpy(0.0, 0.0, vehicle_yaw), q_gimbal)
-        q_frd_frd = frames.quat_mul(frames.quat_conj(self._q_ned_frd), q_ned_gimbal)
-        return TelemetrySample(stamp_ns, gimbal_orientation=frames.relative_frd_to_flu(q_frd_frd))
+            return TelemetrySample(stamp_ns, gimbal_orientation=frames.orientation_ned_frd_to_enu_flu(q_gimbal),
+                                   gimbal_frame="map")
+        # relative to the level heading frame, FRD -> FLU as between two bodies
+        return TelemetrySample(stamp_ns, gimbal_orientation=frames.relative_frd_to_flu(q_gimbal),
+                               gimbal_frame="base_stabilized")
 
     def _gimbal_device_attitude_status(self, m, stamp_ns):
         q = self._unit_q(m.q)
@@ -176,7 +177,7 @@ class TelemetryConverter:
             earth = False
         else:  # legacy devices: yaw lock means an earth-referenced yaw
             earth = bool(flags & GIMBAL_DEVICE_FLAGS_YAW_LOCK)
-        return self._gimbal_relative(q, earth, stamp_ns)
+        return self._gimbal(q, earth, stamp_ns)
 
     def _mount_orientation(self, m, stamp_ns):
         if not _finite(m.roll, m.pitch, m.yaw):
@@ -186,4 +187,4 @@ class TelemetryConverter:
             self.stats.out_of_range += 1
             return None
         q = frames.quaternion_from_rpy(*(math.radians(a) for a in (m.roll, m.pitch, m.yaw)))
-        return self._gimbal_relative(q, False, stamp_ns)
+        return self._gimbal(q, False, stamp_ns)

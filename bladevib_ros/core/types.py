@@ -80,13 +80,19 @@ class DisplacementFrame:
     quality: dict[str, bool] = field(default_factory=dict)  # per-frame flags
 
 
+GIMBAL_FRAMES = ("base_link", "base_stabilized", "map")
+
+
 @dataclass
 class TelemetrySample:
     """UAV state on the image clock, mavros conventions (REP-103/105).
 
     Orientation quaternions are (x, y, z, w). ``orientation`` is the body (FLU)
-    in ENU ``map``; ``gimbal_orientation`` is the camera mount relative to the
-    body (FLU) when a gimbal reports it. Missing fields are None.
+    in ENU ``map``. ``gimbal_orientation`` is the camera mount (FLU) when a gimbal
+    reports it, expressed in ``gimbal_frame``: ``base_link`` (relative to the
+    body), ``base_stabilized`` (REP-120: roll and pitch relative to the horizon,
+    yaw relative to the vehicle's heading, as a stabilised MAVLink gimbal
+    reports it) or ``map`` (ENU). Missing fields are None.
     """
 
     stamp_ns: int
@@ -94,3 +100,4 @@ class TelemetrySample:
     position_m: tuple[float, float, float] | None = None  # ENU
     range_m: float | None = None
     gimbal_orientation: tuple[float, float, float, float] | None = None
+    gimbal_frame: str = "base_link"

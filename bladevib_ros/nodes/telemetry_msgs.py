@@ -6,8 +6,10 @@ topic                                 type                             content
 ``/mavros/local_position/pose``       geometry_msgs/PoseStamped        position ENU, frame ``map``
 ``/mavros/imu/data``                  sensor_msgs/Imu                  orientation body FLU in ENU,
                                                                        frame ``base_link``
-``/mavros/mount_control/orientation`` geometry_msgs/QuaternionStamped  gimbal relative to the body
-                                                                       (FLU), frame ``base_link``
+``/mavros/mount_control/orientation`` geometry_msgs/QuaternionStamped  gimbal (FLU) in its frame:
+                                                                       ``base_link`` (the body),
+                                                                       ``base_stabilized`` (horizon
+                                                                       and heading) or ``map``
 ``/mavros/rangefinder/rangefinder``   sensor_msgs/Range                range (m), frame
                                                                        ``rangefinder``
 ===================================== ================================ ==========================
@@ -27,7 +29,7 @@ from builtin_interfaces.msg import Time
 from geometry_msgs.msg import PoseStamped, QuaternionStamped
 from sensor_msgs.msg import Imu, Range
 
-from bladevib_ros.core.types import TelemetrySample
+from bladevib_ros.core.types import GIMBAL_FRAMES, TelemetrySample
 
 POSE_TOPIC = "/mavros/local_position/pose"
 IMU_TOPIC = "/mavros/imu/data"
@@ -77,7 +79,7 @@ def telemetry_to_msgs(sample: TelemetrySample, last_orientation=None) -> list[tu
         out.append((IMU_TOPIC, msg))
     if sample.gimbal_orientation is not None:
         msg = QuaternionStamped()
-        msg.header.stamp, msg.header.frame_id = stamp, BODY_FRAME
+        msg.header.stamp, msg.header.frame_id = stamp, sample.gimbal_frame
         _set_q(msg.quaternion, sample.gimbal_orientation)
         out.append((GIMBAL_TOPIC, msg))
     if sample.range_m is not None:
@@ -118,7 +120,10 @@ def msg_to_telemetry(topic: str, msg) -> TelemetrySample:
         sample = TelemetrySample(stamp_ns, orientation=_get_q(msg.orientation))
         values = sample.orientation
     elif name == GIMBAL_TOPIC:
-        sample = TelemetrySample(stamp_ns, gimbal_orientation=_get_q(msg.quaternion))
+        frame = msg.header.frame_id or BODY_FRAME
+        if frame not in GIMBAL_FRAMES:
+            raise ValueError(f"gimbal orientation in frame {frame!r}: expected one of {', '.join(GIMBAL_FRAMES)}")
+        sample = TelemetrySample(stamp_ns, gimbal_orientation=_get_q(msg.quaternion), gimbal_frame=frame)
         values = sample.gimbal_orientation
     elif name == RANGE_TOPIC:
         r = float(msg.range)

@@ -232,3 +232,38 @@ def test_stabilised_gimbal_attitude_ignores_the_body_roll_and_pitch():
     # the optical axis (z) is the gimbal's forward (FLU x)
     np.testing.assert_allclose(got["map"][:, 2], cam.apply([1.0, 0, 0]), atol=1e-9)
     assert frames.rpy_from_quaternion(tuple(cam.as_quat()))[2] == pytest.approx(0.9)
+
+
+def _yaw_quat(yaw_rad: float) -> tuple[float, float, float, float]:
+    return (0.0, 0.0, float(np.sin(yaw_rad / 2)), float(np.cos(yaw_rad / 2)))
+
+
+def test_telemetry_buffer_stays_bounded_and_current_when_stamps_loop():
+    """A looping replay (bag_player loop: true) repeats the same stamps every pass. Trimming by
+    stamp span alone (older than newest - keep_s) never trims a pass shorter than keep_s, so the
+    buffer grew by every sample (~200 B each, without bound) and interpolated
+    between samples of different passes. A jump back starts the field over."""
+    t0, n, dt_ns = 1_700_000_000_000_000_000, 200, 20_000_000  # a 4 s pass at 50 Hz
+    buf = TelemetryBuffer(timeout_s=0.3, keep_s=60.0)
+    for p in range(30):
+        for k in range(n):  # each pass has its own heading, so a mix of passes is visible
+            buf.add(TelemetrySample(t0 + k * dt_ns, orientation=_yaw_quat(0.01 * p + 0.001 * k), range_m=40.0 + p))
+    assert len(buf._t["orientation"]) == n and len(buf._t["range_m"]) == n
+    q, ok = buf.at("orientation", [t0 + 100 * dt_ns + dt_ns // 2])
+    assert ok[0]
+    np.testing.assert_allclose(q[0], _yaw_quat(0.29 + 0.1005), atol=1e-9)  # the last pass only
+    r, ok = buf.at("range_m", [t0 + 10 * dt_ns])
+    assert ok[0] and r[0, 0] == pytest.approx(69.0)
+    # out-of-order arrival within the jump tolerance (topics interleave) is kept, sorted
+    buf.add(TelemetrySample(t0 + 150 * dt_ns + dt_ns // 2, range_m=100.0))
+    assert len(buf._t["range_m"]) == n + 1
+
+
+def test_telemetry_buffer_keeps_keep_s_of_monotonic_stamps():
+    buf = TelemetryBuffer(timeout_s=0.3, keep_s=1.0)
+    for k in range(500):  # 5 s at 100 Hz
+        buf.add(TelemetrySample(k * 10_000_000, position_m=(float(k), 0.0, 0.0)))
+    ts = buf._t["position_m"]
+    assert ts[0] == 399 * 10_000_000 and ts[-1] == 499 * 10_000_000  # the last 1.0 s, both ends kept
+    c, ok = buf.at("position_m", [450 * 10_000_000 + 5_000_000])
+    assert ok[0] and c[0, 0] == pytest.approx(450.5)

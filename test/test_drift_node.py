@@ -133,3 +133,30 @@ def test_bad_inputs_are_counted_and_the_node_keeps_running(graph):
     pub_tracks.publish(tracks_to_msg(Header(stamp=ns_to_stamp(session.frames[0].stamp_ns)), session.frames[0]))
     assert _spin_until(executor, lambda: len(got) == 6)
     assert node.diag.counters.get("restarts", 0) == 1
+
+
+def test_memory_stays_bounded_while_a_replay_loops_without_tracks(graph):
+    """bag_player looping (soak: 2x real time) while no tracks come (tracker busy or down): the
+    node restarts its compensator only on a tracks stamp jump, so the compensator's telemetry
+    must bound itself. Before TelemetryBuffer started a field over on a stamp jump back it kept
+    every sample of every pass (~200 B each, without bound)."""
+    session, node, test, executor = graph
+    node._on_camera_info(_camera_info(session))  # callbacks called directly: the structure, not DDS, is tested
+    msgs = [tm for sample in session.telemetry for tm in telemetry_to_msgs(sample)]
+    per_pass = {}
+    for _ in range(12):
+        for topic, msg in msgs:
+            node._on_telemetry(topic, msg)
+        sizes = {f: len(ts) for f, ts in node._comp.telemetry._t.items()}
+        per_pass = per_pass or sizes  # after the first pass
+        assert sizes == per_pass
+    assert node.diag.counters["telemetry_in"] == 12 * len(msgs) and "restarts" not in node.diag.counters
+    assert max(len(node._pending_telemetry), len(node._telemetry_since_tracks)) <= node._pending_telemetry.maxlen
+    # and the compensator works on the current pass: displacement for its frames
+    got = []
+    node._pub.publish = got.append
+    for fr in session.frames[:30]:
+        node._on_tracks(tracks_to_msg(Header(stamp=ns_to_stamp(fr.stamp_ns), frame_id="camera"), fr))
+    assert len(got) == 30
+    frames = [msg_to_displacement(m, [p.id for p in session.points.points]) for m in got]
+    assert all(f.valid.all() for f in frames[5:])

@@ -5,8 +5,11 @@
 session (640x360, 60 fps, so 120 frames/s offered). Every ``SAMPLE_S`` the resident set size
 (VmRSS) of each node process is read from ``/proc``; at the end the graph's health line gives the
 messages and explicitly counted drops per node. Memory is "flat" when the RSS slope after the
-warm-up (least squares, MB/min) is near zero; the quick variant (2 min) shows the trend, the
-documented 30-minute run (``--minutes 30``) is the soak of the issue.
+warm-up (least squares, MB/min) is near zero; the anonymous part (``RssAnon``: the heap, without
+the Fast DDS shared-memory segments and mapped files) is fitted too, since a leak shows there. The
+graph runs on a ROS domain of its own (unless ``ROS_DOMAIN_ID`` is set), so another graph on the
+machine cannot feed it. The quick variant (2 min) shows the trend, the documented 30-minute run
+(``--minutes 30``) is the soak of the issue.
 
     python -m bladevib_ros.bench.soak --quick        # 2 minutes, writes docs/bench/soak.md
     python -m bladevib_ros.bench.soak --minutes 30   # the 30-minute soak
@@ -30,12 +33,14 @@ WARMUP_S = 20.0  # imports, map builds, first windows of the modal identifier
 RATE = 2.0
 N_POINTS = 20
 NODES = ("bag_player", "undistort", "tracker", "drift_compensator", "modal_identifier")
+TIMELINE_ROWS = 6  # RSS rows over the run in the page
 
 
-def rss_mb(pid: int) -> float | None:
+def rss_mb(pid: int, key: str = "VmRSS") -> float | None:
+    """A memory line of ``/proc/<pid>/status`` in MB: VmRSS (total), RssAnon (heap), RssShmem (DDS segments)."""
     try:
         for line in Path(f"/proc/{pid}/status").read_text().splitlines():
-            if line.startswith("VmRSS:"):
+            if line.startswith(key + ":"):
                 return int(line.split()[1]) / 1024.0
     except OSError:
         return None
@@ -79,24 +84,27 @@ def soak_inputs(workdir: Path) -> tuple[Path, Path, Path]:
     return bag, points, params_file
 
 
-def soak(duration_s: float) -> tuple[dict[str, list[tuple[float, float]]], str, float]:
-    """Run the graph for ``duration_s``; returns ({node: [(t_s, rss_mb)]}, health line, wall s)."""
+def soak(duration_s: float) -> tuple[dict[str, list[tuple[float, float, float]]], str, float]:
+    """Run the graph for ``duration_s``; returns ({node: [(t_s, rss_mb, anon_mb)]}, health line, wall s)."""
     with tempfile.TemporaryDirectory() as tmp:
         bag, points, params = soak_inputs(Path(tmp))
         cmd = [sys.executable, "-m", "bladevib_ros.cli", "graph", "--processes", "--bag", str(bag), "--points",
                str(points), "--params", str(params), "--duration", str(duration_s)]
         env = dict(os.environ)
         env.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
+        # A domain of its own: on the shared default domain another graph's telemetry and tracks would
+        # reach these nodes (domains above ~232 fail with Fast DDS; tests use 1..200).
+        env.setdefault("ROS_DOMAIN_ID", str(201 + os.getpid() % 30))
         t0 = time.monotonic()
         graph = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env)
-        series: dict[str, list[tuple[float, float]]] = {n: [] for n in NODES}
+        series: dict[str, list[tuple[float, float, float]]] = {n: [] for n in NODES}
         try:
             while graph.poll() is None:
                 t = time.monotonic() - t0
                 for name, pid in node_pids(graph.pid).items():
-                    mb = rss_mb(pid)
-                    if mb is not None:
-                        series[name].append((t, mb))
+                    mb, anon = rss_mb(pid), rss_mb(pid, "RssAnon")
+                    if mb is not None and anon is not None:
+                        series[name].append((t, mb, anon))
                 time.sleep(SAMPLE_S)
             out, err = graph.communicate(timeout=30)
         finally:
@@ -107,30 +115,45 @@ def soak(duration_s: float) -> tuple[dict[str, list[tuple[float, float]]], str, 
         return series, health, time.monotonic() - t0
 
 
-def slope_mb_per_min(points: list[tuple[float, float]]) -> float:
-    """Least-squares RSS slope after the warm-up."""
+def slope_mb_per_min(points: list[tuple[float, ...]], column: int = 1) -> float:
+    """Least-squares slope after the warm-up of ``column`` (1: RSS, 2: RssAnon) against time (column 0)."""
     pts = np.array([p for p in points if p[0] >= WARMUP_S])
     if len(pts) < 3:
         return float("nan")
-    return float(np.polyfit(pts[:, 0] / 60.0, pts[:, 1], 1)[0])
+    return float(np.polyfit(pts[:, 0] / 60.0, pts[:, column], 1)[0])
+
+
+def timeline(series: dict[str, list[tuple[float, float, float]]], duration_s: float) -> str:
+    """RSS of every node at the end of the warm-up and at ``TIMELINE_ROWS - 1`` even steps after it."""
+    rows = ["| t (min) | " + " | ".join(NODES) + " |", "|---" * (len(NODES) + 1) + "|"]
+    for k in range(TIMELINE_ROWS):
+        t = WARMUP_S + k * (duration_s - WARMUP_S) / (TIMELINE_ROWS - 1)
+        cells = []
+        for name in NODES:
+            near = min(series[name], key=lambda p: abs(p[0] - t), default=None)
+            cells.append(f"{near[1]:.1f}" if near is not None else "-")
+        rows.append(f"| {t / 60:.1f} | " + " | ".join(cells) + " |")
+    return "\n".join(rows)
 
 
 def run(quick: bool, minutes: float | None = None) -> str:
     duration_s = 60.0 * (minutes if minutes is not None else 2.0 if quick else 30.0)
     series, health, wall_s = soak(duration_s)
-    rows = ["| node | RSS after warm-up (MB) | RSS at end (MB) | slope after warm-up (MB/min) | messages | drops |",
-            "|---|---|---|---|---|---|"]
+    rows = ["| node | RSS after warm-up (MB) | RSS at end (MB) | slope after warm-up (MB/min) | "
+            "heap (RssAnon) slope (MB/min) | messages | drops |", "|---|---|---|---|---|---|---|"]
     counts = dict(re.findall(r"(\w+): (?:alive|exited \S+|dead), (\d+ msgs, \d+ drops)", health))
     for name in NODES:
         pts = series[name]
-        after = [mb for t, mb in pts if t >= WARMUP_S]
+        after = [p[1] for p in pts if p[0] >= WARMUP_S]
         msgs, drops = (counts.get(name, "? msgs, ? drops").replace(" msgs", "").replace(" drops", "").split(", "))
-        rows.append(f"| {name} | {after[0]:.1f} | {after[-1]:.1f} | {slope_mb_per_min(pts):+.2f} | {msgs} | {drops} |"
-                    if after else f"| {name} | - | - | - | {msgs} | {drops} |")
+        rows.append(f"| {name} | {after[0]:.1f} | {after[-1]:.1f} | {slope_mb_per_min(pts):+.2f} | "
+                    f"{slope_mb_per_min(pts, 2):+.2f} | {msgs} | {drops} |"
+                    if after else f"| {name} | - | - | - | - | {msgs} | {drops} |")
     return (f"## Soak: {duration_s / 60:.0f} min, `--processes`, {RATE:g}x real time, {N_POINTS} points\n\n"
             f"Session `ideal` 640x360 at 60 fps looping (120 frames/s offered), RSS sampled every "
             f"{SAMPLE_S:g} s, slope fitted after {WARMUP_S:g} s. Wall time {wall_s:.0f} s.\n\n"
-            + "\n".join(rows) + f"\n\nGraph health line: `{health}`\n\n"
+            + "\n".join(rows) + "\n\nRSS (MB) over the run:\n\n" + timeline(series, duration_s)
+            + f"\n\nGraph health line: `{health}`\n\n"
             "`drops` are the frames each node counted as dropped on /diagnostics: frames offered "
             "beyond what the tracker can take are counted there (`dropped_behind`, docs/reliability.md, "
             "overload row).\n")

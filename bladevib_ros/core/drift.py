@@ -197,15 +197,23 @@ class TelemetryBuffer:
     here; positions and range linearly. A query beyond the newest sample holds it
     for up to ``timeout_s``; a gap longer than ``timeout_s`` between samples, or a
     query before the first sample, gives None.
+
+    Each field keeps the last ``keep_s`` of stamps. A sample more than
+    ``jump_back_s`` older than the newest of its field starts that field over: the
+    stamps jumped back (a replay loop, an autopilot reboot), so the older samples
+    belong to another timeline; kept, a loop shorter than ``keep_s`` would never be
+    trimmed and its passes would be interpolated into one another. Later
+    out-of-order arrivals (topics interleave) are inserted in stamp order.
     """
 
     GIMBAL_FIELDS = {"base_link": "gimbal_orientation", "base_stabilized": "gimbal_stabilized_orientation",
                      "map": "gimbal_map_orientation"}  # by TelemetrySample.gimbal_frame
     FIELDS = ("orientation", "position_m", "range_m", *GIMBAL_FIELDS.values())
 
-    def __init__(self, timeout_s: float = 0.3, keep_s: float = 60.0):
+    def __init__(self, timeout_s: float = 0.3, keep_s: float = 60.0, jump_back_s: float = 1.0):
         self.timeout_ns = int(timeout_s * 1e9)
         self.keep_ns = int(keep_s * 1e9)
+        self.jump_back_ns = int(jump_back_s * 1e9)
         self._t: dict[str, list[int]] = {f: [] for f in self.FIELDS}
         self._v: dict[str, list] = {f: [] for f in self.FIELDS}
         self._arrays: dict[str, tuple[np.ndarray, np.ndarray]] = {}
@@ -220,12 +228,15 @@ class TelemetryBuffer:
             if not np.all(np.isfinite(value)):
                 raise DriftError(f"telemetry {f} is not finite at {sample.stamp_ns}")
             ts, vs = self._t[f], self._v[f]
-            i = bisect.bisect_right(ts, sample.stamp_ns)
-            ts.insert(i, int(sample.stamp_ns))
+            stamp_ns = int(sample.stamp_ns)
+            if ts and stamp_ns < ts[-1] - self.jump_back_ns:
+                ts.clear()
+                vs.clear()
+            i = bisect.bisect_right(ts, stamp_ns)
+            ts.insert(i, stamp_ns)
             vs.insert(i, value)
-            while ts and ts[0] < ts[-1] - self.keep_ns:
-                ts.pop(0)
-                vs.pop(0)
+            old = bisect.bisect_left(ts, ts[-1] - self.keep_ns)  # one slice, not a pop(0) per sample
+            del ts[:old], vs[:old]
             self._arrays.pop(f, None)
 
     def has(self, name: str) -> bool:

@@ -48,6 +48,12 @@ NODES = {name: f"bladevib_ros.nodes.{name}" for name in (
 # The replay pipeline; mavlink_bridge (live autopilot) and bag_recorder are opt-in with --nodes.
 DEFAULT_NODES = ("bag_player", "undistort", "tracker", "drift_compensator", "modal_identifier")
 POINTS_NODES = ("tracker", "drift_compensator", "modal_identifier")  # nodes with a points_file parameter
+# The pipeline's links between nodes (the topics the bag player does not publish itself):
+# what each node publishes and which of those it subscribes to. Before the first image the
+# player waits until each publisher has matched the started subscribers (wait_for_subscribers).
+LINK_OUTPUTS = {"undistort": ("camera/image_rect",), "tracker": ("tracks",),
+                "drift_compensator": ("displacement", "drift"), "modal_identifier": ("modes", "modes/json")}
+LINK_INPUTS = {"tracker": ("camera/image_rect",), "drift_compensator": ("tracks",), "modal_identifier": ("displacement",)}
 SHM_PROFILE = "fastdds_shm.xml"
 MESSAGE_KEYS = ("messages", "frames_out", "frames", "samples", "images", "processed", "published", "received", "frames_in")
 POLL_S = 0.05
@@ -119,6 +125,40 @@ class GraphSpec:
         if self.respawn < 0:
             raise GraphError(f"respawn must be 0 or more restarts, not {self.respawn}")
         check_params_file(self.params_file)
+
+    def node_overrides(self, name: str) -> dict[str, object]:
+        """The parameters given for node ``name``; the player's ``wait_for_subscribers`` is filled
+        with the pipeline's links (:func:`pipeline_subscribers`) unless given."""
+        out = dict(self.overrides.get(name, {}))
+        if name == "bag_player" and "wait_for_subscribers" not in out and (links := pipeline_subscribers(self)):
+            out["wait_for_subscribers"] = links
+        return out
+
+    def parameter(self, node: str, key: str, default=None):
+        """A node's parameter as this graph sets it: the override, else the parameter file's
+        ``/**/<node>`` then ``/**`` value, else ``default``."""
+        if key in self.overrides.get(node, {}):
+            return self.overrides[node][key]
+        doc = yaml.safe_load(self.params_file.read_text())
+        for section in (f"/**/{node}", "/**"):
+            params = (doc.get(section) or {}).get("ros__parameters") or {}
+            if key in params:
+                return params[key]
+        return default
+
+
+def pipeline_subscribers(spec: GraphSpec) -> list[str]:
+    """``"<topic>:<n>"`` for every topic that a started node publishes and ``n`` other started nodes
+    subscribe to (``LINK_OUTPUTS``/``LINK_INPUTS``; a bag_recorder to those of its ``topics``, all when
+    unset): the matched subscriptions each publisher must report before the first image, or that
+    image's messages are lost on the way (the nodes run in the root namespace: absolute names)."""
+    produced = [t for n in spec.nodes for t in LINK_OUTPUTS.get(n, ())]
+    consumers = {t: sum(t in LINK_INPUTS.get(n, ()) for n in spec.nodes) for t in produced}
+    if "bag_recorder" in spec.nodes:
+        wanted = spec.parameter("bag_recorder", "topics") or []
+        for t in produced:
+            consumers[t] += not wanted or f"/{t}" in wanted
+    return [f"/{t}:{n}" for t, n in consumers.items() if n]
 
 
 def check_params_file(path: Path) -> None:
@@ -194,7 +234,7 @@ class InProcessGraph:
         self.dead: dict[str, str] = {}
         try:
             for name in spec.nodes:
-                overrides = [Parameter(k, value=v) for k, v in spec.overrides.get(name, {}).items()]
+                overrides = [Parameter(k, value=v) for k, v in spec.node_overrides(name).items()]
                 try:
                     self.nodes[name] = node_class(name)(
                         context=self.context, cli_args=["--ros-args", "--params-file", str(spec.params_file)],
@@ -311,7 +351,7 @@ class ProcessGraph:
     def command(self, name: str) -> list[str]:
         code = f"import sys; from {NODES[name]} import main; sys.exit(main())"
         cmd = [sys.executable, "-c", code, "--ros-args", "--params-file", str(self.spec.params_file)]
-        for key, value in self.spec.overrides.get(name, {}).items():
+        for key, value in self.spec.node_overrides(name).items():
             cmd += ["-p", f"{key}:={value if isinstance(value, str) else json.dumps(value)}"]
         return cmd
 

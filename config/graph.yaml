@@ -16,8 +16,9 @@
     lockstep_type: sensor_msgs/msg/PointCloud2
     lockstep_timeout_s: 2.0      # a frame the pipeline does not answer within this is a stall
     min_subscribers: 1           # wait for the consumers before the first message ...
-    wait_timeout_s: 10.0         # ... but not longer than this
+    wait_timeout_s: 30.0         # ... but not longer than this (node processes on a loaded machine: > 10 s)
     settle_s: 0.5                # ... then this long for late joiners (bag_recorder)
+    # wait_for_subscribers: `bladevib graph` sets it from the nodes it starts (docs/graph.md)
     end_grace_s: 1.0             # let the last messages drain before finishing
     exit_on_end: true            # stop the graph when the bag is done
     telemetry: true              # publish telemetry.tlog from the bag directory as mavros topics

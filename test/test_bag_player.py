@@ -230,3 +230,50 @@ def test_telemetry_tlog_is_merged_in_time_order_with_the_images(keep, ros_contex
     assert clock_ns == sorted(set(STAMPS) | set(truth_ns))  # /clock only moves forward: one stream, in time order
     assert read_messages(tmp_path / "out") == read_messages(src)
     assert player.diag.counters["telemetry"] == 20
+
+
+def _spin_for(executor, seconds: float) -> None:
+    end = time.monotonic() + seconds
+    while time.monotonic() < end:
+        executor.spin_once(timeout_sec=0.02)
+
+
+def test_waits_for_the_links_further_down_the_pipeline(keep, ros_context, tmp_path):
+    """wait_for_subscribers: nothing is played while the publisher of tracks reports no matched subscription
+    on /diagnostics (its subscriber, a node process, is still starting); once it does, every message goes out."""
+    from bladevib_ros.nodes.common import Diagnostics
+
+    src = write_session(tmp_path / "src", 10, "mcap")
+    recorder = _recorder(keep, ros_context, tmp_path / "out")
+    player = _player(keep, ros_context, src, rate=0.0, lockstep_topic="", settle_s=0.1, wait_for_subscribers=["tracks:1"])
+    producer = keep(Node("producer", context=ros_context))
+    producer.create_publisher(PointCloud2, "tracks", 10)
+    producer.diag = Diagnostics(producer, period_s=0.1)
+    executor = _executor(ros_context, recorder, player, producer)
+    _spin_for(executor, 1.0)
+    assert "messages" not in player.diag.counters and player.diag.status() == ("OK", "waiting for subscribers")
+    keep(Node("late", context=ros_context)).create_subscription(PointCloud2, "tracks", lambda m: None, 10)
+    spin_until(executor, lambda: player.finished, 10.0)
+    recorder.close()
+    assert read_messages(tmp_path / "out") == read_messages(src)
+    assert player.diag._last_problem == "" and 1.0 < float(player.diag.values["wait_s"]) < 3.0
+
+
+def test_starts_after_wait_timeout_naming_the_missing_link(keep, ros_context, tmp_path):
+    src = write_session(tmp_path / "src", 5, "mcap")
+    recorder = _recorder(keep, ros_context, tmp_path / "out")
+    player = _player(keep, ros_context, src, rate=0.0, lockstep_topic="", wait_timeout_s=0.5,
+                     wait_for_subscribers=["camera/image_rect:1", "/tracks:2"])
+    spin_until(_executor(ros_context, recorder, player), lambda: player.finished, 10.0)
+    recorder.close()
+    assert read_messages(tmp_path / "out") == read_messages(src)
+    assert ("started after 0.5 s with matched/wanted subscribers /camera/image_rect:0/1, /tracks:0/2"
+            in player.diag._last_problem)
+
+
+@pytest.mark.parametrize("entry", ["tracks", ":1", "tracks:", "tracks:0", "tracks:x"])
+def test_bad_wait_for_subscribers_entry_is_a_one_line_error(keep, ros_context, tmp_path, entry):
+    from bladevib_ros.nodes.bag_player import PlayerConfigError
+
+    with pytest.raises(PlayerConfigError, match="is not '<topic>:<n>' with n >= 1"):
+        _player(keep, ros_context, write_session(tmp_path / "src", 5, "mcap"), wait_for_subscribers=[entry])

@@ -180,12 +180,13 @@ points:
 """
 
 
-def _pipeline(tmp_path, processes):
+def _pipeline(tmp_path, processes, **player):
     from bladevib_ros.graph import DEFAULT_NODES, POINTS_NODES
 
     src = write_session(tmp_path / "src", 30, "mcap", width=160, height=120)
     (src / "points.yaml").write_text(POINTS_YAML)
-    overrides = {"bag_player": {"bag": str(src)}, **{n: {"points_file": str(src / "points.yaml")} for n in POINTS_NODES}}
+    overrides = {"bag_player": {"bag": str(src), **player},
+                 **{n: {"points_file": str(src / "points.yaml")} for n in POINTS_NODES}}
     return run_graph(GraphSpec(config_dir() / "graph.yaml", nodes=DEFAULT_NODES, overrides=overrides, processes=processes))
 
 
@@ -199,9 +200,39 @@ def test_full_pipeline_in_lockstep_in_one_process(tmp_path):
 
 
 @pytest.mark.slow
-def test_full_pipeline_in_processes(tmp_path):
-    result = _pipeline(tmp_path, processes=True)
+def test_full_pipeline_in_processes_with_a_late_tracker(tmp_path, monkeypatch):
+    """The tracker process starts 5 s after the others (it imports longest; more so on a loaded machine).
+    The player waits until every link's publisher has matched its subscribers (graph.pipeline_subscribers),
+    so the first image is not lost between undistort and the tracker (without the wait: tracker 29 msgs,
+    drift 29, one lockstep stall)."""
+    from bladevib_ros.graph import ProcessGraph
+
+    command = ProcessGraph.command
+    monkeypatch.setattr(ProcessGraph, "command", lambda self, name: [
+        arg if i != 2 or name != "tracker" else "import time; time.sleep(5); " + arg
+        for i, arg in enumerate(command(self, name))])
+    result = _pipeline(tmp_path, processes=True, wait_timeout_s=60.0)
     assert (result.reason, result.exit_code) == ("finished", 0), result.summary()
-    assert all(n.alive for n in result.nodes if n.name != "bag_player")
-    # Across processes the first image can beat its camera_info to undistort (one frame, one stall).
-    assert all(n.messages >= 29 for n in result.nodes if n.name != "bag_player")
+    assert [(n.name, n.alive, n.messages, n.drops) for n in result.nodes] == [
+        ("bag_player", False, 60, 0), ("undistort", True, 30, 0), ("tracker", True, 30, 0),
+        ("drift_compensator", True, 30, 0), ("modal_identifier", True, 30, 0)], result.summary()
+
+
+def test_pipeline_subscribers_count_the_started_consumers_of_each_link(tmp_path):
+    from bladevib_ros.graph import DEFAULT_NODES, pipeline_subscribers
+
+    def links(nodes, **overrides):
+        return pipeline_subscribers(GraphSpec(config_dir() / "graph.yaml", nodes=nodes, overrides=overrides))
+
+    assert links(DEFAULT_NODES) == ["/camera/image_rect:1", "/tracks:1", "/displacement:1"]
+    assert links(("bag_player", "undistort", "drift_compensator")) == []  # no tracker: nothing between them
+    assert links(("bag_player", "tracker", "drift_compensator", "bag_recorder"), bag_recorder={"topics": ["/tracks", "/x"]}) == [
+        "/tracks:2"]
+    assert links(("bag_player", "tracker", "bag_recorder")) == ["/tracks:1"]  # the recorder's topics unset: all
+    spec = GraphSpec(config_dir() / "graph.yaml", nodes=DEFAULT_NODES)
+    assert spec.node_overrides("bag_player") == {"wait_for_subscribers": links(DEFAULT_NODES)}
+    given = GraphSpec(config_dir() / "graph.yaml", nodes=DEFAULT_NODES, overrides={"bag_player": {"wait_for_subscribers": ["/a:1"]}})
+    assert given.node_overrides("bag_player") == {"wait_for_subscribers": ["/a:1"]} and given.node_overrides("tracker") == {}
+    params = tmp_path / "p.yaml"  # the recorder's topics from the parameter file, the node's section first
+    params.write_text("/**:\n  ros__parameters:\n    topics: [/a]\n/**/bag_recorder:\n  ros__parameters:\n    topics: [/tracks]\n")
+    assert pipeline_subscribers(GraphSpec(params, nodes=("tracker", "drift_compensator", "bag_recorder"))) == ["/tracks:2"]

@@ -135,3 +135,26 @@ def test_node_main_spins_until_shutdown_then_closes_the_node(keep_signal_handler
     made = []
     assert node_main("stopper", Stopper, ["stopper", "--ros-args", "-p", "ticks:=10"]) == 0
     assert made[0].ticks == 11 and made[0].closed
+
+
+def test_report_gives_the_matched_subscriptions_of_each_publisher(ros_context):
+    import time
+
+    from rclpy.node import Node
+    from sensor_msgs.msg import PointCloud2
+
+    node, listener = Node("producer", context=ros_context), Node("listener", context=ros_context)
+    try:
+        node.create_publisher(PointCloud2, "tracks", 10)
+        node.create_publisher(PointCloud2, "displacement", 10)
+        d = Diagnostics(node)
+        listener.create_subscription(PointCloud2, "tracks", lambda m: None, 10)
+        deadline = time.monotonic() + 5
+        while node.count_subscribers("tracks") < 1 and time.monotonic() < deadline:
+            time.sleep(0.01)
+        values = {kv.key: kv.value for kv in d.report().values}
+        assert {k: v for k, v in values.items() if k.startswith("subscribers:")} == {
+            "subscribers:/tracks": "1", "subscribers:/displacement": "0"}  # not /diagnostics, /parameter_events
+    finally:
+        listener.destroy_node()
+        node.destroy_node()

@@ -14,6 +14,18 @@ equals (or passes) the image's stamp, so nothing is dropped however slow the
 consumers are; a wait longer than ``lockstep_timeout_s`` is counted as a stall
 and playback moves on.
 
+Before the first message the player waits for its consumers: every topic it
+publishes needs ``min_subscribers`` matched subscribers, in lockstep
+``lockstep_topic`` a matched publisher, and every ``wait_for_subscribers`` entry
+``"<topic>:<n>"`` (a link further down the pipeline: ``"tracks:1"``) a publisher
+whose node reports on /diagnostics that it has matched at least ``n``
+subscriptions (``subscribers:<topic>``, :class:`~bladevib_ros.nodes.common.Diagnostics`).
+Only the publishing side knows that its subscribers are matched: seeing a
+subscription in the ROS graph is not enough, as two other processes may not have
+discovered each other yet. Then it waits ``settle_s`` more. So the first image
+is not lost by a node process that starts (or is discovered) later than the
+others; ``bladevib graph`` fills the list from the nodes it starts.
+
 At the end the player reports ``finished`` on /diagnostics (see
 :func:`is_finished_status`) and, with ``exit_on_end``, shuts its context down
 so the node (or the whole one-process graph) stops.
@@ -33,11 +45,12 @@ from pathlib import Path
 from diagnostic_msgs.msg import DiagnosticArray
 from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
+from rclpy.parameter import Parameter
 from rosgraph_msgs.msg import Clock as ClockMsg
 
 from bladevib_ros.errors import InputError
 from bladevib_ros.io.bag import IMAGE_TYPES, TYPESTORE, BagError, SessionBag
-from bladevib_ros.nodes.common import PUBLISHER_DEPTH, Diagnostics, declare
+from bladevib_ros.nodes.common import PUBLISHER_DEPTH, SENSOR_QOS, SUBSCRIBERS_KEY, Diagnostics, declare
 from bladevib_ros.nodes.entry import node_main
 
 FINISHED = "finished"
@@ -99,6 +112,18 @@ class Item:
     is_image: bool = False
 
 
+class PlayerConfigError(InputError):
+    """A player parameter that cannot work."""
+
+
+def parse_subscribers(entry: str) -> tuple[str, int]:
+    """``"<topic>:<n>"`` -> (topic, n); :class:`PlayerConfigError` if it is not of that form."""
+    topic, sep, n = entry.rpartition(":")
+    if not (sep and topic and n.isdigit() and int(n) > 0):
+        raise PlayerConfigError(f"wait_for_subscribers entry {entry!r} is not '<topic>:<n>' with n >= 1")
+    return topic, int(n)
+
+
 class BagPlayer(Node):
     """Publishes a bag directory's topics (and its ``telemetry.tlog``) paced by header stamps."""
 
@@ -119,6 +144,10 @@ class BagPlayer(Node):
                                        min_value=0, max_value=100)
         self.wait_timeout_s = declare(self, "wait_timeout_s", 10.0, "start anyway after waiting this long for subscribers",
                                       min_value=0.0, max_value=3600.0)
+        wait_for = [parse_subscribers(e) for e in declare(
+            self, "wait_for_subscribers", Parameter.Type.STRING_ARRAY,
+            "before playing, wait until the publisher of each <topic>:<n> reports n matched subscriptions on /diagnostics") or []]
+        self.wait_for_subscribers = {self.resolve_topic_name(topic, only_expand=True): n for topic, n in wait_for}
         self.settle_s = declare(self, "settle_s", 0.5, "once subscribers are there, wait this long for late ones (e.g. a recorder)",
                                 min_value=0.0, max_value=60.0)
         self.end_grace_s = declare(self, "end_grace_s", 1.0, "keep running this long after the last message before finishing",
@@ -147,7 +176,11 @@ class BagPlayer(Node):
         if self.rate == 0.0 and self.lockstep_topic:
             # Reliable, unlike the pipeline's sensor-data subscribers: a lost answer would cost a stall,
             # and the answering publisher is reliable (REP-2003), so the two connect.
-            self.create_subscription(message_class(lockstep_type), self.lockstep_topic, self._on_lockstep, PUBLISHER_DEPTH, raw=True)
+            self._lockstep_sub = self.create_subscription(message_class(lockstep_type), self.lockstep_topic,
+                                                          self._on_lockstep, PUBLISHER_DEPTH, raw=True)
+        self._matched: dict[tuple[str, str], int] = {}  # (node, topic) -> matched subscriptions it last reported
+        if self.wait_for_subscribers:
+            self._diag_sub = self.create_subscription(DiagnosticArray, "/diagnostics", self._on_diagnostics, SENSOR_QOS)
 
         self._items: Iterator[Item] = iter(())
         self._next: Item | None = None
@@ -212,16 +245,40 @@ class BagPlayer(Node):
         pubs = {**self._bag_pubs, **self._telemetry_pubs}
         return all(p.get_subscription_count() >= self.min_subscribers for p in pubs.values())
 
+    def _on_diagnostics(self, msg: DiagnosticArray) -> None:
+        for status in msg.status:
+            for kv in status.values:
+                topic = kv.key[len(SUBSCRIBERS_KEY):]
+                if kv.key.startswith(SUBSCRIBERS_KEY) and topic in self.wait_for_subscribers and kv.value.isdigit():
+                    self._matched[status.name, topic] = int(kv.value)
+
+    def _missing_subscribers(self) -> list[str]:
+        """The ``wait_for_subscribers`` entries not met yet, as ``<topic>:<matched>/<n>``."""
+        missing = []
+        for topic, n in self.wait_for_subscribers.items():
+            matched = max((m for (_, t), m in self._matched.items() if t == topic), default=0)
+            if matched < n:
+                missing.append(f"{topic}:{matched}/{n}")
+        return missing
+
     def _ready(self) -> bool:
-        """Consumers are there, and in lockstep the node that answers on lockstep_topic too."""
-        lock = self.rate > 0.0 or not self.lockstep_topic or self.count_publishers(self.lockstep_topic) > 0
-        return lock and self._subscribers_ready()
+        """Consumers are there, the pipeline's links too, and in lockstep the node that answers on lockstep_topic."""
+        lock = self.rate > 0.0 or not self.lockstep_topic or self._lockstep_sub.get_publisher_count() > 0
+        return lock and self._subscribers_ready() and not self._missing_subscribers()
 
     def _start(self) -> None:
         if not self._subscribers_ready():
             missing = sorted(t for t, p in {**self._bag_pubs, **self._telemetry_pubs}.items() if p.get_subscription_count() < self.min_subscribers)
             self.diag.problem("WARN", f"started after {self.wait_timeout_s:g} s with fewer than {self.min_subscribers} "
                               f"subscribers on {', '.join(missing)}")
+        if missing := self._missing_subscribers():
+            self.diag.problem("WARN", f"started after {self.wait_timeout_s:g} s with matched/wanted subscribers "
+                              f"{', '.join(missing)} (a node started late or not at all: its first messages are lost)")
+        if self.wait_for_subscribers:
+            self.destroy_subscription(self._diag_sub)  # only needed before the start
+        wait_s = (time.monotonic_ns() - self._created_ns) * 1e-9
+        self.diag.set("wait_s", wait_s)
+        self.get_logger().info(f"playing after waiting {wait_s:.2f} s for the consumers")
         self._rewind()
         self._phase = "playing"
         self.diag.state("OK", self._phase)

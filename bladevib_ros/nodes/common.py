@@ -16,6 +16,8 @@ from rclpy.qos import qos_profile_sensor_data
 SENSOR_QOS = qos_profile_sensor_data
 PUBLISHER_DEPTH = 10
 PROBLEM_HOLD_S = 5.0  # how long a node's /diagnostics keeps a fault's level after it last happened
+SUBSCRIBERS_KEY = "subscribers:"  # + a publisher's topic: /diagnostics value = its matched subscriptions
+_UNREPORTED_TOPICS = ("/diagnostics", "/parameter_events", "/rosout")
 
 LEVELS = {"OK": DiagnosticStatus.OK, "WARN": DiagnosticStatus.WARN,
           "ERROR": DiagnosticStatus.ERROR, "STALE": DiagnosticStatus.STALE}
@@ -41,7 +43,10 @@ class Diagnostics:
     ``count`` keeps running totals (frames, drops, errors); ``set`` holds the latest
     values (rate, offsets); ``state`` is the node's current condition; ``problem``
     logs a fault and raises the reported level, so a fault is both in the log and
-    on /diagnostics.
+    on /diagnostics. Each report also gives, for every topic the node publishes, the
+    number of subscriptions its publisher has matched (``subscribers:<topic>``):
+    what another process can learn of a link only from the publishing side (the bag
+    player waits for them before playing).
 
     A fault's level is reported until ``hold_s`` after the last fault *and* until a
     later ``state`` call: a ``state`` given during the hold cannot lower the level,
@@ -99,15 +104,21 @@ class Diagnostics:
             return self._fault
         return self._state
 
-    def publish(self) -> None:
+    def report(self) -> DiagnosticStatus:
+        """The status as published: level, message, counters, values, last problem, matched subscribers."""
         level, message = self.status()
         status = DiagnosticStatus(level=LEVELS[level], name=self.name, message=message,
                                   hardware_id=self._node.get_fully_qualified_name())
         items = {**{k: str(v) for k, v in self.counters.items()}, **self.values}
         if self._last_problem:
             items["last_problem"] = self._last_problem
+        items.update({SUBSCRIBERS_KEY + pub.topic_name: str(pub.get_subscription_count())
+                      for pub in self._node.publishers if pub.topic_name not in _UNREPORTED_TOPICS})
         status.values = [KeyValue(key=k, value=v) for k, v in items.items()]
-        msg = DiagnosticArray(status=[status])  # the field is "status" (a list); unknown kwargs are ignored
+        return status
+
+    def publish(self) -> None:
+        msg = DiagnosticArray(status=[self.report()])  # the field is "status" (a list); unknown kwargs are ignored
         msg.header.stamp = self._node.get_clock().now().to_msg()
         self._pub.publish(msg)
 

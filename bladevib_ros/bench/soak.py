@@ -95,23 +95,28 @@ def soak(duration_s: float) -> tuple[dict[str, list[tuple[float, float, float]]]
         # A domain of its own: on the shared default domain another graph's telemetry and tracks would
         # reach these nodes (domains above ~232 fail with Fast DDS; tests use 1..200).
         env.setdefault("ROS_DOMAIN_ID", str(201 + os.getpid() % 30))
+        # The node processes inherit the graph's stdout/stderr. A pipe read only at the end fills
+        # (64 KB: a few minutes of throttled warnings) and then blocks every node that logs, so
+        # the pipeline stopped while bag_player went on: the output goes to a file instead.
+        log_path = Path(tmp) / "graph.log"
         t0 = time.monotonic()
-        graph = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env)
-        series: dict[str, list[tuple[float, float, float]]] = {n: [] for n in NODES}
-        try:
-            while graph.poll() is None:
-                t = time.monotonic() - t0
-                for name, pid in node_pids(graph.pid).items():
-                    mb, anon = rss_mb(pid), rss_mb(pid, "RssAnon")
-                    if mb is not None and anon is not None:
-                        series[name].append((t, mb, anon))
-                time.sleep(SAMPLE_S)
-            out, err = graph.communicate(timeout=30)
-        finally:
-            if graph.poll() is None:
-                graph.send_signal(signal.SIGINT)
-                graph.communicate(timeout=30)
-        health = next((ln for ln in out.splitlines() if ln.startswith("graph:")), (out + err).strip()[-300:])
+        with log_path.open("w") as log:
+            graph = subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT, text=True, env=env)
+            series: dict[str, list[tuple[float, float, float]]] = {n: [] for n in NODES}
+            try:
+                while graph.poll() is None:
+                    t = time.monotonic() - t0
+                    for name, pid in node_pids(graph.pid).items():
+                        mb, anon = rss_mb(pid), rss_mb(pid, "RssAnon")
+                        if mb is not None and anon is not None:
+                            series[name].append((t, mb, anon))
+                    time.sleep(SAMPLE_S)
+            finally:
+                if graph.poll() is None:
+                    graph.send_signal(signal.SIGINT)
+                    graph.wait(timeout=30)
+        out = log_path.read_text(errors="replace")
+        health = next((ln for ln in out.splitlines() if ln.startswith("graph:")), out.strip()[-300:])
         return series, health, time.monotonic() - t0
 
 

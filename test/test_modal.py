@@ -38,6 +38,28 @@ def test_free_decay_with_drops_and_jitter_meets_the_targets():
     assert abs(rep.n_dropped_frames - (1800 - t.size)) <= 3
 
 
+def test_a_sparsely_tracked_channel_is_left_out_not_fatal():
+    """A point valid in 20 % of the frames (lost on clutter) would empty every Welch segment:
+    the modes come from the other channels, its shape entry is unknown and it is reported."""
+    rng = np.random.default_rng(5)
+    truth = cantilever(5, 0.8, (0.01, 0.01, 0.01))
+    t = stamps(30, 60, rng)
+    Y, _ = free_decay(truth, t, 20.0, 1.0, rng)
+    Y[rng.random(len(t)) < 0.8, 1] = np.nan
+    res = identify(t, Y, truth.channels)
+    assert [e["channel"] for e in res.excluded_channels] == [truth.channels[1]]
+    assert res.excluded_channels[0]["missing_fraction"] > 0.7  # on the uniform grid: cells beyond bridged gaps
+    assert len(res.modes) == 3 and res.channels == truth.channels
+    keep = [0, 2, 3, 4]
+    for k, j in enumerate(_match(res, truth)):
+        md = res.modes[j]
+        assert abs(md.frequency_hz / truth.freq_hz[k] - 1) <= 0.001
+        assert np.isnan(md.shape[1]) and mac(md.shape[keep], truth.shapes[k][keep]) >= 0.99
+    doc = res.to_dict()
+    assert all(truth.channels[1] not in m["shape"] for m in doc["modes"])
+    json.dumps(doc, allow_nan=False)
+
+
 def test_resampling_reports_drops_jitter_and_gaps():
     rng = np.random.default_rng(2)
     t = stamps(100, 60, rng, jitter_s=0.001, drop_fraction=0.1)

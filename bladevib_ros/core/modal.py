@@ -53,6 +53,7 @@ class ModalParams:
     decay_start_drop_db: float = 10.0  # free decay: the starting poles must lower the peaks this much
     decay_peak_max_db: float = 8.0  # free decay: the fit's residual keeps no more than this at the modes
     max_gap_periods: float = 3.0  # longest gap (in sample periods) interpolated across
+    max_missing_fraction: float = 0.25  # a channel missing more of the record is left out (its shape entry too)
     alarm_shift_pct: float = 3.0  # |frequency shift| vs baseline that raises the alarm
     baseline_mac_min: float = 0.8  # a baseline mode matches only with at least this MAC
     whittle: bool = True  # ambient: refine SSI modes by a Whittle fit of the modal coordinate
@@ -90,6 +91,7 @@ class ModalResult:
     sampling: SamplingReport | None
     excitation: str  # "free_decay", "ambient" or "none" (no stable mode)
     rejected: list[dict] = field(default_factory=list)  # {frequency_hz, reason}
+    excluded_channels: list[dict] = field(default_factory=list)  # {channel, missing_fraction}: not used
     windows: list[dict] = field(default_factory=list)
     alarm: bool = False
     params: dict = field(default_factory=dict)
@@ -103,13 +105,13 @@ class ModalResult:
         modes = []
         for md in self.modes:
             d = {"frequency_hz": md.frequency_hz, "damping_ratio": md.damping_ratio,
-                 "shape": {c: float(v) for c, v in zip(self.channels, md.shape)}}
+                 "shape": {c: float(v) for c, v in zip(self.channels, md.shape) if np.isfinite(v)}}
             d.update({k: v for k, v in asdict(md).items() if k not in d})
             modes.append(d)
         return {"modes": modes, "channels": list(self.channels), "t_start_s": self.t_start_s,
                 "t_end_s": self.t_end_s, "duration_s": self.duration_s, "excitation": self.excitation,
                 "sampling": self.sampling.to_dict() if self.sampling else None, "rejected": self.rejected,
-                "alarm": self.alarm, "windows": self.windows, "params": self.params}
+                "excluded_channels": self.excluded_channels, "alarm": self.alarm, "windows": self.windows, "params": self.params}
 
     @classmethod
     def from_dict(cls, doc: dict) -> ModalResult:
@@ -196,6 +198,22 @@ def identify(t_s, Y, channel_names: list[str], params: ModalParams | None = None
     if Y.ndim != 2 or Y.shape[0] != t.size or Y.shape[1] != len(channel_names):
         raise ModalInputError(f"signals {Y.shape} do not match {t.size} stamps × {len(channel_names)} channels")
     uni = to_uniform(t, Y, max_gap_periods=p.max_gap_periods)
+    missing = np.mean(~np.isfinite(uni.Y), axis=0)
+    drop = missing > p.max_missing_fraction
+    if drop.any() and not drop.all():
+        # Welch skips every segment a sparse channel leaves gaps in, and SSI's correlations
+        # would be dominated by its gaps: identify on the well-sampled channels, the others'
+        # shape entries are unknown (NaN) rather than a guess.
+        keep = np.flatnonzero(~drop)
+        part = identify(t, Y[:, keep], [channel_names[j] for j in keep], p, baseline)
+        part.channels = list(channel_names)
+        for md in part.modes:
+            shape = np.full(len(channel_names), np.nan)
+            shape[keep] = md.shape
+            md.shape = shape
+        part.excluded_channels = [{"channel": channel_names[j], "missing_fraction": round(float(missing[j]), 4)}
+                                  for j in np.flatnonzero(drop)]
+        return part
     fs, n, m = uni.fs_hz, uni.Y.shape[0], Y.shape[1]
     nyq = fs / 2
     f_hi = min(p.freq_max_hz or 0.95 * nyq, 0.95 * nyq)
@@ -396,7 +414,7 @@ def compare_baseline(result: ModalResult, baseline: ModalResult, p: ModalParams)
     for md in result.modes:
         best = None
         for bm in baseline.modes:
-            mac_v = ssi.mac(np.nan_to_num(md.shape[ia]), np.nan_to_num(bm.shape[ib])) if common else 0.0
+            mac_v = ssi.mac(md.shape[ia], bm.shape[ib])
             shift = 100 * (md.frequency_hz - bm.frequency_hz) / bm.frequency_hz
             if mac_v >= p.baseline_mac_min and abs(shift) <= 25 and (best is None or abs(shift) < abs(best["shift_pct"])):
                 best = {"frequency_hz": bm.frequency_hz, "shift_pct": shift, "mac": mac_v,

@@ -67,8 +67,11 @@ class SsiMode:
 
 
 def mac(a: np.ndarray, b: np.ndarray) -> float:
-    """Modal assurance criterion |a^H b|² / (a^H a · b^H b) (Allemang & Brown 1982)."""
+    """Modal assurance criterion |a^H b|² / (a^H a · b^H b) (Allemang & Brown 1982), over the
+    components both shapes have (NaN: a point not measured in one of them)."""
     a, b = np.asarray(a), np.asarray(b)
+    both = np.isfinite(a) & np.isfinite(b)
+    a, b = a[both], b[both]
     den = np.vdot(a, a).real * np.vdot(b, b).real
     return float(abs(np.vdot(a, b)) ** 2 / den) if den > 0 else 0.0
 

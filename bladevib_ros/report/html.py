@@ -171,6 +171,9 @@ def write_report(res: AnalysisResult, path: str | Path) -> None:
              f"{s.frames_undecodable} undecodable, {s.stamps_backwards} stamps going backwards",
              f"sampling {res.sample_rate_hz:.2f} Hz, record {res.t_s[-1] - res.t_s[0]:.1f} s"]
     flags += [f"point {pid}: not tracked in {n} frames" for pid, n in s.invalid_per_point.items() if n]
+    flags += [f"point {e['channel']}: left out of the modal identification (missing in "
+              f"{100 * e['missing_fraction']:.0f} % of the record); no mode shape value"
+              for e in res.modal.get("excluded_channels", [])]
     flags += s.notes
     body = [f"<h1>Blade vibration report — {html.escape(res.bag_dir.name)}</h1>",
             f'<p class="small">{html.escape(str(res.bag_dir))}; drift mode {html.escape(res.drift_mode)}; '

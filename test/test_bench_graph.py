@@ -4,7 +4,7 @@ import os
 import numpy as np
 import pytest
 
-from bladevib_ros.bench.graph import (cpu_s, health_counts, pair_latencies_ms, percentiles_ms, real_time_factor,
+from bladevib_ros.bench.graph import (cpu_s, frames_published, health_counts, pair_latencies_ms, percentiles_ms, real_time_factor,
                                       window_usage)
 from bladevib_ros.graph import GraphResult, NodeHealth
 
@@ -29,6 +29,13 @@ def test_latency_pairs_by_stamp_only_frames_with_both_arrivals():
     got = pair_latencies_ms(image, disp)
     kept = [k for k in range(len(stamps)) if k not in (0, 7, 50, 51, 119)]
     np.testing.assert_allclose(got, latency_ns[kept] * 1e-6, rtol=0, atol=1e-9)
+
+
+def test_frames_published_counts_images_the_probe_missed_but_that_were_answered():
+    stamps, _, _, image, disp = synthetic()  # images 0 and 7 not seen, 0 and 7 answered
+    assert len(image) == len(stamps) - 2
+    assert frames_published(image, disp) == len(stamps)
+    assert frames_published(image, {}) == len(image)
 
 
 def test_real_time_factor_from_paired_span():

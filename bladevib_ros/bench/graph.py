@@ -68,6 +68,15 @@ def pair_latencies_ms(image_ns: dict[int, int], displacement_ns: dict[int, int])
     return np.array([(displacement_ns[s] - image_ns[s]) * 1e-6 for s in stamps], dtype=float)
 
 
+def frames_published(image_ns: dict[int, int], displacement_ns: dict[int, int]) -> int:
+    """Images the player published, as far as the probe can tell: a displacement implies its image.
+
+    The best-effort probe can miss an image it was offered; counting the union of
+    stamps keeps ``delivered = displacements / published`` at or below 1.
+    """
+    return len(set(image_ns) | set(displacement_ns))
+
+
 def real_time_factor(image_ns: dict[int, int], displacement_ns: dict[int, int]) -> float:
     """Video seconds per wall second over the paired frames.
 
@@ -182,7 +191,7 @@ class Probe:
 class Case:
     processes: bool
     rate: float
-    images: int = 0
+    images: int = 0  # published by the player, as seen by the probe (frames_published)
     displacements: int = 0
     latency_ms: np.ndarray = field(default_factory=lambda: np.zeros(0))
     rtf: float = float("nan")
@@ -255,7 +264,7 @@ def run_case(case: Case, bag: Path, params: Path, probe: Probe, timeout_s: float
     case.wall_s = time.monotonic() - t_start
     case.health = next((ln for ln in text.splitlines() if ln.startswith("graph:")), text.strip()[-300:])
     image_ns, displacement_ns = probe.image_ns, probe.displacement_ns
-    case.images, case.displacements = len(image_ns), len(displacement_ns)
+    case.images, case.displacements = frames_published(image_ns, displacement_ns), len(displacement_ns)
     case.latency_ms = pair_latencies_ms(image_ns, displacement_ns)
     case.rtf = real_time_factor(image_ns, displacement_ns)
     if image_ns and displacement_ns:
@@ -288,7 +297,7 @@ def report(cases: list[Case], off: tuple[int, float, float, float], duration_s: 
            load_after: str) -> str:
     frames, video_s, off_wall, off_cpu = off
     off_rtf = video_s / off_wall
-    rows = ["| graph, player | images seen | displacements | delivered | output [frames/s] | RTF | RTF / offline "
+    rows = ["| graph, player | images published | displacements | delivered | output [frames/s] | RTF | RTF / offline "
             "| latency p50 [ms] | p99 [ms] | max [ms] | graph CPU [ms/frame] |", "|---" * 11 + "|"]
     for c in cases:
         p50, p99, mx = percentiles_ms(c.latency_ms)

@@ -91,7 +91,7 @@ class Method:
 
 
 def methods() -> list[Method]:
-    """Ours and the study's baselines, in the study's order of Table 1 (ours last there, first here)."""
+    """Ours and the study's baselines (CSRT, KCF only where this OpenCV has them: ``make`` None otherwise)."""
     def baseline(factory):
         return lambda pts, _params: BaselineTracker(factory(), pts)
 

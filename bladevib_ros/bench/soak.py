@@ -93,8 +93,9 @@ def soak(duration_s: float) -> tuple[dict[str, list[tuple[float, float, float]]]
         env = dict(os.environ)
         env.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
         # A domain of its own: on the shared default domain another graph's telemetry and tracks would
-        # reach these nodes (domains above ~232 fail with Fast DDS; tests use 1..200).
-        env.setdefault("ROS_DOMAIN_ID", str(201 + os.getpid() % 30))
+        # reach these nodes. 215..232: the DDS ports stay above Linux's ephemeral range and below
+        # Fast DDS's limit (ROS 2 docs, "The ROS_DOMAIN_ID"); the tests use 1..200.
+        env.setdefault("ROS_DOMAIN_ID", str(215 + os.getpid() % 18))
         # The node processes inherit the graph's stdout/stderr. A pipe read only at the end fills
         # (64 KB: a few minutes of throttled warnings) and then blocks every node that logs, so
         # the pipeline stopped while bag_player went on: the output goes to a file instead.

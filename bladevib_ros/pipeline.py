@@ -8,8 +8,6 @@ identification runs on the whole record and in sliding windows.
 """
 from __future__ import annotations
 
-import queue
-import threading
 from collections.abc import Callable, Iterable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -154,51 +152,6 @@ def bag_frames(session: SessionBag, rectify: bool = True) -> Iterator[tuple[int,
         yield frame.stamp_ns, rectifier.rectify(frame.mono8) if rectifier else frame.mono8
 
 
-def prefetched(items: Iterable, depth: int = 8) -> Iterator:
-    """``items`` produced by a worker thread up to ``depth`` ahead of the consumer.
-
-    Reading, JPEG decoding and rectification (OpenCV releases the GIL) then run on a
-    second core while the main thread tracks: the order and the values are those of
-    ``items``. An exception of the producer is raised in the consumer where it happened;
-    a consumer that stops early stops the producer.
-    """
-    q: queue.Queue = queue.Queue(maxsize=depth)
-    stop = threading.Event()
-    end = object()
-
-    def put(entry) -> bool:
-        while not stop.is_set():
-            try:
-                q.put(entry, timeout=0.1)
-                return True
-            except queue.Full:
-                continue
-        return False
-
-    def work() -> None:
-        try:
-            for item in items:
-                if not put((True, item)):
-                    return
-            put((True, end))
-        except BaseException as exc:  # handed to the consumer, which raises it
-            put((False, exc))
-
-    worker = threading.Thread(target=work, name="prefetch", daemon=True)
-    worker.start()
-    try:
-        while True:
-            ok, item = q.get()
-            if not ok:
-                raise item
-            if item is end:
-                return
-            yield item
-    finally:
-        stop.set()
-        worker.join()
-
-
 def track_frames(frames: Iterable[tuple[int, np.ndarray]], points: PointsConfig, params: TrackerParams,
                  stats: PipelineStats, first_frame: list | None = None,
                  make_tracker: Callable[[PointsConfig, TrackerParams], object] = MultiPointTracker) -> Iterator[TrackFrame]:
@@ -246,7 +199,7 @@ def track_bag(bag_dir: str | Path, points: PointsConfig, params: TrackerParams,
         total = sum(1 for _ in session.messages([session.image_topic])) if progress and session.image_topic else 0
         first: list = []
         tracks = []
-        for tr in track_frames(prefetched(bag_frames(session)), points, params, stats, first, make_tracker):
+        for tr in track_frames(bag_frames(session), points, params, stats, first, make_tracker):
             tracks.append(tr)
             if progress:
                 progress(len(tracks), total)

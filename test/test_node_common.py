@@ -158,3 +158,31 @@ def test_report_gives_the_matched_subscriptions_of_each_publisher(ros_context):
     finally:
         listener.destroy_node()
         node.destroy_node()
+
+
+def test_sigterm_during_a_callback_lets_it_finish_publishing(keep_signal_handlers):
+    """The signal arrives inside a callback that publishes after it: no exception, exit 0."""
+    import os
+    import signal
+
+    from rclpy.node import Node
+    from std_msgs.msg import String
+
+    from bladevib_ros.nodes.entry import node_main
+
+    class Publisher(Node):
+        def __init__(self, context, **kwargs):
+            super().__init__("sigterm_publisher", context=context, **kwargs)
+            self.pub = self.create_publisher(String, "sigterm_test", 10)
+            self.create_timer(0.01, self._tick)
+            self.published = 0
+            made.append(self)
+
+        def _tick(self):
+            os.kill(os.getpid(), signal.SIGTERM)  # the handler runs right here, mid-callback
+            self.pub.publish(String(data="after the signal"))
+            self.published += 1
+
+    made = []
+    assert node_main("sigterm_publisher", Publisher, ["sigterm_publisher"]) == 0
+    assert made[0].published == 1

@@ -3,6 +3,7 @@ from __future__ import annotations
 
 import signal
 import sys
+import threading
 from collections.abc import Callable
 
 import rclpy
@@ -13,10 +14,12 @@ from rclpy.node import Node
 from bladevib_ros.errors import InputError
 
 EXIT_BAD_INPUT = 2  # as argparse: the command line (here its parameters or files) is wrong
+STOP_POLL_S = 0.1  # how soon a SIGINT/SIGTERM that arrived while idle ends the spin
 
 
 def node_main(name: str, factory: Callable[..., Node], args: list[str] | None = None) -> int:
-    """Run the node ``factory(context=...)`` until SIGINT/SIGTERM; return the exit status.
+    """Run the node ``factory(context=...)`` until SIGINT/SIGTERM (after the callback running
+    then has finished) or until its context is shut down; return the exit status.
 
     A private context lets several graphs/tests live in one interpreter. An
     :class:`InputError` (a bad parameter or file) prints ``<name>: error: <message>``
@@ -25,15 +28,20 @@ def node_main(name: str, factory: Callable[..., Node], args: list[str] | None = 
     """
     context = Context()
     rclpy.init(args=sys.argv if args is None else args, context=context)
-    # rclpy's own SIGINT handler only shuts the default context down, not ours.
+    # rclpy's own SIGINT handler only shuts the default context down, not ours. The signal
+    # only asks to stop: shutting the context down from the handler, which Python runs
+    # between two bytecodes of whatever callback is executing, would make that callback's
+    # next publish fail on an invalid context.
+    stop = threading.Event()
     for sig in (signal.SIGINT, signal.SIGTERM):
-        signal.signal(sig, lambda *_: context.try_shutdown())
+        signal.signal(sig, lambda *_: stop.set())
     node = None
     try:
         node = factory(context=context)
         executor = SingleThreadedExecutor(context=context)
         executor.add_node(node)
-        executor.spin()
+        while context.ok() and not stop.is_set():
+            executor.spin_once(timeout_sec=STOP_POLL_S)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     except InputError as exc:

@@ -267,3 +267,19 @@ def test_telemetry_buffer_keeps_keep_s_of_monotonic_stamps():
     assert ts[0] == 399 * 10_000_000 and ts[-1] == 499 * 10_000_000  # the last 1.0 s, both ends kept
     c, ok = buf.at("position_m", [450 * 10_000_000 + 5_000_000])
     assert ok[0] and c[0, 0] == pytest.approx(450.5)
+
+
+def test_gimbal_frames_round_trip_and_an_unknown_frame_is_refused():
+    from bladevib_ros.core.types import GIMBAL_FRAMES
+    from bladevib_ros.nodes.telemetry_msgs import GIMBAL_TOPIC, msg_to_telemetry, telemetry_to_msgs
+
+    q = (0.0, 0.0, np.sin(0.1), np.cos(0.1))
+    for frame in GIMBAL_FRAMES:
+        (topic, msg), = telemetry_to_msgs(TelemetrySample(5, gimbal_orientation=q, gimbal_frame=frame))
+        back = msg_to_telemetry(topic, msg)
+        assert (back.gimbal_frame, back.gimbal_orientation) == (frame, q)
+    msg.header.frame_id = "camera"
+    with pytest.raises(ValueError, match="gimbal orientation in frame 'camera'"):
+        msg_to_telemetry(GIMBAL_TOPIC, msg)
+    with pytest.raises(DriftError, match="gimbal frame 'camera'"):
+        TelemetryBuffer().add(TelemetrySample(5, gimbal_orientation=q, gimbal_frame="camera"))

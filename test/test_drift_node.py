@@ -108,8 +108,10 @@ def test_bad_inputs_are_counted_and_the_node_keeps_running(graph):
     pub_tracks = test.create_publisher(PointCloud2, "tracks", 10)
     pub_info = test.create_publisher(CameraInfo, "camera/camera_info", 10)
     pub_imu = test.create_publisher(TOPIC_TYPES["/mavros/imu/data"], "/mavros/imu/data", 10)
+    gimbal_topic = "/mavros/mount_control/orientation"
+    pub_gimbal = test.create_publisher(TOPIC_TYPES[gimbal_topic], gimbal_topic, 10)
     assert _spin_until(executor, lambda: pub_tracks.get_subscription_count() > 0 and pub_info.get_subscription_count() > 0
-                       and pub_imu.get_subscription_count() > 0)
+                       and pub_imu.get_subscription_count() > 0 and pub_gimbal.get_subscription_count() > 0)
     bad_info = CameraInfo(width=640, height=480)  # not calibrated
     pub_info.publish(bad_info)
     assert _spin_until(executor, lambda: node.diag.counters.get("bad_camera_info", 0) == 1)
@@ -119,6 +121,10 @@ def test_bad_inputs_are_counted_and_the_node_keeps_running(graph):
     imu.orientation.w = float("nan")
     pub_imu.publish(imu)
     assert _spin_until(executor, lambda: node.diag.counters.get("bad_telemetry", 0) == 1)
+    gimbal = TOPIC_TYPES[gimbal_topic]()
+    gimbal.header.frame_id, gimbal.quaternion.w = "camera", 1.0  # a frame the gimbal attitude cannot be in
+    pub_gimbal.publish(gimbal)
+    assert _spin_until(executor, lambda: node.diag.counters.get("bad_telemetry", 0) == 2)
     fr = session.frames[0]
     wrong = replace(fr, x=fr.x[:2], y=fr.y[:2], scale=fr.scale[:2], confidence=fr.confidence[:2], valid=fr.valid[:2])
     pub_tracks.publish(tracks_to_msg(Header(stamp=ns_to_stamp(fr.stamp_ns)), wrong))

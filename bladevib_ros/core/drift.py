@@ -77,7 +77,7 @@ from scipy.spatial.transform import Rotation
 from bladevib_ros.core.filters import HighpassParams, StreamingHighpass
 from bladevib_ros.core.settings import Setting, resolve
 from bladevib_ros.core.similarity import Similarity, fit_similarity
-from bladevib_ros.core.types import DisplacementFrame, PointsConfig, TelemetrySample, TrackFrame
+from bladevib_ros.core.types import GIMBAL_FRAMES, DisplacementFrame, PointsConfig, TelemetrySample, TrackFrame
 from bladevib_ros.errors import InputError
 
 MODES = ("fixed_point", "highpass", "telemetry", "fused")
@@ -206,8 +206,7 @@ class TelemetryBuffer:
     out-of-order arrivals (topics interleave) are inserted in stamp order.
     """
 
-    GIMBAL_FIELDS = {"base_link": "gimbal_orientation", "base_stabilized": "gimbal_stabilized_orientation",
-                     "map": "gimbal_map_orientation"}  # by TelemetrySample.gimbal_frame
+    GIMBAL_FIELDS = {frame: f"gimbal_{frame}_orientation" for frame in GIMBAL_FRAMES}  # by TelemetrySample.gimbal_frame
     FIELDS = ("orientation", "position_m", "range_m", *GIMBAL_FIELDS.values())
 
     def __init__(self, timeout_s: float = 0.3, keep_s: float = 60.0, jump_back_s: float = 1.0):
@@ -219,6 +218,8 @@ class TelemetryBuffer:
         self._arrays: dict[str, tuple[np.ndarray, np.ndarray]] = {}
 
     def add(self, sample: TelemetrySample) -> None:
+        if sample.gimbal_frame not in self.GIMBAL_FIELDS:
+            raise DriftError(f"telemetry gimbal frame {sample.gimbal_frame!r} is not one of {', '.join(GIMBAL_FRAMES)}")
         fields = {"orientation": sample.orientation, "position_m": sample.position_m, "range_m": sample.range_m,
                   self.GIMBAL_FIELDS[sample.gimbal_frame]: sample.gimbal_orientation}
         for f, value in fields.items():
@@ -443,19 +444,17 @@ class DriftCompensator:
             q, ok = self.telemetry.at(name, stamps_ns)
             return quat_to_matrix(np.where(ok[:, None], q, [0, 0, 0, 1.0])), ok
 
-        if self.telemetry.has("gimbal_map_orientation"):
-            R, ok = field("gimbal_map_orientation")
+        gimbal = self.telemetry.GIMBAL_FIELDS
+        if self.telemetry.has(gimbal["map"]):
+            R, ok = field(gimbal["map"])
             return R @ self.mount, ok
         R, ok = field("orientation")
-        if self.telemetry.has("gimbal_stabilized_orientation"):
-            g, gok = field("gimbal_stabilized_orientation")
-            yaw = np.arctan2(R[:, 1, 0], R[:, 0, 0])
-            c, s = np.cos(yaw), np.sin(yaw)
-            heading = np.zeros_like(R)
-            heading[:, 0, 0], heading[:, 0, 1], heading[:, 1, 0], heading[:, 1, 1], heading[:, 2, 2] = c, -s, s, c, 1.0
+        if self.telemetry.has(gimbal["base_stabilized"]):
+            g, gok = field(gimbal["base_stabilized"])
+            heading = Rotation.from_euler("z", np.arctan2(R[:, 1, 0], R[:, 0, 0])[:, None]).as_matrix()
             R, ok = heading @ g, ok & gok
-        elif self.telemetry.has("gimbal_orientation"):
-            g, gok = field("gimbal_orientation")
+        elif self.telemetry.has(gimbal["base_link"]):
+            g, gok = field(gimbal["base_link"])
             R, ok = R @ g, ok & gok
         return R @ self.mount, ok
 
@@ -764,11 +763,11 @@ class DriftCompensator:
         """
         r = self.params.depth_ratio
         d = complex(*(self._pivot - self.pp))
-        a_f = math.exp(x[0]) * complex(math.cos(x[1]), math.sin(x[1]))
-        t_pp = complex(x[2], x[3]) - (a_f - 1.0) * d
-        s_p = 1.0 + r * (math.exp(x[0]) - 1.0)
-        a_p = s_p * complex(math.cos(x[1]), math.sin(x[1]))
-        t_p = r * t_pp + (a_p - 1.0) * d
+        twist = complex(math.cos(x[1]), math.sin(x[1]))
+        s_f = math.exp(x[0])
+        s_p = 1.0 + r * (s_f - 1.0)
+        t_pp = complex(x[2], x[3]) - (s_f * twist - 1.0) * d
+        t_p = r * t_pp + (s_p * twist - 1.0) * d
         return np.array([math.log(s_p), x[1], t_p.real, t_p.imag])
 
     def _learn_telemetry(self, k: int, offset: float) -> None:

@@ -42,7 +42,7 @@ def node_main(name: str, factory: Callable[..., Node], args: list[str] | None = 
         executor.add_node(node)
         while context.ok() and not stop.is_set():
             executor.spin_once(timeout_sec=STOP_POLL_S)
-    except (KeyboardInterrupt, ExternalShutdownException):
+    except ExternalShutdownException:  # the context was shut down while spin_once waited
         pass
     except InputError as exc:
         print(f"{name}: error: {exc}", file=sys.stderr)

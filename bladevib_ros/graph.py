@@ -38,9 +38,8 @@ import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
-import yaml
-
 from bladevib_ros.errors import InputError
+from bladevib_ros.io.params import ParamsError, load_param_file, node_params
 from bladevib_ros.paths import config_dir
 
 NODES = {name: f"bladevib_ros.nodes.{name}" for name in (
@@ -136,15 +135,10 @@ class GraphSpec:
 
     def parameter(self, node: str, key: str, default=None):
         """A node's parameter as this graph sets it: the override, else the parameter file's
-        ``/**/<node>`` then ``/**`` value, else ``default``."""
+        (rcl's matching, :func:`~bladevib_ros.io.params.node_params`), else ``default``."""
         if key in self.overrides.get(node, {}):
             return self.overrides[node][key]
-        doc = yaml.safe_load(self.params_file.read_text())
-        for section in (f"/**/{node}", "/**"):
-            params = (doc.get(section) or {}).get("ros__parameters") or {}
-            if key in params:
-                return params[key]
-        return default
+        return node_params(load_param_file(self.params_file), node).get(key, default)
 
 
 def pipeline_subscribers(spec: GraphSpec) -> list[str]:
@@ -163,14 +157,12 @@ def pipeline_subscribers(spec: GraphSpec) -> list[str]:
 
 def check_params_file(path: Path) -> None:
     """Fail early, with one line, on a parameter file that rcl would reject with a long trace."""
-    if not path.is_file():
-        raise GraphError(f"parameter file not found: {path}")
     try:
-        doc = yaml.safe_load(path.read_text())
-    except yaml.YAMLError as exc:
-        raise GraphError(f"parameter file {path} is not YAML: {exc}".splitlines()[0]) from None
-    if not isinstance(doc, dict) or not all(isinstance(v, dict) and "ros__parameters" in v for v in doc.values()):
-        raise GraphError(f"parameter file {path} is not a ROS 2 parameter file (`/**/<node>: {{ros__parameters: ...}}`)")
+        doc = load_param_file(path)
+    except ParamsError as exc:
+        raise GraphError(str(exc)) from None
+    if not doc:  # an empty file configures no node: certainly not what was meant
+        raise GraphError(f"{path}: not a ROS 2 parameter file: no `/**/<node>: {{ros__parameters: ...}}` section")
 
 
 def node_class(name: str):

@@ -27,7 +27,7 @@ def load_param_file(path: str | Path) -> dict:
     except yaml.YAMLError as exc:
         raise ParamsError(f"{path}: not valid YAML: {str(exc).splitlines()[0]}") from None
     if not isinstance(doc, dict) or any(not isinstance(v, dict) or "ros__parameters" not in v for v in doc.values()):
-        raise ParamsError(f"{path}: every top-level key needs a 'ros__parameters:' mapping")
+        raise ParamsError(f"{path}: not a ROS 2 parameter file: every top-level key needs a 'ros__parameters:' mapping")
     return doc
 
 

@@ -122,13 +122,13 @@ class Undistort(Node):
         try:
             model = CameraModel.from_camera_info(msg)
         except CameraModelError as exc:
-            self._problem(f"camera_info ignored: {exc}", "bad_camera_info")
+            self.diag.problem("WARN", f"camera_info ignored: {exc}", "bad_camera_info")
             return
         if self._rectifier is None or model != self._rectifier.model:
             try:
                 self._use_model(model)
             except CameraModelError as exc:  # e.g. the roi does not fit this camera
-                self._problem(f"camera_info ignored: {exc}", "bad_camera_info")
+                self.diag.problem("WARN", f"camera_info ignored: {exc}", "bad_camera_info")
 
     def _use_model(self, model: CameraModel) -> None:
         t0 = time.perf_counter()
@@ -200,12 +200,12 @@ class Undistort(Node):
         missing = sum(max(0, round(dt / clock.period_ns) - 1) for dt in gaps_ns)
         if missing:
             self.diag.count("missing_frames", missing)
-            self._problem(f"{missing} frame(s) missing before stamp {stamp_ns} "
-                          f"(period {clock.period_ns / 1e6:.1f} ms): lost by the camera or on the way", "gaps")
+            self.diag.problem("WARN", f"{missing} frame(s) missing before stamp {stamp_ns} "
+                                      f"(period {clock.period_ns / 1e6:.1f} ms): lost by the camera or on the way", "gaps")
 
     def _on_behind(self, msg) -> None:
-        self._problem(f"frame {stamp_ns_of(msg.header)} dropped: behind the input (this node, or the executor "
-                      "it shares, is too slow)", "dropped_behind")
+        self.diag.problem("WARN", f"frame {stamp_ns_of(msg.header)} dropped: behind the input (this node, or the executor "
+                                  "it shares, is too slow)", "dropped_behind")
 
     def close(self) -> None:
         """At shutdown: frames still waiting are counted as dropped (never lost silently)."""
@@ -218,8 +218,8 @@ class Undistort(Node):
         self._pending.append((msg, transport, time.monotonic()))
         if len(self._pending) > self.max_pending_frames:
             self._pending.popleft()
-            self._problem(f"frame dropped: waiting for camera_info on {self._info_topic} "
-                          f"(holding the latest {self.max_pending_frames})", "dropped_no_camera_info")
+            self.diag.problem("WARN", f"frame dropped: waiting for camera_info on {self._info_topic} "
+                                      f"(holding the latest {self.max_pending_frames})", "dropped_no_camera_info")
         self.diag.set("pending_frames", len(self._pending))
 
     def _rectify_and_publish(self, msg, transport: str) -> None:
@@ -227,16 +227,16 @@ class Undistort(Node):
         try:
             img = self._decode(msg, transport)
         except UnsupportedEncodingError as exc:
-            self._problem(f"frame dropped: {exc}", "dropped_bad_encoding")
+            self.diag.problem("WARN", f"frame dropped: {exc}", "dropped_bad_encoding")
             return
         except ImageDecodeError as exc:
-            self._problem(f"frame dropped: {exc}", "dropped_undecodable")
+            self.diag.problem("WARN", f"frame dropped: {exc}", "dropped_undecodable")
             return
         t1 = time.perf_counter()
         try:
             rect = self._rectifier.rectify(img)
         except ImageSizeError as exc:
-            self._problem(f"frame dropped: {exc}", "dropped_size_mismatch")
+            self.diag.problem("WARN", f"frame dropped: {exc}", "dropped_size_mismatch")
             return
         t2 = time.perf_counter()
         out = Image(header=msg.header, **array_to_image_fields(rect, self.output_encoding))
@@ -246,9 +246,6 @@ class Undistort(Node):
         self.diag.set("remap_ms", 1e3 * (t2 - t1))
 
     # -- status ----------------------------------------------------------------------------
-    def _problem(self, message: str, counter: str) -> None:
-        self.diag.problem("WARN", message, counter)
-
     def _refresh_state(self) -> None:
         """Output rate and condition (a fault's WARN outlasts it by PROBLEM_HOLD_S; the counters keep the history)."""
         now, frames = time.monotonic(), self.diag.counters.get("frames_out", 0)

@@ -46,6 +46,7 @@ from pathlib import Path
 
 import numpy as np
 
+from bladevib_ros.bench.machine import fmt
 from bladevib_ros.bench.soak import NODES, node_pids, rss_mb
 
 SCENE = "ideal"
@@ -285,10 +286,6 @@ def offline(bag: Path, params: Path) -> tuple[int, float, float, float]:
     return len(stamps), (stamps[-1] - stamps[0]) * 1e-9, wall_s, cpu
 
 
-def _f(v: float, digits: int = 1) -> str:
-    return "–" if not np.isfinite(v) else f"{v:.{digits}f}"
-
-
 def load_line() -> str:
     return "load average " + " ".join(open("/proc/loadavg").read().split()[:3])
 
@@ -305,8 +302,8 @@ def report(cases: list[Case], off: tuple[int, float, float, float], duration_s: 
         rtf = c.rtf if c.rate == 0.0 else float("nan")  # paced: at most 1 by construction, the output rate tells
         cut = " (stopped at the time limit)" if c.health.startswith("graph: duration") else ""
         rows.append(f"| {c.label}{cut} | {c.images} | {c.displacements} | {100 * delivered:.1f} % | "
-                    f"{_f(c.displacements / c.window_s)} | {_f(rtf, 2)}{'×' if np.isfinite(rtf) else ''} | "
-                    f"{_f(rtf / off_rtf, 2)} | {_f(p50)} | {_f(p99)} | {_f(mx)} | {_f(c.cpu_ms_per_frame)} |")
+                    f"{fmt(c.displacements / c.window_s, 1)} | {fmt(rtf, 2)}{'×' if np.isfinite(rtf) else ''} | "
+                    f"{fmt(rtf / off_rtf, 2)} | {fmt(p50, 1)} | {fmt(p99, 1)} | {fmt(mx, 1)} | {fmt(c.cpu_ms_per_frame, 1)} |")
     rows.append(f"| offline `analyze_bag` (same run) | {frames} | {frames} | 100 % | {frames / off_wall:.1f} | "
                 f"{off_rtf:.2f}× | 1.00 | – | – | – | {1e3 * off_cpu / frames:.1f} |")
     drops = ["| graph, player | " + " | ".join(NODES) + " |", "|---" * (len(NODES) + 1) + "|"]
@@ -320,11 +317,11 @@ def report(cases: list[Case], off: tuple[int, float, float, float], duration_s: 
         for n in names:
             cpu, mb = c.usage[n]
             what = "graph (all nodes)" if n == "graph" and not c.processes else "graph (monitor)" if n == "graph" else n
-            usage.append(f"| {c.label} | {what} | {_f(cpu, 0)} | {_f(mb, 0)} |")
+            usage.append(f"| {c.label} | {what} | {fmt(cpu, 0)} | {fmt(mb, 0)} |")
         nodes = [c.usage[n] for n in names if n != "bench probe"]
         if c.processes and nodes:
-            usage.append(f"| {c.label} | **total of the graph** | {_f(sum(u[0] for u in nodes), 0)} | "
-                         f"{_f(sum(u[1] for u in nodes), 0)} |")
+            usage.append(f"| {c.label} | **total of the graph** | {fmt(sum(u[0] for u in nodes), 0)} | "
+                         f"{fmt(sum(u[1] for u in nodes), 0)} |")
     health = [f"- {c.label}: `{c.health}` (wall {c.wall_s:.0f} s incl. start-up)" for c in cases]
     return (f"## Whole live graph at {fps:g} fps 1280x720 (`bench/graph.py`)\n\n"
             f"Session `{SCENE}`, {duration_s:g} s ({frames} images, jpeg), the scene's 7 points; "

@@ -1,11 +1,17 @@
 """The machine a benchmark ran on, for the header of every results page."""
 from __future__ import annotations
 
+import math
 import os
 import platform
 import subprocess
 import sys
 from datetime import datetime, timezone
+
+
+def fmt(value: float | None, digits: int) -> str:
+    """A figure of a results table with ``digits`` decimals; "–" where there is none (None, NaN, inf)."""
+    return "–" if value is None or not math.isfinite(value) else f"{value:.{digits}f}"
 
 
 def _cpu_model() -> str:

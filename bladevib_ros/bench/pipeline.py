@@ -16,14 +16,12 @@ import time
 
 import numpy as np
 
+from bladevib_ros.bench.machine import fmt
+
 
 SCENES = ["ideal", "illumination", "complex_background", "far", "hard_mounted", "ambient"]
 QUICK = {"duration_s": 12.0}
 MODES = ["fixed_point", "highpass", "telemetry", "fused"]
-
-
-def _fmt(v: float, digits: int = 3) -> str:
-    return "–" if v is None or not np.isfinite(v) else f"{v:.{digits}f}"
 
 
 def run(quick: bool = False) -> str:
@@ -66,12 +64,12 @@ def run(quick: bool = False) -> str:
            "RMSE is the mean over the blade points, ρ and R² the worst point.", "",
            "### Drift-compensation modes per scene", "",
            "| scene | mode | RMSE [mm] | ρ (min) | R² (min) | mean peak [mm] |", "|---|---|---|---|---|---|"]
-    out += [f"| {s} | {m} | {_fmt(a)} | {_fmt(b, 4)} | {_fmt(c, 4)} | {_fmt(d, 1)} |" for s, m, a, b, c, d in mode_rows]
+    out += [f"| {s} | {m} | {fmt(a, 3)} | {fmt(b, 4)} | {fmt(c, 4)} | {fmt(d, 1)} |" for s, m, a, b, c, d in mode_rows]
     out += ["", f"### Natural frequencies ({params.drift.mode} mode)", "", "| scene | true [Hz] | identified [Hz] | error [%] |", "|---|---|---|---|"]
-    out += [f"| {s} | {ft:.3f} | {_fmt(fm, 4) if fm is not None else 'missed'} | {_fmt(100 * e, 3) if e is not None else '–'} |"
+    out += [f"| {s} | {ft:.3f} | {fmt(fm, 4) if fm is not None else 'missed'} | {fmt(100 * e, 3) if e is not None else '–'} |"
             for s, ft, fm, e in freq_rows]
     out += ["", "### Peak displacement per point", "", "| scene | point | measured [mm] | true [mm] |", "|---|---|---|---|"]
-    out += [f"| {s} | {p} | {_fmt(a, 2)} | {_fmt(b, 2)} |" for s, p, a, b in peak_rows]
+    out += [f"| {s} | {p} | {fmt(a, 2)} | {fmt(b, 2)} |" for s, p, a, b in peak_rows]
     out += ["", "### Speed of the offline path (one core each stage, same run)", "",
             "| scene | frames | video [s] | undistort + track [s] | drift [s] | real-time factor |", "|---|---|---|---|---|---|"]
     out += [f"| {s} | {n} | {v:.1f} | {a:.1f} | {b:.2f} | {r:.2f}× |" for s, n, v, a, b, r in speed_rows]

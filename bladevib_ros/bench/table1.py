@@ -31,6 +31,7 @@ from dataclasses import dataclass, replace  # noqa: E402
 
 import numpy as np  # noqa: E402
 
+from bladevib_ros.bench.machine import fmt  # noqa: E402
 from bladevib_ros.core.baselines import HSVMatch, NCCMatch, OpenCVTracker, PyramidalLK, opencv_available  # noqa: E402
 from bladevib_ros.core.tracker import FrameError, MultiPointTracker, TrackerParams  # noqa: E402
 from bladevib_ros.core.types import PointsConfig, TrackFrame  # noqa: E402
@@ -158,10 +159,6 @@ def measure(bag, scene: str, method: Method, params) -> Row:
     return row
 
 
-def _f(v: float, digits: int) -> str:
-    return "–" if not np.isfinite(v) else f"{v:.{digits}f}"
-
-
 def _pct(v: float) -> str:
     return "–" if not np.isfinite(v) else f"{100 * v:.1f} %"
 
@@ -187,7 +184,7 @@ def render(rows: list[Row], scenes: list[str], names: list[str], session_note: s
             if not r.available:
                 cells.append("not available | | ")
             else:
-                cells.append(f"{_f(r.rmse_mm, 2)} | {_f(r.rho, 4)} | {_f(r.r2, 4)}")
+                cells.append(f"{fmt(r.rmse_mm, 2)} | {fmt(r.rho, 4)} | {fmt(r.r2, 4)}")
         if not by[(scenes[0], name)].available:
             missing.append(name)
         out.append(f"| {name} | " + " | ".join(cells) + " |")
@@ -209,8 +206,8 @@ def render(rows: list[Row], scenes: list[str], names: list[str], session_note: s
             if not r.available:
                 out.append(f"| {s} | {name} | not available | | | | | | |")
                 continue
-            out.append(f"| {s} | {name} | {r.frames} | {_f(r.worst_rmse_mm, 2)} | {_pct(r.invalid_blade)} | "
-                       f"{_pct(r.invalid_fixed)} | {_pct(r.frames_incomplete)} | {_f(r.cpu_ms, 1)} | {r.modes} |")
+            out.append(f"| {s} | {name} | {r.frames} | {fmt(r.worst_rmse_mm, 2)} | {_pct(r.invalid_blade)} | "
+                       f"{_pct(r.invalid_fixed)} | {_pct(r.frames_incomplete)} | {fmt(r.cpu_ms, 1)} | {r.modes} |")
     return "\n".join(out)
 
 

@@ -20,21 +20,16 @@ Run ``python -m bladevib_ros.bench.table1 [--quick]``; writes docs/bench/table1.
 from __future__ import annotations
 
 import os
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, replace
 
-# one core: BLAS threads must be fixed before numpy loads its library (as bench/tracking.py)
-for _var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
-    os.environ.setdefault(_var, "1")
+import numpy as np
 
-import time  # noqa: E402
-from collections.abc import Callable  # noqa: E402
-from dataclasses import dataclass, replace  # noqa: E402
-
-import numpy as np  # noqa: E402
-
-from bladevib_ros.bench.machine import fmt  # noqa: E402
-from bladevib_ros.core.baselines import HSVMatch, NCCMatch, OpenCVTracker, PyramidalLK, opencv_available  # noqa: E402
-from bladevib_ros.core.tracker import FrameError, MultiPointTracker, TrackerParams  # noqa: E402
-from bladevib_ros.core.types import PointsConfig, TrackFrame  # noqa: E402
+from bladevib_ros.bench.machine import fmt
+from bladevib_ros.core.baselines import HSVMatch, NCCMatch, OpenCVTracker, PyramidalLK, opencv_available
+from bladevib_ros.core.tracker import FrameError, MultiPointTracker, TrackerParams
+from bladevib_ros.core.types import PointsConfig, TrackFrame
 
 SCENES = ["ideal", "illumination", "complex_background"]
 QUICK = {"duration_s": 12.0}  # the end-to-end bench's quick sessions (shared cache)

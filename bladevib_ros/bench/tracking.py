@@ -16,23 +16,18 @@ Run ``python -m bladevib_ros.bench.tracking [--quick]``; writes docs/bench/track
 """
 from __future__ import annotations
 
+import argparse
 import os
+import time
+from pathlib import Path
 
-# one core: BLAS threads must be fixed before numpy loads its library
-for _var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
-    os.environ.setdefault(_var, "1")
+import cv2
+import numpy as np
 
-import argparse  # noqa: E402
-import time  # noqa: E402
-from pathlib import Path  # noqa: E402
-
-import cv2  # noqa: E402
-import numpy as np  # noqa: E402
-
-from bladevib_ros.core.baselines import HSVMatch, NCCMatch, OpenCVTracker, PyramidalLK, opencv_available  # noqa: E402
-from bladevib_ros.core.subpixel import ReferenceTemplate  # noqa: E402
-from bladevib_ros.core.tracker import MultiPointTracker, TrackerParams  # noqa: E402
-from bladevib_ros.io.points import parse_points  # noqa: E402
+from bladevib_ros.core.baselines import HSVMatch, NCCMatch, OpenCVTracker, PyramidalLK, opencv_available
+from bladevib_ros.core.subpixel import ReferenceTemplate
+from bladevib_ros.core.tracker import MultiPointTracker, TrackerParams
+from bladevib_ros.io.points import parse_points
 
 SHARED = Path(__file__).resolve().parents[3] / "shared" / "data"
 FORK = SHARED / "tuning_fork_64hz_500fps" / "tuning_hz64_fps500_50-1_640x420.mp4"
@@ -259,9 +254,9 @@ def robustness_section(quick: bool) -> str:
 def sim_section(quick: bool) -> str:
     """The simulator's sessions with track_truth.csv (ours only; generated if missing unless quick)."""
     try:
+        from bladevib_ros.paths import cache_dir
         from bladevib_ros.sim import ensure_session
         from bladevib_ros.sim.session import load_scene, scene_hash
-        from bladevib_ros.paths import cache_dir
     except ImportError as exc:
         return f"\nSimulator sessions: not available ({exc}).\n"
     from bladevib_ros.io.bag import SessionBag

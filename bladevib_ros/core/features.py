@@ -34,11 +34,35 @@ _EPS = 1e-6  # regularises the block energy of flat cells (avoids 0/0)
 
 
 @lru_cache(maxsize=64)
-def _bilinear_cells(n_px: int, cell: int) -> np.ndarray:
-    """[n_px // cell, n_px] bilinear weight of each pixel for each cell centre (``cell k + (cell - 1) / 2``)."""
-    centres = cell * np.arange(n_px // cell) + (cell - 1) / 2.0
+def _axis_taps(n_px: int, cell: int) -> tuple[np.ndarray, np.ndarray]:
+    """The two cells (indices (2, n_px)) each pixel votes into along one axis and its bilinear weights.
+
+    Cell ``k`` is centred at ``cell k + (cell - 1) / 2``; a vote into a cell outside
+    ``0 .. n_px // cell - 1`` gets weight 0 (the index is clipped to stay valid).
+    """
+    n_cells = n_px // cell
     u = np.arange(n_px)
-    return np.maximum(0.0, 1.0 - np.abs(u[None, :] - centres[:, None]) / cell).astype(np.float32)
+    lo = np.floor((u - (cell - 1) / 2.0) / cell).astype(np.int64)
+    idx = np.stack([lo, lo + 1])
+    inside = (idx >= 0) & (idx < n_cells)
+    weight = np.where(inside, 1.0 - np.abs(u[None] - (cell * idx + (cell - 1) / 2.0)) / cell, 0.0)
+    return np.clip(idx, 0, n_cells - 1), weight.astype(np.float32)
+
+
+@lru_cache(maxsize=64)
+def _vote_layout(n: int, h: int, w: int, cell: int) -> tuple[np.ndarray, np.ndarray]:
+    """Flat histogram index (bin 0) and bilinear weight of every pixel's 4 cell votes: two (4, n, h, w) arrays."""
+    iy, wy = _axis_taps(h, cell)
+    ix, wx = _axis_taps(w, cell)
+    ny, nx = h // cell, w // cell
+    k = np.arange(n)[:, None, None]
+    index = np.stack([((k * ny + iy[a][None, :, None]) * nx + ix[b][None, None, :]) * N_ORIENT
+                      for a in (0, 1) for b in (0, 1)])
+    weight = np.stack([np.broadcast_to(wy[a][None, :, None] * wx[b][None, None, :], (n, h, w))
+                       for a in (0, 1) for b in (0, 1)])
+    index.setflags(write=False)
+    weight.setflags(write=False)
+    return index, weight
 
 
 def gradient(stack: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -73,15 +97,12 @@ def fhog(stack: np.ndarray, cell: int = 4) -> np.ndarray:
     # + 18.5 then truncation rounds to nearest for the range [-9, 9] of the scaled angle
     scaled = np.arctan2(gy, gx) * np.float32(N_ORIENT / (2 * np.pi)) + np.float32(N_ORIENT + 0.5)
     bins = scaled.astype(np.int32) % N_ORIENT
-    # one-hot votes laid out (h, w, n, 18) so that both bilinear cell sums are plain GEMMs
-    votes = np.zeros((h * w * n, N_ORIENT), np.float32)
-    votes[np.arange(h * w * n), bins.transpose(1, 2, 0).ravel()] = mag.transpose(1, 2, 0).ravel()
-    ay = _bilinear_cells(h, cell)
-    ax = _bilinear_cells(w, cell)
-    ny, nx = ay.shape[0], ax.shape[0]
-    rows = (ay @ votes.reshape(h, -1)).reshape(ny, w, n * N_ORIENT)
-    cells = np.matmul(ax[None], rows)  # (ny, nx, n*18)
-    hist = np.ascontiguousarray(cells.reshape(ny, nx, n, N_ORIENT).transpose(2, 0, 1, 3))
+    # every pixel votes m into its bin of the 4 nearest cells: one weighted bincount (a one-hot
+    # matrix times the separable bilinear weights costs 1.5-2x more on the tracker's patch stacks)
+    index, weight = _vote_layout(n, h, w, cell)
+    ny, nx = h // cell, w // cell
+    hist = np.bincount((index + bins).ravel(), (weight * mag).ravel(), minlength=n * ny * nx * N_ORIENT)
+    hist = hist.astype(np.float32).reshape(n, ny, nx, N_ORIENT)
     out = _normalise(hist)
     return out[0] if single else out
 

@@ -127,10 +127,13 @@ class GraphSpec:
 
     def node_overrides(self, name: str) -> dict[str, object]:
         """The parameters given for node ``name``; the player's ``wait_for_subscribers`` is filled
-        with the pipeline's links (:func:`pipeline_subscribers`) unless given."""
+        with the pipeline's links (:func:`pipeline_subscribers`) and its ``telemetry_lead_s`` with
+        the drift compensator's (:func:`telemetry_lead_s`) unless given."""
         out = dict(self.overrides.get(name, {}))
         if name == "bag_player" and "wait_for_subscribers" not in out and (links := pipeline_subscribers(self)):
             out["wait_for_subscribers"] = links
+        if name == "bag_player" and "telemetry_lead_s" not in out:
+            out["telemetry_lead_s"] = telemetry_lead_s(self)
         return out
 
     def parameter(self, node: str, key: str, default=None):
@@ -153,6 +156,16 @@ def pipeline_subscribers(spec: GraphSpec) -> list[str]:
         for t in produced:
             consumers[t] += not wanted or f"/{t}" in wanted
     return [f"/{t}:{n}" for t, n in consumers.items() if n]
+
+
+def telemetry_lead_s(spec: GraphSpec) -> float:
+    """The drift compensator's telemetry look-ahead as this graph sets it (override, parameter
+    file, else the core default): the one value that the lockstep player's telemetry lead,
+    the node's wait and ``bladevib analyze`` share."""
+    from bladevib_ros.core.drift import DriftParams, drift_params
+
+    lead = spec.parameter("drift_compensator", "telemetry_lead_s", DriftParams().telemetry_lead_s)
+    return drift_params({"telemetry_lead_s": lead}).telemetry_lead_s  # type and range checked as the node does
 
 
 def check_params_file(path: Path) -> None:

@@ -1,9 +1,9 @@
 """The offline instrument: one pass over a bag with the very core the nodes run.
 
 ``bladevib analyze`` and the demo's report call :func:`analyze_bag`. The order of
-work per frame is the live graph's: telemetry up to the image stamp is handed
-to the drift compensator before the image (as the bag player publishes them,
-merged by time), then undistort → track → drift compensation; modal
+work per frame is the live graph's: telemetry up to the image stamp + the drift
+stage's ``telemetry_lead_s`` is handed to the drift compensator before the image
+(as the lockstep bag player publishes them), then undistort → track → drift compensation; modal
 identification runs on the whole record and in sliding windows.
 """
 from __future__ import annotations
@@ -217,11 +217,14 @@ def track_bag(bag_dir: str | Path, points: PointsConfig, params: TrackerParams,
 
 
 def compensate(session: TrackedSession, params: DriftParams) -> list[DisplacementFrame]:
-    """Drift compensation of every frame; telemetry stamped before an image is fed first (the player's order)."""
+    """Drift compensation of every frame; the telemetry stamped up to the image stamp +
+    ``params.telemetry_lead_s`` is fed first (what the lockstep player publishes before the
+    image, and what a live node waits for: the frame's telemetry arrives after it)."""
     drift = DriftCompensator(session.points, session.camera, params)
     telemetry, k, out = session.telemetry, 0, []
     for tr in session.tracks:
-        while k < len(telemetry) and telemetry[k].stamp_ns < tr.stamp_ns:
+        horizon_ns = drift.horizon_ns(tr.stamp_ns)
+        while k < len(telemetry) and telemetry[k].stamp_ns <= horizon_ns:
             drift.add_telemetry(telemetry[k])
             k += 1
         out.append(drift.update(tr))

@@ -22,6 +22,7 @@
     end_grace_s: 1.0             # let the last messages drain before finishing
     exit_on_end: true            # stop the graph when the bag is done
     telemetry: true              # publish telemetry.tlog from the bag directory as mavros topics
+    # telemetry_lead_s: `bladevib graph` sets it from drift_compensator's (lockstep: telemetry that far ahead)
 
 /**/undistort:
   ros__parameters:
@@ -39,6 +40,8 @@
   ros__parameters:
     points_file: ""
     mode: fused                  # fixed points + adaptive scale + telemetry
+    telemetry_lead_s: 0.1        # a frame uses telemetry stamped up to its stamp + this: > latency + slowest sample period
+    telemetry_wait_s: 0.3        # live: longest a frame waits for that telemetry
 
 /**/modal_identifier:
   ros__parameters:

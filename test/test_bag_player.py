@@ -227,9 +227,31 @@ def test_telemetry_tlog_is_merged_in_time_order_with_the_images(keep, ros_contex
     recorder.close()
 
     assert len(truth_ns) == 20 and imu_ns == truth_ns
-    assert clock_ns == sorted(set(STAMPS) | set(truth_ns))  # /clock only moves forward: one stream, in time order
+    # /clock only moves forward, to the last stamp (in lockstep the telemetry runs ahead: not every stamp)
+    assert clock_ns == sorted(set(clock_ns)) and clock_ns[-1] == max(STAMPS + truth_ns)
     assert read_messages(tmp_path / "out") == read_messages(src)
     assert player.diag.counters["telemetry"] == 20
+
+
+@pytest.mark.parametrize("lead_s", [0.0, 0.1])
+def test_lockstep_telemetry_runs_ahead_of_each_image_by_the_lead(keep, ros_context, tmp_path, lead_s):
+    """Before an image stamped S: every telemetry message stamped up to S + lead, and the first past it
+    (which tells the drift compensator that its horizon is complete); paced playback stays in stamp order."""
+    from bladevib_ros.io.tlog import read_tlog_telemetry
+
+    src = write_session(tmp_path / "src", 30, "mcap")
+    write_attitude_tlog(src / "telemetry.tlog", n=20, period_ns=50_000_000)
+    truth_ns = [s.stamp_ns for s in read_tlog_telemetry(src / "telemetry.tlog")]
+    player = _player(keep, ros_context, src, rate=0.0, lockstep_topic="", telemetry_lead_s=lead_s)
+    order = list(player._playlist())
+    assert sorted(i.stamp_ns for i in order if i.topic == IMAGE_TOPIC) == STAMPS
+    for k, item in enumerate(order):
+        if item.is_image:
+            before = [i.stamp_ns for i in order[:k] if i.topic.startswith("/mavros/")]
+            within = [t for t in truth_ns if t <= item.stamp_ns + lead_s * 1e9]
+            assert before == (within + [t for t in truth_ns if t not in within][:1])
+    paced = list(_player(keep, ros_context, src, rate=1.0, telemetry_lead_s=lead_s)._playlist())
+    assert [i.stamp_ns for i in paced] == sorted(i.stamp_ns for i in paced)
 
 
 def _spin_for(executor, seconds: float) -> None:

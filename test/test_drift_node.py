@@ -166,3 +166,101 @@ def test_memory_stays_bounded_while_a_replay_loops_without_tracks(graph):
     assert len(got) == 30
     frames = [msg_to_displacement(m, [p.id for p in session.points.points]) for m in got]
     assert all(f.valid.all() for f in frames[5:])
+
+
+def _look_ahead_node(ros_context, tmp_path, session, **params):
+    points_file = tmp_path / "points_lead.yaml"
+    points_file.write_text(dump_points(session.points))
+    node = DriftCompensatorNode(context=ros_context, parameter_overrides=[
+        Parameter("points_file", value=str(points_file)), *(Parameter(k, value=v) for k, v in params.items())])
+    node._on_camera_info(_camera_info(session))  # callbacks called directly: arrival order is the test's
+    published = []
+    node._pub.publish = published.append
+    return node, published
+
+
+def _as_received(session):
+    """Telemetry and tracks as the node decodes them (mavros messages, PointCloud2), with the messages."""
+    from bladevib_ros.nodes.messages import msg_to_tracks
+    from bladevib_ros.nodes.telemetry_msgs import msg_to_telemetry
+
+    tel = [(s.stamp_ns, topic, msg) for s in session.telemetry for topic, msg in telemetry_to_msgs(s)]
+    tracks = [tracks_to_msg(Header(stamp=ns_to_stamp(f.stamp_ns), frame_id="camera"), f) for f in session.frames]
+    return tel, tracks, sorted((msg_to_telemetry(t, m) for _, t, m in tel), key=lambda s: s.stamp_ns), [msg_to_tracks(m) for m in tracks]
+
+
+def test_a_frame_waits_for_its_telemetry_and_then_equals_offline(ros_context, tmp_path):
+    """Live order: a frame's tracks arrive 30 ms after its stamp, the telemetry of its instant (stamped
+    40 ms late) later still. The node holds each frame until telemetry past stamp + telemetry_lead_s
+    has come, so its output is bit-identical to pipeline.compensate (which feeds exactly that telemetry)."""
+    from bladevib_ros.core.drift import DriftParams
+    from bladevib_ros.pipeline import TrackedSession, compensate
+
+    session = make_session(replace(CONDITIONS[2], duration_s=4.0))  # attitude jitter, telemetry 40 ms late
+    node, published = _look_ahead_node(ros_context, tmp_path, session)
+    tel, tracks, tel_samples, track_frames = _as_received(session)
+    events = [(stamp, 1, topic, msg) for stamp, topic, msg in tel]  # telemetry arrives at its (late) stamp
+    events += [(f.stamp_ns + 30_000_000, 0, None, m) for f, m in zip(session.frames, tracks)]
+    held_on_arrival = []
+    for _, kind, topic, msg in sorted(events, key=lambda e: e[:2]):
+        if kind == 0:
+            n = len(published)
+            node._on_tracks(msg)
+            held_on_arrival.append(len(published) == n)
+        else:
+            node._on_telemetry(topic, msg)
+    node.close()  # the last frames: telemetry has ended
+    assert len(published) == len(session.frames) and sum(held_on_arrival) > 0.9 * len(session.frames)
+    ids = [p.id for p in session.points.points]
+    live = [msg_to_displacement(m, ids) for m in published]
+    offline = compensate(TrackedSession(None, session.points, session.camera, None, track_frames, tel_samples, None),
+                         DriftParams(mode="fused"))
+    assert [d.stamp_ns for d in live] == [d.stamp_ns for d in offline]
+    tail = len(session.frames) - 6  # released by close() without all their telemetry
+    np.testing.assert_array_equal(np.array([d.dx_mm for d in live[:tail]]), np.array([d.dx_mm for d in offline[:tail]]))
+    np.testing.assert_array_equal(np.array([d.dy_mm for d in live[:tail]]), np.array([d.dy_mm for d in offline[:tail]]))
+    assert node.diag.counters.get("telemetry_wait_timeouts", 0) <= 6 and node.diag.values["held"] == "0"
+
+
+def test_a_frame_is_released_after_telemetry_wait_s_when_telemetry_stops(ros_context, tmp_path):
+    session = make_session(replace(RANGE_DRIFT, duration_s=3.0))
+    node, published = _look_ahead_node(ros_context, tmp_path, session, telemetry_wait_s=0.05)
+    executor = SingleThreadedExecutor(context=ros_context)
+    executor.add_node(node)
+    try:
+        tel, tracks, _, _ = _as_received(session)
+        stop_ns = session.frames[60].stamp_ns  # the autopilot link drops here
+        for _, topic, msg in tel:
+            if _ <= stop_ns:
+                node._on_telemetry(topic, msg)
+        for i in range(50):  # their telemetry is all there: no waiting
+            node._on_tracks(tracks[i])
+        assert len(published) == 50 and "telemetry_wait_timeouts" not in node.diag.counters
+        node._on_tracks(tracks[61])  # its horizon is past the last telemetry: held, then released by the timer
+        assert len(published) == 50 and node.diag.values["held"] == "1"
+        assert _spin_until(executor, lambda: len(published) == 51, timeout_s=1.0)
+        assert node.diag.counters["telemetry_wait_timeouts"] == 1 and float(node.diag.values["telemetry_wait_ms"]) >= 50
+        later = [i for i, f in enumerate(session.frames) if f.stamp_ns > stop_ns + 300_000_000][:5]
+        for i in later:  # telemetry older than telemetry_timeout_s: the link is down, no waiting
+            node._on_tracks(tracks[i])
+        assert len(published) == 56 and node.diag.counters["telemetry_wait_timeouts"] == 1
+        ids = [p.id for p in session.points.points]
+        assert [msg_to_displacement(m, ids).stamp_ns for m in published[50:]] == [
+            session.frames[i].stamp_ns for i in [61, *later]]
+    finally:
+        executor.shutdown()
+        node.destroy_node()
+
+
+def test_fixed_point_mode_does_not_wait_for_telemetry(ros_context, tmp_path):
+    session = make_session(replace(RANGE_DRIFT, duration_s=2.0))
+    node, published = _look_ahead_node(ros_context, tmp_path, session, mode="fixed_point")
+    try:
+        tel, tracks, _, _ = _as_received(session)
+        for _, topic, msg in tel[:10]:
+            node._on_telemetry(topic, msg)
+        for m in tracks[:20]:
+            node._on_tracks(m)
+        assert len(published) == 20
+    finally:
+        node.destroy_node()

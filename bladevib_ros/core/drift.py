@@ -63,6 +63,18 @@ estimated residual latency), relative to a reference pose fitted through the
 0.1 s before the first frame (one sample's noise would bias the whole record); the residual latency is found by cross-correlating
 the frame-to-frame image motion of the fixed points with the motion that the
 telemetry attitude predicts for them, over a sliding window.
+
+Look-ahead: a frame is compensated with the telemetry stamped up to its stamp +
+``telemetry_lead_s`` (the horizon), never with later samples even if they are in
+the buffer, so the result does not depend on when the samples arrived: offline,
+in a lockstep replay and live (where the node holds a frame until telemetry past
+its horizon has come) it is the same. Autopilot stamps are late (mavros ~10-40 ms;
+the simulator 18 ms + jitter), so the sample *after* the query instant
+stamp + latency is stamped up to one sample period (20 ms at 50 Hz) later still:
+without look-ahead the query lies beyond the newest sample and a hard-mounted
+camera's jitter is compensated with a stale attitude. If the total latency
+exceeds the lead, the query lies beyond the horizon and the newest sample is held
+(quality flag ``telemetry_beyond_lead``): raise the lead then.
 """
 from __future__ import annotations
 
@@ -110,6 +122,12 @@ class DriftParams:
     latency_window_s: float = 10.0
     latency_every_s: float = 2.0
     telemetry_timeout_s: float = 0.3  # largest telemetry gap / hold beyond the newest sample
+    # telemetry used for a frame: stamped up to frame stamp + this. It must exceed the latency
+    # (mavros 10-40 ms, the simulator 18 ms) + the longest sample period in use (50 ms for a
+    # 20 Hz rangefinder, 20 ms for 50 Hz attitude) + stamp jitter, so that the samples on both
+    # sides of the query instant are there; live, the node waits about this long for them
+    # (added output latency).
+    telemetry_lead_s: float = 0.1
 
     def __post_init__(self):
         if self.mode not in MODES:
@@ -118,6 +136,8 @@ class DriftParams:
             raise DriftError(f"depth_ratio must be positive, got {self.depth_ratio}")
         if len(self.mount_rpy_deg) != 3:
             raise DriftError(f"mount_rpy_deg needs roll, pitch, yaw, got {list(self.mount_rpy_deg)}")
+        if not self.telemetry_lead_s >= 0:
+            raise DriftError(f"telemetry_lead_s must be 0 or more, got {self.telemetry_lead_s}")
 
 
 # ---------------------------------------------------------------- rotations (numpy, quaternions x, y, z, w)
@@ -138,6 +158,8 @@ SETTINGS = (
     Setting("recovery_s", _D.recovery_s, "blend time after lost fixed points come back (s)", 0.0, 60.0),
     Setting("telemetry_latency_s", _D.telemetry_latency_s, "known telemetry latency: its stamps are late by this (s)", -5.0, 5.0),
     Setting("estimate_latency", _D.estimate_latency, "estimate the residual latency by correlating with the fixed points"),
+    Setting("telemetry_lead_s", _D.telemetry_lead_s, "a frame uses the telemetry stamped up to its stamp + this (s); "
+            "> latency + one attitude sample period. The bag player in lockstep publishes telemetry this far ahead", 0.0, 0.3),
 )
 
 
@@ -149,7 +171,8 @@ def drift_params(values: Mapping) -> DriftParams:
                                                 v["highpass_ripple_db"]),
         frame_rate_hz=v["frame_rate_hz"], mount_rpy_deg=tuple(float(x) for x in v["mount_rpy_deg"]),
         depth_ratio=v["depth_ratio"], blade_range_m=v["blade_range_m"], fixed_noise_px=v["fixed_noise_px"],
-        recovery_s=v["recovery_s"], telemetry_latency_s=v["telemetry_latency_s"], estimate_latency=v["estimate_latency"])
+        recovery_s=v["recovery_s"], telemetry_latency_s=v["telemetry_latency_s"], estimate_latency=v["estimate_latency"],
+        telemetry_lead_s=v["telemetry_lead_s"])
 
 
 def quat_to_matrix(q: np.ndarray) -> np.ndarray:
@@ -240,11 +263,14 @@ class TelemetryBuffer:
             del ts[:old], vs[:old]
             self._arrays.pop(f, None)
 
-    def has(self, name: str) -> bool:
-        return bool(self._t[name])
+    def has(self, name: str, upto_ns: int | None = None) -> bool:
+        """True if field ``name`` has a sample (stamped at or before ``upto_ns``, if given)."""
+        ts = self._t[name]
+        return bool(ts) and (upto_ns is None or ts[0] <= upto_ns)
 
-    def newest_ns(self) -> int | None:
-        stamps = [ts[-1] for ts in self._t.values() if ts]
+    def newest_ns(self, name: str | None = None) -> int | None:
+        """Stamp of the newest sample of field ``name`` (of any field if None); None if there is none."""
+        stamps = [ts[-1] for f, ts in self._t.items() if ts and name in (None, f)]
         return max(stamps) if stamps else None
 
     def _array(self, name: str) -> tuple[np.ndarray, np.ndarray]:
@@ -252,10 +278,17 @@ class TelemetryBuffer:
             self._arrays[name] = (np.asarray(self._t[name], np.int64), np.asarray(self._v[name], float))
         return self._arrays[name]
 
-    def at(self, name: str, stamps_ns) -> tuple[np.ndarray, np.ndarray]:
-        """Values [n, k] at ``stamps_ns`` [n] and a bool [n] of which are available."""
+    def at(self, name: str, stamps_ns, upto_ns: int | None = None) -> tuple[np.ndarray, np.ndarray]:
+        """Values [n, k] at ``stamps_ns`` [n] and a bool [n] of which are available.
+
+        ``upto_ns``: use only the samples stamped at or before it (a later query holds the
+        last of them), as if the later ones had not arrived yet.
+        """
         stamps_ns = np.atleast_1d(np.asarray(stamps_ns, np.int64))
         t, v = self._array(name)
+        if upto_ns is not None:
+            n = int(np.searchsorted(t, upto_ns, side="right"))
+            t, v = t[:n], v[:n]
         out = np.full((len(stamps_ns), v.shape[1] if len(v) else 1), np.nan)
         if len(t) == 0:
             return out, np.zeros(len(stamps_ns), bool)
@@ -418,6 +451,8 @@ class DriftCompensator:
         self._hp_scale = 1.0
         self._lat = _LatencyBuf()
         self._last_latency_ns = None
+        self.lead_ns = int(round(params.telemetry_lead_s * 1e9))
+        self._horizon_ns: int | None = None  # newest telemetry stamp the current frame may use
         self.frames = 0
 
     @property
@@ -430,8 +465,9 @@ class DriftCompensator:
     def add_telemetry(self, sample: TelemetrySample) -> None:
         self.telemetry.add(sample)
 
-    def camera_attitude(self, stamps_ns) -> tuple[np.ndarray, np.ndarray]:
-        """Camera (optical) attitude in ENU at each stamp, and which stamps have it.
+    def camera_attitude(self, stamps_ns, upto_ns: int | None = None) -> tuple[np.ndarray, np.ndarray]:
+        """Camera (optical) attitude in ENU at each stamp, and which stamps have it
+        (from the telemetry stamped up to ``upto_ns``, all if None).
 
         With a gimbal, R_cam = R_gimbal R_mount M^T where R_gimbal comes from the frame
         the gimbal reports in: ``map`` as is; ``base_stabilized`` (roll/pitch to the
@@ -441,35 +477,41 @@ class DriftCompensator:
         as R_body R_g.
         """
         def field(name):
-            q, ok = self.telemetry.at(name, stamps_ns)
+            q, ok = self.telemetry.at(name, stamps_ns, upto_ns)
             return quat_to_matrix(np.where(ok[:, None], q, [0, 0, 0, 1.0])), ok
 
         gimbal = self.telemetry.GIMBAL_FIELDS
-        if self.telemetry.has(gimbal["map"]):
+        if self.telemetry.has(gimbal["map"], upto_ns):
             R, ok = field(gimbal["map"])
             return R @ self.mount, ok
         R, ok = field("orientation")
-        if self.telemetry.has(gimbal["base_stabilized"]):
+        if self.telemetry.has(gimbal["base_stabilized"], upto_ns):
             g, gok = field(gimbal["base_stabilized"])
             heading = Rotation.from_euler("z", np.arctan2(R[:, 1, 0], R[:, 0, 0])[:, None]).as_matrix()
             R, ok = heading @ g, ok & gok
-        elif self.telemetry.has(gimbal["base_link"]):
+        elif self.telemetry.has(gimbal["base_link"], upto_ns):
             g, gok = field(gimbal["base_link"])
             R, ok = R @ g, ok & gok
         return R @ self.mount, ok
 
     def _query_ns(self, stamp_ns) -> np.ndarray:
+        """Telemetry instant of a frame stamp: + known and estimated latency. Beyond the
+        horizon (stamp + ``telemetry_lead_s``) the newest sample before it is held."""
         lat = self.params.telemetry_latency_s + self.latency_s
         return np.asarray(stamp_ns, np.int64) + int(round(lat * 1e9))
 
+    def _at(self, name: str, stamps_ns) -> tuple[np.ndarray, np.ndarray]:
+        """A telemetry field as this frame may see it: samples up to its horizon."""
+        return self.telemetry.at(name, stamps_ns, self._horizon_ns)
+
     def _pose(self, stamp_ns: int) -> _Pose | None:
         tq = self._query_ns([stamp_ns])
-        R, ok = self.camera_attitude(tq)
+        R, ok = self.camera_attitude(tq, self._horizon_ns)
         if not ok[0]:
             return None
         R = R[0]
-        c, cok = self.telemetry.at("position_m", tq)
-        rng, rok = self.telemetry.at("range_m", tq)
+        c, cok = self._at("position_m", tq)
+        rng, rok = self._at("range_m", tq)
         ref = self._ref
         if ref.R_cam is None:  # telemetry reference: the first frame that has it
             ref.R_cam = self._reference_rotation(int(tq[0]), R)
@@ -500,13 +542,13 @@ class DriftCompensator:
         parallax offset); the past 0.1 s of samples average it down.
         """
         grid = self._reference_grid(t_ns)
-        v, ok = self.telemetry.at(name, grid)
+        v, ok = self._at(name, grid)
         return self._line_at_end(grid[ok], v[ok]) if ok.sum() >= 3 else raw
 
     def _reference_rotation(self, t_ns: int, raw: np.ndarray) -> np.ndarray:
         """The camera attitude at the reference instant, as :meth:`_reference_value`, on rotation vectors."""
         grid = self._reference_grid(t_ns)
-        R, ok = self.camera_attitude(grid)
+        R, ok = self.camera_attitude(grid, self._horizon_ns)
         if ok.sum() < 3:
             return raw
         rv = Rotation.from_matrix(np.einsum("ji,njk->nik", raw, R[ok])).as_rotvec()  # raw^T R_k
@@ -591,13 +633,13 @@ class DriftCompensator:
         lags = np.arange(-self.params.max_latency_s, self.params.max_latency_s + step / 2, step)
         c_h = np.append(self._pivot, 1.0)
         z_blade = self._blade_depth_ref()
-        use_position = z_blade is not None and self._ref.c_m is not None and self.telemetry.has("position_m")
+        use_position = z_blade is not None and self._ref.c_m is not None and self.telemetry.has("position_m", self._horizon_ns)
         scores = np.full(len(lags), -np.inf)
         for k, lag in enumerate(lags):
             tq = stamps + int(round((base + lag) * 1e9))
-            R, ok = self.camera_attitude(tq)
+            R, ok = self.camera_attitude(tq, self._horizon_ns)
             if use_position:
-                c, cok = self.telemetry.at("position_m", tq)
+                c, cok = self._at("position_m", tq)
                 ok &= cok
             if not ok.all():
                 continue
@@ -609,7 +651,7 @@ class DriftCompensator:
             if use_position:  # translation over the fixed points' depth: -f tau / Z_F, scale about the pivot
                 tau = (self._ref.c_m - c) @ self._ref.R_cam
                 z_f = z_blade * self.params.depth_ratio
-                rng, rok = self.telemetry.at("range_m", tq)
+                rng, rok = self._at("range_m", tq)
                 tau_z = np.where(rok, rng[:, 0] - z_blade, tau[:, 2]) if self._ref.range_m is not None else tau[:, 2]
                 s = (z_f + tau_z) / z_f
                 pred = pred - self.f_px * tau[:, :2] / z_f + (s - 1.0)[:, None] * (self._pivot - self.pp)
@@ -776,8 +818,18 @@ class DriftCompensator:
         a = 0.15
         self._tel_offset[k] = offset if not np.isfinite(self._tel_offset[k]) else self._tel_offset[k] + a * (offset - self._tel_offset[k])
 
+    def horizon_ns(self, stamp_ns: int) -> int:
+        """Newest telemetry stamp that the frame stamped ``stamp_ns`` uses (stamp + ``telemetry_lead_s``)."""
+        return int(stamp_ns) + self.lead_ns
+
     def update(self, tracks: TrackFrame) -> DisplacementFrame:
-        """Displacement of the blade points in this frame (causal)."""
+        """Displacement of the blade points in this frame (causal).
+
+        Uses the telemetry stamped up to :meth:`horizon_ns` of the frame's stamp, whatever
+        else the buffer holds; the query instant is stamp + ``telemetry_latency_s`` + the
+        estimated residual latency, and where that lies beyond the horizon the newest sample
+        before it is held (flag ``telemetry_beyond_lead``).
+        """
         p = self.params
         n = len(self.points.points)
         if len(tracks.x) != n:
@@ -789,6 +841,7 @@ class DriftCompensator:
         if dt < 0:
             raise DriftError(f"track stamps go backwards ({self._last_ns} -> {stamp})")
         self._last_ns = stamp
+        self._horizon_ns = self.horizon_ns(stamp)
         self.frames += 1
         pts = np.column_stack([tracks.x, tracks.y]).astype(float)
         ok = np.asarray(tracks.valid, bool) & np.isfinite(pts).all(axis=1)
@@ -799,6 +852,7 @@ class DriftCompensator:
         if p.mode in ("telemetry", "fused"):
             pose = self._pose(stamp)
             flags["telemetry_ok"] = pose is not None
+            flags["telemetry_beyond_lead"] = int(self._query_ns(stamp)) > self._horizon_ns
             if pose is None and self._last_pose is not None and p.mode == "fused":
                 pose = self._last_pose  # hold the last attitude rather than jump by it
                 flags["telemetry_stale"] = True

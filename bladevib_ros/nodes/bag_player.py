@@ -12,7 +12,13 @@ lockstep: after each image the player waits until the consumer at the end of
 the pipeline has published a message on ``lockstep_topic`` whose header stamp
 equals (or passes) the image's stamp, so nothing is dropped however slow the
 consumers are; a wait longer than ``lockstep_timeout_s`` is counted as a stall
-and playback moves on.
+and playback moves on. In lockstep the telemetry (mavros topics, from the tlog or
+recorded in the bag) runs ahead of the images by ``telemetry_lead_s``: before an
+image stamped S, every telemetry message stamped up to S + lead is published and,
+per topic, the first one past it, which tells the drift compensator that the
+telemetry up to its horizon is complete (a live autopilot's telemetry of an
+image's instant arrives after the image: this is the order it would have had).
+``bladevib graph`` sets the lead from the drift compensator's ``telemetry_lead_s``.
 
 Before the first message the player waits for its consumers: every topic it
 publishes needs ``min_subscribers`` matched subscribers, in lockstep
@@ -48,10 +54,12 @@ from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rosgraph_msgs.msg import Clock as ClockMsg
 
+from bladevib_ros.core.drift import DriftParams
 from bladevib_ros.errors import InputError
 from bladevib_ros.io.bag import IMAGE_TYPES, TYPESTORE, BagError, SessionBag
 from bladevib_ros.nodes.common import PUBLISHER_DEPTH, SENSOR_QOS, SUBSCRIBERS_KEY, Diagnostics, declare
 from bladevib_ros.nodes.entry import node_main
+from bladevib_ros.nodes.telemetry_msgs import TOPIC_TYPES
 
 FINISHED = "finished"
 TLOG_NAME = "telemetry.tlog"
@@ -112,6 +120,23 @@ class Item:
     is_image: bool = False
 
 
+def telemetry_ahead(items: list[Item], lead_ns: int) -> list[tuple[float, Item]]:
+    """Telemetry (in stamp order) keyed for a lockstep merge with the images by stamp.
+
+    A message is due before an image stamped S once the previous message of its topic
+    is stamped at most S + lead: key = previous stamp - lead (-inf for a topic's
+    first). So before the image go all messages stamped up to S + lead and, per topic,
+    the first one past it; a consumer that has that one knows the others are there.
+    """
+    previous: dict[str, int] = {}
+    keyed = []
+    for item in items:
+        p = previous.get(item.topic)
+        keyed.append((float("-inf") if p is None else p - lead_ns, item))
+        previous[item.topic] = item.stamp_ns
+    return sorted(keyed, key=lambda pair: pair[0])
+
+
 class PlayerConfigError(InputError):
     """A player parameter that cannot work."""
 
@@ -154,6 +179,10 @@ class BagPlayer(Node):
                                    min_value=0.0, max_value=3600.0)
         self.exit_on_end = declare(self, "exit_on_end", True, "shut the node (and a one-process graph) down after playback")
         self.telemetry = declare(self, "telemetry", True, f"publish {TLOG_NAME} from the bag directory as mavros topics")
+        self.telemetry_lead_ns = round(1e9 * declare(
+            self, "telemetry_lead_s", DriftParams().telemetry_lead_s,
+            "rate 0: telemetry runs this far ahead of the images (the drift compensator's telemetry_lead_s)",
+            min_value=0.0, max_value=10.0))
 
         self.diag = Diagnostics(self)
         if not bag:
@@ -168,6 +197,7 @@ class BagPlayer(Node):
                           for topic, msgtype in {c.topic: c.msgtype for c in self.bag.connections}.items()}
         self._header = {c.topic: starts_with_header(c.msgtype) for c in self.bag.connections}
         self._image_topics = {c.topic for c in self.bag.connections if c.msgtype in IMAGE_MSGTYPES}
+        self._telemetry_in_bag = sorted(set(TOPIC_TYPES) & set(self.bag.topics))
         self._telemetry = self._load_telemetry()
         # Publishers exist before playback, so that subscribers can match them before the first message.
         self._telemetry_pubs = {topic: self.create_publisher(msg_type, topic, PLAYER_DEPTH)
@@ -198,28 +228,36 @@ class BagPlayer(Node):
 
     # -- reading ---------------------------------------------------------------------------
     def _load_telemetry(self) -> list[Item]:
-        """The tlog's samples as mavros messages, in stamp order (empty without a tlog)."""
+        """The telemetry as mavros messages, in stamp order: the bag's own mavros topics (raw CDR),
+        else the tlog's samples (empty without either)."""
         tlog = self.bag_dir / TLOG_NAME
+        in_bag = self._telemetry_in_bag
+        if in_bag:  # recorded live: the bag's own telemetry topics win over the sidecar
+            if self.telemetry and tlog.is_file():
+                self.diag.problem("WARN", f"not replaying {TLOG_NAME}: the bag has {', '.join(in_bag)}")
+            items = self._read_items(in_bag)
+            return sorted(items, key=lambda item: item.stamp_ns)
         if not (self.telemetry and tlog.is_file()):
             return []
         from bladevib_ros.io.tlog import read_tlog_telemetry  # only sessions with a tlog need pymavlink
-        from bladevib_ros.nodes.telemetry_msgs import TOPIC_TYPES, samples_to_msgs
+        from bladevib_ros.nodes.telemetry_msgs import samples_to_msgs
 
-        in_bag = sorted(set(TOPIC_TYPES) & set(self.bag.topics))
-        if in_bag:  # recorded live: the bag's own telemetry topics win over the sidecar
-            self.diag.problem("WARN", f"not replaying {TLOG_NAME}: the bag has {', '.join(in_bag)}")
-            return []
         try:
             samples = read_tlog_telemetry(tlog)
         except InputError as exc:  # a bad sidecar must not stop the images
             self.diag.problem("ERROR", f"{TLOG_NAME} not replayed: {exc}", "errors")
             return []
         self.diag.set("telemetry_samples", len(samples))
-        return [Item(stamp_ns, topic, msg) for stamp_ns, topic, msg in samples_to_msgs(samples)]
+        return sorted((Item(stamp_ns, topic, msg) for stamp_ns, topic, msg in samples_to_msgs(samples)),
+                      key=lambda item: item.stamp_ns)
 
     def _bag_items(self) -> Iterator[Item]:
+        """The bag's messages but its telemetry topics (those are in ``_telemetry``), in bag order."""
+        return self._read_items([c.topic for c in self.bag.connections if c.topic not in self._telemetry_in_bag])
+
+    def _read_items(self, topics: list[str]) -> Iterator[Item]:
         last_ns = None
-        for topic, receive_ns, raw, _ in self.bag.messages():
+        for topic, receive_ns, raw, _ in self.bag.messages(topics):
             if self._header[topic]:
                 try:
                     stamp_ns = cdr_stamp_ns(raw)
@@ -232,13 +270,23 @@ class BagPlayer(Node):
             yield Item(stamp_ns, topic, raw, topic in self._image_topics)
 
     def _playlist(self) -> Iterator[Item]:
-        """Bag and telemetry messages merged by stamp, from ``start_offset_s`` on."""
-        merged = heapq.merge(self._bag_items(), self._telemetry, key=lambda item: item.stamp_ns)
-        first = next(merged, None)
-        if first is None:
+        """Bag and telemetry messages merged by stamp (in lockstep the telemetry ahead,
+        :func:`telemetry_ahead`), from ``start_offset_s`` on."""
+        bag = self._bag_items()
+        first = next(bag, None)
+        stamps = [i.stamp_ns for i in [first, *self._telemetry[:1]] if i is not None]
+        if not stamps:
             return
-        start_ns = first.stamp_ns + round(self.start_offset_s * 1e9)
-        yield from (item for item in itertools.chain([first], merged) if item.stamp_ns >= start_ns)
+        start_ns = min(stamps) + round(self.start_offset_s * 1e9)
+        bag = itertools.chain([first] if first is not None else [], bag)
+        if self.rate == 0.0:
+            # on equal keys telemetry first: its predecessor is within the image's horizon
+            ahead = (((k, 0), item) for k, item in telemetry_ahead(self._telemetry, self.telemetry_lead_ns))
+            keyed = heapq.merge(ahead, (((item.stamp_ns, 1), item) for item in bag), key=lambda pair: pair[0])
+            merged = (item for _, item in keyed)
+        else:
+            merged = heapq.merge(bag, self._telemetry, key=lambda item: item.stamp_ns)
+        yield from (item for item in merged if item.stamp_ns >= start_ns)
 
     # -- playing ---------------------------------------------------------------------------
     def _subscribers_ready(self) -> bool:

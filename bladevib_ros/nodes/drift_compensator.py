@@ -18,26 +18,47 @@ fused), the high-pass design, ``mount_rpy_deg``, ``depth_ratio``, ``blade_range_
 — see ``docs/nodes/drift_compensator.md``.
 
 Tracks that arrive before camera_info are kept (up to ``max_pending``) and processed
-when it comes, so nothing is lost at start-up. Faults (counted, on /diagnostics, the
+when it comes, so nothing is lost at start-up.
+
+Telemetry look-ahead: a frame is compensated with the telemetry stamped up to its
+stamp + ``telemetry_lead_s`` (:meth:`DriftCompensator.update` ignores later samples,
+so the result does not depend on arrival timing). Autopilot telemetry is stamped
+late, so a frame usually arrives before that telemetry: frames are held, in order,
+until every telemetry field that is streaming (its newest sample within
+``telemetry_timeout_s`` of the newest of any field) has a sample stamped at or past
+the frame's horizon — then, with per-topic in-order delivery, all the samples up to
+the horizon are there — or until they have waited ``telemetry_wait_s`` (counted as
+``telemetry_wait_timeouts``). No wait in ``fixed_point`` / ``highpass`` mode, with
+``telemetry_lead_s`` 0, before any telemetry, or when the newest telemetry is more
+than ``telemetry_timeout_s`` older than the frame (the autopilot link is down). In a
+lockstep replay the bag player publishes, per telemetry topic, everything up to the
+image stamp + the same lead and the first sample past it, so frames are released
+at once and the output equals ``bladevib analyze``'s. Held frames are compensated
+with what there is when the node closes. Faults (counted, on /diagnostics, the
 node keeps running): undecodable tracks or telemetry, a point count that does not
 match points.yaml, stamps going backwards (a jump back of more than 1 s — a replay
 loop — restarts the compensator), a camera_info that changes P (restart). Values on
 /diagnostics: ``mode``, ``frames``, per-flag counts ``q_<flag>`` of the frame quality
 flags, ``fixed_points_lost`` (frames), ``telemetry_latency_ms`` (estimated residual),
-``latency_corr``, ``telemetry_age_ms`` (frame stamp - newest telemetry stamp).
+``latency_corr``, ``telemetry_age_ms`` (frame stamp - newest telemetry stamp),
+``held`` (frames waiting for telemetry), ``telemetry_wait_ms`` (how long the last
+frame waited), counter ``telemetry_wait_timeouts``.
 """
 from __future__ import annotations
 
+import time
 from collections import deque
 
 import numpy as np
 from geometry_msgs.msg import Vector3Stamped
+from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
 from sensor_msgs.msg import CameraInfo, PointCloud2
 
 from bladevib_ros.core.camera import CameraModel
 from bladevib_ros.core.drift import SETTINGS, DriftCompensator, DriftError, drift_params
 from bladevib_ros.core.filters import FilterError
+from bladevib_ros.core.types import TrackFrame
 from bladevib_ros.errors import InputError
 from bladevib_ros.io.points import load_points
 from bladevib_ros.nodes.common import PUBLISHER_DEPTH, SENSOR_QOS, Diagnostics, declare, declare_settings, take_delivered
@@ -46,6 +67,7 @@ from bladevib_ros.nodes.messages import displacement_to_msg, msg_to_tracks
 from bladevib_ros.nodes.telemetry_msgs import TOPIC_TYPES, msg_to_telemetry
 
 RESTART_JUMP_NS = 1_000_000_000  # a stamp this far back is a replay loop, not a late frame
+_STEADY = Clock(clock_type=ClockType.STEADY_TIME)  # the wait for telemetry is wall time, also with use_sim_time
 
 
 class DriftCompensatorNode(Node):
@@ -57,6 +79,9 @@ class DriftCompensatorNode(Node):
         values = declare_settings(self, SETTINGS)
         self.max_pending = declare(self, "max_pending", 600, "tracks kept while waiting for camera_info",
                                    min_value=0, max_value=100000)
+        self.telemetry_wait_s = declare(self, "telemetry_wait_s", 0.3, "longest a frame waits for the telemetry up to its "
+                                        "stamp + telemetry_lead_s (then it is compensated with what there is)",
+                                        min_value=0.0, max_value=10.0)
         if not points_file:
             raise InputError("drift_compensator: parameter points_file is required")
         self.points = load_points(points_file)  # a bad file at start-up is a configuration error
@@ -67,6 +92,7 @@ class DriftCompensatorNode(Node):
         self._camera: CameraModel | None = None
         self._comp: DriftCompensator | None = None
         self._pending: deque = deque()
+        self._held: deque[tuple[PointCloud2, TrackFrame, int]] = deque()  # (msg, tracks, arrival ns), waiting for telemetry
         self._pending_telemetry: deque = deque(maxlen=10000)
         self._telemetry_since_tracks: deque = deque(maxlen=10000)
         self._newest_telemetry_ns: int | None = None
@@ -74,6 +100,9 @@ class DriftCompensatorNode(Node):
         self._drift_pub = self.create_publisher(Vector3Stamped, "drift", PUBLISHER_DEPTH)
         self.create_subscription(PointCloud2, "tracks", self._on_tracks, SENSOR_QOS)
         self.create_subscription(CameraInfo, "camera/camera_info", self._on_camera_info, SENSOR_QOS)
+        # wakes up for the telemetry_wait_s of the oldest held frame; idle (cancelled) while none is held
+        self._wait_timer = self.create_timer(max(self.telemetry_wait_s, 1e-3), self._release, clock=_STEADY)
+        self._wait_timer.cancel()
         self._telemetry_subs = {
             topic: self.create_subscription(msg_type, topic, lambda m, t=topic: self._on_telemetry(t, m), SENSOR_QOS)
             for topic, msg_type in TOPIC_TYPES.items()}
@@ -92,8 +121,8 @@ class DriftCompensatorNode(Node):
             self.diag.problem("WARN", "camera_info changed P: drift compensation restarts", "restarts")
         self._camera = camera
         self._restart()
-        while self._pending:
-            self._process(self._pending.popleft())
+        while self._pending and self._comp is not None:
+            self._enqueue(self._pending.popleft())
 
     def _restart(self) -> None:
         try:
@@ -101,6 +130,8 @@ class DriftCompensatorNode(Node):
         except (DriftError, FilterError) as exc:
             self.diag.problem("ERROR", f"cannot compensate: {exc}", "config_errors")
             self._comp = None
+            self._pending.extendleft(msg for msg, _, _ in reversed(self._held))  # kept for a good camera_info
+            self._held.clear()
             return
         for sample in self._pending_telemetry:
             self._comp.add_telemetry(sample)
@@ -122,6 +153,8 @@ class DriftCompensatorNode(Node):
                 self._comp.add_telemetry(sample)
             except DriftError as exc:
                 self.diag.problem("WARN", f"telemetry ignored: {exc}", "bad_telemetry")
+            if self._held:
+                self._release()
 
     def _on_tracks(self, msg: PointCloud2) -> None:
         self.diag.count("tracks_in")
@@ -137,15 +170,60 @@ class DriftCompensatorNode(Node):
                 self.diag.problem("WARN", "no camera_info yet: oldest waiting tracks dropped", "dropped_no_camera_info")
             self._pending.append(msg)
             return
-        self._process(msg)
+        self._enqueue(msg)
 
-    # ---- per frame ----
-    def _process(self, msg: PointCloud2) -> None:
+    # ---- waiting for the frame's telemetry ----
+    def _enqueue(self, msg: PointCloud2) -> None:
         try:
             tracks = msg_to_tracks(msg)
         except ValueError as exc:
             self.diag.problem("WARN", f"tracks dropped: {exc}", "dropped_bad_tracks")
             return
+        self._held.append((msg, tracks, time.monotonic_ns()))
+        self._release()
+
+    def _telemetry_covers(self, stamp_ns: int) -> bool:
+        """True if the telemetry up to the frame's horizon (stamp + lead) has arrived, or none is to be waited for."""
+        comp = self._comp
+        if self.params.mode not in ("telemetry", "fused") or comp.lead_ns == 0:
+            return True
+        buf = comp.telemetry
+        newest = buf.newest_ns()
+        if newest is None or newest < stamp_ns - buf.timeout_ns:
+            return True  # no telemetry (yet, or the link is down): it could not serve this frame
+        horizon = comp.horizon_ns(stamp_ns)
+        streaming = (n for f in buf.FIELDS if (n := buf.newest_ns(f)) is not None and n >= newest - buf.timeout_ns)
+        return all(n >= horizon for n in streaming)
+
+    def _release(self, force: bool = False) -> None:
+        """Compensate the held frames, oldest first, whose telemetry is there or whose wait is over."""
+        wait_ns = int(self.telemetry_wait_s * 1e9)
+        while self._held and self._comp is not None:
+            msg, tracks, arrived_ns = self._held[0]
+            waited_ns = time.monotonic_ns() - arrived_ns
+            covered = self._telemetry_covers(tracks.stamp_ns)
+            if not (covered or force or waited_ns >= wait_ns):
+                break
+            self._held.popleft()
+            if not covered:
+                self.diag.count("telemetry_wait_timeouts")
+            self.diag.set("telemetry_wait_ms", waited_ns / 1e6)
+            self._process(msg, tracks)
+        self.diag.set("held", len(self._held))
+        if self._held and self._comp is not None:
+            left_ns = wait_ns - (time.monotonic_ns() - self._held[0][2])
+            self._wait_timer.timer_period_ns = max(left_ns, 1_000_000)
+            self._wait_timer.reset()
+        else:
+            self._wait_timer.cancel()
+
+    def close(self) -> None:
+        """Compensate the frames still waiting for telemetry with what there is (node shutdown)."""
+        if self._held and self.context.ok():
+            self._release(force=True)
+
+    # ---- per frame ----
+    def _process(self, msg: PointCloud2, tracks: TrackFrame) -> None:
         last = self._comp.last_stamp_ns
         if last is not None and tracks.stamp_ns < last - RESTART_JUMP_NS:
             self.diag.problem("WARN", "tracks stamp jumped back: drift compensation restarts", "restarts")

@@ -21,9 +21,10 @@ from bladevib_ros.core.metrics import agreement, match_frequencies
 from bladevib_ros.core.modal import ModalResult, ModalSettings, identify_record, modal_settings
 from bladevib_ros.core.tracker import MultiPointTracker, TrackerParams, tracker_params
 from bladevib_ros.core.types import DisplacementFrame, PointsConfig, TelemetrySample, TrackFrame
-from bladevib_ros.io.bag import BagError, SessionBag, stamp_to_ns
+from bladevib_ros.io.bag import BagError, FrameStats, SessionBag, stamp_to_ns
 from bladevib_ros.io.params import load_param_file, node_params
 from bladevib_ros.io.points import check_inside, load_points
+from bladevib_ros.io.rectified import bag_frames, worker_frames
 from bladevib_ros.io.tables import read_table
 from bladevib_ros.paths import config_dir
 
@@ -142,16 +143,6 @@ def _telemetry(session: SessionBag) -> list[TelemetrySample]:
     return sorted((msg_to_telemetry(t, m) for t, m in msgs), key=lambda s: s.stamp_ns)
 
 
-def bag_frames(session: SessionBag, rectify: bool = True) -> Iterator[tuple[int, np.ndarray]]:
-    """(stamp_ns, mono8) of a bag's decodable frames, rectified to the camera matrix P (as ``undistort``)."""
-    info = session.camera_info()
-    if info is None and rectify:
-        raise BagError(f"bag {session.path} has no /camera/camera_info: cannot undistort (record it, or calibrate)")
-    rectifier = Rectifier(CameraModel.from_camera_info(info)) if rectify else None
-    for frame in session.frames():
-        yield frame.stamp_ns, rectifier.rectify(frame.mono8) if rectifier else frame.mono8
-
-
 def track_frames(frames: Iterable[tuple[int, np.ndarray]], points: PointsConfig, params: TrackerParams,
                  stats: PipelineStats, first_frame: list | None = None,
                  make_tracker: Callable[[PointsConfig, TrackerParams], object] = MultiPointTracker) -> Iterator[TrackFrame]:
@@ -190,22 +181,32 @@ class TrackedSession:
 
 def track_bag(bag_dir: str | Path, points: PointsConfig, params: TrackerParams,
               progress: Callable[[int, int], None] | None = None,
-              make_tracker: Callable[[PointsConfig, TrackerParams], object] = MultiPointTracker) -> TrackedSession:
-    """Undistort and track every usable frame of a bag (what ``bladevib track`` writes); see :func:`track_frames`."""
+              make_tracker: Callable[[PointsConfig, TrackerParams], object] = MultiPointTracker,
+              decoder_process: bool = True) -> TrackedSession:
+    """Undistort and track every usable frame of a bag (what ``bladevib track`` writes); see :func:`track_frames`.
+
+    ``decoder_process``: decode and rectify in a worker process
+    (:func:`~bladevib_ros.io.rectified.worker_frames`), overlapped with tracking;
+    the result is the same either way.
+    """
     bag_dir = Path(bag_dir)
     stats = PipelineStats()
+    frame_stats = FrameStats()
     with SessionBag(bag_dir) as session:
+        frames = worker_frames(bag_dir, frame_stats) if decoder_process else bag_frames(session)
         telemetry = _telemetry(session)
-        total = sum(1 for _ in session.messages([session.image_topic])) if progress and session.image_topic else 0
+        total = sum(1 for _ in session.messages([session.image_topic])) if progress else 0
         first: list = []
         tracks = []
-        for tr in track_frames(bag_frames(session), points, params, stats, first, make_tracker):
+        for tr in track_frames(frames, points, params, stats, first, make_tracker):
             tracks.append(tr)
             if progress:
                 progress(len(tracks), total)
         camera = CameraModel.from_camera_info(session.camera_info())
-        stats.frames_undecodable = session.frame_stats.undecodable
-        stats.notes.extend(session.frame_stats.errors[:5])
+        if not decoder_process:
+            frame_stats = session.frame_stats
+        stats.frames_undecodable = frame_stats.undecodable
+        stats.notes.extend(frame_stats.errors[:5])
         if session.skipped_topics:
             stats.notes.append(f"skipped topics of unknown type: {', '.join(session.skipped_topics)}")
     if not tracks:

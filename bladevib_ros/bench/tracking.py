@@ -261,7 +261,7 @@ def sim_section(quick: bool) -> str:
         return f"\nSimulator sessions: not available ({exc}).\n"
     from bladevib_ros.io.bag import SessionBag
     from bladevib_ros.io.points import load_points
-    from bladevib_ros.pipeline import bag_frames
+    from bladevib_ros.io.rectified import bag_frames
     rows = []
     for scene in ("illumination", "complex_background"):
         cached = (cache_dir() / "sessions" / scene_hash(load_scene(scene)) / "scene.yaml").is_file()

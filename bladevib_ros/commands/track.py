@@ -43,7 +43,8 @@ def configure(parser: argparse.ArgumentParser) -> None:
 
 def run(args: argparse.Namespace) -> int:
     from bladevib_ros.io.bag import SessionBag
-    from bladevib_ros.pipeline import PipelineParams, PipelineStats, bag_frames, track_frames
+    from bladevib_ros.io.rectified import bag_frames
+    from bladevib_ros.pipeline import PipelineParams, PipelineStats, track_frames
 
     src: Path = args.input
     params = PipelineParams.from_file(args.params).tracker

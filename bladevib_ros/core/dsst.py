@@ -248,16 +248,22 @@ class DSSTBank:
 
 
 def _psr_apce(resp: np.ndarray, iy: np.ndarray, ix: np.ndarray, excl: int) -> tuple[np.ndarray, np.ndarray]:
-    """PSR = (max − μ_side)/σ_side (Bolme et al. CVPR 2010), APCE = |max − min|² / mean((r − min)²)."""
+    """PSR = (max − μ_side)/σ_side (Bolme et al. CVPR 2010), APCE = |max − min|² / mean((r − min)²).
+
+    The sidelobe is the response without the (2 excl + 1)² window around the peak
+    (wrapped, as the response is circular); its moments come from the sums over
+    the whole response minus those over the window, in float64.
+    """
     n, h, w = resp.shape
-    mask = np.ones((n, h, w), bool)
+    r = resp.reshape(n, -1).astype(np.float64)
     ry = (iy[:, None] + np.arange(-excl, excl + 1)[None, :]) % h
     rx = (ix[:, None] + np.arange(-excl, excl + 1)[None, :]) % w
-    for k in range(n):
-        mask[k][np.ix_(ry[k], rx[k])] = False
-    peak = resp[np.arange(n), iy, ix]
-    side = np.where(mask, resp, np.nan).reshape(n, -1)
-    psr = (peak - np.nanmean(side, axis=1)) / np.maximum(np.nanstd(side, axis=1), 1e-12)
-    rmin = resp.reshape(n, -1).min(axis=1)
-    apce = (peak - rmin) ** 2 / np.maximum(np.mean((resp.reshape(n, -1) - rmin[:, None]) ** 2, axis=1), 1e-30)
+    win = resp[np.arange(n)[:, None, None], ry[:, :, None], rx[:, None, :]].reshape(n, -1).astype(np.float64)
+    n_side = r.shape[1] - win.shape[1]
+    mean = (r.sum(axis=1) - win.sum(axis=1)) / n_side
+    var = np.maximum((np.einsum("ij,ij->i", r, r) - np.einsum("ij,ij->i", win, win)) / n_side - mean ** 2, 0.0)
+    peak = resp[np.arange(n), iy, ix].astype(np.float64)
+    psr = (peak - mean) / np.maximum(np.sqrt(var), 1e-12)
+    rmin = r.min(axis=1)
+    apce = (peak - rmin) ** 2 / np.maximum(np.mean((r - rmin[:, None]) ** 2, axis=1), 1e-30)
     return psr, apce

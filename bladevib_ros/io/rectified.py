@@ -1,0 +1,117 @@
+"""A bag's frames decoded and rectified as ``undistort`` does, here or in a worker process.
+
+Offline, one frame of 720p costs ~1.3 ms of JPEG decoding and ~3 ms of
+rectification before the tracker sees it, and all of it holds the GIL, so a
+thread does not overlap it with tracking (measured: 0-5 %). :func:`worker_frames`
+runs the same :func:`bag_frames` in a child process and hands the frames over
+a pipe, so decoding runs on the second core while the caller tracks. The
+frames are the same arrays bit for bit.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import struct
+import subprocess
+import sys
+from collections.abc import Iterator
+from dataclasses import asdict
+from pathlib import Path
+from typing import BinaryIO
+
+import numpy as np
+
+from bladevib_ros.core.camera import CameraModel, Rectifier
+from bladevib_ros.errors import InputError
+from bladevib_ros.io.bag import BagError, FrameStats, SessionBag
+
+
+def bag_frames(session: SessionBag, rectify: bool = True) -> Iterator[tuple[int, np.ndarray]]:
+    """(stamp_ns, mono8) of a bag's decodable frames, rectified to the camera matrix P (as ``undistort``)."""
+    info = session.camera_info()
+    if info is None and rectify:
+        raise BagError(f"bag {session.path} has no /camera/camera_info: cannot undistort (record it, or calibrate)")
+    rectifier = Rectifier(CameraModel.from_camera_info(info)) if rectify else None
+    for frame in session.frames():
+        yield frame.stamp_ns, rectifier.rectify(frame.mono8) if rectifier else frame.mono8
+
+
+# One record per message on the worker's stdout: a header (kind, stamp_ns, height, width, payload bytes),
+# then the payload: a frame's mono8 pixels, or for "end"/"error" a JSON document. Plain bytes, not
+# pickles: nothing that crosses the pipe can execute code.
+_HEADER = struct.Struct("<cqIIQ")
+
+
+def _write(out: BinaryIO, kind: bytes, payload: bytes, stamp_ns: int = 0, shape: tuple[int, int] = (0, 0)) -> None:
+    out.write(_HEADER.pack(kind, stamp_ns, shape[0], shape[1], len(payload)))
+    out.write(payload)
+
+
+def _read_exact(pipe: BinaryIO, n: int) -> bytearray:
+    """``n`` bytes from the pipe into a writable buffer (frames are handed on as writable arrays)."""
+    data = bytearray(n)
+    if pipe.readinto(data) != n:
+        raise EOFError
+    return data
+
+
+def _produce(bag_dir: str, rectify: bool, out: BinaryIO) -> None:
+    """Worker: every frame of :func:`bag_frames` to ``out``, then the FrameStats ("E") or the error ("X")."""
+    try:
+        with SessionBag(bag_dir) as session:
+            for stamp_ns, grey in bag_frames(session, rectify):
+                _write(out, b"F", np.ascontiguousarray(grey, np.uint8).tobytes(), stamp_ns, grey.shape)
+            _write(out, b"E", json.dumps(asdict(session.frame_stats)).encode())
+    except InputError as exc:
+        _write(out, b"X", json.dumps({"type": type(exc).__name__, "message": str(exc)}).encode())
+    out.flush()
+
+
+def worker_frames(bag_dir: str | Path, stats: FrameStats, rectify: bool = True) -> Iterator[tuple[int, np.ndarray]]:
+    """:func:`bag_frames` of ``bag_dir`` computed by a worker process, one frame ahead of the caller.
+
+    The worker is ``python -m bladevib_ros.io.rectified`` (not multiprocessing,
+    which re-imports the caller's main module) writing to a pipe, whose capacity
+    bounds how far it runs ahead. ``stats`` receives the worker's
+    :class:`FrameStats` once the bag is read to its end. Bad input found by the
+    worker (a corrupt bag, no camera_info) is raised here as a :class:`BagError`
+    with the worker's message, after the frames before it; a worker that dies
+    (its traceback is on stderr) is a :class:`BagError` too. Closing the
+    iterator early stops the worker.
+    """
+    cmd = [sys.executable, "-m", "bladevib_ros.io.rectified", str(bag_dir)] + ([] if rectify else ["--raw"])
+    worker = subprocess.Popen(cmd, stdin=subprocess.DEVNULL, stdout=subprocess.PIPE)
+    pipe = worker.stdout
+    try:
+        while True:
+            try:
+                kind, stamp_ns, h, w, size = _HEADER.unpack(_read_exact(pipe, _HEADER.size))
+                payload = _read_exact(pipe, size)
+            except EOFError:
+                raise BagError(f"the frame decoder of {bag_dir} ended without a result "
+                               f"(exit code {worker.wait()})") from None
+            if kind == b"F":
+                yield stamp_ns, np.frombuffer(payload, np.uint8).reshape(h, w)
+            elif kind == b"E":
+                done = FrameStats(**json.loads(payload))
+                stats.decoded, stats.undecodable, stats.errors = done.decoded, done.undecodable, done.errors
+                return
+            else:
+                raise BagError(json.loads(payload)["message"])
+    finally:
+        if worker.poll() is None:
+            worker.kill()
+        pipe.close()
+        worker.wait()
+
+
+def main(argv: list[str] | None = None) -> None:
+    parser = argparse.ArgumentParser(description="decode (and rectify) a bag's frames to stdout, for worker_frames")
+    parser.add_argument("bag_dir")
+    parser.add_argument("--raw", action="store_true", help="do not rectify")
+    args = parser.parse_args(argv)
+    _produce(args.bag_dir, not args.raw, sys.stdout.buffer)
+
+
+if __name__ == "__main__":
+    main()

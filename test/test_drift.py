@@ -283,3 +283,31 @@ def test_gimbal_frames_round_trip_and_an_unknown_frame_is_refused():
         msg_to_telemetry(GIMBAL_TOPIC, msg)
     with pytest.raises(DriftError, match="gimbal frame 'camera'"):
         TelemetryBuffer().add(TelemetrySample(5, gimbal_orientation=q, gimbal_frame="camera"))
+
+
+def test_telemetry_look_ahead_compensates_each_frame_with_the_telemetry_of_its_instant():
+    """Attitude jitter in the modal band, telemetry stamped 18 ms late (the simulator's latency): fed
+    only the telemetry stamped before the frame (lead 0), the query at stamp + latency holds the newest
+    sample; with the look-ahead (pipeline.compensate feeds up to stamp + telemetry_lead_s) it is
+    interpolated between the samples around the frame's instant."""
+    from bladevib_ros.pipeline import TrackedSession, compensate
+
+    s = make_session(replace(JITTER, duration_s=8.0, latency_s=0.018))
+    tracked = TrackedSession(None, s.points, s.camera, None, s.frames, s.telemetry, None)
+    held = compensate(tracked, DriftParams(telemetry_lead_s=0.0))
+    ahead = compensate(tracked, DriftParams())
+    m_held, m_ahead = metrics(s, held), metrics(s, ahead)
+    assert m_ahead["rmse_mm"] < 0.75 * m_held["rmse_mm"] and m_ahead["rho"] > m_held["rho"]  # 0.278 -> 0.171 mm
+    assert any(r.quality["telemetry_beyond_lead"] for r in held) and not any(r.quality["telemetry_beyond_lead"] for r in ahead)
+    # the result does not depend on when the telemetry arrived: all of it at once gives the same
+    comp = DriftCompensator(s.points, s.camera, DriftParams())
+    for sample in s.telemetry:
+        comp.add_telemetry(sample)
+    at_once = [comp.update(fr) for fr in s.frames]
+    np.testing.assert_array_equal([r.dx_mm for r in at_once], [r.dx_mm for r in ahead])
+    assert comp.latency_s == pytest.approx(0.018, abs=0.01)
+
+
+def test_telemetry_lead_is_checked():
+    with pytest.raises(DriftError, match="telemetry_lead_s"):
+        DriftParams(telemetry_lead_s=-0.01)

@@ -6,7 +6,7 @@ from bladevib_ros.core.subpixel import ReferenceTemplate
 from bladevib_ros.core.tracker import FrameError, MultiPointTracker, TrackerParams
 from bladevib_ros.io.points import parse_points
 
-from tracker_data import fork_frame, fourier_shift
+from tracker_data import clutter, fork_frame, fourier_shift
 
 KNOBS = [(305.0, 110.0), (365.0, 110.0)]  # the two textured knobs of the fork
 
@@ -153,3 +153,50 @@ def test_static_point_does_not_drift():
     pos = np.array(pos)
     assert np.abs(pos).max() < 0.02  # jitter from the noise (template and frame), no walk
     np.testing.assert_allclose(pos[-50:].mean(axis=0), pos[1:51].mean(axis=0), atol=0.003)
+
+
+def _blade_over_clutter(n_frames: int = 30):
+    """A uniform blade (Φ-blurred edge x = 400 + 0.08 (y − 210), as the simulator composites it) moving across
+    a cluttered background that drifts on its own; a bright patch beside the edge makes the template 2-D.
+
+    Yields (frame, blade dx, background (bx, by)); the blade point's truth is (400 + dx, 210 + by)."""
+    from scipy.special import ndtr
+
+    img = clutter(seed=0)
+    img[200:214, 380:394] = 0.8
+    yy, xx = np.mgrid[0:img.shape[0], 0:img.shape[1]]
+    for k in range(n_frames):
+        bx, by = 1.5 * np.sin(k / 4), 0.8 * np.cos(k / 5) - 0.8
+        dx = 1.2 * np.sin(k / 4) + bx
+        alpha = ndtr((xx - 400.0 - dx - 0.08 * (yy - 210.0 - by)) / 0.7)
+        yield fourier_shift(img, bx, by) * (1 - alpha) + 0.6 * alpha, dx, (bx, by)
+
+
+BLADE_POINTS = parse_points({"points": [{"id": "P1", "role": "blade", "x": 400.0, "y": 210.0, "size": 32},
+                                        {"id": "F1", "role": "fixed", "x": 150.0, "y": 120.0, "size": 32},
+                                        {"id": "F2", "role": "fixed", "x": 250.0, "y": 320.0, "size": 32}]})
+
+
+def test_blade_edge_with_one_uniform_side_is_an_edge():
+    frame, _, _ = next(_blade_over_clutter(1))
+    ref = ReferenceTemplate(frame, 400.0, 210.0, 32, 32, one_sided=True)
+    assert ReferenceTemplate(frame, 400.0, 210.0, 32, 32).edge_normal is None  # the Hessian test: textured
+    assert ref.side is not None and ref.side.normal[0] > 0  # towards the blade
+    true_normal = np.array([1.0, -0.08]) / np.hypot(1.0, 0.08)
+    assert np.degrees(np.arccos(ref.edge_normal @ true_normal)) < 3.0
+    assert ReferenceTemplate(frame, 150.0, 120.0, 32, 32, one_sided=True).side is None  # clutter: no uniform side
+    assert ReferenceTemplate(fork_frame(), *KNOBS[0], 32, 32, one_sided=True).side is None
+
+
+def test_blade_edge_over_moving_clutter_measured_across_the_edge():
+    true_normal = np.array([1.0, -0.08]) / np.hypot(1.0, 0.08)
+    rms = {}
+    for one_sided in (False, True):
+        tr = MultiPointTracker(BLADE_POINTS, TrackerParams(blade_edge_side=one_sided))
+        err = []
+        for k, (im, dx, (bx, by)) in enumerate(_blade_over_clutter()):
+            fr = tr.update(im, k)
+            assert fr.valid.all()
+            err.append(true_normal @ (fr.x[0] - 400.0 - dx, fr.y[0] - 210.0 - by))
+        rms[one_sided] = np.sqrt(np.mean(np.square(err)))
+    assert rms[True] < 0.05 < 0.2 < rms[False], rms  # the background in the template biased the old LK

@@ -31,3 +31,16 @@ def fourier_shift(img: np.ndarray, dx: float, dy: float) -> np.ndarray:
     fy = np.fft.fftfreq(img.shape[0])[:, None]
     fx = np.fft.fftfreq(img.shape[1])[None, :]
     return np.real(np.fft.ifft2(f * np.exp(-2j * np.pi * (fx * dx + fy * dy)))).astype(np.float32)
+
+
+def clutter(shape: tuple[int, int] = (420, 640), seed: int = 0, patches: int = 40) -> np.ndarray:
+    """Cluttered background, float32 in [0, 1]: smooth noise (σ 3 px) with bright blurred rectangles (as the
+    simulator's complex_background terrain); band-limited, so :func:`fourier_shift` moves it exactly."""
+    rng = np.random.default_rng(seed)
+    noise = cv2.GaussianBlur(rng.normal(0.0, 1.0, shape), (0, 0), 3.0)
+    img = 0.35 + 0.12 * noise / noise.std()
+    for _ in range(patches):
+        y, x = rng.integers(0, shape[0] - 20), rng.integers(0, shape[1] - 20)
+        h, w = rng.integers(6, 20, 2)
+        img[y:y + h, x:x + w] = 0.8
+    return np.clip(cv2.GaussianBlur(img, (0, 0), 0.8), 0, 1).astype(np.float32)

@@ -27,6 +27,15 @@ Aperture problem: if the smaller eigenvalue of ``H`` is below
 ``edge_ratio`` times the larger, the template is an edge; the update is then
 restricted to the well-conditioned direction ``n`` (the edge normal),
 ``Δp = n (nᵀb) / λ_max``, and :attr:`ReferenceTemplate.edge_normal` says so.
+
+A blade edge in front of clutter (``one_sided``): the clutter makes the
+whole template 2-D textured and, moving behind the blade, biases LK and
+drops the NCC. :func:`uniform_side` finds the straight edge with one uniform
+side; the point is then an edge along that line, the weights keep the
+uniform side plus a band beyond the edge (:func:`side_mask`), and the
+position across the edge is fitted with :class:`OneSidedEdge` (a blurred
+step with its own gain and offset per strip, so the background next to the
+edge may change and even flip the polarity); its model correlation is the NCC.
 """
 from __future__ import annotations
 
@@ -35,6 +44,7 @@ from functools import lru_cache
 
 import cv2
 import numpy as np
+from scipy.special import erf as _erf
 
 from bladevib_ros.core.features import gradient
 
@@ -198,13 +208,23 @@ class Refinement:
 class ReferenceTemplate:
     """The first-frame appearance of one point, for drift-free sub-pixel refinement."""
 
-    def __init__(self, img: np.ndarray, x: float, y: float, w: int, h: int, edge_ratio: float = 0.1):
+    def __init__(self, img: np.ndarray, x: float, y: float, w: int, h: int, edge_ratio: float = 0.1,
+                 one_sided: bool = False, side_band_px: float = 2.0):
         self.w, self.h = int(w), int(h)
         self.x0, self.y0 = float(x), float(y)
-        self.weight = hann2d(self.h, self.w)
-        self._wsum = float(self.weight.sum())
         raw = sample_patch(img, x, y, self.w, self.h)
         self.raw = raw  # unnormalised reference, for re-detection by template matching
+        hann = hann2d(self.h, self.w)
+        self.side = uniform_side(raw, hann) if one_sided else None
+        self.mask: np.ndarray | None = None
+        self.edge_model: OneSidedEdge | None = None
+        if self.side is not None:
+            self.mask = side_mask(self.side, self.h, self.w, side_band_px)
+            self.weight = (hann * self.mask).astype(np.float32)
+            self.edge_model = OneSidedEdge(raw, self.side, self.weight)
+        else:
+            self.weight = hann
+        self._wsum = float(self.weight.sum())
         self.template, sd = _normalised(raw, self.weight, self._wsum)
         self.textured = sd > 1e-6
         # centred differences: measured to converge in fewer iterations than the interpolant's exact
@@ -223,7 +243,12 @@ class ReferenceTemplate:
         self.edge_normal: np.ndarray | None = None
         self._solve_t = np.zeros((2, 2))
         self._solve_ts = np.zeros((3, 3))
-        if self.textured and evals[0] < edge_ratio * evals[1]:
+        if self.textured and self.side is not None:
+            # the background in the band beyond the edge tilts the Hessian: the searched line is the edge
+            n = self.side.normal
+            self.edge_normal = n
+            self._solve_t = np.outer(n, n) / float(n @ hess[:2, :2] @ n)
+        elif self.textured and evals[0] < edge_ratio * evals[1]:
             n = evecs[:, 1] / np.linalg.norm(evecs[:, 1])
             self.edge_normal = n
             self._solve_t = np.outer(n, n) / evals[1]
@@ -232,6 +257,8 @@ class ReferenceTemplate:
             self._solve_ts = np.linalg.inv(hess)
 
     def ncc(self, img: np.ndarray, x: float, y: float, scale: float = 1.0) -> float:
+        if self.edge_model is not None:
+            return self.edge_model.fit(sample_patch(img, x, y, self.w, self.h, scale))[1]
         patch, _ = _normalised(sample_patch(img, x, y, self.w, self.h, scale), self.weight, self._wsum)
         return float(np.sum(self.weight * patch * self.template)) / self._wsum
 
@@ -246,6 +273,8 @@ class ReferenceTemplate:
         (default half the template) from the start or the scale leaves [0.5, 2] of the start.
         """
         limit = 0.5 * min(self.w, self.h) if max_shift_px is None else max_shift_px
+        if self.edge_model is not None:
+            return self._refine_one_sided(img, x, y, scale, max_iter, tol_px, limit)
         px, py, s = float(x), float(y), float(scale)
         use_scale = estimate_scale and self.edge_normal is None
         half = 0.5 * max(self.w, self.h)
@@ -271,6 +300,27 @@ class ReferenceTemplate:
         ncc = float(np.sum(self.weight * patch * tmpl)) / self._wsum
         return Refinement(px, py, s, ncc, it, converged)
 
+    def _refine_one_sided(self, img: np.ndarray, x: float, y: float, scale: float, max_iter: int, tol_px: float,
+                          limit: float) -> Refinement:
+        """Gauss–Newton on the :class:`OneSidedEdge` model along the normal (steps clipped to the blur σ)."""
+        model = self.edge_model
+        n = model.normal
+        px, py = float(x), float(y)
+        converged = False
+        it = 0
+        for it in range(1, max_iter + 1):
+            e, _ = model.fit(sample_patch(img, px, py, self.w, self.h, scale))
+            step = scale * float(np.clip(e, -model.sigma_px, model.sigma_px))
+            px += step * n[0]
+            py += step * n[1]
+            if abs(px - x) > limit or abs(py - y) > limit:
+                return Refinement(px, py, scale, -1.0, it, False)
+            if abs(step) < tol_px:
+                converged = True
+                break
+        _, quality = model.fit(sample_patch(img, px, py, self.w, self.h, scale))
+        return Refinement(px, py, scale, quality, it, converged)
+
     def match(self, img: np.ndarray, x: float, y: float, radius_px: int) -> tuple[float, float, float]:
         """Re-detection: best NCC position of the raw reference within ``radius_px`` of (x, y).
 
@@ -282,7 +332,8 @@ class ReferenceTemplate:
         area = crop_replicate(img, x0, y0, x1, y1).astype(np.float32)
         if area.std() == 0:
             return x, y, -1.0
-        score = cv2.matchTemplate(area, self.raw, cv2.TM_CCOEFF_NORMED)
+        score = cv2.matchTemplate(area, self.raw, cv2.TM_CCOEFF_NORMED, mask=self.mask)
+        score = np.nan_to_num(score, nan=-1.0)  # masked scores of flat windows are NaN
         iy, ix = np.unravel_index(int(np.argmax(score)), score.shape)
         dy, dx = parabolic_peak(score, iy, ix)
         # template top-left at (ix, iy) in the area -> centre at area origin + index + (size-1)/2
@@ -297,3 +348,139 @@ def parabolic_peak(score: np.ndarray, iy: int, ix: int) -> tuple[float, float]:
     dy = vertex(score[iy - 1, ix], score[iy, ix], score[iy + 1, ix]) if 0 < iy < score.shape[0] - 1 else 0.0
     dx = vertex(score[iy, ix - 1], score[iy, ix], score[iy, ix + 1]) if 0 < ix < score.shape[1] - 1 else 0.0
     return dy, dx
+
+
+@dataclass(frozen=True)
+class EdgeSide:
+    """A straight edge through a template with one uniform side: ``u = n·x − offset`` > 0 on that side."""
+
+    normal: np.ndarray  # unit (x, y) towards the uniform side
+    offset_px: float
+    contrast: float  # |mean(uniform side) − mean(near other side)|
+    sd_uniform: float
+    sd_other: float
+
+
+def uniform_side(raw: np.ndarray, weight: np.ndarray, band_px: float = 2.5, max_offset_px: int = 6,
+                 max_sd_ratio: float = 0.15, min_texture_ratio: float = 3.0,
+                 min_texture_contrast: float = 0.05) -> EdgeSide | None:
+    """The straight edge with one uniform side in ``raw`` (a blade in front of a textured background), or None.
+
+    Search over lines ``u = n(θ)·x − c`` (θ over the circle, ``c`` within
+    ``max_offset_px`` of the centre; 5° × 1 px, then 0.5° × 0.25 px around the
+    best): the side ``u > band_px`` should be uniform (weighted sd ``σ_A``) and
+    differ from the near other side ``−band_px − 4 < u < −band_px`` (mean step
+    ``Δ``); the line minimising ``σ_A / Δ`` wins. None unless
+    ``σ_A / Δ <= max_sd_ratio`` and the far side ``u < −band_px − 4`` is textured
+    (``σ_B >= min_texture_ratio σ_A`` and ``σ_B >= min_texture_contrast Δ``):
+    with both sides uniform the full template is a clean edge already.
+    """
+    h, w = raw.shape
+    gy, gx = np.mgrid[0:h, 0:w]
+    gx = (gx - (w - 1) / 2.0).ravel()
+    gy = (gy - (h - 1) / 2.0).ravel()
+    wv = weight.ravel().astype(np.float64)
+    t = raw.ravel().astype(np.float64)
+
+    def stats(m):
+        s = np.maximum(m.sum(-1), 1e-12)
+        mean = (m @ t) / s
+        return s, mean, np.sqrt(np.maximum((m @ (t * t)) / s - mean * mean, 0.0))
+
+    def search(th, c):
+        u = (np.cos(th)[:, None] * gx + np.sin(th)[:, None] * gy)[:, None, :] - c[None, :, None]  # (θ, c, pixels)
+        s_a, m_a, sd_a = stats((u > band_px) * wv)
+        _, m_n, _ = stats(((u < -band_px) & (u > -band_px - 4)) * wv)
+        _, _, sd_b = stats((u < -band_px - 4) * wv)  # beyond the edge's own profile
+        step = np.abs(m_a - m_n)
+        score = sd_a / np.maximum(step, 1e-12)
+        score[s_a < 0.25 * wv.sum()] = np.inf  # a sliver is uniform by chance
+        ia, ic = np.unravel_index(int(np.argmin(score)), score.shape)
+        return th[ia], c[ic], score[ia, ic], step[ia, ic], sd_a[ia, ic], sd_b[ia, ic]
+
+    th, c, *_ = search(np.radians(np.arange(0.0, 360.0, 5.0)), np.arange(-max_offset_px, max_offset_px + 1.0))
+    th, c, score, step, sd_a, sd_b = search(th + np.radians(np.arange(-5.0, 5.1, 0.5)), c + np.arange(-1.0, 1.1, 0.25))
+    if not (score <= max_sd_ratio and sd_b >= max(min_texture_ratio * sd_a, min_texture_contrast * step)):
+        return None
+    return EdgeSide(np.array([np.cos(th), np.sin(th)]), float(c), float(step), float(sd_a), float(sd_b))
+
+
+def side_mask(side: EdgeSide, h: int, w: int, band_px: float) -> np.ndarray:
+    """1 on the uniform side and ``band_px`` beyond the edge, falling linearly to 0 one pixel further."""
+    gy, gx = np.mgrid[0:h, 0:w]
+    u = side.normal[0] * (gx - (w - 1) / 2.0) + side.normal[1] * (gy - (h - 1) / 2.0) - side.offset_px
+    return np.clip(u + band_px + 1.0, 0.0, 1.0).astype(np.float32)
+
+
+class OneSidedEdge:
+    """Across-edge position of a blurred straight edge whose far side changes (a blade over moving clutter).
+
+    Model of the patch sampled at ``p + x`` (template coordinates ``x``,
+    ``u = n·x``), per strip ``r`` (image rows for a near-vertical edge, else
+    columns) with its own gain and offset because the background just
+    beyond the edge differs from strip to strip and from frame to frame
+    (and may be brighter or darker than the blade, which flips the polarity):
+
+        P_r(u) ≈ a_r + g_r E(u − c − e),   E(v) = Φ(v / σ)
+
+    with ``Φ`` the normal CDF (Gaussian-blurred step). Linearised in ``e``,
+    ``P_r ≈ a_r + g_r M − h_r D`` (``M = E(u − c)``, ``D = E'(u − c)``,
+    ``h_r = g_r e``) is a weighted linear least-squares fit per strip; the
+    shared shift is the information-weighted combination
+    ``e = −Σ g_r h_r q_r / Σ g_r² q_r`` (``q_r = 1/(A_r⁻¹)_{33}``, the
+    information of ``h_r``). Weights: the side mask (uniform side plus a band
+    beyond the edge) times the Hann window, so the clutter farther out is
+    ignored. ``σ`` and ``c`` are fitted on the first frame, whose fit the
+    later ones reproduce; ``quality`` is the correlation of the patch with
+    the fitted model (√R² after the strip means), comparable to an NCC.
+    """
+
+    def __init__(self, raw: np.ndarray, side: EdgeSide, weight: np.ndarray,
+                 sigmas_px: tuple[float, ...] = (0.5, 0.75, 1.0, 1.25, 1.5, 2.0, 2.5, 3.0)):
+        h, w = raw.shape
+        self.normal = side.normal
+        self.rows = abs(self.normal[0]) >= abs(self.normal[1])
+        gy, gx = np.mgrid[0:h, 0:w]
+        u = self.normal[0] * (gx - (w - 1) / 2.0) + self.normal[1] * (gy - (h - 1) / 2.0)
+        self._u = self._strips(u)
+        self._w = self._strips(weight.astype(np.float64))
+        best = None
+        for sigma in sigmas_px:
+            self.sigma_px, self.offset_px = sigma, side.offset_px
+            for _ in range(10):
+                self._set_basis()
+                e, q = self.fit(raw)
+                self.offset_px += float(np.clip(e, -sigma, sigma))
+                if abs(e) < 1e-4:
+                    break
+            if best is None or q > best[0]:
+                best = (q, sigma, self.offset_px)
+        _, self.sigma_px, self.offset_px = best
+        self._set_basis()
+
+    def _strips(self, a: np.ndarray) -> np.ndarray:
+        return a if self.rows else a.T
+
+    def _set_basis(self) -> None:
+        v = (self._u - self.offset_px) / self.sigma_px
+        m = 0.5 * (1.0 + _erf(v / np.sqrt(2.0)))
+        d = np.exp(-0.5 * v * v) / (np.sqrt(2 * np.pi) * self.sigma_px)
+        self._basis = np.stack([np.ones_like(m), m, d], axis=-1)  # (strips, samples, 3)
+        wb = self._basis * self._w[..., None]
+        self._wb = wb
+        self._ainv = np.linalg.pinv(np.einsum("rki,rkj->rij", wb, self._basis), rcond=1e-9)
+        self._info = 1.0 / np.maximum(self._ainv[:, 2, 2], 1e-300)
+        self._wsum_r = self._w.sum(axis=1)
+
+    def fit(self, patch: np.ndarray) -> tuple[float, float]:
+        """(e, quality): the edge's shift along the normal in template pixels, and the model correlation."""
+        pr = self._strips(patch.astype(np.float64))
+        coef = np.einsum("rij,rj->ri", self._ainv, np.einsum("rki,rk->ri", self._wb, pr))
+        g, hh = coef[:, 1], coef[:, 2]
+        den = float(np.sum(g * g * self._info))
+        e = -float(np.sum(g * hh * self._info)) / den if den > 0 else 0.0
+        res = pr - np.einsum("rki,ri->rk", self._basis, coef)
+        mean = np.sum(self._w * pr, axis=1) / np.maximum(self._wsum_r, 1e-300)
+        tot = float(np.sum(self._w * (pr - mean[:, None]) ** 2))
+        r2 = 1.0 - float(np.sum(self._w * res * res)) / tot if tot > 0 else 0.0
+        return e, float(np.sqrt(max(r2, 0.0)))

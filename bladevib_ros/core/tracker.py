@@ -21,6 +21,10 @@ Edge points (aperture problem): the reference Hessian of an edge template has
 one small eigenvalue; the LK update is then restricted to the edge normal ``n``
 and only the displacement across the edge is measured; its scale is that of
 the textured points (median), because an edge does not show its own.
+A ``blade`` point whose template holds a straight edge with one uniform side
+(the blade in front of a cluttered background, ``blade_edge_side``) is an
+edge too, measured on the blade side only
+(:class:`~bladevib_ros.core.subpixel.OneSidedEdge`).
 :attr:`MultiPointTracker.edge_normal` gives the normal (NaN rows for
 well-textured points). The along-edge coordinate is *predicted* from the
 points that are well-conditioned in 2-D (the fixed/textured points), which
@@ -80,6 +84,8 @@ class TrackerParams:
     lk_scale: bool = True  # LK refines the DSST scale too (the DSST scale moves in 2 % steps)
     lk_scale_tolerance: float = 0.05  # LK may refine the DSST scale by at most this fraction
     edge_ratio: float = 0.1  # λ_min/λ_max of the reference Hessian below which a point is an edge
+    blade_edge_side: bool = True  # blade points: find an edge with one uniform side, weight that side only
+    side_band_px: float = 2.0  # ... plus this band beyond the edge
     lk_max_iter: int = 8  # the joint translation–scale update converges linearly (ratio ~0.3): 8 steps take
     # the DSST's ≤ 0.2 px start error below 1e-4 px
     lk_tol_px: float = 1e-4
@@ -160,7 +166,9 @@ class MultiPointTracker:
     # ---- internals ----
     def _initialise(self, f: np.ndarray) -> None:
         self.shape = f.shape
-        self._refs = [ReferenceTemplate(f, p.x, p.y, p.width_px, p.height_px, self.params.edge_ratio)
+        self._refs = [ReferenceTemplate(f, p.x, p.y, p.width_px, p.height_px, self.params.edge_ratio,
+                                        one_sided=self.params.blade_edge_side and not p.is_fixed,
+                                        side_band_px=self.params.side_band_px)
                       for p in self.points.points]
         for i, ref in enumerate(self._refs):
             if ref.edge_normal is not None:

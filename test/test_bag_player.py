@@ -299,3 +299,49 @@ def test_bad_wait_for_subscribers_entry_is_a_one_line_error(keep, ros_context, t
 
     with pytest.raises(PlayerConfigError, match="is not '<topic>:<n>' with n >= 1"):
         _player(keep, ros_context, write_session(tmp_path / "src", 5, "mcap"), wait_for_subscribers=[entry])
+
+
+def test_telemetry_recorded_in_the_bag_also_runs_ahead_in_lockstep(keep, ros_context, tmp_path):
+    """A bag recorded live carries /mavros/* itself: those messages (raw CDR) get the same look-ahead."""
+    import numpy as np
+    from sensor_msgs.msg import CameraInfo, Imu
+    from session_bags import T, _header, camera_info, image
+
+    from bladevib_ros.io.bag import TYPESTORE, open_writer
+    from bladevib_ros.nodes.telemetry_msgs import IMU_TOPIC
+
+    path = tmp_path / "live"
+    writer = open_writer(path, "mcap")
+    img = writer.add_connection(IMAGE_TOPIC, "sensor_msgs/msg/Image", typestore=TYPESTORE)
+    info = writer.add_connection(CAMERA_INFO_TOPIC, "sensor_msgs/msg/CameraInfo", typestore=TYPESTORE)
+    imu = writer.add_connection(IMU_TOPIC, "sensor_msgs/msg/Imu", typestore=TYPESTORE)
+    vec, quat = T["geometry_msgs/msg/Vector3"], T["geometry_msgs/msg/Quaternion"]
+    imu_ns = [STAMP0_NS + k * 30_000_000 for k in range(25)]  # spans past the last image
+    events = [(s, "imu") for s in imu_ns] + [(s, "img") for s in STAMPS]
+    for stamp, kind in sorted(events):  # receive time = stamp: telemetry interleaved with the images
+        if kind == "imu":
+            msg = T["sensor_msgs/msg/Imu"](header=_header(stamp, "base_link"), orientation=quat(x=0.0, y=0.0, z=0.0, w=1.0),
+                                           orientation_covariance=np.zeros(9), angular_velocity=vec(x=0.0, y=0.0, z=0.0),
+                                           angular_velocity_covariance=np.zeros(9), linear_acceleration=vec(x=0.0, y=0.0, z=0.0),
+                                           linear_acceleration_covariance=np.zeros(9))
+            writer.write(imu, stamp, TYPESTORE.serialize_cdr(msg, "sensor_msgs/msg/Imu"))
+        else:
+            writer.write(info, stamp, TYPESTORE.serialize_cdr(camera_info(stamp), "sensor_msgs/msg/CameraInfo"))
+            writer.write(img, stamp, TYPESTORE.serialize_cdr(image(stamp, 0), "sensor_msgs/msg/Image"))
+    writer.close()
+    player = _player(keep, ros_context, path, rate=0.0, lockstep_topic="", telemetry_lead_s=0.05, settle_s=0.2)
+    order = list(player._playlist())
+    assert sorted(i.stamp_ns for i in order if i.topic == IMU_TOPIC) == imu_ns
+    for k, item in enumerate(order):
+        if item.is_image:
+            before = [i.stamp_ns for i in order[:k] if i.topic == IMU_TOPIC]
+            within = [t for t in imu_ns if t <= item.stamp_ns + 50_000_000]
+            assert before == within + [t for t in imu_ns if t not in within][:1]
+    assert all(isinstance(i.payload, bytes) for i in order)  # published as stored
+    got = []
+    probe = keep(Node("probe", context=ros_context))
+    probe.create_subscription(Imu, IMU_TOPIC, lambda m: got.append(_stamp_ns(m.header.stamp)), 100)
+    probe.create_subscription(Image, IMAGE_TOPIC, lambda m: None, 100)  # every topic subscribed: the player starts
+    probe.create_subscription(CameraInfo, CAMERA_INFO_TOPIC, lambda m: None, 100)
+    spin_until(_executor(ros_context, probe, player), lambda: player.finished)
+    assert got == imu_ns

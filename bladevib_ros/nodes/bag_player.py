@@ -200,8 +200,8 @@ class BagPlayer(Node):
         self._telemetry_in_bag = sorted(set(TOPIC_TYPES) & set(self.bag.topics))
         self._telemetry = self._load_telemetry()
         # Publishers exist before playback, so that subscribers can match them before the first message.
-        self._telemetry_pubs = {topic: self.create_publisher(msg_type, topic, PLAYER_DEPTH)
-                                for topic, msg_type in {item.topic: type(item.payload) for item in self._telemetry}.items()}
+        self._telemetry_pubs = {topic: self.create_publisher(msg_type, topic, PLAYER_DEPTH) for topic, msg_type in {
+            item.topic: type(item.payload) for item in self._telemetry if item.topic not in self._bag_pubs}.items()}
         self._clock_pub = self.create_publisher(ClockMsg, "/clock", PUBLISHER_DEPTH)
         if self.rate == 0.0 and self.lockstep_topic:
             # Reliable, unlike the pipeline's sensor-data subscribers: a lost answer would cost a stall,

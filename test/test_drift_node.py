@@ -67,14 +67,18 @@ def test_node_publishes_displacement_and_drift_with_the_image_stamp(graph):
     assert _spin_until(executor, lambda: pub_tracks.get_subscription_count() > 0 and pub_info.get_subscription_count() > 0
                        and all(p.get_subscription_count() > 0 for p in pub_tel.values()))
     tel = session.telemetry
-    j = 0
+    j = n_tel = 0
     frames = session.frames
     n_before_info = 5  # tracks before camera_info are kept and processed when it arrives
     for i, fr in enumerate(frames):
-        while j < len(tel) and tel[j].stamp_ns <= fr.stamp_ns + 100_000_000:
+        # the telemetry that has arrived when the frame's tracks do: past its horizon (stamp + telemetry_lead_s)
+        while j < len(tel) and tel[j].stamp_ns <= fr.stamp_ns + 200_000_000:
             for topic, msg in telemetry_to_msgs(tel[j]):
                 pub_tel[topic].publish(msg)
+                n_tel += 1
             j += 1
+            # one sample at a time: sensor-data QoS keeps 5 messages per topic (the first 0.2 s would overflow)
+            assert _spin_until(executor, lambda: node.diag.counters.get("telemetry_in", 0) >= n_tel)
         pub_tracks.publish(tracks_to_msg(Header(stamp=ns_to_stamp(fr.stamp_ns), frame_id="camera"), fr))
         # sensor-data QoS keeps 5 messages: deliver each frame before the next
         assert _spin_until(executor, lambda: node.diag.counters.get("tracks_in", 0) >= i + 1)

@@ -150,7 +150,7 @@ class Pipeline:
 
     ``nodes``: names in :data:`bladevib_ros.graph.NODES`; ``params``: per-node parameter overrides.
     Frames come from a simulated session (``bag``): :meth:`frames` gives the deserialised
-    CompressedImage messages, :meth:`send` publishes one (after the telemetry up to its stamp)
+    CompressedImage messages, :meth:`send` publishes one (after the telemetry past its horizon)
     and waits for the last node's output or for a counter to move.
     """
 
@@ -240,16 +240,25 @@ class Pipeline:
         self.pub_info.publish(info or self.info)
         self.spin_for(0.05)
 
-    def _send_telemetry(self, up_to_ns: int) -> None:
+    def _send_telemetry(self, stamp_ns: int) -> None:
+        """The telemetry that has arrived with the frame stamped ``stamp_ns``: past its horizon
+        (stamp + the drift compensator's ``telemetry_lead_s``, + 0.1 s so that the sample after it
+        is there on every topic, as the lockstep bag_player sends it), else each frame waits out
+        ``telemetry_wait_s``. One sample at a time: sensor-data QoS keeps 5 messages per topic."""
         from bladevib_ros.nodes.telemetry_msgs import telemetry_to_msgs
 
+        node = self.nodes["drift_compensator"]
+        up_to_ns = stamp_ns + int(round((node.params.telemetry_lead_s + 0.1) * 1e9))
         last_q = None
         while self._tel_index < len(self.telemetry) and self.telemetry[self._tel_index].stamp_ns <= up_to_ns:
             sample = self.telemetry[self._tel_index]
             last_q = sample.orientation if sample.orientation is not None else last_q
-            for topic, msg in telemetry_to_msgs(sample, last_q):
+            n_in = node.diag.counters.get("telemetry_in", 0)
+            msgs = telemetry_to_msgs(sample, last_q)
+            for topic, msg in msgs:
                 self.pub_telemetry[topic].publish(msg)
             self._tel_index += 1
+            self.spin_until(lambda: node.diag.counters.get("telemetry_in", 0) >= n_in + len(msgs), 1.0, None)
 
     def send(self, msg, expect_output: bool = True, timeout_s: float = 3.0, raw: bool = False) -> bool:
         """Publish one frame (CompressedImage, or Image with raw=True) and wait for the last node's output.

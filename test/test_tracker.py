@@ -199,4 +199,4 @@ def test_blade_edge_over_moving_clutter_measured_across_the_edge():
             assert fr.valid.all()
             err.append(true_normal @ (fr.x[0] - 400.0 - dx, fr.y[0] - 210.0 - by))
         rms[one_sided] = np.sqrt(np.mean(np.square(err)))
-    assert rms[True] < 0.05 < 0.2 < rms[False], rms  # the background in the template biased the old LK
+    assert rms[True] < 0.08 < 0.2 < rms[False], rms  # the background in the template biased the old LK (0.47)

@@ -39,7 +39,7 @@ edge may change and even flip the polarity); its model correlation is the NCC.
 """
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from functools import lru_cache
 
 import cv2
@@ -209,7 +209,7 @@ class ReferenceTemplate:
     """The first-frame appearance of one point, for drift-free sub-pixel refinement."""
 
     def __init__(self, img: np.ndarray, x: float, y: float, w: int, h: int, edge_ratio: float = 0.1,
-                 one_sided: bool = False, side_band_px: float = 2.0):
+                 one_sided: bool = False, side_band_px: float = 3.0):
         self.w, self.h = int(w), int(h)
         self.x0, self.y0 = float(x), float(y)
         raw = sample_patch(img, x, y, self.w, self.h)
@@ -219,9 +219,13 @@ class ReferenceTemplate:
         self.mask: np.ndarray | None = None
         self.edge_model: OneSidedEdge | None = None
         if self.side is not None:
-            self.mask = side_mask(self.side, self.h, self.w, side_band_px)
-            self.weight = (hann * self.mask).astype(np.float32)
-            self.edge_model = OneSidedEdge(raw, self.side, self.weight)
+            # the search's line sits where the uniform side starts; the fitted step is the edge: re-centre the
+            # mask on it (twice: the fit depends on the mask a little)
+            for _ in range(3):
+                self.mask = side_mask(self.side, self.h, self.w, side_band_px)
+                self.weight = (hann * self.mask).astype(np.float32)
+                self.edge_model = OneSidedEdge(raw, self.side, self.weight)
+                self.side = replace(self.side, offset_px=self.edge_model.offset_px)
         else:
             self.weight = hann
         self._wsum = float(self.weight.sum())
@@ -415,24 +419,28 @@ def side_mask(side: EdgeSide, h: int, w: int, band_px: float) -> np.ndarray:
 class OneSidedEdge:
     """Across-edge position of a blurred straight edge whose far side changes (a blade over moving clutter).
 
-    Model of the patch sampled at ``p + x`` (template coordinates ``x``,
-    ``u = n·x``), per strip ``r`` (image rows for a near-vertical edge, else
-    columns) with its own gain and offset because the background just
-    beyond the edge differs from strip to strip and from frame to frame
-    (and may be brighter or darker than the blade, which flips the polarity):
+    The image of a blade edge is the blade ``B`` composited over the
+    background ``b`` with a blurred coverage ``Φ((u − c − e)/σ)`` (``Φ`` the
+    normal CDF, ``u = n·x`` across the edge in template coordinates ``x``).
+    Per strip ``r`` (image rows for a near-vertical edge, else columns) the
+    background next to the edge is a level plus a slope, both unknown and
+    changing from strip to strip and frame to frame (it may be brighter or
+    darker than the blade, which flips the polarity):
 
-        P_r(u) ≈ a_r + g_r E(u − c − e),   E(v) = Φ(v / σ)
+        P_r(u) ≈ a_r + g_r M − h_r D + k_r (u − c)(1 − M),
+        M = Φ((u − c)/σ),  D = Φ'((u − c)/σ)/σ,  h_r = g_r e,
 
-    with ``Φ`` the normal CDF (Gaussian-blurred step). Linearised in ``e``,
-    ``P_r ≈ a_r + g_r M − h_r D`` (``M = E(u − c)``, ``D = E'(u − c)``,
-    ``h_r = g_r e``) is a weighted linear least-squares fit per strip; the
-    shared shift is the information-weighted combination
+    a weighted linear least-squares fit per strip (the background slope
+    ``k_r`` removes the bias ``~ b′σ²/(B − b)`` that a constant background
+    leaves); the shared shift is the information-weighted combination
     ``e = −Σ g_r h_r q_r / Σ g_r² q_r`` (``q_r = 1/(A_r⁻¹)_{33}``, the
     information of ``h_r``). Weights: the side mask (uniform side plus a band
     beyond the edge) times the Hann window, so the clutter farther out is
     ignored. ``σ`` and ``c`` are fitted on the first frame, whose fit the
     later ones reproduce; ``quality`` is the correlation of the patch with
-    the fitted model (√R² after the strip means), comparable to an NCC.
+    the fitted model (√R² after the strip means). Its free per-strip terms
+    fit clutter too (~0.9 on a wrong structure, > 0.98 on the edge), so its
+    validity threshold is higher than a template NCC's.
     """
 
     def __init__(self, raw: np.ndarray, side: EdgeSide, weight: np.ndarray,
@@ -453,9 +461,10 @@ class OneSidedEdge:
                 self.offset_px += float(np.clip(e, -sigma, sigma))
                 if abs(e) < 1e-4:
                     break
-            if best is None or q > best[0]:
+            # the step is near the searched line: a fit that walked away found some other structure
+            if abs(self.offset_px - side.offset_px) <= 3.0 and (best is None or q > best[0]):
                 best = (q, sigma, self.offset_px)
-        _, self.sigma_px, self.offset_px = best
+        _, self.sigma_px, self.offset_px = best or (0.0, 1.0, side.offset_px)
         self._set_basis()
 
     def _strips(self, a: np.ndarray) -> np.ndarray:
@@ -465,7 +474,8 @@ class OneSidedEdge:
         v = (self._u - self.offset_px) / self.sigma_px
         m = 0.5 * (1.0 + _erf(v / np.sqrt(2.0)))
         d = np.exp(-0.5 * v * v) / (np.sqrt(2 * np.pi) * self.sigma_px)
-        self._basis = np.stack([np.ones_like(m), m, d], axis=-1)  # (strips, samples, 3)
+        # 1, step, its derivative (the shift), background ramp beyond the edge
+        self._basis = np.stack([np.ones_like(m), m, d, (v * self.sigma_px) * (1.0 - m)], axis=-1)
         wb = self._basis * self._w[..., None]
         self._wb = wb
         self._ainv = np.linalg.pinv(np.einsum("rki,rkj->rij", wb, self._basis), rcond=1e-9)

@@ -85,7 +85,8 @@ class TrackerParams:
     lk_scale_tolerance: float = 0.05  # LK may refine the DSST scale by at most this fraction
     edge_ratio: float = 0.1  # λ_min/λ_max of the reference Hessian below which a point is an edge
     blade_edge_side: bool = True  # blade points: find an edge with one uniform side, weight that side only
-    side_band_px: float = 2.0  # ... plus this band beyond the edge
+    side_band_px: float = 3.0  # ... plus this band beyond the edge
+    side_quality_valid: float = 0.95  # model correlation of such an edge below which it is not valid
     lk_max_iter: int = 8  # the joint translation–scale update converges linearly (ratio ~0.3): 8 steps take
     # the DSST's ≤ 0.2 px start error below 1e-4 px
     lk_tol_px: float = 1e-4
@@ -144,6 +145,8 @@ class MultiPointTracker:
         self.ncc = np.zeros(n)
         self.edge_normal = np.full((n, 2), np.nan)
         self._deflection = np.zeros(n)  # edge points: n·(p − S(p⁰)) at the last valid prediction
+        self._deflection_before = np.full(n, np.nan)  # ... and in the frame before it, if that was valid too
+        self._deflection_frame = np.full(n, -1)  # frame of _deflection
         self.shape: tuple[int, int] | None = None
         self.frames = 0
         self._banks: list[tuple[DSSTBank, np.ndarray]] = []
@@ -225,7 +228,10 @@ class MultiPointTracker:
                         self.pos[i] = (x, y)
                         self.scale[i] = float(np.clip(s_ref, lo, hi))
                         if pred is not None:
+                            consecutive = self._deflection_frame[i] == self.frames - 1
+                            self._deflection_before[i] = self._deflection[i] if consecutive else np.nan
                             self._deflection[i] = self.edge_normal[i] @ (self.pos[i] - pred[i])
+                            self._deflection_frame[i] = self.frames
                     self.valid[i] = ok
                     self.lost[i] = not ok
         for (bank, idx), (det, _, scale, scale_sample, scale_now) in zip(self._banks, steps):
@@ -279,9 +285,19 @@ class MultiPointTracker:
             x, y = self._on_normal(n, pred, x, y)
         if not prm.refine or not ref.textured:
             ncc = ref.ncc(f, x, y, scale)
-            ok = ncc >= prm.ncc_valid and not self._off_gate(i, x, y, pred)
+            ok = ncc >= self._ncc_valid(i) and not self._off_gate(i, x, y, pred)
             return ok, x, y, scale, ncc
-        r = ref.refine(f, x, y, scale, prm.lk_scale, prm.lk_max_iter, prm.lk_tol_px)
+        if ref.edge_model is not None and pred is not None and not redetected:
+            # the blade side's fit captures ~σ around the start; the DSST (which learnt the clutter too) is often
+            # 1–3 px off, a constant-velocity extrapolation of the deflection much less: start there, and from
+            # the DSST only if that fails (a jump)
+            ex = pred + n * self._extrapolated_deflection(i)
+            r = ref.refine(f, *ex, scale, prm.lk_scale, prm.lk_max_iter, prm.lk_tol_px)
+            if r.ncc < prm.side_quality_valid:
+                r = max(r, ref.refine(f, x, y, scale, prm.lk_scale, prm.lk_max_iter, prm.lk_tol_px),
+                        key=lambda a: a.ncc)
+        else:
+            r = ref.refine(f, x, y, scale, prm.lk_scale, prm.lk_max_iter, prm.lk_tol_px)
         if abs(r.scale / scale - 1.0) > prm.lk_scale_tolerance:
             return False, x, y, scale, r.ncc  # converged onto something else (a look-alike)
         x, y = r.x, r.y
@@ -289,8 +305,19 @@ class MultiPointTracker:
             # fallback without a well-conditioned point: measure where the DSST puts the point, report the
             # across-edge displacement at the first-frame along-edge coordinate
             x, y = self._on_normal(n, np.array([ref.x0, ref.y0]), x, y)
-        ok = r.ncc >= prm.ncc_valid and not self._off_gate(i, x, y, pred)
+        ok = r.ncc >= self._ncc_valid(i) and not self._off_gate(i, x, y, pred)
         return ok, x, y, r.scale, r.ncc
+
+    def _ncc_valid(self, i: int) -> float:
+        """Validity threshold of point ``i``: the blade-side edge model fits clutter too (its gain, offset and
+        ramp per strip), so its correlation must be higher than a template's NCC."""
+        return self.params.side_quality_valid if self._refs[i].edge_model is not None else self.params.ncc_valid
+
+    def _extrapolated_deflection(self, i: int) -> float:
+        """Edge point ``i``'s deflection in this frame from the last two (constant velocity), or the last one."""
+        if self._deflection_frame[i] == self.frames - 1 and np.isfinite(self._deflection_before[i]):
+            return float(2 * self._deflection[i] - self._deflection_before[i])
+        return float(self._deflection[i])
 
     @staticmethod
     def _on_normal(n: np.ndarray, origin: np.ndarray, x: float, y: float) -> tuple[float, float]:

@@ -200,3 +200,18 @@ def test_blade_edge_over_moving_clutter_measured_across_the_edge():
             err.append(true_normal @ (fr.x[0] - 400.0 - dx, fr.y[0] - 210.0 - by))
         rms[one_sided] = np.sqrt(np.mean(np.square(err)))
     assert rms[True] < 0.08 < 0.2 < rms[False], rms  # the background in the template biased the old LK (0.47)
+
+
+def test_blade_edge_over_clutter_lost_while_covered_then_found():
+    true_normal = np.array([1.0, -0.08]) / np.hypot(1.0, 0.08)
+    tr = MultiPointTracker(BLADE_POINTS)
+    valid, err = [], []
+    for k, (im, dx, (bx, by)) in enumerate(_blade_over_clutter(24)):
+        if 10 <= k < 16:
+            im[180:240, 370:430] = 0.3  # a flat occluder over the point; its border is a one-sided edge too
+        fr = tr.update(im, k)
+        valid.append(fr.valid[0])
+        err.append(true_normal @ (fr.x[0] - 400.0 - dx, fr.y[0] - 210.0 - by))
+    valid, err = np.array(valid), np.abs(err)
+    assert valid[:10].all() and not valid[10:16].any() and valid[16:].all()
+    assert err[:10].max() < 0.05 and err[16:].max() < 0.2, err

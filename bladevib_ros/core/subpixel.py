@@ -337,7 +337,7 @@ class ReferenceTemplate:
         if area.std() == 0:
             return x, y, -1.0
         score = cv2.matchTemplate(area, self.raw, cv2.TM_CCOEFF_NORMED, mask=self.mask)
-        score = np.nan_to_num(score, nan=-1.0)  # masked scores of flat windows are NaN
+        score = np.nan_to_num(score, nan=-1.0, posinf=-1.0, neginf=-1.0)  # masked scores of flat windows: NaN, inf
         iy, ix = np.unravel_index(int(np.argmax(score)), score.shape)
         dy, dx = parabolic_peak(score, iy, ix)
         # template top-left at (ix, iy) in the area -> centre at area origin + index + (size-1)/2

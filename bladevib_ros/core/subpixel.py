@@ -92,6 +92,10 @@ def hann2d(h: int, w: int) -> np.ndarray:
     return np.outer(np.hanning(h + 2)[1:-1], np.hanning(w + 2)[1:-1]).astype(np.float32)
 
 
+# far side's sd / edge contrast above which the one-sided edge model fits a background slope per strip: it removes
+# the clutter's bias but amplifies noise and profile mismatch where the far side is nearly uniform (measured:
+# complex_background P1/P2/P5 0.18-1.1 gain from it, far P2-P4 0.06-0.11 lose: 0.03 -> 0.04-0.16 px)
+RAMP_TEXTURE_CONTRAST = 0.15
 _SPLINE_MARGIN = 8  # px of context around a patch for the B-spline prefilter (slowest pole 0.43^8 ~ 1e-3)
 
 
@@ -224,7 +228,8 @@ class ReferenceTemplate:
             for _ in range(3):
                 self.mask = side_mask(self.side, self.h, self.w, side_band_px)
                 self.weight = (hann * self.mask).astype(np.float32)
-                self.edge_model = OneSidedEdge(raw, self.side, self.weight)
+                self.edge_model = OneSidedEdge(raw, self.side, self.weight,
+                                               ramp=self.side.sd_other > RAMP_TEXTURE_CONTRAST * self.side.contrast)
                 self.side = replace(self.side, offset_px=self.edge_model.offset_px)
         else:
             self.weight = hann
@@ -431,8 +436,8 @@ class OneSidedEdge:
         M = Φ((u − c)/σ),  D = Φ'((u − c)/σ)/σ,  h_r = g_r e,
 
     a weighted linear least-squares fit per strip (the background slope
-    ``k_r`` removes the bias ``~ b′σ²/(B − b)`` that a constant background
-    leaves); the shared shift is the information-weighted combination
+    ``k_r``, with ``ramp``, removes the bias ``~ b′σ²/(B − b)`` that a
+    constant background leaves, at ~0.4 of the information on ``e``); the shared shift is the information-weighted combination
     ``e = −Σ g_r h_r q_r / Σ g_r² q_r`` (``q_r = 1/(A_r⁻¹)_{33}``, the
     information of ``h_r``). Weights: the side mask (uniform side plus a band
     beyond the edge) times the Hann window, so the clutter farther out is
@@ -444,7 +449,8 @@ class OneSidedEdge:
     """
 
     def __init__(self, raw: np.ndarray, side: EdgeSide, weight: np.ndarray,
-                 sigmas_px: tuple[float, ...] = (0.5, 0.75, 1.0, 1.25, 1.5, 2.0, 2.5, 3.0)):
+                 sigmas_px: tuple[float, ...] = (0.5, 0.75, 1.0, 1.25, 1.5, 2.0, 2.5, 3.0), ramp: bool = True):
+        self.ramp = ramp
         h, w = raw.shape
         self.normal = side.normal
         self.rows = abs(self.normal[0]) >= abs(self.normal[1])
@@ -474,8 +480,10 @@ class OneSidedEdge:
         v = (self._u - self.offset_px) / self.sigma_px
         m = 0.5 * (1.0 + _erf(v / np.sqrt(2.0)))
         d = np.exp(-0.5 * v * v) / (np.sqrt(2 * np.pi) * self.sigma_px)
-        # 1, step, its derivative (the shift), background ramp beyond the edge
-        self._basis = np.stack([np.ones_like(m), m, d, (v * self.sigma_px) * (1.0 - m)], axis=-1)
+        cols = [np.ones_like(m), m, d]  # level, step, its derivative (the shift)
+        if self.ramp:
+            cols.append((v * self.sigma_px) * (1.0 - m))  # background slope beyond the edge
+        self._basis = np.stack(cols, axis=-1)  # (strips, samples, parameters)
         wb = self._basis * self._w[..., None]
         self._wb = wb
         self._ainv = np.linalg.pinv(np.einsum("rki,rkj->rij", wb, self._basis), rcond=1e-9)

@@ -24,7 +24,11 @@ the textured points (median), because an edge does not show its own.
 A ``blade`` point whose template holds a straight edge with one uniform side
 (the blade in front of a cluttered background, ``blade_edge_side``) is an
 edge too, measured on the blade side only
-(:class:`~bladevib_ros.core.subpixel.OneSidedEdge`).
+(:class:`~bladevib_ros.core.subpixel.OneSidedEdge`); its refinement starts
+at the constant-velocity extrapolation of its deflection ``δ`` (the DSST,
+which learns the clutter too, is often 1–3 px off, beyond that model's ~σ
+capture range), from the DSST only if that fails, and it is valid from a
+model correlation ``side_quality_valid``.
 :attr:`MultiPointTracker.edge_normal` gives the normal (NaN rows for
 well-textured points). The along-edge coordinate is *predicted* from the
 points that are well-conditioned in 2-D (the fixed/textured points), which

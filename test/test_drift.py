@@ -311,3 +311,65 @@ def test_telemetry_look_ahead_compensates_each_frame_with_the_telemetry_of_its_i
 def test_telemetry_lead_is_checked():
     with pytest.raises(DriftError, match="telemetry_lead_s"):
         DriftParams(telemetry_lead_s=-0.01)
+
+
+
+def _latency_run(**condition):
+    """The residual-latency estimates of a 6 s hard-mounted session (18 ms late telemetry):
+    (latency applied at the end, when it was first applied in s after the first frame)."""
+    s = make_session(replace(JITTER, duration_s=6.0, latency_s=0.018, **condition))
+    comp = DriftCompensator(s.points, s.camera, DriftParams())
+    for sample in s.telemetry:
+        comp.add_telemetry(sample)
+    applied_s = None
+    for fr in s.frames:
+        comp.update(fr)
+        if applied_s is None and comp.latency_s != 0:
+            applied_s = (fr.stamp_ns - s.frames[0].stamp_ns) / 1e9
+    return comp.latency_s, applied_s
+
+
+def test_residual_latency_is_not_pulled_by_range_noise_and_comes_early():
+    """A 3 cm, 20 Hz rangefinder (the simulator's): linearly interpolated, its noise power depends on
+    the lag's phase against the samples and pulled the peak (22.7 ms after 5 s with the old search);
+    from local fits on a 2 ms grid 18 ms, from 3 s on (estimates from 2 s, each confirmed by the next)."""
+    latency_s, applied_s = _latency_run(range_noise_m=0.03)
+    assert latency_s == pytest.approx(0.018, abs=0.002)
+    assert applied_s is not None and applied_s < 3.5
+
+
+def test_residual_latency_is_not_applied_when_the_peak_is_unclear():
+    """2 cm position noise (11 px at the fixed points) swamps the translation the correlation relies
+    on: the estimates (84, 68, 52 ms) peak below the quality gate and none is applied."""
+    latency_s, applied_s = _latency_run(pos_noise_m=0.02, range_noise_m=0.03, seed=2)
+    assert latency_s == 0.0 and applied_s is None
+
+
+def _attitude_error_deg(smoothing_s: float, noise_deg: float, amplitude_deg: float = 1.0, freq_hz: float = 2.0):
+    """Roll of a 50 Hz attitude stream (a 2 Hz rotation + white noise, stamps jittered), as the
+    compensator sees it at 60 fps frame instants with the look-ahead: (gain on the rotation, rms
+    error against the true rotation) in degrees."""
+    rng = np.random.default_rng(3)
+    t_ns = (np.arange(0, 4.0, 0.02) * 1e9 + rng.uniform(-2e6, 2e6, 200)).astype(np.int64)
+    roll = np.radians(amplitude_deg) * np.sin(2 * np.pi * freq_hz * t_ns / 1e9) + np.radians(noise_deg) * rng.normal(size=len(t_ns))
+    from scipy.spatial.transform import Rotation
+    q = Rotation.from_euler("x", roll[:, None]).as_quat()
+    comp = DriftCompensator(PointsConfig(()), type("Cam", (), {"P": np.hstack([np.eye(3), np.zeros((3, 1))])})(),
+                            DriftParams(attitude_smoothing_s=smoothing_s))
+    for ti, qi in zip(t_ns, q):
+        comp.add_telemetry(TelemetrySample(int(ti), orientation=tuple(qi)))
+    frames = (np.arange(0.5, 3.5, 1 / 60) * 1e9).astype(np.int64)
+    got = np.array([comp.camera_attitude([f], comp.horizon_ns(f))[0][0] for f in frames]) @ comp.mount.T  # body attitude
+    est = np.degrees(Rotation.from_matrix(got).as_euler("xyz")[:, 0])
+    true = amplitude_deg * np.sin(2 * np.pi * freq_hz * frames / 1e9)
+    return float(np.dot(est, true) / np.dot(true, true)), float(np.sqrt(np.mean((est - true) ** 2)))
+
+
+def test_attitude_smoothing_cuts_white_noise_and_follows_a_2_hz_rotation():
+    """Local quadratic fit over +- 0.1 s: a 2 Hz rotation keeps >= 99 % of its amplitude (a local line
+    would keep 76 %), white attitude noise (0.05 deg per sample) is cut to 0.59 of what interpolation leaves."""
+    gain, _ = _attitude_error_deg(0.1, noise_deg=0.0)
+    assert 0.99 <= gain <= 1.001
+    _, err_interp = _attitude_error_deg(0.0, noise_deg=0.05)
+    _, err_fit = _attitude_error_deg(0.1, noise_deg=0.05)
+    assert err_fit < 0.7 * err_interp  # 0.024 against 0.041 deg

@@ -94,6 +94,8 @@ from bladevib_ros.errors import InputError
 
 MODES = ("fixed_point", "highpass", "telemetry", "fused")
 REFERENCE_WINDOW_NS = 100_000_000  # telemetry averaged into the reference pose (short: a hard-mounted camera jitters)
+LATENCY_GRID_NS = 2_000_000  # the latency search's telemetry prediction is made on this grid ...
+LATENCY_FIT_S = 0.1  # ... from local quadratic fits over +- this
 
 # body FLU -> camera optical (forward-looking camera): x_opt = -y_body, y_opt = -z_body, z_opt = x_body
 FLU_TO_OPTICAL = np.array([[0.0, -1.0, 0.0], [0.0, 0.0, -1.0], [1.0, 0.0, 0.0]])
@@ -119,8 +121,11 @@ class DriftParams:
     telemetry_latency_s: float = 0.0  # telemetry stamps are late by this (known part)
     estimate_latency: bool = True
     max_latency_s: float = 0.25  # residual latency search range (+-)
-    latency_window_s: float = 10.0
-    latency_every_s: float = 2.0
+    latency_window_s: float = 10.0  # the newest this much of fixed-point motion is correlated
+    latency_min_window_s: float = 2.0  # the first estimate once this much has been seen
+    latency_every_s: float = 1.0
+    latency_min_corr: float = 0.9  # an estimate is applied only where the correlation peak is this high ...
+    latency_agree_s: float = 0.01  # ... and within this of the estimate before it
     telemetry_timeout_s: float = 0.3  # largest telemetry gap / hold beyond the newest sample
     # telemetry used for a frame: stamped up to frame stamp + this. It must exceed the latency
     # (mavros 10-40 ms, the simulator 18 ms) + the longest sample period in use (50 ms for a
@@ -128,6 +133,9 @@ class DriftParams:
     # sides of the query instant are there; live, the node waits about this long for them
     # (added output latency).
     telemetry_lead_s: float = 0.1
+    # attitude (body, gimbal) at the query instant from a local quadratic fit to the samples within
+    # +- this (0: interpolated). The future side ends at the horizon: up to lead - latency of it.
+    attitude_smoothing_s: float = 0.1
 
     def __post_init__(self):
         if self.mode not in MODES:
@@ -138,6 +146,8 @@ class DriftParams:
             raise DriftError(f"mount_rpy_deg needs roll, pitch, yaw, got {list(self.mount_rpy_deg)}")
         if not self.telemetry_lead_s >= 0:
             raise DriftError(f"telemetry_lead_s must be 0 or more, got {self.telemetry_lead_s}")
+        if not self.attitude_smoothing_s >= 0:
+            raise DriftError(f"attitude_smoothing_s must be 0 or more, got {self.attitude_smoothing_s}")
 
 
 # ---------------------------------------------------------------- rotations (numpy, quaternions x, y, z, w)
@@ -160,6 +170,9 @@ SETTINGS = (
     Setting("estimate_latency", _D.estimate_latency, "estimate the residual latency by correlating with the fixed points"),
     Setting("telemetry_lead_s", _D.telemetry_lead_s, "a frame uses the telemetry stamped up to its stamp + this (s); "
             "> latency + one attitude sample period. The bag player in lockstep publishes telemetry this far ahead", 0.0, 0.3),
+    Setting("attitude_smoothing_s", _D.attitude_smoothing_s, "half-width (s) of the local quadratic fit of the attitude "
+            "at a frame's instant (white attitude noise); its future side ends at telemetry_lead_s - latency; 0 = off",
+            0.0, 0.5),
 )
 
 
@@ -172,7 +185,7 @@ def drift_params(values: Mapping) -> DriftParams:
         frame_rate_hz=v["frame_rate_hz"], mount_rpy_deg=tuple(float(x) for x in v["mount_rpy_deg"]),
         depth_ratio=v["depth_ratio"], blade_range_m=v["blade_range_m"], fixed_noise_px=v["fixed_noise_px"],
         recovery_s=v["recovery_s"], telemetry_latency_s=v["telemetry_latency_s"], estimate_latency=v["estimate_latency"],
-        telemetry_lead_s=v["telemetry_lead_s"])
+        telemetry_lead_s=v["telemetry_lead_s"], attitude_smoothing_s=v["attitude_smoothing_s"])
 
 
 def quat_to_matrix(q: np.ndarray) -> np.ndarray:
@@ -278,11 +291,13 @@ class TelemetryBuffer:
             self._arrays[name] = (np.asarray(self._t[name], np.int64), np.asarray(self._v[name], float))
         return self._arrays[name]
 
-    def at(self, name: str, stamps_ns, upto_ns: int | None = None) -> tuple[np.ndarray, np.ndarray]:
+    def at(self, name: str, stamps_ns, upto_ns: int | None = None, half_width_ns: int = 0) -> tuple[np.ndarray, np.ndarray]:
         """Values [n, k] at ``stamps_ns`` [n] and a bool [n] of which are available.
 
         ``upto_ns``: use only the samples stamped at or before it (a later query holds the
-        last of them), as if the later ones had not arrived yet.
+        last of them), as if the later ones had not arrived yet. ``half_width_ns`` > 0: where
+        there are samples on both sides, the value of a local quadratic fit
+        (:func:`local_quadratic`) to those within +- it instead of the interpolation.
         """
         stamps_ns = np.atleast_1d(np.asarray(stamps_ns, np.int64))
         t, v = self._array(name)
@@ -308,7 +323,58 @@ class TelemetryBuffer:
         held = (stamps_ns > t[-1]) & (stamps_ns - t[-1] <= self.timeout_ns)
         ok = inside | held
         out[ok] = val[ok]
+        if half_width_ns > 0 and inside.any():
+            fit, fok = local_quadratic(t, v, stamps_ns[inside], half_width_ns, name.endswith("orientation"))
+            sel = np.flatnonzero(inside)[fok]
+            out[sel] = fit[fok]
         return out, ok
+
+
+def local_quadratic(t_ns: np.ndarray, v: np.ndarray, q_ns: np.ndarray, half_width_ns: int,
+                    rotation: bool = False) -> tuple[np.ndarray, np.ndarray]:
+    """Local quadratic regression (uniform weights) of samples (t, v) at each query instant.
+
+    v(t) ~ c0 + c1 x + c2 x^2, x = (t - q) / h, least squares over the samples with
+    |t - q| <= h; the value is c0. Its equivalent kernel is K(x) = 3/8 (3 - 5 x^2) on
+    [-1, 1] (second moment 0: a quadratic passes unbiased), so a rotation at frequency f
+    keeps 1 - (2 pi f h)^4 / 280 of its amplitude (h = 0.1 s: 99.2 % at 2 Hz, where a local
+    line keeps 76 %), while white noise is cut to sqrt(9 / (4 N)) of one sample's, N samples
+    in the window (x0.45 at 50 Hz, x0.68 at 25 Hz; x0.50 at 50 Hz when the future side is
+    cut to 0.082 s) (Savitzky & Golay 1964; Fan & Gijbels, *Local Polynomial
+    Modelling and Its Applications*, 1996, ch. 3). ``rotation``: v are quaternions
+    (x, y, z, w), fitted as rotation vectors log(R_ref^T R_k) relative to the sample
+    nearest the query and mapped back, R_ref exp(c0).
+
+    Returns (values [n, k], ok [n]); not ok (fewer than 4 samples, or none on one side of
+    the query: no extrapolation) where the caller keeps its interpolation.
+    """
+    q_ns = np.asarray(q_ns, np.int64)
+    lo = np.searchsorted(t_ns, q_ns - half_width_ns, side="left")
+    hi = np.searchsorted(t_ns, q_ns + half_width_ns, side="right")
+    width = int(max((hi - lo).max(initial=0), 1))
+    idx = lo[:, None] + np.arange(width)[None, :]
+    mask = idx < hi[:, None]
+    idx = np.minimum(idx, len(t_ns) - 1)
+    x = np.where(mask, (t_ns[idx] - q_ns[:, None]) / float(half_width_ns), 0.0)
+    ok = (mask.sum(axis=1) >= 4) & (np.where(mask, x, np.inf).min(axis=1) <= 0) & (np.where(mask, x, -np.inf).max(axis=1) >= 0)
+    n = len(q_ns)
+    if rotation:
+        ref = idx[np.arange(n), np.argmin(np.where(mask, np.abs(x), np.inf), axis=1)]
+        r_ref = Rotation.from_quat(v[ref])
+        rel = (Rotation.from_quat(np.repeat(v[ref], width, axis=0)).inv() * Rotation.from_quat(v[idx.ravel()])).as_rotvec()
+        y = rel.reshape(n, width, 3)
+    else:
+        y = v[idx]
+    A = np.stack([np.ones_like(x), x, x * x], axis=-1) * mask[..., None]  # [n, w, 3]
+    G = np.einsum("nwi,nwj->nij", A, A)
+    b = np.einsum("nwi,nwk->nik", A, y)
+    G[~ok] = np.eye(3)
+    c0 = np.linalg.solve(G, b)[:, 0, :]
+    if rotation:
+        out = (r_ref * Rotation.from_rotvec(c0)).as_quat()
+    else:
+        out = c0
+    return out, ok
 
 
 # ---------------------------------------------------------------- per-parameter Kalman filter
@@ -451,7 +517,9 @@ class DriftCompensator:
         self._hp_scale = 1.0
         self._lat = _LatencyBuf()
         self._last_latency_ns = None
+        self._latency_previous = math.inf  # the last estimate, applied or not
         self.lead_ns = int(round(params.telemetry_lead_s * 1e9))
+        self.smooth_ns = int(round(params.attitude_smoothing_s * 1e9))
         self._horizon_ns: int | None = None  # newest telemetry stamp the current frame may use
         self.frames = 0
 
@@ -465,7 +533,7 @@ class DriftCompensator:
     def add_telemetry(self, sample: TelemetrySample) -> None:
         self.telemetry.add(sample)
 
-    def camera_attitude(self, stamps_ns, upto_ns: int | None = None) -> tuple[np.ndarray, np.ndarray]:
+    def camera_attitude(self, stamps_ns, upto_ns: int | None = None, half_width_ns: int | None = None) -> tuple[np.ndarray, np.ndarray]:
         """Camera (optical) attitude in ENU at each stamp, and which stamps have it
         (from the telemetry stamped up to ``upto_ns``, all if None).
 
@@ -474,10 +542,13 @@ class DriftCompensator:
         horizon, yaw to the heading) as Rz(psi_body) R_g, with the vehicle heading psi
         interpolated at the same stamp, so that neither the body's roll/pitch noise nor
         the age of its last sample enters a stabilised camera's attitude; ``base_link``
-        as R_body R_g.
+        as R_body R_g. Each attitude field from the local quadratic fit of
+        :meth:`TelemetryBuffer.at` over +- ``half_width_ns`` (None: ``attitude_smoothing_s``).
         """
+        half_ns = self.smooth_ns if half_width_ns is None else half_width_ns
+
         def field(name):
-            q, ok = self.telemetry.at(name, stamps_ns, upto_ns)
+            q, ok = self.telemetry.at(name, stamps_ns, upto_ns, half_ns)
             return quat_to_matrix(np.where(ok[:, None], q, [0, 0, 0, 1.0])), ok
 
         gimbal = self.telemetry.GIMBAL_FIELDS
@@ -599,28 +670,47 @@ class DriftCompensator:
             return
         if self._last_latency_ns is not None and stamp_ns - self._last_latency_ns < p.latency_every_s * 1e9:
             return
-        if (self._lat.stamps[-1] - self._lat.stamps[0]) < 0.5 * p.latency_window_s * 1e9:
+        if (self._lat.stamps[-1] - self._lat.stamps[0]) < p.latency_min_window_s * 1e9:
             return
         self._last_latency_ns = stamp_ns
-        lat, corr = self.estimate_latency()
+        lat, corr = self.estimate_latency(attitude_only=True)
+        if not corr >= p.latency_min_corr:  # the attitude does not explain the fixed points' motion: add the translation
+            lat, corr = self.estimate_latency()
         self.latency_corr = corr
-        if corr > 0.5:
+        previous, self._latency_previous = self._latency_previous, lat
+        # a wrong latency is worse than none: only a clear peak, confirmed by the estimate before
+        if corr >= p.latency_min_corr and abs(lat - previous) <= p.latency_agree_s:
             self.latency_s = lat
 
-    def estimate_latency(self) -> tuple[float, float]:
+    def estimate_latency(self, attitude_only: bool = False) -> tuple[float, float]:
         """Residual telemetry latency (s) and the peak correlation.
 
         Correlates the image velocity of the fixed points (raw similarity
         translation, px) with the velocity that telemetry attitude and position
-        predict for their centroid, over lags of +- ``max_latency_s``. Both are
-        smoothed over 0.1 s first (linear interpolation of 10-50 Hz telemetry makes
-        the noise depend on the lag's phase against the samples) and differenced
-        over 0.1 s (the hover's slow wander would flatten the peak); parabolic
-        refinement of the peak.
+        (not with ``attitude_only``) predict for their centroid, over lags of
+        +- ``max_latency_s`` in 2 ms steps. Both are smoothed over 0.1 s (moving
+        average) and differenced over 0.1 s (the hover's slow wander would flatten
+        the peak); parabolic refinement of the peak.
+
+        :meth:`update` uses the attitude alone where it explains the motion
+        (correlation >= ``latency_min_corr``: a hard-mounted camera), since
+        position and range add their noise (the simulator's: 2 cm, 3 cm) to the
+        prediction: hard_mounted, 18 ms true, 15-17 ms with them, 16-21 ms (mean
+        18.4) without. Otherwise (a gimbal: the image moves with the UAV's
+        translation) with position and range.
+
+        The prediction is made once, on a 2 ms grid, from local quadratic fits
+        (:func:`local_quadratic`, +- :data:`LATENCY_FIT_S`) of every telemetry field,
+        and each lag interpolates that grid. Linearly interpolated 20-50 Hz samples
+        instead have a noise power that depends on the lag's phase against the
+        samples (between two samples it is averaged, at one it is not), which moves
+        the correlation peak: with the simulator's 3 cm, 20 Hz range and 2 cm
+        position noise, 12 ms for a true 18 ms on hard_mounted. A local fit over
+        ~0.2 s has nearly the same number of samples at any phase.
         """
         stamps = np.asarray(self._lat.stamps, np.int64)
         frame_s = float(np.median(np.diff(stamps))) / 1e9
-        width = max(int(round(0.1 / frame_s)), 1)  # 0.1 s moving average: telemetry-rate noise aliasing
+        width = max(int(round(0.1 / frame_s)), 1)  # 0.1 s moving average
 
         def velocity(x):
             box = np.ones(width) / width
@@ -628,34 +718,22 @@ class DriftCompensator:
             return sm[width:] - sm[:-width]
 
         meas = velocity(np.asarray(self._lat.fixed_t))
-        base = self.params.telemetry_latency_s
-        step = max(frame_s / 2, 0.002)
+        base_ns = int(round(self.params.telemetry_latency_s * 1e9))
+        max_ns = int(round(self.params.max_latency_s * 1e9))
+        grid = np.arange(stamps[0] + base_ns - max_ns - LATENCY_GRID_NS, stamps[-1] + base_ns + max_ns + 2 * LATENCY_GRID_NS,
+                         LATENCY_GRID_NS, dtype=np.int64)
+        pred, ok = self._predicted_fixed_motion(grid, translation=not attitude_only)
+        step = LATENCY_GRID_NS / 1e9  # the prediction is smooth at this scale
         lags = np.arange(-self.params.max_latency_s, self.params.max_latency_s + step / 2, step)
-        c_h = np.append(self._pivot, 1.0)
-        z_blade = self._blade_depth_ref()
-        use_position = z_blade is not None and self._ref.c_m is not None and self.telemetry.has("position_m", self._horizon_ns)
         scores = np.full(len(lags), -np.inf)
+        gx = (grid - grid[0]).astype(float)
         for k, lag in enumerate(lags):
-            tq = stamps + int(round((base + lag) * 1e9))
-            R, ok = self.camera_attitude(tq, self._horizon_ns)
-            if use_position:
-                c, cok = self._at("position_m", tq)
-                ok &= cok
-            if not ok.all():
+            tq = (stamps + base_ns + int(round(lag * 1e9)) - grid[0]).astype(float)
+            j = np.clip(np.searchsorted(gx, tq), 1, len(gx) - 1)
+            if not (ok[j - 1] & ok[j]).all():
                 continue
-            # image of the reference pivot seen by camera i; the similarity translation is -its motion
-            Rrel = np.einsum("ji,njk->nik", self._ref.R_cam, R)  # R_ref^T R_i: camera i -> ref
-            H = self.K @ np.transpose(Rrel, (0, 2, 1)) @ self.K_inv  # ref -> camera i
-            h = H @ c_h
-            pred = -(h[:, :2] / h[:, 2:3])
-            if use_position:  # translation over the fixed points' depth: -f tau / Z_F, scale about the pivot
-                tau = (self._ref.c_m - c) @ self._ref.R_cam
-                z_f = z_blade * self.params.depth_ratio
-                rng, rok = self._at("range_m", tq)
-                tau_z = np.where(rok, rng[:, 0] - z_blade, tau[:, 2]) if self._ref.range_m is not None else tau[:, 2]
-                s = (z_f + tau_z) / z_f
-                pred = pred - self.f_px * tau[:, :2] / z_f + (s - 1.0)[:, None] * (self._pivot - self.pp)
-            dp = velocity(pred)
+            p = np.column_stack([np.interp(tq, gx, pred[:, i]) for i in range(2)])
+            dp = velocity(p)
             num = np.sum(dp * meas)
             den = math.sqrt(np.sum(dp * dp) * np.sum(meas * meas))
             scores[k] = num / den if den > 0 else -np.inf
@@ -669,6 +747,32 @@ class DriftCompensator:
             if den < 0:
                 lag += 0.5 * (a - c) / den * step
         return float(lag), float(scores[k])
+
+    def _predicted_fixed_motion(self, grid_ns: np.ndarray, translation: bool = True) -> tuple[np.ndarray, np.ndarray]:
+        """The raw similarity translation [n, 2] (px) that telemetry predicts at ``grid_ns``
+        (stamps of the telemetry clock), and where it can: minus the motion of the image of
+        the reference pivot, through the attitude and (``translation``, with range and
+        position) the translation over the fixed points' depth (-f tau / Z_F, scale about
+        the pivot)."""
+        fit_ns = int(LATENCY_FIT_S * 1e9)
+        R, ok = self.camera_attitude(grid_ns, self._horizon_ns, half_width_ns=fit_ns)
+        Rrel = np.einsum("ji,njk->nik", self._ref.R_cam, R)  # R_ref^T R_i: camera i -> ref
+        H = self.K @ np.transpose(Rrel, (0, 2, 1)) @ self.K_inv  # ref -> camera i
+        h = H @ np.append(self._pivot, 1.0)
+        pred = -(h[:, :2] / h[:, 2:3])
+        z_blade = self._blade_depth_ref()
+        if translation and z_blade is not None and self._ref.c_m is not None and self.telemetry.has("position_m", self._horizon_ns):
+            c, cok = self.telemetry.at("position_m", grid_ns, self._horizon_ns, fit_ns)
+            ok &= cok
+            tau = (self._ref.c_m - np.where(cok[:, None], c, self._ref.c_m)) @ self._ref.R_cam
+            z_f = z_blade * self.params.depth_ratio
+            tau_z = tau[:, 2]
+            if self._ref.range_m is not None:
+                rng, rok = self.telemetry.at("range_m", grid_ns, self._horizon_ns, fit_ns)
+                tau_z = np.where(rok, rng[:, 0] - z_blade, tau_z)
+            s = (z_f + tau_z) / z_f
+            pred = pred - self.f_px * tau[:, :2] / z_f + (s - 1.0)[:, None] * (self._pivot - self.pp)
+        return pred, ok
 
     # -------------------------------------------------------------- scale
 

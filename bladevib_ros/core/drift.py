@@ -58,11 +58,14 @@ times (1 - 1/depth_ratio). S_0 = L / ||F1_0 - F2_0|| / depth_ratio. With
 ``depth_ratio`` = 1 (the study's assumption) nothing is added. The
 de-rotation itself is exact at any depth.
 
-Telemetry is interpolated at each frame stamp (+ ``telemetry_latency_s`` + the
-estimated residual latency), relative to a reference pose fitted through the
-0.1 s before the first frame (one sample's noise would bias the whole record); the residual latency is found by cross-correlating
-the frame-to-frame image motion of the fixed points with the motion that the
-telemetry attitude predicts for them, over a sliding window.
+Telemetry is taken at each frame stamp (+ ``telemetry_latency_s`` + the
+estimated residual latency): positions and range interpolated, the attitude from a
+local quadratic fit over +- ``attitude_smoothing_s`` (:func:`local_quadratic`; white
+attitude noise was the dominant error), relative to a reference pose fitted through the
+0.1 s before the first frame (one sample's noise would bias the whole record); the
+residual latency is found by cross-correlating the frame-to-frame image motion of the
+fixed points with the motion that the telemetry predicts for them, over a sliding
+window (:meth:`DriftCompensator.estimate_latency`).
 
 Look-ahead: a frame is compensated with the telemetry stamped up to its stamp +
 ``telemetry_lead_s`` (the horizon), never with later samples even if they are in

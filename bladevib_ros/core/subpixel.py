@@ -225,12 +225,14 @@ class ReferenceTemplate:
         if self.side is not None:
             # the search's line sits where the uniform side starts; the fitted step is the edge: re-centre the
             # mask on it (twice: the fit depends on the mask a little)
+            ramp = self.side.sd_other > RAMP_TEXTURE_CONTRAST * self.side.contrast
+            sigmas = OneSidedEdge.SIGMAS_PX
             for _ in range(3):
                 self.mask = side_mask(self.side, self.h, self.w, side_band_px)
                 self.weight = (hann * self.mask).astype(np.float32)
-                self.edge_model = OneSidedEdge(raw, self.side, self.weight,
-                                               ramp=self.side.sd_other > RAMP_TEXTURE_CONTRAST * self.side.contrast)
+                self.edge_model = OneSidedEdge(raw, self.side, self.weight, sigmas, ramp)
                 self.side = replace(self.side, offset_px=self.edge_model.offset_px)
+                sigmas = (self.edge_model.sigma_px,)  # the blur does not depend on the mask's position
         else:
             self.weight = hann
         self._wsum = float(self.weight.sum())
@@ -390,17 +392,31 @@ def uniform_side(raw: np.ndarray, weight: np.ndarray, band_px: float = 2.5, max_
     gy = (gy - (h - 1) / 2.0).ravel()
     wv = weight.ravel().astype(np.float64)
     t = raw.ravel().astype(np.float64)
-
-    def stats(m):
-        s = np.maximum(m.sum(-1), 1e-12)
-        mean = (m @ t) / s
-        return s, mean, np.sqrt(np.maximum((m @ (t * t)) / s - mean * mean, 0.0))
+    q = 0.25  # px: offsets, band and bins are multiples of it, so half-plane sums are cumulative bin sums
 
     def search(th, c):
-        u = (np.cos(th)[:, None] * gx + np.sin(th)[:, None] * gy)[:, None, :] - c[None, :, None]  # (θ, c, pixels)
-        s_a, m_a, sd_a = stats((u > band_px) * wv)
-        _, m_n, _ = stats(((u < -band_px) & (u > -band_px - 4)) * wv)
-        _, _, sd_b = stats((u < -band_px - 4) * wv)  # beyond the edge's own profile
+        k = np.ceil((np.cos(th)[:, None] * gx + np.sin(th)[:, None] * gy) / q).astype(np.int64) - 1  # (θ, pixels)
+        k0 = int(k.min())
+        nb = int(k.max()) - k0 + 1
+        flat = (k - k0 + nb * np.arange(len(th))[:, None]).ravel()
+        # prefix[:, θ, j]: sums of w, w t, w t² over the bins below j, i.e. over u <= (j + k0) q
+        prefix = np.zeros((3, len(th), nb + 1))
+        for row, v in enumerate((wv, wv * t, wv * t * t)):
+            prefix[row, :, 1:] = np.cumsum(np.bincount(flat, np.tile(v, len(th)), len(th) * nb).reshape(len(th), nb),
+                                           axis=1)
+
+        def below(thr):  # sums over u <= thr for every (θ, c)
+            return prefix[:, :, np.clip(np.round(thr / q).astype(np.int64) - k0, 0, nb)]
+
+        def stats(sums):
+            s0 = np.maximum(sums[0], 1e-12)
+            mean = sums[1] / s0
+            return sums[0], mean, np.sqrt(np.maximum(sums[2] / s0 - mean * mean, 0.0))
+
+        total = prefix[:, :, -1:]
+        s_a, m_a, sd_a = stats(total - below(c + band_px))
+        _, m_n, _ = stats(below(c - band_px) - below(c - band_px - 4))
+        _, _, sd_b = stats(below(c - band_px - 4))  # beyond the edge's own profile
         step = np.abs(m_a - m_n)
         score = sd_a / np.maximum(step, 1e-12)
         score[s_a < 0.25 * wv.sum()] = np.inf  # a sliver is uniform by chance
@@ -448,8 +464,10 @@ class OneSidedEdge:
     validity threshold is higher than a template NCC's.
     """
 
+    SIGMAS_PX = (0.5, 0.75, 1.0, 1.25, 1.5, 2.0, 2.5, 3.0)  # blur candidates of the first-frame fit
+
     def __init__(self, raw: np.ndarray, side: EdgeSide, weight: np.ndarray,
-                 sigmas_px: tuple[float, ...] = (0.5, 0.75, 1.0, 1.25, 1.5, 2.0, 2.5, 3.0), ramp: bool = True):
+                 sigmas_px: tuple[float, ...] = SIGMAS_PX, ramp: bool = True):
         self.ramp = ramp
         h, w = raw.shape
         self.normal = side.normal

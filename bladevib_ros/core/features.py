@@ -111,22 +111,24 @@ def _normalise(hist: np.ndarray) -> np.ndarray:
     """Step 4-5 of the module docstring: block normalisation, truncation, 31 features."""
     n, ny, nx, _ = hist.shape
     insensitive = hist[..., :9] + hist[..., 9:]
-    energy = np.pad(np.einsum("...i,...i->...", insensitive, insensitive), ((0, 0), (1, 1), (1, 1)), mode="edge")
-    # 2x2-cell block sums; cell (i, j) lies in blocks (i + oy, j + ox) for oy, ox in {0, 1} (padded indices)
+    # block energies over the edge-padded cell grid; cell (i, j) lies in blocks (i + oy, j + ox), oy, ox in {0, 1}
+    energy = np.empty((n, ny + 2, nx + 2), np.float32)
+    energy[:, 1:-1, 1:-1] = np.einsum("...i,...i->...", insensitive, insensitive)
+    energy[:, 0, 1:-1], energy[:, -1, 1:-1] = energy[:, 1, 1:-1], energy[:, -2, 1:-1]
+    energy[:, :, 0], energy[:, :, -1] = energy[:, :, 1], energy[:, :, -2]
     blocks = energy[:, :-1, :-1] + energy[:, 1:, :-1] + energy[:, :-1, 1:] + energy[:, 1:, 1:]
+    inv_norm = 1.0 / np.sqrt(blocks + _EPS)
+    # the 18 sensitive and 9 insensitive channels share each normalisation: one pass over all 27
+    both = np.concatenate([hist, insensitive], axis=-1)
+    acc = np.zeros_like(both)
+    tmp = np.empty_like(both)
+    ones = np.ones(N_ORIENT, np.float32)
     out = np.empty((n, ny, nx, HOG_CHANNELS), np.float32)
-    sens = np.zeros((n, ny, nx, 18), np.float32)
-    insens = np.zeros((n, ny, nx, 9), np.float32)
-    tmp, tmp9 = np.empty_like(sens), np.empty_like(insens)
     for q, (oy, ox) in enumerate(((0, 0), (0, 1), (1, 0), (1, 1))):
-        norm = (1.0 / np.sqrt(blocks[:, oy:oy + ny, ox:ox + nx] + _EPS))[..., None]
-        np.minimum(np.multiply(hist, norm, out=tmp), TRUNCATION, out=tmp)
-        sens += tmp
-        out[..., 27 + q] = tmp.sum(axis=-1)
-        np.minimum(np.multiply(insensitive, norm, out=tmp9), TRUNCATION, out=tmp9)
-        insens += tmp9
-    out[..., :18] = 0.5 * sens
-    out[..., 18:27] = 0.5 * insens
+        np.minimum(np.multiply(both, inv_norm[:, oy:oy + ny, ox:ox + nx, None], out=tmp), TRUNCATION, out=tmp)
+        acc += tmp
+        out[..., 27 + q] = tmp[..., :N_ORIENT] @ ones  # a product, not .sum(-1): numpy reduces short rows slowly
+    out[..., :27] = 0.5 * acc
     out[..., 27:] *= np.float32(0.2357)
     return out
 

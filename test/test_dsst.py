@@ -48,6 +48,16 @@ def test_fhog_matches_the_definition():
     assert features.dsst_features(stack).shape == (2, 3, 4, 32)
 
 
+def test_fhog_of_a_stack_is_each_patch_alone():
+    """Stacks of any length share one vote layout per patch size; patch k's votes stay in patch k."""
+    rng = np.random.default_rng(4)
+    stack = rng.random((5, 20, 24)).astype(np.float32)
+    whole = features.fhog(stack)
+    for k in range(len(stack)):
+        np.testing.assert_allclose(whole[k], features.fhog(stack[k]), atol=1e-6)
+    np.testing.assert_allclose(features.fhog(stack[1:4]), whole[1:4], atol=1e-6)
+
+
 def test_newton_peak_finds_a_fractional_maximum():
     n = 32
     y, x = np.mgrid[0:n, 0:n]

@@ -50,16 +50,16 @@ def _axis_taps(n_px: int, cell: int) -> tuple[np.ndarray, np.ndarray]:
 
 
 @lru_cache(maxsize=64)
-def _vote_layout(n: int, h: int, w: int, cell: int) -> tuple[np.ndarray, np.ndarray]:
-    """Flat histogram index (bin 0) and bilinear weight of every pixel's 4 cell votes: two (4, n, h, w) arrays."""
+def _vote_layout(h: int, w: int, cell: int) -> tuple[np.ndarray, np.ndarray]:
+    """Histogram index (bin 0, patch 0) and bilinear weight of every pixel's 4 cell votes: two (4, 1, h, w) arrays.
+
+    Per patch size, not per stack size: the stacks' lengths vary from call to call.
+    """
     iy, wy = _axis_taps(h, cell)
     ix, wx = _axis_taps(w, cell)
-    ny, nx = h // cell, w // cell
-    k = np.arange(n)[:, None, None]
-    index = np.stack([((k * ny + iy[a][None, :, None]) * nx + ix[b][None, None, :]) * N_ORIENT
-                      for a in (0, 1) for b in (0, 1)])
-    weight = np.stack([np.broadcast_to(wy[a][None, :, None] * wx[b][None, None, :], (n, h, w))
-                       for a in (0, 1) for b in (0, 1)])
+    nx = w // cell
+    index = np.stack([(iy[a][:, None] * nx + ix[b][None, :]) * N_ORIENT for a in (0, 1) for b in (0, 1)])[:, None]
+    weight = np.stack([wy[a][:, None] * wx[b][None, :] for a in (0, 1) for b in (0, 1)])[:, None]
     index.setflags(write=False)
     weight.setflags(write=False)
     return index, weight
@@ -99,8 +99,9 @@ def fhog(stack: np.ndarray, cell: int = 4) -> np.ndarray:
     bins = scaled.astype(np.int32) % N_ORIENT
     # every pixel votes m into its bin of the 4 nearest cells: one weighted bincount (a one-hot
     # matrix times the separable bilinear weights costs 1.5-2x more on the tracker's patch stacks)
-    index, weight = _vote_layout(n, h, w, cell)
+    index, weight = _vote_layout(h, w, cell)
     ny, nx = h // cell, w // cell
+    bins += (np.arange(n, dtype=np.int32) * (ny * nx * N_ORIENT))[:, None, None]  # patch k's histograms follow k-1's
     hist = np.bincount((index + bins).ravel(), (weight * mag).ravel(), minlength=n * ny * nx * N_ORIENT)
     hist = hist.astype(np.float32).reshape(n, ny, nx, N_ORIENT)
     out = _normalise(hist)

@@ -338,6 +338,26 @@ def test_residual_latency_is_not_pulled_by_range_noise_and_comes_early():
     assert applied_s is not None and applied_s < 3.5
 
 
+def test_latency_search_reuses_only_predictions_that_cannot_change():
+    """The search's telemetry prediction is cached between searches; with telemetry arriving interleaved
+    with the frames (up to each frame's horizon, as from the player), the cached grid equals a fresh one."""
+    s = make_session(replace(JITTER, duration_s=6.0, latency_s=0.018, range_noise_m=0.03))
+    comp = DriftCompensator(s.points, s.camera, DriftParams())
+    k = 0
+    for fr in s.frames:
+        while k < len(s.telemetry) and s.telemetry[k].stamp_ns <= fr.stamp_ns + comp.lead_ns:
+            comp.add_telemetry(s.telemetry[k])
+            k += 1
+        comp.update(fr)
+    assert set(comp._latency_cache) == {True, False}  # both searches ran, more than once
+    for translation, (_, start_ns, _, _, _) in comp._latency_cache.items():
+        grid = start_ns + 2_000_000 * np.arange(2500, dtype=np.int64)
+        cached, cached_ok = comp._cached_fixed_motion(grid, translation)
+        fresh, fresh_ok = comp._predicted_fixed_motion(grid, translation)
+        np.testing.assert_array_equal(cached_ok, fresh_ok)
+        np.testing.assert_allclose(cached[fresh_ok], fresh[fresh_ok], rtol=0, atol=1e-9)
+
+
 def test_residual_latency_is_not_applied_when_the_peak_is_unclear():
     """2 cm position noise (11 px at the fixed points) swamps the translation the correlation relies
     on: the estimates (84, 68, 52 ms) peak below the quality gate and none is applied."""

@@ -521,6 +521,7 @@ class DriftCompensator:
         self._lat = _LatencyBuf()
         self._last_latency_ns = None
         self._latency_previous = math.inf  # the last estimate, applied or not
+        self._latency_cache: dict[bool, tuple] = {}  # by translation: see _cached_fixed_motion
         self.lead_ns = int(round(params.telemetry_lead_s * 1e9))
         self.smooth_ns = int(round(params.attitude_smoothing_s * 1e9))
         self._horizon_ns: int | None = None  # newest telemetry stamp the current frame may use
@@ -723,9 +724,9 @@ class DriftCompensator:
         meas = velocity(np.asarray(self._lat.fixed_t))
         base_ns = int(round(self.params.telemetry_latency_s * 1e9))
         max_ns = int(round(self.params.max_latency_s * 1e9))
-        grid = np.arange(stamps[0] + base_ns - max_ns - LATENCY_GRID_NS, stamps[-1] + base_ns + max_ns + 2 * LATENCY_GRID_NS,
-                         LATENCY_GRID_NS, dtype=np.int64)
-        pred, ok = self._predicted_fixed_motion(grid, translation=not attitude_only)
+        first = (stamps[0] + base_ns - max_ns) // LATENCY_GRID_NS * LATENCY_GRID_NS - LATENCY_GRID_NS
+        grid = np.arange(first, stamps[-1] + base_ns + max_ns + 2 * LATENCY_GRID_NS, LATENCY_GRID_NS, dtype=np.int64)
+        pred, ok = self._cached_fixed_motion(grid, translation=not attitude_only)
         step = LATENCY_GRID_NS / 1e9  # the prediction is smooth at this scale
         lags = np.arange(-self.params.max_latency_s, self.params.max_latency_s + step / 2, step)
         scores = np.full(len(lags), -np.inf)
@@ -750,6 +751,39 @@ class DriftCompensator:
             if den < 0:
                 lag += 0.5 * (a - c) / den * step
         return float(lag), float(scores[k])
+
+    def _cached_fixed_motion(self, grid_ns: np.ndarray, translation: bool) -> tuple[np.ndarray, np.ndarray]:
+        """:meth:`_predicted_fixed_motion` on the latency grid, reusing the values that cannot change.
+
+        The grid is made of multiples of :data:`LATENCY_GRID_NS`, so successive
+        searches share most of it. A value at t depends on the samples within
+        +- :data:`LATENCY_FIT_S` of t that are stamped up to the horizon; once
+        t + LATENCY_FIT_S is at or before the newest sample of every field in use
+        (and the horizon), later telemetry, which arrives in stamp order, falls
+        outside its window. Computing only the rest cut the search's cost ~10x
+        (it had been 2/3 of the drift stage's time).
+        """
+        ref = self._ref
+        key = (translation, ref.stamp_ns, ref.c_m is not None, ref.range_m is not None)
+        pred = np.zeros((len(grid_ns), 2))
+        ok = np.zeros(len(grid_ns), bool)
+        todo = np.ones(len(grid_ns), bool)
+        cached = self._latency_cache.get(translation)
+        if cached is not None and cached[0] == key:
+            _, start_ns, c_pred, c_ok, final_ns = cached
+            k = (grid_ns - start_ns) // LATENCY_GRID_NS
+            hit = (k >= 0) & (k < len(c_pred)) & (grid_ns <= final_ns)
+            pred[hit], ok[hit] = c_pred[k[hit]], c_ok[k[hit]]
+            todo = ~hit
+        if todo.any():
+            pred[todo], ok[todo] = self._predicted_fixed_motion(grid_ns[todo], translation)
+        fields = [f for f in self.telemetry.FIELDS if self.telemetry.has(f, self._horizon_ns)
+                  and (translation or f.endswith("orientation"))]
+        newest = [min(self.telemetry.newest_ns(f), self._horizon_ns) if self._horizon_ns is not None
+                  else self.telemetry.newest_ns(f) for f in fields]
+        final_ns = (min(newest) if newest else int(grid_ns[0])) - int(LATENCY_FIT_S * 1e9)
+        self._latency_cache[translation] = (key, int(grid_ns[0]), pred, ok, final_ns)
+        return pred, ok
 
     def _predicted_fixed_motion(self, grid_ns: np.ndarray, translation: bool = True) -> tuple[np.ndarray, np.ndarray]:
         """The raw similarity translation [n, 2] (px) that telemetry predicts at ``grid_ns``

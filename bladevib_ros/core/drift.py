@@ -716,31 +716,33 @@ class DriftCompensator:
         frame_s = float(np.median(np.diff(stamps))) / 1e9
         width = max(int(round(0.1 / frame_s)), 1)  # 0.1 s moving average
 
-        def velocity(x):
-            box = np.ones(width) / width
-            sm = np.column_stack([np.convolve(x[:, j], box, mode="valid") for j in range(x.shape[1])])
-            return sm[width:] - sm[:-width]
+        def velocity(x):  # along the frames axis (-2): 0.1 s moving average, differenced over 0.1 s
+            c = np.cumsum(x, axis=-2)
+            c = np.concatenate([np.zeros_like(c[..., :1, :]), c], axis=-2)
+            sm = (c[..., width:, :] - c[..., :-width, :]) / width
+            return sm[..., width:, :] - sm[..., :-width, :]
 
-        meas = velocity(np.asarray(self._lat.fixed_t))
+        meas = velocity(np.asarray(self._lat.fixed_t, float))
         base_ns = int(round(self.params.telemetry_latency_s * 1e9))
         max_ns = int(round(self.params.max_latency_s * 1e9))
         first = (stamps[0] + base_ns - max_ns) // LATENCY_GRID_NS * LATENCY_GRID_NS - LATENCY_GRID_NS
         grid = np.arange(first, stamps[-1] + base_ns + max_ns + 2 * LATENCY_GRID_NS, LATENCY_GRID_NS, dtype=np.int64)
         pred, ok = self._cached_fixed_motion(grid, translation=not attitude_only)
         step = LATENCY_GRID_NS / 1e9  # the prediction is smooth at this scale
-        lags = np.arange(-self.params.max_latency_s, self.params.max_latency_s + step / 2, step)
-        scores = np.full(len(lags), -np.inf)
-        gx = (grid - grid[0]).astype(float)
-        for k, lag in enumerate(lags):
-            tq = (stamps + base_ns + int(round(lag * 1e9)) - grid[0]).astype(float)
-            j = np.clip(np.searchsorted(gx, tq), 1, len(gx) - 1)
-            if not (ok[j - 1] & ok[j]).all():
-                continue
-            p = np.column_stack([np.interp(tq, gx, pred[:, i]) for i in range(2)])
-            dp = velocity(p)
-            num = np.sum(dp * meas)
-            den = math.sqrt(np.sum(dp * dp) * np.sum(meas * meas))
-            scores[k] = num / den if den > 0 else -np.inf
+        lag_steps = np.arange(-(max_ns // LATENCY_GRID_NS), max_ns // LATENCY_GRID_NS + 1)
+        lags = lag_steps * step
+        # every lag is a whole number of grid steps, so each frame's interpolation weight is the same at
+        # every lag: all lags at once, [lag, frame] grid indices
+        u = (stamps + base_ns - grid[0]) / LATENCY_GRID_NS
+        j0 = np.floor(u).astype(np.int64)
+        frac = (u - j0)[None, :, None]
+        j = j0[None, :] + lag_steps[:, None]
+        jc = np.clip(j, 0, len(grid) - 2)
+        usable = np.all((j == jc) & ok[jc] & ok[jc + 1], axis=1)
+        dp = velocity((1 - frac) * pred[jc] + frac * pred[jc + 1])
+        num = np.einsum("lfk,fk->l", dp, meas)
+        den = np.sqrt(np.einsum("lfk,lfk->l", dp, dp) * np.sum(meas * meas))
+        scores = np.where(usable & (den > 0), num / np.where(den > 0, den, 1.0), -np.inf)
         k = int(np.argmax(scores))
         if not np.isfinite(scores[k]):
             return 0.0, float("nan")

@@ -307,7 +307,8 @@ class ReferenceTemplate:
             if max(abs(dtx), abs(dty)) < tol_px and abs(ds) * half < 10 * tol_px:
                 converged = True
                 break
-        patch, _ = _normalised(sample_patch(img, px, py, self.w, self.h, s), self.weight, self._wsum)
+        if not converged:  # else the last patch is < tol_px from the result: its NCC is the result's
+            patch, _ = _normalised(sample_patch(img, px, py, self.w, self.h, s), self.weight, self._wsum)
         ncc = float(np.sum(self.weight * patch * tmpl)) / self._wsum
         return Refinement(px, py, s, ncc, it, converged)
 
@@ -320,7 +321,7 @@ class ReferenceTemplate:
         converged = False
         it = 0
         for it in range(1, max_iter + 1):
-            e, _ = model.fit(sample_patch(img, px, py, self.w, self.h, scale))
+            e, quality = model.fit(sample_patch(img, px, py, self.w, self.h, scale))
             step = scale * float(np.clip(e, -model.sigma_px, model.sigma_px))
             px += step * n[0]
             py += step * n[1]
@@ -329,7 +330,8 @@ class ReferenceTemplate:
             if abs(step) < tol_px:
                 converged = True
                 break
-        _, quality = model.fit(sample_patch(img, px, py, self.w, self.h, scale))
+        if not converged:  # else the last fit is < tol_px from the result: its quality is the result's
+            _, quality = model.fit(sample_patch(img, px, py, self.w, self.h, scale))
         return Refinement(px, py, scale, quality, it, converged)
 
     def match(self, img: np.ndarray, x: float, y: float, radius_px: int) -> tuple[float, float, float]:

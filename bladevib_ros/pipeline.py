@@ -191,8 +191,8 @@ def track_bag(bag_dir: str | Path, points: PointsConfig, params: TrackerParams,
     """
     bag_dir = Path(bag_dir)
     stats = PipelineStats()
-    frame_stats = FrameStats()
     with SessionBag(bag_dir) as session:
+        frame_stats = FrameStats() if decoder_process else session.frame_stats  # filled as the frames are read
         frames = worker_frames(bag_dir, frame_stats) if decoder_process else bag_frames(session)
         telemetry = _telemetry(session)
         total = sum(1 for _ in session.messages([session.image_topic])) if progress else 0
@@ -203,8 +203,6 @@ def track_bag(bag_dir: str | Path, points: PointsConfig, params: TrackerParams,
             if progress:
                 progress(len(tracks), total)
         camera = CameraModel.from_camera_info(session.camera_info())
-        if not decoder_process:
-            frame_stats = session.frame_stats
         stats.frames_undecodable = frame_stats.undecodable
         stats.notes.extend(frame_stats.errors[:5])
         if session.skipped_topics:

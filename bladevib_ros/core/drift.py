@@ -781,8 +781,7 @@ class DriftCompensator:
             pred[todo], ok[todo] = self._predicted_fixed_motion(grid_ns[todo], translation)
         fields = [f for f in self.telemetry.FIELDS if self.telemetry.has(f, self._horizon_ns)
                   and (translation or f.endswith("orientation"))]
-        newest = [min(self.telemetry.newest_ns(f), self._horizon_ns) if self._horizon_ns is not None
-                  else self.telemetry.newest_ns(f) for f in fields]
+        newest = [min(self.telemetry.newest_ns(f), self._horizon_ns) for f in fields]  # update() set the horizon
         final_ns = (min(newest) if newest else int(grid_ns[0])) - int(LATENCY_FIT_S * 1e9)
         self._latency_cache[translation] = (key, int(grid_ns[0]), pred, ok, final_ns)
         return pred, ok

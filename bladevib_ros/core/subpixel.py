@@ -224,7 +224,7 @@ class ReferenceTemplate:
         self.edge_model: OneSidedEdge | None = None
         if self.side is not None:
             # the search's line sits where the uniform side starts; the fitted step is the edge: re-centre the
-            # mask on it (twice: the fit depends on the mask a little)
+            # mask on it (three passes: the fit depends on the mask a little)
             ramp = self.side.sd_other > RAMP_TEXTURE_CONTRAST * self.side.contrast
             sigmas = OneSidedEdge.SIGMAS_PX
             for _ in range(3):

@@ -63,7 +63,7 @@ def _produce(bag_dir: str, rectify: bool, out: BinaryIO) -> None:
                 _write(out, b"F", np.ascontiguousarray(grey, np.uint8).tobytes(), stamp_ns, grey.shape)
             _write(out, b"E", json.dumps(asdict(session.frame_stats)).encode())
     except InputError as exc:
-        _write(out, b"X", json.dumps({"type": type(exc).__name__, "message": str(exc)}).encode())
+        _write(out, b"X", json.dumps({"message": str(exc)}).encode())
     out.flush()
 
 

@@ -86,3 +86,18 @@ def test_closing_early_stops_the_worker(tmp_path):
     assert len(_decoder_children()) == 1
     frames.close()
     assert not _decoder_children()
+
+
+def test_a_worker_that_dies_is_a_bag_error_after_the_frames_it_sent(tmp_path):
+    import signal
+
+    bag = tiny_bag(tmp_path / "bag", n_frames=20)
+    frames = worker_frames(bag, FrameStats())
+    got = [next(frames)]
+    (pid,) = _decoder_children()
+    os.kill(pid, signal.SIGKILL)
+    with pytest.raises(BagError, match="ended without a result"):
+        for item in frames:  # what was already in the pipe still arrives
+            got.append(item)
+    assert got and len(got) < 20
+    assert not _decoder_children()

@@ -106,3 +106,42 @@ def test_extract_is_centred_and_guards_borders():
     np.testing.assert_allclose(patch, img[3:7, 3:7])
     edge = extract(img, 0.0, 0.0, 8, 8, 1.0)  # mostly outside: replicated, finite
     assert edge.shape == (8, 8) and np.isfinite(edge).all()
+
+
+def _trained_on_moved(shift, use_detection):
+    """A bank trained on the fork's knobs, then re-trained (learning rate 1) at their moved positions."""
+    img = fork_frame()
+    pos = np.array([[305.0, 110.0], [365.0, 110.0]])
+    moved = fourier_shift(img, *shift)
+    bank = DSSTBank(32, 32, 2)
+    bank.train(img, pos, np.ones(2), first=True)
+    det = bank.detect(moved, pos, np.ones(2))
+    new = pos + np.array(shift)
+    bank.train(moved, new, np.ones(2), first=True, detection=det if use_detection else None)
+    return bank, new, img
+
+
+@pytest.mark.parametrize("shift", [(2.6, -1.3), (1.0, 3.0), (-3.5, 0.4)])
+def test_training_on_the_shifted_test_sample_learns_what_a_new_sample_would(shift):
+    """C-COT/ECO's sample shift: the test sample moved in the Fourier domain to the new position (up to
+    0.9 cell here) trains a filter that finds the next move as well as one from a freshly extracted sample,
+    within the DSST's own bias below a cell (measured 0.1-0.4 px either way; a wrong shift is off by 2x the move)."""
+    shifted, new, img = _trained_on_moved(shift, use_detection=True)
+    fresh, _, _ = _trained_on_moved(shift, use_detection=False)
+    assert not np.allclose(shifted.num, fresh.num)  # it really is the shifted test sample
+    move = np.array([0.8, 0.7])
+    again = fourier_shift(img, shift[0] + move[0], shift[1] + move[1])
+    err = {}
+    for name, bank in (("shifted", shifted), ("fresh", fresh)):
+        det = bank.detect(again, new, np.ones(2))
+        err[name] = np.hypot(det.dx_px - move[0], det.dy_px - move[1])
+        assert np.all(det.psr > 30)
+    assert np.all(err["shifted"] < 0.4)
+    assert np.all(err["shifted"] < err["fresh"] + 0.25)
+
+
+def test_a_move_beyond_one_cell_extracts_a_new_training_sample():
+    shifted, _, _ = _trained_on_moved((9.0, 0.5), use_detection=True)
+    fresh, _, _ = _trained_on_moved((9.0, 0.5), use_detection=False)
+    np.testing.assert_array_equal(shifted.num, fresh.num)
+    np.testing.assert_array_equal(shifted.den, fresh.den)

@@ -23,6 +23,14 @@ continuously by :func:`bladevib_ros.core.subpixel.newton_peak`. Scale
 features are fHOG with cell 4, as in the paper. Points of equal template
 size share one :class:`DSSTBank`, so feature extraction and the FFTs run
 batched over the bank (real FFTs, scipy with one worker).
+
+The translation training sample is the frame's test sample shifted to the new
+position in the Fourier domain, ``X'(f) = X(f) e^{2πi f·δ}`` with ``δ`` the move
+in cells, instead of features extracted again there (the sample shift of C-COT
+and ECO, Danelljan et al. ECCV 2016, CVPR 2017); it halves the feature cost.
+Only for moves of at most ``max_sample_shift_cells`` and a scale within half a
+scale step: otherwise the window's circular wrap and the scale differ too
+much, and the sample is extracted anew.
 """
 from __future__ import annotations
 
@@ -54,6 +62,7 @@ class DSSTParams:
     scale_max: float = 2.0
     estimate_scale: bool = True
     psr_exclusion_px: int = 5  # half-width of the peak area left out of the PSR sidelobe
+    max_sample_shift_cells: float = 1.0  # train on the shifted test sample up to this move (module docstring)
 
 
 def _round_up(v: float, m: int) -> int:
@@ -80,6 +89,9 @@ class Detection:
     dy_px: np.ndarray
     psr: np.ndarray  # peak-to-sidelobe ratio of the translation response
     apce: np.ndarray  # average peak-to-correlation energy (Wang et al. CVPR 2017)
+    sample_f: np.ndarray  # (p, C, ny, nxh) spectra of the test samples ...
+    sample_pos: np.ndarray  # (p, 2) ... centred here (image px)
+    sample_scale: np.ndarray  # (p,) ... at this scale
 
 
 class DSSTBank:
@@ -146,6 +158,25 @@ class DSSTBank:
         feats = dsst_features(patches, self.p.cell_px) * self.cos_window[None, :, :, None]
         return sfft.rfft2(np.moveaxis(feats, -1, 1), workers=1)  # (n, C, ny, nxh)
 
+    def _training_spectrum(self, img: np.ndarray, pos: np.ndarray, scale: np.ndarray, idx: np.ndarray,
+                           detection: Detection | None) -> np.ndarray:
+        """Translation spectra at ``pos`` of the points ``idx``: shifted test samples where allowed."""
+        if detection is None:
+            return self._translation_spectrum(img, pos, scale)
+        c = self.p.cell_px
+        shift = (pos - detection.sample_pos[idx]) / (c * detection.sample_scale[idx])[:, None]  # (x, y) cells
+        # within half a scale step the sample's scale is the point's (the sub-pixel stage refines it continuously)
+        same_scale = np.abs(scale / detection.sample_scale[idx] - 1) < 0.5 * (self.p.scale_step - 1)
+        reuse = (np.max(np.abs(shift), axis=1) <= self.p.max_sample_shift_cells) & same_scale
+        xf = np.empty((len(idx),) + detection.sample_f.shape[1:], detection.sample_f.dtype)
+        if reuse.any():
+            ramp = np.exp(2j * np.pi * (self.freq_y[None, :, None] * shift[reuse, 1, None, None]
+                                        + self.freq_x[None, None, :] * shift[reuse, 0, None, None]))
+            xf[reuse] = detection.sample_f[idx[reuse]] * ramp[:, None].astype(np.complex64)
+        if not reuse.all():
+            xf[~reuse] = self._translation_spectrum(img, pos[~reuse], scale[~reuse])
+        return xf
+
     def _scale_spectrum(self, img: np.ndarray, pos: np.ndarray, scale: np.ndarray) -> np.ndarray:
         mw, mh = self.scale_model_w, self.scale_model_h
         patches = []
@@ -163,8 +194,11 @@ class DSSTBank:
     # ---- learning ----
     def train(self, img: np.ndarray, pos: np.ndarray, scale: np.ndarray, which: np.ndarray | None = None,
               first: bool = False, scale_sample: tuple[np.ndarray, np.ndarray] | None = None,
-              train_scale: bool = True) -> None:
+              train_scale: bool = True, detection: Detection | None = None) -> None:
         """Update the filters of the points ``which`` (bool mask) from samples at ``pos``/``scale``.
+
+        ``detection``: this frame's :meth:`detect`, whose test samples are shifted to ``pos``
+        (module docstring) where the point moved little and kept its scale.
 
         ``scale_sample``: the scale spectra (all n points) that :meth:`detect_scale` just
         computed, reused for the points whose scale did not change (``reuse`` mask in
@@ -175,7 +209,7 @@ class DSSTBank:
         idx = np.arange(self.n) if which is None else np.flatnonzero(which)
         if idx.size == 0:
             return
-        xf = self._translation_spectrum(img, pos[idx], scale[idx])
+        xf = self._training_spectrum(img, pos[idx], scale[idx], idx, detection)
         num = np.conj(self.label_f)[None, None] * xf
         den = np.sum(np.real(xf * np.conj(xf)), axis=1)
         lr = 1.0 if first else self.p.learning_rate
@@ -220,7 +254,8 @@ class DSSTBank:
         period = np.array([self.ny, self.nx], float)
         d = (d + period / 2) % period - period / 2
         psr, apce = _psr_apce(fine, iy, ix, self.p.psr_exclusion_px)
-        return Detection(dx_px=d[:, 1] * c * scale, dy_px=d[:, 0] * c * scale, psr=psr, apce=apce)
+        return Detection(dx_px=d[:, 1] * c * scale, dy_px=d[:, 0] * c * scale, psr=psr, apce=apce,
+                         sample_f=zf, sample_pos=np.array(pos, float), sample_scale=np.array(scale, float))
 
     def _upsample(self, resp_f: np.ndarray) -> np.ndarray:
         """Band-limited interpolation of the cell-grid responses onto the pixel grid."""

@@ -245,7 +245,7 @@ class MultiPointTracker:
                     # the reused spectra were sampled at the DSST scale: fine while LK stays within half a step
                     scale_sample[1][:] &= np.abs(self.scale[idx] / scale - 1) < 0.5 * (prm.dsst.scale_step - 1)
                 bank.train(f, self.pos[idx], self.scale[idx], which=learn, scale_sample=scale_sample,
-                           train_scale=scale_now)
+                           train_scale=scale_now, detection=det)
 
     def _textured_scale(self) -> float:
         """Median scale of the valid well-textured points (1 if there are none)."""

@@ -40,6 +40,7 @@ edge may change and even flip the polarity); its model correlation is the NCC.
 from __future__ import annotations
 
 from dataclasses import dataclass, replace
+import math
 from functools import lru_cache
 
 import cv2
@@ -99,8 +100,11 @@ RAMP_TEXTURE_CONTRAST = 0.15
 _SPLINE_MARGIN = 8  # px of context around a patch for the B-spline prefilter (slowest pole 0.43^8 ~ 1e-3)
 
 
-def sample_patch(img: np.ndarray, x: float, y: float, w: int, h: int, scale: float = 1.0) -> np.ndarray:
+def sample_patch(img: np.ndarray, x: float, y: float, w: int, h: int, scale: float = 1.0,
+                 dtype: type = np.float32) -> np.ndarray:
     """Quintic B-spline samples of ``img`` at ``(x, y) + scale * grid``, grid centred on the patch (h x w).
+
+    Computed in float64, returned as ``dtype``.
 
     The grid is separable, so interpolation is ``My · crop · Mxᵀ`` with
     ``M = B · P⁻¹``: ``B`` the B-spline weights of the sample positions and
@@ -109,17 +113,33 @@ def sample_patch(img: np.ndarray, x: float, y: float, w: int, h: int, scale: flo
     (or cv2.remap, which also quantises the fraction to 1/32 px) its
     position-dependent bias is far below 0.01 px on real textures.
     """
-    gx = (np.arange(w) - (w - 1) / 2.0) * scale + x
-    gy = (np.arange(h) - (h - 1) / 2.0) * scale + y
+    # both axes' sample positions in one array: the per-call overhead, not the arithmetic, is the cost here
+    g = _centred_grid(h, w) * scale
+    g[:h] += y
+    g[h:] += x
     m = _SPLINE_MARGIN
-    x0 = int(np.floor(gx[0])) - m
-    y0 = int(np.floor(gy[0])) - m
-    x1 = int(np.floor(gx[-1])) + m + 2
-    y1 = int(np.floor(gy[-1])) + m + 2
+    y0, x0 = math.floor(g[0]) - m, math.floor(g[h]) - m
+    y1, x1 = math.floor(g[h - 1]) + m + 2, math.floor(g[-1]) + m + 2
     crop = crop_replicate(img, x0, y0, x1, y1)
-    my = _spline_matrix(gy - y0, y1 - y0)
-    mx = _spline_matrix(gx - x0, x1 - x0)
-    return (my @ crop @ mx.T).astype(np.float32)
+    g[:h] -= y0
+    g[h:] -= x0
+    base = np.floor(g)
+    taps = _taps5(g - base)
+    cols = base.astype(np.intp)[:, None] + _TAP_OFFSETS  # inside the crop thanks to its margin
+    my = _spline_matrix(taps[:h], cols[:h], y1 - y0)
+    mx = _spline_matrix(taps[h:], cols[h:], x1 - x0)
+    return (my @ crop @ mx.T).astype(dtype, copy=False)
+
+
+_TAP_OFFSETS = np.arange(-2, 4)
+
+
+@lru_cache(maxsize=32)
+def _centred_grid(h: int, w: int) -> np.ndarray:
+    """Row then column offsets of a patch's samples from its centre, px: (h + w,) (callers copy it)."""
+    g = np.concatenate([np.arange(h) - (h - 1) / 2.0, np.arange(w) - (w - 1) / 2.0])
+    g.setflags(write=False)
+    return g
 
 
 def _bspline5(x: np.ndarray) -> np.ndarray:
@@ -151,18 +171,26 @@ _TAPS5 = _taps5_coefficients()
 def _taps5(t: np.ndarray) -> np.ndarray:
     """β⁵(t − k) for k = −2..3 and fractions t in [0, 1): (len(t), 6), one quintic per tap (a single matmul:
     the per-tap Horner form costs ~40 small array operations per call, which dominated sample_patch)."""
-    return (np.vander(t, 6, increasing=True) @ _TAPS5) / 120
+    powers = np.empty((len(t), 6))
+    powers[:, 0] = 1.0
+    powers[:, 1:] = t[:, None]
+    np.multiply.accumulate(powers, axis=1, out=powers)
+    return (powers @ _TAPS5) / 120
 
 
-def _spline_matrix(coords: np.ndarray, n: int) -> np.ndarray:
-    """[len(coords), n] interpolation weights of samples 0..n-1 (quintic B-spline with prefilter)."""
-    base = np.floor(coords).astype(np.int64)
-    taps = _taps5(coords - base)
-    b = np.zeros((len(coords), n))
-    rows = np.repeat(np.arange(len(coords)), 6)
-    cols = (base[:, None] + np.arange(-2, 4)[None, :]).ravel()  # inside the crop thanks to its margin
-    b[rows, cols] = taps.ravel()
+def _spline_matrix(taps: np.ndarray, cols: np.ndarray, n: int) -> np.ndarray:
+    """[len(taps), n] interpolation weights of samples 0..n-1 (quintic B-spline with prefilter), from the
+    B-spline weights ``taps`` (m, 6) of the samples ``cols`` (m, 6) of each position."""
+    b = np.zeros((len(taps), n))
+    b[_rows(len(taps)), cols] = taps
     return b @ _prefilter(n)
+
+
+@lru_cache(maxsize=32)
+def _rows(m: int) -> np.ndarray:
+    r = np.arange(m)[:, None]
+    r.setflags(write=False)
+    return r
 
 
 @lru_cache(maxsize=32)
@@ -251,6 +279,13 @@ class ReferenceTemplate:
         evals, evecs = np.linalg.eigh(hess[:2, :2])  # translation block, ascending
         self.eigenvalues = evals
         self._wjt = wj.T  # (3, n): w Jᵀ
+        # with Ĩ = (I − μ)/σ, w Jᵀ(Ĩ − T̃) = (w Jᵀ I − μ w Jᵀ1)/σ − w Jᵀ T̃ and the NCC likewise: sums over the raw
+        # patch, no normalised patch is formed (small arrays: each numpy call's overhead is the cost)
+        self._w_flat = self.weight.ravel().astype(np.float64)
+        self._wjt_sum = self._wjt.sum(axis=1)
+        self._wjt_template = self._wjt @ self.template.ravel().astype(np.float64)
+        self._wt = self._w_flat * self.template.ravel()
+        self._wt_sum = float(self._wt.sum())
         self.edge_normal: np.ndarray | None = None
         self._solve_t = np.zeros((2, 2))
         self._solve_ts = np.zeros((3, 3))
@@ -289,12 +324,12 @@ class ReferenceTemplate:
         px, py, s = float(x), float(y), float(scale)
         use_scale = estimate_scale and self.edge_normal is None
         half = 0.5 * max(self.w, self.h)
-        tmpl = self.template
         converged = False
         it = 0
         for it in range(1, max_iter + 1):
-            patch, _ = _normalised(sample_patch(img, px, py, self.w, self.h, s), self.weight, self._wsum)
-            b = self._wjt @ (patch - tmpl).ravel()
+            patch = sample_patch(img, px, py, self.w, self.h, s, np.float64).ravel()
+            mean, sd = self._moments(patch)
+            b = (self._wjt @ patch - mean * self._wjt_sum) / sd - self._wjt_template  # w Jᵀ (Ĩ − T̃)
             if use_scale:
                 dtx, dty, ds = self._solve_ts @ b
             else:
@@ -308,9 +343,17 @@ class ReferenceTemplate:
                 converged = True
                 break
         if not converged:  # else the last patch is < tol_px from the result: its NCC is the result's
-            patch, _ = _normalised(sample_patch(img, px, py, self.w, self.h, s), self.weight, self._wsum)
-        ncc = float(np.sum(self.weight * patch * tmpl)) / self._wsum
+            patch = sample_patch(img, px, py, self.w, self.h, s, np.float64).ravel()
+            mean, sd = self._moments(patch)
+        ncc = float(self._wt @ patch - mean * self._wt_sum) / (sd * self._wsum)
         return Refinement(px, py, s, ncc, it, converged)
+
+    def _moments(self, patch: np.ndarray) -> tuple[float, float]:
+        """Weighted mean and sd (1 for a flat patch, whose normalised form is 0) of a raveled float64 patch."""
+        wp = self._w_flat * patch
+        mean = float(wp.sum()) / self._wsum
+        var = float(wp @ patch) / self._wsum - mean * mean
+        return mean, (math.sqrt(var) if var > 0 else 1.0)
 
     def _refine_one_sided(self, img: np.ndarray, x: float, y: float, scale: float, max_iter: int, tol_px: float,
                           limit: float) -> Refinement:

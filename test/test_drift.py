@@ -259,6 +259,30 @@ def test_telemetry_buffer_stays_bounded_and_current_when_stamps_loop():
     assert len(buf._t["range_m"]) == n + 1
 
 
+def test_one_stamp_is_answered_as_in_a_batch():
+    """A frame's query (one stamp, scalar arithmetic) equals the same stamp queried among others
+    (vectorised), with and without the local fit, at the ends, across a gap and beyond the horizon."""
+    rng = np.random.default_rng(5)
+    t_ns = np.cumsum(rng.integers(15_000_000, 25_000_000, 150))
+    t_ns[80:] += 400_000_000  # a gap longer than the timeout
+    buf = TelemetryBuffer(timeout_s=0.3)
+    for k, tk in enumerate(t_ns):
+        roll, pitch = 0.02 * np.sin(tk / 1e9 * 9.0) + 0.001 * rng.normal(), 0.01 * k / len(t_ns)
+        q = (np.sin(roll / 2) * np.cos(pitch / 2), np.cos(roll / 2) * np.sin(pitch / 2), 0.0, np.cos(roll / 2) * np.cos(pitch / 2))
+        buf.add(TelemetrySample(int(tk), orientation=tuple(-np.array(q) if k % 7 == 0 else q), position_m=tuple(rng.normal(size=3))))
+    queries = np.concatenate([t_ns[[0, 1, 2, 79, 80, 149]], t_ns[0] + rng.integers(-100_000_000, 4_500_000_000, 200)])
+    for name in ("orientation", "position_m"):
+        for upto_ns in (None, int(t_ns[60]), int(t_ns[120] + 5_000_000)):
+            for half_ns in (0, 100_000_000):
+                batch, batch_ok = buf.at(name, queries, upto_ns, half_ns)
+                assert 0 < batch_ok.sum() < len(queries)
+                for i, q_ns in enumerate(queries):
+                    one, one_ok = buf.at(name, [q_ns], upto_ns, half_ns)
+                    assert one_ok[0] == batch_ok[i]
+                    if one_ok[0]:
+                        np.testing.assert_allclose(one[0], batch[i], rtol=0, atol=1e-12)
+
+
 def test_telemetry_buffer_keeps_keep_s_of_monotonic_stamps():
     buf = TelemetryBuffer(timeout_s=0.3, keep_s=1.0)
     for k in range(500):  # 5 s at 100 Hz
@@ -356,6 +380,14 @@ def test_latency_search_reuses_only_predictions_that_cannot_change():
         fresh, fresh_ok = comp._predicted_fixed_motion(grid, translation)
         np.testing.assert_array_equal(cached_ok, fresh_ok)
         np.testing.assert_allclose(cached[fresh_ok], fresh[fresh_ok], rtol=0, atol=1e-9)
+    # and the per-row correlation products kept between searches equal a search from scratch
+    assert set(comp._latency_rows) == {True, False}
+    for attitude_only in (True, False):
+        assert len(comp._latency_rows[not attitude_only][2]) > 100  # most of the window was kept
+        kept = comp.estimate_latency(attitude_only)
+        del comp._latency_rows[not attitude_only]
+        fresh = comp.estimate_latency(attitude_only)
+        assert kept == pytest.approx(fresh, rel=0, abs=1e-9)
 
 
 def test_residual_latency_is_not_applied_when_the_peak_is_unclear():

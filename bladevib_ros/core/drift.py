@@ -81,7 +81,6 @@ exceeds the lead, the query lies beyond the horizon and the newest sample is hel
 """
 from __future__ import annotations
 
-import bisect
 import math
 from collections.abc import Mapping
 from dataclasses import dataclass, field
@@ -191,15 +190,68 @@ def drift_params(values: Mapping) -> DriftParams:
         telemetry_lead_s=v["telemetry_lead_s"], attitude_smoothing_s=v["attitude_smoothing_s"])
 
 
+def _quat_matrix_tensor() -> np.ndarray:
+    """T [3, 3, 4, 4] with R_ij = sum_ab T_ijab q_a q_b / |q|^2 for q = (x, y, z, w): the
+    homogeneous form of the rotation matrix of a quaternion."""
+    T = np.zeros((3, 3, 4, 4))
+    x, y, z, w = range(4)
+    for i, (a, b, c) in enumerate(((x, y, z), (y, z, x), (z, x, y))):  # diagonal: a^2 + w^2 - b^2 - c^2
+        T[i, i, a, a] = T[i, i, w, w] = 1.0
+        T[i, i, b, b] = T[i, i, c, c] = -1.0
+    for i, j, (a, b), c in ((0, 1, (x, y), z), (1, 2, (y, z), x), (2, 0, (z, x), y)):  # 2 (ab -+ cw)
+        T[i, j, a, b] = T[j, i, a, b] = 2.0
+        T[i, j, c, w], T[j, i, c, w] = -2.0, 2.0
+    return T
+
+
+_QUAT_MATRIX = _quat_matrix_tensor()
+
+
 def quat_to_matrix(q: np.ndarray) -> np.ndarray:
-    """Rotation matrices [..., 3, 3] of unit quaternions [..., 4] (x, y, z, w)."""
+    """Rotation matrices [..., 3, 3] of quaternions [..., 4] (x, y, z, w), normalised."""
     q = np.asarray(q, float)
-    q = q / np.linalg.norm(q, axis=-1, keepdims=True)
-    x, y, z, w = np.moveaxis(q, -1, 0)
-    return np.stack([
-        np.stack([1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)], -1),
-        np.stack([2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)], -1),
-        np.stack([2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)], -1)], -2)
+    return np.einsum("ijab,...a,...b->...ij", _QUAT_MATRIX, q, q) / np.sum(q * q, axis=-1)[..., None, None]
+
+
+# p q = L(p) q: the left-multiplication matrix of p = (x, y, z, w), as indices into p and signs
+_QMUL_IDX = np.array([[3, 2, 1, 0], [2, 3, 0, 1], [1, 0, 3, 2], [0, 1, 2, 3]])
+_QMUL_SIGN = np.array([[1.0, -1.0, 1.0, 1.0], [1.0, 1.0, -1.0, 1.0], [-1.0, 1.0, 1.0, 1.0], [-1.0, -1.0, -1.0, 1.0]])
+_QCONJ = np.array([-1.0, -1.0, -1.0, 1.0])
+
+
+def quat_left_matrix(p: np.ndarray, conjugate: bool = False) -> np.ndarray:
+    """L(p) [..., 4, 4] with p q = L(p) q for quaternions (x, y, z, w) (``conjugate``: L(p*))."""
+    return p[..., _QMUL_IDX] * (_QMUL_SIGN * _QCONJ[_QMUL_IDX] if conjugate else _QMUL_SIGN)
+
+
+def quat_multiply(p: np.ndarray, q: np.ndarray) -> np.ndarray:
+    """Hamilton products p q [..., 4] of unit quaternions (x, y, z, w), broadcast (as scipy's
+    ``Rotation.__mul__``, whose per-call overhead had dominated the drift stage)."""
+    return np.einsum("...ij,...j->...i", quat_left_matrix(p), q)
+
+
+def quat_to_rotvec(q: np.ndarray) -> np.ndarray:
+    """Rotation vectors [..., 3] (angle <= pi) of unit quaternions [..., 4] (x, y, z, w):
+    theta = 2 atan2(|v|, |w|), rotvec = sign(w) theta / sin(theta / 2) v (2 v at theta -> 0)."""
+    v, w = q[..., :3], q[..., 3:]
+    angle = 2.0 * np.arctan2(np.sqrt(np.sum(v * v, axis=-1, keepdims=True)), np.abs(w))
+    scale = np.divide(angle, np.sin(0.5 * angle), out=np.full_like(angle, 2.0), where=angle > 1e-12)
+    return np.copysign(scale, w) * v
+
+
+def rotvec_to_quat(r: np.ndarray) -> np.ndarray:
+    """Unit quaternions [..., 4] (x, y, z, w) of rotation vectors [..., 3] (exp map)."""
+    angle = np.sqrt(np.sum(r * r, axis=-1, keepdims=True))
+    scale = np.divide(np.sin(0.5 * angle), angle, out=np.full_like(angle, 0.5), where=angle > 1e-12)
+    return np.concatenate([scale * r, np.cos(0.5 * angle)], axis=-1)
+
+
+def yaw_matrix(yaw_rad: np.ndarray) -> np.ndarray:
+    """Rz(yaw) [n, 3, 3]."""
+    c, s = np.cos(yaw_rad), np.sin(yaw_rad)
+    R = np.zeros((len(yaw_rad), 3, 3))
+    R[:, 0, 0], R[:, 0, 1], R[:, 1, 0], R[:, 1, 1], R[:, 2, 2] = c, -s, s, c, 1.0
+    return R
 
 
 def rpy_to_matrix(roll: float, pitch: float, yaw: float) -> np.ndarray:
@@ -228,6 +280,62 @@ def swing(R: np.ndarray) -> np.ndarray:
     return swing_from_axis(R[:, 2])
 
 
+class _Series:
+    """One telemetry field: stamps [n] (int64, ascending) and values [n, k] in growable arrays.
+
+    Appending in stamp order is amortised O(1) and reading is a view, where lists turned
+    into arrays at every query cost O(n) per frame (n: the ``keep_s`` of samples).
+    """
+
+    def __init__(self):
+        self._tb = np.empty(0, np.int64)
+        self._vb = np.empty((0, 0))
+        self._lo = self._hi = 0
+
+    def __len__(self) -> int:
+        return self._hi - self._lo
+
+    @property
+    def t(self) -> np.ndarray:
+        return self._tb[self._lo:self._hi]
+
+    @property
+    def v(self) -> np.ndarray:
+        return self._vb[self._lo:self._hi]
+
+    @property
+    def oldest_ns(self) -> int:
+        return int(self._tb[self._lo])
+
+    @property
+    def newest_ns(self) -> int:
+        return int(self._tb[self._hi - 1])
+
+    def clear(self) -> None:
+        self._lo = self._hi = 0
+
+    def insert(self, stamp_ns: int, value: np.ndarray) -> None:
+        """After the samples stamped at or before ``stamp_ns`` (out-of-order arrivals sorted in)."""
+        n = len(self)
+        if self._hi == len(self._tb):  # full: into arrays with room for as many again
+            tb, vb = np.empty(max(64, 2 * (n + 1)), np.int64), np.empty((max(64, 2 * (n + 1)), len(value)))
+            if n:
+                tb[:n], vb[:n] = self.t, self.v
+            self._tb, self._vb, self._lo, self._hi = tb, vb, 0, n
+        i = self._hi
+        if n and stamp_ns < self._tb[i - 1]:
+            i = self._lo + int(np.searchsorted(self.t, stamp_ns, side="right"))
+            self._tb[i + 1:self._hi + 1] = self._tb[i:self._hi].copy()
+            self._vb[i + 1:self._hi + 1] = self._vb[i:self._hi].copy()
+        self._tb[i] = stamp_ns
+        self._vb[i] = value
+        self._hi += 1
+
+    def trim_before(self, stamp_ns: int) -> None:
+        """Drop the samples stamped before ``stamp_ns``."""
+        self._lo += int(np.searchsorted(self.t, stamp_ns, side="left"))
+
+
 class TelemetryBuffer:
     """Telemetry fields on the image clock, interpolated at any stamp.
 
@@ -252,47 +360,42 @@ class TelemetryBuffer:
         self.timeout_ns = int(timeout_s * 1e9)
         self.keep_ns = int(keep_s * 1e9)
         self.jump_back_ns = int(jump_back_s * 1e9)
-        self._t: dict[str, list[int]] = {f: [] for f in self.FIELDS}
-        self._v: dict[str, list] = {f: [] for f in self.FIELDS}
-        self._arrays: dict[str, tuple[np.ndarray, np.ndarray]] = {}
+        self._series = {f: _Series() for f in self.FIELDS}
+
+    @property
+    def _t(self) -> dict[str, np.ndarray]:
+        """Stamps of every field (views, oldest first)."""
+        return {f: s.t for f, s in self._series.items()}
 
     def add(self, sample: TelemetrySample) -> None:
         if sample.gimbal_frame not in self.GIMBAL_FIELDS:
             raise DriftError(f"telemetry gimbal frame {sample.gimbal_frame!r} is not one of {', '.join(GIMBAL_FRAMES)}")
         fields = {"orientation": sample.orientation, "position_m": sample.position_m, "range_m": sample.range_m,
                   self.GIMBAL_FIELDS[sample.gimbal_frame]: sample.gimbal_orientation}
+        stamp_ns = int(sample.stamp_ns)
         for f, value in fields.items():
             if value is None:
                 continue
             value = np.atleast_1d(np.asarray(value, float))
             if not np.all(np.isfinite(value)):
-                raise DriftError(f"telemetry {f} is not finite at {sample.stamp_ns}")
-            ts, vs = self._t[f], self._v[f]
-            stamp_ns = int(sample.stamp_ns)
-            if ts and stamp_ns < ts[-1] - self.jump_back_ns:
-                ts.clear()
-                vs.clear()
-            i = bisect.bisect_right(ts, stamp_ns)
-            ts.insert(i, stamp_ns)
-            vs.insert(i, value)
-            old = bisect.bisect_left(ts, ts[-1] - self.keep_ns)  # one slice, not a pop(0) per sample
-            del ts[:old], vs[:old]
-            self._arrays.pop(f, None)
+                raise DriftError(f"telemetry {f} is not finite at {stamp_ns}")
+            if f.endswith("orientation"):
+                value = value / math.sqrt(float(value @ value))  # unit quaternions from here on
+            series = self._series[f]
+            if len(series) and stamp_ns < series.newest_ns - self.jump_back_ns:
+                series.clear()
+            series.insert(stamp_ns, value)
+            series.trim_before(series.newest_ns - self.keep_ns)
 
     def has(self, name: str, upto_ns: int | None = None) -> bool:
         """True if field ``name`` has a sample (stamped at or before ``upto_ns``, if given)."""
-        ts = self._t[name]
-        return bool(ts) and (upto_ns is None or ts[0] <= upto_ns)
+        s = self._series[name]
+        return len(s) > 0 and (upto_ns is None or s.oldest_ns <= upto_ns)
 
     def newest_ns(self, name: str | None = None) -> int | None:
         """Stamp of the newest sample of field ``name`` (of any field if None); None if there is none."""
-        stamps = [ts[-1] for f, ts in self._t.items() if ts and name in (None, f)]
+        stamps = [s.newest_ns for f, s in self._series.items() if len(s) and name in (None, f)]
         return max(stamps) if stamps else None
-
-    def _array(self, name: str) -> tuple[np.ndarray, np.ndarray]:
-        if name not in self._arrays:
-            self._arrays[name] = (np.asarray(self._t[name], np.int64), np.asarray(self._v[name], float))
-        return self._arrays[name]
 
     def at(self, name: str, stamps_ns, upto_ns: int | None = None, half_width_ns: int = 0) -> tuple[np.ndarray, np.ndarray]:
         """Values [n, k] at ``stamps_ns`` [n] and a bool [n] of which are available.
@@ -303,34 +406,65 @@ class TelemetryBuffer:
         (:func:`local_quadratic`) to those within +- it instead of the interpolation.
         """
         stamps_ns = np.atleast_1d(np.asarray(stamps_ns, np.int64))
-        t, v = self._array(name)
+        if len(stamps_ns) == 1:
+            return self._at_one(name, int(stamps_ns[0]), upto_ns, half_width_ns)
+        series = self._series[name]
+        t, v = series.t, series.v
         if upto_ns is not None:
-            n = int(np.searchsorted(t, upto_ns, side="right"))
-            t, v = t[:n], v[:n]
-        out = np.full((len(stamps_ns), v.shape[1] if len(v) else 1), np.nan)
+            end = int(t.searchsorted(upto_ns, side="right"))
+            t, v = t[:end], v[:end]
         if len(t) == 0:
-            return out, np.zeros(len(stamps_ns), bool)
-        j = np.clip(np.searchsorted(t, stamps_ns, side="right"), 1, len(t))
-        i0 = j - 1
-        i1 = np.minimum(j, len(t) - 1)
-        span = (t[i1] - t[i0]).astype(float)
-        alpha = np.where(span > 0, (stamps_ns - t[i0]) / np.where(span > 0, span, 1.0), 0.0)
-        alpha = np.clip(alpha, 0.0, 1.0)
+            return np.full((len(stamps_ns), 1), np.nan), np.zeros(len(stamps_ns), bool)
+        last = len(t) - 1
+        rotation = name.endswith("orientation")
+        j = t.searchsorted(stamps_ns, side="right")
+        i0, i1 = np.clip(j - 1, 0, last), np.minimum(j, last)  # the samples on either side (one at the ends)
+        t0 = t[i0]
+        span = t[i1] - t0
+        alpha = np.clip((stamps_ns - t0) / np.maximum(span, 1), 0.0, 1.0)[:, None]
         v0, v1 = v[i0], v[i1]
-        if name.endswith("orientation"):
-            v1 = np.where((np.sum(v0 * v1, axis=1) < 0)[:, None], -v1, v1)
-        val = v0 + alpha[:, None] * (v1 - v0)
-        if name.endswith("orientation"):
-            val /= np.linalg.norm(val, axis=1, keepdims=True)
-        inside = (stamps_ns >= t[0]) & (stamps_ns <= t[-1]) & (span <= self.timeout_ns)
-        held = (stamps_ns > t[-1]) & (stamps_ns - t[-1] <= self.timeout_ns)
-        ok = inside | held
-        out[ok] = val[ok]
+        if rotation:
+            v1 = np.copysign(1.0, np.sum(v0 * v1, axis=1, keepdims=True)) * v1  # the nearer of q and -q
+        val = v0 + alpha * (v1 - v0)
+        if rotation:
+            val /= np.sqrt(np.sum(val * val, axis=1, keepdims=True))
+        inside = (stamps_ns >= t[0]) & (stamps_ns <= t[last]) & (span <= self.timeout_ns)
+        ok = inside | ((stamps_ns > t[last]) & (stamps_ns - t[last] <= self.timeout_ns))  # or held
         if half_width_ns > 0 and inside.any():
-            fit, fok = local_quadratic(t, v, stamps_ns[inside], half_width_ns, name.endswith("orientation"))
-            sel = np.flatnonzero(inside)[fok]
-            out[sel] = fit[fok]
-        return out, ok
+            fit, fok = local_quadratic(t, v, stamps_ns, half_width_ns, rotation)
+            val = np.where((inside & fok)[:, None], fit, val)
+        return np.where(ok[:, None], val, np.nan), ok
+
+
+    def _at_one(self, name: str, stamp_ns: int, upto_ns: int | None, half_width_ns: int) -> tuple[np.ndarray, np.ndarray]:
+        """:meth:`at` for one stamp (a frame's query), in scalar arithmetic: numpy's per-call
+        overhead on [1, k] arrays had cost several times the maths."""
+        series = self._series[name]
+        t, v = series.t, series.v
+        if upto_ns is not None:
+            end = int(t.searchsorted(upto_ns, side="right"))
+            t, v = t[:end], v[:end]
+        if len(t) == 0:
+            return np.full((1, 1), np.nan), np.zeros(1, bool)
+        last = len(t) - 1
+        j = int(t.searchsorted(stamp_ns, side="right"))
+        i0, i1 = min(max(j - 1, 0), last), min(j, last)
+        t0, t_last = int(t[i0]), int(t[last])
+        span = int(t[i1]) - t0
+        inside = int(t[0]) <= stamp_ns <= t_last and span <= self.timeout_ns
+        if not (inside or 0 < stamp_ns - t_last <= self.timeout_ns):  # neither inside nor held
+            return np.full((1, v.shape[1]), np.nan), np.zeros(1, bool)
+        rotation = name.endswith("orientation")
+        val = local_quadratic_one(t, v, stamp_ns, half_width_ns, rotation) if inside and half_width_ns > 0 else None
+        if val is None:
+            alpha = min(max((stamp_ns - t0) / max(span, 1), 0.0), 1.0)
+            v0, v1 = v[i0], v[i1]
+            if rotation and float(v0 @ v1) < 0:
+                v1 = -v1
+            val = v0 + alpha * (v1 - v0)
+            if rotation:
+                val = val / math.sqrt(float(val @ val))
+        return val[None, :], np.ones(1, bool)
 
 
 def local_quadratic(t_ns: np.ndarray, v: np.ndarray, q_ns: np.ndarray, half_width_ns: int,
@@ -352,32 +486,55 @@ def local_quadratic(t_ns: np.ndarray, v: np.ndarray, q_ns: np.ndarray, half_widt
     the query: no extrapolation) where the caller keeps its interpolation.
     """
     q_ns = np.asarray(q_ns, np.int64)
+    last = len(t_ns) - 1
     lo = np.searchsorted(t_ns, q_ns - half_width_ns, side="left")
     hi = np.searchsorted(t_ns, q_ns + half_width_ns, side="right")
-    width = int(max((hi - lo).max(initial=0), 1))
-    idx = lo[:, None] + np.arange(width)[None, :]
+    count = hi - lo
+    width = int(max(count.max(initial=0), 1))
+    idx = lo[:, None] + np.arange(width)
     mask = idx < hi[:, None]
-    idx = np.minimum(idx, len(t_ns) - 1)
+    idx = np.minimum(idx, last)
     x = np.where(mask, (t_ns[idx] - q_ns[:, None]) / float(half_width_ns), 0.0)
-    ok = (mask.sum(axis=1) >= 4) & (np.where(mask, x, np.inf).min(axis=1) <= 0) & (np.where(mask, x, -np.inf).max(axis=1) >= 0)
-    n = len(q_ns)
-    if rotation:
-        ref = idx[np.arange(n), np.argmin(np.where(mask, np.abs(x), np.inf), axis=1)]
-        r_ref = Rotation.from_quat(v[ref])
-        rel = (Rotation.from_quat(np.repeat(v[ref], width, axis=0)).inv() * Rotation.from_quat(v[idx.ravel()])).as_rotvec()
-        y = rel.reshape(n, width, 3)
-    else:
-        y = v[idx]
-    A = np.stack([np.ones_like(x), x, x * x], axis=-1) * mask[..., None]  # [n, w, 3]
-    G = np.einsum("nwi,nwj->nij", A, A)
-    b = np.einsum("nwi,nwk->nik", A, y)
-    G[~ok] = np.eye(3)
-    c0 = np.linalg.solve(G, b)[:, 0, :]
-    if rotation:
-        out = (r_ref * Rotation.from_rotvec(c0)).as_quat()
-    else:
-        out = c0
-    return out, ok
+    # samples on both sides: the oldest in the window at or before q, the newest at or after
+    ok = (count >= 4) & (t_ns[np.minimum(lo, last)] <= q_ns) & (t_ns[np.maximum(hi - 1, 0)] >= q_ns)
+    # c0 = sum_k w_k y_k with w = e_0^T G^-1 A^T (the equivalent kernel), G = A^T A = [S_(i+j)],
+    # S_p = sum_k x_k^p: the first row of G^-1 by cofactors
+    x2 = x * x
+    s0, s1, s2, s3, s4 = count, x.sum(axis=1), x2.sum(axis=1), (x2 * x).sum(axis=1), (x2 * x2).sum(axis=1)
+    g0, g1, g2 = s2 * s4 - s3 * s3, s2 * s3 - s1 * s4, s1 * s3 - s2 * s2
+    det = s0 * g0 + s1 * g1 + s2 * g2
+    w = mask * ((g0[:, None] + g1[:, None] * x + g2[:, None] * x2) / np.where(ok, det, 1.0)[:, None])
+    if not rotation:
+        return np.einsum("nw,nwk->nk", w, v[idx]), ok
+    # rotations: relative to the sample nearest q (the earlier of two as near)
+    j = np.clip(np.searchsorted(t_ns, q_ns, side="right"), 1, last)
+    after = (t_ns[j] - q_ns < q_ns - t_ns[j - 1]) & (j < hi)
+    ref = v[np.where(after, j, j - 1)]  # [n, 4]
+    y = quat_to_rotvec(np.einsum("nij,nwj->nwi", quat_left_matrix(ref, conjugate=True), v[idx]))  # log(R_ref^T R_k)
+    return quat_multiply(ref, rotvec_to_quat(np.einsum("nw,nwk->nk", w, y))), ok
+
+
+def local_quadratic_one(t_ns: np.ndarray, v: np.ndarray, q_ns: int, half_width_ns: int,
+                        rotation: bool = False) -> np.ndarray | None:
+    """:func:`local_quadratic` at one instant (the same fit, scalar arithmetic where numpy's
+    per-call overhead would dominate); None where that gives not ok."""
+    lo = int(t_ns.searchsorted(q_ns - half_width_ns, side="left"))
+    hi = int(t_ns.searchsorted(q_ns + half_width_ns, side="right"))
+    if hi - lo < 4 or t_ns[lo] > q_ns or t_ns[hi - 1] < q_ns:
+        return None
+    x = (t_ns[lo:hi] - q_ns) / float(half_width_ns)
+    s1 = s2 = s3 = s4 = 0.0
+    for xk in x.tolist():
+        x2 = xk * xk
+        s1, s2, s3, s4 = s1 + xk, s2 + x2, s3 + x2 * xk, s4 + x2 * x2
+    g0, g1, g2 = s2 * s4 - s3 * s3, s2 * s3 - s1 * s4, s1 * s3 - s2 * s2
+    w = (g0 + (g1 + g2 * x) * x) / ((hi - lo) * g0 + s1 * g1 + s2 * g2)
+    if not rotation:
+        return w @ v[lo:hi]
+    j = min(int(t_ns.searchsorted(q_ns, side="right")), len(t_ns) - 1)
+    ref = v[j] if j < hi and t_ns[j] - q_ns < q_ns - t_ns[j - 1] else v[j - 1]
+    c0 = w @ quat_to_rotvec(v[lo:hi] @ quat_left_matrix(ref, conjugate=True).T)
+    return quat_multiply(ref, rotvec_to_quat(c0))
 
 
 # ---------------------------------------------------------------- per-parameter Kalman filter
@@ -391,7 +548,7 @@ class _CVKalman:
 
     def __init__(self, r_floor: float):
         self.x = None  # [value, rate]
-        self.P = np.zeros((2, 2))
+        self.P = (0.0, 0.0, 0.0, 0.0)  # covariance P00, P01, P10, P11 (floats: 2x2 numpy costs more than its maths)
         self.q = None
         self._ms_d2 = None
         self._hist: list[float] = []  # the last three measurements
@@ -400,15 +557,17 @@ class _CVKalman:
         self.updates = 0  # the gate opens once q has been learned over ~1 s of frames
 
     def predict(self, dt: float, hold_trend: bool) -> None:
+        """x = F x, P = F P F^T + Q with F = [[1, dt], [0, 1]], Q = q [[dt^3/3, dt^2/2], [dt^2/2, dt]]."""
         if self.x is None:
             return
         if hold_trend:
             self.x[1] = 0.0  # a trend is not extrapolated through a gap: telemetry carries it
-        F = np.array([[1.0, dt], [0.0, 1.0]])
         q = self.q if self.q is not None else 0.0
-        Q = q * np.array([[dt ** 3 / 3, dt ** 2 / 2], [dt ** 2 / 2, dt]])
-        self.x = F @ self.x
-        self.P = F @ self.P @ F.T + Q
+        p00, p01, p10, p11 = self.P
+        f00, f01 = p00 + dt * p10, p01 + dt * p11  # first row of F P
+        self.x = [self.x[0] + dt * self.x[1], self.x[1]]
+        self.P = (f00 + f01 * dt + q * (dt ** 3 / 3), f01 + q * (dt ** 2 / 2),
+                  p10 + p11 * dt + q * (dt ** 2 / 2), p11 + q * dt)
 
     def reset_history(self) -> None:
         self._hist.clear()
@@ -425,7 +584,7 @@ class _CVKalman:
 
     def follow(self, value: float) -> None:
         """Take the value from elsewhere (telemetry bridging): no trend of its own."""
-        self.x = np.array([value, 0.0])
+        self.x = [float(value), 0.0]
 
     def update(self, z: float, r: float, dt: float, gate: float, min_jump: float) -> tuple[float, bool]:
         """Measurement z (variance r): returns (value change made by the update, accepted).
@@ -435,30 +594,31 @@ class _CVKalman:
         slipped, not a fast but real motion that the white-acceleration model
         under-predicts.
         """
-        r = max(r, self.r_floor)
+        z, r = float(z), max(float(r), self.r_floor)
         if self.x is None:
-            self.x = np.array([z, 0.0])
-            self.P = np.diag([r, r])
+            self.x = [z, 0.0]
+            self.P = (r, 0.0, 0.0, r)
             self._learn_q(z, r, dt)
             return 0.0, True
         self._learn_q(z, r, dt)
+        p00, p01, p10, p11 = self.P
         if self.q is None or len(self._hist) < 3:
             # until q is known, follow the measurement
             change = z - self.x[0]
             self.x[0] = z
-            self.P[0, 0] = r
+            self.P = (r, p01, p10, p11)
             return change, True
-        s = self.P[0, 0] + r
+        s = p00 + r
         nu = z - self.x[0]
         self.updates += 1
         if self.updates > 60 and nu * nu > gate * gate * s and abs(nu) > min_jump and self.rejected < 3:
             self.rejected += 1
             return 0.0, False
         self.rejected = 0
-        k = self.P[:, 0] / s
-        self.x = self.x + k * nu
-        self.P = self.P - np.outer(k, self.P[0, :])
-        return float(k[0] * nu), True
+        k0, k1 = p00 / s, p10 / s
+        self.x = [self.x[0] + k0 * nu, self.x[1] + k1 * nu]
+        self.P = (p00 - k0 * p00, p01 - k0 * p01, p10 - k1 * p00, p11 - k1 * p01)
+        return k0 * nu, True
 
 
 # ---------------------------------------------------------------- the compensator
@@ -483,6 +643,7 @@ class _Reference:
 class _LatencyBuf:
     stamps: list = field(default_factory=list)
     fixed_t: list = field(default_factory=list)  # raw fixed-point similarity translation [2]
+    appended: int = 0  # frames ever appended (the window drops the oldest)
 
 
 class DriftCompensator:
@@ -509,6 +670,7 @@ class DriftCompensator:
         self.latency_corr = float("nan")
         self._ref: _Reference | None = None
         self._pivot = None
+        self._lever_px = 1.0
         self._last_ns = None
         self._last_pose: _Pose | None = None
         self._kf = None
@@ -522,6 +684,7 @@ class DriftCompensator:
         self._last_latency_ns = None
         self._latency_previous = math.inf  # the last estimate, applied or not
         self._latency_cache: dict[bool, tuple] = {}  # by translation: see _cached_fixed_motion
+        self._latency_rows: dict[bool, tuple] = {}  # by translation: see estimate_latency
         self.lead_ns = int(round(params.telemetry_lead_s * 1e9))
         self.smooth_ns = int(round(params.attitude_smoothing_s * 1e9))
         self._horizon_ns: int | None = None  # newest telemetry stamp the current frame may use
@@ -562,8 +725,7 @@ class DriftCompensator:
         R, ok = field("orientation")
         if self.telemetry.has(gimbal["base_stabilized"], upto_ns):
             g, gok = field(gimbal["base_stabilized"])
-            heading = Rotation.from_euler("z", np.arctan2(R[:, 1, 0], R[:, 0, 0])[:, None]).as_matrix()
-            R, ok = heading @ g, ok & gok
+            R, ok = yaw_matrix(np.arctan2(R[:, 1, 0], R[:, 0, 0])) @ g, ok & gok
         elif self.telemetry.has(gimbal["base_link"], upto_ns):
             g, gok = field(gimbal["base_link"])
             R, ok = R @ g, ok & gok
@@ -722,26 +884,43 @@ class DriftCompensator:
             sm = (c[..., width:, :] - c[..., :-width, :]) / width
             return sm[..., width:, :] - sm[..., :-width, :]
 
-        meas = velocity(np.asarray(self._lat.fixed_t, float))
+        meas = velocity(np.asarray(self._lat.fixed_t, float))  # row i: frames i .. i + 2 width - 1
         base_ns = int(round(self.params.telemetry_latency_s * 1e9))
         max_ns = int(round(self.params.max_latency_s * 1e9))
         first = (stamps[0] + base_ns - max_ns) // LATENCY_GRID_NS * LATENCY_GRID_NS - LATENCY_GRID_NS
         grid = np.arange(first, stamps[-1] + base_ns + max_ns + 2 * LATENCY_GRID_NS, LATENCY_GRID_NS, dtype=np.int64)
-        pred, ok = self._cached_fixed_motion(grid, translation=not attitude_only)
+        translation = not attitude_only
+        pred, ok = self._cached_fixed_motion(grid, translation)
+        final_ns = self._latency_cache[translation][4]
         step = LATENCY_GRID_NS / 1e9  # the prediction is smooth at this scale
         lag_steps = np.arange(-(max_ns // LATENCY_GRID_NS), max_ns // LATENCY_GRID_NS + 1)
         lags = lag_steps * step
-        # every lag is a whole number of grid steps, so each frame's interpolation weight is the same at
-        # every lag: all lags at once, [lag, frame] grid indices
-        u = (stamps + base_ns - grid[0]) / LATENCY_GRID_NS
-        j0 = np.floor(u).astype(np.int64)
-        frac = (u - j0)[None, :, None]
-        j = j0[None, :] + lag_steps[:, None]
-        jc = np.clip(j, 0, len(grid) - 2)
-        usable = np.all((j == jc) & ok[jc] & ok[jc + 1], axis=1)
-        dp = velocity((1 - frac) * pred[jc] + frac * pred[jc + 1])
-        num = np.einsum("lfk,fk->l", dp, meas)
-        den = np.sqrt(np.einsum("lfk,lfk->l", dp, dp) * np.sum(meas * meas))
+        # Every lag is a whole number of grid steps, so each frame's interpolation weight is the same at
+        # every lag: all lags at once, [lag, frame] grid indices (within the grid by its construction).
+        # A row's products with the measured velocity (per lag) stay the same in later searches once the
+        # prediction it uses is final (see _cached_fixed_motion): those are kept, by the row's first frame.
+        key = (self._latency_cache[translation][0], width, base_ns, max_ns)
+        first_frame = self._lat.appended - len(stamps)  # count of frames before this window's first
+        rows = len(meas)
+        kept = self._latency_rows.get(translation)
+        start, n_kept = 0, 0
+        if kept is not None and kept[0] == key and first_frame >= kept[1]:
+            start = first_frame - kept[1]
+            n_kept = min(max(len(kept[2]) - start, 0), rows)
+        j0 = (stamps[n_kept:] + base_ns - grid[0]) // LATENCY_GRID_NS
+        frac = (((stamps[n_kept:] + base_ns) % LATENCY_GRID_NS) / LATENCY_GRID_NS)[None, :, None]
+        j = j0[None, :] + lag_steps[:, None]  # [lag, frame]
+        dp = velocity(pred[j] + frac * (pred[j + 1] - pred[j]))  # [lag, row, 2]
+        bad = ~(ok[j] & ok[j + 1]).T  # [frame, lag]
+        bad_rows = np.cumsum(np.vstack([np.zeros_like(bad[:1], int), bad]), axis=0)
+        bad_rows = (bad_rows[2 * width:] - bad_rows[:-2 * width]) > 0  # [row, lag]: a frame of the row unusable
+        new = (np.einsum("lfk,fk->fl", dp, meas[n_kept:]), np.einsum("lfk,lfk->fl", dp, dp), bad_rows)
+        parts = [np.concatenate([kept[2 + m][start:start + n_kept], new[m]]) if n_kept else new[m] for m in range(3)]
+        final = int(np.searchsorted(stamps[2 * width - 1:] + base_ns + max_ns + LATENCY_GRID_NS, final_ns, side="right"))
+        self._latency_rows[translation] = (key, first_frame, *(part[:final] for part in parts))
+        num = parts[0].sum(axis=0)
+        den = np.sqrt(parts[1].sum(axis=0) * np.sum(meas * meas))
+        usable = ~parts[2].any(axis=0)
         scores = np.where(usable & (den > 0), num / np.where(den > 0, den, 1.0), -np.inf)
         k = int(np.argmax(scores))
         if not np.isfinite(scores[k]):
@@ -840,6 +1019,7 @@ class DriftCompensator:
         self._ref = _Reference(int(tracks.stamp_ns), ref_pts)
         anchor = self.fixed_idx if len(self.fixed_idx) else self.blade_idx
         self._pivot = ref_pts[anchor].mean(axis=0)
+        self._lever_px = max(float(np.max(np.hypot(*(ref_pts - self._pivot).T))), 1.0)  # px per unit of log s / theta
         floor = (1e-4 * self.params.fixed_noise_px) ** 2
         self._kf = [_CVKalman(floor), _CVKalman(floor), _CVKalman(floor), _CVKalman(floor)]
 
@@ -886,8 +1066,8 @@ class DriftCompensator:
         previous = np.array([kf.x[0] if kf.x is not None else 0.0 for kf in self._kf]) + self._offset
         z, r, fflags = self._fixed_measurement(q, ok, previous)
         flags.update(fflags)
-        measured = np.isfinite(z)
-        lever = max(float(np.max(np.hypot(*(self._ref.pts - self._pivot).T))), 1.0)  # px per unit of log s / theta
+        measured = np.isfinite(z).tolist()
+        z, r = z.tolist(), r.tolist()  # scalar arithmetic below: Python floats are faster than numpy's
         gap = self.params.recovery_gap_s
         for k in range(4):
             kf = self._kf[k]
@@ -898,7 +1078,7 @@ class DriftCompensator:
                 before = kf.x[0] if kf.x is not None else None
                 if recovering:
                     kf.reset_history()  # second differences across a gap are not process noise
-                jump = self.params.outlier_px / lever
+                jump = self.params.outlier_px / self._lever_px
                 if k < 2:  # scale and rotation: smoothed to their noise (a lever arm amplifies it)
                     change, accepted = kf.update(z[k], r[k], dt, self.params.gate_sigma, math.inf if recovering else jump)
                 else:  # translation: as measured (Eq. 1); smoothing it only adds lag
@@ -1023,6 +1203,7 @@ class DriftCompensator:
                     raw = fit_similarity(pts[self.fixed_idx[ok[self.fixed_idx]]], self._ref.pts[self.fixed_idx[ok[self.fixed_idx]]],
                                          pivot=self._pivot, outlier_px=p.outlier_px).transform
                     self._lat.fixed_t.append((raw.tx_px, raw.ty_px))
+                    self._lat.appended += 1
                     while self._lat.stamps[-1] - self._lat.stamps[0] > p.latency_window_s * 1e9:
                         self._lat.stamps.pop(0)
                         self._lat.fixed_t.pop(0)

@@ -43,6 +43,29 @@ def test_dsst_alone_is_not_sub_pixel_but_refinement_is():
     assert e_fine < 0.01 < e_coarse
 
 
+def test_dsst_scale_jump_corrected_by_lk_keeps_the_point_valid(monkeypatch):
+    """The DSST's scale filter, trained on one frame, can jump by 2-3 steps (2 % each); LK against the first-frame
+    reference brings the scale back. The look-alike check must compare LK's scale with the point's last valid
+    scale, not with the DSST's jumped one (the old check lost ideal/illumination F1 in frames 6/9)."""
+    from bladevib_ros.core.dsst import DSSTBank
+
+    img = fork_frame()
+    tr = MultiPointTracker(_points(KNOBS))
+    tr.update(img, 0)
+    detect_scale = DSSTBank.detect_scale
+
+    def jumped(self, *args, **kwargs):
+        factor, spectra = detect_scale(self, *args, **kwargs)
+        return factor * 1.02 ** 3, spectra  # three steps up while the true scale is 1
+
+    monkeypatch.setattr(DSSTBank, "detect_scale", jumped)
+    d = (0.31, -0.17)
+    fr = tr.update(fourier_shift(img, *d), 1)
+    assert fr.valid.all()
+    np.testing.assert_allclose(fr.scale, 1.0, atol=0.005)
+    np.testing.assert_allclose(fr.x - np.array(KNOBS)[:, 0], d[0], atol=0.01)
+
+
 def test_illumination_ramp_and_occlusion():
     base = fork_frame() * 0.45
     tr = MultiPointTracker(_points(KNOBS))

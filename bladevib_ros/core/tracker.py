@@ -86,7 +86,8 @@ class TrackerParams:
     redetect_gate_factor: float = 0.35  # an edge point farther across the edge from its last valid deflection
     # than this (template sizes) is invalid: the blade moves a few px between frames, an occluder border ~size
     lk_scale: bool = True  # LK refines the DSST scale too (the DSST scale moves in 2 % steps)
-    lk_scale_tolerance: float = 0.05  # LK may refine the DSST scale by at most this fraction
+    lk_scale_tolerance: float = 0.05  # LK's scale may differ from the point's last valid one by at most this
+    # fraction (the range changes slowly; the DSST's own estimate jumps in 2 % steps, by 2-3 in the first frames)
     edge_ratio: float = 0.1  # λ_min/λ_max of the reference Hessian below which a point is an edge
     blade_edge_side: bool = True  # blade points: find an edge with one uniform side, weight that side only
     side_band_px: float = 3.0  # ... plus this band beyond the edge
@@ -302,8 +303,10 @@ class MultiPointTracker:
                         key=lambda a: a.ncc)
         else:
             r = ref.refine(f, x, y, scale, prm.lk_scale, prm.lk_max_iter, prm.lk_tol_px)
-        if abs(r.scale / scale - 1.0) > prm.lk_scale_tolerance:
-            return False, x, y, scale, r.ncc  # converged onto something else (a look-alike)
+        if abs(r.scale / self.scale[i] - 1.0) > prm.lk_scale_tolerance:
+            # converged onto something else (a look-alike); against the last valid (LK) scale, not the DSST's
+            # new one, whose early 2-3 step jumps LK corrects (measured: ideal/illumination F1 lost in frame 6/9)
+            return False, x, y, scale, r.ncc
         x, y = r.x, r.y
         if n is not None and pred is None:
             # fallback without a well-conditioned point: measure where the DSST puts the point, report the

@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 from scipy import signal
 
-from bladevib_ros.bench.drift import CONDITIONS, make_session, metrics, replay
+from bladevib_ros.bench.drift import CONDITIONS, make_session, max_step_mm, metrics, replay
 from bladevib_ros.core.filters import design_highpass
 from bladevib_ros.core.drift import DriftCompensator, DriftError, DriftParams, TelemetryBuffer
 from bladevib_ros.core.types import PointsConfig, TelemetrySample, TrackFrame
@@ -75,12 +75,31 @@ def test_fixed_points_lost_for_5_s_are_bridged_without_a_step():
     for t0 in (8.0, 13.0):
         assert jump(t0) <= max(3 * np.sqrt(np.mean(typical ** 2)), 0.2)
     assert np.sqrt(np.mean(err[gap] ** 2)) < 3.0  # telemetry alone: position walk of 2 mm/sqrt(s)
+    # frame to frame the bridge adds the telemetry's noise only, smoothed: 1.57 mm before position and
+    # range were fitted like the attitude (0.94 now; 0.31 on the fixed points)
+    assert max_step_mm(res, s) < 1.2
     assert np.sqrt(np.mean(err[t >= 15.0] ** 2)) < 0.3  # back on the fixed points
     # fixed points alone have nothing to offer in the gap
     fixed = replay(s, DriftParams(mode="fixed_point"))
     late = gap & (t >= 8.3)  # a gap shorter than recovery_gap_s (a dropped frame) is extrapolated
     assert not any(r.valid.any() for r, g in zip(fixed, late) if g)
     assert all(r.quality.get("no_drift_source") for r, g in zip(fixed, late) if g)
+
+
+def test_a_fixed_point_dropped_for_a_frame_costs_nothing():
+    """One of two fixed points missing for one frame leaves scale and rotation unmeasured: their filters
+    carry them (trend included) instead of the telemetry's prediction, whose noise (and a follow() that
+    zeroed the filter's trend) had put its error on that frame and the ones after (here 0.34 mm, now
+    0.13 mm: the translation from one point)."""
+    s = make_session(replace(RANGE_DRIFT, duration_s=3.0))
+    base = replay(s, DriftParams(mode="fused"))
+    k = 20  # early, as in the ideal scene's frame 16, where the telemetry offset is still young
+    fr = s.frames[k]
+    s.frames[k] = replace(fr, valid=np.where(np.arange(len(fr.x)) == 4, False, fr.valid))  # F2
+    res = replay(s, DriftParams(mode="fused"))
+    assert res[k].quality["fixed_points_partial"]
+    diff = np.array([np.abs(a.dx_mm - b.dx_mm).max() for a, b in zip(res, base)])
+    assert diff[k:].max() < 0.2
 
 
 def test_telemetry_alone_is_exact_with_perfect_telemetry():

@@ -39,8 +39,9 @@ offered (``DriftParams.mode``), each usable alone for comparison:
     translation (tx, ty) is used as measured (Eq. 1), smoothing it only adds lag
     to a fast drift. The same filters run in ``fixed_point`` mode.
     Where the fixed points do not give a parameter (lost, or only one
-    left: no scale and rotation), the telemetry prediction carries it from where
-    the filter was: pred_k + o_k, o_k = x_k - pred_k averaged over the last ~0.1 s
+    left: no scale and rotation; for scale and rotation once that lasts
+    ``recovery_gap_s``, before which their filter's prediction carries them),
+    the telemetry prediction carries it from where the filter was: pred_k + o_k, o_k = x_k - pred_k averaged over the last ~0.1 s
     with fixed points (the scale then follows the rangefinder, S = Z / f up to
     that offset). When the fixed points come back, the correction is blended in
     over ``recovery_s`` (an offset that decays exponentially), so the output has
@@ -59,9 +60,11 @@ times (1 - 1/depth_ratio). S_0 = L / ||F1_0 - F2_0|| / depth_ratio. With
 de-rotation itself is exact at any depth.
 
 Telemetry is taken at each frame stamp (+ ``telemetry_latency_s`` + the
-estimated residual latency): positions and range interpolated, the attitude from a
-local quadratic fit over +- ``attitude_smoothing_s`` (:func:`local_quadratic`; white
-attitude noise was the dominant error), relative to a reference pose fitted through the
+estimated residual latency): the attitude from a local quadratic fit over
++- ``attitude_smoothing_s`` (:func:`local_quadratic`; white attitude noise was the
+dominant error), positions and range from one over +- ``position_smoothing_s`` (their
+noise is what a bridge through a fixed-point loss adds frame to frame: max error step
+1.57 -> 0.94 mm in the bench's 5 s loss), relative to a reference pose fitted through the
 0.1 s before the first frame (one sample's noise would bias the whole record); the
 residual latency is found by cross-correlating the frame-to-frame image motion of the
 fixed points with the motion that the telemetry predicts for them, over a sliding
@@ -138,6 +141,10 @@ class DriftParams:
     # attitude (body, gimbal) at the query instant from a local quadratic fit to the samples within
     # +- this (0: interpolated). The future side ends at the horizon: up to lead - latency of it.
     attitude_smoothing_s: float = 0.1
+    # position and range likewise (0: interpolated). They carry the drift through a fixed-point loss,
+    # where their noise (and the alternation of interpolated and sampled instants at 20-30 Hz)
+    # was frame-to-frame noise of the output; the UAV's translation is slow, so a wider fit costs little.
+    position_smoothing_s: float = 0.25
 
     def __post_init__(self):
         if self.mode not in MODES:
@@ -150,6 +157,8 @@ class DriftParams:
             raise DriftError(f"telemetry_lead_s must be 0 or more, got {self.telemetry_lead_s}")
         if not self.attitude_smoothing_s >= 0:
             raise DriftError(f"attitude_smoothing_s must be 0 or more, got {self.attitude_smoothing_s}")
+        if not self.position_smoothing_s >= 0:
+            raise DriftError(f"position_smoothing_s must be 0 or more, got {self.position_smoothing_s}")
 
 
 # ---------------------------------------------------------------- rotations (numpy, quaternions x, y, z, w)
@@ -175,6 +184,8 @@ SETTINGS = (
     Setting("attitude_smoothing_s", _D.attitude_smoothing_s, "half-width (s) of the local quadratic fit of the attitude "
             "at a frame's instant (white attitude noise); its future side ends at telemetry_lead_s - latency; 0 = off",
             0.0, 0.5),
+    Setting("position_smoothing_s", _D.position_smoothing_s, "half-width (s) of the local quadratic fit of position and "
+            "range at a frame's instant (they bridge a fixed-point loss); 0 = off", 0.0, 1.0),
 )
 
 
@@ -187,7 +198,8 @@ def drift_params(values: Mapping) -> DriftParams:
         frame_rate_hz=v["frame_rate_hz"], mount_rpy_deg=tuple(float(x) for x in v["mount_rpy_deg"]),
         depth_ratio=v["depth_ratio"], blade_range_m=v["blade_range_m"], fixed_noise_px=v["fixed_noise_px"],
         recovery_s=v["recovery_s"], telemetry_latency_s=v["telemetry_latency_s"], estimate_latency=v["estimate_latency"],
-        telemetry_lead_s=v["telemetry_lead_s"], attitude_smoothing_s=v["attitude_smoothing_s"])
+        telemetry_lead_s=v["telemetry_lead_s"], attitude_smoothing_s=v["attitude_smoothing_s"],
+        position_smoothing_s=v["position_smoothing_s"])
 
 
 def _quat_matrix_tensor() -> np.ndarray:
@@ -687,6 +699,7 @@ class DriftCompensator:
         self._latency_rows: dict[bool, tuple] = {}  # by translation: see estimate_latency
         self.lead_ns = int(round(params.telemetry_lead_s * 1e9))
         self.smooth_ns = int(round(params.attitude_smoothing_s * 1e9))
+        self.position_smooth_ns = int(round(params.position_smoothing_s * 1e9))
         self._horizon_ns: int | None = None  # newest telemetry stamp the current frame may use
         self.frames = 0
 
@@ -747,8 +760,8 @@ class DriftCompensator:
         if not ok[0]:
             return None
         R = R[0]
-        c, cok = self._at("position_m", tq)
-        rng, rok = self._at("range_m", tq)
+        c, cok = self.telemetry.at("position_m", tq, self._horizon_ns, self.position_smooth_ns)
+        rng, rok = self.telemetry.at("range_m", tq, self._horizon_ns, self.position_smooth_ns)
         ref = self._ref
         if ref.R_cam is None:  # telemetry reference: the first frame that has it
             ref.R_cam = self._reference_rotation(int(tq[0]), R)
@@ -1093,9 +1106,11 @@ class DriftCompensator:
                     self._learn_telemetry(k, kf.x[0] - pred_f[k])
             else:
                 self._gap_s[k] += dt
-                if bridged:  # never measured (no fixed points at all): the prediction itself
+                # a gap shorter than recovery_gap_s (a fixed point dropped for a frame or two) leaves scale
+                # and rotation to their filter's prediction, trend included: telemetry's noise is larger
+                if bridged and not (k < 2 and kf.x is not None and self._gap_s[k] < gap):
                     off = self._tel_offset[k] if np.isfinite(self._tel_offset[k]) else 0.0
-                    kf.follow(pred_f[k] + off)
+                    kf.follow(pred_f[k] + off)  # never measured (no fixed points at all): the prediction itself
         tau = self.params.recovery_s
         self._offset *= math.exp(-dt / tau) if tau > 0 else 0.0
         flags["recovering"] = bool(np.any(np.abs(self._offset[2:]) > 0.01) or np.any(np.abs(self._offset[:2]) > 1e-5))

@@ -101,6 +101,10 @@ def test_node_publishes_the_modes_of_each_window(ros_context, tmp_path):
         h.send(t[-1], Y[-1], valid[-1])  # out of order
         h.spin_until(lambda: h.values().get("bad_messages") == "1" and h.values().get("out_of_order") == "1")
         assert int(h.values()["windows"]) == len(h.modes)
+        # the 2 % frames the stamps lack are the input's gaps, not drops of this node (the graph's health line)
+        from bladevib_ros.graph import counters_health
+        assert int(h.values()["missing_frames_in_window"]) > 0
+        assert counters_health("modal_identifier", h.values()).drops == 0
     finally:
         h.close()
 

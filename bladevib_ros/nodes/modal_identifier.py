@@ -132,7 +132,8 @@ class ModalIdentifierNode(Node):
         self._pub.publish(modes_to_msg(header, result))
         self._pub_json.publish(String(data=to_json(result)))
         rep = result.sampling
-        self.diag.set("dropped_frames_in_window", rep.n_dropped_frames)
+        # frames missing from the input stream (dropped upstream or by the camera): a value, not this node's drops
+        self.diag.set("missing_frames_in_window", rep.n_dropped_frames)
         self.diag.set("jitter_rms_ms", 1e3 * rep.jitter_rms_s)
         self.diag.set("excitation", result.excitation)
         self.diag.set("modes", ", ".join(f"{md.frequency_hz:.4g} Hz" for md in result.modes) or "none")

@@ -85,6 +85,7 @@ exceeds the lead, the query lies beyond the horizon and the newest sample is hel
 from __future__ import annotations
 
 import math
+from collections import deque
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 
@@ -101,6 +102,7 @@ MODES = ("fixed_point", "highpass", "telemetry", "fused")
 REFERENCE_WINDOW_NS = 100_000_000  # telemetry averaged into the reference pose (short: a hard-mounted camera jitters)
 LATENCY_GRID_NS = 2_000_000  # the latency search's telemetry prediction is made on this grid ...
 LATENCY_FIT_S = 0.1  # ... from local quadratic fits over +- this
+LATENCY_AVERAGED = 5  # the applied latency is the median of this many confirmed estimates (one per latency_every_s)
 
 # body FLU -> camera optical (forward-looking camera): x_opt = -y_body, y_opt = -z_body, z_opt = x_body
 FLU_TO_OPTICAL = np.array([[0.0, -1.0, 0.0], [0.0, 0.0, -1.0], [1.0, 0.0, 0.0]])
@@ -695,6 +697,7 @@ class DriftCompensator:
         self._lat = _LatencyBuf()
         self._last_latency_ns = None
         self._latency_previous = math.inf  # the last estimate, applied or not
+        self._latency_confirmed: deque[float] = deque(maxlen=LATENCY_AVERAGED)
         self._latency_cache: dict[bool, tuple] = {}  # by translation: see _cached_fixed_motion
         self._latency_rows: dict[bool, tuple] = {}  # by translation: see estimate_latency
         self.lead_ns = int(round(params.telemetry_lead_s * 1e9))
@@ -857,9 +860,12 @@ class DriftCompensator:
             lat, corr = self.estimate_latency()
         self.latency_corr = corr
         previous, self._latency_previous = self._latency_previous, lat
-        # a wrong latency is worse than none: only a clear peak, confirmed by the estimate before
+        # a wrong latency is worse than none: only a clear peak, confirmed by the estimate before;
+        # applied as the median of the last confirmed ones (one search scatters by +-2.5 ms on hard_mounted,
+        # and can lock on a peak one frame period off)
         if corr >= p.latency_min_corr and abs(lat - previous) <= p.latency_agree_s:
-            self.latency_s = lat
+            self._latency_confirmed.append(lat)
+            self.latency_s = float(np.median(self._latency_confirmed))
 
     def estimate_latency(self, attitude_only: bool = False) -> tuple[float, float]:
         """Residual telemetry latency (s) and the peak correlation.

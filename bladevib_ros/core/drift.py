@@ -642,6 +642,14 @@ class _Pose:
     rot_ref_from_i: np.ndarray | None  # R_rel^T: camera i -> reference camera orientation
     tau_m: np.ndarray | None  # camera displacement in reference camera axes (c_ref - c_i)
     range_m: float | None
+    _swing: np.ndarray | None = field(default=None, repr=False)
+
+    @property
+    def swing(self) -> np.ndarray:
+        """:func:`swing` of ``rot_ref_from_i`` (computed once: de-rotation and twist both use it)."""
+        if self._swing is None:
+            self._swing = swing(self.rot_ref_from_i)
+        return self._swing
 
 
 @dataclass
@@ -836,7 +844,7 @@ class DriftCompensator:
         s = (z + tau_z) / z
         theta = 0.0
         if twist:
-            T = swing(pose.rot_ref_from_i).T @ pose.rot_ref_from_i  # rotation about the optical axis
+            T = pose.swing.T @ pose.rot_ref_from_i  # rotation about the optical axis
             theta = math.atan2(T[1, 0], T[0, 0])
         a = s * complex(math.cos(theta), math.sin(theta))
         t_pp = np.zeros(2) if pose.tau_m is None else -self.K[[0, 1], [0, 1]] * pose.tau_m[:2] / z
@@ -1216,7 +1224,7 @@ class DriftCompensator:
                 q = self._derotate(pts, pose.rot_ref_from_i if pose is not None else None)
             else:
                 # fused: only the swing; the twist (roll about the optical axis) is left to the fixed points
-                R = swing(pose.rot_ref_from_i) if (p.mode == "fused" and pose is not None) else None
+                R = pose.swing if (p.mode == "fused" and pose is not None) else None
                 q = self._derotate(pts, R)
                 x = self._kalman_mapping(q, ok, pose, dt, flags)
                 if nfix > 0 and pose is not None:
@@ -1240,7 +1248,7 @@ class DriftCompensator:
         d_px = np.where(valid[:, None], d_px, np.nan)
         d_mm = mm_per_px_ref * d_px
         raw = blade - self._ref.pts[self.blade_idx]
-        drift = np.nanmean(raw[valid] - d_px[valid], axis=0) if valid.any() else np.full(2, np.nan)
+        drift = (raw[valid] - d_px[valid]).mean(axis=0) if valid.any() else np.full(2, np.nan)  # valid: finite
         flags["no_scale"] = not np.isfinite(mm_per_px_ref)
         return DisplacementFrame(stamp, list(self.blade_ids), d_mm[:, 0], d_mm[:, 1], valid,
                                  mm_per_px=float(mm_per_px_ref * s) if np.isfinite(s) else float("nan"),

@@ -2,6 +2,8 @@
 from __future__ import annotations
 
 import os
+import threading
+import time
 from pathlib import Path
 
 import numpy as np
@@ -10,7 +12,7 @@ from faults import copy_bag, session, storage_files, tiny_bag, truncate_file
 from session_bags import write_session
 
 from bladevib_ros.io.bag import BagError, FrameStats, SessionBag
-from bladevib_ros.io.rectified import bag_frames, worker_frames
+from bladevib_ros.io.rectified import AHEAD_FRAMES, READER_THREAD, bag_frames, worker_frames
 
 
 def _in_process(bag: Path, rectify: bool = True) -> tuple[list[tuple[int, np.ndarray]], FrameStats]:
@@ -84,8 +86,11 @@ def test_closing_early_stops_the_worker(tmp_path):
     frames = worker_frames(bag, FrameStats())
     next(frames)
     assert len(_decoder_children()) == 1
+    assert AHEAD_FRAMES < 19
+    time.sleep(1.0)  # the reader thread fills its queue and waits on it
     frames.close()
     assert not _decoder_children()
+    assert not [t for t in threading.enumerate() if t.name == READER_THREAD]
 
 
 def test_a_worker_that_dies_is_a_bag_error_after_the_frames_it_sent(tmp_path):

@@ -11,14 +11,17 @@ from __future__ import annotations
 
 import argparse
 import json
+import queue
 import struct
 import subprocess
 import sys
+import threading
 from collections.abc import Iterator
 from dataclasses import asdict
 from pathlib import Path
 from typing import BinaryIO
 
+import cv2
 import numpy as np
 
 from bladevib_ros.core.camera import CameraModel, Rectifier
@@ -67,29 +70,35 @@ def _produce(bag_dir: str, rectify: bool, out: BinaryIO) -> None:
     out.flush()
 
 
+AHEAD_FRAMES = 8  # frames the worker may decode ahead of the caller (a 64 KB pipe alone holds none of 720p)
+READER_THREAD = "bladevib-frame-reader"
+
+
 def worker_frames(bag_dir: str | Path, stats: FrameStats, rectify: bool = True) -> Iterator[tuple[int, np.ndarray]]:
-    """:func:`bag_frames` of ``bag_dir`` computed by a worker process, one frame ahead of the caller.
+    """:func:`bag_frames` of ``bag_dir`` computed by a worker process, up to :data:`AHEAD_FRAMES` ahead of the caller.
 
     The worker is ``python -m bladevib_ros.io.rectified`` (not multiprocessing,
-    which re-imports the caller's main module) writing to a pipe, whose capacity
-    bounds how far it runs ahead. ``stats`` receives the worker's
-    :class:`FrameStats` once the bag is read to its end. Bad input found by the
-    worker (a corrupt bag, no camera_info) is raised here as a :class:`BagError`
-    with the worker's message, after the frames before it; a worker that dies
-    (its traceback is on stderr) is a :class:`BagError` too. Closing the
-    iterator early stops the worker.
+    which re-imports the caller's main module) writing to a pipe; a thread here
+    reads it into a bounded queue (the read waits without the GIL), so that a
+    slow frame on either side does not stall the other. ``stats`` receives the
+    worker's :class:`FrameStats` once the bag is read to its end. Bad input found
+    by the worker (a corrupt bag, no camera_info) is raised here as a
+    :class:`BagError` with the worker's message, after the frames before it; a
+    worker that dies (its traceback is on stderr) is a :class:`BagError` too.
+    Closing the iterator early stops the worker and the thread.
     """
     cmd = [sys.executable, "-m", "bladevib_ros.io.rectified", str(bag_dir)] + ([] if rectify else ["--raw"])
     worker = subprocess.Popen(cmd, stdin=subprocess.DEVNULL, stdout=subprocess.PIPE)
-    pipe = worker.stdout
+    records: queue.Queue = queue.Queue(maxsize=AHEAD_FRAMES)
+    reader = threading.Thread(target=_read_records, args=(worker.stdout, records), name=READER_THREAD, daemon=True)
+    reader.start()
     try:
         while True:
-            try:
-                kind, stamp_ns, h, w, size = _HEADER.unpack(_read_exact(pipe, _HEADER.size))
-                payload = _read_exact(pipe, size)
-            except EOFError:
+            record = records.get()
+            if record is None:
                 raise BagError(f"the frame decoder of {bag_dir} ended without a result "
-                               f"(exit code {worker.wait()})") from None
+                               f"(exit code {worker.wait()})")
+            kind, stamp_ns, h, w, payload = record
             if kind == b"F":
                 yield stamp_ns, np.frombuffer(payload, np.uint8).reshape(h, w)
             elif kind == b"E":
@@ -101,8 +110,24 @@ def worker_frames(bag_dir: str | Path, stats: FrameStats, rectify: bool = True) 
     finally:
         if worker.poll() is None:
             worker.kill()
-        pipe.close()
+        while reader.is_alive():  # it may wait on a full queue: empty it until the killed pipe ends its loop
+            while not records.empty():
+                records.get_nowait()
+            reader.join(0.01)
+        worker.stdout.close()
         worker.wait()
+
+
+def _read_records(pipe: BinaryIO, records: queue.Queue) -> None:
+    """Reader thread: the worker's records into ``records`` until the last one; None if the pipe ends first."""
+    try:
+        while True:
+            kind, stamp_ns, h, w, size = _HEADER.unpack(_read_exact(pipe, _HEADER.size))
+            records.put((kind, stamp_ns, h, w, _read_exact(pipe, size)))
+            if kind != b"F":
+                return
+    except (EOFError, OSError, ValueError):
+        records.put(None)
 
 
 def main(argv: list[str] | None = None) -> None:
@@ -110,6 +135,9 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("bag_dir")
     parser.add_argument("--raw", action="store_true", help="do not rectify")
     args = parser.parse_args(argv)
+    # one core is the caller's (tracking): OpenCV's thread pool here would take it from it, for ~20 % less wall time
+    # of decoding that the caller waits for anyway
+    cv2.setNumThreads(1)
     _produce(args.bag_dir, not args.raw, sys.stdout.buffer)
 
 

@@ -26,7 +26,9 @@ Two stages, both needed (see shared notes/platform-facts: integer argmax gives
 Aperture problem: if the smaller eigenvalue of ``H`` is below
 ``edge_ratio`` times the larger, the template is an edge; the update is then
 restricted to the well-conditioned direction ``n`` (the edge normal),
-``Δp = n (nᵀb) / λ_max``, and :attr:`ReferenceTemplate.edge_normal` says so.
+``Δp = n (nᵀb) / (nᵀHn)``, and :attr:`ReferenceTemplate.edge_normal` says so;
+its window is then Hann across the edge and flat (Tukey) along it
+(:func:`edge_window`), since the rows along an edge all measure the same offset.
 
 A blade edge in front of clutter (``one_sided``): the clutter makes the
 whole template 2-D textured and, moving behind the blade, biases LK and

@@ -268,3 +268,30 @@ def test_fixed_point_mode_does_not_wait_for_telemetry(ros_context, tmp_path):
         assert len(published) == 20
     finally:
         node.destroy_node()
+
+
+def test_a_burst_of_tracks_while_the_node_is_busy_is_all_compensated(ros_context, tmp_path):
+    """In one process the node shares its executor (a modal window, a slow frame): 60 tracks published while it
+    does not run are all compensated once it does, none lost inside a 5-deep middleware queue."""
+    from rclpy.node import Node
+
+    session = make_session(replace(RANGE_DRIFT, duration_s=2.0))
+    node, published = _look_ahead_node(ros_context, tmp_path, session, mode="fixed_point")
+    peer = Node("drift_burst", context=ros_context)
+    executor = SingleThreadedExecutor(context=ros_context)
+    executor.add_node(node)
+    executor.add_node(peer)
+    try:
+        _, tracks, _, _ = _as_received(session)
+        pub = peer.create_publisher(PointCloud2, "tracks", 100)
+        assert _spin_until(executor, lambda: pub.get_subscription_count() == 1)
+        for m in tracks[:60]:
+            pub.publish(m)
+        assert _spin_until(executor, lambda: len(published) == 60, timeout_s=5.0)
+        assert not any("drop" in k for k in node.diag.counters)
+        ids = [p.id for p in session.points.points]
+        assert [msg_to_displacement(m, ids).stamp_ns for m in published] == [f.stamp_ns for f in session.frames[:60]]
+    finally:
+        executor.shutdown()
+        node.destroy_node()
+        peer.destroy_node()

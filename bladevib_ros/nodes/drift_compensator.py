@@ -63,10 +63,12 @@ from bladevib_ros.errors import InputError
 from bladevib_ros.io.points import load_points
 from bladevib_ros.nodes.common import PUBLISHER_DEPTH, SENSOR_QOS, Diagnostics, declare, declare_settings, take_delivered
 from bladevib_ros.nodes.entry import node_main
-from bladevib_ros.nodes.messages import displacement_to_msg, msg_to_tracks
+from bladevib_ros.nodes.inbox import Inbox
+from bladevib_ros.nodes.messages import displacement_to_msg, msg_to_tracks, stamp_ns_of
 from bladevib_ros.nodes.telemetry_msgs import TOPIC_TYPES, msg_to_telemetry
 
 RESTART_JUMP_NS = 1_000_000_000  # a stamp this far back is a replay loop, not a late frame
+TRACKS_QUEUE = 120  # tracks messages (2 s at 60 fps) the node may fall behind before it drops the oldest
 _STEADY = Clock(clock_type=ClockType.STEADY_TIME)  # the wait for telemetry is wall time, also with use_sim_time
 
 
@@ -98,7 +100,9 @@ class DriftCompensatorNode(Node):
         self._newest_telemetry_ns: int | None = None
         self._pub = self.create_publisher(PointCloud2, "displacement", PUBLISHER_DEPTH)
         self._drift_pub = self.create_publisher(Vector3Stamped, "drift", PUBLISHER_DEPTH)
-        self.create_subscription(PointCloud2, "tracks", self._on_tracks, SENSOR_QOS)
+        # tracks are small: a deep queue rides out the modal window or a slow frame of a node sharing the
+        # executor; what still overflows it is counted, not lost inside the middleware
+        self._inbox = Inbox(self, PointCloud2, "tracks", self._on_tracks, self._on_behind, depth=TRACKS_QUEUE)
         self.create_subscription(CameraInfo, "camera/camera_info", self._on_camera_info, SENSOR_QOS)
         # wakes up for the telemetry_wait_s of the oldest held frame; idle (cancelled) while none is held
         self._wait_timer = self.create_timer(max(self.telemetry_wait_s, 1e-3), self._release, clock=_STEADY)
@@ -217,9 +221,16 @@ class DriftCompensatorNode(Node):
         else:
             self._wait_timer.cancel()
 
+    def _on_behind(self, msg: PointCloud2) -> None:
+        self.diag.problem("WARN", f"tracks {stamp_ns_of(msg.header)} dropped: behind the input (this node, or the "
+                          f"executor it shares, is too slow; {self._inbox.depth} newer waiting)", "dropped_behind")
+
     def close(self) -> None:
-        """Compensate the frames still waiting for telemetry with what there is (node shutdown)."""
-        if self._held and self.context.ok():
+        """Compensate the tracks still queued and the frames waiting for telemetry with what there is (shutdown)."""
+        if not self.context.ok():
+            return
+        self._inbox.handle_all()
+        if self._held:
             self._release(force=True)
 
     # ---- per frame ----

@@ -60,6 +60,12 @@ class Inbox:
         if self._queue:
             self._next_turn.trigger()
 
+    def handle_all(self) -> None:
+        """Hand every queued message to the node now (at shutdown, for a node that loses nothing)."""
+        self._take([])
+        while self._queue:
+            self._handle(self._queue.popleft())
+
     def discard(self) -> int:
         """Empty the queue (at shutdown); the number of frames that were not handled."""
         n = len(self._queue)

@@ -42,6 +42,7 @@ class Harness(NodeHarness):
         self.peer.create_subscription(PointCloud2, "modes", self.modes.append, 10)
         self.peer.create_subscription(String, "modes/json", self.json.append, 10)
         self.spin_until(lambda: self.pub.get_subscription_count() and self.peer.count_publishers("modes"))
+        self.sent = 0
 
 
 
@@ -55,7 +56,9 @@ class Harness(NodeHarness):
         n = len(dy_mm)
         frame = DisplacementFrame(int(t_s * 1e9), [f"P{i + 1}" for i in range(n)], np.zeros(n), dy_mm, valid)
         self.pub.publish(displacement_to_msg(h, frame, list(range(1, n + 1))))
-        self.executor.spin_once(timeout_sec=0.0)
+        self.sent += 1
+        # paced as a live stream: the node has taken this sample before the next (it queues, and counts, a burst)
+        self.spin_until(lambda: self.node.diag.counters.get("samples", 0) >= self.sent)
 
 
     def close(self):
@@ -92,9 +95,12 @@ def test_node_publishes_the_modes_of_each_window(ros_context, tmp_path):
         assert list(rec["track_id"]) == [0, 1] and np.all(np.isnan(rec["baseline_shift_pct"]))
         doc = json.loads(h.json[0].data)
         assert [m["frequency_hz"] for m in doc["modes"]] == list(rec["frequency_hz"])
-        # By 4 s the 9.4 Hz mode (2 %) has decayed below the noise: the next window holds the first mode only.
+        # The next window (4-16 s) keeps both modes on their tracks; the 9.4 Hz mode (2 %) has decayed to ~1 %
+        # of its start by 4 s, so it stands lower above the noise (measured 15.6 dB, 1.7 %).
         later = msg_to_modes(h.modes[1])
-        assert len(later) == 1 and later["track_id"][0] == 0 and abs(later["frequency_hz"][0] / 1.5 - 1) < 1e-3
+        assert list(later["track_id"]) == [0, 1]
+        np.testing.assert_allclose(later["frequency_hz"], truth.freq_hz, rtol=5e-3)
+        assert later["snr_db"][1] < rec["snr_db"][1] - 10
         # A bad message is counted, the node keeps running.
         from sensor_msgs.msg import PointCloud2
         h.pub.publish(PointCloud2(height=1, width=1, point_step=3, data=b"abc"))
@@ -123,5 +129,28 @@ def test_node_warns_on_a_shift_against_the_baseline(ros_context, tmp_path):
         rec = msg_to_modes(h.modes[-1])
         assert np.allclose(rec["baseline_shift_pct"], 100 * (1 / 1.05 - 1), atol=0.1)
         assert np.all(rec["baseline_mac"] > 0.99) and "shift vs baseline" in h.status.message
+    finally:
+        h.close()
+
+
+def test_a_burst_while_the_node_is_busy_reaches_the_window(ros_context, tmp_path):
+    """100 samples published while the node does not run (a window's identification, a node sharing the
+    executor) all reach the window, none lost inside a 5-deep middleware queue."""
+    from bladevib_ros.core.types import DisplacementFrame
+    from bladevib_ros.nodes.messages import displacement_to_msg
+    from std_msgs.msg import Header
+
+    truth, t, Y, _ = _signals()
+    pts, _ = _files(tmp_path, truth)
+    h = Harness(ros_context, pts)
+    try:
+        n = len(truth.channels)
+        for ti, yi in zip(t[:100], Y[:100]):
+            hd = Header(frame_id="blade")
+            hd.stamp.sec, hd.stamp.nanosec = int(ti), int(round((ti % 1) * 1e9)) % 1_000_000_000
+            frame = DisplacementFrame(int(ti * 1e9), [f"P{i + 1}" for i in range(n)], np.zeros(n), yi, np.ones(n, bool))
+            h.pub.publish(displacement_to_msg(hd, frame, list(range(1, n + 1))))
+        h.spin_until(lambda: h.values().get("samples") == "100")
+        assert not any("drop" in k for k in h.values())
     finally:
         h.close()

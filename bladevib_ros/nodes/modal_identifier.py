@@ -1,6 +1,6 @@
 """``modal_identifier``: sliding-window modal identification of the blade displacement.
 
-Subscribes (sensor-data QoS)
+Subscribes (sensor-data QoS, through a 120-deep queue that counts what overflows it)
     ``displacement`` (sensor_msgs/PointCloud2, layout in nodes/messages.py; point
     ids are indices into ``points_file``).
 Publishes (reliable), once per window (every ``hop_s`` of stamp time)
@@ -29,10 +29,12 @@ from bladevib_ros.core.modal import SETTINGS, ModalResult, SlidingModalIdentifie
 from bladevib_ros.errors import InputError
 from bladevib_ros.io.modal_json import read_modal_json, to_json
 from bladevib_ros.io.points import load_points
-from bladevib_ros.nodes.common import PUBLISHER_DEPTH, SENSOR_QOS, Diagnostics, declare, declare_settings
+from bladevib_ros.nodes.common import PUBLISHER_DEPTH, Diagnostics, declare, declare_settings
 from bladevib_ros.nodes.entry import node_main
-from bladevib_ros.nodes.messages import msg_to_displacement
+from bladevib_ros.nodes.inbox import Inbox
+from bladevib_ros.nodes.messages import msg_to_displacement, stamp_ns_of
 
+DISPLACEMENT_QUEUE = 120  # displacement messages (2 s at 60 fps) the node may fall behind before it drops the oldest
 MODE_FIELDS_F8 = ["frequency_hz", "damping_ratio", "frequency_cov", "damping_cov", "snr_db",
                   "baseline_shift_pct", "baseline_mac"]
 
@@ -98,7 +100,19 @@ class ModalIdentifierNode(Node):
         self.diag.set("baseline", baseline_file or "none")
         self._pub = self.create_publisher(PointCloud2, "modes", PUBLISHER_DEPTH)
         self._pub_json = self.create_publisher(String, "modes/json", PUBLISHER_DEPTH)
-        self.create_subscription(PointCloud2, "displacement", self._on_displacement, SENSOR_QOS)
+        # a window's identification takes 30-100 ms, i.e. 2-6 frames at 60 fps: a deep queue keeps them, what
+        # still overflows it is counted (a 5-deep sensor-data queue lost 15 of 1412 samples in the graph bench)
+        self._inbox = Inbox(self, PointCloud2, "displacement", self._on_displacement, self._on_behind,
+                            depth=DISPLACEMENT_QUEUE)
+
+    def _on_behind(self, msg: PointCloud2) -> None:
+        self.diag.problem("WARN", f"displacement {stamp_ns_of(msg.header)} dropped: behind the input (this node, or "
+                          f"the executor it shares, is too slow; {self._inbox.depth} newer waiting)", "dropped_behind")
+
+    def close(self) -> None:
+        """At shutdown: the samples still queued go into the window (a window they complete is identified)."""
+        if self.context.ok():
+            self._inbox.handle_all()
 
     def _on_displacement(self, msg: PointCloud2) -> None:
         try:

@@ -17,7 +17,7 @@ import numpy as np
 from bladevib_ros.core.camera import CameraModel, Rectifier
 from bladevib_ros.core.drift import DriftCompensator, DriftParams, drift_params
 from bladevib_ros.core.framing import FrameClock
-from bladevib_ros.core.metrics import agreement, match_frequencies
+from bladevib_ros.core.metrics import agreement, match_frequencies, match_stamps
 from bladevib_ros.core.modal import ModalResult, ModalSettings, identify_record, modal_settings
 from bladevib_ros.core.tracker import MultiPointTracker, TrackerParams, tracker_params
 from bladevib_ros.core.types import DisplacementFrame, PointsConfig, TelemetrySample, TrackFrame
@@ -265,10 +265,7 @@ def _attach_truth(res: AnalysisResult) -> None:
     if not gt_path.is_file():
         return
     gt = read_table(gt_path)
-    t = res.t_s
-    idx = np.searchsorted(gt.t_s, t)
-    idx = np.clip(idx, 0, len(gt.t_s) - 1)
-    matched = np.abs(gt.t_s[idx] - t) < 1e-6
+    idx, matched = match_stamps(gt.t_s, res.t_s)
     truth, rows = {}, []
     for pid in res.blade_ids:
         truth[pid] = {}

@@ -58,6 +58,11 @@ def test_offline_displacement_follows_the_truth(offline):
     assert any(abs(r["true_hz"] - 2.58) < 1e-6 and r["relative_error"] < 0.01 for r in found)
 
 
+def test_every_processed_frame_is_scored_against_its_truth_row(offline):
+    measured = np.isfinite(offline.displacement_mm("P1", "x")).sum()
+    assert {r["n"] for r in offline.metrics["displacement"]} == {measured}
+
+
 def test_bad_bag_is_one_line_error(tmp_path):
     (tmp_path / "metadata.yaml").write_text("not: a bag\n")
     proc = subprocess.run([sys.executable, "-m", "bladevib_ros.cli", "analyze", str(tmp_path), "--out", str(tmp_path / "o")],

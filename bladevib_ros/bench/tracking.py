@@ -25,6 +25,7 @@ import cv2
 import numpy as np
 
 from bladevib_ros.core.baselines import HSVMatch, NCCMatch, OpenCVTracker, PyramidalLK, opencv_available
+from bladevib_ros.core.metrics import match_stamps
 from bladevib_ros.core.subpixel import ReferenceTemplate
 from bladevib_ros.core.tracker import MultiPointTracker, TrackerParams
 from bladevib_ros.io.points import parse_points
@@ -277,7 +278,7 @@ def sim_section(quick: bool) -> str:
         cpu = (time.thread_time() - t0) / len(frames)
         truth = np.genfromtxt(bag / "track_truth.csv", delimiter=",", names=True)
         stamps = np.array([f.stamp_ns for f in frames]) / 1e9
-        idx = np.searchsorted(truth["t"], stamps - 1e-6)
+        idx, _ = match_stamps(truth["t"], stamps)
         tex, across, lost, lost_ids = [], [], 0, []
         for i, pid in enumerate(pts.ids):
             v = np.array([f.valid[i] for f in frames])

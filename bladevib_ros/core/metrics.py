@@ -42,6 +42,18 @@ def agreement(measured: np.ndarray, truth: np.ndarray) -> Agreement:
                      float(np.max(np.abs(x))), float(np.max(np.abs(y))))
 
 
+def match_stamps(truth_t_s: np.ndarray, t_s: np.ndarray, tol_s: float = 1e-6) -> tuple[np.ndarray, np.ndarray]:
+    """Index of the truth row of each stamp and whether it is the same instant (within ``tol_s``).
+
+    Unix stamps in float64 seconds carry ~2.4e-7 s of rounding, so the truth row
+    of an image can read one ulp before or after the image's own stamp: the search
+    starts ``tol_s`` early instead of at the stamp, which would skip such a row for
+    the next one (a frame period later) and drop the frame from the figures.
+    """
+    idx = np.clip(np.searchsorted(truth_t_s, t_s - tol_s), 0, len(truth_t_s) - 1)
+    return idx, np.abs(truth_t_s[idx] - t_s) <= tol_s
+
+
 def match_frequencies(measured_hz: list[float], true_hz: list[float], max_rel_error: float = 0.1) -> list[tuple[float, float | None, float | None]]:
     """Pair each true frequency with the nearest identified one.
 

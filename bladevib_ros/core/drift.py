@@ -422,11 +422,7 @@ class TelemetryBuffer:
         stamps_ns = np.atleast_1d(np.asarray(stamps_ns, np.int64))
         if len(stamps_ns) == 1:
             return self._at_one(name, int(stamps_ns[0]), upto_ns, half_width_ns)
-        series = self._series[name]
-        t, v = series.t, series.v
-        if upto_ns is not None:
-            end = int(t.searchsorted(upto_ns, side="right"))
-            t, v = t[:end], v[:end]
+        t, v = self._arrived(name, upto_ns)
         if len(t) == 0:
             return np.full((len(stamps_ns), 1), np.nan), np.zeros(len(stamps_ns), bool)
         last = len(t) - 1
@@ -449,15 +445,18 @@ class TelemetryBuffer:
             val = np.where((inside & fok)[:, None], fit, val)
         return np.where(ok[:, None], val, np.nan), ok
 
+    def _arrived(self, name: str, upto_ns: int | None) -> tuple[np.ndarray, np.ndarray]:
+        """Stamps and values of ``name`` stamped at or before ``upto_ns`` (all with None)."""
+        series = self._series[name]
+        if upto_ns is None:
+            return series.t, series.v
+        end = int(series.t.searchsorted(upto_ns, side="right"))
+        return series.t[:end], series.v[:end]
 
     def _at_one(self, name: str, stamp_ns: int, upto_ns: int | None, half_width_ns: int) -> tuple[np.ndarray, np.ndarray]:
         """:meth:`at` for one stamp (a frame's query), in scalar arithmetic: numpy's per-call
         overhead on [1, k] arrays had cost several times the maths."""
-        series = self._series[name]
-        t, v = series.t, series.v
-        if upto_ns is not None:
-            end = int(t.searchsorted(upto_ns, side="right"))
-            t, v = t[:end], v[:end]
+        t, v = self._arrived(name, upto_ns)
         if len(t) == 0:
             return np.full((1, 1), np.nan), np.zeros(1, bool)
         last = len(t) - 1

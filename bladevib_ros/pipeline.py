@@ -273,7 +273,8 @@ def _attach_truth(res: AnalysisResult) -> None:
             col = f"{pid}_d{axis}_mm"
             if col not in gt.columns:
                 continue
-            true = np.where(matched, gt.column(col)[idx], np.nan)
+            true = np.full(len(idx), np.nan)
+            true[matched] = gt.column(col)[idx[matched]]
             truth[pid][axis] = true
             a = agreement(res.displacement_mm(pid, axis), true)
             rows.append({"point": pid, "axis": axis, "rmse_mm": a.rmse, "rho": a.rho, "r2": a.r2, "n": a.n,

@@ -63,6 +63,25 @@ def test_every_processed_frame_is_scored_against_its_truth_row(offline):
     assert {r["n"] for r in offline.metrics["displacement"]} == {measured}
 
 
+@pytest.mark.parametrize("rows", ["none", "reversed"])
+def test_truth_without_rows_or_out_of_order_keeps_the_analysis(session, offline, tmp_path, rows):
+    """A header-only ground_truth.csv leaves the figures empty; one in reverse time order scores as in order."""
+    bag = tmp_path / "bag"
+    bag.mkdir()
+    for f in session.iterdir():
+        if f.name != "ground_truth.csv":
+            (bag / f.name).symlink_to(f)
+    lines = (session / "ground_truth.csv").read_text().splitlines()
+    body = [] if rows == "none" else lines[:0:-1]
+    (bag / "ground_truth.csv").write_text("\n".join([lines[0], *body]) + "\n")
+    res = analyze_bag(bag)
+    assert len(res.displacement) == len(offline.displacement)
+    if rows == "none":
+        assert {r["n"] for r in res.metrics["displacement"]} == {0}
+    else:
+        assert res.metrics["displacement"] == offline.metrics["displacement"]
+
+
 def test_bad_bag_is_one_line_error(tmp_path):
     (tmp_path / "metadata.yaml").write_text("not: a bag\n")
     proc = subprocess.run([sys.executable, "-m", "bladevib_ros.cli", "analyze", str(tmp_path), "--out", str(tmp_path / "o")],

@@ -26,6 +26,18 @@ def test_an_image_without_a_truth_row_is_unmatched():
     assert idx[matched].tolist() == [1, 2]
 
 
+def test_truth_rows_out_of_time_order_are_still_found():
+    truth_t_s = np.array([3.0, 1.0, 2.0])
+    idx, matched = match_stamps(truth_t_s, np.array([1.0, 2.0, 3.0]))
+    assert matched.all()
+    assert idx.tolist() == [1, 2, 0]
+
+
+def test_an_empty_truth_matches_nothing():
+    idx, matched = match_stamps(np.array([]), np.array([1.0, 2.0]))
+    assert not matched.any() and idx.shape == (2,)
+
+
 def test_agreement_of_a_scaled_noisy_copy():
     t = np.linspace(0, 10, 2001)
     truth = np.sin(2 * np.pi * t)

@@ -49,8 +49,15 @@ def match_stamps(truth_t_s: np.ndarray, t_s: np.ndarray, tol_s: float = 1e-6) ->
     of an image can read one ulp before or after the image's own stamp: the search
     starts ``tol_s`` early instead of at the stamp, which would skip such a row for
     the next one (a frame period later) and drop the frame from the figures.
+    The truth's rows need not be in time order; the index is meaningful only where
+    matched (an empty truth matches nothing).
     """
-    idx = np.clip(np.searchsorted(truth_t_s, t_s - tol_s), 0, len(truth_t_s) - 1)
+    t_s = np.asarray(t_s, float)
+    if len(truth_t_s) == 0:
+        return np.zeros(t_s.shape, np.intp), np.zeros(t_s.shape, bool)
+    order = np.argsort(truth_t_s, kind="stable")
+    pos = np.clip(np.searchsorted(truth_t_s[order], t_s - tol_s), 0, len(order) - 1)
+    idx = order[pos]
     return idx, np.abs(truth_t_s[idx] - t_s) <= tol_s
 
 

@@ -25,7 +25,7 @@ from bladevib_ros.io.bag import BagError, FrameStats, SessionBag, stamp_to_ns
 from bladevib_ros.io.params import load_param_file, node_params
 from bladevib_ros.io.points import check_inside, load_points
 from bladevib_ros.io.rectified import bag_frames, worker_frames
-from bladevib_ros.io.tables import read_table
+from bladevib_ros.io.tables import TableError, read_table
 from bladevib_ros.paths import config_dir
 
 
@@ -264,7 +264,11 @@ def _attach_truth(res: AnalysisResult) -> None:
     gt_path = res.bag_dir / "ground_truth.csv"
     if not gt_path.is_file():
         return
-    gt = read_table(gt_path)
+    try:
+        gt = read_table(gt_path)
+    except TableError as exc:  # the truth only grades the result: an unreadable one must not cost the analysis
+        res.stats.notes.append(f"no error figures: {exc}")
+        return
     idx, matched = match_stamps(gt.t_s, res.t_s)
     truth, rows = {}, []
     for pid in res.blade_ids:

@@ -63,23 +63,37 @@ def test_every_processed_frame_is_scored_against_its_truth_row(offline):
     assert {r["n"] for r in offline.metrics["displacement"]} == {measured}
 
 
-@pytest.mark.parametrize("rows", ["none", "reversed"])
-def test_truth_without_rows_or_out_of_order_keeps_the_analysis(session, offline, tmp_path, rows):
-    """A header-only ground_truth.csv leaves the figures empty; one in reverse time order scores as in order."""
+def _with_truth(session, tmp_path, lines):
+    """The session's bag with ``lines`` as its ground_truth.csv (the other files linked)."""
     bag = tmp_path / "bag"
     bag.mkdir()
     for f in session.iterdir():
         if f.name != "ground_truth.csv":
             (bag / f.name).symlink_to(f)
+    (bag / "ground_truth.csv").write_text("\n".join(lines) + "\n")
+    return bag
+
+
+@pytest.mark.parametrize("rows", ["none", "reversed"])
+def test_truth_without_rows_or_out_of_order_keeps_the_analysis(session, offline, tmp_path, rows):
+    """A header-only ground_truth.csv leaves the figures empty; one in reverse time order scores as in order."""
     lines = (session / "ground_truth.csv").read_text().splitlines()
-    body = [] if rows == "none" else lines[:0:-1]
-    (bag / "ground_truth.csv").write_text("\n".join([lines[0], *body]) + "\n")
-    res = analyze_bag(bag)
+    res = analyze_bag(_with_truth(session, tmp_path, [lines[0]] + ([] if rows == "none" else lines[:0:-1])))
     assert len(res.displacement) == len(offline.displacement)
     if rows == "none":
         assert {r["n"] for r in res.metrics["displacement"]} == {0}
     else:
         assert res.metrics["displacement"] == offline.metrics["displacement"]
+
+
+def test_unreadable_truth_is_a_note_not_a_lost_analysis(session, offline, tmp_path):
+    lines = (session / "ground_truth.csv").read_text().splitlines()
+    lines[3] = lines[3].replace(",", ",garbage", 1)
+    res = analyze_bag(_with_truth(session, tmp_path, lines))
+    assert len(res.displacement) == len(offline.displacement)
+    assert [m["frequency_hz"] for m in res.modal["modes"]] == [m["frequency_hz"] for m in offline.modal["modes"]]
+    assert not res.metrics
+    assert any("no error figures" in n and "not a number" in n for n in res.stats.notes)
 
 
 def test_bad_bag_is_one_line_error(tmp_path):

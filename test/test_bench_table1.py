@@ -88,3 +88,14 @@ def test_missing_contrib_trackers_are_marked_not_available(monkeypatch):
     text = table1.render(rows, ["ideal"], [ms[0].name] + [m.name for m in absent], "test")
     assert "| OpenCV CSRT | not available |" in text and "| OpenCV KCF | not available |" in text
     assert f"| {ms[0].name} | 1.50 | 0.9900 | 0.9800 |" in text
+
+
+def test_quick_run_leaves_csrt_to_the_full_run(monkeypatch):
+    monkeypatch.setattr(table1, "opencv_available", lambda kind: True)
+    quick = {m.name: m for m in table1.methods(quick=True)}
+    assert quick["OpenCV CSRT"].make is None and quick["OpenCV KCF"].make is not None
+    assert all(m.make is not None for m in table1.methods())
+    rows = [table1.measure(Path("/nonexistent"), "ideal", quick["OpenCV CSRT"], None)]
+    text = table1.render(rows, ["ideal"], ["OpenCV CSRT"], "test")
+    assert "| OpenCV CSRT | full run only |" in text and "left out of the quick run" in text
+    assert "not available in this OpenCV build" not in text

@@ -13,7 +13,7 @@ scene's ``depth_ratio``) and the same error figures (``pipeline.result_of``,
 :func:`bladevib_ros.core.metrics.agreement`) along the measure axis.
 
 CSRT and KCF need opencv-contrib (``scripts/bench.sh`` venv); without them
-their rows say "not available".
+their rows say "not available". The quick run leaves CSRT out (:data:`FULL_RUN_ONLY`).
 
 Run ``python -m bladevib_ros.bench.table1 [--quick]``; writes docs/bench/table1.md.
 """
@@ -32,8 +32,11 @@ from bladevib_ros.core.tracker import FrameError, MultiPointTracker, TrackerPara
 from bladevib_ros.core.types import PointsConfig, TrackFrame
 
 SCENES = ["ideal", "illumination", "complex_background"]
-QUICK = {"duration_s": 12.0}  # the end-to-end bench's quick sessions (shared cache)
+QUICK = {"duration_s": 6.0}  # 15 cycles of the lowest simulated mode (2.58 Hz), 3 periods of the 0.5 Hz high-pass
 FULL = {"duration_s": 20.0}
+# CSRT's ~150 ms/frame would be two thirds of the quick run: it is measured end to end in the full run only
+# (its per-point cost in the quick run too, bench/tracking.py's speed section)
+FULL_RUN_ONLY = {"OpenCV CSRT"}
 
 
 class BaselineTracker:
@@ -80,14 +83,18 @@ class Timed:
 
 @dataclass(frozen=True)
 class Method:
-    """A row of Table 1: ``make(points, params)`` builds its tracker; None = not in this OpenCV."""
+    """A row of Table 1: ``make(points, params)`` builds its tracker; None = not run, ``absent`` says why."""
 
     name: str
     make: Callable[[PointsConfig, TrackerParams], object] | None
+    absent: str = "not available"
 
 
-def methods() -> list[Method]:
-    """Ours and the study's baselines (CSRT, KCF only where this OpenCV has them: ``make`` None otherwise)."""
+def methods(quick: bool = False) -> list[Method]:
+    """Ours and the study's baselines (CSRT, KCF only where this OpenCV has them: ``make`` None otherwise).
+
+    ``quick``: the :data:`FULL_RUN_ONLY` baselines are left out too.
+    """
     def baseline(factory):
         return lambda pts, _params: BaselineTracker(factory(), pts)
 
@@ -96,8 +103,13 @@ def methods() -> list[Method]:
            Method("colour matching (HSV back-projection)", baseline(HSVMatch)),
            Method("NCC template, parabolic peak", baseline(NCCMatch))]
     for kind in ("CSRT", "KCF"):
-        available = opencv_available(kind)
-        out.append(Method(f"OpenCV {kind}", baseline(lambda k=kind: OpenCVTracker(k)) if available else None))
+        name = f"OpenCV {kind}"
+        if quick and name in FULL_RUN_ONLY:
+            out.append(Method(name, None, "full run only"))
+        elif opencv_available(kind):
+            out.append(Method(name, baseline(lambda k=kind: OpenCVTracker(k))))
+        else:
+            out.append(Method(name, None))
     return out
 
 
@@ -106,6 +118,7 @@ class Row:
     scene: str
     method: str
     available: bool
+    absent: str = ""  # why a method that is not available has no figures
     rmse_mm: float = float("nan")  # median over blade points
     rho: float = float("nan")
     r2: float = float("nan")
@@ -123,7 +136,7 @@ def measure(bag, scene: str, method: Method, params) -> Row:
     from bladevib_ros.io.points import load_points
     from bladevib_ros.pipeline import compensate, result_of, scene_depth_ratio, track_bag
 
-    row = Row(scene, method.name, method.make is not None)
+    row = Row(scene, method.name, method.make is not None, "" if method.make else method.absent)
     if method.make is None:
         return row
     points = load_points(bag / "points.yaml")
@@ -177,12 +190,16 @@ def render(rows: list[Row], scenes: list[str], names: list[str], session_note: s
         for s in scenes:
             r = by[(s, name)]
             if not r.available:
-                cells.append("not available | | ")
+                cells.append(f"{r.absent} | | ")
             else:
                 cells.append(f"{fmt(r.rmse_mm, 2)} | {fmt(r.rho, 4)} | {fmt(r.r2, 4)}")
-        if not by[(scenes[0], name)].available:
+        if by[(scenes[0], name)].absent == "not available":
             missing.append(name)
         out.append(f"| {name} | " + " | ".join(cells) + " |")
+    skipped = [name for name in names if by[(scenes[0], name)].absent == "full run only"]
+    if skipped:
+        out += ["", f"{', '.join(skipped)}: left out of the quick run (~150 ms per frame); "
+                "`python -m bladevib_ros.bench.table1` (in `.venv-bench`) measures it."]
     if missing:
         out += ["", f"{', '.join(missing)}: not available in this OpenCV build (opencv-python-headless has no contrib "
                 "trackers); `scripts/bench.sh` makes the `.venv-bench` venv with opencv-contrib-python-headless, where "
@@ -199,7 +216,7 @@ def render(rows: list[Row], scenes: list[str], names: list[str], session_note: s
         for name in names:
             r = by[(s, name)]
             if not r.available:
-                out.append(f"| {s} | {name} | not available | | | | | | |")
+                out.append(f"| {s} | {name} | {r.absent} | | | | | | |")
                 continue
             out.append(f"| {s} | {name} | {r.frames} | {fmt(r.worst_rmse_mm, 2)} | {_pct(r.invalid_blade)} | "
                        f"{_pct(r.invalid_fixed)} | {_pct(r.frames_incomplete)} | {fmt(r.cpu_ms, 1)} | {r.modes} |")
@@ -214,7 +231,7 @@ def run(quick: bool = False) -> str:
 
     params = PipelineParams.from_file()
     overrides = QUICK if quick else FULL
-    ms = methods()
+    ms = methods(quick)
     rows = []
     previous_threads = cv2.getNumThreads()
     cv2.setNumThreads(1)  # the CPU figures are the calling thread's: no OpenCV worker threads

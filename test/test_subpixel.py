@@ -56,3 +56,20 @@ def test_the_edge_window_measures_a_noisy_edge_more_precisely_than_hann():
         err[taper] = float(np.std(e))  # the noisy first frame's constant offset aside
     assert err[0.25] < 0.92 * err[1.0]  # weighted LS: std ratio (Σw²/(Σw)²)^½ = 0.86 in theory
     assert err[0.25] < 0.013
+
+
+def test_joint_translation_and_scale_converge_in_a_few_iterations():
+    """Zoom 1.5 % and a (0.4, -0.25) px shift of band-limited real texture, made exactly (B-spline zoom, Fourier
+    shift): LK with scale reaches 1e-4 px in 4 steps.
+
+    Before the Jacobian was projected onto the normalised residual's space (``_normalised_jacobian``) the scale
+    converged linearly, at ~0.6 per step: 7 steps here, the tracker's cap of 8 in 3 of 4 refinements."""
+    img = cv2.GaussianBlur(fork_frame(), (0, 0), 1.5)
+    base = sample_patch(img, 305.0, 110.0, 200, 200, 1.0, np.float64).astype(np.float32)
+    zoomed = sample_patch(img, 305.0, 110.0, 200, 200, 1 / 1.015, np.float64).astype(np.float32)
+    ref = ReferenceTemplate(base, 99.5, 99.5, 40, 40)
+    assert ref.edge_normal is None
+    r = ref.refine(fourier_shift(zoomed, 0.4, -0.25), 99.5, 99.5, 1.0, estimate_scale=True, max_iter=8, tol_px=1e-4)
+    assert r.converged and r.iterations <= 5
+    assert r.scale == pytest.approx(1.015, abs=1e-5)
+    assert (r.x, r.y) == (pytest.approx(99.9, abs=1e-4), pytest.approx(99.25, abs=1e-4))

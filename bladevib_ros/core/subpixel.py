@@ -18,7 +18,10 @@ Two stages, both needed (see shared notes/platform-facts: integer argmax gives
    sampled patch (zero-mean, unit weighted variance, which makes it invariant
    to affine illumination change):
 
-       H = Σ w ∇Tᵀ∇T,   Δp = H⁻¹ Σ w ∇Tᵀ (Ĩ(p + s x) − T̃),   p ← p − s Δp.
+       H = Σ w J⊥ᵀJ⊥,   Δp = H⁻¹ Σ w J⊥ᵀ (Ĩ(p + s x) − T̃),   p ← p − s Δp,
+
+   with ``J⊥`` the warp Jacobian ``[∇T, x·∇T]`` of the normalised template
+   (:meth:`ReferenceTemplate._normalised_jacobian`).
 
    Because the reference never changes, the measured position cannot drift
    with the online correlation model. Separable quintic B-spline resampling keeps the interpolation bias small.
@@ -306,8 +309,8 @@ class ReferenceTemplate:
     def _set_weight(self, raw: np.ndarray, weight: np.ndarray) -> np.ndarray:
         """The normalised template, the Gauss–Newton terms under ``weight``; returns the (3, 3) Hessian."""
         self._wsum = float(weight.sum())
-        self.template, sd = _normalised(raw, weight, self._wsum)
-        self.textured = sd > 1e-6
+        self.template, self._sd = _normalised(raw, weight, self._wsum)
+        self.textured = self._sd > 1e-6
         # centred differences: measured to converge in fewer iterations than the interpolant's exact
         # derivative on real (compressed) frames, whose high frequencies make it a poorer linearisation
         tx, ty = gradient(self.template)
@@ -316,6 +319,7 @@ class ReferenceTemplate:
         gy = gy - (self.h - 1) / 2.0
         # Jacobian of x ↦ t + (1 + ds) x at the identity: [∂T/∂x, ∂T/∂y, x·∇T]
         jac = np.stack([tx.ravel(), ty.ravel(), (gx * tx + gy * ty).ravel()], axis=1).astype(np.float64)
+        jac = self._normalised_jacobian(jac, weight.ravel().astype(np.float64), self.template.ravel())
         wj = jac * weight.reshape(-1, 1)
         self._wjt = wj.T  # (3, n): w Jᵀ
         # with Ĩ = (I − μ)/σ, w Jᵀ(Ĩ − T̃) = (w Jᵀ I − μ w Jᵀ1)/σ − w Jᵀ T̃ and the NCC likewise: sums over the raw
@@ -326,6 +330,27 @@ class ReferenceTemplate:
         self._wt = self._w_flat * self.template.ravel()
         self._wt_sum = float(self._wt.sum())
         return jac.T @ wj
+
+    def _normalised_jacobian(self, jac: np.ndarray, w: np.ndarray, t: np.ndarray) -> np.ndarray:
+        """The Jacobian of the normalised template: ``J − 1 ⟨J⟩_w − T̃ ⟨T̃ J⟩_w``.
+
+        The residual compares normalised patches, ``Ĩ − T̃`` with ``Ĩ = (I − μ)/σ``, so
+        a change of the warp moves it only within the complement of the constant
+        and of ``T̃`` itself (the weighted mean and variance are divided out): to
+        first order ``∂Ĩ/∂p = J − 1 ⟨J⟩ − T̃ ⟨T̃ J⟩`` with ``⟨a⟩ = Σ w a / Σ w`` and
+        ``⟨T̃²⟩ = 1`` (Evangelidis & Psarakis, "Parametric image alignment using
+        enhanced correlation coefficient maximization", PAMI 2008, make the same
+        projection). Most of ``x·∇T`` lies along ``T̃`` (a zoom changes the
+        contrast within the window, ``Σ w T (x·∇T) = −½ Σ T² ∇·(w x)``): with the
+        unprojected column the Hessian overstates the scale's curvature and the
+        joint update converged linearly, by a factor ~0.6 per iteration (measured
+        on the simulator's textured points: 8 iterations in 3 of 4 refinements).
+        """
+        if self._sd <= 0:
+            return jac
+        mean_j = (w @ jac) / self._wsum
+        corr_j = ((w * t) @ jac) / self._wsum
+        return jac - mean_j - np.outer(t, corr_j)
 
     def ncc(self, img: np.ndarray, x: float, y: float, scale: float = 1.0) -> float:
         if self.edge_model is not None:

@@ -92,8 +92,8 @@ class TrackerParams:
     blade_edge_side: bool = True  # blade points: find an edge with one uniform side, weight that side only
     side_band_px: float = 3.0  # ... plus this band beyond the edge
     side_quality_valid: float = 0.95  # model correlation of such an edge below which it is not valid
-    lk_max_iter: int = 8  # the joint translation–scale update converges linearly (ratio ~0.3): 8 steps take
-    # the DSST's ≤ 0.2 px start error below 1e-4 px
+    lk_max_iter: int = 8  # a cap: the joint translation–scale update gains a factor ~0.1–0.15 per step, so the
+    # DSST's ≤ 0.2 px start error is below 1e-4 px after 3–5 (simulator sessions)
     lk_tol_px: float = 1e-4
     refine: bool = True  # False: DSST only (for comparison)
     scale_interval_frames: int = 1  # run (and train) the DSST scale filter every n-th frame; 1 = as published

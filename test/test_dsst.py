@@ -145,3 +145,14 @@ def test_a_move_beyond_one_cell_extracts_a_new_training_sample():
     fresh, _, _ = _trained_on_moved((9.0, 0.5), use_detection=False)
     np.testing.assert_array_equal(shifted.num, fresh.num)
     np.testing.assert_array_equal(shifted.den, fresh.den)
+
+
+def test_orientation_bins_at_bin_boundaries_are_arctan2s():
+    """cv2.phase decides the bin only away from a boundary: gradients a hair either side of every boundary,
+    on it, and along the axes (a signed zero component) get np.arctan2's bins."""
+    edges = (np.arange(18) + 0.5) * (2 * np.pi / 18)
+    theta = np.concatenate([edges - 1e-6, edges + 1e-6, edges, np.arange(4) * np.pi / 2])
+    gx = np.concatenate([np.cos(theta), [0.0, -1.0, 1.0, -1.0]]).astype(np.float32)[None, :]
+    gy = np.concatenate([np.sin(theta), [1.0, 0.0, -0.0, -0.0]]).astype(np.float32)[None, :]
+    want = (np.arctan2(gy, gx) * np.float32(18 / (2 * np.pi)) + np.float32(18.5)).astype(np.int32) % 18
+    np.testing.assert_array_equal(features._orientation_bins(gx, gy), want)

@@ -25,12 +25,14 @@ from __future__ import annotations
 
 from functools import lru_cache
 
+import cv2
 import numpy as np
 
 N_ORIENT = 18  # contrast-sensitive orientation bins
 HOG_CHANNELS = 31
 TRUNCATION = 0.2
 _EPS = 1e-6  # regularises the block energy of flat cells (avoids 0/0)
+_PHASE_TOLERANCE_BINS = 2 * 0.3 / (360 / N_ORIENT)  # twice cv2.phase's documented accuracy, in bins
 
 
 @lru_cache(maxsize=64)
@@ -93,10 +95,7 @@ def fhog(stack: np.ndarray, cell: int = 4) -> np.ndarray:
     n, h, w = s.shape
     gx, gy = gradient(s)
     mag = np.sqrt(gx * gx + gy * gy)
-    # nearest of 18 directions over [0, 2π): Felzenszwalb's max dot-product snap;
-    # + 18.5 then truncation rounds to nearest for the range [-9, 9] of the scaled angle
-    scaled = np.arctan2(gy, gx) * np.float32(N_ORIENT / (2 * np.pi)) + np.float32(N_ORIENT + 0.5)
-    bins = scaled.astype(np.int32) % N_ORIENT
+    bins = _orientation_bins(gx, gy)
     # every pixel votes m into its bin of the 4 nearest cells: one weighted bincount (a one-hot
     # matrix times the separable bilinear weights costs 1.5-2x more on the tracker's patch stacks)
     index, weight = _vote_layout(h, w, cell)
@@ -106,6 +105,23 @@ def fhog(stack: np.ndarray, cell: int = 4) -> np.ndarray:
     hist = hist.astype(np.float32).reshape(n, ny, nx, N_ORIENT)
     out = _normalise(hist)
     return out[0] if single else out
+
+
+def _orientation_bins(gx: np.ndarray, gy: np.ndarray) -> np.ndarray:
+    """Step 2: the nearest of 18 directions over [0, 2π) (Felzenszwalb's max dot-product snap), int32.
+
+    The direction ``θ/(2π/18) + 0.5`` truncated, modulo 18. ``cv2.phase`` is ~9x
+    faster than ``np.arctan2`` but documented only to ~0.3°: within that of a bin
+    boundary ``np.arctan2`` decides, so the bins are exactly those of ``np.arctan2``
+    (but for a zero gradient with a negative zero, which votes nothing).
+    """
+    shape = gx.shape
+    gx2, gy2 = gx.reshape(-1, shape[-1]), gy.reshape(-1, shape[-1])
+    scaled = cv2.phase(gx2, gy2) * np.float32(N_ORIENT / (2 * np.pi)) + np.float32(0.5)
+    near = np.abs(scaled - np.rint(scaled)) < _PHASE_TOLERANCE_BINS
+    # + 18.5 then truncation rounds to nearest for the range [-9, 9] of arctan2's scaled angle
+    scaled[near] = np.arctan2(gy2[near], gx2[near]) * np.float32(N_ORIENT / (2 * np.pi)) + np.float32(N_ORIENT + 0.5)
+    return (scaled.astype(np.int32) % N_ORIENT).reshape(shape)
 
 
 def _normalise(hist: np.ndarray) -> np.ndarray:

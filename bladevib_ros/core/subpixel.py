@@ -389,7 +389,7 @@ class ReferenceTemplate:
             s /= 1 + ds
             if abs(px - x) > limit or abs(py - y) > limit or not 0.5 * scale < s < 2 * scale:
                 return Refinement(px, py, s, -1.0, it, False)
-            if max(abs(dtx), abs(dty)) < tol_px and abs(ds) * half < 10 * tol_px:
+            if max(abs(dtx), abs(dty), abs(ds) * half) < tol_px:
                 converged = True
                 break
         if not converged:  # else the last patch is < tol_px from the result: its NCC is the result's

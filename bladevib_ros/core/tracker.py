@@ -93,8 +93,9 @@ class TrackerParams:
     side_band_px: float = 3.0  # ... plus this band beyond the edge
     side_quality_valid: float = 0.95  # model correlation of such an edge below which it is not valid
     lk_max_iter: int = 8  # a cap: the joint translation–scale update gains a factor ~0.1–0.15 per step, so the
-    # DSST's ≤ 0.2 px start error is below 1e-4 px after 3–5 (simulator sessions)
-    lk_tol_px: float = 1e-4
+    # DSST's ≤ 0.2 px start error is below 1e-3 px after 3–4 (simulator sessions)
+    lk_tol_px: float = 1e-3  # last step, px (scale: at the template border); what remains is ~0.15 of it,
+    # far below the 0.0016 px noise-free error (1e-4 gave the same figures to 4 digits with 30 % more samples)
     refine: bool = True  # False: DSST only (for comparison)
     scale_interval_frames: int = 1  # run (and train) the DSST scale filter every n-th frame; 1 = as published
 

@@ -238,3 +238,40 @@ def test_blade_edge_over_clutter_lost_while_covered_then_found():
     valid, err = np.array(valid), np.abs(err)
     assert valid[:10].all() and not valid[10:16].any() and valid[16:].all()
     assert err[:10].max() < 0.05 and err[16:].max() < 0.2, err
+
+
+def _blade_over_sliding_background(moving: bool, n_frames: int = 12):
+    """A uniform blade edge at x = 400 (Φ, σ 0.7) over a background that is faint clutter (0.2 x) in x 384-400 in
+    the first frame and strong clutter left of x = 376; ``moving``: the background slides 1.5 px per frame towards
+    the blade (parallax), so the strong clutter reaches the band beyond the edge; else it moves with the blade
+    (the edge's own object). Yields (frame, blade dx)."""
+    from scipy.special import ndtr
+
+    base = clutter(seed=3)
+    yy, xx = np.mgrid[0:base.shape[0], 0:base.shape[1]]
+    strength = np.clip((384.0 - xx) / 8.0, 0.0, 1.0)  # 0.2 x the clutter near the edge, full from x < 376
+    back = 0.35 + (base - 0.35) * (0.2 + 0.8 * strength)
+    for k in range(n_frames):
+        dx = 0.6 * np.sin(k / 2)
+        shift = dx + (1.5 * k if moving else 0.0)
+        alpha = ndtr((xx - 400.0 - dx) / 0.7)
+        yield fourier_shift(back, shift, 0.0) * (1 - alpha) + 0.6 * alpha, dx
+
+
+@pytest.mark.parametrize("moving", [True, False])
+def test_one_sided_edge_fits_the_background_slope_once_the_far_side_moves(moving):
+    """A far side too uniform for the slope in the first frame gets it once clutter slides in behind the edge
+    (before: never, and the clutter entering the band biased the edge up to 0.35 px); a far side moving with the
+    edge keeps the plain model."""
+    frames = list(_blade_over_sliding_background(moving))
+    ref = ReferenceTemplate(frames[0][0], 400.0, 210.0, 32, 32, one_sided=True)
+    assert ref.edge_model is not None and not ref.edge_model.ramp  # faint far side: no slope at first
+    n = ref.edge_normal
+    err = []
+    for im, dx in frames[1:]:
+        r = ref.refine(im, 400.0 + dx, 210.0)
+        assert r.converged
+        err.append(n @ (r.x - 400.0 - dx, r.y - 210.0))
+    assert ref.edge_model.ramp == moving
+    # moving: 0.057 px rms, 0.08 max (before: the slope never switched on, 0.15 rms growing to 0.35); else 0.001
+    assert np.sqrt(np.mean(np.square(err))) < 0.07 and np.abs(err).max() < 0.1, err

@@ -118,6 +118,10 @@ def edge_window(h: int, w: int, normal: np.ndarray, taper: float = 0.25) -> np.n
 # the clutter's bias but amplifies noise and profile mismatch where the far side is nearly uniform (measured:
 # complex_background P1/P2/P5 0.18-1.1 gain from it, far P2-P4 0.06-0.11 lose: 0.03 -> 0.04-0.16 px)
 RAMP_TEXTURE_CONTRAST = 0.15
+# far-side NCC with the first frame's below which the far side is a background moving behind the edge, not part of
+# the edge's own object (far: the blade interior beside the sky moves with the edge and never switches, measured;
+# clutter drifting behind a blade decorrelates within a few px)
+FAR_SIDE_MOVED_NCC = 0.5
 _SPLINE_MARGIN = 8  # px of context around a patch for the B-spline prefilter (slowest pole 0.43^8 ~ 1e-3)
 
 
@@ -272,6 +276,7 @@ class ReferenceTemplate:
         self.side = uniform_side(raw, hann) if one_sided else None
         self.mask: np.ndarray | None = None
         self.edge_model: OneSidedEdge | None = None
+        self._far_watch = False
         if self.side is not None:
             # the search's line sits where the uniform side starts; the fitted step is the edge: re-centre the
             # mask on it (three passes: the fit depends on the mask a little)
@@ -283,6 +288,12 @@ class ReferenceTemplate:
                 self.edge_model = OneSidedEdge(raw, self.side, self.weight, sigmas, ramp)
                 self.side = replace(self.side, offset_px=self.edge_model.offset_px)
                 sigmas = (self.edge_model.sigma_px,)  # the blur does not depend on the mask's position
+            # a far side too uniform for the slope in the first frame may still be a background moving behind the
+            # edge, whose texture reaches the band later: watched until then (:meth:`_watch_far_side`)
+            self._far_weight = (hann * (1.0 - self.mask)).astype(np.float32)
+            self._far_wsum = float(self._far_weight.sum())
+            self._far_ref, _ = _normalised(raw, self._far_weight, self._far_wsum)
+            self._far_watch = not ramp and self._far_wsum > 0
         else:
             self.weight = hann
         hess = self._set_weight(raw, self.weight)
@@ -425,7 +436,31 @@ class ReferenceTemplate:
                 break
         if not converged:  # else the last fit is < tol_px from the result: its quality is the result's
             _, quality = model.fit(sample_patch(img, px, py, self.w, self.h, scale))
+        elif self._far_watch and self._watch_far_side(sample_patch(img, px, py, self.w, self.h, scale)):
+            return self._refine_one_sided(img, px, py, scale, max_iter, tol_px, limit)
         return Refinement(px, py, scale, quality, it, converged)
+
+    def _watch_far_side(self, patch: np.ndarray) -> bool:
+        """Switch the edge model to the background slope (``ramp``) once the far side has moved; True if it did.
+
+        The slope removes the bias ``~ b′σ²/(B − b)`` of background texture in the band beyond the edge but costs
+        information, so the first frame enables it only for a textured far side (:data:`RAMP_TEXTURE_CONTRAST`).
+        Over parallax the background slides behind the edge (complex_background: ±50 px in 12 s) and a far side
+        uniform in the first frame turns textured later; a far side that moves with the edge (the blade's own
+        interior beside a uniform sky) keeps matching the first frame. Hence: the slope from the first converged
+        fit whose far side (the Hann-weighted rest beyond the band) is textured (sd above
+        :data:`RAMP_TEXTURE_CONTRAST` times the step) and no longer matches the first frame's (NCC below
+        :data:`FAR_SIDE_MOVED_NCC`). The switch happens once; the new model's shift is again relative to its own
+        first-frame fit, so the position does not jump by the change of offset.
+        """
+        far, sd = _normalised(patch.astype(np.float64), self._far_weight, self._far_wsum)
+        ncc = float(np.sum(self._far_weight * far * self._far_ref)) / self._far_wsum
+        if sd <= RAMP_TEXTURE_CONTRAST * self.edge_model.step(patch) or ncc >= FAR_SIDE_MOVED_NCC:
+            return False
+        self._far_watch = False
+        sigma = self.edge_model.sigma_px
+        self.edge_model = OneSidedEdge(self.raw, self.side, self.weight, (sigma,), ramp=True)
+        return True
 
     def match(self, img: np.ndarray, x: float, y: float, radius_px: int) -> tuple[float, float, float]:
         """Re-detection: best NCC position of the raw reference within ``radius_px`` of (x, y).
@@ -602,6 +637,12 @@ class OneSidedEdge:
         self._ainv = np.linalg.pinv(np.einsum("rki,rkj->rij", wb, self._basis), rcond=1e-9)
         self._info = 1.0 / np.maximum(self._ainv[:, 2, 2], 1e-300)
         self._wsum_r = self._w.sum(axis=1)
+
+    def step(self, patch: np.ndarray) -> float:
+        """The edge's step ``|B − b|``: the strips' gains ``g_r``, rms weighted by their information."""
+        pr = self._strips(patch.astype(np.float64))
+        g = np.einsum("ri,rki,rk->r", self._ainv[:, 1], self._wb, pr)
+        return float(np.sqrt(np.sum(g * g * self._info) / max(float(np.sum(self._info)), 1e-300)))
 
     def fit(self, patch: np.ndarray) -> tuple[float, float]:
         """(e, quality): the edge's shift along the normal in template pixels, and the model correlation."""

@@ -14,7 +14,7 @@ from scipy import signal
 from bladevib_ros.bench.drift import CONDITIONS, make_session, max_step_mm, metrics, replay
 from bladevib_ros.core.filters import design_highpass
 from bladevib_ros.core.drift import DriftCompensator, DriftError, DriftParams, TelemetryBuffer
-from bladevib_ros.core.types import PointsConfig, TelemetrySample, TrackFrame
+from bladevib_ros.core.types import PointsConfig, PointSpec, TelemetrySample, TrackFrame
 
 IDEAL, RANGE_DRIFT, JITTER, LOST = CONDITIONS
 NO_TELEMETRY_NOISE = dict(att_noise_deg=0.0, att_bias_deg=0.0, pos_noise_m=0.0, pos_walk_m_per_sqrt_s=0.0,
@@ -135,8 +135,82 @@ def test_parallax_correction_with_the_depth_ratio():
     corrected = metrics(s, replay(s, DriftParams(mode="fused", depth_ratio=1.3)))
     assert corrected["rmse_mm"] < 0.1 * naive["rmse_mm"]
     exact = make_session(replace(RANGE_DRIFT, duration_s=8.0, depth_ratio=1.3, **NO_TELEMETRY_NOISE))
-    m = metrics(exact, replay(exact, DriftParams(mode="fused", depth_ratio=1.3, estimate_latency=False)))
+    # the bench builds its planes along the first camera's rays: they face the reference frame
+    m = metrics(exact, replay(exact, DriftParams(mode="fused", depth_ratio=1.3, estimate_latency=False,
+                                                 plane_normal="reference")))
     assert m["rmse_mm"] < 0.25 and m["rho"] > 0.995
+
+
+def _facing_hover_session(yaw0_deg: float = 0.5, duration_s: float = 8.0, fps: float = 60.0):
+    """Tower (3.25 m) and blade (2.5 m) planes facing the hover's mean view (east), the camera
+    yawing +-yaw0 about it (cos: the first frame at +yaw0, mean 0) while it drifts 0.2 m sideways
+    and 0.1 m in range; the blade still, telemetry exact. Returns points, camera, frames, telemetry."""
+    from scipy.spatial.transform import Rotation
+
+    from bladevib_ros.bench.drift import OPTICAL_IN_BODY, _Cam
+
+    f, cx, cy = 1400.0, 639.5, 359.5
+    K = np.array([[f, 0, cx], [0, f, cy], [0, 0, 1.0]])
+    t = np.arange(int(duration_s * fps)) / fps
+
+    def body(tt):
+        yaw = yaw0_deg * np.cos(2 * np.pi * np.asarray(tt, float) / (duration_s / 2))
+        return Rotation.from_euler("z", yaw[..., None], degrees=True)
+
+    def position(tt):  # ENU, looking east (+x): sideways = y, range = x
+        tt = np.atleast_1d(tt)
+        return np.column_stack([0.1 * np.sin(2 * np.pi * tt / duration_s), 0.2 * np.sin(2 * np.pi * tt / 5.0), 10.0 + 0 * tt])
+
+    def world(u, v, depth):  # seen at (u, v) from the mean pose (yaw 0) at the origin's hover point
+        ray = OPTICAL_IN_BODY @ (np.linalg.inv(K) @ [u, v, 1.0])
+        return np.array([0.0, 0.0, 10.0]) + ray * depth / ray[0]
+
+    X = np.array([world(u, v, 2.5) for u, v in ((800, 200), (860, 360), (920, 520))]
+                 + [world(260, v, 3.25) for v in (250, 470)])
+    specs = [PointSpec(f"P{i + 1}", "blade", 0, 0, 32, 32) for i in range(3)] + [PointSpec(f"F{i + 1}", "fixed", 0, 0, 48, 48) for i in range(2)]
+    frames = []
+    R_cam = body(t).as_matrix() @ OPTICAL_IN_BODY
+    for i, ti in enumerate(t):
+        Xc = (X - position(ti)) @ R_cam[i]
+        uv = (Xc @ K.T)[:, :2] / Xc[:, 2:3]
+        frames.append(TrackFrame(int(round(ti * 1e9)), uv[:, 0], uv[:, 1], np.ones(5), np.ones(5), np.ones(5, bool)))
+    u0 = frames[0]
+    specs = [replace(s, x=float(x), y=float(y)) for s, x, y in zip(specs, u0.x, u0.y)]
+    ref_mm = 1000 * float(np.linalg.norm(X[3] - X[4]))
+    points = PointsConfig(tuple(specs), "x", ref_mm)
+    tel = []
+    for ti in np.arange(-0.5, duration_s + 0.5, 0.02):
+        tel.append(TelemetrySample(int(round(ti * 1e9)), orientation=tuple(body(ti).as_quat())))
+    for ti in np.arange(-0.5, duration_s + 0.5, 1 / 30):
+        tel.append(TelemetrySample(int(round(ti * 1e9)), position_m=tuple(position(ti)[0])))
+    for ti in np.arange(-0.5, duration_s + 0.5, 0.05):
+        axis = body(ti).as_matrix()[:, 0]  # rangefinder along body x, to the blade plane x = 2.5
+        tel.append(TelemetrySample(int(round(ti * 1e9)), range_m=float((2.5 - position(ti)[0, 0]) / axis[0])))
+    tel.sort(key=lambda s: s.stamp_ns)
+    return points, _Cam(np.hstack([K, np.zeros((3, 1))])), frames, tel
+
+
+def test_depth_ratio_is_along_the_hover_view_not_the_first_frame():
+    """The first frame is one sample of the hover's yaw wander: a reference camera yawed 0.5 deg off
+    planes that face the mean view sees the tower 2.2 % of a metre (0.36 * 0.5 deg) nearer than its
+    perpendicular distance says, relative to the blade: with depth_ratio taken along the first frame's
+    axis the sideways drift leaves that much of its parallax; along the hover's mean view it does not."""
+    points, camera, frames, tel = _facing_hover_session()
+
+    def rms_px(normal):
+        comp = DriftCompensator(points, camera, DriftParams(mode="fused", depth_ratio=1.3, estimate_latency=False,
+                                                            plane_normal=normal))
+        k, err = 0, []
+        for fr in frames:
+            while k < len(tel) and tel[k].stamp_ns <= comp.horizon_ns(fr.stamp_ns):
+                comp.add_telemetry(tel[k])
+                k += 1
+            out = comp.update(fr)
+            err.append(np.column_stack([out.dx_mm, out.dy_mm]) / (out.mm_per_px or 1.0))
+        return float(np.sqrt(np.mean(np.square(err[len(err) // 2:]))))  # once the mean view has been seen
+
+    assert rms_px("reference") > 0.05
+    assert rms_px("hover") < 0.3 * rms_px("reference")
 
 
 def test_one_fixed_point_is_eq1():

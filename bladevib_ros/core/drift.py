@@ -99,6 +99,7 @@ from bladevib_ros.core.types import GIMBAL_FRAMES, DisplacementFrame, PointsConf
 from bladevib_ros.errors import InputError
 
 MODES = ("fixed_point", "highpass", "telemetry", "fused")
+PLANE_NORMALS = ("hover", "reference")
 REFERENCE_WINDOW_NS = 100_000_000  # telemetry averaged into the reference pose (short: a hard-mounted camera jitters)
 LATENCY_GRID_NS = 2_000_000  # the latency search's telemetry prediction is made on this grid ...
 LATENCY_FIT_S = 0.1  # ... from local quadratic fits over +- this
@@ -119,6 +120,9 @@ class DriftParams:
     frame_rate_hz: float = 0.0  # for the high-pass design; 0: from the first frames' stamps
     mount_rpy_deg: tuple[float, float, float] = (0.0, 0.0, 0.0)  # camera mount in body FLU (roll, pitch, yaw), before FLU->optical
     depth_ratio: float = 1.0  # fixed-point depth / blade depth (1: same plane, the study's assumption)
+    # the direction depth_ratio is measured along (the planes' normal): "hover" the hover's mean view
+    # (its first frame is one sample of the wander), "reference" the first frame's optical axis
+    plane_normal: str = "hover"
     blade_range_m: float = 0.0  # nominal blade depth when no rangefinder (0: unknown)
     fixed_noise_px: float = 0.05  # tracker noise of a fixed point (1 sigma)
     outlier_px: float = 1.0  # fixed point residual beyond which it is rejected (>= 3 fixed points)
@@ -151,6 +155,8 @@ class DriftParams:
     def __post_init__(self):
         if self.mode not in MODES:
             raise DriftError(f"drift mode must be one of {', '.join(MODES)}, got {self.mode!r}")
+        if self.plane_normal not in PLANE_NORMALS:
+            raise DriftError(f"plane_normal must be one of {', '.join(PLANE_NORMALS)}, got {self.plane_normal!r}")
         if not self.depth_ratio > 0:
             raise DriftError(f"depth_ratio must be positive, got {self.depth_ratio}")
         if len(self.mount_rpy_deg) != 3:
@@ -176,6 +182,8 @@ SETTINGS = (
     Setting("frame_rate_hz", _D.frame_rate_hz, "frame rate for the high-pass; 0 = from the stamps", 0.0, 10000.0),
     Setting("mount_rpy_deg", list(_D.mount_rpy_deg), "camera mount roll, pitch, yaw (deg) in body FLU before the FLU->optical axes"),
     Setting("depth_ratio", _D.depth_ratio, "fixed-point depth / blade depth (parallax)", 0.01, 100.0),
+    Setting("plane_normal", _D.plane_normal, "direction depth_ratio is measured along: hover (mean view) | reference "
+            "(first frame's optical axis)"),
     Setting("blade_range_m", _D.blade_range_m, "blade distance without a rangefinder; 0 = unknown", 0.0, 10000.0),
     Setting("fixed_noise_px", _D.fixed_noise_px, "fixed-point tracking noise (1 sigma px): sets the smoothing of scale and rotation", 1e-4, 10.0),
     Setting("recovery_s", _D.recovery_s, "blend time after lost fixed points come back (s)", 0.0, 60.0),
@@ -198,7 +206,7 @@ def drift_params(values: Mapping) -> DriftParams:
         mode=v["mode"], highpass=HighpassParams(v["highpass_order"], v["highpass_cutoff_hz"], v["highpass_stopband_db"],
                                                 v["highpass_ripple_db"]),
         frame_rate_hz=v["frame_rate_hz"], mount_rpy_deg=tuple(float(x) for x in v["mount_rpy_deg"]),
-        depth_ratio=v["depth_ratio"], blade_range_m=v["blade_range_m"], fixed_noise_px=v["fixed_noise_px"],
+        depth_ratio=v["depth_ratio"], plane_normal=v["plane_normal"], blade_range_m=v["blade_range_m"], fixed_noise_px=v["fixed_noise_px"],
         recovery_s=v["recovery_s"], telemetry_latency_s=v["telemetry_latency_s"], estimate_latency=v["estimate_latency"],
         telemetry_lead_s=v["telemetry_lead_s"], attitude_smoothing_s=v["attitude_smoothing_s"],
         position_smoothing_s=v["position_smoothing_s"])
@@ -1048,6 +1056,7 @@ class DriftCompensator:
         self._lever_px = max(float(np.max(np.hypot(*(ref_pts - self._pivot).T))), 1.0)  # px per unit of log s / theta
         floor = (1e-4 * self.params.fixed_noise_px) ** 2
         self._kf = [_CVKalman(floor), _CVKalman(floor), _CVKalman(floor), _CVKalman(floor)]
+        self._hover = {"axis": np.zeros(3), "n_axis": 0}  # see _depth_ratio
 
     def _fixed_measurement(self, q: np.ndarray, ok: np.ndarray, pred: np.ndarray):
         """Similarity parameters measured from the fixed points (None where not measurable)."""
@@ -1137,23 +1146,23 @@ class DriftCompensator:
         flags["bridging"] = bool(lost.any())
         x = np.array([kf.x[0] if kf.x is not None else 0.0 for kf in self._kf]) + self._offset
         if use_tel and pose is not None and self.params.depth_ratio != 1.0:
-            x = self._blade_plane(x)
+            x = self._blade_plane(x, self._depth_ratio(pose))
             flags["parallax_corrected"] = True
         return x
 
-    def _blade_plane(self, x: np.ndarray) -> np.ndarray:
-        """The fixed points' similarity (log s, theta, tx, ty) carried to the blade's depth.
+    def _blade_plane(self, x: np.ndarray, r: float) -> np.ndarray:
+        """The fixed points' similarity (log s, theta, tx, ty) carried to the blade's depth
+        (r = Z_F / Z_P: :meth:`_depth_ratio`).
 
         Once the swing is de-rotated, what moves the fixed-point plane (depth Z_F) is the
         camera translation tau and the twist theta. About the principal point the
         translation is t_pp = -f tau_xy / Z and the scale s = (Z + tau_z) / Z, so for the
-        blade at Z_P = Z_F / r (r = ``depth_ratio``) t_pp,P = r t_pp,F and
-        s_P - 1 = r (s_F - 1), with the same theta. tau comes from the fixed points
-        themselves, tracked to a few hundredths of a pixel, and not from the autopilot's
-        position (centimetres of noise, the parallax being r - 1 of it): only the
-        de-rotation residual of the swing, not from tau, is scaled by r with it.
+        blade at Z_P = Z_F / r, t_pp,P = r t_pp,F and s_P - 1 = r (s_F - 1), with the
+        same theta. tau comes from the fixed points themselves, tracked to a few
+        hundredths of a pixel, and not from the autopilot's position (centimetres of
+        noise, the parallax being r - 1 of it): only the de-rotation residual of the
+        swing, not from tau, is scaled by r with it.
         """
-        r = self.params.depth_ratio
         d = complex(*(self._pivot - self.pp))
         twist = complex(math.cos(x[1]), math.sin(x[1]))
         s_f = math.exp(x[0])
@@ -1161,6 +1170,42 @@ class DriftCompensator:
         t_pp = complex(x[2], x[3]) - (s_f * twist - 1.0) * d
         t_p = r * t_pp + (s_p * twist - 1.0) * d
         return np.array([math.log(s_p), x[1], t_p.real, t_p.imag])
+
+    def _depth_ratio(self, pose: _Pose) -> float:
+        """Z_F / Z_P: depth of the fixed points over that of the blade, in the reference camera.
+
+        ``depth_ratio`` r = d_F / d_P is the ratio of the distances of the tower and blade
+        planes along the direction from which the UAV faces them (``plane_normal``). The
+        reference (first) frame is one sample of the hover's yaw/pitch wander, not that
+        direction: a point on the ray m = K^-1 (u, v, 1) of the reference camera lies at
+        depth Z = d / (n . m) on a plane of unit normal n (reference camera axes), so
+
+            Z_F / Z_P = r (n . m_P) / (n . m_F),
+
+        m_P, m_F the rays of the blade points' and the fixed points' centroids, n the hover's
+        mean optical axis (the running mean of R_ref^T R_i e_z: the relative attitude is
+        good to hundredths of a degree, the absolute heading is not). With n = e_z (the
+        reference camera facing the planes), a tower 3 m beside the blade and a reference
+        camera yawed 0.48 deg off the mean view (complex_background) put the ratio 0.35 %
+        off: times ~30 px rms of sideways drift, a 0.1 px error that follows the drift.
+        One ratio for all blade points: across the image height the similarity's rotation
+        already carries the fixed plane's depth gradient. The mean is causal (the first
+        frames use n ~ e_z, while the drift from the reference is still small) and
+        converges over the wander's seconds. The reference camera's offset along n from the
+        mean position would change r by (r - 1) delta / Z_P (0.04 % there), but the running
+        mean of a slow range drift scatters by more than that: it is left out.
+        """
+        g = self._hover
+        if self.params.plane_normal == "reference":
+            return self.params.depth_ratio
+        if pose.rot_ref_from_i is not None:
+            g["axis"] += pose.rot_ref_from_i[:, 2]  # camera i's optical axis in reference axes
+            g["n_axis"] += 1
+        n = g["axis"] / math.sqrt(float(g["axis"] @ g["axis"])) if g["n_axis"] else np.array([0.0, 0.0, 1.0])
+        r = self.params.depth_ratio
+        ray_p = self.K_inv @ np.append(self._ref.pts[self.blade_idx].mean(axis=0), 1.0)
+        ray_f = self.K_inv @ np.append(self._pivot, 1.0)
+        return r * float(n @ ray_p) / float(n @ ray_f)
 
     def _learn_telemetry(self, k: int, offset: float) -> None:
         """Offset o_k = filter - telemetry prediction, averaged over ~0.1 s (6 frames at 60 fps)

@@ -13,7 +13,7 @@ Publishes (reliable), each with the header of the tracks message (the image's st
     drift at the blade points (px), ``z`` = scale factor S_i of this frame (mm/px).
 
 Parameters: ``points_file`` (required), ``mode`` (fixed_point | highpass | telemetry |
-fused), the high-pass design, ``mount_rpy_deg``, ``depth_ratio``, ``blade_range_m``,
+fused), the high-pass design, ``mount_rpy_deg``, ``depth_ratio``, ``plane_normal``, ``blade_range_m``,
 ``fixed_noise_px`` (smoothing of scale and rotation), ``recovery_s``, telemetry latency
 — see ``docs/nodes/drift_compensator.md``.
 

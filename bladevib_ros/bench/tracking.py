@@ -309,23 +309,33 @@ def sim_section(quick: bool) -> str:
             + "\n".join(rows) + "\n")
 
 
-def speed_section(quick: bool) -> str:
-    cv2.setNumThreads(1)
+SPEED_SIZE = (720, 1280)  # h, w
+
+
+def speed_frames(n_frames: int) -> list[np.ndarray]:
+    """The speed test's mono8 720p frames: a blurred random texture moving by a random walk (0.3 px steps)."""
     rng = np.random.default_rng(3)
-    h, w = 720, 1280
+    h, w = SPEED_SIZE
     tex = cv2.GaussianBlur(rng.random((h, w)) * 255, (0, 0), 1.5)
     tex = cv2.normalize(tex, None, 0, 255, cv2.NORM_MINMAX)
-    n_frames = 20 if quick else 60
     moves = np.cumsum(rng.normal(0, 0.3, (n_frames, 2)), axis=0)
-    frames = [cv2.warpAffine(tex, np.float32([[1, 0, dx], [0, 1, dy]]), (w, h), flags=cv2.INTER_CUBIC)
-              .round().clip(0, 255).astype(np.uint8) for dx, dy in moves]
+    return [cv2.warpAffine(tex, np.float32([[1, 0, dx], [0, 1, dy]]), (w, h), flags=cv2.INTER_CUBIC)
+            .round().clip(0, 255).astype(np.uint8) for dx, dy in moves]
 
-    def grid(n):
-        cols = int(np.ceil(np.sqrt(n * w / h)))
-        xs = np.linspace(80, w - 80, cols)
-        ys = np.linspace(80, h - 80, int(np.ceil(n / cols)))
-        return [(x, y) for y in ys for x in xs][:n]
 
+def grid(n: int) -> list[tuple[float, float]]:
+    """``n`` point positions spread over the speed frames, 80 px from the borders."""
+    h, w = SPEED_SIZE
+    cols = int(np.ceil(np.sqrt(n * w / h)))
+    xs = np.linspace(80, w - 80, cols)
+    ys = np.linspace(80, h - 80, int(np.ceil(n / cols)))
+    return [(x, y) for y in ys for x in xs][:n]
+
+
+def speed_section(quick: bool) -> str:
+    cv2.setNumThreads(1)
+    n_frames = 20 if quick else 60
+    frames = speed_frames(n_frames)
     counts = [1, 2, 7, 15, 30, 50] if not quick else [1, 7, 50]
     ours_ms = {}
     for n in counts:

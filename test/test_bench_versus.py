@@ -1,0 +1,34 @@
+"""bench/versus: an earlier commit's tracker against this checkout's, interleaved in one process."""
+import shutil
+import subprocess
+from pathlib import Path
+
+import pytest
+
+from bladevib_ros.bench import versus
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def _committed_head_matches_worktree() -> bool:
+    if shutil.which("git") is None or not (ROOT / ".git").exists():
+        return False
+    diff = subprocess.run(["git", "-C", str(ROOT), "diff", "--quiet", "HEAD", "--", "bladevib_ros"])
+    return diff.returncode == 0
+
+
+@pytest.mark.skipif(not _committed_head_matches_worktree(), reason="needs a git checkout whose bladevib_ros is HEAD's")
+def test_head_against_itself_gives_the_same_positions(capsys):
+    assert versus.main(["HEAD", "--sessions", "synthetic7", "--frames", "5"]) == 0
+    row = [line for line in capsys.readouterr().out.splitlines() if line.startswith("| synthetic7 |")]
+    cells = [c.strip() for c in row[0].strip("|").split("|")]
+    assert cells[1] == "5" and float(cells[-1]) == 0.0  # the same code: bit-identical tracks
+    assert 0.2 < float(cells[4]) < 5.0  # a ratio of CPU times (no speed claim at 5 frames)
+
+
+def test_exported_package_imports_itself_only(tmp_path):
+    if shutil.which("git") is None or not (ROOT / ".git").exists():
+        pytest.skip("needs a git checkout")
+    versus.export_package("HEAD", tmp_path)
+    sources = [p.read_text() for p in (tmp_path / versus.THEN).rglob("*.py")]
+    assert sources and not any("bladevib_ros" in s for s in sources)

@@ -120,9 +120,11 @@ class DriftParams:
     frame_rate_hz: float = 0.0  # for the high-pass design; 0: from the first frames' stamps
     mount_rpy_deg: tuple[float, float, float] = (0.0, 0.0, 0.0)  # camera mount in body FLU (roll, pitch, yaw), before FLU->optical
     depth_ratio: float = 1.0  # fixed-point depth / blade depth (1: same plane, the study's assumption)
-    # the direction depth_ratio is measured along (the planes' normal): "hover" the hover's mean view
-    # (its first frame is one sample of the wander), "reference" the first frame's optical axis
-    plane_normal: str = "hover"
+    # the direction depth_ratio is measured along (the planes' normal): "reference" the first frame's optical axis,
+    # "hover" the hover's mean view (the first frame is one sample of the wander). hover measured better on
+    # complex_background (1.39 vs 1.60 mm, rho 0.984 vs 0.979) and hard_mounted (1.08 vs 1.48 mm), worse on the demo
+    # bag (mean 1.01 vs 0.87 mm, P3-P5) and at hard_mounted's P1 (rho 0.9894 vs 0.9904): not yet the default
+    plane_normal: str = "reference"
     blade_range_m: float = 0.0  # nominal blade depth when no rangefinder (0: unknown)
     fixed_noise_px: float = 0.05  # tracker noise of a fixed point (1 sigma)
     outlier_px: float = 1.0  # fixed point residual beyond which it is rejected (>= 3 fixed points)

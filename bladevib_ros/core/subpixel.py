@@ -425,7 +425,8 @@ class ReferenceTemplate:
         converged = False
         it = 0
         for it in range(1, max_iter + 1):
-            e, quality = model.fit(sample_patch(img, px, py, self.w, self.h, scale))
+            patch = sample_patch(img, px, py, self.w, self.h, scale)
+            e, quality = model.fit(patch)
             step = scale * float(np.clip(e, -model.sigma_px, model.sigma_px))
             px += step * n[0]
             py += step * n[1]
@@ -434,9 +435,9 @@ class ReferenceTemplate:
             if abs(step) < tol_px:
                 converged = True
                 break
-        if not converged:  # else the last fit is < tol_px from the result: its quality is the result's
+        if not converged:  # else the last patch is < tol_px from the result: its quality (and far side) is the result's
             _, quality = model.fit(sample_patch(img, px, py, self.w, self.h, scale))
-        elif self._far_watch and self._watch_far_side(sample_patch(img, px, py, self.w, self.h, scale)):
+        elif self._far_watch and self._watch_far_side(patch):
             return self._refine_one_sided(img, px, py, scale, max_iter, tol_px, limit)
         return Refinement(px, py, scale, quality, it, converged)
 

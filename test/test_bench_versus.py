@@ -32,3 +32,11 @@ def test_exported_package_imports_itself_only(tmp_path):
     versus.export_package("HEAD", tmp_path)
     sources = [p.read_text() for p in (tmp_path / versus.THEN).rglob("*.py")]
     assert sources and not any("bladevib_ros" in s for s in sources)
+
+
+def test_unknown_commit_is_a_one_line_error(tmp_path):
+    if shutil.which("git") is None or not (ROOT / ".git").exists():
+        pytest.skip("needs a git checkout")
+    with pytest.raises(SystemExit, match="no package at 'no-such-commit'"):
+        versus.export_package("no-such-commit", tmp_path)
+    assert not any(tmp_path.iterdir())  # nothing half-exported

@@ -255,6 +255,8 @@ def test_invalid_blade_point_is_marked_and_others_kept(drift_session):
 def test_bad_inputs_raise(drift_session):
     with pytest.raises(DriftError):
         DriftParams(mode="magic")
+    with pytest.raises(DriftError, match="plane_normal must be one of hover, reference"):
+        DriftParams(plane_normal="tower")
     comp = DriftCompensator(drift_session.points, drift_session.camera, DriftParams())
     f = drift_session.frames[5]
     comp.update(f)

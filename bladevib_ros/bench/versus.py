@@ -35,8 +35,10 @@ THEN = "bladevib_then"
 def export_package(commit: str, into: Path) -> None:
     """``bladevib_ros/`` of ``commit`` as package :data:`THEN` under ``into`` (its own imports renamed)."""
     root = Path(__file__).resolve().parents[2]
-    tar = subprocess.run(["git", "-C", str(root), "archive", "--format=tar", commit, "bladevib_ros"],
-                         capture_output=True, check=True).stdout
+    done = subprocess.run(["git", "-C", str(root), "archive", "--format=tar", commit, "bladevib_ros"], capture_output=True)
+    if done.returncode != 0:
+        raise SystemExit(f"bench.versus: no package at {commit!r}: {done.stderr.decode(errors='replace').strip()}")
+    tar = done.stdout
     with tarfile.open(fileobj=io.BytesIO(tar)) as t:
         t.extractall(into, filter="data")
     (into / "bladevib_ros").rename(into / THEN)

@@ -252,12 +252,13 @@ def robustness_section(quick: bool) -> str:
     return out + sim_section(quick)
 
 
+QUICK_SIM_S = 12.0  # the quick run's simulator sessions: those of bench/pipeline.py's quick run (rendered once)
+
+
 def sim_section(quick: bool) -> str:
-    """The simulator's sessions with track_truth.csv (ours only; generated if missing unless quick)."""
+    """The simulator's sessions with track_truth.csv (ours only; the scene's full length, quick: 12 s)."""
     try:
-        from bladevib_ros.paths import cache_dir
         from bladevib_ros.sim import ensure_session
-        from bladevib_ros.sim.session import load_scene, scene_hash
     except ImportError as exc:
         return f"\nSimulator sessions: not available ({exc}).\n"
     from bladevib_ros.io.bag import SessionBag
@@ -265,11 +266,7 @@ def sim_section(quick: bool) -> str:
     from bladevib_ros.io.rectified import bag_frames
     rows = []
     for scene in ("illumination", "complex_background"):
-        cached = (cache_dir() / "sessions" / scene_hash(load_scene(scene)) / "scene.yaml").is_file()
-        if quick and not cached:
-            rows.append(f"| {scene} | not generated (quick run) | | | | |")
-            continue
-        bag = ensure_session(scene)
+        bag = ensure_session(scene, duration_s=QUICK_SIM_S) if quick else ensure_session(scene)
         pts = load_points(bag / "points.yaml")
         tracker = MultiPointTracker(pts)
         t0 = time.thread_time()
@@ -279,7 +276,7 @@ def sim_section(quick: bool) -> str:
         truth = np.genfromtxt(bag / "track_truth.csv", delimiter=",", names=True)
         stamps = np.array([f.stamp_ns for f in frames]) / 1e9
         idx, _ = match_stamps(truth["t"], stamps)
-        tex, across, lost, lost_ids = [], [], 0, []
+        tex, across, per_edge, lost, lost_ids = [], [], [], 0, []
         for i, pid in enumerate(pts.ids):
             v = np.array([f.valid[i] for f in frames])
             e = np.stack([np.array([f.x[i] for f in frames]) - truth[f"{pid}_x"][idx],
@@ -291,21 +288,27 @@ def sim_section(quick: bool) -> str:
                 continue
             e = e[v] - e[v].mean(axis=0)  # a constant offset = template-centre definition
             n = tracker.edge_normal[i]
-            (across if np.isfinite(n).all() else tex).append(e @ n if np.isfinite(n).all() else e.ravel())
+            if np.isfinite(n).all():
+                across.append(e @ n)
+                per_edge.append(f"{pid} {np.sqrt(np.mean((e @ n) ** 2)):.3f}")
+            else:
+                tex.append(e.ravel())
 
         def rms(parts):
             return f"{np.sqrt(np.mean(np.concatenate(parts) ** 2)):.4f}" if parts else "–"
         lost_note = f" ({' '.join(lost_ids)}: lost most of the time)" if lost_ids else ""
-        rows.append(f"| {scene} | {len(frames)} × {len(pts.ids)} | {lost}{lost_note} | "
-                    f"{rms(tex)} | {rms(across)} | {1e3 * cpu:.1f} |")
+        rows.append(f"| {scene} | {frames[-1].stamp_ns / 1e9 - frames[0].stamp_ns / 1e9:.0f} s: {len(frames)} × {len(pts.ids)} | "
+                    f"{lost}{lost_note} | "
+                    f"{rms(tex)} | {rms(across)} | {', '.join(per_edge) or '–'} | {1e3 * cpu:.1f} |")
     return ("\n### Simulator sessions (`bladevib_ros.sim.ensure_session`, `track_truth.csv`)\n\n"
             "Ours through the `bladevib track` path (jpeg decode, rectification, tracking; CPU ms/frame includes "
             "decode + rectify). RMS of valid frames after removing each point's constant offset (where the "
             "rendered template centre sits); textured points: 2-D error; edge points (the edge-on blade): error "
             "across the edge only (the along-edge coordinate is predicted from the fixed points' similarity, "
             "`core/tracker.py`).\n\n"
-            "| scene | frames × points | lost point-frames | RMS textured, px | RMS edge across, px | CPU ms/frame |\n"
-            "|---|---|---|---|---|---|\n"
+            "| scene | session: frames × points | lost point-frames | RMS textured, px | RMS edge across, px | "
+            "per edge point, px | CPU ms/frame |\n"
+            "|---|---|---|---|---|---|---|\n"
             + "\n".join(rows) + "\n")
 
 

@@ -2,6 +2,7 @@
 import numpy as np
 import pytest
 
+from bladevib_ros.core import subpixel
 from bladevib_ros.core.subpixel import ReferenceTemplate
 from bladevib_ros.core.tracker import FrameError, MultiPointTracker, TrackerParams
 from bladevib_ros.io.points import parse_points
@@ -209,6 +210,37 @@ def test_blade_edge_with_one_uniform_side_is_an_edge():
     assert np.degrees(np.arccos(ref.edge_normal @ true_normal)) < 3.0
     assert ReferenceTemplate(frame, 150.0, 120.0, 32, 32, one_sided=True).side is None  # clutter: no uniform side
     assert ReferenceTemplate(fork_frame(), *KNOBS[0], 32, 32, one_sided=True).side is None
+
+
+def _sky_over_dirty_blade(lean_deg: float) -> np.ndarray:
+    """A uniform sky left of a blade edge leaning ``lean_deg`` from the image's y axis (x = 160 + tan(lean)(y - 120),
+    Φ-blurred, σ 0.8), the blade darker, with dirt spots a few px inside it (as the simulator's hard_mounted P4)."""
+    from scipy.special import ndtr
+
+    yy, xx = np.mgrid[0:240, 0:320].astype(float)
+    t = np.tan(np.radians(lean_deg))
+    alpha = ndtr((xx - 160.0 - t * (yy - 120.0)) * np.cos(np.radians(lean_deg)) / 0.8)
+    img = 0.85 * (1 - alpha) + 0.6 * alpha
+    for dx, dy, r, depth in ((3, 10, 1.5, 0.2), (7, -4, 1.5, 0.1), (10, -12, 1.5, 0.15)):
+        img -= depth * np.exp(-((xx - 160 - dx) ** 2 + (yy - 120 - dy) ** 2) / (2 * r * r)) * alpha
+    return (img + np.random.default_rng(0).normal(0, 0.003, img.shape)).astype(np.float32)
+
+
+def test_one_sided_edge_normal_is_turned_onto_the_edge(monkeypatch):
+    """The uniform-side search lands 5.3 deg off where dirt lies near the edge; the per-strip shifts of the fitted
+    step turn the line onto the edge (an error along the edge leaks into the measure axis by this angle)."""
+    true_normal = np.array([1.0, -np.tan(np.radians(2.3))])
+    true_normal /= np.linalg.norm(true_normal)
+    frame = _sky_over_dirty_blade(2.3)
+
+    def angle_error_deg():
+        ref = ReferenceTemplate(frame, 160.0, 120.0, 32, 32, one_sided=True)
+        assert ref.edge_model is not None
+        return np.degrees(np.arccos(min(1.0, abs(ref.edge_normal @ true_normal))))
+
+    turned = angle_error_deg()
+    monkeypatch.setattr(subpixel, "EDGE_FIT_PASSES", 1)  # the search's line, not turned
+    assert turned < 1.0 < 3.0 < angle_error_deg(), turned
 
 
 def test_blade_edge_over_moving_clutter_measured_across_the_edge():

@@ -122,6 +122,8 @@ RAMP_TEXTURE_CONTRAST = 0.15
 # the edge's own object (far: the blade interior beside the sky moves with the edge and never switches, measured;
 # clutter drifting behind a blade decorrelates within a few px)
 FAR_SIDE_MOVED_NCC = 0.5
+EDGE_FIT_PASSES = 4  # one-sided edge: fits of the blurred step, the line turned onto the edge between them
+MAX_EDGE_TURN_DEG = 5.0  # ... by at most this per pass (the search's coarse step)
 _SPLINE_MARGIN = 8  # px of context around a patch for the B-spline prefilter (slowest pole 0.43^8 ~ 1e-3)
 
 
@@ -279,15 +281,19 @@ class ReferenceTemplate:
         self._far_watch = False
         if self.side is not None:
             # the search's line sits where the uniform side starts; the fitted step is the edge: re-centre the
-            # mask on it (three passes: the fit depends on the mask a little)
+            # mask on it (passes: the fit depends on the mask a little), and turn the line onto the edge: the search's
+            # 0.5 deg grid minimises the uniform side's spread, which dirt on the blade or a bright background patch
+            # next to the band can pull by several degrees (simulator hard_mounted P4: 9.5 deg for an edge at 2.3 deg)
             ramp = self.side.sd_other > RAMP_TEXTURE_CONTRAST * self.side.contrast
             sigmas = OneSidedEdge.SIGMAS_PX
-            for _ in range(3):
+            for k in range(EDGE_FIT_PASSES):
                 self.mask = side_mask(self.side, self.h, self.w, side_band_px)
                 self.weight = (hann * self.mask).astype(np.float32)
                 self.edge_model = OneSidedEdge(raw, self.side, self.weight, sigmas, ramp)
                 self.side = replace(self.side, offset_px=self.edge_model.offset_px)
                 sigmas = (self.edge_model.sigma_px,)  # the blur does not depend on the mask's position
+                if k < EDGE_FIT_PASSES - 1:
+                    self.side = self.edge_model.turned(self.side, raw)
             # a far side too uniform for the slope in the first frame may still be a background moving behind the
             # edge, whose texture reaches the band later: watched until then (:meth:`_watch_far_side`)
             self._far_weight = (hann * (1.0 - self.mask)).astype(np.float32)
@@ -645,10 +651,38 @@ class OneSidedEdge:
         g = np.einsum("ri,rki,rk->r", self._ainv[:, 1], self._wb, pr)
         return float(np.sqrt(np.sum(g * g * self._info) / max(float(np.sum(self._info)), 1e-300)))
 
+    def turned(self, side: EdgeSide, patch: np.ndarray) -> EdgeSide:
+        """``side`` with its line turned onto the edge of ``patch``.
+
+        Each strip r (at ``y_r`` along the edge from the centre) has its own shift
+        ``e_r = −h_r / g_r`` with information ``g_r² q_r`` (:meth:`fit`); a weighted line
+        ``e_r = a + b y_r`` through them says that the edge is ``n·x − c = a + b y``, i.e.
+        ``(n − b ∇y)·x = c + a``: the normal turns by ``atan b`` (at most
+        :data:`MAX_EDGE_TURN_DEG`) and the offset moves by ``a`` (normalised with it).
+        """
+        coef = self._coefficients(self._strips(patch.astype(np.float64)))
+        g, hh = coef[:, 1], coef[:, 2]
+        info = g * g * self._info
+        use = info > 1e-9 * max(float(info.max()), 1e-300)
+        if use.sum() < 3:
+            return side
+        y = np.arange(len(g), dtype=np.float64)[use] - (len(g) - 1) / 2.0
+        w = np.sqrt(info[use])
+        (b, a), *_ = np.linalg.lstsq(np.column_stack([y, np.ones_like(y)]) * w[:, None], -hh[use] / g[use] * w, rcond=None)
+        b = float(np.clip(b, -math.tan(math.radians(MAX_EDGE_TURN_DEG)), math.tan(math.radians(MAX_EDGE_TURN_DEG))))
+        along = np.array([0.0, 1.0]) if self.rows else np.array([1.0, 0.0])  # ∇ of the strip coordinate
+        n = side.normal - b * along
+        norm = float(np.hypot(*n))
+        return replace(side, normal=n / norm, offset_px=(side.offset_px + float(a)) / norm)
+
+    def _coefficients(self, pr: np.ndarray) -> np.ndarray:
+        """Per strip of ``pr`` (the patch as strips): the least-squares (level, step g_r, shift term h_r[, slope])."""
+        return np.einsum("rij,rj->ri", self._ainv, np.einsum("rki,rk->ri", self._wb, pr))
+
     def fit(self, patch: np.ndarray) -> tuple[float, float]:
         """(e, quality): the edge's shift along the normal in template pixels, and the model correlation."""
         pr = self._strips(patch.astype(np.float64))
-        coef = np.einsum("rij,rj->ri", self._ainv, np.einsum("rki,rk->ri", self._wb, pr))
+        coef = self._coefficients(pr)
         g, hh = coef[:, 1], coef[:, 2]
         den = float(np.sum(g * g * self._info))
         e = -float(np.sum(g * hh * self._info)) / den if den > 0 else 0.0

@@ -127,6 +127,36 @@ def test_residual_latency_is_estimated(latency_s):
     assert comp.latency_corr > 0.9
 
 
+def test_edge_points_are_measured_across_their_edges():
+    """An edge point's along-edge coordinate is the tracker's prediction from the fixed points' image similarity,
+    off by a share of the drift (parallax, keystone): here 5 % of it, on an edge leaning 6 deg. With the edge
+    normals (TrackFrame.edge_normal) the output keeps only what is measured, (n.d) n, and holds the truth; without
+    them the error reaches x by sin(6 deg)."""
+    s = make_session(replace(RANGE_DRIFT, duration_s=8.0))
+    lean = np.radians(6.0)
+    normal, tangent = np.array([np.cos(lean), -np.sin(lean)]), np.array([np.sin(lean), np.cos(lean)])
+    fixed = [i for i, p in enumerate(s.points.points) if p.is_fixed]
+    blade = [i for i, p in enumerate(s.points.points) if not p.is_fixed]
+    first = np.column_stack([s.frames[0].x, s.frames[0].y])
+    normals = np.full((len(s.points.points), 2), np.nan)
+    normals[blade] = normal
+    frames = []
+    for fr in s.frames:
+        drift = (np.column_stack([fr.x, fr.y]) - first)[fixed].mean(axis=0)
+        along = 0.05 * float(tangent @ drift)
+        x, y = fr.x.copy(), fr.y.copy()
+        x[blade] += along * tangent[0]
+        y[blade] += along * tangent[1]
+        frames.append(replace(fr, x=x, y=y, edge_normal=normals))
+    # the synthetic blade moves in x and y: what an edge point can see of it is the motion across the edge
+    seen = replace(s, truth_mm=(s.truth_mm @ normal)[..., None] * normal)
+    truth_tracks = metrics(s, replay(s, DriftParams()))
+    across = metrics(seen, replay(replace(s, frames=frames), DriftParams()))
+    plain = metrics(s, replay(replace(s, frames=[replace(f, edge_normal=None) for f in frames]), DriftParams()))
+    assert across["rmse_mm"] < 1.2 * truth_tracks["rmse_mm"] and across["rho"] > 0.998
+    assert plain["rmse_mm"] > 3 * across["rmse_mm"], (plain, across)
+
+
 def test_parallax_correction_with_the_depth_ratio():
     """Fixed points 30 % behind the blade: the fixed points' own motion, carried to the blade's depth,
     corrects the depth difference (the de-rotation residual of noisy attitude is scaled with it)."""

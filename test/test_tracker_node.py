@@ -101,3 +101,21 @@ def test_points_outside_the_image_are_reported(ros_context, tmp_path):
         h.spin_until(lambda: int(h.values().get("dropped_points_outside", 0)) >= 1)
     finally:
         h.close()
+
+
+def test_tracks_message_carries_the_edge_normals_and_reads_clouds_without_them():
+    from std_msgs.msg import Header
+
+    from bladevib_ros.core.types import TrackFrame
+    from bladevib_ros.nodes.messages import TRACK_DTYPE_WITHOUT_NORMALS, _cloud, msg_to_tracks, tracks_to_msg
+
+    normal = np.array([[0.995, -0.1], [np.nan, np.nan]])
+    frame = TrackFrame(5, np.array([1.0, 2.0]), np.array([3.0, 4.0]), np.ones(2), np.array([9.0, 8.0]),
+                       np.array([True, False]), normal)
+    back = msg_to_tracks(tracks_to_msg(Header(), frame))
+    np.testing.assert_array_equal(back.edge_normal, normal)
+    np.testing.assert_array_equal(back.valid, frame.valid)
+    old = np.zeros(2, TRACK_DTYPE_WITHOUT_NORMALS)  # a cloud recorded before the normals
+    old["id"], old["x"], old["valid"] = [0, 1], [1.0, 2.0], [1, 1]
+    got = msg_to_tracks(_cloud(Header(), old))
+    assert got.edge_normal is None and got.x.tolist() == [1.0, 2.0]

@@ -120,11 +120,10 @@ class DriftParams:
     frame_rate_hz: float = 0.0  # for the high-pass design; 0: from the first frames' stamps
     mount_rpy_deg: tuple[float, float, float] = (0.0, 0.0, 0.0)  # camera mount in body FLU (roll, pitch, yaw), before FLU->optical
     depth_ratio: float = 1.0  # fixed-point depth / blade depth (1: same plane, the study's assumption)
-    # the direction depth_ratio is measured along (the planes' normal): "reference" the first frame's optical axis,
-    # "hover" the hover's mean view (the first frame is one sample of the wander). hover measured better on
-    # complex_background (1.39 vs 1.60 mm, rho 0.984 vs 0.979) and hard_mounted (1.08 vs 1.48 mm), worse on the demo
-    # bag (mean 1.01 vs 0.87 mm, P3-P5) and at hard_mounted's P1 (rho 0.9894 vs 0.9904): not yet the default
-    plane_normal: str = "reference"
+    # the direction depth_ratio is measured along (the planes' normal): "hover" the hover's mean view, "reference"
+    # the first frame's optical axis (one sample of the wander). With edge points measured across their edges
+    # (across_edges), hover measured better on every simulator session and the demo bag (docs/nodes/drift_compensator.md)
+    plane_normal: str = "hover"
     blade_range_m: float = 0.0  # nominal blade depth when no rangefinder (0: unknown)
     fixed_noise_px: float = 0.05  # tracker noise of a fixed point (1 sigma)
     outlier_px: float = 1.0  # fixed point residual beyond which it is rejected (>= 3 fixed points)
@@ -642,6 +641,27 @@ class _CVKalman:
         self.x = [self.x[0] + k0 * nu, self.x[1] + k1 * nu]
         self.P = (p00 - k0 * p00, p01 - k0 * p01, p10 - k1 * p00, p11 - k1 * p01)
         return k0 * nu, True
+
+
+def across_edges(d_px: np.ndarray, normal: np.ndarray) -> np.ndarray:
+    """Blade displacements [n, 2] with each edge point's reduced to its across-edge part, (n.d) n.
+
+    The tracker measures an edge point across its edge only. Along the edge its position is the
+    fixed points' image similarity applied to the first frame (``core/tracker.py``), which has
+    neither the parallax nor the keystone that this stage models. That error (2.2-2.5 % of the
+    vertical drift on the demo bag, 1.6-2.6 px rms on the simulator's hard_mounted) would reach the
+    measure axis through the edge's lean from it (2-6 deg there). A blade bends perpendicular to its
+    axis, along which its edges run, so across the edge is the direction of its motion; what it
+    does along the edge cannot be seen at an edge point. ``normal``: unit normals [n, 2] in the
+    reference frame's image, NaN rows for points measured in 2-D (returned as they are).
+    """
+    edge = np.isfinite(normal).all(axis=1)
+    if not edge.any():
+        return d_px
+    out = d_px.copy()
+    n = normal[edge]
+    out[edge] = np.einsum("ij,ij->i", n, d_px[edge])[:, None] * n
+    return out
 
 
 # ---------------------------------------------------------------- the compensator
@@ -1290,6 +1310,8 @@ class DriftCompensator:
                 sim = Similarity(math.exp(x[0]), x[1], x[2], x[3], tuple(self._pivot))
                 d_px = sim.apply(q[self.blade_idx]) - self._ref.pts[self.blade_idx]
                 s = sim.scale
+        if tracks.edge_normal is not None:
+            d_px = across_edges(d_px, np.asarray(tracks.edge_normal, float)[self.blade_idx])
         valid = blade_ok & np.isfinite(d_px).all(axis=1) & np.isfinite(mm_per_px_ref)
         d_px = np.where(valid[:, None], d_px, np.nan)
         d_mm = mm_per_px_ref * d_px

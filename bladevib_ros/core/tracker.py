@@ -170,7 +170,7 @@ class MultiPointTracker:
             self._track(f)
         self.frames += 1
         return TrackFrame(int(stamp_ns), self.pos[:, 0].copy(), self.pos[:, 1].copy(), self.scale.copy(),
-                          self.confidence.copy(), self.valid.copy())
+                          self.confidence.copy(), self.valid.copy(), self.edge_normal.copy())
 
     # ---- internals ----
     def _initialise(self, f: np.ndarray) -> None:

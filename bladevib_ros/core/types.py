@@ -63,6 +63,9 @@ class TrackFrame:
     scale: np.ndarray  # float64 [n], relative to the first frame
     confidence: np.ndarray  # float64 [n], tracker's own score (PSR); higher is better
     valid: np.ndarray  # bool [n]
+    # float64 [n, 2]: the unit normal of an edge point's edge, NaN rows for points measured in 2-D; None: unknown.
+    # An edge point is measured across its edge only; its along-edge coordinate is a prediction (core/tracker.py)
+    edge_normal: np.ndarray | None = None
 
 
 @dataclass

@@ -4,7 +4,10 @@
 header as the image, height 1, width = number of points, one "point" per
 monitoring point in points.yaml order:
 
-    id u4 (index in points.yaml) | x f8 px | y f8 px | scale f8 | confidence f8 | valid u1
+    id u4 (index in points.yaml) | x f8 px | y f8 px | scale f8 | confidence f8 | valid u1 | normal_x f8 | normal_y f8
+
+``normal_x``, ``normal_y``: an edge point's edge normal (NaN for points measured in
+2-D; ``TrackFrame.edge_normal``). Clouds without them (recorded before) are read too.
 
 ``displacement`` (drift_compensator → modal_identifier): one per image, same
 header, one point per *blade* point in points.yaml order:
@@ -24,9 +27,12 @@ from bladevib_ros.core.types import DisplacementFrame, TrackFrame
 
 _FIELD_TYPE = {np.dtype("<u4"): PointField.UINT32, np.dtype("<f8"): PointField.FLOAT64, np.dtype("u1"): PointField.UINT8}
 
-TRACK_DTYPE = np.dtype({"names": ["id", "x", "y", "scale", "confidence", "valid"],
-                        "formats": ["<u4", "<f8", "<f8", "<f8", "<f8", "u1"],
-                        "offsets": [0, 8, 16, 24, 32, 40], "itemsize": 48})
+TRACK_DTYPE = np.dtype({"names": ["id", "x", "y", "scale", "confidence", "valid", "normal_x", "normal_y"],
+                        "formats": ["<u4", "<f8", "<f8", "<f8", "<f8", "u1", "<f8", "<f8"],
+                        "offsets": [0, 8, 16, 24, 32, 40, 48, 56], "itemsize": 64})
+TRACK_DTYPE_WITHOUT_NORMALS = np.dtype({"names": ["id", "x", "y", "scale", "confidence", "valid"],
+                                        "formats": ["<u4", "<f8", "<f8", "<f8", "<f8", "u1"],
+                                        "offsets": [0, 8, 16, 24, 32, 40], "itemsize": 48})
 DISPLACEMENT_DTYPE = np.dtype({"names": ["id", "dx_mm", "dy_mm", "valid"],
                                "formats": ["<u4", "<f8", "<f8", "u1"],
                                "offsets": [0, 8, 16, 24], "itemsize": 32})
@@ -41,11 +47,13 @@ def _cloud(header: Header, records: np.ndarray) -> PointCloud2:
                        data=records.tobytes(), is_dense=True)
 
 
-def _records(msg: PointCloud2, dtype: np.dtype) -> np.ndarray:
+def _records(msg: PointCloud2, *dtypes: np.dtype) -> np.ndarray:
+    """The cloud's points as the first of ``dtypes`` whose layout it has."""
     names = [f.name for f in msg.fields]
-    if names != list(dtype.names) or msg.point_step != dtype.itemsize:
-        raise ValueError(f"unexpected PointCloud2 layout {names} / step {msg.point_step}")
-    return np.frombuffer(bytes(msg.data), dtype=dtype, count=msg.width * msg.height)
+    for dtype in dtypes:
+        if names == list(dtype.names) and msg.point_step == dtype.itemsize:
+            return np.frombuffer(bytes(msg.data), dtype=dtype, count=msg.width * msg.height)
+    raise ValueError(f"unexpected PointCloud2 layout {names} / step {msg.point_step}")
 
 
 def stamp_ns_of(header: Header) -> int:
@@ -57,15 +65,18 @@ def tracks_to_msg(header: Header, frame: TrackFrame) -> PointCloud2:
     rec["id"] = np.arange(len(frame.x))
     rec["x"], rec["y"], rec["scale"], rec["confidence"] = frame.x, frame.y, frame.scale, frame.confidence
     rec["valid"] = frame.valid
+    normal = np.full((len(frame.x), 2), np.nan) if frame.edge_normal is None else frame.edge_normal
+    rec["normal_x"], rec["normal_y"] = normal[:, 0], normal[:, 1]
     return _cloud(header, rec)
 
 
 def msg_to_tracks(msg: PointCloud2) -> TrackFrame:
-    rec = _records(msg, TRACK_DTYPE)
+    rec = _records(msg, TRACK_DTYPE, TRACK_DTYPE_WITHOUT_NORMALS)
     order = np.argsort(rec["id"], kind="stable")
     rec = rec[order]
+    normal = np.column_stack([rec["normal_x"], rec["normal_y"]]) if "normal_x" in rec.dtype.names else None
     return TrackFrame(stamp_ns_of(msg.header), rec["x"].copy(), rec["y"].copy(), rec["scale"].copy(),
-                      rec["confidence"].copy(), rec["valid"].astype(bool))
+                      rec["confidence"].copy(), rec["valid"].astype(bool), normal)
 
 
 def displacement_to_msg(header: Header, frame: DisplacementFrame, point_index: list[int]) -> PointCloud2:

@@ -6,7 +6,8 @@ Publishes (reliable)
     ``tracks`` (sensor_msgs/PointCloud2, same header as the image): one point per
     monitoring point in points.yaml order with fields ``id`` u4 (index in
     points.yaml), ``x`` ``y`` f8 (rectified px), ``scale`` f8 (relative to the first
-    frame), ``confidence`` f8 (PSR), ``valid`` u1 — see :mod:`bladevib_ros.nodes.messages`.
+    frame), ``confidence`` f8 (PSR), ``valid`` u1, ``normal_x`` ``normal_y`` f8 (an edge point's
+    edge normal, NaN for the others) — see :mod:`bladevib_ros.nodes.messages`.
 
 Parameters
     ``points_file`` (points.yaml); setting it at run time replaces the points, and the

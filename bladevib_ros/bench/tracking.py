@@ -252,21 +252,19 @@ def robustness_section(quick: bool) -> str:
     return out + sim_section(quick)
 
 
-QUICK_SIM_S = 12.0  # the quick run's simulator sessions: those of bench/pipeline.py's quick run (rendered once)
-
-
 def sim_section(quick: bool) -> str:
     """The simulator's sessions with track_truth.csv (ours only; the scene's full length, quick: 12 s)."""
     try:
         from bladevib_ros.sim import ensure_session
     except ImportError as exc:
         return f"\nSimulator sessions: not available ({exc}).\n"
+    from bladevib_ros.bench.pipeline import QUICK
     from bladevib_ros.io.bag import SessionBag
     from bladevib_ros.io.points import load_points
     from bladevib_ros.io.rectified import bag_frames
     rows = []
     for scene in ("illumination", "complex_background"):
-        bag = ensure_session(scene, duration_s=QUICK_SIM_S) if quick else ensure_session(scene)
+        bag = ensure_session(scene, **(QUICK if quick else {}))  # quick: the pipeline bench's sessions, rendered once
         pts = load_points(bag / "points.yaml")
         tracker = MultiPointTracker(pts)
         t0 = time.thread_time()

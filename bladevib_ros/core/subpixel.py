@@ -647,8 +647,7 @@ class OneSidedEdge:
 
     def step(self, patch: np.ndarray) -> float:
         """The edge's step ``|B − b|``: the strips' gains ``g_r``, rms weighted by their information."""
-        pr = self._strips(patch.astype(np.float64))
-        g = np.einsum("ri,rki,rk->r", self._ainv[:, 1], self._wb, pr)
+        g = self._coefficients(self._strips(patch.astype(np.float64)))[:, 1]
         return float(np.sqrt(np.sum(g * g * self._info) / max(float(np.sum(self._info)), 1e-300)))
 
     def turned(self, side: EdgeSide, patch: np.ndarray) -> EdgeSide:

@@ -157,6 +157,23 @@ def test_edge_points_are_measured_across_their_edges():
     assert plain["rmse_mm"] > 3 * across["rmse_mm"], (plain, across)
 
 
+@pytest.mark.parametrize("normal", [np.zeros((5, 2)), np.full((5, 2), np.inf), np.ones((4, 2)),
+                                    np.array([[1.0, np.nan]] * 5)], ids=["zero", "inf", "shape", "half-nan"])
+def test_broken_edge_normals_are_refused_before_anything_changes(normal):
+    """Not a unit vector (or NaN for a 2-D point), or not one per point: a DriftError, and the compensator's
+    state is as before it (the next good frame gives what it gives without the bad one)."""
+    s = make_session(replace(IDEAL, duration_s=1.0))
+    clean, faulty = DriftCompensator(s.points, s.camera), DriftCompensator(s.points, s.camera)
+    assert len(s.points.points) == 5
+    for k, fr in enumerate(s.frames[:20]):
+        if k == 10:
+            with pytest.raises(DriftError, match="edge normal"):
+                faulty.update(replace(s.frames[30], edge_normal=normal))
+        a, b = clean.update(fr), faulty.update(fr)
+        np.testing.assert_array_equal(a.dx_mm, b.dx_mm)
+        np.testing.assert_array_equal(a.dy_mm, b.dy_mm)
+
+
 def test_parallax_correction_with_the_depth_ratio():
     """Fixed points 30 % behind the blade: the fixed points' own motion, carried to the blade's depth,
     corrects the depth difference (the de-rotation residual of noisy attitude is scaled with it)."""

@@ -270,6 +270,31 @@ def test_fixed_point_mode_does_not_wait_for_telemetry(ros_context, tmp_path):
         node.destroy_node()
 
 
+def test_tracks_with_broken_edge_normals_are_dropped_and_cost_nothing(ros_context, tmp_path):
+    """A tracks cloud whose edge normal is not a unit vector (a zero row, as a foreign publisher might send) is
+    dropped, counted and logged; the frames after it come out exactly as if it had never arrived."""
+    session = make_session(replace(RANGE_DRIFT, duration_s=2.0))
+    n = len(session.points.points)
+    normals = np.full((n, 2), np.nan)
+    normals[[i for i, p in enumerate(session.points.points) if not p.is_fixed]] = (0.995, -0.0998)
+    frames = [replace(f, edge_normal=normals) for f in session.frames[:12]]
+    broken = np.where(np.isnan(normals), np.nan, 0.0)
+    header = lambda f: Header(stamp=ns_to_stamp(f.stamp_ns), frame_id="camera")  # noqa: E731
+    outputs = []
+    for with_broken in (False, True):
+        node, published = _look_ahead_node(ros_context, tmp_path, session, mode="fixed_point")
+        try:
+            for k, fr in enumerate(frames):
+                if with_broken and k == 6:
+                    node._on_tracks(tracks_to_msg(header(fr), replace(session.frames[12], edge_normal=broken)))
+                node._on_tracks(tracks_to_msg(header(fr), fr))
+            assert node.diag.counters.get("dropped_bad_tracks", 0) == int(with_broken)
+            outputs.append([bytes(m.data) for m in published])
+        finally:
+            node.destroy_node()
+    assert len(outputs[0]) == 12 and outputs[1] == outputs[0]
+
+
 def test_a_burst_of_tracks_while_the_node_is_busy_is_all_compensated(ros_context, tmp_path):
     """In one process the node shares its executor (a modal window, a slow frame): 60 tracks published while it
     does not run are all compensated once it does, none lost inside a 5-deep middleware queue."""

@@ -664,6 +664,19 @@ def across_edges(d_px: np.ndarray, normal: np.ndarray) -> np.ndarray:
     return out
 
 
+def _edge_normals(normal, n_points: int) -> np.ndarray | None:
+    """``TrackFrame.edge_normal`` checked: [n_points, 2], each row a unit vector or NaN (None passes)."""
+    if normal is None:
+        return None
+    a = np.asarray(normal, float)
+    if a.shape != (n_points, 2):
+        raise DriftError(f"track frame's edge normals have shape {a.shape}, expected ({n_points}, 2)")
+    given = ~np.isnan(a).all(axis=1)
+    if not np.all(np.abs(np.hypot(a[given, 0], a[given, 1]) - 1.0) < 1e-3):  # inf or a half-NaN row fails too
+        raise DriftError("track frame has an edge normal that is not a unit vector (or NaN for a 2-D point)")
+    return a
+
+
 # ---------------------------------------------------------------- the compensator
 
 @dataclass
@@ -1251,6 +1264,7 @@ class DriftCompensator:
         n = len(self.points.points)
         if len(tracks.x) != n:
             raise DriftError(f"track frame has {len(tracks.x)} points, points.yaml has {n}")
+        normals = _edge_normals(tracks.edge_normal, n)
         if self._ref is None:
             self._init_reference(tracks)
         stamp = int(tracks.stamp_ns)
@@ -1310,8 +1324,8 @@ class DriftCompensator:
                 sim = Similarity(math.exp(x[0]), x[1], x[2], x[3], tuple(self._pivot))
                 d_px = sim.apply(q[self.blade_idx]) - self._ref.pts[self.blade_idx]
                 s = sim.scale
-        if tracks.edge_normal is not None:
-            d_px = across_edges(d_px, np.asarray(tracks.edge_normal, float)[self.blade_idx])
+        if normals is not None:
+            d_px = across_edges(d_px, normals[self.blade_idx])
         valid = blade_ok & np.isfinite(d_px).all(axis=1) & np.isfinite(mm_per_px_ref)
         d_px = np.where(valid[:, None], d_px, np.nan)
         d_mm = mm_per_px_ref * d_px

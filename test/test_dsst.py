@@ -100,6 +100,20 @@ def test_scale_filter_finds_zoom():
     assert abs(factor[0] / zoom - 1) < 0.021
 
 
+def test_scale_samples_are_the_target_window_at_each_scale():
+    """Each of the 33 samples is the target window × s a_k resized to the scale model (as extract() samples it),
+    also where the window leaves the image."""
+    img = fork_frame().astype(np.float32)
+    bank = DSSTBank(48, 48, 2)
+    pos = np.array([[335.3, 110.7], [3.0, 2.0]])
+    scale = np.array([1.0, 1.13])
+    mw, mh = bank.scale_model_w, bank.scale_model_h
+    samples = bank._scale_samples(img, pos, scale).reshape(2, bank.p.n_scales, mh, mw)
+    for p, ((x, y), s) in enumerate(zip(pos, scale)):
+        for k, a in enumerate(bank.scale_factors):
+            np.testing.assert_allclose(samples[p, k], extract(img, x, y, mw, mh, 48 * s * a / mw), atol=1e-3)
+
+
 def test_extract_is_centred_and_guards_borders():
     img = np.arange(100, dtype=np.float32).reshape(10, 10)
     patch = extract(img, 4.5, 4.5, 4, 4, 1.0)

@@ -178,18 +178,30 @@ class DSSTBank:
         return xf
 
     def _scale_spectrum(self, img: np.ndarray, pos: np.ndarray, scale: np.ndarray) -> np.ndarray:
-        mw, mh = self.scale_model_w, self.scale_model_h
-        patches = []
-        for (x, y), s in zip(pos, scale):
-            for f in self.scale_factors:
-                # sample the scaled target window and resize it to the fixed scale model size
-                sw = max(2, int(np.floor(self.target_w * s * f)))
-                sh = max(2, int(np.floor(self.target_h * s * f)))
-                patches.append(cv2.resize(cv2.getRectSubPix(img, (sw, sh), (float(x), float(y))), (mw, mh),
-                                          interpolation=cv2.INTER_LINEAR))
-        feats = fhog(np.stack(patches), self.p.cell_px)
+        feats = fhog(self._scale_samples(img, pos, scale), self.p.cell_px)
         feats = feats.reshape(len(pos), self.p.n_scales, -1) * self.scale_window[None, :, None]
         return sfft.rfft(np.swapaxes(feats, 1, 2), axis=-1, workers=1)  # (n, D, nsh)
+
+    def _scale_samples(self, img: np.ndarray, pos: np.ndarray, scale: np.ndarray) -> np.ndarray:
+        """The target window at each point's 33 scales, resampled to the scale model size: (n · 33, mh, mw).
+
+        Sample (i, j) of scale factor ``a_k`` lies at ``(j − (mw − 1)/2) w s a_k / mw + x`` (and likewise in y),
+        i.e. the window ``w s a_k`` resized to ``mw`` (bilinear, replicated borders). The paper's code floors
+        the window to whole pixels before resizing, which makes the scale steps uneven for small targets;
+        here they are exact, and one ``cv2.remap`` per point samples all 33 (the per-scale crop and resize
+        calls cost more than the features)."""
+        mw, mh = self.scale_model_w, self.scale_model_h
+        gx = np.arange(mw) - (mw - 1) / 2.0
+        gy = np.arange(mh) - (mh - 1) / 2.0
+        shape = (self.p.n_scales * mh, mw)
+        out = np.empty((len(pos), self.p.n_scales, mh, mw), np.float32)
+        for k, ((x, y), s) in enumerate(zip(pos, scale)):
+            a = (s * self.scale_factors)[:, None, None]
+            map_x = np.broadcast_to(x + a * (gx * (self.target_w / mw)), (self.p.n_scales, mh, mw))
+            map_y = np.broadcast_to(y + a * (gy[:, None] * (self.target_h / mh)), (self.p.n_scales, mh, mw))
+            out[k] = cv2.remap(img, map_x.astype(np.float32).reshape(shape), map_y.astype(np.float32).reshape(shape),
+                               cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE).reshape(self.p.n_scales, mh, mw)
+        return out.reshape(-1, mh, mw)
 
     # ---- learning ----
     def train(self, img: np.ndarray, pos: np.ndarray, scale: np.ndarray, which: np.ndarray | None = None,

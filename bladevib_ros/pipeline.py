@@ -104,23 +104,6 @@ class AnalysisResult:
         return columns, np.column_stack(values)
 
 
-def scene_depth_ratio(bag_dir: str | Path) -> float | None:
-    """Tower / blade distance of a synthetic session (scene.yaml), the drift stage's ``depth_ratio``.
-
-    On a real flight the inspector sets it from the geometry (rangefinder to the
-    blade and to the tower); a simulated session states it, so demos and
-    benchmarks use what the inspector would have measured.
-    """
-    path = Path(bag_dir) / "scene.yaml"
-    if not path.is_file():
-        return None
-    import yaml
-
-    scene = yaml.safe_load(path.read_text()) or {}
-    fixed, blade = scene.get("mm_per_px_fixed"), scene.get("mm_per_px_blade")
-    return float(fixed) / float(blade) if fixed and blade else None
-
-
 def _telemetry(session: SessionBag) -> list[TelemetrySample]:
     """Telemetry of a session exactly as the live drift_compensator receives it from the bag player.
 

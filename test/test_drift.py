@@ -150,9 +150,10 @@ def test_edge_points_are_measured_across_their_edges():
         frames.append(replace(fr, x=x, y=y, edge_normal=normals))
     # the synthetic blade moves in x and y: what an edge point can see of it is the motion across the edge
     seen = replace(s, truth_mm=(s.truth_mm @ normal)[..., None] * normal)
-    truth_tracks = metrics(s, replay(s, DriftParams()))
-    across = metrics(seen, replay(replace(s, frames=frames), DriftParams()))
-    plain = metrics(s, replay(replace(s, frames=[replace(f, edge_normal=None) for f in frames]), DriftParams()))
+    same_plane = DriftParams(depth_ratio=1.0)  # the session's: a measured ratio's 0.01 % would blur the comparison
+    truth_tracks = metrics(s, replay(s, same_plane))
+    across = metrics(seen, replay(replace(s, frames=frames), same_plane))
+    plain = metrics(s, replay(replace(s, frames=[replace(f, edge_normal=None) for f in frames]), same_plane))
     assert across["rmse_mm"] < 1.2 * truth_tracks["rmse_mm"] and across["rho"] > 0.998
     assert plain["rmse_mm"] > 3 * across["rmse_mm"], (plain, across)
 
@@ -186,6 +187,43 @@ def test_parallax_correction_with_the_depth_ratio():
     m = metrics(exact, replay(exact, DriftParams(mode="fused", depth_ratio=1.3, estimate_latency=False,
                                                  plane_normal="reference")))
     assert m["rmse_mm"] < 0.25 and m["rho"] > 0.995
+
+
+def test_depth_ratio_is_measured_from_the_fixed_points_spacing_and_the_range():
+    """depth_ratio 0 (the default): Z_F = f L / ||F1 - F2|| over the blade's range, each range moved back to the
+    reference frame by the fixed points' scale, averaged. Fixed points 30 % behind the blade, 4 % range drift,
+    a 2 mm rangefinder: the ratio to 0.1 %, and the displacement better than with the true ratio given (0.20 vs
+    0.51 mm: the bench's planes face the first camera, whose depths are what is measured; the hover's mean view
+    that a given ratio is taken along is 0.3 deg off them)."""
+    s = make_session(replace(RANGE_DRIFT, duration_s=8.0, depth_ratio=1.3))
+    given = metrics(s, replay(s, DriftParams(mode="fused", depth_ratio=1.3)))
+    out = replay(s, DriftParams(mode="fused"))
+    measured = metrics(s, out)
+    assert measured["rmse_mm"] < given["rmse_mm"] and measured["rho"] > 0.995
+    # unknown only until the first range sample, 40 ms late, has arrived
+    assert [f.quality["depth_ratio_unknown"] for f in out[:4]] == [True, True, True, False]
+    assert not any(f.quality["depth_ratio_unknown"] for f in out[3:])
+    comp = DriftCompensator(s.points, s.camera, DriftParams(mode="fused"))
+    for tel in s.telemetry:
+        comp.add_telemetry(tel)
+    for fr in s.frames[:120]:
+        comp.update(fr)
+    assert abs(comp.depth_ratio_measured / 1.3 - 1) < 1e-3
+
+
+def test_without_a_range_the_depth_ratio_is_not_measured_and_says_so():
+    """No rangefinder and no blade_range_m: the same plane (1) is assumed and every frame is flagged;
+    blade_range_m then gives Z_P."""
+    s = make_session(replace(RANGE_DRIFT, duration_s=3.0, depth_ratio=1.3))
+    no_range = replace(s, telemetry=[t for t in s.telemetry if t.range_m is None])
+    comp = DriftCompensator(s.points, s.camera, DriftParams(mode="fused"))
+    for tel in no_range.telemetry:
+        comp.add_telemetry(tel)
+    flags = [comp.update(fr).quality["depth_ratio_unknown"] for fr in s.frames[:30]]
+    assert all(flags) and comp.depth_ratio == 1.0
+    comp = DriftCompensator(s.points, s.camera, DriftParams(mode="fused", blade_range_m=2.5))
+    comp.update(s.frames[0])
+    assert abs(comp.depth_ratio / 1.3 - 1) < 2e-3
 
 
 def _facing_hover_session(yaw0_deg: float = 0.5, duration_s: float = 8.0, fps: float = 60.0):
@@ -245,7 +283,8 @@ def test_depth_ratio_is_along_the_hover_view_not_the_first_frame():
     points, camera, frames, tel = _facing_hover_session()
 
     def rms_px(normal):
-        comp = DriftCompensator(points, camera, DriftParams(mode="fused", depth_ratio=1.3, estimate_latency=False,
+        ratio, normal = (0.0, "hover") if normal == "measured" else (1.3, normal)
+        comp = DriftCompensator(points, camera, DriftParams(mode="fused", depth_ratio=ratio, estimate_latency=False,
                                                             plane_normal=normal))
         k, err = 0, []
         for fr in frames:
@@ -258,6 +297,7 @@ def test_depth_ratio_is_along_the_hover_view_not_the_first_frame():
 
     assert rms_px("reference") > 0.05
     assert rms_px("hover") < 0.3 * rms_px("reference")
+    assert rms_px("measured") < 0.3 * rms_px("reference")  # the reference camera's own depths: no normal needed
 
 
 def test_one_fixed_point_is_eq1():
@@ -460,13 +500,14 @@ def test_telemetry_look_ahead_compensates_each_frame_with_the_telemetry_of_its_i
 
     s = make_session(replace(JITTER, duration_s=8.0, latency_s=0.018))
     tracked = TrackedSession(None, s.points, s.camera, None, s.frames, s.telemetry, None)
-    held = compensate(tracked, DriftParams(telemetry_lead_s=0.0))
-    ahead = compensate(tracked, DriftParams())
+    same_plane = DriftParams(depth_ratio=1.0)  # the session's (a measured ratio's 0.01 % adds its own error)
+    held = compensate(tracked, replace(same_plane, telemetry_lead_s=0.0))
+    ahead = compensate(tracked, same_plane)
     m_held, m_ahead = metrics(s, held), metrics(s, ahead)
     assert m_ahead["rmse_mm"] < 0.75 * m_held["rmse_mm"] and m_ahead["rho"] > m_held["rho"]  # 0.278 -> 0.171 mm
     assert any(r.quality["telemetry_beyond_lead"] for r in held) and not any(r.quality["telemetry_beyond_lead"] for r in ahead)
     # the result does not depend on when the telemetry arrived: all of it at once gives the same
-    comp = DriftCompensator(s.points, s.camera, DriftParams())
+    comp = DriftCompensator(s.points, s.camera, same_plane)
     for sample in s.telemetry:
         comp.add_telemetry(sample)
     at_once = [comp.update(fr) for fr in s.frames]

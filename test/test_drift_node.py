@@ -103,6 +103,8 @@ def test_node_publishes_displacement_and_drift_with_the_image_stamp(graph):
     assert _spin_until(executor, lambda: any(
         any(kv.key == "telemetry_latency_ms" for kv in s.values) for d in diags for s in d.status
         if s.name == "drift_compensator"), timeout_s=3.0)
+    # the tower/blade depth ratio measured from the fixed points' spacing and the rangefinder (same plane here)
+    assert abs(float(node.diag.values["depth_ratio"]) - 1.0) < 1e-3
 
 
 def test_bad_inputs_are_counted_and_the_node_keeps_running(graph):

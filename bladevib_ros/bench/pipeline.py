@@ -6,9 +6,10 @@ Figures: displacement RMSE/ρ/R² against ground_truth.csv along the measure
 axis (the study's Table 1 metrics), natural-frequency errors against
 scene.yaml (Tables 2 and 4), peak displacement per point (Table 3), and the
 speed of the offline path as a real-time factor (video seconds per
-processing second) measured in the same run. The drift stage's
-``depth_ratio`` (tower/blade distance) is the scene's, as an inspector sets it
-from the rangefinder; everything else is config/graph.yaml.
+processing second) measured in the same run. Everything is
+config/graph.yaml, as ``bladevib analyze`` runs it: the drift stage's
+``depth_ratio`` (tower/blade distance) is measured from the fixed points'
+spacing and the rangefinder.
 """
 from __future__ import annotations
 
@@ -28,7 +29,7 @@ def run(quick: bool = False) -> str:
     from dataclasses import replace
 
     from bladevib_ros.io.points import load_points
-    from bladevib_ros.pipeline import PipelineParams, compensate, result_of, scene_depth_ratio, track_bag
+    from bladevib_ros.pipeline import PipelineParams, compensate, result_of, track_bag
     from bladevib_ros.sim import ensure_session
 
     params = PipelineParams.from_file()
@@ -43,7 +44,7 @@ def run(quick: bool = False) -> str:
         t_track = time.perf_counter() - t0
         video_s = (tracked.tracks[-1].stamp_ns - tracked.tracks[0].stamp_ns) * 1e-9
         for mode in MODES:
-            p = replace(params, drift=replace(params.drift, mode=mode, depth_ratio=scene_depth_ratio(bag) or 1.0))
+            p = replace(params, drift=replace(params.drift, mode=mode))
             t1 = time.perf_counter()
             disp = compensate(tracked, p.drift)
             t_drift = time.perf_counter() - t1

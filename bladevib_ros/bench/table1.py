@@ -8,8 +8,7 @@ ground_truth.csv, and the comparison is apples to apples: every tracker gets
 the same rectified frames of the same session (``pipeline.track_bag``, whose
 frame clock refuses the same frames), reports a :class:`TrackFrame` per image
 (baselines through :class:`BaselineTracker`), and its tracks go through the
-same drift compensation (``pipeline.compensate``, config/graph.yaml, the
-scene's ``depth_ratio``) and the same error figures (``pipeline.result_of``,
+same drift compensation (``pipeline.compensate``, config/graph.yaml) and the same error figures (``pipeline.result_of``,
 :func:`bladevib_ros.core.metrics.agreement`) along the measure axis.
 
 CSRT and KCF need opencv-contrib (``scripts/bench.sh`` venv); without them
@@ -22,7 +21,7 @@ from __future__ import annotations
 import os
 import time
 from collections.abc import Callable
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -134,7 +133,7 @@ class Row:
 def measure(bag, scene: str, method: Method, params) -> Row:
     """Track ``bag`` with ``method``, compensate with the pipeline's drift stage, compare with ground truth."""
     from bladevib_ros.io.points import load_points
-    from bladevib_ros.pipeline import compensate, result_of, scene_depth_ratio, track_bag
+    from bladevib_ros.pipeline import compensate, result_of, track_bag
 
     row = Row(scene, method.name, method.make is not None, "" if method.make else method.absent)
     if method.make is None:
@@ -147,8 +146,7 @@ def measure(bag, scene: str, method: Method, params) -> Row:
         return timed[-1]
 
     tracked = track_bag(bag, points, params.tracker, make_tracker=make)
-    p = replace(params, drift=replace(params.drift, depth_ratio=scene_depth_ratio(bag) or 1.0))
-    res = result_of(tracked, compensate(tracked, p.drift), p)
+    res = result_of(tracked, compensate(tracked, params.drift), params)
     rows = [r for r in res.metrics["displacement"] if r["axis"] == points.measure_axis]
     rmse = np.array([r["rmse_mm"] for r in rows])
     row.rmse_mm = float(np.median(rmse))

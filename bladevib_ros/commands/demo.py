@@ -25,13 +25,12 @@ def configure(parser) -> None:
 
 def run(args) -> int:
     import shutil
-    from dataclasses import replace
 
     from bladevib_ros.commands.analyze import write_outputs
     from bladevib_ros.graph import DEFAULT_NODES, POINTS_NODES, GraphSpec, run_graph
     from bladevib_ros.io.bag import BagError
     from bladevib_ros.paths import config_dir
-    from bladevib_ros.pipeline import PipelineParams, result_from_recording, scene_depth_ratio
+    from bladevib_ros.pipeline import PipelineParams, result_from_recording
 
     bag = args.bag.resolve()
     points = bag / "points.yaml"
@@ -44,11 +43,6 @@ def run(args) -> int:
     out.mkdir(parents=True, exist_ok=True)
     overrides = {name: {"points_file": str(points)} for name in POINTS_NODES}
     overrides["bag_player"] = {"bag": str(bag)}
-    depth_ratio = scene_depth_ratio(bag)
-    if depth_ratio is not None:  # the geometry an inspector measures with the rangefinder
-        overrides["drift_compensator"]["depth_ratio"] = depth_ratio
-        print(f"demo: tower/blade depth ratio {depth_ratio:.4f} from {bag / 'scene.yaml'} "
-              "(on a flight: drift_compensator.depth_ratio from the rangefinder)")
     overrides["bag_recorder"] = {"output": str(recording), "topics": RECORDED}
     spec = GraphSpec(params_file=config_dir() / "graph.yaml", nodes=(*DEFAULT_NODES, "bag_recorder"),
                      overrides=overrides, processes=args.processes)
@@ -63,8 +57,6 @@ def run(args) -> int:
     if graph.exit_code:
         return graph.exit_code
     params = PipelineParams.from_file(config_dir() / "graph.yaml")
-    if depth_ratio is not None:
-        params = replace(params, drift=replace(params.drift, depth_ratio=depth_ratio))
     result = result_from_recording(bag, recording, params)
     written = write_outputs(result, out)
     elapsed = time.perf_counter() - t0

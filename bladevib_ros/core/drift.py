@@ -119,7 +119,9 @@ class DriftParams:
     highpass: HighpassParams = HighpassParams()
     frame_rate_hz: float = 0.0  # for the high-pass design; 0: from the first frames' stamps
     mount_rpy_deg: tuple[float, float, float] = (0.0, 0.0, 0.0)  # camera mount in body FLU (roll, pitch, yaw), before FLU->optical
-    depth_ratio: float = 1.0  # fixed-point depth / blade depth (1: same plane, the study's assumption)
+    # fixed-point depth / blade depth; 1: same plane (the study's assumption); 0: measured, Z_F from the fixed
+    # points' known spacing over the blade's range (DriftCompensator.depth_ratio)
+    depth_ratio: float = 0.0
     # the direction depth_ratio is measured along (the planes' normal): "hover" the hover's mean view, "reference"
     # the first frame's optical axis (one sample of the wander). With edge points measured across their edges
     # (across_edges), hover measured better on every simulator session and the demo bag (docs/nodes/drift_compensator.md)
@@ -158,8 +160,8 @@ class DriftParams:
             raise DriftError(f"drift mode must be one of {', '.join(MODES)}, got {self.mode!r}")
         if self.plane_normal not in PLANE_NORMALS:
             raise DriftError(f"plane_normal must be one of {', '.join(PLANE_NORMALS)}, got {self.plane_normal!r}")
-        if not self.depth_ratio > 0:
-            raise DriftError(f"depth_ratio must be positive, got {self.depth_ratio}")
+        if not self.depth_ratio >= 0:
+            raise DriftError(f"depth_ratio must be positive (or 0: measured), got {self.depth_ratio}")
         if len(self.mount_rpy_deg) != 3:
             raise DriftError(f"mount_rpy_deg needs roll, pitch, yaw, got {list(self.mount_rpy_deg)}")
         if not self.telemetry_lead_s >= 0:
@@ -182,7 +184,8 @@ SETTINGS = (
     Setting("highpass_ripple_db", _HP.ripple_db, "high-pass pass-band ripple (dB)", 0.001, 3.0),
     Setting("frame_rate_hz", _D.frame_rate_hz, "frame rate for the high-pass; 0 = from the stamps", 0.0, 10000.0),
     Setting("mount_rpy_deg", list(_D.mount_rpy_deg), "camera mount roll, pitch, yaw (deg) in body FLU before the FLU->optical axes"),
-    Setting("depth_ratio", _D.depth_ratio, "fixed-point depth / blade depth (parallax)", 0.01, 100.0),
+    Setting("depth_ratio", _D.depth_ratio, "fixed-point depth / blade depth (parallax); 1 = same plane; 0 = measured "
+            "from reference_length_mm and the rangefinder (or blade_range_m)", 0.0, 100.0),
     Setting("plane_normal", _D.plane_normal, "direction depth_ratio is measured along: hover (mean view) | reference "
             "(first frame's optical axis)"),
     Setting("blade_range_m", _D.blade_range_m, "blade distance without a rangefinder; 0 = unknown", 0.0, 10000.0),
@@ -1051,7 +1054,8 @@ class DriftCompensator:
             c, cok = self.telemetry.at("position_m", grid_ns, self._horizon_ns, fit_ns)
             ok &= cok
             tau = (self._ref.c_m - np.where(cok[:, None], c, self._ref.c_m)) @ self._ref.R_cam
-            z_f = z_blade * self.params.depth_ratio
+            # measured, the fixed points' own depth: constant, as the cached predictions need (_cached_fixed_motion)
+            z_f = self._z_fixed_m if self.params.depth_ratio == 0.0 and self._z_fixed_m else z_blade * self.depth_ratio
             tau_z = tau[:, 2]
             if self._ref.range_m is not None:
                 rng, rok = self.telemetry.at("range_m", grid_ns, self._horizon_ns, fit_ns)
@@ -1074,7 +1078,7 @@ class DriftCompensator:
             if source == "fixed" and fixed_ok:
                 f1, f2 = self._ref.pts[self.fixed_idx[:2]]
                 # Eq. 2: S = L / ||F1 - F2|| at the fixed points' depth, scaled to the blade's
-                return pts.reference_length_mm / float(np.hypot(*(f1 - f2))) / self.params.depth_ratio, "fixed"
+                return pts.reference_length_mm / float(np.hypot(*(f1 - f2))) / self.depth_ratio, "fixed"
             if source == "range" and range_ok:
                 return 1000.0 * z / self.f_px, "range"  # Z / f
         return float("nan"), "none"
@@ -1092,6 +1096,11 @@ class DriftCompensator:
         floor = (1e-4 * self.params.fixed_noise_px) ** 2
         self._kf = [_CVKalman(floor), _CVKalman(floor), _CVKalman(floor), _CVKalman(floor)]
         self._hover = {"axis": np.zeros(3), "n_axis": 0}  # see _depth_ratio
+        self._z_fixed_m = None  # measured depth_ratio: the fixed points' depth in the reference frame ...
+        if self.points.reference_length_mm is not None and len(self.fixed_idx) >= 2 and tracks.valid[self.fixed_idx[:2]].all():
+            spacing_px = float(np.hypot(*(ref_pts[self.fixed_idx[0]] - ref_pts[self.fixed_idx[1]])))
+            self._z_fixed_m = self.f_px * self.points.reference_length_mm / 1000.0 / spacing_px
+        self._z_blade_sum, self._z_blade_n = 0.0, 0  # ... and the running mean of the blade's
 
     def _fixed_measurement(self, q: np.ndarray, ok: np.ndarray, pred: np.ndarray):
         """Similarity parameters measured from the fixed points (None where not measurable)."""
@@ -1132,7 +1141,7 @@ class DriftCompensator:
         from where the fixed points left it.
         """
         use_tel = self.params.mode == "fused"
-        pred_f = self._translation_similarity(pose, self.params.depth_ratio, twist=True) if use_tel else None
+        pred_f = self._translation_similarity(pose, self.depth_ratio, twist=True) if use_tel else None
         previous = np.array([kf.x[0] if kf.x is not None else 0.0 for kf in self._kf]) + self._offset
         z, r, fflags = self._fixed_measurement(q, ok, previous)
         flags.update(fflags)
@@ -1180,10 +1189,46 @@ class DriftCompensator:
             return None
         flags["bridging"] = bool(lost.any())
         x = np.array([kf.x[0] if kf.x is not None else 0.0 for kf in self._kf]) + self._offset
-        if use_tel and pose is not None and self.params.depth_ratio != 1.0:
+        if self.params.depth_ratio == 0.0:
+            self._measure_depth_ratio(pose, x[0] if measured[0] else None)
+            flags["depth_ratio_unknown"] = self.depth_ratio_measured is None
+        if use_tel and pose is not None and self.depth_ratio != 1.0:
             x = self._blade_plane(x, self._depth_ratio(pose))
             flags["parallax_corrected"] = True
         return x
+
+    @property
+    def depth_ratio_measured(self) -> float | None:
+        """Z_F / Z_P of the reference frame as measured so far (``depth_ratio`` 0; None: not measurable).
+
+        Eq. 2 read the other way gives the fixed points' depth, Z_F = f L / ||F1_0 - F2_0||
+        (their segment square to the view, as Eq. 2 assumes); the blade's is its range. The
+        rangefinder's 3 cm of noise is 0.3 % of 10 m, and a 0.4 % error of the ratio costs
+        0.5 mm on complex_background (docs/nodes/drift_compensator.md), so Z_P is the running
+        mean over the frames of range_i - Z_F (s_i - 1), each range moved back to the
+        reference by the fixed points' scale s_i = Z_i / Z_0 (the range change, which they
+        measure to a millimetre). Without a rangefinder, ``blade_range_m``.
+        """
+        if self._z_fixed_m is None:
+            return None
+        if self._z_blade_n:
+            return self._z_fixed_m / (self._z_blade_sum / self._z_blade_n)
+        return self._z_fixed_m / self.params.blade_range_m if self.params.blade_range_m > 0 else None
+
+    @property
+    def depth_ratio(self) -> float:
+        """The depth ratio in use: the parameter, else :attr:`depth_ratio_measured` (1 until it is known)."""
+        if self.params.depth_ratio > 0:
+            return self.params.depth_ratio
+        measured = self.depth_ratio_measured
+        return 1.0 if measured is None else measured
+
+    def _measure_depth_ratio(self, pose: _Pose | None, log_s: float | None) -> None:
+        """Adds this frame's blade depth of the reference frame to :attr:`depth_ratio_measured`'s mean."""
+        if self._z_fixed_m is None or pose is None or pose.range_m is None or log_s is None:
+            return
+        self._z_blade_sum += pose.range_m - self._z_fixed_m * (math.exp(log_s) - 1.0)
+        self._z_blade_n += 1
 
     def _blade_plane(self, x: np.ndarray, r: float) -> np.ndarray:
         """The fixed points' similarity (log s, theta, tx, ty) carried to the blade's depth
@@ -1231,16 +1276,22 @@ class DriftCompensator:
         mean of a slow range drift scatters by more than that: it is left out.
         """
         g = self._hover
-        if self.params.plane_normal == "reference":
+        measured = self.params.depth_ratio == 0.0
+        if self.params.plane_normal == "reference" and not measured:
             return self.params.depth_ratio
         if pose.rot_ref_from_i is not None:
             g["axis"] += pose.rot_ref_from_i[:, 2]  # camera i's optical axis in reference axes
             g["n_axis"] += 1
-        n = g["axis"] / math.sqrt(float(g["axis"] @ g["axis"])) if g["n_axis"] else np.array([0.0, 0.0, 1.0])
-        r = self.params.depth_ratio
+        n = np.array([0.0, 0.0, 1.0])
+        if self.params.plane_normal == "hover" and g["n_axis"]:
+            n = g["axis"] / math.sqrt(float(g["axis"] @ g["axis"]))
         ray_p = self.K_inv @ np.append(self._ref.pts[self.blade_idx].mean(axis=0), 1.0)
+        if measured:
+            # Z_F is measured on the fixed points' own rays, the range along the optical axis (e_z): the blade
+            # points' depth is the range's times n_z / (n . m_P)
+            return self.depth_ratio * float(n @ ray_p) / float(n[2])
         ray_f = self.K_inv @ np.append(self._pivot, 1.0)
-        return r * float(n @ ray_p) / float(n @ ray_f)
+        return self.params.depth_ratio * float(n @ ray_p) / float(n @ ray_f)
 
     def _learn_telemetry(self, k: int, offset: float) -> None:
         """Offset o_k = filter - telemetry prediction, averaged over ~0.1 s (6 frames at 60 fps)
@@ -1289,8 +1340,6 @@ class DriftCompensator:
                 flags["telemetry_stale"] = True
             elif pose is not None:
                 self._last_pose = pose
-        mm_per_px_ref, scale_src = self._reference_mm_per_px()
-        flags["scale_from_range"] = scale_src == "range"
         blade = pts[self.blade_idx]
         blade_ok = ok[self.blade_idx]
         if p.mode == "highpass":
@@ -1324,6 +1373,9 @@ class DriftCompensator:
                 sim = Similarity(math.exp(x[0]), x[1], x[2], x[3], tuple(self._pivot))
                 d_px = sim.apply(q[self.blade_idx]) - self._ref.pts[self.blade_idx]
                 s = sim.scale
+        # after the mapping: a measured depth_ratio (Eq. 2's S_0 = L / ||F1_0 - F2_0|| / ratio) has this frame's range
+        mm_per_px_ref, scale_src = self._reference_mm_per_px()
+        flags["scale_from_range"] = scale_src == "range"
         if normals is not None:
             d_px = across_edges(d_px, normals[self.blade_idx])
         valid = blade_ok & np.isfinite(d_px).all(axis=1) & np.isfinite(mm_per_px_ref)

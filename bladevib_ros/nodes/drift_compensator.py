@@ -40,7 +40,7 @@ match points.yaml, stamps going backwards (a jump back of more than 1 s — a re
 loop — restarts the compensator), a camera_info that changes P (restart). Values on
 /diagnostics: ``mode``, ``frames``, per-flag counts ``q_<flag>`` of the frame quality
 flags, ``fixed_points_lost`` (frames), ``telemetry_latency_ms`` (estimated residual),
-``latency_corr``, ``telemetry_age_ms`` (frame stamp - newest telemetry stamp),
+``latency_corr``, ``depth_ratio`` (in use: the parameter, or measured), ``telemetry_age_ms`` (frame stamp - newest telemetry stamp),
 ``held`` (frames waiting for telemetry), ``telemetry_wait_ms`` (how long the last
 frame waited), counter ``telemetry_wait_timeouts``.
 """
@@ -260,6 +260,7 @@ class DriftCompensatorNode(Node):
                 self.diag.count(f"q_{flag}")
         self.diag.set("valid_points", int(frame.valid.sum()))
         self.diag.set("mm_per_px", float(frame.mm_per_px))
+        self.diag.set("depth_ratio", float(self._comp.depth_ratio))
         self.diag.set("telemetry_latency_ms", 1e3 * (self.params.telemetry_latency_s + self._comp.latency_s))
         self.diag.set("latency_corr", float(self._comp.latency_corr))
         if self._newest_telemetry_ns is not None:

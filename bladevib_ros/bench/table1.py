@@ -176,8 +176,8 @@ def render(rows: list[Row], scenes: list[str], names: list[str], session_note: s
     out = ["## Table 1: trackers through the same drift stage, against ground truth (`bench/table1.py`)", "",
            f"Sessions: {session_note}. Every tracker gets the session's rectified frames through "
            "`pipeline.track_bag` (baselines behind `BaselineTracker`), all points of points.yaml (blade and fixed); "
-           "its tracks go through the same drift compensation (`pipeline.compensate`, config/graph.yaml, the scene's "
-           "depth ratio) and are compared with ground_truth.csv along the measure axis by `pipeline.result_of`. "
+           "its tracks go through the same drift compensation (`pipeline.compensate`, config/graph.yaml: the "
+           "tower/blade depth ratio measured) and are compared with ground_truth.csv along the measure axis by `pipeline.result_of`. "
            "RMSE, ρ and R²: median over the blade points, each over the frames with a displacement for that point "
            "(a tracker that reports a point invalid is scored on the rest: read them with the invalid shares below). "
            "OpenCV runs with one thread.", "",

@@ -56,7 +56,9 @@ about the principal point and scale - 1 times ``depth_ratio``,
 :meth:`DriftCompensator._blade_plane`): tau is taken from the fixed points,
 not from the autopilot's position, whose centimetres of noise would enter
 times (1 - 1/depth_ratio). S_0 = L / ||F1_0 - F2_0|| / depth_ratio. With
-``depth_ratio`` = 1 (the study's assumption) nothing is added. The
+``depth_ratio`` = 1 (the study's assumption) nothing is added; 0 (the default)
+measures it: the fixed points' depth from their known spacing, the blade's
+from the rangefinder (:attr:`DriftCompensator.depth_ratio_measured`). The
 de-rotation itself is exact at any depth.
 
 Telemetry is taken at each frame stamp (+ ``telemetry_latency_s`` + the

@@ -27,6 +27,9 @@ def _camera_info(session):
                       p=[float(v) for v in np.asarray(session.camera.P).ravel()])
 
 
+DISCOVERY_S = 10.0  # DDS discovery on a loaded 2-core machine (two test runs at once) took more than 2 s
+
+
 def _spin_until(executor, cond, timeout_s=2.0):
     import time
     end = time.monotonic() + timeout_s
@@ -65,7 +68,7 @@ def test_node_publishes_displacement_and_drift_with_the_image_stamp(graph):
     pub_info = test.create_publisher(CameraInfo, "camera/camera_info", 10)
     pub_tel = {topic: test.create_publisher(t, topic, 50) for topic, t in TOPIC_TYPES.items()}
     assert _spin_until(executor, lambda: pub_tracks.get_subscription_count() > 0 and pub_info.get_subscription_count() > 0
-                       and all(p.get_subscription_count() > 0 for p in pub_tel.values()))
+                       and all(p.get_subscription_count() > 0 for p in pub_tel.values()), DISCOVERY_S)
     tel = session.telemetry
     j = n_tel = 0
     frames = session.frames
@@ -117,7 +120,7 @@ def test_bad_inputs_are_counted_and_the_node_keeps_running(graph):
     gimbal_topic = "/mavros/mount_control/orientation"
     pub_gimbal = test.create_publisher(TOPIC_TYPES[gimbal_topic], gimbal_topic, 10)
     assert _spin_until(executor, lambda: pub_tracks.get_subscription_count() > 0 and pub_info.get_subscription_count() > 0
-                       and pub_imu.get_subscription_count() > 0 and pub_gimbal.get_subscription_count() > 0)
+                       and pub_imu.get_subscription_count() > 0 and pub_gimbal.get_subscription_count() > 0, DISCOVERY_S)
     bad_info = CameraInfo(width=640, height=480)  # not calibrated
     pub_info.publish(bad_info)
     assert _spin_until(executor, lambda: node.diag.counters.get("bad_camera_info", 0) == 1)
@@ -311,7 +314,7 @@ def test_a_burst_of_tracks_while_the_node_is_busy_is_all_compensated(ros_context
     try:
         _, tracks, _, _ = _as_received(session)
         pub = peer.create_publisher(PointCloud2, "tracks", 100)
-        assert _spin_until(executor, lambda: pub.get_subscription_count() == 1)
+        assert _spin_until(executor, lambda: pub.get_subscription_count() == 1, DISCOVERY_S)
         for m in tracks[:60]:
             pub.publish(m)
         assert _spin_until(executor, lambda: len(published) == 60, timeout_s=5.0)

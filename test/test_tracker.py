@@ -257,6 +257,33 @@ def test_blade_edge_over_moving_clutter_measured_across_the_edge():
     assert rms[True] < 0.08 < 0.2 < rms[False], rms  # the background in the template biased the old LK (0.47)
 
 
+def test_edge_template_is_longer_along_the_edge_where_the_edge_goes_on():
+    """edge_length_factor: the blade edge's reference is 1.5 x 32 px along it, which averages more of the sensor
+    noise and the clutter's pull; where the blade ends inside the longer window, the point keeps its 32 px."""
+    true_normal = np.array([1.0, -0.08]) / np.hypot(1.0, 0.08)
+    rng = np.random.default_rng(4)
+    frames = [(im + rng.normal(0, 0.01, im.shape), dx, b) for im, dx, b in _blade_over_clutter()]
+    rms = {}
+    for factor in (1.0, 1.5):
+        tr = MultiPointTracker(BLADE_POINTS, TrackerParams(edge_length_factor=factor))
+        err = []
+        for k, (im, dx, (bx, by)) in enumerate(frames):
+            fr = tr.update(im.astype(np.float32), k)
+            assert fr.valid.all()
+            err.append(true_normal @ (fr.x[0] - 400.0 - dx, fr.y[0] - 210.0 - by))
+        rms[factor] = np.sqrt(np.mean(np.square(err)))
+        assert (tr._refs[0].w, tr._refs[0].h) == ((32, 48) if factor > 1 else (32, 32))
+        assert (tr._refs[1].w, tr._refs[1].h) == (32, 32)  # a fixed point keeps its size
+    assert rms[1.5] < 0.9 * rms[1.0], rms
+    tip, _, _ = next(_blade_over_clutter(1))
+    clean = clutter(seed=0)
+    clean[200:214, 380:394] = 0.8
+    tip[224:] = clean[224:]  # the blade ends 14 px below the point
+    tr = MultiPointTracker(BLADE_POINTS, TrackerParams(edge_length_factor=1.5))
+    tr.update(tip.astype(np.float32), 0)
+    assert tr._refs[0].edge_normal is not None and (tr._refs[0].w, tr._refs[0].h) == (32, 32)
+
+
 def test_blade_edge_over_clutter_lost_while_covered_then_found():
     true_normal = np.array([1.0, -0.08]) / np.hypot(1.0, 0.08)
     tr = MultiPointTracker(BLADE_POINTS)

@@ -57,6 +57,7 @@ from __future__ import annotations
 
 from collections.abc import Mapping
 from dataclasses import dataclass, field
+import math
 
 import numpy as np
 
@@ -92,6 +93,11 @@ class TrackerParams:
     blade_edge_side: bool = True  # blade points: find an edge with one uniform side, weight that side only
     side_band_px: float = 3.0  # ... plus this band beyond the edge
     side_quality_valid: float = 0.95  # model correlation of such an edge below which it is not valid
+    edge_length_factor: float = 1.5  # a blade point on an edge: its reference template is this many times its size
+    # along the edge, where nothing is measured: more rows average noise and the pull of the clutter beyond a
+    # one-sided edge. Simulator 12 s, px across, x1 / 1.5 / 2 / 3: complex_background 0.076 / 0.063 / 0.057 / 0.062,
+    # illumination 0.017 / 0.014 / 0.013; end to end 1.5 beat 2 on all four scenes (hard_mounted's rho 0.9914 at 1,
+    # 0.9907 at 1.5, 0.9900 at 2: a longer window sees more of its camera's roll jitter)
     lk_max_iter: int = 8  # a cap: the joint translation–scale update gains a factor ~0.1–0.15 per step, so the
     # DSST's ≤ 0.2 px start error is below 1e-3 px after 3–4 (simulator sessions)
     lk_tol_px: float = 1e-3  # last step, px (scale: at the template border); what remains is ~0.15 of it,
@@ -105,6 +111,9 @@ SETTINGS = (
     Setting("scale_interval_frames", TrackerParams.scale_interval_frames,
             "run the scale filter every n-th frame (1 = every frame, as published; "
             "larger saves CPU when the distance changes slowly)", 1, 100),
+    Setting("edge_length_factor", TrackerParams.edge_length_factor,
+            "a blade point on an edge: its reference template is this many times its size along the edge (1 = its size)",
+            1.0, 4.0),
     Setting("psr_valid", TrackerParams.psr_valid, "PSR below which a point is not valid", 0.0, 100.0),
     Setting("ncc_valid", TrackerParams.ncc_valid, "NCC with the first-frame template below which a point is not valid",
             0.0, 1.0),
@@ -115,7 +124,8 @@ def tracker_params(values: Mapping) -> TrackerParams:
     """TrackerParams from ``tracker``'s parameters (:data:`SETTINGS`)."""
     v = resolve(SETTINGS, values)
     return TrackerParams(dsst=DSSTParams(estimate_scale=v["estimate_scale"]), psr_valid=v["psr_valid"],
-                         ncc_valid=v["ncc_valid"], scale_interval_frames=v["scale_interval_frames"])
+                         ncc_valid=v["ncc_valid"], scale_interval_frames=v["scale_interval_frames"],
+                         edge_length_factor=v["edge_length_factor"])
 
 
 def to_float_image(img: np.ndarray) -> np.ndarray:
@@ -175,10 +185,7 @@ class MultiPointTracker:
     # ---- internals ----
     def _initialise(self, f: np.ndarray) -> None:
         self.shape = f.shape
-        self._refs = [ReferenceTemplate(f, p.x, p.y, p.width_px, p.height_px, self.params.edge_ratio,
-                                        one_sided=self.params.blade_edge_side and not p.is_fixed,
-                                        side_band_px=self.params.side_band_px)
-                      for p in self.points.points]
+        self._refs = [self._reference(f, p) for p in self.points.points]
         for i, ref in enumerate(self._refs):
             if ref.edge_normal is not None:
                 self.edge_normal[i] = ref.edge_normal
@@ -200,6 +207,28 @@ class MultiPointTracker:
             self.confidence[idx] = det.psr
             self.apce[idx] = det.apce
         self.ncc[:] = 1.0
+
+    def _reference(self, f: np.ndarray, p) -> ReferenceTemplate:
+        """Point ``p``'s first-frame template: ``size``, or for a blade point on an edge ``edge_length_factor``
+        times longer along the edge (if it is still the same kind of edge there, within 3 deg)."""
+        prm = self.params
+        one_sided = prm.blade_edge_side and not p.is_fixed
+
+        def make(w: int, h: int) -> ReferenceTemplate:
+            return ReferenceTemplate(f, p.x, p.y, w, h, prm.edge_ratio, one_sided=one_sided, side_band_px=prm.side_band_px)
+
+        ref = make(p.width_px, p.height_px)
+        if ref.edge_normal is None or p.is_fixed or prm.edge_length_factor <= 1.0:
+            return ref
+        n = ref.edge_normal
+        vertical = abs(n[0]) >= abs(n[1])  # the edge runs along y
+        w = p.width_px if vertical else int(round(p.width_px * prm.edge_length_factor))
+        h = int(round(p.height_px * prm.edge_length_factor)) if vertical else p.height_px
+        longer = make(w, h)
+        if (longer.edge_normal is None or (longer.edge_model is None) != (ref.edge_model is None)
+                or abs(float(longer.edge_normal @ n)) < math.cos(math.radians(3.0))):
+            return ref  # the edge ends or bends within the longer window: the point's own size
+        return longer
 
     def _track(self, f: np.ndarray) -> None:
         prm = self.params
@@ -278,7 +307,7 @@ class MultiPointTracker:
         x, y = float(cand[0]), float(cand[1])
         redetected = self.lost[i] or psr < prm.psr_valid
         if redetected:
-            radius = int(np.ceil(prm.redetect_radius_factor * max(ref.w, ref.h)))
+            radius = int(np.ceil(prm.redetect_radius_factor * self._size_px(i)))
             # an edge point drifts along the edge while lost: search where the prediction puts it
             centre = self.pos[i] if n is None or pred is None else pred + n * self._deflection[i]
             mx, my, score = ref.match(f, *centre, radius)
@@ -333,13 +362,17 @@ class MultiPointTracker:
         d = n @ (np.array([x, y]) - origin)
         return float(origin[0] + n[0] * d), float(origin[1] + n[1] * d)
 
+    def _size_px(self, i: int) -> int:
+        """Point ``i``'s size in points.yaml (the larger side): the unit of the re-detection radius and gate."""
+        p = self.points.points[i]
+        return max(p.width_px, p.height_px)
+
     def _off_gate(self, i: int, x: float, y: float, pred: np.ndarray | None) -> bool:
         """True if an edge point at (x, y) lies too far across the edge from its last valid deflection."""
         n = self._refs[i].edge_normal
         if n is None:
             return False
-        ref = self._refs[i]
-        gate = self.params.redetect_gate_factor * max(ref.w, ref.h)
+        gate = self.params.redetect_gate_factor * self._size_px(i)
         if pred is None:  # no prediction: the last valid position is the reference
             return abs(n @ (np.array([x, y]) - self.pos[i])) > gate
         return abs(n @ (np.array([x, y]) - pred) - self._deflection[i]) > gate

@@ -27,7 +27,7 @@ def _camera_info(session):
                       p=[float(v) for v in np.asarray(session.camera.P).ravel()])
 
 
-DISCOVERY_S = 10.0  # DDS discovery on a loaded 2-core machine (two test runs at once) took more than 2 s
+DISCOVERY_S = 10.0  # DDS discovery on a loaded 2-core machine can take more than 2 s
 
 
 def _spin_until(executor, cond, timeout_s=2.0):
@@ -314,7 +314,9 @@ def test_a_burst_of_tracks_while_the_node_is_busy_is_all_compensated(ros_context
     try:
         _, tracks, _, _ = _as_received(session)
         pub = peer.create_publisher(PointCloud2, "tracks", 100)
-        assert _spin_until(executor, lambda: pub.get_subscription_count() == 1, DISCOVERY_S)
+        # >= 1: a previous test's participant, already gone, can stay discovered until its lease ends (seen twice)
+        assert _spin_until(executor, lambda: pub.get_subscription_count() >= 1, DISCOVERY_S), \
+            [i.node_name for i in peer.get_subscriptions_info_by_topic("/tracks")]
         for m in tracks[:60]:
             pub.publish(m)
         assert _spin_until(executor, lambda: len(published) == 60, timeout_s=5.0)

@@ -314,7 +314,8 @@ def test_a_burst_of_tracks_while_the_node_is_busy_is_all_compensated(ros_context
     try:
         _, tracks, _, _ = _as_received(session)
         pub = peer.create_publisher(PointCloud2, "tracks", 100)
-        # >= 1: a previous test's participant, already gone, can stay discovered until its lease ends (seen twice)
+        # >= 1: "== 1" failed twice in full runs (not alone); a previous test's participant, already gone, can stay
+        # discovered until its lease ends, which a second subscriber would be
         assert _spin_until(executor, lambda: pub.get_subscription_count() >= 1, DISCOVERY_S), \
             [i.node_name for i in peer.get_subscriptions_info_by_topic("/tracks")]
         for m in tracks[:60]:

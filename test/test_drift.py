@@ -226,6 +226,24 @@ def test_without_a_range_the_depth_ratio_is_not_measured_and_says_so():
     assert abs(comp.depth_ratio / 1.3 - 1) < 2e-3
 
 
+def test_a_non_finite_range_is_refused_and_leaves_the_measured_depth_ratio_alone():
+    """A NaN or infinite range sample is a DriftError (the node counts it, bad_telemetry) and enters neither the
+    telemetry nor the running mean of the blade's depth: every output is as without it."""
+    s = make_session(replace(RANGE_DRIFT, duration_s=2.0, depth_ratio=1.3))
+    clean, faulty = DriftCompensator(s.points, s.camera), DriftCompensator(s.points, s.camera)
+    for tel in s.telemetry:
+        clean.add_telemetry(tel)
+        faulty.add_telemetry(tel)
+        if tel.range_m is not None and tel.stamp_ns > s.frames[30].stamp_ns:
+            for bad in (float("nan"), float("inf")):
+                with pytest.raises(DriftError, match="range_m is not finite"):
+                    faulty.add_telemetry(replace(tel, stamp_ns=tel.stamp_ns + 1, range_m=bad))
+    for fr in s.frames:
+        a, b = clean.update(fr), faulty.update(fr)
+        np.testing.assert_array_equal(a.dx_mm, b.dx_mm)
+    assert faulty.depth_ratio_measured == clean.depth_ratio_measured and abs(clean.depth_ratio_measured / 1.3 - 1) < 2e-3
+
+
 def _facing_hover_session(yaw0_deg: float = 0.5, duration_s: float = 8.0, fps: float = 60.0):
     """Tower (3.25 m) and blade (2.5 m) planes facing the hover's mean view (east), the camera
     yawing +-yaw0 about it (cos: the first frame at +yaw0, mean 0) while it drifts 0.2 m sideways

@@ -8,7 +8,8 @@ ground_truth.csv, and the comparison is apples to apples: every tracker gets
 the same rectified frames of the same session (``pipeline.track_bag``, whose
 frame clock refuses the same frames), reports a :class:`TrackFrame` per image
 (baselines through :class:`BaselineTracker`), and its tracks go through the
-same drift compensation (``pipeline.compensate``, config/graph.yaml) and the same error figures (``pipeline.result_of``,
+same drift compensation (``pipeline.compensate``, config/graph.yaml) and the
+same error figures (``pipeline.result_of``,
 :func:`bladevib_ros.core.metrics.agreement`) along the measure axis.
 
 CSRT and KCF need opencv-contrib (``scripts/bench.sh`` venv); without them

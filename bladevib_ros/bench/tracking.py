@@ -288,7 +288,7 @@ def sim_section(quick: bool) -> str:
             n = tracker.edge_normal[i]
             if np.isfinite(n).all():
                 across.append(e @ n)
-                per_edge.append(f"{pid} {np.sqrt(np.mean((e @ n) ** 2)):.3f}")
+                per_edge.append(f"{pid} {np.sqrt(np.mean(across[-1] ** 2)):.3f}")
             else:
                 tex.append(e.ravel())
 

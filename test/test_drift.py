@@ -13,7 +13,7 @@ from scipy import signal
 
 from bladevib_ros.bench.drift import CONDITIONS, make_session, max_step_mm, metrics, replay
 from bladevib_ros.core.filters import design_highpass
-from bladevib_ros.core.drift import DriftCompensator, DriftError, DriftParams, TelemetryBuffer
+from bladevib_ros.core.drift import DriftCompensator, DriftError, DriftParams, GatedMean, TelemetryBuffer
 from bladevib_ros.core.types import PointsConfig, PointSpec, TelemetrySample, TrackFrame
 
 IDEAL, RANGE_DRIFT, JITTER, LOST = CONDITIONS
@@ -244,6 +244,51 @@ def test_a_non_finite_range_is_refused_and_leaves_the_measured_depth_ratio_alone
     assert faulty.depth_ratio_measured == clean.depth_ratio_measured and abs(clean.depth_ratio_measured / 1.3 - 1) < 2e-3
 
 
+
+def test_wrong_ranges_are_left_out_of_the_measured_depth_ratio():
+    """A finite but wrong range (a rangefinder's 0, a beam on the tower 30 % behind the blade) in one reading of
+    ten, the very first among them, and the beam on the tower from 3 to 4.5 s: the ratio is still measured to
+    0.1 % (3.8 % off without the gate on arrival, 5.3 % without the one on the mean), the displacement is as
+    good as with clean ranges, and the frames with a reading dropped or left out are flagged range_outlier."""
+    s = make_session(replace(RANGE_DRIFT, duration_s=8.0, depth_ratio=1.3))
+    telemetry, t0 = list(s.telemetry), s.frames[0].stamp_ns
+    wrong = [k for k, tel in enumerate(telemetry) if tel.range_m is not None][::10]
+    for j, k in enumerate(wrong):
+        telemetry[k] = replace(telemetry[k], range_m=0.0 if j % 2 else 1.3 * telemetry[k].range_m)
+    on_tower = [k for k, tel in enumerate(telemetry) if tel.range_m is not None and 3e9 <= tel.stamp_ns - t0 < 4.5e9]
+    for k in on_tower:
+        telemetry[k] = replace(telemetry[k], range_m=1.3 * s.telemetry[k].range_m)
+    faulty = replace(s, telemetry=telemetry)
+    out_c, out_f = replay(s, DriftParams()), replay(faulty, DriftParams())
+    m_c, m_f = metrics(s, out_c), metrics(s, out_f)
+    assert m_f["rmse_mm"] < 1.05 * m_c["rmse_mm"], (m_c, m_f)
+    assert not any(f.quality["range_outlier"] for f in out_c)
+    flagged = [f.quality["range_outlier"] for f in out_f]
+    assert all(flagged[200:260])  # 3.33-4.33 s: the beam on the tower
+    spikes_apart = sum(not 2.9e9 <= telemetry[k].stamp_ns - t0 < 5.1e9 for k in wrong)  # from the frames 174-306
+    assert spikes_apart - 1 <= sum(flagged[:174] + flagged[306:]) <= spikes_apart + 10
+    comp = DriftCompensator(s.points, s.camera)
+    for tel in telemetry:
+        comp.add_telemetry(tel)
+    for fr in s.frames:
+        comp.update(fr)
+    # the first reading has nothing to be judged against: it is left out of the depth ratio's mean only
+    assert len(wrong) - 1 <= comp.telemetry.range_outliers <= len(wrong) + 6
+    assert abs(comp.depth_ratio_measured / 1.3 - 1) < 1e-3
+
+
+def test_gated_mean_leaves_out_far_readings_even_the_first():
+    """GatedMean: the mean of the readings within 5 sigma (MAD) or 1 % of their median; a wrong first
+    reading is in the mean only until the right ones outnumber it."""
+    rng = np.random.default_rng(3)
+    g = GatedMean()
+    assert g.mean is None and g.add(0.0)  # alone, it is its own median
+    kept = [g.add(z) for z in 10.0 + 0.03 * rng.standard_normal(999)]
+    assert g.n == 1000 and g.n_used == 999 and sum(kept) >= 995
+    assert abs(g.mean - 10.0) < 3 * 0.03 / np.sqrt(999)
+    assert not g.add(13.0) and not g.add(0.0) and g.add(10.01)
+
+
 def _facing_hover_session(yaw0_deg: float = 0.5, duration_s: float = 8.0, fps: float = 60.0):
     """Tower (3.25 m) and blade (2.5 m) planes facing the hover's mean view (east), the camera
     yawing +-yaw0 about it (cos: the first frame at +yaw0, mean 0) while it drifts 0.2 m sideways
@@ -455,8 +500,10 @@ def test_telemetry_buffer_stays_bounded_and_current_when_stamps_loop():
     r, ok = buf.at("range_m", [t0 + 10 * dt_ns])
     assert ok[0] and r[0, 0] == pytest.approx(69.0)
     # out-of-order arrival within the jump tolerance (topics interleave) is kept, sorted
-    buf.add(TelemetrySample(t0 + 150 * dt_ns + dt_ns // 2, range_m=100.0))
-    assert len(buf._t["range_m"]) == n + 1
+    buf.add(TelemetrySample(t0 + 150 * dt_ns + dt_ns // 2, range_m=69.5))
+    assert len(buf._t["range_m"]) == n + 1 and buf.range_outliers == 0
+    buf.add(TelemetrySample(t0 + 151 * dt_ns, range_m=0.0))  # a rangefinder's 0: dropped
+    assert len(buf._t["range_m"]) == n + 1 and buf.range_outliers == 1
 
 
 def test_one_stamp_is_answered_as_in_a_batch():

@@ -379,16 +379,27 @@ class TelemetryBuffer:
     belong to another timeline; kept, a loop shorter than ``keep_s`` would never be
     trimmed and its passes would be interpolated into one another. Later
     out-of-order arrivals (topics interleave) are inserted in stamp order.
+
+    A range reading more than ``range_gate`` (relative) off the median of the previous
+    five readings is dropped and counted (``range_outliers``): a rangefinder's 0, a
+    beam that hit the tower or the ground. Interpolated and smoothed over
+    ``position_smoothing_s``, one such reading would bend the range of every frame
+    near it. 5 % of the range is what a UAV closing in at 2.5 m/s changes it by over
+    two 10 Hz readings at 10 m, the median's lag.
     """
 
     GIMBAL_FIELDS = {frame: f"gimbal_{frame}_orientation" for frame in GIMBAL_FRAMES}  # by TelemetrySample.gimbal_frame
     FIELDS = ("orientation", "position_m", "range_m", *GIMBAL_FIELDS.values())
 
-    def __init__(self, timeout_s: float = 0.3, keep_s: float = 60.0, jump_back_s: float = 1.0):
+    def __init__(self, timeout_s: float = 0.3, keep_s: float = 60.0, jump_back_s: float = 1.0,
+                 range_gate: float = 0.05):
         self.timeout_ns = int(timeout_s * 1e9)
         self.keep_ns = int(keep_s * 1e9)
         self.jump_back_ns = int(jump_back_s * 1e9)
+        self.range_gate = range_gate
         self._series = {f: _Series() for f in self.FIELDS}
+        self._recent_ranges: deque[float] = deque(maxlen=5)  # every reading, dropped ones too
+        self.range_outliers = 0
 
     @property
     def _t(self) -> dict[str, np.ndarray]:
@@ -412,8 +423,19 @@ class TelemetryBuffer:
             series = self._series[f]
             if len(series) and stamp_ns < series.newest_ns - self.jump_back_ns:
                 series.clear()
+                if f == "range_m":
+                    self._recent_ranges.clear()
+            if f == "range_m" and self._range_is_outlier(float(value[0])):
+                self.range_outliers += 1
+                continue
             series.insert(stamp_ns, value)
             series.trim_before(series.newest_ns - self.keep_ns)
+
+    def _range_is_outlier(self, r: float) -> bool:
+        recent = self._recent_ranges
+        median = float(np.median(recent)) if len(recent) >= 3 else None
+        recent.append(r)
+        return median is not None and abs(r - median) > self.range_gate * median
 
     def has(self, name: str, upto_ns: int | None = None) -> bool:
         """True if field ``name`` has a sample (stamped at or before ``upto_ns``, if given)."""
@@ -562,6 +584,54 @@ def local_quadratic_one(t_ns: np.ndarray, v: np.ndarray, q_ns: int, half_width_n
     ref = v[j] if j < hi and t_ns[j] - q_ns < q_ns - t_ns[j - 1] else v[j - 1]
     c0 = w @ quat_to_rotvec(v[lo:hi] @ quat_left_matrix(ref, conjugate=True).T)
     return quat_multiply(ref, rotvec_to_quat(c0))
+
+
+# ---------------------------------------------------------------- a constant measured many times
+
+class GatedMean:
+    """Mean of many noisy readings of one constant, readings far from their median left out.
+
+    A reading enters the mean if |z - m| <= max(k * 1.4826 MAD, rel_floor * |m|), m the
+    median of the readings so far and MAD their median absolute deviation (1.4826 MAD
+    is the standard deviation of Gaussian noise). m and the mean are recomputed over
+    the kept readings (the last ``keep``) at n = 1, 2, 4, ... and then every ``refresh``
+    readings, so a wrong reading that came first is left out once the right ones
+    outnumber it; in between a reading is judged against the last m. The median alone
+    would do, but its noise is 1.25 times the mean's.
+    """
+
+    def __init__(self, k: float = 5.0, rel_floor: float = 0.01, keep: int = 36000, refresh: int = 256):
+        self.k, self.rel_floor, self.keep, self.refresh = k, rel_floor, keep, refresh
+        self._z = np.empty(keep)
+        self.n = 0  # readings seen
+        self.n_used = 0  # ... of which in the mean
+        self._sum = 0.0
+        self._median = self._gate = math.nan
+
+    @property
+    def mean(self) -> float | None:
+        return self._sum / self.n_used if self.n_used else None
+
+    def add(self, z: float) -> bool:
+        """Adds one reading; returns whether it is in the mean (False: an outlier)."""
+        self._z[self.n % self.keep] = z
+        self.n += 1
+        if self.n & (self.n - 1) == 0 or self.n % self.refresh == 0:
+            self._recompute()
+            return abs(z - self._median) <= self._gate
+        if abs(z - self._median) > self._gate:
+            return False
+        self._sum += z
+        self.n_used += 1
+        return True
+
+    def _recompute(self) -> None:
+        z = self._z[:min(self.n, self.keep)]
+        self._median = float(np.median(z))
+        mad = float(np.median(np.abs(z - self._median)))
+        self._gate = max(self.k * 1.4826 * mad, self.rel_floor * abs(self._median))
+        used = z[np.abs(z - self._median) <= self._gate]
+        self._sum, self.n_used = float(used.sum()), len(used)
 
 
 # ---------------------------------------------------------------- per-parameter Kalman filter
@@ -760,6 +830,7 @@ class DriftCompensator:
         self.position_smooth_ns = int(round(params.position_smoothing_s * 1e9))
         self._horizon_ns: int | None = None  # newest telemetry stamp the current frame may use
         self.frames = 0
+        self._range_outliers_seen = 0  # TelemetryBuffer.range_outliers at the last frame
 
     @property
     def last_stamp_ns(self) -> int | None:
@@ -1102,7 +1173,7 @@ class DriftCompensator:
         if self.points.reference_length_mm is not None and len(self.fixed_idx) >= 2 and tracks.valid[self.fixed_idx[:2]].all():
             spacing_px = float(np.hypot(*(ref_pts[self.fixed_idx[0]] - ref_pts[self.fixed_idx[1]])))
             self._z_fixed_m = self.f_px * self.points.reference_length_mm / 1000.0 / spacing_px
-        self._z_blade_sum, self._z_blade_n = 0.0, 0  # ... and the running mean of the blade's
+        self._z_blade = GatedMean()  # ... and the mean of the blade's
 
     def _fixed_measurement(self, q: np.ndarray, ok: np.ndarray, pred: np.ndarray):
         """Similarity parameters measured from the fixed points (None where not measurable)."""
@@ -1192,7 +1263,8 @@ class DriftCompensator:
         flags["bridging"] = bool(lost.any())
         x = np.array([kf.x[0] if kf.x is not None else 0.0 for kf in self._kf]) + self._offset
         if self.params.depth_ratio == 0.0:
-            self._measure_depth_ratio(pose, x[0] if measured[0] else None)
+            if not self._measure_depth_ratio(pose, x[0] if measured[0] else None):
+                flags["range_outlier"] = True
             flags["depth_ratio_unknown"] = self.depth_ratio_measured is None
         if use_tel and pose is not None and self.depth_ratio != 1.0:
             x = self._blade_plane(x, self._depth_ratio(pose))
@@ -1206,15 +1278,17 @@ class DriftCompensator:
         Eq. 2 read the other way gives the fixed points' depth, Z_F = f L / ||F1_0 - F2_0||
         (their segment square to the view, as Eq. 2 assumes); the blade's is its range. The
         rangefinder's 3 cm of noise is 0.3 % of 10 m, and a 0.4 % error of the ratio costs
-        0.5 mm on complex_background (docs/nodes/drift_compensator.md), so Z_P is the running
-        mean over the frames of range_i - Z_F (s_i - 1), each range moved back to the
-        reference by the fixed points' scale s_i = Z_i / Z_0 (the range change, which they
-        measure to a millimetre). Without a rangefinder, ``blade_range_m``.
+        0.5 mm on complex_background (docs/nodes/drift_compensator.md), so Z_P is the mean
+        over the frames of range_i - Z_F (s_i - 1), each range moved back to the reference
+        by the fixed points' scale s_i = Z_i / Z_0 (the range change, which they measure to
+        a millimetre). Readings far from the median are left out (:class:`GatedMean`): one
+        0 from a rangefinder in 600 frames would move the ratio by 0.17 %. Without a
+        rangefinder, ``blade_range_m``.
         """
         if self._z_fixed_m is None:
             return None
-        if self._z_blade_n:
-            return self._z_fixed_m / (self._z_blade_sum / self._z_blade_n)
+        if self._z_blade.n_used:
+            return self._z_fixed_m / self._z_blade.mean
         return self._z_fixed_m / self.params.blade_range_m if self.params.blade_range_m > 0 else None
 
     @property
@@ -1225,12 +1299,12 @@ class DriftCompensator:
         measured = self.depth_ratio_measured
         return 1.0 if measured is None else measured
 
-    def _measure_depth_ratio(self, pose: _Pose | None, log_s: float | None) -> None:
-        """Adds this frame's blade depth of the reference frame to :attr:`depth_ratio_measured`'s mean."""
+    def _measure_depth_ratio(self, pose: _Pose | None, log_s: float | None) -> bool:
+        """Adds this frame's blade depth of the reference frame to :attr:`depth_ratio_measured`'s mean;
+        False if it is an outlier (a beam that hit the tower or the ground, a rangefinder's 0)."""
         if self._z_fixed_m is None or pose is None or pose.range_m is None or log_s is None:
-            return
-        self._z_blade_sum += pose.range_m - self._z_fixed_m * (math.exp(log_s) - 1.0)
-        self._z_blade_n += 1
+            return True
+        return self._z_blade.add(pose.range_m - self._z_fixed_m * (math.exp(log_s) - 1.0))
 
     def _blade_plane(self, x: np.ndarray, r: float) -> np.ndarray:
         """The fixed points' similarity (log s, theta, tx, ty) carried to the blade's depth
@@ -1336,6 +1410,8 @@ class DriftCompensator:
         if p.mode in ("telemetry", "fused"):
             pose = self._pose(stamp)
             flags["telemetry_ok"] = pose is not None
+            flags["range_outlier"] = self.telemetry.range_outliers > self._range_outliers_seen
+            self._range_outliers_seen = self.telemetry.range_outliers
             flags["telemetry_beyond_lead"] = int(self._query_ns(stamp)) > self._horizon_ns
             if pose is None and self._last_pose is not None and p.mode == "fused":
                 pose = self._last_pose  # hold the last attitude rather than jump by it

@@ -67,6 +67,31 @@ def test_dsst_scale_jump_corrected_by_lk_keeps_the_point_valid(monkeypatch):
     np.testing.assert_allclose(fr.x - np.array(KNOBS)[:, 0], d[0], atol=0.01)
 
 
+
+def test_a_fast_approach_is_tracked_with_the_scale_filter_every_4th_frame_as_with_every_frame():
+    """Zoom 0.8 % per frame about the image centre (1.6x in 60 frames; a UAV closing in at 5 m/s from 10 m at
+    60 fps): the default (scale filter every 4th frame, LK refining the scale each frame) stays within 0.05 px
+    and 0.3 % of scale, as the filter every frame does."""
+    import cv2
+
+    img = np.clip(fork_frame() * 255, 0, 255).astype(np.uint8)
+    c = np.array([img.shape[1] / 2, img.shape[0] / 2])
+    assert TrackerParams().scale_interval_frames == 4
+    errors = {}
+    for n in (1, 4):
+        tr = MultiPointTracker(_points(KNOBS), TrackerParams(scale_interval_frames=n))
+        err = []
+        for k in range(60):
+            z = 1.008 ** k
+            fr = tr.update(cv2.warpAffine(img, np.array([[z, 0, (1 - z) * c[0]], [0, z, (1 - z) * c[1]]]),
+                                          img.shape[::-1], flags=cv2.INTER_CUBIC), k)
+            truth = c + z * (np.array(KNOBS) - c)
+            assert fr.valid.all() and np.all(np.abs(fr.scale / z - 1) < 0.003), (n, k, fr.scale / z)
+            err.append(np.hypot(fr.x - truth[:, 0], fr.y - truth[:, 1]))
+        errors[n] = np.array(err)
+    assert errors[4].max() < 0.05 and abs(errors[4].max() - errors[1].max()) < 0.005, errors
+
+
 def test_illumination_ramp_and_occlusion():
     base = fork_frame() * 0.45
     tr = MultiPointTracker(_points(KNOBS))

@@ -82,10 +82,13 @@ class Ours:
         return np.stack([f.x, f.y], axis=1), f.valid
 
 
+DSST_ALONE = TrackerParams(refine=False, scale_interval_frames=1)  # the published DSST: no LK, its scale filter every frame
+
+
 def methods(include_dsst_only: bool = True) -> list:
     out = [Ours()]
     if include_dsst_only:
-        out.append(Ours(TrackerParams(refine=False), "DSST alone (continuous peak, no reference LK)"))
+        out.append(Ours(DSST_ALONE, "DSST alone (continuous peak, no reference LK)"))
     out += [NCCMatch(), PyramidalLK(), HSVMatch()]
     out += [OpenCVTracker(k) for k in ("CSRT", "KCF") if opencv_available(k)]
     return out
@@ -188,7 +191,7 @@ def drift_section(quick: bool) -> str:
     rng = np.random.default_rng(9)
     frames = [(base + rng.normal(0, 1.0, base.shape)).astype(np.float32) / 255 for _ in range(n)]
     out = []
-    for m in (Ours(), Ours(TrackerParams(refine=False), "DSST alone")):
+    for m in (Ours(), Ours(DSST_ALONE, "DSST alone")):
         xy, valid, _ = track_with(m, frames, pts)
         dev = np.hypot(*(xy - np.array(TEXTURED)[None]).transpose(2, 0, 1))[1:]
         first, last = dev[: n // 10].mean(), dev[-n // 10:].mean()
@@ -345,8 +348,8 @@ def speed_section(quick: bool) -> str:
     rows = [f"| {n} | {ours_ms[n]:.1f} | {1e3 / ours_ms[n]:.0f} | {ours_ms[n] / n:.2f} |" for n in counts]
     base_rows = []
     pts7 = points(grid(7))
-    variants = [Ours(TrackerParams(scale_interval_frames=4), "ours, scale filter every 4th frame"),
-                Ours(TrackerParams(refine=False), "DSST alone")]
+    variants = [Ours(TrackerParams(scale_interval_frames=1), "ours, scale filter every frame (as published)"),
+                Ours(DSST_ALONE, "DSST alone")]
     for m in variants + methods(False)[1:]:
         _, _, cpu = track_with(m, frames, pts7)
         ms = 1e3 * np.median(cpu)
@@ -362,7 +365,7 @@ def speed_section(quick: bool) -> str:
             f"{os.getloadavg()[0]:.1f} on {os.cpu_count()} shared cores. 7 points: {1e3 / ours_ms[7]:.0f} "
             f"frames/s, {verdict} the target of 60.{note}\n\n"
             "| points | ms/frame | frames/s | ms per point |\n|---|---|---|---|\n" + "\n".join(rows) + "\n\n"
-            "Variants and baselines, 7 points, same frames:\n\n| method | ms/frame | ms per point | ours (default) is slower by |\n"
+            "Variants and baselines, 7 points, same frames:\n\n| method | ms/frame | ms per point | time of ours (default) / its |\n"
             "|---|---|---|---|\n" + "\n".join(base_rows) + "\n")
 
 

@@ -353,7 +353,7 @@ def speed_section(quick: bool) -> str:
     for m in variants + methods(False)[1:]:
         _, _, cpu = track_with(m, frames, pts7)
         ms = 1e3 * np.median(cpu)
-        base_rows.append(f"| {m.name} | {ms:.2f} | {ms / 7:.3f} | {ours_ms[7] / ms:.1f}x |")
+        base_rows.append(f"| {m.name} | {ms:.2f} | {ms / 7:.3f} | {ours_ms[7] / ms:.2f}x |")
     missing = [k for k in ("CSRT", "KCF") if not opencv_available(k)]
     note = (f" OpenCV {', '.join(missing)}: not in this OpenCV build (opencv-python-headless has no contrib "
             "trackers; opencv-contrib-python-headless provides them and replaces it), so no ratio to them in this "

@@ -56,7 +56,7 @@ LINK_INPUTS = {"tracker": ("camera/image_rect",), "drift_compensator": ("tracks"
 SHM_PROFILE = "fastdds_shm.xml"
 MESSAGE_KEYS = ("messages", "frames_out", "frames", "samples", "images", "processed", "published", "received", "frames_in")
 POLL_S = 0.05
-DRAIN_S = 0.3  # after a stop request, before the nodes are closed
+DRAIN_S = 0.3  # after a stop request, before the nodes are closed (processes: after they stopped, for their last reports)
 STOP_GRACE_S = 1.5  # per process, after SIGTERM, before SIGKILL; the whole stop stays within 2 s
 DEFAULT_RESPAWN = 3  # restarts per node process before a dying node ends the graph
 EXIT_BAD_INPUT = 2  # a node's exit status for bad parameters/files (nodes/entry.py): never restarted
@@ -388,7 +388,10 @@ class ProcessGraph:
                     reason = "duration"
             elapsed = time.monotonic() - start
             self._stop_all()
-            self.executor.spin_once(timeout_sec=0.0)
+            # each node's last report, published as it stopped (nodes.entry), holds its final counters
+            end = time.monotonic() + DRAIN_S
+            while time.monotonic() < end:
+                self.executor.spin_once(timeout_sec=POLL_S)
             return GraphResult(reason, elapsed, self.health(exits))
         finally:
             self._stop_all()

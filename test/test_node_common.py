@@ -186,3 +186,40 @@ def test_sigterm_during_a_callback_lets_it_finish_publishing(keep_signal_handler
     made = []
     assert node_main("sigterm_publisher", Publisher, ["sigterm_publisher"]) == 0
     assert made[0].published == 1
+
+
+def test_a_stopping_node_publishes_its_final_counters(keep_signal_handlers, monkeypatch):
+    """At SIGTERM node_main publishes the node's diagnostics once more, after close(): a monitor
+    (`bladevib graph --processes`) reads the final counters, not the last periodic report's (a recorder
+    that got all its messages within its last second of life was summed up as 0 msgs)."""
+    import os
+    import signal
+
+    from rclpy.node import Node
+
+    from bladevib_ros.nodes.entry import node_main
+
+    published = []
+    publish = Diagnostics.publish
+
+    def recording(self):
+        published.append(dict(self.counters))
+        publish(self)
+
+    monkeypatch.setattr(Diagnostics, "publish", recording)
+
+    class Counter(Node):
+        def __init__(self, context, **kwargs):
+            super().__init__("final_counters", context=context, **kwargs)
+            self.diag = Diagnostics(self, period_s=60.0)  # no periodic report in this test's life
+            self.create_timer(0.01, self._tick)
+
+        def _tick(self):
+            self.diag.count("messages", 5)
+            os.kill(os.getpid(), signal.SIGTERM)
+
+        def close(self):
+            self.diag.count("written", 5)
+
+    assert node_main("final_counters", Counter, ["final_counters"]) == 0
+    assert published == [{"messages": 5, "written": 5}]

@@ -12,6 +12,7 @@ from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
 
 from bladevib_ros.errors import InputError
+from bladevib_ros.nodes.common import Diagnostics
 
 EXIT_BAD_INPUT = 2  # as argparse: the command line (here its parameters or files) is wrong
 STOP_POLL_S = 0.1  # how soon a SIGINT/SIGTERM that arrived while idle ends the spin
@@ -24,7 +25,9 @@ def node_main(name: str, factory: Callable[..., Node], args: list[str] | None = 
     A private context lets several graphs/tests live in one interpreter. An
     :class:`InputError` (a bad parameter or file) prints ``<name>: error: <message>``
     on stderr and returns 2 instead of a traceback. At the end the node's
-    ``close()`` (if it has one) runs before it is destroyed.
+    ``close()`` (if it has one) runs, its diagnostics are published once more
+    (the final counters, not those of the last periodic report: a monitor such as
+    ``bladevib graph --processes`` reads them), and it is destroyed.
     """
     context = Context()
     rclpy.init(args=sys.argv if args is None else args, context=context)
@@ -52,6 +55,9 @@ def node_main(name: str, factory: Callable[..., Node], args: list[str] | None = 
             close = getattr(node, "close", None)
             if close is not None:
                 close()
+            if context.ok():
+                for diag in (v for v in vars(node).values() if isinstance(v, Diagnostics)):
+                    diag.publish()
             node.destroy_node()
         rclpy.try_shutdown(context=context)
     return 0

@@ -303,11 +303,11 @@ class InProcessGraph:
         return name
 
     def health(self) -> list[NodeHealth]:
-        from bladevib_ros.nodes.common import Diagnostics
+        from bladevib_ros.nodes.common import node_diagnostics
 
         out = []
         for name, node in self.nodes.items():
-            diag = next((v for v in vars(node).values() if isinstance(v, Diagnostics)), None)
+            diag = node_diagnostics(node)
             health = counters_health(name, diag.counters if diag else {})
             if name in self.dead:
                 health.alive, health.error = False, self.dead[name]

@@ -67,7 +67,6 @@ def test_dsst_scale_jump_corrected_by_lk_keeps_the_point_valid(monkeypatch):
     np.testing.assert_allclose(fr.x - np.array(KNOBS)[:, 0], d[0], atol=0.01)
 
 
-
 def test_a_fast_approach_is_tracked_with_the_scale_filter_every_4th_frame_as_with_every_frame():
     """Zoom 0.8 % per frame about the image centre (1.6x in 60 frames; a UAV closing in at 5 m/s from 10 m at
     60 fps): the default (scale filter every 4th frame, LK refining the scale each frame) stays within 0.05 px

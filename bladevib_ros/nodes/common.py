@@ -123,6 +123,11 @@ class Diagnostics:
         self._pub.publish(msg)
 
 
+def node_diagnostics(node) -> Diagnostics | None:
+    """The node's :class:`Diagnostics` (an attribute, ``self.diag`` in every node here), or None."""
+    return next((v for v in vars(node).values() if isinstance(v, Diagnostics)), None)
+
+
 def _rank(level: str) -> int:
     return list(LEVELS).index(level)
 

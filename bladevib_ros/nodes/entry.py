@@ -12,7 +12,7 @@ from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
 
 from bladevib_ros.errors import InputError
-from bladevib_ros.nodes.common import Diagnostics
+from bladevib_ros.nodes.common import node_diagnostics
 
 EXIT_BAD_INPUT = 2  # as argparse: the command line (here its parameters or files) is wrong
 STOP_POLL_S = 0.1  # how soon a SIGINT/SIGTERM that arrived while idle ends the spin
@@ -55,9 +55,9 @@ def node_main(name: str, factory: Callable[..., Node], args: list[str] | None = 
             close = getattr(node, "close", None)
             if close is not None:
                 close()
-            if context.ok():
-                for diag in (v for v in vars(node).values() if isinstance(v, Diagnostics)):
-                    diag.publish()
+            diag = node_diagnostics(node)
+            if diag is not None and context.ok():
+                diag.publish()
             node.destroy_node()
         rclpy.try_shutdown(context=context)
     return 0

@@ -223,3 +223,77 @@ def test_a_stopping_node_publishes_its_final_counters(keep_signal_handlers, monk
 
     assert node_main("final_counters", Counter, ["final_counters"]) == 0
     assert published == [{"messages": 5, "written": 5}]
+
+
+def test_every_node_derives_from_lean_node_whose_endpoints_have_no_event_handlers(ros_context):
+    """The executor rebuilds every waitable into its wait set at each wait, in Python: rclpy's two default
+    QoS event handlers per endpoint tripled the cost of a wait in the graph (nodes/common.LeanNode)."""
+    from rclpy.event_handler import EventHandler, PublisherEventCallbacks
+    from sensor_msgs.msg import PointCloud2
+
+    from bladevib_ros.graph import NODES, node_class
+    from bladevib_ros.nodes.common import LeanNode
+
+    assert all(issubclass(node_class(name), LeanNode) for name in NODES)
+    node = LeanNode("lean", context=ros_context)
+    try:
+        node.create_publisher(PointCloud2, "tracks", 10)
+        node.create_subscription(PointCloud2, "displacement", lambda m: None, 10)
+        assert not [w for w in node.waitables if isinstance(w, EventHandler)]
+        # callbacks given explicitly are rclpy's as they are: the matched handler and its two defaults
+        node.create_publisher(PointCloud2, "drift", 10, event_callbacks=PublisherEventCallbacks(matched=print))
+        assert len([w for w in node.waitables if isinstance(w, EventHandler)]) == 3
+    finally:
+        node.destroy_node()
+
+
+def test_diagnostics_report_a_link_that_cannot_connect_for_as_long_as_it_lasts(ros_context):
+    """What rclpy's default event handlers only logged: an incompatible QoS or another type on a topic."""
+    import time
+
+    from rclpy.node import Node
+    from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
+    from sensor_msgs.msg import Image, PointCloud2
+
+    from bladevib_ros.nodes.common import ENDPOINTS_KEY, LeanNode
+
+    import rclpy
+    from rclpy.context import Context
+
+    elsewhere = Context()  # another participant, as another process: one refuses a second type on a topic
+    rclpy.init(context=elsewhere)
+    node, other = LeanNode("producer", context=ros_context), Node("consumer", context=elsewhere)
+    try:
+        node.create_publisher(PointCloud2, "tracks", 10)  # reliable, volatile
+        node.create_subscription(PointCloud2, "displacement", lambda m: None, 10)
+        d = Diagnostics(node, hold_s=0.0)
+        d.state("OK", "tracking")
+        d.check_endpoints()
+        assert d.status() == ("OK", "tracking") and d.values[ENDPOINTS_KEY] == "0"
+        latched = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL)
+        late = other.create_subscription(PointCloud2, "tracks", lambda m: None, latched)  # wants old messages: none kept
+        wrong = other.create_publisher(Image, "displacement", 10)
+        deadline = time.monotonic() + 5
+        while (node.count_subscribers("tracks") < 1 or node.count_publishers("displacement") < 1) and time.monotonic() < deadline:
+            time.sleep(0.01)
+        for _ in range(2):  # still there at the next report: still reported
+            d.state("OK", "tracking")
+            d.check_endpoints()
+            level, message = d.status()
+            assert level == "WARN" and d.values[ENDPOINTS_KEY] == "2"
+        assert message == "/displacement: the publisher of consumer has type sensor_msgs/msg/Image, not " \
+                          "sensor_msgs/msg/PointCloud2: no messages pass"
+        assert d._last_problem == "/tracks: the subscription of consumer has incompatible QoS, no messages pass " \
+                                  "(ERROR: Volatile publisher and transient local subscription)"
+        other.destroy_subscription(late)
+        other.destroy_publisher(wrong)
+        deadline = time.monotonic() + 5
+        while (node.count_subscribers("tracks") or node.count_publishers("displacement") > 1) and time.monotonic() < deadline:
+            time.sleep(0.01)
+        d.check_endpoints()
+        d.state("OK", "tracking")
+        assert d.status() == ("OK", "tracking") and d.values[ENDPOINTS_KEY] == "0"
+    finally:
+        other.destroy_node()
+        node.destroy_node()
+        rclpy.try_shutdown(context=elsewhere)

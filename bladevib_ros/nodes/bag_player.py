@@ -50,14 +50,13 @@ from pathlib import Path
 
 from diagnostic_msgs.msg import DiagnosticArray
 from rclpy.clock import Clock, ClockType
-from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rosgraph_msgs.msg import Clock as ClockMsg
 
 from bladevib_ros.core.drift import DriftParams
 from bladevib_ros.errors import InputError
 from bladevib_ros.io.bag import IMAGE_TYPES, TYPESTORE, BagError, SessionBag
-from bladevib_ros.nodes.common import PUBLISHER_DEPTH, SENSOR_QOS, SUBSCRIBERS_KEY, Diagnostics, declare
+from bladevib_ros.nodes.common import PUBLISHER_DEPTH, SENSOR_QOS, SUBSCRIBERS_KEY, Diagnostics, LeanNode, declare
 from bladevib_ros.nodes.entry import node_main
 from bladevib_ros.nodes.telemetry_msgs import TOPIC_TYPES
 
@@ -149,7 +148,7 @@ def parse_subscribers(entry: str) -> tuple[str, int]:
     return topic, int(n)
 
 
-class BagPlayer(Node):
+class BagPlayer(LeanNode):
     """Publishes a bag directory's topics (and its ``telemetry.tlog``) paced by header stamps."""
 
     def __init__(self, **kwargs):

@@ -24,7 +24,6 @@ from datetime import datetime, timezone
 from io import BytesIO
 from pathlib import Path
 
-from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.qos import QoSProfile, ReliabilityPolicy
 from rosbags.rosbag2.storage_mcap import PendingChunk
@@ -32,7 +31,7 @@ from rosbags.rosbag2.storage_mcap import PendingChunk
 from bladevib_ros.errors import InputError
 from bladevib_ros.io.bag import TYPESTORE, open_writer
 from bladevib_ros.nodes.bag_player import message_class
-from bladevib_ros.nodes.common import Diagnostics, declare
+from bladevib_ros.nodes.common import Diagnostics, LeanNode, declare
 from bladevib_ros.nodes.entry import node_main
 from bladevib_ros.paths import cache_dir
 
@@ -48,7 +47,7 @@ def default_output() -> Path:
     return cache_dir() / "recordings" / datetime.now(timezone.utc).strftime("%Y%m%dT%H%M%SZ")
 
 
-class BagRecorder(Node):
+class BagRecorder(LeanNode):
     """Subscribes (raw) to the chosen topics and writes every message into a bag."""
 
     def __init__(self, **kwargs):

@@ -1,4 +1,4 @@
-"""What every node shares: parameter declaration, QoS, /diagnostics (main() is in :mod:`bladevib_ros.nodes.entry`)."""
+"""What every node shares: its base class, parameters, QoS, /diagnostics (main() is in :mod:`bladevib_ros.nodes.entry`)."""
 from __future__ import annotations
 
 import itertools
@@ -8,8 +8,9 @@ from collections.abc import Callable
 
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor
+from rclpy.event_handler import PublisherEventCallbacks, SubscriptionEventCallbacks
 from rclpy.node import Node
-from rclpy.qos import qos_profile_sensor_data
+from rclpy.qos import QoSCompatibility, qos_check_compatible, qos_profile_sensor_data
 
 # REP-2003 as image_pipeline does on Jazzy: publishers reliable (default),
 # subscribers best-effort, which connects to both reliable and best-effort publishers.
@@ -18,9 +19,64 @@ PUBLISHER_DEPTH = 10
 PROBLEM_HOLD_S = 5.0  # how long a node's /diagnostics keeps a fault's level after it last happened
 SUBSCRIBERS_KEY = "subscribers:"  # + a publisher's topic: /diagnostics value = its matched subscriptions
 _UNREPORTED_TOPICS = ("/diagnostics", "/parameter_events", "/rosout")
+ENDPOINTS_KEY = "incompatible_endpoints"  # /diagnostics value: the links endpoint_problems finds now
 
 LEVELS = {"OK": DiagnosticStatus.OK, "WARN": DiagnosticStatus.WARN,
           "ERROR": DiagnosticStatus.ERROR, "STALE": DiagnosticStatus.STALE}
+
+
+class LeanNode(Node):
+    """rclpy's Node whose publishers and subscriptions carry no QoS event handlers unless given.
+
+    rclpy gives every publisher and subscription two default event handlers
+    (incompatible QoS, incompatible type) that only log. Each is a waitable that
+    the executor puts into its wait set anew, in Python, at every wait: with the
+    graph's five nodes (72 handlers) one wait took 1.6 ms against 0.5 ms without
+    them, and a frame's way through the one-process graph takes ~9 waits.
+    :class:`Diagnostics` finds the same two faults once a second instead
+    (:func:`endpoint_problems`) and reports them on /diagnostics as well as in
+    the log. Every node here derives from it.
+    """
+
+    def create_publisher(self, msg_type, topic, qos_profile, *, event_callbacks=None, **kwargs):
+        events = event_callbacks or PublisherEventCallbacks(use_default_callbacks=False)
+        return super().create_publisher(msg_type, topic, qos_profile, event_callbacks=events, **kwargs)
+
+    def create_subscription(self, msg_type, topic, callback, qos_profile, *, event_callbacks=None, **kwargs):
+        events = event_callbacks or SubscriptionEventCallbacks(use_default_callbacks=False)
+        return super().create_subscription(msg_type, topic, callback, qos_profile, event_callbacks=events, **kwargs)
+
+
+def endpoint_problems(node: Node) -> list[str]:
+    """Why a publisher or subscription of ``node`` cannot talk to another endpoint on its topic.
+
+    Two reasons, the ones rclpy's default event handlers log (:class:`LeanNode`):
+    QoS policies that do not match (``qos_check_compatible``: e.g. a reliable
+    subscription to a best-effort publisher, a transient-local subscription to
+    a volatile one), and another message type. Both sides' profiles are taken
+    from the graph, so that they are compared as the middleware reports them.
+    One line per publisher–subscription pair with one end in ``node``.
+    """
+    me = (node.get_name(), node.get_namespace())
+    topics = {e.topic_name for e in (*node.publishers, *node.subscriptions)} - {"/parameter_events"}
+    problems = []
+    for topic in sorted(topics):
+        subscriptions = node.get_subscriptions_info_by_topic(topic)
+        for pub in node.get_publishers_info_by_topic(topic):
+            for sub in subscriptions:
+                mine = [(e.node_name, e.node_namespace) == me for e in (pub, sub)]
+                if not any(mine):
+                    continue
+                other, role = (sub, "subscription") if mine[0] else (pub, "publisher")
+                if pub.topic_type != sub.topic_type:
+                    problems.append(f"{topic}: the {role} of {other.node_name} has type {other.topic_type}, "
+                                    f"not {(pub, sub)[mine.index(True)].topic_type}: no messages pass")
+                    continue
+                compatibility, reason = qos_check_compatible(pub.qos_profile, sub.qos_profile)
+                if compatibility == QoSCompatibility.ERROR:
+                    problems.append(f"{topic}: the {role} of {other.node_name} has incompatible QoS, "
+                                    f"no messages pass ({reason.strip().rstrip(';')})")
+    return problems
 
 
 def declare(node: Node, name: str, default, description: str, *,
@@ -53,7 +109,8 @@ class Diagnostics:
     it takes effect when the hold ends (a dropped frame followed at once by good
     ones would otherwise be replaced before the next publication). With
     ``hold_s=0`` the next ``state`` call lowers the level at once. ``clock`` gives
-    seconds on a monotonic clock (injectable for tests).
+    seconds on a monotonic clock (injectable for tests). Each publication first
+    checks the node's links (:meth:`check_endpoints`).
     """
 
     def __init__(self, node: Node, period_s: float = 1.0, hold_s: float = 0.0,
@@ -71,6 +128,7 @@ class Diagnostics:
         self._calls = itertools.count()  # orders state() and problem() calls (clock ticks can tie)
         self._state_call = self._fault_call = -1
         self._last_problem = ""
+        self._endpoint_problems: list[str] = []
         self._timer = node.create_timer(period_s, self.publish)
 
     def count(self, key: str, n: int = 1) -> None:
@@ -83,12 +141,13 @@ class Diagnostics:
         """The node's current condition (replaces the previous one; see the class docstring for faults)."""
         self._state, self._state_call = (level, message), next(self._calls)
 
-    def problem(self, level: str, message: str, counter: str | None = None) -> None:
-        """Something went wrong with an input: log it, count it, report it."""
+    def problem(self, level: str, message: str, counter: str | None = None, log: bool = True) -> None:
+        """Something went wrong with an input: log it (unless ``log`` is False), count it, report it."""
         if counter:
             self.count(counter)
-        log = self._node.get_logger()
-        (log.error if level == "ERROR" else log.warning)(message, throttle_duration_sec=1.0)
+        if log:
+            logger = self._node.get_logger()
+            (logger.error if level == "ERROR" else logger.warning)(message, throttle_duration_sec=1.0)
         self._last_problem = message
         if not self._fault_active() or _rank(level) > _rank(self._fault[0]):
             self._fault = (level, message)
@@ -117,7 +176,16 @@ class Diagnostics:
         status.values = [KeyValue(key=k, value=v) for k, v in items.items()]
         return status
 
+    def check_endpoints(self) -> None:
+        """:func:`endpoint_problems` as faults, logged when new and reported for as long as they last."""
+        found = endpoint_problems(self._node)
+        for text in found:
+            self.problem("WARN", text, log=text not in self._endpoint_problems)
+        self._endpoint_problems = found
+        self.set(ENDPOINTS_KEY, len(found))
+
     def publish(self) -> None:
+        self.check_endpoints()
         msg = DiagnosticArray(status=[self.report()])  # the field is "status" (a list); unknown kwargs are ignored
         msg.header.stamp = self._node.get_clock().now().to_msg()
         self._pub.publish(msg)

@@ -52,7 +52,6 @@ from collections import deque
 import numpy as np
 from geometry_msgs.msg import Vector3Stamped
 from rclpy.clock import Clock, ClockType
-from rclpy.node import Node
 from sensor_msgs.msg import CameraInfo, PointCloud2
 
 from bladevib_ros.core.camera import CameraModel
@@ -61,7 +60,8 @@ from bladevib_ros.core.filters import FilterError
 from bladevib_ros.core.types import TrackFrame
 from bladevib_ros.errors import InputError
 from bladevib_ros.io.points import load_points
-from bladevib_ros.nodes.common import PUBLISHER_DEPTH, SENSOR_QOS, Diagnostics, declare, declare_settings, take_delivered
+from bladevib_ros.nodes.common import (PUBLISHER_DEPTH, SENSOR_QOS, Diagnostics, LeanNode, declare, declare_settings,
+                                       take_delivered)
 from bladevib_ros.nodes.entry import node_main
 from bladevib_ros.nodes.inbox import Inbox
 from bladevib_ros.nodes.messages import displacement_to_msg, msg_to_tracks, stamp_ns_of
@@ -72,7 +72,7 @@ TRACKS_QUEUE = 120  # tracks messages (2 s at 60 fps) the node may fall behind b
 _STEADY = Clock(clock_type=ClockType.STEADY_TIME)  # the wait for telemetry is wall time, also with use_sim_time
 
 
-class DriftCompensatorNode(Node):
+class DriftCompensatorNode(LeanNode):
     """Converts messages, runs :class:`DriftCompensator`, publishes displacement and drift."""
 
     def __init__(self, **kwargs):

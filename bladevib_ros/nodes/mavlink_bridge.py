@@ -27,13 +27,12 @@ import sys
 from pathlib import Path
 
 from rclpy.clock import Clock, ClockType
-from rclpy.node import Node
 
 from bladevib_ros.core.mavlink_link import (DEFAULT_RATES_HZ, MAV_COMP_ID_ONBOARD_COMPUTER, LinkConfig,
                                             LinkConfigError, MavlinkLink, load_signing_key, parse_rates)
 from bladevib_ros.core.types import TelemetrySample
 from bladevib_ros.io.tlog import load_tlog_telemetry
-from bladevib_ros.nodes.common import PROBLEM_HOLD_S, PUBLISHER_DEPTH, Diagnostics, declare
+from bladevib_ros.nodes.common import PROBLEM_HOLD_S, PUBLISHER_DEPTH, Diagnostics, LeanNode, declare
 from bladevib_ros.nodes.entry import node_main
 from bladevib_ros.nodes.telemetry_msgs import TOPIC_TYPES, telemetry_to_msgs
 
@@ -47,7 +46,7 @@ PROBLEM_COUNTERS = ("garbage", "crc_errors", "signature_errors", "nan", "out_of_
 LEVEL_OF_STATE = {"connected": "OK", "opening": "WARN", "waiting": "WARN", "lost": "ERROR"}
 
 
-class MavlinkBridge(Node):
+class MavlinkBridge(LeanNode):
     """Live MAVLink link or tlog replay -> mavros topics."""
 
     def __init__(self, **kwargs):

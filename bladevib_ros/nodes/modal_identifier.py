@@ -21,7 +21,6 @@ from __future__ import annotations
 import time
 
 import numpy as np
-from rclpy.node import Node
 from sensor_msgs.msg import PointCloud2, PointField
 from std_msgs.msg import Header, String
 
@@ -29,7 +28,7 @@ from bladevib_ros.core.modal import SETTINGS, ModalResult, SlidingModalIdentifie
 from bladevib_ros.errors import InputError
 from bladevib_ros.io.modal_json import read_modal_json, to_json
 from bladevib_ros.io.points import load_points
-from bladevib_ros.nodes.common import PUBLISHER_DEPTH, Diagnostics, declare, declare_settings
+from bladevib_ros.nodes.common import PUBLISHER_DEPTH, Diagnostics, LeanNode, declare, declare_settings
 from bladevib_ros.nodes.entry import node_main
 from bladevib_ros.nodes.inbox import Inbox
 from bladevib_ros.nodes.messages import msg_to_displacement, stamp_ns_of
@@ -77,7 +76,7 @@ def msg_to_modes(msg: PointCloud2) -> np.ndarray:
     return np.frombuffer(bytes(msg.data), dtype=dtype, count=msg.width)
 
 
-class ModalIdentifierNode(Node):
+class ModalIdentifierNode(LeanNode):
     def __init__(self, **kwargs):
         super().__init__("modal_identifier", **kwargs)
         points_file = declare(self, "points_file", "", "points.yaml: names of the displacement point ids (required)")

@@ -33,14 +33,13 @@ import time
 from pathlib import Path
 
 from rcl_interfaces.msg import SetParametersResult
-from rclpy.node import Node
 from sensor_msgs.msg import Image, PointCloud2
 
 from bladevib_ros.core.tracker import SETTINGS, FrameError, MultiPointTracker, tracker_params
 from bladevib_ros.errors import InputError
 from bladevib_ros.io.images import ImageDecodeError, image_to_array, to_mono
 from bladevib_ros.io.points import check_inside, load_points
-from bladevib_ros.nodes.common import PROBLEM_HOLD_S, PUBLISHER_DEPTH, Diagnostics, declare, declare_settings
+from bladevib_ros.nodes.common import PROBLEM_HOLD_S, PUBLISHER_DEPTH, Diagnostics, LeanNode, declare, declare_settings
 from bladevib_ros.nodes.entry import node_main
 from bladevib_ros.nodes.inbox import Inbox
 from bladevib_ros.nodes.messages import stamp_ns_of, tracks_to_msg
@@ -48,7 +47,7 @@ from bladevib_ros.nodes.messages import stamp_ns_of, tracks_to_msg
 FPS_SMOOTHING = 0.1  # exponential smoothing of the processing rate shown on /diagnostics
 
 
-class Tracker(Node):
+class Tracker(LeanNode):
     """Converts images to grey arrays, runs :class:`MultiPointTracker`, publishes PointCloud2 tracks."""
 
     def __init__(self, **kwargs):

@@ -32,7 +32,6 @@ from collections import deque
 
 import cv2
 import numpy as np
-from rclpy.node import Node
 from sensor_msgs.msg import CameraInfo, CompressedImage, Image
 
 from bladevib_ros.core.camera import CameraModel, CameraModelError, ImageSizeError, Rectifier
@@ -40,7 +39,7 @@ from bladevib_ros.core.framing import FrameClock
 from bladevib_ros.errors import InputError
 from bladevib_ros.io.images import (ImageDecodeError, UnsupportedEncodingError, array_to_image_fields,
                                     compressed_to_array, image_to_array, to_mono8)
-from bladevib_ros.nodes.common import PROBLEM_HOLD_S, PUBLISHER_DEPTH, SENSOR_QOS, Diagnostics, declare
+from bladevib_ros.nodes.common import PROBLEM_HOLD_S, PUBLISHER_DEPTH, SENSOR_QOS, Diagnostics, LeanNode, declare
 from bladevib_ros.nodes.entry import node_main
 from bladevib_ros.nodes.inbox import Inbox
 from bladevib_ros.nodes.messages import stamp_ns_of
@@ -63,7 +62,7 @@ def to_bgr8(arr: np.ndarray, encoding: str) -> np.ndarray:
     return cv2.cvtColor(arr, cv2.COLOR_RGB2BGR) if rgb else arr
 
 
-class Undistort(Node):
+class Undistort(LeanNode):
     """Rectifies images to P with maps built once per calibration."""
 
     def __init__(self, **kwargs):

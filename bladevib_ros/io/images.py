@@ -87,7 +87,11 @@ def message_to_mono8(msg) -> np.ndarray:
 
 
 def array_to_image_fields(arr: np.ndarray, encoding: str | None = None) -> dict:
-    """Fields of a sensor_msgs/Image for ``arr`` (data as bytes: ~250x faster than an ndarray in rclpy)."""
+    """Fields of a sensor_msgs/Image for ``arr`` (data as bytes: ~250x faster than an ndarray in rclpy).
+
+    For an rclpy message assign ``data`` after constructing it: passed to the
+    constructor it is copied twice (a fresh 0.9 MB buffer more per 720p frame).
+    """
     arr = np.ascontiguousarray(arr)
     if encoding is None:
         encoding = {(2, np.uint8): "mono8", (2, np.uint16): "mono16", (3, np.uint8): "bgr8"}[(arr.ndim, arr.dtype.type)]

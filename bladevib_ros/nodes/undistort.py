@@ -238,7 +238,12 @@ class Undistort(LeanNode):
             self.diag.problem("WARN", f"frame dropped: {exc}", "dropped_size_mismatch")
             return
         t2 = time.perf_counter()
-        out = Image(header=msg.header, **array_to_image_fields(rect, self.output_encoding))
+        fields = array_to_image_fields(rect, self.output_encoding)
+        data = fields.pop("data")
+        out = Image(header=msg.header, **fields)
+        # assigned, not passed: the generated constructor makes an array of a bytes ``data`` and then copies that
+        # array once more; one 0.9 MB buffer less per 720p frame (rectify + message + publish: 0.92x the CPU)
+        out.data = data
         self._pub.publish(out)
         self.diag.count("frames_out")
         self.diag.set("decode_ms", 1e3 * (t1 - t0))

@@ -184,3 +184,23 @@ def test_tracker_fault_level_reaches_diagnostics(pipe):
     assert p.send_range(range(10, 20)) == 10
     p.spin_for(1.2)
     assert WARN in p.got.levels["tracker"][n:]
+
+
+def test_a_subscriber_with_incompatible_qos_is_reported_and_the_pipeline_goes_on(pipe):
+    """A viewer subscribes camera/image_rect reliable + transient-local (the volatile publisher can never
+    serve it): undistort says so on /diagnostics (WARN, incompatible_endpoints), frames go on to the tracker."""
+    from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
+    from sensor_msgs.msg import Image
+
+    p = pipe
+    start(p)
+    latched = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL)
+    viewer = p.driver.create_subscription(Image, "camera/image_rect", lambda m: None, latched)
+    assert p.send_range(range(10, 20)) == 10
+    status = p.wait_diag("undistort", "incompatible_endpoints")
+    assert status.level == WARN and status.message.startswith(
+        "/camera/image_rect: the subscription of camera_driver has incompatible QoS, no messages pass")
+    p.driver.destroy_subscription(viewer)
+    assert p.send_range(range(20, 30)) == 10
+    p.spin_until(lambda: p.values("undistort").get("incompatible_endpoints") == "0", 3.0)
+    assert_intact(p, range(30))

@@ -251,14 +251,13 @@ def test_diagnostics_report_a_link_that_cannot_connect_for_as_long_as_it_lasts(r
     """What rclpy's default event handlers only logged: an incompatible QoS or another type on a topic."""
     import time
 
+    import rclpy
+    from rclpy.context import Context
     from rclpy.node import Node
     from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
     from sensor_msgs.msg import Image, PointCloud2
 
-    from bladevib_ros.nodes.common import ENDPOINTS_KEY, LeanNode
-
-    import rclpy
-    from rclpy.context import Context
+    from bladevib_ros.nodes.common import ENDPOINTS_KEY, LeanNode, endpoint_problems
 
     elsewhere = Context()  # another participant, as another process: one refuses a second type on a topic
     rclpy.init(context=elsewhere)
@@ -273,8 +272,8 @@ def test_diagnostics_report_a_link_that_cannot_connect_for_as_long_as_it_lasts(r
         latched = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL)
         late = other.create_subscription(PointCloud2, "tracks", lambda m: None, latched)  # wants old messages: none kept
         wrong = other.create_publisher(Image, "displacement", 10)
-        deadline = time.monotonic() + 5
-        while (node.count_subscribers("tracks") < 1 or node.count_publishers("displacement") < 1) and time.monotonic() < deadline:
+        deadline = time.monotonic() + 5  # discovered, with the name of their node (it may come a moment later)
+        while sum("consumer" in p for p in endpoint_problems(node)) < 2 and time.monotonic() < deadline:
             time.sleep(0.01)
         for _ in range(2):  # still there at the next report: still reported
             d.state("OK", "tracking")

@@ -20,6 +20,7 @@ PROBLEM_HOLD_S = 5.0  # how long a node's /diagnostics keeps a fault's level aft
 SUBSCRIBERS_KEY = "subscribers:"  # + a publisher's topic: /diagnostics value = its matched subscriptions
 _UNREPORTED_TOPICS = ("/diagnostics", "/parameter_events", "/rosout")
 ENDPOINTS_KEY = "incompatible_endpoints"  # /diagnostics value: the links endpoint_problems finds now
+UNKNOWN_NODE = "_NODE_NAME_UNKNOWN_"  # the graph's name of an endpoint whose node's discovery is still under way
 
 LEVELS = {"OK": DiagnosticStatus.OK, "WARN": DiagnosticStatus.WARN,
           "ERROR": DiagnosticStatus.ERROR, "STALE": DiagnosticStatus.STALE}
@@ -68,13 +69,14 @@ def endpoint_problems(node: Node) -> list[str]:
                 if not any(mine):
                     continue
                 other, role = (sub, "subscription") if mine[0] else (pub, "publisher")
+                name = other.node_name if other.node_name != UNKNOWN_NODE else "a node not yet discovered"
                 if pub.topic_type != sub.topic_type:
-                    problems.append(f"{topic}: the {role} of {other.node_name} has type {other.topic_type}, "
+                    problems.append(f"{topic}: the {role} of {name} has type {other.topic_type}, "
                                     f"not {(pub, sub)[mine.index(True)].topic_type}: no messages pass")
                     continue
                 compatibility, reason = qos_check_compatible(pub.qos_profile, sub.qos_profile)
                 if compatibility == QoSCompatibility.ERROR:
-                    problems.append(f"{topic}: the {role} of {other.node_name} has incompatible QoS, "
+                    problems.append(f"{topic}: the {role} of {name} has incompatible QoS, "
                                     f"no messages pass ({reason.strip().rstrip(';')})")
     return problems
 

@@ -284,6 +284,9 @@ def test_diagnostics_report_a_link_that_cannot_connect_for_as_long_as_it_lasts(r
                           "sensor_msgs/msg/PointCloud2: no messages pass"
         assert d._last_problem == "/tracks: the subscription of consumer has incompatible QoS, no messages pass " \
                                   "(ERROR: Volatile publisher and transient local subscription)"
+        d.problem("WARN", "frame dropped")  # a newer input fault stays the last problem while the links stay bad
+        d.check_endpoints()
+        assert d._last_problem == "frame dropped" and d.values[ENDPOINTS_KEY] == "2"
         other.destroy_subscription(late)
         other.destroy_publisher(wrong)
         deadline = time.monotonic() + 5

@@ -144,13 +144,15 @@ class Diagnostics:
         self._state, self._state_call = (level, message), next(self._calls)
 
     def problem(self, level: str, message: str, counter: str | None = None, log: bool = True) -> None:
-        """Something went wrong with an input: log it (unless ``log`` is False), count it, report it."""
+        """Something went wrong with an input: log it, count it, report it. ``log=False``: a fault already
+        reported that is still there; it keeps the level raised but is neither logged again nor made the
+        ``last_problem`` (a newer input fault stays that)."""
         if counter:
             self.count(counter)
         if log:
             logger = self._node.get_logger()
             (logger.error if level == "ERROR" else logger.warning)(message, throttle_duration_sec=1.0)
-        self._last_problem = message
+            self._last_problem = message
         if not self._fault_active() or _rank(level) > _rank(self._fault[0]):
             self._fault = (level, message)
         self._fault_s, self._fault_call = self._clock(), next(self._calls)

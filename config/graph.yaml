@@ -36,6 +36,7 @@
     points_file: ""              # `bladevib graph --bag DIR` uses DIR/points.yaml (or --points FILE)
     estimate_scale: true
     scale_interval_frames: 4     # the DSST scale filter every 4th frame (LK refines the scale each frame); 1 = as published
+    translation_interval_frames: 4  # the DSST translation filter every 4th frame while all points are valid and steady; 1 = as published
 
 /**/drift_compensator:
   ros__parameters:

@@ -91,6 +91,58 @@ def test_a_fast_approach_is_tracked_with_the_scale_filter_every_4th_frame_as_wit
     assert errors[4].max() < 0.05 and abs(errors[4].max() - errors[1].max()) < 0.005, errors
 
 
+def _filtered_frames(monkeypatch) -> list[int]:
+    """The frame indices in which a tracker runs the DSST translation filter (filled as it tracks)."""
+    ran: list[int] = []
+    with_filter = MultiPointTracker._track_with_filter
+
+    def counted(self, f):
+        ran.append(self.frames)
+        with_filter(self, f)
+
+    monkeypatch.setattr(MultiPointTracker, "_track_with_filter", counted)
+    return ran
+
+
+def _knobs_moving(n_frames: int, seed: int = 2):
+    """The fork's knobs moving on a 0.6 px-amplitude sine (7 px/s at 60 fps) with 1/255 sensor noise."""
+    img = fork_frame()
+    rng = np.random.default_rng(seed)
+    for k in range(n_frames):
+        d = (0.6 * np.sin(k / 3), 0.4 * np.cos(k / 4))
+        yield fourier_shift(img, *d) + rng.normal(0, 1 / 255, img.shape).astype(np.float32), d
+
+
+def test_between_every_4th_frame_lk_alone_gives_the_tracks_of_the_filter_every_frame(monkeypatch):
+    assert TrackerParams().translation_interval_frames == 4
+    ran = _filtered_frames(monkeypatch)
+    tracks = {}
+    for n in (1, 4):
+        ran.clear()
+        tr = MultiPointTracker(_points(KNOBS), TrackerParams(translation_interval_frames=n))
+        tracks[n] = np.array([(fr.x, fr.y) for fr in (tr.update(im, k) for k, (im, _) in enumerate(_knobs_moving(40)))])
+        if n == 4:  # frame 1 has no steady photometry yet
+            assert ran == [1] + list(range(4, 40, 4)), ran
+        else:
+            assert ran == list(range(1, 40))
+    assert np.abs(tracks[4] - tracks[1]).max() < 0.002
+    ran.clear()
+    dsst_alone = MultiPointTracker(_points(KNOBS), TrackerParams(refine=False))
+    for k, (im, _) in enumerate(_knobs_moving(9)):
+        dsst_alone.update(im, k)
+    assert ran == list(range(1, 9))  # without LK the filter is the measurement
+
+
+def test_a_flash_sends_a_frame_between_to_the_filter(monkeypatch):
+    """The NCC is blind to a gain; the grey level under the template is not. The frame after the flash steps back
+    and runs the filter too; then LK alone again."""
+    ran = _filtered_frames(monkeypatch)
+    tr = MultiPointTracker(_points(KNOBS))
+    for k, (im, _) in enumerate(_knobs_moving(16)):
+        assert tr.update(im * (1.3 if k == 10 else 1.0), k).valid.all()
+    assert 9 not in ran and {10, 11} <= set(ran) and not {13, 14, 15} & set(ran), ran
+
+
 def test_illumination_ramp_and_occlusion():
     base = fork_frame() * 0.45
     tr = MultiPointTracker(_points(KNOBS))

@@ -348,7 +348,9 @@ def speed_section(quick: bool) -> str:
     rows = [f"| {n} | {ours_ms[n]:.1f} | {1e3 / ours_ms[n]:.0f} | {ours_ms[n] / n:.2f} |" for n in counts]
     base_rows = []
     pts7 = points(grid(7))
-    variants = [Ours(TrackerParams(scale_interval_frames=1), "ours, scale filter every frame (as published)"),
+    variants = [Ours(TrackerParams(translation_interval_frames=1), "ours, translation filter every frame"),
+                Ours(TrackerParams(translation_interval_frames=1, scale_interval_frames=1),
+                     "ours, both filters every frame (as published)"),
                 Ours(DSST_ALONE, "DSST alone")]
     for m in variants + methods(False)[1:]:
         _, _, cpu = track_with(m, frames, pts7)

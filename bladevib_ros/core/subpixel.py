@@ -375,6 +375,17 @@ class ReferenceTemplate:
         patch, _ = _normalised(sample_patch(img, x, y, self.w, self.h, scale), self.weight, self._wsum)
         return float(np.sum(self.weight * patch * self.template)) / self._wsum
 
+    def photometry(self, img: np.ndarray, x: float, y: float, scale: float = 1.0) -> tuple[float, float]:
+        """(level, contrast) of the image under the template at (x, y): its weighted mean and sd.
+
+        A one-sided edge gives its blade side's level (:meth:`OneSidedEdge.blade_level`) and NaN: its step
+        follows the clutter beyond the edge. The NCC is blind to both (a flash, an occluder of the same texture).
+        """
+        patch = sample_patch(img, x, y, self.w, self.h, scale, np.float64)
+        if self.edge_model is not None:
+            return self.edge_model.blade_level(patch), math.nan
+        return self._moments(patch.ravel())
+
     def refine(self, img: np.ndarray, x: float, y: float, scale: float = 1.0, estimate_scale: bool = True,
                max_iter: int = 20, tol_px: float = 1e-4, max_shift_px: float | None = None) -> Refinement:
         """Inverse-compositional Gauss–Newton from ``(x, y)``, ``scale`` (see module docstring).
@@ -649,6 +660,12 @@ class OneSidedEdge:
         """The edge's step ``|B − b|``: the strips' gains ``g_r``, rms weighted by their information."""
         g = self._coefficients(self._strips(patch.astype(np.float64)))[:, 1]
         return float(np.sqrt(np.sum(g * g * self._info) / max(float(np.sum(self._info)), 1e-300)))
+
+    def blade_level(self, patch: np.ndarray) -> float:
+        """The uniform (blade) side's grey level ``a_r + g_r`` (``M`` → 1, ``D`` and the slope term → 0 there),
+        averaged over the strips by their weight."""
+        coef = self._coefficients(self._strips(patch.astype(np.float64)))
+        return float(np.sum((coef[:, 0] + coef[:, 1]) * self._wsum_r) / max(float(np.sum(self._wsum_r)), 1e-300))
 
     def turned(self, side: EdgeSide, patch: np.ndarray) -> EdgeSide:
         """``side`` with its line turned onto the edge of ``patch``.

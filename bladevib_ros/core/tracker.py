@@ -17,6 +17,15 @@ grey conversion happens once per frame and features/FFTs run batched):
 5. the DSST model learns (η = 0.025) only from confident frames
    (``PSR >= psr_update`` and ``NCC >= ncc_update``), at the refined position.
 
+Steps 1, 2 and 5 only keep LK's start within its reach and notice losses; the
+measurement is step 3's. So, while every point is valid and steady, they run
+every ``translation_interval_frames``-th frame only, and the frames between
+go straight to step 3 from the constant-velocity extrapolation
+``2 p_k − p_{k−1}``; such a frame is kept only if every point is valid and
+looks as in the last filtered frame (NCC, grey level and contrast, see
+:meth:`MultiPointTracker._is_steady`), else it runs the filter like any other
+(an occluder, a flash, a jump). The model then learns from every n-th frame.
+
 Edge points (aperture problem): the reference Hessian of an edge template has
 one small eigenvalue; the LK update is then restricted to the edge normal ``n``
 and only the displacement across the edge is measured; its scale is that of
@@ -58,6 +67,7 @@ from __future__ import annotations
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 import math
+from typing import NamedTuple
 
 import numpy as np
 
@@ -103,6 +113,12 @@ class TrackerParams:
     lk_tol_px: float = 1e-3  # last step, px (scale: at the template border); what remains is ~0.15 of it,
     # far below the 0.0016 px noise-free error (1e-4 gave the same figures to 4 digits with 30 % more samples)
     refine: bool = True  # False: DSST only (for comparison)
+    translation_interval_frames: int = 4  # between these frames, while every point is valid and its appearance
+    # steady, the DSST translation filter is skipped: LK starts from the constant-velocity extrapolation
+    # (:meth:`MultiPointTracker._track_without_filter`); 1 = the filter every frame, as published
+    steady_ncc_drop: float = 0.05  # a skipped frame's NCC (edge: model correlation) may be this much below the
+    # last filtered frame's, and its grey level and contrast (edge: blade level) differ by this fraction
+    steady_photometry_change: float = 0.1  # at most; else the frame runs the filter (occlusion, flash)
     scale_interval_frames: int = 4  # run (and train) the DSST scale filter every n-th frame; 1 = as published.
     # LK refines the scale jointly every frame against the reference, so the filter only keeps the start within
     # LK's reach: every 4th frame gave the same simulator figures to 3 decimals as every frame (ideal,
@@ -115,6 +131,9 @@ SETTINGS = (
     Setting("scale_interval_frames", TrackerParams.scale_interval_frames,
             "run the scale filter every n-th frame (1 = every frame, as published; "
             "larger saves CPU when the distance changes slowly)", 1, 100),
+    Setting("translation_interval_frames", TrackerParams.translation_interval_frames,
+            "run the DSST translation filter every n-th frame while all points are valid and steady, LK alone "
+            "between (1 = every frame, as published)", 1, 100),
     Setting("edge_length_factor", TrackerParams.edge_length_factor,
             "a blade point on an edge: its reference template is this many times its size along the edge (1 = its size)",
             1.0, 4.0),
@@ -129,6 +148,7 @@ def tracker_params(values: Mapping) -> TrackerParams:
     v = resolve(SETTINGS, values)
     return TrackerParams(dsst=DSSTParams(estimate_scale=v["estimate_scale"]), psr_valid=v["psr_valid"],
                          ncc_valid=v["ncc_valid"], scale_interval_frames=v["scale_interval_frames"],
+                         translation_interval_frames=v["translation_interval_frames"],
                          edge_length_factor=v["edge_length_factor"])
 
 
@@ -142,6 +162,17 @@ def to_float_image(img: np.ndarray) -> np.ndarray:
     if a.dtype == np.uint16:
         return a.astype(np.float32) * np.float32(1 / 65535)
     return a.astype(np.float32)
+
+
+class PointFit(NamedTuple):
+    """One point's refinement in one frame (:meth:`MultiPointTracker._refine`)."""
+
+    ok: bool  # valid
+    x: float
+    y: float
+    scale: float
+    ncc: float
+    converged: bool = True  # LK met its tolerance within lk_max_iter
 
 
 class MultiPointTracker:
@@ -167,6 +198,10 @@ class MultiPointTracker:
         self._deflection = np.zeros(n)  # edge points: n·(p − S(p⁰)) at the last valid prediction
         self._deflection_before = np.full(n, np.nan)  # ... and in the frame before it, if that was valid too
         self._deflection_frame = np.full(n, -1)  # frame of _deflection
+        self._pos_before = self.pos.copy()  # position and validity in the frame before the last one
+        self._valid_before = np.zeros(n, bool)
+        self._steady = np.full((n, 3), np.nan)  # (ncc, level, contrast) in the last frame that ran the filter
+        self._steady_ok = False  # ... where every point was valid and learnt
         self.shape: tuple[int, int] | None = None
         self.frames = 0
         self._banks: list[tuple[DSSTBank, np.ndarray]] = []
@@ -235,6 +270,84 @@ class MultiPointTracker:
         return longer
 
     def _track(self, f: np.ndarray) -> None:
+        before, valid_before = self.pos.copy(), self.valid.copy()
+        if not (self._may_skip_filter() and self._track_without_filter(f)):
+            self._track_with_filter(f)
+        self._pos_before, self._valid_before = before, valid_before
+
+    def _may_skip_filter(self) -> bool:
+        """Whether this frame may go without the DSST translation filter: between every
+        ``translation_interval_frames``-th frame, with every point valid in the last two frames (a velocity)
+        and valid and learnt in the last frame that ran the filter; never without LK (``refine``)."""
+        interval = self.params.translation_interval_frames
+        return (self.params.refine and interval > 1 and self.frames % interval != 0 and self._steady_ok
+                and bool(self.valid.all() and self._valid_before.all()))
+
+    def _track_without_filter(self, f: np.ndarray) -> bool:
+        """Steps 3-4 alone, from the constant-velocity extrapolation ``2 p_k − p_{k−1}`` (the filter's PSR of its
+        last frame stands for the confidence). True if every point is valid and its appearance steady
+        (:meth:`_is_steady`); else nothing is changed and the frame runs the filter.
+
+        The DSST's part is to keep the start within LK's reach and to notice occlusions; at 60 fps the blade moves
+        ~0.3-0.7 px between frames beyond the extrapolation (simulator, p50), well within that reach, and an
+        occluder, a flash or a jump changes the NCC or the photometry, which sends the frame to the filter.
+        """
+        saved = [a.copy() for a in self._per_frame_state()]
+        start = 2 * self.pos - self._pos_before
+        for edges in (False, True):
+            pred = self._predict_edge_points() if edges else None
+            edge_scale = self._textured_scale() if edges else 1.0
+            for i, ref in enumerate(self._refs):
+                if (ref.edge_normal is not None) != edges:
+                    continue
+                if edges and pred is None:  # its along-edge coordinate would be the extrapolation's, not the DSST's
+                    return self._restore(saved)
+                lo, hi = self._scale_limits[i]
+                s = float(np.clip(edge_scale if edges else self.scale[i], lo, hi))
+                p = None if pred is None else pred[i]
+                fit = self._refine(f, i, start[i], s, float(self.confidence[i]), p)
+                # a start too far for LK (a jump) shows as a refinement that does not converge; a one-sided edge
+                # starts at its extrapolated deflection with the filter too (and its clipped steps may not meet
+                # the tolerance in clutter)
+                converged = fit.converged or ref.edge_model is not None
+                if not (fit.ok and converged and self._is_steady(f, i, fit.x, fit.y, fit.scale, fit.ncc)):
+                    return self._restore(saved)
+                self.ncc[i] = fit.ncc
+                self._accept(i, fit.x, fit.y, fit.scale, p)
+        return True
+
+    def _per_frame_state(self) -> tuple[np.ndarray, ...]:
+        """The arrays a frame without the filter changes."""
+        return self.pos, self.scale, self.ncc, self._deflection, self._deflection_before, self._deflection_frame
+
+    def _restore(self, saved: list[np.ndarray]) -> bool:
+        """Undo a frame without the filter (``saved``: copies of :meth:`_per_frame_state`); False."""
+        for a, b in zip(self._per_frame_state(), saved):
+            a[:] = b
+        return False
+
+    def _is_steady(self, f: np.ndarray, i: int, x: float, y: float, scale: float, ncc: float) -> bool:
+        """Point ``i`` at (x, y) looks as in the last filtered frame: NCC at most ``steady_ncc_drop`` lower, grey
+        level and contrast within ``steady_photometry_change`` (relative)."""
+        prm = self.params
+        ncc0, level0, contrast0 = self._steady[i]
+        level, contrast = self._refs[i].photometry(f, x, y, scale)
+        tol = prm.steady_photometry_change
+        return (ncc >= ncc0 - prm.steady_ncc_drop and abs(level - level0) <= tol * abs(level0)
+                and not abs(contrast - contrast0) > tol * contrast0)  # NaN contrast (one-sided edge): unchecked
+
+    def _accept(self, i: int, x: float, y: float, scale: float, pred: np.ndarray | None) -> None:
+        """Point ``i`` is valid at (x, y) with ``scale``; an edge point's deflection from ``pred`` is kept."""
+        lo, hi = self._scale_limits[i]
+        self.pos[i] = (x, y)
+        self.scale[i] = float(np.clip(scale, lo, hi))
+        if pred is not None:
+            consecutive = self._deflection_frame[i] == self.frames - 1
+            self._deflection_before[i] = self._deflection[i] if consecutive else np.nan
+            self._deflection[i] = self.edge_normal[i] @ (self.pos[i] - pred)
+            self._deflection_frame[i] = self.frames
+
+    def _track_with_filter(self, f: np.ndarray) -> None:
         prm = self.params
         steps = []
         for bank, idx in self._banks:
@@ -260,27 +373,25 @@ class MultiPointTracker:
                     lo, hi = self._scale_limits[i]
                     # an edge does not show its own scale: use the textured points' (DSST's jumps bias it)
                     s = float(np.clip(edge_scale if edges else scale[k], lo, hi))
-                    ok, x, y, s_ref, ncc = self._refine(f, i, cand[k], s, det.psr[k],
-                                                        None if pred is None else pred[i])
-                    self.confidence[i], self.apce[i], self.ncc[i] = det.psr[k], det.apce[k], ncc
-                    if ok:
-                        self.pos[i] = (x, y)
-                        self.scale[i] = float(np.clip(s_ref, lo, hi))
-                        if pred is not None:
-                            consecutive = self._deflection_frame[i] == self.frames - 1
-                            self._deflection_before[i] = self._deflection[i] if consecutive else np.nan
-                            self._deflection[i] = self.edge_normal[i] @ (self.pos[i] - pred[i])
-                            self._deflection_frame[i] = self.frames
-                    self.valid[i] = ok
-                    self.lost[i] = not ok
+                    fit = self._refine(f, i, cand[k], s, det.psr[k], None if pred is None else pred[i])
+                    self.confidence[i], self.apce[i], self.ncc[i] = det.psr[k], det.apce[k], fit.ncc
+                    if fit.ok:
+                        self._accept(i, fit.x, fit.y, fit.scale, None if pred is None else pred[i])
+                    self.valid[i] = fit.ok
+                    self.lost[i] = not fit.ok
+        self._steady_ok = True
         for (bank, idx), (det, _, scale, scale_sample, scale_now) in zip(self._banks, steps):
             learn = self.valid[idx] & (det.psr >= prm.psr_update) & (self.ncc[idx] >= prm.ncc_update)
+            self._steady_ok &= bool(learn.all())
             if learn.any():
                 if scale_sample is not None:
                     # the reused spectra were sampled at the DSST scale: fine while LK stays within half a step
                     scale_sample[1][:] &= np.abs(self.scale[idx] / scale - 1) < 0.5 * (prm.dsst.scale_step - 1)
                 bank.train(f, self.pos[idx], self.scale[idx], which=learn, scale_sample=scale_sample,
                            train_scale=scale_now, detection=det)
+        if self._steady_ok and prm.translation_interval_frames > 1:
+            for i, ref in enumerate(self._refs):
+                self._steady[i] = (self.ncc[i], *ref.photometry(f, *self.pos[i], self.scale[i]))
 
     def _textured_scale(self) -> float:
         """Median scale of the valid well-textured points (1 if there are none)."""
@@ -300,8 +411,8 @@ class MultiPointTracker:
         return fit.transform.apply(first)
 
     def _refine(self, f: np.ndarray, i: int, cand: np.ndarray, scale: float, psr: float,
-                pred: np.ndarray | None = None) -> tuple[bool, float, float, float, float]:
-        """Steps 3-4 of the module docstring for point ``i``: (valid, x, y, scale, ncc).
+                pred: np.ndarray | None = None) -> PointFit:
+        """Steps 3-4 of the module docstring for point ``i``.
 
         ``pred``: predicted position ``S(p⁰)`` of an edge point (its along-edge coordinate is used).
         """
@@ -316,7 +427,7 @@ class MultiPointTracker:
             centre = self.pos[i] if n is None or pred is None else pred + n * self._deflection[i]
             mx, my, score = ref.match(f, *centre, radius)
             if score < prm.ncc_redetect:
-                return False, x, y, scale, score
+                return PointFit(False, x, y, scale, score, False)
             x, y = mx, my
         if n is not None and pred is not None:
             # along the edge nothing is observable: start (and, LK moving along n only, stay) at the
@@ -325,7 +436,7 @@ class MultiPointTracker:
         if not prm.refine or not ref.textured:
             ncc = ref.ncc(f, x, y, scale)
             ok = ncc >= self._ncc_valid(i) and not self._off_gate(i, x, y, pred)
-            return ok, x, y, scale, ncc
+            return PointFit(ok, x, y, scale, ncc)
         if ref.edge_model is not None and pred is not None and not redetected:
             # the blade side's fit captures ~σ around the start; the DSST (which learnt the clutter too) is often
             # 1–3 px off, a constant-velocity extrapolation of the deflection much less: start there, and from
@@ -340,14 +451,14 @@ class MultiPointTracker:
         if abs(r.scale / self.scale[i] - 1.0) > prm.lk_scale_tolerance:
             # converged onto something else (a look-alike); against the last valid (LK) scale, not the DSST's
             # new one, whose early 2-3 step jumps LK corrects (measured: ideal/illumination F1 lost in frame 6/9)
-            return False, x, y, scale, r.ncc
+            return PointFit(False, x, y, scale, r.ncc, r.converged)
         x, y = r.x, r.y
         if n is not None and pred is None:
             # fallback without a well-conditioned point: measure where the DSST puts the point, report the
             # across-edge displacement at the first-frame along-edge coordinate
             x, y = self._on_normal(n, np.array([ref.x0, ref.y0]), x, y)
         ok = r.ncc >= self._ncc_valid(i) and not self._off_gate(i, x, y, pred)
-        return ok, x, y, r.scale, r.ncc
+        return PointFit(ok, x, y, r.scale, r.ncc, r.converged)
 
     def _ncc_valid(self, i: int) -> float:
         """Validity threshold of point ``i``: the blade-side edge model fits clutter too (its gain, offset and

@@ -260,7 +260,7 @@ def generate_session(scene: str | Path | dict, out_dir: str | Path, progress=Non
     # truth at the top level (modes, fps, measure_axis, ...), the full scene definition below it
     doc = json.loads(json.dumps({**truth, "scene": scene}, default=float))  # numpy scalars -> plain
     (out_dir / "scene.yaml").write_text(yaml.safe_dump(doc, sort_keys=False, default_flow_style=None, width=120))
-    return {"out_dir": str(out_dir), "frames": int(len(t_s)), "render_s": render_s,
+    return {"out_dir": str(out_dir), "frames": int(len(t_s)), "fps": float(scene["fps"]), "render_s": render_s,
             "total_s": time.perf_counter() - start, **{k: truth[k] for k in ("max_image_drift_px", "max_scale_change")}}
 
 

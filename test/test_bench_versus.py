@@ -3,6 +3,7 @@ import shutil
 import subprocess
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from bladevib_ros.bench import versus
@@ -40,3 +41,14 @@ def test_unknown_commit_is_a_one_line_error(tmp_path):
     with pytest.raises(SystemExit, match="no package at 'no-such-commit'"):
         versus.export_package("no-such-commit", tmp_path)
     assert not any(tmp_path.iterdir())  # nothing half-exported
+
+
+def test_block_ratio_compares_the_same_frames_of_a_tracker_that_skips_its_filter():
+    """Then: 4 ms every frame; now: 4 ms every 4th frame, 1 ms between (mean 1.75 ms); the machine twice as slow
+    in the second half. The per-frame median would say 0.25."""
+    then = np.full(64, 4e-3)
+    now = np.where(np.arange(64) % 4 == 0, 4e-3, 1e-3)
+    slow = np.where(np.arange(64) < 32, 1.0, 2.0)
+    cpu = np.stack([then * slow, now * slow], axis=1)
+    assert versus.block_ratio(cpu) == pytest.approx(1.75 / 4)
+    assert versus.block_ratio(cpu[:5]) == pytest.approx(cpu[:5, 1].sum() / cpu[:5, 0].sum())

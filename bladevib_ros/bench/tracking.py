@@ -338,13 +338,13 @@ def grid(n: int) -> list[tuple[float, float]]:
 
 def speed_section(quick: bool) -> str:
     cv2.setNumThreads(1)
-    n_frames = 20 if quick else 60
+    n_frames = 41 if quick else 121
     frames = speed_frames(n_frames)
     counts = [1, 2, 7, 15, 30, 50] if not quick else [1, 7, 50]
     ours_ms = {}
     for n in counts:
         _, _, cpu = track_with(Ours(), frames, points(grid(n)))
-        ours_ms[n] = 1e3 * np.median(cpu)
+        ours_ms[n] = 1e3 * np.mean(cpu)
     rows = [f"| {n} | {ours_ms[n]:.1f} | {1e3 / ours_ms[n]:.0f} | {ours_ms[n] / n:.2f} |" for n in counts]
     base_rows = []
     pts7 = points(grid(7))
@@ -354,7 +354,7 @@ def speed_section(quick: bool) -> str:
                 Ours(DSST_ALONE, "DSST alone")]
     for m in variants + methods(False)[1:]:
         _, _, cpu = track_with(m, frames, pts7)
-        ms = 1e3 * np.median(cpu)
+        ms = 1e3 * np.mean(cpu)
         base_rows.append(f"| {m.name} | {ms:.2f} | {ms / 7:.3f} | {ours_ms[7] / ms:.2f}x |")
     missing = [k for k in ("CSRT", "KCF") if not opencv_available(k)]
     note = (f" OpenCV {', '.join(missing)}: not in this OpenCV build (opencv-python-headless has no contrib "
@@ -362,7 +362,8 @@ def speed_section(quick: bool) -> str:
             "run." if missing else "")
     verdict = "meets" if 1e3 / ours_ms[7] >= 60 else "MISSES"
     return ("## Speed (720p, one core)\n\n"
-            f"CPU time of the tracking thread per frame (median over {n_frames - 1} frames), one BLAS and one "
+            f"CPU time of the tracking thread per frame (mean over {n_frames - 1} frames: the DSST filters run "
+            "every 4th frame only, so a median would be a frame without them), one BLAS and one "
             "OpenCV thread; 32 px points on a grid of a 1280x720 texture moving by a random walk. Load average "
             f"{os.getloadavg()[0]:.1f} on {os.cpu_count()} shared cores. 7 points: {1e3 / ours_ms[7]:.0f} "
             f"frames/s, {verdict} the target of 60.{note}\n\n"

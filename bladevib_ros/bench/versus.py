@@ -4,8 +4,9 @@ The shared machines these benchmarks run on drift in speed by up to ~2x within
 minutes (docs/benchmarks.md), so two runs minutes apart cannot show a 10 %
 change. Here the earlier commit's package (``git archive`` into a temporary
 directory, renamed ``bladevib_then``) and this checkout's track the same frames
-side by side, taking turns at going first, and each frame gives a ratio of the
-two CPU times (``time.thread_time``); the drift cancels in the ratio. Their
+side by side, taking turns at going first, and each block of a few frames gives
+a ratio of the two CPU times (``time.thread_time``); the drift cancels in the
+ratio (:func:`block_ratio`). Their
 positions are compared too (max difference), so a speed-up that changed the
 output shows.
 
@@ -30,6 +31,7 @@ from pathlib import Path
 import numpy as np
 
 THEN = "bladevib_then"
+BLOCK_FRAMES = 8  # twice the tracker's default filter interval (translation_interval_frames, scale_interval_frames)
 
 
 def export_package(commit: str, into: Path) -> None:
@@ -97,17 +99,29 @@ def main(argv: list[str] | None = None) -> int:
         for m in (then, now):
             importlib.import_module(f"{m.__name__}.core.tracker")
             importlib.import_module(f"{m.__name__}.io.points")
-        print(f"| session | frames | {args.commit} ms/frame | now ms/frame | now / then (median per frame) | "
+        print(f"| session | frames | {args.commit} ms/frame | now ms/frame | now / then (median of {BLOCK_FRAMES}-frame "
+              "blocks) | "
               "max position difference, px |\n|---|---|---|---|---|---|")
         for name in args.sessions.split(","):
             frames, pts_then, pts_now = session(name, args.frames, then, now)
             cpu, (xy_then, xy_now) = interleaved(frames, (then.core.tracker.MultiPointTracker(pts_then),
                                                           now.core.tracker.MultiPointTracker(pts_now)))
-            ratio = float(np.median(cpu[:, 1] / cpu[:, 0]))
             diff = float(np.nanmax(np.abs(xy_now - xy_then)))
-            print(f"| {name} | {len(frames)} | {1e3 * np.median(cpu[:, 0]):.2f} | {1e3 * np.median(cpu[:, 1]):.2f} | "
-                  f"{ratio:.3f} | {diff:.2g} |", flush=True)
+            print(f"| {name} | {len(frames)} | {1e3 * np.mean(cpu[:, 0]):.2f} | {1e3 * np.mean(cpu[:, 1]):.2f} | "
+                  f"{block_ratio(cpu):.3f} | {diff:.2g} |", flush=True)
     return 0
+
+
+def block_ratio(cpu: np.ndarray) -> float:
+    """Median over blocks of :data:`BLOCK_FRAMES` consecutive frames of the ratio of the two CPU sums.
+
+    A frame's cost is not one figure (the tracker runs its DSST filters every n-th frame only), so a per-frame
+    ratio compares unlike frames; a block holds the same frames for both, and is short enough (~0.1 s) that the
+    machine's speed does not change within it.
+    """
+    n = len(cpu) // BLOCK_FRAMES * BLOCK_FRAMES
+    sums = cpu[:n].reshape(-1, BLOCK_FRAMES, 2).sum(axis=1) if n else cpu.sum(axis=0, keepdims=True)
+    return float(np.median(sums[:, 1] / sums[:, 0]))
 
 
 if __name__ == "__main__":

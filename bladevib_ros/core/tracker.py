@@ -116,9 +116,10 @@ class TrackerParams:
     translation_interval_frames: int = 4  # between these frames, while every point is valid and its appearance
     # steady, the DSST translation filter is skipped: LK starts from the constant-velocity extrapolation
     # (:meth:`MultiPointTracker._track_without_filter`); 1 = the filter every frame, as published
-    steady_ncc_drop: float = 0.05  # a skipped frame's NCC (edge: model correlation) may be this much below the
-    # last filtered frame's, and its grey level and contrast (edge: blade level) differ by this fraction
-    steady_photometry_change: float = 0.1  # at most; else the frame runs the filter (occlusion, flash)
+    steady_ncc_drop: float = 0.05  # a frame without the filter: its NCC (one-sided edge: model correlation) may be
+    # this much below the last filtered frame's,
+    steady_photometry_change: float = 0.1  # ... and its grey level and contrast (one-sided edge: the blade side's
+    # level) differ from it by this fraction; else the frame runs the filter (occlusion, flash)
     scale_interval_frames: int = 4  # run (and train) the DSST scale filter every n-th frame; 1 = as published.
     # LK refines the scale jointly every frame against the reference, so the filter only keeps the start within
     # LK's reach: every 4th frame gave the same simulator figures to 3 decimals as every frame (ideal,

@@ -262,6 +262,11 @@ class Refinement:
     ncc: float  # Hann-weighted normalised correlation with the reference at the solution
     iterations: int
     converged: bool
+    # the image under the template at the solution, which the NCC is blind to (a flash, an occluder of the same
+    # texture): its weighted mean and sd; a one-sided edge's blade level (OneSidedEdge.blade_level) and NaN (its
+    # step follows the clutter beyond the edge)
+    level: float = math.nan
+    contrast: float = math.nan
 
 
 class ReferenceTemplate:
@@ -375,17 +380,6 @@ class ReferenceTemplate:
         patch, _ = _normalised(sample_patch(img, x, y, self.w, self.h, scale), self.weight, self._wsum)
         return float(np.sum(self.weight * patch * self.template)) / self._wsum
 
-    def photometry(self, img: np.ndarray, x: float, y: float, scale: float = 1.0) -> tuple[float, float]:
-        """(level, contrast) of the image under the template at (x, y): its weighted mean and sd.
-
-        A one-sided edge gives its blade side's level (:meth:`OneSidedEdge.blade_level`) and NaN: its step
-        follows the clutter beyond the edge. The NCC is blind to both (a flash, an occluder of the same texture).
-        """
-        patch = sample_patch(img, x, y, self.w, self.h, scale, np.float64)
-        if self.edge_model is not None:
-            return self.edge_model.blade_level(patch), math.nan
-        return self._moments(patch.ravel())
-
     def refine(self, img: np.ndarray, x: float, y: float, scale: float = 1.0, estimate_scale: bool = True,
                max_iter: int = 20, tol_px: float = 1e-4, max_shift_px: float | None = None) -> Refinement:
         """Inverse-compositional Gauss–Newton from ``(x, y)``, ``scale`` (see module docstring).
@@ -424,7 +418,7 @@ class ReferenceTemplate:
             patch = sample_patch(img, px, py, self.w, self.h, s, np.float64).ravel()
             mean, sd = self._moments(patch)
         ncc = float(self._wt @ patch - mean * self._wt_sum) / (sd * self._wsum)
-        return Refinement(px, py, s, ncc, it, converged)
+        return Refinement(px, py, s, ncc, it, converged, mean, sd)
 
     def _moments(self, patch: np.ndarray) -> tuple[float, float]:
         """Weighted mean and sd (1 for a flat patch, whose normalised form is 0) of a raveled float64 patch."""
@@ -453,10 +447,11 @@ class ReferenceTemplate:
                 converged = True
                 break
         if not converged:  # else the last patch is < tol_px from the result: its quality (and far side) is the result's
-            _, quality = model.fit(sample_patch(img, px, py, self.w, self.h, scale))
+            patch = sample_patch(img, px, py, self.w, self.h, scale)
+            _, quality = model.fit(patch)
         elif self._far_watch and self._watch_far_side(patch):
             return self._refine_one_sided(img, px, py, scale, max_iter, tol_px, limit)
-        return Refinement(px, py, scale, quality, it, converged)
+        return Refinement(px, py, scale, quality, it, converged, model.blade_level(patch))
 
     def _watch_far_side(self, patch: np.ndarray) -> bool:
         """Switch the edge model to the background slope (``ramp``) once the far side has moved; True if it did.

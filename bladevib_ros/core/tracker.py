@@ -174,6 +174,8 @@ class PointFit(NamedTuple):
     scale: float
     ncc: float
     converged: bool = True  # LK met its tolerance within lk_max_iter
+    level: float = math.nan  # the image under the template (Refinement.level, .contrast; NaN without LK)
+    contrast: float = math.nan
 
 
 class MultiPointTracker:
@@ -295,27 +297,35 @@ class MultiPointTracker:
         """
         saved = [a.copy() for a in self._per_frame_state()]
         start = 2 * self.pos - self._pos_before
+        for i, pred, edge_scale in self._refinement_order():
+            ref = self._refs[i]
+            if ref.edge_normal is not None and pred is None:
+                return self._restore(saved)  # its along-edge coordinate would be the extrapolation's, not the DSST's
+            lo, hi = self._scale_limits[i]
+            s = float(np.clip(self.scale[i] if edge_scale is None else edge_scale, lo, hi))
+            fit = self._refine(f, i, start[i], s, float(self.confidence[i]), pred)
+            # a start too far for LK (a jump) shows as a refinement that does not converge; a one-sided edge
+            # starts at its extrapolated deflection with the filter too (and its clipped steps may not meet
+            # the tolerance in clutter)
+            converged = fit.converged or ref.edge_model is not None
+            if not (fit.ok and converged and self._is_steady(i, fit)):
+                return self._restore(saved)
+            self.ncc[i] = fit.ncc
+            self._accept(i, fit.x, fit.y, fit.scale, pred)
+        return True
+
+    def _refinement_order(self):
+        """(i, pred, edge_scale) for every point, the well-conditioned ones first: their positions in this frame
+        predict the edge points' along-edge ones. ``pred``: an edge point's ``S(p⁰)`` from them (None for the
+        others, or without a valid one); ``edge_scale``: their median scale for an edge point (an edge does not
+        show its own scale, and the DSST's jumps bias it), None for the others. Lazy: the predictions are made
+        once the well-conditioned points of this frame have been refined."""
         for edges in (False, True):
             pred = self._predict_edge_points() if edges else None
-            edge_scale = self._textured_scale() if edges else 1.0
+            edge_scale = self._textured_scale() if edges else None
             for i, ref in enumerate(self._refs):
-                if (ref.edge_normal is not None) != edges:
-                    continue
-                if edges and pred is None:  # its along-edge coordinate would be the extrapolation's, not the DSST's
-                    return self._restore(saved)
-                lo, hi = self._scale_limits[i]
-                s = float(np.clip(edge_scale if edges else self.scale[i], lo, hi))
-                p = None if pred is None else pred[i]
-                fit = self._refine(f, i, start[i], s, float(self.confidence[i]), p)
-                # a start too far for LK (a jump) shows as a refinement that does not converge; a one-sided edge
-                # starts at its extrapolated deflection with the filter too (and its clipped steps may not meet
-                # the tolerance in clutter)
-                converged = fit.converged or ref.edge_model is not None
-                if not (fit.ok and converged and self._is_steady(f, i, fit.x, fit.y, fit.scale, fit.ncc)):
-                    return self._restore(saved)
-                self.ncc[i] = fit.ncc
-                self._accept(i, fit.x, fit.y, fit.scale, p)
-        return True
+                if (ref.edge_normal is not None) == edges:
+                    yield i, None if pred is None else pred[i], edge_scale
 
     def _per_frame_state(self) -> tuple[np.ndarray, ...]:
         """The arrays a frame without the filter changes."""
@@ -327,15 +337,14 @@ class MultiPointTracker:
             a[:] = b
         return False
 
-    def _is_steady(self, f: np.ndarray, i: int, x: float, y: float, scale: float, ncc: float) -> bool:
-        """Point ``i`` at (x, y) looks as in the last filtered frame: NCC at most ``steady_ncc_drop`` lower, grey
+    def _is_steady(self, i: int, fit: PointFit) -> bool:
+        """Point ``i`` (``fit``) looks as in the last filtered frame: NCC at most ``steady_ncc_drop`` lower, grey
         level and contrast within ``steady_photometry_change`` (relative)."""
         prm = self.params
         ncc0, level0, contrast0 = self._steady[i]
-        level, contrast = self._refs[i].photometry(f, x, y, scale)
         tol = prm.steady_photometry_change
-        return (ncc >= ncc0 - prm.steady_ncc_drop and abs(level - level0) <= tol * abs(level0)
-                and not abs(contrast - contrast0) > tol * contrast0)  # NaN contrast (one-sided edge): unchecked
+        return (fit.ncc >= ncc0 - prm.steady_ncc_drop and abs(fit.level - level0) <= tol * abs(level0)
+                and not abs(fit.contrast - contrast0) > tol * contrast0)  # NaN contrast (one-sided edge): unchecked
 
     def _accept(self, i: int, x: float, y: float, scale: float, pred: np.ndarray | None) -> None:
         """Point ``i`` is valid at (x, y) with ``scale``; an edge point's deflection from ``pred`` is kept."""
@@ -351,48 +360,42 @@ class MultiPointTracker:
     def _track_with_filter(self, f: np.ndarray) -> None:
         prm = self.params
         steps = []
+        cand, scale = np.empty_like(self.pos), self.scale.copy()  # per point: the DSST's position and scale
         for bank, idx in self._banks:
             det = bank.detect(f, self.pos[idx], self.scale[idx])
-            cand = self.pos[idx] + np.stack([det.dx_px, det.dy_px], axis=1)
-            scale = self.scale[idx].copy()
+            cand[idx] = self.pos[idx] + np.stack([det.dx_px, det.dy_px], axis=1)
+            self.confidence[idx], self.apce[idx] = det.psr, det.apce
             scale_sample = None
             scale_now = prm.dsst.estimate_scale and self.frames % prm.scale_interval_frames == 0
             if scale_now:
-                factor, spectra = bank.detect_scale(f, cand, scale)
-                scale = scale * factor
+                factor, spectra = bank.detect_scale(f, cand[idx], scale[idx])
+                scale[idx] *= factor
                 if spectra is not None:
                     scale_sample = (spectra, factor == 1.0)
-            steps.append((det, cand, scale, scale_sample, scale_now))
-        # well-conditioned points first: their positions in this frame predict the edge points' along-edge ones
-        for edges in (False, True):
-            pred = self._predict_edge_points() if edges else None
-            edge_scale = self._textured_scale() if edges else 1.0
-            for (bank, idx), (det, cand, scale, _, _) in zip(self._banks, steps):
-                for k, i in enumerate(idx):
-                    if (self._refs[i].edge_normal is not None) != edges:
-                        continue
-                    lo, hi = self._scale_limits[i]
-                    # an edge does not show its own scale: use the textured points' (DSST's jumps bias it)
-                    s = float(np.clip(edge_scale if edges else scale[k], lo, hi))
-                    fit = self._refine(f, i, cand[k], s, det.psr[k], None if pred is None else pred[i])
-                    self.confidence[i], self.apce[i], self.ncc[i] = det.psr[k], det.apce[k], fit.ncc
-                    if fit.ok:
-                        self._accept(i, fit.x, fit.y, fit.scale, None if pred is None else pred[i])
-                    self.valid[i] = fit.ok
-                    self.lost[i] = not fit.ok
+            steps.append((det, scale_sample, scale_now))
+        steady = np.full_like(self._steady, np.nan)
+        for i, pred, edge_scale in self._refinement_order():
+            lo, hi = self._scale_limits[i]
+            s = float(np.clip(scale[i] if edge_scale is None else edge_scale, lo, hi))
+            fit = self._refine(f, i, cand[i], s, float(self.confidence[i]), pred)
+            self.ncc[i] = fit.ncc
+            steady[i] = (fit.ncc, fit.level, fit.contrast)
+            if fit.ok:
+                self._accept(i, fit.x, fit.y, fit.scale, pred)
+            self.valid[i] = fit.ok
+            self.lost[i] = not fit.ok
         self._steady_ok = True
-        for (bank, idx), (det, _, scale, scale_sample, scale_now) in zip(self._banks, steps):
+        for (bank, idx), (det, scale_sample, scale_now) in zip(self._banks, steps):
             learn = self.valid[idx] & (det.psr >= prm.psr_update) & (self.ncc[idx] >= prm.ncc_update)
             self._steady_ok &= bool(learn.all())
             if learn.any():
                 if scale_sample is not None:
                     # the reused spectra were sampled at the DSST scale: fine while LK stays within half a step
-                    scale_sample[1][:] &= np.abs(self.scale[idx] / scale - 1) < 0.5 * (prm.dsst.scale_step - 1)
+                    scale_sample[1][:] &= np.abs(self.scale[idx] / scale[idx] - 1) < 0.5 * (prm.dsst.scale_step - 1)
                 bank.train(f, self.pos[idx], self.scale[idx], which=learn, scale_sample=scale_sample,
                            train_scale=scale_now, detection=det)
-        if self._steady_ok and prm.translation_interval_frames > 1:
-            for i, ref in enumerate(self._refs):
-                self._steady[i] = (self.ncc[i], *ref.photometry(f, *self.pos[i], self.scale[i]))
+        if self._steady_ok:
+            self._steady = steady
 
     def _textured_scale(self) -> float:
         """Median scale of the valid well-textured points (1 if there are none)."""
@@ -459,7 +462,7 @@ class MultiPointTracker:
             # across-edge displacement at the first-frame along-edge coordinate
             x, y = self._on_normal(n, np.array([ref.x0, ref.y0]), x, y)
         ok = r.ncc >= self._ncc_valid(i) and not self._off_gate(i, x, y, pred)
-        return PointFit(ok, x, y, r.scale, r.ncc, r.converged)
+        return PointFit(ok, x, y, r.scale, r.ncc, r.converged, r.level, r.contrast)
 
     def _ncc_valid(self, i: int) -> float:
         """Validity threshold of point ``i``: the blade-side edge model fits clutter too (its gain, offset and

@@ -143,6 +143,26 @@ def test_a_flash_sends_a_frame_between_to_the_filter(monkeypatch):
     assert 9 not in ran and {10, 11} <= set(ran) and not {13, 14, 15} & set(ran), ran
 
 
+def test_nan_pixels_on_a_frame_between_send_it_to_the_filter_and_lose_nothing(monkeypatch):
+    """NaN over point 0 in frame 10 (a frame between), a NaN frame 13: those points are invalid there and keep
+    their last position; the tracking goes on as before."""
+    ran = _filtered_frames(monkeypatch)
+    tr = MultiPointTracker(_points(KNOBS))
+    out = []
+    for k, (im, d) in enumerate(_knobs_moving(16)):
+        if k == 10:
+            im[90:130, 290:320] = np.nan
+        if k == 13:
+            im[:] = np.nan
+        with np.errstate(invalid="ignore"):
+            fr = tr.update(im, k)
+        out.append((fr.valid.copy(), fr.x - np.array(KNOBS)[:, 0] - d[0], fr.x.copy()))
+    assert {10, 13} <= set(ran)
+    assert list(out[10][0]) == [False, True] and not out[13][0].any()
+    assert out[10][2][0] == out[9][2][0] and np.array_equal(out[13][2], out[12][2])  # the last good position
+    assert all(v.all() and np.abs(e).max() < 0.02 for v, e, _ in out[:10] + out[11:13] + out[14:])
+
+
 def test_illumination_ramp_and_occlusion():
     base = fork_frame() * 0.45
     tr = MultiPointTracker(_points(KNOBS))

@@ -41,6 +41,8 @@ uniform side plus a band beyond the edge (:func:`side_mask`), and the
 position across the edge is fitted with :class:`OneSidedEdge` (a blurred
 step with its own gain and offset per strip, so the background next to the
 edge may change and even flip the polarity); its model correlation is the NCC.
+Where the clutter now under the edge has been seen in the open before, the
+shift is fitted over it instead (:class:`~bladevib_ros.core.clutter.ClutterMemory`).
 """
 from __future__ import annotations
 
@@ -53,6 +55,7 @@ import numpy as np
 from scipy.signal import windows
 from scipy.special import erf as _erf
 
+from bladevib_ros.core.clutter import ClutterFix, ClutterMemory
 from bladevib_ros.core.features import gradient
 
 
@@ -273,8 +276,10 @@ class ReferenceTemplate:
     """The first-frame appearance of one point, for drift-free sub-pixel refinement."""
 
     def __init__(self, img: np.ndarray, x: float, y: float, w: int, h: int, edge_ratio: float = 0.1,
-                 one_sided: bool = False, side_band_px: float = 3.0, edge_along_taper: float = 0.25):
-        """``edge_along_taper``: the window of a plain edge along it (:func:`edge_window`; 1 = Hann)."""
+                 one_sided: bool = False, side_band_px: float = 3.0, edge_along_taper: float = 0.25,
+                 clutter_memory: bool = True):
+        """``edge_along_taper``: the window of a plain edge along it (:func:`edge_window`; 1 = Hann);
+        ``clutter_memory``: a one-sided edge remembers the clutter beyond it (:class:`ClutterMemory`)."""
         self.w, self.h = int(w), int(h)
         self.x0, self.y0 = float(x), float(y)
         raw = sample_patch(img, x, y, self.w, self.h)
@@ -283,6 +288,8 @@ class ReferenceTemplate:
         self.side = uniform_side(raw, hann) if one_sided else None
         self.mask: np.ndarray | None = None
         self.edge_model: OneSidedEdge | None = None
+        self.clutter: ClutterMemory | None = None  # a one-sided edge's remembered background
+        self._clutter_fix: ClutterFix | None = None  # ... where the last refinement found it
         self._far_watch = False
         if self.side is not None:
             # the search's line sits where the uniform side starts; the fitted step is the edge: re-centre the
@@ -303,8 +310,12 @@ class ReferenceTemplate:
             # edge, whose texture reaches the band later: watched until then (:meth:`_watch_far_side`)
             self._far_weight = (hann * (1.0 - self.mask)).astype(np.float32)
             self._far_wsum = float(self._far_weight.sum())
-            self._far_ref, _ = _normalised(raw, self._far_weight, self._far_wsum)
-            self._far_watch = not ramp and self._far_wsum > 0
+            self._far_watch = not ramp and self._far_wsum > 0  # the mask may cover the whole template
+            if self._far_watch:
+                self._far_ref, _ = _normalised(raw, self._far_weight, self._far_wsum)
+            if clutter_memory:
+                self.clutter = ClutterMemory(img, x, y, self.side.normal, self.edge_model.offset_px,
+                                             self.edge_model.sigma_px, self.w, self.h)
         else:
             self.weight = hann
         hess = self._set_weight(raw, self.weight)
@@ -429,9 +440,20 @@ class ReferenceTemplate:
 
     def _refine_one_sided(self, img: np.ndarray, x: float, y: float, scale: float, max_iter: int, tol_px: float,
                           limit: float) -> Refinement:
-        """Gauss–Newton on the :class:`OneSidedEdge` model along the normal (steps clipped to the blur σ)."""
+        """Over the remembered clutter where it reaches under the edge (:class:`ClutterMemory`), else Gauss–Newton
+        on the :class:`OneSidedEdge` model along the normal (steps clipped to the blur σ)."""
         model = self.edge_model
         n = model.normal
+        fix = self.clutter.locate(img, x, y, scale) if self.clutter else None
+        e = self.clutter.edge_shift(img, x, y, scale, fix) if fix is not None else None
+        if e is not None and abs(scale * e) <= limit:
+            # the model's per-strip background is what biases it; over the remembered one the shift is measured
+            # from the start in one go. Validity and steadiness stay those of the model's fit at the result.
+            self._clutter_fix = fix
+            px, py = x + scale * e * n[0], y + scale * e * n[1]
+            patch = sample_patch(img, px, py, self.w, self.h, scale)
+            return Refinement(px, py, scale, model.fit(patch)[1], 1, True, model.blade_level(patch))
+        self._clutter_fix = None
         px, py = float(x), float(y)
         converged = False
         it = 0
@@ -451,7 +473,17 @@ class ReferenceTemplate:
             _, quality = model.fit(patch)
         elif self._far_watch and self._watch_far_side(patch):
             return self._refine_one_sided(img, px, py, scale, max_iter, tol_px, limit)
+        if self.clutter is not None:  # for the memory to learn from (the model's clipped steps may not converge)
+            self._clutter_fix = self.clutter.locate(img, px, py, scale)
+            if self._clutter_fix is not None:
+                self.clutter.observe(img, px, py, scale, self._clutter_fix)
         return Refinement(px, py, scale, quality, it, converged, model.blade_level(patch))
+
+    def remember(self, img: np.ndarray, x: float, y: float, scale: float = 1.0) -> None:
+        """A one-sided edge's clutter: learnt from ``img`` with the point at its final ``x, y``, where the last
+        :meth:`refine` located it (:meth:`ClutterMemory.learn`)."""
+        if self.clutter is not None:
+            self.clutter.learn(img, x, y, scale, self._clutter_fix)
 
     def _watch_far_side(self, patch: np.ndarray) -> bool:
         """Switch the edge model to the background slope (``ramp``) once the far side has moved; True if it did.

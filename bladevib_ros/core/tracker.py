@@ -37,7 +37,10 @@ edge too, measured on the blade side only
 at the constant-velocity extrapolation of its deflection ``δ`` (the DSST,
 which learns the clutter too, is often 1–3 px off, beyond that model's ~σ
 capture range), from the DSST only if that fails, and it is valid from a
-model correlation ``side_quality_valid``.
+model correlation ``side_quality_valid``. Where the clutter now under the
+edge has been seen in the open, the shift is measured over it instead
+(:class:`~bladevib_ros.core.clutter.ClutterMemory`, ``clutter_memory``):
+every valid one-sided edge learns the clutter beyond it at the end of a frame.
 :attr:`MultiPointTracker.edge_normal` gives the normal (NaN rows for
 well-textured points). The along-edge coordinate is *predicted* from the
 points that are well-conditioned in 2-D (the fixed/textured points), which
@@ -102,6 +105,7 @@ class TrackerParams:
     edge_ratio: float = 0.1  # λ_min/λ_max of the reference Hessian below which a point is an edge
     blade_edge_side: bool = True  # blade points: find an edge with one uniform side, weight that side only
     side_band_px: float = 3.0  # ... plus this band beyond the edge
+    clutter_memory: bool = True  # ... measured over the clutter remembered beyond it (core.clutter)
     side_quality_valid: float = 0.95  # model correlation of such an edge below which it is not valid
     edge_length_factor: float = 1.5  # a blade point on an edge: its reference template is this many times its size
     # along the edge, where nothing is measured: more rows average noise and the pull of the clutter beyond a
@@ -257,7 +261,8 @@ class MultiPointTracker:
         one_sided = prm.blade_edge_side and not p.is_fixed
 
         def make(w: int, h: int) -> ReferenceTemplate:
-            return ReferenceTemplate(f, p.x, p.y, w, h, prm.edge_ratio, one_sided=one_sided, side_band_px=prm.side_band_px)
+            return ReferenceTemplate(f, p.x, p.y, w, h, prm.edge_ratio, one_sided=one_sided,
+                                     side_band_px=prm.side_band_px, clutter_memory=prm.clutter_memory)
 
         ref = make(p.width_px, p.height_px)
         if ref.edge_normal is None or p.is_fixed or prm.edge_length_factor <= 1.0:
@@ -277,6 +282,9 @@ class MultiPointTracker:
         if not (self._may_skip_filter() and self._track_without_filter(f)):
             self._track_with_filter(f)
         self._pos_before, self._valid_before = before, valid_before
+        for i, ref in enumerate(self._refs):  # a one-sided edge learns the clutter at its final position
+            if self.valid[i]:
+                ref.remember(f, *self.pos[i], self.scale[i])
 
     def _may_skip_filter(self) -> bool:
         """Whether this frame may go without the DSST translation filter: between every

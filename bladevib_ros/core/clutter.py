@@ -1,0 +1,315 @@
+"""The clutter behind a blade edge, remembered while it slides past: the background of a one-sided edge.
+
+:class:`~bladevib_ros.core.subpixel.OneSidedEdge` does not know the
+background next to the edge. Per strip it fits a level and a slope over the
+few pixels beyond the edge, and clutter that is not linear there (a tree
+crown's border, a roof) biases the shift; the bias changes as the clutter
+slides behind the vibrating blade (simulator complex_background: 0.03–0.09
+px RMS across the edge, against 0.014 over a plain sky). Yet that clutter
+has been seen: the blade vibrates and drifts across it, so the background now
+half covered by the edge's blur lay in the open a few frames before.
+:class:`ClutterMemory` keeps it, in the clutter's own coordinates ``ξ``
+(an image position is ``x = ξ + O_k``, with ``O_k`` the clutter's offset in
+frame ``k``), and per frame:
+
+1. :meth:`ClutterMemory.locate` finds the clutter's offset and photometry,
+   Gauss–Newton on ``Σ (I_k(x) − α m(x − O) − β)²`` over the pixels of a
+   window around the point that lie beyond the edge and are known in the
+   memory ``m``. At the solution ``α ∇m(x − O) ≈ ∇I_k(x)``, so the Jacobian
+   ``[−∇I_k, m, 1]`` takes the image gradient at the integer pixels, computed
+   once per frame (the idea of ESM, Benhimane & Malis, IROS 2004).
+2. :meth:`ClutterMemory.edge_shift` fits the edge with that background known,
+   ``b = α m(x − O) + β``: the blade ``B_r`` (one level per strip) composited
+   over ``b`` with the edge's blurred coverage,
+
+       P(x) = b(x) + (B_r − b(x)) Φ((u − c − e)/σ),   u = n·x,
+
+   ``B_r`` by linear least squares for the current ``e`` (variable
+   projection), ``e`` by Gauss–Newton with ``∂P/∂e = −(B_r − b) φ/σ``; ``c``
+   and ``σ`` are the first-frame fit's. On the simulator's cluttered scene
+   this model with the true background gives 0.016–0.027 px RMS across the
+   edge, with the remembered one 0.022–0.032 px.
+3. :meth:`ClutterMemory.learn` writes the pixels at least ``margin`` beyond
+   the edge at the final position, ``(I_k − β)/α`` at ``ξ = x − O_k``, as a
+   running mean of the last ``memory_frames`` observations (noise averaged,
+   slow changes followed).
+
+The clutter's motion is modelled as a translation within the window (a
+distant background under hover drift; its rotation and scale change over the
+few frames a pixel is remembered are small). Where the memory does not reach
+under the edge (the first frames, clutter uncovered for the first time), or
+the clutter cannot be located, the edge model's own per-strip background is
+used; when locating fails the memory starts afresh.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+import math
+
+import cv2
+import numpy as np
+from scipy.special import erf
+
+#: a frame's locate must explain this share of the clutter window's variance (else: something else is there)
+LOCATE_MIN_R2 = 0.9
+#: strips with the background known under the whole edge profile must carry this share of the fit's weight
+MIN_KNOWN_WEIGHT = 0.5
+#: the locate / learn window: the template and this much around it
+WINDOW_MARGIN_PX = 8
+#: frames in a row without the clutter after which the memory starts afresh
+MAX_MISSES = 10
+#: frames of model and memory side by side that stand for the first frame's shift where it stays covered
+PROVISIONAL_FRAMES = 30
+
+
+@dataclass(frozen=True)
+class ClutterFix:
+    """Where the remembered clutter lies in one frame: image = memory cell + ``offset_px``, grey = gain × memory."""
+
+    offset_px: np.ndarray  # (x, y) image position of memory cell (0, 0)
+    gain: float
+
+
+class ClutterMemory:
+    """The background beyond one one-sided edge (module docstring), from the first frame ``img`` on.
+
+    ``x, y``: the point in ``img``; ``normal``: unit (x, y) towards the blade side; ``offset_px``, ``sigma_px``:
+    the edge's line ``n·x = c`` in template coordinates (from the template centre) and its blur, from the
+    first-frame fit; ``w``, ``h``: the template size. ``memory_frames``: observations averaged per memory cell.
+
+    The first frame's edge is the reference of every shift, and it was measured by the edge model alone: its
+    per-strip background put it off the true edge by a bias of its own (simulator: 0.05–0.3 px). Once the memory
+    knows the clutter that lay under the first frame's edge (revealed as the blade vibrates and drifts across
+    it), the shift of the first frame over it, ``first_shift_px``, is what every later shift is relative to:
+    the displacement since the first frame is then unbiased. Where that clutter stays covered (it drifts
+    under the blade), the median of the memory's shifts at the model's positions over the first
+    :data:`PROVISIONAL_FRAMES` frames in which both measure stands for it: the displacement keeps the model's
+    mean bias then, not its frame-to-frame one. Before either, the model alone measures.
+    """
+
+    def __init__(self, img: np.ndarray, x: float, y: float, normal: np.ndarray, offset_px: float, sigma_px: float,
+                 w: int, h: int, memory_frames: int = 8, max_iter: int = 8, tol_px: float = 5e-3):
+        self.normal = np.asarray(normal, float)
+        self.offset_px, self.sigma_px = float(offset_px), float(sigma_px)
+        self.w, self.h = int(w), int(h)
+        self.memory_frames, self.max_iter, self.tol_px = int(memory_frames), int(max_iter), float(tol_px)
+        self.margin_px = max(2.5, 3.0 * self.sigma_px)  # beyond it the blade's coverage is < 0.2 %
+        self.half_window = (self.w // 2 + WINDOW_MARGIN_PX, self.h // 2 + WINDOW_MARGIN_PX)  # locate / learn
+        self.size = 2 * (max(self.half_window) + max(self.w, self.h) // 2) + 8  # room to slide before recentring
+        gy, gx = np.mgrid[0:self.h, 0:self.w]
+        self._gx = (gx - (self.w - 1) / 2.0).astype(np.float32)
+        self._gy = (gy - (self.h - 1) / 2.0).astype(np.float32)
+        self._u = self.normal[0] * self._gx + self.normal[1] * self._gy  # template coordinate across the edge
+        self._rows = abs(self.normal[0]) >= abs(self.normal[1])  # strips: rows for a near-vertical edge
+        hann = np.outer(np.hanning(self.h + 2)[1:-1], np.hanning(self.w + 2)[1:-1])
+        self._weight = hann * (np.abs(self._u - self.offset_px) < 6.0 * max(self.sigma_px, 1.0))
+        # the fit sees the band along the edge only: the strips cut to it
+        across = np.flatnonzero((self._weight > 0).any(axis=0 if self._rows else 1))
+        band = (slice(None), slice(across[0], across[-1] + 1)) if self._rows else (slice(across[0], across[-1] + 1),)
+        self._gx, self._gy, self._u, self._weight = (a[band] for a in (self._gx, self._gy, self._u, self._weight))
+        # the background matters up to where the blade covers it fully
+        self._need = (self._weight > 0) & (self._u - self.offset_px < self.margin_px)
+        self.first_shift_px: float | None = None
+        self._model_offsets: list[float] = []  # the memory's shifts where the model measured (observe)
+        self.reset()
+        self.learn(img, x, y, 1.0, None)
+        ix, iy = (x + self._gx).astype(np.float32), (y + self._gy).astype(np.float32)
+        # the first frame's patch, and where its pixels lie in the memory (kept there by _recentred)
+        self._first: tuple[np.ndarray, np.ndarray, np.ndarray] | None = (
+            cv2.remap(img, ix, iy, cv2.INTER_CUBIC, borderMode=cv2.BORDER_REPLICATE),
+            ix - self._last.offset_px[0], iy - self._last.offset_px[1])
+
+    def reset(self) -> None:
+        """Forget the clutter (it is found again from the next :meth:`learn`); the first frame's cells with it."""
+        self._mean = np.full((self.size, self.size), np.nan, np.float32)
+        self._count = np.zeros((self.size, self.size), np.float32)
+        self._last: ClutterFix | None = None
+        self._first = None
+        self._misses = 0  # frames in a row in which the clutter was not found
+
+    # ---- per frame ----
+    def locate(self, img: np.ndarray, x: float, y: float, scale: float = 1.0) -> ClutterFix | None:
+        """The clutter's offset and photometry in ``img`` (the point at ``x, y``); None if it is not found."""
+        if self._last is None:
+            return None
+        win = self._window(img, x, y)
+        if win is None:
+            return None
+        xs, ys, grey = win
+        gy, gx = np.gradient(grey)
+        # every other pixel: the clutter's two offsets are well determined by a quarter of the window
+        xs, ys, grey, gx, gy = (a[::2, ::2] for a in (xs, ys, grey, gx, gy))
+        beyond = self._across(xs, ys, x, y, scale) < -self.margin_px
+        n_beyond = int(beyond.sum())
+        o = self._last.offset_px.astype(np.float64)
+        for _ in range(self.max_iter):
+            m = self._sample(xs - o[0], ys - o[1])
+            use = beyond & np.isfinite(m)
+            if use.sum() < 0.5 * n_beyond:
+                return None
+            m = np.where(use, m, 0.0)
+            g = grey * use
+            # illumination scales the clutter; a ratio of means (not a fitted gain, which the memory's own noise
+            # would bias below 1 and its learning then amplify frame after frame)
+            gain = float(g.sum() / m.sum())
+            r = gain * m - g
+            gxu, gyu = gx * use, gy * use
+            a11, a12, a22 = float(np.vdot(gxu, gxu)), float(np.vdot(gxu, gyu)), float(np.vdot(gyu, gyu))
+            b1, b2 = float(np.vdot(gxu, r)), float(np.vdot(gyu, r))
+            det = a11 * a22 - a12 * a12
+            if not det > 0:
+                return None
+            step = np.array([a22 * b1 - a12 * b2, a11 * b2 - a12 * b1]) / det
+            o += np.clip(step, -1.0, 1.0)
+            if max(abs(step[0]), abs(step[1])) < self.tol_px:
+                break
+        else:
+            return None
+        m = self._sample(xs - o[0], ys - o[1])
+        use = beyond & np.isfinite(m)
+        resid = grey[use] - gain * m[use]
+        var = float(np.var(grey[use]))
+        if not gain > 0 or var <= 0 or 1.0 - float(np.mean(resid * resid)) / var < LOCATE_MIN_R2:
+            return None
+        return ClutterFix(o, gain)
+
+    def edge_shift(self, img: np.ndarray, x: float, y: float, scale: float, fix: ClutterFix) -> float | None:
+        """The edge's shift along the normal (template px) in ``img`` from the point at ``x, y`` (template
+        ``scale``) over the remembered background, relative to the first frame's (class docstring); None where
+        too little of it is known, or before the first frame's shift is."""
+        if self.first_shift_px is None:
+            return None
+        e = self._shift(img, x, y, scale, fix)
+        return None if e is None else e - self.first_shift_px
+
+    def observe(self, img: np.ndarray, x: float, y: float, scale: float, fix: ClutterFix) -> None:
+        """The edge model put the point at ``x, y`` (the memory did not measure): while the first frame's shift
+        is unknown, collect the memory's shift from there; after :data:`PROVISIONAL_FRAMES` such frames their
+        median stands for it (class docstring)."""
+        if self.first_shift_px is not None:
+            return
+        e = self._shift(img, x, y, scale, fix)
+        if e is not None:
+            self._model_offsets.append(e)
+            if len(self._model_offsets) >= PROVISIONAL_FRAMES:
+                self.first_shift_px = float(np.median(self._model_offsets))
+
+    def _shift(self, img: np.ndarray, x: float, y: float, scale: float, fix: ClutterFix) -> float | None:
+        ix = (x + scale * self._gx).astype(np.float32)
+        iy = (y + scale * self._gy).astype(np.float32)
+        # the same interpolation as the memory's: their interpolation errors cancel where the clutter is plain
+        patch = cv2.remap(img, ix, iy, cv2.INTER_CUBIC, borderMode=cv2.BORDER_REPLICATE)
+        return self._fit(patch, fix.gain * self._sample(ix - fix.offset_px[0], iy - fix.offset_px[1]))
+
+    def _fit(self, patch: np.ndarray, back: np.ndarray) -> float | None:
+        """The shift ``e`` of the blade's edge in ``patch`` over the background ``back`` (NaN: unknown)."""
+        known = np.isfinite(back) | ~self._need
+        strip_known = known.all(axis=1) if self._rows else known.all(axis=0)
+        w = self._weight * (strip_known[:, None] if self._rows else strip_known[None, :])
+        if w.sum() < MIN_KNOWN_WEIGHT * self._weight.sum():
+            return None
+        back = np.where(np.isfinite(back), back, 0.0)
+        p = patch.astype(np.float64)
+        axis = 1 if self._rows else 0
+        e = 0.0
+        for _ in range(self.max_iter):
+            v = (self._u - self.offset_px - e) / self.sigma_px
+            cover = 0.5 * (1.0 + erf(v / math.sqrt(2.0)))
+            y_r = p - back * (1.0 - cover)
+            level = np.sum(w * y_r * cover, axis=axis, keepdims=True) / np.maximum(
+                np.sum(w * cover * cover, axis=axis, keepdims=True), 1e-12)
+            r = y_r - level * cover
+            jac = (level - back) * np.exp(-0.5 * v * v) / (math.sqrt(2.0 * math.pi) * self.sigma_px)
+            den = float(np.sum(w * jac * jac))
+            if den <= 0:
+                return None
+            step = -float(np.sum(w * jac * r)) / den
+            e += float(np.clip(step, -self.sigma_px, self.sigma_px))
+            if abs(step) < self.tol_px:
+                return e
+        return None
+
+    def learn(self, img: np.ndarray, x: float, y: float, scale: float, fix: ClutterFix | None) -> None:
+        """Remember the clutter beyond the edge of the point at ``x, y`` in ``img``, where ``fix`` put it.
+
+        ``fix`` None: the clutter was not found in this frame. The memory then learns nothing from it, and
+        starts afresh (at this frame) once that has lasted :data:`MAX_MISSES` frames: a passing disturbance (a
+        bird, a flash) must not cost the first frame's cells.
+        """
+        if fix is None:
+            self._misses += 1
+            if self._last is not None and self._misses <= MAX_MISSES:
+                return
+            self.reset()
+            half = self.size // 2
+            fix = ClutterFix(np.array([round(x) - half, round(y) - half], float), 1.0)
+        self._misses = 0
+        fix = self._recentred(fix, x, y)
+        win = self._window(img, x, y)
+        if win is None:
+            return
+        xs, ys, _ = win
+        beyond = self._across(xs, ys, x, y, scale) < -self.margin_px
+        cx, cy = xs[beyond] - fix.offset_px[0], ys[beyond] - fix.offset_px[1]
+        # the memory's cells at integer clutter coordinates: the image is sampled between its pixels
+        ix, iy = np.round(cx).astype(np.int64), np.round(cy).astype(np.int64)
+        inside = (ix >= 0) & (iy >= 0) & (ix < self.size) & (iy < self.size)
+        ix, iy = ix[inside], iy[inside]
+        grey = cv2.remap(img, (ix + fix.offset_px[0]).astype(np.float32)[None],
+                         (iy + fix.offset_px[1]).astype(np.float32)[None], cv2.INTER_CUBIC,
+                         borderMode=cv2.BORDER_REPLICATE)[0].astype(np.float64)
+        value = grey / fix.gain
+        count = np.minimum(self._count[iy, ix], self.memory_frames - 1)
+        old = np.where(count > 0, self._mean[iy, ix], 0.0)
+        self._mean[iy, ix] = (old * count + value) / (count + 1)
+        self._count[iy, ix] = count + 1
+        self._last = fix
+        if self.first_shift_px is None and self._first is not None:
+            patch, cx, cy = self._first
+            self.first_shift_px = self._fit(patch, self._sample(cx, cy))  # the memory's units: the first frame's
+
+    # ---- internals ----
+    def _across(self, xs: np.ndarray, ys: np.ndarray, x: float, y: float, scale: float) -> np.ndarray:
+        """Signed distance (image px) of image positions from the edge of the point at ``x, y`` (> 0: blade)."""
+        return self.normal[0] * (xs - x) + self.normal[1] * (ys - y) - scale * self.offset_px
+
+    def _window(self, img: np.ndarray, x: float, y: float):
+        """Integer pixel coordinates and grey values of the window around ``x, y`` inside ``img``, or None."""
+        kx, ky = self.half_window
+        x0, y0 = max(int(round(x)) - kx, 1), max(int(round(y)) - ky, 1)
+        x1, y1 = min(int(round(x)) + kx + 1, img.shape[1] - 1), min(int(round(y)) + ky + 1, img.shape[0] - 1)
+        if x1 - x0 < kx or y1 - y0 < ky:
+            return None
+        ys, xs = np.mgrid[y0:y1, x0:x1]
+        return xs.astype(np.float64), ys.astype(np.float64), img[y0:y1, x0:x1].astype(np.float64)
+
+    def _sample(self, cx: np.ndarray, cy: np.ndarray) -> np.ndarray:
+        """The memory at clutter coordinates (cubic; NaN where a cell of the 4x4 support is unknown)."""
+        out = cv2.remap(self._mean, cx.astype(np.float32), cy.astype(np.float32), cv2.INTER_CUBIC,
+                        borderMode=cv2.BORDER_CONSTANT, borderValue=0.0).astype(np.float64)
+        outside = (cx < 1) | (cy < 1) | (cx > self.size - 3) | (cy > self.size - 3)
+        out[outside] = np.nan
+        return out
+
+    def _recentred(self, fix: ClutterFix, x: float, y: float) -> ClutterFix:
+        """``fix`` with the memory shifted by whole cells (exactly) so that the point sits near its centre."""
+        half = self.size // 2
+        dx, dy = (int(round(v)) for v in (x - fix.offset_px[0] - half, y - fix.offset_px[1] - half))
+        if max(abs(dx), abs(dy)) <= max(self.w, self.h) // 2:
+            return fix
+        self._mean = _shifted(self._mean, dx, dy, np.nan)
+        self._count = _shifted(self._count, dx, dy, 0.0)
+        if self._first is not None:
+            patch, cx, cy = self._first
+            self._first = (patch, cx - dx, cy - dy)
+        return ClutterFix(fix.offset_px + (dx, dy), fix.gain)
+
+
+def _shifted(a: np.ndarray, dx: int, dy: int, fill: float) -> np.ndarray:
+    """``a`` with ``out[i, j] = a[i + dy, j + dx]`` (``fill`` where that is outside)."""
+    out = np.full_like(a, fill)
+    h, w = a.shape
+    src_y, dst_y = slice(max(dy, 0), min(h + dy, h)), slice(max(-dy, 0), min(h - dy, h))
+    src_x, dst_x = slice(max(dx, 0), min(w + dx, w)), slice(max(-dx, 0), min(w - dx, w))
+    out[dst_y, dst_x] = a[src_y, src_x]
+    return out

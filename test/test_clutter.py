@@ -1,0 +1,103 @@
+"""ClutterMemory: the background of a blade edge remembered while it slides behind the edge (known truth)."""
+import numpy as np
+import pytest
+from scipy.special import ndtr
+
+from bladevib_ros.core import clutter as clutter_module
+from bladevib_ros.core.clutter import ClutterMemory
+from bladevib_ros.core.subpixel import ReferenceTemplate
+
+from tracker_data import clutter, fourier_shift
+
+NORMAL = np.array([1.0, -0.08]) / np.hypot(1.0, 0.08)  # the blade edge's normal, towards the blade (+x)
+
+
+def _edge_over_sliding_clutter(n_frames: int, swing_px: float = 7.0, gain=lambda k: 1.0, seed: int = 1):
+    """A uniform blade (0.6) right of an edge through (400, 210) with normal NORMAL (Φ, σ 0.7), vibrating
+    4 px, over clutter that swings ``swing_px`` (7: enough to reveal the first frame's clutter under the edge)
+    and drifts 0.1 px per frame towards the blade; brightness ``gain(k)``, sensor noise 0.004. Yields (frame,
+    true edge shift along the normal)."""
+    img = clutter(seed=0)
+    rng = np.random.default_rng(seed)
+    yy, xx = np.mgrid[0:img.shape[0], 0:img.shape[1]]
+    u = NORMAL[0] * (xx - 400.0) + NORMAL[1] * (yy - 210.0)
+    for k in range(n_frames):
+        bx = 0.1 * k - swing_px * np.sin(k / 15)
+        shift = 4.0 * np.sin(2 * np.pi * k / 23)
+        alpha = ndtr((u - shift) / 0.7)
+        frame = gain(k) * (fourier_shift(img, bx, 0.05 * k) * (1 - alpha) + 0.6 * alpha)
+        yield (frame + rng.normal(0.0, 0.004, frame.shape)).astype(np.float32), shift
+
+
+def _track_edge(frames, memory: bool):
+    """Errors across the edge (px) of the reference template's refinement, learning the clutter or not."""
+    first, shift0 = frames[0]
+    ref = ReferenceTemplate(first, 400.0, 210.0, 32, 48, one_sided=True, clutter_memory=memory)
+    assert ref.edge_model is not None and (ref.clutter is not None) == memory
+    x, y = 400.0, 210.0
+    err = []
+    for frame, shift in frames[1:]:
+        r = ref.refine(frame, x, y, 1.0, False, 8, 1e-3)
+        x, y = r.x, r.y
+        ref.remember(frame, x, y)
+        err.append(NORMAL @ (x - 400.0, y - 210.0) - (shift - shift0))
+    return ref, np.array(err), (x, y)
+
+
+def test_remembered_clutter_measures_the_edge_where_the_model_alone_is_biased():
+    """Clutter sliding behind the edge has been seen in the open: over it the shift is unbiased. Measured over
+    frames 100-200: 0.015 px RMS about the truth (mean -0.006), against the edge model's 0.035 px about a bias
+    of 0.063 px (its per-strip background; the first frame's fit, hence the displacement, is biased too)."""
+    frames = list(_edge_over_sliding_clutter(200))
+    ref, err, _ = _track_edge(frames, memory=True)
+    _, err_model, _ = _track_edge(frames, memory=False)
+    assert ref.clutter.first_shift_px is not None
+    late = slice(100, None)
+    rms, rms_model = (np.sqrt(np.mean(e[late] ** 2)) for e in (err, err_model))
+    assert rms < 0.025 and rms < 0.4 * rms_model, (rms, rms_model)
+
+
+def test_where_the_first_frames_clutter_stays_covered_the_memory_takes_the_models_mean_bias():
+    """Without the swing the clutter under the first frame's edge stays covered, and its fit cannot be redone
+    over the memory: the memory's shift then takes the model's median over 30 frames. Measured over frames
+    60-200: 0.018 px RMS about the mean, against the model's 0.031; the means 0.080 and 0.066 px."""
+    frames = list(_edge_over_sliding_clutter(200, swing_px=0.0))
+    ref, err, _ = _track_edge(frames, memory=True)
+    _, err_model, _ = _track_edge(frames, memory=False)
+    assert ref.clutter._first is not None and ref.clutter.first_shift_px is not None  # provisional, not the first
+    late = slice(60, None)
+    spread, spread_model = (np.std(e[late]) for e in (err, err_model))
+    assert spread < 0.7 * spread_model, (spread, spread_model)
+    assert abs(err[late].mean() - err_model[late].mean()) < 0.03
+
+
+def test_the_memory_follows_an_illumination_ramp():
+    """Brightness x1.5 over 2 s (60 fps): the clutter is found with its gain, and the edge stays unbiased."""
+    frames = list(_edge_over_sliding_clutter(200, gain=lambda k: 1.0 + 0.5 * min(k / 120.0, 1.0)))
+    ref, err, last = _track_edge(frames, memory=True)
+    assert ref.clutter.first_shift_px is not None
+    assert ref.clutter.locate(frames[-1][0], *last).gain == pytest.approx(1.5, abs=0.02)  # the first frame's units
+    assert np.sqrt(np.mean(err[100:] ** 2)) < 0.02, err
+
+
+@pytest.mark.parametrize("shift, tol_px", [((1.0, -0.5), 0.005), ((0.37, -0.21), 0.05)])
+def test_locate_finds_a_sub_pixel_translation_and_the_gain(shift, tol_px):
+    """Exact at whole and half pixels; between them OpenCV's cubic (a = -0.75) pulls towards them (0.03-0.05 px
+    here: a clutter offset error that moves the background under the edge by as little)."""
+    img = clutter(seed=2)
+    memory = ClutterMemory(img, 300.0, 200.0, NORMAL, 0.0, 0.7, 32, 32)
+    fix = memory.locate(1.2 * fourier_shift(img, *shift), 300.0, 200.0)
+    assert fix is not None
+    assert np.allclose(fix.offset_px - memory._last.offset_px, shift, atol=tol_px)
+    assert fix.gain == pytest.approx(1.2, abs=0.01)
+
+
+def test_a_few_frames_without_the_clutter_cost_nothing_more_start_afresh(monkeypatch):
+    img = clutter(seed=2)
+    memory = ClutterMemory(img, 300.0, 200.0, NORMAL, 0.0, 0.7, 32, 32)
+    known = np.isfinite(memory._mean).sum()
+    for _ in range(clutter_module.MAX_MISSES):
+        memory.learn(img, 300.0, 200.0, 1.0, None)
+    assert memory._first is not None and np.isfinite(memory._mean).sum() == known
+    memory.learn(img, 320.0, 200.0, 1.0, None)  # one more: the memory starts afresh here, the first frame gone
+    assert memory._first is None and memory.locate(img, 320.0, 200.0) is not None

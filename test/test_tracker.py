@@ -308,6 +308,14 @@ def test_blade_edge_with_one_uniform_side_is_an_edge():
     assert ReferenceTemplate(fork_frame(), *KNOBS[0], 32, 32, one_sided=True).side is None
 
 
+def test_a_side_mask_over_the_whole_template_leaves_no_far_side_to_watch():
+    """A band beyond the edge as wide as the template: no far side is left (this divided by zero)."""
+    frame, _, _ = next(_blade_over_clutter(1))
+    ref = ReferenceTemplate(frame, 400.0, 210.0, 32, 32, one_sided=True, side_band_px=40.0)
+    assert ref.edge_model is not None and ref._far_wsum == 0 and not ref._far_watch
+    assert ref.refine(frame, 400.3, 210.0).converged
+
+
 def _sky_over_dirty_blade(lean_deg: float) -> np.ndarray:
     """A uniform sky left of a blade edge leaning ``lean_deg`` from the image's y axis (x = 160 + tan(lean)(y - 120),
     Φ-blurred, σ 0.8), the blade darker, with dirt spots a few px inside it (as the simulator's hard_mounted P4)."""

@@ -12,34 +12,39 @@ half covered by the edge's blur lay in the open a few frames before.
 (an image position is ``x = ξ + O_k``, with ``O_k`` the clutter's offset in
 frame ``k``), and per frame:
 
-1. :meth:`ClutterMemory.locate` finds the clutter's offset and photometry,
-   Gauss–Newton on ``Σ (I_k(x) − α m(x − O) − β)²`` over the pixels of a
-   window around the point that lie beyond the edge and are known in the
-   memory ``m``. At the solution ``α ∇m(x − O) ≈ ∇I_k(x)``, so the Jacobian
-   ``[−∇I_k, m, 1]`` takes the image gradient at the integer pixels, computed
-   once per frame (the idea of ESM, Benhimane & Malis, IROS 2004).
+1. :meth:`ClutterMemory.locate` finds the clutter's offset ``O`` and gain
+   ``α`` (illumination): Gauss–Newton on ``Σ (I_k(x) − α m(x − O))²`` over
+   every other pixel of a window around the point that lie beyond the edge
+   and are known in the memory ``m``, with ``α`` the ratio of their sums (a
+   fitted gain would be biased below 1 by the memory's own noise, and the
+   learning would amplify that frame after frame). At the solution
+   ``α ∇m(x − O) ≈ ∇I_k(x)``, so the Jacobian takes the image gradient at
+   the integer pixels, computed once per frame (the idea of ESM, Benhimane &
+   Malis, IROS 2004).
 2. :meth:`ClutterMemory.edge_shift` fits the edge with that background known,
-   ``b = α m(x − O) + β``: the blade ``B_r`` (one level per strip) composited
+   ``b = α m(x − O)``: the blade ``B_r`` (one level per strip) composited
    over ``b`` with the edge's blurred coverage,
 
        P(x) = b(x) + (B_r − b(x)) Φ((u − c − e)/σ),   u = n·x,
 
    ``B_r`` by linear least squares for the current ``e`` (variable
-   projection), ``e`` by Gauss–Newton with ``∂P/∂e = −(B_r − b) φ/σ``; ``c``
-   and ``σ`` are the first-frame fit's. On the simulator's cluttered scene
+   projection), ``e`` by Gauss–Newton with ``∂P/∂e = (B_r − b) φ/σ`` on the
+   residual; ``c`` and ``σ`` are the first-frame fit's. Image and memory are
+   sampled alike (OpenCV cubic). On the simulator's complex_background (12 s)
    this model with the true background gives 0.016–0.027 px RMS across the
-   edge, with the remembered one 0.022–0.032 px.
+   edge; the tracker with the remembered one 0.027–0.056 px (0.041 pooled,
+   the model alone 0.063).
 3. :meth:`ClutterMemory.learn` writes the pixels at least ``margin`` beyond
-   the edge at the final position, ``(I_k − β)/α`` at ``ξ = x − O_k``, as a
-   running mean of the last ``memory_frames`` observations (noise averaged,
-   slow changes followed).
+   the edge at the final position, ``I_k/α`` at ``ξ = x − O_k``, as a running
+   mean of the last ``memory_frames`` observations (noise averaged, slow
+   changes followed).
 
 The clutter's motion is modelled as a translation within the window (a
 distant background under hover drift; its rotation and scale change over the
 few frames a pixel is remembered are small). Where the memory does not reach
-under the edge (the first frames, clutter uncovered for the first time), or
-the clutter cannot be located, the edge model's own per-strip background is
-used; when locating fails the memory starts afresh.
+under the edge (clutter uncovered for the first time), before the first
+frame's shift is known (:class:`ClutterMemory`), or where the clutter cannot
+be located, the edge model measures as before.
 """
 from __future__ import annotations
 
@@ -111,27 +116,19 @@ class ClutterMemory:
         self._need = (self._weight > 0) & (self._u - self.offset_px < self.margin_px)
         self.first_shift_px: float | None = None
         self._model_offsets: list[float] = []  # the memory's shifts where the model measured (observe)
-        self.reset()
-        self.learn(img, x, y, 1.0, None)
+        self._misses = 0  # frames in a row in which the clutter was not found
+        self.learn(img, x, y, 1.0, self._afresh(x, y))
         ix, iy = (x + self._gx).astype(np.float32), (y + self._gy).astype(np.float32)
         # the first frame's patch, and where its pixels lie in the memory (kept there by _recentred)
         self._first: tuple[np.ndarray, np.ndarray, np.ndarray] | None = (
             cv2.remap(img, ix, iy, cv2.INTER_CUBIC, borderMode=cv2.BORDER_REPLICATE),
             ix - self._last.offset_px[0], iy - self._last.offset_px[1])
 
-    def reset(self) -> None:
-        """Forget the clutter (it is found again from the next :meth:`learn`); the first frame's cells with it."""
-        self._mean = np.full((self.size, self.size), np.nan, np.float32)
-        self._count = np.zeros((self.size, self.size), np.float32)
-        self._last: ClutterFix | None = None
-        self._first = None
-        self._misses = 0  # frames in a row in which the clutter was not found
-
     # ---- per frame ----
     def locate(self, img: np.ndarray, x: float, y: float, scale: float = 1.0) -> ClutterFix | None:
         """The clutter's offset and photometry in ``img`` (the point at ``x, y``); None if it is not found."""
-        if self._last is None:
-            return None
+        if self._last is None or not self._retry_now():
+            return None  # a background that cannot be located (a plain sky): tried every MAX_MISSES-th frame
         win = self._window(img, x, y)
         if win is None:
             return None
@@ -234,16 +231,16 @@ class ClutterMemory:
 
         ``fix`` None: the clutter was not found in this frame. The memory then learns nothing from it, and
         starts afresh (at this frame) once that has lasted :data:`MAX_MISSES` frames: a passing disturbance (a
-        bird, a flash) must not cost the first frame's cells.
+        bird, a flash) must not cost the first frame's cells. A background that still cannot be located (a
+        plain sky) is tried again every :data:`MAX_MISSES`-th frame only, from a memory of the frame before.
         """
         if fix is None:
             self._misses += 1
-            if self._last is not None and self._misses <= MAX_MISSES:
+            if self._last is not None and not (self._misses > MAX_MISSES and self._retry_now()):
                 return
-            self.reset()
-            half = self.size // 2
-            fix = ClutterFix(np.array([round(x) - half, round(y) - half], float), 1.0)
-        self._misses = 0
+            fix = self._afresh(x, y)
+        else:
+            self._misses = 0
         fix = self._recentred(fix, x, y)
         win = self._window(img, x, y)
         if win is None:
@@ -269,6 +266,20 @@ class ClutterMemory:
             self.first_shift_px = self._fit(patch, self._sample(cx, cy))  # the memory's units: the first frame's
 
     # ---- internals ----
+    def _afresh(self, x: float, y: float) -> ClutterFix:
+        """Forget the clutter, and the first frame's cells with it; the fix of a memory centred on ``x, y`` in
+        the frame at hand."""
+        self._mean = np.full((self.size, self.size), np.nan, np.float32)
+        self._count = np.zeros((self.size, self.size), np.float32)
+        self._last: ClutterFix | None = None
+        self._first = None
+        half = self.size // 2
+        return ClutterFix(np.array([round(x) - half, round(y) - half], float), 1.0)
+
+    def _retry_now(self) -> bool:
+        """Within :data:`MAX_MISSES` misses, or on every :data:`MAX_MISSES`-th after (each starting afresh)."""
+        return self._misses <= MAX_MISSES or (self._misses - MAX_MISSES - 1) % MAX_MISSES == 0
+
     def _across(self, xs: np.ndarray, ys: np.ndarray, x: float, y: float, scale: float) -> np.ndarray:
         """Signed distance (image px) of image positions from the edge of the point at ``x, y`` (> 0: blade)."""
         return self.normal[0] * (xs - x) + self.normal[1] * (ys - y) - scale * self.offset_px

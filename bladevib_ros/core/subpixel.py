@@ -444,7 +444,8 @@ class ReferenceTemplate:
         on the :class:`OneSidedEdge` model along the normal (steps clipped to the blur σ)."""
         model = self.edge_model
         n = model.normal
-        fix = self.clutter.locate(img, x, y, scale) if self.clutter else None
+        measures = self.clutter is not None and self.clutter.first_shift_px is not None
+        fix = self.clutter.locate(img, x, y, scale) if measures else None
         e = self.clutter.edge_shift(img, x, y, scale, fix) if fix is not None else None
         if e is not None and abs(scale * e) <= limit:
             # the model's per-strip background is what biases it; over the remembered one the shift is measured

@@ -126,7 +126,7 @@ class ClutterMemory:
 
     # ---- per frame ----
     def locate(self, img: np.ndarray, x: float, y: float, scale: float = 1.0) -> ClutterFix | None:
-        """The clutter's offset and photometry in ``img`` (the point at ``x, y``); None if it is not found."""
+        """The clutter's offset and gain in ``img`` (the point at ``x, y``); None if it is not found."""
         if self._last is None or not self._retry_now():
             return None  # a background that cannot be located (a plain sky): tried every MAX_MISSES-th frame
         win = self._window(img, x, y)

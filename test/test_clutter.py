@@ -59,16 +59,16 @@ def test_remembered_clutter_measures_the_edge_where_the_model_alone_is_biased():
 
 def test_where_the_first_frames_clutter_stays_covered_the_memory_takes_the_models_mean_bias():
     """Without the swing the clutter under the first frame's edge stays covered, and its fit cannot be redone
-    over the memory: the memory's shift then takes the model's median over 30 frames. Measured over frames
-    60-200: 0.018 px RMS about the mean, against the model's 0.031; the means 0.080 and 0.066 px."""
-    frames = list(_edge_over_sliding_clutter(200, swing_px=0.0))
+    over the memory: the memory's shift then takes the model's median over PROVISIONAL_FRAMES frames. Measured
+    over frames 140-300: 0.017 px RMS about the mean against the model's 0.053; the means 0.062 and 0.069 px."""
+    frames = list(_edge_over_sliding_clutter(300, swing_px=0.0))
     ref, err, _ = _track_edge(frames, memory=True)
     _, err_model, _ = _track_edge(frames, memory=False)
     assert ref.clutter._first is not None and ref.clutter.first_shift_px is not None  # provisional, not the first
-    late = slice(60, None)
+    late = slice(clutter_module.PROVISIONAL_FRAMES + 20, None)
     spread, spread_model = (np.std(e[late]) for e in (err, err_model))
     assert spread < 0.7 * spread_model, (spread, spread_model)
-    assert abs(err[late].mean() - err_model[late].mean()) < 0.03
+    assert abs(err[late].mean() - err_model[late].mean()) < 0.03, (err[late].mean(), err_model[late].mean())
 
 
 def test_the_memory_follows_an_illumination_ramp():

@@ -63,8 +63,9 @@ MIN_KNOWN_WEIGHT = 0.5
 WINDOW_MARGIN_PX = 8
 #: frames in a row without the clutter after which the memory starts afresh
 MAX_MISSES = 10
-#: frames of model and memory side by side that stand for the first frame's shift where it stays covered
-PROVISIONAL_FRAMES = 30
+#: frames of model and memory side by side that stand for the first frame's shift where it stays covered: long
+#: enough for the clutter to pass (40 s complex_background, worst point: 30 frames R² 0.954, 120 0.990, 300 0.987)
+PROVISIONAL_FRAMES = 120
 
 
 @dataclass(frozen=True)

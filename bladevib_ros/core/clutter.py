@@ -119,11 +119,10 @@ class ClutterMemory:
         self._model_offsets: list[float] = []  # the memory's shifts where the model measured (observe)
         self._misses = 0  # frames in a row in which the clutter was not found
         self.learn(img, x, y, 1.0, self._afresh(x, y))
-        ix, iy = (x + self._gx).astype(np.float32), (y + self._gy).astype(np.float32)
+        ix, iy, patch = self._patch(img, x, y, 1.0)
         # the first frame's patch, and where its pixels lie in the memory (kept there by _recentred)
         self._first: tuple[np.ndarray, np.ndarray, np.ndarray] | None = (
-            cv2.remap(img, ix, iy, cv2.INTER_CUBIC, borderMode=cv2.BORDER_REPLICATE),
-            ix - self._last.offset_px[0], iy - self._last.offset_px[1])
+            patch, ix - self._last.offset_px[0], iy - self._last.offset_px[1])
 
     # ---- per frame ----
     def locate(self, img: np.ndarray, x: float, y: float, scale: float = 1.0) -> ClutterFix | None:
@@ -193,11 +192,15 @@ class ClutterMemory:
                 self.first_shift_px = float(np.median(self._model_offsets))
 
     def _shift(self, img: np.ndarray, x: float, y: float, scale: float, fix: ClutterFix) -> float | None:
+        ix, iy, patch = self._patch(img, x, y, scale)
+        return self._fit(patch, fix.gain * self._sample(ix - fix.offset_px[0], iy - fix.offset_px[1]))
+
+    def _patch(self, img: np.ndarray, x: float, y: float, scale: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """The image positions of the fit's band around the point at ``x, y`` and ``img`` there."""
         ix = (x + scale * self._gx).astype(np.float32)
         iy = (y + scale * self._gy).astype(np.float32)
         # the same interpolation as the memory's: their interpolation errors cancel where the clutter is plain
-        patch = cv2.remap(img, ix, iy, cv2.INTER_CUBIC, borderMode=cv2.BORDER_REPLICATE)
-        return self._fit(patch, fix.gain * self._sample(ix - fix.offset_px[0], iy - fix.offset_px[1]))
+        return ix, iy, cv2.remap(img, ix, iy, cv2.INTER_CUBIC, borderMode=cv2.BORDER_REPLICATE)
 
     def _fit(self, patch: np.ndarray, back: np.ndarray) -> float | None:
         """The shift ``e`` of the blade's edge in ``patch`` over the background ``back`` (NaN: unknown)."""

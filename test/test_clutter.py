@@ -101,3 +101,18 @@ def test_a_few_frames_without_the_clutter_cost_nothing_more_start_afresh(monkeyp
     assert memory._first is not None and np.isfinite(memory._mean).sum() == known
     memory.learn(img, 320.0, 200.0, 1.0, None)  # one more: the memory starts afresh here, the first frame gone
     assert memory._first is None and memory.locate(img, 320.0, 200.0) is not None
+
+
+def test_nan_pixels_in_the_clutter_cost_those_cells_one_frame_only():
+    """A frame with NaN pixels beyond the edge (a corrupt transfer): the memory learns nothing there, keeps what
+    it knew, and the cells are learnt again from the next good frame."""
+    img = clutter(seed=2)
+    memory = ClutterMemory(img, 300.0, 200.0, NORMAL, 0.0, 0.7, 32, 32)
+    known = np.isfinite(memory._mean)
+    corrupt = img.copy()
+    corrupt[190:210, 280:292] = np.nan  # beyond the edge (the blade is at +x)
+    memory.learn(corrupt, 300.0, 200.0, 1.0, memory.locate(img, 300.0, 200.0))
+    assert (np.isfinite(memory._mean) == known).all()
+    memory.learn(img, 300.0, 200.0, 1.0, memory.locate(img, 300.0, 200.0))
+    assert (np.isfinite(memory._mean) == known).all()
+    assert memory.locate(corrupt, 300.0, 200.0) is None  # the clutter is not "found" in NaN pixels

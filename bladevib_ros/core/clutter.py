@@ -260,6 +260,8 @@ class ClutterMemory:
                          (iy + fix.offset_px[1]).astype(np.float32)[None], cv2.INTER_CUBIC,
                          borderMode=cv2.BORDER_REPLICATE)[0].astype(np.float64)
         value = grey / fix.gain
+        seen = np.isfinite(value)  # NaN pixels (a corrupt frame) would poison a cell's running mean for good
+        ix, iy, value = ix[seen], iy[seen], value[seen]
         count = np.minimum(self._count[iy, ix], self.memory_frames - 1)
         old = np.where(count > 0, self._mean[iy, ix], 0.0)
         self._mean[iy, ix] = (old * count + value) / (count + 1)

@@ -673,3 +673,20 @@ def test_attitude_smoothing_cuts_white_noise_and_follows_a_2_hz_rotation():
     _, err_interp = _attitude_error_deg(0.0, noise_deg=0.05)
     _, err_fit = _attitude_error_deg(0.1, noise_deg=0.05)
     assert err_fit < 0.7 * err_interp  # 0.024 against 0.041 deg
+
+
+def test_a_jittering_camera_does_not_bend_the_reference_attitude():
+    """A hard-mounted camera (1.5 deg of 0.5-2 Hz jitter) over a still scene, noise-free
+    telemetry that started 0.75 s before the first image: the output should be 0. The
+    reference attitude is estimated like every frame's (a local quadratic); a line through
+    the past 0.1 s, bent by the jitter, left constant offsets of 0.10 mm rms over these
+    seeds (0.2 mm at worst), with RMS of the frame-to-frame part at 0.06-0.6 mm either way."""
+    offsets = []
+    for seed in range(1, 6):
+        s = make_session(replace(JITTER, duration_s=4.0, seed=seed, jitter_deg=1.5, drift_m=0.0, range_drift=0.0,
+                                 vib_mm=(0.0, 0.0, 0.0), tracker_noise_px=0.0, **NO_TELEMETRY_NOISE))
+        assert not s.truth_mm.any()
+        late = replace(s, frames=s.frames[45:], truth_mm=s.truth_mm[45:])
+        res = replay(late, DriftParams(mode="fused", estimate_latency=False))
+        offsets.append(np.nanmean([r.dx_mm for r in res], axis=0))
+    assert np.sqrt(np.mean(np.square(offsets))) < 0.04  # 0.027 mm

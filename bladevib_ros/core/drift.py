@@ -66,9 +66,10 @@ estimated residual latency): the attitude from a local quadratic fit over
 +- ``attitude_smoothing_s`` (:func:`local_quadratic`; white attitude noise was the
 dominant error), positions and range from one over +- ``position_smoothing_s`` (their
 noise is what a bridge through a fixed-point loss adds frame to frame: max error step
-1.57 -> 0.94 mm in the bench's 5 s loss), relative to a reference pose fitted through the
-0.1 s before the first frame (one sample's noise would bias the whole record); the
-residual latency is found by cross-correlating the frame-to-frame image motion of the
+1.57 -> 0.94 mm in the bench's 5 s loss), relative to a reference pose: the first
+frame's attitude estimated the same way, its position and range from a line through
+the 0.1 s before it (one sample's noise would bias the whole record); the residual
+latency is found by cross-correlating the frame-to-frame image motion of the
 fixed points with the motion that the telemetry predicts for them, over a sliding
 window (:meth:`DriftCompensator.estimate_latency`).
 
@@ -92,7 +93,6 @@ from collections.abc import Mapping
 from dataclasses import dataclass, field
 
 import numpy as np
-from scipy.spatial.transform import Rotation
 
 from bladevib_ros.core.filters import HighpassParams, StreamingHighpass
 from bladevib_ros.core.settings import Setting, resolve
@@ -102,7 +102,7 @@ from bladevib_ros.errors import InputError
 
 MODES = ("fixed_point", "highpass", "telemetry", "fused")
 PLANE_NORMALS = ("hover", "reference")
-REFERENCE_WINDOW_NS = 100_000_000  # telemetry averaged into the reference pose (short: a hard-mounted camera jitters)
+REFERENCE_WINDOW_NS = 100_000_000  # position and range averaged into the reference pose
 LATENCY_GRID_NS = 2_000_000  # the latency search's telemetry prediction is made on this grid ...
 LATENCY_FIT_S = 0.1  # ... from local quadratic fits over +- this
 LATENCY_AVERAGED = 5  # the applied latency is the median of this many confirmed estimates (one per latency_every_s)
@@ -892,8 +892,8 @@ class DriftCompensator:
         c, cok = self.telemetry.at("position_m", tq, self._horizon_ns, self.position_smooth_ns)
         rng, rok = self.telemetry.at("range_m", tq, self._horizon_ns, self.position_smooth_ns)
         ref = self._ref
-        if ref.R_cam is None:  # telemetry reference: the first frame that has it
-            ref.R_cam = self._reference_rotation(int(tq[0]), R)
+        if ref.R_cam is None:  # telemetry reference: the first frame that has it, estimated as every frame is
+            ref.R_cam = R
         if ref.c_m is None and cok[0]:
             ref.c_m = self._reference_value("position_m", int(tq[0]), c[0])
         if ref.range_m is None and rok[0]:
@@ -914,24 +914,19 @@ class DriftCompensator:
         return np.linalg.lstsq(A, v, rcond=None)[0][0]
 
     def _reference_value(self, name: str, t_ns: int, raw: np.ndarray) -> np.ndarray:
-        """A telemetry value at the reference instant from a line through the last 0.1 s.
+        """A position or range at the reference instant from a line through the last 0.1 s.
 
         Every later frame is measured against the reference, so its noise would be
         a constant error for the whole record (a 2 cm position sample: a constant
-        parallax offset); the past 0.1 s of samples average it down.
+        parallax offset); the past 0.1 s of samples average it down. The attitude is
+        not treated so (:meth:`_pose`): its per-frame estimate, a local quadratic over
+        +- ``attitude_smoothing_s``, is already averaged, and a line through the past
+        0.1 s is bent by a hard-mounted camera's jitter (a constant tilt error, a
+        keystone that the fixed points' similarity carries to the blade as a rotation).
         """
         grid = self._reference_grid(t_ns)
         v, ok = self._at(name, grid)
         return self._line_at_end(grid[ok], v[ok]) if ok.sum() >= 3 else raw
-
-    def _reference_rotation(self, t_ns: int, raw: np.ndarray) -> np.ndarray:
-        """The camera attitude at the reference instant, as :meth:`_reference_value`, on rotation vectors."""
-        grid = self._reference_grid(t_ns)
-        R, ok = self.camera_attitude(grid, self._horizon_ns)
-        if ok.sum() < 3:
-            return raw
-        rv = Rotation.from_matrix(np.einsum("ji,njk->nik", raw, R[ok])).as_rotvec()  # raw^T R_k
-        return raw @ Rotation.from_rotvec(self._line_at_end(grid[ok], rv)).as_matrix()
 
     def _derotate(self, pts: np.ndarray, R: np.ndarray | None) -> np.ndarray:
         if R is None:

@@ -7,7 +7,7 @@ from pathlib import Path
 
 from bladevib_ros.bench.machine import page
 
-AREAS = ["undistort", "tracking", "drift", "modal", "pipeline", "table1", "graph", "sim"]
+AREAS = ["undistort", "tracking", "drift", "modal", "pipeline", "budget", "table1", "graph", "sim"]
 
 
 def configure(parser) -> None:

@@ -116,3 +116,18 @@ def test_nan_pixels_in_the_clutter_cost_those_cells_one_frame_only():
     memory.learn(img, 300.0, 200.0, 1.0, memory.locate(img, 300.0, 200.0))
     assert (np.isfinite(memory._mean) == known).all()
     assert memory.locate(corrupt, 300.0, 200.0) is None  # the clutter is not "found" in NaN pixels
+
+
+def test_while_the_provisional_reference_is_collected_the_memory_measures_already():
+    """The covered case again: from PROVISIONAL_MIN_FRAMES frames on, the running median of the model's positions
+    over the memory is the reference, and the memory measures (each frame adds the model's position from there),
+    so the frames up to PROVISIONAL_FRAMES lose the model's frame-to-frame bias. Measured over frames 40-119:
+    0.0239 px about the mean against the model's 0.0253 (with the model measuring until PROVISIONAL_FRAMES: equal)."""
+    frames = list(_edge_over_sliding_clutter(300, swing_px=0.0))
+    ref, err, _ = _track_edge(frames, memory=True)
+    _, err_model, _ = _track_edge(frames, memory=False)
+    memory = ref.clutter
+    assert len(memory._model_offsets) == clutter_module.PROVISIONAL_FRAMES
+    assert memory.first_shift_px == np.median(memory._model_offsets) == memory.reference_px
+    collecting = slice(clutter_module.PROVISIONAL_MIN_FRAMES + 10, clutter_module.PROVISIONAL_FRAMES - 1)
+    assert np.std(err[collecting]) < 0.97 * np.std(err_model[collecting]), (np.std(err[collecting]), np.std(err_model[collecting]))

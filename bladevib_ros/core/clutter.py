@@ -66,6 +66,11 @@ MAX_MISSES = 10
 #: frames of model and memory side by side that stand for the first frame's shift where it stays covered: long
 #: enough for the clutter to pass (40 s complex_background, worst point: 30 frames R² 0.954, 120 0.990, 300 0.987)
 PROVISIONAL_FRAMES = 120
+#: from this many of them on, their running median stands for it while they are collected: the memory measures
+#: then, instead of the model. complex_background, median RMSE over the points: 6 s 0.70 -> 0.66 mm, 8 s 0.64 ->
+#: 0.63 (worst R² 0.9943 -> 0.9952); 12 s and 20 s unchanged (their first frames are refitted early); 40 s worst
+#: R² 0.9878 -> 0.9869
+PROVISIONAL_MIN_FRAMES = 30
 
 
 @dataclass(frozen=True)
@@ -90,7 +95,8 @@ class ClutterMemory:
     the displacement since the first frame is then unbiased. Where that clutter stays covered (it drifts
     under the blade), the median of the memory's shifts at the model's positions over the first
     :data:`PROVISIONAL_FRAMES` frames in which both measure stands for it: the displacement keeps the model's
-    mean bias then, not its frame-to-frame one. Before either, the model alone measures.
+    mean bias then, not its frame-to-frame one. While those are collected, their running median from
+    :data:`PROVISIONAL_MIN_FRAMES` on (:attr:`reference_px`). Before that, the model alone measures.
     """
 
     def __init__(self, img: np.ndarray, x: float, y: float, normal: np.ndarray, offset_px: float, sigma_px: float,
@@ -116,7 +122,8 @@ class ClutterMemory:
         # the background matters up to where the blade covers it fully
         self._need = (self._weight > 0) & (self._u - self.offset_px < self.margin_px)
         self.first_shift_px: float | None = None
-        self._model_offsets: list[float] = []  # the memory's shifts where the model measured (observe)
+        self._model_offsets: list[float] = []  # the memory's shifts at the model's positions (observe)
+        self._provisional_px: float | None = None  # their running median (reference_px)
         self._misses = 0  # frames in a row in which the clutter was not found
         self.learn(img, x, y, 1.0, self._afresh(x, y))
         ix, iy, patch = self._patch(img, x, y, 1.0)
@@ -170,19 +177,28 @@ class ClutterMemory:
             return None
         return ClutterFix(o, gain)
 
+    @property
+    def reference_px(self) -> float | None:
+        """What the shifts are relative to: ``first_shift_px``, else the running median of the model's positions
+        over the memory once there are :data:`PROVISIONAL_MIN_FRAMES` (class docstring), else None."""
+        if self.first_shift_px is not None:
+            return self.first_shift_px
+        return self._provisional_px
+
     def edge_shift(self, img: np.ndarray, x: float, y: float, scale: float, fix: ClutterFix) -> float | None:
         """The edge's shift along the normal (template px) in ``img`` from the point at ``x, y`` (template
-        ``scale``) over the remembered background, relative to the first frame's (class docstring); None where
-        too little of it is known, or before the first frame's shift is."""
-        if self.first_shift_px is None:
+        ``scale``) over the remembered background, relative to :attr:`reference_px`; None where too little of it
+        is known, or before there is a reference."""
+        ref = self.reference_px
+        if ref is None:
             return None
         e = self._shift(img, x, y, scale, fix)
-        return None if e is None else e - self.first_shift_px
+        return None if e is None else e - ref
 
     def observe(self, img: np.ndarray, x: float, y: float, scale: float, fix: ClutterFix) -> None:
-        """The edge model put the point at ``x, y`` (the memory did not measure): while the first frame's shift
-        is unknown, collect the memory's shift from there; after :data:`PROVISIONAL_FRAMES` such frames their
-        median stands for it (class docstring)."""
+        """The edge model puts the point at ``x, y``: while the first frame's shift is unknown, collect the
+        memory's shift from there; after :data:`PROVISIONAL_FRAMES` such frames their median stands for it
+        (class docstring)."""
         if self.first_shift_px is not None:
             return
         e = self._shift(img, x, y, scale, fix)
@@ -190,6 +206,8 @@ class ClutterMemory:
             self._model_offsets.append(e)
             if len(self._model_offsets) >= PROVISIONAL_FRAMES:
                 self.first_shift_px = float(np.median(self._model_offsets))
+            elif len(self._model_offsets) >= PROVISIONAL_MIN_FRAMES:
+                self._provisional_px = float(np.median(self._model_offsets))
 
     def _shift(self, img: np.ndarray, x: float, y: float, scale: float, fix: ClutterFix) -> float | None:
         ix, iy, patch = self._patch(img, x, y, scale)

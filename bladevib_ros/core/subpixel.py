@@ -444,17 +444,40 @@ class ReferenceTemplate:
         on the :class:`OneSidedEdge` model along the normal (steps clipped to the blur σ)."""
         model = self.edge_model
         n = model.normal
-        measures = self.clutter is not None and self.clutter.first_shift_px is not None
-        fix = self.clutter.locate(img, x, y, scale) if measures else None
-        e = self.clutter.edge_shift(img, x, y, scale, fix) if fix is not None else None
+        memory = self.clutter
+        measures = memory is not None and memory.reference_px is not None
+        fix = memory.locate(img, x, y, scale) if measures else None
+        e = memory.edge_shift(img, x, y, scale, fix) if fix is not None else None
         if e is not None and abs(scale * e) <= limit:
             # the model's per-strip background is what biases it; over the remembered one the shift is measured
             # from the start in one go. Validity and steadiness stay those of the model's fit at the result.
             self._clutter_fix = fix
             px, py = x + scale * e * n[0], y + scale * e * n[1]
             patch = sample_patch(img, px, py, self.w, self.h, scale)
+            if memory.first_shift_px is None:  # a provisional reference: the model's position still refines it
+                mx, my, _, _, inside, _ = self._edge_model_steps(img, px, py, scale, max_iter, tol_px, limit)
+                if inside is not None:
+                    memory.observe(img, mx, my, scale, fix)
             return Refinement(px, py, scale, model.fit(patch)[1], 1, True, model.blade_level(patch))
         self._clutter_fix = None
+        px, py, it, converged, patch, quality = self._edge_model_steps(img, x, y, scale, max_iter, tol_px, limit)
+        if patch is None:
+            return Refinement(px, py, scale, -1.0, it, False)
+        if converged and self._far_watch and self._watch_far_side(patch):
+            return self._refine_one_sided(img, px, py, scale, max_iter, tol_px, limit)
+        if memory is not None:  # for the memory to learn from (the model's clipped steps may not converge)
+            self._clutter_fix = memory.locate(img, px, py, scale)
+            if self._clutter_fix is not None:
+                memory.observe(img, px, py, scale, self._clutter_fix)
+        return Refinement(px, py, scale, quality, it, converged, model.blade_level(patch))
+
+    def _edge_model_steps(self, img: np.ndarray, x: float, y: float, scale: float, max_iter: int, tol_px: float,
+                          limit: float) -> tuple[float, float, int, bool, np.ndarray | None, float]:
+        """Gauss–Newton on the :class:`OneSidedEdge` model along the normal from ``x, y`` (steps clipped to the
+        blur σ): x, y, iterations, converged, the patch there and its fit quality; patch None (quality -1) where
+        a step left ``limit``."""
+        model = self.edge_model
+        n = model.normal
         px, py = float(x), float(y)
         converged = False
         it = 0
@@ -465,20 +488,14 @@ class ReferenceTemplate:
             px += step * n[0]
             py += step * n[1]
             if abs(px - x) > limit or abs(py - y) > limit:
-                return Refinement(px, py, scale, -1.0, it, False)
+                return px, py, it, False, None, -1.0
             if abs(step) < tol_px:
                 converged = True
                 break
         if not converged:  # else the last patch is < tol_px from the result: its quality (and far side) is the result's
             patch = sample_patch(img, px, py, self.w, self.h, scale)
             _, quality = model.fit(patch)
-        elif self._far_watch and self._watch_far_side(patch):
-            return self._refine_one_sided(img, px, py, scale, max_iter, tol_px, limit)
-        if self.clutter is not None:  # for the memory to learn from (the model's clipped steps may not converge)
-            self._clutter_fix = self.clutter.locate(img, px, py, scale)
-            if self._clutter_fix is not None:
-                self.clutter.observe(img, px, py, scale, self._clutter_fix)
-        return Refinement(px, py, scale, quality, it, converged, model.blade_level(patch))
+        return px, py, it, converged, patch, quality
 
     def remember(self, img: np.ndarray, x: float, y: float, scale: float = 1.0) -> None:
         """A one-sided edge's clutter: learnt from ``img`` with the point at its final ``x, y``, where the last

@@ -10,6 +10,7 @@ import yaml
 from bladevib_ros.core.drift import DriftCompensator, DriftParams
 from bladevib_ros.io.bag import CAMERA_INFO_TOPIC, COMPRESSED_TOPIC, SessionBag
 from bladevib_ros.io.points import check_inside, load_points
+from bladevib_ros.paths import config_dir
 from bladevib_ros.sim.scene import SceneError, load_scene
 from bladevib_ros.sim.session import generate_session
 from tracker_data import SHARED_DATA
@@ -224,3 +225,14 @@ def test_a_sixty_second_720p_session_renders_every_frame(tmp_path):
     summary = generate_session("ambient", tmp_path / "ambient", duration_s=60.0, fps=60.0)
     print(f"60 s 720p 60 fps session: {summary['total_s']:.1f} s, {summary['frames']} frames")
     assert summary["frames"] > 3500
+
+
+@pytest.mark.parametrize("scene", sorted(p.stem for p in (config_dir() / "scenes").glob("*.yaml")))
+def test_every_scene_file_loads_and_its_points_start_inside_the_image(scene):
+    from bladevib_ros.sim.session import Session
+
+    ses = Session(load_scene(scene))
+    xy = ses.track_truth(np.array([0.0]))[0]
+    margin = 24  # half the tracker's largest template side (48 px)
+    assert (xy[:, 0] > margin).all() and (xy[:, 0] < ses.camera.width - margin).all(), xy
+    assert (xy[:, 1] > margin).all() and (xy[:, 1] < ses.camera.height - margin).all(), xy

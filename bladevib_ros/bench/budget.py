@@ -27,8 +27,9 @@ import copy
 import numpy as np
 
 from bladevib_ros.bench.machine import fmt
+from bladevib_ros.bench.pipeline import NEAR_SCENES
 
-SCENES = ["ideal", "illumination", "complex_background", "hard_mounted"]
+SCENES = ["ideal", "illumination", "complex_background", "hard_mounted"] + NEAR_SCENES
 QUICK = {"duration_s": 12.0}
 VARIANTS = ["measured", "fixed points' first-frame offset removed", "fixed points true", "blade points true",
             "all tracks true"]

@@ -16,11 +16,13 @@ from __future__ import annotations
 import time
 
 import numpy as np
+import yaml
 
 from bladevib_ros.bench.machine import fmt
 
 
 SCENES = ["ideal", "illumination", "complex_background", "far", "hard_mounted", "ambient"]
+NEAR_SCENES = ["near", "near_illumination", "near_complex"]  # the study's 2.5 m stand-off (issue 7's RMSE target)
 QUICK = {"duration_s": 12.0}
 MODES = ["fixed_point", "highpass", "telemetry", "fused"]
 
@@ -33,11 +35,12 @@ def run(quick: bool = False) -> str:
     from bladevib_ros.sim import ensure_session
 
     params = PipelineParams.from_file()
-    scenes = SCENES[:3] + ["hard_mounted"] if quick else SCENES
+    scenes = (SCENES[:3] + ["hard_mounted"] if quick else SCENES) + NEAR_SCENES
     mode_rows, freq_rows, peak_rows, speed_rows = [], [], [], []
     for scene in scenes:
         bag = ensure_session(scene, **(QUICK if quick else {}))
         points = load_points(bag / "points.yaml")
+        mm_per_px = float(yaml.safe_load((bag / "scene.yaml").read_text())["mm_per_px_blade"])
         axis = points.measure_axis
         t0 = time.perf_counter()
         tracked = track_bag(bag, points, params.tracker)
@@ -50,8 +53,9 @@ def run(quick: bool = False) -> str:
             t_drift = time.perf_counter() - t1
             res = result_of(tracked, disp, p)
             rows = [r for r in res.metrics["displacement"] if r["axis"] == axis]
-            mode_rows.append([scene, mode, float(np.mean([r["rmse_mm"] for r in rows])),
-                              float(np.min([r["rho"] for r in rows])), float(np.min([r["r2"] for r in rows])),
+            rmse_mm = float(np.mean([r["rmse_mm"] for r in rows]))
+            mode_rows.append([scene, mode, rmse_mm, rmse_mm / mm_per_px, float(np.min([r["rho"] for r in rows])),
+                              float(np.min([r["r2"] for r in rows])), min(r["n"] for r in rows) / len(tracked.tracks),
                               float(np.mean([r["peak_true_mm"] for r in rows]))])
             freqs = res.metrics.get("frequencies", [])
             if mode == params.drift.mode:
@@ -62,10 +66,13 @@ def run(quick: bool = False) -> str:
                 speed_rows.append([scene, len(tracked.tracks), video_s, t_track, t_drift, video_s / (t_track + t_drift)])
     out = ["## End to end on the simulator's sessions (`bench/pipeline.py`)",
            f"Sessions: {', '.join(scenes)}" + (f" (quick: {QUICK})" if quick else "") + ". Displacement along the measure axis; "
-           "RMSE is the mean over the blade points, ρ and R² the worst point.", "",
+           "RMSE is the mean over the blade points (in px: over the scene's mm/px at the blade), ρ and R² the worst point, "
+           "valid the smallest share of the frames with a displacement of a point. The `near` scenes are at the study's "
+           "2.5 m stand-off (issue 7: RMSE ≤ 0.15 mm there, ≤ 0.1 px at any stand-off).", "",
            "### Drift-compensation modes per scene", "",
-           "| scene | mode | RMSE [mm] | ρ (min) | R² (min) | mean peak [mm] |", "|---|---|---|---|---|---|"]
-    out += [f"| {s} | {m} | {fmt(a, 3)} | {fmt(b, 4)} | {fmt(c, 4)} | {fmt(d, 1)} |" for s, m, a, b, c, d in mode_rows]
+           "| scene | mode | RMSE [mm] | RMSE [px] | ρ (min) | R² (min) | valid | mean peak [mm] |", "|---|---|---|---|---|---|---|---|"]
+    out += [f"| {s} | {m} | {fmt(a, 3)} | {fmt(a_px, 3)} | {fmt(b, 4)} | {fmt(c, 4)} | {v:.0%} | {fmt(d, 1)} |"
+            for s, m, a, a_px, b, c, v, d in mode_rows]
     out += ["", f"### Natural frequencies ({params.drift.mode} mode)", "", "| scene | true [Hz] | identified [Hz] | error [%] |", "|---|---|---|---|"]
     out += [f"| {s} | {ft:.3f} | {fmt(fm, 4) if fm is not None else 'missed'} | {fmt(100 * e, 3) if e is not None else '–'} |"
             for s, ft, fm, e in freq_rows]

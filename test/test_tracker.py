@@ -275,9 +275,10 @@ def test_static_point_does_not_drift():
     np.testing.assert_allclose(pos[-50:].mean(axis=0), pos[1:51].mean(axis=0), atol=0.003)
 
 
-def _blade_over_clutter(n_frames: int = 30):
-    """A uniform blade (Φ-blurred edge x = 400 + 0.08 (y − 210), as the simulator composites it) moving across
-    a cluttered background that drifts on its own; a bright patch beside the edge makes the template 2-D.
+def _blade_over_clutter(n_frames: int = 30, swing_px: float = 1.2):
+    """A uniform blade (Φ-blurred edge x = 400 + 0.08 (y − 210), as the simulator composites it) swinging
+    ``swing_px`` across a cluttered background that drifts on its own; a bright patch beside the edge makes the
+    template 2-D.
 
     Yields (frame, blade dx, background (bx, by)); the blade point's truth is (400 + dx, 210 + by)."""
     from scipy.special import ndtr
@@ -287,7 +288,7 @@ def _blade_over_clutter(n_frames: int = 30):
     yy, xx = np.mgrid[0:img.shape[0], 0:img.shape[1]]
     for k in range(n_frames):
         bx, by = 1.5 * np.sin(k / 4), 0.8 * np.cos(k / 5) - 0.8
-        dx = 1.2 * np.sin(k / 4) + bx
+        dx = swing_px * np.sin(k / 4) + bx
         alpha = ndtr((xx - 400.0 - dx - 0.08 * (yy - 210.0 - by)) / 0.7)
         yield fourier_shift(img, bx, by) * (1 - alpha) + 0.6 * alpha, dx, (bx, by)
 
@@ -401,6 +402,45 @@ def test_blade_edge_over_clutter_lost_while_covered_then_found():
     valid, err = np.array(valid), np.abs(err)
     assert valid[:10].all() and not valid[10:16].any() and valid[16:].all()
     assert err[:10].max() < 0.05 and err[16:].max() < 0.2, err
+
+
+def test_a_weak_dsst_peak_leaves_a_one_sided_edge_in_view_to_its_edge_model(monkeypatch):
+    """The DSST of a one-sided edge learns the clutter beyond it, and its peak weakens as that clutter changes
+    while the edge is in plain view; the template search that would end a loss compares the template's plain blade
+    side (near_complex P5: 0.3-0.45, lost for 112 frames). Here the peak is below ``psr_valid`` for six frames
+    and the search finds nothing: the edge model still measures the point (before: lost from the first weak
+    frame on, for good). An occluder in those frames (a one-sided edge over another level) is still refused."""
+    from bladevib_ros.core.dsst import DSSTBank
+
+    detect = DSSTBank.detect
+    frame_no = {"k": 0}
+
+    def weak_peak(self, img, pos, scale):  # the blade point's only (the fixed points are at x 150 and 250)
+        det = detect(self, img, pos, scale)
+        if 10 <= frame_no["k"] < 16:
+            det.psr[:] = np.where(np.abs(pos[:, 0] - 400.0) < 30.0, np.minimum(det.psr, 2.0), det.psr)
+        return det
+
+    match = ReferenceTemplate.match
+    monkeypatch.setattr(DSSTBank, "detect", weak_peak)
+    monkeypatch.setattr(ReferenceTemplate, "match", lambda self, img, x, y, radius_px: (
+        (x, y, 0.4) if self.edge_model is not None else match(self, img, x, y, radius_px)))
+    true_normal = np.array([1.0, -0.08]) / np.hypot(1.0, 0.08)
+    for occluded in (False, True):
+        tr = MultiPointTracker(BLADE_POINTS, TrackerParams(translation_interval_frames=1))
+        valid, err = [], []
+        for k, (im, dx, (bx, by)) in enumerate(_blade_over_clutter(20)):
+            frame_no["k"] = k
+            if occluded and 10 <= k < 16:
+                im[180:240, 370:430] = 0.3
+            fr = tr.update(im, k)
+            valid.append(fr.valid[0])
+            err.append(true_normal @ (fr.x[0] - 400.0 - dx, fr.y[0] - 210.0 - by))
+        valid = np.array(valid)
+        if occluded:
+            assert valid[:10].all() and not valid[10:16].any()
+        else:
+            assert valid.all() and np.abs(err).max() < 0.05, (valid, err)
 
 
 def _blade_over_sliding_background(moving: bool, n_frames: int = 12):

@@ -13,7 +13,9 @@ grey conversion happens once per frame and features/FFTs run batched):
    that fails is *lost*: it keeps its last good position, its model is frozen,
    and from then on it is searched for by NCC template matching of the
    reference in a window ``redetect_radius_factor`` times its size, until the
-   reference matches again (occlusion, flash, fast jump);
+   reference matches again (occlusion, flash, fast jump). A one-sided blade
+   edge (below) that is not lost is left to its edge model when its PSR is
+   low: its DSST learns the clutter beyond the edge too;
 5. the DSST model learns (η = 0.025) only from confident frames
    (``PSR >= psr_update`` and ``NCC >= ncc_update``), at the refined position.
 
@@ -208,6 +210,7 @@ class MultiPointTracker:
         self._pos_before = self.pos.copy()  # position and validity in the frame before the last one
         self._valid_before = np.zeros(n, bool)
         self._steady = np.full((n, 3), np.nan)  # (ncc, level, contrast) in the last frame that ran the filter
+        self._level = np.full(n, np.nan)  # the image's level under the template where the point was last valid
         self._steady_ok = False  # ... where every point was valid and learnt
         self.shape: tuple[int, int] | None = None
         self.frames = 0
@@ -319,7 +322,7 @@ class MultiPointTracker:
             if not (fit.ok and converged and self._is_steady(i, fit)):
                 return self._restore(saved)
             self.ncc[i] = fit.ncc
-            self._accept(i, fit.x, fit.y, fit.scale, pred)
+            self._accept(i, fit, pred)
         return True
 
     def _refinement_order(self):
@@ -337,7 +340,7 @@ class MultiPointTracker:
 
     def _per_frame_state(self) -> tuple[np.ndarray, ...]:
         """The arrays a frame without the filter changes."""
-        return self.pos, self.scale, self.ncc, self._deflection, self._deflection_before, self._deflection_frame
+        return self.pos, self.scale, self.ncc, self._deflection, self._deflection_before, self._deflection_frame, self._level
 
     def _restore(self, saved: list[np.ndarray]) -> bool:
         """Undo a frame without the filter (``saved``: copies of :meth:`_per_frame_state`); False."""
@@ -354,11 +357,12 @@ class MultiPointTracker:
         return (fit.ncc >= ncc0 - prm.steady_ncc_drop and abs(fit.level - level0) <= tol * abs(level0)
                 and not abs(fit.contrast - contrast0) > tol * contrast0)  # NaN contrast (one-sided edge): unchecked
 
-    def _accept(self, i: int, x: float, y: float, scale: float, pred: np.ndarray | None) -> None:
-        """Point ``i`` is valid at (x, y) with ``scale``; an edge point's deflection from ``pred`` is kept."""
+    def _accept(self, i: int, fit: PointFit, pred: np.ndarray | None) -> None:
+        """Point ``i`` is valid as ``fit`` has it; an edge point's deflection from ``pred`` is kept."""
         lo, hi = self._scale_limits[i]
-        self.pos[i] = (x, y)
-        self.scale[i] = float(np.clip(scale, lo, hi))
+        self.pos[i] = (fit.x, fit.y)
+        self.scale[i] = float(np.clip(fit.scale, lo, hi))
+        self._level[i] = fit.level
         if pred is not None:
             consecutive = self._deflection_frame[i] == self.frames - 1
             self._deflection_before[i] = self._deflection[i] if consecutive else np.nan
@@ -389,7 +393,7 @@ class MultiPointTracker:
             self.ncc[i] = fit.ncc
             steady[i] = (fit.ncc, fit.level, fit.contrast)
             if fit.ok:
-                self._accept(i, fit.x, fit.y, fit.scale, pred)
+                self._accept(i, fit, pred)
             self.valid[i] = fit.ok
             self.lost[i] = not fit.ok
         self._steady_ok = True
@@ -432,7 +436,12 @@ class MultiPointTracker:
         ref = self._refs[i]
         n = ref.edge_normal
         x, y = float(cand[0]), float(cand[1])
-        redetected = self.lost[i] or psr < prm.psr_valid
+        # a one-sided edge's DSST learns the clutter beyond it too, and that clutter's change weakens its peak with
+        # the edge in plain view (near_complex P5: PSR 3.5 in a frame where the edge model fitted 0.99, then lost for
+        # 112 frames, its template's plain blade side too weak for the search): while the point is not lost, the
+        # edge model decides there, its blade side's level checked against the last valid one
+        trust_edge = ref.edge_model is not None and pred is not None and not self.lost[i] and psr < prm.psr_valid
+        redetected = self.lost[i] or (psr < prm.psr_valid and not trust_edge)
         if redetected:
             radius = int(np.ceil(prm.redetect_radius_factor * self._size_px(i)))
             # an edge point drifts along the edge while lost: search where the prediction puts it
@@ -470,6 +479,8 @@ class MultiPointTracker:
             # across-edge displacement at the first-frame along-edge coordinate
             x, y = self._on_normal(n, np.array([ref.x0, ref.y0]), x, y)
         ok = r.ncc >= self._ncc_valid(i) and not self._off_gate(i, x, y, pred)
+        if trust_edge:  # an occluder's border is a one-sided edge too, over another level
+            ok = ok and not abs(r.level / self._level[i] - 1.0) > prm.steady_photometry_change
         return PointFit(ok, x, y, r.scale, r.ncc, r.converged, r.level, r.contrast)
 
     def _ncc_valid(self, i: int) -> float:

@@ -256,8 +256,11 @@ class PublishTimes:
 def overload_run(bag: Path, points: Path, rate: float):
     """bag_player at ``rate`` x real time -> undistort -> tracker (20 points), one process.
 
-    Returns (images played, tracker outputs, explicit drops, latencies s): the latency of a frame is
-    the wall time from the player's publication to the tracks message, both seen by a listener node.
+    Returns (images played, tracker outputs, explicit drops, frames lost on the way to undistort,
+    latencies s). The lost ones are undistort's ``missing_frames`` less the recording's own gaps: on a
+    loaded machine the transport's sensor-data queue overflows before undistort takes the frames (it
+    counts them from the stamp gaps). The latency of a frame is the wall time from the player's
+    publication to the tracks message, both seen by a listener node.
     """
     import threading
 
@@ -284,7 +287,19 @@ def overload_run(bag: Path, points: Path, rate: float):
     counters = {name: dict(n.diag.counters) for name, n in nodes.items()}
     drops = sum(v for name in ("undistort", "tracker") for k, v in counters[name].items() if "drop" in k)
     latency = [done[s] - sent[s] for s in sorted(done) if s in sent]
-    return counters["bag_player"].get("images", 0), counters["tracker"].get("frames_out", 0), drops, latency
+    lost = counters["undistort"].get("missing_frames", 0) - recorded_gaps(bag)
+    return counters["bag_player"].get("images", 0), counters["tracker"].get("frames_out", 0), drops, lost, latency
+
+
+def recorded_gaps(bag: Path) -> int:
+    """Frames missing from the recording itself (stamp gaps of k periods are k - 1 frames, as undistort counts)."""
+    from bladevib_ros.io.bag import COMPRESSED_TOPIC, stamp_to_ns
+
+    with SessionBag(bag) as b:
+        stamps_ns = np.array([stamp_to_ns(b.deserialize(raw, conn.msgtype).header.stamp)
+                              for _, _, raw, conn in b.messages([COMPRESSED_TOPIC])])
+    gaps_ns = np.diff(stamps_ns)
+    return int(np.sum(np.maximum(0, np.round(gaps_ns / np.median(gaps_ns)) - 1)))
 
 
 @pytest.fixture(scope="module")
@@ -299,7 +314,7 @@ def overload(tmp_path_factory):
 def test_overload_latency_bounded(overload):
     """2x real time with 20 points: the tracker falls behind, but the latency does not grow (no queue
     builds up: old frames are dropped, not buffered) and the player plays every frame on time."""
-    played, processed, _, latency = overload
+    played, processed, _, _, latency = overload
     assert played == 238 and processed >= 10
     third = max(len(latency) // 3, 1)
     assert np.median(latency[-third:]) <= 1.5 * np.median(latency[:third]) + 0.1
@@ -307,10 +322,12 @@ def test_overload_latency_bounded(overload):
 
 
 def test_overload_drops_are_counted(overload):
-    """Every frame played is either processed or counted as dropped on /diagnostics (never silently)."""
-    played, processed, drops, _ = overload
-    assert processed + drops == played, f"{played - processed - drops} frames lost silently " \
-                                         f"({processed} processed, {drops} counted as dropped)"
+    """Every frame played is processed, counted as dropped, or counted as missing by undistort (lost
+    on the way there) on /diagnostics: never silently."""
+    played, processed, drops, lost, _ = overload
+    assert lost >= 0
+    assert processed + drops + lost == played, f"{played - processed - drops - lost} frames lost silently " \
+        f"({processed} processed, {drops} counted as dropped, {lost} counted as missing on the way)"
 
 
 def children_of(pid: int) -> dict[int, str]:

@@ -257,3 +257,33 @@ def test_console_script_exits_non_zero_with_one_line(tmp_path):
     assert proc.returncode == 2
     assert proc.stderr.strip().splitlines() == [
         f"undistort: error: cannot read camera calibration {missing}: No such file or directory"]
+
+
+def test_stamp_jumps_are_missing_frames_when_they_ran_ahead_of_the_clock_else_stream_breaks(harness):
+    """A jump of the stamps that outruns the wall clock (a fast replay while the node stalled) is
+    frames missing; one the wall clock kept pace with is a paused camera: a stream break, not drops."""
+    h = harness
+    grey = cv2.cvtColor(IMG, cv2.COLOR_BGR2GRAY)
+    h.pub_info.publish(info_msg(MODEL))
+    h.wait_counter("map_builds")
+    period_ns = 1_000_000_000 // 60
+
+    def frame(k):
+        msg = image_msg(grey, "mono8")
+        msg.header.stamp.sec, msg.header.stamp.nanosec = divmod(100 * 10**9 + k * period_ns, 10**9)
+        h.send_and_receive(lambda: h.pub_raw.publish(msg))
+
+    for k in range(20):  # learns the period
+        frame(k)
+    assert int(h.values().get("missing_frames", 0)) == 0
+    frame(19 + 120)  # 2 s of stamps at once: 119 frames lost on the way
+    h.spin_until(lambda: int(h.values().get("missing_frames", 0)) > 0)
+    assert int(h.values()["missing_frames"]) == 119 and int(h.values().get("stream_breaks", 0)) == 0
+    time.sleep(1.0)
+    frame(139 + 72)  # 1.2 s of stamps in 1 s of wall time: the camera paused
+    h.spin_until(lambda: int(h.values().get("stream_breaks", 0)) > 0)
+    assert int(h.values()["missing_frames"]) == 119
+    assert "paused camera" in h.values()["last_problem"]
+    frame(212)
+    h.wait_counter("frames_out", 23)
+    assert int(h.values()["missing_frames"]) == 119 and int(h.values()["stream_breaks"]) == 1

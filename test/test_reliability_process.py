@@ -292,14 +292,17 @@ def overload_run(bag: Path, points: Path, rate: float):
 
 
 def recorded_gaps(bag: Path) -> int:
-    """Frames missing from the recording itself (stamp gaps of k periods are k - 1 frames, as undistort counts)."""
+    """Frames missing from the recording itself, counted by undistort's FrameClock at the recording's period."""
+    from bladevib_ros.core.framing import FrameClock
     from bladevib_ros.io.bag import COMPRESSED_TOPIC, stamp_to_ns
 
     with SessionBag(bag) as b:
-        stamps_ns = np.array([stamp_to_ns(b.deserialize(raw, conn.msgtype).header.stamp)
-                              for _, _, raw, conn in b.messages([COMPRESSED_TOPIC])])
-    gaps_ns = np.diff(stamps_ns)
-    return int(np.sum(np.maximum(0, np.round(gaps_ns / np.median(gaps_ns)) - 1)))
+        stamps_ns = [stamp_to_ns(b.deserialize(raw, conn.msgtype).header.stamp)
+                     for _, _, raw, conn in b.messages([COMPRESSED_TOPIC])]
+    clock = FrameClock(period_ns=int(np.median(np.diff(stamps_ns))))
+    for stamp_ns in stamps_ns:
+        clock.check(stamp_ns)
+    return clock.dropped
 
 
 @pytest.fixture(scope="module")

@@ -287,3 +287,6 @@ def test_stamp_jumps_are_missing_frames_when_they_ran_ahead_of_the_clock_else_st
     frame(212)
     h.wait_counter("frames_out", 23)
     assert int(h.values()["missing_frames"]) == 119 and int(h.values()["stream_breaks"]) == 1
+    frame(0)  # 3.5 s back: a replay starting over, rectified, not a loss
+    h.wait_counter("frames_out", 24)
+    assert int(h.values()["missing_frames"]) == 119 and int(h.values()["stream_breaks"]) == 2

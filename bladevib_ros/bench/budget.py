@@ -82,11 +82,11 @@ def scene_rows(scene: str, params, quick: bool) -> list[list]:
     points = load_points(bag / "points.yaml")
     tracked = track_bag(bag, points, params.tracker)
     true_xy = true_tracks(bag, tracked)
+    axis = points.measure_axis
     rows = []
     for name in VARIANTS:
         v = variant(tracked, true_xy, name)
         res = result_of(v, compensate(v, params.drift), params)
-        axis = points.measure_axis
         metric = [r for r in res.metrics["displacement"] if r["axis"] == axis]
         offsets = [np.nanmean(res.displacement_mm(pid, axis) - res.truth[pid][axis]) for pid in res.blade_ids]
         worst = int(np.argmax(np.abs(offsets)))

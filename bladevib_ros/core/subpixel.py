@@ -455,8 +455,8 @@ class ReferenceTemplate:
             px, py = x + scale * e * n[0], y + scale * e * n[1]
             patch = sample_patch(img, px, py, self.w, self.h, scale)
             if memory.first_shift_px is None:  # a provisional reference: the model's position still refines it
-                mx, my, _, _, inside, _ = self._edge_model_steps(img, px, py, scale, max_iter, tol_px, limit)
-                if inside is not None:
+                mx, my, _, _, model_patch, _ = self._edge_model_steps(img, px, py, scale, max_iter, tol_px, limit)
+                if model_patch is not None:  # None: the model's steps left the limit
                     memory.observe(img, mx, my, scale, fix)
             return Refinement(px, py, scale, model.fit(patch)[1], 1, True, model.blade_level(patch))
         self._clutter_fix = None

@@ -356,7 +356,9 @@ class ProcessGraph:
     def command(self, name: str) -> list[str]:
         code = f"import sys; from {NODES[name]} import main; sys.exit(main())"
         cmd = [sys.executable, "-c", code, "--ros-args", "--params-file", str(self.spec.params_file)]
-        for key, value in self.spec.node_overrides(name).items():
+        # The player exits only once this monitor hears its last report (discovery across processes can take seconds).
+        overrides = {**({"diagnostics_listeners": 1} if name == "bag_player" else {}), **self.spec.node_overrides(name)}
+        for key, value in overrides.items():
             cmd += ["-p", f"{key}:={value if isinstance(value, str) else json.dumps(value)}"]
         return cmd
 

@@ -293,6 +293,26 @@ def test_starts_after_wait_timeout_naming_the_missing_link(keep, ros_context, tm
             in player.diag._last_problem)
 
 
+def test_exit_waits_until_a_diagnostics_listener_hears_the_finished_report(keep, ros_context, tmp_path):
+    """diagnostics_listeners=1 (a graph monitor in another process, discovered late): the player repeats
+    'finished' beyond its usual second while nobody listens, and exits soon after a listener appears."""
+    src = write_session(tmp_path / "src", 5, "mcap")
+    recorder = _recorder(keep, ros_context, tmp_path / "out")
+    player = _player(keep, ros_context, src, rate=0.0, lockstep_topic="", settle_s=0.1, exit_on_end=True,
+                     diagnostics_listeners=1)
+    executor = _executor(ros_context, recorder, player)
+    spin_until(executor, lambda: player.finished, 10.0)
+    _spin_for(executor, 2.0)
+    assert ros_context.ok()
+    heard = []
+    monitor = keep(Node("monitor", context=ros_context))
+    monitor.create_subscription(DiagnosticArray, "/diagnostics", lambda m: heard.append(is_finished_status(m)), 10)
+    executor.add_node(monitor)
+    assert spin_until(executor, lambda: not ros_context.ok(), 5.0) < 2.0
+    recorder.close()
+    assert any(heard) and read_messages(tmp_path / "out") == read_messages(src)
+
+
 @pytest.mark.parametrize("entry", ["tracks", ":1", "tracks:", "tracks:0", "tracks:x"])
 def test_bad_wait_for_subscribers_entry_is_a_one_line_error(keep, ros_context, tmp_path, entry):
     from bladevib_ros.nodes.bag_player import PlayerConfigError

@@ -316,12 +316,14 @@ def overload(tmp_path_factory):
 
 def test_overload_latency_bounded(overload):
     """2x real time with 20 points: the tracker falls behind, but the latency does not grow (no queue
-    builds up: old frames are dropped, not buffered) and the player plays every frame on time."""
+    builds up: old frames are dropped, not buffered) and the player plays every frame on time. The
+    bounds are against the run's own start (which holds the tracker's first frame, its slowest), so
+    that a loaded machine slows both alike; a queue would make the latency grow through the run."""
     played, processed, _, _, latency = overload
     assert played == 238 and processed >= 10
     third = max(len(latency) // 3, 1)
     assert np.median(latency[-third:]) <= 1.5 * np.median(latency[:third]) + 0.1
-    assert max(latency) < 1.5
+    assert max(latency[-third:]) <= max(latency[:third]) + 0.1
 
 
 def test_overload_drops_are_counted(overload):

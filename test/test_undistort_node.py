@@ -259,9 +259,11 @@ def test_console_script_exits_non_zero_with_one_line(tmp_path):
         f"undistort: error: cannot read camera calibration {missing}: No such file or directory"]
 
 
-def test_stamp_jumps_are_missing_frames_when_they_ran_ahead_of_the_clock_else_stream_breaks(harness):
-    """A jump of the stamps that outruns the wall clock (a fast replay while the node stalled) is
-    frames missing; one the wall clock kept pace with is a paused camera: a stream break, not drops."""
+def test_stamp_jumps_forward_are_missing_frames_back_or_far_ahead_stream_breaks(harness):
+    """A forward jump of the stamps is frames missing, whether the wall clock kept pace (a paused camera,
+    or this process stalled while the camera went on: the two look alike) or not (a fast replay went on
+    while the node stalled). Back by over a second (a replay starting over) or ahead by over
+    BREAK_FORWARD_S (a new stream) is a stream break, not a loss."""
     h = harness
     grey = cv2.cvtColor(IMG, cv2.COLOR_BGR2GRAY)
     h.pub_info.publish(info_msg(MODEL))
@@ -273,20 +275,25 @@ def test_stamp_jumps_are_missing_frames_when_they_ran_ahead_of_the_clock_else_st
         msg.header.stamp.sec, msg.header.stamp.nanosec = divmod(100 * 10**9 + k * period_ns, 10**9)
         h.send_and_receive(lambda: h.pub_raw.publish(msg))
 
+    def missing():
+        return int(h.values().get("missing_frames", 0))
+
     for k in range(20):  # learns the period
         frame(k)
-    assert int(h.values().get("missing_frames", 0)) == 0
+    assert missing() == 0
     frame(19 + 120)  # 2 s of stamps at once: 119 frames lost on the way
-    h.spin_until(lambda: int(h.values().get("missing_frames", 0)) > 0)
-    assert int(h.values()["missing_frames"]) == 119 and int(h.values().get("stream_breaks", 0)) == 0
+    h.spin_until(lambda: missing() > 0)
+    assert missing() == 119 and int(h.values().get("stream_breaks", 0)) == 0
     time.sleep(1.0)
-    frame(139 + 72)  # 1.2 s of stamps in 1 s of wall time: the camera paused
+    frame(139 + 72)  # 1.2 s of stamps in 1 s of wall time: a paused camera or a stalled process
+    h.spin_until(lambda: missing() > 119)
+    assert missing() == 119 + 71 and int(h.values().get("stream_breaks", 0)) == 0
+    frame(211 + 60 * 11)  # 11 s ahead: a new stream
     h.spin_until(lambda: int(h.values().get("stream_breaks", 0)) > 0)
-    assert int(h.values()["missing_frames"]) == 119
-    assert "paused camera" in h.values()["last_problem"]
-    frame(212)
-    h.wait_counter("frames_out", 23)
-    assert int(h.values()["missing_frames"]) == 119 and int(h.values()["stream_breaks"]) == 1
-    frame(0)  # 3.5 s back: a replay starting over, rectified, not a loss
+    assert "a new stream" in h.values()["last_problem"]
+    frame(872)
     h.wait_counter("frames_out", 24)
-    assert int(h.values()["missing_frames"]) == 119 and int(h.values()["stream_breaks"]) == 2
+    assert missing() == 190 and int(h.values()["stream_breaks"]) == 1
+    frame(0)  # 14.5 s back: a replay starting over, rectified, not a loss
+    h.wait_counter("frames_out", 25)
+    assert missing() == 190 and int(h.values()["stream_breaks"]) == 2

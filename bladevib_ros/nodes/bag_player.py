@@ -68,8 +68,9 @@ IMAGE_MSGTYPES = frozenset(IMAGE_TYPES.values())
 # (Publisher.wait_for_all_acked is no flow control: across processes an acknowledgement waits for
 # Fast DDS' periodic heartbeat, ~1 s per message.)
 PLAYER_DEPTH = 100
-# The 'finished' report is repeated for 1 s before exit_on_end's shutdown so that it arrives
-# also where the player's /diagnostics publisher was discovered only moments ago (processes).
+# The 'finished' report is repeated for 1 s before exit_on_end's shutdown (counted from when
+# diagnostics_listeners are matched) so that it arrives also where the player's /diagnostics
+# publisher was discovered only moments ago (processes: the monitor may take seconds).
 FINISHED_REPORTS, FINISHED_REPORT_PERIOD_S = 5, 0.2
 _STEADY = Clock(clock_type=ClockType.STEADY_TIME)
 
@@ -177,6 +178,10 @@ class BagPlayer(LeanNode):
         self.end_grace_s = declare(self, "end_grace_s", 1.0, "keep running this long after the last message before finishing",
                                    min_value=0.0, max_value=3600.0)
         self.exit_on_end = declare(self, "exit_on_end", True, "shut the node (and a one-process graph) down after playback")
+        self.diagnostics_listeners = declare(
+            self, "diagnostics_listeners", 0, "exit_on_end: first repeat the 'finished' report until /diagnostics has this "
+            "many subscribers (at most wait_timeout_s): a monitor in another process may be discovered late",
+            min_value=0, max_value=100)
         self.telemetry = declare(self, "telemetry", True, f"publish {TLOG_NAME} from the bag directory as mavros topics")
         self.telemetry_lead_ns = round(1e9 * declare(
             self, "telemetry_lead_s", DriftParams().telemetry_lead_s,
@@ -340,7 +345,12 @@ class BagPlayer(LeanNode):
         """Timer callback: publish whatever is due, then sleep until the next message is."""
         if self._phase == FINISHED:  # repeat the report: a just-discovered monitor may have missed it
             self.diag.publish()
-            self._reports_left -= 1
+            if self.diag.listeners() >= self.diagnostics_listeners:
+                self._reports_left -= 1
+            elif time.monotonic_ns() - self._finished_ns > self.wait_timeout_s * 1e9:
+                self.get_logger().warning(f"finished, but {self.diag.listeners()} of {self.diagnostics_listeners} "
+                                          f"/diagnostics listeners matched after {self.wait_timeout_s:g} s: not heard")
+                self._reports_left = 0
             if self._reports_left <= 0:
                 self._timer.cancel()
                 if self.exit_on_end:
@@ -404,7 +414,7 @@ class BagPlayer(LeanNode):
         self.diag.publish()
         self.get_logger().info(f"finished: {self.diag.counters.get('messages', 0)} messages, "
                                f"{self.diag.counters.get('stalls', 0)} lockstep stalls")
-        self._reports_left = FINISHED_REPORTS
+        self._reports_left, self._finished_ns = FINISHED_REPORTS, time.monotonic_ns()
         self._set_period(FINISHED_REPORT_PERIOD_S)
 
     def _lockstep_active(self) -> bool:

@@ -188,6 +188,10 @@ class Diagnostics:
         self._endpoint_problems = found
         self.set(ENDPOINTS_KEY, len(found))
 
+    def listeners(self) -> int:
+        """Subscriptions matched by the /diagnostics publisher (monitors that hear the reports)."""
+        return self._pub.get_subscription_count()
+
     def publish(self) -> None:
         self.check_endpoints()
         msg = DiagnosticArray(status=[self.report()])  # the field is "status" (a list); unknown kwargs are ignored

@@ -22,11 +22,11 @@ keeps running. Frames coming faster than they are rectified wait in a queue of
 5 (older ones are dropped, ``dropped_behind``; see
 :mod:`bladevib_ros.nodes.inbox`); frames missing from the input stream (stamp
 gaps against the learnt frame period: the camera or the transport lost them)
-are counted in ``missing_frames``. A jump of the stamps by more than
-``STREAM_BREAK_S`` is a paused camera, a replay starting over or a stall of the
-node's process (``stream_breaks``, a warning), unless the stamps ran ahead of the
-wall clock: then a replay faster than real time went on while the node stalled,
-and the frames are missing.
+are counted in ``missing_frames``, a long forward jump too: from the stamps a
+paused camera cannot be told from frames lost while this node's process stalled,
+and a stall must not lose frames without a count. Stamps going back by more than
+``BREAK_BACK_S`` (a replay starting over) or forward by more than
+``BREAK_FORWARD_S`` (a new stream) are a ``stream_breaks`` warning instead.
 """
 from __future__ import annotations
 
@@ -51,8 +51,8 @@ from bladevib_ros.nodes.messages import stamp_ns_of
 OUTPUT_ENCODINGS = ("mono8", "bgr8")
 TRANSPORTS = ("auto", "raw", "compressed")
 LEARN_INTERVALS = 15  # FrameClock's period is the median of the first 15 intervals
-STREAM_BREAK_S = 1.0  # a stamp jump larger than this (either way) is a pause or a restart, not lost frames
-RAN_AHEAD = 0.75  # ... unless it came in less than this share of its own length of wall time (a fast replay)
+BREAK_BACK_S = 1.0  # stamps going back further than this: a replay starting over, not one late frame
+BREAK_FORWARD_S = 10.0  # stamps jumping ahead further than this: a new stream, not lost frames
 
 
 def to_bgr8(arr: np.ndarray, encoding: str) -> np.ndarray:
@@ -111,7 +111,6 @@ class Undistort(LeanNode):
                                            self._on_behind, lambda m, t=transport: self._on_arrival(m, t)))
         self._frame_clock = FrameClock()
         self._learning_ns: list[int] = []  # intervals seen while the frame period is learnt
-        self._last_arrival_s = time.monotonic()  # wall time of the last frame seen by _on_arrival
         self._info_topic = self.resolve_topic_name("camera/camera_info")
         if self.camera_info_file:
             self._use_model(CameraModel.from_yaml(self.camera_info_file))  # a bad file stops the node: config error
@@ -190,19 +189,13 @@ class Undistort(LeanNode):
         those are counted once it has."""
         if transport != (self._transport or transport):
             return
-        clock, stamp_ns, now_s = self._frame_clock, stamp_ns_of(msg.header), time.monotonic()
-        last, wall_s, self._last_arrival_s = clock.last_stamp_ns, now_s - self._last_arrival_s, now_s
-        if last is not None and abs(stamp_ns - last) > STREAM_BREAK_S * 1e9:
-            jump_s = (stamp_ns - last) * 1e-9
-            # Stamps running ahead of the wall clock: a replay faster than real time went on while this
-            # node stalled, so the frames in the jump existed and were lost on the way (counted below).
-            # A stall at real time looks like a paused camera: reported, but its frames are not counted.
-            if not (jump_s > 0 and wall_s < RAN_AHEAD * jump_s):
-                self.diag.count("stream_breaks")
-                self.diag.problem("WARN", f"stamps jumped {jump_s:+.2f} s in {wall_s:.2f} s: a paused camera, a "
-                                          "replay starting over or a stall of this process (not counted as "
-                                          "missing frames)", "breaks")
-                clock.last_stamp_ns = last = None
+        clock, stamp_ns = self._frame_clock, stamp_ns_of(msg.header)
+        last = clock.last_stamp_ns
+        if last is not None and not -BREAK_BACK_S * 1e9 <= stamp_ns - last <= BREAK_FORWARD_S * 1e9:
+            self.diag.count("stream_breaks")
+            self.diag.problem("WARN", f"stamps jumped {(stamp_ns - last) * 1e-9:+.2f} s: a replay starting over or "
+                                      "a new stream (not counted as missing frames)", "breaks")
+            clock.last_stamp_ns = last = None
         if clock.check(stamp_ns) != "ok" or last is None:
             return
         gaps_ns = [stamp_ns - last]
@@ -215,7 +208,8 @@ class Undistort(LeanNode):
         if missing:
             self.diag.count("missing_frames", missing)
             self.diag.problem("WARN", f"{missing} frame(s) missing before stamp {stamp_ns} "
-                                      f"(period {clock.period_ns / 1e6:.1f} ms): lost by the camera or on the way", "gaps")
+                                      f"(period {clock.period_ns / 1e6:.1f} ms): lost by (or paused in) the camera, on the way "
+                                      "or while this process stalled", "gaps")
 
     def _on_behind(self, msg) -> None:
         self.diag.problem("WARN", f"frame {stamp_ns_of(msg.header)} dropped: behind the input (this node, or the executor "

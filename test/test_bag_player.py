@@ -313,6 +313,19 @@ def test_exit_waits_until_a_diagnostics_listener_hears_the_finished_report(keep,
     assert any(heard) and read_messages(tmp_path / "out") == read_messages(src)
 
 
+def test_exit_without_a_diagnostics_listener_comes_after_wait_timeout(keep, ros_context, tmp_path):
+    """Nobody ever listens on /diagnostics: the player does not hang, it exits wait_timeout_s after finishing."""
+    src = write_session(tmp_path / "src", 5, "mcap")
+    recorder = _recorder(keep, ros_context, tmp_path / "out")
+    player = _player(keep, ros_context, src, rate=0.0, lockstep_topic="", settle_s=0.1, exit_on_end=True,
+                     diagnostics_listeners=1, wait_timeout_s=1.5)
+    executor = _executor(ros_context, recorder, player)
+    spin_until(executor, lambda: player.finished, 10.0)
+    assert 1.4 < spin_until(executor, lambda: not ros_context.ok(), 10.0) < 4.0
+    recorder.close()
+    assert read_messages(tmp_path / "out") == read_messages(src)
+
+
 @pytest.mark.parametrize("entry", ["tracks", ":1", "tracks:", "tracks:0", "tracks:x"])
 def test_bad_wait_for_subscribers_entry_is_a_one_line_error(keep, ros_context, tmp_path, entry):
     from bladevib_ros.nodes.bag_player import PlayerConfigError

@@ -345,10 +345,11 @@ class BagPlayer(LeanNode):
         """Timer callback: publish whatever is due, then sleep until the next message is."""
         if self._phase == FINISHED:  # repeat the report: a just-discovered monitor may have missed it
             self.diag.publish()
-            if self.diag.listeners() >= self.diagnostics_listeners:
+            listeners = self.diag.listeners()
+            if listeners >= self.diagnostics_listeners:
                 self._reports_left -= 1
             elif time.monotonic_ns() - self._finished_ns > self.wait_timeout_s * 1e9:
-                self.get_logger().warning(f"finished, but {self.diag.listeners()} of {self.diagnostics_listeners} "
+                self.get_logger().warning(f"finished, but {listeners} of {self.diagnostics_listeners} "
                                           f"/diagnostics listeners matched after {self.wait_timeout_s:g} s: not heard")
                 self._reports_left = 0
             if self._reports_left <= 0:

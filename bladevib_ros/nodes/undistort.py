@@ -192,9 +192,8 @@ class Undistort(LeanNode):
         clock, stamp_ns = self._frame_clock, stamp_ns_of(msg.header)
         last = clock.last_stamp_ns
         if last is not None and not -BREAK_BACK_S * 1e9 <= stamp_ns - last <= BREAK_FORWARD_S * 1e9:
-            self.diag.count("stream_breaks")
             self.diag.problem("WARN", f"stamps jumped {(stamp_ns - last) * 1e-9:+.2f} s: a replay starting over or "
-                                      "a new stream (not counted as missing frames)", "breaks")
+                                      "a new stream (not counted as missing frames)", "stream_breaks")
             clock.last_stamp_ns = last = None
         if clock.check(stamp_ns) != "ok" or last is None:
             return

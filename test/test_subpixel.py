@@ -73,3 +73,42 @@ def test_joint_translation_and_scale_converge_in_a_few_iterations():
     assert r.converged and r.iterations <= 5
     assert r.scale == pytest.approx(1.015, abs=1e-5)
     assert (r.x, r.y) == (pytest.approx(99.9, abs=1e-4), pytest.approx(99.25, abs=1e-4))
+
+
+def _tilted_edge(shape, angle_deg, x0, y0, sigma_px):
+    """A blurred straight edge through (x0, y0), its normal ``angle_deg`` from +x (towards +y)."""
+    a = np.radians(angle_deg)
+    yy, xx = np.mgrid[0:shape[0], 0:shape[1]].astype(np.float64)
+    u = np.cos(a) * (xx - x0) + np.sin(a) * (yy - y0)
+    return (0.25 + 0.5 * 0.5 * (1 + erf(u / (np.sqrt(2) * sigma_px)))).astype(np.float32)
+
+
+@pytest.mark.parametrize("angle_deg", [-2.0, -5.3, 10.0, -22.5, 40.0, 95.0])
+@pytest.mark.parametrize("sigma_px", [0.5, 0.6, 1.2])
+def test_edge_normal_of_a_sharp_tilted_edge(angle_deg, sigma_px):
+    """A plain edge's normal within 0.02 deg of the truth, however sharp. The LK Hessian's eigenvector (centred
+    differences) was 0.9 deg off at 5.3 deg and sigma 0.6 px, 2.7-3.3 deg at 22.5 deg: on the simulator's near
+    scene, 0.5-0.9 deg off each blade point's edge."""
+    img = _tilted_edge((160, 160), angle_deg, 80.3, 79.6, sigma_px)
+    vertical = abs(np.cos(np.radians(angle_deg))) >= abs(np.sin(np.radians(angle_deg)))
+    ref = ReferenceTemplate(img, 80.3, 79.6, 32 if vertical else 48, 48 if vertical else 32)
+    truth = np.array([np.cos(np.radians(angle_deg)), np.sin(np.radians(angle_deg))])
+    assert ref.edge_normal is not None
+    assert np.degrees(np.arccos(min(1.0, abs(float(ref.edge_normal @ truth))))) < 0.02
+
+
+def test_an_edge_slid_along_itself_reads_no_motion_across():
+    """The blade's motion along its edge relative to the fixed points' prediction (parallax, up to 16 px on the
+    near scene; the lean of its bending from the edge normal) is not motion across the edge. Refined from a start
+    6 px along it, an edge moved 0.3 px across reports a displacement along its ``edge_normal`` of 0.3 px within
+    2e-3 px; with the Hessian's normal, 0.93 deg off, it reported 6 px x 0.016 = 0.097 px more."""
+    angle = np.radians(-5.3)
+    n, t = np.array([np.cos(angle), np.sin(angle)]), np.array([-np.sin(angle), np.cos(angle)])
+    first = _tilted_edge((200, 200), -5.3, 100.0, 100.0, 0.6)
+    ref = ReferenceTemplate(first, 100.0, 100.0, 32, 48)
+    moved = _tilted_edge((200, 200), -5.3, 100.0 + 0.3 * n[0], 100.0 + 0.3 * n[1], 0.6)
+    start = np.array([100.0, 100.0]) + 6.0 * t
+    r = ref.refine(moved, *start, estimate_scale=False, max_iter=30, tol_px=1e-6)
+    assert r.converged
+    across = float(ref.edge_normal @ (np.array([r.x, r.y]) - 100.0))
+    assert abs(across) == pytest.approx(0.3, abs=2e-3)

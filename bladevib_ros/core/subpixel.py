@@ -52,6 +52,7 @@ from functools import lru_cache
 
 import cv2
 import numpy as np
+from scipy import ndimage
 from scipy.signal import windows
 from scipy.special import erf as _erf
 
@@ -115,6 +116,35 @@ def edge_window(h: int, w: int, normal: np.ndarray, taper: float = 0.25) -> np.n
     hann_1d = (lambda n: np.hanning(n + 2)[1:-1])
     wy, wx = (tukey_1d(h), hann_1d(w)) if along_rows else (hann_1d(h), tukey_1d(w))
     return np.outer(wy, wx).astype(np.float32)
+
+
+EDGE_NORMAL_SIGMA_PX = 1.0  # Gaussian-derivative scale of :func:`edge_normal`
+
+
+def edge_normal(img: np.ndarray, x: float, y: float, w: int, h: int, weight: np.ndarray,
+                sigma_px: float = EDGE_NORMAL_SIGMA_PX) -> np.ndarray:
+    """Unit normal of the straight edge in the ``h`` x ``w`` patch of ``img`` at ``(x, y)``.
+
+    The dominant eigenvector of the structure tensor ``Σ w ∇I_σ ∇I_σᵀ`` with
+    Gaussian-derivative gradients ``∇I_σ = ∇G_σ * I`` (Förstner & Gülch 1987;
+    Bigün & Granlund 1987), computed on the patch plus the kernel's radius so
+    that no border enters. Not the LK Hessian's: its centred differences are not
+    rotation invariant, and on an edge a few tenths of a pixel sharp they turn
+    the eigenvector away from the nearest image axis (a synthetic σ = 0.6 px
+    edge: by 0.93° at 5.3° from the vertical, 2.7° at 22.5°; σ_G = 1 px: below
+    0.01°, ``test_edge_normal_of_a_sharp_tilted_edge``). Where the true motion
+    has a component along the edge (the blade's parallax against the fixed points,
+    up to 16 px on the simulator's near scene), a normal ε off the edge's reads
+    ε times it across the edge.
+    """
+    m = int(4.0 * sigma_px + 0.5)  # scipy's kernel radius at its default truncate=4
+    big = sample_patch(img, x, y, w + 2 * m, h + 2 * m, dtype=np.float64)
+    gx = ndimage.gaussian_filter(big, sigma_px, order=(0, 1))[m:-m, m:-m]
+    gy = ndimage.gaussian_filter(big, sigma_px, order=(1, 0))[m:-m, m:-m]
+    wx, wy = weight * gx, weight * gy
+    tensor = np.array([[np.sum(wx * gx), np.sum(wx * gy)], [np.sum(wx * gy), np.sum(wy * gy)]])
+    n = np.linalg.eigh(tensor)[1][:, 1]
+    return n / np.linalg.norm(n)
 
 
 # far side's sd / edge contrast above which the one-sided edge model fits a background slope per strip: it removes
@@ -330,9 +360,9 @@ class ReferenceTemplate:
             self.edge_normal = n
             self._solve_t = np.outer(n, n) / float(n @ hess[:2, :2] @ n)
         elif self.textured and evals[0] < edge_ratio * evals[1]:
-            n = evecs[:, 1] / np.linalg.norm(evecs[:, 1])
-            self.edge_normal = n
-            self.weight = edge_window(self.h, self.w, n, edge_along_taper)
+            self.weight = edge_window(self.h, self.w, evecs[:, 1], edge_along_taper)  # its axes only
+            n = edge_normal(img, x, y, self.w, self.h, self.weight)
+            self.edge_normal = n if float(n @ evecs[:, 1]) >= 0 else -n
             hess = self._set_weight(raw, self.weight)
             self._solve_t = np.outer(n, n) / float(n @ hess[:2, :2] @ n)
         elif self.textured:

@@ -44,6 +44,7 @@
     mode: fused                  # fixed points + adaptive scale + telemetry
     telemetry_lead_s: 0.1        # a frame uses telemetry stamped up to its stamp + this: > latency + slowest sample period
     attitude_smoothing_s: 0.1    # attitude from a local quadratic fit over +- this (future side: lead - latency); 0 = off
+    attitude_smoothing_auto: true  # per attitude field, the half-width that predicts its samples best (after 4 s)
     position_smoothing_s: 0.25   # position and range likewise over +- this (bridges lost fixed points); 0 = off
     telemetry_wait_s: 0.3        # live: longest a frame waits for that telemetry
 

@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 from scipy import signal
 
-from bladevib_ros.bench.drift import CONDITIONS, make_session, max_step_mm, metrics, replay
+from bladevib_ros.bench.drift import CONDITIONS, feed, make_session, max_step_mm, metrics, replay
 from bladevib_ros.core.filters import design_highpass
 from bladevib_ros.core.drift import DriftCompensator, DriftError, DriftParams, GatedMean, TelemetryBuffer
 from bladevib_ros.core.types import PointsConfig, PointSpec, TelemetrySample, TrackFrame
@@ -690,3 +690,46 @@ def test_a_jittering_camera_does_not_bend_the_reference_attitude():
         res = replay(late, DriftParams(mode="fused", estimate_latency=False))
         offsets.append(np.nanmean([r.dx_mm for r in res], axis=0))
     assert np.sqrt(np.mean(np.square(offsets))) < 0.04  # 0.027 mm
+
+
+def test_leave_one_out_errors_are_those_of_the_fit_without_the_sample():
+    """The closed form (y_k - yhat_k) / (1 - L_kk) against fitting again without sample k, on a 50 Hz attitude
+    stream (a slow rotation + 0.05 deg of white noise, jittered stamps)."""
+    from scipy.spatial.transform import Rotation
+
+    from bladevib_ros.core.drift import local_quadratic, loo_errors, quat_left_matrix, quat_to_rotvec
+    rng = np.random.default_rng(5)
+    t_ns = (np.arange(0, 3.0, 0.02) * 1e9 + rng.uniform(-2e6, 2e6, 150)).astype(np.int64)
+    angles = np.column_stack([0.02 * np.sin(2 * np.pi * 0.3 * t_ns / 1e9), 0.01 * np.cos(2 * np.pi * 0.7 * t_ns / 1e9),
+                              0.005 * t_ns / 1e9]) + np.radians(0.05) * rng.normal(size=(150, 3))
+    q = Rotation.from_rotvec(angles).as_quat()
+    at = np.arange(30, 120, 7)
+    h_ns = int(0.2e9)
+    got = loo_errors(t_ns, q, h_ns, h_ns, at)
+    for k, e in zip(at, got):
+        keep = np.arange(len(t_ns)) != k
+        fit, ok = local_quadratic(t_ns[keep], q[keep], t_ns[k:k + 1], h_ns, rotation=True)
+        r = quat_to_rotvec(quat_left_matrix(q[k], conjugate=True) @ fit[0])
+        assert ok[0] and e == pytest.approx(float(r @ r), rel=1e-3)
+    swing_only = loo_errors(t_ns, q, h_ns, h_ns, at, axes=np.array([[0.0, 0.0, 1.0]]))
+    assert np.all(swing_only < got)
+
+
+@pytest.mark.parametrize("seed", [1, 2])
+def test_attitude_smoothing_is_chosen_from_the_attitude_itself(seed):
+    """0.05 deg of white noise on a gimbal-smooth attitude: after 4 s the fit widens (0.4 s) and the whole
+    record's error drops (ideal 0.144 -> 0.129, 0.168 -> 0.143 mm). A camera jittering by 1.5 deg at
+    0.5-2 Hz keeps a narrow fit, which the jitter needs."""
+    def chosen(session):
+        comp = DriftCompensator(session.points, session.camera, DriftParams(mode="fused"))
+        m = metrics(session, feed(session, comp))
+        return comp.attitude_smoothing_s_by_field, m
+
+    smooth = make_session(replace(IDEAL, duration_s=12.0, att_noise_deg=0.05, seed=seed))
+    widths, auto = chosen(smooth)
+    fixed = metrics(smooth, replay(smooth, DriftParams(mode="fused", attitude_smoothing_auto=False)))
+    assert widths["orientation"] >= 0.3
+    assert auto["rmse_mm"] < 0.93 * fixed["rmse_mm"]
+    jitter = make_session(replace(JITTER, duration_s=12.0, att_noise_deg=0.05, jitter_deg=1.5, seed=seed))
+    widths, _ = chosen(jitter)
+    assert widths["orientation"] <= 0.15

@@ -186,8 +186,12 @@ def _telemetry(c: Condition, motion: _Motion, rng) -> list[TelemetrySample]:
 
 
 def replay(session: Session, params: DriftParams) -> list[DisplacementFrame]:
-    """Feed telemetry (as it would arrive, up to each frame's stamp + latency) and frames."""
-    comp = DriftCompensator(session.points, session.camera, params)
+    """:func:`feed` into a new compensator."""
+    return feed(session, DriftCompensator(session.points, session.camera, params))
+
+
+def feed(session: Session, comp: DriftCompensator) -> list[DisplacementFrame]:
+    """Feed telemetry (as it would arrive, up to each frame's stamp + latency) and frames into ``comp``."""
     tel = session.telemetry
     j = 0
     out = []

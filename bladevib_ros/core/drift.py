@@ -106,6 +106,11 @@ REFERENCE_WINDOW_NS = 100_000_000  # position and range averaged into the refere
 LATENCY_GRID_NS = 2_000_000  # the latency search's telemetry prediction is made on this grid ...
 LATENCY_FIT_S = 0.1  # ... from local quadratic fits over +- this
 LATENCY_AVERAGED = 5  # the applied latency is the median of this many confirmed estimates (one per latency_every_s)
+ATTITUDE_HALF_WIDTHS_S = (0.05, 0.1, 0.15, 0.2, 0.3, 0.4)  # attitude_smoothing_auto chooses among these ...
+SMOOTHING_HISTORY_S = 4.0  # ... once a field has this much of samples, from its newest SMOOTHING_WINDOW_S,
+SMOOTHING_WINDOW_S = 30.0
+SMOOTHING_EVERY_S = 4.0  # ... and again every this often
+REFERENCE_BLEND_S = 1.0  # the reference attitude estimated again with the chosen smoothing is blended in over this
 
 # body FLU -> camera optical (forward-looking camera): x_opt = -y_body, y_opt = -z_body, z_opt = x_body
 FLU_TO_OPTICAL = np.array([[0.0, -1.0, 0.0], [0.0, 0.0, -1.0], [1.0, 0.0, 0.0]])
@@ -152,6 +157,9 @@ class DriftParams:
     # attitude (body, gimbal) at the query instant from a local quadratic fit to the samples within
     # +- this (0: interpolated). The future side ends at the horizon: up to lead - latency of it.
     attitude_smoothing_s: float = 0.1
+    # once SMOOTHING_HISTORY_S of attitude has come: per field, the half-width (ATTITUDE_HALF_WIDTHS_S) whose fit
+    # predicts the samples best (DriftCompensator.attitude_smoothing_s_by_field); attitude_smoothing_s until then
+    attitude_smoothing_auto: bool = True
     # position and range likewise (0: interpolated). They carry the drift through a fixed-point loss,
     # where their noise (and the alternation of interpolated and sampled instants at 20-30 Hz)
     # was frame-to-frame noise of the output; the UAV's translation is slow, so a wider fit costs little.
@@ -200,6 +208,9 @@ SETTINGS = (
     Setting("attitude_smoothing_s", _D.attitude_smoothing_s, "half-width (s) of the local quadratic fit of the attitude "
             "at a frame's instant (white attitude noise); its future side ends at telemetry_lead_s - latency; 0 = off",
             0.0, 0.5),
+    Setting("attitude_smoothing_auto", _D.attitude_smoothing_auto, "choose each attitude field's half-width by "
+            "leave-one-out cross-validation once 4 s of it have come (a gimbal's smooth attitude takes more smoothing "
+            "than a hard-mounted camera's jitter); attitude_smoothing_s until then and with false"),
     Setting("position_smoothing_s", _D.position_smoothing_s, "half-width (s) of the local quadratic fit of position and "
             "range at a frame's instant (they bridge a fixed-point loss); 0 = off", 0.0, 1.0),
 )
@@ -215,7 +226,7 @@ def drift_params(values: Mapping) -> DriftParams:
         depth_ratio=v["depth_ratio"], plane_normal=v["plane_normal"], blade_range_m=v["blade_range_m"], fixed_noise_px=v["fixed_noise_px"],
         recovery_s=v["recovery_s"], telemetry_latency_s=v["telemetry_latency_s"], estimate_latency=v["estimate_latency"],
         telemetry_lead_s=v["telemetry_lead_s"], attitude_smoothing_s=v["attitude_smoothing_s"],
-        position_smoothing_s=v["position_smoothing_s"])
+        attitude_smoothing_auto=v["attitude_smoothing_auto"], position_smoothing_s=v["position_smoothing_s"])
 
 
 def _quat_matrix_tensor() -> np.ndarray:
@@ -272,6 +283,14 @@ def rotvec_to_quat(r: np.ndarray) -> np.ndarray:
     angle = np.sqrt(np.sum(r * r, axis=-1, keepdims=True))
     scale = np.divide(np.sin(0.5 * angle), angle, out=np.full_like(angle, 0.5), where=angle > 1e-12)
     return np.concatenate([scale * r, np.cos(0.5 * angle)], axis=-1)
+
+
+def matrix_to_rotvec(R: np.ndarray) -> np.ndarray:
+    """Rotation vector (3,) of a rotation matrix below pi: theta / (2 sin theta) (R - R^T)^vee, theta from the trace."""
+    axis = 0.5 * np.array([R[2, 1] - R[1, 2], R[0, 2] - R[2, 0], R[1, 0] - R[0, 1]])
+    s = math.sqrt(float(axis @ axis))
+    theta = math.atan2(s, 0.5 * (float(np.trace(R)) - 1.0))
+    return axis * (theta / s) if s > 1e-12 else axis
 
 
 def yaw_matrix(yaw_rad: np.ndarray) -> np.ndarray:
@@ -458,7 +477,7 @@ class TelemetryBuffer:
         stamps_ns = np.atleast_1d(np.asarray(stamps_ns, np.int64))
         if len(stamps_ns) == 1:
             return self._at_one(name, int(stamps_ns[0]), upto_ns, half_width_ns)
-        t, v = self._arrived(name, upto_ns)
+        t, v = self.samples(name, upto_ns)
         if len(t) == 0:
             return np.full((len(stamps_ns), 1), np.nan), np.zeros(len(stamps_ns), bool)
         last = len(t) - 1
@@ -481,8 +500,8 @@ class TelemetryBuffer:
             val = np.where((inside & fok)[:, None], fit, val)
         return np.where(ok[:, None], val, np.nan), ok
 
-    def _arrived(self, name: str, upto_ns: int | None) -> tuple[np.ndarray, np.ndarray]:
-        """Stamps and values of ``name`` stamped at or before ``upto_ns`` (all with None)."""
+    def samples(self, name: str, upto_ns: int | None = None) -> tuple[np.ndarray, np.ndarray]:
+        """Stamps [n] and values [n, k] of ``name`` stamped at or before ``upto_ns`` (all with None): views."""
         series = self._series[name]
         if upto_ns is None:
             return series.t, series.v
@@ -492,7 +511,7 @@ class TelemetryBuffer:
     def _at_one(self, name: str, stamp_ns: int, upto_ns: int | None, half_width_ns: int) -> tuple[np.ndarray, np.ndarray]:
         """:meth:`at` for one stamp (a frame's query), in scalar arithmetic: numpy's per-call
         overhead on [1, k] arrays had cost several times the maths."""
-        t, v = self._arrived(name, upto_ns)
+        t, v = self.samples(name, upto_ns)
         if len(t) == 0:
             return np.full((1, 1), np.nan), np.zeros(1, bool)
         last = len(t) - 1
@@ -516,6 +535,33 @@ class TelemetryBuffer:
         return val[None, :], np.ones(1, bool)
 
 
+def _quadratic_weights(t_ns: np.ndarray, q_ns: np.ndarray, half_width_ns: int,
+                       future_ns: int | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """The local quadratic's equivalent kernel at each query over the samples in [q - h, q + future]
+    (future None: h): sample indices [n, m] (clipped), weights [n, m] (0 outside the window),
+    ok [n] (at least 4 samples and one on each side of q) and each window's first index [n]."""
+    future_ns = half_width_ns if future_ns is None else future_ns
+    last = len(t_ns) - 1
+    lo = np.searchsorted(t_ns, q_ns - half_width_ns, side="left")
+    hi = np.searchsorted(t_ns, q_ns + future_ns, side="right")
+    count = hi - lo
+    width = int(max(count.max(initial=0), 1))
+    idx = lo[:, None] + np.arange(width)
+    mask = idx < hi[:, None]
+    idx = np.minimum(idx, last)
+    x = np.where(mask, (t_ns[idx] - q_ns[:, None]) / float(half_width_ns), 0.0)
+    # samples on both sides: the oldest in the window at or before q, the newest at or after
+    ok = (count >= 4) & (t_ns[np.minimum(lo, last)] <= q_ns) & (t_ns[np.maximum(hi - 1, 0)] >= q_ns)
+    # c0 = sum_k w_k y_k with w = e_0^T G^-1 A^T (the equivalent kernel), G = A^T A = [S_(i+j)],
+    # S_p = sum_k x_k^p: the first row of G^-1 by cofactors
+    x2 = x * x
+    s0, s1, s2, s3, s4 = count, x.sum(axis=1), x2.sum(axis=1), (x2 * x).sum(axis=1), (x2 * x2).sum(axis=1)
+    g0, g1, g2 = s2 * s4 - s3 * s3, s2 * s3 - s1 * s4, s1 * s3 - s2 * s2
+    det = s0 * g0 + s1 * g1 + s2 * g2
+    w = mask * ((g0[:, None] + g1[:, None] * x + g2[:, None] * x2) / np.where(ok, det, 1.0)[:, None])
+    return idx, w, ok, lo
+
+
 def local_quadratic(t_ns: np.ndarray, v: np.ndarray, q_ns: np.ndarray, half_width_ns: int,
                     rotation: bool = False) -> tuple[np.ndarray, np.ndarray]:
     """Local quadratic regression (uniform weights) of samples (t, v) at each query instant.
@@ -535,32 +581,44 @@ def local_quadratic(t_ns: np.ndarray, v: np.ndarray, q_ns: np.ndarray, half_widt
     the query: no extrapolation) where the caller keeps its interpolation.
     """
     q_ns = np.asarray(q_ns, np.int64)
-    last = len(t_ns) - 1
-    lo = np.searchsorted(t_ns, q_ns - half_width_ns, side="left")
-    hi = np.searchsorted(t_ns, q_ns + half_width_ns, side="right")
-    count = hi - lo
-    width = int(max(count.max(initial=0), 1))
-    idx = lo[:, None] + np.arange(width)
-    mask = idx < hi[:, None]
-    idx = np.minimum(idx, last)
-    x = np.where(mask, (t_ns[idx] - q_ns[:, None]) / float(half_width_ns), 0.0)
-    # samples on both sides: the oldest in the window at or before q, the newest at or after
-    ok = (count >= 4) & (t_ns[np.minimum(lo, last)] <= q_ns) & (t_ns[np.maximum(hi - 1, 0)] >= q_ns)
-    # c0 = sum_k w_k y_k with w = e_0^T G^-1 A^T (the equivalent kernel), G = A^T A = [S_(i+j)],
-    # S_p = sum_k x_k^p: the first row of G^-1 by cofactors
-    x2 = x * x
-    s0, s1, s2, s3, s4 = count, x.sum(axis=1), x2.sum(axis=1), (x2 * x).sum(axis=1), (x2 * x2).sum(axis=1)
-    g0, g1, g2 = s2 * s4 - s3 * s3, s2 * s3 - s1 * s4, s1 * s3 - s2 * s2
-    det = s0 * g0 + s1 * g1 + s2 * g2
-    w = mask * ((g0[:, None] + g1[:, None] * x + g2[:, None] * x2) / np.where(ok, det, 1.0)[:, None])
+    idx, w, ok, _ = _quadratic_weights(t_ns, q_ns, half_width_ns)
     if not rotation:
         return np.einsum("nw,nwk->nk", w, v[idx]), ok
     # rotations: relative to the sample nearest q (the earlier of two as near)
+    last = len(t_ns) - 1
+    hi = np.searchsorted(t_ns, q_ns + half_width_ns, side="right")
     j = np.clip(np.searchsorted(t_ns, q_ns, side="right"), 1, last)
     after = (t_ns[j] - q_ns < q_ns - t_ns[j - 1]) & (j < hi)
     ref = v[np.where(after, j, j - 1)]  # [n, 4]
     y = quat_to_rotvec(np.einsum("nij,nwj->nwi", quat_left_matrix(ref, conjugate=True), v[idx]))  # log(R_ref^T R_k)
     return quat_multiply(ref, rotvec_to_quat(np.einsum("nw,nwk->nk", w, y))), ok
+
+
+def loo_errors(t_ns: np.ndarray, q: np.ndarray, half_width_ns: int, future_ns: int, at: np.ndarray,
+               axes: np.ndarray | None = None) -> np.ndarray:
+    """Leave-one-out squared errors (rad^2, NaN where the fit is not ok) of the local quadratic fit of unit
+    quaternions ``q`` at the samples ``at`` (indices), over [t_k - h, t_k + future]: each sample predicted
+    from the others.
+
+    For a linear smoother the fit without sample k at t_k is (yhat_k - L_kk y_k) / (1 - L_kk),
+    L_kk the weight of sample k in its own fit, so its residual is (y_k - yhat_k) / (1 - L_kk)
+    (Hastie, Tibshirani & Friedman, *The Elements of Statistical Learning*, 2009, eq. 7.52).
+    Relative to sample k, y_k = log(R_k^T R_k) = 0 and the residual is -c0 / (1 - L_kk). For
+    noise white with variance sigma^2 the expected error is sigma^2 + the fit's own mean squared
+    error at t_k: minimised over h, it balances the fit's noise against its bias on the motion.
+    ``axes`` [m, 3]: unit directions (in each sample's own frame) along which the rotation vector
+    counts (None: all three).
+    """
+    tq = t_ns[at]
+    idx, w, ok, lo = _quadratic_weights(t_ns, tq, half_width_ns, future_ns)
+    w_self = w[np.arange(len(at)), at - lo]
+    y = quat_to_rotvec(np.einsum("nij,nwj->nwi", quat_left_matrix(q[at], conjugate=True), q[idx]))
+    c0 = np.einsum("nw,nwk->nk", w, y)
+    if axes is not None:
+        c0 = c0 @ np.asarray(axes, float).T
+    keep = ok & (w_self < 1.0)
+    r = c0 / np.where(keep, 1.0 - w_self, 1.0)[:, None]
+    return np.where(keep, np.sum(r * r, axis=1), np.nan)
 
 
 def local_quadratic_one(t_ns: np.ndarray, v: np.ndarray, q_ns: int, half_width_ns: int,
@@ -587,6 +645,23 @@ def local_quadratic_one(t_ns: np.ndarray, v: np.ndarray, q_ns: int, half_width_n
 
 
 # ---------------------------------------------------------------- a constant measured many times
+
+def _significantly_better(errors: list[np.ndarray], options: list, default):
+    """The option whose paired errors are lowest on average, if that is below the default's by more than
+    two standard errors of the difference; else the default. A few seconds of samples scatter the
+    leave-one-out means by about as much as neighbouring half-widths differ."""
+    base = errors[options.index(default)]
+    best, best_mean = default, 0.0
+    for option, e in zip(options, errors):
+        d = e - base
+        d = d[np.isfinite(d)]
+        if len(d) < 20:
+            continue
+        mean = float(np.mean(d))
+        if mean + 2.0 * float(np.std(d)) / math.sqrt(len(d)) < 0.0 and mean < best_mean:
+            best, best_mean = option, mean
+    return best
+
 
 class GatedMean:
     """Mean of many noisy readings of one constant, readings far from their median left out.
@@ -774,6 +849,10 @@ class _Reference:
     stamp_ns: int
     pts: np.ndarray  # [n, 2] reference positions of every point
     R_cam: np.ndarray | None = None
+    query_ns: int | None = None  # the telemetry instant R_cam is of
+    # R_cam^T R_cam' as rotation vectors, from and to, R_cam' estimated again with the chosen smoothing, and
+    # the stamp from which the change is blended in
+    refined: tuple[np.ndarray, np.ndarray, int] | None = None
     c_m: np.ndarray | None = None
     range_m: float | None = None
 
@@ -827,6 +906,9 @@ class DriftCompensator:
         self._latency_rows: dict[bool, tuple] = {}  # by translation: see estimate_latency
         self.lead_ns = int(round(params.telemetry_lead_s * 1e9))
         self.smooth_ns = int(round(params.attitude_smoothing_s * 1e9))
+        self.attitude_smoothing_s_by_field: dict[str, float] = {}  # chosen (attitude_smoothing_auto)
+        self._smoothing_auto = params.attitude_smoothing_auto and self.smooth_ns > 0
+        self._smoothing_due_ns: int | None = None  # the next choice (None: once there is history enough)
         self.position_smooth_ns = int(round(params.position_smoothing_s * 1e9))
         self._horizon_ns: int | None = None  # newest telemetry stamp the current frame may use
         self.frames = 0
@@ -854,24 +936,98 @@ class DriftCompensator:
         as R_body R_g. Each attitude field from the local quadratic fit of
         :meth:`TelemetryBuffer.at` over +- ``half_width_ns`` (None: ``attitude_smoothing_s``).
         """
-        half_ns = self.smooth_ns if half_width_ns is None else half_width_ns
-
         def field(name):
+            if half_width_ns is not None:
+                half_ns = half_width_ns
+            elif name in self.attitude_smoothing_s_by_field:
+                half_ns = int(round(self.attitude_smoothing_s_by_field[name] * 1e9))
+            else:
+                half_ns = self.smooth_ns
             q, ok = self.telemetry.at(name, stamps_ns, upto_ns, half_ns)
             return quat_to_matrix(np.where(ok[:, None], q, [0, 0, 0, 1.0])), ok
 
+        source = self._attitude_source(upto_ns)
         gimbal = self.telemetry.GIMBAL_FIELDS
-        if self.telemetry.has(gimbal["map"], upto_ns):
+        if source == "map":
             R, ok = field(gimbal["map"])
             return R @ self.mount, ok
         R, ok = field("orientation")
-        if self.telemetry.has(gimbal["base_stabilized"], upto_ns):
+        if source == "base_stabilized":
             g, gok = field(gimbal["base_stabilized"])
             R, ok = yaw_matrix(np.arctan2(R[:, 1, 0], R[:, 0, 0])) @ g, ok & gok
-        elif self.telemetry.has(gimbal["base_link"], upto_ns):
+        elif source == "base_link":
             g, gok = field(gimbal["base_link"])
             R, ok = R @ g, ok & gok
         return R @ self.mount, ok
+
+    def _attitude_source(self, upto_ns: int | None) -> str | None:
+        """The gimbal frame that the camera attitude comes from (None: the body's, no gimbal)."""
+        for frame in ("map", "base_stabilized", "base_link"):
+            if self.telemetry.has(self.telemetry.GIMBAL_FIELDS[frame], upto_ns):
+                return frame
+        return None
+
+    def _attitude_fields(self, upto_ns: int | None) -> dict[str, np.ndarray]:
+        """The attitude fields :meth:`camera_attitude` combines, each with the axes [m, 3] of its rotations
+        that reach the de-rotation: those that swing the optical axis (its twist about it is left to the fixed
+        points), and with a stabilised gimbal only the body's heading."""
+        o = self.mount[:, 2]  # the optical axis in the body's (gimbal's) axes
+        a = np.cross(o, [1.0, 0.0, 0.0] if abs(o[0]) < 0.9 else [0.0, 1.0, 0.0])
+        a /= np.linalg.norm(a)
+        swing_axes = np.array([a, np.cross(o, a)])
+        source = self._attitude_source(upto_ns)
+        gimbal = {} if source is None else {self.telemetry.GIMBAL_FIELDS[source]: swing_axes}
+        if source == "map":
+            return gimbal
+        return {"orientation": np.array([[0.0, 0.0, 1.0]]) if source == "base_stabilized" else swing_axes, **gimbal}
+
+    def _choose_attitude_smoothing(self, stamp_ns: int) -> None:
+        """Each attitude field's half-width among :data:`ATTITUDE_HALF_WIDTHS_S`: the one whose fit predicts
+        the field's own samples best, leave-one-out (:func:`loo_errors`), over its newest
+        :data:`SMOOTHING_WINDOW_S` up to the horizon, with the future side the frames get (lead - latency),
+        if it does so significantly better than ``attitude_smoothing_s`` (:func:`_significantly_better`).
+
+        White attitude noise calls for a wide fit, the camera's own motion for a narrow one: a gimbal
+        holds the camera's attitude smooth, a hard-mounted camera jitters at 0.5-2 Hz with the body.
+        Chosen once every field has :data:`SMOOTHING_HISTORY_S` of samples and again every
+        :data:`SMOOTHING_EVERY_S` (the evidence grows with the record; a choice changes the frames' noise,
+        not their mean). Whenever it changes, the reference attitude is estimated again with it (its
+        samples on both sides of it are there by then; its error is a constant of the whole record) and
+        the change is blended in over :data:`REFERENCE_BLEND_S`.
+        """
+        upto = self._horizon_ns
+        future_ns = max(self.lead_ns - int(round((self.params.telemetry_latency_s + self.latency_s) * 1e9)), 0)
+        default = self.params.attitude_smoothing_s
+        widths_s = sorted({*ATTITUDE_HALF_WIDTHS_S, default})
+        widths_ns = [int(round(h * 1e9)) for h in widths_s]
+        chosen = {}
+        for name, axes in self._attitude_fields(upto).items():
+            t, q = self.telemetry.samples(name, upto)
+            if len(t) < 20 or t[-1] - t[0] < SMOOTHING_HISTORY_S * 1e9:
+                return
+            at = np.nonzero((t >= max(t[0] + widths_ns[-1], t[-1] - int(SMOOTHING_WINDOW_S * 1e9)))
+                            & (t <= t[-1] - future_ns))[0]
+            chosen[name] = _significantly_better(
+                [loo_errors(t, q, h, min(h, future_ns), at, axes) for h in widths_ns], widths_s, default)
+        self._smoothing_due_ns = stamp_ns + int(SMOOTHING_EVERY_S * 1e9)
+        ref = self._ref
+        if chosen == self.attitude_smoothing_s_by_field and (ref.refined is not None or ref.R_cam is None):
+            return
+        self.attitude_smoothing_s_by_field = chosen
+        if ref.R_cam is not None:
+            R, ok = self.camera_attitude([ref.query_ns], upto)
+            if ok[0]:
+                ref.refined = (matrix_to_rotvec(ref.R_cam.T @ self._reference_attitude(stamp_ns)),
+                               matrix_to_rotvec(ref.R_cam.T @ R[0]), stamp_ns)
+
+    def _reference_attitude(self, stamp_ns: int) -> np.ndarray:
+        """R_cam of the reference, its latest estimate blended in linearly over :data:`REFERENCE_BLEND_S`."""
+        ref = self._ref
+        if ref.refined is None:
+            return ref.R_cam
+        r_from, r_to, since_ns = ref.refined
+        a = min(max((stamp_ns - since_ns) / (REFERENCE_BLEND_S * 1e9), 0.0), 1.0)
+        return ref.R_cam @ quat_to_matrix(rotvec_to_quat(r_from + a * (r_to - r_from)))
 
     def _query_ns(self, stamp_ns) -> np.ndarray:
         """Telemetry instant of a frame stamp: + known and estimated latency. Beyond the
@@ -893,13 +1049,14 @@ class DriftCompensator:
         rng, rok = self.telemetry.at("range_m", tq, self._horizon_ns, self.position_smooth_ns)
         ref = self._ref
         if ref.R_cam is None:  # telemetry reference: the first frame that has it, estimated as every frame is
-            ref.R_cam = R
+            ref.R_cam, ref.query_ns = R, int(tq[0])
         if ref.c_m is None and cok[0]:
             ref.c_m = self._reference_value("position_m", int(tq[0]), c[0])
         if ref.range_m is None and rok[0]:
             ref.range_m = float(self._reference_value("range_m", int(tq[0]), rng[0])[0])
-        tau = ref.R_cam.T @ (ref.c_m - c[0]) if (cok[0] and ref.c_m is not None) else None
-        return _Pose(ref.R_cam.T @ R, tau, float(rng[0, 0]) if rok[0] else None)
+        R_ref = self._reference_attitude(stamp_ns)
+        tau = R_ref.T @ (ref.c_m - c[0]) if (cok[0] and ref.c_m is not None) else None
+        return _Pose(R_ref.T @ R, tau, float(rng[0, 0]) if rok[0] else None)
 
     def _reference_grid(self, t_ns: int) -> np.ndarray:
         return t_ns + np.arange(-REFERENCE_WINDOW_NS, 1, 10_000_000, dtype=np.int64)
@@ -1403,6 +1560,8 @@ class DriftCompensator:
                  "fixed_points_partial": 0 < nfix < len(self.fixed_idx)}
         pose = None
         if p.mode in ("telemetry", "fused"):
+            if self._smoothing_auto and (self._smoothing_due_ns is None or stamp >= self._smoothing_due_ns):
+                self._choose_attitude_smoothing(stamp)
             pose = self._pose(stamp)
             flags["telemetry_ok"] = pose is not None
             flags["range_outlier"] = self.telemetry.range_outliers > self._range_outliers_seen

@@ -40,7 +40,8 @@ match points.yaml, stamps going backwards (a jump back of more than 1 s — a re
 loop — restarts the compensator), a camera_info that changes P (restart). Values on
 /diagnostics: ``mode``, ``frames``, per-flag counts ``q_<flag>`` of the frame quality
 flags, ``fixed_points_lost`` (frames), ``telemetry_latency_ms`` (estimated residual),
-``latency_corr``, ``depth_ratio`` (in use: the parameter, or measured), ``telemetry_age_ms`` (frame stamp - newest telemetry stamp),
+``latency_corr``, ``depth_ratio`` (in use: the parameter, or measured), ``smoothing_s_<field>`` (the attitude
+fields' half-widths once chosen, ``attitude_smoothing_auto``), ``telemetry_age_ms`` (frame stamp - newest telemetry stamp),
 ``held`` (frames waiting for telemetry), ``telemetry_wait_ms`` (how long the last
 frame waited), counter ``telemetry_wait_timeouts``.
 """
@@ -263,6 +264,8 @@ class DriftCompensatorNode(LeanNode):
         self.diag.set("depth_ratio", float(self._comp.depth_ratio))
         self.diag.set("telemetry_latency_ms", 1e3 * (self.params.telemetry_latency_s + self._comp.latency_s))
         self.diag.set("latency_corr", float(self._comp.latency_corr))
+        for field, half_width_s in self._comp.attitude_smoothing_s_by_field.items():
+            self.diag.set(f"smoothing_s_{field}", half_width_s)
         if self._newest_telemetry_ns is not None:
             self.diag.set("telemetry_age_ms", (frame.stamp_ns - self._newest_telemetry_ns) / 1e6)
         if frame.quality.get("fixed_points_lost"):

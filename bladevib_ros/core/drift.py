@@ -621,6 +621,23 @@ def loo_errors(t_ns: np.ndarray, q: np.ndarray, half_width_ns: int, future_ns: i
     return np.where(keep, np.sum(r * r, axis=1), np.nan)
 
 
+def _significantly_better(errors: list[np.ndarray], options: list, default):
+    """The option whose paired errors are lowest on average, if that is below the default's by more than
+    two standard errors of the difference; else the default. A few seconds of samples scatter the
+    leave-one-out means by about as much as neighbouring half-widths differ."""
+    base = errors[options.index(default)]
+    best, best_mean = default, 0.0
+    for option, e in zip(options, errors):
+        d = e - base
+        d = d[np.isfinite(d)]
+        if len(d) < 20:
+            continue
+        mean = float(np.mean(d))
+        if mean + 2.0 * float(np.std(d)) / math.sqrt(len(d)) < 0.0 and mean < best_mean:
+            best, best_mean = option, mean
+    return best
+
+
 def local_quadratic_one(t_ns: np.ndarray, v: np.ndarray, q_ns: int, half_width_ns: int,
                         rotation: bool = False) -> np.ndarray | None:
     """:func:`local_quadratic` at one instant (the same fit, scalar arithmetic where numpy's
@@ -645,23 +662,6 @@ def local_quadratic_one(t_ns: np.ndarray, v: np.ndarray, q_ns: int, half_width_n
 
 
 # ---------------------------------------------------------------- a constant measured many times
-
-def _significantly_better(errors: list[np.ndarray], options: list, default):
-    """The option whose paired errors are lowest on average, if that is below the default's by more than
-    two standard errors of the difference; else the default. A few seconds of samples scatter the
-    leave-one-out means by about as much as neighbouring half-widths differ."""
-    base = errors[options.index(default)]
-    best, best_mean = default, 0.0
-    for option, e in zip(options, errors):
-        d = e - base
-        d = d[np.isfinite(d)]
-        if len(d) < 20:
-            continue
-        mean = float(np.mean(d))
-        if mean + 2.0 * float(np.std(d)) / math.sqrt(len(d)) < 0.0 and mean < best_mean:
-            best, best_mean = option, mean
-    return best
-
 
 class GatedMean:
     """Mean of many noisy readings of one constant, readings far from their median left out.
@@ -934,7 +934,8 @@ class DriftCompensator:
         interpolated at the same stamp, so that neither the body's roll/pitch noise nor
         the age of its last sample enters a stabilised camera's attitude; ``base_link``
         as R_body R_g. Each attitude field from the local quadratic fit of
-        :meth:`TelemetryBuffer.at` over +- ``half_width_ns`` (None: ``attitude_smoothing_s``).
+        :meth:`TelemetryBuffer.at` over +- ``half_width_ns`` (None: the field's chosen half-width,
+        :attr:`attitude_smoothing_s_by_field`, else ``attitude_smoothing_s``).
         """
         def field(name):
             if half_width_ns is not None:

@@ -536,10 +536,10 @@ class TelemetryBuffer:
 
 
 def _quadratic_weights(t_ns: np.ndarray, q_ns: np.ndarray, half_width_ns: int,
-                       future_ns: int | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+                       future_ns: int | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """The local quadratic's equivalent kernel at each query over the samples in [q - h, q + future]
     (future None: h): sample indices [n, m] (clipped), weights [n, m] (0 outside the window),
-    ok [n] (at least 4 samples and one on each side of q) and each window's first index [n]."""
+    ok [n] (at least 4 samples and one on each side of q), and each window's first index and end [n]."""
     future_ns = half_width_ns if future_ns is None else future_ns
     last = len(t_ns) - 1
     lo = np.searchsorted(t_ns, q_ns - half_width_ns, side="left")
@@ -559,7 +559,7 @@ def _quadratic_weights(t_ns: np.ndarray, q_ns: np.ndarray, half_width_ns: int,
     g0, g1, g2 = s2 * s4 - s3 * s3, s2 * s3 - s1 * s4, s1 * s3 - s2 * s2
     det = s0 * g0 + s1 * g1 + s2 * g2
     w = mask * ((g0[:, None] + g1[:, None] * x + g2[:, None] * x2) / np.where(ok, det, 1.0)[:, None])
-    return idx, w, ok, lo
+    return idx, w, ok, lo, hi
 
 
 def local_quadratic(t_ns: np.ndarray, v: np.ndarray, q_ns: np.ndarray, half_width_ns: int,
@@ -581,12 +581,11 @@ def local_quadratic(t_ns: np.ndarray, v: np.ndarray, q_ns: np.ndarray, half_widt
     the query: no extrapolation) where the caller keeps its interpolation.
     """
     q_ns = np.asarray(q_ns, np.int64)
-    idx, w, ok, _ = _quadratic_weights(t_ns, q_ns, half_width_ns)
+    idx, w, ok, _, hi = _quadratic_weights(t_ns, q_ns, half_width_ns)
     if not rotation:
         return np.einsum("nw,nwk->nk", w, v[idx]), ok
     # rotations: relative to the sample nearest q (the earlier of two as near)
     last = len(t_ns) - 1
-    hi = np.searchsorted(t_ns, q_ns + half_width_ns, side="right")
     j = np.clip(np.searchsorted(t_ns, q_ns, side="right"), 1, last)
     after = (t_ns[j] - q_ns < q_ns - t_ns[j - 1]) & (j < hi)
     ref = v[np.where(after, j, j - 1)]  # [n, 4]
@@ -610,7 +609,7 @@ def loo_errors(t_ns: np.ndarray, q: np.ndarray, half_width_ns: int, future_ns: i
     counts (None: all three).
     """
     tq = t_ns[at]
-    idx, w, ok, lo = _quadratic_weights(t_ns, tq, half_width_ns, future_ns)
+    idx, w, ok, lo, _ = _quadratic_weights(t_ns, tq, half_width_ns, future_ns)
     w_self = w[np.arange(len(at)), at - lo]
     y = quat_to_rotvec(np.einsum("nij,nwj->nwi", quat_left_matrix(q[at], conjugate=True), q[idx]))
     c0 = np.einsum("nw,nwk->nk", w, y)

@@ -733,3 +733,17 @@ def test_attitude_smoothing_is_chosen_from_the_attitude_itself(seed):
     jitter = make_session(replace(JITTER, duration_s=12.0, att_noise_deg=0.05, jitter_deg=1.5, seed=seed))
     widths, _ = chosen(jitter)
     assert widths["orientation"] <= 0.15
+
+
+def test_a_telemetry_clock_looping_back_after_the_choice_loses_no_frame():
+    """The autopilot's stamps jump back 5 s at 6 s, after the smoothing was chosen (at 4 s): its fields
+    start over (TelemetryBuffer), every frame still comes out valid, flagged telemetry_stale where the
+    telemetry no longer reaches it, and the choice made stays."""
+    s = make_session(replace(IDEAL, duration_s=12.0, att_noise_deg=0.05, seed=1))
+    looped = [replace(t, stamp_ns=t.stamp_ns - int(5e9)) if t.stamp_ns > s.frames[0].stamp_ns + 6.1e9 else t
+              for t in s.telemetry]
+    comp = DriftCompensator(s.points, s.camera, DriftParams(mode="fused"))
+    res = feed(replace(s, telemetry=looped), comp)
+    assert len(res) == len(s.frames) and all(r.valid.all() for r in res)
+    assert comp.attitude_smoothing_s_by_field["orientation"] >= 0.3
+    assert res[-1].quality["telemetry_stale"]

@@ -211,6 +211,25 @@ def test_depth_ratio_is_measured_from_the_fixed_points_spacing_and_the_range():
     assert abs(comp.depth_ratio_measured / 1.3 - 1) < 1e-3
 
 
+def test_a_rangefinder_along_the_body_is_carried_to_the_optical_axis():
+    """A camera pitched 10 deg down in the body and the rangefinder along the body's forward axis (a
+    DISTANCE_SENSOR of orientation NONE): the readings are 1 / cos 10 deg, 1.5 %, longer than the blade's depth
+    along the optical axis. Carried to the axis (range_beam body) the measured depth ratio is right to 0.1 %;
+    taken as they are (camera, for a rangefinder in the gimbal) it is 1.5 % short and the displacement worse.
+    The bench's planes face the first camera: plane_normal reference is their true normal here (a leaning beam
+    reads its error, sin 10 deg of it: the hover's mean view 0.3 deg off them puts the ratio 0.15 % off)."""
+    s = make_session(replace(RANGE_DRIFT, duration_s=8.0, depth_ratio=1.3, mount_pitch_deg=10.0))
+    ratio, rmse = {}, {}
+    for beam in ("body", "camera"):
+        comp = DriftCompensator(s.points, s.camera, DriftParams(mode="fused", mount_rpy_deg=(0.0, 10.0, 0.0),
+                                                                range_beam=beam, plane_normal="reference"))
+        rmse[beam] = metrics(s, feed(s, comp))["rmse_mm"]
+        ratio[beam] = comp.depth_ratio_measured
+    assert abs(ratio["body"] / 1.3 - 1) < 1e-3
+    assert abs(ratio["camera"] / (1.3 * np.cos(np.radians(10.0))) - 1) < 3e-3  # the hover's +-1 deg pitch on top
+    assert rmse["body"] < 0.2 * rmse["camera"]
+
+
 def test_without_a_range_the_depth_ratio_is_not_measured_and_says_so():
     """No rangefinder and no blade_range_m: the same plane (1) is assumed and every frame is flagged;
     blade_range_m then gives Z_P."""
@@ -407,6 +426,8 @@ def test_bad_inputs_raise(drift_session):
         DriftParams(mode="magic")
     with pytest.raises(DriftError, match="plane_normal must be one of hover, reference"):
         DriftParams(plane_normal="tower")
+    with pytest.raises(DriftError, match="range_beam must be one of body, camera"):
+        DriftParams(range_beam="gimbal")
     comp = DriftCompensator(drift_session.points, drift_session.camera, DriftParams())
     f = drift_session.frames[5]
     comp.update(f)

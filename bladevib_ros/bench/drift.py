@@ -44,6 +44,7 @@ class Condition:
     range_drift: float = 0.04  # relative range change amplitude
     attitude_wander_deg: float = 1.0
     jitter_deg: float = 0.0  # 0.5-2 Hz attitude jitter amplitude (hard-mounted camera)
+    mount_pitch_deg: float = 0.0  # camera pitched down in the body by this (the rangefinder stays along body x)
     tracker_noise_px: float = 0.02
     att_noise_deg: float = 0.01
     att_bias_deg: float = 0.5
@@ -112,6 +113,10 @@ class _Motion:
         return Rotation.from_euler("xyz", ang, degrees=True)  # roll, pitch, yaw about fixed ENU axes
 
 
+def _optical_in_body(c: Condition) -> np.ndarray:
+    return Rotation.from_euler("y", c.mount_pitch_deg, degrees=True).as_matrix() @ OPTICAL_IN_BODY
+
+
 def make_session(c: Condition) -> Session:
     rng = np.random.default_rng(c.seed)
     n = int(round(c.duration_s * c.fps))
@@ -119,7 +124,7 @@ def make_session(c: Condition) -> Session:
     motion = _Motion(c, rng)
     body, pos = motion.body(t), motion.position(t)
     K = np.array([[c.f_px, 0, c.width / 2 - 0.5], [0, c.f_px, c.height / 2 - 0.5], [0, 0, 1.0]])
-    R_cam = body.as_matrix() @ OPTICAL_IN_BODY  # optical -> ENU
+    R_cam = body.as_matrix() @ _optical_in_body(c)  # optical -> ENU
     R0, c0 = R_cam[0], pos[0]
 
     def world(u, v, z):  # a point seen at pixel (u, v), depth z in the first camera
@@ -176,7 +181,7 @@ def _telemetry(c: Condition, motion: _Motion, rng) -> list[TelemetrySample]:
     pos = motion.position(ts) + walk + rng.normal(0, c.pos_noise_m, (len(ts), 3))
     out += [TelemetrySample(int(round(t * 1e9)) + lat_ns, position_m=tuple(p)) for t, p in zip(ts, pos)]
     ts = sample_times(c.range_rate_hz)
-    normal = motion.body(0.0).as_matrix()[0][:, 0]  # the blade plane faces the first camera
+    normal = (motion.body(0.0).as_matrix()[0] @ _optical_in_body(c))[:, 2]  # the blade plane faces the first camera
     axis = motion.body(ts).as_matrix()[:, :, 0]  # the rangefinder looks along body x
     dist = c.range_m - (motion.position(ts) - motion.position(0.0)) @ normal
     rng_m = dist / (axis @ normal) + rng.normal(0, c.range_noise_m, len(ts))

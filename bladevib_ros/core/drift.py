@@ -102,6 +102,7 @@ from bladevib_ros.errors import InputError
 
 MODES = ("fixed_point", "highpass", "telemetry", "fused")
 PLANE_NORMALS = ("hover", "reference")
+RANGE_BEAMS = ("body", "camera")
 REFERENCE_WINDOW_NS = 100_000_000  # position and range averaged into the reference pose
 LATENCY_GRID_NS = 2_000_000  # the latency search's telemetry prediction is made on this grid ...
 LATENCY_FIT_S = 0.1  # ... from local quadratic fits over +- this
@@ -110,6 +111,7 @@ ATTITUDE_HALF_WIDTHS_S = (0.05, 0.1, 0.15, 0.2, 0.3, 0.4)  # attitude_smoothing_
 SMOOTHING_HISTORY_S = 4.0  # ... once a field has this much of samples, from its newest SMOOTHING_WINDOW_S,
 SMOOTHING_WINDOW_S = 30.0
 SMOOTHING_EVERY_S = 4.0  # ... and again every this often
+BEAM_MIN_COS = math.cos(math.radians(30.0))  # _beam_to_axis: a beam or axis further off the planes' normal is not carried
 REFERENCE_BLEND_S = 1.0  # the reference attitude estimated again with the chosen smoothing is blended in over this
 
 # body FLU -> camera optical (forward-looking camera): x_opt = -y_body, y_opt = -z_body, z_opt = x_body
@@ -134,6 +136,9 @@ class DriftParams:
     # (across_edges), hover measured better on every simulator session and the demo bag (docs/nodes/drift_compensator.md)
     plane_normal: str = "hover"
     blade_range_m: float = 0.0  # nominal blade depth when no rangefinder (0: unknown)
+    # where the rangefinder's beam points: "body" the vehicle's forward axis (a MAVLink DISTANCE_SENSOR of
+    # orientation NONE, mavlink_bridge's range_orientation 0), "camera" the optical axis (a gimbal payload's)
+    range_beam: str = "body"
     fixed_noise_px: float = 0.05  # tracker noise of a fixed point (1 sigma)
     outlier_px: float = 1.0  # fixed point residual beyond which it is rejected (>= 3 fixed points)
     gate_sigma: float = 8.0  # Kalman innovation gate
@@ -170,6 +175,8 @@ class DriftParams:
             raise DriftError(f"drift mode must be one of {', '.join(MODES)}, got {self.mode!r}")
         if self.plane_normal not in PLANE_NORMALS:
             raise DriftError(f"plane_normal must be one of {', '.join(PLANE_NORMALS)}, got {self.plane_normal!r}")
+        if self.range_beam not in RANGE_BEAMS:
+            raise DriftError(f"range_beam must be one of {', '.join(RANGE_BEAMS)}, got {self.range_beam!r}")
         if not self.depth_ratio >= 0:
             raise DriftError(f"depth_ratio must be positive (or 0: measured), got {self.depth_ratio}")
         if len(self.mount_rpy_deg) != 3:
@@ -199,6 +206,8 @@ SETTINGS = (
     Setting("plane_normal", _D.plane_normal, "direction depth_ratio is measured along: hover (mean view) | reference "
             "(first frame's optical axis)"),
     Setting("blade_range_m", _D.blade_range_m, "blade distance without a rangefinder; 0 = unknown", 0.0, 10000.0),
+    Setting("range_beam", _D.range_beam, "rangefinder beam: body (the vehicle's forward axis, DISTANCE_SENSOR "
+            "orientation NONE) | camera (along the optical axis, a gimbal payload's)"),
     Setting("fixed_noise_px", _D.fixed_noise_px, "fixed-point tracking noise (1 sigma px): sets the smoothing of scale and rotation", 1e-4, 10.0),
     Setting("recovery_s", _D.recovery_s, "blend time after lost fixed points come back (s)", 0.0, 60.0),
     Setting("telemetry_latency_s", _D.telemetry_latency_s, "known telemetry latency: its stamps are late by this (s)", -5.0, 5.0),
@@ -223,7 +232,8 @@ def drift_params(values: Mapping) -> DriftParams:
         mode=v["mode"], highpass=HighpassParams(v["highpass_order"], v["highpass_cutoff_hz"], v["highpass_stopband_db"],
                                                 v["highpass_ripple_db"]),
         frame_rate_hz=v["frame_rate_hz"], mount_rpy_deg=tuple(float(x) for x in v["mount_rpy_deg"]),
-        depth_ratio=v["depth_ratio"], plane_normal=v["plane_normal"], blade_range_m=v["blade_range_m"], fixed_noise_px=v["fixed_noise_px"],
+        depth_ratio=v["depth_ratio"], plane_normal=v["plane_normal"], blade_range_m=v["blade_range_m"],
+        range_beam=v["range_beam"], fixed_noise_px=v["fixed_noise_px"],
         recovery_s=v["recovery_s"], telemetry_latency_s=v["telemetry_latency_s"], estimate_latency=v["estimate_latency"],
         telemetry_lead_s=v["telemetry_lead_s"], attitude_smoothing_s=v["attitude_smoothing_s"],
         attitude_smoothing_auto=v["attitude_smoothing_auto"], position_smoothing_s=v["position_smoothing_s"])
@@ -1050,13 +1060,47 @@ class DriftCompensator:
         ref = self._ref
         if ref.R_cam is None:  # telemetry reference: the first frame that has it, estimated as every frame is
             ref.R_cam, ref.query_ns = R, int(tq[0])
+        R_ref = self._reference_attitude(stamp_ns)
+        n = R_ref @ self._plane_normal_ref()
+        on_axis = self._beam_to_axis(tq, R[None], n, self._horizon_ns, self.smooth_ns)[0]
         if ref.c_m is None and cok[0]:
             ref.c_m = self._reference_value("position_m", int(tq[0]), c[0])
         if ref.range_m is None and rok[0]:
-            ref.range_m = float(self._reference_value("range_m", int(tq[0]), rng[0])[0])
-        R_ref = self._reference_attitude(stamp_ns)
+            ref.range_m = on_axis * float(self._reference_value("range_m", int(tq[0]), rng[0])[0])
         tau = R_ref.T @ (ref.c_m - c[0]) if (cok[0] and ref.c_m is not None) else None
-        return _Pose(R_ref.T @ R, tau, float(rng[0, 0]) if rok[0] else None)
+        return _Pose(R_ref.T @ R, tau, on_axis * float(rng[0, 0]) if rok[0] else None)
+
+    def _beam_to_axis(self, stamps_ns, R_cam: np.ndarray, n: np.ndarray, upto_ns: int | None,
+                      half_width_ns: int) -> np.ndarray:
+        """Factors [n] that carry rangefinder readings from its beam to the camera's optical axis.
+
+        A ray of direction u from the camera meets a plane of unit normal n at distance D after
+        D / (u . n), so a reading rho along the beam b is the depth rho (b . n) / (a . n) along the
+        optical axis a (``R_cam`` [n, 3, 3], camera optical -> ENU; n in ENU), the depth the planes
+        are modelled by. With ``range_beam`` body, b is the
+        vehicle's forward axis: it leans from a by the hover's pitch and roll, which a gimbal keeps
+        off the camera, and by a hard mount's angles. At 1.5 deg the reading is 0.034 % long, and
+        the measured depth ratio (:attr:`depth_ratio_measured`) carries that to the displacement
+        as a gain and times the fixed points' drift (up to 160 px at 2.5 m). Without the body's
+        attitude, or with the beam or the axis more than 30 deg off the normal (it would not meet the
+        blade where the plane model has it: a wrong ``mount_rpy_deg``), a reading is taken as it is.
+        The beam's offset from the camera (centimetres) is not modelled.
+        """
+        ones = np.ones(len(R_cam))
+        if self.params.range_beam == "camera":
+            return ones
+        q, ok = self.telemetry.at("orientation", stamps_ns, upto_ns, half_width_ns)
+        forward = quat_to_matrix(np.where(ok[:, None], q, [0, 0, 0, 1.0]))[:, :, 0]  # body FLU x in ENU
+        b_n, a_n = forward @ n, R_cam[:, :, 2] @ n
+        return np.where(ok & (np.minimum(b_n, a_n) > BEAM_MIN_COS), b_n / np.where(a_n > 0, a_n, 1.0), ones)
+
+    def _plane_normal_ref(self) -> np.ndarray:
+        """The planes' unit normal in the reference camera's axes (``plane_normal``): the hover's mean
+        optical axis so far (:meth:`_depth_ratio`), else the reference's own."""
+        g = self._hover
+        if self.params.plane_normal == "hover" and g["n_axis"]:
+            return g["axis"] / math.sqrt(float(g["axis"] @ g["axis"]))
+        return np.array([0.0, 0.0, 1.0])
 
     def _reference_grid(self, t_ns: int) -> np.ndarray:
         return t_ns + np.arange(-REFERENCE_WINDOW_NS, 1, 10_000_000, dtype=np.int64)
@@ -1284,7 +1328,10 @@ class DriftCompensator:
             tau_z = tau[:, 2]
             if self._ref.range_m is not None:
                 rng, rok = self.telemetry.at("range_m", grid_ns, self._horizon_ns, fit_ns)
-                tau_z = np.where(rok, rng[:, 0] - z_blade, tau_z)
+                # the reference's optical axis for the normal: the cached predictions must not change with the
+                # hover's mean (_cached_fixed_motion); the latency is found from changes, which it does not move
+                rng_m = rng[:, 0] * self._beam_to_axis(grid_ns, R, self._ref.R_cam[:, 2], self._horizon_ns, fit_ns)
+                tau_z = np.where(rok, rng_m - z_blade, tau_z)
             s = (z_f + tau_z) / z_f
             pred = pred - self.f_px * tau[:, :2] / z_f + (s - 1.0)[:, None] * (self._pivot - self.pp)
         return pred, ok
@@ -1510,9 +1557,7 @@ class DriftCompensator:
         if pose.rot_ref_from_i is not None:
             g["axis"] += pose.rot_ref_from_i[:, 2]  # camera i's optical axis in reference axes
             g["n_axis"] += 1
-        n = np.array([0.0, 0.0, 1.0])
-        if self.params.plane_normal == "hover" and g["n_axis"]:
-            n = g["axis"] / math.sqrt(float(g["axis"] @ g["axis"]))
+        n = self._plane_normal_ref()
         ray_p = self.K_inv @ np.append(self._ref.pts[self.blade_idx].mean(axis=0), 1.0)
         if measured:
             # Z_F is measured on the fixed points' own rays, the range along the optical axis (e_z): the blade

@@ -14,7 +14,7 @@ Publishes (reliable), each with the header of the tracks message (the image's st
 
 Parameters: ``points_file`` (required), ``mode`` (fixed_point | highpass | telemetry |
 fused), the high-pass design, ``mount_rpy_deg``, ``depth_ratio``, ``plane_normal``, ``blade_range_m``,
-``fixed_noise_px`` (smoothing of scale and rotation), ``recovery_s``, telemetry latency
+``range_beam``, ``fixed_noise_px`` (smoothing of scale and rotation), ``recovery_s``, telemetry latency
 — see ``docs/nodes/drift_compensator.md``.
 
 Tracks that arrive before camera_info are kept (up to ``max_pending``) and processed

@@ -127,14 +127,23 @@ class GraphSpec:
 
     def node_overrides(self, name: str) -> dict[str, object]:
         """The parameters given for node ``name``; the player's ``wait_for_subscribers`` is filled
-        with the pipeline's links (:func:`pipeline_subscribers`) and its ``telemetry_lead_s`` with
-        the drift compensator's (:func:`telemetry_lead_s`) unless given."""
+        with the pipeline's links (:func:`pipeline_subscribers`), its ``telemetry_lead_s`` with
+        the drift compensator's (:func:`telemetry_lead_s`) and its ``lockstep_ahead`` with the
+        compensator's ``smoothing_lag_frames`` (it answers that many images late) unless given."""
         out = dict(self.overrides.get(name, {}))
         if name == "bag_player" and "wait_for_subscribers" not in out and (links := pipeline_subscribers(self)):
             out["wait_for_subscribers"] = links
         if name == "bag_player" and "telemetry_lead_s" not in out:
             out["telemetry_lead_s"] = telemetry_lead_s(self)
+        if name == "bag_player" and "lockstep_ahead" not in out and "drift_compensator" in self.nodes:
+            out["lockstep_ahead"] = self._drift_params().smoothing_lag_frames
         return out
+
+    def _drift_params(self):
+        """The drift compensator's settings as this graph gives them (type and range checked as the node does)."""
+        from bladevib_ros.core.drift import SETTINGS, drift_params
+
+        return drift_params({s.name: self.parameter("drift_compensator", s.name, s.default) for s in SETTINGS})
 
     def parameter(self, node: str, key: str, default=None):
         """A node's parameter as this graph sets it: the override, else the parameter file's

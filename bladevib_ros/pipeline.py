@@ -201,7 +201,8 @@ def track_bag(bag_dir: str | Path, points: PointsConfig, params: TrackerParams,
 def compensate(session: TrackedSession, params: DriftParams) -> list[DisplacementFrame]:
     """Drift compensation of every frame; the telemetry stamped up to the image stamp +
     ``params.telemetry_lead_s`` is fed first (what the lockstep player publishes before the
-    image, and what a live node waits for: the frame's telemetry arrives after it)."""
+    image, and what a live node waits for: the frame's telemetry arrives after it). One frame out per
+    frame in, in order (``smoothing_lag_frames``' last ones flushed at the end)."""
     drift = DriftCompensator(session.points, session.camera, params)
     telemetry, k, out = session.telemetry, 0, []
     for tr in session.tracks:
@@ -209,8 +210,9 @@ def compensate(session: TrackedSession, params: DriftParams) -> list[Displacemen
         while k < len(telemetry) and telemetry[k].stamp_ns <= horizon_ns:
             drift.add_telemetry(telemetry[k])
             k += 1
-        out.append(drift.update(tr))
-    return out
+        if (frame := drift.update(tr)) is not None:
+            out.append(frame)
+    return out + drift.flush()
 
 
 def analyze_bag(bag_dir: str | Path, points_path: str | Path | None = None, params: PipelineParams | None = None,

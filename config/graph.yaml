@@ -23,6 +23,7 @@
     exit_on_end: true            # stop the graph when the bag is done
     telemetry: true              # publish telemetry.tlog from the bag directory as mavros topics
     # telemetry_lead_s: `bladevib graph` sets it from drift_compensator's (lockstep: telemetry that far ahead)
+    # lockstep_ahead: `bladevib graph` sets it to drift_compensator's smoothing_lag_frames (it answers that late)
 
 /**/undistort:
   ros__parameters:
@@ -46,6 +47,7 @@
     attitude_smoothing_s: 0.1    # attitude from a local quadratic fit over +- this (future side: lead - latency); 0 = off
     attitude_smoothing_auto: true  # per attitude field, the half-width that predicts its samples best (after 4 s)
     position_smoothing_s: 0.25   # position and range likewise over +- this (bridges lost fixed points); 0 = off
+    smoothing_lag_frames: 3      # scale and rotation smoothed over 3 later frames too: output 3 frames (50 ms) late
     telemetry_wait_s: 0.3        # live: longest a frame waits for that telemetry
 
 /**/modal_identifier:

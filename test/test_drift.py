@@ -13,7 +13,7 @@ from scipy import signal
 
 from bladevib_ros.bench.drift import CONDITIONS, feed, make_session, max_step_mm, metrics, replay
 from bladevib_ros.core.filters import design_highpass
-from bladevib_ros.core.drift import DriftCompensator, DriftError, DriftParams, GatedMean, TelemetryBuffer
+from bladevib_ros.core.drift import DriftCompensator, DriftError, DriftParams, GatedMean, TelemetryBuffer, rts_smoothed, _Step
 from bladevib_ros.core.types import PointsConfig, PointSpec, TelemetrySample, TrackFrame
 
 IDEAL, RANGE_DRIFT, JITTER, LOST = CONDITIONS
@@ -228,6 +228,72 @@ def test_a_rangefinder_along_the_body_is_carried_to_the_optical_axis():
     assert abs(ratio["body"] / 1.3 - 1) < 1e-3
     assert abs(ratio["camera"] / (1.3 * np.cos(np.radians(10.0))) - 1) < 3e-3  # the hover's +-1 deg pitch on top
     assert rmse["body"] < 0.2 * rmse["camera"]
+
+
+def test_the_fixed_lag_smoother_gives_the_batch_least_squares_state():
+    """rts_smoothed against the dense solution of the same constant-velocity model: the first state that
+    minimises its prior's, every transition's and every measurement's weighted squares."""
+    rng = np.random.default_rng(3)
+    q, r, dt, n = 0.3, 0.01, 1 / 60, 7
+    F = np.array([[1.0, dt], [0.0, 1.0]])
+    Q = q * np.array([[dt ** 3 / 3, dt ** 2 / 2], [dt ** 2 / 2, dt]])
+    H = np.array([[1.0, 0.0]])
+    z = np.cumsum(rng.normal(0, 0.05, n)) + rng.normal(0, 0.1, n)
+    m0, P0 = np.array([0.2, -0.5]), np.diag([0.04, 1.0])
+    x, P, steps = m0, P0, []
+    for i in range(n):
+        prior = None
+        if i:
+            x, P = F @ x, F @ P @ F.T + Q
+            prior = (tuple(x), tuple(P.ravel()))
+        K = P @ H.T / (H @ P @ H.T + r)
+        x, P = x + (K * (z[i] - H @ x)).ravel(), (np.eye(2) - K @ H) @ P
+        steps.append(_Step(prior, dt, (tuple(x), tuple(P.ravel())), True))
+    # batch: states stacked [x_0 .. x_{n-1}], normal equations of the weighted least squares
+    A, b = np.zeros((2 * n, 2 * n)), np.zeros(2 * n)
+    A[:2, :2] += np.linalg.inv(P0)
+    b[:2] += np.linalg.inv(P0) @ m0
+    Qi = np.linalg.inv(Q)
+    for i in range(n):
+        A[2 * i, 2 * i] += 1 / r
+        b[2 * i] += z[i] / r
+        if i + 1 < n:
+            J = np.zeros((2, 2 * n))
+            J[:, 2 * i:2 * i + 2], J[:, 2 * i + 2:2 * i + 4] = -F, np.eye(2)
+            A += J.T @ Qi @ J
+    batch = np.linalg.solve(A, b)
+    assert rts_smoothed(steps) == pytest.approx(batch[0], abs=1e-9)
+    # a break (a state taken from elsewhere) ends the chain: only the steps before it count
+    cut = steps[:3] + [replace(steps[3], prior=None)] + steps[4:]
+    assert rts_smoothed(cut) == pytest.approx(rts_smoothed(steps[:3]), abs=1e-12)
+    assert rts_smoothed([replace(steps[0], modelled=False)] + steps[1:]) == steps[0].post[0][0]
+
+
+def test_a_smoothing_lag_lowers_the_error_and_loses_no_frame():
+    """smoothing_lag_frames 3 on the synthetic sessions: scale and rotation smoothed over the 3 later frames
+    too (50 ms at 60 fps). Every frame comes out once, in order, 3 updates late, the last 3 from flush(); the
+    RMSE goes down (the fixed points' noise, times the lever arm to the blade, was the largest error left)."""
+    for c, most in ((IDEAL, 0.8), (JITTER, 0.9)):
+        s = make_session(replace(c, duration_s=8.0))
+        causal = metrics(s, replay(s, DriftParams(mode="fused")))["rmse_mm"]
+        comp = DriftCompensator(s.points, s.camera, DriftParams(mode="fused", smoothing_lag_frames=3))
+        tel, j, out = s.telemetry, 0, []
+        for i, fr in enumerate(s.frames):
+            while j < len(tel) and tel[j].stamp_ns <= fr.stamp_ns + 100_000_000:
+                comp.add_telemetry(tel[j])
+                j += 1
+            got = comp.update(fr)
+            assert (got is None) == (i < 3)
+            if got is not None:
+                out.append(got)
+        rest = comp.flush()
+        assert len(rest) == 3 and comp.flush() == []
+        out += rest
+        assert [f.stamp_ns for f in out] == [f.stamp_ns for f in s.frames]
+        assert np.all(np.array([f.dx_mm for f in out[:1]]) == 0.0)  # the reference frame is not moved
+        assert metrics(s, out)["rmse_mm"] < most * causal
+    with pytest.raises(DriftError, match="smoothing_lag_frames must be a whole number"):
+        DriftParams(smoothing_lag_frames=-1)
 
 
 def test_without_a_range_the_depth_ratio_is_not_measured_and_says_so():

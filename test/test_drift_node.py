@@ -261,6 +261,38 @@ def test_a_frame_is_released_after_telemetry_wait_s_when_telemetry_stops(ros_con
         node.destroy_node()
 
 
+def test_frames_held_for_the_smoothing_lag_come_out_when_the_stream_stops(ros_context, tmp_path):
+    """smoothing_lag_frames 3: each frame comes out when the third after it has been compensated, with its own
+    header, as pipeline.compensate gives it; when the tracks stop, the last three come out after lag_flush_s."""
+    from bladevib_ros.core.drift import DriftParams
+    from bladevib_ros.pipeline import TrackedSession, compensate
+
+    session = make_session(replace(RANGE_DRIFT, duration_s=2.0))
+    node, published = _look_ahead_node(ros_context, tmp_path, session, smoothing_lag_frames=3, lag_flush_s=0.1)
+    executor = SingleThreadedExecutor(context=ros_context)
+    executor.add_node(node)
+    try:
+        tel, tracks, tel_samples, track_frames = _as_received(session)
+        for _, topic, msg in tel:  # all telemetry first: no frame waits for it
+            node._on_telemetry(topic, msg)
+        for i, msg in enumerate(tracks):
+            node._on_tracks(msg)
+            if i < 100:  # the last frames' telemetry horizon is past the session's: they wait for it
+                assert len(published) == max(i - 2, 0)
+        assert _spin_until(executor, lambda: len(published) == len(tracks), timeout_s=2.0)
+        ids = [p.id for p in session.points.points]
+        live = [msg_to_displacement(m, ids) for m in published]
+        assert [m.header.stamp for m in published] == [m.header.stamp for m in tracks]
+        offline = compensate(TrackedSession(None, session.points, session.camera, None, track_frames, tel_samples,
+                                            None), DriftParams(mode="fused", smoothing_lag_frames=3))
+        # (the last ones, released by telemetry_wait_s without all their telemetry, and the frames smoothed over them
+        # differ from offline)
+        np.testing.assert_array_equal(np.array([d.dx_mm for d in live[:100]]), np.array([d.dx_mm for d in offline[:100]]))
+    finally:
+        executor.shutdown()
+        node.destroy_node()
+
+
 def test_fixed_point_mode_does_not_wait_for_telemetry(ros_context, tmp_path):
     session = make_session(replace(RANGE_DRIFT, duration_s=2.0))
     node, published = _look_ahead_node(ros_context, tmp_path, session, mode="fixed_point")

@@ -230,14 +230,21 @@ def test_pipeline_subscribers_count_the_started_consumers_of_each_link(tmp_path)
         "/tracks:2"]
     assert links(("bag_player", "tracker", "bag_recorder")) == ["/tracks:1"]  # the recorder's topics unset: all
     spec = GraphSpec(config_dir() / "graph.yaml", nodes=DEFAULT_NODES)
-    assert spec.node_overrides("bag_player") == {"wait_for_subscribers": links(DEFAULT_NODES), "telemetry_lead_s": 0.1}
+    assert spec.node_overrides("bag_player") == {"wait_for_subscribers": links(DEFAULT_NODES), "telemetry_lead_s": 0.1,
+                                                 "lockstep_ahead": 3}
     given = GraphSpec(config_dir() / "graph.yaml", nodes=DEFAULT_NODES, overrides={
-        "bag_player": {"wait_for_subscribers": ["/a:1"], "telemetry_lead_s": 0.2}})
-    assert given.node_overrides("bag_player") == {"wait_for_subscribers": ["/a:1"], "telemetry_lead_s": 0.2}
+        "bag_player": {"wait_for_subscribers": ["/a:1"], "telemetry_lead_s": 0.2, "lockstep_ahead": 0}})
+    assert given.node_overrides("bag_player") == {"wait_for_subscribers": ["/a:1"], "telemetry_lead_s": 0.2,
+                                                  "lockstep_ahead": 0}
     assert given.node_overrides("tracker") == {}
-    # the player's telemetry lead is the drift compensator's (one value for player, node and analyze)
-    drift = GraphSpec(config_dir() / "graph.yaml", nodes=DEFAULT_NODES, overrides={"drift_compensator": {"telemetry_lead_s": 0.07}})
+    # the player's telemetry lead is the drift compensator's (one value for player, node and analyze), and it
+    # plays as many images ahead as the compensator holds back
+    drift = GraphSpec(config_dir() / "graph.yaml", nodes=DEFAULT_NODES, overrides={
+        "drift_compensator": {"telemetry_lead_s": 0.07, "smoothing_lag_frames": 5}})
     assert drift.node_overrides("bag_player")["telemetry_lead_s"] == 0.07
+    assert drift.node_overrides("bag_player")["lockstep_ahead"] == 5
+    assert "lockstep_ahead" not in GraphSpec(config_dir() / "graph.yaml", nodes=("bag_player", "undistort", "tracker")
+                                             ).node_overrides("bag_player")
     params = tmp_path / "p.yaml"  # the recorder's topics from the parameter file, the node's section first
     params.write_text("/**:\n  ros__parameters:\n    topics: [/a]\n/**/bag_recorder:\n  ros__parameters:\n    topics: [/tracks]\n")
     assert pipeline_subscribers(GraphSpec(params, nodes=("tracker", "drift_compensator", "bag_recorder"))) == ["/tracks:2"]

@@ -205,8 +205,9 @@ def feed(session: Session, comp: DriftCompensator) -> list[DisplacementFrame]:
         while j < len(tel) and tel[j].stamp_ns <= fr.stamp_ns + lead_ns:
             comp.add_telemetry(tel[j])
             j += 1
-        out.append(comp.update(fr))
-    return out
+        if (frame := comp.update(fr)) is not None:
+            out.append(frame)
+    return out + comp.flush()
 
 
 def metrics(session: Session, result: list[DisplacementFrame], axis: int = 0, skip_s: float = 2.0) -> dict:

@@ -169,6 +169,9 @@ class DriftParams:
     # where their noise (and the alternation of interpolated and sampled instants at 20-30 Hz)
     # was frame-to-frame noise of the output; the UAV's translation is slow, so a wider fit costs little.
     position_smoothing_s: float = 0.25
+    # scale and rotation of a frame from the filter's steps of up to this many later frames too (fixed-lag
+    # Rauch-Tung-Striebel smoothing): the output comes this many frames late
+    smoothing_lag_frames: int = 0
 
     def __post_init__(self):
         if self.mode not in MODES:
@@ -187,6 +190,8 @@ class DriftParams:
             raise DriftError(f"attitude_smoothing_s must be 0 or more, got {self.attitude_smoothing_s}")
         if not self.position_smoothing_s >= 0:
             raise DriftError(f"position_smoothing_s must be 0 or more, got {self.position_smoothing_s}")
+        if not (isinstance(self.smoothing_lag_frames, int) and 0 <= self.smoothing_lag_frames <= 600):
+            raise DriftError(f"smoothing_lag_frames must be a whole number in 0-600, got {self.smoothing_lag_frames!r}")
 
 
 # ---------------------------------------------------------------- rotations (numpy, quaternions x, y, z, w)
@@ -222,6 +227,8 @@ SETTINGS = (
             "than a hard-mounted camera's jitter); attitude_smoothing_s until then and with false"),
     Setting("position_smoothing_s", _D.position_smoothing_s, "half-width (s) of the local quadratic fit of position and "
             "range at a frame's instant (they bridge a fixed-point loss); 0 = off", 0.0, 1.0),
+    Setting("smoothing_lag_frames", _D.smoothing_lag_frames, "scale and rotation of a frame smoothed over this many "
+            "later frames too (fixed-lag RTS smoother); the output comes that many frames late; 0 = causal", 0, 600),
 )
 
 
@@ -236,7 +243,8 @@ def drift_params(values: Mapping) -> DriftParams:
         range_beam=v["range_beam"], fixed_noise_px=v["fixed_noise_px"],
         recovery_s=v["recovery_s"], telemetry_latency_s=v["telemetry_latency_s"], estimate_latency=v["estimate_latency"],
         telemetry_lead_s=v["telemetry_lead_s"], attitude_smoothing_s=v["attitude_smoothing_s"],
-        attitude_smoothing_auto=v["attitude_smoothing_auto"], position_smoothing_s=v["position_smoothing_s"])
+        attitude_smoothing_auto=v["attitude_smoothing_auto"], position_smoothing_s=v["position_smoothing_s"],
+        smoothing_lag_frames=int(v["smoothing_lag_frames"]))
 
 
 def _quat_matrix_tensor() -> np.ndarray:
@@ -736,6 +744,7 @@ class _CVKalman:
         self.r_floor = r_floor
         self.rejected = 0
         self.updates = 0  # the gate opens once q has been learned over ~1 s of frames
+        self.modelled = False  # the last update was the model's (a Kalman update or a rejection)
 
     def predict(self, dt: float, hold_trend: bool) -> None:
         """x = F x, P = F P F^T + Q with F = [[1, dt], [0, 1]], Q = q [[dt^3/3, dt^2/2], [dt^2/2, dt]]."""
@@ -776,6 +785,7 @@ class _CVKalman:
         under-predicts.
         """
         z, r = float(z), max(float(r), self.r_floor)
+        self.modelled = False
         if self.x is None:
             self.x = [z, 0.0]
             self.P = (r, 0.0, 0.0, r)
@@ -792,6 +802,7 @@ class _CVKalman:
         s = p00 + r
         nu = z - self.x[0]
         self.updates += 1
+        self.modelled = True
         if self.updates > 60 and nu * nu > gate * gate * s and abs(nu) > min_jump and self.rejected < 3:
             self.rejected += 1
             return 0.0, False
@@ -867,6 +878,62 @@ class _Reference:
 
 
 @dataclass
+class _Step:
+    """One frame of a scale or rotation filter (:class:`_CVKalman`): its state (value, rate) and
+    covariance after the prediction, None where the state came from elsewhere (telemetry, a gap's
+    dropped trend), the time step, and the state after the measurement."""
+
+    prior: tuple[tuple[float, float], tuple[float, float, float, float]] | None
+    dt: float
+    post: tuple[tuple[float, float], tuple[float, float, float, float]]
+    modelled: bool  # post is the model's (an update, a rejected measurement, a prediction alone)
+
+
+def rts_smoothed(steps: list[_Step | None]) -> float:
+    """The value of the first step's state given the later ones: Rauch-Tung-Striebel, backwards.
+
+    For the constant-velocity model x_{m+1} = F x_m + w (F = [[1, dt], [0, 1]]) with the
+    filter's posteriors (x_m, P_m) and predictions (x^-_{m+1}, P^-_{m+1}),
+
+        x^s_m = x_m + C_m (x^s_{m+1} - x^-_{m+1}),   C_m = P_m F^T (P^-_{m+1})^-1,
+
+    from x^s_n = x_n at the newest step the chain reaches without a break (a step without a
+    prior or whose state is not the model's). H. E. Rauch, F. Tung, C. T. Striebel, AIAA J. 3 (8), 1965.
+    """
+    end = 0
+    while (steps[0].modelled and end + 1 < len(steps) and (nxt := steps[end + 1]) is not None
+           and nxt.prior is not None and nxt.modelled):
+        end += 1
+    xs = np.array(steps[end].post[0])
+    for m in range(end - 1, -1, -1):
+        (x_pred, (a, b, c, d)), dt = steps[m + 1].prior, steps[m + 1].dt
+        p00, p01, p10, p11 = steps[m].post[1]
+        pf = np.array([[p00 + p01 * dt, p01], [p10 + p11 * dt, p11]])  # P_m F^T
+        inv = np.array([[d, -b], [-c, a]]) / (a * d - b * c)
+        xs = np.array(steps[m].post[0]) + pf @ inv @ (xs - np.array(x_pred))
+    return float(xs[0])
+
+
+@dataclass
+class _Unfinished:
+    """A frame measured but not yet output (``smoothing_lag_frames``): what :meth:`DriftCompensator._finish`
+    needs to turn its similarity into displacements."""
+
+    stamp_ns: int
+    x: np.ndarray | None  # the fixed points' plane similarity (log s, theta, tx, ty); None: d_px is final
+    ratio: float | None  # carried to the blade's plane with this depth ratio (None: not carried)
+    q_blade: np.ndarray | None  # the blade points, de-rotated
+    d_px: np.ndarray | None
+    scale: float
+    steps: list  # scale's and rotation's _Step (or None), empty in the modes without those filters
+    blade: np.ndarray  # the blade points as tracked
+    blade_ok: np.ndarray
+    normals: np.ndarray | None  # the blade points' edge normals
+    mm_per_px_ref: float
+    flags: dict
+
+
+@dataclass
 class _LatencyBuf:
     stamps: list = field(default_factory=list)
     fixed_t: list = field(default_factory=list)  # raw fixed-point similarity translation [2]
@@ -922,6 +989,7 @@ class DriftCompensator:
         self._horizon_ns: int | None = None  # newest telemetry stamp the current frame may use
         self.frames = 0
         self._range_outliers_seen = 0  # TelemetryBuffer.range_outliers at the last frame
+        self._unfinished: deque[_Unfinished] = deque()  # measured, waiting for smoothing_lag_frames later ones
 
     @property
     def last_stamp_ns(self) -> int | None:
@@ -1402,15 +1470,17 @@ class DriftCompensator:
             z[2:] = (t.real, t.imag)
         return z, r, flags
 
-    def _kalman_mapping(self, q: np.ndarray, ok: np.ndarray, pose: _Pose | None, dt: float,
-                        flags: dict) -> np.ndarray | None:
-        """Similarity parameters for this frame from the fixed points, bridged by telemetry.
+    def _kalman_mapping(self, q: np.ndarray, ok: np.ndarray, pose: _Pose | None, dt: float, flags: dict,
+                        steps: list) -> tuple[np.ndarray | None, float | None]:
+        """Similarity parameters of the fixed points' plane for this frame, bridged by telemetry, and the
+        depth ratio to carry them to the blade's with (:meth:`_blade_plane`; None: not carried).
 
         Per parameter k: the Kalman filter of the fixed-point measurement z_k
         (variance r_k) when the fixed points give it; otherwise (fused mode) the
         telemetry prediction aligned to the filter, pred_k + o_k with
         o_k = x_k - pred_k held from the last measured frame, so the drift continues
-        from where the fixed points left it.
+        from where the fixed points left it. Scale's and rotation's filter steps are
+        appended to ``steps`` (:class:`_Step`, for :func:`rts_smoothed`).
         """
         use_tel = self.params.mode == "fused"
         pred_f = self._translation_similarity(pose, self.depth_ratio, twist=True) if use_tel else None
@@ -1423,7 +1493,11 @@ class DriftCompensator:
         for k in range(4):
             kf = self._kf[k]
             bridged = not measured[k] and pred_f is not None
-            kf.predict(dt, hold_trend=bool(self._gap_s[k] >= gap) and not bridged)
+            hold = bool(self._gap_s[k] >= gap) and not bridged
+            had = kf.x is not None
+            kf.predict(dt, hold_trend=hold)
+            prior = (tuple(kf.x), kf.P) if had and not hold else None  # a held trend is not the model's step
+            modelled = prior is not None
             if measured[k]:
                 recovering = self._gap_s[k] >= gap and kf.x is not None
                 before = kf.x[0] if kf.x is not None else None
@@ -1432,6 +1506,7 @@ class DriftCompensator:
                 jump = self.params.outlier_px / self._lever_px
                 if k < 2:  # scale and rotation: smoothed to their noise (a lever arm amplifies it)
                     change, accepted = kf.update(z[k], r[k], dt, self.params.gate_sigma, math.inf if recovering else jump)
+                    modelled = kf.modelled  # not while it follows the measurements until q is learned
                 else:  # translation: as measured (Eq. 1); smoothing it only adds lag
                     change, accepted = (z[k] - before if before is not None else 0.0), True
                     kf.follow(z[k])
@@ -1449,16 +1524,19 @@ class DriftCompensator:
                 if bridged and not (k < 2 and kf.x is not None and self._gap_s[k] < gap):
                     off = self._tel_offset[k] if np.isfinite(self._tel_offset[k]) else 0.0
                     kf.follow(pred_f[k] + off)  # never measured (no fixed points at all): the prediction itself
+                    prior, modelled = None, False
+            if k < 2:
+                steps.append(_Step(prior, dt, (tuple(kf.x), kf.P), modelled) if kf.x is not None else None)
         tau = self.params.recovery_s
         self._offset *= math.exp(-dt / tau) if tau > 0 else 0.0
         flags["recovering"] = bool(np.any(np.abs(self._offset[2:]) > 0.01) or np.any(np.abs(self._offset[:2]) > 1e-5))
         if any(kf.x is None for kf in self._kf[2:]):
-            return None
+            return None, None
         # never measured (one fixed point: scale and rotation) is identity, not lost
         lost = (self._gap_s >= gap) & np.array([kf.x is not None for kf in self._kf])
         if lost.any() and pred_f is None:
             flags["no_drift_source"] = True
-            return None
+            return None, None
         flags["bridging"] = bool(lost.any())
         x = np.array([kf.x[0] if kf.x is not None else 0.0 for kf in self._kf]) + self._offset
         if self.params.depth_ratio == 0.0:
@@ -1466,9 +1544,9 @@ class DriftCompensator:
                 flags["range_outlier"] = True
             flags["depth_ratio_unknown"] = self.depth_ratio_measured is None
         if use_tel and pose is not None and self.depth_ratio != 1.0:
-            x = self._blade_plane(x, self._depth_ratio(pose))
             flags["parallax_corrected"] = True
-        return x
+            return x, self._depth_ratio(pose)
+        return x, None
 
     @property
     def depth_ratio_measured(self) -> float | None:
@@ -1576,8 +1654,9 @@ class DriftCompensator:
         """Newest telemetry stamp that the frame stamped ``stamp_ns`` uses (stamp + ``telemetry_lead_s``)."""
         return int(stamp_ns) + self.lead_ns
 
-    def update(self, tracks: TrackFrame) -> DisplacementFrame:
-        """Displacement of the blade points in this frame (causal).
+    def update(self, tracks: TrackFrame) -> DisplacementFrame | None:
+        """Displacement of the blade points in this frame (causal), or with ``smoothing_lag_frames``
+        of that many frames before (None while fewer have come; :meth:`flush` gives the rest).
 
         Uses the telemetry stamped up to :meth:`horizon_ns` of the frame's stamp, whatever
         else the buffer holds; the query instant is stamp + ``telemetry_latency_s`` + the
@@ -1619,6 +1698,7 @@ class DriftCompensator:
                 self._last_pose = pose
         blade = pts[self.blade_idx]
         blade_ok = ok[self.blade_idx]
+        x, ratio, q, d_px, s, steps = None, None, None, None, float("nan"), []
         if p.mode == "highpass":
             d_px, s = self._highpass(pts, ok, dt, stamp, flags)
         else:
@@ -1632,7 +1712,7 @@ class DriftCompensator:
                 # fused: only the swing; the twist (roll about the optical axis) is left to the fixed points
                 R = pose.swing if (p.mode == "fused" and pose is not None) else None
                 q = self._derotate(pts, R)
-                x = self._kalman_mapping(q, ok, pose, dt, flags)
+                x, ratio = self._kalman_mapping(q, ok, pose, dt, flags, steps)
                 if nfix > 0 and pose is not None:
                     self._lat.stamps.append(stamp)
                     raw = fit_similarity(pts[self.fixed_idx[ok[self.fixed_idx]]], self._ref.pts[self.fixed_idx[ok[self.fixed_idx]]],
@@ -1645,25 +1725,60 @@ class DriftCompensator:
                     self._maybe_estimate_latency(stamp)
             if x is None:
                 d_px = np.full((len(self.blade_idx), 2), np.nan)
-                s = float("nan")
-            else:
-                sim = Similarity(math.exp(x[0]), x[1], x[2], x[3], tuple(self._pivot))
-                d_px = sim.apply(q[self.blade_idx]) - self._ref.pts[self.blade_idx]
-                s = sim.scale
         # after the mapping: a measured depth_ratio (Eq. 2's S_0 = L / ||F1_0 - F2_0|| / ratio) has this frame's range
         mm_per_px_ref, scale_src = self._reference_mm_per_px()
         flags["scale_from_range"] = scale_src == "range"
-        if normals is not None:
-            d_px = across_edges(d_px, normals[self.blade_idx])
-        valid = blade_ok & np.isfinite(d_px).all(axis=1) & np.isfinite(mm_per_px_ref)
+        flags["no_scale"] = not np.isfinite(mm_per_px_ref)
+        frame = _Unfinished(stamp, x, ratio, None if q is None else q[self.blade_idx], d_px, s, steps, blade, blade_ok,
+                            None if normals is None else normals[self.blade_idx], mm_per_px_ref, flags)
+        if p.smoothing_lag_frames == 0:
+            return self._finish(frame, x)
+        self._unfinished.append(frame)
+        if len(self._unfinished) <= p.smoothing_lag_frames:
+            return None
+        return self._finish_oldest()
+
+    def flush(self) -> list[DisplacementFrame]:
+        """The frames that :meth:`update` still holds back (``smoothing_lag_frames``), smoothed over the
+        later frames there are: at the end of a record, before a restart."""
+        out = []
+        while self._unfinished:
+            out.append(self._finish_oldest())
+        return out
+
+    def _finish_oldest(self) -> DisplacementFrame:
+        """The oldest held frame, its scale and rotation smoothed over the frames held after it."""
+        frames = list(self._unfinished)
+        self._unfinished.popleft()
+        oldest = frames[0]
+        if oldest.x is None:
+            return self._finish(oldest, None)
+        x = oldest.x.copy()
+        for k, step in enumerate(oldest.steps):
+            if step is not None:  # the smoother's change to the filter's value (x holds the recovery blend too)
+                x[k] += rts_smoothed([f.steps[k] if f.steps else None for f in frames]) - step.post[0][0]
+        return self._finish(oldest, x)
+
+    def _finish(self, frame: _Unfinished, x: np.ndarray | None) -> DisplacementFrame:
+        """The displacement of a frame from its fixed-plane similarity ``x`` (None: ``frame.d_px`` as it is)."""
+        d_px, s = frame.d_px, frame.scale
+        if x is not None:
+            if frame.ratio is not None:
+                x = self._blade_plane(x, frame.ratio)
+            sim = Similarity(math.exp(x[0]), x[1], x[2], x[3], tuple(self._pivot))
+            d_px = sim.apply(frame.q_blade) - self._ref.pts[self.blade_idx]
+            s = sim.scale
+        if frame.normals is not None:
+            d_px = across_edges(d_px, frame.normals)
+        mm_per_px_ref = frame.mm_per_px_ref
+        valid = frame.blade_ok & np.isfinite(d_px).all(axis=1) & np.isfinite(mm_per_px_ref)
         d_px = np.where(valid[:, None], d_px, np.nan)
         d_mm = mm_per_px_ref * d_px
-        raw = blade - self._ref.pts[self.blade_idx]
+        raw = frame.blade - self._ref.pts[self.blade_idx]
         drift = (raw[valid] - d_px[valid]).mean(axis=0) if valid.any() else np.full(2, np.nan)  # valid: finite
-        flags["no_scale"] = not np.isfinite(mm_per_px_ref)
-        return DisplacementFrame(stamp, list(self.blade_ids), d_mm[:, 0], d_mm[:, 1], valid,
+        return DisplacementFrame(frame.stamp_ns, list(self.blade_ids), d_mm[:, 0], d_mm[:, 1], valid,
                                  mm_per_px=float(mm_per_px_ref * s) if np.isfinite(s) else float("nan"),
-                                 drift_x_px=float(drift[0]), drift_y_px=float(drift[1]), quality=flags)
+                                 drift_x_px=float(drift[0]), drift_y_px=float(drift[1]), quality=frame.flags)
 
     def _highpass(self, pts, ok, dt, stamp, flags):
         """Eq. 4 with d_uav removed by the causal high-pass instead of a fixed point."""

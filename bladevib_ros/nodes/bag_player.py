@@ -12,7 +12,9 @@ lockstep: after each image the player waits until the consumer at the end of
 the pipeline has published a message on ``lockstep_topic`` whose header stamp
 equals (or passes) the image's stamp, so nothing is dropped however slow the
 consumers are; a wait longer than ``lockstep_timeout_s`` is counted as a stall
-and playback moves on. In lockstep the telemetry (mavros topics, from the tlog or
+and playback moves on. With ``lockstep_ahead`` n it waits, after each image, for
+the answer to the image n before it (a consumer that answers n images late: the
+drift compensator's ``smoothing_lag_frames``), and at the end for the last one. In lockstep the telemetry (mavros topics, from the tlog or
 recorded in the bag) runs ahead of the images by ``telemetry_lead_s``: before an
 image stamped S, every telemetry message stamped up to S + lead is published and,
 per topic, the first one past it, which tells the drift compensator that the
@@ -44,6 +46,7 @@ import itertools
 import struct
 import sys
 import time
+from collections import deque
 from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
@@ -165,6 +168,9 @@ class BagPlayer(LeanNode):
         lockstep_type = declare(self, "lockstep_type", "sensor_msgs/msg/PointCloud2", "message type of lockstep_topic")
         self.lockstep_timeout_s = declare(self, "lockstep_timeout_s", 2.0, "rate 0: give up waiting after this long (counted as a stall)",
                                           min_value=0.001, max_value=3600.0)
+        self.lockstep_ahead = declare(self, "lockstep_ahead", 0, "rate 0: images played before the oldest unanswered "
+                                      "one is answered (the drift compensator answers smoothing_lag_frames late)",
+                                      min_value=0, max_value=600)
         self.min_subscribers = declare(self, "min_subscribers", 1, "wait until every bag topic has this many subscribers",
                                        min_value=0, max_value=100)
         self.wait_timeout_s = declare(self, "wait_timeout_s", 10.0, "start anyway after waiting this long for subscribers",
@@ -222,6 +228,7 @@ class BagPlayer(LeanNode):
         self._t0_wall_ns = 0
         self._clock_ns = -1
         self._waiting_for_ns: int | None = None  # lockstep: stamp of the image being processed downstream
+        self._unanswered: deque[int] = deque()  # lockstep: stamps of the images played and not yet answered
         self._wait_started_ns = 0
         self._created_ns = time.monotonic_ns()
         self._ready_since_ns: int | None = None
@@ -381,7 +388,7 @@ class BagPlayer(LeanNode):
                 return
             self.diag.problem("WARN", f"lockstep: no {self.lockstep_topic} for stamp {self._waiting_for_ns} "
                               f"within {self.lockstep_timeout_s:g} s", "stalls")
-            self._waiting_for_ns = None
+            self._answered(self._waiting_for_ns)
         while self._next is not None:
             item = self._next
             if self.rate > 0.0:
@@ -396,13 +403,29 @@ class BagPlayer(LeanNode):
                 self._rewind()
             if self.rate == 0.0:
                 if item.is_image and self._lockstep_active():
-                    self._waiting_for_ns, self._wait_started_ns = item.stamp_ns, time.monotonic_ns()
-                    self._set_period(self.lockstep_timeout_s)
+                    self._unanswered.append(item.stamp_ns)
+                if len(self._unanswered) > self.lockstep_ahead:
+                    self._wait_for(self._unanswered[0])
                 else:
                     self._set_period(0.0)  # one message per callback, so the consumers run in between
                 return
             now_ns = time.monotonic_ns()
+        if self._unanswered:  # the last images' answers, before the end is reported
+            self._wait_for(self._unanswered[-1])
+            return
         self._end_of_bag()
+
+    def _wait_for(self, stamp_ns: int) -> None:
+        self._waiting_for_ns, self._wait_started_ns = stamp_ns, time.monotonic_ns()
+        self._set_period(self.lockstep_timeout_s)
+
+    def _answered(self, stamp_ns: int) -> None:
+        """The images up to ``stamp_ns`` need no answer any more (given, or waited for in vain)."""
+        while self._unanswered and self._unanswered[0] <= stamp_ns:
+            self._unanswered.popleft()
+        if self._waiting_for_ns is not None and stamp_ns >= self._waiting_for_ns:
+            self._waiting_for_ns = None
+            self._set_period(0.0)
 
     def _end_of_bag(self) -> None:
         if self._phase != "ending":
@@ -451,9 +474,7 @@ class BagPlayer(LeanNode):
         return self._phase == FINISHED
 
     def _on_lockstep(self, raw: bytes) -> None:
-        if self._waiting_for_ns is not None and cdr_stamp_ns(raw) >= self._waiting_for_ns:
-            self._waiting_for_ns = None
-            self._set_period(0.0)
+        self._answered(cdr_stamp_ns(raw))
 
     def close(self) -> None:
         self.bag.close()

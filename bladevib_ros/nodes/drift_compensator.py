@@ -85,6 +85,8 @@ class DriftCompensatorNode(LeanNode):
         self.telemetry_wait_s = declare(self, "telemetry_wait_s", 0.3, "longest a frame waits for the telemetry up to its "
                                         "stamp + telemetry_lead_s (then it is compensated with what there is)",
                                         min_value=0.0, max_value=10.0)
+        self.lag_flush_s = declare(self, "lag_flush_s", 0.5, "frames held back for smoothing_lag_frames are output "
+                                   "after this long without new tracks (the stream stopped)", min_value=0.001, max_value=60.0)
         if not points_file:
             raise InputError("drift_compensator: parameter points_file is required")
         self.points = load_points(points_file)  # a bad file at start-up is a configuration error
@@ -96,6 +98,7 @@ class DriftCompensatorNode(LeanNode):
         self._comp: DriftCompensator | None = None
         self._pending: deque = deque()
         self._held: deque[tuple[PointCloud2, TrackFrame, int]] = deque()  # (msg, tracks, arrival ns), waiting for telemetry
+        self._headers: deque = deque()  # of the frames the compensator holds back (smoothing_lag_frames)
         self._pending_telemetry: deque = deque(maxlen=10000)
         self._telemetry_since_tracks: deque = deque(maxlen=10000)
         self._newest_telemetry_ns: int | None = None
@@ -108,6 +111,8 @@ class DriftCompensatorNode(LeanNode):
         # wakes up for the telemetry_wait_s of the oldest held frame; idle (cancelled) while none is held
         self._wait_timer = self.create_timer(max(self.telemetry_wait_s, 1e-3), self._release, clock=_STEADY)
         self._wait_timer.cancel()
+        self._flush_timer = self.create_timer(self.lag_flush_s, self._flush, clock=_STEADY)
+        self._flush_timer.cancel()
         self._telemetry_subs = {
             topic: self.create_subscription(msg_type, topic, lambda m, t=topic: self._on_telemetry(t, m), SENSOR_QOS)
             for topic, msg_type in TOPIC_TYPES.items()}
@@ -124,6 +129,7 @@ class DriftCompensatorNode(LeanNode):
             return
         if self._camera is not None:
             self.diag.problem("WARN", "camera_info changed P: drift compensation restarts", "restarts")
+            self._flush()
         self._camera = camera
         self._restart()
         while self._pending and self._comp is not None:
@@ -233,6 +239,14 @@ class DriftCompensatorNode(LeanNode):
         self._inbox.handle_all()
         if self._held:
             self._release(force=True)
+        self._flush()
+
+    def _flush(self) -> None:
+        """Output the frames the compensator holds back (the stream stopped, a restart, shutdown)."""
+        self._flush_timer.cancel()
+        if self._comp is not None:
+            for frame in self._comp.flush():
+                self._publish(frame)
 
     # ---- per frame ----
     def _process(self, msg: PointCloud2, tracks: TrackFrame) -> None:
@@ -241,6 +255,7 @@ class DriftCompensatorNode(LeanNode):
             self.diag.problem("WARN", "tracks stamp jumped back: drift compensation restarts", "restarts")
             # the telemetry of the new pass is what came since the previous tracks
             self._pending_telemetry = deque(self._telemetry_since_tracks, maxlen=10000)
+            self._flush()
             self._restart()
         self._telemetry_since_tracks.clear()
         try:
@@ -248,8 +263,16 @@ class DriftCompensatorNode(LeanNode):
         except (DriftError, FilterError) as exc:  # FilterError: a cut-off above the stamps' Nyquist rate
             self.diag.problem("WARN", f"tracks dropped: {exc}", "dropped_bad_tracks")
             return
-        self._pub.publish(displacement_to_msg(msg.header, frame, self.blade_index))
-        drift = Vector3Stamped(header=msg.header)
+        self._headers.append(msg.header)
+        if frame is not None:
+            self._publish(frame)
+        if self.params.smoothing_lag_frames:
+            self._flush_timer.reset()
+
+    def _publish(self, frame) -> None:
+        header = self._headers.popleft()  # frames come out in the order they went in
+        self._pub.publish(displacement_to_msg(header, frame, self.blade_index))
+        drift = Vector3Stamped(header=header)
         drift.vector.x, drift.vector.y, drift.vector.z = frame.drift_x_px, frame.drift_y_px, frame.mm_per_px
         self._drift_pub.publish(drift)
         self.diag.count("frames_out")

@@ -341,10 +341,15 @@ def run(quick: bool = False) -> str:
              "f = 1400 px, 60 fps, tracker noise 0.02 px; blade vibration 2.53 / 6.41 / 11.36 Hz (4 / 1 / 0.5 mm); "
              "hover drift up to ~130 px and 4 % range; telemetry: attitude 50 Hz (0.01 deg noise, 0.5 deg bias), "
              "position 30 Hz (0.5 mm noise + 2 mm/sqrt(s) walk), range 20 Hz (2 mm), all stamped 40 ms late. "
-             "Measure axis x, all blade points pooled, first 2 s excluded (high-pass start-up).", "",
+             "Measure axis x, all blade points pooled, first 2 s excluded (high-pass start-up). The modes with the "
+             "core's defaults (causal); the shipped configuration smooths scale and rotation over a few later "
+             "frames too (`smoothing_lag_frames`, its own row).", "",
              "| condition | mode | RMSE mm | rho | R^2 | valid | max error step mm |",
              "|---|---|---|---|---|---|---|"]
     duration = 12.0 if quick else 20.0
+    from bladevib_ros.pipeline import PipelineParams
+
+    lag = PipelineParams.from_file().drift.smoothing_lag_frames
     rates: dict[str, list[float]] = {mode: [] for mode in MODES}
     for cond in CONDITIONS:
         c = replace(cond, duration_s=duration) if cond.fixed_lost is None else replace(cond, duration_s=max(duration, 16.0))
@@ -356,6 +361,10 @@ def run(quick: bool = False) -> str:
             m = metrics(session, res)
             lines.append(f"| {c.name} | {mode} | {m['rmse_mm']:.3f} | {m['rho']:.4f} | {m['r2']:.4f} | "
                          f"{m['valid_fraction']:.2f} | {max_step_mm(res, session):.3f} |")
+        res = replay(session, replace(DriftParams(mode="fused"), smoothing_lag_frames=lag))
+        m = metrics(session, res)
+        lines.append(f"| {c.name} | fused, {lag}-frame smoothing lag (config/graph.yaml) | {m['rmse_mm']:.3f} | "
+                     f"{m['rho']:.4f} | {m['r2']:.4f} | {m['valid_fraction']:.2f} | {max_step_mm(res, session):.3f} |")
         off = highpass_offline(session)
         m = metrics(session, off)
         lines.append(f"| {c.name} | highpass offline (zero phase) | {m['rmse_mm']:.3f} | {m['rho']:.4f} | "

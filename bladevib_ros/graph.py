@@ -136,14 +136,8 @@ class GraphSpec:
         if name == "bag_player" and "telemetry_lead_s" not in out:
             out["telemetry_lead_s"] = telemetry_lead_s(self)
         if name == "bag_player" and "lockstep_ahead" not in out and "drift_compensator" in self.nodes:
-            out["lockstep_ahead"] = self._drift_params().smoothing_lag_frames
+            out["lockstep_ahead"] = drift_setting(self, "smoothing_lag_frames")
         return out
-
-    def _drift_params(self):
-        """The drift compensator's settings as this graph gives them (type and range checked as the node does)."""
-        from bladevib_ros.core.drift import SETTINGS, drift_params
-
-        return drift_params({s.name: self.parameter("drift_compensator", s.name, s.default) for s in SETTINGS})
 
     def parameter(self, node: str, key: str, default=None):
         """A node's parameter as this graph sets it: the override, else the parameter file's
@@ -168,13 +162,17 @@ def pipeline_subscribers(spec: GraphSpec) -> list[str]:
 
 
 def telemetry_lead_s(spec: GraphSpec) -> float:
-    """The drift compensator's telemetry look-ahead as this graph sets it (override, parameter
-    file, else the core default): the one value that the lockstep player's telemetry lead,
-    the node's wait and ``bladevib analyze`` share."""
+    """The drift compensator's telemetry look-ahead as this graph sets it: the one value that the
+    lockstep player's telemetry lead, the node's wait and ``bladevib analyze`` share."""
+    return drift_setting(spec, "telemetry_lead_s")
+
+
+def drift_setting(spec: GraphSpec, name: str):
+    """A drift compensator setting as this graph sets it (override, parameter file, else the core
+    default), type and range checked as the node does."""
     from bladevib_ros.core.drift import DriftParams, drift_params
 
-    lead = spec.parameter("drift_compensator", "telemetry_lead_s", DriftParams().telemetry_lead_s)
-    return drift_params({"telemetry_lead_s": lead}).telemetry_lead_s  # type and range checked as the node does
+    return getattr(drift_params({name: spec.parameter("drift_compensator", name, getattr(DriftParams(), name))}), name)
 
 
 def check_params_file(path: Path) -> None:

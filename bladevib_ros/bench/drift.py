@@ -361,7 +361,7 @@ def run(quick: bool = False) -> str:
             m = metrics(session, res)
             lines.append(f"| {c.name} | {mode} | {m['rmse_mm']:.3f} | {m['rho']:.4f} | {m['r2']:.4f} | "
                          f"{m['valid_fraction']:.2f} | {max_step_mm(res, session):.3f} |")
-        res = replay(session, replace(DriftParams(mode="fused"), smoothing_lag_frames=lag))
+        res = replay(session, DriftParams(mode="fused", smoothing_lag_frames=lag))
         m = metrics(session, res)
         lines.append(f"| {c.name} | fused, {lag}-frame smoothing lag (config/graph.yaml) | {m['rmse_mm']:.3f} | "
                      f"{m['rho']:.4f} | {m['r2']:.4f} | {m['valid_fraction']:.2f} | {max_step_mm(res, session):.3f} |")

@@ -1021,8 +1021,7 @@ class DriftCompensator:
                 half_ns = int(round(self.attitude_smoothing_s_by_field[name] * 1e9))
             else:
                 half_ns = self.smooth_ns
-            q, ok = self.telemetry.at(name, stamps_ns, upto_ns, half_ns)
-            return quat_to_matrix(np.where(ok[:, None], q, [0, 0, 0, 1.0])), ok
+            return self._rotations(name, stamps_ns, upto_ns, half_ns)
 
         source = self._attitude_source(upto_ns)
         gimbal = self.telemetry.GIMBAL_FIELDS
@@ -1037,6 +1036,11 @@ class DriftCompensator:
             g, gok = field(gimbal["base_link"])
             R, ok = R @ g, ok & gok
         return R @ self.mount, ok
+
+    def _rotations(self, name: str, stamps_ns, upto_ns: int | None, half_width_ns: int) -> tuple[np.ndarray, np.ndarray]:
+        """An attitude field's rotation matrices at the stamps (identity where it has none) and which have one."""
+        q, ok = self.telemetry.at(name, stamps_ns, upto_ns, half_width_ns)
+        return quat_to_matrix(np.where(ok[:, None], q, [0, 0, 0, 1.0])), ok
 
     def _attitude_source(self, upto_ns: int | None) -> str | None:
         """The gimbal frame that the camera attitude comes from (None: the body's, no gimbal)."""
@@ -1129,14 +1133,16 @@ class DriftCompensator:
         if ref.R_cam is None:  # telemetry reference: the first frame that has it, estimated as every frame is
             ref.R_cam, ref.query_ns = R, int(tq[0])
         R_ref = self._reference_attitude(stamp_ns)
-        n = R_ref @ self._plane_normal_ref()
-        on_axis = self._beam_to_axis(tq, R[None], n, self._horizon_ns, self.smooth_ns)[0]
         if ref.c_m is None and cok[0]:
             ref.c_m = self._reference_value("position_m", int(tq[0]), c[0])
-        if ref.range_m is None and rok[0]:
-            ref.range_m = on_axis * float(self._reference_value("range_m", int(tq[0]), rng[0])[0])
+        range_m = None
+        if rok[0]:
+            on_axis = self._beam_to_axis(tq, R[None], R_ref @ self._plane_normal_ref(), self._horizon_ns, self.smooth_ns)[0]
+            range_m = on_axis * float(rng[0, 0])
+            if ref.range_m is None:
+                ref.range_m = on_axis * float(self._reference_value("range_m", int(tq[0]), rng[0])[0])
         tau = R_ref.T @ (ref.c_m - c[0]) if (cok[0] and ref.c_m is not None) else None
-        return _Pose(R_ref.T @ R, tau, on_axis * float(rng[0, 0]) if rok[0] else None)
+        return _Pose(R_ref.T @ R, tau, range_m)
 
     def _beam_to_axis(self, stamps_ns, R_cam: np.ndarray, n: np.ndarray, upto_ns: int | None,
                       half_width_ns: int) -> np.ndarray:
@@ -1157,8 +1163,8 @@ class DriftCompensator:
         ones = np.ones(len(R_cam))
         if self.params.range_beam == "camera":
             return ones
-        q, ok = self.telemetry.at("orientation", stamps_ns, upto_ns, half_width_ns)
-        forward = quat_to_matrix(np.where(ok[:, None], q, [0, 0, 0, 1.0]))[:, :, 0]  # body FLU x in ENU
+        R_body, ok = self._rotations("orientation", stamps_ns, upto_ns, half_width_ns)
+        forward = R_body[:, :, 0]  # body FLU x in ENU
         b_n, a_n = forward @ n, R_cam[:, :, 2] @ n
         return np.where(ok & (np.minimum(b_n, a_n) > BEAM_MIN_COS), b_n / np.where(a_n > 0, a_n, 1.0), ones)
 

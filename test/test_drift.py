@@ -296,6 +296,24 @@ def test_a_smoothing_lag_lowers_the_error_and_loses_no_frame():
         DriftParams(smoothing_lag_frames=-1)
 
 
+def test_a_bad_frame_while_frames_are_held_back_loses_none_of_them():
+    """With smoothing_lag_frames a frame whose stamp goes backwards, or whose point count is wrong, is refused
+    (DriftError) before anything is held for it: the frames already held still come out, in order, and the
+    stream goes on."""
+    s = make_session(replace(IDEAL, duration_s=2.0))
+    comp = DriftCompensator(s.points, s.camera, DriftParams(mode="fused", smoothing_lag_frames=3))
+    for tel in s.telemetry:
+        comp.add_telemetry(tel)
+    out = [comp.update(fr) for fr in s.frames[:10]]
+    with pytest.raises(DriftError, match="track stamps go backwards"):
+        comp.update(replace(s.frames[10], stamp_ns=s.frames[5].stamp_ns))
+    bad = s.frames[10]
+    with pytest.raises(DriftError, match="points"):
+        comp.update(replace(bad, x=bad.x[:-1], y=bad.y[:-1]))
+    out += [comp.update(fr) for fr in s.frames[10:]] + comp.flush()
+    assert [f.stamp_ns for f in out if f is not None] == [f.stamp_ns for f in s.frames]
+
+
 def test_without_a_range_the_depth_ratio_is_not_measured_and_says_so():
     """No rangefinder and no blade_range_m: the same plane (1) is assumed and every frame is flagged;
     blade_range_m then gives Z_P."""

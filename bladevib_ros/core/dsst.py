@@ -58,8 +58,8 @@ class DSSTParams:
     scale_step: float = 1.02
     scale_sigma_factor: float = 1.0 / 4  # scale label σ = √n_scales · factor
     scale_model_max_area_px2: float = 512.0
-    scale_min: float = 0.5  # clamp of the scale relative to the first frame
-    scale_max: float = 2.0
+    scale_min: float = 1.0 / 3  # clamp of the scale relative to the first frame (a zoom of 3x either way)
+    scale_max: float = 3.0
     estimate_scale: bool = True
     psr_exclusion_px: int = 5  # half-width of the peak area left out of the PSR sidelobe
     max_sample_shift_cells: float = 1.0  # train on the shifted test sample up to this move (module docstring)
@@ -206,8 +206,11 @@ class DSSTBank:
     # ---- learning ----
     def train(self, img: np.ndarray, pos: np.ndarray, scale: np.ndarray, which: np.ndarray | None = None,
               first: bool = False, scale_sample: tuple[np.ndarray, np.ndarray] | None = None,
-              train_scale: bool = True, detection: Detection | None = None) -> None:
+              train_scale: bool = True, detection: Detection | None = None,
+              rate: np.ndarray | None = None) -> None:
         """Update the filters of the points ``which`` (bool mask) from samples at ``pos``/``scale``.
+
+        ``rate``: per point (all n), a factor 0..1 on the learning rate (the tracker's confidence weight).
 
         ``detection``: this frame's :meth:`detect`, whose test samples are shifted to ``pos``
         (module docstring) where the point moved little and kept its scale.
@@ -224,12 +227,16 @@ class DSSTBank:
         xf = self._training_spectrum(img, pos[idx], scale[idx], idx, detection)
         num = np.conj(self.label_f)[None, None] * xf
         den = np.sum(np.real(xf * np.conj(xf)), axis=1)
-        lr = 1.0 if first else self.p.learning_rate
+        lr = np.full(idx.size, 1.0 if first else self.p.learning_rate)
+        if rate is not None and not first:
+            lr *= np.asarray(rate, float)[idx]
+        lr = lr.astype(np.float32)[:, None, None]
         if self.num is None:
             self.num = np.zeros((self.n,) + num.shape[1:], num.dtype)
             self.den = np.zeros((self.n,) + den.shape[1:], np.float32)
-        self.num[idx] = (1 - lr) * self.num[idx] + lr * num
+        self.num[idx] = (1 - lr[:, None]) * self.num[idx] + lr[:, None] * num
         self.den[idx] = (1 - lr) * self.den[idx] + lr * den
+        lr = lr[self.scale_mask[idx]]
         idx = idx[self.scale_mask[idx]]
         if not (self.p.estimate_scale and train_scale) or idx.size == 0:
             return
@@ -246,7 +253,8 @@ class DSSTBank:
         if self.scale_num is None:
             self.scale_num = np.zeros((self.n,) + snum.shape[1:], snum.dtype)
             self.scale_den = np.zeros((self.n,) + sden.shape[1:], np.float32)
-        self.scale_num[idx] = (1 - lr) * self.scale_num[idx] + lr * snum
+        lr = lr[:, 0]  # (k, 1): over the scale spectra's last axis
+        self.scale_num[idx] = (1 - lr[:, None]) * self.scale_num[idx] + lr[:, None] * snum
         self.scale_den[idx] = (1 - lr) * self.scale_den[idx] + lr * sden
 
     # ---- detection ----

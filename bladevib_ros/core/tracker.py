@@ -76,6 +76,7 @@ from typing import NamedTuple
 
 import numpy as np
 
+from bladevib_ros.core.confidence import VALID, learning_weight, peak_confidence, ramp
 from bladevib_ros.core.dsst import DSSTBank, DSSTParams
 from bladevib_ros.core.settings import Setting, resolve
 from bladevib_ros.core.similarity import fit_similarity
@@ -119,6 +120,18 @@ class TrackerParams:
     lk_tol_px: float = 1e-3  # last step, px (scale: at the template border); what remains is ~0.15 of it,
     # far below the 0.0016 px noise-free error (1e-4 gave the same figures to 4 digits with 30 % more samples)
     refine: bool = True  # False: DSST only (for comparison)
+    psr_confident: float = 8.0  # PSR at which a DSST peak alone is confident (core.confidence: 0.5 there) ...
+    psr_relative_valid: float = 0.5  # ... if not below this fraction of the point's running-mean PSR (an occluder).
+    # The mean is over the valid frames, rate psr_mean_rate, and is not used in the first psr_warmup_frames
+    # (the filter's first frames peak far above its later level: 121, 41, 23, 15 on OTB jogging)
+    psr_mean_rate: float = 0.1
+    psr_warmup_frames: int = 10
+    dsst_fallback: bool = True  # a 2-D point whose reference does not match (a non-rigid or turning object)
+    # is valid at the DSST's position while the DSST peak is confident; its model learns, its reference does not
+    working_area_px2: float = 64.0 * 64.0  # larger points run the DSST on their window resampled to this target
+    # area (fDSST's working resolution): the cost no longer grows with the box
+    refine_max_area_px2: float = 128.0 * 128.0  # larger points are not refined against their reference (LK's cost
+    # grows with the area, its accuracy is not needed there: a metrology point is 16-64 px)
     translation_interval_frames: int = 4  # between these frames, while every point is valid and its appearance
     # steady, the DSST translation filter is skipped: LK starts from the constant-velocity extrapolation
     # (:meth:`MultiPointTracker._track_without_filter`); 1 = the filter every frame, as published
@@ -200,8 +213,12 @@ class MultiPointTracker:
         self.scale = np.ones(n)
         self.valid = np.ones(n, bool)
         self.lost = np.zeros(n, bool)
-        self.confidence = np.zeros(n)
+        self.confidence = np.zeros(n)  # 0..1, valid from 0.5 (core.confidence)
+        self.psr = np.zeros(n)  # the DSST peak of the last frame that ran the filter ...
         self.apce = np.zeros(n)
+        self._peak_conf = np.ones(n)  # ... its confidence,
+        self._psr_mean = np.full(n, np.nan)  # ... and the running mean over the confident frames
+        self._work = np.ones(n)  # DSST working-resolution factor: image px per bank px (working_area_px2)
         self.ncc = np.zeros(n)
         self.edge_normal = np.full((n, 2), np.nan)
         self._deflection = np.zeros(n)  # edge points: n·(p − S(p⁰)) at the last valid prediction
@@ -245,17 +262,26 @@ class MultiPointTracker:
         self._scale_limits = [(1.0, 1.0)] * len(self.points.points)
         for (w, h), idx in groups.items():
             textured = np.array([self._refs[i].edge_normal is None for i in idx])
-            bank = DSSTBank(w, h, len(idx), self.params.dsst, scale_mask=textured)
-            bank.train(f, self.pos[idx], self.scale[idx], first=True)
-            self._banks.append((bank, np.array(idx)))
+            work = max(1.0, math.sqrt(w * h / self.params.working_area_px2))
+            bank = DSSTBank(max(4, round(w / work)), max(4, round(h / work)), len(idx), self.params.dsst,
+                            scale_mask=textured)
+            idx = np.array(idx)
+            self._work[idx] = work
+            bank.train(f, self.pos[idx], self._bank_scale(idx), first=True)
+            self._banks.append((bank, idx))
             for i in idx:
-                self._scale_limits[i] = bank.scale_limits(f.shape[1], f.shape[0])
+                self._scale_limits[i] = bank.scale_limits(f.shape[1] / work, f.shape[0] / work)
         # the first frame's own response gives the confidence scale of each point
         for bank, idx in self._banks:
-            det = bank.detect(f, self.pos[idx], self.scale[idx])
-            self.confidence[idx] = det.psr
+            det = bank.detect(f, self.pos[idx], self._bank_scale(idx))
+            self.psr[idx] = det.psr
             self.apce[idx] = det.apce
         self.ncc[:] = 1.0
+        self.confidence[:] = 1.0
+
+    def _bank_scale(self, idx: np.ndarray, scale: np.ndarray | None = None) -> np.ndarray:
+        """The scales the DSST banks sample points ``idx`` at: their scale times the working-resolution factor."""
+        return (self.scale if scale is None else scale)[idx] * self._work[idx]
 
     def _reference(self, f: np.ndarray, p) -> ReferenceTemplate:
         """Point ``p``'s first-frame template: ``size``, or for a blade point on an edge ``edge_length_factor``
@@ -314,7 +340,7 @@ class MultiPointTracker:
                 return self._restore(saved)  # its along-edge coordinate would be the extrapolation's, not the DSST's
             lo, hi = self._scale_limits[i]
             s = float(np.clip(self.scale[i] if edge_scale is None else edge_scale, lo, hi))
-            fit = self._refine(f, i, start[i], s, float(self.confidence[i]), pred)
+            fit = self._refine(f, i, start[i], s, float(self.psr[i]), pred)
             # a start too far for LK (a jump) shows as a refinement that does not converge; a one-sided edge
             # starts at its extrapolated deflection with the filter too (and its clipped steps may not meet
             # the tolerance in clutter)
@@ -322,6 +348,7 @@ class MultiPointTracker:
             if not (fit.ok and converged and self._is_steady(i, fit)):
                 return self._restore(saved)
             self.ncc[i] = fit.ncc
+            self.confidence[i] = max(float(ramp(fit.ncc, self._ncc_valid(i), 1.0)), self._peak_conf[i])
             self._accept(i, fit, pred)
         return True
 
@@ -340,7 +367,8 @@ class MultiPointTracker:
 
     def _per_frame_state(self) -> tuple[np.ndarray, ...]:
         """The arrays a frame without the filter changes."""
-        return self.pos, self.scale, self.ncc, self._deflection, self._deflection_before, self._deflection_frame, self._level
+        return (self.pos, self.scale, self.ncc, self.confidence, self._deflection, self._deflection_before,
+                self._deflection_frame, self._level)
 
     def _restore(self, saved: list[np.ndarray]) -> bool:
         """Undo a frame without the filter (``saved``: copies of :meth:`_per_frame_state`); False."""
@@ -374,40 +402,60 @@ class MultiPointTracker:
         steps = []
         cand, scale = np.empty_like(self.pos), self.scale.copy()  # per point: the DSST's position and scale
         for bank, idx in self._banks:
-            det = bank.detect(f, self.pos[idx], self.scale[idx])
+            det = bank.detect(f, self.pos[idx], self._bank_scale(idx))
             cand[idx] = self.pos[idx] + np.stack([det.dx_px, det.dy_px], axis=1)
-            self.confidence[idx], self.apce[idx] = det.psr, det.apce
+            self.psr[idx], self.apce[idx] = det.psr, det.apce
+            warm = self.frames > prm.psr_warmup_frames and np.isfinite(self._psr_mean[idx])
+            mean = np.where(warm, self._psr_mean[idx], det.psr)
+            self._peak_conf[idx] = peak_confidence(det.psr, mean, prm.psr_confident, prm.psr_relative_valid)
             scale_sample = None
             scale_now = prm.dsst.estimate_scale and self.frames % prm.scale_interval_frames == 0
             if scale_now:
-                factor, spectra = bank.detect_scale(f, cand[idx], scale[idx])
+                factor, spectra = bank.detect_scale(f, cand[idx], self._bank_scale(idx, scale))
                 scale[idx] *= factor
                 if spectra is not None:
                     scale_sample = (spectra, factor == 1.0)
             steps.append((det, scale_sample, scale_now))
         steady = np.full_like(self._steady, np.nan)
+        fallback = np.zeros(len(self._refs), bool)
         for i, pred, edge_scale in self._refinement_order():
             lo, hi = self._scale_limits[i]
             s = float(np.clip(scale[i] if edge_scale is None else edge_scale, lo, hi))
-            fit = self._refine(f, i, cand[i], s, float(self.confidence[i]), pred)
+            fit = self._refine(f, i, cand[i], s, float(self.psr[i]), pred)
             self.ncc[i] = fit.ncc
             steady[i] = (fit.ncc, fit.level, fit.contrast)
+            conf = max(float(ramp(fit.ncc, self._ncc_valid(i), 1.0)), self._peak_conf[i])
+            if not fit.ok and self._may_fall_back(i):
+                # the reference does not match (a non-rigid, turning or re-lit object), the DSST peak is confident
+                fit, fallback[i] = PointFit(True, *cand[i], float(np.clip(scale[i], lo, hi)), fit.ncc, False), True
             if fit.ok:
                 self._accept(i, fit, pred)
             self.valid[i] = fit.ok
             self.lost[i] = not fit.ok
+            self.confidence[i] = conf if fit.ok else min(conf, np.nextafter(VALID, 0.0))
         self._steady_ok = True
         for (bank, idx), (det, scale_sample, scale_now) in zip(self._banks, steps):
-            learn = self.valid[idx] & (det.psr >= prm.psr_update) & (self.ncc[idx] >= prm.ncc_update)
-            self._steady_ok &= bool(learn.all())
+            learn = (self.valid[idx] & (det.psr >= prm.psr_update) & (self.ncc[idx] >= prm.ncc_update)) | fallback[idx]
+            rate = np.array([learning_weight(c) for c in self.confidence[idx]])
+            learn &= rate > 0
+            self._steady_ok &= bool(learn.all()) and not fallback[idx].any()
+            old = self._psr_mean[idx]
+            self._psr_mean[idx] = np.where(self.valid[idx], np.where(np.isfinite(old), old + prm.psr_mean_rate
+                                                                       * (det.psr - old), det.psr), old)
             if learn.any():
                 if scale_sample is not None:
                     # the reused spectra were sampled at the DSST scale: fine while LK stays within half a step
                     scale_sample[1][:] &= np.abs(self.scale[idx] / scale[idx] - 1) < 0.5 * (prm.dsst.scale_step - 1)
-                bank.train(f, self.pos[idx], self.scale[idx], which=learn, scale_sample=scale_sample,
-                           train_scale=scale_now, detection=det)
+                bank.train(f, self.pos[idx], self._bank_scale(idx), which=learn, scale_sample=scale_sample,
+                           train_scale=scale_now, detection=det, rate=rate)
         if self._steady_ok:
             self._steady = steady
+
+    def _may_fall_back(self, i: int) -> bool:
+        """Whether point ``i``, its reference refinement failed, is valid at the DSST's position: a 2-D point
+        (an edge's DSST slides along the edge) whose peak is confident (``dsst_fallback``)."""
+        return (self.params.dsst_fallback and self._refs[i].edge_normal is None
+                and self._peak_conf[i] >= VALID)
 
     def _textured_scale(self) -> float:
         """Median scale of the valid well-textured points (1 if there are none)."""
@@ -454,7 +502,7 @@ class MultiPointTracker:
             # along the edge nothing is observable: start (and, LK moving along n only, stay) at the
             # rigid-motion prediction (the DSST's own along-edge estimate slides by tens of px on a blade edge)
             x, y = self._on_normal(n, pred, x, y)
-        if not prm.refine or not ref.textured:
+        if not prm.refine or not ref.textured or ref.w * ref.h > prm.refine_max_area_px2:
             ncc = ref.ncc(f, x, y, scale)
             ok = ncc >= self._ncc_valid(i) and not self._off_gate(i, x, y, pred)
             return PointFit(ok, x, y, scale, ncc)

@@ -6,7 +6,7 @@ Publishes (reliable)
     ``tracks`` (sensor_msgs/PointCloud2, same header as the image): one point per
     monitoring point in points.yaml order with fields ``id`` u4 (index in
     points.yaml), ``x`` ``y`` f8 (rectified px), ``scale`` f8 (relative to the first
-    frame), ``confidence`` f8 (PSR), ``valid`` u1, ``normal_x`` ``normal_y`` f8 (an edge point's
+    frame), ``confidence`` f8 (0..1, valid from 0.5), ``valid`` u1, ``normal_x`` ``normal_y`` f8 (an edge point's
     edge normal, NaN for the others) — see :mod:`bladevib_ros.nodes.messages`.
 
 Parameters

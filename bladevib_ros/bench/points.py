@@ -1,0 +1,122 @@
+"""Proposed points against the truth: ``bladevib points``, then ``bladevib analyze`` with its file.
+
+A synthetic session's ``ground_truth.csv`` holds the displacement of its own
+points only. Its blade bends in cantilever modes, ``u(s, t) = Σ_k φ_k(s/L)
+q_k(t)`` (:func:`~bladevib_ros.sim.dynamics.cantilever_shape`), so the modal
+coordinates ``q_k(t)`` follow by least squares from the truth points (their
+spans are in ``scene.yaml``) and give the truth at any span. A proposed point's
+span is read off the truth points' line: a linear fit of span against the
+position along their principal axis. How exact this is shows by leaving each
+truth point out and predicting it from the others (``loo_rmse_mm``).
+
+``python -m bladevib_ros.bench.points SESSION... --work DIR`` prints a
+markdown table, ρ per proposed point.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import yaml
+
+from bladevib_ros.core.metrics import agreement, match_stamps
+from bladevib_ros.io.points import load_points
+from bladevib_ros.io.tables import read_table
+from bladevib_ros.sim.dynamics import cantilever_shape
+
+
+def truth_spans(session: Path) -> tuple[dict[str, tuple[float, float, float]], float, list[int]]:
+    """Truth blade points (id → x, y, span m), the blade length (m) and the mode orders of a session."""
+    doc = yaml.safe_load((session / "scene.yaml").read_text())
+    if "truth" in doc:  # the independent renderer's sessions
+        pts = {p["id"]: (p["x"], p["y"], p["s_m"]) for p in doc["truth"]["points"] if p["role"] == "blade"}
+        betas = [m["beta_L_used"] for m in doc["truth"]["modes"]]
+        orders = [int(np.argmin([abs(b - c) for c in (1.8751, 4.6941, 7.8548, 10.9955)])) + 1 for b in betas]
+        return pts, float(doc["turbine"]["blade_length_m"]), orders
+    scene = doc["scene"]  # the project's simulator
+    spans = scene["points"]["blade_spans_m"]
+    cfg = load_points(session / "points.yaml")
+    pts = {p.id: (p.x, p.y, s) for p, s in zip(cfg.blade, spans)}
+    orders = [int(m.get("order", k + 1)) for k, m in enumerate(scene["modes"])]
+    return pts, float(scene["blade"]["length_m"]), orders
+
+
+def truth_at(session: Path, xy: dict[str, tuple[float, float]], axis: str = "x") -> tuple[np.ndarray, dict, float]:
+    """Truth stamps (s), the truth displacement (mm, along ``axis``) at each point of ``xy``, and the
+    leave-one-out RMSE (mm) of the reconstruction at the truth points."""
+    pts, length_m, orders = truth_spans(session)
+    gt = read_table(session / "ground_truth.csv")
+    ids = list(pts)
+    p = np.array([pts[i][:2] for i in ids], float)
+    s = np.array([pts[i][2] for i in ids], float)
+    centre = p.mean(axis=0)
+    w, vec = np.linalg.eigh((p - centre).T @ (p - centre))
+    along = vec[:, np.argmax(w)]
+    fit = np.polyfit((p - centre) @ along, s, 1)
+
+    def span(q):
+        return float(np.polyval(fit, (np.asarray(q, float) - centre) @ along))
+
+    def basis(spans):
+        return np.column_stack([cantilever_shape(k, np.asarray(spans) / length_m) for k in orders])
+
+    d = np.column_stack([gt.column(f"{i}_d{axis}_mm") for i in ids])  # (t, points)
+    loo = []
+    for j in range(len(ids)):
+        rest = [i for i in range(len(ids)) if i != j]
+        q, *_ = np.linalg.lstsq(basis(s[rest]), d[:, rest].T, rcond=None)
+        loo.append(basis([span(p[j])]) @ q - d[:, j])
+    q, *_ = np.linalg.lstsq(basis(s), d.T, rcond=None)
+    out = {pid: (basis([span(v)]) @ q)[0] for pid, v in xy.items()}
+    return gt.t_s, out, float(np.sqrt(np.mean(np.square(loo))))
+
+
+def evaluate(session: Path, work: Path) -> list[dict]:
+    """Propose points for ``session`` into ``work``, analyse with them, ρ per blade point against the truth."""
+    work.mkdir(parents=True, exist_ok=True)
+    bladevib = [sys.executable, "-m", "bladevib_ros.cli"]
+    points_file = work / "points.yaml"
+    subprocess.run(bladevib + ["points", str(session), "--out", str(points_file)], check=True, capture_output=True)
+    subprocess.run(bladevib + ["analyze", str(session), "--points", str(points_file), "--out", str(work / "out")],
+                   check=True, capture_output=True)
+    cfg = load_points(points_file)
+    t_truth, truth, loo = truth_at(session, {p.id: (p.x, p.y) for p in cfg.blade}, cfg.measure_axis)
+    disp = read_table(work / "out" / "displacement.csv")
+    idx, matched = match_stamps(t_truth, disp.t_s)
+    rows = []
+    for p in cfg.blade:
+        true = np.full(len(idx), np.nan)
+        true[matched] = truth[p.id][idx[matched]]
+        a = agreement(disp.column(f"{p.id}_d{cfg.measure_axis}_mm"), true)
+        rows.append({"session": session.name, "point": p.id, "x": p.x, "y": p.y, "rho": a.rho, "rmse_mm": a.rmse,
+                     "peak_true_mm": a.peak_true, "n": a.n, "loo_rmse_mm": loo})
+    return rows
+
+
+def table(rows: list[dict]) -> str:
+    lines = ["| session | point | x, y (px) | ρ | RMSE (mm) | peak truth (mm) | frames | truth LOO RMSE (mm) |",
+             "|---|---|---|---|---|---|---|---|"]
+    for r in rows:
+        lines.append(f"| {r['session']} | {r['point']} | {r['x']:.0f}, {r['y']:.0f} | {r['rho']:.4f} | "
+                     f"{r['rmse_mm']:.3f} | {r['peak_true_mm']:.1f} | {r['n']} | {r['loo_rmse_mm']:.3f} |")
+    return "\n".join(lines)
+
+
+def main(argv: list[str] | None = None) -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("sessions", nargs="+", type=Path)
+    parser.add_argument("--work", type=Path, required=True, help="folder for the proposals and the analyses")
+    parser.add_argument("--json", type=Path, help="also write the rows as JSON")
+    args = parser.parse_args(argv)
+    rows = [r for s in args.sessions for r in evaluate(s, args.work / s.name)]
+    print(table(rows))
+    if args.json:
+        args.json.write_text(json.dumps(rows, indent=1))
+
+
+if __name__ == "__main__":
+    main()

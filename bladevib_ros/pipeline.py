@@ -10,6 +10,7 @@ from __future__ import annotations
 
 from collections.abc import Callable, Iterable, Iterator
 from dataclasses import dataclass, field
+from functools import cached_property
 from pathlib import Path
 
 import numpy as np
@@ -21,7 +22,8 @@ from bladevib_ros.core.metrics import agreement, match_frequencies, match_stamps
 from bladevib_ros.core.modal import ModalResult, ModalSettings, identify_record, modal_settings
 from bladevib_ros.core.tracker import MultiPointTracker, TrackerParams, tracker_params
 from bladevib_ros.core.types import DisplacementFrame, PointsConfig, TelemetrySample, TrackFrame
-from bladevib_ros.io.bag import BagError, FrameStats, SessionBag, stamp_to_ns
+from bladevib_ros.errors import InputError
+from bladevib_ros.io.bag import BagError, FrameStats, SessionBag, TopicUse, stamp_to_ns
 from bladevib_ros.io.params import load_param_file, node_params
 from bladevib_ros.io.points import check_inside, load_points
 from bladevib_ros.io.rectified import bag_frames, worker_frames
@@ -31,6 +33,7 @@ from bladevib_ros.paths import config_dir
 
 @dataclass
 class PipelineStats:
+    frames_read: int = 0  # image messages of the chosen topic in the bag
     frames_processed: int = 0
     frames_dropped: int = 0  # missing from the stream (stamp gaps)
     frames_undecodable: int = 0
@@ -38,6 +41,7 @@ class PipelineStats:
     telemetry_samples: int = 0
     invalid_per_point: dict[str, int] = field(default_factory=dict)
     notes: list[str] = field(default_factory=list)
+    topics: TopicUse = field(default_factory=TopicUse)
 
 
 @dataclass
@@ -81,8 +85,47 @@ class AnalysisResult:
     def sample_rate_hz(self) -> float:
         return 1.0 / float(np.median(np.diff(self.t_s)))
 
+    def observed_axes(self, point_id: str) -> tuple[str, ...]:
+        """Image axes along which a blade point's displacement is measured.
+
+        Both for a point tracked in 2-D. An edge point is measured across its
+        edge only (the aperture problem): of its displacement (n·d) n, the
+        component on the axis nearer the edge normal n is the measurement, the
+        other is that number again times the edge's lean, not a measurement.
+        """
+        normal = self._edge_normals.get(point_id)
+        if normal is None:
+            return ("x", "y")
+        return ("x",) if abs(normal[0]) >= abs(normal[1]) else ("y",)
+
+    @cached_property
+    def _edge_normals(self) -> dict[str, np.ndarray]:
+        """Edge normal of each blade edge point (from the first track frame that has one)."""
+        out: dict[str, np.ndarray] = {}
+        for tr in self.tracks:
+            if tr.edge_normal is None:
+                continue
+            for pid in self.blade_ids:
+                n = tr.edge_normal[self.points.index(pid)]
+                if pid not in out and np.isfinite(n).all():
+                    out[pid] = n
+        return out
+
+    def warnings(self) -> list[str]:
+        """One line each: what was dropped, left out or flagged in this run (run.json, the report)."""
+        s = self.stats
+        out = [f"point {pid}: not tracked in {n} of {s.frames_processed} frames" for pid, n in s.invalid_per_point.items() if n]
+        out += [f"point {e['channel']}: left out of the modal identification (missing in "
+                f"{100 * e['missing_fraction']:.0f} % of the record); no mode shape value"
+                for e in self.modal.get("excluded_channels", [])]
+        return out + list(s.notes)
+
     def displacement_mm(self, point_id: str, axis: str) -> np.ndarray:
+        """A blade point's displacement along ``axis`` (NaN where not tracked, and everywhere
+        along an axis it is not observed on, :meth:`observed_axes`)."""
         j = self.blade_ids.index(point_id)
+        if axis not in self.observed_axes(point_id):
+            return np.full(len(self.displacement), np.nan)
         vals = np.array([(d.dx_mm if axis == "x" else d.dy_mm)[j] for d in self.displacement])
         valid = np.array([d.valid[j] for d in self.displacement])
         return np.where(valid, vals, np.nan)
@@ -165,20 +208,29 @@ class TrackedSession:
 def track_bag(bag_dir: str | Path, points: PointsConfig, params: TrackerParams,
               progress: Callable[[int, int], None] | None = None,
               make_tracker: Callable[[PointsConfig, TrackerParams], object] = MultiPointTracker,
-              decoder_process: bool = True) -> TrackedSession:
+              decoder_process: bool = True, camera_topics: tuple[str | None, str | None] = (None, None)) -> TrackedSession:
     """Undistort and track every usable frame of a bag (what ``bladevib track`` writes); see :func:`track_frames`.
 
     ``decoder_process``: decode and rectify in a worker process
     (:func:`~bladevib_ros.io.rectified.worker_frames`), overlapped with tracking;
-    the result is the same either way.
+    the result is the same either way. ``camera_topics``: (image topic, camera_info topic), None for
+    the bag's one camera (:class:`~bladevib_ros.io.bag.SessionBag`).
     """
+    from bladevib_ros.nodes.telemetry_msgs import TOPIC_TYPES
+
     bag_dir = Path(bag_dir)
     stats = PipelineStats()
-    with SessionBag(bag_dir) as session:
+    with SessionBag(bag_dir, *camera_topics) as session:
+        session.require_image_topic()
+        used = {session.image_topic, session.camera_info_topic, *(t for t in TOPIC_TYPES if t in session.topics)}
+        stats.topics = session.topic_use(used)
+        image_topic = session.image_topic
         frame_stats = FrameStats() if decoder_process else session.frame_stats  # filled as the frames are read
-        frames = worker_frames(bag_dir, frame_stats) if decoder_process else bag_frames(session)
+        frames = worker_frames(bag_dir, frame_stats, camera=camera_topics) if decoder_process else bag_frames(session)
         telemetry = _telemetry(session)
-        total = sum(1 for _ in session.messages([session.image_topic])) if progress else 0
+        total = session.message_counts.get(session.image_topic, 0)
+        if progress and not total:
+            total = sum(1 for _ in session.messages([session.image_topic]))
         first: list = []
         tracks = []
         for tr in track_frames(frames, points, params, stats, first, make_tracker):
@@ -188,10 +240,13 @@ def track_bag(bag_dir: str | Path, points: PointsConfig, params: TrackerParams,
         camera = CameraModel.from_camera_info(session.camera_info())
         stats.frames_undecodable = frame_stats.undecodable
         stats.notes.extend(frame_stats.errors[:5])
-        if session.skipped_topics:
-            stats.notes.append(f"skipped topics of unknown type: {', '.join(session.skipped_topics)}")
+        stats.frames_read = frame_stats.decoded + frame_stats.undecodable
+        others = [t for t in session.image_topics if t != session.image_topic]
+        if others:
+            stats.notes.append(f"other image topics ignored: {', '.join(others)} (choose with --image-topic)")
     if not tracks:
-        raise BagError(f"bag {bag_dir} has no decodable image")
+        why = f": {frame_stats.errors[0]}" if frame_stats.errors else ""
+        raise BagError(f"bag {bag_dir} has no decodable image on {image_topic}{why}")
     stats.telemetry_samples = len(telemetry)
     stats.frames_processed = len(tracks)
     stats.invalid_per_point = {p.id: int(sum(not t.valid[i] for t in tracks)) for i, p in enumerate(points.points)}
@@ -216,11 +271,14 @@ def compensate(session: TrackedSession, params: DriftParams) -> list[Displacemen
 
 
 def analyze_bag(bag_dir: str | Path, points_path: str | Path | None = None, params: PipelineParams | None = None,
-                progress: Callable[[int, int], None] | None = None, baseline: ModalResult | None = None) -> AnalysisResult:
+                progress: Callable[[int, int], None] | None = None, baseline: ModalResult | None = None,
+                camera_topics: tuple[str | None, str | None] = (None, None)) -> AnalysisResult:
     bag_dir = Path(bag_dir)
+    if not bag_dir.is_dir():  # before the points: their default place is the bag
+        raise BagError(f"bag directory not found: {bag_dir}")
     points = load_points(points_path or bag_dir / "points.yaml")
     params = params or PipelineParams.from_file()
-    tracked = track_bag(bag_dir, points, params.tracker, progress)
+    tracked = track_bag(bag_dir, points, params.tracker, progress, camera_topics=camera_topics)
     return result_of(tracked, compensate(tracked, params.drift), params, baseline)
 
 
@@ -235,10 +293,18 @@ def result_of(tracked: TrackedSession, displacement: list[DisplacementFrame], pa
 
 
 def identify_modes(res: AnalysisResult, settings: ModalSettings, baseline: ModalResult | None = None) -> dict:
-    """Whole-record modes along the measure axis with the sliding-window history, as modal.json."""
+    """Whole-record modes along the measure axis with the sliding-window history, as modal.json.
+
+    A record the identification cannot use (too short, no channel left) keeps
+    its displacement: no modes, and the reason among the run's notes.
+    """
     axis = res.points.measure_axis
     y = np.column_stack([res.displacement_mm(pid, axis) for pid in res.blade_ids])
-    ident = identify_record(res.t_s, y, res.blade_ids, settings.params, settings.window_s, settings.hop_s, baseline)
+    try:
+        ident = identify_record(res.t_s, y, res.blade_ids, settings.params, settings.window_s, settings.hop_s, baseline)
+    except InputError as exc:
+        res.stats.notes.append(f"no modal identification: {exc}")
+        return {"modes": [], "measure_axis": axis, "error": str(exc)}
     if ident.n_failed_windows:
         res.stats.notes.append(f"{ident.n_failed_windows} modal windows not analysed: {'; '.join(ident.window_errors)}")
     return {**ident.result.to_dict(), "measure_axis": axis}
@@ -260,7 +326,7 @@ def _attach_truth(res: AnalysisResult) -> None:
         truth[pid] = {}
         for axis in ("x", "y"):
             col = f"{pid}_d{axis}_mm"
-            if col not in gt.columns:
+            if col not in gt.columns or axis not in res.observed_axes(pid):
                 continue
             true = np.full(len(idx), np.nan)
             true[matched] = gt.column(col)[idx[matched]]
@@ -275,11 +341,25 @@ def _attach_truth(res: AnalysisResult) -> None:
         import yaml
 
         scene = yaml.safe_load(scene_path.read_text()) or {}
-        true_hz = sorted(float(m["frequency_hz"]) for m in scene.get("modes", []))
-        found = [m["frequency_hz"] for m in res.modal.get("modes", [])]
-        metrics["frequencies"] = [{"true_hz": ft, "identified_hz": fm, "relative_error": err}
-                                  for ft, fm, err in match_frequencies(found, true_hz)]
+        metrics["frequencies"] = _modes_against_truth(res.modal.get("modes", []),
+                                                      scene.get("modes") or (scene.get("truth") or {}).get("modes", []))
     res.metrics = metrics
+
+
+def _modes_against_truth(found: list[dict], true_modes: list[dict]) -> list[dict]:
+    """Each true mode with the identified one nearest in frequency (within 10 %): frequency and damping errors."""
+    true_modes = sorted(true_modes, key=lambda m: float(m["frequency_hz"]))
+    rows = []
+    for tm, (ft, fm, err) in zip(true_modes, match_frequencies([m["frequency_hz"] for m in found],
+                                                                  [float(m["frequency_hz"]) for m in true_modes])):
+        zeta_true = float(tm["damping_ratio"]) if tm.get("damping_ratio") is not None else None
+        match = next((m for m in found if m["frequency_hz"] == fm), None) if fm is not None else None
+        zeta = match["damping_ratio"] if match is not None else None
+        rows.append({"true_hz": ft, "identified_hz": fm, "relative_error": err,
+                     "true_damping": zeta_true, "identified_damping": zeta,
+                     "damping_relative_error": abs(zeta - zeta_true) / zeta_true
+                     if zeta is not None and zeta_true and np.isfinite(zeta) else None})
+    return rows
 
 
 def result_from_recording(bag_dir: str | Path, recording: str | Path, params: PipelineParams) -> AnalysisResult:

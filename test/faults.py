@@ -106,6 +106,97 @@ def tiny_bag(path: Path, n_frames: int = 20, storage: str = "mcap", service_even
     return path
 
 
+RECORD_ALL_EXTRA = {  # topic: type, as `ros2 bag record -a` on Jazzy writes them beside the cameras
+    "/parameter_events": "rcl_interfaces/msg/ParameterEvent",
+    "/rosout": "rcl_interfaces/msg/Log",
+    "/tf": "tf2_msgs/msg/TFMessage",
+    "/tf_static": "tf2_msgs/msg/TFMessage",
+    "/diagnostics": "diagnostic_msgs/msg/DiagnosticArray",
+}
+# Service events: rosbag2 has no .msg for pkg/srv/X_Event and writes the schema as encoding "unknown",
+# no data; a definition in the srv's own words (no sub-definitions) is what other recorders write.
+SERVICE_EVENTS = {
+    "/camera_driver/get_parameters/_service_event": ("rcl_interfaces/srv/GetParameters_Event", "unknown", ""),
+    "/camera_driver/list_parameters/_service_event": (
+        "rcl_interfaces/srv/ListParameters_Event", "ros2msg",
+        "service_msgs/ServiceEventInfo info\nListParameters_Request[<=1] request\nListParameters_Response[<=1] response\n"),
+}
+
+
+def record_all_bag(path: Path, cameras=("/camera", "/gimbal_cam"), n_frames: int = 20, src: Path | None = None) -> Path:
+    """A bag like `ros2 bag record -a` on Jazzy writes: each of ``cameras`` (namespace) with the
+    session's compressed images and camera_info, the usual /parameter_events, /rosout, /tf,
+    /tf_static, /diagnostics, service-event topics (schemas as rosbag2 writes them, which rosbags'
+    AnyReader cannot open) and a vendor topic of a type no typestore knows."""
+    from mcap.reader import make_reader
+    from mcap.writer import CompressionType, Writer
+    from rosbags.typesys import Stores, get_types_from_msg, get_typestore
+
+    src = src or session()
+    writer = open_writer(path)
+    with SessionBag(src) as bag:
+        images = [(t, raw) for _, t, raw, _ in bag.messages([COMPRESSED_TOPIC])][:n_frames]
+        info = next(raw for _, _, raw, _ in bag.messages([CAMERA_INFO_TOPIC]))
+    t0 = images[0][0]
+    conns = {}
+    for ns in cameras:
+        conns[f"{ns}/image_raw/compressed"] = writer.add_connection(f"{ns}/image_raw/compressed",
+                                                                   "sensor_msgs/msg/CompressedImage", typestore=TYPESTORE)
+        conns[f"{ns}/camera_info"] = writer.add_connection(f"{ns}/camera_info", "sensor_msgs/msg/CameraInfo", typestore=TYPESTORE)
+    for topic, msgtype in RECORD_ALL_EXTRA.items():
+        conns[topic] = writer.add_connection(topic, msgtype, typestore=TYPESTORE)
+    store = get_typestore(Stores.ROS2_JAZZY)
+    for topic, (msgtype, _, _) in SERVICE_EVENTS.items():
+        (fields,) = get_types_from_msg("uint8 x\n", msgtype).values()
+        store.register({msgtype: fields})
+        conns[topic] = writer.add_connection(topic, msgtype, msgdef="uint8 x\n", rihs01=store.hash_rihs01(msgtype))
+    vendor = "vendor_msgs/msg/Status"
+    store.register(get_types_from_msg("int32 code\n", vendor))
+    conns["/vendor/status"] = writer.add_connection("/vendor/status", vendor, msgdef="int32 code\n",
+                                                    rihs01=store.hash_rihs01(vendor))
+    empty = {"/parameter_events": TYPESTORE.types["rcl_interfaces/msg/ParameterEvent"],
+             "/tf": TYPESTORE.types["tf2_msgs/msg/TFMessage"]}
+    stamp = TYPESTORE.types["builtin_interfaces/msg/Time"](sec=0, nanosec=0)
+    other = {"/parameter_events": TYPESTORE.serialize_cdr(empty["/parameter_events"](
+                 stamp=stamp, node="/camera_driver", new_parameters=[], changed_parameters=[], deleted_parameters=[]),
+                 "rcl_interfaces/msg/ParameterEvent"),
+             "/tf": TYPESTORE.serialize_cdr(empty["/tf"](transforms=[]), "tf2_msgs/msg/TFMessage")}
+    for i, (t_ns, raw) in enumerate(images):
+        for ns in cameras:
+            writer.write(conns[f"{ns}/image_raw/compressed"], t_ns, raw)
+            writer.write(conns[f"{ns}/camera_info"], t_ns, info)
+        writer.write(conns["/tf"], t_ns + 1, other["/tf"])
+        if i % 5 == 0:
+            writer.write(conns["/parameter_events"], t_ns + 2, other["/parameter_events"])
+            for topic in (*SERVICE_EVENTS, "/vendor/status"):
+                writer.write(conns[topic], t_ns + 3, b"\x00\x01\x00\x00\x07\x00\x00\x00")
+    writer.close()
+    # the schemas of the service events as rosbag2 writes them (rosbags' Writer writes only its own)
+    (mcap_path,) = storage_files(path)
+    records = mcap_path.with_suffix(".orig")
+    mcap_path.rename(records)
+    with open(records, "rb") as fin, open(mcap_path, "wb") as fout:
+        reader = make_reader(fin)
+        out = Writer(fout, compression=CompressionType.NONE)
+        out.start(profile="ros2", library="rosbag2")
+        schema_ids, channel_ids = {}, {}
+        for schema, channel, message in reader.iter_messages(log_time_order=True):
+            if schema.id not in schema_ids:
+                by_type = {m: (enc, d) for m, enc, d in SERVICE_EVENTS.values()}
+                enc, data = by_type.get(schema.name, (schema.encoding, schema.data.decode()))
+                schema_ids[schema.id] = out.register_schema(schema.name, enc, data.encode())
+            if channel.id not in channel_ids:
+                channel_ids[channel.id] = out.register_channel(channel.topic, channel.message_encoding,
+                                                               schema_ids[schema.id], channel.metadata)
+            out.add_message(channel_ids[channel.id], message.log_time, message.data, message.publish_time)
+        out.finish()
+    records.unlink()
+    for name in ("points.yaml",):
+        if (src / name).is_file():
+            shutil.copy(src / name, path / name)
+    return path
+
+
 def sqlite_bag_missing_db(path: Path, src: Path | None = None) -> Path:
     """A sqlite3 bag directory whose metadata.yaml names a .db3 file that is not there."""
     tiny_bag(path, n_frames=5, storage="sqlite3", src=src)

@@ -12,7 +12,8 @@ from pathlib import Path
 import pytest
 
 from bladevib_ros.cli import main as cli
-from faults import copy_bag, points_yaml, session, sqlite_bag_missing_db, storage_files, tiny_bag, truncate_file
+from faults import (RECORD_ALL_EXTRA, SERVICE_EVENTS, copy_bag, points_yaml, record_all_bag, session, sqlite_bag_missing_db,
+                    storage_files, tiny_bag, truncate_file)
 
 
 def run_cli(capsys, *argv) -> tuple[int, str, str]:
@@ -83,6 +84,51 @@ def test_stray_topics_are_skipped(tmp_path, capsys, kind):
     assert code == 0, err
     assert "Traceback" not in err
     assert len(tracks_rows(tmp_path / "t.csv")) == 11
+
+
+def run_json(out: Path) -> dict:
+    import json
+    return json.loads((out / "run.json").read_text())
+
+
+def test_record_all_bag_is_analyzed_with_its_camera(tmp_path, capsys):
+    """A `ros2 bag record -a` bag (service events as rosbag2 writes them, /parameter_events, /rosout,
+    /tf, a vendor type, a second camera): rosbags' AnyReader refuses it; analyze reads the /camera
+    pair of interfaces §1 and counts every other topic as ignored."""
+    from rosbags.highlevel import AnyReader
+
+    from bladevib_ros.io.bag import TYPESTORE
+
+    bag = record_all_bag(tmp_path / "all", n_frames=60)
+    with pytest.raises(Exception):  # the bag is one that the whole-bag reader cannot open
+        with AnyReader([bag], default_typestore=TYPESTORE):
+            pass
+    code, out, err = run_cli(capsys, "analyze", bag, "--out", tmp_path / "out")
+    assert code == 0, err
+    assert "Traceback" not in err
+    summary = run_json(tmp_path / "out")
+    assert summary["topics"]["used"] == {"/camera/image_raw/compressed": 60, "/camera/camera_info": 60}
+    ignored = summary["topics"]["ignored"]
+    assert set(ignored) == {*RECORD_ALL_EXTRA, *SERVICE_EVENTS, "/vendor/status",
+                            "/gimbal_cam/image_raw/compressed", "/gimbal_cam/camera_info"}
+    assert ignored["/gimbal_cam/image_raw/compressed"] == 60 and ignored["/camera_driver/get_parameters/_service_event"] == 12
+    assert summary["frames"]["used"] == summary["frames"]["read"] == 60
+    assert any("/gimbal_cam/image_raw/compressed" in w for w in summary["warnings"])
+
+
+def test_several_cameras_are_named_then_chosen(tmp_path, capsys):
+    bag = record_all_bag(tmp_path / "two", cameras=("/front", "/down"), n_frames=30)
+    code, _, err = run_cli(capsys, "analyze", bag, "--out", tmp_path / "out")
+    assert_one_line_error(code, err, "analyze", "/front/image_raw/compressed", "/down/image_raw/compressed",
+                          "--image-topic", "/down/camera_info")
+    code, _, err = run_cli(capsys, "analyze", bag, "--out", tmp_path / "out", "--image-topic", "/down/image_raw/compressed")
+    assert code == 0, err
+    assert set(run_json(tmp_path / "out")["topics"]["used"]) == {"/down/image_raw/compressed", "/down/camera_info"}
+    code, _, err = run_cli(capsys, "analyze", bag, "--out", tmp_path / "out", "--camera-info-topic", "/front/camera_info")
+    assert code == 0, err  # the camera of that camera_info
+    assert set(run_json(tmp_path / "out")["topics"]["used"]) == {"/front/image_raw/compressed", "/front/camera_info"}
+    code, _, err = run_cli(capsys, "analyze", bag, "--out", tmp_path / "out", "--image-topic", "/side/image_raw")
+    assert_one_line_error(code, err, "analyze", "/side/image_raw", "/front/image_raw/compressed")
 
 
 def test_empty_bag(tmp_path, capsys):

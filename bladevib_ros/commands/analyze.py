@@ -4,6 +4,8 @@ from __future__ import annotations
 import sys
 from pathlib import Path
 
+OUTPUTS = ("displacement.csv", "modal.json", "report.html", "metrics.json", "run.json")
+
 
 def configure(parser) -> None:
     parser.add_argument("bag", type=Path, help="bag directory (metadata.yaml + mcap/sqlite3, optional sidecars)")
@@ -11,24 +13,32 @@ def configure(parser) -> None:
     parser.add_argument("--out", type=Path, default=Path("out"), help="output directory (default: ./out)")
     parser.add_argument("--params", type=Path, help="ROS 2 parameter file of the graph (default: config/graph.yaml)")
     parser.add_argument("--baseline", type=Path, help="modal.json of a previous inspection to compare with")
+    parser.add_argument("--image-topic", help="image topic of the camera to analyse (default: the bag's one camera)")
+    parser.add_argument("--camera-info-topic", help="its CameraInfo topic (default: <camera namespace>/camera_info)")
 
 
 def write_outputs(result, out: Path) -> list[Path]:
-    """displacement.csv, modal.json, report.html and (with ground truth) metrics.json."""
+    """displacement.csv, modal.json, report.html, run.json and (with ground truth) metrics.json.
+
+    Each file is written atomically; the files of an earlier run in ``out`` that
+    this run does not write (a metrics.json of a synthetic session) are removed.
+    """
     from bladevib_ros.io.modal_json import to_json, write_modal_json
+    from bladevib_ros.io.outputs import OutputDir
+    from bladevib_ros.io.run_json import run_summary
     from bladevib_ros.io.tables import write_table
     from bladevib_ros.report.html import write_report
 
-    out.mkdir(parents=True, exist_ok=True)
+    folder = OutputDir(out, OUTPUTS)
     columns, values = result.displacement_table()
-    written = [out / "displacement.csv", out / "modal.json", out / "report.html"]
-    write_table(written[0], result.t_s, columns, values)
-    write_modal_json(written[1], result.modal)
-    write_report(result, written[2])
+    folder.write("displacement.csv", lambda p: write_table(p, result.t_s, columns, values))
+    folder.write("modal.json", lambda p: write_modal_json(p, result.modal))
+    folder.write("report.html", lambda p: write_report(result, p))
     if result.metrics is not None:
-        written.append(out / "metrics.json")
-        written[-1].write_text(to_json(result.metrics))
-    return written
+        folder.write_text("metrics.json", to_json(result.metrics))
+    folder.write_text("run.json", to_json(run_summary(result)) + "\n")
+    folder.remove_stale()
+    return folder.written
 
 
 def run(args) -> int:
@@ -39,6 +49,7 @@ def run(args) -> int:
         from bladevib_ros.io.modal_json import read_modal_json
 
         baseline = read_modal_json(args.baseline)
+    params = PipelineParams.from_file(args.params)
     bar = None
     if sys.stderr.isatty():
         from tqdm import tqdm
@@ -50,8 +61,9 @@ def run(args) -> int:
         bar.update(done - bar.n)
 
     try:
-        result = analyze_bag(args.bag, args.points, PipelineParams.from_file(args.params),
-                             progress if bar else None, baseline)
+        # a tqdm bar has no truth value until its total is known: compare with None
+        result = analyze_bag(args.bag, args.points, params, progress if bar is not None else None, baseline,
+                             (args.image_topic, args.camera_info_topic))
     finally:
         if bar is not None:
             bar.close()
@@ -60,7 +72,7 @@ def run(args) -> int:
     modes = ", ".join(f"{m['frequency_hz']:.3f} Hz (ζ {100 * m['damping_ratio']:.2f} %)" for m in result.modal.get("modes", []))
     print(f"analyze: {s.frames_processed} frames, {s.frames_dropped} dropped, {s.frames_undecodable} undecodable; "
           f"modes: {modes or 'none stable'}")
+    for line in result.warnings():
+        print(f"bladevib analyze: warning: {line}", file=sys.stderr)
     print("analyze: wrote " + ", ".join(str(p) for p in written))
     return 0
-
-

@@ -26,14 +26,16 @@ import numpy as np
 
 from bladevib_ros.core.camera import CameraModel, Rectifier
 from bladevib_ros.errors import InputError
-from bladevib_ros.io.bag import BagError, FrameStats, SessionBag
+from bladevib_ros.io.bag import BagError, FrameStats, SessionBag, camera_info_of
 
 
 def bag_frames(session: SessionBag, rectify: bool = True) -> Iterator[tuple[int, np.ndarray]]:
     """(stamp_ns, mono8) of a bag's decodable frames, rectified to the camera matrix P (as ``undistort``)."""
     info = session.camera_info()
     if info is None and rectify:
-        raise BagError(f"bag {session.path} has no /camera/camera_info: cannot undistort (record it, or calibrate)")
+        raise BagError(f"bag {session.path} has no {camera_info_of(session.require_image_topic())} "
+                       f"(the CameraInfo of {session.image_topic}): cannot undistort "
+                       "(record it, give --camera-info-topic, or calibrate)")
     rectifier = Rectifier(CameraModel.from_camera_info(info)) if rectify else None
     for frame in session.frames():
         yield frame.stamp_ns, rectifier.rectify(frame.mono8) if rectifier else frame.mono8
@@ -58,10 +60,10 @@ def _read_exact(pipe: BinaryIO, n: int) -> bytearray:
     return data
 
 
-def _produce(bag_dir: str, rectify: bool, out: BinaryIO) -> None:
+def _produce(bag_dir: str, rectify: bool, out: BinaryIO, camera: tuple[str | None, str | None] = (None, None)) -> None:
     """Worker: every frame of :func:`bag_frames` to ``out``, then the FrameStats ("E") or the error ("X")."""
     try:
-        with SessionBag(bag_dir) as session:
+        with SessionBag(bag_dir, *camera) as session:
             for stamp_ns, grey in bag_frames(session, rectify):
                 _write(out, b"F", np.ascontiguousarray(grey, np.uint8).tobytes(), stamp_ns, grey.shape)
             _write(out, b"E", json.dumps(asdict(session.frame_stats)).encode())
@@ -74,7 +76,8 @@ AHEAD_FRAMES = 8  # frames the worker may decode ahead of the caller (a 64 KB pi
 READER_THREAD = "bladevib-frame-reader"
 
 
-def worker_frames(bag_dir: str | Path, stats: FrameStats, rectify: bool = True) -> Iterator[tuple[int, np.ndarray]]:
+def worker_frames(bag_dir: str | Path, stats: FrameStats, rectify: bool = True,
+                  camera: tuple[str | None, str | None] = (None, None)) -> Iterator[tuple[int, np.ndarray]]:
     """:func:`bag_frames` of ``bag_dir`` computed by a worker process, up to :data:`AHEAD_FRAMES` ahead of the caller.
 
     The worker is ``python -m bladevib_ros.io.rectified`` (not multiprocessing,
@@ -85,9 +88,11 @@ def worker_frames(bag_dir: str | Path, stats: FrameStats, rectify: bool = True) 
     by the worker (a corrupt bag, no camera_info) is raised here as a
     :class:`BagError` with the worker's message, after the frames before it; a
     worker that dies (its traceback is on stderr) is a :class:`BagError` too.
-    Closing the iterator early stops the worker and the thread.
+    Closing the iterator early stops the worker and the thread. ``camera``: (image topic,
+    camera_info topic) as :class:`SessionBag` takes them.
     """
     cmd = [sys.executable, "-m", "bladevib_ros.io.rectified", str(bag_dir)] + ([] if rectify else ["--raw"])
+    cmd += [a for flag, topic in zip(("--image-topic", "--camera-info-topic"), camera) if topic for a in (flag, topic)]
     worker = subprocess.Popen(cmd, stdin=subprocess.DEVNULL, stdout=subprocess.PIPE)
     records: queue.Queue = queue.Queue(maxsize=AHEAD_FRAMES)
     reader = threading.Thread(target=_read_records, args=(worker.stdout, records), name=READER_THREAD, daemon=True)
@@ -134,11 +139,13 @@ def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(description="decode (and rectify) a bag's frames to stdout, for worker_frames")
     parser.add_argument("bag_dir")
     parser.add_argument("--raw", action="store_true", help="do not rectify")
+    parser.add_argument("--image-topic")
+    parser.add_argument("--camera-info-topic")
     args = parser.parse_args(argv)
     # one core is the caller's (tracking): OpenCV's thread pool here would take it from it, for ~20 % less wall time
     # of decoding that the caller waits for anyway
     cv2.setNumThreads(1)
-    _produce(args.bag_dir, not args.raw, sys.stdout.buffer)
+    _produce(args.bag_dir, not args.raw, sys.stdout.buffer, (args.image_topic, args.camera_info_topic))
 
 
 if __name__ == "__main__":

@@ -9,7 +9,7 @@ identification runs on the whole record and in sliding windows.
 from __future__ import annotations
 
 from collections.abc import Callable, Iterable, Iterator
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from functools import cached_property
 from pathlib import Path
 
@@ -20,10 +20,11 @@ from bladevib_ros.core.drift import DriftCompensator, DriftParams, drift_params
 from bladevib_ros.core.framing import FrameClock
 from bladevib_ros.core.metrics import agreement, match_frequencies, match_stamps
 from bladevib_ros.core.modal import ModalResult, ModalSettings, identify_record, modal_settings
+from bladevib_ros.core.telemetry_check import CheckParams, TelemetryCheck, check_telemetry
 from bladevib_ros.core.tracker import MultiPointTracker, TrackerParams, tracker_params
 from bladevib_ros.core.types import DisplacementFrame, PointsConfig, TelemetrySample, TrackFrame
 from bladevib_ros.errors import InputError
-from bladevib_ros.io.bag import BagError, FrameStats, SessionBag, TopicUse, stamp_to_ns
+from bladevib_ros.io.bag import BagError, FrameStats, SessionBag, TopicUse, check_bag_dir, stamp_to_ns
 from bladevib_ros.io.params import load_param_file, node_params
 from bladevib_ros.io.points import check_inside, load_points
 from bladevib_ros.io.rectified import bag_frames, worker_frames
@@ -41,6 +42,7 @@ class PipelineStats:
     telemetry_samples: int = 0
     invalid_per_point: dict[str, int] = field(default_factory=dict)
     notes: list[str] = field(default_factory=list)
+    telemetry_check: TelemetryCheck | None = None  # what compensate() decided about the telemetry
     topics: TopicUse = field(default_factory=TopicUse)
 
 
@@ -253,13 +255,31 @@ def track_bag(bag_dir: str | Path, points: PointsConfig, params: TrackerParams,
     return TrackedSession(bag_dir, points, camera, first[0], tracks, telemetry, stats)
 
 
-def compensate(session: TrackedSession, params: DriftParams) -> list[DisplacementFrame]:
+def compensate(session: TrackedSession, params: DriftParams,
+               check: CheckParams | None = CheckParams()) -> list[DisplacementFrame]:
     """Drift compensation of every frame; the telemetry stamped up to the image stamp +
     ``params.telemetry_lead_s`` is fed first (what the lockstep player publishes before the
     image, and what a live node waits for: the frame's telemetry arrives after it). One frame out per
-    frame in, in order (``smoothing_lag_frames``' last ones flushed at the end)."""
+    frame in, in order (``smoothing_lag_frames``' last ones flushed at the end).
+
+    The telemetry is checked against the images first (:func:`~bladevib_ros.core.telemetry_check.check_telemetry`,
+    ``check`` None: fed as it is): refused, the drift is compensated from the images alone (``telemetry``
+    mode falls back to ``fixed_point``, or ``highpass`` without fixed points); a clock offset beyond the
+    compensator's own latency search is corrected. The decision goes to ``session.stats.telemetry_check``,
+    its warning to the notes.
+    """
+    telemetry = session.telemetry
+    if check is not None:
+        decision = check_telemetry(session.tracks, telemetry, session.points, session.camera, params, check)
+        telemetry = decision.apply(telemetry)
+        if not decision.used and params.mode == "telemetry":
+            params = replace(params, mode="fixed_point" if session.points.fixed else "highpass")
+        if session.stats is not None:
+            session.stats.telemetry_check = decision
+            if decision.warning:
+                session.stats.notes.append(decision.warning)
     drift = DriftCompensator(session.points, session.camera, params)
-    telemetry, k, out = session.telemetry, 0, []
+    k, out = 0, []
     for tr in session.tracks:
         horizon_ns = drift.horizon_ns(tr.stamp_ns)
         while k < len(telemetry) and telemetry[k].stamp_ns <= horizon_ns:
@@ -273,9 +293,7 @@ def compensate(session: TrackedSession, params: DriftParams) -> list[Displacemen
 def analyze_bag(bag_dir: str | Path, points_path: str | Path | None = None, params: PipelineParams | None = None,
                 progress: Callable[[int, int], None] | None = None, baseline: ModalResult | None = None,
                 camera_topics: tuple[str | None, str | None] = (None, None)) -> AnalysisResult:
-    bag_dir = Path(bag_dir)
-    if not bag_dir.is_dir():  # before the points: their default place is the bag
-        raise BagError(f"bag directory not found: {bag_dir}")
+    bag_dir = check_bag_dir(bag_dir)  # before the points: their default place is the bag
     points = load_points(points_path or bag_dir / "points.yaml")
     params = params or PipelineParams.from_file()
     tracked = track_bag(bag_dir, points, params.tracker, progress, camera_topics=camera_topics)

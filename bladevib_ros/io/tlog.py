@@ -235,3 +235,10 @@ def load_tlog_telemetry(path: str | Path, *, vehicle: tuple[int, int] | None = N
 def read_tlog_telemetry(path: str | Path) -> list[TelemetrySample]:
     """Telemetry samples of a tlog on the image clock (Unix-epoch ns), sorted by stamp."""
     return load_tlog_telemetry(path).samples
+
+
+def write_tlog(path: str | Path, records: list[TlogRecord]) -> None:
+    """Records as a tlog (each packet's own bytes after its receive time), e.g. re-timed ones."""
+    with open(path, "wb") as f:
+        for r in records:
+            f.write(struct.pack(">Q", r.recv_ns // 1000) + bytes(r.msg.get_msgbuf()))

@@ -5,8 +5,8 @@ import numpy as np
 import pytest
 
 from bladevib_ros.bench.modal import Truth, ambient, cantilever, crb_damped_sinusoid, free_decay, stamps
-from bladevib_ros.core.modal import (ModalInputError, ModalParams, ModalResult, SlidingModalIdentifier, au_cov,
-                                     identify)
+from bladevib_ros.core.identification import au_cov
+from bladevib_ros.core.modal import ModalInputError, ModalParams, ModalResult, SlidingModalIdentifier, identify
 from bladevib_ros.core.resample import to_uniform
 from bladevib_ros.core.ssi import mac
 from bladevib_ros.io.modal_json import read_modal_json, write_modal_json

@@ -62,3 +62,77 @@ def test_modal_command_bad_input_exits_2(signals, argv, text, capsys):
     argv = [a.replace("{bad}", str(signals[0])) for a in argv]
     assert main(argv) == 2
     assert text in capsys.readouterr().err
+
+
+def _fuzz_records():
+    """Bad and odd records a user may hand to ``bladevib modal``: (name, t, Y, extra argv)."""
+    rng = np.random.default_rng(99)
+    t = np.arange(600) / 60.0
+    sine = np.sin(2 * np.pi * 3.1 * t) * np.exp(-0.05 * t)
+    two = np.column_stack([sine, 0.5 * sine + 0.01 * rng.normal(size=t.size)])
+    gappy = two.copy()
+    for s in range(20, 600, 90):
+        gappy[s:s + 30] = np.nan  # NaN runs
+    half = two.copy()
+    half[100:500] = np.nan
+    irregular = np.sort(rng.uniform(0, 10, 600))
+    shuffled = rng.permutation(t.size)
+    return [
+        ("constant", t, np.ones((600, 3)), []),
+        ("zeros", t, np.zeros((600, 2)), []),
+        ("all NaN", t, np.full((600, 2), np.nan), []),
+        ("a NaN channel", t, np.column_stack([sine, np.full(600, np.nan)]), []),
+        ("one channel", t, sine[:, None], []),
+        ("20 samples", t[:20], two[:20], []),
+        ("5 samples", t[:5], two[:5], []),
+        ("1 sample", t[:1], two[:1], []),
+        ("no rows", t[:0], two[:0], []),
+        ("NaN runs", t, gappy, []),
+        ("80 % missing in the middle", t, half, []),
+        ("irregular stamps", irregular, np.column_stack([np.sin(2 * np.pi * 3.1 * irregular)] * 2), []),
+        ("duplicate stamps", np.repeat(t[::2], 2), two, []),
+        ("reversed stamps", t[::-1], two, []),
+        ("shuffled stamps", t[shuffled], two[shuffled], []),
+        ("two distinct stamps", np.repeat([0.0, 1.0], 300), two, []),
+        ("unix-time stamps", t + 1.7e9, two, []),
+        ("huge offset", t, 1e9 + two, []),
+        ("huge values", t, 1e300 * two, []),
+        ("tiny values", t, 1e-300 * two, []),
+        ("inf cells", t, np.where(rng.random(two.shape) < 0.05, np.inf, two), []),
+        ("white noise", t, rng.normal(size=(600, 3)), []),
+        ("an impulse", t, np.where(np.arange(600)[:, None] == 300, 1.0, 0.0) * np.ones((1, 2)), []),
+        ("a step", t, (t[:, None] > 5) * np.ones((1, 2)), []),
+        ("a ramp", t, t[:, None] * np.ones((1, 2)), []),
+        ("square wave", t, np.sign(np.sin(2 * np.pi * 2 * t))[:, None] * np.ones((1, 2)), []),
+        ("quantised", t, np.round(3 * two), []),
+        ("at Nyquist", t, ((-1.0) ** np.arange(600))[:, None] * np.ones((1, 2)), []),
+        ("slower than the record", t, np.sin(2 * np.pi * 0.01 * t)[:, None] * np.ones((1, 2)), []),
+        ("identical channels", t, np.column_stack([sine] * 4), []),
+        ("10 samples over 1000 s", np.linspace(0, 1000, 10), rng.normal(size=(10, 2)), []),
+        ("1 MHz", np.arange(2000) / 1e6, rng.normal(size=(2000, 2)), []),
+        ("60 channels", t[:100], rng.normal(size=(100, 60)), []),
+        ("band above Nyquist", t, two, ["--band", "40", "50"]),
+        ("band below the record", t, two, ["--band", "0.01", "0.05"]),
+        ("window longer than the record", t, two, ["--window", "100"]),
+        ("window of 0.05 s", t, two, ["--window", "0.05"]),
+    ]
+
+
+@pytest.mark.filterwarnings("error")  # a stray RuntimeWarning is a bug too (it would print on stderr)
+@pytest.mark.parametrize("name, t, Y, extra", _fuzz_records(), ids=[r[0] for r in _fuzz_records()])
+def test_fuzzed_records_never_crash(name, t, Y, extra, tmp_path, capsys):
+    """Exit 0 with a modal.json, or exit 2 with one line: never an internal error (exit 1)."""
+    path = tmp_path / "signals.csv"
+    cols = [f"c{j}" for j in range(Y.shape[1])]
+    rows = [",".join(["t", *cols])] + [",".join(repr(float(v)) if not np.isnan(v) else "" for v in (ti, *yi))
+                                       for ti, yi in zip(t, Y)]
+    path.write_text("\n".join(rows) + "\n")  # repr: huge, tiny and inf cells as they are
+    out = tmp_path / "modal.json"
+    code = main(["modal", str(path), "--out", str(out), *extra])
+    err = capsys.readouterr().err
+    assert code in (0, 2), err
+    if code == 2:
+        assert len(err.strip().splitlines()) == 1 and err.startswith("bladevib modal: error: ")
+    else:
+        doc = json.loads(out.read_text())
+        assert all(isinstance(m["flags"], list) for m in doc["modes"])

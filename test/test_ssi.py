@@ -3,7 +3,7 @@ import numpy as np
 import pytest
 
 from bladevib_ros.bench.modal import ambient, cantilever, stamps
-from bladevib_ros.core import ssi
+from bladevib_ros.core import clustering, ssi
 
 
 def _decay(freq_hz, damping, shapes, fs_hz, n):
@@ -37,7 +37,8 @@ def test_noise_free_free_decay_gives_exact_poles():
     freq, zeta = np.array([1.3, 4.1]), np.array([0.02, 0.01])
     shapes = np.array([[1.0, 0.6, 0.2], [0.5, -0.4, 1.0]])
     Y = _decay(freq, zeta, shapes, 50.0, 1500)
-    poles = ssi.poles_by_order(Y, 50.0, 10, ssi.SsiParams(order_min=4, order_max=4))
+    poles, skipped = ssi.poles_by_order(Y, 50.0, 10, ssi.SsiParams(order_min=4, order_max=4))
+    assert skipped == 0
     P = poles[0]
     order = np.argsort(P.freq_hz)
     assert np.allclose(P.freq_hz[order], freq, rtol=1e-7)
@@ -52,9 +53,9 @@ def test_stabilisation_selects_the_physical_modes_only():
     t = stamps(60, 60, rng)
     Y = ambient(truth, t, 0.05, rng)
     p = ssi.SsiParams()
-    poles = ssi.poles_by_order(Y, 60.0, 40, p)
+    poles, _ = ssi.poles_by_order(Y, 60.0, 40, p)
     ssi.stabilise(poles, p, 60.0)
-    modes = ssi.select_modes(poles, 0.2, 28.0, p)
+    modes, _ = clustering.cluster_modes(poles, 0.2, 28.0, p)
     found = np.array([m.freq_hz for m in modes])
     for f in truth.freq_hz:
         assert np.min(np.abs(found / f - 1)) < 0.02

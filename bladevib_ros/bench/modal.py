@@ -193,7 +193,8 @@ def bench_free_decay(trials: int, summary: dict) -> str:
 
 
 def bench_ambient(trials: int, summary: dict, windows_s=(30.0, 120.0)) -> str:
-    from bladevib_ros.core.modal import au_cov, identify
+    from bladevib_ros.core.identification import au_cov
+    from bladevib_ros.core.modal import identify
     from bladevib_ros.core.ssi import mac
 
     rows = []
@@ -303,7 +304,8 @@ def bench_sessions() -> str:
     """The simulator's free_decay and ambient sessions: their ground_truth.csv (+ tracker-level noise)."""
     import yaml
 
-    from bladevib_ros.core.modal import au_cov, identify
+    from bladevib_ros.core.identification import au_cov
+    from bladevib_ros.core.modal import identify
     from bladevib_ros.core.ssi import mac
     from bladevib_ros.io.tables import read_table
     from bladevib_ros.sim import ensure_session

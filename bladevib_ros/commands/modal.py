@@ -33,8 +33,8 @@ def configure(parser) -> None:
     parser.add_argument("--baseline", default="", help="a previous inspection's modal.json to compare with")
     parser.add_argument("--alarm-shift-pct", type=float, default=3.0, help="frequency shift vs baseline that raises the alarm")
     parser.add_argument("--exclude-hz", default="", help="non-structural frequencies to reject, e.g. rotor 1P,3P: 0.25,0.75")
-    parser.add_argument("--fmin", type=float, default=0.2, help="lowest frequency of interest (Hz)")
-    parser.add_argument("--fmax", type=float, default=0.0, help="highest frequency of interest (Hz; 0: 0.95 x Nyquist)")
+    parser.add_argument("--band", type=float, nargs=2, metavar=("FMIN", "FMAX"), default=None,
+                        help="analysis band in Hz (default: from the record: >= 10 cycles of FMIN, FMAX from the spectra)")
     parser.add_argument("--axis", choices=["x", "y"], default=None,
                         help="displacement.csv: use only <id>_d<axis>_mm columns, shapes keyed by point id")
 
@@ -56,7 +56,10 @@ def run(args) -> int:
         raise InputError(f"{args.signals}: no channels besides t")
     if args.window < 0 or args.hop < 0:
         raise InputError("--window and --hop must be positive")
-    params = ModalParams(freq_min_hz=args.fmin, freq_max_hz=args.fmax or None, exclude_hz=_floats(args.exclude_hz),
+    fmin, fmax = args.band or (0.0, 0.0)
+    if args.band and not 0 <= fmin < fmax < np.inf:
+        raise InputError(f"--band {fmin:g} {fmax:g}: needs 0 <= FMIN < FMAX")
+    params = ModalParams(freq_min_hz=fmin, freq_max_hz=fmax or None, exclude_hz=_floats(args.exclude_hz),
                          alarm_shift_pct=args.alarm_shift_pct)
     baseline = read_modal_json(args.baseline) if args.baseline else None
     ident = identify_record(table.t_s, Y, channels, params, args.window, args.hop, baseline)
@@ -68,10 +71,15 @@ def run(args) -> int:
     print(f"bladevib modal: {len(channels)} channels, {rep.n_input} samples at {rep.fs_hz:.3f} Hz, "
           f"{rep.n_dropped_frames} dropped frames, jitter {rep.jitter_rms_s * 1e3:.2f} ms RMS, "
           f"{100 * rep.missing_fraction:.1f} % missing; excitation {result.excitation}")
+    for w in result.warnings:
+        print(f"  warning: {w}")
+    for e in result.excluded_channels:
+        print(f"  channel {e['channel']} left out: {e['reason']}")
     for md in result.modes:
         extra = f", {md.baseline['shift_pct']:+.2f} % vs baseline" if md.baseline else ""
-        print(f"  {md.frequency_hz:9.4f} Hz  zeta {100 * md.damping_ratio:6.3f} %  c.o.v.(f) {100 * md.frequency_cov:.3f} %"
-              f"  SNR {md.snr_db:5.1f} dB{'  possible alias' if md.possible_alias else ''}{extra}")
+        flags = f"  [{', '.join(md.flags)}]" if md.flags else ""
+        print(f"  {md.frequency_hz:9.4f} Hz ± {md.frequency_std_hz:.2g}  zeta {100 * md.damping_ratio:6.3f} % "
+              f"± {100 * md.damping_std:.2g}  SNR {md.snr_db:5.1f} dB{flags}{extra}")
     for rj in result.rejected:
         print(f"  rejected {rj['frequency_hz']:.4f} Hz: {rj['reason']}")
     if result.alarm:

@@ -26,381 +26,87 @@ from __future__ import annotations
 import math
 from collections import deque
 from collections.abc import Mapping
-from dataclasses import asdict, dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
 
-from bladevib_ros.core import decay, spectral, ssi
-from bladevib_ros.core.resample import SamplingReport, to_uniform
+from bladevib_ros.core import ssi
+from bladevib_ros.core.identification import identify_uniform
+from bladevib_ros.core.modal_types import ModalInputError, ModalParams, ModalResult
+from bladevib_ros.core.resample import to_uniform
 from bladevib_ros.core.settings import Setting, resolve
 from bladevib_ros.errors import InputError
 
-
-class ModalInputError(InputError):
-    """Signals that cannot be identified (shape mismatch, too short)."""
-
-
-@dataclass
-class ModalParams:
-    freq_min_hz: float = 0.2
-    freq_max_hz: float | None = None  # None: 0.95 × Nyquist
-    snr_min_db: float = 6.0  # ambient detection: FDD s1 over its local floor at the mode
-    decay_snr_min_db: float = 15.0  # free decay detection: mode energy over a fitted noise component's (2mσ²)
-    welch_segments: int = 4  # window length / Welch segment length (50 % overlap)
-    exclude_hz: tuple[float, ...] = ()  # non-structural frequencies (1P, 3P, ...)
-    exclude_tol_pct: float = 2.0  # a mode within this of an excluded frequency is rejected
-    alias_guard: float = 0.8  # modes above this fraction of Nyquist are flagged as possible aliases
-    decay_start_drop_db: float = 10.0  # free decay: the starting poles must lower the peaks this much
-    decay_peak_max_db: float = 8.0  # free decay: the fit's residual keeps no more than this at the modes
-    max_gap_periods: float = 3.0  # longest gap (in sample periods) interpolated across
-    max_missing_fraction: float = 0.25  # a channel missing more of the record is left out (its shape entry too)
-    alarm_shift_pct: float = 3.0  # |frequency shift| vs baseline that raises the alarm
-    baseline_mac_min: float = 0.8  # a baseline mode matches only with at least this MAC
-    whittle: bool = True  # ambient: refine SSI modes by a Whittle fit of the modal coordinate
-    whittle_min_bins: float = 2.0  # ... when the half-power bandwidth 2ζf spans this many FFT bins
-    ssi: ssi.SsiParams = field(default_factory=ssi.SsiParams)
-
-
-@dataclass
-class Mode:
-    frequency_hz: float
-    damping_ratio: float
-    shape: np.ndarray  # [m] real, max abs 1, largest component positive
-    snr_db: float
-    n_stable_poles: int
-    frequency_cov: float  # reported relative standard uncertainty of f (max of the estimates below)
-    damping_cov: float
-    au_frequency_cov: float  # Au's floor for this record length
-    au_damping_cov: float
-    method: str  # "ssi-cov", "ssi-cov+whittle" (ambient) or "decay-fit" (free decay)
-    mac_fdd: float  # MAC between this shape and the FDD first singular vector at the mode
-    energy_snr_db: float = float("nan")  # free decay: mode energy / noise energy over the record, all channels
-    possible_alias: bool = False
-    alias_candidates_hz: list[float] = field(default_factory=list)
-    track_id: int | None = None
-    window_std_hz: float | None = None  # spread across windows (sliding or sub-windows)
-    baseline: dict | None = None  # {frequency_hz, shift_pct, mac, alarm}
-
-
-@dataclass
-class ModalResult:
-    channels: list[str]
-    modes: list[Mode]
-    t_start_s: float
-    t_end_s: float
-    sampling: SamplingReport | None
-    excitation: str  # "free_decay", "ambient" or "none" (no stable mode)
-    rejected: list[dict] = field(default_factory=list)  # {frequency_hz, reason}
-    excluded_channels: list[dict] = field(default_factory=list)  # {channel, missing_fraction}: not used
-    windows: list[dict] = field(default_factory=list)
-    alarm: bool = False
-    params: dict = field(default_factory=dict)
-
-    @property
-    def duration_s(self) -> float:
-        return self.t_end_s - self.t_start_s
-
-    def to_dict(self) -> dict:
-        """The modal.json document (interfaces §2) plus the extra keys."""
-        modes = []
-        for md in self.modes:
-            d = {"frequency_hz": md.frequency_hz, "damping_ratio": md.damping_ratio,
-                 "shape": {c: float(v) for c, v in zip(self.channels, md.shape) if np.isfinite(v)}}
-            d.update({k: v for k, v in asdict(md).items() if k not in d})
-            modes.append(d)
-        return {"modes": modes, "channels": list(self.channels), "t_start_s": self.t_start_s,
-                "t_end_s": self.t_end_s, "duration_s": self.duration_s, "excitation": self.excitation,
-                "sampling": self.sampling.to_dict() if self.sampling else None, "rejected": self.rejected,
-                "excluded_channels": self.excluded_channels, "alarm": self.alarm, "windows": self.windows, "params": self.params}
-
-    @classmethod
-    def from_dict(cls, doc: dict) -> ModalResult:
-        """Rebuild from a modal.json document (only the §2 keys are required)."""
-        if not isinstance(doc, dict) or not isinstance(doc.get("modes"), list):
-            raise ModalInputError("modal.json needs a 'modes' list")
-        channels: list[str] = list(doc.get("channels") or [])
-        modes = []
-        for i, raw in enumerate(doc["modes"]):
-            try:
-                f, z, shape = float(raw["frequency_hz"]), float(raw["damping_ratio"]), dict(raw["shape"])
-            except (KeyError, TypeError, ValueError):
-                raise ModalInputError(f"modal.json mode {i}: needs frequency_hz, damping_ratio and shape") from None
-            for c in shape:
-                if c not in channels:
-                    channels.append(c)
-            modes.append((f, z, shape, raw))
-        out = []
-        nan = float("nan")
-        for f, z, shape, raw in modes:
-            vec = np.array([float(shape.get(c, np.nan)) for c in channels])
-            out.append(Mode(f, z, vec, float(raw.get("snr_db", nan)), int(raw.get("n_stable_poles", 0)),
-                            float(raw.get("frequency_cov", nan)), float(raw.get("damping_cov", nan)),
-                            float(raw.get("au_frequency_cov", nan)), float(raw.get("au_damping_cov", nan)),
-                            str(raw.get("method", "unknown")), float(raw.get("mac_fdd", nan)),
-                            track_id=raw.get("track_id")))
-        return cls(channels, sorted(out, key=lambda m: m.frequency_hz), float(doc.get("t_start_s", nan)),
-                   float(doc.get("t_end_s", nan)), None, str(doc.get("excitation", "unknown")))
-
-
-def real_shape(phi: np.ndarray) -> np.ndarray:
-    """Complex shape → real: rotate by the phase of its largest component, keep the real part,
-    scale to max abs 1 with the largest component positive."""
-    phi = np.asarray(phi, complex)
-    phi = np.where(np.isfinite(phi), phi, 0)
-    k = int(np.argmax(np.abs(phi)))
-    if abs(phi[k]) == 0:
-        return np.zeros(phi.size)
-    v = (phi * np.exp(-1j * np.angle(phi[k]))).real
-    return v / v[k]
-
-
-def au_cov(freq_hz: float, damping: float, duration_s: float) -> tuple[float, float]:
-    """Au's asymptotic c.o.v. of frequency and damping for an ambient record of ``duration_s``."""
-    x = 2 * math.pi * freq_hz * duration_s
-    z = max(damping, 1e-6)
-    return math.sqrt(z / x), math.sqrt(1 / (z * x))
-
-
-def alias_candidates(freq_hz: float, fs_hz: float, freq_limit_hz: float) -> list[float]:
-    """Frequencies above Nyquist that fold onto ``freq_hz`` when sampled at ``fs_hz``: k·fs ± f."""
-    out = []
-    k = 1
-    while k * fs_hz - freq_hz <= freq_limit_hz:
-        out += [c for c in (k * fs_hz - freq_hz, k * fs_hz + freq_hz) if c <= freq_limit_hz]
-        k += 1
-    return out
-
-
-def _alias_test(t_s: np.ndarray, q: np.ndarray, freq_hz: float, damping: float, candidates: list[float]) -> list[float]:
-    """Jittered stamps break aliasing: content truly at ``f_c`` stays coherent at ``f_c`` in a
-    non-uniform DFT at the real stamps and smears at its alias ``f``. A candidate whose band
-    power (±max(2ζf, 3/T)) exceeds the mode's own is the likelier origin. Only informative when
-    the jitter dephases the candidates (2π·f_c·jitter ≳ 0.3; checked by the caller)."""
-    ok = np.isfinite(q)
-    t, q = t_s[ok], q[ok] - np.mean(q[ok])
-    hw = max(2 * damping * freq_hz, 3.0 / (t[-1] - t[0]))
-    offsets = np.linspace(-hw, hw, 9)
-
-    def band_power(f):
-        return float(np.sum(np.abs(np.exp(-2j * np.pi * np.outer(f + offsets, t)) @ q) ** 2))
-
-    p0 = band_power(freq_hz)
-    power = {c: band_power(c) for c in candidates}
-    return sorted((c for c in candidates if power[c] > p0), key=lambda c: -power[c])
 
 
 def identify(t_s, Y, channel_names: list[str], params: ModalParams | None = None,
              baseline: ModalResult | None = None) -> ModalResult:
     """Identify the modes of ``Y[n, m]`` sampled at ``t_s`` (s, may be irregular; NaN = missing)."""
     p = params or ModalParams()
-    t = np.asarray(t_s, float)
+    t = np.asarray(t_s, float).reshape(-1)
     Y = np.asarray(Y, float)
     if Y.ndim != 2 or Y.shape[0] != t.size or Y.shape[1] != len(channel_names):
         raise ModalInputError(f"signals {Y.shape} do not match {t.size} stamps × {len(channel_names)} channels")
-    uni = to_uniform(t, Y, max_gap_periods=p.max_gap_periods)
-    missing = np.mean(~np.isfinite(uni.Y), axis=0)
-    drop = missing > p.max_missing_fraction
-    if drop.any() and not drop.all():
+    notes = []
+    stamped = np.isfinite(t)
+    if not stamped.all():
+        notes.append(f"{int(np.sum(~stamped))} rows without a finite time stamp left out")
+        t, Y = t[stamped], Y[stamped]
+    if t.size and np.any(np.diff(t) <= 0):
+        order = np.argsort(t, kind="stable")
+        first = np.concatenate([[True], np.diff(t[order]) > 0])
+        notes.append(f"stamps not increasing: rows sorted by time, {int(np.sum(~first))} with a repeated stamp left out")
+        t, Y = t[order][first], Y[order][first]
+    if t.size < 4:
+        raise ModalInputError(f"{t.size} distinct time stamps: too few for modal identification")
+    # A huge offset (a Unix time, a sensor's bias) costs precision in every product below, and
+    # huge or tiny values overflow or underflow them: stamps from 0, channels from their median,
+    # all scaled by one factor (shapes and SNRs are ratios, so they do not change).
+    t0 = float(t[0])
+    Y = np.where(np.isfinite(Y), Y, np.nan)
+    for j in np.flatnonzero(np.isfinite(Y).any(axis=0)):
+        Y[:, j] -= np.nanmedian(Y[:, j])
+    scale = float(np.nanmax(np.abs(Y))) if np.isfinite(Y).any() else 0.0
+    if scale > 0:
+        Y /= scale
+    uni = to_uniform(t - t0, Y, max_gap_periods=p.max_gap_periods)
+    drop = _unusable_channels(uni.Y, p.max_missing_fraction)
+    if len(drop) == len(channel_names):
+        raise ModalInputError("no usable channel: " + "; ".join(f"{channel_names[j]} {why['reason']}"
+                                                               for j, why in drop.items()))
+    if drop:
         # Welch skips every segment a sparse channel leaves gaps in, and SSI's correlations
         # would be dominated by its gaps: identify on the well-sampled channels, the others'
         # shape entries are unknown (NaN) rather than a guess.
-        keep = np.flatnonzero(~drop)
+        keep = [j for j in range(len(channel_names)) if j not in drop]
         part = identify(t, Y[:, keep], [channel_names[j] for j in keep], p, baseline)
         part.channels = list(channel_names)
         for md in part.modes:
             shape = np.full(len(channel_names), np.nan)
             shape[keep] = md.shape
             md.shape = shape
-        part.excluded_channels = [{"channel": channel_names[j], "missing_fraction": round(float(missing[j]), 4)}
-                                  for j in np.flatnonzero(drop)]
+        part.excluded_channels = [{"channel": channel_names[j], **why} for j, why in drop.items()]
+        part.warnings = notes + part.warnings
         return part
-    fs, n, m = uni.fs_hz, uni.Y.shape[0], Y.shape[1]
-    nyq = fs / 2
-    f_hi = min(p.freq_max_hz or 0.95 * nyq, 0.95 * nyq)
-    duration = float(t[-1] - t[0])
-    result = ModalResult(list(channel_names), [], float(t[0]), float(t[-1]), uni.report, "none",
-                         params={"freq_min_hz": p.freq_min_hz, "freq_max_hz": f_hi, "exclude_hz": list(p.exclude_hz),
-                                 "snr_min_db": p.snr_min_db, "alarm_shift_pct": p.alarm_shift_pct})
-    if n < 64 or duration * p.freq_min_hz < 1:
-        raise ModalInputError(f"{n} samples over {duration:.1f} s: too short for modes above {p.freq_min_hz} Hz")
-    nperseg = max(32, n // p.welch_segments)
-    spec = spectral.welch_csd(uni.Y, fs, nperseg)
-    i = ssi.auto_block_rows(fs, p.freq_min_hz, m, p.ssi)
-    if n < 4 * i:
-        i = max(2, n // 4)
-    # Cells bridged across a dropped frame stay in: leaving them out of the correlations
-    # (they could be skipped) weights a non-stationary free decay unevenly across lags and
-    # breaks the exact T = OΓ structure, which costs more than the spline's error.
-    poles = ssi.poles_by_order(uni.Y, fs, i, p.ssi)
-    ssi.stabilise(poles, p.ssi, n / fs)
-    found = ssi.select_modes(poles, p.freq_min_hz, f_hi, p.ssi)
-    s1, u1 = spectral.fdd(spec)
-    # Excluded (non-structural) frequencies stay in the model until the end: a free-decay
-    # fit must still explain the rotor harmonic, it is only not reported as a mode.
-    kept = list(found)
-    if not kept:
-        return result
-    freq = np.array([sm.freq_hz for sm in kept])
-    zeta = np.array([sm.damping for sm in kept])
-    data_db = _peaks_left_db(spec, freq, zeta)
-
-    def residual_db(R: np.ndarray, sel: np.ndarray) -> float:
-        ru = to_uniform(t, R, fs_hz=fs, max_gap_periods=p.max_gap_periods, cubic=False)
-        return _peaks_left_db(spectral.welch_csd(ru.Y, fs, nperseg), freq[sel], zeta[sel])
-
-    # Free decay? The starting poles must already remove most of the resonance peaks
-    # (an ambient response keeps them), and the converged fit must leave ~white noise.
-    # Poles the fit cannot support (damping <= 0, moved > 5 %, not significant) are dropped
-    # and the rest refitted.
-    all_ = np.arange(len(kept))
-    fit = decay.fit_decay(t, Y, freq, zeta, gate=lambda R: data_db - residual_db(R, all_) >= p.decay_start_drop_db)
-    sel = all_
-    decay_rejects: list[dict] = []
-    while fit is not None and sel.size:
-        bad = ((fit.damping <= 0) | (np.abs(fit.freq_hz - freq[sel]) > 0.05 * freq[sel])
-               | ~(fit.detect_snr_db >= p.decay_snr_min_db))
-        if not bad.any():
-            break
-        decay_rejects += [{"frequency_hz": float(freq[j]), "reason": f"free-decay fit: not significant "
-                           f"(SNR {fit.detect_snr_db[q]:.1f} dB, damping {fit.damping[q]:.3g})"}
-                          for q, j in enumerate(sel) if bad[q]]
-        sel = sel[~bad]
-        fit = decay.fit_decay(t, Y, freq[sel], zeta[sel]) if sel.size else None
-    if fit is not None and fit.converged and residual_db(fit.residual, sel) <= p.decay_peak_max_db:
-        method = "decay-fit"
-        result.rejected += decay_rejects
-        kept = [kept[j] for j in sel]
-        freq, zeta, shapes = fit.freq_hz, fit.damping, fit.shapes
-        f_std, z_std, energy_snr = fit.freq_std_hz, fit.damping_std, fit.snr_db
-        snrs = fit.detect_snr_db
-    else:
-        method = "ssi-cov"
-        kept, snrs = _claim_fdd_peaks(kept, spec, p, f_hi, result.rejected)
-        freq = np.array([sm.freq_hz for sm in kept])
-        zeta = np.array([sm.damping for sm in kept])
-        shapes = np.array([sm.shape for sm in kept]).reshape(len(kept), m)
-        f_std = np.array([sm.freq_spread_hz for sm in kept])
-        z_std = np.zeros(len(kept))
-        energy_snr = np.full(len(kept), np.nan)
-    snr_min = p.decay_snr_min_db if method == "decay-fit" else p.snr_min_db
-    ok = snrs >= snr_min
-    for k in np.flatnonzero(~ok):
-        result.rejected.append({"frequency_hz": float(freq[k]), "reason": f"SNR {snrs[k]:.1f} dB < {snr_min:g} dB"})
-    tol = np.maximum(p.exclude_tol_pct / 100 * freq, spec.freq_hz[1] / 2)
-    for k in np.flatnonzero(ok):
-        near = [x for x in p.exclude_hz if abs(x - freq[k]) <= tol[k]]
-        if near:
-            ok[k] = False
-            result.rejected.append({"frequency_hz": float(freq[k]),
-                                    "reason": f"excluded non-structural frequency {near[0]:g} Hz"})
-    kept = [sm for sm, o in zip(kept, ok) if o]
-    freq, zeta, shapes, f_std, z_std, snrs = freq[ok], zeta[ok], shapes[ok], f_std[ok], z_std[ok], snrs[ok]
-    energy_snr = energy_snr[ok]
-    if not kept:
-        return result
-    if method == "ssi-cov":
-        method = _whittle_refine(uni.Y, fs, freq, zeta, shapes, p)
-    result.excitation = "free_decay" if method == "decay-fit" else "ambient"
-    for k, sm in enumerate(kept):
-        shape = real_shape(shapes[k])
-        au_f, au_z = au_cov(freq[k], zeta[k], duration)
-        if method == "decay-fit":
-            f_cov, z_cov = f_std[k] / freq[k], z_std[k] / zeta[k]
-        else:
-            f_cov, z_cov = max(au_f, f_std[k] / freq[k]), au_z
-        kb = int(np.argmin(np.abs(spec.freq_hz - freq[k])))
-        cands = alias_candidates(freq[k], fs, fs + freq[k])
-        alias = freq[k] > p.alias_guard * nyq
-        stronger = []
-        if 2 * np.pi * uni.report.jitter_rms_s * (fs - freq[k]) >= 0.3:
-            q = np.where(np.isfinite(Y).any(axis=1), np.nansum(Y * shape, axis=1), np.nan)  # modal coordinate
-            stronger = _alias_test(t, q, freq[k], zeta[k], cands)
-        result.modes.append(Mode(float(freq[k]), float(zeta[k]), shape, float(snrs[k]), sm.n_poles, float(f_cov),
-                                 float(z_cov), au_f, au_z, method, ssi.mac(u1[kb], shape),
-                                 energy_snr_db=float(energy_snr[k]), possible_alias=bool(alias or stronger),
-                                 alias_candidates_hz=[float(c) for c in (stronger or (cands[:2] if alias else []))]))
-    result.modes.sort(key=lambda md: md.frequency_hz)
+    result = identify_uniform(t - t0, Y, uni, list(channel_names), p)
+    result.t_start_s, result.t_end_s = result.t_start_s + t0, result.t_end_s + t0
+    result.warnings = notes + result.warnings
     if baseline is not None:
         compare_baseline(result, baseline, p)
     return result
 
 
-def _peaks_left_db(spec: spectral.Spectrum, freq: np.ndarray, zeta: np.ndarray) -> float:
-    """Largest band-mean of the PSD trace at the modes over its local floor, in dB.
-
-    Applied to a free decay's fit residual it is ≈ 0 dB (white noise left);
-    an ambient response keeps its resonances (≫ 0 dB)."""
-    if spec.n_segments == 0:
-        return float("inf")
-    tr = np.real(np.trace(spec.G, axis1=1, axis2=2))
-    floor = spectral.noise_floor(tr, max(9, tr.size // 4))
-    df = spec.freq_hz[1] - spec.freq_hz[0]
-    worst = -np.inf
-    for f, z in zip(freq, zeta):
-        band = np.abs(spec.freq_hz - f) <= max(df, z * f)
-        k = int(np.argmin(np.abs(spec.freq_hz - f)))
-        worst = max(worst, 10 * np.log10(np.mean(tr[band]) / floor[k]) if floor[k] > 0 else np.inf)
-    return float(worst)
-
-
-def _whittle_refine(Yu: np.ndarray, fs_hz: float, freq: np.ndarray, zeta: np.ndarray, shapes: np.ndarray,
-                    p: ModalParams) -> str:
-    """Ambient: refine each SSI mode by a Whittle (Bayesian-FFT-like) fit of its modal coordinate.
-
-    The modal filter ``Q = Y pinv(Φ)ᵀ`` (real shapes) separates the modes; a fit that
-    leaves the SSI frequency by more than 2ζf is not trusted and the SSI value stays.
-    Updates ``freq`` and ``zeta`` in place; returns the method label.
-    """
-    if not p.whittle:
-        return "ssi-cov"
-    Phi = np.array([real_shape(s) for s in shapes])  # [K, m]
-    Z = np.where(np.isfinite(Yu), Yu - np.nanmean(Yu, axis=0), 0.0)
-    Q = Z @ np.linalg.pinv(Phi)
-    used = False
-    T = Yu.shape[0] / fs_hz
-    for k in range(freq.size):
-        if 2 * zeta[k] * freq[k] * T < p.whittle_min_bins:
-            continue  # peak narrower than the FFT resolution: the periodogram cannot resolve it
-        w = spectral.whittle_sdof(Q[:, k], fs_hz, freq[k], zeta[k])
-        if w.success and abs(w.freq_hz - freq[k]) <= 2 * zeta[k] * freq[k]:
-            freq[k], zeta[k], used = w.freq_hz, w.damping, True
-    return "ssi-cov+whittle" if used else "ssi-cov"
-
-
-def _claim_fdd_peaks(cands: list[ssi.SsiMode], spec: spectral.Spectrum, p: ModalParams, f_hi: float,
-                     rejected: list[dict]) -> tuple[list[ssi.SsiMode], np.ndarray]:
-    """Ambient response: FDD detects, SSI refines. Each FDD peak with SNR ≥ ``snr_min_db`` is
-    claimed by the SSI mode within ``max(2 bins, 2ζf)`` holding the most stable poles;
-    SSI modes without a peak (split or noise poles) are rejected."""
-    peaks = spectral.fdd_peaks(spec, p.freq_min_hz, f_hi, p.snr_min_db) if spec.n_segments else []
-    df_bin = spec.freq_hz[1] - spec.freq_hz[0] if spec.freq_hz.size > 1 else np.inf
-    claimed: dict[int, float] = {}
-    for pk in peaks:
-        near = [j for j, sm in enumerate(cands)
-                if abs(sm.freq_hz - pk.freq_hz) <= max(2 * df_bin, 2 * sm.damping * sm.freq_hz)]
-        if near:
-            j = max(near, key=lambda j: (cands[j].n_poles, -abs(cands[j].freq_hz - pk.freq_hz)))
-            claimed[j] = max(claimed.get(j, -np.inf), pk.snr_db)
-    for j, sm in enumerate(cands):
-        if j not in claimed:
-            rejected.append({"frequency_hz": sm.freq_hz, "reason": f"no FDD peak with SNR >= {p.snr_min_db:g} dB"})
-    # One physical mode can leave two SSI clusters (pole splitting, a noise ripple on a broad
-    # peak): same shape, nearby frequency; keep the stronger one. Distinct modes have
-    # (mass-)orthogonal shapes, so with >= 3 channels a MAC >= 0.95 within 25 % is one mode;
-    # with fewer channels every MAC is high and only 10 % apart counts.
-    m = cands[0].shape.size if cands else 0
-    span, mac_twin = (0.25, 0.95) if m >= 3 else (0.10, 0.9)
-    order = sorted(claimed, key=lambda j: (-claimed[j], -cands[j].n_poles))
-    keep: list[int] = []
-    for j in order:
-        twin = [q for q in keep if abs(cands[q].freq_hz / cands[j].freq_hz - 1) <= span
-                and ssi.mac(cands[q].shape, cands[j].shape) >= mac_twin]
-        if twin:
-            rejected.append({"frequency_hz": cands[j].freq_hz, "reason": f"split pole of {cands[twin[0]].freq_hz:.4g} Hz"})
-        else:
-            keep.append(j)
-    order = sorted(keep)
-    return [cands[j] for j in order], np.array([claimed[j] for j in order])
+def _unusable_channels(Yu: np.ndarray, max_missing: float) -> dict[int, dict]:
+    """Channels that cannot take part, {index: {missing_fraction, reason}}: too many missing cells, or constant."""
+    out = {}
+    for j in range(Yu.shape[1]):
+        ok = np.isfinite(Yu[:, j])
+        missing = round(float(1 - ok.mean()), 4)
+        if missing > max_missing:
+            out[j] = {"missing_fraction": missing, "reason": f"missing in {100 * missing:.0f} % of the record"}
+        elif np.ptp(Yu[ok, j]) == 0:
+            out[j] = {"missing_fraction": missing, "reason": "constant"}
+    return out
 
 
 def compare_baseline(result: ModalResult, baseline: ModalResult, p: ModalParams) -> None:
@@ -582,8 +288,8 @@ def identify_record(t_s, Y, channel_names: list[str], params: ModalParams | None
 SETTINGS = (
     Setting("window_s", 30.0, "analysis window (s)", 2.0, 3600.0),
     Setting("hop_s", 1.0, "time between windows (s of stamp time)", 0.05, 3600.0),
-    Setting("freq_min_hz", 0.2, "lowest frequency of interest", 0.001, 1000.0),
-    Setting("freq_max_hz", 0.0, "highest frequency of interest (0 = 0.95 x Nyquist)", 0.0, 1000.0),
+    Setting("freq_min_hz", 0.0, "lowest frequency of interest (0 = from the window: >= 10 cycles)", 0.0, 1e5),
+    Setting("freq_max_hz", 0.0, "highest frequency of interest (0 = from the spectra, at most 0.95 x Nyquist)", 0.0, 1e5),
     Setting("exclude_hz", "", "comma-separated non-structural frequencies to reject (rotor 1P, 3P)"),
     Setting("alarm_shift_pct", 3.0, "WARN when a mode moves more than this vs baseline (%)", 0.0, 100.0),
     Setting("snr_min_db", 6.0, "detection SNR of a mode (dB)", 0.0, 60.0),

@@ -12,17 +12,20 @@ truncated at order n gives ``O = U_n S_n^{1/2}``; the shift invariance
 ``λ`` of A are the discrete poles, ``μ = fs ln λ``, ``f = |μ|/2π``,
 ``ζ = -Re μ/|μ|``, shapes ``φ = C ψ``.
 
+With more channels than ``max_references``, the references (the columns of
+``R_k = E[y_{t+k} z_t^T]``) are the ``z = Wᵀy`` on the leading principal
+components (reference-based SSI-cov, same paper): T is (i·m) × (i·r), which
+buys more block rows for the same SVD cost; every channel still enters ``O``.
+
 The correlations use the same set of start samples for every lag
 (``R_k = Σ_{s<j} y_{s+k} y_s^T`` with fixed ``j``), which keeps ``T = O Γ``
 exact for a free decay too (a sum of damped exponentials in ``k``), not only
 in the stationary limit.
 
-Automatic selection (as in Magalhães, Cunha & Caetano 2009, MSSP 23:316,
-simplified): a pole is *stable* when the next lower order has a pole within
-``tol_freq`` in frequency, ``tol_damping`` (relative) or ``tol_damping_abs`` in
-damping and MAC ≥ ``mac_min``;
-stable poles are clustered by frequency and shape; a cluster that holds stable
-poles at a sufficient fraction of the orders is a mode.
+Stabilisation: a pole is *stable* when the next lower order has a pole within
+``tol_freq`` in frequency, ``tol_damping`` (relative) or Au's scatter in
+damping and MAC ≥ ``mac_min``; the stable poles are grouped into modes by
+core/clustering.py.
 """
 from __future__ import annotations
 
@@ -42,8 +45,9 @@ class Poles:
 
 @dataclass
 class SsiParams:
-    block_rows: int = 0  # i; 0 = automatic (≈ one period of freq_min, at most max_toeplitz_rows / m)
-    max_toeplitz_rows: int = 200  # caps i·m: the SVD cost grows as (i·m)³
+    block_rows: int = 0  # i; 0 = automatic (≈ one period of freq_min, at most max_block_rows)
+    max_toeplitz_rows: int = 200  # caps the SVD cost at that of a square T of this size (max_block_rows)
+    max_references: int = 6  # more channels than this: references are their principal components
     order_min: int = 2
     order_max: int = 40
     order_step: int = 2
@@ -55,6 +59,7 @@ class SsiParams:
     damping_max: float = 0.20  # poles above are noise or numerical
     cluster_tol_freq: float = 0.02  # relative distance between stable poles of one cluster
     min_fraction: float = 0.3  # of the orders at which the mode must be stable
+    rank_tol: float = 1e-10  # singular values of T below this × the largest are numerical zero
 
 
 @dataclass
@@ -64,6 +69,7 @@ class SsiMode:
     shape: np.ndarray  # [m] complex
     n_poles: int  # stable poles in the cluster
     freq_spread_hz: float  # std of the cluster's frequencies (model-order scatter)
+    damping_spread: float = 0.0  # std of the cluster's damping ratios
 
 
 def mac(a: np.ndarray, b: np.ndarray) -> float:
@@ -76,11 +82,25 @@ def mac(a: np.ndarray, b: np.ndarray) -> float:
     return float(abs(np.vdot(a, b)) ** 2 / den) if den > 0 else 0.0
 
 
-def correlations(Y: np.ndarray, max_lag: int) -> np.ndarray:
-    """``R[k] = Σ_{s<j} y_{s+k} y_s^T / count`` for k = 0..max_lag, j = n - max_lag; NaN-aware.
+def references(Y: np.ndarray, n_max: int) -> np.ndarray | None:
+    """Projection ``W[m, r]`` onto the ``r = n_max`` principal components of ``Y`` (virtual reference
+    channels), or None when ``m ≤ n_max`` (every channel is a reference)."""
+    m = Y.shape[1]
+    if m <= n_max:
+        return None
+    ok = np.isfinite(Y)
+    Z = np.where(ok, Y - np.nanmean(Y, axis=0), 0.0)
+    _, V = np.linalg.eigh(Z.T @ Z)
+    return V[:, ::-1][:, :n_max]
+
+
+def correlations(Y: np.ndarray, max_lag: int, W: np.ndarray | None = None) -> np.ndarray:
+    """``R[k] = Σ_{s<j} y_{s+k} z_s^T / count`` for k = 0..max_lag, j = n - max_lag, with the
+    references ``z = Wᵀy`` (``W`` None: z = y); NaN-aware.
 
     Missing samples count as absent (pairs with a NaN are left out of both
-    sum and count), so gaps reduce the averaging, not the amplitude.
+    sum and count; a reference sample is absent when any channel is), so gaps
+    reduce the averaging, not the amplitude.
     """
     Y = np.asarray(Y, float)
     n, m = Y.shape
@@ -90,19 +110,32 @@ def correlations(Y: np.ndarray, max_lag: int) -> np.ndarray:
     ok = np.isfinite(Y)
     Z = np.where(ok, Y - np.nanmean(Y, axis=0), 0.0)
     M = ok.astype(float)
+    if W is not None:
+        row_ok = ok.all(axis=1)
+        Zr = np.where(row_ok[:, None], Z @ W, 0.0)
+        Mr = np.repeat(row_ok[:, None], W.shape[1], axis=1).astype(float)
+    else:
+        Zr, Mr = Z, M
     Zf = np.lib.stride_tricks.sliding_window_view(Z, j, axis=0)  # [max_lag+1, m, j]
-    R = Zf @ Z[:j]
+    R = Zf @ Zr[:j]
     if ok.all():
         return R / j
-    C = np.lib.stride_tricks.sliding_window_view(M, j, axis=0) @ M[:j]
+    C = np.lib.stride_tricks.sliding_window_view(M, j, axis=0) @ Mr[:j]
     return np.where(C > 0, R / np.maximum(C, 1), 0.0)
 
 
 def block_toeplitz(R: np.ndarray, i: int) -> np.ndarray:
-    """T[a, b] block = R[i + a - b], a, b = 0..i-1 (needs R up to lag 2i-1)."""
-    m = R.shape[1]
+    """T[a, b] block = R[i + a - b], a, b = 0..i-1 (needs R up to lag 2i-1); R[k] is m × r."""
+    m, r = R.shape[1], R.shape[2]
     idx = i + np.arange(i)[:, None] - np.arange(i)[None, :]
-    return R[idx].transpose(0, 2, 1, 3).reshape(i * m, i * m)
+    return R[idx].transpose(0, 2, 1, 3).reshape(i * m, i * r)
+
+
+def max_block_rows(m: int, p: SsiParams) -> int:
+    """Most block rows for ``m`` channels: the SVD of the (i·m) × (i·r) matrix T costs ~ i³·m·r²,
+    kept at ``max_toeplitz_rows³`` (with r = min(m, max_references) reference channels)."""
+    r = min(m, p.max_references)
+    return max(2, int(np.floor((p.max_toeplitz_rows ** 3 / (m * r * r)) ** (1 / 3) + 1e-9)))
 
 
 def auto_block_rows(fs_hz: float, freq_min_hz: float, m: int, p: SsiParams) -> int:
@@ -110,33 +143,49 @@ def auto_block_rows(fs_hz: float, freq_min_hz: float, m: int, p: SsiParams) -> i
         return p.block_rows
     i_needed = int(np.ceil(p.order_max / m)) + 1  # i·m must exceed the largest order
     i_period = int(np.ceil(fs_hz / max(freq_min_hz, 1e-3)))
-    return max(i_needed, min(i_period, p.max_toeplitz_rows // m))
+    return max(i_needed, min(i_period, max_block_rows(m, p)))
 
 
-def poles_by_order(Y: np.ndarray, fs_hz: float, i: int, p: SsiParams) -> list[Poles]:
-    """System poles at each model order ``order_min..order_max`` (step ``order_step``)."""
+def poles_by_order(Y: np.ndarray, fs_hz: float, i: int, p: SsiParams) -> tuple[list[Poles], int]:
+    """System poles at each model order ``order_min..order_max`` (step ``order_step``), and the
+    number of orders skipped: an order beyond the numerical rank of T (singular value under
+    ``rank_tol`` × the largest) or whose ``O↑`` block is singular has no determined state matrix."""
     m = Y.shape[1]
-    T = block_toeplitz(correlations(Y, 2 * i - 1), i)
-    U, S, _ = np.linalg.svd(T)
-    orders = list(range(p.order_min, min(p.order_max, i * m - m) + 1, p.order_step))
-    if not orders:
-        return []
-    O = U[:, :orders[-1]] * np.sqrt(S[:orders[-1]])
+    W = references(Y, p.max_references)
+    T = block_toeplitz(correlations(Y, 2 * i - 1, W), i)
+    r = m if W is None else W.shape[1]
+    orders = list(range(p.order_min, min(p.order_max, i * m - m, i * r) + 1, p.order_step))
+    if not orders or not np.all(np.isfinite(T)):
+        return [], len(orders)
+    try:
+        U, S, _ = np.linalg.svd(T)
+    except np.linalg.LinAlgError:
+        return [], len(orders)
+    rank = int(np.sum(S > p.rank_tol * S[0])) if S[0] > 0 else 0
+    usable = [n for n in orders if n <= rank]
+    skipped = len(orders) - len(usable)
+    if not usable:
+        return [], skipped
+    O = U[:, :usable[-1]] * np.sqrt(S[:usable[-1]])
     # The truncated O's are nested (first n columns), and so is the QR of O↑: one QR
     # gives every order's least-squares A_n = R_n⁻¹ (Qᵀ O↓)[:n, :n].
     Q, R = np.linalg.qr(O[:-m])
     M = Q.T @ O[m:]
     out = []
-    for n in orders:
-        A = np.linalg.solve(R[:n, :n], M[:n, :n])
-        lam, psi = np.linalg.eig(A)
-        keep = lam.imag > 0  # one of each conjugate pair; real poles are not vibration modes
+    for n in usable:
+        try:
+            A = np.linalg.solve(R[:n, :n], M[:n, :n])
+            lam, psi = np.linalg.eig(A)
+        except np.linalg.LinAlgError:
+            skipped += 1
+            continue
+        keep = (lam.imag > 0) & np.isfinite(lam)  # one of each conjugate pair; real poles are not vibration modes
         lam, psi = lam[keep], psi[:, keep]
         mu = np.log(lam) * fs_hz
         freq = np.abs(mu) / (2 * np.pi)
         zeta = -mu.real / np.abs(mu)
         out.append(Poles(n, freq, zeta, (O[:m, :n] @ psi).T, np.zeros(freq.size, bool)))
-    return out
+    return out, skipped
 
 
 def stabilise(poles: list[Poles], p: SsiParams, duration_s: float) -> None:
@@ -157,34 +206,3 @@ def stabilise(poles: list[Poles], p: SsiParams, duration_s: float) -> None:
                 if mac(prev.shapes[q], cur.shapes[k]) >= p.mac_min:
                     cur.stable[k] = True
                     break
-
-
-def select_modes(poles: list[Poles], freq_min_hz: float, freq_max_hz: float, p: SsiParams) -> list[SsiMode]:
-    """Cluster the stable poles and keep clusters stable at ≥ ``min_fraction`` of the orders."""
-    rows = [(P.freq_hz[k], P.damping[k], P.order, P.shapes[k]) for P in poles
-            for k in np.flatnonzero(P.stable) if freq_min_hz <= P.freq_hz[k] <= freq_max_hz]
-    if not rows:
-        return []
-    rows.sort(key=lambda r: r[0])
-    clusters: list[list] = [[rows[0]]]
-    for r in rows[1:]:
-        (clusters[-1].append(r) if (r[0] - clusters[-1][-1][0]) / r[0] <= p.cluster_tol_freq
-         else clusters.append([r]))
-    need = max(3, int(np.ceil(p.min_fraction * len(poles))))
-    modes = []
-    for c in clusters:
-        # Close modes can chain into one frequency cluster: split by shape around the most populous member.
-        while len(c) >= need:
-            f_med = np.median([r[0] for r in c])
-            ref = min(c, key=lambda r: (abs(r[0] - f_med), -r[2]))[3]
-            members = [r for r in c if mac(r[3], ref) >= 0.9]
-            c = [r for r in c if mac(r[3], ref) < 0.9]
-            if len({r[2] for r in members}) < need:
-                continue
-            f = np.array([r[0] for r in members])
-            z = np.array([r[1] for r in members])
-            best = min(members, key=lambda r: (abs(r[0] - np.median(f)), -r[2]))
-            # A median damping <= 0 means "not determined by this window" (Au's c.o.v. says how badly).
-            modes.append(SsiMode(float(np.median(f)), max(float(np.median(z)), 0.0), best[3], len(members),
-                                 float(np.std(f))))
-    return sorted(modes, key=lambda s: s.freq_hz)

@@ -12,5 +12,5 @@ if [[ "$(id -u)" != 0 ]] || ! command -v apt-get >/dev/null; then
 fi
 echo "bladevib: installing Debian chromium + chromium-driver for the browser test ..." >&2
 export DEBIAN_FRONTEND=noninteractive
-apt-get update -qq >/dev/null
-apt-get install -y -qq --no-install-recommends chromium chromium-driver >/dev/null
+{ apt-get update -qq && apt-get install -y -qq --no-install-recommends chromium chromium-driver; } >/dev/null \
+  || echo "bladevib: installing chromium failed: the browser test will skip" >&2

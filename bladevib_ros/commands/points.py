@@ -48,6 +48,8 @@ def run(args: argparse.Namespace) -> int:
 
     if args.seconds <= 0:
         raise PointsCommandError(f"--seconds must be positive, got {args.seconds}")
+    if not args.out.parent.is_dir():
+        raise PointsCommandError(f"folder not found for --out: {args.out.parent}")
     stamps_ns, frames = first_frames(args.bag, args.seconds)
     try:
         proposal = propose_points(frames)

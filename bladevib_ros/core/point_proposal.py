@@ -56,6 +56,8 @@ class ProposalParams:
     min_gradient: float = 8.0  # grey levels per px (Sobel / 8) below which a pixel is no edge
     moving_floor_px: float = 0.3  # RMS motion across an edge below which it is not measurably moving
     fixed_min_ratio: float = 0.25  # structure-tensor λmin/λmax of a fixed template (the tracker's edges: < 0.1)
+    min_motion_share: float = 0.4  # of the blade's largest motion (99th percentile): ρ 0.976 at 30 % in clutter
+    clean_edge_ratio: float = 0.05  # λmin/λmax of a blade template below which it holds a clean edge
     edge_alignment: float = 0.8  # |n·a| of a blade edge: its normal within ~37° of the motion direction
     border_margin_px: int = 24  # kept free beyond a template's half size, for the drift to come
 
@@ -101,7 +103,7 @@ def propose_points(frames: list[np.ndarray], params: ProposalParams | None = Non
     edge = np.zeros_like(blade)
     edge[blade] = np.abs(np.column_stack([gx[blade], gy[blade]]) @ direction) >= prm.edge_alignment * grad[blade]
     edge &= motion_px >= prm.moving_floor_px
-    blade_xy = _blade_points(edge, motion_px, detrended, first.shape, prm)
+    blade_xy = _blade_points(edge, motion_px, detrended, _template_texture(first, prm.blade_size_px)[1], prm)
     resid = _residual(p0, tracks, layers[structure])
     rms = np.sqrt(np.mean(np.sum(resid**2, axis=2), axis=1))
     fixed_xy = _fixed_points(first, p0[keep & (rms <= prm.rigid_px)], blade, prm)
@@ -238,17 +240,23 @@ def _inside(xy: np.ndarray, size: int, shape: tuple[int, int], margin: int) -> n
     return (xy[:, 0] >= half) & (xy[:, 0] <= shape[1] - 1 - half) & (xy[:, 1] >= half) & (xy[:, 1] <= shape[0] - 1 - half)
 
 
-def _blade_points(edge: np.ndarray, motion_px: np.ndarray, detrended: np.ndarray, shape: tuple[int, int],
+def _blade_points(edge: np.ndarray, motion_px: np.ndarray, detrended: np.ndarray, ratio: np.ndarray,
                   prm: ProposalParams) -> list[tuple[float, float]]:
-    """(x, y) of the blade points: the strongest-oscillating edge pixel of each span bin, tip first.
+    """(x, y) of the blade points, tip first: in each span bin where the motion is a fair share of the tip's, the
+    edge pixel that oscillates most, one whose template holds a clean edge (``ratio`` below
+    ``clean_edge_ratio``: no clutter beyond it) if there is one.
 
     The span runs along the principal axis of the edge pixels; the tip is the
-    end that moves most; bins are at least a template apart.
+    end that moves most; points are at least a template apart.
     """
     ys, xs = np.nonzero(edge)
     xy = np.column_stack([xs, ys]).astype(float)
-    inside = _inside(xy, prm.blade_size_px, shape, prm.border_margin_px)
-    xy, m, d = xy[inside], motion_px[ys[inside], xs[inside]], detrended[ys[inside], xs[inside]]
+    inside = _inside(xy, prm.blade_size_px, edge.shape, prm.border_margin_px)
+    ys, xs, xy = ys[inside], xs[inside], xy[inside]
+    m, d = motion_px[ys, xs], detrended[ys, xs]
+    # towards the root the motion fades into the tracker's noise: only where it is a fair share of the tip's
+    clean = ratio[ys, xs] < prm.clean_edge_ratio
+    fair = m >= prm.min_motion_share * np.percentile(m, 99)
     if len(xy) == 0:
         raise ValueError("the moving structure shows no edge across its motion inside the image")
     axis = _principal(xy - xy.mean(axis=0))
@@ -259,10 +267,10 @@ def _blade_points(edge: np.ndarray, motion_px: np.ndarray, detrended: np.ndarray
     limits = np.linspace(t.max(), t.min(), bins + 1)
     chosen: list[tuple[float, float]] = []
     for top, bottom in zip(limits[:-1], limits[1:]):
-        sel = np.flatnonzero((t <= top) & (t >= bottom))
+        sel = np.flatnonzero((t <= top) & (t >= bottom) & fair)
         sel = [i for i in sel if all(np.hypot(*(xy[i] - c)) >= prm.blade_size_px for c in chosen)]
         if sel:
-            i = max(sel, key=lambda j: d[j])
+            i = max(sel, key=lambda j: (bool(clean[j]), d[j]))
             chosen.append((float(xy[i, 0]), float(xy[i, 1])))
     return chosen
 

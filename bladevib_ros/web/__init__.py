@@ -1,0 +1,1 @@
+"""Local web pages of the command-line tools (stdlib http.server, static pages as package data)."""

@@ -50,22 +50,21 @@ def run(args) -> int:
 
         baseline = read_modal_json(args.baseline)
     params = PipelineParams.from_file(args.params)
-    bar = None
-    if sys.stderr.isatty():
-        from tqdm import tqdm
-
-        bar = tqdm(unit="frame", desc="analyze", leave=False)
+    bars = []  # the progress bar, made at the first frame: bad input ends in its one line without one
 
     def progress(done: int, total: int) -> None:
-        bar.total = total
-        bar.update(done - bar.n)
+        if not bars:
+            from tqdm import tqdm
+
+            bars.append(tqdm(total=total, unit="frame", desc="analyze", leave=False))
+        bars[0].total = total
+        bars[0].update(done - bars[0].n)
 
     try:
-        # a tqdm bar has no truth value until its total is known: compare with None
-        result = analyze_bag(args.bag, args.points, params, progress if bar is not None else None, baseline,
+        result = analyze_bag(args.bag, args.points, params, progress if sys.stderr.isatty() else None, baseline,
                              (args.image_topic, args.camera_info_topic))
     finally:
-        if bar is not None:
+        for bar in bars:
             bar.close()
     written = write_outputs(result, args.out)
     s = result.stats

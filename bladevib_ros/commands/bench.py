@@ -6,6 +6,7 @@ import time
 from pathlib import Path
 
 from bladevib_ros.bench.machine import page
+from bladevib_ros.errors import InputError
 
 AREAS = ["undistort", "tracking", "drift", "modal", "pipeline", "budget", "table1", "graph", "sim"]
 
@@ -17,7 +18,10 @@ def configure(parser) -> None:
 
 
 def run(args) -> int:
-    areas = [a for a in args.only.split(",") if a] or AREAS
+    areas = [a.strip() for a in args.only.split(",") if a.strip()] or AREAS
+    unknown = [a for a in areas if a not in AREAS]
+    if unknown:
+        raise InputError(f"unknown benchmark area {', '.join(unknown)} (choose from {', '.join(AREAS)})")
     sections = []
     for area in areas:
         module = importlib.import_module(f"bladevib_ros.bench.{area}")

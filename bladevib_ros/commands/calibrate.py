@@ -1,12 +1,15 @@
 """``bladevib calibrate SOURCE --board 9x6 --square-mm 25 [--out camera.yaml]``.
 
 SOURCE is a folder of images, a video file, or a bag directory (``--topic``).
-Prints the reprojection RMS and per-view errors and writes the
-camera_info_manager YAML (to stdout without ``--out``).
+Prints the reprojection RMS and per-view errors on stderr and writes the
+camera_info_manager YAML to ``--out`` (its folder is created) or to stdout,
+so that ``bladevib calibrate ... > camera.yaml`` keeps only the YAML.
 """
 from __future__ import annotations
 
 import argparse
+import os
+import sys
 from collections.abc import Iterator
 from pathlib import Path
 
@@ -50,6 +53,8 @@ def _folder_frames(folder: Path) -> Iterator[tuple[str, np.ndarray]]:
 
 
 def _video_frames(path: Path, every: int) -> Iterator[tuple[str, np.ndarray]]:
+    # FFmpeg's own log lines ("moov atom not found") would stand beside our one-line error
+    os.environ.setdefault("OPENCV_FFMPEG_LOGLEVEL", "-8")  # AV_LOG_QUIET
     cap = cv2.VideoCapture(str(path))
     if not cap.isOpened():
         raise CalibrationError(f"cannot open {path} as a video")
@@ -89,7 +94,7 @@ class _BagFrames:
                 try:
                     mono = message_to_mono8(msg)
                 except ImageDecodeError as exc:
-                    print(f"skipping message {index}: {exc}")
+                    print(f"skipping message {index}: {exc}", file=sys.stderr)
                     continue
                 self.frame_id = self.frame_id or msg.header.frame_id
                 yield f"stamp{msg.header.stamp.sec}.{msg.header.stamp.nanosec:09d}", mono
@@ -116,15 +121,18 @@ def run(args: argparse.Namespace) -> int:
     k_coefficients = args.k_coefficients or (2 if args.model == "plumb_bob" else 6)
     result = cal.calibrate(max_views=args.max_views, distortion_model=args.model,
                            k_coefficients=k_coefficients, alpha=args.alpha, name=name)
-    print(result.summary())
+    print(result.summary(), file=sys.stderr)
     if len(cal.views) > result.views_used:
-        print(f"({len(cal.views)} views with a board; the {result.views_used} most different were used)")
+        print(f"({len(cal.views)} views with a board; the {result.views_used} most different were used)", file=sys.stderr)
     if result.views_used < 10:
-        print(f"warning: only {result.views_used} views; 10 or more at varied tilts give a reliable calibration")
+        print(f"warning: only {result.views_used} views; 10 or more at varied tilts give a reliable calibration",
+              file=sys.stderr)
     text = dump_camera_yaml(result.model)
     if args.out is None:
         print(text, end="")
     else:
-        args.out.write_text(text)
-        print(f"wrote {args.out}")
+        from bladevib_ros.io.outputs import OutputDir
+
+        OutputDir(args.out.parent, ()).write_text(args.out.name, text)
+        print(f"wrote {args.out}", file=sys.stderr)
     return 0

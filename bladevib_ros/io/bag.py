@@ -119,6 +119,16 @@ class TopicUse:
     unknown_types: list[str] = field(default_factory=list)  # ignored topics of a type the Jazzy typestore lacks
 
 
+def check_bag_dir(path: str | Path) -> Path:
+    """``path`` if it is a bag directory at first sight (a folder with metadata.yaml), else a BagError."""
+    path = Path(path)
+    if not path.is_dir():
+        raise BagError(f"bag directory not found: {path}")
+    if not (path / "metadata.yaml").is_file():
+        raise BagError(f"{path} is not a ROS 2 bag directory (no metadata.yaml)")
+    return path
+
+
 class SessionBag:
     """A bag directory opened for reading; use as a context manager.
 
@@ -134,11 +144,7 @@ class SessionBag:
     """
 
     def __init__(self, path: str | Path, image_topic: str | None = None, camera_info_topic: str | None = None):
-        self.path = Path(path)
-        if not self.path.is_dir():
-            raise BagError(f"bag directory not found: {self.path}")
-        if not (self.path / "metadata.yaml").is_file():
-            raise BagError(f"{self.path} is not a ROS 2 bag directory (no metadata.yaml)")
+        self.path = check_bag_dir(path)
         try:
             self._reader = Reader(self.path)
             self._reader.open()

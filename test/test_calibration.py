@@ -137,12 +137,18 @@ def test_calibrate_command_on_folder_video_and_bag(images, tmp_path, capsys):
     folder.mkdir()
     for name, img in images:
         cv2.imwrite(str(folder / name), img)
-    out = tmp_path / "camera.yaml"
+    out = tmp_path / "new_folder" / "camera.yaml"  # --out into a folder that does not exist yet
     assert main(["calibrate", str(folder), "--board", "9x6", "--square-mm", "25", "--out", str(out)]) == 0
-    text = capsys.readouterr().out
-    assert "rejected (no board): 2" in text and "view00.png" in text
+    captured = capsys.readouterr()
+    assert "rejected (no board): 2" in captured.err and "view00.png" in captured.err and captured.out == ""
     model = CameraModel.from_yaml(out)
     assert abs(model.K[0, 0] - TRUTH.K[0, 0]) < 0.005 * TRUTH.K[0, 0]
+    # without --out the YAML alone is on stdout (`> camera.yaml` keeps a valid file), the summary on stderr
+    assert main(["calibrate", str(folder), "--board", "9x6", "--square-mm", "25"]) == 0
+    captured = capsys.readouterr()
+    (tmp_path / "stdout.yaml").write_text(captured.out)
+    assert CameraModel.from_yaml(tmp_path / "stdout.yaml").K[0, 0] == model.K[0, 0]
+    assert "rejected (no board): 2" in captured.err
 
     video = tmp_path / "board.avi"
     writer = cv2.VideoWriter(str(video), cv2.VideoWriter_fourcc(*"MJPG"), 10, (W, H), False)
@@ -150,7 +156,7 @@ def test_calibrate_command_on_folder_video_and_bag(images, tmp_path, capsys):
         writer.write(img)
     writer.release()
     assert main(["calibrate", str(video), "--board", "9x6", "--square-mm", "25", "--out", str(tmp_path / "v.yaml")]) == 0
-    assert "rejected (no board): 2" in capsys.readouterr().out
+    assert "rejected (no board): 2" in capsys.readouterr().err
 
     bag = tmp_path / "bag"
     Msg = TYPESTORE.types["sensor_msgs/msg/CompressedImage"]

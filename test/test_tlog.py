@@ -8,7 +8,7 @@ import pytest
 
 from bladevib_ros.core import frames
 from bladevib_ros.core.mavlink_link import mavlink
-from bladevib_ros.io.tlog import TlogError, iter_tlog, load_tlog_telemetry, read_tlog_telemetry
+from bladevib_ros.io.tlog import TlogError, TlogRecord, iter_tlog, load_tlog_telemetry, read_tlog_telemetry, write_tlog
 from tracker_data import SHARED_DATA
 
 SITL = SHARED_DATA / "flightlogs" / "sitl_arduplane_quadplane_vtol.tlog"
@@ -148,3 +148,15 @@ def test_simulator_session_tlog():
     assert kinds == {"orientation", "position_m", "range_m"}
     stamps = np.array([s.stamp_ns for s in r.samples]) * 1e-9
     assert stamps[-1] - stamps[0] == pytest.approx(6.0, abs=0.5)  # the session +- 0.5 s margin
+
+
+@pytest.mark.skipif(not (SHARED_DATA / "flightlogs" / "sitl_arduplane_quadplane_vtol.tlog").is_file(), reason="no shared data")
+def test_written_records_read_back_and_retimed_ones_move_every_sample(tmp_path):
+    src = SHARED_DATA / "flightlogs" / "sitl_arduplane_quadplane_vtol.tlog"
+    records = list(iter_tlog(src))
+    write_tlog(tmp_path / "same.tlog", records)
+    assert (tmp_path / "same.tlog").read_bytes() == src.read_bytes()
+    write_tlog(tmp_path / "late.tlog", [TlogRecord(r.recv_ns + 2_000_000_000, r.msg) for r in records])
+    before, after = read_tlog_telemetry(src), read_tlog_telemetry(tmp_path / "late.tlog")
+    assert len(after) == len(before) > 0
+    assert {b.stamp_ns - a.stamp_ns for a, b in zip(before, after)} == {2_000_000_000}

@@ -40,11 +40,48 @@ def test_image_folder(tmp_path):
     out = tmp_path / "t.csv"
     assert main(["track", str(folder), "--fps", "50", "--out", str(out)]) == 0
     rows = _read(out)
-    assert list(rows[0]) == ["t", "P1_x", "P1_y", "P1_scale", "P1_valid", "P2_x", "P2_y", "P2_scale", "P2_valid"]
+    assert list(rows[0]) == ["t", "P1_x", "P1_y", "P1_scale", "P1_valid", "P1_conf",
+                             "P2_x", "P2_y", "P2_scale", "P2_valid", "P2_conf"]
     assert [float(r["t"]) for r in rows] == [0.0, 0.02, 0.04, 0.06]
     for r, (dx, dy) in zip(rows, SHIFTS):
         assert abs(float(r["P1_x"]) - KNOBS[0][0] - dx) < 0.03 and abs(float(r["P2_y"]) - KNOBS[1][1] - dy) < 0.03
         assert r["P1_valid"] == "1" and abs(float(r["P2_scale"]) - 1) < 0.01
+        assert 0.5 <= float(r["P1_conf"]) <= 1.0
+
+
+def test_a_covered_point_has_empty_cells_and_comes_back(tmp_path, capsys):
+    """A point covered in frames 3-5 is invalid there with empty coordinates and a confidence below 0.5,
+    then valid again; ``--out`` into a folder that does not exist yet creates it."""
+    folder = tmp_path / "seq"
+    folder.mkdir()
+    img = fork_frame()
+    for k in range(9):
+        f = fourier_shift(img, 0.3 * k, 0.0)
+        if 3 <= k < 6:
+            f[80:140, 275:335] = 0.4  # a flat occluder over P1
+        cv2.imwrite(str(folder / f"{k:03d}.png"), np.clip(f * 255, 0, 255).round().astype(np.uint8))
+    _points(folder / "points.yaml", KNOBS)
+    out = tmp_path / "new" / "deeper" / "t.csv"
+    assert main(["track", str(folder), "--fps", "30", "--out", str(out)]) == 0
+    rows = _read(out)
+    covered = [r for k, r in enumerate(rows) if 3 <= k < 6]
+    assert all(r["P1_valid"] == "0" and r["P1_x"] == r["P1_y"] == r["P1_scale"] == "" for r in covered)
+    assert all(float(r["P1_conf"]) < 0.5 for r in covered)
+    assert all(r["P1_valid"] == "1" and abs(float(r["P1_x"]) - KNOBS[0][0] - 0.3 * k) < 0.05
+               for k, r in enumerate(rows) if not 3 <= k < 6)
+    assert all(r["P2_valid"] == "1" for r in rows)
+
+
+def test_out_that_cannot_be_written_is_one_line(tmp_path, capsys):
+    folder = tmp_path / "seq"
+    folder.mkdir()
+    for i, f in enumerate(_frames()[:2]):
+        cv2.imwrite(str(folder / f"{i:03d}.png"), f)
+    _points(folder / "points.yaml", KNOBS)
+    (tmp_path / "file").write_text("")
+    assert main(["track", str(folder), "--fps", "30", "--out", str(tmp_path / "file" / "t.csv")]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and err[0].startswith("bladevib track: error: cannot write") and "Traceback" not in err[0]
 
 
 def test_otb_box_and_missing_fps(tmp_path, capsys):

@@ -7,8 +7,10 @@ coordinates those of the images as they are). Points default to
 ``INPUT/points.yaml``; for an OTB folder without one, the first box of
 ``groundtruth_rect.txt`` becomes point ``P1``.
 
-Writes ``t,P1_x,P1_y,P1_scale,P1_valid,...`` for every point of points.yaml;
-a lost point keeps its last good position with ``valid`` 0.
+Writes ``t,P1_x,P1_y,P1_scale,P1_valid,P1_conf,...`` for every point of points.yaml:
+``conf`` the tracker's confidence in 0..1 (valid from 0.5); a point not found in a
+frame has ``valid`` 0 and empty ``x``, ``y``, ``scale`` cells, never an old position.
+The folder of ``--out`` is created if missing.
 """
 from __future__ import annotations
 
@@ -65,7 +67,11 @@ def run(args: argparse.Namespace) -> int:
         raise TrackInputError(f"input not found: {src}")
     if not rows:
         raise TrackInputError("no images to track")
-    write_csv(args.out, points, rows)
+    try:
+        args.out.parent.mkdir(parents=True, exist_ok=True)
+        write_csv(args.out, points, rows)
+    except OSError as exc:
+        raise TrackInputError(f"cannot write {args.out}: {exc.strerror or exc}") from None
     invalid = sum(int((~f.valid).sum()) for f in rows)
     print(f"bladevib track: {len(rows)} frames, {len(points.points)} points, {invalid} invalid point-frames, "
           f"{stats.stamps_backwards} frames refused (stamp going backwards or repeated) -> {args.out}", file=sys.stderr)
@@ -73,13 +79,14 @@ def run(args: argparse.Namespace) -> int:
 
 
 def write_csv(path: Path, points: PointsConfig, rows: list[TrackFrame]) -> None:
-    header = ["t"] + [f"{pid}_{k}" for pid in points.ids for k in ("x", "y", "scale", "valid")]
+    header = ["t"] + [f"{pid}_{k}" for pid in points.ids for k in ("x", "y", "scale", "valid", "conf")]
     with open(path, "w") as fh:
         fh.write(",".join(header) + "\n")
         for f in rows:
             cells = [f"{f.stamp_ns / 1e9:.9f}"]
             for i in range(len(points.ids)):
-                cells += [f"{f.x[i]:.5f}", f"{f.y[i]:.5f}", f"{f.scale[i]:.6f}", str(int(f.valid[i]))]
+                where = [f"{f.x[i]:.5f}", f"{f.y[i]:.5f}", f"{f.scale[i]:.6f}"] if f.valid[i] else ["", "", ""]
+                cells += where + [str(int(f.valid[i])), f"{f.confidence[i]:.3f}"]
             fh.write(",".join(cells) + "\n")
 
 

@@ -1,6 +1,6 @@
 """The clutter behind a blade edge, remembered while it slides past: the background of a one-sided edge.
 
-:class:`~bladevib_ros.core.subpixel.OneSidedEdge` does not know the
+:class:`~bladevib_ros.core.edge_side.OneSidedEdge` does not know the
 background next to the edge. Per strip it fits a level and a slope over the
 few pixels beyond the edge, and clutter that is not linear there (a tree
 crown's border, a roof) biases the shift; the bias changes as the clutter

@@ -261,10 +261,23 @@ class DSSTBank:
     def detect(self, img: np.ndarray, pos: np.ndarray, scale: np.ndarray) -> Detection:
         """Translation of every point relative to ``pos`` (windows of size win * scale)."""
         zf = self._translation_spectrum(img, pos, scale)
-        resp_f = np.sum(np.conj(self.num) * zf, axis=1) / (self.den + self.p.lambda_reg)  # (n, ny, nxh)
+        return self._locate(zf, np.conj(self.num), self.den, pos, scale)
+
+    def search(self, img: np.ndarray, i: int, centres: np.ndarray, scale: float) -> Detection:
+        """Point ``i``'s filter applied at several window centres (m, 2) (re-acquisition of a lost point);
+        the displacements are from each window's centre."""
+        m = len(centres)
+        zf = self._translation_spectrum(img, centres, np.full(m, scale))
+        return self._locate(zf, np.conj(self.num[i:i + 1]), self.den[i:i + 1], centres, np.full(m, scale))
+
+    def _locate(self, zf: np.ndarray, num_conj: np.ndarray, den: np.ndarray, pos: np.ndarray,
+                scale: np.ndarray) -> Detection:
+        """Continuous response peaks of test spectra ``zf`` (m, C, ny, nxh) for filters (m or 1, ...)."""
+        resp_f = np.sum(num_conj * zf, axis=1) / (den + self.p.lambda_reg)  # (m, ny, nxh)
         c = self.p.cell_px
-        fine = self._upsample(resp_f)  # (n, win_h, win_w) pixel-grid response
-        flat = fine.reshape(self.n, -1)
+        n = len(zf)
+        fine = self._upsample(resp_f)  # (m, win_h, win_w) pixel-grid response
+        flat = fine.reshape(n, -1)
         peak_idx = np.argmax(flat, axis=1)
         iy, ix = np.unravel_index(peak_idx, fine.shape[1:])
         start = np.stack([iy / c, ix / c], axis=1)

@@ -35,7 +35,7 @@ the textured points (median), because an edge does not show its own.
 A ``blade`` point whose template holds a straight edge with one uniform side
 (the blade in front of a cluttered background, ``blade_edge_side``) is an
 edge too, measured on the blade side only
-(:class:`~bladevib_ros.core.subpixel.OneSidedEdge`); its refinement starts
+(:class:`~bladevib_ros.core.edge_side.OneSidedEdge`); its refinement starts
 at the constant-velocity extrapolation of its deflection ``δ`` (the DSST,
 which learns the clutter too, is often 1–3 px off, beyond that model's ~σ
 capture range), from the DSST only if that fails, and it is valid from a
@@ -78,6 +78,8 @@ import numpy as np
 
 from bladevib_ros.core.confidence import VALID, learning_weight, peak_confidence, ramp
 from bladevib_ros.core.dsst import DSSTBank, DSSTParams
+from bladevib_ros.core.reliability import PixelReliability
+from bladevib_ros.core.reacquire import SearchParams, search_centres, search_radius, windows_this_frame
 from bladevib_ros.core.settings import Setting, resolve
 from bladevib_ros.core.similarity import fit_similarity
 from bladevib_ros.core.subpixel import ReferenceTemplate
@@ -94,6 +96,7 @@ class TrackerParams:
     """Confidence thresholds and refinement settings around :class:`DSSTParams`."""
 
     dsst: DSSTParams = field(default_factory=DSSTParams)
+    search: SearchParams = field(default_factory=SearchParams)  # re-acquisition of a lost 2-D point
     psr_valid: float = 4.0  # below: the correlation peak is not trusted
     psr_update: float = 6.0  # below: the DSST model does not learn from this frame
     ncc_valid: float = 0.8  # Hann-weighted NCC with the first-frame reference
@@ -126,6 +129,8 @@ class TrackerParams:
     # (the filter's first frames peak far above its later level: 121, 41, 23, 15 on OTB jogging)
     psr_mean_rate: float = 0.1
     psr_warmup_frames: int = 10
+    reliability: bool = True  # a 2-D point's template pixels are weighted by how well they keep matching
+    # (core.reliability): the background beside an object's border stops pulling the fit and the NCC
     dsst_fallback: bool = True  # a 2-D point whose reference does not match (a non-rigid or turning object)
     # is valid at the DSST's position while the DSST peak is confident; its model learns, its reference does not
     working_area_px2: float = 64.0 * 64.0  # larger points run the DSST on their window resampled to this target
@@ -219,6 +224,11 @@ class MultiPointTracker:
         self._peak_conf = np.ones(n)  # ... its confidence,
         self._psr_mean = np.full(n, np.nan)  # ... and the running mean over the confident frames
         self._work = np.ones(n)  # DSST working-resolution factor: image px per bank px (working_area_px2)
+        self._lost_frames = np.zeros(n, int)  # frames since the point was last valid
+        self._search_next = np.zeros(n, int)  # where its search goes on (core.reacquire)
+        self._found = np.zeros(n, bool)  # the search found it this frame, away from its last position
+        self._fallback = np.zeros(n, bool)  # valid at the DSST's position this frame (its reference did not match)
+        self._reliability: list[PixelReliability | None] = []
         self.ncc = np.zeros(n)
         self.edge_normal = np.full((n, 2), np.nan)
         self._deflection = np.zeros(n)  # edge points: n·(p − S(p⁰)) at the last valid prediction
@@ -252,6 +262,8 @@ class MultiPointTracker:
     def _initialise(self, f: np.ndarray) -> None:
         self.shape = f.shape
         self._refs = [self._reference(f, p) for p in self.points.points]
+        self._reliability = [PixelReliability((r.h, r.w)) if self.params.reliability and r.edge_normal is None
+                             and r.textured else None for r in self._refs]
         for i, ref in enumerate(self._refs):
             if ref.edge_normal is not None:
                 self.edge_normal[i] = ref.edge_normal
@@ -308,12 +320,19 @@ class MultiPointTracker:
 
     def _track(self, f: np.ndarray) -> None:
         before, valid_before = self.pos.copy(), self.valid.copy()
+        self._found[:] = False
+        self._fallback[:] = False
         if not (self._may_skip_filter() and self._track_without_filter(f)):
             self._track_with_filter(f)
         self._pos_before, self._valid_before = before, valid_before
         for i, ref in enumerate(self._refs):  # a one-sided edge learns the clutter at its final position
             if self.valid[i]:
                 ref.remember(f, *self.pos[i], self.scale[i])
+            rel = self._reliability[i]
+            if rel is not None and self.valid[i] and not self._fallback[i] and ref.w * ref.h <= self.params.refine_max_area_px2:
+                rel.update(ref.residual(f, *self.pos[i], self.scale[i]))
+                if rel.changed():
+                    ref.reweight(rel.in_use)
 
     def _may_skip_filter(self) -> bool:
         """Whether this frame may go without the DSST translation filter: between every
@@ -340,7 +359,7 @@ class MultiPointTracker:
                 return self._restore(saved)  # its along-edge coordinate would be the extrapolation's, not the DSST's
             lo, hi = self._scale_limits[i]
             s = float(np.clip(self.scale[i] if edge_scale is None else edge_scale, lo, hi))
-            fit = self._refine(f, i, start[i], s, float(self.psr[i]), pred)
+            fit = self._refine(f, i, start[i], s, float(self.psr[i]), pred, edge_scale is None)
             # a start too far for LK (a jump) shows as a refinement that does not converge; a one-sided edge
             # starts at its extrapolated deflection with the filter too (and its clipped steps may not meet
             # the tolerance in clutter)
@@ -353,17 +372,29 @@ class MultiPointTracker:
         return True
 
     def _refinement_order(self):
-        """(i, pred, edge_scale) for every point, the well-conditioned ones first: their positions in this frame
-        predict the edge points' along-edge ones. ``pred``: an edge point's ``S(p⁰)`` from them (None for the
-        others, or without a valid one); ``edge_scale``: their median scale for an edge point (an edge does not
-        show its own scale, and the DSST's jumps bias it), None for the others. Lazy: the predictions are made
-        once the well-conditioned points of this frame have been refined."""
-        for edges in (False, True):
-            pred = self._predict_edge_points() if edges else None
-            edge_scale = self._textured_scale() if edges else None
-            for i, ref in enumerate(self._refs):
-                if (ref.edge_normal is not None) == edges:
-                    yield i, None if pred is None else pred[i], edge_scale
+        """(i, pred, given_scale) for every point: the fixed 2-D points, the blade 2-D points, the edge points.
+        The well-conditioned points' positions in this frame predict the edge points' along-edge ones. ``pred``:
+        an edge point's ``S(p⁰)`` from them (None for the others, or without a valid one). ``given_scale``, for a
+        point that does not measure its own scale (None for the others): an edge point gets the median scale of
+        the valid 2-D points (an edge does not show its own scale, and the DSST's jumps bias it); a blade 2-D point
+        the median of the valid fixed 2-D points' if there are any (the range scales the whole plane; a small
+        blade template over clutter is poorly conditioned in scale: dev_illumination_clutter P1 ran from 1.3 to
+        2.9 in 15 frames on its own, then was lost). Lazy: each group's inputs are made once the groups before
+        it have been refined in this frame."""
+        two_d = [i for i, r in enumerate(self._refs) if r.edge_normal is None]
+        fixed = [i for i in two_d if self.points.points[i].is_fixed]
+        for i in fixed:
+            yield i, None, None
+        valid_fixed = [self.scale[i] for i in fixed if self.valid[i] and not self._fallback[i]]
+        scene_scale = float(np.median(valid_fixed)) if valid_fixed else None
+        for i in two_d:
+            if i not in fixed:
+                yield i, None, scene_scale
+        pred = self._predict_edge_points()
+        edge_scale = self._textured_scale()
+        for i, ref in enumerate(self._refs):
+            if ref.edge_normal is not None:
+                yield i, None if pred is None else pred[i], edge_scale
 
     def _per_frame_state(self) -> tuple[np.ndarray, ...]:
         """The arrays a frame without the filter changes."""
@@ -416,22 +447,27 @@ class MultiPointTracker:
                 if spectra is not None:
                     scale_sample = (spectra, factor == 1.0)
             steps.append((det, scale_sample, scale_now))
+        for bank, idx in self._banks:
+            for j, i in enumerate(idx):
+                if self.lost[i] and self._peak_conf[i] < VALID and self._refs[i].edge_normal is None:
+                    self._search(f, bank, j, i, cand)
         steady = np.full_like(self._steady, np.nan)
-        fallback = np.zeros(len(self._refs), bool)
+        fallback = self._fallback
         for i, pred, edge_scale in self._refinement_order():
             lo, hi = self._scale_limits[i]
             s = float(np.clip(scale[i] if edge_scale is None else edge_scale, lo, hi))
-            fit = self._refine(f, i, cand[i], s, float(self.psr[i]), pred)
+            fit = self._refine(f, i, cand[i], s, float(self.psr[i]), pred, edge_scale is None)
             self.ncc[i] = fit.ncc
             steady[i] = (fit.ncc, fit.level, fit.contrast)
             conf = max(float(ramp(fit.ncc, self._ncc_valid(i), 1.0)), self._peak_conf[i])
             if not fit.ok and self._may_fall_back(i):
                 # the reference does not match (a non-rigid, turning or re-lit object), the DSST peak is confident
-                fit, fallback[i] = PointFit(True, *cand[i], float(np.clip(scale[i], lo, hi)), fit.ncc, False), True
+                fit, fallback[i] = PointFit(True, *cand[i], s, fit.ncc, False), True
             if fit.ok:
                 self._accept(i, fit, pred)
             self.valid[i] = fit.ok
             self.lost[i] = not fit.ok
+            self._lost_frames[i] = 0 if fit.ok else self._lost_frames[i] + 1
             self.confidence[i] = conf if fit.ok else min(conf, np.nextafter(VALID, 0.0))
         self._steady_ok = True
         for (bank, idx), (det, scale_sample, scale_now) in zip(self._banks, steps):
@@ -451,6 +487,27 @@ class MultiPointTracker:
         if self._steady_ok:
             self._steady = steady
 
+    def _search(self, f: np.ndarray, bank: DSSTBank, j: int, i: int, cand: np.ndarray) -> None:
+        """Lost point ``i`` (``j`` in ``bank``): its frozen filter over this frame's part of its growing search
+        area (core.reacquire); a confident peak there becomes its candidate ``cand[i]``."""
+        prm = self.params.search
+        if prm.windows_per_frame <= 0:
+            return
+        s = float(self._bank_scale(np.array([i]))[0])
+        radius = search_radius(self._lost_frames[i], self._size_px(i), prm.growth_per_frame, f.shape)
+        centres = search_centres(self.pos[i], radius, (0.5 * bank.win_w * s, 0.5 * bank.win_h * s), f.shape)
+        centres, self._search_next[i] = windows_this_frame(centres, self._search_next[i], prm.windows_per_frame)
+        if len(centres) == 0:
+            return
+        det = bank.search(f, j, centres, s)
+        best = int(np.argmax(det.psr))
+        mean = self._psr_mean[i] if np.isfinite(self._psr_mean[i]) else det.psr[best]
+        conf = float(peak_confidence(det.psr[best], mean, self.params.psr_confident, self.params.psr_relative_valid))
+        if conf >= VALID and conf > self._peak_conf[i]:
+            cand[i] = centres[best] + (det.dx_px[best], det.dy_px[best])
+            self.psr[i], self.apce[i], self._peak_conf[i] = det.psr[best], det.apce[best], conf
+            self._found[i] = True
+
     def _may_fall_back(self, i: int) -> bool:
         """Whether point ``i``, its reference refinement failed, is valid at the DSST's position: a 2-D point
         (an edge's DSST slides along the edge) whose peak is confident (``dsst_fallback``)."""
@@ -458,16 +515,21 @@ class MultiPointTracker:
                 and self._peak_conf[i] >= VALID)
 
     def _textured_scale(self) -> float:
-        """Median scale of the valid well-textured points (1 if there are none)."""
-        good = [self.scale[i] for i, r in enumerate(self._refs) if r.edge_normal is None and self.valid[i]]
+        """Median scale of the 2-D points valid at their reference, the fixed ones if any (1 if there are none)."""
+        good = [i for i, r in enumerate(self._refs) if r.edge_normal is None and self.valid[i] and not self._fallback[i]]
+        good = [self.scale[i] for i in ([i for i in good if self.points.points[i].is_fixed] or good)]
         return float(np.median(good)) if good else 1.0
 
     def _predict_edge_points(self) -> np.ndarray | None:
-        """``S(p⁰)`` for every point (module docstring), from this frame's valid well-textured points.
+        """``S(p⁰)`` for every point (module docstring), from this frame's well-textured points valid at their
+        reference (not at a DSST fallback: not measured against the first frame).
 
         None when no such point is valid (or the point set has no edge point).
         """
-        good = [i for i, r in enumerate(self._refs) if r.edge_normal is None and r.textured and self.valid[i]]
+        good = [i for i, r in enumerate(self._refs)
+                if r.edge_normal is None and r.textured and self.valid[i] and not self._fallback[i]]
+        fixed = [i for i in good if self.points.points[i].is_fixed]
+        good = fixed or good  # a blade 2-D point vibrates with the blade: the scene's motion is the fixed points'
         if not good or all(r.edge_normal is None for r in self._refs):
             return None
         first = np.array([[r.x0, r.y0] for r in self._refs])
@@ -475,10 +537,11 @@ class MultiPointTracker:
         return fit.transform.apply(first)
 
     def _refine(self, f: np.ndarray, i: int, cand: np.ndarray, scale: float, psr: float,
-                pred: np.ndarray | None = None) -> PointFit:
+                pred: np.ndarray | None = None, own_scale: bool = True) -> PointFit:
         """Steps 3-4 of the module docstring for point ``i``.
 
-        ``pred``: predicted position ``S(p⁰)`` of an edge point (its along-edge coordinate is used).
+        ``pred``: predicted position ``S(p⁰)`` of an edge point (its along-edge coordinate is used);
+        ``own_scale`` False: ``scale`` is given (:meth:`_refinement_order`), LK refines the translation only.
         """
         prm = self.params
         ref = self._refs[i]
@@ -493,7 +556,8 @@ class MultiPointTracker:
         if redetected:
             radius = int(np.ceil(prm.redetect_radius_factor * self._size_px(i)))
             # an edge point drifts along the edge while lost: search where the prediction puts it
-            centre = self.pos[i] if n is None or pred is None else pred + n * self._deflection[i]
+            centre = (cand if self._found[i] else self.pos[i]) if n is None or pred is None \
+                else pred + n * self._deflection[i]
             mx, my, score = ref.match(f, *centre, radius)
             if score < prm.ncc_redetect:
                 return PointFit(False, x, y, scale, score, False)
@@ -516,7 +580,7 @@ class MultiPointTracker:
                 r = max(r, ref.refine(f, x, y, scale, prm.lk_scale, prm.lk_max_iter, prm.lk_tol_px),
                         key=lambda a: a.ncc)
         else:
-            r = ref.refine(f, x, y, scale, prm.lk_scale, prm.lk_max_iter, prm.lk_tol_px)
+            r = ref.refine(f, x, y, scale, prm.lk_scale and own_scale, prm.lk_max_iter, prm.lk_tol_px)
         if abs(r.scale / self.scale[i] - 1.0) > prm.lk_scale_tolerance:
             # converged onto something else (a look-alike); against the last valid (LK) scale, not the DSST's
             # new one, whose early 2-3 step jumps LK corrects (measured: ideal/illumination F1 lost in frame 6/9)

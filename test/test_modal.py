@@ -222,3 +222,47 @@ def test_simulator_session_ground_truth(scene):
         else:
             assert abs(md.frequency_hz / tm["frequency_hz"] - 1) <= 3 * md.au_frequency_cov
         assert mac(md.shape, shape) >= 0.99
+
+
+def test_closely_spaced_modes_stay_apart():
+    """Two modes 0.2 Hz apart at 1.3 Hz (as in a real frame's ambient test) are two clusters, not one."""
+    rng = np.random.default_rng(8)
+    base = cantilever(5, 1.3, (0.01, 0.01, 0.01))
+    truth = Truth(np.array([1.3, 1.5, base.freq_hz[1]]), np.array([0.01, 0.01, 0.01]),
+                  np.vstack([base.shapes[0], base.shapes[1], base.shapes[2]]), base.channels)
+    t = stamps(240, 20, rng)
+    res = identify(t, ambient(truth, t, 0.05, rng), truth.channels)
+    for k, j in enumerate(_match(res, truth)):
+        assert abs(res.modes[j].frequency_hz / truth.freq_hz[k] - 1) < 0.01, [m.frequency_hz for m in res.modes]
+        assert mac(res.modes[j].shape, truth.shapes[k]) > 0.95
+    assert len(res.modes) == 3
+
+
+def test_flags_and_uncertainty_per_mode():
+    rng = np.random.default_rng(12)
+    t = stamps(20, 60, rng)
+    wn = 2 * np.pi * np.array([2.0, 25.0])
+    y = sum(np.exp(-0.01 * w * t) * np.cos(w * t) for w in wn) + rng.normal(0, 0.05, t.size)
+    res = identify(t, y[:, None], ["y"])
+    assert [round(m.frequency_hz) for m in res.modes] == [2, 25]
+    low, high = res.modes
+    assert "single_channel" in low.flags and "near_nyquist" not in low.flags
+    assert "near_nyquist" in high.flags  # 25 Hz > 0.4 x 60 Hz: may be an alias of 35 Hz
+    for md in res.modes:
+        assert md.frequency_std_hz == pytest.approx(md.frequency_cov * md.frequency_hz)
+        assert 0 < md.damping_std < md.damping_ratio
+    doc = res.to_dict()
+    assert doc["modes"][1]["flags"] == high.flags and "frequency_std_hz" in doc["modes"][0]
+
+
+def test_short_record_is_analysed_where_it_holds_enough_cycles():
+    """A record of 1.5 s at 1 kHz: 0.2 Hz asked for, analysed from 10 cycles (6.7 Hz) with a warning."""
+    rng = np.random.default_rng(13)
+    t = np.arange(1500) / 1000.0
+    y = np.exp(-0.01 * 2 * np.pi * 32 * t) * np.sin(2 * np.pi * 32 * t) + rng.normal(0, 0.01, t.size)
+    res = identify(t, np.column_stack([y, 0.6 * y]), ["a", "b"], ModalParams(freq_min_hz=0.2))
+    assert res.params["freq_min_hz"] == pytest.approx(10 / 1.5, rel=1e-3)
+    assert any("cycles" in w for w in res.warnings)
+    assert len(res.modes) == 1 and res.modes[0].frequency_hz == pytest.approx(32.0, rel=1e-4)
+    with pytest.raises(ModalInputError, match="no mode can be identified"):
+        identify(t[:15], np.column_stack([y, 0.6 * y])[:15], ["a", "b"])  # 15 ms: 10 cycles need 667 Hz > 475 Hz

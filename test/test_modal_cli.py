@@ -1,5 +1,6 @@
 """``bladevib modal SIGNALS.csv`` end to end (interfaces §4)."""
 import json
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -136,3 +137,42 @@ def test_fuzzed_records_never_crash(name, t, Y, extra, tmp_path, capsys):
     else:
         doc = json.loads(out.read_text())
         assert all(isinstance(m["flags"], list) for m in doc["modes"])
+
+
+SHARED = Path(__file__).resolve().parents[1].parent / "shared" / "data"
+BEAM = SHARED / "ladisk_imac2019_beam"  # real records, MIT (ladisk); read in place, not copied
+
+
+def _modes_hz(out):
+    return np.array([m["frequency_hz"] for m in json.loads(out.read_text())["modes"]])
+
+
+@pytest.mark.skipif(not (BEAM / "displacements_lk.npy").is_file(), reason="../shared/data/ladisk_imac2019_beam absent")
+def test_real_beam_camera_at_15000_fps(tmp_path, capsys):
+    """15 camera points, 0.25 s at 15 000 fps: no refusal, the bending modes 696 / 1898 Hz within 0.05 %."""
+    from bladevib_ros.bench.modal import beam_camera_csv
+
+    path = beam_camera_csv(tmp_path / "beam.csv")
+    out = tmp_path / "modal.json"
+    assert main(["modal", str(path), "--out", str(out)]) == 0
+    f = _modes_hz(out)
+    for ref in (696.0, 1898.0):
+        assert np.min(np.abs(f / ref - 1)) <= 5e-4, f
+    doc = json.loads(out.read_text())
+    low = [m for m in doc["modes"] if m["frequency_hz"] < 100]  # suspension motion, < 20 cycles in 0.25 s
+    assert all("few_cycles" in m["flags"] for m in low)
+    assert doc["params"]["freq_min_hz"] == pytest.approx(40.0, rel=1e-3)  # 10 cycles in 0.25 s
+
+
+@pytest.mark.slow
+@pytest.mark.skipif(not (BEAM / "acceleration.lvm").is_file(), reason="../shared/data/ladisk_imac2019_beam absent")
+def test_real_beam_accelerometer_at_50_khz(tmp_path):
+    """The same beam's accelerometer (.lvm, decimal comma, 50 kHz, 1 s): 695.6 / 1897.9 / 3670.8 Hz within 0.05 %."""
+    from bladevib_ros.bench.modal import beam_accelerometer_csv
+
+    path = beam_accelerometer_csv(tmp_path / "accel.csv")
+    out = tmp_path / "modal.json"
+    assert main(["modal", str(path), "--out", str(out)]) == 0
+    f = _modes_hz(out)
+    for ref in (695.6, 1897.9, 3670.8):
+        assert np.min(np.abs(f / ref - 1)) <= 5e-4, f

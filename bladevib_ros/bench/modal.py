@@ -15,14 +15,21 @@ Run ``python -m bladevib_ros.bench.modal [--quick]``; writes docs/bench/modal.md
 """
 from __future__ import annotations
 
+import contextlib
+import io
+import json
 import os
+import tempfile
 import time
 from dataclasses import dataclass
+from pathlib import Path
 
 import numpy as np
 from scipy.signal import cont2discrete, lfilter
 
 BETA_L = np.array([1.875104, 4.694091, 7.854757, 10.995541])
+SHARED_DATA = Path(__file__).resolve().parents[2].parent / "shared" / "data"  # real records, beside the repo
+BEAM_DIR = SHARED_DATA / "ladisk_imac2019_beam"  # MIT (ladisk): read in place
 
 
 @dataclass
@@ -347,6 +354,92 @@ def bench_sessions() -> str:
             "|---|---|---|---|---|---|---|---|\n" + "\n".join(rows) + "\n")
 
 
+def beam_camera_csv(path: Path) -> Path:
+    """The real 15 000 fps beam (15 camera points, LK displacement, y = the bending direction) as
+    ``t,p0..p14`` in mm."""
+    from bladevib_ros.io.tables import write_table
+
+    d = np.load(BEAM_DIR / "displacements_lk.npy")  # [15, 3750, (y, x)] metres
+    write_table(path, np.arange(d.shape[1]) / 15000.0, [f"p{i}" for i in range(d.shape[0])], 1e3 * d[:, :, 0].T, 9)
+    return path
+
+
+def beam_accelerometer_csv(path: Path) -> Path:
+    """The beam's accelerometer (``acceleration.lvm``, 50 kHz, g) as ``t,acc``."""
+    from bladevib_ros.io.lvm import read_lvm
+    from bladevib_ros.io.tables import write_table
+
+    lvm = read_lvm(BEAM_DIR / "acceleration.lvm")
+    write_table(path, np.arange(lvm.values.shape[0]) * lvm.dt_s, ["acc"], lvm.values[:, :1])
+    return path
+
+
+def _dev_session(name: str):
+    import yaml
+
+    d = SHARED_DATA / "dev_sessions" / name
+    truth = yaml.safe_load((d / "scene.yaml").read_text())["truth"]["modes"]
+    return d / "ground_truth.csv", [(m["frequency_hz"], m["damping_ratio"]) for m in truth]
+
+
+def bench_real(summary: dict) -> str:
+    """``bladevib modal`` on the real beam records and the independent dev sessions' exact displacement."""
+    from bladevib_ros.cli import main
+
+    if not BEAM_DIR.is_dir():
+        return "### Real and independent records\n\n../shared/data is not beside the repository: not measured.\n"
+    rows = []
+    with tempfile.TemporaryDirectory() as tmp:
+        tmp = Path(tmp)
+        records = [("beam camera, 15 px, 15 kHz, 0.25 s", beam_camera_csv(tmp / "beam.csv"), [],
+                    [(696.0, None), (1898.0, None), (3668.0, None)], 5e-4),
+                   ("beam accelerometer, 50 kHz, 1 s", beam_accelerometer_csv(tmp / "acc.csv"), [],
+                    [(695.6, None), (1897.9, None), (3670.8, None)], 5e-4)]
+        for name, tol in (("dev_hardmount_ambient", 5e-3), ("dev_illumination_clutter", 1e-3)):
+            csv, truth = _dev_session(name)
+            records.append((f"{name} ground_truth.csv", csv, ["--axis", "x"], truth, tol))
+        for name, csv, extra, refs, tol in records:
+            out = tmp / "modal.json"
+            t0 = time.process_time()
+            with contextlib.redirect_stdout(io.StringIO()):
+                code = main(["modal", str(csv), "--out", str(out), *extra])
+            cpu = time.process_time() - t0
+            doc = json.loads(out.read_text()) if code == 0 else {"modes": []}
+            modes = doc["modes"]
+            used = set()
+            for f_ref, z_ref in refs:
+                near = [k for k, m in enumerate(modes) if abs(m["frequency_hz"] / f_ref - 1) < 0.03]
+                if not near:
+                    why = [r["reason"] for r in doc.get("rejected", []) if abs(r["frequency_hz"] / f_ref - 1) < 0.03]
+                    rows.append(f"| {name} | {f_ref:g} | not reported{': ' + why[0] if why else ''} | | | | |")
+                    summary.setdefault("real_missed", []).append((name, f_ref))
+                    continue
+                k = min(near, key=lambda k: abs(modes[k]["frequency_hz"] - f_ref))
+                used.add(k)
+                m = modes[k]
+                err = m["frequency_hz"] / f_ref - 1
+                summary.setdefault("real_errors", []).append((name, f_ref, err, tol))
+                z_err = f"{100 * (m['damping_ratio'] / z_ref - 1):+.0f}" if z_ref else ""
+                z_truth = f"{100 * z_ref:g}" if z_ref else "—"
+                rows.append(f"| {name} | {f_ref:g} | {m['frequency_hz']:.4f} ± {m['frequency_std_hz']:.2g} | "
+                            f"**{100 * err:+.3f}** | {100 * m['damping_ratio']:.3f} ({z_truth}) | {z_err} | "
+                            f"{', '.join(m['flags']) or '—'} |")
+            others = [f"{m['frequency_hz']:.5g}" + (f" ({', '.join(m['flags'])})" if m["flags"] else "")
+                      for k, m in enumerate(modes) if k not in used]
+            rows.append(f"| {name}: other modes reported ({cpu:.2f} s CPU) | | {'; '.join(others) or 'none'} | | | | |")
+    return ("### Real and independent records, through `bladevib modal`\n\n"
+            "Real: the LADISK beam (impact test; ../shared/data/ladisk_imac2019_beam, MIT): camera displacement "
+            "(`displacements_lk.npy`, y of the 15 points, written as `t,p0..p14`) and the accelerometer "
+            "(`acceleration.lvm`), references from that folder's README (FFT peaks; the camera's 3668 Hz is "
+            "weak there too, ~3× its background; the camera's 2467 and 4984 Hz lines are not among the "
+            "accelerometer's peaks). Independent: the dev sessions' exact `ground_truth.csv` (the modal layer "
+            "without tracking), truth from `scene.yaml`. No band, order or window given: all automatic. "
+            "ζ column: identified (truth). Targets: real clips ≤ 0.05 %; free decay ≤ 0.1 %, ζ ≤ 10 %; "
+            "ambient ≤ 0.5 %, ζ ≤ 30 %.\n\n"
+            "| record | reference f (Hz) | identified f (Hz) ± std | error (%) | ζ (%) | ζ error (% rel.) | flags |\n"
+            "|---|---|---|---|---|---|---|\n" + "\n".join(rows) + "\n")
+
+
 def _summary(s: dict) -> str:
     amb = s["ambient_ratios"]
     worst = max(amb, key=lambda r: r[3])
@@ -363,6 +456,10 @@ def _summary(s: dict) -> str:
            if over and 2 * np.pi * worst[2] * worst[1] * worst[0] < 5 else "")
         + f"); {s['ambient_spurious']} spurious modes in {s['ambient_trials']} trials |",
         f"| damped sinusoid: ≤ 2 × √CRB | worst ratio {s['crb_max_ratio']:.2f} |",
+        "| real records and dev sessions, automatic | " + "; ".join(
+            f"{n.split(',')[0].split(' ground')[0]} {f:g} Hz {100 * e:+.3f} %{'' if abs(e) <= tol else ' (**over**)'}"
+            for n, f, e, tol in s.get("real_errors", [])) + "".join(
+            f"; {n.split(',')[0].split(' ground')[0]} {f:g} Hz **not reported**" for n, f in s.get("real_missed", [])) + " |",
         "| window update ≤ 50 ms (5 points, 60 Hz) | " + "; ".join(
             f"{n}: median {w:.0f} ms wall, {c:.0f} ms CPU" for n, w, c in s["timing"]) + " |",
     ]
@@ -375,6 +472,7 @@ def run(quick: bool) -> str:
              bench_ambient(10 if quick else 40, summary, (30.0,) if quick else (30.0, 120.0)),
              bench_crb(20 if quick else 100, summary),
              bench_timing(15 if quick else 60, summary)]
+    parts.append(bench_real(summary))
     if not quick:
         parts.append(bench_sessions())
     head = ("## Modal identification\n\n"

@@ -22,8 +22,8 @@ bands, each analysed at its own rate ``fs/q`` (zero-phase Butterworth
 anti-alias low-pass at 0.45 × ``fs/q``, then every q-th sample) and spanning
 ``[fs_q/(4i), 0.4·fs_q]`` (0.4·fs_q/1.25 below another band); a zero-phase high-pass at half a band's lower edge
 keeps the (usually larger) motion below it from taking model order. A band
-needs ``min_band_samples_per_row · i`` samples, else its range is merged into
-the band above. Each band reports modes only inside its own range.
+needs ``min_band_samples_per_row · i`` samples and a span of 1.5 in frequency,
+else its range is merged into the band above. Each band reports modes only inside its own range.
 """
 from __future__ import annotations
 
@@ -38,6 +38,7 @@ MIN_CYCLES = 10.0  # a record must hold this many cycles of a mode for it to be 
 FEW_CYCLES = 20.0  # ... and below this many the mode is flagged few_cycles
 LOWPASS_FRACTION = 0.45  # anti-alias cut-off, fraction of a band's sampling rate
 BAND_TOP_FRACTION = 0.4  # a decimated band reports modes up to this fraction of its rate
+MIN_BAND_RATIO = 1.5  # a lower band must span at least this ratio of frequencies, else the band above reaches down
 
 
 class BandError(InputError):
@@ -93,9 +94,10 @@ def plan_bands(fs_hz: float, n: int, freq_min_hz: float | None, freq_max_hz: flo
             break
         fs_q = fs_hz / q
         lo = fs_q / (4 * rows)
-        bands.append(Band(max(lo, f_lo), hi, q, fs_q, None))
-        if lo <= f_lo:
+        if lo <= MIN_BAND_RATIO * f_lo:
+            bands.append(Band(f_lo, hi, q, fs_q, None))  # what is left below is too narrow for a band of its own
             break
+        bands.append(Band(lo, hi, q, fs_q, None))
         hi = lo
     for k, b in enumerate(bands):
         if k + 1 < len(bands):

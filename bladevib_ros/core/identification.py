@@ -66,14 +66,15 @@ def _alias_test(t_s: np.ndarray, q: np.ndarray, freq_hz: float, damping: float, 
     return sorted((c for c in candidates if power[c] > p0), key=lambda c: -power[c])
 
 
-def _band_candidates(uni, plan: bands.BandPlan, p: ModalParams, result: ModalResult):
-    """SSI-cov modes of every band with the band's spectrum: [(SsiMode, band index)], [Spectrum]."""
+def _band_candidates(uni, plan: bands.BandPlan, p: ModalParams, spec: spectral.Spectrum, result: ModalResult):
+    """SSI-cov modes of every band with the band's spectrum (``spec``, that of the whole record, for a
+    band at the full rate without filter): [(SsiMode, band index)], [Spectrum]."""
     m = uni.Y.shape[1]
     cands, specs, skipped = [], [], 0
     for b, band in enumerate(plan.bands):
         Yb = bands.band_signals(uni.Y, uni.fs_hz, band)
         nb = Yb.shape[0]
-        specs.append(spectral.welch_csd(Yb, band.fs_hz, max(32, nb // p.welch_segments)))
+        specs.append(spec if Yb is uni.Y else spectral.welch_csd(Yb, band.fs_hz, max(32, nb // p.welch_segments)))
         i = min(ssi.auto_block_rows(band.fs_hz, band.f_lo_hz, m, p.ssi), max(2, (nb + 2) // 4))
         # Cells bridged across a dropped frame stay in: leaving them out of the correlations
         # (they could be skipped) weights a non-stationary free decay unevenly across lags and
@@ -104,7 +105,7 @@ def identify_uniform(t: np.ndarray, Y: np.ndarray, uni, channel_names: list[str]
                                  "bands": [asdict(b) for b in plan.bands], "exclude_hz": list(p.exclude_hz),
                                  "snr_min_db": p.snr_min_db, "alarm_shift_pct": p.alarm_shift_pct,
                                  "min_cycles": bands.MIN_CYCLES})
-    cands, specs = _band_candidates(uni, plan, p, result)
+    cands, specs = _band_candidates(uni, plan, p, spec, result)
     cands = _merge_bands(cands, p, result.rejected)
     if not cands:
         return result

@@ -113,7 +113,7 @@ def _velocity(x: np.ndarray, width: int) -> np.ndarray:
     sm = np.column_stack([np.convolve(x[:, c], kernel, mode="valid") for c in range(x.shape[1])])
     v = np.full_like(x, np.nan)
     d = sm[width:] - sm[:-width]
-    v[width:width + len(d)] = d  # centred within a frame: the same shift on both sides
+    v[width:width + len(d)] = d  # half a sample after the span's centre: alike on both sides, no lag between them
     return v
 
 
@@ -174,6 +174,14 @@ def predicted_drift(samples: list[TelemetrySample], points: PointsConfig, camera
     return rot, tau[:, :2], ok
 
 
+def _distance_ns(sorted_ns: np.ndarray, query_ns: np.ndarray) -> np.ndarray:
+    """Distance of each query stamp to the nearest of ``sorted_ns``."""
+    j = np.searchsorted(sorted_ns, query_ns)
+    after = sorted_ns[np.minimum(j, len(sorted_ns) - 1)]
+    before = sorted_ns[np.maximum(j - 1, 0)]
+    return np.minimum(np.abs(after - query_ns), np.abs(query_ns - before))
+
+
 def _xcorr(meas: np.ndarray, pred: np.ndarray) -> np.ndarray:
     """sum_i meas[i] pred[i + m] (summed over the columns) for every m with pred[i + m] inside."""
     return sum(correlate(pred[:, c], meas[:, c], mode="valid", method="fft") for c in range(meas.shape[1]))
@@ -187,11 +195,8 @@ def scan_offsets(stamps_ns: np.ndarray, drift_px: np.ndarray, samples: list[Tele
     lags = int(max_offset_s * 1e9 // dt_ns)
     grid = stamps_ns[0] + np.arange(n, dtype=np.int64) * dt_ns
     meas = np.column_stack([np.interp(grid, stamps_ns, drift_px[:, c]) for c in range(2)])
-    gap = np.minimum(np.abs(grid - stamps_ns[np.clip(np.searchsorted(stamps_ns, grid), 0, len(stamps_ns) - 1)]),
-                     np.abs(grid - stamps_ns[np.clip(np.searchsorted(stamps_ns, grid) - 1, 0, len(stamps_ns) - 1)]))
-    valid = np.isfinite(drift_px).all(axis=1)
-    near = np.interp(grid, stamps_ns, valid.astype(float)) == 1.0
-    meas[~near | (gap > MAX_GAP_FRAMES * dt_ns)] = np.nan
+    both_valid = np.interp(grid, stamps_ns, np.isfinite(drift_px).all(axis=1).astype(float)) == 1.0
+    meas[~both_valid | (_distance_ns(stamps_ns, grid) > MAX_GAP_FRAMES * dt_ns)] = np.nan
     tel_grid = grid[0] - lags * dt_ns + np.arange(n + 2 * lags, dtype=np.int64) * dt_ns
     tel_grid = tel_grid + int(round(params.telemetry_latency_s * 1e9))
     pivot = np.array([[p.x, p.y] for p in points.fixed]).mean(axis=0)
@@ -213,13 +218,10 @@ def scan_offsets(stamps_ns: np.ndarray, drift_px: np.ndarray, samples: list[Tele
         for b in range(a, len(ps)):
             gram[:, a, b] = gram[:, b, a] = _xcorr(w_m[:, None].astype(float), np.sum(ps[a] * ps[b], axis=1)[:, None])
     r2 = np.full(len(count), np.nan)
-    enough = count > 10 * len(ps)
-    for k in np.flatnonzero(enough):
-        g = gram[k]
-        if np.linalg.cond(g) > 1e12 or s_mm[k] <= 0:
-            continue
-        coef = np.linalg.solve(g, s_m[k])
-        r2[k] = float(coef @ s_m[k]) / s_mm[k]
+    scale = np.einsum("kii->k", gram)
+    solvable = (count > 10 * len(ps)) & (s_mm > 0) & (np.linalg.det(gram) > 1e-12 * scale ** len(ps))
+    coef = np.linalg.solve(gram[solvable], s_m[solvable][..., None])[..., 0]
+    r2[solvable] = np.sum(coef * s_m[solvable], axis=1) / s_mm[solvable]
     # which image grid points have telemetry at all at each lag (the velocity's edges aside)
     has = correlate(att_ok.astype(float), np.ones(n), mode="valid", method="fft") / n
     offsets = (np.arange(-lags, lags + 1) * dt_ns) / 1e9
@@ -233,9 +235,7 @@ def _span(stamps_ns) -> str:
 def _raw_overlap(stamps_ns: np.ndarray, samples: list[TelemetrySample], params: DriftParams) -> float:
     """Fraction of the frames with a telemetry sample within ``telemetry_timeout_s`` of their stamp."""
     t = np.array([s.stamp_ns for s in samples], np.int64)
-    j = np.clip(np.searchsorted(t, stamps_ns), 1, len(t) - 1) if len(t) > 1 else np.zeros(len(stamps_ns), int)
-    near = np.minimum(np.abs(t[j] - stamps_ns), np.abs(t[j - 1] - stamps_ns)) if len(t) > 1 else np.abs(t[0] - stamps_ns)
-    return float(np.mean(near <= params.telemetry_timeout_s * 1e9))
+    return float(np.mean(_distance_ns(t, stamps_ns) <= params.telemetry_timeout_s * 1e9))
 
 
 def check_telemetry(tracks: list[TrackFrame], samples: list[TelemetrySample], points: PointsConfig, camera,

@@ -46,8 +46,34 @@ def test_analyze_cli_writes_the_interface_files(session, tmp_path):
         assert max(abs(v) for v in m["shape"].values()) == pytest.approx(1.0)
     metrics = json.loads((out / "metrics.json").read_text())
     assert {r["point"] for r in metrics["displacement"]} == set(blade)
+    assert all(r["true_damping"] is not None for r in metrics["frequencies"])
     html = (out / "report.html").read_text()
     assert html.count("data:image/png;base64,") >= 5 and "<script" not in html
+    assert "true ζ [%]" in html and "Telemetry" in html and "aperture problem" in html
+    assert "<th></th>" not in html
+    summary = json.loads((out / "run.json").read_text())
+    assert set(summary) >= {"frames", "topics", "points", "telemetry", "warnings"}
+    assert set(summary["frames"]) >= {"read", "used", "dropped", "bad"} and summary["frames"]["used"] == len(rows) - 1
+    assert set(summary["points"]) == {*blade, "F1", "F2"}
+    assert all(0.9 <= q["tracked_fraction"] <= 1 for q in summary["points"].values())
+    assert "used" in summary["telemetry"] and "reason" in summary["telemetry"]
+
+
+def test_edge_points_leave_the_unobservable_axis_empty(session, offline, tmp_path):
+    """Interfaces §2: an edge point is measured across its edge only; the other axis is empty, not a projection."""
+    from bladevib_ros.commands.analyze import write_outputs
+
+    edge = [pid for pid in offline.blade_ids if offline.observed_axes(pid) != ("x", "y")]
+    assert edge, "the ideal scene's blade points sit on its edges"
+    write_outputs(offline, tmp_path)
+    rows = list(csv.DictReader((tmp_path / "displacement.csv").open()))
+    for pid in edge:
+        (missing,) = {"x", "y"} - set(offline.observed_axes(pid))
+        assert all(r[f"{pid}_d{missing}_mm"] == "" for r in rows)
+        assert sum(r[f"{pid}_d{offline.observed_axes(pid)[0]}_mm"] != "" for r in rows) > 0.9 * len(rows)
+        assert not [m for m in offline.metrics["displacement"] if m["point"] == pid and m["axis"] == missing]
+    points = json.loads((tmp_path / "run.json").read_text())["points"]
+    assert points[edge[0]]["axes"][missing].startswith("not observable")
 
 
 def test_offline_displacement_follows_the_truth(offline):

@@ -17,6 +17,7 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 from scipy import signal  # noqa: E402
 
+from bladevib_ros.io.run_json import point_quality, telemetry_summary  # noqa: E402
 from bladevib_ros.pipeline import AnalysisResult  # noqa: E402
 
 _CSS = """body{font-family:system-ui,sans-serif;max-width:1100px;margin:2em auto;color:#222}
@@ -32,11 +33,20 @@ def _png(fig) -> str:
     return f'<img alt="plot" src="data:image/png;base64,{base64.b64encode(buf.getvalue()).decode()}">'
 
 
+def _missing(v) -> bool:
+    return v is None or v == "" or (isinstance(v, float) and not np.isfinite(v))
+
+
 def _table(header: list[str], rows: list[list]) -> str:
+    """An HTML table; a column with no value in any row is left out (an empty column says nothing)."""
+    keep = [j for j in range(len(header)) if not all(_missing(r[j]) for r in rows)] if rows else list(range(len(header)))
+    header = [header[j] for j in keep]
+    rows = [[r[j] for j in keep] for r in rows]
+
     def cell(v):
         if isinstance(v, float):
             return "–" if not np.isfinite(v) else f"{v:.4g}"
-        return html.escape(str(v))
+        return "–" if v is None else html.escape(str(v))
     head = "".join(f"<th>{html.escape(h)}</th>" for h in header)
     body = "".join("<tr>" + "".join(f"<td>{cell(v)}</td>" for v in row) + "</tr>" for row in rows)
     return f"<table><tr>{head}</tr>{body}</table>"
@@ -118,6 +128,8 @@ def _spectrogram(res: AnalysisResult) -> str:
 
 def _shapes(res: AnalysisResult) -> str:
     modes = res.modal.get("modes", [])
+    if not modes:
+        return '<p class="small">No mode, no shape.</p>'
     fig, ax = plt.subplots(figsize=(6, 3.6))
     ids = res.blade_ids
     for m in modes:
@@ -132,13 +144,14 @@ def _shapes(res: AnalysisResult) -> str:
 def _modes_table(res: AnalysisResult) -> str:
     rows = []
     for m in res.modal.get("modes", []):
-        f = m["frequency_hz"]
-        notes = "possible alias" if m.get("possible_alias") else ""
-        rows.append([f, f * (m.get("frequency_cov") or float("nan")), 100 * m["damping_ratio"],
-                     100 * (m.get("damping_cov") or float("nan")), m.get("snr_db") or float("nan"), m.get("method", ""), notes])
+        flags = list(m.get("flags") or []) + (["possible alias"] if m.get("possible_alias") else [])
+        std = m.get("damping_std")
+        rows.append([m["frequency_hz"], m.get("frequency_std_hz"), 100 * m["damping_ratio"],
+                     100 * std if std is not None else None, m.get("snr_db"), m.get("method"), ", ".join(flags)])
     if not rows:
-        return '<p class="warn">No stable mode was identified.</p>'
-    return _table(["frequency [Hz]", "± 1σ [Hz]", "damping [%]", "damping c.o.v. [%]", "SNR [dB]", "method", ""], rows)
+        why = res.modal.get("error")
+        return f'<p class="warn">No stable mode was identified{": " + html.escape(why) if why else "."}</p>'
+    return _table(["frequency [Hz]", "± 1σ [Hz]", "damping [%]", "± 1σ [%]", "SNR [dB]", "method", "flags"], rows)
 
 
 def _baseline(res: AnalysisResult) -> str:
@@ -159,10 +172,44 @@ def _metrics(res: AnalysisResult) -> str:
                         [[r["point"], r["axis"], r["rmse_mm"], r["rho"], r["r2"], r["peak_measured_mm"], r["peak_true_mm"]]
                          for r in m.get("displacement", [])]))
     if m.get("frequencies"):
-        parts.append(_table(["true [Hz]", "identified [Hz]", "error [%]"],
+        def pct(v):
+            return 100 * v if v is not None else None
+        parts.append(_table(["true [Hz]", "identified [Hz]", "error [%]", "true ζ [%]", "identified ζ [%]", "ζ error [%]"],
                             [[r["true_hz"], r["identified_hz"] if r["identified_hz"] is not None else "missed",
-                              100 * r["relative_error"] if r["relative_error"] is not None else "–"] for r in m["frequencies"]]))
+                              pct(r["relative_error"]), pct(r.get("true_damping")), pct(r.get("identified_damping")),
+                              pct(r.get("damping_relative_error"))] for r in m["frequencies"]]))
+        parts.append('<p class="small">ζ error is relative to the true damping ratio. Under ambient excitation '
+                     "damping is far less certain than frequency (c.o.v. ≈ √(1/(2π ζ f T)), Au): compare it with "
+                     "the ± 1σ of the mode table.</p>")
     return "".join(parts)
+
+
+def _points_quality(res: AnalysisResult) -> str:
+    """Per point: how often tracked, the tracker's confidence, the displacement's noise, which axes are measured."""
+    q = point_quality(res)
+    rows = [[pid, e["role"], 100 * e["tracked_fraction"], e["mean_confidence"], e["noise_mm"],
+             ", ".join(a for a, v in (e["axes"] or {}).items() if v == "measured") or None]
+            for pid, e in q.items()]
+    edge = [pid for pid, e in q.items() if e["axes"] and len([v for v in e["axes"].values() if v == "measured"]) == 1]
+    text = ""
+    if edge:
+        text = (f'<p class="small">{", ".join(edge)} sit on an edge: the tracker measures them across the edge only '
+                "(the aperture problem: along an edge the image looks the same, so motion along it cannot be seen). "
+                "Their displacement is given on the image axis nearer the edge's normal; the other axis is left "
+                "empty in displacement.csv rather than filled with the projection of the same measurement.</p>")
+    noise = ('<p class="small">Noise: RMS of the white floor of the displacement spectrum above 1.5× the highest '
+             "mode, over the whole band; – when the modes leave no band above them to read it in.</p>")
+    return _table(["point", "role", "tracked [%]", "mean confidence", "noise [mm]", "measured axes"], rows) + text + noise
+
+
+def _telemetry(res: AnalysisResult) -> str:
+    t = telemetry_summary(res)
+    cls = "ok" if t.get("used") else "warn"
+    facts = [f"{k.replace('_', ' ')} {v:.3g}" if isinstance(v, float) else f"{k.replace('_', ' ')} {v}"
+             for k, v in t.items() if k not in ("used", "reason", "warning") and v is not None]
+    return (f'<p class="{cls}">Telemetry {"fused" if t.get("used") else "not used"}: {html.escape(str(t.get("reason")))}'
+            f'{"" if not t.get("warning") else " — " + html.escape(str(t["warning"]))}</p>'
+            + (f'<p class="small">{html.escape("; ".join(facts))}</p>' if facts else ""))
 
 
 def write_report(res: AnalysisResult, path: str | Path) -> None:
@@ -170,17 +217,14 @@ def write_report(res: AnalysisResult, path: str | Path) -> None:
     flags = [f"{s.frames_processed} frames processed, {s.frames_dropped} dropped (stamp gaps), "
              f"{s.frames_undecodable} undecodable, {s.stamps_backwards} stamps going backwards",
              f"sampling {res.sample_rate_hz:.2f} Hz, record {res.t_s[-1] - res.t_s[0]:.1f} s"]
-    flags += [f"point {pid}: not tracked in {n} frames" for pid, n in s.invalid_per_point.items() if n]
-    flags += [f"point {e['channel']}: left out of the modal identification (missing in "
-              f"{100 * e['missing_fraction']:.0f} % of the record); no mode shape value"
-              for e in res.modal.get("excluded_channels", [])]
-    flags += s.notes
+    flags += res.warnings()
     body = [f"<h1>Blade vibration report — {html.escape(res.bag_dir.name)}</h1>",
             f'<p class="small">{html.escape(str(res.bag_dir))}; drift mode {html.escape(res.drift_mode)}; '
             f"measure axis {res.points.measure_axis}</p>",
             "<h2>Identified modes</h2>", _modes_table(res), _baseline(res),
             _metrics(res),
-            "<h2>Monitoring points (first rectified frame)</h2>", _first_frame(res),
+            "<h2>Drift and telemetry</h2>", _telemetry(res),
+            "<h2>Monitoring points (first rectified frame)</h2>", _first_frame(res), _points_quality(res),
             "<h2>Displacement time histories</h2>",
             '<p class="small">Top: estimated UAV-induced image drift. Below, per point: raw image motion (grey, right axis) '
             "and the drift-compensated displacement in mm (blue), with the truth in red where known.</p>",

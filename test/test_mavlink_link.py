@@ -120,6 +120,31 @@ def test_injected_faults_are_counted_and_rejected(pair):
             assert abs(abs(np.dot(s.orientation, bad)) - 1) > 1e-3
 
 
+def test_rangefinder_of_another_component_of_the_vehicle_is_used(pair):
+    """A DISTANCE_SENSOR from the companion computer (component 194, its own boot clock) is the vehicle's
+    range, not a foreign message; an ATTITUDE from that component still is foreign."""
+    from pymavlink.dialects.v20 import common as mavlink
+
+    link, ap = pair
+    assert wait_for(lambda: link.status().state == "connected", 3)
+    link.drain()
+    mav = mavlink.MAVLink(None, srcSystem=ap.system, srcComponent=194)
+    boot_ns = time.monotonic_ns() - 77_000_000_000  # booted 77 s ago, unlike the autopilot
+    sent = []
+    for _ in range(5):
+        sent.append(time.time_ns())
+        ap.send_raw(mav.distance_sensor_encode((time.monotonic_ns() - boot_ns) // 1_000_000, 20, 4000, 777,
+                                               mavlink.MAV_DISTANCE_SENSOR_LASER, 0,
+                                               mavlink.MAV_SENSOR_ROTATION_NONE, 0).pack(mav))
+        time.sleep(0.05)
+    ap.send_raw(mav.attitude_encode(1, 3.0, 1.0, 0.0, 0, 0, 0).pack(mav))
+    time.sleep(0.3)
+    ours = [s for s in link.drain() if s.range_m is not None and s.range_m == pytest.approx(7.77)]
+    assert len(ours) == 5
+    assert all(abs(s.stamp_ns - t) < 50e6 for s, t in zip(ours, sent))  # on the host clock
+    assert link.status().counters.get("foreign", 0) == 1
+
+
 def test_truncated_datagram_costs_at_most_the_next_packet(pair):
     link, ap = pair
     assert wait_for(lambda: link.status().state == "connected", 3)

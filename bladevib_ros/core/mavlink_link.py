@@ -73,6 +73,9 @@ DATA_STREAM_OF = {
 
 # Sent by a gimbal device component of the vehicle (e.g. 154) as well as by the autopilot.
 GIMBAL_TYPES = frozenset({"GIMBAL_DEVICE_ATTITUDE_STATUS", "MOUNT_ORIENTATION"})
+# Sensor messages taken from any component of the target vehicle (its sysid), each on that component's own
+# boot clock: a gimbal device, a rangefinder on the companion computer (component 194, 191, ...).
+COMPONENT_TYPES = GIMBAL_TYPES | {"DISTANCE_SENSOR"}
 
 DEFAULT_RATES_HZ = {"ATTITUDE": 50.0, "LOCAL_POSITION_NED": 30.0, "DISTANCE_SENSOR": 10.0,
                     "GIMBAL_DEVICE_ATTITUDE_STATUS": 10.0}
@@ -374,8 +377,8 @@ class MavlinkLink:
                 return
             src = (msg.get_srcSystem(), msg.get_srcComponent())
             if not self._from_target(msg, src):
-                if mtype in GIMBAL_TYPES and src[0] == self.target[0] and self.state == "connected":
-                    sample = self._gimbal_device(msg, src, recv_ns)
+                if mtype in COMPONENT_TYPES and src[0] == self.target[0] and self.state == "connected":
+                    sample = self._vehicle_component(msg, src, recv_ns)
                 else:
                     self._count("foreign")
                     return
@@ -391,8 +394,9 @@ class MavlinkLink:
             self._count("tlog_errors")
             self.last_error = f"tlog write failed: {exc.strerror}"
 
-    def _gimbal_device(self, msg, src: tuple[int, int], recv_ns: int) -> TelemetrySample | None:
-        """A gimbal component of the vehicle: its own boot clock, mapped by the lower envelope."""
+    def _vehicle_component(self, msg, src: tuple[int, int], recv_ns: int) -> TelemetrySample | None:
+        """Another component of the vehicle (a gimbal, a companion computer's rangefinder): its own
+        boot clock, mapped by the lower envelope."""
         self.rates.add(msg.get_type(), recv_ns)
         t_dev = autopilot_time_ns(msg)
         if t_dev is None:

@@ -145,6 +145,37 @@ def test_rangefinder_of_another_component_of_the_vehicle_is_used(pair):
     assert link.status().counters.get("foreign", 0) == 1
 
 
+def test_rangefinder_of_another_component_in_a_tlog_is_used(tmp_path):
+    """The same offline: a tlog's DISTANCE_SENSOR from component 194 gives the range samples."""
+    import struct
+
+    from pymavlink.dialects.v20 import common as mavlink
+
+    from bladevib_ros.io.tlog import load_tlog_telemetry
+
+    autopilot, companion = (mavlink.MAVLink(None, srcSystem=1, srcComponent=c) for c in (1, 194))
+    t0_us = 1_700_000_000_000_000
+    with open(tmp_path / "t.tlog", "wb") as f:
+        for i in range(50):  # 5 s at 10 Hz
+            t_us = t0_us + i * 100_000
+            packets = [(autopilot, autopilot.attitude_encode(20_000 + i * 100, 0.01, 0.02, 0.3, 0, 0, 0)),
+                       (companion, companion.distance_sensor_encode(900_000 + i * 100, 20, 4000, 777,
+                                                                    mavlink.MAV_DISTANCE_SENSOR_LASER, 0,
+                                                                    mavlink.MAV_SENSOR_ROTATION_NONE, 0))]
+            if i % 10 == 0:
+                packets.insert(0, (autopilot, autopilot.heartbeat_encode(mavlink.MAV_TYPE_QUADROTOR,
+                                                                         mavlink.MAV_AUTOPILOT_ARDUPILOTMEGA, 0, 0, 0)))
+            for sender, m in packets:
+                f.write(struct.pack(">Q", t_us) + m.pack(sender))
+    tel = load_tlog_telemetry(tmp_path / "t.tlog")
+    assert tel.vehicle == (1, 1)
+    ranges = [s for s in tel.samples if s.range_m is not None]
+    assert len(ranges) == 50 and all(s.range_m == pytest.approx(7.77) for s in ranges)
+    assert tel.stats.foreign == 0
+    # on the image clock despite the companion's own boot time
+    assert abs(ranges[0].stamp_ns - t0_us * 1000) < 20e6
+
+
 def test_truncated_datagram_costs_at_most_the_next_packet(pair):
     link, ap = pair
     assert wait_for(lambda: link.status().state == "connected", 3)

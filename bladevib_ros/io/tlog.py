@@ -34,7 +34,7 @@ from pathlib import Path
 import numpy as np
 from scipy.ndimage import minimum_filter1d
 
-from bladevib_ros.core.mavlink_link import GIMBAL_TYPES, mavlink
+from bladevib_ros.core.mavlink_link import COMPONENT_TYPES, mavlink
 from bladevib_ros.core.telemetry import TELEMETRY_TYPES, ConverterStats, TelemetryConverter, autopilot_time_ns
 from bladevib_ros.core.types import TelemetrySample
 from bladevib_ros.errors import InputError
@@ -203,8 +203,8 @@ def load_tlog_telemetry(path: str | Path, *, vehicle: tuple[int, int] | None = N
     for r in records:
         src = (r.msg.get_srcSystem(), r.msg.get_srcComponent())
         mtype = r.msg.get_type()
-        gimbal = mtype in GIMBAL_TYPES and vehicle is not None and src[0] == vehicle[0]
-        if vehicle is not None and src != vehicle and not gimbal:
+        component = mtype in COMPONENT_TYPES and vehicle is not None and src[0] == vehicle[0]
+        if vehicle is not None and src != vehicle and not component:
             stats.foreign += 1
             continue
         if mtype in TIMED_TYPES:

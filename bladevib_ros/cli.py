@@ -42,7 +42,8 @@ class OneLineParser(argparse.ArgumentParser):
 
 
 def _top_parser() -> argparse.ArgumentParser:
-    parser = OneLineParser(prog="bladevib", description=__doc__.splitlines()[0],
+    parser = OneLineParser(prog="bladevib", description="Vibration of wind-turbine blades from drone video: "
+                           "offline analysis of bags, tracking, modal identification, the live node graph.",
                            epilog="--debug anywhere on the command line shows the traceback of an error.")
     parser.add_argument("--version", action="version", version=f"bladevib {__version__}")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")

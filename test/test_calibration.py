@@ -1,4 +1,6 @@
 """Calibration on checkerboards rendered through a known camera (K, D, poses)."""
+from pathlib import Path
+
 import cv2
 import numpy as np
 import pytest
@@ -202,3 +204,16 @@ def test_rational_polynomial_calibration():
     assert np.allclose(np.diag(result.model.K)[:2], np.diag(truth.K)[:2], rtol=0.005)
     assert result.rms_px < 0.1 and err6 < 0.1
     assert rectified_error(2)[1] > 0.3
+
+
+OPENCV_SAMPLES = Path("/usr/share/doc/opencv-doc/examples/data")  # Debian's opencv-doc
+
+
+@pytest.mark.skipif(not (OPENCV_SAMPLES / "left01.jpg").is_file(), reason="apt-get install opencv-doc for left01-14.jpg")
+def test_opencv_sample_chessboards_reach_opencvs_own_rms():
+    """OpenCV's sample calibration (samples/python/calibrate.py, 5 px window) reaches 0.196 px on left01-14."""
+    cal = Calibrator(Board(9, 6, 25.0))
+    for path in sorted(OPENCV_SAMPLES.glob("left[01][0-9].jpg")):
+        cal.add(path.name, cv2.imread(str(path), cv2.IMREAD_GRAYSCALE))
+    result = cal.calibrate()
+    assert result.views_used == 13 and result.rms_px <= 0.196, result.summary()

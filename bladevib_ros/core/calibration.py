@@ -76,8 +76,12 @@ def find_board(mono8: np.ndarray, board: Board, *, fast_check: bool = True) -> n
     Images above VGA size are searched downscaled (the detector's cost grows
     with the pixel count, and frames without a board are the common case in a
     video); the corners are then refined on the full-resolution image. The
-    sub-pixel window is half the smallest corner spacing (at most 11 px) so
-    that it never reaches a neighbouring corner.
+    sub-pixel window's half-width is a third of the smallest corner spacing
+    (2 to 11 px): the refinement assumes straight edges through the corner,
+    and over a wider window lens distortion bends them and the neighbouring
+    squares' edges enter it. On OpenCV's sample chessboards (left01-14) half
+    the spacing gave 0.245 px reprojection RMS, a third 0.178 px (OpenCV's
+    own sample, a fixed 5 px: 0.196 px).
     """
     flags = cv2.CALIB_CB_ADAPTIVE_THRESH | cv2.CALIB_CB_NORMALIZE_IMAGE
     if fast_check:
@@ -94,7 +98,7 @@ def find_board(mono8: np.ndarray, board: Board, *, fast_check: bool = True) -> n
     pts = corners.reshape(board.rows, board.cols, 2)
     spacing = min(np.min(np.hypot(*np.diff(pts, axis=1).reshape(-1, 2).T)),
                   np.min(np.hypot(*np.diff(pts, axis=0).reshape(-1, 2).T)))
-    half = int(np.clip(spacing / 2 - 1, 2, 11))
+    half = int(np.clip(spacing / 3, 2, 11))
     criteria = (cv2.TERM_CRITERIA_EPS + cv2.TERM_CRITERIA_COUNT, 50, 1e-4)
     refined = cv2.cornerSubPix(mono8, corners, (half, half), (-1, -1), criteria)
     return refined.reshape(-1, 2).astype(np.float64)

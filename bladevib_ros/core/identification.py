@@ -126,8 +126,9 @@ def identify_uniform(t: np.ndarray, Y: np.ndarray, uni, channel_names: list[str]
     # Poles the fit cannot support (damping <= 0, moved > 5 %, not significant) are dropped
     # and the rest refitted.
     all_ = np.arange(len(kept))
-    fit = decay.fit_decay(t, Y, freq, zeta, gate=lambda R: data_db - residual_db(R, all_) >= p.decay_start_drop_db)
     sel = all_
+    fit = _try_decay(t, Y, freq, zeta, result, gate=lambda R: data_db - residual_db(R, all_) >= p.decay_start_drop_db)
+    decaying = fit is not None  # the starting poles already explain most of the peaks
     decay_rejects: list[dict] = []
     while fit is not None and sel.size:
         bad = ((fit.damping <= 0) | (np.abs(fit.freq_hz - freq[sel]) > 0.05 * freq[sel])
@@ -138,7 +139,7 @@ def identify_uniform(t: np.ndarray, Y: np.ndarray, uni, channel_names: list[str]
                            f"(SNR {fit.detect_snr_db[q]:.1f} dB, damping {fit.damping[q]:.3g})"}
                           for q, j in enumerate(sel) if bad[q]]
         sel = sel[~bad]
-        fit = decay.fit_decay(t, Y, freq[sel], zeta[sel]) if sel.size else None
+        fit = _try_decay(t, Y, freq[sel], zeta[sel], result) if sel.size else None
     if fit is not None and fit.converged and residual_db(fit.residual, sel) <= p.decay_peak_max_db:
         method = "decay-fit"
         result.rejected += decay_rejects
@@ -181,7 +182,9 @@ def identify_uniform(t: np.ndarray, Y: np.ndarray, uni, channel_names: list[str]
         return result
     if method == "ssi-cov":
         method = _whittle_refine(uni.Y, fs, freq, zeta, shapes, p)
-    result.excitation = "free_decay" if method == "decay-fit" else "ambient"
+    # "mixed": a decaying response the free-decay model does not fully explain (ambient forcing on
+    # top of it, an impact inside the record); SSI-cov's values stand, as for a random response.
+    result.excitation = "free_decay" if method == "decay-fit" else "mixed" if decaying else "ambient"
     for k, sm in enumerate(kept):
         shape = real_shape(shapes[k])
         au_f, au_z = au_cov(freq[k], zeta[k], duration)
@@ -205,6 +208,16 @@ def identify_uniform(t: np.ndarray, Y: np.ndarray, uni, channel_names: list[str]
         result.modes.append(md)
     result.modes.sort(key=lambda md: md.frequency_hz)
     return result
+
+
+def _try_decay(t, Y, freq, zeta, result: ModalResult, gate=None) -> decay.DecayFit | None:
+    """:func:`decay.fit_decay`, or None with a warning when its basis is singular (two starting
+    poles at one frequency): the record is then treated as a random response."""
+    try:
+        return decay.fit_decay(t, Y, freq, zeta, gate=gate)
+    except np.linalg.LinAlgError:
+        result.warnings.append("free-decay fit singular (coincident poles): treated as a random response")
+        return None
 
 
 def mode_flags(md: Mode, fs_hz: float, duration_s: float, n_channels: int, snr_min_db: float) -> list[str]:

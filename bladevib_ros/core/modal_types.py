@@ -66,7 +66,7 @@ class ModalResult:
     t_start_s: float
     t_end_s: float
     sampling: SamplingReport | None
-    excitation: str  # "free_decay", "ambient" or "none" (no stable mode)
+    excitation: str  # "free_decay", "ambient", "mixed" (a decay plus what it does not explain) or "none"
     rejected: list[dict] = field(default_factory=list)  # {frequency_hz, reason}
     excluded_channels: list[dict] = field(default_factory=list)  # {channel, missing_fraction, reason}: not used
     warnings: list[str] = field(default_factory=list)  # one-line notes on what the record could not support

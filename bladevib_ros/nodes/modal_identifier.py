@@ -11,7 +11,7 @@ Publishes (reliable), once per window (every ``hop_s`` of stamp time)
     baseline_shift_pct, baseline_mac`` (f8, NaN without baseline), ``track_id``
     (u4), ``possible_alias`` (u1), then ``shape_<point id>`` (f8) per blade point.
     An empty cloud (width 0) means: a window was analysed and no mode is stable.
-    ``modes/json`` (std_msgs/String): the window's modal.json document.
+    ``modes/json`` (std_msgs/String): the window's modal.json document (with each mode's ``flags``).
 Diagnostics: WARN when a mode shifted past ``alarm_shift_pct`` against the
 baseline, or when no mode is stable in the last window; bad messages are
 counted and reported, the node keeps running.
@@ -149,7 +149,9 @@ class ModalIdentifierNode(LeanNode):
         self.diag.set("missing_frames_in_window", rep.n_dropped_frames)
         self.diag.set("jitter_rms_ms", 1e3 * rep.jitter_rms_s)
         self.diag.set("excitation", result.excitation)
-        self.diag.set("modes", ", ".join(f"{md.frequency_hz:.4g} Hz" for md in result.modes) or "none")
+        self.diag.set("modes", ", ".join(f"{md.frequency_hz:.4g} Hz" + (f" [{', '.join(md.flags)}]" if md.flags else "")
+                                         for md in result.modes) or "none")
+        self.diag.set("warnings", "; ".join(result.warnings) or "none")  # e.g. the band raised to 10 cycles
         if not result.modes:
             self.diag.state("WARN", "no stable mode in the last window")
         elif result.alarm:

@@ -123,17 +123,16 @@ SERVICE_EVENTS = {
 }
 
 
-def record_all_bag(path: Path, cameras=("/camera", "/gimbal_cam"), n_frames: int = 20, src: Path | None = None) -> Path:
+def record_all_bag(path: Path, cameras=("/camera", "/gimbal_cam"), n_frames: int = 20, src: Path | None = None,
+                   storage: str = "mcap") -> Path:
     """A bag like `ros2 bag record -a` on Jazzy writes: each of ``cameras`` (namespace) with the
     session's compressed images and camera_info, the usual /parameter_events, /rosout, /tf,
     /tf_static, /diagnostics, service-event topics (schemas as rosbag2 writes them, which rosbags'
     AnyReader cannot open) and a vendor topic of a type no typestore knows."""
-    from mcap.reader import make_reader
-    from mcap.writer import CompressionType, Writer
     from rosbags.typesys import Stores, get_types_from_msg, get_typestore
 
     src = src or session()
-    writer = open_writer(path)
+    writer = open_writer(path, storage)
     with SessionBag(src) as bag:
         images = [(t, raw) for _, t, raw, _ in bag.messages([COMPRESSED_TOPIC])][:n_frames]
         info = next(raw for _, _, raw, _ in bag.messages([CAMERA_INFO_TOPIC]))
@@ -171,8 +170,26 @@ def record_all_bag(path: Path, cameras=("/camera", "/gimbal_cam"), n_frames: int
             for topic in (*SERVICE_EVENTS, "/vendor/status"):
                 writer.write(conns[topic], t_ns + 3, b"\x00\x01\x00\x00\x07\x00\x00\x00")
     writer.close()
-    # the schemas of the service events as rosbag2 writes them (rosbags' Writer writes only its own)
-    (mcap_path,) = storage_files(path)
+    _as_rosbag2_writes_service_events(storage_files(path)[0])
+    for name in ("points.yaml",):
+        if (src / name).is_file():
+            shutil.copy(src / name, path / name)
+    return path
+
+
+def _as_rosbag2_writes_service_events(storage_file: Path) -> None:
+    """The service events' type definitions as rosbag2 writes them (rosbags' Writer writes only its own)."""
+    from mcap.reader import make_reader
+    from mcap.writer import CompressionType, Writer
+
+    by_type = {m: (enc, d) for m, enc, d in SERVICE_EVENTS.values()}
+    if storage_file.suffix == ".db3":
+        with sqlite3.connect(storage_file) as con:
+            for msgtype, (enc, data) in by_type.items():
+                con.execute("UPDATE message_definitions SET encoding = ?, encoded_message_definition = ? "
+                            "WHERE topic_type = ?", (enc, data, msgtype))
+        return
+    mcap_path = storage_file
     records = mcap_path.with_suffix(".orig")
     mcap_path.rename(records)
     with open(records, "rb") as fin, open(mcap_path, "wb") as fout:
@@ -182,7 +199,6 @@ def record_all_bag(path: Path, cameras=("/camera", "/gimbal_cam"), n_frames: int
         schema_ids, channel_ids = {}, {}
         for schema, channel, message in reader.iter_messages(log_time_order=True):
             if schema.id not in schema_ids:
-                by_type = {m: (enc, d) for m, enc, d in SERVICE_EVENTS.values()}
                 enc, data = by_type.get(schema.name, (schema.encoding, schema.data.decode()))
                 schema_ids[schema.id] = out.register_schema(schema.name, enc, data.encode())
             if channel.id not in channel_ids:
@@ -191,10 +207,6 @@ def record_all_bag(path: Path, cameras=("/camera", "/gimbal_cam"), n_frames: int
             out.add_message(channel_ids[channel.id], message.log_time, message.data, message.publish_time)
         out.finish()
     records.unlink()
-    for name in ("points.yaml",):
-        if (src / name).is_file():
-            shutil.copy(src / name, path / name)
-    return path
 
 
 def sqlite_bag_missing_db(path: Path, src: Path | None = None) -> Path:

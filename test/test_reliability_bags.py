@@ -91,7 +91,8 @@ def run_json(out: Path) -> dict:
     return json.loads((out / "run.json").read_text())
 
 
-def test_record_all_bag_is_analyzed_with_its_camera(tmp_path, capsys):
+@pytest.mark.parametrize("storage", ["mcap", "sqlite3"])
+def test_record_all_bag_is_analyzed_with_its_camera(tmp_path, capsys, storage):
     """A `ros2 bag record -a` bag (service events as rosbag2 writes them, /parameter_events, /rosout,
     /tf, a vendor type, a second camera): rosbags' AnyReader refuses it; analyze reads the /camera
     pair of interfaces §1 and counts every other topic as ignored."""
@@ -99,7 +100,7 @@ def test_record_all_bag_is_analyzed_with_its_camera(tmp_path, capsys):
 
     from bladevib_ros.io.bag import TYPESTORE
 
-    bag = record_all_bag(tmp_path / "all", n_frames=60)
+    bag = record_all_bag(tmp_path / "all", n_frames=60, storage=storage)
     with pytest.raises(Exception):  # the bag is one that the whole-bag reader cannot open
         with AnyReader([bag], default_typestore=TYPESTORE):
             pass

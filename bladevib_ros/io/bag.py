@@ -56,16 +56,19 @@ class FrameStats:
 
 
 def _tolerate_unknown_schema_encodings() -> None:
-    """Let rosbags' MCAP reader open a schema whose encoding it does not know.
+    """Let rosbags' readers open a type definition whose encoding they do not know.
 
     rosbag2 writes a type it has no ``.msg``/``.idl`` for (Jazzy's service
-    events ``pkg/srv/X_Event``) with the schema encoding ``unknown``; rosbags
-    looks the encoding up in a dict and fails the whole bag with a KeyError.
-    We never read those definitions (messages are decoded with the Jazzy
-    ``TYPESTORE``), so such a schema is taken as having none.
+    events ``pkg/srv/X_Event``) with the definition encoding ``unknown``;
+    rosbags looks the encoding up in a dict and fails the whole bag with a
+    KeyError, in MCAP and sqlite3 storage alike. We never read those
+    definitions (messages are decoded with the Jazzy ``TYPESTORE``), so such a
+    definition is taken as an empty one: in MCAP by wrapping the schema
+    lookup, in sqlite3 by a temporary view over ``message_definitions`` on
+    the read-only connection (the bag file is not touched).
     """
     from rosbags.interfaces import MessageDefinition, MessageDefinitionFormat
-    from rosbags.rosbag2 import storage_mcap
+    from rosbags.rosbag2 import storage_mcap, storage_sqlite3
 
     original = storage_mcap.get_msgdef
     if getattr(original, "tolerant", False):
@@ -78,6 +81,30 @@ def _tolerate_unknown_schema_encodings() -> None:
 
     get_msgdef.tolerant = True
     storage_mcap.get_msgdef = get_msgdef
+    storage_sqlite3.apsw = _TolerantApsw(storage_sqlite3.apsw)
+
+
+class _TolerantApsw:
+    """apsw as rosbags' sqlite3 reader uses it, with unknown definition encodings read as empty definitions."""
+
+    KNOWN = "('ros2msg', 'ros2idl')"
+
+    def __init__(self, apsw):
+        self._apsw = apsw
+
+    def __getattr__(self, name):
+        return getattr(self._apsw, name)
+
+    def Connection(self, *args, **kwargs):  # noqa: N802 - apsw's name
+        conn = self._apsw.Connection(*args, **kwargs)
+        (has_table,), = conn.execute("SELECT count(*) FROM sqlite_master WHERE type = 'table' "
+                                     "AND name = 'message_definitions'").fetchall()
+        if has_table:
+            conn.execute(f"CREATE TEMP VIEW message_definitions AS SELECT id, topic_type, "
+                         f"CASE WHEN encoding IN {self.KNOWN} THEN encoding ELSE 'ros2msg' END AS encoding, "
+                         f"CASE WHEN encoding IN {self.KNOWN} THEN encoded_message_definition ELSE '' END "
+                         f"AS encoded_message_definition, type_description_hash FROM main.message_definitions")
+        return conn
 
 
 _tolerate_unknown_schema_encodings()

@@ -184,7 +184,6 @@ def _truncated(src, name):
     ("not_a_bag", "no metadata.yaml"),
     ("truncated_mcap", "cannot open bag"),
     ("truncated_sqlite3", "cannot open bag"),
-    ("unknown_type", "/weird has a message type unknown"),
     ("empty", "parameter 'bag' is empty"),
 ])
 def test_bad_bags_give_one_line_errors(keep, ros_context, tmp_path, case, match):
@@ -193,7 +192,6 @@ def test_bad_bags_give_one_line_errors(keep, ros_context, tmp_path, case, match)
         "not_a_bag": lambda: tmp_path,
         "truncated_mcap": lambda: _truncated(write_session(tmp_path / "m", 5, "mcap"), "t"),
         "truncated_sqlite3": lambda: _truncated(write_session(tmp_path / "s", 5, "sqlite3"), "t"),
-        "unknown_type": lambda: write_session(tmp_path / "u", 5, "mcap", extra_topic=("/weird", "foo_msgs/msg/Bar")),
         "empty": lambda: "",
     }[case]()
     with pytest.raises(BagError, match=match) as info:
@@ -201,12 +199,20 @@ def test_bad_bags_give_one_line_errors(keep, ros_context, tmp_path, case, match)
     assert "\n" not in str(info.value)
 
 
+def test_topic_of_unknown_type_is_skipped_not_refused(keep, ros_context, tmp_path):
+    """Interfaces §1: a topic of a type Jazzy does not know is ignored (and counted), the bag still plays."""
+    player = _player(keep, ros_context, write_session(tmp_path / "u", 5, "mcap", extra_topic=("/weird", "foo_msgs/msg/Bar")))
+    assert player.diag.counters.get("skipped_topics") == 1
+    assert "/weird" not in player._bag_pubs and IMAGE_TOPIC in player._bag_pubs
+
+
 def test_console_script_exits_non_zero_with_one_line(tmp_path):
     bag = _truncated(write_session(tmp_path / "m", 5, "mcap"), "t")
     proc = subprocess.run([sys.executable, "-m", "bladevib_ros.nodes.bag_player", "--ros-args", "-p", f"bag:={bag}"],
                           capture_output=True, text=True, timeout=30)
     assert proc.returncode == 2
-    assert proc.stderr.strip().splitlines() == [f"bag_player: error: cannot open bag {bag}: File end magic is invalid."]
+    (line,) = proc.stderr.strip().splitlines()
+    assert line.startswith(f"bag_player: error: cannot open bag {bag}: File end magic is invalid.") and "mcap recover" in line
 
 
 def test_telemetry_tlog_is_merged_in_time_order_with_the_images(keep, ros_context, tmp_path):

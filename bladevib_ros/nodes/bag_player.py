@@ -200,8 +200,9 @@ class BagPlayer(LeanNode):
         self.bag_dir = Path(bag)
         self.bag = SessionBag(self.bag_dir)  # raises BagError with a one-line message
         unknown = [t for t in self.bag.skipped_topics if not t.endswith("/_service_event")]
-        if unknown:
-            raise BagError(f"bag {self.bag_dir}: topic {unknown[0]} has a message type unknown to ROS 2 Jazzy")
+        if unknown:  # interfaces §1: other topics are ignored, never a reason to refuse the bag
+            self.diag.problem("WARN", f"not playing {', '.join(unknown)}: message type unknown to ROS 2 Jazzy",
+                              "skipped_topics")
         # One publisher per topic: every publisher adds its QoS events to the executor's wait set.
         self._bag_pubs = {topic: self.create_publisher(message_class(msgtype), topic, PLAYER_DEPTH)
                           for topic, msgtype in {c.topic: c.msgtype for c in self.bag.connections}.items()}

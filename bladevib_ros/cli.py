@@ -26,7 +26,9 @@ COMMANDS = {
     "calibrate": "calibrate a camera from checkerboard images (Zhang's method)",
     "graph": "start the live node graph without ros2 launch",
     "demo": "replay the bundled bag through the node graph and print what it measured",
+    "fleet": "catalogue of inspections: add bags, analyse them on Dask, report alarms (fleet.html, fleet.json)",
     "bench": "run the benchmarks and write docs/benchmarks.md",
+    "amplify": "drift-stabilised, motion-magnified video (MP4 + WebP preview) of a bag",
 }
 
 EXIT_INPUT = 2  # bad input or arguments (argparse's own code)

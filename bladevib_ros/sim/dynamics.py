@@ -109,7 +109,8 @@ class ModalResponse:
     def shapes(self, xi: np.ndarray) -> np.ndarray:
         """[len(xi), n_modes] mode shapes at relative spans ``xi``."""
         xi = np.atleast_1d(np.asarray(xi, float))
-        return np.stack([cantilever_shape(int(m.get("order", k + 1)), xi) for k, m in enumerate(self.modes)], axis=1)
+        return np.stack([np.interp(xi, m["shape_xi"], m["shape_phi"]) if "shape_xi" in m  # tabulated: sim.damage
+                         else cantilever_shape(int(m.get("order", k + 1)), xi) for k, m in enumerate(self.modes)], axis=1)
 
     def deflection_mm(self, t_s: np.ndarray, xi: np.ndarray) -> np.ndarray:
         """[len(t), len(xi)] deflection u(s, t) in mm."""

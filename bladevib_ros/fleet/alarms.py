@@ -1,0 +1,160 @@
+"""Sister-blade and baseline alarms from identified frequencies and their uncertainties.
+
+A change is judged in units of its own standard deviation. For a blade ``b``
+against its sisters ``s`` (the other blades of the turbine, same campaign)
+
+.. math::
+
+    z = \\frac{f_b - \\bar f_s}{\\sqrt{\\sigma_b^2 + \\sum_s \\sigma_s^2 / n_s^2}},
+    \\qquad \\bar f_s = \\frac{1}{n_s}\\sum_s f_s,
+
+and for a blade against its own baseline inspection ``0``
+
+.. math::
+
+    z = \\frac{f_t - f_0}{\\sqrt{\\sigma_t^2 + \\sigma_0^2}}.
+
+Under "no change" ``z`` is standard normal, so ``|z| >= Z_ALARM = 3`` is a
+false alarm in 0.27 % of comparisons; a change must also exceed
+``MIN_CHANGE_PCT`` so that a statistically certain but structurally
+irrelevant shift (a very long record) raises nothing. ``σ`` is the mode's
+``frequency_std_hz`` from modal.json, or ``DEFAULT_REL_STD`` × f when the
+identification gave none. Stiffness loss lowers frequencies (df/f = dk/2k), so a
+negative ``change_pct`` is the damage signature; a rise is reported too (ice
+shedding, a sensor moved).
+"""
+from __future__ import annotations
+
+import math
+from collections.abc import Iterable, Sequence
+from dataclasses import dataclass, field
+
+#: relative frequency uncertainty used when a mode carries no frequency_std_hz (0.5 %, the scatter of
+#: the first mode between healthy 40-s sessions of different seeds, docs/bench/fleet.md)
+DEFAULT_REL_STD = 0.005
+Z_ALARM = 3.0
+MIN_CHANGE_PCT = 0.5
+#: two modes of different blades are the same mode when their frequencies differ by less than this
+MATCH_REL = 0.08
+#: modes whose frequency is not trusted enough to compare (may be an alias of a higher one)
+UNTRUSTED_FLAGS = frozenset({"near_nyquist"})
+
+
+@dataclass(frozen=True)
+class ModeEstimate:
+    """One identified mode: frequency and its standard deviation (Hz)."""
+
+    frequency_hz: float
+    std_hz: float
+    flags: tuple[str, ...] = ()
+
+    @classmethod
+    def from_modal(cls, mode: dict) -> ModeEstimate:
+        """From a modal.json mode; ``DEFAULT_REL_STD`` when ``frequency_std_hz`` is absent or not finite."""
+        f = float(mode["frequency_hz"])
+        std = mode.get("frequency_std_hz")
+        std = float(std) if std is not None and math.isfinite(float(std)) and float(std) > 0 else DEFAULT_REL_STD * f
+        return cls(f, std, tuple(mode.get("flags") or ()))
+
+    @property
+    def trusted(self) -> bool:
+        return not UNTRUSTED_FLAGS.intersection(self.flags)
+
+
+@dataclass(frozen=True)
+class Comparison:
+    """A mode's frequency against a reference: change in % and in σ."""
+
+    mode: int  # 1-based number of the mode in the reference
+    frequency_hz: float
+    reference_hz: float
+    change_pct: float
+    sigma: float
+
+    def alarming(self, z_alarm: float = Z_ALARM, min_change_pct: float = MIN_CHANGE_PCT) -> bool:
+        return abs(self.sigma) >= z_alarm and abs(self.change_pct) >= min_change_pct
+
+
+@dataclass
+class Alarm:
+    """A comparison that raised an alarm, with where it was found (fleet.json ``alarms``)."""
+
+    turbine: str
+    blade: str
+    kind: str  # "sister" | "baseline"
+    comparison: Comparison
+    date: str
+    report: str | None = None  # the inspection's report.html
+    reference: str = ""  # what it was compared with, in words
+    extra: dict = field(default_factory=dict)
+
+    def to_dict(self) -> dict:
+        c = self.comparison
+        return {"turbine": self.turbine, "blade": self.blade, "mode": c.mode, "change_pct": round(c.change_pct, 4),
+                "sigma": round(c.sigma, 3), "kind": self.kind, "frequency_hz": c.frequency_hz,
+                "reference_hz": c.reference_hz, "date": self.date, "reference": self.reference, "report": self.report}
+
+
+def _nearest(f_hz: float, modes: Sequence[ModeEstimate]) -> ModeEstimate | None:
+    """The trusted mode of ``modes`` nearest to ``f_hz`` within ``MATCH_REL``, else None."""
+    best = min((m for m in modes if m.trusted), key=lambda m: abs(m.frequency_hz - f_hz), default=None)
+    if best is None or abs(best.frequency_hz - f_hz) > MATCH_REL * f_hz:
+        return None
+    return best
+
+
+def compare(mode: ModeEstimate, references: Sequence[ModeEstimate], number: int) -> Comparison:
+    """``mode`` against the mean of ``references`` (the same mode elsewhere), in % and in σ."""
+    n = len(references)
+    ref_hz = sum(r.frequency_hz for r in references) / n
+    var = mode.std_hz ** 2 + sum(r.std_hz ** 2 for r in references) / n ** 2
+    change = mode.frequency_hz - ref_hz
+    return Comparison(number, mode.frequency_hz, ref_hz, 100.0 * change / ref_hz, change / math.sqrt(var))
+
+
+def sister_comparisons(blades: dict[str, Sequence[ModeEstimate]]) -> dict[str, list[Comparison]]:
+    """Each blade's modes against the same modes of its sisters (same turbine, same campaign).
+
+    Modes are numbered by the turbine's reference list: the median blade's trusted modes in
+    frequency order, so "mode 1" is the same physical mode on every blade. A mode is compared
+    when at least one sister has it (within ``MATCH_REL``).
+    """
+    out: dict[str, list[Comparison]] = {b: [] for b in blades}
+    if len(blades) < 2:
+        return out
+    reference = _reference_modes(blades)
+    for number, f_ref in enumerate(reference, start=1):
+        found = {b: _nearest(f_ref, modes) for b, modes in blades.items()}
+        for b, mine in found.items():
+            sisters = [m for s, m in found.items() if s != b and m is not None]
+            if mine is not None and sisters:
+                out[b].append(compare(mine, sisters, number))
+    return out
+
+
+def _reference_modes(blades: dict[str, Sequence[ModeEstimate]]) -> list[float]:
+    """Frequencies of the modes the blades share: for each mode of any blade, the median of the
+    blades' nearest modes, merged when within ``MATCH_REL``."""
+    seen: list[float] = []
+    for f in sorted(m.frequency_hz for modes in blades.values() for m in modes if m.trusted):
+        if seen and f - seen[-1] <= MATCH_REL * seen[-1]:
+            continue
+        near = sorted(n.frequency_hz for modes in blades.values() if (n := _nearest(f, modes)) is not None)
+        seen.append(near[len(near) // 2])
+    return seen
+
+
+def baseline_comparisons(current: Sequence[ModeEstimate], baseline: Sequence[ModeEstimate]) -> list[Comparison]:
+    """A blade's modes against the same blade's baseline inspection (numbered by the baseline's modes)."""
+    ref = [m for m in sorted(baseline, key=lambda m: m.frequency_hz) if m.trusted]
+    out = []
+    for number, base in enumerate(ref, start=1):
+        mine = _nearest(base.frequency_hz, current)
+        if mine is not None:
+            out.append(compare(mine, [base], number))
+    return out
+
+
+def alarms_of(comparisons: Iterable[Comparison], z_alarm: float = Z_ALARM,
+              min_change_pct: float = MIN_CHANGE_PCT) -> list[Comparison]:
+    return [c for c in comparisons if c.alarming(z_alarm, min_change_pct)]

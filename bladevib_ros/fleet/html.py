@@ -1,0 +1,112 @@
+"""fleet.html: the fleet document as one self-contained page (no script, no network).
+
+Summary and alarms first; then per turbine its blades side by side (latest
+frequencies ± σ, sister comparison in σ); per blade its history, folded
+(``<details>``) so that a fleet of thousands of inspections stays readable.
+"""
+from __future__ import annotations
+
+from html import escape
+from pathlib import Path
+
+from bladevib_ros.fleet.alarms import MIN_CHANGE_PCT, Z_ALARM
+
+STYLE = """
+body{font:14px/1.4 system-ui,sans-serif;margin:1.5em;color:#222;max-width:1200px}
+table{border-collapse:collapse;margin:.4em 0}td,th{border:1px solid #ccc;padding:2px 6px;text-align:right}
+th{background:#f3f3f3}td.l,th.l{text-align:left}.alarm{background:#fde2e1}.ok{color:#2a7a2a}
+.bad{color:#b00020;font-weight:600}details{margin:.3em 0 .3em 1em}summary{cursor:pointer}
+.turbine{border-top:2px solid #888;margin-top:1.2em}.muted{color:#777}svg{vertical-align:middle}
+"""
+
+
+def _f(x, fmt: str = "{:.3f}") -> str:
+    return "" if x is None else fmt.format(x)
+
+
+def _link(report: str | None, text: str) -> str:
+    return f'<a href="{escape(report)}">{escape(text)}</a>' if report else escape(text)
+
+
+def _alarms(doc: dict) -> str:
+    if not doc["alarms"]:
+        return '<p class="ok">No alarm.</p>'
+    head = "<tr><th class=l>turbine</th><th class=l>blade</th><th>mode</th><th>f (Hz)</th><th>reference (Hz)</th>" \
+           "<th>change %</th><th>σ</th><th class=l>kind</th><th class=l>against</th><th class=l>report</th></tr>"
+    rows = "".join(
+        f"<tr class=alarm><td class=l>{escape(a['turbine'])}</td><td class=l>{escape(a['blade'])}</td><td>{a['mode']}</td>"
+        f"<td>{a['frequency_hz']:.3f}</td><td>{a['reference_hz']:.3f}</td><td>{a['change_pct']:+.2f}</td>"
+        f"<td>{a['sigma']:+.1f}</td><td class=l>{a['kind']}</td><td class=l>{escape(a['reference'])}</td>"
+        f"<td class=l>{_link(a['report'], a['date'])}</td></tr>" for a in doc["alarms"])
+    return f"<table>{head}{rows}</table>"
+
+
+def _latest(blade: dict) -> dict | None:
+    return next((i for i in reversed(blade["inspections"]) if i["modes"]), None)
+
+
+def _turbine(t: dict) -> str:
+    blades = t["blades"]
+    latest = [_latest(b) for b in blades]
+    n_modes = max((len(i["modes"]) for i in latest if i), default=0)
+    head = "<tr><th class=l>mode</th>" + "".join(
+        f"<th>{escape(b['id'])}<br><span class=muted>{_link(i['report'], i['date']) if i else 'no modes'}</span></th>"
+        for b, i in zip(blades, latest)) + "</tr>"
+    sister = {b["id"]: {c["mode"]: c for c in b.get("sister", {}).get("comparisons", [])} for b in blades}
+    rows = []
+    for k in range(n_modes):
+        cells = []
+        for b, i in zip(blades, latest):
+            if not i or k >= len(i["modes"]):
+                cells.append("<td></td>")
+                continue
+            m = i["modes"][k]
+            c = sister[b["id"]].get(k + 1)
+            z = f"<br><span class=muted>{c['change_pct']:+.2f} % · {c['sigma']:+.1f} σ</span>" if c else ""
+            cls = " class=alarm" if c and abs(c["sigma"]) >= Z_ALARM and abs(c["change_pct"]) >= MIN_CHANGE_PCT else ""
+            flags = f" <span class=muted>[{', '.join(m['flags'])}]</span>" if m["flags"] else ""
+            cells.append(f"<td{cls}>{m['frequency_hz']:.3f} ± {_f(m['frequency_std_hz'])}{flags}{z}</td>")
+        rows.append(f"<tr><td class=l>{k + 1}</td>{''.join(cells)}</tr>")
+    history = "".join(_history(b) for b in blades)
+    return (f'<div class=turbine><h2>{escape(t["id"])}</h2><p class=muted>latest inspection of each blade; '
+            f'below each frequency: change against the sisters in % and in σ</p><table>{head}{"".join(rows)}</table>'
+            f"{history}</div>")
+
+
+def _spark(values: list[float]) -> str:
+    """An inline SVG line of the first mode's frequency over the inspections."""
+    if len(values) < 2:
+        return ""
+    lo, hi = min(values), max(values)
+    span = (hi - lo) or 1.0
+    pts = " ".join(f"{4 + 112 * k / (len(values) - 1):.1f},{18 - 14 * (v - lo) / span:.1f}" for k, v in enumerate(values))
+    return (f'<svg width=120 height=22 role=img aria-label="first mode over time"><polyline points="{pts}" '
+            f'fill=none stroke="#3465a4" stroke-width=1.5 /></svg>')
+
+
+def _history(blade: dict) -> str:
+    ins = blade["inspections"]
+    first = [i["modes"][0]["frequency_hz"] for i in ins if i["modes"]]
+    head = "<tr><th class=l>date</th><th class=l>status</th><th class=l>modes (Hz ± σ)</th><th class=l>against baseline</th><th class=l>version</th></tr>"
+    rows = []
+    for i in reversed(ins):
+        modes = ", ".join(f"{m['frequency_hz']:.3f} ± {_f(m['frequency_std_hz'])}" for m in i["modes"])
+        base = ", ".join(f"{c['mode']}: {c['change_pct']:+.2f} % ({c['sigma']:+.1f} σ)" for c in i.get("baseline", []))
+        status = i["status"] if i["status"] != "failed" else f'<span class=bad>failed</span>: {escape(i["error"] or "")}'
+        rows.append(f"<tr><td class=l>{_link(i['report'], i['date'])}</td><td class=l>{status}</td>"
+                    f"<td class=l>{modes}</td><td class=l>{base or ('baseline' if i['modes'] else '')}</td>"
+                    f"<td class=l>{escape(i['version'] or '')}</td></tr>")
+    return (f"<details><summary>blade {escape(blade['id'])}: {len(ins)} inspections {_spark(first)}</summary>"
+            f"<table>{head}{''.join(rows)}</table></details>")
+
+
+def write_fleet_html(doc: dict, path: Path) -> None:
+    s = doc["summary"]
+    crit = s["criteria"]
+    summary = (f"<p>{s['turbines']} turbines, {s['blades']} blades, {s['inspections']} inspections "
+               f"({s['analysed']} analysed, {s['failed']} failed). <b>{s['alarms']} alarms</b>: a frequency "
+               f"≥ {crit['sigma']:g} σ and ≥ {crit['min_change_pct']:g} % away from its sisters' or its baseline "
+               f"(σ: the identified frequency_std_hz, {100 * crit['default_rel_std']:g} % of f where none).</p>")
+    body = "".join(_turbine(t) for t in doc["turbines"])
+    path.write_text(f"<!doctype html><html><head><meta charset=utf-8><title>bladevib fleet</title><style>{STYLE}</style>"
+                    f"</head><body><h1>Fleet</h1>{summary}<h2>Alarms</h2>{_alarms(doc)}{body}</body></html>\n")

@@ -1,0 +1,103 @@
+"""The fleet's state as one document (fleet.json, interfaces §6) with its alarms.
+
+:func:`fleet_document` turns the catalogue's report rows into turbines →
+blades → inspections (newest result of each) and runs the comparisons of
+:mod:`bladevib_ros.fleet.alarms`: every later inspection of a blade against
+its first (the baseline), and each blade's latest inspection against its
+sisters' latest ones when they are of the same campaign (within
+``CAMPAIGN_DAYS``). Alarms come from the latest inspection of each blade.
+"""
+from __future__ import annotations
+
+import datetime as dt
+import json
+import os
+from itertools import groupby
+from pathlib import Path
+
+from bladevib_ros.fleet import alarms as al
+
+CAMPAIGN_DAYS = 60
+
+
+def _mode(row: tuple) -> dict:
+    f, f_std, zeta, zeta_std, flags = row[10:15]
+    return {"frequency_hz": f, "frequency_std_hz": f_std, "damping_ratio": zeta, "damping_std": zeta_std,
+            "flags": json.loads(flags)}
+
+
+def _inspection(rows: list[tuple], out_dir: Path) -> dict:
+    _, _, ins_id, date, bag, version, result_dir, status, error = rows[0][:9]
+    report = None
+    if result_dir and status == "ok":
+        report = os.path.relpath(Path(result_dir) / "report.html", out_dir)
+    return {"id": ins_id, "date": date, "bag": bag, "version": version, "status": status or "pending",
+            "error": error, "report": report, "modes": [_mode(r) for r in rows if r[9] is not None]}
+
+
+def _estimates(ins: dict) -> list[al.ModeEstimate]:
+    return [al.ModeEstimate.from_modal(m) for m in ins["modes"]]
+
+
+def _comparisons(cs: list[al.Comparison]) -> list[dict]:
+    return [{"mode": c.mode, "frequency_hz": c.frequency_hz, "reference_hz": c.reference_hz,
+             "change_pct": round(c.change_pct, 4), "sigma": round(c.sigma, 3)} for c in cs]
+
+
+def _baseline(turbine: str, blade: dict, alarms: list[al.Alarm]) -> None:
+    analysed = [i for i in blade["inspections"] if i["modes"]]
+    if not analysed:
+        return
+    base = analysed[0]
+    blade["baseline"] = {"date": base["date"], "inspection": base["id"]}
+    for ins in analysed[1:]:
+        ins["baseline"] = _comparisons(al.baseline_comparisons(_estimates(ins), _estimates(base)))
+    latest = analysed[-1]
+    if latest is not base:
+        for c in al.alarms_of(al.baseline_comparisons(_estimates(latest), _estimates(base))):
+            alarms.append(al.Alarm(turbine, blade["id"], "baseline", c, latest["date"], latest["report"],
+                                   f"baseline of {base['date']}"))
+
+
+def _sisters(turbine: dict, alarms: list[al.Alarm]) -> None:
+    latest = {b["id"]: next((i for i in reversed(b["inspections"]) if i["modes"]), None) for b in turbine["blades"]}
+    latest = {b: i for b, i in latest.items() if i is not None}
+    if len(latest) < 2:
+        return
+    newest = max(dt.date.fromisoformat(i["date"]) for i in latest.values())
+    campaign = {b: i for b, i in latest.items()
+                if (newest - dt.date.fromisoformat(i["date"])).days <= CAMPAIGN_DAYS}
+    by_blade = al.sister_comparisons({b: _estimates(i) for b, i in campaign.items()})
+    for blade in turbine["blades"]:
+        cs = by_blade.get(blade["id"])
+        if cs is None:
+            continue
+        ins = campaign[blade["id"]]
+        blade["sister"] = {"date": ins["date"], "inspection": ins["id"], "comparisons": _comparisons(cs)}
+        others = ", ".join(sorted(set(campaign) - {blade["id"]}))
+        for c in al.alarms_of(cs):
+            alarms.append(al.Alarm(turbine["id"], blade["id"], "sister", c, ins["date"], ins["report"],
+                                   f"sisters {others}"))
+
+
+def fleet_document(rows, out_dir: Path) -> dict:
+    """fleet.json from :meth:`Catalogue.report_rows` (rows in turbine, blade, date order)."""
+    turbines, alarms = [], []
+    for turbine, t_rows in groupby(rows, key=lambda r: r[0]):
+        t = {"id": turbine, "blades": []}
+        for blade, b_rows in groupby(t_rows, key=lambda r: r[1]):
+            b = {"id": blade, "inspections": [_inspection(list(i_rows), out_dir)
+                                               for _, i_rows in groupby(b_rows, key=lambda r: r[2])]}
+            _baseline(turbine, b, alarms)
+            t["blades"].append(b)
+        _sisters(t, alarms)
+        turbines.append(t)
+    alarms.sort(key=lambda a: -abs(a.comparison.sigma))
+    n_ins = sum(len(b["inspections"]) for t in turbines for b in t["blades"])
+    summary = {"turbines": len(turbines), "blades": sum(len(t["blades"]) for t in turbines), "inspections": n_ins,
+               "analysed": sum(1 for t in turbines for b in t["blades"] for i in b["inspections"] if i["status"] == "ok"),
+               "failed": sum(1 for t in turbines for b in t["blades"] for i in b["inspections"] if i["status"] == "failed"),
+               "alarms": len(alarms),
+               "criteria": {"sigma": al.Z_ALARM, "min_change_pct": al.MIN_CHANGE_PCT,
+                            "default_rel_std": al.DEFAULT_REL_STD, "campaign_days": CAMPAIGN_DAYS}}
+    return {"summary": summary, "alarms": [a.to_dict() for a in alarms], "turbines": turbines}

@@ -1,0 +1,111 @@
+"""A damaged blade: local stiffness loss at a span position → lower frequencies, changed shapes.
+
+The blade is the simulator's clamped-free Euler-Bernoulli beam
+(:mod:`bladevib_ros.sim.dynamics`) with its bending stiffness reduced by a
+fraction ``stiffness_loss`` over ``[span_frac ± length_frac/2]`` of the span
+(a crack or a delaminated spar cap). Its modes come from a finite-element model
+with Hermite cubic elements [1]_: element stiffness and mass matrices
+
+.. math::
+
+    K_e = \\frac{EI_e}{h^3}\\begin{bmatrix}12&6h&-12&6h\\\\6h&4h^2&-6h&2h^2\\\\
+          -12&-6h&12&-6h\\\\6h&2h^2&-6h&4h^2\\end{bmatrix},\\quad
+    M_e = \\frac{\\rho A h}{420}\\begin{bmatrix}156&22h&54&-13h\\\\22h&4h^2&13h&-3h^2\\\\
+          54&13h&156&-22h\\\\-13h&-3h^2&-22h&4h^2\\end{bmatrix},
+
+solved as ``K φ = ω² M φ``. A scene's mode of cantilever ``order`` k keeps its
+healthy ``frequency_hz`` scaled by ``ω_k(damaged) / ω_k(healthy)`` (both from
+the same mesh, so the discretisation error cancels) and gets the damaged shape
+tabulated on the span (``shape_xi`` / ``shape_phi``, tip = 1), which
+:class:`~bladevib_ros.sim.dynamics.ModalResponse` uses instead of the analytic
+one. Rayleigh's quotient explains the size: ``δω²/ω² ≈ -d ∫_damage EI φ''² /
+∫ EI φ''²``, so damage near the root, where the first mode bends most, lowers
+it most.
+
+References
+----------
+.. [1] M. Petyt, *Introduction to Finite Element Vibration Analysis*, 2nd ed.,
+   Cambridge University Press 2010, sec. 3.6.
+"""
+from __future__ import annotations
+
+import copy
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.linalg import eigh
+from scipy.optimize import brentq
+
+N_ELEMENTS = 120
+SHAPE_POINTS = 61
+
+
+@dataclass(frozen=True)
+class Damage:
+    span_frac: float = 0.2  # centre of the damaged zone, fraction of the span from the root
+    stiffness_loss: float = 0.1  # fraction of EI lost there (0..1)
+    length_frac: float = 0.05  # length of the zone, fraction of the span
+
+
+def _matrices(ei: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Global K, M of a unit-length, unit-mass cantilever with per-element stiffness ``ei`` (root clamped)."""
+    n = len(ei)
+    h = 1.0 / n
+    k0 = np.array([[12, 6 * h, -12, 6 * h], [6 * h, 4 * h * h, -6 * h, 2 * h * h],
+                   [-12, -6 * h, 12, -6 * h], [6 * h, 2 * h * h, -6 * h, 4 * h * h]]) / h ** 3
+    m0 = np.array([[156, 22 * h, 54, -13 * h], [22 * h, 4 * h * h, 13 * h, -3 * h * h],
+                   [54, 13 * h, 156, -22 * h], [-13 * h, -3 * h * h, -22 * h, 4 * h * h]]) * h / 420
+    size = 2 * (n + 1)
+    K, M = np.zeros((size, size)), np.zeros((size, size))
+    for e in range(n):
+        sl = slice(2 * e, 2 * e + 4)
+        K[sl, sl] += ei[e] * k0
+        M[sl, sl] += m0
+    return K[2:, 2:], M[2:, 2:]  # clamped root: no deflection, no rotation
+
+
+def _stiffness(damage: Damage | None, n: int = N_ELEMENTS) -> np.ndarray:
+    ei = np.ones(n)
+    if damage is not None:
+        centres = (np.arange(n) + 0.5) / n
+        ei[np.abs(centres - damage.span_frac) <= damage.length_frac / 2] *= 1.0 - damage.stiffness_loss
+    return ei
+
+
+def beam_modes(damage: Damage | None, n_modes: int = 4) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(ω of the first ``n_modes`` modes (unit beam), node positions ξ, shapes [n_nodes, n_modes] with tip = 1)."""
+    ei = _stiffness(damage)
+    K, M = _matrices(ei)
+    w2, vec = eigh(K, M, subset_by_index=[0, n_modes - 1])
+    xi = np.linspace(0.0, 1.0, len(ei) + 1)
+    shapes = np.vstack([np.zeros(n_modes), vec[0::2]])  # deflection DOFs; the root's is 0
+    return np.sqrt(w2), xi, shapes / shapes[-1]
+
+
+def frequency_ratios(damage: Damage, n_modes: int = 4) -> np.ndarray:
+    """ω_k(damaged) / ω_k(healthy) for k = 1..n_modes."""
+    return beam_modes(damage, n_modes)[0] / beam_modes(None, n_modes)[0]
+
+
+def stiffness_loss_for_drop(drop_pct: float, span_frac: float = 0.2, length_frac: float = 0.05, order: int = 1) -> float:
+    """The stiffness loss at ``span_frac`` that lowers mode ``order``'s frequency by ``drop_pct`` %."""
+    def excess(loss: float) -> float:
+        return 1 - frequency_ratios(Damage(span_frac, loss, length_frac), order)[order - 1] - drop_pct / 100
+    if excess(0.99) < 0:
+        raise ValueError(f"no stiffness loss over {length_frac:g} of the span at {span_frac:g} lowers mode {order} "
+                         f"by {drop_pct:g} %")
+    return float(brentq(excess, 0.0, 0.99, xtol=1e-6))
+
+
+def damaged_scene(scene: dict, damage: Damage) -> dict:
+    """``scene`` (a full scene, :func:`~bladevib_ros.sim.scene.load_scene`) with the damaged blade's modes."""
+    out = copy.deepcopy(scene)
+    ratios = frequency_ratios(damage)
+    _, xi, shapes = beam_modes(damage)
+    grid = np.linspace(0.0, 1.0, SHAPE_POINTS)
+    for k, mode in enumerate(out["modes"]):
+        order = int(mode.get("order", k + 1))
+        mode["frequency_hz"] = round(float(mode["frequency_hz"]) * float(ratios[order - 1]), 9)
+        mode["shape_xi"] = [round(float(x), 6) for x in grid]
+        mode["shape_phi"] = [round(float(v), 6) for v in np.interp(grid, xi, shapes[:, order - 1])]
+    return out

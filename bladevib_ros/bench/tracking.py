@@ -1,6 +1,8 @@
 """Tracking benchmark: sub-pixel accuracy, drift, robustness and speed, with baselines in the same run.
 
 Truth comes from the data themselves:
+- real tracking sequences with ground-truth boxes (``tracking_dev``, :mod:`bladevib_ros.bench.otb`),
+  against OpenCV CSRT and KCF in the same run;
 - real texture (first frame of the tuning-fork video, shared data) moved by exact
   band-limited (Fourier) fractional translations, noise-free or with sensor noise + JPEG;
 - pyidi's synthetic sub-pixel frames (``subpixel_synthetic``, imposed 0.01–0.2 px motion);
@@ -24,6 +26,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
+from bladevib_ros.bench import otb
 from bladevib_ros.core.baselines import HSVMatch, NCCMatch, OpenCVTracker, PyramidalLK, opencv_available
 from bladevib_ros.core.metrics import match_stamps
 from bladevib_ros.core.subpixel import ReferenceTemplate
@@ -373,8 +376,8 @@ def speed_section(quick: bool) -> str:
 
 
 def run(quick: bool) -> str:
-    parts = [subpixel_section(quick), pyidi_section(), drift_section(quick), robustness_section(quick),
-             speed_section(quick)]
+    parts = [otb.section(with_opencv=True), subpixel_section(quick), pyidi_section(), drift_section(quick),
+             robustness_section(quick), speed_section(quick)]
     return "\n".join(parts)
 
 

@@ -1,10 +1,11 @@
-"""Where to look for a lost point: a search area that grows with the frames it has been lost, up to the frame.
+"""Where to look for a lost point: a search area that grows, up to the whole frame.
 
 The point's learned correlation filter (frozen while it is lost) is applied to windows on a grid of
-half-window spacing over a square of half-side ``r_k = size (1 + growth k)`` around its last valid
-position, ``k`` the frames lost, the nearest windows first. At most ``windows_per_frame`` windows run in a
-frame; the next frame goes on where it stopped (round robin), so a search of the whole frame costs a
-bounded time per frame and covers the frame in a few frames.
+half-window spacing over a square of half-side ``r`` around its last valid position, starting at its
+size. Every frame runs the ``near_windows`` nearest (an object comes back most often near where it went:
+behind an occluder) and ``far_windows`` of the others in turn, nearest first; once all have run, ``r``
+grows by the factor ``growth`` (up to the frame) and the turn starts again. A search of the whole frame
+so costs a bounded time per frame, and the area near the point is searched again after every round.
 """
 from __future__ import annotations
 
@@ -15,8 +16,11 @@ import numpy as np
 
 @dataclass(frozen=True)
 class SearchParams:
-    windows_per_frame: int = 8  # 0: no search beyond the tracking window
-    growth_per_frame: float = 0.5  # the search square's half-side grows by this many point sizes per lost frame
+    near_windows: int = 8  # 0 and far_windows 0: no search beyond the tracking window
+    far_windows: int = 8
+    growth: float = 1.5  # the search square's half-side after each round, times this
+    confident: float = 0.75  # peak confidence (core.confidence) a hit away from the point needs: more than
+    # the 0.5 that keeps a tracked point, as the area holds look-alikes (OTB jogging: the other jogger at 0.53)
 
 
 def search_centres(centre_xy: np.ndarray, radius_px: float, step_px: tuple[float, float],
@@ -35,14 +39,21 @@ def search_centres(centre_xy: np.ndarray, radius_px: float, step_px: tuple[float
     return xy[order][d[order] > 0.5 * min(sx, sy)]
 
 
-def windows_this_frame(centres: np.ndarray, start: int, count: int) -> tuple[np.ndarray, int]:
-    """``count`` centres from index ``start`` on (wrapping), and the start of the next frame."""
-    if len(centres) == 0 or count <= 0:
-        return centres[:0], 0
-    take = (start + np.arange(min(count, len(centres)))) % len(centres)
-    return centres[take], int((take[-1] + 1) % len(centres))
+@dataclass
+class Search:
+    """One lost point's search: the half-side of its square and where the round goes on."""
 
+    radius_px: float
+    next_index: int = 0
 
-def search_radius(frames_lost: int, size_px: float, growth_per_frame: float, shape_hw: tuple[int, int]) -> float:
-    """Half-side of the search square after ``frames_lost`` frames: up to the whole frame."""
-    return min(size_px * (1.0 + growth_per_frame * frames_lost), float(max(shape_hw)))
+    def windows(self, centre_xy: np.ndarray, step_px: tuple[float, float], shape_hw: tuple[int, int],
+                prm: SearchParams) -> np.ndarray:
+        """This frame's window centres; grows the square after a round."""
+        centres = search_centres(centre_xy, self.radius_px, step_px, shape_hw)
+        rest = centres[prm.near_windows:]
+        take = self.next_index + np.arange(min(prm.far_windows, max(len(rest) - self.next_index, 0)))
+        self.next_index += len(take)
+        if self.next_index >= len(rest):  # the round is over
+            self.radius_px = min(self.radius_px * prm.growth, float(max(shape_hw)))
+            self.next_index = 0
+        return np.concatenate([centres[:prm.near_windows], rest[take]])

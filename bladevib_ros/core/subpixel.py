@@ -414,25 +414,6 @@ class ReferenceTemplate:
         corr_j = ((w * t) @ jac) / self._wsum
         return jac - mean_j - np.outer(t, corr_j)
 
-    def residual(self, img: np.ndarray, x: float, y: float, scale: float = 1.0) -> np.ndarray:
-        """The normalised residual ``Ĩ − T̃`` (h, w) at (x, y, scale) (a 2-D point; its pixel reliability)."""
-        patch, _ = _normalised(sample_patch(img, x, y, self.w, self.h, scale), self.weight, self._wsum)
-        return patch - self.template
-
-    def reweight(self, reliability: np.ndarray) -> None:
-        """A 2-D textured point's weights become Hann × ``reliability`` (h, w) in LK, NCC and re-detection: parts
-        of the first-frame template that stop matching (the background beside an object's border, moving on its
-        own) count less, as the spatial reliability map of CSR-DCF (Lukežič et al., CVPR 2017) does for its
-        filter. The template itself stays the first frame's, so the position cannot drift."""
-        if self.edge_normal is not None or not self.textured:
-            return
-        weight = (hann2d(self.h, self.w) * reliability).astype(np.float32)
-        hess = self._set_weight(self.raw, weight)
-        self.weight = weight
-        self.mask = reliability.astype(np.float32)
-        self._solve_t = np.linalg.inv(hess[:2, :2])
-        self._solve_ts = np.linalg.inv(hess)
-
     def ncc(self, img: np.ndarray, x: float, y: float, scale: float = 1.0) -> float:
         if self.edge_model is not None:
             return self.edge_model.fit(sample_patch(img, x, y, self.w, self.h, scale))[1]

@@ -9,15 +9,26 @@ grey conversion happens once per frame and features/FFTs run batched):
 3. inverse-compositional Gauss–Newton against the point's **first-frame**
    reference template (:class:`~bladevib_ros.core.subpixel.ReferenceTemplate`),
    so the reported position never drifts with the online model;
-4. validity: ``PSR >= psr_valid`` and reference NCC ``>= ncc_valid``. A point
-   that fails is *lost*: it keeps its last good position, its model is frozen,
-   and from then on it is searched for by NCC template matching of the
-   reference in a window ``redetect_radius_factor`` times its size, until the
-   reference matches again (occlusion, flash, fast jump). A one-sided blade
-   edge (below) that is not lost is left to its edge model when its PSR is
-   low: its DSST learns the clutter beyond the edge too;
-5. the DSST model learns (η = 0.025) only from confident frames
-   (``PSR >= psr_update`` and ``NCC >= ncc_update``), at the refined position.
+4. validity and confidence (:mod:`~bladevib_ros.core.confidence`): a point is
+   valid where the reference matches after LK (NCC ``>= ncc_valid``); a 2-D
+   point whose reference does not match (a non-rigid, turning or re-lit
+   object) is valid at the DSST's position while the DSST peak is confident
+   (PSR absolute and relative to the point's running mean: an occluder drops
+   it). The confidence in 0..1 is the better of the two scores, below 0.5
+   exactly when the point is not valid; an invalid point is *lost*: its model
+   is frozen, and it is searched for by NCC template matching of the reference
+   around its last position and, for a 2-D point, by its frozen filter over a
+   growing area up to the whole frame (:mod:`~bladevib_ros.core.reacquire`).
+   A one-sided blade edge (below) that is not lost is left to its edge model
+   when its PSR is low: its DSST learns the clutter beyond the edge too;
+5. the DSST model learns from valid frames with ``PSR >= psr_update`` and
+   (reference-valid points) ``NCC >= ncc_update``, at a learning rate
+   η = 0.025 times a weight that follows the confidence (0 at 0.5, 1 from 0.75).
+
+A blade 2-D point takes the fixed points' scale (the range
+scales the whole plane), and the rigid motion that predicts edge points is the
+fixed points' (a blade point vibrates). Points larger than
+``working_area_px2`` run the DSST on a resampled window of that area.
 
 Steps 1, 2 and 5 only keep LK's start within its reach and notice losses; the
 measurement is step 3's. So, while every point is valid and steady, they run
@@ -69,112 +80,25 @@ border, an edge too) and in re-detection, which searches around
 """
 from __future__ import annotations
 
-from collections.abc import Mapping
-from dataclasses import dataclass, field
 import math
 from typing import NamedTuple
 
 import numpy as np
 
 from bladevib_ros.core.confidence import VALID, learning_weight, peak_confidence, ramp
-from bladevib_ros.core.dsst import DSSTBank, DSSTParams
-from bladevib_ros.core.reliability import PixelReliability
-from bladevib_ros.core.reacquire import SearchParams, search_centres, search_radius, windows_this_frame
-from bladevib_ros.core.settings import Setting, resolve
+from bladevib_ros.core.dsst import DSSTBank
+from bladevib_ros.core.reacquire import Search
 from bladevib_ros.core.similarity import fit_similarity
 from bladevib_ros.core.subpixel import ReferenceTemplate
+from bladevib_ros.core.tracker_params import SETTINGS, TrackerParams, tracker_params
 from bladevib_ros.core.types import PointsConfig, TrackFrame
 from bladevib_ros.errors import InputError
+
+__all__ = ["SETTINGS", "FrameError", "MultiPointTracker", "TrackerParams", "tracker_params", "to_float_image"]
 
 
 class FrameError(InputError):
     """An image the tracker cannot use (wrong shape or size)."""
-
-
-@dataclass(frozen=True)
-class TrackerParams:
-    """Confidence thresholds and refinement settings around :class:`DSSTParams`."""
-
-    dsst: DSSTParams = field(default_factory=DSSTParams)
-    search: SearchParams = field(default_factory=SearchParams)  # re-acquisition of a lost 2-D point
-    psr_valid: float = 4.0  # below: the correlation peak is not trusted
-    psr_update: float = 6.0  # below: the DSST model does not learn from this frame
-    ncc_valid: float = 0.8  # Hann-weighted NCC with the first-frame reference
-    ncc_update: float = 0.85
-    ncc_redetect: float = 0.8  # template-matching score that ends a loss
-    redetect_radius_factor: float = 1.0  # search radius when lost, in template sizes
-    redetect_gate_factor: float = 0.35  # an edge point farther across the edge from its last valid deflection
-    # than this (template sizes) is invalid: the blade moves a few px between frames, an occluder border ~size
-    lk_scale: bool = True  # LK refines the DSST scale too (the DSST scale moves in 2 % steps)
-    lk_scale_tolerance: float = 0.05  # LK's scale may differ from the point's last valid one by at most this
-    # fraction (the range changes slowly; the DSST's own estimate jumps in 2 % steps, by 2-3 in the first frames)
-    edge_ratio: float = 0.1  # λ_min/λ_max of the reference Hessian below which a point is an edge
-    blade_edge_side: bool = True  # blade points: find an edge with one uniform side, weight that side only
-    side_band_px: float = 3.0  # ... plus this band beyond the edge
-    clutter_memory: bool = True  # ... measured over the clutter remembered beyond it (core.clutter)
-    side_quality_valid: float = 0.95  # model correlation of such an edge below which it is not valid
-    edge_length_factor: float = 1.5  # a blade point on an edge: its reference template is this many times its size
-    # along the edge, where nothing is measured: more rows average noise and the pull of the clutter beyond a
-    # one-sided edge. Simulator 12 s, px across, x1 / 1.5 / 2 / 3: complex_background 0.076 / 0.063 / 0.057 / 0.062,
-    # illumination 0.017 / 0.014 / 0.013; end to end 1.5 beat 2 on all four scenes (hard_mounted's rho 0.9914 at 1,
-    # 0.9907 at 1.5, 0.9900 at 2: a longer window sees more of its camera's roll jitter)
-    lk_max_iter: int = 8  # a cap: the joint translation–scale update gains a factor ~0.1–0.15 per step, so the
-    # DSST's ≤ 0.2 px start error is below 1e-3 px after 3–4 (simulator sessions)
-    lk_tol_px: float = 1e-3  # last step, px (scale: at the template border); what remains is ~0.15 of it,
-    # far below the 0.0016 px noise-free error (1e-4 gave the same figures to 4 digits with 30 % more samples)
-    refine: bool = True  # False: DSST only (for comparison)
-    psr_confident: float = 8.0  # PSR at which a DSST peak alone is confident (core.confidence: 0.5 there) ...
-    psr_relative_valid: float = 0.5  # ... if not below this fraction of the point's running-mean PSR (an occluder).
-    # The mean is over the valid frames, rate psr_mean_rate, and is not used in the first psr_warmup_frames
-    # (the filter's first frames peak far above its later level: 121, 41, 23, 15 on OTB jogging)
-    psr_mean_rate: float = 0.1
-    psr_warmup_frames: int = 10
-    reliability: bool = True  # a 2-D point's template pixels are weighted by how well they keep matching
-    # (core.reliability): the background beside an object's border stops pulling the fit and the NCC
-    dsst_fallback: bool = True  # a 2-D point whose reference does not match (a non-rigid or turning object)
-    # is valid at the DSST's position while the DSST peak is confident; its model learns, its reference does not
-    working_area_px2: float = 64.0 * 64.0  # larger points run the DSST on their window resampled to this target
-    # area (fDSST's working resolution): the cost no longer grows with the box
-    refine_max_area_px2: float = 128.0 * 128.0  # larger points are not refined against their reference (LK's cost
-    # grows with the area, its accuracy is not needed there: a metrology point is 16-64 px)
-    translation_interval_frames: int = 4  # between these frames, while every point is valid and its appearance
-    # steady, the DSST translation filter is skipped: LK starts from the constant-velocity extrapolation
-    # (:meth:`MultiPointTracker._track_without_filter`); 1 = the filter every frame, as published
-    steady_ncc_drop: float = 0.05  # a frame without the filter: its NCC (one-sided edge: model correlation) may be
-    # this much below the last filtered frame's,
-    steady_photometry_change: float = 0.1  # ... and its grey level and contrast (one-sided edge: the blade side's
-    # level) differ from it by this fraction; else the frame runs the filter (occlusion, flash)
-    scale_interval_frames: int = 4  # run (and train) the DSST scale filter every n-th frame; 1 = as published.
-    # LK refines the scale jointly every frame against the reference, so the filter only keeps the start within
-    # LK's reach: every 4th frame gave the same simulator figures to 3 decimals as every frame (ideal,
-    # illumination, complex_background, hard_mounted, 12 s), tracks a zoom of 0.8 %/frame as well, and costs
-    # 0.81-0.88x the CPU there, decoding included (0.4x on 7 textured points, where the scale filter's fHOG dominates)
-
-
-SETTINGS = (
-    Setting("estimate_scale", True, "run the DSST scale filter (33 scales)"),
-    Setting("scale_interval_frames", TrackerParams.scale_interval_frames,
-            "run the scale filter every n-th frame (1 = every frame, as published; "
-            "larger saves CPU when the distance changes slowly)", 1, 100),
-    Setting("translation_interval_frames", TrackerParams.translation_interval_frames,
-            "run the DSST translation filter every n-th frame while all points are valid and steady, LK alone "
-            "between (1 = every frame, as published)", 1, 100),
-    Setting("edge_length_factor", TrackerParams.edge_length_factor,
-            "a blade point on an edge: its reference template is this many times its size along the edge (1 = its size)",
-            1.0, 4.0),
-    Setting("psr_valid", TrackerParams.psr_valid, "PSR below which a point is not valid", 0.0, 100.0),
-    Setting("ncc_valid", TrackerParams.ncc_valid, "NCC with the first-frame template below which a point is not valid",
-            0.0, 1.0),
-)
-
-
-def tracker_params(values: Mapping) -> TrackerParams:
-    """TrackerParams from ``tracker``'s parameters (:data:`SETTINGS`)."""
-    v = resolve(SETTINGS, values)
-    return TrackerParams(dsst=DSSTParams(estimate_scale=v["estimate_scale"]), psr_valid=v["psr_valid"],
-                         ncc_valid=v["ncc_valid"], scale_interval_frames=v["scale_interval_frames"],
-                         translation_interval_frames=v["translation_interval_frames"],
-                         edge_length_factor=v["edge_length_factor"])
 
 
 def to_float_image(img: np.ndarray) -> np.ndarray:
@@ -224,11 +148,9 @@ class MultiPointTracker:
         self._peak_conf = np.ones(n)  # ... its confidence,
         self._psr_mean = np.full(n, np.nan)  # ... and the running mean over the confident frames
         self._work = np.ones(n)  # DSST working-resolution factor: image px per bank px (working_area_px2)
-        self._lost_frames = np.zeros(n, int)  # frames since the point was last valid
-        self._search_next = np.zeros(n, int)  # where its search goes on (core.reacquire)
+        self._searches: dict[int, Search] = {}  # the lost 2-D points' searches (core.reacquire)
         self._found = np.zeros(n, bool)  # the search found it this frame, away from its last position
         self._fallback = np.zeros(n, bool)  # valid at the DSST's position this frame (its reference did not match)
-        self._reliability: list[PixelReliability | None] = []
         self.ncc = np.zeros(n)
         self.edge_normal = np.full((n, 2), np.nan)
         self._deflection = np.zeros(n)  # edge points: n·(p − S(p⁰)) at the last valid prediction
@@ -262,8 +184,6 @@ class MultiPointTracker:
     def _initialise(self, f: np.ndarray) -> None:
         self.shape = f.shape
         self._refs = [self._reference(f, p) for p in self.points.points]
-        self._reliability = [PixelReliability((r.h, r.w)) if self.params.reliability and r.edge_normal is None
-                             and r.textured else None for r in self._refs]
         for i, ref in enumerate(self._refs):
             if ref.edge_normal is not None:
                 self.edge_normal[i] = ref.edge_normal
@@ -328,11 +248,6 @@ class MultiPointTracker:
         for i, ref in enumerate(self._refs):  # a one-sided edge learns the clutter at its final position
             if self.valid[i]:
                 ref.remember(f, *self.pos[i], self.scale[i])
-            rel = self._reliability[i]
-            if rel is not None and self.valid[i] and not self._fallback[i] and ref.w * ref.h <= self.params.refine_max_area_px2:
-                rel.update(ref.residual(f, *self.pos[i], self.scale[i]))
-                if rel.changed():
-                    ref.reweight(rel.in_use)
 
     def _may_skip_filter(self) -> bool:
         """Whether this frame may go without the DSST translation filter: between every
@@ -467,7 +382,8 @@ class MultiPointTracker:
                 self._accept(i, fit, pred)
             self.valid[i] = fit.ok
             self.lost[i] = not fit.ok
-            self._lost_frames[i] = 0 if fit.ok else self._lost_frames[i] + 1
+            if fit.ok:
+                self._searches.pop(i, None)
             self.confidence[i] = conf if fit.ok else min(conf, np.nextafter(VALID, 0.0))
         self._steady_ok = True
         for (bank, idx), (det, scale_sample, scale_now) in zip(self._banks, steps):
@@ -491,21 +407,23 @@ class MultiPointTracker:
         """Lost point ``i`` (``j`` in ``bank``): its frozen filter over this frame's part of its growing search
         area (core.reacquire); a confident peak there becomes its candidate ``cand[i]``."""
         prm = self.params.search
-        if prm.windows_per_frame <= 0:
+        if prm.near_windows <= 0 and prm.far_windows <= 0:
             return
         s = float(self._bank_scale(np.array([i]))[0])
-        radius = search_radius(self._lost_frames[i], self._size_px(i), prm.growth_per_frame, f.shape)
-        centres = search_centres(self.pos[i], radius, (0.5 * bank.win_w * s, 0.5 * bank.win_h * s), f.shape)
-        centres, self._search_next[i] = windows_this_frame(centres, self._search_next[i], prm.windows_per_frame)
+        search = self._searches.setdefault(i, Search(float(self._size_px(i))))
+        centres = search.windows(self.pos[i], (0.5 * bank.win_w * s, 0.5 * bank.win_h * s), f.shape, prm)
         if len(centres) == 0:
             return
         det = bank.search(f, j, centres, s)
         best = int(np.argmax(det.psr))
-        mean = self._psr_mean[i] if np.isfinite(self._psr_mean[i]) else det.psr[best]
-        conf = float(peak_confidence(det.psr[best], mean, self.params.psr_confident, self.params.psr_relative_valid))
-        if conf >= VALID and conf > self._peak_conf[i]:
-            cand[i] = centres[best] + (det.dx_px[best], det.dy_px[best])
-            self.psr[i], self.apce[i], self._peak_conf[i] = det.psr[best], det.apce[best], conf
+        # the cosine window weakens a peak off its window's centre: judge the best one re-centred on it
+        hit = (centres[best] + (det.dx_px[best], det.dy_px[best]))[None]
+        det = bank.search(f, j, hit, s)
+        mean = self._psr_mean[i] if np.isfinite(self._psr_mean[i]) else det.psr[0]
+        conf = float(peak_confidence(det.psr[0], mean, self.params.psr_confident, self.params.psr_relative_valid))
+        if conf >= prm.confident and conf > self._peak_conf[i]:
+            cand[i] = hit[0] + (det.dx_px[0], det.dy_px[0])
+            self.psr[i], self.apce[i], self._peak_conf[i] = det.psr[0], det.apce[0], conf
             self._found[i] = True
 
     def _may_fall_back(self, i: int) -> bool:

@@ -36,7 +36,7 @@ def test_aligned_telemetry_is_used_with_an_offset_of_exactly_zero(hover):
     d = _check(hover, hover.telemetry)
     assert d.used and d.reason == "aligned" and d.warning is None
     assert d.offset_s == 0.0 and d.overlap_fraction > 0.95
-    assert d.agreement > 0.8 and d.margin > 0.3
+    assert d.agreement > 0.9 and d.contrast > 10
     assert abs(d.estimated_offset_s - HOVER.latency_s) < 0.5 / HOVER.fps  # the 40 ms the compensator then finds
     assert d.apply(hover.telemetry) is hover.telemetry
 
@@ -62,7 +62,7 @@ def test_telemetry_of_another_flight_is_refused(hover, seed):
     other = make_session(replace(HOVER, seed=seed))
     d = _check(hover, other.telemetry)
     assert not d.used and d.offset_s == 0.0 and d.overlap_fraction > 0.95
-    assert "does not match the camera motion" in d.reason and d.margin < CheckParams().min_margin
+    assert "does not match the camera motion" in d.reason and d.contrast < CheckParams().min_contrast
     assert d.warning.startswith("telemetry not fused: ") and "\n" not in d.warning
     assert d.apply(other.telemetry) == []
 
@@ -98,13 +98,13 @@ def test_no_telemetry_or_a_mode_without_it_is_no_warning(hover):
     assert not d.used and d.warning is None and "uses no telemetry" in d.reason
 
 
-def test_the_peak_needs_overlap_and_a_margin():
+def test_the_peak_needs_overlap_and_stands_out_by_its_contrast():
     offsets = np.arange(-10, 11) * 0.1
     r = np.full(21, 0.3)
     r[13] = 0.9
     scan = OffsetScan(offsets, r, np.ones(21))
-    offset, agreement, margin = scan.peak(CheckParams(exclusion_s=0.25))
-    assert offset == pytest.approx(0.3) and agreement == 0.9 and margin == pytest.approx(0.6)
+    offset, agreement, contrast = scan.peak(CheckParams(exclusion_s=0.25))
+    assert offset == pytest.approx(0.3) and agreement == 0.9 and contrast == pytest.approx(0.91 / 0.19)
     assert OffsetScan(offsets, r, np.full(21, 0.5)).peak(CheckParams()) is None
 
 

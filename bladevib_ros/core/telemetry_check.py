@@ -10,9 +10,10 @@ it (:func:`predicted_drift`) as
     p(t) = R_cam,mid^T (c_mid - c(t))_xy   the camera's translation in its own axes (m)
 
 with R_rel from the camera attitude exactly as the drift compensator builds it
-(body, gimbal, mount). Both sides are turned into velocities (0.1 s moving
-average, differenced over 0.1 s: the slow hover wander would flatten the
-peak), on a uniform grid at the frame period. For every clock offset tau in
+(body, gimbal, mount). Both sides are turned into velocities (0.3 s moving
+average, differenced over 0.3 s: the slow hover wander would flatten the
+peak, a shorter span leaves the telemetry's noise in: a gimballed camera's
+aligned R was 0.45-0.54 at 0.1 s, 0.87-0.92 at 0.3 s), on a uniform grid at the frame period. For every clock offset tau in
 +- ``max_offset_s`` (whole grid steps) the measured velocity m is fitted by
 least squares as m(t) ~ a r'(t + tau) + g p'(t + tau) — a ~ 1, g = -f / Z with
 the unknown depth Z — and the agreement is the multiple correlation
@@ -22,8 +23,9 @@ the unknown depth Z — and the agreement is the multiple correlation
 all sums over the grid points where both sides exist, computed for all tau
 at once as FFT cross-correlations. The offset is the peak's (parabolic
 refinement); it is *clear* when R there is at least ``min_agreement`` and
-exceeds the best R more than ``exclusion_s`` away by ``min_margin``. The
-overlap is the fraction of the image grid that has telemetry at that offset.
+its contrast, the variance left unexplained at the best offset more than
+``exclusion_s`` away over that at the peak, (1 - R_away^2) / (1 - R^2) (the
+F ratio of the two fits), is at least ``min_contrast``. The overlap is the fraction of the image grid that has telemetry at that offset.
 
 Telemetry of another flight explains nothing of the images (R is chance
 level at every offset), telemetry with a wrong clock explains them at the
@@ -44,7 +46,7 @@ from bladevib_ros.core.drift import DriftCompensator, DriftParams, TelemetryBuff
 from bladevib_ros.core.similarity import fit_similarity
 from bladevib_ros.core.types import PointsConfig, TelemetrySample, TrackFrame
 
-VELOCITY_S = 0.1  # moving average and difference of the velocities
+VELOCITY_S = 0.3  # moving average and difference of the velocities
 FIT_HALF_WIDTH_S = 0.1  # local quadratic fit of the telemetry at each grid point
 MAX_GAP_FRAMES = 2.5  # a grid point further than this from a frame (in frame periods) has no measurement
 
@@ -53,8 +55,10 @@ MAX_GAP_FRAMES = 2.5  # a grid point further than this from a frame (in frame pe
 class CheckParams:
     max_offset_s: float = 10.0  # clock offsets searched: +- this
     min_overlap: float = 0.8  # fraction of the image record that telemetry must cover
-    min_agreement: float = 0.4  # multiple correlation R at the peak ...
-    min_margin: float = 0.2  # ... above the best one further than exclusion_s from it
+    # over 13 sessions and 120 foreign logs (docs/bench/telemetry.md has more): aligned logs had R >= 0.87 and
+    # contrast >= 3.1, foreign ones R <= 0.71 and contrast <= 1.4
+    min_agreement: float = 0.75  # multiple correlation R at the peak ...
+    min_contrast: float = 2.0  # ... and its contrast against the best offset further than exclusion_s from it
     exclusion_s: float = 0.5
     min_record_s: float = 4.0  # a shorter record is not checked (too few independent samples)
 
@@ -69,7 +73,7 @@ class TelemetryCheck:
     overlap_fraction: float  # of the image record covered by telemetry at the applied (or raw) offset
     agreement: float | None  # multiple correlation R of image vs telemetry drift velocity at the peak
     estimated_offset_s: float | None = None  # the peak's offset, applied or not
-    margin: float | None = None  # R at the peak minus the best R away from it
+    contrast: float | None = None  # unexplained variance away from the peak over that at it (module docstring)
     warning: str | None = None  # one line for the user when telemetry is refused or its clock corrected
 
     def apply(self, samples: list[TelemetrySample]) -> list[TelemetrySample]:
@@ -89,7 +93,7 @@ class OffsetScan:
     overlap: np.ndarray
 
     def peak(self, params: CheckParams) -> tuple[float, float, float] | None:
-        """(offset_s, R, margin) of the best offset with overlap enough, or None."""
+        """(offset_s, R, contrast) of the best offset with overlap enough, or None."""
         r = np.where(self.overlap >= params.min_overlap, self.agreement, np.nan)
         if not np.isfinite(r).any():
             return None
@@ -103,8 +107,9 @@ class OffsetScan:
                 offset += 0.5 * (a - c) / den * step
         away = np.abs(self.offsets_s - self.offsets_s[k]) > params.exclusion_s
         rest = r[away & np.isfinite(r)]
-        margin = float(r[k] - rest.max()) if len(rest) else float(r[k])
-        return float(offset), float(r[k]), margin
+        unexplained = max(1.0 - float(r[k]) ** 2, 1e-12)
+        contrast = (1.0 - float(rest.max()) ** 2) / unexplained if len(rest) else math.inf
+        return float(offset), float(r[k]), contrast
 
 
 def _velocity(x: np.ndarray, width: int) -> np.ndarray:
@@ -264,23 +269,23 @@ def check_telemetry(tracks: list[TrackFrame], samples: list[TelemetrySample], po
         return _refused(f"no time overlap: telemetry {_span(tel_stamps)} covers {100 * overlap:.0f} % of the images "
                         f"{_span(stamps)}, at most {100 * float(scan.overlap.max()):.0f} % within "
                         f"+-{scan.offsets_s[-1]:.1f} s", overlap)
-    offset, agreement, margin = peak
-    if agreement < check.min_agreement or margin < check.min_margin:
+    offset, agreement, contrast = peak
+    if agreement < check.min_agreement or contrast < check.min_contrast:
         k0 = int(np.argmin(np.abs(scan.offsets_s)))
-        return _refused(f"telemetry does not match the camera motion (agreement {agreement:.2f} at best, margin "
-                        f"{margin:.2f}, within +-{scan.offsets_s[-1]:.1f} s): another flight?",
-                        float(scan.overlap[k0]), agreement, offset, margin)
+        return _refused(f"telemetry does not match the camera motion (agreement {agreement:.2f} at best, contrast "
+                        f"{contrast:.1f}, within +-{scan.offsets_s[-1]:.1f} s): another flight?",
+                        float(scan.overlap[k0]), agreement, offset, contrast)
     frame_s = float(np.median(np.diff(stamps))) / 1e9
     tolerance_s = params.max_latency_s if params.estimate_latency else 0.5 * frame_s
     if abs(offset) <= tolerance_s:  # the compensator's latency search takes it from here
-        return TelemetryCheck(True, "aligned", 0.0, overlap, agreement, offset, margin)
+        return TelemetryCheck(True, "aligned", 0.0, overlap, agreement, offset, contrast)
     k = int(np.argmin(np.abs(scan.offsets_s - offset)))
-    return TelemetryCheck(True, "clock offset corrected", offset, float(scan.overlap[k]), agreement, offset, margin,
+    return TelemetryCheck(True, "clock offset corrected", offset, float(scan.overlap[k]), agreement, offset, contrast,
                           warning=f"telemetry clock corrected: its stamps are {offset:+.3f} s off the images' "
                                   f"(agreement {agreement:.2f})")
 
 
 def _refused(reason: str, overlap: float, agreement: float | None = None, offset: float | None = None,
-             margin: float | None = None) -> TelemetryCheck:
-    return TelemetryCheck(False, reason, 0.0, overlap, agreement, offset, margin,
+             contrast: float | None = None) -> TelemetryCheck:
+    return TelemetryCheck(False, reason, 0.0, overlap, agreement, offset, contrast,
                           warning=f"telemetry not fused: {reason}; drift compensated from the images only")

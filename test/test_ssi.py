@@ -68,3 +68,14 @@ def test_mac():
     a = np.array([1.0, 2.0, 3.0])
     assert ssi.mac(a, -2 * a) == pytest.approx(1.0)
     assert ssi.mac(a, np.array([3.0, 0.0, -1.0])) == pytest.approx(0.0)
+
+
+def test_orders_beyond_the_rank_of_the_data_are_skipped_and_counted():
+    """One noise-free sinusoid in two identical channels: T has rank 2, so every order above 2 has no
+    determined state matrix (a LinAlgError before); they are skipped and counted, order 2 gives the pole."""
+    t = np.arange(600) / 50.0
+    y = np.cos(2 * np.pi * 3.0 * t)
+    poles, skipped = ssi.poles_by_order(np.column_stack([y, y]), 50.0, 20, ssi.SsiParams(order_max=20))
+    assert skipped == 9 and [P.order for P in poles] == [2]
+    assert poles[0].freq_hz == pytest.approx([3.0], rel=1e-9)
+    assert ssi.poles_by_order(np.zeros((600, 2)), 50.0, 20, ssi.SsiParams())[0] == []

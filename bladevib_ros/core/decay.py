@@ -144,7 +144,7 @@ def fit_decay(t_s: np.ndarray, Y: np.ndarray, freq0_hz: np.ndarray, damping0: np
         e = 0.0
         for rows, cols in groups_idx:
             tt = t[rows]
-            env = np.exp(-sigma[k] * tt)
+            env = np.exp(-_floor(sigma, tt)[k] * tt)  # as in the basis: a growing trial pole cannot overflow
             for c in cols:
                 A = coefs[c]
                 w = sol.x[K + k]

@@ -235,3 +235,19 @@ def test_help_and_version_do_not_load_the_heavy_libraries():
     assert time.perf_counter() - t0 < 1.0
     from bladevib_ros import __version__
     assert r.returncode == 0 and r.stdout.strip() == f"bladevib {__version__}"
+
+
+def test_ctrl_c_ends_analyze_quietly(tmp_path):
+    """Ctrl-C reaches the whole process group (analyze and its frame decoder): exit 130, no traceback."""
+    import signal
+
+    from faults import session
+
+    proc = subprocess.Popen(BLADEVIB + ["analyze", str(session()), "--out", str(tmp_path / "out")],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True,
+                            env=dict(os.environ))
+    time.sleep(3.0)  # imports done, frames being decoded and tracked
+    os.killpg(proc.pid, signal.SIGINT)
+    out, err = proc.communicate(timeout=60)
+    assert proc.returncode == 130, (out, err)
+    assert "Traceback" not in err, err

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import queue
 import struct
 import subprocess
@@ -145,7 +146,11 @@ def main(argv: list[str] | None = None) -> None:
     # one core is the caller's (tracking): OpenCV's thread pool here would take it from it, for ~20 % less wall time
     # of decoding that the caller waits for anyway
     cv2.setNumThreads(1)
-    _produce(args.bag_dir, not args.raw, sys.stdout.buffer, (args.image_topic, args.camera_info_topic))
+    try:
+        _produce(args.bag_dir, not args.raw, sys.stdout.buffer, (args.image_topic, args.camera_info_topic))
+    except (KeyboardInterrupt, BrokenPipeError):  # Ctrl-C reaches the whole process group; the caller says why
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+        sys.exit(1)
 
 
 if __name__ == "__main__":

@@ -36,7 +36,6 @@ without the check (and the live graph, which does not run it).
 """
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass, replace
 
 import numpy as np
@@ -108,7 +107,8 @@ class OffsetScan:
         away = np.abs(self.offsets_s - self.offsets_s[k]) > params.exclusion_s
         rest = r[away & np.isfinite(r)]
         unexplained = max(1.0 - float(r[k]) ** 2, 1e-12)
-        contrast = (1.0 - float(rest.max()) ** 2) / unexplained if len(rest) else math.inf
+        away_r = float(rest.max()) if len(rest) else 0.0  # nothing searched away from it: as if R were 0 there
+        contrast = (1.0 - away_r ** 2) / unexplained
         return float(offset), float(r[k]), contrast
 
 
@@ -243,6 +243,19 @@ def _raw_overlap(stamps_ns: np.ndarray, samples: list[TelemetrySample], params: 
     return float(np.mean(_distance_ns(t, stamps_ns) <= params.telemetry_timeout_s * 1e9))
 
 
+def _why_unchecked(stamps_ns: np.ndarray, drift_px: np.ndarray, samples: list[TelemetrySample],
+                   check: CheckParams) -> str | None:
+    """Why the images and the telemetry cannot be compared (None: they can)."""
+    record_s = (stamps_ns[-1] - stamps_ns[0]) / 1e9
+    if not np.isfinite(drift_px).all(axis=1).any():
+        return "no fixed point to compare with"
+    if record_s < check.min_record_s:
+        return f"record of {record_s:.1f} s too short to compare"
+    if all(s.orientation is None and s.gimbal_orientation is None for s in samples):
+        return "no attitude to compare with"
+    return None
+
+
 def check_telemetry(tracks: list[TrackFrame], samples: list[TelemetrySample], points: PointsConfig, camera,
                     params: DriftParams, check: CheckParams = CheckParams()) -> TelemetryCheck:
     """Decide whether ``samples`` (sorted by stamp) may be fused with the frames ``tracks``, and with which
@@ -254,10 +267,7 @@ def check_telemetry(tracks: list[TrackFrame], samples: list[TelemetrySample], po
     stamps, drift = measured_drift(tracks, points)
     overlap = _raw_overlap(stamps, samples, params)
     tel_stamps = [samples[0].stamp_ns, samples[-1].stamp_ns]
-    record_s = (stamps[-1] - stamps[0]) / 1e9
-    unchecked = ("no fixed point to compare with" if not np.isfinite(drift).all(axis=1).any()
-                 else f"record of {record_s:.1f} s too short to compare" if record_s < check.min_record_s
-                 else "no attitude to compare with" if not any(s.orientation is not None for s in samples) else None)
+    unchecked = _why_unchecked(stamps, drift, samples, check)
     if unchecked:  # the overlap is all that can be checked
         if overlap < check.min_overlap:
             return _refused(f"no time overlap: telemetry {_span(tel_stamps)} covers {100 * overlap:.0f} % of the "

@@ -72,9 +72,13 @@ def run(args: argparse.Namespace) -> int:
         write_csv(args.out, points, rows)
     except OSError as exc:
         raise TrackInputError(f"cannot write {args.out}: {exc.strerror or exc}") from None
-    invalid = sum(int((~f.valid).sum()) for f in rows)
-    print(f"bladevib track: {len(rows)} frames, {len(points.points)} points, {invalid} invalid point-frames, "
-          f"{stats.stamps_backwards} frames refused (stamp going backwards or repeated) -> {args.out}", file=sys.stderr)
+    valid = np.array([f.valid for f in rows])
+    conf = np.array([f.confidence for f in rows])
+    worst = int(np.argmin(valid.mean(axis=0) + 1e-3 * np.median(conf, axis=0)))
+    print(f"bladevib track: {len(rows)} frames, {len(points.points)} points, {int((~valid).sum())} invalid "
+          f"point-frames (worst {points.ids[worst]}: {100 * valid[:, worst].mean():.1f} % valid, median confidence "
+          f"{np.median(conf[:, worst]):.2f}), {stats.stamps_backwards} frames refused (stamp going backwards or "
+          f"repeated) -> {args.out}", file=sys.stderr)
     return 0
 
 

@@ -176,3 +176,29 @@ def test_real_beam_accelerometer_at_50_khz(tmp_path):
     f = _modes_hz(out)
     for ref in (695.6, 1897.9, 3670.8):
         assert np.min(np.abs(f / ref - 1)) <= 5e-4, f
+
+
+DEV = SHARED / "dev_sessions"
+
+
+@pytest.mark.skipif(not DEV.is_dir(), reason="../shared/data/dev_sessions absent")
+@pytest.mark.parametrize("session, excitation", [("dev_hardmount_ambient", "ambient"),
+                                                 ("dev_illumination_clutter", "mixed")])
+def test_independent_sessions_exact_displacement(session, excitation, tmp_path):
+    """The modal layer alone on sessions rendered outside the project (exact displacement): every
+    mode reported. Measured: ambient 18 s -0.97 / -0.38 / -0.51 % (Au's c.o.v. at the true damping
+    0.70 / 0.49 / 0.38 %: within 1.5 of it), free decay + weak ambient 12 s +0.03 / -0.12 / +0.05 %."""
+    import yaml
+
+    from bladevib_ros.core.identification import au_cov
+
+    truth = yaml.safe_load((DEV / session / "scene.yaml").read_text())["truth"]["modes"]
+    out = tmp_path / "modal.json"
+    assert main(["modal", str(DEV / session / "ground_truth.csv"), "--axis", "x", "--out", str(out)]) == 0
+    doc = json.loads(out.read_text())
+    assert doc["excitation"] == excitation and len(doc["modes"]) == len(truth)
+    for m, tm in zip(doc["modes"], truth):
+        f, z = tm["frequency_hz"], tm["damping_ratio"]
+        tol = 1.5 * au_cov(f, z, doc["duration_s"])[0] if excitation == "ambient" else 1.5e-3
+        assert abs(m["frequency_hz"] / f - 1) <= tol
+        assert m["frequency_std_hz"] > 0 and m["damping_std"] > 0

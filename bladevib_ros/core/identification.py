@@ -180,8 +180,19 @@ def identify_uniform(t: np.ndarray, Y: np.ndarray, uni, channel_names: list[str]
     energy_snr = energy_snr[ok]
     if not kept:
         return result
+    methods = [method] * len(kept)
     if method == "ssi-cov":
-        method = _whittle_refine(uni.Y, fs, freq, zeta, shapes, p)
+        refined = _whittle_refine(uni.Y, fs, freq, zeta, shapes, p)
+        methods = [("fdd" if sm.n_poles == 0 else "ssi-cov") + ("+whittle" if r else "") for sm, r in zip(kept, refined)]
+        ok = np.array([sm.n_poles > 0 or r for sm, r in zip(kept, refined)])  # a bin-wide FDD estimate is not a result
+        for k in np.flatnonzero(~ok):
+            result.rejected.append({"frequency_hz": float(freq[k]), "reason": "FDD peak without stable SSI poles: "
+                                    "the Whittle fit did not settle"})
+        kept, methods = [sm for sm, o in zip(kept, ok) if o], [mt for mt, o in zip(methods, ok) if o]
+        freq, zeta, shapes, f_std, z_std, snrs = freq[ok], zeta[ok], shapes[ok], f_std[ok], z_std[ok], snrs[ok]
+        energy_snr = energy_snr[ok]
+        if not kept:
+            return result
     # "mixed": a decaying response the free-decay model does not fully explain (ambient forcing on
     # top of it, an impact inside the record); SSI-cov's values stand, as for a random response.
     result.excitation = "free_decay" if method == "decay-fit" else "mixed" if decaying else "ambient"
@@ -200,7 +211,7 @@ def identify_uniform(t: np.ndarray, Y: np.ndarray, uni, channel_names: list[str]
             q = np.where(np.isfinite(Y).any(axis=1), np.nansum(Y * shape, axis=1), np.nan)  # modal coordinate
             stronger = _alias_test(t, q, freq[k], zeta[k], cands_hz)
         md = Mode(float(freq[k]), float(zeta[k]), shape, float(snrs[k]), sm.n_poles, float(f_cov), float(z_cov),
-                  au_f, au_z, method, ssi.mac(u1[kb], shape), energy_snr_db=float(energy_snr[k]),
+                  au_f, au_z, methods[k], ssi.mac(u1[kb], shape), energy_snr_db=float(energy_snr[k]),
                   possible_alias=bool(alias or stronger),
                   alias_candidates_hz=[float(c) for c in (stronger or (cands_hz[:2] if alias else []))],
                   frequency_std_hz=float(f_cov * freq[k]), damping_std=float(z_cov * zeta[k]))
@@ -224,7 +235,8 @@ def mode_flags(md: Mode, fs_hz: float, duration_s: float, n_channels: int, snr_m
     """What could make a mode mislead (interfaces §2): ``near_nyquist`` (above 0.4 × fs: may be an
     alias of fs − f), ``possible_alias`` (the jittered stamps point to content above Nyquist),
     ``few_cycles`` (under :data:`bands.FEW_CYCLES` cycles in the record), ``weak`` (SNR within
-    :data:`WEAK_MARGIN_DB` of the detection threshold), ``single_channel`` (no shape check possible)."""
+    :data:`WEAK_MARGIN_DB` of the detection threshold), ``single_channel`` (no shape check possible),
+    ``fdd_only`` (a spectral peak no stable SSI pole confirms: frequency and damping from a Whittle fit)."""
     flags = []
     if md.frequency_hz > 0.4 * fs_hz:
         flags.append("near_nyquist")
@@ -236,6 +248,8 @@ def mode_flags(md: Mode, fs_hz: float, duration_s: float, n_channels: int, snr_m
         flags.append("weak")
     if n_channels == 1:
         flags.append("single_channel")
+    if md.n_stable_poles == 0:
+        flags.append("fdd_only")
     return flags
 
 
@@ -277,27 +291,27 @@ def _peaks_left_db(spec: spectral.Spectrum, freq: np.ndarray, zeta: np.ndarray) 
 
 
 def _whittle_refine(Yu: np.ndarray, fs_hz: float, freq: np.ndarray, zeta: np.ndarray, shapes: np.ndarray,
-                    p: ModalParams) -> str:
-    """Ambient: refine each SSI mode by a Whittle (Bayesian-FFT-like) fit of its modal coordinate.
+                    p: ModalParams) -> np.ndarray:
+    """Ambient: refine each mode by a Whittle (Bayesian-FFT-like) fit of its modal coordinate.
 
     The modal filter ``Q = Y pinv(Φ)ᵀ`` (real shapes) separates the modes; a fit that
-    leaves the SSI frequency by more than 2ζf is not trusted and the SSI value stays.
-    Updates ``freq`` and ``zeta`` in place; returns the method label.
+    leaves the starting frequency by more than 2ζf is not trusted and the start stays.
+    Updates ``freq`` and ``zeta`` in place; returns which modes were refined.
     """
+    refined = np.zeros(freq.size, bool)
     if not p.whittle:
-        return "ssi-cov"
+        return refined
     Phi = np.array([real_shape(s) for s in shapes])  # [K, m]
     Z = np.where(np.isfinite(Yu), Yu - np.nanmean(Yu, axis=0), 0.0)
     Q = Z @ np.linalg.pinv(Phi)
-    used = False
     T = Yu.shape[0] / fs_hz
     for k in range(freq.size):
         if 2 * zeta[k] * freq[k] * T < p.whittle_min_bins:
             continue  # peak narrower than the FFT resolution: the periodogram cannot resolve it
         w = spectral.whittle_sdof(Q[:, k], fs_hz, freq[k], zeta[k])
         if w.success and abs(w.freq_hz - freq[k]) <= 2 * zeta[k] * freq[k]:
-            freq[k], zeta[k], used = w.freq_hz, w.damping, True
-    return "ssi-cov+whittle" if used else "ssi-cov"
+            freq[k], zeta[k], refined[k] = w.freq_hz, w.damping, True
+    return refined
 
 
 def _claim_fdd_peaks(cands: list[ssi.SsiMode], spec: spectral.Spectrum, p: ModalParams, f_lo: float, f_hi: float,
@@ -308,12 +322,15 @@ def _claim_fdd_peaks(cands: list[ssi.SsiMode], spec: spectral.Spectrum, p: Modal
     peaks = spectral.fdd_peaks(spec, f_lo, f_hi, p.snr_min_db) if spec.n_segments else []
     df_bin = spec.freq_hz[1] - spec.freq_hz[0] if spec.freq_hz.size > 1 else np.inf
     claimed: dict[int, float] = {}
+    unclaimed = []
     for pk in peaks:
         near = [j for j, sm in enumerate(cands)
                 if abs(sm.freq_hz - pk.freq_hz) <= max(2 * df_bin, 2 * sm.damping * sm.freq_hz)]
         if near:
             j = max(near, key=lambda j: (cands[j].n_poles, -abs(cands[j].freq_hz - pk.freq_hz)))
             claimed[j] = max(claimed.get(j, -np.inf), pk.snr_db)
+        else:
+            unclaimed.append(pk)
     for j, sm in enumerate(cands):
         if j not in claimed:
             rejected.append({"frequency_hz": sm.freq_hz, "reason": f"no FDD peak with SNR >= {p.snr_min_db:g} dB"})
@@ -332,5 +349,38 @@ def _claim_fdd_peaks(cands: list[ssi.SsiMode], spec: spectral.Spectrum, p: Modal
             rejected.append({"frequency_hz": cands[j].freq_hz, "reason": f"split pole of {cands[twin[0]].freq_hz:.4g} Hz"})
         else:
             keep.append(j)
-    order = sorted(keep)
-    return [cands[j] for j in order], np.array([claimed[j] for j in order], float)
+    out = [(cands[j], claimed[j]) for j in keep]
+    for sm, snr in _fdd_only(unclaimed, spec, p, rejected):
+        if not any(abs(o.freq_hz / sm.freq_hz - 1) <= span and ssi.mac(o.shape, sm.shape) >= mac_twin for o, _ in out):
+            out.append((sm, snr))
+    out.sort(key=lambda c: c[0].freq_hz)
+    return [sm for sm, _ in out], np.array([snr for _, snr in out], float)
+
+
+def _fdd_only(peaks: list[spectral.FddPeak], spec: spectral.Spectrum, p: ModalParams,
+              rejected: list[dict]) -> list[tuple[ssi.SsiMode, float]]:
+    """FDD peaks no stable SSI pole claims, kept as candidates (``n_poles`` 0, flagged ``fdd_only``)
+    when strong (SNR ≥ ``fdd_only_snr_db``) and, with ≥ 2 channels, coherent: the first singular
+    vector keeps its shape (MAC ≥ 0.9) over the neighbouring bins, as across a mode's bell and not
+    across noise. Damping starts from the half-power width of s1; the Whittle fit decides."""
+    out = []
+    if not peaks:
+        return out
+    s1, u1 = spectral.fdd(spec)
+    f = spec.freq_hz
+    for pk in peaks:
+        k = int(np.argmin(np.abs(f - pk.freq_hz)))
+        side = [q for q in (k - 1, k + 1) if 0 <= q < f.size]
+        coherent = u1.shape[1] == 1 or min(ssi.mac(u1[q], u1[k]) for q in side) >= 0.9
+        if pk.snr_db < p.fdd_only_snr_db or not coherent:
+            rejected.append({"frequency_hz": pk.freq_hz, "reason": f"FDD peak (SNR {pk.snr_db:.1f} dB) without stable "
+                             "SSI poles" + ("" if coherent else ", shape not coherent across the peak")})
+            continue
+        lo, hi = k, k
+        while lo > 0 and s1[lo] > s1[k] / 2:
+            lo -= 1
+        while hi < f.size - 1 and s1[hi] > s1[k] / 2:
+            hi += 1
+        zeta0 = float(np.clip((f[hi] - f[lo]) / (4 * f[k]), 1e-3, 0.1))  # half-power width ≈ 2ζf, here 2 × that
+        out.append((ssi.SsiMode(float(f[k]), zeta0, u1[k], 0, 0.0, 0.0), pk.snr_db))
+    return out

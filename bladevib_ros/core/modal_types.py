@@ -19,6 +19,7 @@ class ModalParams:
     freq_min_hz: float = 0.0  # 0: from the record (>= 10 cycles, core/bands.py)
     freq_max_hz: float | None = None  # None: from the channel spectra, at most 0.95 × Nyquist
     snr_min_db: float = 6.0  # ambient detection: FDD s1 over its local floor at the mode
+    fdd_only_snr_db: float = 15.0  # an FDD peak without stable SSI poles is a candidate above this
     decay_snr_min_db: float = 15.0  # free decay detection: mode energy over a fitted noise component's (2mσ²)
     welch_segments: int = 4  # window length / Welch segment length (50 % overlap)
     exclude_hz: tuple[float, ...] = ()  # non-structural frequencies (1P, 3P, ...)
@@ -46,7 +47,7 @@ class Mode:
     damping_cov: float
     au_frequency_cov: float  # Au's floor for this record length
     au_damping_cov: float
-    method: str  # "ssi-cov", "ssi-cov+whittle" (ambient) or "decay-fit" (free decay)
+    method: str  # "ssi-cov", "ssi-cov+whittle", "fdd+whittle" (ambient) or "decay-fit" (free decay)
     mac_fdd: float  # MAC between this shape and the FDD first singular vector at the mode
     energy_snr_db: float = float("nan")  # free decay: mode energy / noise energy over the record, all channels
     possible_alias: bool = False

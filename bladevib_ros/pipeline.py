@@ -207,6 +207,13 @@ class TrackedSession:
     stats: PipelineStats
 
 
+def _used_topics(session: SessionBag) -> set[str]:
+    """The topics a run reads: the camera's image and camera_info, mavros telemetry (:func:`_telemetry`)."""
+    from bladevib_ros.nodes.telemetry_msgs import TOPIC_TYPES
+
+    return {session.image_topic, session.camera_info_topic, *(t for t in TOPIC_TYPES if t in session.topics)}
+
+
 def track_bag(bag_dir: str | Path, points: PointsConfig, params: TrackerParams,
               progress: Callable[[int, int], None] | None = None,
               make_tracker: Callable[[PointsConfig, TrackerParams], object] = MultiPointTracker,
@@ -218,14 +225,11 @@ def track_bag(bag_dir: str | Path, points: PointsConfig, params: TrackerParams,
     the result is the same either way. ``camera_topics``: (image topic, camera_info topic), None for
     the bag's one camera (:class:`~bladevib_ros.io.bag.SessionBag`).
     """
-    from bladevib_ros.nodes.telemetry_msgs import TOPIC_TYPES
-
     bag_dir = Path(bag_dir)
     stats = PipelineStats()
     with SessionBag(bag_dir, *camera_topics) as session:
         session.require_image_topic()
-        used = {session.image_topic, session.camera_info_topic, *(t for t in TOPIC_TYPES if t in session.topics)}
-        stats.topics = session.topic_use(used)
+        stats.topics = session.topic_use(_used_topics(session))
         image_topic = session.image_topic
         frame_stats = FrameStats() if decoder_process else session.frame_stats  # filled as the frames are read
         frames = worker_frames(bag_dir, frame_stats, camera=camera_topics) if decoder_process else bag_frames(session)
@@ -397,6 +401,7 @@ def result_from_recording(bag_dir: str | Path, recording: str | Path, params: Pi
             raise BagError(f"bag {bag_dir} has no /camera/camera_info")
         n_images = sum(1 for _ in source.messages([source.image_topic]))
         n_telemetry = len(_telemetry(source))
+        topics = source.topic_use(_used_topics(source))
         first = Rectifier(CameraModel.from_camera_info(info)).rectify(next(source.frames()).mono8)
     tracks: dict[int, TrackFrame] = {}
     disp: dict[int, DisplacementFrame] = {}
@@ -418,7 +423,7 @@ def result_from_recording(bag_dir: str | Path, recording: str | Path, params: Pi
     for s in stamps:
         if s in drift:
             disp[s].drift_x_px, disp[s].drift_y_px, disp[s].mm_per_px = drift[s]
-    stats = PipelineStats(frames_processed=len(stamps), telemetry_samples=n_telemetry)
+    stats = PipelineStats(frames_read=n_images, frames_processed=len(stamps), telemetry_samples=n_telemetry, topics=topics)
     clock = FrameClock()
     for s in stamps:
         clock.check(s)

@@ -1,0 +1,170 @@
+"""Amplified-video benchmark: the video tracked back against the truth, and its cost.
+
+Each session (a short simulated one, the dev sessions with ground truth) goes
+through ``bladevib amplify``'s own code (:func:`bladevib_ros.commands.amplify.amplify_bag`);
+the MP4 is decoded and tracked at points.yaml's points with the project's
+tracker (:func:`bladevib_ros.pipeline.track_frames`). Then:
+
+- fixed points: RMS of their tracked motion from the first frame (px), which is
+  what the stabilisation leaves (plus the tracker's noise);
+- blade points along ``measure_axis``: the tracked motion d and the truth
+  g = ground_truth / ``mm_per_px_blade`` (px), both band-passed with a zero-phase
+  Butterworth of the same band (BP) or band-stopped (BS, the rest). ``gain in band``
+  = rms BP(d) / rms BP(g) (target N within 5 %), ``in-band error`` = rms(BP(d) - N BP(g)) /
+  rms(N BP(g)), ``gain outside`` = rms BS(d) / rms BS(g) (target 1). BS(d) also holds
+  what stabilisation leaves of the drift at the blade (parallax), which the truth has not.
+  The first second (the causal filters' settling) is left out;
+- wall time and CPU time of the amplify run, with the machine's load average.
+
+    python -m bladevib_ros.bench.amplify [--quick]   # writes docs/bench/amplify.md
+"""
+from __future__ import annotations
+
+import argparse
+import os
+import resource
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import yaml
+from scipy import signal
+
+from bladevib_ros.commands.amplify import amplify_bag
+from bladevib_ros.core.metrics import match_stamps
+from bladevib_ros.io.points import load_points
+from bladevib_ros.io.tables import read_table
+from bladevib_ros.io.video import read_video
+from bladevib_ros.paths import data_root
+from bladevib_ros.pipeline import PipelineParams, PipelineStats, track_frames
+
+SETTLE_S = 1.0
+SHARED_DATA = data_root().parent / "shared" / "data"
+
+
+@dataclass
+class Case:
+    name: str
+    bag: Path
+    band_hz: tuple[float, float]
+    factor: float
+
+
+@dataclass
+class Row:
+    name: str
+    band_hz: tuple[float, float]
+    factor: float
+    frames: int
+    fixed_rms_px: float
+    gain_in_band: dict[str, float]
+    error_in_band: dict[str, float]
+    gain_outside: dict[str, float]
+    in_band_rms_px: dict[str, float]
+    wall_s: float
+    cpu_s: float
+    load: float
+
+
+def zero_phase(band_hz, fps: float, stop: bool = False):
+    sos = signal.butter(4, band_hz, btype="bandstop" if stop else "bandpass", fs=fps, output="sos")
+    return lambda x: signal.sosfiltfilt(sos, x)
+
+
+def tracked_back(video: Path, bag: Path, stamps_ns: list[int]):
+    """Tracks of the video's frames (stamped with the bag's stamps) at the bag's points."""
+    points = load_points(bag / "points.yaml")
+    frames = ((stamps_ns[k], grey) for k, (_, grey) in enumerate(read_video(video)))
+    return points, list(track_frames(frames, points, PipelineParams.from_file().tracker, PipelineStats()))
+
+
+def measure(case: Case, out_dir: Path) -> Row:
+    out = out_dir / f"{case.name}_amplified.mp4"
+    cpu0 = _cpu_s()
+    t0 = time.perf_counter()
+    res = amplify_bag(case.bag, out, case.band_hz, case.factor)
+    wall = time.perf_counter() - t0
+    cpu = _cpu_s() - cpu0
+    load = os.getloadavg()[0]
+    points, tracks = tracked_back(out, case.bag, res.stamps_ns)
+    scene = yaml.safe_load((case.bag / "scene.yaml").read_text())
+    mm_per_px = float(scene["mm_per_px_blade"])
+    axis = points.measure_axis
+    t_s = np.array([tr.stamp_ns for tr in tracks]) * 1e-9
+    keep = t_s - t_s[0] >= SETTLE_S
+    fixed = [i for i, p in enumerate(points.points) if p.is_fixed]
+    fx = np.array([[tr.x[i] - tracks[0].x[i], tr.y[i] - tracks[0].y[i]] for tr in tracks for i in fixed])
+    fixed_rms = float(np.sqrt(np.nanmean(np.sum(fx ** 2, axis=1))))
+    truth = read_table(case.bag / "ground_truth.csv")
+    idx, ok = match_stamps(truth.t_s, t_s)
+    bp, bs = zero_phase(case.band_hz, res.fps), zero_phase(case.band_hz, res.fps, stop=True)
+    gain, err, outside, rms = {}, {}, {}, {}
+    for p in points.blade:
+        i = points.index(p.id)
+        d = np.array([(tr.x[i] - tracks[0].x[i]) if axis == "x" else (tr.y[i] - tracks[0].y[i]) for tr in tracks])
+        valid = np.array([tr.valid[i] for tr in tracks]) & ok
+        if valid.mean() < 0.95:
+            continue  # a point the tracker lost is not a measurement of the video
+        g = truth.column(f"{p.id}_d{axis}_mm")[idx] / mm_per_px
+        d = np.interp(t_s, t_s[valid], d[valid])
+        a, b = bp(d)[keep], bp(g)[keep]
+        gain[p.id] = float(np.std(a) / np.std(b))
+        err[p.id] = float(np.std(a - case.factor * b) / np.std(case.factor * b))
+        outside[p.id] = float(np.std(bs(d)[keep]) / np.std(bs(g)[keep]))
+        rms[p.id] = float(np.std(b))
+    return Row(case.name, case.band_hz, case.factor, res.frames, fixed_rms, gain, err, outside, rms, wall, cpu, load)
+
+
+def _cpu_s() -> float:
+    own = resource.getrusage(resource.RUSAGE_SELF)
+    kids = resource.getrusage(resource.RUSAGE_CHILDREN)  # the frame decoder
+    return own.ru_utime + own.ru_stime + kids.ru_utime + kids.ru_stime
+
+
+def cases(quick: bool) -> list[Case]:
+    from bladevib_ros.sim import ensure_session
+
+    out = [Case("ideal_6s", ensure_session("ideal", duration_s=6.0), (9.0, 14.0), 10.0)]
+    if not quick:
+        for name, band, factor in (("dev_hardmount_ambient", (3.5, 6.0), 10.0),
+                                   ("dev_illumination_clutter", (3.5, 6.0), 10.0)):
+            bag = SHARED_DATA / "dev_sessions" / name
+            if bag.is_dir():
+                out.append(Case(name, bag, band, factor))
+    return out
+
+
+def render(rows: list[Row]) -> str:
+    lines = ["# Amplified video: tracked back against the truth", "",
+             "`python -m bladevib_ros.bench.amplify` (what `bladevib amplify` runs, then the MP4 tracked "
+             "with the project's tracker; see the module docstring for the figures' definitions).", "",
+             "| session | band Hz | N | frames | fixed pts rms px | point | in-band truth rms px | gain in band | "
+             "in-band error | gain outside | wall s | CPU s | load |",
+             "|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
+    for r in rows:
+        for k, pid in enumerate(r.gain_in_band):
+            head = (f"| {r.name} | {r.band_hz[0]:g}-{r.band_hz[1]:g} | {r.factor:g} | {r.frames} | {r.fixed_rms_px:.3f} "
+                    if k == 0 else "| | | | | ")
+            tail = f"| {r.wall_s:.0f} | {r.cpu_s:.0f} | {r.load:.1f} |" if k == 0 else "| | | |"
+            lines.append(f"{head}| {pid} | {r.in_band_rms_px[pid]:.3f} | {r.gain_in_band[pid]:.3f} | "
+                         f"{100 * r.error_in_band[pid]:.1f} % | {r.gain_outside[pid]:.3f} {tail}")
+    return "\n".join(lines) + "\n"
+
+
+def main(argv: list[str] | None = None) -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--quick", action="store_true", help="the simulated session only")
+    ap.add_argument("--out", type=Path, default=data_root() / "docs" / "bench" / "amplify.md")
+    ap.add_argument("--work", type=Path, default=Path("/tmp/bladevib_amplify_bench"))
+    args = ap.parse_args(argv)
+    args.work.mkdir(parents=True, exist_ok=True)
+    rows = []
+    for case in cases(args.quick):
+        rows.append(measure(case, args.work))
+        print(render(rows[-1:]), flush=True)
+    args.out.write_text(render(rows))
+
+
+if __name__ == "__main__":
+    main()

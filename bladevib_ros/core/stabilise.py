@@ -1,0 +1,55 @@
+"""Image stabilisation on the fixed points: the warp that maps each frame onto the first.
+
+The fixed points tracked by the pipeline (:func:`bladevib_ros.pipeline.track_bag`)
+give, per frame i, the similarity T_i of :func:`~bladevib_ros.core.similarity.fit_similarity`
+(the drift compensator's Eq. 1 generalised: translation, in-plane rotation, scale;
+a translation with one fixed point) with T_i(F_i) = F_0. Warping frame i by T_i
+puts the fixed points where they were in the first frame, so points.yaml holds in
+every frame of the stabilised video. A frame where no fixed point was found keeps
+the last warp (counted in :attr:`Stabilisation.held`).
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from bladevib_ros.core.similarity import Similarity, fit_similarity
+from bladevib_ros.core.types import PointsConfig, TrackFrame
+
+
+@dataclass
+class Stabilisation:
+    warps: dict[int, np.ndarray]  # stamp_ns -> 2x3 affine matrix, frame i pixels -> first-frame pixels
+    held: int  # frames without a fixed point: the previous warp was kept
+    fixed_points: int  # 0: nothing to stabilise on (identity warps)
+
+
+def affine_of(sim: Similarity) -> np.ndarray:
+    """The 2x3 matrix of p -> pivot + s R (p - pivot) + t."""
+    c = np.asarray(sim.pivot, float)
+    a = sim.scale * np.array([[np.cos(sim.angle_rad), -np.sin(sim.angle_rad)],
+                              [np.sin(sim.angle_rad), np.cos(sim.angle_rad)]])
+    t = c + np.array([sim.tx_px, sim.ty_px]) - a @ c
+    return np.hstack([a, t[:, None]])
+
+
+def stabilise(tracks: list[TrackFrame], points: PointsConfig, outlier_px: float = 1.0) -> Stabilisation:
+    """Per-frame warps onto the first frame from the tracked fixed points."""
+    fixed = np.array([i for i, p in enumerate(points.points) if p.is_fixed], int)
+    identity = affine_of(Similarity.identity())
+    if len(fixed) == 0 or not tracks:
+        return Stabilisation({t.stamp_ns: identity for t in tracks}, 0, 0)
+    first = tracks[0]
+    spec = np.array([[points.points[i].x, points.points[i].y] for i in fixed])
+    ref = np.where(first.valid[fixed, None], np.column_stack([first.x[fixed], first.y[fixed]]), spec)
+    warps, held, last = {}, 0, identity
+    for tr in tracks:
+        pts = np.column_stack([tr.x[fixed], tr.y[fixed]])
+        ok = tr.valid[fixed] & np.isfinite(pts).all(axis=1)
+        if ok.any():
+            last = affine_of(fit_similarity(pts[ok], ref[ok], pivot=ref.mean(axis=0), outlier_px=outlier_px).transform)
+        else:
+            held += 1
+        warps[tr.stamp_ns] = last
+    return Stabilisation(warps, held, len(fixed))

@@ -1,0 +1,109 @@
+"""Video files through PyAV (FFmpeg): H.264 MP4 out, any FFmpeg format in, an animated WebP preview."""
+from __future__ import annotations
+
+from collections.abc import Iterator
+from fractions import Fraction
+from pathlib import Path
+
+import numpy as np
+
+from bladevib_ros.errors import InputError
+
+# crf 23 (x264's default) shrinks a small edge motion by ~5 % (interfaces §7). With x264's "grain" tuning
+# (no dead zones that round small changes away) crf 8 keeps a 0.3 px grating motion within 1.2 %
+# (crf 12: 3 %; crf 8 without the tuning: 9 %; test_amplify_core's grating)
+DEFAULT_CRF = 8
+
+
+def frame_rate(fps: float) -> Fraction:
+    """The frame rate as the rational a container stores (29.97 -> 30000/1001)."""
+    return Fraction(fps).limit_denominator(1001)
+
+
+class Mp4Writer:
+    """Grey (or BGR) uint8 frames -> H.264 yuv420p MP4 at a constant frame rate, one video frame per frame given."""
+
+    def __init__(self, path: str | Path, fps: float, width: int, height: int, crf: int = DEFAULT_CRF,
+                 preset: str = "veryfast"):
+        import av
+
+        self.path = Path(path)
+        self._container = av.open(str(self.path), mode="w")
+        # even sizes: 4:2:0 chroma is subsampled by two in both directions
+        self.width, self.height = width - width % 2, height - height % 2
+        stream = self._container.add_stream("libx264", rate=frame_rate(fps))
+        stream.width, stream.height = self.width, self.height
+        stream.pix_fmt = "yuv420p"
+        stream.options = {"crf": str(crf), "preset": preset, "tune": "grain"}
+        self._stream = stream
+        self._time_base = 1 / frame_rate(fps)
+        self._av = av
+        self.frames = 0
+
+    def write(self, image: np.ndarray) -> None:
+        image = np.ascontiguousarray(image[: self.height, : self.width])
+        fmt = "gray" if image.ndim == 2 else "bgr24"
+        frame = self._av.VideoFrame.from_ndarray(image, format=fmt)
+        frame.pts = self.frames  # in 1 / rate: without it the muxer duplicates and drops frames
+        frame.time_base = self._time_base
+        for packet in self._stream.encode(frame):
+            self._container.mux(packet)
+        self.frames += 1
+
+    def close(self) -> None:
+        for packet in self._stream.encode():
+            self._container.mux(packet)
+        self._container.close()
+
+    def __enter__(self) -> Mp4Writer:
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+
+def write_webp(path: str | Path, frames: list[np.ndarray], fps: float, quality: int = 80) -> None:
+    """An animated, looping WebP of grey or BGR uint8 frames (the report's and README's preview)."""
+    import av
+
+    with av.open(str(path), mode="w", format="webp") as container:
+        stream = container.add_stream("libwebp_anim", rate=frame_rate(fps))
+        h, w = frames[0].shape[:2]
+        stream.width, stream.height = w, h
+        stream.pix_fmt = "yuv420p"
+        stream.options = {"quality": str(quality), "loop": "0"}
+        for k, image in enumerate(frames):
+            frame = av.VideoFrame.from_ndarray(np.ascontiguousarray(image), format="gray" if image.ndim == 2 else "bgr24")
+            frame.pts, frame.time_base = k, 1 / frame_rate(fps)
+            for packet in stream.encode(frame):
+                container.mux(packet)
+        for packet in stream.encode():
+            container.mux(packet)
+
+
+def read_video(path: str | Path, fps: float | None = None) -> Iterator[tuple[int, np.ndarray]]:
+    """(stamp_ns, mono8) of every frame of a video file; ``fps`` given: stamps are index / fps
+    (for files whose container rate is wrong, as a high-speed camera's), else the file's own."""
+    import av
+
+    try:
+        container = av.open(str(path))
+    except (av.error.FileNotFoundError, av.error.InvalidDataError) as exc:
+        raise InputError(f"cannot read video {path}: {exc}") from None
+    with container:
+        stream = container.streams.video[0]
+        for k, frame in enumerate(container.decode(stream)):
+            if fps:
+                stamp_ns = int(round(k * 1e9 / fps))
+            else:
+                stamp_ns = int(round(float(frame.time or 0.0) * 1e9))
+            yield stamp_ns, frame.to_ndarray(format="gray")
+
+
+def video_fps(path: str | Path) -> float:
+    """The container's average frame rate."""
+    import av
+
+    with av.open(str(path)) as container:
+        rate = container.streams.video[0].average_rate
+        return float(rate) if rate else 0.0

@@ -1,0 +1,143 @@
+"""Motion magnification, stabilisation, video files and animated mode shapes (small frames, no bag)."""
+import math
+
+import numpy as np
+import pytest
+
+from bladevib_ros.core.magnify import (Magnifier, MagnifyParams, collapse, laplacian_pyramid, magnification_at,
+                                       riesz, riesz_multiplier)
+from bladevib_ros.core.similarity import Similarity
+from bladevib_ros.core.stabilise import affine_of, stabilise
+from bladevib_ros.core.types import PointsConfig, PointSpec, TrackFrame
+from bladevib_ros.errors import InputError
+
+FPS = 60.0
+
+
+def grating_shift(frames: list[np.ndarray], period_px: float) -> np.ndarray:
+    """Shift of a vertical grating in each frame from the phase of its centre rows at its own frequency."""
+    w = frames[0].shape[1]
+    x = np.arange(w // 4, 3 * w // 4)
+    phase = np.array([np.angle(np.sum((f[:, x] - f[:, x].mean()) * np.exp(-2j * np.pi * x / period_px))) for f in frames])
+    return -(np.unwrap(phase) - phase[0]) * period_px / (2 * np.pi)
+
+
+def grating_video(motion_px: np.ndarray, period_px: float, shape=(48, 128)) -> list[np.ndarray]:
+    x = np.arange(shape[1])[None, :].repeat(shape[0], 0)
+    return [(128 + 60 * np.cos(2 * np.pi * (x - d) / period_px)).astype(np.float32) for d in motion_px]
+
+
+@pytest.mark.parametrize("period_px", [4.0, 8.0, 16.0])
+def test_in_band_motion_is_multiplied_by_the_factor_and_slow_motion_is_left(period_px):
+    t = np.arange(240) / FPS
+    fast = 0.1 * np.sin(2 * np.pi * 3.0 * t)  # the band's centre: sqrt(2 * 4.5) = 3 Hz
+    slow = 0.3 * np.sin(2 * np.pi * 0.25 * t)
+    params = MagnifyParams((2.0, 4.5), 5.0, FPS)
+    mag = Magnifier((48, 128), params)
+    out = [mag.process(f) for f in grating_video(fast + slow, period_px)]
+    measured = grating_shift(out, period_px)
+    late = t >= 2.0  # the filter settled
+    # least squares of the measured motion on the two known components
+    coef, *_ = np.linalg.lstsq(np.column_stack([fast, slow])[late], measured[late], rcond=None)
+    assert coef[0] == pytest.approx(5.0, rel=0.03)
+    assert coef[1] == pytest.approx(1.0, abs=0.05)
+
+
+def test_factor_one_returns_the_frames():
+    frames = grating_video(0.2 * np.sin(np.arange(30) / 3.0), 8.0)
+    mag = Magnifier((48, 128), MagnifyParams((2.0, 4.5), 1.0, FPS))
+    for f in frames:
+        assert np.abs(mag.process(f) - f).max() < 1e-3
+
+
+def test_pyramid_collapses_exactly_and_riesz_is_a_quadrature_pair():
+    img = np.random.default_rng(3).random((45, 70)).astype(np.float32)
+    assert np.abs(collapse(laplacian_pyramid(img, 3)) - img).max() < 1e-4
+    x = np.arange(64)[None, :].repeat(32, 0)
+    band = np.cos(2 * np.pi * x / 8).astype(np.float32)
+    r1, r2 = riesz(band, riesz_multiplier(band.shape))
+    assert np.abs(r1 + np.sin(2 * np.pi * x / 8)).max() < 1e-4  # the quadrature pair along x (this sign: I + i R)
+    assert np.abs(r2).max() < 1e-4
+
+
+def test_response_is_the_factor_at_the_band_centre_and_one_far_outside():
+    params = MagnifyParams((4.0, 9.0), 10.0, FPS)
+    assert magnification_at(params, [6.0])[0] == pytest.approx(10.0, rel=1e-3)
+    assert magnification_at(params, [0.2, 28.0]) == pytest.approx([1.0, 1.0], abs=0.5)
+
+
+@pytest.mark.parametrize("band, factor", [((0.0, 3.0), 5.0), ((3.0, 2.0), 5.0), ((2.0, 31.0), 5.0), ((2.0, 3.0), 0.5)])
+def test_bad_settings_are_input_errors(band, factor):
+    with pytest.raises(InputError):
+        MagnifyParams(band, factor, FPS)
+
+
+def _points(fixed: int) -> PointsConfig:
+    pts = [PointSpec("P1", "blade", 50.0, 40.0, 16, 16)] + [PointSpec(f"F{k + 1}", "fixed", 20.0 + 60 * k, 80.0, 16, 16)
+                                                         for k in range(fixed)]
+    return PointsConfig(tuple(pts), measure_axis="x", reference_length_mm=100.0)
+
+
+def test_stabilise_maps_the_fixed_points_onto_the_first_frame_and_holds_through_a_loss():
+    points = _points(2)
+    ref = np.array([[p.x, p.y] for p in points.points])
+    truth = Similarity(1.02, math.radians(0.5), 3.0, -2.0, (50.0, 80.0))
+    moved = Similarity.identity()
+    tracks = []
+    for k in range(3):
+        # frame k's points are the reference moved by truth^-1 (so truth maps them back)
+        a = truth.scale * np.exp(1j * truth.angle_rad)
+        z = (ref[:, 0] - 50) + 1j * (ref[:, 1] - 80) - complex(truth.tx_px, truth.ty_px)
+        src = z / a + complex(50, 80) if k else ref[:, 0] + 1j * ref[:, 1]
+        valid = np.array([True, k != 2, k != 2])
+        tracks.append(TrackFrame(k * 10, src.real, src.imag, np.ones(3), np.ones(3), valid))
+    st = stabilise(tracks, points)
+    assert st.fixed_points == 2 and st.held == 1
+    m = st.warps[10]
+    src = np.column_stack([tracks[1].x, tracks[1].y])
+    mapped = src @ m[:, :2].T + m[:, 2]
+    assert np.abs(mapped - ref).max() < 1e-9  # every point: the warp is the similarity itself
+    assert np.array_equal(st.warps[20], st.warps[10])
+    assert np.allclose(affine_of(moved), np.hstack([np.eye(2), np.zeros((2, 1))]))
+
+
+def test_stabilise_without_fixed_points_is_the_identity():
+    tracks = [TrackFrame(k, np.array([50.0]), np.array([40.0]), np.ones(1), np.ones(1), np.ones(1, bool)) for k in range(2)]
+    st = stabilise(tracks, _points(0))
+    assert st.fixed_points == 0 and all(np.allclose(m, np.hstack([np.eye(2), np.zeros((2, 1))])) for m in st.warps.values())
+
+
+def test_mp4_round_trip_keeps_frames_rate_and_sub_pixel_motion(tmp_path):
+    from bladevib_ros.io.video import Mp4Writer, read_video, video_fps, write_webp
+
+    shift = 0.3 * np.sin(np.arange(40) / 4.0)
+    frames = [np.clip(f, 0, 255).astype(np.uint8) for f in grating_video(shift, 16.0, (64, 96))]
+    with Mp4Writer(tmp_path / "v.mp4", 29.97, 96, 64) as w:
+        for f in frames:
+            w.write(f)
+    back = [g for _, g in read_video(tmp_path / "v.mp4")]
+    assert len(back) == 40 and back[0].shape == (64, 96)
+    assert video_fps(tmp_path / "v.mp4") == pytest.approx(29.97, abs=1e-3)
+    measured = grating_shift([b.astype(float) for b in back], 16.0)
+    gain = float(measured @ shift / (shift @ shift))
+    assert gain == pytest.approx(1.0, abs=0.02)
+    assert np.std(measured - gain * shift) < 0.03
+    stamps = [s for s, _ in read_video(tmp_path / "v.mp4", fps=500.0)]
+    assert stamps[1] == 2_000_000
+    write_webp(tmp_path / "p.webp", frames[:10], 10.0)
+    assert (tmp_path / "p.webp").read_bytes()[8:12] == b"WEBP"
+
+
+def test_mode_shapes_are_animated_svg_without_network():
+    from bladevib_ros.report.modeshapes import mode_shapes_html
+
+    points = PointsConfig((PointSpec("P1", "blade", 50.0, 20.0, 16, 16), PointSpec("P2", "blade", 52.0, 60.0, 16, 16),
+                           PointSpec("F1", "fixed", 10.0, 80.0, 16, 16)), measure_axis="x")
+    modal = {"modes": [{"frequency_hz": 2.5, "damping_ratio": 0.012, "frequency_std_hz": 0.01, "damping_std": 0.002,
+                        "shape": {"P1": 1.0, "P2": 0.4}, "flags": []},
+                       {"frequency_hz": 11.0, "damping_ratio": 0.02, "shape": {"P1": 1.0, "P2": -0.8}, "flags": ["weak"]}]}
+    page = mode_shapes_html(np.full((100, 120), 90, np.uint8), points, modal)
+    assert page.count("<svg") == 2 and page.count("<animate") == 2 * 3
+    assert "2.500 ± 0.010 Hz" in page and "ζ 1.20 ± 0.20 %" in page and "(weak)" in page
+    assert 'href="http' not in page and "<script" not in page
+    assert mode_shapes_html(np.zeros((10, 10), np.uint8), points, {"modes": []}) == ""

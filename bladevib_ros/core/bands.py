@@ -112,7 +112,7 @@ def band_signals(Y: np.ndarray, fs_hz: float, band: Band) -> np.ndarray:
     if band.decimation == 1 and band.highpass_hz is None:
         return Y
     ok = np.isfinite(Y)
-    Z = np.where(ok, Y - np.nanmean(np.where(ok.any(axis=0), Y, 0.0), axis=0), 0.0)
+    Z = np.where(ok, Y - np.nanmean(Y, axis=0), 0.0)  # every channel has valid cells (core/modal.py screens them)
     nyq = fs_hz / 2
     if band.decimation > 1:
         sos = butter(8, LOWPASS_FRACTION * band.fs_hz / nyq, output="sos")

@@ -8,7 +8,7 @@ response, FDD peaks claimed by SSI modes and a Whittle refinement
 from __future__ import annotations
 
 import math
-from dataclasses import asdict
+from dataclasses import asdict, dataclass
 
 import numpy as np
 
@@ -90,10 +90,30 @@ def _band_candidates(uni, plan: bands.BandPlan, p: ModalParams, spec: spectral.S
     return cands, specs
 
 
+@dataclass
+class _Estimates:
+    """The candidate modes of one method, entry k of each field for mode k."""
+
+    kept: list[ssi.SsiMode]  # the SSI (or FDD) candidate behind each
+    freq: np.ndarray
+    zeta: np.ndarray
+    shapes: np.ndarray  # [K, m] complex
+    f_std: np.ndarray  # Hz
+    z_std: np.ndarray
+    snr: np.ndarray  # dB, the detection statistic of the method
+    energy_snr: np.ndarray  # dB (free decay), else NaN
+    methods: list[str]
+
+    def select(self, ok: np.ndarray) -> _Estimates:
+        ok = np.asarray(ok, bool)
+        return _Estimates([c for c, o in zip(self.kept, ok) if o], self.freq[ok], self.zeta[ok], self.shapes[ok],
+                          self.f_std[ok], self.z_std[ok], self.snr[ok], self.energy_snr[ok],
+                          [x for x, o in zip(self.methods, ok) if o])
+
+
 def identify_uniform(t: np.ndarray, Y: np.ndarray, uni, channel_names: list[str], p: ModalParams) -> ModalResult:
     """:func:`identify` on usable channels, stamps from 0."""
     fs, n, m = uni.fs_hz, uni.Y.shape[0], Y.shape[1]
-    duration = float(t[-1] - t[0])
     nperseg = max(32, n // p.welch_segments)
     spec = spectral.welch_csd(uni.Y, fs, nperseg)
     try:
@@ -109,10 +129,32 @@ def identify_uniform(t: np.ndarray, Y: np.ndarray, uni, channel_names: list[str]
     cands = _merge_bands(cands, p, result.rejected)
     if not cands:
         return result
-    kept = [sm for sm, _ in cands]
-    s1, u1 = spectral.fdd(spec)
-    # Excluded (non-structural) frequencies stay in the model until the end: a free-decay
-    # fit must still explain the rotor harmonic, it is only not reported as a mode.
+    est, decaying = _free_decay(t, Y, [sm for sm, _ in cands], spec, nperseg, fs, p, result)
+    if est is None:
+        est = _claimed(cands, specs, plan, p, m, result.rejected)
+    snr_min = p.decay_snr_min_db if est.methods and est.methods[0] == "decay-fit" else p.snr_min_db
+    est = _screen(est, snr_min, spec.freq_hz[1] / 2, p, result.rejected)
+    if est.kept and est.methods[0] != "decay-fit":
+        est = _refine_ambient(est, uni, p, result.rejected)
+    if not est.kept:
+        return result
+    # "mixed": a decaying response the free-decay model does not fully explain (ambient forcing on
+    # top of it, an impact inside the record); SSI-cov's values stand, as for a random response.
+    result.excitation = "free_decay" if est.methods[0] == "decay-fit" else "mixed" if decaying else "ambient"
+    result.modes = sorted(_modes(est, t, Y, spec, uni.report.jitter_rms_s, fs, p, snr_min),
+                          key=lambda md: md.frequency_hz)
+    return result
+
+
+def _free_decay(t, Y, kept: list[ssi.SsiMode], spec: spectral.Spectrum, nperseg: int, fs: float, p: ModalParams,
+                result: ModalResult) -> tuple[_Estimates | None, bool]:
+    """The free-decay fit's estimates, or None for a response it does not explain; and whether the
+    starting poles already explained most of the peaks (a decaying response).
+
+    The starting poles must already remove most of the resonance peaks (an ambient response
+    keeps them), and the converged fit must leave ~white noise. Poles the fit cannot support
+    (damping <= 0, moved > 5 %, not significant) are dropped and the rest refitted. Excluded
+    (non-structural) frequencies stay in: the fit must still explain a rotor harmonic."""
     freq = np.array([sm.freq_hz for sm in kept])
     zeta = np.array([sm.damping for sm in kept])
     data_db = _peaks_left_db(spec, freq, zeta)
@@ -121,104 +163,101 @@ def identify_uniform(t: np.ndarray, Y: np.ndarray, uni, channel_names: list[str]
         ru = to_uniform(t, R, fs_hz=fs, max_gap_periods=p.max_gap_periods, cubic=False)
         return _peaks_left_db(spectral.welch_csd(ru.Y, fs, nperseg), freq[sel], zeta[sel])
 
-    # Free decay? The starting poles must already remove most of the resonance peaks
-    # (an ambient response keeps them), and the converged fit must leave ~white noise.
-    # Poles the fit cannot support (damping <= 0, moved > 5 %, not significant) are dropped
-    # and the rest refitted.
-    all_ = np.arange(len(kept))
-    sel = all_
-    fit = _try_decay(t, Y, freq, zeta, result, gate=lambda R: data_db - residual_db(R, all_) >= p.decay_start_drop_db)
-    decaying = fit is not None  # the starting poles already explain most of the peaks
-    decay_rejects: list[dict] = []
+    every = np.arange(len(kept))
+    fit = _try_decay(t, Y, freq, zeta, result, gate=lambda R: data_db - residual_db(R, every) >= p.decay_start_drop_db)
+    sel = every
+    decaying = fit is not None
+    rejects: list[dict] = []
     while fit is not None and sel.size:
         bad = ((fit.damping <= 0) | (np.abs(fit.freq_hz - freq[sel]) > 0.05 * freq[sel])
                | ~(fit.detect_snr_db >= p.decay_snr_min_db))
         if not bad.any():
             break
-        decay_rejects += [{"frequency_hz": float(freq[j]), "reason": f"free-decay fit: not significant "
-                           f"(SNR {fit.detect_snr_db[q]:.1f} dB, damping {fit.damping[q]:.3g})"}
-                          for q, j in enumerate(sel) if bad[q]]
+        rejects += [{"frequency_hz": float(freq[j]), "reason": f"free-decay fit: not significant "
+                     f"(SNR {fit.detect_snr_db[q]:.1f} dB, damping {fit.damping[q]:.3g})"}
+                    for q, j in enumerate(sel) if bad[q]]
         sel = sel[~bad]
         fit = _try_decay(t, Y, freq[sel], zeta[sel], result) if sel.size else None
-    if fit is not None and fit.converged and residual_db(fit.residual, sel) <= p.decay_peak_max_db:
-        method = "decay-fit"
-        result.rejected += decay_rejects
-        kept = [kept[j] for j in sel]
-        freq, zeta, shapes = fit.freq_hz, fit.damping, fit.shapes
-        f_std, z_std, energy_snr = fit.freq_std_hz, fit.damping_std, fit.snr_db
-        snrs = fit.detect_snr_db
-    else:
-        method = "ssi-cov"
-        kept, snrs = [], []
-        for b in range(len(plan.bands)):
-            band = plan.bands[b]
-            got, s = _claim_fdd_peaks([sm for sm, cb in cands if cb == b], specs[b], p, band.f_lo_hz, band.f_hi_hz,
-                                      result.rejected)
-            kept += got
-            snrs += list(s)
-        order = np.argsort([sm.freq_hz for sm in kept])
-        kept, snrs = [kept[j] for j in order], np.array(snrs)[order] if kept else np.zeros(0)
-        freq = np.array([sm.freq_hz for sm in kept])
-        zeta = np.array([sm.damping for sm in kept])
-        shapes = np.array([sm.shape for sm in kept]).reshape(len(kept), m)
-        f_std = np.array([sm.freq_spread_hz for sm in kept])
-        z_std = np.array([sm.damping_spread for sm in kept])
-        energy_snr = np.full(len(kept), np.nan)
-    snr_min = p.decay_snr_min_db if method == "decay-fit" else p.snr_min_db
-    ok = snrs >= snr_min
+    if fit is None or not fit.converged or residual_db(fit.residual, sel) > p.decay_peak_max_db:
+        return None, decaying
+    result.rejected += rejects
+    return _Estimates([kept[j] for j in sel], fit.freq_hz, fit.damping, fit.shapes, fit.freq_std_hz, fit.damping_std,
+                      fit.detect_snr_db, fit.snr_db, ["decay-fit"] * sel.size), decaying
+
+
+def _claimed(cands: list, specs: list[spectral.Spectrum], plan: bands.BandPlan, p: ModalParams, m: int,
+             rejected: list[dict]) -> _Estimates:
+    """A random response: per band, the SSI modes that claim an FDD peak (and strong FDD-only peaks)."""
+    kept, snrs = [], []
+    for b, band in enumerate(plan.bands):
+        got, s = _claim_fdd_peaks([sm for sm, cb in cands if cb == b], specs[b], p, band.f_lo_hz, band.f_hi_hz, rejected)
+        kept += got
+        snrs += list(s)
+    order = np.argsort([sm.freq_hz for sm in kept]).astype(int)
+    kept = [kept[j] for j in order]
+    return _Estimates(kept, np.array([sm.freq_hz for sm in kept]), np.array([sm.damping for sm in kept]),
+                      np.array([sm.shape for sm in kept]).reshape(len(kept), m),
+                      np.array([sm.freq_spread_hz for sm in kept]), np.array([sm.damping_spread for sm in kept]),
+                      np.array(snrs, float)[order], np.full(len(kept), np.nan),
+                      ["fdd" if sm.n_poles == 0 else "ssi-cov" for sm in kept])
+
+
+def _screen(est: _Estimates, snr_min: float, tol_min_hz: float, p: ModalParams, rejected: list[dict]) -> _Estimates:
+    """Leave out modes under the SNR threshold and at a given non-structural frequency, with the reason."""
+    ok = est.snr >= snr_min
     for k in np.flatnonzero(~ok):
-        result.rejected.append({"frequency_hz": float(freq[k]), "reason": f"SNR {snrs[k]:.1f} dB < {snr_min:g} dB"})
-    tol = np.maximum(p.exclude_tol_pct / 100 * freq, spec.freq_hz[1] / 2)
+        rejected.append({"frequency_hz": float(est.freq[k]), "reason": f"SNR {est.snr[k]:.1f} dB < {snr_min:g} dB"})
+    tol = np.maximum(p.exclude_tol_pct / 100 * est.freq, tol_min_hz)
     for k in np.flatnonzero(ok):
-        near = [x for x in p.exclude_hz if abs(x - freq[k]) <= tol[k]]
+        near = [x for x in p.exclude_hz if abs(x - est.freq[k]) <= tol[k]]
         if near:
             ok[k] = False
-            result.rejected.append({"frequency_hz": float(freq[k]),
-                                    "reason": f"excluded non-structural frequency {near[0]:g} Hz"})
-    kept = [sm for sm, o in zip(kept, ok) if o]
-    freq, zeta, shapes, f_std, z_std, snrs = freq[ok], zeta[ok], shapes[ok], f_std[ok], z_std[ok], snrs[ok]
-    energy_snr = energy_snr[ok]
-    if not kept:
-        return result
-    methods = [method] * len(kept)
-    if method == "ssi-cov":
-        refined = _whittle_refine(uni.Y, fs, freq, zeta, shapes, p)
-        methods = [("fdd" if sm.n_poles == 0 else "ssi-cov") + ("+whittle" if r else "") for sm, r in zip(kept, refined)]
-        ok = np.array([sm.n_poles > 0 or r for sm, r in zip(kept, refined)])  # a bin-wide FDD estimate is not a result
-        for k in np.flatnonzero(~ok):
-            result.rejected.append({"frequency_hz": float(freq[k]), "reason": "FDD peak without stable SSI poles: "
-                                    "the Whittle fit did not settle"})
-        kept, methods = [sm for sm, o in zip(kept, ok) if o], [mt for mt, o in zip(methods, ok) if o]
-        freq, zeta, shapes, f_std, z_std, snrs = freq[ok], zeta[ok], shapes[ok], f_std[ok], z_std[ok], snrs[ok]
-        energy_snr = energy_snr[ok]
-        if not kept:
-            return result
-    # "mixed": a decaying response the free-decay model does not fully explain (ambient forcing on
-    # top of it, an impact inside the record); SSI-cov's values stand, as for a random response.
-    result.excitation = "free_decay" if method == "decay-fit" else "mixed" if decaying else "ambient"
-    for k, sm in enumerate(kept):
-        shape = real_shape(shapes[k])
-        au_f, au_z = au_cov(freq[k], zeta[k], duration)
-        if method == "decay-fit":
-            f_cov, z_cov = f_std[k] / freq[k], z_std[k] / max(zeta[k], 1e-12)
+            rejected.append({"frequency_hz": float(est.freq[k]), "reason": f"excluded non-structural frequency {near[0]:g} Hz"})
+    return est.select(ok)
+
+
+def _refine_ambient(est: _Estimates, uni, p: ModalParams, rejected: list[dict]) -> _Estimates:
+    """Whittle refinement of a random response's modes; an FDD-only peak it does not settle is left out
+    (a bin-wide FDD estimate is not a result)."""
+    refined = _whittle_refine(uni.Y, uni.fs_hz, est.freq, est.zeta, est.shapes, p)
+    est.methods = [mt + ("+whittle" if r else "") for mt, r in zip(est.methods, refined)]
+    ok = np.array([sm.n_poles > 0 or r for sm, r in zip(est.kept, refined)], bool)
+    for k in np.flatnonzero(~ok):
+        rejected.append({"frequency_hz": float(est.freq[k]),
+                         "reason": "FDD peak without stable SSI poles: the Whittle fit did not settle"})
+    return est.select(ok)
+
+
+def _modes(est: _Estimates, t, Y, spec: spectral.Spectrum, jitter_rms_s: float, fs: float, p: ModalParams,
+           snr_min: float) -> list[Mode]:
+    """The reported modes: real shapes, uncertainty (never below Au's floor for a random response),
+    alias tests, flags."""
+    duration = float(t[-1] - t[0])
+    _, u1 = spectral.fdd(spec)
+    out = []
+    for k, sm in enumerate(est.kept):
+        f, z = est.freq[k], est.zeta[k]
+        shape = real_shape(est.shapes[k])
+        au_f, au_z = au_cov(f, z, duration)
+        if est.methods[k] == "decay-fit":
+            f_cov, z_cov = est.f_std[k] / f, est.z_std[k] / max(z, 1e-12)
         else:
-            f_cov, z_cov = max(au_f, f_std[k] / freq[k]), max(au_z, z_std[k] / max(zeta[k], 1e-12))
-        kb = int(np.argmin(np.abs(spec.freq_hz - freq[k])))
-        cands_hz = alias_candidates(freq[k], fs, fs + freq[k])
-        alias = freq[k] > p.alias_guard * fs / 2
+            f_cov, z_cov = max(au_f, est.f_std[k] / f), max(au_z, est.z_std[k] / max(z, 1e-12))
+        kb = int(np.argmin(np.abs(spec.freq_hz - f)))
+        cands_hz = alias_candidates(f, fs, fs + f)
+        alias = f > p.alias_guard * fs / 2
         stronger = []
-        if 2 * np.pi * uni.report.jitter_rms_s * (fs - freq[k]) >= 0.3:
+        if 2 * np.pi * jitter_rms_s * (fs - f) >= 0.3:
             q = np.where(np.isfinite(Y).any(axis=1), np.nansum(Y * shape, axis=1), np.nan)  # modal coordinate
-            stronger = _alias_test(t, q, freq[k], zeta[k], cands_hz)
-        md = Mode(float(freq[k]), float(zeta[k]), shape, float(snrs[k]), sm.n_poles, float(f_cov), float(z_cov),
-                  au_f, au_z, methods[k], ssi.mac(u1[kb], shape), energy_snr_db=float(energy_snr[k]),
+            stronger = _alias_test(t, q, f, z, cands_hz)
+        md = Mode(float(f), float(z), shape, float(est.snr[k]), sm.n_poles, float(f_cov), float(z_cov),
+                  au_f, au_z, est.methods[k], ssi.mac(u1[kb], shape), energy_snr_db=float(est.energy_snr[k]),
                   possible_alias=bool(alias or stronger),
                   alias_candidates_hz=[float(c) for c in (stronger or (cands_hz[:2] if alias else []))],
-                  frequency_std_hz=float(f_cov * freq[k]), damping_std=float(z_cov * zeta[k]))
-        md.flags = mode_flags(md, fs, duration, m, snr_min)
-        result.modes.append(md)
-    result.modes.sort(key=lambda md: md.frequency_hz)
-    return result
+                  frequency_std_hz=float(f_cov * f), damping_std=float(z_cov * z))
+        md.flags = mode_flags(md, fs, duration, Y.shape[1], snr_min)
+        out.append(md)
+    return out
 
 
 def _try_decay(t, Y, freq, zeta, result: ModalResult, gate=None) -> decay.DecayFit | None:

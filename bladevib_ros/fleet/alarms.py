@@ -1,33 +1,32 @@
 """Sister-blade and baseline alarms from identified frequencies and their uncertainties.
 
-A change is judged in units of its own standard deviation. For a blade ``b``
-against its sisters ``s`` (the other blades of the turbine, same campaign)
+A change is judged in units of its own standard deviation. A blade ``b``
+is compared with each sister ``s`` (another blade of the turbine, same
+campaign) and a baseline inspection ``0`` of the blade with a later one ``t``:
 
 .. math::
 
-    z = \\frac{f_b - \\bar f_s}{\\sqrt{\\sigma_b^2 + \\sum_s \\sigma_s^2 / n_s^2}},
-    \\qquad \\bar f_s = \\frac{1}{n_s}\\sum_s f_s,
+    z_{bs} = \\frac{f_b - f_s}{\\sqrt{\\sigma_b^2 + \\sigma_s^2}}, \\qquad
+    z_{t0} = \\frac{f_t - f_0}{\\sqrt{\\sigma_t^2 + \\sigma_0^2}}.
 
-and for a blade against its own baseline inspection ``0``
-
-.. math::
-
-    z = \\frac{f_t - f_0}{\\sqrt{\\sigma_t^2 + \\sigma_0^2}}.
-
-Under "no change" ``z`` is standard normal, so ``|z| >= Z_ALARM = 3`` is a
-false alarm in 0.27 % of comparisons; a change must also exceed
-``MIN_CHANGE_PCT`` so that a statistically certain but structurally
-irrelevant shift (a very long record) raises nothing. ``σ`` is the mode's
-``frequency_std_hz`` from modal.json, or ``DEFAULT_REL_STD`` × f when the
-identification gave none. Stiffness loss lowers frequencies (df/f = dk/2k), so a
-negative ``change_pct`` is the damage signature; a rise is reported too (ice
-shedding, a sensor moved).
+A blade stands out from its sisters only when it differs from every one of
+them in the same direction, so its sister comparison is the pairwise one of
+smallest ``|z|``, and a blade above one sister and below the other raises
+nothing (it lies between them). A damaged blade thus raises one alarm, not three (its
+sisters differ from it, but not from each other). Under "no change" ``z`` is
+standard normal, so ``|z| >= Z_ALARM = 3`` is a false alarm in at most 0.27 %
+of comparisons; the change must also exceed ``MIN_CHANGE_PCT``, so that a
+statistically certain but structurally irrelevant shift raises nothing.
+``σ`` is the mode's ``frequency_std_hz`` from modal.json, or
+``DEFAULT_REL_STD`` × f when the identification gave none. Stiffness loss
+lowers frequencies (δf/f = δk/2k), so a negative ``change_pct`` is the damage
+signature; a rise is reported too (ice shed, a point moved).
 """
 from __future__ import annotations
 
 import math
 from collections.abc import Iterable, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 #: relative frequency uncertainty used when a mode carries no frequency_std_hz (0.5 %, the scatter of
 #: the first mode between healthy 40-s sessions of different seeds, docs/bench/fleet.md)
@@ -36,8 +35,8 @@ Z_ALARM = 3.0
 MIN_CHANGE_PCT = 0.5
 #: two modes of different blades are the same mode when their frequencies differ by less than this
 MATCH_REL = 0.08
-#: modes whose frequency is not trusted enough to compare (may be an alias of a higher one)
-UNTRUSTED_FLAGS = frozenset({"near_nyquist"})
+#: modes not compared: their frequency may be an alias of a higher one, or no stable SSI pole confirms them
+UNTRUSTED_FLAGS = frozenset({"near_nyquist", "possible_alias", "fdd_only"})
 
 
 @dataclass(frozen=True)
@@ -58,7 +57,7 @@ class ModeEstimate:
 
     @property
     def trusted(self) -> bool:
-        return not UNTRUSTED_FLAGS.intersection(self.flags)
+        return not (self.flags and UNTRUSTED_FLAGS.intersection(self.flags))
 
 
 @dataclass(frozen=True)
@@ -70,9 +69,10 @@ class Comparison:
     reference_hz: float
     change_pct: float
     sigma: float
+    consistent: bool = True  # False: a blade above one sister and below another is no outlier
 
     def alarming(self, z_alarm: float = Z_ALARM, min_change_pct: float = MIN_CHANGE_PCT) -> bool:
-        return abs(self.sigma) >= z_alarm and abs(self.change_pct) >= min_change_pct
+        return self.consistent and abs(self.sigma) >= z_alarm and abs(self.change_pct) >= min_change_pct
 
 
 @dataclass
@@ -97,9 +97,11 @@ class Alarm:
 
 def _nearest(f_hz: float, modes: Sequence[ModeEstimate]) -> ModeEstimate | None:
     """The trusted mode of ``modes`` nearest to ``f_hz`` within ``MATCH_REL``, else None."""
-    best = min((m for m in modes if m.trusted), key=lambda m: abs(m.frequency_hz - f_hz), default=None)
-    if best is None or abs(best.frequency_hz - f_hz) > MATCH_REL * f_hz:
-        return None
+    best, gap = None, MATCH_REL * f_hz
+    for m in modes:  # a loop, not min(): the fleet report runs this ~10^5 times
+        d = abs(m.frequency_hz - f_hz)
+        if d <= gap and m.trusted:
+            best, gap = m, d
     return best
 
 
@@ -112,23 +114,31 @@ def compare(mode: ModeEstimate, references: Sequence[ModeEstimate], number: int)
     return Comparison(number, mode.frequency_hz, ref_hz, 100.0 * change / ref_hz, change / math.sqrt(var))
 
 
+def against_sisters(mode: ModeEstimate, sisters: Sequence[ModeEstimate], number: int) -> Comparison:
+    """The pairwise comparison of smallest ``|z|``; not ``consistent`` when the blade lies between its sisters."""
+    pairs = [compare(mode, [s], number) for s in sisters]
+    nearest = min(pairs, key=lambda c: abs(c.sigma))
+    if len({c.sigma > 0 for c in pairs}) > 1:
+        return replace(nearest, consistent=False)
+    return nearest
+
+
 def sister_comparisons(blades: dict[str, Sequence[ModeEstimate]]) -> dict[str, list[Comparison]]:
     """Each blade's modes against the same modes of its sisters (same turbine, same campaign).
 
-    Modes are numbered by the turbine's reference list: the median blade's trusted modes in
-    frequency order, so "mode 1" is the same physical mode on every blade. A mode is compared
-    when at least one sister has it (within ``MATCH_REL``).
+    Modes are numbered by the turbine's reference list (the blades' median frequency of each
+    shared mode, in order), so "mode 1" is the same physical mode on every blade. A mode is
+    compared when at least one sister has it (within ``MATCH_REL``).
     """
     out: dict[str, list[Comparison]] = {b: [] for b in blades}
     if len(blades) < 2:
         return out
-    reference = _reference_modes(blades)
-    for number, f_ref in enumerate(reference, start=1):
+    for number, f_ref in enumerate(_reference_modes(blades), start=1):
         found = {b: _nearest(f_ref, modes) for b, modes in blades.items()}
         for b, mine in found.items():
             sisters = [m for s, m in found.items() if s != b and m is not None]
             if mine is not None and sisters:
-                out[b].append(compare(mine, sisters, number))
+                out[b].append(against_sisters(mine, sisters, number))
     return out
 
 

@@ -191,14 +191,12 @@ class Catalogue:
         """
         return self.db.execute(
             """
-            WITH newest AS (
-                SELECT r.* FROM results r
-                WHERE r.id = (SELECT r2.id FROM results r2 WHERE r2.inspection_id = r.inspection_id
-                              ORDER BY r2.status = 'ok' DESC, r2.analysed_unix_s DESC LIMIT 1))
             SELECT t.name, b.name, i.id, i.date, i.bag, n.version, n.out_dir, n.status, n.error,
                    m.number, m.frequency_hz, m.frequency_std_hz, m.damping_ratio, m.damping_std, m.flags
             FROM inspections i JOIN blades b ON b.id = i.blade_id JOIN turbines t ON t.id = b.turbine_id
-            LEFT JOIN newest n ON n.inspection_id = i.id LEFT JOIN modes m ON m.result_id = n.id
+            LEFT JOIN results n ON n.id = (SELECT r.id FROM results r WHERE r.inspection_id = i.id
+                                           ORDER BY r.status = 'ok' DESC, r.analysed_unix_s DESC LIMIT 1)
+            LEFT JOIN modes m ON m.result_id = n.id
             ORDER BY t.name, b.name, i.date, i.id, m.number
             """)
 

@@ -9,8 +9,6 @@ from __future__ import annotations
 from html import escape
 from pathlib import Path
 
-from bladevib_ros.fleet.alarms import MIN_CHANGE_PCT, Z_ALARM
-
 STYLE = """
 body{font:14px/1.4 system-ui,sans-serif;margin:1.5em;color:#222;max-width:1200px}
 table{border-collapse:collapse;margin:.4em 0}td,th{border:1px solid #ccc;padding:2px 6px;text-align:right}
@@ -63,7 +61,7 @@ def _turbine(t: dict) -> str:
             m = i["modes"][k]
             c = sister[b["id"]].get(k + 1)
             z = f"<br><span class=muted>{c['change_pct']:+.2f} % · {c['sigma']:+.1f} σ</span>" if c else ""
-            cls = " class=alarm" if c and abs(c["sigma"]) >= Z_ALARM and abs(c["change_pct"]) >= MIN_CHANGE_PCT else ""
+            cls = " class=alarm" if c and c["alarm"] else ""
             flags = f" <span class=muted>[{', '.join(m['flags'])}]</span>" if m["flags"] else ""
             cells.append(f"<td{cls}>{m['frequency_hz']:.3f} ± {_f(m['frequency_std_hz'])}{flags}{z}</td>")
         rows.append(f"<tr><td class=l>{k + 1}</td>{''.join(cells)}</tr>")
@@ -91,7 +89,8 @@ def _history(blade: dict) -> str:
     rows = []
     for i in reversed(ins):
         modes = ", ".join(f"{m['frequency_hz']:.3f} ± {_f(m['frequency_std_hz'])}" for m in i["modes"])
-        base = ", ".join(f"{c['mode']}: {c['change_pct']:+.2f} % ({c['sigma']:+.1f} σ)" for c in i.get("baseline", []))
+        base = ", ".join(f"{'<b>' * c['alarm']}{c['mode']}: {c['change_pct']:+.2f} % ({c['sigma']:+.1f} σ){'</b>' * c['alarm']}"
+                         for c in i.get("baseline", []))
         status = i["status"] if i["status"] != "failed" else f'<span class=bad>failed</span>: {escape(i["error"] or "")}'
         rows.append(f"<tr><td class=l>{_link(i['report'], i['date'])}</td><td class=l>{status}</td>"
                     f"<td class=l>{modes}</td><td class=l>{base or ('baseline' if i['modes'] else '')}</td>"

@@ -23,16 +23,16 @@ CAMPAIGN_DAYS = 60
 def _mode(row: tuple) -> dict:
     f, f_std, zeta, zeta_std, flags = row[10:15]
     return {"frequency_hz": f, "frequency_std_hz": f_std, "damping_ratio": zeta, "damping_std": zeta_std,
-            "flags": json.loads(flags)}
+            "flags": [] if flags == "[]" else json.loads(flags)}
 
 
-def _inspection(rows: list[tuple], out_dir: Path) -> dict:
+def _inspection(rows: list[tuple], up: str) -> dict:
+    """One inspection's entry; ``up`` leads from the report folder to ``/`` (links stay relative)."""
     _, _, ins_id, date, bag, version, result_dir, status, error = rows[0][:9]
-    report = None
-    if result_dir and status == "ok":
-        report = os.path.relpath(Path(result_dir) / "report.html", out_dir)
+    report = up + result_dir.lstrip("/") + "/report.html" if result_dir and status == "ok" else None
+    modes = [_mode(r) for r in rows if r[9] is not None]
     return {"id": ins_id, "date": date, "bag": bag, "version": version, "status": status or "pending",
-            "error": error, "report": report, "modes": [_mode(r) for r in rows if r[9] is not None]}
+            "error": error, "report": report, "modes": modes}
 
 
 def _estimates(ins: dict) -> list[al.ModeEstimate]:
@@ -41,22 +41,23 @@ def _estimates(ins: dict) -> list[al.ModeEstimate]:
 
 def _comparisons(cs: list[al.Comparison]) -> list[dict]:
     return [{"mode": c.mode, "frequency_hz": c.frequency_hz, "reference_hz": c.reference_hz,
-             "change_pct": round(c.change_pct, 4), "sigma": round(c.sigma, 3)} for c in cs]
+             "change_pct": round(c.change_pct, 4), "sigma": round(c.sigma, 3), "alarm": c.alarming()} for c in cs]
 
 
 def _baseline(turbine: str, blade: dict, alarms: list[al.Alarm]) -> None:
-    analysed = [i for i in blade["inspections"] if i["modes"]]
+    analysed = [(i, _estimates(i)) for i in blade["inspections"] if i["modes"]]
     if not analysed:
         return
-    base = analysed[0]
+    base, base_modes = analysed[0]
     blade["baseline"] = {"date": base["date"], "inspection": base["id"]}
-    for ins in analysed[1:]:
-        ins["baseline"] = _comparisons(al.baseline_comparisons(_estimates(ins), _estimates(base)))
-    latest = analysed[-1]
-    if latest is not base:
-        for c in al.alarms_of(al.baseline_comparisons(_estimates(latest), _estimates(base))):
-            alarms.append(al.Alarm(turbine, blade["id"], "baseline", c, latest["date"], latest["report"],
-                                   f"baseline of {base['date']}"))
+    comparisons = []
+    for ins, mine in analysed[1:]:
+        comparisons = al.baseline_comparisons(mine, base_modes)
+        ins["baseline"] = _comparisons(comparisons)
+    latest = analysed[-1][0]
+    for c in al.alarms_of(comparisons):  # the latest inspection's, when there is a later one
+        alarms.append(al.Alarm(turbine, blade["id"], "baseline", c, latest["date"], latest["report"],
+                               f"baseline of {base['date']}"))
 
 
 def _sisters(turbine: dict, alarms: list[al.Alarm]) -> None:
@@ -81,12 +82,16 @@ def _sisters(turbine: dict, alarms: list[al.Alarm]) -> None:
 
 
 def fleet_document(rows, out_dir: Path) -> dict:
-    """fleet.json from :meth:`Catalogue.report_rows` (rows in turbine, blade, date order)."""
+    """fleet.json from :meth:`Catalogue.report_rows` (rows in turbine, blade, date order).
+
+    Links to the inspections' reports are relative to ``out_dir`` (absolute result folders).
+    """
     turbines, alarms = [], []
+    up = os.path.relpath("/", Path(out_dir).resolve()).rstrip("/") + "/"
     for turbine, t_rows in groupby(rows, key=lambda r: r[0]):
         t = {"id": turbine, "blades": []}
         for blade, b_rows in groupby(t_rows, key=lambda r: r[1]):
-            b = {"id": blade, "inspections": [_inspection(list(i_rows), out_dir)
+            b = {"id": blade, "inspections": [_inspection(list(i_rows), up)
                                                for _, i_rows in groupby(b_rows, key=lambda r: r[2])]}
             _baseline(turbine, b, alarms)
             t["blades"].append(b)

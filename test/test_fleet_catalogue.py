@@ -1,0 +1,121 @@
+"""Fleet catalogue (SQLite, migrations, versions) and the report document on synthetic rows."""
+import json
+import os
+import sqlite3
+import time
+
+import pytest
+
+from bladevib_ros.errors import InputError
+from bladevib_ros.fleet import catalogue as cat_mod
+from bladevib_ros.fleet.catalogue import Catalogue
+from bladevib_ros.fleet.html import write_fleet_html
+from bladevib_ros.fleet.report import fleet_document
+
+
+def fake_bag(folder, text="x"):
+    folder.mkdir(parents=True)
+    (folder / "metadata.yaml").write_text("rosbag2_bagfile_information:\n  starting_time:\n"
+                                          "    nanoseconds_since_epoch: 1717200000000000000\n")
+    (folder / "data.mcap").write_text(text)
+    (folder / "points.yaml").write_text("points: []\n")
+    return folder
+
+
+def outcome(*freqs_hz, rel_std=0.002, out_dir="/r"):
+    modes = [{"frequency_hz": f, "damping_ratio": 0.01, "frequency_std_hz": rel_std * f, "flags": []} for f in freqs_hz]
+    return {"error": None, "out_dir": out_dir, "modal": {"modes": modes}, "run": {"telemetry": {"used": True}},
+            "elapsed_s": 1.0, "worker": "w"}
+
+
+def test_add_is_idempotent_by_content_and_keeps_the_metadata(tmp_path):
+    bag = fake_bag(tmp_path / "b1")
+    with Catalogue(tmp_path / "f.sqlite") as cat:
+        first = cat.add_inspection(bag, "T1", "A", cat_mod.bag_date(bag), drone="M300", camera="P1")
+        assert first[1] and cat.add_inspection(bag, "T1", "A", "2024-06-01") == (first[0], False)
+        assert cat.add_inspection(bag, "T1", "B", "2024-06-01")[1]  # the same file for another blade: another inspection
+        (bag / "data.mcap").write_text("changed")
+        assert cat.add_inspection(bag, "T1", "A", "2024-07-01")[1]  # new content: a new inspection
+        row = cat.db.execute("SELECT date, drone, camera, points_yaml, length(content_sha256) FROM inspections "
+                             "WHERE id = ?", (first[0],)).fetchone()
+        assert row == ("2024-06-01", "M300", "P1", "points: []\n", 64)
+        with pytest.raises(InputError, match="already at site"):
+            cat.add_inspection(bag, "T1", "C", "2024-06-01", site="north")
+
+
+def test_results_are_kept_per_version_and_pending_follows_them(tmp_path):
+    bag = fake_bag(tmp_path / "b1")
+    with Catalogue(tmp_path / "f.sqlite") as cat:
+        ins, _ = cat.add_inspection(bag, "T1", "A", "2024-06-01")
+        assert [i.id for i in cat.pending("0.1.0")] == [ins]
+        cat.store_result(ins, "0.1.0", outcome(2.58, 11.36))
+        assert cat.pending("0.1.0") == [] and [i.id for i in cat.pending("0.2.0")] == [ins]
+        cat.store_result(ins, "0.2.0", {"error": "bag directory not found", "out_dir": None})
+        assert cat.pending("0.2.0") == [] and [i.id for i in cat.pending("0.2.0", retry_failed=True)] == [ins]
+        assert cat.counts()["results"] == 2
+        rows = list(cat.report_rows())  # the newest *successful* result is reported
+        assert [(r[5], r[9], r[10]) for r in rows] == [("0.1.0", 1, 2.58), ("0.1.0", 2, 11.36)]
+
+
+def test_a_new_file_is_migrated_and_a_newer_one_refused(tmp_path):
+    path = tmp_path / "f.sqlite"
+    with Catalogue(path) as cat:
+        assert cat.schema_version == len(cat_mod.MIGRATIONS)
+    db = sqlite3.connect(path)
+    db.execute("PRAGMA user_version = 99")
+    db.commit()
+    db.close()
+    with pytest.raises(InputError, match="newer than this bladevib"):
+        Catalogue(path)
+    (tmp_path / "junk.sqlite").write_bytes(b"not a database at all" * 100)
+    with pytest.raises(InputError, match="not a fleet catalogue"):
+        Catalogue(tmp_path / "junk.sqlite")
+
+
+def synthetic_catalogue(path, n_turbines, inspections_per_blade, damaged=("T0003", "B")):
+    """Catalogue rows written straight into SQLite: turbines × 3 blades × yearly inspections."""
+    cat = Catalogue(path)
+    with cat.db:
+        cat.db.execute("INSERT INTO sites (id, name) VALUES (1, 'farm')")
+        ins_id = res_id = 0
+        for t in range(n_turbines):
+            cat.db.execute("INSERT INTO turbines (id, site_id, name) VALUES (?, 1, ?)", (t + 1, f"T{t:04d}"))
+            for k, blade in enumerate("ABC"):
+                blade_id = 3 * t + k + 1
+                cat.db.execute("INSERT INTO blades (id, turbine_id, name) VALUES (?, ?, ?)", (blade_id, t + 1, blade))
+                for year in range(inspections_per_blade):
+                    ins_id += 1
+                    res_id += 1
+                    date = f"{2015 + year}-06-{1 + k:02d}"
+                    cat.db.execute("INSERT INTO inspections (id, blade_id, bag, content_sha256, date, added_unix_s) "
+                                   "VALUES (?, ?, ?, ?, ?, 0)", (ins_id, blade_id, f"/bags/{ins_id}", f"h{ins_id}", date))
+                    cat.db.execute("INSERT INTO results (id, inspection_id, version, status, out_dir, analysed_unix_s) "
+                                   "VALUES (?, ?, '0.1.0', 'ok', ?, 0)", (res_id, ins_id, f"/r/{ins_id}"))
+                    drop = 0.99 if (f"T{t:04d}", blade) == damaged and year == inspections_per_blade - 1 else 1.0
+                    jitter = 1 + 0.0005 * (((ins_id * 7919) % 11) - 5) / 5
+                    for number, f0 in enumerate((2.58, 11.36, 22.3), start=1):
+                        f = f0 * jitter * (drop if number == 1 else 1.0)
+                        cat.db.execute("INSERT INTO modes VALUES (?, ?, ?, ?, 0.01, 0.001, '[]')",
+                                       (res_id, number, f, 0.002 * f))
+    return cat
+
+
+def test_report_of_ten_thousand_inspections_is_quick_and_finds_the_damaged_blade(tmp_path):
+    cat = synthetic_catalogue(tmp_path / "f.sqlite", n_turbines=334, inspections_per_blade=10)  # 10 020
+    start = time.process_time()  # CPU time: the wall time on 2 cores shared by a team is a lottery
+    doc = fleet_document(cat.report_rows(), tmp_path)
+    query_s = time.process_time() - start
+    assert doc["summary"]["inspections"] == 10_020
+    assert query_s <= 1.0, f"report query and alarms took {query_s:.2f} s of CPU"
+    assert {(a["turbine"], a["blade"], a["mode"], a["kind"]) for a in doc["alarms"]} == \
+        {("T0003", "B", 1, "sister"), ("T0003", "B", 1, "baseline")}
+    a = doc["alarms"][0]
+    assert a["change_pct"] == pytest.approx(-1.0, abs=0.15) and a["sigma"] <= -3
+    link = os.path.normpath(tmp_path / a["report"])  # relative to the page, so the folder can move
+    assert not os.path.isabs(a["report"]) and link.startswith("/r/") and link.endswith("/report.html")
+    path = tmp_path / "fleet.html"
+    write_fleet_html(doc, path)
+    html = path.read_text()
+    assert html.index("Alarms") < html.index("T0000") and "http" not in html and "<script" not in html
+    assert html.count("<details>") == 334 * 3 and html.count('class=alarm') >= 2
+    assert json.loads(json.dumps(doc))["turbines"][3]["blades"][1]["inspections"][-1]["baseline"][0]["mode"] == 1

@@ -19,6 +19,7 @@ from bladevib_ros.core.camera import CameraModel, Rectifier
 from bladevib_ros.core.drift import DriftCompensator, DriftParams, drift_params
 from bladevib_ros.core.framing import FrameClock
 from bladevib_ros.core.metrics import agreement, match_frequencies, match_stamps
+from bladevib_ros.core.ssi import mac
 from bladevib_ros.core.modal import ModalResult, ModalSettings, identify_record, modal_settings
 from bladevib_ros.core.telemetry_check import CheckParams, TelemetryCheck, check_telemetry
 from bladevib_ros.core.tracker import MultiPointTracker, TrackerParams, tracker_params
@@ -380,8 +381,17 @@ def _modes_against_truth(found: list[dict], true_modes: list[dict]) -> list[dict
         rows.append({"true_hz": ft, "identified_hz": fm, "relative_error": err,
                      "true_damping": zeta_true, "identified_damping": zeta,
                      "damping_relative_error": abs(zeta - zeta_true) / zeta_true
-                     if zeta is not None and zeta_true and np.isfinite(zeta) else None})
+                     if zeta is not None and zeta_true and np.isfinite(zeta) else None,
+                     "mac": _shape_mac(match.get("shape"), tm.get("shape")) if match is not None else None})
     return rows
+
+
+def _shape_mac(found: dict | None, true: dict | None) -> float | None:
+    """MAC of an identified and a true mode shape over the points both have (None below two points)."""
+    common = [p for p in (found or {}) if p in (true or {}) and found[p] is not None and np.isfinite(found[p])]
+    if len(common) < 2:
+        return None
+    return float(mac(np.array([found[p] for p in common], float), np.array([float(true[p]) for p in common])))
 
 
 def result_from_recording(bag_dir: str | Path, recording: str | Path, params: PipelineParams) -> AnalysisResult:

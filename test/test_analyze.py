@@ -81,7 +81,7 @@ def test_offline_displacement_follows_the_truth(offline):
     rows = [r for r in offline.metrics["displacement"] if r["axis"] == "x"]
     assert min(r["rho"] for r in rows) > 0.9
     found = [r for r in offline.metrics["frequencies"] if r["identified_hz"] is not None]
-    assert any(abs(r["true_hz"] - 2.58) < 1e-6 and r["relative_error"] < 0.01 for r in found)
+    assert any(abs(r["true_hz"] - 2.58) < 1e-6 and r["relative_error"] < 0.01 and r["mac"] > 0.95 for r in found)
 
 
 def test_every_processed_frame_is_scored_against_its_truth_row(offline):

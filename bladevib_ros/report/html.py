@@ -174,10 +174,11 @@ def _metrics(res: AnalysisResult) -> str:
     if m.get("frequencies"):
         def pct(v):
             return 100 * v if v is not None else None
-        parts.append(_table(["true [Hz]", "identified [Hz]", "error [%]", "true ζ [%]", "identified ζ [%]", "ζ error [%]"],
+        parts.append(_table(["true [Hz]", "identified [Hz]", "error [%]", "true ζ [%]", "identified ζ [%]", "ζ error [%]",
+                             "MAC"],
                             [[r["true_hz"], r["identified_hz"] if r["identified_hz"] is not None else "missed",
                               pct(r["relative_error"]), pct(r.get("true_damping")), pct(r.get("identified_damping")),
-                              pct(r.get("damping_relative_error"))] for r in m["frequencies"]]))
+                              pct(r.get("damping_relative_error")), r.get("mac")] for r in m["frequencies"]]))
         parts.append('<p class="small">ζ error is relative to the true damping ratio. Under ambient excitation '
                      "damping is far less certain than frequency (c.o.v. ≈ √(1/(2π ζ f T)), Au): compare it with "
                      "the ± 1σ of the mode table.</p>")

@@ -34,8 +34,8 @@ def test_proposal_on_the_blade(tmp_path, capsys):
     assert len(cfg.fixed) == 2
     f1, f2 = ([p.x, p.y] for p in cfg.fixed)
     assert np.hypot(*np.subtract(f1, f2)) > 150  # a long reference length
-    for p in cfg.fixed:  # off the blade
-        assert abs(p.x - np.polyval(axis, p.y)) > 100, p
+    for p in cfg.fixed:  # off the blade (beyond its root, the hub is static structure too)
+        assert not blade[:, 1].min() <= p.y <= blade[:, 1].max() or abs(p.x - np.polyval(axis, p.y)) > 100, p
     png = cv2.imread(str(tmp_path / "points.png"))
     assert png.shape == (720, 1280, 3)
 

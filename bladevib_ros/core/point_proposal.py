@@ -50,6 +50,7 @@ class ProposalParams:
     layer_px: float = 1.0  # RMS residual from a layer's similarity of a corner that moves with it (RANSAC)
     rigid_px: float = 0.3  # ... from its homography: a fixed point's largest residual RMS
     min_layer_corners: int = 8
+    homography_corners: int = 40  # fewer corners in a layer: an affine map per frame instead of a homography
     max_layers: int = 3
     ransac_samples: int = 300
     layer_share: float = 0.25  # a layer with fewer corners than this share of the largest one's is ignored
@@ -92,7 +93,7 @@ def propose_points(frames: list[np.ndarray], params: ProposalParams | None = Non
     oscillation = {i: _oscillation(frames, layers[i]) for i in big}
     against_all = np.min(list(oscillation.values()), axis=0)
     moves = edgel & (against_all >= prm.moving_floor_px * grad)
-    blade = _largest_region(moves, against_all, 2 * prm.blade_size_px)
+    blade = _largest_region(moves, np.where(moves, against_all / np.maximum(grad, 1e-6), 0), 2 * prm.blade_size_px)
     if blade.sum() < 10:
         raise ValueError(f"nothing moves measurably (>= {prm.moving_floor_px} px RMS) in the first {len(frames)} frames")
     structure = max(big, key=lambda i: _closeness(p0[members[i]], blade, 3 * prm.blade_size_px))
@@ -169,10 +170,20 @@ def _layers(p0: np.ndarray, tracks: np.ndarray, use: np.ndarray, prm: ProposalPa
                 best = inl
         if best is None or len(best) < prm.min_layer_corners:
             break
-        layers.append(np.stack([cv2.findHomography(p0[best], tracks[best, k], 0)[0] for k in range(tracks.shape[1])]))
+        layers.append(np.stack([_fit_layer(p0[best], tracks[best, k], prm) for k in range(tracks.shape[1])]))
         members.append(best)
         left = np.setdiff1d(left, best)
     return layers, members
+
+
+def _fit_layer(src: np.ndarray, dst: np.ndarray, prm: ProposalParams) -> np.ndarray:
+    """Least-squares homography of ``src`` onto ``dst``, or an affine map (as a 3 × 3) for fewer than
+    ``homography_corners`` corners: a few corners in a strip overfit the perspective terms (bags/demo: the
+    tower's edge outside their hull moved 0.53 px RMS in the tower's own homography, 0.16 px on the other side)."""
+    if len(src) >= prm.homography_corners:
+        return cv2.findHomography(src, dst, 0)[0]
+    a, *_ = np.linalg.lstsq(np.column_stack([src, np.ones(len(src))]), dst, rcond=None)
+    return np.vstack([a.T, [0.0, 0.0, 1.0]])
 
 
 def _residual(p0: np.ndarray, tracks: np.ndarray, layer: np.ndarray) -> np.ndarray:
@@ -188,9 +199,11 @@ def _oscillation(frames: list[np.ndarray], layer: np.ndarray) -> np.ndarray:
     n = len(frames)
     t = np.linspace(-1.0, 1.0, n)
     basis = np.linalg.qr(np.column_stack([np.ones(n), t, t * t]))[0]  # orthonormal trend basis
-    ref = frames[0].astype(np.float32)
+    ref = np.asarray(frames[0], np.float32)
     s2 = np.zeros((h, w), np.float64)
+    d2 = np.zeros((h, w), np.float64)
     proj = np.zeros((3, h, w), np.float64)
+    before = None
     valid = np.ones((h, w), bool)
     for k, img in enumerate(frames):
         if k == 0:
@@ -201,8 +214,13 @@ def _oscillation(frames: list[np.ndarray], layer: np.ndarray) -> np.ndarray:
             valid &= g > 0
             g = g * np.float32(np.median(ref[::8, ::8]) / max(np.median(g[::8, ::8]), 1e-6))
         s2 += g.astype(np.float64) ** 2
+        if before is not None:
+            d2 += (g - before).astype(np.float64) ** 2
+        before = g
         proj += basis[k][:, None, None] * g
-    detrended = np.sqrt(np.maximum(s2 - np.sum(proj**2, axis=0), 0) / n)
+    # frame-to-frame noise (sensor, JPEG, the layer's fit) is white: its variance is half that of the first
+    # differences, while a mode well below the frame rate hardly adds to them (4 sin²(π f/fs) = 0.29 at fs/12)
+    detrended = np.sqrt(np.maximum(s2 - np.sum(proj**2, axis=0) - d2 * n / (2 * (n - 1)), 0) / n)
     return np.where(valid, detrended, 0).astype(np.float32)
 
 
@@ -270,7 +288,7 @@ def _blade_points(edge: np.ndarray, motion_px: np.ndarray, detrended: np.ndarray
         sel = np.flatnonzero((t <= top) & (t >= bottom) & fair)
         sel = [i for i in sel if all(np.hypot(*(xy[i] - c)) >= prm.blade_size_px for c in chosen)]
         if sel:
-            i = max(sel, key=lambda j: (bool(clean[j]), d[j]))
+            i = max(sel, key=lambda j: d[j])
             chosen.append((float(xy[i, 0]), float(xy[i, 1])))
     return chosen
 

@@ -266,3 +266,35 @@ def test_readme_states_dds_exposure():
     text = (PACKAGE.parent / "README.md").read_text()
     for word in ("ROS_DOMAIN_ID", "ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST"):
         assert word in text
+
+
+def _connections_only(path: Path, topics: dict[str, str]) -> Path:
+    from bladevib_ros.io.bag import TYPESTORE, open_writer
+
+    writer = open_writer(path)
+    for topic, msgtype in topics.items():
+        writer.add_connection(topic, f"sensor_msgs/msg/{msgtype}", typestore=TYPESTORE)
+    writer.close()
+    return path
+
+
+@pytest.mark.parametrize("topics, chosen", [
+    ({"/cam/image_raw": "Image", "/cam/image_raw/compressed": "CompressedImage", "/cam/image_rect": "Image",
+      "/cam/camera_info": "CameraInfo"}, ("/cam/image_raw", "/cam/camera_info")),  # one camera: the raw image
+    ({"/a/image_raw/compressed": "CompressedImage", "/a/camera_info": "CameraInfo",
+      "/camera/image_raw/compressed": "CompressedImage", "/camera/camera_info": "CameraInfo"},
+     ("/camera/image_raw/compressed", "/camera/camera_info")),  # interfaces §1's /camera among several
+    ({"/a/image_raw": "Image", "/b/image_raw": "Image", "/b/camera_info": "CameraInfo"},
+     ("/b/image_raw", "/b/camera_info")),  # the one camera that can be rectified
+    ({"/a/image_raw": "Image", "/calib/camera_info": "CameraInfo"}, ("/a/image_raw", "/calib/camera_info")),
+    ({"/a/image_raw": "Image", "/b/image_raw": "Image"}, "several cameras"),
+])
+def test_camera_choice(tmp_path, topics, chosen):
+    from bladevib_ros.io.bag import BagError, SessionBag
+
+    with SessionBag(_connections_only(tmp_path / "b", topics)) as bag:
+        if isinstance(chosen, str):
+            with pytest.raises(BagError, match=chosen):
+                bag.image_topic
+        else:
+            assert (bag.image_topic, bag.camera_info_topic) == chosen

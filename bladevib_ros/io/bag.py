@@ -213,27 +213,36 @@ class SessionBag:
             raise BagError(f"bag {self.path} has no CameraInfo topic {info}; it has: {', '.join(infos) or 'none'}")
         if image is not None and image not in self.image_topics:
             raise BagError(f"bag {self.path} has no image topic {image}; it has: {', '.join(self.image_topics) or 'none'}")
+        if image is None and self.image_topics:
+            image = self._default_image(infos, info)
+        if info is None and image is not None:
+            single = infos[0] if len(infos) == 1 and len(self._cameras()) == 1 else None
+            info = camera_info_of(image) if camera_info_of(image) in infos else single
+        return image, info
+
+    def _cameras(self) -> dict[str, list[str]]:
+        """Image topics by camera namespace."""
         cameras: dict[str, list[str]] = {}
         for t in self.image_topics:
             cameras.setdefault(_camera_namespace(t), []).append(t)
-        if image is None and cameras:
-            if info is not None:  # the camera of the chosen camera_info
-                cameras = {ns: ts for ns, ts in cameras.items() if ns == _camera_namespace(info)} or cameras
-            if len(cameras) > 1 and DEFAULT_CAMERA in cameras:
-                cameras = {DEFAULT_CAMERA: cameras[DEFAULT_CAMERA]}
-            if len(cameras) > 1:
-                with_info = {ns: ts for ns, ts in cameras.items() if camera_info_of(ts[0]) in infos}
-                cameras = with_info if len(with_info) == 1 else cameras
-            if len(cameras) > 1:
-                raise BagError(f"bag {self.path} has several cameras: choose one with --image-topic "
-                               f"({', '.join(self.image_topics)}) and --camera-info-topic ({', '.join(infos) or 'none'})")
-            (topics,) = cameras.values()
-            image = min(topics, key=_image_preference)
-        if info is None and image is not None:
-            sibling = camera_info_of(image)
-            single = infos[0] if len(infos) == 1 and len(cameras) == 1 else None
-            info = sibling if sibling in infos else single
-        return image, info
+        return cameras
+
+    def _default_image(self, infos: list[str], info: str | None) -> str:
+        """The image topic of the camera of ``info``, of the bag's one camera, of ``/camera`` among
+        several, or of the one camera that has a camera_info; else a BagError naming the candidates."""
+        cameras = self._cameras()
+        if info is not None:
+            cameras = {ns: ts for ns, ts in cameras.items() if ns == _camera_namespace(info)} or cameras
+        if len(cameras) > 1 and DEFAULT_CAMERA in cameras:
+            cameras = {DEFAULT_CAMERA: cameras[DEFAULT_CAMERA]}
+        if len(cameras) > 1:
+            with_info = {ns: ts for ns, ts in cameras.items() if camera_info_of(ts[0]) in infos}
+            cameras = with_info if len(with_info) == 1 else cameras
+        if len(cameras) > 1:
+            raise BagError(f"bag {self.path} has several cameras: choose one with --image-topic "
+                           f"({', '.join(self.image_topics)}) and --camera-info-topic ({', '.join(infos) or 'none'})")
+        (topics,) = cameras.values()
+        return min(topics, key=_image_preference)
 
     def topic_use(self, used: Iterable[str]) -> TopicUse:
         """:class:`TopicUse` of a run that read ``used`` (topics not in the bag are left out)."""

@@ -108,3 +108,19 @@ def test_jogging_occlusion_by_a_lamp_post_is_invalid_then_recovered():
     valid = np.array([tr.update(img, k).valid[0] for k, img in enumerate(otb.grey_frames(s))])
     assert valid[:68].all() and not valid[70:77].any() and valid[80:].mean() > 0.98
     assert otb.run_ours(s, otb.grey_frames(s)).auc > 0.7
+
+
+def test_displacement_noise_follows_the_image_noise():
+    """The per-point noise estimate (from the refinement's residual) against the RMS error of a static textured
+    point under Gaussian noise of 2 and 6 DN (the first frame, the reference, is noisy too): within a factor
+    2.5 (the residual holds the interpolation's error as well), and about 3x apart."""
+    base = fork_frame()
+    est, actual = [], []
+    for sigma in (2 / 255, 6 / 255):
+        rng = np.random.default_rng(4)
+        tr = MultiPointTracker(_point(*KNOB, 32))
+        xs = [tr.update(base + rng.normal(0, sigma, base.shape).astype(np.float32), k).x[0] for k in range(60)]
+        actual.append(np.sqrt(np.mean(np.square(np.array(xs[20:]) - KNOB[0]))))
+        est.append(tr.displacement_sd_px[0])
+    assert all(0.5 < e / a < 2.5 for e, a in zip(est, actual)), (est, actual)
+    assert 2.0 < est[1] / est[0] < 4.5

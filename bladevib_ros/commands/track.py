@@ -51,10 +51,12 @@ def run(args: argparse.Namespace) -> int:
     src: Path = args.input
     params = PipelineParams.from_file(args.params).tracker
     stats = PipelineStats()
+    trackers = _Kept()
     if (src / "metadata.yaml").is_file():
         points = load_points(args.points or src / "points.yaml")
         with SessionBag(src) as bag:
-            rows = list(track_frames(bag_frames(bag, rectify=not args.no_rectify), points, params, stats))
+            rows = list(track_frames(bag_frames(bag, rectify=not args.no_rectify), points, params, stats,
+                                     make_tracker=trackers.make))
             if bag.frame_stats.undecodable:
                 print(f"bladevib track: {bag.frame_stats.undecodable} undecodable frames skipped", file=sys.stderr)
     elif src.is_dir():
@@ -62,7 +64,7 @@ def run(args: argparse.Namespace) -> int:
             raise TrackInputError(f"{src} is not a bag: an image folder needs --fps")
         files = _numbered_images(src)
         points = _folder_points(src, args.points)
-        rows = list(track_frames(_folder_frames(files, args.fps), points, params, stats))
+        rows = list(track_frames(_folder_frames(files, args.fps), points, params, stats, make_tracker=trackers.make))
     else:
         raise TrackInputError(f"input not found: {src}")
     if not rows:
@@ -75,11 +77,25 @@ def run(args: argparse.Namespace) -> int:
     valid = np.array([f.valid for f in rows])
     conf = np.array([f.confidence for f in rows])
     worst = int(np.argmin(valid.mean(axis=0) + 1e-3 * np.median(conf, axis=0)))
+    noise = trackers.last.displacement_sd_px
+    noisiest = f"{points.ids[int(np.nanargmax(noise))]} {np.nanmax(noise):.3f} px" if np.isfinite(noise).any() else "–"
     print(f"bladevib track: {len(rows)} frames, {len(points.points)} points, {int((~valid).sum())} invalid "
           f"point-frames (worst {points.ids[worst]}: {100 * valid[:, worst].mean():.1f} % valid, median confidence "
-          f"{np.median(conf[:, worst]):.2f}), {stats.stamps_backwards} frames refused (stamp going backwards or "
-          f"repeated) -> {args.out}", file=sys.stderr)
+          f"{np.median(conf[:, worst]):.2f}), displacement noise up to {noisiest}, {stats.stamps_backwards} frames "
+          f"refused (stamp going backwards or repeated) -> {args.out}", file=sys.stderr)
     return 0
+
+
+class _Kept:
+    """The tracker ``track_frames`` makes, kept for the summary (its per-point noise estimates)."""
+
+    last = None
+
+    def make(self, points: PointsConfig, params):
+        from bladevib_ros.core.tracker import MultiPointTracker
+
+        self.last = MultiPointTracker(points, params)
+        return self.last
 
 
 def write_csv(path: Path, points: PointsConfig, rows: list[TrackFrame]) -> None:

@@ -414,6 +414,19 @@ class ReferenceTemplate:
         corr_j = ((w * t) @ jac) / self._wsum
         return jac - mean_j - np.outer(t, corr_j)
 
+    def position_sd_px(self, ncc: float, scale: float = 1.0) -> float:
+        """Standard deviation of a refined position (image px; per axis for a 2-D point, across the edge for an
+        edge) from the fit's residual: for normalised patches the weighted mean square residual is
+        ``σ² = 2 (1 − NCC)``, and weighted least squares gives ``cov ≈ σ² (Σw²/Σw) H⁻¹`` (``JᵀW²J ≈ (Σw²/Σw)
+        JᵀWJ``). Clutter or a change of appearance counts as noise too: it measures how far the point's number
+        can be trusted, not the sensor alone. NaN for a point without a translation solve or a failed fit."""
+        trace = float(np.trace(self._solve_t))
+        if not (trace > 0 and -1.0 <= ncc <= 1.0):
+            return math.nan
+        axes = 1.0 if self.edge_normal is not None else 2.0
+        c = float(np.sum(np.square(self.weight))) / self._wsum
+        return scale * math.sqrt(2.0 * (1.0 - ncc) * c * trace / axes)
+
     def ncc(self, img: np.ndarray, x: float, y: float, scale: float = 1.0) -> float:
         if self.edge_model is not None:
             return self.edge_model.fit(sample_patch(img, x, y, self.w, self.h, scale))[1]

@@ -97,6 +97,9 @@ from bladevib_ros.errors import InputError
 __all__ = ["SETTINGS", "FrameError", "MultiPointTracker", "TrackerParams", "tracker_params", "to_float_image"]
 
 
+NOISE_RATE = 0.05  # of the running mean square behind MultiPointTracker.displacement_sd_px
+
+
 class FrameError(InputError):
     """An image the tracker cannot use (wrong shape or size)."""
 
@@ -151,6 +154,9 @@ class MultiPointTracker:
         self._searches: dict[int, Search] = {}  # the lost 2-D points' searches (core.reacquire)
         self._found = np.zeros(n, bool)  # the search found it this frame, away from its last position
         self._fallback = np.zeros(n, bool)  # valid at the DSST's position this frame (its reference did not match)
+        # per point, the running RMS of the position's standard deviation in its reference-valid frames (px; across
+        # the edge for an edge point): its displacement noise (ReferenceTemplate.position_sd_px)
+        self.displacement_sd_px = np.full(n, np.nan)
         self.ncc = np.zeros(n)
         self.edge_normal = np.full((n, 2), np.nan)
         self._deflection = np.zeros(n)  # edge points: n·(p − S(p⁰)) at the last valid prediction
@@ -313,8 +319,8 @@ class MultiPointTracker:
 
     def _per_frame_state(self) -> tuple[np.ndarray, ...]:
         """The arrays a frame without the filter changes."""
-        return (self.pos, self.scale, self.ncc, self.confidence, self._deflection, self._deflection_before,
-                self._deflection_frame, self._level)
+        return (self.pos, self.scale, self.ncc, self.confidence, self.displacement_sd_px, self._deflection,
+                self._deflection_before, self._deflection_frame, self._level)
 
     def _restore(self, saved: list[np.ndarray]) -> bool:
         """Undo a frame without the filter (``saved``: copies of :meth:`_per_frame_state`); False."""
@@ -334,6 +340,11 @@ class MultiPointTracker:
     def _accept(self, i: int, fit: PointFit, pred: np.ndarray | None) -> None:
         """Point ``i`` is valid as ``fit`` has it; an edge point's deflection from ``pred`` is kept."""
         lo, hi = self._scale_limits[i]
+        if not self._fallback[i]:
+            sd = self._refs[i].position_sd_px(fit.ncc, fit.scale)
+            old = self.displacement_sd_px[i]
+            self.displacement_sd_px[i] = sd if not np.isfinite(old) else (
+                math.sqrt(old * old + NOISE_RATE * (sd * sd - old * old)) if np.isfinite(sd) else old)
         self.pos[i] = (fit.x, fit.y)
         self.scale[i] = float(np.clip(fit.scale, lo, hi))
         self._level[i] = fit.level

@@ -4,25 +4,26 @@
    followed by pyramidal Lucas–Kanade through a few seconds of frames. RANSAC
    over whole trajectories groups them into rigid layers (the structure; a
    backdrop far behind it moves otherwise, by parallax), each with a
-   homography ``H_k`` per frame.
+   homography (an affine map for a few corners) per frame, ``H_k``.
 2. **What moves.** Every frame is warped back onto the first by each layer's
    ``H_k`` and divided by its global gain (flicker, exposure). A pixel's
-   temporal standard deviation after removing a quadratic trend, ``D``, is
-   high only where something oscillates in the layer's own coordinates; an
-   edge of contrast ``|∇I|`` moved by ``d`` changes the grey level by
-   ``∇I·d``, so ``D/|∇I|`` is the RMS motion across the edge in pixels. The
-   blade is the largest connected region that oscillates against every layer;
-   the structure's layer is the one it moves least against (undetrended),
-   because against the backdrop the parallax drift adds to its vibration.
-3. **Points.** Blade points: the strongest edge pixel, normal within
-   ``edge_alignment`` of the motion direction, in each of ``blade_points``
-   bins along the blade's span, tip first, where the motion is at least
-   ``moving_floor_px``. Fixed points: corners of the structure's layer that
-   stay on it (homography residual), whose template is textured in 2-D (the
-   structure tensor's eigenvalue ratio, as the tracker's edge test) and clear
-   of the blade; F1 the strongest, F2 the farthest good one from F1 (a long
-   reference length). ``measure_axis``: the image axis closer to the
-   principal direction of the oscillation.
+   temporal variance after removing a quadratic trend, less the white
+   frame-to-frame noise (half the variance of its first differences), gives
+   ``D``: high only where something oscillates in the layer's own
+   coordinates. An edge of contrast ``|∇I|`` moved by ``d`` changes the grey
+   level by ``∇I·d``, so ``D/|∇I|`` is the RMS motion across the edge in
+   pixels. The blade is the largest connected region that oscillates against
+   every layer; the structure's layer is the one whose corners lie nearest to
+   it (hub, nacelle, tower).
+3. **Points.** Blade points: in each of ``blade_points`` bins along the
+   blade's span, tip first, where the motion is at least ``min_motion_share``
+   of the tip's, the edge pixel (normal within ``edge_alignment`` of the
+   motion direction) that oscillates most. Fixed points: corners of the
+   structure's layer that stay on it (residual RMS ``rigid_px``), whose
+   template is textured in 2-D (the structure tensor's eigenvalue ratio, as
+   the tracker's edge test) and clear of the blade; F1 the strongest, F2 the
+   farthest good one from F1 (a long reference length). ``measure_axis``: the
+   image axis closer to the principal direction of the oscillation.
 
 References
 ----------
@@ -58,7 +59,6 @@ class ProposalParams:
     moving_floor_px: float = 0.3  # RMS motion across an edge below which it is not measurably moving
     fixed_min_ratio: float = 0.25  # structure-tensor λmin/λmax of a fixed template (the tracker's edges: < 0.1)
     min_motion_share: float = 0.4  # of the blade's largest motion (99th percentile): ρ 0.976 at 30 % in clutter
-    clean_edge_ratio: float = 0.05  # λmin/λmax of a blade template below which it holds a clean edge
     edge_alignment: float = 0.8  # |n·a| of a blade edge: its normal within ~37° of the motion direction
     border_margin_px: int = 24  # kept free beyond a template's half size, for the drift to come
 
@@ -104,7 +104,7 @@ def propose_points(frames: list[np.ndarray], params: ProposalParams | None = Non
     edge = np.zeros_like(blade)
     edge[blade] = np.abs(np.column_stack([gx[blade], gy[blade]]) @ direction) >= prm.edge_alignment * grad[blade]
     edge &= motion_px >= prm.moving_floor_px
-    blade_xy = _blade_points(edge, motion_px, detrended, _template_texture(first, prm.blade_size_px)[1], prm)
+    blade_xy = _blade_points(edge, motion_px, detrended, prm)
     resid = _residual(p0, tracks, layers[structure])
     rms = np.sqrt(np.mean(np.sum(resid**2, axis=2), axis=1))
     fixed_xy = _fixed_points(first, p0[keep & (rms <= prm.rigid_px)], blade, prm)
@@ -258,11 +258,10 @@ def _inside(xy: np.ndarray, size: int, shape: tuple[int, int], margin: int) -> n
     return (xy[:, 0] >= half) & (xy[:, 0] <= shape[1] - 1 - half) & (xy[:, 1] >= half) & (xy[:, 1] <= shape[0] - 1 - half)
 
 
-def _blade_points(edge: np.ndarray, motion_px: np.ndarray, detrended: np.ndarray, ratio: np.ndarray,
+def _blade_points(edge: np.ndarray, motion_px: np.ndarray, detrended: np.ndarray,
                   prm: ProposalParams) -> list[tuple[float, float]]:
     """(x, y) of the blade points, tip first: in each span bin where the motion is a fair share of the tip's, the
-    edge pixel that oscillates most, one whose template holds a clean edge (``ratio`` below
-    ``clean_edge_ratio``: no clutter beyond it) if there is one.
+    edge pixel that oscillates most (contrast times motion).
 
     The span runs along the principal axis of the edge pixels; the tip is the
     end that moves most; points are at least a template apart.
@@ -272,11 +271,10 @@ def _blade_points(edge: np.ndarray, motion_px: np.ndarray, detrended: np.ndarray
     inside = _inside(xy, prm.blade_size_px, edge.shape, prm.border_margin_px)
     ys, xs, xy = ys[inside], xs[inside], xy[inside]
     m, d = motion_px[ys, xs], detrended[ys, xs]
-    # towards the root the motion fades into the tracker's noise: only where it is a fair share of the tip's
-    clean = ratio[ys, xs] < prm.clean_edge_ratio
-    fair = m >= prm.min_motion_share * np.percentile(m, 99)
     if len(xy) == 0:
         raise ValueError("the moving structure shows no edge across its motion inside the image")
+    # towards the root the motion fades into the tracker's noise: only where it is a fair share of the tip's
+    fair = m >= prm.min_motion_share * np.percentile(m, 99)
     axis = _principal(xy - xy.mean(axis=0))
     t = (xy - xy.mean(axis=0)) @ axis
     if np.corrcoef(t, m)[0, 1] < 0:

@@ -6,6 +6,7 @@ import time
 
 import pytest
 
+from bladevib_ros.bench.fleet import synthetic_catalogue
 from bladevib_ros.errors import InputError
 from bladevib_ros.fleet import catalogue as cat_mod
 from bladevib_ros.fleet.catalogue import Catalogue
@@ -70,34 +71,6 @@ def test_a_new_file_is_migrated_and_a_newer_one_refused(tmp_path):
     (tmp_path / "junk.sqlite").write_bytes(b"not a database at all" * 100)
     with pytest.raises(InputError, match="not a fleet catalogue"):
         Catalogue(tmp_path / "junk.sqlite")
-
-
-def synthetic_catalogue(path, n_turbines, inspections_per_blade, damaged=("T0003", "B")):
-    """Catalogue rows written straight into SQLite: turbines × 3 blades × yearly inspections."""
-    cat = Catalogue(path)
-    with cat.db:
-        cat.db.execute("INSERT INTO sites (id, name) VALUES (1, 'farm')")
-        ins_id = res_id = 0
-        for t in range(n_turbines):
-            cat.db.execute("INSERT INTO turbines (id, site_id, name) VALUES (?, 1, ?)", (t + 1, f"T{t:04d}"))
-            for k, blade in enumerate("ABC"):
-                blade_id = 3 * t + k + 1
-                cat.db.execute("INSERT INTO blades (id, turbine_id, name) VALUES (?, ?, ?)", (blade_id, t + 1, blade))
-                for year in range(inspections_per_blade):
-                    ins_id += 1
-                    res_id += 1
-                    date = f"{2015 + year}-06-{1 + k:02d}"
-                    cat.db.execute("INSERT INTO inspections (id, blade_id, bag, content_sha256, date, added_unix_s) "
-                                   "VALUES (?, ?, ?, ?, ?, 0)", (ins_id, blade_id, f"/bags/{ins_id}", f"h{ins_id}", date))
-                    cat.db.execute("INSERT INTO results (id, inspection_id, version, status, out_dir, analysed_unix_s) "
-                                   "VALUES (?, ?, '0.1.0', 'ok', ?, 0)", (res_id, ins_id, f"/r/{ins_id}"))
-                    drop = 0.99 if (f"T{t:04d}", blade) == damaged and year == inspections_per_blade - 1 else 1.0
-                    jitter = 1 + 0.0005 * (((ins_id * 7919) % 11) - 5) / 5
-                    for number, f0 in enumerate((2.58, 11.36, 22.3), start=1):
-                        f = f0 * jitter * (drop if number == 1 else 1.0)
-                        cat.db.execute("INSERT INTO modes VALUES (?, ?, ?, ?, 0.01, 0.001, '[]')",
-                                       (res_id, number, f, 0.002 * f))
-    return cat
 
 
 def test_report_of_ten_thousand_inspections_is_quick_and_finds_the_damaged_blade(tmp_path):

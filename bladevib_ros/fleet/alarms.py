@@ -17,7 +17,8 @@ sisters differ from it, but not from each other). Under "no change" ``z`` is
 standard normal, so ``|z| >= Z_ALARM = 3`` is a false alarm in at most 0.27 %
 of comparisons; the change must also exceed ``MIN_CHANGE_PCT``, so that a
 statistically certain but structurally irrelevant shift raises nothing.
-``σ`` is the mode's ``frequency_std_hz`` from modal.json, or
+``σ`` is the mode's ``frequency_std_hz`` from modal.json (or its
+``frequency_cov`` × f when larger: the spread over the sliding windows), or
 ``DEFAULT_REL_STD`` × f when the identification gave none. Stiffness loss
 lowers frequencies (δf/f = δk/2k), so a negative ``change_pct`` is the damage
 signature; a rise is reported too (ice shed, a point moved).
@@ -49,11 +50,12 @@ class ModeEstimate:
 
     @classmethod
     def from_modal(cls, mode: dict) -> ModeEstimate:
-        """From a modal.json mode; ``DEFAULT_REL_STD`` when ``frequency_std_hz`` is absent or not finite."""
+        """From a modal.json mode: σ the larger of ``frequency_std_hz`` and ``frequency_cov`` × f (the
+        window spread raises the latter), ``DEFAULT_REL_STD`` × f when neither is given."""
         f = float(mode["frequency_hz"])
-        std = mode.get("frequency_std_hz")
-        std = float(std) if std is not None and math.isfinite(float(std)) and float(std) > 0 else DEFAULT_REL_STD * f
-        return cls(f, std, tuple(mode.get("flags") or ()))
+        known = [float(v) for v in (mode.get("frequency_std_hz"), f * float(mode.get("frequency_cov") or "nan"))
+                 if v is not None and math.isfinite(float(v)) and float(v) > 0]
+        return cls(f, max(known) if known else DEFAULT_REL_STD * f, tuple(mode.get("flags") or ()))
 
     @property
     def trusted(self) -> bool:

@@ -22,7 +22,7 @@ def analyze_inspection(bag: str, out_dir: str, params_path: str | None = None) -
     from bladevib_ros.pipeline import PipelineParams, analyze_bag
 
     start = time.perf_counter()
-    worker = socket.gethostname()
+    worker = _worker_name()
     try:
         result = analyze_bag(Path(bag), None, PipelineParams.from_file(params_path))
         write_outputs(result, Path(out_dir))
@@ -33,3 +33,13 @@ def analyze_inspection(bag: str, out_dir: str, params_path: str | None = None) -
     return {"error": None, "out_dir": out_dir, "worker": worker, "elapsed_s": time.perf_counter() - start,
             "modal": {k: v for k, v in json.loads((folder / "modal.json").read_text()).items() if k != "windows"},
             "run": json.loads((folder / "run.json").read_text())}
+
+
+def _worker_name() -> str:
+    """host/dask-worker-name on a Dask worker, the host name elsewhere."""
+    try:
+        from distributed import get_worker
+
+        return f"{socket.gethostname()}/{get_worker().name}"
+    except (ImportError, ValueError):  # ValueError: not running on a worker
+        return socket.gethostname()

@@ -1,0 +1,198 @@
+"""Fleet: batch throughput on Dask, alarm detection and false alarms, the 10 000-inspection report.
+
+Three measurements:
+
+- throughput: the same 8 short sessions analysed by ``bladevib fleet analyze``
+  on a LocalCluster of 1 and of 2 worker processes (wall time per batch);
+- alarms: a turbine of three simulated blades per seed, once healthy and once
+  with blade C damaged so that its first frequency drops by 1 %
+  (:mod:`bladevib_ros.sim.damage`); the blades' displacement at the points is
+  the simulator's modal response plus tracking noise, identified by the core
+  identification the analysis runs (its windows, not overlapping), then compared
+  by :mod:`bladevib_ros.fleet.alarms`. Counted: seeds whose damaged blade is
+  flagged on mode 1, and alarms of any kind in the healthy turbines;
+- report: the fleet document of a synthetic catalogue of 10 020 inspections
+  (SQL query and alarms, CPU and wall time).
+
+``python -m bladevib_ros.bench.fleet [--quick]`` writes docs/bench/fleet.md.
+"""
+from __future__ import annotations
+
+import shutil
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+from bladevib_ros.fleet import alarms as al
+from bladevib_ros.fleet.catalogue import Catalogue
+
+NOISE_MM = 0.5  # displacement noise of a tracked point at 10 m (~0.05 px at 9 mm/px)
+THROUGHPUT_SESSION = dict(duration_s=5.0, fps=30.0, width=640, height=360)
+
+
+def one_percent_damage():
+    """Stiffness loss over 5 % of the span at 20 % from the root that lowers the first mode by 1 %."""
+    from bladevib_ros.sim.damage import Damage, stiffness_loss_for_drop
+
+    return Damage(0.2, stiffness_loss_for_drop(1.0, 0.2, 0.05))
+
+
+def identified_modes(seed: int, duration_s: float, damage=None, scene: str = "ideal") -> list[al.ModeEstimate]:
+    """A simulated blade's modes as the analysis identifies them from its points' displacement."""
+    from bladevib_ros.core.modal import identify_record
+    from bladevib_ros.pipeline import PipelineParams
+    from bladevib_ros.sim.damage import damaged_scene
+    from bladevib_ros.sim.dynamics import ModalResponse
+    from bladevib_ros.sim.scene import load_scene
+
+    s = load_scene(scene, seed=seed, duration_s=duration_s)
+    if damage is not None:
+        s = damaged_scene(s, damage)
+    rng = np.random.default_rng([seed, 99])
+    response = ModalResponse(s["modes"], s["excitation"], duration_s, rng)
+    t_s = np.arange(int(duration_s * s["fps"])) / s["fps"]
+    xi = np.asarray(s["points"]["blade_spans_m"]) / s["blade"]["length_m"]
+    y_mm = response.deflection_mm(t_s, xi) + rng.normal(0, NOISE_MM, (len(t_s), len(xi)))
+    modal = PipelineParams.from_file().modal
+    # the analysis' windows, not overlapping (their spread, not their number, sets σ)
+    ident = identify_record(t_s, y_mm, [f"P{i + 1}" for i in range(len(xi))], modal.params, modal.window_s,
+                            modal.window_s)
+    return [al.ModeEstimate.from_modal(m) for m in ident.result.to_dict()["modes"]]
+
+
+def turbine_trial(seed: int, duration_s: float, damage) -> dict:
+    """Seed ``seed``: blades A, B, C healthy, then C damaged; sister alarms of both turbines."""
+    healthy = {b: identified_modes(3 * seed + k, duration_s) for k, b in enumerate("ABC")}
+    damaged = {**healthy, "C": identified_modes(3 * seed + 2, duration_s, damage)}
+    alarms = {name: [(b, c) for b, cs in al.sister_comparisons(blades).items() for c in al.alarms_of(cs)]
+              for name, blades in (("healthy", healthy), ("damaged", damaged))}
+    c1 = next((c for c in al.sister_comparisons(damaged)["C"] if c.mode == 1), None)
+    return {"false": alarms["healthy"], "damaged": alarms["damaged"], "c1": c1,
+            "flagged": any(b == "C" and c.mode == 1 for b, c in alarms["damaged"]),
+            "sisters_flagged": [(b, c) for b, c in alarms["damaged"] if b != "C"]}
+
+
+def synthetic_catalogue(path: Path, n_turbines: int, inspections_per_blade: int,
+                        damaged: tuple[str, str] = ("T0003", "B")) -> Catalogue:
+    """A catalogue written straight into SQLite: turbines × 3 blades × yearly inspections, three modes
+    each with σ = 0.2 %, ±0.05 % scatter; the last inspection of ``damaged`` 1 % low on mode 1."""
+    cat = Catalogue(path)
+    with cat.db:
+        cat.db.execute("INSERT INTO sites (id, name) VALUES (1, 'farm')")
+        ins_id = 0
+        for t in range(n_turbines):
+            cat.db.execute("INSERT INTO turbines (id, site_id, name) VALUES (?, 1, ?)", (t + 1, f"T{t:04d}"))
+            for k, blade in enumerate("ABC"):
+                blade_id = 3 * t + k + 1
+                cat.db.execute("INSERT INTO blades (id, turbine_id, name) VALUES (?, ?, ?)", (blade_id, t + 1, blade))
+                for year in range(inspections_per_blade):
+                    ins_id += 1
+                    cat.db.execute("INSERT INTO inspections (id, blade_id, bag, content_sha256, date, added_unix_s) "
+                                   "VALUES (?, ?, ?, ?, ?, 0)",
+                                   (ins_id, blade_id, f"/bags/{ins_id}", f"h{ins_id}", f"{2015 + year}-06-{1 + k:02d}"))
+                    cat.db.execute("INSERT INTO results (id, inspection_id, version, status, out_dir, analysed_unix_s) "
+                                   "VALUES (?, ?, '0.1.0', 'ok', ?, 0)", (ins_id, ins_id, f"/r/{ins_id}"))
+                    drop = 0.99 if (f"T{t:04d}", blade) == damaged and year == inspections_per_blade - 1 else 1.0
+                    jitter = 1 + 0.0005 * (((ins_id * 7919) % 11) - 5) / 5
+                    for number, f0 in enumerate((2.58, 11.36, 22.3), start=1):
+                        f = f0 * jitter * (drop if number == 1 else 1.0)
+                        cat.db.execute("INSERT INTO modes VALUES (?, ?, ?, ?, 0.01, 0.001, '[]')",
+                                       (ins_id, number, f, 0.002 * f))
+    return cat
+
+
+def bench_alarms(seeds: int, durations_s: tuple[float, ...]) -> str:
+    damage = one_percent_damage()
+    rows = []
+    for duration in durations_s:
+        trials = [turbine_trial(seed, duration, damage) for seed in range(seeds)]
+        z = [t["c1"].sigma for t in trials if t["c1"] is not None]
+        drops = [t["c1"].change_pct for t in trials if t["c1"] is not None]
+        rows.append(f"| {duration:g} | {sum(t['flagged'] for t in trials)}/{seeds} | "
+                    f"{np.median(drops):+.2f} | {np.median(z):+.1f} ({min(z):+.1f} … {max(z):+.1f}) | "
+                    f"{sum(len(t['sisters_flagged']) for t in trials)} | {sum(len(t['false']) for t in trials)} |")
+    return ("## Alarms: a 1 % drop of the first frequency\n\n"
+            f"Blade C of each seed loses {100 * damage.stiffness_loss:.1f} % of its bending stiffness over 5 % of the "
+            f"span at {100 * damage.span_frac:g} % from the root (finite-element beam: mode 1 −1.00 %, higher modes "
+            "< 0.8 %); scene `ideal` (2.58 / 11.36 / 22.3 Hz, free decay + ambient), 5 points, "
+            f"{NOISE_MM} mm noise, {seeds} seeds (blades A, B, C of seed s are simulated with seeds 3s, 3s+1, 3s+2). "
+            f"Alarm: ≥ {al.Z_ALARM:g} σ and ≥ {al.MIN_CHANGE_PCT:g} % from the nearer sister.\n\n"
+            "| record (s) | damaged blade flagged on mode 1 | its median change (%) | its z: median (min … max) | "
+            "alarms on its healthy sisters | alarms in the healthy turbines (any mode) |\n|---|---|---|---|---|---|\n"
+            + "\n".join(rows) + "\n")
+
+
+def bench_report() -> str:
+    with tempfile.TemporaryDirectory() as tmp:
+        cat = synthetic_catalogue(Path(tmp) / "f.sqlite", 334, 10)
+        from bladevib_ros.fleet.html import write_fleet_html
+        from bladevib_ros.fleet.report import fleet_document
+
+        runs = []
+        for _ in range(5):
+            wall, cpu = time.perf_counter(), time.process_time()
+            rows = list(cat.report_rows())
+            sql = (time.perf_counter() - wall, time.process_time() - cpu)
+            doc = fleet_document(iter(rows), Path(tmp))
+            runs.append((*sql, time.perf_counter() - wall, time.process_time() - cpu))
+        html = Path(tmp) / "fleet.html"
+        write_fleet_html(doc, html)
+        size_mb = html.stat().st_size / 1e6
+        cat.close()
+    med = np.median(np.array(runs), axis=0)
+    return ("## Report of 10 020 inspections\n\n"
+            "334 turbines × 3 blades × 10 yearly inspections, 3 modes each (synthetic rows, "
+            "`synthetic_catalogue`); median of 5 runs.\n\n"
+            "| step | wall (s) | CPU (s) |\n|---|---|---|\n"
+            f"| SQL query (newest result per inspection, its modes) | {med[0]:.2f} | {med[1]:.2f} |\n"
+            f"| query + fleet document with every baseline and sister comparison | {med[2]:.2f} | {med[3]:.2f} |\n\n"
+            f"Alarms found: {len(doc['alarms'])} (the one damaged blade: sister and baseline). "
+            f"fleet.html {size_mb:.1f} MB, every blade's history folded.\n")
+
+
+def _batch_wall_s(bags: list[Path], workers: int, work: Path) -> float:
+    folder = work / f"w{workers}"
+    shutil.rmtree(folder, ignore_errors=True)
+    folder.mkdir(parents=True)
+    cli = [sys.executable, "-m", "bladevib_ros.cli", "fleet"]
+    for k, bag in enumerate(bags):
+        subprocess.run(cli + ["add", str(bag), "--turbine", f"T{k // 3}", "--blade", "ABC"[k % 3], "--date",
+                              "2024-06-01"], cwd=folder, check=True, capture_output=True)
+    start = time.perf_counter()
+    subprocess.run(cli + ["analyze", "--workers", str(workers)], cwd=folder, check=True, capture_output=True)
+    return time.perf_counter() - start
+
+
+def bench_throughput(n_sessions: int) -> str:
+    from bladevib_ros.sim import ensure_session
+
+    bags = [ensure_session("ideal", seed=100 + k, **THROUGHPUT_SESSION) for k in range(n_sessions)]
+    with tempfile.TemporaryDirectory() as tmp:
+        one = _batch_wall_s(bags, 1, Path(tmp))
+        two = _batch_wall_s(bags, 2, Path(tmp))
+    spec = ", ".join(f"{k} {v:g}" for k, v in THROUGHPUT_SESSION.items())
+    return ("## Throughput on a LocalCluster\n\n"
+            f"`bladevib fleet analyze --workers N` on {n_sessions} sessions of `ideal` ({spec}), wall time of the "
+            "whole command (cluster start-up included).\n\n| workers | wall (s) | inspections / min |\n|---|---|---|\n"
+            f"| 1 | {one:.0f} | {60 * n_sessions / one:.1f} |\n| 2 | {two:.0f} | {60 * n_sessions / two:.1f} |\n\n"
+            f"Ratio 2 / 1 workers: **{one / two:.2f}×**.\n")
+
+
+def run(quick: bool) -> str:
+    parts = [bench_report(), bench_alarms(3 if quick else 10, (240.0,) if quick else (40.0, 120.0, 240.0)),
+             bench_throughput(4 if quick else 8)]
+    return "\n".join(parts)
+
+
+def main(argv: list[str] | None = None) -> int:
+    from bladevib_ros.bench.machine import standalone
+
+    return standalone("fleet", "Fleet benchmark", run, argv)
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

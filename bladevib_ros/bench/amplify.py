@@ -3,16 +3,20 @@
 Each session (a short simulated one, the dev sessions with ground truth) goes
 through ``bladevib amplify``'s own code (:func:`bladevib_ros.commands.amplify.amplify_bag`);
 the MP4 is decoded and tracked at points.yaml's points with the project's
-tracker (:func:`bladevib_ros.pipeline.track_frames`). Then:
+tracker (:func:`bladevib_ros.pipeline.track_frames`), in both halves of the
+side-by-side video (stabilised | amplified). Then:
 
-- fixed points: RMS of their tracked motion from the first frame (px), which is
-  what the stabilisation leaves (plus the tracker's noise);
-- blade points along ``measure_axis``: the tracked motion d and the truth
-  g = ground_truth / ``mm_per_px_blade`` (px), both band-passed with a zero-phase
-  Butterworth of the same band (BP) or band-stopped (BS, the rest). ``gain in band``
-  = rms BP(d) / rms BP(g) (target N within 5 %), ``in-band error`` = rms(BP(d) - N BP(g)) /
-  rms(N BP(g)), ``gain outside`` = rms BS(d) / rms BS(g) (target 1). BS(d) also holds
-  what stabilisation leaves of the drift at the blade (parallax), which the truth has not.
+- fixed points: RMS of their tracked motion from the first frame (px), in the
+  stabilised and in the amplified half: what the stabilisation leaves (plus the
+  tracker's noise);
+- blade points along ``measure_axis``: the motion d tracked in the amplified half,
+  s in the stabilised half, and the truth g = ground_truth / ``mm_per_px_blade`` (px),
+  band-passed with a zero-phase Butterworth of the band (BP) or band-stopped (BS, the
+  rest). ``gain vs truth`` = rms BP(d) / rms BP(g) (target N within 5 %), ``error vs truth``
+  = rms(BP(d) - N BP(g)) / rms(N BP(g)); ``gain vs stabilised`` = rms BP(d) / rms BP(s);
+  ``gain outside`` = rms BS(d) / rms BS(s) (target 1: out-of-band motion left as it was,
+  compared with the stabilised video, since that also holds what the fixed points'
+  plane leaves of the drift at the blade, parallax, which the truth has not).
   The first second (the causal filters' settling) is left out;
 - wall time and CPU time of the amplify run, with the machine's load average.
 
@@ -57,9 +61,11 @@ class Row:
     band_hz: tuple[float, float]
     factor: float
     frames: int
-    fixed_rms_px: float
+    fixed_rms_px: float  # stabilised half
+    fixed_rms_amplified_px: float
     gain_in_band: dict[str, float]
     error_in_band: dict[str, float]
+    gain_vs_stabilised: dict[str, float]
     gain_outside: dict[str, float]
     in_band_rms_px: dict[str, float]
     wall_s: float
@@ -72,48 +78,64 @@ def zero_phase(band_hz, fps: float, stop: bool = False):
     return lambda x: signal.sosfiltfilt(sos, x)
 
 
-def tracked_back(video: Path, bag: Path, stamps_ns: list[int]):
-    """Tracks of the video's frames (stamped with the bag's stamps) at the bag's points."""
-    points = load_points(bag / "points.yaml")
-    frames = ((stamps_ns[k], grey) for k, (_, grey) in enumerate(read_video(video)))
-    return points, list(track_frames(frames, points, PipelineParams.from_file().tracker, PipelineStats()))
+def tracked_back(video: Path, points, stamps_ns: list[int], half: int):
+    """Tracks of one half (0: left, 1: right) of a side-by-side video, stamped with the bag's stamps."""
+    def frames():
+        for k, (_, grey) in enumerate(read_video(video)):
+            w = grey.shape[1] // 2
+            yield stamps_ns[k], np.ascontiguousarray(grey[:, half * w:(half + 1) * w])
+
+    return list(track_frames(frames(), points, PipelineParams.from_file().tracker, PipelineStats()))
+
+
+def _axis_motion(tracks, i: int, axis: str) -> tuple[np.ndarray, np.ndarray]:
+    d = np.array([(tr.x[i] - tracks[0].x[i]) if axis == "x" else (tr.y[i] - tracks[0].y[i]) for tr in tracks])
+    return d, np.array([tr.valid[i] for tr in tracks])
+
+
+def _fixed_rms(tracks, points) -> float:
+    fixed = [i for i, p in enumerate(points.points) if p.is_fixed]
+    fx = np.array([[tr.x[i] - tracks[0].x[i], tr.y[i] - tracks[0].y[i]] for tr in tracks[1:] for i in fixed])
+    return float(np.sqrt(np.nanmean(np.sum(fx ** 2, axis=1))))
 
 
 def measure(case: Case, out_dir: Path) -> Row:
     out = out_dir / f"{case.name}_amplified.mp4"
     cpu0 = _cpu_s()
     t0 = time.perf_counter()
-    res = amplify_bag(case.bag, out, case.band_hz, case.factor)
+    res = amplify_bag(case.bag, out, case.band_hz, case.factor, side_by_side=True)
     wall = time.perf_counter() - t0
     cpu = _cpu_s() - cpu0
     load = os.getloadavg()[0]
-    points, tracks = tracked_back(out, case.bag, res.stamps_ns)
+    points = load_points(case.bag / "points.yaml")
+    stab, amp = (tracked_back(out, points, res.stamps_ns, half) for half in (0, 1))
     scene = yaml.safe_load((case.bag / "scene.yaml").read_text())
     mm_per_px = float(scene["mm_per_px_blade"])
     axis = points.measure_axis
-    t_s = np.array([tr.stamp_ns for tr in tracks]) * 1e-9
+    t_s = np.array([tr.stamp_ns for tr in amp]) * 1e-9
     keep = t_s - t_s[0] >= SETTLE_S
-    fixed = [i for i, p in enumerate(points.points) if p.is_fixed]
-    fx = np.array([[tr.x[i] - tracks[0].x[i], tr.y[i] - tracks[0].y[i]] for tr in tracks for i in fixed])
-    fixed_rms = float(np.sqrt(np.nanmean(np.sum(fx ** 2, axis=1))))
     truth = read_table(case.bag / "ground_truth.csv")
     idx, ok = match_stamps(truth.t_s, t_s)
     bp, bs = zero_phase(case.band_hz, res.fps), zero_phase(case.band_hz, res.fps, stop=True)
-    gain, err, outside, rms = {}, {}, {}, {}
+    gain, err, vs_stab, outside, rms = {}, {}, {}, {}, {}
     for p in points.blade:
         i = points.index(p.id)
-        d = np.array([(tr.x[i] - tracks[0].x[i]) if axis == "x" else (tr.y[i] - tracks[0].y[i]) for tr in tracks])
-        valid = np.array([tr.valid[i] for tr in tracks]) & ok
+        d, valid_d = _axis_motion(amp, i, axis)
+        s_, valid_s = _axis_motion(stab, i, axis)
+        valid = valid_d & valid_s & ok
         if valid.mean() < 0.95:
             continue  # a point the tracker lost is not a measurement of the video
         g = truth.column(f"{p.id}_d{axis}_mm")[idx] / mm_per_px
         d = np.interp(t_s, t_s[valid], d[valid])
-        a, b = bp(d)[keep], bp(g)[keep]
+        s_ = np.interp(t_s, t_s[valid], s_[valid])
+        a, b, c = bp(d)[keep], bp(g)[keep], bp(s_)[keep]
         gain[p.id] = float(np.std(a) / np.std(b))
         err[p.id] = float(np.std(a - case.factor * b) / np.std(case.factor * b))
-        outside[p.id] = float(np.std(bs(d)[keep]) / np.std(bs(g)[keep]))
+        vs_stab[p.id] = float(np.std(a) / np.std(c))
+        outside[p.id] = float(np.std(bs(d)[keep]) / np.std(bs(s_)[keep]))
         rms[p.id] = float(np.std(b))
-    return Row(case.name, case.band_hz, case.factor, res.frames, fixed_rms, gain, err, outside, rms, wall, cpu, load)
+    return Row(case.name, case.band_hz, case.factor, res.frames, _fixed_rms(stab, points), _fixed_rms(amp, points),
+               gain, err, vs_stab, outside, rms, wall, cpu, load)
 
 
 def _cpu_s() -> float:
@@ -125,10 +147,12 @@ def _cpu_s() -> float:
 def cases(quick: bool) -> list[Case]:
     from bladevib_ros.sim import ensure_session
 
-    out = [Case("ideal_6s", ensure_session("ideal", duration_s=6.0), (9.0, 14.0), 10.0)]
+    # bands about one mode each (ideal: 11.36 Hz; dev sessions: 4.72 / 4.98 Hz), N keeping the magnified
+    # motion about a pixel: beyond, a phase shift no longer moves a band's envelope with it (docs/bench/amplify.md)
+    out = [Case("ideal_6s", ensure_session("ideal", duration_s=6.0), (9.0, 14.0), 5.0)]
     if not quick:
-        for name, band, factor in (("dev_hardmount_ambient", (3.5, 6.0), 10.0),
-                                   ("dev_illumination_clutter", (3.5, 6.0), 10.0)):
+        for name, band, factor in (("dev_hardmount_ambient", (3.5, 6.5), 5.0),
+                                   ("dev_illumination_clutter", (3.5, 6.5), 5.0)):
             bag = SHARED_DATA / "dev_sessions" / name
             if bag.is_dir():
                 out.append(Case(name, bag, band, factor))
@@ -139,16 +163,16 @@ def render(rows: list[Row]) -> str:
     lines = ["# Amplified video: tracked back against the truth", "",
              "`python -m bladevib_ros.bench.amplify` (what `bladevib amplify` runs, then the MP4 tracked "
              "with the project's tracker; see the module docstring for the figures' definitions).", "",
-             "| session | band Hz | N | frames | fixed pts rms px | point | in-band truth rms px | gain in band | "
-             "in-band error | gain outside | wall s | CPU s | load |",
-             "|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
+             "| session | band Hz | N | frames | fixed pts rms px (stabilised / amplified) | point | in-band truth rms px | "
+             "gain vs truth | error vs truth | gain vs stabilised | gain outside | wall s | CPU s | load |",
+             "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
     for r in rows:
         for k, pid in enumerate(r.gain_in_band):
-            head = (f"| {r.name} | {r.band_hz[0]:g}-{r.band_hz[1]:g} | {r.factor:g} | {r.frames} | {r.fixed_rms_px:.3f} "
-                    if k == 0 else "| | | | | ")
+            head = (f"| {r.name} | {r.band_hz[0]:g}-{r.band_hz[1]:g} | {r.factor:g} | {r.frames} | "
+                    f"{r.fixed_rms_px:.3f} / {r.fixed_rms_amplified_px:.3f} " if k == 0 else "| | | | | ")
             tail = f"| {r.wall_s:.0f} | {r.cpu_s:.0f} | {r.load:.1f} |" if k == 0 else "| | | |"
             lines.append(f"{head}| {pid} | {r.in_band_rms_px[pid]:.3f} | {r.gain_in_band[pid]:.3f} | "
-                         f"{100 * r.error_in_band[pid]:.1f} % | {r.gain_outside[pid]:.3f} {tail}")
+                         f"{100 * r.error_in_band[pid]:.1f} % | {r.gain_vs_stabilised[pid]:.3f} | {r.gain_outside[pid]:.3f} {tail}")
     return "\n".join(lines) + "\n"
 
 
@@ -163,7 +187,7 @@ def main(argv: list[str] | None = None) -> None:
     for case in cases(args.quick):
         rows.append(measure(case, args.work))
         print(render(rows[-1:]), flush=True)
-    args.out.write_text(render(rows))
+        args.out.write_text(render(rows))  # after each session: a long run leaves what it measured
 
 
 if __name__ == "__main__":

@@ -104,6 +104,7 @@ def amplify_bag(bag_dir: Path, out: Path, band_hz: tuple[float, float], factor: 
                 side_by_side: bool = False, crf: int | None = None, params_path: Path | None = None,
                 progress=None) -> AmplifyResult:
     """Stabilise and magnify a bag's rectified frames into ``out`` and its WebP preview."""
+    from bladevib_ros.core.magnify import MagnifyParams
     from bladevib_ros.core.stabilise import stabilise
     from bladevib_ros.io.bag import FrameStats, check_bag_dir
     from bladevib_ros.io.points import load_points
@@ -114,11 +115,12 @@ def amplify_bag(bag_dir: Path, out: Path, band_hz: tuple[float, float], factor: 
     points = load_points(points_path or bag_dir / "points.yaml")
     params = PipelineParams.from_file(params_path)
     tracked = track_bag(bag_dir, points, params.tracker, (lambda d, n: progress(-d, n)) if progress else None)
-    stab = stabilise(tracked.tracks, points, params.drift.outlier_px)
-    stamps = np.array(sorted(stab.warps), np.int64)
+    stamps = np.array([tr.stamp_ns for tr in tracked.tracks], np.int64)
     if len(stamps) < 2:
         raise InputError(f"bag {bag_dir} has {len(stamps)} usable image(s): a video needs at least 2")
     fps = 1e9 / float(np.median(np.diff(stamps)))
+    MagnifyParams(band_hz, factor, fps)  # bad settings end here, before the second pass
+    stab = stabilise(tracked.tracks, points, params.drift.outlier_px)
     frames = ((s, g) for s, g in worker_frames(bag_dir, FrameStats()) if s in stab.warps)
     result = _encode(frames, len(stamps), out, band_hz, factor, fps, side_by_side, crf, stab.warps, progress)
     result.held = stab.held

@@ -24,8 +24,9 @@ The temporal band-pass is a causal Butterworth filter run per pixel (its
 state: two arrays per second-order section and phase component), so memory
 does not grow with the video. Its phase is zero and its gain one at the band's
 centre sqrt(f_lo f_hi); elsewhere the motion at f is multiplied by
-|1 + (N - 1) H(f)| (:func:`magnification_at`): at the band edges of order 1
-|1 + (N - 1) e^{+-i pi/4} / sqrt 2|.
+|1 + (N - 1) H(f)| (:func:`magnification_at`): at the band edges, for the default
+order 3, |1 + (N - 1) e^{+-3i pi/4} / sqrt 2|; far outside, 1 + (N - 1) |H|, |H| of
+the order-3 skirts (0.1 % two octaves away).
 """
 from __future__ import annotations
 
@@ -46,7 +47,7 @@ class MagnifyParams:
     band_hz: tuple[float, float]
     factor: float  # in-band motion is multiplied by this
     fps: float
-    order: int = 1  # Butterworth order of each side of the band-pass
+    order: int = 3  # Butterworth order of the band-pass' sides: order 1 passed 11 % at 2.58 Hz for 9-14 Hz, x N
     sigma_px: float = 2.0  # amplitude-weighted phase smoothing
     levels: int = 0  # Laplacian band-pass levels; 0: as many as fit (MIN_LEVEL_PX)
 

@@ -7,6 +7,12 @@ a translation with one fixed point) with T_i(F_i) = F_0. Warping frame i by T_i
 puts the fixed points where they were in the first frame, so points.yaml holds in
 every frame of the stabilised video. A frame where no fixed point was found keeps
 the last warp (counted in :attr:`Stabilisation.held`).
+
+The warp is the measured one, frame by frame, not smoothed: in the magnified
+band the drift the fixed points see is larger than the tracker's noise (with
+that band removed from the warp, the fixed points of the amplified ``ideal``
+session moved 0.62 px RMS instead of 0.13 px, N = 10, 9-14 Hz), and outside it
+the video is not magnified.
 """
 from __future__ import annotations
 
@@ -43,13 +49,18 @@ def stabilise(tracks: list[TrackFrame], points: PointsConfig, outlier_px: float 
     first = tracks[0]
     spec = np.array([[points.points[i].x, points.points[i].y] for i in fixed])
     ref = np.where(first.valid[fixed, None], np.column_stack([first.x[fixed], first.y[fixed]]), spec)
-    warps, held, last = {}, 0, identity
+    pivot = ref.mean(axis=0)
+    params, held, last = [], 0, np.zeros(4)
     for tr in tracks:
         pts = np.column_stack([tr.x[fixed], tr.y[fixed]])
         ok = tr.valid[fixed] & np.isfinite(pts).all(axis=1)
         if ok.any():
-            last = affine_of(fit_similarity(pts[ok], ref[ok], pivot=ref.mean(axis=0), outlier_px=outlier_px).transform)
+            sim = fit_similarity(pts[ok], ref[ok], pivot=pivot, outlier_px=outlier_px).transform
+            last = np.array([np.log(sim.scale), sim.angle_rad, sim.tx_px, sim.ty_px])
         else:
             held += 1
-        warps[tr.stamp_ns] = last
+        params.append(last)
+    x = np.array(params)
+    warps = {tr.stamp_ns: affine_of(Similarity(float(np.exp(v[0])), v[1], v[2], v[3], (pivot[0], pivot[1])))
+             for tr, v in zip(tracks, x)}
     return Stabilisation(warps, held, len(fixed))

@@ -37,7 +37,7 @@ def mode_shapes_html(first_frame: np.ndarray, points: PointsConfig, modal: dict)
     amp_px = max(DISPLAY_FRACTION * extent, 20.0)
     axis = 0 if points.measure_axis == "x" else 1
     figures = [_mode_svg(k, m, blade, xy, axis, amp_px, href, w, h) for k, m in enumerate(modes, start=1)]
-    return ('<section class="modeshapes" data-testid="modeshapes"><h2>Mode shapes</h2>'
+    return ('<section class="modeshapes" data-testid="modeshapes"><h3>Animated on the first frame</h3>'
             '<div style="display:flex;flex-wrap:wrap;gap:12px">' + "".join(figures) + "</div></section>")
 
 

@@ -17,6 +17,8 @@ from bladevib_ros.core.modal_types import ModalInputError, ModalParams, ModalRes
 from bladevib_ros.core.resample import to_uniform
 
 WEAK_MARGIN_DB = 6.0  # a mode detected less than this above the SNR threshold is flagged weak
+FDD_ONLY_PROMINENCE_DB = 10.0  # ... and its peak a bell of its own, not a ripple on another mode's skirt
+FDD_ONLY_MAC_MAX = 0.8  # an FDD-only candidate's shape must differ from every other mode's (MAC below this)
 
 
 def real_shape(phi: np.ndarray) -> np.ndarray:
@@ -390,7 +392,14 @@ def _claim_fdd_peaks(cands: list[ssi.SsiMode], spec: spectral.Spectrum, p: Modal
             keep.append(j)
     out = [(cands[j], claimed[j]) for j in keep]
     for sm, snr in _fdd_only(unclaimed, spec, p, rejected):
-        if not any(abs(o.freq_hz / sm.freq_hz - 1) <= span and ssi.mac(o.shape, sm.shape) >= mac_twin for o, _ in out):
+        # Near a dominant mode s1 keeps that mode's shape far out on its skirt, where the local
+        # floor is low: a peak there is a ripple of that mode, not another one (measured: 14
+        # such in 80 synthetic 120 s records). A new mode must have a shape of its own.
+        same = [o for o, _ in out if ssi.mac(o.shape, sm.shape) >= FDD_ONLY_MAC_MAX]
+        if same:
+            rejected.append({"frequency_hz": sm.freq_hz, "reason": f"FDD peak without stable SSI poles, with the shape "
+                             f"of {same[0].freq_hz:.4g} Hz (on its skirt)"})
+        else:
             out.append((sm, snr))
     out.sort(key=lambda c: c[0].freq_hz)
     return [sm for sm, _ in out], np.array([snr for _, snr in out], float)
@@ -399,21 +408,24 @@ def _claim_fdd_peaks(cands: list[ssi.SsiMode], spec: spectral.Spectrum, p: Modal
 def _fdd_only(peaks: list[spectral.FddPeak], spec: spectral.Spectrum, p: ModalParams,
               rejected: list[dict]) -> list[tuple[ssi.SsiMode, float]]:
     """FDD peaks no stable SSI pole claims, kept as candidates (``n_poles`` 0, flagged ``fdd_only``)
-    when strong (SNR ≥ ``fdd_only_snr_db``) and, with ≥ 2 channels, coherent: the first singular
+    with ≥ 3 channels, when strong (SNR ≥ ``fdd_only_snr_db``), prominent (a bell of its own,
+    :data:`FDD_ONLY_PROMINENCE_DB` over the higher of its valleys) and coherent: the first singular
     vector keeps its shape (MAC ≥ 0.9) over the neighbouring bins, as across a mode's bell and not
     across noise. Damping starts from the half-power width of s1; the Whittle fit decides."""
     out = []
-    if not peaks:
-        return out
+    if not peaks or spec.G.shape[1] < 3:
+        return out  # with one or two channels every shape looks alike: no check that it is a mode of its own
     s1, u1 = spectral.fdd(spec)
     f = spec.freq_hz
     for pk in peaks:
         k = int(np.argmin(np.abs(f - pk.freq_hz)))
         side = [q for q in (k - 1, k + 1) if 0 <= q < f.size]
-        coherent = u1.shape[1] == 1 or min(ssi.mac(u1[q], u1[k]) for q in side) >= 0.9
-        if pk.snr_db < p.fdd_only_snr_db or not coherent:
-            rejected.append({"frequency_hz": pk.freq_hz, "reason": f"FDD peak (SNR {pk.snr_db:.1f} dB) without stable "
-                             "SSI poles" + ("" if coherent else ", shape not coherent across the peak")})
+        coherent = min(ssi.mac(u1[q], u1[k]) for q in side) >= 0.9
+        prominence = pk.prominence_db
+        if pk.snr_db < p.fdd_only_snr_db or not coherent or prominence < FDD_ONLY_PROMINENCE_DB:
+            rejected.append({"frequency_hz": pk.freq_hz, "reason": f"FDD peak (SNR {pk.snr_db:.1f} dB, prominence "
+                             f"{prominence:.1f} dB) without stable SSI poles"
+                             + ("" if coherent else ", shape not coherent across the peak")})
             continue
         lo, hi = k, k
         while lo > 0 and s1[lo] > s1[k] / 2:

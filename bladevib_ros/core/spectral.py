@@ -28,6 +28,7 @@ class FddPeak:
     freq_hz: float
     snr_db: float  # s1 at the peak over the local noise floor (running median)
     shape: np.ndarray  # [m] complex first singular vector at the peak
+    prominence_db: float = float("nan")  # height over the higher of its two valleys (scipy's prominence)
 
 
 def welch_csd(Y: np.ndarray, fs_hz: float, nperseg: int, overlap: float = 0.5,
@@ -107,8 +108,8 @@ def fdd_peaks(spec: Spectrum, freq_min_hz: float, freq_max_hz: float, snr_min_db
     with np.errstate(divide="ignore", invalid="ignore"):
         snr_db = 10 * np.log10(s1 / floor)
     band = (spec.freq_hz >= freq_min_hz) & (spec.freq_hz <= freq_max_hz)
-    idx, _ = find_peaks(np.where(band, snr_db, -np.inf), height=snr_min_db, prominence=prominence_db)
-    return [FddPeak(float(spec.freq_hz[i]), float(snr_db[i]), u1[i]) for i in idx]
+    idx, props = find_peaks(np.where(band, snr_db, -np.inf), height=snr_min_db, prominence=prominence_db)
+    return [FddPeak(float(spec.freq_hz[i]), float(snr_db[i]), u1[i], float(pr)) for i, pr in zip(idx, props["prominences"])]
 
 
 def snr_at(spec: Spectrum, freq_hz: float, floor_width_bins: int | None = None) -> float:

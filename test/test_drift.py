@@ -726,19 +726,19 @@ def test_latency_search_reuses_only_predictions_that_cannot_change():
             comp.add_telemetry(s.telemetry[k])
             k += 1
         comp.update(fr)
-    assert set(comp._latency_cache) == {True, False}  # both searches ran, more than once
-    for translation, (_, start_ns, _, _, _) in comp._latency_cache.items():
+    assert set(comp.latency.cache) == {True, False}  # both searches ran, more than once
+    for translation, (_, start_ns, _, _, _) in comp.latency.cache.items():
         grid = start_ns + 2_000_000 * np.arange(2500, dtype=np.int64)
-        cached, cached_ok = comp._cached_fixed_motion(grid, translation)
-        fresh, fresh_ok = comp._predicted_fixed_motion(grid, translation)
+        cached, cached_ok = comp.latency.cached_fixed_motion(grid, translation)
+        fresh, fresh_ok = comp.latency.predicted_fixed_motion(grid, translation)
         np.testing.assert_array_equal(cached_ok, fresh_ok)
         np.testing.assert_allclose(cached[fresh_ok], fresh[fresh_ok], rtol=0, atol=1e-9)
     # and the per-row correlation products kept between searches equal a search from scratch
-    assert set(comp._latency_rows) == {True, False}
+    assert set(comp.latency.rows) == {True, False}
     for attitude_only in (True, False):
-        assert len(comp._latency_rows[not attitude_only][2]) > 100  # most of the window was kept
+        assert len(comp.latency.rows[not attitude_only][2]) > 100  # most of the window was kept
         kept = comp.estimate_latency(attitude_only)
-        del comp._latency_rows[not attitude_only]
+        del comp.latency.rows[not attitude_only]
         fresh = comp.estimate_latency(attitude_only)
         assert kept == pytest.approx(fresh, rel=0, abs=1e-9)
 

@@ -1,0 +1,43 @@
+"""Edge points: a blade displacement reduced to its across-edge part; the track frame's normals checked."""
+from __future__ import annotations
+
+import numpy as np
+
+from bladevib_ros.core.drift.params import DriftError
+
+
+def across_edges(d_px: np.ndarray, normal: np.ndarray) -> np.ndarray:
+    """Blade displacements [n, 2] with each edge point's reduced to its across-edge part, (n.d) n.
+
+    The tracker measures an edge point across its edge only. Along the edge its position is the
+    fixed points' image similarity applied to the first frame (``core/tracker.py``), which has
+    neither the parallax nor the keystone that this stage models. That error (2.2-2.5 % of the
+    vertical drift on the demo bag, 1.6-2.6 px rms on the simulator's hard_mounted) would reach the
+    measure axis through the edge's lean from it (2-6 deg there). A blade bends perpendicular to its
+    axis, along which its edges run, so across the edge is the direction of its motion; what it
+    does along the edge cannot be seen at an edge point. ``normal``: unit normals [n, 2] in the
+    reference frame's image, NaN rows for points measured in 2-D (returned as they are).
+    """
+    edge = np.isfinite(normal).all(axis=1)
+    if not edge.any():
+        return d_px
+    out = d_px.copy()
+    n = normal[edge]
+    out[edge] = np.einsum("ij,ij->i", n, d_px[edge])[:, None] * n
+    return out
+
+
+def _edge_normals(normal, n_points: int) -> np.ndarray | None:
+    """``TrackFrame.edge_normal`` checked: [n_points, 2], each row a unit vector or NaN (None passes)."""
+    if normal is None:
+        return None
+    a = np.asarray(normal, float)
+    if a.shape != (n_points, 2):
+        raise DriftError(f"track frame's edge normals have shape {a.shape}, expected ({n_points}, 2)")
+    given = ~np.isnan(a).all(axis=1)
+    if not np.all(np.abs(np.hypot(a[given, 0], a[given, 1]) - 1.0) < 1e-3):  # inf or a half-NaN row fails too
+        raise DriftError("track frame has an edge normal that is not a unit vector (or NaN for a 2-D point)")
+    return a
+
+
+# ---------------------------------------------------------------- the compensator

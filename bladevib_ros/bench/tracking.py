@@ -3,6 +3,7 @@
 Truth comes from the data themselves:
 - real tracking sequences with ground-truth boxes (``tracking_dev``, :mod:`bladevib_ros.bench.otb`),
   against OpenCV CSRT and KCF in the same run;
+- the independent renderer's sessions (``dev_sessions``), end to end through ``bladevib analyze``;
 - real texture (first frame of the tuning-fork video, shared data) moved by exact
   band-limited (Fourier) fractional translations, noise-free or with sensor noise + JPEG;
 - pyidi's synthetic sub-pixel frames (``subpixel_synthetic``, imposed 0.01–0.2 px motion);
@@ -316,6 +317,45 @@ def sim_section(quick: bool) -> str:
             + "\n".join(rows) + "\n")
 
 
+DEV_SESSIONS = SHARED / "dev_sessions"
+
+
+def dev_sessions_section() -> str:
+    """``bladevib analyze`` on the independent renderer's sessions, scored by its own metrics.json against the
+    sessions' ground_truth.csv and scene.yaml truth (px-equivalent: mm / the truth's mm per px at t = 0)."""
+    import json
+    import tempfile
+
+    import yaml
+
+    from bladevib_ros.cli import main as cli
+
+    rows, modes = [], []
+    for bag in sorted(p for p in DEV_SESSIONS.glob("*") if (p / "metadata.yaml").is_file()):
+        truth = yaml.safe_load((bag / "scene.yaml").read_text())["truth"]
+        with tempfile.TemporaryDirectory() as out:
+            if cli(["analyze", str(bag), "--out", out]) != 0:
+                rows.append(f"| {bag.name} | analyze failed | | | | |")
+                continue
+            metrics = json.loads((Path(out) / "metrics.json").read_text())
+        frames = max(r["n"] for r in metrics["displacement"])
+        for r in metrics["displacement"]:
+            if r["axis"] == "x":
+                rows.append(f"| {bag.name} | {r['point']} | {r['rmse_mm']:.3f} ({r['rmse_mm'] / truth['mm_per_px_at_blade_t0']:.3f}) "
+                            f"| {r['rho']:.4f} | {r['r2']:.4f} | {100 * r['n'] / frames:.1f} % |")
+        modes.append(f"| {bag.name} | " + ", ".join(
+            f"{m['true_hz']} → " + (f"{m['identified_hz']:.3f} ({100 * m['relative_error']:.2f} % off)"
+                                    if m.get("identified_hz") else "missed") for m in metrics["frequencies"]) + " |")
+    if not rows:
+        return f"## Independent sessions\n\nNot run: {DEV_SESSIONS} is absent.\n"
+    return ("## Independent sessions (`dev_sessions`, `bladevib analyze`)\n\n"
+            "Sessions of another renderer (its own blade texture, backdrop, JPEG noise, drift, telemetry) with exact "
+            "truth; figures from analyze's metrics.json along the measure axis. Targets: ≤ 0.1 px-equivalent RMSE, "
+            "ρ ≥ 0.998, R² ≥ 0.995, tracked 100 %; modes ≤ 0.1 % (ambient 0.5 %).\n\n"
+            "| session | point | RMSE mm (px-equiv.) | ρ | R² | tracked |\n|---|---|---|---|---|---|\n"
+            + "\n".join(rows) + "\n\n| session | modes: true Hz → identified |\n|---|---|\n" + "\n".join(modes) + "\n")
+
+
 SPEED_SIZE = (720, 1280)  # h, w
 
 
@@ -376,7 +416,7 @@ def speed_section(quick: bool) -> str:
 
 
 def run(quick: bool) -> str:
-    parts = [otb.section(with_opencv=True), subpixel_section(quick), pyidi_section(), drift_section(quick),
+    parts = [otb.section(with_opencv=True), dev_sessions_section(), subpixel_section(quick), pyidi_section(), drift_section(quick),
              robustness_section(quick), speed_section(quick)]
     return "\n".join(parts)
 

@@ -149,7 +149,7 @@ class MultiPointTracker:
         self.psr = np.zeros(n)  # the DSST peak of the last frame that ran the filter ...
         self.apce = np.zeros(n)
         self._peak_conf = np.ones(n)  # ... its confidence,
-        self._psr_mean = np.full(n, np.nan)  # ... and the running mean over the confident frames
+        self._psr_mean = np.full(n, np.nan)  # ... and its running mean over the valid frames
         self._work = np.ones(n)  # DSST working-resolution factor: image px per bank px (working_area_px2)
         self._searches: dict[int, Search] = {}  # the lost 2-D points' searches (core.reacquire)
         self._found = np.zeros(n, bool)  # the search found it this frame, away from its last position
@@ -391,10 +391,9 @@ class MultiPointTracker:
                 fit, fallback[i] = PointFit(True, *cand[i], s, fit.ncc, False), True
             if fit.ok:
                 self._accept(i, fit, pred)
+                self._searches.pop(i, None)
             self.valid[i] = fit.ok
             self.lost[i] = not fit.ok
-            if fit.ok:
-                self._searches.pop(i, None)
             self.confidence[i] = conf if fit.ok else min(conf, np.nextafter(VALID, 0.0))
         self._steady_ok = True
         for (bank, idx), (det, scale_sample, scale_now) in zip(self._banks, steps):

@@ -13,7 +13,7 @@ import numpy as np
 
 from bladevib_ros.core.drift.camera_attitude import CameraAttitude
 from bladevib_ros.core.drift.depth_ratio import DepthRatio
-from bladevib_ros.core.drift.edges import _edge_normals, across_edges
+from bladevib_ros.core.drift.edges import across_edges, checked_edge_normals
 from bladevib_ros.core.drift.fixed_points import FixedPointFilter
 from bladevib_ros.core.drift.latency import LatencyEstimator
 from bladevib_ros.core.drift.lookahead import LookAhead
@@ -161,7 +161,7 @@ class DriftCompensator:
         n = len(self.points.points)
         if len(tracks.x) != n:
             raise DriftError(f"track frame has {len(tracks.x)} points, points.yaml has {n}")
-        normals = _edge_normals(tracks.edge_normal, n)
+        normals = checked_edge_normals(tracks.edge_normal, n)
         if self.ref is None:
             self._init_reference(tracks)
         stamp = int(tracks.stamp_ns)

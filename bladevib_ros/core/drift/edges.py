@@ -27,7 +27,7 @@ def across_edges(d_px: np.ndarray, normal: np.ndarray) -> np.ndarray:
     return out
 
 
-def _edge_normals(normal, n_points: int) -> np.ndarray | None:
+def checked_edge_normals(normal, n_points: int) -> np.ndarray | None:
     """``TrackFrame.edge_normal`` checked: [n_points, 2], each row a unit vector or NaN (None passes)."""
     if normal is None:
         return None

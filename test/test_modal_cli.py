@@ -202,3 +202,22 @@ def test_independent_sessions_exact_displacement(session, excitation, tmp_path):
         tol = 1.5 * au_cov(f, z, doc["duration_s"])[0] if excitation == "ambient" else 1.5e-3
         assert abs(m["frequency_hz"] / f - 1) <= tol
         assert m["frequency_std_hz"] > 0 and m["damping_std"] > 0
+
+
+FORK = SHARED / "tuning_fork_64hz_500fps"
+
+
+@pytest.mark.slow
+@pytest.mark.skipif(not FORK.is_dir(), reason="../shared/data/tuning_fork_64hz_500fps absent")
+def test_real_tuning_fork_video_tracked_then_identified(tmp_path):
+    """A real 3.5 s, 500 fps clip (MIT): ``bladevib track`` then ``bladevib modal``, no band given:
+    64.041 Hz (damped-sine reference) within 0.05 %, a free decay, no other mode (it was refused as too short)."""
+    from bladevib_ros.bench.modal import VIDEOS, SHARED_DATA, video_signals
+
+    name, video, roi, fps, ref = VIDEOS[0]
+    sig = video_signals(SHARED_DATA / video, SHARED_DATA / roi, fps, tmp_path)
+    out = tmp_path / "modal.json"
+    assert main(["modal", str(sig), "--out", str(out)]) == 0
+    doc = json.loads(out.read_text())
+    assert doc["excitation"] == "free_decay" and len(doc["modes"]) == 1
+    assert abs(doc["modes"][0]["frequency_hz"] / ref - 1) <= 5e-4

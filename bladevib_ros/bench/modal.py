@@ -440,6 +440,84 @@ def bench_real(summary: dict) -> str:
             "|---|---|---|---|---|---|---|\n" + "\n".join(rows) + "\n")
 
 
+VIDEOS = [  # (name, video, roi file, capture rate, reference Hz): real high-speed clips, MIT (kevinvv)
+    ("tuning fork, 500 fps, 3.5 s", "tuning_fork_64hz_500fps/tuning_hz64_fps500_50-1_640x420.mp4",
+     "tuning_fork_64hz_500fps/roi.roi", 500.0, 64.041),
+    ("compressor (cool), 1000 fps, 3.3 s", "fridge_compressor_video/koolkast-cool-ctrl/fps1000/C0073_compressed.mp4",
+     "fridge_compressor_video/koolkast-cool-ctrl/fps1000/roi.roi", 1000.0, 33.87),
+]
+
+
+def video_signals(video: Path, roi: Path, fps: float, folder: Path) -> Path:
+    """A real clip through ``bladevib track`` (frames as a numbered folder at the true capture rate,
+    three 24 px points on the ROI's box), written as ``t,<point>_x,<point>_y`` for ``bladevib modal``."""
+    import cv2
+    import yaml
+
+    from bladevib_ros.cli import main
+    from bladevib_ros.io.tables import read_table, write_table
+
+    frames = folder / "frames"
+    frames.mkdir(parents=True, exist_ok=True)
+    cap = cv2.VideoCapture(str(video))
+    k = 0
+    while True:
+        ok, img = cap.read()
+        if not ok:
+            break
+        cv2.imwrite(str(frames / f"{k:05d}.png"), cv2.cvtColor(img, cv2.COLOR_BGR2GRAY))
+        k += 1
+    x, y, w, h = (float(v) for v in roi.read_text().split()[:4])
+    pts = [(x + w / 4, y + h / 4), (x + 3 * w / 4, y + h / 4), (x + w / 2, y + 3 * h / 4)]
+    (folder / "points.yaml").write_text(yaml.safe_dump({"measure_axis": "x", "mm_per_px": 1.0, "points": [
+        {"id": f"P{i + 1}", "role": "blade", "x": px, "y": py, "size": 24} for i, (px, py) in enumerate(pts)]}))
+    with contextlib.redirect_stdout(io.StringIO()):
+        main(["track", str(frames), "--fps", f"{fps:g}", "--points", str(folder / "points.yaml"),
+              "--out", str(folder / "tracks.csv")])
+    tab = read_table(folder / "tracks.csv")
+    cols = [c for c in tab.columns if c.endswith(("_x", "_y"))]
+    write_table(folder / "signals.csv", tab.t_s, cols, np.column_stack([tab.column(c) for c in cols]), 5)
+    return folder / "signals.csv"
+
+
+def bench_videos(summary: dict) -> str:
+    """Real high-speed clips: tracked by ``bladevib track``, identified by ``bladevib modal``."""
+    from bladevib_ros.cli import main
+
+    rows = []
+    for name, video, roi, fps, ref in VIDEOS:
+        if not (SHARED_DATA / video).is_file():
+            continue
+        with tempfile.TemporaryDirectory() as tmp:
+            sig = video_signals(SHARED_DATA / video, SHARED_DATA / roi, fps, Path(tmp))
+            out = Path(tmp) / "modal.json"
+            with contextlib.redirect_stdout(io.StringIO()):
+                main(["modal", str(sig), "--out", str(out)])
+            doc = json.loads(out.read_text())
+        modes = doc["modes"]
+        near = [m for m in modes if abs(m["frequency_hz"] / ref - 1) < 0.03]
+        others = "; ".join(f"{m['frequency_hz']:.5g}" + (f" ({', '.join(m['flags'])})" if m["flags"] else "")
+                           for m in modes if not near or m is not near[0]) or "none"
+        if near:
+            m = near[0]
+            err = m["frequency_hz"] / ref - 1
+            summary.setdefault("real_errors", []).append((name, ref, err, 5e-4))
+            rows.append(f"| {name} | {ref:g} | {m['frequency_hz']:.4f} ± {m['frequency_std_hz']:.2g} | **{100 * err:+.3f}** | "
+                        f"{100 * m['damping_ratio']:.3f} | {doc['excitation']} | {others} |")
+        else:
+            summary.setdefault("real_missed", []).append((name, ref))
+            rows.append(f"| {name} | {ref:g} | not reported | | | {doc['excitation']} | {others} |")
+    if not rows:
+        return ""
+    return ("### Real high-speed clips, `bladevib track` then `bladevib modal`\n\n"
+            "../shared/data (MIT, kevinvv): frames at the true capture rate (the container's rate is wrong), "
+            "three 24 px points on the folder's ROI, x and y of each as channels. References from the folders' "
+            "READMEs (fork: damped-sine fit 64.041 Hz; compressor body: 33.87 Hz, no synchronous truth). "
+            "Target ≤ 0.05 %, no spurious mode.\n\n"
+            "| clip | reference (Hz) | identified (Hz) ± std | error (%) | ζ (%) | excitation | other modes reported |\n"
+            "|---|---|---|---|---|---|---|\n" + "\n".join(rows) + "\n")
+
+
 def _summary(s: dict) -> str:
     amb = s["ambient_ratios"]
     worst = max(amb, key=lambda r: r[3])
@@ -473,6 +551,7 @@ def run(quick: bool) -> str:
              bench_crb(20 if quick else 100, summary),
              bench_timing(15 if quick else 60, summary)]
     parts.append(bench_real(summary))
+    parts.append(bench_videos(summary))
     if not quick:
         parts.append(bench_sessions())
     head = ("## Modal identification\n\n"

@@ -145,7 +145,23 @@ def identify_uniform(t: np.ndarray, Y: np.ndarray, uni, channel_names: list[str]
     result.excitation = "free_decay" if est.methods[0] == "decay-fit" else "mixed" if decaying else "ambient"
     result.modes = sorted(_modes(est, t, Y, spec, uni.report.jitter_rms_s, fs, p, snr_min),
                           key=lambda md: md.frequency_hz)
+    _flag_harmonics(result.modes)
     return result
+
+
+def _flag_harmonics(modes: list[Mode]) -> None:
+    """Flag ``harmonic`` a mode at k × a lower mode's frequency (k = 2, 3, ...) within three combined
+    standard deviations: a drive's harmonic (a compressor's 2 × 33.9 Hz) looks like a light mode. A
+    structure's modes can fall there too, so it is a flag, not a rejection."""
+    for md in modes:
+        for low in modes:
+            k = round(md.frequency_hz / low.frequency_hz)
+            if low is md or k < 2:
+                continue
+            tol = 3 * math.hypot(md.frequency_std_hz, k * low.frequency_std_hz)
+            if abs(md.frequency_hz - k * low.frequency_hz) <= tol:
+                md.flags.append("harmonic")
+                break
 
 
 def _free_decay(t, Y, kept: list[ssi.SsiMode], spec: spectral.Spectrum, nperseg: int, fs: float, p: ModalParams,
@@ -277,7 +293,8 @@ def mode_flags(md: Mode, fs_hz: float, duration_s: float, n_channels: int, snr_m
     alias of fs − f), ``possible_alias`` (the jittered stamps point to content above Nyquist),
     ``few_cycles`` (under :data:`bands.FEW_CYCLES` cycles in the record), ``weak`` (SNR within
     :data:`WEAK_MARGIN_DB` of the detection threshold), ``single_channel`` (no shape check possible),
-    ``fdd_only`` (a spectral peak no stable SSI pole confirms: frequency and damping from a Whittle fit)."""
+    ``fdd_only`` (a spectral peak no stable SSI pole confirms: frequency and damping from a Whittle fit);
+    ``harmonic`` is added by :func:`_flag_harmonics`."""
     flags = []
     if md.frequency_hz > 0.4 * fs_hz:
         flags.append("near_nyquist")

@@ -55,7 +55,7 @@ class Mode:
     track_id: int | None = None
     window_std_hz: float | None = None  # spread across windows (sliding or sub-windows)
     baseline: dict | None = None  # {frequency_hz, shift_pct, mac, alarm}
-    flags: list[str] = field(default_factory=list)  # near_nyquist, few_cycles, weak, single_channel, possible_alias
+    flags: list[str] = field(default_factory=list)  # near_nyquist, possible_alias, few_cycles, weak, single_channel, fdd_only, harmonic
     frequency_std_hz: float = float("nan")  # frequency_cov × frequency
     damping_std: float = float("nan")  # damping_cov × damping
 

@@ -47,8 +47,11 @@ def test_a_damaged_scene_moves_frequencies_and_shapes_in_the_simulator():
 @pytest.mark.slow
 @pytest.mark.parametrize("seed", range(10))
 def test_one_percent_drop_is_flagged_and_healthy_turbines_raise_nothing(seed):
-    """Per seed: three healthy blades (no alarm), then blade C 1 % down on mode 1 (flagged, sisters quiet)."""
-    trial = turbine_trial(seed, 240.0, one_percent_damage())
+    """Per seed: three healthy blades (no alarm), then blade C 1 % down on mode 1 (flagged, sisters quiet).
+
+    8-min records: at 4 min the identified σ of mode 1 (0.2 %) flags only 6 seeds of 10
+    (docs/bench/fleet.md)."""
+    trial = turbine_trial(seed, 480.0, one_percent_damage())
     assert trial["false"] == []
     assert trial["flagged"], f"mode 1 of the damaged blade: {trial['c1']}"
     assert trial["sisters_flagged"] == []

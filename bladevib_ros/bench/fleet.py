@@ -183,7 +183,7 @@ def bench_throughput(n_sessions: int) -> str:
 
 
 def run(quick: bool) -> str:
-    parts = [bench_report(), bench_alarms(3 if quick else 10, (240.0,) if quick else (40.0, 120.0, 240.0)),
+    parts = [bench_report(), bench_alarms(3 if quick else 10, (480.0,) if quick else (240.0, 480.0)),
              bench_throughput(4 if quick else 8)]
     return "\n".join(parts)
 

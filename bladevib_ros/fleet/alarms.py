@@ -29,8 +29,8 @@ import math
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass, field, replace
 
-#: relative frequency uncertainty used when a mode carries no frequency_std_hz (0.5 %, the scatter of
-#: the first mode between healthy 40-s sessions of different seeds, docs/bench/fleet.md)
+#: relative frequency uncertainty used when a mode carries none: above the first mode's reported σ of a
+#: 40-s record (0.39 %; its scatter over 30 seeds 0.29 %), so a mode without σ never looks more certain
 DEFAULT_REL_STD = 0.005
 Z_ALARM = 3.0
 MIN_CHANGE_PCT = 0.5

@@ -107,8 +107,8 @@ def _history(blade: dict) -> str:
         rows.append(f"<tr><td class=l>{_link(i['report'], i['date'])}</td><td class=l>{status}</td>"
                     f"<td class=l>{modes}</td><td class=l>{base or ('baseline' if i['modes'] else '')}</td>"
                     f"<td class=l>{escape(i['version'] or '')}</td></tr>")
-    rng = f" mode 1 {min(first):.3f}–{max(first):.3f} Hz" if first else ""
-    return (f"<details><summary>blade {escape(blade['id'])}: {len(ins)} inspections{rng and ","}{rng} {_spark(first)}</summary>"
+    rng = f", mode 1 {min(first):.3f}–{max(first):.3f} Hz" if first else ""
+    return (f"<details><summary>blade {escape(blade['id'])}: {len(ins)} inspections{rng} {_spark(first)}</summary>"
             f"<table>{head}{''.join(rows)}</table></details>")
 
 

@@ -142,6 +142,12 @@ def test_live_graph_in_lockstep_gives_the_offline_numbers(session, offline, tmp_
     assert graph.exit_code == 0, graph.summary()
     live = result_from_recording(session, recording, PipelineParams.from_file())
     assert live.stats.frames_processed == offline.stats.frames_processed
+    from bladevib_ros.commands.analyze import write_outputs  # what bladevib demo writes of a live run
+
+    write_outputs(live, tmp_path / "demo_out")
+    summary = json.loads((tmp_path / "demo_out" / "run.json").read_text())
+    assert summary["topics"]["used"] == json.loads(json.dumps(offline.stats.topics.used))
+    assert summary["frames"]["read"] == offline.stats.frames_read
     np.testing.assert_array_equal(live.t_s, offline.t_s)
     for pid in offline.blade_ids:
         for axis in ("x", "y"):

@@ -40,13 +40,15 @@ def test_proposal_on_the_blade(tmp_path, capsys):
     assert png.shape == (720, 1280, 3)
 
 
-@pytest.mark.parametrize("case", ["missing", "not_a_bag", "out_folder", "seconds"])
+@pytest.mark.parametrize("case", ["missing", "not_a_bag", "out_folder", "seconds", "port", "host"])
 def test_bad_input_is_one_line(tmp_path, capsys, case):
     bag = HARDMOUNT if HARDMOUNT.is_dir() else ROOT / "bags" / "demo"
     argv = {"missing": ["points", str(tmp_path / "nope")],
             "not_a_bag": ["points", str(tmp_path)],
             "out_folder": ["points", str(bag), "--out", str(tmp_path / "no" / "points.yaml")],
-            "seconds": ["points", str(bag), "--seconds", "0"]}[case]
+            "seconds": ["points", str(bag), "--seconds", "0"],
+            "port": ["points", str(bag), "--serve", "--port", "70000"],
+            "host": ["points", str(bag), "--serve", "--host", "192.0.2.1", "--seconds", "0.5"]}[case]
     assert main(argv) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and err[0].startswith("bladevib points: error: "), err

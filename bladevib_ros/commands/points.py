@@ -48,6 +48,8 @@ def run(args: argparse.Namespace) -> int:
 
     if args.seconds <= 0:
         raise PointsCommandError(f"--seconds must be positive, got {args.seconds}")
+    if not 0 <= args.port <= 65535:
+        raise PointsCommandError(f"--port must be 0 to 65535, got {args.port}")
     if not args.out.parent.is_dir():
         raise PointsCommandError(f"folder not found for --out: {args.out.parent}")
     stamps_ns, frames = first_frames(args.bag, args.seconds)

@@ -5,8 +5,9 @@
    over whole trajectories groups them into rigid layers (the structure; a
    backdrop far behind it moves otherwise, by parallax), each with a
    homography (an affine map for a few corners) per frame, ``H_k``.
-2. **What moves.** Every frame is warped back onto the first by each layer's
-   ``H_k`` and divided by its global gain (flicker, exposure). A pixel's
+2. **What moves.** Every frame, slightly blurred, is warped back onto the
+   first by each layer's ``H_k`` and divided by its global gain (flicker,
+   exposure). A pixel's
    temporal variance after removing a quadratic trend, less the white
    frame-to-frame noise (half the variance of its first differences), gives
    ``D``: high only where something oscillates in the layer's own
@@ -55,7 +56,8 @@ class ProposalParams:
     max_layers: int = 3
     ransac_samples: int = 300
     layer_share: float = 0.25  # a layer with fewer corners than this share of the largest one's is ignored
-    min_gradient: float = 8.0  # grey levels per px (Sobel / 8) below which a pixel is no edge
+    blur_px: float = 1.5  # σ of the Gaussian blur of the frames whose grey levels show the motion
+    min_gradient: float = 4.0  # grey levels per px (Sobel / 8, blurred) below which a pixel is no edge  # grey levels per px (Sobel / 8) below which a pixel is no edge
     moving_floor_px: float = 0.3  # RMS motion across an edge below which it is not measurably moving
     fixed_min_ratio: float = 0.25  # structure-tensor λmin/λmax of a fixed template (the tracker's edges: < 0.1)
     min_motion_share: float = 0.4  # of the blade's largest motion (99th percentile): ρ 0.976 at 30 % in clutter
@@ -87,10 +89,13 @@ def propose_points(frames: list[np.ndarray], params: ProposalParams | None = Non
     if not layers:
         raise ValueError(f"too few corners tracked through the first {len(frames)} frames to see the scene's motion")
     big = [i for i, m in enumerate(members) if len(m) >= prm.layer_share * max(map(len, members))]
-    gx, gy = (cv2.Sobel(first, cv2.CV_32F, *d, ksize=3) / 8 for d in ((1, 0), (0, 1)))
+    # blurred, an edge's grey level stays linear in its motion further: unblurred, a soft blade edge moved by
+    # 2 px saturated below a sharp tower edge's fit jitter (bags/demo: the tower's edge was taken for the blade)
+    soft = [cv2.GaussianBlur(f.astype(np.float32), (0, 0), prm.blur_px) for f in frames]
+    gx, gy = (cv2.Sobel(soft[0], cv2.CV_32F, *d, ksize=3) / 8 for d in ((1, 0), (0, 1)))
     grad = np.hypot(gx, gy)
     edgel = grad >= prm.min_gradient
-    oscillation = {i: _oscillation(frames, layers[i]) for i in big}
+    oscillation = {i: _oscillation(soft, layers[i]) for i in big}
     against_all = np.min(list(oscillation.values()), axis=0)
     moves = edgel & (against_all >= prm.moving_floor_px * grad)
     blade = _largest_region(moves, np.where(moves, against_all / np.maximum(grad, 1e-6), 0), 2 * prm.blade_size_px)

@@ -106,8 +106,8 @@ def make_server(frames: list[np.ndarray], stamps_ns: list[int], points: PointsCo
            "frame_png": png.tobytes()}
     try:
         return ThreadingHTTPServer((host, port), partial(_Handler, app=app))
-    except OSError as exc:
-        raise InputError(f"cannot serve on {host}:{port}: {exc.strerror or exc}") from None
+    except (OSError, OverflowError) as exc:  # address in use or not ours; a port out of range
+        raise InputError(f"cannot serve on {host}:{port}: {getattr(exc, 'strerror', None) or exc}") from None
 
 
 def serve(frames: list[np.ndarray], stamps_ns: list[int], points: PointsConfig, out: Path, bag: str,

@@ -71,6 +71,10 @@ def run(args) -> int:
     modes = ", ".join(f"{m['frequency_hz']:.3f} Hz (ζ {100 * m['damping_ratio']:.2f} %)" for m in result.modal.get("modes", []))
     print(f"analyze: {s.frames_processed} frames, {s.frames_dropped} dropped, {s.frames_undecodable} undecodable; "
           f"modes: {modes or 'none stable'}")
+    from bladevib_ros.io.run_json import telemetry_summary
+
+    telemetry = telemetry_summary(result)
+    print(f"analyze: telemetry {'fused' if telemetry['used'] else 'not used'}: {telemetry['reason']}")
     for line in result.warnings():
         print(f"bladevib analyze: warning: {line}", file=sys.stderr)
     print("analyze: wrote " + ", ".join(str(p) for p in written))

@@ -106,9 +106,13 @@ def _analyze(args) -> int:
             if bar is not None:
                 bar.close()
             _close(client)
-    print(f"fleet analyze: {summary.stored} inspections analysed with version {__version__}, "
+    print(f"fleet analyze: {summary.stored - len(summary.failed)} inspections analysed with version {__version__}, "
           f"{len(summary.failed)} failed; outputs in {results}")
-    return 1 if summary.failed else 0
+    if summary.failed:  # bad bags: stored as failed (fleet report lists them), retried with --retry-failed
+        print(f"bladevib fleet: error: {len(summary.failed)} of {summary.total} inspections failed, first: "
+              f"{summary.failed[0][0].bag}: {summary.failed[0][1]}", file=sys.stderr)
+        return 2
+    return 0
 
 
 def _progress_bar(total: int):

@@ -44,6 +44,26 @@ from bladevib_ros.paths import data_root
 from bladevib_ros.pipeline import PipelineParams, PipelineStats, track_frames
 
 SETTLE_S = 1.0
+SMALL_FIRST_MODE = [{"frequency_hz": 2.58, "damping_ratio": 0.010, "order": 1, "free_mm": 4.0, "ambient_rms_mm": 0.6},
+                    {"frequency_hz": 11.36, "damping_ratio": 0.012, "order": 2, "free_mm": 8.0, "ambient_rms_mm": 1.5},
+                    {"frequency_hz": 22.3, "damping_ratio": 0.015, "order": 3, "free_mm": 3.0, "ambient_rms_mm": 0.6}]
+NOTES = """
+What the columns say:
+
+- *fixed pts rms px*: the target is 0.1 px; it holds the tracker's own noise, tracked twice.
+- *gain vs stabilised* is the magnification itself (the amplified half against the stabilised half of the
+  same video), *gain vs truth* / *error vs truth* compare with N x the band-passed truth and add what
+  the stabilised video holds in the band besides the blade's motion (drift the fixed points' plane does not
+  share, the tracker's noise, in the band of the warp) and the phase of the causal band-pass away from its centre.
+- *gain outside* is the motion outside the band, amplified over stabilised (target 1).
+
+Phase-based magnification shifts each pyramid band's phase, not its envelope: it is exact while the motion,
+magnified, is small against the band's wavelengths. A blade swinging a few pixels in a mode outside the band
+(the ``ideal`` scene's 2.58 Hz free decay, ~4 px) makes the phase of its edge pixels a non-linear function of
+the motion, and the small in-band motion on top of it comes out short and distorted: compare the row with
+the first mode swinging ten times less. CPU s counts this process and its frame decoder (both passes); wall s
+is what the load of the other engineers' jobs (load column, 2 cores) left of it.
+"""
 SHARED_DATA = data_root().parent / "shared" / "data"
 
 
@@ -71,6 +91,7 @@ class Row:
     wall_s: float
     cpu_s: float
     load: float
+    peak_rss_mb: float
 
 
 def zero_phase(band_hz, fps: float, stop: bool = False):
@@ -135,7 +156,8 @@ def measure(case: Case, out_dir: Path) -> Row:
         outside[p.id] = float(np.std(bs(d)[keep]) / np.std(bs(s_)[keep]))
         rms[p.id] = float(np.std(b))
     return Row(case.name, case.band_hz, case.factor, res.frames, _fixed_rms(stab, points), _fixed_rms(amp, points),
-               gain, err, vs_stab, outside, rms, wall, cpu, load)
+               gain, err, vs_stab, outside, rms, wall, cpu, load,
+               resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024)
 
 
 def _cpu_s() -> float:
@@ -151,8 +173,11 @@ def cases(quick: bool) -> list[Case]:
     # motion about a pixel: beyond, a phase shift no longer moves a band's envelope with it (docs/bench/amplify.md)
     out = [Case("ideal_6s", ensure_session("ideal", duration_s=6.0), (9.0, 14.0), 5.0)]
     if not quick:
-        for name, band, factor in (("dev_hardmount_ambient", (3.5, 6.5), 5.0),
-                                   ("dev_illumination_clutter", (3.5, 6.5), 5.0)):
+        # the same with the first mode (2.58 Hz, out of the band) swinging 10x less: ~0.4 px instead of ~4 px
+        out.append(Case("ideal_6s_small_first_mode", ensure_session("ideal", duration_s=6.0, modes=SMALL_FIRST_MODE),
+                        (9.0, 14.0), 5.0))
+        for name, band, factor in (("dev_illumination_clutter", (3.5, 6.5), 5.0),
+                                   ("dev_hardmount_ambient", (3.5, 6.5), 5.0)):
             bag = SHARED_DATA / "dev_sessions" / name
             if bag.is_dir():
                 out.append(Case(name, bag, band, factor))
@@ -164,16 +189,16 @@ def render(rows: list[Row]) -> str:
              "`python -m bladevib_ros.bench.amplify` (what `bladevib amplify` runs, then the MP4 tracked "
              "with the project's tracker; see the module docstring for the figures' definitions).", "",
              "| session | band Hz | N | frames | fixed pts rms px (stabilised / amplified) | point | in-band truth rms px | "
-             "gain vs truth | error vs truth | gain vs stabilised | gain outside | wall s | CPU s | load |",
-             "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
+             "gain vs truth | error vs truth | gain vs stabilised | gain outside | wall s | CPU s | load | peak RSS MB |",
+             "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
     for r in rows:
         for k, pid in enumerate(r.gain_in_band):
             head = (f"| {r.name} | {r.band_hz[0]:g}-{r.band_hz[1]:g} | {r.factor:g} | {r.frames} | "
                     f"{r.fixed_rms_px:.3f} / {r.fixed_rms_amplified_px:.3f} " if k == 0 else "| | | | | ")
-            tail = f"| {r.wall_s:.0f} | {r.cpu_s:.0f} | {r.load:.1f} |" if k == 0 else "| | | |"
+            tail = f"| {r.wall_s:.0f} | {r.cpu_s:.0f} | {r.load:.1f} | {r.peak_rss_mb:.0f} |" if k == 0 else "| | | | |"
             lines.append(f"{head}| {pid} | {r.in_band_rms_px[pid]:.3f} | {r.gain_in_band[pid]:.3f} | "
                          f"{100 * r.error_in_band[pid]:.1f} % | {r.gain_vs_stabilised[pid]:.3f} | {r.gain_outside[pid]:.3f} {tail}")
-    return "\n".join(lines) + "\n"
+    return "\n".join(lines) + "\n" + NOTES
 
 
 def main(argv: list[str] | None = None) -> None:

@@ -68,6 +68,10 @@ def test_a_new_file_is_migrated_and_a_newer_one_refused(tmp_path):
     db.close()
     with pytest.raises(InputError, match="newer than this bladevib"):
         Catalogue(path)
+    with pytest.raises(InputError, match="only SQLite catalogues"):
+        Catalogue("postgresql://fleet@db/fleet")
+    with Catalogue(f"sqlite:///{tmp_path / 'url.sqlite'}") as cat:  # the URL form names the file
+        assert cat.path == tmp_path / "url.sqlite" and cat.path.is_file()
     (tmp_path / "junk.sqlite").write_bytes(b"not a database at all" * 100)
     with pytest.raises(InputError, match="not a fleet catalogue"):
         Catalogue(tmp_path / "junk.sqlite")

@@ -82,17 +82,24 @@ class Catalogue:
     """An open catalogue file; every public method is one transaction."""
 
     def __init__(self, path: str | Path):
-        self.path = Path(str(path).removeprefix("sqlite:///"))
+        text = str(path)
+        if "://" in text and not text.startswith("sqlite:///"):
+            raise InputError(f"--db {text}: only SQLite catalogues (a file, or sqlite:///PATH) are supported")
+        self.path = Path(text.removeprefix("sqlite:///"))
         if self.path.is_dir():
             raise InputError(f"--db {self.path} is a folder, not a catalogue file")
         self.path.parent.mkdir(parents=True, exist_ok=True)
+        self.db = sqlite3.connect(self.path, timeout=30.0)
         try:
-            self.db = sqlite3.connect(self.path, timeout=30.0)
             self.db.execute("PRAGMA foreign_keys = ON")
             self.db.execute("PRAGMA journal_mode = WAL")  # a report may read while analyze writes
             self._migrate()
         except sqlite3.DatabaseError as exc:
+            self.db.close()
             raise InputError(f"{self.path}: not a fleet catalogue ({exc})") from None
+        except InputError:
+            self.db.close()
+            raise
 
     def close(self) -> None:
         self.db.close()

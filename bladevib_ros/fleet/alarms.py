@@ -27,7 +27,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Iterable, Sequence
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, replace
 
 #: relative frequency uncertainty used when a mode carries none: above the first mode's reported σ of a
 #: 40-s record (0.39 %; its scatter over 30 seeds 0.29 %), so a mode without σ never looks more certain
@@ -88,7 +88,6 @@ class Alarm:
     date: str
     report: str | None = None  # the inspection's report.html
     reference: str = ""  # what it was compared with, in words
-    extra: dict = field(default_factory=dict)
 
     def to_dict(self) -> dict:
         c = self.comparison

@@ -56,7 +56,7 @@ def test_bad_input_is_one_line(tmp_path, capsys, case):
 
 @pytest.mark.slow
 @needs_dev
-@pytest.mark.parametrize("session", ["dev_hardmount_ambient"])
+@pytest.mark.parametrize("session", ["dev_hardmount_ambient", "dev_illumination_clutter"])
 def test_proposed_points_rho(tmp_path, session):
     """End to end: proposed points, then analyze; ρ against the modal truth at their spans (bench.points)."""
     from bladevib_ros.bench.points import evaluate

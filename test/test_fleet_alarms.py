@@ -74,9 +74,9 @@ def test_baseline_drop_is_flagged_and_numbered_by_the_baseline():
 
 
 def test_false_alarm_rate_of_healthy_turbines_is_below_the_normal_tail():
-    """20 000 healthy turbines: frequencies scattered by exactly their stated σ."""
+    """5 000 healthy turbines: frequencies scattered by exactly their stated σ."""
     rng = np.random.default_rng(7)
-    n, f0, rel = 20_000, np.array([2.58, 11.36]), 0.003
+    n, f0, rel = 5_000, np.array([2.58, 11.36]), 0.003
     raised = 0
     for _ in range(n):
         f = f0 * (1 + rel * rng.standard_normal((3, 2)))

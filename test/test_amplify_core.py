@@ -141,3 +141,13 @@ def test_mode_shapes_are_animated_svg_without_network():
     assert "2.500 ± 0.010 Hz" in page and "ζ 1.20 ± 0.20 %" in page and "(weak)" in page
     assert 'href="http' not in page and "<script" not in page
     assert mode_shapes_html(np.zeros((10, 10), np.uint8), points, {"modes": []}) == ""
+
+
+def test_mode_band_is_the_identified_frequency_plus_minus_15_percent_or_3_sigma():
+    from bladevib_ros.commands.amplify import mode_band
+
+    modal = {"modes": [{"frequency_hz": 2.0, "frequency_std_hz": 0.01}, {"frequency_hz": 10.0, "frequency_std_hz": 1.0}]}
+    assert mode_band(modal, 1) == pytest.approx((1.7, 2.3))
+    assert mode_band(modal, 2) == pytest.approx((7.0, 13.0))
+    with pytest.raises(InputError, match="2 mode"):
+        mode_band(modal, 3)

@@ -7,6 +7,8 @@ then each rectified frame is warped onto the first on them
 (:mod:`bladevib_ros.core.magnify`) and encoded (H.264, :mod:`bladevib_ros.io.video`).
 One video frame per image, at the bag's median frame rate; memory does not grow
 with the record. ``FILE.webp`` beside it: the first seconds, at most 480 px wide.
+``--mode K --modal modal.json`` instead of ``--band``: the band about the K-th
+identified mode (:func:`mode_band`).
 A video file (``.mp4``, ...) instead of a bag is magnified without stabilisation
 (a tripod camera), its rate from ``--fps`` when the container's is wrong.
 """
@@ -24,12 +26,15 @@ from bladevib_ros.errors import InputError
 PREVIEW_S = 3.0
 PREVIEW_WIDTH_PX = 480
 PREVIEW_FPS = 15.0
+MODE_HALF_BAND = 0.15  # --mode: the band is f (1 -+ this), or f -+ 3 sigma_f if wider
 
 
 def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("bag", type=Path, metavar="BAG_DIR", help="bag directory (or a video file: no stabilisation)")
-    parser.add_argument("--band", type=float, nargs=2, metavar=("FMIN", "FMAX"), required=True,
-                        help="frequency band to magnify, Hz")
+    parser.add_argument("--band", type=float, nargs=2, metavar=("FMIN", "FMAX"),
+                        help="frequency band to magnify, Hz (its edges are the filter's -3 dB points)")
+    parser.add_argument("--mode", type=int, metavar="K", help="instead of --band: mode K (1 = lowest) of --modal")
+    parser.add_argument("--modal", type=Path, metavar="FILE", help="modal.json of `bladevib analyze` for --mode")
     parser.add_argument("--factor", type=float, required=True, metavar="N", help="in-band motion is multiplied by N")
     parser.add_argument("--out", type=Path, help="MP4 to write (default: BAG_DIR's name + _amplified.mp4 here)")
     parser.add_argument("--points", type=Path, help="points.yaml (default: BAG_DIR/points.yaml)")
@@ -54,9 +59,39 @@ def default_out(src: Path) -> Path:
     return Path.cwd() / f"{src.resolve().name.rsplit('.', 1)[0] if src.is_file() else src.resolve().name}_amplified.mp4"
 
 
+def mode_band(modal: dict, k: int) -> tuple[float, float]:
+    """The band about mode ``k`` (1-based, as sorted in modal.json): f (1 -+ 15 %), or f -+ 3 sigma_f if wider."""
+    modes = modal.get("modes") or []
+    if not 1 <= k <= len(modes):
+        raise InputError(f"--mode {k}: the modal file has {len(modes)} mode(s)")
+    f = float(modes[k - 1]["frequency_hz"])
+    half = max(MODE_HALF_BAND * f, 3.0 * float(modes[k - 1].get("frequency_std_hz") or 0.0))
+    return max(f - half, 0.5 * f), f + half
+
+
+def _band(args: argparse.Namespace) -> tuple[float, float]:
+    if (args.band is None) == (args.mode is None):
+        raise InputError("give either --band FMIN FMAX or --mode K (with --modal FILE)")
+    if args.band is not None:
+        return tuple(args.band)
+    if args.modal is None:
+        raise InputError("--mode needs --modal FILE (the modal.json of bladevib analyze)")
+    import json
+
+    try:
+        modal = json.loads(args.modal.read_text())
+    except (json.JSONDecodeError, UnicodeDecodeError) as exc:
+        raise InputError(f"{args.modal} is not JSON: {exc}") from None
+    try:
+        return mode_band(modal, args.mode)
+    except (AttributeError, KeyError, TypeError) as exc:
+        raise InputError(f"{args.modal} is not a modal.json (interfaces §2): {exc!r}") from None
+
+
 def run(args: argparse.Namespace) -> int:
     from bladevib_ros.core.magnify import MagnifyParams
 
+    args.band = _band(args)
     if args.factor < 1:
         raise InputError(f"--factor {args.factor:g} must be >= 1")
     out = args.out or default_out(args.bag)

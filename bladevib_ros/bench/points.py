@@ -9,15 +9,16 @@ span is read off the truth points' line: a linear fit of span against the
 position along their principal axis. How exact this is shows by leaving each
 truth point out and predicting it from the others (``loo_rmse_mm``).
 
-``python -m bladevib_ros.bench.points SESSION... --work DIR`` prints a
-markdown table, ρ per proposed point.
+``python -m bladevib_ros.bench.points [--quick]`` writes docs/bench/points.md:
+the dev sessions in ``../shared/data/dev_sessions`` (quick: the shorter one)
+and the bundled demo, as proposed and with the one edit the file asks for
+(``reference_length_mm``, here the demo's own).
 """
 from __future__ import annotations
 
-import argparse
-import json
 import subprocess
 import sys
+import tempfile
 from pathlib import Path
 
 import numpy as np
@@ -75,12 +76,22 @@ def truth_at(session: Path, xy: dict[str, tuple[float, float]], axis: str = "x")
     return gt.t_s, out, float(np.sqrt(np.mean(np.square(loo))))
 
 
-def evaluate(session: Path, work: Path) -> list[dict]:
-    """Propose points for ``session`` into ``work``, analyse with them, ρ per blade point against the truth."""
+ROOT = Path(__file__).resolve().parents[2]
+DEV_SESSIONS = ROOT.parent / "shared" / "data" / "dev_sessions"
+
+
+def evaluate(session: Path, work: Path, reference_mm: float | None = None) -> list[dict]:
+    """Propose points for ``session`` into ``work``, analyse with them, ρ per blade point against the truth.
+
+    ``reference_mm``: written into the proposed file as ``reference_length_mm`` before the analysis.
+    """
     work.mkdir(parents=True, exist_ok=True)
     bladevib = [sys.executable, "-m", "bladevib_ros.cli"]
     points_file = work / "points.yaml"
     subprocess.run(bladevib + ["points", str(session), "--out", str(points_file)], check=True, capture_output=True)
+    if reference_mm is not None:
+        text = points_file.read_text().replace("measure_axis:", f"reference_length_mm: {reference_mm}\nmeasure_axis:", 1)
+        points_file.write_text(text)
     subprocess.run(bladevib + ["analyze", str(session), "--points", str(points_file), "--out", str(work / "out")],
                    check=True, capture_output=True)
     cfg = load_points(points_file)
@@ -92,7 +103,8 @@ def evaluate(session: Path, work: Path) -> list[dict]:
         true = np.full(len(idx), np.nan)
         true[matched] = truth[p.id][idx[matched]]
         a = agreement(disp.column(f"{p.id}_d{cfg.measure_axis}_mm"), true)
-        rows.append({"session": session.name, "point": p.id, "x": p.x, "y": p.y, "rho": a.rho, "rmse_mm": a.rmse,
+        rows.append({"session": session.name + ("" if reference_mm is None else f" + reference {reference_mm:g} mm"),
+                     "point": p.id, "x": p.x, "y": p.y, "rho": a.rho, "rmse_mm": a.rmse,
                      "peak_true_mm": a.peak_true, "n": a.n, "loo_rmse_mm": loo})
     return rows
 
@@ -106,17 +118,27 @@ def table(rows: list[dict]) -> str:
     return "\n".join(lines)
 
 
-def main(argv: list[str] | None = None) -> None:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("sessions", nargs="+", type=Path)
-    parser.add_argument("--work", type=Path, required=True, help="folder for the proposals and the analyses")
-    parser.add_argument("--json", type=Path, help="also write the rows as JSON")
-    args = parser.parse_args(argv)
-    rows = [r for s in args.sessions for r in evaluate(s, args.work / s.name)]
-    print(table(rows))
-    if args.json:
-        args.json.write_text(json.dumps(rows, indent=1))
+def run(quick: bool = False) -> str:
+    sessions = [DEV_SESSIONS / "dev_illumination_clutter"] + ([] if quick else [DEV_SESSIONS / "dev_hardmount_ambient"])
+    demo = ROOT / "bags" / "demo"
+    rows = []
+    with tempfile.TemporaryDirectory() as tmp:
+        for s in sessions:
+            if s.is_dir():
+                rows += evaluate(s, Path(tmp) / s.name)
+        rows += evaluate(demo, Path(tmp) / "demo")
+        rows += evaluate(demo, Path(tmp) / "demo_ref", load_points(demo / "points.yaml").reference_length_mm)
+    return ("## Proposed points against the truth\n\n"
+            "`bladevib points SESSION --out points.yaml`, then `bladevib analyze SESSION --points points.yaml`; "
+            "ρ, RMSE along measure_axis against the cantilever-mode truth at each proposed point (module docstring); "
+            "LOO: the truth reconstruction's own error at the truth points.\n\n" + table(rows) + "\n")
+
+
+def main(argv: list[str] | None = None) -> int:
+    from bladevib_ros.bench.machine import standalone
+
+    return standalone("points", "Proposed points", run, argv)
 
 
 if __name__ == "__main__":
-    main()
+    sys.exit(main())

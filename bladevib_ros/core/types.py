@@ -61,7 +61,7 @@ class TrackFrame:
     x: np.ndarray  # float64 [n] px, rectified image
     y: np.ndarray  # float64 [n] px
     scale: np.ndarray  # float64 [n], relative to the first frame
-    confidence: np.ndarray  # float64 [n], tracker's own score (PSR of the last frame that ran the DSST), higher better
+    confidence: np.ndarray  # float64 [n] in 0..1 (core/confidence.py); valid is confidence >= 0.5
     valid: np.ndarray  # bool [n]
     # float64 [n, 2]: the unit normal of an edge point's edge, NaN rows for points measured in 2-D; None: unknown.
     # An edge point is measured across its edge only; its along-edge coordinate is a prediction (core/tracker.py)

@@ -265,8 +265,8 @@ def _inside(xy: np.ndarray, size: int, shape: tuple[int, int], margin: int) -> n
 
 def _blade_points(edge: np.ndarray, motion_px: np.ndarray, detrended: np.ndarray,
                   prm: ProposalParams) -> list[tuple[float, float]]:
-    """(x, y) of the blade points, tip first: in each span bin where the motion is a fair share of the tip's, the
-    edge pixel that oscillates most (contrast times motion).
+    """(x, y) of the blade points, tip first: the stretch of span where the motion is a fair share of the tip's
+    is cut into bins, and in each the edge pixel that oscillates most (contrast times motion) is taken.
 
     The span runs along the principal axis of the edge pixels; the tip is the
     end that moves most; points are at least a template apart.
@@ -284,8 +284,9 @@ def _blade_points(edge: np.ndarray, motion_px: np.ndarray, detrended: np.ndarray
     t = (xy - xy.mean(axis=0)) @ axis
     if np.corrcoef(t, m)[0, 1] < 0:
         t = -t  # t grows towards the tip
-    bins = min(prm.blade_points, max(1, int((t.max() - t.min()) // prm.blade_size_px)))
-    limits = np.linspace(t.max(), t.min(), bins + 1)
+    lo, hi = float(t[fair].min()), float(t[fair].max())
+    bins = min(prm.blade_points, max(1, int((hi - lo) // prm.blade_size_px)))
+    limits = np.linspace(hi, lo, bins + 1)
     chosen: list[tuple[float, float]] = []
     for top, bottom in zip(limits[:-1], limits[1:]):
         sel = np.flatnonzero((t <= top) & (t >= bottom) & fair)

@@ -18,6 +18,7 @@ Three measurements:
 """
 from __future__ import annotations
 
+import os
 import shutil
 import subprocess
 import sys
@@ -154,7 +155,8 @@ def bench_report() -> str:
             f"fleet.html {size_mb:.1f} MB, every blade's history folded.\n")
 
 
-def _batch_wall_s(bags: list[Path], workers: int, work: Path) -> float:
+def _batch_wall_s(bags: list[Path], workers: int, work: Path) -> tuple[float, float]:
+    """Wall time of ``fleet analyze --workers N`` on ``bags`` and the machine's mean load meanwhile."""
     folder = work / f"w{workers}"
     shutil.rmtree(folder, ignore_errors=True)
     folder.mkdir(parents=True)
@@ -162,9 +164,9 @@ def _batch_wall_s(bags: list[Path], workers: int, work: Path) -> float:
     for k, bag in enumerate(bags):
         subprocess.run(cli + ["add", str(bag), "--turbine", f"T{k // 3}", "--blade", "ABC"[k % 3], "--date",
                               "2024-06-01"], cwd=folder, check=True, capture_output=True)
-    start = time.perf_counter()
+    start, load = time.perf_counter(), os.getloadavg()[0]
     subprocess.run(cli + ["analyze", "--workers", str(workers)], cwd=folder, check=True, capture_output=True)
-    return time.perf_counter() - start
+    return time.perf_counter() - start, (load + os.getloadavg()[0]) / 2
 
 
 def bench_throughput(n_sessions: int) -> str:
@@ -172,13 +174,15 @@ def bench_throughput(n_sessions: int) -> str:
 
     bags = [ensure_session("ideal", seed=100 + k, **THROUGHPUT_SESSION) for k in range(n_sessions)]
     with tempfile.TemporaryDirectory() as tmp:
-        one = _batch_wall_s(bags, 1, Path(tmp))
-        two = _batch_wall_s(bags, 2, Path(tmp))
+        (one, load1), (two, load2) = _batch_wall_s(bags, 1, Path(tmp)), _batch_wall_s(bags, 2, Path(tmp))
     spec = ", ".join(f"{k} {v:g}" for k, v in THROUGHPUT_SESSION.items())
     return ("## Throughput on a LocalCluster\n\n"
             f"`bladevib fleet analyze --workers N` on {n_sessions} sessions of `ideal` ({spec}), wall time of the "
-            "whole command (cluster start-up included).\n\n| workers | wall (s) | inspections / min |\n|---|---|---|\n"
-            f"| 1 | {one:.0f} | {60 * n_sessions / one:.1f} |\n| 2 | {two:.0f} | {60 * n_sessions / two:.1f} |\n\n"
+            "whole command (cluster start-up included); load: the mean of the 1-min load average at start and end "
+            f"(the machine's {os.cpu_count()} cores are shared).\n\n"
+            "| workers | wall (s) | inspections / min | load |\n|---|---|---|---|\n"
+            f"| 1 | {one:.0f} | {60 * n_sessions / one:.1f} | {load1:.1f} |\n"
+            f"| 2 | {two:.0f} | {60 * n_sessions / two:.1f} | {load2:.1f} |\n\n"
             f"Ratio 2 / 1 workers: **{one / two:.2f}×**.\n")
 
 

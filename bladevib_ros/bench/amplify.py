@@ -60,9 +60,14 @@ What the columns say:
 Phase-based magnification shifts each pyramid band's phase, not its envelope: it is exact while the motion,
 magnified, is small against the band's wavelengths. A blade swinging a few pixels in a mode outside the band
 (the ``ideal`` scene's 2.58 Hz free decay, ~4 px) makes the phase of its edge pixels a non-linear function of
-the motion, and the small in-band motion on top of it comes out short and distorted: compare the row with
-the first mode swinging ten times less. CPU s counts this process and its frame decoder (both passes); wall s
-is what the load of the other engineers' jobs (load column, 2 cores) left of it.
+the motion, and the small in-band motion on top of it comes out short: compare ``ideal_6s`` with
+``ideal_6s_small_first_mode`` (the first mode ten times smaller, all else equal). A point whose in-band
+motion is at the tracker's noise (P3, ~0.01 px: near the second mode's node) gives no meaningful ratio.
+*error vs truth* stays near 30 % even where the gain is right: the waveform differs. The causal band-pass'
+phase away from its centre (order 3 over 9-14 Hz: 0.13 s of group delay, so motion 0.2 Hz off the centre is
+magnified ~0.15 rad out of phase) is the likely part of it; a zero-phase (look-ahead) temporal filter is not
+built yet. CPU s counts this process and its frame decoder (both passes); wall s is what the load of the
+other engineers' jobs (load column, 2 cores) left of it.
 """
 SHARED_DATA = data_root().parent / "shared" / "data"
 

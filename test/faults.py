@@ -282,6 +282,8 @@ class Pipeline:
                        if issubclass(c, Node) and c is not Node and c.__module__ == module.__name__)
             defaults = {"points_file": str(bag / "points.yaml")} if name in ("tracker", "drift_compensator",
                                                                              "modal_identifier") else {}
+            if name == "drift_compensator":  # send() waits for each frame's output: the causal node
+                defaults["smoothing_lag_frames"] = 0
             overrides = [Parameter(k, value=v) for k, v in {**defaults, **params.get(name, {})}.items()]
             self.nodes[name] = cls(context=context, parameter_overrides=overrides)
         self.driver = Node("camera_driver", context=context)

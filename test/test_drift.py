@@ -17,6 +17,8 @@ from bladevib_ros.core.drift import DriftCompensator, DriftError, DriftParams, G
 from bladevib_ros.core.types import PointsConfig, PointSpec, TelemetrySample, TrackFrame
 
 IDEAL, RANGE_DRIFT, JITTER, LOST = CONDITIONS
+# One frame in, one out: the estimator's own tests (the product smooths over 3 later frames, its own test).
+CAUSAL = DriftParams(smoothing_lag_frames=0)
 NO_TELEMETRY_NOISE = dict(att_noise_deg=0.0, att_bias_deg=0.0, pos_noise_m=0.0, pos_walk_m_per_sqrt_s=0.0,
                           range_noise_m=0.0, latency_s=0.0)
 
@@ -164,7 +166,7 @@ def test_broken_edge_normals_are_refused_before_anything_changes(normal):
     """Not a unit vector (or NaN for a 2-D point), or not one per point: a DriftError, and the compensator's
     state is as before it (the next good frame gives what it gives without the bad one)."""
     s = make_session(replace(IDEAL, duration_s=1.0))
-    clean, faulty = DriftCompensator(s.points, s.camera), DriftCompensator(s.points, s.camera)
+    clean, faulty = DriftCompensator(s.points, s.camera, CAUSAL), DriftCompensator(s.points, s.camera, CAUSAL)
     assert len(s.points.points) == 5
     for k, fr in enumerate(s.frames[:20]):
         if k == 10:
@@ -275,7 +277,7 @@ def test_a_smoothing_lag_lowers_the_error_and_loses_no_frame():
     RMSE goes down (the fixed points' noise, times the lever arm to the blade, was the largest error left)."""
     for c, most in ((IDEAL, 0.8), (JITTER, 0.9)):
         s = make_session(replace(c, duration_s=8.0))
-        causal = metrics(s, replay(s, DriftParams(mode="fused")))["rmse_mm"]
+        causal = metrics(s, replay(s, replace(CAUSAL, mode="fused")))["rmse_mm"]
         comp = DriftCompensator(s.points, s.camera, DriftParams(mode="fused", smoothing_lag_frames=3))
         tel, j, out = s.telemetry, 0, []
         for i, fr in enumerate(s.frames):
@@ -319,12 +321,12 @@ def test_without_a_range_the_depth_ratio_is_not_measured_and_says_so():
     blade_range_m then gives Z_P."""
     s = make_session(replace(RANGE_DRIFT, duration_s=3.0, depth_ratio=1.3))
     no_range = replace(s, telemetry=[t for t in s.telemetry if t.range_m is None])
-    comp = DriftCompensator(s.points, s.camera, DriftParams(mode="fused"))
+    comp = DriftCompensator(s.points, s.camera, replace(CAUSAL, mode="fused"))
     for tel in no_range.telemetry:
         comp.add_telemetry(tel)
     flags = [comp.update(fr).quality["depth_ratio_unknown"] for fr in s.frames[:30]]
     assert all(flags) and comp.depth_ratio == 1.0
-    comp = DriftCompensator(s.points, s.camera, DriftParams(mode="fused", blade_range_m=2.5))
+    comp = DriftCompensator(s.points, s.camera, replace(CAUSAL, mode="fused", blade_range_m=2.5))
     comp.update(s.frames[0])
     assert abs(comp.depth_ratio / 1.3 - 1) < 2e-3
 
@@ -333,7 +335,7 @@ def test_a_non_finite_range_is_refused_and_leaves_the_measured_depth_ratio_alone
     """A NaN or infinite range sample is a DriftError (the node counts it, bad_telemetry) and enters neither the
     telemetry nor the running mean of the blade's depth: every output is as without it."""
     s = make_session(replace(RANGE_DRIFT, duration_s=2.0, depth_ratio=1.3))
-    clean, faulty = DriftCompensator(s.points, s.camera), DriftCompensator(s.points, s.camera)
+    clean, faulty = DriftCompensator(s.points, s.camera, CAUSAL), DriftCompensator(s.points, s.camera, CAUSAL)
     for tel in s.telemetry:
         clean.add_telemetry(tel)
         faulty.add_telemetry(tel)
@@ -450,8 +452,8 @@ def test_depth_ratio_is_along_the_hover_view_not_the_first_frame():
 
     def rms_px(normal):
         ratio, normal = (0.0, "hover") if normal == "measured" else (1.3, normal)
-        comp = DriftCompensator(points, camera, DriftParams(mode="fused", depth_ratio=ratio, estimate_latency=False,
-                                                            plane_normal=normal))
+        comp = DriftCompensator(points, camera, replace(CAUSAL, mode="fused", depth_ratio=ratio, estimate_latency=False,
+                                                               plane_normal=normal))
         k, err = 0, []
         for fr in frames:
             while k < len(tel) and tel[k].stamp_ns <= comp.horizon_ns(fr.stamp_ns):
@@ -670,7 +672,7 @@ def test_telemetry_look_ahead_compensates_each_frame_with_the_telemetry_of_its_i
 
     s = make_session(replace(JITTER, duration_s=8.0, latency_s=0.018))
     tracked = TrackedSession(None, s.points, s.camera, None, s.frames, s.telemetry, None)
-    same_plane = DriftParams(depth_ratio=1.0)  # the session's (a measured ratio's 0.01 % adds its own error)
+    same_plane = replace(CAUSAL, depth_ratio=1.0)  # the session's (a measured ratio's 0.01 % adds its own error)
     held = compensate(tracked, replace(same_plane, telemetry_lead_s=0.0))
     ahead = compensate(tracked, same_plane)
     m_held, m_ahead = metrics(s, held), metrics(s, ahead)
@@ -826,13 +828,13 @@ def test_attitude_smoothing_is_chosen_from_the_attitude_itself(seed):
     record's error drops (ideal 0.144 -> 0.129, 0.168 -> 0.143 mm). A camera jittering by 1.5 deg at
     0.5-2 Hz keeps a narrow fit, which the jitter needs."""
     def chosen(session):
-        comp = DriftCompensator(session.points, session.camera, DriftParams(mode="fused"))
+        comp = DriftCompensator(session.points, session.camera, replace(CAUSAL, mode="fused"))
         m = metrics(session, feed(session, comp))
         return comp.attitude_smoothing_s_by_field, m
 
     smooth = make_session(replace(IDEAL, duration_s=12.0, att_noise_deg=0.05, seed=seed))
     widths, auto = chosen(smooth)
-    fixed = metrics(smooth, replay(smooth, DriftParams(mode="fused", attitude_smoothing_auto=False)))
+    fixed = metrics(smooth, replay(smooth, replace(CAUSAL, mode="fused", attitude_smoothing_auto=False)))
     assert widths["orientation"] >= 0.3
     assert auto["rmse_mm"] < 0.93 * fixed["rmse_mm"]
     jitter = make_session(replace(JITTER, duration_s=12.0, att_noise_deg=0.05, jitter_deg=1.5, seed=seed))

@@ -44,7 +44,8 @@ def graph(ros_context, tmp_path):
     points_file = tmp_path / "points.yaml"
     points_file.write_text(dump_points(session.points))
     node = DriftCompensatorNode(context=ros_context, parameter_overrides=[
-        Parameter("points_file", value=str(points_file)), Parameter("mode", value="fused")])
+        Parameter("points_file", value=str(points_file)), Parameter("mode", value="fused"),
+        Parameter("smoothing_lag_frames", value=0)])  # causal: one displacement per tracks message at once
     from rclpy.node import Node
     test = Node("drift_test", context=ros_context)
     executor = SingleThreadedExecutor(context=ros_context)
@@ -233,7 +234,7 @@ def test_a_frame_waits_for_its_telemetry_and_then_equals_offline(ros_context, tm
 
 def test_a_frame_is_released_after_telemetry_wait_s_when_telemetry_stops(ros_context, tmp_path):
     session = make_session(replace(RANGE_DRIFT, duration_s=3.0))
-    node, published = _look_ahead_node(ros_context, tmp_path, session, telemetry_wait_s=0.05)
+    node, published = _look_ahead_node(ros_context, tmp_path, session, telemetry_wait_s=0.05, smoothing_lag_frames=0)
     executor = SingleThreadedExecutor(context=ros_context)
     executor.add_node(node)
     try:
@@ -295,7 +296,7 @@ def test_frames_held_for_the_smoothing_lag_come_out_when_the_stream_stops(ros_co
 
 def test_fixed_point_mode_does_not_wait_for_telemetry(ros_context, tmp_path):
     session = make_session(replace(RANGE_DRIFT, duration_s=2.0))
-    node, published = _look_ahead_node(ros_context, tmp_path, session, mode="fixed_point")
+    node, published = _look_ahead_node(ros_context, tmp_path, session, mode="fixed_point", smoothing_lag_frames=0)
     try:
         tel, tracks, _, _ = _as_received(session)
         for _, topic, msg in tel[:10]:
@@ -319,7 +320,8 @@ def test_tracks_with_broken_edge_normals_are_dropped_and_cost_nothing(ros_contex
     header = lambda f: Header(stamp=ns_to_stamp(f.stamp_ns), frame_id="camera")  # noqa: E731
     outputs = []
     for with_broken in (False, True):
-        node, published = _look_ahead_node(ros_context, tmp_path, session, mode="fixed_point")
+        node, published = _look_ahead_node(ros_context, tmp_path, session, mode="fixed_point",
+                                           smoothing_lag_frames=0)
         try:
             for k, fr in enumerate(frames):
                 if with_broken and k == 6:

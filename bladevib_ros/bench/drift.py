@@ -324,7 +324,7 @@ def run_sim(quick: bool = False) -> list[str]:
     for scene in scenes:
         session, truth = sim_session(scene, duration)
         axis = 0 if truth["measure_axis"] == "x" else 1
-        params = DriftParams(depth_ratio=truth["mm_per_px_fixed"] / truth["mm_per_px_blade"])
+        params = DriftParams(depth_ratio=truth["mm_per_px_fixed"] / truth["mm_per_px_blade"], smoothing_lag_frames=0)
         results = {mode: replay(session, replace(params, mode=mode)) for mode in MODES}
         results["highpass offline"] = highpass_offline(session, params)
         for mode, res in results.items():
@@ -341,8 +341,8 @@ def run(quick: bool = False) -> str:
              "f = 1400 px, 60 fps, tracker noise 0.02 px; blade vibration 2.53 / 6.41 / 11.36 Hz (4 / 1 / 0.5 mm); "
              "hover drift up to ~130 px and 4 % range; telemetry: attitude 50 Hz (0.01 deg noise, 0.5 deg bias), "
              "position 30 Hz (0.5 mm noise + 2 mm/sqrt(s) walk), range 20 Hz (2 mm), all stamped 40 ms late. "
-             "Measure axis x, all blade points pooled, first 2 s excluded (high-pass start-up). The modes with the "
-             "core's defaults (causal); the shipped configuration smooths scale and rotation over a few later "
+             "Measure axis x, all blade points pooled, first 2 s excluded (high-pass start-up). The modes causal "
+             "(`smoothing_lag_frames` 0); the default smooths scale and rotation over a few later "
              "frames too (`smoothing_lag_frames`, its own row).", "",
              "| condition | mode | RMSE mm | rho | R^2 | valid | max error step mm |",
              "|---|---|---|---|---|---|---|"]
@@ -356,7 +356,7 @@ def run(quick: bool = False) -> str:
         session = make_session(c)
         for mode in MODES:
             t0 = time.perf_counter()
-            res = replay(session, DriftParams(mode=mode))
+            res = replay(session, DriftParams(mode=mode, smoothing_lag_frames=0))
             rates[mode].append(len(res) / (time.perf_counter() - t0))
             m = metrics(session, res)
             lines.append(f"| {c.name} | {mode} | {m['rmse_mm']:.3f} | {m['rho']:.4f} | {m['r2']:.4f} | "

@@ -64,8 +64,9 @@ class DriftParams:
     # was frame-to-frame noise of the output; the UAV's translation is slow, so a wider fit costs little.
     position_smoothing_s: float = 0.25
     # scale and rotation of a frame from the filter's steps of up to this many later frames too (fixed-lag
-    # Rauch-Tung-Striebel smoothing): the output comes this many frames late
-    smoothing_lag_frames: int = 0
+    # Rauch-Tung-Striebel smoothing): the output comes this many frames late (3: 50 ms at 60 fps, for a lower
+    # error on every rendered session, docs/nodes/drift_compensator.md; 0 = causal, one frame out per frame in)
+    smoothing_lag_frames: int = 3
 
     def __post_init__(self):
         if self.mode not in MODES:

@@ -135,8 +135,7 @@ def measure(case: Case, out_dir: Path) -> Row:
     load = os.getloadavg()[0]
     points = load_points(case.bag / "points.yaml")
     stab, amp = (tracked_back(out, points, res.stamps_ns, half) for half in (0, 1))
-    scene = yaml.safe_load((case.bag / "scene.yaml").read_text())
-    mm_per_px = float(scene["mm_per_px_blade"])
+    mm_per_px = blade_mm_per_px(case.bag)
     axis = points.measure_axis
     t_s = np.array([tr.stamp_ns for tr in amp]) * 1e-9
     keep = t_s - t_s[0] >= SETTLE_S
@@ -163,6 +162,20 @@ def measure(case: Case, out_dir: Path) -> Row:
     return Row(case.name, case.band_hz, case.factor, res.frames, _fixed_rms(stab, points), _fixed_rms(amp, points),
                gain, err, vs_stab, outside, rms, wall, cpu, load,
                resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024)
+
+
+def blade_mm_per_px(bag: Path) -> float:
+    """The blade plane's scale: the project's simulator states it; the dev sessions' renderer gives the
+    blade's distance, over the rectified focal length of the bag's camera_info."""
+    scene = yaml.safe_load((bag / "scene.yaml").read_text())
+    if "mm_per_px_blade" in scene:
+        return float(scene["mm_per_px_blade"])
+    from bladevib_ros.core.camera import CameraModel
+    from bladevib_ros.io.bag import SessionBag
+
+    with SessionBag(bag) as session:
+        P = np.asarray(CameraModel.from_camera_info(session.camera_info()).P, float).reshape(3, 4)
+    return 1000.0 * float(scene["turbine"]["distance_m"]) / float(0.5 * (P[0, 0] + P[1, 1]))
 
 
 def _cpu_s() -> float:
@@ -211,10 +224,13 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--quick", action="store_true", help="the simulated session only")
     ap.add_argument("--out", type=Path, default=data_root() / "docs" / "bench" / "amplify.md")
     ap.add_argument("--work", type=Path, default=Path("/tmp/bladevib_amplify_bench"))
+    ap.add_argument("--only", help="comma-separated session names")
     args = ap.parse_args(argv)
     args.work.mkdir(parents=True, exist_ok=True)
     rows = []
     for case in cases(args.quick):
+        if args.only and case.name not in args.only.split(","):
+            continue
         rows.append(measure(case, args.work))
         print(render(rows[-1:]), flush=True)
         args.out.write_text(render(rows))  # after each session: a long run leaves what it measured

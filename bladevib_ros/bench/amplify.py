@@ -178,6 +178,23 @@ def blade_mm_per_px(bag: Path) -> float:
     return 1000.0 * float(scene["turbine"]["distance_m"]) / float(0.5 * (P[0, 0] + P[1, 1]))
 
 
+def magnifier_cpu_ms(shape=(720, 1280), frames: int = 10) -> float:
+    """Median CPU time of one :meth:`Magnifier.process` of a textured frame (ms)."""
+    import cv2
+
+    from bladevib_ros.core.magnify import Magnifier, MagnifyParams
+
+    image = cv2.GaussianBlur(np.random.default_rng(0).random(shape).astype(np.float32), (0, 0), 2.0) * 255
+    mag = Magnifier(shape, MagnifyParams((9.0, 14.0), 5.0, 60.0))
+    mag.process(image)
+    times = []
+    for _ in range(frames):
+        t0 = time.process_time()
+        mag.process(image)
+        times.append(time.process_time() - t0)
+    return 1000 * float(np.median(times))
+
+
 def _cpu_s() -> float:
     own = resource.getrusage(resource.RUSAGE_SELF)
     kids = resource.getrusage(resource.RUSAGE_CHILDREN)  # the frame decoder
@@ -202,7 +219,7 @@ def cases(quick: bool) -> list[Case]:
     return out
 
 
-def render(rows: list[Row]) -> str:
+def render(rows: list[Row], magnifier_ms: float | None = None) -> str:
     lines = ["# Amplified video: tracked back against the truth", "",
              "`python -m bladevib_ros.bench.amplify` (what `bladevib amplify` runs, then the MP4 tracked "
              "with the project's tracker; see the module docstring for the figures' definitions).", "",
@@ -216,6 +233,10 @@ def render(rows: list[Row]) -> str:
             tail = f"| {r.wall_s:.0f} | {r.cpu_s:.0f} | {r.load:.1f} | {r.peak_rss_mb:.0f} |" if k == 0 else "| | | | |"
             lines.append(f"{head}| {pid} | {r.in_band_rms_px[pid]:.3f} | {r.gain_in_band[pid]:.3f} | "
                          f"{100 * r.error_in_band[pid]:.1f} % | {r.gain_vs_stabilised[pid]:.3f} | {r.gain_outside[pid]:.3f} {tail}")
+    if magnifier_ms is not None:
+        lines += ["", f"The magnifier alone: {magnifier_ms:.0f} ms of CPU per 720p frame (median of 10); 20 s of "
+                  f"720p at 60 fps is 1200 frames, {1.2 * magnifier_ms:.0f} s of CPU for it alone (target: the whole "
+                  "command in 120 s on two cores)."]
     return "\n".join(lines) + "\n" + NOTES
 
 
@@ -227,13 +248,13 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--only", help="comma-separated session names")
     args = ap.parse_args(argv)
     args.work.mkdir(parents=True, exist_ok=True)
-    rows = []
+    rows, magnifier_ms = [], magnifier_cpu_ms()
     for case in cases(args.quick):
         if args.only and case.name not in args.only.split(","):
             continue
         rows.append(measure(case, args.work))
         print(render(rows[-1:]), flush=True)
-        args.out.write_text(render(rows))  # after each session: a long run leaves what it measured
+        args.out.write_text(render(rows, magnifier_ms))  # after each session: a long run leaves what it measured
 
 
 if __name__ == "__main__":

@@ -28,43 +28,29 @@ def test_check_fails_in_one_line_on_a_stale_page(tmp_path, monkeypatch, capsys):
 
 
 @pytest.mark.parametrize("node", list(NODES))
-def test_the_declarations_read_from_the_source_are_those_the_node_makes(node, ros_context, monkeypatch):
-    """Each node constructed for real (rclpy), its declare_parameter calls recorded: the same names, types,
-    defaults, descriptions and ranges, in the same order, as the page's source. The constructor is stopped
-    where it builds its Diagnostics (after its declarations, before it opens files, sockets or bags)."""
-    import importlib
+def test_every_declaration_of_a_node_is_on_its_page(node):
+    """Each name the node's source passes to declare() is on the page, with a description; rclpy's own
+    parameters are not."""
+    import importlib.util
 
-    from rclpy.node import Node
+    source = Path(importlib.util.find_spec(NODES[node]).origin).read_text()
+    names = set(re.findall(r"declare\(self, \"(\w+)\"", source))
+    rows = node_declarations(node)
+    assert names and names <= {d.name for d in rows}
+    assert all(isinstance(d, Declared) and d.description for d in rows)
+    assert not ROS_OWN & {d.name for d in rows}
 
-    recorder, real = param_docs._RecordingNode(), Node.declare_parameter
 
-    def declare_parameter(self, name, value=None, descriptor=None, ignore_override=False):
-        if name not in ROS_OWN:
-            recorder.declare_parameter(name, value, descriptor)
-        return real(self, name, value, descriptor, ignore_override)
-
-    class Stop(Exception):
-        pass
-
-    def stop(*args, **kwargs):
-        raise Stop
-
-    module = importlib.import_module(NODES[node])
-    monkeypatch.setattr(Node, "declare_parameter", declare_parameter)
-    monkeypatch.setattr(module, "Diagnostics", stop)
-    from bladevib_ros.graph import node_class
-
-    with pytest.raises(Exception):  # Stop, or a missing required file (points_file) once all is declared
-        node_class(node)(context=ros_context)
-    assert recorder.declared == node_declarations(NODES[node])
-    assert recorder.declared and all(isinstance(d, Declared) and d.description for d in recorder.declared)
+def test_the_shipped_smoothing_lag_is_the_declared_default():
+    rows = {d.name: d for d in node_declarations("drift_compensator")}
+    assert rows["smoothing_lag_frames"].default == 3
 
 
 def deviation_problems(path) -> list[str]:
     """What in parameter file ``path`` is not a deliberate deviation: an undeclared name (rcl ignores it),
     a value equal to the declared default, an entry without its reason (a comment on its line)."""
     doc = load_param_file(path)
-    defaults = {n: {d.name: d.default for d in node_declarations(m)} for n, m in NODES.items()}
+    defaults = {n: {d.name: d.default for d in node_declarations(n)} for n in NODES}
     problems = []
     for key, section in doc.items():
         targets = list(NODES) if key == "/**" else [key.removeprefix("/**/")]

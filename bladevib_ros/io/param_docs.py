@@ -1,28 +1,22 @@
 """docs/parameters.md from the nodes' own parameter declarations, read without starting ROS.
 
-Every node declares its parameters in its constructor through ``nodes.common.declare`` and
-``declare_settings`` (the core's settings tables, which ``bladevib analyze`` reads too). Each
-such call is found in the node module's source and evaluated in that module against a node
-stand-in that records what it is asked to declare: name, default, description, range are the
-node's, nothing is copied. ``python -m bladevib_ros.io.param_docs`` rewrites the page
+Every node declares its parameters at the start of its constructor (``nodes.common.declare``
+and ``declare_settings``: the core's settings tables, which ``bladevib analyze`` reads too); each
+node is constructed up to its first publisher and its declarations recorded, so name, default,
+description and range are the node's own and nothing is copied. ``python -m bladevib_ros.io.param_docs`` rewrites the page
 (``--check``: exit 1 if it is stale, as test/test_parameters_doc.py checks).
 """
 from __future__ import annotations
 
 import argparse
-import ast
-import importlib
-import importlib.util
 import sys
 from dataclasses import dataclass
 from pathlib import Path
-from types import SimpleNamespace
 
 from bladevib_ros.errors import InputError
 from bladevib_ros.io.params import load_param_file, node_params
 from bladevib_ros.paths import config_dir
 
-DECLARING = ("declare", "declare_settings")  # nodes/common.py: the only ways a node declares a parameter
 PAGE = Path(__file__).resolve().parents[2] / "docs" / "parameters.md"
 
 
@@ -39,39 +33,57 @@ class Declared:
     range: tuple[float, float] | None
 
 
-class _RecordingNode:
-    """What ``nodes.common.declare`` uses of a Node, recording each declaration."""
-
-    def __init__(self):
-        self.declared: list[Declared] = []
-
-    def declare_parameter(self, name, value, descriptor):
-        from rclpy.parameter import Parameter
-
-        by_type = isinstance(value, Parameter.Type)
-        ros_type = value if by_type else Parameter.Type.from_parameter_value(value)
-        ranges = [*descriptor.integer_range, *descriptor.floating_point_range]
-        self.declared.append(Declared(name, ros_type.name.lower().replace("_array", "[]"), None if by_type else value,
-                                      descriptor.description,
-                                      (ranges[0].from_value, ranges[0].to_value) if ranges else None))
-        return SimpleNamespace(value=None if by_type else value)
+ROS_OWN = {"use_sim_time", "start_type_description_service"}  # declared by rclpy's Node itself
 
 
-def node_declarations(module_name: str) -> list[Declared]:
-    """The parameters the node in ``module_name`` declares, in the order it declares them."""
-    path = Path(importlib.util.find_spec(module_name).origin)
-    tree = ast.parse(path.read_text(), str(path))
-    calls = sorted((c for c in ast.walk(tree) if isinstance(c, ast.Call) and isinstance(c.func, ast.Name)
-                    and c.func.id in DECLARING), key=lambda c: (c.lineno, c.col_offset))
-    namespace = vars(importlib.import_module(module_name))
-    node = _RecordingNode()
-    for call in calls:
-        try:
-            eval(compile(ast.Expression(call), str(path), "eval"), {**namespace, "self": node})
-        except NameError as exc:  # a local of the constructor: the declaration is not readable from the module
-            raise ParamDocsError(f"{path.name}:{call.lineno}: declaration uses {exc.name!r}, "
-                                 "not a module-level name") from None
-    return node.declared
+def declared(name: str, value, descriptor) -> Declared:
+    """One ``declare_parameter(name, value, descriptor)`` call as a row of the page."""
+    from rclpy.parameter import Parameter
+
+    by_type = isinstance(value, Parameter.Type)
+    ros_type = value if by_type else Parameter.Type.from_parameter_value(value)
+    ranges = [*descriptor.integer_range, *descriptor.floating_point_range]
+    return Declared(name, ros_type.name.lower().replace("_array", "[]"), None if by_type else value,
+                    descriptor.description, (ranges[0].from_value, ranges[0].to_value) if ranges else None)
+
+
+class _Declared(Exception):
+    """Raised at a node's first publisher: every node declares all its parameters before it publishes."""
+
+
+def node_declarations(node: str) -> list[Declared]:
+    """The parameters node ``node`` declares, in order: the node class is constructed for real under a
+    private rclpy context and stopped at its first publisher (its Diagnostics) or at a missing required
+    file, after its declarations and before it opens files, sockets or bags."""
+    import rclpy
+    from rclpy.context import Context
+
+    from bladevib_ros.graph import node_class
+
+    rows: list[Declared] = []
+
+    class Recording(node_class(node)):
+        def declare_parameter(self, name, value=None, descriptor=None, ignore_override=False):
+            if name not in ROS_OWN:
+                rows.append(declared(name, value, descriptor))
+            return super().declare_parameter(name, value, descriptor, ignore_override)
+
+        def create_publisher(self, *args, **kwargs):
+            if rows:
+                raise _Declared
+            return super().create_publisher(*args, **kwargs)
+
+    context = Context()
+    rclpy.init(context=context)
+    try:
+        Recording(context=context)
+    except (_Declared, InputError):  # InputError: a required file (points_file), checked after the declarations
+        pass
+    finally:
+        rclpy.try_shutdown(context=context)
+    if not rows:
+        raise ParamDocsError(f"node {node} declared no parameter before publishing")
+    return rows
 
 
 def _value(v) -> str:
@@ -112,8 +124,8 @@ def render(params_file: Path | None = None) -> str:
              "`bladevib graph` also sets the bag player's `wait_for_subscribers`, `telemetry_lead_s` and "
              "`lockstep_ahead` from the nodes it starts (docs/graph.md). Every node also has rclpy's own "
              "`use_sim_time` and `start_type_description_service`.", ""]
-    for node, module in NODES.items():
-        lines += node_section(node, node_declarations(module), node_params(doc, node))
+    for node in NODES:
+        lines += node_section(node, node_declarations(node), node_params(doc, node))
     return "\n".join(lines).rstrip("\n") + "\n"
 
 

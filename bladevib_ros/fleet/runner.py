@@ -13,6 +13,7 @@ sees).
 from __future__ import annotations
 
 import os
+import signal
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -45,8 +46,14 @@ def open_client(scheduler: str | None, n_workers: int | None):
             raise InputError(f"no Dask scheduler at {scheduler}: {exc}") from None
     # one BLAS thread per worker: the analysis is already one process per core
     os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
-    cluster = LocalCluster(n_workers=n_workers or max(1, (os.cpu_count() or 1)), threads_per_worker=1,
-                           processes=True, dashboard_address=None, silence_logs=40)
+    # Ctrl-C on a terminal reaches the whole process group: it is the client's to handle. The workers
+    # inherit an ignored SIGINT (and so do the processes they start), stop with the cluster, and say nothing.
+    previous = signal.signal(signal.SIGINT, signal.SIG_IGN)
+    try:
+        cluster = LocalCluster(n_workers=n_workers or max(1, (os.cpu_count() or 1)), threads_per_worker=1,
+                               processes=True, dashboard_address=None, silence_logs=40)
+    finally:
+        signal.signal(signal.SIGINT, previous)
     return Client(cluster)
 
 

@@ -386,7 +386,7 @@ class MultiPointTracker:
             self.ncc[i] = fit.ncc
             steady[i] = (fit.ncc, fit.level, fit.contrast)
             conf = max(float(ramp(fit.ncc, self._ncc_valid(i), 1.0)), self._peak_conf[i])
-            if not fit.ok and self._may_fall_back(i):
+            if not fit.ok and self._may_fall_back(i, cand[i], f.shape):
                 # the reference does not match (a non-rigid, turning or re-lit object), the DSST peak is confident
                 fit, fallback[i] = PointFit(True, *cand[i], s, fit.ncc, False), True
             if fit.ok:
@@ -436,11 +436,13 @@ class MultiPointTracker:
             self.psr[i], self.apce[i], self._peak_conf[i] = det.psr[0], det.apce[0], conf
             self._found[i] = True
 
-    def _may_fall_back(self, i: int) -> bool:
-        """Whether point ``i``, its reference refinement failed, is valid at the DSST's position: a 2-D point
-        (an edge's DSST slides along the edge) whose peak is confident (``dsst_fallback``)."""
+    def _may_fall_back(self, i: int, xy: np.ndarray, shape: tuple[int, ...]) -> bool:
+        """Whether point ``i``, its reference refinement failed, is valid at the DSST's position ``xy``: a 2-D
+        point (an edge's DSST slides along the edge) whose peak is confident (``dsst_fallback``), inside the
+        frame (beyond its border the DSST correlates the border's padding, not the object)."""
+        inside = 0.0 <= xy[0] <= shape[1] - 1 and 0.0 <= xy[1] <= shape[0] - 1
         return (self.params.dsst_fallback and self._refs[i].edge_normal is None
-                and self._peak_conf[i] >= VALID)
+                and self._peak_conf[i] >= VALID and inside)
 
     def _textured_scale(self) -> float:
         """Median scale of the 2-D points valid at their reference, the fixed ones if any (1 if there are none)."""

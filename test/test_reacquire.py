@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from bladevib_ros.core.confidence import peak_confidence, ramp
-from bladevib_ros.core.reacquire import Search, SearchParams, search_centres
+from bladevib_ros.core.reacquire import Search, SearchParams, search_centres, searched_this_frame
 from bladevib_ros.core.tracker import MultiPointTracker, TrackerParams
 from bladevib_ros.io.points import parse_points
 
@@ -29,7 +29,7 @@ def test_ramps_are_half_at_the_threshold_and_clipped():
 
 
 def test_search_grows_to_the_whole_frame_and_visits_every_window():
-    shape, prm = (120, 200), SearchParams(near_windows=4, far_windows=6, growth=1.5)
+    shape, prm = (120, 200), SearchParams(near_windows=4, far_windows=6, growth=1.5, frame_windows=16)
     centres = search_centres(np.array([100.0, 60.0]), 200, (20.0, 20.0), shape)
     d = np.hypot(*(centres - (100, 60)).T)
     assert np.all(np.diff(d) >= 0) and d[0] > 0  # nearest first, not the tracking window itself
@@ -40,6 +40,18 @@ def test_search_grows_to_the_whole_frame_and_visits_every_window():
         assert np.array_equal(part[:4], centres[:4])  # the nearest in every frame
         seen |= {tuple(c) for c in part}
     assert search.radius_px == 200 and seen == {tuple(c) for c in centres}
+
+
+def test_lost_points_share_a_bounded_number_of_correlations_per_frame():
+    """However many points are lost, one frame's search costs at most frame_windows correlations (each
+    searched point's windows plus its re-centring), and every lost point takes its turn."""
+    prm, shape = SearchParams(frame_windows=8), (720, 1280)
+    for n_lost in (1, 2, 5, 9, 20):
+        turns = [searched_this_frame(prm, n_lost, t) for t in range(n_lost)]
+        cost = [len(Search(32.0).windows(np.array([640.0, 360.0]), (16.0, 16.0), shape, prm, n_lost)) + 1
+                for _ in turns[0]]
+        assert sum(cost) <= prm.frame_windows or len(turns[0]) == 1
+        assert set(np.concatenate(turns)) == set(range(n_lost))
 
 
 def test_a_covered_point_that_moved_far_is_found_again():

@@ -6,6 +6,10 @@ size. Every frame runs the ``near_windows`` nearest (an object comes back most o
 behind an occluder) and ``far_windows`` of the others in turn, nearest first; once all have run, ``r``
 grows by the factor ``growth`` (up to the frame) and the turn starts again. A search of the whole frame
 so costs a bounded time per frame, and the area near the point is searched again after every round.
+Lost points share ``frame_windows`` correlations per frame (a point's windows and the re-centring on its
+best one; at least 2 windows a point, the points taken in turn when more are lost than that allows), so
+that the frame's cost does not grow with the number of lost points: a tracker that fell behind the
+camera would lose the points it keeps.
 """
 from __future__ import annotations
 
@@ -18,6 +22,7 @@ import numpy as np
 class SearchParams:
     near_windows: int = 8  # 0 and far_windows 0: no search beyond the tracking window
     far_windows: int = 8
+    frame_windows: int = 8  # correlations per frame over all lost points together
     growth: float = 1.5  # the search square's half-side after each round, times this
     confident: float = 0.75  # peak confidence (core.confidence) a hit away from the point needs: more than
     # the 0.5 that keeps a tracked point, as the area holds look-alikes (OTB jogging: the other jogger at 0.53)
@@ -39,6 +44,17 @@ def search_centres(centre_xy: np.ndarray, radius_px: float, step_px: tuple[float
     return xy[order][d[order] > 0.5 * min(sx, sy)]
 
 
+def window_share(prm: SearchParams, n_lost: int) -> int:
+    """Windows of one of ``n_lost`` lost points this frame (each also costs one re-centring)."""
+    return max(2, prm.frame_windows // max(n_lost, 1) - 1)
+
+
+def searched_this_frame(prm: SearchParams, n_lost: int, turn: int) -> np.ndarray:
+    """Indices into the ``n_lost`` lost points of those searched this frame, the ``turn``-th frame of the search."""
+    k = max(1, min(n_lost, prm.frame_windows // (window_share(prm, n_lost) + 1)))
+    return (turn * k + np.arange(k)) % max(n_lost, 1)
+
+
 @dataclass
 class Search:
     """One lost point's search: the half-side of its square and where the round goes on."""
@@ -47,13 +63,17 @@ class Search:
     next_index: int = 0
 
     def windows(self, centre_xy: np.ndarray, step_px: tuple[float, float], shape_hw: tuple[int, int],
-                prm: SearchParams) -> np.ndarray:
-        """This frame's window centres; grows the square after a round."""
+                prm: SearchParams, n_lost: int = 1) -> np.ndarray:
+        """This frame's window centres, for one of ``n_lost`` points searched this frame; grows the square
+        after a round."""
+        share = window_share(prm, n_lost)
+        near = min(prm.near_windows, (share + 1) // 2)
+        far = min(prm.far_windows, share - near)
         centres = search_centres(centre_xy, self.radius_px, step_px, shape_hw)
-        rest = centres[prm.near_windows:]
-        take = self.next_index + np.arange(min(prm.far_windows, max(len(rest) - self.next_index, 0)))
+        rest = centres[near:]
+        take = self.next_index + np.arange(min(far, max(len(rest) - self.next_index, 0)))
         self.next_index += len(take)
         if self.next_index >= len(rest):  # the round is over
             self.radius_px = min(self.radius_px * prm.growth, float(max(shape_hw)))
             self.next_index = 0
-        return np.concatenate([centres[:prm.near_windows], rest[take]])
+        return np.concatenate([centres[:near], rest[take]])

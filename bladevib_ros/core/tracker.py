@@ -87,7 +87,7 @@ import numpy as np
 
 from bladevib_ros.core.confidence import VALID, learning_weight, peak_confidence, ramp
 from bladevib_ros.core.dsst import DSSTBank
-from bladevib_ros.core.reacquire import Search
+from bladevib_ros.core.reacquire import Search, searched_this_frame
 from bladevib_ros.core.similarity import fit_similarity
 from bladevib_ros.core.subpixel import ReferenceTemplate
 from bladevib_ros.core.tracker_params import SETTINGS, TrackerParams, tracker_params
@@ -152,6 +152,7 @@ class MultiPointTracker:
         self._psr_mean = np.full(n, np.nan)  # ... and its running mean over the valid frames
         self._work = np.ones(n)  # DSST working-resolution factor: image px per bank px (working_area_px2)
         self._searches: dict[int, Search] = {}  # the lost 2-D points' searches (core.reacquire)
+        self._search_turn = 0  # frames with a search so far: which lost points take this one (core.reacquire)
         self._found = np.zeros(n, bool)  # the search found it this frame, away from its last position
         self._fallback = np.zeros(n, bool)  # valid at the DSST's position this frame (its reference did not match)
         # per point, the running RMS of the position's standard deviation in its reference-valid frames (px; across
@@ -373,10 +374,11 @@ class MultiPointTracker:
                 if spectra is not None:
                     scale_sample = (spectra, factor == 1.0)
             steps.append((det, scale_sample, scale_now))
-        for bank, idx in self._banks:
-            for j, i in enumerate(idx):
-                if self.lost[i] and self._peak_conf[i] < VALID and self._refs[i].edge_normal is None:
-                    self._search(f, bank, j, i, cand)
+        searched = [(bank, j, i) for bank, idx in self._banks for j, i in enumerate(idx)
+                    if self.lost[i] and self._peak_conf[i] < VALID and self._refs[i].edge_normal is None]
+        for k in searched_this_frame(self.params.search, len(searched), self._search_turn) if searched else ():
+            self._search(f, *searched[k], cand, len(searched))
+        self._search_turn += 1
         steady = np.full_like(self._steady, np.nan)
         fallback = self._fallback
         for i, pred, edge_scale in self._refinement_order():
@@ -413,15 +415,15 @@ class MultiPointTracker:
         if self._steady_ok:
             self._steady = steady
 
-    def _search(self, f: np.ndarray, bank: DSSTBank, j: int, i: int, cand: np.ndarray) -> None:
-        """Lost point ``i`` (``j`` in ``bank``): its frozen filter over this frame's part of its growing search
-        area (core.reacquire); a confident peak there becomes its candidate ``cand[i]``."""
+    def _search(self, f: np.ndarray, bank: DSSTBank, j: int, i: int, cand: np.ndarray, n_lost: int) -> None:
+        """Lost point ``i`` (``j`` in ``bank``), one of ``n_lost`` searched: its frozen filter over this frame's
+        part of its growing search area (core.reacquire); a confident peak there becomes its candidate."""
         prm = self.params.search
         if prm.near_windows <= 0 and prm.far_windows <= 0:
             return
         s = float(self._bank_scale(np.array([i]))[0])
         search = self._searches.setdefault(i, Search(float(self._size_px(i))))
-        centres = search.windows(self.pos[i], (0.5 * bank.win_w * s, 0.5 * bank.win_h * s), f.shape, prm)
+        centres = search.windows(self.pos[i], (0.5 * bank.win_w * s, 0.5 * bank.win_h * s), f.shape, prm, n_lost)
         if len(centres) == 0:
             return
         det = bank.search(f, j, centres, s)

@@ -19,6 +19,7 @@ from scipy import signal  # noqa: E402
 
 from bladevib_ros.io.run_json import point_quality, telemetry_summary  # noqa: E402
 from bladevib_ros.pipeline import AnalysisResult  # noqa: E402
+from bladevib_ros.report.modeshapes import mode_shapes_html  # noqa: E402
 
 _CSS = """body{font-family:system-ui,sans-serif;max-width:1100px;margin:2em auto;color:#222}
 h1{font-size:1.6em}h2{border-bottom:1px solid #ccc;padding-bottom:.2em;margin-top:1.6em}
@@ -232,7 +233,7 @@ def write_report(res: AnalysisResult, path: str | Path) -> None:
             _time_histories(res),
             "<h2>Power spectral density</h2>", _psd(res),
             "<h2>Frequency history (sliding windows)</h2>", _spectrogram(res),
-            "<h2>Mode shapes along the blade</h2>", _shapes(res),
+            "<h2>Mode shapes along the blade</h2>", _shapes(res), mode_shapes_html(res.first_frame, res.points, res.modal),
             "<h2>What was dropped or flagged</h2><ul>" + "".join(f"<li>{html.escape(f)}</li>" for f in flags) + "</ul>"]
     Path(path).write_text(f"<!doctype html><html><head><meta charset='utf-8'><title>bladevib report</title>"
                           f"<style>{_CSS}</style></head><body>{''.join(body)}</body></html>")

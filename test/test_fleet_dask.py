@@ -90,6 +90,19 @@ def _start(cmd, log):
                             env={**os.environ, "OPENBLAS_NUM_THREADS": "1"})
 
 
+def _stop(procs) -> None:
+    """SIGTERM each process, SIGKILL what has not ended 30 s later."""
+    for p in procs:
+        if p.poll() is None:
+            p.send_signal(signal.SIGTERM)
+    for p in procs:
+        try:
+            p.wait(timeout=30)
+        except subprocess.TimeoutExpired:
+            p.kill()
+            p.wait(timeout=30)
+
+
 @pytest.mark.slow
 def test_a_worker_killed_mid_batch_loses_nothing(tmp_path, bag):
     """dask scheduler + 2 dask worker processes on localhost; one is SIGKILLed while it analyses."""
@@ -126,11 +139,7 @@ def test_a_worker_killed_mid_batch_loses_nothing(tmp_path, bag):
         assert "4 inspections analysed" in out and "0 failed" in out
         assert in_flight  # w1 died with these tasks: they were run again on w2
     finally:
-        for p in procs:
-            if p.poll() is None:
-                p.send_signal(signal.SIGTERM)
-        for p in procs:
-            p.wait(timeout=60)
+        _stop(procs[::-1])  # the workers before their scheduler (a worker whose scheduler is gone may not close)
         log.close()
     results = stored_modes(db)
     assert sorted(results) == [1, 2, 3, 4]

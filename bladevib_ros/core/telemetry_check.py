@@ -158,8 +158,7 @@ def predicted_drift(samples: list[TelemetrySample], points: PointsConfig, camera
                     grid_ns: np.ndarray, pivot_px: np.ndarray) -> tuple[np.ndarray, np.ndarray | None, np.ndarray]:
     """The rotation part r [n, 2] (px), the camera translation p [n, 2] (m, None without positions) and
     where telemetry has an attitude [n] (bool), at telemetry stamps ``grid_ns`` (module docstring)."""
-    comp = DriftCompensator(points, camera, params)
-    comp.telemetry = _buffer(samples, params)
+    comp = DriftCompensator(points, camera, params, telemetry=_buffer(samples, params))
     fit_ns = int(FIT_HALF_WIDTH_S * 1e9)
     R, ok = comp.camera_attitude(grid_ns, None, half_width_ns=fit_ns)
     if not ok.any():

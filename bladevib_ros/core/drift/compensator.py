@@ -33,10 +33,12 @@ class DriftCompensator:
     """Per-frame drift compensation (causal, or ``smoothing_lag_frames`` late).
 
     ``camera``: a ``core.camera.CameraModel`` (or anything with a 3x4 ``P``):
-    the rectified camera matrix, since tracks are in rectified pixels.
+    the rectified camera matrix, since tracks are in rectified pixels. ``telemetry``: a buffer already
+    filled (the telemetry check reads a whole record); None: an empty one, fed by :meth:`add_telemetry`.
     """
 
-    def __init__(self, points: PointsConfig, camera, params: DriftParams = DriftParams()):
+    def __init__(self, points: PointsConfig, camera, params: DriftParams = DriftParams(),
+                 telemetry: TelemetryBuffer | None = None):
         self.points = points
         self.params = params
         self.intrinsics = Intrinsics.of(camera)
@@ -44,7 +46,8 @@ class DriftCompensator:
         self.blade_idx = np.array([i for i, p in enumerate(points.points) if not p.is_fixed], int)
         self.blade_ids = [points.points[i].id for i in self.blade_idx]
         self.mode = make_mode(params, self.fixed_idx, self.blade_idx)
-        self.attitude = CameraAttitude(TelemetryBuffer(params.telemetry_timeout_s), params.mount_rpy_deg,
+        telemetry = TelemetryBuffer(params.telemetry_timeout_s) if telemetry is None else telemetry
+        self.attitude = CameraAttitude(telemetry, params.mount_rpy_deg,
                                        int(round(params.attitude_smoothing_s * 1e9)))
         self.lookahead = LookAhead(int(round(params.telemetry_lead_s * 1e9)), params.telemetry_latency_s)
         self.fusion = TelemetryFusion(params, self.intrinsics, self.attitude, self.lookahead,
@@ -61,12 +64,8 @@ class DriftCompensator:
 
     @property
     def telemetry(self) -> TelemetryBuffer:
-        """The telemetry every estimator reads (one buffer; replaced here, it is replaced for all)."""
+        """The telemetry every estimator reads (one buffer, given at construction or made here)."""
         return self.attitude.telemetry
-
-    @telemetry.setter
-    def telemetry(self, buffer: TelemetryBuffer) -> None:
-        self.attitude.telemetry = buffer
 
     @property
     def K(self) -> np.ndarray:

@@ -300,8 +300,7 @@ class MultiPointTracker:
         point that does not measure its own scale (None for the others): an edge point gets the median scale of
         the valid 2-D points (an edge does not show its own scale, and the DSST's jumps bias it); a blade 2-D point
         the median of the valid fixed 2-D points' if there are any (the range scales the whole plane; a small
-        blade template over clutter is poorly conditioned in scale: dev_illumination_clutter P1 ran from 1.3 to
-        2.9 in 15 frames on its own, then was lost). Lazy: each group's inputs are made once the groups before
+        blade template over clutter is poorly conditioned in scale and drifts away on its own). Lazy: each group's inputs are made once the groups before
         it have been refined in this frame."""
         two_d = [i for i, r in enumerate(self._refs) if r.edge_normal is None]
         fixed = [i for i in two_d if self.points.points[i].is_fixed]

@@ -1,6 +1,6 @@
 """Drift compensation (core.drift) against known truth, without rendering.
 
-Sessions come from bladevib_ros.bench.drift.make_session: 3-D blade and fixed
+Sessions come from bladevib_ros.sim.hover.make_session: 3-D blade and fixed
 points projected through a pinhole camera moving with a known 6-DoF hover drift
 (camera pose built with scipy's Rotation, independently of core.drift), tracker
 noise, telemetry with noise, bias and latency.
@@ -11,7 +11,8 @@ import numpy as np
 import pytest
 from scipy import signal
 
-from bladevib_ros.bench.drift import CONDITIONS, feed, make_session, max_step_mm, metrics, replay
+from bladevib_ros.bench.drift import feed, max_step_mm, metrics, replay
+from bladevib_ros.sim.hover import CONDITIONS, make_session
 from bladevib_ros.core.filters import design_highpass
 from bladevib_ros.core.drift import DriftCompensator, DriftError, DriftParams, GatedMean, TelemetryBuffer, rts_smoothed, _Step
 from bladevib_ros.core.types import PointsConfig, PointSpec, TelemetrySample, TrackFrame
@@ -400,7 +401,7 @@ def _facing_hover_session(yaw0_deg: float = 0.5, duration_s: float = 8.0, fps: f
     and 0.1 m in range; the blade still, telemetry exact. Returns points, camera, frames, telemetry."""
     from scipy.spatial.transform import Rotation
 
-    from bladevib_ros.bench.drift import OPTICAL_IN_BODY, _Cam
+    from bladevib_ros.sim.hover import OPTICAL_IN_BODY, _Cam
 
     f, cx, cy = 1400.0, 639.5, 359.5
     K = np.array([[f, 0, cx], [0, f, cy], [0, 0, 1.0]])

@@ -10,7 +10,7 @@ from rclpy.parameter import Parameter
 from sensor_msgs.msg import CameraInfo, PointCloud2
 from std_msgs.msg import Header
 
-from bladevib_ros.bench.drift import CONDITIONS, make_session
+from bladevib_ros.sim.hover import CONDITIONS, make_session
 from bladevib_ros.io.points import dump_points
 from bladevib_ros.nodes.drift_compensator import DriftCompensatorNode
 from bladevib_ros.nodes.messages import msg_to_displacement, tracks_to_msg

@@ -1,6 +1,6 @@
 """Telemetry checked against the images before it is fused (core/telemetry_check.py, pipeline.compensate).
 
-Sessions from bladevib_ros.bench.drift.make_session: 3-D fixed and blade points seen by a hovering camera
+Sessions from bladevib_ros.sim.hover.make_session: 3-D fixed and blade points seen by a hovering camera
 whose telemetry is stamped ``latency_s`` (40 ms) late; the check's geometry is not the generator's.
 """
 from __future__ import annotations
@@ -10,7 +10,7 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from bladevib_ros.bench.drift import Condition, make_session
+from bladevib_ros.sim.hover import Condition, make_session
 from bladevib_ros.core.drift import DriftParams
 from bladevib_ros.core.telemetry_check import CheckParams, OffsetScan, check_telemetry
 from bladevib_ros.pipeline import PipelineStats, TrackedSession, compensate

@@ -1,0 +1,80 @@
+"""``/bladevib/points``: monitoring points changed at run time (the console's clicks).
+
+One ``std_msgs/String`` per change, the whole points.yaml text (interfaces §9)
+plus ``from_stamp_ns``: the change applies from the first image stamped at or
+after it. Published reliable and transient local (a node that starts later
+gets the last change); the nodes subscribe reliable and *volatile*, which also
+matches the bag player's volatile replay of a recorded ``/bladevib/points``.
+Each node applies a change when the first message stamped ``>= from_stamp_ns``
+reaches it, so the tracker, the drift compensator and the modal identifier
+switch at the same image, live and in a replay of the recorded bag.
+"""
+from __future__ import annotations
+
+import yaml
+from rclpy.node import Node
+from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
+from std_msgs.msg import String
+
+from bladevib_ros.core.types import PointsConfig
+from bladevib_ros.errors import InputError
+from bladevib_ros.io.points import dump_points, parse_points
+
+TOPIC = "/bladevib/points"
+PUBLISHER_QOS = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL)
+SUBSCRIBER_QOS = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.VOLATILE)
+
+
+def change_text(points: PointsConfig, from_stamp_ns: int) -> str:
+    """The message text of a change: points.yaml plus ``from_stamp_ns``."""
+    return dump_points(points) + f"from_stamp_ns: {int(from_stamp_ns)}\n"
+
+
+def parse_change(text: str) -> tuple[PointsConfig, int]:
+    """(points, from_stamp_ns) of a change message; InputError when it is not one."""
+    try:
+        doc = yaml.safe_load(text)
+    except yaml.YAMLError as exc:
+        raise InputError(f"{TOPIC}: not valid YAML: {str(exc).splitlines()[0]}") from None
+    if not isinstance(doc, dict) or not isinstance(doc.get("from_stamp_ns"), int):
+        raise InputError(f"{TOPIC}: a change needs an integer from_stamp_ns")
+    return parse_points(doc), doc["from_stamp_ns"]
+
+
+class PointsUpdates:
+    """The changes a node has received, handed out by the stamp of the messages it processes.
+
+    ``take(stamp_ns)`` returns the newest change due at ``stamp_ns`` (older due ones are
+    superseded) or None; a change that arrives when the node has already passed its
+    ``from_stamp_ns`` is applied at the next message and counted in ``late`` (a replay may
+    then switch one message earlier than live did). Bad messages go to ``on_error``.
+    """
+
+    def __init__(self, node: Node, on_error):
+        self._pending: list[tuple[int, PointsConfig]] = []
+        self._last_stamp_ns: int | None = None
+        self._on_error = on_error
+        self.late = 0
+        node.create_subscription(String, TOPIC, self._on_message, SUBSCRIBER_QOS)
+
+    def _on_message(self, msg: String) -> None:
+        try:
+            points, from_ns = parse_change(msg.data)
+        except InputError as exc:
+            self._on_error(str(exc))
+            return
+        if self._last_stamp_ns is not None and from_ns <= self._last_stamp_ns:
+            self.late += 1
+            from_ns = self._last_stamp_ns + 1
+        self._pending.append((from_ns, points))
+        self._pending.sort(key=lambda item: item[0])
+
+    def take(self, stamp_ns: int) -> PointsConfig | None:
+        self._last_stamp_ns = stamp_ns if self._last_stamp_ns is None else max(self._last_stamp_ns, stamp_ns)
+        due = [p for s, p in self._pending if s <= stamp_ns]
+        self._pending = [(s, p) for s, p in self._pending if s > stamp_ns]
+        return due[-1] if due else None
+
+
+def make_publisher(node: Node):
+    return node.create_publisher(String, TOPIC, PUBLISHER_QOS)

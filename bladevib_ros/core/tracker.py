@@ -104,16 +104,23 @@ class FrameError(InputError):
     """An image the tracker cannot use (wrong shape or size)."""
 
 
-def to_float_image(img: np.ndarray) -> np.ndarray:
-    """Grey image as float32 in [0, 1] (uint8 / 255, uint16 / 65535, float as is)."""
+def to_float_image(img: np.ndarray, out: np.ndarray | None = None) -> np.ndarray:
+    """Grey image as float32 in [0, 1] (uint8 / 255, uint16 / 65535, float as is).
+
+    ``out``: a float32 array of the image's shape to write into (one pass, no allocation: a fresh 720p
+    float frame costs its page faults every frame); a new array if None or of another shape.
+    """
     a = np.asarray(img)
     if a.ndim != 2:
         raise FrameError(f"tracker needs a single-channel image, got shape {a.shape}")
+    if out is None or out.shape != a.shape:
+        out = np.empty(a.shape, np.float32)
     if a.dtype == np.uint8:
-        return a.astype(np.float32) * np.float32(1 / 255)
+        return np.multiply(a, np.float32(1 / 255), out=out)
     if a.dtype == np.uint16:
-        return a.astype(np.float32) * np.float32(1 / 65535)
-    return a.astype(np.float32)
+        return np.multiply(a, np.float32(1 / 65535), out=out)
+    out[...] = a
+    return out
 
 
 class PointFit(NamedTuple):
@@ -169,6 +176,7 @@ class MultiPointTracker:
         self._level = np.full(n, np.nan)  # the image's level under the template where the point was last valid
         self._steady_ok = False  # ... where every point was valid and learnt
         self.shape: tuple[int, int] | None = None
+        self._float_frame: np.ndarray | None = None  # the float image of every frame after the first (update)
         self.frames = 0
         self._banks: list[tuple[DSSTBank, np.ndarray]] = []
         self._refs: list[ReferenceTemplate] = []
@@ -176,7 +184,9 @@ class MultiPointTracker:
 
     def update(self, img: np.ndarray, stamp_ns: int) -> TrackFrame:
         """Track one image (grey; first call initialises). Raises :class:`FrameError` on a size change."""
-        f = to_float_image(img)
+        # the first frame's float image is the references' (they keep views of it); later ones share one buffer,
+        # of which nothing is kept beyond the frame
+        f = to_float_image(img, None if self.shape is None else self._float_frame)
         if self.shape is None:
             self._initialise(f)
         elif f.shape != self.shape:
@@ -190,6 +200,7 @@ class MultiPointTracker:
     # ---- internals ----
     def _initialise(self, f: np.ndarray) -> None:
         self.shape = f.shape
+        self._float_frame = np.empty(f.shape, np.float32)
         self._refs = [self._reference(f, p) for p in self.points.points]
         for i, ref in enumerate(self._refs):
             if ref.edge_normal is not None:

@@ -17,6 +17,7 @@ from pathlib import Path
 import yaml
 
 from bladevib_ros.errors import InputError
+from bladevib_ros.sim.version import SIM_VERSION
 
 #: hover spectra fitted by drift.fit_hover_log to the real ArduCopter hover log
 HOVER_SPECTRA = {
@@ -189,7 +190,5 @@ def validate(s: dict) -> None:
 
 def scene_hash(scene: dict) -> str:
     """Content hash of a full scene (cache key); code version included."""
-    from bladevib_ros.sim import SIM_VERSION
-
     text = json.dumps({"v": SIM_VERSION, "scene": scene}, sort_keys=True, default=float)
     return hashlib.sha256(text.encode()).hexdigest()[:16]

@@ -29,6 +29,7 @@ COMMANDS = {
     "fleet": "catalogue of inspections: add bags, analyse them on Dask, report alarms (fleet.html, fleet.json)",
     "bench": "run the benchmarks and write docs/benchmarks.md",
     "amplify": "drift-stabilised, motion-magnified video (MP4 + WebP preview) of a bag",
+    "console": "replay a bag through the node graph with the live web console (frame, traces, modes, alarms)",
 }
 
 EXIT_INPUT = 2  # bad input or arguments (argparse's own code)

@@ -43,7 +43,8 @@ from bladevib_ros.io.params import ParamsError, load_param_file, node_params
 from bladevib_ros.paths import config_dir
 
 NODES = {name: f"bladevib_ros.nodes.{name}" for name in (
-    "bag_player", "undistort", "tracker", "mavlink_bridge", "drift_compensator", "modal_identifier", "bag_recorder")}
+    "bag_player", "undistort", "tracker", "mavlink_bridge", "drift_compensator", "modal_identifier", "bag_recorder",
+    "overlay", "console")}
 # The replay pipeline; mavlink_bridge (live autopilot) and bag_recorder are opt-in with --nodes.
 DEFAULT_NODES = ("bag_player", "undistort", "tracker", "drift_compensator", "modal_identifier")
 POINTS_NODES = ("tracker", "drift_compensator", "modal_identifier")  # nodes with a points_file parameter

@@ -66,6 +66,7 @@ from bladevib_ros.nodes.common import (PUBLISHER_DEPTH, SENSOR_QOS, Diagnostics,
 from bladevib_ros.nodes.entry import node_main
 from bladevib_ros.nodes.inbox import Inbox
 from bladevib_ros.nodes.messages import displacement_to_msg, msg_to_tracks, stamp_ns_of
+from bladevib_ros.nodes.points_topic import PointsUpdates
 from bladevib_ros.nodes.telemetry_msgs import TOPIC_TYPES, msg_to_telemetry
 
 RESTART_JUMP_NS = 1_000_000_000  # a stamp this far back is a replay loop, not a late frame
@@ -116,6 +117,7 @@ class DriftCompensatorNode(LeanNode):
         self._telemetry_subs = {
             topic: self.create_subscription(msg_type, topic, lambda m, t=topic: self._on_telemetry(t, m), SENSOR_QOS)
             for topic, msg_type in TOPIC_TYPES.items()}
+        self._updates = PointsUpdates(self, lambda text: self.diag.problem("WARN", text, "rejected_points"))
         self.diag.state("OK", "waiting for camera/camera_info")
 
     # ---- inputs ----
@@ -258,6 +260,10 @@ class DriftCompensatorNode(LeanNode):
             self._flush()
             self._restart()
         self._telemetry_since_tracks.clear()
+        if (changed := self._updates.take(tracks.stamp_ns)) is not None:  # /bladevib/points: the tracker restarted
+            self._flush()
+            self.points, self.blade_index = changed, [i for i, p in enumerate(changed.points) if not p.is_fixed]
+            self._restart()
         try:
             frame = self._comp.update(tracks)
         except (DriftError, FilterError) as exc:  # FilterError: a cut-off above the stamps' Nyquist rate

@@ -32,6 +32,7 @@ from bladevib_ros.nodes.common import PUBLISHER_DEPTH, Diagnostics, LeanNode, de
 from bladevib_ros.nodes.entry import node_main
 from bladevib_ros.nodes.inbox import Inbox
 from bladevib_ros.nodes.messages import msg_to_displacement, stamp_ns_of
+from bladevib_ros.nodes.points_topic import PointsUpdates
 
 DISPLACEMENT_QUEUE = 120  # displacement messages (2 s at 60 fps) the node may fall behind before it drops the oldest
 MODE_FIELDS_F8 = ["frequency_hz", "damping_ratio", "frequency_cov", "damping_cov", "snr_db",
@@ -94,9 +95,11 @@ class ModalIdentifierNode(LeanNode):
         self.blade_ids = [p.id for p in cfg.blade]
         baseline = read_modal_json(baseline_file) if baseline_file else None
         self.slider = SlidingModalIdentifier(self.blade_ids, settings.params, self.window_s, self.hop_s, baseline)
+        self._new_slider = lambda ids: SlidingModalIdentifier(ids, settings.params, self.window_s, self.hop_s, baseline)
         self.diag = Diagnostics(self)
         self.diag.state("OK", f"buffering the first {self.window_s:g} s window")
         self.diag.set("baseline", baseline_file or "none")
+        self._updates = PointsUpdates(self, lambda text: self.diag.problem("WARN", text, "bad_messages"))
         self._pub = self.create_publisher(PointCloud2, "modes", PUBLISHER_DEPTH)
         self._pub_json = self.create_publisher(String, "modes/json", PUBLISHER_DEPTH)
         # a window's identification takes 30-100 ms, i.e. 2-6 frames at 60 fps: a deep queue keeps them, what
@@ -114,6 +117,9 @@ class ModalIdentifierNode(LeanNode):
             self._inbox.handle_all()
 
     def _on_displacement(self, msg: PointCloud2) -> None:
+        if (changed := self._updates.take(stamp_ns_of(msg.header))) is not None:  # /bladevib/points: a new window
+            self.ids_by_index, self.blade_ids = changed.ids, [p.id for p in changed.blade]
+            self.slider = self._new_slider(self.blade_ids)
         try:
             frame = msg_to_displacement(msg, self.ids_by_index)
         except (ValueError, IndexError) as exc:

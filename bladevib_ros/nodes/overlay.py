@@ -122,7 +122,7 @@ class OverlayNode(LeanNode):
             header=image.header, ns="bladevib", id=0, type=ImageMarker.POINTS, action=ImageMarker.ADD, scale=6.0,
             points=[Point(x=float(x), y=float(y)) for x, y in zip(tracks.x, tracks.y)],
             outline_colors=[ColorRGBA(r=c[2] / 255, g=c[1] / 255, b=c[0] / 255, a=1.0) for c in colours]))
-        self.diag.count("overlays")
+        self.diag.count("published")  # the graph's health line counts it
         self.diag.set("overlay_ms", 1e3 * (time.perf_counter() - t0))
 
     def _on_displacement(self, msg: PointCloud2) -> None:

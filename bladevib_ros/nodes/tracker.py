@@ -43,6 +43,7 @@ from bladevib_ros.nodes.common import PROBLEM_HOLD_S, PUBLISHER_DEPTH, Diagnosti
 from bladevib_ros.nodes.entry import node_main
 from bladevib_ros.nodes.inbox import Inbox
 from bladevib_ros.nodes.messages import stamp_ns_of, tracks_to_msg
+from bladevib_ros.nodes.points_topic import PointsUpdates
 
 FPS_SMOOTHING = 0.1  # exponential smoothing of the processing rate shown on /diagnostics
 
@@ -67,6 +68,7 @@ class Tracker(LeanNode):
             raise InputError("tracker: parameter points_file is required")
         self._set_points(load_points(self.points_file))  # a bad file at start-up is a configuration error
         self.add_on_set_parameters_callback(self._on_parameters)
+        self._updates = PointsUpdates(self, lambda text: self.diag.problem("WARN", text, "rejected_points"))
         self._pub = self.create_publisher(PointCloud2, "tracks", PUBLISHER_DEPTH)
         self._inbox = Inbox(self, Image, "camera/image_rect", self._on_image, self._on_behind)
         self.diag.state("OK", "waiting for camera/image_rect")
@@ -105,6 +107,8 @@ class Tracker(LeanNode):
         stamp_ns = stamp_ns_of(msg.header)
         if not self._stamp_ok(stamp_ns):
             return
+        if (changed := self._updates.take(stamp_ns)) is not None:  # /bladevib/points: restart at the new set
+            self._set_points(changed)
         if not self._checked:
             try:
                 check_inside(self.points, grey.shape[1], grey.shape[0])

@@ -1,0 +1,213 @@
+"""What the live console shows, gathered from the graph's messages (no ROS here: ``nodes/console.py`` feeds it).
+
+:class:`ConsoleState` keeps the latest overlay frame, the displacement along
+``measure_axis`` of every blade point over the last ``TRACE_S`` seconds, the
+latest modes, drift and telemetry state and the nodes' alarms; the web server
+reads :meth:`ConsoleState.update` (what is new since a client's cursor) and
+:meth:`ConsoleState.add_point` validates a click into a new points set. All
+methods take the lock: the ROS executor writes, the server's threads read.
+"""
+from __future__ import annotations
+
+import math
+import threading
+import time
+from collections import deque
+from dataclasses import dataclass, replace
+
+import numpy as np
+
+from bladevib_ros.core.types import DisplacementFrame, PointsConfig, PointSpec
+from bladevib_ros.io.points import check_inside
+
+TRACE_S = 20.0  # seconds of displacement kept for the traces
+SPECTRUM_S = 10.0  # the spectrum is of the last this many seconds
+SPECTRUM_BINS = 256  # at most this many frequencies are sent
+MAX_SAMPLES = 60 * 120  # samples kept whatever the rate
+NEW_POINT_SIZE_PX = 32
+
+
+@dataclass
+class Click:
+    """A point added from the console, and when its first valid displacement came back."""
+
+    point_id: str
+    wall_s: float
+    from_stamp_ns: int
+    latency_s: float | None = None
+
+
+class ConsoleState:
+    def __init__(self, points: PointsConfig, clock=time.monotonic):
+        self._lock = threading.Lock()
+        self._clock = clock
+        self.points = points  # the latest set, with the clicks already sent
+        self.applied = points  # the set the displacement messages are in (changes apply at their stamp)
+        self.frame_jpeg: bytes = b""
+        self.frame_seq = 0
+        self.frame_stamp_ns = 0
+        self.image_size: tuple[int, int] | None = None  # (width, height) of the rectified image
+        self.newest_stamp_ns: int | None = None  # of the tracks: clicks apply after it
+        self._samples: deque[tuple[int, float, dict[str, float]]] = deque(maxlen=MAX_SAMPLES)
+        self._seq = 0
+        self._t0_ns: int | None = None
+        self.modes: list[dict] = []
+        self.modes_stamp_s: float | None = None
+        self.drift: dict = {}
+        self.statuses: dict[str, dict] = {}
+        self.clicks: list[Click] = []
+
+    # ---- writers (the ROS side) ----
+    def set_frame(self, jpeg: bytes, stamp_ns: int) -> None:
+        with self._lock:
+            self.frame_jpeg, self.frame_stamp_ns = bytes(jpeg), stamp_ns
+            self.frame_seq += 1
+
+    def set_image_size(self, width: int, height: int) -> None:
+        with self._lock:
+            self.image_size = (int(width), int(height))
+
+    def set_tracks_stamp(self, stamp_ns: int) -> None:
+        with self._lock:
+            self.newest_stamp_ns = stamp_ns if self.newest_stamp_ns is None else max(self.newest_stamp_ns, stamp_ns)
+
+    def set_applied(self, points: PointsConfig) -> None:
+        with self._lock:
+            self.applied = points
+
+    def add_displacement(self, frame: DisplacementFrame) -> None:
+        axis = self.applied.measure_axis
+        values = frame.dx_mm if axis == "x" else frame.dy_mm
+        with self._lock:
+            if self._t0_ns is None:
+                self._t0_ns = frame.stamp_ns
+            row = {pid: float(v) for pid, v, ok in zip(frame.ids, values, frame.valid) if ok and math.isfinite(v)}
+            self._seq += 1
+            self._samples.append((self._seq, (frame.stamp_ns - self._t0_ns) * 1e-9, row))
+            while self._samples and self._samples[-1][1] - self._samples[0][1] > TRACE_S:
+                self._samples.popleft()
+            now = self._clock()
+            for click in self.clicks:
+                if click.latency_s is None and click.point_id in row:
+                    click.latency_s = now - click.wall_s
+
+    def set_modes(self, doc: dict, stamp_s: float | None = None) -> None:
+        keys = ("frequency_hz", "frequency_std_hz", "damping_ratio", "damping_std")
+        modes = [{**{k: _number(m.get(k)) for k in keys}, "flags": [str(f) for f in m.get("flags", [])]}
+                 for m in doc.get("modes", []) if isinstance(m, dict)]
+        with self._lock:
+            self.modes, self.modes_stamp_s = modes, stamp_s
+
+    def set_drift(self, drift_x_px: float, drift_y_px: float, mm_per_px: float) -> None:
+        with self._lock:
+            self.drift = {"drift_x_px": _number(drift_x_px), "drift_y_px": _number(drift_y_px),
+                          "mm_per_px": _number(mm_per_px)}
+
+    def set_status(self, node: str, level: str, message: str, values: dict[str, str]) -> None:
+        with self._lock:
+            self.statuses[node] = {"level": level, "message": message, "values": dict(values)}
+
+    # ---- the click ----
+    def add_point(self, x: float, y: float, role: str, lead_ns: int) -> tuple[PointsConfig, int]:
+        """The points with a new one at (x, y) px of the rectified image, and the stamp it applies from.
+
+        Raises ValueError (bad numbers, role, no frame yet, outside the image: the message says
+        which). The id is the next free ``P<n>`` (blade) or ``F<n>`` (fixed).
+        """
+        if role not in ("blade", "fixed"):
+            raise ValueError(f"role must be blade or fixed, not {role!r}")
+        if isinstance(x, bool) or isinstance(y, bool) or not all(isinstance(v, (int, float)) for v in (x, y)):
+            raise ValueError("x and y must be numbers")
+        if not (math.isfinite(x) and math.isfinite(y)):
+            raise ValueError("x and y must be finite")
+        with self._lock:
+            if self.image_size is None or self.newest_stamp_ns is None:
+                raise ValueError("no frame tracked yet")
+            prefix = "F" if role == "fixed" else "P"
+            k = 1
+            while f"{prefix}{k}" in self.points.ids:
+                k += 1
+            new = PointSpec(f"{prefix}{k}", role, float(x), float(y), NEW_POINT_SIZE_PX, NEW_POINT_SIZE_PX)
+            points = replace(self.points, points=self.points.points + (new,))
+            check_inside(points, *self.image_size)  # a PointsError (an InputError) says where
+            from_ns = self.newest_stamp_ns + lead_ns
+            self.points = points
+            self.clicks.append(Click(new.id, self._clock(), from_ns))
+            return points, from_ns
+
+    # ---- readers (the web side) ----
+    def update(self, cursor: int) -> dict:
+        """What is new since ``cursor`` (a previous update's ``cursor``; 0 = everything kept)."""
+        with self._lock:
+            samples = [s for s in self._samples if s[0] > cursor]
+            ids = [p.id for p in self.applied.blade]
+            return {
+                "cursor": self._seq,
+                "frame_seq": self.frame_seq,
+                "frame_stamp_s": self.frame_stamp_ns * 1e-9,
+                "image_size": self.image_size,
+                "measure_axis": self.applied.measure_axis,
+                "points": [{"id": p.id, "role": p.role, "x": p.x, "y": p.y} for p in self.points.points],
+                "trace_ids": ids,
+                "samples": [[round(t, 6)] + [_number(row.get(pid)) for pid in ids] for _, t, row in samples],
+                "spectrum": self._spectrum(ids),
+                "modes": self.modes,
+                "drift": self.drift,
+                "telemetry": self._telemetry(),
+                "alarms": [{"node": n, "level": s["level"], "message": s["message"]}
+                           for n, s in sorted(self.statuses.items())
+                           if s["level"] in ("WARN", "ERROR") and "alarm_count" not in s["values"]],  # not the summary
+                "clicks": [{"id": c.point_id, "from_stamp_s": c.from_stamp_ns * 1e-9, "latency_s": c.latency_s}
+                           for c in self.clicks],
+            }
+
+    def _spectrum(self, ids: list[str]) -> dict:
+        """Amplitude spectrum (mm) of the last SPECTRUM_S s of each trace: Hann window, mean removed.
+
+        The stamps are taken as evenly spaced at their median interval (a dropped frame
+        shifts the later samples by one period: fine for a display, not for identification).
+        """
+        if not self._samples:
+            return {"freq_hz": [], "amplitude_mm": {}}
+        t_end = self._samples[-1][1]
+        rows = [(t, row) for _, t, row in self._samples if t >= t_end - SPECTRUM_S]
+        if len(rows) < 16:
+            return {"freq_hz": [], "amplitude_mm": {}}
+        dt = float(np.median(np.diff([t for t, _ in rows])))
+        if not dt > 0:
+            return {"freq_hz": [], "amplitude_mm": {}}
+        n = len(rows)
+        freq = np.fft.rfftfreq(n, dt)
+        window = np.hanning(n)
+        step = max(1, math.ceil(len(freq) / SPECTRUM_BINS))
+        out = {}
+        for pid in ids:
+            v = np.array([row.get(pid, np.nan) for _, row in rows])
+            ok = np.isfinite(v)
+            if ok.sum() < n // 2:
+                continue
+            v = np.where(ok, v, np.nanmean(v)) - np.nanmean(v)
+            amp = 2 * np.abs(np.fft.rfft(v * window)) / window.sum()
+            out[pid] = [round(float(a), 6) for a in amp[::step]]
+        return {"freq_hz": [round(float(f), 4) for f in freq[::step]], "amplitude_mm": out}
+
+    def _telemetry(self) -> dict:
+        drift = self.statuses.get("drift_compensator", {})
+        bridge = self.statuses.get("mavlink_bridge")
+        values = drift.get("values", {})
+        keys = ("mode", "telemetry_age_ms", "telemetry_latency_ms", "held", "telemetry_wait_timeouts", "valid_points")
+        out = {**self.drift, **{k: values[k] for k in keys if k in values},
+               "state": drift.get("message", "no report yet")}
+        out.update({k: v for k, v in values.items() if k.startswith("q_")})
+        if bridge is not None:
+            out["autopilot"] = f"{bridge['level']}: {bridge['message']}"
+        return out
+
+
+def _number(v) -> float | None:
+    """A finite float, or None (JSON null) for NaN, inf, missing."""
+    try:
+        f = float(v)
+    except (TypeError, ValueError):
+        return None
+    return f if math.isfinite(f) else None

@@ -1,0 +1,160 @@
+"""The console's parts without ROS or a browser: overlay drawing, points changes, state, the server's security."""
+import json
+import threading
+import urllib.error
+import urllib.request
+
+import numpy as np
+import pytest
+
+from bladevib_ros.core.types import DisplacementFrame, PointsConfig, PointSpec, TrackFrame
+from bladevib_ros.errors import InputError
+from bladevib_ros.report.overlay import GREEN, RED, OverlayStyle, confidence_colour, draw_overlay, scale_bar_mm
+from bladevib_ros.web.console_server import address_line, make_server
+from bladevib_ros.web.console_state import ConsoleState
+
+POINTS = PointsConfig(points=(PointSpec("P1", "blade", 100.0, 50.0, 32, 32), PointSpec("F1", "fixed", 30.0, 30.0, 16, 16),
+                              PointSpec("F2", "fixed", 30.0, 150.0, 16, 16)), reference_length_mm=1000.0)
+
+
+def test_confidence_colours_and_scale_bar():
+    assert confidence_colour(0.2) == RED and confidence_colour(float("nan")) == RED
+    assert confidence_colour(0.9) == GREEN and confidence_colour(0.75) == GREEN
+    assert confidence_colour(0.6) not in (RED, GREEN)
+    assert scale_bar_mm(10.0, 640) == 1000  # 1 m = 100 px fits in 160 px, 2 m does not
+    assert scale_bar_mm(float("nan"), 640) is None
+
+
+def test_overlay_draws_points_in_their_colour_at_their_place():
+    img = np.full((200, 320), 90, np.uint8)
+    tracks = TrackFrame(0, np.array([100.0, 30.0, 30.0]), np.array([50.0, 30.0, 150.0]), np.ones(3),
+                        np.array([0.9, 0.2, 0.9]), np.array([True, False, True]))
+    out = draw_overlay(img, POINTS, tracks, 5.0, OverlayStyle(width_px=160))
+    assert out.shape == (100, 160, 3)
+    # P1 (valid, 0.9): a green square of side 16 px centred on (50, 25) in the half-size overlay
+    assert tuple(out[25 - 8, 50]) == GREEN and tuple(out[25, 50]) == (90, 90, 90)
+    assert tuple(out[15 - 4, 15]) == RED  # F1 (lost): the top of its red diamond
+    assert (out[90:, :40] == 255).any()  # the scale bar (1 m = 100 px at full size, 50 here)
+
+
+def _state():
+    state = ConsoleState(POINTS, clock=lambda: 10.0)
+    state.set_image_size(320, 200)
+    state.set_tracks_stamp(1_000_000_000)
+    return state
+
+
+def test_add_point_validates_and_names():
+    state = _state()
+    points, from_ns = state.add_point(200.0, 100.0, "blade", lead_ns=200_000_000)
+    assert points.ids == ["P1", "F1", "F2", "P2"] and from_ns == 1_200_000_000
+    assert state.add_point(250, 100, "fixed", 0)[0].ids[-1] == "F3"
+    for x, y, role in ((5.0, 100.0, "blade"), (float("nan"), 1.0, "blade"), ("1", 2, "blade"), (True, 2, "blade"),
+                       (100.0, 100.0, "tower")):
+        with pytest.raises((ValueError, InputError)):
+            state.add_point(x, y, role, 0)
+    assert state.points.ids == ["P1", "F1", "F2", "P2", "F3"]  # the bad ones changed nothing
+    with pytest.raises(ValueError, match="no frame"):
+        ConsoleState(POINTS).add_point(100.0, 100.0, "blade", 0)
+
+
+def test_traces_spectrum_and_click_latency():
+    state = _state()
+    state.add_point(200.0, 100.0, "blade", 0)
+    fps, f_hz = 50.0, 4.0
+    for k in range(500):
+        t_ns = 1_000_000_000 + round(k / fps * 1e9)
+        state.add_displacement(DisplacementFrame(t_ns, ["P1"], np.array([3.0 * np.sin(2 * np.pi * f_hz * k / fps)]),
+                                                 np.zeros(1), np.array([True])))
+    u = state.update(0)
+    assert u["cursor"] == 500 and len(u["samples"]) == 500 and u["trace_ids"] == ["P1"]
+    assert state.update(u["cursor"])["samples"] == []  # nothing new since
+    spec = u["spectrum"]
+    peak = spec["freq_hz"][int(np.argmax(spec["amplitude_mm"]["P1"]))]
+    assert abs(peak - f_hz) < 0.2 and abs(max(spec["amplitude_mm"]["P1"]) - 3.0) < 0.5
+    assert u["clicks"][0]["latency_s"] is None  # P2 is not in the displacement yet
+
+
+@pytest.fixture
+def server():
+    def serve(token):
+        state = _state()
+        stop = threading.Event()
+        clicks = []
+        srv = make_server(state, lambda x, y, role: clicks.append((x, y, role)) or state.add_point(x, y, role, 0)[0].ids[-1],
+                          stop, "127.0.0.1", 0, token)
+        threading.Thread(target=srv.serve_forever, daemon=True).start()
+        started.append((srv, stop))
+        return f"http://127.0.0.1:{srv.server_address[1]}", clicks
+
+    started = []
+    yield serve
+    for srv, stop in started:
+        stop.set()
+        srv.shutdown()
+        srv.server_close()
+
+
+def _request(url, body=None, headers=None):
+    req = urllib.request.Request(url, data=None if body is None else body.encode(), headers=headers or {})
+    try:
+        with urllib.request.urlopen(req, timeout=10) as resp:
+            return resp.status, json.loads(resp.read() or b"null")
+    except urllib.error.HTTPError as exc:
+        return exc.code, json.loads(exc.read())
+
+
+def test_token_is_required_for_everything(server):
+    base, clicks = server("s3cret")
+    for path in ("/", "/api/state", "/frame.jpg", "/events"):
+        assert _request(base + path)[0] == 403, path
+    assert _request(base + "/api/state?token=wrong")[0] == 403
+    assert _request(base + "/api/state?token=s3cret")[0] == 200
+    json_body = {"Content-Type": "application/json"}
+    assert _request(base + "/api/points", '{"x": 200, "y": 100}', json_body)[0] == 403
+    assert clicks == []
+    status, doc = _request(base + "/api/points", '{"x": 200, "y": 100}', {**json_body, "X-Token": "s3cret"})
+    assert (status, doc) == (200, {"added": "P2"}) and clicks == [(200, 100, "blade")]
+
+
+def test_bad_posts_are_refused_with_a_reason(server):
+    base, clicks = server("")
+    json_body = {"Content-Type": "application/json"}
+    assert _request(base + "/api/points", '{"x": 200, "y": 100}', {"Content-Type": "text/plain"})[0] == 415
+    assert _request(base + "/api/points", '{"x": 200, "y": 100}', {**json_body, "Origin": "http://evil.example"})[0] == 403
+    for body in ("[1, 2]", "{", '{"x": 1e400, "y": 1}', '{"x": 2, "y": 100}', '{"x": 200, "y": 100, "role": 7}'):
+        status, doc = _request(base + "/api/points", body, json_body)
+        assert status == 400 and doc["error"], body
+    assert _request(base + "/api/points", "x" * 5000, json_body)[0] == 400
+    assert _request(base + "/api/points", '{"x": 200, "y": 100}', json_body)[0] == 200
+    assert _request(base + "/api/state")[1]["points"][-1]["id"] == "P2"
+
+
+def test_address_line():
+    class S:
+        server_address = ("0.0.0.0", 8123)
+    assert address_line(S, "") == "console: http://0.0.0.0:8123/"
+    assert address_line(S, "abc") == "console: http://0.0.0.0:8123/?token=abc"
+
+
+def test_points_changes_apply_at_their_stamp():
+    from std_msgs.msg import String
+
+    from bladevib_ros.nodes.points_topic import PointsUpdates, change_text, parse_change
+
+    class FakeNode:
+        def create_subscription(self, msg_type, topic, callback, qos):
+            self.deliver = callback
+
+    two = PointsConfig(points=POINTS.points + (PointSpec("P2", "blade", 200.0, 100.0, 32, 32),),
+                       reference_length_mm=1000.0)
+    assert parse_change(change_text(two, 123)) == (two, 123)
+    errors, node = [], FakeNode()
+    updates = PointsUpdates(node, errors.append)
+    node.deliver(String(data=change_text(two, 2_000)))
+    assert updates.take(1_000) is None and updates.take(2_000) == two and updates.take(3_000) is None
+    node.deliver(String(data=change_text(POINTS, 2_500)))  # already passed: applies at the next message, counted
+    assert updates.late == 1 and updates.take(3_001) == POINTS
+    for bad in ("points: [", change_text(two, 5).replace("from_stamp_ns: 5", "from_stamp_ns: soon"), "a: 1"):
+        node.deliver(String(data=bad))
+    assert len(errors) == 3 and updates.take(10_000) is None

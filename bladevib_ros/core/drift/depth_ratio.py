@@ -91,9 +91,9 @@ class DepthRatio:
         """Z_F / Z_P of the reference frame as measured so far (``depth_ratio`` 0; None: not measurable).
 
         Eq. 2 read the other way gives the fixed points' depth, Z_F = f L / ||F1_0 - F2_0||
-        (their segment square to the view, as Eq. 2 assumes); the blade's is its range. The
-        rangefinder's 3 cm of noise is 0.3 % of 10 m, and a 0.4 % error of the ratio costs
-        0.5 mm on complex_background (docs/nodes/drift_compensator.md), so Z_P is the mean
+        (their segment square to the view, as Eq. 2 assumes); the blade's is its range. A
+        rangefinder's noise is tenths of a per cent of the range, and the ratio's error times
+        the fixed points' drift is an error of the displacement, so Z_P is the mean
         over the frames of range_i - Z_F (s_i - 1), each range moved back to the reference
         by the fixed points' scale s_i = Z_i / Z_0 (the range change, which they measure to
         a millimetre). Readings far from the median are left out (:class:`GatedMean`): one
@@ -142,14 +142,14 @@ class DepthRatio:
         m_P, m_F the rays of the blade points' and the fixed points' centroids, n the hover's
         mean optical axis (the running mean of R_ref^T R_i e_z: the relative attitude is
         good to hundredths of a degree, the absolute heading is not). With n = e_z (the
-        reference camera facing the planes), a tower 3 m beside the blade and a reference
-        camera yawed 0.48 deg off the mean view (complex_background) put the ratio 0.35 %
-        off: times ~30 px rms of sideways drift, a 0.1 px error that follows the drift.
+        reference camera facing the planes), a tower metres beside the blade and a reference
+        camera yawed half a degree off the mean view put the ratio tenths of a per cent off:
+        times the sideways drift, an error that follows the drift.
         One ratio for all blade points: across the image height the similarity's rotation
         already carries the fixed plane's depth gradient. The mean is causal (the first
         frames use n ~ e_z, while the drift from the reference is still small) and
         converges over the wander's seconds. The reference camera's offset along n from the
-        mean position would change r by (r - 1) delta / Z_P (0.04 % there), but the running
+        mean position would change r by (r - 1) delta / Z_P (hundredths of a per cent), but the running
         mean of a slow range drift scatters by more than that: it is left out.
         """
         measured = self.given == 0.0

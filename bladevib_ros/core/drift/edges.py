@@ -11,12 +11,12 @@ def across_edges(d_px: np.ndarray, normal: np.ndarray) -> np.ndarray:
 
     The tracker measures an edge point across its edge only. Along the edge its position is the
     fixed points' image similarity applied to the first frame (``core/tracker.py``), which has
-    neither the parallax nor the keystone that this stage models. That error (2.2-2.5 % of the
-    vertical drift on the demo bag, 1.6-2.6 px rms on the simulator's hard_mounted) would reach the
-    measure axis through the edge's lean from it (2-6 deg there). A blade bends perpendicular to its
-    axis, along which its edges run, so across the edge is the direction of its motion; what it
-    does along the edge cannot be seen at an edge point. ``normal``: unit normals [n, 2] in the
-    reference frame's image, NaN rows for points measured in 2-D (returned as they are).
+    neither the parallax nor the keystone that this stage models. That error (a few per cent of
+    the drift) would reach the measure axis through the edge's lean from it (a few degrees). A
+    blade bends perpendicular to its axis, along which its edges run, so across the edge is the
+    direction of its motion; what it does along the edge cannot be seen at an edge point.
+    ``normal``: unit normals [n, 2] in the reference frame's image, NaN rows for points measured in
+    2-D (returned as they are).
     """
     edge = np.isfinite(normal).all(axis=1)
     if not edge.any():

@@ -73,7 +73,7 @@ class LatencyEstimator:
         self.latency_corr = corr
         previous, self._latency_previous = self._latency_previous, lat
         # a wrong latency is worse than none: only a clear peak, confirmed by the estimate before;
-        # applied as the median of the last confirmed ones (one search scatters by +-2.5 ms on hard_mounted,
+        # applied as the median of the last confirmed ones (one search scatters by milliseconds,
         # and can lock on a peak one frame period off)
         if corr >= p.latency_min_corr and abs(lat - previous) <= p.latency_agree_s:
             self._latency_confirmed.append(lat)
@@ -91,9 +91,8 @@ class LatencyEstimator:
 
         A frame's search uses the attitude alone where it explains the motion
         (correlation >= ``latency_min_corr``: a hard-mounted camera), since
-        position and range add their noise (the simulator's: 2 cm, 3 cm) to the
-        prediction: hard_mounted, 18 ms true, 15-17 ms with them, 16-21 ms (mean
-        18.4) without. Otherwise (a gimbal: the image moves with the UAV's
+        position and range would only add their noise to the prediction.
+        Otherwise (a gimbal: the image moves with the UAV's
         translation) with position and range.
 
         The prediction is made once, on a 2 ms grid, from local quadratic fits
@@ -101,8 +100,8 @@ class LatencyEstimator:
         and each lag interpolates that grid. Linearly interpolated 20-50 Hz samples
         instead have a noise power that depends on the lag's phase against the
         samples (between two samples it is averaged, at one it is not), which moves
-        the correlation peak: with the simulator's 3 cm, 20 Hz range and 2 cm
-        position noise, 12 ms for a true 18 ms on hard_mounted. A local fit over
+        the correlation peak by milliseconds with centimetres of position and range
+        noise. A local fit over
         ~0.2 s has nearly the same number of samples at any phase.
         """
         stamps = np.asarray(self._lat.stamps, np.int64)
@@ -172,8 +171,7 @@ class LatencyEstimator:
         +- :data:`LATENCY_FIT_S` of t that are stamped up to the horizon; once
         t + LATENCY_FIT_S is at or before the newest sample of every field in use
         (and the horizon), later telemetry, which arrives in stamp order, falls
-        outside its window. Computing only the rest cut the search's cost ~10x
-        (it had been 2/3 of the drift stage's time).
+        outside its window, so only the rest is computed.
         """
         ref = self.fusion.ref
         key = (translation, ref.stamp_ns, ref.c_m is not None, ref.range_m is not None)

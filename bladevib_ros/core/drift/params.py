@@ -26,8 +26,7 @@ class DriftParams:
     # points' known spacing over the blade's range (DriftCompensator.depth_ratio)
     depth_ratio: float = 0.0
     # the direction depth_ratio is measured along (the planes' normal): "hover" the hover's mean view, "reference"
-    # the first frame's optical axis (one sample of the wander). With edge points measured across their edges
-    # (across_edges), hover measured better on every simulator session and the demo bag (docs/nodes/drift_compensator.md)
+    # the first frame's optical axis (one sample of the wander, hence hover; docs/nodes/drift_compensator.md, Parallax)
     plane_normal: str = "hover"
     blade_range_m: float = 0.0  # nominal blade depth when no rangefinder (0: unknown)
     # where the rangefinder's beam points: "body" the vehicle's forward axis (a MAVLink DISTANCE_SENSOR of
@@ -61,11 +60,12 @@ class DriftParams:
     attitude_smoothing_auto: bool = True
     # position and range likewise (0: interpolated). They carry the drift through a fixed-point loss,
     # where their noise (and the alternation of interpolated and sampled instants at 20-30 Hz)
-    # was frame-to-frame noise of the output; the UAV's translation is slow, so a wider fit costs little.
+    # is frame-to-frame noise of the output; the UAV's translation is slow, so a wider fit costs little.
     position_smoothing_s: float = 0.25
     # scale and rotation of a frame from the filter's steps of up to this many later frames too (fixed-lag
-    # Rauch-Tung-Striebel smoothing): the output comes this many frames late (3: 50 ms at 60 fps, for a lower
-    # error on every rendered session, docs/nodes/drift_compensator.md; 0 = causal, one frame out per frame in)
+    # Rauch-Tung-Striebel smoothing): the output comes this many frames late (3: 50 ms at 60 fps; it cuts the
+    # fixed points' noise that the lever arm to the blade amplifies, docs/nodes/drift_compensator.md;
+    # 0 = causal, one frame out per frame in)
     smoothing_lag_frames: int = 3
 
     def __post_init__(self):

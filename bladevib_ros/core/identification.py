@@ -18,6 +18,8 @@ from bladevib_ros.core.resample import to_uniform
 
 WEAK_MARGIN_DB = 6.0  # a mode detected less than this above the SNR threshold is flagged weak
 FDD_ONLY_PROMINENCE_DB = 10.0  # ... and its peak a bell of its own, not a ripple on another mode's skirt
+WHITTLE_SLOPE_LRT = 6.63  # likelihood-ratio statistic for the spectral slope γ (χ²₁, 1 % level)
+WHITTLE_NEIGHBOURS = 0.5  # the local modal filter of a Whittle fit separates the modes within ±50 % in frequency
 FDD_ONLY_MAC_MAX = 0.8  # an FDD-only candidate's shape must differ from every other mode's (MAC below this)
 
 
@@ -352,21 +354,32 @@ def _whittle_refine(Yu: np.ndarray, fs_hz: float, freq: np.ndarray, zeta: np.nda
                     p: ModalParams) -> np.ndarray:
     """Ambient: refine each mode by a Whittle (Bayesian-FFT-like) fit of its modal coordinate.
 
-    The modal filter ``Q = Y pinv(Φ)ᵀ`` (real shapes) separates the modes; a fit that
-    leaves the starting frequency by more than 2ζf is not trusted and the start stays.
-    Updates ``freq`` and ``zeta`` in place; returns which modes were refined.
+    Mode k's coordinate comes from a local modal filter ``q = Y pinv(Φ_k)ᵀ`` over the modes
+    within ±:data:`WHITTLE_NEIGHBOURS` of its frequency (at most as many as channels, the
+    nearest first): the Whittle band sees only those, and a filter over more modes than
+    channels (8 modes on 5 channels) would mix them. A fit that leaves the starting frequency
+    by more than 2ζf is not trusted and the start stays. The spectral slope γ of
+    :func:`spectral.whittle_sdof` (acceleration channels, coloured forcing) is fitted only
+    when the likelihood-ratio test says the data need it (2 Δ ln L > :data:`WHITTLE_SLOPE_LRT`):
+    a free γ trades off against the frequency and costs variance where γ = 0 holds. Updates ``freq`` and ``zeta`` in
+    place; returns which modes were refined.
     """
     refined = np.zeros(freq.size, bool)
     if not p.whittle:
         return refined
     Phi = np.array([real_shape(s) for s in shapes])  # [K, m]
     Z = np.where(np.isfinite(Yu), Yu - np.nanmean(Yu, axis=0), 0.0)
-    Q = Z @ np.linalg.pinv(Phi)
     T = Yu.shape[0] / fs_hz
     for k in range(freq.size):
         if 2 * zeta[k] * freq[k] * T < p.whittle_min_bins:
             continue  # peak narrower than the FFT resolution: the periodogram cannot resolve it
-        w = spectral.whittle_sdof(Q[:, k], fs_hz, freq[k], zeta[k])
+        near = np.argsort(np.abs(freq - freq[k]))[:Phi.shape[1]]
+        near = near[np.abs(freq[near] / freq[k] - 1) <= WHITTLE_NEIGHBOURS]
+        q = Z @ np.linalg.pinv(Phi[near])[:, 0]  # near[0] is k itself
+        w = spectral.whittle_sdof(q, fs_hz, freq[k], zeta[k])
+        tilted = spectral.whittle_sdof(q, fs_hz, freq[k], zeta[k], slope=True)
+        if tilted.success and 2 * (w.nll - tilted.nll) > WHITTLE_SLOPE_LRT:
+            w = tilted
         if w.success and abs(w.freq_hz - freq[k]) <= 2 * zeta[k] * freq[k]:
             freq[k], zeta[k], refined[k] = w.freq_hz, w.damping, True
     return refined

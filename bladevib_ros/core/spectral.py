@@ -128,18 +128,23 @@ class WhittleFit:
     damping: float
     n_bins: int
     success: bool
+    nll: float = float("inf")  # negative Whittle log-likelihood at the optimum
+    slope: float = 0.0  # fitted γ
 
 
 def whittle_sdof(q: np.ndarray, fs_hz: float, freq0_hz: float, damping0: float,
-                 half_band: float = 6.0, min_bins: int = 8) -> WhittleFit:
+                 half_band: float = 6.0, min_bins: int = 8, slope: bool = False) -> WhittleFit:
     """Single-mode maximum-likelihood fit of the periodogram of a modal coordinate ``q``.
 
     In the band ``f0 (1 ± half_band·ζ0)`` (at least ``min_bins`` bins a side) the
     FFT ordinates of a long record are independent with exponential
-    distribution of mean ``S(f) = S0 / ((fn² − f²)² + (2ζ fn f)²) + Se``; the
-    Whittle log-likelihood ``−Σ ln S + P/S`` is maximised over (fn, ζ, S0, Se).
+    distribution of mean ``S(f) = S0 (f/f0)^γ / ((fn² − f²)² + (2ζ fn f)²) + Se``; the
+    Whittle log-likelihood ``−Σ ln S + P/S`` is maximised over (fn, ζ, S0, Se, γ).
     This is the single-mode, projected form of the Bayesian FFT method whose
-    posterior spread is Au's uncertainty law (Au 2011, MSSP 25:2226).
+    posterior spread is Au's uncertainty law (Au 2011, MSSP 25:2226). The
+    power law ``(f/f0)^γ`` (``slope``; γ = 0 otherwise) takes up what is not a
+    white-force displacement: acceleration or velocity channels (γ = 4, 2) and
+    coloured forcing; without it the fitted frequency leans toward the rising side.
     Missing samples must be filled beforehand (zero after de-meaning).
     """
     from scipy.optimize import minimize
@@ -160,22 +165,27 @@ def whittle_sdof(q: np.ndarray, fs_hz: float, freq0_hz: float, damping0: float,
     w0 = freq0_hz
     s0 = np.max(Pb) * (2 * damping0 * w0 * w0) ** 2
     se = max(np.median(np.concatenate([Pb[:2], Pb[-2:]])) * 0.1, 1e-30)
+    log_ratio = np.log(fb / w0)
 
     def nll(v):
         # v[0] is the frequency offset in units of the half-power half-width ζ0·f0 (well scaled).
-        fn, z, a0, ae = w0 * (1 + dz0 * v[0]), np.exp(v[1]), np.exp(v[2]), np.exp(v[3])
+        fn, z, a0, ae, g = w0 * (1 + dz0 * v[0]), np.exp(v[1]), np.exp(v[2]), np.exp(v[3]), v[4]
         re, im = fn ** 2 - fb ** 2, 2 * z * fn * fb
         D = 1.0 / (re * re + im * im)
-        S = a0 * D + ae
-        w = 1.0 / S - Pb / S ** 2  # d(ln S + P/S)/dS
+        tilt = np.exp(g * log_ratio)
+        S = a0 * tilt * D + ae
+        w = (1.0 / S - Pb / S ** 2) * tilt  # d(ln S + P/S)/dS, times the tilt of the mode's term
         dD_dfn = -D * D * (4 * fn * re + 4 * z * fb * im)
         dD_dz = -D * D * (4 * fn * fb * im)
-        grad = np.array([np.sum(w * a0 * dD_dfn) * w0 * dz0, np.sum(w * a0 * dD_dz) * z, np.sum(w * a0 * D), np.sum(w) * ae])
+        grad = np.array([np.sum(w * a0 * dD_dfn) * w0 * dz0, np.sum(w * a0 * dD_dz) * z, np.sum(w * a0 * D),
+                         np.sum(w / tilt) * ae, np.sum(w * a0 * D * log_ratio) if slope else 0.0])
         return float(np.sum(np.log(S) + Pb / S)), grad
 
     dz0 = max(damping0, 1e-4)
-    v0 = np.array([0.0, np.log(dz0), np.log(s0), np.log(se)])
-    res = minimize(nll, v0, jac=True, method="L-BFGS-B", options={"maxiter": 200, "ftol": 1e-12, "gtol": 1e-9})
+    v0 = np.array([0.0, np.log(dz0), np.log(s0), np.log(se), 0.0])
+    bounds = [(None, None)] * 4 + [(-8.0, 8.0) if slope else (0.0, 0.0)]
+    res = minimize(nll, v0, jac=True, method="L-BFGS-B", bounds=bounds,
+                   options={"maxiter": 300, "ftol": 1e-12, "gtol": 1e-9})
     fn, z = w0 * (1 + dz0 * res.x[0]), float(np.exp(res.x[1]))
     inside = abs(fn - freq0_hz) <= hw and 1e-4 < z < 0.3
-    return WhittleFit(float(fn), z, int(fb.size), bool(res.success and inside))
+    return WhittleFit(float(fn), z, int(fb.size), bool(res.success and inside), float(res.fun), float(res.x[4]))

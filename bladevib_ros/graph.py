@@ -47,7 +47,7 @@ NODES = {name: f"bladevib_ros.nodes.{name}" for name in (
     "overlay", "console")}
 # The replay pipeline; mavlink_bridge (live autopilot) and bag_recorder are opt-in with --nodes.
 DEFAULT_NODES = ("bag_player", "undistort", "tracker", "drift_compensator", "modal_identifier")
-POINTS_NODES = ("tracker", "drift_compensator", "modal_identifier")  # nodes with a points_file parameter
+POINTS_NODES = ("tracker", "drift_compensator", "modal_identifier", "overlay", "console")  # nodes with a points_file parameter
 # The pipeline's links between nodes (the topics the bag player does not publish itself):
 # what each node publishes and which of those it subscribes to. Before the first image the
 # player waits until each publisher has matched the started subscribers (wait_for_subscribers).

@@ -158,3 +158,40 @@ def test_points_changes_apply_at_their_stamp():
     for bad in ("points: [", change_text(two, 5).replace("from_stamp_ns: 5", "from_stamp_ns: soon"), "a: 1"):
         node.deliver(String(data=bad))
     assert len(errors) == 3 and updates.take(10_000) is None
+
+
+def test_layouts_open_topics_that_the_graph_publishes(tmp_path):
+    """Every topic in the Foxglove and PlotJuggler layouts is published by the overlay node or the pipeline."""
+    import re
+    import xml.etree.ElementTree as ET
+    from pathlib import Path
+
+    import rclpy
+    from rclpy.context import Context
+    from rclpy.parameter import Parameter
+
+    from bladevib_ros.nodes.overlay import OverlayNode
+
+    root = Path(__file__).resolve().parents[1]
+    context = Context()
+    rclpy.init(args=[], context=context)
+    try:
+        node = OverlayNode(context=context, parameter_overrides=[
+            Parameter("points_file", value=str(root / "bags" / "demo" / "points.yaml"))])
+        published = {p.topic_name for p in node.publishers} | {"/drift", "/modes/json"}  # drift_compensator, modal_identifier
+        node.destroy_node()
+    finally:
+        rclpy.try_shutdown(context=context)
+    layout = json.loads((root / "config" / "foxglove_layout.json").read_text())
+    fox = set()
+    for panel in layout["configById"].values():
+        for path in [p["value"] for p in panel.get("paths", [])] + [panel.get("topicPath"), panel.get("topicToRender"),
+                                                                   panel.get("imageMode", {}).get("imageTopic")]:
+            if path:
+                fox.add(re.match(r"(/[\w/]+?)(\.|$)", path).group(1))
+    assert {"/overlay/compressed", "/plot/displacement", "/diagnostics"} <= fox and fox <= published, fox - published
+    xml = ET.parse(root / "config" / "plotjuggler_layout.xml").getroot()
+    subscribed = {t.get("name") for t in xml.iter("topic")}
+    assert subscribed <= published, subscribed - published
+    for curve in xml.iter("curve"):  # PlotJuggler names a JointState entry /<topic>/<name>/position
+        assert any(curve.get("name").startswith(t + "/") for t in subscribed), curve.get("name")

@@ -1,4 +1,4 @@
-"""``bladevib console``: a recorded bag replayed through the node graph with the live web console (docs/console.md)."""
+"""``bladevib console``: a recorded bag replayed through the node graph with the live web console (docs/nodes/console.md)."""
 from __future__ import annotations
 
 import signal
@@ -42,7 +42,7 @@ def run(args) -> int:
         raise GraphError(f"--record {args.record} exists already")
     nodes = DEFAULT_NODES + CONSOLE_NODES + (("bag_recorder",) if args.record is not None else ())
     points_file = str(points.resolve())
-    overrides = {name: {"points_file": points_file} for name in (*POINTS_NODES, *CONSOLE_NODES)}
+    overrides = {name: {"points_file": points_file} for name in POINTS_NODES}  # overlay and console among them
     overrides["bag_player"] = {"bag": str(args.bag.resolve()), "rate": args.rate, "loop": args.loop}
     overrides["console"].update(host=args.host, port=args.port)
     if args.record is not None:

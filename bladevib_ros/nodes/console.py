@@ -1,4 +1,4 @@
-"""``console``: the live web console of the graph (docs/console.md).
+"""``console``: the live web console of the graph (docs/nodes/console.md).
 
 Subscribes (sensor-data QoS)
     ``overlay/compressed`` (the frame), ``tracks`` (newest stamp), ``displacement``, ``drift``,

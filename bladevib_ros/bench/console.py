@@ -1,0 +1,298 @@
+"""The live console: its extra CPU, click → first displacement, and the replay of the points it added.
+
+On the simulated ``ideal`` session (1280x720, 60 fps, 7 points), each run a
+subprocess started as a user does:
+
+1. **CPU**: ``bladevib graph`` against ``bladevib console`` (the same graph plus
+   ``overlay`` and ``console``, with a client that reads ``/events`` and fetches
+   every new ``/frame.jpg`` as the page does), in lockstep (nothing dropped, so
+   both do the same frames), alternated. CPU time of the process over the
+   playback window (``bench.graph.Probe``: first image to last displacement)
+   per displacement delivered; the figure is the ratio console / graph of the
+   medians.
+2. **Latency**: the console at real time; a click (``POST /api/points``) at the
+   midpoint between two blade points every 2 s; latency = the first event on
+   ``/events`` that carries a value of the new point minus the POST (what the
+   page shows, up to its ``PUSH_S`` push period), and the console node's own
+   figure (displacement arrival at the node).
+3. **Replay**: the console in lockstep with ``--record``, one click; the
+   recorded inputs (camera, telemetry, ``/bladevib/points``) replayed through
+   the console again in lockstep; ``displacement`` of the two recordings
+   compared stamp by stamp.
+
+    python -m bladevib_ros.bench.console [--quick]   # writes docs/bench/console.md
+"""
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import subprocess
+import sys
+import tempfile
+import threading
+import time
+import urllib.request
+from pathlib import Path
+
+import numpy as np
+import yaml
+
+from bladevib_ros.bench.graph import Probe, cpu_s, load_line, params_file, ros_env
+from bladevib_ros.bench.machine import fmt
+
+SCENE = "ideal"
+DURATION_S = 10.0
+INPUT_PREFIXES = ("/camera/image_raw", "/camera/camera_info", "/mavros/", "/bladevib/points")
+SAMPLE_S = 0.25
+
+
+def _cli(*args: str) -> list[str]:
+    return [sys.executable, "-m", "bladevib_ros.cli", *args]
+
+
+class EventClient:
+    """Reads the console's ``/events`` like the page: fetches each new frame, notes when each point first has a value."""
+
+    def __init__(self, url: str):
+        self.url = url
+        self.first_value_s: dict[str, float] = {}
+        self.events = 0
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, daemon=True)
+        self._thread.start()
+
+    def _run(self) -> None:
+        frame_seq = 0
+        with urllib.request.urlopen(self.url + "events", timeout=60) as stream:
+            for line in stream:
+                if self._stop.is_set():
+                    return
+                if not line.startswith(b"data: "):
+                    continue
+                now = time.monotonic()
+                update = json.loads(line[6:])
+                self.events += 1
+                for k, pid in enumerate(update["trace_ids"]):
+                    if pid not in self.first_value_s and any(row[k + 1] is not None for row in update["samples"]):
+                        self.first_value_s[pid] = now
+                if update["frame_seq"] != frame_seq:
+                    frame_seq = update["frame_seq"]
+                    urllib.request.urlopen(self.url + "frame.jpg", timeout=10).read()
+
+    def close(self) -> None:
+        self._stop.set()
+
+
+def click(url: str, x: float, y: float) -> str:
+    req = urllib.request.Request(url + "api/points", data=json.dumps({"x": x, "y": y}).encode(),
+                                 headers={"Content-Type": "application/json"})
+    with urllib.request.urlopen(req, timeout=10) as resp:
+        return json.loads(resp.read())["added"]
+
+
+def state(url: str) -> dict:
+    with urllib.request.urlopen(url + "api/state", timeout=10) as resp:
+        return json.loads(resp.read())
+
+
+def _address(out_path: Path, proc: subprocess.Popen, timeout_s: float = 120.0) -> str:
+    end = time.monotonic() + timeout_s
+    while time.monotonic() < end and proc.poll() is None:
+        for line in out_path.read_text().splitlines():
+            if line.startswith("console: http://"):
+                return line.split(" ", 1)[1]
+        time.sleep(0.1)
+    raise RuntimeError(f"no console address line: {out_path.read_text()[-500:]}")
+
+
+def cpu_per_frame_ms(cmd: list[str], probe: Probe, console: bool, workdir: Path) -> float:
+    """CPU ms of the graph process per displacement over the playback window (probe arrivals)."""
+    probe.reset()
+    out_path = workdir / "out.txt"
+    samples = []
+    with out_path.open("w") as out:
+        proc = subprocess.Popen(cmd, stdout=out, stderr=subprocess.STDOUT, env=dict(os.environ))
+        client = EventClient(_address(out_path, proc)) if console else None
+        while proc.poll() is None:
+            if (c := cpu_s(proc.pid)) is not None:
+                samples.append((time.monotonic_ns(), c))
+            time.sleep(SAMPLE_S)
+        if client is not None:
+            client.close()
+    stamps = sorted(set(probe.image_ns) & set(probe.displacement_ns))
+    t0, t1 = probe.image_ns[stamps[0]], probe.displacement_ns[stamps[-1]]
+    inside = [s for s in samples if t0 <= s[0] <= t1]
+    frames = sum(t0 <= probe.displacement_ns[s] <= t1 for s in stamps)
+    return 1e3 * (inside[-1][1] - inside[0][1]) / frames * (t1 - t0) / (inside[-1][0] - inside[0][0])
+
+
+def midpoints(points_yaml: Path) -> list[tuple[float, float]]:
+    blade = [p for p in yaml.safe_load(points_yaml.read_text())["points"] if p.get("role", "blade") == "blade"]
+    return [((a["x"] + b["x"]) / 2, (a["y"] + b["y"]) / 2) for a, b in zip(blade, blade[1:])]
+
+
+def click_latencies(bag: Path, params: Path, workdir: Path, n_clicks: int) -> tuple[list[float], list[float]]:
+    """(page latencies, node latencies) [s] of ``n_clicks`` clicks 2 s apart, console at real time."""
+    out_path = workdir / "latency.txt"
+    with out_path.open("w") as out:
+        proc = subprocess.Popen(_cli("console", str(bag), "--params", str(params), "--rate", "1",
+                                     "--duration", "120"), stdout=out, stderr=subprocess.STDOUT)
+        try:
+            url = _address(out_path, proc)
+            client = EventClient(url)
+            while not state(url)["samples"]:
+                time.sleep(0.2)
+            time.sleep(1.0)
+            page = []
+            for x, y in midpoints(bag / "points.yaml")[:n_clicks]:
+                t_post = time.monotonic()
+                pid = click(url, x, y)
+                while pid not in client.first_value_s and time.monotonic() < t_post + 5 and proc.poll() is None:
+                    time.sleep(0.01)
+                page.append(client.first_value_s.get(pid, float("nan")) - t_post)
+                time.sleep(max(0.0, t_post + 2.0 - time.monotonic()))
+            node = [c["latency_s"] if c["latency_s"] is not None else float("nan") for c in state(url)["clicks"]]
+            client.close()
+        finally:
+            proc.terminate()
+            proc.wait(30)
+    return page, node
+
+
+def session_inputs(recorded: Path, out: Path, points_yaml: Path) -> Path:
+    """A bag of the recorded session's inputs only (camera, telemetry, /bladevib/points), replayable like the original."""
+    from rosbags.highlevel import AnyReader
+
+    from bladevib_ros.io.bag import TYPESTORE, open_writer
+
+    writer = open_writer(out)
+    try:
+        with AnyReader([recorded], default_typestore=TYPESTORE) as reader:
+            keep = [c for c in reader.connections if c.topic.startswith(INPUT_PREFIXES)]
+            conns = {c.id: writer.add_connection(c.topic, c.msgtype, typestore=TYPESTORE) for c in keep}
+            for conn, t_ns, raw in reader.messages(connections=keep):
+                writer.write(conns[conn.id], t_ns, raw)
+    finally:
+        writer.close()
+    shutil.copy(points_yaml, out / "points.yaml")
+    return out
+
+
+def displacements(bag: Path) -> dict[int, np.ndarray]:
+    """stamp ns -> the ``displacement`` records of a recorded bag."""
+    from rosbags.highlevel import AnyReader
+
+    from bladevib_ros.io.bag import TYPESTORE
+    from bladevib_ros.nodes.messages import DISPLACEMENT_DTYPE
+
+    out = {}
+    with AnyReader([bag], default_typestore=TYPESTORE) as reader:
+        conns = [c for c in reader.connections if c.topic == "/displacement"]
+        for conn, _, raw in reader.messages(connections=conns):
+            msg = reader.deserialize(raw, conn.msgtype)
+            out[msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec] = np.frombuffer(
+                msg.data.tobytes(), DISPLACEMENT_DTYPE).copy()
+    return out
+
+
+def compare(live: dict[int, np.ndarray], replay: dict[int, np.ndarray]) -> dict:
+    """Common stamps, those with the same points and validity, the largest |difference| [mm] where valid."""
+    common = sorted(set(live) & set(replay))
+    same_layout = [s for s in common if np.array_equal(live[s]["id"], replay[s]["id"])
+                   and np.array_equal(live[s]["valid"], replay[s]["valid"])]
+    diff = max((float(np.max(np.abs(np.concatenate([live[s][k][live[s]["valid"] > 0] - replay[s][k][replay[s]["valid"] > 0]
+                                                    for k in ("dx_mm", "dy_mm")])), initial=0.0)) for s in same_layout),
+               default=float("nan"))
+    widest = max((len(live[s]) for s in common), default=0)
+    return {"live": len(live), "replay": len(replay), "common": len(common), "same_layout": len(same_layout),
+            "max_diff_mm": diff, "with_new_point": sum(len(live[s]) == widest for s in common), "points": widest}
+
+
+def replay_check(bag: Path, params: Path, workdir: Path) -> dict:
+    rec1, rec2 = workdir / "live", workdir / "replay"
+    out_path = workdir / "replay.txt"
+    with out_path.open("w") as out:
+        proc = subprocess.Popen(_cli("console", str(bag), "--params", str(params), "--rate", "0", "--record", str(rec1),
+                                     "--duration", "400"), stdout=out, stderr=subprocess.STDOUT)
+        url = _address(out_path, proc)
+        while len(state(url)["samples"]) < 60:
+            time.sleep(0.2)
+        x, y = midpoints(bag / "points.yaml")[0]
+        click(url, x, y)
+        proc.wait(600)
+    inputs = session_inputs(rec1, workdir / "inputs", bag / "points.yaml")
+    with out_path.open("w") as out:
+        subprocess.run(_cli("console", str(inputs), "--params", str(params), "--rate", "0", "--record", str(rec2),
+                            "--duration", "400"), stdout=out, stderr=subprocess.STDOUT, timeout=600)
+    return compare(displacements(rec1), displacements(rec2))
+
+
+def report(graph_ms: list[float], console_ms: list[float], page: list[float], node: list[float], replay: dict,
+           load_before: str, load_after: str) -> str:
+    g, c = float(np.median(graph_ms)), float(np.median(console_ms))
+    return (
+        "## Live console (`bench/console.py`)\n\n"
+        f"Session `{SCENE}`, {DURATION_S:g} s, 1280x720 at 60 fps, 7 points; {load_before} before, {load_after} after "
+        "(2 shared cores: compare the ratios, not the absolute times).\n\n"
+        "**CPU** (lockstep, nothing dropped; CPU time of the graph process over the playback window per displacement, "
+        "runs alternated):\n\n"
+        "| case | runs [ms/frame] | median [ms/frame] |\n|---|---|---|\n"
+        f"| `bladevib graph` | {', '.join(fmt(v, 1) for v in graph_ms)} | {fmt(g, 1)} |\n"
+        f"| `bladevib console` (+ overlay, console, an `/events` client fetching every frame) | "
+        f"{', '.join(fmt(v, 1) for v in console_ms)} | {fmt(c, 1)} |\n\n"
+        f"Extra CPU of console + overlay: **{100 * (c / g - 1):+.1f} %** (target ≤ 10 %).\n\n"
+        "**Click → first displacement** (console at real time, clicks 2 s apart):\n\n"
+        "| | each click [s] | median [s] |\n|---|---|---|\n"
+        f"| on the page (`/events` update carrying the new point) | {', '.join(fmt(v, 2) for v in page)} | "
+        f"{fmt(float(np.nanmedian(page)), 2)} |\n"
+        f"| at the console node (displacement message) | {', '.join(fmt(v, 2) for v in node)} | "
+        f"{fmt(float(np.nanmedian(node)), 2)} |\n\n"
+        "Target ≤ 0.5 s. A click applies from the newest tracked frame + `lead_s` (0.2 s of stamp time, so that "
+        "the frames already on their way keep the old points and a replay switches at the same frame); the page "
+        "gets updates every 0.2 s.\n\n"
+        "**Replay of the recorded points** (console in lockstep with `--record`, one click; the recorded inputs "
+        "replayed through the console again): "
+        f"{replay['common']} of {replay['live']} live / {replay['replay']} replayed `displacement` stamps in common, "
+        f"{replay['same_layout']} with the same points and validity, {replay['with_new_point']} with the added point "
+        f"({replay['points']} blade points); largest difference **{replay['max_diff_mm']:.3g} mm** (target ≤ 1e-6 mm).\n"
+    )
+
+
+def run(quick: bool = False) -> str:
+    from bladevib_ros.sim import ensure_session
+
+    ros_env()
+    bag = Path(ensure_session(SCENE, duration_s=DURATION_S))
+    load_before = load_line()
+    repeats = 1 if quick else 2
+    with tempfile.TemporaryDirectory() as tmp:
+        work = Path(tmp)
+        lockstep = params_file(work, 0.0, DURATION_S)  # waits for the probe (min_subscribers: 2)
+        probe = Probe(bag)
+        graph_ms, console_ms = [], []
+        try:
+            for _ in range(repeats):
+                graph_ms.append(cpu_per_frame_ms(_cli("graph", "--bag", str(bag), "--params", str(lockstep)), probe,
+                                                 False, work))
+                console_ms.append(cpu_per_frame_ms(_cli("console", str(bag), "--params", str(lockstep), "--rate", "0"),
+                                                   probe, True, work))
+        finally:
+            probe.close()
+        plain = params_file(work, 1.0, DURATION_S)
+        doc = yaml.safe_load(plain.read_text())
+        doc["/**/bag_player"]["ros__parameters"].pop("min_subscribers")  # no probe from here on
+        plain.write_text(yaml.safe_dump(doc))
+        page, node = click_latencies(bag, plain, work, 2 if quick else 4)
+        replay = replay_check(bag, plain, work)
+    return report(graph_ms, console_ms, page, node, replay, load_before, load_line())
+
+
+def main(argv: list[str] | None = None) -> int:
+    from bladevib_ros.bench.machine import standalone
+
+    return standalone("console", "Live console benchmark", run, argv)
+
+
+if __name__ == "__main__":
+    sys.exit(main())

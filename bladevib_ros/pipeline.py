@@ -9,6 +9,7 @@ identification runs on the whole record and in sliding windows.
 from __future__ import annotations
 
 from collections.abc import Callable, Iterable, Iterator
+from contextlib import nullcontext
 from dataclasses import dataclass, field, replace
 from functools import cached_property
 from pathlib import Path
@@ -28,7 +29,7 @@ from bladevib_ros.errors import InputError
 from bladevib_ros.io.bag import BagError, FrameStats, SessionBag, TopicUse, check_bag_dir, stamp_to_ns
 from bladevib_ros.io.params import load_param_file, node_params
 from bladevib_ros.io.points import check_inside, load_points
-from bladevib_ros.io.rectified import bag_frames, worker_frames
+from bladevib_ros.io.rectified import DecoderWorker, bag_frames
 from bladevib_ros.io.tables import TableError, read_table
 from bladevib_ros.paths import config_dir
 
@@ -218,23 +219,36 @@ def _used_topics(session: SessionBag) -> set[str]:
 def track_bag(bag_dir: str | Path, points: PointsConfig, params: TrackerParams,
               progress: Callable[[int, int], None] | None = None,
               make_tracker: Callable[[PointsConfig, TrackerParams], object] = MultiPointTracker,
-              decoder_process: bool = True, camera_topics: tuple[str | None, str | None] = (None, None)) -> TrackedSession:
+              decoder_process: bool = True, camera_topics: tuple[str | None, str | None] = (None, None),
+              decoder: DecoderWorker | None = None) -> TrackedSession:
     """Undistort and track every usable frame of a bag (what ``bladevib track`` writes); see :func:`track_frames`.
 
     ``decoder_process``: decode and rectify in a worker process
-    (:func:`~bladevib_ros.io.rectified.worker_frames`), overlapped with tracking;
-    the result is the same either way. ``camera_topics``: (image topic, camera_info topic), None for
-    the bag's one camera (:class:`~bladevib_ros.io.bag.SessionBag`).
+    (:class:`~bladevib_ros.io.rectified.DecoderWorker`), overlapped with tracking; the result is the
+    same either way. ``decoder``: that worker, started by the caller for this bag and these topics
+    (before its own start-up), closed here; None: started here, first thing. ``camera_topics``: (image
+    topic, camera_info topic), None for the bag's one camera (:class:`~bladevib_ros.io.bag.SessionBag`).
     """
     bag_dir = Path(bag_dir)
+    if decoder is None and decoder_process:
+        decoder = DecoderWorker(bag_dir, camera=camera_topics)
+    with decoder or nullcontext():
+        return _track_session(bag_dir, points, params, progress, make_tracker, decoder, camera_topics)
+
+
+def _track_session(bag_dir: Path, points: PointsConfig, params: TrackerParams,
+                   progress: Callable[[int, int], None] | None,
+                   make_tracker: Callable[[PointsConfig, TrackerParams], object],
+                   decoder: DecoderWorker | None, camera_topics: tuple[str | None, str | None]) -> TrackedSession:
+    """:func:`track_bag` with its frames from ``decoder`` (None: decoded here)."""
     stats = PipelineStats()
     with SessionBag(bag_dir, *camera_topics) as session:
         session.require_image_topic()
         stats.topics = session.topic_use(_used_topics(session))
         image_topic = session.image_topic
-        frame_stats = FrameStats() if decoder_process else session.frame_stats  # filled as the frames are read
-        frames = worker_frames(bag_dir, frame_stats, camera=camera_topics) if decoder_process else bag_frames(session)
+        frame_stats = FrameStats() if decoder else session.frame_stats  # filled as the frames are read
         telemetry = _telemetry(session)
+        frames = decoder.frames(frame_stats) if decoder else bag_frames(session)
         total = session.message_counts.get(session.image_topic, 0)
         if progress and not total:
             total = sum(1 for _ in session.messages([session.image_topic]))
@@ -297,11 +311,14 @@ def compensate(session: TrackedSession, params: DriftParams,
 
 def analyze_bag(bag_dir: str | Path, points_path: str | Path | None = None, params: PipelineParams | None = None,
                 progress: Callable[[int, int], None] | None = None, baseline: ModalResult | None = None,
-                camera_topics: tuple[str | None, str | None] = (None, None)) -> AnalysisResult:
-    bag_dir = check_bag_dir(bag_dir)  # before the points: their default place is the bag
-    points = load_points(points_path or bag_dir / "points.yaml")
-    params = params or PipelineParams.from_file()
-    tracked = track_bag(bag_dir, points, params.tracker, progress, camera_topics=camera_topics)
+                camera_topics: tuple[str | None, str | None] = (None, None),
+                decoder: DecoderWorker | None = None) -> AnalysisResult:
+    """``bladevib analyze``'s whole pass; ``decoder``: see :func:`track_bag` (closed here in any case)."""
+    with decoder or nullcontext():
+        bag_dir = check_bag_dir(bag_dir)  # before the points: their default place is the bag
+        points = load_points(points_path or bag_dir / "points.yaml")
+        params = params or PipelineParams.from_file()
+        tracked = track_bag(bag_dir, points, params.tracker, progress, camera_topics=camera_topics, decoder=decoder)
     return result_of(tracked, compensate(tracked, params.drift), params, baseline)
 
 

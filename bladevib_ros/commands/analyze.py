@@ -42,6 +42,20 @@ def write_outputs(result, out: Path) -> list[Path]:
 
 
 def run(args) -> int:
+    decoder = None
+    if (args.bag / "metadata.yaml").is_file():
+        # the frame decoder starts first: its start-up runs beside this process's imports (SciPy, the core)
+        from bladevib_ros.io.rectified import DecoderWorker
+
+        decoder = DecoderWorker(args.bag, camera=(args.image_topic, args.camera_info_topic))
+    try:
+        return _analyze(args, decoder)
+    finally:
+        if decoder is not None:
+            decoder.close()
+
+
+def _analyze(args, decoder) -> int:
     from bladevib_ros.pipeline import PipelineParams, analyze_bag
 
     baseline = None
@@ -62,7 +76,7 @@ def run(args) -> int:
 
     try:
         result = analyze_bag(args.bag, args.points, params, progress if sys.stderr.isatty() else None, baseline,
-                             (args.image_topic, args.camera_info_topic))
+                             (args.image_topic, args.camera_info_topic), decoder)
     finally:
         for bar in bars:
             bar.close()

@@ -79,49 +79,78 @@ READER_THREAD = "bladevib-frame-reader"
 
 def worker_frames(bag_dir: str | Path, stats: FrameStats, rectify: bool = True,
                   camera: tuple[str | None, str | None] = (None, None)) -> Iterator[tuple[int, np.ndarray]]:
-    """:func:`bag_frames` of ``bag_dir`` computed by a worker process, up to :data:`AHEAD_FRAMES` ahead of the caller.
+    """:func:`bag_frames` of ``bag_dir`` computed by a :class:`DecoderWorker` started at the first frame asked for.
 
-    The worker is ``python -m bladevib_ros.io.rectified`` (not multiprocessing,
-    which re-imports the caller's main module) writing to a pipe; a thread here
-    reads it into a bounded queue (the read waits without the GIL), so that a
-    slow frame on either side does not stall the other. ``stats`` receives the
-    worker's :class:`FrameStats` once the bag is read to its end. Bad input found
-    by the worker (a corrupt bag, no camera_info) is raised here as a
-    :class:`BagError` with the worker's message, after the frames before it; a
-    worker that dies (its traceback is on stderr) is a :class:`BagError` too.
-    Closing the iterator early stops the worker and the thread. ``camera``: (image topic,
-    camera_info topic) as :class:`SessionBag` takes them.
+    ``stats`` receives the worker's :class:`FrameStats` once the bag is read to its end. Closing the
+    iterator early stops the worker.
     """
-    cmd = [sys.executable, "-m", "bladevib_ros.io.rectified", str(bag_dir)] + ([] if rectify else ["--raw"])
-    cmd += [a for flag, topic in zip(("--image-topic", "--camera-info-topic"), camera) if topic for a in (flag, topic)]
-    worker = subprocess.Popen(cmd, stdin=subprocess.DEVNULL, stdout=subprocess.PIPE)
-    records: queue.Queue = queue.Queue(maxsize=AHEAD_FRAMES)
-    reader = threading.Thread(target=_read_records, args=(worker.stdout, records), name=READER_THREAD, daemon=True)
-    reader.start()
-    try:
-        while True:
-            record = records.get()
-            if record is None:
-                raise BagError(f"the frame decoder of {bag_dir} ended without a result "
-                               f"(exit code {worker.wait()})")
-            kind, stamp_ns, h, w, payload = record
-            if kind == b"F":
-                yield stamp_ns, np.frombuffer(payload, np.uint8).reshape(h, w)
-            elif kind == b"E":
-                done = FrameStats(**json.loads(payload))
-                stats.decoded, stats.undecodable, stats.errors = done.decoded, done.undecodable, done.errors
-                return
-            else:
-                raise BagError(json.loads(payload)["message"])
-    finally:
-        if worker.poll() is None:
-            worker.kill()
-        while reader.is_alive():  # it may wait on a full queue: empty it until the killed pipe ends its loop
-            while not records.empty():
-                records.get_nowait()
-            reader.join(0.01)
-        worker.stdout.close()
-        worker.wait()
+    with DecoderWorker(bag_dir, rectify, camera) as worker:
+        yield from worker.frames(stats)
+
+
+class DecoderWorker:
+    """A worker process decoding (and rectifying) a bag's frames, started at construction.
+
+    Started before the caller's own start-up (imports, telemetry, the bag's index), it has its first
+    frames ready when tracking begins instead of starting then. The worker is ``python -m
+    bladevib_ros.io.rectified`` (not multiprocessing, which re-imports the caller's main module) writing
+    to a pipe; a thread here reads it into a queue of :data:`AHEAD_FRAMES` (the read waits without the
+    GIL), so that a slow frame on either side does not stall the other. Bad input found by the worker (a
+    corrupt bag, no camera_info) is raised by :meth:`frames` as a :class:`BagError` with the worker's
+    message, after the frames before it; a worker that dies (its traceback is on stderr) is a
+    :class:`BagError` too. ``camera``: (image topic, camera_info topic) as :class:`SessionBag` takes them.
+    Use it as a context manager (or call :meth:`close`): that stops the worker and the thread.
+    """
+
+    def __init__(self, bag_dir: str | Path, rectify: bool = True, camera: tuple[str | None, str | None] = (None, None)):
+        self.bag_dir = bag_dir
+        cmd = [sys.executable, "-m", "bladevib_ros.io.rectified", str(bag_dir)] + ([] if rectify else ["--raw"])
+        cmd += [a for flag, topic in zip(("--image-topic", "--camera-info-topic"), camera) if topic for a in (flag, topic)]
+        # its own session: a Ctrl-C in the terminal reaches the caller alone, which stops the worker (close), so the
+        # worker never dies of it half-way through its imports with a traceback; a caller that dies leaves it a
+        # broken pipe, which ends it
+        self._worker = subprocess.Popen(cmd, stdin=subprocess.DEVNULL, stdout=subprocess.PIPE, start_new_session=True)
+        self._records: queue.Queue = queue.Queue(maxsize=AHEAD_FRAMES)
+        self._reader = threading.Thread(target=_read_records, args=(self._worker.stdout, self._records),
+                                        name=READER_THREAD, daemon=True)
+        self._reader.start()
+
+    def __enter__(self) -> DecoderWorker:
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+    def frames(self, stats: FrameStats) -> Iterator[tuple[int, np.ndarray]]:
+        """(stamp_ns, mono8) of every decodable frame; ``stats`` is filled at the end of the bag."""
+        try:
+            while True:
+                record = self._records.get()
+                if record is None:
+                    raise BagError(f"the frame decoder of {self.bag_dir} ended without a result "
+                                   f"(exit code {self._worker.wait()})")
+                kind, stamp_ns, h, w, payload = record
+                if kind == b"F":
+                    yield stamp_ns, np.frombuffer(payload, np.uint8).reshape(h, w)
+                elif kind == b"E":
+                    done = FrameStats(**json.loads(payload))
+                    stats.decoded, stats.undecodable, stats.errors = done.decoded, done.undecodable, done.errors
+                    return
+                else:
+                    raise BagError(json.loads(payload)["message"])
+        finally:
+            self.close()
+
+    def close(self) -> None:
+        """Stop the worker (if it still runs) and the reader thread; again, nothing happens."""
+        if self._worker.poll() is None:
+            self._worker.kill()
+        while self._reader.is_alive():  # it may wait on a full queue: empty it until the killed pipe ends its loop
+            while not self._records.empty():
+                self._records.get_nowait()
+            self._reader.join(0.01)
+        self._worker.stdout.close()
+        self._worker.wait()
 
 
 def _read_records(pipe: BinaryIO, records: queue.Queue) -> None:
@@ -148,7 +177,7 @@ def main(argv: list[str] | None = None) -> None:
     cv2.setNumThreads(1)
     try:
         _produce(args.bag_dir, not args.raw, sys.stdout.buffer, (args.image_topic, args.camera_info_topic))
-    except (KeyboardInterrupt, BrokenPipeError):  # Ctrl-C reaches the whole process group; the caller says why
+    except BrokenPipeError:  # the caller stopped reading (it ended, or failed: it says why)
         os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
         sys.exit(1)
 

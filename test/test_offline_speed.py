@@ -1,0 +1,88 @@
+"""The offline path's speed work changes nothing it measures; the OpenCV-LK peer of bench/offline runs."""
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+from faults import points_yaml, session, tiny_bag
+from test_rectified import _decoder_children
+
+from bladevib_ros.bench import offline
+from bladevib_ros.core import tracker as tracker_module
+from bladevib_ros.core.tracker import MultiPointTracker, to_float_image
+from bladevib_ros.io.bag import SessionBag
+from bladevib_ros.io.points import load_points
+from bladevib_ros.io.rectified import DecoderWorker, bag_frames
+from bladevib_ros.io.tables import read_table
+from bladevib_ros.pipeline import PipelineParams, analyze_bag
+from bladevib_ros.errors import InputError
+
+
+def test_float_conversion_into_a_buffer_is_the_same_bits():
+    rng = np.random.default_rng(1)
+    for img, scale in ((rng.integers(0, 256, (37, 53), dtype=np.uint8), 255),
+                       (rng.integers(0, 65536, (37, 53), dtype=np.uint16), 65535)):
+        buf = np.full(img.shape, np.nan, np.float32)
+        got = to_float_image(img, buf)
+        assert got is buf
+        assert np.array_equal(got.view(np.uint32), (img.astype(np.float32) * np.float32(1 / scale)).view(np.uint32))
+    assert to_float_image(img, np.empty((2, 2), np.float32)).shape == img.shape  # another shape: a new array
+
+
+def test_tracker_with_its_reused_frame_buffer_tracks_as_with_fresh_frames(monkeypatch):
+    """Nothing the tracker keeps may be a view of a frame's float image: each frame overwrites it."""
+    bag = session()
+    points = load_points(bag / "points.yaml")
+    with SessionBag(bag) as s:
+        frames = [f for _, f in zip(range(40), bag_frames(s))]
+    reused = MultiPointTracker(points)
+    a = [reused.update(g, t) for t, g in frames]
+    monkeypatch.setattr(tracker_module, "to_float_image", lambda img, out=None: to_float_image(img))
+    fresh = MultiPointTracker(points)
+    b = [fresh.update(g, t) for t, g in frames]
+    for x, y in zip(a, b):
+        assert np.array_equal(x.x, y.x, equal_nan=True) and np.array_equal(x.y, y.y, equal_nan=True)
+        assert np.array_equal(x.valid, y.valid) and np.array_equal(x.confidence, y.confidence)
+
+
+def test_a_decoder_started_before_bad_input_is_stopped(tmp_path):
+    bag = tiny_bag(tmp_path / "bag", n_frames=5)
+    decoder = DecoderWorker(bag)
+    with pytest.raises(InputError):
+        analyze_bag(bag, tmp_path / "missing.yaml", PipelineParams(), decoder=decoder)
+    assert _decoder_children() == []
+
+
+def test_analyze_command_leaves_no_decoder_after_bad_points(tmp_path):
+    bag = tiny_bag(tmp_path / "bag", n_frames=5)
+    bad = points_yaml(tmp_path / "points.yaml", [{"id": "P1", "role": "blade", "x": 9999.0, "y": 5.0, "size": 16}])
+    r = subprocess.run([sys.executable, "-m", "bladevib_ros.cli", "analyze", str(bag), "--points", str(bad),
+                        "--out", str(tmp_path / "out")], capture_output=True, text=True, timeout=120, env=dict(os.environ))
+    assert r.returncode == 2 and len(r.stderr.strip().splitlines()) == 1, r.stderr
+    assert r.stderr.startswith("bladevib analyze: error:")
+
+
+def test_lk_peer_writes_displacement_and_peaks(tmp_path):
+    bag = session()
+    doc = offline.peer(bag, tmp_path)
+    table = read_table(tmp_path / "displacement.csv")
+    blade = [p.id for p in load_points(bag / "points.yaml").blade]
+    assert table.columns == [f"{p}_d{a}_mm" for p in blade for a in "xy"]
+    assert doc["frames"] == len(table.t_s) > 100
+    assert np.isfinite(table.values).mean() > 0.9
+    assert all(offline.PEER_MIN_HZ <= f for f in doc["peaks_hz"])
+    rmse = offline.rmse_against_truth(bag, tmp_path / "displacement.csv", "x")
+    assert rmse is not None and np.isfinite(rmse)
+
+
+def test_page_section_has_every_method_and_ratios():
+    times = {"bladevib analyze": [(2.0, 2.5), (3.0, 3.5), (2.5, 3.0)], "OpenCV-LK peer": [(4.0, 4.0), (6.0, 6.0), (5.0, 5.0)]}
+    text = offline._section(Path("bag"), 600, 10.0, times, {"bladevib analyze": 0.1, "OpenCV-LK peer": None}, None, None, 3)
+    rows = {line.split("|")[1].strip(): [c.strip() for c in line.strip("|").split("|")] for line in text.splitlines()
+            if line.startswith("| bladevib") or line.startswith("| OpenCV")}
+    assert rows["bladevib analyze"][1:3] == ["2.50", "4.00×"] and rows["bladevib analyze"][5] == "0.50"
+    assert rows["OpenCV-LK peer"][5] == "1.00" and rows["OpenCV-LK peer"][6] == "–"

@@ -18,7 +18,7 @@ import threading
 import time
 
 from bladevib_ros.core.frames import quaternion_from_rpy
-from bladevib_ros.core.mavlink_link import mavlink, mavutil
+from bladevib_ros.io.mavlink_dialect import mavlink, mavutil
 
 STREAM_MESSAGES = {  # REQUEST_DATA_STREAM group -> messages (ArduPilot-like)
     mavlink.MAV_DATA_STREAM_EXTRA1: ["ATTITUDE"],

@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 
 from bladevib_ros.core import frames
-from bladevib_ros.core.mavlink_link import mavlink
+from bladevib_ros.io.mavlink_dialect import mavlink
 from bladevib_ros.core.telemetry import TelemetryConverter
 
 D = math.radians

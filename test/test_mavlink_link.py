@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from bladevib_ros.core import frames
-from bladevib_ros.core.mavlink_link import LinkConfig, MavlinkLink, load_signing_key, parse_rates, LinkConfigError
+from bladevib_ros.io.mavlink_link import LinkConfig, MavlinkLink, load_signing_key, parse_rates, LinkConfigError
 from fake_autopilot import TRUTH_RANGE_CM, FakeAutopilot, truth_position_ned
 
 RATES = {"ATTITUDE": 50.0, "LOCAL_POSITION_NED": 30.0, "DISTANCE_SENSOR": 10.0, "GIMBAL_DEVICE_ATTITUDE_STATUS": 10.0}
@@ -253,7 +253,7 @@ def test_unreachable_connection_is_counted_not_raised():
 
 def test_tcp_peer_closing_is_reconnected():
     """An autopilot on TCP (e.g. SITL's tcp:5760) that drops the connection and comes back."""
-    from bladevib_ros.core.mavlink_link import mavlink
+    from bladevib_ros.io.mavlink_dialect import mavlink
 
     server = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
     server.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)

@@ -11,7 +11,7 @@ from rclpy.parameter import Parameter
 from rclpy.qos import QoSProfile
 from rosgraph_msgs.msg import Clock
 
-from bladevib_ros.core.mavlink_link import LinkConfigError
+from bladevib_ros.io.mavlink_link import LinkConfigError
 from bladevib_ros.io.tlog import read_tlog_telemetry
 from bladevib_ros.nodes.mavlink_bridge import MavlinkBridge
 from bladevib_ros.nodes.telemetry_msgs import (GIMBAL_TOPIC, IMU_TOPIC, POSE_TOPIC, RANGE_TOPIC, TOPIC_TYPES,

@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from bladevib_ros.core import frames
-from bladevib_ros.core.mavlink_link import mavlink
+from bladevib_ros.io.mavlink_dialect import mavlink
 from bladevib_ros.io.tlog import TlogError, TlogRecord, iter_tlog, load_tlog_telemetry, read_tlog_telemetry, write_tlog
 from tracker_data import SHARED_DATA
 

@@ -18,6 +18,11 @@ MOUNT_ORIENTATION               relative to the horizon, yaw relative to the veh
 Each message gives one sample holding only its own fields, stamped by the
 caller (the autopilot time mapped onto the host/image clock). Non-finite or
 impossible values are rejected and counted, never passed on.
+
+The telemetry family: this decoding and :mod:`~bladevib_ros.core.timesync` (clocks) are pure; samples
+come from :class:`bladevib_ros.io.mavlink_link.MavlinkLink` (live) or :func:`bladevib_ros.io.tlog.load_tlog_telemetry`
+(files), and :mod:`~bladevib_ros.core.telemetry_check` decides whether they may be fused (offline; live via
+:mod:`~bladevib_ros.core.telemetry_gate`).
 """
 from __future__ import annotations
 
@@ -38,6 +43,11 @@ MAV_SENSOR_ROTATION_NONE = 0  # forward-looking
 MAX_POSITION_M = 1.0e5  # a local frame further than 100 km is a corrupt field
 UNIX_USEC_THRESHOLD = 10**15  # time_usec above ~31 years is Unix time, not boot time
 
+# Sent by a gimbal device component of the vehicle (e.g. 154) as well as by the autopilot.
+GIMBAL_TYPES = frozenset({"GIMBAL_DEVICE_ATTITUDE_STATUS", "MOUNT_ORIENTATION"})
+# Sensor messages taken from any component of the target vehicle (its sysid), each on that component's own
+# boot clock: a gimbal device, a rangefinder on the companion computer (component 194, 191, ...).
+COMPONENT_TYPES = GIMBAL_TYPES | {"DISTANCE_SENSOR"}
 TELEMETRY_TYPES = frozenset({"ATTITUDE", "ATTITUDE_QUATERNION", "LOCAL_POSITION_NED", "ODOMETRY",
                              "DISTANCE_SENSOR", "GIMBAL_DEVICE_ATTITUDE_STATUS", "MOUNT_ORIENTATION"})
 

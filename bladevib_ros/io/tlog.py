@@ -34,10 +34,11 @@ from pathlib import Path
 import numpy as np
 from scipy.ndimage import minimum_filter1d
 
-from bladevib_ros.core.mavlink_link import COMPONENT_TYPES, mavlink
-from bladevib_ros.core.telemetry import TELEMETRY_TYPES, ConverterStats, TelemetryConverter, autopilot_time_ns
+from bladevib_ros.core.telemetry import (COMPONENT_TYPES, TELEMETRY_TYPES, ConverterStats, TelemetryConverter,
+                                         autopilot_time_ns)
 from bladevib_ros.core.types import TelemetrySample
 from bladevib_ros.errors import InputError
+from bladevib_ros.io.mavlink_dialect import mavlink
 
 MIN_TIME_US = 946_684_800 * 10**6  # 2000-01-01
 MAX_TIME_US = 4_102_444_800 * 10**6  # 2100-01-01

@@ -10,7 +10,7 @@ Publishes (reliable, relative names; in the root namespace they are mavros' name
 
 ``connection`` is a pymavlink connection string (``udpin:0.0.0.0:14550``,
 ``udpout:HOST:PORT``, ``tcp:HOST:PORT``, a serial device with ``baud``): the
-live link (:mod:`bladevib_ros.core.mavlink_link`), stamps mapped onto the ROS
+live link (:mod:`bladevib_ros.io.mavlink_link`), stamps mapped onto the ROS
 clock with TIMESYNC. A path ending in ``.tlog`` is replayed instead, stamped
 with the recorded receive times (:mod:`bladevib_ros.io.tlog`), either at the
 recorded pace (``tlog_timing: recorded``) or following the ROS clock
@@ -28,9 +28,9 @@ from pathlib import Path
 
 from rclpy.clock import Clock, ClockType
 
-from bladevib_ros.core.mavlink_link import (DEFAULT_RATES_HZ, MAV_COMP_ID_ONBOARD_COMPUTER, LinkConfig,
-                                            LinkConfigError, MavlinkLink, load_signing_key, parse_rates)
 from bladevib_ros.core.types import TelemetrySample
+from bladevib_ros.io.mavlink_link import (DEFAULT_RATES_HZ, MAV_COMP_ID_ONBOARD_COMPUTER, LinkConfig, LinkConfigError,
+                                          MavlinkLink, load_signing_key, parse_rates)
 from bladevib_ros.io.tlog import load_tlog_telemetry
 from bladevib_ros.nodes.common import PROBLEM_HOLD_S, PUBLISHER_DEPTH, Diagnostics, LeanNode, declare
 from bladevib_ros.nodes.entry import node_main

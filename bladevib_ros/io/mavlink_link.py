@@ -1,8 +1,8 @@
 """A live MAVLink link to one autopilot, as an onboard computer (component 191).
 
-This is the one place that imports pymavlink: ``MAVLINK20=1`` is set before the
-import so that every connection speaks MAVLink 2 (needed for signing and for
-messages with ids > 255); ``mavlink`` below is the dialect module to use.
+The link's I/O (socket, receive thread, tlog file); the decoding is
+:mod:`bladevib_ros.core.telemetry`, the clock mapping :mod:`bladevib_ros.core.timesync`,
+the dialect :mod:`bladevib_ros.io.mavlink_dialect`.
 
 :class:`MavlinkLink` runs a receive thread that
 
@@ -34,7 +34,6 @@ The caller drains samples with :meth:`drain` and reads :meth:`status`.
 from __future__ import annotations
 
 import hashlib
-import os
 import queue
 import socket
 import struct
@@ -46,16 +45,11 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 
-os.environ["MAVLINK20"] = "1"
-from pymavlink import mavutil  # noqa: E402
-
-mavutil.set_dialect("ardupilotmega")  # re-selects v2.0 even if mavutil was imported before
-mavlink = mavutil.mavlink
-
-from bladevib_ros.core.telemetry import TelemetryConverter, autopilot_time_ns  # noqa: E402
-from bladevib_ros.core.timesync import BootClock  # noqa: E402
-from bladevib_ros.core.types import TelemetrySample  # noqa: E402
-from bladevib_ros.errors import InputError  # noqa: E402
+from bladevib_ros.core.telemetry import COMPONENT_TYPES, TelemetryConverter, autopilot_time_ns
+from bladevib_ros.core.timesync import BootClock
+from bladevib_ros.core.types import TelemetrySample
+from bladevib_ros.errors import InputError
+from bladevib_ros.io.mavlink_dialect import mavlink, mavutil
 
 MAV_COMP_ID_ONBOARD_COMPUTER = 191
 MAV_CMD_SET_MESSAGE_INTERVAL = 511
@@ -70,12 +64,6 @@ DATA_STREAM_OF = {
     "GIMBAL_DEVICE_ATTITUDE_STATUS": mavlink.MAV_DATA_STREAM_EXTRA3,
     "MOUNT_ORIENTATION": mavlink.MAV_DATA_STREAM_EXTRA3,
 }
-
-# Sent by a gimbal device component of the vehicle (e.g. 154) as well as by the autopilot.
-GIMBAL_TYPES = frozenset({"GIMBAL_DEVICE_ATTITUDE_STATUS", "MOUNT_ORIENTATION"})
-# Sensor messages taken from any component of the target vehicle (its sysid), each on that component's own
-# boot clock: a gimbal device, a rangefinder on the companion computer (component 194, 191, ...).
-COMPONENT_TYPES = GIMBAL_TYPES | {"DISTANCE_SENSOR"}
 
 DEFAULT_RATES_HZ = {"ATTITUDE": 50.0, "LOCAL_POSITION_NED": 30.0, "DISTANCE_SENSOR": 10.0,
                     "GIMBAL_DEVICE_ATTITUDE_STATUS": 10.0}

@@ -155,22 +155,40 @@ def _telemetry(session: SessionBag) -> list[TelemetrySample]:
     """Telemetry of a session exactly as the live drift_compensator receives it from the bag player.
 
     Mavros topics recorded in the bag win over a ``telemetry.tlog`` sidecar (as
-    in the player); tlog samples go through the same mavros messages, whose
-    float32 fields (Range) round the values as on the wire.
+    in the player); tlog samples are split as the player publishes them
+    (:func:`_as_published`).
     """
-    from bladevib_ros.nodes.telemetry_msgs import TOPIC_TYPES, msg_to_telemetry, samples_to_msgs
-
-    in_bag = [t for t in TOPIC_TYPES if t in session.topics]
     tlog = session.path / "telemetry.tlog"
-    if in_bag:
-        msgs = [(t, session.deserialize(raw, conn.msgtype)) for t, _, raw, conn in session.messages(in_bag)]
-    elif tlog.is_file():
+    if any(t.startswith(MAVROS_PREFIX) for t in session.topics):
+        from bladevib_ros.nodes.telemetry_msgs import TOPIC_TYPES, msg_to_telemetry
+
+        in_bag = [t for t in TOPIC_TYPES if t in session.topics]
+        if in_bag:
+            return sorted((msg_to_telemetry(t, session.deserialize(raw, conn.msgtype))
+                           for t, _, raw, conn in session.messages(in_bag)), key=lambda s: s.stamp_ns)
+    if tlog.is_file():
         from bladevib_ros.io.tlog import read_tlog_telemetry
 
-        msgs = [(topic, msg) for _, topic, msg in samples_to_msgs(read_tlog_telemetry(tlog))]
-    else:
-        return []
-    return sorted((msg_to_telemetry(t, m) for t, m in msgs), key=lambda s: s.stamp_ns)
+        return sorted(_as_published(read_tlog_telemetry(tlog)), key=lambda s: s.stamp_ns)
+    return []
+
+
+MAVROS_PREFIX = "/mavros/"  # the telemetry topics' namespace (nodes.telemetry_msgs)
+
+
+def _as_published(samples: Iterable[TelemetrySample]) -> Iterator[TelemetrySample]:
+    """Each sample as the mavros messages the bag player makes of it carry it: one sample per field that is
+    set, in the order pose, imu, gimbal, range, with the range rounded to float32 (``sensor_msgs/Range``)."""
+    for s in samples:
+        if s.position_m is not None:
+            yield TelemetrySample(s.stamp_ns, position_m=tuple(float(v) for v in s.position_m))
+        if s.orientation is not None:
+            yield TelemetrySample(s.stamp_ns, orientation=tuple(float(c) for c in s.orientation))
+        if s.gimbal_orientation is not None:
+            yield TelemetrySample(s.stamp_ns, gimbal_orientation=tuple(float(c) for c in s.gimbal_orientation),
+                                  gimbal_frame=s.gimbal_frame or "base_link")
+        if s.range_m is not None:
+            yield TelemetrySample(s.stamp_ns, range_m=float(np.float32(s.range_m)))
 
 
 def track_frames(frames: Iterable[tuple[int, np.ndarray]], points: PointsConfig, params: TrackerParams,
@@ -211,9 +229,12 @@ class TrackedSession:
 
 def _used_topics(session: SessionBag) -> set[str]:
     """The topics a run reads: the camera's image and camera_info, mavros telemetry (:func:`_telemetry`)."""
-    from bladevib_ros.nodes.telemetry_msgs import TOPIC_TYPES
+    used = {session.image_topic, session.camera_info_topic}
+    if any(t.startswith(MAVROS_PREFIX) for t in session.topics):
+        from bladevib_ros.nodes.telemetry_msgs import TOPIC_TYPES
 
-    return {session.image_topic, session.camera_info_topic, *(t for t in TOPIC_TYPES if t in session.topics)}
+        used |= {t for t in TOPIC_TYPES if t in session.topics}
+    return used
 
 
 def track_bag(bag_dir: str | Path, points: PointsConfig, params: TrackerParams,

@@ -86,3 +86,25 @@ def test_page_section_has_every_method_and_ratios():
             if line.startswith("| bladevib") or line.startswith("| OpenCV")}
     assert rows["bladevib analyze"][1:3] == ["2.50", "4.00×"] and rows["bladevib analyze"][5] == "0.50"
     assert rows["OpenCV-LK peer"][5] == "1.00" and rows["OpenCV-LK peer"][6] == "–"
+
+
+def test_tlog_telemetry_is_what_the_player_publishes_without_the_message_layer():
+    """The offline path splits a tlog's samples as the bag player's mavros messages carry them (core types
+    only): the same samples as through those messages, and nodes.telemetry_msgs is not imported for it."""
+    bag = session()
+    probe = ("import sys\nfrom pathlib import Path\nfrom bladevib_ros.io.bag import SessionBag\n"
+             "from bladevib_ros.pipeline import _telemetry\n"
+             f"with SessionBag(Path({str(bag)!r})) as s: n = len(_telemetry(s))\n"
+             "print(n, 'bladevib_ros.nodes.telemetry_msgs' in sys.modules)")
+    r = subprocess.run([sys.executable, "-c", probe], capture_output=True, text=True, timeout=120, env=dict(os.environ))
+    assert r.returncode == 0, r.stderr
+    n, imported = r.stdout.split()
+    assert int(n) > 0 and imported == "False"
+    from bladevib_ros.io.tlog import read_tlog_telemetry
+    from bladevib_ros.nodes.telemetry_msgs import msg_to_telemetry, samples_to_msgs
+    from bladevib_ros.pipeline import _as_published
+
+    samples = read_tlog_telemetry(bag / "telemetry.tlog")
+    through_messages = [msg_to_telemetry(topic, msg) for _, topic, msg in samples_to_msgs(samples)]
+    assert list(_as_published(samples)) == through_messages
+    assert any(s.range_m is not None for s in through_messages)  # the float32 rounding is exercised

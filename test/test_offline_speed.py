@@ -84,8 +84,8 @@ def test_page_section_has_every_method_and_ratios():
     text = offline._section(Path("bag"), 600, 10.0, times, {"bladevib analyze": 0.1, "OpenCV-LK peer": None}, None, None, 3)
     rows = {line.split("|")[1].strip(): [c.strip() for c in line.strip("|").split("|")] for line in text.splitlines()
             if line.startswith("| bladevib") or line.startswith("| OpenCV")}
-    assert rows["bladevib analyze"][1:3] == ["2.50", "4.00×"] and rows["bladevib analyze"][5] == "0.50"
-    assert rows["OpenCV-LK peer"][5] == "1.00" and rows["OpenCV-LK peer"][6] == "–"
+    assert rows["bladevib analyze"][1:3] == ["2.50", "4.00×"] and rows["bladevib analyze"][5:7] == ["0.50", "0.60"]
+    assert rows["OpenCV-LK peer"][5:7] == ["1.00", "1.00"] and rows["OpenCV-LK peer"][7] == "–"
 
 
 def test_tlog_telemetry_is_what_the_player_publishes_without_the_message_layer():

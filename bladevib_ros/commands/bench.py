@@ -9,7 +9,7 @@ from bladevib_ros.bench.machine import page
 from bladevib_ros.errors import InputError
 
 AREAS = ["undistort", "tracking", "drift", "modal", "pipeline", "budget", "table1", "graph", "sim", "telemetry", "points",
-         "fleet"]
+         "fleet", "offline"]
 
 
 def configure(parser) -> None:
@@ -31,6 +31,11 @@ def run(args) -> int:
         section = module.run(quick=args.quick)
         print(f"bench: {area} done in {time.perf_counter() - t0:.0f} s", flush=True)
         sections.append(section)
+        if getattr(module, "WRITES_PAGE", False):  # the area's own page too, as ``python -m bladevib_ros.bench.<area>``
+            own = Path(args.out).parent / "bench" / f"{area}.md"
+            own.parent.mkdir(parents=True, exist_ok=True)
+            own.write_text(page(module.__doc__.split("\n")[0], f"bladevib bench --only {area}"
+                                + (" --quick" if args.quick else ""), section))
     command = "bladevib bench" + (" --quick" if args.quick else "") + (f" --only {args.only}" if args.only else "")
     out = Path(args.out)
     out.parent.mkdir(parents=True, exist_ok=True)

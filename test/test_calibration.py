@@ -7,6 +7,7 @@ import pytest
 
 from bladevib_ros.core.calibration import Board, CalibrationError, Calibrator, find_board
 from bladevib_ros.core.camera import CameraModel, Rectifier
+from bladevib_ros.io.camera_yaml import load_camera_yaml
 
 W, H = 640, 480
 TRUTH = CameraModel(W, H, [[520.0, 0, 322.5], [0, 517.0, 236.8], [0, 0, 1]], [-0.28, 0.09, 0.0008, -0.0006, 0.0])
@@ -143,13 +144,13 @@ def test_calibrate_command_on_folder_video_and_bag(images, tmp_path, capsys):
     assert main(["calibrate", str(folder), "--board", "9x6", "--square-mm", "25", "--out", str(out)]) == 0
     captured = capsys.readouterr()
     assert "rejected (no board): 2" in captured.err and "view00.png" in captured.err and captured.out == ""
-    model = CameraModel.from_yaml(out)
+    model = load_camera_yaml(out)
     assert abs(model.K[0, 0] - TRUTH.K[0, 0]) < 0.005 * TRUTH.K[0, 0]
     # without --out the YAML alone is on stdout (`> camera.yaml` keeps a valid file), the summary on stderr
     assert main(["calibrate", str(folder), "--board", "9x6", "--square-mm", "25"]) == 0
     captured = capsys.readouterr()
     (tmp_path / "stdout.yaml").write_text(captured.out)
-    assert CameraModel.from_yaml(tmp_path / "stdout.yaml").K[0, 0] == model.K[0, 0]
+    assert load_camera_yaml(tmp_path / "stdout.yaml").K[0, 0] == model.K[0, 0]
     assert "rejected (no board): 2" in captured.err
 
     video = tmp_path / "board.avi"
@@ -172,7 +173,7 @@ def test_calibrate_command_on_folder_video_and_bag(images, tmp_path, capsys):
     writer.close()
     assert main(["calibrate", str(bag), "--topic", "/cam/image/compressed", "--board", "9x6",
                  "--square-mm", "25", "--out", str(tmp_path / "b.yaml")]) == 0
-    assert CameraModel.from_yaml(tmp_path / "b.yaml").name == "cam"
+    assert load_camera_yaml(tmp_path / "b.yaml").name == "cam"
 
 
 def test_calibrate_command_bad_input(tmp_path, capsys):

@@ -5,7 +5,7 @@ import pytest
 import yaml
 
 from bladevib_ros.core.camera import CameraModel, CameraModelError, ImageSizeError, Rectifier
-from bladevib_ros.io.camera_yaml import load_camera_yaml, parse_camera_yaml
+from bladevib_ros.io.camera_yaml import dump_camera_yaml, load_camera_yaml, parse_camera_yaml
 
 W, H = 640, 480
 K = [[500.0, 0, 321.3], [0, 502.0, 238.7], [0, 0, 1]]
@@ -122,8 +122,8 @@ def test_wrong_image_size_is_rejected():
 @pytest.mark.parametrize("model", [PLUMB, RATIONAL], ids=["plumb_bob", "rational_polynomial"])
 def test_yaml_and_camera_info_round_trip(model, tmp_path):
     path = tmp_path / "camera.yaml"
-    path.write_text(model.to_yaml())
-    assert CameraModel.from_yaml(path) == model
+    path.write_text(dump_camera_yaml(model))
+    assert load_camera_yaml(path) == model
     doc = yaml.safe_load(path.read_text())
     assert doc["camera_matrix"]["rows"] == 3 and len(doc["projection_matrix"]["data"]) == 12
     from sensor_msgs.msg import CameraInfo
@@ -147,7 +147,7 @@ def test_camera_info_defaults_for_p_and_r():
     (lambda d: d["rectification_matrix"].update(data=[2.0, 0, 0, 0, 1, 0, 0, 0, 1]), "rotation"),
 ])
 def test_bad_calibration_yaml_is_rejected(change, message):
-    doc = yaml.safe_load(PLUMB.to_yaml())
+    doc = yaml.safe_load(dump_camera_yaml(PLUMB))
     change(doc)
     with pytest.raises(CameraModelError, match=message):
         parse_camera_yaml(doc)

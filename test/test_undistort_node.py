@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 
 from bladevib_ros.core.camera import CameraModel, Rectifier
+from bladevib_ros.io.camera_yaml import dump_camera_yaml
 from node_harness import NodeHarness
 
 pytestmark = pytest.mark.ros
@@ -141,7 +142,7 @@ def test_raw_images_are_rectified_and_faults_are_counted(harness):
 @pytest.fixture
 def calib_file(tmp_path):
     path = tmp_path / "camera.yaml"
-    path.write_text(MODEL.to_yaml())
+    path.write_text(dump_camera_yaml(MODEL))
     return path
 
 

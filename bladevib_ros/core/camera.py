@@ -32,7 +32,6 @@ References
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from pathlib import Path
 
 import cv2
 import numpy as np
@@ -148,17 +147,6 @@ class CameraModel:
         return {"width": self.width, "height": self.height, "distortion_model": self.distortion_model,
                 "d": [float(v) for v in self.D], "k": [float(v) for v in self.K.ravel()],
                 "r": [float(v) for v in self.R.ravel()], "p": [float(v) for v in self.P.ravel()]}
-
-    @classmethod
-    def from_yaml(cls, path: str | Path) -> CameraModel:
-        """From a camera_info_manager / camera_calibration YAML file."""
-        from bladevib_ros.io.camera_yaml import load_camera_yaml
-        return load_camera_yaml(path)
-
-    def to_yaml(self) -> str:
-        """The camera_info_manager YAML text of this calibration."""
-        from bladevib_ros.io.camera_yaml import dump_camera_yaml
-        return dump_camera_yaml(self)
 
     def with_optimal_projection(self, alpha: float = 0.0) -> CameraModel:
         """A copy whose P keeps only valid pixels (alpha 0) or all raw pixels (alpha 1).

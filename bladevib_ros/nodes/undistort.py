@@ -41,6 +41,7 @@ from sensor_msgs.msg import CameraInfo, CompressedImage, Image
 from bladevib_ros.core.camera import CameraModel, CameraModelError, ImageSizeError, Rectifier
 from bladevib_ros.core.framing import FrameClock
 from bladevib_ros.errors import InputError
+from bladevib_ros.io.camera_yaml import load_camera_yaml
 from bladevib_ros.io.images import (ImageDecodeError, UnsupportedEncodingError, array_to_image_fields,
                                     compressed_to_array, image_to_array, to_mono8)
 from bladevib_ros.nodes.common import PROBLEM_HOLD_S, PUBLISHER_DEPTH, SENSOR_QOS, Diagnostics, LeanNode, declare
@@ -113,7 +114,7 @@ class Undistort(LeanNode):
         self._learning_ns: list[int] = []  # intervals seen while the frame period is learnt
         self._info_topic = self.resolve_topic_name("camera/camera_info")
         if self.camera_info_file:
-            self._use_model(CameraModel.from_yaml(self.camera_info_file))  # a bad file stops the node: config error
+            self._use_model(load_camera_yaml(self.camera_info_file))  # a bad file stops the node: config error
             self.diag.set("calibration", self.camera_info_file)
         else:
             self.create_subscription(CameraInfo, "camera/camera_info", self._on_camera_info, SENSOR_QOS)

@@ -195,3 +195,15 @@ def test_layouts_open_topics_that_the_graph_publishes(tmp_path):
     assert subscribed <= published, subscribed - published
     for curve in xml.iter("curve"):  # PlotJuggler names a JointState entry /<topic>/<name>/position
         assert any(curve.get("name").startswith(t + "/") for t in subscribed), curve.get("name")
+
+
+def test_points_carry_on_from_where_the_tracker_has_them():
+    from bladevib_ros.core.points_change import continue_from
+
+    changed = PointsConfig(points=POINTS.points + (PointSpec("P2", "blade", 200.0, 100.0, 32, 32),),
+                           reference_length_mm=1000.0)
+    pos = np.array([[104.5, 52.0], [np.nan, np.nan], [31.0, 151.0]])  # F1 lost: it stays where configured
+    out = continue_from(POINTS, pos, changed)
+    assert [(p.id, p.x, p.y) for p in out.points] == [("P1", 104.5, 52.0), ("F1", 30.0, 30.0), ("F2", 31.0, 151.0),
+                                                      ("P2", 200.0, 100.0)]
+    assert out.reference_length_mm == 1000.0

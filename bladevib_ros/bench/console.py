@@ -43,7 +43,7 @@ from bladevib_ros.bench.machine import fmt
 
 SCENE = "ideal"
 DURATION_S = 10.0
-INPUT_PREFIXES = ("/camera/image_raw", "/camera/camera_info", "/mavros/", "/bladevib/points")
+INPUT_PREFIXES = ("/camera/image_raw", "/camera/camera_info", "/bladevib/points")  # telemetry: the session's tlog
 SAMPLE_S = 0.25
 
 
@@ -160,8 +160,9 @@ def click_latencies(bag: Path, params: Path, workdir: Path, n_clicks: int) -> tu
     return page, node
 
 
-def session_inputs(recorded: Path, out: Path, points_yaml: Path) -> Path:
-    """A bag of the recorded session's inputs only (camera, telemetry, /bladevib/points), replayable like the original."""
+def session_inputs(recorded: Path, out: Path, session: Path) -> Path:
+    """A bag of the recorded session's camera topics and ``/bladevib/points``, with the session's points.yaml and
+    telemetry.tlog: the inputs of the live run, replayable like the original."""
     from rosbags.highlevel import AnyReader
 
     from bladevib_ros.io.bag import TYPESTORE, open_writer
@@ -175,7 +176,9 @@ def session_inputs(recorded: Path, out: Path, points_yaml: Path) -> Path:
                 writer.write(conns[conn.id], t_ns, raw)
     finally:
         writer.close()
-    shutil.copy(points_yaml, out / "points.yaml")
+    for name in ("points.yaml", "telemetry.tlog"):
+        if (session / name).is_file():
+            shutil.copy(session / name, out / name)
     return out
 
 
@@ -211,7 +214,7 @@ def compare(live: dict[int, np.ndarray], replay: dict[int, np.ndarray]) -> dict:
 
 def replay_check(bag: Path, params: Path, workdir: Path) -> dict:
     rec1, rec2 = workdir / "live", workdir / "replay"
-    out_path = workdir / "replay.txt"
+    out_path = workdir / "live.txt"
     with out_path.open("w") as out:
         proc = subprocess.Popen(_cli("console", str(bag), "--params", str(params), "--rate", "0", "--record", str(rec1),
                                      "--duration", "400"), stdout=out, stderr=subprocess.STDOUT)
@@ -221,8 +224,8 @@ def replay_check(bag: Path, params: Path, workdir: Path) -> dict:
         x, y = midpoints(bag / "points.yaml")[0]
         click(url, x, y)
         proc.wait(600)
-    inputs = session_inputs(rec1, workdir / "inputs", bag / "points.yaml")
-    with out_path.open("w") as out:
+    inputs = session_inputs(rec1, workdir / "inputs", bag)
+    with (workdir / "replay.txt").open("w") as out:
         subprocess.run(_cli("console", str(inputs), "--params", str(params), "--rate", "0", "--record", str(rec2),
                             "--duration", "400"), stdout=out, stderr=subprocess.STDOUT, timeout=600)
     return compare(displacements(rec1), displacements(rec2))
@@ -251,8 +254,8 @@ def report(graph_ms: list[float], console_ms: list[float], page: list[float], no
         "Target ≤ 0.5 s. A click applies from the newest tracked frame + `lead_s` (0.2 s of stamp time, so that "
         "the frames already on their way keep the old points and a replay switches at the same frame); the page "
         "gets updates every 0.2 s.\n\n"
-        "**Replay of the recorded points** (console in lockstep with `--record`, one click; the recorded inputs "
-        "replayed through the console again): "
+        "**Replay of the recorded points** (console in lockstep with `--record`, one click; the recorded camera "
+        "topics and `/bladevib/points` with the session's `telemetry.tlog` replayed through the console again): "
         f"{replay['common']} of {replay['live']} live / {replay['replay']} replayed `displacement` stamps in common, "
         f"{replay['same_layout']} with the same points and validity, {replay['with_new_point']} with the added point "
         f"({replay['points']} blade points); largest difference **{replay['max_diff_mm']:.3g} mm** (target ≤ 1e-6 mm).\n"

@@ -7,38 +7,24 @@ gets the last change); the nodes subscribe reliable and *volatile*, which also
 matches the bag player's volatile replay of a recorded ``/bladevib/points``.
 Each node applies a change when the first message stamped ``>= from_stamp_ns``
 reaches it, so the tracker, the drift compensator and the modal identifier
-switch at the same image, live and in a replay of the recorded bag.
+switch at the same image, live and in a replay of the recorded bag; the
+tracker resumes the points it had where it has them (:mod:`bladevib_ros.core.points_change`).
 """
 from __future__ import annotations
 
-import yaml
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 from std_msgs.msg import String
 
+from bladevib_ros.core.points_change import change_text, parse_change
 from bladevib_ros.core.types import PointsConfig
 from bladevib_ros.errors import InputError
-from bladevib_ros.io.points import dump_points, parse_points
+
+__all__ = ["TOPIC", "PointsUpdates", "change_text", "make_publisher", "parse_change"]
 
 TOPIC = "/bladevib/points"
 PUBLISHER_QOS = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL)
 SUBSCRIBER_QOS = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.VOLATILE)
-
-
-def change_text(points: PointsConfig, from_stamp_ns: int) -> str:
-    """The message text of a change: points.yaml plus ``from_stamp_ns``."""
-    return dump_points(points) + f"from_stamp_ns: {int(from_stamp_ns)}\n"
-
-
-def parse_change(text: str) -> tuple[PointsConfig, int]:
-    """(points, from_stamp_ns) of a change message; InputError when it is not one."""
-    try:
-        doc = yaml.safe_load(text)
-    except yaml.YAMLError as exc:
-        raise InputError(f"{TOPIC}: not valid YAML: {str(exc).splitlines()[0]}") from None
-    if not isinstance(doc, dict) or not isinstance(doc.get("from_stamp_ns"), int):
-        raise InputError(f"{TOPIC}: a change needs an integer from_stamp_ns")
-    return parse_points(doc), doc["from_stamp_ns"]
 
 
 class PointsUpdates:

@@ -255,14 +255,21 @@ def _why_unchecked(stamps_ns: np.ndarray, drift_px: np.ndarray, samples: list[Te
     return None
 
 
+def unused_by(params: DriftParams) -> TelemetryCheck | None:
+    """The decision for a drift mode that fuses no telemetry (None: it does)."""
+    if params.mode in ("fused", "telemetry"):
+        return None
+    return TelemetryCheck(False, f"drift mode {params.mode} uses no telemetry", 0.0, 0.0, None)
+
+
 def check_telemetry(tracks: list[TrackFrame], samples: list[TelemetrySample], points: PointsConfig, camera,
                     params: DriftParams, check: CheckParams = CheckParams()) -> TelemetryCheck:
     """Decide whether ``samples`` (sorted by stamp) may be fused with the frames ``tracks``, and with which
     clock offset (module docstring). Refused telemetry leaves the image-only drift compensation."""
     if not samples:
         return TelemetryCheck(False, "no telemetry", 0.0, 0.0, None)
-    if params.mode not in ("fused", "telemetry"):
-        return TelemetryCheck(False, f"drift mode {params.mode} uses no telemetry", 0.0, 0.0, None)
+    if (unused := unused_by(params)) is not None:
+        return unused
     stamps, drift = measured_drift(tracks, points)
     overlap = _raw_overlap(stamps, samples, params)
     tel_stamps = [samples[0].stamp_ns, samples[-1].stamp_ns]

@@ -58,6 +58,7 @@ from sensor_msgs.msg import CameraInfo, PointCloud2
 from bladevib_ros.core.camera import CameraModel
 from bladevib_ros.core.drift import SETTINGS, DriftCompensator, DriftError, drift_params
 from bladevib_ros.core.filters import FilterError
+from bladevib_ros.core.telemetry_gate import TelemetryGate
 from bladevib_ros.core.types import TrackFrame
 from bladevib_ros.errors import InputError
 from bladevib_ros.io.points import load_points
@@ -95,6 +96,7 @@ class DriftCompensatorNode(LeanNode):
         self.blade_index = [i for i, p in enumerate(self.points.points) if not p.is_fixed]
         self.diag = Diagnostics(self)
         self.diag.set("mode", self.params.mode)
+        self._gate = TelemetryGate(self.points, self.params)  # the offline telemetry check, live (telemetry_check)
         self._camera: CameraModel | None = None
         self._comp: DriftCompensator | None = None
         self._pending: deque = deque()
@@ -157,6 +159,8 @@ class DriftCompensatorNode(LeanNode):
             self.diag.problem("WARN", f"telemetry ignored: {exc}", "bad_telemetry")
             return
         self.diag.count("telemetry_in")
+        if (sample := self._gate.admit(sample)) is None:
+            return  # refused by the telemetry check
         self._pending_telemetry.append(sample)  # kept for a restart (new camera_info)
         self._telemetry_since_tracks.append(sample)
         if self._newest_telemetry_ns is None or sample.stamp_ns > self._newest_telemetry_ns:
@@ -264,6 +268,8 @@ class DriftCompensatorNode(LeanNode):
             self._flush()
             self.points, self.blade_index = changed, [i for i, p in enumerate(changed.points) if not p.is_fixed]
             self._restart()
+            self._gate = TelemetryGate(self.points, self.params)
+        self._check_telemetry(tracks)
         try:
             frame = self._comp.update(tracks)
         except (DriftError, FilterError) as exc:  # FilterError: a cut-off above the stamps' Nyquist rate
@@ -274,6 +280,16 @@ class DriftCompensatorNode(LeanNode):
             self._publish(frame)
         if self.params.smoothing_lag_frames:
             self._flush_timer.reset()
+
+    def _check_telemetry(self, tracks: TrackFrame) -> None:
+        """The telemetry check's decision, when one is due, on /diagnostics; a refusal or a clock correction is
+        a problem (logged when the decision changes)."""
+        if (decision := self._gate.add_tracks(tracks, self._camera)) is None:
+            return
+        for key, value in self._gate.summary().items():
+            self.diag.set(key, value)
+        if decision.warning:
+            self.diag.problem("WARN", decision.warning, "telemetry_check_warnings", log=self._gate.changed)
 
     def _publish(self, frame) -> None:
         header = self._headers.popleft()  # frames come out in the order they went in

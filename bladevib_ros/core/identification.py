@@ -19,7 +19,6 @@ from bladevib_ros.core.resample import to_uniform
 WEAK_MARGIN_DB = 6.0  # a mode detected less than this above the SNR threshold is flagged weak
 FDD_ONLY_PROMINENCE_DB = 10.0  # ... and its peak a bell of its own, not a ripple on another mode's skirt
 WHITTLE_SLOPE_LRT = 6.63  # likelihood-ratio statistic for the spectral slope γ (χ²₁, 1 % level)
-WHITTLE_NEIGHBOURS = 0.5  # the local modal filter of a Whittle fit separates the modes within ±50 % in frequency
 FDD_ONLY_MAC_MAX = 0.8  # an FDD-only candidate's shape must differ from every other mode's (MAC below this)
 
 
@@ -354,10 +353,10 @@ def _whittle_refine(Yu: np.ndarray, fs_hz: float, freq: np.ndarray, zeta: np.nda
                     p: ModalParams) -> np.ndarray:
     """Ambient: refine each mode by a Whittle (Bayesian-FFT-like) fit of its modal coordinate.
 
-    Mode k's coordinate comes from a local modal filter ``q = Y pinv(Φ_k)ᵀ`` over the modes
-    within ±:data:`WHITTLE_NEIGHBOURS` of its frequency (at most as many as channels, the
-    nearest first): the Whittle band sees only those, and a filter over more modes than
-    channels (8 modes on 5 channels) would mix them. A fit that leaves the starting frequency
+    Mode k's coordinate comes from the modal filter ``q = Y pinv(Φ_k)ᵀ`` over the modes nearest
+    in frequency, as many as there are channels: every mode when they are fewer (an exact
+    separation), else those whose skirts reach the Whittle band; a filter over more modes
+    than channels (8 modes on 5 channels) would mix them. A fit that leaves the starting frequency
     by more than 2ζf is not trusted and the start stays. The spectral slope γ of
     :func:`spectral.whittle_sdof` (acceleration channels, coloured forcing) is fitted only
     when the likelihood-ratio test says the data need it (2 Δ ln L > :data:`WHITTLE_SLOPE_LRT`):
@@ -373,8 +372,7 @@ def _whittle_refine(Yu: np.ndarray, fs_hz: float, freq: np.ndarray, zeta: np.nda
     for k in range(freq.size):
         if 2 * zeta[k] * freq[k] * T < p.whittle_min_bins:
             continue  # peak narrower than the FFT resolution: the periodogram cannot resolve it
-        near = np.argsort(np.abs(freq - freq[k]))[:Phi.shape[1]]
-        near = near[np.abs(freq[near] / freq[k] - 1) <= WHITTLE_NEIGHBOURS]
+        near = np.argsort(np.abs(freq - freq[k]), kind="stable")[:Phi.shape[1]]
         q = Z @ np.linalg.pinv(Phi[near])[:, 0]  # near[0] is k itself
         w = spectral.whittle_sdof(q, fs_hz, freq[k], zeta[k])
         tilted = spectral.whittle_sdof(q, fs_hz, freq[k], zeta[k], slope=True)
@@ -388,12 +386,15 @@ def _whittle_refine(Yu: np.ndarray, fs_hz: float, freq: np.ndarray, zeta: np.nda
 def _claim_fdd_peaks(cands: list[ssi.SsiMode], spec: spectral.Spectrum, p: ModalParams, f_lo: float, f_hi: float,
                      rejected: list[dict]) -> tuple[list[ssi.SsiMode], np.ndarray]:
     """Ambient response: FDD detects, SSI refines. Each FDD peak with SNR ≥ ``snr_min_db`` is
-    claimed by the SSI mode within ``max(2 bins, 2ζf)`` holding the most stable poles;
-    SSI modes without a peak (split or noise poles) are rejected."""
+    claimed by the SSI mode within ``max(2 bins, 2ζf)`` holding the most stable poles; with
+    ≥ 3 channels an SSI mode of a shape of its own is also claimed by a peak of the PSD seen
+    through that shape (:func:`spectral.shape_peak_snr`: a close mode under a stronger one's
+    s1). SSI modes without a peak (split or noise poles) are rejected."""
     peaks = spectral.fdd_peaks(spec, f_lo, f_hi, p.snr_min_db) if spec.n_segments else []
     df_bin = spec.freq_hz[1] - spec.freq_hz[0] if spec.freq_hz.size > 1 else np.inf
     claimed: dict[int, float] = {}
     unclaimed = []
+    m = cands[0].shape.size if cands else 0
     for pk in peaks:
         near = [j for j, sm in enumerate(cands)
                 if abs(sm.freq_hz - pk.freq_hz) <= max(2 * df_bin, 2 * sm.damping * sm.freq_hz)]
@@ -402,14 +403,23 @@ def _claim_fdd_peaks(cands: list[ssi.SsiMode], spec: spectral.Spectrum, p: Modal
             claimed[j] = max(claimed.get(j, -np.inf), pk.snr_db)
         else:
             unclaimed.append(pk)
+    by_s1 = [cands[j] for j in claimed]
     for j, sm in enumerate(cands):
-        if j not in claimed:
-            rejected.append({"frequency_hz": sm.freq_hz, "reason": f"no FDD peak with SNR >= {p.snr_min_db:g} dB"})
+        if j in claimed:
+            continue
+        # A close mode hidden under a stronger one's s1 shows through its own shape, which must
+        # differ from the s1 modes' (a skirt ripple keeps their shape).
+        snr = spectral.shape_peak_snr(spec, sm.shape, sm.freq_hz, max(2 * df_bin, 2 * sm.damping * sm.freq_hz))
+        own = all(ssi.mac(o.shape, sm.shape) < FDD_ONLY_MAC_MAX for o in by_s1)
+        if m >= 3 and own and snr >= p.snr_min_db:
+            claimed[j] = snr
+        else:
+            rejected.append({"frequency_hz": sm.freq_hz, "reason": f"no FDD peak with SNR >= {p.snr_min_db:g} dB "
+                             "(s1 nor through its shape)"})
     # One physical mode can leave two SSI clusters (pole splitting, a noise ripple on a broad
     # peak): same shape, nearby frequency; keep the stronger one. Distinct modes have
     # (mass-)orthogonal shapes, so with >= 3 channels a MAC >= 0.95 within 25 % is one mode;
     # with fewer channels every MAC is high and only 10 % apart counts.
-    m = cands[0].shape.size if cands else 0
     span, mac_twin = (0.25, 0.95) if m >= 3 else (0.10, 0.9)
     order = sorted(claimed, key=lambda j: (-claimed[j], -cands[j].n_poles))
     keep: list[int] = []

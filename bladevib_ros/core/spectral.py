@@ -112,6 +112,27 @@ def fdd_peaks(spec: Spectrum, freq_min_hz: float, freq_max_hz: float, snr_min_db
     return [FddPeak(float(spec.freq_hz[i]), float(snr_db[i]), u1[i], float(pr)) for i, pr in zip(idx, props["prominences"])]
 
 
+def shape_peak_snr(spec: Spectrum, shape: np.ndarray, freq_hz: float, tol_hz: float,
+                   prominence_db: float = 3.0) -> float:
+    """SNR (dB) of a peak within ``tol_hz`` of ``freq_hz`` in the PSD seen through a mode's shape,
+    ``p(f) = φᴴ G(f) φ / φᴴφ`` (−inf when there is no peak there).
+
+    Near two close modes of (near-)orthogonal shapes, ``s1`` follows the stronger one and the
+    weaker shows only in ``s2`` (Brincker et al. 2001); the projection on the weaker mode's
+    own shape suppresses the stronger one and shows its bell (the spatial filter of EFDD).
+    """
+    phi = np.where(np.isfinite(shape), shape, 0).astype(complex)
+    if not np.any(phi) or spec.n_segments == 0:
+        return float("-inf")
+    ps = np.real(np.einsum("i,fij,j->f", phi.conj(), spec.G, phi)) / np.real(np.vdot(phi, phi))
+    floor = noise_floor(ps, max(9, ps.size // 4))
+    with np.errstate(divide="ignore", invalid="ignore"):
+        db = 10 * np.log10(np.maximum(ps, 1e-300) / np.maximum(floor, 1e-300))
+    near = np.abs(spec.freq_hz - freq_hz) <= tol_hz
+    idx, _ = find_peaks(np.where(near, db, -np.inf), prominence=prominence_db)
+    return float(np.max(db[idx])) if idx.size else float("-inf")
+
+
 def snr_at(spec: Spectrum, freq_hz: float, floor_width_bins: int | None = None) -> float:
     """SNR (dB) of ``s1`` over its local floor at the bin nearest ``freq_hz`` (max of ±1 bin)."""
     s1, _ = fdd(spec)

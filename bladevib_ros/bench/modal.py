@@ -27,6 +27,8 @@ from pathlib import Path
 import numpy as np
 from scipy.signal import cont2discrete, lfilter
 
+from bladevib_ros.bench.modal_frame import bench_frame
+
 BETA_L = np.array([1.875104, 4.694091, 7.854757, 10.995541])
 SHARED_DATA = Path(__file__).resolve().parents[2].parent / "shared" / "data"  # real records, beside the repo
 BEAM_DIR = SHARED_DATA / "ladisk_imac2019_beam"  # MIT (ladisk): read in place
@@ -209,6 +211,7 @@ def bench_ambient(trials: int, summary: dict, windows_s=(30.0, 120.0)) -> str:
         for zeta in (0.01, 0.02):
             truth = cantilever(5, 0.8, (zeta,) * 3)
             err = [[] for _ in range(3)]
+            zerr = [[] for _ in range(3)]
             base = [[] for _ in range(3)]
             macs, miss, spur = [], 0, 0
             for s in range(trials):
@@ -225,14 +228,18 @@ def bench_ambient(trials: int, summary: dict, windows_s=(30.0, 120.0)) -> str:
                         miss += 1
                     else:
                         err[k].append(res.modes[j].frequency_hz / truth.freq_hz[k] - 1)
+                        zerr[k].append(abs(res.modes[j].damping_ratio / zeta - 1))
                         macs.append(mac(res.modes[j].shape, truth.shapes[k]))
             for k in range(3):
                 au = au_cov(truth.freq_hz[k], zeta, T)[0]
                 rms = float(np.sqrt(np.mean(np.square(err[k])))) if err[k] else float("nan")
                 rb = float(np.sqrt(np.mean(np.square(base[k]))))
+                zmed = float(np.median(zerr[k])) if zerr[k] else float("nan")
                 summary.setdefault("ambient_ratios", []).append((T, zeta, truth.freq_hz[k], rms / au))
+                summary.setdefault("ambient_damping", []).append((T, zeta, truth.freq_hz[k], zmed, au_cov(truth.freq_hz[k], zeta, T)[1]))
                 rows.append(f"| {T:g} | {100 * zeta:g} | {truth.freq_hz[k]:.2f} | {2 * np.pi * truth.freq_hz[k] * zeta * T:.1f} | "
                             f"{100 * au:.3f} | {100 * rms:.3f} | **{rms / au:.2f}** | {rb / au:.1f} | "
+                            f"{100 * zmed:.0f} | {100 * au_cov(truth.freq_hz[k], zeta, T)[1]:.0f} | "
                             f"{len(err[k])}/{trials} | {spur if k == 0 else ''} | {min(macs):.4f} |" if macs else "")
             summary["ambient_spurious"] = summary.get("ambient_spurious", 0) + spur
             summary["ambient_trials"] = summary.get("ambient_trials", 0) + trials
@@ -241,9 +248,11 @@ def bench_ambient(trials: int, summary: dict, windows_s=(30.0, 120.0)) -> str:
             "independent trials per row. `RMS/Au` is the RMS relative frequency error over the trials divided by "
             "Au's c.o.v. √(ζ/(2πfT)) (target ≤ 1.5). Au's law is asymptotic (2πfζT ≫ 1, column `2πfζT`); "
             "the FDD-peak baseline is in the same unit. `spurious` counts reported modes that are not a true mode "
-            "(all trials, per row group).\n\n"
-            "| T (s) | ζ (%) | f (Hz) | 2πfζT | Au c.o.v. (%) | RMS error (%) | RMS/Au | FDD-peak RMS/Au | found | spurious | min MAC |\n"
-            "|---|---|---|---|---|---|---|---|---|---|---|\n" + "\n".join(rows) + "\n")
+            "(all trials, per row group); `|ζ err|` is the median relative damping error, beside Au's damping "
+            "c.o.v. √(1/(2πζfT)) (target ≤ 30 %).\n\n"
+            "| T (s) | ζ (%) | f (Hz) | 2πfζT | Au c.o.v. (%) | RMS error (%) | RMS/Au | FDD-peak RMS/Au | median |ζ err| (%) "
+            "| Au ζ c.o.v. (%) | found | spurious | min MAC |\n"
+            "|---|---|---|---|---|---|---|---|---|---|---|---|---|\n" + "\n".join(rows) + "\n")
 
 
 def bench_crb(trials: int, summary: dict) -> str:
@@ -533,7 +542,14 @@ def _summary(s: dict) -> str:
         + (", where 2πfζT is only " + f"{2 * np.pi * worst[2] * worst[1] * worst[0]:.1f}: Au's law is asymptotic"
            if over and 2 * np.pi * worst[2] * worst[1] * worst[0] < 5 else "")
         + f"); {s['ambient_spurious']} spurious modes in {s['ambient_trials']} trials |",
+        "| ambient: ζ ≤ 30 % (median relative error) | " + "; ".join(
+            f"{f:.2f} Hz ζ {100 * z:g} % T {T:g} s: {100 * e:.0f} % (Au {100 * a:.0f} %)"
+            for T, z, f, e, a in s["ambient_damping"] if e > 0.3) + (" over; every other row ≤ 30 %" if any(
+                r[3] > 0.3 for r in s["ambient_damping"]) else "met in every row") + " |",
         f"| damped sinusoid: ≤ 2 × √CRB | worst ratio {s['crb_max_ratio']:.2f} |",
+        "| close modes (simulated frame, synthetic): every mode ≤ 0.3 % (240 s), ≤ 0.5 % (60 s), ≤ 2 spurious | " + "; ".join(
+            f"{T:g} s: worst {w:.2f} % ({'met' if w <= tgt else '**not met**'}; RMS ≤ {r:.1f} × Au), spurious ≤ {sp}"
+            for T, tgt, w, sp, r in s.get("frame", [])) + " |",
         "| real records and dev sessions, automatic | " + "; ".join(
             f"{n.split(',')[0].split(' ground')[0]} {f:g} Hz {100 * e:+.3f} %{'' if abs(e) <= tol else ' (**over**)'}"
             for n, f, e, tol in s.get("real_errors", [])) + "".join(
@@ -550,6 +566,7 @@ def run(quick: bool) -> str:
              bench_ambient(10 if quick else 40, summary, (30.0,) if quick else (30.0, 120.0)),
              bench_crb(20 if quick else 100, summary),
              bench_timing(15 if quick else 60, summary)]
+    parts.append(bench_frame(3 if quick else 10, summary))
     parts.append(bench_real(summary))
     parts.append(bench_videos(summary))
     if not quick:

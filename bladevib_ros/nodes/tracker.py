@@ -35,6 +35,7 @@ from pathlib import Path
 from rcl_interfaces.msg import SetParametersResult
 from sensor_msgs.msg import Image, PointCloud2
 
+from bladevib_ros.core.points_change import continue_from
 from bladevib_ros.core.tracker import SETTINGS, FrameError, MultiPointTracker, tracker_params
 from bladevib_ros.errors import InputError
 from bladevib_ros.io.images import ImageDecodeError, image_to_array, to_mono
@@ -108,7 +109,7 @@ class Tracker(LeanNode):
         if not self._stamp_ok(stamp_ns):
             return
         if (changed := self._updates.take(stamp_ns)) is not None:  # /bladevib/points: restart at the new set
-            self._set_points(changed)
+            self._set_points(continue_from(self.points, self._tracker.pos, changed))
         if not self._checked:
             try:
                 check_inside(self.points, grey.shape[1], grey.shape[0])

@@ -40,7 +40,7 @@ def test_overlay_draws_points_in_their_colour_at_their_place():
 def _state():
     state = ConsoleState(POINTS, clock=lambda: 10.0)
     state.set_image_size(320, 200)
-    state.set_tracks_stamp(1_000_000_000)
+    state.set_tracks(1_000_000_000, np.array([100.0, 30.0, 30.0]), np.array([50.0, 30.0, 150.0]), np.ones(3, bool))
     return state
 
 

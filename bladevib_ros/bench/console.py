@@ -11,7 +11,7 @@ subprocess started as a user does:
    per displacement delivered; the figure is the ratio console / graph of the
    medians.
 2. **Latency**: the console at real time; a click (``POST /api/points``) at the
-   midpoint between two blade points every 2 s; latency = the first event on
+   midpoint between the first two blade points as tracked then, every 2 s; latency = the first event on
    ``/events`` that carries a value of the new point minus the POST (what the
    page shows, up to its ``PUSH_S`` push period), and the console node's own
    figure (displacement arrival at the node).
@@ -127,9 +127,11 @@ def cpu_per_frame_ms(cmd: list[str], probe: Probe, console: bool, workdir: Path)
     return 1e3 * (inside[-1][1] - inside[0][1]) / frames * (t1 - t0) / (inside[-1][0] - inside[0][0])
 
 
-def midpoints(points_yaml: Path) -> list[tuple[float, float]]:
-    blade = [p for p in yaml.safe_load(points_yaml.read_text())["points"] if p.get("role", "blade") == "blade"]
-    return [((a["x"] + b["x"]) / 2, (a["y"] + b["y"]) / 2) for a, b in zip(blade, blade[1:])]
+def midpoints(url: str) -> list[tuple[float, float]]:
+    """Where to click: halfway between consecutive blade points as they are tracked now (on the blade's edge)."""
+    now = state(url)
+    blade = [xy for p, xy in zip(now["points"], now["tracked"]) if p["role"] == "blade" and xy is not None]
+    return [((a[0] + b[0]) / 2, (a[1] + b[1]) / 2) for a, b in zip(blade, blade[1:])]
 
 
 def click_latencies(bag: Path, params: Path, workdir: Path, n_clicks: int) -> tuple[list[float], list[float]]:
@@ -145,7 +147,8 @@ def click_latencies(bag: Path, params: Path, workdir: Path, n_clicks: int) -> tu
                 time.sleep(0.2)
             time.sleep(1.0)
             page = []
-            for x, y in midpoints(bag / "points.yaml")[:n_clicks]:
+            for k in range(n_clicks):
+                x, y = midpoints(url)[k % 4]  # P1-P2, P2-P3, ...: the clicked points stay apart
                 t_post = time.monotonic()
                 pid = click(url, x, y)
                 while pid not in client.first_value_s and time.monotonic() < t_post + 5 and proc.poll() is None:
@@ -221,7 +224,7 @@ def replay_check(bag: Path, params: Path, workdir: Path) -> dict:
         url = _address(out_path, proc)
         while len(state(url)["samples"]) < 60:
             time.sleep(0.2)
-        x, y = midpoints(bag / "points.yaml")[0]
+        x, y = midpoints(url)[0]
         click(url, x, y)
         proc.wait(600)
     inputs = session_inputs(rec1, workdir / "inputs", bag)

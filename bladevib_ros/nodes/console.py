@@ -1,7 +1,7 @@
 """``console``: the live web console of the graph (docs/nodes/console.md).
 
 Subscribes (sensor-data QoS)
-    ``overlay/compressed`` (the frame), ``tracks`` (newest stamp), ``displacement``, ``drift``,
+    ``overlay/compressed`` (the frame), ``tracks`` (newest stamp and positions), ``displacement``, ``drift``,
     ``modes/json``, ``camera/camera_info`` (image size), ``/diagnostics`` (alarms, telemetry state),
     ``/bladevib/points`` (changes, applied at their stamp).
 Publishes
@@ -28,7 +28,7 @@ from bladevib_ros.errors import InputError
 from bladevib_ros.io.points import load_points
 from bladevib_ros.nodes.common import SENSOR_QOS, Diagnostics, LeanNode, declare
 from bladevib_ros.nodes.entry import node_main
-from bladevib_ros.nodes.messages import msg_to_displacement, stamp_ns_of
+from bladevib_ros.nodes.messages import msg_to_displacement, msg_to_tracks, stamp_ns_of
 from bladevib_ros.nodes.overlay import LEVEL_NAMES
 from bladevib_ros.nodes.points_topic import PointsUpdates, change_text, make_publisher
 from bladevib_ros.web.console_server import address_line, make_server
@@ -57,8 +57,7 @@ class ConsoleNode(LeanNode):
         self._pub_points = make_publisher(self)
         self._updates = PointsUpdates(self, lambda text: self.diag.problem("WARN", text, "bad_points_changes"))
         self.create_subscription(CompressedImage, "overlay/compressed", self._on_overlay, SENSOR_QOS)
-        self.create_subscription(PointCloud2, "tracks", lambda m: self.state.set_tracks_stamp(stamp_ns_of(m.header)),
-                                 SENSOR_QOS)
+        self.create_subscription(PointCloud2, "tracks", self._on_tracks, SENSOR_QOS)
         self.create_subscription(PointCloud2, "displacement", self._on_displacement, SENSOR_QOS)
         self.create_subscription(Vector3Stamped, "drift", lambda m: self.state.set_drift(m.vector.x, m.vector.y, m.vector.z),
                                  SENSOR_QOS)
@@ -76,6 +75,14 @@ class ConsoleNode(LeanNode):
 
     def _on_overlay(self, msg: CompressedImage) -> None:
         self.state.set_frame(bytes(msg.data), stamp_ns_of(msg.header))
+
+    def _on_tracks(self, msg: PointCloud2) -> None:
+        try:
+            tracks = msg_to_tracks(msg)
+        except ValueError as exc:
+            self.diag.problem("WARN", f"tracks ignored: {exc}", "bad_tracks")
+            return
+        self.state.set_tracks(tracks.stamp_ns, tracks.x, tracks.y, tracks.valid)
 
     def _on_displacement(self, msg: PointCloud2) -> None:
         stamp_ns = stamp_ns_of(msg.header)

@@ -38,6 +38,7 @@ from bladevib_ros.io.images import ImageDecodeError, image_to_array, to_mono8
 from bladevib_ros.io.points import load_points
 from bladevib_ros.nodes.common import PUBLISHER_DEPTH, SENSOR_QOS, Diagnostics, LeanNode, declare
 from bladevib_ros.nodes.entry import node_main
+from bladevib_ros.nodes.inbox import Inbox
 from bladevib_ros.nodes.messages import msg_to_displacement, msg_to_tracks, stamp_ns_of
 from bladevib_ros.nodes.modal_identifier import msg_to_modes
 from bladevib_ros.nodes.points_topic import PointsUpdates
@@ -72,7 +73,8 @@ class OverlayNode(LeanNode):
         self._pub_disp = self.create_publisher(JointState, "plot/displacement", PUBLISHER_DEPTH)
         self._pub_conf = self.create_publisher(JointState, "plot/confidence", PUBLISHER_DEPTH)
         self._pub_modes = self.create_publisher(JointState, "plot/modes", PUBLISHER_DEPTH)
-        self.create_subscription(Image, "camera/image_rect", self._on_image, SENSOR_QOS)
+        # an Inbox as the tracker's: in one process the image is handed over, not serialised for us
+        self._images_in = Inbox(self, Image, "camera/image_rect", self._on_image, lambda msg: None, depth=IMAGES_KEPT)
         self.create_subscription(PointCloud2, "tracks", self._on_tracks, SENSOR_QOS)
         self.create_subscription(PointCloud2, "displacement", self._on_displacement, SENSOR_QOS)
         self.create_subscription(Vector3Stamped, "drift", self._on_drift, SENSOR_QOS)

@@ -48,6 +48,7 @@ class ConsoleState:
         self.frame_stamp_ns = 0
         self.image_size: tuple[int, int] | None = None  # (width, height) of the rectified image
         self.newest_stamp_ns: int | None = None  # of the tracks: clicks apply after it
+        self.tracked: list[list[float] | None] = []  # [x, y] px of each point in the newest tracks (None: not valid)
         self._samples: deque[tuple[int, float, dict[str, float]]] = deque(maxlen=MAX_SAMPLES)
         self._seq = 0
         self._t0_ns: int | None = None
@@ -67,9 +68,11 @@ class ConsoleState:
         with self._lock:
             self.image_size = (int(width), int(height))
 
-    def set_tracks_stamp(self, stamp_ns: int) -> None:
+    def set_tracks(self, stamp_ns: int, x_px: np.ndarray, y_px: np.ndarray, valid: np.ndarray) -> None:
+        """The newest tracks: their stamp (a click applies after it) and where the points are now."""
         with self._lock:
             self.newest_stamp_ns = stamp_ns if self.newest_stamp_ns is None else max(self.newest_stamp_ns, stamp_ns)
+            self.tracked = [[round(float(x), 2), round(float(y), 2)] if ok else None for x, y, ok in zip(x_px, y_px, valid)]
 
     def set_applied(self, points: PointsConfig) -> None:
         with self._lock:
@@ -148,6 +151,7 @@ class ConsoleState:
                 "image_size": self.image_size,
                 "measure_axis": self.applied.measure_axis,
                 "points": [{"id": p.id, "role": p.role, "x": p.x, "y": p.y} for p in self.points.points],
+                "tracked": self.tracked,
                 "trace_ids": ids,
                 "samples": [[round(t, 6)] + [_number(row.get(pid)) for pid in ids] for _, t, row in samples],
                 "spectrum": self._spectrum(ids),

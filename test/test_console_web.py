@@ -1,5 +1,6 @@
 """``bladevib console`` on the demo bag in a real headless Chromium: frame, points, traces, modes, a click, the token."""
 import json
+import os
 import shutil
 import subprocess
 import sys
@@ -137,5 +138,7 @@ def test_console_live_frame_traces_modes_click(tmp_path, browser):
         green = (inside[..., 1] > 150) & (inside[..., 2] < 120) & (inside[..., 0] < 120)
         assert green.sum() > 200, green.sum()  # the tracked points' squares (confidence colours) are drawn
         assert float(np.std(img)) > 10
+        if os.environ.get("BLADEVIB_KEEP_SCREENSHOT"):  # docs/img/console.png is made this way
+            shutil.copy(shot, os.environ["BLADEVIB_KEEP_SCREENSHOT"])
     finally:
         _stop(proc)

@@ -19,6 +19,7 @@ from bladevib_ros.core.resample import to_uniform
 WEAK_MARGIN_DB = 6.0  # a mode detected less than this above the SNR threshold is flagged weak
 FDD_ONLY_PROMINENCE_DB = 10.0  # ... and its peak a bell of its own, not a ripple on another mode's skirt
 WHITTLE_SLOPE_LRT = 6.63  # likelihood-ratio statistic for the spectral slope γ (χ²₁, 1 % level)
+CLOSE_MODE_SPAN = 0.25  # relative distance within which a weaker mode can hide under a stronger one's s1
 FDD_ONLY_MAC_MAX = 0.8  # an FDD-only candidate's shape must differ from every other mode's (MAC below this)
 
 
@@ -387,9 +388,9 @@ def _claim_fdd_peaks(cands: list[ssi.SsiMode], spec: spectral.Spectrum, p: Modal
                      rejected: list[dict]) -> tuple[list[ssi.SsiMode], np.ndarray]:
     """Ambient response: FDD detects, SSI refines. Each FDD peak with SNR ≥ ``snr_min_db`` is
     claimed by the SSI mode within ``max(2 bins, 2ζf)`` holding the most stable poles; with
-    ≥ 3 channels an SSI mode of a shape of its own is also claimed by a peak of the PSD seen
-    through that shape (:func:`spectral.shape_peak_snr`: a close mode under a stronger one's
-    s1). SSI modes without a peak (split or noise poles) are rejected."""
+    ≥ 3 channels an SSI mode of a shape of its own within :data:`CLOSE_MODE_SPAN` of an s1
+    mode is also claimed by a peak of the PSD seen through that shape
+    (:func:`spectral.shape_peak_snr`: a close mode under the stronger one's s1). SSI modes without a peak (split or noise poles) are rejected."""
     peaks = spectral.fdd_peaks(spec, f_lo, f_hi, p.snr_min_db) if spec.n_segments else []
     df_bin = spec.freq_hz[1] - spec.freq_hz[0] if spec.freq_hz.size > 1 else np.inf
     claimed: dict[int, float] = {}
@@ -407,11 +408,13 @@ def _claim_fdd_peaks(cands: list[ssi.SsiMode], spec: spectral.Spectrum, p: Modal
     for j, sm in enumerate(cands):
         if j in claimed:
             continue
-        # A close mode hidden under a stronger one's s1 shows through its own shape, which must
-        # differ from the s1 modes' (a skirt ripple keeps their shape).
+        # A close mode (within CLOSE_MODE_SPAN of an s1 mode) hidden under the stronger one's s1
+        # shows through its own shape, which must differ from the s1 modes' (a skirt ripple
+        # keeps their shape). Far from any s1 mode, a peak is not hidden: no s1 peak, no mode.
         snr = spectral.shape_peak_snr(spec, sm.shape, sm.freq_hz, max(2 * df_bin, 2 * sm.damping * sm.freq_hz))
         own = all(ssi.mac(o.shape, sm.shape) < FDD_ONLY_MAC_MAX for o in by_s1)
-        if m >= 3 and own and snr >= p.snr_min_db:
+        hidden = any(abs(o.freq_hz / sm.freq_hz - 1) <= CLOSE_MODE_SPAN for o in by_s1)
+        if m >= 3 and own and hidden and snr >= p.snr_min_db:
             claimed[j] = snr
         else:
             rejected.append({"frequency_hz": sm.freq_hz, "reason": f"no FDD peak with SNR >= {p.snr_min_db:g} dB "

@@ -16,6 +16,7 @@ from bladevib_ros.core import bands, clustering, decay, spectral, ssi
 from bladevib_ros.core.modal_types import ModalInputError, ModalParams, ModalResult, Mode
 from bladevib_ros.core.resample import to_uniform
 
+HARMONIC_MAX_ORDER = 4  # a mode is checked against 2..4 × each lower mode's frequency
 WEAK_MARGIN_DB = 6.0  # a mode detected less than this above the SNR threshold is flagged weak
 FDD_ONLY_PROMINENCE_DB = 10.0  # ... and its peak a bell of its own, not a ripple on another mode's skirt
 WHITTLE_SLOPE_LRT = 6.63  # likelihood-ratio statistic for the spectral slope γ (χ²₁, 1 % level)
@@ -153,12 +154,14 @@ def identify_uniform(t: np.ndarray, Y: np.ndarray, uni, channel_names: list[str]
 
 def _flag_harmonics(modes: list[Mode]) -> None:
     """Flag ``harmonic`` a mode at k × a lower mode's frequency (k = 2, 3, ...) within three combined
-    standard deviations: a drive's harmonic (a compressor's 2 × 33.9 Hz) looks like a light mode. A
-    structure's modes can fall there too, so it is a flag, not a rejection."""
+    standard deviations, k = 2..:data:`HARMONIC_MAX_ORDER`: a drive's harmonic (a compressor's
+    2 × 33.9 Hz) looks like a light mode. A structure's modes can fall there too, so it is a
+    flag, not a rejection; higher k would flag by chance (the tolerance grows with k: every
+    mode of the beam at 15 kHz was within 3σ of some k × its 59 Hz suspension pole)."""
     for md in modes:
         for low in modes:
             k = round(md.frequency_hz / low.frequency_hz)
-            if low is md or k < 2:
+            if low is md or not 2 <= k <= HARMONIC_MAX_ORDER:
                 continue
             tol = 3 * math.hypot(md.frequency_std_hz, k * low.frequency_std_hz)
             if abs(md.frequency_hz - k * low.frequency_hz) <= tol:

@@ -79,8 +79,8 @@ class _Handler(BaseHTTPRequestHandler):
             self._json(404, {"error": f"no such page: {path}"})
 
     def do_POST(self):
-        from bladevib_ros.commands.points import write_points
         from bladevib_ros.io.points import parse_points
+        from bladevib_ros.io.points_preview import write_points
 
         length = int(self.headers.get("Content-Length") or 0)
         if not 0 < length <= MAX_BODY:

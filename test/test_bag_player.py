@@ -131,7 +131,8 @@ def _play_to(keep, context, tmp_path, storage, consumer_kwargs, **player_values)
     consumer = ConsumerThread(**consumer_kwargs)
     try:
         recorder = _recorder(keep, context, tmp_path / "out")
-        player = _player(keep, context, src, rate=0.0, **player_values)
+        # the slow consumer answers each image at once, not smoothing_lag_frames late
+        player = _player(keep, context, src, rate=0.0, **{"lockstep_ahead": 0, **player_values})
         spin_until(_executor(context, recorder, player), lambda: player.finished)
         recorder.close()
     finally:
@@ -144,6 +145,13 @@ def test_lockstep_never_drops_for_a_slow_consumer(keep, ros_context, tmp_path):
     assert consumer.seen_ns == STAMPS[:20]  # depth 1 and 30 ms per image, yet every image
     assert read_messages(tmp_path / "out") == read_messages(src)
     assert player.diag.counters.get("stalls", 0) == 0
+
+
+def test_lockstep_ahead_defaults_to_the_drift_compensators_smoothing_lag(keep, ros_context, tmp_path):
+    from bladevib_ros.core.drift import DriftParams
+
+    player = _player(keep, ros_context, write_session(tmp_path / "src", 2, "mcap"), rate=0.0)
+    assert player.lockstep_ahead == DriftParams().smoothing_lag_frames > 0
 
 
 def test_without_lockstep_the_same_consumer_drops(keep, ros_context, tmp_path):

@@ -186,7 +186,7 @@ def _pipeline(tmp_path, processes, **player):
     src = write_session(tmp_path / "src", 30, "mcap", width=160, height=120)
     (src / "points.yaml").write_text(POINTS_YAML)
     overrides = {"bag_player": {"bag": str(src), **player},
-                 **{n: {"points_file": str(src / "points.yaml")} for n in POINTS_NODES}}
+                 **{n: {"points_file": str(src / "points.yaml")} for n in POINTS_NODES if n in DEFAULT_NODES}}
     return run_graph(GraphSpec(config_dir() / "graph.yaml", nodes=DEFAULT_NODES, overrides=overrides, processes=processes))
 
 

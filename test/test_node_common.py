@@ -145,16 +145,17 @@ def test_report_gives_the_matched_subscriptions_of_each_publisher(ros_context):
 
     node, listener = Node("producer", context=ros_context), Node("listener", context=ros_context)
     try:
-        node.create_publisher(PointCloud2, "tracks", 10)
-        node.create_publisher(PointCloud2, "displacement", 10)
+        node.create_publisher(PointCloud2, "report_tracks", 10)  # names no other test uses: an earlier
+        # test's participant in this process can stay discovered on "tracks" for a while
+        node.create_publisher(PointCloud2, "report_displacement", 10)
         d = Diagnostics(node)
-        listener.create_subscription(PointCloud2, "tracks", lambda m: None, 10)
+        listener.create_subscription(PointCloud2, "report_tracks", lambda m: None, 10)
         deadline = time.monotonic() + 5
-        while node.count_subscribers("tracks") < 1 and time.monotonic() < deadline:
+        while node.count_subscribers("report_tracks") < 1 and time.monotonic() < deadline:
             time.sleep(0.01)
         values = {kv.key: kv.value for kv in d.report().values}
         assert {k: v for k, v in values.items() if k.startswith("subscribers:")} == {
-            "subscribers:/tracks": "1", "subscribers:/displacement": "0"}  # not /diagnostics, /parameter_events
+            "subscribers:/report_tracks": "1", "subscribers:/report_displacement": "0"}  # not /diagnostics, /parameter_events
     finally:
         listener.destroy_node()
         node.destroy_node()

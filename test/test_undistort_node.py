@@ -223,6 +223,7 @@ def test_bag_replayed_through_the_node(ros_context, tmp_path):
     player = BagPlayer(context=ros_context, parameter_overrides=[
         Parameter("bag", value=str(tmp_path / "bag")), Parameter("rate", value=0.0),
         Parameter("lockstep_topic", value="/camera/image_rect"), Parameter("lockstep_type", value="sensor_msgs/msg/Image"),
+        Parameter("lockstep_ahead", value=0),  # undistort answers each image at once
         Parameter("lockstep_timeout_s", value=0.5), Parameter("exit_on_end", value=False),
         Parameter("end_grace_s", value=0.3)])
     probe = Node("probe", context=ros_context)

@@ -139,7 +139,7 @@ class Probe:
         from rclpy.qos import QoSProfile, ReliabilityPolicy
 
         from bladevib_ros.io.bag import SessionBag
-        from bladevib_ros.nodes.bag_player import cdr_stamp_ns, message_class
+        from bladevib_ros.nodes.messages import cdr_stamp_ns, message_class
         from bladevib_ros.nodes.telemetry_msgs import TOPIC_TYPES
 
         self._stamp = cdr_stamp_ns
@@ -275,13 +275,24 @@ def run_case(case: Case, bag: Path, params: Path, probe: Probe, timeout_s: float
     return case
 
 
+def children_cpu_s() -> float:
+    """CPU time [s] of this process's finished (waited-for) child processes."""
+    t = os.times()
+    return t.children_user + t.children_system
+
+
 def offline(bag: Path, params: Path) -> tuple[int, float, float, float]:
-    """(frames, video s, wall s, CPU s of this process) of pipeline.analyze_bag on the session."""
+    """(frames, video s, wall s, CPU s) of pipeline.analyze_bag on the session.
+
+    The CPU includes the decoder process that ``analyze_bag`` starts to decode and
+    rectify the images (``io.rectified.DecoderWorker``): the live graph's
+    ``undistort`` does that work too.
+    """
     from bladevib_ros.pipeline import PipelineParams, analyze_bag
 
-    t0, c0 = time.perf_counter(), time.process_time()
+    t0, c0, k0 = time.perf_counter(), time.process_time(), children_cpu_s()
     res = analyze_bag(bag, params=PipelineParams.from_file(params))
-    wall_s, cpu = time.perf_counter() - t0, time.process_time() - c0
+    wall_s, cpu = time.perf_counter() - t0, time.process_time() - c0 + children_cpu_s() - k0
     stamps = [f.stamp_ns for f in res.tracks]
     return len(stamps), (stamps[-1] - stamps[0]) * 1e-9, wall_s, cpu
 

@@ -41,9 +41,7 @@ so the node (or the whole one-process graph) stops.
 from __future__ import annotations
 
 import heapq
-import importlib
 import itertools
-import struct
 import sys
 import time
 from collections import deque
@@ -61,6 +59,7 @@ from bladevib_ros.errors import InputError
 from bladevib_ros.io.bag import IMAGE_TYPES, TYPESTORE, BagError, SessionBag
 from bladevib_ros.nodes.common import PUBLISHER_DEPTH, SENSOR_QOS, SUBSCRIBERS_KEY, Diagnostics, LeanNode, declare
 from bladevib_ros.nodes.entry import node_main
+from bladevib_ros.nodes.messages import cdr_stamp_ns, message_class, ns_to_stamp
 from bladevib_ros.nodes.telemetry_msgs import TOPIC_TYPES
 
 FINISHED = "finished"
@@ -83,34 +82,10 @@ def is_finished_status(msg: DiagnosticArray, name: str = "bag_player") -> bool:
     return any(s.name == name and s.message == FINISHED for s in msg.status)
 
 
-def message_class(msgtype: str):
-    """The rclpy message class of ``pkg/msg/Name``; :class:`BagError` if this installation lacks it."""
-    parts = msgtype.split("/")
-    try:
-        if len(parts) != 3:
-            raise ValueError(msgtype)
-        return getattr(importlib.import_module(f"{parts[0]}.{parts[1]}"), parts[2])
-    except (ImportError, AttributeError, ValueError):
-        raise BagError(f"message type {msgtype} is unknown to this ROS 2 installation") from None
-
-
 def starts_with_header(msgtype: str) -> bool:
     """True if the message's first field is a std_msgs/Header (so its stamp is at a fixed offset)."""
     fields = TYPESTORE.fielddefs[msgtype][1]
     return bool(fields) and fields[0][1][1:] == ("std_msgs/msg/Header",)
-
-
-def cdr_stamp_ns(raw: bytes) -> int:
-    """Header stamp of a CDR message whose first field is std_msgs/Header, without deserialising.
-
-    CDR (OMG DDS-XTypes 1.3, §7.4.3.5) starts with a 4-byte encapsulation header
-    whose second byte is 0 (big endian) or 1 (little endian); the Header's
-    ``builtin_interfaces/Time`` follows as ``int32 sec, uint32 nanosec``.
-    """
-    if len(raw) < 12:
-        raise BagError(f"message of {len(raw)} bytes is too short to hold a header stamp")
-    sec, nanosec = struct.unpack_from("<iI" if raw[1] & 1 else ">iI", raw, 4)
-    return sec * 1_000_000_000 + nanosec
 
 
 @dataclass
@@ -168,8 +143,9 @@ class BagPlayer(LeanNode):
         lockstep_type = declare(self, "lockstep_type", "sensor_msgs/msg/PointCloud2", "message type of lockstep_topic")
         self.lockstep_timeout_s = declare(self, "lockstep_timeout_s", 2.0, "rate 0: give up waiting after this long (counted as a stall)",
                                           min_value=0.001, max_value=3600.0)
-        self.lockstep_ahead = declare(self, "lockstep_ahead", 0, "rate 0: images played before the oldest unanswered "
-                                      "one is answered (the drift compensator answers smoothing_lag_frames late)",
+        self.lockstep_ahead = declare(self, "lockstep_ahead", DriftParams().smoothing_lag_frames,
+                                      "rate 0: images played before the oldest unanswered one is answered (the drift "
+                                      "compensator answers smoothing_lag_frames late; default its default)",
                                       min_value=0, max_value=600)
         self.min_subscribers = declare(self, "min_subscribers", 1, "wait until every bag topic has this many subscribers",
                                        min_value=0, max_value=100)
@@ -457,9 +433,7 @@ class BagPlayer(LeanNode):
     def _publish(self, item: Item) -> None:
         if item.stamp_ns > self._clock_ns:
             self._clock_ns = item.stamp_ns
-            clock = ClockMsg()
-            clock.clock.sec, clock.clock.nanosec = divmod(item.stamp_ns, 1_000_000_000)
-            self._clock_pub.publish(clock)
+            self._clock_pub.publish(ClockMsg(clock=ns_to_stamp(item.stamp_ns)))
         pub = self._bag_pubs.get(item.topic)
         if pub is None:
             pub = self._telemetry_pubs[item.topic]

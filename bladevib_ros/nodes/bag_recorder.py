@@ -30,9 +30,9 @@ from rosbags.rosbag2.storage_mcap import PendingChunk
 
 from bladevib_ros.errors import InputError
 from bladevib_ros.io.bag import TYPESTORE, open_writer
-from bladevib_ros.nodes.bag_player import message_class
 from bladevib_ros.nodes.common import Diagnostics, LeanNode, declare
 from bladevib_ros.nodes.entry import node_main
+from bladevib_ros.nodes.messages import message_class
 from bladevib_ros.paths import cache_dir
 
 EXCLUDED_BY_DEFAULT = ("/rosout",)

@@ -8,6 +8,7 @@ from collections.abc import Callable
 
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor
+from rclpy.clock import Clock, ClockType
 from rclpy.event_handler import PublisherEventCallbacks, SubscriptionEventCallbacks
 from rclpy.node import Node
 from rclpy.qos import QoSCompatibility, qos_check_compatible, qos_profile_sensor_data
@@ -19,6 +20,7 @@ PUBLISHER_DEPTH = 10
 PROBLEM_HOLD_S = 5.0  # how long a node's /diagnostics keeps a fault's level after it last happened
 SUBSCRIBERS_KEY = "subscribers:"  # + a publisher's topic: /diagnostics value = its matched subscriptions
 _UNREPORTED_TOPICS = ("/diagnostics", "/parameter_events", "/rosout")
+SERVICE_POLL_S = 0.1  # how often a node answers its services (parameters, type descriptions)
 ENDPOINTS_KEY = "incompatible_endpoints"  # /diagnostics value: the links endpoint_problems finds now
 UNKNOWN_NODE = "_NODE_NAME_UNKNOWN_"  # the graph's name of an endpoint whose node's discovery is still under way
 
@@ -27,17 +29,40 @@ LEVELS = {"OK": DiagnosticStatus.OK, "WARN": DiagnosticStatus.WARN,
 
 
 class LeanNode(Node):
-    """rclpy's Node whose publishers and subscriptions carry no QoS event handlers unless given.
+    """rclpy's Node with a lean wait set: no QoS event handlers unless given, services polled.
 
-    rclpy gives every publisher and subscription two default event handlers
-    (incompatible QoS, incompatible type) that only log. Each is a waitable that
-    the executor puts into its wait set anew, in Python, at every wait: with the
+    The executor builds its wait set anew, in Python, at every wait, from every
+    entity of every node, and a frame's way through the one-process graph takes
+    ~9 waits. rclpy gives every publisher and subscription two default event
+    handlers (incompatible QoS, incompatible type) that only log: with the
     graph's five nodes (72 handlers) one wait took 1.6 ms against 0.5 ms without
-    them, and a frame's way through the one-process graph takes ~9 waits.
-    :class:`Diagnostics` finds the same two faults once a second instead
+    them. :class:`Diagnostics` finds the same two faults once a second instead
     (:func:`endpoint_problems`) and reports them on /diagnostics as well as in
-    the log. Every node here derives from it.
+    the log. The node's services (7: parameters and type description) were then
+    35 of the graph's ~65 entities per wait; they are hidden from the executor
+    and answered by one timer every ``SERVICE_POLL_S`` (``ros2 param`` answers
+    within 0.1 s). Every node here derives from it.
     """
+
+    def __init__(self, *args, **kwargs):
+        super().__init__(*args, **kwargs)
+        self._service_timer = self.create_timer(SERVICE_POLL_S, self._serve_requests,
+                                                clock=Clock(clock_type=ClockType.STEADY_TIME))
+
+    @property
+    def services(self):
+        """None for the executor's wait set: :meth:`_serve_requests` answers them."""
+        return iter(())
+
+    def _serve_requests(self) -> None:
+        """Answer every request waiting at the node's services (as the executor would, one at a time)."""
+        for srv in self._services:
+            while True:
+                with srv.handle:
+                    request, header = srv.handle.service_take_request(srv.srv_type.Request)
+                if header is None:
+                    break
+                srv.send_response(srv.callback(request, srv.srv_type.Response()), header)
 
     def create_publisher(self, msg_type, topic, qos_profile, *, event_callbacks=None, **kwargs):
         events = event_callbacks or PublisherEventCallbacks(use_default_callbacks=False)

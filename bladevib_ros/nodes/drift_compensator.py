@@ -65,8 +65,8 @@ from bladevib_ros.io.points import load_points
 from bladevib_ros.nodes.common import (PUBLISHER_DEPTH, SENSOR_QOS, Diagnostics, LeanNode, declare, declare_settings,
                                        take_delivered)
 from bladevib_ros.nodes.entry import node_main
-from bladevib_ros.nodes.inbox import Inbox
-from bladevib_ros.nodes.messages import displacement_to_msg, msg_to_tracks, stamp_ns_of
+from bladevib_ros.nodes.inbox import Inbox, LocalPublisher
+from bladevib_ros.nodes.messages import ChangedOnly, displacement_to_msg, msg_to_tracks, stamp_ns_of
 from bladevib_ros.nodes.points_topic import PointsUpdates
 from bladevib_ros.nodes.telemetry_msgs import TOPIC_TYPES, msg_to_telemetry
 
@@ -105,12 +105,13 @@ class DriftCompensatorNode(LeanNode):
         self._pending_telemetry: deque = deque(maxlen=10000)
         self._telemetry_since_tracks: deque = deque(maxlen=10000)
         self._newest_telemetry_ns: int | None = None
-        self._pub = self.create_publisher(PointCloud2, "displacement", PUBLISHER_DEPTH)
+        self._pub = LocalPublisher(self, PointCloud2, "displacement", PUBLISHER_DEPTH)
         self._drift_pub = self.create_publisher(Vector3Stamped, "drift", PUBLISHER_DEPTH)
         # tracks are small: a deep queue rides out the modal window or a slow frame of a node sharing the
         # executor; what still overflows it is counted, not lost inside the middleware
         self._inbox = Inbox(self, PointCloud2, "tracks", self._on_tracks, self._on_behind, depth=TRACKS_QUEUE)
-        self.create_subscription(CameraInfo, "camera/camera_info", self._on_camera_info, SENSOR_QOS)
+        self.create_subscription(CameraInfo, "camera/camera_info", ChangedOnly(CameraInfo, self._on_camera_info),
+                                 SENSOR_QOS, raw=True)
         # wakes up for the telemetry_wait_s of the oldest held frame; idle (cancelled) while none is held
         self._wait_timer = self.create_timer(max(self.telemetry_wait_s, 1e-3), self._release, clock=_STEADY)
         self._wait_timer.cancel()
@@ -123,14 +124,15 @@ class DriftCompensatorNode(LeanNode):
         self.diag.state("OK", "waiting for camera/camera_info")
 
     # ---- inputs ----
-    def _on_camera_info(self, msg: CameraInfo) -> None:
+    def _on_camera_info(self, msg: CameraInfo) -> bool:
+        """A camera_info that differs from the last one accepted (:class:`ChangedOnly`); False if refused."""
         try:
             camera = CameraModel.from_camera_info(msg)
         except InputError as exc:
             self.diag.problem("WARN", f"camera_info ignored: {exc}", "bad_camera_info")
-            return
+            return False
         if self._camera is not None and np.array_equal(camera.P, self._camera.P):
-            return
+            return True
         if self._camera is not None:
             self.diag.problem("WARN", "camera_info changed P: drift compensation restarts", "restarts")
             self._flush()
@@ -138,6 +140,7 @@ class DriftCompensatorNode(LeanNode):
         self._restart()
         while self._pending and self._comp is not None:
             self._enqueue(self._pending.popleft())
+        return True
 
     def _restart(self) -> None:
         try:

@@ -11,9 +11,17 @@ SENSOR_QOS, but ``MIDDLEWARE_DEPTH`` deep) only bridges one executor turn, so
 that a burst published while the node was busy (in one process the player
 publishes every frame that fell due in one timer callback) reaches it. What
 the transport loses can only be seen in the stamps (``on_arrival``).
+
+In one process, a :class:`LocalPublisher` hands its messages to the inboxes of
+its topic in the same context directly: no serialisation, no copy, no
+middleware queue, and an idle node handles it at once, so a frame passes the
+graph's links without an executor wait each; it is published over DDS only
+when subscriptions elsewhere are matched. An inbox ignores a DDS copy of a
+message it was handed (same stamp).
 """
 from __future__ import annotations
 
+import weakref
 from collections import deque
 from collections.abc import Callable
 
@@ -21,8 +29,16 @@ from rclpy.node import Node
 from rclpy.qos import QoSProfile
 
 from bladevib_ros.nodes.common import SENSOR_QOS, take_delivered
+from bladevib_ros.nodes.messages import stamp_ns_of
 
 MIDDLEWARE_DEPTH = 100  # frames arriving within one executor turn; the node's own queue bounds the backlog
+HANDED_MEMORY = 200  # stamps of messages handed over in process, to ignore their DDS copies
+# context -> resolved topic -> the inboxes subscribed to it in that context (neither kept alive by this)
+_LOCAL: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
+
+
+def _local_inboxes(context, topic: str) -> weakref.WeakSet:
+    return _LOCAL.setdefault(context, {}).setdefault(topic, weakref.WeakSet())
 
 
 class Inbox:
@@ -37,6 +53,10 @@ class Inbox:
                          durability=SENSOR_QOS.durability)
         self._sub = node.create_subscription(msg_type, topic, self._on_message, qos)
         self._next_turn = node.create_guard_condition(self._turn)  # one frame per turn: the other nodes run between
+        self.msg_type = msg_type
+        self._handed: deque[int] = deque(maxlen=HANDED_MEMORY)
+        self._handling = False
+        _local_inboxes(node.context, self._sub.topic_name).add(self)
 
     def __len__(self) -> int:
         return len(self._queue)
@@ -45,8 +65,21 @@ class Inbox:
         self._take([msg])
         self._turn()
 
-    def _take(self, msgs) -> None:
-        for msg in [*msgs, *take_delivered(self._sub)]:
+    def hand(self, msg) -> None:
+        """A message from a :class:`LocalPublisher` of this process, queued as it is; handled at once
+        if the node is idle (within the publisher's callback: one executor wait less per link)."""
+        self._handed.append(stamp_ns_of(msg.header))
+        self._take([msg], handed=True)
+        if self._handling:
+            self._next_turn.trigger()
+        else:
+            self._turn()
+
+    def _take(self, msgs, handed: bool = False) -> None:
+        delivered = [m for m in take_delivered(self._sub) if stamp_ns_of(m.header) not in self._handed]
+        if not handed:
+            msgs = [m for m in msgs if stamp_ns_of(m.header) not in self._handed]
+        for msg in [*msgs, *delivered]:
             if self._on_arrival is not None:
                 self._on_arrival(msg)
             self._queue.append(msg)
@@ -56,7 +89,11 @@ class Inbox:
     def _turn(self) -> None:
         self._take([])
         if self._queue:
-            self._handle(self._queue.popleft())
+            self._handling = True
+            try:
+                self._handle(self._queue.popleft())
+            finally:
+                self._handling = False
         if self._queue:
             self._next_turn.trigger()
 
@@ -71,3 +108,28 @@ class Inbox:
         n = len(self._queue)
         self._queue.clear()
         return n
+
+
+class LocalPublisher:
+    """A reliable publisher that hands each message to the :class:`Inbox` es of its topic in this process.
+
+    Between nodes of one process a message then costs no serialisation, no copy
+    and no middleware queue (rclpy has no intra-process transport of its own);
+    it is published over DDS as well only while more subscriptions are matched
+    than there are such inboxes (a recorder, a console, another process).
+    """
+
+    def __init__(self, node: Node, msg_type, topic: str, depth: int):
+        self._pub = node.create_publisher(msg_type, topic, depth)
+        self._msg_type, self._context = msg_type, node.context
+        self.topic_name = self._pub.topic_name
+
+    def publish(self, msg) -> None:
+        local = [i for i in _LOCAL.get(self._context, {}).get(self.topic_name, ()) if i.msg_type is self._msg_type]
+        for inbox in local:
+            inbox.hand(msg)
+        if self._pub.get_subscription_count() > len(local):
+            self._pub.publish(msg)
+
+    def get_subscription_count(self) -> int:
+        return self._pub.get_subscription_count()

@@ -1,4 +1,9 @@
-"""Our data on standard messages (sensor_msgs/PointCloud2), both directions.
+"""The ROS message layer of every node, the player and the recorder: stamps, images, our data on PointCloud2.
+
+Stamps: ``builtin_interfaces/Time`` <-> ns, and a CDR message's header stamp
+without deserialising it. Images: an array as a ``sensor_msgs/Image`` (the
+array side is :mod:`bladevib_ros.io.images`); camera_info through
+:class:`ChangedOnly`, which deserialises only a calibration that changed.
 
 ``tracks`` (tracker → drift_compensator): one PointCloud2 per image, same
 header as the image, height 1, width = number of points, one "point" per
@@ -19,11 +24,20 @@ PointCloud2 has no string fields; names come from the same points.yaml.
 """
 from __future__ import annotations
 
+import importlib
+import struct
+from collections.abc import Callable
+
 import numpy as np
-from sensor_msgs.msg import PointCloud2, PointField
+from builtin_interfaces.msg import Time
+from rclpy.serialization import deserialize_message
+from sensor_msgs.msg import Image, PointCloud2, PointField
 from std_msgs.msg import Header
 
 from bladevib_ros.core.types import DisplacementFrame, TrackFrame
+from bladevib_ros.io.images import array_to_image_fields
+
+CDR_STAMP_END = 12  # CDR encapsulation (4 bytes) + Header.stamp (int32 sec, uint32 nanosec)
 
 _FIELD_TYPE = {np.dtype("<u4"): PointField.UINT32, np.dtype("<f8"): PointField.FLOAT64, np.dtype("u1"): PointField.UINT8}
 
@@ -56,8 +70,78 @@ def _records(msg: PointCloud2, *dtypes: np.dtype) -> np.ndarray:
     raise ValueError(f"unexpected PointCloud2 layout {names} / step {msg.point_step}")
 
 
+# -- stamps --------------------------------------------------------------------------------
+def stamp_to_ns(stamp: Time) -> int:
+    return int(stamp.sec) * 1_000_000_000 + int(stamp.nanosec)
+
+
+def ns_to_stamp(stamp_ns: int) -> Time:
+    return Time(sec=int(stamp_ns // 1_000_000_000), nanosec=int(stamp_ns % 1_000_000_000))
+
+
 def stamp_ns_of(header: Header) -> int:
-    return int(header.stamp.sec) * 1_000_000_000 + int(header.stamp.nanosec)
+    return stamp_to_ns(header.stamp)
+
+
+def cdr_stamp_ns(raw: bytes) -> int:
+    """Header stamp of a CDR message whose first field is std_msgs/Header, without deserialising.
+
+    CDR (OMG DDS-XTypes 1.3, §7.4.3.5) starts with a 4-byte encapsulation header
+    whose second byte is 0 (big endian) or 1 (little endian); the Header's
+    ``builtin_interfaces/Time`` follows as ``int32 sec, uint32 nanosec``.
+    """
+    if len(raw) < CDR_STAMP_END:
+        from bladevib_ros.io.bag import BagError  # the error path only: rosbags is slow to import
+
+        raise BagError(f"message of {len(raw)} bytes is too short to hold a header stamp")
+    sec, nanosec = struct.unpack_from("<iI" if raw[1] & 1 else ">iI", raw, 4)
+    return sec * 1_000_000_000 + nanosec
+
+
+def message_class(msgtype: str):
+    """The rclpy message class of ``pkg/msg/Name``; :class:`BagError` if this installation lacks it."""
+    parts = msgtype.split("/")
+    try:
+        if len(parts) != 3:
+            raise ValueError(msgtype)
+        return getattr(importlib.import_module(f"{parts[0]}.{parts[1]}"), parts[2])
+    except (ImportError, AttributeError, ValueError):
+        from bladevib_ros.io.bag import BagError
+
+        raise BagError(f"message type {msgtype} is unknown to this ROS 2 installation") from None
+
+
+# -- images and calibration ----------------------------------------------------------------
+def image_to_msg(header: Header, arr: np.ndarray, encoding: str | None = None) -> Image:
+    """``arr`` as a sensor_msgs/Image with ``header`` (one copy of the pixels, into bytes)."""
+    fields = array_to_image_fields(arr, encoding)
+    data = fields.pop("data")
+    msg = Image(header=header, **fields)
+    # assigned, not passed: the generated constructor makes an array of a bytes ``data`` and then
+    # copies that array once more (one 0.9 MB buffer less per 720p frame)
+    msg.data = data
+    return msg
+
+
+class ChangedOnly:
+    """A raw subscription's callback that deserialises a message only when it differs from the last one.
+
+    A camera driver publishes the same camera_info with every frame; building a
+    camera model from each (and deserialising it) cost two nodes ~0.5 ms per
+    frame. The bytes after the header stamp are compared with the last message
+    whose ``handle(msg)`` returned True; a message that was refused (False) is
+    handled again when it comes again, so a bad calibration stays reported.
+    """
+
+    def __init__(self, msg_type, handle: Callable[[object], bool]):
+        self._msg_type, self._handle = msg_type, handle
+        self._accepted: bytes | None = None
+
+    def __call__(self, raw: bytes) -> None:
+        body = raw[CDR_STAMP_END:]
+        if body == self._accepted:
+            return
+        self._accepted = body if self._handle(deserialize_message(raw, self._msg_type)) else None
 
 
 def tracks_to_msg(header: Header, frame: TrackFrame) -> PointCloud2:

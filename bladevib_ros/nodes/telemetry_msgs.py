@@ -25,11 +25,11 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from builtin_interfaces.msg import Time
 from geometry_msgs.msg import PoseStamped, QuaternionStamped
 from sensor_msgs.msg import Imu, Range
 
 from bladevib_ros.core.types import GIMBAL_FRAMES, TelemetrySample
+from bladevib_ros.nodes.messages import ns_to_stamp, stamp_to_ns
 
 POSE_TOPIC = "/mavros/local_position/pose"
 IMU_TOPIC = "/mavros/imu/data"
@@ -38,14 +38,6 @@ RANGE_TOPIC = "/mavros/rangefinder/rangefinder"
 TOPIC_TYPES = {POSE_TOPIC: PoseStamped, IMU_TOPIC: Imu, GIMBAL_TOPIC: QuaternionStamped, RANGE_TOPIC: Range}
 TELEMETRY_TOPICS = tuple(TOPIC_TYPES)  # the mavros topic names, e.g. to pick a bag's recorded telemetry
 MAP_FRAME, BODY_FRAME, RANGE_FRAME = "map", "base_link", "rangefinder"
-
-
-def ns_to_stamp(stamp_ns: int) -> Time:
-    return Time(sec=int(stamp_ns // 1_000_000_000), nanosec=int(stamp_ns % 1_000_000_000))
-
-
-def stamp_to_ns(stamp) -> int:
-    return int(stamp.sec) * 1_000_000_000 + int(stamp.nanosec)
 
 
 def _set_q(dst, q) -> None:

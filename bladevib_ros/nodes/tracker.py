@@ -42,7 +42,7 @@ from bladevib_ros.io.images import ImageDecodeError, image_to_array, to_mono
 from bladevib_ros.io.points import check_inside, load_points
 from bladevib_ros.nodes.common import PROBLEM_HOLD_S, PUBLISHER_DEPTH, Diagnostics, LeanNode, declare, declare_settings
 from bladevib_ros.nodes.entry import node_main
-from bladevib_ros.nodes.inbox import Inbox
+from bladevib_ros.nodes.inbox import Inbox, LocalPublisher
 from bladevib_ros.nodes.messages import stamp_ns_of, tracks_to_msg
 from bladevib_ros.nodes.points_topic import PointsUpdates
 
@@ -70,7 +70,7 @@ class Tracker(LeanNode):
         self._set_points(load_points(self.points_file))  # a bad file at start-up is a configuration error
         self.add_on_set_parameters_callback(self._on_parameters)
         self._updates = PointsUpdates(self, lambda text: self.diag.problem("WARN", text, "rejected_points"))
-        self._pub = self.create_publisher(PointCloud2, "tracks", PUBLISHER_DEPTH)
+        self._pub = LocalPublisher(self, PointCloud2, "tracks", PUBLISHER_DEPTH)
         self._inbox = Inbox(self, Image, "camera/image_rect", self._on_image, self._on_behind)
         self.diag.state("OK", "waiting for camera/image_rect")
 

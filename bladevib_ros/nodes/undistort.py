@@ -42,12 +42,12 @@ from bladevib_ros.core.camera import CameraModel, CameraModelError, ImageSizeErr
 from bladevib_ros.core.framing import FrameClock
 from bladevib_ros.errors import InputError
 from bladevib_ros.io.camera_yaml import load_camera_yaml
-from bladevib_ros.io.images import (ImageDecodeError, UnsupportedEncodingError, array_to_image_fields,
-                                    compressed_to_array, image_to_array, to_mono8)
+from bladevib_ros.io.images import (ImageDecodeError, UnsupportedEncodingError, compressed_to_array, image_to_array,
+                                    to_mono8)
 from bladevib_ros.nodes.common import PROBLEM_HOLD_S, PUBLISHER_DEPTH, SENSOR_QOS, Diagnostics, LeanNode, declare
 from bladevib_ros.nodes.entry import node_main
-from bladevib_ros.nodes.inbox import Inbox
-from bladevib_ros.nodes.messages import stamp_ns_of
+from bladevib_ros.nodes.inbox import Inbox, LocalPublisher
+from bladevib_ros.nodes.messages import ChangedOnly, image_to_msg, stamp_ns_of
 
 OUTPUT_ENCODINGS = ("mono8", "bgr8")
 TRANSPORTS = ("auto", "raw", "compressed")
@@ -103,7 +103,7 @@ class Undistort(LeanNode):
         self._drain_timer = None
         self._transport = None if self.image_transport == "auto" else self.image_transport
         self._rate_mark = (time.monotonic(), 0)  # (time, frames_out) at the last status refresh
-        self._pub = self.create_publisher(Image, "camera/image_rect", PUBLISHER_DEPTH)
+        self._pub = LocalPublisher(self, Image, "camera/image_rect", PUBLISHER_DEPTH)
         self._inboxes = []
         for transport, msg_type, topic in (("raw", Image, "camera/image_raw"),
                                            ("compressed", CompressedImage, "camera/image_raw/compressed")):
@@ -117,23 +117,27 @@ class Undistort(LeanNode):
             self._use_model(load_camera_yaml(self.camera_info_file))  # a bad file stops the node: config error
             self.diag.set("calibration", self.camera_info_file)
         else:
-            self.create_subscription(CameraInfo, "camera/camera_info", self._on_camera_info, SENSOR_QOS)
+            self.create_subscription(CameraInfo, "camera/camera_info", ChangedOnly(CameraInfo, self._on_camera_info),
+                                     SENSOR_QOS, raw=True)
             self.diag.set("calibration", self._info_topic)
             self.diag.state("WARN", f"waiting for camera_info on {self._info_topic}")
         self._state_timer = self.create_timer(1.0, self._refresh_state)
 
     # -- calibration -----------------------------------------------------------------------
-    def _on_camera_info(self, msg: CameraInfo) -> None:
+    def _on_camera_info(self, msg: CameraInfo) -> bool:
+        """A calibration that differs from the last one accepted (:class:`ChangedOnly`); False if refused."""
         try:
             model = CameraModel.from_camera_info(msg)
         except CameraModelError as exc:
             self.diag.problem("WARN", f"camera_info ignored: {exc}", "bad_camera_info")
-            return
+            return False
         if self._rectifier is None or model != self._rectifier.model:
             try:
                 self._use_model(model)
             except CameraModelError as exc:  # e.g. the roi does not fit this camera
                 self.diag.problem("WARN", f"camera_info ignored: {exc}", "bad_camera_info")
+                return False
+        return True
 
     def _use_model(self, model: CameraModel) -> None:
         t0 = time.perf_counter()
@@ -247,13 +251,7 @@ class Undistort(LeanNode):
             self.diag.problem("WARN", f"frame dropped: {exc}", "dropped_size_mismatch")
             return
         t2 = time.perf_counter()
-        fields = array_to_image_fields(rect, self.output_encoding)
-        data = fields.pop("data")
-        out = Image(header=msg.header, **fields)
-        # assigned, not passed: the generated constructor makes an array of a bytes ``data`` and then copies that
-        # array once more; one 0.9 MB buffer less per 720p frame (rectify + message + publish: 0.92x the CPU)
-        out.data = data
-        self._pub.publish(out)
+        self._pub.publish(image_to_msg(msg.header, rect, self.output_encoding))
         self.diag.count("frames_out")
         self.diag.set("decode_ms", 1e3 * (t1 - t0))
         self.diag.set("remap_ms", 1e3 * (t2 - t1))

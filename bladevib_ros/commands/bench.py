@@ -8,8 +8,8 @@ from pathlib import Path
 from bladevib_ros.bench.machine import page
 from bladevib_ros.errors import InputError
 
-AREAS = ["undistort", "tracking", "drift", "modal", "pipeline", "budget", "table1", "graph", "live", "sim", "telemetry", "points",
-         "fleet", "offline"]
+AREAS = ["undistort", "tracking", "drift", "modal", "pipeline", "budget", "table1", "graph", "live", "sim", "telemetry",
+         "points", "fleet", "offline"]
 
 
 def configure(parser) -> None:

@@ -34,7 +34,7 @@ def test_in_band_motion_is_multiplied_by_the_factor_and_slow_motion_is_left(peri
     slow = 0.3 * np.sin(2 * np.pi * 0.25 * t)
     params = MagnifyParams((2.0, 4.5), 5.0, FPS)
     mag = Magnifier((48, 128), params)
-    out = [mag.process(f) for f in grating_video(fast + slow, period_px)]
+    out = [m for _, _, m in mag.run(enumerate(grating_video(fast + slow, period_px)))]
     measured = grating_shift(out, period_px)
     late = t >= 2.0  # the filter settled
     # least squares of the measured motion on the two known components
@@ -43,11 +43,40 @@ def test_in_band_motion_is_multiplied_by_the_factor_and_slow_motion_is_left(peri
     assert coef[1] == pytest.approx(1.0, abs=0.05)
 
 
+@pytest.mark.parametrize("freq_hz", [2.1, 4.3])
+def test_motion_near_the_band_edges_is_magnified_in_phase(freq_hz):
+    # a causal band-pass would shift it in time (order 3 at 2.1 Hz for 2-4.5 Hz: about 60 degrees)
+    t = np.arange(360) / FPS
+    fast = 0.08 * np.sin(2 * np.pi * freq_hz * t + 0.4)
+    mag = Magnifier((32, 96), MagnifyParams((2.0, 4.5), 5.0, FPS))
+    measured = grating_shift([m for _, _, m in mag.run(enumerate(grating_video(fast, 8.0, (32, 96))))], 8.0)
+    error = measured - 5.0 * (fast - fast[0])  # motion from the first frame, in and out
+    inner = slice(60, -60)  # the first and last second: the filter knows neither past nor future
+    assert np.std(error[inner]) < 0.03 * np.std(5.0 * fast)
+
+
+def test_block_filtfilt_is_sosfiltfilt_away_from_the_ends():
+    from scipy import signal
+
+    from bladevib_ros.core.zero_phase import BlockFiltFilt
+
+    sos = MagnifyParams((3.5, 6.5), 5.0, FPS).sos()
+    x = np.cumsum(np.random.default_rng(1).normal(size=(700, 4)), axis=0)
+    filt = BlockFiltFilt(sos, (1, 4))
+    out = [z for v in x for z in filt.push(v[None])] + filt.flush()
+    assert len(out) == len(x) and filt.block + filt.pad < len(x) // 2
+    z, ref = np.array(out)[:, 0], signal.sosfiltfilt(sos, x, axis=0)
+    mid = slice(filt.pad, -filt.pad)
+    assert np.std(z[mid] - ref[mid]) < 0.005 * np.std(ref[mid])
+
+
 def test_factor_one_returns_the_frames():
     frames = grating_video(0.2 * np.sin(np.arange(30) / 3.0), 8.0)
     mag = Magnifier((48, 128), MagnifyParams((2.0, 4.5), 1.0, FPS))
-    for f in frames:
-        assert np.abs(mag.process(f) - f).max() < 1e-3
+    out = list(mag.run(enumerate(frames)))
+    assert [k for k, _, _ in out] == list(range(len(frames)))
+    for f, (_, _, m) in zip(frames, out):
+        assert np.abs(m - f).max() < 1e-3
 
 
 def test_pyramid_collapses_exactly_and_riesz_is_a_quadrature_pair():
@@ -60,10 +89,14 @@ def test_pyramid_collapses_exactly_and_riesz_is_a_quadrature_pair():
     assert np.abs(r2).max() < 1e-4
 
 
-def test_response_is_the_factor_at_the_band_centre_and_one_far_outside():
-    params = MagnifyParams((4.0, 9.0), 10.0, FPS)
-    assert magnification_at(params, [6.0])[0] == pytest.approx(10.0, rel=1e-3)
-    assert magnification_at(params, [0.2, 28.0]) == pytest.approx([1.0, 1.0], abs=0.5)
+@pytest.mark.parametrize("band", [(4.0, 9.0), (0.5, 1.0), (12.0, 28.0)])
+def test_response_is_the_factor_over_the_band_and_one_beyond_the_transitions(band):
+    params = MagnifyParams(band, 10.0, FPS)
+    inside = np.linspace(*band, 50)
+    assert magnification_at(params, inside) == pytest.approx(10.0, rel=0.005)
+    r = params.transition
+    outside = np.r_[np.linspace(0.01, band[0] / r, 20), np.linspace(band[1] * r, FPS / 2, 20)]
+    assert magnification_at(params, outside[outside < FPS / 2]) == pytest.approx(1.0, abs=0.005 * 9)
 
 
 @pytest.mark.parametrize("band, factor", [((0.0, 3.0), 5.0), ((3.0, 2.0), 5.0), ((2.0, 31.0), 5.0), ((2.0, 3.0), 0.5)])

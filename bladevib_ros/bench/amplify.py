@@ -11,13 +11,15 @@ side-by-side video (stabilised | amplified). Then:
   tracker's noise);
 - blade points along ``measure_axis``: the motion d tracked in the amplified half,
   s in the stabilised half, and the truth g = ground_truth / ``mm_per_px_blade`` (px),
-  band-passed with a zero-phase Butterworth of the band (BP) or band-stopped (BS, the
-  rest). ``gain vs truth`` = rms BP(d) / rms BP(g) (target N within 5 %), ``error vs truth``
-  = rms(BP(d) - N BP(g)) / rms(N BP(g)); ``gain vs stabilised`` = rms BP(d) / rms BP(s);
-  ``gain outside`` = rms BS(d) / rms BS(s) (target 1: out-of-band motion left as it was,
-  compared with the stabilised video, since that also holds what the fixed points'
-  plane leaves of the drift at the blade, parallax, which the truth has not).
-  The first second (the causal filters' settling) is left out;
+  band-passed by an ideal (DFT) filter of the band [FMIN, FMAX] (BP), or of what lies
+  beyond the magnifier's transitions, f < FMIN / r or f > FMAX r (BS, the rest).
+  ``gain vs truth`` = rms BP(d) / rms BP(g) (target N within 5 %), ``error vs truth``
+  = rms(BP(d) - N BP(g)) / rms(N BP(g)) (the waveform, target 5 %); ``gain vs stabilised``
+  = rms BP(d) / rms BP(s), ``error vs stabilised`` = rms(BP(d) - N BP(s)) / rms(N BP(s))
+  (the magnification alone); ``gain outside`` = rms BS(d) / rms BS(s) (target 1: out-of-band
+  motion left as it was, compared with the stabilised video, since that also holds what
+  the fixed points' plane leaves of the drift at the blade, parallax, which the truth has
+  not). The first and last second (the ideal filter's ends) are left out;
 - wall time and CPU time of the amplify run, with the machine's load average.
 
     python -m bladevib_ros.bench.amplify [--quick]   # writes docs/bench/amplify.md
@@ -36,6 +38,7 @@ import yaml
 from scipy import signal
 
 from bladevib_ros.commands.amplify import amplify_bag
+from bladevib_ros.core.magnify import MagnifyParams
 from bladevib_ros.core.metrics import match_stamps
 from bladevib_ros.io.points import load_points
 from bladevib_ros.io.tables import read_table
@@ -91,6 +94,7 @@ class Row:
     gain_in_band: dict[str, float]
     error_in_band: dict[str, float]
     gain_vs_stabilised: dict[str, float]
+    error_vs_stabilised: dict[str, float]
     gain_outside: dict[str, float]
     in_band_rms_px: dict[str, float]
     wall_s: float
@@ -99,9 +103,14 @@ class Row:
     peak_rss_mb: float
 
 
-def zero_phase(band_hz, fps: float, stop: bool = False):
-    sos = signal.butter(4, band_hz, btype="bandstop" if stop else "bandpass", fs=fps, output="sos")
-    return lambda x: signal.sosfiltfilt(sos, x)
+def ideal_filter(keep):
+    """x -> x with only the DFT bins at frequencies f where ``keep(f)`` (mean and linear trend removed first)."""
+    def apply(x: np.ndarray, fps: float) -> np.ndarray:
+        x = signal.detrend(x)
+        f = np.fft.rfftfreq(len(x), 1.0 / fps)
+        return np.fft.irfft(np.fft.rfft(x) * keep(f), len(x))
+
+    return apply
 
 
 def tracked_back(video: Path, points, stamps_ns: list[int], half: int):
@@ -133,16 +142,26 @@ def measure(case: Case, out_dir: Path) -> Row:
     wall = time.perf_counter() - t0
     cpu = _cpu_s() - cpu0
     load = os.getloadavg()[0]
+    row = evaluate(case, out, res.stamps_ns, res.fps)
+    row.wall_s, row.cpu_s, row.load = wall, cpu, load
+    return row
+
+
+def evaluate(case: Case, out: Path, stamps_ns: list[int], fps: float) -> Row:
+    """The figures of an amplified side-by-side video ``out`` of ``case`` (frames stamped ``stamps_ns``)."""
     points = load_points(case.bag / "points.yaml")
-    stab, amp = (tracked_back(out, points, res.stamps_ns, half) for half in (0, 1))
+    stab, amp = (tracked_back(out, points, stamps_ns, half) for half in (0, 1))
     mm_per_px = blade_mm_per_px(case.bag)
     axis = points.measure_axis
     t_s = np.array([tr.stamp_ns for tr in amp]) * 1e-9
-    keep = t_s - t_s[0] >= SETTLE_S
+    keep = (t_s - t_s[0] >= SETTLE_S) & (t_s[-1] - t_s >= SETTLE_S)
     truth = read_table(case.bag / "ground_truth.csv")
     idx, ok = match_stamps(truth.t_s, t_s)
-    bp, bs = zero_phase(case.band_hz, res.fps), zero_phase(case.band_hz, res.fps, stop=True)
-    gain, err, vs_stab, outside, rms = {}, {}, {}, {}, {}
+    lo, hi = case.band_hz
+    r = MagnifyParams(case.band_hz, case.factor, fps).transition
+    in_band, beyond = ideal_filter(lambda f: (f >= lo) & (f <= hi)), ideal_filter(lambda f: (f < lo / r) | (f > hi * r))
+    bp, bs = (lambda x: in_band(x, fps)), (lambda x: beyond(x, fps))
+    gain, err, vs_stab, err_stab, outside, rms = {}, {}, {}, {}, {}, {}
     for p in points.blade:
         i = points.index(p.id)
         d, valid_d = _axis_motion(amp, i, axis)
@@ -157,10 +176,11 @@ def measure(case: Case, out_dir: Path) -> Row:
         gain[p.id] = float(np.std(a) / np.std(b))
         err[p.id] = float(np.std(a - case.factor * b) / np.std(case.factor * b))
         vs_stab[p.id] = float(np.std(a) / np.std(c))
+        err_stab[p.id] = float(np.std(a - case.factor * c) / np.std(case.factor * c))
         outside[p.id] = float(np.std(bs(d)[keep]) / np.std(bs(s_)[keep]))
         rms[p.id] = float(np.std(b))
-    return Row(case.name, case.band_hz, case.factor, res.frames, _fixed_rms(stab, points), _fixed_rms(amp, points),
-               gain, err, vs_stab, outside, rms, wall, cpu, load,
+    return Row(case.name, case.band_hz, case.factor, len(amp), _fixed_rms(stab, points), _fixed_rms(amp, points),
+               gain, err, vs_stab, err_stab, outside, rms, float("nan"), float("nan"), float("nan"),
                resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024)
 
 
@@ -178,21 +198,19 @@ def blade_mm_per_px(bag: Path) -> float:
     return 1000.0 * float(scene["turbine"]["distance_m"]) / float(0.5 * (P[0, 0] + P[1, 1]))
 
 
-def magnifier_cpu_ms(shape=(720, 1280), frames: int = 10) -> float:
-    """Median CPU time of one :meth:`Magnifier.process` of a textured frame (ms)."""
+def magnifier_cpu_ms(shape=(720, 1280), frames: int = 150, band_hz=(3.5, 6.5)) -> float:
+    """CPU time per frame of :meth:`Magnifier.run` over ``frames`` textured 720p frames, moving (ms)."""
     import cv2
 
-    from bladevib_ros.core.magnify import Magnifier, MagnifyParams
+    from bladevib_ros.core.magnify import Magnifier
 
     image = cv2.GaussianBlur(np.random.default_rng(0).random(shape).astype(np.float32), (0, 0), 2.0) * 255
-    mag = Magnifier(shape, MagnifyParams((9.0, 14.0), 5.0, 60.0))
-    mag.process(image)
-    times = []
-    for _ in range(frames):
-        t0 = time.process_time()
-        mag.process(image)
-        times.append(time.process_time() - t0)
-    return 1000 * float(np.median(times))
+    moved = ((k, cv2.warpAffine(image, np.float32([[1, 0, 0.2 * np.sin(k / 3)], [0, 1, 0]]), shape[::-1]))
+             for k in range(frames))
+    mag = Magnifier(shape, MagnifyParams(band_hz, 5.0, 60.0))
+    t0 = time.process_time()
+    n = sum(1 for _ in mag.run(moved))
+    return 1000 * (time.process_time() - t0) / n
 
 
 def _cpu_s() -> float:
@@ -224,17 +242,18 @@ def render(rows: list[Row], magnifier_ms: float | None = None) -> str:
              "`python -m bladevib_ros.bench.amplify` (what `bladevib amplify` runs, then the MP4 tracked "
              "with the project's tracker; see the module docstring for the figures' definitions).", "",
              "| session | band Hz | N | frames | fixed pts rms px (stabilised / amplified) | point | in-band truth rms px | "
-             "gain vs truth | error vs truth | gain vs stabilised | gain outside | wall s | CPU s | load | peak RSS MB |",
-             "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
+             "gain vs truth | error vs truth | gain vs stabilised | error vs stabilised | gain outside | wall s | CPU s | load | "
+             "peak RSS MB |", "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
     for r in rows:
         for k, pid in enumerate(r.gain_in_band):
             head = (f"| {r.name} | {r.band_hz[0]:g}-{r.band_hz[1]:g} | {r.factor:g} | {r.frames} | "
                     f"{r.fixed_rms_px:.3f} / {r.fixed_rms_amplified_px:.3f} " if k == 0 else "| | | | | ")
             tail = f"| {r.wall_s:.0f} | {r.cpu_s:.0f} | {r.load:.1f} | {r.peak_rss_mb:.0f} |" if k == 0 else "| | | | |"
             lines.append(f"{head}| {pid} | {r.in_band_rms_px[pid]:.3f} | {r.gain_in_band[pid]:.3f} | "
-                         f"{100 * r.error_in_band[pid]:.1f} % | {r.gain_vs_stabilised[pid]:.3f} | {r.gain_outside[pid]:.3f} {tail}")
+                         f"{100 * r.error_in_band[pid]:.1f} % | {r.gain_vs_stabilised[pid]:.3f} | "
+                         f"{100 * r.error_vs_stabilised[pid]:.1f} % | {r.gain_outside[pid]:.3f} {tail}")
     if magnifier_ms is not None:
-        lines += ["", f"The magnifier alone: {magnifier_ms:.0f} ms of CPU per 720p frame (median of 10); 20 s of "
+        lines += ["", f"The magnifier alone: {magnifier_ms:.0f} ms of CPU per 720p frame (150 frames, 3.5-6.5 Hz); 20 s of "
                   f"720p at 60 fps is 1200 frames, {1.2 * magnifier_ms:.0f} s of CPU for it alone (target: the whole "
                   "command in 120 s on two cores)."]
     return "\n".join(lines) + "\n" + NOTES
@@ -248,13 +267,14 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--only", help="comma-separated session names")
     args = ap.parse_args(argv)
     args.work.mkdir(parents=True, exist_ok=True)
-    rows, magnifier_ms = [], magnifier_cpu_ms()
+    rows = []
     for case in cases(args.quick):
         if args.only and case.name not in args.only.split(","):
             continue
         rows.append(measure(case, args.work))
         print(render(rows[-1:]), flush=True)
-        args.out.write_text(render(rows, magnifier_ms))  # after each session: a long run leaves what it measured
+        args.out.write_text(render(rows))  # after each session: a long run leaves what it measured
+    args.out.write_text(render(rows, magnifier_cpu_ms()))  # last: its frames would count in the sessions' peak RSS
 
 
 if __name__ == "__main__":

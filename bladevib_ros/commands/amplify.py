@@ -182,28 +182,39 @@ def amplify_video(path: Path, out: Path, band_hz: tuple[float, float], factor: f
     return _encode(read_video(path, rate), 0, out, band_hz, factor, rate, side_by_side, crf, None, progress)
 
 
+def _stabilised(frames, warps: dict[int, np.ndarray] | None):
+    import cv2
+
+    for stamp_ns, grey in frames:
+        if warps is not None:
+            h, w = grey.shape
+            grey = cv2.warpAffine(grey, warps[stamp_ns], (w, h), flags=cv2.INTER_CUBIC, borderMode=cv2.BORDER_REPLICATE)
+        yield stamp_ns, grey
+
+
 def _encode(frames, total: int, out: Path, band_hz, factor: float, fps: float, side_by_side: bool, crf: int | None,
             warps: dict[int, np.ndarray] | None, progress) -> AmplifyResult:
+    import itertools
+
     import cv2
 
     from bladevib_ros.core.magnify import Magnifier, MagnifyParams
     from bladevib_ros.io.video import DEFAULT_CRF, Mp4Writer, write_webp
 
     params = MagnifyParams(band_hz, factor, fps)
+    frames = _stabilised(frames, warps)
+    first = next(frames, None)
+    if first is None:
+        raise InputError("0 frame(s): a video needs at least 2")
+    h, w = first[1].shape
+    magnifier = Magnifier((h, w), params)  # its output runs magnifier.delay_frames behind its input
     preview_path = out.with_suffix(".webp")
     preview, every = [], max(1, round(fps / PREVIEW_FPS))
     out.parent.mkdir(parents=True, exist_ok=True)
-    writer = magnifier = None
     n, stamps = 0, []
-    try:
-        for stamp_ns, grey in frames:
-            h, w = grey.shape
-            if warps is not None:
-                grey = cv2.warpAffine(grey, warps[stamp_ns], (w, h), flags=cv2.INTER_CUBIC, borderMode=cv2.BORDER_REPLICATE)
-            if magnifier is None:
-                magnifier = Magnifier((h, w), params)
-                writer = Mp4Writer(out, fps, 2 * w if side_by_side else w, h, DEFAULT_CRF if crf is None else crf)
-            amplified = np.clip(magnifier.process(grey) + 0.5, 0, 255).astype(np.uint8)
+    with Mp4Writer(out, fps, 2 * w if side_by_side else w, h, DEFAULT_CRF if crf is None else crf) as writer:
+        for stamp_ns, grey, magnified in magnifier.run(itertools.chain([first], frames)):
+            amplified = np.clip(magnified + 0.5, 0, 255).astype(np.uint8)
             image = np.hstack([grey, amplified]) if side_by_side else amplified
             writer.write(image)
             if n % every == 0 and n / fps < PREVIEW_S:
@@ -213,9 +224,6 @@ def _encode(frames, total: int, out: Path, band_hz, factor: float, fps: float, s
             stamps.append(stamp_ns)
             if progress:
                 progress(n, total)
-    finally:
-        if writer is not None:
-            writer.close()
     if n < 2:
         raise InputError(f"{n} frame(s): a video needs at least 2")
     write_webp(preview_path, [p[: p.shape[0] - p.shape[0] % 2, : p.shape[1] - p.shape[1] % 2] for p in preview],

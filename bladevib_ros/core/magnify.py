@@ -12,34 +12,46 @@ whose local phase phi along the local orientation theta moves with the image:
 a shift delta along theta changes phi by omega delta (omega: the band's spatial
 frequency). Per pixel the quaternion phase (phi cos theta, phi sin theta) is
 accumulated from frame-to-frame differences (q_t q_{t-1}^*, so that theta's sign
-flips do not wrap it), band-passed in time, smoothed spatially weighted by the
-amplitude A (a Gaussian of ``sigma_px``), and the band is shifted by
+flips do not wrap it), smoothed spatially weighted by the amplitude A (a
+Gaussian of ``sigma_px``), band-passed in time, and the band is shifted by
 (N - 1) x that phase: its in-band motion becomes N x, the rest stays. The
 low-pass residual of the pyramid is left as it is. The paper's 3-tap spatial approximation of the Riesz
 transform is not used: it under-estimates the quadrature part away from a period of
 4 px and magnified a period of 16 px by 4.1 instead of 5 (test_amplify_core); the
 exact transform costs one forward and one inverse DFT per level.
 
-The temporal band-pass is a causal Butterworth filter run per pixel (its
-state: two arrays per second-order section and phase component), so memory
-does not grow with the video. Its phase is zero and its gain one at the band's
-centre sqrt(f_lo f_hi); elsewhere the motion at f is multiplied by
-|1 + (N - 1) H(f)| (:func:`magnification_at`): at the band edges, for the default
-order 3, |1 + (N - 1) e^{+-3i pi/4} / sqrt 2|; far outside, 1 + (N - 1) |H|, |H| of
-the order-3 skirts (0.1 % two octaves away).
+The temporal band-pass is zero-phase (:mod:`bladevib_ros.core.zero_phase`: a
+Butterworth filter forward, then backward over blocks), so the magnified motion
+is in phase with the motion. Its gain |H|^2 is within ``PASS_DB`` of 1 over the
+whole band [FMIN, FMAX] and below ``STOP_DB`` outside [FMIN / r, FMAX r]
+(r = ``transition``): motion at f is multiplied by 1 + (N - 1) |H(f)|^2
+(:func:`magnification_at`), N in the band, 1 beyond the transitions. What is
+filtered is the amplitude-weighted phase, already smoothed by the Gaussian, at half
+each level's resolution (the Gaussian leaves nothing to alias there), so the
+frames waiting for their backward pass hold a quarter of the phase's pixels:
+memory depends on the band, the frame rate and the frame size, not on the
+video's length (720p, 3.5-6.5 Hz at 60 fps: 230 frames waiting). Each frame is output once the filter's impulse response past it has
+decayed (``Magnifier.delay_frames``), its pyramid and Riesz transform computed
+again from the frame (cheaper than keeping them).
 """
 from __future__ import annotations
 
+from collections import deque
+from collections.abc import Iterable, Iterator
 from dataclasses import dataclass
 
 import cv2
 import numpy as np
 from scipy import signal
 
+from bladevib_ros.core.zero_phase import BlockFiltFilt
 from bladevib_ros.errors import InputError
 
 MIN_LEVEL_PX = 4  # the low-pass residual is below this many pixels on its short side (it is not magnified)
 EPS = 1e-6
+# per pass of the forward-backward filter: |H|^2 within 0.46 % of 1 in the band, below 0.5 % beyond the transitions
+PASS_DB = 0.02
+STOP_DB = 23.0
 
 
 @dataclass(frozen=True)
@@ -47,7 +59,7 @@ class MagnifyParams:
     band_hz: tuple[float, float]
     factor: float  # in-band motion is multiplied by this
     fps: float
-    order: int = 3  # Butterworth order of the band-pass' sides: order 1 passed 11 % at 2.58 Hz for 9-14 Hz, x N
+    transition: float = 1.6  # the gain is 1 again below FMIN / this and above FMAX x this
     sigma_px: float = 2.0  # amplitude-weighted phase smoothing
     levels: int = 0  # Laplacian band-pass levels; 0: as many as fit (MIN_LEVEL_PX)
 
@@ -58,15 +70,26 @@ class MagnifyParams:
                              f"(half the frame rate {self.fps:g} fps)")
         if not self.factor >= 1.0:
             raise InputError(f"factor {self.factor:g} must be >= 1")
+        if not self.transition > 1.0:
+            raise InputError(f"transition {self.transition:g} must be > 1")
 
     def sos(self) -> np.ndarray:
-        return signal.butter(self.order, self.band_hz, btype="bandpass", fs=self.fps, output="sos").astype(np.float64)
+        """The lowest-order Butterworth H with |H|^2 within PASS_DB of 1 in the band, below STOP_DB beyond
+        the transitions (a high-pass when FMAX x transition passes 0.95 x Nyquist)."""
+        lo, hi = self.band_hz
+        nyquist = 0.5 * self.fps
+        if hi * self.transition < 0.95 * nyquist:
+            wp, ws, kind = [lo, hi], [lo / self.transition, hi * self.transition], "bandpass"
+        else:
+            wp, ws, kind = lo, lo / self.transition, "highpass"
+        order, wn = signal.buttord(wp, ws, PASS_DB, STOP_DB, fs=self.fps)
+        return signal.butter(order, wn, btype=kind, fs=self.fps, output="sos").astype(np.float64)
 
 
 def magnification_at(params: MagnifyParams, freq_hz) -> np.ndarray:
-    """The factor by which motion at ``freq_hz`` is multiplied: |1 + (N - 1) H(f)|."""
+    """The factor by which motion at ``freq_hz`` is multiplied: 1 + (N - 1) |H(f)|^2."""
     _, h = signal.sosfreqz(params.sos(), worN=np.atleast_1d(np.asarray(freq_hz, float)), fs=params.fps)
-    return np.abs(1.0 + (params.factor - 1.0) * h)
+    return 1.0 + (params.factor - 1.0) * np.abs(h) ** 2
 
 
 def band_pass_levels(shape: tuple[int, int], levels: int = 0) -> int:
@@ -110,36 +133,23 @@ def riesz(band: np.ndarray, multiplier: np.ndarray) -> tuple[np.ndarray, np.ndar
     return r[..., 0], r[..., 1]
 
 
-class _SosState:
-    """A second-order-section cascade run on whole arrays (direct form II transposed), one state per pixel."""
-
-    def __init__(self, sos: np.ndarray, shape: tuple[int, ...]):
-        self.sos = sos.astype(np.float32)
-        self.z = np.zeros((len(sos), 2) + shape, np.float32)
-
-    def step(self, x: np.ndarray) -> np.ndarray:
-        # cv2.scaleAdd (a * src1 + src2) makes no temporaries and runs on all cores: 3x numpy's time
-        for k, (b0, b1, b2, _, a1, a2) in enumerate(self.sos):
-            z = self.z[k]
-            y = np.empty_like(x)
-            for c in range(len(x)):
-                y[c] = cv2.scaleAdd(x[c], float(b0), z[0, c])
-                z[0, c] = cv2.scaleAdd(x[c], float(b1), cv2.scaleAdd(y[c], float(-a1), z[1, c]))
-                z[1, c] = cv2.scaleAdd(x[c], float(b2), y[c] * float(-a2))
-            x = y
-        return x
-
-
 class _Level:
-    """One pyramid band's state: the previous quaternion, the accumulated phase and its filters."""
+    """One pyramid band's state: the previous quaternion and the accumulated phase."""
 
-    def __init__(self, shape: tuple[int, int], sos: np.ndarray):
+    def __init__(self, shape: tuple[int, int]):
         self.prev: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
         self.phase = np.zeros((2,) + shape, np.float32)  # (phi cos theta, phi sin theta)
-        self.filt = _SosState(sos, (2,) + shape)
         self.multiplier = riesz_multiplier(shape)
+        self.shape = shape
+        self.half = ((shape[0] + 1) // 2, (shape[1] + 1) // 2)
 
-    def magnify(self, band: np.ndarray, gain: float, sigma_px: float) -> np.ndarray:
+    @property
+    def size(self) -> int:
+        """Elements of :meth:`weighted_phase`."""
+        return 2 * self.half[0] * self.half[1]
+
+    def weighted_phase(self, band: np.ndarray, sigma_px: float) -> np.ndarray:
+        """Accumulate the band's phase; G * (A phase) (G: the Gaussian) at half resolution, flat."""
         r1, r2 = riesz(band, self.multiplier)
         if self.prev is None:
             self.prev = (band, r1, r2)
@@ -158,12 +168,19 @@ class _Level:
         self.phase[0] += dphi * qx
         self.phase[1] += dphi * qy
         self.prev = (band, r1, r2)
-        bp = self.filt.step(self.phase)
         amp = cv2.magnitude(band, cv2.magnitude(r1, r2))
-        ksize = (0, 0)
-        g = gain / (cv2.GaussianBlur(amp, ksize, sigma_px) + EPS)
-        pc = cv2.GaussianBlur(bp[0] * amp, ksize, sigma_px) * g
-        ps = cv2.GaussianBlur(bp[1] * amp, ksize, sigma_px) * g
+        size = (self.half[1], self.half[0])
+        return np.concatenate([cv2.resize(cv2.GaussianBlur(p * amp, (0, 0), sigma_px), size,
+                                          interpolation=cv2.INTER_AREA).ravel() for p in self.phase])
+
+    def shift(self, band: np.ndarray, filtered: np.ndarray, gain: float, sigma_px: float) -> np.ndarray:
+        """The band moved by ``gain`` x its band-passed phase (``filtered``: :meth:`weighted_phase`, filtered)."""
+        r1, r2 = riesz(band, self.multiplier)
+        amp = cv2.magnitude(band, cv2.magnitude(r1, r2))
+        g = gain / (cv2.GaussianBlur(amp, (0, 0), sigma_px) + EPS)
+        size = (self.shape[1], self.shape[0])
+        pc, ps = (cv2.resize(f, size, interpolation=cv2.INTER_LINEAR) * g
+                  for f in filtered.reshape((2,) + self.half))
         # real part of exp(n psi) (I + i R1 + j R2): the band shifted by psi along n
         psi = cv2.magnitude(pc, ps) + EPS
         shifted = pc * r1
@@ -173,23 +190,52 @@ class _Level:
 
 
 class Magnifier:
-    """Streaming magnifier: :meth:`process` one grey frame (any dtype) at a time, get the magnified float32 frame."""
+    """Streaming magnifier of grey frames (any dtype): :meth:`push` a frame, get the frames now magnified.
+
+    Each output is ``(tag, frame, magnified float32)``, in input order, ``delay_frames`` at most behind;
+    :meth:`flush` at the end gives the rest, :meth:`run` does both over an iterable of ``(tag, frame)``.
+    """
 
     def __init__(self, shape: tuple[int, int], params: MagnifyParams):
         self.params = params
         self.n_levels = band_pass_levels(shape, params.levels)
-        sos = params.sos()
         sizes, h, w = [], shape[0], shape[1]
         for _ in range(self.n_levels):
             sizes.append((h, w))
             h, w = (h + 1) // 2, (w + 1) // 2
-        self.levels = [_Level(s, sos) for s in sizes]
+        self.levels = [_Level(s) for s in sizes]
+        self._ends = np.cumsum([lvl.size for lvl in self.levels])
+        self._filter = BlockFiltFilt(params.sos(), (1, int(self._ends[-1])))
+        self._waiting: deque = deque()  # (tag, frame) without their filtered phase yet
         self.shape = tuple(shape)
 
-    def process(self, frame: np.ndarray) -> np.ndarray:
+    @property
+    def delay_frames(self) -> int:
+        return self._filter.block + self._filter.pad
+
+    def push(self, frame: np.ndarray, tag=None) -> list[tuple[object, np.ndarray, np.ndarray]]:
         if frame.shape != self.shape:
             raise InputError(f"frame of {frame.shape} in a video of {self.shape}")
         pyr = laplacian_pyramid(frame.astype(np.float32), self.n_levels)
-        gain = self.params.factor - 1.0
-        out = [lvl.magnify(band, gain, self.params.sigma_px) for lvl, band in zip(self.levels, pyr[:-1])]
-        return collapse(out + [pyr[-1]])
+        sigma = self.params.sigma_px
+        phase = np.concatenate([lvl.weighted_phase(band, sigma) for lvl, band in zip(self.levels, pyr[:-1])])
+        self._waiting.append((tag, frame))
+        return self._shift(self._filter.push(phase[None, :]))
+
+    def flush(self) -> list[tuple[object, np.ndarray, np.ndarray]]:
+        return self._shift(self._filter.flush())
+
+    def run(self, frames: Iterable[tuple[object, np.ndarray]]) -> Iterator[tuple[object, np.ndarray, np.ndarray]]:
+        for tag, frame in frames:
+            yield from self.push(frame, tag)
+        yield from self.flush()
+
+    def _shift(self, filtered: list[np.ndarray]) -> list[tuple[object, np.ndarray, np.ndarray]]:
+        out, gain, sigma = [], self.params.factor - 1.0, self.params.sigma_px
+        for phase in filtered:
+            tag, frame = self._waiting.popleft()
+            pyr = laplacian_pyramid(frame.astype(np.float32), self.n_levels)
+            parts = np.split(phase[0], self._ends[:-1])
+            bands = [lvl.shift(band, part, gain, sigma) for lvl, band, part in zip(self.levels, pyr[:-1], parts)]
+            out.append((tag, frame, collapse(bands + [pyr[-1]])))
+        return out

@@ -4,7 +4,7 @@ On the simulated ``ideal`` session (1280x720, 60 fps, 7 points), each run a
 subprocess started as a user does:
 
 1. **CPU**: ``bladevib graph`` against ``bladevib console`` (the same graph plus
-   ``overlay`` and ``console``, with a client that reads ``/events`` and fetches
+   ``console``, the overlay node with the web server, with a client that reads ``/events`` and fetches
    every new ``/frame.jpg`` as the page does), in lockstep (nothing dropped, so
    both do the same frames), alternated. CPU time of the process over the
    playback window (``bench.graph.Probe``: first image to last displacement)
@@ -185,21 +185,29 @@ def session_inputs(recorded: Path, out: Path, session: Path) -> Path:
     return out
 
 
-def displacements(bag: Path) -> dict[int, np.ndarray]:
-    """stamp ns -> the ``displacement`` records of a recorded bag."""
+def records(bag: Path, topic: str) -> dict[int, np.ndarray]:
+    """stamp ns -> the point records of ``topic`` (``/displacement`` or ``/tracks``) in a recorded bag."""
     from rosbags.highlevel import AnyReader
 
     from bladevib_ros.io.bag import TYPESTORE
-    from bladevib_ros.nodes.messages import DISPLACEMENT_DTYPE
+    from bladevib_ros.nodes.messages import DISPLACEMENT_DTYPE, TRACK_DTYPE
 
+    dtype = TRACK_DTYPE if topic == "/tracks" else DISPLACEMENT_DTYPE
     out = {}
     with AnyReader([bag], default_typestore=TYPESTORE) as reader:
-        conns = [c for c in reader.connections if c.topic == "/displacement"]
+        conns = [c for c in reader.connections if c.topic == topic]
         for conn, _, raw in reader.messages(connections=conns):
             msg = reader.deserialize(raw, conn.msgtype)
             out[msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec] = np.frombuffer(
-                msg.data.tobytes(), DISPLACEMENT_DTYPE).copy()
+                msg.data.tobytes(), dtype).copy()
     return out
+
+
+def max_track_diff_px(live: dict[int, np.ndarray], replay: dict[int, np.ndarray]) -> float:
+    """Largest |x|, |y| difference [px] of the tracks at common stamps with the same points (NaN: none)."""
+    diffs = [np.nanmax(np.abs(np.concatenate([live[s][k] - replay[s][k] for k in ("x", "y")])), initial=0.0)
+             for s in set(live) & set(replay) if len(live[s]) == len(replay[s])]
+    return float(max(diffs)) if diffs else float("nan")
 
 
 def compare(live: dict[int, np.ndarray], replay: dict[int, np.ndarray]) -> dict:
@@ -211,8 +219,12 @@ def compare(live: dict[int, np.ndarray], replay: dict[int, np.ndarray]) -> dict:
                                                     for k in ("dx_mm", "dy_mm")])), initial=0.0)) for s in same_layout),
                default=float("nan"))
     widest = max((len(live[s]) for s in common), default=0)
+    differing = [i for i, s in enumerate(common) if s in same_layout and not all(
+        np.array_equal(live[s][k], replay[s][k]) for k in ("dx_mm", "dy_mm"))]
     return {"live": len(live), "replay": len(replay), "common": len(common), "same_layout": len(same_layout),
-            "max_diff_mm": diff, "with_new_point": sum(len(live[s]) == widest for s in common), "points": widest}
+            "max_diff_mm": diff, "with_new_point": sum(len(live[s]) == widest for s in common), "points": widest,
+            "first_differing": differing[0] if differing else None,
+            "switch": next((i for i, s in enumerate(common) if len(live[s]) == widest), None)}
 
 
 def replay_check(bag: Path, params: Path, workdir: Path) -> dict:
@@ -231,7 +243,9 @@ def replay_check(bag: Path, params: Path, workdir: Path) -> dict:
     with (workdir / "replay.txt").open("w") as out:
         subprocess.run(_cli("console", str(inputs), "--params", str(params), "--rate", "0", "--record", str(rec2),
                             "--duration", "400"), stdout=out, stderr=subprocess.STDOUT, timeout=600)
-    return compare(displacements(rec1), displacements(rec2))
+    result = compare(records(rec1, "/displacement"), records(rec2, "/displacement"))
+    result["max_track_diff_px"] = max_track_diff_px(records(rec1, "/tracks"), records(rec2, "/tracks"))
+    return result
 
 
 def report(graph_ms: list[float], console_ms: list[float], page: list[float], node: list[float], replay: dict,
@@ -254,14 +268,16 @@ def report(graph_ms: list[float], console_ms: list[float], page: list[float], no
         f"{fmt(float(np.nanmedian(page)), 2)} |\n"
         f"| at the console node (displacement message) | {', '.join(fmt(v, 2) for v in node)} | "
         f"{fmt(float(np.nanmedian(node)), 2)} |\n\n"
-        "Target ≤ 0.5 s. A click applies from the newest tracked frame + `lead_s` (0.2 s of stamp time, so that "
+        "Target ≤ 0.5 s. A click applies from the newest tracked frame + `lead_s` (0.1 s of stamp time, so that "
         "the frames already on their way keep the old points and a replay switches at the same frame); the page "
         "gets updates every 0.2 s.\n\n"
         "**Replay of the recorded points** (console in lockstep with `--record`, one click; the recorded camera "
         "topics and `/bladevib/points` with the session's `telemetry.tlog` replayed through the console again): "
         f"{replay['common']} of {replay['live']} live / {replay['replay']} replayed `displacement` stamps in common, "
         f"{replay['same_layout']} with the same points and validity, {replay['with_new_point']} with the added point "
-        f"({replay['points']} blade points); largest difference **{replay['max_diff_mm']:.3g} mm** (target ≤ 1e-6 mm).\n"
+        f"({replay['points']} blade points); largest difference **{replay['max_diff_mm']:.3g} mm** (target ≤ 1e-6 mm); "
+        f"tracks: largest difference {replay['max_track_diff_px']:.3g} px; the added point from frame {replay['switch']} on, "
+        f"first frame whose displacement differs: {replay['first_differing']}.\n"
     )
 
 

@@ -5,7 +5,7 @@ import signal
 import threading
 from pathlib import Path
 
-CONSOLE_NODES = ("overlay", "console")
+CONSOLE_NODES = ("console",)  # the overlay node with the web server
 
 
 def configure(parser) -> None:
@@ -42,7 +42,7 @@ def run(args) -> int:
         raise GraphError(f"--record {args.record} exists already")
     nodes = DEFAULT_NODES + CONSOLE_NODES + (("bag_recorder",) if args.record is not None else ())
     points_file = str(points.resolve())
-    overrides = {name: {"points_file": points_file} for name in POINTS_NODES}  # overlay and console among them
+    overrides = {name: {"points_file": points_file} for name in POINTS_NODES if name in nodes}
     overrides["bag_player"] = {"bag": str(args.bag.resolve()), "rate": args.rate, "loop": args.loop}
     overrides["console"].update(host=args.host, port=args.port)
     if args.record is not None:

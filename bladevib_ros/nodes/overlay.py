@@ -38,7 +38,6 @@ from bladevib_ros.io.images import ImageDecodeError, image_to_array, to_mono8
 from bladevib_ros.io.points import load_points
 from bladevib_ros.nodes.common import PUBLISHER_DEPTH, SENSOR_QOS, Diagnostics, LeanNode, declare
 from bladevib_ros.nodes.entry import node_main
-from bladevib_ros.nodes.inbox import Inbox
 from bladevib_ros.nodes.messages import msg_to_displacement, msg_to_tracks, stamp_ns_of
 from bladevib_ros.nodes.modal_identifier import msg_to_modes
 from bladevib_ros.nodes.points_topic import PointsUpdates
@@ -52,19 +51,22 @@ LEVEL_NAMES = {DiagnosticStatus.OK: "OK", DiagnosticStatus.WARN: "WARN", Diagnos
 class OverlayNode(LeanNode):
     """Draws the overlay at ``rate_hz``, republishes the graph's numbers as plottable messages."""
 
-    def __init__(self, **kwargs):
-        super().__init__("overlay", **kwargs)
+    def __init__(self, name: str = "overlay", **kwargs):
+        # no parameter services: nothing here is set at run time, and each node's seven services are
+        # waitables that the one-process executor rebuilds into its wait set at every turn
+        super().__init__(name, start_parameter_services=False, **kwargs)
         points_file = declare(self, "points_file", "", "points.yaml with the monitoring points")
         self.rate_hz = declare(self, "rate_hz", 5.0, "overlay images per second (at most)", min_value=0.1, max_value=120.0)
         width = declare(self, "width_px", 640, "width of the overlay image (aspect ratio kept)", min_value=64, max_value=4096)
         quality = declare(self, "jpeg_quality", 80, "JPEG quality of the overlay", min_value=10, max_value=100)
         if not points_file:
-            raise InputError("overlay: parameter points_file is required")
+            raise InputError(f"{name}: parameter points_file is required")
         self.points = load_points(points_file)
         self.style = OverlayStyle(width_px=width, jpeg_quality=quality)
         self.diag = Diagnostics(self)
         self._images: deque[tuple[int, Image]] = deque(maxlen=IMAGES_KEPT)
         self._mm_per_px = math.nan
+        self._image_size: tuple[int, int] | None = None
         self._next_overlay_s = 0.0
         self._others: dict[str, DiagnosticStatus] = {}
         self._updates = PointsUpdates(self, lambda text: self.diag.problem("WARN", text, "bad_points_changes"))
@@ -73,8 +75,7 @@ class OverlayNode(LeanNode):
         self._pub_disp = self.create_publisher(JointState, "plot/displacement", PUBLISHER_DEPTH)
         self._pub_conf = self.create_publisher(JointState, "plot/confidence", PUBLISHER_DEPTH)
         self._pub_modes = self.create_publisher(JointState, "plot/modes", PUBLISHER_DEPTH)
-        # an Inbox as the tracker's: in one process the image is handed over, not serialised for us
-        self._images_in = Inbox(self, Image, "camera/image_rect", self._on_image, lambda msg: None, depth=IMAGES_KEPT)
+        self.create_subscription(Image, "camera/image_rect", self._on_image, SENSOR_QOS)
         self.create_subscription(PointCloud2, "tracks", self._on_tracks, SENSOR_QOS)
         self.create_subscription(PointCloud2, "displacement", self._on_displacement, SENSOR_QOS)
         self.create_subscription(Vector3Stamped, "drift", self._on_drift, SENSOR_QOS)
@@ -84,9 +85,11 @@ class OverlayNode(LeanNode):
 
     def _on_image(self, msg: Image) -> None:
         self._images.append((stamp_ns_of(msg.header), msg))  # decoded only when drawn
+        self._image_size = (int(msg.width), int(msg.height))
 
     def _on_drift(self, msg: Vector3Stamped) -> None:
         self._mm_per_px = float(msg.vector.z)
+        self.on_drift(msg.vector.x, msg.vector.y, msg.vector.z)
 
     def _on_tracks(self, msg: PointCloud2) -> None:
         try:
@@ -96,6 +99,7 @@ class OverlayNode(LeanNode):
             return
         if (changed := self._updates.take(tracks.stamp_ns)) is not None:
             self.points = changed
+        self.on_tracks(tracks, image_size=self._image_size)
         if len(tracks.x) != len(self.points.points):
             self.diag.problem("WARN", f"tracks of {len(tracks.x)} points, points.yaml has {len(self.points.points)}",
                               "bad_tracks")
@@ -119,6 +123,7 @@ class OverlayNode(LeanNode):
             return
         jpeg = encode_jpeg(draw_overlay(grey, self.points, tracks, self._mm_per_px, self.style), self.style.jpeg_quality)
         self._pub_overlay.publish(CompressedImage(header=image.header, format="jpeg", data=jpeg))
+        self.on_overlay(jpeg, stamp_ns_of(image.header))
         colours = [confidence_colour(float(c)) for c in tracks.confidence]
         self._pub_markers.publish(ImageMarker(
             header=image.header, ns="bladevib", id=0, type=ImageMarker.POINTS, action=ImageMarker.ADD, scale=6.0,
@@ -133,6 +138,7 @@ class OverlayNode(LeanNode):
         except (ValueError, IndexError) as exc:
             self.diag.problem("WARN", f"displacement ignored: {exc}", "bad_displacement")
             return
+        self.on_displacement(frame)
         names, values = [], []
         for pid, dx, dy, ok in zip(frame.ids, frame.dx_mm, frame.dy_mm, frame.valid):
             names += [f"{pid}_dx_mm", f"{pid}_dy_mm"]
@@ -156,6 +162,7 @@ class OverlayNode(LeanNode):
         for status in msg.status:
             if status.name != self.diag.name:
                 self._others[status.name] = status
+                self.on_status(status)
         alarms = [f"{s.name}: {s.message}" for s in self._others.values()
                   if s.level in (DiagnosticStatus.WARN, DiagnosticStatus.ERROR)]
         worst = max((s.level for s in self._others.values() if s.level != DiagnosticStatus.STALE),
@@ -163,6 +170,22 @@ class OverlayNode(LeanNode):
         self.diag.set("alarms", "; ".join(alarms) or "none")
         self.diag.set("alarm_count", len(alarms))
         self.diag.state(LEVEL_NAMES.get(worst, "WARN"), "; ".join(alarms) or f"{len(self._others)} nodes OK")
+
+    # what a subclass (the web console) takes from the same messages; here nothing
+    def on_tracks(self, tracks, image_size: tuple[int, int] | None) -> None:
+        pass
+
+    def on_displacement(self, frame) -> None:
+        pass
+
+    def on_drift(self, drift_x_px: float, drift_y_px: float, mm_per_px: float) -> None:
+        pass
+
+    def on_overlay(self, jpeg: bytes, stamp_ns: int) -> None:
+        pass
+
+    def on_status(self, status: DiagnosticStatus) -> None:
+        pass
 
 
 def main(args=None) -> int:

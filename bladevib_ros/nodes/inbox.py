@@ -32,6 +32,9 @@ from bladevib_ros.nodes.common import SENSOR_QOS, take_delivered
 from bladevib_ros.nodes.messages import stamp_ns_of
 
 MIDDLEWARE_DEPTH = 100  # frames arriving within one executor turn; the node's own queue bounds the backlog
+# Images a node keeps when behind (its queue_depth), as a sensor-data queue: a burst of that many is
+# taken whole; each one more adds a frame time of latency while the graph is slower than the camera.
+FRAME_QUEUE_DEPTH = SENSOR_QOS.depth
 HANDED_MEMORY = 200  # stamps of messages handed over in process, to ignore their DDS copies
 # context -> resolved topic -> the inboxes subscribed to it in that context (neither kept alive by this)
 _LOCAL: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()

@@ -20,7 +20,7 @@ by more than ``restart_jump_s``, as when a bag replay starts over — the tracke
 restarts at the configured points); a size change (reported, the tracker restarts
 at the configured points on the new size); points outside the image (frames are
 dropped until valid points are set); images coming faster than they are tracked
-(the latest 5 wait, older ones are dropped and counted in ``dropped_behind``,
+(the newest ``queue_depth`` wait, older ones are dropped and counted in ``dropped_behind``,
 those still waiting at shutdown in ``dropped_at_shutdown``: see
 :mod:`bladevib_ros.nodes.inbox`). A fault holds its level on /diagnostics for
 ``PROBLEM_HOLD_S`` after it last happened (:class:`~bladevib_ros.nodes.common.Diagnostics`). Diagnostics values: ``fps``,
@@ -42,7 +42,7 @@ from bladevib_ros.io.images import ImageDecodeError, image_to_array, to_mono
 from bladevib_ros.io.points import check_inside, load_points
 from bladevib_ros.nodes.common import PROBLEM_HOLD_S, PUBLISHER_DEPTH, Diagnostics, LeanNode, declare, declare_settings
 from bladevib_ros.nodes.entry import node_main
-from bladevib_ros.nodes.inbox import Inbox, LocalPublisher
+from bladevib_ros.nodes.inbox import FRAME_QUEUE_DEPTH, Inbox, LocalPublisher
 from bladevib_ros.nodes.messages import stamp_ns_of, tracks_to_msg
 from bladevib_ros.nodes.points_topic import PointsUpdates
 
@@ -59,6 +59,9 @@ class Tracker(LeanNode):
         self.restart_jump_s = declare(self, "restart_jump_s", 1.0,
                                       "a stamp this far back restarts tracking (replay loop); less is a dropped frame",
                                       min_value=0.0, max_value=3600.0)
+        self.queue_depth = declare(self, "queue_depth", FRAME_QUEUE_DEPTH, "images waiting while tracking is behind; the "
+                                   "oldest beyond it is dropped (counted): latency stays within this many frame times",
+                                   min_value=1, max_value=100)
         self.params = tracker_params(values)
         self.diag = Diagnostics(self, hold_s=PROBLEM_HOLD_S)
         self._tracker: MultiPointTracker | None = None
@@ -71,7 +74,8 @@ class Tracker(LeanNode):
         self.add_on_set_parameters_callback(self._on_parameters)
         self._updates = PointsUpdates(self, lambda text: self.diag.problem("WARN", text, "rejected_points"))
         self._pub = LocalPublisher(self, PointCloud2, "tracks", PUBLISHER_DEPTH)
-        self._inbox = Inbox(self, Image, "camera/image_rect", self._on_image, self._on_behind)
+        self._inbox = Inbox(self, Image, "camera/image_rect", self._on_image, self._on_behind,
+                            depth=self.queue_depth)
         self.diag.state("OK", "waiting for camera/image_rect")
 
     # ---- points ----

@@ -19,7 +19,7 @@ tick (at twice their arrival rate, so that downstream queues keep up). A frame t
 cannot be used (undecodable, unsupported encoding, wrong size, or pushed out
 while waiting) is dropped, counted and reported on /diagnostics; the node
 keeps running. Frames coming faster than they are rectified wait in a queue of
-5 (older ones are dropped, ``dropped_behind``; see
+``queue_depth`` (the newest are kept, older ones dropped, ``dropped_behind``; see
 :mod:`bladevib_ros.nodes.inbox`); frames missing from the input stream (stamp
 gaps against the learnt frame period: the camera or the transport lost them)
 are counted in ``missing_frames``, a long forward jump too: from the stamps a
@@ -46,7 +46,7 @@ from bladevib_ros.io.images import (ImageDecodeError, UnsupportedEncodingError, 
                                     to_mono8)
 from bladevib_ros.nodes.common import PROBLEM_HOLD_S, PUBLISHER_DEPTH, SENSOR_QOS, Diagnostics, LeanNode, declare
 from bladevib_ros.nodes.entry import node_main
-from bladevib_ros.nodes.inbox import Inbox, LocalPublisher
+from bladevib_ros.nodes.inbox import FRAME_QUEUE_DEPTH, Inbox, LocalPublisher
 from bladevib_ros.nodes.messages import ChangedOnly, image_to_msg, stamp_ns_of
 
 OUTPUT_ENCODINGS = ("mono8", "bgr8")
@@ -90,6 +90,9 @@ class Undistort(LeanNode):
         self.max_pending_frames = declare(self, "max_pending_frames", 10,
                                           "frames held while waiting for the first camera_info, rectified when it "
                                           "comes; older ones are dropped", min_value=0, max_value=1000)
+        self.queue_depth = declare(self, "queue_depth", FRAME_QUEUE_DEPTH, "frames waiting while the graph is behind; the "
+                                   "oldest beyond it is dropped (counted): latency stays within this many frame times",
+                                   min_value=1, max_value=100)
         if self.output_encoding not in OUTPUT_ENCODINGS:
             raise InputError(f"output_encoding must be one of {', '.join(OUTPUT_ENCODINGS)}, got {self.output_encoding!r}")
         if self.image_transport not in TRANSPORTS:
@@ -109,7 +112,8 @@ class Undistort(LeanNode):
                                            ("compressed", CompressedImage, "camera/image_raw/compressed")):
             if self.image_transport in ("auto", transport):
                 self._inboxes.append(Inbox(self, msg_type, topic, lambda m, t=transport: self._on_frame(m, t),
-                                           self._on_behind, lambda m, t=transport: self._on_arrival(m, t)))
+                                           self._on_behind, lambda m, t=transport: self._on_arrival(m, t),
+                                           depth=self.queue_depth))
         self._frame_clock = FrameClock()
         self._learning_ns: list[int] = []  # intervals seen while the frame period is learnt
         self._info_topic = self.resolve_topic_name("camera/camera_info")

@@ -19,11 +19,14 @@ Three measurements:
 from __future__ import annotations
 
 import os
+import resource
 import shutil
+import sqlite3
 import subprocess
 import sys
 import tempfile
 import time
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -155,8 +158,17 @@ def bench_report() -> str:
             f"fleet.html {size_mb:.1f} MB, every blade's history folded.\n")
 
 
-def _batch_wall_s(bags: list[Path], workers: int, work: Path) -> tuple[float, float]:
-    """Wall time of ``fleet analyze --workers N`` on ``bags`` and the machine's mean load meanwhile."""
+@dataclass
+class BatchRun:
+    workers: int
+    command_s: float  # wall time of the whole command, cluster start-up included
+    batch_s: float  # first task's start to the last result stored (from the catalogue)
+    cpu_s: float  # CPU of the command and every process it started (scheduler, workers)
+    load: float  # mean of the 1-min load average at start and end
+
+
+def _batch(bags: list[Path], workers: int, work: Path) -> BatchRun:
+    """``fleet analyze --workers N`` on ``bags`` in a fresh catalogue."""
     folder = work / f"w{workers}"
     shutil.rmtree(folder, ignore_errors=True)
     folder.mkdir(parents=True)
@@ -164,38 +176,68 @@ def _batch_wall_s(bags: list[Path], workers: int, work: Path) -> tuple[float, fl
     for k, bag in enumerate(bags):
         subprocess.run(cli + ["add", str(bag), "--turbine", f"T{k // 3}", "--blade", "ABC"[k % 3], "--date",
                               "2024-06-01"], cwd=folder, check=True, capture_output=True)
+    cpu0 = _children_cpu_s()
     start, load = time.perf_counter(), os.getloadavg()[0]
     subprocess.run(cli + ["analyze", "--workers", str(workers)], cwd=folder, check=True, capture_output=True)
-    return time.perf_counter() - start, (load + os.getloadavg()[0]) / 2
+    command_s, cpu_s = time.perf_counter() - start, _children_cpu_s() - cpu0
+    with sqlite3.connect(folder / "fleet.sqlite") as db:
+        first, last = db.execute("SELECT MIN(analysed_unix_s - elapsed_s), MAX(analysed_unix_s) FROM results "
+                                 "WHERE status = 'ok'").fetchone()
+    return BatchRun(workers, command_s, last - first, cpu_s, (load + os.getloadavg()[0]) / 2)
 
 
-def bench_throughput(n_sessions: int) -> str:
+def _children_cpu_s() -> float:
+    ru = resource.getrusage(resource.RUSAGE_CHILDREN)  # the command and its processes, once they have ended
+    return ru.ru_utime + ru.ru_stime
+
+
+def bench_throughput(n_sessions: int, repeats: int) -> str:
     from bladevib_ros.sim import ensure_session
 
     bags = [ensure_session("ideal", seed=100 + k, **THROUGHPUT_SESSION) for k in range(n_sessions)]
+    runs: list[BatchRun] = []
     with tempfile.TemporaryDirectory() as tmp:
-        (one, load1), (two, load2) = _batch_wall_s(bags, 1, Path(tmp)), _batch_wall_s(bags, 2, Path(tmp))
+        for _ in range(repeats):  # back to back, so that both see the same load
+            runs += [_batch(bags, 1, Path(tmp)), _batch(bags, 2, Path(tmp))]
     spec = ", ".join(f"{k} {v:g}" for k, v in THROUGHPUT_SESSION.items())
+    rows = "\n".join(f"| {r.workers} | {r.command_s:.1f} | {r.batch_s:.1f} | {r.cpu_s:.1f} | {r.load:.1f} |" for r in runs)
+    med = {w: np.median([[r.command_s, r.batch_s, r.cpu_s] for r in runs if r.workers == w], axis=0) for w in (1, 2)}
+    pairs = [(a.command_s / b.command_s, a.batch_s / b.batch_s) for a, b in zip(runs[::2], runs[1::2])]
+    ratio = np.median(np.array(pairs), axis=0)
     return ("## Throughput on a LocalCluster\n\n"
-            f"`bladevib fleet analyze --workers N` on {n_sessions} sessions of `ideal` ({spec}), wall time of the "
-            "whole command (cluster start-up included); load: the mean of the 1-min load average at start and end "
-            f"(the machine's {os.cpu_count()} cores are shared).\n\n"
-            "| workers | wall (s) | inspections / min | load |\n|---|---|---|---|\n"
-            f"| 1 | {one:.0f} | {60 * n_sessions / one:.1f} | {load1:.1f} |\n"
-            f"| 2 | {two:.0f} | {60 * n_sessions / two:.1f} | {load2:.1f} |\n\n"
-            f"Ratio 2 / 1 workers: **{one / two:.2f}×**.\n")
+            f"`bladevib fleet analyze --workers N` on {n_sessions} sessions of `ideal` ({spec}), 1 and 2 workers back to "
+            f"back, {repeats} times. *command*: wall time of the whole command (cluster start-up included); *batch*: "
+            "from the first task's start to the last result stored; *CPU*: the command and every process it "
+            "started; load: the mean of the 1-min load average at start and end (the machine's "
+            f"{os.cpu_count()} cores are shared).\n\n"
+            "| workers | command (s) | batch (s) | CPU (s) | load |\n|---|---|---|---|---|\n" + rows + "\n\n"
+            f"Medians: 1 worker {med[1][0]:.1f} s command / {med[1][1]:.1f} s batch / {med[1][2]:.1f} s CPU; "
+            f"2 workers {med[2][0]:.1f} / {med[2][1]:.1f} / {med[2][2]:.1f}. Ratio 1 / 2 workers, median of the "
+            f"back-to-back pairs: **{ratio[0]:.2f}×** on the command, **{ratio[1]:.2f}×** on the batch.\n")
 
 
-def run(quick: bool) -> str:
-    parts = [bench_report(), bench_alarms(3 if quick else 10, (480.0,) if quick else (240.0, 480.0)),
-             bench_throughput(4 if quick else 8)]
-    return "\n".join(parts)
+PARTS = ("report", "alarms", "throughput")
+
+
+def run(quick: bool, parts=PARTS) -> str:
+    bench = {"report": bench_report,
+             "alarms": lambda: bench_alarms(3 if quick else 10, (480.0,) if quick else (240.0, 480.0)),
+             "throughput": lambda: bench_throughput(4 if quick else 8, 1 if quick else 3)}
+    return "\n".join(bench[p]() for p in parts)
 
 
 def main(argv: list[str] | None = None) -> int:
+    import argparse
+
     from bladevib_ros.bench.machine import standalone
 
-    return standalone("fleet", "Fleet benchmark", run, argv)
+    ap = argparse.ArgumentParser(add_help=False)
+    ap.add_argument("--only", help=f"comma-separated parts of {', '.join(PARTS)} (default: all)")
+    known, rest = ap.parse_known_args(argv)
+    parts = known.only.split(",") if known.only else PARTS
+    if not set(parts) <= set(PARTS):
+        ap.error(f"--only: parts are {', '.join(PARTS)}")
+    return standalone("fleet", "Fleet benchmark", lambda quick: run(quick, parts), rest)
 
 
 if __name__ == "__main__":

@@ -20,6 +20,8 @@ from pathlib import Path
 
 from bladevib_ros.fleet.catalogue import Catalogue, Inspection
 
+THREAD_VARS = ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS", "OPENCV_FOR_THREADS_NUM")
+
 
 @dataclass
 class BatchSummary:
@@ -44,8 +46,9 @@ def open_client(scheduler: str | None, n_workers: int | None):
             from bladevib_ros.errors import InputError
 
             raise InputError(f"no Dask scheduler at {scheduler}: {exc}") from None
-    # one BLAS thread per worker: the analysis is already one process per core
-    os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+    # one thread per worker in BLAS, OpenMP and OpenCV: the batch is already one process per core
+    for var in THREAD_VARS:
+        os.environ.setdefault(var, "1")
     # Ctrl-C on a terminal reaches the whole process group: it is the client's to handle. The workers
     # inherit an ignored SIGINT (and so do the processes they start), stop with the cluster, and say nothing.
     previous = signal.signal(signal.SIGINT, signal.SIG_IGN)

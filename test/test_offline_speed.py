@@ -108,3 +108,11 @@ def test_tlog_telemetry_is_what_the_player_publishes_without_the_message_layer()
     through_messages = [msg_to_telemetry(topic, msg) for _, topic, msg in samples_to_msgs(samples)]
     assert list(_as_published(samples)) == through_messages
     assert any(s.range_m is not None for s in through_messages)  # the float32 rounding is exercised
+
+
+def test_page_says_when_the_tree_is_not_the_commit():
+    times = {"bladevib analyze": [(2.0, 2.0)], "OpenCV-LK peer": [(4.0, 4.0)]}
+    rmse = {"bladevib analyze": None, "OpenCV-LK peer": None}
+    assert "not as committed" not in offline._section(Path("bag"), 600, 10.0, times, rmse, None, None, 1)
+    assert "3 files of bladevib_ros/ not as committed" in offline._section(Path("bag"), 600, 10.0, times, rmse, None,
+                                                                           None, 1, uncommitted=3)

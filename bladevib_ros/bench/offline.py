@@ -210,10 +210,17 @@ def run(quick: bool = False, then: str | None = None, runs: int = 3) -> str:
         if then:
             a, b = read_table(tmp / "now" / "displacement.csv"), read_table(tmp / "then" / "displacement.csv")
             same = float(np.nanmax(np.abs(a.values - b.values))) if a.values.shape == b.values.shape else None
-    return _section(bag, len(t), video_s, times, rmse, then, same, runs)
+    return _section(bag, len(t), video_s, times, rmse, then, same, runs, _uncommitted())
 
 
-def _section(bag, frames, video_s, times, rmse, then, same, runs) -> str:
+def _uncommitted() -> int:
+    """Files of ``bladevib_ros/`` that differ from the commit (the page names the commit; "now" is the tree)."""
+    done = subprocess.run(["git", "-C", str(ROOT), "status", "--porcelain", "--", "bladevib_ros"],
+                          capture_output=True, text=True)
+    return len(done.stdout.splitlines()) if done.returncode == 0 else 0
+
+
+def _section(bag, frames, video_s, times, rmse, then, same, runs, uncommitted: int = 0) -> str:
     from bladevib_ros.bench.machine import fmt
 
     walls = {m: np.array([w for w, _ in v]) for m, v in times.items()}
@@ -224,7 +231,9 @@ def _section(bag, frames, video_s, times, rmse, then, same, runs) -> str:
            "method runs once as its own process (start-up, imports, outputs included), the order reversed every other "
            "round. Medians; the ratios to the peer's are per round, then the median, so that the shared machine's changes "
            "of speed cancel (on a loaded machine the CPU figures are the steadier ones). RMSE: displacement along the measure axis against ground_truth.csv, mean over the blade points, "
-           "each series' mean offset removed.", "",
+           "each series' mean offset removed."
+           + (f" `bladevib analyze` is the working tree, {uncommitted} files of bladevib_ros/ not as committed."
+              if uncommitted else ""), "",
            "| method | wall [s] | real-time factor | CPU [s] | CPU real-time factor | wall / peer's | CPU / peer's "
            "| RMSE [mm] |", "|---|---|---|---|---|---|---|---|"]
     for m in times:

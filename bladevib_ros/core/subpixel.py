@@ -48,7 +48,6 @@ from __future__ import annotations
 
 from dataclasses import dataclass, replace
 import math
-from functools import lru_cache
 
 import cv2
 import numpy as np
@@ -58,6 +57,7 @@ from scipy.signal import windows
 from bladevib_ros.core.clutter import ClutterFix, ClutterMemory
 from bladevib_ros.core.edge_side import OneSidedEdge, side_mask, uniform_side
 from bladevib_ros.core.features import gradient
+from bladevib_ros.core.interpolation import crop_replicate, sample_patch
 
 
 def newton_peak(spec: np.ndarray, freq_y: np.ndarray, freq_x: np.ndarray, u0: np.ndarray,
@@ -155,126 +155,12 @@ RAMP_TEXTURE_CONTRAST = 0.15
 # the edge's own object (far: the blade interior beside the sky moves with the edge and never switches, measured;
 # clutter drifting behind a blade decorrelates within a few px)
 FAR_SIDE_MOVED_NCC = 0.5
+# far-side NCC below which a one-sided edge's far side no longer moves with it (ReferenceTemplate._refine_rigid)
+RIGID_FAR_NCC = 0.9
+RIGID_PROBATION_FRAMES = 30  # ... and the frames in which it must agree with the model's before it measures,
+RIGID_AGREE_PX = 0.1  # ... within this mean difference across the edge
+RIGID_AGREE_RATE = 0.05  # ... then its running mean's rate
 EDGE_FIT_PASSES = 4  # one-sided edge: fits of the blurred step, the line turned onto the edge between them
-_SPLINE_MARGIN = 8  # px of context around a patch for the B-spline prefilter (slowest pole 0.43^8 ~ 1e-3)
-
-
-def sample_patch(img: np.ndarray, x: float, y: float, w: int, h: int, scale: float = 1.0,
-                 dtype: type = np.float32) -> np.ndarray:
-    """Quintic B-spline samples of ``img`` at ``(x, y) + scale * grid``, grid centred on the patch (h x w).
-
-    Computed in float64, returned as ``dtype``.
-
-    The grid is separable, so interpolation is ``My · crop · Mxᵀ`` with
-    ``M = B · P⁻¹``: ``B`` the B-spline weights of the sample positions and
-    ``P⁻¹`` the interpolation prefilter (Unser, "Splines: a perfect fit",
-    IEEE SPM 1999) on a crop with a margin. Unlike Keys' cubic convolution
-    (or cv2.remap, which also quantises the fraction to 1/32 px) its
-    position-dependent bias is far below 0.01 px on real textures.
-    """
-    # both axes' sample positions in one array: the per-call overhead, not the arithmetic, is the cost here
-    g = _centred_grid(h, w) * scale
-    g[:h] += y
-    g[h:] += x
-    m = _SPLINE_MARGIN
-    y0, x0 = math.floor(g[0]) - m, math.floor(g[h]) - m
-    y1, x1 = math.floor(g[h - 1]) + m + 2, math.floor(g[-1]) + m + 2
-    crop = crop_replicate(img, x0, y0, x1, y1)
-    g[:h] -= y0
-    g[h:] -= x0
-    base = np.floor(g)
-    taps = _taps5(g - base)
-    cols = base.astype(np.intp)[:, None] + _TAP_OFFSETS  # inside the crop thanks to its margin
-    my = _spline_matrix(taps[:h], cols[:h], y1 - y0)
-    mx = _spline_matrix(taps[h:], cols[h:], x1 - x0)
-    return (my @ crop @ mx.T).astype(dtype, copy=False)
-
-
-_TAP_OFFSETS = np.arange(-2, 4)
-
-
-@lru_cache(maxsize=32)
-def _centred_grid(h: int, w: int) -> np.ndarray:
-    """Row then column offsets of a patch's samples from its centre, px: (h + w,) (callers copy it)."""
-    g = np.concatenate([np.arange(h) - (h - 1) / 2.0, np.arange(w) - (w - 1) / 2.0])
-    g.setflags(write=False)
-    return g
-
-
-def _bspline5(x: np.ndarray) -> np.ndarray:
-    """Quintic B-spline β⁵(x)."""
-    a = np.abs(x)
-    return np.where(a < 1, (66 - 60 * a**2 + 30 * a**4 - 10 * a**5) / 120,
-                    np.where(a < 2, (51 + 75 * a - 210 * a**2 + 150 * a**3 - 45 * a**4 + 5 * a**5) / 120,
-                             np.where(a < 3, (3 - a) ** 5 / 120, 0.0)))
-
-
-def _taps5_coefficients() -> np.ndarray:
-    """(6, 6) integer coefficients C with β⁵(t − k) = Σ_j C[j, k] t^j / 120 for t in [0, 1), k = −2..3."""
-    P = np.polynomial.Polynomial
-    t, u = P([0, 1]), P([1, -1])  # t and 1 - t
-
-    def inner(a):  # 120 β⁵ on |x| < 1
-        return 66 - 60 * a**2 + 30 * a**4 - 10 * a**5
-
-    def middle(a):  # 120 β⁵ on 1 <= |x| < 2
-        return 51 + 75 * a - 210 * a**2 + 150 * a**3 - 45 * a**4 + 5 * a**5
-
-    taps = [u**5, middle(1 + t), inner(t), inner(u), middle(1 + u), t**5]
-    return np.stack([np.pad(q.coef, (0, 6 - len(q.coef))) for q in taps], axis=1)
-
-
-_TAPS5 = _taps5_coefficients()
-
-
-def _taps5(t: np.ndarray) -> np.ndarray:
-    """β⁵(t − k) for k = −2..3 and fractions t in [0, 1): (len(t), 6), one quintic per tap (a single matmul:
-    the per-tap Horner form costs ~40 small array operations per call, which dominated sample_patch)."""
-    powers = np.empty((len(t), 6))
-    powers[:, 0] = 1.0
-    powers[:, 1:] = t[:, None]
-    np.multiply.accumulate(powers, axis=1, out=powers)
-    return (powers @ _TAPS5) / 120
-
-
-def _spline_matrix(taps: np.ndarray, cols: np.ndarray, n: int) -> np.ndarray:
-    """[len(taps), n] interpolation weights of samples 0..n-1 (quintic B-spline with prefilter), from the
-    B-spline weights ``taps`` (m, 6) of the samples ``cols`` (m, 6) of each position."""
-    b = np.zeros((len(taps), n))
-    b[_rows(len(taps)), cols] = taps
-    return b @ _prefilter(n)
-
-
-@lru_cache(maxsize=32)
-def _rows(m: int) -> np.ndarray:
-    r = np.arange(m)[:, None]
-    r.setflags(write=False)
-    return r
-
-
-@lru_cache(maxsize=32)
-def _prefilter(n: int) -> np.ndarray:
-    """Inverse of the B-spline sampling matrix (1, 26, 66, 26, 1)/120 with mirror ends (P⁻¹ samples = coefficients)."""
-    k = np.arange(n)
-    p = _bspline5(np.abs(k[:, None] - k[None, :]).astype(float))
-    # mirror boundary: reflect the taps that fall outside onto the inside
-    for i in range(n):
-        for o in (1, 2):
-            if i - o < 0:
-                p[i, o - i] += _bspline5(np.array(float(o)))
-            if i + o > n - 1:
-                p[i, 2 * (n - 1) - (i + o)] += _bspline5(np.array(float(o)))
-    return np.linalg.inv(p)
-
-
-def crop_replicate(img: np.ndarray, x0: int, y0: int, x1: int, y1: int) -> np.ndarray:
-    """img[y0:y1, x0:x1] with replicated borders where the window leaves the image."""
-    hh, ww = img.shape
-    if x0 >= 0 and y0 >= 0 and x1 <= ww and y1 <= hh:
-        return img[y0:y1, x0:x1]
-    ys = np.clip(np.arange(y0, y1), 0, hh - 1)
-    xs = np.clip(np.arange(x0, x1), 0, ww - 1)
-    return np.ascontiguousarray(img[np.ix_(ys, xs)])
 
 
 def _normalised(patch: np.ndarray, weight: np.ndarray, wsum: float) -> tuple[np.ndarray, float]:
@@ -320,6 +206,9 @@ class ReferenceTemplate:
         self.clutter: ClutterMemory | None = None  # a one-sided edge's remembered background
         self._clutter_fix: ClutterFix | None = None  # ... where the last refinement found it
         self._far_watch = False
+        self._rigid: ReferenceTemplate | None = None  # a one-sided edge's plain edge LK while its far side is rigid
+        self._model_offset = (0.0, 0.0)  # ... and the model's position from its result in the last refinement
+        self._rigid_frames, self._rigid_gap_px = 0, 0.0  # ... the frames both ran, their difference (_rigid_agrees)
         if self.side is not None:
             # the search's line sits where the uniform side starts; the fitted step is the edge: re-centre the
             # mask on it (passes: the fit depends on the mask a little), and turn the line onto the edge: the search's
@@ -340,8 +229,9 @@ class ReferenceTemplate:
             self._far_weight = (hann * (1.0 - self.mask)).astype(np.float32)
             self._far_wsum = float(self._far_weight.sum())
             self._far_watch = not ramp and self._far_wsum > 0  # the mask may cover the whole template
-            if self._far_watch:
+            if self._far_wsum > 0:
                 self._far_ref, _ = _normalised(raw, self._far_weight, self._far_wsum)
+                self._rigid = _plain_edge(img, x, y, self.w, self.h, self.side.normal, edge_along_taper)
             if clutter_memory:
                 self.clutter = ClutterMemory(img, x, y, self.side.normal, self.edge_model.offset_px,
                                              self.edge_model.sigma_px, self.w, self.h)
@@ -445,7 +335,15 @@ class ReferenceTemplate:
         """
         limit = 0.5 * min(self.w, self.h) if max_shift_px is None else max_shift_px
         if self.edge_model is not None:
-            return self._refine_one_sided(img, x, y, scale, max_iter, tol_px, limit)
+            # the model runs in every frame, so that its state (clutter memory, background slope) is as without
+            # the rigid measurement once that ends
+            one_sided = self._refine_one_sided(img, x, y, scale, max_iter, tol_px, limit)
+            rigid = self._refine_rigid(img, x, y, scale, max_iter, tol_px, limit) if self._rigid is not None else None
+            if rigid is not None and not self._rigid_agrees(one_sided, rigid):
+                rigid = None
+            # the clutter memory learns where the model put the point (remember)
+            self._model_offset = (one_sided.x - rigid.x, one_sided.y - rigid.y) if rigid is not None else (0.0, 0.0)
+            return rigid or one_sided
         px, py, s = float(x), float(y), float(scale)
         use_scale = estimate_scale and self.edge_normal is None
         half = 0.5 * max(self.w, self.h)
@@ -479,6 +377,52 @@ class ReferenceTemplate:
         mean = float(wp.sum()) / self._wsum
         var = float(wp @ patch) / self._wsum - mean * mean
         return mean, (math.sqrt(var) if var > 0 else 1.0)
+
+    def _refine_rigid(self, img: np.ndarray, x: float, y: float, scale: float, max_iter: int, tol_px: float,
+                      limit: float) -> Refinement | None:
+        """A one-sided edge whose far side still moves with it (the blade's interior beside a plain sky, not a
+        background sliding behind it): plain edge LK over the whole template, which is rigid then and measures with
+        less noise than the model's per-strip fit; validity and level are the model's at the result. None once the
+        far side no longer matches the first frame's (NCC below :data:`RIGID_FAR_NCC`) or the LK does not converge:
+        from then on the model measures, for good (switching back and forth would mix their biases)."""
+        r = self._rigid.refine(img, x, y, scale, False, max_iter, tol_px, limit)
+        patch = sample_patch(img, r.x, r.y, self.w, self.h, scale) if r.converged else None
+        if patch is None or self._far_ncc(patch) < RIGID_FAR_NCC:
+            self._rigid = None
+            return None
+        n = self.edge_model.normal
+        d = n[0] * (r.x - x) + n[1] * (r.y - y)  # across the edge; along it the start (the prediction) stays
+        quality = self.edge_model.fit(patch)[1]
+        return Refinement(x + d * n[0], y + d * n[1], scale, quality, r.iterations, True,
+                          self.edge_model.blade_level(patch))
+
+    def _rigid_agrees(self, model: Refinement, rigid: Refinement) -> bool:
+        """Whether the rigid measurement may stand for the model's in this frame (:meth:`_refine_rigid`).
+
+        LK over the whole template aligns whatever dominates it: where that is a background sliding behind the
+        edge, it follows the background (and its far side matches, aligned) while the model stays on the edge
+        (simulator complex_background: 1.2 px apart within 10 frames). So the two must agree: over the first
+        :data:`RIGID_PROBATION_FRAMES` the model measures and their mean difference across the edge must stay
+        within :data:`RIGID_AGREE_PX`; after that the rigid measurement stands while the exponential mean of the
+        difference (rate :data:`RIGID_AGREE_RATE`) stays within twice that. A failed check ends it for good."""
+        n = self.edge_model.normal
+        d = n[0] * (model.x - rigid.x) + n[1] * (model.y - rigid.y)
+        self._rigid_frames += 1
+        if self._rigid_frames <= RIGID_PROBATION_FRAMES:
+            self._rigid_gap_px += (d - self._rigid_gap_px) / self._rigid_frames  # the mean so far
+            ok = self._rigid_frames < RIGID_PROBATION_FRAMES or abs(self._rigid_gap_px) <= RIGID_AGREE_PX
+            agrees = False  # the model measures during probation
+        else:
+            self._rigid_gap_px += RIGID_AGREE_RATE * (d - self._rigid_gap_px)
+            agrees = ok = abs(self._rigid_gap_px) <= 2.0 * RIGID_AGREE_PX
+        if not ok:
+            self._rigid = None
+        return agrees
+
+    def _far_ncc(self, patch: np.ndarray) -> float:
+        """A one-sided edge: NCC of ``patch``'s far side (beyond the band) with the first frame's."""
+        far, _ = _normalised(patch.astype(np.float64), self._far_weight, self._far_wsum)
+        return float(np.sum(self._far_weight * far * self._far_ref)) / self._far_wsum
 
     def _refine_one_sided(self, img: np.ndarray, x: float, y: float, scale: float, max_iter: int, tol_px: float,
                           limit: float) -> Refinement:
@@ -543,7 +487,7 @@ class ReferenceTemplate:
         """A one-sided edge's clutter: learnt from ``img`` with the point at its final ``x, y``, where the last
         :meth:`refine` located it (:meth:`ClutterMemory.learn`)."""
         if self.clutter is not None:
-            self.clutter.learn(img, x, y, scale, self._clutter_fix)
+            self.clutter.learn(img, x + self._model_offset[0], y + self._model_offset[1], scale, self._clutter_fix)
 
     def _watch_far_side(self, patch: np.ndarray) -> bool:
         """Switch the edge model to the background slope (``ramp``) once the far side has moved; True if it did.
@@ -558,9 +502,8 @@ class ReferenceTemplate:
         :data:`FAR_SIDE_MOVED_NCC`). The switch happens once; the new model's shift is again relative to its own
         first-frame fit, so the position does not jump by the change of offset.
         """
-        far, sd = _normalised(patch.astype(np.float64), self._far_weight, self._far_wsum)
-        ncc = float(np.sum(self._far_weight * far * self._far_ref)) / self._far_wsum
-        if sd <= RAMP_TEXTURE_CONTRAST * self.edge_model.step(patch) or ncc >= FAR_SIDE_MOVED_NCC:
+        sd = _normalised(patch.astype(np.float64), self._far_weight, self._far_wsum)[1]
+        if sd <= RAMP_TEXTURE_CONTRAST * self.edge_model.step(patch) or self._far_ncc(patch) >= FAR_SIDE_MOVED_NCC:
             return False
         self._far_watch = False
         sigma = self.edge_model.sigma_px
@@ -584,6 +527,19 @@ class ReferenceTemplate:
         dy, dx = parabolic_peak(score, iy, ix)
         # template top-left at (ix, iy) in the area -> centre at area origin + index + (size-1)/2
         return x0 + ix + dx + (self.w - 1) / 2.0, y0 + iy + dy + (self.h - 1) / 2.0, float(score[iy, ix])
+
+
+def _plain_edge(img: np.ndarray, x: float, y: float, w: int, h: int, normal: np.ndarray,
+                taper: float) -> ReferenceTemplate:
+    """The whole template at ``(x, y)`` as a plain edge along the unit ``normal`` (its window :func:`edge_window`)."""
+    ref = ReferenceTemplate(img, x, y, w, h)
+    if ref.edge_normal is None and ref.textured:
+        return ref  # textured along the edge too (a marker on the blade): 2-D LK, its across-edge part is used
+    ref.weight = edge_window(h, w, normal, taper)
+    hess = ref._set_weight(ref.raw, ref.weight)
+    ref.edge_normal = normal
+    ref._solve_t = np.outer(normal, normal) / float(normal @ hess[:2, :2] @ normal)
+    return ref
 
 
 def parabolic_peak(score: np.ndarray, iy: int, ix: int) -> tuple[float, float]:

@@ -1,0 +1,127 @@
+"""Separable quintic B-spline sampling of image patches (sub-pixel template positions)."""
+from __future__ import annotations
+
+import math
+from functools import lru_cache
+
+import numpy as np
+
+_SPLINE_MARGIN = 8  # px of context around a patch for the B-spline prefilter (slowest pole 0.43^8 ~ 1e-3)
+
+
+def sample_patch(img: np.ndarray, x: float, y: float, w: int, h: int, scale: float = 1.0,
+                 dtype: type = np.float32) -> np.ndarray:
+    """Quintic B-spline samples of ``img`` at ``(x, y) + scale * grid``, grid centred on the patch (h x w).
+
+    Computed in float64, returned as ``dtype``.
+
+    The grid is separable, so interpolation is ``My · crop · Mxᵀ`` with
+    ``M = B · P⁻¹``: ``B`` the B-spline weights of the sample positions and
+    ``P⁻¹`` the interpolation prefilter (Unser, "Splines: a perfect fit",
+    IEEE SPM 1999) on a crop with a margin. Unlike Keys' cubic convolution
+    (or cv2.remap, which also quantises the fraction to 1/32 px) its
+    position-dependent bias is far below 0.01 px on real textures.
+    """
+    # both axes' sample positions in one array: the per-call overhead, not the arithmetic, is the cost here
+    g = _centred_grid(h, w) * scale
+    g[:h] += y
+    g[h:] += x
+    m = _SPLINE_MARGIN
+    y0, x0 = math.floor(g[0]) - m, math.floor(g[h]) - m
+    y1, x1 = math.floor(g[h - 1]) + m + 2, math.floor(g[-1]) + m + 2
+    crop = crop_replicate(img, x0, y0, x1, y1)
+    g[:h] -= y0
+    g[h:] -= x0
+    base = np.floor(g)
+    taps = _taps5(g - base)
+    cols = base.astype(np.intp)[:, None] + _TAP_OFFSETS  # inside the crop thanks to its margin
+    my = _spline_matrix(taps[:h], cols[:h], y1 - y0)
+    mx = _spline_matrix(taps[h:], cols[h:], x1 - x0)
+    return (my @ crop @ mx.T).astype(dtype, copy=False)
+
+
+_TAP_OFFSETS = np.arange(-2, 4)
+
+
+@lru_cache(maxsize=32)
+def _centred_grid(h: int, w: int) -> np.ndarray:
+    """Row then column offsets of a patch's samples from its centre, px: (h + w,) (callers copy it)."""
+    g = np.concatenate([np.arange(h) - (h - 1) / 2.0, np.arange(w) - (w - 1) / 2.0])
+    g.setflags(write=False)
+    return g
+
+
+def _bspline5(x: np.ndarray) -> np.ndarray:
+    """Quintic B-spline β⁵(x)."""
+    a = np.abs(x)
+    return np.where(a < 1, (66 - 60 * a**2 + 30 * a**4 - 10 * a**5) / 120,
+                    np.where(a < 2, (51 + 75 * a - 210 * a**2 + 150 * a**3 - 45 * a**4 + 5 * a**5) / 120,
+                             np.where(a < 3, (3 - a) ** 5 / 120, 0.0)))
+
+
+def _taps5_coefficients() -> np.ndarray:
+    """(6, 6) integer coefficients C with β⁵(t − k) = Σ_j C[j, k] t^j / 120 for t in [0, 1), k = −2..3."""
+    P = np.polynomial.Polynomial
+    t, u = P([0, 1]), P([1, -1])  # t and 1 - t
+
+    def inner(a):  # 120 β⁵ on |x| < 1
+        return 66 - 60 * a**2 + 30 * a**4 - 10 * a**5
+
+    def middle(a):  # 120 β⁵ on 1 <= |x| < 2
+        return 51 + 75 * a - 210 * a**2 + 150 * a**3 - 45 * a**4 + 5 * a**5
+
+    taps = [u**5, middle(1 + t), inner(t), inner(u), middle(1 + u), t**5]
+    return np.stack([np.pad(q.coef, (0, 6 - len(q.coef))) for q in taps], axis=1)
+
+
+_TAPS5 = _taps5_coefficients()
+
+
+def _taps5(t: np.ndarray) -> np.ndarray:
+    """β⁵(t − k) for k = −2..3 and fractions t in [0, 1): (len(t), 6), one quintic per tap (a single matmul:
+    the per-tap Horner form costs ~40 small array operations per call, which dominated sample_patch)."""
+    powers = np.empty((len(t), 6))
+    powers[:, 0] = 1.0
+    powers[:, 1:] = t[:, None]
+    np.multiply.accumulate(powers, axis=1, out=powers)
+    return (powers @ _TAPS5) / 120
+
+
+def _spline_matrix(taps: np.ndarray, cols: np.ndarray, n: int) -> np.ndarray:
+    """[len(taps), n] interpolation weights of samples 0..n-1 (quintic B-spline with prefilter), from the
+    B-spline weights ``taps`` (m, 6) of the samples ``cols`` (m, 6) of each position."""
+    b = np.zeros((len(taps), n))
+    b[_rows(len(taps)), cols] = taps
+    return b @ _prefilter(n)
+
+
+@lru_cache(maxsize=32)
+def _rows(m: int) -> np.ndarray:
+    r = np.arange(m)[:, None]
+    r.setflags(write=False)
+    return r
+
+
+@lru_cache(maxsize=32)
+def _prefilter(n: int) -> np.ndarray:
+    """Inverse of the B-spline sampling matrix (1, 26, 66, 26, 1)/120 with mirror ends (P⁻¹ samples = coefficients)."""
+    k = np.arange(n)
+    p = _bspline5(np.abs(k[:, None] - k[None, :]).astype(float))
+    # mirror boundary: reflect the taps that fall outside onto the inside
+    for i in range(n):
+        for o in (1, 2):
+            if i - o < 0:
+                p[i, o - i] += _bspline5(np.array(float(o)))
+            if i + o > n - 1:
+                p[i, 2 * (n - 1) - (i + o)] += _bspline5(np.array(float(o)))
+    return np.linalg.inv(p)
+
+
+def crop_replicate(img: np.ndarray, x0: int, y0: int, x1: int, y1: int) -> np.ndarray:
+    """img[y0:y1, x0:x1] with replicated borders where the window leaves the image."""
+    hh, ww = img.shape
+    if x0 >= 0 and y0 >= 0 and x1 <= ww and y1 <= hh:
+        return img[y0:y1, x0:x1]
+    ys = np.clip(np.arange(y0, y1), 0, hh - 1)
+    xs = np.clip(np.arange(x0, x1), 0, ww - 1)
+    return np.ascontiguousarray(img[np.ix_(ys, xs)])

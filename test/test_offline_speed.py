@@ -116,3 +116,17 @@ def test_page_says_when_the_tree_is_not_the_commit():
     assert "not as committed" not in offline._section(Path("bag"), 600, 10.0, times, rmse, None, None, 1)
     assert "3 files of bladevib_ros/ not as committed" in offline._section(Path("bag"), 600, 10.0, times, rmse, None,
                                                                            None, 1, uncommitted=3)
+
+
+def test_bladevib_bench_writes_the_offline_page_too(tmp_path, monkeypatch):
+    """``bladevib bench --only offline``: the section in the combined page and docs/bench/offline.md beside it."""
+    import argparse
+
+    from bladevib_ros.commands import bench
+
+    monkeypatch.setattr(offline, "run", lambda quick=False: "## the offline section")
+    out = tmp_path / "docs" / "benchmarks.md"
+    assert bench.run(argparse.Namespace(only="offline", quick=True, out=str(out))) == 0
+    page = (tmp_path / "docs" / "bench" / "offline.md").read_text()
+    assert "## the offline section" in page and "bladevib bench --only offline --quick" in page
+    assert "## the offline section" in out.read_text()

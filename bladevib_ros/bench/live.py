@@ -100,8 +100,10 @@ def report(rows: list[tuple[Session, Case, tuple, float]], duration_s: float, lo
             + "Delivered = displacements / images published (as the probe saw them); drops are the nodes' own counters "
               "(a frame pushed out of a node's queue of 5 when it is behind; the newest are kept). Lag = the drift "
               "compensator's configured delay (telemetry look-ahead + smoothing lag frames / fps). CPU per frame = "
-              "CPU time of all graph processes over the playback window / displacements delivered; offline = "
-              "`time.process_time` of `analyze_bag` / frames.\n\n"
+              "CPU time of all graph processes over the playback window / displacements delivered (what the nodes "
+              "spent on frames they dropped is in it); offline = CPU of `analyze_bag` and its decoder process / "
+              "frames. A graph that cannot keep up (load) drops most frames; lockstep CPU per frame, every frame "
+              "through every node: `bench/graph_profile.py`.\n\n"
             + "\n".join(table) + "\n\nCPU per delivered frame of each node process (`--processes`, `/proc`) [ms]:\n\n"
             + "\n".join(per_node) + "\n\nHealth lines:\n\n" + "\n".join(health) + "\n")
 

@@ -74,3 +74,19 @@ def test_cpu_s_of_this_process_grows():
     sum(i * i for i in range(2_000_000))
     assert cpu_s(os.getpid()) > before
     assert cpu_s(2**22 + 12345) is None
+
+
+def test_live_sessions_and_the_configured_lag():
+    """bench/live: a session's points are the scene's 2 fixed ones + evenly spread blade points; the lag a
+    frame's displacement has by configuration is the drift compensator's look-ahead + smoothing frames."""
+    from bladevib_ros.bench.live import BLADE_SPANS_M, Session, configured_lag_s
+    from bladevib_ros.core.drift import DriftParams
+    from bladevib_ros.paths import config_dir
+    from bladevib_ros.sim.scene import load_scene
+
+    scene = load_scene("ideal", **Session(1920, 1080, 30.0, 20).overrides(8.0))
+    spans = scene["points"]["blade_spans_m"]
+    assert (scene["width"], scene["height"], scene["fps"], scene["duration_s"]) == (1920, 1080, 30.0, 8.0)
+    assert len(spans) + len(scene["points"]["fixed_xy_m"]) == 20 and (spans[0], spans[-1]) == BLADE_SPANS_M
+    d = DriftParams()
+    assert configured_lag_s(config_dir() / "graph.yaml", 60.0) == pytest.approx(d.telemetry_lead_s + d.smoothing_lag_frames / 60)

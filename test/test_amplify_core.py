@@ -55,6 +55,26 @@ def test_motion_near_the_band_edges_is_magnified_in_phase(freq_hz):
     assert np.std(error[inner]) < 0.03 * np.std(5.0 * fast)
 
 
+def test_a_moving_edge_is_magnified_about_as_much_as_a_grating():
+    from scipy.special import erf
+
+    t = np.arange(300) / FPS
+    fast = 0.08 * np.sin(2 * np.pi * 3.0 * t)
+    x = np.arange(512)[None, :].repeat(64, 0)
+    frames = [(60 + 60 * (1 + erf((x - 256 - d) / math.sqrt(2)))).astype(np.float32) for d in fast]
+    mag = Magnifier((64, 512), MagnifyParams((2.0, 4.5), 5.0, FPS))
+
+    def edge_x(f):
+        g = np.abs(np.diff(f.mean(axis=0)))[244:268]
+        return float(g @ (np.arange(244, 268) + 0.5) / g.sum())
+
+    moved = np.array([edge_x(m) for _, _, m in mag.run(enumerate(frames))])
+    gain = np.std(moved[60:-60]) / np.std(fast[60:-60])
+    # short of 5 by what the pyramid's low-pass residual holds of a step (not magnified): 4.70 with the
+    # causal filter; resampling the phase's weight once more than the phase took it to 4.52
+    assert 4.6 < gain < 5.05
+
+
 def test_block_filtfilt_is_sosfiltfilt_away_from_the_ends():
     from scipy import signal
 

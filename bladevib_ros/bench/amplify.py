@@ -53,24 +53,24 @@ SMALL_FIRST_MODE = [{"frequency_hz": 2.58, "damping_ratio": 0.010, "order": 1, "
 NOTES = """
 What the columns say:
 
-- *fixed pts rms px*: the target is 0.1 px; it holds the tracker's own noise, tracked twice.
-- *gain vs stabilised* is the magnification itself (the amplified half against the stabilised half of the
-  same video), *gain vs truth* / *error vs truth* compare with N x the band-passed truth and add what
-  the stabilised video holds in the band besides the blade's motion (drift the fixed points' plane does not
-  share, the tracker's noise, in the band of the warp) and the phase of the causal band-pass away from its centre.
-- *gain outside* is the motion outside the band, amplified over stabilised (target 1).
+- *fixed pts rms px*: the target is 0.1 px; it holds the tracker's own noise, tracked twice. In the amplified
+  half it is larger: what the stabilisation leaves in the band is magnified with the rest.
+- *gain vs stabilised* / *error vs stabilised* are the magnification itself (the amplified half against the
+  stabilised half of the same video); *gain vs truth* / *error vs truth* compare with N x the band-passed truth
+  and add what the stabilised video holds in the band besides the blade's motion (drift the fixed points'
+  plane does not share, the tracker's noise).
+- *gain outside* is the motion beyond the transitions, amplified over stabilised (target 1).
 
-Phase-based magnification shifts each pyramid band's phase, not its envelope: it is exact while the motion,
-magnified, is small against the band's wavelengths. A blade swinging a few pixels in a mode outside the band
-(the ``ideal`` scene's 2.58 Hz free decay, ~4 px) makes the phase of its edge pixels a non-linear function of
-the motion, and the small in-band motion on top of it comes out short: compare ``ideal_6s`` with
-``ideal_6s_small_first_mode`` (the first mode ten times smaller, all else equal). A point whose in-band
-motion is at the tracker's noise (P3, ~0.01 px: near the second mode's node) gives no meaningful ratio.
-*error vs truth* stays near 30 % even where the gain is right: the waveform differs. The causal band-pass'
-phase away from its centre (order 3 over 9-14 Hz: 0.13 s of group delay, so motion 0.2 Hz off the centre is
-magnified ~0.15 rad out of phase) is the likely part of it; a zero-phase (look-ahead) temporal filter is not
-built yet. CPU s counts this process and its frame decoder (both passes); wall s is what the load of the
-other engineers' jobs (load column, 2 cores) left of it.
+The temporal band-pass is zero-phase with |H|^2 within 0.5 % of 1 over the whole band, so what remains of the
+errors is not the filter (on a grating moving 0.08 px at 2.1, 3.0 and 4.3 Hz through a 2-4.5 Hz magnifier,
+test_amplify_core: gain 5.02 / 5.01 / 5.00, waveform error 0.6-2.2 %). Phase-based magnification shifts each
+pyramid band's phase, not its envelope: it is exact while the motion is small against the band's wavelengths
+and the structure stays at the pixels that measure its phase. A blade swinging a few pixels in a mode outside
+the band (the ``ideal`` scene's 2.58 Hz free decay, ~4 px) moves its edge across those pixels, and the small
+in-band motion on top of it comes out short: compare ``ideal_6s`` with ``ideal_6s_small_first_mode`` (the first
+mode ten times smaller, all else equal). A point whose in-band motion is at the tracker's noise (P3, ~0.01 px:
+near the second mode's node) gives no meaningful ratio. CPU s counts this process and its frame decoder
+(both passes); wall s is what the load of the other engineers' jobs (load column, 2 cores) left of it.
 """
 SHARED_DATA = data_root().parent / "shared" / "data"
 

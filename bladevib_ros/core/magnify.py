@@ -177,10 +177,12 @@ class _Level:
         """The band moved by ``gain`` x its band-passed phase (``filtered``: :meth:`weighted_phase`, filtered)."""
         r1, r2 = riesz(band, self.multiplier)
         amp = cv2.magnitude(band, cv2.magnitude(r1, r2))
-        g = gain / (cv2.GaussianBlur(amp, (0, 0), sigma_px) + EPS)
-        size = (self.shape[1], self.shape[0])
-        pc, ps = (cv2.resize(f, size, interpolation=cv2.INTER_LINEAR) * g
-                  for f in filtered.reshape((2,) + self.half))
+        # the weight at the phase's resolution: divided there, the phase is the weighted mean it is meant to
+        # be (an edge's amplitude is a few pixels wide, and resampled once more than its weight, the phase
+        # of a moving edge came out 14 % short)
+        size, half = (self.shape[1], self.shape[0]), (self.half[1], self.half[0])
+        g = gain / (cv2.resize(cv2.GaussianBlur(amp, (0, 0), sigma_px), half, interpolation=cv2.INTER_AREA) + EPS)
+        pc, ps = (cv2.resize(f * g, size, interpolation=cv2.INTER_LINEAR) for f in filtered.reshape((2,) + self.half))
         # real part of exp(n psi) (I + i R1 + j R2): the band shifted by psi along n
         psi = cv2.magnitude(pc, ps) + EPS
         shifted = pc * r1

@@ -3,7 +3,7 @@
 No real ambient record with closely spaced modes is in ../shared/data, so this
 one is synthetic and says so. The frame has 8 modes between 1.2 and 9.7 Hz, the
 first two 0.2 Hz apart (15 % at 1.3 Hz) with orthogonal shapes (bending along x
-and along y), as in the steel frame of issue #26. Five accelerometer-like
+and along y), like a real steel-frame ambient test. Five accelerometer-like
 channels (x and y at two levels and one off-axis corner, sensitive to torsion)
 at 50 Hz. The excitation is not white: five independent forces, one per
 channel, each white noise through a first-order low-pass at 2 Hz (a spectrum

@@ -112,7 +112,7 @@ def run(quick: bool) -> str:
             "per-mode RMS from its scene.yaml; forcing: white noise, as an ambient-only session; 0.05 px tracker noise "
             "at 9.25 mm/px; the session's length and frame rate), identified by the automatic pipeline "
             "(`core.modal.identify`, as `bladevib modal`). Au's c.o.v. is the floor of any estimator's scatter for "
-            "that length. Targets of issue #26 for ambient data: frequency ≤ 0.5 %, damping ≤ 30 %.\n\n"
+            "that length. Targets for ambient data: frequency ≤ 0.5 %, damping ≤ 30 %.\n\n"
             "| session model | T (s) | f (Hz) | ζ (%) | found | RMS f error (%) | Au f c.o.v. (%) | median |ζ error| (%) "
             "| RMS ζ error (%) | Au ζ c.o.v. (%) |\n|---|---|---|---|---|---|---|---|---|---|\n" + "\n".join(rep_rows)
             + "\n\n### The recorded realisations\n\n"

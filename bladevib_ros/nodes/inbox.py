@@ -59,7 +59,8 @@ class Inbox:
         self.msg_type = msg_type
         self._handed: deque[int] = deque(maxlen=HANDED_MEMORY)
         self._handling = False
-        _local_inboxes(node.context, self._sub.topic_name).add(self)
+        self.topic_name = self._sub.topic_name
+        _local_inboxes(node.context, self.topic_name).add(self)
 
     def __len__(self) -> int:
         return len(self._queue)

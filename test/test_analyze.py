@@ -134,7 +134,7 @@ def test_bad_bag_is_one_line_error(tmp_path):
 def test_live_graph_in_lockstep_gives_the_offline_numbers(session, offline, tmp_path):
     """Interfaces §2: the same processing as the live node graph — here to 1e-6 mm."""
     recording = tmp_path / "live"
-    overrides = {name: {"points_file": str(session / "points.yaml")} for name in POINTS_NODES}
+    overrides = {name: {"points_file": str(session / "points.yaml")} for name in POINTS_NODES if name in DEFAULT_NODES}
     overrides["bag_player"] = {"bag": str(session)}
     overrides["bag_recorder"] = {"output": str(recording), "topics": ["/tracks", "/displacement", "/drift"]}
     graph = run_graph(GraphSpec(params_file=config_dir() / "graph.yaml", nodes=(*DEFAULT_NODES, "bag_recorder"),

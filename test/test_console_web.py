@@ -112,7 +112,8 @@ def test_console_live_frame_traces_modes_click(tmp_path, browser):
         assert frame.get_attribute("data-points") == "7"
         # the first 3 s window (a click starts a new one)
         wait.until(lambda d: len(d.find_elements(By.CSS_SELECTOR, '[data-testid="modes"] tbody tr')) >= 1)
-        first_mode_hz = float(browser.find_element(By.CSS_SELECTOR, '[data-testid="modes"] tbody tr td').text)
+        first_mode_hz = float(browser.execute_script(  # one read: the table is redrawn with every update
+            "return document.querySelector('[data-testid=\"modes\"] tbody tr td').textContent"))
         assert 0.5 < first_mode_hz < 15  # the demo's modes are 2.58 and 11.36 Hz
         # the click: rectified (778, 610) on the frame shown at its element's size
         scale = frame.size["width"] / 1280

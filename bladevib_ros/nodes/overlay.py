@@ -10,7 +10,7 @@ Publishes (reliable)
     ``overlay/markers`` (visualization_msgs/ImageMarker, POINTS, one per point in full-resolution
     rectified pixels, coloured by confidence, same header and rate) for viewers that annotate
     ``camera/image_rect`` themselves;
-    ``plot/displacement`` (sensor_msgs/JointState, per displacement message): ``name`` =
+    ``plot/displacement`` (sensor_msgs/JointState, per displacement message, sent in bursts at ``rate_hz``): ``name`` =
     ``<id>_dx_mm``, ``<id>_dy_mm`` per blade point, ``position`` = the values (NaN where not valid);
     ``plot/confidence`` (JointState, per tracks message): ``name`` = point ids, ``position`` = 0..1;
     ``plot/modes`` (JointState, per window): ``name`` = ``mode<k>_frequency_hz``,
@@ -29,6 +29,8 @@ from collections import deque
 
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from geometry_msgs.msg import Point, Vector3Stamped
+from rclpy.node import Node
+from rclpy.qos import QoSProfile
 from sensor_msgs.msg import CompressedImage, Image, JointState, PointCloud2
 from std_msgs.msg import ColorRGBA
 from visualization_msgs.msg import ImageMarker
@@ -36,16 +38,24 @@ from visualization_msgs.msg import ImageMarker
 from bladevib_ros.errors import InputError
 from bladevib_ros.io.images import ImageDecodeError, image_to_array, to_mono8
 from bladevib_ros.io.points import load_points
-from bladevib_ros.nodes.common import PUBLISHER_DEPTH, SENSOR_QOS, Diagnostics, LeanNode, declare
+from bladevib_ros.nodes.common import PUBLISHER_DEPTH, SENSOR_QOS, Diagnostics, LeanNode, declare, take_delivered
 from bladevib_ros.nodes.entry import node_main
 from bladevib_ros.nodes.messages import msg_to_displacement, msg_to_tracks, stamp_ns_of
 from bladevib_ros.nodes.modal_identifier import msg_to_modes
 from bladevib_ros.nodes.points_topic import PointsUpdates
 from bladevib_ros.report.overlay import OverlayStyle, confidence_colour, draw_overlay, encode_jpeg
 
-IMAGES_KEPT = 30  # images waiting for their tracks (0.5 s at 60 fps)
+IMAGES_KEPT = 15  # images waiting for their tracks (0.25 s at 60 fps)
+# (topic, type, queue depth): what the overlay takes per frame, drained at rate_hz (>= 0.1 s at 60 fps fits)
+TAPPED = (("camera/image_rect", Image, IMAGES_KEPT), ("tracks", PointCloud2, 100), ("displacement", PointCloud2, 100),
+          ("drift", Vector3Stamped, 100))
 LEVEL_NAMES = {DiagnosticStatus.OK: "OK", DiagnosticStatus.WARN: "WARN", DiagnosticStatus.ERROR: "ERROR",
                DiagnosticStatus.STALE: "STALE"}
+
+
+def _qos(depth: int) -> QoSProfile:
+    return QoSProfile(history=SENSOR_QOS.history, depth=depth, reliability=SENSOR_QOS.reliability,
+                      durability=SENSOR_QOS.durability)
 
 
 class OverlayNode(LeanNode):
@@ -67,7 +77,6 @@ class OverlayNode(LeanNode):
         self._images: deque[tuple[int, Image]] = deque(maxlen=IMAGES_KEPT)
         self._mm_per_px = math.nan
         self._image_size: tuple[int, int] | None = None
-        self._next_overlay_s = 0.0
         self._others: dict[str, DiagnosticStatus] = {}
         self._updates = PointsUpdates(self, lambda text: self.diag.problem("WARN", text, "bad_points_changes"))
         self._pub_overlay = self.create_publisher(CompressedImage, "overlay/compressed", PUBLISHER_DEPTH)
@@ -75,13 +84,35 @@ class OverlayNode(LeanNode):
         self._pub_disp = self.create_publisher(JointState, "plot/displacement", PUBLISHER_DEPTH)
         self._pub_conf = self.create_publisher(JointState, "plot/confidence", PUBLISHER_DEPTH)
         self._pub_modes = self.create_publisher(JointState, "plot/modes", PUBLISHER_DEPTH)
-        self.create_subscription(Image, "camera/image_rect", self._on_image, SENSOR_QOS)
-        self.create_subscription(PointCloud2, "tracks", self._on_tracks, SENSOR_QOS)
-        self.create_subscription(PointCloud2, "displacement", self._on_displacement, SENSOR_QOS)
-        self.create_subscription(Vector3Stamped, "drift", self._on_drift, SENSOR_QOS)
+        # The per-frame topics are taken by a node that is in no executor, and drained at rate_hz: as
+        # callbacks, four more executor turns per frame cost the one-process graph more than the work itself.
+        self._tap = Node(f"{name}_tap", context=self.context, start_parameter_services=False, enable_rosout=False)
+        self._taps = {topic: self._tap.create_subscription(msg_type, topic, lambda _: None, _qos(depth))
+                      for topic, msg_type, depth in TAPPED}
+        self.create_timer(1.0 / self.rate_hz, self._drain)
         self.create_subscription(PointCloud2, "modes", self._on_modes, SENSOR_QOS)
         self.create_subscription(DiagnosticArray, "/diagnostics", self._on_diagnostics, SENSOR_QOS)
         self.diag.state("OK", "waiting for camera/image_rect and tracks")
+
+    def _drain(self) -> None:
+        """What the tapped topics delivered since the last turn, oldest first; then the overlay of the newest tracks."""
+        for msg in take_delivered(self._taps["drift"]):
+            self._on_drift(msg)
+        for msg in take_delivered(self._taps["camera/image_rect"]):
+            self._on_image(msg)
+        newest = None
+        for msg in take_delivered(self._taps["tracks"]):
+            newest = self._on_tracks(msg) or newest
+        for msg in take_delivered(self._taps["displacement"]):
+            self._on_displacement(msg)
+        if newest is not None:
+            image = next((m for s, m in reversed(self._images) if s == newest.stamp_ns), None)
+            if image is not None:
+                self._draw(image, newest)
+
+    def destroy_node(self):
+        self._tap.destroy_node()
+        return super().destroy_node()
 
     def _on_image(self, msg: Image) -> None:
         self._images.append((stamp_ns_of(msg.header), msg))  # decoded only when drawn
@@ -91,28 +122,22 @@ class OverlayNode(LeanNode):
         self._mm_per_px = float(msg.vector.z)
         self.on_drift(msg.vector.x, msg.vector.y, msg.vector.z)
 
-    def _on_tracks(self, msg: PointCloud2) -> None:
+    def _on_tracks(self, msg: PointCloud2):
+        """The decoded tracks (None if they do not fit the points)."""
         try:
             tracks = msg_to_tracks(msg)
         except ValueError as exc:
             self.diag.problem("WARN", f"tracks ignored: {exc}", "bad_tracks")
-            return
+            return None
         if (changed := self._updates.take(tracks.stamp_ns)) is not None:
             self.points = changed
         self.on_tracks(tracks, image_size=self._image_size)
         if len(tracks.x) != len(self.points.points):
             self.diag.problem("WARN", f"tracks of {len(tracks.x)} points, points.yaml has {len(self.points.points)}",
                               "bad_tracks")
-            return
+            return None
         self._pub_conf.publish(JointState(header=msg.header, name=self.points.ids, position=[float(c) for c in tracks.confidence]))
-        now = time.monotonic()
-        if now < self._next_overlay_s:
-            return
-        image = next((m for s, m in reversed(self._images) if s == tracks.stamp_ns), None)
-        if image is None:
-            return
-        self._next_overlay_s = now + 1.0 / self.rate_hz
-        self._draw(image, tracks)
+        return tracks
 
     def _draw(self, image: Image, tracks) -> None:
         t0 = time.perf_counter()

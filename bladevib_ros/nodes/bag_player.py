@@ -366,6 +366,7 @@ class BagPlayer(LeanNode):
             self.diag.problem("WARN", f"lockstep: no {self.lockstep_topic} for stamp {self._waiting_for_ns} "
                               f"within {self.lockstep_timeout_s:g} s", "stalls")
             self._answered(self._waiting_for_ns)
+        published: set[str] = set()  # lockstep: the topics published in this callback
         while self._next is not None:
             item = self._next
             if self.rate > 0.0:
@@ -383,9 +384,13 @@ class BagPlayer(LeanNode):
                     self._unanswered.append(item.stamp_ns)
                 if len(self._unanswered) > self.lockstep_ahead:
                     self._wait_for(self._unanswered[0])
-                else:
-                    self._set_period(0.0)  # one message per callback, so the consumers run in between
-                return
+                    return
+                # The consumers run after each image and before a topic's next message (no queue of
+                # theirs gets two from one callback); the messages before an image go out together.
+                published.add(item.topic)
+                if item.is_image or self._next is None or self._next.topic in published:
+                    self._set_period(0.0)
+                    return
             now_ns = time.monotonic_ns()
         if self._unanswered:  # the last images' answers, before the end is reported
             self._wait_for(self._unanswered[-1])

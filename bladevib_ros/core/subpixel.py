@@ -241,25 +241,27 @@ class ReferenceTemplate:
         evals, evecs = np.linalg.eigh(hess[:2, :2])  # translation block, ascending
         self.eigenvalues = evals
         self.edge_normal: np.ndarray | None = None
-        self._solve_t = np.zeros((2, 2))
-        self._solve_ts = np.zeros((3, 3))
+        # the solves map w Jᵀ(Ĩ − T̃) (translation, scale, rotation) onto (Δtx, Δty) and (Δtx, Δty, Δs)
+        self._solve_t = np.zeros((2, 4))
+        self._solve_ts = np.zeros((3, 4))
         if self.textured and self.side is not None:
             # the background in the band beyond the edge tilts the Hessian: the searched line is the edge
             n = self.side.normal
             self.edge_normal = n
-            self._solve_t = np.outer(n, n) / float(n @ hess[:2, :2] @ n)
+            self._solve_t[:, :2] = np.outer(n, n) / float(n @ hess[:2, :2] @ n)
         elif self.textured and evals[0] < edge_ratio * evals[1]:
             self.weight = edge_window(self.h, self.w, evecs[:, 1], edge_along_taper)  # its axes only
             n = edge_normal(img, x, y, self.w, self.h, self.weight)
             self.edge_normal = n if float(n @ evecs[:, 1]) >= 0 else -n
             hess = self._set_weight(raw, self.weight)
-            self._solve_t = np.outer(n, n) / float(n @ hess[:2, :2] @ n)
+            self._solve_t[:, :2] = np.outer(n, n) / float(n @ hess[:2, :2] @ n)
         elif self.textured:
-            self._solve_t = np.linalg.inv(hess[:2, :2])
-            self._solve_ts = np.linalg.inv(hess)
+            # a blade's 2-D point (one_sided: a tip over clutter) only translates and scales: with the rotation free
+            # too, the clutter beside the blade pulled dev_illumination_clutter P1 1.1 px off (0.24 without)
+            self._solve_t, self._solve_ts = _textured_solves(hess, rotation=not one_sided)
 
     def _set_weight(self, raw: np.ndarray, weight: np.ndarray) -> np.ndarray:
-        """The normalised template, the Gauss–Newton terms under ``weight``; returns the (3, 3) Hessian."""
+        """The normalised template, the Gauss–Newton terms under ``weight``; returns the (4, 4) Hessian."""
         self._wsum = float(weight.sum())
         self.template, self._sd = _normalised(raw, weight, self._wsum)
         self.textured = self._sd > 1e-6
@@ -269,11 +271,12 @@ class ReferenceTemplate:
         gy, gx = np.mgrid[0:self.h, 0:self.w]
         gx = gx - (self.w - 1) / 2.0
         gy = gy - (self.h - 1) / 2.0
-        # Jacobian of x ↦ t + (1 + ds) x at the identity: [∂T/∂x, ∂T/∂y, x·∇T]
-        jac = np.stack([tx.ravel(), ty.ravel(), (gx * tx + gy * ty).ravel()], axis=1).astype(np.float64)
+        # Jacobian of x ↦ t + (1 + ds) R(dθ) x at the identity: [∂T/∂x, ∂T/∂y, x·∇T, x⊥·∇T] (x⊥ = (−y, x))
+        jac = np.stack([tx.ravel(), ty.ravel(), (gx * tx + gy * ty).ravel(), (gx * ty - gy * tx).ravel()],
+                       axis=1).astype(np.float64)
         jac = self._normalised_jacobian(jac, weight.ravel().astype(np.float64), self.template.ravel())
         wj = jac * weight.reshape(-1, 1)
-        self._wjt = wj.T  # (3, n): w Jᵀ
+        self._wjt = wj.T  # (4, n): w Jᵀ
         # with Ĩ = (I − μ)/σ, w Jᵀ(Ĩ − T̃) = (w Jᵀ I − μ w Jᵀ1)/σ − w Jᵀ T̃ and the NCC likewise: sums over the raw
         # patch, no normalised patch is formed (small arrays: each numpy call's overhead is the cost)
         self._w_flat = weight.ravel().astype(np.float64)
@@ -310,7 +313,7 @@ class ReferenceTemplate:
         ``σ² = 2 (1 − NCC)``, and weighted least squares gives ``cov ≈ σ² (Σw²/Σw) H⁻¹`` (``JᵀW²J ≈ (Σw²/Σw)
         JᵀWJ``). Clutter or a change of appearance counts as noise too: it measures how far the point's number
         can be trusted, not the sensor alone. NaN for a point without a translation solve or a failed fit."""
-        trace = float(np.trace(self._solve_t))
+        trace = float(np.trace(self._solve_t[:, :2]))
         if not (trace > 0 and -1.0 <= ncc <= 1.0):
             return math.nan
         axes = 1.0 if self.edge_normal is not None else 2.0
@@ -356,7 +359,7 @@ class ReferenceTemplate:
             if use_scale:
                 dtx, dty, ds = self._solve_ts @ b
             else:
-                (dtx, dty), ds = self._solve_t @ b[:2], 0.0
+                (dtx, dty), ds = self._solve_t @ b, 0.0
             px -= s * dtx / (1 + ds)
             py -= s * dty / (1 + ds)
             s /= 1 + ds
@@ -538,8 +541,32 @@ def _plain_edge(img: np.ndarray, x: float, y: float, w: int, h: int, normal: np.
     ref.weight = edge_window(h, w, normal, taper)
     hess = ref._set_weight(ref.raw, ref.weight)
     ref.edge_normal = normal
-    ref._solve_t = np.outer(normal, normal) / float(normal @ hess[:2, :2] @ normal)
+    ref._solve_t = np.zeros((2, 4))
+    ref._solve_t[:, :2] = np.outer(normal, normal) / float(normal @ hess[:2, :2] @ normal)
     return ref
+
+
+# share of a textured template's rotation curvature left once translation and scale are accounted for, below which
+# the rotation is not estimated (a symmetric pattern: a dot, a cross)
+ROTATION_MIN_INFORMATION = 0.1
+
+
+def _textured_solves(hess: np.ndarray, rotation: bool = True) -> tuple[np.ndarray, np.ndarray]:
+    """The (2, 4) translation and (3, 4) translation–scale solves of a 2-D template from its (4, 4) Hessian.
+
+    The rotation is estimated alongside but not applied (the separable sampling cannot rotate): a camera roll
+    turns the texture about the template centre, and a translation-only fit reads that as a shift of the
+    texture's centroid (dev_hardmount_ambient F1/F2, a hatch corner and a plate in 64 px templates: 0.13 px at
+    0.7°). With the rotation in the linear model its first-order effect on the residual is explained by it,
+    not by a translation; the rest is second order (θ² |x| / 2: 0.003 px at 0.7° and 32 px).
+    """
+    rot_info = hess[3, 3] - hess[3, :3] @ np.linalg.solve(hess[:3, :3], hess[:3, 3])
+    use = [0, 1, 2, 3] if rotation and rot_info >= ROTATION_MIN_INFORMATION * hess[3, 3] else [0, 1, 2]
+    solve_t, solve_ts = np.zeros((2, 4)), np.zeros((3, 4))
+    tr = [i for i in use if i != 2]
+    solve_t[:, tr] = np.linalg.inv(hess[np.ix_(tr, tr)])[:2]
+    solve_ts[:, use] = np.linalg.inv(hess[np.ix_(use, use)])[:3]
+    return solve_t, solve_ts
 
 
 def parabolic_peak(score: np.ndarray, iy: int, ix: int) -> tuple[float, float]:

@@ -57,6 +57,36 @@ def test_blade_and_fixed_points(axis):
     assert 2.0 < prop.drift_px < 6.0
 
 
+def _textured_bar_frames():
+    """As ``_frames("x")``, with 40 dark dots on the bar's lower part moving with it: corners enough to form a
+    layer of their own (as a textured blade's do), which must not be taken for a rigid one."""
+    rng = np.random.default_rng(3)
+    dots = np.column_stack([rng.uniform(-12, 12, 40), rng.uniform(120, 330, 40)])  # (across, down) the bar
+    yy, xx = np.mgrid[-5:6, -5:6]
+    out = []
+    for k, img in enumerate(_frames("x")):
+        t = k / 30.0
+        bend = 3.0 * np.sin(2 * np.pi * 2.1 * t) * np.clip(dots[:, 1] / 350.0, 0, 1) ** 2
+        im = img.astype(np.float32)
+        for (u, v), b in zip(dots, bend):
+            x = 420 + u + b - 3.0 * np.sin(0.7 * t)
+            iy, ix = int(v), int(x)
+            im[iy - 5:iy + 6, ix - 5:ix + 6] -= 150 * np.exp(-((ix + xx - x) ** 2 + (iy + yy - v) ** 2) / 4.5)
+        out.append(np.clip(im, 0, 255).astype(np.uint8))
+    return out
+
+
+def test_a_textured_blade_is_no_rigid_layer():
+    prop = propose_points(_textured_bar_frames())
+    cfg = prop.points
+    assert prop.layers == 2  # the scene's and the bar's dots
+    assert len(cfg.blade) >= 3 and len(cfg.fixed) == 2
+    for p in cfg.blade:  # on the bar: its edges or its dots
+        assert abs(p.x - 420) < 22 and p.y > 100, p
+    for p in cfg.fixed:
+        assert not (abs(p.x - 420) < 42 and p.y < 390), p
+
+
 def test_nothing_moves():
     frames = [_frames()[0]] * 10
     with pytest.raises(ValueError):

@@ -64,3 +64,17 @@ def test_proposed_points_rho(tmp_path, session):
     rows = evaluate(DEV / session, tmp_path)
     assert rows and min(r["rho"] for r in rows) >= 0.99, rows
     assert rows[0]["loo_rmse_mm"] < 0.1  # the truth at a proposed point is exact to this
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("scene", ["ideal", "complex_background"])
+def test_proposed_points_rho_on_the_projects_scenes(tmp_path, scene):
+    """A textured blade (ideal: its dots formed a layer, the tower's edge was taken for it) and a backdrop
+    in parallax (complex_background: the fixed points went onto it). With the true F1-F2 distance:
+    without one the tower's 0.25 m behind the blade leaves ~2 % of the drift (the drift core's depth ratio)."""
+    from bladevib_ros.bench.points import evaluate
+    from bladevib_ros.sim import ensure_session
+
+    session = ensure_session(scene, duration_s=10.0)
+    rows = evaluate(session, tmp_path, with_reference=True)
+    assert len(rows) >= 3 and min(r["rho"] for r in rows) >= 0.99, rows

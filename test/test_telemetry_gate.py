@@ -47,7 +47,8 @@ def test_aligned_telemetry_passes_unchanged_and_is_checked_after_first_check_s(h
     assert [d.used for _, d in decisions] == [True, True]
     t0 = hover.frames[0].stamp_ns
     assert [round((stamp - t0) / 1e9, 1) for stamp, _ in decisions] == [12.0, 22.0]
-    assert len(admitted) == len(hover.telemetry) and all(a is s for s, a in admitted)  # the same objects: offline gives the same
+    # the same objects: what offline fuses
+    assert len(admitted) == len(hover.telemetry) and all(a is s for s, a in admitted)
     summary = gate.summary()
     assert summary["telemetry_check"] == "fused: aligned" and float(summary["telemetry_agreement"]) > 0.9
     assert gate.changed is False  # the second check confirmed the first

@@ -10,9 +10,10 @@ position along their principal axis. How exact this is shows by leaving each
 truth point out and predicting it from the others (``loo_rmse_mm``).
 
 ``python -m bladevib_ros.bench.points [--quick]`` writes docs/bench/points.md:
-the dev sessions in ``../shared/data/dev_sessions`` (quick: the shorter one)
-and the bundled demo, as proposed and with the one edit the file asks for
-(``reference_length_mm``, here the demo's own).
+the dev sessions in ``../shared/data/dev_sessions`` (quick: the shorter one),
+the bundled demo and the scenes ideal and complex_background (quick: ideal), these
+as proposed and with the one edit the file asks for (``reference_length_mm``, the
+true distance of the proposed F1 and F2).
 """
 from __future__ import annotations
 
@@ -80,15 +81,25 @@ ROOT = Path(__file__).resolve().parents[2]
 DEV_SESSIONS = ROOT.parent / "shared" / "data" / "dev_sessions"
 
 
-def evaluate(session: Path, work: Path, reference_mm: float | None = None) -> list[dict]:
+def true_reference_mm(session: Path, points_file: Path) -> float:
+    """The true F1–F2 distance (mm) of a points file on a project scene: their pixel distance times the
+    scene's ``mm_per_px_fixed`` (the tower plane's scale in the first frame)."""
+    f1, f2 = ((p.x, p.y) for p in load_points(points_file).fixed[:2])
+    mm_per_px = float(yaml.safe_load((session / "scene.yaml").read_text())["mm_per_px_fixed"])
+    return float(np.hypot(f1[0] - f2[0], f1[1] - f2[1])) * mm_per_px
+
+
+def evaluate(session: Path, work: Path, with_reference: bool = False) -> list[dict]:
     """Propose points for ``session`` into ``work``, analyse with them, ρ per blade point against the truth.
 
-    ``reference_mm``: written into the proposed file as ``reference_length_mm`` before the analysis.
+    ``with_reference``: the one edit the file asks for, the true F1–F2 distance (:func:`true_reference_mm`)
+    written in as ``reference_length_mm`` before the analysis.
     """
     work.mkdir(parents=True, exist_ok=True)
     bladevib = [sys.executable, "-m", "bladevib_ros.cli"]
     points_file = work / "points.yaml"
     subprocess.run(bladevib + ["points", str(session), "--out", str(points_file)], check=True, capture_output=True)
+    reference_mm = true_reference_mm(session, points_file) if with_reference else None
     if reference_mm is not None:
         text = points_file.read_text().replace("measure_axis:", f"reference_length_mm: {reference_mm}\nmeasure_axis:", 1)
         points_file.write_text(text)
@@ -118,20 +129,30 @@ def table(rows: list[dict]) -> str:
     return "\n".join(lines)
 
 
+SCENES = ("ideal", "complex_background")  # the project's simulated scenes (bladevib simulate), SCENE_S long
+SCENE_S = 20.0
+
+
 def run(quick: bool = False) -> str:
+    from bladevib_ros.sim import ensure_session
+
     sessions = [DEV_SESSIONS / "dev_illumination_clutter"] + ([] if quick else [DEV_SESSIONS / "dev_hardmount_ambient"])
-    demo = ROOT / "bags" / "demo"
+    simulated = [ROOT / "bags" / "demo"] + [ensure_session(s, duration_s=SCENE_S) for s in SCENES[:1 if quick else None]]
     rows = []
     with tempfile.TemporaryDirectory() as tmp:
         for s in sessions:
             if s.is_dir():
                 rows += evaluate(s, Path(tmp) / s.name)
-        rows += evaluate(demo, Path(tmp) / "demo")
-        rows += evaluate(demo, Path(tmp) / "demo_ref", load_points(demo / "points.yaml").reference_length_mm)
+        for s in simulated:
+            rows += evaluate(s, Path(tmp) / s.name)
+            rows += evaluate(s, Path(tmp) / f"{s.name}_ref", with_reference=True)
     return ("## Proposed points against the truth\n\n"
             "`bladevib points SESSION --out points.yaml`, then `bladevib analyze SESSION --points points.yaml`; "
             "ρ, RMSE along measure_axis against the cantilever-mode truth at each proposed point (module docstring); "
-            "LOO: the truth reconstruction's own error at the truth points.\n\n" + table(rows) + "\n")
+            "LOO: the truth reconstruction's own error at the truth points. Simulated scenes "
+            f"({', '.join(SCENES)}: {SCENE_S:g} s) and the demo also with the one edit the file asks for, "
+            "`reference_length_mm` (the true distance of the proposed F1 and F2): without it the scale and the tower-to-blade depth ratio come "
+            "from the rangefinder alone.\n\n" + table(rows) + "\n")
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -13,9 +13,12 @@
    ``D``: high only where something oscillates in the layer's own
    coordinates. An edge of contrast ``|∇I|`` moved by ``d`` changes the grey
    level by ``∇I·d``, so ``D/|∇I|`` is the RMS motion across the edge in
-   pixels. The blade is the largest connected region that oscillates against
-   every layer; the structure's layer is the one whose corners lie nearest to
-   it (hub, nacelle, tower).
+   pixels. A layer whose corners move against the largest one mostly not in
+   common (a cantilever's motion grows towards its tip; parallax is nearly a
+   common translation) is the blade's texture, not a layer. The blade is the
+   largest connected region that oscillates against every layer; the
+   structure's layer is the one it oscillates least against (the blade rides
+   on hub, nacelle and tower; against a backdrop the parallax adds).
 3. **Points.** Blade points: in each of ``blade_points`` bins along the
    blade's span, tip first, where the motion is at least ``min_motion_share``
    of the tip's, the edge pixel (normal within ``edge_alignment`` of the
@@ -60,6 +63,7 @@ class ProposalParams:
     min_gradient: float = 4.0  # grey levels per px (Sobel / 8, blurred) below which a pixel is no edge  # grey levels per px (Sobel / 8) below which a pixel is no edge
     moving_floor_px: float = 0.3  # RMS motion across an edge below which it is not measurably moving
     fixed_min_ratio: float = 0.25  # structure-tensor λmin/λmax of a fixed template (the tracker's edges: < 0.1)
+    vibrating_share: float = 0.2  # RMS share of a layer's relative motion not common to its corners: it vibrates
     min_motion_share: float = 0.4  # of the blade's largest motion (99th percentile): ρ 0.976 at 30 % in clutter
     edge_alignment: float = 0.8  # |n·a| of a blade edge: its normal within ~37° of the motion direction
     border_margin_px: int = 24  # kept free beyond a template's half size, for the drift to come
@@ -88,20 +92,22 @@ def propose_points(frames: list[np.ndarray], params: ProposalParams | None = Non
     layers, members = _layers(p0, tracks, keep, prm, np.random.default_rng(0))
     if not layers:
         raise ValueError(f"too few corners tracked through the first {len(frames)} frames to see the scene's motion")
-    big = [i for i, m in enumerate(members) if len(m) >= prm.layer_share * max(map(len, members))]
+    rigid = [i for i in range(len(layers))
+             if i == 0 or not _vibrates(p0[members[i]], tracks[members[i]], layers[0], prm)]
+    big = [i for i in rigid if len(members[i]) >= prm.layer_share * max(len(members[j]) for j in rigid)]
     # blurred, an edge's grey level stays linear in its motion further: unblurred, a soft blade edge moved by
     # 2 px saturated below a sharp tower edge's fit jitter (bags/demo: the tower's edge was taken for the blade)
     soft = [cv2.GaussianBlur(f.astype(np.float32), (0, 0), prm.blur_px) for f in frames]
     gx, gy = (cv2.Sobel(soft[0], cv2.CV_32F, *d, ksize=3) / 8 for d in ((1, 0), (0, 1)))
     grad = np.hypot(gx, gy)
     edgel = grad >= prm.min_gradient
-    oscillation = {i: _oscillation(soft, layers[i]) for i in big}
-    against_all = np.min(list(oscillation.values()), axis=0)
-    moves = edgel & (against_all >= prm.moving_floor_px * grad)
-    blade = _largest_region(moves, np.where(moves, against_all / np.maximum(grad, 1e-6), 0), 2 * prm.blade_size_px)
-    if blade.sum() < 10:
-        raise ValueError(f"nothing moves measurably (>= {prm.moving_floor_px} px RMS) in the first {len(frames)} frames")
-    structure = max(big, key=lambda i: _closeness(p0[members[i]], blade, 3 * prm.blade_size_px))
+    oscillation = {i: _oscillation(soft, layers[i]) for i in rigid}
+    blade = _moving_region(edgel, grad, [oscillation[i] for i in big], len(frames), prm)
+    # the blade rides on the structure (hub, nacelle, tower): against it only the vibration is left, against a
+    # backdrop the parallax too (complex_background: the backdrop's corners outnumbered the tower's 150 to 1)
+    structure = min(rigid, key=lambda i: float(np.median(oscillation[i][blade] / grad[blade])))
+    if structure not in big:
+        blade = _moving_region(edgel, grad, [oscillation[i] for i in big + [structure]], len(frames), prm)
     detrended = oscillation[structure]
     motion_px = np.where(edgel, detrended / np.maximum(grad, 1e-6), 0.0)
     direction = _principal(np.column_stack([gx[blade], gy[blade]]) * detrended[blade, None])
@@ -109,7 +115,7 @@ def propose_points(frames: list[np.ndarray], params: ProposalParams | None = Non
     edge = np.zeros_like(blade)
     edge[blade] = np.abs(np.column_stack([gx[blade], gy[blade]]) @ direction) >= prm.edge_alignment * grad[blade]
     edge &= motion_px >= prm.moving_floor_px
-    blade_xy = _blade_points(edge, motion_px, detrended, prm)
+    blade_xy = _blade_points(edge, motion_px, detrended, np.abs(gx * direction[0] + gy * direction[1]), direction, prm)
     resid = _residual(p0, tracks, layers[structure])
     rms = np.sqrt(np.mean(np.sum(resid**2, axis=2), axis=1))
     fixed_xy = _fixed_points(first, p0[keep & (rms <= prm.rigid_px)], blade, prm)
@@ -229,6 +235,38 @@ def _oscillation(frames: list[np.ndarray], layer: np.ndarray) -> np.ndarray:
     return np.where(valid, detrended, 0).astype(np.float32)
 
 
+def _vibrates(p0: np.ndarray, tracks: np.ndarray, reference: np.ndarray, prm: ProposalParams) -> bool:
+    """Whether a layer's corners vibrate rather than sit on a rigid layer at another depth.
+
+    Relative to the ``reference`` layer (the largest), the residual motion
+    ``r_n(t)`` of corner n, less its quadratic trend in time, is split into the
+    layer's common translation ``u(t) = mean_n r_n(t)`` and the rest. Parallax
+    between rigid layers is nearly a common translation; a cantilever's motion
+    grows from its root to its tip, so much of it is not common
+    (scene ideal: a textured blade's corners formed a layer, 49 % not common;
+    complex_background's tower against its backdrop: 4 %).
+    """
+    r = _residual(p0, tracks, reference)
+    n = r.shape[1]
+    t = np.linspace(-1.0, 1.0, n)
+    basis = np.linalg.qr(np.column_stack([np.ones(n), t, t * t]))[0]
+    r = r - np.einsum("kb,nbc->nkc", basis, np.einsum("kb,nkc->nbc", basis, r))
+    common = r.mean(axis=0)
+    total = float(np.sum(r**2))
+    return total > 0 and float(np.sum((r - common) ** 2)) > prm.vibrating_share**2 * total
+
+
+def _moving_region(edgel: np.ndarray, grad: np.ndarray, oscillations: list[np.ndarray], n_frames: int,
+                   prm: ProposalParams) -> np.ndarray:
+    """The blade: the largest connected group of edge pixels that oscillate against every one of the layers."""
+    against_all = np.min(oscillations, axis=0)
+    moves = edgel & (against_all >= prm.moving_floor_px * grad)
+    blade = _largest_region(moves, np.where(moves, against_all / np.maximum(grad, 1e-6), 0), 2 * prm.blade_size_px)
+    if blade.sum() < 10:
+        raise ValueError(f"nothing moves measurably (>= {prm.moving_floor_px} px RMS) in the first {n_frames} frames")
+    return blade
+
+
 def _largest_region(mask: np.ndarray, weight: np.ndarray, reach_px: int) -> np.ndarray:
     """The pixels of ``mask`` in its connected group (within ``reach_px``) of largest total ``weight``."""
     grown = cv2.dilate(mask.astype(np.uint8), cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (reach_px, reach_px)))
@@ -237,13 +275,6 @@ def _largest_region(mask: np.ndarray, weight: np.ndarray, reach_px: int) -> np.n
     if total.size == 0:
         return mask
     return mask & (labels == int(np.argmax(total)))
-
-
-def _closeness(corners: np.ndarray, region: np.ndarray, scale_px: float) -> float:
-    """Σ exp(−distance / scale) of the corners to ``region``: the structure's layer holds the blade's neighbours
-    (hub, nacelle, tower); a backdrop's corners lie mostly elsewhere."""
-    dist = cv2.distanceTransform((~region).astype(np.uint8), cv2.DIST_L2, 5)
-    return float(np.sum(np.exp(-dist[corners[:, 1].astype(int), corners[:, 0].astype(int)] / scale_px)))
 
 
 def _principal(v: np.ndarray) -> np.ndarray:
@@ -263,8 +294,8 @@ def _inside(xy: np.ndarray, size: int, shape: tuple[int, int], margin: int) -> n
     return (xy[:, 0] >= half) & (xy[:, 0] <= shape[1] - 1 - half) & (xy[:, 1] >= half) & (xy[:, 1] <= shape[0] - 1 - half)
 
 
-def _blade_points(edge: np.ndarray, motion_px: np.ndarray, detrended: np.ndarray,
-                  prm: ProposalParams) -> list[tuple[float, float]]:
+def _blade_points(edge: np.ndarray, motion_px: np.ndarray, detrended: np.ndarray, contrast: np.ndarray,
+                  direction: np.ndarray, prm: ProposalParams) -> list[tuple[float, float]]:
     """(x, y) of the blade points, tip first: the stretch of span where the motion is a fair share of the tip's
     is cut into bins, and in each the edge pixel that oscillates most (contrast times motion) is taken.
 
@@ -284,7 +315,11 @@ def _blade_points(edge: np.ndarray, motion_px: np.ndarray, detrended: np.ndarray
     t = (xy - xy.mean(axis=0)) @ axis
     if np.corrcoef(t, m)[0, 1] < 0:
         t = -t  # t grows towards the tip
-    lo, hi = float(t[fair].min()), float(t[fair].max())
+    # a template over the edge's end (the tip) holds the end's edge too: at least half a template inside
+    half = prm.blade_size_px / 2
+    lo, hi = max(float(t[fair].min()), float(t.min()) + half), min(float(t[fair].max()), float(t.max()) - half)
+    if hi < lo:
+        lo = hi = 0.5 * (lo + hi)
     bins = min(prm.blade_points, max(1, int((hi - lo) // prm.blade_size_px)))
     limits = np.linspace(hi, lo, bins + 1)
     chosen: list[tuple[float, float]] = []
@@ -293,8 +328,28 @@ def _blade_points(edge: np.ndarray, motion_px: np.ndarray, detrended: np.ndarray
         sel = [i for i in sel if all(np.hypot(*(xy[i] - c)) >= prm.blade_size_px for c in chosen)]
         if sel:
             i = max(sel, key=lambda j: d[j])
-            chosen.append((float(xy[i, 0]), float(xy[i, 1])))
+            chosen.append(_on_ridge(xy[i], contrast, direction, prm.blade_size_px // 4, 2 * prm.blur_px + 1))
     return chosen
+
+
+def _on_ridge(xy: np.ndarray, contrast: np.ndarray, direction: np.ndarray, reach_px: int,
+             profile_px: float) -> tuple[float, float]:
+    """``xy``, or the pixel of largest ``contrast`` (across the motion) within ``reach_px`` along ``direction``
+    when that is more than ``profile_px`` away (``xy`` is then off the edge's blurred profile).
+
+    Beside an edge in front of a textured backdrop, the pixels the edge covers and uncovers oscillate as
+    much as the edge (complex_background: 8 px out, on the backdrop, ρ 0.005); the edge is the contrast
+    ridge. On the profile the pixel that oscillates most is kept (dev_illumination_clutter: moved 1-3 px
+    onto the ridge, ρ fell from 0.9965 to 0.989 towards the root).
+    """
+    steps = np.arange(-reach_px, reach_px + 1)[:, None] * direction[None, :]
+    cand = np.rint(xy[None, :] + steps).astype(int)
+    h, w = contrast.shape
+    cand = cand[(cand[:, 0] >= 0) & (cand[:, 0] < w) & (cand[:, 1] >= 0) & (cand[:, 1] < h)]
+    best = cand[int(np.argmax(contrast[cand[:, 1], cand[:, 0]]))]
+    if np.hypot(*(best - xy)) <= profile_px:
+        return float(xy[0]), float(xy[1])
+    return float(best[0]), float(best[1])
 
 
 def _fixed_points(img: np.ndarray, corners: np.ndarray, blade: np.ndarray,

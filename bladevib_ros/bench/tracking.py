@@ -3,7 +3,8 @@
 Truth comes from the data themselves:
 - real tracking sequences with ground-truth boxes (``tracking_dev``, :mod:`bladevib_ros.bench.otb`),
   against OpenCV CSRT and KCF in the same run;
-- the independent renderer's sessions (``dev_sessions``), end to end through ``bladevib analyze``;
+- the independent renderer's sessions (``dev_sessions``), end to end through ``bladevib analyze``, and the
+  tracker alone against the image positions their truth implies (:mod:`bladevib_ros.bench.dev_truth`);
 - real texture (first frame of the tuning-fork video, shared data) moved by exact
   band-limited (Fourier) fractional translations, noise-free or with sensor noise + JPEG;
 - pyidi's synthetic sub-pixel frames (``subpixel_synthetic``, imposed 0.01–0.2 px motion);
@@ -356,6 +357,36 @@ def dev_sessions_section() -> str:
             + "\n".join(rows) + "\n\n| session | modes: true Hz → identified |\n|---|---|\n" + "\n".join(modes) + "\n")
 
 
+def dev_tracking_section() -> str:
+    """The tracker alone on the dev sessions (``bladevib track``'s path), scored against the image positions their
+    camera and displacement truth imply (:mod:`bladevib_ros.bench.dev_truth`)."""
+    from bladevib_ros.bench.dev_truth import tracking_errors
+    from bladevib_ros.io.bag import SessionBag
+    from bladevib_ros.io.points import load_points
+    from bladevib_ros.io.rectified import bag_frames
+
+    rows = []
+    for bag in sorted(p for p in DEV_SESSIONS.glob("*") if (p / "metadata.yaml").is_file()):
+        pts = load_points(bag / "points.yaml")
+        tracker = MultiPointTracker(pts)
+        with SessionBag(bag) as session:
+            frames = [tracker.update(grey, stamp_ns) for stamp_ns, grey in bag_frames(session)]
+        for pid, e in tracking_errors(bag, frames, pts.ids, tracker.edge_normal).items():
+            i = pts.ids.index(pid)
+            kind = "2-D (x, y)" if e.ndim == 2 else "edge, across → x"
+            rms = (" / ".join(f"{np.sqrt(np.mean(e[:, k] ** 2)):.3f}" for k in (0, 1)) if e.ndim == 2
+                   else f"{np.sqrt(np.mean(e ** 2)):.3f}")
+            rows.append(f"| {bag.name} | {pid} | {kind} | {rms} | {100 * np.mean([f.valid[i] for f in frames]):.1f} % |")
+    if not rows:
+        return ""
+    return ("\n### The tracker alone on the dev sessions\n\n"
+            "Each point's tracked position (`bladevib track`'s path: rectification, tracking, no drift compensation) "
+            "against the position its session's `camera_truth.csv` and `ground_truth.csv` imply in every frame, "
+            "relative to the first frame; RMS in px. Blade edges across the edge, in px along x (the along-edge "
+            "coordinate is a prediction). The rest of analyze's error above is the drift compensation's.\n\n"
+            "| session | point | measured | RMS px | valid |\n|---|---|---|---|---|\n" + "\n".join(rows) + "\n")
+
+
 SPEED_SIZE = (720, 1280)  # h, w
 
 
@@ -416,7 +447,7 @@ def speed_section(quick: bool) -> str:
 
 
 def run(quick: bool) -> str:
-    parts = [otb.section(with_opencv=True), dev_sessions_section(), subpixel_section(quick), pyidi_section(), drift_section(quick),
+    parts = [otb.section(with_opencv=True), dev_sessions_section() + dev_tracking_section(), subpixel_section(quick), pyidi_section(), drift_section(quick),
              robustness_section(quick), speed_section(quick)]
     return "\n".join(parts)
 

@@ -1,0 +1,48 @@
+"""The image positions implied by an independent-renderer session's truth, and the tracker scored against them.
+
+``bladevib analyze`` scores displacements, which mix the tracker's error with the drift compensation's. The
+sessions' ``camera_truth.csv`` (pose per frame) and ``ground_truth.csv`` (blade displacement) give where every
+point lies in each rectified frame, so the tracker alone can be scored: fixed points in 2-D, blade edges across
+the edge (their along-edge coordinate is a prediction, :mod:`bladevib_ros.core.tracker`), in px along the
+measure axis x.
+"""
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import yaml
+from scipy.spatial.transform import Rotation
+
+
+def true_positions(session: Path, n: int | None = None) -> dict[str, np.ndarray]:
+    """(n, 2) rectified image position of every point per frame: the structure plane at the scene's distance, blade
+    points displaced along x by ground_truth.csv, seen from camera_truth.csv's poses (camera of frame 0 = world,
+    camera-to-world rotation vectors)."""
+    scene = yaml.safe_load((session / "scene.yaml").read_text())
+    k = np.array(scene["truth"]["camera"]["P"])[:, :3]
+    cam = np.genfromtxt(session / "camera_truth.csv", delimiter=",", names=True)[:n]
+    gt = np.genfromtxt(session / "ground_truth.csv", delimiter=",", names=True)[:n]
+    rot = Rotation.from_rotvec(np.radians(np.column_stack([cam["rot_x_deg"], cam["rot_y_deg"], cam["rot_z_deg"]])))
+    centre = np.column_stack([cam["cam_x_m"], cam["cam_y_m"], cam["cam_z_m"]])
+    out = {}
+    for p in scene["truth"]["points"]:
+        world = np.tile(scene["turbine"]["distance_m"] * np.linalg.solve(k, [p["x"], p["y"], 1.0]), (len(cam), 1))
+        if p["role"] == "blade":
+            world[:, 0] += gt[f"{p['id']}_dx_mm"] / 1000.0
+        uvw = rot.inv().apply(world - centre) @ k.T
+        out[p["id"]] = uvw[:, :2] / uvw[:, 2:]
+    return out
+
+
+def tracking_errors(session: Path, frames: list, ids: list[str], edge_normal: np.ndarray) -> dict[str, np.ndarray]:
+    """Per point, the tracker's error relative to its first frame in the valid frames: (m, 2) px for a 2-D point,
+    (m,) px along x for an edge (across the edge divided by the normal's x component)."""
+    truth = true_positions(session, len(frames))
+    out = {}
+    for i, pid in enumerate(ids):
+        e = np.column_stack([[f.x[i] for f in frames], [f.y[i] for f in frames]]) - truth[pid]
+        e = (e - e[0])[np.array([f.valid[i] for f in frames])]
+        n = edge_normal[i]
+        out[pid] = (e @ n) / n[0] if np.isfinite(n).all() else e
+    return out

@@ -106,8 +106,8 @@ def _address(out_path: Path, proc: subprocess.Popen, timeout_s: float = 120.0) -
     raise RuntimeError(f"no console address line: {out_path.read_text()[-500:]}")
 
 
-def cpu_per_frame_ms(cmd: list[str], probe: Probe, console: bool, workdir: Path) -> float:
-    """CPU ms of the graph process per displacement over the playback window (probe arrivals)."""
+def cpu_per_frame_ms(cmd: list[str], probe: Probe, console: bool, workdir: Path) -> tuple[float, float]:
+    """(CPU ms of the graph process per displacement, displacements per second) over the playback window."""
     probe.reset()
     out_path = workdir / "out.txt"
     samples = []
@@ -124,7 +124,36 @@ def cpu_per_frame_ms(cmd: list[str], probe: Probe, console: bool, workdir: Path)
     t0, t1 = probe.image_ns[stamps[0]], probe.displacement_ns[stamps[-1]]
     inside = [s for s in samples if t0 <= s[0] <= t1]
     frames = sum(t0 <= probe.displacement_ns[s] <= t1 for s in stamps)
-    return 1e3 * (inside[-1][1] - inside[0][1]) / frames * (t1 - t0) / (inside[-1][0] - inside[0][0])
+    if len(inside) < 2 or not frames:  # the probe saw (almost) nothing: no figure rather than a wrong one
+        return float("nan"), float("nan")
+    cpu_ms = 1e3 * (inside[-1][1] - inside[0][1]) / frames * (t1 - t0) / (inside[-1][0] - inside[0][0])
+    return cpu_ms, frames / ((t1 - t0) * 1e-9)
+
+
+def per_second_ms(bag: Path) -> float:
+    """CPU ms per second of the console's work that follows the clock, not the frames (same process as the runs):
+    5 overlays (draw + JPEG of a 720p frame) and 5 ``/events`` updates (state with 20 s of 60 fps traces of
+    the 7 points' blade points, spectrum, JSON)."""
+    from bladevib_ros.core.types import DisplacementFrame, TrackFrame
+    from bladevib_ros.io.points import load_points
+    from bladevib_ros.report.overlay import draw_overlay, encode_jpeg
+    from bladevib_ros.web.console_state import ConsoleState
+
+    points = load_points(bag / "points.yaml")
+    ids = [p.id for p in points.blade]
+    n = len(points.points)
+    tracks = TrackFrame(0, np.array([p.x for p in points.points]), np.array([p.y for p in points.points]), np.ones(n),
+                        np.full(n, 0.9), np.ones(n, bool))
+    image = (np.random.default_rng(0).random((720, 1280)) * 255).astype(np.uint8)  # noise: the dearest JPEG
+    st = ConsoleState(points)
+    for k in range(1200):
+        st.add_displacement(DisplacementFrame(k * 16_666_667, ids, np.sin(np.arange(len(ids)) + k / 10), np.zeros(len(ids)),
+                                              np.ones(len(ids), bool)))
+    t0 = time.process_time()
+    for _ in range(20):
+        encode_jpeg(draw_overlay(image, points, tracks, 9.0), 80)
+        json.dumps(st.update(st.update(0)["cursor"] - 12))  # an update: the 12 samples of 0.2 s at 60 fps
+    return 1e3 * (time.process_time() - t0) / 20 * 5
 
 
 def midpoints(url: str) -> list[tuple[float, float]]:
@@ -248,20 +277,29 @@ def replay_check(bag: Path, params: Path, workdir: Path) -> dict:
     return result
 
 
-def report(graph_ms: list[float], console_ms: list[float], page: list[float], node: list[float], replay: dict,
-           load_before: str, load_after: str) -> str:
-    g, c = float(np.median(graph_ms)), float(np.median(console_ms))
+def report(graph: list[tuple[float, float]], console: list[tuple[float, float]], clock_ms: float, page: list[float],
+           node: list[float], replay: dict, load_before: str, load_after: str) -> str:
+    g, c = (float(np.nanmedian([ms for ms, _ in runs])) for runs in (graph, console))
+    fps = float(np.nanmedian([f for _, f in console]))
+    per_frame = c - g - clock_ms / fps  # what follows the frames, the clock's share taken out
+    extra_60 = (per_frame * 60 + clock_ms) / (g * 60)
     return (
         "## Live console (`bench/console.py`)\n\n"
         f"Session `{SCENE}`, {DURATION_S:g} s, 1280x720 at 60 fps, 7 points; {load_before} before, {load_after} after "
         "(2 shared cores: compare the ratios, not the absolute times).\n\n"
         "**CPU** (lockstep, nothing dropped; CPU time of the graph process over the playback window per displacement, "
         "runs alternated):\n\n"
-        "| case | runs [ms/frame] | median [ms/frame] |\n|---|---|---|\n"
-        f"| `bladevib graph` | {', '.join(fmt(v, 1) for v in graph_ms)} | {fmt(g, 1)} |\n"
-        f"| `bladevib console` (+ overlay, console, an `/events` client fetching every frame) | "
-        f"{', '.join(fmt(v, 1) for v in console_ms)} | {fmt(c, 1)} |\n\n"
-        f"Extra CPU of console + overlay: **{100 * (c / g - 1):+.1f} %** (target ≤ 10 %).\n\n"
+        "| case | runs [ms/frame] | frames/s | median [ms/frame] |\n|---|---|---|---|\n"
+        f"| `bladevib graph` | {', '.join(fmt(v, 1) for v, _ in graph)} | {', '.join(fmt(f, 1) for _, f in graph)} "
+        f"| {fmt(g, 1)} |\n"
+        f"| `bladevib console` (+ the console node, an `/events` client fetching every frame) | "
+        f"{', '.join(fmt(v, 1) for v, _ in console)} | {', '.join(fmt(f, 1) for _, f in console)} | {fmt(c, 1)} |\n\n"
+        f"In lockstep here the graph runs at {fps:.1f} frames/s, so the console's work that follows the clock "
+        f"(5 overlays and 5 `/events` updates a second: {clock_ms:.1f} ms of CPU per second, timed in the bench "
+        f"process) is charged to {fps:.1f} frames instead of 60: extra per frame measured {c - g:+.1f} ms = "
+        f"{per_frame:.2f} ms per frame + {clock_ms:.1f} ms/s ÷ {fps:.1f} frames/s. At 60 fps that is "
+        f"({per_frame:.2f} × 60 + {clock_ms:.1f}) ms/s against the graph's {g:.1f} × 60 ms/s: "
+        f"**{100 * extra_60:+.1f} % extra CPU** (target ≤ 10 %; lockstep as measured: {100 * (c / g - 1):+.1f} %).\n\n"
         "**Click → first displacement** (console at real time, clicks 2 s apart):\n\n"
         "| | each click [s] | median [s] |\n|---|---|---|\n"
         f"| on the page (`/events` update carrying the new point) | {', '.join(fmt(v, 2) for v in page)} | "
@@ -292,22 +330,23 @@ def run(quick: bool = False) -> str:
         work = Path(tmp)
         lockstep = params_file(work, 0.0, DURATION_S)  # waits for the probe (min_subscribers: 2)
         probe = Probe(bag)
-        graph_ms, console_ms = [], []
+        graph, console = [], []
         try:
             for _ in range(repeats):
-                graph_ms.append(cpu_per_frame_ms(_cli("graph", "--bag", str(bag), "--params", str(lockstep)), probe,
-                                                 False, work))
-                console_ms.append(cpu_per_frame_ms(_cli("console", str(bag), "--params", str(lockstep), "--rate", "0"),
-                                                   probe, True, work))
+                graph.append(cpu_per_frame_ms(_cli("graph", "--bag", str(bag), "--params", str(lockstep)), probe,
+                                              False, work))
+                console.append(cpu_per_frame_ms(_cli("console", str(bag), "--params", str(lockstep), "--rate", "0"),
+                                                probe, True, work))
         finally:
             probe.close()
+        clock_ms = per_second_ms(bag)
         plain = params_file(work, 1.0, DURATION_S)
         doc = yaml.safe_load(plain.read_text())
         doc["/**/bag_player"]["ros__parameters"].pop("min_subscribers")  # no probe from here on
         plain.write_text(yaml.safe_dump(doc))
         page, node = click_latencies(bag, plain, work, 2 if quick else 4)
         replay = replay_check(bag, plain, work)
-    return report(graph_ms, console_ms, page, node, replay, load_before, load_line())
+    return report(graph, console, clock_ms, page, node, replay, load_before, load_line())
 
 
 def main(argv: list[str] | None = None) -> int:

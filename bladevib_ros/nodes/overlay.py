@@ -29,7 +29,6 @@ from collections import deque
 
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from geometry_msgs.msg import Point, Vector3Stamped
-from rclpy.node import Node
 from rclpy.qos import QoSProfile
 from sensor_msgs.msg import CompressedImage, Image, JointState, PointCloud2
 from std_msgs.msg import ColorRGBA
@@ -86,7 +85,7 @@ class OverlayNode(LeanNode):
         self._pub_modes = self.create_publisher(JointState, "plot/modes", PUBLISHER_DEPTH)
         # The per-frame topics are taken by a node that is in no executor, and drained at rate_hz: as
         # callbacks, four more executor turns per frame cost the one-process graph more than the work itself.
-        self._tap = Node(f"{name}_tap", context=self.context, start_parameter_services=False, enable_rosout=False)
+        self._tap = LeanNode(f"{name}_tap", context=self.context, start_parameter_services=False, enable_rosout=False)
         self._taps = {topic: self._tap.create_subscription(msg_type, topic, lambda _: None, _qos(depth))
                       for topic, msg_type, depth in TAPPED}
         self.create_timer(1.0 / self.rate_hz, self._drain)

@@ -58,7 +58,6 @@ class ProposalParams:
     homography_corners: int = 40  # fewer corners in a layer: an affine map per frame instead of a homography
     max_layers: int = 3
     ransac_samples: int = 300
-    layer_share: float = 0.25  # a layer with fewer corners than this share of the largest one's is ignored
     blur_px: float = 1.5  # σ of the Gaussian blur of the frames whose grey levels show the motion
     min_gradient: float = 4.0  # grey levels per px (Sobel / 8, blurred) below which a pixel is no edge  # grey levels per px (Sobel / 8) below which a pixel is no edge
     moving_floor_px: float = 0.3  # RMS motion across an edge below which it is not measurably moving
@@ -94,7 +93,6 @@ def propose_points(frames: list[np.ndarray], params: ProposalParams | None = Non
         raise ValueError(f"too few corners tracked through the first {len(frames)} frames to see the scene's motion")
     rigid = [i for i in range(len(layers))
              if i == 0 or not _vibrates(p0[members[i]], tracks[members[i]], layers[0], prm)]
-    big = [i for i in rigid if len(members[i]) >= prm.layer_share * max(len(members[j]) for j in rigid)]
     # blurred, an edge's grey level stays linear in its motion further: unblurred, a soft blade edge moved by
     # 2 px saturated below a sharp tower edge's fit jitter (bags/demo: the tower's edge was taken for the blade)
     soft = [cv2.GaussianBlur(f.astype(np.float32), (0, 0), prm.blur_px) for f in frames]
@@ -102,12 +100,12 @@ def propose_points(frames: list[np.ndarray], params: ProposalParams | None = Non
     grad = np.hypot(gx, gy)
     edgel = grad >= prm.min_gradient
     oscillation = {i: _oscillation(soft, layers[i]) for i in rigid}
-    blade = _moving_region(edgel, grad, [oscillation[i] for i in big], len(frames), prm)
+    # against every rigid layer, however few its corners (complex_background: the tower's 8 against the
+    # backdrop's 1147; against the backdrop alone the tower's parallax joined the blade)
+    blade = _moving_region(edgel, grad, [oscillation[i] for i in rigid], len(frames), prm)
     # the blade rides on the structure (hub, nacelle, tower): against it only the vibration is left, against a
-    # backdrop the parallax too (complex_background: the backdrop's corners outnumbered the tower's 150 to 1)
+    # backdrop the parallax too
     structure = min(rigid, key=lambda i: float(np.median(oscillation[i][blade] / grad[blade])))
-    if structure not in big:
-        blade = _moving_region(edgel, grad, [oscillation[i] for i in big + [structure]], len(frames), prm)
     detrended = oscillation[structure]
     motion_px = np.where(edgel, detrended / np.maximum(grad, 1e-6), 0.0)
     direction = _principal(np.column_stack([gx[blade], gy[blade]]) * detrended[blade, None])

@@ -167,18 +167,24 @@ class BatchRun:
     load: float  # mean of the 1-min load average at start and end
 
 
-def _batch(bags: list[Path], workers: int, work: Path) -> BatchRun:
-    """``fleet analyze --workers N`` on ``bags`` in a fresh catalogue."""
+def _catalogue(bags: list[Path], folder: Path) -> Path:
+    """A catalogue of ``bags`` (one ``fleet add``: the inspections of one blade), made once for every batch."""
+    folder.mkdir(parents=True, exist_ok=True)
+    subprocess.run([sys.executable, "-m", "bladevib_ros.cli", "fleet", "add", *map(str, bags), "--turbine", "T0",
+                    "--blade", "A", "--date", "2024-06-01"], cwd=folder, check=True, capture_output=True)
+    return folder / "fleet.sqlite"
+
+
+def _batch(catalogue: Path, workers: int, work: Path) -> BatchRun:
+    """``fleet analyze --workers N`` on a fresh copy of ``catalogue``."""
     folder = work / f"w{workers}"
     shutil.rmtree(folder, ignore_errors=True)
     folder.mkdir(parents=True)
-    cli = [sys.executable, "-m", "bladevib_ros.cli", "fleet"]
-    for k, bag in enumerate(bags):
-        subprocess.run(cli + ["add", str(bag), "--turbine", f"T{k // 3}", "--blade", "ABC"[k % 3], "--date",
-                              "2024-06-01"], cwd=folder, check=True, capture_output=True)
+    shutil.copy(catalogue, folder / "fleet.sqlite")
     cpu0 = _children_cpu_s()
     start, load = time.perf_counter(), os.getloadavg()[0]
-    subprocess.run(cli + ["analyze", "--workers", str(workers)], cwd=folder, check=True, capture_output=True)
+    subprocess.run([sys.executable, "-m", "bladevib_ros.cli", "fleet", "analyze", "--workers", str(workers)],
+                   cwd=folder, check=True, capture_output=True)
     command_s, cpu_s = time.perf_counter() - start, _children_cpu_s() - cpu0
     with sqlite3.connect(folder / "fleet.sqlite") as db:
         first, last = db.execute("SELECT MIN(analysed_unix_s - elapsed_s), MAX(analysed_unix_s) FROM results "
@@ -197,8 +203,9 @@ def bench_throughput(n_sessions: int, repeats: int) -> str:
     bags = [ensure_session("ideal", seed=100 + k, **THROUGHPUT_SESSION) for k in range(n_sessions)]
     runs: list[BatchRun] = []
     with tempfile.TemporaryDirectory() as tmp:
+        catalogue = _catalogue(bags, Path(tmp) / "base")
         for _ in range(repeats):  # back to back, so that both see the same load
-            runs += [_batch(bags, 1, Path(tmp)), _batch(bags, 2, Path(tmp))]
+            runs += [_batch(catalogue, 1, Path(tmp)), _batch(catalogue, 2, Path(tmp))]
     spec = ", ".join(f"{k} {v:g}" for k, v in THROUGHPUT_SESSION.items())
     rows = "\n".join(f"| {r.workers} | {r.command_s:.1f} | {r.batch_s:.1f} | {r.cpu_s:.1f} | {r.load:.1f} |" for r in runs)
     med = {w: np.median([[r.command_s, r.batch_s, r.cpu_s] for r in runs if r.workers == w], axis=0) for w in (1, 2)}

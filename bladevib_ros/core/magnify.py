@@ -30,9 +30,10 @@ filtered is the amplitude-weighted phase, already smoothed by the Gaussian, at h
 each level's resolution (the Gaussian leaves nothing to alias there), so the
 frames waiting for their backward pass hold a quarter of the phase's pixels:
 memory depends on the band, the frame rate and the frame size, not on the
-video's length (720p, 3.5-6.5 Hz at 60 fps: 230 frames waiting). Each frame is output once the filter's impulse response past it has
-decayed (``Magnifier.delay_frames``), its pyramid and Riesz transform computed
-again from the frame (cheaper than keeping them).
+video's length (at 60 fps, 86 frames wait for 9-14 Hz, 230 for 3.5-6.5 Hz).
+Each frame is output once the filter's impulse response past it has decayed
+(``Magnifier.delay_frames``), its pyramid and Riesz transform computed again
+from the frame (cheaper than keeping them).
 """
 from __future__ import annotations
 

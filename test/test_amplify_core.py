@@ -75,6 +75,22 @@ def test_a_moving_edge_is_magnified_about_as_much_as_a_grating():
     assert 4.6 < gain < 5.05
 
 
+def test_a_flickering_light_is_not_magnified_into_motion():
+    from scipy import signal
+
+    t = np.arange(360) / FPS
+    slow = 1.5 * np.sin(2 * np.pi * 0.25 * t)  # out of the band
+    contrast = 1 + 0.3 * np.sin(2 * np.pi * 3.0 * t)  # in the band
+    x = np.arange(96)[None, :].repeat(32, 0)
+    frames = [(128 + 60 * c * np.cos(2 * np.pi * (x - d) / 8.0)).astype(np.float32) for d, c in zip(slow, contrast)]
+    mag = Magnifier((32, 96), MagnifyParams((2.0, 4.5), 5.0, FPS))
+    measured = grating_shift([m for _, _, m in mag.run(enumerate(frames))], 8.0)
+    in_band = signal.sosfiltfilt(signal.butter(4, (2.0, 4.5), "bandpass", fs=FPS, output="sos"), measured)
+    # weighted by each frame's own amplitude, the phase gave 0.97 px of in-band motion here
+    assert np.std(in_band[60:-60]) < 0.01
+    assert np.std(measured[60:-60]) / np.std(slow[60:-60]) == pytest.approx(1.0, abs=0.02)
+
+
 def test_block_filtfilt_is_sosfiltfilt_away_from_the_ends():
     from scipy import signal
 

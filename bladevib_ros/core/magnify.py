@@ -12,8 +12,11 @@ whose local phase phi along the local orientation theta moves with the image:
 a shift delta along theta changes phi by omega delta (omega: the band's spatial
 frequency). Per pixel the quaternion phase (phi cos theta, phi sin theta) is
 accumulated from frame-to-frame differences (q_t q_{t-1}^*, so that theta's sign
-flips do not wrap it), smoothed spatially weighted by the amplitude A (a
-Gaussian of ``sigma_px``), band-passed in time, and the band is shifted by
+flips do not wrap it), smoothed spatially weighted by the first frame's
+amplitude A_0 (a Gaussian of ``sigma_px``; the frames are aligned to the first,
+and a fixed weight keeps the filtered quantity linear in the phase: weighted by
+each frame's own amplitude, a flicker of the light times a slow phase became
+in-band motion), band-passed in time, and the band is shifted by
 (N - 1) x that phase: its in-band motion becomes N x, the rest stays. The
 low-pass residual of the pyramid is left as it is. The paper's 3-tap spatial approximation of the Riesz
 transform is not used: it under-estimates the quadrature part away from a period of
@@ -140,6 +143,7 @@ class _Level:
     def __init__(self, shape: tuple[int, int]):
         self.prev: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
         self.phase = np.zeros((2,) + shape, np.float32)  # (phi cos theta, phi sin theta)
+        self.amp0 = self.inv_weight = None  # the first frame's amplitude, 1 / its smoothed half-resolution
         self.multiplier = riesz_multiplier(shape)
         self.shape = shape
         self.half = ((shape[0] + 1) // 2, (shape[1] + 1) // 2)
@@ -150,10 +154,13 @@ class _Level:
         return 2 * self.half[0] * self.half[1]
 
     def weighted_phase(self, band: np.ndarray, sigma_px: float) -> np.ndarray:
-        """Accumulate the band's phase; G * (A phase) (G: the Gaussian) at half resolution, flat."""
+        """Accumulate the band's phase; G * (A_0 phase) (G: the Gaussian, A_0: the first frame's amplitude)
+        at half resolution, flat."""
         r1, r2 = riesz(band, self.multiplier)
         if self.prev is None:
             self.prev = (band, r1, r2)
+            self.amp0 = cv2.magnitude(band, cv2.magnitude(r1, r2))
+            self.inv_weight = 1.0 / (self._half(cv2.GaussianBlur(self.amp0, (0, 0), sigma_px)) + EPS)
         p0, p1, p2 = self.prev
         # q_t q_{t-1}^*: real part and the (i, j) part of the phase difference
         real = band * p0
@@ -169,27 +176,27 @@ class _Level:
         self.phase[0] += dphi * qx
         self.phase[1] += dphi * qy
         self.prev = (band, r1, r2)
-        amp = cv2.magnitude(band, cv2.magnitude(r1, r2))
-        size = (self.half[1], self.half[0])
-        return np.concatenate([cv2.resize(cv2.GaussianBlur(p * amp, (0, 0), sigma_px), size,
-                                          interpolation=cv2.INTER_AREA).ravel() for p in self.phase])
+        return np.concatenate([self._half(cv2.GaussianBlur(p * self.amp0, (0, 0), sigma_px)).ravel()
+                               for p in self.phase])
 
-    def shift(self, band: np.ndarray, filtered: np.ndarray, gain: float, sigma_px: float) -> np.ndarray:
+    def shift(self, band: np.ndarray, filtered: np.ndarray, gain: float) -> np.ndarray:
         """The band moved by ``gain`` x its band-passed phase (``filtered``: :meth:`weighted_phase`, filtered)."""
         r1, r2 = riesz(band, self.multiplier)
-        amp = cv2.magnitude(band, cv2.magnitude(r1, r2))
-        # the weight at the phase's resolution: divided there, the phase is the weighted mean it is meant to
-        # be (an edge's amplitude is a few pixels wide, and resampled once more than its weight, the phase
-        # of a moving edge came out 14 % short)
-        size, half = (self.shape[1], self.shape[0]), (self.half[1], self.half[0])
-        g = gain / (cv2.resize(cv2.GaussianBlur(amp, (0, 0), sigma_px), half, interpolation=cv2.INTER_AREA) + EPS)
-        pc, ps = (cv2.resize(f * g, size, interpolation=cv2.INTER_LINEAR) for f in filtered.reshape((2,) + self.half))
+        size = (self.shape[1], self.shape[0])
+        # divided by the weight at the phase's resolution: the weighted mean it is meant to be (an edge's
+        # amplitude is a few pixels wide; resampled once more than its weight, a moving edge's phase came out
+        # 4 % short)
+        pc, ps = (cv2.resize(f * self.inv_weight, size, interpolation=cv2.INTER_LINEAR) * gain
+                  for f in filtered.reshape((2,) + self.half))
         # real part of exp(n psi) (I + i R1 + j R2): the band shifted by psi along n
         psi = cv2.magnitude(pc, ps) + EPS
         shifted = pc * r1
         shifted += ps * r2
         shifted *= np.sin(psi) / psi
         return np.cos(psi) * band - shifted
+
+    def _half(self, image: np.ndarray) -> np.ndarray:
+        return cv2.resize(image, (self.half[1], self.half[0]), interpolation=cv2.INTER_AREA)
 
 
 class Magnifier:
@@ -234,11 +241,11 @@ class Magnifier:
         yield from self.flush()
 
     def _shift(self, filtered: list[np.ndarray]) -> list[tuple[object, np.ndarray, np.ndarray]]:
-        out, gain, sigma = [], self.params.factor - 1.0, self.params.sigma_px
+        out, gain = [], self.params.factor - 1.0
         for phase in filtered:
             tag, frame = self._waiting.popleft()
             pyr = laplacian_pyramid(frame.astype(np.float32), self.n_levels)
             parts = np.split(phase[0], self._ends[:-1])
-            bands = [lvl.shift(band, part, gain, sigma) for lvl, band, part in zip(self.levels, pyr[:-1], parts)]
+            bands = [lvl.shift(band, part, gain) for lvl, band, part in zip(self.levels, pyr[:-1], parts)]
             out.append((tag, frame, collapse(bands + [pyr[-1]])))
         return out

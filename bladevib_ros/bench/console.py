@@ -132,8 +132,8 @@ def cpu_per_frame_ms(cmd: list[str], probe: Probe, console: bool, workdir: Path)
 
 def per_second_ms(bag: Path) -> float:
     """CPU ms per second of the console's work that follows the clock, not the frames (same process as the runs):
-    5 overlays (draw + JPEG of a 720p frame) and 5 ``/events`` updates (state with 20 s of 60 fps traces of
-    the 7 points' blade points, spectrum, JSON)."""
+    5 overlays (draw + JPEG of a 720p frame), 10 ``/events`` updates (state with 20 s of 60 fps traces of
+    the 7 points' blade points, JSON) and one spectrum."""
     from bladevib_ros.core.types import DisplacementFrame, TrackFrame
     from bladevib_ros.io.points import load_points
     from bladevib_ros.report.overlay import draw_overlay, encode_jpeg
@@ -149,11 +149,15 @@ def per_second_ms(bag: Path) -> float:
     for k in range(1200):
         st.add_displacement(DisplacementFrame(k * 16_666_667, ids, np.sin(np.arange(len(ids)) + k / 10), np.zeros(len(ids)),
                                               np.ones(len(ids), bool)))
+    cursor = st.update(0)["cursor"] - 6  # an update: the 6 samples of 0.1 s at 60 fps
     t0 = time.process_time()
-    for _ in range(20):
-        encode_jpeg(draw_overlay(image, points, tracks, 9.0), 80)
-        json.dumps(st.update(st.update(0)["cursor"] - 12))  # an update: the 12 samples of 0.2 s at 60 fps
-    return 1e3 * (time.process_time() - t0) / 20 * 5
+    for _ in range(10):
+        for _ in range(5):
+            encode_jpeg(draw_overlay(image, points, tracks, 9.0), 80)
+        for _ in range(10):
+            json.dumps(st.update(cursor))  # the spectrum is computed in the first and then once a second
+        st._spectrum_at = None  # a new second: the spectrum again
+    return 1e3 * (time.process_time() - t0) / 10
 
 
 def midpoints(url: str) -> list[tuple[float, float]]:
@@ -277,6 +281,12 @@ def replay_check(bag: Path, params: Path, workdir: Path) -> dict:
     return result
 
 
+def _spread_pct(runs: list[tuple[float, float]]) -> float:
+    """(max - min) / median of a case's ms/frame, in % (NaN with one run)."""
+    ms = [m for m, _ in runs if np.isfinite(m)]
+    return 100 * (max(ms) - min(ms)) / float(np.median(ms)) if len(ms) > 1 else float("nan")
+
+
 def report(graph: list[tuple[float, float]], console: list[tuple[float, float]], clock_ms: float, page: list[float],
            node: list[float], replay: dict, load_before: str, load_after: str) -> str:
     g, c = (float(np.nanmedian([ms for ms, _ in runs])) for runs in (graph, console))
@@ -295,11 +305,13 @@ def report(graph: list[tuple[float, float]], console: list[tuple[float, float]],
         f"| `bladevib console` (+ the console node, an `/events` client fetching every frame) | "
         f"{', '.join(fmt(v, 1) for v, _ in console)} | {', '.join(fmt(f, 1) for _, f in console)} | {fmt(c, 1)} |\n\n"
         f"In lockstep here the graph runs at {fps:.1f} frames/s, so the console's work that follows the clock "
-        f"(5 overlays and 5 `/events` updates a second: {clock_ms:.1f} ms of CPU per second, timed in the bench "
+        f"(5 overlays, 10 `/events` updates and one spectrum a second: {clock_ms:.1f} ms of CPU per second, timed in the bench "
         f"process) is charged to {fps:.1f} frames instead of 60: extra per frame measured {c - g:+.1f} ms = "
         f"{per_frame:.2f} ms per frame + {clock_ms:.1f} ms/s ÷ {fps:.1f} frames/s. At 60 fps that is "
         f"({per_frame:.2f} × 60 + {clock_ms:.1f}) ms/s against the graph's {g:.1f} × 60 ms/s: "
-        f"**{100 * extra_60:+.1f} % extra CPU** (target ≤ 10 %; lockstep as measured: {100 * (c / g - 1):+.1f} %).\n\n"
+        f"**{100 * extra_60:+.1f} % extra CPU** (target ≤ 10 %; lockstep as measured: {100 * (c / g - 1):+.1f} %). "
+        f"Run to run the graph alone varies by {_spread_pct(graph):.0f} % here (the other users' load changes "
+        "between runs): a difference below that is noise.\n\n"
         "**Click → first displacement** (console at real time, clicks 2 s apart):\n\n"
         "| | each click [s] | median [s] |\n|---|---|---|\n"
         f"| on the page (`/events` update carrying the new point) | {', '.join(fmt(v, 2) for v in page)} | "
@@ -307,8 +319,8 @@ def report(graph: list[tuple[float, float]], console: list[tuple[float, float]],
         f"| at the console node (displacement message) | {', '.join(fmt(v, 2) for v in node)} | "
         f"{fmt(float(np.nanmedian(node)), 2)} |\n\n"
         "Target ≤ 0.5 s. A click applies from the newest tracked frame + `lead_s` (0.1 s of stamp time, so that "
-        "the frames already on their way keep the old points and a replay switches at the same frame); the page "
-        "gets updates every 0.2 s.\n\n"
+        "the frames already on their way keep the old points and a replay switches at the same frame); the console "
+        "takes the tapped topics and the page gets updates every 0.1 s.\n\n"
         "**Replay of the recorded points** (console in lockstep with `--record`, one click; the recorded camera "
         "topics and `/bladevib/points` with the session's `telemetry.tlog` replayed through the console again): "
         f"{replay['common']} of {replay['live']} live / {replay['replay']} replayed `displacement` stamps in common, "
@@ -325,7 +337,7 @@ def run(quick: bool = False) -> str:
     ros_env()
     bag = Path(ensure_session(SCENE, duration_s=DURATION_S))
     load_before = load_line()
-    repeats = 1 if quick else 2
+    repeats = 1 if quick else 3
     with tempfile.TemporaryDirectory() as tmp:
         work = Path(tmp)
         lockstep = params_file(work, 0.0, DURATION_S)  # waits for the probe (min_subscribers: 2)

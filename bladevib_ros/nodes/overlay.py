@@ -10,7 +10,7 @@ Publishes (reliable)
     ``overlay/markers`` (visualization_msgs/ImageMarker, POINTS, one per point in full-resolution
     rectified pixels, coloured by confidence, same header and rate) for viewers that annotate
     ``camera/image_rect`` themselves;
-    ``plot/displacement`` (sensor_msgs/JointState, per displacement message, sent in bursts at ``rate_hz``): ``name`` =
+    ``plot/displacement`` (sensor_msgs/JointState, per displacement message, sent in bursts at ``DRAIN_HZ``): ``name`` =
     ``<id>_dx_mm``, ``<id>_dy_mm`` per blade point, ``position`` = the values (NaN where not valid);
     ``plot/confidence`` (JointState, per tracks message): ``name`` = point ids, ``position`` = 0..1;
     ``plot/modes`` (JointState, per window): ``name`` = ``mode<k>_frequency_hz``,
@@ -45,7 +45,8 @@ from bladevib_ros.nodes.points_topic import PointsUpdates
 from bladevib_ros.report.overlay import OverlayStyle, confidence_colour, draw_overlay, encode_jpeg
 
 IMAGES_KEPT = 15  # images waiting for their tracks (0.25 s at 60 fps)
-# (topic, type, queue depth): what the overlay takes per frame, drained at rate_hz (>= 0.1 s at 60 fps fits)
+DRAIN_HZ = 10.0  # the tapped topics are taken this often (the console's traces and click latency follow it)
+# (topic, type, queue depth): what the overlay takes per frame, drained at DRAIN_HZ (0.1 s at 60 fps fits)
 TAPPED = (("camera/image_rect", Image, IMAGES_KEPT), ("tracks", PointCloud2, 100), ("displacement", PointCloud2, 100),
           ("drift", Vector3Stamped, 100))
 LEVEL_NAMES = {DiagnosticStatus.OK: "OK", DiagnosticStatus.WARN: "WARN", DiagnosticStatus.ERROR: "ERROR",
@@ -83,12 +84,13 @@ class OverlayNode(LeanNode):
         self._pub_disp = self.create_publisher(JointState, "plot/displacement", PUBLISHER_DEPTH)
         self._pub_conf = self.create_publisher(JointState, "plot/confidence", PUBLISHER_DEPTH)
         self._pub_modes = self.create_publisher(JointState, "plot/modes", PUBLISHER_DEPTH)
-        # The per-frame topics are taken by a node that is in no executor, and drained at rate_hz: as
+        # The per-frame topics are taken by a node that is in no executor, and drained at DRAIN_HZ: as
         # callbacks, four more executor turns per frame cost the one-process graph more than the work itself.
         self._tap = LeanNode(f"{name}_tap", context=self.context, start_parameter_services=False, enable_rosout=False)
         self._taps = {topic: self._tap.create_subscription(msg_type, topic, lambda _: None, _qos(depth))
                       for topic, msg_type, depth in TAPPED}
-        self.create_timer(1.0 / self.rate_hz, self._drain)
+        self._next_overlay_s = 0.0
+        self.create_timer(1.0 / DRAIN_HZ, self._drain)
         self.create_subscription(PointCloud2, "modes", self._on_modes, SENSOR_QOS)
         self.create_subscription(DiagnosticArray, "/diagnostics", self._on_diagnostics, SENSOR_QOS)
         self.diag.state("OK", "waiting for camera/image_rect and tracks")
@@ -104,9 +106,10 @@ class OverlayNode(LeanNode):
             newest = self._on_tracks(msg) or newest
         for msg in take_delivered(self._taps["displacement"]):
             self._on_displacement(msg)
-        if newest is not None:
+        if newest is not None and time.monotonic() >= self._next_overlay_s:
             image = next((m for s, m in reversed(self._images) if s == newest.stamp_ns), None)
             if image is not None:
+                self._next_overlay_s = time.monotonic() + 1.0 / self.rate_hz
                 self._draw(image, newest)
 
     def destroy_node(self):

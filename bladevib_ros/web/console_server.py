@@ -30,7 +30,7 @@ from bladevib_ros.errors import InputError
 from bladevib_ros.web.console_state import ConsoleState
 
 MAX_BODY = 4096
-PUSH_S = 0.2
+PUSH_S = 0.1
 
 
 class _Handler(BaseHTTPRequestHandler):

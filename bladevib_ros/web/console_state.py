@@ -23,6 +23,7 @@ from bladevib_ros.io.points import check_inside
 TRACE_S = 20.0  # seconds of displacement kept for the traces
 SPECTRUM_S = 10.0  # the spectrum is of the last this many seconds
 SPECTRUM_BINS = 256  # at most this many frequencies are sent
+SPECTRUM_EVERY_S = 1.0
 MAX_SAMPLES = 60 * 120  # samples kept whatever the rate
 NEW_POINT_SIZE_PX = 32
 
@@ -57,6 +58,9 @@ class ConsoleState:
         self.drift: dict = {}
         self.statuses: dict[str, dict] = {}
         self.clicks: list[Click] = []
+        self._spectrum_doc: dict = {"freq_hz": [], "amplitude_mm": {}}
+        self._spectrum_at: float | None = None
+        self._spectrum_ids: list[str] = []
 
     # ---- writers (the ROS side) ----
     def set_frame(self, jpeg: bytes, stamp_ns: int) -> None:
@@ -154,7 +158,7 @@ class ConsoleState:
                 "tracked": self.tracked,
                 "trace_ids": ids,
                 "samples": [[round(t, 6)] + [_number(row.get(pid)) for pid in ids] for _, t, row in samples],
-                "spectrum": self._spectrum(ids),
+                "spectrum": self._cached_spectrum(ids),
                 "modes": self.modes,
                 "drift": self.drift,
                 "telemetry": self._telemetry(),
@@ -164,6 +168,13 @@ class ConsoleState:
                 "clicks": [{"id": c.point_id, "from_stamp_s": c.from_stamp_ns * 1e-9, "latency_s": c.latency_s}
                            for c in self.clicks],
             }
+
+    def _cached_spectrum(self, ids: list[str]) -> dict:
+        """The spectrum, computed anew at most every SPECTRUM_EVERY_S (updates come every 0.1 s)."""
+        now = self._clock()
+        if self._spectrum_at is None or now - self._spectrum_at >= SPECTRUM_EVERY_S or self._spectrum_ids != ids:
+            self._spectrum_doc, self._spectrum_at, self._spectrum_ids = self._spectrum(ids), now, list(ids)
+        return self._spectrum_doc
 
     def _spectrum(self, ids: list[str]) -> dict:
         """Amplitude spectrum (mm) of the last SPECTRUM_S s of each trace: Hann window, mean removed.

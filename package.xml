@@ -15,14 +15,20 @@
   <exec_depend>geometry_msgs</exec_depend>
   <exec_depend>diagnostic_msgs</exec_depend>
   <exec_depend>rosgraph_msgs</exec_depend>
+  <exec_depend>visualization_msgs</exec_depend>
   <exec_depend>python3-numpy</exec_depend>
   <exec_depend>python3-scipy</exec_depend>
   <exec_depend>python3-opencv</exec_depend>
   <exec_depend>python3-yaml</exec_depend>
+  <exec_depend>python3-matplotlib</exec_depend>
+  <exec_depend>python3-tqdm</exec_depend>
   <!-- Not in rosdep's base keys on every platform: installed with pip on the
        companion computer (see README, "Live on a drone"). -->
   <exec_depend>python3-pymavlink</exec_depend>
   <exec_depend>python3-rosbags-pip</exec_depend>
+  <!-- Only for `bladevib amplify` (PyAV) and `bladevib fleet` (Dask distributed); pip. -->
+  <exec_depend>python3-av</exec_depend>
+  <exec_depend>python3-distributed</exec_depend>
 
   <test_depend>python3-pytest</test_depend>
 

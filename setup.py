@@ -16,6 +16,8 @@ NODES = [
     "mavlink_bridge",
     "drift_compensator",
     "modal_identifier",
+    "overlay",
+    "console",
 ]
 
 setup(

@@ -76,7 +76,7 @@ def _signals(seed=3):
 
 
 def test_node_publishes_the_modes_of_each_window(ros_context, tmp_path):
-    from bladevib_ros.nodes.modal_identifier import msg_to_modes
+    from bladevib_ros.nodes.messages import msg_to_modes
     truth, t, Y, rng = _signals()
     pts, _ = _files(tmp_path, truth)
     h = Harness(ros_context, pts)
@@ -118,7 +118,7 @@ def test_node_publishes_the_modes_of_each_window(ros_context, tmp_path):
 def test_node_warns_on_a_shift_against_the_baseline(ros_context, tmp_path):
     from diagnostic_msgs.msg import DiagnosticStatus
 
-    from bladevib_ros.nodes.modal_identifier import msg_to_modes
+    from bladevib_ros.nodes.messages import msg_to_modes
     truth, t, Y, rng = _signals(4)
     pts, base = _files(tmp_path, truth, baseline_shift=1.05)
     h = Harness(ros_context, pts, base)

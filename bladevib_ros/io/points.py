@@ -107,3 +107,19 @@ def dump_points(cfg: PointsConfig) -> str:
         for p in cfg.points
     ]
     return yaml.safe_dump(doc, sort_keys=False)
+
+
+def change_text(points: PointsConfig, from_stamp_ns: int) -> str:
+    """The message text of a change: points.yaml plus ``from_stamp_ns``."""
+    return dump_points(points) + f"from_stamp_ns: {int(from_stamp_ns)}\n"
+
+
+def parse_change(text: str) -> tuple[PointsConfig, int]:
+    """(points, from_stamp_ns) of a change message; InputError when it is not one."""
+    try:
+        doc = yaml.safe_load(text)
+    except yaml.YAMLError as exc:
+        raise InputError(f"points change: not valid YAML: {str(exc).splitlines()[0]}") from None
+    if not isinstance(doc, dict) or not isinstance(doc.get("from_stamp_ns"), int) or isinstance(doc["from_stamp_ns"], bool):
+        raise InputError("points change: an integer from_stamp_ns is needed")
+    return parse_points(doc), doc["from_stamp_ns"]

@@ -34,12 +34,7 @@ class ConsoleNode(OverlayNode):
 
     def __init__(self, **kwargs):
         super().__init__("console", **kwargs)
-        host = declare(self, "host", LOCAL_HOST, "address to serve on; another than 127.0.0.1 needs the token")
-        port = declare(self, "port", 0, "port to serve on (0 = a free one)", min_value=0, max_value=65535)
-        token = declare(self, "token", "", "access token ('' = none on 127.0.0.1, a random one elsewhere)")
-        self.lead_ns = round(1e9 * declare(self, "lead_s", 0.1, "a click applies from the newest tracked frame + this "
-                                           "(the frames already on their way keep the old points)",
-                                           min_value=0.0, max_value=10.0))
+        host, port, token = self._host, self._port, self._token
         self.state = ConsoleState(self.points)
         self._click_lock = threading.Lock()
         self._pub_points = make_publisher(self)
@@ -50,6 +45,14 @@ class ConsoleNode(OverlayNode):
         self._thread = threading.Thread(target=self._server.serve_forever, name="console-http", daemon=True)
         self._thread.start()
         print(address_line(self._server, self.token), flush=True)
+
+    def declare_more(self) -> None:
+        self._host = declare(self, "host", LOCAL_HOST, "address to serve on; another than 127.0.0.1 needs the token")
+        self._port = declare(self, "port", 0, "port to serve on (0 = a free one)", min_value=0, max_value=65535)
+        self._token = declare(self, "token", "", "access token ('' = none on 127.0.0.1, a random one elsewhere)")
+        self.lead_ns = round(1e9 * declare(self, "lead_s", 0.1, "a click applies from the newest tracked frame + this "
+                                           "(the frames already on their way keep the old points)",
+                                           min_value=0.0, max_value=10.0))
 
     # ---- from the overlay's messages ----
     def on_tracks(self, tracks, image_size) -> None:

@@ -21,6 +21,8 @@ header, one point per *blade* point in points.yaml order:
 
 Rectified-image axes, units in the field names. Ids are indices because
 PointCloud2 has no string fields; names come from the same points.yaml.
+
+``modes`` (modal_identifier): one record per mode, layout :func:`modes_dtype`.
 """
 from __future__ import annotations
 
@@ -34,6 +36,7 @@ from rclpy.serialization import deserialize_message
 from sensor_msgs.msg import Image, PointCloud2, PointField
 from std_msgs.msg import Header
 
+from bladevib_ros.core.modal_types import ModalResult
 from bladevib_ros.core.types import DisplacementFrame, TrackFrame
 from bladevib_ros.io.images import array_to_image_fields
 
@@ -175,3 +178,47 @@ def msg_to_displacement(msg: PointCloud2, ids_by_index: list[str]) -> Displaceme
     rec = _records(msg, DISPLACEMENT_DTYPE)
     return DisplacementFrame(stamp_ns_of(msg.header), [ids_by_index[i] for i in rec["id"]],
                              rec["dx_mm"].copy(), rec["dy_mm"].copy(), rec["valid"].astype(bool))
+
+
+# --- modes (the modal identifier's PointCloud2) ---
+
+MODE_FIELDS_F8 = ["frequency_hz", "damping_ratio", "frequency_cov", "damping_cov", "snr_db",
+                  "baseline_shift_pct", "baseline_mac"]
+
+
+def modes_dtype(point_ids: list[str]) -> np.dtype:
+    """Record layout of one ``modes`` point: 8-byte aligned, shapes last."""
+    names = MODE_FIELDS_F8 + ["track_id", "possible_alias"] + [f"shape_{p}" for p in point_ids]
+    formats = ["<f8"] * len(MODE_FIELDS_F8) + ["<u4", "u1"] + ["<f8"] * len(point_ids)
+    n8 = len(MODE_FIELDS_F8)
+    offsets = [8 * i for i in range(n8)] + [8 * n8, 8 * n8 + 4] + [8 * (n8 + 1 + i) for i in range(len(point_ids))]
+    return np.dtype({"names": names, "formats": formats, "offsets": offsets, "itemsize": 8 * (n8 + 1 + len(point_ids))})
+
+
+_PF = {np.dtype("<f8"): PointField.FLOAT64, np.dtype("<u4"): PointField.UINT32, np.dtype("u1"): PointField.UINT8}
+
+
+def modes_to_msg(header: Header, result: ModalResult) -> PointCloud2:
+    dtype = modes_dtype(result.channels)
+    rec = np.zeros(len(result.modes), dtype)
+    for i, md in enumerate(result.modes):
+        for f in ("frequency_hz", "damping_ratio", "frequency_cov", "damping_cov", "snr_db"):
+            rec[f][i] = getattr(md, f)
+        rec["baseline_shift_pct"][i] = md.baseline["shift_pct"] if md.baseline else np.nan
+        rec["baseline_mac"][i] = md.baseline["mac"] if md.baseline else np.nan
+        rec["track_id"][i] = md.track_id if md.track_id is not None else 0xFFFFFFFF
+        rec["possible_alias"][i] = md.possible_alias
+        for c, v in zip(result.channels, md.shape):
+            rec[f"shape_{c}"][i] = v
+    fields = [PointField(name=n, offset=dtype.fields[n][1], datatype=_PF[dtype.fields[n][0]], count=1) for n in dtype.names]
+    return PointCloud2(header=header, height=1, width=len(rec), fields=fields, is_bigendian=False,
+                       point_step=dtype.itemsize, row_step=dtype.itemsize * len(rec), data=rec.tobytes(), is_dense=True)
+
+
+def msg_to_modes(msg: PointCloud2) -> np.ndarray:
+    """Decode a ``modes`` cloud into a structured array (field names as published)."""
+    point_ids = [f.name[len("shape_"):] for f in msg.fields if f.name.startswith("shape_")]
+    dtype = modes_dtype(point_ids)
+    if [f.name for f in msg.fields] != list(dtype.names) or msg.point_step != dtype.itemsize:
+        raise ValueError("unexpected modes layout")
+    return np.frombuffer(bytes(msg.data), dtype=dtype, count=msg.width)

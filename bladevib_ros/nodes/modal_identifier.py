@@ -21,7 +21,7 @@ from __future__ import annotations
 import time
 
 import numpy as np
-from sensor_msgs.msg import PointCloud2, PointField
+from sensor_msgs.msg import PointCloud2
 from std_msgs.msg import Header, String
 
 from bladevib_ros.core.modal import SETTINGS, ModalResult, SlidingModalIdentifier, modal_settings
@@ -31,52 +31,10 @@ from bladevib_ros.io.points import load_points
 from bladevib_ros.nodes.common import PUBLISHER_DEPTH, Diagnostics, LeanNode, declare, declare_settings
 from bladevib_ros.nodes.entry import node_main
 from bladevib_ros.nodes.inbox import Inbox
-from bladevib_ros.nodes.messages import msg_to_displacement, stamp_ns_of
+from bladevib_ros.nodes.messages import modes_to_msg, msg_to_displacement, stamp_ns_of
 from bladevib_ros.nodes.points_topic import PointsUpdates
 
 DISPLACEMENT_QUEUE = 120  # displacement messages (2 s at 60 fps) the node may fall behind before it drops the oldest
-MODE_FIELDS_F8 = ["frequency_hz", "damping_ratio", "frequency_cov", "damping_cov", "snr_db",
-                  "baseline_shift_pct", "baseline_mac"]
-
-
-def modes_dtype(point_ids: list[str]) -> np.dtype:
-    """Record layout of one ``modes`` point: 8-byte aligned, shapes last."""
-    names = MODE_FIELDS_F8 + ["track_id", "possible_alias"] + [f"shape_{p}" for p in point_ids]
-    formats = ["<f8"] * len(MODE_FIELDS_F8) + ["<u4", "u1"] + ["<f8"] * len(point_ids)
-    n8 = len(MODE_FIELDS_F8)
-    offsets = [8 * i for i in range(n8)] + [8 * n8, 8 * n8 + 4] + [8 * (n8 + 1 + i) for i in range(len(point_ids))]
-    return np.dtype({"names": names, "formats": formats, "offsets": offsets, "itemsize": 8 * (n8 + 1 + len(point_ids))})
-
-
-_PF = {np.dtype("<f8"): PointField.FLOAT64, np.dtype("<u4"): PointField.UINT32, np.dtype("u1"): PointField.UINT8}
-
-
-def modes_to_msg(header: Header, result: ModalResult) -> PointCloud2:
-    dtype = modes_dtype(result.channels)
-    rec = np.zeros(len(result.modes), dtype)
-    for i, md in enumerate(result.modes):
-        for f in ("frequency_hz", "damping_ratio", "frequency_cov", "damping_cov", "snr_db"):
-            rec[f][i] = getattr(md, f)
-        rec["baseline_shift_pct"][i] = md.baseline["shift_pct"] if md.baseline else np.nan
-        rec["baseline_mac"][i] = md.baseline["mac"] if md.baseline else np.nan
-        rec["track_id"][i] = md.track_id if md.track_id is not None else 0xFFFFFFFF
-        rec["possible_alias"][i] = md.possible_alias
-        for c, v in zip(result.channels, md.shape):
-            rec[f"shape_{c}"][i] = v
-    fields = [PointField(name=n, offset=dtype.fields[n][1], datatype=_PF[dtype.fields[n][0]], count=1) for n in dtype.names]
-    return PointCloud2(header=header, height=1, width=len(rec), fields=fields, is_bigendian=False,
-                       point_step=dtype.itemsize, row_step=dtype.itemsize * len(rec), data=rec.tobytes(), is_dense=True)
-
-
-def msg_to_modes(msg: PointCloud2) -> np.ndarray:
-    """Decode a ``modes`` cloud into a structured array (field names as published)."""
-    point_ids = [f.name[len("shape_"):] for f in msg.fields if f.name.startswith("shape_")]
-    dtype = modes_dtype(point_ids)
-    if [f.name for f in msg.fields] != list(dtype.names) or msg.point_step != dtype.itemsize:
-        raise ValueError("unexpected modes layout")
-    return np.frombuffer(bytes(msg.data), dtype=dtype, count=msg.width)
-
-
 class ModalIdentifierNode(LeanNode):
     def __init__(self, **kwargs):
         super().__init__("modal_identifier", **kwargs)

@@ -40,7 +40,7 @@ from bladevib_ros.io.points import load_points
 from bladevib_ros.nodes.common import PUBLISHER_DEPTH, SENSOR_QOS, Diagnostics, LeanNode, declare, take_delivered
 from bladevib_ros.nodes.entry import node_main
 from bladevib_ros.nodes.messages import msg_to_displacement, msg_to_tracks, stamp_ns_of
-from bladevib_ros.nodes.modal_identifier import msg_to_modes
+from bladevib_ros.nodes.messages import msg_to_modes
 from bladevib_ros.nodes.points_topic import PointsUpdates
 from bladevib_ros.report.overlay import OverlayStyle, confidence_colour, draw_overlay, encode_jpeg
 
@@ -69,6 +69,7 @@ class OverlayNode(LeanNode):
         self.rate_hz = declare(self, "rate_hz", 5.0, "overlay images per second (at most)", min_value=0.1, max_value=120.0)
         width = declare(self, "width_px", 640, "width of the overlay image (aspect ratio kept)", min_value=64, max_value=4096)
         quality = declare(self, "jpeg_quality", 80, "JPEG quality of the overlay", min_value=10, max_value=100)
+        self.declare_more()
         if not points_file:
             raise InputError(f"{name}: parameter points_file is required")
         self.points = load_points(points_file)
@@ -94,6 +95,9 @@ class OverlayNode(LeanNode):
         self.create_subscription(PointCloud2, "modes", self._on_modes, SENSOR_QOS)
         self.create_subscription(DiagnosticArray, "/diagnostics", self._on_diagnostics, SENSOR_QOS)
         self.diag.state("OK", "waiting for camera/image_rect and tracks")
+
+    def declare_more(self) -> None:
+        """A subclass's own parameters, declared with the overlay's (before any file is read or topic made)."""
 
     def _drain(self) -> None:
         """What the tapped topics delivered since the last turn, oldest first; then the overlay of the newest tracks."""

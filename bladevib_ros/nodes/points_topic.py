@@ -16,7 +16,7 @@ from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 from std_msgs.msg import String
 
-from bladevib_ros.core.points_change import change_text, parse_change
+from bladevib_ros.io.points import change_text, parse_change
 from bladevib_ros.core.types import PointsConfig
 from bladevib_ros.errors import InputError
 

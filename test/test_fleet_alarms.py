@@ -24,24 +24,17 @@ def test_a_blade_one_percent_low_is_the_one_alarm_of_its_turbine():
     found = {b: al.alarms_of(cs) for b, cs in al.sister_comparisons(blades).items()}
     assert found["A"] == [] and found["B"] == []  # they differ from C, not from each other
     (c,) = found["C"]
-    assert c.mode == 1 and c.reference_hz == pytest.approx(2.581)  # its sisters agree: their mean
-    assert c.change_pct == pytest.approx(100 * (2.554 / 2.581 - 1))
-    sisters_var = ((0.002 * 2.580) ** 2 + (0.002 * 2.582) ** 2) / 4
-    assert c.sigma == pytest.approx((2.554 - 2.581) / math.sqrt((0.002 * 2.554) ** 2 + sisters_var))
+    assert c.mode == 1 and c.reference_hz == 2.580  # the nearer sister
+    assert c.change_pct == pytest.approx(100 * (2.554 / 2.580 - 1))
+    assert c.sigma == pytest.approx((2.554 - 2.580) / math.hypot(0.002 * 2.554, 0.002 * 2.580))
 
 
 @pytest.mark.parametrize("drop", [0.01, 0.03, 0.06])
 def test_the_healthy_sisters_of_a_damaged_blade_raise_nothing(drop):
-    # A and B differ from C, not from each other: each is judged by the nearer sister, C by their mean
+    # A and B differ from C, not from each other: each is judged by the nearer sister
     blades = {"A": modes(2.580), "B": modes(2.583), "C": modes(2.58 * (1 - drop))}
     found = {b: al.alarms_of(cs) for b, cs in al.sister_comparisons(blades).items()}
     assert found["A"] == [] and found["B"] == [] and len(found["C"]) == 1
-
-
-def test_sisters_that_disagree_leave_the_pairwise_comparison_of_smallest_z():
-    blades = {"A": modes(2.50), "B": modes(2.58), "C": modes(2.40)}
-    (c,) = al.sister_comparisons(blades)["C"]
-    assert c.reference_hz == 2.50
 
 
 def test_the_same_change_with_a_large_uncertainty_is_no_alarm():
@@ -97,6 +90,5 @@ def test_false_alarm_rate_of_healthy_turbines_is_below_the_normal_tail():
         f = f0 * (1 + rel * rng.standard_normal((3, 2)))
         blades = {b: [ModeEstimate(x, rel * x0) for x, x0 in zip(row, f0)] for b, row in zip("ABC", f)}
         raised += any(al.alarms_of(cs) for cs in al.sister_comparisons(blades).values())
-    # a blade alarms at >= 3 σ from its agreeing sisters' mean (0.27 % of comparisons), in the same
-    # direction from both: 3 blades x 2 modes make it ~1.6 % of turbines (measured: 1.74 %)
-    assert raised / n < 0.022
+    # a blade alarms only when it is >= 3 σ from both sisters: far rarer than 2 x 3 x 0.27 %
+    assert raised / n < 0.002

@@ -10,16 +10,10 @@ campaign) and a baseline inspection ``0`` of the blade with a later one ``t``:
     z_{t0} = \\frac{f_t - f_0}{\\sqrt{\\sigma_t^2 + \\sigma_0^2}}.
 
 A blade stands out from its sisters only when it differs from every one of
-them in the same direction (a blade above one sister and below the other lies
-between them and raises nothing). When its sisters agree with each other
-(pairwise ``|z| < SISTERS_AGREE_Z``) the blade is compared with their mean,
-whose variance is a quarter of the sum of theirs: with three blades of equal
-σ, ``z`` is 1.22 x the pairwise one (a 1 % drop of a 4-minute record's first
-mode: 4.2 σ instead of 3.6 σ). ``f_b - (f_s + f_s')/2`` and ``f_s - f_s'`` are
-independent, so under "no change" that ``z`` stays standard normal. When they
-do not agree (one of them is damaged), the blade's comparison is the pairwise
-one of smallest ``|z|``, so that a healthy blade of a damaged turbine raises
-nothing: a damaged blade raises one alarm, not three. Under "no change" ``z`` is
+them in the same direction, so its sister comparison is the pairwise one of
+smallest ``|z|``, and a blade above one sister and below the other raises
+nothing (it lies between them). A damaged blade thus raises one alarm, not three (its
+sisters differ from it, but not from each other). Under "no change" ``z`` is
 standard normal, so ``|z| >= Z_ALARM = 3`` is a false alarm in at most 0.27 %
 of comparisons; the change must also exceed ``MIN_CHANGE_PCT``, so that a
 statistically certain but structurally irrelevant shift raises nothing.
@@ -32,7 +26,6 @@ signature; a rise is reported too (ice shed, a point moved).
 from __future__ import annotations
 
 import math
-from itertools import combinations
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass, replace
 
@@ -41,7 +34,6 @@ from dataclasses import dataclass, replace
 DEFAULT_REL_STD = 0.005
 Z_ALARM = 3.0
 MIN_CHANGE_PCT = 0.5
-SISTERS_AGREE_Z = 2.0
 #: two modes of different blades are the same mode when their frequencies differ by less than this
 MATCH_REL = 0.08
 #: modes not compared: their frequency may be an alias of a higher one, or no stable SSI pole confirms them
@@ -124,12 +116,12 @@ def compare(mode: ModeEstimate, references: Sequence[ModeEstimate], number: int)
 
 
 def against_sisters(mode: ModeEstimate, sisters: Sequence[ModeEstimate], number: int) -> Comparison:
-    """Against the sisters' mean when they agree, else the pairwise comparison of smallest ``|z|``;
-    not ``consistent`` when the blade lies between its sisters."""
+    """The pairwise comparison of smallest ``|z|``; not ``consistent`` when the blade lies between its sisters."""
     pairs = [compare(mode, [s], number) for s in sisters]
-    agree = all(abs(compare(a, [b], number).sigma) < SISTERS_AGREE_Z for a, b in combinations(sisters, 2))
-    chosen = compare(mode, sisters, number) if agree else min(pairs, key=lambda c: abs(c.sigma))
-    return replace(chosen, consistent=len({c.sigma > 0 for c in pairs}) == 1)
+    nearest = min(pairs, key=lambda c: abs(c.sigma))
+    if len({c.sigma > 0 for c in pairs}) > 1:
+        return replace(nearest, consistent=False)
+    return nearest
 
 
 def sister_comparisons(blades: dict[str, Sequence[ModeEstimate]]) -> dict[str, list[Comparison]]:

@@ -79,8 +79,8 @@ def _turbine(t: dict, alarmed: set[str]) -> str:
     state = f'<span class=bad>alarm on blade {", ".join(sorted(alarmed))}</span>' if alarmed else "no alarm"
     return (f'<details class=turbine{" open" if alarmed else ""}><summary><b>{escape(t["id"])}</b>: '
             f'{len(blades)} blades, latest {max(dates) if dates else "–"}, {state}</summary>'
-            f'<p class=muted>latest inspection of each blade; below each frequency: change against its sisters '
-            f'(their mean when they agree, else the nearer) in % and in σ</p><table>{head}{rows}</table>{history}</details>')
+            f'<p class=muted>latest inspection of each blade; below each frequency: change against the nearer '
+            f'sister in % and in σ</p><table>{head}{rows}</table>{history}</details>')
 
 
 def _spark(values: list[float]) -> str:

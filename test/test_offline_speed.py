@@ -130,3 +130,16 @@ def test_bladevib_bench_writes_the_offline_page_too(tmp_path, monkeypatch):
     page = (tmp_path / "docs" / "bench" / "offline.md").read_text()
     assert "## the offline section" in page and "bladevib bench --only offline --quick" in page
     assert "## the offline section" in out.read_text()
+
+
+def test_bladevib_bench_only_leaves_the_page_of_all_areas(tmp_path, monkeypatch):
+    """``--only`` without ``--out`` writes the area's own page, never a docs/benchmarks.md of that area alone."""
+    import argparse
+
+    from bladevib_ros.commands import bench
+
+    monkeypatch.setattr(offline, "run", lambda quick=False: "## the offline section")
+    monkeypatch.setattr(bench, "DOCS", tmp_path / "docs")
+    assert bench.run(argparse.Namespace(only="offline", quick=False, out=None)) == 0
+    assert "## the offline section" in (tmp_path / "docs" / "bench" / "offline.md").read_text()
+    assert not (tmp_path / "docs" / "benchmarks.md").exists()

@@ -48,7 +48,7 @@ def test_analyze_cli_writes_the_interface_files(session, tmp_path):
     assert {r["point"] for r in metrics["displacement"]} == set(blade)
     assert all(r["true_damping"] is not None for r in metrics["frequencies"])
     html = (out / "report.html").read_text()
-    assert html.count("data:image/png;base64,") >= 5 and "<script" not in html
+    assert "<script" not in html and "<img" not in html  # every plot is inline SVG (test_report_svg checks them)
     assert "true ζ [%]" in html and "Telemetry" in html and "aperture problem" in html
     assert "<th></th>" not in html
     summary = json.loads((out / "run.json").read_text())

@@ -1,37 +1,29 @@
 """report.html: one self-contained page an inspector reads at a glance.
 
-Plots are drawn with matplotlib (Agg) and embedded as base64 PNG, so the file
-can be mailed or archived on its own.
+Plots are inline SVG drawn from the data (:mod:`bladevib_ros.report.svgplot`),
+images embedded as base64, so the file can be mailed or archived on its own.
 """
 from __future__ import annotations
 
 import base64
 import html
-import io
 from pathlib import Path
 
-import matplotlib
+import cv2
+import numpy as np
+from scipy import signal
 
-matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402
-import numpy as np  # noqa: E402
-from scipy import signal  # noqa: E402
+from bladevib_ros.io.run_json import point_quality, telemetry_summary
+from bladevib_ros.pipeline import AnalysisResult
+from bladevib_ros.report.modeshapes import mode_shapes_html
+from bladevib_ros.report.svgplot import PALETTE, Axes, Trace, heatmap_png
 
-from bladevib_ros.io.run_json import point_quality, telemetry_summary  # noqa: E402
-from bladevib_ros.pipeline import AnalysisResult  # noqa: E402
-from bladevib_ros.report.modeshapes import mode_shapes_html  # noqa: E402
+FRAME_WIDTH_PX = 900  # the first frame is embedded at most this wide
 
 _CSS = """body{font-family:system-ui,sans-serif;max-width:1100px;margin:2em auto;color:#222}
 h1{font-size:1.6em}h2{border-bottom:1px solid #ccc;padding-bottom:.2em;margin-top:1.6em}
 table{border-collapse:collapse;margin:.5em 0}td,th{border:1px solid #bbb;padding:.25em .6em;text-align:right}
 th{background:#f0f0f0}img{max-width:100%}.warn{color:#a40}.ok{color:#060}.small{color:#666;font-size:.9em}"""
-
-
-def _png(fig) -> str:
-    buf = io.BytesIO()
-    fig.savefig(buf, format="png", dpi=90, bbox_inches="tight")
-    plt.close(fig)
-    return f'<img alt="plot" src="data:image/png;base64,{base64.b64encode(buf.getvalue()).decode()}">'
 
 
 def _missing(v) -> bool:
@@ -54,92 +46,99 @@ def _table(header: list[str], rows: list[list]) -> str:
 
 
 def _first_frame(res: AnalysisResult) -> str:
-    fig, ax = plt.subplots(figsize=(9, 9 * res.first_frame.shape[0] / res.first_frame.shape[1]))
-    ax.imshow(res.first_frame, cmap="gray", vmin=0, vmax=255)
+    """The first frame (a JPEG, at most the page's width) with each point's template box and ID drawn on it."""
+    frame = res.first_frame
+    h, w = frame.shape[:2]
+    k = min(1.0, FRAME_WIDTH_PX / w)
+    small = cv2.resize(frame, (round(w * k), round(h * k)), interpolation=cv2.INTER_AREA) if k < 1 else frame
+    ok, jpeg = cv2.imencode(".jpg", small, [cv2.IMWRITE_JPEG_QUALITY, 85])
+    href = "data:image/jpeg;base64," + base64.b64encode(jpeg.tobytes()).decode() if ok else ""
+    fs = max(12.0, 0.018 * w)
+    marks = []
     for p in res.points.points:
-        colour = "tab:cyan" if p.is_fixed else "tab:orange"
-        ax.add_patch(plt.Rectangle((p.x - p.width_px / 2, p.y - p.height_px / 2), p.width_px, p.height_px,
-                                   fill=False, color=colour, lw=1.5))
-        ax.annotate(p.id, (p.x, p.y - p.height_px / 2 - 4), color=colour, ha="center", va="bottom", fontsize=9, weight="bold")
-    ax.set_axis_off()
-    return _png(fig)
+        colour = PALETTE[9] if p.is_fixed else PALETTE[1]
+        marks.append(f'<rect x="{p.x - p.width_px / 2:.1f}" y="{p.y - p.height_px / 2:.1f}" width="{p.width_px}" '
+                     f'height="{p.height_px}" fill="none" stroke="{colour}" stroke-width="{fs / 6:.1f}"/>'
+                     f'<text x="{p.x:.1f}" y="{p.y - p.height_px / 2 - 4:.1f}" fill="{colour}" text-anchor="middle" '
+                     f'font-size="{fs:.0f}" font-weight="bold">{html.escape(p.id)}</text>')
+    return (f'<svg viewBox="0 0 {w} {h}" width="{min(w, FRAME_WIDTH_PX)}" style="max-width:100%;height:auto" '
+            f'role="img" aria-label="first rectified frame with the monitoring points" '
+            f'xmlns="http://www.w3.org/2000/svg" font-family="system-ui,sans-serif">'
+            f'<image href="{href}" width="{w}" height="{h}"/>{"".join(marks)}</svg>')
 
 
 def _time_histories(res: AnalysisResult) -> str:
-    ids = res.blade_ids
+    """The drift, then per blade point its raw image motion (grey, right axis) and displacement (and truth)."""
     axis = res.points.measure_axis
     t = res.t_s - res.t_s[0]
-    fig, axes = plt.subplots(len(ids) + 1, 1, figsize=(10, 1.9 * (len(ids) + 1)), sharex=True)
-    drift = res.drift_px(axis)
-    axes[0].plot(t, drift, lw=0.8, color="tab:purple")
-    axes[0].set_ylabel(f"UAV drift\n{axis} [px]")
-    for ax, pid in zip(axes[1:], ids):
+    plots = [Axes([Trace(t, res.drift_px(axis), PALETTE[4], 0.9)], ylabel=f"UAV drift {axis} [px]",
+                  height_px=170, legend=False).svg("UAV drift")]
+    for pid in res.blade_ids:
         raw = res.raw_px(pid, axis)
-        d = res.displacement_mm(pid, axis)
-        ax2 = ax.twinx()
-        ax2.plot(t, raw - raw[np.isfinite(raw)][0] if np.isfinite(raw).any() else raw, lw=0.6, color="0.7")
-        ax2.set_ylabel("raw [px]", color="0.5")
-        ax.plot(t, d, lw=0.8, color="tab:blue", label="compensated")
+        raw = raw - raw[np.isfinite(raw)][0] if np.isfinite(raw).any() else raw
+        traces = [Trace(t, res.displacement_mm(pid, axis), PALETTE[0], 0.9, "compensated")]
         if res.truth is not None and pid in res.truth:
-            ax.plot(t, res.truth[pid][axis], lw=0.6, color="tab:red", alpha=0.7, label="truth")
-        ax.set_ylabel(f"{pid} d{axis} [mm]")
-        ax.set_zorder(ax2.get_zorder() + 1)
-        ax.patch.set_visible(False)
-    axes[1].legend(loc="upper right", fontsize=8)
-    axes[-1].set_xlabel("time [s]")
-    return _png(fig)
+            traces.append(Trace(t, res.truth[pid][axis], PALETTE[3], 0.8, "truth", opacity=0.7))
+        plots.append(Axes(traces, ylabel=f"{pid} d{axis} [mm]", height_px=170, right=[Trace(t, raw, "#b3b3b3", 0.7)],
+                          right_label="raw [px]", xlabel="time [s]" if pid == res.blade_ids[-1] else "")
+                     .svg(f"{pid} displacement"))
+    return '<div data-testid="time-histories">' + "".join(plots) + "</div>"
+
+
+def _fmax_hz(res: AnalysisResult) -> float:
+    """Upper end of the frequency axes: 1.5x the highest mode (a quarter of the sampling rate without modes)."""
+    fs = res.sample_rate_hz
+    return min(fs / 2, 1.5 * max([m["frequency_hz"] for m in res.modal.get("modes", [])] or [fs / 4]))
 
 
 def _psd(res: AnalysisResult) -> str:
-    fig, ax = plt.subplots(figsize=(10, 3.6))
     fs = res.sample_rate_hz
-    for pid in res.blade_ids:
+    fmax = _fmax_hz(res)
+    traces = []
+    for j, pid in enumerate(res.blade_ids):
         y = res.displacement_mm(pid, res.points.measure_axis)
         y = np.nan_to_num(y - np.nanmean(y))
         f, p = signal.welch(y, fs=fs, nperseg=min(len(y), int(fs * 20)))
-        ax.semilogy(f, p, lw=0.8, label=pid)
-    for m in res.modal.get("modes", []):
-        ax.axvline(m["frequency_hz"], color="k", ls="--", lw=0.7)
-        ax.annotate(f"{m['frequency_hz']:.3f} Hz", (m["frequency_hz"], 1), xycoords=("data", "axes fraction"),
-                    rotation=90, va="top", ha="right", fontsize=8)
-    ax.set_xlim(0, min(fs / 2, 1.5 * max([m["frequency_hz"] for m in res.modal.get("modes", [])] or [fs / 4])))
-    ax.set_xlabel("frequency [Hz]")
-    ax.set_ylabel("PSD [mm²/Hz]")
-    ax.legend(fontsize=8, ncol=4)
-    return _png(fig)
+        keep = f <= fmax
+        traces.append(Trace(f[keep], p[keep], PALETTE[j % len(PALETTE)], 1.0, pid))
+    modes = [(m["frequency_hz"], f"{m['frequency_hz']:.3f} Hz") for m in res.modal.get("modes", [])]
+    return Axes(traces, "frequency [Hz]", "PSD [mm²/Hz]", logy=True, xlim=(0, fmax), vlines=modes).svg(
+        "power spectral density")
 
 
 def _spectrogram(res: AnalysisResult) -> str:
+    """Spectrogram of the most moving blade point, with the modes of every sliding window as white dots."""
     fs = res.sample_rate_hz
     pid = res.blade_ids[int(np.argmax([np.nanstd(res.displacement_mm(p, res.points.measure_axis)) for p in res.blade_ids]))]
     y = np.nan_to_num(res.displacement_mm(pid, res.points.measure_axis))
     nper = min(len(y), int(fs * 8))
     f, tt, s = signal.spectrogram(y - y.mean(), fs=fs, nperseg=nper, noverlap=int(nper * 0.9))
-    fig, ax = plt.subplots(figsize=(10, 3.6))
-    ax.pcolormesh(tt, f, 10 * np.log10(s + 1e-20), shading="auto", cmap="viridis")
-    for w in res.modal.get("windows", []):
-        for m in w.get("modes", []):
-            ax.plot(w["t_end_s"] - res.t_s[0], m["frequency_hz"], "w.", ms=3)
-    fmax = 1.5 * max([m["frequency_hz"] for m in res.modal.get("modes", [])] or [fs / 4])
-    ax.set_ylim(0, min(fmax, fs / 2))
-    ax.set_xlabel("time [s]")
-    ax.set_ylabel(f"frequency [Hz] ({pid})")
-    return _png(fig)
+    fmax = _fmax_hz(res)
+    keep = f <= fmax
+    db = 10 * np.log10(s[keep] + 1e-20)
+    # the cells' edges: pcolormesh's "auto" shading centres each cell on its (t, f)
+    dt = tt[1] - tt[0] if len(tt) > 1 else nper / fs
+    xlim = (tt[0] - dt / 2, tt[-1] + dt / 2)
+    df = f[1] - f[0]
+    ylim = (max(0.0, f[0] - df / 2), f[keep][-1] + df / 2)
+    t0 = res.t_s[0]
+    wt = [w["t_end_s"] - t0 for w in res.modal.get("windows", []) for _ in w.get("modes", [])]
+    wf = [m["frequency_hz"] for w in res.modal.get("windows", []) for m in w.get("modes", [])]
+    dots = Trace(np.array(wt), np.array(wf), "#fff", 0.0, marker_px=2.0)
+    return Axes([dots], "time [s]", f"frequency [Hz] ({pid})", xlim=xlim, ylim=ylim, image=heatmap_png(db),
+                legend=False).svg("frequency history")
 
 
 def _shapes(res: AnalysisResult) -> str:
     modes = res.modal.get("modes", [])
     if not modes:
         return '<p class="small">No mode, no shape.</p>'
-    fig, ax = plt.subplots(figsize=(6, 3.6))
     ids = res.blade_ids
-    for m in modes:
-        ax.plot(range(len(ids)), [m["shape"].get(p, np.nan) for p in ids], "o-", label=f"{m['frequency_hz']:.3f} Hz")
-    ax.axhline(0, color="k", lw=0.5)
-    ax.set_xticks(range(len(ids)), ids)
-    ax.set_ylabel("normalised shape")
-    ax.legend(fontsize=8)
-    return _png(fig)
+    x = np.arange(len(ids), dtype=float)
+    traces = [Trace(x, np.array([m["shape"].get(p, np.nan) for p in ids], dtype=float), PALETTE[j % len(PALETTE)], 1.5,
+                    f"{m['frequency_hz']:.3f} Hz", marker_px=4.0) for j, m in enumerate(modes)]
+    return Axes(traces, ylabel="normalised shape", height_px=300, xlim=(-0.3, len(ids) - 0.7), hline=0.0,
+                xticks=list(zip(x, ids))).svg("mode shapes along the blade")
 
 
 def _modes_table(res: AnalysisResult) -> str:

@@ -22,6 +22,7 @@ from bladevib_ros.core.framing import FrameClock
 from bladevib_ros.core.metrics import agreement, match_frequencies, match_stamps
 from bladevib_ros.core.ssi import mac
 from bladevib_ros.core.modal import ModalResult, ModalSettings, identify_record, modal_settings
+from bladevib_ros.core.quality import DRIFT_CORRELATION_LIMIT, drift_correlation
 from bladevib_ros.core.telemetry_check import CheckParams, TelemetryCheck, check_telemetry
 from bladevib_ros.core.tracker import MultiPointTracker, TrackerParams, tracker_params
 from bladevib_ros.core.types import DisplacementFrame, PointsConfig, TelemetrySample, TrackFrame
@@ -64,6 +65,9 @@ class PipelineParams:
                    modal_settings(node_params(doc, "modal_identifier")))
 
 
+MEASURED = "measured"  # an axis of a blade point whose displacement is output
+
+
 @dataclass
 class AnalysisResult:
     bag_dir: Path
@@ -90,17 +94,38 @@ class AnalysisResult:
         return 1.0 / float(np.median(np.diff(self.t_s)))
 
     def observed_axes(self, point_id: str) -> tuple[str, ...]:
-        """Image axes along which a blade point's displacement is measured.
+        """Image axes along which a blade point's displacement is measured (:meth:`axis_status`)."""
+        return tuple(a for a, why in self.axis_status(point_id).items() if why == MEASURED)
 
-        Both for a point tracked in 2-D. An edge point is measured across its
+    def axis_status(self, point_id: str) -> dict[str, str]:
+        """Per image axis of a blade point: :data:`MEASURED`, or why it is left empty.
+
+        Both axes for a point tracked in 2-D. An edge point is measured across its
         edge only (the aperture problem): of its displacement (n·d) n, the
         component on the axis nearer the edge normal n is the measurement, the
         other is that number again times the edge's lean, not a measurement.
+        A component that follows the drone's drift (:func:`drift_correlation`)
+        is the background's motion, not the blade's.
         """
         normal = self._edge_normals.get(point_id)
-        if normal is None:
-            return ("x", "y")
-        return ("x",) if abs(normal[0]) >= abs(normal[1]) else ("y",)
+        axes = ("x", "y") if normal is None else (("x",) if abs(normal[0]) >= abs(normal[1]) else ("y",))
+        out = {a: MEASURED if a in axes else "not observable (along an edge)" for a in ("x", "y")}
+        for a in axes:
+            r = self._drift_correlation.get((point_id, a))
+            if r is not None and r >= DRIFT_CORRELATION_LIMIT:
+                out[a] = f"follows the drone's drift (|r| = {r:.2f} with the fixed points' motion): not the blade's"
+        return out
+
+    @cached_property
+    def _drift_correlation(self) -> dict[tuple[str, str], float | None]:
+        drift = np.array([[d.drift_x_px, d.drift_y_px] for d in self.displacement], float).reshape(-1, 2)
+        out = {}
+        for j, pid in enumerate(self.blade_ids):
+            valid = np.array([d.valid[j] for d in self.displacement], bool)
+            for a in ("x", "y"):
+                vals = np.array([(d.dx_mm if a == "x" else d.dy_mm)[j] for d in self.displacement], float)
+                out[pid, a] = drift_correlation(np.where(valid, vals, np.nan), drift)
+        return out
 
     @cached_property
     def _edge_normals(self) -> dict[str, np.ndarray]:
@@ -122,6 +147,8 @@ class AnalysisResult:
         out += [f"point {e['channel']}: left out of the modal identification (missing in "
                 f"{100 * e['missing_fraction']:.0f} % of the record); no mode shape value"
                 for e in self.modal.get("excluded_channels", [])]
+        out += [f"point {pid} {a}: left empty: {why}" for pid in self.blade_ids
+                for a, why in self.axis_status(pid).items() if why.startswith("follows")]
         return out + list(s.notes)
 
     def displacement_mm(self, point_id: str, axis: str) -> np.ndarray:

@@ -43,3 +43,36 @@ def noise_floor_rms(y: np.ndarray, fs_hz: float, f_signal_max_hz: float) -> floa
     if band.sum() < 3:
         return None
     return float(np.sqrt(np.median(p[band]) * nyquist))
+
+
+#: |correlation| of a compensated displacement with the drone's drift above which it is the drift, not the blade
+DRIFT_CORRELATION_LIMIT = 0.5
+MIN_CORRELATION_SAMPLES = 60
+
+
+def drift_correlation(d_mm: np.ndarray, drift_px: np.ndarray) -> float | None:
+    """Largest |Pearson correlation| of one displacement component with the drift's image components.
+
+    ``d_mm``: a blade point's compensated displacement along one axis (NaN where
+    not tracked); ``drift_px``: n x 2, the fixed points' image motion (x, y) the
+    compensation removed. The blade's vibration is independent of the drone's
+    hover, so after compensation a measurement keeps almost none of the drift
+    (|r| ≤ 0.16 on the sessions at hand, even with a wrong scale). A
+    component that follows it (|r| ≥ :data:`DRIFT_CORRELATION_LIMIT`, i.e.
+    more than a quarter of its variance) tracks the background, e.g. a corner
+    whose template is mostly scenery moving with parallax. None with fewer than
+    :data:`MIN_CORRELATION_SAMPLES` common samples or no variance.
+    """
+    d = np.asarray(d_mm, float)
+    drift = np.asarray(drift_px, float).reshape(len(d), -1)
+    ok = np.isfinite(d) & np.isfinite(drift).all(axis=1)
+    if ok.sum() < MIN_CORRELATION_SAMPLES:
+        return None
+    a = d[ok] - d[ok].mean()
+    best = None
+    for b in (drift[ok] - drift[ok].mean(axis=0)).T:
+        den = float(np.sqrt((a @ a) * (b @ b)))
+        if den > 0:
+            r = abs(float(a @ b) / den)
+            best = r if best is None else max(best, r)
+    return best

@@ -26,8 +26,8 @@ def point_quality(res) -> dict[str, dict]:
                  "mean_confidence": _finite(conf.mean()) if conf.size else None, "noise_mm": None,
                  "axes": None}
         if not p.is_fixed:
+            entry["axes"] = res.axis_status(p.id)
             observed = res.observed_axes(p.id)
-            entry["axes"] = {a: ("measured" if a in observed else "not observable (along an edge)") for a in ("x", "y")}
             axis = res.points.measure_axis if res.points.measure_axis in observed else next(iter(observed), None)
             if axis is not None and len(res.t_s) > 1:
                 entry["noise_mm"] = noise_floor_rms(res.displacement_mm(p.id, axis), res.sample_rate_hz,

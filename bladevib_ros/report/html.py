@@ -120,7 +120,7 @@ def _spectrogram(res: AnalysisResult) -> str:
     dt = tt[1] - tt[0] if len(tt) > 1 else nper / fs
     xlim = (tt[0] - dt / 2, tt[-1] + dt / 2)
     df = f[1] - f[0]
-    ylim = (max(0.0, f[0] - df / 2), f[keep][-1] + df / 2)
+    ylim = (f[0] - df / 2, f[keep][-1] + df / 2)
     t0 = res.t_s[0]
     wt = [w["t_end_s"] - t0 for w in res.modal.get("windows", []) for _ in w.get("modes", [])]
     wf = [m["frequency_hz"] for w in res.modal.get("windows", []) for m in w.get("modes", [])]

@@ -1,26 +1,11 @@
 """Amplified-video benchmark: the video tracked back against the truth, and its cost.
 
-Each session (a short simulated one, the dev sessions with ground truth) goes
-through ``bladevib amplify``'s own code (:func:`bladevib_ros.commands.amplify.amplify_bag`);
-the MP4 is decoded and tracked at points.yaml's points with the project's
-tracker (:func:`bladevib_ros.pipeline.track_frames`), in both halves of the
-side-by-side video (stabilised | amplified). Then:
-
-- fixed points: RMS of their tracked motion from the first frame (px), in the
-  stabilised and in the amplified half: what the stabilisation leaves (plus the
-  tracker's noise);
-- blade points along ``measure_axis``: the motion d tracked in the amplified half,
-  s in the stabilised half, and the truth g = ground_truth / ``mm_per_px_blade`` (px),
-  band-passed by an ideal (DFT) filter of the band [FMIN, FMAX] (BP), or of what lies
-  beyond the magnifier's transitions, f < FMIN / r or f > FMAX r (BS, the rest).
-  ``gain vs truth`` = rms BP(d) / rms BP(g) (target N within 5 %), ``error vs truth``
-  = rms(BP(d) - N BP(g)) / rms(N BP(g)) (the waveform, target 5 %); ``gain vs stabilised``
-  = rms BP(d) / rms BP(s), ``error vs stabilised`` = rms(BP(d) - N BP(s)) / rms(N BP(s))
-  (the magnification alone); ``gain outside`` = rms BS(d) / rms BS(s) (target 1: out-of-band
-  motion left as it was, compared with the stabilised video, since that also holds what
-  the fixed points' plane leaves of the drift at the blade, parallax, which the truth has
-  not). The first and last second (the ideal filter's ends) are left out;
-- wall time and CPU time of the amplify run, with the machine's load average.
+Each session goes through ``bladevib amplify``'s code; both halves of the MP4
+(stabilised s | amplified d) are tracked at points.yaml's points and compared with
+the truth g = ground_truth / ``mm_per_px_blade`` (px) inside the band [FMIN, FMAX]
+(ideal DFT band-pass) and outside it: gain = rms BP(d) / rms BP(g) (target N),
+waveform error = rms(BP(d) - N BP(g)) / rms(N BP(g)), out-of-band gain vs s (target 1);
+fixed points' residual RMS (px); wall and CPU time of the run.
 
     python -m bladevib_ros.bench.amplify [--quick]   # writes docs/bench/amplify.md
 """

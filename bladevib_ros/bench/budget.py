@@ -1,24 +1,11 @@
 """Error budget of the end-to-end displacement: which tracks cost the R².
 
-Per scene the bag is undistorted and tracked once (as ``bladevib analyze``),
-then the same drift compensation (fused, config/graph.yaml) runs on variants
-of those tracks in which one source of error is replaced by the simulator's
-truth (``track_truth.csv``, the true rectified position of every point in
-every image; points.yaml holds the first row, so a point's template centre
-is its true point):
-
-- ``measured``: the tracker's output;
-- ``fixed points' first-frame offset removed``: each fixed point's mean
-  error over frames 1.. subtracted from those frames. Every frame is
-  registered to the first frame's template, so the noise of that one frame
-  is an error common to all later ones: a constant offset. The similarity
-  carries it to the blade with its lever arm;
-- ``fixed points true`` / ``blade points true`` / ``all tracks true``.
-
-What remains with all tracks true is the compensation's own error
-(telemetry attitude noise, the parallax model). Figures along the measure
-axis over all frames (``pipeline.result_of``): mean RMSE over the blade
-points, worst-point ρ and R², and the largest mean offset of a point.
+Per scene the bag is undistorted and tracked once (as ``bladevib analyze``), then
+the same drift compensation runs on variants of the tracks in which one source of
+error is replaced by the simulator's truth (``track_truth.csv``): measured, fixed
+points' first-frame offset removed, fixed points true, blade points true, all true.
+With all tracks true what remains is the compensation's own error. Figures along
+the measure axis: mean RMSE (mm), worst-point ρ and R², largest mean offset (mm).
 """
 from __future__ import annotations
 

@@ -1,24 +1,10 @@
 """The live console: its extra CPU, click → first displacement, and the replay of the points it added.
 
-On the simulated ``ideal`` session (1280x720, 60 fps, 7 points), each run a
-subprocess started as a user does:
-
-1. **CPU**: ``bladevib graph`` against ``bladevib console`` (the same graph plus
-   ``console``, the overlay node with the web server, with a client that reads ``/events`` and fetches
-   every new ``/frame.jpg`` as the page does), in lockstep (nothing dropped, so
-   both do the same frames), alternated. CPU time of the process over the
-   playback window (``bench.graph.Probe``: first image to last displacement)
-   per displacement delivered; the figure is the ratio console / graph of the
-   medians.
-2. **Latency**: the console at real time; a click (``POST /api/points``) at the
-   midpoint between the first two blade points as tracked then, every 2 s; latency = the first event on
-   ``/events`` that carries a value of the new point minus the POST (what the
-   page shows, up to its ``PUSH_S`` push period), and the console node's own
-   figure (displacement arrival at the node).
-3. **Replay**: the console in lockstep with ``--record``, one click; the
-   recorded inputs (camera, telemetry, ``/bladevib/points``) replayed through
-   the console again in lockstep; ``displacement`` of the two recordings
-   compared stamp by stamp.
+On the simulated ``ideal`` session (720p, 60 fps, 7 points), as subprocesses:
+CPU per displacement of ``bladevib console`` against ``bladevib graph`` in lockstep
+(ratio of medians); latency (s) from a click (``POST /api/points``) to the first
+``/events`` value of the new point; replay of a ``--record``-ed run through the
+console, ``displacement`` compared stamp by stamp.
 
     python -m bladevib_ros.bench.console [--quick]   # writes docs/bench/console.md
 """

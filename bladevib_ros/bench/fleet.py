@@ -1,18 +1,10 @@
 """Fleet: batch throughput on Dask, alarm detection and false alarms, the 10 000-inspection report.
 
-Three measurements:
-
-- throughput: the same 8 short sessions analysed by ``bladevib fleet analyze``
-  on a LocalCluster of 1 and of 2 worker processes (wall time per batch);
-- alarms: a turbine of three simulated blades per seed, once healthy and once
-  with blade C damaged so that its first frequency drops by 1 %
-  (:mod:`bladevib_ros.sim.damage`); the blades' displacement at the points is
-  the simulator's modal response plus tracking noise, identified by the core
-  identification the analysis runs (its windows, not overlapping), then compared
-  by :mod:`bladevib_ros.fleet.alarms`. Counted: seeds whose damaged blade is
-  flagged on mode 1, and alarms of any kind in the healthy turbines;
-- report: the fleet document of a synthetic catalogue of 10 020 inspections
-  (SQL query and alarms, CPU and wall time).
+- throughput: 8 short sessions through ``bladevib fleet analyze`` on a LocalCluster
+  of 1 and 2 workers (wall time per batch);
+- alarms: simulated three-blade turbines, healthy and with blade C's first frequency
+  1 % lower (:mod:`bladevib_ros.sim.damage`), compared by :mod:`bladevib_ros.fleet.alarms`;
+- report: the fleet document of a synthetic catalogue of 10 020 inspections.
 
 ``python -m bladevib_ros.bench.fleet [--quick]`` writes docs/bench/fleet.md.
 """

@@ -1,35 +1,12 @@
 """Whole live graph at 60 fps 720p: real-time factor, end-to-end latency, CPU and memory.
 
-``bladevib graph`` (``bag_player -> undistort -> tracker -> drift_compensator ->
-modal_identifier``) runs as a subprocess, exactly as a user starts it, in one
-process and with ``--processes`` (one process per node over Fast DDS SHM), on a
-simulated 1280x720 60 fps session with the scene's 7 points, with the player
+``bladevib graph`` runs as a subprocess (one process, and ``--processes``) on a
+simulated 720p 60 fps session, the player at real time (drops counted) and in
+lockstep (sustainable RTF = video time / wall time). A probe node pairs image and
+``displacement`` arrivals by header stamp on ``time.monotonic_ns()``: latency (ms).
+CPU and RSS from ``/proc``; the offline path on the same session is the baseline.
 
-- at real time (``rate: 1.0``): what a live camera offers; frames the graph
-  cannot take are dropped and counted by the nodes (the health line);
-- in lockstep (``rate: 0``): the next image only once ``displacement`` for the
-  previous one is out, so the *sustainable* real-time factor is
-  ``RTF = video time / wall time`` with nothing dropped. Lockstep runs the
-  stages one after another (no pipelining across processes), so it is the
-  throughput of one frame's full path.
-
-End-to-end latency is measured without touching the nodes: a probe node in the
-bench process subscribes (best effort, so it never slows a publisher) to the
-image topic and to ``displacement``, notes ``time.monotonic_ns()`` at each
-arrival (one system-wide clock, also across processes) and pairs the two by
-header stamp: ``latency = t(displacement of stamp s) - t(image of stamp s)``.
-The probe subscribes to every topic the player publishes and the player is told
-to wait for 2 subscribers per topic (``min_subscribers: 2``), so playback starts
-only once the probe is matched. Both arrivals include one DDS hop to the probe
-(~1-2 ms for the image, less for the small displacement message), which
-roughly cancel. CPU (utime + stime) and RSS (VmRSS) are read from ``/proc``
-every ``SAMPLE_S`` for the graph process and, with ``--processes``, for each
-node process; CPU % is over the playback window (first image to last
-displacement at the probe), RSS is the largest sample in it. The offline path
-(``pipeline.analyze_bag``, the core of ``bladevib analyze``) on the same session
-in the same run is the baseline.
-
-    python -m bladevib_ros.bench.graph --quick   # 10 s session (~2-3 min), writes docs/bench/graph.md
+    python -m bladevib_ros.bench.graph --quick   # 10 s session, writes docs/bench/graph.md
     python -m bladevib_ros.bench.graph           # 30 s session
 """
 from __future__ import annotations

@@ -1,19 +1,12 @@
 """Where the one-process graph's CPU goes: per node and callback, the executor, the middleware threads.
 
-The graph (``bag_player -> undistort -> tracker -> drift_compensator ->
-modal_identifier``, as ``bladevib graph`` builds it) runs in this process in
-lockstep on the 720p 60 fps ``ideal`` session (7 points), so every frame goes
-through every node. Each callback the executor runs (subscriptions, timers,
-guard conditions) and each frame an :class:`~bladevib_ros.nodes.inbox.Inbox`
-hands to its node is timed with the thread's CPU clock, exclusive of the
-callbacks nested in it (in one process a frame is handed from node to node
-inside the publisher's callback). Executor = main-thread CPU minus all
-callbacks (building the wait set, dispatch); other threads = process CPU minus
-main thread (Fast DDS' delivery threads). The offline path
-(``pipeline.analyze_bag`` with its decoder process) on the same session, in the
-same run, is the baseline.
+The graph runs in this process in lockstep on the 720p 60 fps ``ideal`` session.
+Each executor callback and each :class:`~bladevib_ros.nodes.inbox.Inbox` hand-over is
+timed with the thread's CPU clock, exclusive of nested callbacks; executor = main
+thread minus callbacks, other threads = process minus main thread. The offline path
+on the same session, in the same run, is the baseline.
 
-    python -m bladevib_ros.bench.graph_profile --quick   # 10 s session, writes docs/bench/graph_profile.md
+    python -m bladevib_ros.bench.graph_profile --quick   # writes docs/bench/graph_profile.md
 """
 from __future__ import annotations
 

@@ -1,19 +1,12 @@
 """The live graph against the offline path on the same frames, in the same run: 720p and 1080p, 3-20 points.
 
-For each session (simulated ``ideal`` scene at a resolution, frame rate and
-number of points) the offline path (``pipeline.analyze_bag``) runs first, then
-``bladevib graph`` as a user starts it (one process, and ``--processes``), with
-the player at real time: what a live camera offers. Measured as in
-:mod:`bladevib_ros.bench.graph` (a probe node pairs each image with its
-``displacement`` by stamp; CPU from ``/proc``): delivered fraction, drops per
-node, latency p50/p99 and p99 beyond the configured lag (the drift
-compensator's ``telemetry_lead_s`` + ``smoothing_lag_frames`` / fps: a frame's
-displacement cannot come out earlier), CPU per delivered frame of the graph
-and, with ``--processes``, of each node, and its ratio to the offline CPU per
-frame of the same session in the same run (the machine may be loaded by other
-work: the ratio is the figure, not the milliseconds).
+Per session the offline path runs first, then ``bladevib graph`` (one process and
+``--processes``) with the player at real time, measured as in
+:mod:`bladevib_ros.bench.graph`: delivered fraction, drops per node, latency p50/p99
+and p99 beyond the configured lag (``telemetry_lead_s`` + ``smoothing_lag_frames`` / fps),
+CPU per delivered frame and its ratio to the offline CPU per frame.
 
-    python -m bladevib_ros.bench.live --quick   # 8 s sessions (writes docs/bench/live.md)
+    python -m bladevib_ros.bench.live --quick   # writes docs/bench/live.md
     bladevib bench --only live
 """
 from __future__ import annotations

@@ -1,15 +1,10 @@
 """Modal identification benchmark: signals with known truth, generated here.
 
-Truth model: a cantilever (Euler–Bernoulli) with ``m`` points along the span,
-modes ``φ_k(x) = cosh βx − cos βx − s_k (sinh βx − sin βx)``, frequencies in
-the ratio ``(β_k L)²`` (1 : 6.27 : 17.55), observed at camera-like stamps
-(nominal rate, optional jitter and dropped frames) with white measurement noise.
-
-- free decay: exact damped sinusoids, per-mode amplitude set so that the mode's
-  energy over the window is ``snr_db`` above the noise energy;
-- ambient: each mode a ZOH-discretised oscillator driven by white noise at a
-  fine rate (20× the camera), sampled at the stamps;
-- single damped sinusoid in white noise, compared with its Cramér–Rao bound.
+Truth: an Euler–Bernoulli cantilever observed at ``m`` points, modes
+``φ_k(x) = cosh βx − cos βx − s_k (sinh βx − sin βx)``, frequencies in the ratio
+``(β_k L)²``, at camera-like stamps with white noise: free decay (SNR per mode),
+ambient (ZOH oscillators driven by white noise at 20× the camera rate), and one
+damped sinusoid compared with its Cramér–Rao bound.
 
 Run ``python -m bladevib_ros.bench.modal [--quick]``; writes docs/bench/modal.md.
 """

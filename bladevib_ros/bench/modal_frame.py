@@ -1,16 +1,10 @@
 """Closely spaced modes: a simulated ambient test of a 5-channel frame, through ``bladevib modal``.
 
-No real ambient record with closely spaced modes is in ../shared/data, so this
-one is synthetic and says so. The frame has 8 modes between 1.2 and 9.7 Hz, the
-first two 0.2 Hz apart (15 % at 1.3 Hz) with orthogonal shapes (bending along x
-and along y), like a real steel-frame ambient test. Five accelerometer-like
-channels (x and y at two levels and one off-axis corner, sensitive to torsion)
-at 50 Hz. The excitation is not white: five independent forces, one per
-channel, each white noise through a first-order low-pass at 2 Hz (a spectrum
-falling 20 dB per decade), enter the modes through the shapes (so the modal
-forces are correlated); the measurement noise is pink (1/f) plus white, 5 %
-of each channel's RMS. Response: each mode a ZOH oscillator at 20× the
-channel rate; the output is the acceleration ``q̈ = f − 2ζω q̇ − ω² q``.
+Synthetic (no real record with close modes is in ../shared/data): 8 modes between
+1.2 and 9.7 Hz, the first two 0.2 Hz apart with orthogonal shapes; five channels at
+50 Hz; forcing is white noise through a first-order 2 Hz low-pass, entering through
+the shapes; measurement noise pink plus white (5 % of RMS). Each mode a ZOH
+oscillator at 20× the rate; output the acceleration ``q̈ = f − 2ζω q̇ − ω² q``.
 """
 from __future__ import annotations
 

@@ -1,16 +1,10 @@
 """How far one short ambient record can say its modes: the dev sessions' modal model, replicated.
 
-The dev sessions (../shared/data/dev_sessions) are single realisations of an
-18 s / 12 s random response. Their errors mix the method's bias with the
-record's own scatter. Here the same modal model (frequencies, damping, exact
-shapes, per-mode RMS from ``scene.yaml``) is simulated again with independent
-forcing (bench/modal.py ``ambient``), 0.05 px of tracker noise, the session's
-length and rate, and identified by the same automatic pipeline; Au's c.o.v.
-is the floor any estimator's scatter has from that length. For the recorded
-realisation, the exact modal coordinates (truth displacement projected on the
-true shapes) are fitted too: a single-mode Whittle fit and a NExT fit (damped
-cosine on the first 3 cycles of the autocorrelation), which shows what that
-realisation itself holds, whatever the method.
+The dev sessions' modal model (``scene.yaml``: frequencies, damping, shapes, per-mode
+RMS) is simulated again with independent forcing, 0.05 px tracker noise, the session's
+length and rate, and identified by the same pipeline; Au's c.o.v. is the scatter floor
+for that length. The recorded realisation's exact modal coordinates are fitted too
+(single-mode Whittle; NExT: damped cosine on 3 cycles of the autocorrelation).
 
 Run ``python -m bladevib_ros.bench.modal_replicas``; writes docs/bench/modal_replicas.md.
 """

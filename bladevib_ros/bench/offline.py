@@ -1,17 +1,11 @@
 """Speed of ``bladevib analyze`` against an OpenCV-LK peer on the same session, in the same run.
 
-The peer is the research study's method as a plain OpenCV pipeline doing
-comparable work: decode each JPEG to grey, undistort (``cv2.remap``), track
-each point's Shi–Tomasi corners frame to frame with pyramidal Lucas–Kanade
-(Bouguet 2001; :class:`~bladevib_ros.core.baselines.PyramidalLK`),
-subtract the fixed points' mean motion (drift), scale by the fixed points'
-distance, and pick the Welch-spectrum peaks (Welch 1967) of the blade points
-along the measure axis. Both run as command-line processes (interpreter start,
-imports and output files included), taking turns round by round, optionally
-with an earlier commit's ``bladevib analyze`` as a third (``--then``): on a
-shared machine only ratios within a round mean something. CPU time is the
-process tree's (user + system, the decoder process included); the real-time
-factor is the video's duration over the wall time.
+The peer: decode to grey, ``cv2.remap``, Shi–Tomasi corners tracked by pyramidal
+Lucas–Kanade (Bouguet 2001; :class:`~bladevib_ros.core.baselines.PyramidalLK`), fixed
+points' mean motion subtracted, Welch (1967) peaks. Both run as command-line processes
+taking turns round by round (optionally an earlier commit's as a third, ``--then``);
+only ratios within a round count. CPU = process tree user + system (s); real-time
+factor = video duration / wall time.
 
     python -m bladevib_ros.bench.offline [--quick] [--then COMMIT] [--runs N]   # writes docs/bench/offline.md
 """

@@ -1,15 +1,11 @@
 """The study's tables on the simulator's sessions, end to end (bag → mm → modes).
 
-Per scene the bag is undistorted and tracked once; the four drift-compensation
-modes then run on the same tracks, so their differences are the modes' alone.
-Figures: displacement RMSE/ρ/R² against ground_truth.csv along the measure
-axis (the study's Table 1 metrics), natural-frequency errors against
-scene.yaml (Tables 2 and 4), peak displacement per point (Table 3), and the
-speed of the offline path as a real-time factor (video seconds per
-processing second) measured in the same run. Everything is
-config/graph.yaml, as ``bladevib analyze`` runs it: the drift stage's
-``depth_ratio`` (tower/blade distance) is measured from the fixed points'
-spacing and the rangefinder.
+Per scene the bag is undistorted and tracked once; the four drift-compensation modes
+then run on the same tracks. Figures: displacement RMSE (mm), ρ, R² against
+ground_truth.csv along the measure axis (the study's Table 1 metrics), frequency
+errors against scene.yaml (Tables 2 and 4), peak displacement per point (Table 3),
+and the offline real-time factor (video s per processing s), all as
+``bladevib analyze`` runs config/graph.yaml.
 """
 from __future__ import annotations
 

@@ -1,19 +1,13 @@
 """Proposed points against the truth: ``bladevib points``, then ``bladevib analyze`` with its file.
 
-A synthetic session's ``ground_truth.csv`` holds the displacement of its own
-points only. Its blade bends in cantilever modes, ``u(s, t) = Σ_k φ_k(s/L)
-q_k(t)`` (:func:`~bladevib_ros.sim.dynamics.cantilever_shape`), so the modal
-coordinates ``q_k(t)`` follow by least squares from the truth points (their
-spans are in ``scene.yaml``) and give the truth at any span. A proposed point's
-span is read off the truth points' line: a linear fit of span against the
-position along their principal axis. How exact this is shows by leaving each
-truth point out and predicting it from the others (``loo_rmse_mm``).
+The blade bends in cantilever modes, ``u(s, t) = Σ_k φ_k(s/L) q_k(t)``
+(:func:`~bladevib_ros.sim.dynamics.cantilever_shape`); ``q_k`` follow by least squares
+from the truth points, giving the truth (mm) at any span. A proposed point's span is
+a linear fit along the truth points' principal axis; leave-one-out shows its error
+(``loo_rmse_mm``). Sessions: the dev sessions, the demo, the scenes ideal and
+complex_background, as proposed and with ``reference_length_mm`` set.
 
-``python -m bladevib_ros.bench.points [--quick]`` writes docs/bench/points.md:
-the dev sessions in ``../shared/data/dev_sessions`` (quick: the shorter one),
-the bundled demo and the scenes ideal and complex_background (quick: ideal), these
-as proposed and with the one edit the file asks for (``reference_length_mm``, the
-true distance of the proposed F1 and F2).
+``python -m bladevib_ros.bench.points [--quick]`` writes docs/bench/points.md.
 """
 from __future__ import annotations
 

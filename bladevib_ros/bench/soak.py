@@ -1,15 +1,10 @@
 """Soak / overload benchmark: the live graph in one process per node, a looping bag at 2x real time.
 
-``bladevib graph --processes`` runs ``bag_player`` (``rate: 2.0``, ``loop: true``), ``undistort``,
-``tracker`` (20 points), ``drift_compensator`` and ``modal_identifier`` on a small simulated
-session (640x360, 60 fps, so 120 frames/s offered). Every ``SAMPLE_S`` the resident set size
-(VmRSS) of each node process is read from ``/proc``; at the end the graph's health line gives the
-messages and explicitly counted drops per node. Memory is "flat" when the RSS slope after the
-warm-up (least squares, MB/min) is near zero; the anonymous part (``RssAnon``: the heap, without
-the Fast DDS shared-memory segments and mapped files) is fitted too, since a leak shows there. The
-graph runs on a ROS domain of its own (unless ``ROS_DOMAIN_ID`` is set), so another graph on the
-machine cannot feed it. The quick variant (2 min) shows the trend, the documented 30-minute run
-(``--minutes 30``) is the soak of the issue.
+``bladevib graph --processes`` with ``bag_player`` (``rate: 2.0``, ``loop: true``) and 20
+points on a 640x360 60 fps session. Every ``SAMPLE_S`` each node's VmRSS and RssAnon
+are read from ``/proc``; memory is flat when the least-squares slope after warm-up
+(MB/min) is near zero. Drops per node from the health line. Own ROS domain unless
+``ROS_DOMAIN_ID`` is set.
 
     python -m bladevib_ros.bench.soak --quick        # 2 minutes, writes docs/bench/soak.md
     python -m bladevib_ros.bench.soak --minutes 30   # the 30-minute soak

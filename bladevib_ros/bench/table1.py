@@ -1,19 +1,11 @@
 """Table 1 of the study on the simulator's sessions: every tracker through the same drift stage.
 
-Tian et al. compare the target-free DSST with optical flow, colour matching,
-NCC and OpenCV's CSRT/KCF by the agreement of the measured blade displacement
-with a laser sensor (RMSE, ρ, R²) under ideal conditions, an illumination
-change and a complex background. Here the laser is the simulator's
-ground_truth.csv, and the comparison is apples to apples: every tracker gets
-the same rectified frames of the same session (``pipeline.track_bag``, whose
-frame clock refuses the same frames), reports a :class:`TrackFrame` per image
-(baselines through :class:`BaselineTracker`), and its tracks go through the
-same drift compensation (``pipeline.compensate``, config/graph.yaml) and the
-same error figures (``pipeline.result_of``,
-:func:`bladevib_ros.core.metrics.agreement`) along the measure axis.
-
-CSRT and KCF need opencv-contrib (``scripts/bench.sh`` venv); without them
-their rows say "not available". The quick run leaves CSRT out (:data:`FULL_RUN_ONLY`).
+Tian et al. compare target-free DSST with optical flow, colour matching, NCC and
+OpenCV's CSRT/KCF against a laser sensor (RMSE, ρ, R²). Here the laser is
+ground_truth.csv; every tracker gets the same rectified frames, reports a
+:class:`TrackFrame` per image, and goes through the same drift compensation and
+:func:`bladevib_ros.core.metrics.agreement` along the measure axis (mm). CSRT and KCF
+need opencv-contrib; the quick run leaves out :data:`FULL_RUN_ONLY`.
 
 Run ``python -m bladevib_ros.bench.table1 [--quick]``; writes docs/bench/table1.md.
 """

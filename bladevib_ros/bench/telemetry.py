@@ -1,16 +1,10 @@
 """Telemetry checked before it is fused (``core/telemetry_check.py``): aligned, shifted and foreign logs.
 
-Per session the bag is tracked once; the drift stage (config/graph.yaml) then runs with
-
-* its own telemetry, with and without the check (the numbers must be the same);
-* the same telemetry with its stamps moved by each of :data:`SHIFTS_S` (what a tlog from a computer with
-  a wrong clock gives: the envelope time mapping of ``io/tlog.py`` moves every stamp by the same amount),
-  without the check (before) and with it (after);
-* telemetry of other flights, moved so that it covers the session: every other session's own, windows
-  of the real ArduCopter DataFlash log and of the ArduPlane SITL tlog in ``../shared/data/flightlogs``,
-  and that tlog as it is (years before the images). These must all be refused.
-
-Displacement error: RMSE against ground_truth.csv along the measure axis, mean over the blade points.
+Per session the bag is tracked once; the drift stage then runs with its own telemetry
+(with and without the check: same numbers), with its stamps moved by each of
+:data:`SHIFTS_S` (a wrong clock), and with other flights' telemetry moved to cover the
+session (other sessions, the real logs of ``../shared/data/flightlogs``), which must be
+refused. Error: RMSE (mm) against ground_truth.csv, mean over the blade points.
 """
 from __future__ import annotations
 

@@ -1,20 +1,11 @@
 """Tracking benchmark: sub-pixel accuracy, drift, robustness and speed, with baselines in the same run.
 
-Truth comes from the data themselves:
-- real tracking sequences with ground-truth boxes (``tracking_dev``, :mod:`bladevib_ros.bench.otb`),
-  against OpenCV CSRT and KCF in the same run;
-- the independent renderer's sessions (``dev_sessions``), end to end through ``bladevib analyze``, and the
-  tracker alone against the image positions their truth implies (:mod:`bladevib_ros.bench.dev_truth`);
-- real texture (first frame of the tuning-fork video, shared data) moved by exact
-  band-limited (Fourier) fractional translations, noise-free or with sensor noise + JPEG;
-- pyidi's synthetic sub-pixel frames (``subpixel_synthetic``, imposed 0.01–0.2 px motion);
-- a static scene with noise for thousands of frames (drift);
-- a synthetic blade (fork texture) vibrating over a moving cluttered background with an
-  illumination ramp x2 within 1 s; plus the simulator's ``illumination`` and
-  ``complex_background`` sessions (``track_truth.csv``) when they are in the cache
-  (or always, without ``--quick``);
-- speed on 720p frames for 1–50 points, CPU time of the one thread (BLAS and OpenCV
-  limited to one thread), against the baselines of :mod:`bladevib_ros.core.baselines`.
+Truth: real sequences with boxes (``tracking_dev``, :mod:`bladevib_ros.bench.otb`) against
+CSRT/KCF; the dev sessions (:mod:`bladevib_ros.bench.dev_truth`); real texture moved by
+exact Fourier fractional shifts; pyidi's ``subpixel_synthetic`` frames; a static noisy
+scene (drift); a synthetic blade over moving clutter with an illumination ramp and the
+simulator's sessions; speed at 720p for 1–50 points on one thread against
+:mod:`bladevib_ros.core.baselines`. Positions in px.
 
 Run ``python -m bladevib_ros.bench.tracking [--quick]``; writes docs/bench/tracking.md.
 """

@@ -1,12 +1,8 @@
 """Undistortion benchmark: remap frames/s at 720p and 1080p on one core, decode cost apart.
 
-What is timed is what the ``undistort`` node does per frame: ``Rectifier.rectify``
-(``cv2.remap`` with float tables built once) and, for the compressed transport, the
-jpeg decode. Baselines in the same process: fixed-point (``CV_16SC2``) tables, and rebuilding
-the tables for every frame (``cv2.undistort``, what a node that forgets its maps
-would cost). The image is a blurred random texture (jpeg-compresses like a
-textured scene, quality 90); OpenCV runs with ``cv2.setNumThreads(1)``.
-Figures are medians over repeated blocks of frames.
+Timed: ``Rectifier.rectify`` (``cv2.remap``, float tables built once) and the jpeg
+decode; baselines in the same process: ``CV_16SC2`` tables and ``cv2.undistort`` per
+frame. Blurred random texture, quality 90, ``cv2.setNumThreads(1)``; medians over blocks.
 
 Run ``python -m bladevib_ros.bench.undistort [--quick]``; writes docs/bench/undistort.md.
 """

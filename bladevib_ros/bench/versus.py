@@ -1,17 +1,10 @@
 """The tracker's CPU time against an earlier commit's, interleaved frame by frame in one process.
 
-The shared machines these benchmarks run on drift in speed by up to ~2x within
-minutes (docs/benchmarks.md), so two runs minutes apart cannot show a 10 %
-change. Here the earlier commit's package (``git archive`` into a temporary
-directory, renamed ``bladevib_then``) and this checkout's track the same frames
-side by side, taking turns at going first, and each block of a few frames gives
-a ratio of the two CPU times (``time.thread_time``); the drift cancels in the
-ratio (:func:`block_ratio`). Their
-positions are compared too (max difference), so a speed-up that changed the
-output shows.
-
-Sessions: the speed test's synthetic 7 points (bench/tracking.py) and the
-simulator's 12 s sessions (first ``--frames`` frames).
+The earlier commit's package (``git archive``, renamed ``bladevib_then``) and this
+checkout's track the same frames, taking turns at going first; each block of frames
+gives a ratio of ``time.thread_time`` (:func:`block_ratio`), so machine drift cancels.
+Positions are compared too (max difference, px). Sessions: bench/tracking.py's
+synthetic 7 points and the simulator's 12 s sessions.
 
 Run ``python -m bladevib_ros.bench.versus COMMIT [--sessions synthetic7,ideal,complex_background]``
 from a git checkout; prints a Markdown table.

@@ -1,16 +1,11 @@
 """``bladevib amplify BAG_DIR --band FMIN FMAX --factor N [--out FILE.mp4]`` (interfaces §7).
 
-Two passes over the bag: the pipeline's undistortion and tracking
-(:func:`~bladevib_ros.pipeline.track_bag`) find the fixed points in every frame,
-then each rectified frame is warped onto the first on them
-(:mod:`bladevib_ros.core.stabilise`), magnified in the band
-(:mod:`bladevib_ros.core.magnify`) and encoded (H.264, :mod:`bladevib_ros.io.video`).
-One video frame per image, at the bag's median frame rate; memory does not grow
-with the record. ``FILE.webp`` beside it: the first seconds, at most 480 px wide.
-``--mode K --modal modal.json`` instead of ``--band``: the band about the K-th
-identified mode (:func:`mode_band`).
-A video file (``.mp4``, ...) instead of a bag is magnified without stabilisation
-(a tripod camera), its rate from ``--fps`` when the container's is wrong.
+Two passes: :func:`~bladevib_ros.pipeline.track_bag` finds the fixed points, then each
+rectified frame is warped onto the first (:mod:`bladevib_ros.core.stabilise`), magnified
+in the band (Hz, :mod:`bladevib_ros.core.magnify`) and encoded (H.264,
+:mod:`bladevib_ros.io.video`) at the bag's median rate, plus a ``FILE.webp`` preview.
+``--mode K --modal modal.json`` picks the band about mode K (:func:`mode_band`). A video
+file instead of a bag is magnified without stabilisation (rate from ``--fps`` if wrong).
 """
 from __future__ import annotations
 

@@ -1,16 +1,10 @@
 """``bladevib track INPUT [--points FILE] [--out FILE.csv] [--fps F]`` (interfaces §3).
 
-INPUT is a bag directory (images are rectified to camera_info's P first; ``t``
-is the header stamp in seconds) or a folder of numbered images with ``--fps``
-(OTB-style: the images may sit in an ``img/`` subfolder; ``t`` = index / fps,
-coordinates those of the images as they are). Points default to
-``INPUT/points.yaml``; for an OTB folder without one, the first box of
-``groundtruth_rect.txt`` becomes point ``P1``.
-
-Writes ``t,P1_x,P1_y,P1_scale,P1_valid,P1_conf,...`` for every point of points.yaml:
-``conf`` the tracker's confidence in 0..1 (valid from 0.5); a point not found in a
-frame has ``valid`` 0 and empty ``x``, ``y``, ``scale`` cells, never an old position.
-The folder of ``--out`` is created if missing.
+INPUT: a bag directory (rectified to camera_info's P; ``t`` = header stamp, s) or a
+folder of numbered images with ``--fps`` (OTB-style, ``t`` = index / fps). Points
+default to ``INPUT/points.yaml`` (OTB: the first box of ``groundtruth_rect.txt``).
+Writes ``t,P1_x,P1_y,P1_scale,P1_valid,P1_conf,...`` (px; ``conf`` in 0..1, valid from
+0.5); a point not found has ``valid`` 0 and empty ``x``, ``y``, ``scale`` cells.
 """
 from __future__ import annotations
 

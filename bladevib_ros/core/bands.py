@@ -1,29 +1,11 @@
 """Analysis band, record length and decimation, chosen from the record itself.
 
-Record length: a mode of frequency f is identified from a record of T seconds
-only when the record holds at least :data:`MIN_CYCLES` of its cycles
-(``f·T ≥ 10``); below that its frequency and damping are not determined (a
-free decay's envelope and a random response's correlation both need several
-periods). So the lowest frequency analysed is ``max(freq_min, 10/T)``; a
-record too short for the frequency asked for is analysed from ``10/T`` with a
-warning that says so, and refused (one line) only when ``10/T`` is above the
-highest analysable frequency. Modes with fewer than :data:`FEW_CYCLES` cycles
-are flagged ``few_cycles``.
-
-Upper edge: ``freq_max`` or 0.95 × Nyquist. The channel spectra do not cut
-it: a free decay's mode that has died out over most of the record stays
-under the Welch noise floor and is still a clear SSI pole (measured: the
-second window of test_modal_node); a band given below Nyquist is decimated.
-
-Bands: SSI-cov's correlations reach ``i/fs`` seconds with ``i`` block rows
-(at most ``block_rows``, set by the SVD cost: core/ssi.py ``max_block_rows``); a mode is resolved when that lag
-covers a quarter of its period, ``f ≥ fs/(4i)``. A range reaching lower is split into
-bands, each analysed at its own rate ``fs/q`` (zero-phase Butterworth
-anti-alias low-pass at 0.45 × ``fs/q``, then every q-th sample) and spanning
-``[fs_q/(4i), 0.4·fs_q]`` (0.4·fs_q/1.25 below another band); a zero-phase high-pass at half a band's lower edge
-keeps the (usually larger) motion below it from taking model order. A band
-needs ``min_band_samples_per_row · i`` samples and a span of 1.5 in frequency,
-else its range is merged into the band above. Each band reports modes only inside its own range.
+A mode of frequency f (Hz) is identified from a record of T s only when it holds
+:data:`MIN_CYCLES` cycles, so the lowest frequency analysed is ``max(freq_min, 10/T)``;
+modes with fewer than :data:`FEW_CYCLES` cycles are flagged ``few_cycles``. The upper
+edge is ``freq_max`` or 0.95 × Nyquist. SSI-cov with ``i`` block rows resolves
+``f ≥ fs/(4i)``, so a range reaching lower is split into decimated bands
+(:func:`plan_bands`, :func:`band_signals`).
 """
 from __future__ import annotations
 
@@ -64,7 +46,20 @@ class BandPlan:
 
 def plan_bands(fs_hz: float, n: int, freq_min_hz: float | None, freq_max_hz: float | None,
                block_rows: int, min_band_samples_per_row: float = 12.0) -> BandPlan:
-    """The bands in which to identify ``n`` samples at ``fs_hz`` with at most ``block_rows`` (module docstring)."""
+    """The bands in which to identify ``n`` samples at ``fs_hz`` with at most ``block_rows``.
+
+    A record too short for the frequency asked for is analysed from ``10/T`` with a
+    warning, and refused only when ``10/T`` is above the highest analysable frequency.
+    The channel spectra do not cut the upper edge: a free decay's mode that has died
+    out stays under the Welch noise floor yet is a clear SSI pole.
+
+    SSI-cov's correlations reach ``i/fs`` s with ``i`` block rows (at most ``block_rows``,
+    core/ssi.py ``max_block_rows``); a mode is resolved when that lag covers a quarter of
+    its period, ``f ≥ fs/(4i)``. Each band is analysed at its own rate ``fs/q`` and spans
+    ``[fs_q/(4i), 0.4·fs_q]`` (0.4·fs_q/1.25 below another band). A band needs
+    ``min_band_samples_per_row · i`` samples and a span of 1.5 in frequency, else its
+    range is merged into the band above. Each band reports modes only inside its range.
+    """
     duration = n / fs_hz
     nyq = fs_hz / 2
     warnings: list[str] = []
@@ -107,7 +102,12 @@ def plan_bands(fs_hz: float, n: int, freq_min_hz: float | None, freq_max_hz: flo
 
 def band_signals(Y: np.ndarray, fs_hz: float, band: Band) -> np.ndarray:
     """``Y[n, m]`` (NaN = missing) filtered and decimated for ``band``; a decimated cell is NaN when its
-    q input cells hold one. Missing cells are filled with the channel mean for the filters only."""
+    q input cells hold one. Missing cells are filled with the channel mean for the filters only.
+
+    Decimation: zero-phase Butterworth anti-alias low-pass at 0.45 × ``fs/q``, then every
+    q-th sample; a zero-phase high-pass at half the band's lower edge keeps the (usually
+    larger) motion below it from taking model order.
+    """
     Y = np.asarray(Y, float)
     if band.decimation == 1 and band.highpass_hz is None:
         return Y

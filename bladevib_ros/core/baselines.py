@@ -1,18 +1,12 @@
 """Baseline point trackers for the benchmark, as compared in the literature on UAV vision SHM.
 
-All share one interface: ``init(grey, points)`` then ``update(grey) -> (xy [n, 2], valid [n])``
-with positions in the convention of points.yaml (pixel centres at integers).
-
-- :class:`PyramidalLK`: Shi–Tomasi corners inside each point's window, tracked frame to
-  frame with pyramidal Lucas–Kanade (Bouguet 2001); the point moves by the median corner motion.
-- :class:`HSVMatch`: colour matching — back-projection of the template's hue–saturation
-  histogram (value only, for grey images, where hue and saturation are 0) in a search
-  window and mean shift to the centroid of the likelihood.
-- :class:`NCCMatch`: normalised cross-correlation of the first-frame template in a search
-  window (cv2.matchTemplate), 3-point parabolic sub-pixel peak.
-- :class:`OpenCVTracker`: CSRT or KCF from opencv-contrib (box centre; KCF with
-  ``detect_thresh = 0``, which otherwise freezes); :func:`opencv_available` says whether
-  the installed OpenCV has them.
+One interface: ``init(grey, points)`` then ``update(grey) -> (xy [n, 2], valid [n])``,
+positions in px in points.yaml's convention (pixel centres at integers):
+:class:`PyramidalLK` (Shi–Tomasi corners, pyramidal Lucas–Kanade, Bouguet 2001; median
+corner motion), :class:`HSVMatch` (hue–saturation back-projection and mean shift),
+:class:`NCCMatch` (normalised cross-correlation, 3-point parabolic sub-pixel peak),
+:class:`OpenCVTracker` (CSRT or KCF from opencv-contrib, KCF with ``detect_thresh = 0``,
+which otherwise freezes; :func:`opencv_available`).
 """
 from __future__ import annotations
 

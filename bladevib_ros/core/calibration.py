@@ -1,21 +1,13 @@
-"""Intrinsic camera calibration from checkerboard views (Zhang's method).
+"""Intrinsic camera calibration from checkerboard views (Zhang's method [1]_).
 
-Each view gives the board's inner corners to sub-pixel precision (corner
-detection, then ``cv2.cornerSubPix``: the corner is the point where the image
-gradient is orthogonal to every vector from it to its neighbourhood [2]_).
-Zhang's method [1]_ takes the plane-to-image homographies of at least three
-views for a closed-form estimate of K, then refines K, D and every board pose
-by Levenberg-Marquardt on the reprojection error (``cv2.calibrateCamera``).
-The reported error is the RMS over all corners of
-``|| x_ij - pi(K, D, R_i, t_i, X_j) ||`` and the same per view.
+Inner corners to sub-pixel precision by ``cv2.cornerSubPix`` [2]_; closed-form K from
+the plane-to-image homographies of ≥ 3 views, then K, D and the board poses refined by
+Levenberg-Marquardt (``cv2.calibrateCamera``). Reported: RMS reprojection error (px),
+overall and per view.
 
-References
-----------
-.. [1] Z. Zhang, "A flexible new technique for camera calibration", IEEE
-   Trans. PAMI 22(11), 1330-1334, 2000.
-.. [2] W. Forstner and E. Gulch, "A fast operator for detection and precise
-   location of distinct points, corners and centres of circular features",
-   ISPRS Intercommission Conference, 1987.
+.. [1] Z. Zhang, "A flexible new technique for camera calibration", IEEE Trans. PAMI 22(11), 1330-1334, 2000.
+.. [2] W. Forstner and E. Gulch, "A fast operator for detection and precise location of
+   distinct points, corners and centres of circular features", ISPRS 1987.
 """
 from __future__ import annotations
 

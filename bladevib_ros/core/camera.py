@@ -1,33 +1,13 @@
 """Pinhole camera with lens distortion, and rectification of images and points.
 
-The model is the one of ``sensor_msgs/CameraInfo`` and OpenCV [1]_: a raw pixel
-``(u, v)`` of a ray with normalised coordinates ``(x, y)`` in the camera frame
-(x right, y down, z forward) is
+The model of ``sensor_msgs/CameraInfo`` and OpenCV [1]_: ``plumb_bob`` (Brown-Conrady [2]_,
+``D = (k1, k2, p1, p2, k3)``) and ``rational_polynomial`` (``D`` with k4..k6), formula in
+:meth:`CameraModel.distort_normalized`. The rectified image is an ideal pinhole camera
+rotated by ``R`` with matrix ``P[:, :3]``, as image_proc defines it. Pixels (px) have
+their origin at the centre of the top-left pixel (OpenCV, ROS, points.yaml).
 
-.. math::
-
-    r^2 = x^2 + y^2, \\qquad
-    g = \\frac{1 + k_1 r^2 + k_2 r^4 + k_3 r^6}{1 + k_4 r^2 + k_5 r^4 + k_6 r^6}
-
-    x'' = x g + 2 p_1 x y + p_2 (r^2 + 2x^2), \\qquad
-    y'' = y g + p_1 (r^2 + 2y^2) + 2 p_2 x y
-
-    u = f_x x'' + c_x, \\qquad v = f_y y'' + c_y
-
-with ``D = (k1, k2, p1, p2, k3)`` for ``plumb_bob`` (Brown-Conrady [2]_) and
-``D = (k1, k2, p1, p2, k3, k4, k5, k6)`` for ``rational_polynomial``. The
-rectified image is that of an ideal pinhole camera rotated by ``R`` with the
-camera matrix ``P[:, :3]``, as image_proc and image_geometry define it: a
-rectified pixel ``(u', v')`` looks along ``R^-1 P33^-1 (u', v', 1)`` in the raw
-camera frame. Pixel coordinates have their origin at the centre of the
-top-left pixel (OpenCV and ROS convention, and points.yaml's).
-
-References
-----------
-.. [1] OpenCV, "Camera Calibration and 3D Reconstruction" (calib3d module),
-   ``initUndistortRectifyMap`` / ``projectPoints``.
-.. [2] D. C. Brown, "Decentering distortion of lenses", Photogrammetric
-   Engineering 32(3), 444-462, 1966.
+.. [1] OpenCV, calib3d module, ``initUndistortRectifyMap`` / ``projectPoints``.
+.. [2] D. C. Brown, "Decentering distortion of lenses", Photogrammetric Engineering 32(3), 444-462, 1966.
 """
 from __future__ import annotations
 
@@ -162,7 +142,14 @@ class CameraModel:
         """Distorted normalised coordinates of ideal ones, and the 2x2 Jacobian per point.
 
         ``xy`` is (N, 2); returns ``xy''`` (N, 2) and ``J`` (N, 2, 2) with
-        ``J[i] = d xy''_i / d xy_i`` (the module's formula differentiated).
+        ``J[i] = d xy''_i / d xy_i`` (the formula below, differentiated).
+
+        For a ray with normalised coordinates ``(x, y)`` (x right, y down, z forward)::
+
+            r² = x² + y²,   g = (1 + k1 r² + k2 r⁴ + k3 r⁶) / (1 + k4 r² + k5 r⁴ + k6 r⁶)
+            x'' = x g + 2 p1 x y + p2 (r² + 2x²),   y'' = y g + p1 (r² + 2y²) + 2 p2 x y
+
+        and the raw pixel is ``u = fx x'' + cx``, ``v = fy y'' + cy``.
         """
         k1, k2, p1, p2, k3, k4, k5, k6 = np.concatenate([self.D, np.zeros(8 - self.D.size)])
         x, y = xy[:, 0], xy[:, 1]
@@ -208,6 +195,8 @@ class Rectifier:
     ``roi = (x, y, w, h)`` in rectified pixels restricts the output to that
     window (only those pixels are computed); 0 for w or h means full size.
     Point functions always use full rectified coordinates.
+
+    A rectified pixel ``(u', v')`` looks along ``R^-1 P33^-1 (u', v', 1)`` in the raw camera frame.
     """
 
     def __init__(self, model: CameraModel, interpolation: int = cv2.INTER_LINEAR, *,

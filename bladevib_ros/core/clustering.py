@@ -1,21 +1,9 @@
 """Stable poles of a stabilisation diagram → modes, by hierarchical clustering.
 
-As in automatic OMA (Magalhães, Cunha & Caetano 2009, MSSP 23:316; Neu et
-al. 2017, MSSP 84:1), the stable poles (core/ssi.py ``stabilise``) are grouped
-by average-linkage hierarchical clustering on the distance
-
-    d_ij = |f_i − f_j| / (tol_f · max f) + (1 − MAC_ij) / (1 − mac_c) + ½ |ζ_i − ζ_j| / (max ζ + 0.01),
-
-each term 1 at its tolerance, cut at d = 1. Two modes 0.2 Hz apart at 1.3 Hz
-(15 %) are far apart in frequency alone; two at a few per cent apart with
-different shapes through the MAC term. A cluster is a mode when its poles
-come from at least ``max(3, min_fraction × orders)`` model orders; one pole
-per order (the nearest the cluster's median) enters its statistics: median
-frequency and damping, their standard deviations over the orders (the
-model-order scatter, a lower bound of the estimation uncertainty), the shape of
-the pole nearest the median. A cluster that keeps two poles at most of its
-orders holds two modes and is split in two. Clusters stable at too few orders
-are returned as rejected, with the reason.
+As in automatic OMA (Magalhães, Cunha & Caetano 2009, MSSP 23:316; Neu et al. 2017,
+MSSP 84:1): the stable poles (core/ssi.py ``stabilise``) are grouped by average-linkage
+clustering on :func:`pole_distance`, cut at d = 1; a cluster is a mode when its poles
+come from enough model orders (:func:`cluster_modes`). Frequencies in Hz, damping ratios.
 """
 from __future__ import annotations
 
@@ -36,7 +24,15 @@ def mac_matrix(shapes: np.ndarray) -> np.ndarray:
 
 
 def pole_distance(freq_hz: np.ndarray, damping: np.ndarray, shapes: np.ndarray, tol_freq: float) -> np.ndarray:
-    """The square distance matrix d_ij of the module docstring."""
+    """The square distance matrix d_ij between the poles:
+
+    ::
+
+        d_ij = |f_i − f_j| / (tol_f · max f) + (1 − MAC_ij) / (1 − mac_c) + ½ |ζ_i − ζ_j| / (max ζ + 0.01),
+
+    each term 1 at its tolerance: close modes are told apart by frequency alone, or,
+    a few per cent apart with different shapes, by the MAC term.
+    """
     f, z = np.asarray(freq_hz, float), np.asarray(damping, float)
     fmax = np.maximum.outer(f, f)
     d = np.abs(np.subtract.outer(f, f)) / (tol_freq * fmax)
@@ -72,7 +68,15 @@ def _summarise(idx: np.ndarray, f: np.ndarray, z: np.ndarray, order: np.ndarray,
 
 def cluster_modes(poles: list[Poles], freq_min_hz: float, freq_max_hz: float,
                   p: SsiParams) -> tuple[list[SsiMode], list[dict]]:
-    """Modes in [freq_min, freq_max] from the stable poles, and the rejected clusters ({frequency_hz, reason})."""
+    """Modes in [freq_min, freq_max] from the stable poles, and the rejected clusters ({frequency_hz, reason}).
+
+    A cluster is a mode when its poles come from at least ``max(3, min_fraction × orders)``
+    model orders; one pole per order (the nearest the cluster's median) enters its
+    statistics: median frequency and damping, their standard deviations over the orders
+    (the model-order scatter, a lower bound of the uncertainty), the shape of the pole
+    nearest the median. A cluster that keeps two poles at most of its orders holds two
+    modes and is split. Clusters stable at too few orders are rejected, with the reason.
+    """
     rows = [(P.freq_hz[k], P.damping[k], P.order, P.shapes[k]) for P in poles for k in np.flatnonzero(P.stable)
             if 0.9 * freq_min_hz <= P.freq_hz[k] <= 1.1 * freq_max_hz]
     if not rows:

@@ -1,50 +1,13 @@
 """The clutter behind a blade edge, remembered while it slides past: the background of a one-sided edge.
 
-:class:`~bladevib_ros.core.edge_side.OneSidedEdge` does not know the
-background next to the edge. Per strip it fits a level and a slope over the
-few pixels beyond the edge, and clutter that is not linear there (a tree
-crown's border, a roof) biases the shift; the bias changes as the clutter
-slides behind the vibrating blade (simulator complex_background: 0.03–0.09
-px RMS across the edge, against 0.014 over a plain sky). Yet that clutter
-has been seen: the blade vibrates and drifts across it, so the background now
-half covered by the edge's blur lay in the open a few frames before.
-:class:`ClutterMemory` keeps it, in the clutter's own coordinates ``ξ``
-(an image position is ``x = ξ + O_k``, with ``O_k`` the clutter's offset in
-frame ``k``), and per frame:
-
-1. :meth:`ClutterMemory.locate` finds the clutter's offset ``O`` and gain
-   ``α`` (illumination): Gauss–Newton on ``Σ (I_k(x) − α m(x − O))²`` over
-   every other pixel of a window around the point that lie beyond the edge
-   and are known in the memory ``m``, with ``α`` the ratio of their sums (a
-   fitted gain would be biased below 1 by the memory's own noise, and the
-   learning would amplify that frame after frame). At the solution
-   ``α ∇m(x − O) ≈ ∇I_k(x)``, so the Jacobian takes the image gradient at
-   the integer pixels, computed once per frame (the idea of ESM, Benhimane &
-   Malis, IROS 2004).
-2. :meth:`ClutterMemory.edge_shift` fits the edge with that background known,
-   ``b = α m(x − O)``: the blade ``B_r`` (one level per strip) composited
-   over ``b`` with the edge's blurred coverage,
-
-       P(x) = b(x) + (B_r − b(x)) Φ((u − c − e)/σ),   u = n·x,
-
-   ``B_r`` by linear least squares for the current ``e`` (variable
-   projection), ``e`` by Gauss–Newton with ``∂P/∂e = (B_r − b) φ/σ`` on the
-   residual; ``c`` and ``σ`` are the first-frame fit's. Image and memory are
-   sampled alike (OpenCV cubic). On the simulator's complex_background (12 s)
-   this model with the true background gives 0.016–0.027 px RMS across the
-   edge; the tracker with the remembered one 0.027–0.056 px (0.041 pooled,
-   the model alone 0.063).
-3. :meth:`ClutterMemory.learn` writes the pixels at least ``margin`` beyond
-   the edge at the final position, ``I_k/α`` at ``ξ = x − O_k``, as a running
-   mean of the last ``memory_frames`` observations (noise averaged, slow
-   changes followed).
-
-The clutter's motion is modelled as a translation within the window (a
-distant background under hover drift; its rotation and scale change over the
-few frames a pixel is remembered are small). Where the memory does not reach
-under the edge (clutter uncovered for the first time), before the first
-frame's shift is known (:class:`ClutterMemory`), or where the clutter cannot
-be located, the edge model measures as before.
+:class:`~bladevib_ros.core.edge_side.OneSidedEdge` fits a linear background per strip, so
+clutter that is not linear there biases the shift. That clutter has been seen as the
+blade vibrates and drifts across it: :class:`ClutterMemory` keeps it in its own
+coordinates ``ξ`` (image ``x = ξ + O_k``, ``O_k`` the clutter's offset in frame ``k``, px)
+and per frame locates it, fits the edge over it and learns from the frame
+(:meth:`~ClutterMemory.locate`, :meth:`~ClutterMemory.edge_shift`, :meth:`~ClutterMemory.learn`;
+ESM, Benhimane & Malis, IROS 2004). The clutter moves as a translation in the window;
+where the memory does not reach or cannot be located, the edge model measures alone.
 """
 from __future__ import annotations
 
@@ -133,7 +96,15 @@ class ClutterMemory:
 
     # ---- per frame ----
     def locate(self, img: np.ndarray, x: float, y: float, scale: float = 1.0) -> ClutterFix | None:
-        """The clutter's offset and gain in ``img`` (the point at ``x, y``); None if it is not found."""
+        """The clutter's offset and gain in ``img`` (the point at ``x, y``); None if it is not found.
+
+        Gauss–Newton on ``Σ (I_k(x) − α m(x − O))²`` over every other pixel of a window around
+        the point that lies beyond the edge and is known in the memory ``m``, with the gain
+        ``α`` the ratio of their sums (a fitted gain would be biased below 1 by the memory's own
+        noise, and learning would amplify that frame after frame). At the solution
+        ``α ∇m(x − O) ≈ ∇I_k(x)``, so the Jacobian takes the image gradient at the integer
+        pixels, computed once per frame (ESM, Benhimane & Malis, IROS 2004).
+        """
         if self._last is None or not self._retry_now():
             return None  # a background that cannot be located (a plain sky): tried every MAX_MISSES-th frame
         win = self._window(img, x, y)
@@ -188,7 +159,17 @@ class ClutterMemory:
     def edge_shift(self, img: np.ndarray, x: float, y: float, scale: float, fix: ClutterFix) -> float | None:
         """The edge's shift along the normal (template px) in ``img`` from the point at ``x, y`` (template
         ``scale``) over the remembered background, relative to :attr:`reference_px`; None where too little of it
-        is known, or before there is a reference."""
+        is known, or before there is a reference.
+
+        The edge is fitted with the background known, ``b = α m(x − O)``: the blade ``B_r`` (one
+        level per strip) composited over ``b`` with the edge's blurred coverage::
+
+            P(x) = b(x) + (B_r − b(x)) Φ((u − c − e)/σ),   u = n·x,
+
+        ``B_r`` by linear least squares for the current ``e`` (variable projection), ``e`` by
+        Gauss–Newton with ``∂P/∂e = (B_r − b) φ/σ``; ``c`` and ``σ`` are the first-frame fit's.
+        Image and memory are sampled alike (OpenCV cubic).
+        """
         ref = self.reference_px
         if ref is None:
             return None
@@ -255,6 +236,9 @@ class ClutterMemory:
         starts afresh (at this frame) once that has lasted :data:`MAX_MISSES` frames: a passing disturbance (a
         bird, a flash) must not cost the first frame's cells. A background that still cannot be located (a
         plain sky) is tried again every :data:`MAX_MISSES`-th frame only, from a memory of the frame before.
+
+        Writes the pixels at least ``margin`` beyond the edge at the final position, ``I_k/α`` at
+        ``ξ = x − O_k``, as a running mean of the last ``memory_frames`` observations.
         """
         if fix is None:
             self._misses += 1

@@ -1,14 +1,10 @@
 """Per-frame confidence of a tracked point in 0..1 (0.5 = the validity threshold).
 
-Two scores, each a linear ramp through 0.5 at its validity threshold:
-
-- the correlation response: the peak-to-sidelobe ratio ``PSR`` (Bolme et al. CVPR 2010), both absolute
-  and relative to the point's own running mean (an occluder drops the peak below the point's usual level
-  long before the absolute PSR looks bad, as in the APCE test of Wang et al., CVPR 2017);
-- agreement with the reference template: the NCC of the refined position with the first-frame template.
-
-A point's confidence is the better of the two where the reference refinement was tried, capped below 0.5
-when the point is not valid, so ``valid`` is ``confidence >= 0.5`` everywhere.
+Two scores, each a linear ramp through 0.5 at its threshold: the peak-to-sidelobe ratio
+``PSR`` (Bolme et al. CVPR 2010), absolute and relative to the point's running mean (as
+the APCE test of Wang et al., CVPR 2017), and the NCC of the refined position with the
+first-frame template. Confidence is the better of the two where the reference refinement
+was tried, capped below 0.5 when the point is not valid: ``valid = confidence >= 0.5``.
 """
 from __future__ import annotations
 

@@ -1,17 +1,10 @@
 """Free-decay refinement: a least-squares fit of damped sinusoids at the raw time stamps.
 
-For a free decay (after a gust, a stop, a pluck) the response is deterministic,
-
-    y_c(t) = b_c + Σ_k e^{-σ_k t} (a_ck cos ω_k t + b_ck sin ω_k t) + noise,
-
-and the maximum-likelihood estimate under white Gaussian noise is the
-nonlinear least-squares fit, which attains the Cramér–Rao bound at high SNR.
-The amplitudes enter linearly, so they are projected out (variable projection,
-Golub & Pereyra 1973, SIAM J. Numer. Anal. 10:413; Kaufman's Jacobian) and
-only (σ_k, ω_k) are iterated, started from the SSI-cov poles. The model is
-evaluated at the true stamps, so jitter and dropped frames cost nothing but
-the missing samples. Natural frequency ``f = √(σ² + ω²)/2π``, ``ζ = σ/√(σ² + ω²)``
-(the same convention as the continuous SSI poles).
+Model ``y_c(t) = b_c + Σ_k e^{-σ_k t} (a_ck cos ω_k t + b_ck sin ω_k t) + noise``; the
+nonlinear least-squares fit is the maximum-likelihood estimate under white Gaussian noise.
+Amplitudes are projected out (variable projection, Golub & Pereyra 1973, SIAM J. Numer.
+Anal. 10:413; Kaufman's Jacobian), (σ_k, ω_k) iterated from the SSI-cov poles, at the
+true stamps (s). ``f = √(σ² + ω²)/2π`` (Hz), ``ζ = σ/√(σ² + ω²)``, as the SSI poles.
 """
 from __future__ import annotations
 

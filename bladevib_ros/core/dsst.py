@@ -1,36 +1,12 @@
 """Discriminative Scale Space Tracker (DSST) for a bank of points, in the Fourier domain.
 
-Danelljan, Häger, Khan, Felsberg, "Accurate scale estimation for robust
-visual tracking", BMVC 2014. Per point, a multi-channel correlation filter
-for translation and a 1-D one for scale. With feature channels ``f^l`` of the
-training sample, desired output ``g`` and learning rate ``η``:
-
-    A^l_t = (1 − η) A^l_{t−1} + η Ḡ F^l_t
-    B_t   = (1 − η) B_{t−1}   + η Σ_k F̄^k_t F^k_t
-    y     = F⁻¹{ Σ_l Ā^l Z^l / (B + λ) }
-
-for a test sample ``z``; the new position/scale is the argmax of ``y``.
-Published settings (defaults of :class:`DSSTParams`): padding 1 (search
-window twice the target), cosine window, Gaussian label with
-``σ = √(wh)/16``, ``λ = 0.01``, ``η = 0.025``; 33 scales with step 1.02, the
-scale sample resized to an area of at most 512 px², a Hann window over the
-scales, scale label ``σ = √33/4``.
-
-Translation features are fHOG + grey at cell size 4 (fDSST, Danelljan et al.
-PAMI 2017) instead of the paper's cell size 1; the response is interpolated
-back to the pixel grid by zero-padding its spectrum and the peak found
-continuously by :func:`bladevib_ros.core.subpixel.newton_peak`. Scale
-features are fHOG with cell 4, as in the paper. Points of equal template
-size share one :class:`DSSTBank`, so feature extraction and the FFTs run
-batched over the bank (real FFTs, scipy with one worker).
-
-The translation training sample is the frame's test sample shifted to the new
-position in the Fourier domain, ``X'(f) = X(f) e^{2πi f·δ}`` with ``δ`` the move
-in cells, instead of features extracted again there (the sample shift of C-COT
-and ECO, Danelljan et al. ECCV 2016, CVPR 2017); it halves the feature cost.
-Only for moves of at most ``max_sample_shift_cells`` and a scale within half a
-scale step: otherwise the window's circular wrap and the scale differ too
-much, and the sample is extracted anew.
+Danelljan, Häger, Khan, Felsberg, "Accurate scale estimation for robust visual
+tracking", BMVC 2014: per point a multi-channel correlation filter for translation and
+a 1-D one for scale (:class:`DSSTBank`). Translation features are fHOG + grey at cell
+size 4 (fDSST, Danelljan et al. PAMI 2017), the response interpolated back to the pixel
+grid and its peak found by :func:`bladevib_ros.core.subpixel.newton_peak`; training
+samples are shifted in the Fourier domain (C-COT/ECO, Danelljan et al. ECCV 2016, CVPR
+2017). Positions in px.
 """
 from __future__ import annotations
 
@@ -46,7 +22,13 @@ from bladevib_ros.core.subpixel import newton_peak
 
 @dataclass(frozen=True)
 class DSSTParams:
-    """DSST settings; defaults are the BMVC 2014 paper's (cell size: fDSST)."""
+    """DSST settings; defaults are the BMVC 2014 paper's (cell size: fDSST).
+
+    Published settings: padding 1 (search window twice the target), cosine window, Gaussian
+    label with ``σ = √(wh)/16``, ``λ = 0.01``, ``η = 0.025``; 33 scales with step 1.02, the
+    scale sample resized to at most 512 px², a Hann window over the scales, scale label
+    ``σ = √33/4``. Translation cell size 4 (fDSST) instead of the paper's 1.
+    """
 
     padding: float = 1.0  # search window = target * (1 + padding)
     output_sigma_factor: float = 1.0 / 16  # translation label σ = √(wh) · factor
@@ -62,7 +44,7 @@ class DSSTParams:
     scale_max: float = 3.0
     estimate_scale: bool = True
     psr_exclusion_px: int = 5  # half-width of the peak area left out of the PSR sidelobe
-    max_sample_shift_cells: float = 1.0  # train on the shifted test sample up to this move (module docstring)
+    max_sample_shift_cells: float = 1.0  # train on the shifted test sample up to this move (DSSTBank)
 
 
 def _round_up(v: float, m: int) -> int:
@@ -95,7 +77,23 @@ class Detection:
 
 
 class DSSTBank:
-    """Translation + scale filters of ``n`` points sharing one template size (w, h) px."""
+    """Translation + scale filters of ``n`` points sharing one template size (w, h) px.
+
+    With feature channels ``f^l`` of the training sample, desired output ``g`` and learning
+    rate ``η``::
+
+        A^l_t = (1 − η) A^l_{t−1} + η Ḡ F^l_t
+        B_t   = (1 − η) B_{t−1}   + η Σ_k F̄^k_t F^k_t
+        y     = F⁻¹{ Σ_l Ā^l Z^l / (B + λ) }
+
+    for a test sample ``z``; the new position/scale is the argmax of ``y``. Feature
+    extraction and FFTs run batched over the bank (real FFTs, scipy, one worker).
+
+    The translation training sample is the test sample shifted to the new position,
+    ``X'(f) = X(f) e^{2πi f·δ}`` (``δ`` the move in cells), instead of features extracted
+    again; only for moves of at most ``max_sample_shift_cells`` and a scale within half a
+    step (otherwise the circular wrap and scale differ too much and it is extracted anew).
+    """
 
     def __init__(self, target_w: int, target_h: int, n: int, params: DSSTParams | None = None,
                  scale_mask: np.ndarray | None = None):
@@ -213,7 +211,7 @@ class DSSTBank:
         ``rate``: per point (all n), a factor 0..1 on the learning rate (the tracker's confidence weight).
 
         ``detection``: this frame's :meth:`detect`, whose test samples are shifted to ``pos``
-        (module docstring) where the point moved little and kept its scale.
+        (class docstring) where the point moved little and kept its scale.
 
         ``scale_sample``: the scale spectra (all n points) that :meth:`detect_scale` just
         computed, reused for the points whose scale did not change (``reuse`` mask in

@@ -1,25 +1,11 @@
 """Image features of the DSST tracker: Felzenszwalb HOG (fHOG) and grey.
 
-fHOG (Felzenszwalb et al., "Object detection with discriminatively trained
-part-based models", PAMI 2010, §6; the 31-dimensional variant used by DSST,
-Danelljan et al. BMVC 2014, and fDSST, Danelljan et al. PAMI 2017):
-
-1. gradient by centred differences, magnitude ``m`` and direction ``θ``;
-2. ``θ`` is snapped to the nearest of 18 contrast-sensitive directions;
-3. each pixel votes ``m`` into the 4 nearest cells with bilinear weights
-   (cell centres at ``c k + (c - 1) / 2``);
-4. each cell histogram ``h`` is normalised by the 4 energies of the 2x2-cell
-   blocks that contain it, ``N_{δγ} = (Σ_{block} ‖h⁰‖²)^{-1/2}`` with ``h⁰`` the
-   9-bin contrast-insensitive histogram, and truncated at 0.2;
-5. features: 18 sensitive + 9 insensitive orientation channels (sum over the
-   4 normalisations, × 0.5) and 4 texture channels (sum over orientations of
-   each normalisation, × 0.2357), 31 in total.
-
-The paper's DSST uses cell size 1; we use cell size 4 with interpolation of the
-response back to the pixel grid, as fDSST does, because it is ~16x cheaper
-and the metrology-grade position comes from the sub-pixel stage anyway
-(:mod:`bladevib_ros.core.subpixel`). Everything works on a stack of patches
-``(n, h, w)`` at once so that many points share one vectorised pass.
+fHOG: Felzenszwalb et al., "Object detection with discriminatively trained part-based
+models", PAMI 2010, §6, the 31-dimensional variant of DSST (Danelljan et al. BMVC 2014)
+and fDSST (Danelljan et al. PAMI 2017), at cell size 4 with the response interpolated
+back to the pixel grid as fDSST does (the sub-pixel position comes from
+:mod:`bladevib_ros.core.subpixel`). Steps in :func:`fhog`. Everything works on a stack
+of patches ``(n, h, w)`` at once.
 """
 from __future__ import annotations
 
@@ -87,6 +73,17 @@ def fhog(stack: np.ndarray, cell: int = 4) -> np.ndarray:
     ``stack``: float array (n, h, w) (a single (h, w) patch is accepted);
     h and w should be multiples of ``cell`` (extra pixels are ignored).
     Returns float32 (n, h // cell, w // cell, 31) ((h // cell, w // cell, 31) for one patch).
+
+    1. gradient by centred differences, magnitude ``m`` and direction ``θ``;
+    2. ``θ`` snapped to the nearest of 18 contrast-sensitive directions;
+    3. each pixel votes ``m`` into the 4 nearest cells with bilinear weights
+       (cell centres at ``c k + (c - 1) / 2``);
+    4. each cell histogram ``h`` normalised by the 4 energies of the 2x2-cell blocks that
+       contain it, ``N_{δγ} = (Σ_{block} ‖h⁰‖²)^{-1/2}`` (``h⁰`` the 9-bin contrast-insensitive
+       histogram), truncated at 0.2;
+    5. features: 18 sensitive + 9 insensitive orientation channels (sum over the 4
+       normalisations, × 0.5) and 4 texture channels (sum over orientations of each
+       normalisation, × 0.2357), 31 in total.
     """
     s = np.asarray(stack, np.float32)
     single = s.ndim == 2
@@ -125,7 +122,7 @@ def _orientation_bins(gx: np.ndarray, gy: np.ndarray) -> np.ndarray:
 
 
 def _normalise(hist: np.ndarray) -> np.ndarray:
-    """Step 4-5 of the module docstring: block normalisation, truncation, 31 features."""
+    """Steps 4-5 of :func:`fhog`: block normalisation, truncation, 31 features."""
     n, ny, nx, _ = hist.shape
     insensitive = hist[..., :9] + hist[..., 9:]
     # block energies over the edge-padded cell grid; cell (i, j) lies in blocks (i + oy, j + ox), oy, ox in {0, 1}

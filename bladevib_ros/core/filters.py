@@ -1,25 +1,12 @@
 """Elliptic high-pass filter for hover drift, causal (live) and zero-phase (offline).
 
-The study removed the slow UAV hover drift from the image displacement with a
-0.5 Hz high-pass filter (its "filtering" alternative to the fixed point,
-Eq. 1). Here: a 7th-order elliptic (Cauer) high-pass, cut-off 0.5 Hz, 90 dB
-stop band, pass-band ripple configurable, as second-order sections (numerically
-safe at 60 Hz sampling with a 0.5 Hz edge, where a transfer-function form is
-not).
-
-Two ways to apply it:
-
-* :func:`highpass_zero_phase` (``scipy.signal.sosfiltfilt``) for recorded
-  signals: forward-backward, zero phase, squared magnitude (ripple doubles,
-  stop band 180 dB);
-* :class:`StreamingHighpass` (``scipy.signal.sosfilt`` with kept state) for a
-  live stream: causal, one sample in, one out. Its group delay
-  :func:`group_delay_s` is frequency dependent and largest near the cut-off:
-  for the default design at 60 Hz it is 1.85 s at 0.6 Hz, 0.45 s at 1 Hz, 63 ms
-  at 2.5 Hz, 16 ms at 5 Hz and 4 ms at 10 Hz (``docs/nodes/drift_compensator.md``).
-  The stop band (90 dB) begins at ~0.27 Hz. Modal frequencies and damping are unaffected by a pure delay, but phase
-  between channels of a causal stream is only comparable if all channels use the
-  same filter, which they do.
+The study removed the slow UAV hover drift with a 0.5 Hz high-pass (its "filtering"
+alternative to the fixed point, Eq. 1). Here a 7th-order elliptic (Cauer) high-pass,
+cut-off 0.5 Hz, 90 dB stop band, as second-order sections: :func:`highpass_zero_phase`
+(``sosfiltfilt``, recorded signals: zero phase, ripple doubled, stop band 180 dB) and
+:class:`StreamingHighpass` (``sosfilt`` with kept state, live: causal, with the
+frequency-dependent delay :func:`group_delay_s`, s; every channel uses the same filter,
+so phase between channels stays comparable).
 """
 from __future__ import annotations
 

@@ -1,18 +1,11 @@
 """NED/FRD (MAVLink) to ENU/FLU (ROS, REP-103/105) exactly as mavros' ``ftf`` does.
 
-MAVLink reports the vehicle in a local North-East-Down frame and its body in
-Forward-Right-Down; ROS uses East-North-Up (``map``) and Forward-Left-Up
-(``base_link``). mavros (``mavros/src/lib/ftf_frame_conversions.cpp``) converts
-
-* a position or a world vector:  ``(x, y, z)_ENU = (y, x, -z)_NED``,
-* a body vector:                 ``(x, y, z)_FLU = (x, -y, -z)_FRD``,
-* an orientation:  ``q_enu_flu = q_ned_enu * q_ned_frd * q_frd_flu`` with
-  ``q_ned_enu = rpy(pi, 0, pi/2)`` (``NED_ENU_Q``) and
-  ``q_frd_flu = rpy(pi, 0, 0)`` (``AIRCRAFT_BASELINK_Q``), where
-  ``rpy(r, p, y) = Rz(y) Ry(p) Rx(r)`` (``ftf::quaternion_from_rpy``).
-
-Quaternions here are ROS-ordered ``(x, y, z, w)``; MAVLink's ``q[4]`` fields are
-``(w, x, y, z)`` and are reordered by :func:`from_mavlink_q`. Angles in radians.
+As ``mavros/src/lib/ftf_frame_conversions.cpp``: a position or world vector
+``(x, y, z)_ENU = (y, x, -z)_NED``; a body vector ``(x, y, z)_FLU = (x, -y, -z)_FRD``; an
+orientation ``q_enu_flu = q_ned_enu * q_ned_frd * q_frd_flu`` with
+``q_ned_enu = rpy(pi, 0, pi/2)`` and ``q_frd_flu = rpy(pi, 0, 0)``, where
+``rpy(r, p, y) = Rz(y) Ry(p) Rx(r)``. Quaternions are ROS-ordered ``(x, y, z, w)``;
+MAVLink's ``(w, x, y, z)`` is reordered by :func:`from_mavlink_q`. Angles in radians.
 """
 from __future__ import annotations
 

@@ -1,42 +1,12 @@
 """Phase-based motion magnification with a Riesz pyramid, streaming.
 
-Wadhwa, Rubinstein, Durand, Freeman (2014), "Riesz pyramids for fast
-phase-based video magnification", ICCP: a faster equivalent of the complex
-steerable pyramid of Wadhwa et al. (2013). Each band I of a Laplacian pyramid
-and its Riesz transform (R1, R2), the multiplier (i w_x, i w_y) / |w| applied in
-the Fourier domain, form a quaternion
-
-    I + i R1 + j R2 = A (cos phi + n sin phi),  n = i cos theta + j sin theta,
-
-whose local phase phi along the local orientation theta moves with the image:
-a shift delta along theta changes phi by omega delta (omega: the band's spatial
-frequency). Per pixel the quaternion phase (phi cos theta, phi sin theta) is
-accumulated from frame-to-frame differences (q_t q_{t-1}^*, so that theta's sign
-flips do not wrap it), smoothed spatially weighted by the first frame's
-amplitude A_0 (a Gaussian of ``sigma_px``; the frames are aligned to the first,
-and a fixed weight keeps the filtered quantity linear in the phase: weighted by
-each frame's own amplitude, a flicker of the light times a slow phase became
-in-band motion), band-passed in time, and the band is shifted by
-(N - 1) x that phase: its in-band motion becomes N x, the rest stays. The
-low-pass residual of the pyramid is left as it is. The paper's 3-tap spatial approximation of the Riesz
-transform is not used: it under-estimates the quadrature part away from a period of
-4 px and magnified a period of 16 px by 4.1 instead of 5 (test_amplify_core); the
-exact transform costs one forward and one inverse DFT per level.
-
-The temporal band-pass is zero-phase (:mod:`bladevib_ros.core.zero_phase`: a
-Butterworth filter forward, then backward over blocks), so the magnified motion
-is in phase with the motion. Its gain |H|^2 is within ``PASS_DB`` of 1 over the
-whole band [FMIN, FMAX] and below ``STOP_DB`` outside [FMIN / r, FMAX r]
-(r = ``transition``): motion at f is multiplied by 1 + (N - 1) |H(f)|^2
-(:func:`magnification_at`), N in the band, 1 beyond the transitions. What is
-filtered is the amplitude-weighted phase, already smoothed by the Gaussian, at half
-each level's resolution (the Gaussian leaves nothing to alias there), so the
-frames waiting for their backward pass hold a quarter of the phase's pixels:
-memory depends on the band, the frame rate and the frame size, not on the
-video's length (at 60 fps, 86 frames wait for 9-14 Hz, 230 for 3.5-6.5 Hz).
-Each frame is output once the filter's impulse response past it has decayed
-(``Magnifier.delay_frames``), its pyramid and Riesz transform computed again
-from the frame (cheaper than keeping them).
+Wadhwa, Rubinstein, Durand, Freeman (2014), "Riesz pyramids for fast phase-based video
+magnification", ICCP: each Laplacian band and its Riesz transform form a quaternion whose
+local phase moves with the image; the phase, temporally band-passed in [FMIN, FMAX] Hz,
+shifts the band by (N - 1) x that phase, so in-band motion becomes N x (:class:`Magnifier`,
+:func:`magnification_at`). The Riesz transform is exact (one DFT pair per level), not the
+paper's 3-tap approximation. The band-pass is zero-phase (:mod:`bladevib_ros.core.zero_phase`),
+so the magnified motion is in phase with the motion; memory does not grow with the video.
 """
 from __future__ import annotations
 
@@ -204,6 +174,28 @@ class Magnifier:
 
     Each output is ``(tag, frame, magnified float32)``, in input order, ``delay_frames`` at most behind;
     :meth:`flush` at the end gives the rest, :meth:`run` does both over an iterable of ``(tag, frame)``.
+
+    Each band I and its Riesz transform (R1, R2), the multiplier (i w_x, i w_y) / |w| in the
+    Fourier domain, form a quaternion::
+
+        I + i R1 + j R2 = A (cos phi + n sin phi),  n = i cos theta + j sin theta,
+
+    whose phase phi along the local orientation theta changes by omega delta for a shift
+    delta along theta (omega: the band's spatial frequency). Per pixel the quaternion phase
+    (phi cos theta, phi sin theta) is accumulated from frame-to-frame differences
+    (q_t q_{t-1}^*, so theta's sign flips do not wrap it), smoothed spatially weighted by
+    the first frame's amplitude A_0 (a Gaussian of ``sigma_px``; a fixed weight keeps the
+    filtered quantity linear in the phase, so light flicker does not become motion),
+    band-passed in time, and the band shifted by (N - 1) x that phase. The pyramid's
+    low-pass residual is left as it is. The paper's 3-tap Riesz approximation
+    under-estimates the quadrature part away from a period of 4 px, hence the exact one.
+
+    The band-pass gain |H|^2 is within ``PASS_DB`` of 1 over [FMIN, FMAX] and below
+    ``STOP_DB`` outside [FMIN / r, FMAX r] (r = ``transition``). The phase is filtered at
+    half each level's resolution, so the frames waiting for their backward pass hold a
+    quarter of the phase's pixels: memory depends on the band, frame rate and size, not on
+    the video's length. A frame is output once the filter's impulse response past it has
+    decayed (:attr:`delay_frames`), its pyramid computed again from the frame.
     """
 
     def __init__(self, shape: tuple[int, int], params: MagnifyParams):

@@ -1,25 +1,13 @@
 """Automatic modal identification of multichannel signals, per window and tracked over time.
 
-Pipeline of :func:`identify` (no hand picking anywhere):
-
-1. irregular stamps → uniform grid with gaps reported (core/resample.py);
-2. Welch cross-spectral matrix + FDD (core/spectral.py): detection SNR and first shapes;
-3. SSI-cov with an automatic stabilisation diagram (core/ssi.py): frequencies
-   beyond the bin width, damping, shapes;
-4. free decay: when a fit of damped sinusoids at the raw stamps leaves a
-   residual without peaks at the modes (≤ ``decay_peak_max_db`` over its floor), it refines frequencies, damping and shapes
-   (core/decay.py, maximum likelihood under white noise); otherwise the
-   response is treated as ambient and SSI-cov's values stand;
-5. rejection of given non-structural frequencies (rotor 1P/3P), SNR threshold,
-   alias flags; uncertainty per mode; optional baseline comparison.
-
-Uncertainty floor for ambient data, Au's law (Au 2017, *Operational Modal
-Analysis*, Springer, ch. 15): ``c.o.v.(f) ≈ √(ζ / (2π f T))``,
-``c.o.v.(ζ) ≈ √(1 / (2π ζ f T))`` for a record of length T.
-
-:class:`SlidingModalIdentifier` runs :func:`identify` on a sliding window and
-tracks modes across windows by frequency and MAC; the spread of a track's
-frequency over the recent windows is its uncertainty (never below Au's floor).
+:func:`identify`, no hand picking: resampling to a uniform grid (core/resample.py), Welch
++ FDD (core/spectral.py), SSI-cov with an automatic stabilisation diagram (core/ssi.py),
+free-decay refinement (core/decay.py) when it fits, then rejection of non-structural
+frequencies (rotor 1P/3P), SNR and alias flags, uncertainty, baseline comparison.
+Uncertainty floor for ambient data, Au's law (Au 2017, *Operational Modal Analysis*,
+Springer, ch. 15): ``c.o.v.(f) ≈ √(ζ / (2π f T))``, ``c.o.v.(ζ) ≈ √(1 / (2π ζ f T))``
+(f in Hz, T in s). :class:`SlidingModalIdentifier` tracks modes across windows by
+frequency and MAC.
 """
 from __future__ import annotations
 
@@ -41,7 +29,17 @@ from bladevib_ros.errors import InputError
 
 def identify(t_s, Y, channel_names: list[str], params: ModalParams | None = None,
              baseline: ModalResult | None = None) -> ModalResult:
-    """Identify the modes of ``Y[n, m]`` sampled at ``t_s`` (s, may be irregular; NaN = missing)."""
+    """Identify the modes of ``Y[n, m]`` sampled at ``t_s`` (s, may be irregular; NaN = missing).
+
+    Steps: (1) irregular stamps → uniform grid with gaps reported; (2) Welch cross-spectral
+    matrix + FDD: detection SNR and first shapes; (3) SSI-cov: frequencies beyond the bin
+    width, damping, shapes; (4) free decay: when a fit of damped sinusoids at the raw stamps
+    leaves a residual without peaks at the modes (≤ ``decay_peak_max_db`` over its floor), it
+    refines frequencies, damping and shapes (maximum likelihood under white noise); otherwise
+    the response is treated as ambient and SSI-cov's values stand; (5) rejection of given
+    non-structural frequencies, SNR threshold, alias flags; uncertainty per mode; optional
+    baseline comparison.
+    """
     p = params or ModalParams()
     t = np.asarray(t_s, float).reshape(-1)
     Y = np.asarray(Y, float)

@@ -1,36 +1,12 @@
 """Monitoring points proposed from the first seconds of a session.
 
-1. **Rigid layers.** Shi–Tomasi corners [1]_ of the rectified first frame are
-   followed by pyramidal Lucas–Kanade through a few seconds of frames. RANSAC
-   over whole trajectories groups them into rigid layers (the structure; a
-   backdrop far behind it moves otherwise, by parallax), each with a
-   homography (an affine map for a few corners) per frame, ``H_k``.
-2. **What moves.** Every frame, slightly blurred, is warped back onto the
-   first by each layer's ``H_k`` and divided by its global gain (flicker,
-   exposure). A pixel's
-   temporal variance after removing a quadratic trend, less the white
-   frame-to-frame noise (half the variance of its first differences), gives
-   ``D``: high only where something oscillates in the layer's own
-   coordinates. An edge of contrast ``|∇I|`` moved by ``d`` changes the grey
-   level by ``∇I·d``, so ``D/|∇I|`` is the RMS motion across the edge in
-   pixels. A layer whose corners move against the largest one mostly not in
-   common (a cantilever's motion grows towards its tip; parallax is nearly a
-   common translation) is the blade's texture, not a layer. The blade is the
-   largest connected region that oscillates against every layer; the
-   structure's layer is the one it oscillates least against (the blade rides
-   on hub, nacelle and tower; against a backdrop the parallax adds).
-3. **Points.** Blade points: in each of ``blade_points`` bins along the
-   blade's span, tip first, where the motion is at least ``min_motion_share``
-   of the tip's, the edge pixel (normal within ``edge_alignment`` of the
-   motion direction) that oscillates most. Fixed points: corners of the
-   structure's layer that stay on it (residual RMS ``rigid_px``), whose
-   template is textured in 2-D (the structure tensor's eigenvalue ratio, as
-   the tracker's edge test) and clear of the blade; F1 the strongest, F2 the
-   farthest good one from F1 (a long reference length). ``measure_axis``: the
-   image axis closer to the principal direction of the oscillation.
+Shi–Tomasi corners [1]_ followed by pyramidal Lucas–Kanade and grouped by RANSAC into
+rigid layers (homography per frame); each frame warped back onto the first per layer
+gives the de-trended temporal variance ``D`` less the white noise, and ``D/|∇I|`` the RMS
+motion across an edge (px). The blade is the largest region oscillating against every
+layer; blade points along its span, fixed points on the structure's layer
+(:func:`propose_points`).
 
-References
-----------
 .. [1] J. Shi and C. Tomasi, "Good features to track", CVPR 1994.
 """
 from __future__ import annotations
@@ -80,6 +56,26 @@ def propose_points(frames: list[np.ndarray], params: ProposalParams | None = Non
     """Points for a session from its first frames (rectified mono8, the first one is the reference).
 
     Raises ValueError when the frames show no rigid structure or nothing that moves against it.
+
+    1. Rigid layers: RANSAC over whole trajectories groups the corners into rigid layers
+       (the structure; a backdrop far behind it moves otherwise, by parallax), each with a
+       homography (an affine map for a few corners) per frame, ``H_k``.
+    2. What moves: every frame, slightly blurred, is warped back onto the first by each
+       layer's ``H_k`` and divided by its global gain (flicker, exposure). A pixel's temporal
+       variance after removing a quadratic trend, less the white frame-to-frame noise (half
+       the variance of its first differences), gives ``D``. An edge of contrast ``|∇I|`` moved
+       by ``d`` changes the grey level by ``∇I·d``, so ``D/|∇I|`` is the RMS motion across the
+       edge. A layer whose corners move against the largest one mostly not in common is the
+       blade's texture, not a layer. The blade is the largest connected region that
+       oscillates against every layer; the structure's layer the one it oscillates least
+       against.
+    3. Points: in each of ``blade_points`` bins along the span, tip first, where the motion
+       is at least ``min_motion_share`` of the tip's, the edge pixel (normal within
+       ``edge_alignment`` of the motion) that oscillates most. Fixed points: corners of the
+       structure's layer that stay on it (residual RMS ``rigid_px``), textured in 2-D (the
+       structure tensor's eigenvalue ratio) and clear of the blade; F1 the strongest, F2
+       the farthest good one from F1. ``measure_axis``: the image axis closer to the
+       principal direction of the oscillation.
     """
     prm = params or ProposalParams()
     if len(frames) < 8:

@@ -1,15 +1,11 @@
 """Where to look for a lost point: a search area that grows, up to the whole frame.
 
-The point's learned correlation filter (frozen while it is lost) is applied to windows on a grid of
-half-window spacing over a square of half-side ``r`` around its last valid position, starting at its
-size. Every frame runs the ``near_windows`` nearest (an object comes back most often near where it went:
-behind an occluder) and ``far_windows`` of the others in turn, nearest first; once all have run, ``r``
-grows by the factor ``growth`` (up to the frame) and the turn starts again. A search of the whole frame
-so costs a bounded time per frame, and the area near the point is searched again after every round.
-Lost points share ``frame_windows`` correlations per frame (a point's windows and the re-centring on its
-best one; at least 2 windows a point, the points taken in turn when more are lost than that allows), so
-that the frame's cost does not grow with the number of lost points: a tracker that fell behind the
-camera would lose the points it keeps.
+The point's frozen correlation filter runs on windows on a half-window grid over a
+square of half-side ``r`` (px) around its last valid position. Every frame runs the
+``near_windows`` nearest and ``far_windows`` of the others in turn; after each round ``r``
+grows by ``growth`` up to the frame. Lost points share ``frame_windows`` correlations per
+frame (at least 2 per point, points taken in turn), so the frame's cost is bounded
+whatever the number of lost points.
 """
 from __future__ import annotations
 

@@ -1,14 +1,11 @@
 """Irregular time stamps -> a uniform grid, with an honest account of what was filled.
 
-A camera delivers frames at a nominal rate, but frames drop and stamps jitter.
-Welch and SSI-cov need a uniform grid, so the samples are interpolated by a
-cubic spline through the true stamps onto ``t0 + k / fs`` (``fs`` from the
-stamps, not from a container's claim). A grid sample is interpolated only when
-both neighbouring valid samples of its channel lie within ``max_gap_periods``
-sample periods; longer gaps stay NaN and the estimators downstream skip them.
-The fraction of cells interpolated across a missing frame is reported.
-A cubic spline's error at a frequency f grows as (f/fs)⁴, against (f/fs)² for
-linear interpolation, which matters for modes above fs/10.
+Welch and SSI-cov need a uniform grid: samples are interpolated by a cubic spline
+through the true stamps (s) onto ``t0 + k / fs`` (``fs`` in Hz, from the stamps). A grid
+sample is interpolated only when both neighbouring valid samples of its channel lie
+within ``max_gap_periods`` periods; longer gaps stay NaN. The fraction of cells filled
+across a missing frame is reported. A cubic spline's error at f grows as (f/fs)⁴,
+against (f/fs)² for linear interpolation.
 """
 from __future__ import annotations
 

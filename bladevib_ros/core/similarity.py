@@ -1,23 +1,12 @@
 """Robust 2-D similarity transform between two sets of image points.
 
-The study's fixed-point compensation (Eq. 1) subtracts the image motion of one
-background point from the blade point, d = (P_i - P_0) - (F_i - F_0): a pure
-translation. With two or more fixed points the same idea is a similarity
-(translation t, in-plane rotation theta, scale s) that maps the fixed points of
-frame i onto those of the first frame,
-
-    p_0 = c + s R(theta) (p_i - c) + t,
-
-about a pivot c. Applied to the blade points it removes UAV translation, roll
-about the optical axis and the range change in the image plane; the scale s is
-the ratio of the adaptive scale factors of Eqs. 2-3 (S_i = L / ||F1_i - F2_i||,
-so s = S_i / S_0).
-
-Least squares in closed form (Umeyama 1991 in 2-D, written with complex
-numbers: z_0 - mean = a (z_i - mean), a = s e^{i theta}). Outliers (a fixed
-point that slipped onto another feature) are removed one at a time while more
-than two points remain, by residual against ``outlier_px`` and against a robust
-(MAD) scale of the residuals.
+The study's fixed-point compensation (Eq. 1), d = (P_i - P_0) - (F_i - F_0), generalised
+to two or more fixed points: a similarity ``p_0 = c + s R(theta) (p_i - c) + t`` (px, rad)
+about a pivot c, which removes UAV translation, roll about the optical axis and range
+change; s is the ratio of the adaptive scale factors of Eqs. 2-3 (S_i = L / ||F1_i - F2_i||).
+Closed-form least squares (Umeyama 1991 in 2-D, with complex numbers:
+z_0 - mean = a (z_i - mean), a = s e^{i theta}); outliers removed one at a time
+(:func:`fit_similarity`).
 """
 from __future__ import annotations
 
@@ -80,6 +69,10 @@ def fit_similarity(src: np.ndarray, dst: np.ndarray, pivot=None, outlier_px: flo
     translation (Eq. 1 of the study). With n > 2 points, points whose residual
     from the least-median pair fit exceeds ``max(outlier_px, mad_k * 1.4826 *
     median)`` are outliers; the result is the least-squares fit of the rest.
+
+    Outliers (a fixed point that slipped onto another feature) are removed one at a time
+    while more than two points remain, by residual against ``outlier_px`` and against a
+    robust (MAD) scale of the residuals.
     """
     src = np.asarray(src, float).reshape(-1, 2)
     dst = np.asarray(dst, float).reshape(-1, 2)

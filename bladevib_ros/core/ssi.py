@@ -1,31 +1,12 @@
 """Covariance-driven stochastic subspace identification with an automatic stabilisation diagram.
 
-SSI-cov (Peeters & De Roeck 1999, "Reference-based stochastic subspace
-identification for output-only modal analysis", MSSP 13(6):855): with output
-correlations ``R_k = E[y_{t+k} y_t^T]``, the block Toeplitz matrix
-
-    T = [[R_i, R_{i-1}, ..., R_1], [R_{i+1}, ..., R_2], ..., [R_{2i-1}, ..., R_i]]
-
-factorises as ``O Γ`` (observability times reversed controllability). Its SVD
-truncated at order n gives ``O = U_n S_n^{1/2}``; the shift invariance
-``O↑ A = O↓`` gives the state matrix ``A``, ``C = O[:m]``; the eigenvalues
-``λ`` of A are the discrete poles, ``μ = fs ln λ``, ``f = |μ|/2π``,
-``ζ = -Re μ/|μ|``, shapes ``φ = C ψ``.
-
-With more channels than ``max_references``, the references (the columns of
-``R_k = E[y_{t+k} z_t^T]``) are the ``z = Wᵀy`` on the leading principal
-components (reference-based SSI-cov, same paper): T is (i·m) × (i·r), which
-buys more block rows for the same SVD cost; every channel still enters ``O``.
-
-The correlations use the same set of start samples for every lag
-(``R_k = Σ_{s<j} y_{s+k} y_s^T`` with fixed ``j``), which keeps ``T = O Γ``
-exact for a free decay too (a sum of damped exponentials in ``k``), not only
-in the stationary limit.
-
-Stabilisation: a pole is *stable* when the next lower order has a pole within
-``tol_freq`` in frequency, ``tol_damping`` (relative) or Au's scatter in
-damping and MAC ≥ ``mac_min``; the stable poles are grouped into modes by
-core/clustering.py.
+SSI-cov (Peeters & De Roeck 1999, "Reference-based stochastic subspace identification
+for output-only modal analysis", MSSP 13(6):855): the block Toeplitz matrix of output
+correlations (:func:`block_toeplitz`) factorises as ``O Γ``; its truncated SVD and the
+shift invariance of ``O`` give ``A`` and ``C`` (:func:`poles_by_order`), with references on
+the leading principal components for many channels (:func:`references`). Poles:
+``μ = fs ln λ``, ``f = |μ|/2π`` (Hz), ``ζ = -Re μ/|μ|``, shapes ``φ = C ψ``. Stable poles
+(:func:`stabilise`) are grouped into modes by core/clustering.py.
 """
 from __future__ import annotations
 
@@ -84,7 +65,12 @@ def mac(a: np.ndarray, b: np.ndarray) -> float:
 
 def references(Y: np.ndarray, n_max: int) -> np.ndarray | None:
     """Projection ``W[m, r]`` onto the ``r = n_max`` principal components of ``Y`` (virtual reference
-    channels), or None when ``m ≤ n_max`` (every channel is a reference)."""
+    channels), or None when ``m ≤ n_max`` (every channel is a reference).
+
+    Reference-based SSI-cov (same paper): the columns of ``R_k = E[y_{t+k} z_t^T]`` are
+    ``z = Wᵀy``, so T is (i·m) × (i·r), which buys more block rows for the same SVD cost;
+    every channel still enters ``O``.
+    """
     m = Y.shape[1]
     if m <= n_max:
         return None
@@ -101,6 +87,9 @@ def correlations(Y: np.ndarray, max_lag: int, W: np.ndarray | None = None) -> np
     Missing samples count as absent (pairs with a NaN are left out of both
     sum and count; a reference sample is absent when any channel is), so gaps
     reduce the averaging, not the amplitude.
+
+    The same start samples for every lag keep ``T = O Γ`` exact for a free decay too (a sum
+    of damped exponentials in ``k``), not only in the stationary limit.
     """
     Y = np.asarray(Y, float)
     n, m = Y.shape
@@ -125,7 +114,14 @@ def correlations(Y: np.ndarray, max_lag: int, W: np.ndarray | None = None) -> np
 
 
 def block_toeplitz(R: np.ndarray, i: int) -> np.ndarray:
-    """T[a, b] block = R[i + a - b], a, b = 0..i-1 (needs R up to lag 2i-1); R[k] is m × r."""
+    """T[a, b] block = R[i + a - b], a, b = 0..i-1 (needs R up to lag 2i-1); R[k] is m × r.
+
+    With ``R_k = E[y_{t+k} y_t^T]``::
+
+        T = [[R_i, R_{i-1}, ..., R_1], [R_{i+1}, ..., R_2], ..., [R_{2i-1}, ..., R_i]] = O Γ
+
+    (observability times reversed controllability).
+    """
     m, r = R.shape[1], R.shape[2]
     idx = i + np.arange(i)[:, None] - np.arange(i)[None, :]
     return R[idx].transpose(0, 2, 1, 3).reshape(i * m, i * r)
@@ -149,7 +145,12 @@ def auto_block_rows(fs_hz: float, freq_min_hz: float, m: int, p: SsiParams) -> i
 def poles_by_order(Y: np.ndarray, fs_hz: float, i: int, p: SsiParams) -> tuple[list[Poles], int]:
     """System poles at each model order ``order_min..order_max`` (step ``order_step``), and the
     number of orders skipped: an order beyond the numerical rank of T (singular value under
-    ``rank_tol`` × the largest) or whose ``O↑`` block is singular has no determined state matrix."""
+    ``rank_tol`` × the largest) or whose ``O↑`` block is singular has no determined state matrix.
+
+    The SVD of T truncated at order n gives ``O = U_n S_n^{1/2}``; the shift invariance
+    ``O↑ A = O↓`` gives the state matrix ``A``, ``C = O[:m]``; the eigenvalues ``λ`` of A are
+    the discrete poles.
+    """
     m = Y.shape[1]
     W = references(Y, p.max_references)
     T = block_toeplitz(correlations(Y, 2 * i - 1, W), i)
@@ -193,6 +194,9 @@ def stabilise(poles: list[Poles], p: SsiParams, duration_s: float) -> None:
 
     The damping tolerance is the larger of ``tol_damping``·ζ and the expected
     scatter of an ambient damping estimate from ``duration_s`` of data.
+
+    Stable: the next lower order has a pole within ``tol_freq`` in frequency, ``tol_damping``
+    (relative) or Au's scatter in damping, and MAC ≥ ``mac_min``.
     """
     for prev, cur in zip(poles[:-1], poles[1:]):
         for k in range(cur.freq_hz.size):

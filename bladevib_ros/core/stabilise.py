@@ -1,18 +1,11 @@
 """Image stabilisation on the fixed points: the warp that maps each frame onto the first.
 
-The fixed points tracked by the pipeline (:func:`bladevib_ros.pipeline.track_bag`)
-give, per frame i, the similarity T_i of :func:`~bladevib_ros.core.similarity.fit_similarity`
-(the drift compensator's Eq. 1 generalised: translation, in-plane rotation, scale;
-a translation with one fixed point) with T_i(F_i) = F_0. Warping frame i by T_i
-puts the fixed points where they were in the first frame, so points.yaml holds in
-every frame of the stabilised video. A frame where no fixed point was found keeps
-the last warp (counted in :attr:`Stabilisation.held`).
-
-The warp is the measured one, frame by frame, not smoothed: in the magnified
-band the drift the fixed points see is larger than the tracker's noise (with
-that band removed from the warp, the fixed points of the amplified ``ideal``
-session moved 0.62 px RMS instead of 0.13 px, N = 10, 9-14 Hz), and outside it
-the video is not magnified.
+Per frame i the fixed points tracked by :func:`bladevib_ros.pipeline.track_bag` give the
+similarity T_i of :func:`~bladevib_ros.core.similarity.fit_similarity` (Eq. 1 generalised;
+a translation with one fixed point) with T_i(F_i) = F_0 (px). Warping frame i by T_i keeps
+points.yaml valid in every frame. A frame without fixed points keeps the last warp
+(:attr:`Stabilisation.held`). The warp is the measured one, not smoothed: in the magnified
+band the drift the fixed points see is larger than the tracker's noise.
 """
 from __future__ import annotations
 

@@ -20,7 +20,6 @@
   <exec_depend>python3-scipy</exec_depend>
   <exec_depend>python3-opencv</exec_depend>
   <exec_depend>python3-yaml</exec_depend>
-  <exec_depend>python3-matplotlib</exec_depend>
   <exec_depend>python3-tqdm</exec_depend>
   <!-- Not in rosdep's base keys on every platform: installed with pip on the
        companion computer (see README, "Live on a drone"). -->

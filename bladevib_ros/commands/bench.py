@@ -11,7 +11,7 @@ from bladevib_ros.errors import InputError
 DOCS = Path("docs")  # relative to where it runs: the repository root
 
 AREAS = ["undistort", "tracking", "drift", "modal", "pipeline", "budget", "table1", "graph", "live", "sim", "telemetry",
-         "points", "fleet", "offline", "modal_replicas"]
+         "points", "fleet", "offline", "modal_replicas", "report"]
 
 
 def configure(parser) -> None:

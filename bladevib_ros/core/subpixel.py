@@ -1,48 +1,13 @@
 """Sub-pixel localisation: continuous correlation peak, reference-template Lucas–Kanade.
 
-Two stages, both needed (see shared notes/platform-facts: integer argmax gives
-~0.3 px, a refined peak ~0.01–0.02 px, LK on a Hann-windowed patch ~0.005 px):
-
-1. :func:`newton_peak` maximises the correlation response as the continuous
-   band-limited function given by its DFT (the response's own Fourier series),
-   by Newton's method, starting at the sampled argmax. With
-   ``r(u) = Re Σ_k R_k exp(2πi f_k·u) / N`` the gradient and Hessian are
-   ``Re Σ (2πi f_k) R_k e(u)`` and ``Re Σ (2πi f_k)(2πi f_k)ᵀ R_k e(u)``
-   (as in ECO/C-COT, Danelljan et al. 2016–2017). Exact for the filter's
-   response, no parabola-fitting bias.
-2. :class:`ReferenceTemplate` refines the position against the template taken
-   from the **first frame** with inverse-compositional Gauss–Newton
-   (Baker & Matthews, "Lucas-Kanade 20 years on", IJCV 2004, §3.2) for a
-   translation warp ``x ↦ p + s x`` (``s`` the DSST scale), weighted by a Hann
-   window ``w`` and with a per-iteration gain/offset normalisation of the
-   sampled patch (zero-mean, unit weighted variance, which makes it invariant
-   to affine illumination change):
-
-       H = Σ w J⊥ᵀJ⊥,   Δp = H⁻¹ Σ w J⊥ᵀ (Ĩ(p + s x) − T̃),   p ← p − s Δp,
-
-   with ``J⊥`` the warp Jacobian ``[∇T, x·∇T]`` of the normalised template
-   (:meth:`ReferenceTemplate._normalised_jacobian`).
-
-   Because the reference never changes, the measured position cannot drift
-   with the online correlation model. Separable quintic B-spline resampling keeps the interpolation bias small.
-
-Aperture problem: if the smaller eigenvalue of ``H`` is below
-``edge_ratio`` times the larger, the template is an edge; the update is then
-restricted to the well-conditioned direction ``n`` (the edge normal),
-``Δp = n (nᵀb) / (nᵀHn)``, and :attr:`ReferenceTemplate.edge_normal` says so;
-its window is then Hann across the edge and flat (Tukey) along it
-(:func:`edge_window`), since the rows along an edge all measure the same offset.
-
-A blade edge in front of clutter (``one_sided``): the clutter makes the
-whole template 2-D textured and, moving behind the blade, biases LK and
-drops the NCC. :func:`uniform_side` finds the straight edge with one uniform
-side; the point is then an edge along that line, the weights keep the
-uniform side plus a band beyond the edge (:func:`side_mask`), and the
-position across the edge is fitted with :class:`OneSidedEdge` (a blurred
-step with its own gain and offset per strip, so the background next to the
-edge may change and even flip the polarity); its model correlation is the NCC.
-Where the clutter now under the edge has been seen in the open before, the
-shift is fitted over it instead (:class:`~bladevib_ros.core.clutter.ClutterMemory`).
+Two stages (px): :func:`newton_peak` maximises the correlation response as the
+band-limited function given by its DFT, by Newton's method (as in ECO/C-COT, Danelljan
+et al. 2016–2017), with no parabola-fitting bias; :class:`ReferenceTemplate` refines the
+position against the first frame's template by inverse-compositional Gauss–Newton
+(Baker & Matthews, "Lucas-Kanade 20 years on", IJCV 2004, §3.2), so it cannot drift with
+the online model. Edges (aperture problem) are measured across their normal only; a
+blade edge in front of clutter by :class:`OneSidedEdge` on its uniform side
+(:func:`uniform_side`, :func:`side_mask`).
 """
 from __future__ import annotations
 
@@ -69,6 +34,10 @@ def newton_peak(spec: np.ndarray, freq_y: np.ndarray, freq_x: np.ndarray, u0: np
     terms, 1 for the DC and Nyquist columns) and divided by ``ny * nx``;
     ``freq_y`` (ny,), ``freq_x`` (nxh,) in cycles per sample; ``u0`` (p, 2)
     start (row, col) in samples. Returns (p, 2) refined (row, col).
+
+    With ``r(u) = Re Σ_k R_k exp(2πi f_k·u) / N`` the gradient and Hessian are
+    ``Re Σ (2πi f_k) R_k e(u)`` and ``Re Σ (2πi f_k)(2πi f_k)ᵀ R_k e(u)``; Newton starts at
+    the sampled argmax. Exact for the filter's response.
     """
     u = np.array(u0, np.float64, copy=True)
     wy = 2j * np.pi * freq_y
@@ -188,7 +157,33 @@ class Refinement:
 
 
 class ReferenceTemplate:
-    """The first-frame appearance of one point, for drift-free sub-pixel refinement."""
+    """The first-frame appearance of one point, for drift-free sub-pixel refinement.
+
+    Inverse-compositional Gauss–Newton (Baker & Matthews, IJCV 2004, §3.2) for a
+    translation warp ``x ↦ p + s x`` (``s`` the DSST scale), weighted by a Hann window ``w``,
+    with a per-iteration gain/offset normalisation of the sampled patch (zero-mean, unit
+    weighted variance: invariant to affine illumination change)::
+
+        H = Σ w J⊥ᵀJ⊥,   Δp = H⁻¹ Σ w J⊥ᵀ (Ĩ(p + s x) − T̃),   p ← p − s Δp,
+
+    ``J⊥`` the warp Jacobian ``[∇T, x·∇T]`` of the normalised template
+    (:meth:`_normalised_jacobian`). Separable quintic B-spline resampling keeps the
+    interpolation bias small.
+
+    Aperture problem: if the smaller eigenvalue of ``H`` is below ``edge_ratio`` times the
+    larger, the template is an edge; the update is restricted to the edge normal ``n``,
+    ``Δp = n (nᵀb) / (nᵀHn)`` (:attr:`edge_normal`), with a window Hann across the edge and
+    flat (Tukey) along it (:func:`edge_window`).
+
+    A blade edge in front of clutter (``one_sided``): the clutter makes the whole template
+    2-D textured and, moving behind the blade, biases LK and drops the NCC. :func:`uniform_side`
+    finds the straight edge with one uniform side; the point is then an edge along that line,
+    the weights keep the uniform side plus a band beyond the edge (:func:`side_mask`), and the
+    position across the edge is fitted with :class:`OneSidedEdge` (a blurred step with its own
+    gain and offset per strip; its model correlation is the NCC). Where the clutter now under
+    the edge has been seen before, the shift is fitted over it
+    (:class:`~bladevib_ros.core.clutter.ClutterMemory`).
+    """
 
     def __init__(self, img: np.ndarray, x: float, y: float, w: int, h: int, edge_ratio: float = 0.1,
                  one_sided: bool = False, side_band_px: float = 3.0, edge_along_taper: float = 0.25,
@@ -328,7 +323,7 @@ class ReferenceTemplate:
 
     def refine(self, img: np.ndarray, x: float, y: float, scale: float = 1.0, estimate_scale: bool = True,
                max_iter: int = 20, tol_px: float = 1e-4, max_shift_px: float | None = None) -> Refinement:
-        """Inverse-compositional Gauss–Newton from ``(x, y)``, ``scale`` (see module docstring).
+        """Inverse-compositional Gauss–Newton from ``(x, y)``, ``scale`` (see the class docstring).
 
         With ``estimate_scale`` (ignored for edges) the warp is ``x ↦ p + s x`` with
         ``s`` refined too; the IC update is ``s ← s / (1 + Δs)``, ``p ← p − s Δt / (1 + Δs)``.

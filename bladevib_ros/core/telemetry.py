@@ -1,28 +1,13 @@
 """MAVLink messages -> :class:`TelemetrySample` (mavros frames), shared by the
 live link, tlog replay and the offline analysis.
 
-Accepted messages and what they give (all converted with :mod:`frames`):
-
-=============================== ======================================================
-ATTITUDE                        orientation (Euler NED/FRD -> quaternion ENU/FLU)
-ATTITUDE_QUATERNION             orientation (``repr_offset_q`` is ignored, as mavros does)
-LOCAL_POSITION_NED              position ENU
-ODOMETRY (frame LOCAL_NED,      position ENU + orientation, one instant
-child BODY_FRD)
-DISTANCE_SENSOR                 range_m, only from the configured sensor orientation
-GIMBAL_DEVICE_ATTITUDE_STATUS,  gimbal_orientation as reported: roll and pitch
-MOUNT_ORIENTATION               relative to the horizon, yaw relative to the vehicle
-                                (frame ``base_stabilized``) or to north (``map``)
-=============================== ======================================================
-
-Each message gives one sample holding only its own fields, stamped by the
-caller (the autopilot time mapped onto the host/image clock). Non-finite or
-impossible values are rejected and counted, never passed on.
-
-The telemetry family: this decoding and :mod:`~bladevib_ros.core.timesync` (clocks) are pure; samples
-come from :class:`bladevib_ros.io.mavlink_link.MavlinkLink` (live) or :func:`bladevib_ros.io.tlog.load_tlog_telemetry`
-(files), and :mod:`~bladevib_ros.core.telemetry_check` decides whether they may be fused (offline; live via
-:mod:`~bladevib_ros.core.telemetry_gate`).
+Accepted: ATTITUDE, ATTITUDE_QUATERNION, LOCAL_POSITION_NED, ODOMETRY, DISTANCE_SENSOR,
+GIMBAL_DEVICE_ATTITUDE_STATUS, MOUNT_ORIENTATION (:class:`TelemetryConverter`), converted
+with :mod:`frames` (positions m ENU, quaternions ENU/FLU, range m). Samples come from
+:class:`bladevib_ros.io.mavlink_link.MavlinkLink` (live) or
+:func:`bladevib_ros.io.tlog.load_tlog_telemetry` (files); :mod:`~bladevib_ros.core.timesync`
+maps clocks, :mod:`~bladevib_ros.core.telemetry_check` (offline) and
+:mod:`~bladevib_ros.core.telemetry_gate` (live) decide whether they may be fused.
 """
 from __future__ import annotations
 
@@ -77,7 +62,24 @@ class ConverterStats:
 
 
 class TelemetryConverter:
-    """MAVLink message -> sample; counts what it converted and what it rejected."""
+    """MAVLink message -> sample; counts what it converted and what it rejected.
+
+    =============================== ======================================================
+    ATTITUDE                        orientation (Euler NED/FRD -> quaternion ENU/FLU)
+    ATTITUDE_QUATERNION             orientation (``repr_offset_q`` is ignored, as mavros does)
+    LOCAL_POSITION_NED              position ENU
+    ODOMETRY (frame LOCAL_NED,      position ENU + orientation, one instant
+    child BODY_FRD)
+    DISTANCE_SENSOR                 range_m, only from the configured sensor orientation
+    GIMBAL_DEVICE_ATTITUDE_STATUS,  gimbal_orientation as reported: roll and pitch
+    MOUNT_ORIENTATION               relative to the horizon, yaw relative to the vehicle
+                                    (frame ``base_stabilized``) or to north (``map``)
+    =============================== ======================================================
+
+    Each message gives one sample holding only its own fields, stamped by the caller (the
+    autopilot time mapped onto the host/image clock). Non-finite or impossible values are
+    rejected and counted, never passed on.
+    """
 
     def __init__(self, range_orientation: int | None = MAV_SENSOR_ROTATION_NONE):
         self.range_orientation = range_orientation  # None: any distance sensor

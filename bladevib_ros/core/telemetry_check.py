@@ -1,38 +1,11 @@
 """Is this telemetry the flight the images were taken on, and on their clock?
 
-Before the autopilot's attitude and position are fused with the images, the
-camera motion they predict is compared with the motion the images show: the
-drift of the fixed points (:class:`~bladevib_ros.core.similarity.Similarity`
-translation of the fixed points onto the first frame, px). Telemetry predicts
-it (:func:`predicted_drift`) as
-
-    r(t) = -pi(K R_rel(t)^T K^-1 c)        the fixed points' centroid c under the camera rotation
-    p(t) = R_cam,mid^T (c_mid - c(t))_xy   the camera's translation in its own axes (m)
-
-with R_rel from the camera attitude exactly as the drift compensator builds it
-(body, gimbal, mount). Both sides are turned into velocities (0.3 s moving
-average, differenced over 0.3 s: the slow hover wander would flatten the
-peak, a shorter span leaves the telemetry's noise in: a gimballed camera's
-aligned R was 0.45-0.54 at 0.1 s, 0.87-0.92 at 0.3 s), on a uniform grid at the frame period. For every clock offset tau in
-+- ``max_offset_s`` (whole grid steps) the measured velocity m is fitted by
-least squares as m(t) ~ a r'(t + tau) + g p'(t + tau) — a ~ 1, g = -f / Z with
-the unknown depth Z — and the agreement is the multiple correlation
-
-    R(tau) = sqrt((a S_mr + g S_mp) / S_mm),
-
-all sums over the grid points where both sides exist, computed for all tau
-at once as FFT cross-correlations. The offset is the peak's (parabolic
-refinement); it is *clear* when R there is at least ``min_agreement`` and
-its contrast, the variance left unexplained at the best offset more than
-``exclusion_s`` away over that at the peak, (1 - R_away^2) / (1 - R^2) (the
-F ratio of the two fits), is at least ``min_contrast``. The overlap is the fraction of the image grid that has telemetry at that offset.
-
-Telemetry of another flight explains nothing of the images (R is chance
-level at every offset), telemetry with a wrong clock explains them at the
-wrong offset: the first is refused, the second corrected. An offset within
-the drift compensator's own latency search (``max_latency_s``) is left to it
-and applied as exactly 0, so that an aligned log gives the numbers it gives
-without the check (and the live graph, which does not run it).
+The camera motion the telemetry predicts (:func:`predicted_drift`) is compared with the
+drift of the fixed points the images show (:func:`measured_drift`, px), as velocities,
+at every clock offset tau in +- ``max_offset_s`` (:func:`scan_offsets`): the multiple
+correlation R(tau) of a least-squares fit, computed by FFT cross-correlations. Telemetry
+of another flight explains nothing (R at chance level everywhere) and is refused; a wrong
+clock explains the images at the wrong offset and is corrected (:func:`check_telemetry`).
 """
 from __future__ import annotations
 
@@ -72,7 +45,7 @@ class TelemetryCheck:
     overlap_fraction: float  # of the image record covered by telemetry at the applied (or raw) offset
     agreement: float | None  # multiple correlation R of image vs telemetry drift velocity at the peak
     estimated_offset_s: float | None = None  # the peak's offset, applied or not
-    contrast: float | None = None  # unexplained variance away from the peak over that at it (module docstring)
+    contrast: float | None = None  # unexplained variance away from the peak over that at it (check_telemetry)
     warning: str | None = None  # one line for the user when telemetry is refused or its clock corrected
 
     def apply(self, samples: list[TelemetrySample]) -> list[TelemetrySample]:
@@ -85,7 +58,7 @@ class TelemetryCheck:
 
 @dataclass
 class OffsetScan:
-    """R(tau) and the overlap at every searched offset (see the module docstring)."""
+    """R(tau) and the overlap at every searched offset (:func:`scan_offsets`)."""
 
     offsets_s: np.ndarray
     agreement: np.ndarray  # NaN where not computable
@@ -157,7 +130,16 @@ def _buffer(samples: list[TelemetrySample], params: DriftParams) -> TelemetryBuf
 def predicted_drift(samples: list[TelemetrySample], points: PointsConfig, camera, params: DriftParams,
                     grid_ns: np.ndarray, pivot_px: np.ndarray) -> tuple[np.ndarray, np.ndarray | None, np.ndarray]:
     """The rotation part r [n, 2] (px), the camera translation p [n, 2] (m, None without positions) and
-    where telemetry has an attitude [n] (bool), at telemetry stamps ``grid_ns`` (module docstring)."""
+    where telemetry has an attitude [n] (bool), at telemetry stamps ``grid_ns`` (below).
+
+    ::
+
+        r(t) = -pi(K R_rel(t)^T K^-1 c)        the fixed points' centroid c under the camera rotation
+        p(t) = R_cam,mid^T (c_mid - c(t))_xy   the camera's translation in its own axes (m)
+
+    with R_rel from the camera attitude exactly as the drift compensator builds it (body,
+    gimbal, mount).
+    """
     comp = DriftCompensator(points, camera, params, telemetry=_buffer(samples, params))
     fit_ns = int(FIT_HALF_WIDTH_S * 1e9)
     R, ok = comp.camera_attitude(grid_ns, None, half_width_ns=fit_ns)
@@ -193,7 +175,19 @@ def _xcorr(meas: np.ndarray, pred: np.ndarray) -> np.ndarray:
 
 def scan_offsets(stamps_ns: np.ndarray, drift_px: np.ndarray, samples: list[TelemetrySample],
                  points: PointsConfig, camera, params: DriftParams, max_offset_s: float) -> OffsetScan:
-    """R(tau) and overlap for tau in +- ``max_offset_s`` (module docstring)."""
+    """R(tau) and overlap for tau in +- ``max_offset_s``.
+
+    Both sides are velocities (0.3 s moving average, differenced over 0.3 s: the slow hover
+    wander would flatten the peak, a shorter span leaves the telemetry's noise in) on a
+    uniform grid at the frame period. For every tau (whole grid steps) the measured velocity
+    m is fitted as m(t) ~ a r'(t + tau) + g p'(t + tau) (a ~ 1, g = -f / Z with the unknown
+    depth Z), and::
+
+        R(tau) = sqrt((a S_mr + g S_mp) / S_mm),
+
+    all sums over the grid points where both sides exist. The overlap is the fraction of the
+    image grid that has telemetry at that offset.
+    """
     dt_ns = int(np.median(np.diff(stamps_ns)))
     n = int((stamps_ns[-1] - stamps_ns[0]) // dt_ns) + 1
     lags = int(max_offset_s * 1e9 // dt_ns)
@@ -265,7 +259,15 @@ def unused_by(params: DriftParams) -> TelemetryCheck | None:
 def check_telemetry(tracks: list[TrackFrame], samples: list[TelemetrySample], points: PointsConfig, camera,
                     params: DriftParams, check: CheckParams = CheckParams()) -> TelemetryCheck:
     """Decide whether ``samples`` (sorted by stamp) may be fused with the frames ``tracks``, and with which
-    clock offset (module docstring). Refused telemetry leaves the image-only drift compensation."""
+    clock offset (below). Refused telemetry leaves the image-only drift compensation.
+
+    The offset is R's peak (parabolic refinement); it is *clear* when R there is at least
+    ``min_agreement`` and its contrast, (1 - R_away^2) / (1 - R^2) with R_away the best more
+    than ``exclusion_s`` away (the F ratio of the two fits), is at least ``min_contrast``. An
+    offset within the drift compensator's own latency search (``max_latency_s``) is left to it
+    and applied as exactly 0, so an aligned log gives the numbers it gives without the check
+    (and the live graph, which does not run it).
+    """
     if not samples:
         return TelemetryCheck(False, "no telemetry", 0.0, 0.0, None)
     if (unused := unused_by(params)) is not None:

@@ -1,42 +1,10 @@
 """Autopilot time (``time_boot_ms`` / ``time_usec``) onto the host (ROS) clock.
 
-Two estimators of ``offset_ns = t_host - t_autopilot``:
-
-:class:`TimesyncFilter` — the MAVLink TIMESYNC handshake as PX4 implements it
-(``src/modules/mavlink/mavlink_timesync.cpp`` / ``lib/timesync``). The host sends
-``ts1 = t_host``; the autopilot echoes it with ``tc1 = t_autopilot``. With the
-reply received at ``now``::
-
-    rtt    = now - ts1
-    offset = (ts1 + now - 2 tc1) / 2         (symmetric-delay assumption)
-
-Samples with ``rtt > 10 ms`` are rejected (the asymmetry error is at most rtt/2).
-The rest feed a double-exponential (Holt) filter with a skew term::
-
-    o_k = a x_k + (1 - a)(o_{k-1} + s_{k-1})
-    s_k = b (o_k - o_{k-1}) + (1 - b) s_{k-1}
-
-whose gains fall from 0.05 to 0.003 over the first 500 samples with PX4's
-schedule ``p = 1 - exp((1 - 1/(1 - k/500)) / 2)``. A sample deviating > 100 ms
-from the estimate after convergence is an outlier; 5 consecutive outliers reset
-the filter (clock jump or autopilot reboot). Replies are matched by the echoed
-``ts1`` (ArduPilot's TIMESYNC has no target fields).
-
-One addition to PX4: during the first ``WARMUP_SAMPLES`` (10) the estimate is
-the sample with the smallest RTT so far (the NTP clock-filter rule; its
-asymmetry error is bounded by the smallest rtt/2) instead of the first sample,
-whose round trip is often slow while the link starts; the filter then runs
-from that state. The estimate is used ("converged") from then on. Before the
-500-sample window, a single sample > 100 ms off restarts the filter at once
-(a reboot or clock step; PX4 relies on its reboot handling for that).
-
-:class:`EnvelopeOffset` — without TIMESYNC (logs, links that do not answer):
-every message gives ``d = t_recv - t_autopilot = offset + latency`` with
-latency >= 0, so the lower envelope (minimum over a window) estimates
-``offset + min latency``. A sliding window keeps it following clock skew.
-
-:class:`BootClock` detects reboots: autopilot time going backwards by more than
-``reboot_backstep_ms`` (it restarts near zero).
+Two estimators of ``offset_ns = t_host - t_autopilot`` (ns): :class:`TimesyncFilter`, the
+MAVLink TIMESYNC handshake and Holt filter as PX4 implements it
+(``src/modules/mavlink/mavlink_timesync.cpp`` / ``lib/timesync``), and
+:class:`EnvelopeOffset`, the lower envelope of ``t_recv - t_autopilot`` for links and logs
+without TIMESYNC. :class:`BootClock` combines them and detects autopilot reboots.
 """
 from __future__ import annotations
 
@@ -64,7 +32,32 @@ class TimesyncStats:
 
 
 class TimesyncFilter:
-    """PX4's TIMESYNC offset/skew filter (see module docstring)."""
+    """PX4's TIMESYNC offset/skew filter.
+
+    The host sends ``ts1 = t_host``; the autopilot echoes it with ``tc1 = t_autopilot``. With
+    the reply received at ``now``::
+
+        rtt    = now - ts1
+        offset = (ts1 + now - 2 tc1) / 2         (symmetric-delay assumption)
+
+    Samples with ``rtt > 10 ms`` are rejected (the asymmetry error is at most rtt/2). The rest
+    feed a double-exponential (Holt) filter with a skew term::
+
+        o_k = a x_k + (1 - a)(o_{k-1} + s_{k-1})
+        s_k = b (o_k - o_{k-1}) + (1 - b) s_{k-1}
+
+    whose gains fall from 0.05 to 0.003 over the first 500 samples with PX4's schedule
+    ``p = 1 - exp((1 - 1/(1 - k/500)) / 2)``. A sample > 100 ms from the estimate after
+    convergence is an outlier; 5 consecutive outliers reset the filter (clock jump or
+    reboot). Replies are matched by the echoed ``ts1`` (ArduPilot's TIMESYNC has no target
+    fields).
+
+    One addition to PX4: during the first ``WARMUP_SAMPLES`` the estimate is the sample with
+    the smallest RTT so far (the NTP clock-filter rule) instead of the first sample, whose
+    round trip is often slow while the link starts; the filter then runs from that state and
+    the estimate is used ("converged") from then on. Before the 500-sample window, a single
+    sample > 100 ms off restarts the filter at once (a reboot or clock step).
+    """
 
     def __init__(self, max_pending: int = 64):
         self.stats = TimesyncStats()
@@ -139,7 +132,12 @@ class TimesyncFilter:
 
 
 class EnvelopeOffset:
-    """Sliding-window minimum of ``t_recv - t_autopilot`` (lower envelope), O(1) amortised."""
+    """Sliding-window minimum of ``t_recv - t_autopilot`` (lower envelope), O(1) amortised.
+
+    Every message gives ``d = t_recv - t_autopilot = offset + latency`` with latency >= 0, so
+    the minimum over a window estimates ``offset + min latency``; the sliding window keeps
+    it following clock skew.
+    """
 
     def __init__(self, window_ns: int = 10_000_000_000):
         self.window_ns = int(window_ns)
@@ -171,6 +169,9 @@ class BootClock:
     ``observe(autopilot_ns, recv_ns)`` is called for every time-stamped message;
     it returns True when a reboot (time going backwards) was detected, after
     resetting both estimators.
+
+    A reboot: autopilot time going backwards by more than ``reboot_backstep_ms`` (it restarts
+    near zero).
     """
 
     def __init__(self, reboot_backstep_ms: float = 1000.0, envelope_window_s: float = 10.0):

@@ -1,82 +1,13 @@
 """Target-free multi-point tracker: DSST for robustness, first-frame LK for metrology.
 
-Per frame and point (points of equal size share a :class:`DSSTBank`, so the
-grey conversion happens once per frame and features/FFTs run batched):
-
-1. DSST translation response around the last position, continuous peak
-   (:func:`~bladevib_ros.core.subpixel.newton_peak`), confidence PSR/APCE;
-2. DSST scale estimate at the new position (33 scales);
-3. inverse-compositional Gauss–Newton against the point's **first-frame**
-   reference template (:class:`~bladevib_ros.core.subpixel.ReferenceTemplate`),
-   so the reported position never drifts with the online model;
-4. validity and confidence (:mod:`~bladevib_ros.core.confidence`): a point is
-   valid where the reference matches after LK (NCC ``>= ncc_valid``); a 2-D
-   point whose reference does not match (a non-rigid, turning or re-lit
-   object) is valid at the DSST's position while the DSST peak is confident
-   (PSR absolute and relative to the point's running mean: an occluder drops
-   it). The confidence in 0..1 is the better of the two scores, below 0.5
-   exactly when the point is not valid; an invalid point is *lost*: its model
-   is frozen, and it is searched for by NCC template matching of the reference
-   around its last position and, for a 2-D point, by its frozen filter over a
-   growing area up to the whole frame (:mod:`~bladevib_ros.core.reacquire`).
-   A one-sided blade edge (below) that is not lost is left to its edge model
-   when its PSR is low: its DSST learns the clutter beyond the edge too;
-5. the DSST model learns from valid frames with ``PSR >= psr_update`` and
-   (reference-valid points) ``NCC >= ncc_update``, at a learning rate
-   η = 0.025 times a weight that follows the confidence (0 at 0.5, 1 from 0.75).
-
-A blade 2-D point takes the fixed points' scale (the range
-scales the whole plane), and the rigid motion that predicts edge points is the
-fixed points' (a blade point vibrates). Points larger than
-``working_area_px2`` run the DSST on a resampled window of that area.
-
-Steps 1, 2 and 5 only keep LK's start within its reach and notice losses; the
-measurement is step 3's. So, while every point is valid and steady, they run
-every ``translation_interval_frames``-th frame only, and the frames between
-go straight to step 3 from the constant-velocity extrapolation
-``2 p_k − p_{k−1}``; such a frame is kept only if every point is valid and
-looks as in the last filtered frame (NCC, grey level and contrast, see
-:meth:`MultiPointTracker._is_steady`), else it runs the filter like any other
-(an occluder, a flash, a jump). The model then learns from every n-th frame.
-
-Edge points (aperture problem): the reference Hessian of an edge template has
-one small eigenvalue; the LK update is then restricted to the edge normal ``n``
-and only the displacement across the edge is measured; its scale is that of
-the textured points (median), because an edge does not show its own.
-A ``blade`` point whose template holds a straight edge with one uniform side
-(the blade in front of a cluttered background, ``blade_edge_side``) is an
-edge too, measured on the blade side only
-(:class:`~bladevib_ros.core.edge_side.OneSidedEdge`); its refinement starts
-at the constant-velocity extrapolation of its deflection ``δ`` (the DSST,
-which learns the clutter too, is often 1–3 px off, beyond that model's ~σ
-capture range), from the DSST only if that fails, and it is valid from a
-model correlation ``side_quality_valid``. Where the clutter now under the
-edge has been seen in the open, the shift is measured over it instead
-(:class:`~bladevib_ros.core.clutter.ClutterMemory`, ``clutter_memory``):
-every valid one-sided edge learns the clutter beyond it at the end of a frame.
-:attr:`MultiPointTracker.edge_normal` gives the normal (NaN rows for
-well-textured points). The along-edge coordinate is *predicted* from the
-points that are well-conditioned in 2-D (the fixed/textured points), which
-are refined first in every frame: the similarity ``S`` (translation, rotation,
-scale; :func:`~bladevib_ros.core.similarity.fit_similarity`, a translation for
-one point) that maps their first-frame positions ``q_j⁰`` onto their current
-ones ``q_j`` is applied to the edge point's first-frame position ``p⁰``,
-
-    p̂ = S(p⁰),   p_start = p̂ + n nᵀ(c − p̂),
-
-with ``c`` the DSST candidate; the constrained LK moves ``p_start`` along
-``n`` only, so the result is ``p = p̂ + n δ``: along the edge the rigid image
-motion of the scene (drone drift, roll, range), across it the measured
-position. Holding the first-frame along-edge coordinate instead (the
-fallback when no well-conditioned point is valid: LK from ``c``, the result
-projected onto the normal through ``p⁰``) compares the template with another
-part of a tilted or tapered edge once the drift exceeds what the DSST follows,
-which leaks the drift into ``δ``. ``δ`` also gates validity: a position more than
-``redetect_gate_factor`` template sizes across the edge from the last valid
-``δ`` is rejected, in tracking (the DSST jumps onto a covering object's
-border, an edge too) and in re-detection, which searches around
-``p̂ + n δ_last``. Both steps also need the first-frame template to match
-(NCC ``>= ncc_redetect`` for the search, ``>= ncc_valid`` after LK).
+Per frame and point (:class:`MultiPointTracker`, positions in px): DSST translation and
+scale (Danelljan et al. BMVC 2014, :mod:`~bladevib_ros.core.dsst`), then
+inverse-compositional Gauss–Newton against the point's first-frame template
+(:class:`~bladevib_ros.core.subpixel.ReferenceTemplate`), so the position never drifts
+with the online model; validity and confidence (:mod:`~bladevib_ros.core.confidence`);
+lost points re-acquired (:mod:`~bladevib_ros.core.reacquire`). Edge points are measured
+across the edge only, their along-edge coordinate predicted from the fixed points'
+similarity; one-sided blade edges over clutter by :mod:`~bladevib_ros.core.clutter`.
 """
 from __future__ import annotations
 
@@ -137,7 +68,67 @@ class PointFit(NamedTuple):
 
 
 class MultiPointTracker:
-    """Tracks every point of a :class:`PointsConfig` through a sequence of grey images."""
+    """Tracks every point of a :class:`PointsConfig` through a sequence of grey images.
+
+    Per frame and point (points of equal size share a :class:`DSSTBank`, so the grey
+    conversion happens once per frame and features/FFTs run batched):
+
+    1. DSST translation response around the last position, continuous peak
+       (:func:`~bladevib_ros.core.subpixel.newton_peak`), confidence PSR/APCE;
+    2. DSST scale estimate at the new position (33 scales);
+    3. inverse-compositional Gauss–Newton against the point's first-frame reference template;
+    4. validity and confidence: a point is valid where the reference matches after LK
+       (NCC ``>= ncc_valid``); a 2-D point whose reference does not match (a non-rigid,
+       turning or re-lit object) is valid at the DSST's position while the DSST peak is
+       confident (PSR absolute and relative to the point's running mean). The confidence in
+       0..1 is below 0.5 exactly when the point is not valid; an invalid point is *lost*: its
+       model is frozen, and it is searched for by NCC template matching of the reference
+       around its last position and, for a 2-D point, by its frozen filter over a growing
+       area. A one-sided blade edge that is not lost is left to its edge model when its PSR
+       is low (its DSST learns the clutter beyond the edge too);
+    5. the DSST model learns from valid frames with ``PSR >= psr_update`` and
+       (reference-valid points) ``NCC >= ncc_update``, at η = 0.025 times a weight that
+       follows the confidence (0 at 0.5, 1 from 0.75).
+
+    A blade 2-D point takes the fixed points' scale (the range scales the whole plane).
+    Points larger than ``working_area_px2`` run the DSST on a resampled window of that area.
+
+    Steps 1, 2 and 5 only keep LK's start within its reach and notice losses; the
+    measurement is step 3's. So, while every point is valid and steady, they run every
+    ``translation_interval_frames``-th frame only, and the frames between go straight to
+    step 3 from the constant-velocity extrapolation ``2 p_k − p_{k−1}``; such a frame is kept
+    only if every point is valid and looks as in the last filtered frame (:meth:`_is_steady`),
+    else it runs the filter like any other (an occluder, a flash, a jump).
+
+    Edge points (aperture problem): the reference Hessian of an edge template has one small
+    eigenvalue; the LK update is restricted to the edge normal ``n`` (:attr:`edge_normal`, NaN
+    rows for well-textured points) and its scale is the textured points' median. A ``blade``
+    point whose template holds a straight edge with one uniform side (``blade_edge_side``) is
+    an edge measured on the blade side only
+    (:class:`~bladevib_ros.core.edge_side.OneSidedEdge`); its refinement starts at the
+    constant-velocity extrapolation of its deflection ``δ`` (the DSST, which learns the
+    clutter too, is often beyond that model's capture range), from the DSST only if that
+    fails, valid from a model correlation ``side_quality_valid``. Where the clutter under the
+    edge has been seen in the open, the shift is measured over it
+    (:class:`~bladevib_ros.core.clutter.ClutterMemory`, ``clutter_memory``).
+
+    The along-edge coordinate is *predicted* from the points well-conditioned in 2-D, refined
+    first in every frame: the similarity ``S`` (:func:`~bladevib_ros.core.similarity.fit_similarity`)
+    that maps their first-frame positions onto their current ones is applied to the edge
+    point's first-frame position ``p⁰``::
+
+        p̂ = S(p⁰),   p_start = p̂ + n nᵀ(c − p̂),
+
+    with ``c`` the DSST candidate; the constrained LK moves ``p_start`` along ``n`` only, so
+    ``p = p̂ + n δ``: along the edge the rigid image motion of the scene, across it the
+    measured position. Without a valid well-conditioned point, LK runs from ``c`` and the
+    result is projected onto the normal through ``p⁰`` (holding the first-frame along-edge
+    coordinate leaks drift into ``δ`` on a tilted or tapered edge). A position more than
+    ``redetect_gate_factor`` template sizes across the edge from the last valid ``δ`` is
+    rejected, in tracking and in re-detection (which searches around ``p̂ + n δ_last``); both
+    also need the first-frame template to match (NCC ``>= ncc_redetect`` for the search,
+    ``>= ncc_valid`` after LK).
+    """
 
     def __init__(self, points: PointsConfig, params: TrackerParams | None = None):
         self.params = params or TrackerParams()
@@ -463,7 +454,7 @@ class MultiPointTracker:
         return float(np.median(good)) if good else 1.0
 
     def _predict_edge_points(self) -> np.ndarray | None:
-        """``S(p⁰)`` for every point (module docstring), from this frame's well-textured points valid at their
+        """``S(p⁰)`` for every point (class docstring), from this frame's well-textured points valid at their
         reference (not at a DSST fallback: not measured against the first frame).
 
         None when no such point is valid (or the point set has no edge point).
@@ -480,7 +471,7 @@ class MultiPointTracker:
 
     def _refine(self, f: np.ndarray, i: int, cand: np.ndarray, scale: float, psr: float,
                 pred: np.ndarray | None = None, own_scale: bool = True) -> PointFit:
-        """Steps 3-4 of the module docstring for point ``i``.
+        """Steps 3-4 of the class docstring for point ``i``.
 
         ``pred``: predicted position ``S(p⁰)`` of an edge point (its along-edge coordinate is used);
         ``own_scale`` False: ``scale`` is given (:meth:`_refinement_order`), LK refines the translation only.

@@ -1,19 +1,11 @@
 """Zero-phase IIR filtering of a stream of arrays in bounded memory: forward, then backward over blocks.
 
-Forward-backward filtering (as :func:`scipy.signal.sosfiltfilt`) with a causal
-filter H: y = H x forward in time, then z = H y backward, so that z has the gain
-|H(f)|^2 and no phase at any frequency. The backward pass is anticausal,
-z_t = sum_{k >= 0} h_k y_{t+k}; truncated where h has decayed to ``TAIL`` of its
-peak (``pad`` samples, :func:`decay_samples`), it runs over blocks of ``block``
-samples, each started with a zero state ``pad`` samples after its end (Powell &
-Chau 1991, "A technique for realizing linear phase IIR filters", IEEE Trans.
-Signal Processing 39(11)). Memory: ``block + pad`` arrays; delay: at most as
-many samples. At both ends the input is extended by its odd reflection about
-the end sample (as :func:`scipy.signal.sosfiltfilt` pads) over ``pad // 2``
-samples, then held for ``pad``, so that the first samples' forward pass and the
-last samples' backward pass start where the filter has settled (a value held
-at the end, without the reflection, left 12 % of an in-band sinusoid wrong over
-the last second; with it, 1 %).
+Forward-backward filtering (as :func:`scipy.signal.sosfiltfilt`): y = H x forward, z = H y
+backward, gain |H(f)|^2 and no phase. The anticausal backward pass
+z_t = sum_{k >= 0} h_k y_{t+k} is truncated where h has decayed to ``TAIL`` of its peak
+(``pad`` samples, :func:`decay_samples`) and run over blocks (Powell & Chau 1991, "A
+technique for realizing linear phase IIR filters", IEEE Trans. Signal Processing 39(11)):
+memory ``block + pad`` arrays, delay at most as many samples (:class:`BlockFiltFilt`).
 """
 from __future__ import annotations
 
@@ -53,7 +45,15 @@ class SosArray:
 
 
 class BlockFiltFilt:
-    """Streaming zero-phase filter: :meth:`push` one array per sample, get the arrays now final, in order."""
+    """Streaming zero-phase filter: :meth:`push` one array per sample, get the arrays now final, in order.
+
+    The backward pass runs over blocks of ``block`` samples, each started with a zero state
+    ``pad`` samples after its end. At both ends the input is extended by its odd reflection
+    about the end sample (as :func:`scipy.signal.sosfiltfilt` pads) over ``pad // 2`` samples,
+    then held for ``pad``, so that the first samples' forward pass and the last samples'
+    backward pass start where the filter has settled (a held value alone, without the
+    reflection, leaves an in-band sinusoid wrong over the last second).
+    """
 
     def __init__(self, sos: np.ndarray, shape: tuple[int, int], pad: int | None = None, block: int | None = None):
         self.sos = np.asarray(sos, np.float64)

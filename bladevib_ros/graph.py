@@ -1,27 +1,11 @@
 """The live node graph without ``ros2 launch``: one process, or one process per node.
 
-One process (default): every node in a private rclpy ``Context`` on one
-``SingleThreadedExecutor``. That is the layout with no loss and the lowest
-latency measured on a 2-core machine (docs/graph.md); a MultiThreadedExecutor
-slowed reliable publishers and gave a 300 ms latency tail.
-
-Several processes (``processes=True``): each node runs as
-``python -c 'from bladevib_ros.nodes.<name> import main; main()' --ros-args
---params-file ...`` with the environment copied (the ROS wheels re-exec Python
-with ``LD_LIBRARY_PATH``; an emptied environment breaks ``import rclpy``) and
-``FASTRTPS_DEFAULT_PROFILES_FILE`` pointing at ``config/fastdds_shm.xml``:
-with Fast DDS' default transports 720p images between processes lost 24-29 %.
-
-Either way parameters come from one standard ROS 2 parameter file
-(``/**:`` or ``/**/<node>:`` keys), the graph stops on request (signal,
-duration) or when the bag player has finished and shut down. In one process
-a node that dies makes the graph stop and report failure. With processes, a
-node process that dies unexpectedly (a signal, a crash) is started again, up to
-``respawn`` times per node (counted in the health summary), while the others
-carry on: they are subscribers/publishers of one another over DDS and take up
-the new process's topics when it reappears. A node that exits with status 2
-(bad parameters or files: it would fail again) or has used up its restarts
-stops the graph as a failure.
+One process (default, :class:`InProcessGraph`): every node in a private rclpy ``Context``
+on one ``SingleThreadedExecutor`` (docs/graph.md says why). Several processes
+(``processes=True``, :class:`ProcessGraph`): one per node over Fast DDS shared memory
+(``config/fastdds_shm.xml``), restarted when it dies. Parameters come from one standard
+ROS 2 parameter file (``/**:`` or ``/**/<node>:`` keys); the graph stops on request
+(signal, duration) or when the bag player has finished (:func:`run_graph`).
 """
 from __future__ import annotations
 
@@ -232,7 +216,10 @@ def _one_line(exc: BaseException) -> str:
 
 
 class InProcessGraph:
-    """All nodes in one process on one SingleThreadedExecutor with a private Context."""
+    """All nodes in one process on one SingleThreadedExecutor with a private Context.
+
+    A node that dies makes the graph stop and report failure.
+    """
 
     def __init__(self, spec: GraphSpec):
         import rclpy
@@ -334,7 +321,18 @@ class InProcessGraph:
 
 
 class ProcessGraph:
-    """One process per node, over Fast DDS shared memory, watched through /diagnostics."""
+    """One process per node, over Fast DDS shared memory, watched through /diagnostics.
+
+    Each node runs as ``python -c 'from bladevib_ros.nodes.<name> import main; main()'
+    --ros-args --params-file ...`` with the environment copied (the ROS wheels re-exec Python
+    with ``LD_LIBRARY_PATH``; an emptied environment breaks ``import rclpy``) and
+    ``FASTRTPS_DEFAULT_PROFILES_FILE`` pointing at ``config/fastdds_shm.xml`` (with Fast DDS'
+    default transports 720p images between processes are lost). A node process that dies
+    unexpectedly (a signal, a crash) is started again, up to ``respawn`` times per node
+    (counted in the health summary), while the others carry on and take up the new process's
+    topics over DDS. A node that exits with status 2 (bad parameters or files: it would fail
+    again) or has used up its restarts stops the graph as a failure.
+    """
 
     def __init__(self, spec: GraphSpec):
         import rclpy

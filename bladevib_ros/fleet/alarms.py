@@ -1,27 +1,12 @@
 """Sister-blade and baseline alarms from identified frequencies and their uncertainties.
 
-A change is judged in units of its own standard deviation. A blade ``b``
-is compared with each sister ``s`` (another blade of the turbine, same
-campaign) and a baseline inspection ``0`` of the blade with a later one ``t``:
-
-.. math::
-
-    z_{bs} = \\frac{f_b - f_s}{\\sqrt{\\sigma_b^2 + \\sigma_s^2}}, \\qquad
-    z_{t0} = \\frac{f_t - f_0}{\\sqrt{\\sigma_t^2 + \\sigma_0^2}}.
-
-A blade stands out from its sisters only when it differs from every one of
-them in the same direction, so its sister comparison is the pairwise one of
-smallest ``|z|``, and a blade above one sister and below the other raises
-nothing (it lies between them). A damaged blade thus raises one alarm, not three (its
-sisters differ from it, but not from each other). Under "no change" ``z`` is
-standard normal, so ``|z| >= Z_ALARM = 3`` is a false alarm in at most 0.27 %
-of comparisons; the change must also exceed ``MIN_CHANGE_PCT``, so that a
-statistically certain but structurally irrelevant shift raises nothing.
-``σ`` is the mode's ``frequency_std_hz`` from modal.json (or its
-``frequency_cov`` × f when larger: the spread over the sliding windows), or
-``DEFAULT_REL_STD`` × f when the identification gave none. Stiffness loss
-lowers frequencies (δf/f = δk/2k), so a negative ``change_pct`` is the damage
-signature; a rise is reported too (ice shed, a point moved).
+A change is judged in units of its own standard deviation (Hz):
+``z_bs = (f_b - f_s) / √(σ_b² + σ_s²)`` against a sister blade ``s``,
+``z_t0 = (f_t - f_0) / √(σ_t² + σ_0²)`` against the baseline inspection ``0``. Under
+"no change" ``z`` is standard normal, so ``|z| >= Z_ALARM = 3`` is a false alarm in at most
+0.27 % of comparisons; the change must also exceed ``MIN_CHANGE_PCT``. Stiffness loss
+lowers frequencies (δf/f = δk/2k): a negative ``change_pct`` is the damage signature; a
+rise is reported too (ice shed, a point moved).
 """
 from __future__ import annotations
 
@@ -42,7 +27,12 @@ UNTRUSTED_FLAGS = frozenset({"near_nyquist", "possible_alias", "fdd_only"})
 
 @dataclass(frozen=True)
 class ModeEstimate:
-    """One identified mode: frequency and its standard deviation (Hz)."""
+    """One identified mode: frequency and its standard deviation (Hz).
+
+    ``σ`` is the mode's ``frequency_std_hz`` from modal.json (or its ``frequency_cov`` × f when
+    larger: the spread over the sliding windows), or ``DEFAULT_REL_STD`` × f when the
+    identification gave none.
+    """
 
     frequency_hz: float
     std_hz: float
@@ -116,7 +106,13 @@ def compare(mode: ModeEstimate, references: Sequence[ModeEstimate], number: int)
 
 
 def against_sisters(mode: ModeEstimate, sisters: Sequence[ModeEstimate], number: int) -> Comparison:
-    """The pairwise comparison of smallest ``|z|``; not ``consistent`` when the blade lies between its sisters."""
+    """The pairwise comparison of smallest ``|z|``; not ``consistent`` when the blade lies between its sisters.
+
+    A blade stands out from its sisters only when it differs from every one of them in the
+    same direction, so its sister comparison is the pairwise one of smallest ``|z|``; a blade
+    above one sister and below the other raises nothing. A damaged blade thus raises one
+    alarm, not three (its sisters differ from it, but not from each other).
+    """
     pairs = [compare(mode, [s], number) for s in sisters]
     nearest = min(pairs, key=lambda c: abs(c.sigma))
     if len({c.sigma > 0 for c in pairs}) > 1:

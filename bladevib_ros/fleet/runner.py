@@ -1,14 +1,11 @@
 """Batch analysis of a catalogue's pending inspections on Dask distributed.
 
-One task per inspection (:func:`bladevib_ros.fleet.task.analyze_inspection`).
-The scheduler hands a task whose worker died to another worker (Dask's
-``allowed-failures``); the client stores each outcome as it arrives, one
-transaction per inspection, so an interrupted batch loses at most the
-inspections in flight and the next run skips what is stored. Without
-``scheduler`` a ``LocalCluster`` of single-threaded worker processes runs on
-this machine; with ``tcp://HOST:PORT`` the tasks go to a cluster started with
-``dask scheduler`` / ``dask worker`` (bags and results on storage every worker
-sees).
+One task per inspection (:func:`bladevib_ros.fleet.task.analyze_inspection`); a task
+whose worker died goes to another worker (Dask's ``allowed-failures``); each outcome is
+stored as it arrives, one transaction per inspection, so an interrupted batch loses at
+most the inspections in flight. Without ``scheduler`` a ``LocalCluster`` of
+single-threaded worker processes runs here; with ``tcp://HOST:PORT`` the tasks go to a
+cluster started with ``dask scheduler`` / ``dask worker`` (storage every worker sees).
 """
 from __future__ import annotations
 

@@ -1,15 +1,9 @@
 """Camera calibration YAML as ROS's camera_info_manager and camera_calibration write it.
 
-::
-
-    image_width: 1280
-    image_height: 720
-    camera_name: camera
-    camera_matrix: {rows: 3, cols: 3, data: [fx, 0, cx, 0, fy, cy, 0, 0, 1]}
-    distortion_model: plumb_bob
-    distortion_coefficients: {rows: 1, cols: 5, data: [k1, k2, p1, p2, k3]}
-    rectification_matrix: {rows: 3, cols: 3, data: [...]}
-    projection_matrix: {rows: 3, cols: 4, data: [...]}
+Keys: ``image_width``, ``image_height`` (px), ``camera_name``, ``camera_matrix`` (3x3:
+fx, 0, cx, 0, fy, cy, 0, 0, 1), ``distortion_model`` (``plumb_bob``, ...),
+``distortion_coefficients`` (1xN: k1, k2, p1, p2, k3, ...), ``rectification_matrix`` (3x3),
+``projection_matrix`` (3x4), each matrix as ``{rows: R, cols: C, data: [...]}``.
 """
 from __future__ import annotations
 

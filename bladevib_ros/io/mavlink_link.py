@@ -1,35 +1,9 @@
 """A live MAVLink link to one autopilot, as an onboard computer (component 191).
 
-The link's I/O (socket, receive thread, tlog file); the decoding is
+The link's I/O (socket, receive thread, tlog file): :class:`MavlinkLink`. The decoding is
 :mod:`bladevib_ros.core.telemetry`, the clock mapping :mod:`bladevib_ros.core.timesync`,
-the dialect :mod:`bladevib_ros.io.mavlink_dialect`.
-
-:class:`MavlinkLink` runs a receive thread that
-
-* opens the connection (pymavlink strings: ``udpin:0.0.0.0:14550``,
-  ``udpout:host:port``, ``tcp:host:port``, a serial device with ``baud``) and
-  re-opens it after I/O errors;
-* stamps every packet on arrival (``clock_ns``, the host/ROS clock) right after
-  ``select()`` returns, so that TIMESYNC round trips are not inflated by polling;
-* waits for the target's HEARTBEAT (``target_system``/``target_component``, 0 =
-  the first vehicle heard) and drops and counts packets from other senders;
-* sends its own HEARTBEAT (MAV_TYPE_ONBOARD_CONTROLLER) at 1 Hz and TIMESYNC
-  requests at 10 Hz, and answers the autopilot's TIMESYNC requests;
-* requests each stream with MAV_CMD_SET_MESSAGE_INTERVAL (one command in flight,
-  since COMMAND_ACK does not say which message it acknowledges), retries, checks
-  the achieved rate and falls back to REQUEST_DATA_STREAM when the command is
-  refused, unanswered or its rate is not met;
-* accepts gimbal attitude also from the vehicle's other components (a MAVLink
-  gimbal device has its own boot clock, mapped by the lower envelope);
-* counts garbage, CRC errors, signature failures, foreign senders; declares the
-  link lost after ``link_timeout_s`` of silence, and re-requests the streams on
-  reconnection or autopilot reboot (intervals are not persistent);
-* converts telemetry to :class:`TelemetrySample` on the host clock
-  (:class:`~bladevib_ros.core.timesync.BootClock`);
-* optionally records a tlog (``tlog_path``): pymavlink's ``setup_logfile`` is
-  ignored on UDP links, so the receive thread writes the records itself.
-
-The caller drains samples with :meth:`drain` and reads :meth:`status`.
+the dialect :mod:`bladevib_ros.io.mavlink_dialect`. Rates in Hz, times in ns on the
+host/ROS clock.
 """
 from __future__ import annotations
 
@@ -213,7 +187,34 @@ class RateMeter:
 
 
 class MavlinkLink:
-    """See the module docstring. ``start()`` launches the thread, ``close()`` stops it."""
+    """A receive thread for one autopilot. ``start()`` launches the thread, ``close()`` stops it.
+
+    The thread
+
+    * opens the connection (pymavlink strings: ``udpin:0.0.0.0:14550``, ``udpout:host:port``,
+      ``tcp:host:port``, a serial device with ``baud``) and re-opens it after I/O errors;
+    * stamps every packet on arrival (``clock_ns``, the host/ROS clock) right after
+      ``select()`` returns, so that TIMESYNC round trips are not inflated by polling;
+    * waits for the target's HEARTBEAT (``target_system``/``target_component``, 0 = the first
+      vehicle heard) and drops and counts packets from other senders;
+    * sends its own HEARTBEAT (MAV_TYPE_ONBOARD_CONTROLLER) at 1 Hz and TIMESYNC requests at
+      10 Hz, and answers the autopilot's TIMESYNC requests;
+    * requests each stream with MAV_CMD_SET_MESSAGE_INTERVAL (one command in flight, since
+      COMMAND_ACK does not say which message it acknowledges), retries, checks the achieved
+      rate and falls back to REQUEST_DATA_STREAM when the command is refused, unanswered or
+      its rate is not met;
+    * accepts gimbal attitude also from the vehicle's other components (a MAVLink gimbal
+      device has its own boot clock, mapped by the lower envelope);
+    * counts garbage, CRC errors, signature failures, foreign senders; declares the link lost
+      after ``link_timeout_s`` of silence, and re-requests the streams on reconnection or
+      autopilot reboot (intervals are not persistent);
+    * converts telemetry to :class:`TelemetrySample` on the host clock
+      (:class:`~bladevib_ros.core.timesync.BootClock`);
+    * optionally records a tlog (``tlog_path``): pymavlink's ``setup_logfile`` is ignored on
+      UDP links, so the receive thread writes the records itself.
+
+    The caller drains samples with :meth:`drain` and reads :meth:`status`.
+    """
 
     def __init__(self, config: LinkConfig, clock_ns: Callable[[], int] = time.time_ns):
         self.config = config

@@ -1,28 +1,11 @@
 """Telemetry logs (``.tlog``) as QGroundControl / MAVProxy write them.
 
-Format: a sequence of records, each an 8-byte big-endian receive time in
-microseconds since the Unix epoch followed by one raw MAVLink v1 (0xFE) or v2
-(0xFD) packet. The receive times are on the recording computer's clock, which
-in an inspection session is the image clock (shared interfaces §1).
-
-Reading is robust: a record whose time is implausible (before 2000, after
-2100, or an hour away from its predecessor), whose packet fails its CRC or is
-cut off is counted, and the reader re-synchronises on the next plausible
-``time + magic`` pair instead of giving up.
-
-Time mapping (:func:`read_tlog_telemetry`): a receive time includes the link
-latency, so it is not the sample time. The autopilot's own time (``time_boot_ms``
-/ ``time_usec``) is exact but on its boot clock. For every time-stamped message
-``d = t_recv - t_boot = offset + latency`` with ``latency >= 0``; the offset is
-estimated as the **lower envelope** of ``d``: the minimum over a centred
-sliding window (default 10 s), computed per 1 s bin. It tracks clock skew
-(bias at most skew x window / 2: 0.25 ms for 50 ppm), is immune to latency
-spikes, and carries the link's minimum latency as a constant bias (ArduPilot
-stamps ATTITUDE when it sends it, so that bias is the pure transport delay).
-Reboots (boot time going back by > 1 s) start a new segment. Each sender has
-its own boot clock and envelope: the autopilot, and the vehicle's gimbal
-device component (e.g. 154) whose attitude messages are accepted too. SYSTEM_TIME is
-not used: its Unix time is the autopilot's (GPS) clock, not the image clock.
+Format: records of an 8-byte big-endian receive time (µs since the Unix epoch, on the
+recording computer's clock, the image clock: shared interfaces §1) followed by one raw
+MAVLink v1 (0xFE) or v2 (0xFD) packet. Reading is robust: a record with an implausible
+time, a failed CRC or cut off is counted and the reader re-synchronises
+(:func:`iter_tlog`). The autopilot's own time is mapped onto the receive clock by the
+lower envelope of ``t_recv - t_boot`` (:func:`envelope_offsets_ns`).
 """
 from __future__ import annotations
 
@@ -104,7 +87,12 @@ def _resync(data: bytes, pos: int, last_us: int | None) -> int:
 
 
 def iter_tlog(path: str | Path, stats: TlogStats | None = None) -> Iterator[TlogRecord]:
-    """Decoded records of a tlog, in file order; problems are counted in ``stats``."""
+    """Decoded records of a tlog, in file order; problems are counted in ``stats``.
+
+    A record whose time is implausible (before 2000, after 2100, or an hour away from its
+    predecessor), whose packet fails its CRC or is cut off is counted, and the reader
+    re-synchronises on the next plausible ``time + magic`` pair instead of giving up.
+    """
     path = Path(path)
     try:
         data = path.read_bytes()
@@ -164,6 +152,15 @@ def envelope_offsets_ns(recv_ns: np.ndarray, boot_ns: np.ndarray, window_s: floa
     """Per-sample ``offset = min(t_recv - t_boot)`` over a centred window, per boot segment.
 
     Returns the offsets (ns, int64) and the number of reboots found.
+
+    A receive time includes the link latency; the autopilot's own time (``time_boot_ms`` /
+    ``time_usec``) is exact but on its boot clock. For every time-stamped message
+    ``d = t_recv - t_boot = offset + latency`` with ``latency >= 0``, so the offset is the
+    lower envelope of ``d``: the minimum over a centred sliding window (default 10 s),
+    computed per 1 s bin. It tracks clock skew (bias at most skew x window / 2), is immune to
+    latency spikes, and carries the link's minimum latency as a constant bias (ArduPilot
+    stamps ATTITUDE when it sends it, so that bias is the pure transport delay). Reboots
+    (boot time going back by > 1 s) start a new segment.
     """
     recv_ns = np.asarray(recv_ns, np.int64)
     boot_ns = np.asarray(boot_ns, np.int64)
@@ -194,7 +191,12 @@ class TlogTelemetry:
 
 def load_tlog_telemetry(path: str | Path, *, vehicle: tuple[int, int] | None = None,
                         range_orientation: int | None = 0, window_s: float = 10.0) -> TlogTelemetry:
-    """All telemetry of a tlog as samples on the recording (image) clock; see the module docstring."""
+    """All telemetry of a tlog as samples on the recording (image) clock.
+
+    Each sender (the autopilot, and the vehicle's gimbal device component, e.g. 154) has
+    its own boot clock and envelope (:func:`envelope_offsets_ns`). SYSTEM_TIME is not used:
+    its Unix time is the autopilot's (GPS) clock, not the image clock.
+    """
     stats = TlogStats()
     records = list(iter_tlog(path, stats))
     if not records:

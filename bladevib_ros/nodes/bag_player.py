@@ -1,42 +1,13 @@
 """``bag_player``: replay a bag directory (shared interfaces §1) as live topics.
 
-Bag messages are published with their original topic names as the raw CDR
-bytes stored in the bag (no deserialisation), on reliable publishers; their
-timing comes from the header stamps, never from the bag's receive times.
-``/clock`` carries the stamps for nodes with ``use_sim_time``. A
-``telemetry.tlog`` beside the bag is published as mavros topics, merged in
-time order with the bag's messages.
-
-``rate`` > 0 paces playback by the stamps (1.0 = real time). ``rate`` = 0 is
-lockstep: after each image the player waits until the consumer at the end of
-the pipeline has published a message on ``lockstep_topic`` whose header stamp
-equals (or passes) the image's stamp, so nothing is dropped however slow the
-consumers are; a wait longer than ``lockstep_timeout_s`` is counted as a stall
-and playback moves on. With ``lockstep_ahead`` n it waits, after each image, for
-the answer to the image n before it (a consumer that answers n images late: the
-drift compensator's ``smoothing_lag_frames``), and at the end for the last one. In lockstep the telemetry (mavros topics, from the tlog or
-recorded in the bag) runs ahead of the images by ``telemetry_lead_s``: before an
-image stamped S, every telemetry message stamped up to S + lead is published and,
-per topic, the first one past it, which tells the drift compensator that the
-telemetry up to its horizon is complete (a live autopilot's telemetry of an
-image's instant arrives after the image: this is the order it would have had).
-``bladevib graph`` sets the lead from the drift compensator's ``telemetry_lead_s``.
-
-Before the first message the player waits for its consumers: every topic it
-publishes needs ``min_subscribers`` matched subscribers, in lockstep
-``lockstep_topic`` a matched publisher, and every ``wait_for_subscribers`` entry
-``"<topic>:<n>"`` (a link further down the pipeline: ``"tracks:1"``) a publisher
-whose node reports on /diagnostics that it has matched at least ``n``
-subscriptions (``subscribers:<topic>``, :class:`~bladevib_ros.nodes.common.Diagnostics`).
-Only the publishing side knows that its subscribers are matched: seeing a
-subscription in the ROS graph is not enough, as two other processes may not have
-discovered each other yet. Then it waits ``settle_s`` more. So the first image
-is not lost by a node process that starts (or is discovered) later than the
-others; ``bladevib graph`` fills the list from the nodes it starts.
-
-At the end the player reports ``finished`` on /diagnostics (see
-:func:`is_finished_status`) and, with ``exit_on_end``, shuts its context down
-so the node (or the whole one-process graph) stops.
+Bag messages are published under their topic names as the raw CDR bytes of the bag, on
+reliable publishers, timed by their header stamps (``/clock`` for ``use_sim_time``); a
+``telemetry.tlog`` beside the bag is published as mavros topics, merged in time order.
+``rate`` > 0 paces playback (1.0 = real time); ``rate`` = 0 is lockstep on
+``lockstep_topic`` with telemetry ``telemetry_lead_s`` ahead. Before the first message
+the player waits for its consumers; at the end it reports ``finished`` on /diagnostics
+(:func:`is_finished_status`) and, with ``exit_on_end``, shuts its context down
+(:class:`BagPlayer`).
 """
 from __future__ import annotations
 
@@ -128,7 +99,31 @@ def parse_subscribers(entry: str) -> tuple[str, int]:
 
 
 class BagPlayer(LeanNode):
-    """Publishes a bag directory's topics (and its ``telemetry.tlog``) paced by header stamps."""
+    """Publishes a bag directory's topics (and its ``telemetry.tlog``) paced by header stamps.
+
+    Lockstep (``rate`` = 0): after each image the player waits until the consumer at the end
+    of the pipeline has published a message on ``lockstep_topic`` whose header stamp equals
+    (or passes) the image's stamp, so nothing is dropped however slow the consumers are; a
+    wait longer than ``lockstep_timeout_s`` is counted as a stall and playback moves on. With
+    ``lockstep_ahead`` n it waits, after each image, for the answer to the image n before it
+    (a consumer that answers n images late: the drift compensator's ``smoothing_lag_frames``),
+    and at the end for the last one. In lockstep the telemetry (from the tlog or recorded in
+    the bag) runs ahead of the images by ``telemetry_lead_s``: before an image stamped S,
+    every telemetry message stamped up to S + lead is published and, per topic, the first one
+    past it, which tells the drift compensator that the telemetry up to its horizon is
+    complete (the order a live autopilot's telemetry would have). ``bladevib graph`` sets the
+    lead from the drift compensator's ``telemetry_lead_s``.
+
+    Before the first message every topic it publishes needs ``min_subscribers`` matched
+    subscribers, in lockstep ``lockstep_topic`` a matched publisher, and every
+    ``wait_for_subscribers`` entry ``"<topic>:<n>"`` (a link further down the pipeline:
+    ``"tracks:1"``) a publisher whose node reports on /diagnostics that it has matched at
+    least ``n`` subscriptions (``subscribers:<topic>``,
+    :class:`~bladevib_ros.nodes.common.Diagnostics`): only the publishing side knows that its
+    subscribers are matched. Then it waits ``settle_s`` more, so the first image is not lost
+    by a node process that starts (or is discovered) later; ``bladevib graph`` fills the list
+    from the nodes it starts.
+    """
 
     def __init__(self, **kwargs):
         super().__init__("bag_player", **kwargs)

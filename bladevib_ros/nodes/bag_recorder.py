@@ -1,18 +1,11 @@
 """``bag_recorder``: record topics into a bag directory (mcap by default) with rosbags.
 
-Messages are taken as raw CDR bytes (no deserialisation) and written with
-their receive time, as ``ros2 bag record`` does; header stamps travel inside
-the messages untouched. The bag is closed (mcap summary and footer,
-``metadata.yaml``) on shutdown, SIGINT or SIGTERM, so both rosbags and the
-official ``mcap`` reader decode it. A write error (disk full, say) is
-reported on /diagnostics (ERROR); the bag is then finished from what is
-complete on disk (:func:`salvage_mcap`: the last, partial chunk is cut off,
-summary, footer and metadata.yaml are written), and later messages are counted
-as dropped, as are those that did not fit.
-
-Like rosbag2 the recorder subscribes to a topic only once it has a publisher,
-and matches that publisher's reliability: reliable publishers get a reliable
-subscription (nothing dropped), best-effort ones a best-effort subscription.
+Messages are taken as raw CDR bytes and written with their receive time, as ``ros2 bag
+record`` does; header stamps travel inside the messages. The bag is closed (mcap summary
+and footer, ``metadata.yaml``) on shutdown, SIGINT or SIGTERM; after a write error
+(reported on /diagnostics) it is finished from what is on disk (:func:`salvage_mcap`) and
+later messages are counted as dropped. Like rosbag2 the recorder subscribes to a topic
+once it has a publisher, matching that publisher's reliability (:class:`BagRecorder`).
 """
 from __future__ import annotations
 

@@ -1,13 +1,11 @@
 """``console``: the overlay node plus the live web console (docs/nodes/console.md).
 
-Everything :class:`~bladevib_ros.nodes.overlay.OverlayNode` subscribes and publishes
-(one node, so the messages are taken once), and also
-subscribes ``modes/json`` (the mode table with flags and uncertainties);
-publishes ``/bladevib/points`` (std_msgs/String, reliable, transient local): one message
-per click, the whole points.yaml plus ``from_stamp_ns`` = newest tracks stamp + ``lead_s``
-(:mod:`bladevib_ros.nodes.points_topic`), so that a bag recorded with it replays the same.
-Parameters (besides the overlay's): ``host`` (127.0.0.1), ``port`` (0 = free), ``token``
-('' = one is made when ``host`` is not 127.0.0.1), ``lead_s``. Prints
+Everything :class:`~bladevib_ros.nodes.overlay.OverlayNode` subscribes and publishes (one
+node, so messages are taken once), plus ``modes/json`` in and ``/bladevib/points`` out
+(std_msgs/String, reliable, transient local): per click the whole points.yaml with
+``from_stamp_ns`` = newest tracks stamp + ``lead_s`` (:mod:`bladevib_ros.nodes.points_topic`).
+Parameters besides the overlay's: ``host`` (127.0.0.1), ``port`` (0 = free), ``token``
+('' = one is made when ``host`` is not 127.0.0.1), ``lead_s`` (s). Prints
 ``console: http://HOST:PORT/[?token=...]`` on stdout when it serves (interfaces §9).
 """
 from __future__ import annotations

@@ -1,19 +1,10 @@
 """The live console's web server (stdlib): the page, the frame, the state, server-sent events, the click.
 
-``GET /`` the page (``console.html``), ``/frame.jpg`` the latest overlay,
-``/api/state`` everything kept (JSON), ``/events`` a ``text/event-stream``
-of :meth:`ConsoleState.update` every ``PUSH_S``; ``POST /api/points``
-``{"x": px, "y": px, "role": "blade"|"fixed"}`` adds a point (rectified
-pixels of the full frame). Server-sent events need no library and pass every
-proxy that passes HTTP; the browser's ``EventSource`` reconnects by itself.
-
-Security: with a ``token`` every request must carry it (``?token=`` or the
-``X-Token`` header), else 403 and nothing is served; the console gives one
-whenever it is bound to an address other than 127.0.0.1. A POST must be
-``application/json`` (a page from another site cannot send that without a
-CORS preflight, which is never answered) and, when the browser says where it
-comes from (``Origin``), come from this server's own address. Bodies are
-limited to 4 kB and validated; a bad click is a 400 with the reason.
+``GET /`` the page (``console.html``), ``/frame.jpg`` the latest overlay, ``/api/state``
+(JSON), ``/events`` a ``text/event-stream`` of :meth:`ConsoleState.update` every
+``PUSH_S``; ``POST /api/points`` ``{"x": px, "y": px, "role": "blade"|"fixed"}`` adds a
+point (rectified pixels of the full frame). Security (token, JSON-only POST, ``Origin``
+check, 4 kB bodies): :func:`make_server`.
 """
 from __future__ import annotations
 
@@ -120,7 +111,16 @@ class _Handler(BaseHTTPRequestHandler):
 
 def make_server(state: ConsoleState, on_click: Callable, stop, host: str = "127.0.0.1", port: int = 0,
                 token: str = "") -> ThreadingHTTPServer:
-    """The server (not yet serving); ``on_click(x, y, role) -> new point id`` raises ValueError/InputError."""
+    """The server (not yet serving); ``on_click(x, y, role) -> new point id`` raises ValueError/InputError.
+
+    With a ``token`` every request must carry it (``?token=`` or the ``X-Token`` header), else
+    403 and nothing is served; the console gives one whenever it is bound to an address other
+    than 127.0.0.1. A POST must be ``application/json`` (a page from another site cannot send
+    that without a CORS preflight, which is never answered) and, when the browser says where
+    it comes from (``Origin``), come from this server's own address. Bodies are limited to
+    4 kB and validated; a bad click is a 400 with the reason. Server-sent events need no
+    library and pass every proxy that passes HTTP; ``EventSource`` reconnects by itself.
+    """
     try:
         server = ThreadingHTTPServer((host, port), partial(_Handler, state=state, token=token, on_click=on_click,
                                                            stop=stop))

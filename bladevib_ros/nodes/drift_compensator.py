@@ -1,49 +1,12 @@
 """``drift_compensator``: blade-point tracks + telemetry -> displacement in millimetres.
 
-Subscribes (sensor-data QoS)
-    ``tracks`` (sensor_msgs/PointCloud2 from the tracker, :mod:`bladevib_ros.nodes.messages`),
-    ``camera/camera_info`` (sensor_msgs/CameraInfo: its P is the rectified camera matrix),
-    mavros-compatible telemetry (absolute names, :mod:`bladevib_ros.nodes.telemetry_msgs`):
-    ``/mavros/imu/data`` (orientation), ``/mavros/local_position/pose`` (position),
-    ``/mavros/mount_control/orientation`` (gimbal), ``/mavros/rangefinder/rangefinder``.
-Publishes (reliable), each with the header of the tracks message (the image's stamp)
-    ``displacement`` (sensor_msgs/PointCloud2): one point per blade point in points.yaml
-    order, ``id`` u4 (index in points.yaml), ``dx_mm`` ``dy_mm`` f8, ``valid`` u1;
-    ``drift`` (geometry_msgs/Vector3Stamped): ``x``, ``y`` = estimated UAV-induced image
-    drift at the blade points (px), ``z`` = scale factor S_i of this frame (mm/px).
-
-Parameters: ``points_file`` (required), ``mode`` (fixed_point | highpass | telemetry |
-fused), the high-pass design, ``mount_rpy_deg``, ``depth_ratio``, ``plane_normal``, ``blade_range_m``,
-``range_beam``, ``fixed_noise_px`` (smoothing of scale and rotation), ``recovery_s``, telemetry latency
-— see ``docs/nodes/drift_compensator.md``.
-
-Tracks that arrive before camera_info are kept (up to ``max_pending``) and processed
-when it comes, so nothing is lost at start-up.
-
-Telemetry look-ahead: a frame is compensated with the telemetry stamped up to its
-stamp + ``telemetry_lead_s`` (:meth:`DriftCompensator.update` ignores later samples,
-so the result does not depend on arrival timing). Autopilot telemetry is stamped
-late, so a frame usually arrives before that telemetry: frames are held, in order,
-until every telemetry field that is streaming (its newest sample within
-``telemetry_timeout_s`` of the newest of any field) has a sample stamped at or past
-the frame's horizon — then, with per-topic in-order delivery, all the samples up to
-the horizon are there — or until they have waited ``telemetry_wait_s`` (counted as
-``telemetry_wait_timeouts``). No wait in ``fixed_point`` / ``highpass`` mode, with
-``telemetry_lead_s`` 0, before any telemetry, or when the newest telemetry is more
-than ``telemetry_timeout_s`` older than the frame (the autopilot link is down). In a
-lockstep replay the bag player publishes, per telemetry topic, everything up to the
-image stamp + the same lead and the first sample past it, so frames are released
-at once and the output equals ``bladevib analyze``'s. Held frames are compensated
-with what there is when the node closes. Faults (counted, on /diagnostics, the
-node keeps running): undecodable tracks or telemetry, a point count that does not
-match points.yaml, stamps going backwards (a jump back of more than 1 s — a replay
-loop — restarts the compensator), a camera_info that changes P (restart). Values on
-/diagnostics: ``mode``, ``frames``, per-flag counts ``q_<flag>`` of the frame quality
-flags, ``fixed_points_lost`` (frames), ``telemetry_latency_ms`` (estimated residual),
-``latency_corr``, ``depth_ratio`` (in use: the parameter, or measured), ``smoothing_s_<field>`` (the attitude
-fields' half-widths once chosen, ``attitude_smoothing_auto``), ``telemetry_age_ms`` (frame stamp - newest telemetry stamp),
-``held`` (frames waiting for telemetry), ``telemetry_wait_ms`` (how long the last
-frame waited), counter ``telemetry_wait_timeouts``.
+Subscribes (sensor-data QoS) ``tracks``, ``camera/camera_info`` (its P is the rectified
+camera matrix) and mavros telemetry (:mod:`bladevib_ros.nodes.telemetry_msgs`): ``/mavros/imu/data``,
+``/mavros/local_position/pose``, ``/mavros/mount_control/orientation``, ``/mavros/rangefinder/rangefinder``.
+Publishes (reliable, the tracks' header) ``displacement`` (PointCloud2: ``id`` u4, ``dx_mm``
+``dy_mm`` f8, ``valid`` u1 per blade point) and ``drift`` (Vector3Stamped: image drift at
+the blade points ``x``, ``y`` in px, scale factor ``z`` in mm/px). Parameters, look-ahead,
+faults and diagnostics: :class:`DriftCompensatorNode`, ``docs/nodes/drift_compensator.md``.
 """
 from __future__ import annotations
 
@@ -76,7 +39,35 @@ _STEADY = Clock(clock_type=ClockType.STEADY_TIME)  # the wait for telemetry is w
 
 
 class DriftCompensatorNode(LeanNode):
-    """Converts messages, runs :class:`DriftCompensator`, publishes displacement and drift."""
+    """Converts messages, runs :class:`DriftCompensator`, publishes displacement and drift.
+
+    Parameters: ``points_file`` (required), ``mode`` (fixed_point | highpass | telemetry |
+    fused), the high-pass design, ``mount_rpy_deg``, ``depth_ratio``, ``plane_normal``,
+    ``blade_range_m``, ``range_beam``, ``fixed_noise_px`` (smoothing of scale and rotation),
+    ``recovery_s``, telemetry latency. Tracks that arrive before camera_info are kept (up to
+    ``max_pending``) and processed when it comes.
+
+    Telemetry look-ahead: a frame is compensated with the telemetry stamped up to its stamp +
+    ``telemetry_lead_s`` (:meth:`DriftCompensator.update` ignores later samples, so the result
+    does not depend on arrival timing). Frames are held, in order, until every telemetry field
+    that is streaming (its newest sample within ``telemetry_timeout_s`` of the newest of any
+    field) has a sample stamped at or past the frame's horizon, or until they have waited
+    ``telemetry_wait_s`` (``telemetry_wait_timeouts``). No wait in ``fixed_point`` / ``highpass``
+    mode, with ``telemetry_lead_s`` 0, before any telemetry, or when the newest telemetry is
+    more than ``telemetry_timeout_s`` older than the frame (link down). In a lockstep replay the
+    bag player publishes telemetry up to the same lead, so frames are released at once and the
+    output equals ``bladevib analyze``'s. Held frames are compensated with what there is when
+    the node closes.
+
+    Faults (counted, on /diagnostics, the node keeps running): undecodable tracks or
+    telemetry, a point count that does not match points.yaml, stamps going backwards (a jump
+    back of more than 1 s, a replay loop, restarts the compensator), a camera_info that
+    changes P (restart). Diagnostics values: ``mode``, ``frames``, ``q_<flag>`` per frame
+    quality flag, ``fixed_points_lost``, ``telemetry_latency_ms``, ``latency_corr``,
+    ``depth_ratio`` (in use), ``smoothing_s_<field>`` (``attitude_smoothing_auto``),
+    ``telemetry_age_ms`` (frame stamp - newest telemetry stamp), ``held``,
+    ``telemetry_wait_ms``, ``telemetry_wait_timeouts``.
+    """
 
     def __init__(self, **kwargs):
         super().__init__("drift_compensator", **kwargs)

@@ -1,23 +1,11 @@
 """A frame subscription that cannot lose frames silently when its node falls behind.
 
-A sensor-data subscription keeps the last 5 messages (KEEP_LAST, depth 5):
-when a node is slower than its input, older frames are overwritten inside the
-middleware and nobody knows. An :class:`Inbox` takes every delivered message as
-soon as the executor turns to the node (``take_delivered``), into its own queue
-of the same depth, and hands them to the node one per executor turn, oldest
-first, as the middleware queue would; a frame pushed out of that queue is
-reported through ``on_drop``. The middleware queue itself (best effort as
-SENSOR_QOS, but ``MIDDLEWARE_DEPTH`` deep) only bridges one executor turn, so
-that a burst published while the node was busy (in one process the player
-publishes every frame that fell due in one timer callback) reaches it. What
-the transport loses can only be seen in the stamps (``on_arrival``).
-
-In one process, a :class:`LocalPublisher` hands its messages to the inboxes of
-its topic in the same context directly: no serialisation, no copy, no
-middleware queue, and an idle node handles it at once, so a frame passes the
-graph's links without an executor wait each; it is published over DDS only
-when subscriptions elsewhere are matched. An inbox ignores a DDS copy of a
-message it was handed (same stamp).
+A sensor-data subscription (KEEP_LAST, depth 5) overwrites older frames inside the
+middleware when its node is slow, and nobody knows. An :class:`Inbox` takes every
+delivered message into its own queue of the same depth and hands them to the node one per
+executor turn, oldest first, reporting each frame pushed out through ``on_drop``; what the
+transport loses shows in the stamps (``on_arrival``). In one process a
+:class:`LocalPublisher` hands messages to the inboxes of its topic directly.
 """
 from __future__ import annotations
 
@@ -45,7 +33,14 @@ def _local_inboxes(context, topic: str) -> weakref.WeakSet:
 
 
 class Inbox:
-    """Subscribe ``topic`` (SENSOR_QOS) and call ``handle(msg)`` once per executor turn, oldest first."""
+    """Subscribe ``topic`` (SENSOR_QOS) and call ``handle(msg)`` once per executor turn, oldest first.
+
+    Messages are taken as soon as the executor turns to the node (``take_delivered``). The
+    middleware queue itself (best effort as SENSOR_QOS, but ``MIDDLEWARE_DEPTH`` deep) only
+    bridges one executor turn, so that a burst published while the node was busy (in one
+    process the player publishes every frame that fell due in one timer callback) reaches it.
+    An inbox ignores a DDS copy of a message it was handed (same stamp).
+    """
 
     def __init__(self, node: Node, msg_type, topic: str, handle: Callable, on_drop: Callable[[object], None],
                  on_arrival: Callable[[object], None] | None = None, depth: int = SENSOR_QOS.depth):
@@ -121,6 +116,10 @@ class LocalPublisher:
     and no middleware queue (rclpy has no intra-process transport of its own);
     it is published over DDS as well only while more subscriptions are matched
     than there are such inboxes (a recorder, a console, another process).
+
+    No serialisation, no copy, no middleware queue: an idle node handles the message at once,
+    so a frame passes the graph's links without an executor wait each; it is published over
+    DDS only when subscriptions elsewhere are matched.
     """
 
     def __init__(self, node: Node, msg_type, topic: str, depth: int):

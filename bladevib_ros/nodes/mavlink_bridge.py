@@ -1,25 +1,12 @@
 """``mavlink_bridge``: autopilot telemetry (MAVLink) as mavros-compatible topics.
 
-Publishes (reliable, relative names; in the root namespace they are mavros' names)
-    ``mavros/local_position/pose`` (geometry_msgs/PoseStamped, ENU ``map``),
-    ``mavros/imu/data`` (sensor_msgs/Imu, body FLU orientation in ENU),
-    ``mavros/mount_control/orientation`` (geometry_msgs/QuaternionStamped, gimbal
-    relative to the body), ``mavros/rangefinder/rangefinder`` (sensor_msgs/Range),
-    ``/diagnostics`` (link state, stream rates requested/achieved, time offset and
-    source, RTT, counters of rejected packets and values).
-
-``connection`` is a pymavlink connection string (``udpin:0.0.0.0:14550``,
-``udpout:HOST:PORT``, ``tcp:HOST:PORT``, a serial device with ``baud``): the
-live link (:mod:`bladevib_ros.io.mavlink_link`), stamps mapped onto the ROS
-clock with TIMESYNC. A path ending in ``.tlog`` is replayed instead, stamped
-with the recorded receive times (:mod:`bladevib_ros.io.tlog`), either at the
-recorded pace (``tlog_timing: recorded``) or following the ROS clock
-(``tlog_timing: clock``, with ``use_sim_time`` and the bag player's ``/clock``),
-so that telemetry stays in lockstep with the images.
-
-Bad packets, values, link loss and reboots are counted and reported; the node
-keeps running. A parameter that cannot work (unknown message name, unreadable
-key file or tlog) stops the node at start with a one-line error.
+Publishes (reliable, relative names: mavros' names in the root namespace)
+``mavros/local_position/pose`` (PoseStamped, ENU ``map``), ``mavros/imu/data`` (Imu, body FLU
+in ENU), ``mavros/mount_control/orientation`` (QuaternionStamped, gimbal relative to the
+body), ``mavros/rangefinder/rangefinder`` (Range, m) and ``/diagnostics``. ``connection`` is
+a pymavlink string (:mod:`bladevib_ros.io.mavlink_link`, stamps on the ROS clock by
+TIMESYNC) or a ``.tlog`` replayed at the recorded pace or following ``/clock``
+(:class:`MavlinkBridge`).
 """
 from __future__ import annotations
 
@@ -47,7 +34,18 @@ LEVEL_OF_STATE = {"connected": "OK", "opening": "WARN", "waiting": "WARN", "lost
 
 
 class MavlinkBridge(LeanNode):
-    """Live MAVLink link or tlog replay -> mavros topics."""
+    """Live MAVLink link or tlog replay -> mavros topics.
+
+    ``connection``: ``udpin:0.0.0.0:14550``, ``udpout:HOST:PORT``, ``tcp:HOST:PORT``, a serial
+    device with ``baud``. A path ending in ``.tlog`` is replayed, stamped with the recorded
+    receive times (:mod:`bladevib_ros.io.tlog`), at the recorded pace (``tlog_timing: recorded``)
+    or following the ROS clock (``tlog_timing: clock``, with ``use_sim_time`` and the bag
+    player's ``/clock``), so that telemetry stays in lockstep with the images.
+    ``/diagnostics``: link state, stream rates requested/achieved, time offset and source, RTT,
+    counters of rejected packets and values. Bad packets, values, link loss and reboots are
+    counted and reported; the node keeps running. A parameter that cannot work (unknown
+    message name, unreadable key file or tlog) stops the node at start with a one-line error.
+    """
 
     def __init__(self, **kwargs):
         super().__init__("mavlink_bridge", **kwargs)

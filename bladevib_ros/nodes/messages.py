@@ -1,28 +1,12 @@
 """The ROS message layer of every node, the player and the recorder: stamps, images, our data on PointCloud2.
 
-Stamps: ``builtin_interfaces/Time`` <-> ns, and a CDR message's header stamp
-without deserialising it. Images: an array as a ``sensor_msgs/Image`` (the
-array side is :mod:`bladevib_ros.io.images`); camera_info through
-:class:`ChangedOnly`, which deserialises only a calibration that changed.
-
-``tracks`` (tracker → drift_compensator): one PointCloud2 per image, same
-header as the image, height 1, width = number of points, one "point" per
-monitoring point in points.yaml order:
-
-    id u4 (index in points.yaml) | x f8 px | y f8 px | scale f8 | confidence f8 | valid u1 | normal_x f8 | normal_y f8
-
-``normal_x``, ``normal_y``: an edge point's edge normal (NaN for points measured in
-2-D; ``TrackFrame.edge_normal``). Clouds without them (recorded before) are read too.
-
-``displacement`` (drift_compensator → modal_identifier): one per image, same
-header, one point per *blade* point in points.yaml order:
-
-    id u4 (index in points.yaml) | dx_mm f8 | dy_mm f8 | valid u1
-
-Rectified-image axes, units in the field names. Ids are indices because
-PointCloud2 has no string fields; names come from the same points.yaml.
-
-``modes`` (modal_identifier): one record per mode, layout :func:`modes_dtype`.
+Stamps: ``builtin_interfaces/Time`` <-> ns, and a CDR message's header stamp without
+deserialising it. Images: an array as a ``sensor_msgs/Image`` (array side
+:mod:`bladevib_ros.io.images`); camera_info through :class:`ChangedOnly`. Our clouds, one
+per image with its header, one point per point in points.yaml order (ids are indices,
+PointCloud2 has no strings; rectified-image axes, units in the field names): ``tracks``
+(:func:`tracks_to_msg`), ``displacement`` (:func:`displacement_to_msg`), ``modes``
+(:func:`modes_dtype`).
 """
 from __future__ import annotations
 
@@ -148,6 +132,14 @@ class ChangedOnly:
 
 
 def tracks_to_msg(header: Header, frame: TrackFrame) -> PointCloud2:
+    """``tracks`` (tracker → drift_compensator), height 1, width = number of points, one point per
+    monitoring point::
+
+        id u4 (index in points.yaml) | x f8 px | y f8 px | scale f8 | confidence f8 | valid u1 | normal_x f8 | normal_y f8
+
+    ``normal_x``, ``normal_y``: an edge point's edge normal (NaN for points measured in 2-D;
+    ``TrackFrame.edge_normal``). Clouds without them are read too (:func:`msg_to_tracks`).
+    """
     rec = np.zeros(len(frame.x), TRACK_DTYPE)
     rec["id"] = np.arange(len(frame.x))
     rec["x"], rec["y"], rec["scale"], rec["confidence"] = frame.x, frame.y, frame.scale, frame.confidence
@@ -167,7 +159,12 @@ def msg_to_tracks(msg: PointCloud2) -> TrackFrame:
 
 
 def displacement_to_msg(header: Header, frame: DisplacementFrame, point_index: list[int]) -> PointCloud2:
-    """``point_index``: the points.yaml index of each blade point in ``frame``."""
+    """``point_index``: the points.yaml index of each blade point in ``frame``.
+
+    ``displacement`` (drift_compensator → modal_identifier), one point per *blade* point::
+
+        id u4 (index in points.yaml) | dx_mm f8 | dy_mm f8 | valid u1
+    """
     rec = np.zeros(len(frame.ids), DISPLACEMENT_DTYPE)
     rec["id"] = point_index
     rec["dx_mm"], rec["dy_mm"], rec["valid"] = frame.dx_mm, frame.dy_mm, frame.valid

@@ -1,20 +1,12 @@
 """``modal_identifier``: sliding-window modal identification of the blade displacement.
 
-Subscribes (sensor-data QoS, through a 120-deep queue that counts what overflows it)
-    ``displacement`` (sensor_msgs/PointCloud2, layout in nodes/messages.py; point
-    ids are indices into ``points_file``).
-Publishes (reliable), once per window (every ``hop_s`` of stamp time)
-    ``modes`` (sensor_msgs/PointCloud2): header stamp = the window's last
-    sample, frame_id of the input; one point per identified mode, sorted by
-    frequency, fields (see docs/nodes/modal_identifier.md)
-    ``frequency_hz, damping_ratio, frequency_cov, damping_cov, snr_db,
-    baseline_shift_pct, baseline_mac`` (f8, NaN without baseline), ``track_id``
-    (u4), ``possible_alias`` (u1), then ``shape_<point id>`` (f8) per blade point.
-    An empty cloud (width 0) means: a window was analysed and no mode is stable.
-    ``modes/json`` (std_msgs/String): the window's modal.json document (with each mode's ``flags``).
-Diagnostics: WARN when a mode shifted past ``alarm_shift_pct`` against the
-baseline, or when no mode is stable in the last window; bad messages are
-counted and reported, the node keeps running.
+Subscribes (sensor-data QoS, a 120-deep queue that counts what overflows it)
+``displacement`` (PointCloud2, nodes/messages.py). Publishes (reliable), once per window
+(every ``hop_s`` of stamp time), ``modes`` (PointCloud2, one point per mode sorted by
+frequency: ``frequency_hz``, ``damping_ratio``, covs, ``snr_db``, baseline fields,
+``track_id``, ``possible_alias``, ``shape_<point id>``; empty = no stable mode) and
+``modes/json`` (the window's modal.json). Fields and diagnostics:
+docs/nodes/modal_identifier.md and :class:`ModalIdentifierNode`.
 """
 from __future__ import annotations
 
@@ -36,6 +28,17 @@ from bladevib_ros.nodes.points_topic import PointsUpdates
 
 DISPLACEMENT_QUEUE = 120  # displacement messages (2 s at 60 fps) the node may fall behind before it drops the oldest
 class ModalIdentifierNode(LeanNode):
+    """Identifies every window of ``displacement`` and publishes ``modes`` and ``modes/json``.
+
+    ``modes``: header stamp = the window's last sample, frame_id of the input; fields
+    ``frequency_hz, damping_ratio, frequency_cov, damping_cov, snr_db, baseline_shift_pct,
+    baseline_mac`` (f8, NaN without baseline), ``track_id`` (u4), ``possible_alias`` (u1), then
+    ``shape_<point id>`` (f8) per blade point. An empty cloud (width 0) means a window was
+    analysed and no mode is stable. Diagnostics: WARN when a mode shifted past
+    ``alarm_shift_pct`` against the baseline, or when no mode is stable in the last window; bad
+    messages are counted and reported, the node keeps running.
+    """
+
     def __init__(self, **kwargs):
         super().__init__("modal_identifier", **kwargs)
         points_file = declare(self, "points_file", "", "points.yaml: names of the displacement point ids (required)")

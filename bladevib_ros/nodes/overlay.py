@@ -1,24 +1,11 @@
 """``overlay``: what a viewer (Foxglove, PlotJuggler, rqt) shows of the graph.
 
-Subscribes (sensor-data QoS)
-    ``camera/image_rect``, ``tracks``, ``displacement``, ``drift``, ``modes``, ``/diagnostics``,
-    and ``/bladevib/points`` (points changed at run time, :mod:`bladevib_ros.nodes.points_topic`).
-Publishes (reliable)
-    ``overlay/compressed`` (sensor_msgs/CompressedImage, ``format`` "jpeg"): at most ``rate_hz``,
-    the rectified frame ``width_px`` wide with the points drawn (:mod:`bladevib_ros.report.overlay`),
-    header of the image;
-    ``overlay/markers`` (visualization_msgs/ImageMarker, POINTS, one per point in full-resolution
-    rectified pixels, coloured by confidence, same header and rate) for viewers that annotate
-    ``camera/image_rect`` themselves;
-    ``plot/displacement`` (sensor_msgs/JointState, per displacement message, sent in bursts at ``DRAIN_HZ``): ``name`` =
-    ``<id>_dx_mm``, ``<id>_dy_mm`` per blade point, ``position`` = the values (NaN where not valid);
-    ``plot/confidence`` (JointState, per tracks message): ``name`` = point ids, ``position`` = 0..1;
-    ``plot/modes`` (JointState, per window): ``name`` = ``mode<k>_frequency_hz``,
-    ``mode<k>_frequency_std_hz``, ``mode<k>_damping_ratio``, ``mode<k>_damping_std`` (k = 1.. by frequency);
-    ``/diagnostics``: the graph's health summary: the highest level of the other nodes' reports,
-    message = their WARN/ERROR messages (``alarms`` value), ``alarm_count``.
-The drift estimate is the drift compensator's ``drift`` (Vector3Stamped, plottable as it is);
-the typed per-window modes are the modal identifier's ``modes`` (PointCloud2, docs/nodes/modal_identifier.md).
+Subscribes (sensor-data QoS) ``camera/image_rect``, ``tracks``, ``displacement``, ``drift``,
+``modes``, ``/diagnostics`` and ``/bladevib/points`` (:mod:`bladevib_ros.nodes.points_topic`).
+Publishes (reliable) ``overlay/compressed`` (jpeg, at most ``rate_hz``, points drawn by
+:mod:`bladevib_ros.report.overlay`), ``overlay/markers`` (ImageMarker, rectified px),
+``plot/displacement``, ``plot/confidence``, ``plot/modes`` (JointState) and the graph's
+health summary on ``/diagnostics`` (:class:`OverlayNode`).
 """
 from __future__ import annotations
 
@@ -59,7 +46,22 @@ def _qos(depth: int) -> QoSProfile:
 
 
 class OverlayNode(LeanNode):
-    """Draws the overlay at ``rate_hz``, republishes the graph's numbers as plottable messages."""
+    """Draws the overlay at ``rate_hz``, republishes the graph's numbers as plottable messages.
+
+    ``overlay/compressed`` (sensor_msgs/CompressedImage, ``format`` "jpeg"): the rectified frame
+    ``width_px`` wide with the points drawn, header of the image. ``overlay/markers``
+    (visualization_msgs/ImageMarker, POINTS, one per point in full-resolution rectified pixels,
+    coloured by confidence, same header and rate) for viewers that annotate
+    ``camera/image_rect`` themselves. ``plot/displacement`` (sensor_msgs/JointState, per
+    displacement message, sent in bursts at ``DRAIN_HZ``): ``name`` = ``<id>_dx_mm``,
+    ``<id>_dy_mm`` per blade point, ``position`` = the values (NaN where not valid).
+    ``plot/confidence`` (per tracks message): ``name`` = point ids, ``position`` = 0..1.
+    ``plot/modes`` (per window): ``mode<k>_frequency_hz``, ``mode<k>_frequency_std_hz``,
+    ``mode<k>_damping_ratio``, ``mode<k>_damping_std`` (k = 1.. by frequency). ``/diagnostics``:
+    the highest level of the other nodes' reports, message = their WARN/ERROR messages
+    (``alarms`` value), ``alarm_count``. The drift estimate is the drift compensator's ``drift``
+    and the typed modes the modal identifier's ``modes``, plottable as they are.
+    """
 
     def __init__(self, name: str = "overlay", **kwargs):
         # no parameter services: nothing here is set at run time, and each node's seven services are

@@ -1,14 +1,11 @@
 """``/bladevib/points``: monitoring points changed at run time (the console's clicks).
 
-One ``std_msgs/String`` per change, the whole points.yaml text (interfaces §9)
-plus ``from_stamp_ns``: the change applies from the first image stamped at or
-after it. Published reliable and transient local (a node that starts later
-gets the last change); the nodes subscribe reliable and *volatile*, which also
-matches the bag player's volatile replay of a recorded ``/bladevib/points``.
-Each node applies a change when the first message stamped ``>= from_stamp_ns``
-reaches it, so the tracker, the drift compensator and the modal identifier
-switch at the same image, live and in a replay of the recorded bag; the
-tracker resumes the points it had where it has them (:mod:`bladevib_ros.core.points_change`).
+One ``std_msgs/String`` per change, the whole points.yaml text (interfaces §9) plus
+``from_stamp_ns``: the change applies from the first image stamped at or after it.
+Published reliable and transient local; the nodes subscribe reliable and *volatile* (which
+also matches the bag player's replay). Each node applies a change when the first message
+stamped ``>= from_stamp_ns`` reaches it, so all nodes switch at the same image, live and in a
+replay; the tracker resumes the points it had (:mod:`bladevib_ros.core.points_change`).
 """
 from __future__ import annotations
 

@@ -1,24 +1,11 @@
 """TelemetrySample <-> mavros-compatible ROS messages (names, types and frames as mavros publishes).
 
-===================================== ================================ ==========================
-topic                                 type                             content
-===================================== ================================ ==========================
-``/mavros/local_position/pose``       geometry_msgs/PoseStamped        position ENU, frame ``map``
-``/mavros/imu/data``                  sensor_msgs/Imu                  orientation body FLU in ENU,
-                                                                       frame ``base_link``
-``/mavros/mount_control/orientation`` geometry_msgs/QuaternionStamped  gimbal (FLU) in its frame:
-                                                                       ``base_link`` (the body),
-                                                                       ``base_stabilized`` (horizon
-                                                                       and heading) or ``map``
-``/mavros/rangefinder/rangefinder``   sensor_msgs/Range                range (m), frame
-                                                                       ``rangefinder``
-===================================== ================================ ==========================
-
-mavros fills the pose orientation from its latest IMU attitude, which lags the
-position stamp; :func:`msg_to_telemetry` therefore takes only the position from
-a pose and the orientation from ``imu/data`` (stamped at its own instant).
-Unknown covariances follow REP-145 (element 0 = -1 for angular velocity and
-linear acceleration, which the sample does not carry).
+``/mavros/local_position/pose`` (PoseStamped: position ENU, m, frame ``map``),
+``/mavros/imu/data`` (Imu: orientation body FLU in ENU, ``base_link``),
+``/mavros/mount_control/orientation`` (QuaternionStamped: gimbal FLU in ``base_link``,
+``base_stabilized`` or ``map``), ``/mavros/rangefinder/rangefinder`` (Range, m). A pose gives
+only its position, the orientation comes from ``imu/data`` (:func:`msg_to_telemetry`).
+Unknown covariances follow REP-145.
 """
 from __future__ import annotations
 
@@ -53,6 +40,9 @@ def telemetry_to_msgs(sample: TelemetrySample, last_orientation=None) -> list[tu
 
     ``last_orientation`` (x, y, z, w) fills the pose orientation when the sample
     has a position only, as mavros does; identity if unknown.
+
+    Unknown covariances follow REP-145 (element 0 = -1 for angular velocity and linear
+    acceleration, which the sample does not carry).
     """
     out: list[tuple[str, object]] = []
     stamp = ns_to_stamp(sample.stamp_ns)
@@ -101,6 +91,10 @@ def msg_to_telemetry(topic: str, msg) -> TelemetrySample:
 
     Raises ValueError for a topic that is not a telemetry topic or a message
     whose values are not finite.
+
+    mavros fills the pose orientation from its latest IMU attitude, which lags the position
+    stamp; so only the position is taken from a pose and the orientation from ``imu/data``
+    (stamped at its own instant).
     """
     stamp_ns = stamp_to_ns(msg.header.stamp)
     name = "/" + topic.lstrip("/")

@@ -1,30 +1,11 @@
 """``tracker``: DSST + reference-LK tracking of the monitoring points in rectified images.
 
-Subscribes (relative, sensor-data QoS)
-    ``camera/image_rect`` (sensor_msgs/Image; mono8 expected, mono16/bgr8/rgb8 converted to grey).
-Publishes (reliable)
-    ``tracks`` (sensor_msgs/PointCloud2, same header as the image): one point per
-    monitoring point in points.yaml order with fields ``id`` u4 (index in
-    points.yaml), ``x`` ``y`` f8 (rectified px), ``scale`` f8 (relative to the first
-    frame), ``confidence`` f8 (0..1, valid from 0.5), ``valid`` u1, ``normal_x`` ``normal_y`` f8 (an edge point's
-    edge normal, NaN for the others) — see :mod:`bladevib_ros.nodes.messages`.
-
-Parameters
-    ``points_file`` (points.yaml); setting it at run time replaces the points, and the
-    tracker re-initialises on the next image at the new positions. A file that does
-    not load is rejected (the old points stay).
-
-Faults (reported on /diagnostics and counted, the node keeps running): undecodable
-or unsupported images; a stamp that goes backwards (dropped, or — if it jumps back
-by more than ``restart_jump_s``, as when a bag replay starts over — the tracker
-restarts at the configured points); a size change (reported, the tracker restarts
-at the configured points on the new size); points outside the image (frames are
-dropped until valid points are set); images coming faster than they are tracked
-(the newest ``queue_depth`` wait, older ones are dropped and counted in ``dropped_behind``,
-those still waiting at shutdown in ``dropped_at_shutdown``: see
-:mod:`bladevib_ros.nodes.inbox`). A fault holds its level on /diagnostics for
-``PROBLEM_HOLD_S`` after it last happened (:class:`~bladevib_ros.nodes.common.Diagnostics`). Diagnostics values: ``fps``,
-``track_ms``, ``valid_points``, ``lost_points``, ``lost_ids``.
+Subscribes (relative, sensor-data QoS) ``camera/image_rect`` (mono8; mono16/bgr8/rgb8
+converted to grey). Publishes (reliable) ``tracks`` (PointCloud2, the image's header: ``id``,
+``x`` ``y`` in rectified px, ``scale`` relative to the first frame, ``confidence`` 0..1 valid
+from 0.5, ``valid``, edge ``normal_x`` ``normal_y``; :mod:`bladevib_ros.nodes.messages`).
+``points_file`` set at run time replaces the points (a file that does not load is
+rejected). Faults and diagnostics: :class:`Tracker`.
 """
 from __future__ import annotations
 
@@ -50,7 +31,23 @@ FPS_SMOOTHING = 0.1  # exponential smoothing of the processing rate shown on /di
 
 
 class Tracker(LeanNode):
-    """Converts images to grey arrays, runs :class:`MultiPointTracker`, publishes PointCloud2 tracks."""
+    """Converts images to grey arrays, runs :class:`MultiPointTracker`, publishes PointCloud2 tracks.
+
+    Setting ``points_file`` at run time re-initialises the tracker on the next image at the new
+    positions; a file that does not load is rejected (the old points stay).
+
+    Faults (reported on /diagnostics and counted, the node keeps running): undecodable or
+    unsupported images; a stamp that goes backwards (dropped, or, if it jumps back by more
+    than ``restart_jump_s`` as when a bag replay starts over, the tracker restarts at the
+    configured points); a size change (the tracker restarts at the configured points on the
+    new size); points outside the image (frames are dropped until valid points are set);
+    images coming faster than they are tracked (the newest ``queue_depth`` wait, older ones
+    are dropped and counted in ``dropped_behind``, those still waiting at shutdown in
+    ``dropped_at_shutdown``: :mod:`bladevib_ros.nodes.inbox`). A fault holds its level on
+    /diagnostics for ``PROBLEM_HOLD_S`` after it last happened
+    (:class:`~bladevib_ros.nodes.common.Diagnostics`). Diagnostics values: ``fps``,
+    ``track_ms``, ``valid_points``, ``lost_points``, ``lost_ids``.
+    """
 
     def __init__(self, **kwargs):
         super().__init__("tracker", **kwargs)

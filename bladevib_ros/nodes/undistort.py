@@ -1,32 +1,11 @@
 """``undistort``: rectify camera images, like image_proc's rectify node.
 
-Subscribes (relative names, sensor-data QoS)
-    ``camera/image_raw`` (sensor_msgs/Image: mono8, mono16, bgr8, rgb8, bgra8, rgba8),
-    ``camera/image_raw/compressed`` (sensor_msgs/CompressedImage: jpeg, png),
-    ``camera/camera_info`` (sensor_msgs/CameraInfo) unless ``camera_info_file`` is set.
-Publishes (reliable)
-    ``camera/image_rect`` (sensor_msgs/Image, mono8 or bgr8), same header as the
-    input frame, mapped to the camera matrix P (camera_info is not republished:
-    it already describes the rectified image through P, as with image_proc).
-
-With ``image_transport: auto`` the node uses whichever image topic delivers
-first and counts frames on the other one as ignored, so a driver that
-publishes both does not produce every frame twice. The remap tables are
-built once per calibration and rebuilt only when camera_info changes. Until
-the first calibration arrives the node reports that it waits, and holds the
-latest ``max_pending_frames`` frames, which it then rectifies one per timer
-tick (at twice their arrival rate, so that downstream queues keep up). A frame that
-cannot be used (undecodable, unsupported encoding, wrong size, or pushed out
-while waiting) is dropped, counted and reported on /diagnostics; the node
-keeps running. Frames coming faster than they are rectified wait in a queue of
-``queue_depth`` (the newest are kept, older ones dropped, ``dropped_behind``; see
-:mod:`bladevib_ros.nodes.inbox`); frames missing from the input stream (stamp
-gaps against the learnt frame period: the camera or the transport lost them)
-are counted in ``missing_frames``, a long forward jump too: from the stamps a
-paused camera cannot be told from frames lost while this node's process stalled,
-and a stall must not lose frames without a count. Stamps going back by more than
-``BREAK_BACK_S`` (a replay starting over) or forward by more than
-``BREAK_FORWARD_S`` (a new stream) are a ``stream_breaks`` warning instead.
+Subscribes (relative, sensor-data QoS) ``camera/image_raw`` (mono8, mono16, bgr8, rgb8,
+bgra8, rgba8), ``camera/image_raw/compressed`` (jpeg, png) and ``camera/camera_info`` unless
+``camera_info_file`` is set. Publishes (reliable) ``camera/image_rect`` (mono8 or bgr8, the
+input's header), mapped to the camera matrix P (camera_info is not republished: its P
+already describes the rectified image). Remap tables are built once per calibration.
+Transport choice, waiting for calibration, faults and counters: :class:`Undistort`.
 """
 from __future__ import annotations
 
@@ -69,7 +48,24 @@ def to_bgr8(arr: np.ndarray, encoding: str) -> np.ndarray:
 
 
 class Undistort(LeanNode):
-    """Rectifies images to P with maps built once per calibration."""
+    """Rectifies images to P with maps built once per calibration.
+
+    With ``image_transport: auto`` the node uses whichever image topic delivers first and
+    counts frames on the other one as ignored, so a driver that publishes both does not
+    produce every frame twice. The tables are rebuilt only when camera_info changes. Until
+    the first calibration arrives the node reports that it waits and holds the latest
+    ``max_pending_frames`` frames, which it then rectifies one per timer tick (at twice their
+    arrival rate, so that downstream queues keep up). A frame that cannot be used
+    (undecodable, unsupported encoding, wrong size, or pushed out while waiting) is dropped,
+    counted and reported on /diagnostics; the node keeps running. Frames coming faster than
+    they are rectified wait in a queue of ``queue_depth`` (the newest are kept, older ones
+    dropped, ``dropped_behind``; :mod:`bladevib_ros.nodes.inbox`). Frames missing from the
+    input stream (stamp gaps against the learnt frame period) are counted in
+    ``missing_frames``, a long forward jump too (a paused camera cannot be told from frames
+    lost while this process stalled, and a stall must not lose frames without a count).
+    Stamps going back by more than ``BREAK_BACK_S`` (a replay starting over) or forward by
+    more than ``BREAK_FORWARD_S`` (a new stream) are a ``stream_breaks`` warning instead.
+    """
 
     def __init__(self, **kwargs):
         super().__init__("undistort", **kwargs)

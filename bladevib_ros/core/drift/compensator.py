@@ -57,6 +57,7 @@ class DriftCompensator:
         self.fixed: FixedPointFilter | None = None  # from the first frame, as the next two
         self.depth: DepthRatio | None = None
         self._last_ns = None
+        self.edge_normals: np.ndarray | None = None  # this frame's (TrackFrame.edge_normal, checked)
         self.frames = 0
         self._unfinished: deque[Unfinished] = deque()  # measured, waiting for smoothing_lag_frames later ones
 
@@ -176,6 +177,7 @@ class DriftCompensator:
         flags = {"fixed_points_ok": nfix >= 2, "fixed_points_lost": len(self.fixed_idx) > 0 and nfix == 0,
                  "fixed_points_partial": 0 < nfix < len(self.fixed_idx)}
         pose = self.fusion.frame_pose(stamp, flags) if self.mode.uses_telemetry else None
+        self.edge_normals = normals  # the modes' depth ratio from motion reads the blade points across their edges
         m = self.mode.measure(self, pts, ok, pose, dt, stamp, flags, nfix)
         # after the mapping: a measured depth_ratio (Eq. 2's S_0 = L / ||F1_0 - F2_0|| / ratio) has this frame's range
         mm_per_px_ref, scale_src = reference_mm_per_px(self.points, self.ref.pts, self.fixed_idx,

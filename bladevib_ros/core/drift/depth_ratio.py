@@ -6,6 +6,7 @@ import math
 
 import numpy as np
 
+from bladevib_ros.core.drift.motion_parallax import ParallaxRatio
 from bladevib_ros.core.drift.params import DriftParams
 from bladevib_ros.core.drift.state import Intrinsics, Pose, Reference
 
@@ -66,8 +67,9 @@ class DepthRatio:
     de-rotated, the fixed points' similarity is made of tau and the twist only, so it is
     carried to the blade's depth (:meth:`blade_plane`). ``depth_ratio`` 1 (the study's
     assumption) adds nothing; 0 measures it (:attr:`measured`): the fixed points' depth
-    from their known spacing, the blade's from the rangefinder. The de-rotation itself is
-    exact at any depth.
+    from their known spacing, the blade's from the rangefinder, or without the spacing the
+    ratio from the motion parallax (:class:`~.motion_parallax.ParallaxRatio`). The
+    de-rotation itself is exact at any depth.
     """
 
     def __init__(self, params: DriftParams, intrinsics: Intrinsics, ref: Reference, fixed_idx: np.ndarray,
@@ -84,6 +86,9 @@ class DepthRatio:
         if reference_length_mm is not None and len(fixed_idx) >= 2 and fixed_valid[:2].all():
             spacing_px = float(np.hypot(*(ref.pts[fixed_idx[0]] - ref.pts[fixed_idx[1]])))
             self.z_fixed_m = intrinsics.f_px * reference_length_mm / 1000.0 / spacing_px
+        # without the fixed points' spacing: from the translation seen at both depths (telemetry de-rotation)
+        self.parallax = (ParallaxRatio(intrinsics.pp, ref.pivot, ref.pts[blade_idx])
+                         if self.given == 0 and reference_length_mm is None and len(blade_idx) else None)
         self.z_blade = GatedMean()  # ... and the mean of the blade's
 
     @property
@@ -98,8 +103,11 @@ class DepthRatio:
         by the fixed points' scale s_i = Z_i / Z_0 (the range change, which they measure to
         a millimetre). Readings far from the median are left out (:class:`GatedMean`): one
         0 from a rangefinder in 600 frames would move the ratio by 0.17 %. Without a
-        rangefinder, ``blade_range_m``.
+        rangefinder, ``blade_range_m``. Without ``reference_length_mm``, the motion parallax's
+        ratio (:class:`~.motion_parallax.ParallaxRatio`, None until its gate passes).
         """
+        if self.parallax is not None:
+            return self.parallax.ratio
         if self.z_fixed_m is None:
             return None
         if self.z_blade.n_used:
@@ -161,6 +169,8 @@ class DepthRatio:
         n = self.plane_normal_ref()
         K_inv = self.intrinsics.K_inv
         ray_p = K_inv @ np.append(self.ref.pts[self.blade_idx].mean(axis=0), 1.0)
+        if measured and self.parallax is not None:  # measured in the reference frame's image, as it is used
+            return self.value
         if measured:
             # Z_F is measured on the fixed points' own rays, the range along the optical axis (e_z): the blade
             # points' depth is the range's times n_z / (n . m_P)

@@ -42,6 +42,10 @@ class FixedPointMode:
         if depth.given == 0.0:
             if not depth.add(pose, x[0] if scale_measured else None):
                 flags["range_outlier"] = True
+            measured = flags["fixed_points_ok"] and not (flags["bridging"] or flags["recovering"])
+            if depth.parallax is not None and pose is not None and measured and ok[comp.blade_idx].all():
+                normals = None if comp.edge_normals is None else comp.edge_normals[comp.blade_idx]
+                depth.parallax.add(comp.last_stamp_ns, x, q[comp.blade_idx], normals)
             flags["depth_ratio_unknown"] = depth.measured is None
         if self.parallax and pose is not None and depth.value != 1.0:
             flags["parallax_corrected"] = True

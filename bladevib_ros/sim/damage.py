@@ -1,31 +1,13 @@
 """A damaged blade: local stiffness loss at a span position → lower frequencies, changed shapes.
 
-The blade is the simulator's clamped-free Euler-Bernoulli beam
-(:mod:`bladevib_ros.sim.dynamics`) with its bending stiffness reduced by a
-fraction ``stiffness_loss`` over ``[span_frac ± length_frac/2]`` of the span
-(a crack or a delaminated spar cap). Its modes come from a finite-element model
-with Hermite cubic elements [1]_: element stiffness and mass matrices
+The simulator's clamped-free Euler-Bernoulli beam (:mod:`bladevib_ros.sim.dynamics`)
+with its bending stiffness reduced by ``stiffness_loss`` over ``[span_frac ± length_frac/2]``
+of the span, solved by Hermite cubic finite elements [1]_ (:func:`beam_modes`). A scene's
+mode keeps its healthy ``frequency_hz`` scaled by ``ω_k(damaged) / ω_k(healthy)`` and gets
+the damaged shape tabulated on the span (:func:`damaged_scene`). Rayleigh's quotient,
+``δω²/ω² ≈ -d ∫_damage EI φ''² / ∫ EI φ''²``: damage near the root lowers mode 1 most.
 
-.. math::
-
-    K_e = \\frac{EI_e}{h^3}\\begin{bmatrix}12&6h&-12&6h\\\\6h&4h^2&-6h&2h^2\\\\
-          -12&-6h&12&-6h\\\\6h&2h^2&-6h&4h^2\\end{bmatrix},\\quad
-    M_e = \\frac{\\rho A h}{420}\\begin{bmatrix}156&22h&54&-13h\\\\22h&4h^2&13h&-3h^2\\\\
-          54&13h&156&-22h\\\\-13h&-3h^2&-22h&4h^2\\end{bmatrix},
-
-solved as ``K φ = ω² M φ``. A scene's mode of cantilever ``order`` k keeps its
-healthy ``frequency_hz`` scaled by ``ω_k(damaged) / ω_k(healthy)`` (both from
-the same mesh, so the discretisation error cancels) and gets the damaged shape
-tabulated on the span (``shape_xi`` / ``shape_phi``, tip = 1), which
-:class:`~bladevib_ros.sim.dynamics.ModalResponse` uses instead of the analytic
-one. Rayleigh's quotient explains the size: ``δω²/ω² ≈ -d ∫_damage EI φ''² /
-∫ EI φ''²``, so damage near the root, where the first mode bends most, lowers
-it most.
-
-References
-----------
-.. [1] M. Petyt, *Introduction to Finite Element Vibration Analysis*, 2nd ed.,
-   Cambridge University Press 2010, sec. 3.6.
+.. [1] M. Petyt, *Introduction to Finite Element Vibration Analysis*, 2nd ed., CUP 2010, sec. 3.6.
 """
 from __future__ import annotations
 
@@ -73,7 +55,15 @@ def _stiffness(damage: Damage | None, n: int = N_ELEMENTS) -> np.ndarray:
 
 
 def beam_modes(damage: Damage | None, n_modes: int = 4) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """(ω of the first ``n_modes`` modes (unit beam), node positions ξ, shapes [n_nodes, n_modes] with tip = 1)."""
+    """(ω of the first ``n_modes`` modes (unit beam), node positions ξ, shapes [n_nodes, n_modes] with tip = 1).
+
+    Element stiffness and mass matrices (element length h), solved as ``K φ = ω² M φ``::
+
+        K_e = EI_e / h³ [[ 12,   6h, -12,   6h ],      M_e = ρA h / 420 [[ 156,   22h,   54,  -13h ],
+                         [ 6h,  4h², -6h,  2h² ],                        [ 22h,   4h²,  13h,  -3h² ],
+                         [-12,  -6h,  12,  -6h ],                        [  54,   13h,  156,  -22h ],
+                         [ 6h,  2h², -6h,  4h² ]]                        [-13h,  -3h², -22h,   4h² ]]
+    """
     ei = _stiffness(damage)
     K, M = _matrices(ei)
     w2, vec = eigh(K, M, subset_by_index=[0, n_modes - 1])
@@ -98,7 +88,13 @@ def stiffness_loss_for_drop(drop_pct: float, span_frac: float = 0.2, length_frac
 
 
 def damaged_scene(scene: dict, damage: Damage) -> dict:
-    """``scene`` (a full scene, :func:`~bladevib_ros.sim.scene.load_scene`) with the damaged blade's modes."""
+    """``scene`` (a full scene, :func:`~bladevib_ros.sim.scene.load_scene`) with the damaged blade's modes.
+
+    Mode of cantilever ``order`` k: healthy ``frequency_hz`` × ``ω_k(damaged) / ω_k(healthy)``
+    (both from the same mesh, so the discretisation error cancels), shape tabulated as
+    ``shape_xi`` / ``shape_phi`` (tip = 1), which :class:`~bladevib_ros.sim.dynamics.ModalResponse`
+    uses instead of the analytic one.
+    """
     out = copy.deepcopy(scene)
     ratios = frequency_ratios(damage)
     _, xi, shapes = beam_modes(damage)

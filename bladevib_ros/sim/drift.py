@@ -1,31 +1,13 @@
 """UAV hover drift: spectra measured on a real hover log and their synthesis.
 
-Each of the six degrees of freedom (north, east, down in m; roll, pitch, yaw
-in degrees) is a stationary Gaussian process with the parametric one-sided
-power spectral density
+Each of the six degrees of freedom (north, east, down in m; roll, pitch, yaw in degrees)
+is a stationary Gaussian process with one-sided PSD ``S(f) = S_0 / (1 + (f / f_c)^p)``,
+plus for the attitude a band-limited 0.5-2 Hz component (body jitter), fitted by Welch
+periodogram [1]_ to a real ArduCopter hover log (:func:`fit_hover_log`) and stored in the
+scene files. Synthesis by random-phase spectral representation [2]_ (:class:`HoverDrift`).
 
-.. math::
-
-    S(f) = \\frac{S_0}{1 + (f / f_c)^{p}}
-
-plus, for the attitude, an extra band-limited component in 0.5-2 Hz (the
-body jitter that a low-order roll-off under-predicts and that a hard-mounted
-camera passes straight into the image). ``rms``, ``corner_hz`` (f_c),
-``slope`` (p) and ``band_rms`` are fitted once to the hands-off hover
-197.4-211.2 s of the ArduCopter log ``ardupilot_copter33_pixhawk_cmac_log171.bin``
-(Welch periodogram [1]_, least squares on log S) by :func:`fit_hover_log`, and
-stored in the scene files so that sessions do not need the log.
-
-Synthesis is by random-phase spectral representation [2]_: on a uniform grid
-the Fourier amplitudes are ``sqrt(S(f) df / 2)`` with uniform random phases,
-and the series is rescaled to the exact requested RMS.
-
-References
-----------
-.. [1] P. D. Welch, "The use of fast Fourier transform for the estimation of
-   power spectra", IEEE Trans. Audio Electroacoust. 15(2), 70-73, 1967.
-.. [2] M. Shinozuka, G. Deodatis, "Simulation of stochastic processes by
-   spectral representation", Appl. Mech. Rev. 44(4), 191-204, 1991.
+.. [1] P. D. Welch, IEEE Trans. Audio Electroacoust. 15(2), 70-73, 1967.
+.. [2] M. Shinozuka, G. Deodatis, Appl. Mech. Rev. 44(4), 191-204, 1991.
 """
 from __future__ import annotations
 
@@ -102,7 +84,14 @@ def fit_spectrum(x: np.ndarray, fs_hz: float) -> DofSpectrum:
 
 
 def fit_hover_log(path: str | Path) -> dict[str, DofSpectrum]:
-    """Spectra of the six hover DoF of the real log (see module docstring)."""
+    """Spectra of the six hover DoF of the real log.
+
+    ``rms``, ``corner_hz`` (f_c), ``slope`` (p) and ``band_rms`` are fitted once to the
+    hands-off hover 197.4-211.2 s of ``ardupilot_copter33_pixhawk_cmac_log171.bin`` (Welch
+    periodogram, least squares on log S), so that sessions do not need the log. The extra
+    attitude band is the jitter a low-order roll-off under-predicts and that a hard-mounted
+    camera passes straight into the image.
+    """
     fs_hz, series = _log_hover_series(path)
     return {name: fit_spectrum(series[name], fs_hz) for name in DOF}
 
@@ -127,6 +116,9 @@ class HoverDrift:
     ``spectra`` maps each DoF name to a :class:`DofSpectrum` (or its dict);
     ``gain`` multiplies position RMS and ``attitude_gain`` the attitude RMS so a
     scene can reach the study's magnitudes (~130 px image drift, ~4 % scale).
+
+    On a uniform grid the Fourier amplitudes are ``sqrt(S(f) df / 2)`` with uniform random
+    phases, and the series is rescaled to the exact requested RMS.
     """
 
     GRID_HZ = 100.0  # well above the 2 Hz jitter band; cubic splines in between

@@ -1,37 +1,12 @@
 """Blade bending: cantilever Euler-Bernoulli mode shapes and modal responses.
 
-The in-plane deflection of the blade (normal to its span, in the plane the
-camera sees) is the modal superposition
+The in-plane deflection is the modal superposition ``u(s, t) = Σ_k q_k(t) φ_k(s / L)`` with
+the clamped-free beam shapes [1]_ (:func:`cantilever_shape`, tip = 1). Each modal
+coordinate is a viscously damped oscillator ``q'' + 2 ζ ω q' + ω² q = f(t)``: a free decay
+and/or the stationary response to white-noise forcing, integrated exactly
+(:class:`ModalResponse`), so the scene's ``frequency_hz`` and ``damping_ratio`` are the true
+modal parameters the identification must recover. Deflection in mm (tip), time in s.
 
-.. math::
-
-    u(s, t) = \\sum_k q_k(t)\\, \\phi_k(s / L)
-
-with the clamped-free beam shapes [1]_
-
-.. math::
-
-    \\phi_k(\\xi) = \\frac{\\cosh\\beta_k\\xi - \\cos\\beta_k\\xi
-        - \\sigma_k(\\sinh\\beta_k\\xi - \\sin\\beta_k\\xi)}{2(-1)^{k+1}},\\quad
-    \\sigma_k = \\frac{\\cosh\\beta_k + \\cos\\beta_k}{\\sinh\\beta_k + \\sin\\beta_k}
-
-normalised to 1 at the tip (``beta_k L`` = 1.8751, 4.6941, 7.8548, 10.9955).
-Each modal coordinate is a viscously damped oscillator
-``q'' + 2 zeta omega q' + omega^2 q = f(t)``: a free decay from a static
-tip deflection released at ``release_s`` with zero velocity,
-
-.. math::
-
-    q(\\tau) = A e^{-\\zeta\\omega\\tau}\\left(\\cos\\omega_d\\tau
-        + \\frac{\\zeta}{\\sqrt{1-\\zeta^2}}\\sin\\omega_d\\tau\\right),
-
-and/or the stationary response to white-noise forcing (ambient excitation),
-integrated exactly for a zero-order-hold force on a 2 kHz grid (the
-frequencies' natural ``frequency_hz`` and ``damping_ratio`` are thus the
-true modal parameters the identification must recover).
-
-References
-----------
 .. [1] S. S. Rao, *Vibration of Continuous Systems*, Wiley 2007, sec. 11.5.
 """
 from __future__ import annotations
@@ -45,7 +20,15 @@ BETA_L = (1.8751040687, 4.6940911330, 7.8547574382, 10.9955407349)
 
 
 def cantilever_shape(order: int, xi: np.ndarray) -> np.ndarray:
-    """Clamped-free Euler-Bernoulli mode ``order`` (1-based) at ``xi = s/L``, 1 at the tip."""
+    """Clamped-free Euler-Bernoulli mode ``order`` (1-based) at ``xi = s/L``, 1 at the tip.
+
+    ::
+
+        φ_k(ξ) = (cosh β_k ξ − cos β_k ξ − σ_k (sinh β_k ξ − sin β_k ξ)) / (2 (−1)^(k+1)),
+        σ_k = (cosh β_k + cos β_k) / (sinh β_k + sin β_k),
+
+    normalised to 1 at the tip (``β_k L`` = 1.8751, 4.6941, 7.8548, 10.9955).
+    """
     b = BETA_L[order - 1]
     sigma = (np.cosh(b) + np.cos(b)) / (np.sinh(b) + np.sin(b))
     xi = np.asarray(xi, float)
@@ -77,7 +60,15 @@ def _ambient_response(freq_hz: float, zeta: float, duration_s: float, rng: np.ra
 
 
 class ModalResponse:
-    """Modal coordinates ``q_k(t)`` (tip mm) of a scene's modes, evaluable at any time."""
+    """Modal coordinates ``q_k(t)`` (tip mm) of a scene's modes, evaluable at any time.
+
+    A free decay from a static tip deflection released at ``release_s`` with zero velocity::
+
+        q(τ) = A e^(−ζωτ) (cos ω_d τ + ζ / √(1 − ζ²) sin ω_d τ),
+
+    and/or the stationary response to white-noise forcing (ambient excitation), integrated
+    exactly for a zero-order-hold force on a 2 kHz grid.
+    """
 
     def __init__(self, modes: list[dict], excitation: dict, duration_s: float, rng: np.random.Generator):
         self.modes = modes

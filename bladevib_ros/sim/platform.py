@@ -1,24 +1,12 @@
 """The hovering UAV and its camera mount: body state and camera pose over time.
 
-Frames: NED local (autopilot), body FRD, camera optical (x right, y down, z
-forward), and the render world W = the nominal camera optical frame with its
-origin at the nominal hover point. With heading ``psi0`` the world axes in NED
-are ``x_W = (-sin psi0, cos psi0, 0)``, ``y_W = (0, 0, 1)``,
-``z_W = (cos psi0, sin psi0, 0)``. Body attitude is the aerospace ZYX Euler
-sequence (yaw, pitch, roll) [1]_. The camera looks along body x when the
-mount is at zero: ``R_body_optical`` has columns (0,1,0), (0,0,1), (1,0,0).
+Frames: NED local (autopilot), body FRD, camera optical (x right, y down, z forward), and
+the render world W = the nominal camera optical frame at the nominal hover point. Body
+attitude is the aerospace ZYX Euler sequence (yaw, pitch, roll) [1]_, angles in radians,
+positions in m. A gimballed camera holds roll and pitch to the horizon and follows yaw; a
+hard-mounted one takes the whole body attitude (:class:`Platform`).
 
-A gimballed camera holds roll and pitch to the horizon up to a residual
-fraction of the body motion and follows the body yaw through a first-order
-low-pass (follow mode); a hard-mounted camera takes the whole body attitude,
-including the 0.5-2 Hz jitter. An inspection UAV holds its distance to the
-blade with its rangefinder, so the horizontal wander along the heading is
-scaled by ``drift.forward_gain`` (< 1) relative to the free hover of the log.
-
-References
-----------
-.. [1] B. L. Stevens, F. L. Lewis, *Aircraft Control and Simulation*, 2nd ed.,
-   Wiley 2003, sec. 1.3.
+.. [1] B. L. Stevens, F. L. Lewis, *Aircraft Control and Simulation*, 2nd ed., Wiley 2003, sec. 1.3.
 """
 from __future__ import annotations
 
@@ -51,7 +39,19 @@ def euler_to_quaternion(roll, pitch, yaw) -> np.ndarray:
 
 
 class Platform:
-    """UAV body state and camera pose of a scene at any session time."""
+    """UAV body state and camera pose of a scene at any session time.
+
+    With heading ``psi0`` the world axes in NED are ``x_W = (-sin psi0, cos psi0, 0)``,
+    ``y_W = (0, 0, 1)``, ``z_W = (cos psi0, sin psi0, 0)``. The camera looks along body x when
+    the mount is at zero: ``R_body_optical`` has columns (0,1,0), (0,0,1), (1,0,0).
+
+    A gimballed camera holds roll and pitch to the horizon up to a residual fraction of the
+    body motion and follows the body yaw through a first-order low-pass (follow mode); a
+    hard-mounted camera takes the whole body attitude, including the 0.5-2 Hz jitter. An
+    inspection UAV holds its distance to the blade with its rangefinder, so the horizontal
+    wander along the heading is scaled by ``drift.forward_gain`` (< 1) relative to the free
+    hover of the log.
+    """
 
     def __init__(self, scene: dict, rng: np.random.Generator):
         cam, mount, drift = scene["camera"], scene["mount"], scene["drift"]

@@ -1,34 +1,12 @@
 """Exact rendering of the scene by inverse mapping of planar layers.
 
-Every raw pixel ``(u, v)`` looks along the ray of its *undistorted*
-normalised coordinates ``n = (x, y, 1)`` (plumb_bob inverted by fixed-point
-iteration to 1e-12, once per camera), so lens distortion is applied exactly
-at render time and image_proc-style rectification with ``P = K`` brings the
-image back to the pinhole model in which the truth is computed.
+Raw pixels look along the rays of their *undistorted* normalised coordinates, so lens
+distortion is exact and rectification with ``P = K`` returns the pinhole model of the truth.
+Each layer is a textured plane ``z = Z`` met by the ray through the plane homography [1]_
+(:func:`plane_homography`); analytic band-limited textures, bilinear sampling; layers
+composited front to back with premultiplied alpha (Porter-Duff "over" [2]_) (:class:`Renderer`).
 
-Each layer is a plane ``z = Z`` of the world carrying a texture; the ray of
-camera centre ``c`` and rotation ``R`` meets it at plane coordinates
-``X = H n / (H n)_3`` with the homography [1]_
-
-.. math::
-
-    H = \\begin{pmatrix} Z - c_z & 0 & c_x \\\\ 0 & Z - c_z & c_y \\\\ 0 & 0 & 1
-        \\end{pmatrix} R,
-
-composed with the texel affine map. The textures are analytic functions
-(erf edges, Gaussian features) tabulated at ``supersample`` texels per image
-pixel and band-limited below the output Nyquist frequency, so bilinear
-sampling (cv2.remap) reproduces them with errors far below 0.01 px. The
-blade texture is in material coordinates (span ``s``, chord ``c``); a blade
-deflection ``u(s, t)`` along the chord direction is rendered exactly by
-sampling at ``c - u(s, t)``, i.e. every span station is locally a rigid
-translation, so each blade point's truth is well defined. Layers are
-composited front to back with premultiplied alpha (Porter-Duff "over" [2]_).
-
-References
-----------
-.. [1] R. Hartley, A. Zisserman, *Multiple View Geometry*, 2nd ed., CUP 2004,
-   sec. 13.1 (homography induced by a plane).
+.. [1] R. Hartley, A. Zisserman, *Multiple View Geometry*, 2nd ed., CUP 2004, sec. 13.1.
 .. [2] T. Porter, T. Duff, "Compositing digital images", SIGGRAPH 1984.
 """
 from __future__ import annotations
@@ -50,7 +28,12 @@ _RAYS_CACHE: dict = {}
 
 @dataclass
 class PinholeCamera:
-    """Raw camera of a scene: K, plumb_bob D; rectified camera matrix P = [K | 0]."""
+    """Raw camera of a scene: K, plumb_bob D; rectified camera matrix P = [K | 0].
+
+    Raw pixels look along the undistorted normalised ray ``n = (x, y, 1)``: plumb_bob is inverted
+    by fixed-point iteration to 1e-12, once per camera, so distortion is applied exactly at
+    render time.
+    """
 
     width: int
     height: int
@@ -115,7 +98,14 @@ class PinholeCamera:
 
 
 def plane_homography(depth_m: float, centre: np.ndarray, r_w_cam: np.ndarray) -> np.ndarray:
-    """Map normalised ray (x, y, 1) to plane coordinates (X, Y, 1) on z = depth (see module doc)."""
+    """Map normalised ray (x, y, 1) to plane coordinates (X, Y, 1) on z = depth (see module doc).
+
+    For camera centre ``c`` and rotation ``R`` the ray meets the plane at ``X = H n / (H n)_3``::
+
+        H = [[Z - c_z, 0, c_x], [0, Z - c_z, c_y], [0, 0, 1]] R,
+
+    composed with the texel affine map.
+    """
     a = np.array([[depth_m - centre[2], 0, centre[0]], [0, depth_m - centre[2], centre[1]], [0, 0, 1.0]])
     return a @ r_w_cam
 
@@ -297,7 +287,15 @@ class ClutterLayer(Layer):
 # -- renderer ----------------------------------------------------------------
 
 class Renderer:
-    """Radiance images (float32, ~0..1) of a scene at any session time."""
+    """Radiance images (float32, ~0..1) of a scene at any session time.
+
+    The textures are analytic functions (erf edges, Gaussian features) tabulated at
+    ``supersample`` texels per image pixel and band-limited below the output Nyquist
+    frequency, so bilinear sampling (cv2.remap) reproduces them. A blade deflection
+    ``u(s, t)`` along the chord direction is rendered exactly by sampling the blade texture
+    (material coordinates: span ``s``, chord ``c``) at ``c - u(s, t)``: every span station is
+    locally a rigid translation, so each blade point's truth is well defined.
+    """
 
     def __init__(self, scene: dict, platform: Platform, modal: ModalResponse, rng: np.random.Generator,
                  supersample: int = 4):

@@ -1,27 +1,11 @@
 """Generate a complete synthetic inspection session (a bag directory, interfaces §1).
 
-``generate_session(scene, out_dir)`` writes into ``out_dir``:
-
-- the mcap bag: ``/camera/image_raw/compressed`` (mono8 JPEG, header stamp =
-  capture time, Unix epoch) and ``/camera/camera_info`` (plumb_bob K, D, R = I,
-  P = [K | 0]) per frame;
-- ``telemetry.tlog`` (see :mod:`bladevib_ros.sim.telemetry`);
-- ``points.yaml``: blade points P1..Pn on the leading edge, F1/F2 on the
-  tower, at their true positions in the rectified first frame;
-- ``ground_truth.csv``: ``t,P1_dx_mm,P1_dy_mm,...`` displacement of each blade
-  point on the structure since the first frame, along the rectified first
-  frame's image axes;
-- ``track_truth.csv``: ``t,P1_x,P1_y,...,F1_x,F1_y,...`` true rectified pixel
-  positions of every point in every image (pose and deflection at the capture
-  time, the centre of the exposure);
-- ``scene.yaml``: the true modes (``modes``: frequency, damping, shape along
-  ``measure_axis`` normalised to max abs 1), fps, duration_s, measure_axis,
-  stand_off_m and derived facts (mm per pixel at the blade and the tower,
-  drift magnitudes, frames dropped) at the top level; the full scene
-  definition under ``scene``.
-
-Everything follows from the scene and its seed: the same scene gives the same
-bytes. :func:`ensure_session` caches sessions by content hash.
+:func:`generate_session` writes the mcap bag (``/camera/image_raw/compressed`` mono8 JPEG
+and ``/camera/camera_info`` per frame, stamps = capture time), ``telemetry.tlog``
+(:mod:`bladevib_ros.sim.telemetry`), ``points.yaml``, ``ground_truth.csv`` (mm),
+``track_truth.csv`` (rectified px) and ``scene.yaml`` (the true modes and derived facts).
+Everything follows from the scene and its seed: the same scene gives the same bytes.
+:func:`ensure_session` caches sessions by content hash.
 """
 from __future__ import annotations
 
@@ -185,7 +169,24 @@ def _write_csv(path: Path, header: list[str], t_s: np.ndarray, values: np.ndarra
 
 def generate_session(scene: str | Path | dict, out_dir: str | Path, progress=None, storage: str = "mcap",
                      **overrides) -> dict:
-    """Render a scene into a new bag directory ``out_dir`` (``storage`` mcap or sqlite3); returns a summary."""
+    """Render a scene into a new bag directory ``out_dir`` (``storage`` mcap or sqlite3); returns a summary.
+
+    Files in ``out_dir``:
+
+    - the mcap bag: ``/camera/image_raw/compressed`` (mono8 JPEG, header stamp = capture time,
+      Unix epoch) and ``/camera/camera_info`` (plumb_bob K, D, R = I, P = [K | 0]) per frame;
+    - ``telemetry.tlog``;
+    - ``points.yaml``: blade points P1..Pn on the leading edge, F1/F2 on the tower, at their
+      true positions in the rectified first frame;
+    - ``ground_truth.csv``: ``t,P1_dx_mm,P1_dy_mm,...`` displacement of each blade point on the
+      structure since the first frame, along the rectified first frame's image axes;
+    - ``track_truth.csv``: ``t,P1_x,P1_y,...,F1_x,F1_y,...`` true rectified pixel positions of
+      every point in every image (pose and deflection at the centre of the exposure);
+    - ``scene.yaml``: the true modes (``modes``: frequency, damping, shape along
+      ``measure_axis`` normalised to max abs 1), fps, duration_s, measure_axis, stand_off_m and
+      derived facts (mm per pixel at the blade and the tower, drift magnitudes, frames
+      dropped) at the top level; the full scene definition under ``scene``.
+    """
     scene = load_scene(scene, **overrides)
     out_dir = Path(out_dir)
     if out_dir.exists():

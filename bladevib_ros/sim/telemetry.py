@@ -1,26 +1,11 @@
 """``telemetry.tlog``: the autopilot's MAVLink 2 stream consistent with the true motion.
 
-What a companion computer logging the flight controller (system 1,
-component 1) and a MAVLink gimbal device (component 154) would record:
-HEARTBEAT, SYSTEM_TIME, ATTITUDE, LOCAL_POSITION_NED, DISTANCE_SENSOR and, for
-a gimballed camera, GIMBAL_DEVICE_ATTITUDE_STATUS. Each record is the receive
-time (8-byte big-endian microseconds since the Unix epoch, on the image
-clock) followed by the raw packet, as QGroundControl and MAVProxy write it.
-
-Realism: every message is sampled at its own rate with a random phase;
-``time_boot_ms`` runs on the autopilot's boot clock (boot ``boot_offset_s``
-before the first frame, running ``clock_drift_ppm`` fast; the gimbal device
-has its own, booted ``gimbal_boot_offset_s`` before the first frame); the receive time
-lags the sample time by ``latency_s`` plus exponential jitter; angles and
-positions carry a constant bias plus white noise (EKF-like), the rangefinder
-white noise and centimetre quantisation. SYSTEM_TIME's Unix time is the
-autopilot's (GPS) time, ``unix_offset_s`` off the image clock.
-
-Gimbal attitude follows the MAVLink gimbal protocol v2: ``q`` has roll and
-pitch relative to the horizon and, with GIMBAL_DEVICE_FLAGS_YAW_IN_VEHICLE_FRAME,
-yaw relative to the vehicle's heading (``delta_yaw`` carries the same angle).
-The rangefinder looks along body x and reports the distance to the blade
-plane along that line. Frames are NED / FRD as MAVLink defines them.
+What a companion computer logging the flight controller (1/1) and a MAVLink gimbal device
+(component 154) would record: HEARTBEAT, SYSTEM_TIME, ATTITUDE, LOCAL_POSITION_NED,
+DISTANCE_SENSOR and, for a gimballed camera, GIMBAL_DEVICE_ATTITUDE_STATUS (gimbal protocol
+v2), as tlog records on the image clock (µs since the Unix epoch). Each message has its own
+rate and phase, boot clocks drift, receive times lag with jitter, values carry bias and
+noise (:func:`write_tlog`). Frames are NED / FRD as MAVLink defines them.
 """
 from __future__ import annotations
 
@@ -44,7 +29,21 @@ def _wrap(a: np.ndarray) -> np.ndarray:
 
 
 def write_tlog(path: str | Path, scene: dict, platform: Platform, rng: np.random.Generator) -> dict[str, int]:
-    """Write the tlog of a scene; returns the number of messages of each type."""
+    """Write the tlog of a scene; returns the number of messages of each type.
+
+    Realism: every message is sampled at its own rate with a random phase; ``time_boot_ms``
+    runs on the autopilot's boot clock (boot ``boot_offset_s`` before the first frame, running
+    ``clock_drift_ppm`` fast; the gimbal device has its own, booted ``gimbal_boot_offset_s``
+    before the first frame); the receive time lags the sample time by ``latency_s`` plus
+    exponential jitter; angles and positions carry a constant bias plus white noise
+    (EKF-like), the rangefinder white noise and centimetre quantisation. SYSTEM_TIME's Unix
+    time is the autopilot's (GPS) time, ``unix_offset_s`` off the image clock.
+
+    Gimbal attitude: ``q`` has roll and pitch relative to the horizon and, with
+    GIMBAL_DEVICE_FLAGS_YAW_IN_VEHICLE_FRAME, yaw relative to the vehicle's heading
+    (``delta_yaw`` carries the same angle). The rangefinder looks along body x and reports the
+    distance to the blade plane along that line.
+    """
     tel = scene["telemetry"]
     t0 = float(scene["t0_unix_s"])
     boot_unix = t0 - float(tel["boot_offset_s"])

@@ -71,9 +71,7 @@ def find_board(mono8: np.ndarray, board: Board, *, fast_check: bool = True) -> n
     sub-pixel window's half-width is a third of the smallest corner spacing
     (2 to 11 px): the refinement assumes straight edges through the corner,
     and over a wider window lens distortion bends them and the neighbouring
-    squares' edges enter it. On OpenCV's sample chessboards (left01-14) half
-    the spacing gave 0.245 px reprojection RMS, a third 0.178 px (OpenCV's
-    own sample, a fixed 5 px: 0.196 px).
+    squares' edges enter it.
     """
     flags = cv2.CALIB_CB_ADAPTIVE_THRESH | cv2.CALIB_CB_NORMALIZE_IMAGE
     if fast_check:

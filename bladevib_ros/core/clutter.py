@@ -52,7 +52,7 @@ class ClutterMemory:
     first-frame fit; ``w``, ``h``: the template size. ``memory_frames``: observations averaged per memory cell.
 
     The first frame's edge is the reference of every shift, and it was measured by the edge model alone: its
-    per-strip background put it off the true edge by a bias of its own (simulator: 0.05–0.3 px). Once the memory
+    per-strip background put it off the true edge by a bias of its own. Once the memory
     knows the clutter that lay under the first frame's edge (revealed as the blade vibrates and drifts across
     it), the shift of the first frame over it, ``first_shift_px``, is what every later shift is relative to:
     the displacement since the first frame is then unbiased. Where that clutter stays covered (it drifts

@@ -183,8 +183,8 @@ def _layers(p0: np.ndarray, tracks: np.ndarray, use: np.ndarray, prm: ProposalPa
 
 def _fit_layer(src: np.ndarray, dst: np.ndarray, prm: ProposalParams) -> np.ndarray:
     """Least-squares homography of ``src`` onto ``dst``, or an affine map (as a 3 × 3) for fewer than
-    ``homography_corners`` corners: a few corners in a strip overfit the perspective terms (bags/demo: the
-    tower's edge outside their hull moved 0.53 px RMS in the tower's own homography, 0.16 px on the other side)."""
+    ``homography_corners`` corners: a few corners in a strip overfit the perspective terms
+    (the structure's edge outside their hull then moves in the layer's own homography)."""
     if len(src) >= prm.homography_corners:
         return cv2.findHomography(src, dst, 0)[0]
     a, *_ = np.linalg.lstsq(np.column_stack([src, np.ones(len(src))]), dst, rcond=None)

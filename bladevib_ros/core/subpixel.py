@@ -76,8 +76,7 @@ def edge_window(h: int, w: int, normal: np.ndarray, taper: float = 0.25) -> np.n
     """Hann across an edge, Tukey (cosine ``taper`` fraction, 1 = Hann) along it; zero just outside the patch.
 
     Along the edge nothing is measured, so a Hann taper there only discards
-    rows: with the Tukey window every row but the ends counts fully (fork
-    tines, noise 2 DN + JPEG q90: 0.030 → 0.024 px across, measured). The
+    rows: with the Tukey window every row but the ends counts fully. The
     axes are the patch's: rows along the edge where it is nearer vertical.
     """
     along_rows = abs(normal[0]) >= abs(normal[1])
@@ -99,12 +98,10 @@ def edge_normal(img: np.ndarray, x: float, y: float, w: int, h: int, weight: np.
     Bigün & Granlund 1987), computed on the patch plus the kernel's radius so
     that no border enters. Not the LK Hessian's: its centred differences are not
     rotation invariant, and on an edge a few tenths of a pixel sharp they turn
-    the eigenvector away from the nearest image axis (a synthetic σ = 0.6 px
-    edge: by 0.93° at 5.3° from the vertical, 2.7° at 22.5°; σ_G = 1 px: below
-    0.01°, ``test_edge_normal_of_a_sharp_tilted_edge``). Where the true motion
-    has a component along the edge (the blade's parallax against the fixed points,
-    up to 16 px on the simulator's near scene), a normal ε off the edge's reads
-    ε times it across the edge.
+    the eigenvector away from the nearest image axis
+    (``test_edge_normal_of_a_sharp_tilted_edge``). Where the true motion has a
+    component along the edge (the blade's parallax against the fixed points), a
+    normal ε off the edge's reads ε times it across the edge.
     """
     m = int(4.0 * sigma_px + 0.5)  # scipy's kernel radius at its default truncate=4
     big = sample_patch(img, x, y, w + 2 * m, h + 2 * m, dtype=np.float64)
@@ -293,8 +290,7 @@ class ReferenceTemplate:
         projection). Most of ``x·∇T`` lies along ``T̃`` (a zoom changes the
         contrast within the window, ``Σ w T (x·∇T) = −½ Σ T² ∇·(w x)``): with the
         unprojected column the Hessian overstates the scale's curvature and the
-        joint update converged linearly, by a factor ~0.6 per iteration (measured
-        on the simulator's textured points: 8 iterations in 3 of 4 refinements).
+        joint update converges only linearly.
         """
         if self._sd <= 0:
             return jac
@@ -398,8 +394,8 @@ class ReferenceTemplate:
         """Whether the rigid measurement may stand for the model's in this frame (:meth:`_refine_rigid`).
 
         LK over the whole template aligns whatever dominates it: where that is a background sliding behind the
-        edge, it follows the background (and its far side matches, aligned) while the model stays on the edge
-        (simulator complex_background: 1.2 px apart within 10 frames). So the two must agree: over the first
+        edge, it follows the background (and its far side matches, aligned) while the model stays on the edge.
+        So the two must agree: over the first
         :data:`RIGID_PROBATION_FRAMES` the model measures and their mean difference across the edge must stay
         within :data:`RIGID_AGREE_PX`; after that the rigid measurement stands while the exponential mean of the
         difference (rate :data:`RIGID_AGREE_RATE`) stays within twice that. A failed check ends it for good."""

@@ -1,12 +1,11 @@
 """The telemetry check of a live stream: :func:`~bladevib_ros.core.telemetry_check.check_telemetry` on a
 sliding window of the frames and telemetry seen so far, and the samples it lets through.
 
-Offline, the whole record is checked before anything is fused. Live, the check
-needs ``first_check_s`` of frames first (the offline benchmark's sessions are
-12 s long); until then samples pass as they come (so that an aligned stream gives
-what the offline path gives), from then on each sample is passed moved by the
-decided clock offset, or dropped while the telemetry is refused. The check is
-repeated every ``recheck_s`` over the last ``window_s``: a stream that changes
+Offline, the whole record is checked before anything is fused. Live, the check needs
+``first_check_s`` of frames first; until then samples pass as they come (so that an
+aligned stream gives what the offline path gives), from then on each sample is passed
+moved by the decided clock offset (s), or dropped while the telemetry is refused. The
+check is repeated every ``recheck_s`` over the last ``window_s``: a stream that changes
 (a reconnection to another vehicle, a clock step) is caught within that time.
 """
 from __future__ import annotations

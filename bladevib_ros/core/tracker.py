@@ -271,8 +271,8 @@ class MultiPointTracker:
         last frame stands for the confidence). True if every point is valid and its appearance steady
         (:meth:`_is_steady`); else nothing is changed and the frame runs the filter.
 
-        The DSST's part is to keep the start within LK's reach and to notice occlusions; at 60 fps the blade moves
-        ~0.3-0.7 px between frames beyond the extrapolation (simulator, p50), well within that reach, and an
+        The DSST's part is to keep the start within LK's reach and to notice occlusions; between frames the blade moves
+        little beyond the extrapolation, well within that reach, and an
         occluder, a flash or a jump changes the NCC or the photometry, which sends the frame to the filter.
         """
         saved = [a.copy() for a in self._per_frame_state()]

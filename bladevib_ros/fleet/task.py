@@ -20,8 +20,7 @@ def analyze_inspection(bag: str, out_dir: str, params_path: str | None = None) -
 
     The steps of :func:`~bladevib_ros.pipeline.analyze_bag`, with the frames decoded in this
     process: a batch runs a worker per core, so a decoder process per analysis only competes for
-    the same cores, and handing frames over a pipe costs CPU (one ``ideal`` session of 150
-    640x360 frames: 3.0-3.3 s of CPU with the decoder process, 2.3-2.5 s without).
+    the same cores, and handing frames over a pipe costs CPU.
     """
     from bladevib_ros.commands.analyze import write_outputs
     from bladevib_ros.errors import InputError

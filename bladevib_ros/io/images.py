@@ -87,10 +87,10 @@ def message_to_mono8(msg) -> np.ndarray:
 
 
 def array_to_image_fields(arr: np.ndarray, encoding: str | None = None) -> dict:
-    """Fields of a sensor_msgs/Image for ``arr`` (data as bytes: ~250x faster than an ndarray in rclpy).
+    """Fields of a sensor_msgs/Image for ``arr`` (data as bytes: much faster than an ndarray in rclpy).
 
     For an rclpy message assign ``data`` after constructing it: passed to the
-    constructor it is copied twice (a fresh 0.9 MB buffer more per 720p frame).
+    constructor it is copied twice (one more frame-sized buffer per frame).
     """
     arr = np.ascontiguousarray(arr)
     if encoding is None:

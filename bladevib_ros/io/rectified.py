@@ -1,11 +1,9 @@
 """A bag's frames decoded and rectified as ``undistort`` does, here or in a worker process.
 
-Offline, one frame of 720p costs ~1.3 ms of JPEG decoding and ~3 ms of
-rectification before the tracker sees it, and all of it holds the GIL, so a
-thread does not overlap it with tracking (measured: 0-5 %). :func:`worker_frames`
-runs the same :func:`bag_frames` in a child process and hands the frames over
-a pipe, so decoding runs on the second core while the caller tracks. The
-frames are the same arrays bit for bit.
+JPEG decoding and rectification hold the GIL, so a thread does not overlap them with
+tracking: :func:`worker_frames` runs the same :func:`bag_frames` in a child process and
+hands the frames over a pipe, so decoding runs on the second core while the caller
+tracks. The frames are the same arrays bit for bit.
 """
 from __future__ import annotations
 

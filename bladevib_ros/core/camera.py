@@ -189,9 +189,9 @@ class Rectifier:
     The remap tables are built once, here; ``rectify`` only samples. They are
     exact float tables by default. ``fixed_point=True`` gives OpenCV's 16-bit
     integer tables (``CV_16SC2`` plus a 1/32-px interpolation table), which
-    round the sampling position to 1/32 px (at most 1/64 px off); they used to
-    be the fast choice, but with OpenCV 5.1's vectorised float remap they
-    measured slower here (docs/bench/undistort.md), so they are opt-in.
+    round the sampling position to 1/32 px (at most 1/64 px off); they are
+    opt-in, as they are not faster than OpenCV's vectorised float remap
+    (docs/bench/undistort.md).
     ``roi = (x, y, w, h)`` in rectified pixels restricts the output to that
     window (only those pixels are computed); 0 for w or h means full size.
     Point functions always use full rectified coordinates.

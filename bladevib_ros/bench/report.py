@@ -1,12 +1,10 @@
 """What report.html costs within ``bladevib analyze``: its CPU against the analysis's, in one process.
 
-Per session a fresh interpreter does what ``bladevib analyze`` does: the
-analysis (``pipeline.analyze_bag``, its decoder process included through
-``RUSAGE_CHILDREN``), then importing the report module and writing
-report.html. The report's share is report CPU / (analysis + report) CPU of
-the same process, so the machine's load cancels out of the ratio. Sessions:
-``bags/demo`` and, where /work/shared sits beside the repository, the
-``dev_hardmount_ambient`` session.
+Per session a fresh interpreter runs ``pipeline.analyze_bag`` (its decoder
+process included through ``RUSAGE_CHILDREN``), then imports the report module
+and writes report.html; the share is report CPU / (analysis + report) CPU of one
+process, so the machine's load cancels out. Sessions: ``bags/demo`` and, with
+../shared beside the repository, ``dev_hardmount_ambient``.
 
     python -m bladevib_ros.bench.report [--quick]   # --quick: bags/demo only; writes docs/bench/report.md
 """

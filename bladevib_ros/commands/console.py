@@ -1,8 +1,6 @@
 """``bladevib console``: a recorded bag replayed through the node graph with the live web console (docs/nodes/console.md)."""
 from __future__ import annotations
 
-import signal
-import threading
 from pathlib import Path
 
 CONSOLE_NODES = ("console",)  # the overlay node with the web server
@@ -27,7 +25,8 @@ def configure(parser) -> None:
 
 
 def run(args) -> int:
-    from bladevib_ros.graph import DEFAULT_NODES, POINTS_NODES, GraphError, GraphSpec, run_graph
+    from bladevib_ros.commands.graph import run_until_signalled
+    from bladevib_ros.graph import DEFAULT_NODES, POINTS_NODES, GraphError, GraphSpec
 
     if not (args.bag / "metadata.yaml").is_file():
         raise GraphError(f"not a bag directory (no metadata.yaml): {args.bag}")
@@ -48,9 +47,4 @@ def run(args) -> int:
     if args.record is not None:
         overrides["bag_recorder"] = {"output": str(args.record.resolve())}
     spec = GraphSpec(params_file=args.params.resolve(), nodes=nodes, overrides=overrides, duration_s=args.duration)
-    stop = threading.Event()
-    for sig in (signal.SIGINT, signal.SIGTERM):
-        signal.signal(sig, lambda *_: stop.set())
-    result = run_graph(spec, stop)
-    print(result.summary(), flush=True)
-    return result.exit_code
+    return run_until_signalled(spec)

@@ -26,7 +26,7 @@ def configure(parser) -> None:
 
 
 def run(args) -> int:
-    from bladevib_ros.graph import POINTS_NODES, GraphError, GraphSpec, run_graph
+    from bladevib_ros.graph import POINTS_NODES, GraphError, GraphSpec
 
     nodes = tuple(n.strip() for n in args.nodes.split(",") if n.strip())
     overrides = {}
@@ -42,6 +42,13 @@ def run(args) -> int:
             overrides.setdefault(name, {})["points_file"] = str(points.resolve())
     spec = GraphSpec(params_file=args.params.resolve(), nodes=nodes, overrides=overrides,
                      processes=args.processes, duration_s=args.duration, respawn=args.respawn)
+    return run_until_signalled(spec)
+
+
+def run_until_signalled(spec) -> int:
+    """Runs the graph ``spec`` until it ends or SIGINT/SIGTERM; prints its summary; its exit status."""
+    from bladevib_ros.graph import run_graph
+
     stop = threading.Event()
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, lambda *_: stop.set())

@@ -13,36 +13,22 @@ import json
 import time
 from collections.abc import Callable
 from functools import partial
-from http.server import BaseHTTPRequestHandler, ThreadingHTTPServer
+from http.server import ThreadingHTTPServer
 from importlib.resources import files
 from urllib.parse import parse_qs, urlsplit
 
 from bladevib_ros.errors import InputError
+from bladevib_ros.web.handler import PageHandler
 from bladevib_ros.web.console_state import ConsoleState
 
 MAX_BODY = 4096
 PUSH_S = 0.1
 
 
-class _Handler(BaseHTTPRequestHandler):
+class _Handler(PageHandler):
     def __init__(self, *args, state: ConsoleState, token: str, on_click: Callable, stop, **kwargs):
         self.state, self.token, self.on_click, self.stop = state, token, on_click, stop
         super().__init__(*args, **kwargs)
-
-    def log_message(self, fmt, *args):  # the terminal shows the address line and errors only
-        pass
-
-    def _send(self, code: int, body: bytes, ctype: str) -> None:
-        self.send_response(code)
-        self.send_header("Content-Type", ctype)
-        self.send_header("Content-Length", str(len(body)))
-        self.send_header("Cache-Control", "no-store")
-        self.send_header("X-Content-Type-Options", "nosniff")
-        self.end_headers()
-        self.wfile.write(body)
-
-    def _json(self, code: int, doc: dict) -> None:
-        self._send(code, json.dumps(doc).encode(), "application/json")
 
     def _allowed(self) -> bool:
         if not self.token:

@@ -12,7 +12,7 @@ from __future__ import annotations
 import json
 import sys
 from functools import partial
-from http.server import BaseHTTPRequestHandler, ThreadingHTTPServer
+from http.server import ThreadingHTTPServer
 from importlib.resources import files
 from pathlib import Path
 
@@ -21,6 +21,7 @@ import numpy as np
 
 from bladevib_ros.core.types import PointsConfig
 from bladevib_ros.errors import InputError
+from bladevib_ros.web.handler import PageHandler
 
 MAX_BODY = 1 << 20
 
@@ -46,24 +47,10 @@ def preview_tracks(frames: list[np.ndarray], stamps_ns: list[int], points: Point
     return {"ids": points.ids, "t_s": [(s - stamps_ns[0]) * 1e-9 for s in stamps_ns], "positions": out}
 
 
-class _Handler(BaseHTTPRequestHandler):
+class _Handler(PageHandler):
     def __init__(self, *args, app: dict, **kwargs):
         self.app = app
         super().__init__(*args, **kwargs)
-
-    def log_message(self, fmt, *args):  # the terminal shows the address and errors only
-        pass
-
-    def _send(self, code: int, body: bytes, ctype: str) -> None:
-        self.send_response(code)
-        self.send_header("Content-Type", ctype)
-        self.send_header("Content-Length", str(len(body)))
-        self.send_header("Cache-Control", "no-store")
-        self.end_headers()
-        self.wfile.write(body)
-
-    def _json(self, code: int, doc: dict) -> None:
-        self._send(code, json.dumps(doc).encode(), "application/json")
 
     def do_GET(self):
         path = self.path.split("?")[0]

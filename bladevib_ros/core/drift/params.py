@@ -100,7 +100,8 @@ SETTINGS = (
     Setting("frame_rate_hz", _D.frame_rate_hz, "frame rate for the high-pass; 0 = from the stamps", 0.0, 10000.0),
     Setting("mount_rpy_deg", list(_D.mount_rpy_deg), "camera mount roll, pitch, yaw (deg) in body FLU before the FLU->optical axes"),
     Setting("depth_ratio", _D.depth_ratio, "fixed-point depth / blade depth (parallax); 1 = same plane; 0 = measured "
-            "from reference_length_mm and the rangefinder (or blade_range_m)", 0.0, 100.0),
+            "from reference_length_mm and the rangefinder (or blade_range_m), without reference_length_mm "
+            "from motion parallax (modes with telemetry)", 0.0, 100.0),
     Setting("plane_normal", _D.plane_normal, "direction depth_ratio is measured along: hover (mean view) | reference "
             "(first frame's optical axis)"),
     Setting("blade_range_m", _D.blade_range_m, "blade distance without a rangefinder; 0 = unknown", 0.0, 10000.0),

@@ -13,11 +13,10 @@ import cv2
 import numpy as np
 import pytest
 import yaml
+from browser import headless_chrome
 
 ROOT = Path(__file__).resolve().parents[1]
 DEMO = ROOT / "bags" / "demo"
-CHROMIUM = shutil.which("chromium") or shutil.which("chromium-browser")
-CHROMEDRIVER = shutil.which("chromedriver")
 NEW_POINT = (778.0, 610.0)  # on the blade below P5 (rectified px of the 1280x720 demo)
 
 
@@ -74,18 +73,9 @@ def test_token_enforced_off_localhost(tmp_path):
         _stop(proc)
 
 
-webdriver = pytest.importorskip("selenium.webdriver", reason="selenium is not installed (requirements.txt)")
-
-
 @pytest.fixture
 def browser():
-    if not (CHROMIUM and CHROMEDRIVER):
-        pytest.skip("no chromium + chromedriver: scripts/browser.sh installs Debian's (needs root and apt)")
-    opts = webdriver.ChromeOptions()
-    opts.binary_location = CHROMIUM
-    for arg in ("--headless=new", "--no-sandbox", "--disable-gpu", "--disable-dev-shm-usage", "--window-size=1600,1000"):
-        opts.add_argument(arg)
-    drv = webdriver.Chrome(options=opts, service=webdriver.ChromeService(executable_path=CHROMEDRIVER))
+    drv = headless_chrome(1600, 1000)
     yield drv
     drv.quit()
 

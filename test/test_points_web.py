@@ -10,16 +10,11 @@ import cv2
 import numpy as np
 import pytest
 import yaml
+from browser import headless_chrome, skip_module_without_browser
 
 ROOT = Path(__file__).resolve().parents[1]
 DEMO = ROOT / "bags" / "demo"
-CHROMIUM = shutil.which("chromium") or shutil.which("chromium-browser")
-CHROMEDRIVER = shutil.which("chromedriver")
-
-webdriver = pytest.importorskip("selenium.webdriver", reason="selenium is not installed (requirements.txt)")
-if not (CHROMIUM and CHROMEDRIVER):
-    pytest.skip("no chromium + chromedriver: scripts/browser.sh installs Debian's (needs root and apt)",
-                allow_module_level=True)
+skip_module_without_browser()
 from selenium.webdriver.common.action_chains import ActionChains  # noqa: E402
 from selenium.webdriver.common.by import By  # noqa: E402
 from selenium.webdriver.support.ui import WebDriverWait  # noqa: E402
@@ -42,11 +37,7 @@ def server(tmp_path):
 
 @pytest.fixture
 def browser():
-    opts = webdriver.ChromeOptions()
-    opts.binary_location = CHROMIUM
-    for arg in ("--headless=new", "--no-sandbox", "--disable-gpu", "--disable-dev-shm-usage", "--window-size=1900,1000"):
-        opts.add_argument(arg)
-    drv = webdriver.Chrome(options=opts, service=webdriver.ChromeService(executable_path=CHROMEDRIVER))
+    drv = headless_chrome(1900, 1000)
     yield drv
     drv.quit()
 

@@ -1,17 +1,10 @@
 """report.html in a real headless Chromium: every plot is drawn, its traces span the plot, the frame is shown."""
-import shutil
-
 import cv2
 import numpy as np
 import pytest
+from browser import headless_chrome, skip_module_without_browser
 
-CHROMIUM = shutil.which("chromium") or shutil.which("chromium-browser")
-CHROMEDRIVER = shutil.which("chromedriver")
-
-webdriver = pytest.importorskip("selenium.webdriver", reason="selenium is not installed (requirements.txt)")
-if not (CHROMIUM and CHROMEDRIVER):
-    pytest.skip("no chromium + chromedriver: scripts/browser.sh installs Debian's (needs root and apt)",
-                allow_module_level=True)
+skip_module_without_browser()
 from selenium.webdriver.common.by import By  # noqa: E402
 
 
@@ -24,11 +17,7 @@ def page(tmp_path_factory):
     res = analyze_bag(ensure_session("ideal", duration_s=8.0, fps=30.0))
     path = tmp_path_factory.mktemp("report") / "report.html"
     write_report(res, path)
-    opts = webdriver.ChromeOptions()
-    opts.binary_location = CHROMIUM
-    for arg in ("--headless=new", "--no-sandbox", "--disable-gpu", "--disable-dev-shm-usage", "--window-size=1200,900"):
-        opts.add_argument(arg)
-    drv = webdriver.Chrome(options=opts, service=webdriver.ChromeService(executable_path=CHROMEDRIVER))
+    drv = headless_chrome(1200, 900)
     drv.get(path.as_uri())
     yield res, drv
     drv.quit()

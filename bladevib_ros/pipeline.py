@@ -360,13 +360,15 @@ def compensate(session: TrackedSession, params: DriftParams,
 def analyze_bag(bag_dir: str | Path, points_path: str | Path | None = None, params: PipelineParams | None = None,
                 progress: Callable[[int, int], None] | None = None, baseline: ModalResult | None = None,
                 camera_topics: tuple[str | None, str | None] = (None, None),
-                decoder: DecoderWorker | None = None) -> AnalysisResult:
-    """``bladevib analyze``'s whole pass; ``decoder``: see :func:`track_bag` (closed here in any case)."""
+                decoder: DecoderWorker | None = None, decoder_process: bool = True) -> AnalysisResult:
+    """``bladevib analyze``'s whole pass; ``decoder``, ``decoder_process``: see :func:`track_bag`
+    (``decoder`` is closed here in any case)."""
     with decoder or nullcontext():
         bag_dir = check_bag_dir(bag_dir)  # before the points: their default place is the bag
         points = load_points(points_path or bag_dir / "points.yaml")
         params = params or PipelineParams.from_file()
-        tracked = track_bag(bag_dir, points, params.tracker, progress, camera_topics=camera_topics, decoder=decoder)
+        tracked = track_bag(bag_dir, points, params.tracker, progress, decoder_process=decoder_process,
+                            camera_topics=camera_topics, decoder=decoder)
     return result_of(tracked, compensate(tracked, params.drift), params, baseline)
 
 

@@ -18,23 +18,19 @@ from pathlib import Path
 def analyze_inspection(bag: str, out_dir: str, params_path: str | None = None) -> dict:
     """Analyse ``bag`` into ``out_dir`` (displacement.csv, modal.json, report.html, run.json, ...).
 
-    The steps of :func:`~bladevib_ros.pipeline.analyze_bag`, with the frames decoded in this
-    process: a batch runs a worker per core, so a decoder process per analysis only competes for
-    the same cores, and handing frames over a pipe costs CPU.
+    :func:`~bladevib_ros.pipeline.analyze_bag` with the frames decoded in this process: a batch
+    runs a worker per core, so a decoder process per analysis only competes for the same cores,
+    and handing frames over a pipe costs CPU.
     """
     from bladevib_ros.commands.analyze import write_outputs
     from bladevib_ros.errors import InputError
-    from bladevib_ros.io.bag import check_bag_dir
-    from bladevib_ros.io.points import load_points
-    from bladevib_ros.pipeline import PipelineParams, compensate, result_of, track_bag
+    from bladevib_ros.pipeline import PipelineParams, analyze_bag
 
     start = time.perf_counter()
     worker = _worker_name()
     try:
-        bag_dir = check_bag_dir(Path(bag))
         params = PipelineParams.from_file(params_path)
-        tracked = track_bag(bag_dir, load_points(bag_dir / "points.yaml"), params.tracker, decoder_process=False)
-        write_outputs(result_of(tracked, compensate(tracked, params.drift), params), Path(out_dir))
+        write_outputs(analyze_bag(bag, params=params, decoder_process=False), Path(out_dir))
     except InputError as exc:
         return {"error": " ".join(str(exc).split()), "out_dir": out_dir, "worker": worker,
                 "elapsed_s": time.perf_counter() - start}

@@ -15,7 +15,7 @@ from rosbags.rosbag2 import Reader, StoragePlugin, Writer
 from rosbags.typesys import Stores, get_typestore
 
 from bladevib_ros.errors import InputError
-from bladevib_ros.io.images import ImageDecodeError, message_to_mono8
+from bladevib_ros.io.images import ImageDecodeError, message_to_mono8, stamp_to_ns
 
 TYPESTORE = get_typestore(Stores.ROS2_JAZZY)
 
@@ -31,10 +31,6 @@ MCAP_RECOVER_HINT = "if the recorder stopped mid-write, `mcap recover FILE.mcap 
 
 class BagError(InputError):
     """A bag directory that cannot be read as an inspection session."""
-
-
-def stamp_to_ns(stamp) -> int:
-    return int(stamp.sec) * 1_000_000_000 + int(stamp.nanosec)
 
 
 @dataclass

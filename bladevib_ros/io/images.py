@@ -1,4 +1,4 @@
-"""sensor_msgs Image / CompressedImage <-> numpy, without cv_bridge.
+"""sensor_msgs Image / CompressedImage <-> numpy, and header stamps in ns, without cv_bridge.
 
 Works on any object with the message's fields (rclpy messages and rosbags'
 deserialised dataclasses alike), so nodes and the offline path decode the
@@ -10,6 +10,12 @@ import cv2
 import numpy as np
 
 from bladevib_ros.errors import InputError
+
+
+def stamp_to_ns(stamp) -> int:
+    """A ``builtin_interfaces/Time`` (``sec``, ``nanosec``) in integer nanoseconds."""
+    return int(stamp.sec) * 1_000_000_000 + int(stamp.nanosec)
+
 
 _CHANNELS = {"mono8": (1, np.uint8), "mono16": (1, np.uint16), "bgr8": (3, np.uint8),
              "rgb8": (3, np.uint8), "bgra8": (4, np.uint8), "rgba8": (4, np.uint8)}

@@ -22,7 +22,7 @@ from std_msgs.msg import Header
 
 from bladevib_ros.core.modal_types import ModalResult
 from bladevib_ros.core.types import DisplacementFrame, TrackFrame
-from bladevib_ros.io.images import array_to_image_fields
+from bladevib_ros.io.images import array_to_image_fields, stamp_to_ns
 
 CDR_STAMP_END = 12  # CDR encapsulation (4 bytes) + Header.stamp (int32 sec, uint32 nanosec)
 
@@ -58,10 +58,6 @@ def _records(msg: PointCloud2, *dtypes: np.dtype) -> np.ndarray:
 
 
 # -- stamps --------------------------------------------------------------------------------
-def stamp_to_ns(stamp: Time) -> int:
-    return int(stamp.sec) * 1_000_000_000 + int(stamp.nanosec)
-
-
 def ns_to_stamp(stamp_ns: int) -> Time:
     return Time(sec=int(stamp_ns // 1_000_000_000), nanosec=int(stamp_ns % 1_000_000_000))
 

@@ -66,6 +66,7 @@ class PipelineParams:
 
 
 MEASURED = "measured"  # an axis of a blade point whose displacement is output
+ALONG_EDGE = "not observable (along an edge)"
 
 
 @dataclass
@@ -109,7 +110,7 @@ class AnalysisResult:
         """
         normal = self._edge_normals.get(point_id)
         axes = ("x", "y") if normal is None else (("x",) if abs(normal[0]) >= abs(normal[1]) else ("y",))
-        out = {a: MEASURED if a in axes else "not observable (along an edge)" for a in ("x", "y")}
+        out = {a: MEASURED if a in axes else ALONG_EDGE for a in ("x", "y")}
         for a in axes:
             r = self._drift_correlation.get((point_id, a))
             if r is not None and r >= DRIFT_CORRELATION_LIMIT:

@@ -14,7 +14,7 @@ import numpy as np
 from scipy import signal
 
 from bladevib_ros.io.run_json import point_quality, telemetry_summary
-from bladevib_ros.pipeline import AnalysisResult
+from bladevib_ros.pipeline import ALONG_EDGE, MEASURED, AnalysisResult
 from bladevib_ros.report.modeshapes import mode_shapes_html
 from bladevib_ros.report.svgplot import PALETTE, Axes, Trace, heatmap_png
 
@@ -189,9 +189,9 @@ def _points_quality(res: AnalysisResult) -> str:
     """Per point: how often tracked, the tracker's confidence, the displacement's noise, which axes are measured."""
     q = point_quality(res)
     rows = [[pid, e["role"], 100 * e["tracked_fraction"], e["mean_confidence"], e["noise_mm"],
-             ", ".join(a for a, v in (e["axes"] or {}).items() if v == "measured") or None]
+             ", ".join(a for a, v in (e["axes"] or {}).items() if v == MEASURED) or None]
             for pid, e in q.items()]
-    edge = [pid for pid, e in q.items() if e["axes"] and len([v for v in e["axes"].values() if v == "measured"]) == 1]
+    edge = [pid for pid, e in q.items() if e["axes"] and ALONG_EDGE in e["axes"].values()]
     text = ""
     if edge:
         text = (f'<p class="small">{", ".join(edge)} sit on an edge: the tracker measures them across the edge only '

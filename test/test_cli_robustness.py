@@ -243,7 +243,8 @@ def test_ctrl_c_ends_analyze_quietly(tmp_path):
 
     from faults import session
 
-    proc = subprocess.Popen(BLADEVIB + ["analyze", str(session()), "--out", str(tmp_path / "out")],
+    # the 9 s session: the 4 s one is analysed in under 3 s on a quiet machine, before the Ctrl-C
+    proc = subprocess.Popen(BLADEVIB + ["analyze", str(session(long=True)), "--out", str(tmp_path / "out")],
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True,
                             env=dict(os.environ))
     time.sleep(3.0)  # imports done, frames being decoded and tracked

@@ -2,7 +2,6 @@
 import json
 import os
 import sqlite3
-import time
 
 import pytest
 
@@ -77,13 +76,10 @@ def test_a_new_file_is_migrated_and_a_newer_one_refused(tmp_path):
         Catalogue(tmp_path / "junk.sqlite")
 
 
-def test_report_of_ten_thousand_inspections_is_quick_and_finds_the_damaged_blade(tmp_path):
+def test_report_of_ten_thousand_inspections_finds_the_damaged_blade(tmp_path):
     cat = synthetic_catalogue(tmp_path / "f.sqlite", n_turbines=334, inspections_per_blade=10)  # 10 020
-    start = time.process_time()  # CPU time: the wall time on 2 cores shared by a team is a lottery
-    doc = fleet_document(cat.report_rows(), tmp_path)
-    query_s = time.process_time() - start
+    doc = fleet_document(cat.report_rows(), tmp_path)  # its speed is `bladevib bench --only fleet`'s to judge
     assert doc["summary"]["inspections"] == 10_020
-    assert query_s <= 1.0, f"report query and alarms took {query_s:.2f} s of CPU"
     assert {(a["turbine"], a["blade"], a["mode"], a["kind"]) for a in doc["alarms"]} == \
         {("T0003", "B", 1, "sister"), ("T0003", "B", 1, "baseline")}
     a = doc["alarms"][0]

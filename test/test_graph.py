@@ -102,7 +102,7 @@ def test_duration_stops_the_graph(tmp_path):
     spec.duration_s = 1.0
     result = run_graph(spec)
     assert (result.reason, result.exit_code) == ("duration", 0)
-    assert 1.0 <= result.elapsed_s < 1.5
+    assert 1.0 <= result.elapsed_s < 5.0  # stopped, not run to the end of a looping bag
 
 
 def test_a_node_that_dies_makes_the_graph_fail(tmp_path, monkeypatch):

@@ -22,6 +22,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
+from sqlalchemy import text
 
 from bladevib_ros.fleet import alarms as al
 from bladevib_ros.fleet.catalogue import Catalogue
@@ -72,32 +73,40 @@ def turbine_trial(seed: int, duration_s: float, damage) -> dict:
             "sisters_flagged": [(b, c) for b, c in alarms["damaged"] if b != "C"]}
 
 
-def synthetic_catalogue(path: Path, n_turbines: int, inspections_per_blade: int,
+def synthetic_catalogue(db, n_turbines: int, inspections_per_blade: int,
                         damaged: tuple[str, str] = ("T0003", "B")) -> Catalogue:
-    """A catalogue written straight into SQLite: turbines × 3 blades × yearly inspections, three modes
-    each with σ = 0.2 %, ±0.05 % scatter; the last inspection of ``damaged`` 1 % low on mode 1."""
-    cat = Catalogue(path)
-    with cat.db:
-        cat.db.execute("INSERT INTO sites (id, name) VALUES (1, 'farm')")
-        ins_id = 0
-        for t in range(n_turbines):
-            cat.db.execute("INSERT INTO turbines (id, site_id, name) VALUES (?, 1, ?)", (t + 1, f"T{t:04d}"))
-            for k, blade in enumerate("ABC"):
-                blade_id = 3 * t + k + 1
-                cat.db.execute("INSERT INTO blades (id, turbine_id, name) VALUES (?, ?, ?)", (blade_id, t + 1, blade))
-                for year in range(inspections_per_blade):
-                    ins_id += 1
-                    cat.db.execute("INSERT INTO inspections (id, blade_id, bag, content_sha256, date, added_unix_s) "
-                                   "VALUES (?, ?, ?, ?, ?, 0)",
-                                   (ins_id, blade_id, f"/bags/{ins_id}", f"h{ins_id}", f"{2015 + year}-06-{1 + k:02d}"))
-                    cat.db.execute("INSERT INTO results (id, inspection_id, version, status, out_dir, analysed_unix_s) "
-                                   "VALUES (?, ?, '0.1.0', 'ok', ?, 0)", (ins_id, ins_id, f"/r/{ins_id}"))
-                    drop = 0.99 if (f"T{t:04d}", blade) == damaged and year == inspections_per_blade - 1 else 1.0
-                    jitter = 1 + 0.0005 * (((ins_id * 7919) % 11) - 5) / 5
-                    for number, f0 in enumerate((2.58, 11.36, 22.3), start=1):
-                        f = f0 * jitter * (drop if number == 1 else 1.0)
-                        cat.db.execute("INSERT INTO modes VALUES (?, ?, ?, ?, 0.01, 0.001, '[]')",
-                                       (ins_id, number, f, 0.002 * f))
+    """A catalogue (a path or URL) written straight into its tables: turbines × 3 blades × yearly inspections,
+    three modes each with σ = 0.2 %, ±0.05 % scatter; the last inspection of ``damaged`` 1 % low on mode 1."""
+    rows = {"turbines": [], "blades": [], "inspections": [], "results": [], "modes": []}
+    ins_id = 0
+    for t in range(n_turbines):
+        rows["turbines"].append({"id": t + 1, "name": f"T{t:04d}"})
+        for k, blade in enumerate("ABC"):
+            blade_id = 3 * t + k + 1
+            rows["blades"].append({"id": blade_id, "turbine_id": t + 1, "name": blade})
+            for year in range(inspections_per_blade):
+                ins_id += 1
+                rows["inspections"].append({"id": ins_id, "blade_id": blade_id, "bag": f"/bags/{ins_id}",
+                                            "sha": f"h{ins_id}", "date": f"{2015 + year}-06-{1 + k:02d}"})
+                rows["results"].append({"id": ins_id, "out_dir": f"/r/{ins_id}"})
+                drop = 0.99 if (f"T{t:04d}", blade) == damaged and year == inspections_per_blade - 1 else 1.0
+                jitter = 1 + 0.0005 * (((ins_id * 7919) % 11) - 5) / 5
+                for number, f0 in enumerate((2.58, 11.36, 22.3), start=1):
+                    f = f0 * jitter * (drop if number == 1 else 1.0)
+                    rows["modes"].append({"r": ins_id, "k": number, "f": f, "f_std": 0.002 * f})
+    insert = {"turbines": "INSERT INTO turbines (id, site_id, name) VALUES (:id, 1, :name)",
+              "blades": "INSERT INTO blades (id, turbine_id, name) VALUES (:id, :turbine_id, :name)",
+              "inspections": "INSERT INTO inspections (id, blade_id, bag, content_sha256, date, added_unix_s) "
+                             "VALUES (:id, :blade_id, :bag, :sha, :date, 0)",
+              "results": "INSERT INTO results (id, inspection_id, version, status, out_dir, analysed_unix_s) "
+                         "VALUES (:id, :id, '0.1.0', 'ok', :out_dir, 0)",
+              "modes": "INSERT INTO modes (result_id, number, frequency_hz, frequency_std_hz, damping_ratio, "
+                       "damping_std, flags) VALUES (:r, :k, :f, :f_std, 0.01, 0.001, '[]')"}
+    cat = Catalogue(db)
+    with cat.transaction() as conn:
+        conn.execute(text("INSERT INTO sites (id, name) VALUES (1, 'farm')"))
+        for table, sql in insert.items():
+            conn.execute(text(sql), rows[table])
     return cat
 
 

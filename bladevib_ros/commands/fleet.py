@@ -5,6 +5,7 @@ Dask is imported by ``fleet analyze`` only.
 from __future__ import annotations
 
 import datetime as dt
+import math
 import sys
 from pathlib import Path
 
@@ -21,13 +22,18 @@ def configure(parser) -> None:
     add.add_argument("--site", default="default", help="wind farm of the turbine (default: default)")
     add.add_argument("--drone", help="drone used (free text)")
     add.add_argument("--camera", help="camera used (free text)")
+    add.add_argument("--temperature-c", type=float, metavar="DEG_C",
+                     help="air temperature during the flight (°C); alarms correct frequencies for it")
+    add.add_argument("--blade-azimuth-deg", type=float, metavar="DEG",
+                     help="the parked blade's azimuth (0 = pointing up, 180 = down); alarms correct for it")
     analyze = sub.add_parser("analyze", help="analyse every inspection not yet analysed with this version, on Dask")
     analyze.add_argument("--scheduler", metavar="tcp://HOST:PORT",
                          help="Dask scheduler of a cluster (default: a local cluster on this machine)")
     analyze.add_argument("--workers", type=int, help="local worker processes (default: one per core)")
     analyze.add_argument("--results", type=Path,
-                         help="folder of the per-inspection outputs (default: fleet_results/ beside the catalogue); "
-                              "on a cluster it must be on storage every worker sees")
+                         help="folder of the per-inspection outputs (default: fleet_results/ beside an SQLite "
+                              "catalogue, else in the working folder); on a cluster it must be on storage every "
+                              "worker sees")
     analyze.add_argument("--params", help="ROS 2 parameter file of the graph (default: config/graph.yaml)")
     analyze.add_argument("--retry-failed", action="store_true", help="analyse again the inspections that failed")
     report = sub.add_parser("report", help="write fleet.html and fleet.json")
@@ -35,15 +41,15 @@ def configure(parser) -> None:
     from bladevib_ros.fleet.catalogue import DEFAULT_DB
 
     for p in (add, analyze, report):
-        p.add_argument("--db", default=DEFAULT_DB, help=f"catalogue file (default: ./{DEFAULT_DB})")
+        p.add_argument("--db", default=DEFAULT_DB, metavar="PATH|URL",
+                       help=f"catalogue: an SQLite file (default: ./{DEFAULT_DB}) or an SQLAlchemy URL such as "
+                            "postgresql://USER@HOST/DB")
 
 
 def _existing(db: str):
     from bladevib_ros.fleet.catalogue import Catalogue
 
-    if not Path(db.removeprefix("sqlite:///")).is_file():
-        raise InputError(f"no catalogue at {db} (bladevib fleet add creates it)")
-    return Catalogue(db)
+    return Catalogue(db, create=False)
 
 
 def _add(args) -> int:
@@ -55,6 +61,10 @@ def _add(args) -> int:
             dt.date.fromisoformat(args.date)
         except ValueError:
             raise InputError(f"--date {args.date}: not a date YYYY-MM-DD") from None
+    if args.temperature_c is not None and not -60.0 <= args.temperature_c <= 60.0:
+        raise InputError(f"--temperature-c {args.temperature_c:g}: not an air temperature (-60 to 60 °C)")
+    if args.blade_azimuth_deg is not None and not math.isfinite(args.blade_azimuth_deg):
+        raise InputError("--blade-azimuth-deg: give a finite angle in degrees")
     for name, value in (("--turbine", args.turbine), ("--blade", args.blade)):
         if not value.strip() or "/" in value:
             raise InputError(f"{name} {value!r}: give a non-empty name without '/'")
@@ -62,7 +72,9 @@ def _add(args) -> int:
     with Catalogue(args.db) as cat:
         for bag in bags:
             date = args.date or bag_date(bag)
-            ins_id, new = cat.add_inspection(bag, args.turbine, args.blade, date, args.site, args.drone, args.camera)
+            ins_id, new = cat.add_inspection(bag, args.turbine, args.blade, date, args.site, args.drone, args.camera,
+                                             temperature_c=args.temperature_c,
+                                             blade_azimuth_deg=args.blade_azimuth_deg)
             state = "added" if new else "already in the catalogue"
             print(f"fleet add: {args.turbine}/{args.blade} {date} {bag}: {state} (inspection {ins_id})")
     return 0
@@ -77,7 +89,7 @@ def _analyze(args) -> int:
     if args.scheduler and not args.scheduler.startswith(("tcp://", "tls://", "inproc://", "ucx://")):
         raise InputError(f"--scheduler {args.scheduler}: give an address such as tcp://HOST:8786")
     with _existing(args.db) as cat:
-        results = args.results or cat.path.resolve().parent / "fleet_results"
+        results = args.results or cat.folder / "fleet_results"
         pending = len(cat.pending(__version__, args.retry_failed))
         if not pending:
             print(f"fleet analyze: nothing to do, every inspection has a result of version {__version__}")

@@ -21,18 +21,19 @@ CAMPAIGN_DAYS = 60
 
 
 def _mode(row: tuple) -> dict:
-    f, f_std, zeta, zeta_std, flags = row[10:15]
+    f, f_std, zeta, zeta_std, flags = row[12:17]
     return {"frequency_hz": f, "frequency_std_hz": f_std, "damping_ratio": zeta, "damping_std": zeta_std,
             "flags": [] if flags == "[]" else json.loads(flags)}
 
 
 def _inspection(rows: list[tuple], up: str) -> dict:
     """One inspection's entry; ``up`` leads from the report folder to ``/`` (links stay relative)."""
-    _, _, ins_id, date, bag, version, result_dir, status, error = rows[0][:9]
+    _, _, ins_id, date, bag, version, result_dir, status, error, temperature_c, azimuth_deg = rows[0][:11]
     report = up + result_dir.lstrip("/") + "/report.html" if result_dir and status == "ok" else None
-    modes = [_mode(r) for r in rows if r[9] is not None]
+    modes = [_mode(r) for r in rows if r[11] is not None]
     return {"id": ins_id, "date": date, "bag": bag, "version": version, "status": status or "pending",
-            "error": error, "report": report, "modes": modes}
+            "error": error, "report": report, "temperature_c": temperature_c, "blade_azimuth_deg": azimuth_deg,
+            "modes": modes}
 
 
 def _estimates(ins: dict) -> list[al.ModeEstimate]:

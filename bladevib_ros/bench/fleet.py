@@ -4,6 +4,7 @@
   of 1 and 2 workers (wall time per batch);
 - alarms: simulated three-blade turbines, healthy and with blade C's first frequency
   1 % lower (:mod:`bladevib_ros.sim.damage`), compared by :mod:`bladevib_ros.fleet.alarms`;
+- conditions: a blade's baseline over seasons of −5…27 °C, raw and temperature-corrected;
 - report: the fleet document of a synthetic catalogue of 10 020 inspections.
 
 ``python -m bladevib_ros.bench.fleet [--quick]`` writes docs/bench/fleet.md.
@@ -38,17 +39,21 @@ def one_percent_damage():
     return Damage(0.2, stiffness_loss_for_drop(1.0, 0.2, 0.05))
 
 
-def identified_modes(seed: int, duration_s: float, damage=None, scene: str = "ideal") -> list[al.ModeEstimate]:
-    """A simulated blade's modes as the analysis identifies them from its points' displacement."""
+def identified_modes(seed: int, duration_s: float, damage=None, scene: str = "ideal",
+                     temperature_c: float | None = None) -> list[al.ModeEstimate]:
+    """A simulated blade's modes as the analysis identifies them from its points' displacement
+    (at ``temperature_c``, :func:`~bladevib_ros.sim.damage.at_temperature`, when given)."""
     from bladevib_ros.core.modal import identify_record
     from bladevib_ros.pipeline import PipelineParams
-    from bladevib_ros.sim.damage import damaged_scene
+    from bladevib_ros.sim.damage import at_temperature, damaged_scene
     from bladevib_ros.sim.dynamics import ModalResponse
     from bladevib_ros.sim.scene import load_scene
 
     s = load_scene(scene, seed=seed, duration_s=duration_s)
     if damage is not None:
         s = damaged_scene(s, damage)
+    if temperature_c is not None:
+        s = at_temperature(s, temperature_c)
     rng = np.random.default_rng([seed, 99])
     response = ModalResponse(s["modes"], s["excitation"], duration_s, rng)
     t_s = np.arange(int(duration_s * s["fps"])) / s["fps"]
@@ -71,6 +76,46 @@ def turbine_trial(seed: int, duration_s: float, damage) -> dict:
     return {"false": alarms["healthy"], "damaged": alarms["damaged"], "c1": c1,
             "flagged": any(b == "C" and c.mode == 1 for b, c in alarms["damaged"]),
             "sisters_flagged": [(b, c) for b, c in alarms["damaged"] if b != "C"]}
+
+
+#: one blade's history: one inspection a year at these air temperatures (°C), then one more at ``COLD_C``
+SEASONS_C = (22.0, 3.0, 15.0, -2.0, 27.0, 9.0, 18.0, 6.0)
+COLD_C = -5.0
+
+
+def blade_catalogue(db, inspections: list[list[al.ModeEstimate]], temperatures_c) -> Catalogue:
+    """A catalogue of one blade (T0/A), one inspection a year from 2017 with these modes, at these
+    temperatures (None: not recorded)."""
+    cat = Catalogue(db)
+    for k, (modes, temperature_c) in enumerate(zip(inspections, temperatures_c)):
+        ins, _ = cat.add_inspection(Path(f"/bags/{k}"), "T0", "A", f"{2017 + k}-06-01", sha256=f"h{k}",
+                                    temperature_c=temperature_c)
+        modal = {"modes": [{"frequency_hz": m.frequency_hz, "frequency_std_hz": m.std_hz, "flags": list(m.flags)}
+                           for m in modes]}
+        cat.store_result(ins, "0.1.0", {"error": None, "out_dir": f"/r/{k}", "modal": modal})
+    return cat
+
+
+def latest_baseline(cat: Catalogue, folder: Path) -> dict:
+    """Mode 1 of the blade's latest inspection against its baseline, from the fleet document."""
+    from bladevib_ros.fleet.report import fleet_document
+
+    blade = fleet_document(cat.report_rows(), folder)["turbines"][0]["blades"][0]
+    return next(c for c in blade["inspections"][-1]["baseline"] if c["mode"] == 1)
+
+
+def seasonal_trial(seed: int, duration_s: float, damage, folder: Path) -> dict[str, dict]:
+    """A blade identified at the ``SEASONS_C`` temperatures, then at ``COLD_C`` healthy and (the same
+    record) damaged: mode 1 of the latest against the baseline, temperature-corrected and raw."""
+    history = [identified_modes(100 * seed + k, duration_s, temperature_c=t) for k, t in enumerate(SEASONS_C)]
+    out = {}
+    for case, hurt in (("healthy", None), ("damaged", damage)):
+        latest = identified_modes(100 * seed + 50, duration_s, hurt, temperature_c=COLD_C)
+        db = folder / f"seasons-{seed}-{case}.sqlite"
+        db.unlink(missing_ok=True)
+        with blade_catalogue(db, history + [latest], SEASONS_C + (COLD_C,)) as cat:
+            out[case] = latest_baseline(cat, folder)
+    return out
 
 
 def synthetic_catalogue(db, n_turbines: int, inspections_per_blade: int,
@@ -129,6 +174,39 @@ def bench_alarms(seeds: int, durations_s: tuple[float, ...]) -> str:
             "| record (s) | damaged blade flagged on mode 1 | its median change (%) | its z: median (min … max) | "
             "alarms on its healthy sisters | alarms in the healthy turbines (any mode) |\n|---|---|---|---|---|---|\n"
             + "\n".join(rows) + "\n")
+
+
+def bench_conditions(seeds: int, duration_s: float) -> str:
+    from bladevib_ros.sim.damage import MODULUS_PER_C, REFERENCE_C
+
+    damage = one_percent_damage()
+    with tempfile.TemporaryDirectory() as tmp:
+        trials = [seasonal_trial(seed, duration_s, damage, Path(tmp)) for seed in range(seeds)]
+
+    def raw_alarm(c: dict) -> bool:
+        return abs(c["raw"]["sigma"]) >= al.Z_ALARM and abs(c["raw"]["change_pct"]) >= al.MIN_CHANGE_PCT
+
+    rows = []
+    for case in ("healthy", "damaged"):
+        cs = [t[case] for t in trials]
+        z = [c["sigma"] for c in cs]
+        rows.append(f"| {case} | {np.median([c['raw']['change_pct'] for c in cs]):+.2f} | "
+                    f"{np.median([c['raw']['sigma'] for c in cs]):+.1f} | {sum(map(raw_alarm, cs))}/{seeds} | "
+                    f"{np.median([c['change_pct'] for c in cs]):+.2f} | {np.median(z):+.1f} ({min(z):+.1f} … "
+                    f"{max(z):+.1f}) | {sum(c['alarm'] for c in cs)}/{seeds} |")
+    seasons = ", ".join(f"{t:g}" for t in SEASONS_C)
+    modulus = [1 - MODULUS_PER_C * (t - REFERENCE_C) for t in (SEASONS_C[0], COLD_C)]
+    return ("## Alarms under temperature: a blade's baseline over the seasons\n\n"
+            f"One blade inspected once a year at {seasons} °C (the first is the baseline), then once more at "
+            f"{COLD_C:g} °C, healthy and — the same record — with the 1 % damage above. Temperature alone: the "
+            f"laminate's modulus falls {100 * MODULUS_PER_C:g} %/°C (`sim.damage.at_temperature`, frequencies × "
+            f"√(1 − α (T − {REFERENCE_C:g} °C))), so {SEASONS_C[0]:g} → {COLD_C:g} °C raises every frequency by "
+            f"{100 * (np.sqrt(modulus[1] / modulus[0]) - 1):.2f} %. "
+            f"Each record {duration_s:g} s identified as above; `fleet report`'s baseline comparison of mode 1, raw "
+            "and corrected by the blade's regression of frequency on temperature over its earlier inspections "
+            f"(`fleet.conditions`), {seeds} seeds.\n\n"
+            "| latest inspection | raw change (%) | raw z | raw alarms | corrected change (%) | corrected z: median "
+            "(min … max) | corrected alarms |\n|---|---|---|---|---|---|---|\n" + "\n".join(rows) + "\n")
 
 
 def bench_report() -> str:
@@ -224,12 +302,13 @@ def bench_throughput(n_sessions: int, repeats: int) -> str:
             f"back-to-back pairs: **{ratio[0]:.2f}×** on the command, **{ratio[1]:.2f}×** on the batch.\n")
 
 
-PARTS = ("report", "alarms", "throughput")
+PARTS = ("report", "alarms", "conditions", "throughput")
 
 
 def run(quick: bool, parts=PARTS) -> str:
     bench = {"report": bench_report,
              "alarms": lambda: bench_alarms(3 if quick else 10, (480.0,) if quick else (240.0, 480.0)),
+             "conditions": lambda: bench_conditions(2 if quick else 10, 480.0),
              "throughput": lambda: bench_throughput(4 if quick else 8, 1 if quick else 3)}
     return "\n".join(bench[p]() for p in parts)
 

@@ -157,8 +157,10 @@ def _report(args) -> int:
     print(f"fleet report: {s['turbines']} turbines, {s['blades']} blades, {s['inspections']} inspections "
           f"({s['analysed']} analysed, {s['failed']} failed); {s['alarms']} alarms")
     for a in doc["alarms"]:
+        raw = (f"; corrected for {', '.join(a['corrected_for'])}, as measured {a['raw']['change_pct']:+.2f} % "
+               f"({a['raw']['sigma']:+.1f} σ)") if "raw" in a else ""
         print(f"fleet report: ALARM {a['kind']} {a['turbine']}/{a['blade']} mode {a['mode']}: "
-              f"{a['change_pct']:+.2f} % ({a['sigma']:+.1f} σ) on {a['date']} against {a['reference']}")
+              f"{a['change_pct']:+.2f} % ({a['sigma']:+.1f} σ) on {a['date']} against {a['reference']}{raw}")
     print("fleet report: wrote " + ", ".join(str(p) for p in out.written))
     return 0
 

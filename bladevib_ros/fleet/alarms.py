@@ -31,12 +31,15 @@ class ModeEstimate:
 
     ``σ`` is the mode's ``frequency_std_hz`` from modal.json (or its ``frequency_cov`` × f when
     larger: the spread over the sliding windows), or ``DEFAULT_REL_STD`` × f when the
-    identification gave none.
+    identification gave none. A mode corrected for its inspection's conditions
+    (:mod:`bladevib_ros.fleet.conditions`) keeps the measured one as ``raw``.
     """
 
     frequency_hz: float
     std_hz: float
     flags: tuple[str, ...] = ()
+    raw: ModeEstimate | None = None
+    corrected_for: tuple[str, ...] = ()
 
     @classmethod
     def from_modal(cls, mode: dict) -> ModeEstimate:
@@ -54,7 +57,8 @@ class ModeEstimate:
 
 @dataclass(frozen=True)
 class Comparison:
-    """A mode's frequency against a reference: change in % and in σ."""
+    """A mode's frequency against a reference: change in % and in σ (of the corrected frequencies
+    when either was corrected for conditions; ``raw`` is then the comparison as measured)."""
 
     mode: int  # 1-based number of the mode in the reference
     frequency_hz: float
@@ -62,6 +66,12 @@ class Comparison:
     change_pct: float
     sigma: float
     consistent: bool = True  # False: a blade above one sister and below another is no outlier
+    raw: Comparison | None = None
+    corrected_for: tuple[str, ...] = ()
+
+    @property
+    def measured_hz(self) -> float:
+        return (self.raw or self).frequency_hz
 
     def alarming(self, z_alarm: float = Z_ALARM, min_change_pct: float = MIN_CHANGE_PCT) -> bool:
         return self.consistent and abs(self.sigma) >= z_alarm and abs(self.change_pct) >= min_change_pct
@@ -83,10 +93,20 @@ class Alarm:
         c = self.comparison
         return {"turbine": self.turbine, "blade": self.blade, "mode": c.mode, "change_pct": round(c.change_pct, 4),
                 "sigma": round(c.sigma, 3), "kind": self.kind, "frequency_hz": c.frequency_hz,
-                "reference_hz": c.reference_hz, "date": self.date, "reference": self.reference, "report": self.report}
+                "reference_hz": c.reference_hz, "date": self.date, "reference": self.reference, "report": self.report,
+                **raw_fields(c)}
 
 
-def _nearest(f_hz: float, modes: Sequence[ModeEstimate]) -> ModeEstimate | None:
+def raw_fields(c: Comparison) -> dict:
+    """fleet.json's fields of a corrected comparison: for what, and the comparison as measured."""
+    if c.raw is None:
+        return {}
+    return {"corrected_for": list(c.corrected_for), "raw": {"frequency_hz": c.raw.frequency_hz,
+            "reference_hz": c.raw.reference_hz, "change_pct": round(c.raw.change_pct, 4),
+            "sigma": round(c.raw.sigma, 3)}}
+
+
+def nearest(f_hz: float, modes: Sequence[ModeEstimate]) -> ModeEstimate | None:
     """The trusted mode of ``modes`` nearest to ``f_hz`` within ``MATCH_REL``, else None."""
     best, gap = None, MATCH_REL * f_hz
     for m in modes:  # a loop, not min(): the fleet report runs this ~10^5 times
@@ -97,7 +117,16 @@ def _nearest(f_hz: float, modes: Sequence[ModeEstimate]) -> ModeEstimate | None:
 
 
 def compare(mode: ModeEstimate, references: Sequence[ModeEstimate], number: int) -> Comparison:
-    """``mode`` against the mean of ``references`` (the same mode elsewhere), in % and in σ."""
+    """``mode`` against the mean of ``references`` (the same mode elsewhere), in % and in σ; with
+    ``raw`` the same of the measured frequencies when any was corrected for conditions."""
+    c = _compare(mode, references, number)
+    if mode.raw is None and all(r.raw is None for r in references):
+        return c
+    names = tuple(sorted(set(mode.corrected_for).union(*(r.corrected_for for r in references))))
+    return replace(c, raw=_compare(mode.raw or mode, [r.raw or r for r in references], number), corrected_for=names)
+
+
+def _compare(mode: ModeEstimate, references: Sequence[ModeEstimate], number: int) -> Comparison:
     n = len(references)
     ref_hz = sum(r.frequency_hz for r in references) / n
     var = mode.std_hz ** 2 + sum(r.std_hz ** 2 for r in references) / n ** 2
@@ -114,10 +143,10 @@ def against_sisters(mode: ModeEstimate, sisters: Sequence[ModeEstimate], number:
     alarm, not three (its sisters differ from it, but not from each other).
     """
     pairs = [compare(mode, [s], number) for s in sisters]
-    nearest = min(pairs, key=lambda c: abs(c.sigma))
+    closest = min(pairs, key=lambda c: abs(c.sigma))
     if len({c.sigma > 0 for c in pairs}) > 1:
-        return replace(nearest, consistent=False)
-    return nearest
+        return replace(closest, consistent=False)
+    return closest
 
 
 def sister_comparisons(blades: dict[str, Sequence[ModeEstimate]]) -> dict[str, list[Comparison]]:
@@ -130,8 +159,8 @@ def sister_comparisons(blades: dict[str, Sequence[ModeEstimate]]) -> dict[str, l
     out: dict[str, list[Comparison]] = {b: [] for b in blades}
     if len(blades) < 2:
         return out
-    for number, f_ref in enumerate(_reference_modes(blades), start=1):
-        found = {b: _nearest(f_ref, modes) for b, modes in blades.items()}
+    for number, f_ref in enumerate(reference_modes(blades), start=1):
+        found = {b: nearest(f_ref, modes) for b, modes in blades.items()}
         for b, mine in found.items():
             sisters = [m for s, m in found.items() if s != b and m is not None]
             if mine is not None and sisters:
@@ -139,14 +168,14 @@ def sister_comparisons(blades: dict[str, Sequence[ModeEstimate]]) -> dict[str, l
     return out
 
 
-def _reference_modes(blades: dict[str, Sequence[ModeEstimate]]) -> list[float]:
+def reference_modes(blades: dict[str, Sequence[ModeEstimate]]) -> list[float]:
     """Frequencies of the modes the blades share: for each mode of any blade, the median of the
     blades' nearest modes, merged when within ``MATCH_REL``."""
     seen: list[float] = []
     for f in sorted(m.frequency_hz for modes in blades.values() for m in modes if m.trusted):
         if seen and f - seen[-1] <= MATCH_REL * seen[-1]:
             continue
-        near = sorted(n.frequency_hz for modes in blades.values() if (n := _nearest(f, modes)) is not None)
+        near = sorted(n.frequency_hz for modes in blades.values() if (n := nearest(f, modes)) is not None)
         seen.append(near[len(near) // 2])
     return seen
 
@@ -156,7 +185,7 @@ def baseline_comparisons(current: Sequence[ModeEstimate], baseline: Sequence[Mod
     ref = [m for m in sorted(baseline, key=lambda m: m.frequency_hz) if m.trusted]
     out = []
     for number, base in enumerate(ref, start=1):
-        mine = _nearest(base.frequency_hz, current)
+        mine = nearest(base.frequency_hz, current)
         if mine is not None:
             out.append(compare(mine, [base], number))
     return out

@@ -26,16 +26,26 @@ def _link(report: str | None, text: str) -> str:
     return f'<a href="{escape(report)}">{escape(text)}</a>' if report else escape(text)
 
 
+def _raw(c: dict) -> str:
+    """A corrected comparison's measured change, for a cell."""
+    if "raw" not in c:
+        return ""
+    names = ", ".join(n.replace("_c", "").replace("cos_", "") for n in c["corrected_for"])
+    return f"{c['raw']['change_pct']:+.2f} % · {c['raw']['sigma']:+.1f} σ <span class=muted>({escape(names)})</span>"
+
+
 def _alarms(doc: dict) -> str:
     if not doc["alarms"]:
         return '<p class="ok">No alarm.</p>'
     head = "<tr><th class=l>turbine</th><th class=l>blade</th><th>mode</th><th>f (Hz)</th><th>reference (Hz)</th>" \
-           "<th>change %</th><th>σ</th><th class=l>kind</th><th class=l>against</th><th class=l>report</th></tr>"
+           "<th>change %</th><th>σ</th><th class=l>as measured, before correction</th><th class=l>kind</th>" \
+           "<th class=l>against</th><th class=l>report</th></tr>"
     rows = "".join(
         f"<tr class=alarm><td class=l>{escape(a['turbine'])}</td><td class=l>{escape(a['blade'])}</td><td>{a['mode']}</td>"
         f"<td>{a['frequency_hz']:.3f}</td><td>{a['reference_hz']:.3f}</td><td>{a['change_pct']:+.2f}</td>"
-        f"<td>{a['sigma']:+.1f}</td><td class=l>{a['kind']}</td><td class=l>{escape(a['reference'])}</td>"
-        f"<td class=l>{_link(a['report'], a['date'])}</td></tr>" for a in doc["alarms"])
+        f"<td>{a['sigma']:+.1f}</td><td class=l>{_raw(a)}</td><td class=l>{a['kind']}</td>"
+        f"<td class=l>{escape(a['reference'])}</td><td class=l>{_link(a['report'], a['date'])}</td></tr>"
+        for a in doc["alarms"])
     return f"<table>{head}{rows}</table>"
 
 
@@ -52,7 +62,7 @@ def _rows_by_mode(blade: dict, latest: dict | None) -> dict[int, tuple[dict, dic
     if not comps:
         return {k + 1: (m, None) for k, m in enumerate(latest["modes"])}
     by_f = {m["frequency_hz"]: m for m in latest["modes"]}
-    return {c["mode"]: (by_f[c["frequency_hz"]], c) for c in comps if c["frequency_hz"] in by_f}
+    return {c["mode"]: (by_f[c["measured_hz"]], c) for c in comps if c["measured_hz"] in by_f}
 
 
 def _cell(entry: tuple[dict, dict | None] | None) -> str:
@@ -97,14 +107,19 @@ def _spark(values: list[float]) -> str:
 def _history(blade: dict) -> str:
     ins = blade["inspections"]
     first = [i["modes"][0]["frequency_hz"] for i in ins if i["modes"]]
-    head = "<tr><th class=l>date</th><th class=l>status</th><th class=l>modes (Hz ± σ)</th><th class=l>against baseline</th><th class=l>version</th></tr>"
+    head = "<tr><th class=l>date</th><th class=l>conditions</th><th class=l>status</th><th class=l>modes (Hz ± σ)</th><th class=l>against baseline</th><th class=l>version</th></tr>"
     rows = []
     for i in reversed(ins):
         modes = ", ".join(f"{m['frequency_hz']:.3f} ± {_f(m['frequency_std_hz'])}" for m in i["modes"])
         base = ", ".join(f"{'<b>' * c['alarm']}{c['mode']}: {c['change_pct']:+.2f} % ({c['sigma']:+.1f} σ){'</b>' * c['alarm']}"
+                         + (f" <span class=muted>[raw {c['raw']['change_pct']:+.2f} %]</span>" if "raw" in c else "")
                          for c in i.get("baseline", []))
+        conditions = " · ".join(f"{v:g} {unit}" for v, unit in ((i.get("temperature_c"), "°C"),
+                                                                  (i.get("blade_azimuth_deg"), "° azimuth"))
+                                if v is not None)
         status = i["status"] if i["status"] != "failed" else f'<span class=bad>failed</span>: {escape(i["error"] or "")}'
-        rows.append(f"<tr><td class=l>{_link(i['report'], i['date'])}</td><td class=l>{status}</td>"
+        rows.append(f"<tr><td class=l>{_link(i['report'], i['date'])}</td><td class=l>{conditions}</td>"
+                    f"<td class=l>{status}</td>"
                     f"<td class=l>{modes}</td><td class=l>{base or ('baseline' if i['modes'] else '')}</td>"
                     f"<td class=l>{escape(i['version'] or '')}</td></tr>")
     rng = f", mode 1 {min(first):.3f}–{max(first):.3f} Hz" if first else ""
@@ -118,7 +133,10 @@ def write_fleet_html(doc: dict, path: Path) -> None:
     summary = (f"<p>{s['turbines']} turbines, {s['blades']} blades, {s['inspections']} inspections "
                f"({s['analysed']} analysed, {s['failed']} failed). <b>{s['alarms']} alarms</b>: a frequency "
                f"≥ {crit['sigma']:g} σ and ≥ {crit['min_change_pct']:g} % away from its sisters' or its baseline "
-               f"(σ: the identified frequency_std_hz, {100 * crit['default_rel_std']:g} % of f where none).</p>")
+               f"(σ: the identified frequency_std_hz, {100 * crit['default_rel_std']:g} % of f where none). Where "
+               "inspections record the temperature or the blade's azimuth, frequencies are compared as at the "
+               "reference's conditions, by each blade's linear fit over its earlier inspections; the change as "
+               "measured is shown beside.</p>")
     alarmed: dict[str, set[str]] = {}
     for a in doc["alarms"]:
         alarmed.setdefault(a["turbine"], set()).add(a["blade"])

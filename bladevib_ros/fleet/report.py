@@ -6,6 +6,9 @@ blades → inspections (newest result of each) and runs the comparisons of
 its first (the baseline), and each blade's latest inspection against its
 sisters' latest ones when they are of the same campaign (within
 ``CAMPAIGN_DAYS``). Alarms come from the latest inspection of each blade.
+Where inspections record temperature or blade azimuth, frequencies are first
+corrected for them by each blade's fits over its earlier inspections
+(:mod:`bladevib_ros.fleet.conditions`).
 """
 from __future__ import annotations
 
@@ -16,6 +19,7 @@ from itertools import groupby
 from pathlib import Path
 
 from bladevib_ros.fleet import alarms as al
+from bladevib_ros.fleet import conditions as cond
 
 CAMPAIGN_DAYS = 60
 
@@ -41,27 +45,36 @@ def _estimates(ins: dict) -> list[al.ModeEstimate]:
 
 
 def _comparisons(cs: list[al.Comparison]) -> list[dict]:
-    return [{"mode": c.mode, "frequency_hz": c.frequency_hz, "reference_hz": c.reference_hz,
-             "change_pct": round(c.change_pct, 4), "sigma": round(c.sigma, 3), "alarm": c.alarming()} for c in cs]
+    return [{"mode": c.mode, "frequency_hz": c.frequency_hz, "measured_hz": c.measured_hz,
+             "reference_hz": c.reference_hz, "change_pct": round(c.change_pct, 4), "sigma": round(c.sigma, 3),
+             "alarm": c.alarming(), **al.raw_fields(c)} for c in cs]
 
 
-def _baseline(turbine: str, blade: dict, alarms: list[al.Alarm]) -> None:
+def _baseline(turbine: str, blade: dict, alarms: list[al.Alarm]) -> list[cond.ConditionFit]:
+    """Every later inspection against the first; the blade's condition fits (over all but its latest)."""
     analysed = [(i, _estimates(i)) for i in blade["inspections"] if i["modes"]]
     if not analysed:
-        return
+        return []
     base, base_modes = analysed[0]
+    x_base, x_latest = cond.conditions_of(base), cond.conditions_of(analysed[-1][0])
+    # the latest inspection is the one judged: its own frequencies stay out of the fit
+    fits = cond.fit_blade([(m, cond.conditions_of(i)) for i, m in analysed[:-1]], sorted(x_latest))
     blade["baseline"] = {"date": base["date"], "inspection": base["id"]}
+    if fits:
+        blade["conditions"] = [f.to_dict() for f in fits]
     comparisons = []
     for ins, mine in analysed[1:]:
+        mine = cond.correct_modes(mine, fits, cond.conditions_of(ins), x_base)
         comparisons = al.baseline_comparisons(mine, base_modes)
         ins["baseline"] = _comparisons(comparisons)
     latest = analysed[-1][0]
     for c in al.alarms_of(comparisons):  # the latest inspection's, when there is a later one
         alarms.append(al.Alarm(turbine, blade["id"], "baseline", c, latest["date"], latest["report"],
                                f"baseline of {base['date']}"))
+    return fits
 
 
-def _sisters(turbine: dict, alarms: list[al.Alarm]) -> None:
+def _sisters(turbine: dict, fits: dict[str, list[cond.ConditionFit]], alarms: list[al.Alarm]) -> None:
     latest = {b["id"]: next((i for i in reversed(b["inspections"]) if i["modes"]), None) for b in turbine["blades"]}
     latest = {b: i for b, i in latest.items() if i is not None}
     if len(latest) < 2:
@@ -69,7 +82,12 @@ def _sisters(turbine: dict, alarms: list[al.Alarm]) -> None:
     newest = max(dt.date.fromisoformat(i["date"]) for i in latest.values())
     campaign = {b: i for b, i in latest.items()
                 if (newest - dt.date.fromisoformat(i["date"])).days <= CAMPAIGN_DAYS}
-    by_blade = al.sister_comparisons({b: _estimates(i) for b, i in campaign.items()})
+    x = {b: cond.conditions_of(i) for b, i in campaign.items()}
+    # every blade at the campaign's mean conditions (of those all its blades recorded)
+    shared = set.intersection(*(set(v) for v in x.values())) if x else set()
+    x_ref = {n: sum(v[n] for v in x.values()) / len(x) for n in shared}
+    by_blade = al.sister_comparisons({b: cond.correct_modes(_estimates(i), fits.get(b, []), x[b], x_ref)
+                                      for b, i in campaign.items()})
     for blade in turbine["blades"]:
         cs = by_blade.get(blade["id"])
         if cs is None:
@@ -91,12 +109,13 @@ def fleet_document(rows, out_dir: Path) -> dict:
     up = os.path.relpath("/", Path(out_dir).resolve()).rstrip("/") + "/"
     for turbine, t_rows in groupby(rows, key=lambda r: r[0]):
         t = {"id": turbine, "blades": []}
+        fits = {}
         for blade, b_rows in groupby(t_rows, key=lambda r: r[1]):
             b = {"id": blade, "inspections": [_inspection(list(i_rows), up)
                                                for _, i_rows in groupby(b_rows, key=lambda r: r[2])]}
-            _baseline(turbine, b, alarms)
+            fits[blade] = _baseline(turbine, b, alarms)
             t["blades"].append(b)
-        _sisters(t, alarms)
+        _sisters(t, fits, alarms)
         turbines.append(t)
     alarms.sort(key=lambda a: -abs(a.comparison.sigma))
     n_ins = sum(len(b["inspections"]) for t in turbines for b in t["blades"])
@@ -105,5 +124,6 @@ def fleet_document(rows, out_dir: Path) -> dict:
                "failed": sum(1 for t in turbines for b in t["blades"] for i in b["inspections"] if i["status"] == "failed"),
                "alarms": len(alarms),
                "criteria": {"sigma": al.Z_ALARM, "min_change_pct": al.MIN_CHANGE_PCT,
-                            "default_rel_std": al.DEFAULT_REL_STD, "campaign_days": CAMPAIGN_DAYS}}
+                            "default_rel_std": al.DEFAULT_REL_STD, "campaign_days": CAMPAIGN_DAYS,
+                            "condition_min_spread": cond.MIN_SPREAD, "condition_min_dof": cond.MIN_DOF}}
     return {"summary": summary, "alarms": [a.to_dict() for a in alarms], "turbines": turbines}

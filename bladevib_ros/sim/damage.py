@@ -1,4 +1,5 @@
-"""A damaged blade: local stiffness loss at a span position → lower frequencies, changed shapes.
+"""A damaged blade: local stiffness loss at a span position → lower frequencies, changed shapes;
+and a blade at another air temperature (:func:`at_temperature`).
 
 The simulator's clamped-free Euler-Bernoulli beam (:mod:`bladevib_ros.sim.dynamics`)
 with its bending stiffness reduced by ``stiffness_loss`` over ``[span_frac ± length_frac/2]``
@@ -20,6 +21,9 @@ from scipy.optimize import brentq
 
 N_ELEMENTS = 120
 SHAPE_POINTS = 61
+#: fraction of a glass/epoxy laminate's modulus lost per °C, well below its glass transition
+MODULUS_PER_C = 0.001
+REFERENCE_C = 10.0  # air temperature at which a scene's frequencies hold
 
 
 @dataclass(frozen=True)
@@ -104,4 +108,18 @@ def damaged_scene(scene: dict, damage: Damage) -> dict:
         mode["frequency_hz"] = round(float(mode["frequency_hz"]) * float(ratios[order - 1]), 9)
         mode["shape_xi"] = [round(float(x), 6) for x in grid]
         mode["shape_phi"] = [round(float(v), 6) for v in np.interp(grid, xi, shapes[:, order - 1])]
+    return out
+
+
+def at_temperature(scene: dict, temperature_c: float, modulus_per_c: float = MODULUS_PER_C,
+                   reference_c: float = REFERENCE_C) -> dict:
+    """``scene`` at air temperature ``temperature_c``: the whole blade's modulus
+    ``E(T) = E(T_ref) (1 − α (T − T_ref))``, so every frequency scales by ``√(1 − α (T − T_ref))``
+    (ω ∝ √EI) and the shapes stay (a uniform change of EI leaves ``K φ = ω² M φ``'s vectors)."""
+    scale = 1.0 - modulus_per_c * (temperature_c - reference_c)
+    if scale <= 0:
+        raise ValueError(f"{temperature_c:g} °C: no modulus left at {modulus_per_c:g} per °C")
+    out = copy.deepcopy(scene)
+    for mode in out["modes"]:
+        mode["frequency_hz"] = round(float(mode["frequency_hz"]) * float(np.sqrt(scale)), 9)
     return out

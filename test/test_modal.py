@@ -1,15 +1,16 @@
-"""Automatic modal identification against signals with known truth (bench/modal.py generators)."""
+"""Automatic modal identification against signals with known truth (sim/modal_records.py generators)."""
 import json
 
 import numpy as np
 import pytest
 
-from bladevib_ros.bench.modal import Truth, ambient, cantilever, crb_damped_sinusoid, free_decay, stamps
+from bladevib_ros.bench.modal import crb_damped_sinusoid
 from bladevib_ros.core.identification import au_cov
 from bladevib_ros.core.modal import ModalInputError, ModalParams, ModalResult, SlidingModalIdentifier, identify
 from bladevib_ros.core.resample import to_uniform
 from bladevib_ros.core.ssi import mac
 from bladevib_ros.io.modal_json import read_modal_json, write_modal_json
+from bladevib_ros.sim.modal_records import ModalTruth, ambient, cantilever, free_decay, stamps
 
 
 def _match(result, truth):
@@ -113,7 +114,7 @@ def test_damped_sinusoid_within_twice_the_cramer_rao_bound():
 def test_excluded_rotor_harmonic_is_rejected_not_reported():
     rng = np.random.default_rng(4)
     # A narrowband rotor harmonic (3P = 0.75 Hz, varying rotor speed) looks like a light mode.
-    truth = Truth(np.array([0.75, 1.1, 6.9]), np.array([0.003, 0.01, 0.01]),
+    truth = ModalTruth(np.array([0.75, 1.1, 6.9]), np.array([0.003, 0.01, 0.01]),
                   np.vstack([np.full(5, 1.0), cantilever(5, 1.1, (0.01, 0.01)).shapes]), [f"P{i}" for i in range(1, 6)])
     t = stamps(40, 60, rng)
     Y = ambient(truth, t, 0.05, rng)
@@ -127,7 +128,7 @@ def test_excluded_rotor_harmonic_is_rejected_not_reported():
 def test_alias_of_content_above_nyquist_is_flagged():
     rng = np.random.default_rng(4)
     shapes = np.array([[1, 0.5, -0.5, -1, 0.2], [0.3, 1, 0.2, -0.6, -1.0]])
-    truth = Truth(np.array([8.0, 40.0]), np.array([0.01, 0.01]), shapes, [f"P{i}" for i in range(5)])
+    truth = ModalTruth(np.array([8.0, 40.0]), np.array([0.01, 0.01]), shapes, [f"P{i}" for i in range(5)])
     t = stamps(30, 60, rng, jitter_s=0.002)  # jittered stamps make the alias distinguishable
     res = identify(t, ambient(truth, t, 0.05, rng), truth.channels)
     by_f = {round(m.frequency_hz): m for m in res.modes}
@@ -228,7 +229,7 @@ def test_closely_spaced_modes_stay_apart():
     """Two modes 0.2 Hz apart at 1.3 Hz (as in a real frame's ambient test) are two clusters, not one."""
     rng = np.random.default_rng(8)
     base = cantilever(5, 1.3, (0.01, 0.01, 0.01))
-    truth = Truth(np.array([1.3, 1.5, base.freq_hz[1]]), np.array([0.01, 0.01, 0.01]),
+    truth = ModalTruth(np.array([1.3, 1.5, base.freq_hz[1]]), np.array([0.01, 0.01, 0.01]),
                   np.vstack([base.shapes[0], base.shapes[1], base.shapes[2]]), base.channels)
     t = stamps(240, 20, rng)
     res = identify(t, ambient(truth, t, 0.05, rng), truth.channels)

@@ -5,9 +5,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from bladevib_ros.bench.modal import cantilever, free_decay, stamps
 from bladevib_ros.cli import main
 from bladevib_ros.io.tables import write_table
+from bladevib_ros.sim.modal_records import cantilever, free_decay, stamps
 
 
 @pytest.fixture

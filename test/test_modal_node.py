@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 import yaml
 
-from bladevib_ros.bench.modal import cantilever, free_decay, stamps
+from bladevib_ros.sim.modal_records import cantilever, free_decay, stamps
 from node_harness import NodeHarness
 
 pytestmark = pytest.mark.ros

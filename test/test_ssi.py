@@ -2,8 +2,8 @@
 import numpy as np
 import pytest
 
-from bladevib_ros.bench.modal import ambient, cantilever, stamps
 from bladevib_ros.core import clustering, ssi
+from bladevib_ros.sim.modal_records import ambient, cantilever, stamps
 
 
 def _decay(freq_hz, damping, shapes, fs_hz, n):

@@ -12,7 +12,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from bladevib_ros.bench.modal import SHARED_DATA, Truth, ambient, stamps
+from bladevib_ros.bench.modal import SHARED_DATA
+from bladevib_ros.sim.modal_records import ModalTruth, SessionReplica
 
 SESSIONS = ("dev_hardmount_ambient", "dev_illumination_clutter")
 MM_PER_PX = 9.25  # the sessions' blade scale at 10.5-13 m (scene.yaml truth.mm_per_px_at_blade_t0)
@@ -24,13 +25,13 @@ def _scene(name: str):
     doc = yaml.safe_load((SHARED_DATA / "dev_sessions" / name / "scene.yaml").read_text())
     tm = doc["truth"]["modes"]
     ids = list(tm[0]["shape"])
-    truth = Truth(np.array([m["frequency_hz"] for m in tm]), np.array([m["damping_ratio"] for m in tm]),
+    truth = ModalTruth(np.array([m["frequency_hz"] for m in tm]), np.array([m["damping_ratio"] for m in tm]),
                   np.array([[m["shape"][i] for i in ids] for m in tm]), ids)
     rms = np.array([m.get("ambient_rms_mm", 1.0) or 1.0 for m in doc["modes"]])
     return truth, rms, float(doc["duration_s"]), float(doc["fps"])
 
 
-def _errors(res, truth: Truth) -> tuple[np.ndarray, np.ndarray]:
+def _errors(res, truth: ModalTruth) -> tuple[np.ndarray, np.ndarray]:
     f = np.array([m.frequency_hz for m in res.modes])
     z = np.array([m.damping_ratio for m in res.modes])
     ef, ez = np.full(truth.freq_hz.size, np.nan), np.full(truth.freq_hz.size, np.nan)
@@ -41,7 +42,7 @@ def _errors(res, truth: Truth) -> tuple[np.ndarray, np.ndarray]:
     return ef, ez
 
 
-def _realisation(name: str, truth: Truth) -> list[str]:
+def _realisation(name: str, truth: ModalTruth) -> list[str]:
     """Whittle and NExT fits of the recorded realisation's exact modal coordinates."""
     from scipy.optimize import curve_fit
 
@@ -86,10 +87,9 @@ def run(quick: bool) -> str:
             continue
         truth, rms, T, fps = _scene(name)
         E, Zr = [], []
+        replica = SessionReplica(truth, rms, T, fps, 0.05 * MM_PER_PX)
         for s in range(trials):
-            rng = np.random.default_rng(500 + s)
-            t = stamps(T, fps, rng, jitter_s=0.0003, drop_fraction=0.004)
-            Y = ambient(truth, t, 0.05 * MM_PER_PX, rng, modal_force=rms)
+            t, Y = replica.record(500 + s)
             ef, ez = _errors(identify(t, Y, truth.channels), truth)
             E.append(ef), Zr.append(ez)
         E, Zr = np.array(E), np.array(Zr)

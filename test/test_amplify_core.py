@@ -4,8 +4,8 @@ import math
 import numpy as np
 import pytest
 
-from bladevib_ros.core.magnify import (Magnifier, MagnifyParams, collapse, laplacian_pyramid, magnification_at,
-                                       riesz, riesz_multiplier)
+from bladevib_ros.core.magnify import (Magnifier, MagnifyParams, magnification_at, riesz,
+                                       riesz_multiplier)
 from bladevib_ros.core.similarity import Similarity
 from bladevib_ros.core.stabilise import affine_of, stabilise
 from bladevib_ros.core.types import PointsConfig, PointSpec, TrackFrame
@@ -55,7 +55,7 @@ def test_motion_near_the_band_edges_is_magnified_in_phase(freq_hz):
     assert np.std(error[inner]) < 0.03 * np.std(5.0 * fast)
 
 
-def test_a_moving_edge_is_magnified_about_as_much_as_a_grating():
+def test_a_moving_edge_is_magnified_as_much_as_a_grating():
     from scipy.special import erf
 
     t = np.arange(300) / FPS
@@ -70,9 +70,40 @@ def test_a_moving_edge_is_magnified_about_as_much_as_a_grating():
 
     moved = np.array([edge_x(m) for _, _, m in mag.run(enumerate(frames))])
     gain = np.std(moved[60:-60]) / np.std(fast[60:-60])
-    # short of 5 by what the pyramid's low-pass residual holds of a step (not magnified): 4.70 with the
-    # causal filter; resampling the phase's weight once more than the phase took it to 4.52
-    assert 4.6 < gain < 5.05
+    # each band's phase shifted by 4 x its own (instead of the content warped) gave 4.5-4.7 here
+    assert gain == pytest.approx(5.0, rel=0.02)
+
+
+@pytest.mark.parametrize("slow_px", [0.0, 3.0])
+def test_textured_content_moves_n_times_its_in_band_motion(slow_px):
+    # broadband texture (what a blade and its background are): shifting each pyramid band's phase moved it
+    # 10-20 % short of N x, as a band's frequencies w move by phi / w; a 3 px swing out of the band must not
+    # change the gain (the structure leaves the pixels that measured its phase)
+    import cv2
+
+    t = np.arange(300) / FPS
+    fast = 0.1 * np.sin(2 * np.pi * 3.0 * t)
+    slow = slow_px * np.sin(2 * np.pi * 0.7 * t)
+    base = cv2.GaussianBlur(np.random.default_rng(5).random((64, 160)).astype(np.float32), (0, 0), 1.5)
+    base = 128 + 60 * base / base.std()
+    spectrum, ikx = np.fft.fft2(base), 2j * np.pi * np.fft.fftfreq(160)[None, :]
+
+    def shifted(d):  # base moved by d px along x (periodic: exact)
+        return np.real(np.fft.ifft2(spectrum * np.exp(-ikx * d)))
+
+    def x_shift(image):  # Gauss-Newton on image = base(x - d), away from the borders
+        d, inner = 0.0, np.s_[8:-8, 8:-8]
+        for _ in range(4):
+            ref, gx = shifted(d), np.real(np.fft.ifft2(spectrum * ikx * np.exp(-ikx * d)))
+            d -= float(np.sum(gx[inner] * (image - ref)[inner]) / np.sum(gx[inner] ** 2))
+        return d
+
+    frames = [shifted(d).astype(np.float32) for d in fast + slow]
+    mag = Magnifier(base.shape, MagnifyParams((2.0, 4.5), 5.0, FPS))
+    shift = np.array([x_shift(m) for _, _, m in mag.run(enumerate(frames))])
+    late = slice(60, -60)
+    coef, *_ = np.linalg.lstsq(np.column_stack([fast, slow, np.ones_like(t)])[late], shift[late], rcond=None)
+    assert coef[0] == pytest.approx(5.0, rel=0.03)
 
 
 def test_a_flickering_light_is_not_magnified_into_motion():
@@ -115,9 +146,7 @@ def test_factor_one_returns_the_frames():
         assert np.abs(m - f).max() < 1e-3
 
 
-def test_pyramid_collapses_exactly_and_riesz_is_a_quadrature_pair():
-    img = np.random.default_rng(3).random((45, 70)).astype(np.float32)
-    assert np.abs(collapse(laplacian_pyramid(img, 3)) - img).max() < 1e-4
+def test_riesz_is_a_quadrature_pair():
     x = np.arange(64)[None, :].repeat(32, 0)
     band = np.cos(2 * np.pi * x / 8).astype(np.float32)
     r1, r2 = riesz(band, riesz_multiplier(band.shape))

@@ -1,12 +1,11 @@
-"""Phase-based motion magnification with a Riesz pyramid, streaming.
+"""Phase-based motion magnification, streaming: the Riesz pyramid's phase measures the motion, a warp magnifies it.
 
 Wadhwa, Rubinstein, Durand, Freeman (2014), "Riesz pyramids for fast phase-based video
-magnification", ICCP: each Laplacian band and its Riesz transform form a quaternion whose
-local phase moves with the image; the phase, temporally band-passed in [FMIN, FMAX] Hz,
-shifts the band by (N - 1) x that phase, so in-band motion becomes N x (:class:`Magnifier`,
-:func:`magnification_at`). The Riesz transform is exact (one DFT pair per level), not the
-paper's 3-tap approximation. The band-pass is zero-phase (:mod:`bladevib_ros.core.zero_phase`),
-so the magnified motion is in phase with the motion; memory does not grow with the video.
+magnification", ICCP, measure the local phase of each Laplacian band; here that phase is
+turned into a displacement field (phase-based optical flow, Fleet & Jepson 1990), the field
+is band-passed in time by a zero-phase filter (:mod:`bladevib_ros.core.zero_phase`) and each
+frame is warped by (N - 1) x the band-passed field (:class:`Magnifier`, :func:`magnification_at`).
+Memory does not grow with the video.
 """
 from __future__ import annotations
 
@@ -21,8 +20,13 @@ from scipy import signal
 from bladevib_ros.core.zero_phase import BlockFiltFilt
 from bladevib_ros.errors import InputError
 
-MIN_LEVEL_PX = 4  # the low-pass residual is below this many pixels on its short side (it is not magnified)
-EPS = 1e-6
+MIN_LEVEL_PX = 4  # the coarsest band is at least this many pixels on its short side
+GRID_SCALE = 4  # the displacement field is held at 1 / this of the frame's resolution
+WRAP_RAD = 0.5 * np.pi  # a band's frame-to-frame phase change beyond this is not used (the coarser bands measure it)
+REG_REL = 1e-3  # Tikhonov term of the per-cell least squares, relative to the first frame's mean structure
+EPS = 1e-9
+MIN_SHIFT_PX = 1e-3  # pixels moved less than this by the magnification are left as they are
+SPLINE_MARGIN_PX = 8  # the spline's prefilter (pole 0.27) has decayed to 3e-5 over this
 # per pass of the forward-backward filter: |H|^2 within 0.46 % of 1 in the band, below 0.5 % beyond the transitions
 PASS_DB = 0.02
 STOP_DB = 23.0
@@ -34,7 +38,7 @@ class MagnifyParams:
     factor: float  # in-band motion is multiplied by this
     fps: float
     transition: float = 1.6  # the gain is 1 again below FMIN / this and above FMAX x this
-    sigma_px: float = 2.0  # amplitude-weighted phase smoothing
+    sigma_px: float = 8.0  # Gaussian window of the displacement's least squares (frame pixels)
     levels: int = 0  # Laplacian band-pass levels; 0: as many as fit (MIN_LEVEL_PX)
 
     def __post_init__(self):
@@ -74,21 +78,24 @@ def band_pass_levels(shape: tuple[int, int], levels: int = 0) -> int:
     return max(n, 1)
 
 
-def laplacian_pyramid(image: np.ndarray, levels: int) -> list[np.ndarray]:
-    """[band 0 (finest), ..., band levels-1, low-pass residual], float32; :func:`collapse` inverts it exactly."""
+# [1 4 6 4 1] / 16 twice: the low-pass of a band's complement and the anti-alias before each halving
+LOW_PASS = np.convolve([1, 4, 6, 4, 1], [1, 4, 6, 4, 1]).astype(np.float32) / 256
+
+
+def band_pyramid(image: np.ndarray, levels: int) -> list[np.ndarray]:
+    """High-pass bands G_k - L G_k of the Gaussian levels G_{k+1} = (L G_k) halved, finest first, float32.
+
+    Unlike a Laplacian pyramid's bands (G_k - up(down(G_k))), each is shift-invariant at its own
+    sampling: a sub-pixel motion moves its phase in proportion, also near a quarter of its
+    sampling frequency, where the Laplacian band's aliased term moved the phase 14 % further.
+    The bands overlap (they are not summed back).
+    """
     out, g = [], image
     for _ in range(levels):
-        down = cv2.pyrDown(g)
-        out.append(g - cv2.pyrUp(down, dstsize=(g.shape[1], g.shape[0])))
-        g = down
-    return out + [g]
-
-
-def collapse(pyramid: list[np.ndarray]) -> np.ndarray:
-    g = pyramid[-1]
-    for band in reversed(pyramid[:-1]):
-        g = band + cv2.pyrUp(g, dstsize=(band.shape[1], band.shape[0]))
-    return g
+        low = cv2.sepFilter2D(g, -1, LOW_PASS, LOW_PASS, borderType=cv2.BORDER_REFLECT)
+        out.append(g - low)
+        g = np.ascontiguousarray(low[::2, ::2])
+    return out
 
 
 def riesz_multiplier(shape: tuple[int, int]) -> np.ndarray:
@@ -107,66 +114,69 @@ def riesz(band: np.ndarray, multiplier: np.ndarray) -> tuple[np.ndarray, np.ndar
     return r[..., 0], r[..., 1]
 
 
+def _spectral(shape: tuple[int, int]) -> dict[str, np.ndarray]:
+    """Multipliers (h, w, 2) of the DFT: the Riesz pair and the exact derivatives d/dx, d/dy of it and of the band."""
+    fy, fx = np.fft.fftfreq(shape[0]), np.fft.fftfreq(shape[1])
+    fy[fy == -0.5], fx[fx == -0.5] = 0.0, 0.0  # an even size's Nyquist bin: a real derivative has none there
+    wy = 2 * np.pi * fy[:, None] + 0 * fx[None, :]
+    wx = 2 * np.pi * fx[None, :] + 0 * wy
+    riesz_c = riesz_multiplier(shape)[..., 0] + 1j * riesz_multiplier(shape)[..., 1]  # R1 + i R2
+    # m = a + i b with a, b each giving a real image (i wx, i wx / |w| ...): IDFT(m F) = IDFT(a F) + i IDFT(b F),
+    # two real images for one inverse DFT
+    mults = {"riesz": riesz_c, "dx_riesz": 1j * wx * riesz_c, "dy_riesz": 1j * wy * riesz_c,
+             "grad": 1j * wx - wy}  # d/dx + i d/dy of the band
+    return {k: np.dstack([v.real, v.imag]).astype(np.float32) for k, v in mults.items()}
+
+
 class _Level:
-    """One pyramid band's state: the previous quaternion and the accumulated phase."""
+    """One pyramid band: its previous monogenic signal, and the per-cell normal equations of the displacement."""
 
-    def __init__(self, shape: tuple[int, int]):
-        self.prev: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
-        self.phase = np.zeros((2,) + shape, np.float32)  # (phi cos theta, phi sin theta)
-        self.amp0 = self.inv_weight = None  # the first frame's amplitude, 1 / its smoothed half-resolution
-        self.multiplier = riesz_multiplier(shape)
+    def __init__(self, shape: tuple[int, int], scale_px: float):
         self.shape = shape
-        self.half = ((shape[0] + 1) // 2, (shape[1] + 1) // 2)
+        self.scale_px = scale_px  # frame pixels per pixel of this band
+        self.mult = _spectral(shape)
+        self.prev: tuple[np.ndarray, ...] | None = None
 
-    @property
-    def size(self) -> int:
-        """Elements of :meth:`weighted_phase`."""
-        return 2 * self.half[0] * self.half[1]
+    def normal_equations(self, band: np.ndarray) -> list[np.ndarray] | None:
+        """(M11, M12, M22, b1, b2) at this band's resolution for the displacement (frame px) since the previous
+        frame: M d = b, the weighted least squares of J d = delta phi at each pixel; None for the first frame.
 
-    def weighted_phase(self, band: np.ndarray, sigma_px: float) -> np.ndarray:
-        """Accumulate the band's phase; G * (A_0 phase) (G: the Gaussian, A_0: the first frame's amplitude)
-        at half resolution, flat."""
-        r1, r2 = riesz(band, self.multiplier)
-        if self.prev is None:
-            self.prev = (band, r1, r2)
-            self.amp0 = cv2.magnitude(band, cv2.magnitude(r1, r2))
-            self.inv_weight = 1.0 / (self._half(cv2.GaussianBlur(self.amp0, (0, 0), sigma_px)) + EPS)
-        p0, p1, p2 = self.prev
-        # q_t q_{t-1}^*: real part and the (i, j) part of the phase difference
-        real = band * p0
-        real += r1 * p1
-        real += r2 * p2
-        qx = p0 * r1
-        qx -= band * p1
-        qy = p0 * r2
-        qy -= band * p2
+        The band I and its Riesz transform R = (R1, R2) form the monogenic signal; its phase vector changes by
+        delta phi = (I' R - R' I) / A^2 (the vector part of q_t q_{t-1}^*, with its angle: ``arctan2``) between
+        frames. Content moved by d gives delta phi = J d with J = (R grad I - I grad R)^T / A^2 (2 x 2; rows:
+        R1, R2; columns: x, y), evaluated midway between the frames. Each pixel's equation is weighted by A^2
+        (what the phase's noise scales with), none where |delta phi| > WRAP_RAD (it may have wrapped).
+        """
+        spectrum = cv2.dft(band, flags=cv2.DFT_COMPLEX_OUTPUT)
+
+        def inverse(name):
+            out = cv2.idft(cv2.mulSpectrums(spectrum, self.mult[name], 0), flags=cv2.DFT_SCALE | cv2.DFT_COMPLEX_OUTPUT)
+            return out[..., 0], out[..., 1]
+
+        r1, r2 = inverse("riesz")
+        r1x, r2x = inverse("dx_riesz")
+        r1y, r2y = inverse("dy_riesz")
+        ix, iy = inverse("grad")
+        # C = A^2 J (not yet divided), with A^2 = I^2 + |R|^2
+        cur = (band, r1, r2, r1 * ix - band * r1x, r1 * iy - band * r1y, r2 * ix - band * r2x, r2 * iy - band * r2y)
+        prev, self.prev = self.prev, cur
+        if prev is None:
+            return None
+        p0, p1, p2 = prev[:3]
+        real = band * p0 + r1 * p1 + r2 * p2
+        qx = p0 * r1 - band * p1
+        qy = p0 * r2 - band * p2
         vec = cv2.magnitude(qx, qy) + EPS
         dphi = np.arctan2(vec, real)
-        dphi /= vec
-        self.phase[0] += dphi * qx
-        self.phase[1] += dphi * qy
-        self.prev = (band, r1, r2)
-        return np.concatenate([self._half(cv2.GaussianBlur(p * self.amp0, (0, 0), sigma_px)).ravel()
-                               for p in self.phase])
-
-    def shift(self, band: np.ndarray, filtered: np.ndarray, gain: float) -> np.ndarray:
-        """The band moved by ``gain`` x its band-passed phase (``filtered``: :meth:`weighted_phase`, filtered)."""
-        r1, r2 = riesz(band, self.multiplier)
-        size = (self.shape[1], self.shape[0])
-        # divided by the weight at the phase's resolution: the weighted mean it is meant to be (an edge's
-        # amplitude is a few pixels wide; resampled once more than its weight, a moving edge's phase came out
-        # 4 % short)
-        pc, ps = (cv2.resize(f * self.inv_weight, size, interpolation=cv2.INTER_LINEAR) * gain
-                  for f in filtered.reshape((2,) + self.half))
-        # real part of exp(n psi) (I + i R1 + j R2): the band shifted by psi along n
-        psi = cv2.magnitude(pc, ps) + EPS
-        shifted = pc * r1
-        shifted += ps * r2
-        shifted *= np.sin(psi) / psi
-        return np.cos(psi) * band - shifted
-
-    def _half(self, image: np.ndarray) -> np.ndarray:
-        return cv2.resize(image, (self.half[1], self.half[0]), interpolation=cv2.INTER_AREA)
+        a2 = 0.5 * (band * band + r1 * r1 + r2 * r2 + p0 * p0 + p1 * p1 + p2 * p2) + EPS
+        weight = (dphi < WRAP_RAD) / a2  # A^2 x (1 / A^2)^2: the equations are in C, not J
+        dphi *= 1.0 / vec
+        px, py = dphi * qx, dphi * qy  # delta phi (rad)
+        c11, c12, c21, c22 = (0.5 * (c + q) / self.scale_px for c, q in zip(cur[3:], prev[3:]))
+        # M = J^T W J, b = J^T W delta phi (W = A^2), J = C / A^2: b in C times A^2 / A^2
+        w_b = (dphi < WRAP_RAD).astype(np.float32)
+        return [weight * (c11 * c11 + c21 * c21), weight * (c11 * c12 + c21 * c22), weight * (c12 * c12 + c22 * c22),
+                w_b * (c11 * px + c21 * py), w_b * (c12 * px + c22 * py)]
 
 
 class Magnifier:
@@ -175,41 +185,36 @@ class Magnifier:
     Each output is ``(tag, frame, magnified float32)``, in input order, ``delay_frames`` at most behind;
     :meth:`flush` at the end gives the rest, :meth:`run` does both over an iterable of ``(tag, frame)``.
 
-    Each band I and its Riesz transform (R1, R2), the multiplier (i w_x, i w_y) / |w| in the
-    Fourier domain, form a quaternion::
+    Per frame, each Laplacian band's monogenic signal gives equations J d = delta phi for the
+    displacement d since the previous frame (:meth:`_Level.normal_equations`); their normal
+    equations, summed over the bands and over a Gaussian window of ``sigma_px`` (Lucas-Kanade
+    on phase), give d on a grid of 1 / ``GRID_SCALE`` the resolution, regularised by
+    ``REG_REL`` x the first frame's mean trace so that a cell without structure stays still.
+    The displacement D_t = sum of d is band-passed in time (zero-phase, |H|^2 within
+    ``PASS_DB`` of 1 over [FMIN, FMAX], below ``STOP_DB`` outside [FMIN / r, FMAX r], r =
+    ``transition``) and the frame warped by (N - 1) BP(D_t): out(p) = frame(p - (N - 1) BP(D_t)(p)).
 
-        I + i R1 + j R2 = A (cos phi + n sin phi),  n = i cos theta + j sin theta,
-
-    whose phase phi along the local orientation theta changes by omega delta for a shift
-    delta along theta (omega: the band's spatial frequency). Per pixel the quaternion phase
-    (phi cos theta, phi sin theta) is accumulated from frame-to-frame differences
-    (q_t q_{t-1}^*, so theta's sign flips do not wrap it), smoothed spatially weighted by
-    the first frame's amplitude A_0 (a Gaussian of ``sigma_px``; a fixed weight keeps the
-    filtered quantity linear in the phase, so light flicker does not become motion),
-    band-passed in time, and the band shifted by (N - 1) x that phase. The pyramid's
-    low-pass residual is left as it is. The paper's 3-tap Riesz approximation
-    under-estimates the quadrature part away from a period of 4 px, hence the exact one.
-
-    The band-pass gain |H|^2 is within ``PASS_DB`` of 1 over [FMIN, FMAX] and below
-    ``STOP_DB`` outside [FMIN / r, FMAX r] (r = ``transition``). The phase is filtered at
-    half each level's resolution, so the frames waiting for their backward pass hold a
-    quarter of the phase's pixels: memory depends on the band, frame rate and size, not on
-    the video's length. A frame is output once the filter's impulse response past it has
-    decayed (:attr:`delay_frames`), its pyramid computed again from the frame.
+    Warping moves every spatial frequency of the content by the same displacement; shifting each
+    band's phase instead (Wadhwa et al.) moves a band's frequency w by (N - 1) phi / w, which, for
+    a band an octave or more wide, falls short of (N - 1) d by E[w]^2 / E[w^2] (10-20 % on real
+    texture). The phase is frame-to-frame and brightness-invariant: flicker is not motion. Memory:
+    the frames and displacement fields waiting for the backward pass (``delay_frames``), bounded.
     """
 
     def __init__(self, shape: tuple[int, int], params: MagnifyParams):
         self.params = params
+        self.shape = tuple(shape)
         self.n_levels = band_pass_levels(shape, params.levels)
         sizes, h, w = [], shape[0], shape[1]
         for _ in range(self.n_levels):
             sizes.append((h, w))
             h, w = (h + 1) // 2, (w + 1) // 2
-        self.levels = [_Level(s) for s in sizes]
-        self._ends = np.cumsum([lvl.size for lvl in self.levels])
-        self._filter = BlockFiltFilt(params.sos(), (1, int(self._ends[-1])))
-        self._waiting: deque = deque()  # (tag, frame) without their filtered phase yet
-        self.shape = tuple(shape)
+        self.levels = [_Level(s, 2.0 ** k) for k, s in enumerate(sizes)]
+        self.grid = (max(1, -(-shape[0] // GRID_SCALE)), max(1, -(-shape[1] // GRID_SCALE)))
+        self._filter = BlockFiltFilt(params.sos(), (1, 2 * self.grid[0] * self.grid[1]))
+        self._waiting: deque = deque()  # (tag, frame) without their filtered displacement yet
+        self._displacement = np.zeros((2,) + self.grid, np.float32)  # D_t, frame px
+        self._reg: float | None = None
 
     @property
     def delay_frames(self) -> int:
@@ -218,26 +223,65 @@ class Magnifier:
     def push(self, frame: np.ndarray, tag=None) -> list[tuple[object, np.ndarray, np.ndarray]]:
         if frame.shape != self.shape:
             raise InputError(f"frame of {frame.shape} in a video of {self.shape}")
-        pyr = laplacian_pyramid(frame.astype(np.float32), self.n_levels)
-        sigma = self.params.sigma_px
-        phase = np.concatenate([lvl.weighted_phase(band, sigma) for lvl, band in zip(self.levels, pyr[:-1])])
+        pyr = band_pyramid(frame.astype(np.float32), self.n_levels)
+        eqs = [lvl.normal_equations(band) for lvl, band in zip(self.levels, pyr)]
+        if eqs[0] is not None:
+            self._displacement += self._solve(eqs)
         self._waiting.append((tag, frame))
-        return self._shift(self._filter.push(phase[None, :]))
+        return self._warp(self._filter.push(self._displacement.reshape(1, -1).copy()))  # the filter keeps inputs
 
     def flush(self) -> list[tuple[object, np.ndarray, np.ndarray]]:
-        return self._shift(self._filter.flush())
+        return self._warp(self._filter.flush())
 
     def run(self, frames: Iterable[tuple[object, np.ndarray]]) -> Iterator[tuple[object, np.ndarray, np.ndarray]]:
         for tag, frame in frames:
             yield from self.push(frame, tag)
         yield from self.flush()
 
-    def _shift(self, filtered: list[np.ndarray]) -> list[tuple[object, np.ndarray, np.ndarray]]:
+    def _solve(self, eqs: list[list[np.ndarray]]) -> np.ndarray:
+        """The displacement (2, grid) since the previous frame from the bands' normal equations."""
+        size = (self.grid[1], self.grid[0])
+        total = [np.zeros(self.grid, np.float32) for _ in range(5)]
+        for lvl, parts in zip(self.levels, eqs):
+            interp = cv2.INTER_AREA if parts[0].shape[0] > self.grid[0] else cv2.INTER_LINEAR
+            pixels_per_cell = (GRID_SCALE / lvl.scale_px) ** 2  # a sum over the cell's pixels, not their mean
+            for acc, part in zip(total, parts):
+                acc += pixels_per_cell * cv2.resize(part, size, interpolation=interp)
+        sigma = self.params.sigma_px / GRID_SCALE
+        m11, m12, m22, b1, b2 = (cv2.GaussianBlur(t, (0, 0), sigma) for t in total)
+        if self._reg is None:  # the first equations set the scale of "no structure"
+            self._reg = REG_REL * float(np.mean(m11 + m22)) + EPS
+        m11 += self._reg
+        m22 += self._reg
+        det = m11 * m22 - m12 * m12
+        return np.stack([(m22 * b1 - m12 * b2) / det, (m11 * b2 - m12 * b1) / det])
+
+    def _warp(self, filtered: list[np.ndarray]) -> list[tuple[object, np.ndarray, np.ndarray]]:
         out, gain = [], self.params.factor - 1.0
-        for phase in filtered:
+        size = (self.shape[1], self.shape[0])
+        for d in filtered:
             tag, frame = self._waiting.popleft()
-            pyr = laplacian_pyramid(frame.astype(np.float32), self.n_levels)
-            parts = np.split(phase[0], self._ends[:-1])
-            bands = [lvl.shift(band, part, gain) for lvl, band, part in zip(self.levels, pyr[:-1], parts)]
-            out.append((tag, frame, collapse(bands + [pyr[-1]])))
+            dx, dy = (gain * cv2.resize(c, size, interpolation=cv2.INTER_CUBIC) for c in d.reshape((2,) + self.grid))
+            out.append((tag, frame, warp(frame, dx, dy)))
         return out
+
+
+def warp(frame: np.ndarray, dx_px: np.ndarray, dy_px: np.ndarray) -> np.ndarray:
+    """out(p) = frame(p - d(p)), float32, by cubic B-spline interpolation (Unser 1999), where |d| > MIN_SHIFT_PX.
+
+    A spline, not ``cv2.remap``: its cubic kernel (a = -0.75) and 1/32 px coordinate steps moved a
+    16 px grating by 0.4 px 5.6 % too far; the spline's error there is 1e-4 of the amplitude.
+    """
+    from scipy import ndimage
+
+    image = frame.astype(np.float32)
+    rows, cols = np.nonzero(np.abs(dx_px) + np.abs(dy_px) > MIN_SHIFT_PX)
+    if len(rows) == 0:
+        return image
+    margin = int(np.ceil(max(np.abs(dx_px).max(), np.abs(dy_px).max()))) + SPLINE_MARGIN_PX
+    top, left = max(rows.min() - margin, 0), max(cols.min() - margin, 0)
+    bottom, right = min(rows.max() + margin + 1, image.shape[0]), min(cols.max() + margin + 1, image.shape[1])
+    coeffs = ndimage.spline_filter(image[top:bottom, left:right], order=3, output=np.float32, mode="mirror")
+    at = [rows - dy_px[rows, cols] - top, cols - dx_px[rows, cols] - left]
+    image[rows, cols] = ndimage.map_coordinates(coeffs, at, order=3, prefilter=False, mode="mirror", output=np.float32)
+    return image

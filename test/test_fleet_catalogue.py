@@ -204,3 +204,30 @@ def test_report_of_ten_thousand_inspections_finds_the_damaged_blade(tmp_path, db
     assert html.index("Alarms") < html.index("T0000") and "http" not in html and "<script" not in html
     assert html.count("<details>") == 334 * 3 and html.count('class=alarm') >= 2
     assert json.loads(json.dumps(doc))["turbines"][3]["blades"][1]["inspections"][-1]["baseline"][0]["mode"] == 1
+
+
+@pytest.mark.slow
+def test_cli_add_analyze_report_on_postgresql(tmp_path, pg_server):
+    """add → analyze (a LocalCluster of 1 worker) → report with the catalogue on PostgreSQL."""
+    from bladevib_ros.sim import ensure_session
+
+    bag = ensure_session("ideal", duration_s=5.0, fps=30.0, width=640, height=360)
+    url = new_database(pg_server, "analyze")
+    cli = [sys.executable, "-m", "bladevib_ros.cli", "fleet"]
+
+    def run(*args):
+        proc = subprocess.run(cli + [str(a) for a in args], cwd=tmp_path, capture_output=True, text=True, timeout=600)
+        assert proc.returncode == 0, proc.stderr
+        return proc.stdout
+
+    run("add", bag, "--turbine", "T1", "--blade", "A", "--db", url, "--temperature-c", "8")
+    assert "1 inspections analysed" in run("analyze", "--workers", "1", "--db", url)
+    assert (tmp_path / "fleet_results").is_dir()  # a server catalogue's outputs go to the working folder
+    assert "nothing to do" in run("analyze", "--db", url)
+    run("report", "--db", url, "--out", "rep")
+    ins = json.loads((tmp_path / "rep" / "fleet.json").read_text())["turbines"][0]["blades"][0]["inspections"][0]
+    with Catalogue(url, create=False) as cat, cat.transaction() as conn:
+        stored = json.loads(conn.execute(text("SELECT modal_json FROM results")).scalar_one())["modes"]
+    assert ins["status"] == "ok" and ins["temperature_c"] == 8.0 and len(ins["modes"]) == len(stored) >= 1
+    assert [m["frequency_hz"] for m in ins["modes"]] == [m["frequency_hz"] for m in stored]
+    assert (tmp_path / "rep" / ins["report"]).resolve().is_file()

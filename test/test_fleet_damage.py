@@ -2,7 +2,7 @@
 import numpy as np
 import pytest
 
-from bladevib_ros.bench.fleet import one_percent_damage, turbine_trial
+from bladevib_ros.bench.fleet import one_percent_damage, seasonal_trial, turbine_trial
 from bladevib_ros.sim.damage import Damage, beam_modes, damaged_scene, frequency_ratios, stiffness_loss_for_drop
 from bladevib_ros.sim.dynamics import BETA_L, ModalResponse, cantilever_shape
 from bladevib_ros.sim.scene import load_scene
@@ -55,3 +55,16 @@ def test_one_percent_drop_is_flagged_and_healthy_turbines_raise_nothing(seed):
     assert trial["false"] == []
     assert trial["flagged"], f"mode 1 of the damaged blade: {trial['c1']}"
     assert trial["sisters_flagged"] == []
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("seed", range(3))
+def test_temperature_alone_raises_no_alarm_once_corrected_and_a_one_percent_drop_still_does(tmp_path, seed):
+    """Identified 8-min records of a blade over the seasons (22 … −2 °C), then at −5 °C: +1.36 % from
+    temperature alone, a false alarm as measured and none corrected; the 1 % drop, hidden as measured
+    (+0.4 %), flagged corrected (docs/bench/fleet.md, 10 seeds)."""
+    trial = seasonal_trial(seed, 480.0, one_percent_damage(), tmp_path)
+    healthy, damaged = trial["healthy"], trial["damaged"]
+    assert healthy["raw"]["change_pct"] > 1.0 and healthy["raw"]["sigma"] >= 3
+    assert healthy["corrected_for"] == ["temperature_c"] and not healthy["alarm"]
+    assert damaged["alarm"] and damaged["sigma"] <= -3 and damaged["raw"]["change_pct"] > -0.5

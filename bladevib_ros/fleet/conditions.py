@@ -110,6 +110,8 @@ def fit_blade(history: History, names: Sequence[str]) -> list[ConditionFit]:
 def correct_modes(modes: Sequence[ModeEstimate], fits: Sequence[ConditionFit], x: dict[str, float],
                   x_ref: dict[str, float]) -> list[ModeEstimate]:
     """Each of ``modes`` at ``x_ref`` by the fit of its mode (within ``MATCH_REL``); the others as measured."""
+    if not fits:
+        return list(modes)
     out = []
     for m in modes:
         fit = min((f for f in fits if abs(f.frequency_hz - m.frequency_hz) <= MATCH_REL * f.frequency_hz),

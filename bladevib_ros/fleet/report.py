@@ -64,7 +64,8 @@ def _baseline(turbine: str, blade: dict, alarms: list[al.Alarm]) -> list[cond.Co
         blade["conditions"] = [f.to_dict() for f in fits]
     comparisons = []
     for ins, mine in analysed[1:]:
-        mine = cond.correct_modes(mine, fits, cond.conditions_of(ins), x_base)
+        if fits:
+            mine = cond.correct_modes(mine, fits, cond.conditions_of(ins), x_base)
         comparisons = al.baseline_comparisons(mine, base_modes)
         ins["baseline"] = _comparisons(comparisons)
     latest = analysed[-1][0]

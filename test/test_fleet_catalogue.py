@@ -152,14 +152,18 @@ def test_a_newer_schema_is_refused(db):
         Catalogue(db)
 
 
-def test_bad_catalogues_are_one_line_errors(tmp_path, pg_server):
+def test_bad_server_catalogues_are_one_line_errors(pg_server):
+    with pytest.raises(InputError, match="no catalogue at postgresql://bladevib@"):
+        Catalogue(new_database(pg_server, "empty"), create=False)
+    with pytest.raises(InputError, match=r'cannot open it .*role "nobody" does not exist') as err:
+        Catalogue(pg_server.replace("bladevib@", "nobody:secret@") + "/postgres")
+    assert "secret" not in str(err.value) and "nobody:***@" in str(err.value)
+
+
+def test_bad_catalogues_are_one_line_errors(tmp_path):
     with pytest.raises(InputError, match="no catalogue at"):
         Catalogue(tmp_path / "none.sqlite", create=False)
     assert not (tmp_path / "none.sqlite").exists()
-    with pytest.raises(InputError, match="no catalogue at postgresql://bladevib@"):
-        Catalogue(new_database(pg_server, "empty"), create=False)
-    with pytest.raises(InputError, match='cannot open it .*role "nobody" does not exist'):
-        Catalogue(pg_server.replace("bladevib@", "nobody:secret@") + "/postgres")
     with pytest.raises(InputError, match="no driver for this database"):
         Catalogue("mysql+nosuchdriver://u@h/db")
     with pytest.raises(InputError, match="give an SQLite file"):

@@ -120,7 +120,7 @@ def compare(mode: ModeEstimate, references: Sequence[ModeEstimate], number: int)
     """``mode`` against the mean of ``references`` (the same mode elsewhere), in % and in σ; with
     ``raw`` the same of the measured frequencies when any was corrected for conditions."""
     c = _compare(mode, references, number)
-    if mode.raw is None and not any(r.raw for r in references):  # a loop per call: ~10^5 calls per report
+    if mode.raw is None and not any(r.raw for r in references):  # as measured: one comparison
         return c
     names = tuple(sorted(set(mode.corrected_for).union(*(r.corrected_for for r in references))))
     return replace(c, raw=_compare(mode.raw or mode, [r.raw or r for r in references], number), corrected_for=names)

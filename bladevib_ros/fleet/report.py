@@ -4,11 +4,9 @@
 blades → inspections (newest result of each) and runs the comparisons of
 :mod:`bladevib_ros.fleet.alarms`: every later inspection of a blade against
 its first (the baseline), and each blade's latest inspection against its
-sisters' latest ones when they are of the same campaign (within
-``CAMPAIGN_DAYS``). Alarms come from the latest inspection of each blade.
-Where inspections record temperature or blade azimuth, frequencies are first
-corrected for them by each blade's fits over its earlier inspections
-(:mod:`bladevib_ros.fleet.conditions`).
+sisters' latest ones of the same campaign (within ``CAMPAIGN_DAYS``), with
+frequencies corrected for recorded temperature / azimuth first
+(:mod:`bladevib_ros.fleet.conditions`). Alarms: the latest inspections'.
 """
 from __future__ import annotations
 

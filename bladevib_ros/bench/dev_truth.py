@@ -14,6 +14,8 @@ import numpy as np
 import yaml
 from scipy.spatial.transform import Rotation
 
+from bladevib_ros.core.similarity import fit_similarity
+
 
 def true_positions(session: Path, n: int | None = None) -> dict[str, np.ndarray]:
     """(n, 2) rectified image position of every point per frame: the structure plane at the scene's distance, blade
@@ -45,4 +47,35 @@ def tracking_errors(session: Path, frames: list, ids: list[str], edge_normal: np
         e = (e - e[0])[np.array([f.valid[i] for f in frames])]
         n = edge_normal[i]
         out[pid] = (e @ n) / n[0] if np.isfinite(n).all() else e
+    return out
+
+
+def blade_signal_px(session: Path, ids: list[str], n: int | None = None) -> dict[str, np.ndarray]:
+    """Per blade point of ``ids``, its true displacement along x per frame in px at the blade (ground_truth.csv's
+    mm over the truth's ``mm_per_px_at_blade_t0``): the signal the tracker's error is set against."""
+    mm_per_px = yaml.safe_load((session / "scene.yaml").read_text())["truth"]["mm_per_px_at_blade_t0"]
+    gt = np.genfromtxt(session / "ground_truth.csv", delimiter=",", names=True)[:n]
+    return {pid: gt[f"{pid}_dx_mm"] / mm_per_px for pid in ids if f"{pid}_dx_mm" in gt.dtype.names}
+
+
+def fixed_point_transfer(session: Path, frames: list, ids: list[str], fixed: list[str], edge_normal: np.ndarray
+                         ) -> dict[str, np.ndarray]:
+    """Per blade point, the part of a fixed-point drift compensation's error that the fixed points' tracking error
+    alone makes (px along x; across the edge for an edge point, as :func:`tracking_errors`): the similarity that maps
+    the fixed points' first-frame positions onto their tracked ones minus the one onto their true ones, both applied
+    to the point's first-frame position, in every frame where every fixed point is valid."""
+    truth = true_positions(session, len(frames))
+    k = [ids.index(f) for f in fixed]
+    tracked = np.stack([np.column_stack([[f.x[i] for f in frames], [f.y[i] for f in frames]]) for i in k], axis=1)
+    true_f = np.stack([truth[f] for f in fixed], axis=1)
+    ok = np.array([all(f.valid[i] for i in k) for f in frames])
+    out = {}
+    for i, pid in enumerate(ids):
+        if pid in fixed:
+            continue
+        p0 = truth[pid][:1]
+        d = np.array([fit_similarity(tracked[0], tracked[t]).transform.apply(p0)[0]
+                      - fit_similarity(true_f[0], true_f[t]).transform.apply(p0)[0] for t in np.flatnonzero(ok)])
+        n = edge_normal[i]
+        out[pid] = (d @ n) / n[0] if np.isfinite(n).all() else d[:, 0]
     return out

@@ -12,6 +12,7 @@ Run ``python -m bladevib_ros.bench.tracking [--quick]``; writes docs/bench/track
 from __future__ import annotations
 
 import argparse
+import math
 import os
 import time
 from pathlib import Path
@@ -148,6 +149,30 @@ def subpixel_section(quick: bool) -> str:
             "Targets: ≤ 0.01 px noise-free, ≤ 0.03 px with noise + JPEG.\n\n" + "\n".join(rows) + "\n")
 
 
+def fourier_translation_fit(first: np.ndarray, frames: list[np.ndarray], border_px: int = 8) -> tuple[np.ndarray, np.ndarray]:
+    """The exact band-limited translation of ``first`` that best fits each frame (least squares over the image less
+    ``border_px``, where the FFT's wrap-around is): (n, 2) (dx, dy) px and each fit's residual RMS over the RMS of
+    the frame's change from ``first`` (0 for a frame that is such a translation; NaN for ``first`` itself)."""
+    from scipy.optimize import least_squares
+
+    spec = np.fft.fft2(first)
+    fy = np.fft.fftfreq(first.shape[0])[:, None]
+    fx = np.fft.fftfreq(first.shape[1])[None, :]
+    inner = (slice(border_px, -border_px), slice(border_px, -border_px))
+
+    def residual(d, img):
+        moved = np.real(np.fft.ifft2(spec * np.exp(-2j * np.pi * (fx * d[0] + fy * d[1]))))
+        return (moved - img)[inner].ravel()
+
+    shifts, ratio = [], []
+    for img in frames:
+        fit = least_squares(residual, [0.0, 0.0], args=(img,), x_scale=0.01)
+        change = np.sqrt(np.mean((img - first)[inner] ** 2))
+        shifts.append(fit.x)
+        ratio.append(np.sqrt(np.mean(fit.fun ** 2)) / change if change > 0 else np.nan)
+    return np.array(shifts), np.array(ratio)
+
+
 def pyidi_section() -> str:
     imgs = [cv2.imread(str(SUBPIXEL / f"data_synthetic_img_{i}.png"), cv2.IMREAD_UNCHANGED) for i in range(10)]
     gt = np.load(SUBPIXEL / "data_synthetic_generated.npy")[1:, :10].T  # [10, (x, y)]
@@ -163,21 +188,28 @@ def pyidi_section() -> str:
     jac = np.stack([gx.ravel(), gy.ravel()], axis=1)
     lin = np.array([-np.linalg.lstsq(jac, (im.astype(float) - a).ravel(), rcond=None)[0] for im in imgs])
     lin_err = lin - gt
+    fou, misfit = fourier_translation_fit(a, [im.astype(float) for im in imgs])
+    fou_err = fou - gt
+
+    def row(name, e, est):
+        return (f"| {name} | {np.sqrt(np.mean(e[..., 0] ** 2)):.4f} | {np.sqrt(np.mean(e[..., 1] ** 2)):.4f} | "
+                f"{np.polyfit(gt[:, 0], est, 1)[0]:.3f} |")
     return ("## pyidi synthetic sub-pixel frames (`subpixel_synthetic`)\n\n"
             "10 frames 256x128, 12-bit, imposed motion 0.01–0.1 px (columns 0–9 of the truth); 8 points "
             "(32 px) on the grid of squares. Truth relative to frame 0.\n\n"
-            "| estimator | RMS x, px | RMS y, px | gain dx_measured / dx_true | valid |\n|---|---|---|---|---|\n"
-            f"| ours | {np.sqrt(np.mean(err[..., 0] ** 2)):.4f} | {np.sqrt(np.mean(err[..., 1] ** 2)):.4f} | "
-            f"{gain:.3f} | {valid.mean():.0%} |\n"
-            f"| one-step linear gradient (np.gradient), whole image | {np.sqrt(np.mean(lin_err[:, 0] ** 2)):.4f} | "
-            f"{np.sqrt(np.mean(lin_err[:, 1] ** 2)):.4f} | "
-            f"{np.polyfit(gt[:, 0], lin[:, 0], 1)[0]:.3f} | – |\n\n"
-            "These frames hold only 7 grey levels in frame 0 (hard-edged squares); the imposed motion is "
-            "reproduced by the linearised model I₁ = I₀ − d·∇I₀ with centred differences, not by a "
-            "translation of a band-limited image: an exact Fourier-shift least-squares fit of the whole "
-            "image reads 0.90 of the truth too. Ours measures the translation of the interpolated image "
-            "(quintic B-spline), hence the gain below 1 and the missed 0.005 px target on this set; on real, "
-            "band-limited texture (above) the same estimator is at ≤ 0.003 px.\n")
+            "| estimator | RMS x, px | RMS y, px | gain dx_measured / dx_true |\n|---|---|---|---|\n"
+            + row(f"ours (valid {valid.mean():.0%})", err, d[..., 0].mean(axis=1)) + "\n"
+            + row("exact Fourier translation of frame 0, least squares, whole image", fou_err, fou[:, 0]) + "\n"
+            + row("one-step linear gradient (np.gradient), whole image", lin_err, lin[:, 0]) + "\n\n"
+            "Frame 0 holds 7 grey levels (hard-edged squares, half-level edge pixels); the later frames are not a "
+            "translation of it: the best exact (Fourier) translation leaves a residual of "
+            f"{np.nanmedian(misfit):.0%} (median over the frames) of each frame's change from frame 0, and reads "
+            f"{np.polyfit(gt[:, 0], fou[:, 0], 1)[0]:.2f} of the truth. Every estimator that aligns a resampled image "
+            "(ours with quintic B-splines; pyidi 1.4.0's own `LucasKanade`, cubic splines, 31 px ROIs on these 8 "
+            "points: 0.0075 / 0.0026 px, gain 0.900, run separately) measures that translation, not the imposed "
+            "value, so the 0.002 px target is not reachable by translation on this set; only the single linear step "
+            "without resampling (the model the frames follow to first order) is. On real band-limited texture "
+            "(above) the same estimator is at ≤ 0.003 px.\n")
 
 
 def drift_section(quick: bool) -> str:
@@ -348,10 +380,19 @@ def dev_sessions_section() -> str:
             + "\n".join(rows) + "\n\n| session | modes: true Hz → identified |\n|---|---|\n" + "\n".join(modes) + "\n")
 
 
+RHO_TARGET = 0.998  # issue #27's target correlation of every blade point's displacement with the truth
+
+
+def rho_budget_px(signal_sd_px: float, rho: float = RHO_TARGET) -> float:
+    """The largest sd of an error uncorrelated with a signal of sd ``signal_sd_px`` that keeps their correlation
+    at ``rho``: ``ρ = σ_s / √(σ_s² + σ_e²)``, so ``σ_e = σ_s √(1/ρ² − 1)``."""
+    return signal_sd_px * math.sqrt(1.0 / (rho * rho) - 1.0)
+
+
 def dev_tracking_section() -> str:
     """The tracker alone on the dev sessions (``bladevib track``'s path), scored against the image positions their
-    camera and displacement truth imply (:mod:`bladevib_ros.bench.dev_truth`)."""
-    from bladevib_ros.bench.dev_truth import tracking_errors
+    camera and displacement truth imply (:mod:`bladevib_ros.bench.dev_truth`), with the error budget of ρ."""
+    from bladevib_ros.bench.dev_truth import blade_signal_px, fixed_point_transfer, tracking_errors
     from bladevib_ros.io.bag import SessionBag
     from bladevib_ros.io.points import load_points
     from bladevib_ros.io.rectified import bag_frames
@@ -362,20 +403,41 @@ def dev_tracking_section() -> str:
         tracker = MultiPointTracker(pts)
         with SessionBag(bag) as session:
             frames = [tracker.update(grey, stamp_ns) for stamp_ns, grey in bag_frames(session)]
+        fixed = [p.id for p in pts.points if p.is_fixed]
+        signal = blade_signal_px(bag, pts.ids, len(frames))
+        transfer = fixed_point_transfer(bag, frames, pts.ids, fixed, tracker.edge_normal) if len(fixed) >= 2 else {}
         for pid, e in tracking_errors(bag, frames, pts.ids, tracker.edge_normal).items():
             i = pts.ids.index(pid)
+            valid = np.array([f.valid[i] for f in frames])
             kind = "2-D (x, y)" if e.ndim == 2 else "edge, across → x"
-            rms = (" / ".join(f"{np.sqrt(np.mean(e[:, k] ** 2)):.3f}" for k in (0, 1)) if e.ndim == 2
-                   else f"{np.sqrt(np.mean(e ** 2)):.3f}")
-            rows.append(f"| {bag.name} | {pid} | {kind} | {rms} | {100 * np.mean([f.valid[i] for f in frames]):.1f} % |")
+            ex = e[1:, 0] if e.ndim == 2 else e[1:]  # along the measure axis; frame 0 is the reference itself
+            cells = [f"{np.sqrt(np.mean(ex ** 2)):.3f}", f"{ex.mean():+.3f}", f"{ex.std():.3f}"]
+            if e.ndim == 2:
+                cells[0] += f" / {np.sqrt(np.mean(e[1:, 1] ** 2)):.3f}"
+            s = signal.get(pid)
+            if s is not None:
+                s = s[valid]
+                rho = np.corrcoef(s[1:], s[1:] + ex)[0, 1]
+                f_sd = f"{transfer[pid].std():.3f}" if pid in transfer else "–"
+                cells += [f"{s.std():.3f}", f"{rho_budget_px(s.std()):.3f}", f"{rho:.4f}", f_sd]
+            else:
+                cells += ["–"] * 4
+            rows.append(f"| {bag.name} | {pid} | {kind} | " + " | ".join(cells) + f" | {100 * valid.mean():.1f} % |")
     if not rows:
         return ""
     return ("\n### The tracker alone on the dev sessions\n\n"
             "Each point's tracked position (`bladevib track`'s path: rectification, tracking, no drift compensation) "
             "against the position its session's `camera_truth.csv` and `ground_truth.csv` imply in every frame, "
-            "relative to the first frame; RMS in px. Blade edges across the edge, in px along x (the along-edge "
-            "coordinate is a prediction). The rest of analyze's error above is the drift compensation's.\n\n"
-            "| session | point | measured | RMS px | valid |\n|---|---|---|---|---|\n" + "\n".join(rows) + "\n")
+            "relative to the first frame, in px along x (blade edges: across the edge, divided by the normal's x "
+            "component; their along-edge coordinate is a prediction); 2-D points also y. Offset: the mean error of the "
+            "frames after the first, sd: around it. For blade points: the sd of the true displacement, the largest "
+            f"sd of an uncorrelated error that keeps ρ ≥ {RHO_TARGET} (σ_s √(1/ρ² − 1)), ρ of the truth with the "
+            "truth plus this tracking error alone, and the sd that the fixed points' tracking error alone puts into "
+            "a fixed-point compensation at the point (the similarity of their tracked minus their true positions). "
+            "The rest of analyze's error above is the drift compensation's own.\n\n"
+            "| session | point | measured | RMS px | offset px | sd px | signal sd px | sd budget for ρ px | ρ, tracking "
+            "error only | fixed points' part px | valid |\n|---|---|---|---|---|---|---|---|---|---|---|\n"
+            + "\n".join(rows) + "\n")
 
 
 SPEED_SIZE = (720, 1280)  # h, w
@@ -437,23 +499,43 @@ def speed_section(quick: bool) -> str:
             "|---|---|---|---|\n" + "\n".join(base_rows) + "\n")
 
 
-def run(quick: bool) -> str:
-    parts = [otb.section(with_opencv=True), dev_sessions_section() + dev_tracking_section(), subpixel_section(quick), pyidi_section(), drift_section(quick),
-             robustness_section(quick), speed_section(quick)]
-    return "\n".join(parts)
+SECTIONS = {
+    "otb": lambda quick: otb.section(with_opencv=True),
+    "dev": lambda quick: dev_sessions_section() + dev_tracking_section(),
+    "subpixel": subpixel_section,
+    "pyidi": lambda quick: pyidi_section(),
+    "drift": drift_section,
+    "robustness": robustness_section,
+    "speed": speed_section,
+}
+
+
+def run(quick: bool, only: list[str] | None = None) -> str:
+    return "\n".join(SECTIONS[name](quick) for name in (only or SECTIONS))
 
 
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--quick", action="store_true", help="fewer frames; skip simulator sessions not yet cached")
-    ap.add_argument("--out", type=Path, default=Path(__file__).resolve().parents[2] / "docs" / "bench" / "tracking.md")
+    ap.add_argument("--only", metavar="SECTION[,SECTION]",
+                    help=f"run these sections only ({', '.join(SECTIONS)}) and print them; the page is written only "
+                         "with --out")
+    ap.add_argument("--out", type=Path, help="page to write (default docs/bench/tracking.md for a full run)")
     args = ap.parse_args(argv)
+    only = [s.strip() for s in args.only.split(",") if s.strip()] if args.only else None
+    unknown = [s for s in only or () if s not in SECTIONS]
+    if unknown or only == []:
+        ap.error(f"unknown section {', '.join(unknown) or repr(args.only)}; choose from {', '.join(SECTIONS)}")
     from bladevib_ros.bench.machine import page
 
-    cmd = "python -m bladevib_ros.bench.tracking" + (" --quick" if args.quick else "")
-    args.out.parent.mkdir(parents=True, exist_ok=True)
-    args.out.write_text(page("Tracking benchmark", cmd, run(args.quick)))
-    print(args.out.read_text())
+    cmd = "python -m bladevib_ros.bench.tracking" + (" --quick" if args.quick else "") + (
+        f" --only {','.join(only)}" if only else "")
+    text = page("Tracking benchmark", cmd, run(args.quick, only))
+    out = args.out or (None if only else Path(__file__).resolve().parents[2] / "docs" / "bench" / "tracking.md")
+    if out is not None:
+        out.parent.mkdir(parents=True, exist_ok=True)
+        out.write_text(text)
+    print(text)
     return 0
 
 

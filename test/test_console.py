@@ -46,21 +46,35 @@ def _state():
 
 def test_add_point_validates_and_names():
     state = _state()
-    points, from_ns = state.add_point(200.0, 100.0, "blade", lead_ns=200_000_000)
-    assert points.ids == ["P1", "F1", "F2", "P2"] and from_ns == 1_200_000_000
-    assert state.add_point(250, 100, "fixed", 0)[0].ids[-1] == "F3"
+    change = state.apply_click({"x": 200.0, "y": 100.0, "role": "blade"}, lead_ns=200_000_000)
+    assert change.points.ids == ["P1", "F1", "F2", "P2"] and change.from_stamp_ns == 1_200_000_000 and change.moved == ()
+    assert state.apply_click({"x": 250, "y": 100, "role": "fixed"}, 0).points.ids[-1] == "F3"
     for x, y, role in ((5.0, 100.0, "blade"), (float("nan"), 1.0, "blade"), ("1", 2, "blade"), (True, 2, "blade"),
                        (100.0, 100.0, "tower")):
         with pytest.raises((ValueError, InputError)):
-            state.add_point(x, y, role, 0)
+            state.apply_click({"x": x, "y": y, "role": role}, 0)
     assert state.points.ids == ["P1", "F1", "F2", "P2", "F3"]  # the bad ones changed nothing
     with pytest.raises(ValueError, match="no frame"):
-        ConsoleState(POINTS).add_point(100.0, 100.0, "blade", 0)
+        ConsoleState(POINTS).apply_click({"x": 100.0, "y": 100.0}, 0)
+
+
+def test_move_point_keeps_its_id_and_is_validated():
+    state = _state()
+    change = state.apply_click({"id": "P1", "x": 150.0, "y": 60.0}, lead_ns=0)
+    assert change.moved == ("P1",) and change.points.ids == ["P1", "F1", "F2"]
+    assert (change.points.points[0].x, change.points.points[0].y, change.points.points[0].width_px) == (150.0, 60.0, 32)
+    for doc in ({"id": "P9", "x": 150.0, "y": 60.0}, {"id": "P1", "x": 2.0, "y": 60.0}, {"id": "P1", "x": None, "y": 1}):
+        with pytest.raises((ValueError, InputError)):
+            state.apply_click(doc, 0)
+    assert state.points == change.points  # the bad ones changed nothing
+    assert state.clicks[-1].point_id == "P1"
+    state.add_displacement(DisplacementFrame(999_000_000, ["P1"], np.ones(1), np.zeros(1), np.ones(1, bool)))
+    assert state.clicks[-1].latency_s is None  # a value from before the move is not the moved point's
 
 
 def test_traces_spectrum_and_click_latency():
     state = _state()
-    state.add_point(200.0, 100.0, "blade", 0)
+    state.apply_click({"x": 200.0, "y": 100.0}, 0)
     fps, f_hz = 50.0, 4.0
     for k in range(500):
         t_ns = 1_000_000_000 + round(k / fps * 1e9)
@@ -81,8 +95,12 @@ def server():
         state = _state()
         stop = threading.Event()
         clicks = []
-        srv = make_server(state, lambda x, y, role: clicks.append((x, y, role)) or state.add_point(x, y, role, 0)[0].ids[-1],
-                          stop, "127.0.0.1", 0, token)
+        def on_click(doc):
+            clicks.append(doc)
+            change = state.apply_click(doc, 0)
+            return {"moved": change.moved[0]} if change.moved else {"added": change.points.ids[-1]}
+
+        srv = make_server(state, on_click, stop, "127.0.0.1", 0, token)
         threading.Thread(target=srv.serve_forever, daemon=True).start()
         started.append((srv, stop))
         return f"http://127.0.0.1:{srv.server_address[1]}", clicks
@@ -114,7 +132,9 @@ def test_token_is_required_for_everything(server):
     assert _request(base + "/api/points", '{"x": 200, "y": 100}', json_body)[0] == 403
     assert clicks == []
     status, doc = _request(base + "/api/points", '{"x": 200, "y": 100}', {**json_body, "X-Token": "s3cret"})
-    assert (status, doc) == (200, {"added": "P2"}) and clicks == [(200, 100, "blade")]
+    assert (status, doc) == (200, {"added": "P2"}) and clicks == [{"x": 200, "y": 100}]
+    status, doc = _request(base + "/api/points", '{"id": "P2", "x": 210, "y": 100}', {**json_body, "X-Token": "s3cret"})
+    assert (status, doc) == (200, {"moved": "P2"})
 
 
 def test_bad_posts_are_refused_with_a_reason(server):
@@ -122,7 +142,8 @@ def test_bad_posts_are_refused_with_a_reason(server):
     json_body = {"Content-Type": "application/json"}
     assert _request(base + "/api/points", '{"x": 200, "y": 100}', {"Content-Type": "text/plain"})[0] == 415
     assert _request(base + "/api/points", '{"x": 200, "y": 100}', {**json_body, "Origin": "http://evil.example"})[0] == 403
-    for body in ("[1, 2]", "{", '{"x": 1e400, "y": 1}', '{"x": 2, "y": 100}', '{"x": 200, "y": 100, "role": 7}'):
+    for body in ("[1, 2]", "{", '{"x": 1e400, "y": 1}', '{"x": 2, "y": 100}', '{"x": 200, "y": 100, "role": 7}',
+                 '{"id": "P7", "x": 200, "y": 100}', '{"id": ["P1"], "x": 200, "y": 100}'):
         status, doc = _request(base + "/api/points", body, json_body)
         assert status == 400 and doc["error"], body
     assert _request(base + "/api/points", "x" * 5000, json_body)[0] == 400
@@ -140,7 +161,7 @@ def test_address_line():
 def test_points_changes_apply_at_their_stamp():
     from std_msgs.msg import String
 
-    from bladevib_ros.nodes.points_topic import PointsUpdates, change_text, parse_change
+    from bladevib_ros.nodes.points_topic import PointsChange, PointsUpdates, change_text, parse_change
 
     class FakeNode:
         def create_subscription(self, msg_type, topic, callback, qos):
@@ -148,13 +169,19 @@ def test_points_changes_apply_at_their_stamp():
 
     two = PointsConfig(points=POINTS.points + (PointSpec("P2", "blade", 200.0, 100.0, 32, 32),),
                        reference_length_mm=1000.0)
-    assert parse_change(change_text(two, 123)) == (two, 123)
+    assert parse_change(change_text(two, 123)) == PointsChange(two, 123, ())
+    assert parse_change(change_text(two, 123, ("P2",))).moved == ("P2",)
+    with pytest.raises(InputError, match="moved"):
+        parse_change(change_text(two, 123) + "moved: [P7]\n")
     errors, node = [], FakeNode()
     updates = PointsUpdates(node, errors.append)
     node.deliver(String(data=change_text(two, 2_000)))
     assert updates.take(1_000) is None and updates.take(2_000) == two and updates.take(3_000) is None
     node.deliver(String(data=change_text(POINTS, 2_500)))  # already passed: applies at the next message, counted
     assert updates.late == 1 and updates.take(3_001) == POINTS
+    node.deliver(String(data=change_text(two, 4_000, ("P1",))))
+    node.deliver(String(data=change_text(two, 4_100)))  # due together: the newest set, every move
+    assert updates.take_change(5_000) == PointsChange(two, 4_100, ("P1",))
     for bad in ("points: [", change_text(two, 5).replace("from_stamp_ns: 5", "from_stamp_ns: soon"), "a: 1"):
         node.deliver(String(data=bad))
     assert len(errors) == 3 and updates.take(10_000) is None

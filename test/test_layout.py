@@ -13,9 +13,7 @@ import pytest
 
 PKG = Path(__file__).resolve().parents[1] / "bladevib_ros"
 #: node modules every node may use: the thin ROS layer, not nodes
-NODE_LAYER = {"common", "messages", "entry", "inbox", "telemetry_msgs", "points_topic"}
-#: the console node is the overlay node plus a web server (it takes the messages once)
-EXTENDS = {("bladevib_ros.nodes.console", "bladevib_ros.nodes.overlay")}
+NODE_LAYER = {"common", "messages", "entry", "inbox", "telemetry_msgs", "points_topic", "view"}
 EDGES = {"io", "nodes", "sim", "report", "commands", "bench", "web", "fleet", "pipeline", "graph", "cli"}
 
 
@@ -61,7 +59,7 @@ def test_no_node_imports_a_node():
     def is_node(m):
         return _layer(m) == "nodes" and m.rsplit(".", 1)[-1] not in NODE_LAYER | {"nodes"}
 
-    bad = [(m, d) for m, deps in GRAPH.items() if is_node(m) for d in deps if is_node(d) and (m, d) not in EXTENDS]
+    bad = [(m, d) for m, deps in GRAPH.items() if is_node(m) for d in deps if is_node(d)]
     assert bad == []
 
 

@@ -1,4 +1,4 @@
-"""The message layer between nodes: in-process hand-over (LocalPublisher -> Inbox), camera_info only when it
+"""The message layer between nodes: in-process hand-over (LocalPublisher -> Inbox, Tap), camera_info only when it
 changes (ChangedOnly), stamps, and LeanNode's services answered outside the executor's wait set."""
 import time
 
@@ -9,7 +9,7 @@ from rclpy.serialization import serialize_message
 from sensor_msgs.msg import CameraInfo, PointCloud2
 
 from bladevib_ros.nodes.common import SENSOR_QOS, LeanNode
-from bladevib_ros.nodes.inbox import Inbox, LocalPublisher
+from bladevib_ros.nodes.inbox import Inbox, LocalPublisher, Tap
 from bladevib_ros.nodes.messages import ChangedOnly, cdr_stamp_ns, ns_to_stamp, stamp_ns_of, stamp_to_ns
 
 pytestmark = pytest.mark.ros
@@ -64,6 +64,43 @@ def test_a_local_publisher_hands_the_message_itself_and_publishes_over_dds_only_
     assert [stamp_ns_of(m.header) for m in got] == [1, 2, 3] and not dropped
     assert sent_over_dds == [2, 3]
     for node in (producer, consumer, other):
+        node.destroy_node()
+
+
+def test_a_tap_takes_handed_messages_in_batches_and_drops_their_dds_copies(ros_context):
+    producer = LeanNode("producer", context=ros_context)
+    tap_node = LeanNode("viewer_tap", context=ros_context, poll_services=False)  # in no executor
+    tap = Tap(tap_node, PointCloud2, "tracks", depth=3)
+    pub = LocalPublisher(producer, PointCloud2, "tracks", 10)
+    sent_over_dds = []
+    real_publish = pub._pub.publish
+    pub._pub.publish = lambda m: (sent_over_dds.append(stamp_ns_of(m.header)), real_publish(m))
+    executor = SingleThreadedExecutor(context=ros_context)
+    executor.add_node(producer)
+    assert _spin(executor, lambda: pub.get_subscription_count() >= 1)
+    clouds = [_cloud(s) for s in range(1, 6)]
+    for msg in clouds:
+        pub.publish(msg)
+    assert sent_over_dds == []  # the tap is in this process: handed, not serialised
+    taken = tap.take()
+    assert [m is c for m, c in zip(taken, clouds[2:])] == [True] * 3 and len(taken) == 3  # the newest 3, by reference
+    assert tap.take() == []
+
+    other = Node("other", context=ros_context)  # a recorder: now published over DDS, the tap gets copies
+    other.create_subscription(PointCloud2, "tracks", lambda _: None, SENSOR_QOS)
+    assert _spin(executor, lambda: pub.get_subscription_count() >= 2)
+    pub.publish(_cloud(6))
+    assert sent_over_dds == [6]
+    time.sleep(0.2)
+    assert [stamp_ns_of(m.header) for m in tap.take()] == [6]  # its DDS copy dropped by the stamp
+    outsider = Node("outsider", context=ros_context)  # a publisher in another process: only DDS
+    plain = outsider.create_publisher(PointCloud2, "tracks", 10)
+    assert _spin(executor, lambda: plain.get_subscription_count() >= 2)
+    for stamp in (7, 8):
+        plain.publish(_cloud(stamp))
+    time.sleep(0.2)
+    assert [stamp_ns_of(m.header) for m in tap.take(newest_only=True)] == [8]
+    for node in (producer, tap_node, other, outsider):
         node.destroy_node()
 
 

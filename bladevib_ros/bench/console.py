@@ -140,8 +140,11 @@ def per_second_ms(bag: Path) -> float:
     for _ in range(10):
         for _ in range(5):
             encode_jpeg(draw_overlay(image, points, tracks, 9.0), 80)
-        for _ in range(10):
-            json.dumps(st.update(cursor))  # the spectrum is computed in the first and then once a second
+        seq = -1
+        for _ in range(10):  # the spectrum is computed and sent in the first and then once a second
+            update = st.update(cursor, seq)
+            json.dumps(update)
+            seq = update["spectrum_seq"]
         st._spectrum_at = None  # a new second: the spectrum again
     return 1e3 * (time.process_time() - t0) / 10
 

@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass
 from pathlib import Path
 
 import yaml
@@ -109,17 +110,35 @@ def dump_points(cfg: PointsConfig) -> str:
     return yaml.safe_dump(doc, sort_keys=False)
 
 
-def change_text(points: PointsConfig, from_stamp_ns: int) -> str:
-    """The message text of a change: points.yaml plus ``from_stamp_ns``."""
-    return dump_points(points) + f"from_stamp_ns: {int(from_stamp_ns)}\n"
+@dataclass(frozen=True)
+class PointsChange:
+    """A change of the points at run time: the whole new set, from which stamp, which points were moved.
+
+    A moved point keeps its id and restarts where it was put; every other point that was
+    there already carries on from where the tracker has it.
+    """
+
+    points: PointsConfig
+    from_stamp_ns: int
+    moved: tuple[str, ...] = ()
 
 
-def parse_change(text: str) -> tuple[PointsConfig, int]:
-    """(points, from_stamp_ns) of a change message; InputError when it is not one."""
+def change_text(points: PointsConfig, from_stamp_ns: int, moved: tuple[str, ...] = ()) -> str:
+    """The message text of a change: points.yaml plus ``from_stamp_ns`` (and ``moved``, the ids moved)."""
+    text = dump_points(points) + f"from_stamp_ns: {int(from_stamp_ns)}\n"
+    return text + yaml.safe_dump({"moved": list(moved)}, default_flow_style=None) if moved else text
+
+
+def parse_change(text: str) -> PointsChange:
+    """The change a message says; InputError when it is not one (or moves a point it does not have)."""
     try:
         doc = yaml.safe_load(text)
     except yaml.YAMLError as exc:
         raise InputError(f"points change: not valid YAML: {str(exc).splitlines()[0]}") from None
     if not isinstance(doc, dict) or not isinstance(doc.get("from_stamp_ns"), int) or isinstance(doc["from_stamp_ns"], bool):
         raise InputError("points change: an integer from_stamp_ns is needed")
-    return parse_points(doc), doc["from_stamp_ns"]
+    points = parse_points(doc)
+    moved = doc.get("moved", [])
+    if not isinstance(moved, list) or not all(isinstance(m, str) and m in points.ids for m in moved):
+        raise InputError(f"points change: moved must list ids of the points, not {moved!r}")
+    return PointsChange(points, doc["from_stamp_ns"], tuple(moved))

@@ -44,17 +44,18 @@ class LeanNode(Node):
     within 0.1 s). Every node here derives from it.
     """
 
-    def __init__(self, *args, **kwargs):
+    def __init__(self, *args, poll_services: bool = True, **kwargs):
         super().__init__(*args, **kwargs)
-        self._service_timer = self.create_timer(SERVICE_POLL_S, self._serve_requests,
-                                                clock=Clock(clock_type=ClockType.STEADY_TIME))
+        if poll_services:  # else the node's own timer calls serve_requests (one executor entity less)
+            self._service_timer = self.create_timer(SERVICE_POLL_S, self.serve_requests,
+                                                    clock=Clock(clock_type=ClockType.STEADY_TIME))
 
     @property
     def services(self):
-        """None for the executor's wait set: :meth:`_serve_requests` answers them."""
+        """None for the executor's wait set: :meth:`serve_requests` answers them."""
         return iter(())
 
-    def _serve_requests(self) -> None:
+    def serve_requests(self) -> None:
         """Answer every request waiting at the node's services (as the executor would, one at a time)."""
         for srv in self._services:
             while True:
@@ -140,7 +141,7 @@ class Diagnostics:
     checks the node's links (:meth:`check_endpoints`).
     """
 
-    def __init__(self, node: Node, period_s: float = 1.0, hold_s: float = 0.0,
+    def __init__(self, node: Node, period_s: float | None = 1.0, hold_s: float = 0.0,
                  clock: Callable[[], float] = time.monotonic):
         self._node = node
         self._pub = node.create_publisher(DiagnosticArray, "/diagnostics", PUBLISHER_DEPTH)
@@ -156,7 +157,8 @@ class Diagnostics:
         self._state_call = self._fault_call = -1
         self._last_problem = ""
         self._endpoint_problems: list[str] = []
-        self._timer = node.create_timer(period_s, self.publish)
+        if period_s is not None:  # None: the node publishes from a timer of its own
+            self._timer = node.create_timer(period_s, self.publish)
 
     def count(self, key: str, n: int = 1) -> None:
         self.counters[key] = self.counters.get(key, 0) + n

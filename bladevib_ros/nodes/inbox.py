@@ -5,7 +5,8 @@ middleware when its node is slow, and nobody knows. An :class:`Inbox` takes ever
 delivered message into its own queue of the same depth and hands them to the node one per
 executor turn, oldest first, reporting each frame pushed out through ``on_drop``; what the
 transport loses shows in the stamps (``on_arrival``). In one process a
-:class:`LocalPublisher` hands messages to the inboxes of its topic directly.
+:class:`LocalPublisher` hands messages to the inboxes of its topic directly, and to its
+:class:`Tap` s (a viewer's batches, outside the executor).
 """
 from __future__ import annotations
 
@@ -15,9 +16,10 @@ from collections.abc import Callable
 
 from rclpy.node import Node
 from rclpy.qos import QoSProfile
+from rclpy.serialization import deserialize_message
 
 from bladevib_ros.nodes.common import SENSOR_QOS, take_delivered
-from bladevib_ros.nodes.messages import stamp_ns_of
+from bladevib_ros.nodes.messages import cdr_stamp_ns, stamp_ns_of
 
 MIDDLEWARE_DEPTH = 100  # frames arriving within one executor turn; the node's own queue bounds the backlog
 # Images a node keeps when behind (its queue_depth), as a sensor-data queue: a burst of that many is
@@ -109,13 +111,49 @@ class Inbox:
         return n
 
 
+class Tap:
+    """The newest ``depth`` messages of ``topic``, taken in batches (:meth:`take`) by a node's own timer.
+
+    Subscribed (SENSOR_QOS, serialised) on ``node``, a node in no executor: no callback, no
+    wait-set entry. In one process the :class:`LocalPublisher` s of the topic hand it their
+    messages by reference (no serialisation, and no DDS copy is published for it); a DDS copy
+    of a handed message (same stamp) is dropped before it is deserialised, and so is every
+    message but the newest when only that is wanted. Older messages beyond ``depth`` are
+    dropped: a viewer wants the newest.
+    """
+
+    def __init__(self, node: Node, msg_type, topic: str, depth: int):
+        qos = QoSProfile(history=SENSOR_QOS.history, depth=depth, reliability=SENSOR_QOS.reliability,
+                         durability=SENSOR_QOS.durability)
+        self._sub = node.create_subscription(msg_type, topic, lambda _: None, qos, raw=True)
+        self.msg_type, self.topic_name = msg_type, self._sub.topic_name
+        self._queue: deque = deque(maxlen=depth)
+        self._handed: deque[int] = deque(maxlen=HANDED_MEMORY)
+        _local_inboxes(node.context, self.topic_name).add(self)
+
+    def hand(self, msg) -> None:
+        self._handed.append(stamp_ns_of(msg.header))
+        self._queue.append(msg)
+
+    def take(self, newest_only: bool = False) -> list:
+        """What came since the last take (handed first, then delivered over DDS), oldest first within each."""
+        delivered = take_delivered(self._sub)
+        if self._handed:  # only messages with a header are handed
+            delivered = [raw for raw in delivered if cdr_stamp_ns(raw) not in self._handed]
+        if newest_only:
+            delivered = delivered[-1:]
+        out = [*self._queue, *(deserialize_message(raw, self.msg_type) for raw in delivered)]
+        self._queue.clear()
+        return out[-1:] if newest_only else out
+
+
 class LocalPublisher:
     """A reliable publisher that hands each message to the :class:`Inbox` es of its topic in this process.
 
     Between nodes of one process a message then costs no serialisation, no copy
     and no middleware queue (rclpy has no intra-process transport of its own);
     it is published over DDS as well only while more subscriptions are matched
-    than there are such inboxes (a recorder, a console, another process).
+    than there are such inboxes and taps (a recorder, another process).
 
     No serialisation, no copy, no middleware queue: an idle node handles the message at once,
     so a frame passes the graph's links without an executor wait each; it is published over

@@ -9,15 +9,18 @@ replay; the tracker resumes the points it had (:mod:`bladevib_ros.core.points_ch
 """
 from __future__ import annotations
 
+from dataclasses import replace
+
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 from std_msgs.msg import String
 
-from bladevib_ros.io.points import change_text, parse_change
+from bladevib_ros.io.points import PointsChange, change_text, parse_change
 from bladevib_ros.core.types import PointsConfig
 from bladevib_ros.errors import InputError
+from bladevib_ros.nodes.common import take_delivered
 
-__all__ = ["TOPIC", "PointsUpdates", "change_text", "make_publisher", "parse_change"]
+__all__ = ["TOPIC", "PointsChange", "PointsUpdates", "change_text", "make_publisher", "parse_change"]
 
 TOPIC = "/bladevib/points"
 PUBLISHER_QOS = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL)
@@ -27,36 +30,49 @@ SUBSCRIBER_QOS = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE, du
 class PointsUpdates:
     """The changes a node has received, handed out by the stamp of the messages it processes.
 
-    ``take(stamp_ns)`` returns the newest change due at ``stamp_ns`` (older due ones are
-    superseded) or None; a change that arrives when the node has already passed its
+    ``take(stamp_ns)`` returns the points of the newest change due at ``stamp_ns`` (older due
+    ones are superseded) or None, ``take_change`` the change itself (with the ids it moved, of
+    every due one); a change that arrives when the node has already passed its
     ``from_stamp_ns`` is applied at the next message and counted in ``late`` (a replay may
-    then switch one message earlier than live did). Bad messages go to ``on_error``.
+    then switch one message earlier than live did). Bad messages go to ``on_error``. On a
+    node in no executor, :meth:`poll` takes what was delivered.
     """
 
     def __init__(self, node: Node, on_error):
-        self._pending: list[tuple[int, PointsConfig]] = []
+        self._pending: list[PointsChange] = []
         self._last_stamp_ns: int | None = None
         self._on_error = on_error
         self.late = 0
-        node.create_subscription(String, TOPIC, self._on_message, SUBSCRIBER_QOS)
+        self._sub = node.create_subscription(String, TOPIC, self._on_message, SUBSCRIBER_QOS)
 
     def _on_message(self, msg: String) -> None:
         try:
-            points, from_ns = parse_change(msg.data)
+            change = parse_change(msg.data)
         except InputError as exc:
             self._on_error(str(exc))
             return
-        if self._last_stamp_ns is not None and from_ns <= self._last_stamp_ns:
+        if self._last_stamp_ns is not None and change.from_stamp_ns <= self._last_stamp_ns:
             self.late += 1
-            from_ns = self._last_stamp_ns + 1
-        self._pending.append((from_ns, points))
-        self._pending.sort(key=lambda item: item[0])
+            change = replace(change, from_stamp_ns=self._last_stamp_ns + 1)
+        self._pending.append(change)
+        self._pending.sort(key=lambda c: c.from_stamp_ns)
+
+    def poll(self) -> None:
+        for msg in take_delivered(self._sub):
+            self._on_message(msg)
+
+    def take_change(self, stamp_ns: int) -> PointsChange | None:
+        self._last_stamp_ns = stamp_ns if self._last_stamp_ns is None else max(self._last_stamp_ns, stamp_ns)
+        due = [c for c in self._pending if c.from_stamp_ns <= stamp_ns]
+        self._pending = [c for c in self._pending if c.from_stamp_ns > stamp_ns]
+        if not due:
+            return None
+        moved = tuple(dict.fromkeys(m for c in due for m in c.moved if m in due[-1].points.ids))
+        return replace(due[-1], moved=moved)
 
     def take(self, stamp_ns: int) -> PointsConfig | None:
-        self._last_stamp_ns = stamp_ns if self._last_stamp_ns is None else max(self._last_stamp_ns, stamp_ns)
-        due = [p for s, p in self._pending if s <= stamp_ns]
-        self._pending = [(s, p) for s, p in self._pending if s > stamp_ns]
-        return due[-1] if due else None
+        change = self.take_change(stamp_ns)
+        return None if change is None else change.points
 
 
 def make_publisher(node: Node):

@@ -13,6 +13,7 @@ import sys
 import time
 from pathlib import Path
 
+import numpy as np
 from rcl_interfaces.msg import SetParametersResult
 from sensor_msgs.msg import Image, PointCloud2
 
@@ -109,8 +110,10 @@ class Tracker(LeanNode):
         stamp_ns = stamp_ns_of(msg.header)
         if not self._stamp_ok(stamp_ns):
             return
-        if (changed := self._updates.take(stamp_ns)) is not None:  # /bladevib/points: restart at the new set
-            self._set_points(continue_from(self.points, self._tracker.pos, changed))
+        if (change := self._updates.take_change(stamp_ns)) is not None:  # /bladevib/points: restart at the new set
+            pos_px = np.array(self._tracker.pos, dtype=float)  # a moved point starts where it was put
+            pos_px[[i for i, pid in enumerate(self.points.ids) if pid in change.moved]] = np.nan
+            self._set_points(continue_from(self.points, pos_px, change.points))
         if not self._checked:
             try:
                 check_inside(self.points, grey.shape[1], grey.shape[0])

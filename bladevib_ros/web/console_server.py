@@ -3,8 +3,8 @@
 ``GET /`` the page (``console.html``), ``/frame.jpg`` the latest overlay, ``/api/state``
 (JSON), ``/events`` a ``text/event-stream`` of :meth:`ConsoleState.update` every
 ``PUSH_S``; ``POST /api/points`` ``{"x": px, "y": px, "role": "blade"|"fixed"}`` adds a
-point (rectified pixels of the full frame). Security (token, JSON-only POST, ``Origin``
-check, 4 kB bodies): :func:`make_server`.
+point, ``{"id": "P2", "x": px, "y": px}`` moves one (rectified pixels of the full frame).
+Security (token, JSON-only POST, ``Origin`` check, 4 kB bodies): :func:`make_server`.
 """
 from __future__ import annotations
 
@@ -58,11 +58,11 @@ class _Handler(PageHandler):
         self.send_header("Content-Type", "text/event-stream")
         self.send_header("Cache-Control", "no-store")
         self.end_headers()
-        cursor = 0
+        cursor, spectrum_seq = 0, -1
         try:
             while not self.stop.is_set():
-                update = self.state.update(cursor)
-                cursor = update["cursor"]
+                update = self.state.update(cursor, spectrum_seq)
+                cursor, spectrum_seq = update["cursor"], update["spectrum_seq"]
                 self.wfile.write(b"data: " + json.dumps(update).encode() + b"\n\n")
                 self.wfile.flush()
                 time.sleep(PUSH_S)
@@ -88,16 +88,16 @@ class _Handler(PageHandler):
         try:
             doc = json.loads(self.rfile.read(length))
             if not isinstance(doc, dict):
-                raise ValueError("the body must be a JSON object {x, y, role}")
-            point_id = self.on_click(doc.get("x"), doc.get("y"), doc.get("role", "blade"))
+                raise ValueError("the body must be a JSON object {x, y, role} or {id, x, y}")
+            done = self.on_click(doc)
         except (InputError, ValueError) as exc:
             return self._json(400, {"error": str(exc)})
-        self._json(200, {"added": point_id})
+        self._json(200, done)
 
 
 def make_server(state: ConsoleState, on_click: Callable, stop, host: str = "127.0.0.1", port: int = 0,
                 token: str = "") -> ThreadingHTTPServer:
-    """The server (not yet serving); ``on_click(x, y, role) -> new point id`` raises ValueError/InputError.
+    """The server (not yet serving); ``on_click(body) -> {"added"|"moved": id}`` raises ValueError/InputError.
 
     With a ``token`` every request must carry it (``?token=`` or the ``X-Token`` header), else
     403 and nothing is served; the console gives one whenever it is bound to an address other

@@ -4,7 +4,7 @@
 ``measure_axis`` of every blade point over the last ``TRACE_S`` seconds, the
 latest modes, drift and telemetry state and the nodes' alarms; the web server
 reads :meth:`ConsoleState.update` (what is new since a client's cursor) and
-:meth:`ConsoleState.add_point` validates a click into a new points set. All
+:meth:`ConsoleState.apply_click` validates a click into a points change. All
 methods take the lock: the ROS executor writes, the server's threads read.
 """
 from __future__ import annotations
@@ -18,7 +18,7 @@ from dataclasses import dataclass, replace
 import numpy as np
 
 from bladevib_ros.core.types import DisplacementFrame, PointsConfig, PointSpec
-from bladevib_ros.io.points import check_inside
+from bladevib_ros.io.points import PointsChange, check_inside
 
 TRACE_S = 20.0  # seconds of displacement kept for the traces
 SPECTRUM_S = 10.0  # the spectrum is of the last this many seconds
@@ -26,11 +26,12 @@ SPECTRUM_BINS = 256  # at most this many frequencies are sent
 SPECTRUM_EVERY_S = 1.0
 MAX_SAMPLES = 60 * 120  # samples kept whatever the rate
 NEW_POINT_SIZE_PX = 32
+CLIENT_IDLE_S = 3.0  # a page that has not read the state for this long is gone
 
 
 @dataclass
 class Click:
-    """A point added from the console, and when its first valid displacement came back."""
+    """A point added or moved from the console, and when its first valid displacement (from the change) came back."""
 
     point_id: str
     wall_s: float
@@ -61,6 +62,8 @@ class ConsoleState:
         self._spectrum_doc: dict = {"freq_hz": [], "amplitude_mm": {}}
         self._spectrum_at: float | None = None
         self._spectrum_ids: list[str] = []
+        self._spectrum_seq = 0
+        self._read_s: float | None = None  # when a page last read the state
 
     # ---- writers (the ROS side) ----
     def set_frame(self, jpeg: bytes, stamp_ns: int) -> None:
@@ -95,7 +98,7 @@ class ConsoleState:
                 self._samples.popleft()
             now = self._clock()
             for click in self.clicks:
-                if click.latency_s is None and click.point_id in row:
+                if click.latency_s is None and click.point_id in row and frame.stamp_ns >= click.from_stamp_ns:
                     click.latency_s = now - click.wall_s
 
     def set_modes(self, doc: dict, stamp_s: float | None = None) -> None:
@@ -115,38 +118,55 @@ class ConsoleState:
             self.statuses[node] = {"level": level, "message": message, "values": dict(values)}
 
     # ---- the click ----
-    def add_point(self, x: float, y: float, role: str, lead_ns: int) -> tuple[PointsConfig, int]:
-        """The points with a new one at (x, y) px of the rectified image, and the stamp it applies from.
+    def apply_click(self, doc: dict, lead_ns: int) -> PointsChange:
+        """The change a click asks for: ``{x, y, role}`` adds a point, ``{id, x, y}`` moves point ``id``.
 
-        Raises ValueError (bad numbers, role, no frame yet, outside the image: the message says
-        which). The id is the next free ``P<n>`` (blade) or ``F<n>`` (fixed).
+        (x, y) are px of the rectified image; the change applies from the newest tracked stamp
+        + ``lead_ns``. Raises ValueError (bad numbers, role or id, no frame yet, outside the
+        image: the message says which); a refused click changes nothing. A new point's id is
+        the next free ``P<n>`` (blade) or ``F<n>`` (fixed); a moved one keeps its id, role and size.
         """
-        if role not in ("blade", "fixed"):
-            raise ValueError(f"role must be blade or fixed, not {role!r}")
+        x, y = doc.get("x"), doc.get("y")
         if isinstance(x, bool) or isinstance(y, bool) or not all(isinstance(v, (int, float)) for v in (x, y)):
             raise ValueError("x and y must be numbers")
         if not (math.isfinite(x) and math.isfinite(y)):
             raise ValueError("x and y must be finite")
+        point_id, role = doc.get("id"), doc.get("role", "blade")
+        if point_id is None and role not in ("blade", "fixed"):
+            raise ValueError(f"role must be blade or fixed, not {role!r}")
         with self._lock:
             if self.image_size is None or self.newest_stamp_ns is None:
                 raise ValueError("no frame tracked yet")
-            prefix = "F" if role == "fixed" else "P"
-            k = 1
-            while f"{prefix}{k}" in self.points.ids:
-                k += 1
-            new = PointSpec(f"{prefix}{k}", role, float(x), float(y), NEW_POINT_SIZE_PX, NEW_POINT_SIZE_PX)
-            points = replace(self.points, points=self.points.points + (new,))
+            if point_id is None:
+                prefix = "F" if role == "fixed" else "P"
+                k = 1
+                while f"{prefix}{k}" in self.points.ids:
+                    k += 1
+                new = PointSpec(f"{prefix}{k}", role, float(x), float(y), NEW_POINT_SIZE_PX, NEW_POINT_SIZE_PX)
+                points, moved = replace(self.points, points=self.points.points + (new,)), ()
+            elif point_id in self.points.ids:
+                points = replace(self.points, points=tuple(replace(p, x=float(x), y=float(y)) if p.id == point_id else p
+                                                           for p in self.points.points))
+                moved = (point_id,)
+            else:
+                raise ValueError(f"no point {point_id!r} to move")
             check_inside(points, *self.image_size)  # a PointsError (an InputError) says where
-            from_ns = self.newest_stamp_ns + lead_ns
+            change = PointsChange(points, self.newest_stamp_ns + lead_ns, moved)
             self.points = points
-            self.clicks.append(Click(new.id, self._clock(), from_ns))
-            return points, from_ns
+            self.clicks.append(Click(moved[0] if moved else points.points[-1].id, self._clock(), change.from_stamp_ns))
+            return change
+
+    def wants_frames(self) -> bool:
+        """Whether a page has read the state lately (else the view need not draw for it)."""
+        return self._read_s is not None and self._clock() - self._read_s < CLIENT_IDLE_S
 
     # ---- readers (the web side) ----
-    def update(self, cursor: int) -> dict:
-        """What is new since ``cursor`` (a previous update's ``cursor``; 0 = everything kept)."""
+    def update(self, cursor: int, spectrum_seq: int = -1) -> dict:
+        """What is new since ``cursor`` (a previous update's ``cursor``; 0 = everything kept); the
+        ``spectrum`` only when it is not the one numbered ``spectrum_seq`` (that update's)."""
         with self._lock:
-            samples = [s for s in self._samples if s[0] > cursor]
+            self._read_s = self._clock()
+            samples = [s for s in self._samples if s[0] > cursor] if cursor < self._seq else []
             ids = [p.id for p in self.applied.blade]
             return {
                 "cursor": self._seq,
@@ -158,7 +178,7 @@ class ConsoleState:
                 "tracked": self.tracked,
                 "trace_ids": ids,
                 "samples": [[round(t, 6)] + [_number(row.get(pid)) for pid in ids] for _, t, row in samples],
-                "spectrum": self._cached_spectrum(ids),
+                **self._cached_spectrum(ids, spectrum_seq),
                 "modes": self.modes,
                 "drift": self.drift,
                 "telemetry": self._telemetry(),
@@ -169,12 +189,15 @@ class ConsoleState:
                            for c in self.clicks],
             }
 
-    def _cached_spectrum(self, ids: list[str]) -> dict:
-        """The spectrum, computed anew at most every SPECTRUM_EVERY_S (updates come every 0.1 s)."""
+    def _cached_spectrum(self, ids: list[str], seq: int) -> dict:
+        """``spectrum_seq`` and, unless the client has it (``seq``), ``spectrum``: computed anew at most
+        every SPECTRUM_EVERY_S (updates come every 0.1 s)."""
         now = self._clock()
         if self._spectrum_at is None or now - self._spectrum_at >= SPECTRUM_EVERY_S or self._spectrum_ids != ids:
             self._spectrum_doc, self._spectrum_at, self._spectrum_ids = self._spectrum(ids), now, list(ids)
-        return self._spectrum_doc
+            self._spectrum_seq += 1
+        out = {"spectrum_seq": self._spectrum_seq}
+        return out if seq == self._spectrum_seq else {**out, "spectrum": self._spectrum_doc}
 
     def _spectrum(self, ids: list[str]) -> dict:
         """Amplitude spectrum (mm) of the last SPECTRUM_S s of each trace: Hann window, mean removed.

@@ -74,36 +74,52 @@ def test_a_moving_edge_is_magnified_as_much_as_a_grating():
     assert gain == pytest.approx(5.0, rel=0.02)
 
 
-@pytest.mark.parametrize("slow_px", [0.0, 3.0])
-def test_textured_content_moves_n_times_its_in_band_motion(slow_px):
-    # broadband texture (what a blade and its background are): shifting each pyramid band's phase moved it
-    # 10-20 % short of N x, as a band's frequencies w move by phi / w; a 3 px swing out of the band must not
-    # change the gain (the structure leaves the pixels that measured its phase)
+def textured_video(motion_px: np.ndarray, shape=(64, 160)):
+    """Frames of a broadband texture moved along x by ``motion_px``, and the shift measured in a frame."""
     import cv2
 
-    t = np.arange(300) / FPS
-    fast = 0.1 * np.sin(2 * np.pi * 3.0 * t)
-    slow = slow_px * np.sin(2 * np.pi * 0.7 * t)
-    base = cv2.GaussianBlur(np.random.default_rng(5).random((64, 160)).astype(np.float32), (0, 0), 1.5)
-    base = 128 + 60 * base / base.std()
-    spectrum, ikx = np.fft.fft2(base), 2j * np.pi * np.fft.fftfreq(160)[None, :]
+    base = cv2.GaussianBlur(np.random.default_rng(5).random(shape).astype(np.float32), (0, 0), 1.5)
+    spectrum = np.fft.fft2(128 + 60 * base / base.std())
+    ikx = 2j * np.pi * np.fft.fftfreq(shape[1])[None, :]
 
-    def shifted(d):  # base moved by d px along x (periodic: exact)
+    def shifted(d):  # moved by d px along x (periodic: exact)
         return np.real(np.fft.ifft2(spectrum * np.exp(-ikx * d)))
 
-    def x_shift(image):  # Gauss-Newton on image = base(x - d), away from the borders
-        d, inner = 0.0, np.s_[8:-8, 8:-8]
+    def x_shift(image, inner=np.s_[8:-8, 8:-8]):  # Gauss-Newton on image = base(x - d), away from the borders
+        d = 0.0
         for _ in range(4):
             ref, gx = shifted(d), np.real(np.fft.ifft2(spectrum * ikx * np.exp(-ikx * d)))
             d -= float(np.sum(gx[inner] * (image - ref)[inner]) / np.sum(gx[inner] ** 2))
         return d
 
-    frames = [shifted(d).astype(np.float32) for d in fast + slow]
-    mag = Magnifier(base.shape, MagnifyParams((2.0, 4.5), 5.0, FPS))
+    return [shifted(d).astype(np.float32) for d in motion_px], x_shift
+
+
+@pytest.mark.parametrize("slow_px", [0.0, 3.0])
+def test_textured_content_moves_n_times_its_in_band_motion(slow_px):
+    # broadband texture (what a blade and its background are): shifting each pyramid band's phase moved it
+    # 10-20 % short of N x, as a band's frequencies w move by phi / w; a 3 px swing out of the band must not
+    # change the gain (the structure leaves the pixels that measured its phase)
+    t = np.arange(300) / FPS
+    fast = 0.1 * np.sin(2 * np.pi * 3.0 * t)
+    slow = slow_px * np.sin(2 * np.pi * 0.7 * t)
+    frames, x_shift = textured_video(fast + slow)
+    mag = Magnifier(frames[0].shape, MagnifyParams((2.0, 4.5), 5.0, FPS))
     shift = np.array([x_shift(m) for _, _, m in mag.run(enumerate(frames))])
     late = slice(60, -60)
     coef, *_ = np.linalg.lstsq(np.column_stack([fast, slow, np.ones_like(t)])[late], shift[late], rcond=None)
     assert coef[0] == pytest.approx(5.0, rel=0.03)
+
+
+def test_motion_shared_with_the_anchors_is_not_magnified():
+    # in-band jitter of the whole image (what stabilisation leaves) moves the anchors (fixed points) too
+    t = np.arange(300) / FPS
+    jitter = 0.05 * np.sin(2 * np.pi * 3.0 * t)
+    frames, x_shift = textured_video(jitter)
+    anchors = [(24.0, 24.0, 12.0), (136.0, 40.0, 12.0)]
+    out = [m for _, _, m in Magnifier(frames[0].shape, MagnifyParams((2.0, 4.5), 5.0, FPS), anchors).run(enumerate(frames))]
+    shift = np.array([x_shift(m) for m in out])
+    assert np.std(shift[60:-60] - jitter[60:-60]) < 0.05 * np.std(jitter[60:-60])
 
 
 def test_a_flickering_light_is_not_magnified_into_motion():

@@ -152,7 +152,9 @@ def amplify_bag(bag_dir: Path, out: Path, band_hz: tuple[float, float], factor: 
     MagnifyParams(band_hz, factor, fps)  # bad settings end here, before the second pass
     stab = stabilise(tracked.tracks, points, params.drift.outlier_px)
     frames = ((s, g) for s, g in worker_frames(bag_dir, FrameStats()) if s in stab.warps)
-    result = _encode(frames, len(stamps), out, band_hz, factor, fps, side_by_side, crf, stab.warps, progress)
+    # the fixed points' motion left after the warp (their tracker's noise, in the warp) is not magnified
+    anchors = [(p.x, p.y, 0.5 * max(p.width_px, p.height_px)) for p in points.fixed] if stab.fixed_points else []
+    result = _encode(frames, len(stamps), out, band_hz, factor, fps, side_by_side, crf, stab.warps, progress, anchors)
     result.held = stab.held
     if stab.fixed_points == 0:
         result.notes.append("points.yaml has no fixed point: the video is not stabilised")
@@ -188,7 +190,7 @@ def _stabilised(frames, warps: dict[int, np.ndarray] | None):
 
 
 def _encode(frames, total: int, out: Path, band_hz, factor: float, fps: float, side_by_side: bool, crf: int | None,
-            warps: dict[int, np.ndarray] | None, progress) -> AmplifyResult:
+            warps: dict[int, np.ndarray] | None, progress, anchors=()) -> AmplifyResult:
     import itertools
 
     import cv2
@@ -202,7 +204,7 @@ def _encode(frames, total: int, out: Path, band_hz, factor: float, fps: float, s
     if first is None:
         raise InputError("0 frame(s): a video needs at least 2")
     h, w = first[1].shape
-    magnifier = Magnifier((h, w), params)  # its output runs magnifier.delay_frames behind its input
+    magnifier = Magnifier((h, w), params, anchors)  # its output runs magnifier.delay_frames behind its input
     preview_path = out.with_suffix(".webp")
     preview, every = [], max(1, round(fps / PREVIEW_FPS))
     out.parent.mkdir(parents=True, exist_ok=True)

@@ -17,7 +17,7 @@ import cv2
 import numpy as np
 from scipy import signal
 
-from bladevib_ros.core.zero_phase import BlockFiltFilt
+from bladevib_ros.core.zero_phase import BlockFiltFilt, decay_samples
 from bladevib_ros.errors import InputError
 
 MIN_LEVEL_PX = 4  # the coarsest band is at least this many pixels on its short side
@@ -26,6 +26,7 @@ WRAP_RAD = 0.5 * np.pi  # a band's frame-to-frame phase change beyond this is no
 REG_REL = 1e-3  # Tikhonov term of the per-cell least squares, relative to the first frame's mean structure
 EPS = 1e-9
 MIN_SHIFT_PX = 1e-3  # pixels moved less than this by the magnification are left as they are
+BLOCK_DIVISOR = 4  # the zero-phase filter's backward blocks are its impulse response's length / this
 SPLINE_MARGIN_PX = 8  # the spline's prefilter (pole 0.27) has decayed to 3e-5 over this
 # per pass of the forward-backward filter: |H|^2 within 0.46 % of 1 in the band, below 0.5 % beyond the transitions
 PASS_DB = 0.02
@@ -185,11 +186,13 @@ class Magnifier:
     Each output is ``(tag, frame, magnified float32)``, in input order, ``delay_frames`` at most behind;
     :meth:`flush` at the end gives the rest, :meth:`run` does both over an iterable of ``(tag, frame)``.
 
-    Per frame, each Laplacian band's monogenic signal gives equations J d = delta phi for the
+    Per frame, each band's (:func:`band_pyramid`) monogenic signal gives equations J d = delta phi for the
     displacement d since the previous frame (:meth:`_Level.normal_equations`); their normal
     equations, summed over the bands and over a Gaussian window of ``sigma_px`` (Lucas-Kanade
     on phase), give d on a grid of 1 / ``GRID_SCALE`` the resolution, regularised by
     ``REG_REL`` x the first frame's mean trace so that a cell without structure stays still.
+    With ``anchors`` (windows (x_px, y_px, half_px): the fixed points), the similarity their cells
+    moved by (:class:`AnchorMotion`) is taken out of d: motion shared with them is not magnified.
     The displacement D_t = sum of d is band-passed in time (zero-phase, |H|^2 within
     ``PASS_DB`` of 1 over [FMIN, FMAX], below ``STOP_DB`` outside [FMIN / r, FMAX r], r =
     ``transition``) and the frame warped by (N - 1) BP(D_t): out(p) = frame(p - (N - 1) BP(D_t)(p)).
@@ -198,10 +201,11 @@ class Magnifier:
     band's phase instead (Wadhwa et al.) moves a band's frequency w by (N - 1) phi / w, which, for
     a band an octave or more wide, falls short of (N - 1) d by E[w]^2 / E[w^2] (10-20 % on real
     texture). The phase is frame-to-frame and brightness-invariant: flicker is not motion. Memory:
-    the frames and displacement fields waiting for the backward pass (``delay_frames``), bounded.
+    the frames and displacement fields waiting for the backward pass (``delay_frames``: the
+    filter's impulse response, 1 + 1 / ``BLOCK_DIVISOR`` times), whatever the video's length.
     """
 
-    def __init__(self, shape: tuple[int, int], params: MagnifyParams):
+    def __init__(self, shape: tuple[int, int], params: MagnifyParams, anchors: Iterable[tuple[float, float, float]] = ()):
         self.params = params
         self.shape = tuple(shape)
         self.n_levels = band_pass_levels(shape, params.levels)
@@ -211,10 +215,15 @@ class Magnifier:
             h, w = (h + 1) // 2, (w + 1) // 2
         self.levels = [_Level(s, 2.0 ** k) for k, s in enumerate(sizes)]
         self.grid = (max(1, -(-shape[0] // GRID_SCALE)), max(1, -(-shape[1] // GRID_SCALE)))
-        self._filter = BlockFiltFilt(params.sos(), (1, 2 * self.grid[0] * self.grid[1]))
+        sos = params.sos()
+        # short blocks: frames wait block + pad; the backward pass, on the small field, is cheap to repeat
+        pad = decay_samples(sos)
+        self._filter = BlockFiltFilt(sos, (1, 2 * self.grid[0] * self.grid[1]), pad, max(1, pad // BLOCK_DIVISOR))
         self._waiting: deque = deque()  # (tag, frame) without their filtered displacement yet
         self._displacement = np.zeros((2,) + self.grid, np.float32)  # D_t, frame px
         self._reg: float | None = None
+        anchors = list(anchors)
+        self._anchors = AnchorMotion(self.grid, anchors) if anchors else None
 
     @property
     def delay_frames(self) -> int:
@@ -254,7 +263,8 @@ class Magnifier:
         m11 += self._reg
         m22 += self._reg
         det = m11 * m22 - m12 * m12
-        return np.stack([(m22 * b1 - m12 * b2) / det, (m11 * b2 - m12 * b1) / det])
+        d = np.stack([(m22 * b1 - m12 * b2) / det, (m11 * b2 - m12 * b1) / det])
+        return d if self._anchors is None else d - self._anchors.field(d, (m11, m12, m22))
 
     def _warp(self, filtered: list[np.ndarray]) -> list[tuple[object, np.ndarray, np.ndarray]]:
         out, gain = [], self.params.factor - 1.0
@@ -264,6 +274,44 @@ class Magnifier:
             dx, dy = (gain * cv2.resize(c, size, interpolation=cv2.INTER_CUBIC) for c in d.reshape((2,) + self.grid))
             out.append((tag, frame, warp(frame, dx, dy)))
         return out
+
+
+class AnchorMotion:
+    """The similarity field that a displacement moved the anchors' cells by (the fixed points': what is left
+    of the drift in a stabilised video), to be taken out of the motion that is magnified.
+
+    Anchors are windows (x_px, y_px, half_px) of the frame. The similarity's displacement
+    u(p) = t + a (p - c) + b J (p - c) (c: the anchors' mean centre, J: a quarter turn; a, b: the
+    small scale and rotation; a translation alone with one anchor) is fitted to the cells'
+    displacement weighted by their normal matrices M (sum over cells of (d - u)^T M (d - u)), so
+    that an anchor on an edge constrains only the motion across it.
+    """
+
+    def __init__(self, grid: tuple[int, int], anchors: list[tuple[float, float, float]]):
+        ys, xs = (np.mgrid[0:grid[0], 0:grid[1]] + 0.5) * GRID_SCALE - 0.5
+        inside = np.zeros(grid, bool)
+        for x, y, half in anchors:
+            inside |= (np.abs(xs - x) <= half) & (np.abs(ys - y) <= half)
+        centre = np.mean([(x, y) for x, y, _ in anchors], axis=0)
+        self.x, self.y = xs - centre[0], ys - centre[1]
+        self.cells = np.nonzero(inside)
+        self.n_params = 4 if len(anchors) >= 2 else 2
+
+    def field(self, d: np.ndarray, normal: tuple[np.ndarray, np.ndarray, np.ndarray]) -> np.ndarray:
+        """(2, grid): the fitted similarity's displacement everywhere (``d``: (2, grid); ``normal``: M11, M12, M22)."""
+        k, cells = self.n_params, self.cells
+        x, y = self.x[cells], self.y[cells]
+        one, zero = np.ones_like(x), np.zeros_like(x)
+        phi_u = np.stack([one, zero, x, -y], axis=1)[:, :k]  # u = tx + a x - b y
+        phi_v = np.stack([zero, one, y, x], axis=1)[:, :k]  # v = ty + b x + a y
+        m11, m12, m22 = (m[cells][:, None] for m in normal)
+        m_phi_u, m_phi_v = m11 * phi_u + m12 * phi_v, m12 * phi_u + m22 * phi_v  # rows of M Phi
+        lhs = phi_u.T @ m_phi_u + phi_v.T @ m_phi_v
+        rhs = m_phi_u.T @ d[0][cells] + m_phi_v.T @ d[1][cells]
+        theta = np.zeros(4)
+        theta[:k] = np.linalg.lstsq(lhs, rhs, rcond=None)[0]
+        tx, ty, a, b = theta
+        return np.stack([tx + a * self.x - b * self.y, ty + b * self.x + a * self.y]).astype(np.float32)
 
 
 def warp(frame: np.ndarray, dx_px: np.ndarray, dy_px: np.ndarray) -> np.ndarray:

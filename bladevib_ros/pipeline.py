@@ -17,7 +17,8 @@ from pathlib import Path
 import numpy as np
 
 from bladevib_ros.core.camera import CameraModel, Rectifier
-from bladevib_ros.core.drift import DriftCompensator, DriftParams, drift_params
+from bladevib_ros.core.drift import DriftParams, drift_params
+from bladevib_ros.core.drift.record import compensate_record
 from bladevib_ros.core.framing import FrameClock
 from bladevib_ros.core.metrics import agreement, match_frequencies, match_stamps
 from bladevib_ros.core.ssi import mac
@@ -325,10 +326,10 @@ def _track_session(bag_dir: Path, points: PointsConfig, params: TrackerParams,
 
 def compensate(session: TrackedSession, params: DriftParams,
                check: CheckParams | None = CheckParams()) -> list[DisplacementFrame]:
-    """Drift compensation of every frame; the telemetry stamped up to the image stamp +
-    ``params.telemetry_lead_s`` is fed first (what the lockstep player publishes before the
-    image, and what a live node waits for: the frame's telemetry arrives after it). One frame out per
-    frame in, in order (``smoothing_lag_frames``' last ones flushed at the end).
+    """Drift compensation of every frame (:func:`~bladevib_ros.core.drift.record.compensate_record`: the
+    telemetry up to each frame's stamp + ``params.telemetry_lead_s`` fed first, as the lockstep player
+    publishes it; a depth ratio from motion parallax applied from the first frame). One frame out per
+    frame in, in order.
 
     The telemetry is checked against the images first (:func:`~bladevib_ros.core.telemetry_check.check_telemetry`,
     ``check`` None: fed as it is): refused, the drift is compensated from the images alone (``telemetry``
@@ -346,16 +347,7 @@ def compensate(session: TrackedSession, params: DriftParams,
             session.stats.telemetry_check = decision
             if decision.warning:
                 session.stats.notes.append(decision.warning)
-    drift = DriftCompensator(session.points, session.camera, params)
-    k, out = 0, []
-    for tr in session.tracks:
-        horizon_ns = drift.horizon_ns(tr.stamp_ns)
-        while k < len(telemetry) and telemetry[k].stamp_ns <= horizon_ns:
-            drift.add_telemetry(telemetry[k])
-            k += 1
-        if (frame := drift.update(tr)) is not None:
-            out.append(frame)
-    return out + drift.flush()
+    return compensate_record(session.points, session.camera, params, session.tracks, telemetry)
 
 
 def analyze_bag(bag_dir: str | Path, points_path: str | Path | None = None, params: PipelineParams | None = None,

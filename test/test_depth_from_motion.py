@@ -130,3 +130,50 @@ def test_edge_points_are_read_across_their_edges_only():
         both.add(int(k * 1e9 / 60), x, edge)
     assert abs(across.ratio / 1.3 - 1) < 2e-3, across.ratio
     assert both.ratio is None or abs(both.ratio / 1.3 - 1) > 0.03, both.ratio
+
+
+def _causal(s, comp):
+    """One causal pass of ``comp``, the telemetry fed up to each frame's horizon (as compensate_record feeds it)."""
+    out, k = [], 0
+    for fr in s.frames:
+        while k < len(s.telemetry) and s.telemetry[k].stamp_ns <= comp.horizon_ns(fr.stamp_ns):
+            comp.add_telemetry(s.telemetry[k])
+            k += 1
+        out.append(comp.update(fr))
+    return comp, [o for o in out + comp.flush() if o is not None]
+
+
+def test_offline_the_measured_ratio_is_applied_from_the_first_frame(behind):
+    """compensate_record: the causal pass's final ratio from frame 0, so the seconds before the gate passed lose
+    the (r - 1) x drift error they had at ratio 1; the later frames stay as good."""
+    from bladevib_ros.core.drift.record import compensate_record
+
+    params = DriftParams(mode="fused", smoothing_lag_frames=0)
+    comp, causal = _causal(behind, DriftCompensator(behind.points, behind.camera, params))
+    offline = compensate_record(behind.points, behind.camera, params, behind.frames, behind.telemetry)
+    assert [f.stamp_ns for f in offline] == [f.stamp_ns for f in causal]
+    assert not any(f.quality["depth_ratio_unknown"] for f in offline)
+    first = [f.quality["depth_ratio_unknown"] for f in causal].index(False)
+    truth = behind.truth_mm[:, :, 0]
+
+    def rmse(out, rows):
+        return float(np.sqrt(np.nanmean((np.array([f.dx_mm for f in out])[rows] - truth[rows]) ** 2)))
+
+    early, late = slice(1, first), slice(first + 60, None)
+    assert rmse(offline, early) < 0.1 * rmse(causal, early), (rmse(offline, early), rmse(causal, early))
+    assert rmse(offline, late) < rmse(causal, late) + 0.05, (rmse(offline, late), rmse(causal, late))
+    pinned = DriftCompensator(behind.points, behind.camera, params, parallax_ratio=comp.depth_ratio_measured)
+    assert pinned.depth_ratio == 1.0  # before the first frame: nothing known yet
+    _, again = _causal(behind, pinned)
+    np.testing.assert_array_equal(np.array([f.dx_mm for f in again]), np.array([f.dx_mm for f in offline]))
+
+
+def test_offline_with_a_reference_length_is_the_causal_pass():
+    """No motion parallax to wait for (the ratio from L and the range): one pass, bit for bit the causal one."""
+    from bladevib_ros.core.drift.record import compensate_record
+
+    s = make_session(replace(RANGE_DRIFT, duration_s=2.0, depth_ratio=1.3))
+    params = DriftParams(mode="fused")
+    _, causal = _causal(s, DriftCompensator(s.points, s.camera, params))
+    offline = compensate_record(s.points, s.camera, params, s.frames, s.telemetry)
+    np.testing.assert_array_equal(np.array([f.dx_mm for f in offline]), np.array([f.dx_mm for f in causal]))

@@ -77,10 +77,15 @@ DEV_SESSIONS = ROOT.parent / "shared" / "data" / "dev_sessions"
 
 def true_reference_mm(session: Path, points_file: Path) -> float:
     """The true F1–F2 distance (mm) of a points file on a project scene: their pixel distance times the
-    scene's ``mm_per_px_fixed`` (the tower plane's scale in the first frame)."""
-    f1, f2 = ((p.x, p.y) for p in load_points(points_file).fixed[:2])
-    mm_per_px = float(yaml.safe_load((session / "scene.yaml").read_text())["mm_per_px_fixed"])
-    return float(np.hypot(f1[0] - f2[0], f1[1] - f2[1])) * mm_per_px
+    tower plane's scale in the first frame, the session's own F1–F2 ``reference_length_mm`` over their
+    first-frame pixel distance (the scene's ``mm_per_px_fixed`` is that of the camera's nominal place, which
+    the hover has left by the first frame: complex_background's is 1.7 % off)."""
+    def spacing_px(cfg):
+        f1, f2 = cfg.fixed[:2]
+        return float(np.hypot(f1.x - f2.x, f1.y - f2.y))
+
+    own = load_points(session / "points.yaml")
+    return spacing_px(load_points(points_file)) * own.reference_length_mm / spacing_px(own)
 
 
 def evaluate(session: Path, work: Path, with_reference: bool = False) -> list[dict]:

@@ -77,7 +77,7 @@ def _time_histories(res: AnalysisResult) -> str:
         raw = res.raw_px(pid, axis)
         raw = raw - raw[np.isfinite(raw)][0] if np.isfinite(raw).any() else raw
         traces = [Trace(t, res.displacement_mm(pid, axis), PALETTE[0], 0.9, "compensated")]
-        if res.truth is not None and pid in res.truth:
+        if res.truth is not None and axis in res.truth.get(pid, {}):  # an axis left empty has no truth row
             traces.append(Trace(t, res.truth[pid][axis], PALETTE[3], 0.8, "truth", opacity=0.7))
         plots.append(Axes(traces, ylabel=f"{pid} d{axis} [mm]", height_px=170, right=[Trace(t, raw, "#b3b3b3", 0.7)],
                           right_label="raw [px]", xlabel="time [s]" if pid == res.blade_ids[-1] else "")

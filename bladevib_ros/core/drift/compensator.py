@@ -35,12 +35,15 @@ class DriftCompensator:
     ``camera``: a ``core.camera.CameraModel`` (or anything with a 3x4 ``P``):
     the rectified camera matrix, since tracks are in rectified pixels. ``telemetry``: a buffer already
     filled (the telemetry check reads a whole record); None: an empty one, fed by :meth:`add_telemetry`.
+    ``parallax_ratio``: the motion parallax's depth ratio already measured over the record (offline,
+    :func:`~.record.compensate_record`), used from the first frame instead of being measured.
     """
 
     def __init__(self, points: PointsConfig, camera, params: DriftParams = DriftParams(),
-                 telemetry: TelemetryBuffer | None = None):
+                 telemetry: TelemetryBuffer | None = None, parallax_ratio: float | None = None):
         self.points = points
         self.params = params
+        self.parallax_ratio = parallax_ratio
         self.intrinsics = Intrinsics.of(camera)
         self.fixed_idx = np.array([i for i, p in enumerate(points.points) if p.is_fixed], int)
         self.blade_idx = np.array([i for i, p in enumerate(points.points) if not p.is_fixed], int)
@@ -144,7 +147,8 @@ class DriftCompensator:
         self.ref = Reference(int(tracks.stamp_ns), ref_pts, pivot, lever_px)
         self.fixed = FixedPointFilter(self.params, self.ref, self.fixed_idx)
         self.depth = DepthRatio(self.params, self.intrinsics, self.ref, self.fixed_idx, self.blade_idx,
-                                self.points.reference_length_mm, np.asarray(tracks.valid)[self.fixed_idx])
+                                self.points.reference_length_mm, np.asarray(tracks.valid)[self.fixed_idx],
+                                self.parallax_ratio)
         self.fusion.start(self.ref, self.depth)
         self.latency.depth = self.depth
 

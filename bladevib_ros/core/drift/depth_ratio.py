@@ -6,7 +6,7 @@ import math
 
 import numpy as np
 
-from bladevib_ros.core.drift.motion_parallax import ParallaxRatio
+from bladevib_ros.core.drift.motion_parallax import KnownRatio, ParallaxRatio
 from bladevib_ros.core.drift.params import DriftParams
 from bladevib_ros.core.drift.state import Intrinsics, Pose, Reference
 
@@ -68,12 +68,14 @@ class DepthRatio:
     carried to the blade's depth (:meth:`blade_plane`). ``depth_ratio`` 1 (the study's
     assumption) adds nothing; 0 measures it (:attr:`measured`): the fixed points' depth
     from their known spacing, the blade's from the rangefinder, or without the spacing the
-    ratio from the motion parallax (:class:`~.motion_parallax.ParallaxRatio`). The
-    de-rotation itself is exact at any depth.
+    ratio from the motion parallax (:class:`~.motion_parallax.ParallaxRatio`; ``parallax_ratio``: that
+    ratio already measured over the whole record, in use from the first frame). The de-rotation
+    itself is exact at any depth.
     """
 
     def __init__(self, params: DriftParams, intrinsics: Intrinsics, ref: Reference, fixed_idx: np.ndarray,
-                 blade_idx: np.ndarray, reference_length_mm: float | None, fixed_valid: np.ndarray):
+                 blade_idx: np.ndarray, reference_length_mm: float | None, fixed_valid: np.ndarray,
+                 parallax_ratio: float | None = None):
         self.given = params.depth_ratio  # 0: measured
         self.blade_range_m = params.blade_range_m
         self.hover_normal = params.plane_normal == "hover"
@@ -87,8 +89,10 @@ class DepthRatio:
             spacing_px = float(np.hypot(*(ref.pts[fixed_idx[0]] - ref.pts[fixed_idx[1]])))
             self.z_fixed_m = intrinsics.f_px * reference_length_mm / 1000.0 / spacing_px
         # without the fixed points' spacing: from the translation seen at both depths (telemetry de-rotation)
-        self.parallax = (ParallaxRatio(intrinsics.pp, ref.pivot, ref.pts[blade_idx])
-                         if self.given == 0 and reference_length_mm is None and len(blade_idx) else None)
+        self.parallax = None
+        if self.given == 0 and reference_length_mm is None and len(blade_idx):
+            self.parallax = (ParallaxRatio(intrinsics.pp, ref.pivot, ref.pts[blade_idx]) if parallax_ratio is None
+                             else KnownRatio(parallax_ratio))
         self.z_blade = GatedMean()  # ... and the mean of the blade's
 
     @property

@@ -144,6 +144,17 @@ class ParallaxRatio:
             self.ratio, self._held_rel_error = r, self.rel_error
 
 
+class KnownRatio:
+    """A ratio :class:`ParallaxRatio` has already measured over the whole record (the offline second pass,
+    :func:`~.record.compensate_record`), in use from the first frame: nothing more is read."""
+
+    def __init__(self, ratio: float):
+        self.ratio = ratio
+
+    def add(self, stamp_ns: int, x: np.ndarray, blade_px: np.ndarray, normals: np.ndarray | None = None) -> None:
+        """Nothing to measure (:meth:`ParallaxRatio.add`'s signature)."""
+
+
 def _readings(z: np.ndarray, normals: np.ndarray | None, edge: np.ndarray) -> np.ndarray:
     """Complex image vectors z [n] as readings: across the edge for edge points, x and y for the others."""
     out = []

@@ -4,7 +4,7 @@ The earlier commit's package (``git archive``, renamed ``bladevib_then``) and th
 checkout's track the same frames, taking turns at going first; each block of frames
 gives a ratio of ``time.thread_time`` (:func:`block_ratio`), so machine drift cancels.
 Positions are compared too (max difference, px). Sessions: bench/tracking.py's
-synthetic 7 points and the simulator's 12 s sessions.
+synthetic 7 points, the simulator's 12 s sessions and the dev sessions (``dev_*``, ../shared/data).
 
 Run ``python -m bladevib_ros.bench.versus COMMIT [--sessions synthetic7,ideal,complex_background]``
 from a git checkout; prints a Markdown table.
@@ -24,6 +24,7 @@ from pathlib import Path
 import numpy as np
 
 THEN = "bladevib_then"
+DEV_SESSIONS = Path(__file__).resolve().parents[3] / "shared" / "data" / "dev_sessions"  # beside the repository
 BLOCK_FRAMES = 8  # twice the tracker's default filter interval (translation_interval_frames, scale_interval_frames)
 
 
@@ -53,7 +54,7 @@ def session(name: str, n_frames: int, then, now) -> tuple[list, object, object]:
     from bladevib_ros.io.rectified import bag_frames
     from bladevib_ros.sim import ensure_session
 
-    bag = ensure_session(name, duration_s=12.0)
+    bag = DEV_SESSIONS / name if name.startswith("dev_") else ensure_session(name, duration_s=12.0)
     with SessionBag(bag) as s:
         frames = [f for _, f in zip(range(n_frames), bag_frames(s))]
     return frames, then.io.points.load_points(bag / "points.yaml"), now.io.points.load_points(bag / "points.yaml")

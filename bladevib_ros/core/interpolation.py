@@ -2,6 +2,9 @@
 from __future__ import annotations
 
 import math
+import threading
+from collections.abc import Iterator
+from contextlib import contextmanager
 from functools import lru_cache
 
 import numpy as np
@@ -15,12 +18,14 @@ def sample_patch(img: np.ndarray, x: float, y: float, w: int, h: int, scale: flo
 
     Computed in float64, returned as ``dtype``.
 
-    The grid is separable, so interpolation is ``My · crop · Mxᵀ`` with
-    ``M = B · P⁻¹``: ``B`` the B-spline weights of the sample positions and
-    ``P⁻¹`` the interpolation prefilter (Unser, "Splines: a perfect fit",
-    IEEE SPM 1999) on a crop with a margin. Unlike Keys' cubic convolution
-    (or cv2.remap, which also quantises the fraction to 1/32 px) its
-    position-dependent bias is far below 0.01 px on real textures.
+    The grid is separable, so interpolation is ``By · C · Bxᵀ`` with
+    ``C = P⁻¹ · crop · P⁻ᵀ`` the B-spline coefficients of a crop with a margin
+    (``P⁻¹`` the interpolation prefilter, Unser, "Splines: a perfect fit",
+    IEEE SPM 1999) and ``B`` the B-spline weights of the sample positions.
+    Unlike Keys' cubic convolution (or cv2.remap, which also quantises the
+    fraction to 1/32 px) its position-dependent bias is far below 0.01 px on
+    real textures. Inside :func:`reusing_coefficients` the coefficients of a
+    crop are computed once per image.
     """
     # both axes' sample positions in one array: the per-call overhead, not the arithmetic, is the cost here
     g = _centred_grid(h, w) * scale
@@ -29,15 +34,52 @@ def sample_patch(img: np.ndarray, x: float, y: float, w: int, h: int, scale: flo
     m = _SPLINE_MARGIN
     y0, x0 = math.floor(g[0]) - m, math.floor(g[h]) - m
     y1, x1 = math.floor(g[h - 1]) + m + 2, math.floor(g[-1]) + m + 2
-    crop = crop_replicate(img, x0, y0, x1, y1)
+    coef = _coefficients(img, x0, y0, x1, y1)
     g[:h] -= y0
     g[h:] -= x0
     base = np.floor(g)
     taps = _taps5(g - base)
     cols = base.astype(np.intp)[:, None] + _TAP_OFFSETS  # inside the crop thanks to its margin
-    my = _spline_matrix(taps[:h], cols[:h], y1 - y0)
-    mx = _spline_matrix(taps[h:], cols[h:], x1 - x0)
-    return (my @ crop @ mx.T).astype(dtype, copy=False)
+    by = _weights(taps[:h], cols[:h], y1 - y0)
+    bx = _weights(taps[h:], cols[h:], x1 - x0)
+    return (by @ coef @ bx.T).astype(dtype, copy=False)
+
+
+class _Coefficients(threading.local):
+    """The image whose crops' coefficients are being reused (:func:`reusing_coefficients`), per thread."""
+
+    img: np.ndarray | None = None
+    crops: dict | None = None
+
+
+_reuse = _Coefficients()
+
+
+@contextmanager
+def reusing_coefficients(img: np.ndarray) -> Iterator[None]:
+    """Within: :func:`sample_patch` of this very array computes each crop's B-spline coefficients once.
+
+    For a tracker's frame, where the Gauss–Newton iterations and checks of a point sample the same crop
+    again and again. The array must not change meanwhile; other arrays are sampled as without it.
+    """
+    before = _reuse.img, _reuse.crops
+    _reuse.img, _reuse.crops = img, {}
+    try:
+        yield
+    finally:
+        _reuse.img, _reuse.crops = before
+
+
+def _coefficients(img: np.ndarray, x0: int, y0: int, x1: int, y1: int) -> np.ndarray:
+    """``P⁻¹ · crop · P⁻ᵀ`` of ``img[y0:y1, x0:x1]`` (replicated borders), float64; reused where allowed."""
+    crops = _reuse.crops if _reuse.img is img else None
+    key = (x0, y0, x1, y1)
+    if crops is not None and (coef := crops.get(key)) is not None:
+        return coef
+    coef = _prefilter(y1 - y0) @ crop_replicate(img, x0, y0, x1, y1) @ _prefilter(x1 - x0).T
+    if crops is not None:
+        crops[key] = coef
+    return coef
 
 
 _TAP_OFFSETS = np.arange(-2, 4)
@@ -87,12 +129,11 @@ def _taps5(t: np.ndarray) -> np.ndarray:
     return (powers @ _TAPS5) / 120
 
 
-def _spline_matrix(taps: np.ndarray, cols: np.ndarray, n: int) -> np.ndarray:
-    """[len(taps), n] interpolation weights of samples 0..n-1 (quintic B-spline with prefilter), from the
-    B-spline weights ``taps`` (m, 6) of the samples ``cols`` (m, 6) of each position."""
+def _weights(taps: np.ndarray, cols: np.ndarray, n: int) -> np.ndarray:
+    """[len(taps), n] B-spline weights ``taps`` (m, 6) of the coefficients ``cols`` (m, 6) of each position."""
     b = np.zeros((len(taps), n))
     b[_rows(len(taps)), cols] = taps
-    return b @ _prefilter(n)
+    return b
 
 
 @lru_cache(maxsize=32)
@@ -114,7 +155,9 @@ def _prefilter(n: int) -> np.ndarray:
                 p[i, o - i] += _bspline5(np.array(float(o)))
             if i + o > n - 1:
                 p[i, 2 * (n - 1) - (i + o)] += _bspline5(np.array(float(o)))
-    return np.linalg.inv(p)
+    inv = np.linalg.inv(p)
+    inv.setflags(write=False)
+    return inv
 
 
 def crop_replicate(img: np.ndarray, x0: int, y0: int, x1: int, y1: int) -> np.ndarray:

@@ -18,6 +18,7 @@ import numpy as np
 
 from bladevib_ros.core.confidence import VALID, learning_weight, peak_confidence, ramp
 from bladevib_ros.core.dsst import DSSTBank
+from bladevib_ros.core.interpolation import reusing_coefficients
 from bladevib_ros.core.reacquire import Search, searched_this_frame
 from bladevib_ros.core.similarity import fit_similarity
 from bladevib_ros.core.subpixel import ReferenceTemplate
@@ -178,12 +179,13 @@ class MultiPointTracker:
         # the first frame's float image is the references' (they keep views of it); later ones share one buffer,
         # of which nothing is kept beyond the frame
         f = to_float_image(img, None if self.shape is None else self._float_frame)
-        if self.shape is None:
-            self._initialise(f)
-        elif f.shape != self.shape:
+        if self.shape is not None and f.shape != self.shape:
             raise FrameError(f"image size changed from {self.shape[1]}x{self.shape[0]} to {f.shape[1]}x{f.shape[0]}")
-        else:
-            self._track(f)
+        with reusing_coefficients(f):  # a point's refinement and checks sample the same crops again and again
+            if self.shape is None:
+                self._initialise(f)
+            else:
+                self._track(f)
         self.frames += 1
         return TrackFrame(int(stamp_ns), self.pos[:, 0].copy(), self.pos[:, 1].copy(), self.scale.copy(),
                           self.confidence.copy(), self.valid.copy(), self.edge_normal.copy())

@@ -59,6 +59,8 @@ def test_no_fit_without_spread_or_without_enough_inspections():
     assert cond.fit_mode(few, 2.58, ["temperature_c"]) is None  # 3 points: 1 degree of freedom
     assert cond.fit_mode(few + few[:1], 2.58, ["temperature_c"]) is not None
     assert cond.fit_blade(few, []) == []
+    together = [([ModeEstimate(2.58, 0.003)], {"temperature_c": t, "cos_azimuth": t / 30}) for t in range(0, 40, 5)]
+    assert cond.fit_mode(together, 2.58, ["temperature_c", "cos_azimuth"]) is None  # collinear: no fit
 
 
 def test_temperature_and_azimuth_are_fitted_together():

@@ -79,7 +79,8 @@ class ConditionFit:
 
 def fit_mode(history: History, f_ref_hz: float, names: Sequence[str]) -> ConditionFit | None:
     """The fit of the mode near ``f_ref_hz`` on the conditions ``names`` that the history spans
-    (``MIN_SPREAD``); None when none does or fewer than ``p + 1 + MIN_DOF`` inspections have the mode."""
+    (``MIN_SPREAD``); None when none does, when fewer than ``p + 1 + MIN_DOF`` inspections have the
+    mode, or when the conditions are collinear (their effects cannot be told apart)."""
     points = [(m, x) for modes, x in history if all(n in x for n in names)
               and (m := nearest(f_ref_hz, modes)) is not None]
     used = tuple(n for n in names if points and
@@ -92,6 +93,8 @@ def fit_mode(history: History, f_ref_hz: float, names: Sequence[str]) -> Conditi
     x = np.array([[xi[n] for n in used] for _, xi in points])
     design = np.column_stack([np.ones(len(f)), x - x.mean(axis=0)])
     normal = design.T @ (w[:, None] * design)
+    if np.linalg.cond(normal) > 1e12:  # conditions that moved together (cold days always at one azimuth)
+        return None
     beta = np.linalg.solve(normal, design.T @ (w * f))
     chi2 = float(np.sum(w * (f - design @ beta) ** 2))
     cov = np.linalg.inv(normal) * max(1.0, chi2 / (len(f) - p - 1))

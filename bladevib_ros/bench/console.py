@@ -4,7 +4,7 @@ On the simulated ``ideal`` session (720p, 60 fps, 7 points), as subprocesses:
 CPU per displacement of ``bladevib console`` against ``bladevib graph`` in lockstep
 (ratio of medians); latency (s) from a click (``POST /api/points``) to the first
 ``/events`` value of the new point; replay of a ``--record``-ed run through the
-console, ``displacement`` compared stamp by stamp.
+console and through ``bladevib analyze`` (the recorded changes applied), ``displacement`` compared stamp by stamp.
 
     python -m bladevib_ros.bench.console [--quick]   # writes docs/bench/console.md
 """
@@ -70,11 +70,13 @@ class EventClient:
         self._stop.set()
 
 
-def click(url: str, x: float, y: float) -> str:
-    req = urllib.request.Request(url + "api/points", data=json.dumps({"x": x, "y": y}).encode(),
+def click(url: str, x: float, y: float, point_id: str | None = None) -> str:
+    """Add a point at (x, y) px, or move ``point_id`` there; the id added or moved."""
+    body = {"x": x, "y": y} if point_id is None else {"id": point_id, "x": x, "y": y}
+    req = urllib.request.Request(url + "api/points", data=json.dumps(body).encode(),
                                  headers={"Content-Type": "application/json"})
     with urllib.request.urlopen(req, timeout=10) as resp:
-        return json.loads(resp.read())["added"]
+        return next(iter(json.loads(resp.read()).values()))
 
 
 def state(url: str) -> dict:
@@ -259,15 +261,47 @@ def replay_check(bag: Path, params: Path, workdir: Path) -> dict:
         while len(state(url)["samples"]) < 60:
             time.sleep(0.2)
         x, y = midpoints(url)[0]
-        click(url, x, y)
+        click(url, x, y)  # P6 between P1 and P2
+        n = len(state(url)["samples"])
+        while len(state(url)["samples"]) < n + 60 and proc.poll() is None:
+            time.sleep(0.2)
+        x, y = midpoints(url)[2]
+        click(url, x, y, "P2")  # P2 moved between P3 and P4
         proc.wait(600)
     inputs = session_inputs(rec1, workdir / "inputs", bag)
     with (workdir / "replay.txt").open("w") as out:
         subprocess.run(_cli("console", str(inputs), "--params", str(params), "--rate", "0", "--record", str(rec2),
                             "--duration", "400"), stdout=out, stderr=subprocess.STDOUT, timeout=600)
-    result = compare(records(rec1, "/displacement"), records(rec2, "/displacement"))
+    live = records(rec1, "/displacement")
+    result = compare(live, records(rec2, "/displacement"))
     result["max_track_diff_px"] = max_track_diff_px(records(rec1, "/tracks"), records(rec2, "/tracks"))
+    result["analyze"] = compare_analyze(live, inputs, params)
     return result
+
+
+def compare_analyze(live: dict[int, np.ndarray], inputs: Path, params: Path) -> dict:
+    """``bladevib analyze``'s pass (the recorded changes applied) against the live displacement, stamp by stamp."""
+    from bladevib_ros.io.points import recorded_changes
+    from bladevib_ros.pipeline import PipelineParams
+    from bladevib_ros.points_replay import analyze_with_changes
+
+    res = analyze_with_changes(inputs, params=PipelineParams.from_file(params), decoder=None)
+    ids = res.points.ids
+    offline = {d.stamp_ns: d for d in res.displacement}
+    common = sorted(set(live) & set(offline))
+    diffs, valid_differs = [], 0
+    for s in common:
+        d = offline[s]
+        column = {pid: j for j, pid in enumerate(d.ids)}
+        for rec in live[s]:
+            j = column[ids[rec["id"]]]
+            if bool(rec["valid"]) != bool(d.valid[j]):
+                valid_differs += 1
+            elif rec["valid"]:
+                diffs.append(max(abs(rec["dx_mm"] - d.dx_mm[j]), abs(rec["dy_mm"] - d.dy_mm[j])))
+    return {"live": len(live), "offline": len(offline), "common": len(common), "valid_differs": valid_differs,
+            "values": len(diffs), "max_diff_mm": max(diffs, default=float("nan")),
+            "changes": len(recorded_changes(inputs))}
 
 
 def _spread_pct(runs: list[tuple[float, float]]) -> float:
@@ -282,6 +316,7 @@ def report(graph: list[tuple[float, float]], console: list[tuple[float, float]],
     fps = float(np.nanmedian([f for _, f in console]))
     per_frame = c - g - clock_ms / fps  # what follows the frames, the clock's share taken out
     extra_60 = (per_frame * 60 + clock_ms) / (g * 60)
+    a = replay["analyze"]
     return (
         "## Live console (`bench/console.py`)\n\n"
         f"Session `{SCENE}`, {DURATION_S:g} s, 1280x720 at 60 fps, 7 points; {load_before} before, {load_after} after "
@@ -310,13 +345,17 @@ def report(graph: list[tuple[float, float]], console: list[tuple[float, float]],
         "Target ≤ 0.5 s. A click applies from the newest tracked frame + `lead_s` (0.1 s of stamp time, so that "
         "the frames already on their way keep the old points and a replay switches at the same frame); the console "
         "takes the tapped topics and the page gets updates every 0.1 s.\n\n"
-        "**Replay of the recorded points** (console in lockstep with `--record`, one click; the recorded camera "
+        "**Replay of the recorded points** (console in lockstep with `--record`; a point added, then one moved; the recorded camera "
         "topics and `/bladevib/points` with the session's `telemetry.tlog` replayed through the console again): "
         f"{replay['common']} of {replay['live']} live / {replay['replay']} replayed `displacement` stamps in common, "
         f"{replay['same_layout']} with the same points and validity, {replay['with_new_point']} with the added point "
         f"({replay['points']} blade points); largest difference **{replay['max_diff_mm']:.3g} mm** (target ≤ 1e-6 mm); "
         f"tracks: largest difference {replay['max_track_diff_px']:.3g} px; the added point from frame {replay['switch']} on, "
-        f"first frame whose displacement differs: {replay['first_differing']}.\n"
+        f"first frame whose displacement differs: {replay['first_differing']}.\n\n"
+        f"**`bladevib analyze` of the same inputs** (`points_replay.analyze_with_changes`: the recorded changes applied "
+        f"at their stamps, each stretch drift-compensated on its own; {a['changes']} changes): {a['common']} of {a['live']} live / "
+        f"{a['offline']} offline displacement stamps in common, {a['values']} values compared, validity differs in "
+        f"{a['valid_differs']}; largest difference **{a['max_diff_mm']:.3g} mm** (target ≤ 1e-6 mm).\n"
     )
 
 

@@ -56,7 +56,8 @@ def run(args) -> int:
 
 
 def _analyze(args, decoder) -> int:
-    from bladevib_ros.pipeline import PipelineParams, analyze_bag
+    from bladevib_ros.pipeline import PipelineParams
+    from bladevib_ros.points_replay import analyze_with_changes  # the points changed at run time applied
 
     baseline = None
     if args.baseline:
@@ -75,8 +76,8 @@ def _analyze(args, decoder) -> int:
         bars[0].update(done - bars[0].n)
 
     try:
-        result = analyze_bag(args.bag, args.points, params, progress if sys.stderr.isatty() else None, baseline,
-                             (args.image_topic, args.camera_info_topic), decoder)
+        result = analyze_with_changes(args.bag, args.points, params, progress if sys.stderr.isatty() else None, baseline,
+                                      (args.image_topic, args.camera_info_topic), decoder)
     finally:
         for bar in bars:
             bar.close()

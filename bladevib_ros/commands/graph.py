@@ -20,6 +20,11 @@ def configure(parser) -> None:
     parser.add_argument("--processes", action="store_true",
                         help="one process per node over Fast DDS shared memory instead of one process")
     parser.add_argument("--duration", type=float, metavar="S", help="stop after S seconds")
+    parser.add_argument("--console", action="store_true",
+                        help="also serve the live web console (the console node; docs/nodes/console.md)")
+    parser.add_argument("--host", default="127.0.0.1",
+                        help="with --console: address to serve on (default 127.0.0.1; another one needs the token)")
+    parser.add_argument("--port", type=int, default=0, help="with --console: port (default 0 = a free one)")
     parser.add_argument("--respawn", type=int, default=DEFAULT_RESPAWN, metavar="N",
                         help="with --processes: restart a node process that dies unexpectedly up to N times "
                              "(default %(default)s; 0 = a dying node stops the graph)")
@@ -30,6 +35,11 @@ def run(args) -> int:
 
     nodes = tuple(n.strip() for n in args.nodes.split(",") if n.strip())
     overrides = {}
+    if args.console:
+        if not 0 <= args.port <= 65535:
+            raise GraphError(f"--port must be 0..65535, not {args.port}")
+        nodes += ("console",) if "console" not in nodes else ()
+        overrides["console"] = {"host": args.host, "port": args.port}
     if args.bag is not None:
         if "bag_player" not in nodes:
             raise GraphError("--bag needs bag_player among the nodes")

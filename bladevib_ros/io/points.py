@@ -142,3 +142,23 @@ def parse_change(text: str) -> PointsChange:
     if not isinstance(moved, list) or not all(isinstance(m, str) and m in points.ids for m in moved):
         raise InputError(f"points change: moved must list ids of the points, not {moved!r}")
     return PointsChange(points, doc["from_stamp_ns"], tuple(moved))
+
+
+def recorded_changes(bag_dir: str | Path, topic: str = "/bladevib/points") -> list[PointsChange]:
+    """The points changes a bag recorded on ``topic`` (interfaces §9), by ``from_stamp_ns``; [] if none.
+
+    A message that is not a change is an InputError naming the bag: a replay that left it
+    out would not give the live numbers.
+    """
+    from bladevib_ros.io.bag import SessionBag  # rosbags: imported only when a bag is read
+
+    changes = []
+    with SessionBag(bag_dir) as bag:
+        if topic not in bag.topics:
+            return []
+        for _, _, raw, conn in bag.messages([topic]):
+            try:
+                changes.append(parse_change(bag.deserialize(raw, conn.msgtype).data))
+            except InputError as exc:
+                raise PointsError(f"{bag_dir}: {topic}: {exc}") from None
+    return sorted(changes, key=lambda c: c.from_stamp_ns)

@@ -1,0 +1,67 @@
+"""Points changed at run time, applied offline: the recorded changes read from a bag, the tracker switching at
+their stamps as the tracker node does, the record padded to the last set."""
+import numpy as np
+import pytest
+from rosbags.typesys.stores.ros2_jazzy import std_msgs__msg__String as String
+
+from bladevib_ros.core.tracker import TrackerParams
+from bladevib_ros.core.types import DisplacementFrame, TrackFrame
+from bladevib_ros.io.bag import TYPESTORE, open_writer
+from bladevib_ros.io.points import PointsError, change_text, parse_points, recorded_changes
+from bladevib_ros.points_replay import SwitchingTracker, _padded_displacement, _padded_tracks
+
+from tracker_data import fork_frame, fourier_shift
+
+KNOBS = [(305.0, 110.0), (365.0, 110.0)]  # the two textured knobs of the fork (tracker_data)
+
+
+def _points(xy):
+    return parse_points({"points": [{"id": f"P{i + 1}", "x": x, "y": y, "size": 32} for i, (x, y) in enumerate(xy)]})
+
+
+def _bag(path, texts):
+    writer = open_writer(path)
+    conn = writer.add_connection("/bladevib/points", "std_msgs/msg/String", typestore=TYPESTORE)
+    for k, text in enumerate(texts):
+        writer.write(conn, k + 1, TYPESTORE.serialize_cdr(String(data=text), "std_msgs/msg/String"))
+    writer.close()
+    return path
+
+
+def test_recorded_changes_are_read_in_stamp_order_and_a_bad_one_is_refused(tmp_path):
+    one, two = _points(KNOBS[:1]), _points(KNOBS)
+    bag = _bag(tmp_path / "bag", [change_text(two, 900, ("P1",)), change_text(one, 500)])
+    changes = recorded_changes(bag)
+    assert [(c.from_stamp_ns, c.points.ids, c.moved) for c in changes] == [(500, ["P1"], ()), (900, ["P1", "P2"], ("P1",))]
+    assert recorded_changes(_bag(tmp_path / "none", [])) == []
+    with pytest.raises(PointsError, match="/bladevib/points"):
+        recorded_changes(_bag(tmp_path / "bad", ["points: ["]))
+
+
+def test_switching_tracker_adds_and_moves_points_at_their_stamps():
+    img = fork_frame()
+    start = _points(KNOBS[:1])
+    added = _points(KNOBS)  # P2 added
+    moved = _points([KNOBS[0], (KNOBS[1][0] + 4.0, KNOBS[1][1])])  # then P2 put 4 px to the right
+    from bladevib_ros.io.points import PointsChange
+
+    tracker = SwitchingTracker(start, TrackerParams(), [PointsChange(moved, 4, ("P2",)), PointsChange(added, 2)])
+    frames = [tracker.update(fourier_shift(img, 0.5 * k, 0.0), k) for k in range(6)]
+    assert [len(f.x) for f in frames] == [1, 1, 2, 2, 2, 2]
+    assert [s for s, _ in tracker.segments] == [0, 2, 4]
+    # P1 carries on from where it is tracked: at frame 2 it has moved 1 px with the image
+    assert tracker.segments[1][1].points[0].x == pytest.approx(KNOBS[0][0] + 0.5, abs=0.05)
+    # P2 moved: restarted where it was put (not where it was tracked), then follows the image
+    assert tracker.segments[2][1].points[1].x == KNOBS[1][0] + 4.0
+    assert frames[5].x[1] == pytest.approx(KNOBS[1][0] + 4.0 + 0.5, abs=0.05)
+
+
+def test_padding_to_the_last_set():
+    tr = TrackFrame(7, np.array([1.0]), np.array([2.0]), np.ones(1), np.full(1, 0.9), np.ones(1, bool))
+    padded = _padded_tracks(tr, 3)
+    assert padded.valid.tolist() == [True, False, False] and np.isnan(padded.x[1:]).all() and padded.x[0] == 1.0
+    d = DisplacementFrame(7, ["P1"], np.array([0.5]), np.array([0.25]), np.ones(1, bool), mm_per_px=2.0)
+    out = _padded_displacement(d, ["P1", "P6"])
+    assert out.ids == ["P1", "P6"] and out.valid.tolist() == [True, False] and out.dx_mm[0] == 0.5
+    assert np.isnan(out.dy_mm[1]) and out.mm_per_px == 2.0
+    assert _padded_displacement(d, ["P1"]) is d

@@ -1,4 +1,4 @@
-"""``bladevib console`` on the demo bag in a real headless Chromium: frame, points, traces, modes, a click, the token."""
+"""``bladevib console`` on the demo bag in a real headless Chromium: frame, points, traces, modes, a click, a move, the token."""
 import json
 import os
 import shutil
@@ -81,7 +81,7 @@ def browser():
 
 
 @pytest.mark.slow  # 40-65 s on the loaded 2-core machine: the graph replays in lockstep at 8-13 fps
-def test_console_live_frame_traces_modes_click(tmp_path, browser):
+def test_console_live_frame_traces_modes_click_move(tmp_path, browser):
     from selenium.webdriver.common.action_chains import ActionChains
     from selenium.webdriver.common.by import By
     from selenium.webdriver.support.ui import WebDriverWait
@@ -120,6 +120,20 @@ def test_console_live_frame_traces_modes_click(tmp_path, browser):
         added = [p for p in state["points"] if p["id"] == "P6"][0]
         assert abs(added["x"] - NEW_POINT[0]) < 3 and abs(added["y"] - NEW_POINT[1]) < 3
         assert state["clicks"][0]["latency_s"] is not None
+        # a move: a click on P6 selects it, the next one puts it 20 px lower
+        p6 = state["tracked"][[p["id"] for p in state["points"]].index("P6")]
+        for x, y in (p6, (p6[0], p6[1] + 20)):
+            ActionChains(browser).move_to_element_with_offset(
+                frame, int((x + 0.5 - 640) * scale), int((y + 0.5 - 360) * scale)).click().perform()
+            if frame.get_attribute("data-selected") != "P6":
+                break
+        wait.until(lambda d: "moved P6" in testid("status").text or "error" in testid("status").get_attribute("class"))
+        assert "moved P6" in testid("status").text, testid("status").text
+        with urllib.request.urlopen(url + "api/state", timeout=10) as resp:
+            moved = [p for p in json.loads(resp.read())["points"] if p["id"] == "P6"][0]
+        assert abs(moved["y"] - (p6[1] + 20)) < 3 and abs(moved["x"] - p6[0]) < 3
+        wait.until(lambda d: json.loads(urllib.request.urlopen(url + "api/state", timeout=10).read())["clicks"][-1][
+            "latency_s"] is not None)  # the moved point has displacements again
         shot = tmp_path / "console.png"
         browser.save_screenshot(str(shot))
         img = cv2.imread(str(shot))

@@ -67,7 +67,7 @@ def postgres_server() -> Iterator[str]:
     try:
         yield f"postgresql://bladevib@127.0.0.1:{port}"
     finally:
-        subprocess.run([bin_dir / "pg_ctl", "-D", data, "-m", "fast", "-w", "stop"], **{**run, "check": False})
+        subprocess.run([bin_dir / "pg_ctl", "-D", data, "-m", "immediate", "-w", "stop"], **{**run, "check": False})
         shutil.rmtree(folder, ignore_errors=True)
 
 

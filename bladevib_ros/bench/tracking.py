@@ -359,14 +359,20 @@ def dev_sessions_section() -> str:
         truth = yaml.safe_load((bag / "scene.yaml").read_text())["truth"]
         with tempfile.TemporaryDirectory() as out:
             if cli(["analyze", str(bag), "--out", out]) != 0:
-                rows.append(f"| {bag.name} | analyze failed | | | | |")
+                rows.append(f"| {bag.name} | analyze failed | | | | | |")
                 continue
             metrics = json.loads((Path(out) / "metrics.json").read_text())
+            measured = np.genfromtxt(Path(out) / "displacement.csv", delimiter=",", names=True)
+        gt = np.genfromtxt(bag / "ground_truth.csv", delimiter=",", names=True)
+        idx, same = match_stamps(gt["t"], measured["t"])
+        mm_per_px = truth["mm_per_px_at_blade_t0"]
         frames = max(r["n"] for r in metrics["displacement"])
         for r in metrics["displacement"]:
             if r["axis"] == "x":
-                rows.append(f"| {bag.name} | {r['point']} | {r['rmse_mm']:.3f} ({r['rmse_mm'] / truth['mm_per_px_at_blade_t0']:.3f}) "
-                            f"| {r['rho']:.4f} | {r['r2']:.4f} | {100 * r['n'] / frames:.1f} % |")
+                key = f"{r['point']}_dx_mm"
+                err_px = np.where(same, measured[key] - gt[key][idx], np.nan) / mm_per_px
+                rows.append(f"| {bag.name} | {r['point']} | {r['rmse_mm']:.3f} ({r['rmse_mm'] / mm_per_px:.3f}) "
+                            f"| {np.nanstd(err_px):.3f} | {r['rho']:.4f} | {r['r2']:.4f} | {100 * r['n'] / frames:.1f} % |")
         modes.append(f"| {bag.name} | " + ", ".join(
             f"{m['true_hz']} → " + (f"{m['identified_hz']:.3f} ({100 * m['relative_error']:.2f} % off)"
                                     if m.get("identified_hz") else "missed") for m in metrics["frequencies"]) + " |")
@@ -376,7 +382,9 @@ def dev_sessions_section() -> str:
             "Sessions of another renderer (its own blade texture, backdrop, JPEG noise, drift, telemetry) with exact "
             "truth; figures from analyze's metrics.json along the measure axis. Targets: ≤ 0.1 px-equivalent RMSE, "
             "ρ ≥ 0.998, R² ≥ 0.995, tracked 100 %; modes ≤ 0.1 % (ambient 0.5 %).\n\n"
-            "| session | point | RMSE mm (px-equiv.) | ρ | R² | tracked |\n|---|---|---|---|---|---|\n"
+            "Error sd: around its mean, px-equivalent (to set against the tracker's alone below).\n\n"
+            "| session | point | RMSE mm (px-equiv.) | error sd px-equiv. | ρ | R² | tracked |\n"
+            "|---|---|---|---|---|---|---|\n"
             + "\n".join(rows) + "\n\n| session | modes: true Hz → identified |\n|---|---|\n" + "\n".join(modes) + "\n")
 
 

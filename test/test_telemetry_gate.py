@@ -31,7 +31,9 @@ def _live(session, samples, gate: TelemetryGate):
     for stamp, kind, item in events:
         if kind == 0:
             admitted.append((item, gate.admit(item)))
-        elif (d := gate.add_tracks(item, session.camera)) is not None:
+        elif (due := gate.add_tracks(item)) is not None:
+            d = due.run(session.camera)
+            assert gate.decide(due, d)
             decisions.append((stamp, d))
     return decisions, admitted
 
@@ -90,8 +92,19 @@ def test_a_replay_that_starts_over_restarts_the_check(hover):
     gate = TelemetryGate(hover.points, FUSED, gate=GateParams(first_check_s=5.0))
     _live(hover, hover.telemetry, gate)
     assert gate.decision is not None
-    gate.add_tracks(hover.frames[0], hover.camera)
+    gate.add_tracks(hover.frames[0])
     assert gate.decision is None and gate.summary()["telemetry_check"].startswith("pending")
+
+
+def test_a_check_that_fell_due_before_a_restart_is_not_taken(hover):
+    """A check still running when the replay starts over decided on the old pass: its decision is left alone."""
+    gate = TelemetryGate(hover.points, FUSED, gate=GateParams(first_check_s=5.0))
+    for s in hover.telemetry:
+        gate.admit(s)
+    due = next(d for f in hover.frames if (d := gate.add_tracks(f)) is not None)
+    decision = due.run(hover.camera)
+    gate.add_tracks(hover.frames[0])  # the replay starts over
+    assert not gate.decide(due, decision) and gate.decision is None and gate.checks == 0
 
 
 def test_no_telemetry_leaves_the_check_pending(hover):

@@ -1,6 +1,7 @@
 """The drift_compensator node checks its telemetry as the offline path does (core/telemetry_gate.py), on
 /diagnostics: another flight's stream is refused, a shifted clock corrected (callbacks called directly, in
-the order a live graph delivers them)."""
+the order a live graph delivers them), the check in a worker thread beside the frames' callback."""
+import time
 from dataclasses import replace
 
 import pytest
@@ -22,7 +23,7 @@ def hover():
     return make_session(HOVER)
 
 
-def _run(ros_context, tmp_path, session, telemetry):
+def _node(ros_context, tmp_path, session):
     points_file = tmp_path / "points.yaml"
     points_file.write_text(dump_points(session.points))
     node = DriftCompensatorNode(context=ros_context, parameter_overrides=[
@@ -30,13 +31,27 @@ def _run(ros_context, tmp_path, session, telemetry):
         Parameter("smoothing_lag_frames", value=0), Parameter("telemetry_lead_s", value=0.0)])
     node._on_camera_info(_camera_info(session))
     node._pub.publish = lambda msg: None
+    return node
+
+
+def _events(session, telemetry):
+    """(stamp, kind 0 tracks / 1 telemetry, topic, message) in the order a live graph delivers them."""
     events = [(s.stamp_ns, 1, topic, msg) for s in telemetry for topic, msg in telemetry_to_msgs(s)]
     events += [(f.stamp_ns, 0, None, tracks_to_msg(Header(stamp=ns_to_stamp(f.stamp_ns), frame_id="camera"), f))
                for f in session.frames]
+    return sorted(events, key=lambda e: e[:2])
+
+
+def _run(ros_context, tmp_path, session, telemetry):
+    """Every message in order; a check started waits for its worker before the next message, as in real time
+    (a check of tenths of a second against recheck_s of 10 s)."""
+    node = _node(ros_context, tmp_path, session)
     fused_before = None
-    for stamp, kind, topic, msg in sorted(events, key=lambda e: e[:2]):
+    for stamp, kind, topic, msg in _events(session, telemetry):
         if kind == 0:
             node._on_tracks(msg)
+            if node._running is not None:
+                node._running[2].result()
             if fused_before is None and node._gate.decision is not None:
                 fused_before = len(node._pending_telemetry)
         else:
@@ -65,4 +80,43 @@ def test_a_shifted_telemetry_clock_is_corrected_on_diagnostics(ros_context, tmp_
     assert abs(float(values["telemetry_offset_s"]) - 2.0 - HOVER.latency_s) < 1.0 / HOVER.fps
     newest = node._pending_telemetry[-1].stamp_ns  # fused on the images' clock
     assert abs(newest - hover.telemetry[-1].stamp_ns) < 0.1e9
+    node.destroy_node()
+
+
+def test_the_check_runs_beside_the_frames_callback(ros_context, tmp_path, hover, monkeypatch):
+    """A check made slow (1 s more) does not hold up the frame that brings it due: every tracks callback
+    returns within a fraction of it, the decision is pending meanwhile and taken at a frame after it ends."""
+    from bladevib_ros.core import telemetry_gate
+
+    real = telemetry_gate.check_telemetry
+
+    def slow(*args, **kwargs):
+        time.sleep(1.0)
+        return real(*args, **kwargs)
+
+    monkeypatch.setattr(telemetry_gate, "check_telemetry", slow)
+    node = _node(ros_context, tmp_path, hover)
+    events = iter(_events(hover, hover.telemetry))
+    callback_s = []
+    for _, kind, topic, msg in events:
+        if kind == 1:
+            node._on_telemetry(topic, msg)
+            continue
+        start = time.perf_counter()
+        node._on_tracks(msg)
+        callback_s.append(time.perf_counter() - start)
+        if node._running is not None:
+            break
+    assert node._running is not None, "no check fell due"
+    assert max(callback_s) < 0.5 and node._gate.decision is None, max(callback_s)
+    future = node._running[2]
+    future.result(timeout=30)
+    assert node._gate.decision is None  # taken in the node's thread, at its next message
+    for _, kind, topic, msg in events:
+        if kind == 0:
+            node._on_tracks(msg)
+        else:
+            node._on_telemetry(topic, msg)
+    assert node.diag.values["telemetry_check"] == "fused: aligned" and node._gate.checks == 1
+    node.close()
     node.destroy_node()

@@ -6,7 +6,9 @@ Offline, the whole record is checked before anything is fused. Live, the check n
 aligned stream gives what the offline path gives), from then on each sample is passed
 moved by the decided clock offset (s), or dropped while the telemetry is refused. The
 check is repeated every ``recheck_s`` over the last ``window_s``: a stream that changes
-(a reconnection to another vehicle, a clock step) is caught within that time.
+(a reconnection to another vehicle, a clock step) is caught within that time. A check takes
+tenths of a second: the gate hands it out (:class:`DueCheck`) for the caller to run where it
+does not hold up the frames, and takes its decision back (:meth:`TelemetryGate.decide`).
 """
 from __future__ import annotations
 
@@ -23,8 +25,24 @@ class GateParams:
     first_check_s: float = 12.0  # frames seen before the first decision
     recheck_s: float = 10.0  # between decisions
     # frames (and the telemetry around them) each decision looks at: a check of 20 s at 60 fps takes ~0.6 s
-    # of the node's thread on a loaded 2-core machine, so it is kept short and rare
+    # of CPU on a loaded 2-core machine, so it is kept short and rare
     window_s: float = 20.0
+
+
+@dataclass(frozen=True)
+class DueCheck:
+    """A check the gate wants made: its inputs, taken when it fell due, so it can run in another thread."""
+
+    tracks: tuple[TrackFrame, ...]
+    samples: tuple[TelemetrySample, ...]  # by stamp
+    points: PointsConfig
+    params: DriftParams
+    check: CheckParams
+    generation: int  # the gate's pass (a replay that starts over is another)
+
+    def run(self, camera) -> TelemetryCheck:
+        """:func:`~bladevib_ros.core.telemetry_check.check_telemetry` on these inputs (pure)."""
+        return check_telemetry(list(self.tracks), list(self.samples), self.points, camera, self.params, self.check)
 
 
 class TelemetryGate:
@@ -39,6 +57,7 @@ class TelemetryGate:
         self._tracks: deque[TrackFrame] = deque()
         self._samples: deque[TelemetrySample] = deque()
         self._next_check_ns: int | None = None
+        self._generation = 0  # passes started over (_restart)
 
     def admit(self, sample: TelemetrySample) -> TelemetrySample | None:
         """The sample to fuse (moved by the decided offset), or None while the telemetry is refused."""
@@ -50,8 +69,8 @@ class TelemetryGate:
         shift_ns = int(round(self.decision.offset_s * 1e9))
         return sample if shift_ns == 0 else replace(sample, stamp_ns=sample.stamp_ns - shift_ns)
 
-    def add_tracks(self, tracks: TrackFrame, camera) -> TelemetryCheck | None:
-        """Record a frame; when a check is due, run it and return its (new) decision, else None."""
+    def add_tracks(self, tracks: TrackFrame) -> DueCheck | None:
+        """Record a frame; the check to make when one is due (its decision goes to :meth:`decide`), else None."""
         if self._tracks and tracks.stamp_ns < self._tracks[-1].stamp_ns:
             self._restart()  # a replay started over: the window would mix two passes
         if unused_by(self.params) is not None:
@@ -66,13 +85,20 @@ class TelemetryGate:
         self._trim(tracks.stamp_ns)
         if not self._samples:
             return None  # no telemetry: nothing to decide (and nothing is fused)
-        samples = sorted(self._samples, key=lambda s: s.stamp_ns)
+        samples = tuple(sorted(self._samples, key=lambda s: s.stamp_ns))
+        return DueCheck(tuple(self._tracks), samples, self.points, self.params, self.check, self._generation)
+
+    def decide(self, due: DueCheck, decision: TelemetryCheck) -> bool:
+        """Take the decision of a check this gate handed out; False (left alone) if the gate started over
+        since it fell due."""
+        if due.generation != self._generation:
+            return False
         before = self.decision
-        self.decision = check_telemetry(list(self._tracks), samples, self.points, camera, self.params, self.check)
+        self.decision = decision
         self.checks += 1
         self.changed = before is None or (before.used, before.reason, before.offset_s) != (
-            self.decision.used, self.decision.reason, self.decision.offset_s)
-        return self.decision
+            decision.used, decision.reason, decision.offset_s)
+        return True
 
     def summary(self) -> dict[str, str]:
         """The decision as diagnostic key/values (``telemetry_check`` and its figures)."""
@@ -103,4 +129,5 @@ class TelemetryGate:
         self._tracks.clear()
         self._samples.clear()
         self._next_check_ns = None
+        self._generation += 1
         self.decision = unused_by(self.params)

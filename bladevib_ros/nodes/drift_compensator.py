@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import time
 from collections import deque
+from concurrent.futures import Future, ThreadPoolExecutor
 
 import numpy as np
 from geometry_msgs.msg import Vector3Stamped
@@ -21,7 +22,7 @@ from sensor_msgs.msg import CameraInfo, PointCloud2
 from bladevib_ros.core.camera import CameraModel
 from bladevib_ros.core.drift import SETTINGS, DriftCompensator, DriftError, drift_params
 from bladevib_ros.core.filters import FilterError
-from bladevib_ros.core.telemetry_gate import TelemetryGate
+from bladevib_ros.core.telemetry_gate import DueCheck, TelemetryGate
 from bladevib_ros.core.types import TrackFrame
 from bladevib_ros.errors import InputError
 from bladevib_ros.io.points import load_points
@@ -62,7 +63,9 @@ class DriftCompensatorNode(LeanNode):
     Faults (counted, on /diagnostics, the node keeps running): undecodable tracks or
     telemetry, a point count that does not match points.yaml, stamps going backwards (a jump
     back of more than 1 s, a replay loop, restarts the compensator), a camera_info that
-    changes P (restart). Diagnostics values: ``mode``, ``frames``, ``q_<flag>`` per frame
+    changes P (restart), a telemetry check that raises (``telemetry_check_errors``). The telemetry check
+    (:class:`~bladevib_ros.core.telemetry_gate.TelemetryGate`) runs in a worker thread; its decision is
+    taken at the next frame or sample. Diagnostics values: ``mode``, ``frames``, ``q_<flag>`` per frame
     quality flag, ``fixed_points_lost``, ``telemetry_latency_ms``, ``latency_corr``,
     ``depth_ratio`` (in use), ``smoothing_s_<field>`` (``attitude_smoothing_auto``),
     ``telemetry_age_ms`` (frame stamp - newest telemetry stamp), ``held``,
@@ -88,6 +91,9 @@ class DriftCompensatorNode(LeanNode):
         self.diag = Diagnostics(self)
         self.diag.set("mode", self.params.mode)
         self._gate = TelemetryGate(self.points, self.params)  # the offline telemetry check, live (telemetry_check)
+        # a check takes tenths of a second: it runs in a thread of its own, not in the frames' callback
+        self._checker = ThreadPoolExecutor(max_workers=1, thread_name_prefix="telemetry_check")
+        self._running: tuple[TelemetryGate, DueCheck, Future] | None = None
         self._camera: CameraModel | None = None
         self._comp: DriftCompensator | None = None
         self._pending: deque = deque()
@@ -153,6 +159,7 @@ class DriftCompensatorNode(LeanNode):
             self.diag.problem("WARN", f"telemetry ignored: {exc}", "bad_telemetry")
             return
         self.diag.count("telemetry_in")
+        self._take_decision()
         if (sample := self._gate.admit(sample)) is None:
             return  # refused by the telemetry check
         self._pending_telemetry.append(sample)  # kept for a restart (new camera_info)
@@ -234,6 +241,7 @@ class DriftCompensatorNode(LeanNode):
 
     def close(self) -> None:
         """Compensate the tracks still queued and the frames waiting for telemetry with what there is (shutdown)."""
+        self._checker.shutdown(wait=False, cancel_futures=True)
         if not self.context.ok():
             return
         self._inbox.handle_all()
@@ -276,14 +284,30 @@ class DriftCompensatorNode(LeanNode):
             self._flush_timer.reset()
 
     def _check_telemetry(self, tracks: TrackFrame) -> None:
-        """The telemetry check's decision, when one is due, on /diagnostics; a refusal or a clock correction is
-        a problem (logged when the decision changes)."""
-        if (decision := self._gate.add_tracks(tracks, self._camera)) is None:
+        """Start the telemetry check in the worker thread when one is due. One runs at a time: one that falls due
+        meanwhile is skipped (the next comes ``recheck_s`` later)."""
+        self._take_decision()
+        if (due := self._gate.add_tracks(tracks)) is not None and self._running is None:
+            self._running = (self._gate, due, self._checker.submit(due.run, self._camera))
+
+    def _take_decision(self) -> None:
+        """A finished check's decision, on /diagnostics; a refusal or a clock correction is a problem (logged
+        when the decision changes). Taken in the node's own thread, at the next frame or sample."""
+        if self._running is None or not self._running[2].done():
             return
-        for key, value in self._gate.summary().items():
+        gate, due, future = self._running
+        self._running = None
+        try:
+            decision = future.result()
+        except Exception as exc:  # raised in the worker: a check that fails must not stop the node
+            self.diag.problem("WARN", f"telemetry check failed: {exc}", "telemetry_check_errors")
+            return
+        if gate is not self._gate or not gate.decide(due, decision):
+            return  # made on frames the node has left since (a replay that started over, new points)
+        for key, value in gate.summary().items():
             self.diag.set(key, value)
         if decision.warning:
-            self.diag.problem("WARN", decision.warning, "telemetry_check_warnings", log=self._gate.changed)
+            self.diag.problem("WARN", decision.warning, "telemetry_check_warnings", log=gate.changed)
 
     def _publish(self, frame) -> None:
         header = self._headers.popleft()  # frames come out in the order they went in

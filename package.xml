@@ -25,9 +25,12 @@
        companion computer (see README, "Live on a drone"). -->
   <exec_depend>python3-pymavlink</exec_depend>
   <exec_depend>python3-rosbags-pip</exec_depend>
-  <!-- Only for `bladevib amplify` (PyAV) and `bladevib fleet` (Dask distributed); pip. -->
+  <!-- Only for `bladevib amplify` (PyAV) and `bladevib fleet` (Dask distributed, SQLAlchemy + psycopg
+       for a catalogue on a database server); pip. -->
   <exec_depend>python3-av</exec_depend>
   <exec_depend>python3-distributed</exec_depend>
+  <exec_depend>python3-sqlalchemy</exec_depend>
+  <exec_depend>python3-psycopg</exec_depend>
 
   <test_depend>python3-pytest</test_depend>
 

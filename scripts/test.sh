@@ -6,6 +6,7 @@ set -euo pipefail
 root="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
 py="$("$root/scripts/env.sh")"
 "$root/scripts/browser.sh"  # Chromium + ChromeDriver for the browser test, when missing
+"$root/scripts/postgres.sh"  # PostgreSQL server binaries for the fleet catalogue tests, when missing
 export ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST
 # Domain ids above ~232 fail with Fast DDS; 1..200 keeps clear of 0 (default).
 export ROS_DOMAIN_ID="${ROS_DOMAIN_ID:-$(( ($$ % 200) + 1 ))}"

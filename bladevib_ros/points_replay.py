@@ -86,8 +86,10 @@ def analyze_with_changes(bag_dir: str | Path, points_path: str | Path | None = N
         if seg_tracks:
             displacement += compensate(replace(tracked, points=seg_points, tracks=seg_tracks), params.drift)
     final = segments[-1][1]
+    # a point is "not tracked" in a frame it was there for, not before it was added
+    tracked.stats.invalid_per_point = {p.id: int(sum(i < len(t.valid) and not t.valid[i] for t in tracked.tracks))
+                                       for i, p in enumerate(final.points)}
     tracks = [_padded_tracks(t, len(final.points)) for t in tracked.tracks]
-    tracked.stats.invalid_per_point = {p.id: int(sum(not t.valid[i] for t in tracks)) for i, p in enumerate(final.points)}
     tracked.stats.notes.append(f"{len(segments) - 1} points change(s) recorded on /bladevib/points applied at their "
                                f"stamps; {len(final.points)} points at the end")
     blade_ids = [p.id for p in final.blade]

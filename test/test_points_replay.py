@@ -65,3 +65,41 @@ def test_padding_to_the_last_set():
     assert out.ids == ["P1", "P6"] and out.valid.tolist() == [True, False] and out.dx_mm[0] == 0.5
     assert np.isnan(out.dy_mm[1]) and out.mm_per_px == 2.0
     assert _padded_displacement(d, ["P1"]) is d
+
+
+@pytest.mark.slow  # a lockstep console run of the demo with --record, then analyze: 1-3 min on the loaded machine
+@pytest.mark.ros
+def test_analyze_of_a_recorded_console_run_gives_the_live_displacements(tmp_path):
+    """Issue target: a point added and one moved at run time; analyze of the recorded inputs within 1e-6 mm of live."""
+    import subprocess
+    import sys
+    import time
+    from pathlib import Path
+
+    from bladevib_ros.bench.console import _address, click, compare_analyze, midpoints, records, session_inputs, state
+
+    demo = Path(__file__).resolve().parents[1] / "bags" / "demo"
+    params = Path(__file__).resolve().parents[1] / "config" / "graph.yaml"
+    live = tmp_path / "live"
+    out = tmp_path / "console.txt"
+    with out.open("w") as log:
+        proc = subprocess.Popen([sys.executable, "-m", "bladevib_ros.cli", "console", str(demo), "--rate", "0",
+                                 "--record", str(live), "--duration", "300"], stdout=log, stderr=subprocess.STDOUT)
+        try:
+            url = _address(out, proc)
+            while len(state(url)["samples"]) < 30 and proc.poll() is None:
+                time.sleep(0.2)
+            x, y = midpoints(url)[0]
+            added = click(url, x, y)
+            n = len(state(url)["samples"])
+            while len(state(url)["samples"]) < n + 30 and proc.poll() is None:
+                time.sleep(0.2)
+            x, y = midpoints(url)[2]
+            assert click(url, x, y, "P2") == "P2"
+            assert proc.wait(300) == 0
+        finally:
+            proc.kill()
+    result = compare_analyze(records(live, "/displacement"), session_inputs(live, tmp_path / "inputs", demo), params)
+    assert added == "P6" and result["changes"] == 2
+    assert result["common"] == result["live"] > 100 and result["valid_differs"] == 0
+    assert result["max_diff_mm"] <= 1e-6, result

@@ -17,7 +17,7 @@ from pathlib import Path
 import numpy as np
 
 from bladevib_ros.core.modal import ModalResult
-from bladevib_ros.core.points_change import continue_from
+from bladevib_ros.core.points_change import continue_from, forget_moved
 from bladevib_ros.core.tracker import MultiPointTracker, TrackerParams
 from bladevib_ros.core.types import DisplacementFrame, PointsConfig, TrackFrame
 from bladevib_ros.io.bag import check_bag_dir
@@ -46,9 +46,7 @@ class SwitchingTracker:
         if due:
             self._changes = self._changes[len(due):]
             points = self.segments[-1][1]
-            moved = {m for c in due for m in c.moved}
-            pos_px = np.array(self._tracker.pos, dtype=float)
-            pos_px[[i for i, pid in enumerate(points.ids) if pid in moved]] = np.nan
+            pos_px = forget_moved(points, self._tracker.pos, {m for c in due for m in c.moved})
             points = continue_from(points, pos_px, due[-1].points)
             check_inside(points, grey.shape[1], grey.shape[0])
             self._tracker = MultiPointTracker(points, self._params)

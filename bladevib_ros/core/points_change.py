@@ -25,3 +25,10 @@ def continue_from(old: PointsConfig, pos_px: np.ndarray, changed: PointsConfig) 
             p = replace(p, x=float(pos_px[i, 0]), y=float(pos_px[i, 1]))
         out.append(p)
     return replace(changed, points=tuple(out))
+
+
+def forget_moved(old: PointsConfig, pos_px: np.ndarray, moved) -> np.ndarray:
+    """``pos_px`` with the rows of the points in ``moved`` (ids) unknown (NaN): a moved point restarts where it was put."""
+    out = np.array(pos_px, dtype=float)
+    out[[i for i, pid in enumerate(old.ids) if pid in moved]] = np.nan
+    return out

@@ -13,11 +13,10 @@ import sys
 import time
 from pathlib import Path
 
-import numpy as np
 from rcl_interfaces.msg import SetParametersResult
 from sensor_msgs.msg import Image, PointCloud2
 
-from bladevib_ros.core.points_change import continue_from
+from bladevib_ros.core.points_change import continue_from, forget_moved
 from bladevib_ros.core.tracker import SETTINGS, FrameError, MultiPointTracker, tracker_params
 from bladevib_ros.errors import InputError
 from bladevib_ros.io.images import ImageDecodeError, image_to_array, to_mono
@@ -111,8 +110,7 @@ class Tracker(LeanNode):
         if not self._stamp_ok(stamp_ns):
             return
         if (change := self._updates.take_change(stamp_ns)) is not None:  # /bladevib/points: restart at the new set
-            pos_px = np.array(self._tracker.pos, dtype=float)  # a moved point starts where it was put
-            pos_px[[i for i, pid in enumerate(self.points.ids) if pid in change.moved]] = np.nan
+            pos_px = forget_moved(self.points, self._tracker.pos, change.moved)
             self._set_points(continue_from(self.points, pos_px, change.points))
         if not self._checked:
             try:

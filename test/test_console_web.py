@@ -51,6 +51,9 @@ def test_bad_input_is_one_line(tmp_path):
                              timeout=60)
         assert res.returncode == 2, args
         assert res.stderr.count("\n") == 1 and res.stderr.startswith("bladevib console: error: "), res.stderr
+    res = subprocess.run([sys.executable, "-m", "bladevib_ros.cli", "graph", "--bag", str(DEMO), "--console", "--port",
+                          "70000"], capture_output=True, text=True, timeout=60)
+    assert res.returncode == 2 and res.stderr == "bladevib graph: error: --port must be 0..65535, not 70000\n", res.stderr
 
 
 def test_token_enforced_off_localhost(tmp_path):

@@ -27,7 +27,7 @@ def grating_video(motion_px: np.ndarray, period_px: float, shape=(48, 128)) -> l
     return [(128 + 60 * np.cos(2 * np.pi * (x - d) / period_px)).astype(np.float32) for d in motion_px]
 
 
-@pytest.mark.parametrize("period_px", [4.0, 8.0, 16.0])
+@pytest.mark.parametrize("period_px", [6.0, 8.0, 16.0])
 def test_in_band_motion_is_multiplied_by_the_factor_and_slow_motion_is_left(period_px):
     t = np.arange(240) / FPS
     fast = 0.1 * np.sin(2 * np.pi * 3.0 * t)  # the band's centre: sqrt(2 * 4.5) = 3 Hz
@@ -95,15 +95,18 @@ def textured_video(motion_px: np.ndarray, shape=(64, 160)):
     return [shifted(d).astype(np.float32) for d in motion_px], x_shift
 
 
-@pytest.mark.parametrize("slow_px", [0.0, 3.0])
-def test_textured_content_moves_n_times_its_in_band_motion(slow_px):
+@pytest.mark.parametrize("slow_px, noise_dn", [(0.0, 0.0), (3.0, 0.0), (0.0, 6.0)])
+def test_textured_content_moves_n_times_its_in_band_motion(slow_px, noise_dn):
     # broadband texture (what a blade and its background are): shifting each pyramid band's phase moved it
     # 10-20 % short of N x, as a band's frequencies w move by phi / w; a 3 px swing out of the band must not
-    # change the gain (the structure leaves the pixels that measured its phase)
+    # change the gain (the structure leaves the pixels that measured its phase), nor sensor noise (measured
+    # with the finest band too, 6 DN (a tenth of the contrast) took 8 % off)
     t = np.arange(300) / FPS
     fast = 0.1 * np.sin(2 * np.pi * 3.0 * t)
     slow = slow_px * np.sin(2 * np.pi * 0.7 * t)
     frames, x_shift = textured_video(fast + slow)
+    rng = np.random.default_rng(2)
+    frames = [f + rng.normal(0, noise_dn, f.shape).astype(np.float32) for f in frames] if noise_dn else frames
     mag = Magnifier(frames[0].shape, MagnifyParams((2.0, 4.5), 5.0, FPS))
     shift = np.array([x_shift(m) for _, _, m in mag.run(enumerate(frames))])
     late = slice(60, -60)

@@ -40,7 +40,11 @@ class MagnifyParams:
     fps: float
     transition: float = 1.6  # the gain is 1 again below FMIN / this and above FMAX x this
     sigma_px: float = 8.0  # Gaussian window of the displacement's least squares (frame pixels)
-    levels: int = 0  # Laplacian band-pass levels; 0: as many as fit (MIN_LEVEL_PX)
+    levels: int = 0  # pyramid levels; 0: as many as fit (MIN_LEVEL_PX)
+    # levels finer than this do not measure the motion (the warp moves them all): the sensor's noise in a band's
+    # gradient biases the least squares low (errors in variables), most in the finest band, where 2 DN of noise
+    # on a real blade crop took 18 % off the motion (without it: 0.5 %)
+    first_level: int = 1
 
     def __post_init__(self):
         lo, hi = self.band_hz
@@ -83,8 +87,9 @@ def band_pass_levels(shape: tuple[int, int], levels: int = 0) -> int:
 LOW_PASS = np.convolve([1, 4, 6, 4, 1], [1, 4, 6, 4, 1]).astype(np.float32) / 256
 
 
-def band_pyramid(image: np.ndarray, levels: int) -> list[np.ndarray]:
-    """High-pass bands G_k - L G_k of the Gaussian levels G_{k+1} = (L G_k) halved, finest first, float32.
+def band_pyramid(image: np.ndarray, levels: int, first: int = 0) -> list[np.ndarray]:
+    """High-pass bands G_k - L G_k, k = ``first`` .. ``levels`` - 1, of the Gaussian levels G_{k+1} = (L G_k)
+    halved, finest first, float32.
 
     Unlike a Laplacian pyramid's bands (G_k - up(down(G_k))), each is shift-invariant at its own
     sampling: a sub-pixel motion moves its phase in proportion, also near a quarter of its
@@ -92,9 +97,10 @@ def band_pyramid(image: np.ndarray, levels: int) -> list[np.ndarray]:
     The bands overlap (they are not summed back).
     """
     out, g = [], image
-    for _ in range(levels):
+    for k in range(levels):
         low = cv2.sepFilter2D(g, -1, LOW_PASS, LOW_PASS, borderType=cv2.BORDER_REFLECT)
-        out.append(g - low)
+        if k >= first:
+            out.append(g - low)
         g = np.ascontiguousarray(low[::2, ::2])
     return out
 
@@ -208,12 +214,12 @@ class Magnifier:
     def __init__(self, shape: tuple[int, int], params: MagnifyParams, anchors: Iterable[tuple[float, float, float]] = ()):
         self.params = params
         self.shape = tuple(shape)
-        self.n_levels = band_pass_levels(shape, params.levels)
+        self.n_levels = max(band_pass_levels(shape, params.levels), params.first_level + 1)
         sizes, h, w = [], shape[0], shape[1]
         for _ in range(self.n_levels):
             sizes.append((h, w))
             h, w = (h + 1) // 2, (w + 1) // 2
-        self.levels = [_Level(s, 2.0 ** k) for k, s in enumerate(sizes)]
+        self.levels = [_Level(s, 2.0 ** k) for k, s in enumerate(sizes)][params.first_level:]
         self.grid = (max(1, -(-shape[0] // GRID_SCALE)), max(1, -(-shape[1] // GRID_SCALE)))
         sos = params.sos()
         # short blocks: frames wait block + pad; the backward pass, on the small field, is cheap to repeat
@@ -232,7 +238,7 @@ class Magnifier:
     def push(self, frame: np.ndarray, tag=None) -> list[tuple[object, np.ndarray, np.ndarray]]:
         if frame.shape != self.shape:
             raise InputError(f"frame of {frame.shape} in a video of {self.shape}")
-        pyr = band_pyramid(frame.astype(np.float32), self.n_levels)
+        pyr = band_pyramid(frame.astype(np.float32), self.n_levels, self.params.first_level)
         eqs = [lvl.normal_equations(band) for lvl, band in zip(self.levels, pyr)]
         if eqs[0] is not None:
             self._displacement += self._solve(eqs)

@@ -135,14 +135,15 @@ class Tap:
         self._handed.append(stamp_ns_of(msg.header))
         self._queue.append(msg)
 
-    def take(self, newest_only: bool = False) -> list:
-        """What came since the last take (handed first, then delivered over DDS), oldest first within each."""
+    def take(self, newest_only: bool = False, serialised: bool = False) -> list:
+        """What came since the last take (handed first, then delivered over DDS), oldest first within each;
+        ``serialised``: those delivered over DDS as their CDR bytes (deserialised only if they are used)."""
         delivered = take_delivered(self._sub)
         if self._handed:  # only messages with a header are handed
             delivered = [raw for raw in delivered if cdr_stamp_ns(raw) not in self._handed]
         if newest_only:
             delivered = delivered[-1:]
-        out = [*self._queue, *(deserialize_message(raw, self.msg_type) for raw in delivered)]
+        out = [*self._queue, *(raw if serialised else deserialize_message(raw, self.msg_type) for raw in delivered)]
         self._queue.clear()
         return out[-1:] if newest_only else out
 

@@ -17,6 +17,7 @@ from typing import Protocol
 
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from geometry_msgs.msg import Point, Vector3Stamped
+from rclpy.serialization import deserialize_message
 from sensor_msgs.msg import CompressedImage, Image, JointState, PointCloud2
 from std_msgs.msg import ColorRGBA, String
 from visualization_msgs.msg import ImageMarker
@@ -27,7 +28,7 @@ from bladevib_ros.io.images import ImageDecodeError, image_to_array, to_mono8
 from bladevib_ros.io.points import load_points
 from bladevib_ros.nodes.common import PUBLISHER_DEPTH, Diagnostics, LeanNode, declare
 from bladevib_ros.nodes.inbox import Tap
-from bladevib_ros.nodes.messages import msg_to_displacement, msg_to_modes, msg_to_tracks, stamp_ns_of
+from bladevib_ros.nodes.messages import cdr_stamp_ns, msg_to_displacement, msg_to_modes, msg_to_tracks, stamp_ns_of
 from bladevib_ros.nodes.points_topic import PointsUpdates
 from bladevib_ros.report.overlay import OverlayStyle, confidence_colour, draw_overlay, encode_jpeg
 
@@ -90,7 +91,8 @@ class GraphView:
 
     A viewer costs the graph as little as it can: its node has one timer in the executor (the
     turn, which also answers the node's services and publishes its diagnostics), the taps
-    hold messages by reference, and what nobody takes is not made: a frame is drawn only when
+    hold messages by reference (images from another process serialised, until one is drawn),
+    and what nobody takes is not made: a frame is drawn only when
     ``overlay/compressed`` has a subscriber or the listener ``wants_frames()``, markers and
     the per-message plots only when subscribed.
     """
@@ -102,7 +104,8 @@ class GraphView:
         self.listener = listener
         self._node, self._rate_hz, self._style = node, settings.rate_hz, settings.style
         self.diag = Diagnostics(node, period_s=None)
-        self._images: deque[Image] = deque(maxlen=IMAGES_KEPT)
+        self._images: deque[Image | bytes] = deque(maxlen=IMAGES_KEPT)  # bytes: serialised, from another process
+        self._image_size: tuple[int, int] | None = None
         self._tracks: TrackFrame | None = None  # the newest, for the overlay
         self._mm_per_px = math.nan
         self._others: dict[str, DiagnosticStatus] = {}
@@ -138,7 +141,10 @@ class GraphView:
         self._updates.poll()
         if drift := self._taps["drift"].take(newest_only=True):
             self._on_drift(drift[-1])
-        self._images.extend(self._taps["camera/image_rect"].take())
+        for image in self._taps["camera/image_rect"].take(serialised=True):
+            self._images.append(image)
+            if not isinstance(image, bytes):
+                self._image_size = (int(image.width), int(image.height))
         tracks = self._taps["tracks"].take()
         for msg in tracks:
             self._on_tracks(msg)
@@ -174,8 +180,8 @@ class GraphView:
 
     def _feed(self, tracks: TrackFrame) -> None:
         self.listener.set_applied(self.points)
-        if self._images:
-            self.listener.set_image_size(int(self._images[-1].width), int(self._images[-1].height))
+        if self._image_size is not None:
+            self.listener.set_image_size(*self._image_size)
         self.listener.set_tracks(tracks.stamp_ns, tracks.x, tracks.y, tracks.valid)
 
     def _overlay(self, tracks: TrackFrame) -> None:
@@ -185,9 +191,12 @@ class GraphView:
         want_markers = self._pub_markers.get_subscription_count() > 0
         if not (want_jpeg or want_markers):
             return
-        image = next((m for m in reversed(self._images) if stamp_ns_of(m.header) == tracks.stamp_ns), None)
+        image = next((m for m in reversed(self._images) if _stamp_ns(m) == tracks.stamp_ns), None)
         if image is None:
             return
+        if isinstance(image, bytes):
+            image = deserialize_message(image, Image)
+            self._image_size = (int(image.width), int(image.height))
         self._next_overlay_s = time.monotonic() + 1.0 / self._rate_hz
         if want_jpeg:
             self._draw(image, tracks)
@@ -274,3 +283,7 @@ class GraphView:
         self.diag.set("alarms", "; ".join(alarms) or "none")
         self.diag.set("alarm_count", len(alarms))
         self.diag.state(LEVEL_NAMES.get(worst, "WARN"), "; ".join(alarms) or f"{len(self._others)} nodes OK")
+
+
+def _stamp_ns(image: Image | bytes) -> int:
+    return cdr_stamp_ns(image) if isinstance(image, bytes) else stamp_ns_of(image.header)

@@ -27,22 +27,21 @@ def sample_patch(img: np.ndarray, x: float, y: float, w: int, h: int, scale: flo
     real textures. Inside :func:`reusing_coefficients` the coefficients of a
     crop are computed once per image.
     """
-    # both axes' sample positions in one array: the per-call overhead, not the arithmetic, is the cost here
-    g = _centred_grid(h, w) * scale
-    g[:h] += y
-    g[h:] += x
+    # both axes' sample positions in one array (crop coordinates): the per-call overhead, not the arithmetic, is
+    # the cost here
     m = _SPLINE_MARGIN
-    y0, x0 = math.floor(g[0]) - m, math.floor(g[h]) - m
-    y1, x1 = math.floor(g[h - 1]) + m + 2, math.floor(g[-1]) + m + 2
+    top, left = -0.5 * (h - 1) * scale, -0.5 * (w - 1) * scale  # the grid's first offsets (_centred_grid)
+    y0, x0 = math.floor(top + y) - m, math.floor(left + x) - m
+    y1, x1 = math.floor(y - top) + m + 2, math.floor(x - left) + m + 2
     coef = _coefficients(img, x0, y0, x1, y1)
-    g[:h] -= y0
-    g[h:] -= x0
+    g = _centred_grid(h, w) * scale
+    g[:h] += y - y0
+    g[h:] += x - x0
     base = np.floor(g)
     taps = _taps5(g - base)
     cols = base.astype(np.intp)[:, None] + _TAP_OFFSETS  # inside the crop thanks to its margin
-    by = _weights(taps[:h], cols[:h], y1 - y0)
-    bx = _weights(taps[h:], cols[h:], x1 - x0)
-    return (by @ coef @ bx.T).astype(dtype, copy=False)
+    b = _weights(taps, cols, max(y1 - y0, x1 - x0))  # rows :h over the crop's rows, h: over its columns
+    return (b[:h, :y1 - y0] @ coef @ b[h:, :x1 - x0].T).astype(dtype, copy=False)
 
 
 class _Coefficients(threading.local):

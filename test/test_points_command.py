@@ -67,14 +67,14 @@ def test_proposed_points_rho(tmp_path, session):
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("scene", ["ideal"])
+@pytest.mark.parametrize("scene", ["ideal", "complex_background"])
 def test_proposed_points_rho_on_the_projects_scenes(tmp_path, scene):
-    """A textured blade (ideal: its dots formed a layer, the tower's edge was taken for it). With the true
-    F1-F2 distance: without one the tower's 0.25 m behind the blade leaves ~2 % of the drift (the drift
-    core's depth ratio). complex_background is not here yet: over 10 s its fixed points go onto the backdrop."""
-    from bladevib_ros.bench.points import evaluate
+    """The project's scenes (20 s) as proposed, no edit: a textured blade (ideal), a cluttered backdrop moving by
+    parallax (complex_background). Without reference_length_mm the tower's 0.25 m behind the blade is measured
+    by the motion parallax and applied from the first frame (core/drift/record.py)."""
+    from bladevib_ros.bench.points import SCENE_S, evaluate
     from bladevib_ros.sim import ensure_session
 
-    session = ensure_session(scene, duration_s=10.0)
-    rows = evaluate(session, tmp_path, with_reference=True)
+    session = ensure_session(scene, duration_s=SCENE_S)
+    rows = evaluate(session, tmp_path)
     assert len(rows) >= 3 and min(r["rho"] for r in rows) >= 0.99, rows

@@ -88,11 +88,12 @@ def true_reference_mm(session: Path, points_file: Path) -> float:
     return spacing_px(load_points(points_file)) * own.reference_length_mm / spacing_px(own)
 
 
-def evaluate(session: Path, work: Path, with_reference: bool = False) -> list[dict]:
+def evaluate(session: Path, work: Path, with_reference: bool = False, label: str | None = None) -> list[dict]:
     """Propose points for ``session`` into ``work``, analyse with them, ρ per blade point against the truth.
 
     ``with_reference``: the one edit the file asks for, the true F1–F2 distance (:func:`true_reference_mm`)
-    written in as ``reference_length_mm`` before the analysis.
+    written in as ``reference_length_mm`` before the analysis. ``label``: the session's name in the rows
+    (default: its folder's).
     """
     work.mkdir(parents=True, exist_ok=True)
     bladevib = [sys.executable, "-m", "bladevib_ros.cli"]
@@ -113,7 +114,7 @@ def evaluate(session: Path, work: Path, with_reference: bool = False) -> list[di
         true = np.full(len(idx), np.nan)
         true[matched] = truth[p.id][idx[matched]]
         a = agreement(disp.column(f"{p.id}_d{cfg.measure_axis}_mm"), true)
-        rows.append({"session": session.name + ("" if reference_mm is None else f" + reference {reference_mm:g} mm"),
+        rows.append({"session": (label or session.name) + ("" if reference_mm is None else f" + reference {reference_mm:.0f} mm"),
                      "point": p.id, "x": p.x, "y": p.y, "rho": a.rho, "rmse_mm": a.rmse,
                      "peak_true_mm": a.peak_true, "n": a.n, "loo_rmse_mm": loo})
     return rows
@@ -136,22 +137,24 @@ def run(quick: bool = False) -> str:
     from bladevib_ros.sim import ensure_session
 
     sessions = [DEV_SESSIONS / "dev_illumination_clutter"] + ([] if quick else [DEV_SESSIONS / "dev_hardmount_ambient"])
-    simulated = [ROOT / "bags" / "demo"] + [ensure_session(s, duration_s=SCENE_S) for s in SCENES[:1 if quick else None]]
+    simulated = {"demo": ROOT / "bags" / "demo"} | {s: ensure_session(s, duration_s=SCENE_S)
+                                                    for s in SCENES[:1 if quick else None]}
     rows = []
     with tempfile.TemporaryDirectory() as tmp:
         for s in sessions:
             if s.is_dir():
                 rows += evaluate(s, Path(tmp) / s.name)
-        for s in simulated:
-            rows += evaluate(s, Path(tmp) / s.name)
-            rows += evaluate(s, Path(tmp) / f"{s.name}_ref", with_reference=True)
+        for name, s in simulated.items():
+            rows += evaluate(s, Path(tmp) / name, label=name)
+            rows += evaluate(s, Path(tmp) / f"{name}_ref", with_reference=True, label=name)
     return ("## Proposed points against the truth\n\n"
             "`bladevib points SESSION --out points.yaml`, then `bladevib analyze SESSION --points points.yaml`; "
             "ρ, RMSE along measure_axis against the cantilever-mode truth at each proposed point (module docstring); "
             "LOO: the truth reconstruction's own error at the truth points. Simulated scenes "
             f"({', '.join(SCENES)}: {SCENE_S:g} s) and the demo also with the one edit the file asks for, "
-            "`reference_length_mm` (the true distance of the proposed F1 and F2): without it the scale and the tower-to-blade depth ratio come "
-            "from the rangefinder alone.\n\n" + table(rows) + "\n")
+            "`reference_length_mm` (the true distance of the proposed F1 and F2, from the tower's scale in the "
+            "first frame): without it the scale comes from the rangefinder and the tower-to-blade depth ratio from "
+            "the motion parallax, applied from the first frame (`core/drift/record.py`).\n\n" + table(rows) + "\n")
 
 
 def main(argv: list[str] | None = None) -> int:

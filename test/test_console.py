@@ -234,3 +234,55 @@ def test_points_carry_on_from_where_the_tracker_has_them():
     assert [(p.id, p.x, p.y) for p in out.points] == [("P1", 104.5, 52.0), ("F1", 30.0, 30.0), ("F2", 31.0, 151.0),
                                                       ("P2", 200.0, 100.0)]
     assert out.reference_length_mm == 1000.0
+
+
+def test_the_view_takes_the_graph_in_batches_by_reference_and_draws_only_what_is_wanted(tmp_path):
+    """GraphView in one process: the pipeline's messages handed (nothing over DDS for it), one turn feeds the
+    console's state, a frame is drawn only while a page wants one, and not again for the same tracks."""
+    import rclpy
+    from rclpy.context import Context
+    from std_msgs.msg import Header
+
+    from bladevib_ros.io.points import dump_points
+    from bladevib_ros.nodes.common import LeanNode
+    from bladevib_ros.nodes.inbox import LocalPublisher
+    from bladevib_ros.nodes.messages import displacement_to_msg, image_to_msg, ns_to_stamp, tracks_to_msg
+    from bladevib_ros.nodes.view import GraphView, ViewSettings
+    from sensor_msgs.msg import Image, PointCloud2
+
+    (tmp_path / "points.yaml").write_text(dump_points(POINTS))
+    context = Context()
+    rclpy.init(args=[], context=context)
+    try:
+        node = LeanNode("viewer", context=context, start_parameter_services=False, poll_services=False)
+        producer = LeanNode("pipeline", context=context)
+        view = GraphView(node, ViewSettings(str(tmp_path / "points.yaml"), 5.0, OverlayStyle(width_px=160)))
+        state = ConsoleState(view.points)
+        view.listener = state
+        pubs = {t: LocalPublisher(producer, m, t, 10) for t, m in (("camera/image_rect", Image), ("tracks", PointCloud2),
+                                                                  ("displacement", PointCloud2))}
+        over_dds = []
+        for pub in pubs.values():
+            pub._pub.publish = over_dds.append
+        header = Header(stamp=ns_to_stamp(1_000_000_000), frame_id="camera")
+        tracks = TrackFrame(1_000_000_000, np.array([100.0, 30.0, 30.0]), np.array([50.0, 30.0, 150.0]), np.ones(3),
+                            np.full(3, 0.9), np.ones(3, bool))
+        pubs["camera/image_rect"].publish(image_to_msg(header, np.full((200, 320), 90, np.uint8)))
+        pubs["tracks"].publish(tracks_to_msg(header, tracks))
+        pubs["displacement"].publish(displacement_to_msg(header, DisplacementFrame(
+            1_000_000_000, ["P1"], np.array([1.5]), np.zeros(1), np.ones(1, bool)), [0]))
+        assert over_dds == []  # the view's taps are in this process (and nothing else listens in this test's domain)
+        view._turn()
+        assert state.frame_seq == 0  # no page has read the state: nothing drawn
+        u = state.update(0)
+        assert u["image_size"] == (320, 200) and u["tracked"][0] == [100.0, 50.0] and u["samples"] == [[0.0, 1.5]]
+        view._turn()
+        assert state.frame_seq == 1 and state.frame_jpeg.startswith(b"\xff\xd8")  # a page read it: drawn
+        view._next_overlay_s = 0.0
+        view._turn()
+        assert state.frame_seq == 1  # no new tracks: not drawn again
+        for n in (producer, node):
+            n.destroy_node()
+        view.close()
+    finally:
+        rclpy.try_shutdown(context=context)

@@ -107,6 +107,7 @@ class GraphView:
         self._images: deque[Image | bytes] = deque(maxlen=IMAGES_KEPT)  # bytes: serialised, from another process
         self._image_size: tuple[int, int] | None = None
         self._tracks: TrackFrame | None = None  # the newest, for the overlay
+        self._drawn_ns: int | None = None  # the stamp of the last overlay (a stopped stream is not drawn again)
         self._mm_per_px = math.nan
         self._others: dict[str, DiagnosticStatus] = {}
         self._turns = 0
@@ -154,7 +155,8 @@ class GraphView:
             self._tracks = newest
             if self.listener is not None:
                 self._feed(newest)
-        if self._tracks is not None and time.monotonic() >= self._next_overlay_s:
+        new = self._tracks is not None and self._tracks.stamp_ns != self._drawn_ns
+        if new and time.monotonic() >= self._next_overlay_s:
             self._overlay(self._tracks)
 
     def _on_tracks(self, msg: PointCloud2) -> None:
@@ -197,7 +199,7 @@ class GraphView:
         if isinstance(image, bytes):
             image = deserialize_message(image, Image)
             self._image_size = (int(image.width), int(image.height))
-        self._next_overlay_s = time.monotonic() + 1.0 / self._rate_hz
+        self._next_overlay_s, self._drawn_ns = time.monotonic() + 1.0 / self._rate_hz, tracks.stamp_ns
         if want_jpeg:
             self._draw(image, tracks)
         if not want_markers:

@@ -149,7 +149,8 @@ def _modes_hz(out):
 
 @pytest.mark.skipif(not (BEAM / "displacements_lk.npy").is_file(), reason="../shared/data/ladisk_imac2019_beam absent")
 def test_real_beam_camera_at_15000_fps(tmp_path, capsys):
-    """15 camera points, 0.25 s at 15 000 fps: no refusal, the bending modes 696 / 1898 Hz within 0.05 %."""
+    """15 camera points, 0.25 s at 15 000 fps: no refusal, the bending modes 696 / 1898 Hz within 0.05 %;
+    the third (3668 Hz), dead within ~0.05 s of the impact, from the leading quarter only and flagged so."""
     from bladevib_ros.bench.modal import beam_camera_csv
 
     path = beam_camera_csv(tmp_path / "beam.csv")
@@ -162,6 +163,10 @@ def test_real_beam_camera_at_15000_fps(tmp_path, capsys):
     low = [m for m in doc["modes"] if m["frequency_hz"] < 100]  # suspension motion, < 20 cycles in 0.25 s
     assert all("few_cycles" in m["flags"] for m in low)
     assert doc["params"]["freq_min_hz"] == pytest.approx(40.0, rel=1e-3)  # 10 cycles in 0.25 s
+    third = [m for m in doc["modes"] if abs(m["frequency_hz"] / 3668.0 - 1) <= 5e-4]
+    assert len(third) == 1 and {"weak", "leading_window"} <= set(third[0]["flags"]), doc["modes"]
+    assert third[0]["false_alarm"] <= 0.01
+    assert [m for m in doc["modes"] if "leading_window" in m["flags"]] == third  # nothing else from the onset test
 
 
 @pytest.mark.slow

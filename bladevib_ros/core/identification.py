@@ -12,7 +12,7 @@ from dataclasses import asdict, dataclass
 
 import numpy as np
 
-from bladevib_ros.core import bands, clustering, decay, spectral, ssi
+from bladevib_ros.core import bands, clustering, decay, spectral, ssi, transient
 from bladevib_ros.core.modal_types import ModalInputError, ModalParams, ModalResult, Mode
 from bladevib_ros.core.resample import to_uniform
 
@@ -146,8 +146,9 @@ def identify_uniform(t: np.ndarray, Y: np.ndarray, uni, channel_names: list[str]
     # "mixed": a decaying response the free-decay model does not fully explain (ambient forcing on
     # top of it, an impact inside the record); SSI-cov's values stand, as for a random response.
     result.excitation = "free_decay" if est.methods[0] == "decay-fit" else "mixed" if decaying else "ambient"
-    result.modes = sorted(_modes(est, t, Y, spec, uni.report.jitter_rms_s, fs, p, snr_min),
-                          key=lambda md: md.frequency_hz)
+    result.modes = _modes(est, t, Y, spec, uni.report.jitter_rms_s, fs, p, snr_min)
+    result.modes += _leading(uni, plan, result.modes, p, snr_min, result.rejected)
+    result.modes.sort(key=lambda md: md.frequency_hz)
     _flag_harmonics(result.modes)
     return result
 
@@ -283,6 +284,31 @@ def _modes(est: _Estimates, t, Y, spec: spectral.Spectrum, jitter_rms_s: float, 
     return out
 
 
+def _leading(uni, plan: bands.BandPlan, modes: list[Mode], p: ModalParams, snr_min: float,
+             rejected: list[dict]) -> list[Mode]:
+    """Modes of an impact record that only its leading quarter shows (core/transient.py), flagged
+    ``leading_window`` and ``weak``: frequency, damping and shape from SSI-cov on that window,
+    uncertainty at least Au's for its length; none at a given non-structural frequency."""
+    out = []
+    for lm in transient.leading_modes(uni.Y, uni.fs_hz, plan.freq_min_hz, plan.freq_max_hz,
+                                      [(md.frequency_hz, md.shape) for md in modes], p.ssi):
+        sm = lm.mode
+        near = [x for x in p.exclude_hz if abs(x - sm.freq_hz) <= p.exclude_tol_pct / 100 * sm.freq_hz]
+        if near:
+            rejected.append({"frequency_hz": sm.freq_hz, "reason": f"excluded non-structural frequency {near[0]:g} Hz"})
+            continue
+        au_f, au_z = au_cov(sm.freq_hz, sm.damping, lm.window_s)
+        f_cov = max(au_f, sm.freq_spread_hz / sm.freq_hz)
+        z_cov = max(au_z, sm.damping_spread / max(sm.damping, 1e-12))
+        md = Mode(sm.freq_hz, sm.damping, real_shape(sm.shape), lm.snr_db, sm.n_poles, f_cov, z_cov, au_f, au_z,
+                  "ssi-cov-leading", float("nan"), frequency_std_hz=f_cov * sm.freq_hz, damping_std=z_cov * sm.damping,
+                  false_alarm=lm.false_alarm)
+        md.flags = mode_flags(md, uni.fs_hz, lm.window_s, uni.Y.shape[1], snr_min)
+        md.flags += [f for f in ("weak", "leading_window") if f not in md.flags]
+        out.append(md)
+    return out
+
+
 def _try_decay(t, Y, freq, zeta, result: ModalResult, gate=None) -> decay.DecayFit | None:
     """:func:`decay.fit_decay`, or None with a warning when its basis is singular (two starting
     poles at one frequency): the record is then treated as a random response."""
@@ -299,7 +325,7 @@ def mode_flags(md: Mode, fs_hz: float, duration_s: float, n_channels: int, snr_m
     ``few_cycles`` (under :data:`bands.FEW_CYCLES` cycles in the record), ``weak`` (SNR within
     :data:`WEAK_MARGIN_DB` of the detection threshold), ``single_channel`` (no shape check possible),
     ``fdd_only`` (a spectral peak no stable SSI pole confirms: frequency and damping from a Whittle fit);
-    ``harmonic`` is added by :func:`_flag_harmonics`."""
+    ``harmonic`` is added by :func:`_flag_harmonics`, ``leading_window`` by :func:`_leading`."""
     flags = []
     if md.frequency_hz > 0.4 * fs_hz:
         flags.append("near_nyquist")
@@ -357,10 +383,10 @@ def _whittle_refine(Yu: np.ndarray, fs_hz: float, freq: np.ndarray, zeta: np.nda
                     p: ModalParams) -> np.ndarray:
     """Ambient: refine each mode by a Whittle (Bayesian-FFT-like) fit of its modal coordinate.
 
-    Mode k's coordinate comes from the modal filter ``q = Y pinv(Φ_k)ᵀ`` over the modes nearest
-    in frequency, as many as there are channels: every mode when they are fewer (an exact
-    separation), else those whose skirts reach the Whittle band; a filter over more modes
-    than channels (8 modes on 5 channels) would mix them. A fit that leaves the starting frequency
+    Mode k's coordinate comes from the modal filter ``q = Y pinv(Φ)ᵀ`` over every mode, an exact
+    separation only when the modes are no more than the channels: with more (and two or more
+    channels) the filter mixes them, which biases the fit, and SSI-cov's values stand (the
+    close-mode frame of docs/bench/modal.md). One channel has no filter (q = y). A fit that leaves the starting frequency
     by more than 2ζf is not trusted and the start stays. The spectral slope γ of
     :func:`spectral.whittle_sdof` (acceleration channels, coloured forcing) is fitted only
     when the likelihood-ratio test says the data need it (2 Δ ln L > :data:`WHITTLE_SLOPE_LRT`):
@@ -368,7 +394,7 @@ def _whittle_refine(Yu: np.ndarray, fs_hz: float, freq: np.ndarray, zeta: np.nda
     place; returns which modes were refined.
     """
     refined = np.zeros(freq.size, bool)
-    if not p.whittle:
+    if not p.whittle or 2 <= Yu.shape[1] < freq.size:
         return refined
     Phi = np.array([real_shape(s) for s in shapes])  # [K, m]
     Z = np.where(np.isfinite(Yu), Yu - np.nanmean(Yu, axis=0), 0.0)
@@ -377,7 +403,7 @@ def _whittle_refine(Yu: np.ndarray, fs_hz: float, freq: np.ndarray, zeta: np.nda
         if 2 * zeta[k] * freq[k] * T < p.whittle_min_bins:
             continue  # peak narrower than the FFT resolution: the periodogram cannot resolve it
         near = np.argsort(np.abs(freq - freq[k]), kind="stable")[:Phi.shape[1]]
-        q = Z @ np.linalg.pinv(Phi[near])[:, 0]  # near[0] is k itself
+        q = Z @ np.linalg.pinv(Phi[near])[:, 0]  # near[0] is k itself (every mode, or one channel: q = y)
         w = spectral.whittle_sdof(q, fs_hz, freq[k], zeta[k])
         tilted = spectral.whittle_sdof(q, fs_hz, freq[k], zeta[k], slope=True)
         if tilted.success and 2 * (w.nll - tilted.nll) > WHITTLE_SLOPE_LRT:

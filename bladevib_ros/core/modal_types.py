@@ -47,7 +47,7 @@ class Mode:
     damping_cov: float
     au_frequency_cov: float  # Au's floor for this record length
     au_damping_cov: float
-    method: str  # "ssi-cov", "ssi-cov+whittle", "fdd+whittle" (ambient) or "decay-fit" (free decay)
+    method: str  # "ssi-cov", "ssi-cov+whittle", "fdd+whittle" (ambient), "decay-fit" (free decay), "ssi-cov-leading"
     mac_fdd: float  # MAC between this shape and the FDD first singular vector at the mode
     energy_snr_db: float = float("nan")  # free decay: mode energy / noise energy over the record, all channels
     possible_alias: bool = False
@@ -55,9 +55,10 @@ class Mode:
     track_id: int | None = None
     window_std_hz: float | None = None  # spread across windows (sliding or sub-windows)
     baseline: dict | None = None  # {frequency_hz, shift_pct, mac, alarm}
-    flags: list[str] = field(default_factory=list)  # near_nyquist, possible_alias, few_cycles, weak, single_channel, fdd_only, harmonic
+    flags: list[str] = field(default_factory=list)  # near_nyquist, possible_alias, few_cycles, weak, single_channel, fdd_only, harmonic, leading_window
     frequency_std_hz: float = float("nan")  # frequency_cov × frequency
     damping_std: float = float("nan")  # damping_cov × damping
+    false_alarm: float | None = None  # leading_window modes: probability that noise alone gives such an onset peak
 
 
 @dataclass

@@ -159,7 +159,7 @@ def poles_by_order(Y: np.ndarray, fs_hz: float, i: int, p: SsiParams) -> tuple[l
     if not orders or not np.all(np.isfinite(T)):
         return [], len(orders)
     try:
-        U, S, _ = np.linalg.svd(T)
+        U, S, _ = np.linalg.svd(T, full_matrices=False)  # O needs the leading columns only
     except np.linalg.LinAlgError:
         return [], len(orders)
     rank = int(np.sum(S > p.rank_tol * S[0])) if S[0] > 0 else 0

@@ -77,6 +77,7 @@ def run(args) -> int:
         print(f"  channel {e['channel']} left out: {e['reason']}")
     for md in result.modes:
         extra = f", {md.baseline['shift_pct']:+.2f} % vs baseline" if md.baseline else ""
+        extra += f", false-alarm probability {md.false_alarm:.2g}" if md.false_alarm is not None else ""
         flags = f"  [{', '.join(md.flags)}]" if md.flags else ""
         print(f"  {md.frequency_hz:9.4f} Hz ± {md.frequency_std_hz:.2g}  zeta {100 * md.damping_ratio:6.3f} % "
               f"± {100 * md.damping_std:.2g}  SNR {md.snr_db:5.1f} dB{flags}{extra}")

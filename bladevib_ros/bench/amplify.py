@@ -3,9 +3,12 @@
 Each session goes through ``bladevib amplify``'s code; both halves of the MP4
 (stabilised s | amplified d) are tracked at points.yaml's points and compared with
 the truth g = ground_truth / ``mm_per_px_blade`` (px) inside the band [FMIN, FMAX]
-(ideal DFT band-pass) and outside it: gain = rms BP(d) / rms BP(g) (target N),
-waveform error = rms(BP(d) - N BP(g)) / rms(N BP(g)), out-of-band gain vs s (target 1);
-fixed points' residual RMS (px); wall and CPU time of the run.
+(ideal DFT band-pass) and outside it: gain = rms BP(d) / rms BP(g) and in phase
+<BP(d), BP(g)> / <BP(g), BP(g)> (target N), waveform error = rms(BP(d) - N BP(g)) / rms(N BP(g)),
+the stabilised video's own error rms(BP(s) - BP(g)) / rms(BP(g)), out-of-band gain vs s
+(target 1); fixed points' residual RMS (px); wall and CPU time of the run. Then the
+magnifier alone: on real texture moved by a known motion (:func:`crop_gains`), and its
+CPU time and peak RSS for two video lengths (:func:`magnifier_cost`).
 
     python -m bladevib_ros.bench.amplify [--quick]   # writes docs/bench/amplify.md
 """
@@ -30,32 +33,33 @@ from bladevib_ros.io.tables import read_table
 from bladevib_ros.io.video import read_video
 from bladevib_ros.paths import data_root
 from bladevib_ros.pipeline import PipelineParams, PipelineStats, track_frames
+from bladevib_ros.sim.scene import EDGEWISE_MODES
 
 SETTLE_S = 1.0
 SMALL_FIRST_MODE = [{"frequency_hz": 2.58, "damping_ratio": 0.010, "order": 1, "free_mm": 4.0, "ambient_rms_mm": 0.6},
                     {"frequency_hz": 11.36, "damping_ratio": 0.012, "order": 2, "free_mm": 8.0, "ambient_rms_mm": 1.5},
                     {"frequency_hz": 22.3, "damping_ratio": 0.015, "order": 3, "free_mm": 3.0, "ambient_rms_mm": 0.6}]
+RENDERED_5X_MODES = [{**m, "free_mm": 5 * m["free_mm"], "ambient_rms_mm": 5 * m["ambient_rms_mm"]} if m["order"] == 2
+                     else m for m in EDGEWISE_MODES]
 NOTES = """
 What the columns say:
 
 - *fixed pts rms px*: the target is 0.1 px; it holds the tracker's own noise, tracked twice. In the amplified
-  half it is larger: what the stabilisation leaves in the band is magnified with the rest.
-- *gain vs stabilised* / *error vs stabilised* are the magnification itself (the amplified half against the
-  stabilised half of the same video); *gain vs truth* / *error vs truth* compare with N x the band-passed truth
-  and add what the stabilised video holds in the band besides the blade's motion (drift the fixed points'
-  plane does not share, the tracker's noise).
-- *gain outside* is the motion beyond the transitions, amplified over stabilised (target 1).
+  half it is larger: what the stabilisation leaves in the band at the fixed points moves them as it is.
+- *gain vs truth*: rms ratio and in-phase (least-squares) ratio with the band-passed truth; the in-phase one
+  does not count what is uncorrelated with the truth (noise, residual drift). *error vs truth* counts it.
+- *stabilised vs truth*: the stabilised half's in-band error against the truth, at N = 1: the tracker's noise and
+  the drift the warp leaves (the fixed points' tracker noise, through the similarity's rotation and scale, at the
+  blade; parallax). What of it is image motion is magnified with the blade, so *error vs truth* cannot be much
+  below it.
+- *gain vs stabilised* / *error vs stabilised*: the amplified half against the stabilised half of the same video.
+- *gain outside*: the motion beyond the transitions, amplified over stabilised (target 1).
+- ``ideal_6s_rendered_5x``: the scene rendered with its in-band mode 5 times larger, not magnified (N = 1): how
+  well the tracker reads motion 5 times larger, on frames that were never magnified.
 
-The temporal band-pass is zero-phase with |H|^2 within 0.5 % of 1 over the whole band, so what remains of the
-errors is not the filter (on a grating moving 0.08 px at 2.1, 3.0 and 4.3 Hz through a 2-4.5 Hz magnifier,
-test_amplify_core: gain 5.02 / 5.01 / 5.00, waveform error 0.6-2.2 %). Phase-based magnification shifts each
-pyramid band's phase, not its envelope: it is exact while the motion is small against the band's wavelengths
-and the structure stays at the pixels that measure its phase. A blade swinging a few pixels in a mode outside
-the band (the ``ideal`` scene's 2.58 Hz free decay, ~4 px) moves its edge across those pixels, and the small
-in-band motion on top of it comes out short: compare ``ideal_6s`` with ``ideal_6s_small_first_mode`` (the first
-mode ten times smaller, all else equal). A point whose in-band motion is at the tracker's noise (P3, ~0.01 px:
-near the second mode's node) gives no meaningful ratio. CPU s counts this process and its frame decoder
-(both passes); wall s is what the load of the other engineers' jobs (load column, 2 cores) left of it.
+A point whose in-band motion is at the tracker's noise (P3 of ``ideal``, ~0.01 px: near the second mode's node)
+gives no meaningful ratio. CPU s counts this process and its frame decoder (both passes); wall s is what the
+load of the other engineers' jobs (load column, 2 cores) left of it.
 """
 SHARED_DATA = data_root().parent / "shared" / "data"
 
@@ -77,7 +81,9 @@ class Row:
     fixed_rms_px: float  # stabilised half
     fixed_rms_amplified_px: float
     gain_in_band: dict[str, float]
+    gain_in_phase: dict[str, float]  # least squares <d, g> / <g, g>: what is not correlated with g does not count
     error_in_band: dict[str, float]
+    error_stabilised_vs_truth: dict[str, float]  # the floor: what the stabilised video holds besides g
     gain_vs_stabilised: dict[str, float]
     error_vs_stabilised: dict[str, float]
     gain_outside: dict[str, float]
@@ -146,7 +152,7 @@ def evaluate(case: Case, out: Path, stamps_ns: list[int], fps: float) -> Row:
     r = MagnifyParams(case.band_hz, case.factor, fps).transition
     in_band, beyond = ideal_filter(lambda f: (f >= lo) & (f <= hi)), ideal_filter(lambda f: (f < lo / r) | (f > hi * r))
     bp, bs = (lambda x: in_band(x, fps)), (lambda x: beyond(x, fps))
-    gain, err, vs_stab, err_stab, outside, rms = {}, {}, {}, {}, {}, {}
+    gain, err, vs_stab, err_stab, outside, rms, in_phase, floor = {}, {}, {}, {}, {}, {}, {}, {}
     for p in points.blade:
         i = points.index(p.id)
         d, valid_d = _axis_motion(amp, i, axis)
@@ -159,13 +165,15 @@ def evaluate(case: Case, out: Path, stamps_ns: list[int], fps: float) -> Row:
         s_ = np.interp(t_s, t_s[valid], s_[valid])
         a, b, c = bp(d)[keep], bp(g)[keep], bp(s_)[keep]
         gain[p.id] = float(np.std(a) / np.std(b))
+        in_phase[p.id] = float(a @ b / (b @ b))
+        floor[p.id] = float(np.std(c - b) / np.std(b))
         err[p.id] = float(np.std(a - case.factor * b) / np.std(case.factor * b))
         vs_stab[p.id] = float(np.std(a) / np.std(c))
         err_stab[p.id] = float(np.std(a - case.factor * c) / np.std(case.factor * c))
         outside[p.id] = float(np.std(bs(d)[keep]) / np.std(bs(s_)[keep]))
         rms[p.id] = float(np.std(b))
     return Row(case.name, case.band_hz, case.factor, len(amp), _fixed_rms(stab, points), _fixed_rms(amp, points),
-               gain, err, vs_stab, err_stab, outside, rms, float("nan"), float("nan"), float("nan"),
+               gain, in_phase, err, floor, vs_stab, err_stab, outside, rms, float("nan"), float("nan"), float("nan"),
                resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024)
 
 
@@ -183,19 +191,73 @@ def blade_mm_per_px(bag: Path) -> float:
     return 1000.0 * float(scene["turbine"]["distance_m"]) / float(0.5 * (P[0, 0] + P[1, 1]))
 
 
-def magnifier_cpu_ms(shape=(720, 1280), frames: int = 150, band_hz=(3.5, 6.5)) -> float:
-    """CPU time per frame of :meth:`Magnifier.run` over ``frames`` textured 720p frames, moving (ms)."""
+def magnifier_cost(frames: int = 150, shape=(720, 1280), band_hz=(3.5, 6.5)) -> tuple[float, float]:
+    """(CPU ms per frame, peak RSS MB) of :meth:`Magnifier.run` over ``frames`` textured frames moving
+    sub-pixel, in a fresh process (its peak RSS is the magnifier's own)."""
+    import multiprocessing
+    from concurrent.futures import ProcessPoolExecutor
+
+    with ProcessPoolExecutor(1, mp_context=multiprocessing.get_context("spawn")) as pool:
+        return pool.submit(_magnifier_run, frames, shape, band_hz).result()
+
+
+def _magnifier_run(frames: int, shape, band_hz) -> tuple[float, float]:
     import cv2
 
     from bladevib_ros.core.magnify import Magnifier
 
     image = cv2.GaussianBlur(np.random.default_rng(0).random(shape).astype(np.float32), (0, 0), 2.0) * 255
-    moved = ((k, cv2.warpAffine(image, np.float32([[1, 0, 0.2 * np.sin(k / 3)], [0, 1, 0]]), shape[::-1]))
+    moved = ((k, cv2.warpAffine(image, np.float32([[1, 0, 0.2 * np.sin(k / 3)], [0, 1, 0]]), shape[::-1]).astype(np.uint8))
              for k in range(frames))
     mag = Magnifier(shape, MagnifyParams(band_hz, 5.0, 60.0))
     t0 = time.process_time()
     n = sum(1 for _ in mag.run(moved))
-    return 1000 * (time.process_time() - t0) / n
+    return 1000 * (time.process_time() - t0) / n, resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+
+
+@dataclass
+class CropGain:
+    point: str
+    slow_px: float
+    noise_dn: float
+    gain_over_n: float
+
+
+def crop_gains(bag: Path = SHARED_DATA / "dev_sessions" / "dev_illumination_clutter", points=("P1", "P5"),
+               factor: float = 5.0, band_hz=(3.5, 6.5), fps: float = 60.0, frames: int = 360) -> list[CropGain]:
+    """The magnifier alone on real texture: 256 x 128 px of the bag's first frame about each blade point, moved
+    as a whole by 0.15 px at 5 Hz (+ ``slow_px`` at 1.7 Hz, + Gaussian noise), magnified, tracked at the point:
+    in-band gain (least squares on the motion, both band-passed) over N. The motion is known exactly (a
+    Fourier shift), so what is off is the magnifier and the tracker."""
+    from bladevib_ros.core.magnify import Magnifier
+    from bladevib_ros.core.types import PointsConfig, PointSpec
+    from bladevib_ros.io.bag import FrameStats
+    from bladevib_ros.io.rectified import worker_frames
+
+    all_points = load_points(bag / "points.yaml")
+    decoded = worker_frames(bag, FrameStats())
+    first = next(decoded)[1].astype(np.float32)
+    decoded.close()
+    t = np.arange(frames) / fps
+    sos = signal.butter(4, band_hz, "bandpass", fs=fps, output="sos")
+    rng, out = np.random.default_rng(0), []
+    for pid in points:
+        p = all_points.points[all_points.index(pid)]
+        x0, y0 = int(p.x) - 128, int(p.y) - 64
+        crop = first[y0:y0 + 128, x0:x0 + 256]
+        spectrum, fx = np.fft.fft2(crop), np.fft.fftfreq(crop.shape[1])[None, :]
+        spec = PointsConfig((PointSpec(pid, "blade", p.x - x0, p.y - y0, p.width_px, p.height_px),), measure_axis="x")
+        for slow_px, noise_dn in ((0.0, 0.0), (3.0, 0.0), (0.0, 2.0)):
+            d = 0.15 * np.sin(2 * np.pi * 5.0 * t) + slow_px * np.sin(2 * np.pi * 1.7 * t)
+            video = ((k, np.real(np.fft.ifft2(spectrum * np.exp(-2j * np.pi * fx * x))).astype(np.float32)
+                      + rng.normal(0, noise_dn, crop.shape).astype(np.float32)) for k, x in enumerate(d))
+            mag = Magnifier(crop.shape, MagnifyParams(band_hz, factor, fps))
+            magnified = ((int(k * 1e9 / fps), np.clip(m + 0.5, 0, 255).astype(np.uint8)) for k, _, m in mag.run(video))
+            tracks = list(track_frames(magnified, spec, PipelineParams.from_file().tracker, PipelineStats()))
+            x = np.array([tr.x[0] - tracks[0].x[0] for tr in tracks])
+            a, b = (signal.sosfiltfilt(sos, v)[int(fps):-int(fps)] for v in (x, d))
+            out.append(CropGain(pid, slow_px, noise_dn, float(a @ b / (b @ b)) / factor))
+    return out
 
 
 def _cpu_s() -> float:
@@ -207,11 +269,14 @@ def _cpu_s() -> float:
 def cases(quick: bool) -> list[Case]:
     from bladevib_ros.sim import ensure_session
 
-    # bands about one mode each (ideal: 11.36 Hz; dev sessions: 4.72 / 4.98 Hz), N keeping the magnified
-    # motion about a pixel: beyond, a phase shift no longer moves a band's envelope with it (docs/bench/amplify.md)
+    # bands about one mode each (ideal: 11.36 Hz; dev sessions: 4.72 / 4.98 Hz)
     out = [Case("ideal_6s", ensure_session("ideal", duration_s=6.0), (9.0, 14.0), 5.0)]
     if not quick:
-        # the same with the first mode (2.58 Hz, out of the band) swinging 10x less: ~0.4 px instead of ~4 px
+        # the measurement itself: the scene rendered with the in-band mode 5x larger (same drift, noise and
+        # texture), not magnified (N = 1), tracked against its own truth
+        out.append(Case("ideal_6s_rendered_5x", ensure_session("ideal", duration_s=6.0, modes=RENDERED_5X_MODES),
+                        (9.0, 14.0), 1.0))
+        # the first mode (2.58 Hz, out of the band) swinging 10x less: ~0.4 px instead of ~4 px
         out.append(Case("ideal_6s_small_first_mode", ensure_session("ideal", duration_s=6.0, modes=SMALL_FIRST_MODE),
                         (9.0, 14.0), 5.0))
         for name, band, factor in (("dev_illumination_clutter", (3.5, 6.5), 5.0),
@@ -222,24 +287,33 @@ def cases(quick: bool) -> list[Case]:
     return out
 
 
-def render(rows: list[Row], magnifier_ms: float | None = None) -> str:
+def render(rows: list[Row], costs: dict[int, tuple[float, float]] | None = None,
+           crops: list[CropGain] | None = None) -> str:
     lines = ["# Amplified video: tracked back against the truth", "",
              "`python -m bladevib_ros.bench.amplify` (what `bladevib amplify` runs, then the MP4 tracked "
              "with the project's tracker; see the module docstring for the figures' definitions).", "",
              "| session | band Hz | N | frames | fixed pts rms px (stabilised / amplified) | point | in-band truth rms px | "
-             "gain vs truth | error vs truth | gain vs stabilised | error vs stabilised | gain outside | wall s | CPU s | load | "
-             "peak RSS MB |", "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
+             "gain vs truth (rms / in phase) | error vs truth | stabilised vs truth | gain vs stabilised | error vs stabilised | gain outside | wall s | CPU s | load | "
+             "peak RSS MB |", "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
     for r in rows:
         for k, pid in enumerate(r.gain_in_band):
             head = (f"| {r.name} | {r.band_hz[0]:g}-{r.band_hz[1]:g} | {r.factor:g} | {r.frames} | "
                     f"{r.fixed_rms_px:.3f} / {r.fixed_rms_amplified_px:.3f} " if k == 0 else "| | | | | ")
             tail = f"| {r.wall_s:.0f} | {r.cpu_s:.0f} | {r.load:.1f} | {r.peak_rss_mb:.0f} |" if k == 0 else "| | | | |"
-            lines.append(f"{head}| {pid} | {r.in_band_rms_px[pid]:.3f} | {r.gain_in_band[pid]:.3f} | "
-                         f"{100 * r.error_in_band[pid]:.1f} % | {r.gain_vs_stabilised[pid]:.3f} | "
+            lines.append(f"{head}| {pid} | {r.in_band_rms_px[pid]:.3f} | {r.gain_in_band[pid]:.3f} / "
+                         f"{r.gain_in_phase[pid]:.3f} | {100 * r.error_in_band[pid]:.1f} % | "
+                         f"{100 * r.error_stabilised_vs_truth[pid]:.1f} % | {r.gain_vs_stabilised[pid]:.3f} | "
                          f"{100 * r.error_vs_stabilised[pid]:.1f} % | {r.gain_outside[pid]:.3f} {tail}")
-    if magnifier_ms is not None:
-        lines += ["", f"The magnifier alone: {magnifier_ms:.0f} ms of CPU per 720p frame (150 frames, 3.5-6.5 Hz); 20 s of "
-                  f"720p at 60 fps is 1200 frames, {1.2 * magnifier_ms:.0f} s of CPU for it alone (target: the whole "
+    if crops:
+        lines += ["", "The magnifier alone on real texture (:func:`crop_gains`: 256 x 128 px of dev_illumination_clutter's "
+                  "first frame moved by 0.15 px at 5 Hz, N = 5, 3.5-6.5 Hz, tracked):", "",
+                  "| point | out-of-band swing px | noise DN | in-band gain / N |", "|---|---|---|---|"]
+        lines += [f"| {c.point} | {c.slow_px:g} | {c.noise_dn:g} | {c.gain_over_n:.3f} |" for c in crops]
+    if costs:
+        (n0, (ms0, mb0)), (n1, (ms1, mb1)) = sorted(costs.items())[0], sorted(costs.items())[-1]
+        lines += ["", f"The magnifier alone (a fresh process, 720p, 3.5-6.5 Hz, x 5): {n0} frames {ms0:.0f} ms of CPU per "
+                  f"frame, peak RSS {mb0:.0f} MB; {n1} frames {ms1:.0f} ms, {mb1:.0f} MB (memory flat in the video's "
+                  f"length). 20 s of 720p at 60 fps is 1200 frames: {1.2 * ms1:.0f} s of CPU for it (target: the whole "
                   "command in 120 s on two cores)."]
     return "\n".join(lines) + "\n" + NOTES
 
@@ -259,7 +333,8 @@ def main(argv: list[str] | None = None) -> None:
         rows.append(measure(case, args.work))
         print(render(rows[-1:]), flush=True)
         args.out.write_text(render(rows))  # after each session: a long run leaves what it measured
-    args.out.write_text(render(rows, magnifier_cpu_ms()))  # last: its frames would count in the sessions' peak RSS
+    crops = crop_gains() if not args.quick and (SHARED_DATA / "dev_sessions").is_dir() else None
+    args.out.write_text(render(rows, {n: magnifier_cost(n) for n in (300, 600)}, crops))
 
 
 if __name__ == "__main__":

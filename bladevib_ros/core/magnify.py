@@ -219,7 +219,7 @@ class Magnifier:
         for _ in range(self.n_levels):
             sizes.append((h, w))
             h, w = (h + 1) // 2, (w + 1) // 2
-        self.levels = [_Level(s, 2.0 ** k) for k, s in enumerate(sizes)][params.first_level:]
+        self.levels = [_Level(s, 2.0 ** k) for k, s in enumerate(sizes) if k >= params.first_level]
         self.grid = (max(1, -(-shape[0] // GRID_SCALE)), max(1, -(-shape[1] // GRID_SCALE)))
         sos = params.sos()
         # short blocks: frames wait block + pad; the backward pass, on the small field, is cheap to repeat

@@ -17,7 +17,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.ndimage import percentile_filter
 from scipy.signal import butter, find_peaks, sosfiltfilt
-from scipy.stats import gamma
+from scipy.special import gammaincc
 
 from bladevib_ros.core import bands, clustering, ssi
 
@@ -87,21 +87,23 @@ def _onset_peaks(Y: np.ndarray, fs_hz: float, tau_s: float, length: int, freq_mi
     band = (freq >= freq_min_hz) & (freq <= freq_max_hz)
     freq = freq[band]
     width = max(9, freq.size // 8) | 1  # running median over an eighth of the band
-
-    def ratio(s):
-        E = _onset_power(Y, s, w)[band]  # the floor from inside the band only (not the filtered-out edge)
-        return E / np.maximum(percentile_filter(E, 50, size=width, mode="nearest"), 1e-300)
-
-    X0 = _onset_spectrum(Y, 0, w)[band]
-    r0 = ratio(0)
-    null = np.array([ratio(s) for s in starts])
-    far = np.array([all(abs(f - k) > 3 * df for k in known_hz) for f in freq])
+    X = np.stack([_onset_spectrum(Y, s, w)[band] for s in (0, *starts)])  # [onset, f, m]
+    E = np.sum(np.abs(X) ** 2, axis=2)  # the floor from inside the band only (not the filtered-out edge)
+    R = E / np.maximum(percentile_filter(E, 50, size=(1, width), mode="nearest"), 1e-300)
+    X0, r0, null = X[0], R[0], R[1:]
+    far = np.all(np.abs(freq[:, None] - np.asarray(known_hz, float)[None, :]) > 3 * df, axis=1)
+    # The null pool of frequency k: every later onset at the frequencies within f_k (1 ± b), by prefix sums.
+    lo = np.searchsorted(freq, freq * (1 - BAND_HALF_WIDTH))
+    hi = np.searchsorted(freq, freq * (1 + BAND_HALF_WIDTH), side="right")
+    count, s1, s2 = (np.concatenate([[0.0], np.cumsum(v)]) for v in
+                     (far * null.shape[0], (null * far).sum(axis=0), (null ** 2 * far).sum(axis=0)))
     for k in find_peaks(np.where(far, r0, 0.0))[0]:
-        pool = null[:, far & (np.abs(freq - freq[k]) <= BAND_HALF_WIDTH * freq[k])].ravel()
-        if pool.size < 20:
+        n_pool = count[hi[k]] - count[lo[k]]
+        if n_pool < 20:
             continue
-        mean, var = float(pool.mean()), float(pool.var())
-        p_cell = float(gamma.sf(r0[k], mean * mean / var, scale=var / mean)) if var > 0 else 1.0
+        mean = (s1[hi[k]] - s1[lo[k]]) / n_pool
+        var = (s2[hi[k]] - s2[lo[k]]) / n_pool - mean * mean
+        p_cell = float(gammaincc(mean * mean / var, r0[k] * mean / var)) if var > 0 else 1.0  # Gamma survival
         if p_cell * cells <= FALSE_ALARM:
             out.append((float(freq[k]), float(r0[k]), min(1.0, p_cell * cells), X0[k]))
     return out

@@ -268,3 +268,19 @@ def test_mode_band_is_the_identified_frequency_plus_minus_15_percent_or_3_sigma(
     assert mode_band(modal, 2) == pytest.approx((7.0, 13.0))
     with pytest.raises(InputError, match="2 mode"):
         mode_band(modal, 3)
+
+
+def test_stabilise_low_passes_rotation_and_scale_but_not_translation():
+    points = _points(2)
+    rng = np.random.default_rng(0)
+    t = np.arange(300) / FPS
+    drift = 2.0 * np.sin(2 * np.pi * 5.0 * t)  # a fast translation: kept as measured
+    tracks = [TrackFrame(int(k * 1e9 / FPS), np.array([50.0, 20.0, 80.0]) + d + rng.normal(0, 0.01, 3),
+                         np.array([40.0, 80.0, 80.0]) + rng.normal(0, 0.01, 3), np.ones(3), np.ones(3), np.ones(3, bool))
+              for k, d in enumerate(drift)]
+    raw, slow = stabilise(tracks, points), stabilise(tracks, points, slow_hz=2.0, fps=FPS)
+    angle = {name: np.array([math.atan2(m[1, 0], m[0, 0]) for m in st.warps.values()]) for name, st in
+             (("raw", raw), ("slow", slow))}
+    assert np.std(angle["slow"]) < 0.5 * np.std(angle["raw"])  # the fixed points' noise over 60 px
+    shift = np.array([m[0, 2] + m[0, 0] * 50 + m[0, 1] * 80 - 50 for m in slow.warps.values()])  # at the pivot
+    assert np.std(shift + drift) < 0.02

@@ -149,8 +149,9 @@ def amplify_bag(bag_dir: Path, out: Path, band_hz: tuple[float, float], factor: 
     if len(stamps) < 2:
         raise InputError(f"bag {bag_dir} has {len(stamps)} usable image(s): a video needs at least 2")
     fps = 1e9 / float(np.median(np.diff(stamps)))
-    MagnifyParams(band_hz, factor, fps)  # bad settings end here, before the second pass
-    stab = stabilise(tracked.tracks, points, params.drift.outlier_px)
+    magnify = MagnifyParams(band_hz, factor, fps)  # bad settings end here, before the second pass
+    # rotation and scale below the magnified band's lower edge: beyond, they are the fixed points' tracker noise
+    stab = stabilise(tracked.tracks, points, params.drift.outlier_px, band_hz[0] / magnify.transition, fps)
     frames = ((s, g) for s, g in worker_frames(bag_dir, FrameStats()) if s in stab.warps)
     # the fixed points' motion left after the warp (their tracker's noise, in the warp) is not magnified
     anchors = [(p.x, p.y, 0.5 * max(p.width_px, p.height_px)) for p in points.fixed] if stab.fixed_points else []

@@ -197,7 +197,7 @@ class Magnifier:
     equations, summed over the bands and over a Gaussian window of ``sigma_px`` (Lucas-Kanade
     on phase), give d on a grid of 1 / ``GRID_SCALE`` the resolution, regularised by
     ``REG_REL`` x the first frame's mean trace so that a cell without structure stays still.
-    With ``anchors`` (windows (x_px, y_px, half_px): the fixed points), the similarity their cells
+    With ``anchors`` (windows (x_px, y_px, half_px): the fixed points), the translation their cells
     moved by (:class:`AnchorMotion`) is taken out of d: motion shared with them is not magnified.
     The displacement D_t = sum of d is band-passed in time (zero-phase, |H|^2 within
     ``PASS_DB`` of 1 over [FMIN, FMAX], below ``STOP_DB`` outside [FMIN / r, FMAX r], r =
@@ -283,14 +283,14 @@ class Magnifier:
 
 
 class AnchorMotion:
-    """The similarity field that a displacement moved the anchors' cells by (the fixed points': what is left
-    of the drift in a stabilised video), to be taken out of the motion that is magnified.
+    """The translation that a displacement moved the anchors' cells by (the fixed points': what is left of the
+    drift in a stabilised video), to be taken out of the motion that is magnified.
 
-    Anchors are windows (x_px, y_px, half_px) of the frame. The similarity's displacement
-    u(p) = t + a (p - c) + b J (p - c) (c: the anchors' mean centre, J: a quarter turn; a, b: the
-    small scale and rotation; a translation alone with one anchor) is fitted to the cells'
-    displacement weighted by their normal matrices M (sum over cells of (d - u)^T M (d - u)), so
-    that an anchor on an edge constrains only the motion across it.
+    Anchors are windows (x_px, y_px, half_px) of the frame. The translation t minimises the sum
+    over their cells of (d - t)^T M (d - t) (M: the cell's normal matrix), so that an anchor on
+    an edge constrains only the motion across it: t = (sum M)^-1 sum M d. A translation only: a
+    rotation and scale fitted on windows a few hundred pixels from the blade put their noise on
+    it by the lever arm (on the ``ideal`` scene, 15-25 % of its in-band motion).
     """
 
     def __init__(self, grid: tuple[int, int], anchors: list[tuple[float, float, float]]):
@@ -298,26 +298,16 @@ class AnchorMotion:
         inside = np.zeros(grid, bool)
         for x, y, half in anchors:
             inside |= (np.abs(xs - x) <= half) & (np.abs(ys - y) <= half)
-        centre = np.mean([(x, y) for x, y, _ in anchors], axis=0)
-        self.x, self.y = xs - centre[0], ys - centre[1]
         self.cells = np.nonzero(inside)
-        self.n_params = 4 if len(anchors) >= 2 else 2
 
     def field(self, d: np.ndarray, normal: tuple[np.ndarray, np.ndarray, np.ndarray]) -> np.ndarray:
-        """(2, grid): the fitted similarity's displacement everywhere (``d``: (2, grid); ``normal``: M11, M12, M22)."""
-        k, cells = self.n_params, self.cells
-        x, y = self.x[cells], self.y[cells]
-        one, zero = np.ones_like(x), np.zeros_like(x)
-        phi_u = np.stack([one, zero, x, -y], axis=1)[:, :k]  # u = tx + a x - b y
-        phi_v = np.stack([zero, one, y, x], axis=1)[:, :k]  # v = ty + b x + a y
-        m11, m12, m22 = (m[cells][:, None] for m in normal)
-        m_phi_u, m_phi_v = m11 * phi_u + m12 * phi_v, m12 * phi_u + m22 * phi_v  # rows of M Phi
-        lhs = phi_u.T @ m_phi_u + phi_v.T @ m_phi_v
-        rhs = m_phi_u.T @ d[0][cells] + m_phi_v.T @ d[1][cells]
-        theta = np.zeros(4)
-        theta[:k] = np.linalg.lstsq(lhs, rhs, rcond=None)[0]
-        tx, ty, a, b = theta
-        return np.stack([tx + a * self.x - b * self.y, ty + b * self.x + a * self.y]).astype(np.float32)
+        """(2, 1, 1): the anchors' translation (``d``: (2, grid); ``normal``: M11, M12, M22 on the grid)."""
+        m11, m12, m22 = (float(m[self.cells].sum()) for m in normal)
+        u, v = d[0][self.cells], d[1][self.cells]
+        b = np.array([float((normal[0][self.cells] * u + normal[1][self.cells] * v).sum()),
+                      float((normal[1][self.cells] * u + normal[2][self.cells] * v).sum())])
+        t = np.linalg.lstsq(np.array([[m11, m12], [m12, m22]]), b, rcond=None)[0]
+        return t.astype(np.float32).reshape(2, 1, 1)
 
 
 def warp(frame: np.ndarray, dx_px: np.ndarray, dy_px: np.ndarray) -> np.ndarray:

@@ -4,17 +4,22 @@ Per frame i the fixed points tracked by :func:`bladevib_ros.pipeline.track_bag` 
 similarity T_i of :func:`~bladevib_ros.core.similarity.fit_similarity` (Eq. 1 generalised;
 a translation with one fixed point) with T_i(F_i) = F_0 (px). Warping frame i by T_i keeps
 points.yaml valid in every frame. A frame without fixed points keeps the last warp
-(:attr:`Stabilisation.held`). The warp is the measured one, not smoothed: in the magnified
-band the drift the fixed points see is larger than the tracker's noise.
+(:attr:`Stabilisation.held`). The translation is the measured one (in the magnified band the
+drift the fixed points see is larger than the tracker's noise); rotation and scale may be
+low-passed (:func:`stabilise`'s ``slow_hz``).
 """
 from __future__ import annotations
 
 from dataclasses import dataclass
 
 import numpy as np
+from scipy import signal
 
 from bladevib_ros.core.similarity import Similarity, fit_similarity
 from bladevib_ros.core.types import PointsConfig, TrackFrame
+
+
+SMOOTH_MIN_FRAMES = 15  # sosfiltfilt's padding of an order-2 filter needs more frames than this
 
 
 @dataclass
@@ -33,8 +38,15 @@ def affine_of(sim: Similarity) -> np.ndarray:
     return np.hstack([a, t[:, None]])
 
 
-def stabilise(tracks: list[TrackFrame], points: PointsConfig, outlier_px: float = 1.0) -> Stabilisation:
-    """Per-frame warps onto the first frame from the tracked fixed points."""
+def stabilise(tracks: list[TrackFrame], points: PointsConfig, outlier_px: float = 1.0,
+              slow_hz: float | None = None, fps: float | None = None) -> Stabilisation:
+    """Per-frame warps onto the first frame from the tracked fixed points.
+
+    ``slow_hz`` (with ``fps``): log scale and rotation low-passed there (Butterworth, order 2,
+    forward-backward). Taken from fixed points a few hundred pixels apart, their frame-to-frame
+    part is the points' tracker noise over that distance, which the warp puts on the blade by
+    the lever arm (on the ``ideal`` scene 0.011-0.013 px in a 9-14 Hz band, a sixth of the blade's motion).
+    """
     fixed = np.array([i for i, p in enumerate(points.points) if p.is_fixed], int)
     identity = affine_of(Similarity.identity())
     if len(fixed) == 0 or not tracks:
@@ -54,6 +66,8 @@ def stabilise(tracks: list[TrackFrame], points: PointsConfig, outlier_px: float 
             held += 1
         params.append(last)
     x = np.array(params)
+    if slow_hz is not None and len(x) > SMOOTH_MIN_FRAMES:
+        x[:, :2] = signal.sosfiltfilt(signal.butter(2, slow_hz, fs=fps, output="sos"), x[:, :2], axis=0)
     warps = {tr.stamp_ns: affine_of(Similarity(float(np.exp(v[0])), v[1], v[2], v[3], (pivot[0], pivot[1])))
              for tr, v in zip(tracks, x)}
     return Stabilisation(warps, held, len(fixed))

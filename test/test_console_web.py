@@ -124,7 +124,8 @@ def test_console_live_frame_traces_modes_click_move(tmp_path, browser):
         assert abs(added["x"] - NEW_POINT[0]) < 3 and abs(added["y"] - NEW_POINT[1]) < 3
         assert state["clicks"][0]["latency_s"] is not None
         # a move: a click on P6 selects it, the next one puts it 20 px lower
-        p6 = state["tracked"][[p["id"] for p in state["points"]].index("P6")]
+        k = [p["id"] for p in state["points"]].index("P6")
+        p6 = state["tracked"][k] or [state["points"][k]["x"], state["points"][k]["y"]]  # tracked, else where put
         for x, y in (p6, (p6[0], p6[1] + 20)):
             ActionChains(browser).move_to_element_with_offset(
                 frame, int((x + 0.5 - 640) * scale), int((y + 0.5 - 360) * scale)).click().perform()

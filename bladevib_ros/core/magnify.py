@@ -236,6 +236,19 @@ class Magnifier:
         return self._filter.block + self._filter.pad
 
     def push(self, frame: np.ndarray, tag=None) -> list[tuple[object, np.ndarray, np.ndarray]]:
+        return list(self._warped(self._filtered(frame, tag)))
+
+    def flush(self) -> list[tuple[object, np.ndarray, np.ndarray]]:
+        return list(self._warped(self._filter.flush()))
+
+    def run(self, frames: Iterable[tuple[object, np.ndarray]]) -> Iterator[tuple[object, np.ndarray, np.ndarray]]:
+        """Lazily: a block's (or the end's) frames are warped one at a time, as they are asked for."""
+        for tag, frame in frames:
+            yield from self._warped(self._filtered(frame, tag))
+        yield from self._warped(self._filter.flush())
+
+    def _filtered(self, frame: np.ndarray, tag) -> list[np.ndarray]:
+        """The frame's displacement in, the band-passed displacements now final out."""
         if frame.shape != self.shape:
             raise InputError(f"frame of {frame.shape} in a video of {self.shape}")
         pyr = band_pyramid(frame.astype(np.float32), self.n_levels, self.params.first_level)
@@ -243,15 +256,7 @@ class Magnifier:
         if eqs[0] is not None:
             self._displacement += self._solve(eqs)
         self._waiting.append((tag, frame))
-        return self._warp(self._filter.push(self._displacement.reshape(1, -1).copy()))  # the filter keeps inputs
-
-    def flush(self) -> list[tuple[object, np.ndarray, np.ndarray]]:
-        return self._warp(self._filter.flush())
-
-    def run(self, frames: Iterable[tuple[object, np.ndarray]]) -> Iterator[tuple[object, np.ndarray, np.ndarray]]:
-        for tag, frame in frames:
-            yield from self.push(frame, tag)
-        yield from self.flush()
+        return self._filter.push(self._displacement.reshape(1, -1).copy())  # the filter keeps inputs
 
     def _solve(self, eqs: list[list[np.ndarray]]) -> np.ndarray:
         """The displacement (2, grid) since the previous frame from the bands' normal equations."""
@@ -272,14 +277,12 @@ class Magnifier:
         d = np.stack([(m22 * b1 - m12 * b2) / det, (m11 * b2 - m12 * b1) / det])
         return d if self._anchors is None else d - self._anchors.field(d, (m11, m12, m22))
 
-    def _warp(self, filtered: list[np.ndarray]) -> list[tuple[object, np.ndarray, np.ndarray]]:
-        out, gain = [], self.params.factor - 1.0
-        size = (self.shape[1], self.shape[0])
+    def _warped(self, filtered: list[np.ndarray]) -> Iterator[tuple[object, np.ndarray, np.ndarray]]:
+        gain, size = self.params.factor - 1.0, (self.shape[1], self.shape[0])
         for d in filtered:
             tag, frame = self._waiting.popleft()
             dx, dy = (gain * cv2.resize(c, size, interpolation=cv2.INTER_CUBIC) for c in d.reshape((2,) + self.grid))
-            out.append((tag, frame, warp(frame, dx, dy)))
-        return out
+            yield tag, frame, warp(frame, dx, dy)
 
 
 class AnchorMotion:

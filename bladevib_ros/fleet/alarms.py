@@ -22,7 +22,7 @@ MIN_CHANGE_PCT = 0.5
 #: two modes of different blades are the same mode when their frequencies differ by less than this
 MATCH_REL = 0.08
 #: modes not compared: their frequency may be an alias of a higher one, or no stable SSI pole confirms them
-UNTRUSTED_FLAGS = frozenset({"near_nyquist", "possible_alias", "fdd_only"})
+UNTRUSTED_FLAGS = frozenset({"near_nyquist", "possible_alias", "fdd_only", "leading_window"})
 
 
 @dataclass(frozen=True)

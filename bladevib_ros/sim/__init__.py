@@ -3,6 +3,8 @@
 ``ensure_session(scene, **overrides)`` returns a cached bag directory for a
 scene name (``config/scenes/<name>.yaml``) or path; ``generate_session``
 writes one to a chosen directory. See :mod:`bladevib_ros.sim.session`.
+Signal-level truth for the modal benchmarks (no video) is in
+:mod:`bladevib_ros.sim.modal_records`; hover truth in :mod:`bladevib_ros.sim.hover`.
 """
 from bladevib_ros.sim.version import SIM_VERSION
 

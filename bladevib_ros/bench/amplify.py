@@ -45,7 +45,8 @@ NOTES = """
 What the columns say:
 
 - *fixed pts rms px*: the target is 0.1 px; it holds the tracker's own noise, tracked twice. In the amplified
-  half it is larger: what the stabilisation leaves in the band at the fixed points moves them as it is.
+  half it is larger: only the fixed points' common in-band translation is kept out of the magnification, what
+  differs between them (rotation, each one's tracker noise) is magnified.
 - *gain vs truth*: rms ratio and in-phase (least-squares) ratio with the band-passed truth; the in-phase one
   does not count what is uncorrelated with the truth (noise, residual drift). *error vs truth* counts it.
 - *stabilised vs truth*: the stabilised half's in-band error against the truth, at N = 1: the tracker's noise and

@@ -34,7 +34,10 @@ def test_every_declaration_of_a_node_is_on_its_page(node):
     import importlib.util
 
     source = Path(importlib.util.find_spec(NODES[node]).origin).read_text()
-    names = set(re.findall(r"declare\(self, \"(\w+)\"", source))
+    # and the components it is built from (nodes/view.py declares the overlay's and the console's)
+    for part in set(re.findall(r"from bladevib_ros\.nodes\.(\w+) import", source)) - {"common", "entry"}:
+        source += Path(importlib.util.find_spec(f"bladevib_ros.nodes.{part}").origin).read_text()
+    names = set(re.findall(r"declare\((?:self|node), \"(\w+)\"", source))
     rows = node_declarations(node)
     assert names and names <= {d.name for d in rows}
     assert all(isinstance(d, Declared) and d.description for d in rows)

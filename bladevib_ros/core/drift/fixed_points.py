@@ -69,7 +69,10 @@ class FixedPointFilter:
         self.ref = ref
         self.fixed_idx = fixed_idx
         floor = (1e-4 * params.fixed_noise_px) ** 2
-        self._kf = [CVKalman(floor), CVKalman(floor), CVKalman(floor), CVKalman(floor)]
+        # scale's noise learned from its measurements (CVKalman's learn_noise): with fixed_noise_px alone the filter
+        # smooths a hard-mounted camera's in-band range jitter away. Rotation keeps fixed_noise_px: learned too, it
+        # gains nothing on the dev sessions and loses up to 1 % RMSE on the simulator's ambient scene.
+        self._kf = [CVKalman(floor, learn_noise=True), CVKalman(floor), CVKalman(floor), CVKalman(floor)]
         self._offset = np.zeros(4)
         self._tel_offset = np.full(4, np.nan)  # filter state - telemetry prediction, per parameter
         self._gap_s = np.zeros(4)

@@ -32,7 +32,7 @@ class DriftParams:
     # where the rangefinder's beam points: "body" the vehicle's forward axis (a MAVLink DISTANCE_SENSOR of
     # orientation NONE, mavlink_bridge's range_orientation 0), "camera" the optical axis (a gimbal payload's)
     range_beam: str = "body"
-    fixed_noise_px: float = 0.05  # tracker noise of a fixed point (1 sigma)
+    fixed_noise_px: float = 0.05  # tracker noise of a fixed point (1 sigma); for scale an upper bound (kalman.CVKalman)
     outlier_px: float = 1.0  # fixed point residual beyond which it is rejected (>= 3 fixed points)
     gate_sigma: float = 8.0  # Kalman innovation gate
     recovery_s: float = 1.0  # blend time constant after a lost measurement comes back
@@ -107,7 +107,7 @@ SETTINGS = (
     Setting("blade_range_m", _D.blade_range_m, "blade distance without a rangefinder; 0 = unknown", 0.0, 10000.0),
     Setting("range_beam", _D.range_beam, "rangefinder beam: body (the vehicle's forward axis, DISTANCE_SENSOR "
             "orientation NONE) | camera (along the optical axis, a gimbal payload's)"),
-    Setting("fixed_noise_px", _D.fixed_noise_px, "fixed-point tracking noise (1 sigma px): sets the smoothing of scale and rotation", 1e-4, 10.0),
+    Setting("fixed_noise_px", _D.fixed_noise_px, "fixed-point tracking noise (1 sigma px): sets the smoothing of rotation; of scale an upper bound (its own noise is learned below it)", 1e-4, 10.0),
     Setting("recovery_s", _D.recovery_s, "blend time after lost fixed points come back (s)", 0.0, 60.0),
     Setting("telemetry_latency_s", _D.telemetry_latency_s, "known telemetry latency: its stamps are late by this (s)", -5.0, 5.0),
     Setting("estimate_latency", _D.estimate_latency, "estimate the residual latency by correlating with the fixed points"),

@@ -284,3 +284,23 @@ def test_stabilise_low_passes_rotation_and_scale_but_not_translation():
     assert np.std(angle["slow"]) < 0.5 * np.std(angle["raw"])  # the fixed points' noise over 60 px
     shift = np.array([m[0, 2] + m[0, 0] * 50 + m[0, 1] * 80 - 50 for m in slow.warps.values()])  # at the pivot
     assert np.std(shift + drift) < 0.02
+
+
+def test_warp_is_the_cubic_spline_interpolation_at_p_minus_d_near_and_far_and_at_the_edges():
+    from scipy import ndimage
+
+    from bladevib_ros.core.magnify import warp
+
+    rng = np.random.default_rng(4)
+    image = (128 + 60 * rng.random((70, 150))).astype(np.float32)
+    ys, xs = np.mgrid[0:70, 0:150]
+    dx = (0.9 * np.sin(xs / 11.0) * np.cos(ys / 7.0)).astype(np.float32)
+    dy = (0.8 * np.cos(xs / 6.0)).astype(np.float32)
+    dx[30:40, 60:70] = 2.7  # beyond 1 px: the general path
+    dx[:, :10] = 0.0  # not moved: left as it is
+    dy[:, :10] = 0.0
+    ref = ndimage.map_coordinates(ndimage.spline_filter(image, 3, output=np.float64, mode="mirror"),
+                                  [ys - dy, xs - dx], order=3, prefilter=False, mode="mirror")
+    out = warp(image, dx, dy)
+    assert np.abs(out - ref).max() < 1e-3  # of a 60 DN texture
+    assert np.array_equal(out[:, :10], image[:, :10])

@@ -355,16 +355,15 @@ def warp(frame: np.ndarray, dx_px: np.ndarray, dy_px: np.ndarray) -> np.ndarray:
 
 def _spline_weights(s: np.ndarray) -> list[np.ndarray]:
     """B3(s - a), a = -2 .. 2, for shifts -1 <= s < 1: the cubic B-spline's four weights
-    ((1 - f)^3, 3f^3 - 6f^2 + 4, ..., f^3) / 6 at f = s - floor(s), placed from a = floor(s) - 1."""
-    below = s < 0
-    f = s - np.floor(s)
-    f3 = f * f * f
-    w0, w3 = (1 - f) ** 3 / 6, f3 / 6
-    w1 = 0.5 * f3 - f * f + 2.0 / 3.0
+    ((1 - f)^3, 3f^3 - 6f^2 + 4, ..., f^3) / 6 at f = s - floor(s), placed from a = floor(s) - 1.
+    Products only (``**`` is a pow per element: 6 times slower)."""
+    below = (s < 0).astype(np.float32)
+    f = s + below
+    f2, g = f * f, 1 - f
+    w0, w3 = g * g * g * (1 / 6), f2 * f * (1 / 6)
+    w1 = 0.5 * f2 * f - f2 + 2 / 3
     w2 = 1 - w0 - w1 - w3
-    zero = np.zeros_like(f)
-    return [np.where(below, w0, zero), np.where(below, w1, w0), np.where(below, w2, w1),
-            np.where(below, w3, w2), np.where(below, zero, w3)]
+    return [below * w0, w0 + below * (w1 - w0), w1 + below * (w2 - w1), w2 + below * (w3 - w2), w3 - below * w3]
 
 
 def _spline_rows(padded: np.ndarray, dx_px: np.ndarray, dy_px: np.ndarray, moved: np.ndarray, out: np.ndarray,

@@ -242,25 +242,44 @@ class Magnifier:
         return self._filter.block + self._filter.pad
 
     def push(self, frame: np.ndarray, tag=None) -> list[tuple[object, np.ndarray, np.ndarray]]:
-        return list(self._warped(self._filtered(frame, tag)))
+        return list(self._warped(self._filtered(tag, frame, self._measure(frame))))
 
     def flush(self) -> list[tuple[object, np.ndarray, np.ndarray]]:
         return list(self._warped(self._filter.flush()))
 
     def run(self, frames: Iterable[tuple[object, np.ndarray]]) -> Iterator[tuple[object, np.ndarray, np.ndarray]]:
-        """Lazily: a block's (or the end's) frames are warped one at a time, as they are asked for."""
-        for tag, frame in frames:
-            yield from self._warped(self._filtered(frame, tag))
+        """Lazily: a block's (or the end's) frames are warped one at a time, as they are asked for.
+
+        A frame's motion is measured in a thread of its own while the frames before it are
+        warped (and, in the caller, encoded): the bands' DFTs and OpenCV's filters release the GIL.
+        """
+        pending: deque = deque()
+        with ThreadPoolExecutor(1, thread_name_prefix="measure") as measure:
+            try:
+                for tag, frame in frames:
+                    pending.append((tag, frame, measure.submit(self._measure, frame)))
+                    if len(pending) > 1:
+                        tag, frame, step = pending.popleft()
+                        yield from self._warped(self._filtered(tag, frame, step.result()))
+                for tag, frame, step in pending:
+                    yield from self._warped(self._filtered(tag, frame, step.result()))
+            finally:
+                for *_, step in pending:
+                    step.cancel()
         yield from self._warped(self._filter.flush())
 
-    def _filtered(self, frame: np.ndarray, tag) -> list[np.ndarray]:
-        """The frame's displacement in, the band-passed displacements now final out."""
+    def _measure(self, frame: np.ndarray) -> np.ndarray | None:
+        """The displacement (2, grid) since the previous frame (None for the first); frames in order."""
         if frame.shape != self.shape:
             raise InputError(f"frame of {frame.shape} in a video of {self.shape}")
         pyr = band_pyramid(frame.astype(np.float32), self.n_levels, self.params.first_level)
         eqs = [lvl.normal_equations(band) for lvl, band in zip(self.levels, pyr)]
-        if eqs[0] is not None:
-            self._displacement += self._solve(eqs)
+        return None if eqs[0] is None else self._solve(eqs)
+
+    def _filtered(self, tag, frame: np.ndarray, step: np.ndarray | None) -> list[np.ndarray]:
+        """The frame's displacement in, the band-passed displacements now final out."""
+        if step is not None:
+            self._displacement += step
         self._waiting.append((tag, frame))
         return self._filter.push(self._displacement.reshape(1, -1).copy())  # the filter keeps inputs
 

@@ -13,6 +13,9 @@ from bladevib_ros.errors import InputError
 # (no dead zones that round small changes away) crf 8 keeps a 0.3 px grating motion within 1.2 %
 # (crf 12: 3 %; crf 8 without the tuning: 9 %; test_amplify_core's grating)
 DEFAULT_CRF = 8
+# x264's fastest preset: 8 ms of CPU per 720p frame at crf 8 against veryfast's 40 (no CABAC, one reference:
+# a third larger file), a 0.3 px grating's motion through it 0.982 x against veryfast's 0.976 x
+DEFAULT_PRESET = "ultrafast"
 
 
 def frame_rate(fps: float) -> Fraction:
@@ -24,7 +27,7 @@ class Mp4Writer:
     """Grey (or BGR) uint8 frames -> H.264 yuv420p MP4 at a constant frame rate, one video frame per frame given."""
 
     def __init__(self, path: str | Path, fps: float, width: int, height: int, crf: int = DEFAULT_CRF,
-                 preset: str = "veryfast"):
+                 preset: str = DEFAULT_PRESET):
         import av
 
         self.path = Path(path)

@@ -389,6 +389,7 @@ def dev_sessions_section() -> str:
 
 
 RHO_TARGET = 0.998  # issue #27's target correlation of every blade point's displacement with the truth
+R2_TARGET = 0.995  # ... and its coefficient of determination (offsets count: displacements start at the first frame)
 
 
 def rho_budget_px(signal_sd_px: float, rho: float = RHO_TARGET) -> float:
@@ -397,9 +398,15 @@ def rho_budget_px(signal_sd_px: float, rho: float = RHO_TARGET) -> float:
     return signal_sd_px * math.sqrt(1.0 / (rho * rho) - 1.0)
 
 
+def r2_budget_px(signal_sd_px: float, r2: float = R2_TARGET) -> float:
+    """The largest RMS of an error (offset included) on a signal of sd ``signal_sd_px`` that keeps the coefficient
+    of determination at ``r2``: ``R² = 1 − RMS²/σ_s²``, so ``RMS = σ_s √(1 − R²)``."""
+    return signal_sd_px * math.sqrt(1.0 - r2)
+
+
 def dev_tracking_section() -> str:
     """The tracker alone on the dev sessions (``bladevib track``'s path), scored against the image positions their
-    camera and displacement truth imply (:mod:`bladevib_ros.bench.dev_truth`), with the error budget of ρ."""
+    camera and displacement truth imply (:mod:`bladevib_ros.bench.dev_truth`), with the error budgets of ρ and R²."""
     from bladevib_ros.bench.dev_truth import blade_signal_px, fixed_point_transfer, tracking_errors
     from bladevib_ros.io.bag import SessionBag
     from bladevib_ros.io.points import load_points
@@ -426,10 +433,12 @@ def dev_tracking_section() -> str:
             if s is not None:
                 s = s[valid]
                 rho = np.corrcoef(s[1:], s[1:] + ex)[0, 1]
+                r2 = 1.0 - np.sum(ex ** 2) / np.sum((s[1:] - s[1:].mean()) ** 2)
                 f_sd = f"{transfer[pid].std():.3f}" if pid in transfer else "–"
-                cells += [f"{s.std():.3f}", f"{rho_budget_px(s.std()):.3f}", f"{rho:.4f}", f_sd]
+                cells += [f"{s.std():.3f}", f"{rho_budget_px(s.std()):.3f}", f"{rho:.4f}",
+                          f"{r2_budget_px(s.std()):.3f}", f"{r2:.4f}", f_sd]
             else:
-                cells += ["–"] * 4
+                cells += ["–"] * 6
             rows.append(f"| {bag.name} | {pid} | {kind} | " + " | ".join(cells) + f" | {100 * valid.mean():.1f} % |")
     if not rows:
         return ""
@@ -440,11 +449,14 @@ def dev_tracking_section() -> str:
             "component; their along-edge coordinate is a prediction); 2-D points also y. Offset: the mean error of the "
             "frames after the first, sd: around it. For blade points: the sd of the true displacement, the largest "
             f"sd of an uncorrelated error that keeps ρ ≥ {RHO_TARGET} (σ_s √(1/ρ² − 1)), ρ of the truth with the "
-            "truth plus this tracking error alone, and the sd that the fixed points' tracking error alone puts into "
+            f"truth plus this tracking error alone, the largest RMS (offset included) that keeps R² ≥ {R2_TARGET} "
+            "(σ_s √(1 − R²)), R² of the truth plus this tracking error alone, and the sd that the fixed points' "
+            "tracking error alone puts into "
             "a fixed-point compensation at the point (the similarity of their tracked minus their true positions). "
             "The rest of analyze's error above is the drift compensation's own.\n\n"
             "| session | point | measured | RMS px | offset px | sd px | signal sd px | sd budget for ρ px | ρ, tracking "
-            "error only | fixed points' part px | valid |\n|---|---|---|---|---|---|---|---|---|---|---|\n"
+            "error only | RMS budget for R² px | R², tracking error only | fixed points' part px | valid |\n"
+            "|---|---|---|---|---|---|---|---|---|---|---|---|---|\n"
             + "\n".join(rows) + "\n")
 
 

@@ -1,4 +1,4 @@
-"""bench/tracking and bench/dev_truth helpers: the ρ error budget, the exact-translation fit of the pyidi frames, the
+"""bench/tracking and bench/dev_truth helpers: the ρ and R² error budgets, the exact-translation fit of the pyidi frames, the
 fixed points' share of a drift compensation's error, and the --only option."""
 from pathlib import Path
 from types import SimpleNamespace
@@ -9,7 +9,7 @@ import yaml
 
 from bladevib_ros.bench import tracking
 from bladevib_ros.bench.dev_truth import blade_signal_px, fixed_point_transfer
-from bladevib_ros.bench.tracking import fourier_shift, fourier_translation_fit, rho_budget_px
+from bladevib_ros.bench.tracking import fourier_shift, fourier_translation_fit, r2_budget_px, rho_budget_px
 
 SUBPIXEL = Path(__file__).resolve().parents[1].parent / "shared" / "data" / "subpixel_synthetic"
 
@@ -20,6 +20,18 @@ def test_rho_budget_is_the_error_sd_that_gives_the_target_correlation():
     e = rng.normal(0.0, rho_budget_px(s.std(), 0.998), s.size)
     assert rho_budget_px(0.35, 0.998) == pytest.approx(0.35 * 0.0633, rel=1e-3)
     assert np.corrcoef(s, s + e)[0, 1] == pytest.approx(0.998, abs=2e-4)
+
+
+def test_r2_budget_is_the_error_rms_offset_included_that_gives_the_target_r2():
+    rng = np.random.default_rng(2)
+    s = 0.35 * np.sqrt(2) * np.sin(np.linspace(0, 400 * np.pi, 200_000))  # sd 0.35 px
+    rms = r2_budget_px(s.std(), 0.995)
+    assert rms == pytest.approx(0.35 * np.sqrt(0.005), rel=1e-3)
+    offset = 0.6 * rms  # an offset spends the budget as the sd does: 0.6² + 0.8² = 1
+    e = offset + rng.normal(0.0, 0.8 * rms, s.size)
+    assert 1.0 - np.sum(e ** 2) / np.sum((s - s.mean()) ** 2) == pytest.approx(0.995, abs=2e-4)
+    # the same error without its offset would meet rho's budget with room to spare: R² is the stricter here
+    assert np.corrcoef(s, s + e)[0, 1] > 0.998
 
 
 def _band_limited(rng, shape):

@@ -21,14 +21,21 @@ NEW_POINT = (778.0, 610.0)  # on the blade below P5 (rectified px of the 1280x72
 
 
 def _console(tmp_path, *extra):
-    """Start the console (lockstep: no frame dropped on a loaded machine; a 3 s modal window above 4 Hz (the 11.4 Hz mode) so the table fills early); its URL."""
+    """Start the console; its URL.
+
+    At a tenth of real time, as a camera would, not in lockstep: the 20 s bag then lasts 200 s
+    however loaded the machine is (in lockstep it can end before the page has done its steps);
+    a loaded graph drops frames, as live. A 3 s modal window above 4 Hz (the 11.4 Hz mode) so
+    the table fills early.
+    """
     params = yaml.safe_load((ROOT / "config" / "graph.yaml").read_text())
     params["/**/modal_identifier"]["ros__parameters"].update(window_s=3.0, hop_s=1.0, freq_min_hz=4.0)
     path = tmp_path / "graph.yaml"
     path.write_text(yaml.safe_dump(params))
-    proc = subprocess.Popen([sys.executable, "-m", "bladevib_ros.cli", "console", str(DEMO), "--port", "0",
-                             "--params", str(path), "--duration", "90", "--rate", "0", *extra],
-                            stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True, cwd=tmp_path)
+    with (tmp_path / "console.log").open("w") as log:
+        proc = subprocess.Popen([sys.executable, "-m", "bladevib_ros.cli", "console", str(DEMO), "--port", "0",
+                                 "--params", str(path), "--duration", "600", "--rate", "0.1", *extra],
+                                stdout=subprocess.PIPE, stderr=log, text=True, cwd=tmp_path)
     line = proc.stdout.readline().strip()
     if not line.startswith("console: http://"):
         proc.kill()
@@ -83,7 +90,7 @@ def browser():
     drv.quit()
 
 
-@pytest.mark.slow  # 40-65 s on the loaded 2-core machine: the graph replays in lockstep at 8-13 fps
+@pytest.mark.slow  # 40-90 s: the bag is played at a tenth of real time
 def test_console_live_frame_traces_modes_click_move(tmp_path, browser):
     from selenium.webdriver.common.action_chains import ActionChains
     from selenium.webdriver.common.by import By
@@ -92,7 +99,7 @@ def test_console_live_frame_traces_modes_click_move(tmp_path, browser):
     proc, url = _console(tmp_path)
     try:
         browser.get(url)
-        wait = WebDriverWait(browser, 60, poll_frequency=0.2)
+        wait = WebDriverWait(browser, 180, poll_frequency=0.2)
         testid = lambda name: browser.find_element(By.CSS_SELECTOR, f'[data-testid="{name}"]')  # noqa: E731
         for name in ("frame", "traces", "spectrum", "modes", "telemetry", "alarms"):
             assert testid(name).is_displayed(), name
@@ -149,5 +156,8 @@ def test_console_live_frame_traces_modes_click_move(tmp_path, browser):
         assert float(np.std(img)) > 10
         if os.environ.get("BLADEVIB_KEEP_SCREENSHOT"):  # docs/img/console.png is made this way
             shutil.copy(shot, os.environ["BLADEVIB_KEEP_SCREENSHOT"])
+    except Exception as err:  # what the graph said, not only what the page shows
+        log = (tmp_path / "console.log").read_text().splitlines()
+        raise AssertionError(f"{err!r}\n--- console log (last 30 lines):\n" + "\n".join(log[-30:])) from err
     finally:
         _stop(proc)

@@ -289,7 +289,7 @@ def test_stabilise_low_passes_rotation_and_scale_but_not_translation():
 def test_warp_is_the_cubic_spline_interpolation_at_p_minus_d_near_and_far_and_at_the_edges():
     from scipy import ndimage
 
-    from bladevib_ros.core.magnify import warp
+    from bladevib_ros.core.spline_warp import warp
 
     rng = np.random.default_rng(4)
     image = (128 + 60 * rng.random((70, 150))).astype(np.float32)
@@ -304,3 +304,21 @@ def test_warp_is_the_cubic_spline_interpolation_at_p_minus_d_near_and_far_and_at
     out = warp(image, dx, dy)
     assert np.abs(out - ref).max() < 1e-3  # of a 60 DN texture
     assert np.array_equal(out[:, :10], image[:, :10])
+
+
+def test_warp_of_an_affine_drift_of_pixels_is_the_spline_at_the_inverse_map():
+    # stabilisation: a similarity several px from the identity (tiles with their own integer shift)
+    from scipy import ndimage
+
+    from bladevib_ros.core.spline_warp import affine_shift, warp
+
+    image = (128 + 60 * np.random.default_rng(6).random((96, 200))).astype(np.float32)
+    sim = affine_of(Similarity(1.004, 0.02, 7.3, -4.6, (100.0, 48.0)))
+    dx, dy = affine_shift(sim, image.shape)
+    inv = np.vstack([sim, [0, 0, 1]])
+    ys, xs = np.mgrid[0:96, 0:200].astype(float)
+    src = np.linalg.inv(inv) @ np.stack([xs.ravel(), ys.ravel(), np.ones(xs.size)])
+    assert np.allclose(src[0].reshape(xs.shape), xs - dx, atol=1e-4)
+    ref = ndimage.map_coordinates(ndimage.spline_filter(image, 3, output=np.float64, mode="mirror"),
+                                  [ys - dy, xs - dx], order=3, prefilter=False, mode="mirror")
+    assert np.abs(warp(image, dx, dy) - ref).max() < 1e-3

@@ -181,12 +181,14 @@ def amplify_video(path: Path, out: Path, band_hz: tuple[float, float], factor: f
 
 
 def _stabilised(frames, warps: dict[int, np.ndarray] | None):
-    import cv2
+    """Each frame warped onto the first by the cubic spline (:func:`~bladevib_ros.core.spline_warp.warp`):
+    ``cv2.warpAffine``'s 1/32 px steps and cubic kernel put 0.01-0.02 px of in-band error on the blade
+    (dev_illumination_clutter, tracked at N = 1: 12-33 % of its in-band motion, the spline's 5-19 %)."""
+    from bladevib_ros.core.spline_warp import affine_shift, warp
 
     for stamp_ns, grey in frames:
         if warps is not None:
-            h, w = grey.shape
-            grey = cv2.warpAffine(grey, warps[stamp_ns], (w, h), flags=cv2.INTER_CUBIC, borderMode=cv2.BORDER_REPLICATE)
+            grey = np.clip(warp(grey, *affine_shift(warps[stamp_ns], grey.shape)) + 0.5, 0, 255).astype(np.uint8)
         yield stamp_ns, grey
 
 

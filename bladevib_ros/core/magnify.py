@@ -9,7 +9,6 @@ Memory does not grow with the video.
 """
 from __future__ import annotations
 
-import functools
 from collections import deque
 from collections.abc import Iterable, Iterator
 from concurrent.futures import ThreadPoolExecutor
@@ -19,6 +18,7 @@ import cv2
 import numpy as np
 from scipy import signal
 
+from bladevib_ros.core.spline_warp import warp
 from bladevib_ros.core.zero_phase import BlockFiltFilt, decay_samples
 from bladevib_ros.errors import InputError
 
@@ -27,13 +27,7 @@ GRID_SCALE = 4  # the displacement field is held at 1 / this of the frame's reso
 WRAP_RAD = 0.5 * np.pi  # a band's frame-to-frame phase change beyond this is not used (the coarser bands measure it)
 REG_REL = 1e-3  # Tikhonov term of the per-cell least squares, relative to the first frame's mean structure
 EPS = 1e-9
-MIN_SHIFT_PX = 1e-3  # pixels moved less than this by the magnification are left as they are
 BLOCK_DIVISOR = 4  # the zero-phase filter's backward blocks are its impulse response's length / this
-PREFILTER_HALF = 12  # the spline's direct filter (pole 0.27) has decayed to 1e-7 beyond this
-WARP_ROWS = 32  # a band of rows of the warp: its 5 x 5 terms stay in the cache
-WARP_THREADS = 2
-_POLE = np.sqrt(3.0) - 2.0
-PREFILTER = (np.sqrt(3.0) * _POLE ** np.abs(np.arange(-PREFILTER_HALF, PREFILTER_HALF + 1))).astype(np.float32)
 # per pass of the forward-backward filter: |H|^2 within 0.46 % of 1 in the band, below 0.5 % beyond the transitions
 PASS_DB = 0.02
 STOP_DB = 23.0
@@ -336,70 +330,3 @@ class AnchorMotion:
                       float((normal[1][self.cells] * u + normal[2][self.cells] * v).sum())])
         t = np.linalg.lstsq(np.array([[m11, m12], [m12, m22]]), b, rcond=None)[0]
         return t.astype(np.float32).reshape(2, 1, 1)
-
-
-def warp(frame: np.ndarray, dx_px: np.ndarray, dy_px: np.ndarray) -> np.ndarray:
-    """out(p) = frame(p - d(p)), float32, by cubic B-spline interpolation (Unser 1999), where |d| > MIN_SHIFT_PX.
-
-    A spline, not ``cv2.remap``: its cubic kernel (a = -0.75) and 1/32 px coordinate steps moved a
-    16 px grating by 0.4 px 5.6 % too far; the spline's error there is 1e-4 of the amplitude.
-    The spline's coefficients come from its direct filter, the two-sided geometric series
-    sqrt(3) z^|k| (z = sqrt(3) - 2) truncated at |k| = ``PREFILTER_HALF`` (a separable FIR, mirrored
-    edges as ``scipy.ndimage.spline_filter``'s ``mirror``). Where |d| < 1 px each output is a sum
-    over the 5 x 5 coefficients about it (:func:`_spline_rows`), in bands of ``WARP_ROWS`` rows over
-    ``WARP_THREADS`` threads (numpy releases the GIL); larger shifts go through ``map_coordinates``.
-    """
-    image = frame.astype(np.float32)
-    moved = np.abs(dx_px) + np.abs(dy_px) > MIN_SHIFT_PX
-    if not moved.any():
-        return image
-    coeffs = cv2.sepFilter2D(image, -1, PREFILTER, PREFILTER, borderType=cv2.BORDER_REFLECT_101)
-    padded = cv2.copyMakeBorder(coeffs, 2, 2, 2, 2, cv2.BORDER_REFLECT_101)
-    far = moved & ((np.abs(dx_px) >= 1.0) | (np.abs(dy_px) >= 1.0))
-    bands = [(r, min(r + WARP_ROWS, image.shape[0])) for r in range(0, image.shape[0], WARP_ROWS)]
-    out = image.copy()
-    jobs = [_pool().submit(_spline_rows, padded, dx_px, dy_px, moved, out, r0, r1) for r0, r1 in bands
-            if moved[r0:r1].any()]
-    for job in jobs:
-        job.result()
-    rows, cols = np.nonzero(far)
-    if len(rows):
-        from scipy import ndimage
-
-        at = [rows - dy_px[rows, cols], cols - dx_px[rows, cols]]
-        out[rows, cols] = ndimage.map_coordinates(coeffs, at, order=3, prefilter=False, mode="mirror",
-                                                  output=np.float32)
-    return out
-
-
-def _spline_weights(s: np.ndarray) -> list[np.ndarray]:
-    """B3(s - a), a = -2 .. 2, for shifts -1 <= s < 1: the cubic B-spline's four weights
-    ((1 - f)^3, 3f^3 - 6f^2 + 4, ..., f^3) / 6 at f = s - floor(s), placed from a = floor(s) - 1.
-    Products only (``**`` is a pow per element: 6 times slower)."""
-    below = (s < 0).astype(np.float32)
-    f = s + below
-    f2, g = f * f, 1 - f
-    w0, w3 = g * g * g * (1 / 6), f2 * f * (1 / 6)
-    w1 = 0.5 * f2 * f - f2 + 2 / 3
-    w2 = 1 - w0 - w1 - w3
-    return [below * w0, w0 + below * (w1 - w0), w1 + below * (w2 - w1), w2 + below * (w3 - w2), w3 - below * w3]
-
-
-def _spline_rows(padded: np.ndarray, dx_px: np.ndarray, dy_px: np.ndarray, moved: np.ndarray, out: np.ndarray,
-                 r0: int, r1: int) -> None:
-    """Rows r0 .. r1 - 1 of the warp where |d| < 1 px: sum_a B3(-dy - a) sum_b B3(-dx - b) c(p + (a, b)),
-    with ``padded`` the coefficients c mirrored 2 px beyond the frame."""
-    w = out.shape[1]
-    wy, wx = _spline_weights(-dy_px[r0:r1]), _spline_weights(-dx_px[r0:r1])
-    acc, row = (np.zeros((r1 - r0, w), np.float32) for _ in range(2))
-    for a in range(5):
-        row[...] = 0.0
-        for b in range(5):
-            cv2.accumulateProduct(wx[b], padded[r0 + a:r1 + a, b:b + w], row)  # row += wx_b c: one pass
-        cv2.accumulateProduct(row, wy[a], acc)
-    np.copyto(out[r0:r1], acc, where=moved[r0:r1])
-
-
-@functools.cache
-def _pool() -> ThreadPoolExecutor:
-    return ThreadPoolExecutor(WARP_THREADS, thread_name_prefix="warp")

@@ -1,11 +1,12 @@
 """``bladevib analyze`` of a bag whose points were changed at run time: each recorded change applied at its stamp.
 
-The live graph applies a change on ``/bladevib/points`` (interfaces §9) at the first image
-stamped at or after its ``from_stamp_ns``: the tracker restarts with the new set (the points
-it had from where it has them, new and moved ones where they were put), the drift
-compensator restarts. :func:`analyze_with_changes` does the same offline, so that the replay
-gives the live displacements; the record's points are the last set (changes only add or move
-points), earlier frames have the points that did not exist yet as not valid.
+The live tracker takes a change at an image and publishes it, stamped with that image, on
+``/bladevib/points_applied`` (:mod:`bladevib_ros.nodes.points_topic`); the bag's changes are those
+(:func:`~bladevib_ros.io.points.recorded_changes`). From that image the tracker restarts with the new
+set (the points it had from where it has them, new and moved ones where they were put), the drift
+compensator with the set as the change gives it. :func:`analyze_with_changes` does the same, so the
+replay gives the live displacements; the record's points are the last set (changes only add or
+move points), earlier frames have the points that did not exist yet as not valid.
 """
 from __future__ import annotations
 
@@ -32,14 +33,16 @@ class SwitchingTracker:
     As the tracker node: the changes due at a frame are taken together (the newest set, every
     point any of them moved), a moved point restarts where it was put (its tracked position is
     forgotten), every other point it had carries on from where it is tracked
-    (:func:`~bladevib_ros.core.points_change.continue_from`). ``segments``: (first stamp, points)
-    of each stretch with one set (the first from stamp 0).
+    (:func:`~bladevib_ros.core.points_change.continue_from`). ``segments``: (first stamp, points
+    tracked) of each stretch with one set (the first from stamp 0); ``configured``: each stretch's
+    points as its change gives them (what the drift compensator node restarts with).
     """
 
     def __init__(self, points: PointsConfig, params: TrackerParams, changes: list[PointsChange]):
         self._params, self._changes = params, sorted(changes, key=lambda c: c.from_stamp_ns)
         self._tracker = MultiPointTracker(points, params)
         self.segments: list[tuple[int, PointsConfig]] = [(0, points)]
+        self.configured: list[PointsConfig] = [points]
 
     def update(self, grey: np.ndarray, stamp_ns: int) -> TrackFrame:
         due = [c for c in self._changes if c.from_stamp_ns <= stamp_ns]
@@ -51,6 +54,7 @@ class SwitchingTracker:
             check_inside(points, grey.shape[1], grey.shape[0])
             self._tracker = MultiPointTracker(points, self._params)
             self.segments.append((stamp_ns, points))
+            self.configured.append(due[-1].points)
         return self._tracker.update(grey, stamp_ns)
 
 
@@ -79,7 +83,7 @@ def analyze_with_changes(bag_dir: str | Path, points_path: str | Path | None = N
     segments = trackers[0].segments
     ends = [start for start, _ in segments[1:]] + [None]
     displacement = []
-    for (start, seg_points), end in zip(segments, ends):
+    for (start, _), seg_points, end in zip(segments, trackers[0].configured, ends):
         seg_tracks = [t for t in tracked.tracks if t.stamp_ns >= start and (end is None or t.stamp_ns < end)]
         if seg_tracks:
             displacement += compensate(replace(tracked, points=seg_points, tracks=seg_tracks), params.drift)

@@ -69,8 +69,6 @@ def test_padding_to_the_last_set():
 
 @pytest.mark.slow  # a lockstep console run of the demo with --record, then analyze: 1-3 min on the loaded machine
 @pytest.mark.ros
-@pytest.mark.xfail(reason="open bug (#29): on the demo every point differs from the frame a point is added on "
-                          "(15-50 mm, varying run to run); bench.console's session replays to 0 mm", strict=False)
 def test_analyze_of_a_recorded_console_run_gives_the_live_displacements(tmp_path):
     """Issue target: a point added and one moved at run time; analyze of the recorded inputs within 1e-6 mm of live."""
     import subprocess

@@ -144,16 +144,24 @@ def parse_change(text: str) -> PointsChange:
     return PointsChange(points, doc["from_stamp_ns"], tuple(moved))
 
 
-def recorded_changes(bag_dir: str | Path, topic: str = "/bladevib/points") -> list[PointsChange]:
-    """The points changes a bag recorded on ``topic`` (interfaces §9), by ``from_stamp_ns``; [] if none.
+POINTS_TOPIC = "/bladevib/points"  # the changes asked for (the console's clicks)
+APPLIED_TOPIC = "/bladevib/points_applied"  # the changes as the tracker took them
 
-    A message that is not a change is an InputError naming the bag: a replay that left it
-    out would not give the live numbers.
+
+def recorded_changes(bag_dir: str | Path, topic: str = POINTS_TOPIC) -> list[PointsChange]:
+    """The points changes a bag recorded (interfaces §9), by ``from_stamp_ns``; [] if none.
+
+    The graph's tracker publishes each change it took on ``/bladevib/points_applied``, stamped
+    with the image it took it at (a click that reached it late is taken at its next image, not
+    at the stamp the console asked for): when the bag has that topic, those are the changes,
+    else the requests on ``topic``. A message that is not a change is an InputError naming
+    the bag: a replay that left it out would not give the live numbers.
     """
     from bladevib_ros.io.bag import SessionBag  # rosbags: imported only when a bag is read
 
     changes = []
     with SessionBag(bag_dir) as bag:
+        topic = APPLIED_TOPIC if APPLIED_TOPIC in bag.topics else topic
         if topic not in bag.topics:
             return []
         for _, _, raw, conn in bag.messages([topic]):

@@ -69,7 +69,11 @@ class DriftCompensatorNode(LeanNode):
     quality flag, ``fixed_points_lost``, ``telemetry_latency_ms``, ``latency_corr``,
     ``depth_ratio`` (in use), ``smoothing_s_<field>`` (``attitude_smoothing_auto``),
     ``telemetry_age_ms`` (frame stamp - newest telemetry stamp), ``held``,
-    ``telemetry_wait_ms``, ``telemetry_wait_timeouts``.
+    ``telemetry_wait_ms``, ``telemetry_wait_timeouts``, ``points_late`` (points changes that came after the
+    tracks of the image the tracker took them at: should stay 0).
+
+    Points changed at run time: a change on ``/bladevib/points_applied`` restarts the compensator at the
+    image the tracker took it at (:mod:`~bladevib_ros.nodes.points_topic`), as ``bladevib analyze`` does.
     """
 
     def __init__(self, **kwargs):
@@ -182,6 +186,7 @@ class DriftCompensatorNode(LeanNode):
         for topic, sub in self._telemetry_subs.items():
             for pending in take_delivered(sub):
                 self._on_telemetry(topic, pending)
+        self._updates.poll()  # the tracker publishes a points change it took before that image's tracks
         if self._comp is None:
             if len(self._pending) >= self.max_pending:
                 self._pending.popleft()
@@ -266,7 +271,9 @@ class DriftCompensatorNode(LeanNode):
             self._flush()
             self._restart()
         self._telemetry_since_tracks.clear()
-        if (changed := self._updates.take(tracks.stamp_ns)) is not None:  # /bladevib/points: the tracker restarted
+        # /bladevib/points_applied: the tracker restarted at this image
+        if (changed := self._updates.take(tracks.stamp_ns)) is not None:
+            self.diag.set("points_late", self._updates.late)
             self._flush()
             self.points, self.blade_index = changed, [i for i, p in enumerate(changed.points) if not p.is_fixed]
             self._restart()

@@ -5,7 +5,8 @@ converted to grey). Publishes (reliable) ``tracks`` (PointCloud2, the image's he
 ``x`` ``y`` in rectified px, ``scale`` relative to the first frame, ``confidence`` 0..1 valid
 from 0.5, ``valid``, edge ``normal_x`` ``normal_y``; :mod:`bladevib_ros.nodes.messages`).
 ``points_file`` set at run time replaces the points (a file that does not load is
-rejected). Faults and diagnostics: :class:`Tracker`.
+rejected). A change on ``/bladevib/points`` is taken at an image and published as taken on
+``/bladevib/points_applied`` (:mod:`bladevib_ros.nodes.points_topic`). Faults and diagnostics: :class:`Tracker`.
 """
 from __future__ import annotations
 
@@ -15,6 +16,7 @@ from pathlib import Path
 
 from rcl_interfaces.msg import SetParametersResult
 from sensor_msgs.msg import Image, PointCloud2
+from std_msgs.msg import String
 
 from bladevib_ros.core.points_change import continue_from, forget_moved
 from bladevib_ros.core.tracker import SETTINGS, FrameError, MultiPointTracker, tracker_params
@@ -25,7 +27,7 @@ from bladevib_ros.nodes.common import PROBLEM_HOLD_S, PUBLISHER_DEPTH, Diagnosti
 from bladevib_ros.nodes.entry import node_main
 from bladevib_ros.nodes.inbox import FRAME_QUEUE_DEPTH, Inbox, LocalPublisher
 from bladevib_ros.nodes.messages import stamp_ns_of, tracks_to_msg
-from bladevib_ros.nodes.points_topic import PointsUpdates
+from bladevib_ros.nodes.points_topic import APPLIED_TOPIC, TOPIC, PointsUpdates, change_text, make_publisher
 
 FPS_SMOOTHING = 0.1  # exponential smoothing of the processing rate shown on /diagnostics
 
@@ -46,7 +48,8 @@ class Tracker(LeanNode):
     ``dropped_at_shutdown``: :mod:`bladevib_ros.nodes.inbox`). A fault holds its level on
     /diagnostics for ``PROBLEM_HOLD_S`` after it last happened
     (:class:`~bladevib_ros.nodes.common.Diagnostics`). Diagnostics values: ``fps``,
-    ``track_ms``, ``valid_points``, ``lost_points``, ``lost_ids``.
+    ``track_ms``, ``valid_points``, ``lost_points``, ``lost_ids``, ``points_changes``, ``points_late``
+    (changes that reached it after the image they were stamped for: taken at the next one).
     """
 
     def __init__(self, **kwargs):
@@ -69,7 +72,8 @@ class Tracker(LeanNode):
             raise InputError("tracker: parameter points_file is required")
         self._set_points(load_points(self.points_file))  # a bad file at start-up is a configuration error
         self.add_on_set_parameters_callback(self._on_parameters)
-        self._updates = PointsUpdates(self, lambda text: self.diag.problem("WARN", text, "rejected_points"))
+        self._updates = PointsUpdates(self, lambda text: self.diag.problem("WARN", text, "rejected_points"), TOPIC)
+        self._pub_applied = make_publisher(self, APPLIED_TOPIC)
         self._pub = LocalPublisher(self, PointCloud2, "tracks", PUBLISHER_DEPTH)
         self._inbox = Inbox(self, Image, "camera/image_rect", self._on_image, self._on_behind,
                             depth=self.queue_depth)
@@ -109,9 +113,14 @@ class Tracker(LeanNode):
         stamp_ns = stamp_ns_of(msg.header)
         if not self._stamp_ok(stamp_ns):
             return
+        self._updates.poll()  # a change published before this image was handed over is due now, not at the next
         if (change := self._updates.take_change(stamp_ns)) is not None:  # /bladevib/points: restart at the new set
             pos_px = forget_moved(self.points, self._tracker.pos, change.moved)
             self._set_points(continue_from(self.points, pos_px, change.points))
+            # before this image's tracks: the other nodes and a recording switch at this image, as the tracker did
+            self._pub_applied.publish(String(data=change_text(change.points, stamp_ns, change.moved)))
+            self.diag.count("points_changes")
+            self.diag.set("points_late", self._updates.late)
         if not self._checked:
             try:
                 check_inside(self.points, grey.shape[1], grey.shape[0])

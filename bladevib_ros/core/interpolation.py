@@ -39,9 +39,14 @@ def sample_patch(img: np.ndarray, x: float, y: float, w: int, h: int, scale: flo
     g[h:] += x - x0
     base = np.floor(g)
     taps = _taps5(g - base)
-    cols = base.astype(np.intp)[:, None] + _TAP_OFFSETS  # inside the crop thanks to its margin
-    b = _weights(taps, cols, max(y1 - y0, x1 - x0))  # rows :h over the crop's rows, h: over its columns
-    return (b[:h, :y1 - y0] @ coef @ b[h:, :x1 - x0].T).astype(dtype, copy=False)
+    # each sample weights coefficients first - 2 .. first + 3 of the crop (its margin keeps them inside), i.e.
+    # from _BAND_START of the band _coefficients keeps: the products run over the band the samples weight
+    first = base.astype(np.intp) - _BAND_START
+    r0, r1, c0, c1 = int(first[0]) - 2, int(first[h - 1]) + 4, int(first[h]) - 2, int(first[-1]) + 4
+    first[:h] -= r0
+    first[h:] -= c0
+    b = _weights(taps, first[:, None] + _TAP_OFFSETS, max(r1 - r0, c1 - c0))  # rows :h over the band's rows
+    return (b[:h, :r1 - r0] @ coef[r0:r1, c0:c1] @ b[h:, :c1 - c0].T).astype(dtype, copy=False)
 
 
 class _Coefficients(threading.local):
@@ -69,13 +74,22 @@ def reusing_coefficients(img: np.ndarray) -> Iterator[None]:
         _reuse.img, _reuse.crops = before
 
 
+# The samples of a crop weight its coefficients _SPLINE_MARGIN - 2 (_SPLINE_MARGIN - 3 where the rounding of the
+# grid's first position falls below the integer) to the same distance from its far end: rows and columns from
+# _BAND_START to the same distance from the end are the ones computed (the rows of a product are those of the full
+# product, bit for bit).
+_BAND_START = _SPLINE_MARGIN - 3
+
+
 def _coefficients(img: np.ndarray, x0: int, y0: int, x1: int, y1: int) -> np.ndarray:
-    """``P⁻¹ · crop · P⁻ᵀ`` of ``img[y0:y1, x0:x1]`` (replicated borders), float64; reused where allowed."""
+    """Rows and columns ``_BAND_START : -_BAND_START`` of ``P⁻¹ · crop · P⁻ᵀ``, ``crop = img[y0:y1, x0:x1]``
+    (replicated borders), float64; reused where allowed."""
     crops = _reuse.crops if _reuse.img is img else None
     key = (x0, y0, x1, y1)
     if crops is not None and (coef := crops.get(key)) is not None:
         return coef
-    coef = _prefilter(y1 - y0) @ crop_replicate(img, x0, y0, x1, y1) @ _prefilter(x1 - x0).T
+    band = slice(_BAND_START, -_BAND_START)
+    coef = _prefilter(y1 - y0)[band] @ crop_replicate(img, x0, y0, x1, y1) @ _prefilter(x1 - x0)[band].T
     if crops is not None:
         crops[key] = coef
     return coef

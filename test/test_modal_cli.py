@@ -226,3 +226,39 @@ def test_real_tuning_fork_video_tracked_then_identified(tmp_path):
     doc = json.loads(out.read_text())
     assert doc["excitation"] == "free_decay" and len(doc["modes"]) == 1
     assert abs(doc["modes"][0]["frequency_hz"] / ref - 1) <= 5e-4
+
+
+def test_segments_spread_enters_the_uncertainty_of_a_long_record(tmp_path):
+    """A 5.00 Hz mode that moves to 5.10 Hz half-way: the whole record's own uncertainty (Au's floor,
+    model-order scatter, < 0.02 Hz) hides that; the spread of its four segments (~5.0, 5.0, 5.1, 5.1 Hz) must show in
+    ``frequency_std_hz``. A stationary record keeps ~Au's floor. A short record is not split."""
+    from bladevib_ros.core.modal import identify
+    from bladevib_ros.sim.modal_records import ModalTruth, ambient
+
+    rng = np.random.default_rng(3)
+    shapes = np.array([[0.3, 0.6, 1.0]])
+    t = stamps(240, 60, rng, jitter_s=0.0005)
+    half = t < 120
+    Y = np.empty((t.size, 3))
+    for sel, f in ((half, 5.00), (~half, 5.10)):
+        Y[sel] = ambient(ModalTruth(np.array([f]), np.array([0.01]), shapes, ["a", "b", "c"]), t[sel], 0.02, rng)
+    for name, Yr in (("moved", Y), ("steady", ambient(ModalTruth(np.array([5.0]), np.array([0.01]), shapes,
+                                                                   ["a", "b", "c"]), t, 0.02, rng))):
+        path, out = tmp_path / f"{name}.csv", tmp_path / f"{name}.json"
+        write_table(path, t, ["a", "b", "c"], Yr)
+        assert main(["modal", str(path), "--out", str(out)]) == 0
+        doc = json.loads(out.read_text())
+        assert doc["params"]["segments"] == 4
+        md = min(doc["modes"], key=lambda m: abs(m["frequency_hz"] - 5.05))
+        assert abs(md["frequency_hz"] - 5.05) < 0.06
+        own = min(identify(t, Yr, ["a", "b", "c"]).modes, key=lambda m: abs(m.frequency_hz - 5.05))
+        assert own.frequency_std_hz < 0.02  # the whole record alone: Au's floor, model-order scatter
+        if name == "moved":
+            assert md["frequency_std_hz"] > max(0.02, 1.5 * own.frequency_std_hz) and md["window_std_hz"] > 0.04
+        else:
+            assert md["frequency_std_hz"] <= 1.5 * own.frequency_std_hz
+        assert md["frequency_std_hz"] == pytest.approx(md["frequency_cov"] * md["frequency_hz"])
+    short = tmp_path / "short.csv"
+    write_table(short, t[t < 12], ["a", "b", "c"], Y[t < 12])  # 15 cycles per 3 s segment: not split
+    assert main(["modal", str(short), "--out", str(tmp_path / "short.json")]) == 0
+    assert "segments" not in json.loads((tmp_path / "short.json").read_text())["params"]

@@ -25,6 +25,9 @@ class FrameRun:
     freq_hz: list  # identified, matched to each true mode (NaN: missed)
     damping: list
     mac: list
+    std_hz: list  # reported frequency_std_hz (model, Au's floor and the segments' spread)
+    model_std_hz: list  # the whole record's own: Au's floor and the model-order scatter (core.modal.identify)
+    au_std_hz: list  # Au's floor alone
     n_reported: int
     spurious: int  # reported modes in the true modes' band that match no true mode
 
@@ -32,6 +35,7 @@ class FrameRun:
 def run_cli(duration_s: float, seed: int, folder: Path) -> FrameRun:
     """One record written as ``t,x1,..,c2`` and identified by ``bladevib modal`` (no band, no order given)."""
     from bladevib_ros.cli import main
+    from bladevib_ros.core.modal import identify
     from bladevib_ros.core.ssi import mac
     from bladevib_ros.io.tables import write_table
 
@@ -42,26 +46,32 @@ def run_cli(duration_s: float, seed: int, folder: Path) -> FrameRun:
         code = main(["modal", str(csv), "--out", str(out)])
     modes = json.loads(out.read_text())["modes"] if code == 0 else []
     f = np.array([m["frequency_hz"] for m in modes])
+    own = identify(t, acc, FRAME.channels).modes  # the same modes, uncertainty before the segments
+    own_f = np.array([md.frequency_hz for md in own])
     shapes = [np.array([m["shape"].get(c, np.nan) for c in FRAME.channels]) for m in modes]
     used: set[int] = set()
-    got_f, got_z, got_mac = [], [], []
+    got_f, got_z, got_mac, got_std, got_model, got_au = [], [], [], [], [], []
     for k, ft in enumerate(FRAME.freq_hz):
         near = [j for j in range(f.size) if j not in used and abs(f[j] / ft - 1) <= 0.05]
         j = max(near, key=lambda j: mac(shapes[j], FRAME.shapes[k]), default=None)
         if j is None:
-            got_f.append(np.nan), got_z.append(np.nan), got_mac.append(np.nan)
+            for got in (got_f, got_z, got_mac, got_std, got_model, got_au):
+                got.append(np.nan)
             continue
         used.add(j)
-        got_f.append(float(f[j])), got_z.append(float(modes[j]["damping_ratio"])), got_mac.append(mac(shapes[j], FRAME.shapes[k]))
+        md = modes[j]
+        got_f.append(float(f[j])), got_z.append(float(md["damping_ratio"])), got_mac.append(mac(shapes[j], FRAME.shapes[k]))
+        got_std.append(float(md["frequency_std_hz"])), got_au.append(float(md["au_frequency_cov"]) * float(f[j]))
+        got_model.append(own[int(np.argmin(np.abs(own_f - f[j])))].frequency_std_hz)
     in_band = [j for j in range(f.size) if 0.9 * FRAME.freq_hz[0] <= f[j] <= 1.1 * FRAME.freq_hz[-1]]
-    return FrameRun(duration_s, seed, got_f, got_z, got_mac, len(modes), len(set(in_band) - used))
+    return FrameRun(duration_s, seed, got_f, got_z, got_mac, got_std, got_model, got_au, len(modes), len(set(in_band) - used))
 
 
 def bench_frame(trials: int, summary: dict, durations_s=(240.0, 60.0)) -> str:
     """The close-mode frame, ``trials`` independent records per length (module docstring)."""
     from bladevib_ros.core.identification import au_cov
 
-    rows = []
+    rows, calib = [], []
     with tempfile.TemporaryDirectory() as tmp:
         for T in durations_s:
             runs = [run_cli(T, 7000 + s, Path(tmp)) for s in range(trials)]
@@ -69,6 +79,14 @@ def bench_frame(trials: int, summary: dict, durations_s=(240.0, 60.0)) -> str:
             Z = np.array([r.damping for r in runs])
             M = np.array([r.mac for r in runs])
             spur = [r.spurious for r in runs]
+            err_hz = F - np.asarray(FRAME.freq_hz)[None, :]
+            for name, std in (("Au's floor alone", np.array([r.au_std_hz for r in runs])),
+                              ("whole record only (Au's floor, model-order scatter)", np.array([r.model_std_hz for r in runs])),
+                              ("reported frequency_std_hz (with the segments)", np.array([r.std_hz for r in runs]))):
+                zs = np.abs(err_hz / std)[np.isfinite(err_hz)]
+                calib.append(f"| {T:g} | {name} | {np.sqrt(np.mean(zs ** 2)):.2f} | {100 * np.mean(zs <= 1):.0f} | "
+                             f"{100 * np.mean(zs <= 2):.0f} | {zs.max():.1f} |")
+                summary.setdefault("frame_calibration", []).append((T, name, float(np.mean(zs <= 2))))
             target = 0.3 if T >= 240 else 0.5
             worst_all, ratios = 0.0, []
             for k, (ft, zt) in enumerate(zip(FRAME.freq_hz, FRAME.damping)):
@@ -98,4 +116,11 @@ def bench_frame(trials: int, summary: dict, durations_s=(240.0, 60.0)) -> str:
             "in that unit. Targets: every mode within 0.3 % from 240 s, "
             "0.5 % from 60 s, at most 2 spurious modes in the band.\n\n"
             "| T (s) | f (Hz) | ζ (%) | found | median |error| (%) | worst |error| (%) | Au c.o.v. (%) | RMS/Au | "
-            "median |ζ error| (% rel.) | min MAC |\n|---|---|---|---|---|---|---|---|---|---|\n" + "\n".join(rows) + "\n")
+            "median |ζ error| (% rel.) | min MAC |\n|---|---|---|---|---|---|---|---|---|---|\n" + "\n".join(rows) + "\n\n"
+            "How far to trust the reported uncertainty: |error| / σ over every mode and record (8 modes × "
+            f"{trials} records per length), σ Au's floor alone, the whole record's own (the larger of Au's floor and the "
+            "model-order scatter: `core.modal.identify`) or the reported `frequency_std_hz` (also at least the spread of "
+            "the record's four segments, each identified alone, over √4: core/modal.py `segment_spread`). A calibrated σ has RMS |error|/σ "
+            "≈ 1, 68 % within 1σ, 95 % within 2σ.\n\n"
+            "| T (s) | σ | RMS |error|/σ | within 1σ (%) | within 2σ (%) | max |error|/σ |\n|---|---|---|---|---|---|\n"
+            + "\n".join(calib) + "\n")

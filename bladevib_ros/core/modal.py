@@ -222,25 +222,29 @@ class SlidingModalIdentifier:
 
 def attach_window_spread(result: ModalResult, windows: list[ModalResult], window_s: float,
                          tol_freq: float = 0.05, mac_min: float = 0.8) -> None:
-    """Uncertainty of the whole-record modes from their spread across windows.
+    """Uncertainty of the whole-record modes from their spread across windows (or segments).
 
     Each whole-record mode is matched in every window (within ``tol_freq``, MAC ≥
-    ``mac_min``); the standard deviation of the matched window frequencies,
-    divided by √(record / window) (the number of independent windows), is a
-    data-driven standard error of the whole-record frequency; the reported
-    ``frequency_cov`` is the larger of it and the model-based value.
+    ``mac_min``); the standard deviation of the matched window frequencies (and damping
+    ratios), divided by √(record / window) (the number of independent windows), is a
+    data-driven standard error of the whole-record value; the reported ``frequency_cov``
+    and ``damping_cov`` (and the ``_std`` fields) are the larger of it and the model-based value.
     """
     n_indep = max(1.0, result.duration_s / window_s)
     for md in result.modes:
-        f = []
+        got = []
         for w in windows:
             best = [x for x in w.modes if abs(x.frequency_hz / md.frequency_hz - 1) <= tol_freq
                     and ssi.mac(x.shape, md.shape) >= mac_min]
             if best:
-                f.append(min(best, key=lambda x: abs(x.frequency_hz - md.frequency_hz)).frequency_hz)
-        if len(f) >= 2:
-            md.window_std_hz = float(np.std(f, ddof=1))
+                got.append(min(best, key=lambda x: abs(x.frequency_hz - md.frequency_hz)))
+        if len(got) >= 2:
+            md.window_std_hz = float(np.std([x.frequency_hz for x in got], ddof=1))
+            z_std = float(np.std([x.damping_ratio for x in got], ddof=1))
             md.frequency_cov = max(md.frequency_cov, md.window_std_hz / md.frequency_hz / math.sqrt(n_indep))
+            md.damping_cov = max(md.damping_cov, z_std / max(md.damping_ratio, 1e-12) / math.sqrt(n_indep))
+            md.frequency_std_hz = md.frequency_cov * md.frequency_hz
+            md.damping_std = md.damping_cov * md.damping_ratio
 
 
 def window_summary(res: ModalResult) -> dict:
@@ -250,26 +254,32 @@ def window_summary(res: ModalResult) -> dict:
                        "frequency_cov": md.frequency_cov, "snr_db": md.snr_db} for md in res.modes]}
 
 
+SEGMENTS = 4  # without windows, a long record is identified again in this many consecutive segments ...
+SEGMENT_MIN_CYCLES = 15.0  # ... when each holds this many cycles of the lowest mode found
+
+
 @dataclass
 class RecordIdentification:
-    """Whole-record modes with the sliding-window history behind their uncertainty."""
+    """Whole-record modes with the sliding-window (or segment) history behind their uncertainty."""
 
     result: ModalResult  # windows summarised in result.windows
     n_failed_windows: int
     window_errors: list[str]
+    n_segments: int = 0  # segments whose spread entered the uncertainty (0: none)
 
 
 def identify_record(t_s, Y, channel_names: list[str], params: ModalParams | None = None, window_s: float = 0.0,
                     hop_s: float = 0.0, baseline: ModalResult | None = None) -> RecordIdentification:
-    """:func:`identify` on the whole record and, with ``window_s``, on every window (hop ``hop_s``).
+    """:func:`identify` on the whole record and, with ``window_s``, on every window (hop ``hop_s``);
+    without, on :data:`SEGMENTS` consecutive segments of a long record.
 
     The windows are those the live ``modal_identifier`` node would analyse over
-    the same samples; their frequency spread sets each whole-record mode's
-    data-driven uncertainty (:func:`attach_window_spread`).
+    the same samples; the windows' or segments' spread sets each whole-record mode's
+    data-driven uncertainty (:func:`attach_window_spread`; segments: :func:`segment_spread`).
     """
     result = identify(t_s, Y, channel_names, params, baseline)
     if not window_s:
-        return RecordIdentification(result, 0, [])
+        return RecordIdentification(result, 0, [], segment_spread(result, t_s, Y, channel_names, params))
     slider = SlidingModalIdentifier(channel_names, params, window_s=window_s, hop_s=hop_s or window_s, baseline=baseline)
     windows, errors = [], []
     for t, y in zip(np.asarray(t_s, float), np.asarray(Y, float)):
@@ -281,6 +291,35 @@ def identify_record(t_s, Y, channel_names: list[str], params: ModalParams | None
     attach_window_spread(result, windows, window_s)
     result.windows = [window_summary(w) for w in windows]
     return RecordIdentification(result, slider.n_failed, errors)
+
+
+def segment_spread(result: ModalResult, t_s, Y, channel_names: list[str], params: ModalParams | None) -> int:
+    """Stability of the whole record's modes over :data:`SEGMENTS` consecutive segments, as their uncertainty.
+
+    Only a record whose segments each hold :data:`SEGMENT_MIN_CYCLES` cycles of its lowest
+    mode is split; each segment is identified alone (a segment that cannot be is left out)
+    and the modes' spread across segments, over √(segments), bounds their uncertainty from
+    below (:func:`attach_window_spread`): Au's floor assumes the model, the segments measure
+    the data. Returns the number of segments used (0: not split); ``result.params["segments"]``.
+    """
+    seg_s = result.duration_s / SEGMENTS
+    if not result.modes or min(md.frequency_hz for md in result.modes) * seg_s < SEGMENT_MIN_CYCLES:
+        return 0
+    t = np.asarray(t_s, float)
+    Y = np.asarray(Y, float)
+    edges = result.t_start_s + seg_s * np.arange(SEGMENTS + 1)
+    segments = []
+    for a, b in zip(edges[:-1], edges[1:]):
+        inside = (t >= a) & (t < b) if b < edges[-1] else (t >= a)
+        try:
+            segments.append(identify(t[inside], Y[inside], channel_names, params))
+        except InputError:
+            continue
+    if len(segments) < 2:
+        return 0
+    attach_window_spread(result, segments, seg_s)
+    result.params["segments"] = len(segments)
+    return len(segments)
 
 
 SETTINGS = (

@@ -131,3 +131,58 @@ def test_while_the_provisional_reference_is_collected_the_memory_measures_alread
     assert memory.first_shift_px == np.median(memory._model_offsets) == memory.reference_px
     collecting = slice(clutter_module.PROVISIONAL_MIN_FRAMES + 10, clutter_module.PROVISIONAL_FRAMES - 1)
     assert np.std(err[collecting]) < 0.97 * np.std(err_model[collecting]), (np.std(err[collecting]), np.std(err_model[collecting]))
+
+
+def _tip_over_sliding_clutter(n_frames: int, seed: int = 3):
+    """A blade tip (level 0.75, 14 px wide, a dark mark on it; edges Φ σ 0.7) hanging into a 32 px template whose
+    centre is its lower right corner, vibrating 3 px along x over clutter (half the contrast of :func:`clutter`)
+    that drifts 0.04 px per frame in x and y (parallax); sensor noise 0.004. Yields (frame, true corner (x, y))."""
+    back = 0.35 + 0.5 * (clutter((128, 128), seed=seed, patches=12) - 0.35)
+    rng = np.random.default_rng(seed)
+    yy, xx = np.mgrid[0:128, 0:128].astype(np.float64)
+    for k in range(n_frames):
+        s = 3.0 * np.sin(2 * np.pi * k / 35)
+        alpha = ndtr((7.0 - np.abs(xx - 57.0 - s)) / 0.7) * ndtr((64.0 - yy) / 0.7)
+        blade = 0.75 - 0.45 * np.exp(-((xx - 57.0 - s) ** 2 + (yy - 56.0) ** 2) / 4.0)
+        frame = alpha * blade + (1 - alpha) * fourier_shift(back, 0.04 * k, 0.04 * k)
+        yield (frame + rng.normal(0.0, 0.004, frame.shape)).astype(np.float32), np.array([64.0 + s, 64.0])
+
+
+def _track_tip(frames, layer: bool):
+    ref = ReferenceTemplate(frames[0][0], *frames[0][1], 32, 32, one_sided=True, blade_layer=layer)
+    xy, err = frames[0][1], []
+    for frame, truth in frames[1:]:
+        r = ref.refine(frame, *xy, 1.0, False, 8, 1e-3)
+        xy = np.array([r.x, r.y])
+        ref.remember(frame, *xy)
+        err.append(xy - truth)
+    return ref, np.array(err)
+
+
+def test_a_blade_tip_over_sliding_clutter_is_fitted_on_the_blade_region_alone():
+    """Both layers in one 2-D template: over the whole of it the fit follows the clutter part of the way; once
+    the blade's region is found (frame 120) it follows the blade. Measured over frames 130-200: RMS 2-D error
+    0.09 px against the whole template's 0.22 px (of the regions that fit as well, a background one moves as one too,
+    but away from the point)."""
+    frames = list(_tip_over_sliding_clutter(200))
+    ref, err = _track_tip(frames, layer=True)
+    whole, err_whole = _track_tip(frames, layer=False)
+    assert ref.layer is None and np.count_nonzero(ref.weight) < 0.8 * ref.weight.size  # a region was chosen
+    assert whole.layer is None and np.count_nonzero(whole.weight) == whole.weight.size
+    late = slice(130, None)
+    rms, rms_whole = (np.sqrt(np.mean(np.sum(e[late] ** 2, axis=1))) for e in (err, err_whole))
+    assert rms < 0.15 and rms < 0.6 * rms_whole, (rms, rms_whole)
+
+
+def test_a_template_that_moves_as_one_keeps_its_weights():
+    """Clutter alone (no blade in front): every candidate region fits no better than the whole template, which
+    keeps its Hann weights; the search ends early (LAYER_EARLY_FRAMES scored frames)."""
+    back = clutter((128, 128), seed=4, patches=12)
+    ref = ReferenceTemplate(back, 64.0, 64.0, 32, 32, one_sided=True)
+    assert ref.layer is not None
+    rng = np.random.default_rng(4)
+    for k in range(1, 2 * clutter_module.LAYER_EARLY_FRAMES + 1):
+        frame = fourier_shift(back, 0.05 * k, -0.03 * k) + rng.normal(0.0, 0.004, back.shape).astype(np.float32)
+        r = ref.refine(frame, 64.0 + 0.05 * k, 64.0 - 0.03 * k, 1.0, False, 8, 1e-3)
+        ref.remember(frame, r.x, r.y)
+    assert ref.layer is None and np.count_nonzero(ref.weight) == ref.weight.size

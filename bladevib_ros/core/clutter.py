@@ -8,6 +8,8 @@ and per frame locates it, fits the edge over it and learns from the frame
 (:meth:`~ClutterMemory.locate`, :meth:`~ClutterMemory.edge_shift`, :meth:`~ClutterMemory.learn`;
 ESM, Benhimane & Malis, IROS 2004). The clutter moves as a translation in the window;
 where the memory does not reach or cannot be located, the edge model measures alone.
+A blade 2-D point (a tip) over clutter is fitted on the blade's region of its template
+(:class:`BladeLayer`).
 """
 from __future__ import annotations
 
@@ -332,3 +334,116 @@ def _shifted(a: np.ndarray, dx: int, dy: int, fill: float) -> np.ndarray:
     src_x, dst_x = slice(max(dx, 0), min(w + dx, w)), slice(max(-dx, 0), min(w - dx, w))
     out[dst_y, dst_x] = a[src_y, src_x]
     return out
+
+
+#: frames in which a blade 2-D point's candidate blade regions are scored (BladeLayer), every LAYER_INTERVAL-th
+LAYER_TRAIN_FRAMES = 60
+LAYER_INTERVAL = 2
+#: ... given up after this many if the best is not below LAYER_EARLY_RATIO of the whole template's misfit (a
+#: template that moves as one: the candidates' fits only cost)
+LAYER_EARLY_FRAMES = 8
+LAYER_EARLY_RATIO = 0.9
+#: a candidate blade region covers at least this share of the (Hann-weighted) template: fewer pixels are a speck
+LAYER_MIN_AREA = 0.15
+#: ... and at most this share: more, and the template is the blade, with nothing to separate
+LAYER_MAX_AREA = 0.75
+#: the best region is used if its median misfit is at most this fraction of the whole template's
+LAYER_MISFIT_RATIO = 0.5
+#: regions whose fits stay within this factor of the nearest one's RMS distance from the tracked position move with
+#: the point (the whole template's own pull towards the background is in every such distance)
+LAYER_NEAR_RATIO = 2.0
+#: templates larger than this on a side are objects, not blade points (and the candidates' fits cost their area)
+LAYER_MAX_SIZE_PX = 64
+
+
+class BladeLayer:
+    """The blade's part of a 2-D blade template in front of a background that moves on its own (a blade tip over
+    a distant backdrop), found by which part of the template moves as one.
+
+    The template is ``c B + (1 − c) G``: the blade ``B`` with its coverage ``c``, moving with the point, over the
+    background ``G``, moving as the camera sees something farther away (parallax). A fit over the whole template
+    is pulled towards the background's motion. The region where the blade covers the pixels (``c > ½``: one side
+    of a grey level between the blade's and the background's) moves with the point alone, and weighted on its
+    own (Hann × region) it fits each frame as well as the noise allows, where a region holding both layers
+    cannot. The blade's level is not known, so the candidates are the connected regions on either side of a few
+    grey levels, holes filled (marks on the blade), of :data:`LAYER_MIN_AREA` to :data:`LAYER_MAX_AREA` of the
+    template, not an edge (both eigenvalues of their Hessian ≥ ``edge_ratio`` × the larger). Each is fitted on
+    its own (translation, from the tracked position) in :data:`LAYER_TRAIN_FRAMES` frames, every
+    :data:`LAYER_INTERVAL`-th after the first (the layers slide slowly); its misfit is the weighted mean square
+    residual after gain and offset (:func:`_residuals`). A region of the background moves as one too, but not
+    with the point: of the regions whose median misfit is at most :data:`LAYER_MISFIT_RATIO` of the whole
+    template's (at the tracked position), those whose fits stay nearest the tracked position (RMS, within
+    :data:`LAYER_NEAR_RATIO` of the nearest) move with the point, and the blade's is the best fitting of them;
+    if there is none, or if after :data:`LAYER_EARLY_FRAMES` it is not below
+    :data:`LAYER_EARLY_RATIO` of it, the template keeps its weights.
+    """
+
+    def __init__(self, raw: np.ndarray, hann: np.ndarray, edge_ratio: float = 0.1,
+                 levels: tuple[float, ...] = (0.2, 0.3, 0.4, 0.5, 0.6, 0.7, 0.8)):
+        from scipy import ndimage
+
+        t = np.asarray(raw, np.float64)
+        self.template = t
+        self.hann = np.asarray(hann, np.float64)
+        lo, hi = np.percentile(t, [5, 95])
+        gy, gx = np.gradient(t)
+        regions: list[np.ndarray] = []
+        for q in levels:
+            for side in (t > lo + q * (hi - lo), t < lo + q * (hi - lo)):
+                labels, n = ndimage.label(side)
+                for k in range(1, n + 1):
+                    region = ndimage.binary_fill_holes(labels == k)
+                    share = float((self.hann * region).sum() / self.hann.sum())
+                    if (LAYER_MIN_AREA <= share <= LAYER_MAX_AREA and _conditioned(self.hann * region, gx, gy, edge_ratio)
+                            and not any(np.array_equal(region, r) for r in regions)):
+                        regions.append(region)
+        self.weights = [(self.hann * r).astype(np.float32) for r in regions]
+        self._misfit: list[np.ndarray] = []  # per frame: the whole template's, then each region's
+        self._gap2 = np.zeros(len(self.weights))  # each region's squared distance from the tracked position, summed
+        self._frames = 0
+
+    def due(self) -> bool:
+        """Whether this frame (one call per frame) is one to score."""
+        self._frames += 1
+        return self._frames % LAYER_INTERVAL == 0
+
+    def observe(self, whole: np.ndarray, patches: list[np.ndarray], gaps_px: np.ndarray) -> tuple[bool, int | None]:
+        """Score one frame: ``whole``, the patch at the tracked position, ``patches``, each region's patch at its own
+        fit, ``gaps_px`` (k, 2), each fit's position minus the tracked one. ``(done, index)``: done after
+        :data:`LAYER_TRAIN_FRAMES` frames, with the index of the blade's region in :attr:`weights` (None: keep the
+        whole template)."""
+        if not (np.isfinite(whole).all() and all(np.isfinite(p).all() for p in patches) and np.isfinite(gaps_px).all()):
+            return False, None
+        self._gap2 += np.sum(np.square(gaps_px), axis=1)
+        self._misfit.append(np.array([_residuals(whole, self.template, self.hann)]
+                                     + [_residuals(p, self.template, w) for p, w in zip(patches, self.weights)]))
+        n = len(self._misfit)
+        if n not in (LAYER_EARLY_FRAMES, LAYER_TRAIN_FRAMES):
+            return False, None
+        misfit = np.median(np.array(self._misfit), axis=0)
+        best = int(np.argmin(misfit[1:]))
+        if n == LAYER_EARLY_FRAMES:
+            return (True, None) if misfit[1 + best] > LAYER_EARLY_RATIO * misfit[0] else (False, None)
+        fits = np.flatnonzero(misfit[1:] <= LAYER_MISFIT_RATIO * misfit[0])
+        if not fits.size:
+            return True, None
+        gap = np.sqrt(self._gap2[fits])
+        near = fits[gap <= LAYER_NEAR_RATIO * gap.min()]
+        return True, int(near[np.argmin(misfit[1 + near])])
+
+
+def _conditioned(w: np.ndarray, gx: np.ndarray, gy: np.ndarray, edge_ratio: float) -> bool:
+    """Both eigenvalues of the weighted gradient Hessian ``Σ w ∇t ∇tᵀ`` at least ``edge_ratio`` times the larger."""
+    ev = np.linalg.eigvalsh(np.array([[np.sum(w * gx * gx), np.sum(w * gx * gy)],
+                                      [np.sum(w * gx * gy), np.sum(w * gy * gy)]]))
+    return bool(ev[1] > 0 and ev[0] >= edge_ratio * ev[1])
+
+
+def _residuals(p: np.ndarray, t: np.ndarray, w: np.ndarray) -> float:
+    """Weighted mean square residual (grey²) of patch ``p`` against ``a t + b`` (``a, b`` fitted) under weight ``w``:
+    ``var_w(p) (1 − NCC_w²)``."""
+    p, w = np.asarray(p, np.float64), np.asarray(w, np.float64)
+    sw = float(w.sum())
+    cp, ct = p - float(np.sum(w * p)) / sw, t - float(np.sum(w * t)) / sw
+    spt, spp, stt = float(np.sum(w * cp * ct)), float(np.sum(w * cp * cp)), float(np.sum(w * ct * ct))
+    return (spp - spt * spt / max(stt, 1e-300)) / sw

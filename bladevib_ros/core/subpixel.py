@@ -12,6 +12,7 @@ blade edge in front of clutter by :class:`OneSidedEdge` on its uniform side
 from __future__ import annotations
 
 from dataclasses import dataclass, replace
+import copy
 import math
 
 import cv2
@@ -19,7 +20,7 @@ import numpy as np
 from scipy import ndimage
 from scipy.signal import windows
 
-from bladevib_ros.core.clutter import ClutterFix, ClutterMemory
+from bladevib_ros.core.clutter import LAYER_MAX_SIZE_PX, BladeLayer, ClutterFix, ClutterMemory
 from bladevib_ros.core.edge_side import OneSidedEdge, side_mask, uniform_side
 from bladevib_ros.core.features import gradient
 from bladevib_ros.core.interpolation import crop_replicate, sample_patch
@@ -184,9 +185,10 @@ class ReferenceTemplate:
 
     def __init__(self, img: np.ndarray, x: float, y: float, w: int, h: int, edge_ratio: float = 0.1,
                  one_sided: bool = False, side_band_px: float = 3.0, edge_along_taper: float = 0.25,
-                 clutter_memory: bool = True):
+                 clutter_memory: bool = True, blade_layer: bool = True):
         """``edge_along_taper``: the window of a plain edge along it (:func:`edge_window`; 1 = Hann);
-        ``clutter_memory``: a one-sided edge remembers the clutter beyond it (:class:`ClutterMemory`)."""
+        ``clutter_memory``: a one-sided edge remembers the clutter beyond it (:class:`ClutterMemory`);
+        ``blade_layer``: a blade 2-D point over clutter is weighted on the blade's region (:class:`BladeLayer`)."""
         self.w, self.h = int(w), int(h)
         self.x0, self.y0 = float(x), float(y)
         raw = sample_patch(img, x, y, self.w, self.h)
@@ -198,6 +200,8 @@ class ReferenceTemplate:
         self.clutter: ClutterMemory | None = None  # a one-sided edge's remembered background
         self._clutter_fix: ClutterFix | None = None  # ... where the last refinement found it
         self._far_watch = False
+        self.layer: BladeLayer | None = None  # a blade 2-D point over clutter: its blade region, while it is sought
+        self._layers: list[ReferenceTemplate] = []  # ... the candidates, each weighted on its region
         self._rigid: ReferenceTemplate | None = None  # a one-sided edge's plain edge LK while its far side is rigid
         self._model_offset = (0.0, 0.0)  # ... and the model's position from its result in the last refinement
         self._rigid_frames, self._rigid_gap_px = 0, 0.0  # ... the frames both ran, their difference (_rigid_agrees)
@@ -251,6 +255,10 @@ class ReferenceTemplate:
             # a blade's 2-D point (one_sided: a tip over clutter) only translates and scales: with the rotation free
             # too, the clutter beside the blade pulled dev_illumination_clutter P1 1.1 px off (0.24 without)
             self._solve_t, self._solve_ts = _textured_solves(hess, rotation=not one_sided)
+            if one_sided and blade_layer and max(self.w, self.h) <= LAYER_MAX_SIZE_PX:
+                layer = BladeLayer(raw, hann, edge_ratio)
+                self._layers = [self._weighted(weight) for weight in layer.weights]
+                self.layer = layer if self._layers else None
 
     def _set_weight(self, raw: np.ndarray, weight: np.ndarray) -> np.ndarray:
         """The normalised template, the Gauss–Newton terms under ``weight``; returns the (4, 4) Hessian."""
@@ -478,10 +486,30 @@ class ReferenceTemplate:
         return px, py, it, converged, patch, quality
 
     def remember(self, img: np.ndarray, x: float, y: float, scale: float = 1.0) -> None:
-        """A one-sided edge's clutter: learnt from ``img`` with the point at its final ``x, y``, where the last
-        :meth:`refine` located it (:meth:`ClutterMemory.learn`)."""
+        """Learn from ``img`` with the point at its final ``x, y``: a one-sided edge's clutter, where the last
+        :meth:`refine` located it (:meth:`ClutterMemory.learn`); a blade 2-D point's candidate blade regions, each
+        fitted from there (:class:`BladeLayer`), until one is chosen or none."""
         if self.clutter is not None:
             self.clutter.learn(img, x + self._model_offset[0], y + self._model_offset[1], scale, self._clutter_fix)
+        if self.layer is not None and self.layer.due():
+            fits = [ref.refine(img, x, y, scale, False, 8, 1e-3) for ref in self._layers]
+            done, best = self.layer.observe(sample_patch(img, x, y, self.w, self.h, scale, np.float64),
+                                            [sample_patch(img, r.x, r.y, self.w, self.h, scale, np.float64) for r in fits],
+                                            np.array([(r.x - x, r.y - y) for r in fits]).reshape(-1, 2))
+            if best is not None:
+                chosen = self._layers[best]
+                self.weight, self._solve_t, self._solve_ts = chosen.weight, chosen._solve_t, chosen._solve_ts
+                self._set_weight(self.raw, self.weight)
+            if done:
+                self.layer, self._layers = None, []
+
+    def _weighted(self, weight: np.ndarray) -> ReferenceTemplate:
+        """A copy of this 2-D template under ``weight`` (translation and scale; a blade region, :class:`BladeLayer`)."""
+        ref = copy.copy(self)
+        ref.weight = weight
+        ref._solve_t, ref._solve_ts = _textured_solves(ref._set_weight(self.raw, weight), rotation=False)
+        ref.layer, ref._layers = None, []
+        return ref
 
     def _watch_far_side(self, patch: np.ndarray) -> bool:
         """Switch the edge model to the background slope (``ramp``) once the far side has moved; True if it did.

@@ -62,7 +62,7 @@ def fit_decay(t_s: np.ndarray, Y: np.ndarray, freq0_hz: np.ndarray, damping0: np
         groups.setdefault(np.packbits(ok[:, c]).tobytes(), []).append(c)
     groups_idx = [(ok[:, cols[0]], cols) for cols in groups.values()]
 
-    def parts(theta):
+    def parts(theta, with_jacobian=True):
         sigma, omega = theta[:K], theta[K:]
         res, jac, coefs = [], [], {}
         for rows, cols in groups_idx:
@@ -72,6 +72,9 @@ def fit_decay(t_s: np.ndarray, Y: np.ndarray, freq0_hz: np.ndarray, damping0: np
             Yc = Y[np.ix_(rows, cols)]
             A = np.linalg.solve(Rr, Q.T @ Yc)  # [2K+1, len(cols)]
             r = Yc - Phi @ A
+            if not with_jacobian:
+                res += [r[:, c_i] for c_i in range(len(cols))]
+                continue
             e = np.exp(-np.outer(tt, _floor(sigma, tt)))
             cw, sw = np.cos(np.outer(tt, omega)), np.sin(np.outer(tt, omega))
             a, b = A[1:K + 1], A[K + 1:]  # [K, cols]
@@ -83,7 +86,7 @@ def fit_decay(t_s: np.ndarray, Y: np.ndarray, freq0_hz: np.ndarray, damping0: np
                 jac.append(-(D - Q @ (Q.T @ D)))  # Kaufman: residual Jacobian -(I - P) dΦ a
                 res.append(r[:, c_i])
                 coefs[c] = A[:, c_i]
-        return np.concatenate(res), np.concatenate(jac, axis=0), coefs
+        return np.concatenate(res), (np.concatenate(jac, axis=0) if jac else None), coefs
 
     cache: dict = {}
 
@@ -108,7 +111,7 @@ def fit_decay(t_s: np.ndarray, Y: np.ndarray, freq0_hz: np.ndarray, damping0: np
 
     Yd = np.where(ok, Y - np.nanmean(Y, axis=0), 0.0)
     energy = max(float(np.sum(Yd ** 2)), 1e-300)
-    if gate is not None and not gate(unstack(parts(theta0)[0])):
+    if gate is not None and not gate(unstack(parts(theta0, with_jacobian=False)[0])):
         return None
     sol = least_squares(fun, theta0, jac=jac, method="lm", max_nfev=max_nfev, x_scale=np.abs(theta0) + 1e-3)
     r, J, coefs = parts(sol.x)

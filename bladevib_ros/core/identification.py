@@ -61,10 +61,11 @@ def _alias_test(t_s: np.ndarray, q: np.ndarray, freq_hz: float, damping: float, 
     ok = np.isfinite(q)
     t, q = t_s[ok], q[ok] - np.mean(q[ok])
     hw = max(2 * damping * freq_hz, 3.0 / (t[-1] - t[0]))
-    offsets = np.linspace(-hw, hw, 9)
+    # e^{-2πi(f+o)t} = e^{-2πi o t} e^{-2πi f t}: the offsets' phasors (times q) once for every candidate
+    shifted = np.exp(-2j * np.pi * np.outer(np.linspace(-hw, hw, 9), t)) * q
 
     def band_power(f):
-        return float(np.sum(np.abs(np.exp(-2j * np.pi * np.outer(f + offsets, t)) @ q) ** 2))
+        return float(np.sum(np.abs(shifted @ np.exp(-2j * np.pi * f * t)) ** 2))
 
     p0 = band_power(freq_hz)
     power = {c: band_power(c) for c in candidates}
@@ -405,7 +406,7 @@ def _whittle_refine(Yu: np.ndarray, fs_hz: float, freq: np.ndarray, zeta: np.nda
         near = np.argsort(np.abs(freq - freq[k]), kind="stable")[:Phi.shape[1]]
         q = Z @ np.linalg.pinv(Phi[near])[:, 0]  # near[0] is k itself (every mode, or one channel: q = y)
         w = spectral.whittle_sdof(q, fs_hz, freq[k], zeta[k])
-        tilted = spectral.whittle_sdof(q, fs_hz, freq[k], zeta[k], slope=True)
+        tilted = spectral.whittle_sdof(q, fs_hz, freq[k], zeta[k], slope=True, start=w)
         if tilted.success and 2 * (w.nll - tilted.nll) > WHITTLE_SLOPE_LRT:
             w = tilted
         if w.success and abs(w.freq_hz - freq[k]) <= 2 * zeta[k] * freq[k]:

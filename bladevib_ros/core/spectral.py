@@ -9,7 +9,7 @@ and damping come from SSI-cov (core/ssi.py), which resolves beyond the bin width
 """
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 from scipy.ndimage import percentile_filter
@@ -21,6 +21,7 @@ class Spectrum:
     freq_hz: np.ndarray  # [nf]
     G: np.ndarray  # [nf, m, m] one-sided cross-spectral density, unit²/Hz
     n_segments: int  # segments averaged (those without missing samples)
+    svd: tuple[np.ndarray, np.ndarray] | None = field(default=None, repr=False, compare=False)  # fdd()'s, once
 
 
 @dataclass
@@ -81,9 +82,11 @@ def welch_csd(Y: np.ndarray, fs_hz: float, nperseg: int, overlap: float = 0.5,
 
 
 def fdd(spec: Spectrum) -> tuple[np.ndarray, np.ndarray]:
-    """First singular value ``s1[nf]`` and vector ``u1[nf, m]`` of G at each frequency."""
-    U, S, _ = np.linalg.svd(spec.G, hermitian=True)
-    return S[:, 0], U[:, :, 0]
+    """First singular value ``s1[nf]`` and vector ``u1[nf, m]`` of G at each frequency (computed once per spectrum)."""
+    if spec.svd is None:
+        U, S, _ = np.linalg.svd(spec.G, hermitian=True)
+        spec.svd = (S[:, 0], U[:, :, 0])
+    return spec.svd
 
 
 def noise_floor(s1: np.ndarray, width_bins: int) -> np.ndarray:
@@ -151,10 +154,12 @@ class WhittleFit:
     success: bool
     nll: float = float("inf")  # negative Whittle log-likelihood at the optimum
     slope: float = 0.0  # fitted γ
+    x: np.ndarray | None = field(default=None, repr=False)  # the optimiser's parameters (a start for a refit)
 
 
 def whittle_sdof(q: np.ndarray, fs_hz: float, freq0_hz: float, damping0: float,
-                 half_band: float = 6.0, min_bins: int = 8, slope: bool = False) -> WhittleFit:
+                 half_band: float = 6.0, min_bins: int = 8, slope: bool = False,
+                 start: WhittleFit | None = None) -> WhittleFit:
     """Single-mode maximum-likelihood fit of the periodogram of a modal coordinate ``q``.
 
     In the band ``f0 (1 ± half_band·ζ0)`` (at least ``min_bins`` bins a side) the
@@ -166,6 +171,8 @@ def whittle_sdof(q: np.ndarray, fs_hz: float, freq0_hz: float, damping0: float,
     power law ``(f/f0)^γ`` (``slope``; γ = 0 otherwise) takes up what is not a
     white-force displacement: acceleration or velocity channels (γ = 4, 2) and
     coloured forcing; without it the fitted frequency leans toward the rising side.
+    ``start``: a fit of the same ``q``, ``freq0_hz`` and ``damping0`` (without γ) to start
+    from, which saves most of the iterations of the fit with γ.
     Missing samples must be filled beforehand (zero after de-meaning).
     """
     from scipy.optimize import minimize
@@ -203,10 +210,10 @@ def whittle_sdof(q: np.ndarray, fs_hz: float, freq0_hz: float, damping0: float,
         return float(np.sum(np.log(S) + Pb / S)), grad
 
     dz0 = max(damping0, 1e-4)
-    v0 = np.array([0.0, np.log(dz0), np.log(s0), np.log(se), 0.0])
+    v0 = np.array([0.0, np.log(dz0), np.log(s0), np.log(se), 0.0]) if start is None or start.x is None else start.x
     bounds = [(None, None)] * 4 + [(-8.0, 8.0) if slope else (0.0, 0.0)]
     res = minimize(nll, v0, jac=True, method="L-BFGS-B", bounds=bounds,
                    options={"maxiter": 300, "ftol": 1e-12, "gtol": 1e-9})
     fn, z = w0 * (1 + dz0 * res.x[0]), float(np.exp(res.x[1]))
     inside = abs(fn - freq0_hz) <= hw and 1e-4 < z < 0.3
-    return WhittleFit(float(fn), z, int(fb.size), bool(res.success and inside), float(res.fun), float(res.x[4]))
+    return WhittleFit(float(fn), z, int(fb.size), bool(res.success and inside), float(res.fun), float(res.x[4]), res.x)

@@ -53,6 +53,15 @@ def _onset_spectrum(Y: np.ndarray, start: int, weights: np.ndarray) -> np.ndarra
     return np.fft.rfft(_detrended(Y[start:start + weights.size]) * weights[:, None], axis=0)
 
 
+def _onset_spectra(Y: np.ndarray, starts, weights: np.ndarray) -> np.ndarray:
+    """:func:`_onset_spectrum` at every onset of ``starts`` at once, ``X[s, f, m]``; ``Y`` finite."""
+    segs = np.lib.stride_tricks.sliding_window_view(Y, weights.size, axis=0)[np.asarray(starts, int)]  # [s, m, size]
+    x = np.arange(weights.size) - (weights.size - 1) / 2
+    Z = segs - segs.mean(axis=2, keepdims=True)
+    Z = Z - ((Z @ x) / (x @ x))[..., None] * x
+    return np.fft.rfft(Z * weights, axis=2).transpose(0, 2, 1)
+
+
 def _onset_power(Y: np.ndarray, start: int, weights: np.ndarray) -> np.ndarray:
     """Channel-summed power of :func:`_onset_spectrum`."""
     return np.sum(np.abs(_onset_spectrum(Y, start, weights)) ** 2, axis=1)
@@ -71,7 +80,7 @@ def _decaying(Y: np.ndarray, fs_hz: float, length: int, freq_min_hz: float, freq
 def _onset_peaks(Y: np.ndarray, fs_hz: float, tau_s: float, length: int, freq_min_hz: float, freq_max_hz: float,
                  known_hz: list[float]) -> list[tuple[float, float, float, np.ndarray]]:
     """(frequency, power ratio, false-alarm probability, shape at the onset) of the onset peaks for
-    weights ``e^{-t/τ}``."""
+    weights ``e^{-t/τ}``; ``Y`` finite."""
     n = Y.shape[0]
     out = []
     size = int(min(length, math.ceil(KERNEL_TIME_CONSTANTS * tau_s * fs_hz)))
@@ -87,7 +96,7 @@ def _onset_peaks(Y: np.ndarray, fs_hz: float, tau_s: float, length: int, freq_mi
     band = (freq >= freq_min_hz) & (freq <= freq_max_hz)
     freq = freq[band]
     width = max(9, freq.size // 8) | 1  # running median over an eighth of the band
-    X = np.stack([_onset_spectrum(Y, s, w)[band] for s in (0, *starts)])  # [onset, f, m]
+    X = _onset_spectra(Y, (0, *starts), w)[:, band]  # [onset, f, m]
     E = np.sum(np.abs(X) ** 2, axis=2)  # the floor from inside the band only (not the filtered-out edge)
     R = E / np.maximum(percentile_filter(E, 50, size=(1, width), mode="nearest"), 1e-300)
     X0, r0, null = X[0], R[0], R[1:]

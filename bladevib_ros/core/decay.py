@@ -75,15 +75,16 @@ def fit_decay(t_s: np.ndarray, Y: np.ndarray, freq0_hz: np.ndarray, damping0: np
             if not with_jacobian:
                 res += [r[:, c_i] for c_i in range(len(cols))]
                 continue
-            e = np.exp(-np.outer(tt, _floor(sigma, tt)))
-            cw, sw = np.cos(np.outer(tt, omega)), np.sin(np.outer(tt, omega))
+            te = tt[:, None] * np.exp(-np.outer(tt, _floor(sigma, tt)))  # [n, K]
+            cw, sw = te * np.cos(np.outer(tt, omega)), te * np.sin(np.outer(tt, omega))
             a, b = A[1:K + 1], A[K + 1:]  # [K, cols]
-            # d(Phi A)/dσ_k = -t e (a cos + b sin);  d/dω_k = t e (-a sin + b cos)
+            # d(Phi A)/dσ_k = -t e (a cos + b sin);  d/dω_k = t e (-a sin + b cos); every column at once
+            D = np.concatenate([-(cw[:, :, None] * a + sw[:, :, None] * b),
+                                -sw[:, :, None] * a + cw[:, :, None] * b], axis=1)  # [n, 2K, cols]
+            Dm = D.reshape(tt.size, -1)
+            PD = (Dm - Q @ (Q.T @ Dm)).reshape(D.shape)  # Kaufman: residual Jacobian -(I - P) dΦ a
             for c_i, c in enumerate(cols):
-                dS = -(tt[:, None] * e) * (cw * a[:, c_i] + sw * b[:, c_i])
-                dW = (tt[:, None] * e) * (-sw * a[:, c_i] + cw * b[:, c_i])
-                D = np.concatenate([dS, dW], axis=1)
-                jac.append(-(D - Q @ (Q.T @ D)))  # Kaufman: residual Jacobian -(I - P) dΦ a
+                jac.append(-PD[:, :, c_i])
                 res.append(r[:, c_i])
                 coefs[c] = A[:, c_i]
         return np.concatenate(res), (np.concatenate(jac, axis=0) if jac else None), coefs

@@ -75,8 +75,7 @@ def fit_decay(t_s: np.ndarray, Y: np.ndarray, freq0_hz: np.ndarray, damping0: np
             if not with_jacobian:
                 res += [r[:, c_i] for c_i in range(len(cols))]
                 continue
-            te = tt[:, None] * np.exp(-np.outer(tt, _floor(sigma, tt)))  # [n, K]
-            cw, sw = te * np.cos(np.outer(tt, omega)), te * np.sin(np.outer(tt, omega))
+            cw, sw = tt[:, None] * Phi[:, 1:K + 1], tt[:, None] * Phi[:, K + 1:]  # t e cos ωt, t e sin ωt
             a, b = A[1:K + 1], A[K + 1:]  # [K, cols]
             # d(Phi A)/dσ_k = -t e (a cos + b sin);  d/dω_k = t e (-a sin + b cos); every column at once
             D = np.concatenate([-(cw[:, :, None] * a + sw[:, :, None] * b),

@@ -7,7 +7,7 @@ from rosbags.typesys.stores.ros2_jazzy import std_msgs__msg__String as String
 from bladevib_ros.core.tracker import TrackerParams
 from bladevib_ros.core.types import DisplacementFrame, TrackFrame
 from bladevib_ros.io.bag import TYPESTORE, open_writer
-from bladevib_ros.io.points import PointsError, change_text, parse_points, recorded_changes
+from bladevib_ros.io.points import PointsError, change_text, parse_change, parse_points, recorded_changes
 from bladevib_ros.points_replay import SwitchingTracker, _padded_displacement, _padded_tracks
 
 from tracker_data import fork_frame, fourier_shift
@@ -70,21 +70,33 @@ def test_padding_to_the_last_set():
 @pytest.mark.slow  # a lockstep console run of the demo with --record, then analyze: 1-3 min on the loaded machine
 @pytest.mark.ros
 def test_analyze_of_a_recorded_console_run_gives_the_live_displacements(tmp_path):
-    """Issue target: a point added and one moved at run time; analyze of the recorded inputs within 1e-6 mm of live."""
+    """Issue target: a point added and one moved at run time; analyze of the recorded inputs within 1e-6 mm of live.
+
+    The console's ``lead_s`` is 0: each click asks for the newest frame the console has seen, which the
+    tracker has already tracked, so it takes the change at a later image (as a click does on a loaded
+    machine) and the recorded changes must say which."""
     import subprocess
     import sys
     import time
     from pathlib import Path
 
-    from bladevib_ros.bench.console import _address, click, compare_analyze, midpoints, records, session_inputs, state
+    import yaml
 
-    demo = Path(__file__).resolve().parents[1] / "bags" / "demo"
-    params = Path(__file__).resolve().parents[1] / "config" / "graph.yaml"
+    from bladevib_ros.bench.console import _address, click, compare_analyze, midpoints, records, session_inputs, state
+    from bladevib_ros.io.bag import SessionBag
+
+    root = Path(__file__).resolve().parents[1]
+    demo = root / "bags" / "demo"
+    params = root / "config" / "graph.yaml"
+    late_clicks = tmp_path / "graph.yaml"
+    late_clicks.write_text(yaml.safe_dump({**yaml.safe_load(params.read_text()),
+                                           "/**/console": {"ros__parameters": {"lead_s": 0.0}}}))
     live = tmp_path / "live"
     out = tmp_path / "console.txt"
     with out.open("w") as log:
         proc = subprocess.Popen([sys.executable, "-m", "bladevib_ros.cli", "console", str(demo), "--rate", "0",
-                                 "--record", str(live), "--duration", "300"], stdout=log, stderr=subprocess.STDOUT)
+                                 "--params", str(late_clicks), "--record", str(live), "--duration", "300"],
+                                stdout=log, stderr=subprocess.STDOUT)
         try:
             url = _address(out, proc)
             while len(state(url)["samples"]) < 30 and proc.poll() is None:
@@ -99,7 +111,13 @@ def test_analyze_of_a_recorded_console_run_gives_the_live_displacements(tmp_path
             assert proc.wait(300) == 0
         finally:
             proc.kill()
-    result = compare_analyze(records(live, "/displacement"), session_inputs(live, tmp_path / "inputs", demo), params)
+    with SessionBag(live) as bag:
+        asked = sorted(parse_change(bag.deserialize(raw, c.msgtype).data).from_stamp_ns
+                       for _, _, raw, c in bag.messages(["/bladevib/points"]))
+    taken = [c.from_stamp_ns for c in recorded_changes(live)]
+    displacement = records(live, "/displacement")
+    assert len(asked) == len(taken) == 2 and all(t > a for a, t in zip(asked, taken)) and set(taken) <= set(displacement)
+    result = compare_analyze(displacement, session_inputs(live, tmp_path / "inputs", demo), params)
     assert added == "P6" and result["changes"] == 2
     assert result["common"] == result["live"] > 100 and result["valid_differs"] == 0
     assert result["max_diff_mm"] <= 1e-6, result

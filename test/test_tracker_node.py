@@ -119,3 +119,32 @@ def test_tracks_message_carries_the_edge_normals_and_reads_clouds_without_them()
     old["id"], old["x"], old["valid"] = [0, 1], [1.0, 2.0], [1, 1]
     got = msg_to_tracks(_cloud(Header(), old))
     assert got.edge_normal is None and got.x.tolist() == [1.0, 2.0]
+
+
+def test_a_points_change_that_comes_late_is_taken_at_a_later_image_and_published_as_taken(ros_context, tmp_path):
+    """The click asked for an image the tracker had already tracked: it takes the change at a later image (its next
+    one, or the one after when the message is still on its way) and says which on /bladevib/points_applied."""
+    from std_msgs.msg import String
+
+    from bladevib_ros.io.points import load_points
+    from bladevib_ros.nodes.messages import msg_to_tracks, stamp_ns_of
+    from bladevib_ros.nodes.points_topic import APPLIED_TOPIC, PUBLISHER_QOS, SUBSCRIBER_QOS, TOPIC, change_text, parse_change
+
+    img = fork_frame()
+    h = Harness(ros_context, _points_file(tmp_path / "points.yaml", KNOBS[:1]))
+    try:
+        applied = []
+        h.peer.create_subscription(String, APPLIED_TOPIC, lambda m: applied.append(parse_change(m.data)), SUBSCRIBER_QOS)
+        ask = h.peer.create_publisher(String, TOPIC, PUBLISHER_QOS)
+        h.spin_until(lambda: ask.get_subscription_count() and h.peer.count_publishers(APPLIED_TOPIC))
+        h.send(img, 20.0)
+        h.send(fourier_shift(img, 0.5, 0.0), 20.1)
+        two = load_points(_points_file(tmp_path / "two.yaml", KNOBS))
+        ask.publish(String(data=change_text(two, 20_000_000_000)))  # the first image: already tracked
+        sent = [h.send(fourier_shift(img, 0.5 + 0.1 * k, 0.0), 20.2 + 0.1 * k) for k in range(5)]
+        h.spin_until(lambda: applied)
+        switched = next(stamp_ns_of(m.header) for m in sent if len(msg_to_tracks(m).x) == 2)
+        assert [(c.from_stamp_ns, c.points.ids) for c in applied] == [(switched, ["P1", "P2"])]
+        h.spin_until(lambda: h.values().get("points_late") == "1")
+    finally:
+        h.close()

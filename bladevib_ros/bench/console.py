@@ -29,7 +29,7 @@ from bladevib_ros.bench.machine import fmt
 
 SCENE = "ideal"
 DURATION_S = 10.0
-INPUT_PREFIXES = ("/camera/image_raw", "/camera/camera_info", "/bladevib/points")  # telemetry: the session's tlog
+CAMERA_PREFIXES = ("/camera/image_raw", "/camera/camera_info")  # telemetry: the session's tlog
 SAMPLE_S = 0.25
 
 
@@ -188,19 +188,28 @@ def click_latencies(bag: Path, params: Path, workdir: Path, n_clicks: int) -> tu
 
 
 def session_inputs(recorded: Path, out: Path, session: Path) -> Path:
-    """A bag of the recorded session's camera topics and ``/bladevib/points``, with the session's points.yaml and
-    telemetry.tlog: the inputs of the live run, replayable like the original."""
+    """A bag of the recorded session's camera topics and its points changes as the tracker took them
+    (:func:`~bladevib_ros.io.points.recorded_changes`), with the session's points.yaml and telemetry.tlog: the
+    inputs of the live run, replayable like the original. The changes go on ``/bladevib/points`` right after
+    the first camera message, so a replay's tracker has them before the image each is stamped for."""
     from rosbags.highlevel import AnyReader
+    from rosbags.typesys.stores.ros2_jazzy import std_msgs__msg__String as String
 
     from bladevib_ros.io.bag import TYPESTORE, open_writer
+    from bladevib_ros.io.points import POINTS_TOPIC, change_text, recorded_changes
 
+    changes = recorded_changes(recorded)
     writer = open_writer(out)
     try:
         with AnyReader([recorded], default_typestore=TYPESTORE) as reader:
-            keep = [c for c in reader.connections if c.topic.startswith(INPUT_PREFIXES)]
+            keep = [c for c in reader.connections if c.topic.startswith(CAMERA_PREFIXES)]
             conns = {c.id: writer.add_connection(c.topic, c.msgtype, typestore=TYPESTORE) for c in keep}
-            for conn, t_ns, raw in reader.messages(connections=keep):
+            points = writer.add_connection(POINTS_TOPIC, "std_msgs/msg/String", typestore=TYPESTORE) if changes else None
+            for k, (conn, t_ns, raw) in enumerate(reader.messages(connections=keep)):
                 writer.write(conns[conn.id], t_ns, raw)
+                for change in changes if k == 0 else ():
+                    text = change_text(change.points, change.from_stamp_ns, change.moved)
+                    writer.write(points, t_ns, TYPESTORE.serialize_cdr(String(data=text), "std_msgs/msg/String"))
     finally:
         writer.close()
     for name in ("points.yaml", "telemetry.tlog"):
@@ -346,14 +355,15 @@ def report(graph: list[tuple[float, float]], console: list[tuple[float, float]],
         "the frames already on their way keep the old points and a replay switches at the same frame); the console "
         "takes the tapped topics and the page gets updates every 0.1 s.\n\n"
         "**Replay of the recorded points** (console in lockstep with `--record`; a point added, then one moved; the recorded camera "
-        "topics and `/bladevib/points` with the session's `telemetry.tlog` replayed through the console again): "
+        "topics and the changes as the tracker took them (`/bladevib/points_applied`) with the session's "
+        "`telemetry.tlog` replayed through the console again): "
         f"{replay['common']} of {replay['live']} live / {replay['replay']} replayed `displacement` stamps in common, "
         f"{replay['same_layout']} with the same points and validity, {replay['with_new_point']} with the added point "
         f"({replay['points']} blade points); largest difference **{replay['max_diff_mm']:.3g} mm** (target ≤ 1e-6 mm); "
         f"tracks: largest difference {replay['max_track_diff_px']:.3g} px; the added point from frame {replay['switch']} on, "
         f"first frame whose displacement differs: {replay['first_differing']}.\n\n"
         f"**`bladevib analyze` of the same inputs** (`points_replay.analyze_with_changes`: the recorded changes applied "
-        f"at their stamps, each stretch drift-compensated on its own; {a['changes']} changes): {a['common']} of {a['live']} live / "
+        f"at the images the tracker took them at, each stretch drift-compensated on its own; {a['changes']} changes): {a['common']} of {a['live']} live / "
         f"{a['offline']} offline displacement stamps in common, {a['values']} values compared, validity differs in "
         f"{a['valid_differs']}; largest difference **{a['max_diff_mm']:.3g} mm** (target ≤ 1e-6 mm).\n"
     )

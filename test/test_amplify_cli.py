@@ -82,3 +82,22 @@ def test_a_video_file_is_magnified_at_the_given_rate(amplified, tmp_path):
     proc = run(amplified[0], "--band", 40, 60, "--factor", 3, "--fps", 500, "--out", tmp_path / "v.mp4")
     assert proc.returncode == 0, proc.stderr
     assert video_fps(tmp_path / "v.mp4") == pytest.approx(500.0)
+
+
+@pytest.mark.slow  # ~2 min on the loaded 2 cores: the command, then both the bag and the video tracked
+def test_side_by_side_left_half_holds_the_fixed_points_still(bag, tmp_path):
+    # the stabilised half, tracked back: the residual drift at the fixed points (target 0.1 px rms) against
+    # the hover drift the raw frames have there
+    from bladevib_ros.bench.amplify import _fixed_rms, tracked_back
+    from bladevib_ros.io.bag import SessionBag
+    from bladevib_ros.io.points import load_points
+    from bladevib_ros.pipeline import PipelineParams, track_bag
+
+    proc = run(bag, "--band", 4, 9, "--factor", 5, "--side-by-side", "--out", tmp_path / "s.mp4")
+    assert proc.returncode == 0, proc.stderr
+    points = load_points(bag / "points.yaml")
+    with SessionBag(bag) as session:
+        stamps = [f.stamp_ns for f in session.frames()]
+    raw = track_bag(bag, points, PipelineParams.from_file().tracker).tracks
+    assert _fixed_rms(raw, points) > 0.5
+    assert _fixed_rms(tracked_back(tmp_path / "s.mp4", points, stamps, 0), points) < 0.1

@@ -8,7 +8,9 @@ the truth g = ground_truth / ``mm_per_px_blade`` (px) inside the band [FMIN, FMA
 the stabilised video's own error rms(BP(s) - BP(g)) / rms(BP(g)), out-of-band gain vs s
 (target 1); fixed points' residual RMS (px); wall and CPU time of the run. Then the
 magnifier alone: on real texture moved by a known motion (:func:`crop_gains`), and its
-CPU time and peak RSS for two video lengths (:func:`magnifier_cost`).
+CPU time and peak RSS for two video lengths (:func:`magnifier_cost`); and the command on
+20 s of 720p at 60 fps against a plain decode-and-encode of the same frames in the same
+process (:func:`command_cost`).
 
     python -m bladevib_ros.bench.amplify [--quick]   # writes docs/bench/amplify.md
 """
@@ -217,6 +219,56 @@ def _magnifier_run(frames: int, shape, band_hz) -> tuple[float, float]:
 
 
 @dataclass
+class CommandCost:
+    frames: int
+    fps: float
+    shape: tuple[int, int]
+    wall_s: float
+    cpu_s: float
+    transcode_wall_s: float  # the same frames decoded and encoded only: the baseline of the same run
+    transcode_cpu_s: float
+    load: float
+    peak_rss_mb: float
+
+
+def command_cost(duration_s: float = 20.0, band_hz=(9.0, 14.0), factor: float = 5.0) -> CommandCost:
+    """``bladevib amplify``'s work (:func:`amplify_bag`: tracking, stabilisation, magnification, encoding) on
+    ``duration_s`` of the ``ideal`` scene (720p, 60 fps), then the same bag decoded and encoded only, in a
+    fresh process (its peak RSS is the command's)."""
+    import multiprocessing
+    from concurrent.futures import ProcessPoolExecutor
+
+    from bladevib_ros.sim import ensure_session
+
+    bag = ensure_session("ideal", duration_s=duration_s)
+    with ProcessPoolExecutor(1, mp_context=multiprocessing.get_context("spawn")) as pool:
+        return pool.submit(_command_run, bag, band_hz, factor).result()
+
+
+def _command_run(bag: Path, band_hz, factor: float) -> CommandCost:
+    import tempfile
+
+    from bladevib_ros.io.bag import FrameStats
+    from bladevib_ros.io.rectified import worker_frames
+    from bladevib_ros.io.video import Mp4Writer
+
+    with tempfile.TemporaryDirectory() as tmp:
+        cpu0, t0 = _cpu_s(), time.perf_counter()
+        res = amplify_bag(bag, Path(tmp) / "a.mp4", band_hz, factor)
+        wall, cpu, load = time.perf_counter() - t0, _cpu_s() - cpu0, os.getloadavg()[0]
+        rss = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+        cpu0, t0 = _cpu_s(), time.perf_counter()
+        writer = None
+        for _, grey in worker_frames(bag, FrameStats()):
+            writer = writer or Mp4Writer(Path(tmp) / "t.mp4", res.fps, grey.shape[1], grey.shape[0])
+            writer.write(grey)
+        writer.close()
+        shape = (writer.height, writer.width)
+        return CommandCost(res.frames, res.fps, shape, wall, cpu, time.perf_counter() - t0, _cpu_s() - cpu0,
+                           0.5 * (load + os.getloadavg()[0]), rss)
+
+
+@dataclass
 class CropGain:
     point: str
     slow_px: float
@@ -289,7 +341,7 @@ def cases(quick: bool) -> list[Case]:
 
 
 def render(rows: list[Row], costs: dict[int, tuple[float, float]] | None = None,
-           crops: list[CropGain] | None = None) -> str:
+           crops: list[CropGain] | None = None, command: CommandCost | None = None) -> str:
     lines = ["# Amplified video: tracked back against the truth", "",
              "`python -m bladevib_ros.bench.amplify` (what `bladevib amplify` runs, then the MP4 tracked "
              "with the project's tracker; see the module docstring for the figures' definitions).", "",
@@ -314,28 +366,60 @@ def render(rows: list[Row], costs: dict[int, tuple[float, float]] | None = None,
         (n0, (ms0, mb0)), (n1, (ms1, mb1)) = sorted(costs.items())[0], sorted(costs.items())[-1]
         lines += ["", f"The magnifier alone (a fresh process, 720p, 3.5-6.5 Hz, x 5): {n0} frames {ms0:.0f} ms of CPU per "
                   f"frame, peak RSS {mb0:.0f} MB; {n1} frames {ms1:.0f} ms, {mb1:.0f} MB (memory flat in the video's "
-                  f"length). 20 s of 720p at 60 fps is 1200 frames: {1.2 * ms1:.0f} s of CPU for it (target: the whole "
-                  "command in 120 s on two cores)."]
+                  "length)."]
+    if command:
+        c = command
+        lines += ["", f"The command (:func:`command_cost`: `bladevib amplify`'s tracking, stabilisation, magnification "
+                  f"and encoding, not side by side) on {c.frames / c.fps:.0f} s of the ideal scene, {c.shape[1]} x "
+                  f"{c.shape[0]} at {c.fps:g} fps ({c.frames} frames), in a fresh process at load {c.load:.1f} on the "
+                  f"2 cores: **{c.wall_s:.0f} s wall** (target 120 s), {c.cpu_s:.0f} s of CPU "
+                  f"({1000 * c.cpu_s / c.frames:.0f} ms per frame; this process and its frame decoder), peak RSS "
+                  f"{c.peak_rss_mb:.0f} MB. The same frames decoded and encoded only, next in the same process: "
+                  f"{c.transcode_wall_s:.0f} s wall, {c.transcode_cpu_s:.0f} s of CPU: the command costs "
+                  f"{c.wall_s / c.transcode_wall_s:.1f} x its wall, {c.cpu_s / c.transcode_cpu_s:.1f} x its CPU. "
+                  f"CPU over wall: {c.cpu_s / c.wall_s:.2f} (2 at most on 2 free cores); on 2 free cores the wall "
+                  f"would be about {0.5 * c.cpu_s:.0f}-{c.cpu_s:.0f} s."]
     return "\n".join(lines) + "\n" + NOTES
 
 
+PARTS = ("sessions", "command", "crops", "cost")
+
+
 def main(argv: list[str] | None = None) -> None:
+    """Each result is kept in ``--work`` as it is measured; the page is rendered from all that are there, in
+    order, so that parts run in separate processes (``--parts``, ``--only``) make one page."""
+    import pickle
+
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--quick", action="store_true", help="the simulated session only")
     ap.add_argument("--out", type=Path, default=data_root() / "docs" / "bench" / "amplify.md")
     ap.add_argument("--work", type=Path, default=Path("/tmp/bladevib_amplify_bench"))
     ap.add_argument("--only", help="comma-separated session names")
+    ap.add_argument("--parts", default=",".join(PARTS), help=f"comma-separated of {', '.join(PARTS)}")
     args = ap.parse_args(argv)
     args.work.mkdir(parents=True, exist_ok=True)
-    rows = []
-    for case in cases(args.quick):
-        if args.only and case.name not in args.only.split(","):
-            continue
-        rows.append(measure(case, args.work))
-        print(render(rows[-1:]), flush=True)
-        args.out.write_text(render(rows))  # after each session: a long run leaves what it measured
-    crops = crop_gains() if not args.quick and (SHARED_DATA / "dev_sessions").is_dir() else None
-    args.out.write_text(render(rows, {n: magnifier_cost(n) for n in (300, 600)}, crops))
+    parts, kept = args.parts.split(","), args.work / "results"
+    kept.mkdir(exist_ok=True)
+
+    def keep(name, value):
+        (kept / f"{name}.pkl").write_bytes(pickle.dumps(value))
+        args.out.write_text(page())  # after each result: a long run leaves what it measured
+
+    def page():
+        got = {f.stem: pickle.loads(f.read_bytes()) for f in kept.glob("*.pkl")}
+        rows = [got[c.name] for c in cases(args.quick) if c.name in got]
+        return render(rows, got.get("cost"), got.get("crops"), got.get("command"))
+
+    for case in cases(args.quick) if "sessions" in parts else []:
+        if not args.only or case.name in args.only.split(","):
+            keep(case.name, measure(case, args.work))
+    if "command" in parts:
+        keep("command", command_cost())
+    if "crops" in parts and not args.quick and (SHARED_DATA / "dev_sessions").is_dir():
+        keep("crops", crop_gains())
+    if "cost" in parts:
+        keep("cost", {n: magnifier_cost(n) for n in (300, 600)})
+    print(page(), end="")
 
 
 if __name__ == "__main__":

@@ -8,8 +8,6 @@ identification runs on the whole record and in sliding windows.
 """
 from __future__ import annotations
 
-import queue
-import threading
 from collections.abc import Callable, Iterable, Iterator
 from contextlib import nullcontext
 from dataclasses import dataclass, field, replace
@@ -27,7 +25,7 @@ from bladevib_ros.core.ssi import mac
 from bladevib_ros.core.modal import ModalResult, ModalSettings, identify_record, modal_settings
 from bladevib_ros.core.quality import DRIFT_CORRELATION_LIMIT, drift_correlation
 from bladevib_ros.core.telemetry_check import CheckParams, TelemetryCheck, check_telemetry
-from bladevib_ros.core.tracker import MultiPointTracker, TrackerParams, to_float_image, tracker_params
+from bladevib_ros.core.tracker import MultiPointTracker, TrackerParams, tracker_params
 from bladevib_ros.core.types import DisplacementFrame, PointsConfig, TelemetrySample, TrackFrame
 from bladevib_ros.errors import InputError
 from bladevib_ros.io.bag import BagError, FrameStats, SessionBag, TopicUse, check_bag_dir, stamp_to_ns
@@ -232,81 +230,17 @@ def track_frames(frames: Iterable[tuple[int, np.ndarray]], points: PointsConfig,
     """
     tracker = None
     clock = FrameClock()
-    ahead = FramesAhead(frames)
-    with ahead:
-        for stamp_ns, grey, converted in ahead:
-            if clock.check(stamp_ns) != "ok":
-                continue
-            if tracker is None:
-                check_inside(points, grey.shape[1], grey.shape[0])
-                tracker = make_tracker(points, params)
-                if first_frame is not None:
-                    first_frame.append(grey)
-                if isinstance(tracker, MultiPointTracker):
-                    ahead.convert.set()
-            yield tracker.update(grey if converted is None else converted, stamp_ns)
+    for stamp_ns, grey in frames:
+        if clock.check(stamp_ns) != "ok":
+            continue
+        if tracker is None:
+            check_inside(points, grey.shape[1], grey.shape[0])
+            tracker = make_tracker(points, params)
+            if first_frame is not None:
+                first_frame.append(grey)
+        yield tracker.update(grey, stamp_ns)
     stats.frames_dropped = clock.dropped
     stats.stamps_backwards = clock.backwards + clock.duplicates
-
-
-class FramesAhead:
-    """(stamp_ns, grey, float32 grey or None) of ``frames``, the next ones read, and converted
-    (:func:`~bladevib_ros.core.tracker.to_float_image`, once :attr:`convert` is set), in a thread.
-
-    While the tracker works on frame k, frame k+1 is taken from its source (the decoder's pipe, or
-    decoded here) and converted to float on the other core: NumPy and OpenCV release the GIL over
-    whole frames. Each converted frame is a fresh array, which the tracker uses as it is (the same
-    bits as its own conversion). The source's error comes after the frames before it, in order.
-    Leaving the ``with`` block stops the thread.
-    """
-
-    def __init__(self, frames: Iterable[tuple[int, np.ndarray]]):
-        self.convert = threading.Event()
-        self._frames = frames
-        self._queue: queue.Queue = queue.Queue(maxsize=AHEAD_FRAMES)
-        self._stop = threading.Event()
-        self._thread = threading.Thread(target=self._produce, name="bladevib-frames-ahead", daemon=True)
-
-    def __enter__(self) -> FramesAhead:
-        self._thread.start()
-        return self
-
-    def __exit__(self, *exc) -> None:
-        self._stop.set()
-        while self._thread.is_alive():  # it may wait on a full queue, or for its source's next frame
-            while not self._queue.empty():
-                self._queue.get_nowait()
-            self._thread.join(0.05)
-
-    def __iter__(self) -> Iterator[tuple[int, np.ndarray, np.ndarray | None]]:
-        while (item := self._queue.get()) is not _END:
-            if isinstance(item, BaseException):
-                raise item
-            yield item
-
-    def _produce(self) -> None:
-        try:
-            for stamp_ns, grey in self._frames:
-                if not self._put((stamp_ns, grey, to_float_image(grey) if self.convert.is_set() else None)):
-                    return
-        except BaseException as exc:  # the caller raises it, after the frames before it
-            self._put(exc)
-            return
-        self._put(_END)
-
-    def _put(self, item) -> bool:
-        """``item`` into the queue once there is room; False if the caller stopped first."""
-        while not self._stop.is_set():
-            try:
-                self._queue.put(item, timeout=0.05)
-                return True
-            except queue.Full:
-                pass
-        return False
-
-
-AHEAD_FRAMES = 2  # frames read and converted ahead of the tracker (a 720p float frame is 3.7 MB)
-_END = object()
 
 
 @dataclass

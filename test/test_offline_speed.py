@@ -4,7 +4,6 @@ from __future__ import annotations
 import os
 import subprocess
 import sys
-import threading
 from pathlib import Path
 
 import numpy as np
@@ -16,10 +15,10 @@ from bladevib_ros.bench import offline
 from bladevib_ros.core import tracker as tracker_module
 from bladevib_ros.core.tracker import MultiPointTracker, to_float_image
 from bladevib_ros.io.bag import SessionBag
-from bladevib_ros.io.points import load_points, parse_points
+from bladevib_ros.io.points import load_points
 from bladevib_ros.io.rectified import DecoderWorker, bag_frames
 from bladevib_ros.io.tables import read_table
-from bladevib_ros.pipeline import FramesAhead, PipelineParams, PipelineStats, analyze_bag, track_frames
+from bladevib_ros.pipeline import PipelineParams, analyze_bag
 from bladevib_ros.errors import InputError
 
 
@@ -144,61 +143,3 @@ def test_bladevib_bench_only_leaves_the_page_of_all_areas(tmp_path, monkeypatch)
     assert bench.run(argparse.Namespace(only="offline", quick=False, out=None)) == 0
     assert "## the offline section" in (tmp_path / "docs" / "bench" / "offline.md").read_text()
     assert not (tmp_path / "docs" / "benchmarks.md").exists()
-
-
-def test_tracker_given_float_frames_tracks_as_given_grey_ones():
-    """A float32 frame (made ahead by track_frames) is used as it is: the same bits as the tracker's own conversion."""
-    bag = session()
-    points = load_points(bag / "points.yaml")
-    with SessionBag(bag) as s:
-        frames = [f for _, f in zip(range(30), bag_frames(s))]
-    grey, ahead = MultiPointTracker(points), MultiPointTracker(points)
-    for t, g in frames:
-        a, b = grey.update(g, t), ahead.update(to_float_image(g), t)
-        assert np.array_equal(a.x, b.x, equal_nan=True) and np.array_equal(a.y, b.y, equal_nan=True)
-        assert np.array_equal(a.confidence, b.confidence) and np.array_equal(a.valid, b.valid)
-
-
-def _source(n: int, error: Exception | None = None):
-    for k in range(n):
-        yield k, np.full((4, 6), k, np.uint8)
-    if error is not None:
-        raise error
-
-
-def test_frames_ahead_hands_every_frame_in_order_then_the_source_error():
-    ahead = FramesAhead(_source(5, InputError("frame 5: corrupt")))
-    ahead.convert.set()
-    got = []
-    with pytest.raises(InputError, match="frame 5: corrupt"), ahead:
-        for stamp_ns, grey, converted in ahead:
-            got.append(stamp_ns)
-            assert converted.dtype == np.float32 and np.array_equal(converted, to_float_image(grey))
-    assert got == [0, 1, 2, 3, 4]
-    plain = FramesAhead(_source(3))
-    with plain:
-        assert [(s, c) for s, _, c in plain] == [(0, None), (1, None), (2, None)]  # not converted unless asked
-
-
-def test_frames_ahead_left_early_stops_its_thread():
-    def endless():
-        k = 0
-        while True:
-            yield k, np.zeros((4, 6), np.uint8)
-            k += 1
-
-    ahead = FramesAhead(endless())
-    with ahead:
-        for stamp_ns, _, _ in ahead:
-            if stamp_ns == 3:
-                break
-    assert not ahead._thread.is_alive()
-    assert not any(t.name == "bladevib-frames-ahead" for t in threading.enumerate())
-
-
-def test_track_frames_stops_reading_at_bad_points():
-    """check_inside refuses the points at the first frame: the thread reading ahead stops with it."""
-    points = parse_points({"points": [{"id": "P1", "role": "blade", "x": 9999.0, "y": 5.0, "size": 16}]})
-    with pytest.raises(InputError):
-        list(track_frames(_source(50), points, PipelineParams().tracker, PipelineStats()))
-    assert not any(t.name == "bladevib-frames-ahead" and t.is_alive() for t in threading.enumerate())

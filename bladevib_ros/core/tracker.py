@@ -175,17 +175,10 @@ class MultiPointTracker:
         self._scale_limits: list[tuple[float, float]] = []
 
     def update(self, img: np.ndarray, stamp_ns: int) -> TrackFrame:
-        """Track one image (grey; first call initialises). Raises :class:`FrameError` on a size change.
-
-        A float32 image (:func:`to_float_image` of the frame, made ahead by the caller) is used as it is after
-        the first frame: the caller must not change it during the call.
-        """
+        """Track one image (grey; first call initialises). Raises :class:`FrameError` on a size change."""
         # the first frame's float image is the references' (they keep views of it); later ones share one buffer,
         # of which nothing is kept beyond the frame
-        if self.shape is not None and isinstance(img, np.ndarray) and img.dtype == np.float32:
-            f = img if img.ndim == 2 else to_float_image(img)  # the latter raises FrameError
-        else:
-            f = to_float_image(img, None if self.shape is None else self._float_frame)
+        f = to_float_image(img, None if self.shape is None else self._float_frame)
         if self.shape is not None and f.shape != self.shape:
             raise FrameError(f"image size changed from {self.shape[1]}x{self.shape[0]} to {f.shape[1]}x{f.shape[0]}")
         with reusing_coefficients(f):  # a point's refinement and checks sample the same crops again and again

@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import os
+import shutil
 import subprocess
 import sys
 from pathlib import Path
@@ -143,3 +144,20 @@ def test_bladevib_bench_only_leaves_the_page_of_all_areas(tmp_path, monkeypatch)
     assert bench.run(argparse.Namespace(only="offline", quick=False, out=None)) == 0
     assert "## the offline section" in (tmp_path / "docs" / "bench" / "offline.md").read_text()
     assert not (tmp_path / "docs" / "benchmarks.md").exists()
+
+
+def test_cpu_breakdown_of_a_short_bag_has_every_stage_and_the_tracker_inside_tracking(tmp_path):
+    bag = tiny_bag(tmp_path / "bag", n_frames=12)
+    shutil.copy(session() / "points.yaml", bag / "points.yaml")
+    doc = offline.breakdown(bag)
+    assert doc["frames"] == 12
+    assert set(doc["stages"]) == {"imports", "undistorted frames in, tracking", "drift compensation",
+                                  "modal identification, outputs", "decoding, undistortion (decoder process)"}
+    assert doc["stages"]["decoding, undistortion (decoder process)"] > 0
+    update, sample = doc["functions"]["MultiPointTracker.update"], doc["functions"]["sample_patch"]
+    assert doc["calls"]["MultiPointTracker.update"] == 12 and doc["calls"]["sample_patch"] > 12
+    assert 0 < sample < update <= doc["stages"]["undistorted frames in, tracking"]
+    text = "\n".join(offline._breakdown_section(doc))
+    assert "| `sample_patch` |" in text and "| imports |" in text and "per frame of 12" in text
+    assert tracker_module.to_float_image is to_float_image  # the timed functions are put back
+    assert MultiPointTracker.update.__name__ == "update" and not hasattr(MultiPointTracker.update, "__wrapped__")

@@ -5,7 +5,8 @@ Lucas–Kanade (Bouguet 2001; :class:`~bladevib_ros.core.baselines.PyramidalLK`)
 points' mean motion subtracted, Welch (1967) peaks. Both run as command-line processes
 taking turns round by round (optionally an earlier commit's as a third, ``--then``);
 only ratios within a round count. CPU = process tree user + system (s); real-time
-factor = video duration / wall time.
+factor = video duration / wall time. Where analyze's CPU goes: its stages in one process, and
+the tracker's main functions, by the main thread's CPU clock (``time.thread_time``).
 
     python -m bladevib_ros.bench.offline [--quick] [--then COMMIT] [--runs N]   # writes docs/bench/offline.md
 """
@@ -204,7 +205,118 @@ def run(quick: bool = False, then: str | None = None, runs: int = 3) -> str:
         if then:
             a, b = read_table(tmp / "now" / "displacement.csv"), read_table(tmp / "then" / "displacement.csv")
             same = float(np.nanmax(np.abs(a.values - b.values))) if a.values.shape == b.values.shape else None
-    return _section(bag, len(t), video_s, times, rmse, then, same, runs, _uncommitted())
+    done = subprocess.run([sys.executable, "-m", "bladevib_ros.bench.offline", "--breakdown", str(bag)],
+                          capture_output=True, text=True)
+    if done.returncode != 0:
+        raise SystemExit(f"bench.offline: the CPU breakdown failed: {done.stderr.strip()[-500:]}")
+    section = _section(bag, len(t), video_s, times, rmse, then, same, runs, _uncommitted())
+    return "\n".join([section, *_breakdown_section(json.loads(done.stdout.splitlines()[-1]))])
+
+
+# ---- where the CPU goes -------------------------------------------------------------------------------------------
+# (module, function or Class.method): timed inclusive, by the calling thread's CPU clock, wherever they are called
+PROFILED = (("bladevib_ros.core.tracker", "MultiPointTracker.update"),
+            ("bladevib_ros.core.subpixel", "ReferenceTemplate.refine"),
+            ("bladevib_ros.core.interpolation", "sample_patch"),
+            ("bladevib_ros.core.edge_side", "OneSidedEdge.fit"),
+            ("bladevib_ros.core.clutter", "ClutterMemory.locate"),
+            ("bladevib_ros.core.clutter", "ClutterMemory.learn"),
+            ("bladevib_ros.core.dsst", "DSSTBank.detect"),
+            ("bladevib_ros.core.dsst", "DSSTBank.detect_scale"),
+            ("bladevib_ros.core.dsst", "DSSTBank.train"),
+            ("bladevib_ros.core.features", "fhog"),
+            ("bladevib_ros.core.subpixel", "ReferenceTemplate.position_sd_px"),
+            ("bladevib_ros.core.tracker", "to_float_image"))
+
+
+def _timed_functions(totals: dict, calls: dict) -> list[tuple[object, str, object]]:
+    """Wrap the :data:`PROFILED` functions (and every loaded module's name bound to them) to add their inclusive
+    thread CPU seconds and calls to ``totals`` and ``calls``; the (owner, name, original) to put back."""
+    import functools
+    import importlib
+
+    active: set[str] = set()  # a call within itself (a template refining its rigid twin) counts in the outer one
+
+    def timed(name, fn):
+        @functools.wraps(fn)
+        def run(*args, **kwargs):
+            if name in active:
+                return fn(*args, **kwargs)
+            active.add(name)
+            t = time.thread_time()
+            try:
+                return fn(*args, **kwargs)
+            finally:
+                totals[name] = totals.get(name, 0.0) + time.thread_time() - t
+                calls[name] = calls.get(name, 0) + 1
+                active.discard(name)
+        return run
+
+    wrapped = []
+    for module, name in PROFILED:
+        owner = importlib.import_module(module)
+        *cls, attr = name.split(".")
+        owner = getattr(owner, cls[0]) if cls else owner
+        fn = getattr(owner, attr)
+        # the class's own attribute (a plain function) is what is put back; ``from module import fn`` elsewhere too
+        bound = [owner] if cls else [m for n, m in sys.modules.items()
+                                     if n.startswith("bladevib_ros.") and getattr(m, attr, None) is fn]
+        for holder in bound:
+            wrapped.append((holder, attr, fn))
+            setattr(holder, attr, timed(name, fn))
+    return wrapped
+
+
+def breakdown(bag_dir: Path) -> dict:
+    """analyze's stages on ``bag_dir`` in this process (CPU s of this thread; the decoder's process as its CPU) and
+    the :data:`PROFILED` functions' CPU (s) and calls, as ``bladevib analyze`` runs them."""
+    t0 = time.thread_time()
+    from bladevib_ros.io.rectified import DecoderWorker
+
+    decoder = DecoderWorker(bag_dir)  # started first, as analyze does
+    from bladevib_ros.commands.analyze import write_outputs
+    from bladevib_ros.io.points import load_points
+    from bladevib_ros.pipeline import PipelineParams, compensate, result_of, track_bag
+
+    stages = {"imports": time.thread_time() - t0}
+    totals: dict = {}
+    calls: dict = {}
+    wrapped = _timed_functions(totals, calls)
+    params = PipelineParams.from_file()
+    t = time.thread_time()
+    try:
+        tracked = track_bag(bag_dir, load_points(bag_dir / "points.yaml"), params.tracker, decoder=decoder)
+    finally:
+        for holder, attr, fn in wrapped:
+            setattr(holder, attr, fn)
+    stages["undistorted frames in, tracking"] = time.thread_time() - t
+    t = time.thread_time()
+    displacement = compensate(tracked, params.drift)
+    stages["drift compensation"] = time.thread_time() - t
+    t = time.thread_time()
+    with tempfile.TemporaryDirectory() as out:
+        write_outputs(result_of(tracked, displacement, params), Path(out))
+    stages["modal identification, outputs"] = time.thread_time() - t
+    child = resource.getrusage(resource.RUSAGE_CHILDREN)
+    stages["decoding, undistortion (decoder process)"] = child.ru_utime + child.ru_stime
+    return {"frames": len(tracked.tracks), "stages": stages, "functions": totals, "calls": calls}
+
+
+def _breakdown_section(doc: dict) -> list[str]:
+    n = doc["frames"]
+    stages, functions = doc["stages"], doc["functions"]
+    total = sum(stages.values())
+    tracking = functions.get("MultiPointTracker.update") or float("nan")
+    out = ["", "### Where the CPU goes", "",
+           f"One `bladevib analyze` of the session in one process (`python -m bladevib_ros.bench.offline --breakdown "
+           f"BAG_DIR` prints it): each stage's CPU by the main thread's clock, the frame decoder's process by its own; "
+           f"the tracker's main functions inclusive (a function inside another counts in both), per frame of {n}.", "",
+           "| stage | CPU [s] | share |", "|---|---|---|"]
+    out += [f"| {name} | {cpu:.2f} | {100 * cpu / total:.0f} % |" for name, cpu in stages.items()]
+    out += ["", "| function (inclusive) | calls / frame | CPU [ms / frame] | share of tracking |", "|---|---|---|---|"]
+    for name, cpu in sorted(functions.items(), key=lambda kv: -kv[1]):
+        out.append(f"| `{name}` | {doc['calls'][name] / n:.1f} | {1000 * cpu / n:.2f} | {100 * cpu / tracking:.0f} % |")
+    return out
 
 
 def _uncommitted() -> int:
@@ -250,9 +362,13 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--runs", type=int, default=3, help="rounds (default 3)")
     ap.add_argument("--out", type=Path, default=ROOT / "docs" / "bench" / "offline.md")
     ap.add_argument("--peer", nargs=2, type=Path, metavar=("BAG_DIR", "OUT_DIR"), help=argparse.SUPPRESS)
+    ap.add_argument("--breakdown", type=Path, metavar="BAG_DIR", help="print where analyze's CPU goes (JSON) and stop")
     args = ap.parse_args(argv)
     if args.peer:
         print(json.dumps(peer(*args.peer)))
+        return 0
+    if args.breakdown:
+        print(json.dumps(breakdown(args.breakdown)))
         return 0
     from bladevib_ros.bench.machine import page
 

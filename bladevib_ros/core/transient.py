@@ -15,7 +15,6 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.ndimage import percentile_filter
 from scipy.signal import butter, find_peaks, sosfiltfilt
 from scipy.special import gammaincc
 
@@ -62,6 +61,15 @@ def _onset_spectra(Y: np.ndarray, starts, weights: np.ndarray) -> np.ndarray:
     return np.fft.rfft(Z * weights, axis=2).transpose(0, 2, 1)
 
 
+def _running_median(E: np.ndarray, width: int) -> np.ndarray:
+    """Median of ``E[s, f]`` over ``width`` (odd) bins along f, edges repeated (percentile_filter's
+    ``mode="nearest"``), by one partition of the sliding windows."""
+    h = width // 2
+    padded = np.concatenate([np.repeat(E[:, :1], h, axis=1), E, np.repeat(E[:, -1:], h, axis=1)], axis=1)
+    windows = np.lib.stride_tricks.sliding_window_view(padded, width, axis=1)
+    return np.partition(windows, h, axis=2)[..., h]
+
+
 def _onset_power(Y: np.ndarray, start: int, weights: np.ndarray) -> np.ndarray:
     """Channel-summed power of :func:`_onset_spectrum`."""
     return np.sum(np.abs(_onset_spectrum(Y, start, weights)) ** 2, axis=1)
@@ -98,7 +106,7 @@ def _onset_peaks(Y: np.ndarray, fs_hz: float, tau_s: float, length: int, freq_mi
     width = max(9, freq.size // 8) | 1  # running median over an eighth of the band
     X = _onset_spectra(Y, (0, *starts), w)[:, band]  # [onset, f, m]
     E = np.sum(np.abs(X) ** 2, axis=2)  # the floor from inside the band only (not the filtered-out edge)
-    R = E / np.maximum(percentile_filter(E, 50, size=(1, width), mode="nearest"), 1e-300)
+    R = E / np.maximum(_running_median(E, width), 1e-300)
     X0, r0, null = X[0], R[0], R[1:]
     far = np.all(np.abs(freq[:, None] - np.asarray(known_hz, float)[None, :]) > 3 * df, axis=1)
     # The null pool of frequency k: every later onset at the frequencies within f_k (1 ± b), by prefix sums.

@@ -161,22 +161,22 @@ def _track_tip(frames, layer: bool):
 
 def test_a_blade_tip_over_sliding_clutter_is_fitted_on_the_blade_region_alone():
     """Both layers in one 2-D template: over the whole of it the fit follows the clutter part of the way; once
-    the blade's region is found (frame 120) it follows the blade. Measured over frames 130-200: RMS 2-D error
-    0.09 px against the whole template's 0.22 px (of the regions that fit as well, a background one moves as one too,
-    but away from the point)."""
+    the blade's region is found (frame 136: 8 + 60 scored frames, every 2nd) it follows the blade. Measured over
+    frames 140-200: RMS 2-D error 0.084 px against the whole template's 0.21 px (of the regions that fit as well,
+    a background one moves as one too, but away from the point)."""
     frames = list(_tip_over_sliding_clutter(200))
     ref, err = _track_tip(frames, layer=True)
     whole, err_whole = _track_tip(frames, layer=False)
     assert ref.layer is None and np.count_nonzero(ref.weight) < 0.8 * ref.weight.size  # a region was chosen
     assert whole.layer is None and np.count_nonzero(whole.weight) == whole.weight.size
-    late = slice(130, None)
+    late = slice(140, None)
     rms, rms_whole = (np.sqrt(np.mean(np.sum(e[late] ** 2, axis=1))) for e in (err, err_whole))
     assert rms < 0.15 and rms < 0.6 * rms_whole, (rms, rms_whole)
 
 
 def test_a_template_that_moves_as_one_keeps_its_weights():
     """Clutter alone (no blade in front): every candidate region fits no better than the whole template, which
-    keeps its Hann weights; the search ends early (LAYER_EARLY_FRAMES scored frames)."""
+    keeps its Hann weights; the search ends after LAYER_EARLY_FRAMES frames scored at the tracked position."""
     back = clutter((128, 128), seed=4, patches=12)
     ref = ReferenceTemplate(back, 64.0, 64.0, 32, 32, one_sided=True)
     assert ref.layer is not None

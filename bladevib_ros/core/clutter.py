@@ -339,8 +339,8 @@ def _shifted(a: np.ndarray, dx: int, dy: int, fill: float) -> np.ndarray:
 #: frames in which a blade 2-D point's candidate blade regions are scored (BladeLayer), every LAYER_INTERVAL-th
 LAYER_TRAIN_FRAMES = 60
 LAYER_INTERVAL = 2
-#: ... given up after this many if the best is not below LAYER_EARLY_RATIO of the whole template's misfit (a
-#: template that moves as one: the candidates' fits only cost)
+#: ... after this many scored at the tracked position, without fits of their own: given up unless the best is below
+#: LAYER_EARLY_RATIO of the whole template's misfit (a template that moves as one: the fits would only cost)
 LAYER_EARLY_FRAMES = 8
 LAYER_EARLY_RATIO = 0.9
 #: a candidate blade region covers at least this share of the (Hann-weighted) template: fewer pixels are a speck
@@ -374,8 +374,9 @@ class BladeLayer:
     with the point: of the regions whose median misfit is at most :data:`LAYER_MISFIT_RATIO` of the whole
     template's (at the tracked position), those whose fits stay nearest the tracked position (RMS, within
     :data:`LAYER_NEAR_RATIO` of the nearest) move with the point, and the blade's is the best fitting of them;
-    if there is none, or if after :data:`LAYER_EARLY_FRAMES` it is not below
-    :data:`LAYER_EARLY_RATIO` of it, the template keeps its weights.
+    if there is none, the template keeps its weights. Before the fits, :data:`LAYER_EARLY_FRAMES` frames score
+    every region at the tracked position: unless one is below :data:`LAYER_EARLY_RATIO` of the whole template's
+    misfit there, the template moves as one and keeps its weights.
     """
 
     def __init__(self, raw: np.ndarray, hann: np.ndarray, edge_ratio: float = 0.1,
@@ -400,6 +401,7 @@ class BladeLayer:
         self.weights = [(self.hann * r).astype(np.float32) for r in regions]
         self._misfit: list[np.ndarray] = []  # per frame: the whole template's, then each region's
         self._gap2 = np.zeros(len(self.weights))  # each region's squared distance from the tracked position, summed
+        self._early: list[np.ndarray] | None = []  # the early frames' misfits at the tracked position (None: done)
         self._frames = 0
 
     def due(self) -> bool:
@@ -407,23 +409,36 @@ class BladeLayer:
         self._frames += 1
         return self._frames % LAYER_INTERVAL == 0
 
-    def observe(self, whole: np.ndarray, patches: list[np.ndarray], gaps_px: np.ndarray) -> tuple[bool, int | None]:
-        """Score one frame: ``whole``, the patch at the tracked position, ``patches``, each region's patch at its own
-        fit, ``gaps_px`` (k, 2), each fit's position minus the tracked one. ``(done, index)``: done after
-        :data:`LAYER_TRAIN_FRAMES` frames, with the index of the blade's region in :attr:`weights` (None: keep the
-        whole template)."""
+    @property
+    def fitting(self) -> bool:
+        """Whether the regions are fitted on their own now (after the early frames, :meth:`observe`)."""
+        return self._early is None
+
+    def observe(self, whole: np.ndarray, patches: list[np.ndarray] | None = None,
+                gaps_px: np.ndarray | None = None) -> tuple[bool, int | None]:
+        """Score one frame: ``whole``, the patch at the tracked position; once :attr:`fitting`, ``patches``, each
+        region's patch at its own fit, and ``gaps_px`` (k, 2), each fit's position minus the tracked one.
+        ``(done, index)``: done when given up or after :data:`LAYER_TRAIN_FRAMES` fitted frames, with the index of
+        the blade's region in :attr:`weights` (None: keep the whole template)."""
+        early = patches is None
+        patches = [whole] * len(self.weights) if early else patches
+        gaps_px = np.zeros((len(self.weights), 2)) if early else gaps_px
         if not (np.isfinite(whole).all() and all(np.isfinite(p).all() for p in patches) and np.isfinite(gaps_px).all()):
             return False, None
+        misfit = np.array([_residuals(whole, self.template, self.hann)]
+                          + [_residuals(p, self.template, w) for p, w in zip(patches, self.weights)])
+        if early:
+            self._early.append(misfit)
+            if len(self._early) < LAYER_EARLY_FRAMES:
+                return False, None
+            misfit = np.median(np.array(self._early), axis=0)
+            self._early = None
+            return (True, None) if misfit[1:].min() > LAYER_EARLY_RATIO * misfit[0] else (False, None)
         self._gap2 += np.sum(np.square(gaps_px), axis=1)
-        self._misfit.append(np.array([_residuals(whole, self.template, self.hann)]
-                                     + [_residuals(p, self.template, w) for p, w in zip(patches, self.weights)]))
-        n = len(self._misfit)
-        if n not in (LAYER_EARLY_FRAMES, LAYER_TRAIN_FRAMES):
+        self._misfit.append(misfit)
+        if len(self._misfit) < LAYER_TRAIN_FRAMES:
             return False, None
         misfit = np.median(np.array(self._misfit), axis=0)
-        best = int(np.argmin(misfit[1:]))
-        if n == LAYER_EARLY_FRAMES:
-            return (True, None) if misfit[1 + best] > LAYER_EARLY_RATIO * misfit[0] else (False, None)
         fits = np.flatnonzero(misfit[1:] <= LAYER_MISFIT_RATIO * misfit[0])
         if not fits.size:
             return True, None

@@ -492,10 +492,14 @@ class ReferenceTemplate:
         if self.clutter is not None:
             self.clutter.learn(img, x + self._model_offset[0], y + self._model_offset[1], scale, self._clutter_fix)
         if self.layer is not None and self.layer.due():
-            fits = [ref.refine(img, x, y, scale, False, 8, 1e-3) for ref in self._layers]
-            done, best = self.layer.observe(sample_patch(img, x, y, self.w, self.h, scale, np.float64),
-                                            [sample_patch(img, r.x, r.y, self.w, self.h, scale, np.float64) for r in fits],
-                                            np.array([(r.x - x, r.y - y) for r in fits]).reshape(-1, 2))
+            whole = sample_patch(img, x, y, self.w, self.h, scale, np.float64)
+            if self.layer.fitting:
+                fits = [ref.refine(img, x, y, scale, False, 8, 1e-3) for ref in self._layers]
+                done, best = self.layer.observe(
+                    whole, [sample_patch(img, r.x, r.y, self.w, self.h, scale, np.float64) for r in fits],
+                    np.array([(r.x - x, r.y - y) for r in fits]).reshape(-1, 2))
+            else:
+                done, best = self.layer.observe(whole)
             if best is not None:
                 chosen = self._layers[best]
                 self.weight, self._solve_t, self._solve_ts = chosen.weight, chosen._solve_t, chosen._solve_ts

@@ -76,8 +76,8 @@ def reusing_coefficients(img: np.ndarray) -> Iterator[None]:
 
 # The samples of a crop weight its coefficients _SPLINE_MARGIN - 2 (_SPLINE_MARGIN - 3 where the rounding of the
 # grid's first position falls below the integer) to the same distance from its far end: rows and columns from
-# _BAND_START to the same distance from the end are the ones computed (the rows of a product are those of the full
-# product, bit for bit).
+# _BAND_START to the same distance from the end are the ones computed (the rest of the product differs from the full
+# one by the BLAS kernel's rounding at most, ~1e-16 relative).
 _BAND_START = _SPLINE_MARGIN - 3
 
 

@@ -3,7 +3,7 @@
 Header ``t,<channel>,...`` (seconds, sampling may be irregular, empty cells
 missing). Identifies the whole record; with ``--window`` also every window
 (hop ``--hop``), tracks the modes across windows and uses their spread as
-uncertainty. ``--axis x`` keeps only ``<id>_dx_mm`` columns of a
+uncertainty; without, a long record's four segments (core/modal.py ``segment_spread``). ``--axis x`` keeps only ``<id>_dx_mm`` columns of a
 displacement.csv and keys the shapes by point id, as ``bladevib analyze`` does.
 """
 from __future__ import annotations
@@ -27,7 +27,7 @@ def _floats(text: str) -> tuple[float, ...]:
 
 def configure(parser) -> None:
     parser.add_argument("signals", help="CSV with header t,<channel>,... (empty cells = missing)")
-    parser.add_argument("--window", type=float, default=0.0, help="window length in s for per-window results (0: whole record only)")
+    parser.add_argument("--window", type=float, default=0.0, help="window length in s for per-window results (0: whole record, its segments' spread as uncertainty)")
     parser.add_argument("--hop", type=float, default=0.0, help="hop between windows in s (default: the window length)")
     parser.add_argument("--out", default="modal.json", help="modal.json to write")
     parser.add_argument("--baseline", default="", help="a previous inspection's modal.json to compare with")

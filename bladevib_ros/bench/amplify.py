@@ -60,6 +60,10 @@ What the columns say:
 - ``ideal_6s_rendered_5x``: the scene rendered with its in-band mode 5 times larger, not magnified (N = 1): how
   well the tracker reads motion 5 times larger, on frames that were never magnified.
 
+Both halves are warped by the exact cubic spline (:mod:`bladevib_ros.core.spline_warp`; the stabilised half by
+the fixed points' similarity) and encoded by x264 (ultrafast, crf 8, grain tuning), so the *rendered_5x* row bounds
+what the encoding and the tracker take off a truly larger motion.
+
 A point whose in-band motion is at the tracker's noise (P3 of ``ideal``, ~0.01 px: near the second mode's node)
 gives no meaningful ratio. CPU s counts this process and its frame decoder (both passes); wall s is what the
 load of the other engineers' jobs (load column, 2 cores) left of it.
@@ -343,8 +347,10 @@ def cases(quick: bool) -> list[Case]:
 def render(rows: list[Row], costs: dict[int, tuple[float, float]] | None = None,
            crops: list[CropGain] | None = None, command: CommandCost | None = None) -> str:
     lines = ["# Amplified video: tracked back against the truth", "",
-             "`python -m bladevib_ros.bench.amplify` (what `bladevib amplify` runs, then the MP4 tracked "
-             "with the project's tracker; see the module docstring for the figures' definitions).", "",
+             "`nice -n 10 python -m bladevib_ros.bench.amplify [--parts sessions,command,crops,cost] [--only SESSION,...]` "
+             "(what `bladevib amplify` runs, then the MP4 tracked with the project's tracker; see the module docstring "
+             "for the figures' definitions). Wall times are what the other jobs on the 2 shared cores (load column) "
+             "left; CPU times and the same-run ratios are the figures to compare.", "",
              "| session | band Hz | N | frames | fixed pts rms px (stabilised / amplified) | point | in-band truth rms px | "
              "gain vs truth (rms / in phase) | error vs truth | stabilised vs truth | gain vs stabilised | error vs stabilised | gain outside | wall s | CPU s | load | "
              "peak RSS MB |", "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
@@ -419,7 +425,9 @@ def main(argv: list[str] | None = None) -> None:
         keep("crops", crop_gains())
     if "cost" in parts:
         keep("cost", {n: magnifier_cost(n) for n in (300, 600)})
-    print(page(), end="")
+    text = page()
+    args.out.write_text(text)
+    print(text, end="")
 
 
 if __name__ == "__main__":

@@ -17,7 +17,7 @@ PREFILTER_HALF = 12  # the spline's direct filter (pole 0.27) has decayed to 1e-
 _POLE = np.sqrt(3.0) - 2.0
 PREFILTER = (np.sqrt(3.0) * _POLE ** np.abs(np.arange(-PREFILTER_HALF, PREFILTER_HALF + 1))).astype(np.float32)
 WARP_ROWS = 32  # a band of rows: its 5 x 5 terms stay in the cache
-TILE_SPAN_PX = 0.5  # a band is cut into tiles over which d varies by at most about this
+TILE_SPAN_PX = 0.9  # a band is cut into tiles over which d varies by at most this: |d - k| <= 0.5 + 0.45 < 1
 MIN_TILE_COLS = 32
 WARP_THREADS = 2
 

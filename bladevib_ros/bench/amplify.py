@@ -20,7 +20,8 @@ import argparse
 import os
 import resource
 import time
-from dataclasses import dataclass
+import json
+from dataclasses import asdict, dataclass
 from pathlib import Path
 
 import numpy as np
@@ -391,11 +392,27 @@ def render(rows: list[Row], costs: dict[int, tuple[float, float]] | None = None,
 PARTS = ("sessions", "command", "crops", "cost")
 
 
+def _plain(value):
+    """A result as JSON can hold it (dataclasses as dicts; the cost's frame counts as keys)."""
+    if isinstance(value, list):
+        return [asdict(v) for v in value]
+    return asdict(value) if hasattr(value, "__dataclass_fields__") else {str(k): v for k, v in value.items()}
+
+
+def _typed(name: str, doc):
+    """The result ``name`` kept by :func:`_plain`, typed again (JSON, not pickle: a kept file runs no code)."""
+    if name == "command":
+        return CommandCost(**{**doc, "shape": tuple(doc["shape"])})
+    if name == "crops":
+        return [CropGain(**d) for d in doc]
+    if name == "cost":
+        return {int(n): tuple(v) for n, v in doc.items()}
+    return Row(**{**doc, "band_hz": tuple(doc["band_hz"])})
+
+
 def main(argv: list[str] | None = None) -> None:
     """Each result is kept in ``--work`` as it is measured; the page is rendered from all that are there, in
     order, so that parts run in separate processes (``--parts``, ``--only``) make one page."""
-    import pickle
-
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--quick", action="store_true", help="the simulated session only")
     ap.add_argument("--out", type=Path, default=data_root() / "docs" / "bench" / "amplify.md")
@@ -408,11 +425,11 @@ def main(argv: list[str] | None = None) -> None:
     kept.mkdir(exist_ok=True)
 
     def keep(name, value):
-        (kept / f"{name}.pkl").write_bytes(pickle.dumps(value))
+        (kept / f"{name}.json").write_text(json.dumps(_plain(value)))
         args.out.write_text(page())  # after each result: a long run leaves what it measured
 
     def page():
-        got = {f.stem: pickle.loads(f.read_bytes()) for f in kept.glob("*.pkl")}
+        got = {f.stem: _typed(f.stem, json.loads(f.read_text())) for f in kept.glob("*.json")}
         rows = [got[c.name] for c in cases(args.quick) if c.name in got]
         return render(rows, got.get("cost"), got.get("crops"), got.get("command"))
 

@@ -278,12 +278,35 @@ def test_stabilise_low_passes_rotation_and_scale_but_not_translation():
     tracks = [TrackFrame(int(k * 1e9 / FPS), np.array([50.0, 20.0, 80.0]) + d + rng.normal(0, 0.01, 3),
                          np.array([40.0, 80.0, 80.0]) + rng.normal(0, 0.01, 3), np.ones(3), np.ones(3), np.ones(3, bool))
               for k, d in enumerate(drift)]
-    raw, slow = stabilise(tracks, points), stabilise(tracks, points, slow_hz=2.0, fps=FPS)
+    raw, slow = stabilise(tracks, points), stabilise(tracks, points, slow_hz=(2.0, 3.2), fps=FPS)
     angle = {name: np.array([math.atan2(m[1, 0], m[0, 0]) for m in st.warps.values()]) for name, st in
              (("raw", raw), ("slow", slow))}
     assert np.std(angle["slow"]) < 0.5 * np.std(angle["raw"])  # the fixed points' noise over 60 px
     shift = np.array([m[0, 2] + m[0, 0] * 50 + m[0, 1] * 80 - 50 for m in slow.warps.values()])  # at the pivot
     assert np.std(shift + drift) < 0.02
+
+
+def test_stabilise_keeps_the_cameras_roll_below_the_pass_edge():
+    # a hard-mounted camera's roll jitter at 1.5 Hz, under a low-pass flat to 2 Hz: the fixed points stay put
+    # (an order-2 low-pass at 2 Hz took a quarter of it off: the fixed points swung by 0.25 x 0.01 rad x 30 px)
+    points = _points(2)
+    rng = np.random.default_rng(1)
+    t = np.arange(600) / FPS
+    roll = 0.01 * np.sin(2 * np.pi * 1.5 * t)
+    ref = np.array([[p.x, p.y] for p in points.points])
+    c = ref[1:].mean(axis=0)
+    tracks = []
+    for k, a in enumerate(roll):
+        z = ((ref[:, 0] - c[0]) + 1j * (ref[:, 1] - c[1])) * np.exp(-1j * a) + complex(*c)
+        tracks.append(TrackFrame(int(k * 1e9 / FPS), z.real + rng.normal(0, 0.005, 3), z.imag + rng.normal(0, 0.005, 3),
+                                 np.ones(3), np.ones(3), np.ones(3, bool)))
+    st = stabilise(tracks, points, slow_hz=(2.0, 3.2), fps=FPS)
+    resid = [np.column_stack([tr.x[1:], tr.y[1:]]) @ st.warps[tr.stamp_ns][:, :2].T + st.warps[tr.stamp_ns][:, 2] - ref[1:]
+             for tr in tracks]
+    lever_px = np.hypot(*(ref[1:] - c).T).mean()
+    assert np.sqrt(np.mean(np.square(resid))) < 0.03 * 0.01 * lever_px
+    angle = np.array([math.atan2(m[1, 0], m[0, 0]) for m in st.warps.values()])
+    assert np.std(angle - roll) < 0.03 * np.std(roll)
 
 
 def test_warp_is_the_cubic_spline_interpolation_at_p_minus_d_near_and_far_and_at_the_edges():

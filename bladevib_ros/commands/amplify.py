@@ -151,7 +151,7 @@ def amplify_bag(bag_dir: Path, out: Path, band_hz: tuple[float, float], factor: 
     fps = 1e9 / float(np.median(np.diff(stamps)))
     magnify = MagnifyParams(band_hz, factor, fps)  # bad settings end here, before the second pass
     # rotation and scale below the magnified band's lower edge: beyond, they are the fixed points' tracker noise
-    stab = stabilise(tracked.tracks, points, params.drift.outlier_px, band_hz[0] / magnify.transition, fps)
+    stab = stabilise(tracked.tracks, points, params.drift.outlier_px, (band_hz[0] / magnify.transition, band_hz[0]), fps)
     frames = ((s, g) for s, g in worker_frames(bag_dir, FrameStats()) if s in stab.warps)
     # the fixed points' motion left after the warp (their tracker's noise, in the warp) is not magnified
     anchors = [(p.x, p.y, 0.5 * max(p.width_px, p.height_px)) for p in points.fixed] if stab.fixed_points else []

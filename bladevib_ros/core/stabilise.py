@@ -6,7 +6,7 @@ a translation with one fixed point) with T_i(F_i) = F_0 (px). Warping frame i by
 points.yaml valid in every frame. A frame without fixed points keeps the last warp
 (:attr:`Stabilisation.held`). The translation is the measured one (in the magnified band the
 drift the fixed points see is larger than the tracker's noise); rotation and scale may be
-low-passed (:func:`stabilise`'s ``slow_hz``).
+low-passed (:func:`stabilise`'s ``slow_hz``, :func:`slow_sos`).
 """
 from __future__ import annotations
 
@@ -15,11 +15,12 @@ from dataclasses import dataclass
 import numpy as np
 from scipy import signal
 
+from bladevib_ros.core.magnify import PASS_DB, STOP_DB
 from bladevib_ros.core.similarity import Similarity, fit_similarity
 from bladevib_ros.core.types import PointsConfig, TrackFrame
+from bladevib_ros.core.zero_phase import decay_samples
 
-
-SMOOTH_MIN_FRAMES = 15  # sosfiltfilt's padding of an order-2 filter needs more frames than this
+SMOOTH_MIN_FRAMES = 15  # fewer frames than this are not low-passed (the padding would be most of them)
 
 
 @dataclass
@@ -38,14 +39,24 @@ def affine_of(sim: Similarity) -> np.ndarray:
     return np.hstack([a, t[:, None]])
 
 
+def slow_sos(pass_hz: float, stop_hz: float, fps: float) -> np.ndarray:
+    """The lowest-order Butterworth low-pass H with |H|^2 within PASS_DB of 1 below ``pass_hz`` and below
+    STOP_DB beyond ``stop_hz`` (the magnifier's rule, :meth:`~bladevib_ros.core.magnify.MagnifyParams.sos`)."""
+    order, wn = signal.buttord(pass_hz, stop_hz, PASS_DB, STOP_DB, fs=fps)
+    return signal.butter(order, wn, fs=fps, output="sos")
+
+
 def stabilise(tracks: list[TrackFrame], points: PointsConfig, outlier_px: float = 1.0,
-              slow_hz: float | None = None, fps: float | None = None) -> Stabilisation:
+              slow_hz: tuple[float, float] | None = None, fps: float | None = None) -> Stabilisation:
     """Per-frame warps onto the first frame from the tracked fixed points.
 
-    ``slow_hz`` (with ``fps``): log scale and rotation low-passed there (Butterworth, order 2,
-    forward-backward). Taken from fixed points a few hundred pixels apart, their frame-to-frame
-    part is the points' tracker noise over that distance, which the warp puts on the blade by
-    the lever arm (on the ``ideal`` scene 0.011-0.013 px in a 9-14 Hz band, a sixth of the blade's motion).
+    ``slow_hz`` = (pass, stop) (with ``fps``): log scale and rotation low-passed, flat below pass,
+    gone beyond stop (:func:`slow_sos`, forward-backward). Taken from fixed points a few hundred
+    pixels apart, their frame-to-frame part is the points' tracker noise over that distance, which
+    the warp puts on the blade by the lever arm (on the ``ideal`` scene 0.011-0.013 px in a 9-14 Hz
+    band, a sixth of the blade's motion). Below the band the camera's own roll and range jitter is
+    kept: a hard-mounted camera's (dev_hardmount_ambient, 0.55-2.2 Hz) taken off by an order-2
+    low-pass at 2.2 Hz left 0.30 px RMS at the fixed points.
     """
     fixed = np.array([i for i, p in enumerate(points.points) if p.is_fixed], int)
     identity = affine_of(Similarity.identity())
@@ -67,7 +78,9 @@ def stabilise(tracks: list[TrackFrame], points: PointsConfig, outlier_px: float 
         params.append(last)
     x = np.array(params)
     if slow_hz is not None and len(x) > SMOOTH_MIN_FRAMES:
-        x[:, :2] = signal.sosfiltfilt(signal.butter(2, slow_hz, fs=fps, output="sos"), x[:, :2], axis=0)
+        sos = slow_sos(*slow_hz, fps)
+        # padded over the filter's impulse response (sosfiltfilt's default, 3 x its order, is shorter)
+        x[:, :2] = signal.sosfiltfilt(sos, x[:, :2], axis=0, padlen=min(decay_samples(sos), len(x) - 1))
     warps = {tr.stamp_ns: affine_of(Similarity(float(np.exp(v[0])), v[1], v[2], v[3], (pivot[0], pivot[1])))
              for tr, v in zip(tracks, x)}
     return Stabilisation(warps, held, len(fixed))

@@ -32,20 +32,20 @@ def warp(frame: np.ndarray, dx_px: np.ndarray, dy_px: np.ndarray) -> np.ndarray:
     edges as ``scipy.ndimage.spline_filter``'s ``mirror``). The frame is cut into tiles of
     ``WARP_ROWS`` rows (and columns enough that d varies by ~``TILE_SPAN_PX`` over one), each with
     the integer shift k nearest its d; where |d - k| < 1 px an output is a sum over the 5 x 5
-    coefficients about p - k (:func:`_tile`), the tiles over ``WARP_THREADS`` threads (numpy and
-    OpenCV release the GIL); the rest goes through ``map_coordinates``.
+    coefficients about p - k (:func:`_band`: a band's tiles side by side), the bands over
+    ``WARP_THREADS`` threads (numpy and OpenCV release the GIL); the rest goes through ``map_coordinates``.
     """
     image = frame.astype(np.float32)
     moved = np.abs(dx_px) + np.abs(dy_px) > MIN_SHIFT_PX
     if not moved.any():
         return image
     coeffs = cv2.sepFilter2D(image, -1, PREFILTER, PREFILTER, borderType=cv2.BORDER_REFLECT_101)
-    tiles = [t for r0 in range(0, image.shape[0], WARP_ROWS)
-             for t in _tiles(dx_px, dy_px, moved, r0, min(r0 + WARP_ROWS, image.shape[0]))]
-    pad = 2 + max((max(abs(t[4]), abs(t[5])) for t in tiles), default=0)
+    bands = [b for b in (_tiles(dx_px, dy_px, moved, r0, min(r0 + WARP_ROWS, image.shape[0]))
+                         for r0 in range(0, image.shape[0], WARP_ROWS)) if b]
+    pad = 2 + max(max(abs(t[4]), abs(t[5])) for band in bands for t in band)
     padded = cv2.copyMakeBorder(coeffs, pad, pad, pad, pad, cv2.BORDER_REFLECT_101)
     out, far = image.copy(), np.zeros(image.shape, bool)
-    for job in [_pool().submit(_tile, padded, pad, dx_px, dy_px, moved, out, far, *t) for t in tiles]:
+    for job in [_pool().submit(_band, padded, pad, dx_px, dy_px, moved, out, far, band) for band in bands]:
         job.result()
     rows, cols = np.nonzero(far)
     if len(rows):
@@ -95,24 +95,41 @@ def _weights(s: np.ndarray) -> list[np.ndarray]:
     return [below * w0, w0 + below * (w1 - w0), w1 + below * (w2 - w1), w2 + below * (w3 - w2), w3 - below * w3]
 
 
-def _tile(padded: np.ndarray, pad: int, dx_px, dy_px, moved, out: np.ndarray, far: np.ndarray,
-          r0: int, r1: int, c0: int, c1: int, ky: int, kx: int) -> None:
-    """One tile where |d - k| < 1 px: sum_a B3(ky - dy - a) sum_b B3(kx - dx - b) c(p - k + (a, b)), with
-    ``padded`` the coefficients c mirrored ``pad`` px beyond the frame; the other pixels marked in ``far``."""
-    ex, ey = dx_px[r0:r1, c0:c1] - kx, dy_px[r0:r1, c0:c1] - ky
+def _band(padded: np.ndarray, pad: int, dx_px, dy_px, moved, out: np.ndarray, far: np.ndarray,
+          tiles: list[tuple[int, int, int, int, int, int]]) -> None:
+    """One band's tiles where |d - k| < 1 px: sum_a B3(ky - dy - a) sum_b B3(kx - dx - b) c(p - k + (a, b)), with
+    ``padded`` the coefficients c mirrored ``pad`` px beyond the frame; the other pixels marked in ``far``.
+    The tiles' coefficients are laid side by side, each with its 4 extra columns, so that the sums run once
+    over the band (per pixel the same products and sums as tile by tile: the same result)."""
+    r0, r1 = tiles[0][:2]
+    h = r1 - r0
+    offsets = np.cumsum([0] + [t[3] - t[2] + 4 for t in tiles])
+    width = int(offsets[-1]) - 4  # the last tile's 4 extra columns hold no output
+    if len(tiles) == 1:  # no copies: the coefficients are already side by side
+        _, _, c0, c1, ky, kx = tiles[0]
+        top, left = r0 - ky + pad - 2, c0 - kx + pad - 2
+        block = padded[top:top + h + 4, left:left + width + 4]
+        ex, ey = dx_px[r0:r1, c0:c1] - kx, dy_px[r0:r1, c0:c1] - ky
+    else:
+        block = np.empty((h + 4, width + 4), np.float32)
+        ex, ey = np.zeros((h, width), np.float32), np.zeros((h, width), np.float32)
+        for o, (_, _, c0, c1, ky, kx) in zip(offsets, tiles):
+            top, left = r0 - ky + pad - 2, c0 - kx + pad - 2
+            block[:, o:o + c1 - c0 + 4] = padded[top:top + h + 4, left:left + c1 - c0 + 4]
+            np.subtract(dx_px[r0:r1, c0:c1], kx, out=ex[:, o:o + c1 - c0])
+            np.subtract(dy_px[r0:r1, c0:c1], ky, out=ey[:, o:o + c1 - c0])
     near = (np.abs(ex) < 1.0) & (np.abs(ey) < 1.0)
-    here = moved[r0:r1, c0:c1]
-    far[r0:r1, c0:c1] = here & ~near
     wy, wx = _weights(-ey), _weights(-ex)
-    top, left = r0 - ky + pad - 2, c0 - kx + pad - 2
-    h, w = r1 - r0, c1 - c0
-    acc, row = (np.zeros((h, w), np.float32) for _ in range(2))
+    acc, row = (np.zeros((h, width), np.float32) for _ in range(2))
     for a in range(5):
         row[...] = 0.0
         for b in range(5):
-            cv2.accumulateProduct(wx[b], padded[top + a:top + a + h, left + b:left + b + w], row)  # row += wx_b c
+            cv2.accumulateProduct(wx[b], block[a:a + h, b:b + width], row)  # row += wx_b c
         cv2.accumulateProduct(row, wy[a], acc)
-    np.copyto(out[r0:r1, c0:c1], acc, where=here & near)
+    for o, (_, _, c0, c1, _, _) in zip(offsets, tiles):
+        here, close = moved[r0:r1, c0:c1], near[:, o:o + c1 - c0]
+        far[r0:r1, c0:c1] = here & ~close
+        np.copyto(out[r0:r1, c0:c1], acc[:, o:o + c1 - c0], where=here & close)
 
 
 @functools.cache

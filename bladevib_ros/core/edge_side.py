@@ -197,13 +197,22 @@ class OneSidedEdge:
         """Per strip of ``pr`` (the patch as strips): the least-squares (level, step g_r, shift term h_r[, slope])."""
         return np.einsum("rij,rj->ri", self._ainv, np.einsum("rki,rk->ri", self._wb, pr))
 
+    def _shift(self, coef: np.ndarray) -> float:
+        """The shared shift ``e = −Σ g_r h_r q_r / Σ g_r² q_r`` from the strips' coefficients."""
+        g, hh = coef[:, 1], coef[:, 2]
+        den = float(np.sum(g * g * self._info))
+        return -float(np.sum(g * hh * self._info)) / den if den > 0 else 0.0
+
+    def shift(self, patch: np.ndarray) -> float:
+        """The edge's shift along the normal in template pixels, as :meth:`fit`'s, without the quality (the
+        Gauss–Newton steps need the quality only at their result)."""
+        return self._shift(self._coefficients(self._strips(patch.astype(np.float64))))
+
     def fit(self, patch: np.ndarray) -> tuple[float, float]:
         """(e, quality): the edge's shift along the normal in template pixels, and the model correlation."""
         pr = self._strips(patch.astype(np.float64))
         coef = self._coefficients(pr)
-        g, hh = coef[:, 1], coef[:, 2]
-        den = float(np.sum(g * g * self._info))
-        e = -float(np.sum(g * hh * self._info)) / den if den > 0 else 0.0
+        e = self._shift(coef)
         res = pr - np.einsum("rki,ri->rk", self._basis, coef)
         mean = np.sum(self._w * pr, axis=1) / np.maximum(self._wsum_r, 1e-300)
         tot = float(np.sum(self._w * (pr - mean[:, None]) ** 2))

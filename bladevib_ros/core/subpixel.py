@@ -284,6 +284,7 @@ class ReferenceTemplate:
         self._wjt_template = self._wjt @ self.template.ravel().astype(np.float64)
         self._wt = self._w_flat * self.template.ravel()
         self._wt_sum = float(self._wt.sum())
+        self._noise_gain = float(np.sum(np.square(weight))) / self._wsum  # Σw²/Σw (position_sd_px)
         return jac.T @ wj
 
     def _normalised_jacobian(self, jac: np.ndarray, w: np.ndarray, t: np.ndarray) -> np.ndarray:
@@ -316,8 +317,7 @@ class ReferenceTemplate:
         if not (trace > 0 and -1.0 <= ncc <= 1.0):
             return math.nan
         axes = 1.0 if self.edge_normal is not None else 2.0
-        c = float(np.sum(np.square(self.weight))) / self._wsum
-        return scale * math.sqrt(2.0 * (1.0 - ncc) * c * trace / axes)
+        return scale * math.sqrt(2.0 * (1.0 - ncc) * self._noise_gain * trace / axes)
 
     def ncc(self, img: np.ndarray, x: float, y: float, scale: float = 1.0) -> float:
         if self.edge_model is not None:
@@ -471,7 +471,7 @@ class ReferenceTemplate:
         it = 0
         for it in range(1, max_iter + 1):
             patch = sample_patch(img, px, py, self.w, self.h, scale)
-            e, quality = model.fit(patch)
+            e = model.shift(patch)
             step = scale * float(np.clip(e, -model.sigma_px, model.sigma_px))
             px += step * n[0]
             py += step * n[1]
@@ -482,8 +482,7 @@ class ReferenceTemplate:
                 break
         if not converged:  # else the last patch is < tol_px from the result: its quality (and far side) is the result's
             patch = sample_patch(img, px, py, self.w, self.h, scale)
-            _, quality = model.fit(patch)
-        return px, py, it, converged, patch, quality
+        return px, py, it, converged, patch, model.fit(patch)[1]
 
     def remember(self, img: np.ndarray, x: float, y: float, scale: float = 1.0) -> None:
         """Learn from ``img`` with the point at its final ``x, y``: a one-sided edge's clutter, where the last

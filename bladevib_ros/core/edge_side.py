@@ -166,7 +166,9 @@ class OneSidedEdge:
     def blade_level(self, patch: np.ndarray) -> float:
         """The uniform (blade) side's grey level ``a_r + g_r`` (``M`` → 1, ``D`` and the slope term → 0 there),
         averaged over the strips by their weight."""
-        coef = self._coefficients(self._strips(patch.astype(np.float64)))
+        return self._level(self._coefficients(self._strips(patch.astype(np.float64))))
+
+    def _level(self, coef: np.ndarray) -> float:
         return float(np.sum((coef[:, 0] + coef[:, 1]) * self._wsum_r) / max(float(np.sum(self._wsum_r)), 1e-300))
 
     def turned(self, side: EdgeSide, patch: np.ndarray) -> EdgeSide:
@@ -212,9 +214,18 @@ class OneSidedEdge:
         """(e, quality): the edge's shift along the normal in template pixels, and the model correlation."""
         pr = self._strips(patch.astype(np.float64))
         coef = self._coefficients(pr)
-        e = self._shift(coef)
+        return self._shift(coef), self._quality(pr, coef)
+
+    def quality_and_level(self, patch: np.ndarray) -> tuple[float, float]:
+        """:meth:`fit`'s quality and :meth:`blade_level` of one patch, its strips' coefficients computed once."""
+        pr = self._strips(patch.astype(np.float64))
+        coef = self._coefficients(pr)
+        return self._quality(pr, coef), self._level(coef)
+
+    def _quality(self, pr: np.ndarray, coef: np.ndarray) -> float:
+        """The model correlation √R² of the strips ``pr`` with their coefficients ``coef``."""
         res = pr - np.einsum("rki,ri->rk", self._basis, coef)
         mean = np.sum(self._w * pr, axis=1) / np.maximum(self._wsum_r, 1e-300)
         tot = float(np.sum(self._w * (pr - mean[:, None]) ** 2))
         r2 = 1.0 - float(np.sum(self._w * res * res)) / tot if tot > 0 else 0.0
-        return e, float(np.sqrt(max(r2, 0.0)))
+        return float(np.sqrt(max(r2, 0.0)))

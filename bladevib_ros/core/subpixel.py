@@ -1,8 +1,7 @@
-"""Sub-pixel localisation: continuous correlation peak, reference-template Lucas–Kanade.
+"""Sub-pixel localisation: reference-template Lucas–Kanade.
 
-Two stages (px): :func:`newton_peak` maximises the correlation response as the
-band-limited function given by its DFT, by Newton's method (as in ECO/C-COT, Danelljan
-et al. 2016–2017), with no parabola-fitting bias; :class:`ReferenceTemplate` refines the
+The second stage after the DSST's continuous correlation peak
+(:func:`bladevib_ros.core.dsst.newton_peak`): :class:`ReferenceTemplate` refines the
 position against the first frame's template by inverse-compositional Gauss–Newton
 (Baker & Matthews, "Lucas-Kanade 20 years on", IJCV 2004, §3.2), so it cannot drift with
 the online model. Edges (aperture problem) are measured across their normal only; a
@@ -24,48 +23,6 @@ from bladevib_ros.core.clutter import LAYER_MAX_SIZE_PX, BladeLayer, ClutterFix,
 from bladevib_ros.core.edge_side import OneSidedEdge, side_mask, uniform_side
 from bladevib_ros.core.features import gradient
 from bladevib_ros.core.interpolation import crop_replicate, sample_patch
-
-
-def newton_peak(spec: np.ndarray, freq_y: np.ndarray, freq_x: np.ndarray, u0: np.ndarray,
-                n_iter: int = 5, max_step: float = 1.0) -> np.ndarray:
-    """Continuous maximum of real responses given by half-spectra, for a batch.
-
-    ``spec``: complex (p, ny, nxh) rfft2 of each response, already multiplied by
-    the Hermitian weights (2 for the columns that stand for two conjugate
-    terms, 1 for the DC and Nyquist columns) and divided by ``ny * nx``;
-    ``freq_y`` (ny,), ``freq_x`` (nxh,) in cycles per sample; ``u0`` (p, 2)
-    start (row, col) in samples. Returns (p, 2) refined (row, col).
-
-    With ``r(u) = Re Σ_k R_k exp(2πi f_k·u) / N`` the gradient and Hessian are
-    ``Re Σ (2πi f_k) R_k e(u)`` and ``Re Σ (2πi f_k)(2πi f_k)ᵀ R_k e(u)``; Newton starts at
-    the sampled argmax. Exact for the filter's response.
-    """
-    u = np.array(u0, np.float64, copy=True)
-    wy = 2j * np.pi * freq_y
-    wx = 2j * np.pi * freq_x
-    for _ in range(n_iter):
-        ey = np.exp(wy[None, :] * u[:, :1])  # (p, ny)
-        ex = np.exp(wx[None, :] * u[:, 1:])  # (p, nxh)
-        sx = np.einsum("pkl,pl->pk", spec, ex)
-        sxx = np.einsum("pkl,pl->pk", spec, ex * wx)
-        sxxx = np.einsum("pkl,pl->pk", spec, ex * wx * wx)
-        gy = np.real(np.einsum("pk,pk->p", ey * wy, sx))
-        gx = np.real(np.einsum("pk,pk->p", ey, sxx))
-        hyy = np.real(np.einsum("pk,pk->p", ey * wy * wy, sx))
-        hxx = np.real(np.einsum("pk,pk->p", ey, sxxx))
-        hxy = np.real(np.einsum("pk,pk->p", ey * wy, sxx))
-        det = hyy * hxx - hxy * hxy
-        # Newton only where the Hessian is negative definite (a maximum); else stay
-        ok = (det > 0) & (hyy < 0)
-        safe = np.where(ok, det, 1.0)
-        dy = -(hxx * gy - hxy * gx) / safe
-        dx = -(-hxy * gy + hyy * gx) / safe
-        step = np.where(ok[:, None], np.stack([dy, dx], axis=1), 0.0)
-        step = np.clip(step, -max_step, max_step)
-        u += step
-        if np.all(np.abs(step) < 1e-5):
-            break
-    return u
 
 
 def hann2d(h: int, w: int) -> np.ndarray:
@@ -394,9 +351,8 @@ class ReferenceTemplate:
             return None
         n = self.edge_model.normal
         d = n[0] * (r.x - x) + n[1] * (r.y - y)  # across the edge; along it the start (the prediction) stays
-        quality = self.edge_model.fit(patch)[1]
-        return Refinement(x + d * n[0], y + d * n[1], scale, quality, r.iterations, True,
-                          self.edge_model.blade_level(patch))
+        quality, level = self.edge_model.quality_and_level(patch)
+        return Refinement(x + d * n[0], y + d * n[1], scale, quality, r.iterations, True, level)
 
     def _rigid_agrees(self, model: Refinement, rigid: Refinement) -> bool:
         """Whether the rigid measurement may stand for the model's in this frame (:meth:`_refine_rigid`).
@@ -443,12 +399,13 @@ class ReferenceTemplate:
             px, py = x + scale * e * n[0], y + scale * e * n[1]
             patch = sample_patch(img, px, py, self.w, self.h, scale)
             if memory.first_shift_px is None:  # a provisional reference: the model's position still refines it
-                mx, my, _, _, model_patch, _ = self._edge_model_steps(img, px, py, scale, max_iter, tol_px, limit)
+                mx, my, _, _, model_patch, _, _ = self._edge_model_steps(img, px, py, scale, max_iter, tol_px, limit)
                 if model_patch is not None:  # None: the model's steps left the limit
                     memory.observe(img, mx, my, scale, fix)
-            return Refinement(px, py, scale, model.fit(patch)[1], 1, True, model.blade_level(patch))
+            quality, level = model.quality_and_level(patch)
+            return Refinement(px, py, scale, quality, 1, True, level)
         self._clutter_fix = None
-        px, py, it, converged, patch, quality = self._edge_model_steps(img, x, y, scale, max_iter, tol_px, limit)
+        px, py, it, converged, patch, quality, level = self._edge_model_steps(img, x, y, scale, max_iter, tol_px, limit)
         if patch is None:
             return Refinement(px, py, scale, -1.0, it, False)
         if converged and self._far_watch and self._watch_far_side(patch):
@@ -457,13 +414,13 @@ class ReferenceTemplate:
             self._clutter_fix = memory.locate(img, px, py, scale)
             if self._clutter_fix is not None:
                 memory.observe(img, px, py, scale, self._clutter_fix)
-        return Refinement(px, py, scale, quality, it, converged, model.blade_level(patch))
+        return Refinement(px, py, scale, quality, it, converged, level)
 
     def _edge_model_steps(self, img: np.ndarray, x: float, y: float, scale: float, max_iter: int, tol_px: float,
-                          limit: float) -> tuple[float, float, int, bool, np.ndarray | None, float]:
+                          limit: float) -> tuple[float, float, int, bool, np.ndarray | None, float, float]:
         """Gauss–Newton on the :class:`OneSidedEdge` model along the normal from ``x, y`` (steps clipped to the
-        blur σ): x, y, iterations, converged, the patch there and its fit quality; patch None (quality -1) where
-        a step left ``limit``."""
+        blur σ): x, y, iterations, converged, the patch there, its fit quality and blade level; patch None (quality
+        -1, level NaN) where a step left ``limit``."""
         model = self.edge_model
         n = model.normal
         px, py = float(x), float(y)
@@ -476,13 +433,13 @@ class ReferenceTemplate:
             px += step * n[0]
             py += step * n[1]
             if abs(px - x) > limit or abs(py - y) > limit:
-                return px, py, it, False, None, -1.0
+                return px, py, it, False, None, -1.0, math.nan
             if abs(step) < tol_px:
                 converged = True
                 break
         if not converged:  # else the last patch is < tol_px from the result: its quality (and far side) is the result's
             patch = sample_patch(img, px, py, self.w, self.h, scale)
-        return px, py, it, converged, patch, model.fit(patch)[1]
+        return px, py, it, converged, patch, *model.quality_and_level(patch)
 
     def remember(self, img: np.ndarray, x: float, y: float, scale: float = 1.0) -> None:
         """Learn from ``img`` with the point at its final ``x, y``: a one-sided edge's clutter, where the last

@@ -4,7 +4,7 @@ import pytest
 
 from bladevib_ros.core import features
 from bladevib_ros.core.dsst import DSSTBank, extract
-from bladevib_ros.core.subpixel import newton_peak
+from bladevib_ros.core.dsst import newton_peak
 
 from tracker_data import fourier_shift, fork_frame
 

@@ -4,7 +4,7 @@ Danelljan, Häger, Khan, Felsberg, "Accurate scale estimation for robust visual
 tracking", BMVC 2014: per point a multi-channel correlation filter for translation and
 a 1-D one for scale (:class:`DSSTBank`). Translation features are fHOG + grey at cell
 size 4 (fDSST, Danelljan et al. PAMI 2017), the response interpolated back to the pixel
-grid and its peak found by :func:`bladevib_ros.core.subpixel.newton_peak`; training
+grid and its peak found by :func:`newton_peak`; training
 samples are shifted in the Fourier domain (C-COT/ECO, Danelljan et al. ECCV 2016, CVPR
 2017). Positions in px.
 """
@@ -17,7 +17,48 @@ import numpy as np
 from scipy import fft as sfft
 
 from bladevib_ros.core.features import dsst_features, fhog
-from bladevib_ros.core.subpixel import newton_peak
+
+
+def newton_peak(spec: np.ndarray, freq_y: np.ndarray, freq_x: np.ndarray, u0: np.ndarray,
+                n_iter: int = 5, max_step: float = 1.0) -> np.ndarray:
+    """Continuous maximum of real responses given by half-spectra, for a batch.
+
+    ``spec``: complex (p, ny, nxh) rfft2 of each response, already multiplied by
+    the Hermitian weights (2 for the columns that stand for two conjugate
+    terms, 1 for the DC and Nyquist columns) and divided by ``ny * nx``;
+    ``freq_y`` (ny,), ``freq_x`` (nxh,) in cycles per sample; ``u0`` (p, 2)
+    start (row, col) in samples. Returns (p, 2) refined (row, col).
+
+    With ``r(u) = Re Σ_k R_k exp(2πi f_k·u) / N`` the gradient and Hessian are
+    ``Re Σ (2πi f_k) R_k e(u)`` and ``Re Σ (2πi f_k)(2πi f_k)ᵀ R_k e(u)``; Newton starts at
+    the sampled argmax. Exact for the filter's response.
+    """
+    u = np.array(u0, np.float64, copy=True)
+    wy = 2j * np.pi * freq_y
+    wx = 2j * np.pi * freq_x
+    for _ in range(n_iter):
+        ey = np.exp(wy[None, :] * u[:, :1])  # (p, ny)
+        ex = np.exp(wx[None, :] * u[:, 1:])  # (p, nxh)
+        sx = np.einsum("pkl,pl->pk", spec, ex)
+        sxx = np.einsum("pkl,pl->pk", spec, ex * wx)
+        sxxx = np.einsum("pkl,pl->pk", spec, ex * wx * wx)
+        gy = np.real(np.einsum("pk,pk->p", ey * wy, sx))
+        gx = np.real(np.einsum("pk,pk->p", ey, sxx))
+        hyy = np.real(np.einsum("pk,pk->p", ey * wy * wy, sx))
+        hxx = np.real(np.einsum("pk,pk->p", ey, sxxx))
+        hxy = np.real(np.einsum("pk,pk->p", ey * wy, sxx))
+        det = hyy * hxx - hxy * hxy
+        # Newton only where the Hessian is negative definite (a maximum); else stay
+        ok = (det > 0) & (hyy < 0)
+        safe = np.where(ok, det, 1.0)
+        dy = -(hxx * gy - hxy * gx) / safe
+        dx = -(-hxy * gy + hyy * gx) / safe
+        step = np.where(ok[:, None], np.stack([dy, dx], axis=1), 0.0)
+        step = np.clip(step, -max_step, max_step)
+        u += step
+        if np.all(np.abs(step) < 1e-5):
+            break
+    return u
 
 
 @dataclass(frozen=True)

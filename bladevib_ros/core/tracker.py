@@ -75,7 +75,7 @@ class MultiPointTracker:
     conversion happens once per frame and features/FFTs run batched):
 
     1. DSST translation response around the last position, continuous peak
-       (:func:`~bladevib_ros.core.subpixel.newton_peak`), confidence PSR/APCE;
+       (:func:`~bladevib_ros.core.dsst.newton_peak`), confidence PSR/APCE;
     2. DSST scale estimate at the new position (33 scales);
     3. inverse-compositional Gauss–Newton against the point's first-frame reference template;
     4. validity and confidence: a point is valid where the reference matches after LK

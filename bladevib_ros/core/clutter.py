@@ -113,9 +113,9 @@ class ClutterMemory:
         if win is None:
             return None
         xs, ys, grey = win
-        gy, gx = np.gradient(grey)
         # every other pixel: the clutter's two offsets are well determined by a quarter of the window
-        xs, ys, grey, gx, gy = (a[::2, ::2] for a in (xs, ys, grey, gx, gy))
+        gy, gx = _every_other(grey), _every_other(grey.T).T
+        xs, ys, grey = (a[::2, ::2] for a in (xs, ys, grey))
         beyond = self._across(xs, ys, x, y, scale) < -self.margin_px
         n_beyond = int(beyond.sum())
         o = self._last.offset_px.astype(np.float64)
@@ -324,6 +324,20 @@ class ClutterMemory:
             patch, cx, cy = self._first
             self._first = (patch, cx - dx, cy - dy)
         return ClutterFix(fix.offset_px + (dx, dy), fix.gain)
+
+
+def _every_other(a: np.ndarray) -> np.ndarray:
+    """``np.gradient(a, axis=0)[::2, ::2]`` of a 2-D ``a`` (centred differences, one-sided at the ends): the same
+    numbers, computed at those pixels only."""
+    a = a[:, ::2]
+    n = a.shape[0]
+    out = np.empty(((n + 1) // 2, a.shape[1]))
+    out[0] = a[1] - a[0]
+    inner = (n - 2) // 2  # rows 2, 4, ... below the last
+    out[1:1 + inner] = (a[3:3 + 2 * inner:2] - a[1:1 + 2 * inner:2]) / 2.0
+    if n % 2:  # the last row is one of them
+        out[-1] = a[-1] - a[-2]
+    return out
 
 
 def _shifted(a: np.ndarray, dx: int, dy: int, fill: float) -> np.ndarray:

@@ -54,9 +54,9 @@ def stabilise(tracks: list[TrackFrame], points: PointsConfig, outlier_px: float 
     gone beyond stop (:func:`slow_sos`, forward-backward). Taken from fixed points a few hundred
     pixels apart, their frame-to-frame part is the points' tracker noise over that distance, which
     the warp puts on the blade by the lever arm (on the ``ideal`` scene 0.011-0.013 px in a 9-14 Hz
-    band, a sixth of the blade's motion). Below the band the camera's own roll and range jitter is
-    kept: a hard-mounted camera's (dev_hardmount_ambient, 0.55-2.2 Hz) taken off by an order-2
-    low-pass at 2.2 Hz left 0.30 px RMS at the fixed points.
+    band, a sixth of the blade's motion). Flat to the pass edge because a hard-mounted camera's roll
+    and range jitter reaches it (dev_hardmount_ambient: 0.55-2.2 Hz; an order-2 low-pass at 2.2 Hz
+    leaves 0.30 px RMS of it at the fixed points, this one 0.02 px).
     """
     fixed = np.array([i for i, p in enumerate(points.points) if p.is_fixed], int)
     identity = affine_of(Similarity.identity())

@@ -18,6 +18,7 @@ from browser import headless_chrome
 ROOT = Path(__file__).resolve().parents[1]
 DEMO = ROOT / "bags" / "demo"
 NEW_POINT = (778.0, 610.0)  # on the blade below P5 (rectified px of the 1280x720 demo)
+MOVE_PX = 40  # down the blade; a click within the page's 12 px (~20 image px here) of P6 would leave it where it is
 
 
 def _console(tmp_path, *extra):
@@ -130,19 +131,23 @@ def test_console_live_frame_traces_modes_click_move(tmp_path, browser):
         added = [p for p in state["points"] if p["id"] == "P6"][0]
         assert abs(added["x"] - NEW_POINT[0]) < 3 and abs(added["y"] - NEW_POINT[1]) < 3
         assert state["clicks"][0]["latency_s"] is not None
-        # a move: a click on P6 selects it, the next one puts it 20 px lower
-        k = [p["id"] for p in state["points"]].index("P6")
-        p6 = state["tracked"][k] or [state["points"][k]["x"], state["points"][k]["y"]]  # tracked, else where put
-        for x, y in (p6, (p6[0], p6[1] + 20)):
-            ActionChains(browser).move_to_element_with_offset(
-                frame, int((x + 0.5 - 640) * scale), int((y + 0.5 - 360) * scale)).click().perform()
-            if frame.get_attribute("data-selected") != "P6":
+        # a move: a click on P6 selects it, the next one puts it MOVE_PX lower. The blade swings ~15 px
+        # at 2.6 Hz, so P6 is clicked where the page itself has it at that moment (tracked, else where put)
+        click = lambda x, y: ActionChains(browser).move_to_element_with_offset(  # noqa: E731
+            frame, int((x + 0.5 - 640) * scale), int((y + 0.5 - 360) * scale)).click().perform()
+        for _ in range(5):  # a miss adds a point instead; the next try aims again
+            p6 = browser.execute_script("const k = state.points.findIndex(p => p.id === 'P6'); "
+                                        "return state.tracked[k] || [state.points[k].x, state.points[k].y];")
+            click(*p6)
+            if frame.get_attribute("data-selected") == "P6":
                 break
+        assert frame.get_attribute("data-selected") == "P6", testid("status").text
+        click(p6[0], p6[1] + MOVE_PX)
         wait.until(lambda d: "moved P6" in testid("status").text or "error" in testid("status").get_attribute("class"))
         assert "moved P6" in testid("status").text, testid("status").text
         with urllib.request.urlopen(url + "api/state", timeout=10) as resp:
             moved = [p for p in json.loads(resp.read())["points"] if p["id"] == "P6"][0]
-        assert abs(moved["y"] - (p6[1] + 20)) < 3 and abs(moved["x"] - p6[0]) < 3
+        assert abs(moved["y"] - (p6[1] + MOVE_PX)) < 3 and abs(moved["x"] - p6[0]) < 3
         wait.until(lambda d: json.loads(urllib.request.urlopen(url + "api/state", timeout=10).read())["clicks"][-1][
             "latency_s"] is not None)  # the moved point has displacements again
         shot = tmp_path / "console.png"

@@ -182,8 +182,8 @@ def amplify_video(path: Path, out: Path, band_hz: tuple[float, float], factor: f
 
 def _stabilised(frames, warps: dict[int, np.ndarray] | None):
     """Each frame warped onto the first by the cubic spline (:func:`~bladevib_ros.core.spline_warp.warp`):
-    ``cv2.warpAffine``'s 1/32 px steps and cubic kernel put 0.01-0.02 px of in-band error on the blade
-    (dev_illumination_clutter, tracked at N = 1: 12-33 % of its in-band motion, the spline's 5-19 %)."""
+    ``cv2.warpAffine`` rounds coordinates to 1/32 px, an error of the size of the blade's in-band motion
+    (docs/bench/amplify.md)."""
     from bladevib_ros.core.spline_warp import affine_shift, warp
 
     for stamp_ns, grey in frames:

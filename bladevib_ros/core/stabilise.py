@@ -55,8 +55,8 @@ def stabilise(tracks: list[TrackFrame], points: PointsConfig, outlier_px: float 
     pixels apart, their frame-to-frame part is the points' tracker noise over that distance, which
     the warp puts on the blade by the lever arm (on the ``ideal`` scene 0.011-0.013 px in a 9-14 Hz
     band, a sixth of the blade's motion). Flat to the pass edge because a hard-mounted camera's roll
-    and range jitter reaches it (dev_hardmount_ambient: 0.55-2.2 Hz; an order-2 low-pass at 2.2 Hz
-    leaves 0.30 px RMS of it at the fixed points, this one 0.02 px).
+    and range jitter reaches it: a gentler low-pass would leave part of that real motion in the
+    stabilised video (docs/bench/amplify.md).
     """
     fixed = np.array([i for i, p in enumerate(points.points) if p.is_fixed], int)
     identity = affine_of(Similarity.identity())

@@ -12,7 +12,7 @@ from __future__ import annotations
 
 from collections.abc import Callable
 from contextlib import nullcontext
-from dataclasses import replace
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 import numpy as np
@@ -27,34 +27,42 @@ from bladevib_ros.io.rectified import DecoderWorker
 from bladevib_ros.pipeline import AnalysisResult, PipelineParams, analyze_bag, compensate, result_of, track_bag
 
 
+@dataclass(frozen=True)
+class Stretch:
+    """Frames from ``start_ns`` to the next change, tracked with one set of points."""
+
+    start_ns: int
+    tracked: PointsConfig
+    """The set the tracker restarted with: unmoved points from where it had them."""
+    configured: PointsConfig
+    """The set as the change gives it: what the drift compensator node restarts with."""
+
+
 class SwitchingTracker:
     """A :class:`MultiPointTracker` that takes each change at the first frame stamped at or after it.
 
     As the tracker node: the changes due at a frame are taken together (the newest set, every
     point any of them moved), a moved point restarts where it was put (its tracked position is
     forgotten), every other point it had carries on from where it is tracked
-    (:func:`~bladevib_ros.core.points_change.continue_from`). ``segments``: (first stamp, points
-    tracked) of each stretch with one set (the first from stamp 0); ``configured``: each stretch's
-    points as its change gives them (what the drift compensator node restarts with).
+    (:func:`~bladevib_ros.core.points_change.continue_from`). ``stretches``: one :class:`Stretch`
+    per set of points, the first from stamp 0.
     """
 
     def __init__(self, points: PointsConfig, params: TrackerParams, changes: list[PointsChange]):
         self._params, self._changes = params, sorted(changes, key=lambda c: c.from_stamp_ns)
         self._tracker = MultiPointTracker(points, params)
-        self.segments: list[tuple[int, PointsConfig]] = [(0, points)]
-        self.configured: list[PointsConfig] = [points]
+        self.stretches: list[Stretch] = [Stretch(0, points, points)]
 
     def update(self, grey: np.ndarray, stamp_ns: int) -> TrackFrame:
         due = [c for c in self._changes if c.from_stamp_ns <= stamp_ns]
         if due:
             self._changes = self._changes[len(due):]
-            points = self.segments[-1][1]
+            points = self.stretches[-1].tracked
             pos_px = forget_moved(points, self._tracker.pos, {m for c in due for m in c.moved})
             points = continue_from(points, pos_px, due[-1].points)
             check_inside(points, grey.shape[1], grey.shape[0])
             self._tracker = MultiPointTracker(points, self._params)
-            self.segments.append((stamp_ns, points))
-            self.configured.append(due[-1].points)
+            self.stretches.append(Stretch(stamp_ns, points, due[-1].points))
         return self._tracker.update(grey, stamp_ns)
 
 
@@ -80,19 +88,19 @@ def analyze_with_changes(bag_dir: str | Path, points_path: str | Path | None = N
         params = params or PipelineParams.from_file()
         tracked = track_bag(bag_dir, points, params.tracker, progress, make_tracker, camera_topics=camera_topics,
                             decoder=decoder)
-    segments = trackers[0].segments
-    ends = [start for start, _ in segments[1:]] + [None]
+    stretches = trackers[0].stretches
+    ends = [s.start_ns for s in stretches[1:]] + [None]
     displacement = []
-    for (start, _), seg_points, end in zip(segments, trackers[0].configured, ends):
-        seg_tracks = [t for t in tracked.tracks if t.stamp_ns >= start and (end is None or t.stamp_ns < end)]
+    for stretch, end in zip(stretches, ends):
+        seg_tracks = [t for t in tracked.tracks if t.stamp_ns >= stretch.start_ns and (end is None or t.stamp_ns < end)]
         if seg_tracks:
-            displacement += compensate(replace(tracked, points=seg_points, tracks=seg_tracks), params.drift)
-    final = segments[-1][1]
+            displacement += compensate(replace(tracked, points=stretch.configured, tracks=seg_tracks), params.drift)
+    final = stretches[-1].tracked
     # a point is "not tracked" in a frame it was there for, not before it was added
     tracked.stats.invalid_per_point = {p.id: int(sum(i < len(t.valid) and not t.valid[i] for t in tracked.tracks))
                                        for i, p in enumerate(final.points)}
     tracks = [_padded_tracks(t, len(final.points)) for t in tracked.tracks]
-    tracked.stats.notes.append(f"{len(segments) - 1} points change(s) recorded on /bladevib/points applied at their "
+    tracked.stats.notes.append(f"{len(stretches) - 1} points change(s) recorded on /bladevib/points applied at their "
                                f"stamps; {len(final.points)} points at the end")
     blade_ids = [p.id for p in final.blade]
     return result_of(replace(tracked, points=final, tracks=tracks),

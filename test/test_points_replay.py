@@ -48,11 +48,13 @@ def test_switching_tracker_adds_and_moves_points_at_their_stamps():
     tracker = SwitchingTracker(start, TrackerParams(), [PointsChange(moved, 4, ("P2",)), PointsChange(added, 2)])
     frames = [tracker.update(fourier_shift(img, 0.5 * k, 0.0), k) for k in range(6)]
     assert [len(f.x) for f in frames] == [1, 1, 2, 2, 2, 2]
-    assert [s for s, _ in tracker.segments] == [0, 2, 4]
+    assert [s.start_ns for s in tracker.stretches] == [0, 2, 4]
     # P1 carries on from where it is tracked: at frame 2 it has moved 1 px with the image
-    assert tracker.segments[1][1].points[0].x == pytest.approx(KNOBS[0][0] + 0.5, abs=0.05)
+    assert tracker.stretches[1].tracked.points[0].x == pytest.approx(KNOBS[0][0] + 0.5, abs=0.05)
     # P2 moved: restarted where it was put (not where it was tracked), then follows the image
-    assert tracker.segments[2][1].points[1].x == KNOBS[1][0] + 4.0
+    assert tracker.stretches[2].tracked.points[1].x == KNOBS[1][0] + 4.0
+    # the drift compensator restarts with the change's own set
+    assert tracker.stretches[2].configured == moved
     assert frames[5].x[1] == pytest.approx(KNOBS[1][0] + 4.0 + 0.5, abs=0.05)
 
 

@@ -14,7 +14,8 @@ from scipy import signal
 from bladevib_ros.bench.drift import feed, max_step_mm, metrics, replay
 from bladevib_ros.sim.hover import CONDITIONS, make_session
 from bladevib_ros.core.filters import design_highpass
-from bladevib_ros.core.drift import DriftCompensator, DriftError, DriftParams, GatedMean, TelemetryBuffer, rts_smoothed, _Step
+from bladevib_ros.core.drift import (DriftCompensator, DriftError, DriftParams, GatedMean, TelemetryBuffer, _Step,
+                                     across_edges, rts_smoothed)
 from bladevib_ros.core.types import PointsConfig, PointSpec, TelemetrySample, TrackFrame
 
 IDEAL, RANGE_DRIFT, JITTER, LOST = CONDITIONS
@@ -133,8 +134,8 @@ def test_residual_latency_is_estimated(latency_s):
 def test_edge_points_are_measured_across_their_edges():
     """An edge point's along-edge coordinate is the tracker's prediction from the fixed points' image similarity,
     off by a share of the drift (parallax, keystone): here 5 % of it, on an edge leaning 6 deg. With the edge
-    normals (TrackFrame.edge_normal) the output keeps only what is measured, (n.d) n, and holds the truth; without
-    them the error reaches x by sin(6 deg)."""
+    normals (TrackFrame.edge_normal) the output keeps only what is measured, n.d, read along x, and holds the
+    truth; without them the error reaches x by sin(6 deg)."""
     s = make_session(replace(RANGE_DRIFT, duration_s=8.0))
     lean = np.radians(6.0)
     normal, tangent = np.array([np.cos(lean), -np.sin(lean)]), np.array([np.sin(lean), np.cos(lean)])
@@ -151,14 +152,25 @@ def test_edge_points_are_measured_across_their_edges():
         x[blade] += along * tangent[0]
         y[blade] += along * tangent[1]
         frames.append(replace(fr, x=x, y=y, edge_normal=normals))
-    # the synthetic blade moves in x and y: what an edge point can see of it is the motion across the edge
-    seen = replace(s, truth_mm=(s.truth_mm @ normal)[..., None] * normal)
+    # the synthetic blade moves in x and y: what an edge point can see of it is the motion across the edge, as x
+    seen = replace(s, truth_mm=(s.truth_mm @ normal / normal[0])[..., None] * np.array([1.0, 0.0]))
     same_plane = DriftParams(depth_ratio=1.0)  # the session's: a measured ratio's 0.01 % would blur the comparison
     truth_tracks = metrics(s, replay(s, same_plane))
     across = metrics(seen, replay(replace(s, frames=frames), same_plane))
     plain = metrics(s, replay(replace(s, frames=[replace(f, edge_normal=None) for f in frames]), same_plane))
     assert across["rmse_mm"] < 1.2 * truth_tracks["rmse_mm"] and across["rho"] > 0.998
     assert plain["rmse_mm"] > 3 * across["rmse_mm"], (plain, across)
+
+
+@pytest.mark.parametrize("lean_deg", [3.0, 6.0, -8.0])
+def test_an_edge_point_reads_the_motion_along_its_axis_at_full_gain(lean_deg):
+    """A blade moving along x (its measure axis) by d past an edge leaning from y: the edge point's x is d, not
+    d cos² lean (the edge normal's own direction), and a 2-D point keeps both components; an edge nearer x reads y."""
+    lean = np.radians(lean_deg)
+    normal = np.array([[np.cos(lean), -np.sin(lean)], [np.nan, np.nan], [np.sin(lean), np.cos(lean)]])
+    d = np.array([[0.8, 0.0], [0.8, -0.3], [0.0, -0.5]])
+    out = across_edges(d, normal)
+    np.testing.assert_allclose(out, [[0.8, 0.0], [0.8, -0.3], [0.0, -0.5]], atol=1e-12)
 
 
 @pytest.mark.parametrize("normal", [np.zeros((5, 2)), np.full((5, 2), np.inf), np.ones((4, 2)),

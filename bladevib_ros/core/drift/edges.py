@@ -1,4 +1,4 @@
-"""Edge points: a blade displacement reduced to its across-edge part; the track frame's normals checked."""
+"""Edge points: a blade displacement from its across-edge part alone; the track frame's normals checked."""
 from __future__ import annotations
 
 import numpy as np
@@ -7,23 +7,29 @@ from bladevib_ros.core.drift.params import DriftError
 
 
 def across_edges(d_px: np.ndarray, normal: np.ndarray) -> np.ndarray:
-    """Blade displacements [n, 2] with each edge point's reduced to its across-edge part, (n.d) n.
+    """Blade displacements [n, 2] with each edge point's rebuilt from its across-edge part n.d alone.
 
     The tracker measures an edge point across its edge only. Along the edge its position is the
     fixed points' image similarity applied to the first frame (``core/tracker.py``), which has
     neither the parallax nor the keystone that this stage models. That error (a few per cent of
-    the drift) would reach the measure axis through the edge's lean from it (a few degrees). A
-    blade bends perpendicular to its axis, along which its edges run, so across the edge is the
-    direction of its motion; what it does along the edge cannot be seen at an edge point.
-    ``normal``: unit normals [n, 2] in the reference frame's image, NaN rows for points measured in
-    2-D (returned as they are).
+    the drift) would reach the measure axis through the edge's lean from it (a few degrees), so
+    only a = n.d is kept. The blade vibrates along an image axis (``measure_axis``, interfaces.md),
+    here the axis e nearer the normal (the one ``AnalysisResult.axis_status`` reports): d = a / (n.e) e.
+    Not (n.d) n: on an edge leaning by l from e that reads the motion along e times cos² l (1.1 %
+    low at 6 deg), since a tapered blade's edges are not parallel to the axis it bends across. Along
+    the other axis the result is 0, the model's, not a measurement. ``normal``: unit normals [n, 2]
+    in the reference frame's image, NaN rows for points measured in 2-D (returned as they are).
     """
     edge = np.isfinite(normal).all(axis=1)
     if not edge.any():
         return d_px
     out = d_px.copy()
     n = normal[edge]
-    out[edge] = np.einsum("ij,ij->i", n, d_px[edge])[:, None] * n
+    rows = np.arange(len(n))
+    axis = (np.abs(n[:, 1]) > np.abs(n[:, 0])).astype(int)  # the image axis nearer the normal
+    along = np.zeros_like(n)
+    along[rows, axis] = np.einsum("ij,ij->i", n, d_px[edge]) / n[rows, axis]
+    out[edge] = along
     return out
 
 

@@ -40,12 +40,15 @@ def sample_patch(img: np.ndarray, x: float, y: float, w: int, h: int, scale: flo
     base = np.floor(g)
     taps = _taps5(g - base)
     # each sample weights coefficients first - 2 .. first + 3 of the crop (its margin keeps them inside), i.e.
-    # from _BAND_START of the band _coefficients keeps: the products run over the band the samples weight
-    first = base.astype(np.intp) - _BAND_START
-    r0, r1, c0, c1 = int(first[0]) - 2, int(first[h - 1]) + 4, int(first[h]) - 2, int(first[-1]) + 4
+    # from _BAND_START of the band _coefficients keeps: the products run over the band the samples weight, whose
+    # ends are the first and last samples' (from the same products and sums as the grid's, in Python floats)
+    r0, r1 = math.floor(top + (y - y0)) - _BAND_START - 2, math.floor(-top + (y - y0)) - _BAND_START + 4
+    c0, c1 = math.floor(left + (x - x0)) - _BAND_START - 2, math.floor(-left + (x - x0)) - _BAND_START + 4
+    first = base.astype(np.intp)
     first[:h] -= r0
     first[h:] -= c0
-    b = _weights(taps, first[:, None] + _TAP_OFFSETS, max(r1 - r0, c1 - c0))  # rows :h over the band's rows
+    b = np.zeros((h + w, max(r1 - r0, c1 - c0)))  # rows :h over the band's rows, h: over its columns
+    b[_rows(h + w), first[:, None] + _TAP_OFFSETS] = taps
     return (b[:h, :r1 - r0] @ coef[r0:r1, c0:c1] @ b[h:, :c1 - c0].T).astype(dtype, copy=False)
 
 
@@ -95,7 +98,7 @@ def _coefficients(img: np.ndarray, x0: int, y0: int, x1: int, y1: int) -> np.nda
     return coef
 
 
-_TAP_OFFSETS = np.arange(-2, 4)
+_TAP_OFFSETS = np.arange(-2, 4) - _BAND_START  # a sample's coefficients from its floor, in the band
 
 
 @lru_cache(maxsize=32)
@@ -135,18 +138,12 @@ _TAPS5 = _taps5_coefficients()
 def _taps5(t: np.ndarray) -> np.ndarray:
     """β⁵(t − k) for k = −2..3 and fractions t in [0, 1): (len(t), 6), one quintic per tap (a single matmul:
     the per-tap Horner form costs ~40 small array operations per call, which dominated sample_patch)."""
-    powers = np.empty((len(t), 6))
-    powers[:, 0] = 1.0
-    powers[:, 1:] = t[:, None]
-    np.multiply.accumulate(powers, axis=1, out=powers)
-    return (powers @ _TAPS5) / 120
-
-
-def _weights(taps: np.ndarray, cols: np.ndarray, n: int) -> np.ndarray:
-    """[len(taps), n] B-spline weights ``taps`` (m, 6) of the coefficients ``cols`` (m, 6) of each position."""
-    b = np.zeros((len(taps), n))
-    b[_rows(len(taps)), cols] = taps
-    return b
+    powers = np.empty((6, len(t)))  # t⁰ .. t⁵ by rows: five whole-row operations
+    powers[0] = 1.0
+    powers[1] = t
+    for j in range(2, 6):
+        np.multiply(powers[j - 1], t, out=powers[j])
+    return ((_TAPS5.T @ powers) / 120).T
 
 
 @lru_cache(maxsize=32)

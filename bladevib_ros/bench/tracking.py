@@ -412,21 +412,33 @@ def dev_tracking_section() -> str:
     from bladevib_ros.io.points import load_points
     from bladevib_ros.io.rectified import bag_frames
 
-    rows = []
-    for bag in sorted(p for p in DEV_SESSIONS.glob("*") if (p / "metadata.yaml").is_file()):
-        pts = load_points(bag / "points.yaml")
+    def errors(bag: Path, pts, mono16: bool) -> tuple[list, np.ndarray, dict]:
         tracker = MultiPointTracker(pts)
         with SessionBag(bag) as session:
-            frames = [tracker.update(grey, stamp_ns) for stamp_ns, grey in bag_frames(session)]
+            frames = [tracker.update(grey, stamp_ns) for stamp_ns, grey in bag_frames(session, mono16=mono16)]
+        return frames, tracker.edge_normal, tracking_errors(bag, frames, pts.ids, tracker.edge_normal)
+
+    def along_x(e: np.ndarray) -> np.ndarray:
+        return e[1:, 0] if e.ndim == 2 else e[1:]  # along the measure axis; frame 0 is the reference itself
+
+    def rms_offset_sd(ex: np.ndarray) -> list[str]:
+        return [f"{np.sqrt(np.mean(ex ** 2)):.3f}", f"{ex.mean():+.3f}", f"{ex.std():.3f}"]
+
+    rows, wide_rows = [], []
+    for bag in sorted(p for p in DEV_SESSIONS.glob("*") if (p / "metadata.yaml").is_file()):
+        pts = load_points(bag / "points.yaml")
+        frames, normals, errs = errors(bag, pts, False)
+        wide = errors(bag, pts, True)[2]
         fixed = [p.id for p in pts.points if p.is_fixed]
         signal = blade_signal_px(bag, pts.ids, len(frames))
-        transfer = fixed_point_transfer(bag, frames, pts.ids, fixed, tracker.edge_normal) if len(fixed) >= 2 else {}
-        for pid, e in tracking_errors(bag, frames, pts.ids, tracker.edge_normal).items():
+        transfer = fixed_point_transfer(bag, frames, pts.ids, fixed, normals) if len(fixed) >= 2 else {}
+        for pid, e in errs.items():
             i = pts.ids.index(pid)
             valid = np.array([f.valid[i] for f in frames])
             kind = "2-D (x, y)" if e.ndim == 2 else "edge, across → x"
-            ex = e[1:, 0] if e.ndim == 2 else e[1:]  # along the measure axis; frame 0 is the reference itself
-            cells = [f"{np.sqrt(np.mean(ex ** 2)):.3f}", f"{ex.mean():+.3f}", f"{ex.std():.3f}"]
+            ex = along_x(e)
+            cells = rms_offset_sd(ex)
+            wide_rows.append(f"| {bag.name} | {pid} | " + " | ".join(cells + rms_offset_sd(along_x(wide[pid]))) + " |")
             if e.ndim == 2:
                 cells[0] += f" / {np.sqrt(np.mean(e[1:, 1] ** 2)):.3f}"
             s = signal.get(pid)
@@ -457,7 +469,13 @@ def dev_tracking_section() -> str:
             "| session | point | measured | RMS px | offset px | sd px | signal sd px | sd budget for ρ px | ρ, tracking "
             "error only | RMS budget for R² px | R², tracking error only | fixed points' part px | valid |\n"
             "|---|---|---|---|---|---|---|---|---|---|---|---|---|\n"
-            + "\n".join(rows) + "\n")
+            + "\n".join(rows) + "\n\n"
+            "Rectification resamples each frame; rounding the result to 8 bits again (`bladevib track`, the live "
+            "`undistort` node: mono8) leaves a rounding pattern that moves with the content against the pixel grid. "
+            "The same tracker from the same frames rectified to 16 bits (`io.rectified.bag_frames(mono16=True)`, "
+            "mono8 × 257), along x as above:\n\n"
+            "| session | point | RMS px, 8-bit | offset px, 8-bit | sd px, 8-bit | RMS px, 16-bit | offset px, 16-bit | "
+            "sd px, 16-bit |\n|---|---|---|---|---|---|---|---|\n" + "\n".join(wide_rows) + "\n")
 
 
 SPEED_SIZE = (720, 1280)  # h, w

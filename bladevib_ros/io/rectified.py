@@ -4,6 +4,11 @@ JPEG decoding and rectification hold the GIL, so a thread does not overlap them 
 tracking: :func:`worker_frames` runs the same :func:`bag_frames` in a child process and
 hands the frames over a pipe, so decoding runs on the second core while the caller
 tracks. The frames are the same arrays bit for bit.
+
+``mono16``: the rectified frames as 16 bits (mono8 x 257, the same [0, 1] scale). Rectifying
+resamples the image; rounding the result to 8 bits again puts a rounding pattern on it that
+moves with the content against the pixel grid, which a sub-pixel tracker reads as motion
+(0.035 px of bias across a faint blade edge over clutter, dev_illumination_clutter P3).
 """
 from __future__ import annotations
 
@@ -28,20 +33,25 @@ from bladevib_ros.errors import InputError
 from bladevib_ros.io.bag import BagError, FrameStats, SessionBag, camera_info_of
 
 
-def bag_frames(session: SessionBag, rectify: bool = True) -> Iterator[tuple[int, np.ndarray]]:
-    """(stamp_ns, mono8) of a bag's decodable frames, rectified to the camera matrix P (as ``undistort``)."""
+def bag_frames(session: SessionBag, rectify: bool = True, mono16: bool = False) -> Iterator[tuple[int, np.ndarray]]:
+    """(stamp_ns, mono8) of a bag's decodable frames, rectified to the camera matrix P (as ``undistort``);
+    ``mono16``: rectified as uint16 (mono8 x 257, the interpolated values kept; a raw frame stays mono8)."""
     info = session.camera_info()
     if info is None and rectify:
         raise BagError(f"bag {session.path} has no {camera_info_of(session.require_image_topic())} "
                        f"(the CameraInfo of {session.image_topic}): cannot undistort "
                        "(record it, give --camera-info-topic, or calibrate)")
     rectifier = Rectifier(CameraModel.from_camera_info(info)) if rectify else None
+    wide = np.uint16(257)
     for frame in session.frames():
-        yield frame.stamp_ns, rectifier.rectify(frame.mono8) if rectifier else frame.mono8
+        if rectifier is None:
+            yield frame.stamp_ns, frame.mono8
+        else:
+            yield frame.stamp_ns, rectifier.rectify(frame.mono8.astype(np.uint16) * wide if mono16 else frame.mono8)
 
 
 # One record per message on the worker's stdout: a header (kind, stamp_ns, height, width, payload bytes),
-# then the payload: a frame's mono8 pixels, or for "end"/"error" a JSON document. Plain bytes, not
+# then the payload: a frame's mono8 or uint16 pixels (their size says which), or for "end"/"error" a JSON document. Plain bytes, not
 # pickles: nothing that crosses the pipe can execute code.
 _HEADER = struct.Struct("<cqIIQ")
 
@@ -59,12 +69,13 @@ def _read_exact(pipe: BinaryIO, n: int) -> bytearray:
     return data
 
 
-def _produce(bag_dir: str, rectify: bool, out: BinaryIO, camera: tuple[str | None, str | None] = (None, None)) -> None:
+def _produce(bag_dir: str, rectify: bool, out: BinaryIO, camera: tuple[str | None, str | None] = (None, None),
+             mono16: bool = False) -> None:
     """Worker: every frame of :func:`bag_frames` to ``out``, then the FrameStats ("E") or the error ("X")."""
     try:
         with SessionBag(bag_dir, *camera) as session:
-            for stamp_ns, grey in bag_frames(session, rectify):
-                _write(out, b"F", np.ascontiguousarray(grey, np.uint8).tobytes(), stamp_ns, grey.shape)
+            for stamp_ns, grey in bag_frames(session, rectify, mono16):
+                _write(out, b"F", np.ascontiguousarray(grey).tobytes(), stamp_ns, grey.shape)
             _write(out, b"E", json.dumps(asdict(session.frame_stats)).encode())
     except InputError as exc:
         _write(out, b"X", json.dumps({"message": str(exc)}).encode())
@@ -76,13 +87,14 @@ READER_THREAD = "bladevib-frame-reader"
 
 
 def worker_frames(bag_dir: str | Path, stats: FrameStats, rectify: bool = True,
-                  camera: tuple[str | None, str | None] = (None, None)) -> Iterator[tuple[int, np.ndarray]]:
+                  camera: tuple[str | None, str | None] = (None, None), mono16: bool = False
+                  ) -> Iterator[tuple[int, np.ndarray]]:
     """:func:`bag_frames` of ``bag_dir`` computed by a :class:`DecoderWorker` started at the first frame asked for.
 
     ``stats`` receives the worker's :class:`FrameStats` once the bag is read to its end. Closing the
     iterator early stops the worker.
     """
-    with DecoderWorker(bag_dir, rectify, camera) as worker:
+    with DecoderWorker(bag_dir, rectify, camera, mono16) as worker:
         yield from worker.frames(stats)
 
 
@@ -96,13 +108,16 @@ class DecoderWorker:
     GIL), so that a slow frame on either side does not stall the other. Bad input found by the worker (a
     corrupt bag, no camera_info) is raised by :meth:`frames` as a :class:`BagError` with the worker's
     message, after the frames before it; a worker that dies (its traceback is on stderr) is a
-    :class:`BagError` too. ``camera``: (image topic, camera_info topic) as :class:`SessionBag` takes them.
+    :class:`BagError` too. ``camera``: (image topic, camera_info topic) as :class:`SessionBag` takes them;
+    ``mono16``: as :func:`bag_frames`.
     Use it as a context manager (or call :meth:`close`): that stops the worker and the thread.
     """
 
-    def __init__(self, bag_dir: str | Path, rectify: bool = True, camera: tuple[str | None, str | None] = (None, None)):
+    def __init__(self, bag_dir: str | Path, rectify: bool = True, camera: tuple[str | None, str | None] = (None, None),
+                 mono16: bool = False):
         self.bag_dir = bag_dir
         cmd = [sys.executable, "-m", "bladevib_ros.io.rectified", str(bag_dir)] + ([] if rectify else ["--raw"])
+        cmd += ["--mono16"] if mono16 else []
         cmd += [a for flag, topic in zip(("--image-topic", "--camera-info-topic"), camera) if topic for a in (flag, topic)]
         # its own session: a Ctrl-C in the terminal reaches the caller alone, which stops the worker (close), so the
         # worker never dies of it half-way through its imports with a traceback; a caller that dies leaves it a
@@ -120,7 +135,7 @@ class DecoderWorker:
         self.close()
 
     def frames(self, stats: FrameStats) -> Iterator[tuple[int, np.ndarray]]:
-        """(stamp_ns, mono8) of every decodable frame; ``stats`` is filled at the end of the bag."""
+        """(stamp_ns, mono8 or uint16) of every decodable frame; ``stats`` is filled at the end of the bag."""
         try:
             while True:
                 record = self._records.get()
@@ -129,7 +144,7 @@ class DecoderWorker:
                                    f"(exit code {self._worker.wait()})")
                 kind, stamp_ns, h, w, payload = record
                 if kind == b"F":
-                    yield stamp_ns, np.frombuffer(payload, np.uint8).reshape(h, w)
+                    yield stamp_ns, np.frombuffer(payload, np.uint8 if len(payload) == h * w else np.uint16).reshape(h, w)
                 elif kind == b"E":
                     done = FrameStats(**json.loads(payload))
                     stats.decoded, stats.undecodable, stats.errors = done.decoded, done.undecodable, done.errors
@@ -167,6 +182,7 @@ def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(description="decode (and rectify) a bag's frames to stdout, for worker_frames")
     parser.add_argument("bag_dir")
     parser.add_argument("--raw", action="store_true", help="do not rectify")
+    parser.add_argument("--mono16", action="store_true", help="rectified frames as uint16 (mono8 x 257)")
     parser.add_argument("--image-topic")
     parser.add_argument("--camera-info-topic")
     args = parser.parse_args(argv)
@@ -174,7 +190,7 @@ def main(argv: list[str] | None = None) -> None:
     # of decoding that the caller waits for anyway
     cv2.setNumThreads(1)
     try:
-        _produce(args.bag_dir, not args.raw, sys.stdout.buffer, (args.image_topic, args.camera_info_topic))
+        _produce(args.bag_dir, not args.raw, sys.stdout.buffer, (args.image_topic, args.camera_info_topic), args.mono16)
     except BrokenPipeError:  # the caller stopped reading (it ended, or failed: it says why)
         os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
         sys.exit(1)

@@ -25,3 +25,24 @@ def test_reused_coefficients_give_the_same_samples_and_only_for_that_image():
         assert not np.array_equal(sample_patch(copy, *args[0], dtype=np.float64), want[0])
     img[50:70, 70:90] = 0.0  # outside the context nothing is kept
     assert not np.array_equal(sample_patch(img, *args[0], dtype=np.float64), want[0])
+
+
+def test_samples_are_the_images_quintic_spline_at_any_scale_and_centre():
+    # the band of coefficients each patch weights is found from its end samples: whole-pixel and sub-pixel centres,
+    # odd and even sizes, scales either side of 1 must all weight the right ones (a band off by one coefficient is
+    # off by ~1e-2 here); the crop's own prefilter margin leaves ~1e-4 of the whole image's spline
+    from scipy import ndimage
+
+    rng = np.random.default_rng(3)
+    img = ndimage.gaussian_filter(rng.random((200, 240)), 1.0)
+    for k in range(80):
+        w, h = [(32, 24), (17, 40), (64, 64), (9, 9)][k % 4]
+        s = rng.uniform(0.7, 1.4) if k % 3 else 1.0
+        x, y = rng.uniform(70, 170), rng.uniform(70, 130)
+        if k % 5 == 0:
+            x, y = float(round(x)), float(round(y))
+        yy, xx = np.meshgrid((np.arange(h) - (h - 1) / 2) * s + y, (np.arange(w) - (w - 1) / 2) * s + x, indexing="ij")
+        spline = ndimage.map_coordinates(img, [yy, xx], order=5, mode="mirror")
+        got = sample_patch(img, x, y, w, h, s, np.float64)
+        assert got.shape == (h, w)
+        assert np.abs(got - spline).max() < 2e-4, (w, h, s, x, y)

@@ -30,3 +30,38 @@ def test_frame_record_is_what_the_docstring_says():
     for col, f0 in ((0, FRAME.freq_hz[0]), (1, FRAME.freq_hz[1])):
         band = (freq > 1.0) & (freq < 1.6)
         assert abs(freq[band][np.argmax(spec[band, col])] - f0) < 0.05
+
+
+def test_more_modes_than_channels_each_mode_again_in_its_own_band():
+    # 8 modes on 5 channels: the whole-range SSI-cov model carries the low modes' correlation
+    # errors into the 9.67 Hz mode (RMS 1.57 x Au over these records without the band estimate, 1.06 with).
+    from bladevib_ros.core.modal import identify
+    from bladevib_ros.core.ssi import mac
+
+    T = 60.0
+    err = np.full((16, FRAME.freq_hz.size), np.nan)
+    methods = []
+    for s in range(16):
+        t, acc = frame_record(T, 100 + s)
+        modes = identify(t, acc, FRAME.channels).modes
+        for k, ft in enumerate(FRAME.freq_hz):
+            near = [md for md in modes if abs(md.frequency_hz / ft - 1) <= 0.05]
+            md = max(near, key=lambda md: mac(md.shape, FRAME.shapes[k]))
+            err[s, k] = md.frequency_hz / ft - 1
+            methods.append(md.method)
+    assert methods.count("ssi-cov+band") >= 0.9 * len(methods), sorted(set(methods))
+    au = np.array([au_cov(ft, zt, T)[0] for ft, zt in zip(FRAME.freq_hz, FRAME.damping)])
+    rms_au = np.sqrt(np.mean(err ** 2, axis=0)) / au
+    assert rms_au[-1] <= 1.3, rms_au
+    assert rms_au.max() <= 1.8, rms_au  # no mode pays for it (every mode 1.3-1.8 without)
+
+
+def test_no_more_modes_than_channels_keeps_the_whittle_fit():
+    from bladevib_ros.core.modal import identify
+    from bladevib_ros.sim.modal_records import ambient, cantilever, stamps
+
+    truth = cantilever(5, 0.8, (0.01,) * 3)
+    rng = np.random.default_rng(2000)
+    t = stamps(120.0, 60.0, rng, jitter_s=0.001, drop_fraction=0.02)
+    modes = identify(t, ambient(truth, t, 0.05, rng), truth.channels).modes
+    assert len(modes) == 3 and all(md.method == "ssi-cov+whittle" for md in modes), [md.method for md in modes]

@@ -22,6 +22,7 @@ FDD_ONLY_PROMINENCE_DB = 10.0  # ... and its peak a bell of its own, not a rippl
 WHITTLE_SLOPE_LRT = 6.63  # likelihood-ratio statistic for the spectral slope γ (χ²₁, 1 % level)
 CLOSE_MODE_SPAN = 0.25  # relative distance within which a weaker mode can hide under a stronger one's s1
 FDD_ONLY_MAC_MAX = 0.8  # an FDD-only candidate's shape must differ from every other mode's (MAC below this)
+LOCAL_BAND_RATIO = 1.6  # more modes than channels: each mode again by SSI-cov in [f/1.6, 1.6 f] (_local_band)
 
 
 def real_shape(phi: np.ndarray) -> np.ndarray:
@@ -242,10 +243,14 @@ def _screen(est: _Estimates, snr_min: float, tol_min_hz: float, p: ModalParams, 
 
 
 def _refine_ambient(est: _Estimates, uni, p: ModalParams, rejected: list[dict]) -> _Estimates:
-    """Whittle refinement of a random response's modes; an FDD-only peak it does not settle is left out
-    (a bin-wide FDD estimate is not a result)."""
-    refined = _whittle_refine(uni.Y, uni.fs_hz, est.freq, est.zeta, est.shapes, p)
-    est.methods = [mt + ("+whittle" if r else "") for mt, r in zip(est.methods, refined)]
+    """Whittle refinement of a random response's modes (with more modes than channels, the
+    band-limited SSI-cov of :func:`_local_band` instead); an FDD-only peak neither settles is
+    left out (a bin-wide FDD estimate is not a result)."""
+    if 2 <= uni.Y.shape[1] < est.freq.size:
+        refined, label = _local_band(est, uni, p), "+band"
+    else:
+        refined, label = _whittle_refine(uni.Y, uni.fs_hz, est.freq, est.zeta, est.shapes, p), "+whittle"
+    est.methods = [mt + (label if r else "") for mt, r in zip(est.methods, refined)]
     ok = np.array([sm.n_poles > 0 or r for sm, r in zip(est.kept, refined)], bool)
     for k in np.flatnonzero(~ok):
         rejected.append({"frequency_hz": float(est.freq[k]),
@@ -411,6 +416,40 @@ def _whittle_refine(Yu: np.ndarray, fs_hz: float, freq: np.ndarray, zeta: np.nda
             w = tilted
         if w.success and abs(w.freq_hz - freq[k]) <= 2 * zeta[k] * freq[k]:
             freq[k], zeta[k], refined[k] = w.freq_hz, w.damping, True
+    return refined
+
+
+def _local_band(est: _Estimates, uni, p: ModalParams) -> np.ndarray:
+    """More modes than channels: each SSI-cov mode identified again in a band around it, its frequency
+    the mean of both estimates. Returns which modes were refined (``est.freq`` updated in place).
+
+    The band ``[f/ρ, ρ f]`` (ρ = :data:`LOCAL_BAND_RATIO`) is high-passed at half its lower edge and
+    decimated as core/bands.py does; the mode found there within ``max(2ζf, 2 %)`` with the same
+    shape (MAC ≥ 0.9) is the band's estimate. With more modes than channels the whole-range model
+    carries every other mode's correlation errors into each mode (the frame's 9.67 Hz mode alone,
+    or with its two neighbours: 0.05 % off in a record where the eight modes give 0.71 %); the
+    band's estimate is free of the far modes but has its filters' edges, so the errors are partly
+    independent and their mean scatters less than either: docs/bench/modal.md, the close-mode frame.
+    Damping and shapes stay the whole range's (the band's filters widen the damping's scatter)."""
+    fs, m = uni.fs_hz, uni.Y.shape[1]
+    refined = np.zeros(est.freq.size, bool)
+    for k, sm in enumerate(est.kept):
+        if sm.n_poles == 0:
+            continue  # an FDD-only peak: no SSI estimate to average with
+        f0 = est.freq[k]
+        hi = min(LOCAL_BAND_RATIO * f0, 0.95 * fs / 2)
+        q = max(1, int(bands.BAND_TOP_FRACTION * fs / hi))
+        band = bands.Band(f0 / LOCAL_BAND_RATIO, hi, q, fs / q, 0.5 * f0 / LOCAL_BAND_RATIO)
+        Yb = bands.band_signals(uni.Y, fs, band)
+        i = min(ssi.auto_block_rows(band.fs_hz, band.f_lo_hz, m, p.ssi), max(2, (Yb.shape[0] + 2) // 4))
+        poles, _ = ssi.poles_by_order(Yb, band.fs_hz, i, p.ssi)
+        ssi.stabilise(poles, p.ssi, Yb.shape[0] / band.fs_hz)
+        modes, _ = clustering.cluster_modes(poles, band.f_lo_hz, band.f_hi_hz, p.ssi)
+        tol = max(2 * est.zeta[k] * f0, 0.02 * f0)
+        near = [b for b in modes if abs(b.freq_hz - f0) <= tol and ssi.mac(b.shape, est.shapes[k]) >= clustering.MAC_CLUSTER]
+        if near:
+            best = max(near, key=lambda b: (b.n_poles, -abs(b.freq_hz - f0)))
+            est.freq[k], refined[k] = 0.5 * (f0 + best.freq_hz), True
     return refined
 
 

@@ -47,7 +47,7 @@ class Mode:
     damping_cov: float
     au_frequency_cov: float  # Au's floor for this record length
     au_damping_cov: float
-    method: str  # "ssi-cov", "ssi-cov+whittle", "fdd+whittle" (ambient), "decay-fit" (free decay), "ssi-cov-leading"
+    method: str  # "ssi-cov", "ssi-cov+whittle", "ssi-cov+band", "fdd+whittle" (ambient), "decay-fit" (free decay), "ssi-cov-leading"
     mac_fdd: float  # MAC between this shape and the FDD first singular vector at the mode
     energy_snr_db: float = float("nan")  # free decay: mode energy / noise energy over the record, all channels
     possible_alias: bool = False

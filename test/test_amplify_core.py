@@ -7,7 +7,7 @@ import pytest
 from bladevib_ros.core.magnify import (Magnifier, MagnifyParams, magnification_at, riesz,
                                        riesz_multiplier)
 from bladevib_ros.core.similarity import Similarity
-from bladevib_ros.core.stabilise import affine_of, stabilise
+from bladevib_ros.core.stabilise import affine_of, anchor_windows, stabilise
 from bladevib_ros.core.types import PointsConfig, PointSpec, TrackFrame
 from bladevib_ros.errors import InputError
 
@@ -123,6 +123,53 @@ def test_motion_shared_with_the_anchors_is_not_magnified():
     out = [m for _, _, m in Magnifier(frames[0].shape, MagnifyParams((2.0, 4.5), 5.0, FPS), anchors).run(enumerate(frames))]
     shift = np.array([x_shift(m) for m in out])
     assert np.std(shift[60:-60] - jitter[60:-60]) < 0.05 * np.std(jitter[60:-60])
+
+
+def test_anchor_windows_take_the_texture_about_a_fixed_point_and_stop_half_way_to_the_blade():
+    points = PointsConfig((PointSpec("P1", "blade", 260.0, 64.0, 32, 32), PointSpec("F1", "fixed", 40.0, 64.0, 24, 24),
+                           PointSpec("F2", "fixed", 200.0, 100.0, 24, 24)))
+    assert anchor_windows(points) == [(40.0, 64.0, 48.0), (200.0, 100.0, 30.0)]  # F2: 60 px from P1
+
+
+def test_the_stabilisers_jitter_stays_out_of_the_magnification_measured_about_a_sparse_fixed_point():
+    # a fixed point on a smooth tower (a few features about it), sensor noise, and the in-band jitter of the
+    # whole image that stabilisation leaves: over its template alone the magnifier's measure of the jitter is
+    # as noisy as the jitter, and the error is magnified at the blade; over anchor_windows' window, a third of it
+    import cv2
+
+    import bladevib_ros.core.magnify as magnify
+
+    shape, rng = (128, 320), np.random.default_rng(3)
+    base = np.zeros(shape, np.float32)
+    for x, y in [(40, 64)] + [(int(a), int(b)) for a, b in zip(rng.uniform(0, 100, 10), rng.uniform(10, 118, 10))]:
+        base[y, x] = 1.0
+    base = cv2.GaussianBlur(base, (0, 0), 1.5)
+    base[:, :200] /= base[:, :200].max()
+    blade = cv2.GaussianBlur(rng.random((shape[0], 120)).astype(np.float32), (0, 0), 1.5)
+    base[:, 200:] = blade / (3 * blade.std())
+    spectrum, ikx = np.fft.fft2(128 + 60 * base), 2j * np.pi * np.fft.fftfreq(shape[1])[None, :]
+    jitter = 0.05 * np.sin(2 * np.pi * 3.0 * np.arange(300) / FPS)
+    frames = [(np.real(np.fft.ifft2(spectrum * np.exp(-ikx * d))) + rng.normal(0, 3.0, shape)).astype(np.float32)
+              for d in jitter]
+    points = PointsConfig((PointSpec("P1", "blade", 260.0, 64.0, 32, 32), PointSpec("F1", "fixed", 40.0, 64.0, 24, 24)))
+
+    def magnified_at_blade(anchors):  # the magnification's displacement over 64 x 64 px about P1
+        seen, real = [], magnify.warp
+
+        def spy(frame, dx, dy):
+            seen.append(float(dx[32:96, 228:292].mean()))
+            return real(frame, dx, dy)
+
+        magnify.warp = spy
+        try:
+            list(Magnifier(shape, MagnifyParams((2.0, 4.5), 5.0, FPS), anchors).run(enumerate(frames)))
+        finally:
+            magnify.warp = real
+        return np.std(seen[60:-60])
+
+    unanchored = 4.0 * np.std(jitter[60:-60])
+    assert magnified_at_blade(anchor_windows(points)) < 0.2 * unanchored
+    assert magnified_at_blade([(40.0, 64.0, 12.0)]) > 0.25 * unanchored  # the template alone: what it improves
 
 
 def test_a_flickering_light_is_not_magnified_into_motion():

@@ -4,9 +4,10 @@ Each session goes through ``bladevib amplify``'s code; both halves of the MP4
 (stabilised s | amplified d) are tracked at points.yaml's points and compared with
 the truth g = ground_truth / ``mm_per_px_blade`` (px) inside the band [FMIN, FMAX]
 (ideal DFT band-pass) and outside it: gain = rms BP(d) / rms BP(g) and in phase
-<BP(d), BP(g)> / <BP(g), BP(g)> (target N), waveform error = rms(BP(d) - N BP(g)) / rms(N BP(g)),
-the stabilised video's own error rms(BP(s) - BP(g)) / rms(BP(g)), out-of-band gain vs s
-(target 1); fixed points' residual RMS (px); wall and CPU time of the run. Then the
+<BP(d), BP(g)> / <BP(g), BP(g)> (target N), waveform error = rms(BP(d) - BP(M g)) / rms(BP(M g)),
+with M x = x + (N - 1) H H~ x the magnifier's own zero-phase filter (:func:`magnified`: the
+truth filtered as the motion is), the stabilised video's own error rms(BP(s) - BP(g)) / rms(BP(g)),
+the amplified half against M s, out-of-band gain vs s (target 1); fixed points' residual RMS (px); wall and CPU time of the run. Then the
 magnifier alone: on real texture moved by a known motion (:func:`crop_gains`), and its
 CPU time and peak RSS for two video lengths (:func:`magnifier_cost`); and the command on
 20 s of 720p at 60 fps against a plain decode-and-encode of the same frames in the same
@@ -51,7 +52,11 @@ What the columns say:
   half it is larger: only the fixed points' common in-band translation is kept out of the magnification, what
   differs between them (rotation, each one's tracker noise) is magnified.
 - *gain vs truth*: rms ratio and in-phase (least-squares) ratio with the band-passed truth; the in-phase one
-  does not count what is uncorrelated with the truth (noise, residual drift). *error vs truth* counts it.
+  does not count what is uncorrelated with the truth (noise, residual drift). *error vs truth* counts it,
+  against the truth through the magnifier's own filter (1 + (N - 1) |H|^2, zero phase: :func:`magnified`).
+  What it holds on ``ideal`` (the halves tracked, and the motion the stabiliser's warp gives the true image
+  positions): the magnifier's motion at the fixed points, kept out of every blade point's magnification
+  (:func:`~bladevib_ros.core.stabilise.anchor_windows`), the magnifier's own noise at the point, the tracker's.
 - *stabilised vs truth*: the stabilised half's in-band error against the truth, at N = 1: the tracker's noise and
   the drift the warp leaves (the fixed points' tracker noise, through the similarity's rotation and scale, at the
   blade; parallax). What of it is image motion is magnified with the blade, so *error vs truth* cannot be much
@@ -115,6 +120,11 @@ def ideal_filter(keep):
     return apply
 
 
+def magnified(x: np.ndarray, params: MagnifyParams) -> np.ndarray:
+    """x + (N - 1) x filtered forward and backward by the magnifier's band-pass (its 1 + (N - 1) |H|^2)."""
+    return x + (params.factor - 1.0) * signal.sosfiltfilt(params.sos(), signal.detrend(x))
+
+
 def tracked_back(video: Path, points, stamps_ns: list[int], half: int):
     """Tracks of one half (0: left, 1: right) of a side-by-side video, stamped with the bag's stamps."""
     def frames():
@@ -160,7 +170,8 @@ def evaluate(case: Case, out: Path, stamps_ns: list[int], fps: float) -> Row:
     truth = read_table(case.bag / "ground_truth.csv")
     idx, ok = match_stamps(truth.t_s, t_s)
     lo, hi = case.band_hz
-    r = MagnifyParams(case.band_hz, case.factor, fps).transition
+    mag = MagnifyParams(case.band_hz, case.factor, fps)
+    r = mag.transition
     in_band, beyond = ideal_filter(lambda f: (f >= lo) & (f <= hi)), ideal_filter(lambda f: (f < lo / r) | (f > hi * r))
     bp, bs = (lambda x: in_band(x, fps)), (lambda x: beyond(x, fps))
     gain, err, vs_stab, err_stab, outside, rms, in_phase, floor = {}, {}, {}, {}, {}, {}, {}, {}
@@ -178,9 +189,10 @@ def evaluate(case: Case, out: Path, stamps_ns: list[int], fps: float) -> Row:
         gain[p.id] = float(np.std(a) / np.std(b))
         in_phase[p.id] = float(a @ b / (b @ b))
         floor[p.id] = float(np.std(c - b) / np.std(b))
-        err[p.id] = float(np.std(a - case.factor * b) / np.std(case.factor * b))
+        mg, ms = bp(magnified(g, mag))[keep], bp(magnified(s_, mag))[keep]
+        err[p.id] = float(np.std(a - mg) / np.std(mg))
         vs_stab[p.id] = float(np.std(a) / np.std(c))
-        err_stab[p.id] = float(np.std(a - case.factor * c) / np.std(case.factor * c))
+        err_stab[p.id] = float(np.std(a - ms) / np.std(ms))
         outside[p.id] = float(np.std(bs(d)[keep]) / np.std(bs(s_)[keep]))
         rms[p.id] = float(np.std(b))
     return Row(case.name, case.band_hz, case.factor, len(amp), _fixed_rms(stab, points), _fixed_rms(amp, points),
@@ -237,6 +249,25 @@ class CommandCost:
     transcode_cpu_s: float
     load: float
     peak_rss_mb: float
+    free_share: float = float("nan")  # cores' worth of CPU per second two busy processes got, before and after
+
+
+def free_share(seconds: float = 10.0) -> float:
+    """The CPU per second of wall (2 at most) that two busy-looping processes get on the loaded machine.
+
+    A job that keeps k <= 2 cores busy gets k / 2 of it, so its wall on two free cores is about its wall
+    here x this / 2; one that keeps more threads busy gets more, but free cores give it 2: at least
+    half its CPU."""
+    import subprocess
+    import sys
+
+    loop = f"import time\nt = time.perf_counter() + {seconds}\nwhile time.perf_counter() < t: pass"
+    before = resource.getrusage(resource.RUSAGE_CHILDREN)
+    t0 = time.perf_counter()
+    for proc in [subprocess.Popen([sys.executable, "-c", loop]) for _ in range(2)]:
+        proc.wait()
+    after, wall = resource.getrusage(resource.RUSAGE_CHILDREN), time.perf_counter() - t0
+    return (after.ru_utime + after.ru_stime - before.ru_utime - before.ru_stime) / wall
 
 
 def command_cost(duration_s: float = 20.0, band_hz=(9.0, 14.0), factor: float = 5.0) -> CommandCost:
@@ -249,8 +280,11 @@ def command_cost(duration_s: float = 20.0, band_hz=(9.0, 14.0), factor: float = 
     from bladevib_ros.sim import ensure_session
 
     bag = ensure_session("ideal", duration_s=duration_s)
+    share = free_share()
     with ProcessPoolExecutor(1, mp_context=multiprocessing.get_context("spawn")) as pool:
-        return pool.submit(_command_run, bag, band_hz, factor).result()
+        cost = pool.submit(_command_run, bag, band_hz, factor).result()
+    cost.free_share = 0.5 * (share + free_share())
+    return cost
 
 
 def _command_run(bag: Path, band_hz, factor: float) -> CommandCost:
@@ -387,8 +421,10 @@ def render(rows: list[Row], costs: dict[int, tuple[float, float]] | None = None,
                   f"{c.peak_rss_mb:.0f} MB. The same frames decoded and encoded only, next in the same process: "
                   f"{c.transcode_wall_s:.0f} s wall, {c.transcode_cpu_s:.0f} s of CPU: the command costs "
                   f"{c.wall_s / c.transcode_wall_s:.1f} x its wall, {c.cpu_s / c.transcode_cpu_s:.1f} x its CPU. "
-                  f"CPU over wall: {c.cpu_s / c.wall_s:.2f} (2 at most on 2 free cores); on 2 free cores the wall "
-                  f"would be about {0.5 * c.cpu_s:.0f}-{c.cpu_s:.0f} s."]
+                  f"CPU over wall: {c.cpu_s / c.wall_s:.2f}; two busy-looping processes got {c.free_share:.2f} cores' "
+                  f"worth (:func:`free_share`, before and after): on 2 free cores the wall would be about "
+                  f"**{max(0.5 * c.cpu_s, 0.5 * c.wall_s * c.free_share):.0f} s** (its wall x that / 2, at least half "
+                  f"its CPU)."]
     return "\n".join(lines) + "\n" + NOTES
 
 

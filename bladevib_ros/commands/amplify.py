@@ -135,7 +135,7 @@ def amplify_bag(bag_dir: Path, out: Path, band_hz: tuple[float, float], factor: 
                 progress=None) -> AmplifyResult:
     """Stabilise and magnify a bag's rectified frames into ``out`` and its WebP preview."""
     from bladevib_ros.core.magnify import MagnifyParams
-    from bladevib_ros.core.stabilise import stabilise
+    from bladevib_ros.core.stabilise import anchor_windows, stabilise
     from bladevib_ros.io.bag import FrameStats, check_bag_dir
     from bladevib_ros.io.points import load_points
     from bladevib_ros.io.rectified import worker_frames
@@ -154,7 +154,7 @@ def amplify_bag(bag_dir: Path, out: Path, band_hz: tuple[float, float], factor: 
     stab = stabilise(tracked.tracks, points, params.drift.outlier_px, (band_hz[0] / magnify.transition, band_hz[0]), fps)
     frames = ((s, g) for s, g in worker_frames(bag_dir, FrameStats()) if s in stab.warps)
     # the fixed points' motion left after the warp (their tracker's noise, in the warp) is not magnified
-    anchors = [(p.x, p.y, 0.5 * max(p.width_px, p.height_px)) for p in points.fixed] if stab.fixed_points else []
+    anchors = anchor_windows(points) if stab.fixed_points else []
     result = _encode(frames, len(stamps), out, band_hz, factor, fps, side_by_side, crf, stab.warps, progress, anchors)
     result.held = stab.held
     if stab.fixed_points == 0:

@@ -21,6 +21,7 @@ from bladevib_ros.core.types import PointsConfig, TrackFrame
 from bladevib_ros.core.zero_phase import decay_samples
 
 SMOOTH_MIN_FRAMES = 15  # fewer frames than this are not low-passed (the padding would be most of them)
+ANCHOR_SCALE = 4.0  # an anchor window is this many times a fixed point's template (half its way to the blade at most)
 
 
 @dataclass
@@ -37,6 +38,27 @@ def affine_of(sim: Similarity) -> np.ndarray:
                               [np.sin(sim.angle_rad), np.cos(sim.angle_rad)]])
     t = c + np.array([sim.tx_px, sim.ty_px]) - a @ c
     return np.hstack([a, t[:, None]])
+
+
+def anchor_windows(points: PointsConfig, scale: float = ANCHOR_SCALE) -> list[tuple[float, float, float]]:
+    """The magnifier's anchors (x_px, y_px, half_px): about each fixed point, ``scale`` times its template,
+    at most half the way to the nearest blade point (max-norm), so that no blade motion counts.
+
+    The stabilised video's in-band motion at the fixed points is their tracker's noise, put in by
+    the warp's translation; the magnifier measures it over these windows and keeps it out
+    (:class:`~bladevib_ros.core.magnify.AnchorMotion`). Over the template alone the magnifier's own
+    noise there is as large as what it takes out, and both are magnified at every blade point
+    (on the ``ideal`` scene, 0.023 px of a 0.56 px magnified motion, common to all points); over
+    four times the template, with the texture about the point, a quarter of it.
+    """
+    blade = np.array([[p.x, p.y] for p in points.blade]).reshape(-1, 2)
+    out = []
+    for p in points.fixed:
+        half = scale * 0.5 * max(p.width_px, p.height_px)
+        if len(blade):
+            half = min(half, 0.5 * float(np.abs(blade - [p.x, p.y]).max(axis=1).min()))
+        out.append((p.x, p.y, max(half, 0.5 * max(p.width_px, p.height_px))))
+    return out
 
 
 def slow_sos(pass_hz: float, stop_hz: float, fps: float) -> np.ndarray:

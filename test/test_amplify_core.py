@@ -1,5 +1,6 @@
 """Motion magnification, stabilisation, video files and animated mode shapes (small frames, no bag)."""
 import math
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -392,3 +393,36 @@ def test_warp_of_an_affine_drift_of_pixels_is_the_spline_at_the_inverse_map():
     ref = ndimage.map_coordinates(ndimage.spline_filter(image, 3, output=np.float64, mode="mirror"),
                                   [ys - dy, xs - dx], order=3, prefilter=False, mode="mirror")
     assert np.abs(warp(image, dx, dy) - ref).max() < 1e-3
+
+
+HARDMOUNT = Path(__file__).resolve().parents[1].parent / "shared" / "data" / "dev_sessions" / "dev_hardmount_ambient"
+
+
+@pytest.mark.slow  # ~30 s on the loaded 2 cores: 150 frames decoded, encoded, decoded and tracked twice
+@pytest.mark.skipif(not HARDMOUNT.is_dir(), reason="../shared/data/dev_sessions absent")
+def test_the_default_encoding_keeps_a_faint_edges_track(tmp_path):
+    # P4 of dev_hardmount_ambient: a faint blade edge against the sky, where x264's quantisation at crf 8 moved
+    # its track by 0.29 px sd against the decoded frames
+    from dataclasses import replace
+
+    from bladevib_ros.io.bag import FrameStats
+    from bladevib_ros.io.points import load_points
+    from bladevib_ros.io.rectified import worker_frames
+    from bladevib_ros.io.video import Mp4Writer, read_video
+    from bladevib_ros.pipeline import PipelineParams, PipelineStats, track_frames
+
+    points = load_points(HARDMOUNT / "points.yaml")
+    points = replace(points, points=(points.points[points.index("P4")],))
+    decoded = worker_frames(HARDMOUNT, FrameStats())
+    frames = [f for _, f in zip(range(150), decoded)]
+    decoded.close()
+    with Mp4Writer(tmp_path / "v.mp4", 60.0, frames[0][1].shape[1], frames[0][1].shape[0]) as w:
+        for _, grey in frames:
+            w.write(grey)
+    back = [(frames[k][0], g) for k, (_, g) in enumerate(read_video(tmp_path / "v.mp4"))]
+
+    def x_px(video):
+        return np.array([tr.x[0] for tr in track_frames(iter(video), points, PipelineParams.from_file().tracker,
+                                                          PipelineStats())])
+
+    assert np.std(x_px(back) - x_px(frames)) < 0.03

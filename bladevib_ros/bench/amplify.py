@@ -67,13 +67,13 @@ What the columns say:
   well the tracker reads motion 5 times larger, on frames that were never magnified.
 
 Both halves are warped by the exact cubic spline (:mod:`bladevib_ros.core.spline_warp`; the stabilised half by
-the fixed points' similarity) and encoded by x264 (ultrafast, crf 8, grain tuning), so the *rendered_5x* row bounds
+the fixed points' similarity) and encoded by x264 (ultrafast, crf 2, grain tuning), so the *rendered_5x* row bounds
 what the encoding and the tracker take off a truly larger motion.
 
 A point whose in-band motion is at the tracker's noise (P3 of ``ideal``, ~0.01 px: near the second mode's node)
-gives no meaningful ratio. P4 of ``dev_hardmount_ambient`` is a faint edge against the sky: x264 alone (crf 8, the
-bag's first 360 frames, not warped) moves its track by 0.29 px sd against the decoded frames (crf 0: 0.008 px), which
-its *stabilised vs truth* counts. Its P3 in the amplified half walks off below 0.5 Hz (1.2 px rms against 0.12 px in the
+gives no meaningful ratio. P4 of ``dev_hardmount_ambient`` is a faint edge against the sky: x264 alone (the bag's
+first 360 frames, not warped) moves its track by 0.29 px sd against the decoded frames at crf 8, 0.009 px at crf 2
+(the default, :mod:`bladevib_ros.io.video`). Its P3 in the amplified half walks off below 0.5 Hz (1.2 px rms against 0.12 px in the
 stabilised half, 0.04 px in the truth): its *gain outside* is that walk of the track on the magnified edge. CPU s counts this process and its frame decoder (both passes); wall s is what the
 load of the other engineers' jobs (load column, 2 cores) left of it.
 """

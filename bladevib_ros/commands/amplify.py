@@ -35,7 +35,7 @@ def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--points", type=Path, help="points.yaml (default: BAG_DIR/points.yaml)")
     parser.add_argument("--side-by-side", action="store_true", help="stabilised original | amplified, side by side")
     parser.add_argument("--fps", type=float, help="frame rate of a video file whose container rate is wrong")
-    parser.add_argument("--crf", type=int, default=None, help="x264 quality (default 8, tuned for grain: keeps sub-pixel motion)")
+    parser.add_argument("--crf", type=int, default=None, help="x264 quality (default 2, tuned for grain: keeps sub-pixel motion, also at faint edges)")
     parser.add_argument("--params", type=Path, help="ROS 2 parameter file of the graph (default: config/graph.yaml)")
 
 

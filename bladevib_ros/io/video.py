@@ -10,9 +10,11 @@ import numpy as np
 from bladevib_ros.errors import InputError
 
 # crf 23 (x264's default) shrinks a small edge motion by ~5 % (interfaces §7). With x264's "grain" tuning
-# (no dead zones that round small changes away) crf 8 keeps a 0.3 px grating motion within 1.2 %
-# (crf 12: 3 %; crf 8 without the tuning: 9 %; test_amplify_core's grating)
-DEFAULT_CRF = 8
+# (no dead zones that round small changes away) crf 8 keeps a 0.3 px grating motion within 1.2 %, but a faint
+# edge against the sky (dev_hardmount_ambient's P4, 360 frames) has its track moved by 0.29 px sd against the
+# decoded frames; crf 2: 0.009 px (crf 4: 0.23), for 1.7 x the file and 1.2 x the encoding's CPU. crf 0 is
+# lossless but its High 4:4:4 profile does not play in browsers.
+DEFAULT_CRF = 2
 # x264's fastest preset: 8 ms of CPU per 720p frame at crf 8 against veryfast's 40 (no CABAC, one reference:
 # a third larger file), a 0.3 px grating's motion through it 0.982 x against veryfast's 0.976 x
 DEFAULT_PRESET = "ultrafast"

@@ -76,6 +76,7 @@ class FixedPointFilter:
         self._offset = np.zeros(4)
         self._tel_offset = np.full(4, np.nan)  # filter state - telemetry prediction, per parameter
         self._gap_s = np.zeros(4)
+        self.angle_rad = math.nan  # the last frame's measured rotation (theta of fixed_measurement)
 
     def step(self, q: np.ndarray, ok: np.ndarray, pred_f: np.ndarray | None, dt: float, flags: dict,
              steps: list) -> tuple[np.ndarray | None, bool]:
@@ -87,6 +88,7 @@ class FixedPointFilter:
         """
         previous = np.array([kf.x[0] if kf.x is not None else 0.0 for kf in self._kf]) + self._offset
         z, r, fflags = fixed_measurement(q, ok, previous, self.fixed_idx, self.ref, self.params)
+        self.angle_rad = float(z[1])  # this frame's measured rotation (NaN: none), for the mount (mount.py)
         flags.update(fflags)
         measured = np.isfinite(z).tolist()
         z, r = z.tolist(), r.tolist()  # scalar arithmetic below: Python floats are faster than numpy's

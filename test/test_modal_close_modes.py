@@ -48,8 +48,11 @@ def test_more_modes_than_channels_each_mode_again_in_its_own_band():
             near = [md for md in modes if abs(md.frequency_hz / ft - 1) <= 0.05]
             md = max(near, key=lambda md: mac(md.shape, FRAME.shapes[k]))
             err[s, k] = md.frequency_hz / ft - 1
-            methods.append(md.method)
-    assert methods.count("ssi-cov+band") >= 0.9 * len(methods), sorted(set(methods))
+            methods.append((k, md.method))
+    # the close pair has no mode below its band: the whole range's estimate stands
+    assert all(mt == "ssi-cov" for k, mt in methods if k < 2), sorted(set(methods))
+    upper = [mt for k, mt in methods if k >= 2]
+    assert upper.count("ssi-cov+band") >= 0.9 * len(upper), sorted(set(upper))
     au = np.array([au_cov(ft, zt, T)[0] for ft, zt in zip(FRAME.freq_hz, FRAME.damping)])
     rms_au = np.sqrt(np.mean(err ** 2, axis=0)) / au
     assert rms_au[-1] <= 1.3, rms_au

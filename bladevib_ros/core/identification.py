@@ -22,7 +22,7 @@ FDD_ONLY_PROMINENCE_DB = 10.0  # ... and its peak a bell of its own, not a rippl
 WHITTLE_SLOPE_LRT = 6.63  # likelihood-ratio statistic for the spectral slope γ (χ²₁, 1 % level)
 CLOSE_MODE_SPAN = 0.25  # relative distance within which a weaker mode can hide under a stronger one's s1
 FDD_ONLY_MAC_MAX = 0.8  # an FDD-only candidate's shape must differ from every other mode's (MAC below this)
-LOCAL_BAND_RATIO = 1.6  # more modes than channels: each mode again by SSI-cov in [f/1.6, 1.6 f] (_local_band)
+LOCAL_BAND_RATIO = 1.6  # more modes than channels: a mode again by SSI-cov in [f/1.6, 1.6 f] (_local_band)
 
 
 def real_shape(phi: np.ndarray) -> np.ndarray:
@@ -420,23 +420,25 @@ def _whittle_refine(Yu: np.ndarray, fs_hz: float, freq: np.ndarray, zeta: np.nda
 
 
 def _local_band(est: _Estimates, uni, p: ModalParams) -> np.ndarray:
-    """More modes than channels: each SSI-cov mode identified again in a band around it, its frequency
-    the mean of both estimates. Returns which modes were refined (``est.freq`` updated in place).
+    """More modes than channels: each SSI-cov mode with a mode below its band identified again in
+    that band, its frequency the mean of both estimates. Returns which modes were refined
+    (``est.freq`` updated in place).
 
     The band ``[f/ρ, ρ f]`` (ρ = :data:`LOCAL_BAND_RATIO`) is high-passed at half its lower edge and
     decimated as core/bands.py does; the mode found there within ``max(2ζf, 2 %)`` with the same
     shape (MAC ≥ 0.9) is the band's estimate. With more modes than channels the whole-range model
-    carries every other mode's correlation errors into each mode (the frame's 9.67 Hz mode alone,
-    or with its two neighbours: 0.05 % off in a record where the eight modes give 0.71 %); the
-    band's estimate is free of the far modes but has its filters' edges, so the errors are partly
-    independent and their mean scatters less than either: docs/bench/modal.md, the close-mode frame.
+    carries the lower modes' correlation errors (long, slowly decaying lags) into the higher ones
+    (the frame's 9.67 Hz mode alone, or with its two neighbours: 0.05 % off in a record where the
+    eight modes give 0.71 %); the band's estimate is free of them but has its filters' edges, so
+    the errors are partly independent and their mean scatters less than either (docs/bench/modal.md,
+    the close-mode frame). A mode with none below its band keeps the whole range's estimate.
     Damping and shapes stay the whole range's (the band's filters widen the damping's scatter)."""
     fs, m = uni.fs_hz, uni.Y.shape[1]
     refined = np.zeros(est.freq.size, bool)
     for k, sm in enumerate(est.kept):
-        if sm.n_poles == 0:
-            continue  # an FDD-only peak: no SSI estimate to average with
         f0 = est.freq[k]
+        if sm.n_poles == 0 or not np.any(est.freq < f0 / LOCAL_BAND_RATIO):
+            continue  # an FDD-only peak (no SSI estimate to average with), or no lower mode to leave out
         hi = min(LOCAL_BAND_RATIO * f0, 0.95 * fs / 2)
         q = max(1, int(bands.BAND_TOP_FRACTION * fs / hi))
         band = bands.Band(f0 / LOCAL_BAND_RATIO, hi, q, fs / q, 0.5 * f0 / LOCAL_BAND_RATIO)

@@ -169,7 +169,8 @@ def bench_ambient(trials: int, summary: dict, windows_s=(30.0, 120.0)) -> str:
             "Au's c.o.v. √(ζ/(2πfT)) (target ≤ 1.5). Au's law is asymptotic (2πfζT ≫ 1, column `2πfζT`); "
             "the FDD-peak baseline is in the same unit. `spurious` counts reported modes that are not a true mode "
             "(all trials, per row group); `|ζ err|` is the median relative damping error, beside Au's damping "
-            "c.o.v. √(1/(2πζfT)) (target ≤ 30 %).\n\n"
+            "c.o.v. √(1/(2πζfT)) (target ≤ 30 %; an estimator at that floor has a median |ζ err| of 0.67 × it, "
+            "so the target is out of reach of any estimator where Au's ζ c.o.v. exceeds 44 %).\n\n"
             "| T (s) | ζ (%) | f (Hz) | 2πfζT | Au c.o.v. (%) | RMS error (%) | RMS/Au | FDD-peak RMS/Au | median |ζ err| (%) "
             "| Au ζ c.o.v. (%) | found | spurious | min MAC |\n"
             "|---|---|---|---|---|---|---|---|---|---|---|---|---|\n" + "\n".join(rows) + "\n")
@@ -447,6 +448,9 @@ def bench_videos(summary: dict) -> str:
             "|---|---|---|---|---|---|---|\n" + "\n".join(rows) + "\n")
 
 
+MEDIAN_ABS_NORMAL = 0.6745  # median of |x| for x ~ N(0, 1): an estimator at Au's floor σ has median |error| 0.67 σ
+
+
 def _summary(s: dict) -> str:
     amb = s["ambient_ratios"]
     worst = max(amb, key=lambda r: r[3])
@@ -463,13 +467,15 @@ def _summary(s: dict) -> str:
            if over and 2 * np.pi * worst[2] * worst[1] * worst[0] < 5 else "")
         + f"); {s['ambient_spurious']} spurious modes in {s['ambient_trials']} trials |",
         "| ambient: ζ ≤ 30 % (median relative error) | " + "; ".join(
-            f"{f:.2f} Hz ζ {100 * z:g} % T {T:g} s: {100 * e:.0f} % (Au {100 * a:.0f} %)"
+            f"{f:.2f} Hz ζ {100 * z:g} % T {T:g} s: {100 * e:.0f} % (Au {100 * a:.0f} %, median at Au's floor "
+            f"{100 * MEDIAN_ABS_NORMAL * a:.0f} %)"
             for T, z, f, e, a in s["ambient_damping"] if e > 0.3) + (" over; every other row ≤ 30 %" if any(
                 r[3] > 0.3 for r in s["ambient_damping"]) else "met in every row") + " |",
         f"| damped sinusoid: ≤ 2 × √CRB | worst ratio {s['crb_max_ratio']:.2f} |",
         "| close modes (simulated frame, synthetic): every mode ≤ 0.3 % (240 s), ≤ 0.5 % (60 s), ≤ 2 spurious | " + "; ".join(
             f"{T:g} s: worst {w:.2f} % ({'met' if w <= tgt else '**not met**'}; RMS ≤ {r:.1f} × Au), spurious ≤ {sp}"
-            for T, tgt, w, sp, r in s.get("frame", [])) + " |",
+            f" (at Au's floor, met with probability {pf:.0e})"
+            for T, tgt, w, sp, r, pf in s.get("frame", [])) + " |",
         "| uncertainty (close-mode frame): errors within 2σ, ≈ 95 % when σ is calibrated | " + "; ".join(
             f"{T:g} s, {name}: {100 * c:.0f} %" for T, name, c in s.get("frame_calibration", [])) + " |",
         "| impacts, weak fast-dying mode (synthetic): false leading-window modes ≤ 1 % of records | " + "; ".join(
@@ -490,7 +496,7 @@ def run(quick: bool) -> str:
              bench_ambient(10 if quick else 40, summary, (30.0,) if quick else (30.0, 120.0)),
              bench_crb(20 if quick else 100, summary),
              bench_timing(15 if quick else 60, summary)]
-    parts.append(bench_frame(3 if quick else 10, summary))
+    parts.append(bench_frame(3 if quick else 10, summary, bias_records=10 if quick else 100))
     parts.append(bench_impact(3 if quick else 10, summary))
     parts.append(bench_real(summary))
     parts.append(bench_videos(summary))
@@ -503,7 +509,9 @@ def run(quick: bool) -> str:
             "0.95 × Nyquist), in bands decimated so that SSI-cov's block rows reach a quarter period of each "
             "band's lowest frequency (core/bands.py); stabilisation diagram per band, hierarchical clustering of "
             "the stable poles on frequency, damping and MAC (core/clustering.py), Welch/FDD cross-check, free-decay "
-            "least-squares refinement at the raw stamps, Whittle refinement for ambient data; in an impact record, "
+            "least-squares refinement at the raw stamps, Whittle refinement for ambient data (with more modes than "
+            "channels instead: each mode identified again by SSI-cov in a band [f/1.6, 1.6 f], reported at the mean of "
+            "both estimates); in an impact record, "
             "modes only its leading quarter shows (an onset-matched test against the later quarters, false-alarm "
             "probability ≤ 1 %, then band-limited SSI-cov on that quarter; core/transient.py); per-mode `flags` "
             "(near_nyquist, possible_alias, few_cycles, weak, single_channel, fdd_only, harmonic, leading_window) and "

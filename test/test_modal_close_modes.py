@@ -68,3 +68,14 @@ def test_no_more_modes_than_channels_keeps_the_whittle_fit():
     t = stamps(120.0, 60.0, rng, jitter_s=0.001, drop_fraction=0.02)
     modes = identify(t, ambient(truth, t, 0.05, rng), truth.channels).modes
     assert len(modes) == 3 and all(md.method == "ssi-cov+whittle" for md in modes), [md.method for md in modes]
+
+
+def test_floor_probability_is_the_rate_of_an_estimator_at_au_floor():
+    from bladevib_ros.bench.modal_frame import floor_probability
+
+    p_mode, p10 = floor_probability(240.0, 0.3, 10)
+    sigma = np.array([100 * au_cov(ft, zt, 240.0)[0] for ft, zt in zip(FRAME.freq_hz, FRAME.damping)])
+    draws = np.random.default_rng(0).normal(0.0, sigma, (20000, sigma.size))  # unbiased errors at Au's floor
+    rate = np.mean(np.all(np.abs(draws) <= 0.3, axis=1))
+    assert abs(rate - np.prod(p_mode)) < 4 * np.sqrt(rate * (1 - rate) / draws.shape[0])
+    assert np.isclose(p10, np.prod(p_mode) ** 10) and 1e-4 < p10 < 1e-3  # 240 s, 0.3 %, 10 records: 3.8e-4

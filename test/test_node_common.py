@@ -63,6 +63,20 @@ def test_fault_level_holds_hold_s_after_the_last_fault_and_state_takes_over_then
     assert node.logged == [("WARN", "frame dropped"), ("WARN", "frame dropped again"), ("ERROR", "points outside")]
 
 
+def test_a_fault_of_one_kind_is_logged_at_most_once_a_second_and_every_one_counted():
+    clock, node = Clock(), FakeNode()
+    d = Diagnostics(node, clock=clock)
+    for i in range(50):  # a node far behind drops frame after frame
+        d.problem("WARN", f"frame {i} dropped", "dropped_behind")
+        clock.s += 0.25
+    d.problem("WARN", "camera_info ignored", "bad_camera_info")  # another kind: logged at once
+    d.problem("ERROR", "frame 50 dropped", "dropped_behind")  # a higher level of the same counter too
+    assert d.counters == {"dropped_behind": 51, "bad_camera_info": 1}
+    assert node.logged == [("WARN", f"frame {i} dropped") for i in range(0, 50, 4)] + [
+        ("WARN", "camera_info ignored"), ("ERROR", "frame 50 dropped")]
+    assert d._last_problem == "frame 50 dropped"  # the newest, logged or not
+
+
 def test_hold_ends_only_with_a_later_state():
     """No state() after the fault (no frame came): the level stays raised past hold_s."""
     clock = Clock()

@@ -91,14 +91,18 @@ def test_a_tap_takes_handed_messages_in_batches_and_drops_their_dds_copies(ros_c
     assert _spin(executor, lambda: pub.get_subscription_count() >= 2)
     pub.publish(_cloud(6))
     assert sent_over_dds == [6]
-    time.sleep(0.2)
-    assert [stamp_ns_of(m.header) for m in tap.take()] == [6]  # its DDS copy dropped by the stamp
+    time.sleep(0.2)  # time for its DDS copy to come (it must not be taken): dropped by the stamp
+    assert [stamp_ns_of(m.header) for m in tap.take()] == [6]
     outsider = Node("outsider", context=ros_context)  # a publisher in another process: only DDS
     plain = outsider.create_publisher(PointCloud2, "tracks", 10)
-    assert _spin(executor, lambda: plain.get_subscription_count() >= 2)
+    witnessed = []
+    other.create_subscription(PointCloud2, "tracks", lambda m: witnessed.append(stamp_ns_of(m.header)), SENSOR_QOS)
+    executor.add_node(other)
+    assert _spin(executor, lambda: plain.get_subscription_count() >= 3)
     for stamp in (7, 8):
         plain.publish(_cloud(stamp))
-    time.sleep(0.2)
+    # both delivered: a reader in this process has them once another one here has seen the last
+    assert _spin(executor, lambda: 8 in witnessed, timeout_s=30.0)
     assert [stamp_ns_of(m.header) for m in tap.take(newest_only=True)] == [8]
     for node in (producer, tap_node, other, outsider):
         node.destroy_node()

@@ -86,7 +86,7 @@ def run(quick: bool = False) -> str:
         if per_frame(clock.cpu_s[key]) >= 0.005:
             rows.append(f"| {key[0]} | {key[1]} | {per_frame(clock.cpu_s[key]):.3f} | {clock.calls[key]} |")
     rows += [f"| **executor** | wait set, dispatch (main thread − callbacks) | {per_frame(main_s - callbacks_s):.2f} | |",
-             f"| **other threads** | Fast DDS delivery (process − main thread) | {per_frame(cpu_s - main_s):.2f} | |",
+             f"| **other threads** | Fast DDS delivery, OpenCV's thread pool (process − main thread) | {per_frame(cpu_s - main_s):.2f} | |",
              f"| **graph** | all | {per_frame(cpu_s):.2f} | {delivered} frames |",
              f"| **offline** | `analyze_bag` + its decoder process, same frames, same run | {off_ms:.2f} | {frames} frames |"]
     return (f"## Where the one-process graph's CPU goes (`bench/graph_profile.py`)\n\n"

@@ -18,6 +18,7 @@ from rclpy.qos import QoSCompatibility, qos_check_compatible, qos_profile_sensor
 SENSOR_QOS = qos_profile_sensor_data
 PUBLISHER_DEPTH = 10
 PROBLEM_HOLD_S = 5.0  # how long a node's /diagnostics keeps a fault's level after it last happened
+LOG_INTERVAL_S = 1.0  # a fault of one kind (level and counter) is logged at most this often; every one is counted
 SUBSCRIBERS_KEY = "subscribers:"  # + a publisher's topic: /diagnostics value = its matched subscriptions
 _UNREPORTED_TOPICS = ("/diagnostics", "/parameter_events", "/rosout")
 SERVICE_POLL_S = 0.1  # how often a node answers its services (parameters, type descriptions)
@@ -126,8 +127,8 @@ class Diagnostics:
 
     ``count`` keeps running totals (frames, drops, errors); ``set`` holds the latest
     values (rate, offsets); ``state`` is the node's current condition; ``problem``
-    logs a fault and raises the reported level, so a fault is both in the log and
-    on /diagnostics. Each report also gives, for every topic the node publishes, the
+    logs a fault (one kind, level and counter, at most once per ``LOG_INTERVAL_S``)
+    and raises the reported level, so a fault is both in the log and on /diagnostics. Each report also gives, for every topic the node publishes, the
     number of subscriptions its publisher has matched (``subscribers:<topic>``):
     what another process can learn of a link only from the publishing side (the bag
     player waits for them before playing).
@@ -156,6 +157,7 @@ class Diagnostics:
         self._calls = itertools.count()  # orders state() and problem() calls (clock ticks can tie)
         self._state_call = self._fault_call = -1
         self._last_problem = ""
+        self._logged_s: dict[tuple[str, str], float] = {}  # (level, counter or message) -> clock() at its last log line
         self._endpoint_problems: list[str] = []
         if period_s is not None:  # None: the node publishes from a timer of its own
             self._timer = node.create_timer(period_s, self.publish)
@@ -177,8 +179,14 @@ class Diagnostics:
         if counter:
             self.count(counter)
         if log:
-            logger = self._node.get_logger()
-            (logger.error if level == "ERROR" else logger.warning)(message, throttle_duration_sec=1.0)
+            # throttled here, not by rclpy's throttle_duration_sec: that one finds its call site with
+            # inspect.getframeinfo, which reads the source file: ~0.4 ms per call even when nothing is
+            # logged, paid for every dropped frame by a node that is already behind
+            key, now = (level, counter or message), self._clock()
+            if now - self._logged_s.get(key, -math.inf) >= LOG_INTERVAL_S:
+                self._logged_s[key] = now
+                logger = self._node.get_logger()
+                (logger.error if level == "ERROR" else logger.warning)(message)
             self._last_problem = message
         if not self._fault_active() or _rank(level) > _rank(self._fault[0]):
             self._fault = (level, message)

@@ -227,6 +227,8 @@ class InProcessGraph:
         from rclpy.executors import SingleThreadedExecutor
         from rclpy.parameter import Parameter
 
+        from bladevib_ros.nodes.common import align_periodic_timers
+
         self.spec = spec
         self.context = Context()
         rclpy.init(args=[], context=self.context)
@@ -247,6 +249,7 @@ class InProcessGraph:
             self.executor = SingleThreadedExecutor(context=self.context)
             for node in self.nodes.values():
                 self.executor.add_node(node)
+            align_periodic_timers(self.nodes.values())
         except BaseException:
             self._teardown()
             raise

@@ -314,3 +314,28 @@ def test_diagnostics_report_a_link_that_cannot_connect_for_as_long_as_it_lasts(r
         other.destroy_node()
         node.destroy_node()
         rclpy.try_shutdown(context=elsewhere)
+
+
+def test_periodic_timers_of_one_process_are_restarted_together_and_cancelled_ones_stay_cancelled(ros_context):
+    """graph.InProcessGraph aligns them (one executor wait for all of them instead of one each)."""
+    from rclpy.timer import Timer
+
+    from bladevib_ros.nodes.common import LeanNode, align_periodic_timers
+
+    nodes = [LeanNode(f"aligned{i}", context=ros_context) for i in range(3)]
+    for node in nodes:
+        node.diag = Diagnostics(node)  # as every node has it
+    diags = [node.diag for node in nodes]
+    idle = nodes[0].create_timer(0.5, lambda: None)
+    idle.cancel()  # e.g. the drift compensator's telemetry wait while no frame is held
+    reset = []
+    real_reset = Timer.reset
+    Timer.reset = lambda self: (reset.append(self), real_reset(self))
+    try:
+        align_periodic_timers(nodes)
+    finally:
+        Timer.reset = real_reset
+    assert reset == [t for node, d in zip(nodes, diags) for t in (node._service_timer, d._timer)]
+    assert idle.is_canceled() and not any(t.is_canceled() for t in reset)
+    for node in nodes:
+        node.destroy_node()

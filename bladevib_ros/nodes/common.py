@@ -234,6 +234,21 @@ class Diagnostics:
         self._pub.publish(msg)
 
 
+def align_periodic_timers(nodes) -> None:
+    """Restart the service polls and the /diagnostics timers of ``nodes`` (one executor) at one instant.
+
+    rcl keeps a periodic timer on its grid (next call = last due time + period), so
+    timers started together with periods that divide one another stay due together
+    and run in one executor wait: five nodes' polls started apart cost five waits
+    every ``SERVICE_POLL_S``, aligned one.
+    """
+    for node in nodes:
+        diag = node_diagnostics(node)
+        for timer in (getattr(node, "_service_timer", None), getattr(diag, "_timer", None)):
+            if timer is not None:
+                timer.reset()
+
+
 def node_diagnostics(node) -> Diagnostics | None:
     """The node's :class:`Diagnostics` (an attribute, ``self.diag`` in every node here), or None."""
     return next((v for v in vars(node).values() if isinstance(v, Diagnostics)), None)

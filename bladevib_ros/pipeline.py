@@ -29,6 +29,7 @@ from bladevib_ros.core.tracker import MultiPointTracker, TrackerParams, tracker_
 from bladevib_ros.core.types import DisplacementFrame, PointsConfig, TelemetrySample, TrackFrame
 from bladevib_ros.errors import InputError
 from bladevib_ros.io.bag import BagError, FrameStats, SessionBag, TopicUse, check_bag_dir, stamp_to_ns
+from bladevib_ros.io.images import to_mono8
 from bladevib_ros.io.params import load_param_file, node_params
 from bladevib_ros.io.points import check_inside, load_points
 from bladevib_ros.io.rectified import DecoderWorker, bag_frames
@@ -226,7 +227,7 @@ def track_frames(frames: Iterable[tuple[int, np.ndarray]], points: PointsConfig,
     """Track (stamp_ns, grey) frames; backwards or repeated stamps are refused and counted, as in the node.
 
     ``make_tracker(points, params)`` builds the tracker: any object with
-    ``update(mono8, stamp_ns) -> TrackFrame`` (the benchmark passes baselines).
+    ``update(grey, stamp_ns) -> TrackFrame`` (the benchmark passes baselines), grey mono8 or uint16.
     """
     tracker = None
     clock = FrameClock()
@@ -237,7 +238,7 @@ def track_frames(frames: Iterable[tuple[int, np.ndarray]], points: PointsConfig,
             check_inside(points, grey.shape[1], grey.shape[0])
             tracker = make_tracker(points, params)
             if first_frame is not None:
-                first_frame.append(grey)
+                first_frame.append(to_mono8(grey))  # for the report's images; the tracker takes 16 bits
         yield tracker.update(grey, stamp_ns)
     stats.frames_dropped = clock.dropped
     stats.stamps_backwards = clock.backwards + clock.duplicates
@@ -298,7 +299,7 @@ def _track_session(bag_dir: Path, points: PointsConfig, params: TrackerParams,
         image_topic = session.image_topic
         frame_stats = FrameStats() if decoder else session.frame_stats  # filled as the frames are read
         telemetry = _telemetry(session)
-        frames = decoder.frames(frame_stats) if decoder else bag_frames(session)
+        frames = decoder.frames(frame_stats) if decoder else bag_frames(session, mono16=True)
         total = session.message_counts.get(session.image_topic, 0)
         if progress and not total:
             total = sum(1 for _ in session.messages([session.image_topic]))

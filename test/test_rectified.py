@@ -17,7 +17,7 @@ from bladevib_ros.io.rectified import AHEAD_FRAMES, READER_THREAD, bag_frames, w
 
 def _in_process(bag: Path, rectify: bool = True) -> tuple[list[tuple[int, np.ndarray]], FrameStats]:
     with SessionBag(bag) as s:
-        return list(bag_frames(s, rectify)), s.frame_stats
+        return list(bag_frames(s, rectify, mono16=True)), s.frame_stats  # what the worker hands on
 
 
 def _decoder_children() -> list[int]:
@@ -43,7 +43,7 @@ def test_worker_frames_are_the_same_arrays_as_in_process(tmp_path, rectify):
     got = list(worker_frames(bag, stats, rectify))
     assert [t for t, _ in got] == [t for t, _ in expected]
     for (_, a), (_, b) in zip(got, expected):
-        assert a.dtype == np.uint8 and np.array_equal(a, b)
+        assert a.dtype == (np.uint16 if rectify else np.uint8) and np.array_equal(a, b)
     assert got[0][1].flags.writeable  # handed on like a decoded frame (the report draws on the first one)
     assert stats == expected_stats and stats.decoded == 12
 

@@ -1,4 +1,4 @@
-"""Rectified frames for the tracker as 16 bits (io.rectified's ``mono16``): the interpolated values kept."""
+"""Rectified frames for the tracker as 16 bits (analyze, track, the live undistort): the interpolated values kept."""
 from pathlib import Path
 
 import numpy as np
@@ -22,7 +22,7 @@ def test_mono16_frames_are_the_mono8_ones_before_rounding(tmp_path):
         wide = list(bag_frames(s, mono16=True))
     with SessionBag(bag) as s:
         narrow = list(bag_frames(s))
-    got = list(worker_frames(bag, FrameStats(), mono16=True))
+    got = list(worker_frames(bag, FrameStats()))
     assert [t for t, _ in got] == [t for t, _ in wide]
     for (_, a), (_, b), (_, c) in zip(got, wide, narrow):
         assert a.dtype == np.uint16 and np.array_equal(a, b)

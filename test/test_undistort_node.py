@@ -78,6 +78,11 @@ def info_msg(model):
     return CameraInfo(**model.to_camera_info_fields())
 
 
+def wide(grey):
+    """A mono8 frame as undistort rectifies it by default (mono16: x 257, resampled without rounding to 8 bits)."""
+    return grey.astype(np.uint16) * np.uint16(257)
+
+
 def as_array(msg):
     from bladevib_ros.io.images import image_to_array
     return image_to_array(msg)
@@ -104,12 +109,12 @@ def test_raw_images_are_rectified_and_faults_are_counted(harness):
     assert status.level == DiagnosticStatus.WARN and "waiting for camera_info on /drone1/camera/camera_info" in status.message
     assert not h.rect
     held = h.send_and_receive(lambda: h.pub_info.publish(info_msg(MODEL)))
-    assert held.header.stamp.sec == 2 and np.array_equal(as_array(held), Rectifier(MODEL).rectify(grey))
+    assert held.header.stamp.sec == 2 and np.array_equal(as_array(held), Rectifier(MODEL).rectify(wide(grey)))
 
     out = h.send_and_receive(lambda: h.pub_raw.publish(image_msg(IMG, "bgr8", stamp_s=7)))
     assert (out.header.stamp.sec, out.header.stamp.nanosec, out.header.frame_id) == (7, 250, "cam_optical")
-    assert out.encoding == "mono8" and (out.width, out.height) == (W, H)
-    assert np.array_equal(as_array(out), Rectifier(MODEL).rectify(grey))
+    assert out.encoding == "mono16" and (out.width, out.height) == (W, H)
+    assert np.array_equal(as_array(out), Rectifier(MODEL).rectify(wide(grey)))
 
     # Faults: each frame dropped and counted, and the node keeps working.
     depth = image_msg(np.zeros((H, 4 * W), np.uint8), "mono8")
@@ -124,7 +129,7 @@ def test_raw_images_are_rectified_and_faults_are_counted(harness):
     status = h.wait_counter("dropped_undecodable")
     assert status.level == DiagnosticStatus.WARN and "frame dropped" in h.values()["last_problem"]
     out = h.send_and_receive(lambda: h.pub_raw.publish(image_msg(grey, "mono8", stamp_s=9)))
-    assert out.header.stamp.sec == 9 and np.array_equal(as_array(out), Rectifier(MODEL).rectify(grey))
+    assert out.header.stamp.sec == 9 and np.array_equal(as_array(out), Rectifier(MODEL).rectify(wide(grey)))
 
     # The same calibration again does not rebuild the maps; a new one does.
     for _ in range(3):
@@ -133,7 +138,7 @@ def test_raw_images_are_rectified_and_faults_are_counted(harness):
     h.pub_info.publish(info_msg(changed))
     h.spin_until(lambda: int(h.values().get("map_builds", 0)) >= 2)
     out = h.send_and_receive(lambda: h.pub_raw.publish(image_msg(grey, "mono8", stamp_s=10)))
-    assert np.array_equal(as_array(out), Rectifier(changed).rectify(grey))
+    assert np.array_equal(as_array(out), Rectifier(changed).rectify(wide(grey)))
     h.spin_until(lambda: int(h.values().get("frames_out", 0)) >= 4)
     assert int(h.values()["map_builds"]) == 2 and int(h.values()["frames_in"]) == 8
     assert int(h.values()["dropped_no_camera_info"]) == 1
@@ -242,7 +247,7 @@ def test_bag_replayed_through_the_node(ros_context, tmp_path):
         rect = Rectifier(MODEL)
         for i, m in zip(good, got):
             grey = cv2.imdecode(np.frombuffer(jpegs[i], np.uint8), cv2.IMREAD_GRAYSCALE)
-            assert np.array_equal(as_array(m), rect.rectify(grey))
+            assert np.array_equal(as_array(m), rect.rectify(wide(grey)))
         assert node.diag.counters["dropped_undecodable"] == 1 and node.diag.counters["map_builds"] == 1
     finally:
         executor.shutdown()

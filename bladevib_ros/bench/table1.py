@@ -22,6 +22,7 @@ from bladevib_ros.bench.machine import fmt
 from bladevib_ros.core.baselines import HSVMatch, NCCMatch, OpenCVTracker, PyramidalLK, opencv_available
 from bladevib_ros.core.tracker import FrameError, MultiPointTracker, TrackerParams
 from bladevib_ros.core.types import PointsConfig, TrackFrame
+from bladevib_ros.io.images import to_mono8
 
 SCENES = ["ideal", "illumination", "complex_background"]
 QUICK = {"duration_s": 6.0}  # 15 cycles of the lowest simulated mode (2.58 Hz), 3 periods of the 0.5 Hz high-pass
@@ -34,7 +35,7 @@ FULL_RUN_ONLY = {"OpenCV CSRT"}
 class BaselineTracker:
     """A baseline of :mod:`bladevib_ros.core.baselines` behind the tracker's interface.
 
-    ``update(mono8, stamp_ns) -> TrackFrame`` as :class:`MultiPointTracker`: the
+    ``update(grey, stamp_ns) -> TrackFrame`` as :class:`MultiPointTracker`: the
     first call initialises at the points.yaml positions and reports them
     (valid); later calls report the baseline's positions and validity. A
     baseline has neither a scale estimate nor a PSR: ``scale`` is 1 and
@@ -47,6 +48,7 @@ class BaselineTracker:
 
     def update(self, img: np.ndarray, stamp_ns: int) -> TrackFrame:
         n = len(self.points.points)
+        img = to_mono8(img)  # the rectified frames are 16-bit; the baselines (OpenCV's LK, CSRT) take 8 bits
         if self.shape is None:
             self.shape = img.shape
             self.baseline.init(img, self.points)

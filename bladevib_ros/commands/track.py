@@ -49,7 +49,7 @@ def run(args: argparse.Namespace) -> int:
     if (src / "metadata.yaml").is_file():
         points = load_points(args.points or src / "points.yaml")
         with SessionBag(src) as bag:
-            rows = list(track_frames(bag_frames(bag, rectify=not args.no_rectify), points, params, stats,
+            rows = list(track_frames(bag_frames(bag, rectify=not args.no_rectify, mono16=True), points, params, stats,
                                      make_tracker=trackers.make))
             if bag.frame_stats.undecodable:
                 print(f"bladevib track: {bag.frame_stats.undecodable} undecodable frames skipped", file=sys.stderr)

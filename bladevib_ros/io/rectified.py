@@ -5,10 +5,11 @@ tracking: :func:`worker_frames` runs the same :func:`bag_frames` in a child proc
 hands the frames over a pipe, so decoding runs on the second core while the caller
 tracks. The frames are the same arrays bit for bit.
 
-``mono16``: the rectified frames as 16 bits (mono8 x 257, the same [0, 1] scale). Rectifying
-resamples the image; rounding the result to 8 bits again puts a rounding pattern on it that
-moves with the content against the pixel grid, which a sub-pixel tracker reads as motion
-(0.035 px of bias across a faint blade edge over clutter, dev_illumination_clutter P3).
+The tracker's frames are rectified as 16 bits (mono8 x 257, the same [0, 1] scale), as the live
+``undistort`` publishes them. Rectifying resamples the image; rounding the result to 8 bits again
+puts a rounding pattern on it that moves with the content against the pixel grid, which a
+sub-pixel tracker reads as motion (0.035 px of bias across a faint blade edge over clutter,
+dev_illumination_clutter P3).
 """
 from __future__ import annotations
 
@@ -34,8 +35,11 @@ from bladevib_ros.io.bag import BagError, FrameStats, SessionBag, camera_info_of
 
 
 def bag_frames(session: SessionBag, rectify: bool = True, mono16: bool = False) -> Iterator[tuple[int, np.ndarray]]:
-    """(stamp_ns, mono8) of a bag's decodable frames, rectified to the camera matrix P (as ``undistort``);
-    ``mono16``: rectified as uint16 (mono8 x 257, the interpolated values kept; a raw frame stays mono8)."""
+    """(stamp_ns, image) of a bag's decodable frames, rectified to the camera matrix P (as ``undistort``).
+
+    ``mono16``: rectified as uint16 (mono8 x 257, the interpolated values kept: the tracker's frames);
+    False: mono8 (for 8-bit consumers such as OpenCV's LK). A frame not rectified stays mono8.
+    """
     info = session.camera_info()
     if info is None and rectify:
         raise BagError(f"bag {session.path} has no {camera_info_of(session.require_image_topic())} "
@@ -69,12 +73,11 @@ def _read_exact(pipe: BinaryIO, n: int) -> bytearray:
     return data
 
 
-def _produce(bag_dir: str, rectify: bool, out: BinaryIO, camera: tuple[str | None, str | None] = (None, None),
-             mono16: bool = False) -> None:
-    """Worker: every frame of :func:`bag_frames` to ``out``, then the FrameStats ("E") or the error ("X")."""
+def _produce(bag_dir: str, rectify: bool, out: BinaryIO, camera: tuple[str | None, str | None] = (None, None)) -> None:
+    """Worker: every frame of :func:`bag_frames` (16-bit) to ``out``, then the FrameStats ("E") or the error ("X")."""
     try:
         with SessionBag(bag_dir, *camera) as session:
-            for stamp_ns, grey in bag_frames(session, rectify, mono16):
+            for stamp_ns, grey in bag_frames(session, rectify, mono16=True):
                 _write(out, b"F", np.ascontiguousarray(grey).tobytes(), stamp_ns, grey.shape)
             _write(out, b"E", json.dumps(asdict(session.frame_stats)).encode())
     except InputError as exc:
@@ -87,19 +90,18 @@ READER_THREAD = "bladevib-frame-reader"
 
 
 def worker_frames(bag_dir: str | Path, stats: FrameStats, rectify: bool = True,
-                  camera: tuple[str | None, str | None] = (None, None), mono16: bool = False
-                  ) -> Iterator[tuple[int, np.ndarray]]:
-    """:func:`bag_frames` of ``bag_dir`` computed by a :class:`DecoderWorker` started at the first frame asked for.
+                  camera: tuple[str | None, str | None] = (None, None)) -> Iterator[tuple[int, np.ndarray]]:
+    """:func:`bag_frames` (``mono16``) of ``bag_dir`` computed by a :class:`DecoderWorker` started at the first frame asked for.
 
     ``stats`` receives the worker's :class:`FrameStats` once the bag is read to its end. Closing the
     iterator early stops the worker.
     """
-    with DecoderWorker(bag_dir, rectify, camera, mono16) as worker:
+    with DecoderWorker(bag_dir, rectify, camera) as worker:
         yield from worker.frames(stats)
 
 
 class DecoderWorker:
-    """A worker process decoding (and rectifying) a bag's frames, started at construction.
+    """A worker process decoding (and rectifying, to 16 bits) a bag's frames, started at construction.
 
     Started before the caller's own start-up (imports, telemetry, the bag's index), it has its first
     frames ready when tracking begins instead of starting then. The worker is ``python -m
@@ -108,16 +110,13 @@ class DecoderWorker:
     GIL), so that a slow frame on either side does not stall the other. Bad input found by the worker (a
     corrupt bag, no camera_info) is raised by :meth:`frames` as a :class:`BagError` with the worker's
     message, after the frames before it; a worker that dies (its traceback is on stderr) is a
-    :class:`BagError` too. ``camera``: (image topic, camera_info topic) as :class:`SessionBag` takes them;
-    ``mono16``: as :func:`bag_frames`.
+    :class:`BagError` too. ``camera``: (image topic, camera_info topic) as :class:`SessionBag` takes them.
     Use it as a context manager (or call :meth:`close`): that stops the worker and the thread.
     """
 
-    def __init__(self, bag_dir: str | Path, rectify: bool = True, camera: tuple[str | None, str | None] = (None, None),
-                 mono16: bool = False):
+    def __init__(self, bag_dir: str | Path, rectify: bool = True, camera: tuple[str | None, str | None] = (None, None)):
         self.bag_dir = bag_dir
         cmd = [sys.executable, "-m", "bladevib_ros.io.rectified", str(bag_dir)] + ([] if rectify else ["--raw"])
-        cmd += ["--mono16"] if mono16 else []
         cmd += [a for flag, topic in zip(("--image-topic", "--camera-info-topic"), camera) if topic for a in (flag, topic)]
         # its own session: a Ctrl-C in the terminal reaches the caller alone, which stops the worker (close), so the
         # worker never dies of it half-way through its imports with a traceback; a caller that dies leaves it a
@@ -135,7 +134,7 @@ class DecoderWorker:
         self.close()
 
     def frames(self, stats: FrameStats) -> Iterator[tuple[int, np.ndarray]]:
-        """(stamp_ns, mono8 or uint16) of every decodable frame; ``stats`` is filled at the end of the bag."""
+        """(stamp_ns, uint16 rectified or mono8 raw) of every decodable frame; ``stats`` is filled at the end of the bag."""
         try:
             while True:
                 record = self._records.get()
@@ -182,7 +181,6 @@ def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(description="decode (and rectify) a bag's frames to stdout, for worker_frames")
     parser.add_argument("bag_dir")
     parser.add_argument("--raw", action="store_true", help="do not rectify")
-    parser.add_argument("--mono16", action="store_true", help="rectified frames as uint16 (mono8 x 257)")
     parser.add_argument("--image-topic")
     parser.add_argument("--camera-info-topic")
     args = parser.parse_args(argv)
@@ -190,7 +188,7 @@ def main(argv: list[str] | None = None) -> None:
     # of decoding that the caller waits for anyway
     cv2.setNumThreads(1)
     try:
-        _produce(args.bag_dir, not args.raw, sys.stdout.buffer, (args.image_topic, args.camera_info_topic), args.mono16)
+        _produce(args.bag_dir, not args.raw, sys.stdout.buffer, (args.image_topic, args.camera_info_topic))
     except BrokenPipeError:  # the caller stopped reading (it ended, or failed: it says why)
         os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
         sys.exit(1)

@@ -1,6 +1,6 @@
 """``tracker``: DSST + reference-LK tracking of the monitoring points in rectified images.
 
-Subscribes (relative, sensor-data QoS) ``camera/image_rect`` (mono8; mono16/bgr8/rgb8
+Subscribes (relative, sensor-data QoS) ``camera/image_rect`` (mono16 as undistort publishes it, mono8; bgr8/rgb8
 converted to grey). Publishes (reliable) ``tracks`` (PointCloud2, the image's header: ``id``,
 ``x`` ``y`` in rectified px, ``scale`` relative to the first frame, ``confidence`` 0..1 valid
 from 0.5, ``valid``, edge ``normal_x`` ``normal_y``; :mod:`bladevib_ros.nodes.messages`).

@@ -2,8 +2,9 @@
 
 Subscribes (relative, sensor-data QoS) ``camera/image_raw`` (mono8, mono16, bgr8, rgb8,
 bgra8, rgba8), ``camera/image_raw/compressed`` (jpeg, png) and ``camera/camera_info`` unless
-``camera_info_file`` is set. Publishes (reliable) ``camera/image_rect`` (mono8 or bgr8, the
-input's header), mapped to the camera matrix P (camera_info is not republished: its P
+``camera_info_file`` is set. Publishes (reliable) ``camera/image_rect`` (mono16 by default: the
+input as mono8 x 257, resampled without rounding to 8 bits again, as ``bladevib analyze`` rectifies;
+or mono8, bgr8; the input's header), mapped to the camera matrix P (camera_info is not republished: its P
 already describes the rectified image). Remap tables are built once per calibration.
 Transport choice, waiting for calibration, faults and counters: :class:`Undistort`.
 """
@@ -28,7 +29,7 @@ from bladevib_ros.nodes.entry import node_main
 from bladevib_ros.nodes.inbox import FRAME_QUEUE_DEPTH, Inbox, LocalPublisher
 from bladevib_ros.nodes.messages import ChangedOnly, image_to_msg, stamp_ns_of
 
-OUTPUT_ENCODINGS = ("mono8", "bgr8")
+OUTPUT_ENCODINGS = ("mono16", "mono8", "bgr8")
 TRANSPORTS = ("auto", "raw", "compressed")
 LEARN_INTERVALS = 15  # FrameClock's period is the median of the first 15 intervals
 BREAK_BACK_S = 1.0  # stamps going back further than this: a replay starting over, not one late frame
@@ -74,7 +75,9 @@ class Undistort(LeanNode):
         self.interpolation = declare(self, "interpolation", cv2.INTER_LINEAR,
                                      "0 nearest, 1 linear, 2 cubic, 3 area, 4 lanczos4 (as image_proc)",
                                      min_value=0, max_value=4)
-        self.output_encoding = declare(self, "output_encoding", "mono8", "image_rect encoding: mono8 or bgr8")
+        self.output_encoding = declare(self, "output_encoding", "mono16",
+                                       "image_rect encoding: mono16 (mono8 x 257 resampled: no 8-bit rounding of the "
+                                       "rectified image for the tracker to read as motion), mono8 or bgr8")
         self.roi = [int(v) for v in declare(self, "roi", [0, 0, 0, 0],
                                             "x, y, width, height of the published window in the rectified image "
                                             "(0 width/height = to the edge; all 0 = full image)")]
@@ -165,13 +168,16 @@ class Undistort(LeanNode):
 
     # -- frames ----------------------------------------------------------------------------
     def _decode(self, msg, transport: str) -> np.ndarray:
+        """The frame to rectify: mono8 (x 257 as uint16 for mono16, as ``io.rectified.bag_frames``) or bgr8."""
+        grey = self.output_encoding != "bgr8"
         if transport == "compressed":
-            flags = cv2.IMREAD_GRAYSCALE if self.output_encoding == "mono8" else cv2.IMREAD_COLOR
-            arr = compressed_to_array(msg, flags)
-            return arr if self.output_encoding == "mono8" else to_bgr8(arr, "bgr8")
-        arr = image_to_array(msg)
-        encoding = msg.encoding.lower()
-        return to_mono8(arr, encoding) if self.output_encoding == "mono8" else to_bgr8(arr, encoding)
+            arr = compressed_to_array(msg, cv2.IMREAD_GRAYSCALE if grey else cv2.IMREAD_COLOR)
+            img = arr if grey else to_bgr8(arr, "bgr8")
+        else:
+            arr = image_to_array(msg)
+            encoding = msg.encoding.lower()
+            img = to_mono8(arr, encoding) if grey else to_bgr8(arr, encoding)
+        return img.astype(np.uint16) * np.uint16(257) if self.output_encoding == "mono16" else img
 
     def _on_frame(self, msg, transport: str) -> None:
         if self._transport is None:

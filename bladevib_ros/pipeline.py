@@ -18,6 +18,7 @@ import numpy as np
 
 from bladevib_ros.core.camera import CameraModel, Rectifier
 from bladevib_ros.core.drift import DriftParams, drift_params
+from bladevib_ros.core.drift.mount import MOUNT_TOLERANCE_DEG
 from bladevib_ros.core.drift.record import compensate_record
 from bladevib_ros.core.framing import FrameClock
 from bladevib_ros.core.metrics import agreement, match_frequencies, match_stamps
@@ -104,9 +105,9 @@ class AnalysisResult:
         """Per image axis of a blade point: :data:`MEASURED`, or why it is left empty.
 
         Both axes for a point tracked in 2-D. An edge point is measured across its
-        edge only (the aperture problem): of its displacement (n·d) n, the
-        component on the axis nearer the edge normal n is the measurement, the
-        other is that number again times the edge's lean, not a measurement.
+        edge only (the aperture problem): its displacement is read as (n·d)/(n·e) along
+        the image axis e nearer the edge normal n (:func:`~bladevib_ros.core.drift.edges.across_edges`),
+        the measurement; the other axis is left empty (0 in the model, not a measurement).
         A component that follows the drone's drift (:func:`drift_correlation`)
         is the background's motion, not the blade's.
         """
@@ -336,7 +337,8 @@ def compensate(session: TrackedSession, params: DriftParams,
     ``check`` None: fed as it is): refused, the drift is compensated from the images alone (``telemetry``
     mode falls back to ``fixed_point``, or ``highpass`` without fixed points); a clock offset beyond the
     compensator's own latency search is corrected. The decision goes to ``session.stats.telemetry_check``,
-    its warning to the notes.
+    its warning to the notes, as is a camera mount measured over the record (frames flagged
+    ``mount_from_record``): the live graph does not measure it, it needs it in ``mount_rpy_deg``.
     """
     telemetry = session.telemetry
     if check is not None:
@@ -348,7 +350,13 @@ def compensate(session: TrackedSession, params: DriftParams,
             session.stats.telemetry_check = decision
             if decision.warning:
                 session.stats.notes.append(decision.warning)
-    return compensate_record(session.points, session.camera, params, session.tracks, telemetry)
+    out = compensate_record(session.points, session.camera, params, session.tracks, telemetry)
+    if session.stats is not None and any(d.quality.get("mount_from_record") for d in out):
+        session.stats.notes.append(
+            f"camera mount measured from the record, off the configured mount_rpy_deg {list(params.mount_rpy_deg)} "
+            f"by more than {MOUNT_TOLERANCE_DEG:g} deg: compensated with the measured one; set drift_compensator's "
+            "mount_rpy_deg (config/graph.yaml) for the live graph, which uses the configured mount")
+    return out
 
 
 def analyze_bag(bag_dir: str | Path, points_path: str | Path | None = None, params: PipelineParams | None = None,

@@ -179,6 +179,23 @@ def test_compressed_colour_roi_from_calibration_file(ros_context, calib_file):
         h.close()
 
 
+def test_mono8_output_is_the_16_bit_rectification_rounded(ros_context, calib_file):
+    """``output_encoding: mono8`` rounds the resampled image to 8 bits; the default mono16 keeps the values between
+    the levels (what ``bladevib analyze`` tracks), within half an 8-bit level of the mono8 ones."""
+    grey = cv2.cvtColor(IMG, cv2.COLOR_BGR2GRAY)
+    outs = {}
+    for encoding in ("mono8", "mono16"):
+        h = Harness(ros_context, {"camera_info_file": str(calib_file), "output_encoding": encoding})
+        try:
+            outs[encoding] = h.send_and_receive(lambda: h.pub_raw.publish(image_msg(grey, "mono8", stamp_s=5)))
+        finally:
+            h.close()
+    narrow, wide = as_array(outs["mono8"]), as_array(outs["mono16"])
+    assert outs["mono8"].encoding == "mono8" and np.array_equal(narrow, Rectifier(MODEL).rectify(grey))
+    assert outs["mono16"].encoding == "mono16" and wide.dtype == np.uint16
+    assert np.abs(wide.astype(int) - 257 * narrow.astype(int)).max() <= 129 and np.any(wide % 257)
+
+
 def test_bad_parameters_stop_the_node(ros_context, tmp_path):
     from rclpy.parameter import Parameter
 

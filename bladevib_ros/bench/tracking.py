@@ -300,7 +300,7 @@ def sim_section(quick: bool) -> str:
         tracker = MultiPointTracker(pts)
         t0 = time.thread_time()
         with SessionBag(bag) as session:  # the simulator's stamps only increase: no frame to refuse
-            frames = [tracker.update(grey, stamp_ns) for stamp_ns, grey in bag_frames(session)]
+            frames = [tracker.update(grey, stamp_ns) for stamp_ns, grey in bag_frames(session, mono16=True)]
         cpu = (time.thread_time() - t0) / len(frames)
         truth = np.genfromtxt(bag / "track_truth.csv", delimiter=",", names=True)
         stamps = np.array([f.stamp_ns for f in frames]) / 1e9
@@ -427,8 +427,8 @@ def dev_tracking_section() -> str:
     rows, wide_rows = [], []
     for bag in sorted(p for p in DEV_SESSIONS.glob("*") if (p / "metadata.yaml").is_file()):
         pts = load_points(bag / "points.yaml")
-        frames, normals, errs = errors(bag, pts, False)
-        wide = errors(bag, pts, True)[2]
+        frames, normals, errs = errors(bag, pts, True)
+        narrow = errors(bag, pts, False)[2]
         fixed = [p.id for p in pts.points if p.is_fixed]
         signal = blade_signal_px(bag, pts.ids, len(frames))
         transfer = fixed_point_transfer(bag, frames, pts.ids, fixed, normals) if len(fixed) >= 2 else {}
@@ -438,7 +438,7 @@ def dev_tracking_section() -> str:
             kind = "2-D (x, y)" if e.ndim == 2 else "edge, across → x"
             ex = along_x(e)
             cells = rms_offset_sd(ex)
-            wide_rows.append(f"| {bag.name} | {pid} | " + " | ".join(cells + rms_offset_sd(along_x(wide[pid]))) + " |")
+            wide_rows.append(f"| {bag.name} | {pid} | " + " | ".join(rms_offset_sd(along_x(narrow[pid])) + cells) + " |")
             if e.ndim == 2:
                 cells[0] += f" / {np.sqrt(np.mean(e[1:, 1] ** 2)):.3f}"
             s = signal.get(pid)
@@ -470,10 +470,11 @@ def dev_tracking_section() -> str:
             "error only | RMS budget for R² px | R², tracking error only | fixed points' part px | valid |\n"
             "|---|---|---|---|---|---|---|---|---|---|---|---|---|\n"
             + "\n".join(rows) + "\n\n"
-            "Rectification resamples each frame; rounding the result to 8 bits again (`bladevib track`, the live "
-            "`undistort` node: mono8) leaves a rounding pattern that moves with the content against the pixel grid. "
-            "The same tracker from the same frames rectified to 16 bits (`io.rectified.bag_frames(mono16=True)`, "
-            "mono8 × 257), along x as above:\n\n"
+            "Rectification resamples each frame; `bladevib analyze`, `bladevib track` and the live `undistort` node "
+            "keep the result as 16 bits (mono8 × 257, `io.rectified.bag_frames(mono16=True)`, as above). Rounding it "
+            "to 8 bits again (`bag_frames(mono16=False)`, `undistort` with `output_encoding: mono8`) leaves a rounding "
+            "pattern that moves with the content against the pixel grid; the same tracker from both, along x as "
+            "above:\n\n"
             "| session | point | RMS px, 8-bit | offset px, 8-bit | sd px, 8-bit | RMS px, 16-bit | offset px, 16-bit | "
             "sd px, 16-bit |\n|---|---|---|---|---|---|---|---|\n" + "\n".join(wide_rows) + "\n")
 

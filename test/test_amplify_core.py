@@ -406,6 +406,7 @@ def test_the_default_encoding_keeps_a_faint_edges_track(tmp_path):
     from dataclasses import replace
 
     from bladevib_ros.io.bag import FrameStats
+    from bladevib_ros.commands.amplify import grey_scale
     from bladevib_ros.io.points import load_points
     from bladevib_ros.io.rectified import worker_frames
     from bladevib_ros.io.video import Mp4Writer, read_video
@@ -414,7 +415,8 @@ def test_the_default_encoding_keeps_a_faint_edges_track(tmp_path):
     points = load_points(HARDMOUNT / "points.yaml")
     points = replace(points, points=(points.points[points.index("P4")],))
     decoded = worker_frames(HARDMOUNT, FrameStats())
-    frames = [f for _, f in zip(range(150), decoded)]
+    # the 16-bit rectified frames rounded to 8 bits as the command rounds them: what the encoder is given
+    frames = [(stamp, np.clip(grey_scale(grey) + 0.5, 0, 255).astype(np.uint8)) for _, (stamp, grey) in zip(range(150), decoded)]
     decoded.close()
     with Mp4Writer(tmp_path / "v.mp4", 60.0, frames[0][1].shape[1], frames[0][1].shape[0]) as w:
         for _, grey in frames:

@@ -29,7 +29,7 @@ import numpy as np
 import yaml
 from scipy import signal
 
-from bladevib_ros.commands.amplify import amplify_bag
+from bladevib_ros.commands.amplify import amplify_bag, grey_scale
 from bladevib_ros.core.magnify import MagnifyParams
 from bladevib_ros.core.metrics import match_stamps
 from bladevib_ros.io.points import load_points
@@ -49,8 +49,8 @@ NOTES = """
 What the columns say:
 
 - *fixed pts rms px*: the target is 0.1 px; it holds the tracker's own noise, tracked twice. In the amplified
-  half it is larger: only the fixed points' common in-band translation is kept out of the magnification, what
-  differs between them (rotation, each one's tracker noise) is magnified.
+  half it is larger: only the common in-band translation of the windows about the fixed points is kept out of
+  the magnification, what differs between them and the points (rotation, each one's tracker noise) is magnified.
 - *gain vs truth*: rms ratio and in-phase (least-squares) ratio with the band-passed truth; the in-phase one
   does not count what is uncorrelated with the truth (noise, residual drift). *error vs truth* counts it,
   against the truth through the magnifier's own filter (1 + (N - 1) |H|^2, zero phase: :func:`magnified`).
@@ -73,8 +73,10 @@ what the encoding and the tracker take off a truly larger motion.
 A point whose in-band motion is at the tracker's noise (P3 of ``ideal``, ~0.01 px: near the second mode's node)
 gives no meaningful ratio. P4 of ``dev_hardmount_ambient`` is a faint edge against the sky: x264 alone (the bag's
 first 360 frames, not warped) moves its track by 0.29 px sd against the decoded frames at crf 8, 0.009 px at crf 2
-(the default, :mod:`bladevib_ros.io.video`). Its P3 in the amplified half walks off below 0.5 Hz (1.2 px rms against 0.12 px in the
-stabilised half, 0.04 px in the truth): its *gain outside* is that walk of the track on the magnified edge. CPU s counts this process and its frame decoder (both passes); wall s is what the
+(the default, :mod:`bladevib_ros.io.video`). Its P3's *gain outside* is its track walking off on the magnified edge
+below 0.5 Hz (at crf 8: 1.2 px rms against 0.12 px in the stabilised half, 0.04 px in the truth), not motion the
+magnifier put there: the amplified half against the stabilised half by phase correlation (64 x 64 px about P3, each
+frame) is 0.019 px rms below 0.5 Hz (0.87 px in all). CPU s counts this process and its frame decoder (both passes); wall s is what the
 load of the other engineers' jobs (load column, 2 cores) left of it.
 """
 SHARED_DATA = data_root().parent / "shared" / "data"
@@ -303,7 +305,7 @@ def _command_run(bag: Path, band_hz, factor: float) -> CommandCost:
         writer = None
         for _, grey in worker_frames(bag, FrameStats()):
             writer = writer or Mp4Writer(Path(tmp) / "t.mp4", res.fps, grey.shape[1], grey.shape[0])
-            writer.write(grey)
+            writer.write(np.clip(grey_scale(grey) + 0.5, 0, 255).astype(np.uint8))  # as the command rounds them
         writer.close()
         shape = (writer.height, writer.width)
         return CommandCost(res.frames, res.fps, shape, wall, cpu, time.perf_counter() - t0, _cpu_s() - cpu0,
@@ -331,7 +333,7 @@ def crop_gains(bag: Path = SHARED_DATA / "dev_sessions" / "dev_illumination_clut
 
     all_points = load_points(bag / "points.yaml")
     decoded = worker_frames(bag, FrameStats())
-    first = next(decoded)[1].astype(np.float32)
+    first = grey_scale(next(decoded)[1]).astype(np.float32)
     decoded.close()
     t = np.arange(frames) / fps
     sos = signal.butter(4, band_hz, "bandpass", fs=fps, output="sos")

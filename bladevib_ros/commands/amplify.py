@@ -152,7 +152,7 @@ def amplify_bag(bag_dir: Path, out: Path, band_hz: tuple[float, float], factor: 
     magnify = MagnifyParams(band_hz, factor, fps)  # bad settings end here, before the second pass
     # rotation and scale below the magnified band's lower edge: beyond, they are the fixed points' tracker noise
     stab = stabilise(tracked.tracks, points, params.drift.outlier_px, (band_hz[0] / magnify.transition, band_hz[0]), fps)
-    frames = ((s, g) for s, g in worker_frames(bag_dir, FrameStats()) if s in stab.warps)
+    frames = ((s, grey_scale(g)) for s, g in worker_frames(bag_dir, FrameStats()) if s in stab.warps)
     # the fixed points' motion left after the warp (their tracker's noise, in the warp) is not magnified
     anchors = anchor_windows(points) if stab.fixed_points else []
     result = _encode(frames, len(stamps), out, band_hz, factor, fps, side_by_side, crf, stab.warps, progress, anchors)
@@ -178,6 +178,12 @@ def amplify_video(path: Path, out: Path, band_hz: tuple[float, float], factor: f
     if not rate or rate <= 0:
         raise InputError(f"{path} has no frame rate: give --fps")
     return _encode(read_video(path, rate), 0, out, band_hz, factor, rate, side_by_side, crf, None, progress)
+
+
+def grey_scale(image: np.ndarray) -> np.ndarray:
+    """A rectified 16-bit frame (mono8 x 257) on the 8-bit scale as float32, its resampled values kept until the
+    stabilising warp rounds them once; a mono8 frame as it is."""
+    return image.astype(np.float32) * np.float32(1 / 257) if image.dtype == np.uint16 else image
 
 
 def _stabilised(frames, warps: dict[int, np.ndarray] | None):

@@ -469,7 +469,8 @@ def offline_tracks(pipeline: Pipeline, indices) -> list[tuple[np.ndarray, np.nda
     out = []
     for i in indices:
         msg = pipeline.frame(i)
-        frame = tracker.update(rect.rectify(compressed_to_array(msg, cv2.IMREAD_GRAYSCALE)), pipeline.stamp_ns(i))
+        grey = compressed_to_array(msg, cv2.IMREAD_GRAYSCALE).astype(np.uint16) * np.uint16(257)  # undistort's mono16
+        frame = tracker.update(rect.rectify(grey), pipeline.stamp_ns(i))
         out.append((np.column_stack([frame.x, frame.y]), np.asarray(frame.valid, bool)))
     return out
 

@@ -30,10 +30,9 @@ from bladevib_ros.core.tracker import MultiPointTracker, TrackerParams, tracker_
 from bladevib_ros.core.types import DisplacementFrame, PointsConfig, TelemetrySample, TrackFrame
 from bladevib_ros.errors import InputError
 from bladevib_ros.io.bag import BagError, FrameStats, SessionBag, TopicUse, check_bag_dir, stamp_to_ns
-from bladevib_ros.io.images import to_mono8
 from bladevib_ros.io.params import load_param_file, node_params
 from bladevib_ros.io.points import check_inside, load_points
-from bladevib_ros.io.rectified import DecoderWorker, bag_frames
+from bladevib_ros.io.rectified import DecoderWorker, as_mono8, bag_frames
 from bladevib_ros.io.tables import TableError, read_table
 from bladevib_ros.paths import config_dir
 
@@ -239,7 +238,7 @@ def track_frames(frames: Iterable[tuple[int, np.ndarray]], points: PointsConfig,
             check_inside(points, grey.shape[1], grey.shape[0])
             tracker = make_tracker(points, params)
             if first_frame is not None:
-                first_frame.append(to_mono8(grey))  # for the report's images; the tracker takes 16 bits
+                first_frame.append(as_mono8(grey))  # for the report's images; the tracker takes 16 bits
         yield tracker.update(grey, stamp_ns)
     stats.frames_dropped = clock.dropped
     stats.stamps_backwards = clock.backwards + clock.duplicates

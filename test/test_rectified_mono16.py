@@ -9,7 +9,7 @@ from bladevib_ros.bench.dev_truth import tracking_errors
 from bladevib_ros.core.tracker import MultiPointTracker
 from bladevib_ros.io.bag import FrameStats, SessionBag
 from bladevib_ros.io.points import load_points
-from bladevib_ros.io.rectified import bag_frames, worker_frames
+from bladevib_ros.io.rectified import as_mono8, bag_frames, worker_frames
 
 CLUTTER = Path(__file__).resolve().parents[1].parent / "shared" / "data" / "dev_sessions" / "dev_illumination_clutter"
 
@@ -28,6 +28,9 @@ def test_mono16_frames_are_the_mono8_ones_before_rounding(tmp_path):
         assert a.dtype == np.uint16 and np.array_equal(a, b)
         assert np.abs(b.astype(int) - 257 * c.astype(int)).max() <= 129  # within half an 8-bit level
     assert any(np.any(b % 257) for _, b in wide)  # the rounding is not there
+    for (_, b), (_, c) in zip(wide, narrow):  # rounded back for an 8-bit consumer: the mono8 rectification
+        d = np.abs(as_mono8(b).astype(int) - c)
+        assert d.max() <= 1 and np.mean(d == 0) > 0.99
 
 
 @pytest.mark.slow

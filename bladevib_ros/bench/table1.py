@@ -22,7 +22,7 @@ from bladevib_ros.bench.machine import fmt
 from bladevib_ros.core.baselines import HSVMatch, NCCMatch, OpenCVTracker, PyramidalLK, opencv_available
 from bladevib_ros.core.tracker import FrameError, MultiPointTracker, TrackerParams
 from bladevib_ros.core.types import PointsConfig, TrackFrame
-from bladevib_ros.io.images import to_mono8
+from bladevib_ros.io.rectified import as_mono8
 
 SCENES = ["ideal", "illumination", "complex_background"]
 QUICK = {"duration_s": 6.0}  # 15 cycles of the lowest simulated mode (2.58 Hz), 3 periods of the 0.5 Hz high-pass
@@ -48,7 +48,7 @@ class BaselineTracker:
 
     def update(self, img: np.ndarray, stamp_ns: int) -> TrackFrame:
         n = len(self.points.points)
-        img = to_mono8(img)  # the rectified frames are 16-bit; the baselines (OpenCV's LK, CSRT) take 8 bits
+        img = as_mono8(img)  # the rectified frames are 16-bit; the baselines (OpenCV's LK, CSRT) take 8 bits
         if self.shape is None:
             self.shape = img.shape
             self.baseline.init(img, self.points)

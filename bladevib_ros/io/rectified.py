@@ -54,6 +54,14 @@ def bag_frames(session: SessionBag, rectify: bool = True, mono16: bool = False) 
             yield frame.stamp_ns, rectifier.rectify(frame.mono8.astype(np.uint16) * wide if mono16 else frame.mono8)
 
 
+def as_mono8(frame: np.ndarray) -> np.ndarray:
+    """A 16-bit rectified frame (mono8 x 257) rounded to mono8, round(v / 257) (not ``v >> 8``: that adds 1 where
+    v mod 257 + v // 257 >= 256, a pattern of bright pixels); a mono8 frame as it is. For 8-bit consumers only."""
+    if frame.dtype != np.uint16:
+        return frame
+    return ((frame.astype(np.uint32) + 128) // 257).astype(np.uint8)
+
+
 # One record per message on the worker's stdout: a header (kind, stamp_ns, height, width, payload bytes),
 # then the payload: a frame's mono8 or uint16 pixels (their size says which), or for "end"/"error" a JSON document. Plain bytes, not
 # pickles: nothing that crosses the pipe can execute code.

@@ -20,7 +20,7 @@ def test_hard_mounted_session_fixed_points_and_blade_edges():
     points = load_points(HARDMOUNT / "points.yaml")
     tracker = MultiPointTracker(points)
     with SessionBag(HARDMOUNT) as session:
-        frames = [tracker.update(grey, stamp) for _, (stamp, grey) in zip(range(FRAMES), bag_frames(session))]
+        frames = [tracker.update(grey, stamp) for _, (stamp, grey) in zip(range(FRAMES), bag_frames(session, mono16=True))]
     errors = tracking_errors(HARDMOUNT, frames, points.ids, tracker.edge_normal)
     for i, pid in enumerate(points.ids):
         assert all(f.valid[i] for f in frames), pid

@@ -73,10 +73,10 @@ what the encoding and the tracker take off a truly larger motion.
 A point whose in-band motion is at the tracker's noise (P3 of ``ideal``, ~0.01 px: near the second mode's node)
 gives no meaningful ratio. P4 of ``dev_hardmount_ambient`` is a faint edge against the sky: x264 alone (the bag's
 first 360 frames, not warped) moves its track by 0.29 px sd against the decoded frames at crf 8, 0.009 px at crf 2
-(the default, :mod:`bladevib_ros.io.video`). Its P3's *gain outside* is its track walking off on the magnified edge
-below 0.5 Hz (at crf 8: 1.2 px rms against 0.12 px in the stabilised half, 0.04 px in the truth), not motion the
+(the default, :mod:`bladevib_ros.io.video`). Its P3's *gain outside* above 1 is its track walking on the magnified
+edge below 0.5 Hz (at crf 8: 1.2 px rms against 0.12 px in the stabilised half, 0.04 px in the truth), not motion the
 magnifier put there: the amplified half against the stabilised half by phase correlation (64 x 64 px about P3, each
-frame) is 0.019 px rms below 0.5 Hz (0.87 px in all). CPU s counts this process and its frame decoder (both passes); wall s is what the
+frame, the crf 8 video) is 0.019 px rms below 0.5 Hz (0.87 px in all). CPU s counts this process and its frame decoder (both passes); wall s is what the
 load of the other engineers' jobs (load column, 2 cores) left of it.
 """
 SHARED_DATA = data_root().parent / "shared" / "data"
@@ -423,10 +423,11 @@ def render(rows: list[Row], costs: dict[int, tuple[float, float]] | None = None,
                   f"{c.peak_rss_mb:.0f} MB. The same frames decoded and encoded only, next in the same process: "
                   f"{c.transcode_wall_s:.0f} s wall, {c.transcode_cpu_s:.0f} s of CPU: the command costs "
                   f"{c.wall_s / c.transcode_wall_s:.1f} x its wall, {c.cpu_s / c.transcode_cpu_s:.1f} x its CPU. "
-                  f"CPU over wall: {c.cpu_s / c.wall_s:.2f}; two busy-looping processes got {c.free_share:.2f} cores' "
-                  f"worth (:func:`free_share`, before and after): on 2 free cores the wall would be about "
-                  f"**{max(0.5 * c.cpu_s, 0.5 * c.wall_s * c.free_share):.0f} s** (its wall x that / 2, at least half "
-                  f"its CPU)."]
+                  f"CPU over wall: {c.cpu_s / c.wall_s:.2f} against {c.free_share:.2f} for two busy-looping processes "
+                  f"(:func:`free_share`, before and after): it keeps {2 * c.cpu_s / c.wall_s / c.free_share:.1f} "
+                  f"threads busy on average, so on 2 free cores it would take about "
+                  f"**{max(0.5 * c.cpu_s, 0.5 * c.wall_s * c.free_share):.0f} s** (the larger of half its CPU and its "
+                  f"wall x {c.free_share:.2f} / 2)."]
     return "\n".join(lines) + "\n" + NOTES
 
 

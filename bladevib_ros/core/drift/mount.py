@@ -34,12 +34,11 @@ class MountEstimate:
     correlation: float
     axis_se: float  # the larger standard error of a's components across the axis
     rpy_deg: tuple[float, float, float]  # the configured roll, the axis's pitch and yaw
+    configured_rpy_deg: tuple[float, float, float] = (0.0, 0.0, 0.0)
 
     def off_by_deg(self) -> float:
         """Angle between this axis and the configured mount's optical axis."""
         return math.degrees(math.acos(min(1.0, float(self.axis @ optical_axis(self.configured_rpy_deg)))))
-
-    configured_rpy_deg: tuple[float, float, float] = (0.0, 0.0, 0.0)
 
 
 def optical_axis(mount_rpy_deg) -> np.ndarray:

@@ -78,6 +78,12 @@ def to_mono(arr: np.ndarray, encoding: str = "bgr8") -> np.ndarray:
     return cv2.cvtColor(arr, code)
 
 
+def mono8_to_mono16(mono8: np.ndarray) -> np.ndarray:
+    """mono8 on the mono16 scale, v x 257 (255 -> 65535) as uint16: what the rectification resamples, so
+    that its interpolated values keep their fractions (``undistort`` and ``io.rectified.bag_frames``)."""
+    return mono8.astype(np.uint16) * np.uint16(257)
+
+
 def to_mono8(arr: np.ndarray, encoding: str = "bgr8") -> np.ndarray:
     mono = to_mono(arr, encoding)
     if mono.dtype == np.uint16:

@@ -32,6 +32,7 @@ import numpy as np
 from bladevib_ros.core.camera import CameraModel, Rectifier
 from bladevib_ros.errors import InputError
 from bladevib_ros.io.bag import BagError, FrameStats, SessionBag, camera_info_of
+from bladevib_ros.io.images import mono8_to_mono16
 
 
 def bag_frames(session: SessionBag, rectify: bool = True, mono16: bool = False) -> Iterator[tuple[int, np.ndarray]]:
@@ -46,12 +47,11 @@ def bag_frames(session: SessionBag, rectify: bool = True, mono16: bool = False) 
                        f"(the CameraInfo of {session.image_topic}): cannot undistort "
                        "(record it, give --camera-info-topic, or calibrate)")
     rectifier = Rectifier(CameraModel.from_camera_info(info)) if rectify else None
-    wide = np.uint16(257)
     for frame in session.frames():
         if rectifier is None:
             yield frame.stamp_ns, frame.mono8
         else:
-            yield frame.stamp_ns, rectifier.rectify(frame.mono8.astype(np.uint16) * wide if mono16 else frame.mono8)
+            yield frame.stamp_ns, rectifier.rectify(mono8_to_mono16(frame.mono8) if mono16 else frame.mono8)
 
 
 def as_mono8(frame: np.ndarray) -> np.ndarray:

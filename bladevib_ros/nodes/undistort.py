@@ -23,7 +23,7 @@ from bladevib_ros.core.framing import FrameClock
 from bladevib_ros.errors import InputError
 from bladevib_ros.io.camera_yaml import load_camera_yaml
 from bladevib_ros.io.images import (ImageDecodeError, UnsupportedEncodingError, compressed_to_array, image_to_array,
-                                    to_mono8)
+                                    mono8_to_mono16, to_mono8)
 from bladevib_ros.nodes.common import PROBLEM_HOLD_S, PUBLISHER_DEPTH, SENSOR_QOS, Diagnostics, LeanNode, declare
 from bladevib_ros.nodes.entry import node_main
 from bladevib_ros.nodes.inbox import FRAME_QUEUE_DEPTH, Inbox, LocalPublisher
@@ -177,7 +177,7 @@ class Undistort(LeanNode):
             arr = image_to_array(msg)
             encoding = msg.encoding.lower()
             img = to_mono8(arr, encoding) if grey else to_bgr8(arr, encoding)
-        return img.astype(np.uint16) * np.uint16(257) if self.output_encoding == "mono16" else img
+        return mono8_to_mono16(img) if self.output_encoding == "mono16" else img
 
     def _on_frame(self, msg, transport: str) -> None:
         if self._transport is None:

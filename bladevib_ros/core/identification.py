@@ -428,8 +428,8 @@ def _local_band(est: _Estimates, uni, p: ModalParams) -> np.ndarray:
     decimated as core/bands.py does; the mode found there within ``max(2ζf, 2 %)`` with the same
     shape (MAC ≥ 0.9) is the band's estimate. With more modes than channels the whole-range model
     carries the lower modes' correlation errors (long, slowly decaying lags) into the higher ones
-    (the frame's 9.67 Hz mode alone, or with its two neighbours: 0.05 % off in a record where the
-    eight modes give 0.71 %); the band's estimate is free of them but has its filters' edges, so
+    (a mode identified alone, or with its neighbours only, is far nearer its truth than with all
+    the modes); the band's estimate is free of them but has its filters' edges, so
     the errors are partly independent and their mean scatters less than either (docs/bench/modal.md,
     the close-mode frame). A mode with none below its band keeps the whole range's estimate.
     Damping and shapes stay the whole range's (the band's filters widen the damping's scatter)."""

@@ -48,8 +48,8 @@ def anchor_windows(points: PointsConfig, scale: float = ANCHOR_SCALE) -> list[tu
     the warp's translation; the magnifier measures it over these windows and keeps it out
     (:class:`~bladevib_ros.core.magnify.AnchorMotion`). Over the template alone the magnifier's own
     noise there is as large as what it takes out, and both are magnified at every blade point
-    (on the ``ideal`` scene, 0.023 px of a 0.56 px magnified motion, common to all points); over
-    four times the template, with the texture about the point, a quarter of it.
+    (an error common to all points); over four times the template, with the texture about the
+    point, much less of it (docs/bench/amplify.md).
     """
     blade = np.array([[p.x, p.y] for p in points.blade]).reshape(-1, 2)
     out = []

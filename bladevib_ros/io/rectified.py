@@ -8,8 +8,8 @@ tracks. The frames are the same arrays bit for bit.
 The tracker's frames are rectified as 16 bits (mono8 x 257, the same [0, 1] scale), as the live
 ``undistort`` publishes them. Rectifying resamples the image; rounding the result to 8 bits again
 puts a rounding pattern on it that moves with the content against the pixel grid, which a
-sub-pixel tracker reads as motion (0.035 px of bias across a faint blade edge over clutter,
-dev_illumination_clutter P3).
+sub-pixel tracker reads as motion (a bias across a faint blade edge over clutter: the tracker
+alone from 8- and 16-bit frames in docs/bench/tracking.md).
 """
 from __future__ import annotations
 
